@@ -1,0 +1,139 @@
+"""Per-sample metrics accumulated inside the scan carry (memory O(samples)).
+
+`init_metrics` makes the accumulator, `update_metrics` folds one time step
+into it, `finalize_metrics` turns it into named metrics. All pure and
+vmappable. Units follow the channels: z1 in the units of q, τ in the units of
+the inputs.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+# result codes, stored per sample
+OK, DIVERGED, NON_FINITE, SATURATED = 0, 1, 2, 3
+RESULT_CODES = {"ok": OK, "diverged": DIVERGED, "non_finite": NON_FINITE, "saturated": SATURATED}
+
+
+class StepSignals(NamedTuple):
+    """What one time step contributes: each (n,) unless noted."""
+
+    z1: jnp.ndarray
+    tau: jnp.ndarray  # applied (after saturation)
+    saturated: jnp.ndarray  # bool (n,)
+    d_lumped: jnp.ndarray  # what the observer should estimate
+    d_hat: jnp.ndarray
+
+
+class Accumulator(NamedTuple):
+    sse: jnp.ndarray  # Σ z1² over all steps (n,)
+    sse_late: jnp.ndarray  # Σ z1² over steps after the transient (n,)
+    max_late: jnp.ndarray  # max |z1| after the transient (n,)
+    last_bad: jnp.ndarray  # last step index with |z1| ≥ tol (n,), −1 if none
+    tau_sq: jnp.ndarray  # Σ τ² (n,)
+    tau_peak: jnp.ndarray  # max |τ| (n,)
+    sat_steps: jnp.ndarray  # steps with any channel saturated ()
+    chatter: jnp.ndarray  # Σ |τ_i − τ_{i−1}| (n,)
+    prev_tau: jnp.ndarray  # (n,)
+    obs_sq: jnp.ndarray  # Σ (d_lumped − d̂)² (n,)
+    obs_sq_late: jnp.ndarray  # (n,)
+    status: jnp.ndarray  # int32 result code ()
+    fail_step: jnp.ndarray  # int32 step of divergence, −1 if none ()
+
+
+def init_metrics(n: int, dtype) -> Accumulator:
+    z = jnp.zeros((n,), dtype)
+    return Accumulator(
+        sse=z,
+        sse_late=z,
+        max_late=z,
+        last_bad=jnp.full((n,), -1, jnp.int32),
+        tau_sq=z,
+        tau_peak=z,
+        sat_steps=jnp.zeros((), jnp.int32),
+        chatter=z,
+        prev_tau=z,
+        obs_sq=z,
+        obs_sq_late=z,
+        status=jnp.zeros((), jnp.int32),
+        fail_step=jnp.full((), -1, jnp.int32),
+    )
+
+
+def update_metrics(acc: Accumulator, sig: StepSignals, i, transient_steps: int, tol: float):
+    """Fold step i (int32 scalar) into the accumulator."""
+    late = i >= transient_steps
+    z2 = sig.z1 * sig.z1
+    err = sig.d_lumped - sig.d_hat
+    e2 = err * err
+    abs_z = jnp.abs(sig.z1)
+    return acc._replace(
+        sse=acc.sse + z2,
+        sse_late=acc.sse_late + jnp.where(late, z2, 0.0),
+        max_late=jnp.where(late, jnp.maximum(acc.max_late, abs_z), acc.max_late),
+        last_bad=jnp.where(abs_z >= tol, i, acc.last_bad),
+        tau_sq=acc.tau_sq + sig.tau * sig.tau,
+        tau_peak=jnp.maximum(acc.tau_peak, jnp.abs(sig.tau)),
+        sat_steps=acc.sat_steps + jnp.any(sig.saturated).astype(jnp.int32),
+        chatter=acc.chatter + jnp.where(i > 0, jnp.abs(sig.tau - acc.prev_tau), 0.0),
+        prev_tau=sig.tau,
+        obs_sq=acc.obs_sq + e2,
+        obs_sq_late=acc.obs_sq_late + jnp.where(late, e2, 0.0),
+    )
+
+
+def mark_failure(acc: Accumulator, failed, code, i) -> Accumulator:
+    """Record the first failure (code, step); later ones are ignored."""
+    first = failed & (acc.fail_step < 0)
+    return acc._replace(
+        status=jnp.where(first, code, acc.status).astype(jnp.int32),
+        fail_step=jnp.where(first, i, acc.fail_step).astype(jnp.int32),
+    )
+
+
+# name -> (unit kind, description); unit kind "q" = units of the channels,
+# "tau" = units of the inputs, "s" = seconds, "1" = dimensionless.
+METRIC_INFO: dict[str, tuple[str, str]] = {
+    "rms_z1": ("q", "RMS tracking error per channel, whole run"),
+    "rms_z1_late": ("q", "RMS tracking error per channel after the transient"),
+    "rms_total": ("q", "RMS of |z1| (Euclidean over channels), whole run"),
+    "rms_total_late": ("q", "RMS of |z1| (Euclidean over channels) after the transient"),
+    "max_z1_late": ("q", "max |z1| per channel after the transient"),
+    "settling_time": ("s", "time after which |z1_i| < tol for good on every channel (horizon if never)"),
+    "rms_tau": ("tau", "RMS control input per channel"),
+    "peak_tau": ("tau", "peak |τ| per channel"),
+    "saturation_fraction": ("1", "fraction of steps with any actuator at its limit"),
+    "chattering": ("tau", "mean |Δτ| per step per channel"),
+    "rms_obs_error": ("tau", "RMS of (lumped disturbance − d̂) per channel, whole run"),
+    "rms_obs_error_late": ("tau", "RMS of (lumped disturbance − d̂) per channel after the transient"),
+    "status": ("1", "result code: 0 ok, 1 diverged, 2 non-finite, 3 saturated"),
+    "fail_time": ("s", "time of divergence (NaN if none)"),
+}
+
+
+def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: float) -> dict:
+    """Accumulator -> {metric name: array}; per-channel metrics have shape (n,)."""
+    n_late = max(n_steps - transient_steps, 1)
+    # last_bad = −1 (never off tolerance) gives 0; still off at the end gives the horizon
+    settle = jnp.max((acc.last_bad + 1) * dt)
+    status = jnp.where(
+        (acc.status == OK) & (acc.sat_steps > 0), SATURATED, acc.status
+    ).astype(jnp.int32)
+    return {
+        "rms_z1": jnp.sqrt(acc.sse / n_steps),
+        "rms_z1_late": jnp.sqrt(acc.sse_late / n_late),
+        "rms_total": jnp.sqrt(jnp.sum(acc.sse) / n_steps),
+        "rms_total_late": jnp.sqrt(jnp.sum(acc.sse_late) / n_late),
+        "max_z1_late": acc.max_late,
+        "settling_time": settle,
+        "rms_tau": jnp.sqrt(acc.tau_sq / n_steps),
+        "peak_tau": acc.tau_peak,
+        "saturation_fraction": acc.sat_steps / n_steps,
+        "chattering": acc.chatter / max(n_steps - 1, 1),
+        "rms_obs_error": jnp.sqrt(acc.obs_sq / n_steps),
+        "rms_obs_error_late": jnp.sqrt(acc.obs_sq_late / n_late),
+        "status": status,
+        "fail_time": jnp.where(acc.fail_step >= 0, acc.fail_step * dt, jnp.nan),
+    }

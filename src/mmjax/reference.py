@@ -1,0 +1,39 @@
+"""Desired trajectories q_d(t) with their first two derivatives.
+
+A reference is a kind (static name) plus a parameter pytree; evaluating it
+returns a `Reference` (q_d, q̇_d, q̈_d). References are shared by all samples of
+a batch, so under vmap they are computed once per time step, not per sample.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax.numpy as jnp
+
+from .control import Reference
+from .pytree import pytree_dataclass
+
+
+@pytree_dataclass
+class SineReference:
+    """q_d,i(t) = offset_i + amplitude_i sin(frequency_i t + phase_i); frequency in rad/s. Each (n,)."""
+
+    amplitude: jnp.ndarray
+    frequency: jnp.ndarray
+    phase: jnp.ndarray
+    offset: jnp.ndarray
+
+
+def sine_reference(rp: SineReference, t) -> Reference:
+    arg = rp.frequency * t + rp.phase
+    s, c = jnp.sin(arg), jnp.cos(arg)
+    w = rp.frequency
+    return Reference(rp.offset + rp.amplitude * s, rp.amplitude * w * c, -rp.amplitude * w * w * s)
+
+
+REFERENCES: dict[str, Callable] = {"sine": sine_reference}
+
+
+def evaluate_reference(kind: str, rp, t) -> Reference:
+    return REFERENCES[kind](rp, t)
