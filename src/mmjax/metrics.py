@@ -130,10 +130,10 @@ def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: f
         "settling_time": settle,
         "rms_tau": jnp.sqrt(acc.tau_sq / n_steps),
         "peak_tau": acc.tau_peak,
-        "saturation_fraction": acc.sat_steps / n_steps,
+        "saturation_fraction": acc.sat_steps.astype(acc.sse.dtype) / n_steps,
         "chattering": acc.chatter / max(n_steps - 1, 1),
         "rms_obs_error": jnp.sqrt(acc.obs_sq / n_steps),
         "rms_obs_error_late": jnp.sqrt(acc.obs_sq_late / n_late),
         "status": status,
-        "fail_time": jnp.where(acc.fail_step >= 0, acc.fail_step * dt, jnp.nan),
+        "fail_time": jnp.where(acc.fail_step >= 0, acc.fail_step * dt, jnp.nan).astype(acc.sse.dtype),
     }
