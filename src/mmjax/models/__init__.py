@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from .base import Model, coriolis_matrix
 from .cart2link import CART2LINK, CART2LINK_AUTODIFF, Cart2LinkParams
+from .diffdrive2link import DIFFDRIVE2LINK, DIFFDRIVE2LINK_AUTODIFF, DiffDrive2LinkParams
 from .lagrangian import lagrangian_model
 
-MODELS: dict[str, Model] = {m.name: m for m in (CART2LINK, CART2LINK_AUTODIFF)}
+MODELS: dict[str, Model] = {
+    m.name: m for m in (CART2LINK, CART2LINK_AUTODIFF, DIFFDRIVE2LINK, DIFFDRIVE2LINK_AUTODIFF)
+}
 
 
 def register_model(model: Model) -> Model:
@@ -25,8 +28,11 @@ def get_model(name: str) -> Model:
 __all__ = [
     "CART2LINK",
     "CART2LINK_AUTODIFF",
+    "DIFFDRIVE2LINK",
+    "DIFFDRIVE2LINK_AUTODIFF",
     "MODELS",
     "Cart2LinkParams",
+    "DiffDrive2LinkParams",
     "Model",
     "coriolis_matrix",
     "get_model",

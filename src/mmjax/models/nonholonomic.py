@@ -41,9 +41,7 @@ def full_mass_matrix(kinetic_full: Callable, p, q_f):
     return jax.hessian(kinetic_full, argnums=2)(p, q_f, jnp.zeros_like(q_f))
 
 
-def reduced_terms(
-    kinetic_full: Callable, potential_full: Callable, selector: Callable, p, q_f, qd
-):
+def reduced_terms(kinetic_full: Callable, potential_full: Callable, selector: Callable, p, q_f, qd):
     """Lagrange–d'Alembert reduced terms at the full configuration q_f (N,).
 
     Args:
