@@ -159,6 +159,7 @@ def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins):
     ax.set_ylabel("samples" if same_n else "fraction of samples")
     if title:
         ax.set_title(title, fontsize=10)
+    ax.set_ylim(0.0, ax.get_ylim()[1] * 1.3)  # headroom so the legend clears the bars
     ax.grid(alpha=0.3, lw=0.5)
     ax.legend(fontsize=7.5, loc="best", framealpha=0.85)
 
