@@ -1,0 +1,103 @@
+"""The rollout driver: jit/no-jit, float32/float64, timing modes, saturation, divergence."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mmjax.build import build_gains, build_scenario, build_system
+from mmjax.config import validate
+from mmjax.metrics import DIVERGED, OK, SATURATED
+from mmjax.rollout import rollout
+
+
+def _setup(**sections):
+    cfg = validate({"simulation": {"horizon": 0.05, "transient": 0.02}, **sections})
+    return build_system(cfg), build_scenario(cfg), build_gains(cfg)
+
+
+def test_jit_equals_no_jit():
+    system, scenario, gains = _setup()
+    jitted = jax.jit(lambda s, g: rollout(system, s, g, record_every=5))(scenario, gains)
+    with jax.disable_jit():
+        eager = rollout(system, scenario, gains, record_every=5)
+    for k in jitted.metrics:
+        np.testing.assert_allclose(jitted.metrics[k], eager.metrics[k], rtol=1e-12, atol=1e-14, err_msg=k)
+    np.testing.assert_allclose(jitted.trajectory["q"], eager.trajectory["q"], rtol=1e-12, atol=1e-14)
+
+
+def test_float32_agrees_with_float64(short_cfg, short_run):
+    f64, scenario, gains = short_run
+    system32 = dataclasses.replace(build_system(short_cfg), dtype="float32")
+    r32 = jax.jit(lambda s, g: rollout(system32, s, g, record_every=10))(scenario, gains)
+    r64 = f64(scenario, gains)
+    assert r32.trajectory["q"].dtype == jnp.float32
+    np.testing.assert_allclose(r32.trajectory["q"], r64.trajectory["q"], atol=2e-5)
+    # the late tracking error is ~1e-5..1e-4: float32 resolves it to a few percent
+    np.testing.assert_allclose(r32.metrics["rms_z1_late"], r64.metrics["rms_z1_late"], rtol=0.05)
+
+
+def test_recording_is_decimated_and_consistent(short_run):
+    f, scenario, gains = short_run
+    r = f(scenario, gains)
+    tr = r.trajectory
+    assert tr["q"].shape == (200, 3) and tr["t"].shape == (200,)
+    np.testing.assert_allclose(tr["t"][1] - tr["t"][0], 0.01)
+    np.testing.assert_allclose(tr["q_d"][:, 0], np.sin(tr["t"]), atol=1e-12)
+    # the lumped disturbance equals d for the exact model
+    np.testing.assert_allclose(tr["d_lumped"], tr["d"], atol=1e-9)
+
+
+def test_sampled_mode_approaches_continuous_as_period_shrinks():
+    errs = []
+    base = None
+    for mode, period in [("continuous", 1), ("sampled", 4), ("sampled", 1)]:
+        system, scenario, gains = _setup(simulation={"horizon": 1.0, "transient": 0.5, "mode": mode, "control_period": period})
+        r = jax.jit(lambda s, g, system=system: rollout(system, s, g))(scenario, gains)
+        if base is None:
+            base = r.final.q
+        else:
+            errs.append(float(jnp.max(jnp.abs(r.final.q - base))))
+    assert errs[1] < errs[0] and errs[1] < 1e-4  # Ts = 1 ms is closer than Ts = 4 ms
+
+
+def test_actuator_saturation_flags_and_clips():
+    system, scenario, gains = _setup(simulation={"horizon": 0.2, "transient": 0.1, "tau_max": [50.0, 20.0, 5.0]})
+    r = jax.jit(lambda s, g: rollout(system, s, g, record_every=1))(scenario, gains)
+    assert int(r.metrics["status"]) == SATURATED
+    assert float(r.metrics["saturation_fraction"]) > 0
+    assert np.all(np.abs(r.trajectory["tau"]) <= np.array([50.0, 20.0, 5.0]) + 1e-12)
+    assert np.any(np.abs(r.trajectory["tau_cmd"]) > np.array([50.0, 20.0, 5.0]))
+
+
+def test_divergence_is_flagged_frozen_and_batch_goes_on():
+    """A huge disturbance on one sample drives it out of bounds; its neighbour is unaffected."""
+    system, scenario, gains = _setup(
+        simulation={"horizon": 0.2, "transient": 0.1, "tau_max": [600.0, 100.0, 50.0], "q_bound": 2.0},
+        controller={"switching": "tanh"},
+    )
+    big = dataclasses.replace(scenario.plant.disturbance, bias=jnp.array([5000.0, 5000.0, 5000.0]))
+    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), scenario,
+                         dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, disturbance=big)))  # fmt: skip
+    run = jax.jit(jax.vmap(lambda s: rollout(system, s, gains)))
+    r = run(batch)
+    assert int(r.metrics["status"][1]) == DIVERGED
+    assert 0 < float(r.metrics["fail_time"][1]) < 0.2
+    assert np.all(np.isfinite(np.asarray(r.final.q[1]))) and float(jnp.max(jnp.abs(r.final.q[1]))) <= 2.0
+    single = jax.jit(lambda s: rollout(system, s, gains))(scenario)
+    assert int(r.metrics["status"][0]) in (OK, SATURATED)
+    np.testing.assert_allclose(r.metrics["rms_z1"][0], single.metrics["rms_z1"], rtol=1e-12)
+    # gradients through a batch containing a diverged sample stay finite
+    def loss(g):
+        return jnp.sum(jax.vmap(lambda s: rollout(system, s, g))(batch).metrics["rms_z1"])
+
+    grads = jax.jit(jax.grad(loss))(gains)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(grads))
+
+
+def test_record_every_must_divide_steps():
+    system, scenario, gains = _setup()
+    with pytest.raises(ValueError, match="record_every"):
+        rollout(system, scenario, gains, record_every=7)
