@@ -82,7 +82,9 @@ def test_registered():
 
 def test_closed_form_matches_autodiff(samples):
     p, q, qd, _ = samples
-    for a, b, what in zip(CLOSED_TERMS(p, q, qd), _terms(AUTO)(p, q, qd), ("M", "h", "G")):
+    for a, b, what in zip(
+        CLOSED_TERMS(p, q, qd), _terms(AUTO)(p, q, qd), ("M", "h", "G"), strict=True
+    ):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-10, err_msg=what)
 
 
@@ -95,7 +97,7 @@ def test_pose_independence(samples):
         return reduced_terms(*args, p, full_coordinates(q, pose), qd)
 
     got = jax.jit(jax.vmap(at_pose))(p, q, qd, pose)
-    for a, b, what in zip(got, CLOSED_TERMS(p, q, qd), ("M", "h", "G")):
+    for a, b, what in zip(got, CLOSED_TERMS(p, q, qd), ("M", "h", "G"), strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-10, err_msg=what)
     rates = [jax.vmap(m.pose_rate)(p, q, qd, pose) for m in (CLOSED, AUTO)]
     np.testing.assert_allclose(rates[0], rates[1], rtol=0, atol=1e-13)
@@ -124,7 +126,7 @@ def test_energies_and_payload(samples):
         pl = with_payload(p, mass)
         return kinetic_energy_full(pl, q_f, qd_f), potential_energy_full(pl, q_f)
 
-    for a, b in zip(jax.vmap(split)(p, q_f, qd_f), jax.vmap(lumped)(p, q_f, qd_f)):
+    for a, b in zip(jax.vmap(split)(p, q_f, qd_f), jax.vmap(lumped)(p, q_f, qd_f), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12)
 
 
@@ -201,7 +203,8 @@ def simulate_reduced(model, p, q0, qd0, pose0, dt, n_steps, forced=True, active=
         return jnp.concatenate([qd, qdd, model.pose_rate(p, q, qd, pose)])
 
     def step(x, i):
-        x = rk4(f, x, i * dt, dt) if active is None else jnp.where(i < active, rk4(f, x, i * dt, dt), x)
+        new = rk4(f, x, i * dt, dt)
+        x = new if active is None else jnp.where(i < active, new, x)
         return x, x
 
     x0 = jnp.concatenate([q0, qd0, pose0])
@@ -258,7 +261,9 @@ def test_rolling_constraint(trajectories):
     a_of = jax.vmap(constraint_matrix, in_axes=(None, 0))
     q_f = np.concatenate([red[:, 8:], red[:, :4]], axis=1)
     qd_f = np.einsum("bij,bj->bi", jax.vmap(selector, in_axes=(None, 0))(P, q_f), red[:, 4:8])
-    pose_rates = jax.vmap(CLOSED.pose_rate, in_axes=(None, 0, 0, 0))(P, red[:, :4], red[:, 4:8], red[:, 8:])
+    pose_rates = jax.vmap(CLOSED.pose_rate, in_axes=(None, 0, 0, 0))(
+        P, red[:, :4], red[:, 4:8], red[:, 8:]
+    )
     phi = red[:, 10]
     lateral = -pose_rates[:, 0] * np.sin(phi) + pose_rates[:, 1] * np.cos(phi)
     assert np.max(np.abs(lateral)) < 1e-14
