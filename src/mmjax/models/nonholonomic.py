@@ -32,6 +32,7 @@ from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .base import Model, coriolis_matrix
 
@@ -99,8 +100,8 @@ def nonholonomic_model(
         T_f(q_f, S q̇) and V_f(q_f) at that pose, and whose ``pose_rate`` is
         read from S q̇.
     """
-    pose_idx = jnp.asarray(tuple(pose_indices), dtype=jnp.int32)
-    n_pose = len(tuple(pose_indices))
+    pose_idx = np.asarray(tuple(pose_indices), dtype=np.int32)
+    n_pose = len(pose_idx)
 
     def at_zero_pose(q):
         return full_coordinates(q, jnp.zeros((n_pose,), dtype=q.dtype))
