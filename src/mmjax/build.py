@@ -56,7 +56,9 @@ def build_gains(cfg: dict) -> Gains:
 
 def build_reference(cfg: dict):
     r = cfg["reference"]
-    return SineReference(*(jnp.asarray(r[k], jnp.float64) for k in ("amplitude", "frequency", "phase", "offset")))
+    return SineReference(
+        *(jnp.asarray(r[k], jnp.float64) for k in ("amplitude", "frequency", "phase", "offset"))
+    )
 
 
 def build_disturbance(cfg: dict) -> Disturbance:

@@ -9,6 +9,7 @@ import argparse
 import sys
 
 from .config import ConfigError, apply_overrides, load_config
+from .journal import ConfigMismatch
 
 
 def _raw_config(args) -> dict:
@@ -28,6 +29,60 @@ def _cmd_simulate(args):
         print(f"figure:  {p}")
 
 
+def _shard(text: str) -> tuple[int, int]:
+    try:
+        rank, world = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected RANK/WORLD such as 0/4, got {text!r}") from None
+    if world < 1 or not 0 <= rank < world:
+        raise argparse.ArgumentTypeError(f"expected 0 <= RANK < WORLD, got {text!r}")
+    return rank, world
+
+
+def _cmd_mc(args):
+    from .mc import resolve_mc_config, run_mc
+    from .results import summary_text
+
+    cfg = resolve_mc_config(load_config(args.config), args.samples, args.set)
+    res = run_mc(cfg, out_dir=args.out, shard=args.shard)
+    print(summary_text(res.path))
+    print(f"compile {res.compile_seconds:.1f} s, run {res.run_seconds:.1f} s for {res.chunks_run} chunks "
+          f"({res.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
+    print(f"results: {res.path}")
+    for p in res.figures:
+        print(f"report:  {p}")
+
+
+def _cmd_replay(args):
+    from .mc import replay_sample
+
+    traj, metrics, stored, figs = replay_sample(args.results, args.sample, args.variant, args.out)
+    for k in ("rms_total_late", "rms_z1_late", "peak_tau", "status"):
+        print(f"{k:>16}: replayed {metrics[k]}  stored {stored[k]}")
+    for p in figs:
+        print(f"figure:  {p}")
+
+
+def _cmd_merge(args):
+    from .results import merge_mc, summary_text
+
+    path, complete = merge_mc(args.parts, args.out)
+    print(summary_text(path))
+    if not complete:
+        print(
+            "warning: some chunks are missing from all parts; rerun the missing shards",
+            file=sys.stderr,
+        )
+
+
+def _cmd_report(args):
+    from .results import report_mc, summary_text
+
+    print(summary_text(args.results))
+    for p in report_mc(args.results, args.out):
+        print(f"report:  {p}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mmjax", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -38,6 +93,36 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
                    help="override a config value, e.g. controller.c1=8 or observer=none")  # fmt: skip
     s.set_defaults(func=_cmd_simulate)
+
+    s = sub.add_parser(
+        "mc", help="Monte Carlo robustness run (resumable), per-sample metrics to HDF5"
+    )
+    s.add_argument("config", help="TOML config with [uncertainty] and [mc] sections")
+    s.add_argument("--samples", type=int, help="number of samples (overrides mc.samples)")
+    s.add_argument("--out", help="output folder (default results/<run.name>)")
+    s.add_argument("--shard", type=_shard, default=(0, 1), metavar="RANK/WORLD",
+                   help="run only the chunks c with c %% WORLD == RANK (join with `mmjax merge`)")  # fmt: skip
+    s.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value"
+    )
+    s.set_defaults(func=_cmd_mc)
+
+    s = sub.add_parser("replay", help="re-simulate one Monte Carlo sample with full trajectories")
+    s.add_argument("results", help="mc.h5 results file")
+    s.add_argument("--sample", type=int, required=True, help="sample index")
+    s.add_argument("--variant", help="observer variant (default: the first of the run)")
+    s.add_argument("--out", help="figure folder (default next to the results file)")
+    s.set_defaults(func=_cmd_replay)
+
+    s = sub.add_parser("merge", help="join the results files of --shard runs into one")
+    s.add_argument("parts", nargs="+", help="mc.h5 files of the shards")
+    s.add_argument("--out", required=True, help="merged results file (.h5)")
+    s.set_defaults(func=_cmd_merge)
+
+    s = sub.add_parser("report", help="histograms and percentile tables from a results file")
+    s.add_argument("results", help="mc.h5 results file")
+    s.add_argument("--out", help="output folder (default next to the results file)")
+    s.set_defaults(func=_cmd_report)
     return p
 
 
@@ -47,6 +132,9 @@ def main(argv=None) -> int:
         args.func(args)
     except ConfigError as e:
         print(f"mmjax: config error: {e}", file=sys.stderr)
+        return 2
+    except (ConfigMismatch, ValueError, FileNotFoundError) as e:
+        print(f"mmjax: {e}", file=sys.stderr)
         return 2
     return 0
 

@@ -36,6 +36,7 @@ FLOAT, POS, NONNEG, INT_POS, STR, BOOL, VEC, VEC_POS, VEC_NONNEG, VEC_POS_INF, D
     "non-negative float or list of n non-negative floats",
     "positive float (inf for none) or list of n of them", "table",
 )  # fmt: skip
+STRLIST = "list of strings"
 
 # section -> key -> (kind, default, choices or None)
 SCHEMA: dict[str, dict[str, tuple]] = {
@@ -95,6 +96,14 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "record_every": (INT_POS, 10, None),
         "compare_without_observer": (BOOL, True, None),
     },
+    "mc": {
+        "samples": (INT_POS, 4096, None),
+        "chunk_size": (INT_POS, 256, None),
+        "observers": (STRLIST, ["ndo", "none"], tuple(OBSERVERS)),
+        # failure spec for P(failure): "<metric>[<channel>] <op> <threshold>"
+        "failure": (STR, "rms_total_late > 1e-3", None),
+        "confidence": (POS, 0.95, None),
+    },
 }
 
 # sections that accept a bare value as shorthand for one key: --set model=diffdrive2link
@@ -102,6 +111,11 @@ PRIMARY_KEY = {"model": "name", "observer": "kind", "reference": "kind"}
 
 # sections other modules add (Monte Carlo uncertainty, sweeps, tuning) register here
 EXTRA_SECTIONS: dict[str, Any] = {}
+
+
+def _load_extensions():
+    """Import the modules that add config sections (they register in EXTRA_SECTIONS)."""
+    from . import uncertainty  # noqa: F401  ([uncertainty])
 
 
 def default_config() -> dict:
@@ -181,6 +195,15 @@ def check_value(key: str, v, kind: str, choices, n: int | None):
         if choices is not None and v not in choices:
             _fail(key, f"{v!r} is not allowed; allowed: {sorted(choices)}")
         return v
+    if kind == STRLIST:
+        if not (isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
+            _fail(key, f"expected a non-empty list of strings, got {v!r}")
+        for x in v:
+            if choices is not None and x not in choices:
+                _fail(key, f"{x!r} is not allowed; allowed: {sorted(choices)}")
+        if len(set(v)) != len(v):
+            _fail(key, f"duplicates in {v!r}")
+        return list(v)
     if kind == BOOL:
         if not isinstance(v, bool):
             _fail(key, f"expected true or false, got {v!r}")
@@ -199,7 +222,9 @@ def check_value(key: str, v, kind: str, choices, n: int | None):
     # vectors
     if isinstance(v, list):
         if n is not None and len(v) != n:
-            _fail(key, f"expected a number or a list of {n} numbers (one per channel), got {len(v)}")
+            _fail(
+                key, f"expected a number or a list of {n} numbers (one per channel), got {len(v)}"
+            )
         return [_check_scalar(f"{key}[{i}]", x, kind) for i, x in enumerate(v)]
     x = _check_scalar(key, v, kind)
     return [x] * n if n is not None else x
@@ -212,6 +237,7 @@ def validate(raw: Mapping | None = None) -> dict:
         ConfigError: naming the first offending key and what is allowed.
     """
     raw = dict(raw or {})
+    _load_extensions()
     allowed_sections = set(SCHEMA) | set(EXTRA_SECTIONS)
     for sec in raw:
         if sec not in allowed_sections:
@@ -255,7 +281,10 @@ def validate(raw: Mapping | None = None) -> dict:
     sim = cfg["simulation"]
     steps = sim["horizon"] / sim["dt"]
     if abs(steps - round(steps)) > 1e-6 * max(steps, 1):
-        _fail("simulation.horizon", f"must be a whole number of steps dt={sim['dt']}, got {sim['horizon']}")
+        _fail(
+            "simulation.horizon",
+            f"must be a whole number of steps dt={sim['dt']}, got {sim['horizon']}",
+        )
     n_steps = round(steps)
     if sim["transient"] >= sim["horizon"]:
         _fail("simulation.transient", f"must be shorter than the horizon {sim['horizon']} s")
@@ -266,6 +295,9 @@ def validate(raw: Mapping | None = None) -> dict:
         _fail("output.record_every", f"must divide the number of steps {n_steps}")
 
     _check_stability(cfg["controller"])
+    _check_failure_spec(cfg["mc"]["failure"], model)
+    if not 0 < cfg["mc"]["confidence"] < 1:
+        _fail("mc.confidence", f"must be in (0, 1), got {cfg['mc']['confidence']}")
 
     for sec, checker in EXTRA_SECTIONS.items():
         cfg[sec] = checker(raw.get(sec), cfg, model)
@@ -285,6 +317,15 @@ def _check_stability(ctrl: dict):
             "positive definite, i.e. h > 0 and h (c1 + k) > 1/4. Raise h, c1 or k, or set "
             "controller.allow_unstable = true to run it anyway.",
         )
+
+
+def _check_failure_spec(text: str, model):
+    from .stats import FailureSpec
+
+    try:
+        FailureSpec.parse(text, channels=model.channels)
+    except ValueError as e:
+        _fail("mc.failure", str(e))
 
 
 def to_json(cfg: Mapping) -> str:

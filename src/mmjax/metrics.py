@@ -101,13 +101,19 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
     "rms_total": ("q", "RMS of |z1| (Euclidean over channels), whole run"),
     "rms_total_late": ("q", "RMS of |z1| (Euclidean over channels) after the transient"),
     "max_z1_late": ("q", "max |z1| per channel after the transient"),
-    "settling_time": ("s", "time after which |z1_i| < tol for good on every channel (horizon if never)"),
+    "settling_time": (
+        "s",
+        "time after which |z1_i| < tol for good on every channel (horizon if never)",
+    ),
     "rms_tau": ("tau", "RMS control input per channel"),
     "peak_tau": ("tau", "peak |τ| per channel"),
     "saturation_fraction": ("1", "fraction of steps with any actuator at its limit"),
     "chattering": ("tau", "mean |Δτ| per step per channel"),
     "rms_obs_error": ("tau", "RMS of (lumped disturbance − d̂) per channel, whole run"),
-    "rms_obs_error_late": ("tau", "RMS of (lumped disturbance − d̂) per channel after the transient"),
+    "rms_obs_error_late": (
+        "tau",
+        "RMS of (lumped disturbance − d̂) per channel after the transient",
+    ),
     "status": ("1", "result code: 0 ok, 1 diverged, 2 non-finite, 3 saturated"),
     "fail_time": ("s", "time of divergence (NaN if none)"),
 }
@@ -118,9 +124,9 @@ def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: f
     n_late = max(n_steps - transient_steps, 1)
     # last_bad = −1 (never off tolerance) gives 0; still off at the end gives the horizon
     settle = jnp.max((acc.last_bad + 1) * dt)
-    status = jnp.where(
-        (acc.status == OK) & (acc.sat_steps > 0), SATURATED, acc.status
-    ).astype(jnp.int32)
+    status = jnp.where((acc.status == OK) & (acc.sat_steps > 0), SATURATED, acc.status).astype(
+        jnp.int32
+    )
     return {
         "rms_z1": jnp.sqrt(acc.sse / n_steps),
         "rms_z1_late": jnp.sqrt(acc.sse_late / n_late),
@@ -135,5 +141,7 @@ def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: f
         "rms_obs_error": jnp.sqrt(acc.obs_sq / n_steps),
         "rms_obs_error_late": jnp.sqrt(acc.obs_sq_late / n_late),
         "status": status,
-        "fail_time": jnp.where(acc.fail_step >= 0, acc.fail_step * dt, jnp.nan).astype(acc.sse.dtype),
+        "fail_time": jnp.where(acc.fail_step >= 0, acc.fail_step * dt, jnp.nan).astype(
+            acc.sse.dtype
+        ),
     }

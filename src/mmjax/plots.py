@@ -41,7 +41,9 @@ def tracking_figure(runs: dict, model, path) -> str:
         ax = axes[i, 1]
         for name, tr in runs.items():
             err = np.abs(np.asarray(tr["q"][:, i]) - np.asarray(tr["q_d"][:, i]))
-            ax.semilogy(t, np.maximum(err, 1e-12), label=LABELS.get(name, name), **STYLES.get(name, {}))
+            ax.semilogy(
+                t, np.maximum(err, 1e-12), label=LABELS.get(name, name), **STYLES.get(name, {})
+            )
         ax.set_ylabel(f"|z1| [{model.units[i]}]")
         ax.grid(True, which="major", alpha=0.3)
     axes[0, 0].set_title("Position tracking")

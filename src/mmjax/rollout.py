@@ -208,7 +208,9 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
                 model.pose_rate(plant.params, x.q, x.qd, x.pose),
                 obs.rate(gains, terms, x.xi, x.qd, tau),
             )
-            aux = signals(x.q, x.qd, x.pose, ref, tau, tau_cmd, s, d, lumped(terms, qdd, tau), d_hat)
+            aux = signals(
+                x.q, x.qd, x.pose, ref, tau, tau_cmd, s, d, lumped(terms, qdd, tau), d_hat
+            )
             return dx, aux
 
         def advance(carry: Carry, i, t):
@@ -352,7 +354,9 @@ def rollout(
         carry, trajectory = jax.lax.scan(
             block, carry, jnp.arange(n_steps // record_every, dtype=jnp.int32)
         )
-        trajectory["t"] = jnp.arange(n_steps // record_every, dtype=dtype) * (record_every * system.dt)
+        trajectory["t"] = jnp.arange(n_steps // record_every, dtype=dtype) * (
+            record_every * system.dt
+        )
     else:
         carry = _run_steps(step, carry, jnp.int32(0), n_steps, checkpoint_every)
     metrics = finalize_metrics(carry.acc, n_steps, system.transient_steps, system.dt)

@@ -53,7 +53,9 @@ class SimulationResult:
             lines.append(f"tracking RMS ratio SMC alone / SMC + NDO per channel: "
                          f"{', '.join(f'{r:.0f}x' for r in ratio)}")  # fmt: skip
         for v in self.compile_seconds:
-            lines.append(f"{v:>5}: compile {self.compile_seconds[v]:.2f} s, run {self.run_seconds[v]:.3f} s")
+            lines.append(
+                f"{v:>5}: compile {self.compile_seconds[v]:.2f} s, run {self.run_seconds[v]:.3f} s"
+            )
         return "\n".join(lines)
 
 

@@ -63,7 +63,9 @@ def kinetic_energy(p, q, qd):
 def potential_energy(p, q):
     """V (J) = g (m1 z_c1 + m2 z_c2)."""
     _, t1, t2 = q
-    return p.g * (p.m1 * p.lc1 * jnp.sin(t1) + p.m2 * (p.l1 * jnp.sin(t1) + p.lc2 * jnp.sin(t1 + t2)))
+    return p.g * (
+        p.m1 * p.lc1 * jnp.sin(t1) + p.m2 * (p.l1 * jnp.sin(t1) + p.lc2 * jnp.sin(t1 + t2))
+    )
 
 
 def mass_matrix(p, q):

@@ -1,0 +1,373 @@
+"""Uncertainty and disturbance samplers: config section ``[uncertainty]`` -> per-sample scenarios.
+
+Sample i draws everything from ``fold_in(key(seed), i)`` (and one
+``fold_in`` per family below it), so its draw never depends on the chunk
+size, the device count, its neighbours, or which other families are enabled.
+The controller always keeps the nominal model; only the true plant changes.
+
+Families (all optional):
+
+- ``params.<name> = {dist, rel | sigma, trunc}``: each physical parameter
+  ``fixed``, ``uniform`` (nominal·(1 + rel·U(−1, 1))), ``normal``
+  (nominal·(1 + rel·N(0, 1)) truncated at ±trunc σ) or ``lognormal``
+  (nominal·exp(sigma·N(0, 1))).
+- ``payload = [lo, hi]``: point mass (kg) at the end effector, uniform.
+- ``viscous = [lo, hi]``, ``coulomb = [lo, hi]``: joint friction per joint, uniform.
+- ``q0``, ``qd0``: initial-state offsets, uniform ± (per channel).
+- ``q_noise``, ``qd_noise``: sensor noise std (``sampled`` mode only).
+- ``tau_max_rel``: actuator limits simulation.tau_max·(1 + rel·U(−1, 1)).
+- ``[uncertainty.disturbance]``: ``bias = [lo, hi]`` (added constant),
+  ``multisine = {modes, amplitude = [lo, hi], frequency = [lo, hi]}``,
+  ``steps = {count, height = [lo, hi], time = [lo, hi]}``,
+  ``noise = {modes, cutoff, std}`` (band-limited: random Fourier modes with
+  frequencies U(0, cutoff) and total std), summed with the configured
+  ``[disturbance]`` (the paper's 5 + 0.15 sin t) unless ``include_base = false``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from .config import EXTRA_SECTIONS, ConfigError, check_value
+from .disturbance import Disturbance
+from .pytree import pytree_dataclass
+from .rollout import Scenario
+
+DISTRIBUTIONS = ("fixed", "uniform", "normal", "lognormal")
+# fold_in ids of the families: stable, so enabling one family never changes another's draws
+_FAMILY = dict(params=1, payload=2, viscous=3, coulomb=4, q0=5, qd0=6, tau_max=7,
+               bias=8, multisine=9, steps=10, noise=11, sensor=12)  # fmt: skip
+
+_TOP_KEYS = ("params", "payload", "viscous", "coulomb", "q0", "qd0", "q_noise", "qd_noise",
+             "tau_max_rel", "disturbance")  # fmt: skip
+_DIST_KEYS = ("include_base", "bias", "multisine", "steps", "noise")
+
+
+def _range(key, v, nonneg=True):
+    if not (isinstance(v, list) and len(v) == 2):
+        raise ConfigError(f"{key}: expected a range [lo, hi], got {v!r}")
+    lo, hi = (check_value(f"{key}[{i}]", x, "non-negative float" if nonneg else "float", None, None)
+              for i, x in enumerate(v))  # fmt: skip
+    if hi < lo:
+        raise ConfigError(f"{key}: expected lo <= hi, got {v!r}")
+    return [lo, hi]
+
+
+def _table(key, v, allowed):
+    if not isinstance(v, dict):
+        raise ConfigError(f"{key}: expected a table, got {v!r}")
+    for k in v:
+        if k not in allowed:
+            raise ConfigError(f"{key}.{k}: unknown key; allowed: {sorted(allowed)}")
+    return v
+
+
+def _count(key, v):
+    if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+        raise ConfigError(f"{key}: expected a non-negative integer, got {v!r}")
+    return v
+
+
+def check_uncertainty(raw, cfg, model) -> dict:
+    """Validate ``[uncertainty]``; returns the resolved section (absent families omitted)."""
+    raw = _table("uncertainty", dict(raw or {}), _TOP_KEYS)
+    n = model.n
+    out: dict = {}
+    names = model.param_names()
+    params = {}
+    for name, spec in _table("uncertainty.params", raw.get("params", {}), names).items():
+        key = f"uncertainty.params.{name}"
+        spec = _table(key, spec, ("dist", "rel", "sigma", "trunc"))
+        dist = check_value(
+            f"{key}.dist", spec.get("dist", "uniform"), "string", DISTRIBUTIONS, None
+        )
+        res = {"dist": dist}
+        if dist in ("uniform", "normal"):
+            if "rel" not in spec:
+                raise ConfigError(
+                    f"{key}.rel: required for dist = {dist!r} (relative half-range or σ)"
+                )
+            res["rel"] = check_value(f"{key}.rel", spec["rel"], "non-negative float", None, None)
+            if dist == "uniform" and res["rel"] >= 1:
+                raise ConfigError(
+                    f"{key}.rel: must be < 1 so the parameter stays positive, got {res['rel']}"
+                )
+            if dist == "normal":
+                res["trunc"] = check_value(
+                    f"{key}.trunc", spec.get("trunc", 2.0), "positive float", None, None
+                )
+                if res["rel"] * res["trunc"] >= 1:
+                    raise ConfigError(
+                        f"{key}: rel·trunc must be < 1 so the parameter stays positive"
+                    )
+        if dist == "lognormal":
+            if "sigma" not in spec:
+                raise ConfigError(f"{key}.sigma: required for dist = 'lognormal' (σ of the log)")
+            res["sigma"] = check_value(
+                f"{key}.sigma", spec["sigma"], "non-negative float", None, None
+            )
+        params[name] = res
+    out["params"] = params
+    if "payload" in raw:
+        if model.with_payload is None:
+            raise ConfigError(f"uncertainty.payload: model {model.name} has no end effector")
+        out["payload"] = _range("uncertainty.payload", raw["payload"])
+    for k in ("viscous", "coulomb"):
+        if k in raw:
+            out[k] = _range(f"uncertainty.{k}", raw[k])
+    for k in ("q0", "qd0", "q_noise", "qd_noise"):
+        out[k] = check_value(
+            f"uncertainty.{k}",
+            raw.get(k, 0.0),
+            "non-negative float or list of n non-negative floats",
+            None,
+            n,
+        )
+    if (any(out["q_noise"]) or any(out["qd_noise"])) and cfg["simulation"]["mode"] != "sampled":
+        raise ConfigError("uncertainty.q_noise: sensor noise needs simulation.mode = 'sampled'")
+    out["tau_max_rel"] = check_value(
+        "uncertainty.tau_max_rel", raw.get("tau_max_rel", 0.0), "non-negative float", None, None
+    )
+    if out["tau_max_rel"] >= 1:
+        raise ConfigError("uncertainty.tau_max_rel: must be < 1")
+
+    d = _table("uncertainty.disturbance", raw.get("disturbance", {}), _DIST_KEYS)
+    dist: dict = {
+        "include_base": check_value(
+            "uncertainty.disturbance.include_base",
+            d.get("include_base", True),
+            "boolean",
+            None,
+            None,
+        )
+    }
+    if "bias" in d:
+        dist["bias"] = _range("uncertainty.disturbance.bias", d["bias"], nonneg=False)
+    if "multisine" in d:
+        k = "uncertainty.disturbance.multisine"
+        m = _table(k, d["multisine"], ("modes", "amplitude", "frequency"))
+        dist["multisine"] = {
+            "modes": _count(f"{k}.modes", m.get("modes", 3)),
+            "amplitude": _range(f"{k}.amplitude", m.get("amplitude", [0.0, 1.0])),
+            "frequency": _range(f"{k}.frequency", m.get("frequency", [0.5, 5.0])),
+        }
+    if "steps" in d:
+        k = "uncertainty.disturbance.steps"
+        s = _table(k, d["steps"], ("count", "height", "time"))
+        dist["steps"] = {
+            "count": _count(f"{k}.count", s.get("count", 1)),
+            "height": _range(f"{k}.height", s.get("height", [-1.0, 1.0]), nonneg=False),
+            "time": _range(f"{k}.time", s.get("time", [0.0, cfg["simulation"]["horizon"]])),
+        }
+    if "noise" in d:
+        k = "uncertainty.disturbance.noise"
+        s = _table(k, d["noise"], ("modes", "cutoff", "std"))
+        dist["noise"] = {
+            "modes": _count(f"{k}.modes", s.get("modes", 16)),
+            "cutoff": check_value(
+                f"{k}.cutoff", s.get("cutoff", 10.0), "positive float", None, None
+            ),
+            "std": check_value(f"{k}.std", s.get("std", 0.1), "non-negative float", None, None),
+        }
+    out["disturbance"] = dist
+    return out
+
+
+EXTRA_SECTIONS["uncertainty"] = check_uncertainty
+
+
+@pytree_dataclass
+class UncertaintyScales:
+    """Traced multipliers of the configured uncertainty (all 1 = as configured), scalars.
+
+    params: multiplies every parameter's rel / sigma; payload: the payload mass;
+    disturbance: the random disturbance families (bias, multi-sine and noise
+    amplitudes, step heights); base_disturbance: the configured [disturbance].
+    Sweeps vmap over these, so an uncertainty level is a traced input.
+    """
+
+    params: jnp.ndarray = 1.0
+    payload: jnp.ndarray = 1.0
+    disturbance: jnp.ndarray = 1.0
+    base_disturbance: jnp.ndarray = 1.0
+
+
+SCALE_NAMES = ("params", "payload", "disturbance", "base_disturbance")
+
+
+def _uniform(key, shape, lo, hi, dtype):
+    return jax.random.uniform(key, shape, dtype=dtype, minval=lo, maxval=hi)
+
+
+def sample_scenario(
+    unc: dict, base: Scenario, model, tau_max, key, scales: UncertaintyScales | None = None
+) -> tuple[Scenario, dict]:
+    """Draw one sample's scenario around `base` (the nominal scenario).
+
+    Args:
+        unc: resolved ``[uncertainty]`` section; base: nominal `Scenario` (float64);
+        model: the `Model`; tau_max: nominal actuator limits (n,); key: this sample's key;
+        scales: traced multipliers of the uncertainty (default: all 1).
+    Returns:
+        (scenario, draws): draws maps a name to the drawn value (for the results file).
+    """
+    n = model.n
+    dt = jnp.float64
+    sc = scales if scales is not None else UncertaintyScales()
+    fam = lambda name: jax.random.fold_in(key, _FAMILY[name])  # noqa: E731
+    draws: dict = {}
+
+    p = base.nominal
+    changes = {}
+    pkey = fam("params")
+    for j, name in enumerate(model.param_names()):
+        spec = unc["params"].get(name)
+        if spec is None or spec["dist"] == "fixed":
+            continue
+        k = jax.random.fold_in(pkey, j)
+        nominal = getattr(p, name)
+        if spec["dist"] == "uniform":
+            value = nominal * (
+                1 + sc.params * spec["rel"] * jax.random.uniform(k, (), dt, -1.0, 1.0)
+            )
+        elif spec["dist"] == "normal":
+            z = jax.random.truncated_normal(k, -spec["trunc"], spec["trunc"], (), dt)
+            value = nominal * (1 + sc.params * spec["rel"] * z)
+        else:
+            value = nominal * jnp.exp(sc.params * spec["sigma"] * jax.random.normal(k, (), dt))
+        changes[name] = value
+        draws[f"param_{name}"] = value
+    true_params = dataclasses.replace(p, **changes)
+    if "payload" in unc:
+        mass = sc.payload * _uniform(fam("payload"), (), *unc["payload"], dt)
+        true_params = model.with_payload(true_params, mass)
+        draws["payload"] = mass
+
+    plant = base.plant
+    viscous = (
+        _uniform(fam("viscous"), (n,), *unc["viscous"], dt) if "viscous" in unc else plant.viscous
+    )
+    coulomb = (
+        _uniform(fam("coulomb"), (n,), *unc["coulomb"], dt) if "coulomb" in unc else plant.coulomb
+    )
+    for name, v in (("viscous", viscous), ("coulomb", coulomb)):
+        if name in unc:
+            draws[f"friction_{name}"] = v
+
+    def offset(name, spread):
+        spread = jnp.asarray(spread, dt)
+        return spread * jax.random.uniform(fam(name), (n,), dt, -1.0, 1.0)
+
+    q0 = base.q0 + offset("q0", unc["q0"])
+    qd0 = base.qd0 + offset("qd0", unc["qd0"])
+    if any(unc["q0"]):
+        draws["q0"] = q0
+    if any(unc["qd0"]):
+        draws["qd0"] = qd0
+    tau_lim = jnp.asarray(tau_max, dt)
+    if unc["tau_max_rel"] > 0:
+        tau_lim = tau_lim * (
+            1 + unc["tau_max_rel"] * jax.random.uniform(fam("tau_max"), (n,), dt, -1.0, 1.0)
+        )
+        draws["tau_max"] = tau_lim
+
+    disturbance, dist_draws = sample_disturbance(unc["disturbance"], plant.disturbance, n, fam, sc)
+    draws.update(dist_draws)
+    plant = dataclasses.replace(
+        plant,
+        params=true_params,
+        viscous=viscous,
+        coulomb=coulomb,
+        disturbance=disturbance,
+        tau_max=tau_lim,
+        q_noise=jnp.asarray(unc["q_noise"], dt),
+        qd_noise=jnp.asarray(unc["qd_noise"], dt),
+    )
+    noise_key = jax.random.key_data(fam("sensor"))
+    return dataclasses.replace(base, plant=plant, q0=q0, qd0=qd0, noise_key=noise_key), draws
+
+
+def sample_disturbance(
+    spec: dict, base: Disturbance, n: int, fam, sc: UncertaintyScales
+) -> tuple[Disturbance, dict]:
+    """The configured base disturbance (scaled by sc.base_disturbance) plus the random families of `spec`
+    (amplitudes scaled by sc.disturbance)."""
+    dt = jnp.float64
+    draws = {}
+    if spec["include_base"]:
+        b = sc.base_disturbance
+        bias, amp, freq, phase = (
+            b * base.bias,
+            b * base.sine_amplitude,
+            base.sine_frequency,
+            base.sine_phase,
+        )
+        st, sh = base.step_time, b * base.step_height
+    else:
+        bias = jnp.zeros((n,), dt)
+        amp = freq = phase = jnp.zeros((n, 0), dt)
+        st = sh = jnp.zeros((n, 0), dt)
+    if "bias" in spec:
+        extra = sc.disturbance * _uniform(fam("bias"), (n,), *spec["bias"], dt)
+        bias = bias + extra
+        draws["dist_bias"] = extra
+    amps, freqs, phases = [amp], [freq], [phase]
+    if "multisine" in spec and spec["multisine"]["modes"]:
+        m = spec["multisine"]
+        ka, kf, kp = jax.random.split(fam("multisine"), 3)
+        shape = (n, m["modes"])
+        a = sc.disturbance * _uniform(ka, shape, *m["amplitude"], dt)
+        w = _uniform(kf, shape, *m["frequency"], dt)
+        ph = _uniform(kp, shape, 0.0, 2 * math.pi, dt)
+        amps.append(a), freqs.append(w), phases.append(ph)
+        draws.update(multisine_amplitude=a, multisine_frequency=w, multisine_phase=ph)
+    if "noise" in spec and spec["noise"]["modes"]:
+        m = spec["noise"]
+        kf, kp = jax.random.split(fam("noise"), 2)
+        shape = (n, m["modes"])
+        w = _uniform(kf, shape, 0.0, m["cutoff"], dt)
+        ph = _uniform(kp, shape, 0.0, 2 * math.pi, dt)
+        a = sc.disturbance * jnp.full(
+            shape, m["std"] * math.sqrt(2.0 / m["modes"]), dt
+        )  # Σ a²/2 = std²
+        amps.append(a), freqs.append(w), phases.append(ph)
+        draws.update(noise_frequency=w, noise_phase=ph)
+    if "steps" in spec and spec["steps"]["count"]:
+        m = spec["steps"]
+        kt, kh = jax.random.split(fam("steps"), 2)
+        shape = (n, m["count"])
+        t = _uniform(kt, shape, *m["time"], dt)
+        h = sc.disturbance * _uniform(kh, shape, *m["height"], dt)
+        st, sh = jnp.concatenate([st, t], 1), jnp.concatenate([sh, h], 1)
+        draws.update(step_time=t, step_height=h)
+    dist = Disturbance(
+        bias=bias,
+        sine_amplitude=jnp.concatenate(amps, 1),
+        sine_frequency=jnp.concatenate(freqs, 1),
+        sine_phase=jnp.concatenate(phases, 1),
+        step_time=st,
+        step_height=sh,
+    )
+    return dist, draws
+
+
+DRAW_UNITS = {
+    "payload": "kg",
+    "friction_viscous": "tau/qd",
+    "friction_coulomb": "tau",
+    "q0": "q",
+    "qd0": "qd",
+    "tau_max": "tau",
+    "dist_bias": "tau",
+    "multisine_amplitude": "tau",
+    "multisine_frequency": "rad/s",
+    "multisine_phase": "rad",
+    "noise_frequency": "rad/s",
+    "noise_phase": "rad",
+    "step_time": "s",
+    "step_height": "tau",
+}
