@@ -1,0 +1,192 @@
+"""Monte Carlo engine: sample independence, devices, kill-and-resume, shards and merge, replay."""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mmjax.config import ConfigError, to_json
+from mmjax.journal import ConfigMismatch
+from mmjax.mc import chunk_function, draw_samples, make_plan, replay_sample, resolve_mc_config, run_mc
+from mmjax.results import merge_mc, read_mc
+
+RAW = {
+    "run": {"name": "mc-test", "seed": 7},
+    "simulation": {"horizon": 0.2, "transient": 0.1},
+    "mc": {"samples": 40, "chunk_size": 16, "observers": ["ndo"], "failure": "rms_total_late > 1e-3"},
+    "uncertainty": {
+        "params": {"m1": {"dist": "uniform", "rel": 0.2}, "J2": {"dist": "lognormal", "sigma": 0.1},
+                   "m0": {"dist": "normal", "rel": 0.1, "trunc": 2.0}},
+        "payload": [0.0, 1.0],
+        "viscous": [0.0, 0.3],
+        "q0": [0.0, 0.05, 0.05],
+        "disturbance": {"multisine": {"modes": 2}, "steps": {"count": 1, "height": [-1.0, 1.0]},
+                        "noise": {"modes": 4, "cutoff": 20.0, "std": 0.2}, "bias": [-1.0, 1.0]},
+    },
+}  # fmt: skip
+
+CLI_CFG = textwrap.dedent(
+    """
+    [run]
+    name = "kill"
+    [simulation]
+    horizon = 1.0
+    transient = 0.5
+    [mc]
+    samples = 320
+    chunk_size = 32
+    observers = ["ndo"]
+    [uncertainty]
+    payload = [0.0, 1.0]
+    [uncertainty.params]
+    m2 = { dist = "uniform", rel = 0.2 }
+    """
+)
+
+
+def _equal_files(a, b):
+    """Same datasets (values) and the same config: the results a reader sees."""
+    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
+        assert fa.attrs["config"] == fb.attrs["config"]
+        names = []
+        fa.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+        other = []
+        fb.visititems(lambda n, o: other.append(n) if isinstance(o, h5py.Dataset) else None)
+        assert sorted(names) == sorted(other)
+        for n in names:
+            np.testing.assert_array_equal(fa[n][()], fb[n][()], err_msg=n)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return resolve_mc_config(RAW)
+
+
+@pytest.fixture(scope="module")
+def reference_run(cfg, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref")
+    res = run_mc(cfg, out_dir=out, progress=False, report=False)
+    return res, read_mc(res.path)
+
+
+def test_samples_draw_what_the_config_says(cfg, reference_run):
+    _, data = reference_run
+    d = data.draws
+    assert data.complete and len(d["payload"]) == 40
+    assert np.all((d["payload"] >= 0) & (d["payload"] <= 1))
+    assert np.all(np.abs(d["param_m1"] / 2.0 - 1) <= 0.2)
+    assert np.all(np.abs(d["param_m0"] / 10.0 - 1) <= 0.2 + 1e-12)  # truncated at 2σ
+    assert np.all(d["param_J2"] > 0)
+    assert d["multisine_amplitude"].shape == (40, 3, 2)
+    assert np.all(d["q0"][:, 0] == 0) and np.all(np.abs(d["q0"][:, 1:]) <= 0.05)
+    assert len(np.unique(d["param_m1"])) == 40  # every sample draws its own value
+
+
+def test_sample_result_independent_of_chunk_size_and_neighbours(cfg, reference_run):
+    _, data = reference_run
+    plan = dataclasses.replace(make_plan(cfg), chunk_size=8)
+    f = chunk_function(plan, "ndo")
+    idx = jnp.array([33, 5, 12, 0, 39, 21, 7, 8], jnp.int32)  # another order, other neighbours
+    metrics, draws = f(idx, plan.gains)
+    for k in ("rms_z1", "peak_tau", "rms_obs_error"):
+        np.testing.assert_allclose(metrics[k], data.metrics["ndo"][k][np.asarray(idx)], rtol=1e-12, err_msg=k)
+    np.testing.assert_array_equal(draws["payload"], data.draws["payload"][np.asarray(idx)])
+
+
+def test_two_devices_give_the_same_metrics(cfg, reference_run, tmp_path):
+    """In a separate process with 2 CPU devices (the flag must be set before JAX starts)."""
+    _, data = reference_run
+    script = tmp_path / "two.py"
+    script.write_text(
+        textwrap.dedent(f"""
+        import json, numpy as np, jax
+        from mmjax.mc import make_plan, chunk_function
+        from mmjax.config import from_json
+        assert jax.local_device_count() == 2
+        cfg = from_json({to_json(cfg)!r})
+        plan = make_plan(cfg)
+        metrics, _ = chunk_function(plan, "ndo")(jax.numpy.arange(16, dtype=jax.numpy.int32), plan.gains)
+        assert len(metrics["rms_z1"].sharding.device_set) == 2
+        print(json.dumps({{k: np.asarray(v).tolist() for k, v in metrics.items() if k != "fail_time"}}))
+    """)
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    two = json.loads(out.stdout.strip().splitlines()[-1])
+    for k, v in two.items():
+        np.testing.assert_allclose(np.asarray(v), data.metrics["ndo"][k][:16], rtol=1e-12, atol=0, err_msg=k)
+
+
+def test_changed_config_never_resumes_into_old_results(cfg, reference_run):
+    res, _ = reference_run
+    changed = resolve_mc_config(RAW, overrides=["controller.c1=6"])
+    with pytest.raises(ConfigMismatch, match="different config"):
+        run_mc(changed, out_dir=res.path.parent, progress=False)
+    assert read_mc(res.path).complete  # untouched
+
+
+def test_bad_uncertainty_refused_before_compiling():
+    with pytest.raises(ConfigError, match=r"uncertainty.params.m9: unknown key; allowed: \['J1'"):
+        resolve_mc_config({"uncertainty": {"params": {"m9": {"dist": "uniform", "rel": 0.1}}}})
+    with pytest.raises(ConfigError, match=r"uncertainty.params.m1.rel: must be < 1"):
+        resolve_mc_config({"uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 1.5}}}})
+    with pytest.raises(ConfigError, match=r"uncertainty.payload: expected lo <= hi"):
+        resolve_mc_config({"uncertainty": {"payload": [1.0, 0.0]}})
+    with pytest.raises(ConfigError, match=r"mc.observers: 'kalman' is not allowed"):
+        resolve_mc_config({"mc": {"observers": ["kalman"]}})
+
+
+def test_replay_reproduces_stored_metrics(reference_run, tmp_path):
+    res, data = reference_run
+    i = int(np.argmax(data.metrics["ndo"]["rms_total_late"]))  # the worst sample
+    traj, metrics, stored, figs = replay_sample(res.path, i, out_dir=tmp_path, figures=False)
+    for k in ("rms_z1", "rms_total_late", "peak_tau", "chattering", "rms_obs_error", "settling_time"):
+        np.testing.assert_allclose(metrics[k], stored[k], rtol=1e-10, err_msg=k)
+    assert traj["q"].shape[0] == 20
+
+
+def _mmjax(*args, cwd):
+    return subprocess.Popen([sys.executable, "-m", "mmjax.cli", *args], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+
+
+def test_sigkill_mid_run_then_resume_equals_uninterrupted(tmp_path):
+    (tmp_path / "kill.toml").write_text(CLI_CFG)
+    killed = tmp_path / "killed"
+    # reference and both shards run concurrently with the run that gets killed
+    ref = _mmjax("mc", "kill.toml", "--out", "ref", cwd=tmp_path)
+    shards = [_mmjax("mc", "kill.toml", "--out", f"shard{r}", "--shard", f"{r}/2", cwd=tmp_path) for r in (0, 1)]
+    proc = _mmjax("mc", "kill.toml", "--out", "killed", cwd=tmp_path)
+    journal = killed / "mc.chunks"
+    deadline = time.time() + 240
+    while time.time() < deadline and len(list(journal.glob("chunk_*.npz"))) < 2:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    n_done = len(list(journal.glob("chunk_*.npz")))
+    assert 2 <= n_done < 10, n_done  # killed mid-way
+    if (killed / "mc.h5").exists():  # whatever is there is a readable file
+        read_mc(killed / "mc.h5")
+    resumed = _mmjax("mc", "kill.toml", "--out", "killed", cwd=tmp_path)
+    for p in (ref, resumed, *shards):
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err[-3000:]
+    _equal_files(killed / "mc.h5", tmp_path / "ref" / "mc.h5")
+    # the shards each hold half; merged they equal the single-process file
+    parts = [read_mc(tmp_path / f"shard{r}" / "mc.h5") for r in (0, 1)]
+    assert not parts[0].complete and not parts[1].complete
+    merged, complete = merge_mc([tmp_path / f"shard{r}" / "mc.h5" for r in (0, 1)], tmp_path / "merged.h5")
+    assert complete
+    _equal_files(merged, tmp_path / "ref" / "mc.h5")
