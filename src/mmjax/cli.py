@@ -78,8 +78,42 @@ def _cmd_merge(args):
 def _cmd_report(args):
     from .results import report_mc, summary_text
 
+    if _is_sweep_file(args.results):
+        return _report_sweep(args.results, args.out)
     print(summary_text(args.results))
     for p in report_mc(args.results, args.out):
+        print(f"report:  {p}")
+
+
+def _is_sweep_file(path) -> bool:
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return f.attrs.get("kind") == "mmjax.sweep"
+    except OSError:
+        return False
+
+
+def _report_sweep(path, out):
+    from .sweep_report import report_sweep, summary_text
+
+    print(summary_text(path))
+    for p in report_sweep(path, out):
+        print(f"report:  {p}")
+
+
+def _cmd_sweep(args):
+    from .sweep import resolve_sweep_config, run_sweep
+    from .sweep_report import summary_text
+
+    cfg = resolve_sweep_config(load_config(args.config), args.samples, args.set)  # refused before compiling
+    res = run_sweep(cfg, out_dir=args.out)
+    print(summary_text(res.path))
+    print(f"compile {res.compile_seconds:.1f} s, run {res.run_seconds:.1f} s for {res.chunks_run} chunks "
+          f"({res.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
+    print(f"results: {res.path}")
+    for p in res.figures:
         print(f"report:  {p}")
 
 
@@ -120,9 +154,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_merge)
 
     s = sub.add_parser("report", help="histograms and percentile tables from a results file")
-    s.add_argument("results", help="mc.h5 results file")
+    s.add_argument("results", help="mc.h5 or sweep.h5 results file")
     s.add_argument("--out", help="output folder (default next to the results file)")
     s.set_defaults(func=_cmd_report)
+
+    s = sub.add_parser("sweep", help="gain / uncertainty sweep (grid, random, Latin hypercube), resumable, heatmaps")
+    s.add_argument("config", help="TOML config with a [sweep] section (see sweeps/sweep_*.toml)")
+    s.add_argument("--samples", type=int, help="Monte Carlo samples per design point (overrides mc.samples)")
+    s.add_argument("--out", help="output folder (default results/<run.name>)")
+    s.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value"
+    )
+    s.set_defaults(func=_cmd_sweep)
     return p
 
 
