@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .fastmath import sin
+
 from .pytree import pytree_dataclass
 
 
@@ -32,7 +34,7 @@ def disturbance_force(dist: Disturbance, t):
     d = dist.bias
     if dist.sine_amplitude.shape[-1]:
         d = d + jnp.sum(
-            dist.sine_amplitude * jnp.sin(dist.sine_frequency * t + dist.sine_phase), axis=-1
+            dist.sine_amplitude * sin(dist.sine_frequency * t + dist.sine_phase), axis=-1
         )
     if dist.step_time.shape[-1]:
         d = d + jnp.sum(jnp.where(t >= dist.step_time, dist.step_height, 0.0), axis=-1)

@@ -68,12 +68,8 @@ def make_plan(cfg: dict) -> McPlan:
     )
 
 
-def draw_samples(plan: McPlan, indices, scales: UncertaintyScales | None = None, seed=None):
-    """Scenarios and draws of samples `indices` (int32 (B,)): sample i uses fold_in(key(seed), i).
-
-    scales: traced uncertainty multipliers (default all 1); seed: traced or static
-    seed (default the run's), e.g. for fresh samples per sweep point.
-    """
+def _sampler(plan: McPlan, scales=None, seed=None):
+    """``one(i) -> (scenario, draws)`` for sample index i: fold_in(key(seed), i)."""
     root = jax.random.key(plan.seed if seed is None else seed)
     tau_max = jnp.asarray(plan.cfg["simulation"]["tau_max"], jnp.float64)
 
@@ -81,10 +77,35 @@ def draw_samples(plan: McPlan, indices, scales: UncertaintyScales | None = None,
         key = jax.random.fold_in(root, i)
         return sample_scenario(plan.cfg["uncertainty"], plan.base, plan.model, tau_max, key, scales)
 
-    return jax.vmap(one)(indices)
+    return one
 
 
-def chunk_function(plan: McPlan, variant: str, gains_in_axes=None):
+def draw_samples(plan: McPlan, indices, scales: UncertaintyScales | None = None, seed=None):
+    """Scenarios and draws of samples `indices` (int32 (B,)), every leaf batched.
+
+    scales: traced uncertainty multipliers (default all 1); seed: traced or static
+    seed (default the run's), e.g. for fresh samples per sweep point.
+    """
+    return jax.vmap(_sampler(plan, scales, seed))(indices)
+
+
+def batch_metrics(plan: McPlan, system, indices, gains, scales=None, seed=None):
+    """Per-sample metrics and draws of samples `indices` (int32 (B,)).
+
+    Each sample is drawn inside the vmapped function, so what all samples share
+    (nominal model, reference, the configured disturbance) stays unbatched and
+    is computed once per time step for the whole batch, not once per sample.
+    """
+    one = _sampler(plan, scales, seed)
+
+    def run(i):
+        scenario, draws = one(i)
+        return rollout(system, scenario, gains).metrics, draws
+
+    return jax.vmap(run)(indices)
+
+
+def chunk_function(plan: McPlan, variant: str):
     """jitted ``f(indices, gains) -> (metrics, draws)`` for one observer variant.
 
     Gains are an argument (traced), so the same compiled function serves any
@@ -93,9 +114,7 @@ def chunk_function(plan: McPlan, variant: str, gains_in_axes=None):
     system = build_system(plan.cfg, observer=variant)
 
     def run(indices, gains):
-        scenarios, draws = draw_samples(plan, indices)
-        metrics = jax.vmap(lambda s: rollout(system, s, gains).metrics)(scenarios)
-        return metrics, draws
+        return batch_metrics(plan, system, indices, gains)
 
     devices = jax.local_devices()
     if len(devices) > 1:

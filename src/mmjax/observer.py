@@ -17,6 +17,7 @@ import jax.numpy as jnp
 
 from .control import NominalTerms
 from .gains import Gains
+from .linalg import spd_solve
 
 
 class Observer(NamedTuple):
@@ -38,7 +39,7 @@ def ndo(n: int) -> Observer:
 
     def rate(gains: Gains, terms: NominalTerms, xi, qd, tau):
         inner = xi + gains.L0 * qd + tau - terms.coriolis - terms.gravity
-        return -gains.L0 * jnp.linalg.solve(terms.mass, inner)
+        return -gains.L0 * spd_solve(terms.mass, inner)
 
     return Observer(init, rate, estimate)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ..fastmath import sincos
 from ..pytree import pytree_dataclass, replace
 from .base import Model
 from .lagrangian import lagrangian_model
@@ -68,12 +69,22 @@ def potential_energy(p, q):
     )
 
 
+def _trig(q):
+    """sin/cos of θ1, θ2 and θ1 + θ2 from two sincos evaluations (shared by M, C, G)."""
+    s1, c1 = sincos(q[1])
+    s2, c2 = sincos(q[2])
+    return s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
+
+
 def mass_matrix(p, q):
     """M(q), (3, 3)."""
-    _, t1, t2 = q
+    return _mass(p, _trig(q))
+
+
+def _mass(p, trig):
     a = p.m1 * p.lc1 + p.m2 * p.l1
     b = p.m2 * p.lc2
-    s1, s12, c2 = jnp.sin(t1), jnp.sin(t1 + t2), jnp.cos(t2)
+    s1, _, _, c2, s12, _ = trig
     m00 = p.m0 + p.m1 + p.m2
     m01 = -a * s1 - b * s12
     m02 = -b * s12
@@ -91,12 +102,16 @@ def mass_matrix(p, q):
 
 def coriolis_force(p, q, qd):
     """C(q, q̇) q̇, (3,)."""
-    _, t1, t2 = q
+    return _coriolis(p, _trig(q), qd)
+
+
+def _coriolis(p, trig, qd):
     _, w1, w2 = qd
+    _, c1, s2, _, _, c12 = trig
     a = p.m1 * p.lc1 + p.m2 * p.l1
     b = p.m2 * p.lc2
-    e = p.m2 * p.l1 * p.lc2 * jnp.sin(t2)
-    h0 = -a * jnp.cos(t1) * w1**2 - b * jnp.cos(t1 + t2) * (w1 + w2) ** 2
+    e = p.m2 * p.l1 * p.lc2 * s2
+    h0 = -a * c1 * w1**2 - b * c12 * (w1 + w2) ** 2
     h1 = -e * (2.0 * w1 * w2 + w2**2)
     h2 = e * w1**2
     return jnp.stack([h0, h1, h2])
@@ -104,11 +119,20 @@ def coriolis_force(p, q, qd):
 
 def gravity(p, q):
     """G(q) = ∂V/∂q, (3,)."""
-    _, t1, t2 = q
-    c1, c12 = jnp.cos(t1), jnp.cos(t1 + t2)
+    return _gravity(p, _trig(q))
+
+
+def _gravity(p, trig):
+    _, c1, _, _, _, c12 = trig
     g2 = p.g * p.m2 * p.lc2 * c12
     g1 = p.g * (p.m1 * p.lc1 + p.m2 * p.l1) * c1 + g2
     return jnp.stack([jnp.zeros_like(g1), g1, g2])
+
+
+def terms(p, q, qd):
+    """(M, C q̇, G) sharing one evaluation of the trigonometry."""
+    trig = _trig(q)
+    return _mass(p, trig), _coriolis(p, trig, qd), _gravity(p, trig)
 
 
 def with_payload(p, mass):
@@ -133,6 +157,7 @@ CART2LINK = Model(
     mass_matrix=mass_matrix,
     coriolis_force=coriolis_force,
     gravity=gravity,
+    terms_fn=terms,
     kinetic_energy=kinetic_energy,
     potential_energy=potential_energy,
     **_META,

@@ -1,0 +1,78 @@
+"""sin and cos for float64 that XLA's CPU backend vectorizes.
+
+XLA's float64 sine/cosine on the CPU cost ~13 ns per element (measured here,
+a scalar libm-style path), and the closed-loop step evaluates dozens of them
+per sample: they dominate a Monte Carlo run. This is the classic fdlibm
+algorithm written with elementwise jnp operations — Cody–Waite reduction by
+π/2 in three parts, the fdlibm minimax kernels on [−π/4, π/4], quadrant
+selection — which XLA fuses with the surrounding arithmetic and vectorizes
+(≈1 ns per element). Accuracy: within 2 ulp of `jnp.sin`/`jnp.cos` for
+|x| < 1e6 (checked in the tests); the engine bounds |q| far below that.
+float32 inputs go to `jnp.sin`/`jnp.cos`, which XLA already vectorizes.
+
+Derivatives are exact: d sin = cos dx, d cos = −sin dx (custom JVP).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+_TWO_OVER_PI = 6.36619772367581382433e-01
+_PIO2_1 = 1.57079632673412561417e00  # first 33 bits of π/2: k·_PIO2_1 is exact for |k| < 2^20
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_3 = 2.02226624871116645580e-21
+_S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
+      2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)  # fmt: skip
+_C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
+      -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)  # fmt: skip
+
+
+def _poly(z, coeffs):
+    acc = coeffs[-1]
+    for c in reversed(coeffs[:-1]):
+        acc = c + z * acc
+    return acc
+
+
+def _sincos64(x):
+    k = jnp.round(x * _TWO_OVER_PI)
+    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    z = r * r
+    s = r + r * z * _poly(z, _S)
+    c = 1.0 - 0.5 * z + z * z * _poly(z, _C)
+    # quadrant n = k mod 4 in floating point (integer ops do not vectorize as well here)
+    half = k * 0.5
+    odd = half != jnp.floor(half)  # n ∈ {1, 3}
+    quarter = k * 0.25
+    frac = quarter - jnp.floor(quarter)  # 0, .25, .5, .75 for n = 0..3
+    sin = jnp.where(odd, c, s)
+    cos = jnp.where(odd, s, c)
+    sin = jnp.where(frac >= 0.5, -sin, sin)  # n ∈ {2, 3}
+    cos = jnp.where((frac >= 0.25) & (frac < 0.75), -cos, cos)  # n ∈ {1, 2}
+    return sin, cos
+
+
+@jax.custom_jvp
+def sincos(x):
+    """(sin x, cos x), elementwise, for any float array."""
+    x = jnp.asarray(x)
+    if x.dtype == jnp.float64:
+        return _sincos64(x)
+    return jnp.sin(x), jnp.cos(x)
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    s, c = sincos(x)
+    return (s, c), (c * dx, -s * dx)
+
+
+def sin(x):
+    return sincos(x)[0]
+
+
+def cos(x):
+    return sincos(x)[1]
+
