@@ -80,6 +80,8 @@ def _cmd_report(args):
 
     if _is_sweep_file(args.results):
         return _report_sweep(args.results, args.out)
+    if _is_tune_file(args.results):
+        return _report_tune(args.results, args.out)
     print(summary_text(args.results))
     for p in report_mc(args.results, args.out):
         print(f"report:  {p}")
@@ -113,6 +115,37 @@ def _cmd_sweep(args):
     print(f"compile {res.compile_seconds:.1f} s, run {res.run_seconds:.1f} s for {res.chunks_run} chunks "
           f"({res.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
     print(f"results: {res.path}")
+    for p in res.figures:
+        print(f"report:  {p}")
+
+
+def _is_tune_file(path) -> bool:
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return f.attrs.get("kind") == "mmjax.tune"
+    except OSError:
+        return False
+
+
+def _report_tune(path, out):
+    from .tune_results import report_tune, summary_text
+
+    print(summary_text(path))
+    for p in report_tune(path, out):
+        print(f"report:  {p}")
+
+
+def _cmd_tune(args):
+    from .config import validate
+    from .tune import run_tune
+
+    cfg = validate(_raw_config(args))  # the [tune] section is refused here, before anything compiles
+    res = run_tune(cfg, out_dir=args.out)
+    print(res.summary)
+    print(f"results: {res.path}")
+    print(f"tuned gains: {res.gains_toml} (config snippet), {res.config_toml} (whole config, for mmjax mc)")
     for p in res.figures:
         print(f"report:  {p}")
 
@@ -166,6 +199,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value"
     )
     s.set_defaults(func=_cmd_sweep)
+
+    s = sub.add_parser("tune", help="gradient tuning of c1, k, L0 (h, eta, phi) through the rollout (optax)")
+    s.add_argument("config", help="TOML config with [uncertainty] and [tune] sections (see sweeps/tune_*.toml)")
+    s.add_argument("--out", help="output folder (default results/<run.name>)")
+    s.add_argument(
+        "--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value"
+    )
+    s.set_defaults(func=_cmd_tune)
     return p
 
 

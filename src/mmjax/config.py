@@ -117,6 +117,7 @@ def _load_extensions():
     """Import the modules that add config sections (they register in EXTRA_SECTIONS)."""
     from . import uncertainty  # noqa: F401  ([uncertainty])
     from . import sweep_design  # noqa: F401  ([sweep], after [uncertainty]: its scales are checked against it)
+    from . import tune  # noqa: F401  ([tune])
 
 
 def default_config() -> dict:

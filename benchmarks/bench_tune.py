@@ -1,0 +1,130 @@
+"""Gradient-step cost of `mmjax tune`: reverse vs forward mode, against a forward rollout of the same batch.
+
+On the ready config (sweeps/tune_paper_mass20_payload_multisine.toml: cart2link, ±20 % mass and
+inertia, payload 0–1 kg, paper disturbance + random multi-sine) and its training batch and horizon:
+
+- seconds of one forward loss evaluation (the rollouts of the batch), of one reverse-mode
+  value-and-gradient (``jax.checkpoint`` segments of `checkpoint_every` steps) and of one
+  forward-mode one (``jax.jacfwd``: one tangent per tuned scalar), with per_channel = true
+  (c1, k, h, L0 per channel: 12 scalars) and per_channel = false (4 scalars); the ratio
+  gradient / forward;
+- memory of a gradient over a 10,000-step rollout (the full 10 s at dt = 1 ms): XLA's compiled
+  memory analysis (temporaries) for reverse mode without and with checkpointing, and forward mode.
+
+    python benchmarks/bench_tune.py                     # the ready config's batch and horizon
+    python benchmarks/bench_tune.py --samples 8 --horizon 2 --repeat 3
+    python benchmarks/bench_tune.py --skip-memory
+
+Writes results/bench_tune.json and prints a table. Timings are the best of --repeat runs
+after compilation; on a shared machine, rerun for stable numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+CONFIG = HERE.parent / "sweeps" / "tune_paper_mass20_payload_multisine.toml"
+
+
+def _best(f, repeat):
+    import jax
+
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.perf_counter()
+        jax.block_until_ready(f())
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(CONFIG))
+    ap.add_argument("--samples", type=int, help="training batch (default: the config's tune.train_samples)")
+    ap.add_argument("--horizon", type=float, help="training horizon in s (default: the config's tune.horizon)")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--skip-memory", action="store_true")
+    ap.add_argument("--out", default="results/bench_tune.json")
+    args = ap.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+
+    from mmjax.config import apply_overrides, load_config, validate
+    from mmjax.mc import draw_samples, make_plan
+    from mmjax.tune import loss_fn, make_problem, make_reference, value_and_grad
+
+    sets = []
+    if args.samples:
+        sets.append(f"tune.train_samples={args.samples}")
+    if args.horizon:
+        sets += [f"tune.horizon={args.horizon}", f"tune.transient={args.horizon / 2}"]
+    cfg = validate(apply_overrides(load_config(args.config), sets))
+    spec = cfg["tune"]
+    plan = make_plan(cfg)
+    idx = jnp.arange(spec["train_samples"], dtype=jnp.int32)
+    scen, _ = jax.jit(lambda i: draw_samples(plan, i))(idx)
+    g0 = plan.gains
+    report = {"config": args.config, "samples": spec["train_samples"], "horizon_s": spec["horizon"],
+              "steps": round(spec["horizon"] / cfg["simulation"]["dt"]), "tuned": spec["gains"],
+              "checkpoint_every": spec["checkpoint_every"], "device": str(jax.devices()[0]), "timing": {}}  # fmt: skip
+
+    base = make_problem(cfg)
+    ref = make_reference(base, g0, scen)
+    th = base.param.init(g0)
+    t = time.perf_counter()
+    fwd = jax.jit(lambda th: loss_fn(dataclasses.replace(base, mode="forward"), th, g0, scen, ref)[0])
+    fwd(th).block_until_ready()
+    c_fwd = time.perf_counter() - t
+    t_fwd = _best(lambda: fwd(th), args.repeat)
+    report["timing"]["forward_rollout"] = {"seconds": t_fwd, "compile_s": c_fwd}
+    print(f"forward rollout of the batch: {t_fwd:.3f} s (compile {c_fwd:.1f} s)", flush=True)
+    for per_channel in (True, False):
+        prob = dataclasses.replace(base, param=dataclasses.replace(base.param, per_channel=per_channel))
+        th = prob.param.init(g0)
+        n_par = sum(x.size for x in jax.tree_util.tree_leaves(th))
+        for mode in ("reverse", "forward"):
+            t = time.perf_counter()
+            vg = jax.jit(value_and_grad(prob, mode))
+            jax.block_until_ready(vg(th, g0, scen, ref))
+            c = time.perf_counter() - t
+            s = _best(lambda vg=vg, th=th: vg(th, g0, scen, ref), args.repeat)
+            key = f"{mode}_{n_par}_params"
+            report["timing"][key] = {"seconds": s, "ratio_to_forward_rollout": s / t_fwd, "compile_s": c,
+                                     "n_params": n_par, "per_channel": per_channel}  # fmt: skip
+            print(f"{mode:>8} mode, {n_par:2d} tuned scalars: {s:.3f} s per gradient = {s / t_fwd:.2f}x the "
+                  f"forward rollout (compile {c:.1f} s)", flush=True)  # fmt: skip
+
+    if not args.skip_memory:
+        # a gradient over the full 10 s (10,000 steps) for one sample: compiled temporaries
+        long = dataclasses.replace(base, system=dataclasses.replace(base.system, n_steps=10_000,
+                                                                    transient_steps=5_000))  # fmt: skip
+        one = jax.tree_util.tree_map(lambda x: x[:1], scen)
+        ref1 = make_reference(long, g0, one)
+        th = long.param.init(g0)
+        mem = {}
+        for name, mode, ck in [("reverse_no_checkpoint", "reverse", 0),
+                               ("reverse_checkpoint_100", "reverse", 100),
+                               ("forward", "forward", 0)]:  # fmt: skip
+            prob = dataclasses.replace(long, mode=mode, checkpoint_every=ck)
+            t = time.perf_counter()
+            compiled = jax.jit(value_and_grad(prob)).lower(th, g0, one, ref1).compile()
+            ma = compiled.memory_analysis()
+            mem[name] = {"temp_bytes": int(ma.temp_size_in_bytes), "compile_s": time.perf_counter() - t}
+            print(f"memory of a 10,000-step gradient, {name}: {ma.temp_size_in_bytes / 2**20:.2f} MiB temporaries",
+                  flush=True)  # fmt: skip
+        report["memory_10000_steps_one_sample"] = mem
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
