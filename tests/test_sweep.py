@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mmjax.cli import main
-from mmjax.config import ConfigError
+from mmjax.config import ConfigError, from_json, to_json, validate
 from mmjax.journal import ConfigMismatch
 from mmjax.mc import chunk_function
 from mmjax.results import STATISTICS, _stats
@@ -114,6 +114,19 @@ def test_scale_of_unconfigured_family_refused():
         resolve_sweep_config(copy.deepcopy(BASE))
 
 
+def test_resolved_config_validates_to_itself():
+    # every job may validate a resolved config again (e.g. simulate from a results file's config)
+    for raw in (copy.deepcopy(BASE), with_sweep(GRID),
+                with_sweep({"design": "lhs", "points": 5, "axes": [
+                    {"name": "k", "channel": "theta1", "range": [1.0, 3.0], "scale": "log"},
+                    {"name": "bandwidth", "range": [10.0, 100.0]}]}),
+                with_sweep({"axes": [{"name": "c1", "range": [1.0, 9.0], "num": 3}]})):  # fmt: skip
+        cfg = validate(raw)
+        assert validate(from_json(to_json(cfg))) == cfg
+    assert validate(copy.deepcopy(BASE))["sweep"] == {}  # no [sweep]: no sweep
+    assert cfg["sweep"]["axes"][0]["values"] == [1.0, 5.0, 9.0]
+
+
 def test_points_breaking_stability_are_allowed(grid_cfg):
     # the [controller] check sees the configured gains only; the sweep crosses the boundary on purpose
     assert grid_cfg["controller"]["h"] == [20.0] * 3
@@ -128,18 +141,18 @@ def test_points_breaking_stability_are_allowed(grid_cfg):
 
 def test_designs_grid_random_lhs_qmc():
     cfg = resolve_sweep_config(with_sweep(GRID))
-    d = make_design(cfg["sweep"])
+    d = make_design(cfg)
     assert d.grid_shape == (2, 3) and d.values.shape == (6, 2)
     np.testing.assert_array_equal(d.values[:3, 0], 1.0)  # C order: last axis fastest
     np.testing.assert_array_equal(d.values[:3, 1], [0.01, 0.2, 20.0])
     axes = [{"name": "bandwidth", "range": [10.0, 1000.0], "scale": "log"}, {"name": "params", "range": [0.0, 2.0]}]
     for kind in ("random", "lhs", "sobol", "halton"):
         cfg = resolve_sweep_config(with_sweep({"design": kind, "points": 16, "axes": axes, "seed": 5}))
-        d = make_design(cfg["sweep"])
+        d = make_design(cfg)
         assert d.grid_shape is None and d.values.shape == (16, 2)
         assert (d.values[:, 0] >= 10.0).all() and (d.values[:, 0] <= 1000.0).all()
         assert (d.values[:, 1] >= 0.0).all() and (d.values[:, 1] <= 2.0).all()
-        np.testing.assert_array_equal(d.values, make_design(cfg["sweep"]).values)  # deterministic in sweep.seed
+        np.testing.assert_array_equal(d.values, make_design(cfg).values)  # deterministic in sweep.seed
         if kind == "lhs":  # one point per stratum on every axis (log axis: strata in log space)
             u = np.stack([np.log10(d.values[:, 0] / 10.0) / 2.0, d.values[:, 1] / 2.0], axis=1)
             for j in range(2):
@@ -189,7 +202,7 @@ def test_common_random_numbers_equal_mc_at_the_config_point(grid_cfg, grid_run):
     p = int(np.flatnonzero((data.design.values[:, 0] == 5.0) & (data.design.values[:, 1] == 20.0))[0])
     for k in ("rms_total_late", "rms_z1_late", "peak_tau", "chattering", "status"):
         np.testing.assert_allclose(data.metrics["ndo"][k][p], np.asarray(mc_metrics[k])[:3], rtol=1e-12, err_msg=k)
-    assert "config gains" in summary_text(data)
+    assert "as configured: p95(rms_total_late)" in summary_text(data)
 
 
 def test_fresh_samples_and_traced_scales(tmp_path):

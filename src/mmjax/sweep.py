@@ -115,10 +115,10 @@ def point_seeds(seed: int, n_points: int, common: bool) -> np.ndarray:
 
 def make_sweep_plan(cfg: dict) -> SweepPlan:
     """From a validated config with a ``[sweep]`` section."""
-    if cfg.get("sweep") is None:
+    if not cfg.get("sweep"):
         raise ValueError("this config has no [sweep] section (see sweeps/*.toml and `mmjax.sweep_design`)")
     mc = make_plan(cfg)
-    design = make_design(cfg["sweep"])
+    design = make_design(cfg)
     gains, scales = point_tables(cfg, design.axes, design.values)
     seeds = point_seeds(cfg["run"]["seed"], design.n_points, cfg["sweep"]["common_random_numbers"])
     return SweepPlan(cfg, mc, design, gains, scales, seeds, stability_margin(gains))
@@ -242,10 +242,11 @@ def resolve_sweep_config(raw: dict, samples: int | None = None, overrides=None) 
     if samples is not None:
         raw.setdefault("mc", {})["samples"] = samples
     cfg = validate(raw)
-    if cfg["sweep"] is None:
+    if not cfg["sweep"]:
         from .config import ConfigError
 
-        raise ConfigError("sweep: this config has no [sweep] section; allowed keys: see mmjax.sweep_design")
+        raise ConfigError("sweep: this config has no [sweep] section (a sweep needs [[sweep.axes]]; "
+                          "see sweeps/sweep_*.toml)")  # fmt: skip
     return cfg
 
 

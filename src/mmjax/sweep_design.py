@@ -18,16 +18,29 @@ TOML::
 
     [sweep]
     design = "grid"                 # grid | random | lhs | sobol | halton
-    common_random_numbers = true    # every point uses the same samples (default)
-    statistic = "p95(rms_total_late)"  # what "best point" means
-    [[sweep.axes]]
+    points = 64                     # random / lhs / sobol / halton only (a grid has the product of its axes)
+    seed = 0                        # of the design (random / qmc), not of the samples
+    common_random_numbers = true    # every point uses the same samples (default); false: fresh per point
+    statistic = "p95(rms_total_late)"  # what "best point" means (smallest is best)
+    statistics = ["p95(rms_total_late)", "failure", "mean(chattering)", "max(peak_tau)"]  # report figures
+    failure_level = 0.05            # robustness margin: largest scale with P(failure) <= this
+    bootstrap = 999                 # resamples of the bootstrap bands
+    [[sweep.axes]]                  # one table per axis, in order (a grid keeps this order)
     name = "c1"
     values = [1.0, 2.0, 5.0]        # grid: explicit values ...
     [[sweep.axes]]
     name = "k"
-    range = [0.5, 50.0]             # ... or a range with num (grid) / for the other designs
+    channel = "theta2"              # a per-channel gain on one channel (default: all channels)
+    range = [0.5, 50.0]             # ... or a range, with num for a grid
     num = 5
-    scale = "log"
+    scale = "log"                   # linear | log (default: log for values spanning 20× or more)
+    label = "k[theta2] (1/s)"       # for figures
+    display_factor = 1.0            # figures show value × this (e.g. 50 to show a scale of ±50 % in %)
+
+Statistics are ``failure`` (P(mc.failure) per point, with its
+Clopper–Pearson interval) or ``<stat>(<metric>[<channel>])`` with stat one of
+mean, std, p50, p90, p95, p99, max over the point's samples; a per-channel
+metric without a channel takes its worst channel.
 
 Validation (`check_sweep`, registered in ``mmjax.config.EXTRA_SECTIONS``)
 refuses an impossible sweep before anything compiles: unknown axis names or
@@ -172,6 +185,18 @@ class Axis:
     def is_scale(self) -> bool:
         return self.name in SCALE_NAMES
 
+    def to_config(self) -> dict:
+        """The resolved ``[[sweep.axes]]`` table: valid input again, so validating a resolved config is a no-op."""
+        d = {"name": self.name}
+        if self.channel_name is not None:
+            d["channel"] = self.channel_name
+        if self.values is not None:
+            d["values"] = list(self.values)
+        else:
+            d["range"] = list(self.range)
+        d.update(scale=self.scale, label=self.label, display_factor=self.display_factor)
+        return d
+
     def to_dict(self) -> dict:
         """Plain JSON-able dict (tuples as lists), as stored in the resolved config."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -197,7 +222,7 @@ def _check_axis_values(key, name, values, cfg):
     if lo < 0:
         what = "a gain" if name in GAIN_AXES else "an uncertainty scale"
         raise ConfigError(f"{key}: {name} is {what} and must be >= 0, got {lo:g}")
-    if name not in SCALE_NAMES:
+    if name not in SCALE_NAMES or cfg is None:
         return
     hi = max(values)
     unc = cfg.get("uncertainty")
@@ -245,7 +270,7 @@ def _check_axis(i, raw, design, cfg, model) -> Axis:
     name = check_value(f"{key}.name", raw["name"], "string", AXIS_NAMES, None)
     key = f"sweep.axes[{i}] ({name})"
     channel = channel_name = None
-    if "channel" in raw:
+    if raw.get("channel") is not None:
         if name not in GAIN_NAMES:
             raise ConfigError(f"{key}.channel: only the per-channel gains {list(GAIN_NAMES)} take a channel")
         ch = raw["channel"]
@@ -321,10 +346,13 @@ def _check_axis(i, raw, design, cfg, model) -> Axis:
     )
 
 
-def check_sweep(raw, cfg, model) -> dict | None:
-    """Validate ``[sweep]``; returns the resolved section, or None when there is none."""
-    if raw is None:
-        return None
+def check_sweep(raw, cfg, model) -> dict:
+    """Validate ``[sweep]``; returns the resolved section ({} when there is none: no sweep).
+
+    The resolved section is valid input again (validating a resolved config changes nothing).
+    """
+    if raw is None or raw == {}:
+        return {}
     if not isinstance(raw, dict):
         raise ConfigError(f"sweep: expected a table, got {raw!r}")
     for k in raw:
@@ -353,10 +381,10 @@ def check_sweep(raw, cfg, model) -> dict | None:
                     f"sweep.axes[{i}] ({a.key}): L0 and bandwidth both set the observer gain; sweep one of them"
                 )
     if design == "grid":
-        if "points" in raw:
-            raise ConfigError("sweep.points: only for the random / lhs / sobol / halton designs; a grid has "
-                              "the product of its axes' lengths")  # fmt: skip
         points = int(np.prod([len(a.values) for a in axes]))
+        if "points" in raw and raw["points"] != points:  # (a resolved grid states its product)
+            raise ConfigError("sweep.points: only for the random / lhs / sobol / halton designs; a grid has "
+                              f"the product of its axes' lengths ({points} here)")  # fmt: skip
     else:
         points = check_value("sweep.points", raw.get("points", 64), "positive integer", None, None)
     seed = check_value("sweep.seed", raw.get("seed", 0), "positive integer", None, None)  # ≥ 0 for *.seed
@@ -375,7 +403,7 @@ def check_sweep(raw, cfg, model) -> dict | None:
     boot = check_value("sweep.bootstrap", raw.get("bootstrap", 999), "positive integer", None, None)
     return {
         "design": design,
-        "axes": [a.to_dict() for a in axes],
+        "axes": [a.to_config() for a in axes],
         "points": points,
         "seed": seed,
         "common_random_numbers": crn,
@@ -438,9 +466,18 @@ def _unit_cube(kind: str, n: int, d: int, seed: int) -> np.ndarray:
         return eng.random(n)
 
 
-def make_design(sweep: dict) -> SweepDesign:
-    """The design points of a resolved ``[sweep]`` section (deterministic in sweep.seed)."""
-    axes = tuple(Axis.from_dict(a) for a in sweep["axes"])
+def sweep_axes(cfg: dict) -> tuple[Axis, ...]:
+    """The `Axis` objects of a validated config's ``[sweep]`` section."""
+    from .models import get_model
+
+    sweep, model = cfg["sweep"], get_model(cfg["model"]["name"])
+    return tuple(_check_axis(i, a, sweep["design"], None, model) for i, a in enumerate(sweep["axes"]))
+
+
+def make_design(cfg: dict) -> SweepDesign:
+    """The design points of a validated config's ``[sweep]`` section (deterministic in sweep.seed)."""
+    sweep = cfg["sweep"]
+    axes = sweep_axes(cfg)
     if sweep["design"] == "grid":
         mesh = np.meshgrid(*[np.asarray(a.values, np.float64) for a in axes], indexing="ij")
         values = np.stack([m.reshape(-1) for m in mesh], axis=1)

@@ -435,15 +435,21 @@ def margin_rows(data: SweepData) -> list[dict]:
                 rows.append(dict(variant=v, axis=a.key, label=a.label, held=held, level=level,
                                  estimate=m.estimate * a.display_factor, lo=m.lo * a.display_factor,
                                  hi=m.hi * a.display_factor, censored=m.censored,
+                                 smallest=min(a.values) * a.display_factor,
                                  samples=int(data.attrs["n_samples"])))  # fmt: skip
     return rows
 
 
 def _margin_text(r: dict) -> str:
-    def one(x):
-        return "below the smallest scale" if not np.isfinite(x) else _fmt(x)
+    """'0.3 [0.2, 0.4]', '≥ 0.5 [0.3, 0.5]' (no scale run failed) or 'none: ... already at 0 [—, 0.1]'."""
 
-    est = ("≥ " if r["censored"] else "") + one(r["estimate"])
+    def one(x):
+        return _fmt(x) if np.isfinite(x) else "—"
+
+    if np.isfinite(r["estimate"]):
+        est = ("≥ " if r["censored"] else "") + _fmt(r["estimate"])
+    else:
+        est = f"none (P > {r['level']:g} already at {_fmt(r.get('smallest', np.nan))})"
     return f"{est} [{one(r['lo'])}, {one(r['hi'])}]"
 
 
@@ -454,7 +460,7 @@ def write_margin_tables(rows: list[dict], out_dir) -> tuple[Path, Path]:
     md = ["## Robustness margins", "",
           "Largest uncertainty scale at which P(failure) ≤ level; [lo, hi] from the Clopper–Pearson "
           "upper / lower bounds at every scale up to it (lo: certified, hi: not yet refuted); "
-          "≥: no tested scale failed.", "",
+          "≥: no scale run failed; —: no scale qualifies.", "",
           "| variant | axis | other axes | level | margin [lo, hi] |", "|---|---|---|---:|---|"]  # fmt: skip
     for r in rows:
         held = ", ".join(f"{k} = {_fmt(v)}" for k, v in r["held"].items()) or "—"
@@ -508,7 +514,9 @@ def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statisti
             keep = [keep[i] for i in pick]
         lines = keep
     x = np.asarray(a.values) * a.display_factor
-    fig, axs = plt.subplots(2, len(variants), figsize=(5.4 * len(variants) + 0.4, 6.6), squeeze=False, sharex=True)
+    width = max(5.4 * len(variants) + 0.4, 7.5)
+    fig, axs = plt.subplots(2, len(variants), figsize=(width, 7.0), squeeze=False, sharex=True)
+    alpha = 0.18 if len(lines) == 1 else 0.08  # many overlaid bands stay readable
     colors = plt.cm.viridis(np.linspace(0.05, 0.85, len(lines))) if len(lines) > 1 else [None]
     spec = FailureSpec.parse(cfg["mc"]["failure"], channels=data.channels)
     for col, v in enumerate(variants):
@@ -523,19 +531,21 @@ def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statisti
                 else None
             )
             top.plot(x, f["p"][pts], "o-", color=c, lw=1.5, ms=4, label=lab)
-            top.fill_between(x, f["ci_low"][pts], f["ci_high"][pts], color=c, alpha=0.18, lw=0)
+            top.fill_between(x, f["ci_low"][pts], f["ci_high"][pts], color=c, alpha=alpha, lw=0)
             band = np.array([bootstrap_band(_sample_column(data, v, st, p), st, conf, nboot) for p in pts])
             bot.plot(x, vals[pts], "o-", color=c, lw=1.5, ms=4, label=lab)
-            bot.fill_between(x, band[:, 0], band[:, 1], color=c, alpha=0.18, lw=0)
+            bot.fill_between(x, band[:, 0], band[:, 1], color=c, alpha=alpha, lw=0)
             if data.points_done[pts].all():
                 m = robustness_margin(np.asarray(a.values), f["k"][pts], f["n"][pts], level, conf)
-                if np.isfinite(m.estimate):
-                    top.axvline(m.estimate * a.display_factor, color=c, ls=":", lw=1.4)
+                if np.isfinite(m.estimate) and len(lines) == 1:  # many lines: see the margin figure
+                    top.axvline(m.estimate * a.display_factor, color=c, ls=":", lw=1.4, label="margin")
                 if np.isfinite(m.lo) and np.isfinite(m.hi) and len(lines) == 1:
                     top.axvspan(m.lo * a.display_factor, m.hi * a.display_factor, color="0.5", alpha=0.12, lw=0)
                 if len(lines) == 1:
                     shown = {k: getattr(m, k) * a.display_factor for k in ("estimate", "lo", "hi")}
-                    top.set_title(f"{_label(v)}: margin {_margin_text({**m._asdict(), **shown})}", fontsize=9.5)
+                    shown["smallest"] = min(a.values) * a.display_factor
+                    text = f"{_label(v)}: margin {_margin_text({**m._asdict(), **shown})}"
+                    top.set_title(textwrap.fill(text, 60), fontsize=9.5)
         if len(lines) > 1:
             top.set_title(_label(v), fontsize=10)
         top.axhline(level, color="k", ls="--", lw=1.0, label=f"level {level:g}")
@@ -552,8 +562,10 @@ def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statisti
         bot.grid(alpha=0.3, lw=0.5, which="both")
         top.legend(fontsize=7.5, loc="best")
         bot.legend(fontsize=7.5, loc="best")
-    fig.suptitle(f"P({cfg['mc']['failure']}) and {statistic_title(data, st)} against {a.label} "
-                 f"({int(data.attrs['n_samples'])} samples per point)", fontsize=10.5)  # fmt: skip
+    title = (f"P({cfg['mc']['failure']}) and {statistic_title(data, st)} against {a.label} "
+             f"({int(data.attrs['n_samples'])} samples per point)")  # fmt: skip
+    fig.suptitle(textwrap.fill(title, int(width * 12)), fontsize=10.5)
+
     fig.tight_layout()
     out = Path(out_dir) if out_dir is not None else Path(".")
     out.mkdir(parents=True, exist_ok=True)
@@ -569,7 +581,7 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
     keys = [a.key for a in d.axes]
     ax_a = d.axes[keys.index(against)]
     sc = d.axes[keys.index(scale)]
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(7.2, 4.6))
     colors = _run_colors([_label(v) for v in data.variants])
     drawn = False
     for v in data.variants:
@@ -586,6 +598,10 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
         c = colors[_label(v)]
         ax.plot(xa, est, "o-", color=c, lw=1.6, label=f"{_label(v)}")
         ax.fill_between(xa, np.nan_to_num(lo, nan=0.0), np.nan_to_num(hi, nan=0.0), color=c, alpha=0.18, lw=0)
+        none = ~np.isfinite(est)
+        if none.any():
+            ax.plot(xa[none], np.zeros(none.sum()), "x", color=c, ms=8, mew=1.8, ls="",
+                    label=f"{_label(v)}: P(failure) > level already at the smallest scale")  # fmt: skip
         cens = np.array([r["censored"] for r in rs])
         if cens.any():
             ax.plot(
@@ -602,8 +618,9 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3, lw=0.5, which="both")
     ax.legend(fontsize=8)
-    ax.set_title(f"Robustness margin in {sc.label} against {ax_a.label}\n"
-                 f"(band: Clopper–Pearson, {int(data.attrs['n_samples'])} samples per point)", fontsize=10)  # fmt: skip
+    title = f"Robustness margin in {sc.label} against {ax_a.label}"
+    n = int(data.attrs["n_samples"])
+    ax.set_title(textwrap.fill(title, 70) + f"\n(band: Clopper–Pearson, {n} samples per point)", fontsize=10)
     fig.tight_layout()
     path = Path(out_dir) / f"margin_{scale}_vs_{against}.png"
     fig.savefig(path, dpi=DPI)
@@ -709,7 +726,7 @@ def summary_text(data: SweepData | str | Path) -> str:
         if cfg_pt is not None:
             val = data.values(primary, v)[cfg_pt]
             rank = int(np.sum(data.values(primary, v)[data.points_done] < val)) + 1
-            lines.append(f"{'':>10}  config gains: {primary.text} = {_fmt(val)}, P(failure) {f['p'][cfg_pt]:.3g} "
+            lines.append(f"{'':>10}  as configured: {primary.text} = {_fmt(val)}, P(failure) {f['p'][cfg_pt]:.3g} "
                          f"[{f['ci_low'][cfg_pt]:.3g}, {f['ci_high'][cfg_pt]:.3g}], rank {rank}/{done}")  # fmt: skip
     for r in margin_rows(data):
         held = ", ".join(f"{k} = {_fmt(v)}" for k, v in r["held"].items())

@@ -1,0 +1,144 @@
+"""Sweep throughput and compile time: a sweep of P points × N samples against one Monte Carlo run of P·N samples.
+
+The paper's scenario with ±20 % mass and inertia, RK4 at dt = 1 ms, SMC + NDO.
+The sweep is a Latin hypercube over c1, k (1–20 /s) and the parameter
+uncertainty scale (0.5–1.5), so gains and scales differ on every row. Both
+runs use the same chunk size and the same total number of sample-steps; the
+rates count the chunk calls only (compile time apart, no file I/O), as
+`mmjax mc` and `mmjax sweep` report them.
+
+Checks (printed, and the exit status is 1 if one fails):
+- sweep sample-steps/s within 20 % of the Monte Carlo run's;
+- compile time does not grow with the number of points (P = 4 vs P = --points),
+  and each sweep traces its chunk function once, whatever the number of chunks.
+
+    python benchmarks/bench_sweep.py                                  # the issue's sizes: 64 × 1024 × 10,000 (slow)
+    python benchmarks/bench_sweep.py --samples 64 --steps 1000        # a reduced run; prints the extrapolation
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+PARAMS = ("m0", "m1", "m2", "J1", "J2")
+
+
+def raw_config(points: int, samples: int, steps: int, chunk: int, dtype: str) -> dict:
+    return {
+        "run": {"name": "bench-sweep", "seed": 0},
+        "simulation": {"horizon": steps * 1e-3, "transient": steps * 0.5e-3, "dtype": dtype},
+        "mc": {"samples": samples, "chunk_size": chunk, "observers": ["ndo"]},
+        "uncertainty": {"params": {k: {"dist": "uniform", "rel": 0.2} for k in PARAMS}},
+        "output": {"record_every": 1},
+        "sweep": {
+            "design": "lhs",
+            "points": points,
+            "axes": [
+                {"name": "c1", "range": [1.0, 20.0]},
+                {"name": "k", "range": [1.0, 20.0]},
+                {"name": "params", "range": [0.5, 1.5]},
+            ],
+        },
+    }
+
+
+def sweep_timing(points: int, samples: int, steps: int, chunk: int, dtype: str, run: bool = True) -> dict:
+    """Compile (fresh, uncached) and run every chunk of a sweep; traces counted by a Python side effect."""
+    import jax
+
+    from mmjax.sweep import make_sweep_plan, resolve_sweep_config, sweep_chunk_function
+
+    plan = make_sweep_plan(resolve_sweep_config(raw_config(points, samples, steps, chunk, dtype)))
+    traces = []
+    fn = sweep_chunk_function(plan, "ndo", on_trace=lambda: traces.append(1))
+    t = time.perf_counter()
+    fn.lower(*plan.chunk_args(0)).compile()
+    compile_s = time.perf_counter() - t
+    out = {"points": points, "samples": samples, "steps": steps, "chunk": plan.chunk_size,
+           "chunks": plan.n_chunks, "compile_s": compile_s}  # fmt: skip
+    if run:
+        jax.block_until_ready(fn(*plan.chunk_args(0)))  # warm (first call after compiling)
+        t = time.perf_counter()
+        for c in range(plan.n_chunks):
+            jax.block_until_ready(fn(*plan.chunk_args(c)))
+        run_s = time.perf_counter() - t
+        out.update(run_s=run_s, rate=plan.n_chunks * plan.chunk_size * steps / run_s)
+    out["traces"] = len(traces)
+    return out
+
+
+def mc_timing(total: int, steps: int, chunk: int, dtype: str) -> dict:
+    """One Monte Carlo run of `total` samples, the same chunk size."""
+    import jax
+    import jax.numpy as jnp
+
+    from mmjax.mc import chunk_function, make_plan, resolve_mc_config
+
+    raw = raw_config(1, total, steps, chunk, dtype)
+    del raw["sweep"]
+    plan = make_plan(resolve_mc_config(raw))
+    t = time.perf_counter()
+    fn = chunk_function(plan, "ndo").lower(jnp.asarray(plan.chunk_indices(0)), plan.gains).compile()
+    compile_s = time.perf_counter() - t
+    jax.block_until_ready(fn(jnp.asarray(plan.chunk_indices(0)), plan.gains))
+    t = time.perf_counter()
+    for c in range(plan.n_chunks):
+        jax.block_until_ready(fn(jnp.asarray(plan.chunk_indices(c)), plan.gains))
+    run_s = time.perf_counter() - t
+    rate = plan.n_chunks * plan.chunk_size * steps / run_s
+    return {"samples": total, "steps": steps, "chunk": plan.chunk_size, "chunks": plan.n_chunks,
+            "compile_s": compile_s, "run_s": run_s, "rate": rate}  # fmt: skip
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=64, help="design points (default 64)")
+    ap.add_argument("--samples", type=int, default=1024, help="samples per point (default 1024)")
+    ap.add_argument("--steps", type=int, default=10_000, help="RK4 steps of 1 ms (default 10,000 = 10 s)")
+    ap.add_argument("--chunk", type=int, default=1024, help="(point, sample) rows per compiled call (default 1024)")
+    ap.add_argument("--few-points", type=int, default=4, help="the small sweep of the compile-time check (default 4)")
+    ap.add_argument("--dtype", default="float64", choices=("float64", "float32"))
+    ap.add_argument("--json", help="also write the results here")
+    a = ap.parse_args(argv)
+
+    import jax
+
+    import mmjax  # noqa: F401  (float64)
+
+    print(f"devices: {jax.devices()}; {a.points} points × {a.samples} samples × {a.steps} steps, chunk {a.chunk}, "
+          f"{a.dtype}", flush=True)  # fmt: skip
+    few = sweep_timing(a.few_points, a.samples, a.steps, a.chunk, a.dtype, run=False)
+    print(f"sweep, {few['points']:>4} points: compile {few['compile_s']:6.2f} s, traces {few['traces']}", flush=True)
+    big = sweep_timing(a.points, a.samples, a.steps, a.chunk, a.dtype)
+    print(f"sweep, {big['points']:>4} points: compile {big['compile_s']:6.2f} s, traces {big['traces']} "
+          f"over {big['chunks']} chunks; run {big['run_s']:.2f} s, {big['rate']:.4g} sample-steps/s",
+          flush=True)  # fmt: skip
+    mc = mc_timing(a.points * a.samples, a.steps, a.chunk, a.dtype)
+    print(f"Monte Carlo, {mc['samples']} samples: compile {mc['compile_s']:6.2f} s; run {mc['run_s']:.2f} s, "
+          f"{mc['rate']:.4g} sample-steps/s", flush=True)  # fmt: skip
+
+    ratio = big["rate"] / mc["rate"]
+    growth = big["compile_s"] / few["compile_s"]
+    full = 64 * 1024 * 10_000
+    checks = {
+        "rate within 20 % of Monte Carlo": ratio >= 0.8,
+        "compile time does not grow with points (≤ 1.25×)": growth <= 1.25,
+        "one trace per sweep": big["traces"] == 1 and few["traces"] == 1,
+    }
+    print(f"sweep / Monte Carlo rate: {ratio:.3f}; compile {a.points} vs {a.few_points} points: {growth:.2f}×")
+    print(f"extrapolated to 64 × 1024 × 10,000 = {full:.3g} sample-steps at this rate: "
+          f"{full / big['rate'] / 60:.1f} min (sweep), {full / mc['rate'] / 60:.1f} min (Monte Carlo)")  # fmt: skip
+    for name, ok in checks.items():
+        print(f"  {'PASS' if ok else 'FAIL'}  {name}")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"args": vars(a), "few": few, "sweep": big, "mc": mc, "ratio": ratio,
+                       "compile_growth": growth, "checks": checks}, f, indent=2)  # fmt: skip
+    return 0 if all(checks.values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
