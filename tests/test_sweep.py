@@ -169,20 +169,22 @@ def test_designs_grid_random_lhs_qmc():
 
 
 def test_whole_sweeps_trace_once(grid_cfg, grid_run, tmp_path):
-    """Gains and scales are traced: every chunk of two different sweeps (points, axes, sizes, padded
-    last chunks) runs through one trace of one jitted function."""
+    """Gains are traced: every chunk of two different sweeps over c1 and h (other points, designs,
+    sizes, padded last chunks) runs through one trace of one jitted function."""
     res, _ = grid_run
     assert res.complete and res.chunks_run == 3  # 6 points × 3 samples = 18 rows in chunks of 8, the last padded
-    lhs = {"design": "lhs", "points": 7, "common_random_numbers": False,
-           "axes": [{"name": "bandwidth", "range": [20.0, 200.0]}, {"name": "params", "range": [0.0, 3.0]},
-                    {"name": "k", "channel": "theta2", "range": [1.0, 9.0]}]}  # fmt: skip
-    other = run_sweep(resolve_sweep_config(with_sweep(lhs, samples=5)), out_dir=tmp_path, progress=False, report=False)
+    lhs = {"design": "lhs", "points": 7, "axes": [{"name": "h", "range": [0.1, 50.0], "scale": "log"},
+                                                  {"name": "c1", "range": [1.0, 9.0]}]}  # fmt: skip
+    cfg = resolve_sweep_config(with_sweep(lhs, samples=5))
+    other = run_sweep(cfg, out_dir=tmp_path, progress=False, report=False)
     assert other.complete and other.chunks_run == 5 and other.traces == {"ndo": 0} and other.compile_seconds == 0
     entry, new = compiled_chunk_function(make_sweep_plan(grid_cfg), "ndo")
     assert not new
     assert entry.traces == 1  # over every sweep of this structure in this module, whatever ran first
     assert entry.fn._cache_size() == 1
     assert res.traces["ndo"] + other.traces["ndo"] <= 1
+    # only what varies between points is a per-row input
+    assert make_sweep_plan(cfg).batched == frozenset({"c1", "h"})
 
 
 # --------------------------------------------------------------------------- samples and results
@@ -206,19 +208,22 @@ def test_common_random_numbers_equal_mc_at_the_config_point(grid_cfg, grid_run):
 
 
 def test_fresh_samples_and_traced_scales(tmp_path):
-    sweep = {"axes": [{"name": "params", "values": [0.5, 1.0, 2.0]}], "common_random_numbers": False}
+    # c1 × h as in the grid fixture (the same compiled function), times the parameter uncertainty scale
+    axes = [*GRID["axes"][:1], {"name": "h", "values": [0.2, 20.0]}, {"name": "params", "values": [0.5, 1.0, 2.0]}]
+    sweep = {"axes": axes, "common_random_numbers": False}
     fresh = run_sweep(resolve_sweep_config(with_sweep(sweep)), out_dir=tmp_path / "fresh", progress=False, report=False)
     sweep["common_random_numbers"] = True
     common = run_sweep(resolve_sweep_config(with_sweep(sweep)), out_dir=tmp_path / "crn", progress=False, report=False)
-    nominal = 2.0  # m1 of cart2link
+    assert fresh.traces == common.traces == {"ndo": 0}
+    nominal, scale = 2.0, np.array([0.5, 1.0, 2.0])[None, None, :, None]  # m1 of cart2link
     with h5py.File(fresh.path, "r") as ff, h5py.File(common.path, "r") as fc:
-        u_fresh = (ff["draws/param_m1"][()] / nominal - 1) / np.array([0.5, 1.0, 2.0])[:, None] / 0.2
-        u_common = (fc["draws/param_m1"][()] / nominal - 1) / np.array([0.5, 1.0, 2.0])[:, None] / 0.2
-        assert not ff.attrs["common_random_numbers"]
+        assert ff["draws/param_m1"].shape == (2, 2, 3, 3) and not ff.attrs["common_random_numbers"]
+        u_fresh = ((ff["draws/param_m1"][()] / nominal - 1) / scale / 0.2).reshape(12, 3)
+        u_common = ((fc["draws/param_m1"][()] / nominal - 1) / scale / 0.2).reshape(12, 3)
     # common: the scale multiplies the same U(-1, 1) draw at every point; fresh: other draws per point
     np.testing.assert_allclose(u_common, np.broadcast_to(u_common[0], u_common.shape), rtol=1e-9)
     assert np.abs(u_common).max() <= 1.0 and np.abs(u_fresh).max() <= 1.0
-    assert not np.allclose(u_fresh[0], u_fresh[1]) and not np.allclose(u_fresh[1], u_fresh[2])
+    assert min(np.abs(u_fresh[i] - u_fresh[j]).max() for i in range(12) for j in range(i)) > 1e-6
 
 
 def test_file_layout_dimension_scales_and_point_statistics(grid_run):
@@ -296,11 +301,15 @@ def test_heatmaps_lines_margins_and_boundary(grid_run, tmp_path):
     with pytest.raises(ValueError, match="no axis 'k'"):
         heatmap(data, "failure", "c1", "k", tmp_path)
 
-    raw = with_sweep({"axes": [{"name": "c1", "values": [2.0, 5.0]}, {"name": "params", "values": [0.0, 2.0, 4.0]}],
-                      "statistics": ["failure"], "bootstrap": 99})  # fmt: skip
+    # three axes (c1 × h as above, the same compiled function) with an uncertainty scale: lines and margins
+    axes = [{"name": "c1", "values": [2.0, 5.0]}, {"name": "h", "values": [0.2, 20.0]},
+            {"name": "params", "values": [0.0, 2.0, 4.0]}]  # fmt: skip
+    raw = with_sweep({"axes": axes, "statistics": ["failure"], "bootstrap": 99})
     sc = run_sweep(resolve_sweep_config(raw), out_dir=tmp_path / "scale", progress=False)
     names = {p.rsplit("/", 1)[1] for p in sc.figures}
-    assert {"lines_params.png", "margins.md", "margins.csv", "margin_params_vs_c1.png"} <= names
+    assert {"heatmap_failure_c1_h.png", "heatmap_failure_c1_params.png", "lines_params.png", "margins.md",
+            "margins.csv", "margin_params_vs_c1.png"} <= names  # fmt: skip
+    assert len(read_sweep(sc.path, per_sample=False).values("failure", "ndo")) == 12
     assert "margin in params" in summary_text(sc.path)
     assert scale_lines(sc.path, "params", tmp_path, statistic="p90(rms_z1_late[theta2])").exists()
 
@@ -329,15 +338,19 @@ def test_cli_sweep_and_report(tmp_path, capsys):
         [sweep]
         statistics = ["failure"]
         [[sweep.axes]]
-        name = "payload"
-        values = [0.0, 1.0, 2.0]
+        name = "c1"
+        values = [1.0, 5.0]
+        [[sweep.axes]]
+        name = "h"
+        values = [0.2, 20.0]
     """))  # fmt: skip
     assert main(["sweep", str(toml), "--out", str(tmp_path / "o"), "--samples", "2"]) == 0
     out, err = capsys.readouterr()
-    assert "grid sweep over payload (3): 3/3 points × 2 samples" in out and "results:" in out
+    assert "grid sweep over c1 (2) × h (2): 4/4 points × 2 samples" in out and "results:" in out
     assert "points" not in err  # no progress bar when not a terminal
     assert main(["report", str(tmp_path / "o" / "sweep.h5"), "--out", str(tmp_path / "r")]) == 0
-    assert "lines_payload.png" in capsys.readouterr().out
+    assert "heatmap_failure_c1_h.png" in capsys.readouterr().out
     assert main(["sweep", str(toml), "--set", "sweep.axes=[]"]) == 2
     assert "sweep.axes: expected a non-empty list" in capsys.readouterr().err
-    assert json.loads(h5py.File(tmp_path / "o" / "sweep.h5", "r").attrs["axes"])[0]["key"] == "payload"
+    with h5py.File(tmp_path / "o" / "sweep.h5", "r") as f:
+        assert [a["key"] for a in json.loads(f.attrs["axes"])] == ["c1", "h"]

@@ -81,6 +81,18 @@ class SweepPlan:
         return -(-self.n_rows // self.chunk_size)
 
     @property
+    def batched(self) -> frozenset:
+        """The gains that differ between points: only these are per-row inputs.
+
+        Gains every point shares stay unbatched, so XLA computes what depends
+        on them once per step for the whole chunk, as in a Monte Carlo run
+        (per-row gains cost ~10 % of the throughput); which gains vary is part
+        of the structure. Uncertainty scales and seeds are always per row (they
+        only enter the draws: no measurable cost).
+        """
+        return frozenset(g for g in GAIN_NAMES if np.any(self.gains[g] != self.gains[g][:1]))
+
+    @property
     def stable(self) -> np.ndarray:
         """(P,) bool: h (c1 + k) > 1/4 on every channel."""
         return self.margin > 0
@@ -98,10 +110,17 @@ class SweepPlan:
 
 
 def rows_args(plan: SweepPlan, rows: np.ndarray):
+    """Chunk arguments of rows `rows`: per-row samples, seeds, scales and varying gains; shared gains once."""
     point, sample = np.divmod(rows, plan.n_samples)
-    gains = Gains(**{g: jnp.asarray(plan.gains[g][point]) for g in GAIN_NAMES})
+    varying = plan.batched
+    gains = Gains(**{g: jnp.asarray(plan.gains[g][point] if g in varying else plan.gains[g][0]) for g in GAIN_NAMES})
     scales = UncertaintyScales(**{s: jnp.asarray(plan.scales[s][point]) for s in SCALE_NAMES})
     return (jnp.asarray(sample, jnp.int32), jnp.asarray(plan.seeds[point], jnp.int64), gains, scales)
+
+
+def in_axes(plan: SweepPlan):
+    """vmap axes of the chunk arguments: 0 for per-row arrays, None for the gains all points share."""
+    return (0, 0, Gains(**{g: 0 if g in plan.batched else None for g in GAIN_NAMES}), 0)
 
 
 def point_seeds(seed: int, n_points: int, common: bool) -> np.ndarray:
@@ -127,10 +146,12 @@ def make_sweep_plan(cfg: dict) -> SweepPlan:
 def sweep_chunk_function(plan: SweepPlan, variant: str, on_trace: Callable[[], None] | None = None):
     """jitted ``f(samples, seeds, gains, scales) -> (metrics, draws)``, vmapped over the rows.
 
-    Every argument is traced (per-row gains and scales included), so the
-    compiled function depends only on the config's structure and the chunk
-    size. `on_trace` is called each time JAX traces the function (a Python
-    side effect: it runs at trace time only), which lets a test count traces.
+    Every argument is traced (samples, seeds, uncertainty scales and the gains
+    that vary between points come per row, the shared gains once, see
+    `SweepPlan.batched`), so the compiled function depends only on the config's
+    structure, which gains vary and the chunk size: never on the points. `on_trace` is called each time JAX traces
+    the function (a Python side effect: it runs at trace time only), which
+    lets a test count traces.
     """
     system = build_system(plan.cfg, observer=variant)
     mc = plan.mc
@@ -143,22 +164,25 @@ def sweep_chunk_function(plan: SweepPlan, variant: str, on_trace: Callable[[], N
     def run(samples, seeds, gains, scales):
         if on_trace is not None:
             on_trace()
-        return jax.vmap(one)(samples, seeds, gains, scales)
+        return jax.vmap(one, in_axes=axes)(samples, seeds, gains, scales)
 
+    axes = in_axes(plan)
     devices = jax.local_devices()
     if len(devices) > 1:
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
         mesh = Mesh(np.array(devices), ("row",))
-        by_row = NamedSharding(mesh, PartitionSpec("row"))
-        return jax.jit(run, in_shardings=by_row, out_shardings=by_row)
+        by_row, shared = NamedSharding(mesh, PartitionSpec("row")), NamedSharding(mesh, PartitionSpec())
+        shardings = jax.tree.map(lambda a: shared if a is None else by_row, axes, is_leaf=lambda a: a is None)
+        return jax.jit(run, in_shardings=shardings, out_shardings=by_row)
     return jax.jit(run)
 
 
 def _structure_key(plan: SweepPlan, variant: str) -> tuple:
-    """What a compiled chunk function depends on: the config but the sweep design, names and counts."""
+    """What a compiled chunk function depends on: the config but the sweep design, names and counts,
+    and which gains vary between points."""
     cfg = {**plan.cfg, "sweep": None, "run": {"seed": plan.cfg["run"]["seed"]}, "mc": None}
-    return to_json(cfg), variant, plan.chunk_size, jax.local_device_count()
+    return to_json(cfg), variant, plan.chunk_size, tuple(sorted(plan.batched)), jax.local_device_count()
 
 
 @dataclasses.dataclass
@@ -202,8 +226,8 @@ def compiled_chunk_function(plan: SweepPlan, variant: str) -> tuple[ChunkFunctio
     """The chunk function of one observer variant, compiled for the chunk shape; (function, new?).
 
     A sweep of the same structure (the same config but for the [sweep] design,
-    the run name and the sample count) gets the function already compiled:
-    no tracing, no compilation.
+    the run name and the sample count, with the same gains varying between
+    points) gets the function already compiled: no tracing, no compilation.
     """
     key = _structure_key(plan, variant)
     hit = _CHUNK_FUNCTIONS.get(key)

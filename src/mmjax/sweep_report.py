@@ -35,7 +35,14 @@ from matplotlib.transforms import offset_copy  # noqa: E402
 from .report import DPI, _run_colors  # noqa: E402
 from .stats import PER_CHANNEL_METRICS, FailureSpec, metric_units, unit_of  # noqa: E402
 from .sweep_design import Axis, Statistic, point_tables, stability_margin  # noqa: E402
-from .sweep_results import LABELS, SweepData, best_point, read_sweep, robustness_margin  # noqa: E402
+from .sweep_results import (  # noqa: E402
+    LABELS,
+    SweepData,
+    best_over_gains,
+    design_best,
+    read_sweep,
+    robustness_margin,
+)
 
 STAT_WORDS = {"mean": "mean", "std": "std", "p50": "median", "p90": "p90", "p95": "p95", "p99": "p99", "max": "max"}
 CMAP = "YlOrRd"  # light = good, dark red = bad (every statistic: bigger is worse)
@@ -269,8 +276,8 @@ def heatmap(
                     # below the cell centre, which is kept for the best / config markers
                     ax.annotate(_fmt(val), (ix, iy), xytext=(0, -5), textcoords="offset points", ha="center",
                                 va="top", fontsize=7, color="white" if dark else "black")  # fmt: skip
-            ib = best_point(prim[sub].ravel(), (data.points_done & data.stable)[sub].ravel(),
-                            None if tb is None else tb[sub].ravel())  # fmt: skip
+            ib = best_over_gains(prim[sub].ravel(), (data.points_done & data.stable)[sub].ravel(), sub.shape,
+                                 [ax_x.is_scale, ax_y.is_scale], None if tb is None else tb[sub].ravel())  # fmt: skip
             best_xy, best_val = (None, None) if ib < 0 else (np.unravel_index(ib, sub.shape), prim[sub].ravel()[ib])
             held_txt = ", ".join(f"{k} = {_fmt(val)}" for k, val in held.items())
         else:
@@ -282,7 +289,7 @@ def heatmap(
             bad = good & ~data.stable
             if bad.any():
                 ax.scatter(cx_.to_plot(xv[bad]), cy_.to_plot(yv[bad]), marker="x", color="k", s=30, lw=1.0)
-            ib = best_point(prim, data.points_done & data.stable, tb)
+            ib = design_best(d, prim, data.points_done & data.stable, tb)
             best_xy = None if ib < 0 else (cx_.to_plot(xv[ib]), cy_.to_plot(yv[ib]))
             best_val = None if ib < 0 else prim[ib]
             held_txt = "the other axes vary from point to point" if len(d.axes) > 2 else ""
@@ -318,8 +325,9 @@ def heatmap(
                                       label="as configured"))  # fmt: skip
         if best_xy is not None:
             ax.plot(*best_xy, marker="*", ms=14, mfc="white", mec="k", mew=1.0, ls="", transform=above(ax))
+            worst = " (worst case over the scale)" if ax_x.is_scale or ax_y.is_scale else ""
             handles.append(Line2D([], [], marker="*", ms=12, mfc="white", mec="k", ls="",
-                                  label=f"best {primary.text} = {_fmt(best_val)}"))  # fmt: skip
+                                  label=f"best {primary.text} = {_fmt(best_val)}{worst}"))  # fmt: skip
         ax.set_xlabel(_axis_text(ax_x))
         ax.set_ylabel(_axis_text(ax_y))
         ax.set_title(_label(v) + (f"\n({held_txt})" if held_txt else ""), fontsize=10)
@@ -710,19 +718,18 @@ def summary_text(data: SweepData | str | Path) -> str:
         lines.append(f"{n_bad} point(s) break h (c1 + k) > 1/4 (flagged in /stable)")
     primary = Statistic.parse(cfg["sweep"]["statistic"], data.channels)
     cfg_pt = _config_point(data)
+    scale_keys = [a.key for a in d.axes if a.is_scale]
     for v in data.variants:
         b = data.best[v]
         ib = int(b.get("point", -1))
-        at = (
-            ", ".join(f"{a.key} = {_fmt(d.values[ib, j] * a.display_factor)}" for j, a in enumerate(d.axes))
-            if ib >= 0
-            else "—"
-        )
         f = data.failure[v]
-        txt = f"{_label(v):>10}: best {primary.text} = {_fmt(b.get('value', np.nan))} at {at}"
         if ib >= 0:
-            txt += f" (P(failure) {f['p'][ib]:.3g} [{f['ci_low'][ib]:.3g}, {f['ci_high'][ib]:.3g}])"
-        lines.append(txt)
+            at = ", ".join(f"{a.key} = {_fmt(d.values[ib, j] * a.display_factor)}" for j, a in enumerate(d.axes))
+            worst = f" (worst case over {', '.join(scale_keys)})" if scale_keys else ""
+            lines.append(f"{_label(v):>10}: best {primary.text} = {_fmt(b.get('value', np.nan))}{worst} at {at} "
+                         f"(P(failure) {f['p'][ib]:.3g} [{f['ci_low'][ib]:.3g}, {f['ci_high'][ib]:.3g}])")  # fmt: skip
+        else:
+            lines.append(f"{_label(v):>10}:")
         if cfg_pt is not None:
             val = data.values(primary, v)[cfg_pt]
             rank = int(np.sum(data.values(primary, v)[data.points_done] < val)) + 1
@@ -730,7 +737,9 @@ def summary_text(data: SweepData | str | Path) -> str:
                          f"[{f['ci_low'][cfg_pt]:.3g}, {f['ci_high'][cfg_pt]:.3g}], rank {rank}/{done}")  # fmt: skip
     for r in margin_rows(data):
         held = ", ".join(f"{k} = {_fmt(v)}" for k, v in r["held"].items())
-        if len(d.axes) <= 2 or not held:
+        ib = int(data.best[r["variant"]].get("point", -1))
+        at_best = ib >= 0 and all(np.isclose(d.column(k)[ib], val) for k, val in r["held"].items())
+        if len(d.axes) <= 2 or at_best:  # more axes: the margin at the best gains only (all in margins.md)
             lines.append(f"{_label(r['variant']):>10}: margin in {r['label']} (P(failure) ≤ {r['level']:g})"
                          f"{' at ' + held if held else ''}: {_margin_text(r)}")  # fmt: skip
     return "\n".join(lines)

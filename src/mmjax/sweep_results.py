@@ -19,7 +19,9 @@ with the axis values as (P,) coordinates::
     /<variant>/stats/<name> (D..., 7[, n])   mean, std, p50, p90, p95, p99, max per point
     /<variant>/worst/<name> (D...[, n])      index of the worst sample of each point
     /<variant>/failure/{k,n,p,ci_low,ci_high} (D...)   P(failure spec) per point, Clopper–Pearson
-    /<variant> attrs: best_statistic, best_point, best_value, best_<axis key>
+    /<variant> attrs: best_statistic, best_point, best_value, best_<axis key>: the gain setting
+           whose worst sweep.statistic over the uncertainty-scale axes is smallest (stable points
+           only), at its worst scale; best_point = −1 when no axis is a gain
 
 Rows of chunks not (yet) run are NaN (status −1); statistics of a point use
 its finished samples. The file is written to a temporary name and renamed:
@@ -114,6 +116,45 @@ def best_point(values: np.ndarray, eligible: np.ndarray, tiebreak: np.ndarray | 
     idx = np.flatnonzero(ok)
     keys = [values[idx]] if tiebreak is None else [np.nan_to_num(tiebreak[idx], nan=np.inf), values[idx]]
     return int(idx[np.lexsort(keys)[0]])
+
+
+def best_over_gains(
+    values: np.ndarray, eligible: np.ndarray, shape, is_scale, tiebreak: np.ndarray | None = None
+) -> int:
+    """The best point of a grid: the gain setting whose worst value over the uncertainty-scale axes is smallest.
+
+    values, eligible, tiebreak: (P,) over the grid `shape` (C order); is_scale: per axis, whether it
+    is an uncertainty scale (a larger scale is not a better choice, so those axes are worst-cased, not
+    optimized). Returns the flat index of that gain setting at its worst scale values; −1 when no
+    gain setting is eligible at every scale, or when no axis is a gain.
+    """
+    if all(is_scale):
+        return -1
+    scale_axes = tuple(i for i, sc in enumerate(is_scale) if sc)
+    v = np.where(eligible & np.isfinite(values), values, np.nan).reshape(shape)
+    gain_shape = tuple(n for n, sc in zip(shape, is_scale, strict=True) if not sc)
+    worst = v.max(axis=scale_axes) if scale_axes else v  # NaN anywhere (not run, unstable) rules a setting out
+    tb = None
+    if tiebreak is not None:
+        t = np.asarray(tiebreak, float).reshape(shape)
+        tb = (t.max(axis=scale_axes) if scale_axes else t).ravel()
+    combo = best_point(worst.ravel(), np.isfinite(worst.ravel()), tb)
+    if combo < 0:
+        return -1
+    g_multi = list(np.unravel_index(combo, gain_shape))
+    at = v[tuple(slice(None) if sc else g_multi.pop(0) for sc in is_scale)]  # over the scale axes, at this setting
+    s_multi = list(np.unravel_index(int(np.argmax(at)), at.shape)) if scale_axes else []
+    g_multi = list(np.unravel_index(combo, gain_shape))
+    full = tuple(s_multi.pop(0) if sc else g_multi.pop(0) for sc in is_scale)
+    return int(np.ravel_multi_index(full, shape))
+
+
+def design_best(design: SweepDesign, values, eligible, tiebreak=None) -> int:
+    """`best_over_gains` for a grid; for a sampled design the best of all eligible points (−1: no gain axis)."""
+    is_scale = [a.is_scale for a in design.axes]
+    if design.grid_shape is not None:
+        return best_over_gains(values, eligible, design.grid_shape, is_scale, tiebreak)
+    return -1 if all(is_scale) else best_point(values, eligible, tiebreak)
 
 
 # --------------------------------------------------------------------------- robustness margins
@@ -292,9 +333,8 @@ def write_sweep_file(path, plan, prov: dict, draw_schema: dict, metric_schema: d
             eligible = rows_done.all(1) & plan.stable
             if not eligible.any():
                 eligible = rows_done.all(1)
-            ib = best_point(
-                vals, eligible, statistic_values(stats, fail, tiebreak) if primary.stat == "failure" else None
-            )
+            tb = statistic_values(stats, fail, tiebreak) if primary.stat == "failure" else None
+            ib = design_best(design, vals, eligible, tb)
             g.attrs.update({"best_statistic": primary.text, "best_point": ib,
                             "best_value": float(vals[ib]) if ib >= 0 else np.nan})  # fmt: skip
             for j, a in enumerate(design.axes):
