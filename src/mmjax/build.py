@@ -10,6 +10,7 @@ import jax.numpy as jnp
 from .disturbance import Disturbance
 from .gains import Gains
 from .models import get_model
+from .path import PathReference, start_pose
 from .reference import SineReference
 from .rollout import Plant, Scenario, System
 
@@ -55,10 +56,28 @@ def build_gains(cfg: dict) -> Gains:
 
 
 def build_reference(cfg: dict):
+    """The reference's parameter pytree (`SineReference` or, for kind = "path", `PathReference`)."""
     r = cfg["reference"]
-    return SineReference(
-        *(jnp.asarray(r[k], jnp.float64) for k in ("amplitude", "frequency", "phase", "offset"))
-    )
+    sines = [jnp.asarray(r[k], jnp.float64) for k in ("amplitude", "frequency", "phase", "offset")]
+    if r["kind"] == "path":
+        model = get_model(cfg["model"]["name"])
+        scalar = lambda k: jnp.asarray(r[k], jnp.float64)  # noqa: E731
+        return PathReference(
+            r["path"], scalar("speed"), scalar("size"), scalar("heading"), scalar("ramp"),
+            jnp.asarray(model.base_map(nominal_params(cfg)), jnp.float64), *sines,
+        )  # fmt: skip
+    return SineReference(*sines)
+
+
+def initial_pose(cfg: dict, reference) -> jnp.ndarray:
+    """(n_pose,): ``initial.pose`` if given, else where the reference starts (a path), else
+    the model's initial pose."""
+    model = get_model(cfg["model"]["name"])
+    if cfg["initial"]["pose"] is not None:
+        return jnp.asarray(cfg["initial"]["pose"], jnp.float64)
+    if isinstance(reference, PathReference):
+        return start_pose(reference)
+    return jnp.asarray(model.initial_pose, jnp.float64).reshape(model.n_pose)
 
 
 def build_disturbance(cfg: dict) -> Disturbance:
@@ -90,12 +109,13 @@ def build_scenario(cfg: dict) -> Scenario:
         q_noise=zeros,
         qd_noise=zeros,
     )
+    reference = build_reference(cfg)
     return Scenario(
         plant=plant,
         nominal=p,
-        reference=build_reference(cfg),
+        reference=reference,
         q0=jnp.asarray(cfg["initial"]["q"], jnp.float64),
         qd0=jnp.asarray(cfg["initial"]["qd"], jnp.float64),
-        pose0=jnp.asarray(model.initial_pose, jnp.float64).reshape(model.n_pose),
+        pose0=initial_pose(cfg, reference),
         noise_key=jax.random.key_data(jax.random.key(cfg["run"]["seed"])),
     )

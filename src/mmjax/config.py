@@ -22,6 +22,7 @@ from typing import Any
 from .control import SWITCHING
 from .models import MODELS
 from .observer import OBSERVERS
+from .path import PATHS
 from .reference import REFERENCES
 
 
@@ -37,6 +38,7 @@ FLOAT, POS, NONNEG, INT_POS, STR, BOOL, VEC, VEC_POS, VEC_NONNEG, VEC_POS_INF, D
     "positive float (inf for none) or list of n of them", "table",
 )  # fmt: skip
 STRLIST = "list of strings"
+POSE_VEC = "list of n_pose floats (the model's pose)"
 
 # section -> key -> (kind, default, choices or None)
 SCHEMA: dict[str, dict[str, tuple]] = {
@@ -64,11 +66,20 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "L0": (VEC_POS, None, None),
     },
     "reference": {
+        # default per model (Model.config_defaults): "path" for a mobile base
         "kind": (STR, "sine", tuple(REFERENCES)),
+        # sines; with kind = "path" on the channels the base does not drive (the arm)
         "amplitude": (VEC, 1.0, None),
         "frequency": (VEC_NONNEG, 1.0, None),
         "phase": (VEC, 0.0, None),
         "offset": (VEC, 0.0, None),
+        # kind = "path" (see mmjax.path): base path, speed (m/s; figure8: mean),
+        # size (m: circle radius, figure8 half-length), heading (rad), ramp (s, start from rest)
+        "path": (STR, "figure8", PATHS),
+        "speed": (POS, 0.5, None),
+        "size": (POS, 0.75, None),
+        "heading": (FLOAT, 0.0, None),
+        "ramp": (NONNEG, 1.0, None),
     },
     "disturbance": {
         "bias": (VEC, 5.0, None),
@@ -91,6 +102,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "initial": {
         "q": (VEC, 0.0, None),
         "qd": (VEC, 0.0, None),
+        # models with a pose: [x (m), y (m), φ (rad)]; default the reference's start pose
+        # (kind = "path": on the path) or the model's initial pose
+        "pose": (POSE_VEC, None, None),
     },
     "output": {
         "record_every": (INT_POS, 10, None),
@@ -260,15 +274,28 @@ def validate(raw: Mapping | None = None) -> dict:
             if k not in keys:
                 _fail(f"{sec}.{k}", f"unknown key; allowed: {sorted(keys)}")
         out = {}
+        model_defaults = model.config_defaults.get(sec, {})
         for k, (kind, default, choices) in keys.items():
-            v = given.get(k, copy.deepcopy(default))
+            v = given.get(k, copy.deepcopy(model_defaults.get(k, default)))
             if v is None:
                 out[k] = None
                 continue
             if choices == "models":
                 choices = tuple(MODELS)
+            if kind == POSE_VEC:
+                if not model.n_pose:
+                    _fail(f"{sec}.{k}", f"model {model_name} has no pose")
+                out[k] = check_value(f"{sec}.{k}", v, VEC, None, model.n_pose)
+                continue
             out[k] = check_value(f"{sec}.{k}", v, kind, choices, n)
         cfg[sec] = out
+    if cfg["reference"]["kind"] == "path" and model.base_map is None:
+        allowed = sorted(m for m, mod in MODELS.items() if mod.base_map is not None)
+        _fail(
+            "reference.kind",
+            f"'path' drives a mobile base along a path; model {model_name} has none "
+            f"(no Model.base_map). Models with a mobile base: {allowed}",
+        )
 
     # physical parameters: known names, positive (g may be 0)
     names = model.param_names()
@@ -322,12 +349,15 @@ def _check_stability(ctrl: dict):
 
 
 def _check_failure_spec(text: str, model):
+    from .metrics import POSE_METRICS
     from .stats import FailureSpec
 
     try:
-        FailureSpec.parse(text, channels=model.channels)
+        spec = FailureSpec.parse(text, channels=model.channels)
     except ValueError as e:
         _fail("mc.failure", str(e))
+    if spec.metric in POSE_METRICS and not model.n_pose:
+        _fail("mc.failure", f"{spec.metric!r} needs a model with a pose; {model.name} has none")
 
 
 def to_json(cfg: Mapping) -> str:

@@ -26,11 +26,16 @@ class NominalTerms(NamedTuple):
 
 
 class Reference(NamedTuple):
-    """Desired trajectory at one instant: q_d, q̇_d, q̈_d, each (n,)."""
+    """Desired trajectory at one instant: q_d, q̇_d, q̈_d, each (n,).
+
+    pose: desired base pose (n_pose,) for models with a pose (e.g. [x_d, y_d, φ_d]
+    of a path reference), or None when the reference does not prescribe one.
+    """
 
     q: jnp.ndarray
     qd: jnp.ndarray
     qdd: jnp.ndarray
+    pose: jnp.ndarray | None = None
 
 
 def _sign(s, phi):

@@ -25,6 +25,7 @@ TRAJECTORY_INFO = {
     "qd": ("qd", "joint velocities"),
     "q_d": ("q", "desired joint positions"),
     "pose": ("pose", "base pose from the constraint (nonholonomic models)"),
+    "pose_d": ("pose", "desired base pose of the reference (NaN if it prescribes none)"),
     "tau": ("tau", "applied control input"),
     "tau_cmd": ("tau", "commanded control input (before saturation)"),
     "d": ("tau", "external disturbance d(t)"),

@@ -3,7 +3,9 @@
 `init_metrics` makes the accumulator, `update_metrics` folds one time step
 into it, `finalize_metrics` turns it into named metrics. All pure and
 vmappable. Units follow the channels: z1 in the units of q, τ in the units of
-the inputs.
+the inputs. For models with a pose (a mobile base) the base position error
+|(x, y) − (x_d, y_d)| (m) of the reconstructed pose is accumulated as well
+(`POSE_METRICS`); the metric set is static per model.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ class StepSignals(NamedTuple):
     saturated: jnp.ndarray  # bool (n,)
     d_lumped: jnp.ndarray  # what the observer should estimate
     d_hat: jnp.ndarray
+    base_error: jnp.ndarray | None = None  # |(x, y) − (x_d, y_d)| () (m), models with a pose
 
 
 class Accumulator(NamedTuple):
@@ -41,10 +44,25 @@ class Accumulator(NamedTuple):
     obs_sq_late: jnp.ndarray  # (n,)
     status: jnp.ndarray  # int32 result code ()
     fail_step: jnp.ndarray  # int32 step of divergence, −1 if none ()
+    # models with a pose only (None otherwise): base position error e = |(x, y) − (x_d, y_d)|
+    base_sq: jnp.ndarray | None = None  # Σ e² ()
+    base_sq_late: jnp.ndarray | None = None  # Σ e² after the transient ()
+    base_max_late: jnp.ndarray | None = None  # max e after the transient ()
 
 
-def init_metrics(n: int, dtype) -> Accumulator:
+def base_position_error(pose, pose_d):
+    """|(x, y) − (x_d, y_d)| (m), (): the pose starts with the planar base position."""
+    e = pose[:2] - pose_d[:2]
+    return jnp.sqrt(jnp.sum(e * e))
+
+
+def init_metrics(n: int, dtype, n_pose: int = 0) -> Accumulator:
+    """Zero accumulator for n channels; with ``n_pose > 0`` it also holds the base error sums."""
     z = jnp.zeros((n,), dtype)
+    base = {}
+    if n_pose:
+        e = jnp.zeros((), dtype)
+        base = dict(base_sq=e, base_sq_late=e, base_max_late=e)
     return Accumulator(
         sse=z,
         sse_late=z,
@@ -59,6 +77,7 @@ def init_metrics(n: int, dtype) -> Accumulator:
         obs_sq_late=z,
         status=jnp.zeros((), jnp.int32),
         fail_step=jnp.full((), -1, jnp.int32),
+        **base,
     )
 
 
@@ -69,6 +88,13 @@ def update_metrics(acc: Accumulator, sig: StepSignals, i, transient_steps: int, 
     err = sig.d_lumped - sig.d_hat
     e2 = err * err
     abs_z = jnp.abs(sig.z1)
+    if acc.base_sq is not None:
+        e, e2b = sig.base_error, sig.base_error * sig.base_error
+        acc = acc._replace(
+            base_sq=acc.base_sq + e2b,
+            base_sq_late=acc.base_sq_late + jnp.where(late, e2b, 0.0),
+            base_max_late=jnp.where(late, jnp.maximum(acc.base_max_late, e), acc.base_max_late),
+        )
     return acc._replace(
         sse=acc.sse + z2,
         sse_late=acc.sse_late + jnp.where(late, z2, 0.0),
@@ -116,7 +142,15 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
     ),
     "status": ("1", "result code: 0 ok, 1 diverged, 2 non-finite, 3 saturated"),
     "fail_time": ("s", "time of divergence (NaN if none)"),
+    # models with a pose only (POSE_METRICS); NaN when the reference prescribes no pose
+    "rms_base_error": ("m", "RMS base position error |(x, y) − (x_d, y_d)|, whole run"),
+    "rms_base_error_late": (
+        "m",
+        "RMS base position error |(x, y) − (x_d, y_d)| after the transient",
+    ),
+    "max_base_error_late": ("m", "max base position error |(x, y) − (x_d, y_d)| after the transient"),
 }
+POSE_METRICS = ("rms_base_error", "rms_base_error_late", "max_base_error_late")
 
 
 def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: float) -> dict:
@@ -127,7 +161,7 @@ def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: f
     status = jnp.where((acc.status == OK) & (acc.sat_steps > 0), SATURATED, acc.status).astype(
         jnp.int32
     )
-    return {
+    out = {
         "rms_z1": jnp.sqrt(acc.sse / n_steps),
         "rms_z1_late": jnp.sqrt(acc.sse_late / n_late),
         "rms_total": jnp.sqrt(jnp.sum(acc.sse) / n_steps),
@@ -145,3 +179,8 @@ def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: f
             acc.sse.dtype
         ),
     }
+    if acc.base_sq is not None:
+        out["rms_base_error"] = jnp.sqrt(acc.base_sq / n_steps)
+        out["rms_base_error_late"] = jnp.sqrt(acc.base_sq_late / n_late)
+        out["max_base_error_late"] = acc.base_max_late
+    return out

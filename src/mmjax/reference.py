@@ -1,4 +1,4 @@
-"""Desired trajectories q_d(t) with their first two derivatives.
+"""Desired trajectories q_d(t) with their first two derivatives (and optionally a desired pose).
 
 A reference is a kind (static name) plus a parameter pytree; evaluating it
 returns a `Reference` (q_d, q̇_d, q̈_d). References are shared by all samples of
@@ -12,6 +12,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 
 from .control import Reference
+from .path import PathReference, path_reference  # noqa: F401  (re-exported)
 from .pytree import pytree_dataclass
 
 
@@ -32,7 +33,8 @@ def sine_reference(rp: SineReference, t) -> Reference:
     return Reference(rp.offset + rp.amplitude * s, rp.amplitude * w * c, -rp.amplitude * w * w * s)
 
 
-REFERENCES: dict[str, Callable] = {"sine": sine_reference}
+# kind -> evaluate(params, t) -> Reference; "path": a base path plus arm sines (see `mmjax.path`)
+REFERENCES: dict[str, Callable] = {"sine": sine_reference, "path": path_reference}
 
 
 def evaluate_reference(kind: str, rp, t) -> Reference:

@@ -237,7 +237,8 @@ def merge_mc(paths, out_path) -> tuple[Path, bool]:
 
 LABELS = {"ndo": "SMC + NDO", "none": "SMC alone"}
 REPORT_METRICS = ("rms_total_late", "rms_z1_late", "max_z1_late", "settling_time", "peak_tau",
-                  "chattering", "rms_obs_error_late")  # fmt: skip
+                  "chattering", "rms_obs_error_late",
+                  "rms_base_error_late", "max_base_error_late")  # fmt: skip  (base: models with a pose)
 
 
 def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:

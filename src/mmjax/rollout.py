@@ -32,6 +32,7 @@ from .metrics import (
     NON_FINITE,
     Accumulator,
     StepSignals,
+    base_position_error,
     finalize_metrics,
     init_metrics,
     mark_failure,
@@ -192,10 +193,13 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
         return terms.mass @ qdd + terms.coriolis + terms.gravity - tau
 
     def signals(q, qd, pose, ref, tau, tau_cmd, s, d, d_lumped, d_hat):
-        return dict(
+        sig = dict(
             q=q, qd=qd, pose=pose, q_d=ref.q, tau=tau, tau_cmd=tau_cmd, s=s,
             d=d, d_lumped=d_lumped, d_hat=d_hat,
         )  # fmt: skip
+        if model.n_pose:  # desired pose of the reference; NaN when it prescribes none
+            sig["pose_d"] = ref.pose if ref.pose is not None else jnp.full_like(pose, jnp.nan)
+        return sig
 
     if system.mode == "continuous":
 
@@ -269,7 +273,8 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
         acc = update_metrics(
             carry.acc,
             StepSignals(sig["q"] - sig["q_d"], sig["tau"], sig["tau_cmd"] != sig["tau"],
-                        sig["d_lumped"], sig["d_hat"]),
+                        sig["d_lumped"], sig["d_hat"],
+                        base_position_error(sig["pose"], sig["pose_d"]) if model.n_pose else None),
             i, system.transient_steps, system.settle_tol,
         )  # fmt: skip
         acc = jax.tree_util.tree_map(lambda a, b: jnp.where(carry.alive, a, b), acc, carry.acc)
@@ -285,7 +290,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
     q0, qd0 = scenario.q0, scenario.qd0
     x0 = State(q0, qd0, scenario.pose0, obs.init(gains, q0, qd0))
     zeros = jnp.zeros((n,), dtype)
-    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype), jnp.array(True))
+    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose), jnp.array(True))
     return step, carry0
 
 

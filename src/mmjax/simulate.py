@@ -1,4 +1,5 @@
-"""The `simulate` job: one scenario (the paper's by default), trajectories to HDF5, Fig. 2–4.
+"""The `simulate` job: one scenario (the paper's by default), trajectories to HDF5, Fig. 2–4
+(and Fig. 5, the base path, for a model with a pose).
 
 The configured run (SMC + NDO by default) and, when
 ``output.compare_without_observer`` is set, the same run with
@@ -48,6 +49,11 @@ class SimulationResult:
                          f"{fmt(m['rms_obs_error_late'])}")  # fmt: skip
             lines.append(f"{'':>5}  peak |τ| {fmt(m['peak_tau'])}, settling time "
                          f"{float(m['settling_time']):.3f} s, status {int(m['status'])}")  # fmt: skip
+            if "rms_base_error_late" in m:  # models with a pose
+                lines.append(f"{'':>5}  base position error over [{t0:g}, {T:g}] s: RMS "
+                             f"{float(m['rms_base_error_late']):.3e} m, max "
+                             f"{float(m['max_base_error_late']):.3e} m (whole run RMS "
+                             f"{float(m['rms_base_error']):.3e} m)")  # fmt: skip
         if "ndo" in self.metrics and "none" in self.metrics:
             ratio = self.metrics["none"]["rms_z1_late"] / self.metrics["ndo"]["rms_z1_late"]
             lines.append(f"tracking RMS ratio SMC alone / SMC + NDO per channel: "

@@ -12,8 +12,10 @@ Families (all optional):
   (nominal·(1 + rel·N(0, 1)) truncated at ±trunc σ) or ``lognormal``
   (nominal·exp(sigma·N(0, 1))).
 - ``payload = [lo, hi]``: point mass (kg) at the end effector, uniform.
-- ``viscous = [lo, hi]``, ``coulomb = [lo, hi]``: joint friction per joint, uniform.
+- ``viscous = [lo, hi]``, ``coulomb = [lo, hi]``: joint friction per joint, uniform;
+  or one [lo, hi] per channel (e.g. friction on the wheels only).
 - ``q0``, ``qd0``: initial-state offsets, uniform ± (per channel).
+- ``pose0``: initial base-pose offsets, uniform ± (per pose entry; models with a pose).
 - ``q_noise``, ``qd_noise``: sensor noise std (``sampled`` mode only).
 - ``tau_max_rel``: actuator limits simulation.tau_max·(1 + rel·U(−1, 1)).
 - ``[uncertainty.disturbance]``: ``bias = [lo, hi]`` (added constant),
@@ -40,10 +42,10 @@ from .rollout import Scenario
 DISTRIBUTIONS = ("fixed", "uniform", "normal", "lognormal")
 # fold_in ids of the families: stable, so enabling one family never changes another's draws
 _FAMILY = dict(params=1, payload=2, viscous=3, coulomb=4, q0=5, qd0=6, tau_max=7,
-               bias=8, multisine=9, steps=10, noise=11, sensor=12)  # fmt: skip
+               bias=8, multisine=9, steps=10, noise=11, sensor=12, pose0=13)  # fmt: skip
 
 _TOP_KEYS = ("params", "payload", "viscous", "coulomb", "q0", "qd0", "q_noise", "qd_noise",
-             "tau_max_rel", "disturbance")  # fmt: skip
+             "tau_max_rel", "disturbance", "pose0")  # fmt: skip
 _DIST_KEYS = ("include_base", "bias", "multisine", "steps", "noise")
 
 
@@ -118,7 +120,23 @@ def check_uncertainty(raw, cfg, model) -> dict:
         out["payload"] = _range("uncertainty.payload", raw["payload"])
     for k in ("viscous", "coulomb"):
         if k in raw:
-            out[k] = _range(f"uncertainty.{k}", raw[k])
+            v = raw[k]
+            if isinstance(v, list) and v and all(isinstance(x, list) for x in v):  # per channel
+                if len(v) != n:
+                    raise ConfigError(
+                        f"uncertainty.{k}: expected [lo, hi] or {n} of them (one per channel), "
+                        f"got {len(v)}"
+                    )
+                out[k] = [_range(f"uncertainty.{k}[{i}]", x) for i, x in enumerate(v)]
+            else:
+                out[k] = _range(f"uncertainty.{k}", v)
+    if "pose0" in raw:
+        if not model.n_pose:
+            raise ConfigError(f"uncertainty.pose0: model {model.name} has no pose")
+        out["pose0"] = check_value(
+            "uncertainty.pose0", raw["pose0"],
+            "non-negative float or list of n non-negative floats", None, model.n_pose,
+        )  # fmt: skip
     for k in ("q0", "qd0", "q_noise", "qd_noise"):
         out[k] = check_value(
             f"uncertainty.{k}",
@@ -248,12 +266,15 @@ def sample_scenario(
         draws["payload"] = mass
 
     plant = base.plant
-    viscous = (
-        _uniform(fam("viscous"), (n,), *unc["viscous"], dt) if "viscous" in unc else plant.viscous
-    )
-    coulomb = (
-        _uniform(fam("coulomb"), (n,), *unc["coulomb"], dt) if "coulomb" in unc else plant.coulomb
-    )
+
+    def friction(name, default):
+        if name not in unc:
+            return default
+        lo_hi = jnp.asarray(unc[name], dt)  # (2,) or (n, 2) per channel
+        return _uniform(fam(name), (n,), lo_hi[..., 0], lo_hi[..., 1], dt)
+
+    viscous = friction("viscous", plant.viscous)
+    coulomb = friction("coulomb", plant.coulomb)
     for name, v in (("viscous", viscous), ("coulomb", coulomb)):
         if name in unc:
             draws[f"friction_{name}"] = v
@@ -268,6 +289,11 @@ def sample_scenario(
         draws["q0"] = q0
     if any(unc["qd0"]):
         draws["qd0"] = qd0
+    pose0 = base.pose0
+    if "pose0" in unc:
+        spread = jnp.asarray(unc["pose0"], dt)
+        pose0 = pose0 + spread * jax.random.uniform(fam("pose0"), spread.shape, dt, -1.0, 1.0)
+        draws["pose0"] = pose0
     tau_lim = jnp.asarray(tau_max, dt)
     if unc["tau_max_rel"] > 0:
         tau_lim = tau_lim * (
@@ -288,7 +314,9 @@ def sample_scenario(
         qd_noise=jnp.asarray(unc["qd_noise"], dt),
     )
     noise_key = jax.random.key_data(fam("sensor"))
-    return dataclasses.replace(base, plant=plant, q0=q0, qd0=qd0, noise_key=noise_key), draws
+    return dataclasses.replace(
+        base, plant=plant, q0=q0, qd0=qd0, pose0=pose0, noise_key=noise_key
+    ), draws
 
 
 def sample_disturbance(
@@ -361,6 +389,7 @@ DRAW_UNITS = {
     "friction_coulomb": "tau",
     "q0": "q",
     "qd0": "qd",
+    "pose0": "m, m, rad",
     "tau_max": "tau",
     "dist_bias": "tau",
     "multisine_amplitude": "tau",

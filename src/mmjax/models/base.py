@@ -12,13 +12,20 @@ of a parameter pytree `p` and arrays:
 A model may carry extra kinematic states (`n_pose`, e.g. the pose (x, y, φ)
 of a nonholonomic base) that do not enter M, C, G but are integrated beside
 q and q̇ with ``pose_rate(p, q, qd, pose) -> (n_pose,)``. The engine treats
-every model alike; ``n_pose = 0`` means there is none.
+every model alike; ``n_pose = 0`` means there is none. A pose starts with the
+base's planar position (x, y) (m); the base position error metrics use those
+entries.
+
+A model with a mobile base may say how its coordinates follow a base path
+with ``base_map(p) -> (n, 2)``: q̇ = base_map(p) [v, ω] for a base moving at
+forward speed v (m/s) and yaw rate ω (rad/s), zero rows for the channels the
+base does not drive (e.g. the arm). The ``path`` reference uses it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
@@ -45,6 +52,9 @@ class Model:
             end effector, or None when the model has no end effector.
         channels: names of the n channels; units: their units.
         n_pose, pose_rate, pose_names: extra kinematic states (see above).
+        base_map: base path -> coordinates (see above), or None.
+        config_defaults: section -> key -> default that differs from the
+            global config defaults for this model (e.g. its default reference).
     """
 
     name: str
@@ -63,6 +73,8 @@ class Model:
     pose_rate: Callable = _no_pose_rate
     pose_names: tuple[str, ...] = ()
     initial_pose: tuple[float, ...] = ()
+    base_map: Callable | None = None
+    config_defaults: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
 
     def forward_dynamics(self, p, q, qd, force):
         """q̈ = M(q)⁻¹ (force − C q̇ − G), force = τ + d (all generalized)."""

@@ -240,6 +240,24 @@ def pose_rate(p, q, qd, pose):
     return jnp.stack([u * jnp.cos(phi), u * jnp.sin(phi), om])
 
 
+def base_map(p):
+    """(4, 2): wheel and joint rates per unit base speed and yaw rate, q̇ = B [v, ω].
+
+    θ̇R = (v + b ω)/r, θ̇L = (v − b ω)/r (the inverse of the rolling constraint); the
+    arm rows are zero. Used by the ``path`` reference (see `mmjax.path`).
+    """
+    inv_r = 1.0 / p.r
+    z = jnp.zeros_like(inv_r)
+    return jnp.stack(
+        [
+            jnp.stack([inv_r, p.b * inv_r]),
+            jnp.stack([inv_r, -p.b * inv_r]),
+            jnp.stack([z, z]),
+            jnp.stack([z, z]),
+        ]
+    )
+
+
 def kinetic_energy(p, q, qd):
     """Reduced T_r(q, q̇) = T_f(q_f, S q̇) (J); the pose does not matter (taken as 0)."""
     q_f = full_coordinates(q, jnp.zeros((3,), dtype=q.dtype))
@@ -270,6 +288,9 @@ _META = dict(
     with_payload=with_payload,
     pose_names=POSE_NAMES,
     initial_pose=(0.0, 0.0, 0.0),
+    base_map=base_map,
+    # a mobile manipulator follows a base path by default (a figure-eight, see `mmjax.path`)
+    config_defaults={"reference": {"kind": "path"}},
 )
 
 DIFFDRIVE2LINK = Model(
