@@ -289,8 +289,9 @@ _META = dict(
     pose_names=POSE_NAMES,
     initial_pose=(0.0, 0.0, 0.0),
     base_map=base_map,
-    # a mobile manipulator follows a base path by default (a figure-eight, see `mmjax.path`)
-    config_defaults={"reference": {"kind": "path"}},
+    # a mobile manipulator follows a base path by default (a figure-eight, see `mmjax.path`);
+    # its results go to results/diffdrive2link, not over the paper's
+    config_defaults={"reference": {"kind": "path"}, "run": {"name": "diffdrive2link"}},
 )
 
 DIFFDRIVE2LINK = Model(
