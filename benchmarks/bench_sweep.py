@@ -45,8 +45,8 @@ def raw_config(points: int, samples: int, steps: int, chunk: int, dtype: str) ->
     }
 
 
-def sweep_timing(points: int, samples: int, steps: int, chunk: int, dtype: str, run: bool = True) -> dict:
-    """Compile (fresh, uncached) and run every chunk of a sweep; traces counted by a Python side effect."""
+def sweep_runner(points: int, samples: int, steps: int, chunk: int, dtype: str):
+    """Compile a fresh (uncached) sweep chunk function; returns (info, run) with run() -> seconds for all chunks."""
     import jax
 
     from mmjax.sweep import make_sweep_plan, resolve_sweep_config, sweep_chunk_function
@@ -56,22 +56,22 @@ def sweep_timing(points: int, samples: int, steps: int, chunk: int, dtype: str, 
     fn = sweep_chunk_function(plan, "ndo", on_trace=lambda: traces.append(1))
     t = time.perf_counter()
     fn.lower(*plan.chunk_args(0)).compile()
-    compile_s = time.perf_counter() - t
-    out = {"points": points, "samples": samples, "steps": steps, "chunk": plan.chunk_size,
-           "chunks": plan.n_chunks, "compile_s": compile_s}  # fmt: skip
-    if run:
-        jax.block_until_ready(fn(*plan.chunk_args(0)))  # warm (first call after compiling)
+    info = {"points": points, "samples": samples, "steps": steps, "chunk": plan.chunk_size,
+            "chunks": plan.n_chunks, "compile_s": time.perf_counter() - t, "traces": traces}  # fmt: skip
+    args = [plan.chunk_args(c) for c in range(plan.n_chunks)]
+    jax.block_until_ready(fn(*args[0]))  # warm (the first call after compiling)
+
+    def run():
         t = time.perf_counter()
-        for c in range(plan.n_chunks):
-            jax.block_until_ready(fn(*plan.chunk_args(c)))
-        run_s = time.perf_counter() - t
-        out.update(run_s=run_s, rate=plan.n_chunks * plan.chunk_size * steps / run_s)
-    out["traces"] = len(traces)
-    return out
+        for a in args:
+            jax.block_until_ready(fn(*a))
+        return time.perf_counter() - t
+
+    return info, run
 
 
-def mc_timing(total: int, steps: int, chunk: int, dtype: str) -> dict:
-    """One Monte Carlo run of `total` samples, the same chunk size."""
+def mc_runner(total: int, steps: int, chunk: int, dtype: str):
+    """One Monte Carlo run of `total` samples with the same chunk size; returns (info, run)."""
     import jax
     import jax.numpy as jnp
 
@@ -82,15 +82,18 @@ def mc_timing(total: int, steps: int, chunk: int, dtype: str) -> dict:
     plan = make_plan(resolve_mc_config(raw))
     t = time.perf_counter()
     fn = chunk_function(plan, "ndo").lower(jnp.asarray(plan.chunk_indices(0)), plan.gains).compile()
-    compile_s = time.perf_counter() - t
-    jax.block_until_ready(fn(jnp.asarray(plan.chunk_indices(0)), plan.gains))
-    t = time.perf_counter()
-    for c in range(plan.n_chunks):
-        jax.block_until_ready(fn(jnp.asarray(plan.chunk_indices(c)), plan.gains))
-    run_s = time.perf_counter() - t
-    rate = plan.n_chunks * plan.chunk_size * steps / run_s
-    return {"samples": total, "steps": steps, "chunk": plan.chunk_size, "chunks": plan.n_chunks,
-            "compile_s": compile_s, "run_s": run_s, "rate": rate}  # fmt: skip
+    info = {"samples": total, "steps": steps, "chunk": plan.chunk_size, "chunks": plan.n_chunks,
+            "compile_s": time.perf_counter() - t}  # fmt: skip
+    idx = [jnp.asarray(plan.chunk_indices(c)) for c in range(plan.n_chunks)]
+    jax.block_until_ready(fn(idx[0], plan.gains))
+
+    def run():
+        t = time.perf_counter()
+        for i in idx:
+            jax.block_until_ready(fn(i, plan.gains))
+        return time.perf_counter() - t
+
+    return info, run
 
 
 def main(argv=None) -> int:
@@ -101,6 +104,7 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk", type=int, default=1024, help="(point, sample) rows per compiled call (default 1024)")
     ap.add_argument("--few-points", type=int, default=4, help="the small sweep of the compile-time check (default 4)")
     ap.add_argument("--dtype", default="float64", choices=("float64", "float32"))
+    ap.add_argument("--repeat", type=int, default=2, help="timed runs of each, alternating; the best counts")
     ap.add_argument("--json", help="also write the results here")
     a = ap.parse_args(argv)
 
@@ -110,13 +114,25 @@ def main(argv=None) -> int:
 
     print(f"devices: {jax.devices()}; {a.points} points × {a.samples} samples × {a.steps} steps, chunk {a.chunk}, "
           f"{a.dtype}", flush=True)  # fmt: skip
-    few = sweep_timing(a.few_points, a.samples, a.steps, a.chunk, a.dtype, run=False)
-    print(f"sweep, {few['points']:>4} points: compile {few['compile_s']:6.2f} s, traces {few['traces']}", flush=True)
-    big = sweep_timing(a.points, a.samples, a.steps, a.chunk, a.dtype)
+    few, _ = sweep_runner(a.few_points, a.samples, a.steps, a.chunk, a.dtype)
+    print(f"sweep, {few['points']:>4} points: compile {few['compile_s']:6.2f} s, traces {len(few['traces'])}",
+          flush=True)  # fmt: skip
+    big, run_sweep = sweep_runner(a.points, a.samples, a.steps, a.chunk, a.dtype)
+    mc, run_mc = mc_runner(a.points * a.samples, a.steps, a.chunk, a.dtype)
+    # alternate the two runs and keep the best of each: load from other processes hits both alike
+    times = {"sweep": [], "mc": []}
+    for r in range(a.repeat):
+        times["sweep"].append(run_sweep())
+        times["mc"].append(run_mc())
+        print(f"  repeat {r + 1}/{a.repeat}: sweep {times['sweep'][-1]:.2f} s, Monte Carlo {times['mc'][-1]:.2f} s",
+              flush=True)  # fmt: skip
+    work = big["chunks"] * big["chunk"] * a.steps
+    big.update(run_s=min(times["sweep"]), rate=work / min(times["sweep"]), traces=len(big["traces"]))
+    few["traces"] = len(few["traces"])
+    mc.update(run_s=min(times["mc"]), rate=mc["chunks"] * mc["chunk"] * a.steps / min(times["mc"]))
     print(f"sweep, {big['points']:>4} points: compile {big['compile_s']:6.2f} s, traces {big['traces']} "
           f"over {big['chunks']} chunks; run {big['run_s']:.2f} s, {big['rate']:.4g} sample-steps/s",
           flush=True)  # fmt: skip
-    mc = mc_timing(a.points * a.samples, a.steps, a.chunk, a.dtype)
     print(f"Monte Carlo, {mc['samples']} samples: compile {mc['compile_s']:6.2f} s; run {mc['run_s']:.2f} s, "
           f"{mc['rate']:.4g} sample-steps/s", flush=True)  # fmt: skip
 

@@ -2,10 +2,12 @@
 
 All (point, sample) pairs of a sweep are laid out point-major, row r being
 sample r % N of point r // N, and cut into fixed-size chunks of
-``mc.chunk_size`` rows (the last one padded). A chunk's gains and uncertainty
-scales are per-row traced inputs, so one compiled function serves every
-chunk of every sweep of the same structure, whatever its points, its axes or
-its size: one compilation per observer variant for the whole sweep.
+``mc.chunk_size`` rows (the last one padded). Gains and uncertainty scales
+are traced inputs (per row: the uncertainty scales, the seeds and the gains
+that vary between points; once: the gains all points share), so one
+compiled function serves every chunk of every sweep of the same structure,
+whatever its points or its size: one compilation per observer variant for
+the whole sweep.
 
 Sample i of point p draws from ``fold_in(key(seed_p), i)`` with
 ``seed_p = run.seed`` for every point (common random numbers, the default:

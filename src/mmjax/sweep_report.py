@@ -324,7 +324,9 @@ def heatmap(
                 handles.append(Line2D([], [], marker="o", ms=9, mfc="none", mec="C0", mew=2.0, ls="",
                                       label="as configured"))  # fmt: skip
         if best_xy is not None:
-            ax.plot(*best_xy, marker="*", ms=14, mfc="white", mec="k", mew=1.0, ls="", transform=above(ax))
+            # on a grid above the cell's value; on a sampled design around the point (hollow, so its colour shows)
+            star = dict(ms=14, mfc="white", mew=1.0) if grid else dict(ms=20, mfc="none", mew=1.4)
+            ax.plot(*best_xy, marker="*", mec="k", ls="", transform=above(ax), **star)
             worst = " (worst case over the scale)" if ax_x.is_scale or ax_y.is_scale else ""
             handles.append(Line2D([], [], marker="*", ms=12, mfc="white", mec="k", ls="",
                                   label=f"best {primary.text} = {_fmt(best_val)}{worst}"))  # fmt: skip
@@ -696,6 +698,8 @@ def _gain_lines(data: SweepData, a: Axis, out, stats) -> Path:
             ax.set_xscale("log")
         ax.legend(fontsize=7.5)
     axs[-1, 0].set_xlabel(a.label)
+    fig.suptitle(f"Against {a.label} ({int(data.attrs['n_samples'])} samples per point; band: Clopper–Pearson)",
+                 fontsize=10)  # fmt: skip
     fig.tight_layout()
     path = Path(out) / f"lines_{a.key}.png"
     fig.savefig(path, dpi=DPI)
