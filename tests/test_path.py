@@ -119,13 +119,16 @@ def test_path_geometry():
 
 @pytest.fixture(scope="module")
 def figure8_run(tmp_path_factory):
-    """`simulate` on the default figure-eight (diffdrive2link's default reference), 3 s."""
+    """`simulate` on the default figure-eight (diffdrive2link's default reference), 3 s.
+
+    Every step recorded: exact trajectory checks, and it compiles faster than a decimated recording.
+    """
     from mmjax.simulate import simulate
 
     out = tmp_path_factory.mktemp("figure8")
     cfg = {"model": {"name": "diffdrive2link"},
            "simulation": {"horizon": 3.0, "transient": 1.5},
-           "output": {"record_every": 10, "compare_without_observer": False}}  # fmt: skip
+           "output": {"record_every": 1, "compare_without_observer": False}}  # fmt: skip
     return simulate(cfg, out_dir=out), out
 
 
@@ -141,7 +144,7 @@ def test_figure8_tracks_q_and_base_error_is_small(figure8_run):
     tr = res.trajectories["ndo"]
     late = tr["t"] >= 1.5
     e = np.hypot(*(tr["pose"][late, :2] - tr["pose_d"][late, :2]).T)
-    assert np.isclose(np.sqrt(np.mean(e**2)), float(m["rms_base_error_late"]), rtol=0.1)
+    assert np.isclose(np.sqrt(np.mean(e**2)), float(m["rms_base_error_late"]), rtol=1e-9)
     assert np.max(e) <= float(m["max_base_error_late"]) * (1 + 1e-12)
     # the base really moved along the figure-eight (through the crossing, up the right lobe)
     assert np.hypot(*tr["pose_d"][-1, :2]) > 0.5
@@ -152,7 +155,7 @@ def test_simulate_writes_pose_and_pose_d(figure8_run):
     res, out = figure8_run
     with h5py.File(out / "simulate.h5", "r") as f:
         g = f["ndo"]
-        assert g["pose"].shape == g["pose_d"].shape == (300, 3)
+        assert g["pose"].shape == g["pose_d"].shape == (3000, 3)
         assert g["pose_d"].attrs["units"] == "m, m, rad"
         for name in POSE_METRICS:
             assert name in g["metrics"] and g["metrics"][name].attrs["units"] == "m"
@@ -172,8 +175,10 @@ def test_tiny_monte_carlo_on_diffdrive(tmp_path):
         "run": {"name": "mc_dd"},
         "model": {"name": "diffdrive2link"},
         "simulation": {"horizon": 0.2, "transient": 0.1},
-        "reference": {"ramp": 0.0},
-        "mc": {"samples": 8, "chunk_size": 8, "observers": ["ndo"], "failure": "max_base_error_late > 0.01"},
+        # SMC alone (compiles in half the time of SMC + NDO), no external disturbance: over 0.2 s
+        # from rest the base moves ~3 mm, so its error is the drawn initial offset
+        "disturbance": {"bias": 0.0, "sine_amplitude": 0.0},
+        "mc": {"samples": 8, "chunk_size": 8, "observers": ["none"], "failure": "max_base_error_late > 0.01"},
         "uncertainty": {
             "params": {k: {"dist": "uniform", "rel": 0.1} for k in ("r", "b", "m0", "I0", "Iw", "m1", "J1")},
             "payload": [0.0, 0.5],
@@ -184,7 +189,7 @@ def test_tiny_monte_carlo_on_diffdrive(tmp_path):
     res = run_mc(cfg, out_dir=tmp_path, report=False)
     assert res.complete
     data = read_mc(res.path)
-    m, d = data.metrics["ndo"], data.draws
+    m, d = data.metrics["none"], data.draws
     assert np.all(m["status"] == 0)
     for name in POSE_METRICS:
         assert m[name].shape == (8,) and np.all(np.isfinite(m[name]))
@@ -192,7 +197,8 @@ def test_tiny_monte_carlo_on_diffdrive(tmp_path):
     assert d["friction_viscous"].shape == (8, 4) and np.all(d["friction_viscous"][:, 2:] == 0)
     # the initial x offset is a base error the wheel-angle controller never sees
     dx = np.abs(d["pose0"][:, 0])
-    assert np.all(m["max_base_error_late"] >= 0.9 * dx)
+    assert np.ptp(dx) > 0.003
+    np.testing.assert_allclose(m["max_base_error_late"], dx, atol=3e-4)
     assert np.all(np.ptp(d["pose0"][:, 1:], axis=0) == 0)
 
 
