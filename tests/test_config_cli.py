@@ -14,21 +14,48 @@ from mmjax.config import ConfigError, apply_overrides, from_json, to_json, valid
 @pytest.mark.parametrize(
     "raw, match",
     [
-        ({"controller": {"gain": 1.0}}, r"controller.gain: unknown key; allowed: \['allow_unstable', 'c1'"),
+        (
+            {"controller": {"gain": 1.0}},
+            r"controller.gain: unknown key; allowed: \['allow_unstable', 'c1'",
+        ),
         ({"contoller": {}}, r"contoller: unknown section; allowed:"),
         ({"controller": {"c1": "fast"}}, r"controller.c1: expected a number, got str"),
         ({"controller": {"c1": -1.0}}, r"controller.c1: must be a positive finite number"),
-        ({"controller": {"k": [1.0, 2.0]}}, r"controller.k: expected a number or a list of 3 numbers"),
-        ({"controller": {"switching": "smooth"}}, r"controller.switching: 'smooth' is not allowed; allowed: \['sat', 'sign', 'tanh'\]"),
-        ({"model": {"params": {"m1": -2.0}}}, r"model.params.m1: must be a positive finite number, got -2.0"),
-        ({"model": {"params": {"mass": 2.0}}}, r"model.params.mass: unknown parameter of cart2link"),
+        (
+            {"controller": {"k": [1.0, 2.0]}},
+            r"controller.k: expected a number or a list of 3 numbers",
+        ),
+        (
+            {"controller": {"switching": "smooth"}},
+            r"controller.switching: 'smooth' is not allowed; allowed: \['sat', 'sign', 'tanh'\]",
+        ),
+        (
+            {"model": {"params": {"m1": -2.0}}},
+            r"model.params.m1: must be a positive finite number, got -2.0",
+        ),
+        (
+            {"model": {"params": {"mass": 2.0}}},
+            r"model.params.mass: unknown parameter of cart2link",
+        ),
         ({"model": {"name": "crane"}}, r"model.name: 'crane' is not allowed"),
         ({"observer": {"L0": [1.0, -1.0, 1.0]}}, r"observer.L0\[1\]: must be a positive"),
-        ({"simulation": {"horizon": 1.0005}}, r"simulation.horizon: must be a whole number of steps"),
+        (
+            {"simulation": {"horizon": 1.0005}},
+            r"simulation.horizon: must be a whole number of steps",
+        ),
         ({"simulation": {"dtype": "float16"}}, r"simulation.dtype: 'float16' is not allowed"),
-        ({"output": {"record_every": 3}}, r"output.record_every: must divide the number of steps 10000"),
-        ({"controller": {"h": 0.01, "c1": 1.0, "k": 1.0}}, r"controller: stability condition h \(c1 \+ k\) > 1/4 fails"),
-        ({"output": {"compare_without_observer": 1}}, r"output.compare_without_observer: expected true or false"),
+        (
+            {"output": {"record_every": 3}},
+            r"output.record_every: must divide the number of steps 10000",
+        ),
+        (
+            {"controller": {"h": 0.01, "c1": 1.0, "k": 1.0}},
+            r"controller: stability condition h \(c1 \+ k\) > 1/4 fails",
+        ),
+        (
+            {"output": {"compare_without_observer": 1}},
+            r"output.compare_without_observer: expected true or false",
+        ),
     ],
 )
 def test_bad_config_refused_with_key_and_allowed(raw, match):
@@ -37,7 +64,11 @@ def test_bad_config_refused_with_key_and_allowed(raw, match):
 
 
 def test_overrides_and_defaults():
-    cfg = validate(apply_overrides({}, ["controller.c1=8", "observer=none", "simulation.tau_max=[1e3, 1e2, 50]"]))
+    cfg = validate(
+        apply_overrides(
+            {}, ["controller.c1=8", "observer=none", "simulation.tau_max=[1e3, 1e2, 50]"]
+        )
+    )
     assert cfg["controller"]["c1"] == [8.0] * 3
     assert cfg["observer"]["kind"] == "none"
     assert cfg["simulation"]["tau_max"] == [1e3, 1e2, 50.0]
@@ -60,7 +91,9 @@ def test_cli_short_run_writes_hdf5(tmp_path, capsys):
     cfg = tmp_path / "short.toml"
     cfg.write_text('[simulation]\nhorizon = 0.5\ntransient = 0.25\n[run]\nname = "short"\n')
     out = tmp_path / "run"
-    assert main(["simulate", "--config", str(cfg), "--out", str(out), "--set", "controller.c1=6"]) == 0
+    assert (
+        main(["simulate", "--config", str(cfg), "--out", str(out), "--set", "controller.c1=6"]) == 0
+    )
     printed = capsys.readouterr().out
     assert "tracking RMS" in printed and "compile" in printed
     with h5py.File(out / "simulate.h5", "r") as f:

@@ -54,7 +54,9 @@ def test_closed_loop_converges_with_exact_model(short_run):
     """Exact model, constant d, NDO: s → 0, z1 → 0 and d̂ → d."""
     f, scenario, gains = short_run
     dist = dataclasses.replace(scenario.plant.disturbance, sine_amplitude=jnp.zeros((3, 1)))
-    scenario = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, disturbance=dist))
+    scenario = dataclasses.replace(
+        scenario, plant=dataclasses.replace(scenario.plant, disturbance=dist)
+    )
     r = f(scenario, gains)
     tr = r.trajectory
     s = np.abs(np.asarray(tr["s"]))
@@ -79,17 +81,27 @@ def test_stability_condition_refused_then_allowed():
 def test_switching_functions_and_control_law():
     """τ = M̂ v + Ĉq̇ + Ĝ − d̂ with v from the backstepping law, for each switching function."""
     gains = build_gains(validate())
-    terms = NominalTerms(jnp.diag(jnp.array([2.0, 3.0, 4.0])), jnp.array([0.1, 0.2, 0.3]), jnp.array([1.0, 2.0, 3.0]))
+    terms = NominalTerms(
+        jnp.diag(jnp.array([2.0, 3.0, 4.0])), jnp.array([0.1, 0.2, 0.3]), jnp.array([1.0, 2.0, 3.0])
+    )
     q, qd = jnp.array([0.01, -0.02, 0.0]), jnp.array([0.0, 0.1, -0.1])
     ref = Reference(jnp.zeros(3), jnp.zeros(3), jnp.ones(3))
     d_hat = jnp.array([0.5, 0.5, 0.5])
     c1, k, h, eta, phi = 5.0, 5.0, 20.0, 0.5, 0.05
     s = k * q + qd + c1 * q
-    for name, sw in [("sign", np.sign(s)), ("sat", np.clip(s / phi, -1, 1)), ("tanh", np.tanh(s / phi))]:
+    for name, sw in [
+        ("sign", np.sign(s)),
+        ("sat", np.clip(s / phi, -1, 1)),
+        ("tanh", np.tanh(s / phi)),
+    ]:
         tau, s_out = sliding_mode(name)(gains, terms, q, qd, ref, d_hat)
         v = 1.0 - (k + c1) * qd - h * s - eta * sw
         np.testing.assert_allclose(s_out, s, atol=1e-15)
-        np.testing.assert_allclose(tau, np.diag([2.0, 3.0, 4.0]) @ np.asarray(v) + np.array([1.1, 2.2, 3.3]) - 0.5, atol=1e-12)
+        np.testing.assert_allclose(
+            tau,
+            np.diag([2.0, 3.0, 4.0]) @ np.asarray(v) + np.array([1.1, 2.2, 3.3]) - 0.5,
+            atol=1e-12,
+        )
 
 
 def test_tanh_rollout_gradients_finite_also_at_s_zero():

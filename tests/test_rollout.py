@@ -24,8 +24,12 @@ def test_jit_equals_no_jit():
     with jax.disable_jit():
         eager = rollout(system, scenario, gains, record_every=5)
     for k in jitted.metrics:
-        np.testing.assert_allclose(jitted.metrics[k], eager.metrics[k], rtol=1e-12, atol=1e-14, err_msg=k)
-    np.testing.assert_allclose(jitted.trajectory["q"], eager.trajectory["q"], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(
+            jitted.metrics[k], eager.metrics[k], rtol=1e-12, atol=1e-14, err_msg=k
+        )
+    np.testing.assert_allclose(
+        jitted.trajectory["q"], eager.trajectory["q"], rtol=1e-12, atol=1e-14
+    )
 
 
 def test_float32_agrees_with_float64(short_cfg, short_run):
@@ -54,7 +58,9 @@ def test_sampled_mode_approaches_continuous_as_period_shrinks():
     errs = []
     base = None
     for mode, period in [("continuous", 1), ("sampled", 4), ("sampled", 1)]:
-        system, scenario, gains = _setup(simulation={"horizon": 1.0, "transient": 0.5, "mode": mode, "control_period": period})
+        system, scenario, gains = _setup(
+            simulation={"horizon": 1.0, "transient": 0.5, "mode": mode, "control_period": period}
+        )
         r = jax.jit(lambda s, g, system=system: rollout(system, s, g))(scenario, gains)
         if base is None:
             base = r.final.q
@@ -64,7 +70,9 @@ def test_sampled_mode_approaches_continuous_as_period_shrinks():
 
 
 def test_actuator_saturation_flags_and_clips():
-    system, scenario, gains = _setup(simulation={"horizon": 0.2, "transient": 0.1, "tau_max": [50.0, 20.0, 5.0]})
+    system, scenario, gains = _setup(
+        simulation={"horizon": 0.2, "transient": 0.1, "tau_max": [50.0, 20.0, 5.0]}
+    )
     r = jax.jit(lambda s, g: rollout(system, s, g, record_every=1))(scenario, gains)
     assert int(r.metrics["status"]) == SATURATED
     assert float(r.metrics["saturation_fraction"]) > 0
@@ -75,7 +83,12 @@ def test_actuator_saturation_flags_and_clips():
 def test_divergence_is_flagged_frozen_and_batch_goes_on():
     """A huge disturbance on one sample drives it out of bounds; its neighbour is unaffected."""
     system, scenario, gains = _setup(
-        simulation={"horizon": 0.2, "transient": 0.1, "tau_max": [600.0, 100.0, 50.0], "q_bound": 2.0},
+        simulation={
+            "horizon": 0.2,
+            "transient": 0.1,
+            "tau_max": [600.0, 100.0, 50.0],
+            "q_bound": 2.0,
+        },
         controller={"switching": "tanh"},
     )
     big = dataclasses.replace(scenario.plant.disturbance, bias=jnp.array([5000.0, 5000.0, 5000.0]))
@@ -85,10 +98,14 @@ def test_divergence_is_flagged_frozen_and_batch_goes_on():
     r = run(batch)
     assert int(r.metrics["status"][1]) == DIVERGED
     assert 0 < float(r.metrics["fail_time"][1]) < 0.2
-    assert np.all(np.isfinite(np.asarray(r.final.q[1]))) and float(jnp.max(jnp.abs(r.final.q[1]))) <= 2.0
+    assert (
+        np.all(np.isfinite(np.asarray(r.final.q[1])))
+        and float(jnp.max(jnp.abs(r.final.q[1]))) <= 2.0
+    )
     single = jax.jit(lambda s: rollout(system, s, gains))(scenario)
     assert int(r.metrics["status"][0]) in (OK, SATURATED)
     np.testing.assert_allclose(r.metrics["rms_z1"][0], single.metrics["rms_z1"], rtol=1e-12)
+
     # gradients through a batch containing a diverged sample stay finite
     def loss(g):
         return jnp.sum(jax.vmap(lambda s: rollout(system, s, g))(batch).metrics["rms_z1"])

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from .gains import Gains
+from .linalg import matvec
 
 
 class NominalTerms(NamedTuple):
@@ -55,9 +56,7 @@ SWITCHING: dict[str, Callable] = {"sign": _sign, "sat": _sat, "tanh": _tanh}
 
 def nominal_terms(model, p_hat, q, qd) -> NominalTerms:
     """Evaluate the nominal model once; shared by controller and observer."""
-    return NominalTerms(
-        model.mass_matrix(p_hat, q), model.coriolis_force(p_hat, q, qd), model.gravity(p_hat, q)
-    )
+    return NominalTerms(*model.terms(p_hat, q, qd))
 
 
 def sliding_surface(gains: Gains, q, qd, ref: Reference):
@@ -83,7 +82,7 @@ def sliding_mode(switching: str = "sat") -> Callable:
     def control(gains: Gains, terms: NominalTerms, q, qd, ref: Reference, d_hat):
         _, z1d, s = sliding_surface(gains, q, qd, ref)
         v = ref.qdd - (gains.k + gains.c1) * z1d - gains.h * s - gains.eta * sw(s, gains.phi)
-        tau = terms.mass @ v + terms.coriolis + terms.gravity - d_hat
+        tau = matvec(terms.mass, v) + terms.coriolis + terms.gravity - d_hat
         return tau, s
 
     return control

@@ -12,6 +12,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 
 from .control import Reference
+from .fastmath import sincos
 from .path import PathReference, path_reference  # noqa: F401  (re-exported)
 from .pytree import pytree_dataclass
 
@@ -28,7 +29,7 @@ class SineReference:
 
 def sine_reference(rp: SineReference, t) -> Reference:
     arg = rp.frequency * t + rp.phase
-    s, c = jnp.sin(arg), jnp.cos(arg)
+    s, c = sincos(arg)
     w = rp.frequency
     return Reference(rp.offset + rp.amplitude * s, rp.amplitude * w * c, -rp.amplitude * w * w * s)
 

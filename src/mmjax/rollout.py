@@ -27,6 +27,7 @@ import jax.numpy as jnp
 from .control import NominalTerms, nominal_terms, sliding_mode, sliding_surface
 from .disturbance import Disturbance, disturbance_force
 from .gains import Gains
+from .linalg import matvec
 from .metrics import (
     DIVERGED,
     NON_FINITE,
@@ -190,7 +191,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
 
     def lumped(terms: NominalTerms, qdd, tau):
         # what the observer should see: M̂ q̈ + Ĉ q̇ + Ĝ − τ with the true q̈
-        return terms.mass @ qdd + terms.coriolis + terms.gravity - tau
+        return matvec(terms.mass, qdd) + terms.coriolis + terms.gravity - tau
 
     def signals(q, qd, pose, ref, tau, tau_cmd, s, d, d_lumped, d_hat):
         sig = dict(

@@ -31,6 +31,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from ..linalg import spd_solve
+
 Params = Any
 
 
@@ -53,6 +55,8 @@ class Model:
         channels: names of the n channels; units: their units.
         n_pose, pose_rate, pose_names: extra kinematic states (see above).
         base_map: base path -> coordinates (see above), or None.
+        terms_fn: optional ``(p, q, qd) -> (M, C q̇, G)`` computing all three at
+            once (the fast path shares trigonometry); must equal the three functions.
         config_defaults: section -> key -> default that differs from the
             global config defaults for this model (e.g. its default reference).
     """
@@ -74,12 +78,19 @@ class Model:
     pose_names: tuple[str, ...] = ()
     initial_pose: tuple[float, ...] = ()
     base_map: Callable | None = None
+    terms_fn: Callable | None = None
     config_defaults: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
+
+    def terms(self, p, q, qd):
+        """(M, C q̇, G) together; ``terms_fn`` lets a closed form share work (trigonometry) among them."""
+        if self.terms_fn is not None:
+            return self.terms_fn(p, q, qd)
+        return self.mass_matrix(p, q), self.coriolis_force(p, q, qd), self.gravity(p, q)
 
     def forward_dynamics(self, p, q, qd, force):
         """q̈ = M(q)⁻¹ (force − C q̇ − G), force = τ + d (all generalized)."""
-        rhs = force - self.coriolis_force(p, q, qd) - self.gravity(p, q)
-        return jnp.linalg.solve(self.mass_matrix(p, q), rhs)
+        M, h, G = self.terms(p, q, qd)
+        return spd_solve(M, force - h - G)
 
     def energy(self, p, q, qd):
         """Total mechanical energy T + V (J)."""
