@@ -3,11 +3,11 @@
 On the ready config (sweeps/tune_paper_mass20_payload_multisine.toml: cart2link, ±20 % mass and
 inertia, payload 0–1 kg, paper disturbance + random multi-sine) and its training batch and horizon:
 
-- seconds of one forward loss evaluation (the rollouts of the batch), of one reverse-mode
-  value-and-gradient (``jax.checkpoint`` segments of `checkpoint_every` steps) and of one
-  forward-mode one (``jax.jacfwd``: one tangent per tuned scalar), with per_channel = true
-  (c1, k, h, L0 per channel: 12 scalars) and per_channel = false (4 scalars); the ratio
-  gradient / forward;
+- seconds (wall and CPU) of one forward loss evaluation (the rollouts of the batch), of one
+  reverse-mode value-and-gradient (``jax.checkpoint`` segments of `checkpoint_every` steps) and of
+  one forward-mode one (``jax.jacfwd``: one tangent per tuned scalar), for the ready config's tuned
+  gains per channel (9 scalars), shared across channels (3) and with c1 added (12); the ratio
+  gradient / forward rollout;
 - memory of a gradient over a 10,000-step rollout (the full 10 s at dt = 1 ms): XLA's compiled
   memory analysis (temporaries) for reverse mode without and with checkpointing, and forward mode.
 
@@ -31,15 +31,18 @@ HERE = Path(__file__).resolve().parent
 CONFIG = HERE.parent / "sweeps" / "tune_paper_mass20_payload_multisine.toml"
 
 
-def _best(f, repeat):
+def _time(f, repeat):
+    """Best wall and CPU (process) seconds of `repeat` calls after a warm-up call. CPU time is the
+    honest measure on a shared machine: other processes inflate the wall time, not this one's CPU time."""
     import jax
 
-    best = float("inf")
+    jax.block_until_ready(f())
+    wall = cpu = float("inf")
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         jax.block_until_ready(f())
-        best = min(best, time.perf_counter() - t)
-    return best
+        wall, cpu = min(wall, time.perf_counter() - t), min(cpu, time.process_time() - c)
+    return wall, cpu
 
 
 def main(argv=None):
@@ -81,24 +84,37 @@ def main(argv=None):
     fwd = jax.jit(lambda th: loss_fn(dataclasses.replace(base, mode="forward"), th, g0, scen, ref)[0])
     fwd(th).block_until_ready()
     c_fwd = time.perf_counter() - t
-    t_fwd = _best(lambda: fwd(th), args.repeat)
-    report["timing"]["forward_rollout"] = {"seconds": t_fwd, "compile_s": c_fwd}
-    print(f"forward rollout of the batch: {t_fwd:.3f} s (compile {c_fwd:.1f} s)", flush=True)
-    for per_channel in (True, False):
-        prob = dataclasses.replace(base, param=dataclasses.replace(base.param, per_channel=per_channel))
-        th = prob.param.init(g0)
-        n_par = sum(x.size for x in jax.tree_util.tree_leaves(th))
+    # tuned sets: the ready config's (per channel), fewer (shared across channels), more (+ c1)
+    sets = [(tuple(spec["gains"]), True), (tuple(spec["gains"]), False), (("c1", *spec["gains"]), True)]
+    fns = {}
+    for names, per_channel in sets:
+        prob = dataclasses.replace(base, param=dataclasses.replace(base.param, names=names, per_channel=per_channel))
+        th_p = prob.param.init(g0)
+        n_par = sum(x.size for x in jax.tree_util.tree_leaves(th_p))
         for mode in ("reverse", "forward"):
             t = time.perf_counter()
             vg = jax.jit(value_and_grad(prob, mode))
-            jax.block_until_ready(vg(th, g0, scen, ref))
-            c = time.perf_counter() - t
-            s = _best(lambda vg=vg, th=th: vg(th, g0, scen, ref), args.repeat)
-            key = f"{mode}_{n_par}_params"
-            report["timing"][key] = {"seconds": s, "ratio_to_forward_rollout": s / t_fwd, "compile_s": c,
-                                     "n_params": n_par, "per_channel": per_channel}  # fmt: skip
-            print(f"{mode:>8} mode, {n_par:2d} tuned scalars: {s:.3f} s per gradient = {s / t_fwd:.2f}x the "
-                  f"forward rollout (compile {c:.1f} s)", flush=True)  # fmt: skip
+            jax.block_until_ready(vg(th_p, g0, scen, ref))
+            fns[(mode, n_par)] = (lambda vg=vg, th=th_p: vg(th, g0, scen, ref), time.perf_counter() - t, names,
+                                  per_channel)  # fmt: skip
+            print(f"compiled {mode} mode, {n_par} scalars ({time.perf_counter() - t:.1f} s)", flush=True)
+    # interleaved rounds, so that a load change on a shared machine hits every variant alike
+    best = {k: (float("inf"), float("inf")) for k in [("forward_rollout", 0), *fns]}
+    for _ in range(args.repeat):
+        for key in best:
+            f = (lambda: fwd(th)) if key[0] == "forward_rollout" else fns[key][0]
+            w, c = _time(f, 1)
+            best[key] = (min(best[key][0], w), min(best[key][1], c))
+    w0, c0 = best[("forward_rollout", 0)]
+    report["timing"]["forward_rollout"] = {"wall_s": w0, "cpu_s": c0, "compile_s": c_fwd}
+    print(f"forward rollout of the batch: {w0:.3f} s wall, {c0:.3f} s CPU (compile {c_fwd:.1f} s)")
+    for (mode, n_par), (_, comp, names, per_channel) in fns.items():
+        w, c = best[(mode, n_par)]
+        report["timing"][f"{mode}_{n_par}_params"] = {
+            "wall_s": w, "cpu_s": c, "ratio_wall": w / w0, "ratio_cpu": c / c0, "compile_s": comp,
+            "n_params": n_par, "gains": list(names), "per_channel": per_channel}  # fmt: skip
+        print(f"{mode:>8} mode, {n_par:2d} tuned scalars: {w:.3f} s wall, {c:.3f} s CPU per gradient = "
+              f"{c / c0:.2f}x the forward rollout's CPU time ({w / w0:.2f}x wall)")  # fmt: skip
 
     if not args.skip_memory:
         # a gradient over the full 10 s (10,000 steps) for one sample: compiled temporaries

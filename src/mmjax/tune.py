@@ -35,6 +35,7 @@ validation set with the configured switching law and the full Monte Carlo metric
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from pathlib import Path
@@ -53,25 +54,31 @@ from .rollout import System, rollout
 
 TUNABLE = GAIN_NAMES  # c1, k, h, eta, phi, L0
 MODES = ("forward", "reverse")
+MODE_CHOICES = ("auto", *MODES)
 REDUCTIONS = ("mean", "cvar")
 WINDOWS = ("late", "all")
 SCHEDULES = ("constant", "cosine", "exponential")
 TRAIN_SWITCHING = ("auto", "sat", "tanh")
-# the measured faster gradient mode on the ready config (benchmarks/bench_tune.py)
-DEFAULT_MODE = "reverse"
+# Gradient mode. Measured on cart2link (benchmarks/bench_tune.py, CPU time): a reverse-mode gradient
+# costs ~8-10 forward rollouts whatever the number P of tuned scalars, a forward-mode one ~1 + 0.9 P.
+# They cross near P = 9-10; "auto" (the default) takes forward mode up to AUTO_FORWARD_MAX tuned scalars
+# (at the crossing its memory, independent of the horizon, decides), reverse above.
+DEFAULT_MODE = "reverse"  # of a `Problem` built by hand
+AUTO_FORWARD_MAX = 9
 
 # key -> (kind, default, choices); vectors are per channel
 _SCHEMA: dict[str, tuple] = {
     "gains": ("list", ["c1", "k", "L0"], TUNABLE),
     "per_channel": ("bool", True, None),
     "switching": ("str", "auto", TRAIN_SWITCHING),
-    "mode": ("str", DEFAULT_MODE, MODES),
-    "checkpoint_every": ("int", 100, None),
+    "mode": ("str", "auto", MODE_CHOICES),
+    "checkpoint_every": ("int0", 100, None),
     "steps": ("int", 200, None),
     "steps_per_call": ("int", 10, None),
     "learning_rate": ("pos", 0.05, None),
     "schedule": ("str", "cosine", SCHEDULES),
     "final_lr_factor": ("pos", 0.1, None),
+    "warmup_steps": ("int0", 0, None),
     "clip_norm": ("pos", 1.0, None),
     "max_factor": ("pos", 20.0, None),
     "reduce": ("str", "cvar", REDUCTIONS),
@@ -100,6 +107,7 @@ def check_tune(raw, cfg, model) -> dict:
     Raises:
         ConfigError: naming the key and what is allowed.
     """
+    given = raw is not None
     raw = dict(raw or {})
     for k in raw:
         if k not in _SCHEMA:
@@ -126,9 +134,12 @@ def check_tune(raw, cfg, model) -> dict:
         elif kind == "str":
             out[k] = check_value(key, v, "string", choices, None)
         elif kind == "int":
-            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if k == "checkpoint_every" else 1):
-                what = "a non-negative integer" if k == "checkpoint_every" else "a positive integer"
-                raise ConfigError(f"{key}: expected {what}, got {v!r}")
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"{key}: expected a positive integer, got {v!r}")
+            out[k] = v
+        elif kind == "int0":
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ConfigError(f"{key}: expected a non-negative integer, got {v!r}")
             out[k] = v
         else:
             out[k] = check_value(key, v, _KINDS[kind], None, model.n if kind.startswith("vec") else None)
@@ -138,6 +149,8 @@ def check_tune(raw, cfg, model) -> dict:
         raise ConfigError(f"tune.final_lr_factor: must be in (0, 1], got {out['final_lr_factor']}")
     if not out["max_factor"] > 1:
         raise ConfigError(f"tune.max_factor: must be > 1, got {out['max_factor']}")
+    if out["warmup_steps"] >= out["steps"]:
+        raise ConfigError(f"tune.warmup_steps: must be < tune.steps = {out['steps']}")
     if out["steps"] % out["steps_per_call"]:
         raise ConfigError(f"tune.steps_per_call: must divide tune.steps = {out['steps']}, "
                           f"got {out['steps_per_call']}")  # fmt: skip
@@ -163,6 +176,16 @@ def check_tune(raw, cfg, model) -> dict:
         raise ConfigError(f"tune.horizon: its {round(steps)} steps must be a multiple of "
                           f"simulation.control_period = {sim['control_period']}")  # fmt: skip
     out["horizon"], out["transient"] = horizon, transient
+    if given:
+        check_tune_start(out, cfg, model)
+    return out
+
+
+def check_tune_start(spec: dict, cfg: dict, model) -> None:
+    """The checks of ``[tune]`` against the rest of the config (observer, starting gains); run by
+    `check_tune` when the section is given and by the tune job always (a config without ``[tune]``,
+    e.g. SMC alone or a sweep across the stability boundary, must still validate for other jobs)."""
+    out = spec
     if "L0" in out["gains"] and cfg["observer"]["kind"] != "ndo":
         raise ConfigError("tune.gains: L0 is tuned but observer.kind = 'none'; set observer.kind = 'ndo' "
                           "or drop L0")  # fmt: skip
@@ -175,7 +198,6 @@ def check_tune(raw, cfg, model) -> dict:
     if bad:
         raise ConfigError(f"controller: tuning must start inside the stability condition h (c1 + k) > 1/4, "
                           f"which fails on channel {bad[0]}; the tuner keeps it by reparameterization")  # fmt: skip
-    return out
 
 
 EXTRA_SECTIONS["tune"] = check_tune
@@ -346,22 +368,37 @@ def evaluate(problem: Problem, gains: Gains, scenarios, checkpoint_every: int = 
     return reduce_costs(J, problem.objective), J, terms, m
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _reference(problem: Problem, gains0: Gains, scenarios) -> Reference:
+    R, _, _, m = evaluate(problem, gains0, scenarios)
+    return Reference(R, m["peak_tau"])
+
+
 def make_reference(problem: Problem, gains0: Gains, scenarios) -> Reference:
-    """Loss normalizers at the starting gains (a forward pass, jitted)."""
+    """Loss normalizers at the starting gains (a forward pass, jitted; cached per problem)."""
+    return _reference(dataclasses.replace(problem, mode="forward"), gains0, scenarios)
 
-    @jax.jit
-    def ref(g, s):
-        R, _, _, m = evaluate(problem, g, s)
-        return Reference(R, m["peak_tau"])
 
-    return ref(gains0, scenarios)
+def unset_reference(scenarios) -> Reference:
+    """A `Reference` of NaNs: `loss_fn` then normalizes by the values at the point it evaluates."""
+    q0 = scenarios.q0
+    return Reference(jnp.asarray(jnp.nan, q0.dtype), jnp.full(q0.shape, jnp.nan, q0.dtype))
 
 
 def loss_fn(problem: Problem, theta: dict, gains0: Gains, scenarios, ref: Reference):
-    """Normalized loss and aux (dict of scalars: objective, peak penalty, failures)."""
+    """Normalized loss and aux (objective, peak_penalty, n_failed, peak_ratio_max, ref).
+
+    With an unset `ref` (NaN, see `unset_reference`) the normalizers are this evaluation's own values
+    with their gradient stopped, so the loss is 1 (+ the hinge) there and the gradient is the one a
+    constant reference would give; aux["ref"] returns them, so the training loop needs no separate
+    (separately compiled) reference pass.
+    """
     gains = problem.param.gains(theta, gains0)
     ck = problem.checkpoint_every if problem.mode == "reverse" else 0
     R, J, terms, m = evaluate(problem, gains, scenarios, ck)
+    fresh = jnp.isnan(ref.R0)
+    ref = Reference(jnp.where(fresh, jax.lax.stop_gradient(R), ref.R0),
+                    jnp.where(fresh, jax.lax.stop_gradient(m["peak_tau"]), ref.peak0))  # fmt: skip
     obj = problem.objective
     loss = R / ref.R0
     aux = {"objective": R / ref.R0}
@@ -374,6 +411,7 @@ def loss_fn(problem: Problem, theta: dict, gains0: Gains, scenarios, ref: Refere
         aux["peak_penalty"] = jnp.zeros_like(loss)
     aux["n_failed"] = jnp.sum(_failed(m))
     aux["peak_ratio_max"] = jnp.max(m["peak_tau"] / ref.peak0)
+    aux["ref"] = ref
     return loss, aux
 
 
@@ -404,14 +442,17 @@ def value_and_grad(problem: Problem, mode: str | None = None):
 
 
 def make_optimizer(spec: dict) -> optax.GradientTransformation:
-    """Clip by global norm → Adam → learning-rate schedule; non-finite updates skipped."""
-    lr, steps, final = spec["learning_rate"], spec["steps"], spec["final_lr_factor"]
+    """Clip by global norm → Adam → learning-rate schedule (optional linear warmup); non-finite updates skipped."""
+    lr, final, warm = spec["learning_rate"], spec["final_lr_factor"], spec.get("warmup_steps", 0)
+    steps = spec["steps"] - warm
     if spec["schedule"] == "constant":
         sched = optax.constant_schedule(lr)
     elif spec["schedule"] == "cosine":
         sched = optax.cosine_decay_schedule(lr, steps, alpha=final)
     else:
         sched = optax.exponential_decay(lr, transition_steps=steps, decay_rate=final)
+    if warm:
+        sched = optax.join_schedules([optax.linear_schedule(lr / warm, lr, warm), sched], [warm])
     tx = optax.chain(
         optax.clip_by_global_norm(spec["clip_norm"]),
         optax.scale_by_adam(),
@@ -423,7 +464,8 @@ def make_optimizer(spec: dict) -> optax.GradientTransformation:
 class TrainState(NamedTuple):
     """theta: last accepted parameters, with loss, aux, grad and opt_state there;
     cand: the next point to evaluate (proposed from grad with cand_opt_state); step_scale: halved on a
-    rejected candidate, doubled (up to 1) on an accepted one."""
+    rejected candidate, doubled (up to 1) on an accepted one; ref: the loss normalizers, set by the
+    first accepted evaluation (the start)."""
 
     theta: dict
     loss: jnp.ndarray
@@ -433,6 +475,7 @@ class TrainState(NamedTuple):
     cand: dict
     cand_opt_state: Any
     step_scale: jnp.ndarray
+    ref: Reference
 
 
 def _norm(tree):
@@ -443,19 +486,20 @@ def _finite(tree):
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
 
 
-def init_state(problem: Problem, optimizer, gains0: Gains, scenarios, ref: Reference) -> TrainState:
-    """State whose first candidate is the start θ = 0 (nothing evaluated yet: loss NaN)."""
+def init_state(problem: Problem, optimizer, gains0: Gains, scenarios) -> TrainState:
+    """State whose first candidate is the start θ = 0 (nothing evaluated yet: loss and ref NaN)."""
     theta = problem.param.init(gains0)
+    ref = unset_reference(scenarios)
     (_, aux), _ = jax.eval_shape(value_and_grad(problem), theta, gains0, scenarios, ref)
     aux0 = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), aux)
     zeros = jax.tree_util.tree_map(jnp.zeros_like, theta)
     opt0 = optimizer.init(theta)
     nan = jnp.asarray(jnp.nan, jnp.float64)
-    return TrainState(theta, nan, aux0, zeros, opt0, theta, opt0, jnp.asarray(1.0, jnp.float64))
+    return TrainState(theta, nan, aux0, zeros, opt0, theta, opt0, jnp.asarray(1.0, jnp.float64), ref)
 
 
 def train_function(problem: Problem, optimizer: optax.GradientTransformation, steps_per_call: int):
-    """jitted ``(state, gains0, scenarios, ref) -> (state, history)``: `steps_per_call` optimizer steps.
+    """jitted ``(state, gains0, scenarios) -> (state, history)``: `steps_per_call` optimizer steps.
 
     One step = one loss-and-gradient evaluation, at the candidate; it is accepted iff loss and
     gradient are finite and no training sample diverged. The next candidate is the Adam step
@@ -465,21 +509,21 @@ def train_function(problem: Problem, optimizer: optax.GradientTransformation, st
     vg = value_and_grad(problem)
 
     @jax.jit
-    def run(state, gains0, scenarios, ref):
+    def run(state, gains0, scenarios):
         def propose(theta, grad, opt_state, scale):
             updates, new_opt = optimizer.update(grad, opt_state, theta)
             updates = jax.tree_util.tree_map(lambda u: scale * u, updates)
             return problem.param.clip(optax.apply_updates(theta, updates)), new_opt
 
         def one(state: TrainState, _):
-            (loss, aux), grad = vg(state.cand, gains0, scenarios, ref)
+            (loss, aux), grad = vg(state.cand, gains0, scenarios, state.ref)
             ok = jnp.isfinite(loss) & _finite(grad) & (aux["n_failed"] == 0)
             pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(ok, x, y), a, b)  # noqa: E731
             theta, opt_state = pick(state.cand, state.theta), pick(state.cand_opt_state, state.opt_state)
             grad, loss, aux = pick(grad, state.grad), jnp.where(ok, loss, state.loss), pick(aux, state.aux)
             scale = jnp.where(ok, jnp.minimum(1.0, 2 * state.step_scale), 0.5 * state.step_scale)
             cand, cand_opt = propose(theta, grad, opt_state, scale)
-            new = TrainState(theta, loss, aux, grad, opt_state, cand, cand_opt, scale)
+            new = TrainState(theta, loss, aux, grad, opt_state, cand, cand_opt, scale, pick(aux["ref"], state.ref))
             hist = dict(loss=loss, objective=aux["objective"], peak_penalty=aux["peak_penalty"],
                         grad_norm=_norm(grad), accepted=ok, step_scale=state.step_scale,
                         theta=theta)  # fmt: skip
@@ -490,10 +534,28 @@ def train_function(problem: Problem, optimizer: optax.GradientTransformation, st
     return run
 
 
+def validation_loss(problem: Problem, gains: Gains, scenarios, ref: Reference) -> tuple[float, float]:
+    """(loss, objective) at `gains`, the same as `loss_fn` but through the compiled reference pass
+    (shared with the training set's when the batch sizes match), the peak hinge on the host."""
+    R, peak = jax.device_get(make_reference(problem, gains, scenarios))
+    R0, peak0 = jax.device_get(ref)
+    obj = problem.objective
+    objective = float(R / R0)
+    pen = 0.0
+    if obj.peak_tau_limit > 0:
+        excess = np.maximum(peak / peak0 - obj.peak_tau_limit, 0.0)
+        pen = obj.peak_tau_weight * float(np.mean(np.sum(excess**2, -1)))
+    return objective + pen, objective
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _loss(problem, theta, gains0, scenarios, ref):
+    return loss_fn(problem, theta, gains0, scenarios, ref)
+
+
 def loss_function(problem: Problem):
-    """jitted forward-only ``(theta, gains0, scenarios, ref) -> (loss, aux)`` (validation curve)."""
-    prob = dataclasses.replace(problem, mode="forward")
-    return jax.jit(lambda th, g0, s, r: loss_fn(prob, th, g0, s, r))
+    """jitted forward-only ``(theta, gains0, scenarios, ref) -> (loss, aux)`` (validation curve; cached)."""
+    return functools.partial(_loss, dataclasses.replace(problem, mode="forward"))
 
 
 @dataclasses.dataclass
@@ -538,29 +600,28 @@ def tune_gains(problem: Problem, spec: dict, gains0: Gains, train, val=None, pro
     """
     opt = make_optimizer(spec)
     t0 = time.perf_counter()
-    ref = make_reference(problem, gains0, train)
-    state = init_state(problem, opt, gains0, train, ref)
+    state = init_state(problem, opt, gains0, train)
     k = spec["steps_per_call"]
-    run = train_function(problem, opt, k).lower(state, gains0, train, ref).compile()
+    run = train_function(problem, opt, k).lower(state, gains0, train).compile()
     if val is not None:
         vref = make_reference(problem, gains0, val)
-        vloss = loss_function(problem)
     compile_s = time.perf_counter() - t0
+    to_gains = jax.jit(lambda th: problem.param.gains(th, gains0))
 
     vsteps, vl, vo = [], [], []
 
     def validate_now(step, theta):
         if val is None:
             return None
-        loss, aux = vloss(theta, gains0, val, vref)
-        vsteps.append(step), vl.append(float(loss)), vo.append(float(aux["objective"]))
-        return float(loss)
+        loss, objective = validation_loss(problem, to_gains(theta), val, vref)
+        vsteps.append(step), vl.append(loss), vo.append(objective)
+        return loss
 
     validate_now(0, state.theta)
     hists, t_run, done = [], 0.0, 0
     while done < spec["steps"]:
         t = time.perf_counter()
-        state, h = jax.block_until_ready(run(state, gains0, train, ref))
+        state, h = jax.block_until_ready(run(state, gains0, train))
         t_run += time.perf_counter() - t
         hists.append(jax.tree_util.tree_map(np.asarray, h))
         if done == 0 and not hists[0]["accepted"][0]:
@@ -600,12 +661,26 @@ def training_switching(spec: dict, configured: str) -> str:
     return "tanh" if configured == "sign" else configured
 
 
+def n_tuned(spec: dict, n: int) -> int:
+    """Number of tuned scalars: one per gain, or one per gain and channel."""
+    return len(spec["gains"]) * (n if spec["per_channel"] else 1)
+
+
+def resolve_mode(spec: dict, n: int) -> str:
+    """``tune.mode``, with ``auto`` resolved: forward mode up to AUTO_FORWARD_MAX tuned scalars."""
+    if spec["mode"] != "auto":
+        return spec["mode"]
+    return "forward" if n_tuned(spec, n) <= AUTO_FORWARD_MAX else "reverse"
+
+
 def make_problem(cfg: dict, mode: str | None = None) -> Problem:
     """The tuning problem of a validated config: the training closed loop (training horizon and
     switching law), objective, parameterization and gradient mode from ``[tune]``."""
     from .build import build_system
+    from .models import get_model
 
     spec = cfg["tune"]
+    check_tune_start(spec, cfg, get_model(cfg["model"]["name"]))
     dt = cfg["simulation"]["dt"]
     system = build_system(cfg, switching=training_switching(spec, cfg["controller"]["switching"]))
     system = dataclasses.replace(
@@ -615,7 +690,7 @@ def make_problem(cfg: dict, mode: str | None = None) -> Problem:
         system=system,
         objective=Objective.from_section(spec),
         param=GainParam(tuple(spec["gains"]), spec["per_channel"], spec["max_factor"]),
-        mode=mode or spec["mode"],
+        mode=mode or resolve_mode(spec, len(cfg["controller"]["c1"])),
         checkpoint_every=spec["checkpoint_every"],
     )
 
@@ -672,10 +747,12 @@ def run_tune(cfg: dict, out_dir=None, progress: bool | None = None, report: bool
 
     from . import tune_results
     from .mc import draw_samples, make_plan
+    from .models import get_model
     from .provenance import provenance
 
-    out = Path(out_dir) if out_dir is not None else Path("results") / cfg["run"]["name"]
     spec = cfg["tune"]
+    check_tune_start(spec, cfg, get_model(cfg["model"]["name"]))  # refused before anything compiles
+    out = Path(out_dir) if out_dir is not None else Path("results") / cfg["run"]["name"]
     prov = provenance(cfg["run"]["seed"])
     plan = make_plan(cfg)
     problem = make_problem(cfg)

@@ -211,8 +211,8 @@ def loss_curve_figure(data: TuneData, out_path) -> Path:
     if rej.size:
         ax.plot(rej, h["loss"][rej], "x", color="k", ms=4, label=f"rejected steps ({rej.size})")
     if np.any(h["peak_penalty"] > 0):
-        ax.semilogy(steps, np.maximum(h["peak_penalty"], 1e-12), color="C2", lw=0.8, alpha=0.7,
-                    label="peak-torque penalty (in loss)")  # fmt: skip
+        ax.semilogy(steps, np.where(h["peak_penalty"] > 0, h["peak_penalty"], np.nan), color="C2", lw=0.8,
+                    alpha=0.7, label="peak-torque penalty (in the loss; gaps: 0)")  # fmt: skip
     ax.set_xlabel("optimizer step")
     ax.set_ylabel("loss (1 = default gains)")
     ax.set_title(f"loss: {data.cfg['tune']['reduce']} over the batch, mode {data.attrs['mode']}")
