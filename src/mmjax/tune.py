@@ -59,10 +59,11 @@ REDUCTIONS = ("mean", "cvar")
 WINDOWS = ("late", "all")
 SCHEDULES = ("constant", "cosine", "exponential")
 TRAIN_SWITCHING = ("auto", "sat", "tanh")
-# Gradient mode. Measured on cart2link (benchmarks/bench_tune.py, CPU time): a reverse-mode gradient
-# costs ~8-10 forward rollouts whatever the number P of tuned scalars, a forward-mode one ~1 + 0.9 P.
-# They cross near P = 9-10; "auto" (the default) takes forward mode up to AUTO_FORWARD_MAX tuned scalars
-# (at the crossing its memory, independent of the horizon, decides), reverse above.
+# Gradient mode. Measured on cart2link (benchmarks/bench_tune.py, 12 samples × 4,000 steps, CPU time):
+# a reverse-mode gradient costs ~10 forward rollouts whatever the number P of tuned scalars, a
+# forward-mode one 5.7 (P = 3), 11 (P = 9), 12 (P = 12). They cross near P = 9-10; "auto" (the default)
+# takes forward mode up to AUTO_FORWARD_MAX tuned scalars (at the crossing its memory, independent of
+# the horizon, decides), reverse above.
 DEFAULT_MODE = "reverse"  # of a `Problem` built by hand
 AUTO_FORWARD_MAX = 9
 
