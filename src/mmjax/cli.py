@@ -75,33 +75,30 @@ def _cmd_merge(args):
         )
 
 
-def _cmd_report(args):
-    from .results import report_mc, summary_text
-
-    if _is_sweep_file(args.results):
-        return _report_sweep(args.results, args.out)
-    if _is_tune_file(args.results):
-        return _report_tune(args.results, args.out)
-    print(summary_text(args.results))
-    for p in report_mc(args.results, args.out):
-        print(f"report:  {p}")
-
-
-def _is_sweep_file(path) -> bool:
+def _file_kind(path) -> str | None:
     import h5py
 
     try:
         with h5py.File(path, "r") as f:
-            return f.attrs.get("kind") == "mmjax.sweep"
+            return f.attrs.get("kind")
     except OSError:
-        return False
+        return None
 
 
-def _report_sweep(path, out):
-    from .sweep_report import report_sweep, summary_text
-
-    print(summary_text(path))
-    for p in report_sweep(path, out):
+def _cmd_report(args):
+    """Figures and tables of any results file: Monte Carlo, sweep or tuning."""
+    kind = _file_kind(args.results)
+    if kind == "mmjax.sweep":
+        from .sweep_report import report_sweep as report
+        from .sweep_report import summary_text
+    elif kind == "mmjax.tune":
+        from .tune_results import report_tune as report
+        from .tune_results import summary_text
+    else:
+        from .results import report_mc as report
+        from .results import summary_text
+    print(summary_text(args.results))
+    for p in report(args.results, args.out):
         print(f"report:  {p}")
 
 
@@ -116,24 +113,6 @@ def _cmd_sweep(args):
           f"({res.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
     print(f"results: {res.path}")
     for p in res.figures:
-        print(f"report:  {p}")
-
-
-def _is_tune_file(path) -> bool:
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            return f.attrs.get("kind") == "mmjax.tune"
-    except OSError:
-        return False
-
-
-def _report_tune(path, out):
-    from .tune_results import report_tune, summary_text
-
-    print(summary_text(path))
-    for p in report_tune(path, out):
         print(f"report:  {p}")
 
 
