@@ -90,8 +90,10 @@ def main(argv=None):
     for j, mode in enumerate(grads):
         med = [np.median(result["rel_err"][str(e)][mode]) for e in eps_list]
         mx = [np.max(result["rel_err"][str(e)][mode]) for e in eps_list]
-        ax2.loglog(eps_list, med, "o-", color=f"C{j}", label=f"{mode}: median")
-        ax2.loglog(eps_list, mx, "s--", color=f"C{j}", label=f"{mode}: max")
+        style = dict(color=f"C{j}", ms=10 - 5 * j, mfc="none" if j == 0 else f"C{j}")
+        ax2.loglog(eps_list, med, "o-", label=f"{mode}: median", **style)
+        ax2.loglog(eps_list, mx, "s--", label=f"{mode}: max", **style)
+    ax2.set_title("both modes agree to round-off (markers overlap)", fontsize=9)
     ax2.set_xlabel("finite-difference step ε (in log-gain)")
     ax2.set_ylabel("relative error over the 18 gains")
     ax2.grid(True, which="both", alpha=0.3)

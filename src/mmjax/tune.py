@@ -24,7 +24,11 @@ The pieces, each a pure function or a small frozen object:
 - Gradients by reverse mode (``jax.value_and_grad``; the scan is cut into ``jax.checkpoint``
   segments so memory grows with horizon / segment, not with the horizon) or forward mode
   (``jax.jacfwd``: one tangent per tuned scalar, memory independent of the horizon).
-  `benchmarks/bench_tune.py` measures both; the faster one on the ready config is the default.
+  `benchmarks/bench_tune.py` measures both: reverse costs the same for any number of tuned
+  scalars, forward grows with it; ``mode = "auto"`` (the default) picks forward up to
+  `AUTO_FORWARD_MAX` scalars, where it is the faster one, reverse above.
+- The loss normalizers (objective and peak torques at the start) come from the first evaluation
+  inside the training scan (gradient stopped), so training compiles one program.
 
 `run_tune` is the ``mmjax tune`` job: disjoint training and validation samples drawn with
 `mmjax.mc.draw_samples`, training, then the default and the tuned gains evaluated on the
@@ -59,11 +63,10 @@ REDUCTIONS = ("mean", "cvar")
 WINDOWS = ("late", "all")
 SCHEDULES = ("constant", "cosine", "exponential")
 TRAIN_SWITCHING = ("auto", "sat", "tanh")
-# Gradient mode. Measured on cart2link (benchmarks/bench_tune.py, 12 samples × 4,000 steps, CPU time):
-# a reverse-mode gradient costs ~10 forward rollouts whatever the number P of tuned scalars, a
-# forward-mode one 5.7 (P = 3), 11 (P = 9), 12 (P = 12). They cross near P = 9-10; "auto" (the default)
-# takes forward mode up to AUTO_FORWARD_MAX tuned scalars (at the crossing its memory, independent of
-# the horizon, decides), reverse above.
+# Gradient mode. Measured on cart2link (benchmarks/bench_tune.py, 12 samples × 4,000 steps, 2 CPU
+# cores): a reverse-mode gradient costs 7.6 forward rollouts whatever the number P of tuned scalars, a
+# forward-mode one 4.1 (P = 3), 7.4 (P = 9), 9.4 (P = 12). "auto" (the default) takes forward mode up
+# to AUTO_FORWARD_MAX tuned scalars (its memory is also independent of the horizon), reverse above.
 DEFAULT_MODE = "reverse"  # of a `Problem` built by hand
 AUTO_FORWARD_MAX = 9
 

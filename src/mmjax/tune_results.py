@@ -36,9 +36,9 @@ from .results import STATISTICS, _stats
 HISTORY_KEYS = ("loss", "objective", "peak_penalty", "grad_norm", "accepted", "step_scale")
 GAIN_UNITS = {"c1": "1/s", "k": "1/s", "h": "1/s", "eta": "qdd", "phi": "qd", "L0": "M/s"}
 RUNS = ("default", "tuned")
+# the base position errors exist for models with a pose only (report_tune keeps the metrics present)
 REPORT_METRICS = ("rms_total_late", "rms_z1_late", "peak_tau", "rms_tau", "chattering", "settling_time",
-                  "rms_obs_error_late",
-                  "rms_base_error_late", "max_base_error_late")  # fmt: skip  (base: models with a pose)
+                  "rms_obs_error_late", "rms_base_error_late", "max_base_error_late")  # fmt: skip
 
 
 def write_tune_file(path, cfg, prov, problem, gains0, outcome, train_idx, val_idx, validation, seconds) -> Path:
