@@ -5,7 +5,10 @@ dt = 1 ms. For each batch size and dtype: sample-steps per second (compile
 time apart), compile time, peak memory of the compiled program (XLA's
 memory analysis: arguments + outputs + temporaries), and, in the same run,
 the NumPy baseline of `numpy_baseline.py` on the same samples, with the
-ratio. Each configuration runs in its own process so peak RSS is its own.
+ratio. mmjax runs N samples as the engine does, in chunks (BENCH_CHUNK,
+default 1024; the compiled program and its memory depend on the chunk, not
+on N or the number of steps); NumPy runs all N at once, its fastest way.
+Each configuration runs in its own process so peak RSS is its own.
 
     python benchmarks/bench_mc.py                    # the sizes (slow: minutes)
     python benchmarks/bench_mc.py --steps 2000 --samples 1024 4096
@@ -27,11 +30,14 @@ HERE = Path(__file__).resolve().parent
 PARAMS = ("m0", "m1", "m2", "J1", "J2")
 
 
-def config(samples: int, steps: int, dtype: str, model: str = "cart2link"):
+CHUNK = int(os.environ.get("BENCH_CHUNK", "1024"))  # the engine's chunk: N samples run as N / CHUNK chunks
+
+
+def config(samples: int, steps: int, dtype: str, model: str = "cart2link", chunk: int | None = None):
     raw = {
         "model": {"name": model},
         "simulation": {"horizon": steps * 1e-3, "transient": steps * 0.5e-3, "dtype": dtype},
-        "mc": {"samples": samples, "chunk_size": samples, "observers": ["ndo"]},
+        "mc": {"samples": samples, "chunk_size": min(chunk or samples, samples), "observers": ["ndo"]},
         "uncertainty": {"params": {k: {"dist": "uniform", "rel": 0.2} for k in PARAMS}},
         "output": {"record_every": 1},
     }
@@ -47,7 +53,7 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
 
     from mmjax.mc import chunk_function, make_plan, resolve_mc_config
 
-    cfg = resolve_mc_config(config(samples, steps, dtype, model))
+    cfg = resolve_mc_config(config(samples, steps, dtype, model, CHUNK))
     plan = make_plan(cfg)
     idx = jnp.arange(plan.chunk_size, dtype=jnp.int32)
     t = time.perf_counter()
@@ -59,11 +65,14 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
         peak = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
     jax.block_until_ready(compiled(idx, plan.gains))  # warm
     t = time.perf_counter()
-    metrics, draws = jax.block_until_ready(compiled(idx, plan.gains))
+    parts = [compiled(jnp.asarray(plan.chunk_indices(c)), plan.gains) for c in range(plan.n_chunks)]
+    parts = jax.block_until_ready(parts)
     t_run = time.perf_counter() - t
+    metrics, draws = jax.tree.map(lambda *x: np.concatenate(x)[:samples], *parts)
     out = {
         "impl": f"mmjax {dtype}",
         "samples": samples,
+        "chunk": plan.chunk_size,
         "steps": steps,
         "compile_s": t_compile,
         "run_s": t_run,
