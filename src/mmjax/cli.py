@@ -39,18 +39,23 @@ def _shard(text: str) -> tuple[int, int]:
     return rank, world
 
 
+def _print_chunked_run(res, summary: str):
+    """What a Monte Carlo or sweep run prints: summary, timings, where the files are."""
+    print(summary)
+    print(f"compile {res.compile_seconds:.1f} s, run {res.run_seconds:.1f} s for {res.chunks_run} chunks "
+          f"({res.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
+    print(f"results: {res.path}")
+    for p in res.figures:
+        print(f"report:  {p}")
+
+
 def _cmd_mc(args):
     from .mc import resolve_mc_config, run_mc
     from .results import summary_text
 
     cfg = resolve_mc_config(load_config(args.config), args.samples, args.set)
     res = run_mc(cfg, out_dir=args.out, shard=args.shard)
-    print(summary_text(res.path))
-    print(f"compile {res.compile_seconds:.1f} s, run {res.run_seconds:.1f} s for {res.chunks_run} chunks "
-          f"({res.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
-    print(f"results: {res.path}")
-    for p in res.figures:
-        print(f"report:  {p}")
+    _print_chunked_run(res, summary_text(res.path))
 
 
 def _cmd_replay(args):
@@ -108,12 +113,7 @@ def _cmd_sweep(args):
 
     cfg = resolve_sweep_config(load_config(args.config), args.samples, args.set)  # refused before compiling
     res = run_sweep(cfg, out_dir=args.out)
-    print(summary_text(res.path))
-    print(f"compile {res.compile_seconds:.1f} s, run {res.run_seconds:.1f} s for {res.chunks_run} chunks "
-          f"({res.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
-    print(f"results: {res.path}")
-    for p in res.figures:
-        print(f"report:  {p}")
+    _print_chunked_run(res, summary_text(res.path))
 
 
 def _cmd_tune(args):
