@@ -6,7 +6,7 @@ time apart), compile time, peak memory of the compiled program (XLA's
 memory analysis: arguments + outputs + temporaries), and, in the same run,
 the NumPy baseline of `numpy_baseline.py` on the same samples, with the
 ratio. mmjax runs N samples as the engine does, in chunks (BENCH_CHUNK,
-default 1024; the compiled program and its memory depend on the chunk, not
+default 512; the compiled program and its memory depend on the chunk, not
 on N or the number of steps); NumPy runs all N at once, its fastest way.
 Each configuration runs in its own process so peak RSS is its own.
 
@@ -30,7 +30,7 @@ HERE = Path(__file__).resolve().parent
 PARAMS = ("m0", "m1", "m2", "J1", "J2")
 
 
-CHUNK = int(os.environ.get("BENCH_CHUNK", "1024"))  # the engine's chunk: N samples run as N / CHUNK chunks
+CHUNK = int(os.environ.get("BENCH_CHUNK", "512"))  # the engine's chunk: N samples run as N / CHUNK chunks
 
 
 def config(samples: int, steps: int, dtype: str, model: str = "cart2link", chunk: int | None = None):
@@ -138,7 +138,7 @@ def main():
     ap.add_argument("--samples", type=int, nargs="+", default=[1024, 16384])
     ap.add_argument("--steps", type=int, default=10_000)
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"])
-    ap.add_argument("--devices", type=int, default=1, help="XLA CPU devices (samples sharded over them)")
+    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="XLA CPU devices (samples sharded over them; default one per core, as the CLI)")
     ap.add_argument("--models", nargs="+", default=["cart2link"], help="also: diffdrive2link (no NumPy baseline)")
     ap.add_argument("--no-numpy", action="store_true")
     ap.add_argument("--child", nargs=5, help=argparse.SUPPRESS)
