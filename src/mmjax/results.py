@@ -81,6 +81,28 @@ def _worst(x: np.ndarray):
     return np.argmax(x, axis=0).astype(np.int64)
 
 
+def rows_from_chunks(n_rows, chunk_size, n_chunks, draw_schema, metric_schema, variants, chunks):
+    """Per-row arrays {"draws/x", "<variant>/metrics/m": (n_rows, ...)} filled from the finished chunks.
+
+    Rows of chunks not present are NaN (−1 for integers). Returns (data, done (n_chunks,) bool).
+    """
+    data = {}
+    for k, (shape, dt) in draw_schema.items():
+        data[f"draws/{k}"] = np.full((n_rows, *shape), _fill(dt), dt)
+    for v in variants:
+        for k, (shape, dt) in metric_schema.items():
+            data[f"{v}/metrics/{k}"] = np.full((n_rows, *shape), _fill(dt), dt)
+    done = np.zeros(n_chunks, bool)
+    for c, arrays in chunks.items():
+        lo = c * chunk_size
+        for key, rows in arrays.items():
+            group, name = key.split("/", 1)
+            target = f"draws/{name}" if group == "draws" else f"{group}/metrics/{name}"
+            data[target][lo : lo + len(rows)] = rows
+        done[c] = True
+    return data, done
+
+
 def write_mc_file(
     path,
     cfg: dict,
@@ -98,20 +120,7 @@ def write_mc_file(
     model = get_model(cfg["model"]["name"])
     n_chunks = -(-n_samples // chunk_size)
     variants = cfg["mc"]["observers"]
-    data = {}
-    for k, (shape, dt) in draw_schema.items():
-        data[f"draws/{k}"] = np.full((n_samples, *shape), _fill(dt), dt)
-    for v in variants:
-        for k, (shape, dt) in metric_schema.items():
-            data[f"{v}/metrics/{k}"] = np.full((n_samples, *shape), _fill(dt), dt)
-    done = np.zeros(n_chunks, bool)
-    for c, arrays in chunks.items():
-        lo = c * chunk_size
-        for key, rows in arrays.items():
-            group, name = key.split("/", 1)
-            target = f"draws/{name}" if group == "draws" else f"{group}/metrics/{name}"
-            data[target][lo : lo + len(rows)] = rows
-        done[c] = True
+    data, done = rows_from_chunks(n_samples, chunk_size, n_chunks, draw_schema, metric_schema, variants, chunks)
     complete = bool(done.all())
     rows_done = np.repeat(done, chunk_size)[:n_samples]
 

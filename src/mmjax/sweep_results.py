@@ -45,7 +45,7 @@ from .journal import config_hash
 from .metrics import METRIC_INFO
 from .models import get_model
 from .provenance import now
-from .results import STATISTICS, _draw_schema, _fill, _metric_schema, _stats, _worst
+from .results import STATISTICS, _draw_schema, _metric_schema, _stats, _worst, rows_from_chunks
 from .stats import FailureSpec, clopper_pearson
 from .sweep_design import Axis, Statistic, SweepDesign
 from .uncertainty import DRAW_UNITS
@@ -226,19 +226,7 @@ def write_sweep_file(path, plan, prov: dict, draw_schema: dict, metric_schema: d
     P, N, B = plan.n_points, plan.n_samples, plan.chunk_size
     R = P * N
     variants = cfg["mc"]["observers"]
-    data = {}
-    for k, (shape, dt) in draw_schema.items():
-        data[f"draws/{k}"] = np.full((R, *shape), _fill(dt), dt)
-    for v in variants:
-        for k, (shape, dt) in metric_schema.items():
-            data[f"{v}/metrics/{k}"] = np.full((R, *shape), _fill(dt), dt)
-    done = np.zeros(plan.n_chunks, bool)
-    for c, arrays in chunks.items():
-        lo = c * B
-        for key, rows in arrays.items():
-            group, name = key.split("/", 1)
-            data[f"draws/{name}" if group == "draws" else f"{group}/metrics/{name}"][lo : lo + len(rows)] = rows
-        done[c] = True
+    data, done = rows_from_chunks(R, B, plan.n_chunks, draw_schema, metric_schema, variants, chunks)
     complete = bool(done.all())
     rows_done = np.repeat(done, B)[:R].reshape(P, N)
     data = {k: v.reshape(P, N, *v.shape[1:]) for k, v in data.items()}
