@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .backend import use_all_cores
 from .config import ConfigError, apply_overrides, load_config
 from .journal import ConfigMismatch
 
@@ -187,28 +188,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.set_defaults(func=_cmd_tune)
     return p
-
-
-def use_all_cores() -> int:
-    """One XLA CPU device per core (before JAX starts), so Monte Carlo chunks are sharded over all cores.
-
-    XLA runs one CPU device's program on one core; sample-sharding over as many
-    host devices as cores is what uses the whole machine. ``MMJAX_CPU_DEVICES``
-    overrides the count; an explicit XLA_FLAGS device count is left alone.
-    Returns the number of devices asked for (1 when JAX had already started).
-    """
-    import os
-
-    import jax
-
-    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
-        return 0
-    n = int(os.environ.get("MMJAX_CPU_DEVICES", os.cpu_count() or 1))
-    try:
-        jax.config.update("jax_num_cpu_devices", max(n, 1))
-    except RuntimeError:  # the backend is already initialized (e.g. called from a test)
-        return 1
-    return n
 
 
 def main(argv=None) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime
+import os
 import platform
 import subprocess
 from pathlib import Path
@@ -50,6 +51,7 @@ def provenance(seed: int | None = None) -> dict:
         "platform": platform.platform(),
         "git_commit": _git_commit(),
         "devices": ", ".join(str(d) for d in jax.devices()),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "seed": -1 if seed is None else int(seed),
         "start_time": now(),
     }

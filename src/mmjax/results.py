@@ -238,7 +238,7 @@ def merge_mc(paths, out_path) -> tuple[Path, bool]:
         k: first.attrs[k]
         for k in first.attrs
         if k.endswith("_version")
-        or k in ("git_commit", "devices", "seed", "platform", "start_time")
+        or k in ("git_commit", "devices", "xla_flags", "seed", "platform", "start_time")
     }
     prov["merged_from"] = ", ".join(str(p) for p in paths)
     return write_mc_file(out_path, cfg, prov, n, cs, draw_schema, metric_schema, chunks)
