@@ -1,4 +1,4 @@
-"""Backstepping sliding-mode control law (per channel, vectors of size n).
+"""Backstepping sliding-mode control law (per channel, vectors of size n: arrays or `SVec`).
 
     z1 = q − q_d,  ż1 = q̇ − q̇_d,  z2 = ż1 + c1 z1,  s = k z1 + z2,
     τ = M̂ [q̈_d − (k + c1) ż1 − h s − η sw(s)] + Ĉ q̇ + Ĝ − d̂.
@@ -16,6 +16,7 @@ import jax.numpy as jnp
 
 from .gains import Gains
 from .linalg import matvec
+from .svec import cmap
 
 
 class NominalTerms(NamedTuple):
@@ -40,15 +41,15 @@ class Reference(NamedTuple):
 
 
 def _sign(s, phi):
-    return jnp.sign(s)
+    return cmap(lambda s, phi: jnp.sign(s), s, phi)
 
 
 def _sat(s, phi):
-    return jnp.clip(s / phi, -1.0, 1.0)
+    return cmap(lambda s, phi: jnp.clip(s / phi, -1.0, 1.0), s, phi)
 
 
 def _tanh(s, phi):
-    return jnp.tanh(s / phi)
+    return cmap(lambda s, phi: jnp.tanh(s / phi), s, phi)
 
 
 SWITCHING: dict[str, Callable] = {"sign": _sign, "sat": _sat, "tanh": _tanh}

@@ -12,18 +12,34 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .svec import SVec
+
 UNROLL_MAX = 8  # above this size the unrolled code grows too large; use LAPACK
 
 
 def matvec(M, v):
-    """M v for a small (n, n) matrix as a fused elementwise sum (a batched `dot` would not fuse)."""
+    """M v for a small (n, n) matrix as a fused elementwise sum (a batched `dot` would not fuse).
+
+    With an `SVec` v the result is an SVec of the n sums Σ_j M[i, j] v_j.
+    """
+    if isinstance(v, SVec):
+        n = len(v)
+        out = []
+        for i in range(n):
+            acc = M[i, 0] * v[0]
+            for j in range(1, n):
+                acc = acc + M[i, j] * v[j]
+            out.append(acc)
+        return SVec(out)
     return jnp.sum(M * v[None, :], axis=1)
 
 
 def spd_solve(M, b):
-    """Solve M x = b for a symmetric positive definite M (n, n), b (n,); returns x (n,)."""
+    """Solve M x = b for a symmetric positive definite M (n, n), b (n,) or SVec; returns x like b."""
     n = M.shape[-1]
     if n > UNROLL_MAX:
+        if isinstance(b, SVec):
+            return SVec.of(jnp.linalg.solve(M, b.array()))
         return jnp.linalg.solve(M, b)
     L = [[None] * n for _ in range(n)]  # unit lower triangular factor
     inv_d = [None] * n  # 1 / D_jj
@@ -51,4 +67,4 @@ def spd_solve(M, b):
         for k in range(i + 1, n):
             xi = xi - L[k][i] * x[k]
         x[i] = xi
-    return jnp.stack(x)
+    return SVec(x) if isinstance(b, SVec) else jnp.stack(x)

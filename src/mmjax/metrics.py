@@ -14,6 +14,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from .svec import SVec, any_true, cmap, to_arrays, total
+
 # result codes, stored per sample
 OK, DIVERGED, NON_FINITE, SATURATED = 0, 1, 2, 3
 RESULT_CODES = {"ok": OK, "diverged": DIVERGED, "non_finite": NON_FINITE, "saturated": SATURATED}
@@ -53,12 +55,18 @@ class Accumulator(NamedTuple):
 def base_position_error(pose, pose_d):
     """|(x, y) − (x_d, y_d)| (m), (): the pose starts with the planar base position."""
     e = pose[:2] - pose_d[:2]
-    return jnp.sqrt(jnp.sum(e * e))
+    return jnp.sqrt(total(e * e))
 
 
-def init_metrics(n: int, dtype, n_pose: int = 0) -> Accumulator:
-    """Zero accumulator for n channels; with ``n_pose > 0`` it also holds the base error sums."""
+def init_metrics(n: int, dtype, n_pose: int = 0, components: bool = False) -> Accumulator:
+    """Zero accumulator for n channels; with ``n_pose > 0`` it also holds the base error sums.
+
+    components: per-channel sums as `SVec` (the engine's layout) instead of (n,) arrays.
+    """
     z = jnp.zeros((n,), dtype)
+    last_bad = jnp.full((n,), -1, jnp.int32)
+    if components:
+        z, last_bad = SVec.of(z), SVec.of(last_bad)
     base = {}
     if n_pose:
         e = jnp.zeros((), dtype)
@@ -67,7 +75,7 @@ def init_metrics(n: int, dtype, n_pose: int = 0) -> Accumulator:
         sse=z,
         sse_late=z,
         max_late=z,
-        last_bad=jnp.full((n,), -1, jnp.int32),
+        last_bad=last_bad,
         tau_sq=z,
         tau_peak=z,
         sat_steps=jnp.zeros((), jnp.int32),
@@ -82,12 +90,15 @@ def init_metrics(n: int, dtype, n_pose: int = 0) -> Accumulator:
 
 
 def update_metrics(acc: Accumulator, sig: StepSignals, i, transient_steps: int, tol: float):
-    """Fold step i (int32 scalar) into the accumulator."""
+    """Fold step i (int32 scalar) into the accumulator (signals as arrays or `SVec`s, like `acc`)."""
     late = i >= transient_steps
     z2 = sig.z1 * sig.z1
     err = sig.d_lumped - sig.d_hat
     e2 = err * err
-    abs_z = jnp.abs(sig.z1)
+    abs_z = abs(sig.z1)
+
+    def where_late(x, other):
+        return cmap(lambda a, b: jnp.where(late, a, b), x, other)
     if acc.base_sq is not None:
         e, e2b = sig.base_error, sig.base_error * sig.base_error
         acc = acc._replace(
@@ -97,16 +108,16 @@ def update_metrics(acc: Accumulator, sig: StepSignals, i, transient_steps: int, 
         )
     return acc._replace(
         sse=acc.sse + z2,
-        sse_late=acc.sse_late + jnp.where(late, z2, 0.0),
-        max_late=jnp.where(late, jnp.maximum(acc.max_late, abs_z), acc.max_late),
-        last_bad=jnp.where(abs_z >= tol, i, acc.last_bad),
+        sse_late=acc.sse_late + where_late(z2, 0.0),
+        max_late=where_late(cmap(jnp.maximum, acc.max_late, abs_z), acc.max_late),
+        last_bad=cmap(lambda a, b: jnp.where(a >= tol, i, b), abs_z, acc.last_bad),
         tau_sq=acc.tau_sq + sig.tau * sig.tau,
-        tau_peak=jnp.maximum(acc.tau_peak, jnp.abs(sig.tau)),
-        sat_steps=acc.sat_steps + jnp.any(sig.saturated).astype(jnp.int32),
-        chatter=acc.chatter + jnp.where(i > 0, jnp.abs(sig.tau - acc.prev_tau), 0.0),
+        tau_peak=cmap(jnp.maximum, acc.tau_peak, abs(sig.tau)),
+        sat_steps=acc.sat_steps + any_true(sig.saturated).astype(jnp.int32),
+        chatter=acc.chatter + cmap(lambda d: jnp.where(i > 0, jnp.abs(d), 0.0), sig.tau - acc.prev_tau),
         prev_tau=sig.tau,
         obs_sq=acc.obs_sq + e2,
-        obs_sq_late=acc.obs_sq_late + jnp.where(late, e2, 0.0),
+        obs_sq_late=acc.obs_sq_late + where_late(e2, 0.0),
     )
 
 
@@ -155,6 +166,7 @@ POSE_METRICS = ("rms_base_error", "rms_base_error_late", "max_base_error_late")
 
 def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: float) -> dict:
     """Accumulator -> {metric name: array}; per-channel metrics have shape (n,)."""
+    acc = to_arrays(acc)
     n_late = max(n_steps - transient_steps, 1)
     # last_bad = −1 (never off tolerance) gives 0; still off at the end gives the horizon
     settle = jnp.max((acc.last_bad + 1) * dt)

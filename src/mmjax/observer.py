@@ -18,6 +18,7 @@ import jax.numpy as jnp
 from .control import NominalTerms
 from .gains import Gains
 from .linalg import spd_solve
+from .svec import SVec, zeros_like
 
 
 class Observer(NamedTuple):
@@ -48,10 +49,10 @@ def no_observer(n: int) -> Observer:
     """d̂ = 0: SMC alone."""
 
     def init(gains, q, qd):
-        return jnp.zeros((0,), dtype=q.dtype)
+        return SVec(()) if isinstance(qd, SVec) else jnp.zeros((0,), dtype=q.dtype)
 
     def estimate(gains, xi, qd):
-        return jnp.zeros_like(qd)
+        return zeros_like(qd)
 
     def rate(gains, terms, xi, qd, tau):
         return xi

@@ -19,6 +19,8 @@ Timing modes:
 from __future__ import annotations
 
 import dataclasses
+import functools
+import operator
 from typing import Any, NamedTuple
 
 import jax
@@ -27,7 +29,7 @@ import jax.numpy as jnp
 from .control import NominalTerms, nominal_terms, sliding_mode, sliding_surface
 from .disturbance import Disturbance, disturbance_force
 from .gains import Gains
-from .linalg import matvec
+from .linalg import matvec, spd_solve
 from .metrics import (
     DIVERGED,
     NON_FINITE,
@@ -43,6 +45,7 @@ from .models.base import Model
 from .observer import make_observer
 from .pytree import pytree_dataclass
 from .reference import evaluate_reference
+from .svec import SVec, cmap, max_abs, to_arrays
 
 MODES = ("continuous", "sampled")
 
@@ -116,16 +119,18 @@ class Scenario:
 
 
 class State(NamedTuple):
-    q: jnp.ndarray
-    qd: jnp.ndarray
-    pose: jnp.ndarray
-    xi: jnp.ndarray
+    """q, q̇ (n,), pose (n_pose,), observer state ξ; `SVec`s inside the scan, arrays outside."""
+
+    q: Any
+    qd: Any
+    pose: Any
+    xi: Any
 
 
 class Carry(NamedTuple):
     state: State
-    tau_hold: jnp.ndarray  # zero-order-hold τ (sampled mode)
-    d_hat_hold: jnp.ndarray
+    tau_hold: SVec  # zero-order-hold τ (sampled mode)
+    d_hat_hold: SVec
     acc: Accumulator
     alive: jnp.ndarray  # bool (): not yet diverged
 
@@ -165,8 +170,13 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
     """The scan body ``step(carry, i) -> (carry, signals)`` and the initial carry.
 
     `signals` is a dict of the instantaneous values at t_i = i·dt (start of the step).
+    Per-channel quantities are `SVec`s (one scalar per channel, see `mmjax.svec`):
+    under `vmap` each is a contiguous (B,) array, which XLA vectorizes across
+    samples. The model's functions are called on (n,) arrays (stacked from the
+    components; XLA folds the stack/index pairs away).
     """
     model = system.model
+    dtype = scenario.q0.dtype
     control = sliding_mode(system.switching)
     obs = make_observer(system.observer, model.n)
     plant = scenario.plant
@@ -177,16 +187,21 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
 
     def plant_accel(q, qd, tau, t):
         d = disturbance_force(plant.disturbance, t)
-        friction = -plant.viscous * qd - plant.coulomb * jnp.tanh(qd / system.friction_speed)
-        return model.forward_dynamics(plant.params, q, qd, tau + d + friction), d
+        coulomb = cmap(lambda v: jnp.tanh(v / system.friction_speed), qd)
+        friction = -plant.viscous * qd - plant.coulomb * coulomb
+        M, h, G = model.terms(plant.params, q.array(), qd.array())
+        return spd_solve(M, tau + d + friction - h - G), d
+
+    def pose_rate(q, qd, pose):
+        return SVec.of(model.pose_rate(plant.params, q.array(), qd.array(), pose.array(dtype)))
 
     def controller(q, qd, xi, t):
         """(τ applied, τ commanded, s, d̂, nominal terms, reference) at measured q, q̇."""
         ref = reference(t)
-        terms = nominal_terms(model, scenario.nominal, q, qd)
+        terms = nominal_terms(model, scenario.nominal, q.array(), qd.array())
         d_hat = obs.estimate(gains, xi, qd)
         tau_cmd, s = control(gains, terms, q, qd, ref, d_hat)
-        tau = jnp.clip(tau_cmd, -plant.tau_max, plant.tau_max)
+        tau = cmap(lambda u, m: jnp.clip(u, -m, m), tau_cmd, plant.tau_max)
         return tau, tau_cmd, s, d_hat, terms, ref
 
     def lumped(terms: NominalTerms, qdd, tau):
@@ -199,7 +214,9 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
             d=d, d_lumped=d_lumped, d_hat=d_hat,
         )  # fmt: skip
         if model.n_pose:  # desired pose of the reference; NaN when it prescribes none
-            sig["pose_d"] = ref.pose if ref.pose is not None else jnp.full_like(pose, jnp.nan)
+            sig["pose_d"] = (
+                ref.pose if ref.pose is not None else cmap(lambda x: jnp.full_like(x, jnp.nan), pose)
+            )
         return sig
 
     if system.mode == "continuous":
@@ -210,7 +227,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
             dx = State(
                 x.qd,
                 qdd,
-                model.pose_rate(plant.params, x.q, x.qd, x.pose),
+                pose_rate(x.q, x.qd, x.pose),
                 obs.rate(gains, terms, x.xi, x.qd, tau),
             )
             aux = signals(
@@ -248,12 +265,12 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
 
             def deriv(y: State, tt):
                 qdd, d = plant_accel(y.q, y.qd, tau, tt)
-                dy = State(y.qd, qdd, model.pose_rate(plant.params, y.q, y.qd, y.pose), y.xi * 0)
+                dy = State(y.qd, qdd, pose_rate(y.q, y.qd, y.pose), y.xi * 0)
                 return dy, (qdd, d)
 
             new, (qdd, d) = _rk4(deriv, x, t, dt)
             ref = reference(t)
-            terms = nominal_terms(model, scenario.nominal, x.q, x.qd)
+            terms = nominal_terms(model, scenario.nominal, x.q.array(), x.qd.array())
             _, _, s = sliding_surface(gains, x.q, x.qd, ref)
             sig = signals(x.q, x.qd, x.pose, ref, tau, tau, s, d, lumped(terms, qdd, tau), d_hat)
             return new, tau, d_hat, sig
@@ -262,18 +279,16 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
         raise ValueError(f"simulation.mode: {system.mode!r}; allowed: {list(MODES)}")
 
     def step(carry: Carry, i):
-        t = i.astype(carry.state.q.dtype) * dt
+        t = i.astype(dtype) * dt
         new, tau_hold, d_hat_hold, sig = advance(carry, i, t)
-        finite = jnp.all(
-            jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(new)])
+        finite = functools.reduce(
+            operator.and_, [jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(new)]
         )
-        bounded = (jnp.max(jnp.abs(new.q)) <= system.q_bound) & (
-            jnp.max(jnp.abs(new.qd)) <= system.qd_bound
-        )
+        bounded = (max_abs(new.q) <= system.q_bound) & (max_abs(new.qd) <= system.qd_bound)
         ok = finite & bounded
         acc = update_metrics(
             carry.acc,
-            StepSignals(sig["q"] - sig["q_d"], sig["tau"], sig["tau_cmd"] != sig["tau"],
+            StepSignals(sig["q"] - sig["q_d"], sig["tau"], cmap(jnp.not_equal, sig["tau_cmd"], sig["tau"]),
                         sig["d_lumped"], sig["d_hat"],
                         base_position_error(sig["pose"], sig["pose_d"]) if model.n_pose else None),
             i, system.transient_steps, system.settle_tol,
@@ -287,11 +302,11 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
         return Carry(state, tau_hold, d_hat_hold, acc, alive), sig
 
     n = model.n
-    dtype = scenario.q0.dtype
-    q0, qd0 = scenario.q0, scenario.qd0
-    x0 = State(q0, qd0, scenario.pose0, obs.init(gains, q0, qd0))
-    zeros = jnp.zeros((n,), dtype)
-    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose), jnp.array(True))
+    q0, qd0 = SVec.of(scenario.q0), SVec.of(scenario.qd0)
+    x0 = State(q0, qd0, SVec.of(scenario.pose0), obs.init(gains, q0, qd0))
+    zeros = SVec.of(jnp.zeros((n,), dtype))
+    acc0 = init_metrics(n, dtype, model.n_pose, components=True)
+    carry0 = Carry(x0, zeros, zeros, acc0, jnp.array(True))
     return step, carry0
 
 
@@ -355,7 +370,7 @@ def rollout(
             i0 = (b * record_every).astype(jnp.int32)
             c, sig = step(c, i0)
             c = _run_steps(step, c, i0 + 1, record_every - 1)
-            return c, sig
+            return c, to_arrays(sig)
 
         carry, trajectory = jax.lax.scan(
             block, carry, jnp.arange(n_steps // record_every, dtype=jnp.int32)
@@ -366,4 +381,5 @@ def rollout(
     else:
         carry = _run_steps(step, carry, jnp.int32(0), n_steps, checkpoint_every)
     metrics = finalize_metrics(carry.acc, n_steps, system.transient_steps, system.dt)
-    return Rollout(metrics, trajectory, carry.state)
+    final = State(*(x.array(dtype) for x in carry.state))
+    return Rollout(metrics, trajectory, final)
