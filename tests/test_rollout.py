@@ -32,6 +32,23 @@ def test_jit_equals_no_jit():
     )
 
 
+def test_friction_is_structure_only_when_sampled():
+    """No friction configured: its terms are left out, which changes nothing (they are zero)."""
+    system, scenario, gains = _setup()
+    assert not system.friction
+    assert build_system(validate({"uncertainty": {"coulomb": [0.0, 0.5]}})).friction
+    run = lambda sys_: jax.jit(lambda s, g: rollout(sys_, s, g).metrics)(scenario, gains)  # noqa: E731
+    without, with_zero = run(system), run(dataclasses.replace(system, friction=True))
+    for k in without:
+        np.testing.assert_array_equal(without[k], with_zero[k], err_msg=k)
+    rubbing = dataclasses.replace(scenario.plant, viscous=jnp.full(3, 5.0))
+    moved = jax.jit(lambda s, g: rollout(dataclasses.replace(system, friction=True), s, g).metrics)(
+        dataclasses.replace(scenario, plant=rubbing), gains
+    )
+    # the observer takes the friction into the lumped disturbance, and τ compensates it
+    assert abs(float(moved["rms_tau"][0]) / float(without["rms_tau"][0]) - 1.0) > 1e-3
+
+
 def test_float32_agrees_with_float64(short_cfg, short_run):
     f64, scenario, gains = short_run
     system32 = dataclasses.replace(build_system(short_cfg), dtype="float32")

@@ -16,8 +16,13 @@ from .rollout import Plant, Scenario, System
 
 
 def build_system(cfg: dict, observer: str | None = None, switching: str | None = None) -> System:
-    """Static structure from the config; `observer`/`switching` override the configured ones."""
+    """Static structure from the config; `observer`/`switching` override the configured ones.
+
+    Joint friction is part of the structure only when the uncertainty section
+    samples it (the nominal plant has none).
+    """
     sim = cfg["simulation"]
+    unc = cfg.get("uncertainty") or {}
     n_steps = round(sim["horizon"] / sim["dt"])
     return System(
         model=get_model(cfg["model"]["name"]),
@@ -32,6 +37,7 @@ def build_system(cfg: dict, observer: str | None = None, switching: str | None =
         settle_tol=sim["settle_tol"],
         q_bound=sim["q_bound"],
         qd_bound=sim["qd_bound"],
+        friction="viscous" in unc or "coulomb" in unc,
         dtype=sim["dtype"],
     )
 

@@ -75,21 +75,3 @@ def sin(x):
 
 def cos(x):
     return sincos(x)[1]
-
-
-
-def materialize(tree):
-    """`tree` unchanged, but computed once and stored, not recomputed by its consumers.
-
-    XLA's CPU fusion recomputes chains of cheap elementwise operations inside
-    every fusion that consumes them; the polynomial sin/cos above would be
-    evaluated again in each of ~10 consumers (measured: 6388 → 2664 elementwise
-    operations per sample-step for cart2link, ~2× faster). A loop is a fusion
-    boundary XLA keeps: two trips of an exact identity x + 0·i, with i a float
-    loop counter (0·i is not folded for floats, so the loop is not removed).
-    """
-
-    def body(carry, i):
-        return jax.tree_util.tree_map(lambda x: x + (0 * i).astype(x.dtype), carry), None
-
-    return jax.lax.scan(body, tree, jnp.arange(2, dtype=jnp.float32))[0]

@@ -59,6 +59,8 @@ class System:
     transient_steps: steps excluded from the "late" metrics.
     settle_tol: tolerance on |z1| for the settling time (units of q).
     q_bound, qd_bound: a sample leaving |q| ≤ q_bound or |q̇| ≤ qd_bound is `diverged`.
+    friction: whether the plant has joint friction (`Plant.viscous`, `Plant.coulomb`);
+        False skips its terms (they are then ignored, not evaluated as zeros).
     friction_speed: velocity scale (units of q̇) of the smooth Coulomb friction tanh(q̇/v).
     sensor_noise: add Gaussian noise (std in `Plant`) to measured q, q̇ (``sampled`` mode).
     """
@@ -75,6 +77,7 @@ class System:
     settle_tol: float = 1e-3
     q_bound: float = 1e3
     qd_bound: float = 1e4
+    friction: bool = True
     friction_speed: float = 1e-2
     sensor_noise: bool = False
     dtype: str = "float64"
@@ -187,10 +190,12 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
 
     def plant_accel(q, qd, tau, t):
         d = disturbance_force(plant.disturbance, t)
-        coulomb = cmap(lambda v: jnp.tanh(v / system.friction_speed), qd)
-        friction = -plant.viscous * qd - plant.coulomb * coulomb
+        force = tau + d
+        if system.friction:
+            coulomb = cmap(lambda v: jnp.tanh(v / system.friction_speed), qd)
+            force = force - plant.viscous * qd - plant.coulomb * coulomb
         M, h, G = model.terms(plant.params, q.array(), qd.array())
-        return spd_solve(M, tau + d + friction - h - G), d
+        return spd_solve(M, force - h - G), d
 
     def pose_rate(q, qd, pose):
         return SVec.of(model.pose_rate(plant.params, q.array(), qd.array(), pose.array(dtype)))

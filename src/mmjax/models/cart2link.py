@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ..fastmath import materialize, sincos
+from ..fastmath import sincos
 from ..pytree import pytree_dataclass, replace
 from .base import Model
 from .lagrangian import lagrangian_model
@@ -73,7 +73,7 @@ def _trig(q):
     """sin/cos of θ1, θ2 and θ1 + θ2 from two sincos evaluations (shared by M, C, G)."""
     s1, c1 = sincos(q[1])
     s2, c2 = sincos(q[2])
-    return materialize((s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2))
+    return s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
 
 
 def mass_matrix(p, q):
