@@ -36,6 +36,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..fastmath import sincos
 from ..pytree import pytree_dataclass, replace
 from .base import Model
 from .nonholonomic import nonholonomic_model
@@ -157,8 +158,8 @@ def selector(p, q_f):
 def _arm(p, q):
     """Configuration-dependent quantities of the arm (see module docstring)."""
     t1, t2 = q[2], q[3]
-    s1, c1 = jnp.sin(t1), jnp.cos(t1)
-    s12, c12 = jnp.sin(t1 + t2), jnp.cos(t1 + t2)
+    s1, c1 = sincos(t1)
+    s12, c12 = sincos(t1 + t2)
     ka = p.m1 * p.lc1 + p.m2 * p.l1
     kb = p.m2 * p.lc2
     a1 = p.lc1 * c1
@@ -190,8 +191,9 @@ def mass_matrix(p, q):
     mrl = lin - yaw
     m1w, m2w = rho * a["B1"], rho * a["B2"]
     m22 = p.m2 * p.lc2**2 + p.J2
-    m12 = m22 + p.m2 * p.l1 * p.lc2 * jnp.cos(q[3])
-    m11 = p.m1 * p.lc1**2 + p.J1 + p.m2 * (p.l1**2 + 2.0 * p.l1 * p.lc2 * jnp.cos(q[3])) + m22
+    c2 = sincos(q[3])[1]
+    m12 = m22 + p.m2 * p.l1 * p.lc2 * c2
+    m11 = p.m1 * p.lc1**2 + p.J1 + p.m2 * (p.l1**2 + 2.0 * p.l1 * p.lc2 * c2) + m22
     return jnp.stack(
         [
             jnp.stack([mrr, mrl, m1w, m2w]),
@@ -217,7 +219,7 @@ def coriolis_force(p, q, qd):
     izdot = a["dIz1"] * w1 + a["dIz2"] * w2
     h_u = -(a["ka"] * a["c1"] * w1**2 + a["kb"] * a["c12"] * w12**2) - a["A"] * om**2
     h_om = izdot * om + u * a["A"] * om
-    e = p.m2 * p.l1 * p.lc2 * jnp.sin(q[3])
+    e = p.m2 * p.l1 * p.lc2 * sincos(q[3])[0]
     h1 = -e * (2.0 * w1 * w2 + w2**2) - 0.5 * a["dIz1"] * om**2
     h2 = e * w1**2 - 0.5 * a["dIz2"] * om**2
     return jnp.stack([rho * h_u + sigma * h_om, rho * h_u - sigma * h_om, h1, h2])
@@ -236,8 +238,8 @@ def pose_rate(p, q, qd, pose):
     """[ẋ, ẏ, φ̇] (m/s, m/s, rad/s), (3,), from the rolling constraint."""
     u = 0.5 * p.r * (qd[0] + qd[1])
     om = 0.5 * p.r / p.b * (qd[0] - qd[1])
-    phi = pose[2]
-    return jnp.stack([u * jnp.cos(phi), u * jnp.sin(phi), om])
+    s, c = sincos(pose[2])
+    return jnp.stack([u * c, u * s, om])
 
 
 def base_map(p):
