@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from .control import NominalTerms, nominal_terms, sliding_mode, sliding_surface
 from .disturbance import Disturbance, disturbance_force
 from .gains import Gains
-from .linalg import matvec, spd_solve
+from .linalg import matvec
 from .metrics import (
     DIVERGED,
     NON_FINITE,
@@ -194,8 +194,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
         if system.friction:
             coulomb = cmap(lambda v: jnp.tanh(v / system.friction_speed), qd)
             force = force - plant.viscous * qd - plant.coulomb * coulomb
-        M, h, G = model.terms(plant.params, q.array(), qd.array())
-        return spd_solve(M, force - h - G), d
+        return model.forward_dynamics(plant.params, q.array(), qd.array(), force), d
 
     def pose_rate(q, qd, pose):
         return SVec.of(model.pose_rate(plant.params, q.array(), qd.array(), pose.array(dtype)))

@@ -88,7 +88,7 @@ class Model:
         return self.mass_matrix(p, q), self.coriolis_force(p, q, qd), self.gravity(p, q)
 
     def forward_dynamics(self, p, q, qd, force):
-        """q̈ = M(q)⁻¹ (force − C q̇ − G), force = τ + d (all generalized)."""
+        """q̈ = M(q)⁻¹ (force − C q̇ − G), force = τ + d (all generalized); an `SVec` force gives an SVec."""
         M, h, G = self.terms(p, q, qd)
         return spd_solve(M, force - h - G)
 
