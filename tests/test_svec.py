@@ -36,6 +36,7 @@ def test_arithmetic_equals_arrays():
     assert float(total(A)) == pytest.approx(a.sum(), rel=1e-15)
     assert float(max_abs(A)) == np.abs(a).max()
     assert bool(any_true(cmap(lambda x: x > 10.0, A))) is False
+    assert bool(any_true(cmap(lambda x: x >= a.max(), A))) is True
 
 
 def test_pytree_vmap_and_to_arrays():
@@ -101,12 +102,19 @@ def mc_chunk_hlo():
 
 
 def test_multi_output_fusion_is_on():
-    """`import mmjax` turned on XLA CPU multi-output fusion (unless the user chose otherwise)."""
-    if not backend.multi_output_fusion():
-        pytest.skip("XLA_FLAGS set by the user without multi-output fusion")
-    f = jax.jit(lambda x: (jnp.sin(x) * 2.0 + 1.0, jnp.sin(x) * 3.0))
-    hlo = f.lower(jnp.ones(64)).compile().as_text()
-    assert any(re.search(r"= \(.*\) fusion\(", line) for line in hlo.splitlines())
+    """`import mmjax` in a process without XLA_FLAGS turns on XLA CPU multi-output fusion."""
+    code = """
+import re, mmjax, jax, jax.numpy as jnp
+f = jax.jit(lambda x: (jnp.sin(x) * 2.0 + 1.0, jnp.sin(x) * 3.0))
+hlo = f.lower(jnp.ones(64)).compile().as_text()
+print(any(re.search(r"= \\(.*\\) fusion\\(", line) for line in hlo.splitlines()))
+"""
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "MMJAX_XLA_MOF")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"
+    env["MMJAX_XLA_MOF"] = "0"  # and the opt-out really is off: the same function fuses without tuples
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_configure_respects_user_flags():

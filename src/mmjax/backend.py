@@ -43,11 +43,6 @@ def configure() -> bool:
     return True
 
 
-def multi_output_fusion() -> bool:
-    """Whether the running backend was started with multi-output fusion (for provenance)."""
-    return MOF_OPTION in os.environ.get("XLA_FLAGS", "")
-
-
 def use_all_cores() -> int:
     """One XLA CPU device per core (before JAX starts), so Monte Carlo chunks are sharded over all cores.
 

@@ -58,15 +58,11 @@ def base_position_error(pose, pose_d):
     return jnp.sqrt(total(e * e))
 
 
-def init_metrics(n: int, dtype, n_pose: int = 0, components: bool = False) -> Accumulator:
-    """Zero accumulator for n channels; with ``n_pose > 0`` it also holds the base error sums.
-
-    components: per-channel sums as `SVec` (the engine's layout) instead of (n,) arrays.
-    """
-    z = jnp.zeros((n,), dtype)
-    last_bad = jnp.full((n,), -1, jnp.int32)
-    if components:
-        z, last_bad = SVec.of(z), SVec.of(last_bad)
+def init_metrics(n: int, dtype, n_pose: int = 0) -> Accumulator:
+    """Zero accumulator for n channels, per-channel sums as `SVec`s (the engine's layout);
+    with ``n_pose > 0`` it also holds the base error sums."""
+    z = SVec.of(jnp.zeros((n,), dtype))
+    last_bad = SVec.of(jnp.full((n,), -1, jnp.int32))
     base = {}
     if n_pose:
         e = jnp.zeros((), dtype)

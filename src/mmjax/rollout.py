@@ -309,8 +309,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
     q0, qd0 = SVec.of(scenario.q0), SVec.of(scenario.qd0)
     x0 = State(q0, qd0, SVec.of(scenario.pose0), obs.init(gains, q0, qd0))
     zeros = SVec.of(jnp.zeros((n,), dtype))
-    acc0 = init_metrics(n, dtype, model.n_pose, components=True)
-    carry0 = Carry(x0, zeros, zeros, acc0, jnp.array(True))
+    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose), jnp.array(True))
     return step, carry0
 
 

@@ -107,34 +107,26 @@ def zeros_like(x):
     return cmap(jnp.zeros_like, x)
 
 
+def _fold(op, x):
+    out = x.c[0]
+    for v in x.c[1:]:
+        out = op(out, v)
+    return out
+
+
 def total(x):
     """Σ_i x_i, ()."""
-    if isinstance(x, SVec):
-        out = x.c[0]
-        for v in x.c[1:]:
-            out = out + v
-        return out
-    return jnp.sum(x)
+    return _fold(operator.add, x) if isinstance(x, SVec) else jnp.sum(x)
 
 
 def max_abs(x):
     """max_i |x_i|, ()."""
-    if isinstance(x, SVec):
-        out = jnp.abs(x.c[0])
-        for v in x.c[1:]:
-            out = jnp.maximum(out, jnp.abs(v))
-        return out
-    return jnp.max(jnp.abs(x))
+    return _fold(jnp.maximum, abs(x)) if isinstance(x, SVec) else jnp.max(jnp.abs(x))
 
 
 def any_true(x):
     """any_i x_i for a boolean vector, ()."""
-    if isinstance(x, SVec):
-        out = x.c[0]
-        for v in x.c[1:]:
-            out = out | v
-        return out
-    return jnp.any(x)
+    return _fold(operator.or_, x) if isinstance(x, SVec) else jnp.any(x)
 
 
 def to_arrays(tree):
@@ -144,8 +136,3 @@ def to_arrays(tree):
         tree,
         is_leaf=lambda x: isinstance(x, SVec),
     )
-
-
-def to_svecs(tree):
-    """The pytree with every (n,) array leaf replaced by an SVec of its components."""
-    return jax.tree_util.tree_map(SVec.of, tree)
