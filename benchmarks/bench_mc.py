@@ -42,7 +42,9 @@ def config(samples: int, steps: int, dtype: str, model: str = "cart2link", chunk
         "output": {"record_every": 1},
     }
     if model != "cart2link":
-        raw["uncertainty"]["params"] = {k: {"dist": "uniform", "rel": 0.2} for k in ("m0", "m1", "m2", "J1", "J2", "I0")}
+        raw["uncertainty"]["params"] = {
+            k: {"dist": "uniform", "rel": 0.2} for k in ("m0", "m1", "m2", "J1", "J2", "I0")
+        }
     return raw
 
 
@@ -51,7 +53,7 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from mmjax.mc import chunk_function, make_plan, resolve_mc_config
+    from mmjax.jobs.montecarlo import chunk_function, make_plan, resolve_mc_config
 
     cfg = resolve_mc_config(config(samples, steps, dtype, model, CHUNK))
     plan = make_plan(cfg)
@@ -93,12 +95,14 @@ def measure_numpy(samples: int, steps: int, dtype: str) -> dict:
     sys.path.insert(0, str(HERE))
     import numpy_baseline
 
-    from mmjax.build import build_gains
-    from mmjax.config import validate
-    from mmjax.models import CART2LINK
+    from mmjax.engine.build import build_gains
+    from mmjax.config.validation import validate
+    from mmjax.core.models import CART2LINK
 
     draws = np.load(HERE / f".draws_{samples}.npy")  # the same samples mmjax drew
-    nominal = {f: float(getattr(CART2LINK.nominal, f)) for f in ("m0", "m1", "m2", "l1", "l2", "lc1", "lc2", "J1", "J2", "g")}
+    nominal = {
+        f: float(getattr(CART2LINK.nominal, f)) for f in ("m0", "m1", "m2", "l1", "l2", "lc1", "lc2", "J1", "J2", "g")
+    }
     true = {k: np.full(samples, v) for k, v in nominal.items()}
     true.update({k: draws[:, i] for i, k in enumerate(PARAMS)})
     g = build_gains(validate())
@@ -138,7 +142,12 @@ def main():
     ap.add_argument("--samples", type=int, nargs="+", default=[1024, 16384])
     ap.add_argument("--steps", type=int, default=10_000)
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"])
-    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1, help="XLA CPU devices (samples sharded over them; default one per core, as the CLI)")
+    ap.add_argument(
+        "--devices",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="XLA CPU devices (samples sharded over them; default one per core, as the CLI)",
+    )
     ap.add_argument("--models", nargs="+", default=["cart2link"], help="also: diffdrive2link (no NumPy baseline)")
     ap.add_argument("--no-numpy", action="store_true")
     ap.add_argument("--child", nargs=5, help=argparse.SUPPRESS)
@@ -165,7 +174,9 @@ def main():
                 if model == "cart2link" and not args.no_numpy:
                     print_row(rows[-1])
     print()
-    print("| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy | XLA peak MB | RSS MB |")
+    print(
+        "| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy | XLA peak MB | RSS MB |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         xla = "" if r["xla_peak_MB"] is None else f"{r['xla_peak_MB']:.1f}"

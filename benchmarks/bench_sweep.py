@@ -49,7 +49,7 @@ def sweep_runner(points: int, samples: int, steps: int, chunk: int, dtype: str):
     """Compile a fresh (uncached) sweep chunk function; returns (info, run) with run() -> seconds for all chunks."""
     import jax
 
-    from mmjax.sweep import make_sweep_plan, resolve_sweep_config, sweep_chunk_function
+    from mmjax.jobs.sweep import make_sweep_plan, resolve_sweep_config, sweep_chunk_function
 
     plan = make_sweep_plan(resolve_sweep_config(raw_config(points, samples, steps, chunk, dtype)))
     traces = []
@@ -75,7 +75,7 @@ def mc_runner(total: int, steps: int, chunk: int, dtype: str):
     import jax
     import jax.numpy as jnp
 
-    from mmjax.mc import chunk_function, make_plan, resolve_mc_config
+    from mmjax.jobs.montecarlo import chunk_function, make_plan, resolve_mc_config
 
     raw = raw_config(1, total, steps, chunk, dtype)
     del raw["sweep"]

@@ -38,9 +38,9 @@ def main(argv=None):
     import numpy as np
     from jax.flatten_util import ravel_pytree
 
-    from mmjax.config import apply_overrides, load_config, validate
-    from mmjax.mc import draw_samples, make_plan
-    from mmjax.tune import loss_fn, make_problem, make_reference, value_and_grad
+    from mmjax.config.validation import apply_overrides, load_config, validate
+    from mmjax.jobs.montecarlo import draw_samples, make_plan
+    from mmjax.jobs.tune import loss_fn, make_problem, make_reference, value_and_grad
 
     H = args.horizon
     raw = apply_overrides(load_config(CONFIG), [

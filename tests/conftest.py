@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import pytest
 
 import mmjax  # noqa: F401  (enables float64)
-from mmjax.build import build_gains, build_scenario, build_system
-from mmjax.config import validate
-from mmjax.rollout import rollout
+from mmjax.engine.build import build_gains, build_scenario, build_system
+from mmjax.config.validation import validate
+from mmjax.core.rollout import rollout
 
 SHORT = {"simulation": {"horizon": 2.0, "transient": 1.0}, "output": {"record_every": 10}}
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mmjax.cli import main
-from mmjax.config import ConfigError, apply_overrides, from_json, to_json, validate
+from mmjax.config.validation import ConfigError, apply_overrides, from_json, to_json, validate
 
 
 @pytest.mark.parametrize(
@@ -64,11 +64,7 @@ def test_bad_config_refused_with_key_and_allowed(raw, match):
 
 
 def test_overrides_and_defaults():
-    cfg = validate(
-        apply_overrides(
-            {}, ["controller.c1=8", "observer=none", "simulation.tau_max=[1e3, 1e2, 50]"]
-        )
-    )
+    cfg = validate(apply_overrides({}, ["controller.c1=8", "observer=none", "simulation.tau_max=[1e3, 1e2, 50]"]))
     assert cfg["controller"]["c1"] == [8.0] * 3
     assert cfg["observer"]["kind"] == "none"
     assert cfg["simulation"]["tau_max"] == [1e3, 1e2, 50.0]
@@ -91,9 +87,7 @@ def test_cli_short_run_writes_hdf5(tmp_path, capsys):
     cfg = tmp_path / "short.toml"
     cfg.write_text('[simulation]\nhorizon = 0.5\ntransient = 0.25\n[run]\nname = "short"\n')
     out = tmp_path / "run"
-    assert (
-        main(["simulate", "--config", str(cfg), "--out", str(out), "--set", "controller.c1=6"]) == 0
-    )
+    assert main(["simulate", "--config", str(cfg), "--out", str(out), "--set", "controller.c1=6"]) == 0
     printed = capsys.readouterr().out
     assert "tracking RMS" in printed and "compile" in printed
     with h5py.File(out / "simulate.h5", "r") as f:

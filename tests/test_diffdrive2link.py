@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 import mmjax  # noqa: F401  (enables float64)
-from mmjax.disturbance import paper_disturbance
-from mmjax.gains import Gains
-from mmjax.models import (
+from mmjax.core.disturbance import paper_disturbance
+from mmjax.core.gains import Gains
+from mmjax.core.models import (
     DIFFDRIVE2LINK,
     DIFFDRIVE2LINK_AUTODIFF,
     MODELS,
@@ -20,7 +20,7 @@ from mmjax.models import (
     coriolis_matrix,
     lagrangian_model,
 )
-from mmjax.models.diffdrive2link import (
+from mmjax.core.models.diffdrive2link import (
     full_coordinates,
     kinetic_energy,
     kinetic_energy_full,
@@ -30,9 +30,9 @@ from mmjax.models.diffdrive2link import (
     tip_position,
     with_payload,
 )
-from mmjax.models.nonholonomic import full_mass_matrix, reduced_terms
-from mmjax.reference import SineReference
-from mmjax.rollout import Plant, Scenario, System, rollout
+from mmjax.core.models.nonholonomic import full_mass_matrix, reduced_terms
+from mmjax.core.reference import SineReference
+from mmjax.core.rollout import Plant, Scenario, System, rollout
 
 FIELDS = [f.name for f in dataclasses.fields(DiffDrive2LinkParams)]
 P = DIFFDRIVE2LINK.nominal
@@ -82,9 +82,7 @@ def test_registered():
 
 def test_closed_form_matches_autodiff(samples):
     p, q, qd, _ = samples
-    for a, b, what in zip(
-        CLOSED_TERMS(p, q, qd), _terms(AUTO)(p, q, qd), ("M", "h", "G"), strict=True
-    ):
+    for a, b, what in zip(CLOSED_TERMS(p, q, qd), _terms(AUTO)(p, q, qd), ("M", "h", "G"), strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-10, err_msg=what)
 
 
@@ -261,9 +259,7 @@ def test_rolling_constraint(trajectories):
     a_of = jax.vmap(constraint_matrix, in_axes=(None, 0))
     q_f = np.concatenate([red[:, 8:], red[:, :4]], axis=1)
     qd_f = np.einsum("bij,bj->bi", jax.vmap(selector, in_axes=(None, 0))(P, q_f), red[:, 4:8])
-    pose_rates = jax.vmap(CLOSED.pose_rate, in_axes=(None, 0, 0, 0))(
-        P, red[:, :4], red[:, 4:8], red[:, 8:]
-    )
+    pose_rates = jax.vmap(CLOSED.pose_rate, in_axes=(None, 0, 0, 0))(P, red[:, :4], red[:, 4:8], red[:, 8:])
     phi = red[:, 10]
     lateral = -pose_rates[:, 0] * np.sin(phi) + pose_rates[:, 1] * np.cos(phi)
     assert np.max(np.abs(lateral)) < 1e-14

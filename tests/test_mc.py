@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mmjax.config import ConfigError, to_json
-from mmjax.journal import ConfigMismatch
-from mmjax.mc import chunk_function, draw_samples, make_plan, replay_sample, resolve_mc_config, run_mc
-from mmjax.results import merge_mc, read_mc
+from mmjax.config.validation import ConfigError, to_json
+from mmjax.engine.journal import ConfigMismatch
+from mmjax.jobs.montecarlo import chunk_function, draw_samples, make_plan, replay_sample, resolve_mc_config, run_mc
+from mmjax.store.montecarlo import merge_mc, read_mc
 
 RAW = {
     "run": {"name": "mc-test", "seed": 7},
@@ -110,7 +110,7 @@ def test_two_devices_give_the_same_metrics(cfg, reference_run, tmp_path):
     script.write_text(
         textwrap.dedent(f"""
         import json, numpy as np, jax
-        from mmjax.mc import make_plan, chunk_function
+        from mmjax.jobs.montecarlo import make_plan, chunk_function
         from mmjax.config import from_json
         assert jax.local_device_count() == 2
         cfg = from_json({to_json(cfg)!r})

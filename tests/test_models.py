@@ -8,14 +8,8 @@ import numpy as np
 import pytest
 from conftest import random_states
 
-from mmjax.models import (
-    CART2LINK,
-    CART2LINK_AUTODIFF,
-    Cart2LinkParams,
-    coriolis_matrix,
-    lagrangian_model,
-)
-from mmjax.models.cart2link import kinetic_energy, potential_energy
+from mmjax.core.models import CART2LINK, CART2LINK_AUTODIFF, Cart2LinkParams, coriolis_matrix, lagrangian_model
+from mmjax.core.models.cart2link import kinetic_energy, potential_energy
 
 FIELDS = [f.name for f in dataclasses.fields(Cart2LinkParams)]
 
@@ -39,9 +33,7 @@ def test_closed_form_equals_autodiff(samples, fn):
     args = (p, q) if fn != "coriolis_force" else (p, q, qd)
     closed = jax.vmap(getattr(CART2LINK, fn))(*args)
     auto = jax.vmap(getattr(CART2LINK_AUTODIFF, fn))(*args)
-    np.testing.assert_allclose(
-        closed, auto, rtol=0, atol=1e-12 * max(1.0, float(jnp.max(jnp.abs(auto))))
-    )
+    np.testing.assert_allclose(closed, auto, rtol=0, atol=1e-12 * max(1.0, float(jnp.max(jnp.abs(auto)))))
 
 
 def test_mass_matrix_symmetric_positive_definite(samples):
@@ -78,9 +70,7 @@ def _passive_energy_error(dt, horizon=2.0):
         k2 = f(jax.tree.map(lambda a, b: a + dt / 2 * b, x, k1))
         k3 = f(jax.tree.map(lambda a, b: a + dt / 2 * b, x, k2))
         k4 = f(jax.tree.map(lambda a, b: a + dt * b, x, k3))
-        return jax.tree.map(
-            lambda a, b, c, d, e: a + dt / 6 * (b + 2 * c + 2 * d + e), x, k1, k2, k3, k4
-        ), None
+        return jax.tree.map(lambda a, b, c, d, e: a + dt / 6 * (b + 2 * c + 2 * d + e), x, k1, k2, k3, k4), None
 
     x0 = (jnp.array([0.0, 0.3, -0.5]), jnp.array([0.5, 1.0, -2.0]))
     x1, _ = jax.lax.scan(step, x0, None, length=round(horizon / dt))

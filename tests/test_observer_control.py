@@ -7,12 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
-from mmjax.build import build_gains, build_scenario, build_system
-from mmjax.config import validate
-from mmjax.control import NominalTerms, Reference, nominal_terms, sliding_mode
-from mmjax.models import CART2LINK
-from mmjax.observer import ndo
-from mmjax.rollout import rollout
+from mmjax.engine.build import build_gains, build_scenario, build_system
+from mmjax.config.validation import validate
+from mmjax.core.control import NominalTerms, Reference, nominal_terms, sliding_mode
+from mmjax.core.models import CART2LINK
+from mmjax.core.observer import ndo
+from mmjax.core.rollout import rollout
 
 
 def test_observer_error_decays_like_exp_minus_L0_Minv_t():
@@ -54,9 +54,7 @@ def test_closed_loop_converges_with_exact_model(short_run):
     """Exact model, constant d, NDO: s → 0, z1 → 0 and d̂ → d."""
     f, scenario, gains = short_run
     dist = dataclasses.replace(scenario.plant.disturbance, sine_amplitude=jnp.zeros((3, 1)))
-    scenario = dataclasses.replace(
-        scenario, plant=dataclasses.replace(scenario.plant, disturbance=dist)
-    )
+    scenario = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, disturbance=dist))
     r = f(scenario, gains)
     tr = r.trajectory
     s = np.abs(np.asarray(tr["s"]))
@@ -69,7 +67,7 @@ def test_closed_loop_converges_with_exact_model(short_run):
 def test_stability_condition_refused_then_allowed():
     import pytest
 
-    from mmjax.config import ConfigError
+    from mmjax.config.validation import ConfigError
 
     bad = {"controller": {"c1": 0.1, "k": 0.0, "h": 1.0}}
     with pytest.raises(ConfigError, match=r"h \(c1 \+ k\) > 1/4"):
@@ -81,9 +79,7 @@ def test_stability_condition_refused_then_allowed():
 def test_switching_functions_and_control_law():
     """τ = M̂ v + Ĉq̇ + Ĝ − d̂ with v from the backstepping law, for each switching function."""
     gains = build_gains(validate())
-    terms = NominalTerms(
-        jnp.diag(jnp.array([2.0, 3.0, 4.0])), jnp.array([0.1, 0.2, 0.3]), jnp.array([1.0, 2.0, 3.0])
-    )
+    terms = NominalTerms(jnp.diag(jnp.array([2.0, 3.0, 4.0])), jnp.array([0.1, 0.2, 0.3]), jnp.array([1.0, 2.0, 3.0]))
     q, qd = jnp.array([0.01, -0.02, 0.0]), jnp.array([0.0, 0.1, -0.1])
     ref = Reference(jnp.zeros(3), jnp.zeros(3), jnp.ones(3))
     d_hat = jnp.array([0.5, 0.5, 0.5])

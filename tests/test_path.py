@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import mmjax  # noqa: F401  (enables float64)
-from mmjax.build import build_reference, build_scenario
-from mmjax.config import ConfigError, validate
-from mmjax.metrics import POSE_METRICS
-from mmjax.models import DIFFDRIVE2LINK
-from mmjax.path import FIGURE8_PERIMETER, PATHS, clock, path_reference, start_pose
+from mmjax.engine.build import build_reference, build_scenario
+from mmjax.config.validation import ConfigError, validate
+from mmjax.core.metrics import POSE_METRICS
+from mmjax.core.models import DIFFDRIVE2LINK
+from mmjax.core.path import FIGURE8_PERIMETER, PATHS, clock, path_reference, start_pose
 
 P = DIFFDRIVE2LINK.nominal
 ARM = {"amplitude": [0.0, 0.0, 0.8, -0.5], "frequency": [0.0, 0.0, 1.3, 0.7],
@@ -123,7 +123,7 @@ def figure8_run(tmp_path_factory):
 
     Every step recorded: exact trajectory checks, and it compiles faster than a decimated recording.
     """
-    from mmjax.simulate import simulate
+    from mmjax.jobs.simulate import simulate
 
     out = tmp_path_factory.mktemp("figure8")
     cfg = {"model": {"name": "diffdrive2link"},
@@ -168,8 +168,8 @@ def test_simulate_writes_pose_and_pose_d(figure8_run):
 
 
 def test_tiny_monte_carlo_on_diffdrive(tmp_path):
-    from mmjax.mc import run_mc
-    from mmjax.results import read_mc
+    from mmjax.jobs.montecarlo import run_mc
+    from mmjax.store.montecarlo import read_mc
 
     cfg = validate({
         "run": {"name": "mc_dd"},
@@ -226,8 +226,8 @@ def test_model_dependent_reference_defaults_and_refusals():
 
 
 def test_cart2link_metric_set_unchanged(short_cfg):
-    from mmjax.build import build_gains, build_system
-    from mmjax.rollout import rollout
+    from mmjax.engine.build import build_gains, build_system
+    from mmjax.core.rollout import rollout
 
     system = build_system(short_cfg)
     shapes = jax.eval_shape(

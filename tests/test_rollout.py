@@ -7,10 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mmjax.build import build_gains, build_scenario, build_system
-from mmjax.config import validate
-from mmjax.metrics import DIVERGED, OK, SATURATED
-from mmjax.rollout import rollout
+from mmjax.engine.build import build_gains, build_scenario, build_system
+from mmjax.config.validation import validate
+from mmjax.core.metrics import DIVERGED, OK, SATURATED
+from mmjax.core.rollout import rollout
 
 
 def _setup(**sections):
@@ -24,12 +24,8 @@ def test_jit_equals_no_jit():
     with jax.disable_jit():
         eager = rollout(system, scenario, gains, record_every=5)
     for k in jitted.metrics:
-        np.testing.assert_allclose(
-            jitted.metrics[k], eager.metrics[k], rtol=1e-12, atol=1e-14, err_msg=k
-        )
-    np.testing.assert_allclose(
-        jitted.trajectory["q"], eager.trajectory["q"], rtol=1e-12, atol=1e-14
-    )
+        np.testing.assert_allclose(jitted.metrics[k], eager.metrics[k], rtol=1e-12, atol=1e-14, err_msg=k)
+    np.testing.assert_allclose(jitted.trajectory["q"], eager.trajectory["q"], rtol=1e-12, atol=1e-14)
 
 
 def test_friction_is_structure_only_when_sampled():
@@ -87,9 +83,7 @@ def test_sampled_mode_approaches_continuous_as_period_shrinks():
 
 
 def test_actuator_saturation_flags_and_clips():
-    system, scenario, gains = _setup(
-        simulation={"horizon": 0.2, "transient": 0.1, "tau_max": [50.0, 20.0, 5.0]}
-    )
+    system, scenario, gains = _setup(simulation={"horizon": 0.2, "transient": 0.1, "tau_max": [50.0, 20.0, 5.0]})
     r = jax.jit(lambda s, g: rollout(system, s, g, record_every=1))(scenario, gains)
     assert int(r.metrics["status"]) == SATURATED
     assert float(r.metrics["saturation_fraction"]) > 0
@@ -115,10 +109,7 @@ def test_divergence_is_flagged_frozen_and_batch_goes_on():
     r = run(batch)
     assert int(r.metrics["status"][1]) == DIVERGED
     assert 0 < float(r.metrics["fail_time"][1]) < 0.2
-    assert (
-        np.all(np.isfinite(np.asarray(r.final.q[1])))
-        and float(jnp.max(jnp.abs(r.final.q[1]))) <= 2.0
-    )
+    assert np.all(np.isfinite(np.asarray(r.final.q[1]))) and float(jnp.max(jnp.abs(r.final.q[1]))) <= 2.0
     single = jax.jit(lambda s: rollout(system, s, gains))(scenario)
     assert int(r.metrics["status"][0]) in (OK, SATURATED)
     np.testing.assert_allclose(r.metrics["rms_z1"][0], single.metrics["rms_z1"], rtol=1e-12)

@@ -7,14 +7,14 @@ import csv
 import numpy as np
 import pytest
 
-from mmjax.metrics import METRIC_INFO
-from mmjax.report import (
+from mmjax.core.metrics import METRIC_INFO
+from mmjax.reports.histograms import (
     CSV_COLUMNS,
     percentile_table_markdown,
     robustness_histograms,
     write_percentile_tables,
 )
-from mmjax.stats import (
+from mmjax.analysis.statistics import (
     PER_CHANNEL_METRICS,
     FailureSpec,
     failure_probability,
@@ -51,9 +51,7 @@ def test_summarize_against_numpy():
     for j, c in enumerate(CH):
         r = rows[f"rms_z1[{c}]"]
         assert r.channel == c and r.channel_index == j
-        np.testing.assert_allclose(
-            [r.p50, r.p90, r.p95, r.p99], np.percentile(y[:, j], [50, 90, 95, 99])
-        )
+        np.testing.assert_allclose([r.p50, r.p90, r.p95, r.p99], np.percentile(y[:, j], [50, 90, 95, 99]))
         assert r.mean == pytest.approx(y[:, j].mean())
         assert r.max == y[:, j].max() and r.worst_index == int(np.argmax(y[:, j]))
 
@@ -146,9 +144,7 @@ def test_failure_mask_channels_status_and_non_finite():
     m = {"rms_z1_late": z, "status": status}
     spec = FailureSpec.parse("rms_z1_late[theta2] > 0.5")
     np.testing.assert_array_equal(spec.mask(m, CH), [1, 0, 0, 1, 1, 0])
-    np.testing.assert_array_equal(
-        FailureSpec.parse("rms_z1_late > 0.5").mask(m), [1, 1, 1, 1, 1, 0]
-    )
+    np.testing.assert_array_equal(FailureSpec.parse("rms_z1_late > 0.5").mask(m), [1, 1, 1, 1, 1, 0])
     k, n, p, lo, hi = failure_probability(m, "rms_z1_late[2] > 0.5")
     assert (k, n, p) == (3, 6, 0.5) and lo < 0.5 < hi
     # a diverged sample fails even when its metric looks fine
@@ -257,10 +253,7 @@ def test_markdown_and_csv_tables_parse_back(tmp_path):
     lines = [ln for ln in md.strip().splitlines()]
     header = [c.strip() for c in lines[0].strip("|").split("|")]
     assert tuple(header) == CSV_COLUMNS
-    body = [
-        dict(zip(header, [c.strip() for c in ln.strip("|").split("|")], strict=True))
-        for ln in lines[2:]
-    ]
+    body = [dict(zip(header, [c.strip() for c in ln.strip("|").split("|")], strict=True)) for ln in lines[2:]]
     assert len(body) == len(rows)
     for b in body:
         ref = by_key[(b["run"], b["metric"], b["channel"])]

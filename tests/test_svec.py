@@ -10,13 +10,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mmjax import backend
-from mmjax.control import Reference, nominal_terms, sliding_mode
-from mmjax.gains import Gains
-from mmjax.linalg import matvec, spd_solve
-from mmjax.models import CART2LINK
-from mmjax.observer import ndo
-from mmjax.svec import SVec, any_true, cmap, max_abs, to_arrays, total
+from mmjax import runtime as backend
+from mmjax.core.control import Reference, nominal_terms, sliding_mode
+from mmjax.core.gains import Gains
+from mmjax.core.linalg import matvec, spd_solve
+from mmjax.core.models import CART2LINK
+from mmjax.core.observer import ndo
+from mmjax.core.svec import SVec, any_true, cmap, max_abs, to_arrays, total
 
 
 def test_arithmetic_equals_arrays():
@@ -52,7 +52,9 @@ def test_solve_matvec_control_observer_equal_for_both_layouts():
     q, qd, xi, dh = jax.random.normal(key, (4, 3))
     p = CART2LINK.nominal
     terms = nominal_terms(CART2LINK, p, q, qd)
-    gains = Gains(*(jnp.asarray(v) for v in ([5.0] * 3, [5.0] * 3, [20.0] * 3, [0.5] * 3, [0.05] * 3, [80.0, 8.0, 1.0])))
+    gains = Gains(
+        *(jnp.asarray(v) for v in ([5.0] * 3, [5.0] * 3, [20.0] * 3, [0.5] * 3, [0.05] * 3, [80.0, 8.0, 1.0]))
+    )
     ref = Reference(jnp.sin(q), jnp.cos(q), -jnp.sin(q))
     for law in ("sign", "sat", "tanh"):
         tau_a, s_a = sliding_mode(law)(gains, terms, q, qd, ref, dh)
@@ -88,7 +90,7 @@ def test_batched_step_works_on_contiguous_sample_arrays(mc_chunk_hlo):
 
 @pytest.fixture(scope="module")
 def mc_chunk_hlo():
-    from mmjax.mc import chunk_function, make_plan, resolve_mc_config
+    from mmjax.jobs.montecarlo import chunk_function, make_plan, resolve_mc_config
 
     cfg = resolve_mc_config({
         "simulation": {"horizon": 0.01, "transient": 0.005},

@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 from mmjax.cli import main
-from mmjax.config import ConfigError, from_json, to_json, validate
-from mmjax.journal import ConfigMismatch
-from mmjax.mc import chunk_function
-from mmjax.results import STATISTICS, _stats
-from mmjax.sweep import compiled_chunk_function, make_sweep_plan, resolve_sweep_config, run_sweep
-from mmjax.sweep_design import make_design
-from mmjax.sweep_report import heatmap, report_sweep, scale_lines, stability_boundary_mesh, summary_text
-from mmjax.sweep_results import read_sweep, robustness_margin
+from mmjax.config.validation import ConfigError, from_json, to_json, validate
+from mmjax.engine.journal import ConfigMismatch
+from mmjax.jobs.montecarlo import chunk_function
+from mmjax.store.montecarlo import STATISTICS, _stats
+from mmjax.jobs.sweep import compiled_chunk_function, make_sweep_plan, resolve_sweep_config, run_sweep
+from mmjax.jobs.sweep_design import make_design
+from mmjax.reports.sweep import heatmap, report_sweep, scale_lines, stability_boundary_mesh, summary_text
+from mmjax.store.sweep import read_sweep, robustness_margin
 
 BASE = {
     "run": {"name": "sweep-test", "seed": 3},

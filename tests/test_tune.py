@@ -17,16 +17,16 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from mmjax.build import build_gains
-from mmjax.config import ConfigError, validate
-from mmjax.disturbance import Disturbance
-from mmjax.gains import Gains
-from mmjax.mc import draw_samples, make_plan
-from mmjax.models import MODELS, Model, register_model
-from mmjax.pytree import pytree_dataclass
-from mmjax.reference import SineReference
-from mmjax.rollout import Plant, Scenario, System
-from mmjax.tune import (
+from mmjax.engine.build import build_gains
+from mmjax.config.validation import ConfigError, validate
+from mmjax.core.disturbance import Disturbance
+from mmjax.core.gains import Gains
+from mmjax.jobs.montecarlo import draw_samples, make_plan
+from mmjax.core.models import MODELS, Model, register_model
+from mmjax.core.pytree import pytree_dataclass
+from mmjax.core.reference import SineReference
+from mmjax.core.rollout import Plant, Scenario, System
+from mmjax.jobs.tune import (
     GainParam,
     Objective,
     Problem,
@@ -37,7 +37,7 @@ from mmjax.tune import (
     tune_gains,
     value_and_grad,
 )
-from mmjax.tune_results import read_tune, to_toml
+from mmjax.store.tune import read_tune, to_toml
 
 
 @pytree_dataclass

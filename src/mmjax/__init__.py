@@ -2,7 +2,7 @@
 
 import jax as _jax
 
-from . import backend as _backend
+from mmjax import runtime as _backend
 
 _backend.configure()  # XLA CPU multi-output fusion, before the backend starts (see mmjax.backend)
 

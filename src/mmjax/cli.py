@@ -8,9 +8,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .backend import use_all_cores
-from .config import ConfigError, apply_overrides, load_config
-from .journal import ConfigMismatch
+from mmjax.runtime import use_all_cores
+from mmjax.config.validation import ConfigError, apply_overrides, load_config
+from mmjax.engine.journal import ConfigMismatch
 
 
 def _raw_config(args) -> dict:
@@ -19,8 +19,8 @@ def _raw_config(args) -> dict:
 
 
 def _cmd_simulate(args):
-    from .config import validate
-    from .simulate import simulate
+    from mmjax.config.validation import validate
+    from mmjax.jobs.simulate import simulate
 
     cfg = validate(_raw_config(args))  # refuse bad input before anything compiles
     res = simulate(cfg, out_dir=args.out)
@@ -51,8 +51,8 @@ def _print_chunked_run(res, summary: str):
 
 
 def _cmd_mc(args):
-    from .mc import resolve_mc_config, run_mc
-    from .results import summary_text
+    from mmjax.jobs.montecarlo import resolve_mc_config, run_mc
+    from mmjax.store.montecarlo import summary_text
 
     cfg = resolve_mc_config(load_config(args.config), args.samples, args.set)
     res = run_mc(cfg, out_dir=args.out, shard=args.shard)
@@ -60,7 +60,7 @@ def _cmd_mc(args):
 
 
 def _cmd_replay(args):
-    from .mc import replay_sample
+    from mmjax.jobs.montecarlo import replay_sample
 
     traj, metrics, stored, figs = replay_sample(args.results, args.sample, args.variant, args.out)
     for k in ("rms_total_late", "rms_z1_late", "peak_tau", "status"):
@@ -70,7 +70,7 @@ def _cmd_replay(args):
 
 
 def _cmd_merge(args):
-    from .results import merge_mc, summary_text
+    from mmjax.store.montecarlo import merge_mc, summary_text
 
     path, complete = merge_mc(args.parts, args.out)
     print(summary_text(path))
@@ -95,22 +95,22 @@ def _cmd_report(args):
     """Figures and tables of any results file: Monte Carlo, sweep or tuning."""
     kind = _file_kind(args.results)
     if kind == "mmjax.sweep":
-        from .sweep_report import report_sweep as report
-        from .sweep_report import summary_text
+        from mmjax.reports.sweep import report_sweep as report
+        from mmjax.reports.sweep import summary_text
     elif kind == "mmjax.tune":
-        from .tune_results import report_tune as report
-        from .tune_results import summary_text
+        from mmjax.store.tune import report_tune as report
+        from mmjax.store.tune import summary_text
     else:
-        from .results import report_mc as report
-        from .results import summary_text
+        from mmjax.store.montecarlo import report_mc as report
+        from mmjax.store.montecarlo import summary_text
     print(summary_text(args.results))
     for p in report(args.results, args.out):
         print(f"report:  {p}")
 
 
 def _cmd_sweep(args):
-    from .sweep import resolve_sweep_config, run_sweep
-    from .sweep_report import summary_text
+    from mmjax.jobs.sweep import resolve_sweep_config, run_sweep
+    from mmjax.reports.sweep import summary_text
 
     cfg = resolve_sweep_config(load_config(args.config), args.samples, args.set)  # refused before compiling
     res = run_sweep(cfg, out_dir=args.out)
@@ -118,8 +118,8 @@ def _cmd_sweep(args):
 
 
 def _cmd_tune(args):
-    from .config import validate
-    from .tune import run_tune
+    from mmjax.config.validation import validate
+    from mmjax.jobs.tune import run_tune
 
     cfg = validate(_raw_config(args))  # the [tune] section is refused here, before anything compiles
     res = run_tune(cfg, out_dir=args.out)
@@ -141,17 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a config value, e.g. controller.c1=8 or observer=none")  # fmt: skip
     s.set_defaults(func=_cmd_simulate)
 
-    s = sub.add_parser(
-        "mc", help="Monte Carlo robustness run (resumable), per-sample metrics to HDF5"
-    )
+    s = sub.add_parser("mc", help="Monte Carlo robustness run (resumable), per-sample metrics to HDF5")
     s.add_argument("config", help="TOML config with [uncertainty] and [mc] sections")
     s.add_argument("--samples", type=int, help="number of samples (overrides mc.samples)")
     s.add_argument("--out", help="output folder (default results/<run.name>)")
     s.add_argument("--shard", type=_shard, default=(0, 1), metavar="RANK/WORLD",
                    help="run only the chunks c with c %% WORLD == RANK (join with `mmjax merge`)")  # fmt: skip
-    s.add_argument(
-        "--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value"
-    )
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value")
     s.set_defaults(func=_cmd_mc)
 
     s = sub.add_parser("replay", help="re-simulate one Monte Carlo sample with full trajectories")
@@ -175,17 +171,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("config", help="TOML config with a [sweep] section (see sweeps/sweep_*.toml)")
     s.add_argument("--samples", type=int, help="Monte Carlo samples per design point (overrides mc.samples)")
     s.add_argument("--out", help="output folder (default results/<run.name>)")
-    s.add_argument(
-        "--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value"
-    )
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value")
     s.set_defaults(func=_cmd_sweep)
 
     s = sub.add_parser("tune", help="gradient tuning of c1, k, L0 (h, eta, phi) through the rollout (optax)")
     s.add_argument("config", help="TOML config with [uncertainty] and [tune] sections (see sweeps/tune_*.toml)")
     s.add_argument("--out", help="output folder (default results/<run.name>)")
-    s.add_argument(
-        "--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value"
-    )
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value")
     s.set_defaults(func=_cmd_tune)
     return p
 

@@ -34,10 +34,10 @@ import math
 import jax
 import jax.numpy as jnp
 
-from .config import EXTRA_SECTIONS, ConfigError, check_value
-from .disturbance import Disturbance
-from .pytree import pytree_dataclass
-from .rollout import Scenario
+from mmjax.config.validation import EXTRA_SECTIONS, ConfigError, check_value
+from mmjax.core.disturbance import Disturbance
+from mmjax.core.pytree import pytree_dataclass
+from mmjax.core.rollout import Scenario
 
 DISTRIBUTIONS = ("fixed", "uniform", "normal", "lognormal")
 # fold_in ids of the families: stable, so enabling one family never changes another's draws
@@ -84,34 +84,22 @@ def check_uncertainty(raw, cfg, model) -> dict:
     for name, spec in _table("uncertainty.params", raw.get("params", {}), names).items():
         key = f"uncertainty.params.{name}"
         spec = _table(key, spec, ("dist", "rel", "sigma", "trunc"))
-        dist = check_value(
-            f"{key}.dist", spec.get("dist", "uniform"), "string", DISTRIBUTIONS, None
-        )
+        dist = check_value(f"{key}.dist", spec.get("dist", "uniform"), "string", DISTRIBUTIONS, None)
         res = {"dist": dist}
         if dist in ("uniform", "normal"):
             if "rel" not in spec:
-                raise ConfigError(
-                    f"{key}.rel: required for dist = {dist!r} (relative half-range or σ)"
-                )
+                raise ConfigError(f"{key}.rel: required for dist = {dist!r} (relative half-range or σ)")
             res["rel"] = check_value(f"{key}.rel", spec["rel"], "non-negative float", None, None)
             if dist == "uniform" and res["rel"] >= 1:
-                raise ConfigError(
-                    f"{key}.rel: must be < 1 so the parameter stays positive, got {res['rel']}"
-                )
+                raise ConfigError(f"{key}.rel: must be < 1 so the parameter stays positive, got {res['rel']}")
             if dist == "normal":
-                res["trunc"] = check_value(
-                    f"{key}.trunc", spec.get("trunc", 2.0), "positive float", None, None
-                )
+                res["trunc"] = check_value(f"{key}.trunc", spec.get("trunc", 2.0), "positive float", None, None)
                 if res["rel"] * res["trunc"] >= 1:
-                    raise ConfigError(
-                        f"{key}: rel·trunc must be < 1 so the parameter stays positive"
-                    )
+                    raise ConfigError(f"{key}: rel·trunc must be < 1 so the parameter stays positive")
         if dist == "lognormal":
             if "sigma" not in spec:
                 raise ConfigError(f"{key}.sigma: required for dist = 'lognormal' (σ of the log)")
-            res["sigma"] = check_value(
-                f"{key}.sigma", spec["sigma"], "non-negative float", None, None
-            )
+            res["sigma"] = check_value(f"{key}.sigma", spec["sigma"], "non-negative float", None, None)
         params[name] = res
     out["params"] = params
     if "payload" in raw:
@@ -124,8 +112,7 @@ def check_uncertainty(raw, cfg, model) -> dict:
             if isinstance(v, list) and v and all(isinstance(x, list) for x in v):  # per channel
                 if len(v) != n:
                     raise ConfigError(
-                        f"uncertainty.{k}: expected [lo, hi] or {n} of them (one per channel), "
-                        f"got {len(v)}"
+                        f"uncertainty.{k}: expected [lo, hi] or {n} of them (one per channel), got {len(v)}"
                     )
                 out[k] = [_range(f"uncertainty.{k}[{i}]", x) for i, x in enumerate(v)]
             else:
@@ -186,9 +173,7 @@ def check_uncertainty(raw, cfg, model) -> dict:
         s = _table(k, d["noise"], ("modes", "cutoff", "std"))
         dist["noise"] = {
             "modes": _count(f"{k}.modes", s.get("modes", 16)),
-            "cutoff": check_value(
-                f"{k}.cutoff", s.get("cutoff", 10.0), "positive float", None, None
-            ),
+            "cutoff": check_value(f"{k}.cutoff", s.get("cutoff", 10.0), "positive float", None, None),
             "std": check_value(f"{k}.std", s.get("std", 0.1), "non-negative float", None, None),
         }
     out["disturbance"] = dist
@@ -249,9 +234,7 @@ def sample_scenario(
         k = jax.random.fold_in(pkey, j)
         nominal = getattr(p, name)
         if spec["dist"] == "uniform":
-            value = nominal * (
-                1 + sc.params * spec["rel"] * jax.random.uniform(k, (), dt, -1.0, 1.0)
-            )
+            value = nominal * (1 + sc.params * spec["rel"] * jax.random.uniform(k, (), dt, -1.0, 1.0))
         elif spec["dist"] == "normal":
             z = jax.random.truncated_normal(k, -spec["trunc"], spec["trunc"], (), dt)
             value = nominal * (1 + sc.params * spec["rel"] * z)
@@ -296,9 +279,7 @@ def sample_scenario(
         draws["pose0"] = pose0
     tau_lim = jnp.asarray(tau_max, dt)
     if unc["tau_max_rel"] > 0:
-        tau_lim = tau_lim * (
-            1 + unc["tau_max_rel"] * jax.random.uniform(fam("tau_max"), (n,), dt, -1.0, 1.0)
-        )
+        tau_lim = tau_lim * (1 + unc["tau_max_rel"] * jax.random.uniform(fam("tau_max"), (n,), dt, -1.0, 1.0))
         draws["tau_max"] = tau_lim
 
     disturbance, dist_draws = sample_disturbance(unc["disturbance"], plant.disturbance, n, fam, sc)
@@ -314,14 +295,10 @@ def sample_scenario(
         qd_noise=jnp.asarray(unc["qd_noise"], dt),
     )
     noise_key = jax.random.key_data(fam("sensor"))
-    return dataclasses.replace(
-        base, plant=plant, q0=q0, qd0=qd0, pose0=pose0, noise_key=noise_key
-    ), draws
+    return dataclasses.replace(base, plant=plant, q0=q0, qd0=qd0, pose0=pose0, noise_key=noise_key), draws
 
 
-def sample_disturbance(
-    spec: dict, base: Disturbance, n: int, fam, sc: UncertaintyScales
-) -> tuple[Disturbance, dict]:
+def sample_disturbance(spec: dict, base: Disturbance, n: int, fam, sc: UncertaintyScales) -> tuple[Disturbance, dict]:
     """The configured base disturbance (scaled by sc.base_disturbance) plus the random families of `spec`
     (amplitudes scaled by sc.disturbance)."""
     dt = jnp.float64
@@ -359,9 +336,7 @@ def sample_disturbance(
         shape = (n, m["modes"])
         w = _uniform(kf, shape, 0.0, m["cutoff"], dt)
         ph = _uniform(kp, shape, 0.0, 2 * math.pi, dt)
-        a = sc.disturbance * jnp.full(
-            shape, m["std"] * math.sqrt(2.0 / m["modes"]), dt
-        )  # Σ a²/2 = std²
+        a = sc.disturbance * jnp.full(shape, m["std"] * math.sqrt(2.0 / m["modes"]), dt)  # Σ a²/2 = std²
         amps.append(a), freqs.append(w), phases.append(ph)
         draws.update(noise_frequency=w, noise_phase=ph)
     if "steps" in spec and spec["steps"]["count"]:

@@ -1,0 +1,376 @@
+"""The closed-loop driver: plant + NDO + SMC stepped by fixed-step RK4 in one `lax.scan`.
+
+`System` holds the static structure (model, switching function, observer
+kind, timing mode, step size, horizon); `Scenario` and `Plant` hold the traced
+arrays of one sample (true plant, nominal model, reference, initial state);
+`Gains` the traced gains. `rollout(system, scenario, gains)` is pure and
+jit/vmap/grad-compatible; per-sample metrics are accumulated in the carry,
+trajectories are returned only when `record_every > 0`.
+
+Timing modes:
+- ``continuous``: controller and observer are evaluated inside every RK4
+  stage (the paper's simulation); the observer state is integrated with the plant.
+- ``sampled``: controller and observer run every ``control_every`` plant steps
+  (Ts = control_every·dt) on measured (optionally noisy) q, q̇; τ is held
+  (zero-order hold); the observer state is advanced by forward Euler over Ts,
+  as a digital implementation would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import operator
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mmjax.core.control import NominalTerms, nominal_terms, sliding_mode, sliding_surface
+from mmjax.core.disturbance import Disturbance, disturbance_force
+from mmjax.core.gains import Gains
+from mmjax.core.linalg import matvec
+from mmjax.core.metrics import (
+    DIVERGED,
+    NON_FINITE,
+    Accumulator,
+    StepSignals,
+    base_position_error,
+    finalize_metrics,
+    init_metrics,
+    mark_failure,
+    update_metrics,
+)
+from mmjax.core.models.base import Model
+from mmjax.core.observer import make_observer
+from mmjax.core.pytree import pytree_dataclass
+from mmjax.core.reference import evaluate_reference
+from mmjax.core.svec import SVec, cmap, max_abs, to_arrays
+
+MODES = ("continuous", "sampled")
+
+
+@dataclasses.dataclass(frozen=True)
+class System:
+    """Static structure of a closed loop (hashable; changing it recompiles).
+
+    dt (s), n_steps: integration step and number of steps (horizon = n_steps·dt).
+    control_every: controller period in plant steps (``sampled`` mode).
+    transient_steps: steps excluded from the "late" metrics.
+    settle_tol: tolerance on |z1| for the settling time (units of q).
+    q_bound, qd_bound: a sample leaving |q| ≤ q_bound or |q̇| ≤ qd_bound is `diverged`.
+    friction: whether the plant has joint friction (`Plant.viscous`, `Plant.coulomb`);
+        False skips its terms (they are then ignored, not evaluated as zeros).
+    friction_speed: velocity scale (units of q̇) of the smooth Coulomb friction tanh(q̇/v).
+    sensor_noise: add Gaussian noise (std in `Plant`) to measured q, q̇ (``sampled`` mode).
+    """
+
+    model: Model
+    switching: str = "sat"
+    observer: str = "ndo"
+    reference: str = "sine"
+    mode: str = "continuous"
+    dt: float = 1e-3
+    n_steps: int = 10_000
+    control_every: int = 1
+    transient_steps: int = 5_000
+    settle_tol: float = 1e-3
+    q_bound: float = 1e3
+    qd_bound: float = 1e4
+    friction: bool = True
+    friction_speed: float = 1e-2
+    sensor_noise: bool = False
+    dtype: str = "float64"
+
+    @property
+    def horizon(self) -> float:
+        return self.n_steps * self.dt
+
+
+@pytree_dataclass
+class Plant:
+    """The true plant of one sample, unknown to the controller.
+
+    params: model parameters (payload included); viscous, coulomb: joint
+    friction (n,); disturbance: external d(t); tau_max: actuator limits (n,),
+    +inf for none; q_noise, qd_noise: sensor noise std (n,).
+    """
+
+    params: Any
+    viscous: jnp.ndarray
+    coulomb: jnp.ndarray
+    disturbance: Disturbance
+    tau_max: jnp.ndarray
+    q_noise: jnp.ndarray
+    qd_noise: jnp.ndarray
+
+
+@pytree_dataclass
+class Scenario:
+    """One sample: true plant, controller's nominal parameters, reference, initial state.
+
+    q0, qd0: (n,); pose0: (n_pose,); noise_key: raw PRNG key data (uint32, (2,)).
+    """
+
+    plant: Plant
+    nominal: Any
+    reference: Any
+    q0: jnp.ndarray
+    qd0: jnp.ndarray
+    pose0: jnp.ndarray
+    noise_key: jnp.ndarray
+
+
+class State(NamedTuple):
+    """q, q̇ (n,), pose (n_pose,), observer state ξ; `SVec`s inside the scan, arrays outside."""
+
+    q: Any
+    qd: Any
+    pose: Any
+    xi: Any
+
+
+class Carry(NamedTuple):
+    state: State
+    tau_hold: SVec  # zero-order-hold τ (sampled mode)
+    d_hat_hold: SVec
+    acc: Accumulator
+    alive: jnp.ndarray  # bool (): not yet diverged
+
+
+class Rollout(NamedTuple):
+    """metrics: name -> array; trajectory: name -> (n_records, ...) or None; final: State."""
+
+    metrics: dict
+    trajectory: dict | None
+    final: State
+
+
+def cast(tree, dtype):
+    """Cast every floating leaf of a pytree to `dtype` (integer leaves untouched)."""
+
+    def _cast(x):
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree_util.tree_map(_cast, tree)
+
+
+def _rk4(f, x, t, dt):
+    """One RK4 step of ẋ = f(x, t) over pytrees; returns (x_next, aux of the first stage)."""
+    k1, aux = f(x, t)
+    add = lambda a, b, c: jax.tree_util.tree_map(lambda u, v: u + c * v, a, b)  # noqa: E731
+    k2, _ = f(add(x, k1, dt / 2), t + dt / 2)
+    k3, _ = f(add(x, k2, dt / 2), t + dt / 2)
+    k4, _ = f(add(x, k3, dt), t + dt)
+    x_next = jax.tree_util.tree_map(lambda x0, a, b, c, d: x0 + (dt / 6) * (a + 2 * b + 2 * c + d), x, k1, k2, k3, k4)
+    return x_next, aux
+
+
+def make_step(system: System, scenario: Scenario, gains: Gains):
+    """The scan body ``step(carry, i) -> (carry, signals)`` and the initial carry.
+
+    `signals` is a dict of the instantaneous values at t_i = i·dt (start of the step).
+    Per-channel quantities are `SVec`s (one scalar per channel, see `mmjax.svec`):
+    under `vmap` each is a contiguous (B,) array, which XLA vectorizes across
+    samples. The model's functions are called on (n,) arrays (stacked from the
+    components; XLA folds the stack/index pairs away).
+    """
+    model = system.model
+    dtype = scenario.q0.dtype
+    control = sliding_mode(system.switching)
+    obs = make_observer(system.observer, model.n)
+    plant = scenario.plant
+    dt = system.dt
+
+    def reference(t):
+        return evaluate_reference(system.reference, scenario.reference, t)
+
+    def plant_accel(q, qd, tau, t):
+        d = disturbance_force(plant.disturbance, t)
+        force = tau + d
+        if system.friction:
+            coulomb = cmap(lambda v: jnp.tanh(v / system.friction_speed), qd)
+            force = force - plant.viscous * qd - plant.coulomb * coulomb
+        return model.forward_dynamics(plant.params, q.array(), qd.array(), force), d
+
+    def pose_rate(q, qd, pose):
+        return SVec.of(model.pose_rate(plant.params, q.array(), qd.array(), pose.array(dtype)))
+
+    def controller(q, qd, xi, t):
+        """(τ applied, τ commanded, s, d̂, nominal terms, reference) at measured q, q̇."""
+        ref = reference(t)
+        terms = nominal_terms(model, scenario.nominal, q.array(), qd.array())
+        d_hat = obs.estimate(gains, xi, qd)
+        tau_cmd, s = control(gains, terms, q, qd, ref, d_hat)
+        tau = cmap(lambda u, m: jnp.clip(u, -m, m), tau_cmd, plant.tau_max)
+        return tau, tau_cmd, s, d_hat, terms, ref
+
+    def lumped(terms: NominalTerms, qdd, tau):
+        # what the observer should see: M̂ q̈ + Ĉ q̇ + Ĝ − τ with the true q̈
+        return matvec(terms.mass, qdd) + terms.coriolis + terms.gravity - tau
+
+    def signals(q, qd, pose, ref, tau, tau_cmd, s, d, d_lumped, d_hat):
+        sig = dict(
+            q=q, qd=qd, pose=pose, q_d=ref.q, tau=tau, tau_cmd=tau_cmd, s=s,
+            d=d, d_lumped=d_lumped, d_hat=d_hat,
+        )  # fmt: skip
+        if model.n_pose:  # desired pose of the reference; NaN when it prescribes none
+            sig["pose_d"] = ref.pose if ref.pose is not None else cmap(lambda x: jnp.full_like(x, jnp.nan), pose)
+        return sig
+
+    if system.mode == "continuous":
+
+        def deriv(x: State, t):
+            tau, tau_cmd, s, d_hat, terms, ref = controller(x.q, x.qd, x.xi, t)
+            qdd, d = plant_accel(x.q, x.qd, tau, t)
+            dx = State(
+                x.qd,
+                qdd,
+                pose_rate(x.q, x.qd, x.pose),
+                obs.rate(gains, terms, x.xi, x.qd, tau),
+            )
+            aux = signals(x.q, x.qd, x.pose, ref, tau, tau_cmd, s, d, lumped(terms, qdd, tau), d_hat)
+            return dx, aux
+
+        def advance(carry: Carry, i, t):
+            new, sig = _rk4(deriv, carry.state, t, dt)
+            return new, carry.tau_hold, carry.d_hat_hold, sig
+
+    elif system.mode == "sampled":
+        m = system.control_every
+        ts = m * dt
+
+        def measure(q, qd, i):
+            if not system.sensor_noise:
+                return q, qd
+            key = jax.random.fold_in(jax.random.wrap_key_data(scenario.noise_key), i)
+            nq, nqd = jax.random.normal(key, (2, model.n), dtype=q.dtype)
+            return q + plant.q_noise * nq, qd + plant.qd_noise * nqd
+
+        def tick(carry: Carry, i, t):
+            x = carry.state
+            qm, qdm = measure(x.q, x.qd, i)
+            tau, _, _, d_hat, terms, _ = controller(qm, qdm, x.xi, t)
+            xi = x.xi + ts * obs.rate(gains, terms, x.xi, qdm, tau)
+            return x._replace(xi=xi), tau, d_hat
+
+        def hold(carry: Carry, i, t):
+            return carry.state, carry.tau_hold, carry.d_hat_hold
+
+        def advance(carry: Carry, i, t):
+            x, tau, d_hat = jax.lax.cond(i % m == 0, tick, hold, carry, i, t)
+
+            def deriv(y: State, tt):
+                qdd, d = plant_accel(y.q, y.qd, tau, tt)
+                dy = State(y.qd, qdd, pose_rate(y.q, y.qd, y.pose), y.xi * 0)
+                return dy, (qdd, d)
+
+            new, (qdd, d) = _rk4(deriv, x, t, dt)
+            ref = reference(t)
+            terms = nominal_terms(model, scenario.nominal, x.q.array(), x.qd.array())
+            _, _, s = sliding_surface(gains, x.q, x.qd, ref)
+            sig = signals(x.q, x.qd, x.pose, ref, tau, tau, s, d, lumped(terms, qdd, tau), d_hat)
+            return new, tau, d_hat, sig
+
+    else:
+        raise ValueError(f"simulation.mode: {system.mode!r}; allowed: {list(MODES)}")
+
+    def step(carry: Carry, i):
+        t = i.astype(dtype) * dt
+        new, tau_hold, d_hat_hold, sig = advance(carry, i, t)
+        finite = functools.reduce(
+            operator.and_, [jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(new)]
+        )
+        bounded = (max_abs(new.q) <= system.q_bound) & (max_abs(new.qd) <= system.qd_bound)
+        ok = finite & bounded
+        acc = update_metrics(
+            carry.acc,
+            StepSignals(sig["q"] - sig["q_d"], sig["tau"], cmap(jnp.not_equal, sig["tau_cmd"], sig["tau"]),
+                        sig["d_lumped"], sig["d_hat"],
+                        base_position_error(sig["pose"], sig["pose_d"]) if model.n_pose else None),
+            i, system.transient_steps, system.settle_tol,
+        )  # fmt: skip
+        acc = jax.tree_util.tree_map(lambda a, b: jnp.where(carry.alive, a, b), acc, carry.acc)
+        newly_failed = carry.alive & ~ok
+        acc = mark_failure(acc, newly_failed, jnp.where(finite, DIVERGED, NON_FINITE), i)
+        alive = carry.alive & ok
+        # freeze a failed sample at its last good state (double-where keeps gradients finite)
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), new, carry.state)
+        return Carry(state, tau_hold, d_hat_hold, acc, alive), sig
+
+    n = model.n
+    q0, qd0 = SVec.of(scenario.q0), SVec.of(scenario.qd0)
+    x0 = State(q0, qd0, SVec.of(scenario.pose0), obs.init(gains, q0, qd0))
+    zeros = SVec.of(jnp.zeros((n,), dtype))
+    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose), jnp.array(True))
+    return step, carry0
+
+
+def _run_steps(step, carry, start, count: int, checkpoint_every: int = 0):
+    """Advance `count` steps from index `start` without outputs.
+
+    With ``checkpoint_every > 0`` the steps are grouped in segments whose
+    internals are rematerialized in reverse mode (`jax.checkpoint`), so memory
+    of a gradient grows with count / checkpoint_every, not with count.
+    """
+    body = lambda c, i: (step(c, i)[0], None)  # noqa: E731
+    if checkpoint_every <= 0 or count <= checkpoint_every:
+        idx = start + jnp.arange(count, dtype=jnp.int32)
+        return jax.lax.scan(body, carry, idx)[0]
+    n_seg, rest = divmod(count, checkpoint_every)
+
+    @jax.checkpoint
+    def segment(c, seg):
+        idx = start + seg * checkpoint_every + jnp.arange(checkpoint_every, dtype=jnp.int32)
+        return jax.lax.scan(body, c, idx)[0], None
+
+    carry = jax.lax.scan(segment, carry, jnp.arange(n_seg, dtype=jnp.int32))[0]
+    if rest:
+        idx = start + n_seg * checkpoint_every + jnp.arange(rest, dtype=jnp.int32)
+        carry = jax.lax.scan(body, carry, idx)[0]
+    return carry
+
+
+def rollout(
+    system: System,
+    scenario: Scenario,
+    gains: Gains,
+    record_every: int = 0,
+    checkpoint_every: int = 0,
+) -> Rollout:
+    """Simulate one closed loop over the horizon.
+
+    Args:
+        system: static structure.
+        scenario: traced per-sample data (cast to ``system.dtype``).
+        gains: traced gains, each (n,).
+        record_every: keep the signals every this many steps (0: none).
+        checkpoint_every: rematerialization segment length for reverse mode (0: off).
+    Returns:
+        `Rollout` with metrics (see `mmjax.metrics.METRIC_INFO`), the decimated
+        trajectory (t plus the signals of `make_step`, each (n_records, ...)) and the final state.
+    """
+    dtype = jnp.dtype(system.dtype)
+    scenario = cast(scenario, dtype)
+    gains = cast(gains, dtype)
+    step, carry = make_step(system, scenario, gains)
+    n_steps = system.n_steps
+    trajectory = None
+    if record_every > 0:
+        if n_steps % record_every:
+            raise ValueError(f"output.record_every: {record_every} must divide the number of steps {n_steps}")
+
+        def block(c, b):
+            i0 = (b * record_every).astype(jnp.int32)
+            c, sig = step(c, i0)
+            c = _run_steps(step, c, i0 + 1, record_every - 1)
+            return c, to_arrays(sig)
+
+        carry, trajectory = jax.lax.scan(block, carry, jnp.arange(n_steps // record_every, dtype=jnp.int32))
+        trajectory["t"] = jnp.arange(n_steps // record_every, dtype=dtype) * (record_every * system.dt)
+    else:
+        carry = _run_steps(step, carry, jnp.int32(0), n_steps, checkpoint_every)
+    metrics = finalize_metrics(carry.acc, n_steps, system.transient_steps, system.dt)
+    final = State(*(x.array(dtype) for x in carry.state))
+    return Rollout(metrics, trajectory, final)

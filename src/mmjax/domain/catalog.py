@@ -1,0 +1,134 @@
+"""Names, unit kinds and descriptions of every quantity mmjax stores or reports.
+
+Unit kinds: ``"q"`` the units of the channels (m, rad, ...), ``"qd"`` their
+rates, ``"tau"`` the units of the inputs (N, N·m), ``"s"`` seconds, ``"1"``
+dimensionless; anything else is a unit string as it stands. `unit_text`
+turns a kind into a unit string for a model's channels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+# ----------------------------------------------------------------------------- per-sample metrics
+# name -> (unit kind, description)
+METRIC_INFO: dict[str, tuple[str, str]] = {
+    "rms_z1": ("q", "RMS tracking error per channel, whole run"),
+    "rms_z1_late": ("q", "RMS tracking error per channel after the transient"),
+    "rms_total": ("q", "RMS of |z1| (Euclidean over channels), whole run"),
+    "rms_total_late": ("q", "RMS of |z1| (Euclidean over channels) after the transient"),
+    "max_z1_late": ("q", "max |z1| per channel after the transient"),
+    "settling_time": ("s", "time after which |z1_i| < tol for good on every channel (horizon if never)"),
+    "rms_tau": ("tau", "RMS control input per channel"),
+    "peak_tau": ("tau", "peak |τ| per channel"),
+    "saturation_fraction": ("1", "fraction of steps with any actuator at its limit"),
+    "chattering": ("tau", "mean |Δτ| per step per channel"),
+    "rms_obs_error": ("tau", "RMS of (lumped disturbance − d̂) per channel, whole run"),
+    "rms_obs_error_late": ("tau", "RMS of (lumped disturbance − d̂) per channel after the transient"),
+    "status": ("1", "result code: 0 ok, 1 diverged, 2 non-finite, 3 saturated"),
+    "fail_time": ("s", "time of divergence (NaN if none)"),
+    # models with a pose only (POSE_METRICS); NaN when the reference prescribes no pose
+    "rms_base_error": ("m", "RMS base position error |(x, y) − (x_d, y_d)|, whole run"),
+    "rms_base_error_late": ("m", "RMS base position error |(x, y) − (x_d, y_d)| after the transient"),
+    "max_base_error_late": ("m", "max base position error |(x, y) − (x_d, y_d)| after the transient"),
+}
+POSE_METRICS = ("rms_base_error", "rms_base_error_late", "max_base_error_late")
+
+# metrics with one value per channel ((N, n) over a batch); the others are one value per sample
+PER_CHANNEL_METRICS = frozenset(
+    {"rms_z1", "rms_z1_late", "max_z1_late", "rms_tau", "peak_tau", "chattering", "rms_obs_error",
+     "rms_obs_error_late"}
+)  # fmt: skip
+
+# not summarized with percentiles: the result code is a category, the failure time NaN for good samples
+NOT_SUMMARIZED = frozenset({"status", "fail_time"})
+
+# metrics a failure spec or a sweep statistic may use
+SPEC_METRICS = tuple(m for m in METRIC_INFO if m not in NOT_SUMMARIZED)
+
+# ----------------------------------------------------------------------------- batch statistics
+PERCENTILES = (50, 90, 95, 99)
+STATISTICS = ("mean", "std", *(f"p{p}" for p in PERCENTILES), "max")  # the rows of every stats/ dataset
+
+# ----------------------------------------------------------------------------- recorded signals
+TRAJECTORY_INFO: dict[str, tuple[str, str]] = {
+    "t": ("s", "time"),
+    "q": ("q", "joint positions"),
+    "qd": ("qd", "joint velocities"),
+    "q_d": ("q", "desired joint positions"),
+    "pose": ("pose", "base pose from the constraint (nonholonomic models)"),
+    "pose_d": ("pose", "desired base pose of the reference (NaN if it prescribes none)"),
+    "tau": ("tau", "applied control input"),
+    "tau_cmd": ("tau", "commanded control input (before saturation)"),
+    "d": ("tau", "external disturbance d(t)"),
+    "d_lumped": ("tau", "lumped disturbance the observer should estimate"),
+    "d_hat": ("tau", "disturbance estimate"),
+    "s": ("qd", "sliding variable s = k z1 + z2"),
+}
+
+# ----------------------------------------------------------------------------- drawn quantities
+DRAW_UNITS = {
+    "payload": "kg",
+    "friction_viscous": "tau/qd",
+    "friction_coulomb": "tau",
+    "q0": "q",
+    "qd0": "qd",
+    "pose0": "m, m, rad",
+    "tau_max": "tau",
+    "dist_bias": "tau",
+    "multisine_amplitude": "tau",
+    "multisine_frequency": "rad/s",
+    "multisine_phase": "rad",
+    "noise_frequency": "rad/s",
+    "noise_phase": "rad",
+    "step_time": "s",
+    "step_height": "tau",
+}
+
+
+def draw_info(name: str) -> tuple[str, str]:
+    """(unit kind, description) of a drawn quantity (``param_<name>``: a physical parameter, SI)."""
+    if name.startswith("param_"):
+        return "SI", f"true value of parameter {name[6:]}"
+    return DRAW_UNITS.get(name, ""), name.replace("_", " ")
+
+
+# ----------------------------------------------------------------------------- gains and scales
+GAIN_NAMES = ("c1", "k", "h", "eta", "phi", "L0")
+GAIN_UNITS = {"c1": "1/s", "k": "1/s", "h": "1/s", "eta": "qdd", "phi": "qd", "L0": "M/s"}
+# multipliers of the configured uncertainty (sweep axes): see mmjax.engine.sampling.UncertaintyScales
+SCALE_NAMES = ("params", "payload", "disturbance", "base_disturbance")
+
+
+# ----------------------------------------------------------------------------- units
+
+
+def unit_text(kind: str, units: Sequence[str], torque_units: Sequence[str]) -> str:
+    """A unit string for a unit kind, given a model's channel and input units."""
+    if kind == "q":
+        return ", ".join(units)
+    if kind == "qd":
+        return ", ".join(f"{u}/s" for u in units)
+    if kind == "tau":
+        return ", ".join(torque_units)
+    if kind == "pose":
+        return "m, m, rad"
+    return kind
+
+
+def metric_units(units: Sequence[str], torque_units: Sequence[str]) -> dict[str, str | tuple]:
+    """Units of every metric from the channel units.
+
+    Per-channel metrics get a tuple (one unit per channel); scalar metrics
+    combining channels get the common unit, or the distinct units joined
+    ("m, rad") when they differ.
+    """
+    kinds = {"q": tuple(units), "tau": tuple(torque_units)}
+    out: dict[str, str | tuple] = {}
+    for name, (kind, _) in METRIC_INFO.items():
+        if kind in kinds:
+            per = kinds[kind]
+            out[name] = per if name in PER_CHANNEL_METRICS else ", ".join(dict.fromkeys(per))
+        else:
+            out[name] = "" if kind == "1" else kind
+    return out

@@ -1,0 +1,526 @@
+"""Sweep designs: config section ``[sweep]`` -> design points over gains and uncertainty scales.
+
+A sweep is a set of design points; each point is one Monte Carlo batch of
+``mc.samples`` samples. An axis is a controller or observer gain
+(``c1``, ``k``, ``h``, ``eta``, ``phi``, ``L0``: shared by every channel, or on
+one ``channel``), the observer ``bandwidth`` (L0 = bandwidth · diag(M̂(q0))),
+or an uncertainty scale of `mmjax.uncertainty.UncertaintyScales`
+(``params``, ``payload``, ``disturbance``, ``base_disturbance``).
+
+Designs (host side, NumPy / SciPy only):
+
+- ``grid``: the full product of the axes' values (the results keep the grid shape);
+- ``random``: ``points`` independent uniform (or log-uniform) draws per axis;
+- ``lhs``, ``sobol``, ``halton``: ``scipy.stats.qmc`` Latin hypercube, scrambled
+  Sobol and Halton designs over the axes' ranges.
+
+TOML::
+
+    [sweep]
+    design = "grid"                 # grid | random | lhs | sobol | halton
+    points = 64                     # random / lhs / sobol / halton only (a grid has the product of its axes)
+    seed = 0                        # of the design (random / qmc), not of the samples
+    common_random_numbers = true    # every point uses the same samples (default); false: fresh per point
+    statistic = "p95(rms_total_late)"  # what "best point" means (smallest is best)
+    statistics = ["p95(rms_total_late)", "failure", "mean(chattering)", "max(peak_tau)"]  # report figures
+    failure_level = 0.05            # robustness margin: largest scale with P(failure) <= this
+    bootstrap = 999                 # resamples of the bootstrap bands
+    [[sweep.axes]]                  # one table per axis, in order (a grid keeps this order)
+    name = "c1"
+    values = [1.0, 2.0, 5.0]        # grid: explicit values ...
+    [[sweep.axes]]
+    name = "k"
+    channel = "theta2"              # a per-channel gain on one channel (default: all channels)
+    range = [0.5, 50.0]             # ... or a range, with num for a grid
+    num = 5
+    scale = "log"                   # linear | log (default: log for values spanning 20× or more)
+    label = "k[theta2] (1/s)"       # for figures
+    display_factor = 1.0            # figures show value × this (e.g. 50 to show a scale of ±50 % in %)
+
+Statistics are ``failure`` (P(mc.failure) per point, with its
+Clopper–Pearson interval) or ``<stat>(<metric>[<channel>])`` with stat one of
+mean, std, p50, p90, p95, p99, max over the point's samples; a per-channel
+metric without a channel takes its worst channel.
+
+Validation (`check_sweep`, registered in ``mmjax.config.EXTRA_SECTIONS``)
+refuses an impossible sweep before anything compiles: unknown axis names or
+keys, empty axes, gain values out of their range (c1, h, phi, L0, bandwidth
+> 0; k, eta ≥ 0), uncertainty scales that would make a parameter negative,
+scales of uncertainty families that are not configured.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+
+import numpy as np
+
+from mmjax.config.validation import EXTRA_SECTIONS, ConfigError, check_value
+from mmjax.core.gains import GAIN_NAMES
+from mmjax.uncertainty import SCALE_NAMES
+
+DESIGNS = ("grid", "random", "lhs", "sobol", "halton")
+QMC_DESIGNS = ("lhs", "sobol", "halton")
+AXIS_NAMES = (*GAIN_NAMES, "bandwidth", *SCALE_NAMES)
+GAIN_AXES = (*GAIN_NAMES, "bandwidth")
+# gains that must be > 0 (the others ≥ 0), as in the [controller] / [observer] schema
+POSITIVE_GAINS = ("c1", "h", "phi", "L0", "bandwidth")
+SCALES = ("linear", "log")
+
+_SWEEP_KEYS = ("design", "axes", "points", "seed", "common_random_numbers", "statistic",
+               "statistics", "failure_level", "bootstrap")  # fmt: skip
+_AXIS_KEYS = ("name", "channel", "values", "range", "num", "scale", "label", "display_factor")
+DEFAULT_STATISTICS = ("p95(rms_total_late)", "failure", "mean(chattering)", "max(peak_tau)")
+
+AXIS_DESCRIPTIONS = {
+    "c1": "backstepping gain c1 (1/s)",
+    "k": "sliding-surface gain k (1/s)",
+    "h": "reaching-law gain h (1/s)",
+    "eta": "switching gain eta",
+    "phi": "boundary-layer width phi",
+    "L0": "observer gain L0",
+    "bandwidth": "observer bandwidth (rad/s), L0 = bandwidth · diag(M(q0))",
+    "params": "uncertainty scale of the physical parameters (× configured rel / sigma)",
+    "payload": "uncertainty scale of the payload mass (× configured range)",
+    "disturbance": "uncertainty scale of the random disturbances (× configured amplitudes)",
+    "base_disturbance": "scale of the configured [disturbance] (the paper's 5 + 0.15 sin t)",
+}
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+@dataclasses.dataclass(frozen=True)
+class Statistic:
+    """A per-point statistic: ``failure`` (P(failure spec)) or ``<stat>(<metric>[<channel>])``.
+
+    stat: one of mean, std, p50, p90, p95, p99, max (over the point's samples);
+    a per-channel metric without a channel takes the worst channel (the largest
+    per-channel statistic). Bigger is worse for every statistic.
+    """
+
+    stat: str  # "failure" or one of results.STATISTICS
+    metric: str | None = None
+    channel: int | None = None
+    channel_name: str | None = None
+
+    @property
+    def text(self) -> str:
+        if self.stat == "failure":
+            return "failure"
+        ch = "" if self.channel_name is None else f"[{self.channel_name}]"
+        return f"{self.stat}({self.metric}{ch})"
+
+    @property
+    def slug(self) -> str:
+        """A file-name friendly form: p95_rms_total_late, failure, max_peak_tau_theta1."""
+        return re.sub(r"[^A-Za-z0-9]+", "_", self.text).strip("_")
+
+    @classmethod
+    def parse(cls, text: str, channels) -> Statistic:
+        from mmjax.store.montecarlo import STATISTICS
+        from mmjax.analysis.statistics import NOT_SUMMARIZED, PER_CHANNEL_METRICS, SPEC_METRICS
+
+        form = (
+            "expected 'failure' or '<stat>(<metric>)' / '<stat>(<metric>[<channel>])' with stat one of "
+            f"{', '.join(STATISTICS)}, e.g. 'p95(rms_total_late)' or 'max(peak_tau[theta1])'"
+        )
+        if not isinstance(text, str):
+            raise ValueError(f"{text!r}: {form}")
+        t = text.strip()
+        if t == "failure":
+            return cls("failure")
+        m = re.fullmatch(r"(\w+)\(\s*(\w+)\s*(?:\[\s*([\w.]+)\s*\])?\s*\)", t)
+        if not m:
+            raise ValueError(f"{text!r}: {form}")
+        stat, metric, ch = m.groups()
+        if stat not in STATISTICS:
+            raise ValueError(f"{text!r}: unknown statistic {stat!r}; allowed: {', '.join(STATISTICS)}")
+        if metric not in SPEC_METRICS or metric in NOT_SUMMARIZED:
+            raise ValueError(f"{text!r}: unknown metric {metric!r}; allowed: {', '.join(SPEC_METRICS)}")
+        if ch is None:
+            return cls(stat, metric)
+        if metric not in PER_CHANNEL_METRICS:
+            raise ValueError(f"{text!r}: {metric!r} is one value per sample and takes no [channel]")
+        names = [str(c) for c in channels]
+        if ch in names:
+            idx = names.index(ch)
+        elif ch.isdigit() and int(ch) < len(names):
+            idx = int(ch)
+        else:
+            raise ValueError(f"{text!r}: unknown channel {ch!r}; allowed: {', '.join(names)} or 0..{len(names) - 1}")
+        return cls(stat, metric, idx, names[idx])
+
+
+# --------------------------------------------------------------------------- axes
+
+
+@dataclasses.dataclass(frozen=True)
+class Axis:
+    """One design axis (resolved).
+
+    key: unique name in the results file (``c1``, ``c1_theta1``, ``params``...);
+    values: the grid values (sorted), or None for the sampled designs;
+    range: [lo, hi] of the sampled designs (or of the grid values);
+    scale: linear | log; display_factor: figures show value × display_factor.
+    """
+
+    name: str
+    key: str
+    channel: int | None
+    channel_name: str | None
+    scale: str
+    range: tuple[float, float]
+    values: tuple[float, ...] | None
+    label: str
+    display_factor: float = 1.0
+
+    @property
+    def is_gain(self) -> bool:
+        return self.name in GAIN_AXES
+
+    @property
+    def is_scale(self) -> bool:
+        return self.name in SCALE_NAMES
+
+    def to_config(self) -> dict:
+        """The resolved ``[[sweep.axes]]`` table: valid input again, so validating a resolved config is a no-op."""
+        d = {"name": self.name}
+        if self.channel_name is not None:
+            d["channel"] = self.channel_name
+        if self.values is not None:
+            d["values"] = list(self.values)
+        else:
+            d["range"] = list(self.range)
+        d.update(scale=self.scale, label=self.label, display_factor=self.display_factor)
+        return d
+
+    def to_dict(self) -> dict:
+        """Plain JSON-able dict (tuples as lists), as stored in the resolved config."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Axis:
+        d = dict(d)
+        d["range"] = tuple(d["range"])
+        d["values"] = None if d["values"] is None else tuple(d["values"])
+        return cls(**d)
+
+
+def _axis_label(name, channel_name):
+    return name if channel_name is None else f"{name}[{channel_name}]"
+
+
+def _check_axis_values(key, name, values, cfg):
+    """Gain ranges and scale limits; `values` is a list of floats."""
+    lo = min(values)
+    if name in POSITIVE_GAINS and lo <= 0:
+        raise ConfigError(f"{key}: {name} must be > 0 (as in the [controller]/[observer] sections), got {lo:g}")
+    if lo < 0:
+        what = "a gain" if name in GAIN_AXES else "an uncertainty scale"
+        raise ConfigError(f"{key}: {name} is {what} and must be >= 0, got {lo:g}")
+    if name not in SCALE_NAMES or cfg is None:
+        return
+    hi = max(values)
+    unc = cfg.get("uncertainty")
+    if unc is None:  # pragma: no cover - [uncertainty] is registered before [sweep]
+        raise ConfigError(f"{key}: scale axes need the [uncertainty] section")
+    if name == "params":
+        if not any(s["dist"] != "fixed" for s in unc["params"].values()):
+            raise ConfigError(f"{key}: scale 'params' changes nothing: no [uncertainty.params] are configured")
+        for pname, s in unc["params"].items():
+            if s["dist"] == "uniform" and hi * s["rel"] >= 1:
+                raise ConfigError(
+                    f"{key}: scale {hi:g} × uncertainty.params.{pname}.rel = {s['rel']:g} gives "
+                    f"±{100 * hi * s['rel']:.4g} %, which can make {pname} negative; "
+                    f"allowed: scale < {1 / s['rel']:.4g}"
+                )
+            if s["dist"] == "normal" and hi * s["rel"] * s["trunc"] >= 1:
+                raise ConfigError(
+                    f"{key}: scale {hi:g} × uncertainty.params.{pname}.rel·trunc = {s['rel'] * s['trunc']:g} can make "
+                    f"{pname} negative; allowed: scale < {1 / (s['rel'] * s['trunc']):.4g}"
+                )
+    elif name == "payload" and "payload" not in unc:
+        raise ConfigError(f"{key}: scale 'payload' changes nothing: uncertainty.payload is not configured")
+    elif name == "disturbance":
+        d = unc["disturbance"]
+        if not any(k in d for k in ("bias", "multisine", "steps", "noise")):
+            raise ConfigError(
+                f"{key}: scale 'disturbance' changes nothing: no random [uncertainty.disturbance] family "
+                "(bias, multisine, steps, noise) is configured"
+            )
+    elif name == "base_disturbance" and not unc["disturbance"]["include_base"]:
+        raise ConfigError(
+            f"{key}: scale 'base_disturbance' changes nothing: uncertainty.disturbance.include_base = false"
+        )
+
+
+def _check_axis(i, raw, design, cfg, model) -> Axis:
+    key = f"sweep.axes[{i}]"
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{key}: expected a table ([[sweep.axes]] with name = ...), got {raw!r}")
+    for k in raw:
+        if k not in _AXIS_KEYS:
+            raise ConfigError(f"{key}.{k}: unknown key; allowed: {sorted(_AXIS_KEYS)}")
+    if "name" not in raw:
+        raise ConfigError(f"{key}.name: required; allowed: {list(AXIS_NAMES)}")
+    name = check_value(f"{key}.name", raw["name"], "string", AXIS_NAMES, None)
+    key = f"sweep.axes[{i}] ({name})"
+    channel = channel_name = None
+    if raw.get("channel") is not None:
+        if name not in GAIN_NAMES:
+            raise ConfigError(f"{key}.channel: only the per-channel gains {list(GAIN_NAMES)} take a channel")
+        ch = raw["channel"]
+        names = [str(c) for c in model.channels]
+        if isinstance(ch, str) and ch in names:
+            channel = names.index(ch)
+        elif isinstance(ch, int) and not isinstance(ch, bool) and 0 <= ch < len(names):
+            channel = ch
+        else:
+            raise ConfigError(f"{key}.channel: {ch!r} is not a channel; allowed: {names} or 0..{len(names) - 1}")
+        channel_name = names[channel]
+    scale = check_value(f"{key}.scale", raw["scale"], "string", SCALES, None) if "scale" in raw else None
+    values = None
+    if design == "grid":
+        if ("values" in raw) == ("range" in raw):
+            raise ConfigError(f"{key}: give either values = [...] or range = [lo, hi] with num (a grid axis)")
+        if "values" in raw:
+            if "num" in raw:
+                raise ConfigError(f"{key}.num: only with range = [lo, hi]")
+            v = raw["values"]
+            if not isinstance(v, list) or not v:
+                raise ConfigError(f"{key}.values: expected a non-empty list of numbers, got {v!r}")
+            values = sorted(check_value(f"{key}.values[{j}]", x, "float", None, None) for j, x in enumerate(v))
+            if len(set(values)) != len(values):
+                raise ConfigError(f"{key}.values: duplicate values in {v!r}")
+        else:
+            num = raw.get("num")
+            if not isinstance(num, int) or isinstance(num, bool) or num < 1:
+                raise ConfigError(f"{key}.num: expected a positive integer (number of grid values), got {num!r}")
+    else:
+        if "values" in raw or "num" in raw:
+            bad = "values" if "values" in raw else "num"
+            raise ConfigError(f"{key}.{bad}: only for design = 'grid'; a {design!r} design takes range = [lo, hi]")
+        if "range" not in raw:
+            raise ConfigError(f"{key}.range: required for design = {design!r} (range = [lo, hi])")
+    if "range" in raw:
+        r = raw["range"]
+        if not (isinstance(r, list) and len(r) == 2):
+            raise ConfigError(f"{key}.range: expected [lo, hi], got {r!r}")
+        lo, hi = (check_value(f"{key}.range[{j}]", x, "float", None, None) for j, x in enumerate(r))
+        if hi < lo:
+            raise ConfigError(f"{key}.range: expected lo <= hi, got {r!r}")
+        if scale == "log" and lo <= 0:
+            raise ConfigError(f"{key}.range: scale = 'log' needs lo > 0, got {r!r}")
+        scale = scale or "linear"
+        if design == "grid":
+            num = raw["num"]
+            if num > 1 and lo == hi:
+                raise ConfigError(f"{key}.range: lo == hi gives {num} equal values; use num = 1 or values = [...]")
+            values = list(np.geomspace(lo, hi, num) if scale == "log" else np.linspace(lo, hi, num))
+            values = [float(x) for x in values]
+    else:
+        lo, hi = min(values), max(values)
+        if scale == "log" and lo <= 0:
+            raise ConfigError(f"{key}.values: scale = 'log' needs values > 0, got {lo:g}")
+        if scale is None:  # values spanning more than a decade and a bit are shown on a log axis
+            scale = "log" if lo > 0 and hi / lo >= 20 else "linear"
+    scale = scale or "linear"
+    _check_axis_values(key, name, values if values is not None else [lo, hi], cfg)
+    label = raw.get("label", _axis_label(name, channel_name))
+    label = check_value(f"{key}.label", label, "string", None, None)
+    factor = check_value(f"{key}.display_factor", raw.get("display_factor", 1.0), "positive float", None, None)
+    return Axis(
+        name=name,
+        key=name if channel_name is None else f"{name}_{channel_name}",
+        channel=channel,
+        channel_name=channel_name,
+        scale=scale,
+        range=(float(lo), float(hi)),
+        values=None if values is None else tuple(values),
+        label=label,
+        display_factor=factor,
+    )
+
+
+def check_sweep(raw, cfg, model) -> dict:
+    """Validate ``[sweep]``; returns the resolved section ({} when there is none: no sweep).
+
+    The resolved section is valid input again (validating a resolved config changes nothing).
+    """
+    if raw is None or raw == {}:
+        return {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"sweep: expected a table, got {raw!r}")
+    for k in raw:
+        if k not in _SWEEP_KEYS:
+            raise ConfigError(f"sweep.{k}: unknown key; allowed: {sorted(_SWEEP_KEYS)}")
+    design = check_value("sweep.design", raw.get("design", "grid"), "string", DESIGNS, None)
+    axes_raw = raw.get("axes")
+    if not isinstance(axes_raw, list) or not axes_raw:
+        raise ConfigError(
+            "sweep.axes: expected a non-empty list of axes ([[sweep.axes]] tables with name = one of "
+            f"{list(AXIS_NAMES)}), got {axes_raw!r}"
+        )
+    axes = [_check_axis(i, a, design, cfg, model) for i, a in enumerate(axes_raw)]
+    keys = [a.key for a in axes]
+    for i, a in enumerate(axes):
+        if keys.index(a.key) != i:
+            raise ConfigError(f"sweep.axes[{i}] ({a.key}): the same axis twice")
+        for b in axes[:i]:
+            if a.name == b.name and (a.channel is None or b.channel is None):
+                raise ConfigError(
+                    f"sweep.axes[{i}] ({a.key}): conflicts with sweep.axes[{axes.index(b)}] ({b.key}); "
+                    "sweep a gain either shared by all channels or per channel"
+                )
+            if {a.name, b.name} == {"L0", "bandwidth"}:
+                raise ConfigError(
+                    f"sweep.axes[{i}] ({a.key}): L0 and bandwidth both set the observer gain; sweep one of them"
+                )
+    if design == "grid":
+        points = int(np.prod([len(a.values) for a in axes]))
+        if "points" in raw and raw["points"] != points:  # (a resolved grid states its product)
+            raise ConfigError("sweep.points: only for the random / lhs / sobol / halton designs; a grid has "
+                              f"the product of its axes' lengths ({points} here)")  # fmt: skip
+    else:
+        points = check_value("sweep.points", raw.get("points", 64), "positive integer", None, None)
+    seed = check_value("sweep.seed", raw.get("seed", 0), "positive integer", None, None)  # ≥ 0 for *.seed
+    crn = check_value("sweep.common_random_numbers", raw.get("common_random_numbers", True), "boolean", None, None)
+    stats = []
+    for key, text in [("sweep.statistic", raw.get("statistic", DEFAULT_STATISTICS[0]))] + [
+        (f"sweep.statistics[{j}]", t) for j, t in enumerate(_strlist("sweep.statistics", raw))
+    ]:
+        try:
+            stats.append(Statistic.parse(text, model.channels).text)
+        except ValueError as e:
+            raise ConfigError(f"{key}: {e}") from None
+    level = check_value("sweep.failure_level", raw.get("failure_level", 0.05), "positive float", None, None)
+    if not 0 < level < 1:
+        raise ConfigError(f"sweep.failure_level: must be in (0, 1), got {level}")
+    boot = check_value("sweep.bootstrap", raw.get("bootstrap", 999), "positive integer", None, None)
+    return {
+        "design": design,
+        "axes": [a.to_config() for a in axes],
+        "points": points,
+        "seed": seed,
+        "common_random_numbers": crn,
+        "statistic": stats[0],
+        "statistics": stats[1:],
+        "failure_level": level,
+        "bootstrap": boot,
+    }
+
+
+def _strlist(key, raw):
+    v = raw.get("statistics", list(DEFAULT_STATISTICS))
+    if not (isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
+        raise ConfigError(f"{key}: expected a non-empty list of statistics such as {list(DEFAULT_STATISTICS)}")
+    return v
+
+
+EXTRA_SECTIONS["sweep"] = check_sweep
+
+
+# --------------------------------------------------------------------------- design points
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepDesign:
+    """The design points: values (P, d) in axis order; grid_shape for a grid (C order), else None."""
+
+    kind: str
+    axes: tuple[Axis, ...]
+    values: np.ndarray
+    grid_shape: tuple[int, ...] | None
+
+    @property
+    def n_points(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Shape of the point dimensions in the results file: the grid, or (P,)."""
+        return self.grid_shape if self.grid_shape is not None else (self.n_points,)
+
+    def column(self, key: str) -> np.ndarray:
+        return self.values[:, [a.key for a in self.axes].index(key)]
+
+
+def _unit_cube(kind: str, n: int, d: int, seed: int) -> np.ndarray:
+    if kind == "random":
+        return np.random.default_rng(seed).random((n, d))
+    from scipy.stats import qmc
+
+    engine = {"lhs": qmc.LatinHypercube, "sobol": qmc.Sobol, "halton": qmc.Halton}[kind]
+    try:
+        eng = engine(d=d, rng=np.random.default_rng(seed))
+    except TypeError:  # scipy < 1.15 names it seed
+        eng = engine(d=d, seed=np.random.default_rng(seed))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # Sobol: "balance properties" for n not 2^m
+        return eng.random(n)
+
+
+def sweep_axes(cfg: dict) -> tuple[Axis, ...]:
+    """The `Axis` objects of a validated config's ``[sweep]`` section."""
+    from mmjax.core.models import get_model
+
+    sweep, model = cfg["sweep"], get_model(cfg["model"]["name"])
+    return tuple(_check_axis(i, a, sweep["design"], None, model) for i, a in enumerate(sweep["axes"]))
+
+
+def make_design(cfg: dict) -> SweepDesign:
+    """The design points of a validated config's ``[sweep]`` section (deterministic in sweep.seed)."""
+    sweep = cfg["sweep"]
+    axes = sweep_axes(cfg)
+    if sweep["design"] == "grid":
+        mesh = np.meshgrid(*[np.asarray(a.values, np.float64) for a in axes], indexing="ij")
+        values = np.stack([m.reshape(-1) for m in mesh], axis=1)
+        return SweepDesign("grid", axes, values, tuple(len(a.values) for a in axes))
+    u = _unit_cube(sweep["design"], sweep["points"], len(axes), sweep["seed"])
+    cols = []
+    for j, a in enumerate(axes):
+        lo, hi = a.range
+        if a.scale == "log":
+            cols.append(np.exp(math.log(lo) + u[:, j] * (math.log(hi) - math.log(lo))))
+        else:
+            cols.append(lo + u[:, j] * (hi - lo))
+    return SweepDesign(sweep["design"], axes, np.stack(cols, axis=1).astype(np.float64), None)
+
+
+def point_tables(cfg: dict, axes, values: np.ndarray) -> tuple[dict, dict]:
+    """Gains and uncertainty scales of design points `values` (M, d).
+
+    Returns (gains, scales): gains[name] (M, n) for every gain of `mmjax.gains.Gains`,
+    scales[name] (M,) for every `UncertaintyScales` field; unswept entries are the config's.
+    """
+    from mmjax.engine.build import build_gains
+
+    base = build_gains(cfg)
+    m = values.shape[0]
+    gains = {g: np.tile(np.asarray(getattr(base, g), np.float64), (m, 1)) for g in GAIN_NAMES}
+    scales = {s: np.ones(m, np.float64) for s in SCALE_NAMES}
+    for j, a in enumerate(axes):
+        v = values[:, j]
+        if a.name == "bandwidth":
+            unit_cfg = {**cfg, "observer": {**cfg["observer"], "L0": None, "bandwidth": 1.0}}
+            per_unit = np.asarray(build_gains(unit_cfg).L0, np.float64)
+            gains["L0"] = v[:, None] * per_unit[None, :]
+        elif a.name in GAIN_NAMES:
+            if a.channel is None:
+                gains[a.name][:] = v[:, None]
+            else:
+                gains[a.name][:, a.channel] = v
+        else:
+            scales[a.name] = v.copy()
+    return gains, scales
+
+
+def stability_margin(gains: dict) -> np.ndarray:
+    """min over channels of h (c1 + k) − 1/4, per point (M,): > 0 iff the Lyapunov condition holds."""
+    return np.min(gains["h"] * (gains["c1"] + gains["k"]) - 0.25, axis=-1)

@@ -1,0 +1,350 @@
+"""Robustness histograms and percentile tables of Monte Carlo runs (host side, matplotlib Agg).
+
+Every function takes ``runs``: a dict ``label -> metrics`` (e.g.
+``{"SMC + NDO": m1, "SMC alone": m2}``), each metrics dict as in `mmjax.stats`
+(name -> (N,) or (N, n_channels) array). Runs are drawn overlaid with shared
+bins so that they compare directly.
+"""
+
+from __future__ import annotations
+
+import csv
+import textwrap
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mmjax.core.metrics import METRIC_INFO  # noqa: E402
+from mmjax.analysis.statistics import (
+    NOT_SUMMARIZED,
+    Channels,
+    Units,
+    result_counts,
+    summarize,
+    summarize_column,
+    unit_of,
+)  # noqa: E402
+
+DPI = 130
+ROW_HEIGHT = 3.2  # inches per panel row
+FIG_WIDTH = 10.0
+LOG_DECADES = 2.0  # log-x axis when the finite positive values span more than this
+# the project's colors for the two usual runs (as in `mmjax.plots`), then the default cycle
+RUN_COLORS = {"SMC + NDO": "C0", "SMC alone": "C3"}
+_CYCLE = ["C0", "C3", "C2", "C1", "C4", "C5", "C6", "C8", "C9", "C7"]
+
+CSV_COLUMNS = (
+    "run",
+    "metric",
+    "channel",
+    "unit",
+    "mean",
+    "std",
+    "p50",
+    "p90",
+    "p95",
+    "p99",
+    "max",
+    "worst_index",
+    "n_finite",
+    "n_nonfinite",
+)
+
+
+def _run_colors(labels: Sequence[str]) -> dict[str, str]:
+    """A distinct color per run; the usual two runs keep their project colors."""
+    reserved = {RUN_COLORS[k] for k in labels if k in RUN_COLORS}
+    out: dict[str, str] = {}
+    for lab in labels:
+        c = RUN_COLORS.get(lab)
+        if c is None or c in out.values():
+            used = set(out.values()) | reserved
+            c = next((x for x in _CYCLE if x not in used), "k")
+        out[lab] = c
+    return out
+
+
+def _metric_names(runs: Mapping[str, Mapping], metric_names: Sequence[str] | None) -> list[str]:
+    present = set().union(*(set(m) for m in runs.values())) if runs else set()
+    if metric_names is not None:
+        missing = [m for m in metric_names if m not in present]
+        if missing:
+            raise ValueError(f"metrics {missing} not in any run; available: {sorted(present - NOT_SUMMARIZED)}")
+        return list(metric_names)
+    known = [m for m in METRIC_INFO if m in present]
+    extra = sorted(present - set(METRIC_INFO))
+    return [m for m in known + extra if m not in NOT_SUMMARIZED]
+
+
+def _panels(runs, name: str, channels: Channels):
+    """[(channel name | None, channel index | None, {run: (N,) float array})]."""
+    shapes = {lab: np.shape(m[name]) for lab, m in runs.items() if name in m}
+    ndims = {len(s) for s in shapes.values()}
+    if len(ndims) != 1 or ndims.pop() not in (1, 2):
+        raise ValueError(f"metric {name!r}: runs have incompatible shapes {shapes}")
+    first = next(iter(shapes.values()))
+    if len(first) == 1:
+        return [(None, None, {lab: np.asarray(runs[lab][name], float) for lab in shapes})]
+    n = {s[1] for s in shapes.values()}
+    if len(n) != 1:
+        raise ValueError(f"metric {name!r}: runs have different channel counts {shapes}")
+    n = n.pop()
+    if channels is not None and len(channels) != n:
+        raise ValueError(f"metric {name!r} has {n} channels but {len(channels)} channel names were given")
+    names = [str(c) for c in channels] if channels is not None else [str(j) for j in range(n)]
+    return [(names[j], j, {lab: np.asarray(runs[lab][name], float)[:, j] for lab in shapes}) for j in range(n)]
+
+
+def _bin_edges(values: list[np.ndarray], n_bins: int) -> tuple[np.ndarray, bool]:
+    """Shared bin edges over the finite values of every run, and whether to use log-x."""
+    finite = np.concatenate([v[np.isfinite(v)] for v in values]) if values else np.array([])
+    if finite.size == 0:
+        return np.linspace(0.0, 1.0, n_bins + 1), False
+    pos = finite[finite > 0]
+    if pos.size and np.log10(pos.max() / pos.min()) > LOG_DECADES:
+        return np.geomspace(pos.min(), pos.max(), n_bins + 1), True
+    return np.histogram_bin_edges(finite, bins=n_bins), False
+
+
+def _fmt(x: float) -> str:
+    return "—" if not np.isfinite(x) else f"{x:.3g}"
+
+
+def _threshold_for(thresholds, name: str, channel: str | None):
+    if not thresholds:
+        return None
+    if channel is not None and f"{name}[{channel}]" in thresholds:
+        return float(thresholds[f"{name}[{channel}]"])
+    return float(thresholds[name]) if name in thresholds else None
+
+
+def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins):
+    labels = list(data)
+    edges, log_x = _bin_edges([data[k] for k in labels], n_bins)
+    sizes = {k: data[k].size for k in labels}
+    same_n = len(set(sizes.values())) == 1
+    for k in labels:
+        v = data[k]
+        keep = np.isfinite(v) & ((v > 0) if log_x else True)
+        shown = v[keep]
+        weights = None if same_n else np.full(shown.size, 1.0 / max(v.size, 1))
+        extra = []
+        n_nonfinite = int(np.sum(~np.isfinite(v)))
+        if n_nonfinite:
+            extra.append(f"{n_nonfinite} non-finite")
+        n_hidden = int(np.sum(np.isfinite(v) & ~keep))
+        if n_hidden:
+            extra.append(f"{n_hidden} ≤ 0 not shown")
+        lab = f"{k} (N={v.size}" + ("; " + ", ".join(extra) if extra else "") + ")"
+        c = colors[k]
+        ax.hist(shown, bins=edges, weights=weights, histtype="stepfilled", color=c, alpha=0.25)
+        ax.hist(shown, bins=edges, weights=weights, histtype="step", color=c, lw=1.4, label=lab)
+    if log_x:
+        ax.set_xscale("log")
+    if threshold is not None and (threshold > 0 or not log_x):
+        ax.axvline(threshold, color="k", ls="--", lw=1.2, label=f"spec threshold {threshold:g}")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("samples" if same_n else "fraction of samples")
+    if title:
+        ax.set_title(title, fontsize=10)
+    ax.set_ylim(0.0, ax.get_ylim()[1] * 1.3)  # headroom so the legend clears the bars
+    ax.grid(alpha=0.3, lw=0.5)
+    ax.legend(fontsize=7.5, loc="best", framealpha=0.85)
+
+    # percentile table beside the histogram
+    rows = ["p50", "p95", "p99", "max"]
+    summ = {k: summarize_column(data[k]) for k in labels}
+    cell = [[_fmt(getattr(summ[k], r)) for k in labels] for r in rows]
+    if threshold is not None:
+        # share of samples above the threshold; non-finite values count as above
+        rows.append(f"P(> {threshold:.3g})")
+        cell.append([f"{100 * np.mean((data[k] > threshold) | ~np.isfinite(data[k])):.3g} %" for k in labels])
+    ax_tab.axis("off")
+    col_labels = [textwrap.fill(k, 11) for k in labels]
+    tab = ax_tab.table(cellText=cell, rowLabels=rows, colLabels=col_labels, loc="upper center", cellLoc="right")
+    tab.auto_set_font_size(False)
+    tab.set_fontsize(8)
+    n_lines = max(lab.count("\n") + 1 for lab in col_labels)
+    tab.scale(1.0, 1.35)
+    for j, k in enumerate(labels):
+        head = tab[0, j]
+        head.set_facecolor(colors[k])
+        head.set_alpha(0.3)
+        head.set_height(head.get_height() * n_lines)
+        head.get_text().set_fontweight("bold")
+        head.get_text().set_horizontalalignment("center")
+    ax_tab.set_title("percentiles", fontsize=9)
+
+
+def robustness_histograms(
+    runs: Mapping[str, Mapping[str, np.ndarray]],
+    out_dir: str | Path,
+    metric_names: Sequence[str] | None = None,
+    channels: Channels = None,
+    thresholds: Mapping[str, float] | None = None,
+    *,
+    units: Units = None,
+    n_bins: int | None = None,
+    prefix: str = "hist_",
+) -> list[Path]:
+    """One PNG per metric: overlaid histograms of every run, with a percentile table.
+
+    runs: label -> metrics dict. metric_names: which metrics (default all
+    present but `status` and `fail_time`). channels: channel names of the
+    per-channel metrics (one panel row per channel). thresholds: metric name
+    (or ``"name[channel]"``) -> spec threshold, drawn as a dashed line.
+    units: name -> unit string or one per channel (see `mmjax.stats.metric_units`).
+    n_bins: number of shared bins (default from the batch size, 10..60).
+    The x axis is logarithmic (log-spaced bins) when the finite positive
+    values span more than two decades. Returns the paths written.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    colors = _run_colors(list(runs))
+    paths = []
+    for name in _metric_names(runs, metric_names):
+        panels = _panels(runs, name, channels)
+        n_max = max(v.size for _, _, d in panels for v in d.values())
+        nb = n_bins or int(np.clip(np.sqrt(n_max), 10, 60))
+        fig, axes = plt.subplots(
+            len(panels),
+            2,
+            figsize=(FIG_WIDTH, ROW_HEIGHT * len(panels)),
+            gridspec_kw=dict(width_ratios=[2.5, 1.0]),
+            squeeze=False,
+        )
+        desc = METRIC_INFO.get(name, ("", name))[1]
+        for row, (ch, j, data) in enumerate(panels):
+            label = name if ch is None else f"{name}[{ch}]"
+            unit = unit_of(units, name, j)
+            title = None if len(panels) == 1 else label
+            _draw_panel(
+                axes[row, 0],
+                axes[row, 1],
+                data,
+                colors,
+                xlabel=f"{label} [{unit}]" if unit else label,
+                title=title,
+                threshold=_threshold_for(thresholds, name, ch),
+                n_bins=nb,
+            )
+        fig.suptitle(f"{name}: {desc}", fontsize=11)
+        fig.tight_layout()
+        path = out_dir / f"{prefix}{name}.png"
+        fig.savefig(path, dpi=DPI)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def percentile_rows(
+    runs: Mapping[str, Mapping[str, np.ndarray]],
+    metric_names: Sequence[str] | None = None,
+    channels: Channels = None,
+    *,
+    units: Units = None,
+) -> list[dict]:
+    """One dict per (run, metric, channel) with the keys of `CSV_COLUMNS`."""
+    names = _metric_names(runs, metric_names)
+    out = []
+    for run, metrics in runs.items():
+        present = [m for m in names if m in metrics]
+        for r in summarize(metrics, channels, units=units, metric_names=present):
+            out.append(
+                dict(
+                    run=run,
+                    metric=r.metric,
+                    channel="" if r.channel is None else r.channel,
+                    unit=r.unit,
+                    mean=r.mean,
+                    std=r.std,
+                    p50=r.p50,
+                    p90=r.p90,
+                    p95=r.p95,
+                    p99=r.p99,
+                    max=r.max,
+                    worst_index=r.worst_index,
+                    n_finite=r.n_finite,
+                    n_nonfinite=r.n_nonfinite,
+                )
+            )
+    return out
+
+
+def _md_cell(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"  # nan / inf print as such
+    return str(v).replace("|", "\\|")
+
+
+def percentile_table_markdown(
+    runs: Mapping[str, Mapping[str, np.ndarray]],
+    metric_names: Sequence[str] | None = None,
+    channels: Channels = None,
+    *,
+    units: Units = None,
+) -> str:
+    """Markdown table (columns `CSV_COLUMNS`, numbers to 4 significant digits)."""
+    rows = percentile_rows(runs, metric_names, channels, units=units)
+    lines = [
+        "| " + " | ".join(CSV_COLUMNS) + " |",
+        "|" + "|".join("---" if c in ("run", "metric", "channel", "unit") else "---:" for c in CSV_COLUMNS) + "|",
+    ]
+    for r in rows:
+        lines.append("| " + " | ".join(_md_cell(r[c]) for c in CSV_COLUMNS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def result_counts_markdown(runs: Mapping[str, Mapping[str, np.ndarray]]) -> str:
+    """Markdown table of the result codes per run (runs without `status` are left out)."""
+    counts = {run: result_counts(m["status"]) for run, m in runs.items() if "status" in m}
+    if not counts:
+        return ""
+    codes = list(dict.fromkeys(c for cs in counts.values() for c in cs))
+    lines = [
+        "| run | N | " + " | ".join(codes) + " |",
+        "|---|---:|" + "---:|" * len(codes),
+    ]
+    for run, cs in counts.items():
+        n = sum(cs.values())
+        lines.append(f"| {_md_cell(run)} | {n} | " + " | ".join(str(cs.get(c, 0)) for c in codes) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_percentile_tables(
+    runs: Mapping[str, Mapping[str, np.ndarray]],
+    out_dir: str | Path,
+    metric_names: Sequence[str] | None = None,
+    channels: Channels = None,
+    *,
+    units: Units = None,
+) -> tuple[Path, Path]:
+    """Write ``percentiles.md`` (percentile table, then result codes) and ``percentiles.csv``.
+
+    The CSV has the columns `CSV_COLUMNS` at full precision (``repr`` of the
+    floats, ``nan`` when no value was finite); returns (md_path, csv_path).
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = percentile_rows(runs, metric_names, channels, units=units)
+    md = "## Percentiles\n\n" + percentile_table_markdown(runs, metric_names, channels, units=units)
+    codes = result_counts_markdown(runs)
+    if codes:
+        md += "\n## Result codes\n\n" + codes
+    md_path = out_dir / "percentiles.md"
+    md_path.write_text(md, encoding="utf-8")
+    csv_path = out_dir / "percentiles.csv"
+    with csv_path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: repr(v) if isinstance(v, float) else v for k, v in r.items()})
+    return md_path, csv_path

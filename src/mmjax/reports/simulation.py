@@ -1,0 +1,183 @@
+"""Figures of single simulations, after the paper's Fig. 2–4 (host side, matplotlib Agg)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+DPI = 130
+LABELS = {"ndo": "SMC + NDO", "none": "SMC alone"}
+STYLES = {"ndo": dict(color="C0", lw=1.4), "none": dict(color="C3", lw=1.1, ls="--")}
+
+
+def _channel_label(model, i):
+    return f"{model.channels[i]} [{model.units[i]}]"
+
+
+def _save(fig, path):
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return str(path)
+
+
+def tracking_figure(runs: dict, model, path) -> str:
+    """Fig. 2: position tracking (left) and tracking error (right, log |z1|), one row per channel."""
+    n = model.n
+    fig, axes = plt.subplots(n, 2, figsize=(11, 2.4 * n), sharex=True, squeeze=False)
+    first = next(iter(runs.values()))
+    t = np.asarray(first["t"])
+    for i in range(n):
+        ax = axes[i, 0]
+        ax.plot(t, first["q_d"][:, i], color="k", lw=2.2, alpha=0.35, label="desired $q_d$")
+        for name, tr in runs.items():
+            ax.plot(t, tr["q"][:, i], label=LABELS.get(name, name), **STYLES.get(name, {}))
+        ax.set_ylabel(_channel_label(model, i))
+        ax = axes[i, 1]
+        for name, tr in runs.items():
+            err = np.abs(np.asarray(tr["q"][:, i]) - np.asarray(tr["q_d"][:, i]))
+            ax.semilogy(t, np.maximum(err, 1e-12), label=LABELS.get(name, name), **STYLES.get(name, {}))
+        ax.set_ylabel(f"|z1| [{model.units[i]}]")
+        ax.grid(True, which="major", alpha=0.3)
+    axes[0, 0].set_title("Position tracking")
+    axes[0, 1].set_title("Tracking error |q − q_d|")
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[0, 1].legend(loc="upper right", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    return _save(fig, path)
+
+
+def control_figure(runs: dict, model, path) -> str:
+    """Fig. 3: control input per channel."""
+    n = model.n
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.2 * n), sharex=True, squeeze=False)
+    for i in range(n):
+        ax = axes[i, 0]
+        for name, tr in runs.items():
+            ax.plot(tr["t"], tr["tau"][:, i], label=LABELS.get(name, name), **STYLES.get(name, {}))
+        ax.set_ylabel(f"τ_{model.channels[i]} [{model.torque_units[i]}]")
+        # the initial transient dominates; zoom the axis to the bulk of the signal
+        vals = np.concatenate([np.asarray(tr["tau"][:, i]) for tr in runs.values()])
+        lo, hi = np.percentile(vals, [0.5, 99.5])
+        pad = 0.15 * (hi - lo + 1e-9)
+        ax.set_ylim(lo - pad, hi + pad)
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].set_title("Control input (axis clipped to the 0.5–99.5 % range; peak in the table)")
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("t [s]")
+    return _save(fig, path)
+
+
+def disturbance_figure(run: dict, model, path) -> str:
+    """Fig. 4: external disturbance, lumped disturbance and the NDO's estimate."""
+    n = model.n
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.2 * n), sharex=True, squeeze=False)
+    for i in range(n):
+        ax = axes[i, 0]
+        ax.plot(run["t"], run["d"][:, i], color="k", lw=2.2, alpha=0.35, label="external d")
+        ax.plot(run["t"], run["d_lumped"][:, i], color="C2", lw=1.0, ls=":", label="lumped (true)")
+        ax.plot(run["t"], run["d_hat"][:, i], color="C0", lw=1.2, label="estimate d̂")
+        ax.set_ylabel(f"d_{model.channels[i]} [{model.torque_units[i]}]")
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].set_title("External disturbance and its NDO estimate")
+    axes[0, 0].legend(loc="lower right", fontsize=8)
+    axes[-1, 0].set_xlabel("t [s]")
+    return _save(fig, path)
+
+
+def _arm_channels(model) -> list[int]:
+    """Channels a base path does not drive (zero rows of `Model.base_map`); all without one."""
+    if model.base_map is None:
+        return list(range(model.n))
+    rows = np.asarray(model.base_map(model.nominal))
+    return [i for i in range(model.n) if not np.any(rows[i])]
+
+
+def path_figure(runs: dict, model, path) -> str:
+    """Base path in the x–y plane (desired vs driven), base position error and arm angles.
+
+    For models with a pose; `runs` trajectories hold ``pose`` and ``pose_d`` (T, n_pose).
+    """
+    first = next(iter(runs.values()))
+    t = np.asarray(first["t"])
+    pose_d = np.asarray(first.get("pose_d", np.full_like(first["pose"], np.nan)))
+    has_d = bool(np.all(np.isfinite(pose_d[:, :2])))
+    arm = _arm_channels(model)
+    n_right = len(arm) + (1 if has_d else 0)
+    fig = plt.figure(figsize=(12, max(5.0, 2.0 * n_right + 1.0)))
+    grid = fig.add_gridspec(max(n_right, 1), 2, width_ratios=(1.15, 1.0))
+    ax = fig.add_subplot(grid[:, 0])
+    if has_d:
+        ax.plot(pose_d[:, 0], pose_d[:, 1], color="k", lw=5, alpha=0.2, solid_capstyle="round",
+                label="desired path")  # fmt: skip
+    for name, tr in runs.items():
+        pose = np.asarray(tr["pose"])
+        ax.plot(pose[:, 0], pose[:, 1], label=f"driven, {LABELS.get(name, name)}",
+                **STYLES.get(name, {}))  # fmt: skip
+        ax.plot(pose[-1, 0], pose[-1, 1], marker="s", ms=6, color=STYLES.get(name, {}).get("color"))
+    start = np.asarray(first["pose"])[0]
+    ax.plot(start[0], start[1], marker="o", ms=8, color="k", ls="none", label="start")
+    reach = 0.06 * max(np.ptp(pose_d[:, 0]) if has_d else 1.0, np.ptp(pose_d[:, 1]) if has_d else 1.0, 0.5)
+    ax.annotate("", xy=(start[0] + reach * np.cos(start[2]), start[1] + reach * np.sin(start[2])),
+                xytext=(start[0], start[1]), arrowprops=dict(arrowstyle="->", color="k", lw=1.5))  # fmt: skip
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("Base path (axle midpoint); ■ end of run")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    row = 0
+    right = []
+    if has_d:
+        axe = fig.add_subplot(grid[0, 1])
+        lows = []
+        for name, tr in runs.items():
+            e = np.hypot(*(np.asarray(tr["pose"])[:, :2] - np.asarray(tr["pose_d"])[:, :2]).T)
+            axe.semilogy(t, np.maximum(e, 1e-12), label=LABELS.get(name, name), **STYLES.get(name, {}))
+            positive = e[1:][e[1:] > 0]
+            if positive.size:
+                lows.append(np.percentile(positive, 2))
+        if lows:  # the error starts at exactly 0: keep the axis on the bulk of the run
+            axe.set_ylim(bottom=max(min(lows) / 3, 1e-12))
+        axe.set_ylabel("|(x, y) − (x_d, y_d)| [m]")
+        axe.set_title("Base position error of the reconstructed pose")
+        axe.grid(True, which="major", alpha=0.3)
+        axe.legend(loc="lower right", fontsize=8)
+        right.append(axe)
+        row = 1
+    for j, i in enumerate(arm):
+        axa = fig.add_subplot(grid[row + j, 1], sharex=right[0] if right else None)
+        axa.plot(t, first["q_d"][:, i], color="k", lw=2.2, alpha=0.35, label="desired")
+        for name, tr in runs.items():
+            axa.plot(t, tr["q"][:, i], label=LABELS.get(name, name), **STYLES.get(name, {}))
+        axa.set_ylabel(_channel_label(model, i))
+        axa.grid(True, alpha=0.3)
+        if j == 0:
+            axa.set_title("Arm joint angles (gray: desired)")
+        right.append(axa)
+    if right:
+        right[-1].set_xlabel("t [s]")
+        for a in right[:-1]:
+            a.tick_params(labelbottom=False)
+    return _save(fig, path)
+
+
+def simulation_figures(runs: dict, model, out_dir) -> list[str]:
+    """Fig. 2–4 (and, for a model with a pose, the path figure) from trajectories
+    {variant: trajectory dict}; returns the PNG paths."""
+    out = Path(out_dir)
+    paths = [
+        tracking_figure(runs, model, out / "fig2_tracking.png"),
+        control_figure(runs, model, out / "fig3_control.png"),
+    ]
+    if "ndo" in runs:
+        paths.append(disturbance_figure(runs["ndo"], model, out / "fig4_disturbance.png"))
+    if model.n_pose >= 2 and "pose" in next(iter(runs.values())):
+        paths.append(path_figure(runs, model, out / "fig5_path.png"))
+    return paths
