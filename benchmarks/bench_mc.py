@@ -50,31 +50,30 @@ def config(samples: int, steps: int, dtype: str, model: str = "cart2link", chunk
 
 def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    from mmjax.jobs.montecarlo import chunk_function, make_plan, resolve_mc_config
+    from mmjax import RunSpec, validate
+    from mmjax.engine.runner import layout_for, mc_arguments, row_function
 
-    cfg = resolve_mc_config(config(samples, steps, dtype, model, CHUNK))
-    plan = make_plan(cfg)
-    idx = jnp.arange(plan.chunk_size, dtype=jnp.int32)
+    spec = RunSpec.from_config(validate(config(samples, steps, dtype, model, CHUNK)))
+    layout = layout_for(samples, spec.config["mc"]["chunk_size"])
     t = time.perf_counter()
-    compiled = chunk_function(plan, "ndo").lower(idx, plan.gains).compile()
+    compiled = row_function(spec, "ndo").lower(*mc_arguments(spec, layout.rows(0))).compile()
     t_compile = time.perf_counter() - t
     mem = compiled.memory_analysis()
     peak = None
     if mem is not None:
         peak = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
-    jax.block_until_ready(compiled(idx, plan.gains))  # warm
+    jax.block_until_ready(compiled(*mc_arguments(spec, layout.rows(0))))  # warm
     t = time.perf_counter()
-    parts = [compiled(jnp.asarray(plan.chunk_indices(c)), plan.gains) for c in range(plan.n_chunks)]
+    parts = [compiled(*mc_arguments(spec, layout.rows(c))) for c in range(layout.n_chunks)]
     parts = jax.block_until_ready(parts)
     t_run = time.perf_counter() - t
     metrics, draws = jax.tree.map(lambda *x: np.concatenate(x)[:samples], *parts)
     out = {
         "impl": f"mmjax {dtype}",
         "samples": samples,
-        "chunk": plan.chunk_size,
+        "chunk": layout.chunk_size,
         "steps": steps,
         "compile_s": t_compile,
         "run_s": t_run,
@@ -94,9 +93,7 @@ def measure_numpy(samples: int, steps: int, dtype: str) -> dict:
 
     sys.path.insert(0, str(HERE))
     import numpy_baseline
-
-    from mmjax.engine.build import build_gains
-    from mmjax.config.validation import validate
+    from mmjax import RunSpec, validate
     from mmjax.core.models import CART2LINK
 
     draws = np.load(HERE / f".draws_{samples}.npy")  # the same samples mmjax drew
@@ -105,7 +102,7 @@ def measure_numpy(samples: int, steps: int, dtype: str) -> dict:
     }
     true = {k: np.full(samples, v) for k, v in nominal.items()}
     true.update({k: draws[:, i] for i, k in enumerate(PARAMS)})
-    g = build_gains(validate())
+    g = RunSpec.from_config(validate()).gains
     gains = {k: float(np.asarray(getattr(g, k))[0]) for k in ("c1", "k", "h", "eta", "phi")}
     gains["L0"] = np.asarray(g.L0).tolist()
     t = time.perf_counter()
@@ -174,9 +171,8 @@ def main():
                 if model == "cart2link" and not args.no_numpy:
                     print_row(rows[-1])
     print()
-    print(
-        "| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy | XLA peak MB | RSS MB |"
-    )
+    head = "| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy | XLA peak MB |"
+    print(head + " RSS MB |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         xla = "" if r["xla_peak_MB"] is None else f"{r['xla_peak_MB']:.1f}"

@@ -49,16 +49,19 @@ def sweep_runner(points: int, samples: int, steps: int, chunk: int, dtype: str):
     """Compile a fresh (uncached) sweep chunk function; returns (info, run) with run() -> seconds for all chunks."""
     import jax
 
-    from mmjax.jobs.sweep import make_sweep_plan, resolve_sweep_config, sweep_chunk_function
+    from mmjax import RunSpec, validate
+    from mmjax.engine.runner import row_function
+    from mmjax.jobs.sweep import make_sweep_plan
 
-    plan = make_sweep_plan(resolve_sweep_config(raw_config(points, samples, steps, chunk, dtype)))
+    plan = make_sweep_plan(RunSpec.from_config(validate(raw_config(points, samples, steps, chunk, dtype))))
     traces = []
-    fn = sweep_chunk_function(plan, "ndo", on_trace=lambda: traces.append(1))
+    fn = row_function(plan.spec, "ndo", plan.in_axes, on_trace=lambda: traces.append(1))
+    layout = plan.layout
     t = time.perf_counter()
-    fn.lower(*plan.chunk_args(0)).compile()
-    info = {"points": points, "samples": samples, "steps": steps, "chunk": plan.chunk_size,
-            "chunks": plan.n_chunks, "compile_s": time.perf_counter() - t, "traces": traces}  # fmt: skip
-    args = [plan.chunk_args(c) for c in range(plan.n_chunks)]
+    fn.lower(*plan.arguments(layout.rows(0))).compile()
+    info = {"points": points, "samples": samples, "steps": steps, "chunk": layout.chunk_size,
+            "chunks": layout.n_chunks, "compile_s": time.perf_counter() - t, "traces": traces}  # fmt: skip
+    args = [plan.arguments(layout.rows(c)) for c in range(layout.n_chunks)]
     jax.block_until_ready(fn(*args[0]))  # warm (the first call after compiling)
 
     def run():
@@ -73,24 +76,25 @@ def sweep_runner(points: int, samples: int, steps: int, chunk: int, dtype: str):
 def mc_runner(total: int, steps: int, chunk: int, dtype: str):
     """One Monte Carlo run of `total` samples with the same chunk size; returns (info, run)."""
     import jax
-    import jax.numpy as jnp
 
-    from mmjax.jobs.montecarlo import chunk_function, make_plan, resolve_mc_config
+    from mmjax import RunSpec, validate
+    from mmjax.engine.runner import layout_for, mc_arguments, row_function
 
     raw = raw_config(1, total, steps, chunk, dtype)
     del raw["sweep"]
-    plan = make_plan(resolve_mc_config(raw))
+    spec = RunSpec.from_config(validate(raw))
+    layout = layout_for(total, chunk)
     t = time.perf_counter()
-    fn = chunk_function(plan, "ndo").lower(jnp.asarray(plan.chunk_indices(0)), plan.gains).compile()
-    info = {"samples": total, "steps": steps, "chunk": plan.chunk_size, "chunks": plan.n_chunks,
+    fn = row_function(spec, "ndo").lower(*mc_arguments(spec, layout.rows(0))).compile()
+    info = {"samples": total, "steps": steps, "chunk": layout.chunk_size, "chunks": layout.n_chunks,
             "compile_s": time.perf_counter() - t}  # fmt: skip
-    idx = [jnp.asarray(plan.chunk_indices(c)) for c in range(plan.n_chunks)]
-    jax.block_until_ready(fn(idx[0], plan.gains))
+    args = [mc_arguments(spec, layout.rows(c)) for c in range(layout.n_chunks)]
+    jax.block_until_ready(fn(*args[0]))
 
     def run():
         t = time.perf_counter()
-        for i in idx:
-            jax.block_until_ready(fn(i, plan.gains))
+        for a in args:
+            jax.block_until_ready(fn(*a))
         return time.perf_counter() - t
 
     return info, run

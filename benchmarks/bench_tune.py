@@ -58,8 +58,9 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
-    from mmjax.config.validation import apply_overrides, load_config, validate
-    from mmjax.jobs.montecarlo import draw_samples, make_plan
+    from mmjax import RunSpec, validate
+    from mmjax.config import apply_overrides, load_config
+    from mmjax.engine.sampling import draw_samples
     from mmjax.jobs.tune import loss_fn, make_problem, make_reference, value_and_grad
 
     sets = []
@@ -69,7 +70,7 @@ def main(argv=None):
         sets += [f"tune.horizon={args.horizon}", f"tune.transient={args.horizon / 2}"]
     cfg = validate(apply_overrides(load_config(args.config), sets))
     spec = cfg["tune"]
-    plan = make_plan(cfg)
+    plan = RunSpec.from_config(cfg)
     idx = jnp.arange(spec["train_samples"], dtype=jnp.int32)
     scen, _ = jax.jit(lambda i: draw_samples(plan, i))(idx)
     g0 = plan.gains
@@ -77,7 +78,7 @@ def main(argv=None):
               "steps": round(spec["horizon"] / cfg["simulation"]["dt"]), "tuned": spec["gains"],
               "checkpoint_every": spec["checkpoint_every"], "device": str(jax.devices()[0]), "timing": {}}  # fmt: skip
 
-    base = make_problem(cfg)
+    base = make_problem(RunSpec.from_config(cfg))
     ref = make_reference(base, g0, scen)
     th = base.param.init(g0)
     t = time.perf_counter()

@@ -38,8 +38,9 @@ def main(argv=None):
     import numpy as np
     from jax.flatten_util import ravel_pytree
 
-    from mmjax.config.validation import apply_overrides, load_config, validate
-    from mmjax.jobs.montecarlo import draw_samples, make_plan
+    from mmjax import RunSpec, validate
+    from mmjax.config import apply_overrides, load_config
+    from mmjax.engine.sampling import draw_samples
     from mmjax.jobs.tune import loss_fn, make_problem, make_reference, value_and_grad
 
     H = args.horizon
@@ -50,8 +51,8 @@ def main(argv=None):
         "tune.peak_tau_weight=10.0", "tune.cvar_level=0.5", "simulation.dtype=float64",
     ])  # fmt: skip
     cfg = validate(raw)
-    problem = make_problem(cfg)
-    plan = make_plan(cfg)
+    problem = make_problem(RunSpec.from_config(cfg))
+    plan = RunSpec.from_config(cfg)
     scen, _ = draw_samples(plan, jnp.arange(args.samples, dtype=jnp.int32))
     g0 = plan.gains
     ref = make_reference(problem, g0, scen)

@@ -1,16 +1,29 @@
 """Shared fixtures. JAX compile time dominates small tests: compiled functions are
-built once per session here and reused."""
+built once per session here and reused.
 
-import jax
-import jax.numpy as jnp
-import pytest
+The suite runs on one XLA CPU device (MMJAX_CPU_DEVICES=1, set before JAX
+starts) so results do not depend on the machine's core count; the tests of
+sharding start their own processes with several devices.
+"""
 
-import mmjax  # noqa: F401  (enables float64)
-from mmjax.engine.build import build_gains, build_scenario, build_system
-from mmjax.config.validation import validate
-from mmjax.core.rollout import rollout
+import os
+
+os.environ.setdefault("MMJAX_CPU_DEVICES", "1")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import pytest  # noqa: E402
+
+import mmjax  # noqa: E402, F401  (sets up the runtime: float64, XLA flags)
+from mmjax import RunSpec, validate  # noqa: E402
+from mmjax.core.rollout import rollout  # noqa: E402
 
 SHORT = {"simulation": {"horizon": 2.0, "transient": 1.0}, "output": {"record_every": 10}}
+
+
+def spec_of(raw) -> RunSpec:
+    """The run spec of a raw config."""
+    return RunSpec.from_config(validate(raw))
 
 
 @pytest.fixture(scope="session")
@@ -20,11 +33,16 @@ def short_cfg():
 
 
 @pytest.fixture(scope="session")
-def short_run(short_cfg):
+def short_spec(short_cfg):
+    return RunSpec.from_config(short_cfg)
+
+
+@pytest.fixture(scope="session")
+def short_run(short_spec):
     """jitted rollout(scenario, gains) of the short paper scenario (NDO), recording every 10 steps."""
-    system = build_system(short_cfg)
+    system = short_spec.system()
     f = jax.jit(lambda s, g: rollout(system, s, g, record_every=10))
-    return f, build_scenario(short_cfg), build_gains(short_cfg)
+    return f, short_spec.scenario(), short_spec.gains
 
 
 def random_states(key, n, count, scale=1.5):

@@ -7,8 +7,9 @@ import h5py
 import numpy as np
 import pytest
 
+from mmjax import validate
 from mmjax.cli import main
-from mmjax.config.validation import ConfigError, apply_overrides, from_json, to_json, validate
+from mmjax.config import ConfigError, apply_overrides, from_json, to_json
 
 
 @pytest.mark.parametrize(

@@ -1,6 +1,5 @@
 """Monte Carlo engine: sample independence, devices, kill-and-resume, shards and merge, replay."""
 
-import dataclasses
 import json
 import os
 import signal
@@ -10,14 +9,14 @@ import textwrap
 import time
 
 import h5py
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mmjax.config.validation import ConfigError, to_json
+import mmjax
+from mmjax import RunSpec, validate
+from mmjax.config import ConfigError, to_json
 from mmjax.engine.journal import ConfigMismatch
-from mmjax.jobs.montecarlo import chunk_function, draw_samples, make_plan, replay_sample, resolve_mc_config, run_mc
+from mmjax.engine.runner import mc_arguments, row_function
 from mmjax.store.montecarlo import merge_mc, read_mc
 
 RAW = {
@@ -69,13 +68,13 @@ def _equal_files(a, b):
 
 @pytest.fixture(scope="module")
 def cfg():
-    return resolve_mc_config(RAW)
+    return validate(RAW)
 
 
 @pytest.fixture(scope="module")
 def reference_run(cfg, tmp_path_factory):
     out = tmp_path_factory.mktemp("ref")
-    res = run_mc(cfg, out_dir=out, progress=False, report=False)
+    res = mmjax.monte_carlo(cfg, out=out, progress=False, report=False)
     return res, read_mc(res.path)
 
 
@@ -94,10 +93,10 @@ def test_samples_draw_what_the_config_says(cfg, reference_run):
 
 def test_sample_result_independent_of_chunk_size_and_neighbours(cfg, reference_run):
     _, data = reference_run
-    plan = dataclasses.replace(make_plan(cfg), chunk_size=8)
-    f = chunk_function(plan, "ndo")
-    idx = jnp.array([33, 5, 12, 0, 39, 21, 7, 8], jnp.int32)  # another order, other neighbours
-    metrics, draws = f(idx, plan.gains)
+    spec = RunSpec.from_config(cfg)
+    f = row_function(spec, "ndo")
+    idx = np.array([33, 5, 12, 0, 39, 21, 7, 8], np.int32)  # another chunk size, order and neighbours
+    metrics, draws = f(*mc_arguments(spec, idx))
     for k in ("rms_z1", "peak_tau", "rms_obs_error"):
         np.testing.assert_allclose(metrics[k], data.metrics["ndo"][k][np.asarray(idx)], rtol=1e-12, err_msg=k)
     np.testing.assert_array_equal(draws["payload"], data.draws["payload"][np.asarray(idx)])
@@ -110,12 +109,12 @@ def test_two_devices_give_the_same_metrics(cfg, reference_run, tmp_path):
     script.write_text(
         textwrap.dedent(f"""
         import json, numpy as np, jax
-        from mmjax.jobs.montecarlo import make_plan, chunk_function
+        from mmjax import RunSpec
         from mmjax.config import from_json
+        from mmjax.engine.runner import mc_arguments, row_function
         assert jax.local_device_count() == 2
-        cfg = from_json({to_json(cfg)!r})
-        plan = make_plan(cfg)
-        metrics, _ = chunk_function(plan, "ndo")(jax.numpy.arange(16, dtype=jax.numpy.int32), plan.gains)
+        spec = RunSpec.from_config(from_json({to_json(cfg)!r}))
+        metrics, _ = row_function(spec, "ndo")(*mc_arguments(spec, np.arange(16)))
         assert len(metrics["rms_z1"].sharding.device_set) == 2
         print(json.dumps({{k: np.asarray(v).tolist() for k, v in metrics.items() if k != "fail_time"}}))
     """)
@@ -130,27 +129,27 @@ def test_two_devices_give_the_same_metrics(cfg, reference_run, tmp_path):
 
 def test_changed_config_never_resumes_into_old_results(cfg, reference_run):
     res, _ = reference_run
-    changed = resolve_mc_config(RAW, overrides=["controller.c1=6"])
     with pytest.raises(ConfigMismatch, match="different config"):
-        run_mc(changed, out_dir=res.path.parent, progress=False)
+        mmjax.monte_carlo(RAW, overrides=["controller.c1=6"], out=res.path.parent, progress=False)
     assert read_mc(res.path).complete  # untouched
 
 
 def test_bad_uncertainty_refused_before_compiling():
     with pytest.raises(ConfigError, match=r"uncertainty.params.m9: unknown key; allowed: \['J1'"):
-        resolve_mc_config({"uncertainty": {"params": {"m9": {"dist": "uniform", "rel": 0.1}}}})
+        validate({"uncertainty": {"params": {"m9": {"dist": "uniform", "rel": 0.1}}}})
     with pytest.raises(ConfigError, match=r"uncertainty.params.m1.rel: must be < 1"):
-        resolve_mc_config({"uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 1.5}}}})
+        validate({"uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 1.5}}}})
     with pytest.raises(ConfigError, match=r"uncertainty.payload: expected lo <= hi"):
-        resolve_mc_config({"uncertainty": {"payload": [1.0, 0.0]}})
+        validate({"uncertainty": {"payload": [1.0, 0.0]}})
     with pytest.raises(ConfigError, match=r"mc.observers: 'kalman' is not allowed"):
-        resolve_mc_config({"mc": {"observers": ["kalman"]}})
+        validate({"mc": {"observers": ["kalman"]}})
 
 
 def test_replay_reproduces_stored_metrics(reference_run, tmp_path):
     res, data = reference_run
     i = int(np.argmax(data.metrics["ndo"]["rms_total_late"]))  # the worst sample
-    traj, metrics, stored, figs = replay_sample(res.path, i, out_dir=tmp_path, figures=False)
+    r = mmjax.replay(res.path, i, out=tmp_path, figures=False)
+    traj, metrics, stored = r.trajectory, r.metrics, r.stored
     for k in ("rms_z1", "rms_total_late", "peak_tau", "chattering", "rms_obs_error", "settling_time"):
         np.testing.assert_allclose(metrics[k], stored[k], rtol=1e-10, err_msg=k)
     assert traj["q"].shape[0] == 20

@@ -7,8 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
-from mmjax.engine.build import build_gains, build_scenario, build_system
-from mmjax.config.validation import validate
+from mmjax import RunSpec, validate
 from mmjax.core.control import NominalTerms, Reference, nominal_terms, sliding_mode
 from mmjax.core.models import CART2LINK
 from mmjax.core.observer import ndo
@@ -22,7 +21,7 @@ def test_observer_error_decays_like_exp_minus_L0_Minv_t():
     qd = jnp.zeros(3)
     d = jnp.array([5.0, -2.0, 1.0])
     L0 = jnp.array([40.0, 6.0, 1.0])
-    gains = dataclasses.replace(build_gains(validate()), L0=L0)
+    gains = dataclasses.replace(RunSpec.from_config(validate()).gains, L0=L0)
     obs = ndo(3)
     terms = nominal_terms(CART2LINK, p, q, qd)
     tau = terms.gravity - d  # keeps q̈ = 0
@@ -67,7 +66,7 @@ def test_closed_loop_converges_with_exact_model(short_run):
 def test_stability_condition_refused_then_allowed():
     import pytest
 
-    from mmjax.config.validation import ConfigError
+    from mmjax import ConfigError
 
     bad = {"controller": {"c1": 0.1, "k": 0.0, "h": 1.0}}
     with pytest.raises(ConfigError, match=r"h \(c1 \+ k\) > 1/4"):
@@ -78,7 +77,7 @@ def test_stability_condition_refused_then_allowed():
 
 def test_switching_functions_and_control_law():
     """τ = M̂ v + Ĉq̇ + Ĝ − d̂ with v from the backstepping law, for each switching function."""
-    gains = build_gains(validate())
+    gains = RunSpec.from_config(validate()).gains
     terms = NominalTerms(jnp.diag(jnp.array([2.0, 3.0, 4.0])), jnp.array([0.1, 0.2, 0.3]), jnp.array([1.0, 2.0, 3.0]))
     q, qd = jnp.array([0.01, -0.02, 0.0]), jnp.array([0.0, 0.1, -0.1])
     ref = Reference(jnp.zeros(3), jnp.zeros(3), jnp.ones(3))
@@ -108,8 +107,8 @@ def test_tanh_rollout_gradients_finite_also_at_s_zero():
         "initial": {"q": 1.0},
         "simulation": {"horizon": 0.2, "transient": 0.1},
     })  # fmt: skip
-    system = build_system(cfg)
-    scenario, gains = build_scenario(cfg), build_gains(cfg)
+    system = RunSpec.from_config(cfg).system()
+    scenario, gains = RunSpec.from_config(cfg).scenario(), RunSpec.from_config(cfg).gains
 
     def loss(g):
         m = rollout(system, scenario, g).metrics

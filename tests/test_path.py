@@ -8,12 +8,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import mmjax  # noqa: F401  (enables float64)
-from mmjax.engine.build import build_reference, build_scenario
-from mmjax.config.validation import ConfigError, validate
-from mmjax.core.metrics import POSE_METRICS
+import mmjax
+from mmjax import ConfigError, RunSpec, validate
 from mmjax.core.models import DIFFDRIVE2LINK
-from mmjax.core.path import FIGURE8_PERIMETER, PATHS, clock, path_reference, start_pose
+from mmjax.core.path import FIGURE8_PERIMETER, clock, path_reference, start_pose
+from mmjax.domain.catalog import POSE_METRICS
+from mmjax.domain.choices import PathKind, values
+
+PATHS = values(PathKind)
 
 P = DIFFDRIVE2LINK.nominal
 ARM = {"amplitude": [0.0, 0.0, 0.8, -0.5], "frequency": [0.0, 0.0, 1.3, 0.7],
@@ -37,7 +39,7 @@ def evaluate(rp, ts):
 
 @pytest.mark.parametrize("path", PATHS)
 def test_derivatives_match_finite_differences(path):
-    rp = build_reference(path_cfg(path))
+    rp = RunSpec.from_config(path_cfg(path)).reference_params()
     ts = np.array([0.21, 0.63, 0.97, 1.4, 2.9, 5.3, 8.75])  # inside the start ramp and after it
     h = 1e-4
     both = evaluate(rp, np.concatenate([ts, ts + h, ts - h]))
@@ -62,7 +64,7 @@ def test_derivatives_match_finite_differences(path):
 @pytest.mark.parametrize("path", PATHS)
 def test_wheel_references_reproduce_the_path(path):
     """Integrate the rolling constraint driven by the desired wheel motion: it gives the desired pose."""
-    rp = build_reference(path_cfg(path))
+    rp = RunSpec.from_config(path_cfg(path)).reference_params()
     dt, n = 2e-3, 5000  # 10 s, more than one figure-eight loop
 
     def rate(pose, t):
@@ -91,7 +93,7 @@ def test_wheel_references_reproduce_the_path(path):
 def test_path_geometry():
     """Start pose, closed loops, the figure-eight's perimeter and heading swing."""
     size, speed, ramp = 0.75, 0.5, 1.0
-    rp8 = build_reference(path_cfg("figure8", heading=0.0))
+    rp8 = RunSpec.from_config(path_cfg("figure8", heading=0.0)).reference_params()
     np.testing.assert_allclose(start_pose(rp8), [0.0, 0.0, np.pi / 4], atol=1e-15)
     # one loop of the figure-eight in τ: u = 2π at τ = perimeter / v̄, t = τ + ramp/2
     t_loop = FIGURE8_PERIMETER * size / speed + ramp / 2
@@ -102,13 +104,13 @@ def test_path_geometry():
     swing = evaluate(rp8, np.linspace(0.0, t_loop, 1024)).pose[:, 2]
     assert np.isclose(swing.min(), -5 * np.pi / 4, atol=1e-3) and np.isclose(swing.max(), np.pi / 4)
     # circle: a full turn of heading and radius `size` about (0, size) (path frame)
-    rpc = build_reference(path_cfg("circle", heading=0.0))
+    rpc = RunSpec.from_config(path_cfg("circle", heading=0.0)).reference_params()
     t_turn = 2 * np.pi * size / speed + ramp / 2
     ref = evaluate(rpc, np.linspace(ramp, t_turn, 50))
     np.testing.assert_allclose(np.hypot(ref.pose[:, 0], ref.pose[:, 1] - size), size, atol=1e-12)
     np.testing.assert_allclose(evaluate(rpc, [t_turn]).pose[0], [0.0, 0.0, 2 * np.pi], atol=1e-12)
     # line along the heading at the configured speed after the ramp
-    rpl = build_reference(path_cfg("line", heading=0.3))
+    rpl = RunSpec.from_config(path_cfg("line", heading=0.3)).reference_params()
     ref = evaluate(rpl, [3.0])
     np.testing.assert_allclose(ref.pose[0], [2.5 * 0.5 * np.cos(0.3), 2.5 * 0.5 * np.sin(0.3), 0.3], atol=1e-14)
     np.testing.assert_allclose(ref.qd[0, :2], [speed / P.r] * 2, atol=1e-12)
@@ -123,13 +125,11 @@ def figure8_run(tmp_path_factory):
 
     Every step recorded: exact trajectory checks, and it compiles faster than a decimated recording.
     """
-    from mmjax.jobs.simulate import simulate
-
     out = tmp_path_factory.mktemp("figure8")
     cfg = {"model": {"name": "diffdrive2link"},
            "simulation": {"horizon": 3.0, "transient": 1.5},
            "output": {"record_every": 1, "compare_without_observer": False}}  # fmt: skip
-    return simulate(cfg, out_dir=out), out
+    return mmjax.simulate(cfg, out=out), out
 
 
 def test_figure8_tracks_q_and_base_error_is_small(figure8_run):
@@ -168,7 +168,6 @@ def test_simulate_writes_pose_and_pose_d(figure8_run):
 
 
 def test_tiny_monte_carlo_on_diffdrive(tmp_path):
-    from mmjax.jobs.montecarlo import run_mc
     from mmjax.store.montecarlo import read_mc
 
     cfg = validate({
@@ -186,7 +185,7 @@ def test_tiny_monte_carlo_on_diffdrive(tmp_path):
             "pose0": [0.01, 0.0, 0.0],
         },
     })  # fmt: skip
-    res = run_mc(cfg, out_dir=tmp_path, report=False)
+    res = mmjax.monte_carlo(cfg, out=tmp_path, report=False)
     assert res.complete
     data = read_mc(res.path)
     m, d = data.metrics["none"], data.draws
@@ -222,17 +221,15 @@ def test_model_dependent_reference_defaults_and_refusals():
         validate({"model": {"name": "diffdrive2link"}, "uncertainty": {"viscous": [[0.0, 1.0]]}})
     # an explicit initial pose replaces the path's start pose
     cfg = validate({"model": {"name": "diffdrive2link"}, "initial": {"pose": [0.1, -0.2, 0.5]}})
-    np.testing.assert_allclose(build_scenario(cfg).pose0, [0.1, -0.2, 0.5])
+    np.testing.assert_allclose(RunSpec.from_config(cfg).scenario().pose0, [0.1, -0.2, 0.5])
 
 
 def test_cart2link_metric_set_unchanged(short_cfg):
-    from mmjax.engine.build import build_gains, build_system
     from mmjax.core.rollout import rollout
 
-    system = build_system(short_cfg)
-    shapes = jax.eval_shape(
-        lambda s, g: rollout(system, s, g).metrics, build_scenario(short_cfg), build_gains(short_cfg)
-    )
+    spec = RunSpec.from_config(short_cfg)
+    system = spec.system()
+    shapes = jax.eval_shape(lambda s, g: rollout(system, s, g).metrics, spec.scenario(), spec.gains)
     assert not set(POSE_METRICS) & set(shapes)
     assert set(shapes) == {"rms_z1", "rms_z1_late", "rms_total", "rms_total_late", "max_z1_late", "settling_time",
                            "rms_tau", "peak_tau", "saturation_fraction", "chattering", "rms_obs_error",

@@ -7,15 +7,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mmjax.engine.build import build_gains, build_scenario, build_system
-from mmjax.config.validation import validate
-from mmjax.core.metrics import DIVERGED, OK, SATURATED
+from mmjax import RunSpec, validate
 from mmjax.core.rollout import rollout
+from mmjax.domain.choices import Status
 
 
 def _setup(**sections):
     cfg = validate({"simulation": {"horizon": 0.05, "transient": 0.02}, **sections})
-    return build_system(cfg), build_scenario(cfg), build_gains(cfg)
+    return RunSpec.from_config(cfg).system(), RunSpec.from_config(cfg).scenario(), RunSpec.from_config(cfg).gains
 
 
 def test_jit_equals_no_jit():
@@ -32,7 +31,7 @@ def test_friction_is_structure_only_when_sampled():
     """No friction configured: its terms are left out, which changes nothing (they are zero)."""
     system, scenario, gains = _setup()
     assert not system.friction
-    assert build_system(validate({"uncertainty": {"coulomb": [0.0, 0.5]}})).friction
+    assert RunSpec.from_config(validate({"uncertainty": {"coulomb": [0.0, 0.5]}})).system().friction
     run = lambda sys_: jax.jit(lambda s, g: rollout(sys_, s, g).metrics)(scenario, gains)  # noqa: E731
     without, with_zero = run(system), run(dataclasses.replace(system, friction=True))
     for k in without:
@@ -47,7 +46,7 @@ def test_friction_is_structure_only_when_sampled():
 
 def test_float32_agrees_with_float64(short_cfg, short_run):
     f64, scenario, gains = short_run
-    system32 = dataclasses.replace(build_system(short_cfg), dtype="float32")
+    system32 = dataclasses.replace(RunSpec.from_config(short_cfg).system(), dtype="float32")
     r32 = jax.jit(lambda s, g: rollout(system32, s, g, record_every=10))(scenario, gains)
     r64 = f64(scenario, gains)
     assert r32.trajectory["q"].dtype == jnp.float32
@@ -85,7 +84,7 @@ def test_sampled_mode_approaches_continuous_as_period_shrinks():
 def test_actuator_saturation_flags_and_clips():
     system, scenario, gains = _setup(simulation={"horizon": 0.2, "transient": 0.1, "tau_max": [50.0, 20.0, 5.0]})
     r = jax.jit(lambda s, g: rollout(system, s, g, record_every=1))(scenario, gains)
-    assert int(r.metrics["status"]) == SATURATED
+    assert int(r.metrics["status"]) == Status.SATURATED
     assert float(r.metrics["saturation_fraction"]) > 0
     assert np.all(np.abs(r.trajectory["tau"]) <= np.array([50.0, 20.0, 5.0]) + 1e-12)
     assert np.any(np.abs(r.trajectory["tau_cmd"]) > np.array([50.0, 20.0, 5.0]))
@@ -107,11 +106,11 @@ def test_divergence_is_flagged_frozen_and_batch_goes_on():
                          dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, disturbance=big)))  # fmt: skip
     run = jax.jit(jax.vmap(lambda s: rollout(system, s, gains)))
     r = run(batch)
-    assert int(r.metrics["status"][1]) == DIVERGED
+    assert int(r.metrics["status"][1]) == Status.DIVERGED
     assert 0 < float(r.metrics["fail_time"][1]) < 0.2
     assert np.all(np.isfinite(np.asarray(r.final.q[1]))) and float(jnp.max(jnp.abs(r.final.q[1]))) <= 2.0
     single = jax.jit(lambda s: rollout(system, s, gains))(scenario)
-    assert int(r.metrics["status"][0]) in (OK, SATURATED)
+    assert int(r.metrics["status"][0]) in (Status.OK, Status.SATURATED)
     np.testing.assert_allclose(r.metrics["rms_z1"][0], single.metrics["rms_z1"], rtol=1e-12)
 
     # gradients through a batch containing a diverged sample stay finite

@@ -1,4 +1,4 @@
-"""Batch statistics (`mmjax.stats`) and report figures/tables (`mmjax.report`)."""
+"""Batch statistics (`mmjax.analysis`) and report figures/tables (`mmjax.reports`)."""
 
 from __future__ import annotations
 
@@ -7,21 +7,15 @@ import csv
 import numpy as np
 import pytest
 
-from mmjax.core.metrics import METRIC_INFO
+from mmjax.analysis.failure import failure_mask, failure_probability, worst_sample
+from mmjax.analysis.statistics import batch_statistics, result_counts, summarize
+from mmjax.domain.catalog import METRIC_INFO, PER_CHANNEL_METRICS, STATISTICS, metric_units
+from mmjax.domain.specs import FailureSpec
 from mmjax.reports.histograms import (
     CSV_COLUMNS,
     percentile_table_markdown,
     robustness_histograms,
     write_percentile_tables,
-)
-from mmjax.analysis.statistics import (
-    PER_CHANNEL_METRICS,
-    FailureSpec,
-    failure_probability,
-    metric_units,
-    result_counts,
-    summarize,
-    worst_sample,
 )
 
 CH = ("x", "theta1", "theta2")
@@ -143,8 +137,8 @@ def test_failure_mask_channels_status_and_non_finite():
     status = np.array([0, 0, 0, 1, 2, 3])  # 3 diverged, 4 non-finite: always failures
     m = {"rms_z1_late": z, "status": status}
     spec = FailureSpec.parse("rms_z1_late[theta2] > 0.5")
-    np.testing.assert_array_equal(spec.mask(m, CH), [1, 0, 0, 1, 1, 0])
-    np.testing.assert_array_equal(FailureSpec.parse("rms_z1_late > 0.5").mask(m), [1, 1, 1, 1, 1, 0])
+    np.testing.assert_array_equal(failure_mask(spec, m, CH), [1, 0, 0, 1, 1, 0])
+    np.testing.assert_array_equal(failure_mask(FailureSpec.parse("rms_z1_late > 0.5"), m), [1, 1, 1, 1, 1, 0])
     k, n, p, lo, hi = failure_probability(m, "rms_z1_late[2] > 0.5")
     assert (k, n, p) == (3, 6, 0.5) and lo < 0.5 < hi
     # a diverged sample fails even when its metric looks fine
@@ -260,3 +254,20 @@ def test_markdown_and_csv_tables_parse_back(tmp_path):
         for col in ("mean", "std", "p50", "p90", "p95", "p99", "max"):
             assert float(b[col]) == pytest.approx(float(ref[col]), rel=1e-3)
         assert b["worst_index"] == ref["worst_index"] and b["unit"] == ref["unit"]
+
+
+def test_batch_statistics_is_what_summaries_report():
+    """One statistic for files, tables and summaries: batch_statistics row = SummaryRow field."""
+    rng = np.random.default_rng(3)
+    x = rng.lognormal(size=(101, 3))
+    x[7, 1] = np.nan
+    st = batch_statistics(x)
+    assert st.shape == (len(STATISTICS), 3)
+    rows = _by_label(summarize({"peak_tau": x}, CH))
+    for j, ch in enumerate(CH):
+        for i, name in enumerate(STATISTICS):
+            # (one computation; NumPy's reduction order over a column vs a matrix differs by an ulp)
+            np.testing.assert_allclose(getattr(rows[f"peak_tau[{ch}]"], name), st[i, j], rtol=1e-14)
+    finite = x[:, 1][np.isfinite(x[:, 1])]
+    np.testing.assert_allclose(st[:, 1], [finite.mean(), finite.std(ddof=1), *np.percentile(finite, [50, 90, 95, 99]),
+                                          finite.max()])  # fmt: skip

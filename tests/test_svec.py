@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import spec_of
 
 from mmjax import runtime as backend
 from mmjax.core.control import Reference, nominal_terms, sliding_mode
@@ -90,17 +91,16 @@ def test_batched_step_works_on_contiguous_sample_arrays(mc_chunk_hlo):
 
 @pytest.fixture(scope="module")
 def mc_chunk_hlo():
-    from mmjax.jobs.montecarlo import chunk_function, make_plan, resolve_mc_config
+    from mmjax.engine.runner import mc_arguments, row_function
 
-    cfg = resolve_mc_config({
+    spec = spec_of({
         "simulation": {"horizon": 0.01, "transient": 0.005},
         "mc": {"samples": 16, "chunk_size": 16, "observers": ["ndo"]},
         "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.2}}},
     })  # fmt: skip
-    plan = make_plan(cfg)
-    idx = jnp.arange(plan.chunk_size, dtype=jnp.int32)
-    local = plan.chunk_size // jax.local_device_count()
-    return chunk_function(plan, "ndo").lower(idx, plan.gains).compile().as_text(), local
+    args = mc_arguments(spec, np.arange(16))
+    local = 16 // jax.local_device_count()
+    return row_function(spec, "ndo").lower(*args).compile().as_text(), local
 
 
 def test_multi_output_fusion_is_on():

@@ -6,19 +6,35 @@ import json
 import textwrap
 
 import h5py
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import mmjax
+from mmjax import RunSpec, validate
+from mmjax.analysis.margins import robustness_margin
+from mmjax.analysis.statistics import batch_statistics
 from mmjax.cli import main
-from mmjax.config.validation import ConfigError, from_json, to_json, validate
+from mmjax.config import ConfigError, from_json, to_json
+from mmjax.config.design import make_design
+from mmjax.domain.catalog import STATISTICS
 from mmjax.engine.journal import ConfigMismatch
-from mmjax.jobs.montecarlo import chunk_function
-from mmjax.store.montecarlo import STATISTICS, _stats
-from mmjax.jobs.sweep import compiled_chunk_function, make_sweep_plan, resolve_sweep_config, run_sweep
-from mmjax.jobs.sweep_design import make_design
+from mmjax.engine.runner import mc_arguments, row_function
+from mmjax.jobs.sweep import chunk_function, make_sweep_plan
 from mmjax.reports.sweep import heatmap, report_sweep, scale_lines, stability_boundary_mesh, summary_text
-from mmjax.store.sweep import read_sweep, robustness_margin
+from mmjax.store.sweep import read_sweep
+
+
+def run_sweep(cfg, out_dir, **kw):
+    return mmjax.sweep(cfg, out=out_dir, **kw)
+
+
+def plan_of(cfg):
+    return make_sweep_plan(RunSpec.from_config(cfg))
+
+
+def design_of(cfg):
+    return make_design(cfg["sweep"], RunSpec.from_config(cfg).model.channels)
+
 
 BASE = {
     "run": {"name": "sweep-test", "seed": 3},
@@ -52,7 +68,7 @@ def _equal_files(a, b):
 
 @pytest.fixture(scope="module")
 def grid_cfg():
-    return resolve_sweep_config(with_sweep(GRID))
+    return validate(with_sweep(GRID))
 
 
 @pytest.fixture(scope="module")
@@ -98,20 +114,20 @@ def grid_run(grid_cfg, tmp_path_factory):
 )  # fmt: skip
 def test_impossible_sweep_refused_before_compiling(sweep, match):
     with pytest.raises(ConfigError, match=match):
-        resolve_sweep_config(with_sweep(sweep))
+        validate(with_sweep(sweep))
 
 
 def test_scale_of_unconfigured_family_refused():
     raw = with_sweep({"axes": [{"name": "params", "values": [0.0, 1.0]}]})
     del raw["uncertainty"]["params"]
     with pytest.raises(ConfigError, match=r"scale 'params' changes nothing"):
-        resolve_sweep_config(raw)
+        validate(raw)
     raw = with_sweep({"axes": [{"name": "disturbance", "values": [1.0]}]})
     raw["uncertainty"]["disturbance"] = {}
     with pytest.raises(ConfigError, match=r"scale 'disturbance' changes nothing"):
-        resolve_sweep_config(raw)
+        validate(raw)
     with pytest.raises(ConfigError, match=r"no \[sweep\] section"):
-        resolve_sweep_config(copy.deepcopy(BASE))
+        mmjax.sweep(copy.deepcopy(BASE))  # refused before anything compiles
 
 
 def test_resolved_config_validates_to_itself():
@@ -130,39 +146,40 @@ def test_resolved_config_validates_to_itself():
 def test_points_breaking_stability_are_allowed(grid_cfg):
     # the [controller] check sees the configured gains only; the sweep crosses the boundary on purpose
     assert grid_cfg["controller"]["h"] == [20.0] * 3
-    plan = make_sweep_plan(grid_cfg)
-    h = plan.gains["h"][:, 0]
-    np.testing.assert_array_equal(plan.stable, h * (plan.gains["c1"][:, 0] + 5.0) > 0.25)
-    assert (~plan.stable).sum() == 2  # h = 0.01 with c1 = 1 and 5
+    plan = plan_of(grid_cfg)
+    h = plan.tables.gains["h"][:, 0]
+    np.testing.assert_array_equal(plan.tables.stable, h * (plan.tables.gains["c1"][:, 0] + 5.0) > 0.25)
+    assert (~plan.tables.stable).sum() == 2  # h = 0.01 with c1 = 1 and 5
 
 
 # --------------------------------------------------------------------------- designs
 
 
 def test_designs_grid_random_lhs_qmc():
-    cfg = resolve_sweep_config(with_sweep(GRID))
-    d = make_design(cfg)
+    cfg = validate(with_sweep(GRID))
+    d = design_of(cfg)
     assert d.grid_shape == (2, 3) and d.values.shape == (6, 2)
     np.testing.assert_array_equal(d.values[:3, 0], 1.0)  # C order: last axis fastest
     np.testing.assert_array_equal(d.values[:3, 1], [0.01, 0.2, 20.0])
     axes = [{"name": "bandwidth", "range": [10.0, 1000.0], "scale": "log"}, {"name": "params", "range": [0.0, 2.0]}]
     for kind in ("random", "lhs", "sobol", "halton"):
-        cfg = resolve_sweep_config(with_sweep({"design": kind, "points": 16, "axes": axes, "seed": 5}))
-        d = make_design(cfg)
+        cfg = validate(with_sweep({"design": kind, "points": 16, "axes": axes, "seed": 5}))
+        d = design_of(cfg)
         assert d.grid_shape is None and d.values.shape == (16, 2)
         assert (d.values[:, 0] >= 10.0).all() and (d.values[:, 0] <= 1000.0).all()
         assert (d.values[:, 1] >= 0.0).all() and (d.values[:, 1] <= 2.0).all()
-        np.testing.assert_array_equal(d.values, make_design(cfg).values)  # deterministic in sweep.seed
+        np.testing.assert_array_equal(d.values, design_of(cfg).values)  # deterministic in sweep.seed
         if kind == "lhs":  # one point per stratum on every axis (log axis: strata in log space)
             u = np.stack([np.log10(d.values[:, 0] / 10.0) / 2.0, d.values[:, 1] / 2.0], axis=1)
             for j in range(2):
                 np.testing.assert_array_equal(np.sort(np.floor(u[:, j] * 16)), np.arange(16))
     # L0 through the bandwidth: L0 = bandwidth · diag(M̂(q0)) (the config's default bandwidth is 80)
-    cfg = resolve_sweep_config(with_sweep({"design": "lhs", "points": 4, "axes": axes}))
-    plan = make_sweep_plan(cfg)
-    base_L0 = np.asarray(plan.mc.gains.L0)
-    np.testing.assert_allclose(plan.gains["L0"], plan.design.values[:, :1] * base_L0[None, :] / 80.0, rtol=1e-12)
-    np.testing.assert_array_equal(plan.scales["params"], plan.design.values[:, 1])
+    cfg = validate(with_sweep({"design": "lhs", "points": 4, "axes": axes}))
+    plan = plan_of(cfg)
+    base_L0 = np.asarray(plan.spec.gains.L0)
+    np.testing.assert_allclose(plan.tables.gains["L0"], plan.design.values[:, :1] * base_L0[None, :] / 80.0,
+                               rtol=1e-12)  # fmt: skip
+    np.testing.assert_array_equal(plan.tables.scales["params"], plan.design.values[:, 1])
 
 
 # --------------------------------------------------------------------------- one compilation
@@ -172,19 +189,20 @@ def test_whole_sweeps_trace_once(grid_cfg, grid_run, tmp_path):
     """Gains are traced: every chunk of two different sweeps over c1 and h (other points, designs,
     sizes, padded last chunks) runs through one trace of one jitted function."""
     res, _ = grid_run
-    assert res.complete and res.chunks_run == 3  # 6 points × 3 samples = 18 rows in chunks of 8, the last padded
+    assert res.complete and res.times.chunks_run == 3  # 6 points × 3 samples = 18 rows in chunks of 8, the last padded
     lhs = {"design": "lhs", "points": 7, "axes": [{"name": "h", "range": [0.1, 50.0], "scale": "log"},
                                                   {"name": "c1", "range": [1.0, 9.0]}]}  # fmt: skip
-    cfg = resolve_sweep_config(with_sweep(lhs, samples=5))
+    cfg = validate(with_sweep(lhs, samples=5))
     other = run_sweep(cfg, out_dir=tmp_path, progress=False, report=False)
-    assert other.complete and other.chunks_run == 5 and other.traces == {"ndo": 0} and other.compile_seconds == 0
-    entry, new = compiled_chunk_function(make_sweep_plan(grid_cfg), "ndo")
+    assert other.complete and other.times.chunks_run == 5 and other.times.traces == {"ndo": 0}
+    assert other.times.compile_seconds == 0
+    entry, new = chunk_function(plan_of(grid_cfg), "ndo")
     assert not new
     assert entry.traces == 1  # over every sweep of this structure in this module, whatever ran first
     assert entry.fn._cache_size() == 1
-    assert res.traces["ndo"] + other.traces["ndo"] <= 1
+    assert res.times.traces["ndo"] + other.times.traces["ndo"] <= 1
     # only what varies between points is a per-row input
-    assert make_sweep_plan(cfg).batched == frozenset({"c1", "h"})
+    assert plan_of(cfg).batched == frozenset({"c1", "h"})
 
 
 # --------------------------------------------------------------------------- samples and results
@@ -198,9 +216,8 @@ def test_common_random_numbers_equal_mc_at_the_config_point(grid_cfg, grid_run):
             draws = f[f"draws/{name}"][()].reshape(6, 3, -1)
             np.testing.assert_array_equal(draws, np.broadcast_to(draws[0], draws.shape), err_msg=name)
     # the point with the config's gains gives the Monte Carlo run's per-sample metrics
-    plan = make_sweep_plan(grid_cfg)
-    idx = jnp.asarray(plan.mc.chunk_indices(0))
-    mc_metrics, mc_draws = chunk_function(plan.mc, "ndo")(idx, plan.mc.gains)
+    spec = RunSpec.from_config(grid_cfg)
+    mc_metrics, mc_draws = row_function(spec, "ndo")(*mc_arguments(spec, np.arange(3)))
     p = int(np.flatnonzero((data.design.values[:, 0] == 5.0) & (data.design.values[:, 1] == 20.0))[0])
     for k in ("rms_total_late", "rms_z1_late", "peak_tau", "chattering", "status"):
         np.testing.assert_allclose(data.metrics["ndo"][k][p], np.asarray(mc_metrics[k])[:3], rtol=1e-12, err_msg=k)
@@ -211,10 +228,10 @@ def test_fresh_samples_and_traced_scales(tmp_path):
     # c1 × h as in the grid fixture (the same compiled function), times the parameter uncertainty scale
     axes = [*GRID["axes"][:1], {"name": "h", "values": [0.2, 20.0]}, {"name": "params", "values": [0.5, 1.0, 2.0]}]
     sweep = {"axes": axes, "common_random_numbers": False}
-    fresh = run_sweep(resolve_sweep_config(with_sweep(sweep)), out_dir=tmp_path / "fresh", progress=False, report=False)
+    fresh = run_sweep(validate(with_sweep(sweep)), out_dir=tmp_path / "fresh", progress=False, report=False)
     sweep["common_random_numbers"] = True
-    common = run_sweep(resolve_sweep_config(with_sweep(sweep)), out_dir=tmp_path / "crn", progress=False, report=False)
-    assert fresh.traces == common.traces == {"ndo": 0}
+    common = run_sweep(validate(with_sweep(sweep)), out_dir=tmp_path / "crn", progress=False, report=False)
+    assert fresh.times.traces == common.times.traces == {"ndo": 0}
     nominal, scale = 2.0, np.array([0.5, 1.0, 2.0])[None, None, :, None]  # m1 of cart2link
     with h5py.File(fresh.path, "r") as ff, h5py.File(common.path, "r") as fc:
         assert ff["draws/param_m1"].shape == (2, 2, 3, 3) and not ff.attrs["common_random_numbers"]
@@ -243,7 +260,7 @@ def test_file_layout_dimension_scales_and_point_statistics(grid_run):
     # statistics per point are the Monte Carlo statistics of the point's samples
     for p in range(6):
         np.testing.assert_allclose(
-            data.stats["ndo"]["rms_total_late"][p], _stats(data.metrics["ndo"]["rms_total_late"][p])
+            data.stats["ndo"]["rms_total_late"][p], batch_statistics(data.metrics["ndo"]["rms_total_late"][p])
         )
     fail = data.metrics["ndo"]["rms_total_late"] > 0.02
     np.testing.assert_array_equal(data.failure["ndo"]["k"], fail.sum(1))
@@ -263,9 +280,9 @@ def test_interrupted_sweep_resumes_to_the_same_file(grid_cfg, grid_run, tmp_path
         assert f["points_done"][()].sum() == 2  # rows 0..7: points 0 and 1 (3 samples each)
         assert np.isnan(f["ndo/metrics/rms_total_late"][1, 2]).all()
     rest = run_sweep(grid_cfg, out_dir=tmp_path, progress=False, report=False)
-    assert rest.complete and rest.chunks_run == 2
+    assert rest.complete and rest.times.chunks_run == 2
     _equal_files(rest.path, grid_run[0].path)
-    changed = resolve_sweep_config(with_sweep({**GRID, "axes": [GRID["axes"][0], {"name": "h", "values": [0.2, 20]}]}))
+    changed = validate(with_sweep({**GRID, "axes": [GRID["axes"][0], {"name": "h", "values": [0.2, 20]}]}))
     with pytest.raises(ConfigMismatch, match="different config"):
         run_sweep(changed, out_dir=tmp_path, progress=False, report=False)
 
@@ -305,8 +322,8 @@ def test_heatmaps_lines_margins_and_boundary(grid_run, tmp_path):
     axes = [{"name": "c1", "values": [2.0, 5.0]}, {"name": "h", "values": [0.2, 20.0]},
             {"name": "params", "values": [0.0, 2.0, 4.0]}]  # fmt: skip
     raw = with_sweep({"axes": axes, "statistics": ["failure"], "bootstrap": 99})
-    sc = run_sweep(resolve_sweep_config(raw), out_dir=tmp_path / "scale", progress=False)
-    names = {p.rsplit("/", 1)[1] for p in sc.figures}
+    sc = run_sweep(validate(raw), out_dir=tmp_path / "scale", progress=False)
+    names = {p.name for p in sc.figures}
     assert {"heatmap_failure_c1_h.png", "heatmap_failure_c1_params.png", "lines_params.png", "margins.md",
             "margins.csv", "margin_params_vs_c1.png"} <= names  # fmt: skip
     assert len(read_sweep(sc.path, per_sample=False).values("failure", "ndo")) == 12

@@ -17,15 +17,15 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from mmjax.engine.build import build_gains
-from mmjax.config.validation import ConfigError, validate
+from mmjax import ConfigError, RunSpec, validate
+from mmjax.config import to_toml
 from mmjax.core.disturbance import Disturbance
 from mmjax.core.gains import Gains
-from mmjax.jobs.montecarlo import draw_samples, make_plan
 from mmjax.core.models import MODELS, Model, register_model
 from mmjax.core.pytree import pytree_dataclass
 from mmjax.core.reference import SineReference
 from mmjax.core.rollout import Plant, Scenario, System
+from mmjax.engine.sampling import draw_samples
 from mmjax.jobs.tune import (
     GainParam,
     Objective,
@@ -37,7 +37,7 @@ from mmjax.jobs.tune import (
     tune_gains,
     value_and_grad,
 )
-from mmjax.store.tune import read_tune, to_toml
+from mmjax.store.tune import read_tune
 
 
 @pytree_dataclass
@@ -95,7 +95,7 @@ def test_tune_section_defaults_and_errors():
     validate({"observer": {"kind": "none"}})
     validate({"controller": {"h": 0.01, "allow_unstable": True}})
     with pytest.raises(ConfigError, match="tune.gains: L0 is tuned but observer"):
-        make_problem(validate({"observer": {"kind": "none"}}))  # what `mmjax tune` calls first
+        make_problem(RunSpec.from_config(validate({"observer": {"kind": "none"}})))  # what `mmjax tune` calls first
     cfg = validate({"tune": {"gains": ["L0", "c1"]}})
     assert cfg["tune"]["gains"] == ["c1", "L0"]  # canonical order
     assert cfg["tune"]["horizon"] == 10.0 and cfg["tune"]["W"] == [1.0, 1.0, 1.0]
@@ -119,12 +119,12 @@ def test_tune_section_defaults_and_errors():
 
 def test_auto_mode_takes_forward_for_few_tuned_scalars():
     cfg = validate({"tune": {"gains": ["k", "h", "L0"]}})  # 9 scalars
-    assert cfg["tune"]["mode"] == "auto" and make_problem(cfg).mode == "forward"
+    assert cfg["tune"]["mode"] == "auto" and make_problem(RunSpec.from_config(cfg)).mode == "forward"
     cfg = validate({"tune": {"gains": ["c1", "k", "h", "L0"]}})  # 12
-    assert make_problem(cfg).mode == "reverse"
+    assert make_problem(RunSpec.from_config(cfg)).mode == "reverse"
     cfg = validate({"tune": {"gains": ["c1", "k", "h", "L0"], "per_channel": False}})  # 4
-    assert make_problem(cfg).mode == "forward"
-    assert make_problem(validate({"tune": {"mode": "reverse"}})).mode == "reverse"
+    assert make_problem(RunSpec.from_config(cfg)).mode == "forward"
+    assert make_problem(RunSpec.from_config(validate({"tune": {"mode": "reverse"}}))).mode == "reverse"
 
 
 # --------------------------------------------------------------------------- pure pieces
@@ -225,9 +225,9 @@ def test_gradient_matches_finite_differences_cart2link_tanh():
                         "disturbance": {"multisine": {"modes": 2, "amplitude": [0.0, 0.5]}}},
         "tune": tune,
     })  # fmt: skip
-    problem = make_problem(cfg)
+    problem = make_problem(RunSpec.from_config(cfg))
     assert problem.system.switching == "tanh"
-    plan = make_plan(cfg)
+    plan = RunSpec.from_config(cfg)
     scen, _ = draw_samples(plan, jnp.arange(3, dtype=jnp.int32))
     ref = Reference(jnp.asarray(1e-2), jnp.asarray([[300.0, 40.0, 10.0]] * 3))
     theta = {g: 0.1 * jnp.sin(jnp.arange(3.0) + i) for i, g in enumerate(problem.param.names)}
@@ -361,7 +361,7 @@ def test_run_tune_end_to_end(tmp_path):
     assert data.validation["tuned"]["rms_total_late"].shape == (12,)
     # the tuned config reproduces the tuned gains; the snippet is a valid config on its own
     tuned_cfg = validate(tomllib.loads((out / "tuned_config.toml").read_text()))
-    g = build_gains(tuned_cfg)
+    g = RunSpec.from_config(tuned_cfg).gains
     for name in ("c1", "k", "h", "L0"):
         np.testing.assert_allclose(getattr(g, name), data.gains["tuned"][name], rtol=1e-15)
     assert tuned_cfg["run"]["name"] == "t_tuned" and "tune" not in tomllib.loads(

@@ -1,13 +1,48 @@
-"""mmjax: JAX-vectorized Monte Carlo robustness analysis of SMC + NDO on mobile manipulators."""
+"""mmjax: JAX-vectorized Monte Carlo robustness analysis of SMC + NDO on mobile manipulators.
 
-import jax as _jax
+The Python API (the CLI calls only these)::
 
-from mmjax import runtime as _backend
+    import mmjax
+    sim = mmjax.simulate()                                   # the paper's scenario
+    mc = mmjax.monte_carlo("sweeps/mc_paper_mass20_payload_multisine.toml", samples=256)
+    mc.failure["ndo"]                                        # P(failure) with its Clopper–Pearson interval
+    sw = mmjax.sweep("sweeps/sweep_c1_k.toml", samples=64)
+    tn = mmjax.tune("sweeps/tune_paper_mass20_payload_multisine.toml")
+    mmjax.report(mc.path); mmjax.load(mc.path)
 
-_backend.configure()  # XLA CPU multi-output fusion, before the backend starts (see mmjax.backend)
+Layers (imports run one way, checked by tests/test_architecture.py):
+``domain`` (vocabulary, stdlib only) and ``runtime`` → ``core`` (numerics, JAX)
+and ``config`` (validation, no JAX) → ``analysis`` (statistics, NumPy/SciPy) →
+``store`` (HDF5) → ``engine`` (run spec, samplers, batch runner) → ``jobs``
+(simulate, Monte Carlo, sweep, tune) and ``reports`` (figures, tables) →
+``results`` / ``api`` → ``cli``.
+"""
 
-# float64 must be available for the accuracy checks and the float64 mode; the
-# dtype of each run is chosen explicitly (`System.dtype`), never implied.
-_jax.config.update("jax_enable_x64", True)
+from mmjax import runtime as _runtime
 
-__version__ = "0.1.0"
+_runtime.configure()  # XLA flags, one CPU device per core, float64: before JAX starts (see mmjax.runtime)
+
+__version__ = _runtime.VERSION
+
+from mmjax.api import load, merge, monte_carlo, replay, report, simulate, sweep, tune  # noqa: E402
+from mmjax.config import ConfigError  # noqa: E402
+from mmjax.core.models import Model, get_model, lagrangian_model, register_model  # noqa: E402
+from mmjax.engine.spec import RunSpec, validate  # noqa: E402
+
+__all__ = [
+    "ConfigError",
+    "Model",
+    "RunSpec",
+    "get_model",
+    "lagrangian_model",
+    "load",
+    "merge",
+    "monte_carlo",
+    "register_model",
+    "replay",
+    "report",
+    "simulate",
+    "sweep",
+    "tune",
+    "validate",
+]

@@ -1,33 +1,24 @@
 """Command line: `mmjax simulate | mc | sweep | tune | replay | merge | report`.
 
-The CLI only parses arguments and calls library functions.
+The CLI parses arguments, calls the Python API (`mmjax.api`) and prints; an
+error a user can cause ends as one line on stderr (exit status 2), never a
+traceback. ``--plugin module.path`` imports a module first (e.g. one that
+calls `mmjax.register_model`); so does every ``mmjax.models`` entry point.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
+from importlib import metadata
 
-from mmjax.runtime import use_all_cores
-from mmjax.config.validation import ConfigError, apply_overrides, load_config
+from mmjax import api
+from mmjax.config import ConfigError
 from mmjax.engine.journal import ConfigMismatch
+from mmjax.store.files import ResultsFileError
 
-
-def _raw_config(args) -> dict:
-    raw = load_config(args.config) if getattr(args, "config", None) else {}
-    return apply_overrides(raw, getattr(args, "set", None))
-
-
-def _cmd_simulate(args):
-    from mmjax.config.validation import validate
-    from mmjax.jobs.simulate import simulate
-
-    cfg = validate(_raw_config(args))  # refuse bad input before anything compiles
-    res = simulate(cfg, out_dir=args.out)
-    print(res.summary())
-    print(f"results: {res.path}")
-    for p in res.figures:
-        print(f"figure:  {p}")
+ENTRY_POINT_GROUP = "mmjax.models"
 
 
 def _shard(text: str) -> tuple[int, int]:
@@ -40,115 +31,105 @@ def _shard(text: str) -> tuple[int, int]:
     return rank, world
 
 
-def _print_chunked_run(res, summary: str):
-    """What a Monte Carlo or sweep run prints: summary, timings, where the files are."""
-    print(summary)
-    print(f"compile {res.compile_seconds:.1f} s, run {res.run_seconds:.1f} s for {res.chunks_run} chunks "
-          f"({res.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
-    print(f"results: {res.path}")
-    for p in res.figures:
-        print(f"report:  {p}")
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _print_files(result, what="report"):
+    print(f"results: {result.path}")
+    for p in result.figures:
+        print(f"{what + ':':<8} {p}")
+
+
+def _cmd_simulate(args):
+    res = api.simulate(args.config, out=args.out, overrides=args.set)
+    print(res.summary())
+    _print_files(res, "figure")
 
 
 def _cmd_mc(args):
-    from mmjax.jobs.montecarlo import resolve_mc_config, run_mc
-    from mmjax.store.montecarlo import summary_text
+    res = api.monte_carlo(args.config, samples=args.samples, out=args.out, overrides=args.set, shard=args.shard)
+    print(res.summary())
+    print(res.times.text())
+    _print_files(res)
 
-    cfg = resolve_mc_config(load_config(args.config), args.samples, args.set)
-    res = run_mc(cfg, out_dir=args.out, shard=args.shard)
-    _print_chunked_run(res, summary_text(res.path))
+
+def _cmd_sweep(args):
+    res = api.sweep(args.config, samples=args.samples, out=args.out, overrides=args.set)
+    print(res.summary())
+    print(res.times.text())
+    _print_files(res)
+
+
+def _cmd_tune(args):
+    res = api.tune(args.config, out=args.out, overrides=args.set)
+    print(res.summary())
+    print(f"tuned gains: {res.gains_toml} (config snippet), {res.config_toml} (whole config, for mmjax mc)")
+    _print_files(res)
 
 
 def _cmd_replay(args):
-    from mmjax.jobs.montecarlo import replay_sample
-
-    traj, metrics, stored, figs = replay_sample(args.results, args.sample, args.variant, args.out)
-    for k in ("rms_total_late", "rms_z1_late", "peak_tau", "status"):
-        print(f"{k:>16}: replayed {metrics[k]}  stored {stored[k]}")
-    for p in figs:
+    res = api.replay(args.results, args.sample, variant=args.variant, out=args.out)
+    print(res.summary())
+    for p in res.figures:
         print(f"figure:  {p}")
 
 
 def _cmd_merge(args):
-    from mmjax.store.montecarlo import merge_mc, summary_text
-
-    path, complete = merge_mc(args.parts, args.out)
-    print(summary_text(path))
-    if not complete:
-        print(
-            "warning: some chunks are missing from all parts; rerun the missing shards",
-            file=sys.stderr,
-        )
-
-
-def _file_kind(path) -> str | None:
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            return f.attrs.get("kind")
-    except OSError:
-        return None
+    res = api.merge(args.parts, args.out)
+    print(res.summary())
+    if not res.complete:
+        print("warning: some chunks are missing from all parts; rerun the missing shards", file=sys.stderr)
 
 
 def _cmd_report(args):
-    """Figures and tables of any results file: Monte Carlo, sweep or tuning."""
-    kind = _file_kind(args.results)
-    if kind == "mmjax.sweep":
-        from mmjax.reports.sweep import report_sweep as report
-        from mmjax.reports.sweep import summary_text
-    elif kind == "mmjax.tune":
-        from mmjax.store.tune import report_tune as report
-        from mmjax.store.tune import summary_text
-    else:
-        from mmjax.store.montecarlo import report_mc as report
-        from mmjax.store.montecarlo import summary_text
-    print(summary_text(args.results))
-    for p in report(args.results, args.out):
-        print(f"report:  {p}")
+    from mmjax import reports
 
-
-def _cmd_sweep(args):
-    from mmjax.jobs.sweep import resolve_sweep_config, run_sweep
-    from mmjax.reports.sweep import summary_text
-
-    cfg = resolve_sweep_config(load_config(args.config), args.samples, args.set)  # refused before compiling
-    res = run_sweep(cfg, out_dir=args.out)
-    _print_chunked_run(res, summary_text(res.path))
-
-
-def _cmd_tune(args):
-    from mmjax.config.validation import validate
-    from mmjax.jobs.tune import run_tune
-
-    cfg = validate(_raw_config(args))  # the [tune] section is refused here, before anything compiles
-    res = run_tune(cfg, out_dir=args.out)
-    print(res.summary)
-    print(f"results: {res.path}")
-    print(f"tuned gains: {res.gains_toml} (config snippet), {res.config_toml} (whole config, for mmjax mc)")
-    for p in res.figures:
+    print(reports.summary(args.results))
+    for p in api.report(args.results, args.out):
         print(f"report:  {p}")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mmjax", description=__doc__.splitlines()[0])
+    p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                   help="import MODULE first (e.g. one that registers a model with mmjax.register_model)")  # fmt: skip
     sub = p.add_subparsers(dest="command", required=True)
+
+    def overrides(s):
+        s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
+                       help="override a config value, e.g. controller.c1=8 or observer=none")  # fmt: skip
+        s.add_argument("--out", help="output folder (default results/<run.name>)")
 
     s = sub.add_parser("simulate", help="one scenario (the paper's by default), HDF5 + Fig. 2–4")
     s.add_argument("--config", help="TOML config (default: the paper's scenario)")
-    s.add_argument("--out", help="output folder (default results/<run.name>)")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
-                   help="override a config value, e.g. controller.c1=8 or observer=none")  # fmt: skip
+    overrides(s)
     s.set_defaults(func=_cmd_simulate)
 
     s = sub.add_parser("mc", help="Monte Carlo robustness run (resumable), per-sample metrics to HDF5")
     s.add_argument("config", help="TOML config with [uncertainty] and [mc] sections")
-    s.add_argument("--samples", type=int, help="number of samples (overrides mc.samples)")
-    s.add_argument("--out", help="output folder (default results/<run.name>)")
+    s.add_argument("--samples", type=_positive, help="number of samples (overrides mc.samples)")
     s.add_argument("--shard", type=_shard, default=(0, 1), metavar="RANK/WORLD",
                    help="run only the chunks c with c %% WORLD == RANK (join with `mmjax merge`)")  # fmt: skip
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value")
+    overrides(s)
     s.set_defaults(func=_cmd_mc)
+
+    s = sub.add_parser("sweep", help="gain / uncertainty sweep (grid, random, Latin hypercube), resumable, heatmaps")
+    s.add_argument("config", help="TOML config with a [sweep] section (see sweeps/sweep_*.toml)")
+    s.add_argument("--samples", type=_positive, help="Monte Carlo samples per design point (overrides mc.samples)")
+    overrides(s)
+    s.set_defaults(func=_cmd_sweep)
+
+    s = sub.add_parser("tune", help="gradient tuning of c1, k, L0 (h, eta, phi) through the rollout (optax)")
+    s.add_argument("config", help="TOML config with [uncertainty] and [tune] sections (see sweeps/tune_*.toml)")
+    overrides(s)
+    s.set_defaults(func=_cmd_tune)
 
     s = sub.add_parser("replay", help="re-simulate one Monte Carlo sample with full trajectories")
     s.add_argument("results", help="mc.h5 results file")
@@ -162,37 +143,41 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="merged results file (.h5)")
     s.set_defaults(func=_cmd_merge)
 
-    s = sub.add_parser("report", help="histograms and percentile tables from a results file")
-    s.add_argument("results", help="mc.h5 or sweep.h5 results file")
+    s = sub.add_parser("report", help="figures and tables from any results file (simulate, mc, sweep, tune)")
+    s.add_argument("results", help="a results file (.h5)")
     s.add_argument("--out", help="output folder (default next to the results file)")
     s.set_defaults(func=_cmd_report)
-
-    s = sub.add_parser("sweep", help="gain / uncertainty sweep (grid, random, Latin hypercube), resumable, heatmaps")
-    s.add_argument("config", help="TOML config with a [sweep] section (see sweeps/sweep_*.toml)")
-    s.add_argument("--samples", type=int, help="Monte Carlo samples per design point (overrides mc.samples)")
-    s.add_argument("--out", help="output folder (default results/<run.name>)")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value")
-    s.set_defaults(func=_cmd_sweep)
-
-    s = sub.add_parser("tune", help="gradient tuning of c1, k, L0 (h, eta, phi) through the rollout (optax)")
-    s.add_argument("config", help="TOML config with [uncertainty] and [tune] sections (see sweeps/tune_*.toml)")
-    s.add_argument("--out", help="output folder (default results/<run.name>)")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[], help="override a config value")
-    s.set_defaults(func=_cmd_tune)
     return p
+
+
+def load_plugins(modules) -> None:
+    """Import every ``mmjax.models`` entry point, then each ``--plugin`` module."""
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            ep.load()
+        except Exception as e:  # a broken third-party plugin names itself, and the rest still runs
+            raise ConfigError(f"entry point {ep.name!r} ({ep.value}) of group {ENTRY_POINT_GROUP}: {e}") from None
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ImportError as e:
+            raise ConfigError(f"--plugin {name}: cannot import it ({e})") from None
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    use_all_cores()
     try:
+        load_plugins(args.plugin)
         args.func(args)
     except ConfigError as e:
         print(f"mmjax: config error: {e}", file=sys.stderr)
         return 2
-    except (ConfigMismatch, ValueError, FileNotFoundError) as e:
+    except (ConfigMismatch, ResultsFileError, ValueError, OSError) as e:
         print(f"mmjax: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("mmjax: interrupted; finished chunks are kept, rerun the same command to resume", file=sys.stderr)
+        return 130
     return 0
 
 

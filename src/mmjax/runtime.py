@@ -1,6 +1,7 @@
-"""XLA CPU set-up for speed, applied before JAX starts its backend.
+"""The runtime, set up in one place: XLA CPU flags, host devices, float64, and their provenance.
 
-Two settings make the batched closed loop fast on a CPU:
+`configure()` runs once, from ``import mmjax``, before JAX starts its
+backend, so the Python API and the CLI run alike:
 
 - **Multi-output fusion.** XLA's CPU compiler by default fuses a producer
   into every consumer and so *recomputes* it in each: the RK4 step (9 state
@@ -9,20 +10,30 @@ Two settings make the batched closed loop fast on a CPU:
   ``xla_cpu_use_multi_output_fusion`` it stops duplicating and fuses
   siblings into loops with several outputs instead (measured on the Monte
   Carlo chunk, 2-core CPU: 2.2× faster in float64, 3.4× in float32, results
-  equal to a few ulp). `configure()` adds it to ``XLA_FLAGS`` unless the user
-  set ``xla_backend_extra_options`` or ``MMJAX_XLA_MOF=0``.
-- **One host device per core** (`use_all_cores`, called by the CLI): XLA
-  runs one CPU device's program on one core, so Monte Carlo chunks are
-  sharded over as many devices as cores.
+  equal to a few ulp). Added to ``XLA_FLAGS`` unless the user set
+  ``xla_backend_extra_options`` or ``MMJAX_XLA_MOF=0``.
+- **One host device per core.** XLA runs one CPU device's program on one
+  core, so Monte Carlo chunks are sharded over as many devices as cores.
+  ``MMJAX_CPU_DEVICES=N`` sets the count; an explicit
+  ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS`` is left alone.
+- **float64 available** (``jax_enable_x64``): the accuracy checks and the
+  float64 mode need it; each run's dtype is chosen explicitly
+  (``simulation.dtype``), never implied.
 
-Both only take effect before the backend starts (the first JAX computation):
-``import mmjax`` first.
+All three take effect only before the backend starts (the first JAX
+computation): ``import mmjax`` before using JAX. `provenance()` records
+them, with the versions, commit and devices, in every results file.
 """
 
 from __future__ import annotations
 
+import datetime
 import os
+import platform
+import subprocess
+from pathlib import Path
 
+VERSION = "0.1.0"  # of mmjax (the package re-exports it as mmjax.__version__)
 MOF_OPTION = "xla_cpu_use_multi_output_fusion"
 
 
@@ -32,7 +43,7 @@ def _backend_started() -> bool:
     return xla_bridge.backends_are_initialized()
 
 
-def configure() -> bool:
+def enable_multi_output_fusion() -> bool:
     """Turn on XLA CPU multi-output fusion if the backend has not started; True if it is (or will be) on."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_backend_extra_options" in flags:  # the user's own choice
@@ -44,11 +55,10 @@ def configure() -> bool:
 
 
 def use_all_cores() -> int:
-    """One XLA CPU device per core (before JAX starts), so Monte Carlo chunks are sharded over all cores.
+    """One XLA CPU device per core (``MMJAX_CPU_DEVICES`` overrides), before JAX starts.
 
-    ``MMJAX_CPU_DEVICES`` overrides the count; an explicit XLA_FLAGS device
-    count is left alone. Returns the number of devices asked for (1 when JAX
-    had already started, 0 when XLA_FLAGS decides).
+    Returns the number of devices asked for (1 when JAX had already started,
+    0 when XLA_FLAGS decides).
     """
     import jax
 
@@ -57,6 +67,61 @@ def use_all_cores() -> int:
     n = int(os.environ.get("MMJAX_CPU_DEVICES", os.cpu_count() or 1))
     try:
         jax.config.update("jax_num_cpu_devices", max(n, 1))
-    except RuntimeError:  # the backend is already initialized (e.g. called from a test)
+    except RuntimeError:  # the backend is already initialized
         return 1
     return n
+
+
+def configure() -> None:
+    """All of the above (called by ``import mmjax``)."""
+    import jax
+
+    enable_multi_output_fusion()
+    use_all_cores()
+    jax.config.update("jax_enable_x64", True)
+
+
+def _git_commit() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+        if out.returncode == 0:
+            dirty = subprocess.run(
+                ["git", "status", "--porcelain", "--untracked-files=no"],
+                cwd=here, capture_output=True, text=True, timeout=5,
+            ).stdout.strip()  # fmt: skip
+            return out.stdout.strip() + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return "unknown"
+
+
+def now() -> str:
+    """UTC time, ISO 8601 to the second."""
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
+def provenance(seed: int | None = None) -> dict:
+    """Versions of mmjax, jax, jaxlib, numpy, optax, h5py, python; git commit; devices; XLA flags; x64."""
+    import h5py
+    import jax
+    import jaxlib
+    import numpy
+    import optax
+
+    return {
+        "mmjax_version": VERSION,
+        "jax_version": jax.__version__,
+        "jaxlib_version": jaxlib.__version__,
+        "numpy_version": numpy.__version__,
+        "optax_version": optax.__version__,
+        "h5py_version": h5py.__version__,
+        "python_version": platform.python_version(),
+        "platform": platform.platform(),
+        "git_commit": _git_commit(),
+        "devices": ", ".join(str(d) for d in jax.devices()),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "jax_enable_x64": bool(jax.config.jax_enable_x64),
+        "seed": -1 if seed is None else int(seed),
+        "start_time": now(),
+    }

@@ -1,5 +1,25 @@
-"""Run configuration: schema, TOML loading, overrides and validation (no JAX, no optax)."""
+"""Run configuration: schema, TOML loading, overrides and validation (no JAX, no optax).
 
-from mmjax.config.validation import ConfigError, apply_overrides, from_json, load_config, to_json, validate
+`validate(raw, models)` is the whole check; `mmjax.validate(raw)` calls it
+with the registered models.
+"""
 
-__all__ = ["ConfigError", "apply_overrides", "from_json", "load_config", "to_json", "validate"]
+from mmjax.config.loading import apply_overrides, config_hash, from_json, load_config, to_json, to_toml
+from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count
+from mmjax.config.validation import SECTIONS, validate
+
+__all__ = [
+    "SCHEMA",
+    "SECTIONS",
+    "ConfigError",
+    "apply_overrides",
+    "check_value",
+    "config_hash",
+    "default_config",
+    "from_json",
+    "load_config",
+    "step_count",
+    "to_json",
+    "to_toml",
+    "validate",
+]

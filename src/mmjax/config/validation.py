@@ -1,268 +1,73 @@
-"""Run configuration: TOML in, validated frozen config out, refused before anything compiles.
+"""Validate a raw config against the schema and the model it names; the resolved config out.
 
-A config is a nested dict of sections (see `SCHEMA`). `load_config` reads a
-TOML file, `apply_overrides` applies ``--set section.key=value`` strings, and
-`validate` checks every key, type and range, merges the defaults and returns
-the resolved config (a plain dict, JSON-serializable, stored in every results
-file). Errors are `ConfigError` naming the key and what is allowed.
+`validate(raw, models)` merges `raw` over the defaults, checks every key,
+type and range, and returns the resolved config (a plain JSON-able dict,
+stored in every results file). The three optional sections are checked by
+their own validators, registered here explicitly (`SECTIONS`). The models
+come in as an argument (name -> model): config imports no JAX; the engine
+passes the model registry (see `mmjax.engine.validate`).
 
-The default config is the paper's scenario (SPEC): cart2link, zero initial
-state, q_d,i = sin t, d_i = 5 + 0.15 sin t, 10 s, RK4 with dt = 1 ms.
+What validation needs of a model (`ModelFacts`): ``name``, ``n``,
+``channels``, ``param_names()``, ``n_pose``, ``with_payload`` and
+``base_map`` (None when it has none), ``config_defaults``.
 """
 
 from __future__ import annotations
 
 import copy
-import json
-import math
-import tomllib
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
 
-from mmjax.core.control import SWITCHING
-from mmjax.core.models import MODELS
-from mmjax.core.observer import OBSERVERS
-from mmjax.core.path import PATHS
-from mmjax.core.reference import REFERENCES
-
-
-class ConfigError(ValueError):
-    """A config value that is not allowed; the message names the key."""
+from mmjax.config.schema import NONNEG, POS, POSE_VEC, SCHEMA, VEC, check_scalar, check_value, fail, step_count
+from mmjax.config.sweep import check_sweep
+from mmjax.config.tune import check_tune
+from mmjax.config.uncertainty import check_uncertainty
+from mmjax.domain.catalog import POSE_METRICS
+from mmjax.domain.choices import ReferenceKind, TimingMode
+from mmjax.domain.specs import FailureSpec
+from mmjax.domain.stability import EXPLANATION, first_violation, stability_margin
 
 
-# kinds of values
-FLOAT, POS, NONNEG, INT_POS, STR, BOOL, VEC, VEC_POS, VEC_NONNEG, VEC_POS_INF, DICT = (
-    "float", "positive float", "non-negative float", "positive integer", "string", "boolean",
-    "float or list of n floats", "positive float or list of n positive floats",
-    "non-negative float or list of n non-negative floats",
-    "positive float (inf for none) or list of n of them", "table",
-)  # fmt: skip
-STRLIST = "list of strings"
-POSE_VEC = "list of n_pose floats (the model's pose)"
+class ModelFacts(Protocol):
+    name: str
+    n: int
+    channels: tuple[str, ...]
+    n_pose: int
+    with_payload: Callable | None
+    base_map: Callable | None
+    config_defaults: Mapping
 
-# section -> key -> (kind, default, choices or None)
-SCHEMA: dict[str, dict[str, tuple]] = {
-    "run": {
-        "name": (STR, "paper", None),
-        "seed": (INT_POS, 0, None),
-    },
-    "model": {
-        "name": (STR, "cart2link", "models"),
-        "params": (DICT, {}, None),
-    },
-    "controller": {
-        "switching": (STR, "sat", tuple(SWITCHING)),
-        "c1": (VEC_POS, 5.0, None),
-        "k": (VEC_NONNEG, 5.0, None),
-        "h": (VEC_POS, 20.0, None),
-        "eta": (VEC_NONNEG, 0.5, None),
-        "phi": (VEC_POS, 0.05, None),
-        "allow_unstable": (BOOL, False, None),
-    },
-    "observer": {
-        "kind": (STR, "ndo", tuple(OBSERVERS)),
-        # L0 = bandwidth · diag(M̂(q0)) unless L0 is given explicitly
-        "bandwidth": (POS, 80.0, None),
-        "L0": (VEC_POS, None, None),
-    },
-    "reference": {
-        # default per model (Model.config_defaults): "path" for a mobile base
-        "kind": (STR, "sine", tuple(REFERENCES)),
-        # sines; with kind = "path" on the channels the base does not drive (the arm)
-        "amplitude": (VEC, 1.0, None),
-        "frequency": (VEC_NONNEG, 1.0, None),
-        "phase": (VEC, 0.0, None),
-        "offset": (VEC, 0.0, None),
-        # kind = "path" (see mmjax.path): base path, speed (m/s; figure8: mean),
-        # size (m: circle radius, figure8 half-length), heading (rad), ramp (s, start from rest)
-        "path": (STR, "figure8", PATHS),
-        "speed": (POS, 0.5, None),
-        "size": (POS, 0.75, None),
-        "heading": (FLOAT, 0.0, None),
-        "ramp": (NONNEG, 1.0, None),
-    },
-    "disturbance": {
-        "bias": (VEC, 5.0, None),
-        "sine_amplitude": (VEC, 0.15, None),
-        "sine_frequency": (VEC_NONNEG, 1.0, None),
-        "sine_phase": (VEC, 0.0, None),
-    },
-    "simulation": {
-        "dt": (POS, 1e-3, None),
-        "horizon": (POS, 10.0, None),
-        "mode": (STR, "continuous", ("continuous", "sampled")),
-        "control_period": (INT_POS, 1, None),
-        "transient": (NONNEG, 5.0, None),
-        "settle_tol": (POS, 1e-3, None),
-        "q_bound": (POS, 1e3, None),
-        "qd_bound": (POS, 1e4, None),
-        "tau_max": (VEC_POS_INF, math.inf, None),
-        "dtype": (STR, "float64", ("float64", "float32")),
-    },
-    "initial": {
-        "q": (VEC, 0.0, None),
-        "qd": (VEC, 0.0, None),
-        # models with a pose: [x (m), y (m), φ (rad)]; default the reference's start pose
-        # (kind = "path": on the path) or the model's initial pose
-        "pose": (POSE_VEC, None, None),
-    },
-    "output": {
-        "record_every": (INT_POS, 10, None),
-        "compare_without_observer": (BOOL, True, None),
-    },
-    "mc": {
-        "samples": (INT_POS, 4096, None),
-        "chunk_size": (INT_POS, 512, None),
-        "observers": (STRLIST, ["ndo", "none"], tuple(OBSERVERS)),
-        # failure spec for P(failure): "<metric>[<channel>] <op> <threshold>"
-        "failure": (STR, "rms_total_late > 1e-3", None),
-        "confidence": (POS, 0.95, None),
-    },
-}
-
-# sections that accept a bare value as shorthand for one key: --set model=diffdrive2link
-PRIMARY_KEY = {"model": "name", "observer": "kind", "reference": "kind"}
-
-# sections other modules add (Monte Carlo uncertainty, sweeps, tuning) register here
-EXTRA_SECTIONS: dict[str, Any] = {}
+    def param_names(self) -> tuple[str, ...]: ...
 
 
-def _load_extensions():
-    """Import the modules that add config sections (they register in EXTRA_SECTIONS)."""
-    from mmjax import uncertainty  # noqa: F401  ([uncertainty])
-    from mmjax.jobs import sweep_design  # noqa: F401  ([sweep], after [uncertainty]: its scales are checked against it)
-    from mmjax.jobs import tune  # noqa: F401  ([tune])
+# the optional sections and their validators ``check(raw section | None, cfg so far, model) -> section``,
+# in order: [sweep] checks its scale axes against [uncertainty]
+SECTIONS: dict[str, Callable] = {"uncertainty": check_uncertainty, "sweep": check_sweep, "tune": check_tune}
 
 
-def default_config() -> dict:
-    """The paper's scenario, unresolved (vectors still scalars where given so)."""
-    return {sec: {k: copy.deepcopy(v[1]) for k, v in keys.items()} for sec, keys in SCHEMA.items()}
-
-
-def load_config(path) -> dict:
-    """Read a TOML file into a raw (unvalidated) config dict."""
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read config: {e.strerror}") from None
-
-
-def _parse_value(text: str):
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text  # a bare word is a string: observer.kind=none
-
-
-def apply_overrides(raw: Mapping, overrides: list[str] | None) -> dict:
-    """Apply ``section.key=value`` strings (value in TOML syntax; bare words are strings)."""
-    cfg = copy.deepcopy(dict(raw))
-    for item in overrides or []:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected section.key=value")
-        key, text = item.split("=", 1)
-        key = key.strip()
-        value = _parse_value(text.strip())
-        parts = key.split(".")
-        if len(parts) == 1 and parts[0] in PRIMARY_KEY:
-            parts = [parts[0], PRIMARY_KEY[parts[0]]]
-        node = cfg
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"--set {key}: {p!r} is not a section")
-        node[parts[-1]] = value
-    return cfg
-
-
-def _fail(key, msg):
-    raise ConfigError(f"{key}: {msg}")
-
-
-def _is_num(v):
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _check_scalar(key, v, kind):
-    if not _is_num(v):
-        _fail(key, f"expected a number, got {type(v).__name__} {v!r}")
-    v = float(v)
-    if math.isnan(v):
-        _fail(key, "NaN is not allowed")
-    if kind in (POS, VEC_POS) and not (v > 0 and math.isfinite(v)):
-        _fail(key, f"must be a positive finite number, got {v}")
-    if kind in (NONNEG, VEC_NONNEG) and not (v >= 0 and math.isfinite(v)):
-        _fail(key, f"must be a non-negative finite number, got {v}")
-    if kind == VEC_POS_INF and not v > 0:
-        _fail(key, f"must be positive (inf for no limit), got {v}")
-    if kind in (FLOAT, VEC) and not math.isfinite(v):
-        _fail(key, f"must be finite, got {v}")
-    return v
-
-
-def check_value(key: str, v, kind: str, choices, n: int | None):
-    """Check one value against its kind; returns it normalized (vectors as lists of n floats)."""
-    if kind == STR:
-        if not isinstance(v, str):
-            _fail(key, f"expected a string, got {type(v).__name__} {v!r}")
-        if choices is not None and v not in choices:
-            _fail(key, f"{v!r} is not allowed; allowed: {sorted(choices)}")
-        return v
-    if kind == STRLIST:
-        if not (isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
-            _fail(key, f"expected a non-empty list of strings, got {v!r}")
-        for x in v:
-            if choices is not None and x not in choices:
-                _fail(key, f"{x!r} is not allowed; allowed: {sorted(choices)}")
-        if len(set(v)) != len(v):
-            _fail(key, f"duplicates in {v!r}")
-        return list(v)
-    if kind == BOOL:
-        if not isinstance(v, bool):
-            _fail(key, f"expected true or false, got {v!r}")
-        return v
-    if kind == INT_POS:
-        if not isinstance(v, int) or isinstance(v, bool) or v < (0 if key.endswith("seed") else 1):
-            allowed = "a non-negative integer" if key.endswith("seed") else "a positive integer"
-            _fail(key, f"expected {allowed}, got {v!r}")
-        return v
-    if kind == DICT:
-        if not isinstance(v, Mapping):
-            _fail(key, f"expected a table, got {v!r}")
-        return dict(v)
-    if kind in (FLOAT, POS, NONNEG):
-        return _check_scalar(key, v, kind)
-    # vectors
-    if isinstance(v, list):
-        if n is not None and len(v) != n:
-            _fail(key, f"expected a number or a list of {n} numbers (one per channel), got {len(v)}")
-        return [_check_scalar(f"{key}[{i}]", x, kind) for i, x in enumerate(v)]
-    x = _check_scalar(key, v, kind)
-    return [x] * n if n is not None else x
-
-
-def validate(raw: Mapping | None = None) -> dict:
+def validate(raw: Mapping | None, models: Mapping[str, ModelFacts]) -> dict:
     """Merge `raw` over the defaults, check everything, resolve vectors; returns the config.
 
+    Args:
+        raw: the config as read from TOML (sections of keys), or None for the paper's scenario.
+        models: the models a config may name (name -> model).
     Raises:
         ConfigError: naming the first offending key and what is allowed.
     """
     raw = dict(raw or {})
-    _load_extensions()
-    allowed_sections = set(SCHEMA) | set(EXTRA_SECTIONS)
+    allowed_sections = set(SCHEMA) | set(SECTIONS)
     for sec in raw:
         if sec not in allowed_sections:
-            _fail(sec, f"unknown section; allowed: {sorted(allowed_sections)}")
+            homes = [f"{s}.{sec}" for s, keys in SCHEMA.items() if sec in keys]
+            hint = f" (a key goes inside its section: {', '.join(homes)}?)" if homes else ""
+            fail(sec, f"unknown section; allowed: {sorted(allowed_sections)}{hint}")
         if not isinstance(raw[sec], Mapping):
-            _fail(sec, f"expected a table of keys, got {raw[sec]!r}")
+            fail(sec, f"expected a table of keys, got {raw[sec]!r}")
 
     model_name = raw.get("model", {}).get("name", SCHEMA["model"]["name"][1])
-    if model_name not in MODELS:
-        _fail("model.name", f"{model_name!r} is not allowed; allowed: {sorted(MODELS)}")
-    model = MODELS[model_name]
+    if not isinstance(model_name, str) or model_name not in models:
+        fail("model.name", f"{model_name!r} is not allowed; allowed: {sorted(models)}")
+    model = models[model_name]
     n = model.n
 
     cfg: dict[str, Any] = {}
@@ -270,7 +75,7 @@ def validate(raw: Mapping | None = None) -> dict:
         given = dict(raw.get(sec, {}))
         for k in given:
             if k not in keys:
-                _fail(f"{sec}.{k}", f"unknown key; allowed: {sorted(keys)}")
+                fail(f"{sec}.{k}", f"unknown key; allowed: {sorted(keys)}")
         out = {}
         model_defaults = model.config_defaults.get(sec, {})
         for k, (kind, default, choices) in keys.items():
@@ -279,17 +84,17 @@ def validate(raw: Mapping | None = None) -> dict:
                 out[k] = None
                 continue
             if choices == "models":
-                choices = tuple(MODELS)
+                choices = tuple(models)
             if kind == POSE_VEC:
                 if not model.n_pose:
-                    _fail(f"{sec}.{k}", f"model {model_name} has no pose")
+                    fail(f"{sec}.{k}", f"model {model_name} has no pose")
                 out[k] = check_value(f"{sec}.{k}", v, VEC, None, model.n_pose)
                 continue
             out[k] = check_value(f"{sec}.{k}", v, kind, choices, n)
         cfg[sec] = out
-    if cfg["reference"]["kind"] == "path" and model.base_map is None:
-        allowed = sorted(m for m, mod in MODELS.items() if mod.base_map is not None)
-        _fail(
+    if cfg["reference"]["kind"] == ReferenceKind.PATH and model.base_map is None:
+        allowed = sorted(m for m, mod in models.items() if mod.base_map is not None)
+        fail(
             "reference.kind",
             f"'path' drives a mobile base along a path; model {model_name} has none "
             f"(no Model.base_map). Models with a mobile base: {allowed}",
@@ -300,87 +105,50 @@ def validate(raw: Mapping | None = None) -> dict:
     params = {}
     for k, v in cfg["model"]["params"].items():
         if k not in names:
-            _fail(f"model.params.{k}", f"unknown parameter of {model_name}; allowed: {list(names)}")
-        kind = NONNEG if k == "g" else POS
-        params[k] = _check_scalar(f"model.params.{k}", v, kind)
+            fail(f"model.params.{k}", f"unknown parameter of {model_name}; allowed: {list(names)}")
+        params[k] = check_scalar(f"model.params.{k}", v, NONNEG if k == "g" else POS)
     cfg["model"]["params"] = params
 
     sim = cfg["simulation"]
-    steps = sim["horizon"] / sim["dt"]
-    if abs(steps - round(steps)) > 1e-6 * max(steps, 1):
-        _fail(
-            "simulation.horizon",
-            f"must be a whole number of steps dt={sim['dt']}, got {sim['horizon']}",
-        )
-    n_steps = round(steps)
+    if sim["dt"] > sim["horizon"]:
+        fail("simulation.dt", f"the step dt = {sim['dt']:g} s is longer than the horizon {sim['horizon']:g} s")
+    n_steps = step_count(sim["horizon"], sim["dt"], "simulation.horizon")
     if sim["transient"] >= sim["horizon"]:
-        _fail("simulation.transient", f"must be shorter than the horizon {sim['horizon']} s")
-    if sim["mode"] == "sampled" and n_steps % sim["control_period"]:
-        _fail("simulation.control_period", f"must divide the number of steps {n_steps}")
+        fail("simulation.transient", f"must be shorter than the horizon {sim['horizon']} s")
+    if sim["mode"] == TimingMode.SAMPLED and n_steps % sim["control_period"]:
+        fail("simulation.control_period", f"must divide the number of steps {n_steps}")
     every = cfg["output"]["record_every"]
     if n_steps % every:
-        _fail("output.record_every", f"must divide the number of steps {n_steps}")
+        fail("output.record_every", f"must divide the number of steps {n_steps}")
 
-    _check_stability(cfg["controller"])
-    _check_failure_spec(cfg["mc"]["failure"], model)
+    check_stability(cfg["controller"])
+    check_failure_spec(cfg["mc"]["failure"], model)
     if not 0 < cfg["mc"]["confidence"] < 1:
-        _fail("mc.confidence", f"must be in (0, 1), got {cfg['mc']['confidence']}")
+        fail("mc.confidence", f"must be in (0, 1), got {cfg['mc']['confidence']}")
 
-    for sec, checker in EXTRA_SECTIONS.items():
-        cfg[sec] = checker(raw.get(sec), cfg, model)
+    for sec, check in SECTIONS.items():
+        cfg[sec] = check(raw.get(sec), cfg, model)
     return cfg
 
 
-def _check_stability(ctrl: dict):
+def check_stability(ctrl: dict):
+    """Refuse h (c1 + k) ≤ 1/4 on any channel unless ``controller.allow_unstable``."""
     c1, k, h = ctrl["c1"], ctrl["k"], ctrl["h"]
-    bad = [i for i in range(len(c1)) if not (h[i] * (c1[i] + k[i]) > 0.25)]
-    if bad and not ctrl["allow_unstable"]:
-        i = bad[0]
-        _fail(
+    i = first_violation(c1, k, h)
+    if i is not None and not ctrl["allow_unstable"]:
+        fail(
             "controller",
             f"stability condition h (c1 + k) > 1/4 fails on channel {i}: "
-            f"h={h[i]}, c1={c1[i]}, k={k[i]} gives {h[i] * (c1[i] + k[i]):.4g}. "
-            "V2 = ½z1² + ½s² decreases only if Q = [[c1 + h k², h k − ½], [h k − ½, h]] is "
-            "positive definite, i.e. h > 0 and h (c1 + k) > 1/4. Raise h, c1 or k, or set "
-            "controller.allow_unstable = true to run it anyway.",
+            f"h={h[i]}, c1={c1[i]}, k={k[i]} gives {stability_margin(c1[i], k[i], h[i]) + 0.25:.4g}. "
+            f"{EXPLANATION}. Raise h, c1 or k, or set controller.allow_unstable = true to run it anyway.",
         )
 
 
-def _check_failure_spec(text: str, model):
-    from mmjax.core.metrics import POSE_METRICS
-    from mmjax.analysis.statistics import FailureSpec
-
+def check_failure_spec(text: str, model: ModelFacts):
+    """``mc.failure`` parses, names a known metric and channel, and fits the model."""
     try:
         spec = FailureSpec.parse(text, channels=model.channels)
     except ValueError as e:
-        _fail("mc.failure", str(e))
+        fail("mc.failure", str(e))
     if spec.metric in POSE_METRICS and not model.n_pose:
-        _fail("mc.failure", f"{spec.metric!r} needs a model with a pose; {model.name} has none")
-
-
-def to_json(cfg: Mapping) -> str:
-    """Canonical JSON of a resolved config (inf written as the string "inf")."""
-
-    def enc(x):
-        if isinstance(x, float) and math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        if isinstance(x, dict):
-            return {k: enc(v) for k, v in x.items()}
-        if isinstance(x, list):
-            return [enc(v) for v in x]
-        return x
-
-    return json.dumps(enc(cfg), sort_keys=True)
-
-
-def from_json(text: str) -> dict:
-    def dec(x):
-        if x in ("inf", "-inf"):
-            return float(x)
-        if isinstance(x, dict):
-            return {k: dec(v) for k, v in x.items()}
-        if isinstance(x, list):
-            return [dec(v) for v in x]
-        return x
-
-    return dec(json.loads(text))
+        fail("mc.failure", f"{spec.metric!r} needs a model with a pose; {model.name} has none")

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from mmjax.core.gains import Gains
 from mmjax.core.linalg import matvec
 from mmjax.core.svec import cmap
+from mmjax.domain.choices import Switching
 
 
 class NominalTerms(NamedTuple):
@@ -52,7 +53,7 @@ def _tanh(s, phi):
     return cmap(lambda s, phi: jnp.tanh(s / phi), s, phi)
 
 
-SWITCHING: dict[str, Callable] = {"sign": _sign, "sat": _sat, "tanh": _tanh}
+SWITCHING: dict[Switching, Callable] = {Switching.SIGN: _sign, Switching.SAT: _sat, Switching.TANH: _tanh}
 
 
 def nominal_terms(model, p_hat, q, qd) -> NominalTerms:
@@ -77,7 +78,7 @@ def sliding_mode(switching: str = "sat") -> Callable:
         A pure function; τ and s have shape (n,).
     """
     if switching not in SWITCHING:
-        raise ValueError(f"controller.switching: {switching!r}; allowed: {sorted(SWITCHING)}")
+        raise ValueError(f"controller.switching: {switching!r}; allowed: {[s.value for s in Switching]}")
     sw = SWITCHING[switching]
 
     def control(gains: Gains, terms: NominalTerms, q, qd, ref: Reference, d_hat):

@@ -13,7 +13,6 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from mmjax.core.fastmath import sin
-
 from mmjax.core.pytree import pytree_dataclass
 
 

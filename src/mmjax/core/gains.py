@@ -29,11 +29,3 @@ class Gains:
     eta: jnp.ndarray
     phi: jnp.ndarray
     L0: jnp.ndarray
-
-
-GAIN_NAMES = ("c1", "k", "h", "eta", "phi", "L0")
-
-
-def stability_margin(gains: Gains):
-    """h (c1 + k) − ¼ per channel: positive (with h > 0) iff det Q > 0 (Lyapunov)."""
-    return gains.h * (gains.c1 + gains.k) - 0.25

@@ -1,11 +1,14 @@
 """Per-sample metrics accumulated inside the scan carry (memory O(samples)).
 
+Their names, units and descriptions are in `mmjax.domain.catalog.METRIC_INFO`;
+result codes are `mmjax.domain.choices.Status`.
+
 `init_metrics` makes the accumulator, `update_metrics` folds one time step
 into it, `finalize_metrics` turns it into named metrics. All pure and
 vmappable. Units follow the channels: z1 in the units of q, τ in the units of
 the inputs. For models with a pose (a mobile base) the base position error
 |(x, y) − (x_d, y_d)| (m) of the reconstructed pose is accumulated as well
-(`POSE_METRICS`); the metric set is static per model.
+(`POSE_METRICS` in the catalog); the metric set is static per model.
 """
 
 from __future__ import annotations
@@ -15,10 +18,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from mmjax.core.svec import SVec, any_true, cmap, to_arrays, total
-
-# result codes, stored per sample
-OK, DIVERGED, NON_FINITE, SATURATED = 0, 1, 2, 3
-RESULT_CODES = {"ok": OK, "diverged": DIVERGED, "non_finite": NON_FINITE, "saturated": SATURATED}
+from mmjax.domain.choices import Status
 
 
 class StepSignals(NamedTuple):
@@ -127,47 +127,15 @@ def mark_failure(acc: Accumulator, failed, code, i) -> Accumulator:
     )
 
 
-# name -> (unit kind, description); unit kind "q" = units of the channels,
-# "tau" = units of the inputs, "s" = seconds, "1" = dimensionless.
-METRIC_INFO: dict[str, tuple[str, str]] = {
-    "rms_z1": ("q", "RMS tracking error per channel, whole run"),
-    "rms_z1_late": ("q", "RMS tracking error per channel after the transient"),
-    "rms_total": ("q", "RMS of |z1| (Euclidean over channels), whole run"),
-    "rms_total_late": ("q", "RMS of |z1| (Euclidean over channels) after the transient"),
-    "max_z1_late": ("q", "max |z1| per channel after the transient"),
-    "settling_time": (
-        "s",
-        "time after which |z1_i| < tol for good on every channel (horizon if never)",
-    ),
-    "rms_tau": ("tau", "RMS control input per channel"),
-    "peak_tau": ("tau", "peak |τ| per channel"),
-    "saturation_fraction": ("1", "fraction of steps with any actuator at its limit"),
-    "chattering": ("tau", "mean |Δτ| per step per channel"),
-    "rms_obs_error": ("tau", "RMS of (lumped disturbance − d̂) per channel, whole run"),
-    "rms_obs_error_late": (
-        "tau",
-        "RMS of (lumped disturbance − d̂) per channel after the transient",
-    ),
-    "status": ("1", "result code: 0 ok, 1 diverged, 2 non-finite, 3 saturated"),
-    "fail_time": ("s", "time of divergence (NaN if none)"),
-    # models with a pose only (POSE_METRICS); NaN when the reference prescribes no pose
-    "rms_base_error": ("m", "RMS base position error |(x, y) − (x_d, y_d)|, whole run"),
-    "rms_base_error_late": (
-        "m",
-        "RMS base position error |(x, y) − (x_d, y_d)| after the transient",
-    ),
-    "max_base_error_late": ("m", "max base position error |(x, y) − (x_d, y_d)| after the transient"),
-}
-POSE_METRICS = ("rms_base_error", "rms_base_error_late", "max_base_error_late")
-
-
 def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: float) -> dict:
     """Accumulator -> {metric name: array}; per-channel metrics have shape (n,)."""
     acc = to_arrays(acc)
     n_late = max(n_steps - transient_steps, 1)
     # last_bad = −1 (never off tolerance) gives 0; still off at the end gives the horizon
     settle = jnp.max((acc.last_bad + 1) * dt)
-    status = jnp.where((acc.status == OK) & (acc.sat_steps > 0), SATURATED, acc.status).astype(jnp.int32)
+    status = jnp.where((acc.status == Status.OK) & (acc.sat_steps > 0), int(Status.SATURATED), acc.status).astype(
+        jnp.int32
+    )
     out = {
         "rms_z1": jnp.sqrt(acc.sse / n_steps),
         "rms_z1_late": jnp.sqrt(acc.sse_late / n_late),

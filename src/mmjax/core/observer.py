@@ -19,6 +19,7 @@ from mmjax.core.control import NominalTerms
 from mmjax.core.gains import Gains
 from mmjax.core.linalg import spd_solve
 from mmjax.core.svec import SVec, zeros_like
+from mmjax.domain.choices import ObserverKind
 
 
 class Observer(NamedTuple):
@@ -60,10 +61,10 @@ def no_observer(n: int) -> Observer:
     return Observer(init, rate, estimate)
 
 
-OBSERVERS: dict[str, Callable[[int], Observer]] = {"ndo": ndo, "none": no_observer}
+OBSERVERS: dict[ObserverKind, Callable[[int], Observer]] = {ObserverKind.NDO: ndo, ObserverKind.NONE: no_observer}
 
 
 def make_observer(kind: str, n: int) -> Observer:
     if kind not in OBSERVERS:
-        raise ValueError(f"observer.kind: {kind!r}; allowed: {sorted(OBSERVERS)}")
+        raise ValueError(f"observer.kind: {kind!r}; allowed: {[k.value for k in ObserverKind]}")
     return OBSERVERS[kind](n)

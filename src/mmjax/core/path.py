@@ -50,8 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax.core.control import Reference
-
-PATHS = ("line", "circle", "figure8")
+from mmjax.domain.choices import PathKind
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,10 +145,10 @@ def _figure8(v, a, tau):
     return a * jnp.sin(u), 0.5 * a * jnp.sin(2 * u), a * _sigma(u), phi
 
 
-GEOMETRY: dict[str, tuple[Callable, float]] = {
-    "line": (_line, 0.0),
-    "circle": (_circle, 0.0),
-    "figure8": (_figure8, math.pi / 4),
+GEOMETRY: dict[PathKind, tuple[Callable, float]] = {
+    PathKind.LINE: (_line, 0.0),
+    PathKind.CIRCLE: (_circle, 0.0),
+    PathKind.FIGURE8: (_figure8, math.pi / 4),
 }
 
 

@@ -13,8 +13,9 @@ import jax.numpy as jnp
 
 from mmjax.core.control import Reference
 from mmjax.core.fastmath import sincos
-from mmjax.core.path import PathReference, path_reference  # noqa: F401  (re-exported)
+from mmjax.core.path import path_reference
 from mmjax.core.pytree import pytree_dataclass
+from mmjax.domain.choices import ReferenceKind
 
 
 @pytree_dataclass
@@ -35,7 +36,7 @@ def sine_reference(rp: SineReference, t) -> Reference:
 
 
 # kind -> evaluate(params, t) -> Reference; "path": a base path plus arm sines (see `mmjax.path`)
-REFERENCES: dict[str, Callable] = {"sine": sine_reference, "path": path_reference}
+REFERENCES: dict[ReferenceKind, Callable] = {ReferenceKind.SINE: sine_reference, ReferenceKind.PATH: path_reference}
 
 
 def evaluate_reference(kind: str, rp, t) -> Reference:

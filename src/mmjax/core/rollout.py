@@ -31,8 +31,6 @@ from mmjax.core.disturbance import Disturbance, disturbance_force
 from mmjax.core.gains import Gains
 from mmjax.core.linalg import matvec
 from mmjax.core.metrics import (
-    DIVERGED,
-    NON_FINITE,
     Accumulator,
     StepSignals,
     base_position_error,
@@ -46,8 +44,7 @@ from mmjax.core.observer import make_observer
 from mmjax.core.pytree import pytree_dataclass
 from mmjax.core.reference import evaluate_reference
 from mmjax.core.svec import SVec, cmap, max_abs, to_arrays
-
-MODES = ("continuous", "sampled")
+from mmjax.domain.choices import ObserverKind, ReferenceKind, Status, Switching, TimingMode
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,10 +63,10 @@ class System:
     """
 
     model: Model
-    switching: str = "sat"
-    observer: str = "ndo"
-    reference: str = "sine"
-    mode: str = "continuous"
+    switching: Switching = Switching.SAT
+    observer: ObserverKind = ObserverKind.NDO
+    reference: ReferenceKind = ReferenceKind.SINE
+    mode: TimingMode = TimingMode.CONTINUOUS
     dt: float = 1e-3
     n_steps: int = 10_000
     control_every: int = 1
@@ -219,7 +216,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
             sig["pose_d"] = ref.pose if ref.pose is not None else cmap(lambda x: jnp.full_like(x, jnp.nan), pose)
         return sig
 
-    if system.mode == "continuous":
+    if system.mode == TimingMode.CONTINUOUS:
 
         def deriv(x: State, t):
             tau, tau_cmd, s, d_hat, terms, ref = controller(x.q, x.qd, x.xi, t)
@@ -237,7 +234,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
             new, sig = _rk4(deriv, carry.state, t, dt)
             return new, carry.tau_hold, carry.d_hat_hold, sig
 
-    elif system.mode == "sampled":
+    elif system.mode == TimingMode.SAMPLED:
         m = system.control_every
         ts = m * dt
 
@@ -274,7 +271,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
             return new, tau, d_hat, sig
 
     else:
-        raise ValueError(f"simulation.mode: {system.mode!r}; allowed: {list(MODES)}")
+        raise ValueError(f"simulation.mode: {system.mode!r}; allowed: {[m.value for m in TimingMode]}")
 
     def step(carry: Carry, i):
         t = i.astype(dtype) * dt
@@ -293,7 +290,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
         )  # fmt: skip
         acc = jax.tree_util.tree_map(lambda a, b: jnp.where(carry.alive, a, b), acc, carry.acc)
         newly_failed = carry.alive & ~ok
-        acc = mark_failure(acc, newly_failed, jnp.where(finite, DIVERGED, NON_FINITE), i)
+        acc = mark_failure(acc, newly_failed, jnp.where(finite, int(Status.DIVERGED), int(Status.NON_FINITE)), i)
         alive = carry.alive & ok
         # freeze a failed sample at its last good state (double-where keeps gradients finite)
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), new, carry.state)
@@ -348,7 +345,7 @@ def rollout(
         record_every: keep the signals every this many steps (0: none).
         checkpoint_every: rematerialization segment length for reverse mode (0: off).
     Returns:
-        `Rollout` with metrics (see `mmjax.metrics.METRIC_INFO`), the decimated
+        `Rollout` with metrics (see `mmjax.domain.catalog.METRIC_INFO`), the decimated
         trajectory (t plus the signals of `make_step`, each (n_records, ...)) and the final state.
     """
     dtype = jnp.dtype(system.dtype)

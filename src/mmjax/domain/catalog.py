@@ -132,3 +132,44 @@ def metric_units(units: Sequence[str], torque_units: Sequence[str]) -> dict[str,
         else:
             out[name] = "" if kind == "1" else kind
     return out
+
+
+class ChannelInfo:
+    """A model's channel names and units, as results files store and reports show them."""
+
+    __slots__ = ("names", "units", "torque_units", "arm")
+
+    def __init__(self, names: Sequence[str], units: Sequence[str], torque_units: Sequence[str],
+                 arm: Sequence[int] | None = None):  # fmt: skip
+        self.names = tuple(str(x) for x in names)
+        self.units = tuple(str(x) for x in units) or ("",) * len(self.names)
+        self.torque_units = tuple(str(x) for x in torque_units) or ("",) * len(self.names)
+        self.arm = tuple(int(i) for i in arm) if arm is not None else tuple(range(len(self.names)))
+
+    @classmethod
+    def of(cls, model) -> ChannelInfo:
+        """From a model: its channel names and units; `arm` the channels a mobile base does not drive
+        (zero rows of ``model.base_map``; every channel of a model without a base)."""
+        arm = None
+        if model.base_map is not None:
+            rows = model.base_map(model.nominal)
+            arm = [i for i in range(model.n) if not any(float(x) != 0.0 for x in rows[i])]
+        return cls(model.channels, model.units, model.torque_units, arm)
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    def unit(self, kind: str) -> str:
+        """The unit string of a unit kind on these channels (see `unit_text`)."""
+        return unit_text(kind, self.units, self.torque_units)
+
+    def metric_units(self) -> dict[str, str | tuple]:
+        return metric_units(self.units, self.torque_units)
+
+    def __eq__(self, other):
+        return isinstance(other, ChannelInfo) and (self.names, self.units, self.torque_units, self.arm) == (
+            other.names, other.units, other.torque_units, other.arm)  # fmt: skip
+
+    def __repr__(self):
+        return f"ChannelInfo({self.names}, {self.units}, {self.torque_units}, arm={self.arm})"

@@ -9,29 +9,17 @@ config the chunks belong to; a journal never accepts chunks of another config.
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from mmjax.config import config_hash
+from mmjax.store.files import atomic_file, write_bytes
+
 
 class ConfigMismatch(RuntimeError):
     """The output folder holds results of a different config."""
-
-
-def config_hash(config_json: str) -> str:
-    return hashlib.sha256(config_json.encode()).hexdigest()[:16]
-
-
-def _atomic_write(path: Path, write):
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 class ChunkJournal:
@@ -53,7 +41,7 @@ class ChunkJournal:
         else:
             self.root.mkdir(parents=True, exist_ok=True)
             payload = json.dumps({"config_hash": self.hash, "config": config_json}).encode()
-            _atomic_write(meta, lambda f: f.write(payload))
+            write_bytes(meta, payload)
 
     def path(self, c: int) -> Path:
         return self.root / f"chunk_{c:06d}.npz"
@@ -62,7 +50,8 @@ class ChunkJournal:
         return {int(p.stem.split("_")[1]) for p in self.root.glob("chunk_*.npz")}
 
     def write(self, c: int, arrays: dict[str, np.ndarray]):
-        _atomic_write(self.path(c), lambda f: np.savez(f, **arrays))
+        with atomic_file(self.path(c)) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **arrays)
 
     def read(self, c: int) -> dict[str, np.ndarray]:
         with np.load(self.path(c)) as z:

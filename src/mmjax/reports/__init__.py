@@ -1,1 +1,56 @@
-"""TODO"""
+"""Figures and tables from results files (host side: matplotlib Agg, NumPy, SciPy).
+
+`report(path, out_dir)` draws the report of any results file (simulate, Monte
+Carlo, sweep, tune) from the file alone; `summary(path)` is its printable summary.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mmjax.reports import montecarlo, sweep, tune
+from mmjax.reports.histograms import percentile_table_markdown, robustness_histograms, write_percentile_tables
+from mmjax.reports.montecarlo import report_mc
+from mmjax.reports.simulation import report_simulation, simulation_figures
+from mmjax.reports.simulation import summary_text as simulation_summary
+from mmjax.reports.sweep import heatmap, margin_rows, report_sweep, scale_lines, stability_boundary_mesh
+from mmjax.reports.tune import loss_curve_figure, report_tune
+from mmjax.store.files import file_kind
+from mmjax.store.simulation import read_simulation
+
+
+def report(path, out_dir=None) -> list[str]:
+    """Every figure and table of a results file (written next to it unless `out_dir`); their paths."""
+    kind = file_kind(path)
+    draw = {"mmjax.simulate": report_simulation, "mmjax.mc": report_mc, "mmjax.sweep": report_sweep,
+            "mmjax.tune": report_tune}[kind]  # fmt: skip
+    return draw(Path(path), out_dir)
+
+
+def summary(path) -> str:
+    """The printable summary of a results file of any kind."""
+    kind = file_kind(path)
+    if kind == "mmjax.simulate":
+        data = read_simulation(path)
+        return simulation_summary(data.cfg, data.channels, data.metrics)
+    return {"mmjax.mc": montecarlo.summary_text, "mmjax.sweep": sweep.summary_text,
+            "mmjax.tune": tune.summary_text}[kind](path)  # fmt: skip
+
+
+__all__ = [
+    "heatmap",
+    "loss_curve_figure",
+    "margin_rows",
+    "percentile_table_markdown",
+    "report",
+    "report_mc",
+    "report_simulation",
+    "report_sweep",
+    "report_tune",
+    "robustness_histograms",
+    "scale_lines",
+    "simulation_figures",
+    "stability_boundary_mesh",
+    "summary",
+    "write_percentile_tables",
+]

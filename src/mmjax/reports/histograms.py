@@ -19,7 +19,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mmjax.core.metrics import METRIC_INFO  # noqa: E402
 from mmjax.analysis.statistics import (
     NOT_SUMMARIZED,
     Channels,
@@ -29,14 +28,12 @@ from mmjax.analysis.statistics import (
     summarize_column,
     unit_of,
 )  # noqa: E402
+from mmjax.domain.catalog import METRIC_INFO  # noqa: E402
+from mmjax.reports.style import DPI, run_colors  # noqa: E402
 
-DPI = 130
 ROW_HEIGHT = 3.2  # inches per panel row
 FIG_WIDTH = 10.0
 LOG_DECADES = 2.0  # log-x axis when the finite positive values span more than this
-# the project's colors for the two usual runs (as in `mmjax.plots`), then the default cycle
-RUN_COLORS = {"SMC + NDO": "C0", "SMC alone": "C3"}
-_CYCLE = ["C0", "C3", "C2", "C1", "C4", "C5", "C6", "C8", "C9", "C7"]
 
 CSV_COLUMNS = (
     "run",
@@ -54,19 +51,6 @@ CSV_COLUMNS = (
     "n_finite",
     "n_nonfinite",
 )
-
-
-def _run_colors(labels: Sequence[str]) -> dict[str, str]:
-    """A distinct color per run; the usual two runs keep their project colors."""
-    reserved = {RUN_COLORS[k] for k in labels if k in RUN_COLORS}
-    out: dict[str, str] = {}
-    for lab in labels:
-        c = RUN_COLORS.get(lab)
-        if c is None or c in out.values():
-            used = set(out.values()) | reserved
-            c = next((x for x in _CYCLE if x not in used), "k")
-        out[lab] = c
-    return out
 
 
 def _metric_names(runs: Mapping[str, Mapping], metric_names: Sequence[str] | None) -> list[str]:
@@ -205,7 +189,7 @@ def robustness_histograms(
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    colors = _run_colors(list(runs))
+    colors = run_colors(list(runs))
     paths = []
     for name in _metric_names(runs, metric_names):
         panels = _panels(runs, name, channels)

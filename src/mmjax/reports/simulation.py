@@ -10,23 +10,19 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-DPI = 130
-LABELS = {"ndo": "SMC + NDO", "none": "SMC alone"}
+from mmjax.domain.catalog import ChannelInfo  # noqa: E402
+from mmjax.domain.choices import Status, variant_label  # noqa: E402
+from mmjax.reports.style import save_figure  # noqa: E402
+from mmjax.store.simulation import read_simulation  # noqa: E402
+
 STYLES = {"ndo": dict(color="C0", lw=1.4), "none": dict(color="C3", lw=1.1, ls="--")}
 
 
-def _channel_label(model, i):
-    return f"{model.channels[i]} [{model.units[i]}]"
+def _channel_label(ch: ChannelInfo, i):
+    return f"{ch.names[i]} [{ch.units[i]}]"
 
 
-def _save(fig, path):
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return str(path)
-
-
-def tracking_figure(runs: dict, model, path) -> str:
+def tracking_figure(runs: dict, model: ChannelInfo, path) -> str:
     """Fig. 2: position tracking (left) and tracking error (right, log |z1|), one row per channel."""
     n = model.n
     fig, axes = plt.subplots(n, 2, figsize=(11, 2.4 * n), sharex=True, squeeze=False)
@@ -36,12 +32,12 @@ def tracking_figure(runs: dict, model, path) -> str:
         ax = axes[i, 0]
         ax.plot(t, first["q_d"][:, i], color="k", lw=2.2, alpha=0.35, label="desired $q_d$")
         for name, tr in runs.items():
-            ax.plot(t, tr["q"][:, i], label=LABELS.get(name, name), **STYLES.get(name, {}))
+            ax.plot(t, tr["q"][:, i], label=variant_label(name), **STYLES.get(name, {}))
         ax.set_ylabel(_channel_label(model, i))
         ax = axes[i, 1]
         for name, tr in runs.items():
             err = np.abs(np.asarray(tr["q"][:, i]) - np.asarray(tr["q_d"][:, i]))
-            ax.semilogy(t, np.maximum(err, 1e-12), label=LABELS.get(name, name), **STYLES.get(name, {}))
+            ax.semilogy(t, np.maximum(err, 1e-12), label=variant_label(name), **STYLES.get(name, {}))
         ax.set_ylabel(f"|z1| [{model.units[i]}]")
         ax.grid(True, which="major", alpha=0.3)
     axes[0, 0].set_title("Position tracking")
@@ -50,18 +46,18 @@ def tracking_figure(runs: dict, model, path) -> str:
     axes[0, 1].legend(loc="upper right", fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    return _save(fig, path)
+    return str(save_figure(fig, path))
 
 
-def control_figure(runs: dict, model, path) -> str:
+def control_figure(runs: dict, model: ChannelInfo, path) -> str:
     """Fig. 3: control input per channel."""
     n = model.n
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.2 * n), sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[i, 0]
         for name, tr in runs.items():
-            ax.plot(tr["t"], tr["tau"][:, i], label=LABELS.get(name, name), **STYLES.get(name, {}))
-        ax.set_ylabel(f"τ_{model.channels[i]} [{model.torque_units[i]}]")
+            ax.plot(tr["t"], tr["tau"][:, i], label=variant_label(name), **STYLES.get(name, {}))
+        ax.set_ylabel(f"τ_{model.names[i]} [{model.torque_units[i]}]")
         # the initial transient dominates; zoom the axis to the bulk of the signal
         vals = np.concatenate([np.asarray(tr["tau"][:, i]) for tr in runs.values()])
         lo, hi = np.percentile(vals, [0.5, 99.5])
@@ -71,10 +67,10 @@ def control_figure(runs: dict, model, path) -> str:
     axes[0, 0].set_title("Control input (axis clipped to the 0.5–99.5 % range; peak in the table)")
     axes[0, 0].legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("t [s]")
-    return _save(fig, path)
+    return str(save_figure(fig, path))
 
 
-def disturbance_figure(run: dict, model, path) -> str:
+def disturbance_figure(run: dict, model: ChannelInfo, path) -> str:
     """Fig. 4: external disturbance, lumped disturbance and the NDO's estimate."""
     n = model.n
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.2 * n), sharex=True, squeeze=False)
@@ -83,23 +79,15 @@ def disturbance_figure(run: dict, model, path) -> str:
         ax.plot(run["t"], run["d"][:, i], color="k", lw=2.2, alpha=0.35, label="external d")
         ax.plot(run["t"], run["d_lumped"][:, i], color="C2", lw=1.0, ls=":", label="lumped (true)")
         ax.plot(run["t"], run["d_hat"][:, i], color="C0", lw=1.2, label="estimate d̂")
-        ax.set_ylabel(f"d_{model.channels[i]} [{model.torque_units[i]}]")
+        ax.set_ylabel(f"d_{model.names[i]} [{model.torque_units[i]}]")
         ax.grid(True, alpha=0.3)
     axes[0, 0].set_title("External disturbance and its NDO estimate")
     axes[0, 0].legend(loc="lower right", fontsize=8)
     axes[-1, 0].set_xlabel("t [s]")
-    return _save(fig, path)
+    return str(save_figure(fig, path))
 
 
-def _arm_channels(model) -> list[int]:
-    """Channels a base path does not drive (zero rows of `Model.base_map`); all without one."""
-    if model.base_map is None:
-        return list(range(model.n))
-    rows = np.asarray(model.base_map(model.nominal))
-    return [i for i in range(model.n) if not np.any(rows[i])]
-
-
-def path_figure(runs: dict, model, path) -> str:
+def path_figure(runs: dict, model: ChannelInfo, path) -> str:
     """Base path in the x–y plane (desired vs driven), base position error and arm angles.
 
     For models with a pose; `runs` trajectories hold ``pose`` and ``pose_d`` (T, n_pose).
@@ -108,7 +96,7 @@ def path_figure(runs: dict, model, path) -> str:
     t = np.asarray(first["t"])
     pose_d = np.asarray(first.get("pose_d", np.full_like(first["pose"], np.nan)))
     has_d = bool(np.all(np.isfinite(pose_d[:, :2])))
-    arm = _arm_channels(model)
+    arm = list(model.arm)
     n_right = len(arm) + (1 if has_d else 0)
     fig = plt.figure(figsize=(12, max(5.0, 2.0 * n_right + 1.0)))
     grid = fig.add_gridspec(max(n_right, 1), 2, width_ratios=(1.15, 1.0))
@@ -118,7 +106,7 @@ def path_figure(runs: dict, model, path) -> str:
                 label="desired path")  # fmt: skip
     for name, tr in runs.items():
         pose = np.asarray(tr["pose"])
-        ax.plot(pose[:, 0], pose[:, 1], label=f"driven, {LABELS.get(name, name)}",
+        ax.plot(pose[:, 0], pose[:, 1], label=f"driven, {variant_label(name)}",
                 **STYLES.get(name, {}))  # fmt: skip
         ax.plot(pose[-1, 0], pose[-1, 1], marker="s", ms=6, color=STYLES.get(name, {}).get("color"))
     start = np.asarray(first["pose"])[0]
@@ -139,7 +127,7 @@ def path_figure(runs: dict, model, path) -> str:
         lows = []
         for name, tr in runs.items():
             e = np.hypot(*(np.asarray(tr["pose"])[:, :2] - np.asarray(tr["pose_d"])[:, :2]).T)
-            axe.semilogy(t, np.maximum(e, 1e-12), label=LABELS.get(name, name), **STYLES.get(name, {}))
+            axe.semilogy(t, np.maximum(e, 1e-12), label=variant_label(name), **STYLES.get(name, {}))
             positive = e[1:][e[1:] > 0]
             if positive.size:
                 lows.append(np.percentile(positive, 2))
@@ -155,7 +143,7 @@ def path_figure(runs: dict, model, path) -> str:
         axa = fig.add_subplot(grid[row + j, 1], sharex=right[0] if right else None)
         axa.plot(t, first["q_d"][:, i], color="k", lw=2.2, alpha=0.35, label="desired")
         for name, tr in runs.items():
-            axa.plot(t, tr["q"][:, i], label=LABELS.get(name, name), **STYLES.get(name, {}))
+            axa.plot(t, tr["q"][:, i], label=variant_label(name), **STYLES.get(name, {}))
         axa.set_ylabel(_channel_label(model, i))
         axa.grid(True, alpha=0.3)
         if j == 0:
@@ -165,10 +153,10 @@ def path_figure(runs: dict, model, path) -> str:
         right[-1].set_xlabel("t [s]")
         for a in right[:-1]:
             a.tick_params(labelbottom=False)
-    return _save(fig, path)
+    return str(save_figure(fig, path))
 
 
-def simulation_figures(runs: dict, model, out_dir) -> list[str]:
+def simulation_figures(runs: dict, model: ChannelInfo, out_dir) -> list[str]:
     """Fig. 2–4 (and, for a model with a pose, the path figure) from trajectories
     {variant: trajectory dict}; returns the PNG paths."""
     out = Path(out_dir)
@@ -178,6 +166,42 @@ def simulation_figures(runs: dict, model, out_dir) -> list[str]:
     ]
     if "ndo" in runs:
         paths.append(disturbance_figure(runs["ndo"], model, out / "fig4_disturbance.png"))
-    if model.n_pose >= 2 and "pose" in next(iter(runs.values())):
+    first = next(iter(runs.values()))
+    if "pose" in first and np.shape(first["pose"])[-1] >= 2:  # models with a mobile base
         paths.append(path_figure(runs, model, out / "fig5_path.png"))
     return paths
+
+
+def report_simulation(path, out_dir=None) -> list[str]:
+    """Fig. 2–4 (Fig. 5 for a base path) of a ``simulate.h5``, next to it unless `out_dir`."""
+    data = read_simulation(path)
+    out = Path(out_dir) if out_dir is not None else Path(path).parent
+    out.mkdir(parents=True, exist_ok=True)
+    return simulation_figures(data.trajectories, data.channels, out)
+
+
+def summary_text(cfg: dict, channels: ChannelInfo, metrics: dict, compile_seconds=None, run_seconds=None) -> str:
+    """The figures the paper's scenario must show, per variant, as printable text."""
+    t0 = cfg["simulation"]["transient"]
+    T = cfg["simulation"]["horizon"]
+    lines = []
+    fmt = lambda v: "[" + ", ".join(f"{x:.3e}" for x in np.atleast_1d(v)) + "]"  # noqa: E731
+    for variant, m in metrics.items():
+        lines.append(f"{variant:>5}: tracking RMS over t ∈ [{t0:g}, {T:g}] s per channel "
+                     f"{channels.names}: {fmt(m['rms_z1_late'])}")  # fmt: skip
+        lines.append(f"{'':>5}  disturbance-estimate RMS error over [{t0:g}, {T:g}] s: "
+                     f"{fmt(m['rms_obs_error_late'])}")  # fmt: skip
+        lines.append(f"{'':>5}  peak |τ| {fmt(m['peak_tau'])}, settling time "
+                     f"{float(m['settling_time']):.3f} s, status {Status(int(m['status'])).label}")  # fmt: skip
+        if "rms_base_error_late" in m:  # models with a pose
+            lines.append(f"{'':>5}  base position error over [{t0:g}, {T:g}] s: RMS "
+                         f"{float(m['rms_base_error_late']):.3e} m, max "
+                         f"{float(m['max_base_error_late']):.3e} m (whole run RMS "
+                         f"{float(m['rms_base_error']):.3e} m)")  # fmt: skip
+    if "ndo" in metrics and "none" in metrics:
+        ratio = metrics["none"]["rms_z1_late"] / metrics["ndo"]["rms_z1_late"]
+        lines.append(f"tracking RMS ratio SMC alone / SMC + NDO per channel: "
+                     f"{', '.join(f'{r:.0f}x' for r in ratio)}")  # fmt: skip
+    for v in compile_seconds or {}:
+        lines.append(f"{v:>5}: compile {compile_seconds[v]:.2f} s, run {run_seconds[v]:.3f} s")
+    return "\n".join(lines)

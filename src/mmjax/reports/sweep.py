@@ -32,24 +32,27 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 from matplotlib.transforms import offset_copy  # noqa: E402
 
-from mmjax.reports.histograms import DPI, _run_colors  # noqa: E402
-from mmjax.analysis.statistics import PER_CHANNEL_METRICS, FailureSpec, metric_units, unit_of  # noqa: E402
-from mmjax.jobs.sweep_design import Axis, Statistic, point_tables, stability_margin  # noqa: E402
-from mmjax.store.sweep import LABELS, SweepData, best_over_gains, design_best, read_sweep, robustness_margin  # noqa: E402
+from mmjax.analysis.margins import robustness_margin  # noqa: E402
+from mmjax.analysis.statistics import unit_of  # noqa: E402
+from mmjax.analysis.sweep import best_over_gains, design_best  # noqa: E402
+from mmjax.config.design import point_tables  # noqa: E402
+from mmjax.config.sweep import Axis  # noqa: E402
+from mmjax.domain.catalog import GAIN_NAMES, PER_CHANNEL_METRICS  # noqa: E402
+from mmjax.domain.choices import variant_label  # noqa: E402
+from mmjax.domain.specs import FailureSpec, Statistic  # noqa: E402
+from mmjax.reports.style import DPI, run_colors  # noqa: E402
+from mmjax.store.sweep import SweepData, read_sweep  # noqa: E402
 
 STAT_WORDS = {"mean": "mean", "std": "std", "p50": "median", "p90": "p90", "p95": "p95", "p99": "p99", "max": "max"}
 CMAP = "YlOrRd"  # light = good, dark red = bad (every statistic: bigger is worse)
 
 
 def _label(v: str) -> str:
-    return LABELS.get(v, v)
+    return variant_label(v)
 
 
 def _units(data: SweepData):
-    from mmjax.core.models import get_model
-
-    model = get_model(data.cfg["model"]["name"])
-    return metric_units(model.units, model.torque_units)
+    return data.channel_info.metric_units()
 
 
 def statistic_title(data: SweepData, st: Statistic) -> str:
@@ -80,8 +83,7 @@ def _config_value(data: SweepData, a: Axis) -> float | None:
     cfg = data.cfg
     if a.name == "bandwidth":
         return None if cfg["observer"]["L0"] is not None else float(cfg["observer"]["bandwidth"])
-    base, _ = point_tables(cfg, (), np.zeros((1, 0)))
-    v = base[a.name][0]
+    v = np.asarray(data.config_gains[a.name])
     if a.channel is not None:
         return float(v[a.channel])
     return float(v[0]) if np.allclose(v, v[0]) else None
@@ -129,8 +131,9 @@ def stability_boundary_mesh(data: SweepData, ax_x: Axis, ax_y: Axis, gx: np.ndar
     mx, my = np.meshgrid(gx, gy)
     axes = [ax_x, ax_y] + [a for a in others if a.key in held]
     vals = [mx.ravel(), my.ravel()] + [np.full(mx.size, held[a.key]) for a in axes[2:]]
-    gains, _ = point_tables(data.cfg, axes, np.stack(vals, axis=1))
-    return stability_margin(gains).reshape(mx.shape)
+    base = {g: data.gains[g][0] for g in GAIN_NAMES}  # L0 does not enter the condition
+    _, _, margin = point_tables(base, np.zeros_like(base["L0"]), axes, np.stack(vals, axis=1))
+    return margin.reshape(mx.shape)
 
 
 class _GridCoord:
@@ -282,7 +285,7 @@ def heatmap(
             bad = good & ~data.stable
             if bad.any():
                 ax.scatter(cx_.to_plot(xv[bad]), cy_.to_plot(yv[bad]), marker="x", color="k", s=30, lw=1.0)
-            ib = design_best(d, prim, data.points_done & data.stable, tb)
+            ib = design_best(d.grid_shape, [a.is_scale for a in d.axes], prim, data.points_done & data.stable, tb)
             best_xy = None if ib < 0 else (cx_.to_plot(xv[ib]), cy_.to_plot(yv[ib]))
             best_val = None if ib < 0 else prim[ib]
             held_txt = "the other axes vary from point to point" if len(d.axes) > 2 else ""
@@ -527,7 +530,7 @@ def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statisti
         f = data.failure[v]
         vals = data.values(st, v)
         for li, (held, pts) in enumerate(lines):
-            c = colors[li] if colors[li] is not None else _run_colors([_label(x) for x in variants])[_label(v)]
+            c = colors[li] if colors[li] is not None else run_colors([_label(x) for x in variants])[_label(v)]
             lab = (
                 ", ".join(f"{k} = {_fmt(val)}" for k, val in held.items() if k == d.axes[others[0]].key)
                 if others
@@ -585,7 +588,7 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
     ax_a = d.axes[keys.index(against)]
     sc = d.axes[keys.index(scale)]
     fig, ax = plt.subplots(figsize=(7.2, 4.6))
-    colors = _run_colors([_label(v) for v in data.variants])
+    colors = run_colors([_label(v) for v in data.variants])
     drawn = False
     for v in data.variants:
         rs = [r for r in rows if r["variant"] == v and r["axis"] == scale]
@@ -675,7 +678,7 @@ def report_sweep(path, out_dir=None) -> list[str]:
 def _gain_lines(data: SweepData, a: Axis, out, stats) -> Path:
     """A one-axis gain sweep: each statistic against the gain, one line per variant."""
     fig, axs = plt.subplots(len(stats), 1, figsize=(6.4, 2.6 * len(stats)), sharex=True, squeeze=False)
-    colors = _run_colors([_label(v) for v in data.variants])
+    colors = run_colors([_label(v) for v in data.variants])
     x = np.asarray(a.values) * a.display_factor
     for ax, s in zip(axs[:, 0], stats, strict=True):
         st = Statistic.parse(s, data.channels)

@@ -1,93 +1,58 @@
-"""HDF5 results files (host side; never imported by the jitted core).
+"""Simulation results files (``simulate.h5``): decimated trajectories of each run variant.
 
-Simulation files: one group per run variant (``ndo``, ``none``) holding the
-decimated trajectories; metrics as group attributes; the resolved config
-(JSON) and provenance as file attributes; units and descriptions as dataset
-attributes. Files are written to a temporary name and renamed when complete,
-so a crash never leaves a truncated file under the final name.
+attrs: kind="mmjax.simulate", schema_version, config (JSON), config_hash, provenance,
+       channels, channel_units, input_units, end_time
+/<variant>/<signal> (T, ...)      trajectories (t, q, qd, q_d, tau, d_hat, ...; mmjax.domain.catalog)
+/<variant>/metrics/<name> ([n])   metrics of the run
 """
 
 from __future__ import annotations
 
-import os
+import dataclasses
 from pathlib import Path
 
-import h5py
 import numpy as np
 
-from mmjax.config.validation import to_json
-from mmjax.core.metrics import METRIC_INFO
-from mmjax.provenance import now
+from mmjax.domain.catalog import METRIC_INFO, TRAJECTORY_INFO, ChannelInfo
+from mmjax.runtime import now
+from mmjax.store.files import atomic_h5, open_results, put, read_channels, read_config, write_header
 
-TRAJECTORY_INFO = {
-    "t": ("s", "time"),
-    "q": ("q", "joint positions"),
-    "qd": ("qd", "joint velocities"),
-    "q_d": ("q", "desired joint positions"),
-    "pose": ("pose", "base pose from the constraint (nonholonomic models)"),
-    "pose_d": ("pose", "desired base pose of the reference (NaN if it prescribes none)"),
-    "tau": ("tau", "applied control input"),
-    "tau_cmd": ("tau", "commanded control input (before saturation)"),
-    "d": ("tau", "external disturbance d(t)"),
-    "d_lumped": ("tau", "lumped disturbance the observer should estimate"),
-    "d_hat": ("tau", "disturbance estimate"),
-    "s": ("qd", "sliding variable s = k z1 + z2"),
-}
+KIND = "mmjax.simulate"
 
 
-def unit_for(kind: str, model) -> str:
-    """A unit string for a unit kind and a model's channels."""
-    if kind == "q":
-        return ", ".join(model.units)
-    if kind == "qd":
-        return ", ".join(f"{u}/s" for u in model.units)
-    if kind == "tau":
-        return ", ".join(model.torque_units)
-    if kind == "pose":
-        return "m, m, rad"
-    return kind
+def write_simulation(path, cfg: dict, prov: dict, channels: ChannelInfo, runs: dict[str, tuple[dict, dict]]) -> Path:
+    """Write a simulation file atomically.
 
-
-def write_attrs(obj, attrs: dict):
-    for k, v in attrs.items():
-        obj.attrs[k] = v
-
-
-def atomic_path(path: Path) -> Path:
-    return path.with_name(path.name + ".partial")
-
-
-def write_simulation(path, cfg: dict, prov: dict, model, runs: dict[str, tuple[dict, dict]]):
-    """Write a simulation file.
-
-    Args:
-        path: destination .h5.
-        cfg: resolved config; prov: provenance dict.
-        model: the `Model` (for units and channel names).
-        runs: variant name -> (trajectory dict of arrays (T, ...), metrics dict).
+    runs: variant name -> (trajectory dict of arrays (T, ...), metrics dict).
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = atomic_path(path)
-    with h5py.File(tmp, "w") as f:
-        f.attrs["config"] = to_json(cfg)
-        f.attrs["kind"] = "mmjax.simulate"
-        f.attrs["channels"] = list(model.channels)
-        write_attrs(f, prov)
+    with atomic_h5(path) as f:
+        write_header(f, KIND, cfg, prov, channels)
         for variant, (traj, metrics) in runs.items():
-            g = f.create_group(variant)
             for name, arr in traj.items():
-                arr = np.asarray(arr)
-                ds = g.create_dataset(name, data=arr, compression="gzip", shuffle=True)
                 unit, desc = TRAJECTORY_INFO.get(name, ("", name))
-                ds.attrs["units"] = unit_for(unit, model)
-                ds.attrs["description"] = desc
-            m = g.create_group("metrics")
+                put(f, f"{variant}/{name}", arr, channels.unit(unit), desc)
             for name, val in metrics.items():
-                ds = m.create_dataset(name, data=np.asarray(val))
                 unit, desc = METRIC_INFO[name]
-                ds.attrs["units"] = unit_for(unit, model)
-                ds.attrs["description"] = desc
+                f.create_dataset(f"{variant}/metrics/{name}", data=np.asarray(val))
+                f[f"{variant}/metrics/{name}"].attrs.update(units=channels.unit(unit), description=desc)
         f.attrs["end_time"] = now()
-    os.replace(tmp, path)
-    return path
+    return Path(path)
+
+
+@dataclasses.dataclass
+class SimulationData:
+    """A ``simulate.h5`` read back: trajectories[variant][signal], metrics[variant][name]."""
+
+    cfg: dict
+    channels: ChannelInfo
+    trajectories: dict
+    metrics: dict
+    attrs: dict
+
+
+def read_simulation(path) -> SimulationData:
+    with open_results(path, KIND) as f:
+        variants = [k for k in f if k != "metrics"]
+        traj = {v: {k: f[f"{v}/{k}"][()] for k in f[v] if k != "metrics"} for v in variants}
+        metrics = {v: {k: f[f"{v}/metrics/{k}"][()] for k in f[f"{v}/metrics"]} for v in variants}
+        return SimulationData(read_config(f.attrs), read_channels(f.attrs), traj, metrics, dict(f.attrs))

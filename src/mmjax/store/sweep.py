@@ -5,8 +5,8 @@ Layout of ``sweep.h5`` (plain h5py; dimension scales so xarray can name the axes
 dimension scale per axis, e.g. ``c1`` × ``k``), else one ``point`` dimension
 with the axis values as (P,) coordinates::
 
-    attrs: kind="mmjax.sweep", config (JSON), config_hash, provenance, design, axes (JSON),
-           point_dims, n_points, n_samples, chunk_size, common_random_numbers, channels,
+    attrs: kind="mmjax.sweep", schema_version, config (JSON), config_hash, provenance, design, axes (JSON),
+           point_dims, n_points, n_samples, chunk_size, common_random_numbers, channels, channel_units, input_units,
            failure_spec, confidence, complete, n_chunks_done
     /<axis key> (n_axis,) or (P,)            axis values (grid: dimension scales)
     /point (P,), /sample (N,), /channel (n,), /statistic (7,)   dimension scales
@@ -14,6 +14,7 @@ with the axis values as (P,) coordinates::
     /stable (D...) bool                      h (c1 + k) > 1/4 on every channel
     /stability_margin (D...)                 min over channels of h (c1 + k) − 1/4
     /gains/<name> (D..., n), /scales/<name> (D...)   what each point ran with
+    /config_gains/<name> (n,)                the config's own gains (L0 resolved)
     /draws/<name> (D..., N, ...)             per-sample drawn parameters and disturbances
     /<variant>/metrics/<name> (D..., N[, n]) per-sample metrics (variant: ndo | none)
     /<variant>/stats/<name> (D..., 7[, n])   mean, std, p50, p90, p95, p99, max per point
@@ -32,180 +33,44 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 from pathlib import Path
-from typing import NamedTuple
 
-import h5py
 import numpy as np
 
-from mmjax.config.validation import from_json, to_json
-from mmjax.store.simulation import unit_for
-from mmjax.engine.journal import config_hash
-from mmjax.core.metrics import METRIC_INFO
-from mmjax.core.models import get_model
-from mmjax.provenance import now
-from mmjax.store.montecarlo import STATISTICS, _draw_schema, _metric_schema, _stats, _worst, rows_from_chunks
-from mmjax.analysis.statistics import FailureSpec, clopper_pearson
-from mmjax.jobs.sweep_design import Axis, Statistic, SweepDesign
-from mmjax.uncertainty import DRAW_UNITS
+from mmjax.analysis.sweep import design_best, point_failures, point_statistics, statistic_values
+from mmjax.config.design import SweepDesign
+from mmjax.config.sweep import Axis
+from mmjax.domain.catalog import METRIC_INFO, STATISTICS, ChannelInfo, draw_info
+from mmjax.domain.choices import variant_label
+from mmjax.domain.specs import Statistic
+from mmjax.runtime import now
+from mmjax.store.files import (
+    atomic_h5,
+    dimension_scale,
+    open_results,
+    put,
+    read_channels,
+    read_config,
+    rows_from_chunks,
+    write_header,
+)
 
-LABELS = {"ndo": "SMC + NDO", "none": "SMC alone"}
-
-
-# --------------------------------------------------------------------------- per-point statistics
-
-
-def point_statistics(metrics: dict, done: np.ndarray) -> tuple[dict, dict]:
-    """Statistics and worst-sample indices per point.
-
-    metrics[name]: (P, N, ...) per-sample metrics; done: (P, N) bool, finished samples.
-    Returns (stats[name] (P, 7, ...), worst[name] (P, ...)) over the finished samples.
-    """
-    stats, worst = {}, {}
-    for k, x in metrics.items():
-        if k in ("status", "fail_time"):
-            continue
-        mask = done.reshape(done.shape + (1,) * (x.ndim - 2))
-        xs = np.moveaxis(np.where(mask, x, np.nan), 1, 0)  # (N, P, ...)
-        stats[k] = np.moveaxis(_stats(xs), 0, 1)
-        worst[k] = _worst(xs)
-    return stats, worst
+KIND = "mmjax.sweep"
 
 
-def point_failures(metrics: dict, done: np.ndarray, spec: str, confidence: float, channels) -> dict:
-    """P(failure) per point: k, n (finished samples), p = k/n and its Clopper–Pearson interval, each (P,)."""
-    p_, n_ = done.shape
-    flat = {k: v.reshape(p_ * n_, *v.shape[2:]) for k, v in metrics.items()}
-    fail = FailureSpec.parse(spec, channels=channels).mask(flat, channels).reshape(p_, n_) & done
-    k = fail.sum(1)
-    n = done.sum(1)
-    lo, hi = np.full(p_, np.nan), np.full(p_, np.nan)
-    for i in np.flatnonzero(n):
-        lo[i], hi[i] = clopper_pearson(int(k[i]), int(n[i]), confidence)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        p = np.where(n > 0, k / np.maximum(n, 1), np.nan)
-    return {"k": k.astype(np.int64), "n": n.astype(np.int64), "p": p, "ci_low": lo, "ci_high": hi}
+@dataclasses.dataclass
+class PointTables:
+    """What each design point runs with: gains[name] (P, n), scales[name] (P,), and its stability
+    margin (P,): min over channels of h (c1 + k) − 1/4; config_gains: the config's own gains."""
 
+    gains: dict
+    scales: dict
+    margin: np.ndarray
+    config_gains: dict  # name -> (n,): the config's own gains (L0 resolved)
 
-def statistic_values(stats: dict, failure: dict, statistic: Statistic) -> np.ndarray:
-    """(P,) values of `statistic` from per-point stats[name] (P, 7, ...) and failure['p'] (P,).
-
-    A per-channel metric without a channel gives the worst channel.
-    """
-    if statistic.stat == "failure":
-        return np.asarray(failure["p"], np.float64)
-    s = stats[statistic.metric][:, STATISTICS.index(statistic.stat)]
-    if s.ndim == 2:
-        if statistic.channel is not None:
-            return s[:, statistic.channel]
-        with np.errstate(all="ignore"):
-            import warnings
-
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                return np.nanmax(s, axis=1)
-    return s
-
-
-def best_point(values: np.ndarray, eligible: np.ndarray, tiebreak: np.ndarray | None = None) -> int:
-    """Index of the smallest finite value among `eligible` points (ties broken by `tiebreak`); −1 if none."""
-    ok = eligible & np.isfinite(values)
-    if not ok.any():
-        return -1
-    idx = np.flatnonzero(ok)
-    keys = [values[idx]] if tiebreak is None else [np.nan_to_num(tiebreak[idx], nan=np.inf), values[idx]]
-    return int(idx[np.lexsort(keys)[0]])
-
-
-def best_over_gains(
-    values: np.ndarray, eligible: np.ndarray, shape, is_scale, tiebreak: np.ndarray | None = None
-) -> int:
-    """The best point of a grid: the gain setting whose worst value over the uncertainty-scale axes is smallest.
-
-    values, eligible, tiebreak: (P,) over the grid `shape` (C order); is_scale: per axis, whether it
-    is an uncertainty scale (a larger scale is not a better choice, so those axes are worst-cased, not
-    optimized). Returns the flat index of that gain setting at its worst scale values; −1 when no
-    gain setting is eligible at every scale, or when no axis is a gain.
-    """
-    if all(is_scale):
-        return -1
-    scale_axes = tuple(i for i, sc in enumerate(is_scale) if sc)
-    v = np.where(eligible & np.isfinite(values), values, np.nan).reshape(shape)
-    gain_shape = tuple(n for n, sc in zip(shape, is_scale, strict=True) if not sc)
-    worst = v.max(axis=scale_axes) if scale_axes else v  # NaN anywhere (not run, unstable) rules a setting out
-    tb = None
-    if tiebreak is not None:
-        t = np.asarray(tiebreak, float).reshape(shape)
-        tb = (t.max(axis=scale_axes) if scale_axes else t).ravel()
-    combo = best_point(worst.ravel(), np.isfinite(worst.ravel()), tb)
-    if combo < 0:
-        return -1
-    g_multi = list(np.unravel_index(combo, gain_shape))
-    at = v[tuple(slice(None) if sc else g_multi.pop(0) for sc in is_scale)]  # over the scale axes, at this setting
-    s_multi = list(np.unravel_index(int(np.argmax(at)), at.shape)) if scale_axes else []
-    g_multi = list(np.unravel_index(combo, gain_shape))
-    full = tuple(s_multi.pop(0) if sc else g_multi.pop(0) for sc in is_scale)
-    return int(np.ravel_multi_index(full, shape))
-
-
-def design_best(design: SweepDesign, values, eligible, tiebreak=None) -> int:
-    """`best_over_gains` for a grid; for a sampled design the best of all eligible points (−1: no gain axis)."""
-    is_scale = [a.is_scale for a in design.axes]
-    if design.grid_shape is not None:
-        return best_over_gains(values, eligible, design.grid_shape, is_scale, tiebreak)
-    return -1 if all(is_scale) else best_point(values, eligible, tiebreak)
-
-
-# --------------------------------------------------------------------------- robustness margins
-
-
-class RobustnessMargin(NamedTuple):
-    """The largest uncertainty scale at which P(failure) stays ≤ level (among the scales run).
-
-    estimate: from the point estimates k/n; lo: from the Clopper–Pearson upper
-    bounds (P(failure) ≤ level certified at every scale up to it); hi: from the
-    lower bounds (P(failure) > level not yet certified below it). NaN when
-    even the smallest scale fails the test; `censored` when the estimate is
-    the largest scale run (the true margin may be larger).
-    """
-
-    level: float
-    estimate: float
-    lo: float
-    hi: float
-    censored: bool
-
-
-def robustness_margin(scale, k, n, level: float, confidence: float = 0.95) -> RobustnessMargin:
-    """Robustness margin along one uncertainty axis.
-
-    scale: (m,) scale values; k, n: (m,) failures and samples at each scale;
-    level: the failure-probability level; confidence: of the Clopper–Pearson intervals.
-    """
-    scale, k, n = (np.asarray(x) for x in (scale, k, n))
-    order = np.argsort(scale)
-    scale, k, n = scale[order].astype(float), k[order], n[order]
-    p = k / np.maximum(n, 1)
-    ci = np.array(
-        [clopper_pearson(int(a), int(b), confidence) if b > 0 else (np.nan, np.nan) for a, b in zip(k, n, strict=True)]
-    )
-
-    def largest(passes):
-        passes = np.where(np.isnan(passes), False, passes).astype(bool)
-        if not passes[0]:
-            return np.nan
-        first_bad = np.flatnonzero(~passes)
-        return scale[-1] if first_bad.size == 0 else scale[first_bad[0] - 1]
-
-    est = largest(p <= level)
-    return RobustnessMargin(
-        level=float(level),
-        estimate=float(est),
-        lo=float(largest(ci[:, 1] <= level)),
-        hi=float(largest(ci[:, 0] <= level)),
-        censored=bool(np.isfinite(est) and est == scale[-1]),
-    )
+    @property
+    def stable(self) -> np.ndarray:
+        return self.margin > 0
 
 
 # --------------------------------------------------------------------------- writing
@@ -217,16 +82,27 @@ def _attach(ds, scales):
             ds.dims[i].attach_scale(s)
 
 
-def write_sweep_file(path, plan, prov: dict, draw_schema: dict, metric_schema: dict, chunks: dict) -> tuple[Path, bool]:
-    """Write ``sweep.h5`` from chunk arrays {c: {"draws/x": rows, "<variant>/<metric>": rows}}."""
-    path = Path(path)
-    cfg = plan.cfg
-    model = get_model(cfg["model"]["name"])
-    design = plan.design
-    P, N, B = plan.n_points, plan.n_samples, plan.chunk_size
+def write_sweep_file(
+    path,
+    cfg: dict,
+    prov: dict,
+    channels: ChannelInfo,
+    design: SweepDesign,
+    tables: PointTables,
+    n_samples: int,
+    chunk_size: int,
+    schema: tuple[dict, dict],
+    chunks: dict,
+) -> tuple[Path, bool]:
+    """Write ``sweep.h5`` from chunk arrays {c: {"draws/x": rows, "<variant>/<metric>": rows}}.
+
+    Rows are point-major (row r = sample r % N of point r // N); schema as for `write_mc_file`.
+    """
+    metric_schema, draw_schema = schema
+    P, N, B = design.n_points, n_samples, chunk_size
     R = P * N
     variants = cfg["mc"]["observers"]
-    data, done = rows_from_chunks(R, B, plan.n_chunks, draw_schema, metric_schema, variants, chunks)
+    data, done = rows_from_chunks(R, B, -(-R // B), draw_schema, metric_schema, variants, chunks)
     complete = bool(done.all())
     rows_done = np.repeat(done, B)[:R].reshape(P, N)
     data = {k: v.reshape(P, N, *v.shape[1:]) for k, v in data.items()}
@@ -234,112 +110,78 @@ def write_sweep_file(path, plan, prov: dict, draw_schema: dict, metric_schema: d
     grid = lambda a: a.reshape(*shape, *a.shape[1:])  # noqa: E731  (P, ...) -> (D..., ...)
     spec, conf = cfg["mc"]["failure"], cfg["mc"]["confidence"]
     sweep = cfg["sweep"]
-    primary = Statistic.parse(sweep["statistic"], model.channels)
-    tiebreak = Statistic.parse("p95(rms_total_late)", model.channels)
+    primary = Statistic.parse(sweep["statistic"], channels.names)
+    tiebreak = Statistic.parse("p95(rms_total_late)", channels.names)
 
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with h5py.File(tmp, "w") as f:
-        config_json = to_json(cfg)
+    with atomic_h5(path) as f:
         point_dims = [a.key for a in design.axes] if design.grid_shape is not None else ["point"]
-        f.attrs.update({
-            "kind": "mmjax.sweep", "config": config_json, "config_hash": config_hash(config_json),
-            "design": design.kind, "axes": json.dumps([a.to_dict() for a in design.axes]),
-            "point_dims": point_dims, "n_points": P, "n_samples": N, "chunk_size": B,
-            "common_random_numbers": bool(sweep["common_random_numbers"]), "channels": list(model.channels),
-            "failure_spec": spec, "confidence": conf, "complete": complete, "n_chunks_done": int(done.sum()),
-        })  # fmt: skip
-        f.attrs.update(prov)
+        write_header(f, KIND, cfg, prov, channels, design=design.kind,
+                     axes=json.dumps([a.to_dict() for a in design.axes]), point_dims=point_dims, n_points=P,
+                     n_samples=N, chunk_size=B, common_random_numbers=bool(sweep["common_random_numbers"]),
+                     failure_spec=spec, confidence=conf, complete=complete, n_chunks_done=int(done.sum()))  # fmt: skip
         f.attrs["end_time"] = now()
-
-        def scale(name, values, description=""):
-            ds = f.create_dataset(name, data=values)
-            ds.make_scale(name)
-            if description:
-                ds.attrs["description"] = description
-            return ds
-
         if design.grid_shape is not None:
-            dims = [scale(a.key, np.asarray(a.values), a.label) for a in design.axes]
+            dims = [dimension_scale(f, a.key, np.asarray(a.values), a.label) for a in design.axes]
         else:
-            point = scale("point", np.arange(P), "design point")
+            point = dimension_scale(f, "point", np.arange(P), "design point")
             dims = [point]
             for j, a in enumerate(design.axes):
-                ds = f.create_dataset(a.key, data=design.values[:, j])
-                ds.attrs["description"] = a.label
-                ds.dims[0].attach_scale(point)
+                put(f, a.key, design.values[:, j], description=a.label).dims[0].attach_scale(point)
         for a in design.axes:
             f[a.key].attrs.update({"axis": a.name, "scale": a.scale, "label": a.label,
                                    "display_factor": a.display_factor})  # fmt: skip
-        sample = scale("sample", np.arange(N))
-        channel = scale("channel", np.array(model.channels, dtype="S"))
-        statistic = scale("statistic", np.array(STATISTICS, dtype="S"))
+        sample = dimension_scale(f, "sample", np.arange(N))
+        channel = dimension_scale(f, "channel", np.array(channels.names, dtype="S"))
+        statistic = dimension_scale(f, "statistic", np.array(STATISTICS, dtype="S"))
         nd = len(dims)
         f.create_dataset("chunks_done", data=done)
 
-        def put(name, arr, extra=(), **attrs):
+        def put_points(name, arr, extra=(), units=None, description=None, **attrs):
             """Dataset (D..., *extra dims...) with the point dims and the given trailing dims attached."""
             arr = np.asarray(arr)
-            kw = dict(compression="gzip", shuffle=True) if arr.size > 64 else {}
-            ds = f.create_dataset(name, data=arr, **kw)
+            ds = put(f, name, arr, units, description, **attrs)
             trailing = list(extra) + [None] * (arr.ndim - nd - len(extra))
-            if arr.ndim > nd + len(extra) and arr.shape[-1] == model.n and trailing[-1] is None:
+            if arr.ndim > nd + len(extra) and arr.shape[-1] == channels.n and trailing[-1] is None:
                 trailing[-1] = channel
             _attach(ds, dims + trailing)
-            ds.attrs.update(attrs)
             return ds
 
-        put("points_done", grid(rows_done.all(1)), description="every sample of the point is in the file")
-        put("stable", grid(plan.stable), description="h (c1 + k) > 1/4 on every channel (Lyapunov condition)")
-        put("stability_margin", grid(plan.margin), description="min over channels of h (c1 + k) - 1/4")
-        for g, arr in plan.gains.items():
-            put(f"gains/{g}", grid(arr), description=f"gain {g} of each point")
-        for s, arr in plan.scales.items():
-            put(f"scales/{s}", grid(arr), description=f"uncertainty scale {s} of each point")
+        put_points("points_done", grid(rows_done.all(1)), description="every sample of the point is in the file")
+        put_points("stable", grid(tables.stable), description="h (c1 + k) > 1/4 on every channel (Lyapunov condition)")
+        put_points("stability_margin", grid(tables.margin), description="min over channels of h (c1 + k) - 1/4")
+        for g, arr in tables.gains.items():
+            put_points(f"gains/{g}", grid(arr), description=f"gain {g} of each point")
+        for g, arr in tables.config_gains.items():
+            put(f, f"config_gains/{g}", arr, description=f"gain {g} of the config (L0 resolved)")
+        for s, arr in tables.scales.items():
+            put_points(f"scales/{s}", grid(arr), description=f"uncertainty scale {s} of each point")
         for key, arr in data.items():
             name = key.rsplit("/", 1)[1]
-            if key.startswith("draws/"):
-                unit = DRAW_UNITS.get(name, "")
-                unit, desc = ("SI", f"true value of parameter {name[6:]}") if name.startswith("param_") else (
-                    unit, name.replace("_", " "))  # fmt: skip
-            else:
-                unit, desc = METRIC_INFO[name]
-            put(key, grid(arr), [sample], units=unit_for(unit, model), description=desc)
+            unit, desc = draw_info(name) if key.startswith("draws/") else METRIC_INFO[name]
+            put_points(key, grid(arr), [sample], units=channels.unit(unit), description=desc)
         for v in variants:
             g = f[v]
-            g.attrs["label"] = LABELS.get(v, v)
+            g.attrs["label"] = variant_label(v)
             metrics = {k: data[f"{v}/metrics/{k}"] for k in metric_schema}
             stats, worst = point_statistics(metrics, rows_done)
             for k, st in stats.items():
-                unit = unit_for(METRIC_INFO[k][0], model)
-                put(f"{v}/stats/{k}", grid(st), [statistic], units=unit, statistics=list(STATISTICS))
-                put(f"{v}/worst/{k}", grid(worst[k]), description=f"sample index of the largest {k}")
-            fail = point_failures(metrics, rows_done, spec, conf, model.channels)
+                unit = channels.unit(METRIC_INFO[k][0])
+                put_points(f"{v}/stats/{k}", grid(st), [statistic], units=unit, statistics=list(STATISTICS))
+                put_points(f"{v}/worst/{k}", grid(worst[k]), description=f"sample index of the largest {k}")
+            fail = point_failures(metrics, rows_done, spec, conf, channels.names)
             for k, arr in fail.items():
-                put(f"{v}/failure/{k}", grid(arr), description=f"{k} of P({spec}) per point")
+                put_points(f"{v}/failure/{k}", grid(arr), description=f"{k} of P({spec}) per point")
             vals = statistic_values(stats, fail, primary)
-            eligible = rows_done.all(1) & plan.stable
+            eligible = rows_done.all(1) & tables.stable
             if not eligible.any():
                 eligible = rows_done.all(1)
             tb = statistic_values(stats, fail, tiebreak) if primary.stat == "failure" else None
-            ib = design_best(design, vals, eligible, tb)
+            ib = design_best(design.grid_shape, [a.is_scale for a in design.axes], vals, eligible, tb)
             g.attrs.update({"best_statistic": primary.text, "best_point": ib,
                             "best_value": float(vals[ib]) if ib >= 0 else np.nan})  # fmt: skip
             for j, a in enumerate(design.axes):
                 g.attrs[f"best_{a.key}"] = float(design.values[ib, j]) if ib >= 0 else np.nan
-    os.replace(tmp, path)
-    return path, complete
-
-
-def assemble_sweep_file(path, plan, journal, prov, schema: tuple | None = None) -> tuple[Path, bool]:
-    """Assemble ``sweep.h5`` from every chunk in the journal.
-
-    schema: (metric schema, draw schema) of one row, as the compiled chunk function gives
-    them (default: worked out from the config, which traces the rollout once more).
-    """
-    chunks = {c: journal.read(c) for c in sorted(journal.done()) if c < plan.n_chunks}
-    metric_schema, draw_schema = schema or (_metric_schema(plan.mc), _draw_schema(plan.mc))
-    return write_sweep_file(path, plan, prov, draw_schema, metric_schema, chunks)
+    return Path(path), complete
 
 
 # --------------------------------------------------------------------------- reading
@@ -366,6 +208,7 @@ class SweepData:
     points_done: np.ndarray
     attrs: dict
     best: dict
+    config_gains: dict
 
     @property
     def variants(self) -> list[str]:
@@ -373,24 +216,26 @@ class SweepData:
 
     @property
     def channels(self) -> list[str]:
-        return [str(c) for c in self.attrs["channels"]]
+        return list(self.channel_info.names)
+
+    @property
+    def channel_info(self) -> ChannelInfo:
+        return read_channels(self.attrs)
 
     @property
     def complete(self) -> bool:
         return bool(self.attrs["complete"])
 
     def values(self, statistic: str | Statistic, variant: str) -> np.ndarray:
-        """(P,) values of a statistic (see `mmjax.sweep_design.Statistic`) for one variant."""
+        """(P,) values of a statistic (see `mmjax.domain.specs.Statistic`) for one variant."""
         st = statistic if isinstance(statistic, Statistic) else Statistic.parse(statistic, self.channels)
         return statistic_values(self.stats[variant], self.failure[variant], st)
 
 
 def read_sweep(path, per_sample: bool = True) -> SweepData:
     """Read a sweep file; ``per_sample=False`` skips the per-sample metrics (large)."""
-    with h5py.File(path, "r") as f:
-        if f.attrs.get("kind") != "mmjax.sweep":
-            raise ValueError(f"{path}: not an mmjax sweep results file")
-        cfg = from_json(f.attrs["config"])
+    with open_results(path, KIND) as f:
+        cfg = read_config(f.attrs)
         axes = tuple(Axis.from_dict(a) for a in json.loads(f.attrs["axes"]))
         P = int(f.attrs["n_points"])
         nd = len(f.attrs["point_dims"])
@@ -424,4 +269,5 @@ def read_sweep(path, per_sample: bool = True) -> SweepData:
             points_done=flat(f["points_done"]),
             attrs=dict(f.attrs),
             best=best,
+            config_gains={k: f[f"config_gains/{k}"][()] for k in f["config_gains"]},
         )

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mmjax.core.models.base import Model, coriolis_matrix
+from mmjax.core.models.base import Model, coriolis_matrix, parameters
 from mmjax.core.models.cart2link import CART2LINK, CART2LINK_AUTODIFF, Cart2LinkParams
 from mmjax.core.models.diffdrive2link import DIFFDRIVE2LINK, DIFFDRIVE2LINK_AUTODIFF, DiffDrive2LinkParams
 from mmjax.core.models.lagrangian import lagrangian_model
@@ -10,8 +10,17 @@ from mmjax.core.models.lagrangian import lagrangian_model
 MODELS: dict[str, Model] = {m.name: m for m in (CART2LINK, CART2LINK_AUTODIFF, DIFFDRIVE2LINK, DIFFDRIVE2LINK_AUTODIFF)}
 
 
-def register_model(model: Model) -> Model:
-    """Make a user model available by name to configs and the CLI."""
+def register_model(model: Model, replace: bool = False) -> Model:
+    """Make a user model available by name to configs (``model.name = "<name>"``), the API and the CLI.
+
+    A name already taken by another model is refused unless ``replace=True``.
+    """
+    if not isinstance(model, Model):
+        raise ValueError(f"register_model: expected a mmjax Model (see lagrangian_model), got {type(model).__name__}")
+    old = MODELS.get(model.name)
+    if old is not None and old is not model and not replace:
+        raise ValueError(f"register_model: a model named {model.name!r} is already registered; "
+                         "pick another name or pass replace=True")  # fmt: skip
     MODELS[model.name] = model
     return model
 
@@ -35,5 +44,6 @@ __all__ = [
     "coriolis_matrix",
     "get_model",
     "lagrangian_model",
+    "parameters",
     "register_model",
 ]

@@ -81,6 +81,30 @@ class Model:
     terms_fn: Callable | None = None
     config_defaults: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
 
+    def __post_init__(self):
+        """Fill default channel names ("q1".."qn") and units ("SI"); refuse metadata that does not fit n."""
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Model.name: expected a non-empty string, got {self.name!r}")
+        if not isinstance(self.n, int) or self.n < 1:
+            raise ValueError(f"model {self.name}: Model.n must be a positive integer, got {self.n!r}")
+        if not dataclasses.is_dataclass(self.nominal):
+            raise ValueError(f"model {self.name}: Model.nominal must be a parameter dataclass (see `parameters`), "
+                             f"got {type(self.nominal).__name__}")  # fmt: skip
+        defaults = {"channels": tuple(f"q{i + 1}" for i in range(self.n)), "units": ("SI",) * self.n,
+                    "torque_units": ("SI",) * self.n}  # fmt: skip
+        for name, default in defaults.items():
+            value = tuple(getattr(self, name)) or default
+            if len(value) != self.n or not all(isinstance(x, str) and x for x in value):
+                raise ValueError(f"model {self.name}: Model.{name} must be {self.n} non-empty strings (one per "
+                                 f"channel), got {getattr(self, name)!r}")  # fmt: skip
+            object.__setattr__(self, name, value)
+        if len(set(self.channels)) != self.n:
+            raise ValueError(f"model {self.name}: Model.channels must be distinct, got {self.channels!r}")
+        if self.n_pose and len(self.pose_names) not in (0, self.n_pose):
+            raise ValueError(
+                f"model {self.name}: Model.pose_names must be {self.n_pose} names, got {self.pose_names!r}"
+            )
+
     def terms(self, p, q, qd):
         """(M, C q̇, G) together; ``terms_fn`` lets a closed form share work (trigonometry) among them."""
         if self.terms_fn is not None:
@@ -116,3 +140,21 @@ def coriolis_matrix(mass_matrix: Callable, p, q, qd):
     gamma = 0.5 * (dM + jnp.swapaxes(dM, 1, 2) - jnp.transpose(dM, (2, 1, 0)))
     # gamma[i, j, k] = ½(∂_k M_ij + ∂_j M_ik − ∂_i M_jk)
     return jnp.einsum("ijk,k->ij", gamma, qd)
+
+
+def parameters(name: str, values) -> Any:
+    """A parameter pytree from a dict of floats (a frozen dataclass ``<name>_params``, every field a leaf),
+    or `values` itself when it is already a dataclass (registered as a pytree if it is not one yet)."""
+    if dataclasses.is_dataclass(values) and not isinstance(values, type):
+        if jax.tree_util.tree_leaves(values) == [values]:  # a plain dataclass: make its fields traced leaves
+            cls = type(values)
+            jax.tree_util.register_dataclass(cls, data_fields=[f.name for f in dataclasses.fields(cls)], meta_fields=[])
+        return values
+    if not isinstance(values, Mapping) or not values:
+        raise ValueError(f"model {name}: parameters must be a non-empty dict of numbers or a dataclass, got {values!r}")
+    bad = [k for k in values if not (isinstance(k, str) and k.isidentifier())]
+    if bad:
+        raise ValueError(f"model {name}: parameter names must be identifiers, got {bad}")
+    fields = [(k, float, dataclasses.field(default=float(v))) for k, v in values.items()]
+    cls = dataclasses.make_dataclass(f"{name}_params", fields, frozen=True)
+    return jax.tree_util.register_dataclass(cls, data_fields=list(values), meta_fields=[])()

@@ -13,9 +13,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from mmjax.core.fastmath import sincos
-from mmjax.core.pytree import pytree_dataclass, replace
 from mmjax.core.models.base import Model
 from mmjax.core.models.lagrangian import lagrangian_model
+from mmjax.core.pytree import pytree_dataclass, replace
 
 
 @pytree_dataclass

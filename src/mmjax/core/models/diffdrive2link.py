@@ -37,9 +37,9 @@ import jax
 import jax.numpy as jnp
 
 from mmjax.core.fastmath import sincos
-from mmjax.core.pytree import pytree_dataclass, replace
 from mmjax.core.models.base import Model
 from mmjax.core.models.nonholonomic import nonholonomic_model
+from mmjax.core.pytree import pytree_dataclass, replace
 
 
 @pytree_dataclass

@@ -52,14 +52,12 @@ scales of uncertainty families that are not configured.
 from __future__ import annotations
 
 import dataclasses
-import math
-import re
 
 import numpy as np
 
-from mmjax.config.validation import EXTRA_SECTIONS, ConfigError, check_value
-from mmjax.core.gains import GAIN_NAMES
-from mmjax.uncertainty import SCALE_NAMES
+from mmjax.config.schema import ConfigError, check_value
+from mmjax.domain.catalog import GAIN_NAMES, SCALE_NAMES
+from mmjax.domain.specs import Statistic
 
 DESIGNS = ("grid", "random", "lhs", "sobol", "halton")
 QMC_DESIGNS = ("lhs", "sobol", "halton")
@@ -87,71 +85,6 @@ AXIS_DESCRIPTIONS = {
     "disturbance": "uncertainty scale of the random disturbances (× configured amplitudes)",
     "base_disturbance": "scale of the configured [disturbance] (the paper's 5 + 0.15 sin t)",
 }
-
-
-# --------------------------------------------------------------------------- statistics
-
-
-@dataclasses.dataclass(frozen=True)
-class Statistic:
-    """A per-point statistic: ``failure`` (P(failure spec)) or ``<stat>(<metric>[<channel>])``.
-
-    stat: one of mean, std, p50, p90, p95, p99, max (over the point's samples);
-    a per-channel metric without a channel takes the worst channel (the largest
-    per-channel statistic). Bigger is worse for every statistic.
-    """
-
-    stat: str  # "failure" or one of results.STATISTICS
-    metric: str | None = None
-    channel: int | None = None
-    channel_name: str | None = None
-
-    @property
-    def text(self) -> str:
-        if self.stat == "failure":
-            return "failure"
-        ch = "" if self.channel_name is None else f"[{self.channel_name}]"
-        return f"{self.stat}({self.metric}{ch})"
-
-    @property
-    def slug(self) -> str:
-        """A file-name friendly form: p95_rms_total_late, failure, max_peak_tau_theta1."""
-        return re.sub(r"[^A-Za-z0-9]+", "_", self.text).strip("_")
-
-    @classmethod
-    def parse(cls, text: str, channels) -> Statistic:
-        from mmjax.store.montecarlo import STATISTICS
-        from mmjax.analysis.statistics import NOT_SUMMARIZED, PER_CHANNEL_METRICS, SPEC_METRICS
-
-        form = (
-            "expected 'failure' or '<stat>(<metric>)' / '<stat>(<metric>[<channel>])' with stat one of "
-            f"{', '.join(STATISTICS)}, e.g. 'p95(rms_total_late)' or 'max(peak_tau[theta1])'"
-        )
-        if not isinstance(text, str):
-            raise ValueError(f"{text!r}: {form}")
-        t = text.strip()
-        if t == "failure":
-            return cls("failure")
-        m = re.fullmatch(r"(\w+)\(\s*(\w+)\s*(?:\[\s*([\w.]+)\s*\])?\s*\)", t)
-        if not m:
-            raise ValueError(f"{text!r}: {form}")
-        stat, metric, ch = m.groups()
-        if stat not in STATISTICS:
-            raise ValueError(f"{text!r}: unknown statistic {stat!r}; allowed: {', '.join(STATISTICS)}")
-        if metric not in SPEC_METRICS or metric in NOT_SUMMARIZED:
-            raise ValueError(f"{text!r}: unknown metric {metric!r}; allowed: {', '.join(SPEC_METRICS)}")
-        if ch is None:
-            return cls(stat, metric)
-        if metric not in PER_CHANNEL_METRICS:
-            raise ValueError(f"{text!r}: {metric!r} is one value per sample and takes no [channel]")
-        names = [str(c) for c in channels]
-        if ch in names:
-            idx = names.index(ch)
-        elif ch.isdigit() and int(ch) < len(names):
-            idx = int(ch)
-        else:
-            raise ValueError(f"{text!r}: unknown channel {ch!r}; allowed: {', '.join(names)} or 0..{len(names) - 1}")
-        return cls(stat, metric, idx, names[idx])
 
 
 # --------------------------------------------------------------------------- axes
@@ -258,7 +191,8 @@ def _check_axis_values(key, name, values, cfg):
         )
 
 
-def _check_axis(i, raw, design, cfg, model) -> Axis:
+def check_axis(i, raw, design, cfg, channels) -> Axis:
+    """One resolved `Axis` from ``sweep.axes[i]``; `cfg` None skips the checks against [uncertainty]."""
     key = f"sweep.axes[{i}]"
     if not isinstance(raw, dict):
         raise ConfigError(f"{key}: expected a table ([[sweep.axes]] with name = ...), got {raw!r}")
@@ -274,7 +208,7 @@ def _check_axis(i, raw, design, cfg, model) -> Axis:
         if name not in GAIN_NAMES:
             raise ConfigError(f"{key}.channel: only the per-channel gains {list(GAIN_NAMES)} take a channel")
         ch = raw["channel"]
-        names = [str(c) for c in model.channels]
+        names = [str(c) for c in channels]
         if isinstance(ch, str) and ch in names:
             channel = names.index(ch)
         elif isinstance(ch, int) and not isinstance(ch, bool) and 0 <= ch < len(names):
@@ -365,7 +299,7 @@ def check_sweep(raw, cfg, model) -> dict:
             "sweep.axes: expected a non-empty list of axes ([[sweep.axes]] tables with name = one of "
             f"{list(AXIS_NAMES)}), got {axes_raw!r}"
         )
-    axes = [_check_axis(i, a, design, cfg, model) for i, a in enumerate(axes_raw)]
+    axes = [check_axis(i, a, design, cfg, model.channels) for i, a in enumerate(axes_raw)]
     keys = [a.key for a in axes]
     for i, a in enumerate(axes):
         if keys.index(a.key) != i:
@@ -421,106 +355,6 @@ def _strlist(key, raw):
     return v
 
 
-EXTRA_SECTIONS["sweep"] = check_sweep
-
-
-# --------------------------------------------------------------------------- design points
-
-
-@dataclasses.dataclass(frozen=True)
-class SweepDesign:
-    """The design points: values (P, d) in axis order; grid_shape for a grid (C order), else None."""
-
-    kind: str
-    axes: tuple[Axis, ...]
-    values: np.ndarray
-    grid_shape: tuple[int, ...] | None
-
-    @property
-    def n_points(self) -> int:
-        return int(self.values.shape[0])
-
-    @property
-    def shape(self) -> tuple[int, ...]:
-        """Shape of the point dimensions in the results file: the grid, or (P,)."""
-        return self.grid_shape if self.grid_shape is not None else (self.n_points,)
-
-    def column(self, key: str) -> np.ndarray:
-        return self.values[:, [a.key for a in self.axes].index(key)]
-
-
-def _unit_cube(kind: str, n: int, d: int, seed: int) -> np.ndarray:
-    if kind == "random":
-        return np.random.default_rng(seed).random((n, d))
-    from scipy.stats import qmc
-
-    engine = {"lhs": qmc.LatinHypercube, "sobol": qmc.Sobol, "halton": qmc.Halton}[kind]
-    try:
-        eng = engine(d=d, rng=np.random.default_rng(seed))
-    except TypeError:  # scipy < 1.15 names it seed
-        eng = engine(d=d, seed=np.random.default_rng(seed))
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # Sobol: "balance properties" for n not 2^m
-        return eng.random(n)
-
-
-def sweep_axes(cfg: dict) -> tuple[Axis, ...]:
-    """The `Axis` objects of a validated config's ``[sweep]`` section."""
-    from mmjax.core.models import get_model
-
-    sweep, model = cfg["sweep"], get_model(cfg["model"]["name"])
-    return tuple(_check_axis(i, a, sweep["design"], None, model) for i, a in enumerate(sweep["axes"]))
-
-
-def make_design(cfg: dict) -> SweepDesign:
-    """The design points of a validated config's ``[sweep]`` section (deterministic in sweep.seed)."""
-    sweep = cfg["sweep"]
-    axes = sweep_axes(cfg)
-    if sweep["design"] == "grid":
-        mesh = np.meshgrid(*[np.asarray(a.values, np.float64) for a in axes], indexing="ij")
-        values = np.stack([m.reshape(-1) for m in mesh], axis=1)
-        return SweepDesign("grid", axes, values, tuple(len(a.values) for a in axes))
-    u = _unit_cube(sweep["design"], sweep["points"], len(axes), sweep["seed"])
-    cols = []
-    for j, a in enumerate(axes):
-        lo, hi = a.range
-        if a.scale == "log":
-            cols.append(np.exp(math.log(lo) + u[:, j] * (math.log(hi) - math.log(lo))))
-        else:
-            cols.append(lo + u[:, j] * (hi - lo))
-    return SweepDesign(sweep["design"], axes, np.stack(cols, axis=1).astype(np.float64), None)
-
-
-def point_tables(cfg: dict, axes, values: np.ndarray) -> tuple[dict, dict]:
-    """Gains and uncertainty scales of design points `values` (M, d).
-
-    Returns (gains, scales): gains[name] (M, n) for every gain of `mmjax.gains.Gains`,
-    scales[name] (M,) for every `UncertaintyScales` field; unswept entries are the config's.
-    """
-    from mmjax.engine.build import build_gains
-
-    base = build_gains(cfg)
-    m = values.shape[0]
-    gains = {g: np.tile(np.asarray(getattr(base, g), np.float64), (m, 1)) for g in GAIN_NAMES}
-    scales = {s: np.ones(m, np.float64) for s in SCALE_NAMES}
-    for j, a in enumerate(axes):
-        v = values[:, j]
-        if a.name == "bandwidth":
-            unit_cfg = {**cfg, "observer": {**cfg["observer"], "L0": None, "bandwidth": 1.0}}
-            per_unit = np.asarray(build_gains(unit_cfg).L0, np.float64)
-            gains["L0"] = v[:, None] * per_unit[None, :]
-        elif a.name in GAIN_NAMES:
-            if a.channel is None:
-                gains[a.name][:] = v[:, None]
-            else:
-                gains[a.name][:, a.channel] = v
-        else:
-            scales[a.name] = v.copy()
-    return gains, scales
-
-
-def stability_margin(gains: dict) -> np.ndarray:
-    """min over channels of h (c1 + k) − 1/4, per point (M,): > 0 iff the Lyapunov condition holds."""
-    return np.min(gains["h"] * (gains["c1"] + gains["k"]) - 0.25, axis=-1)
+def sweep_axes(sweep: dict, channels) -> tuple[Axis, ...]:
+    """The `Axis` objects of a resolved ``[sweep]`` section."""
+    return tuple(check_axis(i, a, sweep["design"], None, channels) for i, a in enumerate(sweep["axes"]))

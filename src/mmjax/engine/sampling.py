@@ -34,153 +34,14 @@ import math
 import jax
 import jax.numpy as jnp
 
-from mmjax.config.validation import EXTRA_SECTIONS, ConfigError, check_value
 from mmjax.core.disturbance import Disturbance
 from mmjax.core.pytree import pytree_dataclass
 from mmjax.core.rollout import Scenario
+from mmjax.engine.spec import RunSpec
 
-DISTRIBUTIONS = ("fixed", "uniform", "normal", "lognormal")
 # fold_in ids of the families: stable, so enabling one family never changes another's draws
 _FAMILY = dict(params=1, payload=2, viscous=3, coulomb=4, q0=5, qd0=6, tau_max=7,
                bias=8, multisine=9, steps=10, noise=11, sensor=12, pose0=13)  # fmt: skip
-
-_TOP_KEYS = ("params", "payload", "viscous", "coulomb", "q0", "qd0", "q_noise", "qd_noise",
-             "tau_max_rel", "disturbance", "pose0")  # fmt: skip
-_DIST_KEYS = ("include_base", "bias", "multisine", "steps", "noise")
-
-
-def _range(key, v, nonneg=True):
-    if not (isinstance(v, list) and len(v) == 2):
-        raise ConfigError(f"{key}: expected a range [lo, hi], got {v!r}")
-    lo, hi = (check_value(f"{key}[{i}]", x, "non-negative float" if nonneg else "float", None, None)
-              for i, x in enumerate(v))  # fmt: skip
-    if hi < lo:
-        raise ConfigError(f"{key}: expected lo <= hi, got {v!r}")
-    return [lo, hi]
-
-
-def _table(key, v, allowed):
-    if not isinstance(v, dict):
-        raise ConfigError(f"{key}: expected a table, got {v!r}")
-    for k in v:
-        if k not in allowed:
-            raise ConfigError(f"{key}.{k}: unknown key; allowed: {sorted(allowed)}")
-    return v
-
-
-def _count(key, v):
-    if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-        raise ConfigError(f"{key}: expected a non-negative integer, got {v!r}")
-    return v
-
-
-def check_uncertainty(raw, cfg, model) -> dict:
-    """Validate ``[uncertainty]``; returns the resolved section (absent families omitted)."""
-    raw = _table("uncertainty", dict(raw or {}), _TOP_KEYS)
-    n = model.n
-    out: dict = {}
-    names = model.param_names()
-    params = {}
-    for name, spec in _table("uncertainty.params", raw.get("params", {}), names).items():
-        key = f"uncertainty.params.{name}"
-        spec = _table(key, spec, ("dist", "rel", "sigma", "trunc"))
-        dist = check_value(f"{key}.dist", spec.get("dist", "uniform"), "string", DISTRIBUTIONS, None)
-        res = {"dist": dist}
-        if dist in ("uniform", "normal"):
-            if "rel" not in spec:
-                raise ConfigError(f"{key}.rel: required for dist = {dist!r} (relative half-range or σ)")
-            res["rel"] = check_value(f"{key}.rel", spec["rel"], "non-negative float", None, None)
-            if dist == "uniform" and res["rel"] >= 1:
-                raise ConfigError(f"{key}.rel: must be < 1 so the parameter stays positive, got {res['rel']}")
-            if dist == "normal":
-                res["trunc"] = check_value(f"{key}.trunc", spec.get("trunc", 2.0), "positive float", None, None)
-                if res["rel"] * res["trunc"] >= 1:
-                    raise ConfigError(f"{key}: rel·trunc must be < 1 so the parameter stays positive")
-        if dist == "lognormal":
-            if "sigma" not in spec:
-                raise ConfigError(f"{key}.sigma: required for dist = 'lognormal' (σ of the log)")
-            res["sigma"] = check_value(f"{key}.sigma", spec["sigma"], "non-negative float", None, None)
-        params[name] = res
-    out["params"] = params
-    if "payload" in raw:
-        if model.with_payload is None:
-            raise ConfigError(f"uncertainty.payload: model {model.name} has no end effector")
-        out["payload"] = _range("uncertainty.payload", raw["payload"])
-    for k in ("viscous", "coulomb"):
-        if k in raw:
-            v = raw[k]
-            if isinstance(v, list) and v and all(isinstance(x, list) for x in v):  # per channel
-                if len(v) != n:
-                    raise ConfigError(
-                        f"uncertainty.{k}: expected [lo, hi] or {n} of them (one per channel), got {len(v)}"
-                    )
-                out[k] = [_range(f"uncertainty.{k}[{i}]", x) for i, x in enumerate(v)]
-            else:
-                out[k] = _range(f"uncertainty.{k}", v)
-    if "pose0" in raw:
-        if not model.n_pose:
-            raise ConfigError(f"uncertainty.pose0: model {model.name} has no pose")
-        out["pose0"] = check_value(
-            "uncertainty.pose0", raw["pose0"],
-            "non-negative float or list of n non-negative floats", None, model.n_pose,
-        )  # fmt: skip
-    for k in ("q0", "qd0", "q_noise", "qd_noise"):
-        out[k] = check_value(
-            f"uncertainty.{k}",
-            raw.get(k, 0.0),
-            "non-negative float or list of n non-negative floats",
-            None,
-            n,
-        )
-    if (any(out["q_noise"]) or any(out["qd_noise"])) and cfg["simulation"]["mode"] != "sampled":
-        raise ConfigError("uncertainty.q_noise: sensor noise needs simulation.mode = 'sampled'")
-    out["tau_max_rel"] = check_value(
-        "uncertainty.tau_max_rel", raw.get("tau_max_rel", 0.0), "non-negative float", None, None
-    )
-    if out["tau_max_rel"] >= 1:
-        raise ConfigError("uncertainty.tau_max_rel: must be < 1")
-
-    d = _table("uncertainty.disturbance", raw.get("disturbance", {}), _DIST_KEYS)
-    dist: dict = {
-        "include_base": check_value(
-            "uncertainty.disturbance.include_base",
-            d.get("include_base", True),
-            "boolean",
-            None,
-            None,
-        )
-    }
-    if "bias" in d:
-        dist["bias"] = _range("uncertainty.disturbance.bias", d["bias"], nonneg=False)
-    if "multisine" in d:
-        k = "uncertainty.disturbance.multisine"
-        m = _table(k, d["multisine"], ("modes", "amplitude", "frequency"))
-        dist["multisine"] = {
-            "modes": _count(f"{k}.modes", m.get("modes", 3)),
-            "amplitude": _range(f"{k}.amplitude", m.get("amplitude", [0.0, 1.0])),
-            "frequency": _range(f"{k}.frequency", m.get("frequency", [0.5, 5.0])),
-        }
-    if "steps" in d:
-        k = "uncertainty.disturbance.steps"
-        s = _table(k, d["steps"], ("count", "height", "time"))
-        dist["steps"] = {
-            "count": _count(f"{k}.count", s.get("count", 1)),
-            "height": _range(f"{k}.height", s.get("height", [-1.0, 1.0]), nonneg=False),
-            "time": _range(f"{k}.time", s.get("time", [0.0, cfg["simulation"]["horizon"]])),
-        }
-    if "noise" in d:
-        k = "uncertainty.disturbance.noise"
-        s = _table(k, d["noise"], ("modes", "cutoff", "std"))
-        dist["noise"] = {
-            "modes": _count(f"{k}.modes", s.get("modes", 16)),
-            "cutoff": check_value(f"{k}.cutoff", s.get("cutoff", 10.0), "positive float", None, None),
-            "std": check_value(f"{k}.std", s.get("std", 0.1), "non-negative float", None, None),
-        }
-    out["disturbance"] = dist
-    return out
-
-
-EXTRA_SECTIONS["uncertainty"] = check_uncertainty
 
 
 @pytree_dataclass
@@ -197,9 +58,6 @@ class UncertaintyScales:
     payload: jnp.ndarray = 1.0
     disturbance: jnp.ndarray = 1.0
     base_disturbance: jnp.ndarray = 1.0
-
-
-SCALE_NAMES = ("params", "payload", "disturbance", "base_disturbance")
 
 
 def _uniform(key, shape, lo, hi, dtype):
@@ -358,20 +216,23 @@ def sample_disturbance(spec: dict, base: Disturbance, n: int, fam, sc: Uncertain
     return dist, draws
 
 
-DRAW_UNITS = {
-    "payload": "kg",
-    "friction_viscous": "tau/qd",
-    "friction_coulomb": "tau",
-    "q0": "q",
-    "qd0": "qd",
-    "pose0": "m, m, rad",
-    "tau_max": "tau",
-    "dist_bias": "tau",
-    "multisine_amplitude": "tau",
-    "multisine_frequency": "rad/s",
-    "multisine_phase": "rad",
-    "noise_frequency": "rad/s",
-    "noise_phase": "rad",
-    "step_time": "s",
-    "step_height": "tau",
-}
+def sampler(spec: RunSpec, scales: UncertaintyScales | None = None, seed=None):
+    """``one(i) -> (scenario, draws)``: sample i drawn from ``fold_in(key(seed), i)`` around the nominal scenario.
+
+    scales: traced uncertainty multipliers (default all 1); seed: traced or static seed
+    (default ``run.seed``), e.g. fresh samples per sweep point.
+    """
+    base = spec.scenario()
+    root = jax.random.key(spec.seed if seed is None else seed)
+    tau_max = jnp.asarray(spec.config["simulation"]["tau_max"], jnp.float64)
+    unc = spec.config["uncertainty"]
+
+    def one(i):
+        return sample_scenario(unc, base, spec.model, tau_max, jax.random.fold_in(root, i), scales)
+
+    return one
+
+
+def draw_samples(spec: RunSpec, indices, scales: UncertaintyScales | None = None, seed=None):
+    """Scenarios and draws of samples `indices` (int32 (B,)), every leaf batched (see `sampler`)."""
+    return jax.vmap(sampler(spec, scales, seed))(indices)

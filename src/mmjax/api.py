@@ -1,0 +1,137 @@
+"""The Python API, which the CLI stands on: one function per job, each returning a result object.
+
+``config`` is a dict (raw or validated), a TOML path, or None for the paper's
+scenario; ``overrides`` are ``section.key=value`` strings (as ``--set``). Bad
+input raises `mmjax.ConfigError` naming the key, before anything compiles.
+Every job writes its results file under ``out`` (default ``results/<run.name>``),
+draws its report there, and returns the result read back from that file.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from mmjax import reports
+from mmjax.config import ConfigError
+from mmjax.domain.catalog import ChannelInfo
+from mmjax.engine.spec import RunSpec, resolve_config
+from mmjax.jobs.montecarlo import output_folder, replay_sample, run_monte_carlo
+from mmjax.jobs.simulate import run_simulation
+from mmjax.jobs.sweep import make_sweep_plan, run_sweep
+from mmjax.jobs.tune import run_tune
+from mmjax.reports.simulation import simulation_figures
+from mmjax.results import (
+    MonteCarloResult,
+    ReplayResult,
+    RunTimes,
+    SimulationResult,
+    SweepResult,
+    TuneResult,
+    load,
+)
+from mmjax.store.montecarlo import merge_mc
+
+Config = Mapping | str | os.PathLike | None
+
+
+def _spec(config: Config, overrides, samples: int | None = None, section: str | None = None) -> RunSpec:
+    extra = list(overrides or [])
+    if samples is not None:
+        if not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
+            raise ConfigError(f"samples: expected a positive integer, got {samples!r}")
+        extra.append(f"mc.samples={samples}")
+    cfg = resolve_config(config, extra)
+    if section is not None and not cfg.get(section):
+        raise ConfigError(f"{section}: this config has no [{section}] section; see sweeps/{section}_*.toml")
+    return RunSpec.from_config(cfg)
+
+
+def _times(stats) -> RunTimes:
+    return RunTimes(
+        stats.chunks_run, stats.compile_seconds, stats.run_seconds, stats.sample_steps_per_second, stats.traces
+    )
+
+
+def simulate(config: Config = None, *, out=None, overrides: Sequence[str] | None = None, write: bool = True,
+             figures: bool = True) -> SimulationResult:  # fmt: skip
+    """One scenario (the paper's by default): ``simulate.h5`` and Fig. 2–4 (Fig. 5 on a base path).
+
+    With ``write=False`` nothing is written and the result holds the arrays only (path None).
+    """
+    spec = _spec(config, overrides)
+    run = run_simulation(spec, out, write=write)
+    figs = []
+    if figures:
+        folder = output_folder(spec, out)
+        folder.mkdir(parents=True, exist_ok=True)
+        figs = [Path(p) for p in simulation_figures(run.trajectories, ChannelInfo.of(spec.model), folder)]
+    if write:
+        result = load(run.path, figs)
+    else:
+        result = SimulationResult(None, spec.config, {}, ChannelInfo.of(spec.model), figs)
+        result.metrics, result.trajectories = run.metrics, run.trajectories
+    result.compile_seconds, result.run_seconds = run.compile_seconds, run.run_seconds
+    return result
+
+
+def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrides: Sequence[str] | None = None,
+                shard: tuple[int, int] = (0, 1), progress: bool | None = None, report: bool = True,
+                max_chunks: int | None = None) -> MonteCarloResult:  # fmt: skip
+    """A Monte Carlo robustness run (resumable): ``mc.h5``, histograms and percentile tables.
+
+    samples: overrides ``mc.samples``; shard: (rank, world) to split one run over processes
+    (join the files with `merge`); max_chunks: stop after this many chunks (trial runs).
+    """
+    spec = _spec(config, overrides, samples)
+    stats = run_monte_carlo(spec, out, shard=shard, progress=progress, max_chunks=max_chunks)
+    figs = reports.report_mc(stats.path, output_folder(spec, out)) if report and stats.complete else []
+    return load(stats.path, [Path(p) for p in figs], _times(stats))
+
+
+def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Sequence[str] | None = None,
+          progress: bool | None = None, report: bool = True, max_chunks: int | None = None) -> SweepResult:  # fmt: skip
+    """A sweep over gains and uncertainty levels (resumable): ``sweep.h5``, heatmaps, lines, margins.
+
+    samples: Monte Carlo samples per design point (overrides ``mc.samples``).
+    """
+    spec = _spec(config, overrides, samples, section="sweep")
+    stats = run_sweep(make_sweep_plan(spec), out, progress=progress, max_chunks=max_chunks)
+    figs = reports.report_sweep(stats.path, output_folder(spec, out)) if report and stats.complete else []
+    return load(stats.path, [Path(p) for p in figs], _times(stats))
+
+
+def tune(config: Config, *, out=None, overrides: Sequence[str] | None = None, progress: bool | None = None,
+         report: bool = True) -> TuneResult:  # fmt: skip
+    """Gradient tuning of the gains through the rollout (optax): ``tune.h5``, tuned TOML, loss curve."""
+    spec = _spec(config, overrides, section="tune")
+    run = run_tune(spec, out, progress=progress)
+    figs = reports.report_tune(run.path, output_folder(spec, out)) if report else []
+    return load(run.path, [Path(p) for p in figs])
+
+
+def report(path, out=None) -> list[Path]:
+    """Every figure and table of a results file of any kind (next to it unless `out`)."""
+    return [Path(p) for p in reports.report(path, out)]
+
+
+def replay(path, sample: int, *, variant: str | None = None, out=None, figures: bool = True) -> ReplayResult:
+    """Sample `sample` of a Monte Carlo file run again with full trajectories (and Fig. 2–4 of it)."""
+    r = replay_sample(path, sample, variant)
+    figs = []
+    if figures:
+        folder = Path(out) if out is not None else Path(path).parent / f"replay_{r.variant}_{sample}"
+        folder.mkdir(parents=True, exist_ok=True)
+        figs = [Path(p) for p in simulation_figures({r.variant: r.trajectory}, r.channels, folder)]
+    return ReplayResult(Path(path), r.config, {}, r.channels, figs, sample=sample, variant=r.variant,
+                        trajectory=r.trajectory, metrics=r.metrics, stored=r.stored)  # fmt: skip
+
+
+def merge(paths: Sequence, out) -> MonteCarloResult:
+    """Join the ``mc.h5`` files of ``shard`` runs into the file one process would have written."""
+    path, _ = merge_mc([Path(p) for p in paths], Path(out))
+    return load(path)
+
+
+__all__ = ["load", "merge", "monte_carlo", "replay", "report", "simulate", "sweep", "tune"]

@@ -1,0 +1,198 @@
+"""The config schema: sections, keys, kinds of values, defaults, and the checks of one value.
+
+`SCHEMA` maps section -> key -> (kind, default, choices). `check_value`
+checks one value against its kind and returns it normalized (per-channel
+vectors as lists of n floats); every error is a `ConfigError` naming the key
+and what is allowed. Nothing here imports JAX.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping
+
+from mmjax.domain.choices import ObserverKind, PathKind, ReferenceKind, Switching, TimingMode, values
+
+
+class ConfigError(ValueError):
+    """A config value that is not allowed; the message names the key."""
+
+
+# kinds of values
+FLOAT, POS, NONNEG, INT_POS, STR, BOOL, VEC, VEC_POS, VEC_NONNEG, VEC_POS_INF, DICT = (
+    "float", "positive float", "non-negative float", "positive integer", "string", "boolean",
+    "float or list of n floats", "positive float or list of n positive floats",
+    "non-negative float or list of n non-negative floats",
+    "positive float (inf for none) or list of n of them", "table",
+)  # fmt: skip
+STRLIST = "list of strings"
+POSE_VEC = "list of n_pose floats (the model's pose)"
+
+# section -> key -> (kind, default, choices or None)
+SCHEMA: dict[str, dict[str, tuple]] = {
+    "run": {
+        "name": (STR, "paper", None),
+        "seed": (INT_POS, 0, None),
+    },
+    "model": {
+        "name": (STR, "cart2link", "models"),
+        "params": (DICT, {}, None),
+    },
+    "controller": {
+        "switching": (STR, "sat", values(Switching)),
+        "c1": (VEC_POS, 5.0, None),
+        "k": (VEC_NONNEG, 5.0, None),
+        "h": (VEC_POS, 20.0, None),
+        "eta": (VEC_NONNEG, 0.5, None),
+        "phi": (VEC_POS, 0.05, None),
+        "allow_unstable": (BOOL, False, None),
+    },
+    "observer": {
+        "kind": (STR, "ndo", values(ObserverKind)),
+        # L0 = bandwidth · diag(M̂(q0)) unless L0 is given explicitly
+        "bandwidth": (POS, 80.0, None),
+        "L0": (VEC_POS, None, None),
+    },
+    "reference": {
+        # default per model (Model.config_defaults): "path" for a mobile base
+        "kind": (STR, "sine", values(ReferenceKind)),
+        # sines; with kind = "path" on the channels the base does not drive (the arm)
+        "amplitude": (VEC, 1.0, None),
+        "frequency": (VEC_NONNEG, 1.0, None),
+        "phase": (VEC, 0.0, None),
+        "offset": (VEC, 0.0, None),
+        # kind = "path" (see mmjax.path): base path, speed (m/s; figure8: mean),
+        # size (m: circle radius, figure8 half-length), heading (rad), ramp (s, start from rest)
+        "path": (STR, "figure8", values(PathKind)),
+        "speed": (POS, 0.5, None),
+        "size": (POS, 0.75, None),
+        "heading": (FLOAT, 0.0, None),
+        "ramp": (NONNEG, 1.0, None),
+    },
+    "disturbance": {
+        "bias": (VEC, 5.0, None),
+        "sine_amplitude": (VEC, 0.15, None),
+        "sine_frequency": (VEC_NONNEG, 1.0, None),
+        "sine_phase": (VEC, 0.0, None),
+    },
+    "simulation": {
+        "dt": (POS, 1e-3, None),
+        "horizon": (POS, 10.0, None),
+        "mode": (STR, "continuous", values(TimingMode)),
+        "control_period": (INT_POS, 1, None),
+        "transient": (NONNEG, 5.0, None),
+        "settle_tol": (POS, 1e-3, None),
+        "q_bound": (POS, 1e3, None),
+        "qd_bound": (POS, 1e4, None),
+        "tau_max": (VEC_POS_INF, math.inf, None),
+        "dtype": (STR, "float64", ("float64", "float32")),
+    },
+    "initial": {
+        "q": (VEC, 0.0, None),
+        "qd": (VEC, 0.0, None),
+        # models with a pose: [x (m), y (m), φ (rad)]; default the reference's start pose
+        # (kind = "path": on the path) or the model's initial pose
+        "pose": (POSE_VEC, None, None),
+    },
+    "output": {
+        "record_every": (INT_POS, 10, None),
+        "compare_without_observer": (BOOL, True, None),
+    },
+    "mc": {
+        "samples": (INT_POS, 4096, None),
+        "chunk_size": (INT_POS, 512, None),
+        "observers": (STRLIST, ["ndo", "none"], values(ObserverKind)),
+        # failure spec for P(failure): "<metric>[<channel>] <op> <threshold>"
+        "failure": (STR, "rms_total_late > 1e-3", None),
+        "confidence": (POS, 0.95, None),
+    },
+}
+
+# sections that accept a bare value as shorthand for one key: --set model=diffdrive2link
+PRIMARY_KEY = {"model": "name", "observer": "kind", "reference": "kind"}
+
+
+def default_config() -> dict:
+    """The paper's scenario, unresolved (vectors still scalars where given so)."""
+    return {sec: {k: copy.deepcopy(v[1]) for k, v in keys.items()} for sec, keys in SCHEMA.items()}
+
+
+def fail(key, msg):
+    """Raise `ConfigError` for `key`."""
+    raise ConfigError(f"{key}: {msg}")
+
+
+def is_number(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_scalar(key, v, kind):
+    """A finite number of `kind` (positive, non-negative, ...) as float."""
+    if not is_number(v):
+        fail(key, f"expected a number, got {type(v).__name__} {v!r}")
+    v = float(v)
+    if math.isnan(v):
+        fail(key, "NaN is not allowed")
+    if kind in (POS, VEC_POS) and not (v > 0 and math.isfinite(v)):
+        fail(key, f"must be a positive finite number, got {v}")
+    if kind in (NONNEG, VEC_NONNEG) and not (v >= 0 and math.isfinite(v)):
+        fail(key, f"must be a non-negative finite number, got {v}")
+    if kind == VEC_POS_INF and not v > 0:
+        fail(key, f"must be positive (inf for no limit), got {v}")
+    if kind in (FLOAT, VEC) and not math.isfinite(v):
+        fail(key, f"must be finite, got {v}")
+    return v
+
+
+def check_value(key: str, v, kind: str, choices, n: int | None):
+    """Check one value against its kind; returns it normalized (vectors as lists of n floats)."""
+    if kind == STR:
+        if not isinstance(v, str):
+            fail(key, f"expected a string, got {type(v).__name__} {v!r}")
+        if choices is not None and v not in choices:
+            fail(key, f"{v!r} is not allowed; allowed: {sorted(choices)}")
+        return v
+    if kind == STRLIST:
+        if not (isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
+            fail(key, f"expected a non-empty list of strings, got {v!r}")
+        for x in v:
+            if choices is not None and x not in choices:
+                fail(key, f"{x!r} is not allowed; allowed: {sorted(choices)}")
+        if len(set(v)) != len(v):
+            fail(key, f"duplicates in {v!r}")
+        return list(v)
+    if kind == BOOL:
+        if not isinstance(v, bool):
+            fail(key, f"expected true or false, got {v!r}")
+        return v
+    if kind == INT_POS:
+        if not isinstance(v, int) or isinstance(v, bool) or v < (0 if key.endswith("seed") else 1):
+            allowed = "a non-negative integer" if key.endswith("seed") else "a positive integer"
+            fail(key, f"expected {allowed}, got {v!r}")
+        return v
+    if kind == DICT:
+        if not isinstance(v, Mapping):
+            fail(key, f"expected a table, got {v!r}")
+        return dict(v)
+    if kind in (FLOAT, POS, NONNEG):
+        return check_scalar(key, v, kind)
+    # vectors
+    if isinstance(v, list):
+        if n is not None and len(v) != n:
+            fail(key, f"expected a number or a list of {n} numbers (one per channel), got {len(v)}")
+        return [check_scalar(f"{key}[{i}]", x, kind) for i, x in enumerate(v)]
+    x = check_scalar(key, v, kind)
+    return [x] * n if n is not None else x
+
+
+def step_count(duration: float, dt: float, key: str) -> int:
+    """round(duration / dt), refusing a duration that is not a whole number of steps (names `key`)."""
+    steps = duration / dt
+    if steps < 1 - 1e-9:
+        fail(key, f"must be at least one step dt = {dt:g} s, got {duration:g} s")
+    if abs(steps - round(steps)) > 1e-6 * max(steps, 1):
+        n = math.floor(steps)
+        fail(key, f"must be a whole number of steps dt = {dt:g} s, got {duration:g} s "
+                  f"(= {steps:.6g} steps; e.g. {n * dt:g} or {(n + 1) * dt:g})")  # fmt: skip
+    return round(steps)

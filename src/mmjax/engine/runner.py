@@ -1,0 +1,283 @@
+"""The one batch runner: rows in fixed chunks, sharded over the local devices, journaled, assembled atomically.
+
+Monte Carlo runs, sweeps and tuning's validation all go through here. A job
+describes its batch as rows (samples, or (point, sample) pairs) evaluated by
+`row_function` — draw the sample, roll it out, keep its metrics and draws —
+and the runner does the rest:
+
+- **Fixed chunks** (`ChunkLayout`): ``chunk_size`` rows each, the last one
+  padded, so a run compiles once per observer variant whatever its size. The
+  layout does not depend on the device count: a chunk is padded up to a
+  multiple of it inside the call, so a run resumed on another machine puts
+  every chunk where it belongs.
+- **Sharded jit** (`sharded_jit`): the row axis split over the local devices.
+- **Compiled once** (`compile_chunk`): per structure key, in a small cache, so
+  sweeps of the same structure in one process share their compilation.
+- **Journal and assembly** (`run_journaled`): each finished chunk goes to the
+  `ChunkJournal`; the results file is assembled from the journal in a
+  ``finally`` (also after Ctrl-C) by the job's store writer, atomically.
+- **Progress and rate**: a tqdm bar on a terminal, sample-steps per second.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mmjax.core.rollout import rollout
+from mmjax.engine.journal import ChunkJournal
+from mmjax.engine.sampling import UncertaintyScales, sampler
+from mmjax.engine.spec import RunSpec
+
+# vmap axes of a row function's arguments (samples, seeds, gains, scales): a Monte Carlo
+# run has per-row samples and shares the seed, gains and scales
+MC_AXES = (0, None, None, None)
+
+
+# ----------------------------------------------------------------------------- row functions
+
+
+def row_function(spec: RunSpec, variant: str, in_axes=MC_AXES, on_trace: Callable[[], None] | None = None):
+    """Sharded, jitted ``f(samples, seeds, gains, scales) -> (metrics, draws)``, vmapped over rows.
+
+    Row r draws sample ``samples[r]`` from ``fold_in(key(seeds[r]), samples[r])`` with the
+    uncertainty scaled by ``scales[r]`` and runs it with ``gains[r]`` under observer `variant`.
+    `in_axes` says which arguments are per row (0) and which are shared (None), leaf by leaf:
+    what all rows share stays unbatched, so XLA computes it once per step for the whole chunk.
+    `on_trace` runs each time JAX traces the function (a Python side effect: trace time only).
+    """
+    system = spec.system(observer=variant)
+
+    def one(sample, seed, gains, scales):
+        scenario, draws = sampler(spec, scales, seed)(sample)
+        return rollout(system, scenario, gains).metrics, draws
+
+    def run(samples, seeds, gains, scales):
+        if on_trace is not None:
+            on_trace()
+        return jax.vmap(one, in_axes=in_axes)(samples, seeds, gains, scales)
+
+    return sharded_jit(run, in_axes)
+
+
+def mc_arguments(spec: RunSpec, samples: np.ndarray, gains=None) -> tuple:
+    """Arguments of a Monte Carlo row function for sample indices `samples` (B,)."""
+    return (jax.numpy.asarray(samples, jax.numpy.int32), np.int64(spec.seed),
+            spec.gains if gains is None else gains, UncertaintyScales())  # fmt: skip
+
+
+def sharded_jit(fn: Callable, in_axes) -> Callable:
+    """`jax.jit` with the row axis (in_axes 0) split over the local devices, shared (None) leaves replicated."""
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return jax.jit(fn)
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(devices), ("row",))
+    by_row, shared = NamedSharding(mesh, PartitionSpec("row")), NamedSharding(mesh, PartitionSpec())
+    shardings = jax.tree.map(lambda a: shared if a is None else by_row, in_axes, is_leaf=lambda a: a is None)
+    return jax.jit(fn, in_shardings=shardings, out_shardings=by_row)
+
+
+# ----------------------------------------------------------------------------- chunks
+
+
+@dataclasses.dataclass(frozen=True)
+class ChunkLayout:
+    """n_rows rows in chunks of chunk_size (the results file's layout); each call runs `padded` rows,
+    chunk_size rounded up to a multiple of n_devices, the extra rows repeating the last row."""
+
+    n_rows: int
+    chunk_size: int
+    n_devices: int = 1
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n_rows // self.chunk_size)
+
+    @property
+    def padded(self) -> int:
+        return -(-self.chunk_size // self.n_devices) * self.n_devices
+
+    def n_valid(self, c: int) -> int:
+        """Rows of chunk c that hold results (the last chunk may be short)."""
+        return min(self.chunk_size, self.n_rows - c * self.chunk_size)
+
+    def rows(self, c: int) -> np.ndarray:
+        """(padded,) row indices of chunk c; padding repeats its last row."""
+        last = c * self.chunk_size + self.n_valid(c) - 1
+        return np.minimum(c * self.chunk_size + np.arange(self.padded), last).astype(np.int64)
+
+
+def layout_for(n_rows: int, chunk_size: int) -> ChunkLayout:
+    """The layout of `n_rows` in chunks of `chunk_size` on this process's local devices."""
+    return ChunkLayout(n_rows, min(chunk_size, n_rows) if n_rows else chunk_size, jax.local_device_count())
+
+
+# ----------------------------------------------------------------------------- compiled chunk functions
+
+
+@dataclasses.dataclass
+class CompiledChunk:
+    """A jitted row function compiled for the chunk shape.
+
+    traces: how many times JAX traced it (a retrace after the first chunk would show here);
+    compile_seconds: its ahead-of-time lowering and compilation; schema: ({metric: (shape, dtype)},
+    {draw: (shape, dtype)}) of one row.
+    """
+
+    fn: Callable
+    traces: int = 0
+    compile_seconds: float = 0.0
+    schema: tuple = ()
+
+
+_CACHE: OrderedDict = OrderedDict()
+_CACHE_SIZE = 8
+
+
+def compile_chunk(
+    key, build: Callable[[Callable[[], None]], Callable], example_args: tuple
+) -> tuple[CompiledChunk, bool]:
+    """The compiled function of structure `key`, from the cache or built now: (entry, built now?).
+
+    build(on_trace) returns the jitted function; it is lowered and compiled for `example_args`
+    (which fills the jit cache: the chunk calls neither trace nor compile again).
+    """
+    key = (key, jax.local_device_count(), tuple(np.shape(a) for a in jax.tree.leaves(example_args)))
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key], False
+    entry = CompiledChunk(fn=None)
+
+    def on_trace():
+        entry.traces += 1
+
+    entry.fn = build(on_trace)
+    t = time.perf_counter()
+    lowered = entry.fn.lower(*example_args)
+    lowered.compile()
+    entry.compile_seconds = time.perf_counter() - t
+    entry.schema = tuple({k: (v.shape[1:], np.dtype(v.dtype)) for k, v in part.items()} for part in lowered.out_info)
+    _CACHE[key] = entry
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return entry, True
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def run_chunk(functions: dict[str, CompiledChunk], args: tuple, n_valid: int) -> dict[str, np.ndarray]:
+    """One chunk through every variant: {"<variant>/<metric>": rows, "draws/<name>": rows} (valid rows)."""
+    arrays = {}
+    for v, f in functions.items():
+        metrics, draws = jax.block_until_ready(f.fn(*args))
+        arrays.update({f"{v}/{k}": np.asarray(x)[:n_valid] for k, x in metrics.items()})
+    arrays.update({f"draws/{k}": np.asarray(x)[:n_valid] for k, x in draws.items()})
+    return arrays
+
+
+def collect(functions: dict[str, CompiledChunk], layout: ChunkLayout, args_of: Callable) -> dict[str, np.ndarray]:
+    """Every row of a layout, in memory (no journal): {"<variant>/<metric>": (n_rows, ...), "draws/...": ...}."""
+    parts: dict[str, list] = {}
+    for c in range(layout.n_chunks):
+        for k, x in run_chunk(functions, args_of(layout.rows(c)), layout.n_valid(c)).items():
+            parts.setdefault(k, []).append(x)
+    return {k: np.concatenate(v) for k, v in parts.items()}
+
+
+@dataclasses.dataclass
+class Progress:
+    """What the bar shows: `desc`, counted in units of `rows_per_unit` rows (e.g. points of a sweep)."""
+
+    desc: str
+    unit: str = "sample"
+    rows_per_unit: int = 1
+    enabled: bool | None = None  # None: only on a terminal
+
+
+@dataclasses.dataclass
+class RunStats:
+    """What a journaled run did: the results file, whether it is complete, chunks and time spent."""
+
+    path: Path
+    complete: bool
+    chunks_run: int
+    compile_seconds: float
+    run_seconds: float
+    sample_steps_per_second: float
+    traces: dict
+
+
+def run_journaled(
+    journal: ChunkJournal,
+    layout: ChunkLayout,
+    compile_functions: Callable[[], dict[str, tuple[CompiledChunk, bool]]],
+    args_of: Callable[[np.ndarray], tuple],
+    assemble: Callable[[dict, tuple], tuple[Path, bool]],
+    schema_of: Callable[[], tuple],
+    n_steps: int,
+    progress: Progress,
+    shard: tuple[int, int] = (0, 1),
+    max_chunks: int | None = None,
+) -> RunStats:
+    """Run the chunks not yet in `journal` (those of this shard), then assemble the results file.
+
+    compile_functions() -> {variant: (CompiledChunk, built now?)} is called only when there is
+    work; args_of(rows) gives the arguments of padded row indices; assemble(chunks, schema) writes
+    the results file from {c: arrays} atomically and returns (path, complete); schema_of() gives
+    the row schema when nothing was compiled. The file is assembled also when interrupted.
+    """
+    from tqdm import tqdm
+
+    rank, world = shard
+    done = journal.done()
+    todo = [c for c in range(layout.n_chunks) if c % world == rank and c not in done]
+    if max_chunks is not None:
+        todo = todo[:max_chunks]
+    functions, traces0, t_compile = {}, {}, 0.0
+    if todo:
+        for v, (entry, new) in compile_functions().items():
+            functions[v] = entry
+            traces0[v] = 0 if new else entry.traces
+            t_compile += entry.compile_seconds if new else 0.0
+    per = progress.rows_per_unit
+    bar = tqdm(
+        total=layout.n_rows / per,
+        initial=sum(layout.n_valid(c) for c in done if c < layout.n_chunks) / per,
+        desc=progress.desc,
+        unit=progress.unit,
+        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} " + progress.unit + "s [{elapsed}<{remaining}]{postfix}",
+        disable=(not sys.stderr.isatty()) if progress.enabled is None else not progress.enabled,
+    )
+    t_run = 0.0
+    try:
+        for j, c in enumerate(todo):
+            t = time.perf_counter()
+            journal.write(c, run_chunk(functions, args_of(layout.rows(c)), layout.n_valid(c)))
+            t_run += time.perf_counter() - t
+            bar.set_postfix_str(f"chunk {j + 1}/{len(todo)}")
+            bar.update(layout.n_valid(c) / per)
+    finally:
+        bar.close()
+        schema = next(iter(functions.values())).schema if functions else schema_of()
+        chunks = {c: journal.read(c) for c in sorted(journal.done()) if c < layout.n_chunks}
+        path, complete = assemble(chunks, schema)
+    n_variants = max(len(functions), 1)
+    rate = len(todo) * layout.padded * n_steps * n_variants / t_run if t_run > 0 else 0.0
+    traces = {v: f.traces - traces0[v] for v, f in functions.items()}
+    return RunStats(path, complete, len(todo), t_compile, t_run, rate, traces)
+
+
+def schema_by_tracing(fn: Callable, example_args: Sequence) -> tuple:
+    """Row schema of a jitted row function without compiling it (`jax.eval_shape`)."""
+    out = jax.eval_shape(fn, *example_args)
+    return tuple({k: (v.shape[1:], np.dtype(v.dtype)) for k, v in part.items()} for part in out)

@@ -1,0 +1,141 @@
+"""The ``tune`` job: disjoint training and validation samples, training, validation of default and tuned gains.
+
+Training samples are [0, train_samples), validation samples [val_offset,
+val_offset + val_samples), both drawn as a Monte Carlo run draws them; the
+default and the tuned gains are evaluated on the validation samples with the
+configured switching law and horizon through the batch runner, and the
+results go to ``tune.h5`` and two TOML files (`mmjax.store.tune`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mmjax.config.tune import AUTO_FORWARD_MAX, check_tune_start
+from mmjax.core.gains import Gains
+from mmjax.domain.catalog import ChannelInfo
+from mmjax.domain.choices import Switching
+from mmjax.engine.runner import collect, layout_for, mc_arguments
+from mmjax.engine.sampling import draw_samples
+from mmjax.engine.spec import RunSpec
+from mmjax.jobs.montecarlo import chunk_function, output_folder
+from mmjax.jobs.tune.loss import Problem
+from mmjax.jobs.tune.objective import Objective
+from mmjax.jobs.tune.parameterization import GainParam
+from mmjax.jobs.tune.training import TuneOutcome, tune_gains
+from mmjax.runtime import provenance
+from mmjax.store.tune import write_tune_file, write_tuned_toml
+
+
+def training_switching(spec: dict, configured: str) -> Switching:
+    """The law used while tuning: ``auto`` replaces ``sign`` by ``tanh`` and keeps sat / tanh."""
+    if spec["switching"] != "auto":
+        return Switching(spec["switching"])
+    return Switching.TANH if configured == Switching.SIGN else Switching(configured)
+
+
+def n_tuned(spec: dict, n: int) -> int:
+    """Number of tuned scalars: one per gain, or one per gain and channel."""
+    return len(spec["gains"]) * (n if spec["per_channel"] else 1)
+
+
+def resolve_mode(spec: dict, n: int) -> str:
+    """``tune.mode``, with ``auto`` resolved: forward mode up to AUTO_FORWARD_MAX tuned scalars."""
+    if spec["mode"] != "auto":
+        return spec["mode"]
+    return "forward" if n_tuned(spec, n) <= AUTO_FORWARD_MAX else "reverse"
+
+
+def make_problem(spec: RunSpec, mode: str | None = None) -> Problem:
+    """The tuning problem of a run spec: the training closed loop (training horizon and switching
+    law), objective, parameterization and gradient mode from ``[tune]``."""
+    tune = spec.config["tune"]
+    check_tune_start(tune, spec.config, spec.model)
+    system = spec.system(switching=training_switching(tune, spec.switching), horizon=tune["horizon"],
+                         transient=tune["transient"])  # fmt: skip
+    return Problem(
+        system=system,
+        objective=Objective.from_section(tune),
+        param=GainParam(tuple(tune["gains"]), tune["per_channel"], tune["max_factor"]),
+        mode=mode or resolve_mode(tune, spec.model.n),
+        checkpoint_every=tune["checkpoint_every"],
+    )
+
+
+def sample_indices(spec: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Training indices [0, train_samples) and validation indices [val_offset, val_offset + val_samples)."""
+    train = np.arange(spec["train_samples"], dtype=np.int32)
+    val = (spec["val_offset"] + np.arange(spec["val_samples"])).astype(np.int32)
+    return train, val
+
+
+def validation_metrics(spec: RunSpec, gains: Gains, indices: np.ndarray, variant: str) -> dict:
+    """Full Monte Carlo metrics (configured law and horizon) of samples `indices`, through the batch runner."""
+    layout = layout_for(len(indices), spec.config["mc"]["chunk_size"])
+    functions = {variant: chunk_function(spec, variant, layout.padded)[0]}
+    rows = collect(functions, layout, lambda r: mc_arguments(spec, indices[r], gains))
+    return {k.split("/", 1)[1]: v for k, v in rows.items() if k.startswith(f"{variant}/")}
+
+
+@dataclasses.dataclass
+class TuneRun:
+    """What the tune job did: the results files, the outcome, the validation metrics, timings (s)."""
+
+    path: Path
+    gains_toml: Path
+    config_toml: Path
+    default: dict
+    tuned: dict
+    outcome: TuneOutcome
+    seconds: dict
+
+
+def run_tune(spec: RunSpec, out_dir=None, progress: bool | None = None) -> TuneRun:
+    """The ``tune`` job.
+
+    Trains on samples [0, train_samples), draws the validation loss curve from the first
+    val_curve_samples validation samples, evaluates the default and the tuned gains on the
+    validation samples [val_offset, val_offset + val_samples) with the configured switching
+    law and horizon, and writes (in ``out_dir``, default ``results/<run.name>``): ``tune.h5``,
+    ``tuned_gains.toml`` ([controller] + [observer] snippet) and ``tuned_config.toml`` (the whole
+    config with the tuned gains, for the Monte Carlo and simulate jobs).
+    """
+    cfg = spec.config
+    tune = cfg["tune"]
+    problem = make_problem(spec)  # refused before anything compiles
+    out = output_folder(spec, out_dir)
+    prov = provenance(spec.seed)
+    train_idx, val_idx = sample_indices(tune)
+    draw = jax.jit(lambda i: draw_samples(spec, i)[0])
+    train = draw(jnp.asarray(train_idx))
+    curve = draw(jnp.asarray(val_idx[: tune["val_curve_samples"]]))
+    show = sys.stderr.isatty() if progress is None else progress
+
+    def report_progress(step, loss, vloss):
+        if show:
+            print(f"tune step {step:4d}/{tune['steps']}: train loss {loss:.4g}, validation loss {vloss:.4g}",
+                  file=sys.stderr, flush=True)  # fmt: skip
+
+    t0 = time.perf_counter()
+    outcome = tune_gains(problem, tune, spec.gains, train, curve, progress=report_progress)
+    t_train = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    default = validation_metrics(spec, spec.gains, val_idx, spec.observer)
+    tuned = validation_metrics(spec, outcome.gains, val_idx, spec.observer)
+    t_val = time.perf_counter() - t0
+    h = outcome.history
+    seconds = dict(train=t_train - h.compile_seconds, compile=h.compile_seconds, per_step=h.seconds_per_step,
+                   validation=t_val)  # fmt: skip
+    attrs = dict(tuned=list(problem.param.names), per_channel=problem.param.per_channel, mode=problem.mode,
+                 train_switching=str(problem.system.switching))  # fmt: skip
+    path = write_tune_file(out / "tune.h5", cfg, prov, ChannelInfo.of(spec.model), attrs, h, spec.gains,
+                           outcome.gains, train_idx, val_idx, {"default": default, "tuned": tuned}, seconds)  # fmt: skip
+    gains_toml, config_toml = write_tuned_toml(out, cfg, outcome.gains, path)
+    return TuneRun(path, gains_toml, config_toml, default, tuned, outcome, seconds)

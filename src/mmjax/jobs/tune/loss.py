@@ -1,0 +1,157 @@
+"""The tuning problem and its loss: normalized objective plus the peak-torque hinge, its gradient
+by reverse mode (``jax.value_and_grad``, checkpointed segments) or forward mode (``jax.jacfwd``).
+
+The loss normalizers (objective and peak torques at the start) come from the first evaluation
+inside the training scan (gradient stopped), so training compiles one program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from mmjax.config.tune import DEFAULT_MODE, MODES
+from mmjax.core.gains import Gains
+from mmjax.core.rollout import System, rollout
+from mmjax.domain.choices import Status
+from mmjax.jobs.tune.objective import Objective, reduce_costs, sample_costs
+from mmjax.jobs.tune.parameterization import GainParam
+
+
+class Reference(NamedTuple):
+    """Normalizers of the loss from the starting gains: R0 (), peak0 (B, n)."""
+
+    R0: jnp.ndarray
+    peak0: jnp.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """Static description of a tuning problem: closed loop, objective, parameterization, gradient mode."""
+
+    system: System
+    objective: Objective
+    param: GainParam
+    mode: str = DEFAULT_MODE
+    checkpoint_every: int = 100
+
+    @property
+    def late(self) -> float:
+        return (self.system.n_steps - self.system.transient_steps) * self.system.dt
+
+
+def batch_metrics(system: System, scenarios, gains: Gains, checkpoint_every: int = 0) -> dict:
+    """Rollout metrics of a batch of scenarios (leading axis B) under shared gains."""
+    return jax.vmap(lambda s: rollout(system, s, gains, checkpoint_every=checkpoint_every).metrics)(scenarios)
+
+
+def _failed(metrics):
+    return (metrics["status"] == Status.DIVERGED) | (metrics["status"] == Status.NON_FINITE)
+
+
+def evaluate(problem: Problem, gains: Gains, scenarios, checkpoint_every: int = 0):
+    """(R, J (B,), terms, metrics) at `gains`: the reduced objective before normalization."""
+    m = batch_metrics(problem.system, scenarios, gains, checkpoint_every)
+    terms = sample_costs(m, problem.objective, problem.system.horizon, problem.late)
+    J = sum(terms.values())
+    return reduce_costs(J, problem.objective), J, terms, m
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _reference(problem: Problem, gains0: Gains, scenarios) -> Reference:
+    R, _, _, m = evaluate(problem, gains0, scenarios)
+    return Reference(R, m["peak_tau"])
+
+
+def make_reference(problem: Problem, gains0: Gains, scenarios) -> Reference:
+    """Loss normalizers at the starting gains (a forward pass, jitted; cached per problem)."""
+    return _reference(dataclasses.replace(problem, mode="forward"), gains0, scenarios)
+
+
+def unset_reference(scenarios) -> Reference:
+    """A `Reference` of NaNs: `loss_fn` then normalizes by the values at the point it evaluates."""
+    q0 = scenarios.q0
+    return Reference(jnp.asarray(jnp.nan, q0.dtype), jnp.full(q0.shape, jnp.nan, q0.dtype))
+
+
+def loss_fn(problem: Problem, theta: dict, gains0: Gains, scenarios, ref: Reference):
+    """Normalized loss and aux (objective, peak_penalty, n_failed, peak_ratio_max, ref).
+
+    With an unset `ref` (NaN, see `unset_reference`) the normalizers are this evaluation's own values
+    with their gradient stopped, so the loss is 1 (+ the hinge) there and the gradient is the one a
+    constant reference would give; aux["ref"] returns them, so the training loop needs no separate
+    (separately compiled) reference pass.
+    """
+    gains = problem.param.gains(theta, gains0)
+    ck = problem.checkpoint_every if problem.mode == "reverse" else 0
+    R, J, terms, m = evaluate(problem, gains, scenarios, ck)
+    fresh = jnp.isnan(ref.R0)
+    ref = Reference(jnp.where(fresh, jax.lax.stop_gradient(R), ref.R0),
+                    jnp.where(fresh, jax.lax.stop_gradient(m["peak_tau"]), ref.peak0))  # fmt: skip
+    obj = problem.objective
+    loss = R / ref.R0
+    aux = {"objective": R / ref.R0}
+    if obj.peak_tau_limit > 0:
+        excess = jax.nn.relu(m["peak_tau"] / ref.peak0 - obj.peak_tau_limit)
+        pen = obj.peak_tau_weight * jnp.mean(jnp.sum(excess**2, -1))
+        loss = loss + pen
+        aux["peak_penalty"] = pen
+    else:
+        aux["peak_penalty"] = jnp.zeros_like(loss)
+    aux["n_failed"] = jnp.sum(_failed(m))
+    aux["peak_ratio_max"] = jnp.max(m["peak_tau"] / ref.peak0)
+    aux["ref"] = ref
+    return loss, aux
+
+
+def value_and_grad(problem: Problem, mode: str | None = None):
+    """``vg(theta, gains0, scenarios, ref) -> ((loss, aux), grad)`` in reverse or forward mode."""
+    mode = mode or problem.mode
+    if mode not in MODES:
+        raise ValueError(f"tune.mode: {mode!r}; allowed: {list(MODES)}")
+    prob = dataclasses.replace(problem, mode=mode)
+    f = lambda th, g0, s, r: loss_fn(prob, th, g0, s, r)  # noqa: E731
+    if mode == "reverse":
+        return jax.value_and_grad(f, has_aux=True)
+
+    def vg(theta, gains0, scenarios, ref):
+        flat, unravel = ravel_pytree(theta)
+
+        def fl(x):
+            loss, aux = f(unravel(x), gains0, scenarios, ref)
+            return loss, (loss, aux)
+
+        jac, (loss, aux) = jax.jacfwd(fl, has_aux=True)(flat)
+        return (loss, aux), unravel(jac)
+
+    return vg
+
+
+def validation_loss(problem: Problem, gains: Gains, scenarios, ref: Reference) -> tuple[float, float]:
+    """(loss, objective) at `gains`, the same as `loss_fn` but through the compiled reference pass
+    (shared with the training set's when the batch sizes match), the peak hinge on the host."""
+    R, peak = jax.device_get(make_reference(problem, gains, scenarios))
+    R0, peak0 = jax.device_get(ref)
+    obj = problem.objective
+    objective = float(R / R0)
+    pen = 0.0
+    if obj.peak_tau_limit > 0:
+        excess = np.maximum(peak / peak0 - obj.peak_tau_limit, 0.0)
+        pen = obj.peak_tau_weight * float(np.mean(np.sum(excess**2, -1)))
+    return objective + pen, objective
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _loss(problem, theta, gains0, scenarios, ref):
+    return loss_fn(problem, theta, gains0, scenarios, ref)
+
+
+def loss_function(problem: Problem):
+    """jitted forward-only ``(theta, gains0, scenarios, ref) -> (loss, aux)`` (validation curve; cached)."""
+    return functools.partial(_loss, dataclasses.replace(problem, mode="forward"))

@@ -1,0 +1,230 @@
+"""Result objects: what every job and `mmjax.load` return.
+
+Each holds the arrays by name (`metrics`, `draws`, `trajectories`, ...), their
+units (`units(name)`), the statistics, P(failure) with its Clopper–Pearson
+interval where there is one, the config, the provenance, the results file's
+path and the figures drawn; `summary()` is the text the CLI prints. They are
+read back from the results file, so a loaded result and the one a job
+returned are the same.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from mmjax.analysis.failure import FailureEstimate
+from mmjax.analysis.statistics import batch_statistics, worst_index
+from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATISTICS, TRAJECTORY_INFO, ChannelInfo
+from mmjax.domain.specs import Statistic
+from mmjax.reports import montecarlo as mc_report
+from mmjax.reports import sweep as sweep_report
+from mmjax.reports import tune as tune_report
+from mmjax.reports.simulation import summary_text as simulation_summary
+from mmjax.store.files import file_kind, read_channels
+from mmjax.store.montecarlo import read_mc
+from mmjax.store.simulation import read_simulation
+from mmjax.store.sweep import read_sweep
+from mmjax.store.tune import read_tune
+
+PROVENANCE_KEYS = ("mmjax_version", "jax_version", "jaxlib_version", "numpy_version", "optax_version", "h5py_version",
+                   "python_version", "platform", "git_commit", "devices", "xla_flags", "jax_enable_x64", "seed",
+                   "start_time", "end_time", "merged_from")  # fmt: skip
+
+
+def _provenance(attrs) -> dict:
+    return {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items() if k in PROVENANCE_KEYS}
+
+
+@dataclasses.dataclass
+class Result:
+    """What every result has: the file, the config, provenance, channels, figures drawn."""
+
+    path: Path
+    config: dict
+    provenance: dict
+    channels: ChannelInfo
+    figures: list = dataclasses.field(default_factory=list)
+
+    def units(self, name: str) -> str:
+        """Units of a metric, a trajectory signal or a draw, on this model's channels ("m, rad, rad")."""
+        kind = (METRIC_INFO.get(name) or TRAJECTORY_INFO.get(name) or (DRAW_UNITS.get(name, ""),))[0]
+        return self.channels.unit(kind)
+
+
+def _statistics(metrics: dict) -> dict:
+    """name -> {stat: value ((n,) for per-channel metrics)} over the finished samples."""
+    out = {}
+    for k, x in metrics.items():
+        if k in NOT_SUMMARIZED:
+            continue
+        st = batch_statistics(x)
+        out[k] = {s: st[i] for i, s in enumerate(STATISTICS)}
+    return out
+
+
+@dataclasses.dataclass
+class SimulationResult(Result):
+    """metrics[variant][name], trajectories[variant][signal] (T, ...); compile/run seconds per variant."""
+
+    metrics: dict = dataclasses.field(default_factory=dict)
+    trajectories: dict = dataclasses.field(default_factory=dict)
+    compile_seconds: dict = dataclasses.field(default_factory=dict)
+    run_seconds: dict = dataclasses.field(default_factory=dict)
+
+    def summary(self) -> str:
+        return simulation_summary(self.config, self.channels, self.metrics, self.compile_seconds, self.run_seconds)
+
+
+@dataclasses.dataclass
+class RunTimes:
+    """What a chunked run did in this process: chunks run, compile and run seconds, sample-steps/s."""
+
+    chunks_run: int = 0
+    compile_seconds: float = 0.0
+    run_seconds: float = 0.0
+    sample_steps_per_second: float = 0.0
+    traces: dict = dataclasses.field(default_factory=dict)  # variant -> traces of its chunk function in this run
+
+    def text(self) -> str:
+        return (f"compile {self.compile_seconds:.1f} s, run {self.run_seconds:.1f} s for {self.chunks_run} chunks "
+                f"({self.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
+
+
+@dataclasses.dataclass
+class MonteCarloResult(Result):
+    """A Monte Carlo run.
+
+    metrics[variant][name]: (N[, n]) per sample (rows not run yet are NaN, status −1);
+    draws[name]: (N, ...) what each sample drew; statistics[variant][name][stat] over the
+    finished samples; failure[variant]: `FailureEstimate` (k, n, p_hat, lo, hi) of
+    `failure_spec`; complete: every chunk is in the file; times: this process's run.
+    """
+
+    metrics: dict = dataclasses.field(default_factory=dict)
+    draws: dict = dataclasses.field(default_factory=dict)
+    statistics: dict = dataclasses.field(default_factory=dict)
+    failure: dict = dataclasses.field(default_factory=dict)
+    failure_spec: str = ""
+    samples_done: np.ndarray | None = None
+    complete: bool = False
+    times: RunTimes = dataclasses.field(default_factory=RunTimes)
+
+    @property
+    def variants(self) -> list[str]:
+        return list(self.metrics)
+
+    def worst(self, metric: str = "rms_total_late", variant: str | None = None) -> int:
+        """Index of the sample with the largest finite `metric` (all channels), e.g. to replay it."""
+        variant = variant or self.variants[0]
+        x = np.asarray(self.metrics[variant][metric], float)
+        x = np.where(self.samples_done.reshape(-1, *([1] * (x.ndim - 1))), x, np.nan)
+        return int(worst_index(x.max(axis=1) if x.ndim == 2 else x))
+
+    def summary(self) -> str:
+        return mc_report.summary_text(self.path)
+
+
+@dataclasses.dataclass
+class SweepResult(Result):
+    """A sweep: the design (axes, points), per-point statistics, P(failure) per point, the best point.
+
+    data: the `mmjax.store.sweep.SweepData` read back (metrics (P, N, ...), stats (P, 7, ...),
+    failure[variant][k|n|p|ci_low|ci_high] (P,), gains, scales, stable); best[variant]: the best
+    point's index, statistic, value and axis values.
+    """
+
+    data: object = None
+    complete: bool = False
+    times: RunTimes = dataclasses.field(default_factory=RunTimes)
+
+    @property
+    def design(self):
+        return self.data.design
+
+    @property
+    def failure(self) -> dict:
+        return self.data.failure
+
+    @property
+    def best(self) -> dict:
+        return self.data.best
+
+    def values(self, statistic: str, variant: str | None = None) -> np.ndarray:
+        """(P,) values of a statistic such as ``"p95(rms_total_late)"`` or ``"failure"`` per design point."""
+        st = Statistic.parse(statistic, self.channels.names)
+        return self.data.values(st, variant or self.data.variants[0])
+
+    def summary(self) -> str:
+        return sweep_report.summary_text(self.data)
+
+
+@dataclasses.dataclass
+class TuneResult(Result):
+    """A tuning run: gains["default" | "tuned"][name] (n,), history (loss, gains per step, validation
+    curve), validation[run][metric] (N[, n]) on the held-out samples, statistics[run][metric][stat];
+    gains_toml / config_toml: the tuned gains as configs."""
+
+    gains: dict = dataclasses.field(default_factory=dict)
+    history: dict = dataclasses.field(default_factory=dict)
+    validation: dict = dataclasses.field(default_factory=dict)
+    statistics: dict = dataclasses.field(default_factory=dict)
+    gains_toml: Path | None = None
+    config_toml: Path | None = None
+
+    def summary(self) -> str:
+        return tune_report.summary_text(self.path)
+
+
+@dataclasses.dataclass
+class ReplayResult(Result):
+    """One Monte Carlo sample run again with full trajectories: recomputed and stored metrics."""
+
+    sample: int = -1
+    variant: str = ""
+    trajectory: dict = dataclasses.field(default_factory=dict)
+    metrics: dict = dataclasses.field(default_factory=dict)
+    stored: dict = dataclasses.field(default_factory=dict)
+
+    def summary(self) -> str:
+        keys = ("rms_total_late", "rms_z1_late", "peak_tau", "status")
+        return "\n".join(f"{k:>16}: replayed {self.metrics[k]}  stored {self.stored[k]}" for k in keys)
+
+
+def _common(data, path) -> dict:
+    return dict(
+        path=Path(path), config=data.cfg, provenance=_provenance(data.attrs), channels=read_channels(data.attrs)
+    )
+
+
+def load(path, figures=(), times: RunTimes | None = None):
+    """The result object of a results file of any kind (simulate, mc, sweep, tune)."""
+    kind = file_kind(path)
+    if kind == "mmjax.simulate":
+        d = read_simulation(path)
+        return SimulationResult(
+            **_common(d, path), figures=list(figures), metrics=d.metrics, trajectories=d.trajectories
+        )
+    if kind == "mmjax.mc":
+        d = read_mc(path)
+        rows = d.rows_done
+        stats = {v: _statistics({k: x[rows] for k, x in ms.items()}) for v, ms in d.metrics.items()}
+        return MonteCarloResult(**_common(d, path), figures=list(figures), metrics=d.metrics, draws=d.draws,
+                                statistics=stats, failure=dict(d.failure), failure_spec=d.cfg["mc"]["failure"],
+                                samples_done=rows, complete=d.complete, times=times or RunTimes())  # fmt: skip
+    if kind == "mmjax.sweep":
+        d = read_sweep(path)
+        return SweepResult(**_common(d, path), figures=list(figures), data=d, complete=d.complete,
+                           times=times or RunTimes())  # fmt: skip
+    d = read_tune(path)
+    stats = {r: _statistics(ms) for r, ms in d.validation.items()}
+    folder = Path(path).parent
+    return TuneResult(**_common(d, path), figures=list(figures), gains=d.gains, history=d.history,
+                      validation=d.validation, statistics=stats, gains_toml=folder / "tuned_gains.toml",
+                      config_toml=folder / "tuned_config.toml")  # fmt: skip
+
+
+__all__ = ["FailureEstimate", "MonteCarloResult", "ReplayResult", "Result", "RunTimes", "SimulationResult",
+           "SweepResult", "TuneResult", "load"]  # fmt: skip

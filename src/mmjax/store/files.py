@@ -1,0 +1,186 @@
+"""Every write and read of a results file goes through here: atomic replacement, headers, datasets.
+
+- `atomic_file(path)`: write to a temporary name beside `path`
+  (``.<name>.tmp<pid>``), fsync, rename over `path`; an error or a kill
+  leaves the previous file (or none), never a torn one.
+- `atomic_h5(path)`: the same for an HDF5 file opened for writing.
+- `write_header` / `read_header`: the attributes every results file carries
+  (kind, schema_version, config JSON and hash, provenance, channel names and units).
+- `open_results(path, kind)`: open a results file for reading, with a clear
+  error naming the file when it is missing, not HDF5, truncated or another kind.
+- `put` writes a dataset with its units and description; `rows_from_chunks`
+  lays the journal's chunks out as per-row arrays.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from mmjax.config import config_hash, from_json, to_json
+from mmjax.domain.catalog import ChannelInfo
+from mmjax.domain.choices import NOT_RUN
+
+SCHEMA_VERSION = 1  # of the file layouts; readers accept files without the attribute as version 1
+KINDS = ("mmjax.simulate", "mmjax.mc", "mmjax.sweep", "mmjax.tune")
+
+
+class ResultsFileError(ValueError):
+    """A results file that cannot be read as the kind asked for; the message names the file."""
+
+
+def temporary_path(path: Path) -> Path:
+    """Where `atomic_file` writes before renaming: hidden, beside the target, per process."""
+    return path.with_name(f".{path.name}.tmp{os.getpid()}")
+
+
+@contextlib.contextmanager
+def atomic_file(path) -> Iterator[Path]:
+    """Yield a temporary path to write; on success fsync it and rename it over `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_path(path)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_bytes(path, data: bytes) -> Path:
+    """Write `data` to `path` atomically."""
+    with atomic_file(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+@contextlib.contextmanager
+def atomic_h5(path) -> Iterator[h5py.File]:
+    """An HDF5 file open for writing that replaces `path` only once it is complete."""
+    with atomic_file(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            yield f
+
+
+def write_header(f: h5py.File, kind: str, cfg: dict, prov: dict, channels: ChannelInfo, **attrs) -> None:
+    """The attributes every results file carries."""
+    config_json = to_json(cfg)
+    f.attrs.update(prov)
+    f.attrs.update({
+        "kind": kind, "schema_version": SCHEMA_VERSION, "config": config_json, "config_hash": config_hash(config_json),
+        "channels": list(channels.names), "channel_units": list(channels.units),
+        "input_units": list(channels.torque_units), "arm_channels": list(channels.arm),
+    })  # fmt: skip
+    f.attrs.update(attrs)
+
+
+def read_channels(attrs) -> ChannelInfo:
+    """Channel names and units from a file's attributes."""
+    names = [str(c) for c in attrs["channels"]]
+    units = [str(u) for u in attrs.get("channel_units", [""] * len(names))]
+    torque = [str(u) for u in attrs.get("input_units", [""] * len(names))]
+    arm = [int(i) for i in attrs["arm_channels"]] if "arm_channels" in attrs else None
+    return ChannelInfo(names, units, torque, arm)
+
+
+def read_config(attrs) -> dict:
+    return from_json(attrs["config"])
+
+
+def file_kind(path) -> str:
+    """The ``kind`` attribute of a results file; `ResultsFileError` naming the file if it has none."""
+    with open_results(path) as f:
+        return str(f.attrs["kind"])
+
+
+@contextlib.contextmanager
+def open_results(path, kind: str | None = None) -> Iterator[h5py.File]:
+    """Open a results file for reading, checking that it is one (of `kind`, if given)."""
+    path = Path(path)
+    if path.is_dir():
+        raise ResultsFileError(f"{path}: is a folder, not a results file (.h5)")
+    if not path.exists():
+        raise ResultsFileError(f"{path}: no such results file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise ResultsFileError(f"{path}: not a readable HDF5 results file ({e})") from None
+    try:
+        found = f.attrs.get("kind")
+        if found not in KINDS:
+            raise ResultsFileError(f"{path}: not an mmjax results file (no known 'kind' attribute)")
+        if kind is not None and found != kind:
+            raise ResultsFileError(f"{path}: a {found!r} results file, not {kind!r}")
+        version = int(f.attrs.get("schema_version", 1))
+        if version > SCHEMA_VERSION:
+            raise ResultsFileError(
+                f"{path}: written by a newer mmjax (schema_version {version} > {SCHEMA_VERSION}); upgrade mmjax"
+            )
+        yield f
+    except KeyError as e:
+        raise ResultsFileError(f"{path}: incomplete or damaged results file (missing {e})") from None
+    finally:
+        f.close()
+
+
+def put(f: h5py.File, name: str, data, units: str | None = None, description: str | None = None,
+        chunk_rows: int | None = None, **attrs) -> h5py.Dataset:  # fmt: skip
+    """A dataset (gzip-compressed when large, chunked by `chunk_rows` rows) with units and description."""
+    data = np.asarray(data)
+    kw = {}
+    if data.size > 64:
+        kw = dict(compression="gzip", shuffle=True)
+        if chunk_rows:
+            kw["chunks"] = (min(chunk_rows, data.shape[0]), *data.shape[1:])
+    ds = f.create_dataset(name, data=data, **kw)
+    if units is not None:
+        ds.attrs["units"] = units
+    if description is not None:
+        ds.attrs["description"] = description
+    ds.attrs.update(attrs)
+    return ds
+
+
+def dimension_scale(f: h5py.File, name: str, values, description: str = "") -> h5py.Dataset:
+    """A 1-D dataset made a dimension scale named `name` (so xarray names the axis)."""
+    ds = f.create_dataset(name, data=values)
+    ds.make_scale(name)
+    if description:
+        ds.attrs["description"] = description
+    return ds
+
+
+def fill_value(dtype) -> float | int:
+    """What a row not yet run holds: NaN, or `NOT_RUN` for integers (status)."""
+    return NOT_RUN if np.issubdtype(dtype, np.integer) else np.nan
+
+
+def rows_from_chunks(n_rows, chunk_size, n_chunks, draw_schema, metric_schema, variants, chunks):
+    """Per-row arrays {"draws/x", "<variant>/metrics/m": (n_rows, ...)} filled from the finished chunks.
+
+    chunks: {c: {"draws/x": rows, "<variant>/<metric>": rows}} as the batch runner writes them.
+    Rows of chunks not present hold `fill_value`. Returns (data, done (n_chunks,) bool).
+    """
+    data = {}
+    for k, (shape, dt) in draw_schema.items():
+        data[f"draws/{k}"] = np.full((n_rows, *shape), fill_value(dt), dt)
+    for v in variants:
+        for k, (shape, dt) in metric_schema.items():
+            data[f"{v}/metrics/{k}"] = np.full((n_rows, *shape), fill_value(dt), dt)
+    done = np.zeros(n_chunks, bool)
+    for c, arrays in chunks.items():
+        lo = c * chunk_size
+        for key, rows in arrays.items():
+            group, name = key.split("/", 1)
+            target = f"draws/{name}" if group == "draws" else f"{group}/metrics/{name}"
+            data[target][lo : lo + len(rows)] = rows
+        done[c] = True
+    return data, done
