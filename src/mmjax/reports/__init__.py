@@ -9,11 +9,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from mmjax.reports import montecarlo, sweep, tune
+from mmjax.reports.heatmaps import heatmap, stability_boundary_mesh
 from mmjax.reports.histograms import percentile_table_markdown, robustness_histograms, write_percentile_tables
+from mmjax.reports.margins import margin_rows
 from mmjax.reports.montecarlo import report_mc
+from mmjax.reports.scale_lines import scale_lines
 from mmjax.reports.simulation import report_simulation, simulation_figures
 from mmjax.reports.simulation import summary_text as simulation_summary
-from mmjax.reports.sweep import heatmap, margin_rows, report_sweep, scale_lines, stability_boundary_mesh
+from mmjax.reports.sweep import report_sweep, summary_text
 from mmjax.reports.tune import loss_curve_figure, report_tune
 from mmjax.store.files import file_kind
 from mmjax.store.simulation import read_simulation
@@ -52,5 +55,6 @@ __all__ = [
     "simulation_figures",
     "stability_boundary_mesh",
     "summary",
+    "summary_text",
     "write_percentile_tables",
 ]

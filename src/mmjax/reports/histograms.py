@@ -29,7 +29,7 @@ from mmjax.analysis.statistics import (
     unit_of,
 )  # noqa: E402
 from mmjax.domain.catalog import METRIC_INFO  # noqa: E402
-from mmjax.reports.style import DPI, run_colors  # noqa: E402
+from mmjax.reports.style import run_colors, save_figure  # noqa: E402
 
 ROW_HEIGHT = 3.2  # inches per panel row
 FIG_WIDTH = 10.0
@@ -218,11 +218,7 @@ def robustness_histograms(
                 n_bins=nb,
             )
         fig.suptitle(f"{name}: {desc}", fontsize=11)
-        fig.tight_layout()
-        path = out_dir / f"{prefix}{name}.png"
-        fig.savefig(path, dpi=DPI)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_figure(fig, out_dir / f"{prefix}{name}.png"))
     return paths
 
 

@@ -25,11 +25,14 @@ base does not drive (e.g. the arm). The ``path`` reference uses it.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+import keyword
+import numbers
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mmjax.core.linalg import spd_solve
 
@@ -82,28 +85,43 @@ class Model:
     config_defaults: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
-        """Fill default channel names ("q1".."qn") and units ("SI"); refuse metadata that does not fit n."""
+        """Make `nominal` a parameter pytree (see `parameters`); fill the default channel names ("q1".."qn"),
+        units ("SI"), pose names ("pose1"..) and initial pose (zeros); refuse metadata that does not fit n
+        with a ValueError naming the field."""
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"Model.name: expected a non-empty string, got {self.name!r}")
-        if not isinstance(self.n, int) or self.n < 1:
-            raise ValueError(f"model {self.name}: Model.n must be a positive integer, got {self.n!r}")
-        if not dataclasses.is_dataclass(self.nominal):
-            raise ValueError(f"model {self.name}: Model.nominal must be a parameter dataclass (see `parameters`), "
-                             f"got {type(self.nominal).__name__}")  # fmt: skip
-        defaults = {"channels": tuple(f"q{i + 1}" for i in range(self.n)), "units": ("SI",) * self.n,
-                    "torque_units": ("SI",) * self.n}  # fmt: skip
-        for name, default in defaults.items():
-            value = tuple(getattr(self, name)) or default
-            if len(value) != self.n or not all(isinstance(x, str) and x for x in value):
-                raise ValueError(f"model {self.name}: Model.{name} must be {self.n} non-empty strings (one per "
-                                 f"channel), got {getattr(self, name)!r}")  # fmt: skip
+
+        def field(attr: str) -> str:
+            return f"model {self.name}: Model.{attr}"
+
+        n = _count(field("n"), self.n, minimum=1)
+        n_pose = _count(field("n_pose"), self.n_pose, minimum=0)
+        object.__setattr__(self, "n", n)
+        object.__setattr__(self, "n_pose", n_pose)
+        object.__setattr__(self, "nominal", parameters(self.name, self.nominal))
+        for name in ("mass_matrix", "coriolis_force", "gravity", "pose_rate"):
+            if not callable(getattr(self, name)):
+                raise ValueError(f"{field(name)} must be a function, got {getattr(self, name)!r}")
+        for name in ("kinetic_energy", "potential_energy", "with_payload", "base_map", "terms_fn"):
+            if getattr(self, name) is not None and not callable(getattr(self, name)):
+                raise ValueError(f"{field(name)} must be a function or None, got {getattr(self, name)!r}")
+        names = {
+            "channels": tuple(f"q{i + 1}" for i in range(n)),
+            "units": ("SI",) * n,
+            "torque_units": ("SI",) * n,
+            "pose_names": tuple(f"pose{i + 1}" for i in range(n_pose)),
+        }
+        for name, default in names.items():
+            value = _tuple(field(name), getattr(self, name)) or default
+            if len(value) != len(default) or not all(isinstance(x, str) and x for x in value):
+                raise ValueError(f"{field(name)} must be {len(default)} non-empty strings, got {getattr(self, name)!r}")
+            if name in ("channels", "pose_names") and len(set(value)) != len(value):
+                raise ValueError(f"{field(name)} must be distinct, got {value!r}")
             object.__setattr__(self, name, value)
-        if len(set(self.channels)) != self.n:
-            raise ValueError(f"model {self.name}: Model.channels must be distinct, got {self.channels!r}")
-        if self.n_pose and len(self.pose_names) not in (0, self.n_pose):
-            raise ValueError(
-                f"model {self.name}: Model.pose_names must be {self.n_pose} names, got {self.pose_names!r}"
-            )
+        pose = _tuple(field("initial_pose"), self.initial_pose) or (0.0,) * n_pose
+        if len(pose) != n_pose or not all(_is_number(x) and np.ndim(x) == 0 for x in pose):
+            raise ValueError(f"{field('initial_pose')} must be n_pose = {n_pose} numbers, got {self.initial_pose!r}")
+        object.__setattr__(self, "initial_pose", tuple(float(x) for x in pose))
 
     def terms(self, p, q, qd):
         """(M, C q̇, G) together; ``terms_fn`` lets a closed form share work (trigonometry) among them."""
@@ -121,13 +139,12 @@ class Model:
         return self.kinetic_energy(p, q, qd) + self.potential_energy(p, q)
 
     def param_names(self) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(self.nominal))
+        """The names of the parameters (the fields of `nominal` a config may set: ``model.params.<name>``)."""
+        return tuple(f.name for f in dataclasses.fields(self.nominal) if f.init)
 
-    def __hash__(self):
-        return hash(self.name)
-
-    def __eq__(self, other):
-        return isinstance(other, Model) and other.name == self.name and other.n == self.n
+    # Equality and hash are identity (eq=False): a Model is static structure in jitted functions and compile
+    # caches, so two different models must never compare equal, even under the same name and size (e.g. one
+    # registered with replace=True over another).
 
 
 def coriolis_matrix(mass_matrix: Callable, p, q, qd):
@@ -143,18 +160,60 @@ def coriolis_matrix(mass_matrix: Callable, p, q, qd):
 
 
 def parameters(name: str, values) -> Any:
-    """A parameter pytree from a dict of floats (a frozen dataclass ``<name>_params``, every field a leaf),
-    or `values` itself when it is already a dataclass (registered as a pytree if it is not one yet)."""
+    """The nominal parameters of model `name` as a parameter pytree (every field a traced leaf).
+
+    - a dict of numbers: a new frozen dataclass ``<name>_params`` with one float field per key;
+    - a dataclass instance: itself; a plain dataclass (not yet a pytree) has its class registered as a
+      pytree (its ``init`` fields become leaves), so `jax.grad` and `jax.vmap` see through it.
+
+    Raises:
+        ValueError: anything else, parameter names that are not identifiers, values that are not numbers.
+    """
     if dataclasses.is_dataclass(values) and not isinstance(values, type):
-        if jax.tree_util.tree_leaves(values) == [values]:  # a plain dataclass: make its fields traced leaves
+        leaves = jax.tree_util.tree_leaves(values)
+        if len(leaves) == 1 and leaves[0] is values:  # not a pytree yet: a plain dataclass
             cls = type(values)
-            jax.tree_util.register_dataclass(cls, data_fields=[f.name for f in dataclasses.fields(cls)], meta_fields=[])
+            fields = [f.name for f in dataclasses.fields(cls) if f.init]
+            jax.tree_util.register_dataclass(cls, data_fields=fields, meta_fields=[])
+            leaves = jax.tree_util.tree_leaves(values)
+        bad = [x for x in leaves if not _is_number(x)]
+        if bad:
+            raise ValueError(f"model {name}: Model.nominal: every parameter must be a number or a numeric array, "
+                             f"got {bad[0]!r} in {values!r}")  # fmt: skip
         return values
     if not isinstance(values, Mapping) or not values:
-        raise ValueError(f"model {name}: parameters must be a non-empty dict of numbers or a dataclass, got {values!r}")
-    bad = [k for k in values if not (isinstance(k, str) and k.isidentifier())]
-    if bad:
-        raise ValueError(f"model {name}: parameter names must be identifiers, got {bad}")
-    fields = [(k, float, dataclasses.field(default=float(v))) for k, v in values.items()]
-    cls = dataclasses.make_dataclass(f"{name}_params", fields, frozen=True)
-    return jax.tree_util.register_dataclass(cls, data_fields=list(values), meta_fields=[])()
+        what = f"the class {values.__name__} (pass an instance)" if isinstance(values, type) else repr(values)
+        raise ValueError(f"model {name}: Model.nominal must be a non-empty dict of numbers or a dataclass instance, "
+                         f"got {what}")  # fmt: skip
+    for k, v in values.items():
+        if not (isinstance(k, str) and k.isidentifier() and not keyword.iskeyword(k)):
+            raise ValueError(f"model {name}: Model.nominal: parameter names must be identifiers, got {k!r}")
+        if not (_is_number(v) and np.ndim(v) == 0):
+            raise ValueError(f"model {name}: Model.nominal: parameter {k!r} must be a number, got {v!r}")
+    cls = dataclasses.make_dataclass(
+        f"{name}_params", [(k, float, dataclasses.field(default=float(v))) for k, v in values.items()], frozen=True
+    )
+    jax.tree_util.register_dataclass(cls, data_fields=list(values), meta_fields=[])
+    return cls()
+
+
+def _is_number(x) -> bool:
+    """A real number or a real numeric array (a bool or a string is not)."""
+    if not isinstance(x, numbers.Real | np.ndarray | jax.Array):
+        return False
+    dtype = np.dtype(getattr(x, "dtype", type(x)))
+    return np.issubdtype(dtype, np.integer) or np.issubdtype(dtype, np.floating)
+
+
+def _count(field: str, value, minimum: int) -> int:
+    """An integer >= minimum (numpy integers accepted, bools refused)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{field} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _tuple(field: str, value) -> tuple:
+    """`value` as a tuple; a string or a non-sequence is refused (``"xy"`` is not two names)."""
+    if isinstance(value, str | bytes) or not isinstance(value, Iterable):
+        raise ValueError(f"{field} must be a tuple, got {value!r}")
+    return tuple(value)

@@ -16,7 +16,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from mmjax.core.models.base import Model, coriolis_matrix, parameters
+from mmjax.core.models.base import Model, coriolis_matrix
 
 
 def lagrangian_model(
@@ -32,15 +32,15 @@ def lagrangian_model(
     Args:
         name: model name.
         n: degrees of freedom.
-        nominal: nominal parameters: a dict of floats, a dataclass, or a parameter pytree.
+        nominal: nominal parameters: a dict of floats, a dataclass, or a parameter pytree (see `parameters`).
         kinetic_energy: T(p, q, qd) -> scalar, quadratic in qd.
         potential_energy: V(p, q) -> scalar.
         metadata: further `Model` fields (channels, units, torque_units, with_payload, ...);
             channels default to "q1".."qn", units to "SI".
     Raises:
-        ValueError: metadata that does not fit n (e.g. 2 channel names for 3 coordinates).
+        ValueError: parameters or metadata that do not fit (e.g. 2 channel names for 3 coordinates),
+            naming the field.
     """
-    nominal = parameters(name, nominal)
 
     def mass_matrix(p, q):
         zeros = jnp.zeros_like(q)

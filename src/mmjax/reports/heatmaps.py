@@ -1,0 +1,307 @@
+"""Heatmaps of sweep results: a statistic over two axes, one panel per observer variant.
+
+Other grid axes are held at the best point; the stability boundary h (c1 + k) = 1/4 is drawn
+where it falls on the axes (`stability_boundary_mesh`), points that break it hatched, the best
+point starred and the config's own point circled. A grid is drawn as evenly spaced cells
+(`_GridCoord`), a sampled design point by point at its values (`_ValueCoord`).
+"""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import LogNorm, Normalize  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+from matplotlib.transforms import offset_copy  # noqa: E402
+
+from mmjax.analysis.sweep import best_over_gains, design_best  # noqa: E402
+from mmjax.config.design import point_tables  # noqa: E402
+from mmjax.config.sweep import Axis  # noqa: E402
+from mmjax.domain.catalog import GAIN_NAMES  # noqa: E402
+from mmjax.domain.choices import variant_label  # noqa: E402
+from mmjax.domain.specs import Statistic  # noqa: E402
+from mmjax.reports.style import save_figure  # noqa: E402
+from mmjax.reports.sweep_common import (  # noqa: E402
+    as_sweep,
+    best_grid_index,
+    config_value,
+    figure_path,
+    format_value,
+    held_text,
+    statistic_title,
+)
+from mmjax.store.sweep import SweepData  # noqa: E402
+
+CMAP = "YlOrRd"  # light = good, dark red = bad (every statistic: bigger is worse)
+
+
+def _slice(data: SweepData, keep: list[int], fixed: dict | None, variant: str, st: Statistic):
+    """Points of a grid with the axes not in `keep` held fixed: (flat indices in C order of `keep`, fixed values)."""
+    d = data.design
+    shape = d.grid_shape
+    idx = np.arange(d.n_points).reshape(shape)
+    sel = []
+    held = {}
+    best_multi = best_grid_index(data, variant)
+    for j, a in enumerate(d.axes):
+        if j in keep:
+            sel.append(slice(None))
+            continue
+        if fixed and a.key in fixed:
+            i = int(np.argmin(np.abs(np.asarray(a.values) - fixed[a.key])))
+        else:
+            i = int(best_multi[j])
+        sel.append(i)
+        held[a.key] = a.values[i]
+    sub = idx[tuple(sel)]
+    if keep[0] > keep[1]:
+        sub = sub.T
+    return sub, held
+
+
+def stability_boundary_mesh(data: SweepData, ax_x: Axis, ax_y: Axis, gx: np.ndarray, gy: np.ndarray, held: dict):
+    """min over channels of h (c1 + k) − 1/4 on the mesh gx × gy of axis values, shape (len(gy), len(gx)).
+
+    The other swept axes are at their `held` values, unswept gains as
+    configured. None when neither axis is c1, k or h, or when another swept
+    c1 / k / h axis is not held (the boundary would then depend on it).
+    """
+    if not any(a.name in ("c1", "k", "h") for a in (ax_x, ax_y)):
+        return None
+    others = [a for a in data.design.axes if a.key not in (ax_x.key, ax_y.key)]
+    if any(a.name in ("c1", "k", "h") and a.key not in held for a in others):
+        return None
+    mx, my = np.meshgrid(gx, gy)
+    axes = [ax_x, ax_y] + [a for a in others if a.key in held]
+    vals = [mx.ravel(), my.ravel()] + [np.full(mx.size, held[a.key]) for a in axes[2:]]
+    base = {g: data.gains[g][0] for g in GAIN_NAMES}  # L0 does not enter the condition
+    _, _, margin = point_tables(base, np.zeros_like(base["L0"]), axes, np.stack(vals, axis=1))
+    return margin.reshape(mx.shape)
+
+
+class _GridCoord:
+    """A grid axis drawn as evenly spaced cells (index coordinates), labelled with its values.
+
+    Values between (and half a cell beyond) the grid values map piecewise
+    linearly, in log space for a log axis, so lines such as the stability
+    boundary fall where they belong between the cells.
+    """
+
+    def __init__(self, a: Axis):
+        self.axis = a
+        self.values = np.asarray(a.values, float)
+        self.log = a.scale == "log"
+        self.t = np.log(self.values) if self.log else self.values
+        self.lim = (-0.5, len(self.values) - 0.5)
+
+    def to_plot(self, v):
+        t = np.log(v) if self.log else np.asarray(v, float)
+        if len(self.t) == 1:
+            return np.zeros_like(t)
+        i = np.interp(t, self.t, np.arange(len(self.t)))
+        lo = (t - self.t[0]) / (self.t[1] - self.t[0])
+        hi = len(self.t) - 1 + (t - self.t[-1]) / (self.t[-1] - self.t[-2])
+        return np.where(t < self.t[0], lo, np.where(t > self.t[-1], hi, i))
+
+    def from_plot(self, i):
+        n = len(self.t)
+        if n == 1:
+            return np.full_like(i, self.values[0])
+        t = np.interp(i, np.arange(n), self.t)
+        t = np.where(i < 0, self.t[0] + i * (self.t[1] - self.t[0]), t)
+        t = np.where(i > n - 1, self.t[-1] + (i - n + 1) * (self.t[-1] - self.t[-2]), t)
+        return np.exp(t) if self.log else np.maximum(t, 0.0)  # gains and scales are never negative
+
+    def setup(self, ax, which: str):
+        f = self.axis.display_factor
+        ticks, labels = np.arange(len(self.values)), [format_value(v * f) for v in self.values]
+        getattr(ax, f"set_{which}ticks")(ticks, labels)
+        getattr(ax, f"set_{which}lim")(*self.lim)
+
+
+class _ValueCoord:
+    """An axis of a sampled design: the values themselves (× display factor), log or linear."""
+
+    def __init__(self, a: Axis):
+        self.axis = a
+        lo, hi = a.range
+        self.log = a.scale == "log"
+        pad = 0.05 * ((hi - lo) or 1.0)
+        lim = (lo / 1.15, hi * 1.15) if self.log else (lo - pad, hi + pad)
+        self.lim = (lim[0] * a.display_factor, lim[1] * a.display_factor)
+
+    def to_plot(self, v):
+        return np.asarray(v, float) * self.axis.display_factor
+
+    def from_plot(self, p):
+        v = np.asarray(p, float) / self.axis.display_factor
+        return v if self.log else np.maximum(v, 0.0)
+
+    def setup(self, ax, which: str):
+        if self.log:
+            getattr(ax, f"set_{which}scale")("log")
+        getattr(ax, f"set_{which}lim")(*self.lim)
+
+
+def _mesh(coord, n=240):
+    lo, hi = coord.lim
+    g = np.geomspace(lo, hi, n) if isinstance(coord, _ValueCoord) and coord.log else np.linspace(lo, hi, n)
+    return g, coord.from_plot(g)
+
+
+def heatmap(
+    data: SweepData | str | Path,
+    statistic: str,
+    x: str,
+    y: str,
+    out_dir=None,
+    variants=None,
+    fixed: dict | None = None,
+    path=None,
+) -> Path:
+    """A heatmap of `statistic` over axes `x` and `y` (axis keys), one panel per variant.
+
+    A grid is drawn as evenly spaced cells labelled with the axis values, each
+    holding its value; the other grid axes are held at each variant's best point
+    (or at the values in `fixed`, axis key -> value). A sampled design is drawn
+    point by point at its values. The stability boundary h (c1 + k) = 1/4 is
+    drawn where it falls on the axes (else a note says how far it is), points
+    that break it are hatched (grid) or crossed, the best point (configured
+    ``sweep.statistic``, stable points only) is starred and the config's own
+    point circled. Returns the PNG path.
+    """
+    data = as_sweep(data, per_sample=False)
+    d = data.design
+    keys = [a.key for a in d.axes]
+    for k in (x, y):
+        if k not in keys:
+            raise ValueError(f"heatmap: no axis {k!r} in this sweep; axes: {keys}")
+    if x == y:
+        raise ValueError("heatmap: x and y must be different axes")
+    st = Statistic.parse(statistic, data.channels)
+    variants = list(variants or data.variants)
+    jx, jy = keys.index(x), keys.index(y)
+    ax_x, ax_y = d.axes[jx], d.axes[jy]
+    grid = d.grid_shape is not None
+    cx_, cy_ = (_GridCoord(ax_x), _GridCoord(ax_y)) if grid else (_ValueCoord(ax_x), _ValueCoord(ax_y))
+    n_col = len(variants)
+    width = max(5.8 * n_col + 0.6, 7.0)
+    fig, axs = plt.subplots(1, n_col, figsize=(width, 5.4), squeeze=False)
+    axs = axs[0]
+    primary = Statistic.parse(data.cfg["sweep"]["statistic"], data.channels)
+    tiebreak = "p95(rms_total_late)" if primary.stat == "failure" else None
+    # one colour scale for all panels of a failure probability; own scales otherwise (values differ by decades)
+    notes = []
+    above = lambda ax: offset_copy(ax.transData, fig=fig, x=0, y=7 if grid else 0, units="points")  # noqa: E731
+    for col, v in enumerate(variants):
+        ax = axs[col]
+        vals = data.values(st, v)
+        norm = _norm(st, vals[data.points_done])
+        prim = data.values(primary, v)
+        tb = data.values(tiebreak, v) if tiebreak else None
+        if grid:
+            sub, held = _slice(data, [jx, jy], fixed, v, st)  # (nx, ny) flat point indices
+            z = vals[sub].T  # (ny, nx)
+            nx, ny = sub.shape
+            xe, ye = np.arange(nx + 1) - 0.5, np.arange(ny + 1) - 0.5
+            mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(z), cmap=CMAP, norm=norm, shading="flat")
+            unstable = ~data.stable[sub].T
+            if unstable.any():
+                ax.pcolor(xe, ye, np.ma.masked_where(~unstable, np.ones_like(z)), hatch="///", alpha=0.0,
+                          shading="flat")  # fmt: skip
+            if z.size <= 196:
+                for (iy, ix), val in np.ndenumerate(z):
+                    dark = np.isfinite(val) and norm(val) > 0.6
+                    # below the cell centre, which is kept for the best / config markers
+                    ax.annotate(format_value(val), (ix, iy), xytext=(0, -5), textcoords="offset points", ha="center",
+                                va="top", fontsize=7, color="white" if dark else "black")  # fmt: skip
+            ib = best_over_gains(prim[sub].ravel(), (data.points_done & data.stable)[sub].ravel(), sub.shape,
+                                 [ax_x.is_scale, ax_y.is_scale], None if tb is None else tb[sub].ravel())  # fmt: skip
+            best_xy, best_val = (None, None) if ib < 0 else (np.unravel_index(ib, sub.shape), prim[sub].ravel()[ib])
+            held_txt = held_text(held)
+        else:
+            held = {}
+            xv, yv = d.column(x), d.column(y)
+            good = data.points_done
+            mesh = ax.scatter(cx_.to_plot(xv[good]), cy_.to_plot(yv[good]), c=vals[good], cmap=CMAP, norm=norm,
+                              s=46, edgecolors="0.3", linewidths=0.5)  # fmt: skip
+            bad = good & ~data.stable
+            if bad.any():
+                ax.scatter(cx_.to_plot(xv[bad]), cy_.to_plot(yv[bad]), marker="x", color="k", s=30, lw=1.0)
+            ib = design_best(d.grid_shape, [a.is_scale for a in d.axes], prim, data.points_done & data.stable, tb)
+            best_xy = None if ib < 0 else (cx_.to_plot(xv[ib]), cy_.to_plot(yv[ib]))
+            best_val = None if ib < 0 else prim[ib]
+            held_txt = "the other axes vary from point to point" if len(d.axes) > 2 else ""
+        cx_.setup(ax, "x")
+        cy_.setup(ax, "y")
+        handles = []
+        px, vx = _mesh(cx_)
+        py, vy = _mesh(cy_)
+        m = stability_boundary_mesh(data, ax_x, ax_y, vx, vy, held)
+        if m is not None:
+            if np.sum(m < 0) >= 2 and np.sum(m > 0) >= 2:  # a boundary that shows, not one mesh corner
+                ax.contour(px, py, m, levels=[0.0], colors="k", linewidths=1.8, linestyles="--")
+                handles.append(Line2D([], [], color="k", ls="--", lw=1.8, label="h (c1 + k) = 1/4"))
+            elif col == 0:
+                inside = m[m > 0]
+                notes.append(
+                    "The stability boundary h (c1 + k) = 1/4 does not fall on these axes: "
+                    f"h (c1 + k) ≥ {inside.min() + 0.25:.3g} over the area shown."
+                    if inside.size
+                    else "Every point shown breaks h (c1 + k) > 1/4."
+                )
+        if (~data.stable).any():
+            if grid:
+                handles.append(Patch(facecolor="none", edgecolor="k", hatch="///", label="breaks h (c1 + k) > 1/4"))
+            else:
+                handles.append(Line2D([], [], marker="x", color="k", ls="", label="breaks h (c1 + k) > 1/4"))
+        cfx, cfy = config_value(data, ax_x), config_value(data, ax_y)
+        if cfx is not None and cfy is not None:
+            qx, qy = float(cx_.to_plot(cfx)), float(cy_.to_plot(cfy))
+            if cx_.lim[0] <= qx <= cx_.lim[1] and cy_.lim[0] <= qy <= cy_.lim[1]:
+                ax.plot(qx, qy, "o", ms=11, mfc="none", mec="C0", mew=2.0, transform=above(ax))
+                handles.append(Line2D([], [], marker="o", ms=9, mfc="none", mec="C0", mew=2.0, ls="",
+                                      label="as configured"))  # fmt: skip
+        if best_xy is not None:
+            # on a grid above the cell's value; on a sampled design around the point (hollow, so its colour shows)
+            star = dict(ms=14, mfc="white", mew=1.0) if grid else dict(ms=20, mfc="none", mew=1.4)
+            ax.plot(*best_xy, marker="*", mec="k", ls="", transform=above(ax), **star)
+            worst = " (worst case over the scale)" if ax_x.is_scale or ax_y.is_scale else ""
+            handles.append(Line2D([], [], marker="*", ms=12, mfc="white", mec="k", ls="",
+                                  label=f"best {primary.text} = {format_value(best_val)}{worst}"))  # fmt: skip
+        ax.set_xlabel(ax_x.label)
+        ax.set_ylabel(ax_y.label)
+        ax.set_title(variant_label(v) + (f"\n({held_txt})" if held_txt else ""), fontsize=10)
+        cb = fig.colorbar(mesh, ax=ax, shrink=0.92, pad=0.02)
+        cb.set_label(statistic_title(data, st) if st.stat != "failure" else "P(failure)", fontsize=8.5)
+        if handles:
+            ax.legend(handles=handles, fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2,
+                      frameon=False)  # fmt: skip
+    n = int(data.attrs["n_samples"])
+    title = f"{statistic_title(data, st)} over {ax_x.label} × {ax_y.label} ({n} samples per point)"
+    fig.suptitle(textwrap.fill(title, int(width * 11)), fontsize=11)
+    if notes:
+        fig.text(0.5, 0.008, textwrap.fill(notes[0], int(width * 14)), ha="center", va="bottom", fontsize=8,
+                 color="0.3")  # fmt: skip
+    fig.tight_layout(rect=(0, 0.035 if notes else 0, 1, 1))
+    return save_figure(fig, figure_path(out_dir, path, f"heatmap_{st.slug}_{x}_{y}.png"), tight=False)
+
+
+def _norm(st: Statistic, vals):
+    if st.stat == "failure":
+        return Normalize(0.0, 1.0)
+    v = vals[np.isfinite(vals)]
+    pos = v[v > 0]
+    if pos.size and pos.max() / pos.min() > 10:
+        return LogNorm(pos.min(), pos.max())
+    if v.size == 0:
+        return Normalize(0, 1)
+    lo, hi = float(v.min()), float(v.max())
+    return Normalize(lo, hi if hi > lo else lo + 1e-12 + abs(lo) * 1e-6)
