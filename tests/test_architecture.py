@@ -127,6 +127,11 @@ def test_layers_are_one_way_with_no_cycles_and_no_private_imports():
     assert violations(SRC) == []
 
 
+def test_the_cli_stands_on_the_api_alone():
+    internal, _, _ = read_graph(SRC)
+    assert {t for t, _ in internal["mmjax.cli"]} == {"mmjax.api"}
+
+
 def test_every_module_is_in_a_layer():
     internal, _, _ = read_graph(SRC)
     for module in internal:

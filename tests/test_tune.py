@@ -94,8 +94,9 @@ def test_tune_section_defaults_and_errors():
     # without a [tune] section, configs the tuner could not start from still validate for other jobs
     validate({"observer": {"kind": "none"}})
     validate({"controller": {"h": 0.01, "allow_unstable": True}})
-    with pytest.raises(ConfigError, match="tune.gains: L0 is tuned but observer"):
+    with pytest.raises(ConfigError, match=r"tune: this config has no \[tune\] section"):
         make_problem(RunSpec.from_config(validate({"observer": {"kind": "none"}})))  # what `mmjax tune` calls first
+    assert validate({})["tune"] == {}
     cfg = validate({"tune": {"gains": ["L0", "c1"]}})
     assert cfg["tune"]["gains"] == ["c1", "L0"]  # canonical order
     assert cfg["tune"]["horizon"] == 10.0 and cfg["tune"]["W"] == [1.0, 1.0, 1.0]

@@ -16,6 +16,7 @@ from pathlib import Path
 from mmjax import reports
 from mmjax.config import ConfigError
 from mmjax.domain.catalog import ChannelInfo
+from mmjax.engine.journal import ConfigMismatch
 from mmjax.engine.spec import RunSpec, resolve_config
 from mmjax.jobs.montecarlo import output_folder, replay_sample, run_monte_carlo
 from mmjax.jobs.simulate import run_simulation
@@ -31,6 +32,7 @@ from mmjax.results import (
     TuneResult,
     load,
 )
+from mmjax.store.files import ResultsFileError
 from mmjax.store.montecarlo import merge_mc
 
 Config = Mapping | str | os.PathLike | None
@@ -134,4 +136,7 @@ def merge(paths: Sequence, out) -> MonteCarloResult:
     return load(path)
 
 
-__all__ = ["load", "merge", "monte_carlo", "replay", "report", "simulate", "sweep", "tune"]
+# the errors a user can cause, besides ConfigError: a results folder of another config, a file that is
+# not a readable results file of the kind asked for
+__all__ = ["ConfigError", "ConfigMismatch", "ResultsFileError", "load", "merge", "monte_carlo", "replay", "report",
+           "simulate", "sweep", "tune"]  # fmt: skip

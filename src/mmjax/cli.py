@@ -14,9 +14,7 @@ import sys
 from importlib import metadata
 
 from mmjax import api
-from mmjax.config import ConfigError
-from mmjax.engine.journal import ConfigMismatch
-from mmjax.store.files import ResultsFileError
+from mmjax.api import ConfigError, ConfigMismatch, ResultsFileError
 
 ENTRY_POINT_GROUP = "mmjax.models"
 
@@ -89,9 +87,7 @@ def _cmd_merge(args):
 
 
 def _cmd_report(args):
-    from mmjax import reports
-
-    print(reports.summary(args.results))
+    print(api.load(args.results).summary())
     for p in api.report(args.results, args.out):
         print(f"report:  {p}")
 

@@ -5,7 +5,7 @@ with the registered models.
 """
 
 from mmjax.config.loading import apply_overrides, config_hash, from_json, load_config, to_json, to_toml
-from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count
+from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count, window_steps
 from mmjax.config.validation import SECTIONS, validate
 
 __all__ = [
@@ -22,4 +22,5 @@ __all__ = [
     "to_json",
     "to_toml",
     "validate",
+    "window_steps",
 ]

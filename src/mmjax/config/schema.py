@@ -196,3 +196,8 @@ def step_count(duration: float, dt: float, key: str) -> int:
         fail(key, f"must be a whole number of steps dt = {dt:g} s, got {duration:g} s "
                   f"(= {steps:.6g} steps; e.g. {n * dt:g} or {(n + 1) * dt:g})")  # fmt: skip
     return round(steps)
+
+
+def window_steps(duration: float, dt: float) -> int:
+    """Steps in a window that need not be whole (the transient): round(duration / dt)."""
+    return round(duration / dt)

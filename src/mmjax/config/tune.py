@@ -59,13 +59,17 @@ _KINDS = {"pos": "positive float", "nonneg": "non-negative float",
 
 
 def check_tune(raw, cfg, model) -> dict:
-    """Validate ``[tune]`` (before anything compiles); returns the resolved section.
+    """Validate ``[tune]`` (before anything compiles); returns the resolved section, {} when there is
+    none (a config without ``[tune]`` is not a tuning config; the resolved section validates to itself).
 
     Raises:
         ConfigError: naming the key and what is allowed.
     """
-    given = raw is not None
-    raw = dict(raw or {})
+    if raw is None or raw == {}:
+        return {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"tune: expected a table, got {raw!r}")
+    raw = dict(raw)
     for k in raw:
         if k not in _SCHEMA:
             raise ConfigError(f"tune.{k}: unknown key; allowed: {sorted(_SCHEMA)}")
@@ -131,15 +135,14 @@ def check_tune(raw, cfg, model) -> dict:
         raise ConfigError(f"tune.horizon: its {steps} steps must be a multiple of "
                           f"simulation.control_period = {sim['control_period']}")  # fmt: skip
     out["horizon"], out["transient"] = horizon, transient
-    if given:
-        check_tune_start(out, cfg, model)
+    check_tune_start(out, cfg, model)
     return out
 
 
 def check_tune_start(spec: dict, cfg: dict, model) -> None:
     """The checks of ``[tune]`` against the rest of the config (observer, starting gains); run by
-    `check_tune` when the section is given and by the tune job always (a config without ``[tune]``,
-    e.g. SMC alone or a sweep across the stability boundary, must still validate for other jobs)."""
+    `check_tune` and again by the tune job (a config without ``[tune]``, e.g. SMC alone or a sweep
+    across the stability boundary, validates for the other jobs)."""
     out = spec
     if "L0" in out["gains"] and cfg["observer"]["kind"] != ObserverKind.NDO:
         raise ConfigError("tune.gains: L0 is tuned but observer.kind = 'none'; set observer.kind = 'ndo' "

@@ -102,7 +102,7 @@ class RunSpec:
             nominal=nominal,
             dt=dt,
             n_steps=config_lib.step_count(sim["horizon"], dt, "simulation.horizon"),
-            transient_steps=round(sim["transient"] / dt),
+            transient_steps=config_lib.window_steps(sim["transient"], dt),
             record_every=cfg["output"]["record_every"],
             control_every=sim["control_period"],
             switching=Switching(cfg["controller"]["switching"]),
@@ -153,7 +153,7 @@ class RunSpec:
         """Static structure; observer, switching law, horizon and transient (s) override the configured ones."""
         sim = self.config["simulation"]
         n_steps = self.n_steps if horizon is None else config_lib.step_count(horizon, self.dt, "horizon")
-        transient_steps = self.transient_steps if transient is None else round(transient / self.dt)
+        transient_steps = self.transient_steps if transient is None else config_lib.window_steps(transient, self.dt)
         return System(
             model=self.model,
             switching=Switching(switching or self.switching),

@@ -16,7 +16,7 @@ from mmjax.reports.montecarlo import report_mc
 from mmjax.reports.scale_lines import scale_lines
 from mmjax.reports.simulation import report_simulation, simulation_figures
 from mmjax.reports.simulation import summary_text as simulation_summary
-from mmjax.reports.sweep import report_sweep, summary_text
+from mmjax.reports.sweep import report_sweep
 from mmjax.reports.tune import loss_curve_figure, report_tune
 from mmjax.store.files import file_kind
 from mmjax.store.simulation import read_simulation
@@ -55,6 +55,5 @@ __all__ = [
     "simulation_figures",
     "stability_boundary_mesh",
     "summary",
-    "summary_text",
     "write_percentile_tables",
 ]

@@ -25,6 +25,7 @@ from mmjax.analysis.sweep import best_over_gains, design_best  # noqa: E402
 from mmjax.config.design import point_tables  # noqa: E402
 from mmjax.config.sweep import Axis  # noqa: E402
 from mmjax.domain.catalog import GAIN_NAMES  # noqa: E402
+from mmjax.domain import stability  # noqa: E402
 from mmjax.domain.choices import variant_label  # noqa: E402
 from mmjax.domain.specs import Statistic  # noqa: E402
 from mmjax.reports.style import save_figure  # noqa: E402
@@ -253,7 +254,7 @@ def heatmap(
                 inside = m[m > 0]
                 notes.append(
                     "The stability boundary h (c1 + k) = 1/4 does not fall on these axes: "
-                    f"h (c1 + k) ≥ {inside.min() + 0.25:.3g} over the area shown."
+                    f"h (c1 + k) ≥ {inside.min() + stability.BOUND:.3g} over the area shown."
                     if inside.size
                     else "Every point shown breaks h (c1 + k) > 1/4."
                 )

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mmjax.config import ConfigError
 from mmjax.config.tune import AUTO_FORWARD_MAX, check_tune_start
 from mmjax.core.gains import Gains
 from mmjax.domain.catalog import ChannelInfo
@@ -57,6 +58,9 @@ def make_problem(spec: RunSpec, mode: str | None = None) -> Problem:
     """The tuning problem of a run spec: the training closed loop (training horizon and switching
     law), objective, parameterization and gradient mode from ``[tune]``."""
     tune = spec.config["tune"]
+    if not tune:
+        raise ConfigError("tune: this config has no [tune] section; add one (e.g. gains = [\"c1\", \"k\", \"L0\"], "
+                          "steps = 200; see sweeps/tune_*.toml) to say what to tune and how")  # fmt: skip
     check_tune_start(tune, spec.config, spec.model)
     system = spec.system(switching=training_switching(tune, spec.switching), horizon=tune["horizon"],
                          transient=tune["transient"])  # fmt: skip
