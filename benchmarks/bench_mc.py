@@ -5,9 +5,10 @@ dt = 1 ms. For each batch size and dtype: sample-steps per second (compile
 time apart), compile time, peak memory of the compiled program (XLA's
 memory analysis: arguments + outputs + temporaries), and, in the same run,
 the NumPy baseline of `numpy_baseline.py` on the same samples, with the
-ratio. mmjax runs N samples as the engine does, in chunks (BENCH_CHUNK,
-default 512; the compiled program and its memory depend on the chunk, not
-on N or the number of steps); NumPy runs all N at once, its fastest way.
+ratio. mmjax runs N samples as the engine does, one chunk per device per
+call (BENCH_CHUNK samples, default 256; the compiled program and its memory
+depend on the chunk, not on N or the number of steps); NumPy runs all N at
+once, its fastest way.
 Each configuration runs in its own process so peak RSS is its own.
 
     python benchmarks/bench_mc.py                    # the sizes (slow: minutes)
@@ -30,7 +31,7 @@ HERE = Path(__file__).resolve().parent
 PARAMS = ("m0", "m1", "m2", "J1", "J2")
 
 
-CHUNK = int(os.environ.get("BENCH_CHUNK", "512"))  # the engine's chunk: N samples run as N / CHUNK chunks
+CHUNK = int(os.environ.get("BENCH_CHUNK", "256"))  # the engine's chunk: samples per device per call
 
 
 def config(samples: int, steps: int, dtype: str, model: str = "cart2link", chunk: int | None = None):
@@ -58,15 +59,16 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
     spec = RunSpec.from_config(validate(config(samples, steps, dtype, model, CHUNK)))
     layout = layout_for(samples, spec.config["mc"]["chunk_size"])
     t = time.perf_counter()
-    compiled = row_function(spec, "ndo").lower(*mc_arguments(spec, layout.rows(0))).compile()
+    calls = [layout.call(g) for g in layout.groups(range(layout.n_chunks))]  # one chunk per device, as the runner
+    compiled = row_function(spec, "ndo").lower(*mc_arguments(spec, calls[0])).compile()
     t_compile = time.perf_counter() - t
     mem = compiled.memory_analysis()
     peak = None
     if mem is not None:
         peak = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
-    jax.block_until_ready(compiled(*mc_arguments(spec, layout.rows(0))))  # warm
+    jax.block_until_ready(compiled(*mc_arguments(spec, calls[0])))  # warm
     t = time.perf_counter()
-    parts = [compiled(*mc_arguments(spec, layout.rows(c))) for c in range(layout.n_chunks)]
+    parts = [compiled(*mc_arguments(spec, rows)) for rows in calls]
     parts = jax.block_until_ready(parts)
     t_run = time.perf_counter() - t
     metrics, draws = jax.tree.map(lambda *x: np.concatenate(x)[:samples], *parts)
@@ -93,6 +95,7 @@ def measure_numpy(samples: int, steps: int, dtype: str) -> dict:
 
     sys.path.insert(0, str(HERE))
     import numpy_baseline
+
     from mmjax import RunSpec, validate
     from mmjax.core.models import CART2LINK
 

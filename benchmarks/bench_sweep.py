@@ -58,10 +58,11 @@ def sweep_runner(points: int, samples: int, steps: int, chunk: int, dtype: str):
     fn = row_function(plan.spec, "ndo", plan.in_axes, on_trace=lambda: traces.append(1))
     layout = plan.layout
     t = time.perf_counter()
-    fn.lower(*plan.arguments(layout.rows(0))).compile()
+    calls = [layout.call(g) for g in layout.groups(range(layout.n_chunks))]
+    fn.lower(*plan.arguments(calls[0])).compile()
     info = {"points": points, "samples": samples, "steps": steps, "chunk": layout.chunk_size,
             "chunks": layout.n_chunks, "compile_s": time.perf_counter() - t, "traces": traces}  # fmt: skip
-    args = [plan.arguments(layout.rows(c)) for c in range(layout.n_chunks)]
+    args = [plan.arguments(rows) for rows in calls]
     jax.block_until_ready(fn(*args[0]))  # warm (the first call after compiling)
 
     def run():
@@ -85,10 +86,11 @@ def mc_runner(total: int, steps: int, chunk: int, dtype: str):
     spec = RunSpec.from_config(validate(raw))
     layout = layout_for(total, chunk)
     t = time.perf_counter()
-    fn = row_function(spec, "ndo").lower(*mc_arguments(spec, layout.rows(0))).compile()
+    calls = [layout.call(g) for g in layout.groups(range(layout.n_chunks))]
+    fn = row_function(spec, "ndo").lower(*mc_arguments(spec, calls[0])).compile()
     info = {"samples": total, "steps": steps, "chunk": layout.chunk_size, "chunks": layout.n_chunks,
             "compile_s": time.perf_counter() - t}  # fmt: skip
-    args = [mc_arguments(spec, layout.rows(c)) for c in range(layout.n_chunks)]
+    args = [mc_arguments(spec, rows) for rows in calls]
     jax.block_until_ready(fn(*args[0]))
 
     def run():

@@ -58,7 +58,7 @@ def test_load_gives_the_same_result_and_a_rerun_resumes_nothing(mc):
 
 def test_config_may_be_a_toml_path_and_overrides_apply(tmp_path):
     toml = tmp_path / "c.toml"
-    toml.write_text('[simulation]\nhorizon = 0.1\ntransient = 0.05\n[output]\nrecord_every = 1\n')
+    toml.write_text("[simulation]\nhorizon = 0.1\ntransient = 0.05\n[output]\nrecord_every = 1\n")
     sim = mmjax.simulate(toml, overrides=["controller.c1=7"], out=tmp_path / "o", figures=False)
     assert sim.config["controller"]["c1"] == [7.0] * 3
     assert sim.trajectories["ndo"]["q"].shape == (100, 3) and set(sim.metrics) == {"ndo", "none"}

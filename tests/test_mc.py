@@ -1,6 +1,5 @@
 """Monte Carlo engine: sample independence, devices, kill-and-resume, shards and merge, replay."""
 
-import json
 import os
 import signal
 import subprocess
@@ -102,29 +101,27 @@ def test_sample_result_independent_of_chunk_size_and_neighbours(cfg, reference_r
     np.testing.assert_array_equal(draws["payload"], data.draws["payload"][np.asarray(idx)])
 
 
-def test_two_devices_give_the_same_metrics(cfg, reference_run, tmp_path):
-    """In a separate process with 2 CPU devices (the flag must be set before JAX starts)."""
-    _, data = reference_run
-    script = tmp_path / "two.py"
+@pytest.mark.parametrize("devices", [2, 3])
+def test_device_count_does_not_change_a_single_bit(reference_run, tmp_path, devices):
+    """The same run on 2 and 3 CPU devices (separate processes: the flag must be set before JAX starts):
+    every device runs the same one-chunk program, so every per-sample metric is bitwise equal."""
+    res, data = reference_run
+    script = tmp_path / "devices.py"
     script.write_text(
         textwrap.dedent(f"""
-        import json, numpy as np, jax
-        from mmjax import RunSpec
+        import jax, mmjax
         from mmjax.config import from_json
-        from mmjax.engine.runner import mc_arguments, row_function
-        assert jax.local_device_count() == 2
-        spec = RunSpec.from_config(from_json({to_json(cfg)!r}))
-        metrics, _ = row_function(spec, "ndo")(*mc_arguments(spec, np.arange(16)))
-        assert len(metrics["rms_z1"].sharding.device_set) == 2
-        print(json.dumps({{k: np.asarray(v).tolist() for k, v in metrics.items() if k != "fail_time"}}))
+        assert jax.local_device_count() == {devices}
+        mmjax.monte_carlo(from_json({to_json(data.cfg)!r}), out={str(tmp_path)!r}, progress=False, report=False)
     """)
     )
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
     out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
-    two = json.loads(out.stdout.strip().splitlines()[-1])
-    for k, v in two.items():
-        np.testing.assert_allclose(np.asarray(v), data.metrics["ndo"][k][:16], rtol=1e-12, atol=0, err_msg=k)
+    other = read_mc(tmp_path / "mc.h5")
+    assert len(other.attrs["devices"].split(", ")) == devices and len(data.attrs["devices"].split(", ")) == 1
+    for k, v in data.metrics["ndo"].items():
+        np.testing.assert_array_equal(other.metrics["ndo"][k], v, err_msg=k)
 
 
 def test_changed_config_never_resumes_into_old_results(cfg, reference_run):

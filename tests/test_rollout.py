@@ -102,8 +102,8 @@ def test_divergence_is_flagged_frozen_and_batch_goes_on():
         controller={"switching": "tanh"},
     )
     big = dataclasses.replace(scenario.plant.disturbance, bias=jnp.array([5000.0, 5000.0, 5000.0]))
-    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), scenario,
-                         dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, disturbance=big)))  # fmt: skip
+    pushed = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, disturbance=big))
+    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), scenario, pushed)
     run = jax.jit(jax.vmap(lambda s: rollout(system, s, gains)))
     r = run(batch)
     assert int(r.metrics["status"][1]) == Status.DIVERGED

@@ -364,7 +364,9 @@ def test_cli_sweep_and_report(tmp_path, capsys):
     assert main(["sweep", str(toml), "--out", str(tmp_path / "o"), "--samples", "2"]) == 0
     out, err = capsys.readouterr()
     assert "grid sweep over c1 (2) × h (2): 4/4 points × 2 samples" in out and "results:" in out
-    assert "points" not in err  # no progress bar when not a terminal
+    # no progress bar when not a terminal: log lines (compile time, progress with the rate)
+    assert "\r" not in err and all(line.startswith("mmjax: ") for line in err.splitlines()), err
+    assert "compiled in" in err and "4/4 points (100 %)" in err
     assert main(["report", str(tmp_path / "o" / "sweep.h5"), "--out", str(tmp_path / "r")]) == 0
     assert "heatmap_failure_c1_h.png" in capsys.readouterr().out
     assert main(["sweep", str(toml), "--set", "sweep.axes=[]"]) == 2

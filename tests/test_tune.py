@@ -324,10 +324,7 @@ def test_divergent_candidates_are_rejected_and_the_step_halved():
 # --------------------------------------------------------------------------- the job
 
 
-def test_run_tune_end_to_end(tmp_path):
-    """The job on the 1-DOF model: disjoint samples, HDF5 contents, TOML outputs that validate and
-    reproduce the tuned gains, figures, and the CLI."""
-    raw = {
+TUNE_RAW = {
         "run": {"name": "t"},
         "model": {"name": MASS.name},
         "reference": {"amplitude": 0.0},
@@ -344,7 +341,15 @@ def test_run_tune_end_to_end(tmp_path):
                  "val_curve_samples": 4, "val_offset": 100, "steps": 20, "steps_per_call": 10,
                  "horizon": 1.0, "transient": 0.5, "learning_rate": 0.1},
     }  # fmt: skip
+
+
+def test_run_tune_end_to_end(tmp_path, monkeypatch):
+    """The job on the 1-DOF model: disjoint samples, HDF5 contents, TOML outputs that validate and
+    reproduce the tuned gains, figures, and the CLI; a run interrupted after its first call resumes
+    from its checkpoint to the same history."""
     from mmjax.cli import main
+
+    raw = TUNE_RAW
 
     cfg_path = tmp_path / "t.toml"
     cfg_path.write_text(to_toml(raw))
@@ -373,6 +378,27 @@ def test_run_tune_end_to_end(tmp_path):
     assert snippet["controller"]["c1"] == data.gains["tuned"]["c1"].tolist()
     for name in ("loss_curve.png", "hist_rms_total_late.png", "hist_peak_tau.png", "percentiles.md"):
         assert (out / name).stat().st_size > 0
+
+    # interrupted after the first jitted call (10 of 20 steps), then rerun: it resumes from the checkpoint
+    import mmjax
+    from mmjax.jobs.tune import job
+
+    save = job._save_checkpoint
+
+    def save_then_stop(journal, cp):
+        save(journal, cp)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(job, "_save_checkpoint", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        mmjax.tune(raw, out=tmp_path / "resumed", report=False, progress=False)
+    assert not (tmp_path / "resumed" / "tune.h5").exists()
+    monkeypatch.setattr(job, "_save_checkpoint", save)
+    again = mmjax.tune(raw, out=tmp_path / "resumed", report=False, progress=False)
+    for k in ("loss", "grad_norm", "val_loss", "val_step"):
+        np.testing.assert_array_equal(again.history[k], data.history[k], err_msg=k)
+    for g in ("c1", "k", "h", "L0"):
+        np.testing.assert_array_equal(again.gains["tuned"][g], data.gains["tuned"][g])
     assert "| default |" in (out / "percentiles.md").read_text() and "| tuned |" in (out / "percentiles.md").read_text()
 
 

@@ -14,11 +14,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from mmjax import reports
-from mmjax.config import ConfigError
+from mmjax.config import ConfigError, ConfigFileError
 from mmjax.domain.catalog import ChannelInfo
-from mmjax.engine.journal import ConfigMismatch
+from mmjax.engine.lock import FolderLocked
+from mmjax.engine.runner import output_folder
 from mmjax.engine.spec import RunSpec, resolve_config
-from mmjax.jobs.montecarlo import output_folder, replay_sample, run_monte_carlo
+from mmjax.jobs.montecarlo import replay_sample, run_monte_carlo
 from mmjax.jobs.simulate import run_simulation
 from mmjax.jobs.sweep import make_sweep_plan, run_sweep
 from mmjax.jobs.tune import run_tune
@@ -32,7 +33,7 @@ from mmjax.results import (
     TuneResult,
     load,
 )
-from mmjax.store.files import ResultsFileError
+from mmjax.store.files import ConfigMismatch, OutputError, ResultsFileError
 from mmjax.store.montecarlo import merge_mc
 
 Config = Mapping | str | os.PathLike | None
@@ -57,13 +58,13 @@ def _times(stats) -> RunTimes:
 
 
 def simulate(config: Config = None, *, out=None, overrides: Sequence[str] | None = None, write: bool = True,
-             figures: bool = True) -> SimulationResult:  # fmt: skip
+             figures: bool = True, overwrite: bool = False) -> SimulationResult:  # fmt: skip
     """One scenario (the paper's by default): ``simulate.h5`` and Fig. 2–4 (Fig. 5 on a base path).
 
     With ``write=False`` nothing is written and the result holds the arrays only (path None).
     """
     spec = _spec(config, overrides)
-    run = run_simulation(spec, out, write=write)
+    run = run_simulation(spec, out, write=write, overwrite=overwrite)
     figs = []
     if figures:
         folder = output_folder(spec, out)
@@ -80,35 +81,36 @@ def simulate(config: Config = None, *, out=None, overrides: Sequence[str] | None
 
 def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrides: Sequence[str] | None = None,
                 shard: tuple[int, int] = (0, 1), progress: bool | None = None, report: bool = True,
-                max_chunks: int | None = None) -> MonteCarloResult:  # fmt: skip
+                max_chunks: int | None = None, overwrite: bool = False) -> MonteCarloResult:  # fmt: skip
     """A Monte Carlo robustness run (resumable): ``mc.h5``, histograms and percentile tables.
 
     samples: overrides ``mc.samples``; shard: (rank, world) to split one run over processes
     (join the files with `merge`); max_chunks: stop after this many chunks (trial runs).
     """
     spec = _spec(config, overrides, samples)
-    stats = run_monte_carlo(spec, out, shard=shard, progress=progress, max_chunks=max_chunks)
+    stats = run_monte_carlo(spec, out, shard=shard, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
     figs = reports.report_mc(stats.path, output_folder(spec, out)) if report and stats.complete else []
     return load(stats.path, [Path(p) for p in figs], _times(stats))
 
 
 def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Sequence[str] | None = None,
-          progress: bool | None = None, report: bool = True, max_chunks: int | None = None) -> SweepResult:  # fmt: skip
+          progress: bool | None = None, report: bool = True, max_chunks: int | None = None,
+          overwrite: bool = False) -> SweepResult:  # fmt: skip
     """A sweep over gains and uncertainty levels (resumable): ``sweep.h5``, heatmaps, lines, margins.
 
     samples: Monte Carlo samples per design point (overrides ``mc.samples``).
     """
     spec = _spec(config, overrides, samples, section="sweep")
-    stats = run_sweep(make_sweep_plan(spec), out, progress=progress, max_chunks=max_chunks)
+    stats = run_sweep(make_sweep_plan(spec), out, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
     figs = reports.report_sweep(stats.path, output_folder(spec, out)) if report and stats.complete else []
     return load(stats.path, [Path(p) for p in figs], _times(stats))
 
 
 def tune(config: Config, *, out=None, overrides: Sequence[str] | None = None, progress: bool | None = None,
-         report: bool = True) -> TuneResult:  # fmt: skip
+         report: bool = True, overwrite: bool = False) -> TuneResult:  # fmt: skip
     """Gradient tuning of the gains through the rollout (optax): ``tune.h5``, tuned TOML, loss curve."""
     spec = _spec(config, overrides, section="tune")
-    run = run_tune(spec, out, progress=progress)
+    run = run_tune(spec, out, progress=progress, overwrite=overwrite)
     figs = reports.report_tune(run.path, output_folder(spec, out)) if report else []
     return load(run.path, [Path(p) for p in figs])
 
@@ -130,13 +132,31 @@ def replay(path, sample: int, *, variant: str | None = None, out=None, figures: 
                         trajectory=r.trajectory, metrics=r.metrics, stored=r.stored)  # fmt: skip
 
 
-def merge(paths: Sequence, out) -> MonteCarloResult:
-    """Join the ``mc.h5`` files of ``shard`` runs into the file one process would have written."""
-    path, _ = merge_mc([Path(p) for p in paths], Path(out))
+def merge(paths: Sequence, out, allow_partial: bool = False) -> MonteCarloResult:
+    """Join the ``mc.h5`` files of ``shard`` runs into the file one process would have written.
+
+    Refuses an output that is an input, a shard given twice, overlapping shards and missing chunks
+    (unless `allow_partial`: the file then records what is missing).
+    """
+    path, _ = merge_mc([Path(p) for p in paths], Path(out), allow_partial)
     return load(path)
 
 
-# the errors a user can cause, besides ConfigError: a results folder of another config, a file that is
-# not a readable results file of the kind asked for
-__all__ = ["ConfigError", "ConfigMismatch", "ResultsFileError", "load", "merge", "monte_carlo", "replay", "report",
-           "simulate", "sweep", "tune"]  # fmt: skip
+# the errors a user can cause, besides ConfigError: a results folder of another config or in use, an output
+# folder that cannot be written, a file that is not a readable results file of the kind asked for
+__all__ = [
+    "ConfigError",
+    "ConfigFileError",
+    "ConfigMismatch",
+    "FolderLocked",
+    "OutputError",
+    "ResultsFileError",
+    "load",
+    "merge",
+    "monte_carlo",
+    "replay",
+    "report",
+    "simulate",
+    "sweep",
+    "tune",
+]

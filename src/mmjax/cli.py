@@ -1,20 +1,33 @@
 """Command line: `mmjax simulate | mc | sweep | tune | replay | merge | report`.
 
-The CLI parses arguments, calls the Python API (`mmjax.api`) and prints; an
-error a user can cause ends as one line on stderr (exit status 2), never a
-traceback. ``--plugin module.path`` imports a module first (e.g. one that
-calls `mmjax.register_model`); so does every ``mmjax.models`` entry point.
+The CLI parses arguments, calls the Python API (`mmjax.api`) and prints. An
+error ends as one line on stderr naming the file, key or argument, never a
+traceback (``--debug`` shows it), with these exit codes:
+
+    0  done
+    2  usage or config error (bad argument or key; an output folder of another config, or in use)
+    3  unreadable or wrong input file (config TOML, results file)
+    4  the run failed (an error while running; the message says what; --debug for the traceback)
+    130 interrupted (Ctrl-C): finished chunks are kept, rerun the same command to resume
+
+``-v`` / ``-q`` set the log level (`logging`, logger ``mmjax``): progress and
+compile times go there. ``--plugin module.path`` imports a module first (e.g.
+one that calls `mmjax.register_model`); so does every ``mmjax.models`` entry point.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
+import traceback
 from importlib import metadata
 
 from mmjax import api
-from mmjax.api import ConfigError, ConfigMismatch, ResultsFileError
+from mmjax.api import ConfigError, ConfigMismatch, FolderLocked, OutputError, ResultsFileError
+
+EXIT_USAGE, EXIT_INPUT, EXIT_RUN, EXIT_INTERRUPTED = 2, 3, 4, 130
 
 ENTRY_POINT_GROUP = "mmjax.models"
 
@@ -46,27 +59,28 @@ def _print_files(result, what="report"):
 
 
 def _cmd_simulate(args):
-    res = api.simulate(args.config, out=args.out, overrides=args.set)
+    res = api.simulate(args.config, out=args.out, overrides=args.set, overwrite=args.overwrite)
     print(res.summary())
     _print_files(res, "figure")
 
 
 def _cmd_mc(args):
-    res = api.monte_carlo(args.config, samples=args.samples, out=args.out, overrides=args.set, shard=args.shard)
+    res = api.monte_carlo(args.config, samples=args.samples, out=args.out, overrides=args.set, shard=args.shard,
+                          overwrite=args.overwrite)  # fmt: skip
     print(res.summary())
     print(res.times.text())
     _print_files(res)
 
 
 def _cmd_sweep(args):
-    res = api.sweep(args.config, samples=args.samples, out=args.out, overrides=args.set)
+    res = api.sweep(args.config, samples=args.samples, out=args.out, overrides=args.set, overwrite=args.overwrite)
     print(res.summary())
     print(res.times.text())
     _print_files(res)
 
 
 def _cmd_tune(args):
-    res = api.tune(args.config, out=args.out, overrides=args.set)
+    res = api.tune(args.config, out=args.out, overrides=args.set, overwrite=args.overwrite)
     print(res.summary())
     print(f"tuned gains: {res.gains_toml} (config snippet), {res.config_toml} (whole config, for mmjax mc)")
     _print_files(res)
@@ -80,10 +94,10 @@ def _cmd_replay(args):
 
 
 def _cmd_merge(args):
-    res = api.merge(args.parts, args.out)
+    res = api.merge(args.parts, args.out, allow_partial=args.allow_partial)
     print(res.summary())
     if not res.complete:
-        print("warning: some chunks are missing from all parts; rerun the missing shards", file=sys.stderr)
+        print("warning: a partial file (--allow-partial): some chunks are in none of the shards", file=sys.stderr)
 
 
 def _cmd_report(args):
@@ -93,15 +107,22 @@ def _cmd_report(args):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mmjax", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="mmjax", description=__doc__.splitlines()[0],
+                                epilog="exit codes: 0 done, 2 usage or config error, 3 unreadable or wrong input "
+                                "file, 4 run failed, 130 interrupted")  # fmt: skip
     p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
                    help="import MODULE first (e.g. one that registers a model with mmjax.register_model)")  # fmt: skip
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = p.add_subparsers(dest="command", required=True)
 
     def overrides(s):
         s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
                        help="override a config value, e.g. controller.c1=8 or observer=none")  # fmt: skip
         s.add_argument("--out", help="output folder (default results/<run.name>)")
+        s.add_argument("--overwrite", action="store_true",
+                       help="replace results of another config in the output folder (else refused)")  # fmt: skip
 
     s = sub.add_parser("simulate", help="one scenario (the paper's by default), HDF5 + Fig. 2–4")
     s.add_argument("--config", help="TOML config (default: the paper's scenario)")
@@ -136,7 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("merge", help="join the results files of --shard runs into one")
     s.add_argument("parts", nargs="+", help="mc.h5 files of the shards")
-    s.add_argument("--out", required=True, help="merged results file (.h5)")
+    s.add_argument("--out", required=True, help="merged results file (.h5; never one of the parts)")
+    s.add_argument("--allow-partial", action="store_true",
+                   help="write the file although some chunks are in none of the parts (it says so)")  # fmt: skip
     s.set_defaults(func=_cmd_merge)
 
     s = sub.add_parser("report", help="figures and tables from any results file (simulate, mc, sweep, tune)")
@@ -158,22 +181,47 @@ def load_plugins(modules) -> None:
             importlib.import_module(name)
         except ImportError as e:
             raise ConfigError(f"--plugin {name}: cannot import it ({e})") from None
+        except Exception as e:  # a plugin that fails while importing names itself, as an entry point does
+            raise ConfigError(f"--plugin {name}: failed while importing: {type(e).__name__}: {e}") from None
+
+
+def _logging(args) -> None:
+    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose > 1 else logging.INFO)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("mmjax: %(message)s"))
+    log = logging.getLogger("mmjax")
+    log.handlers[:] = [handler]
+    log.setLevel(level)
+    log.propagate = False
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    _logging(args)
+
+    def fail(code: int, message: str) -> int:
+        if args.debug:
+            traceback.print_exc()
+        print(f"mmjax: {message}", file=sys.stderr)
+        return code
+
     try:
         load_plugins(args.plugin)
         args.func(args)
     except ConfigError as e:
-        print(f"mmjax: config error: {e}", file=sys.stderr)
-        return 2
-    except (ConfigMismatch, ResultsFileError, ValueError, OSError) as e:
-        print(f"mmjax: {e}", file=sys.stderr)
-        return 2
+        code = EXIT_INPUT if isinstance(e, api.ConfigFileError) else EXIT_USAGE
+        return fail(code, f"config error: {e}")
+    except (ConfigMismatch, FolderLocked, OutputError) as e:
+        return fail(EXIT_USAGE, str(e))
+    except ResultsFileError as e:
+        return fail(EXIT_INPUT, str(e))
     except KeyboardInterrupt:
-        print("mmjax: interrupted; finished chunks are kept, rerun the same command to resume", file=sys.stderr)
-        return 130
+        return fail(EXIT_INTERRUPTED, "interrupted; finished chunks are kept, rerun the same command to resume")
+    except ValueError as e:  # a refused argument (--sample, --variant, merge inputs, ...)
+        return fail(EXIT_USAGE, str(e))
+    except Exception as e:  # noqa: BLE001  (the run failed: one line, the traceback with --debug)
+        hint = "" if args.debug else " (rerun with --debug for the traceback)"
+        return fail(EXIT_RUN, f"run failed: {type(e).__name__}: {e}{hint}")
     return 0
 
 

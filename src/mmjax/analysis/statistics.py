@@ -126,9 +126,11 @@ def batch_statistics(x, axis: int = 0) -> np.ndarray:
 
 
 def worst_index(x, axis: int = 0) -> np.ndarray:
-    """Index along `axis` of the largest finite value (0 where none is finite; see `summarize` for −1)."""
+    """Index along `axis` of the largest finite value; −1 where none is finite."""
     x = np.asarray(x, np.float64)
-    return np.argmax(np.where(np.isfinite(x), x, -np.inf), axis=axis).astype(np.int64)
+    finite = np.isfinite(x)
+    idx = np.argmax(np.where(finite, x, -np.inf), axis=axis).astype(np.int64)
+    return np.where(finite.any(axis=axis), idx, -1)
 
 
 def summarize_column(x, *, metric: str = "", channel=None, channel_index=None, unit="") -> SummaryRow:
@@ -142,7 +144,7 @@ def summarize_column(x, *, metric: str = "", channel=None, channel_index=None, u
         channel=channel,
         channel_index=channel_index,
         unit=unit,
-        worst_index=int(worst_index(x)) if n_f else -1,
+        worst_index=int(worst_index(x)),
         n_finite=n_f,
         n_nonfinite=int(x.size - n_f),
         **values,

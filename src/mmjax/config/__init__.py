@@ -4,7 +4,16 @@
 with the registered models.
 """
 
-from mmjax.config.loading import apply_overrides, config_hash, from_json, load_config, to_json, to_toml
+from mmjax.config.loading import (
+    ConfigFileError,
+    apply_overrides,
+    config_hash,
+    differences,
+    from_json,
+    load_config,
+    to_json,
+    to_toml,
+)
 from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count, window_steps
 from mmjax.config.validation import SECTIONS, validate
 
@@ -12,10 +21,12 @@ __all__ = [
     "SCHEMA",
     "SECTIONS",
     "ConfigError",
+    "ConfigFileError",
     "apply_overrides",
     "check_value",
     "config_hash",
     "default_config",
+    "differences",
     "from_json",
     "load_config",
     "step_count",

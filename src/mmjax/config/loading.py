@@ -12,15 +12,23 @@ from collections.abc import Mapping
 from mmjax.config.schema import PRIMARY_KEY, ConfigError
 
 
+class ConfigFileError(ConfigError):
+    """A config file that cannot be read as TOML; the message names the file."""
+
+
 def load_config(path) -> dict:
     """Read a TOML file into a raw (unvalidated) config dict."""
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        raise ConfigFileError(f"{path}: not valid TOML: {e}") from None
+    except UnicodeDecodeError:
+        raise ConfigFileError(f"{path}: not a TOML text file (it is not UTF-8 text)") from None
+    except IsADirectoryError:
+        raise ConfigFileError(f"{path}: is a folder, not a TOML config file") from None
     except OSError as e:
-        raise ConfigError(f"{path}: cannot read config: {e.strerror}") from None
+        raise ConfigFileError(f"{path}: cannot read config: {e.strerror}") from None
 
 
 def _parse_value(text: str):
@@ -38,6 +46,8 @@ def apply_overrides(raw: Mapping, overrides: list[str] | None) -> dict:
             raise ConfigError(f"--set {item!r}: expected section.key=value")
         key, text = item.split("=", 1)
         key = key.strip()
+        if not key or any(not p for p in key.split(".")):
+            raise ConfigError(f"--set {item!r}: expected section.key=value with a non-empty section and key")
         value = _parse_value(text.strip())
         parts = key.split(".")
         if len(parts) == 1 and parts[0] in PRIMARY_KEY:
@@ -64,6 +74,23 @@ def to_json(cfg: Mapping) -> str:
         return x
 
     return json.dumps(enc(cfg), sort_keys=True)
+
+
+def differences(old_json: str, new_json: str, limit: int = 5) -> list[str]:
+    """The dotted keys whose values differ between two config JSONs (at most `limit`, then "...")."""
+
+    def flat(x, prefix=""):
+        if isinstance(x, dict):
+            out = {}
+            for k, v in x.items():
+                out.update(flat(v, f"{prefix}{k}."))
+            return out
+        return {prefix[:-1]: x}
+
+    a, b = flat(json.loads(old_json)), flat(json.loads(new_json))
+    keys = sorted(k for k in set(a) | set(b) if a.get(k, "<absent>") != b.get(k, "<absent>"))
+    shown = [f"{k} ({json.dumps(a.get(k, '<absent>'))} -> {json.dumps(b.get(k, '<absent>'))})" for k in keys[:limit]]
+    return shown + (["..."] if len(keys) > limit else [])
 
 
 def config_hash(config_json: str) -> str:

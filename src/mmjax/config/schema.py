@@ -101,7 +101,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     },
     "mc": {
         "samples": (INT_POS, 4096, None),
-        "chunk_size": (INT_POS, 512, None),
+        "chunk_size": (INT_POS, 256, None),  # samples (rows) per device per call: 256 stay in cache
         "observers": (STRLIST, ["ndo", "none"], values(ObserverKind)),
         # failure spec for P(failure): "<metric>[<channel>] <op> <threshold>"
         "failure": (STR, "rms_total_late > 1e-3", None),

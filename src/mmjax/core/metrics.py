@@ -131,8 +131,8 @@ def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: f
     """Accumulator -> {metric name: array}; per-channel metrics have shape (n,)."""
     acc = to_arrays(acc)
     n_late = max(n_steps - transient_steps, 1)
-    # last_bad = −1 (never off tolerance) gives 0; still off at the end gives the horizon
-    settle = jnp.max((acc.last_bad + 1) * dt)
+    # last_bad = −1 (never off tolerance) gives 0; still off tolerance at the last step: never settled (+inf)
+    settle = jnp.where(jnp.any(acc.last_bad >= n_steps - 1), jnp.inf, jnp.max((acc.last_bad + 1) * dt))
     status = jnp.where((acc.status == Status.OK) & (acc.sat_steps > 0), int(Status.SATURATED), acc.status).astype(
         jnp.int32
     )
@@ -156,4 +156,10 @@ def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: f
         out["rms_base_error"] = jnp.sqrt(acc.base_sq / n_steps)
         out["rms_base_error_late"] = jnp.sqrt(acc.base_sq_late / n_late)
         out["max_base_error_late"] = acc.base_max_late
+    # a diverged or non-finite sample has no metrics over the horizon: NaN, not the values it froze at
+    # (its status and fail_time say what happened; statistics count it apart, failure specs count it failed)
+    failed = (acc.status == Status.DIVERGED) | (acc.status == Status.NON_FINITE)
+    for k in out:
+        if k not in ("status", "fail_time"):
+            out[k] = jnp.where(failed, jnp.nan, out[k]).astype(out[k].dtype)
     return out

@@ -11,14 +11,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 # ----------------------------------------------------------------------------- per-sample metrics
-# name -> (unit kind, description)
+# name -> (unit kind, description). A diverged or non-finite sample has NaN in every metric but status and
+# fail_time; a sample that never settles has settling_time = +inf. Statistics are over the finite values,
+# with the others counted beside them.
 METRIC_INFO: dict[str, tuple[str, str]] = {
     "rms_z1": ("q", "RMS tracking error per channel, whole run"),
     "rms_z1_late": ("q", "RMS tracking error per channel after the transient"),
     "rms_total": ("q", "RMS of |z1| (Euclidean over channels), whole run"),
     "rms_total_late": ("q", "RMS of |z1| (Euclidean over channels) after the transient"),
     "max_z1_late": ("q", "max |z1| per channel after the transient"),
-    "settling_time": ("s", "time after which |z1_i| < tol for good on every channel (horizon if never)"),
+    "settling_time": ("s", "time after which |z1_i| < tol for good on every channel (+inf: did not settle)"),
     "rms_tau": ("tau", "RMS control input per channel"),
     "peak_tau": ("tau", "peak |τ| per channel"),
     "saturation_fraction": ("1", "fraction of steps with any actuator at its limit"),

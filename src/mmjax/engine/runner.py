@@ -7,10 +7,12 @@ and the runner does the rest:
 
 - **Fixed chunks** (`ChunkLayout`): ``chunk_size`` rows each, the last one
   padded, so a run compiles once per observer variant whatever its size. The
-  layout does not depend on the device count: a chunk is padded up to a
-  multiple of it inside the call, so a run resumed on another machine puts
-  every chunk where it belongs.
-- **Sharded jit** (`sharded_jit`): the row axis split over the local devices.
+  layout does not depend on the device count, so a run resumed on another
+  machine puts every chunk where it belongs.
+- **One chunk per device** (`sharded_jit`): a call runs one chunk on each local
+  device (the row axis split over them), so every device runs the same
+  program of ``chunk_size`` rows whatever the device count, and a sample's
+  result is bitwise the same on 1, 2 or 16 devices.
 - **Compiled once** (`compile_chunk`): per structure key, in a small cache, so
   sweeps of the same structure in one process share their compilation.
 - **Journal and assembly** (`run_journaled`): each finished chunk goes to the
@@ -21,11 +23,12 @@ and the runner does the rest:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import sys
+import logging
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import jax
@@ -33,8 +36,13 @@ import numpy as np
 
 from mmjax.core.rollout import rollout
 from mmjax.engine.journal import ChunkJournal
+from mmjax.engine.lock import folder_lock
+from mmjax.engine.progress import ProgressReport
 from mmjax.engine.sampling import UncertaintyScales, sampler
 from mmjax.engine.spec import RunSpec
+from mmjax.store.files import prepare_output, refuse_other_config
+
+log = logging.getLogger("mmjax")
 
 # vmap axes of a row function's arguments (samples, seeds, gains, scales): a Monte Carlo
 # run has per-row samples and shares the seed, gains and scales
@@ -91,8 +99,8 @@ def sharded_jit(fn: Callable, in_axes) -> Callable:
 
 @dataclasses.dataclass(frozen=True)
 class ChunkLayout:
-    """n_rows rows in chunks of chunk_size (the results file's layout); each call runs `padded` rows,
-    chunk_size rounded up to a multiple of n_devices, the extra rows repeating the last row."""
+    """n_rows rows in chunks of chunk_size (the results file's layout); a call runs n_devices chunks,
+    one per device (`call_rows` rows)."""
 
     n_rows: int
     chunk_size: int
@@ -103,17 +111,32 @@ class ChunkLayout:
         return -(-self.n_rows // self.chunk_size)
 
     @property
-    def padded(self) -> int:
-        return -(-self.chunk_size // self.n_devices) * self.n_devices
+    def call_rows(self) -> int:
+        return self.chunk_size * self.n_devices
 
     def n_valid(self, c: int) -> int:
         """Rows of chunk c that hold results (the last chunk may be short)."""
         return min(self.chunk_size, self.n_rows - c * self.chunk_size)
 
     def rows(self, c: int) -> np.ndarray:
-        """(padded,) row indices of chunk c; padding repeats its last row."""
+        """(chunk_size,) row indices of chunk c; padding repeats its last row."""
         last = c * self.chunk_size + self.n_valid(c) - 1
-        return np.minimum(c * self.chunk_size + np.arange(self.padded), last).astype(np.int64)
+        return np.minimum(c * self.chunk_size + np.arange(self.chunk_size), last).astype(np.int64)
+
+    def groups(self, chunks: Sequence[int]) -> list[list[int]]:
+        """`chunks` in calls of n_devices (the last call may hold fewer)."""
+        chunks = list(chunks)
+        return [chunks[i : i + self.n_devices] for i in range(0, len(chunks), self.n_devices)]
+
+    def call(self, group: Sequence[int]) -> np.ndarray:
+        """(call_rows,) row indices of a call: the group's chunks, one per device, the last repeated to fill."""
+        filled = list(group) + [group[-1]] * (self.n_devices - len(group))
+        return np.concatenate([self.rows(c) for c in filled])
+
+
+def layout_record(layout: ChunkLayout) -> dict:
+    """What a journal records of the layout: rows and chunk size (chunk c holds rows [c·size, (c+1)·size))."""
+    return {"rows": layout.n_rows, "chunk_size": layout.chunk_size, "chunks": layout.n_chunks}
 
 
 def layout_for(n_rows: int, chunk_size: int) -> ChunkLayout:
@@ -175,22 +198,46 @@ def compile_chunk(
 # ----------------------------------------------------------------------------- running
 
 
-def run_chunk(functions: dict[str, CompiledChunk], args: tuple, n_valid: int) -> dict[str, np.ndarray]:
-    """One chunk through every variant: {"<variant>/<metric>": rows, "draws/<name>": rows} (valid rows)."""
-    arrays = {}
+def output_folder(spec: RunSpec, out_dir=None) -> Path:
+    """``out_dir``, or ``results/<run.name>``."""
+    return Path(out_dir) if out_dir is not None else Path("results") / spec.name
+
+
+@contextlib.contextmanager
+def run_folder(folder, results_file: str, config_json: str, overwrite: bool = False) -> Iterator[Path]:
+    """The output folder of one run, checked before anything compiles and held for the run.
+
+    It must be writable; no other live process may be writing it (`folder_lock`); a results file
+    `results_file` of another config there is refused unless `overwrite`.
+    """
+    folder = prepare_output(folder)
+    with folder_lock(folder):
+        refuse_other_config(folder / results_file, config_json, overwrite)
+        yield folder
+
+
+def run_call(functions: dict[str, CompiledChunk], layout: ChunkLayout, group: Sequence[int], args_of: Callable):
+    """One call (one chunk per device) through every variant: {c: {"<variant>/<metric>": rows,
+    "draws/<name>": rows}} with each chunk's valid rows."""
+    args = args_of(layout.call(group))
+    out: dict[int, dict] = {c: {} for c in group}
     for v, f in functions.items():
         metrics, draws = jax.block_until_ready(f.fn(*args))
-        arrays.update({f"{v}/{k}": np.asarray(x)[:n_valid] for k, x in metrics.items()})
-    arrays.update({f"draws/{k}": np.asarray(x)[:n_valid] for k, x in draws.items()})
-    return arrays
+        parts = {f"{v}/{k}": np.asarray(x) for k, x in metrics.items()}
+        parts.update({f"draws/{k}": np.asarray(x) for k, x in draws.items()})
+        for j, c in enumerate(group):
+            lo = j * layout.chunk_size
+            out[c].update({k: x[lo : lo + layout.n_valid(c)] for k, x in parts.items()})
+    return out
 
 
 def collect(functions: dict[str, CompiledChunk], layout: ChunkLayout, args_of: Callable) -> dict[str, np.ndarray]:
     """Every row of a layout, in memory (no journal): {"<variant>/<metric>": (n_rows, ...), "draws/...": ...}."""
     parts: dict[str, list] = {}
-    for c in range(layout.n_chunks):
-        for k, x in run_chunk(functions, args_of(layout.rows(c)), layout.n_valid(c)).items():
-            parts.setdefault(k, []).append(x)
+    for group in layout.groups(range(layout.n_chunks)):
+        for _, arrays in sorted(run_call(functions, layout, group, args_of).items()):
+            for k, x in arrays.items():
+                parts.setdefault(k, []).append(x)
     return {k: np.concatenate(v) for k, v in parts.items()}
 
 
@@ -236,8 +283,6 @@ def run_journaled(
     the results file from {c: arrays} atomically and returns (path, complete); schema_of() gives
     the row schema when nothing was compiled. The file is assembled also when interrupted.
     """
-    from tqdm import tqdm
-
     rank, world = shard
     done = journal.done()
     todo = [c for c in range(layout.n_chunks) if c % world == rank and c not in done]
@@ -245,34 +290,37 @@ def run_journaled(
         todo = todo[:max_chunks]
     functions, traces0, t_compile = {}, {}, 0.0
     if todo:
+        log.info(f"{progress.desc}: compiling ({layout.chunk_size} rows per device, {layout.n_devices} device"
+                 f"{'s' if layout.n_devices > 1 else ''}) ...")  # fmt: skip
         for v, (entry, new) in compile_functions().items():
             functions[v] = entry
             traces0[v] = 0 if new else entry.traces
             t_compile += entry.compile_seconds if new else 0.0
+            log.info(f"{progress.desc}: {v} compiled in {entry.compile_seconds:.1f} s" if new else
+                     f"{progress.desc}: {v} already compiled in this process")  # fmt: skip
+        if len(done):
+            log.info(f"{progress.desc}: resuming, {len(done)} of {layout.n_chunks} chunks already done")
     per = progress.rows_per_unit
-    bar = tqdm(
-        total=layout.n_rows / per,
-        initial=sum(layout.n_valid(c) for c in done if c < layout.n_chunks) / per,
-        desc=progress.desc,
-        unit=progress.unit,
-        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} " + progress.unit + "s [{elapsed}<{remaining}]{postfix}",
-        disable=(not sys.stderr.isatty()) if progress.enabled is None else not progress.enabled,
-    )
-    t_run = 0.0
+    report = ProgressReport(progress.desc, layout.n_rows / per, progress.unit,
+                            initial=sum(layout.n_valid(c) for c in done if c < layout.n_chunks) / per,
+                            enabled=progress.enabled, rate_unit="sample-steps/s",
+                            rate_per_unit=per * n_steps * max(len(functions), 1))  # fmt: skip
+    t_run, n_run = 0.0, 0
     try:
-        for j, c in enumerate(todo):
+        for group in layout.groups(todo):
             t = time.perf_counter()
-            journal.write(c, run_chunk(functions, args_of(layout.rows(c)), layout.n_valid(c)))
+            for c, arrays in run_call(functions, layout, group, args_of).items():
+                journal.write(c, arrays)
             t_run += time.perf_counter() - t
-            bar.set_postfix_str(f"chunk {j + 1}/{len(todo)}")
-            bar.update(layout.n_valid(c) / per)
+            n_run += len(group)
+            report.update(sum(layout.n_valid(c) for c in group) / per, f"chunk {n_run}/{len(todo)}")
     finally:
-        bar.close()
+        report.close()
         schema = next(iter(functions.values())).schema if functions else schema_of()
-        chunks = {c: journal.read(c) for c in sorted(journal.done()) if c < layout.n_chunks}
+        chunks = {c: journal.read(c, layout.n_valid(c)) for c in sorted(journal.done()) if c < layout.n_chunks}
         path, complete = assemble(chunks, schema)
     n_variants = max(len(functions), 1)
-    rate = len(todo) * layout.padded * n_steps * n_variants / t_run if t_run > 0 else 0.0
+    rate = len(layout.groups(todo)) * layout.call_rows * n_steps * n_variants / t_run if t_run > 0 else 0.0
     traces = {v: f.traces - traces0[v] for v, f in functions.items()}
     return RunStats(path, complete, len(todo), t_compile, t_run, rate, traces)
 

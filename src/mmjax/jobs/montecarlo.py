@@ -27,8 +27,11 @@ from mmjax.engine.runner import (
     RunStats,
     compile_chunk,
     layout_for,
+    layout_record,
     mc_arguments,
+    output_folder,
     row_function,
+    run_folder,
     run_journaled,
     schema_by_tracing,
 )
@@ -38,21 +41,17 @@ from mmjax.runtime import provenance
 from mmjax.store.montecarlo import read_mc, write_mc_file
 
 
-def output_folder(spec: RunSpec, out_dir=None) -> Path:
-    """``out_dir``, or ``results/<run.name>``."""
-    return Path(out_dir) if out_dir is not None else Path("results") / spec.name
-
-
-def structure_key(spec: RunSpec, variant: str) -> str:
-    """What a compiled Monte Carlo chunk depends on: the config but its name and sample count."""
+def structure_key(spec: RunSpec, variant: str) -> tuple:
+    """What a compiled Monte Carlo chunk depends on: the config but its name and sample count, and the
+    model object (a model registered again under the same name is another model)."""
     cfg = {**spec.config, "run": {"seed": spec.seed}, "mc": {**spec.config["mc"], "samples": None}}
-    return "mc:" + variant + ":" + to_json(cfg)
+    return "mc", variant, to_json(cfg), spec.model
 
 
 def chunk_function(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple[CompiledChunk, bool]:
     """The compiled chunk function of one observer variant: ``f(samples, seed, gains, scales)``."""
     layout = layout_for(spec.config["mc"]["samples"], spec.config["mc"]["chunk_size"])
-    rows = np.arange(chunk_rows or layout.padded)
+    rows = np.arange(chunk_rows or layout.call_rows)
     return compile_chunk(
         structure_key(spec, variant),
         lambda on_trace: row_function(spec, variant, on_trace=on_trace),
@@ -66,33 +65,40 @@ def run_monte_carlo(
     shard: tuple[int, int] = (0, 1),
     progress: bool | None = None,
     max_chunks: int | None = None,
+    overwrite: bool = False,
 ) -> RunStats:
     """Run (or resume) a Monte Carlo job; returns what the runner did (``.path`` is ``mc.h5``).
 
     out_dir: output folder (default ``results/<run.name>``); shard: (rank, world), this process
-    runs the chunks c with c % world == rank; max_chunks: stop after this many (trial runs, tests).
+    runs the chunks c with c % world == rank; max_chunks: stop after this many (trial runs, tests);
+    overwrite: replace results of another config in that folder (else they are refused).
     """
     rank, world = shard
     if not (0 <= rank < world):
         raise ValueError(f"--shard: rank must be in [0, world), got {rank}/{world}")
     cfg = spec.config
-    out = output_folder(spec, out_dir)
+    with run_folder(output_folder(spec, out_dir), "mc.h5", to_json(cfg), overwrite) as out:
+        return _run(spec, out, shard, progress, max_chunks, overwrite)
+
+
+def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> RunStats:
+    cfg = spec.config
     n = cfg["mc"]["samples"]
     layout = layout_for(n, cfg["mc"]["chunk_size"])
-    journal = ChunkJournal(out / "mc.chunks", to_json(cfg))
+    journal = ChunkJournal(out / "mc.chunks", to_json(cfg), layout_record(layout), overwrite)
     prov = provenance(spec.seed)
     channels = ChannelInfo.of(spec.model)
     variants = [str(v) for v in spec.variants]
 
     def compile_functions():
-        return {v: chunk_function(spec, v, layout.padded) for v in variants}
+        return {v: chunk_function(spec, v, layout.call_rows) for v in variants}
 
     def assemble(chunks, schema):
         return write_mc_file(out / "mc.h5", cfg, prov, channels, n, layout.chunk_size, schema, chunks)
 
     def schema_of():
         fn = row_function(spec, variants[0])
-        return schema_by_tracing(fn, mc_arguments(spec, np.arange(layout.padded)))
+        return schema_by_tracing(fn, mc_arguments(spec, np.arange(layout.call_rows)))
 
     return run_journaled(
         journal, layout, compile_functions, lambda rows: mc_arguments(spec, rows), assemble, schema_of,

@@ -14,11 +14,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from mmjax.config import to_json
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import ObserverKind
+from mmjax.engine.runner import output_folder, run_folder
 from mmjax.engine.spec import RunSpec
-from mmjax.jobs.montecarlo import output_folder
 from mmjax.runtime import provenance
 from mmjax.store.simulation import write_simulation
 
@@ -42,8 +43,18 @@ def variants(spec: RunSpec) -> list[str]:
     return out
 
 
-def run_simulation(spec: RunSpec, out_dir=None, write: bool = True) -> SimulationRun:
-    """Run the scenario of `spec` for every variant; write ``<out>/simulate.h5`` unless `write` is False."""
+def run_simulation(spec: RunSpec, out_dir=None, write: bool = True, overwrite: bool = False) -> SimulationRun:
+    """Run the scenario of `spec` for every variant; write ``<out>/simulate.h5`` unless `write` is False.
+
+    A ``simulate.h5`` of another config in the folder is refused before anything runs, unless `overwrite`.
+    """
+    if not write:
+        return _simulate(spec, None)
+    with run_folder(output_folder(spec, out_dir), "simulate.h5", to_json(spec.config), overwrite) as out:
+        return _simulate(spec, out)
+
+
+def _simulate(spec: RunSpec, out: Path | None) -> SimulationRun:
     prov = provenance(spec.seed)
     scenario, gains = spec.scenario(), spec.gains
     every = spec.record_every
@@ -60,10 +71,9 @@ def run_simulation(spec: RunSpec, out_dir=None, write: bool = True) -> Simulatio
         metrics[variant] = {k: np.asarray(v) for k, v in result.metrics.items()}
         trajectories[variant] = {k: np.asarray(v) for k, v in result.trajectory.items()}
     path = None
-    if write:
+    if out is not None:
         prov["compile_seconds"] = sum(t_compile.values())
         prov["run_seconds"] = sum(t_run.values())
         runs = {v: (trajectories[v], metrics[v]) for v in trajectories}
-        path = write_simulation(output_folder(spec, out_dir) / "simulate.h5", spec.config, prov,
-                                ChannelInfo.of(spec.model), runs)  # fmt: skip
+        path = write_simulation(out / "simulate.h5", spec.config, prov, ChannelInfo.of(spec.model), runs)
     return SimulationRun(metrics, trajectories, path, t_compile, t_run)

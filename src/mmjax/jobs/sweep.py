@@ -40,13 +40,15 @@ from mmjax.engine.runner import (
     RunStats,
     compile_chunk,
     layout_for,
+    layout_record,
+    output_folder,
     row_function,
+    run_folder,
     run_journaled,
     schema_by_tracing,
 )
 from mmjax.engine.sampling import UncertaintyScales
 from mmjax.engine.spec import RunSpec
-from mmjax.jobs.montecarlo import output_folder
 from mmjax.runtime import provenance
 from mmjax.store.sweep import PointTables, write_sweep_file
 
@@ -117,10 +119,10 @@ class SweepPlan:
                            "seeds": self.seeds.tolist()})  # fmt: skip
 
     def structure_key(self, variant: str) -> tuple:
-        """What a compiled chunk depends on: the config but the design, names and counts, and which
-        gains vary between points."""
+        """What a compiled chunk depends on: the config but the design, names and counts, which gains
+        vary between points, and the model object."""
         cfg = {**self.spec.config, "sweep": None, "run": {"seed": self.spec.seed}, "mc": None}
-        return "sweep", to_json(cfg), variant, self.layout.chunk_size, tuple(sorted(self.batched))
+        return "sweep", to_json(cfg), variant, self.layout.chunk_size, tuple(sorted(self.batched)), self.spec.model
 
 
 def make_sweep_plan(spec: RunSpec) -> SweepPlan:
@@ -141,33 +143,35 @@ def chunk_function(plan: SweepPlan, variant: str):
     return compile_chunk(
         plan.structure_key(variant),
         lambda on_trace: row_function(plan.spec, variant, plan.in_axes, on_trace),
-        plan.arguments(plan.layout.rows(0)),
+        plan.arguments(plan.layout.call([0])),
     )
 
 
-def run_sweep(plan: SweepPlan, out_dir=None, progress: bool | None = None, max_chunks: int | None = None) -> RunStats:
+def run_sweep(plan: SweepPlan, out_dir=None, progress: bool | None = None, max_chunks: int | None = None,
+              overwrite: bool = False) -> RunStats:  # fmt: skip
     """Run (or resume) a sweep; returns what the runner did (``.path`` is ``sweep.h5``).
 
     out_dir: output folder (default ``results/<run.name>``): ``sweep.h5`` and the journal
-    ``sweep.chunks/``; max_chunks: stop after this many chunks (trial runs, tests).
+    ``sweep.chunks/``; max_chunks: stop after this many chunks (trial runs, tests); overwrite:
+    replace results of another config in that folder (else they are refused).
     """
     spec = plan.spec
-    out = output_folder(spec, out_dir)
-    journal = ChunkJournal(out / "sweep.chunks", plan.journal_json())
-    prov = provenance(spec.seed)
-    channels = ChannelInfo.of(spec.model)
-    variants = [str(v) for v in spec.variants]
+    with run_folder(output_folder(spec, out_dir), "sweep.h5", to_json(spec.config), overwrite) as out:
+        journal = ChunkJournal(out / "sweep.chunks", plan.journal_json(), layout_record(plan.layout), overwrite)
+        prov = provenance(spec.seed)
+        channels = ChannelInfo.of(spec.model)
+        variants = [str(v) for v in spec.variants]
 
-    def assemble(chunks, schema):
-        return write_sweep_file(out / "sweep.h5", spec.config, prov, channels, plan.design, plan.tables,
-                                plan.n_samples, plan.layout.chunk_size, schema, chunks)  # fmt: skip
+        def assemble(chunks, schema):
+            return write_sweep_file(out / "sweep.h5", spec.config, prov, channels, plan.design, plan.tables,
+                                    plan.n_samples, plan.layout.chunk_size, schema, chunks)  # fmt: skip
 
-    def schema_of():
-        fn = row_function(spec, variants[0], plan.in_axes)
-        return schema_by_tracing(fn, plan.arguments(plan.layout.rows(0)))
+        def schema_of():
+            fn = row_function(spec, variants[0], plan.in_axes)
+            return schema_by_tracing(fn, plan.arguments(plan.layout.call([0])))
 
-    return run_journaled(
-        journal, plan.layout, lambda: {v: chunk_function(plan, v) for v in variants}, plan.arguments, assemble,
-        schema_of, spec.n_steps, Progress(f"sweep {spec.name}", "point", plan.n_samples, progress),
-        max_chunks=max_chunks,
-    )  # fmt: skip
+        return run_journaled(
+            journal, plan.layout, lambda: {v: chunk_function(plan, v) for v in variants}, plan.arguments, assemble,
+            schema_of, spec.n_steps, Progress(f"sweep {spec.name}", "point", plan.n_samples, progress),
+            max_chunks=max_chunks,
+        )  # fmt: skip

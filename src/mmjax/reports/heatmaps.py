@@ -24,8 +24,8 @@ from matplotlib.transforms import offset_copy  # noqa: E402
 from mmjax.analysis.sweep import best_over_gains, design_best  # noqa: E402
 from mmjax.config.design import point_tables  # noqa: E402
 from mmjax.config.sweep import Axis  # noqa: E402
-from mmjax.domain.catalog import GAIN_NAMES  # noqa: E402
 from mmjax.domain import stability  # noqa: E402
+from mmjax.domain.catalog import GAIN_NAMES  # noqa: E402
 from mmjax.domain.choices import variant_label  # noqa: E402
 from mmjax.domain.specs import Statistic  # noqa: E402
 from mmjax.reports.style import save_figure  # noqa: E402

@@ -118,9 +118,11 @@ def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins):
         shown = v[keep]
         weights = None if same_n else np.full(shown.size, 1.0 / max(v.size, 1))
         extra = []
-        n_nonfinite = int(np.sum(~np.isfinite(v)))
-        if n_nonfinite:
-            extra.append(f"{n_nonfinite} non-finite")
+        n_nan, n_inf = int(np.sum(np.isnan(v))), int(np.sum(np.isinf(v)))
+        if n_inf:  # +inf: a settling time that never came
+            extra.append(f"{n_inf} did not settle" if xlabel.startswith("settling_time") else f"{n_inf} infinite")
+        if n_nan:  # NaN: the metrics of a diverged or non-finite sample
+            extra.append(f"{n_nan} diverged")
         n_hidden = int(np.sum(np.isfinite(v) & ~keep))
         if n_hidden:
             extra.append(f"{n_hidden} ≤ 0 not shown")

@@ -22,7 +22,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from mmjax.config import config_hash, from_json, to_json
+from mmjax.config import config_hash, differences, from_json, to_json
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import NOT_RUN
 
@@ -32,6 +32,52 @@ KINDS = ("mmjax.simulate", "mmjax.mc", "mmjax.sweep", "mmjax.tune")
 
 class ResultsFileError(ValueError):
     """A results file that cannot be read as the kind asked for; the message names the file."""
+
+
+class ConfigMismatch(RuntimeError):
+    """The output folder holds results of a different config (nothing there was changed)."""
+
+
+class OutputError(OSError):
+    """An output folder that cannot be written; the message names it."""
+
+
+def prepare_output(folder) -> Path:
+    """Make sure `folder` is (or can be made) a writable folder, before anything runs."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(f"--out {folder}: is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write-test.{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise OutputError(f"--out {folder}: cannot write there ({e.strerror or e})") from None
+    return folder
+
+
+def refuse_other_config(path, config_json: str, overwrite: bool = False) -> None:
+    """Refuse to replace results file `path` if it holds results of another config (unless `overwrite`).
+
+    A file that is not a readable results file is refused too: it is not ours to replace.
+    """
+    path = Path(path)
+    if overwrite or not path.exists():
+        return
+    try:
+        with h5py.File(path, "r") as f:
+            old = f.attrs.get("config")
+    except OSError:
+        raise ConfigMismatch(f"{path} exists and is not a readable results file; nothing was changed. "
+                             "Use another --out folder, or --overwrite to replace it.") from None  # fmt: skip
+    if old is None:
+        raise ConfigMismatch(f"{path} exists and is not an mmjax results file; nothing was changed. "
+                             "Use another --out folder, or --overwrite to replace it.")  # fmt: skip
+    if config_hash(old) != config_hash(config_json):
+        changed = ", ".join(differences(old, config_json))
+        raise ConfigMismatch(f"{path} holds results of a different config (differs in {changed}); nothing was "
+                             "changed. Use another --out folder, or --overwrite to replace them.")  # fmt: skip
 
 
 def temporary_path(path: Path) -> Path:

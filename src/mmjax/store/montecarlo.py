@@ -86,7 +86,9 @@ def write_mc_file(
                     continue
                 s = g.create_dataset(f"stats/{k}", data=batch_statistics(metrics[k]))
                 s.attrs["statistics"] = list(STATISTICS)
-                g.create_dataset(f"worst/{k}", data=worst_index(metrics[k]))
+                s.attrs["n_finite"] = np.isfinite(metrics[k]).sum(0)  # the samples each statistic is over
+                # the global sample index (rows not in this file are NaN, never the worst)
+                g.create_dataset(f"worst/{k}", data=worst_index(data[f"{v}/metrics/{k}"]))
             est = failure_probability(metrics, cfg["mc"]["failure"], cfg["mc"]["confidence"], channels=channels.names)
             g.attrs.update({"failure_spec": cfg["mc"]["failure"], "failure_k": est.k, "failure_n": est.n,
                             "failure_p": est.p_hat, "failure_ci_low": est.lo, "failure_ci_high": est.hi,
@@ -140,26 +142,49 @@ def read_mc(path) -> McData:
                       failure, dict(f.attrs))  # fmt: skip
 
 
-def merge_mc(paths, out_path) -> tuple[Path, bool]:
-    """Join the files of several shards (same config) into the file one process would write."""
+def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
+    """Join the files of several shards (same config) into the file one process would write.
+
+    Refused: an output that is one of the inputs, the same file twice, shards that overlap (a chunk in
+    two of them), and a missing chunk unless `allow_partial` (the file then says ``partial``).
+    """
+    paths = [Path(p) for p in paths]
+    out_path = Path(out_path)
+    resolved = [p.resolve() for p in paths]
+    if out_path.resolve() in resolved:
+        raise ValueError(f"--out {out_path}: is one of the input shards; merge writes a new file, give another --out")
+    for i, r in enumerate(resolved):
+        if r in resolved[:i]:
+            raise ValueError(f"{paths[i]}: given twice; every shard once")
     parts = [read_mc(p) for p in paths]
     first = parts[0]
     for p, part in zip(paths, parts, strict=True):
         if part.attrs["config_hash"] != first.attrs["config_hash"] or part.chunk_size != first.chunk_size:
-            raise ValueError(f"{p}: results of a different config or chunk size; cannot merge")
+            raise ValueError(f"{p}: results of a different config or chunk size than {paths[0]}; cannot merge")
     cfg, n, cs = first.cfg, first.n_samples, first.chunk_size
+    owner: dict[int, Path] = {}
     chunks = {}
-    for part in parts:
+    for p, part in zip(paths, parts, strict=True):
         for c in np.flatnonzero(part.chunks_done):
+            if int(c) in owner:
+                raise ValueError(f"{p}: chunk {int(c)} is also in {owner[int(c)]}; shards must not overlap")
+            owner[int(c)] = p
             rows = slice(c * cs, min((c + 1) * cs, n))
             arrays = {f"draws/{k}": v[rows] for k, v in part.draws.items()}
             for var, ms in part.metrics.items():
                 arrays.update({f"{var}/{k}": v[rows] for k, v in ms.items()})
             chunks[int(c)] = arrays
+    missing = [c for c in range(len(first.chunks_done)) if c not in owner]
+    if missing and not allow_partial:
+        raise ValueError(f"chunks {missing[:8]}{' ...' if len(missing) > 8 else ''} are in none of the shards "
+                         f"({len(missing)} of {len(first.chunks_done)}); rerun the missing shards, or pass "
+                         "--allow-partial to write a partial file")  # fmt: skip
     var0 = cfg["mc"]["observers"][0]
     schema = ({k: (v.shape[1:], v.dtype) for k, v in first.metrics[var0].items()},
               {k: (v.shape[1:], v.dtype) for k, v in first.draws.items()})  # fmt: skip
     prov = {k: first.attrs[k] for k in first.attrs if k.endswith("_version") and k != "schema_version"
             or k in PROVENANCE_KEYS}  # fmt: skip
     prov["merged_from"] = ", ".join(str(p) for p in paths)
+    if missing:
+        prov["partial"] = f"{len(missing)} of {len(first.chunks_done)} chunks missing"
     return write_mc_file(out_path, cfg, prov, first.channels, n, cs, schema, chunks)

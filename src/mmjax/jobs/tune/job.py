@@ -10,7 +10,7 @@ results go to ``tune.h5`` and two TOML files (`mmjax.store.tune`).
 from __future__ import annotations
 
 import dataclasses
-import sys
+import logging
 import time
 from pathlib import Path
 
@@ -18,21 +18,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mmjax.config import ConfigError
+from mmjax.config import ConfigError, to_json
 from mmjax.config.tune import AUTO_FORWARD_MAX, check_tune_start
 from mmjax.core.gains import Gains
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import Switching
-from mmjax.engine.runner import collect, layout_for, mc_arguments
+from mmjax.engine.journal import ChunkJournal
+from mmjax.engine.progress import ProgressReport
+from mmjax.engine.runner import collect, layout_for, mc_arguments, output_folder, run_folder
 from mmjax.engine.sampling import draw_samples
 from mmjax.engine.spec import RunSpec
-from mmjax.jobs.montecarlo import chunk_function, output_folder
+from mmjax.jobs.montecarlo import chunk_function
 from mmjax.jobs.tune.loss import Problem
 from mmjax.jobs.tune.objective import Objective
 from mmjax.jobs.tune.parameterization import GainParam
-from mmjax.jobs.tune.training import TuneOutcome, tune_gains
+from mmjax.jobs.tune.training import Checkpoint, TuneOutcome, tune_gains
 from mmjax.runtime import provenance
 from mmjax.store.tune import write_tune_file, write_tuned_toml
+
+log = logging.getLogger("mmjax")
 
 
 def training_switching(spec: dict, configured: str) -> Switching:
@@ -83,9 +87,41 @@ def sample_indices(spec: dict) -> tuple[np.ndarray, np.ndarray]:
 def validation_metrics(spec: RunSpec, gains: Gains, indices: np.ndarray, variant: str) -> dict:
     """Full Monte Carlo metrics (configured law and horizon) of samples `indices`, through the batch runner."""
     layout = layout_for(len(indices), spec.config["mc"]["chunk_size"])
-    functions = {variant: chunk_function(spec, variant, layout.padded)[0]}
+    functions = {variant: chunk_function(spec, variant, layout.call_rows)[0]}
     rows = collect(functions, layout, lambda r: mc_arguments(spec, indices[r], gains))
     return {k.split("/", 1)[1]: v for k, v in rows.items() if k.startswith(f"{variant}/")}
+
+
+def _save_checkpoint(journal: ChunkJournal, cp: Checkpoint) -> None:
+    """The training state as one journal entry (chunk 0, replaced atomically after every call)."""
+    arrays = {f"state/{i:04d}": x for i, x in enumerate(cp.state_leaves)}
+    for key in cp.hists[0]:
+        if key == "theta":
+            for g in cp.hists[0]["theta"]:
+                arrays[f"hist/theta/{g}"] = np.concatenate([h["theta"][g] for h in cp.hists])
+        else:
+            arrays[f"hist/{key}"] = np.concatenate([h[key] for h in cp.hists])
+    for name, x in zip(("steps", "loss", "objective"), cp.val, strict=True):
+        arrays[f"val/{name}"] = np.asarray(x, np.float64)
+    arrays["done"], arrays["t_run"] = np.asarray(cp.done), np.asarray(cp.t_run)
+    journal.write(0, arrays)
+
+
+def _load_checkpoint(journal: ChunkJournal, steps_per_call: int) -> Checkpoint | None:
+    if 0 not in journal.done():
+        return None
+    z = journal.read(0)
+    done = int(z["done"])
+    leaves = [z[k] for k in sorted(k for k in z if k.startswith("state/"))]
+    keys = sorted({k.split("/")[1] for k in z if k.startswith("hist/") and not k.startswith("hist/theta/")})
+    thetas = sorted(k.split("/")[2] for k in z if k.startswith("hist/theta/"))
+    hists = []
+    for lo in range(0, done, steps_per_call):
+        part = {k: z[f"hist/{k}"][lo : lo + steps_per_call] for k in keys}
+        part["theta"] = {g: z[f"hist/theta/{g}"][lo : lo + steps_per_call] for g in thetas}
+        hists.append(part)
+    val = (z["val/steps"].astype(np.int64).tolist(), z["val/loss"].tolist(), z["val/objective"].tolist())
+    return Checkpoint(done, leaves, hists, val, float(z["t_run"]))
 
 
 @dataclasses.dataclass
@@ -101,7 +137,7 @@ class TuneRun:
     seconds: dict
 
 
-def run_tune(spec: RunSpec, out_dir=None, progress: bool | None = None) -> TuneRun:
+def run_tune(spec: RunSpec, out_dir=None, progress: bool | None = None, overwrite: bool = False) -> TuneRun:
     """The ``tune`` job.
 
     Trains on samples [0, train_samples), draws the validation loss curve from the first
@@ -111,24 +147,34 @@ def run_tune(spec: RunSpec, out_dir=None, progress: bool | None = None) -> TuneR
     ``tuned_gains.toml`` ([controller] + [observer] snippet) and ``tuned_config.toml`` (the whole
     config with the tuned gains, for the Monte Carlo and simulate jobs).
     """
+    problem = make_problem(spec)  # refused before anything compiles
+    with run_folder(output_folder(spec, out_dir), "tune.h5", to_json(spec.config), overwrite) as out:
+        return _tune(spec, problem, out, progress, overwrite)
+
+
+def _tune(spec: RunSpec, problem: Problem, out: Path, progress, overwrite: bool) -> TuneRun:
     cfg = spec.config
     tune = cfg["tune"]
-    problem = make_problem(spec)  # refused before anything compiles
-    out = output_folder(spec, out_dir)
     prov = provenance(spec.seed)
     train_idx, val_idx = sample_indices(tune)
     draw = jax.jit(lambda i: draw_samples(spec, i)[0])
     train = draw(jnp.asarray(train_idx))
     curve = draw(jnp.asarray(val_idx[: tune["val_curve_samples"]]))
-    show = sys.stderr.isatty() if progress is None else progress
+    bar = ProgressReport(f"tune {spec.name}", tune["steps"], "step", enabled=progress, every=5.0)
 
     def report_progress(step, loss, vloss):
-        if show:
-            print(f"tune step {step:4d}/{tune['steps']}: train loss {loss:.4g}, validation loss {vloss:.4g}",
-                  file=sys.stderr, flush=True)  # fmt: skip
+        bar.update(step - bar.done, f"loss {loss:.4g}, validation {vloss:.4g}")
 
+    # the optimizer state is checkpointed after every jitted call: a killed run resumes where it stopped
+    journal = ChunkJournal(out / "tune.chunks", to_json(cfg), {"steps": tune["steps"],
+                           "steps_per_call": tune["steps_per_call"]}, overwrite)  # fmt: skip
+    resume = _load_checkpoint(journal, tune["steps_per_call"])
+    if resume is not None:
+        log.info(f"tune {spec.name}: resuming after step {resume.done} of {tune['steps']}")
     t0 = time.perf_counter()
-    outcome = tune_gains(problem, tune, spec.gains, train, curve, progress=report_progress)
+    outcome = tune_gains(problem, tune, spec.gains, train, curve, progress=report_progress, resume=resume,
+                         checkpoint=lambda cp: _save_checkpoint(journal, cp))  # fmt: skip
+    bar.close()
     t_train = time.perf_counter() - t0
     t0 = time.perf_counter()
     default = validation_metrics(spec, spec.gains, val_idx, spec.observer)
@@ -139,7 +185,8 @@ def run_tune(spec: RunSpec, out_dir=None, progress: bool | None = None) -> TuneR
                    validation=t_val)  # fmt: skip
     attrs = dict(tuned=list(problem.param.names), per_channel=problem.param.per_channel, mode=problem.mode,
                  train_switching=str(problem.system.switching))  # fmt: skip
+    validation = {"default": default, "tuned": tuned}
     path = write_tune_file(out / "tune.h5", cfg, prov, ChannelInfo.of(spec.model), attrs, h, spec.gains,
-                           outcome.gains, train_idx, val_idx, {"default": default, "tuned": tuned}, seconds)  # fmt: skip
+                           outcome.gains, train_idx, val_idx, validation, seconds)  # fmt: skip
     gains_toml, config_toml = write_tuned_toml(out, cfg, outcome.gains, path)
     return TuneRun(path, gains_toml, config_toml, default, tuned, outcome, seconds)

@@ -145,7 +145,20 @@ class TuneOutcome:
     history: TuneHistory
 
 
-def tune_gains(problem: Problem, spec: dict, gains0: Gains, train, val=None, progress=None) -> TuneOutcome:
+@dataclasses.dataclass
+class Checkpoint:
+    """Where training stands after `done` optimizer steps: the `TrainState` leaves, the per-call histories,
+    the validation curve so far and the training seconds (what `tune_gains` needs to go on)."""
+
+    done: int
+    state_leaves: list
+    hists: list
+    val: tuple  # (steps, losses, objectives)
+    t_run: float
+
+
+def tune_gains(problem: Problem, spec: dict, gains0: Gains, train, val=None, progress=None,
+               resume: Checkpoint | None = None, checkpoint=None) -> TuneOutcome:  # fmt: skip
     """Tune `gains0` on the training scenarios `train` (batched, leading axis B).
 
     Args:
@@ -153,6 +166,8 @@ def tune_gains(problem: Problem, spec: dict, gains0: Gains, train, val=None, pro
         spec: the resolved ``[tune]`` section (steps, steps_per_call, optimizer settings).
         gains0: starting gains; train, val: batched scenarios (val: for the validation loss curve).
         progress: optional callable(step, loss, val_loss) after every jitted call.
+        resume: a `Checkpoint` to go on from (the same problem and spec); checkpoint: optional
+            callable(Checkpoint) after every jitted call (e.g. to save it).
     Returns:
         `TuneOutcome` with the tuned gains (the last accepted point), θ and the histories.
     Raises:
@@ -177,8 +192,14 @@ def tune_gains(problem: Problem, spec: dict, gains0: Gains, train, val=None, pro
         vsteps.append(step), vl.append(loss), vo.append(objective)
         return loss
 
-    validate_now(0, state.theta)
     hists, t_run, done = [], 0.0, 0
+    if resume is not None:
+        treedef = jax.tree_util.tree_structure(state)
+        state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in resume.state_leaves])
+        hists, t_run, done = list(resume.hists), resume.t_run, resume.done
+        vsteps, vl, vo = (list(x) for x in resume.val)
+    else:
+        validate_now(0, state.theta)
     while done < spec["steps"]:
         t = time.perf_counter()
         state, h = jax.block_until_ready(run(state, gains0, train))
@@ -189,6 +210,9 @@ def tune_gains(problem: Problem, spec: dict, gains0: Gains, train, val=None, pro
                              "diverges there; start from gains that run (mmjax mc) first")  # fmt: skip
         done += k
         v = validate_now(done - 1, state.theta)
+        if checkpoint is not None:
+            leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(state)]
+            checkpoint(Checkpoint(done, leaves, hists, (vsteps, vl, vo), t_run))
         if progress is not None:
             progress(done, float(h["loss"][-1]), v)
     cat = lambda key: np.concatenate([x[key] for x in hists])  # noqa: E731
