@@ -91,13 +91,19 @@ def test_samples_draw_what_the_config_says(cfg, reference_run):
 
 
 def test_sample_result_independent_of_chunk_size_and_neighbours(cfg, reference_run):
+    """Another chunk size, order and neighbours: the same draws bitwise, the same metrics to a few ulp.
+
+    Not bitwise across chunk sizes: XLA compiles a batch that is not a multiple of the CPU's vector width
+    with a scalar remainder loop, whose rounding (e.g. FMA contraction) may differ in the last bit from the
+    vector loop's; measured ≤ 4e-16 relative on these metrics. Within a run every device runs the same
+    chunk program, so device counts and neighbours change nothing (test_device_count_...)."""
     _, data = reference_run
     spec = RunSpec.from_config(cfg)
     f = row_function(spec, "ndo")
     idx = np.array([33, 5, 12, 0, 39, 21, 7, 8], np.int32)  # another chunk size, order and neighbours
     metrics, draws = f(*mc_arguments(spec, idx))
     for k in ("rms_z1", "peak_tau", "rms_obs_error"):
-        np.testing.assert_allclose(metrics[k], data.metrics["ndo"][k][np.asarray(idx)], rtol=1e-12, err_msg=k)
+        np.testing.assert_allclose(metrics[k], data.metrics["ndo"][k][np.asarray(idx)], rtol=1e-14, err_msg=k)
     np.testing.assert_array_equal(draws["payload"], data.draws["payload"][np.asarray(idx)])
 
 

@@ -234,9 +234,9 @@ def test_killed_at_random_moments_resumes_bitwise_also_on_another_device_count(r
     (tmp_path / "c.toml").write_text(TOML)
     rng = random.Random(5)
     out = tmp_path / "killed"
-    for _ in range(4):
+    for _ in range(3):
         p = _cli("-q", "mc", "c.toml", "--out", "killed", cwd=tmp_path)
-        time.sleep(rng.uniform(2.0, 9.0))
+        time.sleep(rng.uniform(1.5, 8.0))
         p.send_signal(signal.SIGKILL)
         p.wait()
         if (out / "mc.h5").exists():

@@ -151,14 +151,17 @@ def summarize_column(x, *, metric: str = "", channel=None, channel_index=None, u
     )
 
 
-def _ordered_names(metrics: Mapping, metric_names: Sequence[str] | None) -> list[str]:
+def metric_order(present, metric_names: Sequence[str] | None = None) -> list[str]:
+    """The metrics to summarize, in order: `metric_names` (each must be `present`), or every present one
+    in `METRIC_INFO` order (unknown names last, sorted) but status and fail_time."""
+    present = set(present)
     if metric_names is not None:
-        missing = [m for m in metric_names if m not in metrics]
+        missing = [m for m in metric_names if m not in present]
         if missing:
-            raise ValueError(f"metrics {missing} not in the results; available: {sorted(metrics)}")
+            raise ValueError(f"metrics {missing} not in the results; available: {sorted(present - NOT_SUMMARIZED)}")
         return list(metric_names)
-    known = [m for m in METRIC_INFO if m in metrics]
-    extra = sorted(m for m in metrics if m not in METRIC_INFO)
+    known = [m for m in METRIC_INFO if m in present]
+    extra = sorted(present - set(METRIC_INFO))
     return [m for m in known + extra if m not in NOT_SUMMARIZED]
 
 
@@ -177,7 +180,7 @@ def summarize(
     METRIC_INFO order, except `status` and `fail_time`; see `result_counts`).
     """
     rows = []
-    for name in _ordered_names(metrics, metric_names):
+    for name in metric_order(metrics, metric_names):
         for ch, j, col in _columns(name, metrics[name], channels):
             rows.append(summarize_column(col, metric=name, channel=ch, channel_index=j, unit=unit_of(units, name, j)))
     return rows

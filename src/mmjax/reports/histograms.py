@@ -20,9 +20,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mmjax.analysis.statistics import (
-    NOT_SUMMARIZED,
     Channels,
     Units,
+    metric_order,
     result_counts,
     summarize,
     summarize_column,
@@ -54,15 +54,8 @@ CSV_COLUMNS = (
 
 
 def _metric_names(runs: Mapping[str, Mapping], metric_names: Sequence[str] | None) -> list[str]:
-    present = set().union(*(set(m) for m in runs.values())) if runs else set()
-    if metric_names is not None:
-        missing = [m for m in metric_names if m not in present]
-        if missing:
-            raise ValueError(f"metrics {missing} not in any run; available: {sorted(present - NOT_SUMMARIZED)}")
-        return list(metric_names)
-    known = [m for m in METRIC_INFO if m in present]
-    extra = sorted(present - set(METRIC_INFO))
-    return [m for m in known + extra if m not in NOT_SUMMARIZED]
+    """`metric_order` over the metrics present in any run."""
+    return metric_order(set().union(*(set(m) for m in runs.values())) if runs else set(), metric_names)
 
 
 def _panels(runs, name: str, channels: Channels):
