@@ -213,15 +213,16 @@ def test_failed_samples_are_marked_not_frozen(tmp_path):
 # ----------------------------------------------------------------------------- progress without a terminal
 
 
-def test_progress_and_compile_time_are_logged_without_a_terminal(tmp_path):
+def test_progress_and_compile_time_are_logged_without_a_terminal(tmp_path, capsys):
     (tmp_path / "c.toml").write_text(TOML)
     p = _cli("mc", "c.toml", "--out", "o", cwd=tmp_path)
     out, err = p.communicate(timeout=300)
     assert p.returncode == 0, err
     assert "ndo compiled in" in err and "40/40 samples (100 %)" in err and "sample-steps/s" in err
-    p = _cli("-q", "mc", "c.toml", "--out", "o", cwd=tmp_path)
-    out, err = p.communicate(timeout=300)
-    assert p.returncode == 0 and err == "", err
+    # -q: warnings and errors only (the finished run resumes nothing and logs nothing)
+    assert main(["-q", "mc", str(tmp_path / "c.toml"), "--out", str(tmp_path / "o")]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and "40 samples" in captured.out
 
 
 # ----------------------------------------------------------------------------- killed at random moments
