@@ -23,19 +23,18 @@ from mmjax.reports import montecarlo as mc_report
 from mmjax.reports import sweep as sweep_report
 from mmjax.reports import tune as tune_report
 from mmjax.reports.simulation import summary_text as simulation_summary
+from mmjax.runtime import PROVENANCE_KEYS
 from mmjax.store.files import file_kind, read_channels
 from mmjax.store.montecarlo import read_mc
 from mmjax.store.simulation import read_simulation
 from mmjax.store.sweep import read_sweep
 from mmjax.store.tune import read_tune
 
-PROVENANCE_KEYS = ("mmjax_version", "jax_version", "jaxlib_version", "numpy_version", "optax_version", "h5py_version",
-                   "python_version", "platform", "git_commit", "devices", "xla_flags", "jax_enable_x64", "seed",
-                   "start_time", "end_time", "merged_from")  # fmt: skip
+PROVENANCE = (*PROVENANCE_KEYS, "end_time", "merged_from", "partial")
 
 
 def _provenance(attrs) -> dict:
-    return {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items() if k in PROVENANCE_KEYS}
+    return {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items() if k in PROVENANCE}
 
 
 @dataclasses.dataclass

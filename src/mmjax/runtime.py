@@ -101,6 +101,12 @@ def now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
 
 
+# what `provenance` records (results files add end_time; merged files merged_from and partial)
+PROVENANCE_KEYS = ("mmjax_version", "jax_version", "jaxlib_version", "numpy_version", "optax_version", "h5py_version",
+                   "python_version", "platform", "git_commit", "devices", "xla_flags", "jax_enable_x64", "seed",
+                   "start_time")  # fmt: skip
+
+
 def provenance(seed: int | None = None) -> dict:
     """Versions of mmjax, jax, jaxlib, numpy, optax, h5py, python; git commit; devices; XLA flags; x64."""
     import h5py

@@ -18,7 +18,10 @@ and the runner does the rest:
 - **Journal and assembly** (`run_journaled`): each finished chunk goes to the
   `ChunkJournal`; the results file is assembled from the journal in a
   ``finally`` (also after Ctrl-C) by the job's store writer, atomically.
-- **Progress and rate**: a tqdm bar on a terminal, sample-steps per second.
+- **One run per folder** (`run_folder`): the output folder checked writable, locked for the run,
+  results of another config there refused unless ``overwrite``.
+- **Progress and rate** (`mmjax.engine.progress`): a bar on a terminal, log lines with rate and ETA
+  otherwise; compile times logged; sample-steps per second returned.
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ import numpy as np
 from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, worst_index
 from mmjax.domain.catalog import METRIC_INFO, NOT_SUMMARIZED, STATISTICS, ChannelInfo, draw_info
-from mmjax.runtime import now
+from mmjax.runtime import PROVENANCE_KEYS, now
 from mmjax.store.files import (
     atomic_h5,
     dimension_scale,
@@ -39,7 +39,6 @@ from mmjax.store.files import (
 )
 
 KIND = "mmjax.mc"
-PROVENANCE_KEYS = ("git_commit", "devices", "xla_flags", "seed", "platform", "start_time", "jax_enable_x64")
 
 
 def write_mc_file(
@@ -182,8 +181,7 @@ def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
     var0 = cfg["mc"]["observers"][0]
     schema = ({k: (v.shape[1:], v.dtype) for k, v in first.metrics[var0].items()},
               {k: (v.shape[1:], v.dtype) for k, v in first.draws.items()})  # fmt: skip
-    prov = {k: first.attrs[k] for k in first.attrs if k.endswith("_version") and k != "schema_version"
-            or k in PROVENANCE_KEYS}  # fmt: skip
+    prov = {k: first.attrs[k] for k in PROVENANCE_KEYS if k in first.attrs}
     prov["merged_from"] = ", ".join(str(p) for p in paths)
     if missing:
         prov["partial"] = f"{len(missing)} of {len(first.chunks_done)} chunks missing"
