@@ -49,7 +49,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "allow_unstable": (BOOL, False, None),
     },
     "observer": {
-        "kind": (STR, "ndo", values(ObserverKind)),
+        "kind": (STR, ObserverKind.NDO.value, values(ObserverKind)),
         # L0 = bandwidth · diag(M̂(q0)) unless L0 is given explicitly
         "bandwidth": (POS, 80.0, None),
         "L0": (VEC_POS, None, None),
@@ -102,7 +102,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "mc": {
         "samples": (INT_POS, 4096, None),
         "chunk_size": (INT_POS, 256, None),  # samples (rows) per device per call: 256 stay in cache
-        "observers": (STRLIST, ["ndo", "none"], values(ObserverKind)),
+        "observers": (STRLIST, list(values(ObserverKind)), values(ObserverKind)),
         # failure spec for P(failure): "<metric>[<channel>] <op> <threshold>"
         "failure": (STR, "rms_total_late > 1e-3", None),
         "confidence": (POS, 0.95, None),

@@ -11,11 +11,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mmjax.domain.catalog import ChannelInfo  # noqa: E402
-from mmjax.domain.choices import Status, variant_label  # noqa: E402
+from mmjax.domain.choices import ObserverKind, Status, variant_label  # noqa: E402
 from mmjax.reports.style import save_figure  # noqa: E402
 from mmjax.store.simulation import read_simulation  # noqa: E402
 
-STYLES = {"ndo": dict(color="C0", lw=1.4), "none": dict(color="C3", lw=1.1, ls="--")}
+STYLES = {ObserverKind.NDO: dict(color="C0", lw=1.4), ObserverKind.NONE: dict(color="C3", lw=1.1, ls="--")}
 
 
 def _channel_label(ch: ChannelInfo, i):
@@ -164,8 +164,8 @@ def simulation_figures(runs: dict, model: ChannelInfo, out_dir) -> list[str]:
         tracking_figure(runs, model, out / "fig2_tracking.png"),
         control_figure(runs, model, out / "fig3_control.png"),
     ]
-    if "ndo" in runs:
-        paths.append(disturbance_figure(runs["ndo"], model, out / "fig4_disturbance.png"))
+    if ObserverKind.NDO in runs:
+        paths.append(disturbance_figure(runs[ObserverKind.NDO], model, out / "fig4_disturbance.png"))
     first = next(iter(runs.values()))
     if "pose" in first and np.shape(first["pose"])[-1] >= 2:  # models with a mobile base
         paths.append(path_figure(runs, model, out / "fig5_path.png"))
@@ -198,8 +198,9 @@ def summary_text(cfg: dict, channels: ChannelInfo, metrics: dict, compile_second
                          f"{float(m['rms_base_error_late']):.3e} m, max "
                          f"{float(m['max_base_error_late']):.3e} m (whole run RMS "
                          f"{float(m['rms_base_error']):.3e} m)")  # fmt: skip
-    if "ndo" in metrics and "none" in metrics:
-        ratio = metrics["none"]["rms_z1_late"] / metrics["ndo"]["rms_z1_late"]
+    ndo, none = ObserverKind.NDO, ObserverKind.NONE
+    if ndo in metrics and none in metrics:
+        ratio = metrics[none]["rms_z1_late"] / metrics[ndo]["rms_z1_late"]
         lines.append(f"tracking RMS ratio SMC alone / SMC + NDO per channel: "
                      f"{', '.join(f'{r:.0f}x' for r in ratio)}")  # fmt: skip
     for v in compile_seconds or {}:
