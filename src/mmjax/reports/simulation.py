@@ -191,8 +191,9 @@ def summary_text(cfg: dict, channels: ChannelInfo, metrics: dict, compile_second
                      f"{channels.names}: {fmt(m['rms_z1_late'])}")  # fmt: skip
         lines.append(f"{'':>5}  disturbance-estimate RMS error over [{t0:g}, {T:g}] s: "
                      f"{fmt(m['rms_obs_error_late'])}")  # fmt: skip
-        lines.append(f"{'':>5}  peak |τ| {fmt(m['peak_tau'])}, settling time "
-                     f"{float(m['settling_time']):.3f} s, status {Status(int(m['status'])).label}")  # fmt: skip
+        settle = float(m["settling_time"])
+        settled = f"settling time {settle:.3f} s" if np.isfinite(settle) else "did not settle"
+        lines.append(f"{'':>5}  peak |τ| {fmt(m['peak_tau'])}, {settled}, status {Status(int(m['status'])).label}")
         if "rms_base_error_late" in m:  # models with a pose
             lines.append(f"{'':>5}  base position error over [{t0:g}, {T:g}] s: RMS "
                          f"{float(m['rms_base_error_late']):.3e} m, max "
