@@ -27,7 +27,6 @@ from mmjax.reports.simulation import simulation_figures
 from mmjax.results import (
     MonteCarloResult,
     ReplayResult,
-    RunTimes,
     SimulationResult,
     SweepResult,
     TuneResult,
@@ -49,12 +48,6 @@ def _spec(config: Config, overrides, samples: int | None = None, section: str | 
     if section is not None and not cfg.get(section):
         raise ConfigError(f"{section}: this config has no [{section}] section; see sweeps/{section}_*.toml")
     return RunSpec.from_config(cfg)
-
-
-def _times(stats) -> RunTimes:
-    return RunTimes(
-        stats.chunks_run, stats.compile_seconds, stats.run_seconds, stats.sample_steps_per_second, stats.traces
-    )
 
 
 def simulate(config: Config = None, *, out=None, overrides: Sequence[str] | None = None, write: bool = True,
@@ -90,7 +83,7 @@ def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrid
     spec = _spec(config, overrides, samples)
     stats = run_monte_carlo(spec, out, shard=shard, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
     figs = reports.report_mc(stats.path, output_folder(spec, out)) if report and stats.complete else []
-    return load(stats.path, [Path(p) for p in figs], _times(stats))
+    return load(stats.path, [Path(p) for p in figs], stats)
 
 
 def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Sequence[str] | None = None,
@@ -103,7 +96,7 @@ def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Se
     spec = _spec(config, overrides, samples, section="sweep")
     stats = run_sweep(make_sweep_plan(spec), out, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
     figs = reports.report_sweep(stats.path, output_folder(spec, out)) if report and stats.complete else []
-    return load(stats.path, [Path(p) for p in figs], _times(stats))
+    return load(stats.path, [Path(p) for p in figs], stats)
 
 
 def tune(config: Config, *, out=None, overrides: Sequence[str] | None = None, progress: bool | None = None,

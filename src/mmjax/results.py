@@ -19,6 +19,7 @@ from mmjax.analysis.failure import FailureEstimate
 from mmjax.analysis.statistics import batch_statistics, worst_index
 from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATISTICS, TRAJECTORY_INFO, ChannelInfo
 from mmjax.domain.specs import Statistic
+from mmjax.engine.runner import RunStats
 from mmjax.reports import montecarlo as mc_report
 from mmjax.reports import sweep as sweep_report
 from mmjax.reports import tune as tune_report
@@ -78,21 +79,6 @@ class SimulationResult(Result):
 
 
 @dataclasses.dataclass
-class RunTimes:
-    """What a chunked run did in this process: chunks run, compile and run seconds, sample-steps/s."""
-
-    chunks_run: int = 0
-    compile_seconds: float = 0.0
-    run_seconds: float = 0.0
-    sample_steps_per_second: float = 0.0
-    traces: dict = dataclasses.field(default_factory=dict)  # variant -> traces of its chunk function in this run
-
-    def text(self) -> str:
-        return (f"compile {self.compile_seconds:.1f} s, run {self.run_seconds:.1f} s for {self.chunks_run} chunks "
-                f"({self.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
-
-
-@dataclasses.dataclass
 class MonteCarloResult(Result):
     """A Monte Carlo run.
 
@@ -109,7 +95,7 @@ class MonteCarloResult(Result):
     failure_spec: str = ""
     samples_done: np.ndarray | None = None
     complete: bool = False
-    times: RunTimes = dataclasses.field(default_factory=RunTimes)
+    times: RunStats = dataclasses.field(default_factory=RunStats)
 
     @property
     def variants(self) -> list[str]:
@@ -137,7 +123,7 @@ class SweepResult(Result):
 
     data: object = None
     complete: bool = False
-    times: RunTimes = dataclasses.field(default_factory=RunTimes)
+    times: RunStats = dataclasses.field(default_factory=RunStats)
 
     @property
     def design(self):
@@ -198,7 +184,7 @@ def _common(data, path) -> dict:
     )
 
 
-def load(path, figures=(), times: RunTimes | None = None):
+def load(path, figures=(), times: RunStats | None = None):
     """The result object of a results file of any kind (simulate, mc, sweep, tune)."""
     kind = file_kind(path)
     if kind == "mmjax.simulate":
@@ -212,11 +198,11 @@ def load(path, figures=(), times: RunTimes | None = None):
         stats = {v: _statistics({k: x[rows] for k, x in ms.items()}) for v, ms in d.metrics.items()}
         return MonteCarloResult(**_common(d, path), figures=list(figures), metrics=d.metrics, draws=d.draws,
                                 statistics=stats, failure=dict(d.failure), failure_spec=d.cfg["mc"]["failure"],
-                                samples_done=rows, complete=d.complete, times=times or RunTimes())  # fmt: skip
+                                samples_done=rows, complete=d.complete, times=times or RunStats())  # fmt: skip
     if kind == "mmjax.sweep":
         d = read_sweep(path)
         return SweepResult(**_common(d, path), figures=list(figures), data=d, complete=d.complete,
-                           times=times or RunTimes())  # fmt: skip
+                           times=times or RunStats())  # fmt: skip
     d = read_tune(path)
     stats = {r: _statistics(ms) for r, ms in d.validation.items()}
     folder = Path(path).parent
@@ -225,5 +211,5 @@ def load(path, figures=(), times: RunTimes | None = None):
                       config_toml=folder / "tuned_config.toml")  # fmt: skip
 
 
-__all__ = ["FailureEstimate", "MonteCarloResult", "ReplayResult", "Result", "RunTimes", "SimulationResult",
+__all__ = ["FailureEstimate", "MonteCarloResult", "ReplayResult", "Result", "RunStats", "SimulationResult",
            "SweepResult", "TuneResult", "load"]  # fmt: skip

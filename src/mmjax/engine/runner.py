@@ -256,15 +256,20 @@ class Progress:
 
 @dataclasses.dataclass
 class RunStats:
-    """What a journaled run did: the results file, whether it is complete, chunks and time spent."""
+    """What a journaled run did in this process: the results file, whether it is complete, chunks run,
+    compile and run seconds, sample-steps/s, and how often each variant's chunk function was traced."""
 
-    path: Path
-    complete: bool
-    chunks_run: int
-    compile_seconds: float
-    run_seconds: float
-    sample_steps_per_second: float
-    traces: dict
+    path: Path | None = None
+    complete: bool = False
+    chunks_run: int = 0
+    compile_seconds: float = 0.0
+    run_seconds: float = 0.0
+    sample_steps_per_second: float = 0.0
+    traces: dict = dataclasses.field(default_factory=dict)
+
+    def text(self) -> str:
+        return (f"compile {self.compile_seconds:.1f} s, run {self.run_seconds:.1f} s for {self.chunks_run} chunks "
+                f"({self.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
 
 
 def run_journaled(
