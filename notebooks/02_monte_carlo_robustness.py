@@ -154,7 +154,7 @@ plt.close(fig)
 #
 # `mc.draws` holds what every sample drew (true parameters `param_<name>`, the payload, the
 # multi-sine amplitudes, ...). A rank correlation of each draw with the metric ranks the
-# uncertainties; scatter the strongest one.
+# uncertainties; scatter the strongest one. (Multi-sine draws are indexed [channel, mode].)
 
 # %%
 y = x["ndo"]
@@ -174,20 +174,20 @@ for name, d in mc.draws.items():
         col = d[:, j]
         if np.ptp(col) > 0 and np.all(np.isfinite(col)) and np.all(np.isfinite(y)):
             label = name if not shape else f"{name}[{','.join(str(int(i)) for i in np.unravel_index(j, shape))}]"
-            scores[label] = (np.corrcoef(rank(col), rank(y))[0, 1], col)
+            scores[label] = (np.corrcoef(rank(col), rank(y))[0, 1], col, name)
 top = sorted(scores.items(), key=lambda kv: -abs(kv[1][0]))[:6]
 print("Spearman rank correlation with rms_total_late (SMC + NDO):")
-for label, (r, _) in top:
+for label, (r, _, _) in top:
     print(f"  {label:<28} {r:+.2f}")
 
-best_label, (r_best, col) = top[0]
+best_label, (r_best, col, best_name) = top[0]
 fig, ax = plt.subplots(figsize=(6, 3.5))
 fail = y > threshold
 ax.scatter(col[~fail], y[~fail], s=8, color="tab:blue", label="meets spec")
 ax.scatter(col[fail], y[fail], s=8, color="tab:orange", label="fails")
 ax.axhline(threshold, color="k", ls="--", lw=0.8)
 ax.set_yscale("log")
-ax.set_xlabel(best_label)
+ax.set_xlabel(f"{best_label} ({mc.units(best_name) or 'SI'})")
 ax.set_ylabel(f"rms_total_late ({mc.units('rms_total_late')})")
 ax.set_title(f"SMC + NDO: strongest driver (Spearman {r_best:+.2f})")
 ax.legend(fontsize=8)

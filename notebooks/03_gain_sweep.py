@@ -32,6 +32,7 @@ import tomllib
 from pathlib import Path
 
 import matplotlib.pyplot as plt
+import matplotlib.ticker
 import numpy as np
 
 import mmjax
@@ -145,6 +146,10 @@ ax1.legend(fontsize=8)
 yerr = np.stack([fail["p"] - fail["ci_low"], fail["ci_high"] - fail["p"]])
 ax2.errorbar(c1 + k, fail["p"], yerr=yerr, fmt="o", ms=4, capsize=2, color="tab:blue")
 ax2.set(xscale="log", xlabel="c1 + k (1/s)", ylabel="P(failure), 95 % Clopper–Pearson", ylim=(-0.03, 1.03))
+ticks = [t for t in (1, 2, 5, 10, 20, 50, 100) if (c1 + k).min() <= t <= (c1 + k).max()]
+for ax in (ax1, ax2):
+    ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
 fig.suptitle(f"SMC + NDO, {sw.config['mc']['samples']} samples per point, horizon {P['horizon']:g} s")
 fig.tight_layout()
 fig.savefig(OUT / "versus_c1_plus_k.png", dpi=120)

@@ -153,12 +153,12 @@ show([p for p in mc.figures if "base_error" in p.name])
 # %%
 done = mc.samples_done
 y = np.asarray(mc.metrics["ndo"]["max_base_error_late"])[done] * 100
+nominal = mmjax.get_model("diffdrive2link").nominal  # the parameters the controller uses
 fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
 for ax, name in zip(axes, ("param_r", "param_b"), strict=True):
     d = np.asarray(mc.draws[name])[done]
-    nominal = float(np.median(d))
-    ax.scatter((d / nominal - 1) * 100, y, s=8, color="tab:blue")
-    ax.set(xlabel=f"{name[6:]}: relative error of the true plant (%, around the median draw)")
+    ax.scatter((d / getattr(nominal, name[6:]) - 1) * 100, y, s=8, color="tab:blue")
+    ax.set(xlabel=f"{name[6:]}: true / nominal − 1 (%)")
 axes[0].set_ylabel("max base error after the transient (cm)")
 threshold_cm = float(mc.failure_spec.split(">")[1]) * 100
 for ax in axes:
