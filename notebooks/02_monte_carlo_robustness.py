@@ -100,7 +100,8 @@ print(mc.times.text())
 print(f"failure spec: {mc.failure_spec}")
 for variant in mc.variants:
     est = mc.failure[variant]
-    print(f"  {LABEL[variant]:<9}: P(failure) = {est.p_hat:6.1%}  95 % CI [{est.lo:6.1%}, {est.hi:6.1%}]  ({est.k}/{est.n})")
+    ci = f"[{est.lo:6.1%}, {est.hi:6.1%}]"
+    print(f"  {LABEL[variant]:<9}: P(failure) = {est.p_hat:6.1%}  95 % CI {ci}  ({est.k}/{est.n})")
 
 # %% [markdown]
 # ## Percentiles

@@ -34,7 +34,6 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
-from scipy import stats
 
 import mmjax
 
@@ -114,31 +113,19 @@ show([p for p in tn.figures if p.name.startswith("loss_curve")])
 # ## Default vs tuned on the held-out samples
 #
 # `tn.validation[run][metric]` holds the per-sample metrics of both runs on the *same* held-out
-# plants, so we can compare them sample by sample, and `tn.statistics[run][metric]` their
-# percentiles. P(failure) of the spec `rms_total_late > 1e-3` with its exact (Clopper–Pearson)
-# 95 % interval, computed here from the counts:
-
+# plants, so we can compare them sample by sample, `tn.statistics[run][metric]` their
+# percentiles and `tn.failure[run]` P(failure) of the config's spec (`rms_total_late > 1e-3`)
+# with its exact (Clopper–Pearson) 95 % interval; diverged samples count as failures.
 
 # %%
-def clopper_pearson(k, n, confidence=0.95):
-    """Exact binomial interval for k failures in n samples."""
-    a = (1 - confidence) / 2
-    lo = stats.beta.ppf(a, k, n - k + 1) if k > 0 else 0.0
-    hi = stats.beta.ppf(1 - a, k + 1, n - k) if k < n else 1.0
-    return lo, hi
-
-
 threshold = float(tn.config["mc"]["failure"].split(">")[1])
 u = tn.units("rms_total_late")
 held_out = {}
 for run in ("default", "tuned"):
-    x = np.asarray(tn.validation[run]["rms_total_late"])
-    k, n = int(np.sum(~(x <= threshold))), len(x)  # NaN (diverged) counts as a failure
-    lo, hi = clopper_pearson(k, n)
-    st = tn.statistics[run]["rms_total_late"]
-    held_out[run] = {"p50": st["p50"], "p95": st["p95"], "p_fail": k / n, "ci": (lo, hi)}
+    est, st = tn.failure[run], tn.statistics[run]["rms_total_late"]
+    held_out[run] = {"p50": st["p50"], "p95": st["p95"], "p_fail": est.p_hat, "ci": (est.lo, est.hi)}
     print(f"{run:>7}: rms_total_late p50 {st['p50']:.3e}  p95 {st['p95']:.3e} {u};  "
-          f"P(failure) {k}/{n} = {k / n:.2f} [{lo:.2f}, {hi:.2f}]")  # fmt: skip
+          f"P(failure) {est.k}/{est.n} = {est.p_hat:.2f} [{est.lo:.2f}, {est.hi:.2f}]")  # fmt: skip
 for metric in ("peak_tau", "chattering"):
     print(f"p95 {metric} ({tn.units(metric)}) per channel {ch}:")
     for run in ("default", "tuned"):

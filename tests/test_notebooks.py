@@ -88,7 +88,8 @@ def test_gradient_tuning(run_notebook):
     tn, held = ns["tn"], ns["held_out"]
     assert len(tn.history["loss"]) == 4 and np.all(np.isfinite(tn.history["loss"]))
     for run in ("default", "tuned"):
-        assert len(tn.validation[run]["rms_total_late"]) == 16
+        x = tn.validation[run]["rms_total_late"]
+        assert len(x) == 16 and tn.failure[run].n == 16 and tn.failure[run].k == int(np.sum(~(x <= 1e-3)))
         assert np.isfinite(held[run]["p95"]) and 0 <= held[run]["ci"][0] <= held[run]["p_fail"] <= held[run]["ci"][1]
     assert tn.config_toml.is_file() and tn.gains_toml.is_file()
     _pngs_exist([out / "default_vs_tuned_held_out.png", *tn.figures])
@@ -96,7 +97,7 @@ def test_gradient_tuning(run_notebook):
 
 def test_figure_eight_base(run_notebook):
     ns, out = run_notebook("05_figure_eight_base")
-    sim, mc, est = ns["sim"], ns["mc"], ns["est"]
+    sim, est = ns["sim"], ns["est"]
     assert sim.metrics["ndo"]["max_base_error_late"] < 0.01  # nominal plant: within 1 cm of the path
     assert est.n == 16 and est.hi <= 1
     r = ns["replay"]

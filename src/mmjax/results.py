@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mmjax.analysis.failure import FailureEstimate
+from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, worst_index
 from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATISTICS, TRAJECTORY_INFO, ChannelInfo
 from mmjax.domain.specs import Statistic
@@ -150,12 +150,14 @@ class SweepResult(Result):
 class TuneResult(Result):
     """A tuning run: gains["default" | "tuned"][name] (n,), history (loss, gains per step, validation
     curve), validation[run][metric] (N[, n]) on the held-out samples, statistics[run][metric][stat];
+    failure[run]: `FailureEstimate` of ``mc.failure`` on the held-out samples;
     gains_toml / config_toml: the tuned gains as configs."""
 
     gains: dict = dataclasses.field(default_factory=dict)
     history: dict = dataclasses.field(default_factory=dict)
     validation: dict = dataclasses.field(default_factory=dict)
     statistics: dict = dataclasses.field(default_factory=dict)
+    failure: dict = dataclasses.field(default_factory=dict)
     gains_toml: Path | None = None
     config_toml: Path | None = None
 
@@ -205,10 +207,13 @@ def load(path, figures=(), times: RunStats | None = None):
                            times=times or RunStats())  # fmt: skip
     d = read_tune(path)
     stats = {r: _statistics(ms) for r, ms in d.validation.items()}
+    names = read_channels(d.attrs).names
+    failure = {r: failure_probability(ms, d.cfg["mc"]["failure"], d.cfg["mc"]["confidence"], channels=names)
+               for r, ms in d.validation.items()}  # fmt: skip
     folder = Path(path).parent
     return TuneResult(**_common(d, path), figures=list(figures), gains=d.gains, history=d.history,
-                      validation=d.validation, statistics=stats, gains_toml=folder / "tuned_gains.toml",
-                      config_toml=folder / "tuned_config.toml")  # fmt: skip
+                      validation=d.validation, statistics=stats, failure=failure,
+                      gains_toml=folder / "tuned_gains.toml", config_toml=folder / "tuned_config.toml")  # fmt: skip
 
 
 __all__ = ["FailureEstimate", "MonteCarloResult", "ReplayResult", "Result", "RunStats", "SimulationResult",
