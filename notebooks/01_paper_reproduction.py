@@ -208,15 +208,21 @@ plt.close(fig)
 # %% [markdown]
 # ## Reading it
 #
-# * Both laws track to within micro-units once the NDO has converged; the observer, not
-#   the switching term, rejects the constant-plus-sine disturbance (η = 0.5 is small), and
-#   SMC alone is orders of magnitude worse.
-# * `sign` pays for the same tracking with an input that jumps every step: its total
-#   variation and high-frequency RMS are orders of magnitude above those of `sat`, whose
-#   input is as smooth as the reference. On hardware that is actuator wear and excited
-#   unmodelled modes, which is why mmjax defaults to `sat` (`tanh` is also available).
-# * To compare the laws over perturbed plants rather than one nominal run, run a Monte
-#   Carlo batch with `controller.switching=sign` (notebook 2) and read the `chattering` metric.
+# (Numbers quoted from the default size, the paper's 10 s run, late window [5, 10] s.)
+#
+# * Both laws track to micro-units once the NDO has converged: the observer, not the
+#   switching term, rejects the constant-plus-sine disturbance (η = 0.5 is small), and SMC
+#   alone is 10⁴× worse. `sign` has no boundary layer, so its steady error is smaller where
+#   `sat`'s layer dominates (θ2: 5e-6 vs 6e-5 rad).
+# * It pays for that with the input: its high-frequency RMS is about 20× that of `sat`
+#   (18–27× over the channels) and its total variation 3–4×, from jumps at every zero
+#   crossing of s. `sat`'s input is as smooth as the reference. On hardware chattering is
+#   actuator wear and excited unmodelled modes, which is why mmjax defaults to `sat`
+#   (`tanh` is also available).
+# * Without the observer `sign` does not chatter at all here: s never reaches zero.
+# * The stored `chattering` metric (mean |Δτ| per step over the *whole* run) differs less
+#   between the laws because it includes the start-up transient; it is the one to compare
+#   over perturbed plants in a Monte Carlo run with `controller.switching=sign` (notebook 2).
 
 # %%
 summary = {

@@ -217,13 +217,18 @@ show(replay.figures)
 # %% [markdown]
 # ## Reading it
 #
-# * With the observer, the failure rate and its interval say how often the spec is missed
-#   over this uncertainty box; SMC alone misses it in (nearly) every sample.
-# * The percentiles put the tail in numbers: the p95 / max of `rms_total_late` against the
-#   1e-3 spec tells how much margin (or lack of it) the default gains have.
-# * The rank correlations name the uncertainty to worry about first; the replay shows what
-#   the worst plant does over time.
-# * Next: which gains would meet the spec (notebook 3, a sweep) or tune them (notebook 4).
+# (Numbers quoted from the default size: 1024 samples over the paper's 10 s.)
+#
+# * With the default gains SMC + NDO misses the spec in about 56 % of the plants
+#   ([53 %, 59 %] at 95 %): the p50 of `rms_total_late` (1.1e-3) already sits at the
+#   1e-3 spec, the p95 is 2.0e-3. SMC alone misses it in every sample (p50 0.54).
+# * The payload drives it (Spearman ≈ +0.9): an unmodelled mass at the end effector, a
+#   state-dependent disturbance for the nominal-model controller. It shows mostly on the
+#   elbow θ2 (`rms_z1_late` p50 1.1e-3 rad vs 1.2e-4 on θ1). The ±20 % mass and inertia
+#   errors and the multi-sine matter far less.
+# * The replay reproduces the worst sample's stored metrics to the last digits and shows
+#   its tracking error, input and disturbance estimate over time.
+# * Next: which gains would meet the spec (notebook 3, a sweep), or tune them (notebook 4).
 
 # %%
 est = mc.failure["ndo"]

@@ -41,8 +41,8 @@ SIZE = os.environ.get("MMJAX_NOTEBOOK_SIZE", "default")
 PRESETS = {
     "smallest": {"samples": 8, "horizon": 1.0, "transient": 0.5, "chunk_size": 36,
                  "c1": [2.0, 5.0, 20.0], "k": [2.0, 5.0, 20.0]},
-    # the full 7 × 7 grid; 32 samples per point (49 × 32 rows = 4 chunks of 196 on each of 2 cores)
-    "default": {"samples": 32, "horizon": 10.0, "transient": 5.0, "chunk_size": 196, "c1": None, "k": None},
+    # the full 7 × 7 grid; 64 samples per point (49 × 64 rows = 8 chunks of 196 on each of 2 cores)
+    "default": {"samples": 64, "horizon": 10.0, "transient": 5.0, "chunk_size": 196, "c1": None, "k": None},
 }  # fmt: skip
 P = PRESETS[SIZE]
 ROOT = next(p for p in (Path.cwd(), *Path.cwd().parents) if (p / "sweeps").is_dir())  # the repository
@@ -167,6 +167,9 @@ plt.close(fig)
 # * A failure rate of 0 at n samples per point only says P(failure) < ≈ 3.7/n (95 %).
 
 # %%
-meets = fail["ci_high"] < 0.5
-print(f"points whose P(failure) upper bound is below 50 %: {int(meets.sum())} of {design.n_points}")
-print(f"smallest c1 + k among them: {np.min((c1 + k)[meets]) if meets.any() else None}")
+LEVEL = 0.15  # "P(failure) < 15 % with 95 % confidence": the Clopper–Pearson upper bound below it
+meets = fail["ci_high"] < LEVEL
+print(f"points with P(failure) < {LEVEL:.0%} at 95 % confidence: {int(meets.sum())} of {design.n_points}; "
+      f"smallest c1 + k among them: {np.min((c1 + k)[meets]) if meets.any() else 'none (more samples needed)'}")
+print(f"at the configured c1 = k = 5: p95 {p95[(c1 == 5) & (k == 5)][0]:.3e}, "
+      f"P(failure) {fail['p'][(c1 == 5) & (k == 5)][0]:.2f}")  # fmt: skip
