@@ -171,9 +171,19 @@ print(tn.gains_toml.read_text())
 # %% [markdown]
 # ## Reading it
 #
-# * The tuner buys accuracy mostly with the observer (L0 rises) while c1 + k and h fall
-#   where that lowers the start-up torque: the peak-torque hinge keeps the peak at or below
-#   the default's.
-# * Judge the result on the held-out samples only: the training batch is small (12 plants
-#   over 4 s), so the training loss alone would flatter it. At the default size the tuned
-#   p95 is well below the default's on plants the tuner never saw.
+# (Numbers quoted from the default size: 40 steps on 12 training plants over 4 s, 128
+# held-out plants over 10 s.)
+#
+# * On the held-out plants the tuned gains lower the p95 of `rms_total_late` from 1.9e-3 to
+#   4.2e-4 (−78 %), better on every single sample, and P(failure) falls from 62 %
+#   [53 %, 70 %] to 0 % [0 %, 3 %]; the peak base force falls too (412 → 327 N p95).
+# * The tuner buys accuracy mostly with the observer (L0 ×5.5, ×1.2, ×3.4) while k and h
+#   fall on the base and shoulder, which lowers their start-up torque, and rise on the
+#   elbow, whose peak the hinge holds at the default's.
+# * Judge a tuning run on the held-out samples only: the training batch is small, so the
+#   training loss (1 → 0.05 here) alone would flatter it.
+
+# %%
+if SIZE == "default":  # what the text above says; at the smallest size (4 steps) it need not hold
+    assert held_out["tuned"]["p95"] < held_out["default"]["p95"]
+    assert held_out["tuned"]["p_fail"] <= held_out["default"]["p_fail"]
