@@ -87,8 +87,8 @@ print(sim.summary())
 print("channels:", sim.channels.names, "units:", sim.units("q"), "| inputs:", sim.units("tau"))
 for v in sim.metrics:
     m = sim.metrics[v]
-    print(f"{LABEL[v]}: max base error after {P['sim_transient']:g} s = {m['max_base_error_late'] * 100:.2f} cm, "
-          f"RMS over the run = {m['rms_base_error'] * 100:.2f} cm")  # fmt: skip
+    print(f"{LABEL[v]}: max base error after {P['sim_transient']:g} s = {m['max_base_error_late'] * 1e3:.3g} mm, "
+          f"RMS over the run = {m['rms_base_error'] * 1e3:.3g} mm")  # fmt: skip
 
 # %% [markdown]
 # The API's Fig. 5 shows the desired and driven paths, the base position error and the arm
@@ -183,13 +183,18 @@ show([p for p in replay.figures if p.name.startswith("fig5")])
 # %% [markdown]
 # ## Reading it
 #
-# * On the nominal plant the base stays on the path to within millimetres with the
-#   observer; without it the wheel-angle errors the disturbance leaves integrate into a
-#   path error.
-# * Over uncertain plants, the base error is dominated by what the joint-space controller
-#   cannot see: the mismatch of r and b between controller and plant. Tracking q perfectly
-#   is not tracking the path; closing the loop on the pose (or calibrating r and b) is
-#   what would shrink it.
+# (Numbers quoted from the default size: the nominal run over 20 s, 256 plants over 10 s.)
+#
+# * On the nominal plant the base stays on the path to within 0.03 mm after the transient
+#   with the observer; without it the wheel-angle errors the disturbance leaves become a
+#   path error of about 5 cm.
+# * Over uncertain plants the base misses the 10 cm spec in 3 % of the samples with the NDO
+#   ([1.4 %, 6.1 %]; p95 of the error 9.2 cm) and in 27 % without ([22 %, 33 %]; 14 cm).
+# * The error grows with the size of the odometry mismatch: the scatter opens into a V in
+#   both the radius and the track error, and the failures sit at the edges of the ±1 % box
+#   (the worst plant: r +1.0 %, b −0.7 %). The joint-space controller cannot see that
+#   mismatch: tracking q perfectly is not tracking the path. Feeding back the pose (or
+#   calibrating r and b better) is what would shrink it.
 # * `sweeps/sweep_diffdrive_odometry.toml` sweeps the size of that error to find the
 #   largest odometry error at which P(failure) stays below a level (a robustness margin).
 
