@@ -160,12 +160,14 @@ print("HF RMS sign / sat (SMC + NDO):", "  ".join(f"{x:.3g}x" for x in hf_ratio)
 # %% [markdown]
 # ## What the chattering looks like
 #
-# A 300 ms window late in the run: the base force τ_x and the sliding variable s_x.
-# With the observer, s is held at zero, where `sign(s)` flips whenever s crosses it: τ jumps
-# by a fraction of a newton at irregular instants and sits about η·M̂ off the `sat` input,
-# while `sat` (s well inside its boundary layer |s| < φ) gives a smooth τ. Without the observer
-# the uncompensated disturbance keeps s on one side of zero (η·M̂ is smaller than d): `sign`
-# never switches, so SMC alone does not chatter here, it just tracks badly.
+# A 300 ms window late in the run: the base force τ_x and the sliding variable s_x (its value
+# at each step). With the observer, s sits within about 1e-4 m/s of zero. The controller is
+# evaluated at every RK4 stage, and whenever `sign(s)` flips inside a step τ dips: under
+# `sign`, τ sits about η·M̂ (≈ 7 N on the base) off the `sat` input and jumps every few
+# milliseconds, while under `sat` (s deep inside its boundary layer |s| < φ) τ is smooth.
+# Without the observer the uncompensated disturbance keeps s on one side of zero (η·M̂ is
+# smaller than d): `sign` never switches, so SMC alone does not chatter here, it just
+# tracks badly (the kink is where `sat`'s s enters its boundary layer).
 
 # %%
 t0 = P["horizon"] - 0.35
