@@ -64,7 +64,7 @@ def test_monte_carlo_robustness(run_notebook):
     mc, est = ns["mc"], ns["est"]
     assert mc.complete and est.n == 32 and 0 <= est.lo <= est.p_hat <= est.hi <= 1
     assert est.k == int(np.sum(mc.metrics["ndo"]["rms_total_late"] > 1e-3))
-    assert ns["top"] and all(abs(r) <= 1 for _, (r, _) in ns["top"])
+    assert ns["top"] and all(abs(r) <= 1 for _, (r, *_) in ns["top"])
     assert ns["replay"].sample == ns["worst"] == int(np.nanargmax(mc.metrics["ndo"]["rms_total_late"]))
     _pngs_exist([out / "hist_rms_total_late_by_hand.png", out / "driver_scatter.png", *mc.figures,
                  *ns["replay"].figures])  # fmt: skip
