@@ -42,6 +42,9 @@ PER_CHANNEL_METRICS = frozenset(
      "rms_obs_error_late"}
 )  # fmt: skip
 
+# metrics of the disturbance estimate: meaningless for a run without an observer (d̂ = 0), left out of its report
+OBSERVER_METRICS = frozenset({"rms_obs_error", "rms_obs_error_late"})
+
 # not summarized with percentiles: the result code is a category, the failure time NaN for good samples
 NOT_SUMMARIZED = frozenset({"status", "fail_time"})
 

@@ -1,33 +1,72 @@
 """Figures and tables from results files (host side: matplotlib Agg, NumPy, SciPy).
 
-`report(path, out_dir)` draws the report of any results file (simulate, Monte
-Carlo, sweep, tune) from the file alone; `summary(path)` is its printable summary.
+`report(path, out_dir, formats)` draws the report of any results file (simulate, Monte
+Carlo, sweep, tune) from the file alone: figures (PNG), markdown tables, ``report.html``
+(self-contained) and ``report.pdf`` (vector; a PDF beside each PNG too). A kind of results
+file supplies a `Document` builder (`DOCUMENTS`, `register_document`); `summary(path)` is
+its printable summary.
 """
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
-from mmjax.reports import montecarlo, sweep, tune
+from mmjax.reports import montecarlo, simulation, sweep, tune
+from mmjax.reports.document import Document
 from mmjax.reports.heatmaps import heatmap, stability_boundary_mesh
 from mmjax.reports.histograms import percentile_table_markdown, robustness_histograms, write_percentile_tables
+from mmjax.reports.html import render_html, write_html
 from mmjax.reports.margins import margin_rows
 from mmjax.reports.montecarlo import report_mc
+from mmjax.reports.pdf import write_pdf
 from mmjax.reports.scale_lines import scale_lines
 from mmjax.reports.simulation import report_simulation, simulation_figures
 from mmjax.reports.simulation import summary_text as simulation_summary
+from mmjax.reports.style import keep_figures
 from mmjax.reports.sweep import report_sweep
 from mmjax.reports.tune import loss_curve_figure, report_tune
 from mmjax.store.files import file_kind
 from mmjax.store.simulation import read_simulation
 
+# results-file kind -> (path, out_dir) -> Document (drawing its figures and markdown tables)
+DOCUMENTS = {"mmjax.simulate": simulation.document, "mmjax.mc": montecarlo.document, "mmjax.sweep": sweep.document,
+             "mmjax.tune": tune.document}  # fmt: skip
+FORMATS = ("html", "pdf", "md")
 
-def report(path, out_dir=None) -> list[str]:
-    """Every figure and table of a results file (written next to it unless `out_dir`); their paths."""
+
+def register_document(kind: str, builder) -> None:
+    """Give results files of `kind` (their ``kind`` attribute) a report: `builder(path, out_dir) -> Document`."""
+    DOCUMENTS[kind] = builder
+
+
+def parse_formats(formats) -> tuple[str, ...]:
+    """'html,pdf' or a sequence of names -> the formats, checked against `FORMATS` (ValueError names them)."""
+    names = [f.strip().lower() for f in (formats.split(",") if isinstance(formats, str) else formats)]
+    bad = [f for f in names if f not in FORMATS]
+    if bad or not names:
+        raise ValueError(f"--format: unknown report format(s) {', '.join(map(repr, bad)) or '(none given)'}; "
+                         f"allowed: {', '.join(FORMATS)} (comma-separated)")  # fmt: skip
+    return tuple(dict.fromkeys(names))
+
+
+def report(path, out_dir=None, formats=FORMATS) -> list[str]:
+    """The report of a results file (written next to it unless `out_dir`): figures (PNG) and markdown
+    tables, ``report.html`` if "html" in `formats`, ``report.pdf`` (and a vector PDF beside each PNG) if
+    "pdf". "md" alone writes the figures and tables only. Returns the paths written."""
+    formats = parse_formats(formats)
     kind = file_kind(path)
-    draw = {"mmjax.simulate": report_simulation, "mmjax.mc": report_mc, "mmjax.sweep": report_sweep,
-            "mmjax.tune": report_tune}[kind]  # fmt: skip
-    return draw(Path(path), out_dir)
+    build = DOCUMENTS[kind]
+    out = Path(out_dir) if out_dir is not None else Path(path).parent
+    with keep_figures() if "pdf" in formats else contextlib.nullcontext([]) as figs:
+        doc = build(Path(path), out)
+        files = [Path(p) for p in doc.files]
+        if "pdf" in formats:
+            files += [p.with_suffix(".pdf") for p in files if p.suffix == ".png"]
+            files.append(write_pdf(doc, figs, out / "report.pdf"))
+    if "html" in formats:
+        files.append(write_html(doc, out / "report.html"))
+    return [str(p) for p in files]
 
 
 def summary(path) -> str:
@@ -41,6 +80,14 @@ def summary(path) -> str:
 
 
 __all__ = [
+    "DOCUMENTS",
+    "FORMATS",
+    "Document",
+    "parse_formats",
+    "register_document",
+    "render_html",
+    "write_html",
+    "write_pdf",
     "heatmap",
     "loss_curve_figure",
     "margin_rows",

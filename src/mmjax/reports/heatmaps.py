@@ -27,8 +27,8 @@ from mmjax.config.sweep import Axis  # noqa: E402
 from mmjax.domain import stability  # noqa: E402
 from mmjax.domain.catalog import GAIN_NAMES  # noqa: E402
 from mmjax.domain.choices import variant_label  # noqa: E402
-from mmjax.domain.specs import Statistic  # noqa: E402
-from mmjax.reports.style import save_figure  # noqa: E402
+from mmjax.domain.specs import FailureSpec, Statistic  # noqa: E402
+from mmjax.reports.style import conditions_caption, save_figure  # noqa: E402
 from mmjax.reports.sweep_common import (  # noqa: E402
     as_sweep,
     best_grid_index,
@@ -41,6 +41,7 @@ from mmjax.reports.sweep_common import (  # noqa: E402
 from mmjax.store.sweep import SweepData  # noqa: E402
 
 CMAP = "YlOrRd"  # light = good, dark red = bad (every statistic: bigger is worse)
+SPEC_COLOR = "#1a9850"  # the failure-spec contour (green: it reads apart from the colour map)
 
 
 def _slice(data: SweepData, keep: list[int], fixed: dict | None, variant: str, st: Statistic):
@@ -196,13 +197,23 @@ def heatmap(
     width = max(5.8 * n_col + 0.6, 7.0)
     fig, axs = plt.subplots(1, n_col, figsize=(width, 5.4), squeeze=False)
     axs = axs[0]
-    primary = Statistic.parse(data.cfg["sweep"]["statistic"], data.channels)
-    tiebreak = "p95(rms_total_late)" if primary.stat == "failure" else None
+    # the star marks the best point of the statistic shown (ties of a failure probability broken by the
+    # configured statistic, or p95(rms_total_late))
+    primary = st
+    conf_primary = Statistic.parse(data.cfg["sweep"]["statistic"], data.channels)
+    tiebreak = (conf_primary.text if conf_primary.stat != "failure" else "p95(rms_total_late)") \
+        if st.stat == "failure" else None
+    spec = FailureSpec.parse(data.cfg["mc"]["failure"], channels=data.channels)
+    level = float(data.cfg["sweep"]["failure_level"])
+    # the failure spec as a contour: P(failure) = sweep.failure_level, or the spec threshold of its metric
+    spec_level = level if st.stat == "failure" else (
+        spec.threshold if st.metric == spec.metric and st.channel == spec.channel else None)  # fmt: skip
     # one colour scale for all panels of a failure probability; own scales otherwise (values differ by decades)
     notes = []
     above = lambda ax: offset_copy(ax.transData, fig=fig, x=0, y=7 if grid else 0, units="points")  # noqa: E731
     for col, v in enumerate(variants):
         ax = axs[col]
+        spec_drawn = False
         vals = data.values(st, v)
         norm = _norm(st, vals[data.points_done])
         prim = data.values(primary, v)
@@ -218,11 +229,21 @@ def heatmap(
                 ax.pcolor(xe, ye, np.ma.masked_where(~unstable, np.ones_like(z)), hatch="///", alpha=0.0,
                           shading="flat")  # fmt: skip
             if z.size <= 196:
+                f = data.failure[v]
+                lo, hi = f["ci_low"][sub].T, f["ci_high"][sub].T
                 for (iy, ix), val in np.ndenumerate(z):
                     dark = np.isfinite(val) and norm(val) > 0.6
+                    text = format_value(val)
+                    if st.stat == "failure" and z.size <= 64:  # the Clopper–Pearson interval below the estimate
+                        text += f"\n{lo[iy, ix]:.2f}–{hi[iy, ix]:.2f}"
                     # below the cell centre, which is kept for the best / config markers
-                    ax.annotate(format_value(val), (ix, iy), xytext=(0, -5), textcoords="offset points", ha="center",
-                                va="top", fontsize=7, color="white" if dark else "black")  # fmt: skip
+                    ax.annotate(text, (ix, iy), xytext=(0, -4), textcoords="offset points", ha="center",
+                                va="top", fontsize=6 if "\n" in text else 7, color="white" if dark else "black",
+                                linespacing=1.0)  # fmt: skip
+            if spec_level is not None and min(nx, ny) >= 2 and np.nanmin(z) < spec_level < np.nanmax(z):
+                ax.contour(np.arange(nx), np.arange(ny), np.ma.masked_invalid(z), levels=[spec_level],
+                           colors=SPEC_COLOR, linewidths=2.0)  # fmt: skip
+                spec_drawn = True
             ib = best_over_gains(prim[sub].ravel(), (data.points_done & data.stable)[sub].ravel(), sub.shape,
                                  [ax_x.is_scale, ax_y.is_scale], None if tb is None else tb[sub].ravel())  # fmt: skip
             best_xy, best_val = (None, None) if ib < 0 else (np.unravel_index(ib, sub.shape), prim[sub].ravel()[ib])
@@ -275,33 +296,47 @@ def heatmap(
             star = dict(ms=14, mfc="white", mew=1.0) if grid else dict(ms=20, mfc="none", mew=1.4)
             ax.plot(*best_xy, marker="*", mec="k", ls="", transform=above(ax), **star)
             worst = " (worst case over the scale)" if ax_x.is_scale or ax_y.is_scale else ""
+            what = "lowest P(failure)" if st.stat == "failure" else f"best {primary.text}"
             handles.append(Line2D([], [], marker="*", ms=12, mfc="white", mec="k", ls="",
-                                  label=f"best {primary.text} = {format_value(best_val)}{worst}"))  # fmt: skip
+                                  label=f"{what} = {format_value(best_val)}{worst}"))  # fmt: skip
+        if spec_drawn:
+            words = f"P(failure) = {level:g}" if st.stat == "failure" else f"failure threshold {spec_level:g}"
+            handles.append(Line2D([], [], color=SPEC_COLOR, lw=2.0, label=words))
         ax.set_xlabel(ax_x.label)
         ax.set_ylabel(ax_y.label)
         ax.set_title(variant_label(v) + (f"\n({held_txt})" if held_txt else ""), fontsize=10)
         cb = fig.colorbar(mesh, ax=ax, shrink=0.92, pad=0.02)
         cb.set_label(statistic_title(data, st) if st.stat != "failure" else "P(failure)", fontsize=8.5)
+        if st.stat != "failure" and type(norm) is Normalize and norm.vmin == 0:
+            finite = vals[data.points_done][np.isfinite(vals[data.points_done])]
+            cb.set_label(f"{cb.ax.get_ylabel()}\n(colour scale from 0; values {format_value(finite.min())}"
+                         f"–{format_value(finite.max())})", fontsize=8)  # fmt: skip
         if handles:
             ax.legend(handles=handles, fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2,
                       frameon=False)  # fmt: skip
     n = int(data.attrs["n_samples"])
-    title = f"{statistic_title(data, st)} over {ax_x.label} × {ax_y.label} ({n} samples per point)"
+    interval = f"; {100 * data.cfg['mc']['confidence']:g} % Clopper–Pearson intervals in the cells" \
+        if st.stat == "failure" and grid and len(ax_x.values) * len(ax_y.values) <= 64 else ""
+    title = f"{statistic_title(data, st)} over {ax_x.label} × {ax_y.label} ({n} samples per point{interval})"
     fig.suptitle(textwrap.fill(title, int(width * 11)), fontsize=11)
-    if notes:
-        fig.text(0.5, 0.008, textwrap.fill(notes[0], int(width * 14)), ha="center", va="bottom", fontsize=8,
-                 color="0.3")  # fmt: skip
-    fig.tight_layout(rect=(0, 0.035 if notes else 0, 1, 1))
+    foot = notes[:1] + [conditions_caption(data.cfg)]
+    text = "\n".join(textwrap.fill(x, int(width * 14)) for x in foot)
+    fig.text(0.5, 0.008, text, ha="center", va="bottom", fontsize=7.5, color="0.3")
+    fig.tight_layout(rect=(0, (0.02 + 0.028 * (text.count("\n") + 1)) * 5.4 / fig.get_figheight(), 1, 1))
     return save_figure(fig, figure_path(out_dir, path, f"heatmap_{st.slug}_{x}_{y}.png"), tight=False)
 
 
 def _norm(st: Statistic, vals):
+    """Colour scale: [0, 1] for a probability; log over more than a decade; else linear from 0 for positive
+    values (so that values 1.7 % apart look alike, as they are), else over the values."""
     if st.stat == "failure":
         return Normalize(0.0, 1.0)
     v = vals[np.isfinite(vals)]
     pos = v[v > 0]
     if pos.size and pos.max() / pos.min() > 10:
         return LogNorm(pos.min(), pos.max())
+    if v.size and v.min() > 0:
+        return Normalize(0.0, float(v.max()))
     if v.size == 0:
         return Normalize(0, 1)
     lo, hi = float(v.min()), float(v.max())

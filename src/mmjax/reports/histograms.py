@@ -19,6 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mmjax.analysis.failure import clopper_pearson  # noqa: E402
 from mmjax.analysis.statistics import (
     Channels,
     Units,
@@ -29,11 +30,14 @@ from mmjax.analysis.statistics import (
     unit_of,
 )  # noqa: E402
 from mmjax.domain.catalog import METRIC_INFO  # noqa: E402
-from mmjax.reports.style import run_colors, save_figure  # noqa: E402
+from mmjax.reports.style import add_caption, run_colors, save_figure  # noqa: E402
 
 ROW_HEIGHT = 3.2  # inches per panel row
 FIG_WIDTH = 10.0
 LOG_DECADES = 2.0  # log-x axis when the finite positive values span more than this
+FLAT_REL = 1e-9  # values that agree to this (relative) are one value: drawn on an axis ±5 % around it
+# a metric over all channels added in their units (m and rad) is drawn with its per-channel parts below it
+CHANNEL_PARTS = {"rms_total_late": "rms_z1_late", "rms_total": "rms_z1"}
 
 CSV_COLUMNS = (
     "run",
@@ -82,6 +86,11 @@ def _bin_edges(values: list[np.ndarray], n_bins: int) -> tuple[np.ndarray, bool]
     finite = np.concatenate([v[np.isfinite(v)] for v in values]) if values else np.array([])
     if finite.size == 0:
         return np.linspace(0.0, 1.0, n_bins + 1), False
+    lo, hi = float(finite.min()), float(finite.max())
+    if hi - lo <= FLAT_REL * max(abs(hi), abs(lo), 1e-300):  # one value: an honest axis around it
+        c = 0.5 * (lo + hi)
+        half = 0.05 * abs(c) if c != 0 else 1e-12
+        return np.linspace(c - half, c + half, n_bins + 1), False
     pos = finite[finite > 0]
     if pos.size and np.log10(pos.max() / pos.min()) > LOG_DECADES:
         return np.geomspace(pos.min(), pos.max(), n_bins + 1), True
@@ -100,7 +109,36 @@ def _threshold_for(thresholds, name: str, channel: str | None):
     return float(thresholds[name]) if name in thresholds else None
 
 
-def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins):
+def _nonfinite_bars(ax, data, colors, edges, log_x, never_word):
+    """Hatched bars right of the histogram for the samples with no finite value (never settled, diverged)."""
+    kinds = [(never_word, np.isposinf), ("diverged", np.isnan)]
+    kinds = [(w, f) for w, f in kinds if any(np.any(f(v)) for v in data.values())]
+    if not kinds:
+        return
+    step = (edges[-1] / edges[-2]) if log_x else (edges[-1] - edges[-2])
+    at = lambda i: edges[-1] * step ** (2 + 2 * i) if log_x else edges[-1] + step * (2 + 2 * i)  # noqa: E731
+    width = lambda x: (x * (1 - 1 / step), x * (step - 1)) if log_x else (0.9 * step, 0.9 * step)  # noqa: E731
+    ticks = []
+    for i, (word, test) in enumerate(kinds):
+        x = at(i)
+        n_runs = len(data)
+        for r, (k, v) in enumerate(data.items()):
+            n = int(np.sum(test(v)))
+            if not n:
+                continue
+            wl, wr = width(x)
+            left = x - wl + (wl + wr) * r / n_runs
+            ax.bar(left, n, width=(wl + wr) / n_runs, align="edge", color=colors[k], alpha=0.35, hatch="//",
+                   edgecolor=colors[k], lw=1.2)  # fmt: skip
+        ticks.append((x, word))
+    ax.axvline(0.5 * (edges[-1] + at(0)) if not log_x else np.sqrt(edges[-1] * at(0)), color="0.6", lw=0.8, ls=":")
+    ax.set_xlim(right=at(len(kinds) - 1) * (step if log_x else 1) + (0 if log_x else step))
+    sec = ax.secondary_xaxis("top")
+    sec.set_xticks([x for x, _ in ticks], [w for _, w in ticks], fontsize=7.5)
+    sec.tick_params(length=0, pad=1)
+
+
+def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, unit="", confidence=0.95):
     labels = list(data)
     edges, log_x = _bin_edges([data[k] for k in labels], n_bins)
     sizes = {k: data[k].size for k in labels}
@@ -125,6 +163,12 @@ def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins):
         ax.hist(shown, bins=edges, weights=weights, histtype="step", color=c, lw=1.4, label=lab)
     if log_x:
         ax.set_xscale("log")
+    finite = np.concatenate([data[k][np.isfinite(data[k])] for k in labels])
+    if finite.size and np.ptp(finite) <= FLAT_REL * np.max(np.abs(finite)):
+        ax.text(0.02, 0.95, f"every sample of every run: {finite[0]:.6g} {unit}", transform=ax.transAxes, fontsize=8,
+                va="top")  # fmt: skip
+    never = "did not settle" if xlabel.startswith("settling_time") else "+inf"
+    _nonfinite_bars(ax, data, colors, edges, log_x, never)
     if threshold is not None and (threshold > 0 or not log_x):
         ax.axvline(threshold, color="k", ls="--", lw=1.2, label=f"spec threshold {threshold:g}")
     ax.set_xlabel(xlabel)
@@ -142,7 +186,11 @@ def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins):
     if threshold is not None:
         # share of samples above the threshold; non-finite values count as above
         rows.append(f"P(> {threshold:.3g})")
-        cell.append([f"{100 * np.mean((data[k] > threshold) | ~np.isfinite(data[k])):.3g} %" for k in labels])
+        rows.append(f"{100 * confidence:g} % CI")
+        above = {k: int(np.sum((data[k] > threshold) | ~np.isfinite(data[k]))) for k in labels}
+        cell.append([f"{100 * above[k] / max(data[k].size, 1):.3g} %" for k in labels])
+        ci = {k: clopper_pearson(above[k], data[k].size, confidence) for k in labels}
+        cell.append([f"[{100 * ci[k][0]:.3g}, {100 * ci[k][1]:.3g}] %" for k in labels])
     ax_tab.axis("off")
     col_labels = [textwrap.fill(k, 11) for k in labels]
     tab = ax_tab.table(cellText=cell, rowLabels=rows, colLabels=col_labels, loc="upper center", cellLoc="right")
@@ -170,6 +218,7 @@ def robustness_histograms(
     units: Units = None,
     n_bins: int | None = None,
     prefix: str = "hist_",
+    caption: str = "",
 ) -> list[Path]:
     """One PNG per metric: overlaid histograms of every run, with a percentile table.
 
@@ -180,15 +229,22 @@ def robustness_histograms(
     units: name -> unit string or one per channel (see `mmjax.stats.metric_units`).
     n_bins: number of shared bins (default from the batch size, 10..60).
     The x axis is logarithmic (log-spaced bins) when the finite positive
-    values span more than two decades. Returns the paths written.
+    values span more than two decades; samples with no finite value get hatched
+    bars on the right ("did not settle", "diverged"). A metric that adds channels
+    of different units (`CHANNEL_PARTS`) gets its per-channel parts as panels
+    below it. caption: the conditions, at the foot. Returns the paths written.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     colors = run_colors(list(runs))
     paths = []
     for name in _metric_names(runs, metric_names):
-        panels = _panels(runs, name, channels)
-        n_max = max(v.size for _, _, d in panels for v in d.values())
+        panels = [(None if ch is None else ch, j, d, name) for ch, j, d in _panels(runs, name, channels)]
+        part = CHANNEL_PARTS.get(name)
+        mixed = name in CHANNEL_PARTS and ", " in str(unit_of(units, name, None))
+        if mixed and part and all(part in m for m in runs.values()):
+            panels += [(ch, j, d, part) for ch, j, d in _panels(runs, part, channels)]
+        n_max = max(v.size for _, _, d, _ in panels for v in d.values())
         nb = n_bins or int(np.clip(np.sqrt(n_max), 10, 60))
         fig, axes = plt.subplots(
             len(panels),
@@ -198,9 +254,11 @@ def robustness_histograms(
             squeeze=False,
         )
         desc = METRIC_INFO.get(name, ("", name))[1]
-        for row, (ch, j, data) in enumerate(panels):
-            label = name if ch is None else f"{name}[{ch}]"
-            unit = unit_of(units, name, j)
+        for row, (ch, j, data, metric) in enumerate(panels):
+            label = metric if ch is None else f"{metric}[{ch}]"
+            unit = unit_of(units, metric, j)
+            if metric == name and mixed:
+                unit = f"{unit} added: mixed units, see the per-channel panels"
             title = None if len(panels) == 1 else label
             _draw_panel(
                 axes[row, 0],
@@ -208,11 +266,13 @@ def robustness_histograms(
                 data,
                 colors,
                 xlabel=f"{label} [{unit}]" if unit else label,
+                unit=unit_of(units, metric, j),
                 title=title,
-                threshold=_threshold_for(thresholds, name, ch),
+                threshold=_threshold_for(thresholds, metric, ch),
                 n_bins=nb,
             )
         fig.suptitle(f"{name}: {desc}", fontsize=11)
+        add_caption(fig, caption)
         paths.append(save_figure(fig, out_dir / f"{prefix}{name}.png"))
     return paths
 
@@ -301,8 +361,10 @@ def write_percentile_tables(
     channels: Channels = None,
     *,
     units: Units = None,
+    header: str = "",
 ) -> tuple[Path, Path]:
-    """Write ``percentiles.md`` (percentile table, then result codes) and ``percentiles.csv``.
+    """Write ``percentiles.md`` (`header`, e.g. the conditions and P(failure), the percentile table, then
+    result codes) and ``percentiles.csv``.
 
     The CSV has the columns `CSV_COLUMNS` at full precision (``repr`` of the
     floats, ``nan`` when no value was finite); returns (md_path, csv_path).
@@ -310,7 +372,8 @@ def write_percentile_tables(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = percentile_rows(runs, metric_names, channels, units=units)
-    md = "## Percentiles\n\n" + percentile_table_markdown(runs, metric_names, channels, units=units)
+    md = (header + "\n" if header else "") + "## Percentiles\n\n"
+    md += percentile_table_markdown(runs, metric_names, channels, units=units)
     codes = result_counts_markdown(runs)
     if codes:
         md += "\n## Result codes\n\n" + codes

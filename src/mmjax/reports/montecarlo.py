@@ -7,9 +7,12 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.statistics import result_counts
-from mmjax.domain.choices import variant_label
+from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS
+from mmjax.domain.choices import ObserverKind, variant_label
 from mmjax.domain.specs import FailureSpec
-from mmjax.reports.histograms import robustness_histograms, write_percentile_tables
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, failure_table, provenance
+from mmjax.reports.histograms import percentile_rows, robustness_histograms, write_percentile_tables
+from mmjax.reports.style import conditions_caption
 from mmjax.store.montecarlo import McData, read_mc
 
 # the base position errors exist for models with a pose only (the report keeps the metrics present)
@@ -17,20 +20,66 @@ REPORT_METRICS = ("rms_total_late", "rms_z1_late", "max_z1_late", "settling_time
                   "rms_obs_error_late", "rms_base_error_late", "max_base_error_late")  # fmt: skip
 
 
+def mc_runs(data: McData) -> dict:
+    """{label: metrics of the finished rows}; the observer metrics are left out of a run without one."""
+    rows = data.rows_done
+    return {variant_label(v): {k: x[rows] for k, x in ms.items()
+                               if not (v == ObserverKind.NONE and k in OBSERVER_METRICS)}
+            for v, ms in data.metrics.items()}  # fmt: skip
+
+
 def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
     """Histograms (SMC + NDO and SMC alone overlaid) and percentile tables of a results file."""
+    return [str(p) for p in document(path, out_dir, metric_names).files]
+
+
+def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
+    """The report of an ``mc.h5``: conditions, P(failure), percentiles, result codes, histograms (drawn)."""
     data = read_mc(path)
     out = Path(out_dir) if out_dir is not None else Path(path).parent
-    rows = data.rows_done
-    runs = {variant_label(v): {k: x[rows] for k, x in ms.items()} for v, ms in data.metrics.items()}
+    cfg = data.cfg
+    runs = mc_runs(data)
     ch = data.channels
-    spec = FailureSpec.parse(data.cfg["mc"]["failure"], channels=ch.names)
+    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=ch.names)
     label = spec.metric if spec.channel is None else f"{spec.metric}[{ch.names[spec.channel]}]"
     units = ch.metric_units()
-    names = [m for m in metric_names if m in next(iter(runs.values()))]
-    figs = robustness_histograms(runs, out, names, channels=ch.names, thresholds={label: spec.threshold}, units=units)
-    md, csv = write_percentile_tables(runs, out, names, channels=ch.names, units=units)
-    return [str(p) for p in figs] + [str(md), str(csv)]
+    present = set().union(*(set(m) for m in runs.values()))
+    names = [m for m in metric_names if m in present]
+    n = int(data.rows_done.sum())
+    samples = f"{n}" + ("" if data.complete else f" of {data.n_samples} (INCOMPLETE)")
+    caption = conditions_caption(cfg, n)
+    figs = robustness_histograms(runs, out, names, channels=ch.names, thresholds={label: spec.threshold}, units=units,
+                                 caption=caption)  # fmt: skip
+    doc = Document(f"Monte Carlo robustness: {cfg['run']['name']}", "Monte Carlo", Path(path),
+                   condition_rows(cfg, samples), failure_table(data.failure, cfg["mc"]["failure"]), [],
+                   provenance(data.attrs))  # fmt: skip
+    md, csv = write_percentile_tables(runs, out, names, channels=ch.names, units=units, header=doc.header_markdown())
+    doc.sections = [percentile_section(runs, names, ch.names, units),
+                    Section("Figures", [f"Histograms of every run over the same bins; dashed: the failure "
+                                        f"threshold. {caption}."],
+                            figures=[Figure(p, _fig_caption(p)) for p in figs])]  # fmt: skip
+    doc.files = [*figs, md, csv]
+    return doc
+
+
+def _fig_caption(path) -> str:
+    name = Path(path).stem.removeprefix("hist_")
+    return f"{name}: {METRIC_INFO.get(name, ('', name))[1]}."
+
+
+def percentile_section(runs: dict, names, channels, units) -> Section:
+    """The percentile table (units in a column) and the result codes of `runs`, as a report section."""
+    cols = ("run", "metric", "channel", "unit", "mean", "p50", "p95", "p99", "max", "worst_index", "n_nonfinite")
+    fmt = lambda v: (f"{v:.4g}" if np.isfinite(v) else "—") if isinstance(v, float) else str(v)  # noqa: E731
+    rows = [[fmt(r[c]) for c in cols] for r in percentile_rows(runs, names, channels, units=units)]
+    tables = [Table(list(cols), rows, "Percentiles over the finished samples (non-finite values counted apart)",
+                    align="llll" + "r" * (len(cols) - 4))]  # fmt: skip
+    counts = {k: result_counts(m["status"]) for k, m in runs.items() if "status" in m}
+    if counts:
+        codes = list(dict.fromkeys(c for cs in counts.values() for c in cs))
+        tables.append(Table(["run", "N", *codes], [[k, str(sum(cs.values())), *(str(cs.get(c, 0)) for c in codes)]
+                                                   for k, cs in counts.items()], "Result codes"))  # fmt: skip
+    return Section("Percentiles", tables=tables)
 
 
 def summary_text(data: McData | str | Path) -> str:

@@ -10,22 +10,32 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mmjax.domain.catalog import ChannelInfo  # noqa: E402
+from mmjax.analysis.statistics import unit_of  # noqa: E402
+from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, PER_CHANNEL_METRICS, ChannelInfo  # noqa: E402
 from mmjax.domain.choices import ObserverKind, Status, variant_label  # noqa: E402
-from mmjax.reports.style import save_figure  # noqa: E402
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance  # noqa: E402
+from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, save_figure  # noqa: E402
 from mmjax.store.simulation import read_simulation  # noqa: E402
 
-STYLES = {ObserverKind.NDO: dict(color="C0", lw=1.4), ObserverKind.NONE: dict(color="C3", lw=1.1, ls="--")}
+STYLES = {ObserverKind.NDO: dict(color=RUN_COLORS["SMC + NDO"], lw=1.4),
+          ObserverKind.NONE: dict(color=RUN_COLORS["SMC alone"], lw=1.1, ls="--")}  # fmt: skip
+OUTSIDE = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8, frameon=False)
+
+
+def _titles(fig, title: str, caption: str) -> None:
+    """The figure's title (what is drawn, and of which run) and its conditions caption."""
+    fig.suptitle(title, fontsize=11)
+    add_caption(fig, caption)
 
 
 def _channel_label(ch: ChannelInfo, i):
     return f"{ch.names[i]} [{ch.units[i]}]"
 
 
-def tracking_figure(runs: dict, model: ChannelInfo, path) -> str:
+def tracking_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "") -> str:
     """Fig. 2: position tracking (left) and tracking error (right, log |z1|), one row per channel."""
     n = model.n
-    fig, axes = plt.subplots(n, 2, figsize=(11, 2.4 * n), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(n, 2, figsize=(12, 2.4 * n + 0.8), sharex=True, squeeze=False)
     first = next(iter(runs.values()))
     t = np.asarray(first["t"])
     for i in range(n):
@@ -42,21 +52,25 @@ def tracking_figure(runs: dict, model: ChannelInfo, path) -> str:
         ax.grid(True, which="major", alpha=0.3)
     axes[0, 0].set_title("Position tracking")
     axes[0, 1].set_title("Tracking error |q − q_d|")
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    axes[0, 1].legend(loc="upper right", fontsize=8)
+    axes[0, 1].legend(**OUTSIDE)
+    for ax in axes[:, 0]:
+        ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
+    _titles(fig, "Fig. 2: tracking" + (f", {title}" if title else ""), caption)
     return str(save_figure(fig, path))
 
 
-def control_figure(runs: dict, model: ChannelInfo, path) -> str:
-    """Fig. 3: control input per channel."""
+def control_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "") -> str:
+    """Fig. 3: control input per channel (axis on the bulk of the signal; each run's peak in the legend)."""
     n = model.n
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.2 * n), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(n, 1, figsize=(10.5, 2.2 * n + 0.8), sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[i, 0]
         for name, tr in runs.items():
-            ax.plot(tr["t"], tr["tau"][:, i], label=variant_label(name), **STYLES.get(name, {}))
+            peak = float(np.max(np.abs(tr["tau"][:, i])))
+            lab = f"{variant_label(name)}\npeak |τ| {peak:.4g} {model.torque_units[i]}"
+            ax.plot(tr["t"], tr["tau"][:, i], label=lab, **STYLES.get(name, {}))
         ax.set_ylabel(f"τ_{model.names[i]} [{model.torque_units[i]}]")
         # the initial transient dominates; zoom the axis to the bulk of the signal
         vals = np.concatenate([np.asarray(tr["tau"][:, i]) for tr in runs.values()])
@@ -64,16 +78,17 @@ def control_figure(runs: dict, model: ChannelInfo, path) -> str:
         pad = 0.15 * (hi - lo + 1e-9)
         ax.set_ylim(lo - pad, hi + pad)
         ax.grid(True, alpha=0.3)
-    axes[0, 0].set_title("Control input (axis clipped to the 0.5–99.5 % range; peak in the table)")
-    axes[0, 0].legend(loc="upper right", fontsize=8)
+        ax.legend(**OUTSIDE)
     axes[-1, 0].set_xlabel("t [s]")
+    _titles(fig, "Fig. 3: control input" + (f", {title}" if title else "")
+            + "\n(axes clipped to the 0.5–99.5 % range of the signal; the peak of each run beside it)", caption)
     return str(save_figure(fig, path))
 
 
-def disturbance_figure(run: dict, model: ChannelInfo, path) -> str:
+def disturbance_figure(run: dict, model: ChannelInfo, path, title: str = "", caption: str = "") -> str:
     """Fig. 4: external disturbance, lumped disturbance and the NDO's estimate."""
     n = model.n
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.2 * n), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(n, 1, figsize=(10.5, 2.2 * n + 0.8), sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[i, 0]
         ax.plot(run["t"], run["d"][:, i], color="k", lw=2.2, alpha=0.35, label="external d")
@@ -81,13 +96,13 @@ def disturbance_figure(run: dict, model: ChannelInfo, path) -> str:
         ax.plot(run["t"], run["d_hat"][:, i], color="C0", lw=1.2, label="estimate d̂")
         ax.set_ylabel(f"d_{model.names[i]} [{model.torque_units[i]}]")
         ax.grid(True, alpha=0.3)
-    axes[0, 0].set_title("External disturbance and its NDO estimate")
-    axes[0, 0].legend(loc="lower right", fontsize=8)
+    axes[0, 0].legend(**OUTSIDE)
     axes[-1, 0].set_xlabel("t [s]")
+    _titles(fig, "Fig. 4: external disturbance and its NDO estimate" + (f", {title}" if title else ""), caption)
     return str(save_figure(fig, path))
 
 
-def path_figure(runs: dict, model: ChannelInfo, path) -> str:
+def path_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "") -> str:
     """Base path in the x–y plane (desired vs driven), base position error and arm angles.
 
     For models with a pose; `runs` trajectories hold ``pose`` and ``pose_d`` (T, n_pose).
@@ -153,31 +168,70 @@ def path_figure(runs: dict, model: ChannelInfo, path) -> str:
         right[-1].set_xlabel("t [s]")
         for a in right[:-1]:
             a.tick_params(labelbottom=False)
+    _titles(fig, "Fig. 5: base path" + (f", {title}" if title else ""), caption)
     return str(save_figure(fig, path))
 
 
-def simulation_figures(runs: dict, model: ChannelInfo, out_dir) -> list[str]:
+def simulation_figures(runs: dict, model: ChannelInfo, out_dir, title: str = "", caption: str = "") -> list[str]:
     """Fig. 2–4 (and, for a model with a pose, the path figure) from trajectories
-    {variant: trajectory dict}; returns the PNG paths."""
+    {variant: trajectory dict}; `title` says which run (e.g. "sample 17 of mc.h5"), `caption` the
+    conditions (`conditions_caption`). Returns the PNG paths."""
     out = Path(out_dir)
+    kw = dict(title=title, caption=caption)
     paths = [
-        tracking_figure(runs, model, out / "fig2_tracking.png"),
-        control_figure(runs, model, out / "fig3_control.png"),
+        tracking_figure(runs, model, out / "fig2_tracking.png", **kw),
+        control_figure(runs, model, out / "fig3_control.png", **kw),
     ]
     if ObserverKind.NDO in runs:
-        paths.append(disturbance_figure(runs[ObserverKind.NDO], model, out / "fig4_disturbance.png"))
+        paths.append(disturbance_figure(runs[ObserverKind.NDO], model, out / "fig4_disturbance.png", **kw))
     first = next(iter(runs.values()))
     if "pose" in first and np.shape(first["pose"])[-1] >= 2:  # models with a mobile base
-        paths.append(path_figure(runs, model, out / "fig5_path.png"))
+        paths.append(path_figure(runs, model, out / "fig5_path.png", **kw))
     return paths
 
 
 def report_simulation(path, out_dir=None) -> list[str]:
     """Fig. 2–4 (Fig. 5 for a base path) of a ``simulate.h5``, next to it unless `out_dir`."""
+    return [str(p) for p in document(path, out_dir).files]
+
+
+def document(path, out_dir=None) -> Document:
+    """The report of a ``simulate.h5``: conditions, the metrics of each variant, Fig. 2–4 (5) (drawn)."""
     data = read_simulation(path)
     out = Path(out_dir) if out_dir is not None else Path(path).parent
     out.mkdir(parents=True, exist_ok=True)
-    return simulation_figures(data.trajectories, data.channels, out)
+    cfg = data.cfg
+    label = " vs ".join(variant_label(v) for v in data.trajectories)
+    figs = simulation_figures(data.trajectories, data.channels, out, label, conditions_caption(cfg))
+    ch = data.channels
+    units = ch.metric_units()
+    rows = []
+    for v, m in data.metrics.items():
+        for name in ("rms_z1_late", "max_z1_late", "peak_tau", "chattering", "rms_obs_error_late", "settling_time",
+                     "rms_base_error_late"):  # fmt: skip
+            if name not in m or (v == ObserverKind.NONE and name in OBSERVER_METRICS):
+                continue
+            vals = np.atleast_1d(np.asarray(m[name], float))
+            for j, x in enumerate(vals):
+                chn = ch.names[j] if vals.size == ch.n and name in PER_CHANNEL_METRICS else ""
+                unit = unit_of(units, name, j if chn else None)
+                text = "did not settle" if name == "settling_time" and not np.isfinite(x) else f"{x:.4g}"
+                rows.append([variant_label(v), name, chn, unit, text])
+        rows.append([variant_label(v), "status", "", "", Status(int(m["status"])).label])
+    table = Table(["run", "metric", "channel", "unit", "value"], rows, "Metrics of each run", align="llllr")
+    text = [f"{n}: {METRIC_INFO[n][1]}." for n in ("rms_z1_late", "max_z1_late", "peak_tau", "chattering")]
+    figures = [Figure(Path(p), FIG_CAPTIONS.get(Path(p).stem, "")) for p in figs]
+    return Document(f"Simulation: {cfg['run']['name']}", "simulate", Path(path), condition_rows(cfg, "1 (nominal)"),
+                    None, [Section("Metrics", text, [table]), Section("Figures", figures=figures)],
+                    provenance(data.attrs), [Path(p) for p in figs])  # fmt: skip
+
+
+FIG_CAPTIONS = {
+    "fig2_tracking": "Fig. 2: joint positions against the reference (left) and the tracking error |z1| (right, log).",
+    "fig3_control": "Fig. 3: control input per channel.",
+    "fig4_disturbance": "Fig. 4: the external disturbance, the lumped disturbance the observer should estimate, d̂.",
+    "fig5_path": "Fig. 5: the base path in the plane, its position error and the arm angles.",
+}
 
 
 def summary_text(cfg: dict, channels: ChannelInfo, metrics: dict, compile_seconds=None, run_seconds=None) -> str:

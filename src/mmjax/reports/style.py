@@ -1,7 +1,10 @@
-"""How every report figure looks and is saved: resolution, run colors, the one figure-saving tail."""
+"""How every report figure looks and is saved: resolution, run colours, the conditions caption, the one
+figure-saving tail (PNG, and vector PDF beside it and into a collected ``report.pdf`` while one is open)."""
 
 from __future__ import annotations
 
+import contextlib
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -11,13 +14,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 DPI = 130
-# the project's colors for the two usual runs, then the default cycle
-RUN_COLORS = {"SMC + NDO": "C0", "SMC alone": "C3"}
+# one colour per usual run in every figure: SMC + NDO blue, SMC alone red (it is the worse one by design);
+# default gains gray, tuned gains green (tuned is never red, which would read as "bad")
+RUN_COLORS = {"SMC + NDO": "C0", "SMC alone": "C3", "default": "0.45", "tuned": "C2"}
 CYCLE = ["C0", "C3", "C2", "C1", "C4", "C5", "C6", "C8", "C9", "C7"]
+CAPTION_SIZE = 7.5
 
 
 def run_colors(labels: Sequence[str]) -> dict[str, str]:
-    """A distinct color per run; the usual two runs keep their project colors."""
+    """A distinct color per run; the usual runs keep their project colors."""
     reserved = {RUN_COLORS[k] for k in labels if k in RUN_COLORS}
     out: dict[str, str] = {}
     for lab in labels:
@@ -29,12 +34,62 @@ def run_colors(labels: Sequence[str]) -> dict[str, str]:
     return out
 
 
+def conditions_caption(cfg: dict, samples: int | None = None, extra: str = "") -> str:
+    """'horizon 2 s (default 10 s), dt 1 ms, metrics over [1, 2] s, 64 samples, failure: ...': what a
+    figure was made under, for its caption."""
+    sim = cfg["simulation"]
+    T, dt, t0 = float(sim["horizon"]), float(sim["dt"]), float(sim["transient"])
+    model = cfg["model"]["name"] if isinstance(cfg.get("model"), dict) else str(cfg.get("model", ""))
+    parts = [f"model {model}", f"horizon {T:g} s" + (" (shortened; the paper: 10 s)" if T < 10.0 else ""),
+             f"dt {dt * 1e3:g} ms", f"late metrics over [{t0:g}, {T:g}] s"]  # fmt: skip
+    if samples is not None:
+        parts.append(f"{samples} samples")
+    mc = cfg.get("mc") or {}
+    if samples is not None and mc.get("failure"):
+        parts.append(f"failure: {mc['failure']}")
+    if extra:
+        parts.append(extra)
+    return "; ".join(p for p in parts if p)
+
+
+def add_caption(fig, text: str, width: int = 150) -> None:
+    """The conditions line at the foot of a figure (room is made for it when saved)."""
+    if text:
+        fig.text(0.005, 0.003, textwrap.fill(text, width), ha="left", va="bottom", fontsize=CAPTION_SIZE,
+                 color="0.35")  # fmt: skip
+        fig.mmjax_caption_lines = textwrap.fill(text, width).count("\n") + 1
+
+
+_KEPT: list = []  # while `keep_figures` is open: the list its saved figures go to, open
+
+
+@contextlib.contextmanager
+def keep_figures():
+    """While open, every `save_figure` also writes a vector PDF beside its PNG and keeps the figure open in
+    the yielded list (for a collected ``report.pdf``, see `mmjax.reports.pdf`); closed on exit."""
+    figs: list = []
+    _KEPT.append(figs)
+    try:
+        yield figs
+    finally:
+        _KEPT.remove(figs)
+        for f in figs:
+            plt.close(f)
+
+
 def save_figure(fig, path, tight: bool = True) -> Path:
-    """Lay out, save as PNG at `DPI` (folders made), close; returns the path."""
+    """Lay out, save as PNG at `DPI` (folders made; a vector PDF beside it and a page of the collected
+    report while `keep_figures` is open), close; returns the PNG path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    lines = getattr(fig, "mmjax_caption_lines", 0)
     if tight:
-        fig.tight_layout()
+        foot = (0.16 + 0.13 * lines) / fig.get_figheight() if lines else 0.0
+        fig.tight_layout(rect=(0, foot, 1, 1))
     fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    if _KEPT:
+        fig.savefig(path.with_suffix(".pdf"))
+        _KEPT[-1].append(fig)
+    else:
+        plt.close(fig)
     return path

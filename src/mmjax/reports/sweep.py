@@ -16,9 +16,11 @@ import numpy as np
 
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import Statistic
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance
 from mmjax.reports.heatmaps import CMAP, heatmap, stability_boundary_mesh
 from mmjax.reports.margins import margin_figure, margin_rows, margin_text, write_margin_tables
 from mmjax.reports.scale_lines import bootstrap_band, gain_lines, scale_lines
+from mmjax.reports.style import conditions_caption
 from mmjax.reports.sweep_common import STAT_WORDS, as_sweep, config_value, format_value, held_text, statistic_title
 from mmjax.store.sweep import SweepData, read_sweep
 
@@ -41,13 +43,15 @@ __all__ = [
 def report_sweep(path, out_dir=None) -> list[str]:
     """Heatmaps (every pair of axes × every configured statistic), lines and margins along the
     uncertainty scales, and ``sweep_summary.md``. Returns the paths written."""
-    data = read_sweep(path)
-    out = Path(out_dir) if out_dir is not None else Path(path).parent
-    out.mkdir(parents=True, exist_ok=True)
+    return [str(p) for p in document(path, out_dir).files]
+
+
+def _figures(data: SweepData, out: Path) -> tuple[list, list, list]:
+    """(heatmaps, lines, margin figures) of a sweep, drawn into `out`."""
     d = data.design
     cfg = data.cfg
     stats = list(dict.fromkeys([cfg["sweep"]["statistic"], *cfg["sweep"]["statistics"]]))
-    written = []
+    heat, lines, margins = [], [], []
     keys = [a.key for a in d.axes]
     for x, y in itertools.combinations(keys, 2):
         # gains on x (c1 before k), scales on y
@@ -55,25 +59,99 @@ def report_sweep(path, out_dir=None) -> list[str]:
         if ax_x.is_scale and not ax_y.is_scale:
             x, y = y, x
         for s in stats:
-            written.append(heatmap(data, s, x, y, out))
+            heat.append(heatmap(data, s, x, y, out))
     rows = margin_rows(data)
     if d.grid_shape is not None:
         for a in d.axes:
             if a.is_scale and len(a.values) >= 2:
-                written.append(scale_lines(data, a.key, out))
+                lines.append(scale_lines(data, a.key, out))
                 for b in d.axes:
                     if b.key != a.key and len(b.values) >= 2:
                         p = margin_figure(data, rows, a.key, b.key, out)
                         if p is not None:
-                            written.append(p)
+                            margins.append(p)
         if len(d.axes) == 1 and not d.axes[0].is_scale:
-            written.append(gain_lines(data, d.axes[0], out, stats))
+            lines.append(gain_lines(data, d.axes[0], out, stats))
+    return heat, lines, margins
+
+
+def document(path, out_dir=None) -> Document:
+    """The report of a ``sweep.h5``: conditions, design, best and configured points with P(failure),
+    margins, heatmaps, lines, margin figures (drawn), ``sweep_summary.md`` and ``margins.md``."""
+    data = read_sweep(path)
+    out = Path(out_dir) if out_dir is not None else Path(path).parent
+    out.mkdir(parents=True, exist_ok=True)
+    d, cfg = data.design, data.cfg
+    n = int(data.attrs["n_samples"])
+    done = int(data.points_done.sum())
+    samples = f"{n} per point × {done}/{d.n_points} points" + ("" if data.complete else " (INCOMPLETE)")
+    axes_txt = "; ".join(f"{a.label}: " + (", ".join(format_value(v * a.display_factor) for v in a.values)
+                                          if a.values else f"{a.range}") for a in d.axes)  # fmt: skip
+    conditions = condition_rows(cfg, samples) + [
+        ("design", f"{d.kind} over {' × '.join(a.key for a in d.axes)}; {axes_txt}"),
+        ("statistic", f"{cfg['sweep']['statistic']} (the best point minimizes it; "
+         f"common random numbers: {'yes' if cfg['sweep']['common_random_numbers'] else 'no'})"),
+    ]  # fmt: skip
+    heat, lines, margin_figs = _figures(data, out)
+    points = point_table(data)
+    rows = margin_rows(data)
+    tables = []
     if rows:
-        written.extend(write_margin_tables(rows, out))
+        tables.append(Table(["variant", "axis", "other axes", "level", "margin [lo, hi]"],
+                            [[variant_label(r["variant"]), r["label"], held_text(r["held"]) or "—", f"{r['level']:g}",
+                              margin_text(r)] for r in rows],
+                            "Largest uncertainty scale with P(failure) ≤ level; [lo, hi] from the Clopper–Pearson "
+                            "bounds (lo certified, hi not yet refuted); ≥: no scale run failed",
+                            align="lllrl"))  # fmt: skip
+    cap = conditions_caption(cfg, n)
+    sections = [Section("Best and configured points", tables=[points])]
+    if tables:
+        sections.append(Section("Robustness margins", tables=tables))
+    sections += [
+        Section("Heatmaps", [f"One panel per variant; the other axes held at each variant's best point. {cap}."],
+                figures=[Figure(p, Path(p).stem) for p in heat]),
+        Section("Along the uncertainty scales", figures=[Figure(p, Path(p).stem) for p in lines]),
+        Section("Margin figures", figures=[Figure(p, Path(p).stem) for p in margin_figs]),
+    ]  # fmt: skip
+    sections = [s for s in sections if s.tables or s.figures]
+    doc = Document(f"Sweep: {cfg['run']['name']}", "sweep", Path(path), conditions, None, sections,
+                   provenance(data.attrs))  # fmt: skip
+    files = [*heat, *lines, *margin_figs]
+    if rows:
+        files.extend(write_margin_tables(rows, out))
     md = out / "sweep_summary.md"
-    md.write_text("```\n" + summary_text(data) + "\n```\n", encoding="utf-8")
-    written.append(md)
-    return [str(p) for p in written]
+    body = [doc.header_markdown(), "## Best and configured points", "", points.markdown()]
+    if tables:
+        body += ["## Robustness margins", "", tables[0].markdown()]
+    md.write_text("\n".join(body), encoding="utf-8")
+    doc.files = [*files, md]
+    return doc
+
+
+def point_table(data: SweepData) -> Table:
+    """Per variant: the best point and the config's own point, with the statistic and P(failure) [CI]."""
+    d, cfg = data.design, data.cfg
+    primary = Statistic.parse(cfg["sweep"]["statistic"], data.channels)
+    cfg_pt = _config_point(data)
+    done = int(data.points_done.sum())
+    scale_keys = [a.key for a in d.axes if a.is_scale]
+    worst = f" (worst over {', '.join(scale_keys)})" if scale_keys else ""
+    rows = []
+    for v in data.variants:
+        f = data.failure[v]
+        vals = data.values(primary, v)
+        for what, ip in (("best", int(data.best[v].get("point", -1))), ("as configured", cfg_pt)):
+            if ip is None or ip < 0:
+                continue
+            at = ", ".join(f"{a.key} = {format_value(d.values[ip, j] * a.display_factor)}"
+                           for j, a in enumerate(d.axes))  # fmt: skip
+            rank = int(np.sum(vals[data.points_done] < vals[ip])) + 1
+            value = data.best[v].get("value", np.nan) if what == "best" and scale_keys else vals[ip]
+            rows.append([variant_label(v), what, at, format_value(value), f"{f['k'][ip]}/{f['n'][ip]}",
+                         f"{f['p'][ip]:.3g}", f"[{f['ci_low'][ip]:.3g}, {f['ci_high'][ip]:.3g}]", f"{rank}/{done}"])
+    heads = ["variant", "point", "at", f"{primary.text}{worst}", "failures", f"P({cfg['mc']['failure']})",
+             f"{100 * cfg['mc']['confidence']:g} % Clopper–Pearson", "rank"]  # fmt: skip
+    return Table(heads, rows, align="lll" + "r" * 5)
 
 
 def summary_text(data: SweepData | str | Path) -> str:

@@ -42,6 +42,8 @@ def statistic_title(data: SweepData, st: Statistic) -> str:
     where = "" if st.channel_name is None else f"[{st.channel_name}]"
     if st.channel is None and st.metric in PER_CHANNEL_METRICS:
         where = " (worst channel)"
+    elif st.metric not in PER_CHANNEL_METRICS and ", " in unit:  # channels of different units added up
+        unit = f"{unit} added"
     return f"{STAT_WORDS[st.stat]} of {st.metric}{where}" + (f" [{unit}]" if unit else "")
 
 

@@ -10,9 +10,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mmjax.domain.catalog import GAIN_NAMES, STATISTICS  # noqa: E402
+from mmjax.analysis.failure import failure_probability  # noqa: E402
+from mmjax.analysis.statistics import unit_of  # noqa: E402
+from mmjax.domain.catalog import GAIN_NAMES, GAIN_UNITS, STATISTICS  # noqa: E402
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, failure_table, provenance  # noqa: E402
 from mmjax.reports.histograms import robustness_histograms, write_percentile_tables  # noqa: E402
-from mmjax.reports.style import save_figure  # noqa: E402
+from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, save_figure  # noqa: E402
 from mmjax.store.tune import RUNS, TuneData, read_tune  # noqa: E402
 
 # the base position errors exist for models with a pose only (report_tune keeps the metrics present)
@@ -20,26 +23,41 @@ REPORT_METRICS = ("rms_total_late", "rms_z1_late", "peak_tau", "rms_tau", "chatt
                   "rms_obs_error_late", "rms_base_error_late", "max_base_error_late")  # fmt: skip
 
 
-def loss_curve_figure(data: TuneData, out_path) -> Path:
-    """Training and validation loss per optimizer step (log y), and every tuned gain relative to its start."""
+def loss_curve_figure(data: TuneData, out_path, caption: str = "") -> Path:
+    """Training and validation loss per optimizer step (log y), the peak-torque penalty in it (linear, its own
+    panel: it is 0 at most steps, which a log axis cannot show) and every tuned gain relative to its start."""
     h = data.history
     tuned = list(data.attrs["tuned"])
     channels = list(data.channels.names)
-    fig, (ax, axg) = plt.subplots(1, 2, figsize=(11, 4))
+    has_pen = bool(np.any(h["peak_penalty"] > 0))
+    fig = plt.figure(figsize=(12, 4.6))
+    grid = fig.add_gridspec(2 if has_pen else 1, 2, height_ratios=(2.2, 1) if has_pen else (1,))
+    ax = fig.add_subplot(grid[0, 0])
+    axg = fig.add_subplot(grid[:, 1])
     steps = np.arange(len(h["loss"]))
-    ax.semilogy(steps, h["loss"], color="C0", lw=1.2, label="training loss")
-    ax.semilogy(h["val_step"], h["val_loss"], "o-", color="C3", ms=3, lw=1, label="validation loss")
+    loss = np.asarray(h["loss"], float)
+    ax.semilogy(steps, np.where(loss > 0, loss, np.nan), color=RUN_COLORS["tuned"], lw=1.4, marker=".", ms=3,
+                label="training loss")  # fmt: skip
+    ax.semilogy(h["val_step"], h["val_loss"], "s--", color="k", ms=4, lw=1, label="validation loss")
+    ax.axhline(1.0, color=RUN_COLORS["default"], lw=1.0, ls=":", label="default gains (1)")
     rej = np.flatnonzero(~h["accepted"].astype(bool))
     if rej.size:
-        ax.plot(rej, h["loss"][rej], "x", color="k", ms=4, label=f"rejected steps ({rej.size})")
-    if np.any(h["peak_penalty"] > 0):
-        ax.semilogy(steps, np.where(h["peak_penalty"] > 0, h["peak_penalty"], np.nan), color="C2", lw=0.8,
-                    alpha=0.7, label="peak-torque penalty (in the loss; gaps: 0)")  # fmt: skip
-    ax.set_xlabel("optimizer step")
+        ax.plot(rej, h["loss"][rej], "x", color="k", ms=5, label=f"rejected steps ({rej.size})")
     ax.set_ylabel("loss (1 = default gains)")
-    ax.set_title(f"loss: {data.cfg['tune']['reduce']} over the batch, mode {data.attrs['mode']}")
+    ax.set_title(f"loss: {data.cfg['tune']['reduce']} over the batch of {int(data.attrs['n_train'])} training "
+                 f"samples, {data.attrs['mode']} mode", fontsize=10)  # fmt: skip
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
+    if has_pen:
+        axp = fig.add_subplot(grid[1, 0], sharex=ax)
+        axp.bar(steps, h["peak_penalty"], width=0.8, color="C1", label="peak-torque penalty (part of the loss)")
+        axp.set_ylabel("penalty", fontsize=9)
+        axp.grid(True, alpha=0.3)
+        axp.legend(fontsize=7.5)
+        ax.tick_params(labelbottom=False)
+        axp.set_xlabel("optimizer step")
+    else:
+        ax.set_xlabel("optimizer step")
     styles = ["-", "--", ":", "-."]
     for i, g in enumerate(tuned):
         x = h["gains"][g]
@@ -48,68 +66,115 @@ def loss_curve_figure(data: TuneData, out_path) -> Path:
                          label=f"{g}[{channels[j]}]")  # fmt: skip
     axg.set_xlabel("optimizer step")
     axg.set_ylabel("gain / default gain")
-    axg.set_title("tuned gains")
+    axg.set_title("tuned gains", fontsize=10)
     axg.grid(True, which="both", alpha=0.3)
     axg.legend(fontsize=7, ncol=max(1, len(tuned) // 2))
+    fig.suptitle("Gradient tuning: loss and gains per optimizer step", fontsize=11)
+    add_caption(fig, caption)
     return save_figure(fig, out_path)
 
 
 def report_tune(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
     """Loss curve, histograms (default and tuned overlaid) and percentile tables of a ``tune.h5``."""
+    return [str(p) for p in document(path, out_dir, metric_names).files]
+
+
+def _failure(data: TuneData) -> dict:
+    """P(failure) of the default and the tuned gains on the validation samples."""
+    cfg = data.cfg
+    return {r: failure_probability(data.validation[r], cfg["mc"]["failure"], cfg["mc"]["confidence"],
+                                   data.channels.names) for r in RUNS}  # fmt: skip
+
+
+def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
+    """The report of a ``tune.h5``: conditions, P(failure) default vs tuned on held-out samples, the
+    comparison and gain tables, the loss curve and the histograms (drawn)."""
     data = read_tune(path)
     out = Path(out_dir) if out_dir is not None else Path(path).parent
     out.mkdir(parents=True, exist_ok=True)
-    figs = [loss_curve_figure(data, out / "loss_curve.png")]
+    cfg = data.cfg
+    a = data.attrs
+    n_val = int(a["n_val"])
+    tc = cfg["tune"]
+    conditions = condition_rows(cfg, f"{int(a['n_train'])} training, {n_val} held-out validation samples",
+                                data.gains["default"]) + [
+        ("tuning", f"{', '.join(a['tuned'])} ({tc['reduce']} of the per-sample cost, {len(data.history['loss'])} "
+                   f"steps, training horizon {tc['horizon']:g} s with the {a['train_switching']} law; validation "
+                   f"over the full horizon with the {a['eval_switching']} law)"),
+    ]  # fmt: skip
+    caption = conditions_caption(cfg, n_val, "validation samples, held out from training")
+    figs = [loss_curve_figure(data, out / "loss_curve.png", conditions_caption(cfg))]
     runs = {r: data.validation[r] for r in RUNS}
     units = data.channels.metric_units()
     names = [m for m in metric_names if m in runs["default"]]
-    figs += robustness_histograms(runs, out, names, channels=data.channels.names, units=units)
-    md, csv = write_percentile_tables(runs, out, names, channels=data.channels.names, units=units)
-    return [str(p) for p in figs] + [str(md), str(csv)]
+    figs += robustness_histograms(runs, out, names, channels=data.channels.names, units=units, caption=caption)
+    comp, gains = comparison_tables(data)
+    doc = Document(f"Gradient tuning: {cfg['run']['name']}", "tune", Path(path), conditions,
+                   failure_table(_failure(data), cfg["mc"]["failure"], f"On the {n_val} held-out validation samples"),
+                   [Section("Default vs tuned", tables=[comp, gains]),
+                    Section("Figures", figures=[Figure(p, Path(p).stem) for p in figs])],
+                   provenance(a))  # fmt: skip
+    md, csv = write_percentile_tables(runs, out, names, channels=data.channels.names, units=units,
+                                      header=doc.header_markdown())  # fmt: skip
+    summ = out / "tune_summary.md"
+    summ.write_text(doc.header_markdown() + "\n## Default vs tuned\n\n" + comp.markdown() + "\n" + gains.markdown(),
+                    encoding="utf-8")  # fmt: skip
+    doc.files = [*figs, md, csv, summ]
+    return doc
+
+
+COMPARED = ("rms_total_late", "rms_z1_late", "max_z1_late", "peak_tau", "chattering")
+WORSE = 0.1  # a p95 that rose by more than this (relative) is flagged
 
 
 def comparison(data: TuneData) -> dict:
-    """Validation p50 / p95 of rms_total_late and of peak_tau (per channel), default and tuned, and the changes."""
+    """Validation p50 / p95 of the `COMPARED` metrics (per channel), default and tuned, and the changes."""
     i50, i95 = STATISTICS.index("p50"), STATISTICS.index("p95")
     out = {}
-    for m in ("rms_total_late", "peak_tau"):
+    for m in COMPARED:
+        if m not in data.stats["default"]:
+            continue
         d, t = data.stats["default"][m], data.stats["tuned"][m]
         out[m] = {"default_p50": d[i50], "default_p95": d[i95], "tuned_p50": t[i50], "tuned_p95": t[i95],
                   "change_p95": t[i95] / d[i95] - 1.0}  # fmt: skip
     return out
 
 
-def summary_text(path) -> str:
-    """Default vs tuned on the validation set, printable (markdown table)."""
-    data = read_tune(path)
+def comparison_tables(data: TuneData) -> tuple[Table, Table]:
+    """(default vs tuned p50 / p95 of every compared metric and channel, with units and the change of p95,
+    flagged where it got worse; the gains default and tuned)."""
     channels = list(data.channels.names)
-    c = comparison(data)
+    units = data.channels.metric_units()
+    rows = []
+    for name, e in comparison(data).items():
+        per = np.ndim(e["default_p50"]) > 0
+        for k in range(len(channels)) if per else [None]:
+            sel = (lambda x: x) if k is None else (lambda x, k=k: x[k])  # noqa: E731
+            ch = sel(e["change_p95"])
+            flag = " (worse)" if ch > WORSE else ""
+            rows.append([name if k is None else f"{name}[{channels[k]}]", unit_of(units, name, k),
+                         *(f"{sel(e[c]):.4g}" for c in ("default_p50", "default_p95", "tuned_p50", "tuned_p95")),
+                         f"{100 * ch:+.1f} %{flag}"])  # fmt: skip
+    n_val = int(data.attrs["n_val"])
+    comp = Table(["metric", "unit", "default p50", "default p95", "tuned p50", "tuned p95", "p95 change"], rows,
+                 f"Validation on {n_val} held-out samples; '(worse)': p95 up by more than {100 * WORSE:g} %",
+                 align="ll" + "r" * 5)  # fmt: skip
+    grows = [[g, GAIN_UNITS.get(g, ""), *(f"{x:.4g}" for x in data.gains["default"][g]),
+              *(f"{x:.4g}" for x in data.gains["tuned"][g])] for g in GAIN_NAMES]  # fmt: skip
+    gains = Table(["gain", "unit", *(f"default[{c}]" for c in channels), *(f"tuned[{c}]" for c in channels)], grows,
+                  "Gains", align="ll" + "r" * 2 * len(channels))  # fmt: skip
+    return comp, gains
+
+
+def summary_text(path) -> str:
+    """Default vs tuned on the validation set, printable (markdown tables)."""
+    data = read_tune(path)
+    comp, gains = comparison_tables(data)
     lines = [f"{path}: tuned {', '.join(data.attrs['tuned'])} ({data.attrs['mode']} mode, "
              f"{len(data.history['loss'])} steps, training law {data.attrs['train_switching']}); validation on "
              f"{data.attrs['n_val']} held-out samples with the {data.attrs['eval_switching']} law", "",
-             "| metric | default p50 | default p95 | tuned p50 | tuned p95 | p95 change |",
-             "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
-
-    def row(name, k=None):
-        e = c[name]
-        sel = (lambda x: x) if k is None else (lambda x: x[k])
-        lines.append(f"| {name if k is None else f'{name}[{channels[k]}]'} | {sel(e['default_p50']):.4g} | "
-                     f"{sel(e['default_p95']):.4g} | {sel(e['tuned_p50']):.4g} | {sel(e['tuned_p95']):.4g} | "
-                     f"{100 * sel(e['change_p95']):+.1f} % |")  # fmt: skip
-
-    row("rms_total_late")
-    for k in range(len(channels)):
-        row("peak_tau", k)
-    lines.append("")
-    lines.append("| gain | " + " | ".join(f"default[{ch}]" for ch in channels) + " | "
-                 + " | ".join(f"tuned[{ch}]" for ch in channels) + " |")  # fmt: skip
-    lines.append("|---|" + "---:|" * (2 * len(channels)))
-    for g in GAIN_NAMES:
-        d, t = data.gains["default"][g], data.gains["tuned"][g]
-        lines.append(f"| {g} | " + " | ".join(f"{x:.4g}" for x in d) + " | " + " | ".join(f"{x:.4g}" for x in t)
-                     + " |")  # fmt: skip
+             comp.markdown(), gains.markdown()]  # fmt: skip
     s = {k[8:]: data.attrs[k] for k in data.attrs if k.startswith("seconds_")}
-    lines.append("")
     lines.append(f"time: compile {s.get('compile', 0):.1f} s, training {s.get('train', 0):.1f} s "
                  f"({s.get('per_step', 0):.3f} s per step), validation {s.get('validation', 0):.1f} s")  # fmt: skip
     return "\n".join(lines)

@@ -1,0 +1,161 @@
+"""What a report says, whatever its format: a title, the conditions it was made under, P(failure) per
+variant, tables, figures and provenance (`Document`), and its markdown.
+
+Every kind of results file supplies one `Document` (see `mmjax.reports.report`); `mmjax.reports.html`
+and `mmjax.reports.pdf` render it. A new kind supplies its sections and figures only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from mmjax.analysis.failure import FailureEstimate
+from mmjax.domain.choices import variant_label
+from mmjax.runtime import PROVENANCE_KEYS
+
+PROVENANCE = (*PROVENANCE_KEYS, "end_time", "merged_from", "partial")
+
+
+@dataclasses.dataclass
+class Table:
+    """A table: column headers, rows of cells (strings), an optional caption."""
+
+    headers: list[str]
+    rows: list[list[str]]
+    caption: str = ""
+    align: str = ""  # one letter per column, "l" or "r" (default: first column left, the rest right)
+
+    def markdown(self) -> str:
+        al = self.align or "l" + "r" * (len(self.headers) - 1)
+        cell = lambda s: str(s).replace("|", "\\|")  # noqa: E731
+        lines = ["| " + " | ".join(cell(h) for h in self.headers) + " |",
+                 "|" + "|".join("---:" if a == "r" else "---" for a in al) + "|"]  # fmt: skip
+        lines += ["| " + " | ".join(cell(c) for c in r) + " |" for r in self.rows]
+        return (f"{self.caption}\n\n" if self.caption else "") + "\n".join(lines) + "\n"
+
+
+@dataclasses.dataclass
+class Figure:
+    """A figure file (PNG) and its caption."""
+
+    path: Path
+    caption: str = ""
+
+
+@dataclasses.dataclass
+class Section:
+    """A titled part of a report: paragraphs, tables, figures (in that order)."""
+
+    title: str
+    text: list[str] = dataclasses.field(default_factory=list)
+    tables: list[Table] = dataclasses.field(default_factory=list)
+    figures: list[Figure] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class Document:
+    """A whole report: `conditions` (label, value) rows, `failure` table, sections, provenance, files."""
+
+    title: str
+    kind: str
+    source: Path
+    conditions: list[tuple[str, str]]
+    failure: Table | None
+    sections: list[Section]
+    provenance: dict
+    files: list[Path] = dataclasses.field(default_factory=list)  # every file the report wrote
+
+    @property
+    def figures(self) -> list[Figure]:
+        return [f for s in self.sections for f in s.figures]
+
+    def header_markdown(self) -> str:
+        """The conditions and P(failure), as the top of every markdown table file."""
+        out = [f"# {self.title}", "", f"From `{self.source}`.", "", "## Conditions", "",
+               Table(["", ""], [[k, v] for k, v in self.conditions], align="ll").markdown()]  # fmt: skip
+        if self.failure is not None:
+            out += ["## P(failure)", "", self.failure.markdown()]
+        return "\n".join(out)
+
+
+# --------------------------------------------------------------------------- conditions
+
+
+def _fmt(x) -> str:
+    if isinstance(x, float | np.floating):
+        return f"{x:.4g}"
+    return str(x)
+
+
+def _vec(v) -> str:
+    """A per-channel value: one number when every channel has it, else the list."""
+    a = np.atleast_1d(np.asarray(v, dtype=float))
+    if a.size and np.allclose(a, a[0]):
+        return _fmt(float(a[0]))
+    return "[" + ", ".join(_fmt(float(x)) for x in a) + "]"
+
+
+def uncertainty_text(unc: dict) -> str:
+    """The uncertainty box in words: 'm0 uniform ±20 %, ...; payload U[0, 1] kg; multi-sine 3 modes, ...'."""
+    parts = []
+    params = unc.get("params") or {}
+    if params:
+        parts.append(", ".join(f"{k} {p.get('dist', '')} ±{100 * p['rel']:g} %" if "rel" in p
+                               else f"{k} {p}" for k, p in params.items()))  # fmt: skip
+    if unc.get("payload"):
+        lo, hi = unc["payload"]
+        parts.append(f"payload U[{lo:g}, {hi:g}] kg")
+    dist = {k: v for k, v in (unc.get("disturbance") or {}).items() if isinstance(v, dict)}
+    for name, d in dist.items():
+        words = ", ".join(f"{k} {list(v) if isinstance(v, list | tuple) else v}" for k, v in d.items())
+        parts.append(f"{name} disturbance ({words})")
+    for key in ("q0", "qd0", "q_noise", "qd_noise"):
+        v = unc.get(key)
+        if v is not None and np.any(np.asarray(v, float) != 0):
+            parts.append(f"{key} ±{_vec(v)}")
+    if unc.get("tau_max_rel"):
+        parts.append(f"tau_max ±{100 * unc['tau_max_rel']:g} %")
+    return "; ".join(parts) or "none (nominal plant)"
+
+
+def condition_rows(cfg: dict, samples: int | str | None = None, gains: dict | None = None) -> list[tuple[str, str]]:
+    """(label, value) rows: model, uncertainty box, samples, horizon, dt, gains, observer, failure spec."""
+    sim, ctl, obs = cfg["simulation"], cfg["controller"], cfg["observer"]
+    model = cfg["model"]["name"] if isinstance(cfg["model"], dict) else str(cfg["model"])
+    T, t0 = float(sim["horizon"]), float(sim["transient"])
+    g = gains or {k: ctl[k] for k in ("c1", "k", "h", "eta", "phi")}
+    rows = [("model", model), ("uncertainty", uncertainty_text(cfg.get("uncertainty") or {}))]
+    if samples is not None:
+        rows.append(("samples", str(samples)))
+    rows += [
+        ("horizon", f"{T:g} s" + ("" if T == 10.0 else " (shortened; the paper's scenario runs 10 s)")
+         if T < 10.0 else f"{T:g} s"),
+        ("dt", f"{float(sim['dt']) * 1e3:g} ms ({sim['mode']}, dtype {sim['dtype']})"),
+        ("late-metric window", f"[{t0:g}, {T:g}] s"),
+        ("gains", ", ".join(f"{k} = {_vec(v)}" for k, v in g.items() if k != "L0")
+         + f"; switching law {ctl['switching']}"),
+        ("observer", f"{obs['kind']}, " + (f"L0 = {_vec(obs['L0'])}" if obs.get("L0") is not None
+                                           else f"bandwidth {obs['bandwidth']:g} rad/s")),
+    ]  # fmt: skip
+    mc = cfg.get("mc") or {}
+    if mc.get("failure"):
+        rows.append(("failure spec", f"{mc['failure']} (or diverged / non-finite); "
+                     f"{100 * mc.get('confidence', 0.95):g} % Clopper–Pearson intervals"))  # fmt: skip
+    return rows
+
+
+def failure_table(estimates: dict, spec: str, caption: str = "") -> Table:
+    """P(failure) with its Clopper–Pearson interval, one row per variant ({variant: FailureEstimate})."""
+    rows = []
+    for v, e in estimates.items():
+        e = e if isinstance(e, FailureEstimate) else FailureEstimate(*e)
+        rows.append([variant_label(v), f"{e.k}/{e.n}", f"{e.p_hat:.4g}", f"[{e.lo:.4g}, {e.hi:.4g}]"])
+    return Table(["variant", "failures", f"P({spec})", "Clopper–Pearson interval"], rows, caption)
+
+
+def provenance(attrs: dict) -> dict:
+    """The provenance attributes of a results file (software versions, devices, times, commit)."""
+    return {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items() if k in PROVENANCE}
