@@ -16,6 +16,7 @@ from pathlib import Path
 from mmjax import reports
 from mmjax.config import ConfigError, ConfigFileError
 from mmjax.domain.catalog import ChannelInfo
+from mmjax.domain.choices import variant_label
 from mmjax.engine.lock import FolderLocked
 from mmjax.engine.runner import output_folder
 from mmjax.engine.spec import RunSpec, resolve_config
@@ -24,6 +25,7 @@ from mmjax.jobs.simulate import run_simulation
 from mmjax.jobs.sweep import make_sweep_plan, run_sweep
 from mmjax.jobs.tune import run_tune
 from mmjax.reports.simulation import simulation_figures
+from mmjax.reports.style import conditions_caption
 from mmjax.results import (
     MonteCarloResult,
     ReplayResult,
@@ -62,7 +64,9 @@ def simulate(config: Config = None, *, out=None, overrides: Sequence[str] | None
     if figures:
         folder = output_folder(spec, out)
         folder.mkdir(parents=True, exist_ok=True)
-        figs = [Path(p) for p in simulation_figures(run.trajectories, ChannelInfo.of(spec.model), folder)]
+        label = " vs ".join(variant_label(v) for v in run.trajectories)
+        figs = [Path(p) for p in simulation_figures(run.trajectories, ChannelInfo.of(spec.model), folder, label,
+                                                    conditions_caption(spec.config))]  # fmt: skip
     if write:
         result = load(run.path, figs)
     else:
@@ -108,9 +112,11 @@ def tune(config: Config, *, out=None, overrides: Sequence[str] | None = None, pr
     return load(run.path, [Path(p) for p in figs])
 
 
-def report(path, out=None) -> list[Path]:
-    """Every figure and table of a results file of any kind (next to it unless `out`)."""
-    return [Path(p) for p in reports.report(path, out)]
+def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS) -> list[Path]:
+    """The report of a results file of any kind (next to it unless `out`): figures, markdown tables,
+    ``report.html`` (self-contained) and ``report.pdf`` (vector); `formats`: any of "html", "pdf", "md"
+    (a list or "html,pdf"; "md" alone: figures and tables only)."""
+    return [Path(p) for p in reports.report(path, out, formats)]
 
 
 def replay(path, sample: int, *, variant: str | None = None, out=None, figures: bool = True) -> ReplayResult:
@@ -120,7 +126,9 @@ def replay(path, sample: int, *, variant: str | None = None, out=None, figures: 
     if figures:
         folder = Path(out) if out is not None else Path(path).parent / f"replay_{r.variant}_{sample}"
         folder.mkdir(parents=True, exist_ok=True)
-        figs = [Path(p) for p in simulation_figures({r.variant: r.trajectory}, r.channels, folder)]
+        title = f"sample {sample} of {Path(path).name} ({variant_label(r.variant)})"
+        caption = conditions_caption(r.config, extra=f"replayed sample {sample}")
+        figs = [Path(p) for p in simulation_figures({r.variant: r.trajectory}, r.channels, folder, title, caption)]
     return ReplayResult(Path(path), r.config, {}, r.channels, figs, sample=sample, variant=r.variant,
                         trajectory=r.trajectory, metrics=r.metrics, stored=r.stored)  # fmt: skip
 

@@ -101,8 +101,9 @@ def _cmd_merge(args):
 
 
 def _cmd_report(args):
+    paths = api.report(args.results, args.out, formats=args.format)
     print(api.load(args.results).summary())
-    for p in api.report(args.results, args.out):
+    for p in paths:
         print(f"report:  {p}")
 
 
@@ -162,9 +163,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the file although some chunks are in none of the parts (it says so)")  # fmt: skip
     s.set_defaults(func=_cmd_merge)
 
-    s = sub.add_parser("report", help="figures and tables from any results file (simulate, mc, sweep, tune)")
+    s = sub.add_parser("report", help="report.html, report.pdf, figures and tables from any results file")
     s.add_argument("results", help="a results file (.h5)")
     s.add_argument("--out", help="output folder (default next to the results file)")
+    s.add_argument("--format", default="html,pdf,md", metavar="html,pdf,md",
+                   help="what to write besides the figures: report.html, report.pdf (and a PDF per figure), "
+                   "markdown tables (default: all)")  # fmt: skip
     s.set_defaults(func=_cmd_report)
     return p
 

@@ -201,8 +201,11 @@ def heatmap(
     # configured statistic, or p95(rms_total_late))
     primary = st
     conf_primary = Statistic.parse(data.cfg["sweep"]["statistic"], data.channels)
-    tiebreak = (conf_primary.text if conf_primary.stat != "failure" else "p95(rms_total_late)") \
-        if st.stat == "failure" else None
+    tiebreak = (
+        (conf_primary.text if conf_primary.stat != "failure" else "p95(rms_total_late)")
+        if st.stat == "failure"
+        else None
+    )
     spec = FailureSpec.parse(data.cfg["mc"]["failure"], channels=data.channels)
     level = float(data.cfg["sweep"]["failure_level"])
     # the failure spec as a contour: P(failure) = sweep.failure_level, or the spec threshold of its metric
@@ -315,8 +318,11 @@ def heatmap(
             ax.legend(handles=handles, fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2,
                       frameon=False)  # fmt: skip
     n = int(data.attrs["n_samples"])
-    interval = f"; {100 * data.cfg['mc']['confidence']:g} % Clopper–Pearson intervals in the cells" \
-        if st.stat == "failure" and grid and len(ax_x.values) * len(ax_y.values) <= 64 else ""
+    interval = (
+        f"; {100 * data.cfg['mc']['confidence']:g} % Clopper–Pearson intervals in the cells"
+        if st.stat == "failure" and grid and len(ax_x.values) * len(ax_y.values) <= 64
+        else ""
+    )
     title = f"{statistic_title(data, st)} over {ax_x.label} × {ax_y.label} ({n} samples per point{interval})"
     fig.suptitle(textwrap.fill(title, int(width * 11)), fontsize=11)
     foot = notes[:1] + [conditions_caption(data.cfg)]

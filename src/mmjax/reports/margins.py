@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 
 from mmjax.analysis.margins import robustness_margin  # noqa: E402
 from mmjax.domain.choices import variant_label  # noqa: E402
-from mmjax.reports.style import run_colors, save_figure  # noqa: E402
+from mmjax.reports.style import add_caption, conditions_caption, run_colors, save_figure  # noqa: E402
 from mmjax.reports.sweep_common import best_grid_index, format_value, held_text, lines_along  # noqa: E402
 from mmjax.store.sweep import SweepData  # noqa: E402
 
@@ -90,9 +90,11 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
     keys = [a.key for a in d.axes]
     ax_a = d.axes[keys.index(against)]
     sc = d.axes[keys.index(scale)]
-    fig, ax = plt.subplots(figsize=(7.2, 4.6))
+    fig, ax = plt.subplots(figsize=(7.2, 4.8))
     colors = run_colors([variant_label(v) for v in data.variants])
     drawn = False
+    nones = []
+    conf_word = f"{100 * data.cfg['mc']['confidence']:g} % Clopper–Pearson"
     for v in data.variants:
         rs = [r for r in rows if r["variant"] == v and r["axis"] == scale]
         if len(keys) > 2:
@@ -104,12 +106,13 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
         xa = np.array([r["held"][against] for r in rs]) * ax_a.display_factor
         est, lo, hi = (np.array([r[k] for r in rs]) for k in ("estimate", "lo", "hi"))
         c = colors[variant_label(v)]
-        ax.plot(xa, est, "o-", color=c, lw=1.6, label=f"{variant_label(v)}")
-        ax.fill_between(xa, np.nan_to_num(lo, nan=0.0), np.nan_to_num(hi, nan=0.0), color=c, alpha=0.18, lw=0)
+        ax.plot(xa, est, "o-", color=c, lw=1.6, label=f"{variant_label(v)} (band: {conf_word})")
+        ok = np.isfinite(est) & np.isfinite(hi)  # lo not finite: nothing certified, the band starts at 0
+        ax.fill_between(xa, np.where(ok, np.nan_to_num(lo, nan=0.0), np.nan), np.where(ok, hi, np.nan), color=c,
+                        alpha=0.18, lw=0)  # fmt: skip
         none = ~np.isfinite(est)
-        if none.any():
-            ax.plot(xa[none], np.zeros(none.sum()), "x", color=c, ms=8, mew=1.8, ls="",
-                    label=f"{variant_label(v)}: P(failure) > level already at the smallest scale")  # fmt: skip
+        if none.any():  # no margin is not a margin of 0: drawn in the strip below the axis, apart
+            nones.append((xa[none], c, variant_label(v)))
         cens = np.array([r["censored"] for r in rs])
         if cens.any():
             ax.plot(
@@ -129,10 +132,22 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
         ax.set_xscale("log")
     ax.set_xlabel(ax_a.label)
     ax.set_ylabel(f"margin: largest {sc.label}\nwith P(failure) ≤ {data.cfg['sweep']['failure_level']:g}", fontsize=9)
-    ax.set_ylim(bottom=0)
+    top = max(ax.get_ylim()[1], 1e-9)
+    if nones:
+        strip = -0.14 * top
+        ax.axhspan(strip, 0, color="0.88", lw=0)
+        ax.text(0.995, strip / 2, "no margin ", transform=ax.get_yaxis_transform(), va="center", ha="right",
+                fontsize=7.5, color="0.3")  # fmt: skip
+        for xs, c, lab in nones:
+            ax.plot(xs, np.full(xs.size, strip / 2), "x", color=c, ms=8, mew=1.8, ls="",
+                    label=f"{lab}: no margin (P(failure) > level already at the smallest scale)")  # fmt: skip
+        ax.set_ylim(strip, top)
+    else:
+        ax.set_ylim(0, top)
     ax.grid(alpha=0.3, lw=0.5, which="both")
     ax.legend(fontsize=8)
     title = f"Robustness margin in {sc.label} against {ax_a.label}"
     n = int(data.attrs["n_samples"])
-    ax.set_title(textwrap.fill(title, 70) + f"\n(band: Clopper–Pearson, {n} samples per point)", fontsize=10)
+    ax.set_title(textwrap.fill(title, 70) + f"\n(band: {conf_word}, {n} samples per point)", fontsize=10)
+    add_caption(fig, conditions_caption(data.cfg), width=110)
     return save_figure(fig, Path(out_dir) / f"margin_{scale}_vs_{against}.png")

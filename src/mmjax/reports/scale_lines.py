@@ -24,7 +24,7 @@ from mmjax.domain.catalog import STATISTICS  # noqa: E402
 from mmjax.domain.choices import variant_label  # noqa: E402
 from mmjax.domain.specs import FailureSpec, Statistic  # noqa: E402
 from mmjax.reports.margins import margin_text  # noqa: E402
-from mmjax.reports.style import run_colors, save_figure  # noqa: E402
+from mmjax.reports.style import add_caption, conditions_caption, run_colors, save_figure  # noqa: E402
 from mmjax.reports.sweep_common import (  # noqa: E402
     as_sweep,
     best_grid_index,
@@ -34,6 +34,8 @@ from mmjax.reports.sweep_common import (  # noqa: E402
     statistic_title,
 )
 from mmjax.store.sweep import SweepData  # noqa: E402
+
+DODGE = 0.008  # between the error bars of neighbouring lines, as a fraction of the axis range
 
 
 def bootstrap_band(x: np.ndarray, st: Statistic, confidence: float, n_resamples: int, seed: int = 0):
@@ -111,7 +113,7 @@ def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statisti
     x = np.asarray(a.values) * a.display_factor
     width = max(5.4 * len(variants) + 0.4, 7.5)
     fig, axs = plt.subplots(2, len(variants), figsize=(width, 7.0), squeeze=False, sharex=True)
-    alpha = 0.18 if len(lines) == 1 else 0.08  # many overlaid bands stay readable
+    many = len(lines) > 1  # several lines: intervals as error bars side by side, not overlaid bands
     colors = plt.cm.viridis(np.linspace(0.05, 0.85, len(lines))) if len(lines) > 1 else [None]
     spec = FailureSpec.parse(cfg["mc"]["failure"], channels=data.channels)
     for col, v in enumerate(variants):
@@ -125,11 +127,19 @@ def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statisti
                 else run_colors([variant_label(x) for x in variants])[variant_label(v)]
             )
             lab = held_text({k: val for k, val in held.items() if k == d.axes[others[0]].key}) if others else None
-            top.plot(x, f["p"][pts], "o-", color=c, lw=1.5, ms=4, label=lab)
-            top.fill_between(x, f["ci_low"][pts], f["ci_high"][pts], color=c, alpha=alpha, lw=0)
             band = np.array([bootstrap_band(_sample_column(data, v, st, p), st, conf, nboot) for p in pts])
-            bot.plot(x, vals[pts], "o-", color=c, lw=1.5, ms=4, label=lab)
-            bot.fill_between(x, band[:, 0], band[:, 1], color=c, alpha=alpha, lw=0)
+            if many:
+                xs = x + (li - (len(lines) - 1) / 2) * DODGE * np.ptp(x)  # side by side, in data units
+                for ax_, y, lo, hi in ((top, f["p"][pts], f["ci_low"][pts], f["ci_high"][pts]),
+                                       (bot, vals[pts], band[:, 0], band[:, 1])):  # fmt: skip
+                    err = np.abs(np.stack([y - lo, hi - y]))
+                    ax_.errorbar(xs, y, yerr=err, fmt="o-", color=c, lw=1.3, ms=3.5, elinewidth=1.0, capsize=2,
+                                 label=lab)  # fmt: skip
+            else:
+                top.plot(x, f["p"][pts], "o-", color=c, lw=1.5, ms=4, label=lab)
+                top.fill_between(x, f["ci_low"][pts], f["ci_high"][pts], color=c, alpha=0.18, lw=0)
+                bot.plot(x, vals[pts], "o-", color=c, lw=1.5, ms=4, label=lab)
+                bot.fill_between(x, band[:, 0], band[:, 1], color=c, alpha=0.18, lw=0)
             if data.points_done[pts].all():
                 m = robustness_margin(np.asarray(a.values), f["k"][pts], f["n"][pts], level, conf)
                 if np.isfinite(m.estimate) and len(lines) == 1:  # many lines: see the margin figure
@@ -146,20 +156,29 @@ def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statisti
         top.axhline(level, color="k", ls="--", lw=1.0, label=f"level {level:g}")
         top.set_ylim(-0.03, 1.03)
         top.set_ylabel(f"P(failure) ({conf:.0%} Clopper–Pearson)")
+        if many:
+            top.set_xlabel(a.label, fontsize=8)
         top.grid(alpha=0.3, lw=0.5)
         if st.metric == spec.metric and (st.channel == spec.channel or spec.channel is None):
             bot.axhline(spec.threshold, color="k", ls="--", lw=1.0, label=f"failure threshold {spec.threshold:g}")
         finite = vals[np.isfinite(vals)]
         if finite.size and finite.min() > 0 and finite.max() / finite.min() > 20:
             bot.set_yscale("log")
-        bot.set_ylabel(f"{statistic_title(data, st)}\n({conf:.0%} bootstrap band)", fontsize=9)
+        bot.set_ylabel(f"{statistic_title(data, st)}\n({conf:.0%} bootstrap {'interval' if many else 'band'})",
+                       fontsize=9)  # fmt: skip
         bot.set_xlabel(a.label)
         bot.grid(alpha=0.3, lw=0.5, which="both")
-        top.legend(fontsize=7.5, loc="best")
-        bot.legend(fontsize=7.5, loc="best")
+        outside = (
+            dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False)
+            if many
+            else dict(loc="best")
+        )  # several lines: the legend beside the axes, off the data
+        top.legend(fontsize=7.5, **outside)
+        bot.legend(fontsize=7.5, **outside)
     title = (f"P({cfg['mc']['failure']}) and {statistic_title(data, st)} against {a.label} "
              f"({int(data.attrs['n_samples'])} samples per point)")  # fmt: skip
     fig.suptitle(textwrap.fill(title, int(width * 12)), fontsize=10.5)
+    add_caption(fig, conditions_caption(cfg) + ("; error bars of the lines drawn side by side" if many else ""))
     return save_figure(fig, figure_path(out_dir, path, f"lines_{scale}.png"))
 
 
@@ -184,4 +203,5 @@ def gain_lines(data: SweepData, a: Axis, out, stats) -> Path:
     axs[-1, 0].set_xlabel(a.label)
     fig.suptitle(f"Against {a.label} ({int(data.attrs['n_samples'])} samples per point; band: Clopper–Pearson)",
                  fontsize=10)  # fmt: skip
+    add_caption(fig, conditions_caption(data.cfg))
     return save_figure(fig, Path(out) / f"lines_{a.key}.png")

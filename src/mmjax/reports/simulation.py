@@ -80,8 +80,13 @@ def control_figure(runs: dict, model: ChannelInfo, path, title: str = "", captio
         ax.grid(True, alpha=0.3)
         ax.legend(**OUTSIDE)
     axes[-1, 0].set_xlabel("t [s]")
-    _titles(fig, "Fig. 3: control input" + (f", {title}" if title else "")
-            + "\n(axes clipped to the 0.5–99.5 % range of the signal; the peak of each run beside it)", caption)
+    _titles(
+        fig,
+        "Fig. 3: control input"
+        + (f", {title}" if title else "")
+        + "\n(axes clipped to the 0.5–99.5 % range of the signal; the peak of each run beside it)",
+        caption,
+    )
     return str(save_figure(fig, path))
 
 

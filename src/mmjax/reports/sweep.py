@@ -147,8 +147,18 @@ def point_table(data: SweepData) -> Table:
                            for j, a in enumerate(d.axes))  # fmt: skip
             rank = int(np.sum(vals[data.points_done] < vals[ip])) + 1
             value = data.best[v].get("value", np.nan) if what == "best" and scale_keys else vals[ip]
-            rows.append([variant_label(v), what, at, format_value(value), f"{f['k'][ip]}/{f['n'][ip]}",
-                         f"{f['p'][ip]:.3g}", f"[{f['ci_low'][ip]:.3g}, {f['ci_high'][ip]:.3g}]", f"{rank}/{done}"])
+            rows.append(
+                [
+                    variant_label(v),
+                    what,
+                    at,
+                    format_value(value),
+                    f"{f['k'][ip]}/{f['n'][ip]}",
+                    f"{f['p'][ip]:.3g}",
+                    f"[{f['ci_low'][ip]:.3g}, {f['ci_high'][ip]:.3g}]",
+                    f"{rank}/{done}",
+                ]
+            )
     heads = ["variant", "point", "at", f"{primary.text}{worst}", "failures", f"P({cfg['mc']['failure']})",
              f"{100 * cfg['mc']['confidence']:g} % Clopper–Pearson", "rank"]  # fmt: skip
     return Table(heads, rows, align="lll" + "r" * 5)

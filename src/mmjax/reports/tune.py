@@ -13,6 +13,7 @@ import numpy as np  # noqa: E402
 from mmjax.analysis.failure import failure_probability  # noqa: E402
 from mmjax.analysis.statistics import unit_of  # noqa: E402
 from mmjax.domain.catalog import GAIN_NAMES, GAIN_UNITS, STATISTICS  # noqa: E402
+from mmjax.domain.specs import FailureSpec  # noqa: E402
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, failure_table, provenance  # noqa: E402
 from mmjax.reports.histograms import robustness_histograms, write_percentile_tables  # noqa: E402
 from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, save_figure  # noqa: E402
@@ -107,7 +108,10 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     runs = {r: data.validation[r] for r in RUNS}
     units = data.channels.metric_units()
     names = [m for m in metric_names if m in runs["default"]]
-    figs += robustness_histograms(runs, out, names, channels=data.channels.names, units=units, caption=caption)
+    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=data.channels.names)
+    label = spec.metric if spec.channel is None else f"{spec.metric}[{data.channels.names[spec.channel]}]"
+    figs += robustness_histograms(runs, out, names, channels=data.channels.names, units=units, caption=caption,
+                                  thresholds={label: spec.threshold})  # fmt: skip
     comp, gains = comparison_tables(data)
     doc = Document(f"Gradient tuning: {cfg['run']['name']}", "tune", Path(path), conditions,
                    failure_table(_failure(data), cfg["mc"]["failure"], f"On the {n_val} held-out validation samples"),
@@ -159,11 +163,20 @@ def comparison_tables(data: TuneData) -> tuple[Table, Table]:
     comp = Table(["metric", "unit", "default p50", "default p95", "tuned p50", "tuned p95", "p95 change"], rows,
                  f"Validation on {n_val} held-out samples; '(worse)': p95 up by more than {100 * WORSE:g} %",
                  align="ll" + "r" * 5)  # fmt: skip
-    grows = [[g, GAIN_UNITS.get(g, ""), *(f"{x:.4g}" for x in data.gains["default"][g]),
-              *(f"{x:.4g}" for x in data.gains["tuned"][g])] for g in GAIN_NAMES]  # fmt: skip
+    grows = [[g, _gain_unit(GAIN_UNITS.get(g, ""), data.channels.units),
+              *(f"{x:.4g}" for x in data.gains["default"][g]), *(f"{x:.4g}" for x in data.gains["tuned"][g])]
+             for g in GAIN_NAMES]  # fmt: skip
     gains = Table(["gain", "unit", *(f"default[{c}]" for c in channels), *(f"tuned[{c}]" for c in channels)], grows,
                   "Gains", align="ll" + "r" * 2 * len(channels))  # fmt: skip
     return comp, gains
+
+
+def _gain_unit(kind: str, units) -> str:
+    """A gain's unit kind as text on these channels ("qd" -> "m/s, rad/s")."""
+    per = {"qd": "/s", "qdd": "/s²"}
+    if kind in per:
+        return ", ".join(dict.fromkeys(f"{u}{per[kind]}" for u in units))
+    return "(M̂ units)/s" if kind == "M/s" else kind
 
 
 def summary_text(path) -> str:
