@@ -112,11 +112,11 @@ def tune(config: Config, *, out=None, overrides: Sequence[str] | None = None, pr
     return load(run.path, [Path(p) for p in figs])
 
 
-def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS) -> list[Path]:
+def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: float | None = None) -> list[Path]:
     """The report of a results file of any kind (next to it unless `out`): figures, markdown tables,
     ``report.html`` (self-contained) and ``report.pdf`` (vector); `formats`: any of "html", "pdf", "md"
-    (a list or "html,pdf"; "md" alone: figures and tables only)."""
-    return [Path(p) for p in reports.report(path, out, formats)]
+    (a list or "html,pdf"; "md" alone: figures and tables only); dpi: of the PNGs (default 130)."""
+    return [Path(p) for p in reports.report(path, out, formats, dpi)]
 
 
 def replay(path, sample: int, *, variant: str | None = None, out=None, figures: bool = True) -> ReplayResult:

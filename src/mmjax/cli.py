@@ -101,7 +101,7 @@ def _cmd_merge(args):
 
 
 def _cmd_report(args):
-    paths = api.report(args.results, args.out, formats=args.format)
+    paths = api.report(args.results, args.out, formats=args.format, dpi=args.dpi)
     print(api.load(args.results).summary())
     for p in paths:
         print(f"report:  {p}")
@@ -169,6 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--format", default="html,pdf,md", metavar="html,pdf,md",
                    help="what to write besides the figures: report.html, report.pdf (and a PDF per figure), "
                    "markdown tables (default: all)")  # fmt: skip
+    s.add_argument("--dpi", type=float, help="resolution of the PNG figures (default 130; e.g. 60 for small ones)")
     s.set_defaults(func=_cmd_report)
     return p
 

@@ -23,7 +23,7 @@ from mmjax.reports.pdf import write_pdf
 from mmjax.reports.scale_lines import scale_lines
 from mmjax.reports.simulation import report_simulation, simulation_figures
 from mmjax.reports.simulation import summary_text as simulation_summary
-from mmjax.reports.style import keep_figures
+from mmjax.reports.style import keep_figures, resolution
 from mmjax.reports.sweep import report_sweep
 from mmjax.reports.tune import loss_curve_figure, report_tune
 from mmjax.store.files import file_kind
@@ -50,15 +50,15 @@ def parse_formats(formats) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
-def report(path, out_dir=None, formats=FORMATS) -> list[str]:
-    """The report of a results file (written next to it unless `out_dir`): figures (PNG) and markdown
-    tables, ``report.html`` if "html" in `formats`, ``report.pdf`` (and a vector PDF beside each PNG) if
-    "pdf". "md" alone writes the figures and tables only. Returns the paths written."""
+def report(path, out_dir=None, formats=FORMATS, dpi: float | None = None) -> list[str]:
+    """The report of a results file (written next to it unless `out_dir`): figures (PNG at `dpi`, default
+    `style.DPI`) and markdown tables, ``report.html`` if "html" in `formats`, ``report.pdf`` (and a vector
+    PDF beside each PNG) if "pdf". "md" alone writes the figures and tables only. Returns the paths written."""
     formats = parse_formats(formats)
     kind = file_kind(path)
     build = DOCUMENTS[kind]
     out = Path(out_dir) if out_dir is not None else Path(path).parent
-    with keep_figures() if "pdf" in formats else contextlib.nullcontext([]) as figs:
+    with resolution(dpi), keep_figures() if "pdf" in formats else contextlib.nullcontext([]) as figs:
         doc = build(Path(path), out)
         files = [Path(p) for p in doc.files]
         if "pdf" in formats:

@@ -16,8 +16,8 @@ from mmjax.reports.document import Document, Table  # noqa: E402
 from mmjax.store.files import atomic_file  # noqa: E402
 
 PAGE = (8.27, 11.69)  # A4 portrait, inches
-LINES_PER_PAGE = 78
-WIDTH = 118  # characters per line at the page font size
+LINES_PER_PAGE = 100
+WIDTH = 136  # characters per line at the page font size (6.2 pt monospace on A4)
 
 
 def _table_lines(t: Table) -> list[str]:
@@ -60,7 +60,7 @@ def write_pdf(doc: Document, figures: list, path) -> Path:
         for i in range(0, len(lines), LINES_PER_PAGE):
             fig = plt.figure(figsize=PAGE)
             chunk = [x if len(x) <= WIDTH else x[: WIDTH - 1] + "…" for x in lines[i : i + LINES_PER_PAGE]]
-            fig.text(0.05, 0.97, "\n".join(chunk), family="monospace", fontsize=6.6, va="top", ha="left")
+            fig.text(0.05, 0.97, "\n".join(chunk), family="monospace", fontsize=6.2, va="top", ha="left")
             pdf.savefig(fig)
             plt.close(fig)
         for fig in figures:

@@ -45,14 +45,21 @@ def tracking_figure(runs: dict, model: ChannelInfo, path, title: str = "", capti
             ax.plot(t, tr["q"][:, i], label=variant_label(name), **STYLES.get(name, {}))
         ax.set_ylabel(_channel_label(model, i))
         ax = axes[i, 1]
+        lows = []
         for name, tr in runs.items():
             err = np.abs(np.asarray(tr["q"][:, i]) - np.asarray(tr["q_d"][:, i]))
             ax.semilogy(t, np.maximum(err, 1e-12), label=variant_label(name), **STYLES.get(name, {}))
+            positive = err[1:][err[1:] > 0]
+            if positive.size:
+                lows.append(np.percentile(positive, 1))
+        if lows:  # the error starts at exactly 0: keep the axis on the run, not on 1e-12
+            ax.set_ylim(bottom=max(min(lows) / 3, 1e-12))
         ax.set_ylabel(f"|z1| [{model.units[i]}]")
         ax.grid(True, which="major", alpha=0.3)
     axes[0, 0].set_title("Position tracking")
     axes[0, 1].set_title("Tracking error |q − q_d|")
-    axes[0, 1].legend(**OUTSIDE)
+    h0, l0 = axes[0, 0].get_legend_handles_labels()
+    axes[0, 1].legend(h0, l0, **OUTSIDE)
     for ax in axes[:, 0]:
         ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
@@ -248,8 +255,9 @@ def summary_text(cfg: dict, channels: ChannelInfo, metrics: dict, compile_second
     for variant, m in metrics.items():
         lines.append(f"{variant:>5}: tracking RMS over t ∈ [{t0:g}, {T:g}] s per channel "
                      f"{channels.names}: {fmt(m['rms_z1_late'])}")  # fmt: skip
-        lines.append(f"{'':>5}  disturbance-estimate RMS error over [{t0:g}, {T:g}] s: "
-                     f"{fmt(m['rms_obs_error_late'])}")  # fmt: skip
+        if variant != ObserverKind.NONE:  # no observer, no estimate
+            lines.append(f"{'':>5}  disturbance-estimate RMS error over [{t0:g}, {T:g}] s: "
+                         f"{fmt(m['rms_obs_error_late'])}")  # fmt: skip
         settle = float(m["settling_time"])
         settled = f"settling time {settle:.3f} s" if np.isfinite(settle) else "did not settle"
         lines.append(f"{'':>5}  peak |τ| {fmt(m['peak_tau'])}, {settled}, status {Status(int(m['status'])).label}")

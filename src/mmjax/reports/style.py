@@ -60,6 +60,21 @@ def add_caption(fig, text: str, width: int = 150) -> None:
         fig.mmjax_caption_lines = textwrap.fill(text, width).count("\n") + 1
 
 
+_DPI: list = []  # while `resolution` is open: the PNG resolution it set
+
+
+@contextlib.contextmanager
+def resolution(dpi: float | None):
+    """While open, `save_figure` writes PNGs at `dpi` (None: `DPI`), e.g. small ones for a README."""
+    if dpi is not None and not 20 <= dpi <= 600:
+        raise ValueError(f"--dpi: expected a resolution between 20 and 600, got {dpi:g}")
+    _DPI.append(dpi or DPI)
+    try:
+        yield
+    finally:
+        _DPI.pop()
+
+
 _KEPT: list = []  # while `keep_figures` is open: the list its saved figures go to, open
 
 
@@ -86,7 +101,7 @@ def save_figure(fig, path, tight: bool = True) -> Path:
     if tight:
         foot = (0.16 + 0.13 * lines) / fig.get_figheight() if lines else 0.0
         fig.tight_layout(rect=(0, foot, 1, 1))
-    fig.savefig(path, dpi=DPI)
+    fig.savefig(path, dpi=_DPI[-1] if _DPI else DPI)
     if _KEPT:
         fig.savefig(path.with_suffix(".pdf"))
         _KEPT[-1].append(fig)
