@@ -23,19 +23,13 @@ from mmjax.engine.runner import RunStats
 from mmjax.reports import montecarlo as mc_report
 from mmjax.reports import sweep as sweep_report
 from mmjax.reports import tune as tune_report
+from mmjax.reports.document import provenance
 from mmjax.reports.simulation import summary_text as simulation_summary
-from mmjax.runtime import PROVENANCE_KEYS
 from mmjax.store.files import file_kind, read_channels
 from mmjax.store.montecarlo import read_mc
 from mmjax.store.simulation import read_simulation
 from mmjax.store.sweep import read_sweep
 from mmjax.store.tune import read_tune
-
-PROVENANCE = (*PROVENANCE_KEYS, "end_time", "merged_from", "partial")
-
-
-def _provenance(attrs) -> dict:
-    return {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items() if k in PROVENANCE}
 
 
 @dataclasses.dataclass
@@ -179,9 +173,7 @@ class ReplayResult(Result):
 
 
 def _common(data, path) -> dict:
-    return dict(
-        path=Path(path), config=data.cfg, provenance=_provenance(data.attrs), channels=read_channels(data.attrs)
-    )
+    return dict(path=Path(path), config=data.cfg, provenance=provenance(data.attrs), channels=read_channels(data.attrs))
 
 
 def load(path, figures=(), times: RunStats | None = None):
