@@ -75,7 +75,7 @@ class Document:
     def header_markdown(self) -> str:
         """The conditions and P(failure), as the top of every markdown table file."""
         out = [f"# {self.title}", "", f"From `{self.source}`.", "", "## Conditions", "",
-               Table(["", ""], [[k, v] for k, v in self.conditions], align="ll").markdown()]  # fmt: skip
+               Table(["condition", "value"], [[k, v] for k, v in self.conditions], align="ll").markdown()]  # fmt: skip
         if self.failure is not None:
             out += ["## P(failure)", "", self.failure.markdown()]
         return "\n".join(out)
@@ -121,8 +121,10 @@ def uncertainty_text(unc: dict) -> str:
     return "; ".join(parts) or "none (nominal plant)"
 
 
-def condition_rows(cfg: dict, samples: int | str | None = None, gains: dict | None = None) -> list[tuple[str, str]]:
-    """(label, value) rows: model, uncertainty box, samples, horizon, dt, gains, observer, failure spec."""
+def condition_rows(cfg: dict, samples: int | str | None = None, gains: dict | None = None,
+                   failure: bool = True) -> list[tuple[str, str]]:  # fmt: skip
+    """(label, value) rows: model, uncertainty box, samples, horizon, dt, gains, observer, failure spec
+    (if `failure`)."""
     sim, ctl, obs = cfg["simulation"], cfg["controller"], cfg["observer"]
     model = cfg["model"]["name"] if isinstance(cfg["model"], dict) else str(cfg["model"])
     T, t0 = float(sim["horizon"]), float(sim["transient"])
@@ -141,7 +143,7 @@ def condition_rows(cfg: dict, samples: int | str | None = None, gains: dict | No
                                            else f"bandwidth {obs['bandwidth']:g} rad/s")),
     ]  # fmt: skip
     mc = cfg.get("mc") or {}
-    if mc.get("failure"):
+    if failure and mc.get("failure"):
         rows.append(("failure spec", f"{mc['failure']} (or diverged / non-finite); "
                      f"{100 * mc.get('confidence', 0.95):g} % Clopper–Pearson intervals"))  # fmt: skip
     return rows

@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mmjax.analysis.statistics import unit_of  # noqa: E402
-from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, PER_CHANNEL_METRICS, ChannelInfo  # noqa: E402
+from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, ChannelInfo  # noqa: E402
 from mmjax.domain.choices import ObserverKind, Status, variant_label  # noqa: E402
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance  # noqa: E402
 from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, save_figure  # noqa: E402
@@ -217,24 +217,25 @@ def document(path, out_dir=None) -> Document:
     figs = simulation_figures(data.trajectories, data.channels, out, label, conditions_caption(cfg))
     ch = data.channels
     units = ch.metric_units()
-    rows = []
+    per_rows, run_rows = [], []
     for v, m in data.metrics.items():
-        for name in ("rms_z1_late", "max_z1_late", "peak_tau", "chattering", "rms_obs_error_late", "settling_time",
-                     "rms_base_error_late"):  # fmt: skip
-            if name not in m or (v == ObserverKind.NONE and name in OBSERVER_METRICS):
-                continue
-            vals = np.atleast_1d(np.asarray(m[name], float))
-            for j, x in enumerate(vals):
-                chn = ch.names[j] if vals.size == ch.n and name in PER_CHANNEL_METRICS else ""
-                unit = unit_of(units, name, j if chn else None)
-                text = "did not settle" if name == "settling_time" and not np.isfinite(x) else f"{x:.4g}"
-                rows.append([variant_label(v), name, chn, unit, text])
-        rows.append([variant_label(v), "status", "", "", Status(int(m["status"])).label])
-    table = Table(["run", "metric", "channel", "unit", "value"], rows, "Metrics of each run", align="llllr")
+        for name in ("rms_z1_late", "max_z1_late", "peak_tau", "chattering", "rms_obs_error_late"):
+            if name in m and not (v == ObserverKind.NONE and name in OBSERVER_METRICS):
+                vals = np.atleast_1d(np.asarray(m[name], float))
+                unit = ", ".join(dict.fromkeys(unit_of(units, name, j) for j in range(ch.n)))
+                per_rows.append([variant_label(v), name, unit, *(f"{x:.4g}" for x in vals)])
+        settle = float(m["settling_time"])
+        base = f"{float(m['rms_base_error_late']):.4g}" if "rms_base_error_late" in m else "—"
+        run_rows.append([variant_label(v), f"{settle:.4g}" if np.isfinite(settle) else "did not settle", base,
+                         Status(int(m["status"])).label])  # fmt: skip
+    tables = [Table(["run", "metric", "unit", *ch.names], per_rows, "Per channel", align="lll" + "r" * ch.n),
+              Table(["run", "settling time [s]", "base position error RMS, late [m]", "status"], run_rows,
+                    "Per run", align="lrrl")]  # fmt: skip
     text = [f"{n}: {METRIC_INFO[n][1]}." for n in ("rms_z1_late", "max_z1_late", "peak_tau", "chattering")]
     figures = [Figure(Path(p), FIG_CAPTIONS.get(Path(p).stem, "")) for p in figs]
-    return Document(f"Simulation: {cfg['run']['name']}", "simulate", Path(path), condition_rows(cfg, "1 (nominal)"),
-                    None, [Section("Metrics", text, [table]), Section("Figures", figures=figures)],
+    conditions = condition_rows(cfg, "1 (nominal)", failure=False)
+    sections = [Section("Metrics", [" ".join(text)], tables), Section("Figures", figures=figures)]
+    return Document(f"Simulation: {cfg['run']['name']}", "simulate", Path(path), conditions, None, sections,
                     provenance(data.attrs), [Path(p) for p in figs])  # fmt: skip
 
 
