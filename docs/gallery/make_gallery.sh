@@ -13,7 +13,7 @@ mmjax -q mc sweeps/mc_paper_mass20_payload_multisine.toml --samples 256 --out $R
 small $R/mc/mc.h5 && cp $R/mc/small/hist_rms_total_late.png $G/mc_hist_rms_total_late.png
 
 mmjax -q sweep sweeps/sweep_c1_k.toml --samples 16 --set simulation.horizon=2 --set simulation.transient=1 --out $R/c1k
-small $R/c1k/sweep.h5 && cp $R/c1k/small/heatmap_failure_c1_k.png $G/sweep_heatmap_failure_c1_k.png
+small $R/c1k/sweep.h5 && cp $R/c1k/small/heatmap_p95_rms_total_late_c1_k.png $G/sweep_heatmap_p95_c1_k.png
 
 mmjax -q sweep sweeps/sweep_bandwidth_disturbance.toml --samples 16 --set simulation.horizon=2 \
     --set simulation.transient=1 --out $R/bw

@@ -38,6 +38,7 @@ from mmjax.store.files import ConfigMismatch, OutputError, ResultsFileError
 from mmjax.store.montecarlo import merge_mc
 
 Config = Mapping | str | os.PathLike | None
+JOB_FORMATS = ("html", "md")  # what a job's own report writes (`report` adds report.pdf)
 
 
 def _spec(config: Config, overrides, samples: int | None = None, section: str | None = None) -> RunSpec:
@@ -86,7 +87,7 @@ def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrid
     """
     spec = _spec(config, overrides, samples)
     stats = run_monte_carlo(spec, out, shard=shard, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
-    figs = reports.report_mc(stats.path, output_folder(spec, out)) if report and stats.complete else []
+    figs = reports.report(stats.path, output_folder(spec, out), JOB_FORMATS) if report and stats.complete else []
     return load(stats.path, [Path(p) for p in figs], stats)
 
 
@@ -99,7 +100,7 @@ def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Se
     """
     spec = _spec(config, overrides, samples, section="sweep")
     stats = run_sweep(make_sweep_plan(spec), out, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
-    figs = reports.report_sweep(stats.path, output_folder(spec, out)) if report and stats.complete else []
+    figs = reports.report(stats.path, output_folder(spec, out), JOB_FORMATS) if report and stats.complete else []
     return load(stats.path, [Path(p) for p in figs], stats)
 
 
@@ -108,7 +109,7 @@ def tune(config: Config, *, out=None, overrides: Sequence[str] | None = None, pr
     """Gradient tuning of the gains through the rollout (optax): ``tune.h5``, tuned TOML, loss curve."""
     spec = _spec(config, overrides, section="tune")
     run = run_tune(spec, out, progress=progress, overwrite=overwrite)
-    figs = reports.report_tune(run.path, output_folder(spec, out)) if report else []
+    figs = reports.report(run.path, output_folder(spec, out), JOB_FORMATS) if report else []
     return load(run.path, [Path(p) for p in figs])
 
 
