@@ -109,9 +109,9 @@ def document(path, out_dir=None) -> Document:
         sections.append(Section("Robustness margins", tables=tables))
     sections += [
         Section("Heatmaps", [f"One panel per variant; the other axes held at each variant's best point. {cap}."],
-                figures=[Figure(p, Path(p).stem) for p in heat]),
-        Section("Along the uncertainty scales", figures=[Figure(p, Path(p).stem) for p in lines]),
-        Section("Margin figures", figures=[Figure(p, Path(p).stem) for p in margin_figs]),
+                figures=[Figure(p, _caption(p)) for p in heat]),
+        Section("Along the uncertainty scales", figures=[Figure(p, _caption(p)) for p in lines]),
+        Section("Margin figures", figures=[Figure(p, _caption(p)) for p in margin_figs]),
     ]  # fmt: skip
     sections = [s for s in sections if s.tables or s.figures]
     doc = Document(f"Sweep: {cfg['run']['name']}", "sweep", Path(path), conditions, None, sections,
@@ -126,6 +126,17 @@ def document(path, out_dir=None) -> Document:
     md.write_text("\n".join(body), encoding="utf-8")
     doc.files = [*files, md]
     return doc
+
+
+def _caption(path) -> str:
+    """What a sweep figure shows, from its file name."""
+    stem = Path(path).stem
+    kind, _, rest = stem.partition("_")
+    words = {"heatmap": "Heatmap (star: the best point of the statistic shown; circle: as configured; green: the "
+                        "failure spec where it falls on the axes).",
+             "lines": "P(failure) and the statistic along the axis, with their intervals.",
+             "margin": "Robustness margin: the largest scale with P(failure) ≤ level, with its interval."}  # fmt: skip
+    return f"{words.get(kind, '')} ({rest})" if kind in words else stem
 
 
 def point_table(data: SweepData) -> Table:
