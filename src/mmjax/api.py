@@ -16,6 +16,7 @@ from pathlib import Path
 from mmjax import reports
 from mmjax.config import ConfigError, ConfigFileError
 from mmjax.domain.catalog import ChannelInfo
+from mmjax.domain.choices import variant_label
 from mmjax.engine.lock import FolderLocked
 from mmjax.engine.runner import output_folder
 from mmjax.engine.spec import RunSpec, resolve_config
@@ -24,6 +25,7 @@ from mmjax.jobs.simulate import run_simulation
 from mmjax.jobs.sweep import make_sweep_plan, run_sweep
 from mmjax.jobs.tune import run_tune
 from mmjax.reports.simulation import simulation_figures
+from mmjax.reports.style import conditions_caption
 from mmjax.results import (
     MonteCarloResult,
     ReplayResult,
@@ -36,6 +38,7 @@ from mmjax.store.files import ConfigMismatch, OutputError, ResultsFileError
 from mmjax.store.montecarlo import merge_mc
 
 Config = Mapping | str | os.PathLike | None
+JOB_FORMATS = ("html", "md")  # what a job's own report writes (`report` adds report.pdf)
 
 
 def _spec(config: Config, overrides, samples: int | None = None, section: str | None = None) -> RunSpec:
@@ -62,7 +65,9 @@ def simulate(config: Config = None, *, out=None, overrides: Sequence[str] | None
     if figures:
         folder = output_folder(spec, out)
         folder.mkdir(parents=True, exist_ok=True)
-        figs = [Path(p) for p in simulation_figures(run.trajectories, ChannelInfo.of(spec.model), folder)]
+        label = " vs ".join(variant_label(v) for v in run.trajectories)
+        figs = [Path(p) for p in simulation_figures(run.trajectories, ChannelInfo.of(spec.model), folder, label,
+                                                    conditions_caption(spec.config))]  # fmt: skip
     if write:
         result = load(run.path, figs)
     else:
@@ -82,7 +87,7 @@ def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrid
     """
     spec = _spec(config, overrides, samples)
     stats = run_monte_carlo(spec, out, shard=shard, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
-    figs = reports.report_mc(stats.path, output_folder(spec, out)) if report and stats.complete else []
+    figs = reports.report(stats.path, output_folder(spec, out), JOB_FORMATS) if report and stats.complete else []
     return load(stats.path, [Path(p) for p in figs], stats)
 
 
@@ -95,7 +100,7 @@ def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Se
     """
     spec = _spec(config, overrides, samples, section="sweep")
     stats = run_sweep(make_sweep_plan(spec), out, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
-    figs = reports.report_sweep(stats.path, output_folder(spec, out)) if report and stats.complete else []
+    figs = reports.report(stats.path, output_folder(spec, out), JOB_FORMATS) if report and stats.complete else []
     return load(stats.path, [Path(p) for p in figs], stats)
 
 
@@ -104,13 +109,15 @@ def tune(config: Config, *, out=None, overrides: Sequence[str] | None = None, pr
     """Gradient tuning of the gains through the rollout (optax): ``tune.h5``, tuned TOML, loss curve."""
     spec = _spec(config, overrides, section="tune")
     run = run_tune(spec, out, progress=progress, overwrite=overwrite)
-    figs = reports.report_tune(run.path, output_folder(spec, out)) if report else []
+    figs = reports.report(run.path, output_folder(spec, out), JOB_FORMATS) if report else []
     return load(run.path, [Path(p) for p in figs])
 
 
-def report(path, out=None) -> list[Path]:
-    """Every figure and table of a results file of any kind (next to it unless `out`)."""
-    return [Path(p) for p in reports.report(path, out)]
+def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: float | None = None) -> list[Path]:
+    """The report of a results file of any kind (next to it unless `out`): figures, markdown tables,
+    ``report.html`` (self-contained) and ``report.pdf`` (vector); `formats`: any of "html", "pdf", "md"
+    (a list or "html,pdf"; "md" alone: figures and tables only); dpi: of the PNGs (default 130)."""
+    return [Path(p) for p in reports.report(path, out, formats, dpi)]
 
 
 def replay(path, sample: int, *, variant: str | None = None, out=None, figures: bool = True) -> ReplayResult:
@@ -120,7 +127,9 @@ def replay(path, sample: int, *, variant: str | None = None, out=None, figures: 
     if figures:
         folder = Path(out) if out is not None else Path(path).parent / f"replay_{r.variant}_{sample}"
         folder.mkdir(parents=True, exist_ok=True)
-        figs = [Path(p) for p in simulation_figures({r.variant: r.trajectory}, r.channels, folder)]
+        title = f"sample {sample} of {Path(path).name} ({variant_label(r.variant)})"
+        caption = conditions_caption(r.config, extra=f"replayed sample {sample}")
+        figs = [Path(p) for p in simulation_figures({r.variant: r.trajectory}, r.channels, folder, title, caption)]
     return ReplayResult(Path(path), r.config, {}, r.channels, figs, sample=sample, variant=r.variant,
                         trajectory=r.trajectory, metrics=r.metrics, stored=r.stored)  # fmt: skip
 
