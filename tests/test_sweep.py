@@ -249,7 +249,7 @@ def test_file_layout_dimension_scales_and_point_statistics(grid_run):
         assert f.attrs["kind"] == "mmjax.sweep" and list(f.attrs["point_dims"]) == ["c1", "h"]
         m = f["ndo/metrics/rms_z1_late"]
         assert m.shape == (2, 3, 3, 3)  # c1 × h × sample × channel
-        assert [m.dims[i][0].name for i in range(4)] == ["/c1", "/h", "/sample", "/channel"]
+        assert [m.dims[i][0].name for i in range(4)] == ["/c1_axis", "/h_axis", "/sample", "/channel"]
         np.testing.assert_array_equal(f["h"][()], [0.01, 0.2, 20.0])
         s = f["ndo/stats/rms_total_late"]
         assert s.shape == (2, 3, 7) and s.dims[2][0].name == "/statistic"

@@ -53,6 +53,14 @@ class Result:
         kind = (METRIC_INFO.get(name) or TRAJECTORY_INFO.get(name) or (DRAW_UNITS.get(name, ""),))[0]
         return self.channels.unit(kind)
 
+    def to_xarray(self):
+        """The results file as an ``xarray.DataTree`` (read lazily; ``.load()`` reads it all): every group,
+        dimensions named (sample, channel, statistic, t, step, sweep axes), channel names as str
+        coordinates, ``units`` and ``long_name`` on every variable."""
+        import xarray  # lazily: only this method needs it
+
+        return xarray.open_datatree(self.path, engine="h5netcdf")
+
 
 def _statistics(metrics: dict) -> dict:
     """name -> {stat: value ((n,) for per-channel metrics)} over the finished samples."""

@@ -95,6 +95,31 @@ def draw_info(name: str) -> tuple[str, str]:
     return DRAW_UNITS.get(name, ""), name.replace("_", " ")
 
 
+# ----------------------------------------------------------------------------- dimensions
+# the names of the axes after the leading ones (sample, sweep point, time) of what results files store;
+# netCDF dimensions, see mmjax.store.files.put
+DRAW_MODE_DIMS = {"multisine": "multisine_mode", "noise": "noise_mode", "step": "disturbance_step"}
+POSE_DIM = "pose_component"  # (x, y, ψ) of a base pose
+
+
+def metric_dims(name: str) -> tuple[str, ...]:
+    """Trailing dimensions of a metric: ``("channel",)`` for per-channel metrics, else none."""
+    return ("channel",) if name in PER_CHANNEL_METRICS else ()
+
+
+def draw_dims(name: str, ndim: int) -> tuple[str, ...]:
+    """Trailing dimensions of a drawn quantity with `ndim` trailing axes (per channel, per mode)."""
+    if name == "pose0":
+        return (POSE_DIM,)[:ndim]
+    mode = DRAW_MODE_DIMS.get(name.split("_", 1)[0])
+    return (("channel", mode) if mode else ("channel",))[:ndim]
+
+
+def trajectory_dims(name: str, ndim: int) -> tuple[str, ...]:
+    """Dimensions of a recorded signal: time ``t``, then the channel (or pose component)."""
+    return ("t", POSE_DIM if name.startswith("pose") else "channel")[:ndim]
+
+
 # ----------------------------------------------------------------------------- gains and scales
 GAIN_NAMES = ("c1", "k", "h", "eta", "phi", "L0")
 GAIN_UNITS = {"c1": "1/s", "k": "1/s", "h": "1/s", "eta": "qdd", "phi": "qd", "L0": "M/s"}
@@ -111,6 +136,8 @@ def unit_text(kind: str, units: Sequence[str], torque_units: Sequence[str]) -> s
         return ", ".join(units)
     if kind == "qd":
         return ", ".join(f"{u}/s" for u in units)
+    if kind == "qdd":
+        return ", ".join(f"{u}/s^2" for u in units)
     if kind == "tau":
         return ", ".join(torque_units)
     if kind == "pose":

@@ -8,8 +8,9 @@
   (kind, schema_version, config JSON and hash, provenance, channel names and units).
 - `open_results(path, kind)`: open a results file for reading, with a clear
   error naming the file when it is missing, not HDF5, truncated or another kind.
-- `put` writes a dataset with its units and description; `rows_from_chunks`
-  lays the journal's chunks out as per-row arrays.
+- `put` writes a dataset with its units, description and named dimensions (`dimension_scale`:
+  a coordinate axis), so xarray and netCDF tools open every group; `rows_from_chunks` lays the
+  journal's chunks out as per-row arrays.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ from mmjax.config import config_hash, differences, from_json, to_json
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import NOT_RUN
 
-SCHEMA_VERSION = 1  # of the file layouts; readers accept files without the attribute as version 1
+SCHEMA_VERSION = 2  # of the file layouts; readers accept files without the attribute as version 1
+# 2: every axis a named netCDF dimension (see `put`), string coordinates UTF-8; the datasets of 1 kept
 KINDS = ("mmjax.simulate", "mmjax.mc", "mmjax.sweep", "mmjax.tune")
 
 
@@ -177,9 +179,53 @@ def open_results(path, kind: str | None = None) -> Iterator[h5py.File]:
         f.close()
 
 
+# ----------------------------------------------------------------------------- datasets and dimensions
+# Every dataset's axes are named netCDF dimensions (HDF5 dimension scales), so that
+# ``xarray.open_datatree(path, engine="h5netcdf")`` and netCDF tools open every group: a dimension
+# with coordinates (sample, channel, statistic, step, t, sweep axes) is a 1-D dataset made a scale
+# (`dimension_scale`); one without (chunk, multisine_mode, ...) a netCDF "dimension but not a
+# variable", made at the root when first used. Variables carry CF-style ``units`` and ``long_name``.
+
+NOT_A_VARIABLE = "This is a netCDF dimension but not a netCDF variable."
+
+
+def find_dimension(group: h5py.Group, name: str) -> h5py.Dataset | None:
+    """The dimension scale `name` visible from `group` (in it or an ancestor, as netCDF scopes them)."""
+    while True:
+        obj = group.get(name)
+        if isinstance(obj, h5py.Dataset) and obj.is_scale:
+            return obj
+        if group.name == "/":
+            return None
+        group = group.parent
+
+
+def dimension(f: h5py.Group, name: str, size: int) -> h5py.Dataset:
+    """The dimension `name` of `size` entries visible from `f`; made at the root (no coordinates) if missing."""
+    ds = find_dimension(f, name)
+    if ds is None:
+        ds = f.file.create_dataset(name, shape=(size,), dtype="f4")
+        ds.make_scale(f"{NOT_A_VARIABLE}{size:10d}")
+    if len(ds) != size:
+        raise ValueError(f"{f.name}: dimension {name!r} has {len(ds)} entries, not {size}")
+    return ds
+
+
+def annotate(ds: h5py.Dataset, units: str | None, description: str | None) -> None:
+    """CF-style ``units`` ("1": dimensionless or a count) and ``long_name`` (and ``description``)."""
+    ds.attrs["units"] = "1" if units in (None, "") else units
+    ds.attrs["long_name"] = description or ds.name.rsplit("/", 1)[-1]
+    if description:
+        ds.attrs["description"] = description
+
+
 def put(f: h5py.File, name: str, data, units: str | None = None, description: str | None = None,
-        chunk_rows: int | None = None, **attrs) -> h5py.Dataset:  # fmt: skip
-    """A dataset (gzip-compressed when large, chunked by `chunk_rows` rows) with units and description."""
+        chunk_rows: int | None = None, dims: tuple[str, ...] = (), **attrs) -> h5py.Dataset:  # fmt: skip
+    """A dataset (gzip-compressed when large, chunked by `chunk_rows` rows) with units and description.
+
+    dims: the names of its axes, first to last (`dimension` makes those not yet in the file); an
+    axis not named gets its own dimension ``<name>_dim<i>``. Name them all.
+    """
     data = np.asarray(data)
     kw = {}
     if data.size > 64:
@@ -187,20 +233,33 @@ def put(f: h5py.File, name: str, data, units: str | None = None, description: st
         if chunk_rows:
             kw["chunks"] = (min(chunk_rows, data.shape[0]), *data.shape[1:])
     ds = f.create_dataset(name, data=data, **kw)
-    if units is not None:
-        ds.attrs["units"] = units
-    if description is not None:
-        ds.attrs["description"] = description
+    annotate(ds, units, description)
     ds.attrs.update(attrs)
+    dims = tuple(dims)
+    if len(dims) > data.ndim:
+        raise ValueError(f"{ds.name}: {len(dims)} dimension names {dims} for {data.ndim} axes")
+    base = ds.name.rsplit("/", 1)[-1]
+    shadow = find_dimension(ds.parent, base)
+    if shadow is not None:  # xarray would show that coordinate in place of this variable
+        raise ValueError(f"{ds.name}: the dimension {shadow.name!r} has its name; rename one of them")
+    dims += tuple(f"{base}_dim{i}" for i in range(len(dims), data.ndim))
+    for i, d in enumerate(dims):
+        ds.dims[i].attach_scale(dimension(ds.parent, d, data.shape[i]))
     return ds
 
 
-def dimension_scale(f: h5py.File, name: str, values, description: str = "") -> h5py.Dataset:
-    """A 1-D dataset made a dimension scale named `name` (so xarray names the axis)."""
-    ds = f.create_dataset(name, data=values)
-    ds.make_scale(name)
-    if description:
-        ds.attrs["description"] = description
+def dimension_scale(f: h5py.File, name: str, values, description: str = "", units: str | None = None
+                    ) -> h5py.Dataset:  # fmt: skip
+    """A 1-D dataset made the dimension scale named after it (its last path part), so xarray names the
+    axis and uses `values` as its coordinates (strings: variable-length UTF-8)."""
+    values = np.asarray(values)
+    if values.dtype.kind in "USO":
+        text = [v.decode() if isinstance(v, bytes) else str(v) for v in values.tolist()]
+        ds = f.create_dataset(name, data=text, dtype=h5py.string_dtype())
+    else:
+        ds = f.create_dataset(name, data=values)
+    ds.make_scale(name.rsplit("/", 1)[-1])
+    annotate(ds, units, description)
     return ds
 
 

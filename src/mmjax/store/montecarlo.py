@@ -1,10 +1,10 @@
 """Monte Carlo results files (``mc.h5``): assemble from chunks, read back, merge shards.
 
-Layout (plain h5py; dimension scales so xarray can name axes)::
+Layout (h5py; every axis a named dimension, see `mmjax.store.files.put`, so xarray opens it)::
 
     attrs: kind="mmjax.mc", schema_version, config (JSON), config_hash, provenance, n_samples,
            chunk_size, channels, channel_units, input_units, complete, n_chunks_done
-    /sample (N,), /channel (n,)               dimension scales
+    /sample (N,), /channel (n,), /statistic (7,)   dimension scales (coordinates)
     /chunks_done (n_chunks,) bool             which chunks are in the file
     /draws/<name> (N, ...)                    per-sample drawn parameters and disturbances
     /<variant>/metrics/<name> (N[, n])        per-sample metrics (variant: ndo | none)
@@ -25,7 +25,8 @@ import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, worst_index
-from mmjax.domain.catalog import METRIC_INFO, NOT_SUMMARIZED, STATISTICS, ChannelInfo, draw_info
+from mmjax.domain.catalog import METRIC_INFO, NOT_SUMMARIZED, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
+from mmjax.domain.choices import variant_label
 from mmjax.runtime import PROVENANCE_KEYS, now
 from mmjax.store.files import (
     atomic_h5,
@@ -65,29 +66,33 @@ def write_mc_file(
         write_header(f, KIND, cfg, prov, channels, n_samples=n_samples, chunk_size=chunk_size, complete=complete,
                      n_chunks_done=int(done.sum()))  # fmt: skip
         f.attrs["end_time"] = now()
-        sample = dimension_scale(f, "sample", np.arange(n_samples))
-        channel = dimension_scale(f, "channel", np.array(channels.names, dtype="S"))
-        f.create_dataset("chunks_done", data=done)
+        dimension_scale(f, "sample", np.arange(n_samples), "Monte Carlo sample index")
+        dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
+        dimension_scale(f, "statistic", STATISTICS, "statistic over the samples")
+        put(f, "chunks_done", done, description="the chunk is in the file", dims=("chunk",))
         for key, arr in data.items():
             name = key.rsplit("/", 1)[1]
-            unit, desc = draw_info(name) if key.startswith("draws/") else METRIC_INFO[name]
-            ds = put(f, key, arr, channels.unit(unit), desc, chunk_rows=chunk_size)
-            ds.dims[0].attach_scale(sample)
-            if arr.ndim == 2 and arr.shape[1] == channels.n:
-                ds.dims[1].attach_scale(channel)
+            if key.startswith("draws/"):
+                (unit, desc), trailing = draw_info(name), draw_dims(name, arr.ndim - 1)
+            else:
+                (unit, desc), trailing = METRIC_INFO[name], metric_dims(name)
+            put(f, key, arr, channels.unit(unit), desc, chunk_rows=chunk_size, dims=("sample", *trailing))
         for v in variants:
             g = f[v]
+            g.attrs["label"] = variant_label(v)
             metrics = {k: data[f"{v}/metrics/{k}"][rows_done] for k in metric_schema}
             if not rows_done.any():
                 continue
             for k in metric_schema:
                 if k in NOT_SUMMARIZED:
                     continue
-                s = g.create_dataset(f"stats/{k}", data=batch_statistics(metrics[k]))
-                s.attrs["statistics"] = list(STATISTICS)
-                s.attrs["n_finite"] = np.isfinite(metrics[k]).sum(0)  # the samples each statistic is over
+                unit, desc = METRIC_INFO[k]
+                put(g, f"stats/{k}", batch_statistics(metrics[k]), channels.unit(unit), f"statistics of: {desc}",
+                    dims=("statistic", *metric_dims(k)), statistics=list(STATISTICS),
+                    n_finite=np.isfinite(metrics[k]).sum(0))  # the samples each statistic is over  # fmt: skip
                 # the global sample index (rows not in this file are NaN, never the worst)
-                g.create_dataset(f"worst/{k}", data=worst_index(data[f"{v}/metrics/{k}"]))
+                put(g, f"worst/{k}", worst_index(data[f"{v}/metrics/{k}"]), dims=metric_dims(k),
+                    description=f"sample index of the largest {k}")  # fmt: skip
             est = failure_probability(metrics, cfg["mc"]["failure"], cfg["mc"]["confidence"], channels=channels.names)
             g.attrs.update({"failure_spec": cfg["mc"]["failure"], "failure_k": est.k, "failure_n": est.n,
                             "failure_p": est.p_hat, "failure_ci_low": est.lo, "failure_ci_high": est.hi,

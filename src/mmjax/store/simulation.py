@@ -2,6 +2,8 @@
 
 attrs: kind="mmjax.simulate", schema_version, config (JSON), config_hash, provenance,
        channels, channel_units, input_units, end_time
+/channel (n,)                     dimension scale (coordinates); every axis a named dimension
+/<variant>/t (T,)                 time, the dimension scale ``t`` of the variant's trajectories
 /<variant>/<signal> (T, ...)      trajectories (t, q, qd, q_d, tau, d_hat, ...; mmjax.domain.catalog)
 /<variant>/metrics/<name> ([n])   metrics of the run
 """
@@ -11,11 +13,13 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import h5py
 import numpy as np
 
-from mmjax.domain.catalog import METRIC_INFO, TRAJECTORY_INFO, ChannelInfo
+from mmjax.domain.catalog import METRIC_INFO, TRAJECTORY_INFO, ChannelInfo, metric_dims, trajectory_dims
+from mmjax.domain.choices import variant_label
 from mmjax.runtime import now
-from mmjax.store.files import atomic_h5, open_results, put, read_channels, read_config, write_header
+from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, read_channels, read_config, write_header
 
 KIND = "mmjax.simulate"
 
@@ -27,14 +31,19 @@ def write_simulation(path, cfg: dict, prov: dict, channels: ChannelInfo, runs: d
     """
     with atomic_h5(path) as f:
         write_header(f, KIND, cfg, prov, channels)
+        dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
         for variant, (traj, metrics) in runs.items():
+            f.create_group(variant).attrs["label"] = variant_label(variant)
+            dimension_scale(f, f"{variant}/t", traj["t"], TRAJECTORY_INFO["t"][1], "s")
             for name, arr in traj.items():
+                if name == "t":
+                    continue
                 unit, desc = TRAJECTORY_INFO.get(name, ("", name))
-                put(f, f"{variant}/{name}", arr, channels.unit(unit), desc)
+                arr = np.asarray(arr)
+                put(f, f"{variant}/{name}", arr, channels.unit(unit), desc, dims=trajectory_dims(name, arr.ndim))
             for name, val in metrics.items():
                 unit, desc = METRIC_INFO[name]
-                f.create_dataset(f"{variant}/metrics/{name}", data=np.asarray(val))
-                f[f"{variant}/metrics/{name}"].attrs.update(units=channels.unit(unit), description=desc)
+                put(f, f"{variant}/metrics/{name}", val, channels.unit(unit), desc, dims=metric_dims(name))
         f.attrs["end_time"] = now()
     return Path(path)
 
@@ -52,7 +61,7 @@ class SimulationData:
 
 def read_simulation(path) -> SimulationData:
     with open_results(path, KIND) as f:
-        variants = [k for k in f if k != "metrics"]
+        variants = [k for k in f if isinstance(f[k], h5py.Group)]  # the root's datasets are dimensions
         traj = {v: {k: f[f"{v}/{k}"][()] for k in f[v] if k != "metrics"} for v in variants}
         metrics = {v: {k: f[f"{v}/metrics/{k}"][()] for k in f[f"{v}/metrics"]} for v in variants}
         return SimulationData(read_config(f.attrs), read_channels(f.attrs), traj, metrics, dict(f.attrs))

@@ -1,14 +1,15 @@
 """Sweep results files: assemble from chunks, read back, per-point statistics, robustness margins.
 
-Layout of ``sweep.h5`` (plain h5py; dimension scales so xarray can name the axes).
+Layout of ``sweep.h5`` (h5py; every axis a named dimension, see `mmjax.store.files.put`, so xarray opens it).
 ``D...`` are the point dimensions: the grid axes for a grid design (one
-dimension scale per axis, e.g. ``c1`` × ``k``), else one ``point`` dimension
-with the axis values as (P,) coordinates::
+dimension scale ``<key>_axis`` per axis, e.g. ``c1_axis`` × ``h_axis``; ``/<key>``
+holds the same values), else one ``point`` dimension with the axis values as
+(P,) variables ``/<key>``::
 
     attrs: kind="mmjax.sweep", schema_version, config (JSON), config_hash, provenance, design, axes (JSON),
            point_dims, n_points, n_samples, chunk_size, common_random_numbers, channels, channel_units, input_units,
            failure_spec, confidence, complete, n_chunks_done
-    /<axis key> (n_axis,) or (P,)            axis values (grid: dimension scales)
+    /<axis key> (n_axis,) or (P,)            axis values (grid: also the dimension scale /<axis key>_axis)
     /point (P,), /sample (N,), /channel (n,), /statistic (7,)   dimension scales
     /chunks_done (n_chunks,) bool, /points_done (D...) bool
     /stable (D...) bool                      h (c1 + k) > 1/4 on every channel
@@ -40,7 +41,7 @@ import numpy as np
 from mmjax.analysis.sweep import design_best, point_failures, point_statistics, statistic_values
 from mmjax.config.design import SweepDesign
 from mmjax.config.sweep import Axis
-from mmjax.domain.catalog import METRIC_INFO, STATISTICS, ChannelInfo, draw_info
+from mmjax.domain.catalog import GAIN_UNITS, METRIC_INFO, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import Statistic
 from mmjax.runtime import now
@@ -74,12 +75,6 @@ class PointTables:
 
 
 # --------------------------------------------------------------------------- writing
-
-
-def _attach(ds, scales):
-    for i, s in enumerate(scales):
-        if s is not None:
-            ds.dims[i].attach_scale(s)
 
 
 def write_sweep_file(
@@ -120,54 +115,55 @@ def write_sweep_file(
                      n_samples=N, chunk_size=B, common_random_numbers=bool(sweep["common_random_numbers"]),
                      failure_spec=spec, confidence=conf, complete=complete, n_chunks_done=int(done.sum()))  # fmt: skip
         f.attrs["end_time"] = now()
-        if design.grid_shape is not None:
-            dims = [dimension_scale(f, a.key, np.asarray(a.values), a.label) for a in design.axes]
+        dims = [f"{a.key}_axis" for a in design.axes] if design.grid_shape is not None else ["point"]
+        if design.grid_shape is not None:  # not named `key`: that coordinate would shadow gains/<key>, scales/<key>
+            for a, d in zip(design.axes, dims, strict=True):
+                dimension_scale(f, d, np.asarray(a.values), a.label)
+                put(f, a.key, np.asarray(a.values), description=a.label, dims=(d,))
         else:
-            point = dimension_scale(f, "point", np.arange(P), "design point")
-            dims = [point]
+            dimension_scale(f, "point", np.arange(P), "design point")
             for j, a in enumerate(design.axes):
-                put(f, a.key, design.values[:, j], description=a.label).dims[0].attach_scale(point)
+                put(f, a.key, design.values[:, j], description=a.label, dims=("point",))
         for a in design.axes:
             f[a.key].attrs.update({"axis": a.name, "scale": a.scale, "label": a.label,
                                    "display_factor": a.display_factor})  # fmt: skip
-        sample = dimension_scale(f, "sample", np.arange(N))
-        channel = dimension_scale(f, "channel", np.array(channels.names, dtype="S"))
-        statistic = dimension_scale(f, "statistic", np.array(STATISTICS, dtype="S"))
-        nd = len(dims)
-        f.create_dataset("chunks_done", data=done)
+        dimension_scale(f, "sample", np.arange(N), "Monte Carlo sample index (the same draws at every point)")
+        dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
+        dimension_scale(f, "statistic", STATISTICS, "statistic over the samples of a point")
+        put(f, "chunks_done", done, description="the chunk is in the file", dims=("chunk",))
 
-        def put_points(name, arr, extra=(), units=None, description=None, **attrs):
-            """Dataset (D..., *extra dims...) with the point dims and the given trailing dims attached."""
-            arr = np.asarray(arr)
-            ds = put(f, name, arr, units, description, **attrs)
-            trailing = list(extra) + [None] * (arr.ndim - nd - len(extra))
-            if arr.ndim > nd + len(extra) and arr.shape[-1] == channels.n and trailing[-1] is None:
-                trailing[-1] = channel
-            _attach(ds, dims + trailing)
-            return ds
+        def put_points(name, arr, trailing=(), units=None, description=None, **attrs):
+            """Dataset (D..., *trailing) over the point dimensions."""
+            return put(f, name, arr, units, description, dims=(*dims, *trailing), **attrs)
 
         put_points("points_done", grid(rows_done.all(1)), description="every sample of the point is in the file")
         put_points("stable", grid(tables.stable), description="h (c1 + k) > 1/4 on every channel (Lyapunov condition)")
         put_points("stability_margin", grid(tables.margin), description="min over channels of h (c1 + k) - 1/4")
         for g, arr in tables.gains.items():
-            put_points(f"gains/{g}", grid(arr), description=f"gain {g} of each point")
+            put_points(f"gains/{g}", grid(arr), ["channel"], channels.unit(GAIN_UNITS[g]), f"gain {g} of each point")
         for g, arr in tables.config_gains.items():
-            put(f, f"config_gains/{g}", arr, description=f"gain {g} of the config (L0 resolved)")
+            put(f, f"config_gains/{g}", arr, channels.unit(GAIN_UNITS[g]), f"gain {g} of the config (L0 resolved)",
+                dims=("channel",))  # fmt: skip
         for s, arr in tables.scales.items():
             put_points(f"scales/{s}", grid(arr), description=f"uncertainty scale {s} of each point")
         for key, arr in data.items():
             name = key.rsplit("/", 1)[1]
-            unit, desc = draw_info(name) if key.startswith("draws/") else METRIC_INFO[name]
-            put_points(key, grid(arr), [sample], units=channels.unit(unit), description=desc)
+            if key.startswith("draws/"):
+                (unit, desc), trailing = draw_info(name), draw_dims(name, arr.ndim - 2)
+            else:
+                (unit, desc), trailing = METRIC_INFO[name], metric_dims(name)
+            put_points(key, grid(arr), ["sample", *trailing], units=channels.unit(unit), description=desc)
         for v in variants:
             g = f[v]
             g.attrs["label"] = variant_label(v)
             metrics = {k: data[f"{v}/metrics/{k}"] for k in metric_schema}
             stats, worst = point_statistics(metrics, rows_done)
             for k, st in stats.items():
-                unit = channels.unit(METRIC_INFO[k][0])
-                put_points(f"{v}/stats/{k}", grid(st), [statistic], units=unit, statistics=list(STATISTICS))
-                put_points(f"{v}/worst/{k}", grid(worst[k]), description=f"sample index of the largest {k}")
+                unit, desc = METRIC_INFO[k]
+                put_points(f"{v}/stats/{k}", grid(st), ["statistic", *metric_dims(k)], channels.unit(unit),
+                           f"statistics of: {desc}", statistics=list(STATISTICS))  # fmt: skip
+                put_points(f"{v}/worst/{k}", grid(worst[k]), metric_dims(k),
+                           description=f"sample index of the largest {k}")  # fmt: skip
             fail = point_failures(metrics, rows_done, spec, conf, channels.names)
             for k, arr in fail.items():
                 put_points(f"{v}/failure/{k}", grid(arr), description=f"{k} of P({spec}) per point")

@@ -1,15 +1,18 @@
 """Tuning results: ``tune.h5``, the tuned gains as TOML, the loss-curve figure and the default-vs-tuned report.
 
-Layout of ``tune.h5`` (plain h5py, written to a temporary name and renamed):
+Layout of ``tune.h5`` (h5py, written to a temporary name and renamed; every axis a named dimension,
+see `mmjax.store.files.put`, so xarray opens it):
 
     attrs: kind="mmjax.tune", schema_version, config (JSON), config_hash, provenance, channels, tuned (gain names),
            mode, train_switching, eval_switching, train/validation sizes, timings (s)
-    /step (S,)                               dimension scale of the optimizer steps (0 = start)
+    /step (S,), /channel (n,), /statistic (7,)   dimension scales (coordinates)
     /history/<x> (S,)                        loss, objective, peak_penalty, grad_norm, accepted, step_scale
     /history/gains/<g> (S, n)                every gain after every step
-    /history/val_step, val_loss, val_objective (C,)   validation loss curve
+    /history/val_step (C,)                   dimension scale: steps of the validation curve
+    /history/val_loss, val_objective (C,)    validation loss curve
     /gains/default/<g>, /gains/tuned/<g> (n,)
-    /train_samples (B,), /val_samples (N,)   sample indices (draws: mmjax.engine.sampling.draw_samples)
+    /train_samples (B,), /val_samples (N,)   sample indices, dimension scales
+                                             (draws: mmjax.engine.sampling.draw_samples)
     /validation/<run>/metrics/<m> (N[, n])   run = default | tuned, configured law and horizon
     /validation/<run>/stats/<m> (7[, n])     mean, std, p50, p90, p95, p99, max
 """
@@ -23,7 +26,15 @@ import numpy as np
 
 from mmjax.analysis.statistics import batch_statistics
 from mmjax.config import to_toml
-from mmjax.domain.catalog import GAIN_NAMES, GAIN_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATISTICS, ChannelInfo
+from mmjax.domain.catalog import (
+    GAIN_NAMES,
+    GAIN_UNITS,
+    METRIC_INFO,
+    NOT_SUMMARIZED,
+    STATISTICS,
+    ChannelInfo,
+    metric_dims,
+)
 from mmjax.runtime import now
 from mmjax.store.files import (
     atomic_h5,
@@ -38,6 +49,16 @@ from mmjax.store.files import (
 
 KIND = "mmjax.tune"
 HISTORY_KEYS = ("loss", "objective", "peak_penalty", "grad_norm", "accepted", "step_scale")
+HISTORY_INFO = {
+    "loss": "training loss (objective / objective at the start + peak penalty)",
+    "objective": "training objective (before normalization by its start value)",
+    "peak_penalty": "penalty on peak control input",
+    "grad_norm": "norm of the loss gradient",
+    "accepted": "the step was accepted (not divergent)",
+    "step_scale": "step-size factor (halved after a rejected step)",
+    "val_loss": "the same loss on the validation-curve samples",
+    "val_objective": "the objective on the validation-curve samples",
+}
 RUNS = ("default", "tuned")
 
 
@@ -55,29 +76,30 @@ def write_tune_file(path, cfg, prov, channels: ChannelInfo, attrs: dict, history
                      n_train=len(train_idx), n_val=len(val_idx), end_time=now(), **attrs)  # fmt: skip
         for k, v in seconds.items():
             f.attrs[f"seconds_{k}"] = float(v)
-        step = dimension_scale(f, "step", np.arange(len(h.loss)))
-        channel = dimension_scale(f, "channel", np.array(channels.names, dtype="S"))
+        dimension_scale(f, "step", np.arange(len(h.loss)), "optimizer step (0 = start)")
+        dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
+        dimension_scale(f, "statistic", STATISTICS, "statistic over the validation samples")
+        dimension_scale(f, "history/val_step", h.val_step, "step of each validation-curve point")
+        dimension_scale(f, "train_samples", np.asarray(train_idx), "sample index of each training sample")
+        dimension_scale(f, "val_samples", np.asarray(val_idx), "sample index of each validation sample")
         for k in HISTORY_KEYS:
-            put(f, f"history/{k}", getattr(h, k)).dims[0].attach_scale(step)
+            put(f, f"history/{k}", getattr(h, k), description=HISTORY_INFO[k], dims=("step",))
         for g in GAIN_NAMES:
-            ds = put(f, f"history/gains/{g}", h.gains[g], units=GAIN_UNITS[g])
-            ds.dims[0].attach_scale(step)
-            ds.dims[1].attach_scale(channel)
-            f.create_dataset(f"gains/default/{g}", data=np.asarray(getattr(gains0, g)))
-            f.create_dataset(f"gains/tuned/{g}", data=np.asarray(getattr(gains, g)))
-        for k in ("val_step", "val_loss", "val_objective"):
-            f.create_dataset(f"history/{k}", data=getattr(h, k))
-        f["history/loss"].attrs["description"] = "training loss (objective / objective at the start + peak penalty)"
-        f["history/val_loss"].attrs["description"] = "the same loss on the validation-curve samples"
-        f.create_dataset("train_samples", data=np.asarray(train_idx))
-        f.create_dataset("val_samples", data=np.asarray(val_idx))
+            unit = channels.unit(GAIN_UNITS[g])
+            put(f, f"history/gains/{g}", h.gains[g], unit, f"gain {g} after each step", dims=("step", "channel"))
+            for run, gs in (("default", gains0), ("tuned", gains)):
+                put(f, f"gains/{run}/{g}", getattr(gs, g), unit, f"{run} gain {g}", dims=("channel",))
+        for k in ("val_loss", "val_objective"):
+            put(f, f"history/{k}", getattr(h, k), description=HISTORY_INFO[k], dims=("val_step",))
         for run, metrics in validation.items():
             for name, x in metrics.items():
                 unit, desc = METRIC_INFO[name]
-                put(f, f"validation/{run}/metrics/{name}", x, channels.unit(unit), desc)
+                put(f, f"validation/{run}/metrics/{name}", x, channels.unit(unit), desc,
+                    dims=("val_samples", *metric_dims(name)))  # fmt: skip
                 if name not in NOT_SUMMARIZED:
-                    s = f.create_dataset(f"validation/{run}/stats/{name}", data=batch_statistics(x))
-                    s.attrs["statistics"] = list(STATISTICS)
+                    put(f, f"validation/{run}/stats/{name}", batch_statistics(x), channels.unit(unit),
+                        f"statistics of: {desc}", dims=("statistic", *metric_dims(name)),
+                        statistics=list(STATISTICS))  # fmt: skip
     return Path(path)
 
 

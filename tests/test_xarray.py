@@ -1,0 +1,149 @@
+"""Results files open in xarray: every group of every kind of file (simulate, mc shard and merged,
+grid and point sweeps, tune), with named dimensions, str channel coordinates, CF ``units`` and
+``long_name``, and the values h5py reads from the same datasets."""
+
+from __future__ import annotations
+
+import copy
+import warnings
+
+import h5py
+import numpy as np
+import pytest
+
+import mmjax
+from mmjax.domain.catalog import STATISTICS
+from mmjax.store.montecarlo import merge_mc
+
+xr = pytest.importorskip("xarray")
+
+RAW = {
+    "run": {"name": "xr", "seed": 3},
+    "simulation": {"horizon": 0.2, "transient": 0.1},
+    "output": {"compare_without_observer": False},  # one variant: one compile per job
+    "mc": {"samples": 6, "chunk_size": 3, "observers": ["ndo"], "failure": "rms_total_late > 0.02"},
+    "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.2}}, "payload": [0.0, 1.0],
+                    "disturbance": {"multisine": {"modes": 2, "amplitude": [0.0, 0.5]}}},
+}  # fmt: skip
+CHANNELS = ["x", "theta1", "theta2"]
+
+
+def with_(**sections):
+    raw = copy.deepcopy(RAW)
+    for k, v in sections.items():
+        raw[k] = {**raw.get(k, {}), **v}
+    return raw
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """One tiny results file of each kind: name -> path."""
+    out = tmp_path_factory.mktemp("xr")
+    quiet = dict(progress=False, report=False)
+    paths = {"simulate": mmjax.simulate(RAW, out=out / "sim", figures=False).path}
+    shards = [mmjax.monte_carlo(RAW, out=out / f"shard{r}", shard=(r, 2), **quiet).path for r in (0, 1)]
+    paths["mc_shard"] = shards[0]
+    paths["mc_merged"] = merge_mc(shards, out / "merged.h5")[0]
+    small = {"samples": 3, "chunk_size": 3}
+    grid = {"axes": [{"name": "c1", "values": [1.0, 5.0]}, {"name": "params", "values": [0.5, 1.0]}]}
+    paths["sweep_grid"] = mmjax.sweep(with_(mc=small, sweep=grid), out=out / "grid", **quiet).path
+    lhs = {"design": "lhs", "points": 3, "axes": [{"name": "c1", "range": [1.0, 5.0]},
+                                                   {"name": "params", "range": [0.5, 1.0]}]}  # fmt: skip
+    paths["sweep_lhs"] = mmjax.sweep(with_(mc=small, sweep=lhs), out=out / "lhs", **quiet).path
+    tune = {"gains": ["c1", "k"], "train_samples": 2, "val_samples": 3, "val_curve_samples": 2, "steps": 3,
+            "steps_per_call": 3, "horizon": 0.2, "transient": 0.1}  # fmt: skip
+    paths["tune"] = mmjax.tune(with_(tune=tune), out=out / "tune", **quiet).path
+    return paths
+
+
+def open_checked(path):
+    """The file's DataTree (by `to_xarray`), checked variable by variable against h5py: no phony or
+    unnamed dimension (and no warning about one), units and long_name, equal values, str labels."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tree = mmjax.load(path).to_xarray()
+        assert tree.attrs["schema_version"] == 2
+        n = 0
+        with h5py.File(path, "r") as f:
+            for node in tree.subtree:
+                for name, var in node.to_dataset(inherit=False).variables.items():
+                    where = f"{node.path.rstrip('/')}/{name}"
+                    assert var.attrs.get("units") and var.attrs.get("long_name"), where
+                    assert not any(d.startswith("phony_dim") for d in var.dims), (where, var.dims)
+                    raw = f[where][()]
+                    if raw.dtype.kind in "OS":
+                        raw = np.array([x.decode() for x in np.atleast_1d(raw)])
+                        assert all(type(x) is str for x in var.values.tolist()), where
+                    assert var.dtype == raw.dtype or var.dtype.kind == "U", (where, var.dtype, raw.dtype)
+                    np.testing.assert_array_equal(var.values, raw, err_msg=where)
+                    n += 1
+    assert n > 10
+    assert tree["channel"].values.tolist() == CHANNELS
+    return tree
+
+
+def test_simulate_file(files):
+    tree = open_checked(files["simulate"])
+    q = tree["ndo/q"]
+    assert q.dims == ("t", "channel") and q.attrs["units"] == "m, rad, rad" and q.attrs["long_name"]
+    assert tree["ndo/t"].attrs["units"] == "s" and tree["ndo/t"].size == q.shape[0]
+    assert q.sel(channel="theta2").values.tolist() == q.values[:, 2].tolist()
+    assert tree["ndo/metrics/rms_z1"].dims == ("channel",) and tree["ndo/metrics/rms_total"].dims == ()
+    assert tree["ndo/pose"].dims == ("t", "pose_component")
+    assert tree["ndo"].attrs["label"] == "SMC + NDO"
+
+
+@pytest.mark.parametrize("kind", ["mc_shard", "mc_merged"])
+def test_monte_carlo_files(files, kind):
+    tree = open_checked(files[kind])
+    m = tree["ndo/metrics/rms_z1_late"]
+    assert m.dims == ("sample", "channel") and m.attrs["units"] == "m, rad, rad"
+    assert tree["sample"].values.tolist() == list(range(6))
+    assert tree["statistic"].values.tolist() == list(STATISTICS)
+    assert tree["draws/multisine_amplitude"].dims == ("sample", "channel", "multisine_mode")
+    assert tree["draws/payload"].attrs["units"] == "kg" and tree["chunks_done"].dims == ("chunk",)
+    st = tree["ndo/stats/peak_tau"]
+    assert st.dims == ("statistic", "channel") and st.attrs["units"] == "N, N m, N m"
+    res = mmjax.load(files[kind])
+    assert float(st.sel(statistic="p95", channel="x")) == res.statistics["ndo"]["peak_tau"]["p95"][0]
+    done = res.samples_done
+    assert done.sum() == (3 if kind == "mc_shard" else 6)
+    assert np.isnan(m.values[~done]).all() and np.isfinite(m.values[done]).all()
+    if kind == "mc_merged":
+        assert "shard0" in tree.attrs["merged_from"]
+
+
+def test_grid_sweep_file(files):
+    tree = open_checked(files["sweep_grid"])
+    st = tree["ndo/stats/rms_total_late"]
+    assert st.dims == ("c1_axis", "params_axis", "statistic")
+    assert tree["c1_axis"].values.tolist() == [1.0, 5.0] and tree["params_axis"].values.tolist() == [0.5, 1.0]
+    assert tree["ndo/metrics/rms_z1"].dims == ("c1_axis", "params_axis", "sample", "channel")
+    # gains/c1 and scales/params are the group's own variables, not the axes' coordinates
+    assert tree["gains/c1"].dims == ("c1_axis", "params_axis", "channel") and tree["gains/c1"].attrs["units"] == "1/s"
+    assert tree["scales/params"].values[:, 1].tolist() == [1.0, 1.0]
+    assert tree["config_gains/c1"].dims == ("channel",)
+    p95 = st.sel(c1_axis=5.0, params_axis=1.0, statistic="p95")
+    data = mmjax.load(files["sweep_grid"]).data
+    assert float(p95) == data.stats["ndo"]["rms_total_late"][3, STATISTICS.index("p95")]
+    assert tree["ndo/failure/p"].dims == ("c1_axis", "params_axis")
+
+
+def test_point_sweep_file(files):
+    tree = open_checked(files["sweep_lhs"])
+    assert tree["c1"].dims == ("point",) and tree["point"].values.tolist() == [0, 1, 2]
+    assert tree["ndo/metrics/rms_z1"].dims == ("point", "sample", "channel")
+    assert tree["ndo/stats/rms_z1"].dims == ("point", "statistic", "channel")
+    assert tree["gains/c1"].sel(channel="x").values.tolist() == tree["c1"].values.tolist()
+    assert tree["scales/params"].values.tolist() == tree["params"].values.tolist()
+
+
+def test_tune_file(files):
+    tree = open_checked(files["tune"])
+    assert tree["history/loss"].dims == ("step",) and tree["step"].values.tolist() == [0, 1, 2]
+    assert tree["history/val_loss"].dims == ("val_step",)
+    assert tree["history/gains/c1"].dims == ("step", "channel")
+    assert tree["history/gains/eta"].attrs["units"] == "m/s^2, rad/s^2, rad/s^2"
+    assert tree["validation/tuned/metrics/rms_z1"].dims == ("val_samples", "channel")
+    assert tree["validation/default/stats/rms_total_late"].dims == ("statistic",)
+    assert tree["gains/tuned/k"].dims == ("channel",)
