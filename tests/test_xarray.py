@@ -8,10 +8,13 @@ import copy
 import warnings
 
 import h5py
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import mmjax
+from mmjax.core.models import MODELS, Model, register_model
+from mmjax.core.pytree import pytree_dataclass
 from mmjax.domain.catalog import STATISTICS
 from mmjax.store.montecarlo import merge_mc
 
@@ -26,6 +29,24 @@ RAW = {
                     "disturbance": {"multisine": {"modes": 2, "amplitude": [0.0, 0.5]}}},
 }  # fmt: skip
 CHANNELS = ["x", "theta1", "theta2"]
+
+
+@pytree_dataclass
+class MassParams:
+    m: jnp.ndarray
+
+
+# a free point mass in the plane: tuning through it compiles in half the time of the default model
+MASS = Model(name="xarray_test_mass", n=2, nominal=MassParams(jnp.asarray(1.0)),
+             mass_matrix=lambda p, q: p.m * jnp.eye(2, dtype=q.dtype),
+             coriolis_force=lambda p, q, qd: jnp.zeros_like(qd), gravity=lambda p, q: jnp.zeros_like(q),
+             channels=("x", "y"), units=("m", "m"), torque_units=("N", "N"))  # fmt: skip
+TUNE_RAW = {
+    "run": {"name": "xr-tune"}, "model": {"name": MASS.name}, "simulation": {"horizon": 0.2, "transient": 0.1},
+    "mc": {"observers": ["ndo"]}, "uncertainty": {"params": {"m": {"dist": "uniform", "rel": 0.2}}},
+    "tune": {"gains": ["c1", "k"], "train_samples": 2, "val_samples": 3, "val_curve_samples": 2, "steps": 3,
+             "steps_per_call": 3},
+}  # fmt: skip
 
 
 def with_(**sections):
@@ -50,13 +71,15 @@ def files(tmp_path_factory):
     lhs = {"design": "lhs", "points": 3, "axes": [{"name": "c1", "range": [1.0, 5.0]},
                                                    {"name": "params", "range": [0.5, 1.0]}]}  # fmt: skip
     paths["sweep_lhs"] = mmjax.sweep(with_(mc=small, sweep=lhs), out=out / "lhs", **quiet).path
-    tune = {"gains": ["c1", "k"], "train_samples": 2, "val_samples": 3, "val_curve_samples": 2, "steps": 3,
-            "steps_per_call": 3, "horizon": 0.2, "transient": 0.1}  # fmt: skip
-    paths["tune"] = mmjax.tune(with_(tune=tune), out=out / "tune", **quiet).path
+    register_model(MASS)
+    try:
+        paths["tune"] = mmjax.tune(TUNE_RAW, out=out / "tune", **quiet).path
+    finally:
+        MODELS.pop(MASS.name, None)
     return paths
 
 
-def open_checked(path):
+def open_checked(path, channels=CHANNELS):
     """The file's DataTree (by `to_xarray`), checked variable by variable against h5py: no phony or
     unnamed dimension (and no warning about one), units and long_name, equal values, str labels."""
     with warnings.catch_warnings():
@@ -78,7 +101,7 @@ def open_checked(path):
                     np.testing.assert_array_equal(var.values, raw, err_msg=where)
                     n += 1
     assert n > 10
-    assert tree["channel"].values.tolist() == CHANNELS
+    assert tree["channel"].values.tolist() == channels
     return tree
 
 
@@ -139,11 +162,11 @@ def test_point_sweep_file(files):
 
 
 def test_tune_file(files):
-    tree = open_checked(files["tune"])
+    tree = open_checked(files["tune"], ["x", "y"])
     assert tree["history/loss"].dims == ("step",) and tree["step"].values.tolist() == [0, 1, 2]
     assert tree["history/val_loss"].dims == ("val_step",)
     assert tree["history/gains/c1"].dims == ("step", "channel")
-    assert tree["history/gains/eta"].attrs["units"] == "m/s^2, rad/s^2, rad/s^2"
+    assert tree["history/gains/eta"].attrs["units"] == "m/s^2, m/s^2"
     assert tree["validation/tuned/metrics/rms_z1"].dims == ("val_samples", "channel")
     assert tree["validation/default/stats/rms_total_late"].dims == ("statistic",)
     assert tree["gains/tuned/k"].dims == ("channel",)
