@@ -95,7 +95,8 @@ def test_cli_short_run_writes_hdf5(tmp_path, capsys):
         stored = json.loads(f.attrs["config"])
         assert stored["controller"]["c1"] == [6.0] * 3
         assert f.attrs["jax_version"] and f.attrs["git_commit"]
-        assert set(f) == {"ndo", "none"}
+        assert {k for k in f if isinstance(f[k], h5py.Group)} == {"ndo", "none"}  # beside the dimensions
+        assert f["channel"].asstr()[()].tolist() == ["x", "theta1", "theta2"]
         t = f["ndo/t"][:]
         q, q_d = f["ndo/q"][:], f["ndo/q_d"][:]
         assert t.shape == (50,) and q.shape == (50, 3)
