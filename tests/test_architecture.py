@@ -36,7 +36,7 @@ THIRD_PARTY = {
     "mmjax.domain": set(),
     "mmjax.runtime": {"jax", "jaxlib", "numpy", "optax", "h5py"},  # provenance records their versions
     "mmjax.config": {"numpy", "scipy"},
-    "mmjax.analysis": {"numpy", "scipy"},
+    "mmjax.analysis": {"numpy", "scipy", "SALib"},
     "mmjax.store": {"numpy", "h5py"},
 }
 

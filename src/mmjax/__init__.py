@@ -8,6 +8,8 @@ The Python API (the CLI calls only these)::
     mc.failure["ndo"]                                        # P(failure) with its Clopper–Pearson interval
     sw = mmjax.sweep("sweeps/sweep_c1_k.toml", samples=64)
     tn = mmjax.tune("sweeps/tune_paper_mass20_payload_multisine.toml")
+    wc = mmjax.worst_case("sweeps/worst_paper_mass20_payload.toml")   # the worst plant in the box
+    sa = mmjax.sensitivity(mc.path)                          # correlations (or a config: Sobol, gradients)
     mmjax.report(mc.path); mmjax.load(mc.path)
 
 Layers (imports run one way, checked by tests/test_architecture.py):
@@ -24,7 +26,9 @@ _runtime.configure()  # XLA flags, one CPU device per core, float64: before JAX 
 
 __version__ = _runtime.VERSION
 
-from mmjax.api import load, merge, monte_carlo, replay, report, simulate, sweep, tune  # noqa: E402
+from mmjax.api import (  # noqa: E402
+    load, merge, monte_carlo, replay, report, sensitivity, simulate, sweep, tune, worst_case,
+)
 from mmjax.config import ConfigError  # noqa: E402
 from mmjax.core.models import Model, get_model, lagrangian_model, register_model  # noqa: E402
 from mmjax.engine.spec import RunSpec, validate  # noqa: E402
@@ -41,8 +45,10 @@ __all__ = [
     "register_model",
     "replay",
     "report",
+    "sensitivity",
     "simulate",
     "sweep",
     "tune",
     "validate",
+    "worst_case",
 ]

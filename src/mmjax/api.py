@@ -20,19 +20,23 @@ from mmjax.engine.lock import FolderLocked
 from mmjax.engine.runner import output_folder
 from mmjax.engine.spec import RunSpec, resolve_config
 from mmjax.jobs.montecarlo import replay_sample, run_monte_carlo
+from mmjax.jobs.sensitivity import run_sensitivity, sensitivity_from_mc
 from mmjax.jobs.simulate import run_simulation
 from mmjax.jobs.sweep import make_sweep_plan, run_sweep
 from mmjax.jobs.tune import run_tune
+from mmjax.jobs.worst import run_worst
 from mmjax.reports.simulation import simulation_figures
 from mmjax.results import (
     MonteCarloResult,
     ReplayResult,
+    SensitivityResult,
     SimulationResult,
     SweepResult,
     TuneResult,
+    WorstCaseResult,
     load,
 )
-from mmjax.store.files import ConfigMismatch, OutputError, ResultsFileError
+from mmjax.store.files import ConfigMismatch, OutputError, ResultsFileError, file_kind
 from mmjax.store.montecarlo import merge_mc
 
 Config = Mapping | str | os.PathLike | None
@@ -108,6 +112,39 @@ def tune(config: Config, *, out=None, overrides: Sequence[str] | None = None, pr
     return load(run.path, [Path(p) for p in figs])
 
 
+def worst_case(config: Config, *, out=None, overrides: Sequence[str] | None = None, progress: bool | None = None,
+               report: bool = True, overwrite: bool = False) -> WorstCaseResult:  # fmt: skip
+    """The worst point of the ``[uncertainty]`` box for ``worst.metric`` (multi-start projected gradient ascent
+    through the rollout, re-evaluated with the configured law; resumable by phase): ``worst.h5``, its figures
+    and the replay of the worst case. ``[worst]`` (optional) sets starts, steps, learning rates, the metric."""
+    spec = _spec(config, overrides)
+    run = run_worst(spec, out, progress=progress, overwrite=overwrite)
+    figs = reports.report(run.path, output_folder(spec, out)) if report else []
+    return load(run.path, [Path(p) for p in figs])
+
+
+def sensitivity(source, *, out=None, overrides: Sequence[str] | None = None, progress: bool | None = None,
+                report: bool = True, overwrite: bool = False, max_chunks: int | None = None) -> SensitivityResult:  # fmt: skip
+    """Global sensitivity: from a Monte Carlo results file (``mc.h5``: correlations with bootstrap intervals),
+    or from a config (dict or TOML: a Saltelli design through the batch runner, resumable, Sobol indices,
+    correlations, exact local gradients): ``sensitivity.h5``, tornado chart, scatter matrix, Sobol bars."""
+    if isinstance(source, (str, os.PathLike)) and str(source).endswith(".h5"):
+        if file_kind(source) != "mmjax.mc":
+            raise ResultsFileError(f"{source}: a {file_kind(source)!r} results file; sensitivity reads Monte Carlo "
+                                   "files (mmjax.mc) or a config")  # fmt: skip
+        run = sensitivity_from_mc(source, out, overwrite=overwrite)
+        folder = run.path.parent
+    else:
+        spec = _spec(source, overrides)
+        run = run_sensitivity(spec, out, progress=progress, overwrite=overwrite, max_chunks=max_chunks)
+        folder = output_folder(spec, out)
+        if not run.complete:
+            raise RuntimeError(f"sensitivity: {run.stats.chunks_run} chunks run, the design is not complete; "
+                               "run it again to resume")  # fmt: skip
+    figs = reports.report(run.path, folder) if report else []
+    return load(run.path, [Path(p) for p in figs])
+
+
 def report(path, out=None) -> list[Path]:
     """Every figure and table of a results file of any kind (next to it unless `out`)."""
     return [Path(p) for p in reports.report(path, out)]
@@ -149,7 +186,9 @@ __all__ = [
     "monte_carlo",
     "replay",
     "report",
+    "sensitivity",
     "simulate",
     "sweep",
     "tune",
+    "worst_case",
 ]

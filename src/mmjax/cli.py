@@ -1,4 +1,4 @@
-"""Command line: `mmjax simulate | mc | sweep | tune | replay | merge | report`.
+"""Command line: `mmjax simulate | mc | sweep | tune | worst | sensitivity | replay | merge | report`.
 
 The CLI parses arguments, calls the Python API (`mmjax.api`) and prints. An
 error ends as one line on stderr naming the file, key or argument, never a
@@ -86,6 +86,18 @@ def _cmd_tune(args):
     _print_files(res)
 
 
+def _cmd_worst(args):
+    res = api.worst_case(args.config, out=args.out, overrides=args.set, overwrite=args.overwrite)
+    print(res.summary())
+    _print_files(res)
+
+
+def _cmd_sensitivity(args):
+    res = api.sensitivity(args.source, out=args.out, overrides=args.set, overwrite=args.overwrite)
+    print(res.summary())
+    _print_files(res)
+
+
 def _cmd_replay(args):
     res = api.replay(args.results, args.sample, variant=args.variant, out=args.out)
     print(res.summary())
@@ -148,6 +160,16 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(s)
     s.set_defaults(func=_cmd_tune)
 
+    s = sub.add_parser("worst", help="worst case in the uncertainty box: multi-start gradient ascent (resumable)")
+    s.add_argument("config", help="TOML config with [uncertainty] (and optionally [worst]; see sweeps/worst_*.toml)")
+    overrides(s)
+    s.set_defaults(func=_cmd_worst)
+
+    s = sub.add_parser("sensitivity", help="sensitivity: correlations of an mc.h5, or Sobol + gradients of a config")
+    s.add_argument("source", help="mc.h5 results file, or a TOML config with [uncertainty] (and [sensitivity])")
+    overrides(s)
+    s.set_defaults(func=_cmd_sensitivity)
+
     s = sub.add_parser("replay", help="re-simulate one Monte Carlo sample with full trajectories")
     s.add_argument("results", help="mc.h5 results file")
     s.add_argument("--sample", type=int, required=True, help="sample index")
@@ -162,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the file although some chunks are in none of the parts (it says so)")  # fmt: skip
     s.set_defaults(func=_cmd_merge)
 
-    s = sub.add_parser("report", help="figures and tables from any results file (simulate, mc, sweep, tune)")
+    s = sub.add_parser("report", help="figures and tables from any results file (simulate, mc, sweep, tune, worst, sensitivity)")
     s.add_argument("results", help="a results file (.h5)")
     s.add_argument("--out", help="output folder (default next to the results file)")
     s.set_defaults(func=_cmd_report)

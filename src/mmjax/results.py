@@ -21,15 +21,19 @@ from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATIS
 from mmjax.domain.specs import Statistic
 from mmjax.engine.runner import RunStats
 from mmjax.reports import montecarlo as mc_report
+from mmjax.reports import sensitivity as sensitivity_report
 from mmjax.reports import sweep as sweep_report
 from mmjax.reports import tune as tune_report
+from mmjax.reports import worst as worst_report
 from mmjax.reports.simulation import summary_text as simulation_summary
 from mmjax.runtime import PROVENANCE_KEYS
 from mmjax.store.files import file_kind, read_channels
 from mmjax.store.montecarlo import read_mc
+from mmjax.store.sensitivity import read_sensitivity
 from mmjax.store.simulation import read_simulation
 from mmjax.store.sweep import read_sweep
 from mmjax.store.tune import read_tune
+from mmjax.store.worst import read_worst
 
 PROVENANCE = (*PROVENANCE_KEYS, "end_time", "merged_from", "partial")
 
@@ -178,6 +182,67 @@ class ReplayResult(Result):
         return "\n".join(f"{k:>16}: replayed {self.metrics[k]}  stored {self.stored[k]}" for k in keys)
 
 
+@dataclasses.dataclass
+class WorstCaseResult(Result):
+    """A worst-case search: the worst point (names, x physical, u in [0, 1], relative_to_nominal), its
+    value and metrics with the configured law, every start, the history, the random baseline and the replay.
+
+    data: the `mmjax.store.worst.WorstData` read back.
+    """
+
+    data: object = None
+
+    @property
+    def value(self) -> float:
+        return float(self.data.worst["value"])
+
+    @property
+    def worst(self) -> dict:
+        """{coordinate name: physical value} of the worst case."""
+        return dict(zip(self.data.names, (float(x) for x in self.data.worst["x"]), strict=True))
+
+    @property
+    def n_converged(self) -> int:
+        return int(self.data.attrs["n_converged"])
+
+    @property
+    def baseline_worst(self) -> float:
+        b = self.data.baseline[np.isfinite(self.data.baseline)]
+        return float(b.max()) if b.size else float("nan")
+
+    def summary(self) -> str:
+        return worst_report.summary_text(self.path)
+
+
+@dataclasses.dataclass
+class SensitivityResult(Result):
+    """A sensitivity analysis: correlations (measure -> value/lo/hi (outputs, inputs)), Sobol indices
+    (from a config), local gradients (from a config). data: the `mmjax.store.sensitivity.SensitivityData`."""
+
+    data: object = None
+
+    def correlation(self, output: str, measure: str = "spearman") -> dict:
+        """{input: (value, lo, hi)} of `measure` of metric column `output` (e.g. ``"rms_tau[theta1]"``)."""
+        d = self.data
+        if output not in d.outputs:
+            raise ValueError(f"output: {output!r} not in this file; allowed: {d.outputs}")
+        c, i = d.correlation[measure], d.outputs.index(output)
+        return {n: (float(c["value"][i, j]), float(c["lo"][i, j]), float(c["hi"][i, j]))
+                for j, n in enumerate(d.inputs)}  # fmt: skip
+
+    def sobol(self, target: str | None = None) -> dict:
+        """{input: (S1, S1_conf, ST, ST_conf)} of a Sobol target (default the first)."""
+        d = self.data
+        if d.sobol is None:
+            raise ValueError(f"{self.path}: no Sobol indices (computed from a config, not from a Monte Carlo file)")
+        t = d.sobol_targets.index(target) if target is not None else 0
+        return {n: tuple(float(d.sobol[k][t, j]) for k in ("S1", "S1_conf", "ST", "ST_conf"))
+                for j, n in enumerate(d.inputs)}  # fmt: skip
+
+    def summary(self) -> str:
+        return sensitivity_report.summary_text(self.path)
+
+
 def _common(data, path) -> dict:
     return dict(
         path=Path(path), config=data.cfg, provenance=_provenance(data.attrs), channels=read_channels(data.attrs)
@@ -185,7 +250,7 @@ def _common(data, path) -> dict:
 
 
 def load(path, figures=(), times: RunStats | None = None):
-    """The result object of a results file of any kind (simulate, mc, sweep, tune)."""
+    """The result object of a results file of any kind (simulate, mc, sweep, tune, worst, sensitivity)."""
     kind = file_kind(path)
     if kind == "mmjax.simulate":
         d = read_simulation(path)
@@ -203,6 +268,12 @@ def load(path, figures=(), times: RunStats | None = None):
         d = read_sweep(path)
         return SweepResult(**_common(d, path), figures=list(figures), data=d, complete=d.complete,
                            times=times or RunStats())  # fmt: skip
+    if kind == "mmjax.worst":
+        d = read_worst(path)
+        return WorstCaseResult(**_common(d, path), figures=list(figures), data=d)
+    if kind == "mmjax.sensitivity":
+        d = read_sensitivity(path)
+        return SensitivityResult(**_common(d, path), figures=list(figures), data=d)
     d = read_tune(path)
     stats = {r: _statistics(ms) for r, ms in d.validation.items()}
     folder = Path(path).parent
@@ -211,5 +282,5 @@ def load(path, figures=(), times: RunStats | None = None):
                       config_toml=folder / "tuned_config.toml")  # fmt: skip
 
 
-__all__ = ["FailureEstimate", "MonteCarloResult", "ReplayResult", "Result", "RunStats", "SimulationResult",
-           "SweepResult", "TuneResult", "load"]  # fmt: skip
+__all__ = ["FailureEstimate", "MonteCarloResult", "ReplayResult", "Result", "RunStats", "SensitivityResult",
+           "SimulationResult", "SweepResult", "TuneResult", "WorstCaseResult", "load"]  # fmt: skip

@@ -22,6 +22,7 @@ from mmjax.config.schema import NONNEG, POS, POSE_VEC, SCHEMA, VEC, check_scalar
 from mmjax.config.sweep import check_sweep
 from mmjax.config.tune import check_tune
 from mmjax.config.uncertainty import check_uncertainty
+from mmjax.config.worst import check_sensitivity, check_worst
 from mmjax.domain.catalog import POSE_METRICS
 from mmjax.domain.choices import ReferenceKind, TimingMode
 from mmjax.domain.specs import FailureSpec
@@ -42,7 +43,8 @@ class ModelFacts(Protocol):
 
 # the optional sections and their validators ``check(raw section | None, cfg so far, model) -> section``,
 # in order: [sweep] checks its scale axes against [uncertainty]
-SECTIONS: dict[str, Callable] = {"uncertainty": check_uncertainty, "sweep": check_sweep, "tune": check_tune}
+SECTIONS: dict[str, Callable] = {"uncertainty": check_uncertainty, "sweep": check_sweep, "tune": check_tune,
+                                 "worst": check_worst, "sensitivity": check_sensitivity}
 
 
 def validate(raw: Mapping | None, models: Mapping[str, ModelFacts]) -> dict:

@@ -27,7 +27,7 @@ from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import NOT_RUN
 
 SCHEMA_VERSION = 1  # of the file layouts; readers accept files without the attribute as version 1
-KINDS = ("mmjax.simulate", "mmjax.mc", "mmjax.sweep", "mmjax.tune")
+KINDS = ("mmjax.simulate", "mmjax.mc", "mmjax.sweep", "mmjax.tune", "mmjax.worst", "mmjax.sensitivity")
 
 
 class ResultsFileError(ValueError):

@@ -1,0 +1,157 @@
+"""Validation of the ``[worst]`` and ``[sensitivity]`` sections (`mmjax.jobs.worst`, `mmjax.jobs.sensitivity`).
+
+A target is ``"<metric>"`` or ``"<metric>[<channel>]"`` (a per-channel metric without a channel
+means its largest channel), or ``"failure"``: the smooth surrogate metric / threshold of
+``mc.failure`` (threshold / metric for a ``<`` spec), > 1 where the spec says the sample fails.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+from mmjax.config.schema import BOOL, INT_POS, NONNEG, POS, STR, STRLIST, ConfigError, check_value, step_count
+from mmjax.domain.catalog import PER_CHANNEL_METRICS, POSE_METRICS, SPEC_METRICS
+from mmjax.domain.choices import Switching
+
+SEARCH_SWITCHING = ("auto", Switching.SAT.value, Switching.TANH.value)  # auto: sign -> tanh, else kept
+FAILURE_TARGET = "failure"
+_TARGET_RE = re.compile(r"^\s*([A-Za-z_]\w*)\s*(?:\[\s*([A-Za-z_][\w.]*|\d+)\s*\])?\s*$")
+
+# key -> (kind, default, choices)
+WORST_SCHEMA: dict[str, tuple] = {
+    "metric": (STR, "rms_total_late", None),
+    "starts": (INT_POS, 32, None),
+    "corner_starts": ("int0", 8, None),
+    "sobol_starts": ("int0", 8, None),
+    "steps": (INT_POS, 40, None),
+    "learning_rate": (POS, 0.05, None),
+    "polish_steps": ("int0", 20, None),
+    "steps_per_call": (INT_POS, 10, None),
+    "polish_learning_rate": (POS, 0.01, None),
+    "switching": (STR, "auto", SEARCH_SWITCHING),
+    "horizon": (POS, None, None),
+    "transient": (NONNEG, None, None),
+    "checkpoint_every": ("int0", 100, None),
+    "converge_tol": (POS, 0.02, None),
+    "baseline": (BOOL, True, None),
+}
+SENSITIVITY_SCHEMA: dict[str, tuple] = {
+    "base_samples": (INT_POS, 64, None),
+    "metrics": (STRLIST, ["rms_total_late"], None),
+    "resamples": (INT_POS, 100, None),
+    "confidence": (POS, 0.95, None),
+    "gradient_samples": ("int0", 16, None),
+    "gradient_metrics": (STRLIST, ["rms_total_late", "rms_tau"], None),
+    "switching": (STR, "auto", SEARCH_SWITCHING),
+    "checkpoint_every": ("int0", 100, None),
+}
+
+
+def parse_target(key: str, text: str, channels, failure: str | None = None) -> tuple[str, int | None]:
+    """(metric, channel index or None) of a target string; ``"failure"`` gives ("failure", None)."""
+    if text == FAILURE_TARGET:
+        if failure is None:
+            raise ConfigError(f"{key}: 'failure' needs mc.failure")
+        return FAILURE_TARGET, None
+    m = _TARGET_RE.match(str(text))
+    if not m:
+        raise ConfigError(f"{key}: cannot parse {text!r}; expected '<metric>', '<metric>[<channel>]' or 'failure'")
+    metric, ch = m[1], m[2]
+    if metric not in SPEC_METRICS:
+        raise ConfigError(f"{key}: unknown metric {metric!r}; allowed: {', '.join(SPEC_METRICS)} or 'failure'")
+    if ch is None:
+        return metric, None
+    if metric not in PER_CHANNEL_METRICS:
+        raise ConfigError(f"{key}: {metric!r} is one value per sample and takes no [channel]")
+    names = list(channels)
+    if ch.isdigit():
+        if int(ch) >= len(names):
+            raise ConfigError(f"{key}: channel index {ch} out of range 0..{len(names) - 1}")
+        return metric, int(ch)
+    if ch not in names:
+        raise ConfigError(f"{key}: unknown channel {ch!r}; allowed: {', '.join(names)}")
+    return metric, names.index(ch)
+
+
+def _section(name: str, schema: dict, raw, model) -> dict:
+    if raw is None or raw == {}:
+        return {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{name}: expected a table, got {raw!r}")
+    for k in raw:
+        if k not in schema:
+            raise ConfigError(f"{name}.{k}: unknown key; allowed: {sorted(schema)}")
+    out: dict[str, Any] = {}
+    for k, (kind, default, choices) in schema.items():
+        v = raw.get(k, default)
+        key = f"{name}.{k}"
+        if v is None:
+            out[k] = None
+        elif kind == "int0":
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ConfigError(f"{key}: expected a non-negative integer, got {v!r}")
+            out[k] = v
+        else:
+            out[k] = check_value(key, v, kind, choices, None)
+    return out
+
+
+def _window(name: str, out: dict, cfg: dict) -> None:
+    sim = cfg["simulation"]
+    horizon = out["horizon"] if out["horizon"] is not None else sim["horizon"]
+    transient = out["transient"] if out["transient"] is not None else min(sim["transient"], horizon / 2)
+    steps = step_count(horizon, sim["dt"], f"{name}.horizon")
+    if transient >= horizon:
+        raise ConfigError(f"{name}.transient: must be shorter than the search horizon {horizon} s")
+    if sim["mode"] == "sampled" and steps % sim["control_period"]:
+        raise ConfigError(f"{name}.horizon: its {steps} steps must be a multiple of simulation.control_period")
+    out["horizon"], out["transient"] = horizon, transient
+
+
+def _check_target(key, text, cfg, model):
+    metric, _ = parse_target(key, text, model.channels, cfg["mc"]["failure"])
+    if metric in POSE_METRICS and not model.n_pose:
+        raise ConfigError(f"{key}: {metric!r} needs a model with a pose; {model.name} has none")
+
+
+def check_worst(raw, cfg, model) -> dict:
+    """Validate ``[worst]``; {} when absent (the worst-case job then uses the defaults)."""
+    out = _section("worst", WORST_SCHEMA, raw, model)
+    if not out:
+        return {}
+    _check_target("worst.metric", out["metric"], cfg, model)
+    if out["corner_starts"] + out["sobol_starts"] > out["starts"]:
+        raise ConfigError(f"worst.corner_starts + worst.sobol_starts must be <= worst.starts = {out['starts']}")
+    for k in ("steps", "polish_steps"):
+        if out[k] % out["steps_per_call"]:
+            raise ConfigError(f"worst.{k}: must be a multiple of worst.steps_per_call = {out['steps_per_call']}")
+    if out["converge_tol"] >= 1:
+        raise ConfigError(f"worst.converge_tol: a relative tolerance in (0, 1), got {out['converge_tol']}")
+    _window("worst", out, cfg)
+    return out
+
+
+def check_sensitivity(raw, cfg, model) -> dict:
+    """Validate ``[sensitivity]``; {} when absent (the sensitivity job then uses the defaults)."""
+    out = _section("sensitivity", SENSITIVITY_SCHEMA, raw, model)
+    if not out:
+        return {}
+    n = out["base_samples"]
+    if n & (n - 1):
+        raise ConfigError(f"sensitivity.base_samples: must be a power of 2 (Sobol sequence), got {n}")
+    if not 0 < out["confidence"] < 1:
+        raise ConfigError(f"sensitivity.confidence: must be in (0, 1), got {out['confidence']}")
+    for i, t in enumerate(out["metrics"]):
+        _check_target(f"sensitivity.metrics[{i}]", t, cfg, model)
+    for i, t in enumerate(out["gradient_metrics"]):
+        _check_target(f"sensitivity.gradient_metrics[{i}]", t, cfg, model)
+    return out
+
+
+def resolved(section: dict, schema: dict, name: str, cfg: dict, model) -> dict:
+    """A section with its defaults filled in when the config has none (the jobs' view of it)."""
+    if section:
+        return section
+    check = check_worst if name == "worst" else check_sensitivity
+    return check({k: v[1] for k, v in schema.items() if v[1] is not None}, cfg, model)

@@ -1,0 +1,216 @@
+"""The uncertainty box: the ``[uncertainty]`` section as explicit coordinates, and scenarios from draws.
+
+A Monte Carlo sample *draws* its quantities (`mmjax.engine.sampling`); the
+worst-case search and the Sobol designs *choose* them. Both meet in the draws
+dict (``param_m0``, ``payload``, ``multisine_amplitude`` (n, modes), ...):
+`scenario_from_draws` builds the scenario a draws dict describes, exactly as
+the sampler would (a test checks it against `sample_scenario`).
+
+`UncertaintyBox.of(spec)` lists the box's free coordinates, one per scalar of
+every draw whose range is not a point, named like ``param_m0`` or
+``multisine_amplitude[1,2]`` (the same columns `mmjax.analysis.sensitivity.draw_columns`
+makes of a Monte Carlo file's draws). Ranges: uniform parameters nominal·(1 ± rel),
+normal ones nominal·(1 ± rel·trunc), lognormal ones nominal·exp(±3σ); payload,
+friction, bias, multi-sine amplitudes and frequencies, steps: their [lo, hi];
+phases [0, 2π]; initial-state offsets ± spread around the configured state;
+tau_max·(1 ± tau_max_rel). ``box_draws(u)`` maps u ∈ [0, 1]^d to a draws dict.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mmjax.analysis.sensitivity import column_names
+from mmjax.core.disturbance import Disturbance
+from mmjax.core.rollout import Scenario, rollout
+from mmjax.engine.runner import sharded_jit
+from mmjax.engine.sampling import sampler
+from mmjax.engine.spec import RunSpec
+
+LOGNORMAL_SIGMAS = 3.0  # a lognormal parameter's box: nominal·exp(±3σ)
+
+
+def _param_range(spec: dict, nominal: float) -> tuple[float, float]:
+    if spec["dist"] == "uniform":
+        return nominal * (1 - spec["rel"]), nominal * (1 + spec["rel"])
+    if spec["dist"] == "normal":
+        return nominal * (1 - spec["rel"] * spec["trunc"]), nominal * (1 + spec["rel"] * spec["trunc"])
+    s = LOGNORMAL_SIGMAS * spec["sigma"]
+    return nominal * math.exp(-s), nominal * math.exp(s)
+
+
+def draw_ranges(spec: RunSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """{draw name: (lo, hi, nominal)}, each of the draw's shape; nominal NaN where the nominal plant has
+    no such value (frequencies, phases, step times)."""
+    shapes = {k: v.shape for k, v in jax.eval_shape(lambda i: sampler(spec)(i)[1], jnp.int32(0)).items()}
+    unc = spec.config["uncertainty"]
+    base = spec.scenario()
+    n = spec.model.n
+    two_pi = 2 * math.pi
+    out = {}
+
+    def full(x, shape):
+        return np.broadcast_to(np.asarray(x, np.float64), shape).copy()
+
+    for key, shape in shapes.items():
+        if key.startswith("param_"):
+            name = key[6:]
+            nom = float(getattr(spec.nominal, name))
+            lo, hi = _param_range(unc["params"][name], nom)
+            r = (lo, hi, nom)
+        elif key == "payload":
+            r = (*unc["payload"], 0.0)
+        elif key.startswith("friction_"):
+            lo_hi = np.broadcast_to(np.asarray(unc[key[9:]], np.float64), (n, 2))
+            r = (lo_hi[:, 0], lo_hi[:, 1], 0.0)
+        elif key in ("q0", "qd0", "pose0"):
+            center = np.asarray(getattr(base, key), np.float64)
+            spread = np.asarray(unc[key], np.float64)
+            r = (center - spread, center + spread, center)
+        elif key == "tau_max":
+            tau = np.asarray(spec.config["simulation"]["tau_max"], np.float64)
+            rel = unc["tau_max_rel"]
+            r = (tau * (1 - rel), tau * (1 + rel), tau)
+        else:
+            d = unc["disturbance"]
+            nan = np.nan
+            r = {
+                "dist_bias": lambda: (*d.get("bias", (0.0, 0.0)), 0.0),
+                "multisine_amplitude": lambda: (*d["multisine"]["amplitude"], 0.0),
+                "multisine_frequency": lambda: (*d["multisine"]["frequency"], nan),
+                "multisine_phase": lambda: (0.0, two_pi, nan),
+                "noise_frequency": lambda: (0.0, d["noise"]["cutoff"], nan),
+                "noise_phase": lambda: (0.0, two_pi, nan),
+                "step_time": lambda: (*d["steps"]["time"], nan),
+                "step_height": lambda: (*d["steps"]["height"], 0.0),
+            }[key]()
+        out[key] = tuple(full(x, shape) for x in r)
+    return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class UncertaintyBox:
+    """The free coordinates of the uncertainty box.
+
+    names: (d,) column names; lo, hi, nominal: (d,) physical bounds and nominal values (NaN: none);
+    fixed: {draw: (shape) value} of every draw, with the free entries at lo (overwritten by `box_draws`);
+    slots: per column (draw name, flat index into that draw).
+    """
+
+    names: tuple[str, ...]
+    lo: np.ndarray
+    hi: np.ndarray
+    nominal: np.ndarray
+    fixed: dict
+    slots: tuple[tuple[str, int], ...]
+
+    @classmethod
+    def of(cls, spec: RunSpec) -> UncertaintyBox:
+        names, lo, hi, nom, slots, fixed = [], [], [], [], [], {}
+        for key, (l, h, m) in draw_ranges(spec).items():
+            fixed[key] = l.copy()
+            for j, (col, a, b, c) in enumerate(zip(column_names(key, l.shape), l.ravel(), h.ravel(), m.ravel(),
+                                                   strict=True)):  # fmt: skip
+                if b > a:
+                    names.append(col), lo.append(a), hi.append(b), nom.append(c), slots.append((key, j))
+        return cls(tuple(names), np.array(lo), np.array(hi), np.array(nom), fixed, tuple(slots))
+
+    @property
+    def d(self) -> int:
+        return len(self.names)
+
+    def to_physical(self, u):
+        """Box coordinates u ∈ [0, 1]^d (..., d) -> physical values (..., d)."""
+        return self.lo + (self.hi - self.lo) * u
+
+    def to_unit(self, x):
+        """Physical values (..., d) -> box coordinates in [0, 1]."""
+        return (np.asarray(x) - self.lo) / (self.hi - self.lo)
+
+    def draws(self, x) -> dict:
+        """The draws dict of physical box values x (d,) (traceable): the free entries set, the rest fixed."""
+        out = {k: jnp.asarray(v, jnp.float64).ravel() for k, v in self.fixed.items()}
+        for col, (key, j) in enumerate(self.slots):
+            out[key] = out[key].at[j].set(x[col])
+        return {k: v.reshape(self.fixed[k].shape) for k, v in out.items()}
+
+
+def scenario_from_draws(spec: RunSpec, draws: dict, base: Scenario | None = None) -> Scenario:
+    """The scenario described by a draws dict (the keys `sample_scenario` returns), traceable.
+
+    Missing keys keep the nominal scenario's values; the configured base disturbance is included
+    unless ``uncertainty.disturbance.include_base = false``; the sensor-noise key is the run seed's.
+    """
+    base = spec.scenario() if base is None else base
+    unc = spec.config["uncertainty"]
+    model = spec.model
+    f64 = jnp.float64
+    changes = {k[6:]: v for k, v in draws.items() if k.startswith("param_")}
+    params = dataclasses.replace(base.nominal, **changes)
+    if "payload" in draws:
+        params = model.with_payload(params, draws["payload"])
+    plant = base.plant
+    dist_spec = unc["disturbance"]
+    d = plant.disturbance
+    if dist_spec["include_base"]:
+        bias, amps, freqs, phases = d.bias, [d.sine_amplitude], [d.sine_frequency], [d.sine_phase]
+        st, sh = d.step_time, d.step_height
+    else:
+        n = model.n
+        bias = jnp.zeros((n,), f64)
+        amps = freqs = phases = [jnp.zeros((n, 0), f64)]
+        st = sh = jnp.zeros((n, 0), f64)
+    if "dist_bias" in draws:
+        bias = bias + draws["dist_bias"]
+    if "multisine_amplitude" in draws:
+        amps, freqs, phases = (amps + [draws["multisine_amplitude"]], freqs + [draws["multisine_frequency"]],
+                               phases + [draws["multisine_phase"]])  # fmt: skip
+    if "noise_frequency" in draws:
+        m = dist_spec["noise"]
+        w = draws["noise_frequency"]
+        amps, freqs, phases = (amps + [jnp.full(w.shape, m["std"] * math.sqrt(2.0 / m["modes"]), f64)],
+                               freqs + [w], phases + [draws["noise_phase"]])  # fmt: skip
+    if "step_time" in draws:
+        st, sh = jnp.concatenate([st, draws["step_time"]], 1), jnp.concatenate([sh, draws["step_height"]], 1)
+    disturbance = Disturbance(bias=bias, sine_amplitude=jnp.concatenate(amps, 1),
+                              sine_frequency=jnp.concatenate(freqs, 1), sine_phase=jnp.concatenate(phases, 1),
+                              step_time=st, step_height=sh)  # fmt: skip
+    plant = dataclasses.replace(
+        plant,
+        params=params,
+        viscous=draws.get("friction_viscous", plant.viscous),
+        coulomb=draws.get("friction_coulomb", plant.coulomb),
+        disturbance=disturbance,
+        tau_max=draws.get("tau_max", plant.tau_max),
+        q_noise=jnp.asarray(unc["q_noise"], f64),
+        qd_noise=jnp.asarray(unc["qd_noise"], f64),
+    )
+    return dataclasses.replace(base, plant=plant, q0=draws.get("q0", base.q0), qd0=draws.get("qd0", base.qd0),
+                               pose0=draws.get("pose0", base.pose0))  # fmt: skip
+
+
+# vmap axes of a point function's arguments (points, gains): per-row points, shared gains
+POINT_AXES = (0, None)
+
+
+def point_function(spec: RunSpec, box: UncertaintyBox, variant: str, on_trace=None):
+    """Sharded, jitted ``f(points (B, d), gains) -> (metrics, draws)``: the configured closed loop (observer
+    `variant`) at explicit physical box points, one per row (the batch runner's row-function form)."""
+    system = spec.system(observer=variant)
+    base = spec.scenario()
+
+    def one(x, gains):
+        draws = box.draws(x)
+        return rollout(system, scenario_from_draws(spec, draws, base), gains).metrics, draws
+
+    def run(points, gains):
+        if on_trace is not None:
+            on_trace()
+        return jax.vmap(one, in_axes=POINT_AXES)(points, gains)
+
+    return sharded_jit(run, POINT_AXES)

@@ -1,0 +1,233 @@
+"""The sensitivity job: which sampled quantity drives which metric.
+
+From a Monte Carlo file (`sensitivity_from_mc`): Pearson, Spearman, PRCC and SRC of every metric
+against every drawn quantity, with bootstrap intervals (`mmjax.analysis.sensitivity.correlations`).
+
+From a config (`run_sensitivity`):
+
+1. SALib's Saltelli design over the uncertainty box (`mmjax.engine.box.UncertaintyBox`), run with
+   explicit draws through the batch runner (chunks journaled under ``sensitivity.chunks/``, resumable);
+2. first-order and total Sobol indices of each ``sensitivity.metrics`` target with intervals, and the
+   correlations on the design's A and B rows (quasi-random points of the box);
+3. exact local sensitivities: ∂target/∂p of every target of ``sensitivity.gradient_metrics`` with
+   respect to every physical parameter of the true plant (and the payload), for the first
+   ``gradient_samples`` design points, in one batched forward-mode pass (``jax.jacfwd`` under
+   ``vmap``), with the search's smoothing of ``sign`` (as tuning).
+
+Both write ``sensitivity.h5`` atomically (`mmjax.store.sensitivity`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mmjax.analysis.sensitivity import correlations, draw_columns, metric_columns, sobol_design, sobol_indices
+from mmjax.config import to_json
+from mmjax.config.worst import SENSITIVITY_SCHEMA, resolved
+from mmjax.core.rollout import rollout
+from mmjax.domain.catalog import PER_CHANNEL_METRICS, ChannelInfo
+from mmjax.engine.box import UncertaintyBox, point_function, scenario_from_draws
+from mmjax.engine.journal import ChunkJournal
+from mmjax.engine.runner import (
+    Progress,
+    RunStats,
+    compile_chunk,
+    layout_for,
+    layout_record,
+    output_folder,
+    run_folder,
+    run_journaled,
+    schema_by_tracing,
+)
+from mmjax.engine.spec import RunSpec, validate
+from mmjax.jobs.tune import training_switching
+from mmjax.jobs.worst import Target
+from mmjax.runtime import provenance
+from mmjax.store.files import rows_from_chunks
+from mmjax.store.montecarlo import read_mc
+from mmjax.store.sensitivity import write_sensitivity_file
+
+log = logging.getLogger("mmjax")
+
+
+def expand_targets(texts, channels, failure: str) -> list[Target]:
+    """Targets of target strings, a per-channel metric without a channel expanded to one per channel."""
+    out = []
+    for t in texts:
+        if t in PER_CHANNEL_METRICS:
+            out += [Target.of(f"{t}[{c}]", channels, failure) for c in channels]
+        else:
+            out.append(Target.of(t, channels, failure))
+    return out
+
+
+def _outputs(metrics: dict, channels, targets) -> tuple[list[str], np.ndarray]:
+    """Every metric column, and each target not already one of them."""
+    names, Y = metric_columns(metrics, channels)
+    extra = [t for t in targets if t.text not in names]
+    if extra:
+        names += [t.text for t in extra]
+        Y = np.concatenate([Y, np.stack([np.asarray(t.value(metrics), np.float64) for t in extra], 1)], 1)
+    return names, Y
+
+
+def gradient_parameters(spec: RunSpec, box: UncertaintyBox) -> list[str]:
+    """The quantities the local sensitivities are taken against: every physical parameter of the true plant
+    (``param_<name>``) and the payload when the box has one."""
+    return [f"param_{n}" for n in spec.model.param_names()] + (["payload"] if "payload" in box.fixed else [])
+
+
+def gradient_function(spec: RunSpec, box: UncertaintyBox, targets: list[Target], section: dict):
+    """jitted ``(points (G, d)) -> (at (G, p), values (G, m), jacobian (G, m, p))``: each target and its exact
+    gradient with respect to `gradient_parameters` at each box point (smoothed law, full horizon)."""
+    system = spec.system(switching=training_switching(section, spec.switching))
+    base = spec.scenario()
+    names = gradient_parameters(spec, box)
+    ck = section["checkpoint_every"]
+    gains = spec.gains
+
+    def at(x):
+        draws = box.draws(x)
+        return jnp.stack([jnp.asarray(draws.get(n, getattr(spec.nominal, n[6:]) if n.startswith("param_") else 0.0),
+                                      jnp.float64) for n in names]), draws  # fmt: skip
+
+    def f(p, draws):
+        draws = {**draws, **{n: p[i] for i, n in enumerate(names)}}
+        m = rollout(system, scenario_from_draws(spec, draws, base), gains, checkpoint_every=ck).metrics
+        return jnp.stack([t.value(m) for t in targets])
+
+    def one(x):
+        p, draws = at(x)
+        return p, f(p, draws), jax.jacfwd(f)(p, draws)
+
+    return jax.jit(jax.vmap(one)), jax.jit(lambda x, p: f(p, at(x)[1]))
+
+
+@dataclasses.dataclass
+class SensitivityRun:
+    """The results file, whether it is complete, and what the runner did (design rows) and seconds."""
+
+    path: Path
+    complete: bool
+    stats: RunStats
+    seconds: dict
+
+
+def run_sensitivity(spec: RunSpec, out_dir=None, progress: bool | None = None, overwrite: bool = False,
+                    max_chunks: int | None = None) -> SensitivityRun:  # fmt: skip
+    """Sobol design through the batch runner, Sobol indices, correlations and local gradients -> sensitivity.h5."""
+    section = resolved(spec.config.get("sensitivity") or {}, SENSITIVITY_SCHEMA, "sensitivity", spec.config,
+                       spec.model)  # fmt: skip
+    channels = ChannelInfo.of(spec.model)
+    failure = spec.config["mc"]["failure"]
+    targets = expand_targets(section["metrics"], channels.names, failure)
+    grad_targets = expand_targets(section["gradient_metrics"], channels.names, failure)
+    box = UncertaintyBox.of(spec)
+    if box.d == 0:
+        raise ValueError("sensitivity: the [uncertainty] box is a point; give uncertainty ranges")
+    with run_folder(output_folder(spec, out_dir), "sensitivity.h5", to_json(spec.config), overwrite) as out:
+        return _run(spec, section, targets, grad_targets, box, channels, out, progress, overwrite, max_chunks)
+
+
+def _run(spec, section, targets, grad_targets, box, channels, out, progress, overwrite, max_chunks):
+    cfg = spec.config
+    N, d = section["base_samples"], box.d
+    design = sobol_design(box.names, box.lo, box.hi, N, spec.seed)
+    layout = layout_for(len(design), cfg["mc"]["chunk_size"])
+    journal = ChunkJournal(out / "sensitivity.chunks", to_json(cfg), layout_record(layout), overwrite)
+    variant = str(spec.observer)
+    gains = spec.gains
+    key = ("box", variant, to_json(cfg), spec.model, box.names)
+    example = (design[layout.call([0])], gains)
+
+    def compile_functions():
+        return {variant: compile_chunk(key, lambda on_trace: point_function(spec, box, variant, on_trace), example)}
+
+    result: dict = {}
+
+    def assemble(chunks, schema):
+        data, done = rows_from_chunks(len(design), layout.chunk_size, layout.n_chunks, schema[1], schema[0],
+                                      [variant], chunks)  # fmt: skip
+        result["metrics"] = {k.rsplit("/", 1)[1]: v for k, v in data.items() if k.startswith(f"{variant}/")}
+        return out / "sensitivity.h5", bool(done.all())
+
+    def schema_of():
+        return schema_by_tracing(point_function(spec, box, variant), example)
+
+    stats = run_journaled(journal, layout, compile_functions, lambda r: (design[r], gains), assemble, schema_of,
+                          spec.n_steps, Progress(f"sensitivity {spec.name}", "point", 1, progress), (0, 1),
+                          max_chunks)  # fmt: skip
+    path = out / "sensitivity.h5"
+    if not stats.complete:
+        log.info(f"sensitivity {spec.name}: {stats.chunks_run} chunks run, not complete; rerun to resume")
+        return SensitivityRun(path, False, stats, {})
+    metrics = result["metrics"]
+    t0 = time.perf_counter()
+    sobol = {}
+    for t in targets:
+        sobol[t.text] = sobol_indices(box.names, box.lo, box.hi, np.asarray(t.value(metrics), np.float64),
+                                      section["resamples"], section["confidence"], spec.seed)  # fmt: skip
+    # the A and B rows of every block of the design (SALib's layout without second order: A, AB_1..AB_d, B)
+    block = np.arange(len(design)) % (d + 2)
+    rows = (block == 0) | (block == d + 1)
+    out_names, Y = _outputs({k: v[rows] for k, v in metrics.items()}, channels.names, targets)
+    corr = correlations(design[rows], Y, box.names, out_names, section["resamples"], section["confidence"],
+                        spec.seed)  # fmt: skip
+    t_analysis = time.perf_counter() - t0
+    grads = None
+    t_grad = 0.0
+    G = min(section["gradient_samples"], N)
+    if G:
+        fn, _ = gradient_function(spec, box, grad_targets, section)
+        t = time.perf_counter()
+        at, values, jac = jax.device_get(fn(jnp.asarray(design[: G * (d + 2) : d + 2])))
+        t_grad = time.perf_counter() - t
+        grads = dict(parameters=gradient_parameters(spec, box), targets=[t.text for t in grad_targets], at=at,
+                     values=values, jacobian=jac)  # fmt: skip
+    seconds = {"analysis": t_analysis, "gradients": t_grad, "design": stats.run_seconds,
+               "design_compile": stats.compile_seconds}  # fmt: skip
+    write_sensitivity_file(path, cfg, provenance(spec.seed), channels, source="config", corr=corr,
+                           data=(design[rows], Y), sobol=sobol, box=box, design=(design, metrics), gradients=grads,
+                           seconds=seconds, attrs=dict(base_samples=N, design_rows=len(design), main_target=targets[0].text))  # fmt: skip
+    return SensitivityRun(path, True, stats, seconds)
+
+
+def sensitivity_from_mc(mc_path, out_dir=None, overwrite: bool = False, variant: str | None = None,
+                        section: dict | None = None) -> SensitivityRun:  # fmt: skip
+    """Correlations (Pearson, Spearman, PRCC, SRC with bootstrap intervals) of a Monte Carlo file's metrics
+    against its draws -> ``sensitivity.h5`` (next to the Monte Carlo file unless `out_dir`)."""
+    data = read_mc(mc_path)
+    cfg = validate(data.cfg)
+    spec = RunSpec.from_config(cfg)
+    section = section or resolved(cfg.get("sensitivity") or {}, SENSITIVITY_SCHEMA, "sensitivity", cfg, spec.model)
+    variant = variant or cfg["mc"]["observers"][0]
+    if variant not in data.metrics:
+        raise ValueError(f"--variant: {variant!r} not in {mc_path}; allowed: {list(data.metrics)}")
+    rows = data.rows_done
+    if not rows.any():
+        raise ValueError(f"{mc_path}: no finished samples to analyse")
+    names, X = draw_columns({k: v[rows] for k, v in data.draws.items()})
+    if not names:
+        raise ValueError(f"{mc_path}: no sampled quantity varies; nothing to analyse")
+    targets = expand_targets(section["metrics"], data.channels.names, cfg["mc"]["failure"])
+    out_names, Y = _outputs({k: v[rows] for k, v in data.metrics[variant].items()}, data.channels.names, targets)
+    folder = Path(out_dir) if out_dir is not None else Path(mc_path).parent
+    t0 = time.perf_counter()
+    with run_folder(folder, "sensitivity.h5", to_json(cfg), overwrite) as out:
+        corr = correlations(X, Y, names, out_names, section["resamples"], section["confidence"], spec.seed)
+        seconds = {"analysis": time.perf_counter() - t0}
+        path = write_sensitivity_file(out / "sensitivity.h5", cfg, provenance(spec.seed), data.channels,
+                                      source=str(mc_path), corr=corr, data=(X, Y), seconds=seconds,
+                                      attrs=dict(variant=variant, main_target=targets[0].text))  # fmt: skip
+    return SensitivityRun(path, True, RunStats(path, True), seconds)
+
+
+__all__ = ["SensitivityRun", "expand_targets", "gradient_function", "gradient_parameters",
+           "run_sensitivity", "sensitivity_from_mc"]  # fmt: skip

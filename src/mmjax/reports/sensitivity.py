@@ -1,0 +1,137 @@
+"""Report of a sensitivity file: tornado chart, scatter matrix, Sobol bars, the printable summary."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mmjax.reports.style import save_figure  # noqa: E402
+from mmjax.store.sensitivity import SensitivityData, read_sensitivity  # noqa: E402
+
+TORNADO_MEASURE = "spearman"
+
+
+def main_output(data: SensitivityData) -> int:
+    """Index of the output the figures are about (``main_target``, else the first)."""
+    name = str(data.attrs.get("main_target", data.outputs[0]))
+    return data.outputs.index(name) if name in data.outputs else 0
+
+
+def ranked_inputs(data: SensitivityData, out: int, measure: str = TORNADO_MEASURE, top: int | None = None):
+    """Input indices by decreasing |measure| against output `out` (NaN last)."""
+    v = np.abs(data.correlation[measure]["value"][out])
+    order = np.argsort(np.where(np.isfinite(v), -v, np.inf))
+    return order[:top] if top else order
+
+
+def tornado_figure(data: SensitivityData, path, measure: str = TORNADO_MEASURE, top: int = 15) -> Path:
+    """Horizontal bars of `measure` (and PRCC beside it) of the main output against its top inputs, with intervals."""
+    out = main_output(data)
+    idx = ranked_inputs(data, out, measure, top)[::-1]
+    fig, ax = plt.subplots(figsize=(8, 0.35 * len(idx) + 1.5))
+    y = np.arange(len(idx))
+    for k, (m, off, color) in enumerate(((measure, 0.18, "C0"), ("prcc", -0.18, "C1"))):
+        c = data.correlation[m]
+        v, lo, hi = c["value"][out, idx], c["lo"][out, idx], c["hi"][out, idx]
+        ax.barh(y + off, v, height=0.36, color=color, label=m.upper() if m != "spearman" else "Spearman")
+        ax.errorbar(v, y + off, xerr=np.abs(np.stack([v - lo, hi - v])), fmt="none", ecolor="k", lw=0.8, capsize=2)
+    ax.axvline(0, color="k", lw=0.8)
+    ax.set_yticks(y, [data.inputs[i] for i in idx], fontsize=8)
+    ax.set_xlim(-1.05, 1.05)
+    conf = float(data.attrs["confidence"])
+    ax.set_xlabel(f"correlation with {data.outputs[out]} ({conf:.0%} bootstrap intervals, {data.attrs['n_used']} rows)")
+    ax.set_title(f"tornado: what drives {data.outputs[out]}")
+    ax.legend(fontsize=8, loc="lower right")
+    ax.grid(True, axis="x", alpha=0.3)
+    return save_figure(fig, path)
+
+
+def scatter_matrix_figure(data: SensitivityData, path, top: int = 4) -> Path:
+    """Scatter matrix of the top inputs and the main output, histograms on the diagonal."""
+    out = main_output(data)
+    idx = list(ranked_inputs(data, out, top=top))
+    cols = [data.X[:, i] for i in idx] + [data.Y[:, out]]
+    labels = [data.inputs[i] for i in idx] + [data.outputs[out]]
+    k = len(cols)
+    fig, axes = plt.subplots(k, k, figsize=(2.2 * k, 2.2 * k), squeeze=False)
+    for r in range(k):
+        for c in range(k):
+            ax = axes[r, c]
+            if r == c:
+                x = cols[r][np.isfinite(cols[r])]
+                ax.hist(x, bins=30, color="C0", alpha=0.8)
+            else:
+                ax.plot(cols[c], cols[r], ".", ms=1.5, alpha=0.4, color="C0")
+            if r == k - 1:
+                ax.set_xlabel(labels[c], fontsize=7)
+            if c == 0:
+                ax.set_ylabel(labels[r], fontsize=7)
+            ax.tick_params(labelsize=6)
+    fig.suptitle(f"scatter matrix: top {len(idx)} inputs of {data.outputs[out]} (histograms on the diagonal)")
+    return save_figure(fig, path)
+
+
+def sobol_figure(data: SensitivityData, path, top: int = 15) -> Path:
+    """First-order and total Sobol indices with their intervals, per target (top inputs by total index)."""
+    targets = data.sobol_targets
+    fig, axes = plt.subplots(len(targets), 1, figsize=(9, 3.2 * len(targets)), squeeze=False)
+    for t, ax in enumerate(axes[:, 0]):
+        ST, STc, S1, S1c = (data.sobol[k][t] for k in ("ST", "ST_conf", "S1", "S1_conf"))
+        idx = np.argsort(-np.nan_to_num(ST))[:top]
+        x = np.arange(len(idx))
+        ax.bar(x - 0.2, S1[idx], 0.4, yerr=S1c[idx], capsize=2, label="first order S1", color="C0")
+        ax.bar(x + 0.2, ST[idx], 0.4, yerr=STc[idx], capsize=2, label="total ST", color="C3")
+        ax.set_xticks(x, [data.inputs[i] for i in idx], rotation=45, ha="right", fontsize=7)
+        ax.set_ylabel("Sobol index")
+        ax.set_title(f"Sobol indices of {targets[t]} ({data.attrs.get('base_samples')} base samples, "
+                     f"{float(data.attrs['confidence']):.0%} intervals)")  # fmt: skip
+        ax.grid(True, axis="y", alpha=0.3)
+        ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def report_sensitivity(path, out_dir=None) -> list[str]:
+    """Tornado chart, scatter matrix and (from a config) Sobol bars of a ``sensitivity.h5``."""
+    data = read_sensitivity(path)
+    out = Path(out_dir) if out_dir is not None else Path(path).parent
+    out.mkdir(parents=True, exist_ok=True)
+    figs = [tornado_figure(data, out / "sensitivity_tornado.png"),
+            scatter_matrix_figure(data, out / "sensitivity_scatter_matrix.png")]  # fmt: skip
+    if data.sobol is not None:
+        figs.append(sobol_figure(data, out / "sensitivity_sobol.png"))
+    return [str(p) for p in figs]
+
+
+def top_sobol(data: SensitivityData, target: int = 0, top: int = 3) -> list[tuple[str, float, float, float]]:
+    """(input, ST, ST − conf, ST + conf) of the `top` inputs by total index of a target."""
+    ST, c = data.sobol["ST"][target], data.sobol["ST_conf"][target]
+    return [(data.inputs[i], float(ST[i]), float(ST[i] - c[i]), float(ST[i] + c[i]))
+            for i in np.argsort(-np.nan_to_num(ST))[:top]]  # fmt: skip
+
+
+def summary_text(path) -> str:
+    data = read_sensitivity(path)
+    out = main_output(data)
+    lines = [f"sensitivity of {len(data.outputs)} metric columns to {len(data.inputs)} sampled quantities "
+             f"({data.attrs['n_used']} rows; source {data.attrs['source']})"]  # fmt: skip
+    c = data.correlation[TORNADO_MEASURE]
+    lines.append(f"strongest Spearman correlations with {data.outputs[out]}:")
+    for i in ranked_inputs(data, out, top=5):
+        lines.append(f"  {data.inputs[i]:>28}: {c['value'][out, i]:+.3f} [{c['lo'][out, i]:+.3f}, {c['hi'][out, i]:+.3f}]")
+    if data.sobol is not None:
+        for t, name in enumerate(data.sobol_targets):
+            lines.append(f"top total Sobol indices of {name}:")
+            for inp, st, lo, hi in top_sobol(data, t):
+                lines.append(f"  {inp:>28}: ST {st:.3f} [{lo:.3f}, {hi:.3f}]")
+    if data.gradients is not None:
+        g = data.gradients
+        lines.append(f"local sensitivities d/dp (mean over {len(g['at'])} samples) of {g['targets'][0]}:")
+        J = g["jacobian"][:, 0, :]
+        for j in np.argsort(-np.abs(J.mean(0)))[:5]:
+            lines.append(f"  {g['parameters'][j]:>28}: {J[:, j].mean():+.4g} (std {J[:, j].std():.3g})")
+    return "\n".join(lines)

@@ -1,0 +1,97 @@
+"""Report of a worst-case file: search convergence, the worst case in the box, the baseline, the replay."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mmjax.reports.simulation import simulation_figures  # noqa: E402
+from mmjax.reports.style import save_figure  # noqa: E402
+from mmjax.store.worst import WorstData, read_worst  # noqa: E402
+
+
+def search_figure(data: WorstData, path) -> Path:
+    """The target along the ascent for every start (smoothed law), the worst case and the baseline's worst."""
+    fig, (ax, axb) = plt.subplots(1, 2, figsize=(12, 4))
+    v = data.history["value"]
+    kinds = data.starts["kind"]
+    colors = {"corner": "C0", "sobol": "C2", "random": "C1"}
+    for i in range(v.shape[1]):
+        ax.plot(v[:, i], color=colors.get(kinds[i], "C7"), lw=0.8, alpha=0.7,
+                label=kinds[i] if kinds.index(kinds[i]) == i else None)  # fmt: skip
+    if len(data.polish):
+        ax.plot(np.arange(len(data.polish)) + len(v), data.polish, color="k", lw=1.5, label="polish (best start)")
+    ax.axhline(float(data.worst["value"]), color="C3", ls="--", lw=1, label="worst case (configured law)")
+    ax.set_xlabel("ascent step")
+    ax.set_ylabel(str(data.attrs["target"]))
+    ax.set_title(f"{len(kinds)} starts, {int(data.attrs['n_converged'])} converged to the worst case")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    b = data.baseline[np.isfinite(data.baseline)]
+    if b.size:
+        axb.hist(b, bins=40, color="C0", alpha=0.8, label=f"random Monte Carlo ({len(data.baseline)} samples)")
+        axb.axvline(b.max(), color="C0", ls=":", label=f"worst random: {b.max():.4g}")
+    axb.axvline(float(data.worst["value"]), color="C3", ls="--", label=f"worst case: {float(data.worst['value']):.4g}")
+    axb.set_xlabel(str(data.attrs["target"]))
+    axb.set_title("against a random batch of the same wall time")
+    axb.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def box_figure(data: WorstData, path) -> Path:
+    """Where the worst case lies in the box (0 = lo, 1 = hi), with every start's best point."""
+    d = len(data.names)
+    fig, ax = plt.subplots(figsize=(max(6, 0.3 * d + 2), 4))
+    x = np.arange(d)
+    for u in data.starts["u"]:
+        ax.plot(x, u, ".", color="C7", ms=3, alpha=0.5)
+    ax.plot(x, data.worst["u"], "o", color="C3", label="worst case")
+    ax.set_xticks(x, data.names, rotation=60, ha="right", fontsize=7)
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_ylabel("position in the box (0 = lo, 1 = hi)")
+    ax.set_title("the worst case (red) and each start's best point (grey)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def report_worst(path, out_dir=None) -> list[str]:
+    """Search and box figures, and Fig. 2–4 of the replayed worst case, of a ``worst.h5``."""
+    data = read_worst(path)
+    out = Path(out_dir) if out_dir is not None else Path(path).parent
+    out.mkdir(parents=True, exist_ok=True)
+    figs = [str(search_figure(data, out / "worst_search.png")), str(box_figure(data, out / "worst_box.png"))]
+    if data.trajectory:
+        replay = out / "worst_replay"
+        replay.mkdir(exist_ok=True)
+        variant = str(data.cfg["observer"]["kind"])
+        figs += [str(p) for p in simulation_figures({variant: data.trajectory}, data.channels, replay)]
+    return figs
+
+
+def summary_text(path) -> str:
+    data = read_worst(path)
+    a, w = data.attrs, data.worst
+    b = data.baseline[np.isfinite(data.baseline)]
+    lines = [f"worst case of {a['target']}: {float(w['value']):.6g} (configured law; {float(w['value_search']):.6g} "
+             f"smoothed over the search horizon)",
+             f"search: {int(a['starts'])} starts x {int(a['steps'])} steps in {float(a['seconds_search']):.1f} s "
+             f"(+ polish {float(a['seconds_polish']):.1f} s; compile {float(a['seconds_search_compile']):.1f} s); "
+             f"{int(a['n_converged'])} of {int(a['starts'])} starts converged to it "
+             f"(within {float(a['converge_tol']):.0%})"]  # fmt: skip
+    if b.size:
+        lines.append(f"random Monte Carlo of the same wall time ({float(a['seconds_baseline']):.1f} s): "
+                     f"{len(data.baseline)} samples, worst {b.max():.6g}; the worst case is "
+                     f"{float(w['value']) / b.max():.3f}x that")  # fmt: skip
+    lines.append(f"{'coordinate':>28} {'value':>12} {'box [lo, hi]':>24} {'vs nominal':>11} {'in box':>7}")
+    for i, n in enumerate(data.names):
+        rel = w["relative_to_nominal"][i]
+        rel_text = f"{rel:+.1%}" if np.isfinite(rel) else "-"
+        lines.append(f"{n:>28} {w['x'][i]:>12.5g} [{data.box['lo'][i]:>10.4g}, {data.box['hi'][i]:>10.4g}] "
+                     f"{rel_text:>11} {w['u'][i]:>7.2f}")  # fmt: skip
+    return "\n".join(lines)

@@ -1,0 +1,116 @@
+"""Worst-case results files (``worst.h5``), written atomically, read back.
+
+Layout (dimension scales ``parameter``, ``start``, ``step``, ``channel``, ``time``)::
+
+    attrs: kind="mmjax.worst", config, provenance, channels, target, starts, steps, learning_rate,
+           polish_steps, converge_tol, n_converged, seconds_<phase>
+    /parameter (d,)                       the box's free coordinates (names)
+    /box/lo, /box/hi, /box/nominal (d,)   physical bounds and nominal values (NaN: none)
+    /worst/x, /worst/u (d,)               the worst case: physical values and box coordinates in [0, 1]
+    /worst/relative_to_nominal (d,)       x / nominal − 1 (NaN where there is no nominal)
+    /worst attrs: value (configured law), value_search (smoothed, search horizon), candidate
+    /worst/metrics/<name> ([n])           its metrics with the configured law
+    /starts/u0, /starts/u (S, d)          where each start began and its best point
+    /starts/value_search, /starts/value (S,)  its best value smoothed and with the configured law
+    /starts/kind (S,), /starts/converged (S,)
+    /history/value, /history/grad_norm (steps, S), /history/u (steps, S, d)
+    /polish/value (polish_steps,)
+    /baseline/value (N_b,)                the target of a random Monte Carlo batch of the search's wall time
+    /replay/<signal> (T, ...)             the worst case with full trajectories (configured law)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from mmjax.domain.catalog import METRIC_INFO, TRAJECTORY_INFO, ChannelInfo
+from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, read_channels, read_config, write_header
+
+KIND = "mmjax.worst"
+
+
+def _attach(ds, *scales):
+    for i, sc in enumerate(scales):
+        if sc is not None and i < ds.ndim and ds.shape[i] == len(sc):
+            ds.dims[i].attach_scale(sc)
+
+
+def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, section: dict, *, starts: dict,
+                     history: dict, polish: dict, worst: dict, baseline: dict, trajectory: dict,
+                     seconds: dict) -> Path:  # fmt: skip
+    """Write ``worst.h5`` (see the module docstring for the layout)."""
+    u = np.asarray(worst["u"], np.float64)
+    x = box.to_physical(u)
+    with np.errstate(all="ignore"):
+        rel = x / box.nominal - 1
+    with atomic_h5(path) as f:
+        write_header(f, KIND, cfg, prov, channels, target=target, starts=len(starts["u0"]), steps=section["steps"],
+                     learning_rate=section["learning_rate"], polish_steps=section["polish_steps"],
+                     converge_tol=section["converge_tol"], n_converged=int(np.sum(starts["converged"])),
+                     **{f"seconds_{k}": v for k, v in seconds.items()})  # fmt: skip
+        par = dimension_scale(f, "parameter", np.array(box.names, dtype="S"), "free coordinates of the box")
+        start = dimension_scale(f, "start", np.arange(len(starts["u0"])), "search start")
+        step = dimension_scale(f, "step", np.arange(len(history["value"])), "ascent step")
+        chan = dimension_scale(f, "channel", np.array(channels.names, dtype="S"))
+        for k, v in (("lo", box.lo), ("hi", box.hi), ("nominal", box.nominal)):
+            _attach(put(f, f"box/{k}", v, description=f"{k} of each box coordinate (physical, SI)"), par)
+        _attach(put(f, "worst/x", x, description="worst case, physical values"), par)
+        _attach(put(f, "worst/u", u, description="worst case in box coordinates [0, 1]"), par)
+        _attach(put(f, "worst/relative_to_nominal", rel, description="x / nominal - 1"), par)
+        f["worst"].attrs.update(value=float(worst["value"]), value_search=float(worst["value_search"]),
+                                candidate=int(worst["candidate"]))  # fmt: skip
+        for k, v in worst["metrics"].items():
+            unit, desc = METRIC_INFO[k]
+            _attach(put(f, f"worst/metrics/{k}", v, channels.unit(unit), desc), chan)
+        for k, v in starts.items():
+            _attach(put(f, f"starts/{k}", v), start, par)
+        for k, v in history.items():
+            _attach(put(f, f"history/{k}", v), step, start, par)
+        put(f, "polish/value", polish["value"], description="target along the polish steps (smoothed)")
+        f["polish"].attrs["start"] = polish["start"]
+        put(f, "baseline/value", baseline["value"], description="target of each random Monte Carlo sample")
+        time_scale = None
+        if "t" in trajectory:
+            time_scale = dimension_scale(f, "time", trajectory["t"], "time (s)")
+        for k, v in trajectory.items():
+            if k == "t":
+                continue
+            unit, desc = TRAJECTORY_INFO.get(k, ("", k))
+            _attach(put(f, f"replay/{k}", v, channels.unit(unit), desc), time_scale, chan)
+    return Path(path)
+
+
+@dataclasses.dataclass
+class WorstData:
+    """A worst-case file read back: box (names, lo, hi, nominal), worst, starts, history, baseline, replay."""
+
+    cfg: dict
+    channels: ChannelInfo
+    attrs: dict
+    names: list
+    box: dict
+    worst: dict
+    starts: dict
+    history: dict
+    polish: np.ndarray
+    baseline: np.ndarray
+    trajectory: dict
+
+
+def read_worst(path) -> WorstData:
+    with open_results(path, KIND) as f:
+        group = lambda g: {k: f[f"{g}/{k}"][()] for k in f[g] if not hasattr(f[f"{g}/{k}"], "keys")}  # noqa: E731
+        worst = group("worst")
+        worst.update({k: v for k, v in f["worst"].attrs.items()})
+        worst["metrics"] = group("worst/metrics")
+        traj = group("replay") if "replay" in f else {}
+        if "time" in f:
+            traj["t"] = f["time"][()]
+        starts = group("starts")
+        starts["kind"] = [s.decode() for s in starts["kind"]]
+        return WorstData(read_config(f.attrs), read_channels(f.attrs), dict(f.attrs),
+                         [s.decode() for s in f["parameter"][()]], group("box"), worst, starts, group("history"),
+                         f["polish/value"][()], f["baseline/value"][()], traj)  # fmt: skip
