@@ -42,7 +42,7 @@ def test_correlation_measures_recover_a_known_structure():
     Y = np.stack([np.exp(3 * X[:, 0]) - 2 * X[:, 1] + 0.01 * rng.normal(size=1000), X[:, 2] ** 3], 1)
     c = correlations(X, Y, ["a", "b", "c"], ["y", "z"], resamples=50)
     assert c.value["spearman"][1, 2] == pytest.approx(1.0) and c.value["prcc"][1, 2] == pytest.approx(1.0, abs=1e-6)
-    assert c.value["src"][0, 0] > 0.8 and c.value["src"][0, 1] < -0.2
+    assert c.value["src"][0, 0] > 0.8 and c.value["src"][0, 1] < -0.05 and c.value["prcc"][0, 1] < -0.7
     for m in ("pearson", "spearman", "prcc", "src"):
         assert c.lo[m][0, 2] < 0 < c.hi[m][0, 2]  # y does not depend on c: its interval holds 0
         assert c.lo[m][0, 0] <= c.value[m][0, 0] <= c.hi[m][0, 0] and c.lo[m][0, 0] > 0

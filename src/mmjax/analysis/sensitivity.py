@@ -98,40 +98,61 @@ def _measures(X, Y) -> dict[str, np.ndarray]:
 @dataclasses.dataclass
 class Correlations:
     """measure -> (m, d) value, lo, hi (bootstrap percentile interval at `confidence`) of outputs vs inputs;
-    n_used: rows with every output finite (the statistics are over these)."""
+    n_rows (m,): the rows each output's statistics are over (those where it is finite); n_used: the fewest."""
 
     inputs: list
     outputs: list
     value: dict
     lo: dict
     hi: dict
-    n_used: int
+    n_rows: np.ndarray
     confidence: float
     resamples: int
+
+    @property
+    def n_used(self) -> int:
+        return int(self.n_rows.min()) if len(self.n_rows) else 0
+
+
+def _with_intervals(X, Y, resamples, confidence, rng):
+    value = _measures(X, Y)
+    boots = {k: [] for k in MEASURES}
+    for _ in range(resamples):
+        idx = rng.integers(0, len(X), len(X))
+        for k, v in _measures(X[idx], Y[idx]).items():
+            boots[k].append(v)
+    a = (1 - confidence) / 2
+    lo = {k: np.nanquantile(np.stack(v), a, axis=0) for k, v in boots.items()}
+    hi = {k: np.nanquantile(np.stack(v), 1 - a, axis=0) for k, v in boots.items()}
+    return value, lo, hi
 
 
 def correlations(X, Y, inputs, outputs, resamples: int = 200, confidence: float = 0.95,
                  seed: int = 0) -> Correlations:  # fmt: skip
     """Every measure of `MEASURES` of each output column against each input column, with bootstrap intervals.
 
-    Rows where any output is not finite (diverged samples) are left out.
+    Each output is taken over the rows where it is finite (a diverged sample has NaN metrics, a sample
+    that never settles an infinite settling time); outputs finite on the same rows are computed together.
     """
     X, Y = np.asarray(X, np.float64), np.asarray(Y, np.float64)
-    keep = np.isfinite(Y).all(1) & np.isfinite(X).all(1)
-    X, Y = X[keep], Y[keep]
+    m, d = Y.shape[1], X.shape[1]
+    rows_ok = np.isfinite(X).all(1)
+    finite = np.isfinite(Y) & rows_ok[:, None]
+    value, lo, hi = ({k: np.full((m, d), np.nan) for k in MEASURES} for _ in range(3))
+    groups: dict[bytes, list[int]] = {}
+    for j in range(m):
+        groups.setdefault(np.packbits(finite[:, j]).tobytes(), []).append(j)
+    rng = np.random.default_rng(seed)
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
-        value = _measures(X, Y)
-        rng = np.random.default_rng(seed)
-        boots = {k: [] for k in MEASURES}
-        for _ in range(resamples):
-            idx = rng.integers(0, len(X), len(X))
-            for k, v in _measures(X[idx], Y[idx]).items():
-                boots[k].append(v)
-        a = (1 - confidence) / 2
-        lo = {k: np.nanquantile(np.stack(v), a, axis=0) for k, v in boots.items()}
-        hi = {k: np.nanquantile(np.stack(v), 1 - a, axis=0) for k, v in boots.items()}
-    return Correlations(list(inputs), list(outputs), value, lo, hi, int(keep.sum()), confidence, resamples)
+        for cols in groups.values():
+            rows = finite[:, cols[0]]
+            if rows.sum() < 3:
+                continue
+            v, l, h = _with_intervals(X[rows], Y[rows][:, cols], resamples, confidence, rng)
+            for k in MEASURES:
+                value[k][cols], lo[k][cols], hi[k][cols] = v[k], l[k], h[k]
+    return Correlations(list(inputs), list(outputs), value, lo, hi, finite.sum(0), confidence, resamples)
 
 
 # ----------------------------------------------------------------------------- Sobol indices

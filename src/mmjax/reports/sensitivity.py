@@ -44,7 +44,8 @@ def tornado_figure(data: SensitivityData, path, measure: str = TORNADO_MEASURE, 
     ax.set_yticks(y, [data.inputs[i] for i in idx], fontsize=8)
     ax.set_xlim(-1.05, 1.05)
     conf = float(data.attrs["confidence"])
-    ax.set_xlabel(f"correlation with {data.outputs[out]} ({conf:.0%} bootstrap intervals, {data.attrs['n_used']} rows)")
+    n = int(data.n_rows[out]) if data.n_rows is not None else int(data.attrs["n_used"])
+    ax.set_xlabel(f"correlation with {data.outputs[out]} ({conf:.0%} bootstrap intervals, {n} rows)")
     ax.set_title(f"tornado: what drives {data.outputs[out]}")
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(True, axis="x", alpha=0.3)
@@ -117,8 +118,9 @@ def top_sobol(data: SensitivityData, target: int = 0, top: int = 3) -> list[tupl
 def summary_text(path) -> str:
     data = read_sensitivity(path)
     out = main_output(data)
+    n = int(data.n_rows[out]) if data.n_rows is not None else int(data.attrs["n_used"])
     lines = [f"sensitivity of {len(data.outputs)} metric columns to {len(data.inputs)} sampled quantities "
-             f"({data.attrs['n_used']} rows; source {data.attrs['source']})"]  # fmt: skip
+             f"({n} rows for {data.outputs[out]}; source {data.attrs['source']})"]  # fmt: skip
     c = data.correlation[TORNADO_MEASURE]
     lines.append(f"strongest Spearman correlations with {data.outputs[out]}:")
     for i in ranked_inputs(data, out, top=5):

@@ -51,6 +51,7 @@ def write_sensitivity_file(path, cfg, prov, channels: ChannelInfo, *, source: st
         row = dimension_scale(f, "row", np.arange(len(X)), "sample the statistics are over")
         _attach(put(f, "data/inputs", X, description="sampled quantities of each row"), row, inp)
         _attach(put(f, "data/outputs", Y, description="metric columns of each row"), row, outp)
+        _attach(put(f, "data/n_rows", corr.n_rows, description="rows each output's statistics are over"), outp)
         for m, v in corr.value.items():
             for part, arr in (("value", v), ("lo", corr.lo[m]), ("hi", corr.hi[m])):
                 _attach(put(f, f"correlation/{m}/{part}", arr), outp, inp)
@@ -97,6 +98,7 @@ class SensitivityData:
     sobol_targets: list | None
     box: dict | None
     gradients: dict | None
+    n_rows: np.ndarray | None = None
 
 
 def _decode(a) -> list[str]:
@@ -114,4 +116,5 @@ def read_sensitivity(path) -> SensitivityData:
         box = {k: f[f"box/{k}"][()] for k in f["box"]} if "box" in f else None
         return SensitivityData(read_config(f.attrs), read_channels(f.attrs), dict(f.attrs), _decode(f["input"][()]),
                                _decode(f["output"][()]), f["data/inputs"][()], f["data/outputs"][()], corr, sobol,
-                               _decode(f["target"][()]) if "target" in f else None, box, grads)  # fmt: skip
+                               _decode(f["target"][()]) if "target" in f else None, box, grads,
+                               f["data/n_rows"][()] if "n_rows" in f["data"] else None)  # fmt: skip
