@@ -35,6 +35,7 @@ import optax
 from scipy.stats import qmc
 
 from mmjax.config import to_json
+from mmjax.config.tune import AUTO_FORWARD_MAX
 from mmjax.config.worst import FAILURE_TARGET, WORST_SCHEMA, parse_target, resolved
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import PER_CHANNEL_METRICS, ChannelInfo
@@ -78,6 +79,13 @@ class Target:
             return x
         thr = self.failure.threshold
         return x / thr if self.failure.op in (">", ">=") else thr / x
+
+
+def search_mode(mode: str, d: int) -> str:
+    """``worst.mode`` with ``auto`` resolved: forward mode up to AUTO_FORWARD_MAX box coordinates (as tuning)."""
+    if mode != "auto":
+        return mode
+    return "forward" if d <= AUTO_FORWARD_MAX else "reverse"
 
 
 def start_points(d: int, section: dict, seed: int) -> tuple[np.ndarray, list[str]]:
@@ -127,12 +135,21 @@ def ascent_start(u0) -> Ascent:
     return Ascent(u0, optax.scale_by_adam().init(u0), jnp.full(u0.shape[:1], -jnp.inf), u0)
 
 
-def ascent_function(value, steps_per_call: int):
+def ascent_function(value, steps_per_call: int, mode: str = "reverse"):
     """jitted ``(state, gains, lr (S, 1)) -> (state, history)``: `steps_per_call` projected Adam ascent steps
-    from every start at once, start i with learning rate lr[i] (box units per step). A step whose value or
+    from every start at once, start i with learning rate lr[i] (box units per step); the gradient in
+    ``"forward"`` (``jax.jacfwd``: d tangents) or ``"reverse"`` mode. A step whose value or
     gradient is not finite is not taken (the start goes back to its best point). history: value,
     grad_norm (steps, S) and u (steps, S, d) where each step evaluated."""
-    vg = jax.vmap(jax.value_and_grad(value), in_axes=(0, None))
+    if mode == "forward":
+
+        def value_and_grad(u, gains):
+            grad, v = jax.jacfwd(lambda x: (value(x, gains),) * 2, has_aux=True)(u)
+            return v, grad
+
+    else:
+        value_and_grad = jax.value_and_grad(value)
+    vg = jax.vmap(value_and_grad, in_axes=(0, None))
     adam = optax.scale_by_adam()
 
     def run(state: Ascent, gains, lr):
@@ -222,13 +239,15 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
     gains = spec.gains
     u0, kinds = start_points(box.d, section, spec.seed)
     S, spc = len(u0), section["steps_per_call"]
-    ascent = ascent_function(search_value(spec, box, target, section), spc)
+    mode = search_mode(section["mode"], box.d)
+    ascent = ascent_function(search_value(spec, box, target, section), spc, mode)
     variant = str(spec.observer)
     compiled = None
 
     def search():
         nonlocal compiled
-        log.info(f"worst {spec.name}: {S} starts x {section['steps']} steps over {box.d} coordinates ...")
+        log.info(f"worst {spec.name}: {S} starts x {section['steps']} steps over {box.d} coordinates "
+                 f"({mode} mode) ...")  # fmt: skip
         lr = jnp.full((S, 1), section["learning_rate"])
         st, hist, compiled, tc, tr = run_ascent(ascent, ascent_start(u0), gains, lr, section["steps"], spc)
         log.info(f"worst {spec.name}: search compiled in {tc:.1f} s, ran in {tr:.1f} s")
@@ -298,7 +317,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
                "polish": float(p["run_seconds"]), "polish_compile": float(p["compile_seconds"]),
                "baseline": float(b["seconds"])}  # fmt: skip
     path = write_worst_file(
-        out / "worst.h5", cfg, provenance(spec.seed), channels, box, target.text, section,
+        out / "worst.h5", cfg, provenance(spec.seed), channels, box, target.text, {**section, "mode": mode},
         starts=dict(u0=u0, kind=np.array(kinds, dtype="S"), u=s["best_u"], value_search=s["best_value"],
                     value=value[:-1], converged=converged),
         history=dict(value=s["hist_value"], grad_norm=s["hist_grad_norm"], u=s["hist_u"]),

@@ -81,7 +81,8 @@ def summary_text(path) -> str:
     lines = [f"worst case of {a['target']}: {float(w['value']):.6g} (configured law; {float(w['value_search']):.6g} "
              f"smoothed over the search horizon)",
              f"search: {int(a['starts'])} starts x {int(a['steps'])} steps in {float(a['seconds_search']):.1f} s "
-             f"(+ polish {float(a['seconds_polish']):.1f} s; compile {float(a['seconds_search_compile']):.1f} s); "
+             f"(+ polish {float(a['seconds_polish']):.1f} s; compile {float(a['seconds_search_compile']):.1f} s; "
+             f"{a.get('gradient_mode', 'reverse')} mode); "
              f"{int(a['n_converged'])} of {int(a['starts'])} starts converged to it "
              f"(within {float(a['converge_tol']):.0%})"]  # fmt: skip
     if b.size:

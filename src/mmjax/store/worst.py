@@ -2,7 +2,7 @@
 
 Layout (dimension scales ``parameter``, ``start``, ``step``, ``channel``, ``time``)::
 
-    attrs: kind="mmjax.worst", config, provenance, channels, target, starts, steps, learning_rate,
+    attrs: kind="mmjax.worst", config, provenance, channels, target, starts, steps, learning_rate, gradient_mode,
            polish_steps, converge_tol, n_converged, seconds_<phase>
     /parameter (d,)                       the box's free coordinates (names)
     /box/lo, /box/hi, /box/nominal (d,)   physical bounds and nominal values (NaN: none)
@@ -50,6 +50,7 @@ def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, s
         write_header(f, KIND, cfg, prov, channels, target=target, starts=len(starts["u0"]), steps=section["steps"],
                      learning_rate=section["learning_rate"], polish_steps=section["polish_steps"],
                      converge_tol=section["converge_tol"], n_converged=int(np.sum(starts["converged"])),
+                     gradient_mode=section["mode"],
                      **{f"seconds_{k}": v for k, v in seconds.items()})  # fmt: skip
         par = dimension_scale(f, "parameter", np.array(box.names, dtype="S"), "free coordinates of the box")
         start = dimension_scale(f, "start", np.arange(len(starts["u0"])), "search start")
