@@ -22,8 +22,17 @@ MONOTONE = {
     "output": {"record_every": 10},
     "mc": {"samples": 64, "chunk_size": 8, "observers": ["ndo"]},
     "uncertainty": {"payload": [0.0, 1.0]},
-    "worst": {"metric": "rms_tau[theta1]", "starts": 4, "corner_starts": 0, "sobol_starts": 2, "steps": 10,
-              "steps_per_call": 5, "learning_rate": 0.2, "polish_steps": 5, "converge_tol": 0.01},
+    "worst": {
+        "metric": "rms_tau[theta1]",
+        "starts": 4,
+        "corner_starts": 0,
+        "sobol_starts": 2,
+        "steps": 10,
+        "steps_per_call": 5,
+        "learning_rate": 0.2,
+        "polish_steps": 5,
+        "converge_tol": 0.01,
+    },
 }
 
 

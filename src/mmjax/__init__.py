@@ -27,7 +27,16 @@ _runtime.configure()  # XLA flags, one CPU device per core, float64: before JAX 
 __version__ = _runtime.VERSION
 
 from mmjax.api import (  # noqa: E402
-    load, merge, monte_carlo, replay, report, sensitivity, simulate, sweep, tune, worst_case,
+    load,
+    merge,
+    monte_carlo,
+    replay,
+    report,
+    sensitivity,
+    simulate,
+    sweep,
+    tune,
+    worst_case,
 )
 from mmjax.config import ConfigError  # noqa: E402
 from mmjax.core.models import Model, get_model, lagrangian_model, register_model  # noqa: E402

@@ -124,7 +124,8 @@ def worst_case(config: Config, *, out=None, overrides: Sequence[str] | None = No
 
 
 def sensitivity(source, *, out=None, overrides: Sequence[str] | None = None, progress: bool | None = None,
-                report: bool = True, overwrite: bool = False, max_chunks: int | None = None) -> SensitivityResult:  # fmt: skip
+                report: bool = True, overwrite: bool = False,
+                max_chunks: int | None = None) -> SensitivityResult:  # fmt: skip
     """Global sensitivity: from a Monte Carlo results file (``mc.h5``: correlations with bootstrap intervals),
     or from a config (dict or TOML: a Saltelli design through the batch runner, resumable, Sobol indices,
     correlations, exact local gradients): ``sensitivity.h5``, tornado chart, scatter matrix, Sobol bars."""

@@ -165,7 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(s)
     s.set_defaults(func=_cmd_worst)
 
-    s = sub.add_parser("sensitivity", help="sensitivity: correlations of an mc.h5, or Sobol + gradients of a config")
+    s = sub.add_parser("sensitivity",
+                       help="sensitivity: correlations of an mc.h5, or Sobol + gradients of a config")  # fmt: skip
     s.add_argument("source", help="mc.h5 results file, or a TOML config with [uncertainty] (and [sensitivity])")
     overrides(s)
     s.set_defaults(func=_cmd_sensitivity)
@@ -184,7 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the file although some chunks are in none of the parts (it says so)")  # fmt: skip
     s.set_defaults(func=_cmd_merge)
 
-    s = sub.add_parser("report", help="figures and tables from any results file (simulate, mc, sweep, tune, worst, sensitivity)")
+    s = sub.add_parser("report", help="figures and tables from any results file (simulate, mc, sweep, tune, "
+                       "worst, sensitivity)")  # fmt: skip
     s.add_argument("results", help="a results file (.h5)")
     s.add_argument("--out", help="output folder (default next to the results file)")
     s.set_defaults(func=_cmd_report)

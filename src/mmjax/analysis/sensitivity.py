@@ -159,7 +159,9 @@ def correlations(X, Y, inputs, outputs, resamples: int = 200, confidence: float 
 
 
 def salib_problem(names, lo, hi) -> dict:
-    return {"num_vars": len(names), "names": list(names), "bounds": [[float(a), float(b)] for a, b in zip(lo, hi)]}
+    """The SALib problem dict of a box: names, bounds [lo, hi] per input."""
+    bounds = [[float(a), float(b)] for a, b in zip(lo, hi, strict=True)]
+    return {"num_vars": len(names), "names": list(names), "bounds": bounds}
 
 
 def sobol_design(names, lo, hi, base_samples: int, seed: int = 0) -> np.ndarray:

@@ -44,7 +44,7 @@ class ModelFacts(Protocol):
 # the optional sections and their validators ``check(raw section | None, cfg so far, model) -> section``,
 # in order: [sweep] checks its scale axes against [uncertainty]
 SECTIONS: dict[str, Callable] = {"uncertainty": check_uncertainty, "sweep": check_sweep, "tune": check_tune,
-                                 "worst": check_worst, "sensitivity": check_sensitivity}
+                                 "worst": check_worst, "sensitivity": check_sensitivity}  # fmt: skip
 
 
 def validate(raw: Mapping | None, models: Mapping[str, ModelFacts]) -> dict:

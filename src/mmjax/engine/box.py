@@ -44,6 +44,26 @@ def _param_range(spec: dict, nominal: float) -> tuple[float, float]:
     return nominal * math.exp(-s), nominal * math.exp(s)
 
 
+def _disturbance_range(key: str, d: dict) -> tuple:
+    """(lo, hi, nominal) of a drawn disturbance quantity from ``[uncertainty.disturbance]``."""
+    nan, two_pi = np.nan, 2 * math.pi
+    if key == "dist_bias":
+        return (*d["bias"], 0.0)
+    if key == "multisine_amplitude":
+        return (*d["multisine"]["amplitude"], 0.0)
+    if key == "multisine_frequency":
+        return (*d["multisine"]["frequency"], nan)
+    if key == "noise_frequency":
+        return (0.0, d["noise"]["cutoff"], nan)
+    if key in ("multisine_phase", "noise_phase"):
+        return (0.0, two_pi, nan)
+    if key == "step_time":
+        return (*d["steps"]["time"], nan)
+    if key == "step_height":
+        return (*d["steps"]["height"], 0.0)
+    raise KeyError(f"uncertainty: no box range for the draw {key!r}")
+
+
 def draw_ranges(spec: RunSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """{draw name: (lo, hi, nominal)}, each of the draw's shape; nominal NaN where the nominal plant has
     no such value (frequencies, phases, step times)."""
@@ -51,7 +71,6 @@ def draw_ranges(spec: RunSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.nda
     unc = spec.config["uncertainty"]
     base = spec.scenario()
     n = spec.model.n
-    two_pi = 2 * math.pi
     out = {}
 
     def full(x, shape):
@@ -77,18 +96,7 @@ def draw_ranges(spec: RunSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.nda
             rel = unc["tau_max_rel"]
             r = (tau * (1 - rel), tau * (1 + rel), tau)
         else:
-            d = unc["disturbance"]
-            nan = np.nan
-            r = {
-                "dist_bias": lambda: (*d.get("bias", (0.0, 0.0)), 0.0),
-                "multisine_amplitude": lambda: (*d["multisine"]["amplitude"], 0.0),
-                "multisine_frequency": lambda: (*d["multisine"]["frequency"], nan),
-                "multisine_phase": lambda: (0.0, two_pi, nan),
-                "noise_frequency": lambda: (0.0, d["noise"]["cutoff"], nan),
-                "noise_phase": lambda: (0.0, two_pi, nan),
-                "step_time": lambda: (*d["steps"]["time"], nan),
-                "step_height": lambda: (*d["steps"]["height"], 0.0),
-            }[key]()
+            r = _disturbance_range(key, unc["disturbance"])
         out[key] = tuple(full(x, shape) for x in r)
     return out
 

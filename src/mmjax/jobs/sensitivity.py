@@ -195,7 +195,8 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
                "design_compile": stats.compile_seconds}  # fmt: skip
     write_sensitivity_file(path, cfg, provenance(spec.seed), channels, source="config", corr=corr,
                            data=(design[rows], Y), sobol=sobol, box=box, design=(design, metrics), gradients=grads,
-                           seconds=seconds, attrs=dict(base_samples=N, design_rows=len(design), main_target=targets[0].text))  # fmt: skip
+                           seconds=seconds, attrs=dict(base_samples=N, design_rows=len(design),
+                                                       main_target=targets[0].text))  # fmt: skip
     return SensitivityRun(path, True, stats, seconds)
 
 

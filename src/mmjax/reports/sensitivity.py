@@ -35,7 +35,7 @@ def tornado_figure(data: SensitivityData, path, measure: str = TORNADO_MEASURE, 
     idx = ranked_inputs(data, out, measure, top)[::-1]
     fig, ax = plt.subplots(figsize=(8, 0.35 * len(idx) + 1.5))
     y = np.arange(len(idx))
-    for k, (m, off, color) in enumerate(((measure, 0.18, "C0"), ("prcc", -0.18, "C1"))):
+    for m, off, color in ((measure, 0.18, "C0"), ("prcc", -0.18, "C1")):
         c = data.correlation[m]
         v, lo, hi = c["value"][out, idx], c["lo"][out, idx], c["hi"][out, idx]
         ax.barh(y + off, v, height=0.36, color=color, label=m.upper() if m != "spearman" else "Spearman")
@@ -124,7 +124,8 @@ def summary_text(path) -> str:
     c = data.correlation[TORNADO_MEASURE]
     lines.append(f"strongest Spearman correlations with {data.outputs[out]}:")
     for i in ranked_inputs(data, out, top=5):
-        lines.append(f"  {data.inputs[i]:>28}: {c['value'][out, i]:+.3f} [{c['lo'][out, i]:+.3f}, {c['hi'][out, i]:+.3f}]")
+        v, lo, hi = c["value"][out, i], c["lo"][out, i], c["hi"][out, i]
+        lines.append(f"  {data.inputs[i]:>28}: {v:+.3f} [{lo:+.3f}, {hi:+.3f}]")
     if data.sobol is not None:
         for t, name in enumerate(data.sobol_targets):
             lines.append(f"top total Sobol indices of {name}:")

@@ -77,8 +77,13 @@ def write_sensitivity_file(path, cfg, prov, channels: ChannelInfo, *, source: st
             _attach(put(f, "gradient/at", gradients["at"], description="parameter values at each sample"), gs, par)
             _attach(put(f, "gradient/values", gradients["values"], description="target values (smoothed law)"),
                     gs, gt)  # fmt: skip
-            _attach(put(f, "gradient/jacobian", gradients["jacobian"],
-                        description="d target / d parameter per sample (forward mode, exact)"), gs, gt, par)  # fmt: skip
+            jac = put(
+                f,
+                "gradient/jacobian",
+                gradients["jacobian"],
+                description="d target / d parameter per sample (forward mode, exact)",
+            )
+            _attach(jac, gs, gt, par)
     return Path(path)
 
 
