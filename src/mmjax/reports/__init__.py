@@ -1,7 +1,7 @@
 """Figures and tables from results files (host side: matplotlib Agg, NumPy, SciPy).
 
 `report(path, out_dir, formats)` draws the report of any results file (simulate, Monte
-Carlo, sweep, tune) from the file alone: figures (PNG), markdown tables, ``report.html``
+Carlo, sweep, tune, worst case, sensitivity) from the file alone: figures (PNG), markdown tables, ``report.html``
 (self-contained) and ``report.pdf`` (vector; a PDF beside each PNG too). A kind of results
 file supplies a `Document` builder (`DOCUMENTS`, `register_document`); `summary(path)` is
 its printable summary.
@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextlib
 from pathlib import Path
 
-from mmjax.reports import montecarlo, simulation, sweep, tune
+from mmjax.reports import montecarlo, sensitivity, simulation, sweep, tune, worst
 from mmjax.reports.document import Document
 from mmjax.reports.heatmaps import heatmap, stability_boundary_mesh
 from mmjax.reports.histograms import percentile_table_markdown, robustness_histograms, write_percentile_tables
@@ -21,17 +21,20 @@ from mmjax.reports.margins import margin_rows
 from mmjax.reports.montecarlo import report_mc
 from mmjax.reports.pdf import write_pdf
 from mmjax.reports.scale_lines import scale_lines
+from mmjax.reports.sensitivity import report_sensitivity
 from mmjax.reports.simulation import report_simulation, simulation_figures
 from mmjax.reports.simulation import summary_text as simulation_summary
 from mmjax.reports.style import keep_figures, resolution
 from mmjax.reports.sweep import report_sweep
 from mmjax.reports.tune import loss_curve_figure, report_tune
+from mmjax.reports.worst import report_worst
 from mmjax.store.files import file_kind
 from mmjax.store.simulation import read_simulation
 
 # results-file kind -> (path, out_dir) -> Document (drawing its figures and markdown tables)
 DOCUMENTS = {"mmjax.simulate": simulation.document, "mmjax.mc": montecarlo.document, "mmjax.sweep": sweep.document,
-             "mmjax.tune": tune.document}  # fmt: skip
+             "mmjax.tune": tune.document, "mmjax.worst": worst.document,
+             "mmjax.sensitivity": sensitivity.document}  # fmt: skip
 FORMATS = ("html", "pdf", "md")
 
 
@@ -76,7 +79,8 @@ def summary(path) -> str:
         data = read_simulation(path)
         return simulation_summary(data.cfg, data.channels, data.metrics)
     return {"mmjax.mc": montecarlo.summary_text, "mmjax.sweep": sweep.summary_text,
-            "mmjax.tune": tune.summary_text}[kind](path)  # fmt: skip
+            "mmjax.tune": tune.summary_text, "mmjax.worst": worst.summary_text,
+            "mmjax.sensitivity": sensitivity.summary_text}[kind](path)  # fmt: skip
 
 
 __all__ = [
@@ -96,7 +100,9 @@ __all__ = [
     "report_mc",
     "report_simulation",
     "report_sweep",
+    "report_sensitivity",
     "report_tune",
+    "report_worst",
     "robustness_histograms",
     "scale_lines",
     "simulation_figures",

@@ -29,7 +29,7 @@ from mmjax.domain.choices import NOT_RUN
 
 SCHEMA_VERSION = 2  # of the file layouts; readers accept files without the attribute as version 1
 # 2: every axis a named netCDF dimension (see `put`), string coordinates UTF-8; the datasets of 1 kept
-KINDS = ("mmjax.simulate", "mmjax.mc", "mmjax.sweep", "mmjax.tune")
+KINDS = ("mmjax.simulate", "mmjax.mc", "mmjax.sweep", "mmjax.tune", "mmjax.worst", "mmjax.sensitivity")
 
 
 class ResultsFileError(ValueError):
