@@ -100,3 +100,15 @@ def test_sensitivity_of_a_monte_carlo_file(tmp_path):
     with pytest.raises(ValueError, match="no Sobol indices"):
         r.sobol()
     assert [p.name for p in mmjax.report(r.path)][0] == "sensitivity_tornado.png"
+
+
+def test_sensitivity_file_opens_in_xarray_and_has_an_html_report(from_config, tmp_path):
+    from test_xarray import open_checked
+
+    tree = open_checked(from_config.path)
+    assert tree["sobol/ST"].dims == ("target", "input")
+    assert tree["input"].values.tolist() == from_config.data.inputs
+    assert tree["gradient/jacobian"].dims == ("gradient_sample", "gradient_target", "parameter")
+    files = mmjax.report(from_config.path, tmp_path, formats="html")
+    page = (tmp_path / "report.html").read_text()
+    assert tmp_path / "report.html" in files and "Total Sobol indices" in page and "payload" in page

@@ -8,6 +8,7 @@ import jax
 import numpy as np
 import pytest
 
+import mmjax
 from mmjax import ConfigError, RunSpec, validate
 from mmjax.engine.box import UncertaintyBox, scenario_from_draws
 from mmjax.engine.sampling import sampler
@@ -112,3 +113,17 @@ def test_bad_worst_keys_are_refused_in_one_line(worst, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]").replace("+", r"\+")) as e:
         validate({"worst": worst})
     assert "\n" not in str(e.value)
+
+
+def test_worst_file_opens_in_xarray_and_has_an_html_report(searched):
+    from test_xarray import open_checked
+
+    _, out, run, d = searched
+    tree = open_checked(run.path)
+    assert tree["history/u"].dims == ("step", "start", "parameter")
+    assert tree["parameter"].values.tolist() == d.names
+    assert tree["replay/q"].dims == ("t", "channel")
+    files = mmjax.report(run.path, out / "report", formats="html")
+    page = (out / "report" / "report.html").read_text()
+    assert out / "report" / "report.html" in files and "Worst case" in page and "payload" in page
+    assert page.count("<img") == len([f for f in files if f.suffix == ".png"])

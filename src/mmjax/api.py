@@ -122,6 +122,8 @@ def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: 
     ``report.html`` (self-contained) and ``report.pdf`` (vector); `formats`: any of "html", "pdf", "md"
     (a list or "html,pdf"; "md" alone: figures and tables only); dpi: of the PNGs (default 130)."""
     return [Path(p) for p in reports.report(path, out, formats, dpi)]
+
+
 def worst_case(config: Config, *, out=None, overrides: Sequence[str] | None = None, progress: bool | None = None,
                report: bool = True, overwrite: bool = False) -> WorstCaseResult:  # fmt: skip
     """The worst point of the ``[uncertainty]`` box for ``worst.metric`` (multi-start projected gradient ascent
@@ -154,8 +156,6 @@ def sensitivity(source, *, out=None, overrides: Sequence[str] | None = None, pro
                                "run it again to resume")  # fmt: skip
     figs = reports.report(run.path, folder, JOB_FORMATS) if report else []
     return load(run.path, [Path(p) for p in figs])
-
-
 
 
 def replay(path, sample: int, *, variant: str | None = None, out=None, figures: bool = True) -> ReplayResult:

@@ -107,13 +107,23 @@ def document(path, out_dir=None) -> Document:
     data = read_sensitivity(path)
     out = Path(out_dir) if out_dir is not None else Path(path).parent
     out.mkdir(parents=True, exist_ok=True)
-    figs = [Figure(tornado_figure(data, out / "sensitivity_tornado.png"),
-                   "Rank correlations of the main metric with every sampled quantity, with bootstrap intervals."),
-            Figure(scatter_matrix_figure(data, out / "sensitivity_scatter_matrix.png"),
-                   "The most influential quantities against each other and the metric; histograms on the diagonal.")]
+    figs = [
+        Figure(
+            tornado_figure(data, out / "sensitivity_tornado.png"),
+            "Rank correlations of the main metric with every sampled quantity, with bootstrap intervals.",
+        ),
+        Figure(
+            scatter_matrix_figure(data, out / "sensitivity_scatter_matrix.png"),
+            "The most influential quantities against each other and the metric; histograms on the diagonal.",
+        ),
+    ]
     if data.sobol is not None:
-        figs.append(Figure(sobol_figure(data, out / "sensitivity_sobol.png"),
-                           "First-order and total Sobol indices with their intervals."))
+        figs.append(
+            Figure(
+                sobol_figure(data, out / "sensitivity_sobol.png"),
+                "First-order and total Sobol indices with their intervals.",
+            )
+        )
     o = main_output(data)
     c = data.correlation[TORNADO_MEASURE]
     corr = Table(["quantity", "Spearman", "interval"],
@@ -122,9 +132,16 @@ def document(path, out_dir=None) -> Document:
     tables = [corr]
     if data.sobol is not None:
         for t, name in enumerate(data.sobol_targets):
-            tables.append(Table(["quantity", "total index ST", "interval"],
-                                [[n, f"{st:.3g}", f"[{lo:.3g}, {hi:.3g}]"] for n, st, lo, hi in
-                                 top_sobol(data, t, top=len(data.inputs))], f"Total Sobol indices of {name}."))
+            tables.append(
+                Table(
+                    ["quantity", "total index ST", "interval"],
+                    [
+                        [n, f"{st:.3g}", f"[{lo:.3g}, {hi:.3g}]"]
+                        for n, st, lo, hi in top_sobol(data, t, top=len(data.inputs))
+                    ],
+                    f"Total Sobol indices of {name}.",
+                )
+            )
     doc = Document(f"Sensitivity: {data.cfg['run']['name']}", "sensitivity", Path(path),
                    condition_rows(data.cfg, str(data.attrs.get("n_used", "")) or None, failure=False), None,
                    [Section("Sensitivity", [f"Source: {data.attrs['source']}."], tables=tables),

@@ -72,20 +72,33 @@ def document(path, out_dir=None) -> Document:
     out = Path(out_dir) if out_dir is not None else Path(path).parent
     out.mkdir(parents=True, exist_ok=True)
     a, w = data.attrs, data.worst
-    figs = [Figure(search_figure(data, out / "worst_search.png"),
-                   "The target along the ascent of every start (smoothed law) beside the random baseline."),
-            Figure(box_figure(data, out / "worst_box.png"), "Where the worst case lies in the box (0: low, 1: high).")]
+    figs = [
+        Figure(
+            search_figure(data, out / "worst_search.png"),
+            "The target along the ascent of every start (smoothed law) beside the random baseline.",
+        ),
+        Figure(box_figure(data, out / "worst_box.png"), "Where the worst case lies in the box (0: low, 1: high)."),
+    ]
     if data.trajectory:
         replay = out / "worst_replay"
         replay.mkdir(exist_ok=True)
         variant = str(data.cfg["observer"]["kind"])
-        figs += [Figure(Path(p), f"The worst case replayed with the configured law: {Path(p).stem}.")
-                 for p in simulation_figures({variant: data.trajectory}, data.channels, replay)]
+        figs += [
+            Figure(Path(p), f"The worst case replayed with the configured law: {Path(p).stem}.")
+            for p in simulation_figures({variant: data.trajectory}, data.channels, replay)
+        ]
     rows = []
     for i, n in enumerate(data.names):
         rel = w["relative_to_nominal"][i]
-        rows.append([n, f"{w['x'][i]:.5g}", f"[{data.box['lo'][i]:.4g}, {data.box['hi'][i]:.4g}]",
-                     f"{rel:+.1%}" if np.isfinite(rel) else "–", f"{w['u'][i]:.2f}"])
+        rows.append(
+            [
+                n,
+                f"{w['x'][i]:.5g}",
+                f"[{data.box['lo'][i]:.4g}, {data.box['hi'][i]:.4g}]",
+                f"{rel:+.1%}" if np.isfinite(rel) else "–",
+                f"{w['u'][i]:.2f}",
+            ]
+        )
     summary = summary_text(path).splitlines()
     n_head = next(i for i, line in enumerate(summary) if line.lstrip().startswith("coordinate"))
     doc = Document(f"Worst case: {data.cfg['run']['name']}", "worst case", Path(path),

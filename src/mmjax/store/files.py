@@ -228,8 +228,12 @@ def put(f: h5py.File, name: str, data, units: str | None = None, description: st
     """
     data = np.asarray(data)
     kw = {}
+    if data.dtype.kind in "USO":  # labels: variable-length UTF-8, as netCDF strings
+        data = np.array([v.decode() if isinstance(v, bytes) else str(v) for v in data.ravel().tolist()],
+                        dtype=object).reshape(data.shape)  # fmt: skip
+        kw["dtype"] = h5py.string_dtype()
     if data.size > 64:
-        kw = dict(compression="gzip", shuffle=True)
+        kw.update(compression="gzip", shuffle=True)
         if chunk_rows:
             kw["chunks"] = (min(chunk_rows, data.shape[0]), *data.shape[1:])
     ds = f.create_dataset(name, data=data, **kw)

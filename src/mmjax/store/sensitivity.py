@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mmjax.domain.catalog import METRIC_INFO, ChannelInfo
+from mmjax.domain.catalog import METRIC_INFO, ChannelInfo, metric_dims
 from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, read_channels, read_config, write_header
 
 KIND = "mmjax.sensitivity"
@@ -29,12 +29,6 @@ KIND = "mmjax.sensitivity"
 
 def _names(values) -> np.ndarray:
     return np.array([str(v) for v in values], dtype="S")
-
-
-def _attach(ds, *scales):
-    for i, sc in enumerate(scales):
-        if sc is not None and i < ds.ndim and ds.shape[i] == len(sc):
-            ds.dims[i].attach_scale(sc)
 
 
 def write_sensitivity_file(path, cfg, prov, channels: ChannelInfo, *, source: str, corr, data, seconds: dict,
@@ -46,44 +40,46 @@ def write_sensitivity_file(path, cfg, prov, channels: ChannelInfo, *, source: st
         write_header(f, KIND, cfg, prov, channels, source=source, confidence=corr.confidence,
                      resamples=corr.resamples, n_used=corr.n_used, **{f"seconds_{k}": v for k, v in seconds.items()},
                      **(attrs or {}))  # fmt: skip
-        inp = dimension_scale(f, "input", _names(corr.inputs), "sampled quantity")
-        outp = dimension_scale(f, "output", _names(corr.outputs), "metric column")
-        row = dimension_scale(f, "row", np.arange(len(X)), "sample the statistics are over")
-        _attach(put(f, "data/inputs", X, description="sampled quantities of each row"), row, inp)
-        _attach(put(f, "data/outputs", Y, description="metric columns of each row"), row, outp)
-        _attach(put(f, "data/n_rows", corr.n_rows, description="rows each output's statistics are over"), outp)
+        dimension_scale(f, "input", _names(corr.inputs), "sampled quantity")
+        dimension_scale(f, "output", _names(corr.outputs), "metric column")
+        dimension_scale(f, "row", np.arange(len(X)), "sample the statistics are over")
+        put(f, "data/inputs", X, description="sampled quantities of each row", dims=("row", "input"))
+        put(f, "data/outputs", Y, description="metric columns of each row", dims=("row", "output"))
+        put(f, "data/n_rows", corr.n_rows, description="rows each output's statistics are over", dims=("output",))
         for m, v in corr.value.items():
             for part, arr in (("value", v), ("lo", corr.lo[m]), ("hi", corr.hi[m])):
-                _attach(put(f, f"correlation/{m}/{part}", arr), outp, inp)
+                put(f, f"correlation/{m}/{part}", arr, description=f"{m} correlation ({part})",
+                    dims=("output", "input"))  # fmt: skip
         if box is not None:
             for k in ("lo", "hi", "nominal"):
-                _attach(put(f, f"box/{k}", getattr(box, k)), inp)
+                put(f, f"box/{k}", getattr(box, k), description=f"{k} of each box coordinate", dims=("input",))
         if design is not None:
             points, metrics = design
-            point = dimension_scale(f, "point", np.arange(len(points)), "design point")
-            _attach(put(f, "design/points", points, description="Saltelli design (physical values)"), point, inp)
+            dimension_scale(f, "point", np.arange(len(points)), "design point")
+            put(f, "design/points", points, description="Saltelli design (physical values)", dims=("point", "input"))
+            if metrics:
+                dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
             for k, v in metrics.items():
                 unit, desc = METRIC_INFO[k]
-                _attach(put(f, f"design/metrics/{k}", v, channels.unit(unit), desc), point)
+                put(f, f"design/metrics/{k}", v, channels.unit(unit), desc, dims=("point", *metric_dims(k)))
         if sobol:
-            tgt = dimension_scale(f, "target", _names(sobol), "metric of the Sobol indices")
+            dimension_scale(f, "target", _names(sobol), "metric of the Sobol indices")
             for k in ("S1", "S1_conf", "ST", "ST_conf"):
-                _attach(put(f, f"sobol/{k}", np.stack([getattr(s, k) for s in sobol.values()])), tgt, inp)
-            put(f, "sobol/n_nonfinite", np.array([s.n_nonfinite for s in sobol.values()]))
+                put(f, f"sobol/{k}", np.stack([getattr(s, k) for s in sobol.values()]), description=f"Sobol {k}",
+                    dims=("target", "input"))  # fmt: skip
+            put(f, "sobol/n_nonfinite", np.array([s.n_nonfinite for s in sobol.values()]),
+                description="design rows with a non-finite metric", dims=("target",))  # fmt: skip
         if gradients:
-            par = dimension_scale(f, "parameter", _names(gradients["parameters"]), "physical parameter")
-            gt = dimension_scale(f, "gradient_target", _names(gradients["targets"]), "differentiated target")
-            gs = dimension_scale(f, "gradient_sample", np.arange(len(gradients["at"])), "design point (A rows)")
-            _attach(put(f, "gradient/at", gradients["at"], description="parameter values at each sample"), gs, par)
-            _attach(put(f, "gradient/values", gradients["values"], description="target values (smoothed law)"),
-                    gs, gt)  # fmt: skip
-            jac = put(
-                f,
-                "gradient/jacobian",
-                gradients["jacobian"],
+            dimension_scale(f, "parameter", _names(gradients["parameters"]), "physical parameter")
+            dimension_scale(f, "gradient_target", _names(gradients["targets"]), "differentiated target")
+            dimension_scale(f, "gradient_sample", np.arange(len(gradients["at"])), "design point (A rows)")
+            put(f, "gradient/at", gradients["at"], description="parameter values at each sample",
+                dims=("gradient_sample", "parameter"))  # fmt: skip
+            put(f, "gradient/values", gradients["values"], description="target values (smoothed law)",
+                dims=("gradient_sample", "gradient_target"))  # fmt: skip
+            put(f, "gradient/jacobian", gradients["jacobian"],
                 description="d target / d parameter per sample (forward mode, exact)",
-            )
-            _attach(jac, gs, gt, par)
+                dims=("gradient_sample", "gradient_target", "parameter"))  # fmt: skip
     return Path(path)
 
 

@@ -1,6 +1,6 @@
 """Worst-case results files (``worst.h5``), written atomically, read back.
 
-Layout (dimension scales ``parameter``, ``start``, ``step``, ``channel``, ``time``)::
+Layout (dimension scales ``parameter``, ``start``, ``step``, ``channel``, ``t``)::
 
     attrs: kind="mmjax.worst", config, provenance, channels, target, starts, steps, learning_rate, gradient_mode,
            polish_steps, converge_tol, n_converged, seconds_<phase>
@@ -26,16 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mmjax.domain.catalog import METRIC_INFO, TRAJECTORY_INFO, ChannelInfo
+from mmjax.domain.catalog import METRIC_INFO, TRAJECTORY_INFO, ChannelInfo, metric_dims, trajectory_dims
 from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, read_channels, read_config, write_header
 
 KIND = "mmjax.worst"
-
-
-def _attach(ds, *scales):
-    for i, sc in enumerate(scales):
-        if sc is not None and i < ds.ndim and ds.shape[i] == len(sc):
-            ds.dims[i].attach_scale(sc)
 
 
 def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, section: dict, *, starts: dict,
@@ -52,35 +46,36 @@ def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, s
                      converge_tol=section["converge_tol"], n_converged=int(np.sum(starts["converged"])),
                      gradient_mode=section["mode"],
                      **{f"seconds_{k}": v for k, v in seconds.items()})  # fmt: skip
-        par = dimension_scale(f, "parameter", np.array(box.names, dtype="S"), "free coordinates of the box")
-        start = dimension_scale(f, "start", np.arange(len(starts["u0"])), "search start")
-        step = dimension_scale(f, "step", np.arange(len(history["value"])), "ascent step")
-        chan = dimension_scale(f, "channel", np.array(channels.names, dtype="S"))
+        dimension_scale(f, "parameter", box.names, "free coordinates of the box")
+        dimension_scale(f, "start", np.arange(len(starts["u0"])), "search start")
+        dimension_scale(f, "step", np.arange(len(history["value"])), "ascent step")
+        dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
         for k, v in (("lo", box.lo), ("hi", box.hi), ("nominal", box.nominal)):
-            _attach(put(f, f"box/{k}", v, description=f"{k} of each box coordinate (physical, SI)"), par)
-        _attach(put(f, "worst/x", x, description="worst case, physical values"), par)
-        _attach(put(f, "worst/u", u, description="worst case in box coordinates [0, 1]"), par)
-        _attach(put(f, "worst/relative_to_nominal", rel, description="x / nominal - 1"), par)
+            put(f, f"box/{k}", v, description=f"{k} of each box coordinate (physical, SI)", dims=("parameter",))
+        put(f, "worst/x", x, description="worst case, physical values", dims=("parameter",))
+        put(f, "worst/u", u, description="worst case in box coordinates [0, 1]", dims=("parameter",))
+        put(f, "worst/relative_to_nominal", rel, description="x / nominal - 1", dims=("parameter",))
         f["worst"].attrs.update(value=float(worst["value"]), value_search=float(worst["value_search"]),
                                 candidate=int(worst["candidate"]))  # fmt: skip
         for k, v in worst["metrics"].items():
             unit, desc = METRIC_INFO[k]
-            _attach(put(f, f"worst/metrics/{k}", v, channels.unit(unit), desc), chan)
+            put(f, f"worst/metrics/{k}", v, channels.unit(unit), desc, dims=metric_dims(k))
         for k, v in starts.items():
-            _attach(put(f, f"starts/{k}", v), start, par)
+            put(f, f"starts/{k}", v, dims=("start", "parameter")[: np.ndim(v)])
         for k, v in history.items():
-            _attach(put(f, f"history/{k}", v), step, start, par)
-        put(f, "polish/value", polish["value"], description="target along the polish steps (smoothed)")
+            put(f, f"history/{k}", v, dims=("step", "start", "parameter")[: np.ndim(v)])
+        put(f, "polish/value", polish["value"], description="target along the polish steps (smoothed)",
+            dims=("polish_step",))  # fmt: skip
         f["polish"].attrs["start"] = polish["start"]
-        put(f, "baseline/value", baseline["value"], description="target of each random Monte Carlo sample")
-        time_scale = None
+        put(f, "baseline/value", baseline["value"], description="target of each random Monte Carlo sample",
+            dims=("baseline_sample",))  # fmt: skip
         if "t" in trajectory:
-            time_scale = dimension_scale(f, "time", trajectory["t"], "time (s)")
+            dimension_scale(f, "t", trajectory["t"], "time", units="s")
         for k, v in trajectory.items():
             if k == "t":
                 continue
             unit, desc = TRAJECTORY_INFO.get(k, ("", k))
-            _attach(put(f, f"replay/{k}", v, channels.unit(unit), desc), time_scale, chan)
+            put(f, f"replay/{k}", v, channels.unit(unit), desc, dims=trajectory_dims(k, np.ndim(v)))
     return Path(path)
 
 
@@ -108,8 +103,8 @@ def read_worst(path) -> WorstData:
         worst.update({k: v for k, v in f["worst"].attrs.items()})
         worst["metrics"] = group("worst/metrics")
         traj = group("replay") if "replay" in f else {}
-        if "time" in f:
-            traj["t"] = f["time"][()]
+        if "t" in f:
+            traj["t"] = f["t"][()]
         starts = group("starts")
         starts["kind"] = [s.decode() for s in starts["kind"]]
         return WorstData(read_config(f.attrs), read_channels(f.attrs), dict(f.attrs),
