@@ -24,7 +24,7 @@ _runtime.configure()  # XLA flags, one CPU device per core, float64: before JAX 
 
 __version__ = _runtime.VERSION
 
-from mmjax.api import load, merge, monte_carlo, replay, report, simulate, sweep, tune  # noqa: E402
+from mmjax.api import assemble, load, merge, monte_carlo, replay, report, simulate, sweep, tune  # noqa: E402
 from mmjax.config import ConfigError  # noqa: E402
 from mmjax.core.models import Model, get_model, lagrangian_model, register_model  # noqa: E402
 from mmjax.engine.spec import RunSpec, validate  # noqa: E402
@@ -32,6 +32,7 @@ from mmjax.engine.spec import RunSpec, validate  # noqa: E402
 __all__ = [
     "ConfigError",
     "Model",
+    "assemble",
     "RunSpec",
     "get_model",
     "lagrangian_model",

@@ -19,7 +19,7 @@ from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.lock import FolderLocked
 from mmjax.engine.runner import output_folder
 from mmjax.engine.spec import RunSpec, resolve_config
-from mmjax.jobs.montecarlo import replay_sample, run_monte_carlo
+from mmjax.jobs.montecarlo import assemble_monte_carlo, replay_sample, run_monte_carlo
 from mmjax.jobs.simulate import run_simulation
 from mmjax.jobs.sweep import make_sweep_plan, run_sweep
 from mmjax.jobs.tune import run_tune
@@ -73,16 +73,30 @@ def simulate(config: Config = None, *, out=None, overrides: Sequence[str] | None
 
 
 def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrides: Sequence[str] | None = None,
-                shard: tuple[int, int] = (0, 1), progress: bool | None = None, report: bool = True,
+                shard: tuple[int, int] | str = (0, 1), progress: bool | None = None, report: bool = True,
                 max_chunks: int | None = None, overwrite: bool = False) -> MonteCarloResult:  # fmt: skip
     """A Monte Carlo robustness run (resumable): ``mc.h5``, histograms and percentile tables.
 
-    samples: overrides ``mc.samples``; shard: (rank, world) to split one run over processes
-    (join the files with `merge`); max_chunks: stop after this many chunks (trial runs).
+    samples: overrides ``mc.samples``; shard: (rank, world), "RANK/WORLD" or "auto" (from Slurm, a
+    Kubernetes indexed Job, jax.distributed) to split one run over processes: sharing one ``out``
+    folder (the last to finish writes ``mc.h5``; see `assemble`), or each its own (join the files
+    with `merge`); max_chunks: stop after this many chunks (trial runs).
     """
     spec = _spec(config, overrides, samples)
     stats = run_monte_carlo(spec, out, shard=shard, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
+    if stats.path is None:  # a shard of a shared folder, others still running: nothing to read yet
+        return MonteCarloResult(None, spec.config, {}, ChannelInfo.of(spec.model), times=stats)
     figs = reports.report_mc(stats.path, output_folder(spec, out)) if report and stats.complete else []
+    return load(stats.path, [Path(p) for p in figs], stats)
+
+
+def assemble(folder, *, allow_partial: bool = False, report: bool = True) -> MonteCarloResult:
+    """Write ``<folder>/mc.h5`` from the chunks the shards of a Monte Carlo run left in ``<folder>/mc.chunks``.
+
+    Nothing is compiled or run. A missing chunk is refused (ValueError naming it) unless `allow_partial`.
+    """
+    stats = assemble_monte_carlo(folder, allow_partial)
+    figs = reports.report_mc(stats.path, Path(folder)) if report and stats.complete else []
     return load(stats.path, [Path(p) for p in figs], stats)
 
 
@@ -144,6 +158,7 @@ __all__ = [
     "FolderLocked",
     "OutputError",
     "ResultsFileError",
+    "assemble",
     "load",
     "merge",
     "monte_carlo",

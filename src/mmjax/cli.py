@@ -1,4 +1,4 @@
-"""Command line: `mmjax simulate | mc | sweep | tune | replay | merge | report`.
+"""Command line: `mmjax simulate | mc | sweep | tune | replay | merge | assemble | report`.
 
 The CLI parses arguments, calls the Python API (`mmjax.api`) and prints. An
 error ends as one line on stderr naming the file, key or argument, never a
@@ -32,7 +32,9 @@ EXIT_USAGE, EXIT_INPUT, EXIT_RUN, EXIT_INTERRUPTED = 2, 3, 4, 130
 ENTRY_POINT_GROUP = "mmjax.models"
 
 
-def _shard(text: str) -> tuple[int, int]:
+def _shard(text: str) -> tuple[int, int] | str:
+    if text == "auto":  # from the scheduler's environment, resolved by the API
+        return text
     try:
         rank, world = (int(x) for x in text.split("/"))
     except ValueError:
@@ -69,6 +71,13 @@ def _cmd_mc(args):
                           overwrite=args.overwrite)  # fmt: skip
     print(res.summary())
     print(res.times.text())
+    if res.path is not None:
+        _print_files(res)
+
+
+def _cmd_assemble(args):
+    res = api.assemble(args.folder, allow_partial=args.allow_partial)
+    print(res.summary())
     _print_files(res)
 
 
@@ -132,8 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("mc", help="Monte Carlo robustness run (resumable), per-sample metrics to HDF5")
     s.add_argument("config", help="TOML config with [uncertainty] and [mc] sections")
     s.add_argument("--samples", type=_positive, help="number of samples (overrides mc.samples)")
-    s.add_argument("--shard", type=_shard, default=(0, 1), metavar="RANK/WORLD",
-                   help="run only the chunks c with c %% WORLD == RANK (join with `mmjax merge`)")  # fmt: skip
+    s.add_argument("--shard", type=_shard, default=(0, 1), metavar="RANK/WORLD|auto",
+                   help="run only the chunks c with c %% WORLD == RANK; auto: from Slurm, a Kubernetes indexed "
+                   "Job or jax.distributed. Shards sharing one --out: the last to finish writes mc.h5 "
+                   "(else `mmjax assemble DIR`); each its own --out: join with `mmjax merge`")  # fmt: skip
     overrides(s)
     s.set_defaults(func=_cmd_mc)
 
@@ -161,6 +172,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--allow-partial", action="store_true",
                    help="write the file although some chunks are in none of the parts (it says so)")  # fmt: skip
     s.set_defaults(func=_cmd_merge)
+
+    s = sub.add_parser("assemble", help="write mc.h5 of a folder from the chunks its shards left (no compile)")
+    s.add_argument("folder", help="the --out folder the shards of one Monte Carlo run shared")
+    s.add_argument("--allow-partial", action="store_true",
+                   help="write the file although some chunks are missing (it says so)")  # fmt: skip
+    s.set_defaults(func=_cmd_assemble)
 
     s = sub.add_parser("report", help="figures and tables from any results file (simulate, mc, sweep, tune)")
     s.add_argument("results", help="a results file (.h5)")

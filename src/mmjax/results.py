@@ -109,6 +109,8 @@ class MonteCarloResult(Result):
         return int(worst_index(x.max(axis=1) if x.ndim == 2 else x))
 
     def summary(self) -> str:
+        if self.path is None:  # a shard whose run other processes finish
+            return f"mc {self.config['run']['name']}: {self.times.chunks_run} chunks run here; {self.times.pending}"
         return mc_report.summary_text(self.path)
 
 

@@ -19,8 +19,15 @@ backend, so the Python API and the CLI run alike:
 - **float64 available** (``jax_enable_x64``): the accuracy checks and the
   float64 mode need it; each run's dtype is chosen explicitly
   (``simulation.dtype``), never implied.
+- **Compile once per machine** (`use_compilation_cache`): JAX's persistent
+  compilation cache in ``MMJAX_CACHE_DIR`` (default
+  ``$XDG_CACHE_HOME/mmjax/jax``, i.e. ``~/.cache/mmjax/jax``), so a second
+  identical run and every shard worker after the first load the compiled
+  chunk instead of compiling it again. ``MMJAX_CACHE_DIR=off`` turns it off;
+  a ``JAX_COMPILATION_CACHE_DIR`` the user set is left alone. The folder may
+  be deleted at any time (it only costs a compile).
 
-All three take effect only before the backend starts (the first JAX
+The first three take effect only before the backend starts (the first JAX
 computation): ``import mmjax`` before using JAX. `provenance()` records
 them, with the versions, commit and devices, in every results file.
 """
@@ -72,6 +79,41 @@ def use_all_cores() -> int:
     return n
 
 
+CACHE_OFF = ("", "0", "off", "none", "false")
+CACHE_MIN_COMPILE_SECONDS = 0.1  # compiles shorter than this are not worth a file
+
+
+def cache_folder() -> Path | None:
+    """The persistent compilation cache folder (``MMJAX_CACHE_DIR``, default ``~/.cache/mmjax/jax``); None: off."""
+    env = os.environ.get("MMJAX_CACHE_DIR")
+    if env is not None:
+        return None if env.strip().lower() in CACHE_OFF else Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "mmjax" / "jax"
+
+
+def use_compilation_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache in `cache_folder()`; the folder used, or None (off).
+
+    A ``JAX_COMPILATION_CACHE_DIR`` set by the user wins (and is returned).
+    """
+    import jax
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    folder = cache_folder()
+    if folder is None:
+        return None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home: run without the cache rather than fail
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return folder
+
+
 def configure() -> None:
     """All of the above (called by ``import mmjax``)."""
     import jax
@@ -79,6 +121,7 @@ def configure() -> None:
     enable_multi_output_fusion()
     use_all_cores()
     jax.config.update("jax_enable_x64", True)
+    use_compilation_cache()
 
 
 def _git_commit() -> str:

@@ -31,7 +31,8 @@ import dataclasses
 import logging
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -39,7 +40,7 @@ import numpy as np
 
 from mmjax.core.rollout import rollout
 from mmjax.engine.journal import ChunkJournal
-from mmjax.engine.lock import folder_lock
+from mmjax.engine.lock import folder_lock, refuse_if_locked
 from mmjax.engine.progress import ProgressReport
 from mmjax.engine.sampling import UncertaintyScales, sampler
 from mmjax.engine.spec import RunSpec
@@ -177,25 +178,55 @@ def compile_chunk(
     build(on_trace) returns the jitted function; it is lowered and compiled for `example_args`
     (which fills the jit cache: the chunk calls neither trace nor compile again).
     """
-    key = (key, jax.local_device_count(), tuple(np.shape(a) for a in jax.tree.leaves(example_args)))
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key], False
-    entry = CompiledChunk(fn=None)
+    return compile_chunks({None: (key, build, example_args)})[None]
 
+
+def compile_chunks(requests: dict) -> dict:
+    """`compile_chunk` of several functions {name: (key, build, example_args)}: {name: (entry, built now?)}.
+
+    Those not in the cache are traced and lowered one after the other (Python), then compiled
+    at the same time in threads (XLA releases the GIL: the observer variants of a run compile
+    side by side on two cores). The persistent compilation cache (`mmjax.runtime`) makes a
+    compile that any earlier process did a load from disk.
+    """
+    out, todo = {}, {}
+    for name, (key, build, example_args) in requests.items():
+        full = (key, jax.local_device_count(), tuple(np.shape(a) for a in jax.tree.leaves(example_args)))
+        if full in _CACHE:
+            _CACHE.move_to_end(full)
+            out[name] = (_CACHE[full], False)
+            continue
+        entry = CompiledChunk(fn=None)
+        entry.fn = build(_counter(entry))
+        t = time.perf_counter()
+        lowered = entry.fn.lower(*example_args)
+        entry.compile_seconds = time.perf_counter() - t
+        entry.schema = tuple({k: (v.shape[1:], np.dtype(v.dtype)) for k, v in part.items()}
+                             for part in lowered.out_info)  # fmt: skip
+        todo[name] = (full, entry, lowered)
+
+    def finish(item):
+        full, entry, lowered = item
+        t = time.perf_counter()
+        lowered.compile()  # fills the jit cache of entry.fn (the chunk calls reuse it)
+        return time.perf_counter() - t
+
+    if todo:
+        with ThreadPoolExecutor(max_workers=len(todo)) as pool:
+            for (name, (full, entry, _)), seconds in zip(todo.items(), pool.map(finish, todo.values()), strict=True):
+                entry.compile_seconds += seconds
+                _CACHE[full] = entry
+                out[name] = (entry, True)
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return {name: out[name] for name in requests}
+
+
+def _counter(entry: CompiledChunk) -> Callable[[], None]:
     def on_trace():
         entry.traces += 1
 
-    entry.fn = build(on_trace)
-    t = time.perf_counter()
-    lowered = entry.fn.lower(*example_args)
-    lowered.compile()
-    entry.compile_seconds = time.perf_counter() - t
-    entry.schema = tuple({k: (v.shape[1:], np.dtype(v.dtype)) for k, v in part.items()} for part in lowered.out_info)
-    _CACHE[key] = entry
-    while len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return entry, True
+    return on_trace
 
 
 # ----------------------------------------------------------------------------- running
@@ -207,13 +238,24 @@ def output_folder(spec: RunSpec, out_dir=None) -> Path:
 
 
 @contextlib.contextmanager
-def run_folder(folder, results_file: str, config_json: str, overwrite: bool = False) -> Iterator[Path]:
+def run_folder(folder, results_file: str, config_json: str, overwrite: bool = False,
+               shared: bool = False) -> Iterator[Path]:  # fmt: skip
     """The output folder of one run, checked before anything compiles and held for the run.
 
-    It must be writable; no other live process may be writing it (`folder_lock`); a results file
-    `results_file` of another config there is refused unless `overwrite`.
+    It must be writable; a results file `results_file` of another config there is refused
+    unless `overwrite`. A one-process run holds the folder (`folder_lock`: no other live
+    process may write it); a `shared` one (a shard of a multi-process run) only checks that no
+    one-process run holds it, and shares it with the other shards through per-chunk claims.
     """
     folder = prepare_output(folder)
+    if shared:
+        if overwrite:
+            raise ValueError(f"--overwrite: not with --shard ({folder} is shared by the shards, which would delete "
+                             "each other's chunks); empty the folder first, or use another --out")  # fmt: skip
+        refuse_if_locked(folder)
+        refuse_other_config(folder / results_file, config_json)
+        yield folder
+        return
     with folder_lock(folder):
         refuse_other_config(folder / results_file, config_json, overwrite)
         yield folder
@@ -257,7 +299,8 @@ class Progress:
 @dataclasses.dataclass
 class RunStats:
     """What a journaled run did in this process: the results file, whether it is complete, chunks run,
-    compile and run seconds, sample-steps/s, and how often each variant's chunk function was traced."""
+    compile and run seconds, sample-steps/s, how often each variant's chunk function was traced, and
+    `pending`: what is still missing when other processes of the run have chunks to finish."""
 
     path: Path | None = None
     complete: bool = False
@@ -266,6 +309,7 @@ class RunStats:
     run_seconds: float = 0.0
     sample_steps_per_second: float = 0.0
     traces: dict = dataclasses.field(default_factory=dict)
+    pending: str = ""
 
     def text(self) -> str:
         return (f"compile {self.compile_seconds:.1f} s, run {self.run_seconds:.1f} s for {self.chunks_run} chunks "
@@ -277,7 +321,7 @@ def run_journaled(
     layout: ChunkLayout,
     compile_functions: Callable[[], dict[str, tuple[CompiledChunk, bool]]],
     args_of: Callable[[np.ndarray], tuple],
-    assemble: Callable[[dict, tuple], tuple[Path, bool]],
+    assemble: Callable[[Mapping, tuple], tuple[Path, bool]],
     schema_of: Callable[[], tuple],
     n_steps: int,
     progress: Progress,
@@ -288,10 +332,13 @@ def run_journaled(
 
     compile_functions() -> {variant: (CompiledChunk, built now?)} is called only when there is
     work; args_of(rows) gives the arguments of padded row indices; assemble(chunks, schema) writes
-    the results file from {c: arrays} atomically and returns (path, complete); schema_of() gives
-    the row schema when nothing was compiled. The file is assembled also when interrupted.
+    the results file from {c: arrays} (a mapping that reads each chunk when asked) atomically and
+    returns (path, complete); schema_of() gives the row schema when nothing was compiled. The file
+    is assembled also when interrupted (`assemble_journal`). Each chunk is run under its claim, so
+    the shards of one run can share one journal.
     """
     rank, world = shard
+    tag = f"{rank}/{world}"
     done = journal.done()
     todo = [c for c in range(layout.n_chunks) if c % world == rank and c not in done]
     if max_chunks is not None:
@@ -300,12 +347,13 @@ def run_journaled(
     if todo:
         log.info(f"{progress.desc}: compiling ({layout.chunk_size} rows per device, {layout.n_devices} device"
                  f"{'s' if layout.n_devices > 1 else ''}) ...")  # fmt: skip
+        t = time.perf_counter()
         for v, (entry, new) in compile_functions().items():
             functions[v] = entry
             traces0[v] = 0 if new else entry.traces
-            t_compile += entry.compile_seconds if new else 0.0
             log.info(f"{progress.desc}: {v} compiled in {entry.compile_seconds:.1f} s" if new else
                      f"{progress.desc}: {v} already compiled in this process")  # fmt: skip
+        t_compile = time.perf_counter() - t
         if len(done):
             log.info(f"{progress.desc}: resuming, {len(done)} of {layout.n_chunks} chunks already done")
     per = progress.rows_per_unit
@@ -313,24 +361,64 @@ def run_journaled(
                             initial=sum(layout.n_valid(c) for c in done if c < layout.n_chunks) / per,
                             enabled=progress.enabled, rate_unit="sample-steps/s",
                             rate_per_unit=per * n_steps * max(len(functions), 1))  # fmt: skip
-    t_run, n_run = 0.0, 0
+    t_run, n_run, n_calls = 0.0, 0, 0
     try:
-        for group in layout.groups(todo):
+        queue = list(todo)
+        while queue:
+            group = []
+            while queue and len(group) < layout.n_devices:
+                c = queue.pop(0)
+                if journal.claim(c, tag):  # else done, or being run by a live process
+                    group.append(c)
+            if not group:
+                break
             t = time.perf_counter()
-            for c, arrays in run_call(functions, layout, group, args_of).items():
-                journal.write(c, arrays)
+            try:
+                for c, arrays in run_call(functions, layout, group, args_of).items():
+                    journal.write(c, arrays)
+            finally:
+                for c in group:
+                    journal.release(c)
             t_run += time.perf_counter() - t
-            n_run += len(group)
+            n_run, n_calls = n_run + len(group), n_calls + 1
             report.update(sum(layout.n_valid(c) for c in group) / per, f"chunk {n_run}/{len(todo)}")
     finally:
         report.close()
-        schema = next(iter(functions.values())).schema if functions else schema_of()
-        chunks = {c: journal.read(c, layout.n_valid(c)) for c in sorted(journal.done()) if c < layout.n_chunks}
-        path, complete = assemble(chunks, schema)
+        schema = (lambda: next(iter(functions.values())).schema) if functions else schema_of
+        path, complete, pending = assemble_journal(journal, layout, assemble, schema, shard)
+        if pending:
+            log.info(f"{progress.desc}: this shard's chunks are done; {pending}")
     n_variants = max(len(functions), 1)
-    rate = len(layout.groups(todo)) * layout.call_rows * n_steps * n_variants / t_run if t_run > 0 else 0.0
+    rate = n_calls * layout.call_rows * n_steps * n_variants / t_run if t_run > 0 else 0.0
     traces = {v: f.traces - traces0[v] for v, f in functions.items()}
-    return RunStats(path, complete, len(todo), t_compile, t_run, rate, traces)
+    return RunStats(path, complete, n_run, t_compile, t_run, rate, traces, pending)
+
+
+def assemble_journal(journal: ChunkJournal, layout: ChunkLayout, assemble: Callable, schema_of: Callable,
+                     shard: tuple[int, int] = (0, 1)) -> tuple[Path | None, bool, str]:  # fmt: skip
+    """Assemble the results file from the journal, once, under its assembly lock: (path, complete, pending).
+
+    A complete journal is assembled unless the file already holds every chunk. An incomplete one is
+    assembled too (a partial file, as a one-process run interrupted or a shard in its own folder
+    leaves) unless other shards share the journal: then the process that finishes the last chunk
+    assembles it, and `pending` says what is missing (path None unless an earlier file is there).
+    """
+    rank, world = shard
+    with journal.assembly(f"{rank}/{world}"):
+        done = {c for c in journal.done() if c < layout.n_chunks}
+        complete = len(done) == layout.n_chunks
+        marker = journal.assembled()
+        if marker is not None and marker["path"].exists() and marker["chunks"] == len(done):
+            return marker["path"], complete, ""
+        others = {c for c in done | set(journal.claimed()) if c % world != rank}
+        if not complete and world > 1 and others:
+            missing = journal.missing_text(sorted(set(range(layout.n_chunks)) - done))
+            path = marker["path"] if marker is not None and marker["path"].exists() else None
+            return path, False, (f"{missing} are still to run in other processes; the one that finishes last "
+                                 f"writes the results file, or run `mmjax assemble {journal.root.parent}`")  # fmt: skip
+        path, complete = assemble(journal.chunks(layout.n_valid), schema_of())
+        journal.mark_assembled(path, len(done))
+        return path, complete, ""
 
 
 def schema_by_tracing(fn: Callable, example_args: Sequence) -> tuple:

@@ -4,20 +4,24 @@ Sample i draws from ``fold_in(key(run.seed), i)`` (`mmjax.engine.sampling`);
 the batch runner (`mmjax.engine.runner`) evaluates the samples in fixed
 chunks for every observer variant of ``mc.observers``, journals them under
 ``mc.chunks/`` and assembles ``mc.h5`` (`mmjax.store.montecarlo`).
-``shard = (rank, world)`` lets `world` processes split the chunks of one run;
-`mmjax.store.montecarlo.merge_mc` joins their files.
+``shard = (rank, world)`` (or ``"auto"``: from Slurm, a Kubernetes indexed Job or
+jax.distributed, `mmjax.engine.shards`) lets `world` processes split the chunks of
+one run: into one shared folder (the process that finishes last writes
+``mc.h5``, or `assemble_monte_carlo` does), or each into its own folder
+(`mmjax.store.montecarlo.merge_mc` joins their files).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mmjax.config import to_json
+from mmjax.config import from_json, to_json
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.journal import ChunkJournal
@@ -25,7 +29,9 @@ from mmjax.engine.runner import (
     CompiledChunk,
     Progress,
     RunStats,
+    assemble_journal,
     compile_chunk,
+    compile_chunks,
     layout_for,
     layout_record,
     mc_arguments,
@@ -36,6 +42,7 @@ from mmjax.engine.runner import (
     schema_by_tracing,
 )
 from mmjax.engine.sampling import draw_samples
+from mmjax.engine.shards import resolve_shard
 from mmjax.engine.spec import RunSpec
 from mmjax.runtime import provenance
 from mmjax.store.montecarlo import read_mc, write_mc_file
@@ -48,36 +55,37 @@ def structure_key(spec: RunSpec, variant: str) -> tuple:
     return "mc", variant, to_json(cfg), spec.model
 
 
-def chunk_function(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple[CompiledChunk, bool]:
-    """The compiled chunk function of one observer variant: ``f(samples, seed, gains, scales)``."""
+def chunk_request(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple:
+    """What `compile_chunk` needs for one observer variant's chunk function: (key, build, example args)."""
     layout = layout_for(spec.config["mc"]["samples"], spec.config["mc"]["chunk_size"])
     rows = np.arange(chunk_rows or layout.call_rows)
-    return compile_chunk(
-        structure_key(spec, variant),
-        lambda on_trace: row_function(spec, variant, on_trace=on_trace),
-        mc_arguments(spec, rows),
-    )
+    return (structure_key(spec, variant), lambda on_trace: row_function(spec, variant, on_trace=on_trace),
+            mc_arguments(spec, rows))  # fmt: skip
+
+
+def chunk_function(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple[CompiledChunk, bool]:
+    """The compiled chunk function of one observer variant: ``f(samples, seed, gains, scales)``."""
+    return compile_chunk(*chunk_request(spec, variant, chunk_rows))
 
 
 def run_monte_carlo(
     spec: RunSpec,
     out_dir=None,
-    shard: tuple[int, int] = (0, 1),
+    shard: tuple[int, int] | str = (0, 1),
     progress: bool | None = None,
     max_chunks: int | None = None,
     overwrite: bool = False,
 ) -> RunStats:
     """Run (or resume) a Monte Carlo job; returns what the runner did (``.path`` is ``mc.h5``).
 
-    out_dir: output folder (default ``results/<run.name>``); shard: (rank, world), this process
-    runs the chunks c with c % world == rank; max_chunks: stop after this many (trial runs, tests);
-    overwrite: replace results of another config in that folder (else they are refused).
+    out_dir: output folder (default ``results/<run.name>``); shard: (rank, world), "RANK/WORLD" or
+    "auto": this process runs the chunks c with c % world == rank (several shards may share one
+    folder); max_chunks: stop after this many (trial runs, tests); overwrite: replace results of
+    another config in that folder (else they are refused).
     """
-    rank, world = shard
-    if not (0 <= rank < world):
-        raise ValueError(f"--shard: rank must be in [0, world), got {rank}/{world}")
+    shard = resolve_shard(shard)
     cfg = spec.config
-    with run_folder(output_folder(spec, out_dir), "mc.h5", to_json(cfg), overwrite) as out:
+    with run_folder(output_folder(spec, out_dir), "mc.h5", to_json(cfg), overwrite, shared=shard[1] > 1) as out:
         return _run(spec, out, shard, progress, max_chunks, overwrite)
 
 
@@ -91,19 +99,63 @@ def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> Ru
     variants = [str(v) for v in spec.variants]
 
     def compile_functions():
-        return {v: chunk_function(spec, v, layout.call_rows) for v in variants}
+        return compile_chunks({v: chunk_request(spec, v, layout.call_rows) for v in variants})
 
     def assemble(chunks, schema):
         return write_mc_file(out / "mc.h5", cfg, prov, channels, n, layout.chunk_size, schema, chunks)
 
     def schema_of():
-        fn = row_function(spec, variants[0])
-        return schema_by_tracing(fn, mc_arguments(spec, np.arange(layout.call_rows)))
+        return schema_of_journal(journal) or schema_by_tracing(
+            row_function(spec, variants[0]), mc_arguments(spec, np.arange(layout.call_rows))
+        )
 
     return run_journaled(
         journal, layout, compile_functions, lambda rows: mc_arguments(spec, rows), assemble, schema_of,
         spec.n_steps, Progress(f"mc {spec.name}", "sample", 1, progress), shard, max_chunks,
     )  # fmt: skip
+
+
+def schema_of_journal(journal: ChunkJournal) -> tuple | None:
+    """The row schema ({metric: (shape, dtype)}, {draw: (shape, dtype)}) read from a chunk file; None if none."""
+    done = sorted(journal.done())
+    if not done:
+        return None
+    arrays = journal.read(done[0])
+    variant = next(k.split("/", 1)[0] for k in arrays if not k.startswith("draws/"))
+    part = {k.split("/", 1)[1]: (v.shape[1:], v.dtype) for k, v in arrays.items() if k.startswith(f"{variant}/")}
+    draws = {k.split("/", 1)[1]: (v.shape[1:], v.dtype) for k, v in arrays.items() if k.startswith("draws/")}
+    return part, draws
+
+
+def assemble_monte_carlo(folder, allow_partial: bool = False) -> RunStats:
+    """Write ``<folder>/mc.h5`` from the journal ``<folder>/mc.chunks`` that (shards of) a run left there.
+
+    No compile, no run: the config comes from the journal. A missing chunk is refused with one line
+    naming it (and who claims it) unless `allow_partial`.
+    """
+    from mmjax.engine.spec import validate
+
+    folder = Path(folder)
+    meta = folder / "mc.chunks" / "meta.json"
+    if not meta.exists():
+        raise ValueError(f"{folder}: no Monte Carlo journal there ({meta} is missing)")
+    cfg = validate(from_json(json.loads(meta.read_text())["config"]))
+    spec = RunSpec.from_config(cfg)
+    layout = layout_for(cfg["mc"]["samples"], cfg["mc"]["chunk_size"])
+    journal = ChunkJournal(folder / "mc.chunks", to_json(cfg), layout_record(layout))
+    missing = sorted(set(range(layout.n_chunks)) - journal.done())
+    if missing and not allow_partial:
+        raise ValueError(
+            f"{folder}: {journal.missing_text(missing)} are not in the journal yet; rerun the "
+            "shards that own them (or wait for them), or pass --allow-partial for a partial file"
+        )
+    prov, channels = provenance(spec.seed), ChannelInfo.of(spec.model)
+
+    def assemble(chunks, schema):
+        return write_mc_file(folder / "mc.h5", cfg, prov, channels, layout.n_rows, layout.chunk_size, schema, chunks)
+
+    path, complete, _ = assemble_journal(journal, layout, assemble, lambda: schema_of_journal(journal))
+    return RunStats(path, complete)
 
 
 @dataclasses.dataclass

@@ -39,6 +39,7 @@ from mmjax.engine.runner import (
     Progress,
     RunStats,
     compile_chunk,
+    compile_chunks,
     layout_for,
     layout_record,
     output_folder,
@@ -138,13 +139,15 @@ def make_sweep_plan(spec: RunSpec) -> SweepPlan:
     return SweepPlan(spec, design, tables, seeds, layout)
 
 
+def chunk_request(plan: SweepPlan, variant: str) -> tuple:
+    """What `compile_chunk` needs for one variant's chunk function: (key, build, example args)."""
+    return (plan.structure_key(variant), lambda on_trace: row_function(plan.spec, variant, plan.in_axes, on_trace),
+            plan.arguments(plan.layout.call([0])))  # fmt: skip
+
+
 def chunk_function(plan: SweepPlan, variant: str):
     """The compiled chunk function of one variant, shared by sweeps of the same structure: (entry, built now?)."""
-    return compile_chunk(
-        plan.structure_key(variant),
-        lambda on_trace: row_function(plan.spec, variant, plan.in_axes, on_trace),
-        plan.arguments(plan.layout.call([0])),
-    )
+    return compile_chunk(*chunk_request(plan, variant))
 
 
 def run_sweep(plan: SweepPlan, out_dir=None, progress: bool | None = None, max_chunks: int | None = None,
@@ -171,7 +174,7 @@ def run_sweep(plan: SweepPlan, out_dir=None, progress: bool | None = None, max_c
             return schema_by_tracing(fn, plan.arguments(plan.layout.call([0])))
 
         return run_journaled(
-            journal, plan.layout, lambda: {v: chunk_function(plan, v) for v in variants}, plan.arguments, assemble,
-            schema_of, spec.n_steps, Progress(f"sweep {spec.name}", "point", plan.n_samples, progress),
-            max_chunks=max_chunks,
+            journal, plan.layout, lambda: compile_chunks({v: chunk_request(plan, v) for v in variants}),
+            plan.arguments, assemble, schema_of, spec.n_steps,
+            Progress(f"sweep {spec.name}", "point", plan.n_samples, progress), max_chunks=max_chunks,
         )  # fmt: skip

@@ -1,14 +1,15 @@
 """Every write and read of a results file goes through here: atomic replacement, headers, datasets.
 
 - `atomic_file(path)`: write to a temporary name beside `path`
-  (``.<name>.tmp<pid>``), fsync, rename over `path`; an error or a kill
+  (``.<name>.tmp<host>.<pid>``), fsync, rename over `path`; an error or a kill
   leaves the previous file (or none), never a torn one.
 - `atomic_h5(path)`: the same for an HDF5 file opened for writing.
 - `write_header` / `read_header`: the attributes every results file carries
   (kind, schema_version, config JSON and hash, provenance, channel names and units).
 - `open_results(path, kind)`: open a results file for reading, with a clear
   error naming the file when it is missing, not HDF5, truncated or another kind.
-- `put` writes a dataset with its units and description; `rows_from_chunks`
+- `put` writes a dataset with its units and description (stored as
+  `dataset_options` says: chunked, compressed); `rows_from_chunks`
   lays the journal's chunks out as per-row arrays.
 """
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -81,8 +83,9 @@ def refuse_other_config(path, config_json: str, overwrite: bool = False) -> None
 
 
 def temporary_path(path: Path) -> Path:
-    """Where `atomic_file` writes before renaming: hidden, beside the target, per process."""
-    return path.with_name(f".{path.name}.tmp{os.getpid()}")
+    """Where `atomic_file` writes before renaming: hidden, beside the target, per process (and host: a shared
+    file system)."""
+    return path.with_name(f".{path.name}.tmp{socket.gethostname()}.{os.getpid()}")
 
 
 @contextlib.contextmanager
@@ -177,16 +180,40 @@ def open_results(path, kind: str | None = None) -> Iterator[h5py.File]:
         f.close()
 
 
+STORAGE_ROWS = 16384  # rows per HDF5 chunk of a per-row dataset, about (a whole number of journal chunks)
+
+
+def storage_rows(n_rows: int, chunk_rows: int | None) -> int:
+    """Rows per HDF5 chunk of a per-row dataset of `n_rows`: a whole number of `chunk_rows` near STORAGE_ROWS."""
+    step = chunk_rows or STORAGE_ROWS
+    return max(1, min(n_rows, step * max(1, STORAGE_ROWS // step)))
+
+
+def dataset_options(shape: tuple, chunk_rows: int | None = None) -> dict:
+    """How every results dataset is stored: gzip + shuffle when large, in chunks of whole journal chunks of rows."""
+    if int(np.prod(shape)) <= 64:
+        return {}
+    kw = dict(compression="gzip", shuffle=True)
+    if chunk_rows:
+        kw["chunks"] = (storage_rows(shape[0], chunk_rows), *shape[1:])
+    return kw
+
+
 def put(f: h5py.File, name: str, data, units: str | None = None, description: str | None = None,
-        chunk_rows: int | None = None, **attrs) -> h5py.Dataset:  # fmt: skip
-    """A dataset (gzip-compressed when large, chunked by `chunk_rows` rows) with units and description."""
-    data = np.asarray(data)
-    kw = {}
-    if data.size > 64:
-        kw = dict(compression="gzip", shuffle=True)
-        if chunk_rows:
-            kw["chunks"] = (min(chunk_rows, data.shape[0]), *data.shape[1:])
-    ds = f.create_dataset(name, data=data, **kw)
+        chunk_rows: int | None = None, shape: tuple | None = None, dtype=None, **attrs) -> h5py.Dataset:  # fmt: skip
+    """A dataset (`dataset_options`) with units and description.
+
+    data: its values; or None with `shape` and `dtype`: an empty one holding `fill_value`, to be
+    filled in blocks of rows (a file written from chunks, never all in memory).
+    """
+    if data is None:
+        kw = dict(shape=shape, dtype=dtype)
+        if np.dtype(dtype).kind in "fi":
+            kw["fillvalue"] = fill_value(dtype)
+    else:
+        data = np.asarray(data)
+        kw = dict(data=data)
+    ds = f.create_dataset(name, **kw, **dataset_options(kw.get("shape") or data.shape, chunk_rows))
     if units is not None:
         ds.attrs["units"] = units
     if description is not None:

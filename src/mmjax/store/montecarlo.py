@@ -19,6 +19,7 @@ file is always the previous complete version or the new one, never torn.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +35,7 @@ from mmjax.store.files import (
     put,
     read_channels,
     read_config,
-    rows_from_chunks,
+    storage_rows,
     write_header,
 )
 
@@ -49,16 +50,20 @@ def write_mc_file(
     n_samples: int,
     chunk_size: int,
     schema: tuple[dict, dict],
-    chunks: dict[int, dict],
+    chunks: Mapping[int, dict],
 ) -> tuple[Path, bool]:
     """Write ``mc.h5`` from chunk arrays {c: {"draws/x": rows, "<variant>/<metric>": rows}}.
 
-    schema: ({metric: (shape, dtype)}, {draw: (shape, dtype)}) of one sample. Returns (path, complete).
+    schema: ({metric: (shape, dtype)}, {draw: (shape, dtype)}) of one sample. `chunks` may read
+    each chunk when asked (`mmjax.engine.journal.LazyChunks`): the datasets are written in blocks
+    of a few chunks and the statistics computed one metric at a time, so memory holds a block and
+    one metric column, not the run. Returns (path, complete).
     """
     metric_schema, draw_schema = schema
     n_chunks = -(-n_samples // chunk_size)
     variants = cfg["mc"]["observers"]
-    data, done = rows_from_chunks(n_samples, chunk_size, n_chunks, draw_schema, metric_schema, variants, chunks)
+    done = np.zeros(n_chunks, bool)
+    done[[int(c) for c in chunks]] = True
     complete = bool(done.all())
     rows_done = np.repeat(done, chunk_size)[:n_samples]
     with atomic_h5(path) as f:
@@ -68,31 +73,80 @@ def write_mc_file(
         sample = dimension_scale(f, "sample", np.arange(n_samples))
         channel = dimension_scale(f, "channel", np.array(channels.names, dtype="S"))
         f.create_dataset("chunks_done", data=done)
-        for key, arr in data.items():
-            name = key.rsplit("/", 1)[1]
-            unit, desc = draw_info(name) if key.startswith("draws/") else METRIC_INFO[name]
-            ds = put(f, key, arr, channels.unit(unit), desc, chunk_rows=chunk_size)
+        targets = {}  # key in a chunk -> dataset
+        columns = [(f"draws/{k}", f"draws/{k}", k, sd) for k, sd in draw_schema.items()]
+        columns += [(f"{v}/{k}", f"{v}/metrics/{k}", k, sd) for v in variants for k, sd in metric_schema.items()]
+        for key, name, short, (shape, dt) in columns:
+            unit, desc = draw_info(short) if key.startswith("draws/") else METRIC_INFO[short]
+            ds = put(f, name, None, channels.unit(unit), desc, chunk_rows=chunk_size, shape=(n_samples, *shape),
+                     dtype=dt)  # fmt: skip
             ds.dims[0].attach_scale(sample)
-            if arr.ndim == 2 and arr.shape[1] == channels.n:
+            if len(shape) == 1 and shape[0] == channels.n:
                 ds.dims[1].attach_scale(channel)
+            targets[key] = ds
+        write_rows(targets, chunks, chunk_size, storage_rows(n_samples, chunk_size))
         for v in variants:
-            g = f[v]
-            metrics = {k: data[f"{v}/metrics/{k}"][rows_done] for k in metric_schema}
             if not rows_done.any():
                 continue
+            g = f[v]
             for k in metric_schema:
                 if k in NOT_SUMMARIZED:
                     continue
-                s = g.create_dataset(f"stats/{k}", data=batch_statistics(metrics[k]))
+                column = g[f"metrics/{k}"][()]
+                done_rows = column[rows_done]
+                s = g.create_dataset(f"stats/{k}", data=batch_statistics(done_rows))
                 s.attrs["statistics"] = list(STATISTICS)
-                s.attrs["n_finite"] = np.isfinite(metrics[k]).sum(0)  # the samples each statistic is over
+                s.attrs["n_finite"] = np.isfinite(done_rows).sum(0)  # the samples each statistic is over
                 # the global sample index (rows not in this file are NaN, never the worst)
-                g.create_dataset(f"worst/{k}", data=worst_index(data[f"{v}/metrics/{k}"]))
+                g.create_dataset(f"worst/{k}", data=worst_index(column))
+            metrics = DoneColumns(g["metrics"], rows_done)
             est = failure_probability(metrics, cfg["mc"]["failure"], cfg["mc"]["confidence"], channels=channels.names)
             g.attrs.update({"failure_spec": cfg["mc"]["failure"], "failure_k": est.k, "failure_n": est.n,
                             "failure_p": est.p_hat, "failure_ci_low": est.lo, "failure_ci_high": est.hi,
                             "confidence": cfg["mc"]["confidence"]})  # fmt: skip
     return Path(path), complete
+
+
+def write_rows(targets: dict, chunks: Mapping[int, dict], chunk_size: int, block_rows: int) -> None:
+    """Fill datasets `targets` {key: (N, ...) dataset} from `chunks`, one block of whole HDF5 chunks at a time.
+
+    Each chunk is read once; a block whose chunks are all there is written in one piece per dataset
+    (whole HDF5 chunks: compressed once), else chunk by chunk.
+    """
+    per_block = max(1, block_rows // chunk_size)
+    blocks: dict[int, list[int]] = {}
+    for c in sorted(int(c) for c in chunks):
+        blocks.setdefault(c // per_block, []).append(c)
+    for b, cs in blocks.items():
+        parts = [chunks[c] for c in cs]
+        if cs == list(range(b * per_block, b * per_block + len(cs))):  # contiguous from the block start
+            lo = cs[0] * chunk_size
+            for key, ds in targets.items():
+                rows = np.concatenate([p[key] for p in parts])
+                ds[lo : lo + len(rows)] = rows
+            continue
+        for c, arrays in zip(cs, parts, strict=True):
+            for key, ds in targets.items():
+                ds[c * chunk_size : c * chunk_size + len(arrays[key])] = arrays[key]
+
+
+class DoneColumns(Mapping):
+    """{metric: its finished rows} of a ``<variant>/metrics`` group, each read when asked."""
+
+    def __init__(self, group, rows_done: np.ndarray):
+        self.group, self.rows_done = group, rows_done
+
+    def __getitem__(self, name):
+        return self.group[name][()][self.rows_done]
+
+    def __contains__(self, name):
+        return name in self.group
+
+    def __iter__(self):
+        return iter(self.group)
+
+    def __len__(self):
+        return len(self.group)
 
 
 @dataclasses.dataclass
