@@ -4,11 +4,21 @@ built once per session here and reused.
 The suite runs on one XLA CPU device (MMJAX_CPU_DEVICES=1, set before JAX
 starts) so results do not depend on the machine's core count; the tests of
 sharding start their own processes with several devices.
+
+One persistent compilation cache per test session (MMJAX_CACHE_DIR, a temporary
+folder unless already set, exported before mmjax is imported): the CLI processes
+the tests start load what the in-process tests compiled instead of compiling it again.
 """
 
+import atexit
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("MMJAX_CPU_DEVICES", "1")
+if "MMJAX_CACHE_DIR" not in os.environ:
+    os.environ["MMJAX_CACHE_DIR"] = tempfile.mkdtemp(prefix="mmjax-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["MMJAX_CACHE_DIR"], ignore_errors=True)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
