@@ -197,7 +197,8 @@ def load(path, figures=(), times: RunStats | None = None):
     if kind == "mmjax.mc":
         d = read_mc(path)
         rows = d.rows_done
-        stats = {v: _statistics({k: x[rows] for k, x in ms.items()}) for v, ms in d.metrics.items()}
+        done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
+        stats = {v: _statistics({k: done(x) for k, x in ms.items()}) for v, ms in d.metrics.items()}
         return MonteCarloResult(**_common(d, path), figures=list(figures), metrics=d.metrics, draws=d.draws,
                                 statistics=stats, failure=dict(d.failure), failure_spec=d.cfg["mc"]["failure"],
                                 samples_done=rows, complete=d.complete, times=times or RunStats())  # fmt: skip

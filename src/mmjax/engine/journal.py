@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import time
 from collections.abc import Iterator, Mapping
@@ -32,6 +33,7 @@ from mmjax.engine.lock import claim, claim_lease, describe, owner, release
 from mmjax.store.files import ConfigMismatch, atomic_file, temporary_path, write_bytes
 
 ASSEMBLED = "assembled.json"
+log = logging.getLogger("mmjax")
 
 
 class ChunkJournal:
@@ -146,7 +148,11 @@ class ChunkJournal:
     def assembly(self, shard: str, poll: float = 0.2) -> Iterator[None]:
         """Hold the journal's assembly lock (waiting while a live process holds it)."""
         path = self.root / "assembly.lock"
+        waited = False
         while not claim(path, shard, claim_lease()):
+            if not waited:
+                log.info(f"{self.root}: waiting while {describe(owner(path))} writes the results file")
+                waited = True
             time.sleep(poll)
         try:
             yield

@@ -347,13 +347,13 @@ def run_journaled(
     if todo:
         log.info(f"{progress.desc}: compiling ({layout.chunk_size} rows per device, {layout.n_devices} device"
                  f"{'s' if layout.n_devices > 1 else ''}) ...")  # fmt: skip
-        t = time.perf_counter()
+        t, built = time.perf_counter(), False
         for v, (entry, new) in compile_functions().items():
-            functions[v] = entry
+            functions[v], built = entry, built or new
             traces0[v] = 0 if new else entry.traces
             log.info(f"{progress.desc}: {v} compiled in {entry.compile_seconds:.1f} s" if new else
                      f"{progress.desc}: {v} already compiled in this process")  # fmt: skip
-        t_compile = time.perf_counter() - t
+        t_compile = time.perf_counter() - t if built else 0.0  # wall time: the variants compile side by side
         if len(done):
             log.info(f"{progress.desc}: resuming, {len(done)} of {layout.n_chunks} chunks already done")
     per = progress.rows_per_unit

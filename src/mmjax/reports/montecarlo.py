@@ -19,10 +19,11 @@ REPORT_METRICS = ("rms_total_late", "rms_z1_late", "max_z1_late", "settling_time
 
 def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
     """Histograms (SMC + NDO and SMC alone overlaid) and percentile tables of a results file."""
-    data = read_mc(path)
+    data = read_mc(path, (*metric_names, "status"), draws=False)  # the columns shown, not the whole file
     out = Path(out_dir) if out_dir is not None else Path(path).parent
     rows = data.rows_done
-    runs = {variant_label(v): {k: x[rows] for k, x in ms.items()} for v, ms in data.metrics.items()}
+    done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
+    runs = {variant_label(v): {k: done(x) for k, x in ms.items()} for v, ms in data.metrics.items()}
     ch = data.channels
     spec = FailureSpec.parse(data.cfg["mc"]["failure"], channels=ch.names)
     label = spec.metric if spec.channel is None else f"{spec.metric}[{ch.names[spec.channel]}]"
@@ -37,7 +38,7 @@ def summary_text(data: McData | str | Path) -> str:
     """Failure probabilities and key percentiles, printable."""
     path = None
     if not isinstance(data, McData):
-        path, data = data, read_mc(data)
+        path, data = data, read_mc(data, ("rms_total_late", "status"), draws=False)
     a = data.attrs
     lines = [f"{path or 'Monte Carlo'}: {int(a['n_chunks_done'])}/{len(data.chunks_done)} chunks, "
              f"{data.n_samples} samples{'' if data.complete else ' (INCOMPLETE)'}"]  # fmt: skip

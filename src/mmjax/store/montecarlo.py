@@ -179,12 +179,15 @@ class McData:
         return np.repeat(self.chunks_done, self.chunk_size)[: self.n_samples]
 
 
-def read_mc(path) -> McData:
+def read_mc(path, metric_names=None, draws: bool = True) -> McData:
+    """A Monte Carlo file read back; `metric_names`: only these metrics (those present), `draws`: whether
+    to read the draws (a report of a million samples reads the few columns it shows)."""
     with open_results(path, KIND) as f:
         cfg = read_config(f.attrs)
         variants = cfg["mc"]["observers"]
-        metrics = {v: {k: f[f"{v}/metrics/{k}"][()] for k in f[f"{v}/metrics"]} for v in variants}
-        draws = {k: f[f"draws/{k}"][()] for k in f["draws"]} if "draws" in f else {}
+        wanted = (lambda k: True) if metric_names is None else set(metric_names).__contains__
+        metrics = {v: {k: f[f"{v}/metrics/{k}"][()] for k in f[f"{v}/metrics"] if wanted(k)} for v in variants}
+        draws = {k: f[f"draws/{k}"][()] for k in f["draws"]} if draws and "draws" in f else {}
         failure = {}
         for v in variants:
             a = f[v].attrs
