@@ -126,15 +126,20 @@ def test_three_processes_one_killed_and_restarted_equal_one_process(tmp_path):
         time.sleep(0.005)
     procs[1].send_signal(signal.SIGKILL)  # rank 1, just after its first chunk
     procs[1].wait()
+    errs = []
     for p in (procs[0], procs[2]):
         out, err = p.communicate(timeout=120)
         assert p.returncode == 0, err[-3000:]
+        errs.append(err)
     missing = sorted(set(range(1, 12, 3)) - {int(p.stem[6:]) for p in journal.glob("chunk_*.npz")})
     assert len(missing) < 4, missing  # killed after its first chunk
     if not missing:  # the kill came after its last chunk (a loaded machine): as if it had come before
         (journal / "chunk_000010.npz").unlink()
         missing = [10]
-    assert "still to run in other processes" in err
+    shared = tmp_path / "shared" / "mc.h5"
+    assert not shared.exists() or not read_mc(shared).complete  # nobody could write the whole file yet
+    if not shared.exists():  # no shard wrote a partial file: each left it to the last and said so
+        assert all("still to run in other processes" in e for e in errs), errs[0][-2000:]
     assert main(["assemble", str(tmp_path / "shared")]) == 2  # a missing chunk is named
     # the killed process's claim of a chunk it never finished is stale: planted here if the kill left none
     (journal / f"claim_{missing[-1]:06d}.json").write_text(
