@@ -27,6 +27,7 @@ _runtime.configure()  # XLA flags, one CPU device per core, float64: before JAX 
 __version__ = _runtime.VERSION
 
 from mmjax.api import (  # noqa: E402
+    assemble,
     load,
     merge,
     monte_carlo,
@@ -45,6 +46,7 @@ from mmjax.engine.spec import RunSpec, validate  # noqa: E402
 __all__ = [
     "ConfigError",
     "Model",
+    "assemble",
     "RunSpec",
     "get_model",
     "lagrangian_model",

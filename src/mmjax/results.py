@@ -115,6 +115,8 @@ class MonteCarloResult(Result):
         return int(worst_index(x.max(axis=1) if x.ndim == 2 else x))
 
     def summary(self) -> str:
+        if self.path is None:  # a shard whose run other processes finish
+            return f"mc {self.config['run']['name']}: {self.times.chunks_run} chunks run here; {self.times.pending}"
         return mc_report.summary_text(self.path)
 
 
@@ -262,7 +264,8 @@ def load(path, figures=(), times: RunStats | None = None):
     if kind == "mmjax.mc":
         d = read_mc(path)
         rows = d.rows_done
-        stats = {v: _statistics({k: x[rows] for k, x in ms.items()}) for v, ms in d.metrics.items()}
+        done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
+        stats = {v: _statistics({k: done(x) for k, x in ms.items()}) for v, ms in d.metrics.items()}
         return MonteCarloResult(**_common(d, path), figures=list(figures), metrics=d.metrics, draws=d.draws,
                                 statistics=stats, failure=dict(d.failure), failure_spec=d.cfg["mc"]["failure"],
                                 samples_done=rows, complete=d.complete, times=times or RunStats())  # fmt: skip

@@ -23,7 +23,8 @@ REPORT_METRICS = ("rms_total_late", "rms_z1_late", "max_z1_late", "settling_time
 def mc_runs(data: McData) -> dict:
     """{label: metrics of the finished rows}; the observer metrics are left out of a run without one."""
     rows = data.rows_done
-    return {variant_label(v): {k: x[rows] for k, x in ms.items()
+    done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
+    return {variant_label(v): {k: done(x) for k, x in ms.items()
                                if not (v == ObserverKind.NONE and k in OBSERVER_METRICS)}
             for v, ms in data.metrics.items()}  # fmt: skip
 
@@ -35,7 +36,7 @@ def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
 
 def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     """The report of an ``mc.h5``: conditions, P(failure), percentiles, result codes, histograms (drawn)."""
-    data = read_mc(path)
+    data = read_mc(path, (*metric_names, "status"), draws=False)  # the columns shown, not the whole file
     out = Path(out_dir) if out_dir is not None else Path(path).parent
     cfg = data.cfg
     runs = mc_runs(data)
@@ -86,7 +87,7 @@ def summary_text(data: McData | str | Path) -> str:
     """Failure probabilities and key percentiles, printable."""
     path = None
     if not isinstance(data, McData):
-        path, data = data, read_mc(data)
+        path, data = data, read_mc(data, ("rms_total_late", "status"), draws=False)
     a = data.attrs
     lines = [f"{path or 'Monte Carlo'}: {int(a['n_chunks_done'])}/{len(data.chunks_done)} chunks, "
              f"{data.n_samples} samples{'' if data.complete else ' (INCOMPLETE)'}"]  # fmt: skip

@@ -1,7 +1,7 @@
 """Every write and read of a results file goes through here: atomic replacement, headers, datasets.
 
 - `atomic_file(path)`: write to a temporary name beside `path`
-  (``.<name>.tmp<pid>``), fsync, rename over `path`; an error or a kill
+  (``.<name>.tmp<host>.<pid>``), fsync, rename over `path`; an error or a kill
   leaves the previous file (or none), never a torn one.
 - `atomic_h5(path)`: the same for an HDF5 file opened for writing.
 - `write_header` / `read_header`: the attributes every results file carries
@@ -9,14 +9,15 @@
 - `open_results(path, kind)`: open a results file for reading, with a clear
   error naming the file when it is missing, not HDF5, truncated or another kind.
 - `put` writes a dataset with its units, description and named dimensions (`dimension_scale`:
-  a coordinate axis), so xarray and netCDF tools open every group; `rows_from_chunks` lays the
-  journal's chunks out as per-row arrays.
+  a coordinate axis), so xarray and netCDF tools open every group, stored as `dataset_options`
+  says (chunked, compressed); `rows_from_chunks` lays the journal's chunks out as per-row arrays.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import socket
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -83,8 +84,9 @@ def refuse_other_config(path, config_json: str, overwrite: bool = False) -> None
 
 
 def temporary_path(path: Path) -> Path:
-    """Where `atomic_file` writes before renaming: hidden, beside the target, per process."""
-    return path.with_name(f".{path.name}.tmp{os.getpid()}")
+    """Where `atomic_file` writes before renaming: hidden, beside the target, per process (and host: a shared
+    file system)."""
+    return path.with_name(f".{path.name}.tmp{socket.gethostname()}.{os.getpid()}")
 
 
 @contextlib.contextmanager
@@ -179,6 +181,25 @@ def open_results(path, kind: str | None = None) -> Iterator[h5py.File]:
         f.close()
 
 
+STORAGE_ROWS = 16384  # rows per HDF5 chunk of a per-row dataset, about (a whole number of journal chunks)
+
+
+def storage_rows(n_rows: int, chunk_rows: int | None) -> int:
+    """Rows per HDF5 chunk of a per-row dataset of `n_rows`: a whole number of `chunk_rows` near STORAGE_ROWS."""
+    step = chunk_rows or STORAGE_ROWS
+    return max(1, min(n_rows, step * max(1, STORAGE_ROWS // step)))
+
+
+def dataset_options(shape: tuple, chunk_rows: int | None = None) -> dict:
+    """How every results dataset is stored: gzip + shuffle when large, in chunks of whole journal chunks of rows."""
+    if int(np.prod(shape)) <= 64:
+        return {}
+    kw = dict(compression="gzip", shuffle=True)
+    if chunk_rows:
+        kw["chunks"] = (storage_rows(shape[0], chunk_rows), *shape[1:])
+    return kw
+
+
 # ----------------------------------------------------------------------------- datasets and dimensions
 # Every dataset's axes are named netCDF dimensions (HDF5 dimension scales), so that
 # ``xarray.open_datatree(path, engine="h5netcdf")`` and netCDF tools open every group: a dimension
@@ -220,35 +241,39 @@ def annotate(ds: h5py.Dataset, units: str | None, description: str | None) -> No
 
 
 def put(f: h5py.File, name: str, data, units: str | None = None, description: str | None = None,
-        chunk_rows: int | None = None, dims: tuple[str, ...] = (), **attrs) -> h5py.Dataset:  # fmt: skip
-    """A dataset (gzip-compressed when large, chunked by `chunk_rows` rows) with units and description.
+        chunk_rows: int | None = None, dims: tuple[str, ...] = (), shape: tuple | None = None, dtype=None,
+        **attrs) -> h5py.Dataset:  # fmt: skip
+    """A dataset (stored as `dataset_options` says) with CF units and long_name, and named dimensions.
 
+    data: its values; or None with `shape` and `dtype`: an empty one holding `fill_value`, to be
+    filled in blocks of rows (a file written from chunks, never all in memory).
     dims: the names of its axes, first to last (`dimension` makes those not yet in the file); an
     axis not named gets its own dimension ``<name>_dim<i>``. Name them all.
     """
-    data = np.asarray(data)
-    kw = {}
-    if data.dtype.kind in "USO":  # labels: variable-length UTF-8, as netCDF strings
-        data = np.array([v.decode() if isinstance(v, bytes) else str(v) for v in data.ravel().tolist()],
-                        dtype=object).reshape(data.shape)  # fmt: skip
-        kw["dtype"] = h5py.string_dtype()
-    if data.size > 64:
-        kw.update(compression="gzip", shuffle=True)
-        if chunk_rows:
-            kw["chunks"] = (min(chunk_rows, data.shape[0]), *data.shape[1:])
-    ds = f.create_dataset(name, data=data, **kw)
+    if data is None:
+        kw = dict(shape=tuple(shape), dtype=dtype)
+        if np.dtype(dtype).kind in "fi":
+            kw["fillvalue"] = fill_value(dtype)
+    else:
+        data = np.asarray(data)
+        kw = dict(data=data)
+        if data.dtype.kind in "USO":  # labels: variable-length UTF-8, as netCDF strings
+            text = [v.decode() if isinstance(v, bytes) else str(v) for v in data.ravel().tolist()]
+            kw = dict(data=np.array(text, dtype=object).reshape(data.shape), dtype=h5py.string_dtype())
+        shape = data.shape
+    ds = f.create_dataset(name, **kw, **dataset_options(shape, chunk_rows))
     annotate(ds, units, description)
     ds.attrs.update(attrs)
     dims = tuple(dims)
-    if len(dims) > data.ndim:
-        raise ValueError(f"{ds.name}: {len(dims)} dimension names {dims} for {data.ndim} axes")
+    if len(dims) > len(shape):
+        raise ValueError(f"{ds.name}: {len(dims)} dimension names {dims} for {len(shape)} axes")
     base = ds.name.rsplit("/", 1)[-1]
     shadow = find_dimension(ds.parent, base)
     if shadow is not None:  # xarray would show that coordinate in place of this variable
         raise ValueError(f"{ds.name}: the dimension {shadow.name!r} has its name; rename one of them")
-    dims += tuple(f"{base}_dim{i}" for i in range(len(dims), data.ndim))
+    dims += tuple(f"{base}_dim{i}" for i in range(len(dims), len(shape)))
     for i, d in enumerate(dims):
-        ds.dims[i].attach_scale(dimension(ds.parent, d, data.shape[i]))
+        ds.dims[i].attach_scale(dimension(ds.parent, d, shape[i]))
     return ds
 
 

@@ -19,6 +19,7 @@ file is always the previous complete version or the new one, never torn.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ from mmjax.store.files import (
     put,
     read_channels,
     read_config,
-    rows_from_chunks,
+    storage_rows,
     write_header,
 )
 
@@ -50,16 +51,20 @@ def write_mc_file(
     n_samples: int,
     chunk_size: int,
     schema: tuple[dict, dict],
-    chunks: dict[int, dict],
+    chunks: Mapping[int, dict],
 ) -> tuple[Path, bool]:
     """Write ``mc.h5`` from chunk arrays {c: {"draws/x": rows, "<variant>/<metric>": rows}}.
 
-    schema: ({metric: (shape, dtype)}, {draw: (shape, dtype)}) of one sample. Returns (path, complete).
+    schema: ({metric: (shape, dtype)}, {draw: (shape, dtype)}) of one sample. `chunks` may read
+    each chunk when asked (`mmjax.engine.journal.LazyChunks`): the datasets are written in blocks
+    of a few chunks and the statistics computed one metric at a time, so memory holds a block and
+    one metric column, not the run. Returns (path, complete).
     """
     metric_schema, draw_schema = schema
     n_chunks = -(-n_samples // chunk_size)
     variants = cfg["mc"]["observers"]
-    data, done = rows_from_chunks(n_samples, chunk_size, n_chunks, draw_schema, metric_schema, variants, chunks)
+    done = np.zeros(n_chunks, bool)
+    done[[int(c) for c in chunks]] = True
     complete = bool(done.all())
     rows_done = np.repeat(done, chunk_size)[:n_samples]
     with atomic_h5(path) as f:
@@ -70,34 +75,82 @@ def write_mc_file(
         dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
         dimension_scale(f, "statistic", STATISTICS, "statistic over the samples")
         put(f, "chunks_done", done, description="the chunk is in the file", dims=("chunk",))
-        for key, arr in data.items():
-            name = key.rsplit("/", 1)[1]
+        targets = {}  # key in a chunk -> dataset
+        columns = [(f"draws/{k}", f"draws/{k}", k, sd) for k, sd in draw_schema.items()]
+        columns += [(f"{v}/{k}", f"{v}/metrics/{k}", k, sd) for v in variants for k, sd in metric_schema.items()]
+        for key, name, short, (shape, dt) in columns:
             if key.startswith("draws/"):
-                (unit, desc), trailing = draw_info(name), draw_dims(name, arr.ndim - 1)
+                (unit, desc), trailing = draw_info(short), draw_dims(short, len(shape))
             else:
-                (unit, desc), trailing = METRIC_INFO[name], metric_dims(name)
-            put(f, key, arr, channels.unit(unit), desc, chunk_rows=chunk_size, dims=("sample", *trailing))
+                (unit, desc), trailing = METRIC_INFO[short], metric_dims(short)
+            targets[key] = put(f, name, None, channels.unit(unit), desc, chunk_rows=chunk_size,
+                               dims=("sample", *trailing), shape=(n_samples, *shape), dtype=dt)  # fmt: skip
+        write_rows(targets, chunks, chunk_size, storage_rows(n_samples, chunk_size))
         for v in variants:
             g = f[v]
             g.attrs["label"] = variant_label(v)
-            metrics = {k: data[f"{v}/metrics/{k}"][rows_done] for k in metric_schema}
             if not rows_done.any():
                 continue
             for k in metric_schema:
                 if k in NOT_SUMMARIZED:
                     continue
+                column = g[f"metrics/{k}"][()]
+                done_rows = column[rows_done]
                 unit, desc = METRIC_INFO[k]
-                put(g, f"stats/{k}", batch_statistics(metrics[k]), channels.unit(unit), f"statistics of: {desc}",
+                put(g, f"stats/{k}", batch_statistics(done_rows), channels.unit(unit), f"statistics of: {desc}",
                     dims=("statistic", *metric_dims(k)), statistics=list(STATISTICS),
-                    n_finite=np.isfinite(metrics[k]).sum(0))  # the samples each statistic is over  # fmt: skip
+                    n_finite=np.isfinite(done_rows).sum(0))  # the samples each statistic is over  # fmt: skip
                 # the global sample index (rows not in this file are NaN, never the worst)
-                put(g, f"worst/{k}", worst_index(data[f"{v}/metrics/{k}"]), dims=metric_dims(k),
+                put(g, f"worst/{k}", worst_index(column), dims=metric_dims(k),
                     description=f"sample index of the largest {k}")  # fmt: skip
+            metrics = DoneColumns(g["metrics"], rows_done)
             est = failure_probability(metrics, cfg["mc"]["failure"], cfg["mc"]["confidence"], channels=channels.names)
             g.attrs.update({"failure_spec": cfg["mc"]["failure"], "failure_k": est.k, "failure_n": est.n,
                             "failure_p": est.p_hat, "failure_ci_low": est.lo, "failure_ci_high": est.hi,
                             "confidence": cfg["mc"]["confidence"]})  # fmt: skip
     return Path(path), complete
+
+
+def write_rows(targets: dict, chunks: Mapping[int, dict], chunk_size: int, block_rows: int) -> None:
+    """Fill datasets `targets` {key: (N, ...) dataset} from `chunks`, one block of whole HDF5 chunks at a time.
+
+    Each chunk is read once; a block whose chunks are all there is written in one piece per dataset
+    (whole HDF5 chunks: compressed once), else chunk by chunk.
+    """
+    per_block = max(1, block_rows // chunk_size)
+    blocks: dict[int, list[int]] = {}
+    for c in sorted(int(c) for c in chunks):
+        blocks.setdefault(c // per_block, []).append(c)
+    for b, cs in blocks.items():
+        parts = [chunks[c] for c in cs]
+        if cs == list(range(b * per_block, b * per_block + len(cs))):  # contiguous from the block start
+            lo = cs[0] * chunk_size
+            for key, ds in targets.items():
+                rows = np.concatenate([p[key] for p in parts])
+                ds[lo : lo + len(rows)] = rows
+            continue
+        for c, arrays in zip(cs, parts, strict=True):
+            for key, ds in targets.items():
+                ds[c * chunk_size : c * chunk_size + len(arrays[key])] = arrays[key]
+
+
+class DoneColumns(Mapping):
+    """{metric: its finished rows} of a ``<variant>/metrics`` group, each read when asked."""
+
+    def __init__(self, group, rows_done: np.ndarray):
+        self.group, self.rows_done = group, rows_done
+
+    def __getitem__(self, name):
+        return self.group[name][()][self.rows_done]
+
+    def __contains__(self, name):
+        return name in self.group
+
+    def __iter__(self):
+        return iter(self.group)
+
+    def __len__(self):
+        return len(self.group)
 
 
 @dataclasses.dataclass
@@ -130,12 +183,15 @@ class McData:
         return np.repeat(self.chunks_done, self.chunk_size)[: self.n_samples]
 
 
-def read_mc(path) -> McData:
+def read_mc(path, metric_names=None, draws: bool = True) -> McData:
+    """A Monte Carlo file read back; `metric_names`: only these metrics (those present), `draws`: whether
+    to read the draws (a report of a million samples reads the few columns it shows)."""
     with open_results(path, KIND) as f:
         cfg = read_config(f.attrs)
         variants = cfg["mc"]["observers"]
-        metrics = {v: {k: f[f"{v}/metrics/{k}"][()] for k in f[f"{v}/metrics"]} for v in variants}
-        draws = {k: f[f"draws/{k}"][()] for k in f["draws"]} if "draws" in f else {}
+        wanted = (lambda k: True) if metric_names is None else set(metric_names).__contains__
+        metrics = {v: {k: f[f"{v}/metrics/{k}"][()] for k in f[f"{v}/metrics"] if wanted(k)} for v in variants}
+        draws = {k: f[f"draws/{k}"][()] for k in f["draws"]} if draws and "draws" in f else {}
         failure = {}
         for v in variants:
             a = f[v].attrs
