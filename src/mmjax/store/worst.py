@@ -103,8 +103,9 @@ def read_worst(path) -> WorstData:
         worst.update({k: v for k, v in f["worst"].attrs.items()})
         worst["metrics"] = group("worst/metrics")
         traj = group("replay") if "replay" in f else {}
-        if "t" in f:
-            traj["t"] = f["t"][()]
+        for name in ("t", "time"):  # "time" in files written before schema_version 2
+            if name in f:
+                traj["t"] = f[name][()]
         starts = group("starts")
         starts["kind"] = [s.decode() for s in starts["kind"]]
         return WorstData(read_config(f.attrs), read_channels(f.attrs), dict(f.attrs),
