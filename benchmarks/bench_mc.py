@@ -11,9 +11,19 @@ depend on the chunk, not on N or the number of steps); NumPy runs all N at
 once, its fastest way.
 Each configuration runs in its own process so peak RSS is its own.
 
+Two NumPy baselines: one process on all N ("numpy"), and all cores
+("numpy ×P": P processes, N/P samples each, wall time of the whole), so the
+ratios say what mmjax gains per core and on the machine. Before/after in one
+run: ``--variant before=/path/to/old/src`` runs the mmjax rows also with the
+mmjax imported from there (e.g. a worktree of main), ``--rounds R`` repeats
+everything R times interleaved and keeps each row's best (a shared machine's
+load hits every row alike); the load average is printed.
+
     python benchmarks/bench_mc.py                    # the issue's sizes (slow: minutes)
     python benchmarks/bench_mc.py --steps 2000 --samples 1024 4096
     python benchmarks/bench_mc.py --devices 2        # one XLA CPU device per core
+    git worktree add /tmp/mmjax-main main
+    python benchmarks/bench_mc.py --samples 16384 --steps 2000 --rounds 2 --variant before=/tmp/mmjax-main/src
 """
 
 from __future__ import annotations
@@ -67,10 +77,12 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
     if mem is not None:
         peak = mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
     jax.block_until_ready(compiled(*mc_arguments(spec, calls[0])))  # warm
-    t = time.perf_counter()
-    parts = [compiled(*mc_arguments(spec, rows)) for rows in calls]
-    parts = jax.block_until_ready(parts)
-    t_run = time.perf_counter() - t
+    t_run = float("inf")
+    for _ in range(REPEAT):
+        t = time.perf_counter()
+        parts = [compiled(*mc_arguments(spec, rows)) for rows in calls]
+        parts = jax.block_until_ready(parts)
+        t_run = min(t_run, time.perf_counter() - t)
     metrics, draws = jax.tree.map(lambda *x: np.concatenate(x)[:samples], *parts)
     out = {
         "impl": f"mmjax {dtype}",
@@ -90,11 +102,22 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
     return out
 
 
-def measure_numpy(samples: int, steps: int, dtype: str) -> dict:
+def _numpy_part(args):
+    """One process's share of the NumPy baseline: rms_z1 of its slice of the samples."""
+    import numpy as np
+
+    import numpy_baseline
+
+    true, nominal, gains, steps, dtype = args
+    return numpy_baseline.run(true, nominal, gains, steps, dtype=np.dtype(dtype).type)
+
+
+def measure_numpy(samples: int, steps: int, dtype: str, procs: int = 1) -> dict:
+    import multiprocessing
+
     import numpy as np
 
     sys.path.insert(0, str(HERE))
-    import numpy_baseline
 
     from mmjax import RunSpec, validate
     from mmjax.core.models import CART2LINK
@@ -108,12 +131,22 @@ def measure_numpy(samples: int, steps: int, dtype: str) -> dict:
     g = RunSpec.from_config(validate()).gains
     gains = {k: float(np.asarray(getattr(g, k))[0]) for k in ("c1", "k", "h", "eta", "phi")}
     gains["L0"] = np.asarray(g.L0).tolist()
-    t = time.perf_counter()
-    rms = numpy_baseline.run(true, nominal, gains, steps, dtype=np.dtype(dtype).type)
-    t_run = time.perf_counter() - t
+    bounds = np.linspace(0, samples, procs + 1).astype(int)
+    parts = [({k: v[a:b] for k, v in true.items()}, nominal, gains, steps, dtype)
+             for a, b in zip(bounds[:-1], bounds[1:], strict=True)]  # fmt: skip
+    if procs == 1:
+        t = time.perf_counter()
+        rms = _numpy_part(parts[0])
+        t_run = time.perf_counter() - t
+    else:
+        with multiprocessing.get_context("fork").Pool(procs) as pool:
+            pool.map(abs, range(procs))  # workers started before the clock
+            t = time.perf_counter()
+            rms = np.concatenate(pool.map(_numpy_part, parts))
+            t_run = time.perf_counter() - t
     ref = np.load(HERE / f".rms_{samples}_{dtype}.npy")
     return {
-        "impl": f"numpy {dtype}",
+        "impl": f"numpy {dtype}" + (f" ×{procs}" if procs > 1 else ""),
         "samples": samples,
         "steps": steps,
         "compile_s": 0.0,
@@ -122,15 +155,20 @@ def measure_numpy(samples: int, steps: int, dtype: str) -> dict:
         "xla_peak_MB": None,
         "rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "max_rel_diff_vs_mmjax": float(np.max(np.abs(rms - ref) / np.abs(ref))),
-        "devices": 1,
+        "devices": procs,
     }
 
 
-def child(kind, samples, steps, dtype, model, devices):
+REPEAT = int(os.environ.get("BENCH_REPEAT", "2"))  # timed passes per mmjax child (best kept)
+
+
+def child(kind, samples, steps, dtype, model, devices, src=None, procs=1):
     env = dict(os.environ)
-    if devices > 1:
-        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
-    cmd = [sys.executable, __file__, "--child", kind, str(samples), str(steps), dtype, model]
+    if devices > 1:  # one device per core, set the same way for every variant
+        env["MMJAX_CPU_DEVICES"] = str(devices)
+    if src:
+        env["PYTHONPATH"] = os.pathsep.join([str(src), *filter(None, [env.get("PYTHONPATH")])])
+    cmd = [sys.executable, __file__, "--child", kind, str(samples), str(steps), dtype, model, str(procs)]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if out.returncode:
         raise RuntimeError(out.stderr[-4000:])
@@ -150,38 +188,63 @@ def main():
     )
     ap.add_argument("--models", nargs="+", default=["cart2link"], help="also: diffdrive2link (no NumPy baseline)")
     ap.add_argument("--no-numpy", action="store_true")
-    ap.add_argument("--child", nargs=5, help=argparse.SUPPRESS)
+    ap.add_argument("--numpy-procs", type=int, default=os.cpu_count() or 1,
+                    help="processes of the all-cores NumPy baseline (1: only the one-process baseline)")
+    ap.add_argument("--variant", action="append", default=[], metavar="NAME=SRC",
+                    help="also run mmjax imported from SRC (a src folder), labelled NAME")
+    ap.add_argument("--rounds", type=int, default=1, help="interleaved repetitions; each row keeps its best")
+    ap.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        kind, samples, steps, dtype, model = args.child
-        fn = measure_jax if kind == "jax" else measure_numpy
-        res = fn(int(samples), int(steps), dtype, model) if kind == "jax" else fn(int(samples), int(steps), dtype)
+        kind, samples, steps, dtype, model, procs = args.child
+        if kind == "jax":
+            res = measure_jax(int(samples), int(steps), dtype, model)
+        else:
+            res = measure_numpy(int(samples), int(steps), dtype, int(procs))
         print(json.dumps(res))
         return
-    rows = []
-    for model in args.models:
-        for n in args.samples:
-            for dtype in args.dtypes:
-                r = child("jax", n, args.steps, dtype, model, args.devices)
-                r["model"] = model
-                rows.append(r)
-                if model == "cart2link" and not args.no_numpy:
-                    b = child("numpy", n, args.steps, dtype, model, 1)
-                    b["model"] = model
-                    r["vs_numpy"] = r["rate"] / b["rate"]
-                    rows.append(b)
-                print_row(rows[-1] if args.no_numpy or model != "cart2link" else r)
-                if model == "cart2link" and not args.no_numpy:
-                    print_row(rows[-1])
+    variants = [("", None)] + [tuple(v.split("=", 1)) for v in args.variant]
+    load0 = os.getloadavg()
+    best: dict = {}
+
+    def keep(key, r):
+        if key not in best or r["rate"] > best[key]["rate"]:
+            best[key] = r
+        print_row(r)
+
+    for _ in range(args.rounds):
+        for model in args.models:
+            for n in args.samples:
+                for dtype in args.dtypes:
+                    for name, src in variants:
+                        r = child("jax", n, args.steps, dtype, model, args.devices, src)
+                        r.update(model=model, impl=f"{r['impl']} {name}".strip())
+                        keep((model, n, dtype, r["impl"]), r)
+                    if model == "cart2link" and not args.no_numpy:
+                        for procs in sorted({1, args.numpy_procs}):
+                            b = child("numpy", n, args.steps, dtype, model, 1, procs=procs)
+                            b["model"] = model
+                            keep((model, n, dtype, b["impl"]), b)
+    load1 = os.getloadavg()
+    rows = list(best.values())
+    for r in rows:  # ratios of the best rates, per (model, samples, dtype)
+        same = [b for b in rows if (b["model"], b["samples"], b["steps"]) == (r["model"], r["samples"], r["steps"])
+                and b["impl"].startswith("numpy") and b["impl"].split()[1] == r["impl"].split()[1]]
+        for b in same:
+            r["vs_" + b["impl"].replace(" ", "_")] = r["rate"] / b["rate"]
     print()
-    head = "| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy | XLA peak MB |"
-    print(head + " RSS MB |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print(f"load average (1 min) at start {load0[0]:.1f}, at end {load1[0]:.1f} on {os.cpu_count()} cores; "
+          f"best of {args.rounds} round(s), {REPEAT} timed pass(es) per mmjax row")  # fmt: skip
+    head = "| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy | × NumPy all cores |"
+    print(head + " XLA peak MB | RSS MB |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         xla = "" if r["xla_peak_MB"] is None else f"{r['xla_peak_MB']:.1f}"
-        ratio = f"{r['vs_numpy']:.2f}" if "vs_numpy" in r else ""
+        one = next((v for k, v in r.items() if k.startswith("vs_numpy") and "×" not in k), None)
+        many = next((v for k, v in r.items() if k.startswith("vs_numpy") and "×" in k), None)
+        fmt = lambda v: "" if v is None or r["impl"].startswith("numpy") else f"{v:.2f}"  # noqa: E731
         print(f"| {r['model']} | {r['impl']} | {r['samples']} | {r['steps']} | {r['devices']} | {r['compile_s']:.1f} | "
-              f"{r['run_s']:.2f} | {r['rate']:.3g} | {ratio} | {xla} | {r['rss_MB']:.0f} |")  # fmt: skip
+              f"{r['run_s']:.2f} | {r['rate']:.3g} | {fmt(one)} | {fmt(many)} | {xla} | {r['rss_MB']:.0f} |")  # fmt: skip
     for r in rows:
         if "max_rel_diff_vs_mmjax" in r:
             print(f"check {r['impl']} N={r['samples']}: max relative difference of rms_z1 vs mmjax "

@@ -3,16 +3,25 @@
 `configure()` runs once, from ``import mmjax``, before JAX starts its
 backend, so the Python API and the CLI run alike:
 
-- **Multi-output fusion.** XLA's CPU compiler by default fuses a producer
-  into every consumer and so *recomputes* it in each: the RK4 step (9 state
-  outputs, each depending on the whole chain of trigonometry, mass matrices,
-  solves and control law) was evaluated ~7 times over. With
-  ``xla_cpu_use_multi_output_fusion`` it stops duplicating and fuses
-  siblings into loops with several outputs instead (measured on the Monte
-  Carlo chunk, 2-core CPU: 2.2× faster in float64, 3.4× in float32, results
-  equal to a few ulp). Added to ``XLA_FLAGS`` unless the user set
-  ``xla_backend_extra_options`` or ``MMJAX_XLA_MOF=0``.
-- **One host device per core.** XLA runs one CPU device's program on one
+- **XLA CPU code generation** (only when JAX will run on the CPU, see
+  `cpu_backend`; a GPU or TPU compiles as XLA chooses):
+  - *multi-output fusion*: XLA's CPU compiler by default fuses a producer
+    into every consumer and so *recomputes* it in each: the RK4 step (9 state
+    outputs, each depending on the whole chain of trigonometry, mass matrices,
+    solves and control law) was evaluated ~7 times over. With
+    ``xla_cpu_use_multi_output_fusion`` it stops duplicating and fuses
+    siblings into loops with several outputs instead (2-core CPU: 2.2× faster
+    in float64, 3.4× in float32, results equal to a few ulp);
+  - *the time-step loop as one function*: XLA's CPU runtime runs each of the
+    ~200 fusions of the step body as a separate task per iteration; with
+    ``xla_cpu_small_while_loop_byte_threshold`` raised, every while loop is
+    compiled into one function (no per-fusion dispatch, results bitwise equal);
+  - *512-bit vectors* (``--xla_cpu_prefer_vector_width=512``) where the CPU
+    has AVX-512 (XLA prefers 256 by default; results bitwise equal).
+  Together ~1.7× on the Monte Carlo chunk (see README, Performance). Added to
+  ``XLA_FLAGS`` unless the user set ``xla_backend_extra_options`` (resp. the
+  vector width) or ``MMJAX_XLA_CPU_FLAGS=0`` (``MMJAX_XLA_MOF=0``: the same).
+- **One host device per core** (CPU only). XLA runs one CPU device's program on one
   core, so Monte Carlo chunks are sharded over as many devices as cores.
   ``MMJAX_CPU_DEVICES=N`` sets the count; an explicit
   ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS`` is left alone.
@@ -35,6 +44,8 @@ from pathlib import Path
 
 VERSION = "0.1.0"  # of mmjax (the package re-exports it as mmjax.__version__)
 MOF_OPTION = "xla_cpu_use_multi_output_fusion"
+WHOLE_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold=1099511627776"  # every while loop (< 1 TiB)
+VECTOR_WIDTH_FLAG = "--xla_cpu_prefer_vector_width=512"
 
 
 def _backend_started() -> bool:
@@ -43,15 +54,43 @@ def _backend_started() -> bool:
     return xla_bridge.backends_are_initialized()
 
 
-def enable_multi_output_fusion() -> bool:
-    """Turn on XLA CPU multi-output fusion if the backend has not started; True if it is (or will be) on."""
+def cpu_backend() -> bool:
+    """Whether JAX's default backend will be the CPU: ``JAX_PLATFORMS`` (or ``jax_platforms``) starts
+    with ``cpu``, or no accelerator plugin (CUDA, ROCm, TPU) is installed. Decided before JAX starts."""
+    import importlib.util
+
+    import jax
+
+    platforms = (os.environ.get("JAX_PLATFORMS") or jax.config.jax_platforms or "").strip().lower()
+    if platforms:
+        return platforms.split(",")[0] == "cpu"
+    plugins = ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin", "libtpu")
+    return not any(importlib.util.find_spec(name) for name in plugins)
+
+
+def _has_avx512() -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return any(line.startswith("flags") and " avx512f" in line for line in f)
+    except OSError:
+        return False
+
+
+def enable_cpu_codegen() -> bool:
+    """Set the XLA CPU code-generation flags above if the backend has not started and runs on the CPU;
+    True if multi-output fusion is (or will be) on."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_backend_extra_options" in flags:  # the user's own choice
         return MOF_OPTION in flags
-    if os.environ.get("MMJAX_XLA_MOF", "1") == "0" or _backend_started():
+    off = os.environ.get("MMJAX_XLA_CPU_FLAGS", "1") == "0" or os.environ.get("MMJAX_XLA_MOF", "1") == "0"
+    if off or _backend_started() or not cpu_backend():
         return False
-    os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_extra_options={MOF_OPTION}".strip()
+    flags = f"{flags} --xla_backend_extra_options={MOF_OPTION},{WHOLE_LOOP_OPTION}"
+    if "xla_cpu_prefer_vector_width" not in flags and _has_avx512():
+        flags = f"{flags} {VECTOR_WIDTH_FLAG}"
+    os.environ["XLA_FLAGS"] = flags.strip()
     return True
+
 
 
 def use_all_cores() -> int:
@@ -64,6 +103,8 @@ def use_all_cores() -> int:
 
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return 0
+    if not cpu_backend():  # devices are the accelerators; the CPU client keeps its default
+        return 1
     n = int(os.environ.get("MMJAX_CPU_DEVICES", os.cpu_count() or 1))
     try:
         jax.config.update("jax_num_cpu_devices", max(n, 1))
@@ -76,7 +117,7 @@ def configure() -> None:
     """All of the above (called by ``import mmjax``)."""
     import jax
 
-    enable_multi_output_fusion()
+    enable_cpu_codegen()
     use_all_cores()
     jax.config.update("jax_enable_x64", True)
 

@@ -56,9 +56,9 @@ def _tanh(s, phi):
 SWITCHING: dict[Switching, Callable] = {Switching.SIGN: _sign, Switching.SAT: _sat, Switching.TANH: _tanh}
 
 
-def nominal_terms(model, p_hat, q, qd) -> NominalTerms:
-    """Evaluate the nominal model once; shared by controller and observer."""
-    return NominalTerms(*model.terms(p_hat, q, qd))
+def nominal_terms(model, p_hat, q, qd, trig=None) -> NominalTerms:
+    """Evaluate the nominal model once; shared by controller and observer (trig: see `Model.terms`)."""
+    return NominalTerms(*model.terms(p_hat, q, qd, trig))
 
 
 def sliding_surface(gains: Gains, q, qd, ref: Reference):

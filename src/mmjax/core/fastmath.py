@@ -9,11 +9,19 @@ selection — which XLA fuses with the surrounding arithmetic and vectorizes
 (≈1 ns per element). Accuracy: within 2 ulp of `jnp.sin`/`jnp.cos` for
 |x| < 1e6 (checked in the tests); the engine bounds |q| far below that.
 float32 inputs go to `jnp.sin`/`jnp.cos`, which XLA already vectorizes.
+The choice is made per backend at lowering (`jax.lax.platform_dependent`):
+a GPU or TPU uses its own sin/cos in every precision.
+
+`sincos_shift` gives sin/cos of x + δ for a small increment δ from those of
+x by angle addition with a short series for δ (the RK4 stages, whose angles
+differ from the step's start by dt·q̇): a quarter of the work of `sincos`.
 
 Derivatives are exact: d sin = cos dx, d cos = −sin dx (custom JVP).
 """
 
 from __future__ import annotations
+
+import math
 
 import jax
 import jax.numpy as jnp
@@ -53,13 +61,17 @@ def _sincos64(x):
     return sin, cos
 
 
+def _sincos_xla(x):
+    return jnp.sin(x), jnp.cos(x)
+
+
 @jax.custom_jvp
 def sincos(x):
     """(sin x, cos x), elementwise, for any float array."""
     x = jnp.asarray(x)
     if x.dtype == jnp.float64:
-        return _sincos64(x)
-    return jnp.sin(x), jnp.cos(x)
+        return jax.lax.platform_dependent(x, cpu=_sincos64, default=_sincos_xla)
+    return _sincos_xla(x)
 
 
 @sincos.defjvp
@@ -75,3 +87,26 @@ def sin(x):
 
 def cos(x):
     return sincos(x)[1]
+
+
+
+# Taylor series of sin δ = δ + δ z P(z) and cos δ = 1 + z Q(z), z = δ², truncated per dtype:
+# the first omitted term is δ¹³/13! (float64), δ⁹/9! (float32): below 1 ulp for |δ| ≤ 0.3 rad
+_SIN_TAYLOR = tuple((-1.0) ** (j + 1) / math.factorial(2 * j + 3) for j in range(5))
+_COS_TAYLOR = tuple((-1.0) ** (j + 1) / math.factorial(2 * j + 2) for j in range(6))
+_SHIFT_TERMS = {jnp.dtype(jnp.float64): (5, 6), jnp.dtype(jnp.float32): (3, 4)}
+
+
+def sincos_shift(s0, c0, delta):
+    """(sin(x + δ), cos(x + δ)) from s0 = sin x, c0 = cos x and the increment δ (shapes that broadcast).
+
+    Angle addition with sin δ, cos δ from their Taylor series (in float64 to δ¹¹ and δ¹², in
+    float32 to δ⁷ and δ⁸): within a few ulp of `sincos(x + δ)` for |δ| ≤ 0.3 rad (checked in
+    the tests), and for larger |δ| still far more accurate than an RK4 step over which an angle
+    moves that much (whose local error is ~δ⁵/120). About 20 operations, a quarter of `sincos`.
+    """
+    n_sin, n_cos = _SHIFT_TERMS.get(jnp.result_type(delta), (5, 6))
+    z = delta * delta
+    sd = delta + delta * z * _poly(z, _SIN_TAYLOR[:n_sin])
+    cd = 1.0 + z * _poly(z, _COS_TAYLOR[:n_cos])
+    return s0 * cd + c0 * sd, c0 * cd - s0 * sd

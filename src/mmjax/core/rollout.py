@@ -28,6 +28,7 @@ import jax.numpy as jnp
 
 from mmjax.core.control import NominalTerms, nominal_terms, sliding_mode, sliding_surface
 from mmjax.core.disturbance import Disturbance, disturbance_force
+from mmjax.core.fastmath import sincos_shift
 from mmjax.core.gains import Gains
 from mmjax.core.linalg import matvec
 from mmjax.core.metrics import (
@@ -60,6 +61,9 @@ class System:
         False skips its terms (they are then ignored, not evaluated as zeros).
     friction_speed: velocity scale (units of q̇) of the smooth Coulomb friction tanh(q̇/v).
     sensor_noise: add Gaussian noise (std in `Plant`) to measured q, q̇ (``sampled`` mode).
+    angle_addition: the RK4 stages get the sin/cos of the model's angles (`Model.angles`) from
+        the step's start by angle addition (`mmjax.core.fastmath.sincos_shift`); False evaluates
+        them at every stage (the reference the tests compare with).
     """
 
     model: Model
@@ -77,6 +81,7 @@ class System:
     friction: bool = True
     friction_speed: float = 1e-2
     sensor_noise: bool = False
+    angle_addition: bool = True
     dtype: str = "float64"
 
     @property
@@ -153,13 +158,23 @@ def cast(tree, dtype):
     return jax.tree_util.tree_map(_cast, tree)
 
 
-def _rk4(f, x, t, dt):
-    """One RK4 step of ẋ = f(x, t) over pytrees; returns (x_next, aux of the first stage)."""
-    k1, aux = f(x, t)
-    add = lambda a, b, c: jax.tree_util.tree_map(lambda u, v: u + c * v, a, b)  # noqa: E731
-    k2, _ = f(add(x, k1, dt / 2), t + dt / 2)
-    k3, _ = f(add(x, k2, dt / 2), t + dt / 2)
-    k4, _ = f(add(x, k3, dt), t + dt)
+def _rk4(f, x, t, dt, trig=None):
+    """One RK4 step of ẋ = f(x, t, extra) over pytrees; returns (x_next, aux of the first stage).
+
+    trig: ``(at_start(x) -> T, shifted(T, dx) -> T)`` giving f's `extra` at each stage from its
+    value at the step's start (e.g. the sin/cos of the stage angles, dx the stage's state
+    increment); None: f gets None.
+    """
+    base, shifted = (None, lambda b, dx: None) if trig is None else (trig[0](x), trig[1])
+    scale = lambda k, c: jax.tree_util.tree_map(lambda v: c * v, k)  # noqa: E731
+    add = lambda a, b: jax.tree_util.tree_map(lambda u, v: u + v, a, b)  # noqa: E731
+    k1, aux = f(x, t, base)
+    d2 = scale(k1, dt / 2)
+    k2, _ = f(add(x, d2), t + dt / 2, shifted(base, d2))
+    d3 = scale(k2, dt / 2)
+    k3, _ = f(add(x, d3), t + dt / 2, shifted(base, d3))
+    d4 = scale(k3, dt)
+    k4, _ = f(add(x, d4), t + dt, shifted(base, d4))
     x_next = jax.tree_util.tree_map(lambda x0, a, b, c, d: x0 + (dt / 6) * (a + 2 * b + 2 * c + d), x, k1, k2, k3, k4)
     return x_next, aux
 
@@ -183,21 +198,29 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
     def reference(t):
         return evaluate_reference(system.reference, scenario.reference, t)
 
-    def plant_accel(q, qd, tau, t):
+    stage_trig = None  # sin/cos of the model's angles: exact at the step's start, shifted at the stages
+    if model.angles and system.angle_addition:
+
+        def shifted(trig, dx: State):
+            return tuple(sincos_shift(s, c, dx.q[i]) for (s, c), i in zip(trig, model.angles, strict=True))
+
+        stage_trig = (lambda x: model.trig(x.q), shifted)
+
+    def plant_accel(q, qd, tau, t, trig=None):
         d = disturbance_force(plant.disturbance, t)
         force = tau + d
         if system.friction:
             coulomb = cmap(lambda v: jnp.tanh(v / system.friction_speed), qd)
             force = force - plant.viscous * qd - plant.coulomb * coulomb
-        return model.forward_dynamics(plant.params, q.array(), qd.array(), force), d
+        return model.forward_dynamics(plant.params, q.array(), qd.array(), force, trig), d
 
     def pose_rate(q, qd, pose):
         return SVec.of(model.pose_rate(plant.params, q.array(), qd.array(), pose.array(dtype)))
 
-    def controller(q, qd, xi, t):
+    def controller(q, qd, xi, t, trig=None):
         """(τ applied, τ commanded, s, d̂, nominal terms, reference) at measured q, q̇."""
         ref = reference(t)
-        terms = nominal_terms(model, scenario.nominal, q.array(), qd.array())
+        terms = nominal_terms(model, scenario.nominal, q.array(), qd.array(), trig)
         d_hat = obs.estimate(gains, xi, qd)
         tau_cmd, s = control(gains, terms, q, qd, ref, d_hat)
         tau = cmap(lambda u, m: jnp.clip(u, -m, m), tau_cmd, plant.tau_max)
@@ -218,9 +241,9 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
 
     if system.mode == TimingMode.CONTINUOUS:
 
-        def deriv(x: State, t):
-            tau, tau_cmd, s, d_hat, terms, ref = controller(x.q, x.qd, x.xi, t)
-            qdd, d = plant_accel(x.q, x.qd, tau, t)
+        def deriv(x: State, t, trig):
+            tau, tau_cmd, s, d_hat, terms, ref = controller(x.q, x.qd, x.xi, t, trig)
+            qdd, d = plant_accel(x.q, x.qd, tau, t, trig)
             dx = State(
                 x.qd,
                 qdd,
@@ -231,7 +254,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
             return dx, aux
 
         def advance(carry: Carry, i, t):
-            new, sig = _rk4(deriv, carry.state, t, dt)
+            new, sig = _rk4(deriv, carry.state, t, dt, stage_trig)
             return new, carry.tau_hold, carry.d_hat_hold, sig
 
     elif system.mode == TimingMode.SAMPLED:
@@ -258,12 +281,12 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
         def advance(carry: Carry, i, t):
             x, tau, d_hat = jax.lax.cond(i % m == 0, tick, hold, carry, i, t)
 
-            def deriv(y: State, tt):
-                qdd, d = plant_accel(y.q, y.qd, tau, tt)
+            def deriv(y: State, tt, trig):
+                qdd, d = plant_accel(y.q, y.qd, tau, tt, trig)
                 dy = State(y.qd, qdd, pose_rate(y.q, y.qd, y.pose), y.xi * 0)
                 return dy, (qdd, d)
 
-            new, (qdd, d) = _rk4(deriv, x, t, dt)
+            new, (qdd, d) = _rk4(deriv, x, t, dt, stage_trig)
             ref = reference(t)
             terms = nominal_terms(model, scenario.nominal, x.q.array(), x.qd.array())
             _, _, s = sliding_surface(gains, x.q, x.qd, ref)
@@ -288,7 +311,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
                         base_position_error(sig["pose"], sig["pose_d"]) if model.n_pose else None),
             i, system.transient_steps, system.settle_tol,
         )  # fmt: skip
-        acc = jax.tree_util.tree_map(lambda a, b: jnp.where(carry.alive, a, b), acc, carry.acc)
+        # a failed sample's sums go on from its frozen state: finalize_metrics makes its metrics NaN anyway
         newly_failed = carry.alive & ~ok
         acc = mark_failure(acc, newly_failed, jnp.where(finite, int(Status.DIVERGED), int(Status.NON_FINITE)), i)
         alive = carry.alive & ok

@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mmjax.core.fastmath import sincos
 from mmjax.core.linalg import spd_solve
 
 Params = Any
@@ -60,6 +61,11 @@ class Model:
         base_map: base path -> coordinates (see above), or None.
         terms_fn: optional ``(p, q, qd) -> (M, C q̇, G)`` computing all three at
             once (the fast path shares trigonometry); must equal the three functions.
+        angles: coordinates of q that the dynamics use only through their sin and cos,
+            with ``trig_terms_fn(p, trig, q, qd) -> (M, C q̇, G)`` taking those as
+            ``trig = ((sin q_i, cos q_i) for i in angles)``. The engine then computes them
+            once per RK4 step and gets the stages' by angle addition
+            (`mmjax.core.fastmath.sincos_shift`); must equal `terms` at ``trig(q)``.
         config_defaults: section -> key -> default that differs from the
             global config defaults for this model (e.g. its default reference).
     """
@@ -82,6 +88,8 @@ class Model:
     initial_pose: tuple[float, ...] = ()
     base_map: Callable | None = None
     terms_fn: Callable | None = None
+    angles: tuple[int, ...] = ()
+    trig_terms_fn: Callable | None = None
     config_defaults: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
@@ -102,7 +110,7 @@ class Model:
         for name in ("mass_matrix", "coriolis_force", "gravity", "pose_rate"):
             if not callable(getattr(self, name)):
                 raise ValueError(f"{field(name)} must be a function, got {getattr(self, name)!r}")
-        for name in ("kinetic_energy", "potential_energy", "with_payload", "base_map", "terms_fn"):
+        for name in ("kinetic_energy", "potential_energy", "with_payload", "base_map", "terms_fn", "trig_terms_fn"):
             if getattr(self, name) is not None and not callable(getattr(self, name)):
                 raise ValueError(f"{field(name)} must be a function or None, got {getattr(self, name)!r}")
         names = {
@@ -122,16 +130,31 @@ class Model:
         if len(pose) != n_pose or not all(_is_number(x) and np.ndim(x) == 0 for x in pose):
             raise ValueError(f"{field('initial_pose')} must be n_pose = {n_pose} numbers, got {self.initial_pose!r}")
         object.__setattr__(self, "initial_pose", tuple(float(x) for x in pose))
+        angles = _tuple(field("angles"), self.angles)
+        if any(isinstance(i, bool) or not isinstance(i, numbers.Integral) or not 0 <= i < n for i in angles) or (
+            angles and self.trig_terms_fn is None
+        ):
+            raise ValueError(f"{field('angles')} must be indices in [0, {n}) with a trig_terms_fn, got {self.angles!r}")
+        object.__setattr__(self, "angles", tuple(int(i) for i in angles))
 
-    def terms(self, p, q, qd):
-        """(M, C q̇, G) together; ``terms_fn`` lets a closed form share work (trigonometry) among them."""
+    def trig(self, q) -> tuple:
+        """((sin q_i, cos q_i) for i in `angles`) for q (n,) (or an `SVec`)."""
+        return tuple(sincos(q[i]) for i in self.angles)
+
+    def terms(self, p, q, qd, trig=None):
+        """(M, C q̇, G) together; ``terms_fn`` lets a closed form share work (trigonometry) among them.
+
+        trig: the sin/cos of the `angles` of q (see `trig`), when the caller has them.
+        """
+        if self.trig_terms_fn is not None:
+            return self.trig_terms_fn(p, self.trig(q) if trig is None else trig, q, qd)
         if self.terms_fn is not None:
             return self.terms_fn(p, q, qd)
         return self.mass_matrix(p, q), self.coriolis_force(p, q, qd), self.gravity(p, q)
 
-    def forward_dynamics(self, p, q, qd, force):
+    def forward_dynamics(self, p, q, qd, force, trig=None):
         """q̈ = M(q)⁻¹ (force − C q̇ − G), force = τ + d (all generalized); an `SVec` force gives an SVec."""
-        M, h, G = self.terms(p, q, qd)
+        M, h, G = self.terms(p, q, qd, trig)
         return spd_solve(M, force - h - G)
 
     def energy(self, p, q, qd):

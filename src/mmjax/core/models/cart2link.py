@@ -63,10 +63,9 @@ def potential_energy(p, q):
     return p.g * (p.m1 * p.lc1 * jnp.sin(t1) + p.m2 * (p.l1 * jnp.sin(t1) + p.lc2 * jnp.sin(t1 + t2)))
 
 
-def _trig(q):
-    """sin/cos of θ1, θ2 and θ1 + θ2 from two sincos evaluations (shared by M, C, G)."""
-    s1, c1 = sincos(q[1])
-    s2, c2 = sincos(q[2])
+def _trig(q, trig=None):
+    """sin/cos of θ1, θ2 and θ1 + θ2 (shared by M, C, G) from those of θ1, θ2 (``trig``, or two sincos)."""
+    (s1, c1), (s2, c2) = (sincos(q[1]), sincos(q[2])) if trig is None else trig
     return s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
 
 
@@ -125,7 +124,12 @@ def _gravity(p, trig):
 
 def terms(p, q, qd):
     """(M, C q̇, G) sharing one evaluation of the trigonometry."""
-    trig = _trig(q)
+    return trig_terms(p, None, q, qd)
+
+
+def trig_terms(p, trig, q, qd):
+    """`terms` from ((sin θ1, cos θ1), (sin θ2, cos θ2)) (``Model.angles`` = (1, 2)); None: from q."""
+    trig = _trig(q, trig)
     return _mass(p, trig), _coriolis(p, trig, qd), _gravity(p, trig)
 
 
@@ -152,6 +156,8 @@ CART2LINK = Model(
     coriolis_force=coriolis_force,
     gravity=gravity,
     terms_fn=terms,
+    angles=(1, 2),
+    trig_terms_fn=trig_terms,
     kinetic_energy=kinetic_energy,
     potential_energy=potential_energy,
     **_META,

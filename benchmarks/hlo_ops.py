@@ -1,0 +1,152 @@
+"""Elementwise operations per sample-step of the Monte Carlo chunk, counted in XLA's optimized HLO.
+
+Compiles the engine's chunk function (`mmjax.engine.runner.row_function`, the paper's scenario
+with ±20 % mass and inertia as in `bench_mc.py`) for one device, finds the time-step loop (the
+`while` whose trip count is the number of steps) and counts every arithmetic instruction its
+body executes, fusions and nested computations included, weighted by the number of elements it
+produces, divided by the chunk size: the operations one sample costs per time step. Ops on
+shared values (the reference, the time) cost 1/chunk each. Transcendentals (sin, cos, tanh,
+exp, log, ...) are listed apart; the float64 sin/cos of `mmjax.core.fastmath` are polynomials,
+so they appear as arithmetic (count `round-nearest-even`: one per float64 sincos).
+
+    python benchmarks/hlo_ops.py                        # float64 and float32, cart2link
+    python benchmarks/hlo_ops.py --dtypes float64 --model diffdrive2link --top 30
+    python benchmarks/hlo_ops.py --json results/hlo_ops.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import re
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+# instructions that move, view or package data without arithmetic
+NON_ARITHMETIC = {
+    "parameter", "constant", "get-tuple-element", "tuple", "bitcast", "broadcast", "copy", "fusion",
+    "slice", "dynamic-slice", "dynamic-update-slice", "concatenate", "reshape", "transpose", "iota",
+    "while", "call", "conditional", "custom-call", "after-all", "pad", "gather", "scatter", "reverse",
+    "copy-start", "copy-done", "bitcast-convert", "partition-id", "replica-id", "opt-barrier",
+}  # fmt: skip
+TRANSCENDENTAL = {"sine", "cosine", "tanh", "exponential", "exponential-minus-one", "log", "log-plus-one",
+                  "sqrt", "rsqrt", "cbrt", "power", "atan2", "logistic", "erf", "tan"}  # fmt: skip
+
+_COMP = re.compile(r"^(?:ENTRY )?%(\S+) \(.*\{$")
+_INSTR = re.compile(r"^\s*(?:ROOT )?%\S+ = (\(.*?\)|\S+) ([a-z][a-z0-9\-]*)\(")
+_SHAPE = re.compile(r"[a-z]+\d*\[([0-9,]*)\]")
+_CALLS = re.compile(r"(?:calls|to_apply|body|condition|branch_computations)=\{?%([\w.\-]+)")
+_TRIP = re.compile(r'"known_trip_count":\{"n":"(\d+)"\}')
+
+
+def computations(text: str) -> dict[str, list[str]]:
+    """{name: instruction lines} of an HLO module's text."""
+    comps, cur = {}, None
+    for line in text.splitlines():
+        m = _COMP.match(line)
+        if m:
+            cur = comps.setdefault(m.group(1), [])
+        elif line.startswith("}"):
+            cur = None
+        elif cur is not None and " = " in line:
+            cur.append(line)
+    return comps
+
+
+def _elements(shape: str) -> int:
+    """Elements an instruction produces (a tuple: all of its parts)."""
+    total = 0
+    for dims in _SHAPE.findall(shape):
+        n = 1
+        for d in dims.split(","):
+            if d:
+                n *= int(d)
+        total += n
+    return total
+
+
+def count_ops(comps: dict, name: str, counts: collections.Counter, weight: int = 1) -> None:
+    """Add the element-weighted arithmetic of computation `name` (and what it calls) to `counts`."""
+    for line in comps[name]:
+        m = _INSTR.match(line)
+        if not m:
+            continue
+        shape, op = m.groups()
+        if op not in NON_ARITHMETIC:
+            counts[op] += weight * _elements(shape)
+        trip = _TRIP.search(line)
+        for callee in _CALLS.findall(line):
+            if callee in comps:
+                # a nested loop's body runs trip-count times; a fusion's computation once per call
+                count_ops(comps, callee, counts, weight * (int(trip.group(1)) if op == "while" and trip else 1))
+
+
+def step_loop(text: str, comps: dict, n_steps: int) -> str:
+    """The body of the time-step `while` (trip count n_steps)."""
+    for line in text.splitlines():
+        if " while(" in line:
+            trip = _TRIP.search(line)
+            if trip and int(trip.group(1)) == n_steps:
+                return re.search(r"body=%([\w.\-]+)", line).group(1)
+    raise RuntimeError(f"no while loop with trip count {n_steps} in the HLO")
+
+
+def hlo_of_chunk(dtype: str, model: str, chunk: int, steps: int) -> str:
+    sys.path.insert(0, str(HERE))
+    from bench_mc import config
+
+    from mmjax import RunSpec, validate
+    from mmjax.engine.runner import mc_arguments, row_function
+
+    spec = RunSpec.from_config(validate(config(chunk, steps, dtype, model, chunk)))
+    rows = __import__("numpy").arange(chunk)
+    return row_function(spec, "ndo").lower(*mc_arguments(spec, rows)).compile().as_text()
+
+
+def ops_per_sample_step(dtype: str, model: str = "cart2link", chunk: int = 256, steps: int = 97) -> dict:
+    """{"total", "arithmetic", "transcendental", "sincos64", "by_op"} per sample-step."""
+    text = hlo_of_chunk(dtype, model, chunk, steps)
+    comps = computations(text)
+    counts: collections.Counter = collections.Counter()
+    count_ops(comps, step_loop(text, comps, steps), counts)
+    per = {op: n / chunk for op, n in counts.most_common()}
+    trans = sum(v for op, v in per.items() if op in TRANSCENDENTAL)
+    return {
+        "dtype": dtype,
+        "model": model,
+        "total": sum(per.values()),
+        "transcendental": trans,
+        "arithmetic": sum(per.values()) - trans,
+        "sincos64": per.get("round-nearest-even", 0.0),
+        "by_op": per,
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"])
+    ap.add_argument("--model", default="cart2link")
+    ap.add_argument("--chunk", type=int, default=256)
+    ap.add_argument("--top", type=int, default=12, help="list the most frequent ops")
+    ap.add_argument("--json", help="write the counts here")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("MMJAX_CPU_DEVICES", "1")
+    import mmjax  # noqa: F401  (runtime configuration before JAX starts)
+
+    rows = [ops_per_sample_step(d, args.model, args.chunk) for d in args.dtypes]
+    for r in rows:
+        top = ", ".join(f"{op} {v:.0f}" for op, v in list(r["by_op"].items())[: args.top])
+        print(f"{r['model']} {r['dtype']}: {r['total']:.0f} elementwise ops per sample-step "
+              f"({r['transcendental']:.0f} transcendental, {r['sincos64']:.0f} float64 sincos polynomials)\n"
+              f"  {top}")  # fmt: skip
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""Fast trigonometry: the RK4 stages' sin/cos by angle addition against the exact form, alone and in the closed loop."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mmjax.core.fastmath import sincos, sincos_shift
+from mmjax.core.models import CART2LINK, Model
+from mmjax.core.rollout import rollout
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_angle_addition_matches_exact_sincos(dtype):
+    """|δ| ≤ 0.3 rad (q̇ up to 300 rad/s at dt = 1 ms): within a few ulp of sincos(x + δ)."""
+    x = jnp.linspace(-20.0, 20.0, 20001, dtype=dtype)
+    eps = float(jnp.finfo(dtype).eps)
+    for dmax in (1e-4, 1e-2, 0.3):
+        d = (dmax * jnp.sin(7.3 * x)).astype(dtype)
+        s, c = jax.jit(lambda x, d: sincos_shift(*sincos(x), d))(x, d)
+        se, ce = sincos(x + d)
+        # the exact form rounds x + δ first (½ ulp of |x| ≤ 20, i.e. 8 eps): compare at that scale
+        assert float(jnp.max(jnp.abs(s - se))) <= 12 * eps, dmax
+        assert float(jnp.max(jnp.abs(c - ce))) <= 12 * eps, dmax
+    # far beyond any RK4 step that still integrates (|δ| = 1 rad per stage): a small error, not a wrong value
+    s, c = sincos_shift(*sincos(x), jnp.ones_like(x))
+    assert float(jnp.max(jnp.abs(s - jnp.sin(x + 1.0)))) < 1e-5
+
+
+def test_trig_terms_equal_terms():
+    p = CART2LINK.nominal
+    q, qd = jnp.array([0.3, -1.2, 2.5]), jnp.array([0.5, -2.0, 1.0])
+    for a, b in zip(CART2LINK.terms_fn(p, q, qd), CART2LINK.terms(p, q, qd, CART2LINK.trig(q)), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="angles"):
+        dataclasses.replace(CART2LINK, name="bad", trig_terms_fn=None, angles=(1,))
+
+
+def test_closed_loop_angle_addition_matches_exact_path(short_spec, short_run):
+    """The paper's scenario (2 s, float64, a perturbed plant too): metrics within 1e-10 relative of the
+    path that evaluates sin/cos at every stage."""
+    f, scenario, gains = short_run
+    exact_system = dataclasses.replace(short_spec.system(), angle_addition=False)
+    exact = jax.jit(lambda s, g: rollout(exact_system, s, g, record_every=10))
+    heavy = dataclasses.replace(scenario.plant, params=dataclasses.replace(scenario.plant.params, m1=2.4, J2=0.024))
+    for sc in (scenario, dataclasses.replace(scenario, plant=heavy)):
+        fast, ref = f(sc, gains), exact(sc, gains)
+        np.testing.assert_allclose(fast.trajectory["q"], ref.trajectory["q"], rtol=0, atol=1e-12)
+        for k, v in ref.metrics.items():
+            if k in ("status", "fail_time"):
+                np.testing.assert_array_equal(fast.metrics[k], v)
+            else:
+                np.testing.assert_allclose(fast.metrics[k], v, rtol=1e-10, atol=0, err_msg=k)
+    assert isinstance(CART2LINK, Model) and CART2LINK.angles == (1, 2)
