@@ -105,7 +105,6 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
 def _numpy_part(args):
     """One process's share of the NumPy baseline: rms_z1 of its slice of the samples."""
     import numpy as np
-
     import numpy_baseline
 
     true, nominal, gains, steps, dtype = args
@@ -235,16 +234,19 @@ def main():
     print()
     print(f"load average (1 min) at start {load0[0]:.1f}, at end {load1[0]:.1f} on {os.cpu_count()} cores; "
           f"best of {args.rounds} round(s), {REPEAT} timed pass(es) per mmjax row")  # fmt: skip
-    head = "| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy | × NumPy all cores |"
+    head = ("| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy "
+            "| × NumPy all cores |")
     print(head + " XLA peak MB | RSS MB |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         xla = "" if r["xla_peak_MB"] is None else f"{r['xla_peak_MB']:.1f}"
         one = next((v for k, v in r.items() if k.startswith("vs_numpy") and "×" not in k), None)
         many = next((v for k, v in r.items() if k.startswith("vs_numpy") and "×" in k), None)
-        fmt = lambda v: "" if v is None or r["impl"].startswith("numpy") else f"{v:.2f}"  # noqa: E731
-        print(f"| {r['model']} | {r['impl']} | {r['samples']} | {r['steps']} | {r['devices']} | {r['compile_s']:.1f} | "
-              f"{r['run_s']:.2f} | {r['rate']:.3g} | {fmt(one)} | {fmt(many)} | {xla} | {r['rss_MB']:.0f} |")  # fmt: skip
+        numpy_row = r["impl"].startswith("numpy")
+        fmt = lambda v, skip=numpy_row: "" if v is None or skip else f"{v:.2f}"  # noqa: E731
+        print(f"| {r['model']} | {r['impl']} | {r['samples']} | {r['steps']} | {r['devices']} | "
+              f"{r['compile_s']:.1f} | {r['run_s']:.2f} | {r['rate']:.3g} | {fmt(one)} | {fmt(many)} | {xla} | "
+              f"{r['rss_MB']:.0f} |")  # fmt: skip
     for r in rows:
         if "max_rel_diff_vs_mmjax" in r:
             print(f"check {r['impl']} N={r['samples']}: max relative difference of rms_z1 vs mmjax "

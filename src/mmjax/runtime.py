@@ -99,7 +99,6 @@ def enable_cpu_codegen() -> bool:
     return True
 
 
-
 def use_all_cores() -> int:
     """One XLA CPU device per core (``MMJAX_CPU_DEVICES`` overrides), before JAX starts.
 

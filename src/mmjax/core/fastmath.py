@@ -89,7 +89,6 @@ def cos(x):
     return sincos(x)[1]
 
 
-
 # Taylor series of sin δ = δ + δ z P(z) and cos δ = 1 + z Q(z), z = δ², truncated per dtype:
 # the first omitted term is δ¹³/13! (float64), δ⁹/9! (float32): below 1 ulp for |δ| ≤ 0.3 rad
 _SIN_TAYLOR = tuple((-1.0) ** (j + 1) / math.factorial(2 * j + 3) for j in range(5))
