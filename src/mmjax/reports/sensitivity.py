@@ -143,11 +143,20 @@ def document(path, out_dir=None) -> Document:
                 )
             )
     doc = Document(f"Sensitivity: {data.cfg['run']['name']}", "sensitivity", Path(path),
-                   condition_rows(data.cfg, str(data.attrs.get("n_used", "")) or None, failure=False), None,
+                   condition_rows(data.cfg, samples_text(data), failure=False), None,
                    [Section("Sensitivity", [f"Source: {data.attrs['source']}."], tables=tables),
                     Section("Figures", figures=figs)], provenance(data.attrs))  # fmt: skip
     doc.files = [f.path for f in figs]
     return doc
+
+
+def samples_text(data: SensitivityData) -> str:
+    """What the statistics are over: the Saltelli design's closed loops, or the Monte Carlo file's samples."""
+    rows = f"correlations over {len(data.X)} rows"
+    if "design_rows" in data.attrs:
+        return (f"{int(data.attrs['design_rows'])} closed loops (Saltelli design, {int(data.attrs['base_samples'])} "
+                f"base samples); {rows}")  # fmt: skip
+    return f"{len(data.X)} Monte Carlo samples of {data.attrs['source']}; {rows}"
 
 
 def top_sobol(data: SensitivityData, target: int = 0, top: int = 3) -> list[tuple[str, float, float, float]]:
