@@ -30,37 +30,20 @@
 # `results/notebooks/01_paper_reproduction/` (or `$MMJAX_NOTEBOOK_OUT/01_paper_reproduction/`).
 
 # %%
-import os
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 import mmjax
 
-SIZE = os.environ.get("MMJAX_NOTEBOOK_SIZE", "default")
 PRESETS = {
     "smallest": {"horizon": 2.0, "transient": 1.0},
     "default": {"horizon": 10.0, "transient": 5.0},  # the paper's run: metrics over [5, 10] s
 }
-P = PRESETS[SIZE]
-ROOT = next(p for p in (Path.cwd(), *Path.cwd().parents) if (p / "sweeps").is_dir())  # the repository
-OUT = Path(os.environ.get("MMJAX_NOTEBOOK_OUT", ROOT / "results" / "notebooks")) / "01_paper_reproduction"
-OUT.mkdir(parents=True, exist_ok=True)
-print(f"size {SIZE!r}: {P}; outputs in {OUT}")
+nb = mmjax.notebook.setup("01_paper_reproduction", PRESETS)  # MMJAX_NOTEBOOK_SIZE picks the preset
+SIZE, P, ROOT, OUT = nb.size, nb.preset, nb.root, nb.out
+show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; 'SMC + NDO', ...
 
-
-def show(paths):
-    """Show PNG files inline in Jupyter; in a plain Python run, print their paths."""
-    try:
-        from IPython.display import Image, display
-
-        get_ipython()  # noqa: F821  (defined only inside IPython)
-    except (ImportError, NameError):
-        print("figures:", *[str(p) for p in paths], sep="\n  ")
-        return
-    for p in paths:
-        display(Image(filename=str(p)))
 
 
 # %% [markdown]

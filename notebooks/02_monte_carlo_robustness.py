@@ -30,40 +30,22 @@
 # `results/notebooks/02_monte_carlo_robustness/` (or under `$MMJAX_NOTEBOOK_OUT`).
 
 # %%
-import os
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 import mmjax
 
-SIZE = os.environ.get("MMJAX_NOTEBOOK_SIZE", "default")
 PRESETS = {
     # smallest: SMC + NDO only (one compilation fewer); default: both variants over the paper's 10 s
     "smallest": {"samples": 32, "horizon": 2.0, "transient": 1.0, "chunk_size": 16, "observers": '["ndo"]'},
     "default": {"samples": 1024, "horizon": 10.0, "transient": 5.0, "chunk_size": 256, "observers": '["ndo", "none"]'},
 }
-LABEL = {"ndo": "SMC + NDO", "none": "SMC alone"}
-P = PRESETS[SIZE]
-ROOT = next(p for p in (Path.cwd(), *Path.cwd().parents) if (p / "sweeps").is_dir())  # the repository
-OUT = Path(os.environ.get("MMJAX_NOTEBOOK_OUT", ROOT / "results" / "notebooks")) / "02_monte_carlo_robustness"
-OUT.mkdir(parents=True, exist_ok=True)
+nb = mmjax.notebook.setup("02_monte_carlo_robustness", PRESETS)  # MMJAX_NOTEBOOK_SIZE picks the preset
+SIZE, P, ROOT, OUT = nb.size, nb.preset, nb.root, nb.out
+show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; 'SMC + NDO', ...
 CONFIG = ROOT / "sweeps" / "mc_paper_mass20_payload_multisine.toml"
-print(f"size {SIZE!r}: {P}; outputs in {OUT}")
 
-
-def show(paths):
-    """Show PNG files inline in Jupyter; in a plain Python run, print their paths."""
-    try:
-        from IPython.display import Image, display
-
-        get_ipython()  # noqa: F821  (defined only inside IPython)
-    except (ImportError, NameError):
-        print("figures:", *[str(p) for p in paths], sep="\n  ")
-        return
-    for p in paths:
-        display(Image(filename=str(p)))
 
 
 # %% [markdown]
@@ -101,7 +83,7 @@ print(f"failure spec: {mc.failure_spec}")
 for variant in mc.variants:
     est = mc.failure[variant]
     ci = f"[{est.lo:6.1%}, {est.hi:6.1%}]"
-    print(f"  {LABEL[variant]:<9}: P(failure) = {est.p_hat:6.1%}  95 % CI {ci}  ({est.k}/{est.n})")
+    print(f"  {run_label(variant):<9}: P(failure) = {est.p_hat:6.1%}  95 % CI {ci}  ({est.k}/{est.n})")
 
 # %% [markdown]
 # ## Percentiles
@@ -136,7 +118,7 @@ x = {v: np.asarray(mc.metrics[v]["rms_total_late"])[mc.samples_done] for v in mc
 lo, hi = min(np.nanmin(a) for a in x.values()), max(np.nanmax(a) for a in x.values())
 bins = np.geomspace(lo * 0.9, hi * 1.1, 40)
 for v, color in zip(mc.variants, ("tab:blue", "tab:gray"), strict=False):
-    est, label = mc.failure[v], LABEL[v]
+    est, label = mc.failure[v], run_label(v)
     ax.hist(x[v], bins=bins, alpha=0.6, color=color,
             label=f"{label}: P(fail) {est.p_hat:.0%} [{est.lo:.0%}, {est.hi:.0%}]")  # fmt: skip
 ax.axvline(threshold, color="k", ls="--", label=f"spec {threshold:g}")

@@ -27,9 +27,7 @@
 # 1 s; outputs go to `results/notebooks/03_gain_sweep/` (or under `$MMJAX_NOTEBOOK_OUT`).
 
 # %%
-import os
 import tomllib
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import matplotlib.ticker
@@ -37,31 +35,16 @@ import numpy as np
 
 import mmjax
 
-SIZE = os.environ.get("MMJAX_NOTEBOOK_SIZE", "default")
 PRESETS = {
     "smallest": {"samples": 8, "horizon": 1.0, "transient": 0.5, "chunk_size": 36,
                  "c1": [2.0, 5.0, 20.0], "k": [2.0, 5.0, 20.0]},
     # the full 7 × 7 grid; 64 samples per point (49 × 64 rows = 8 chunks of 196 on each of 2 cores)
     "default": {"samples": 64, "horizon": 10.0, "transient": 5.0, "chunk_size": 196, "c1": None, "k": None},
 }  # fmt: skip
-P = PRESETS[SIZE]
-ROOT = next(p for p in (Path.cwd(), *Path.cwd().parents) if (p / "sweeps").is_dir())  # the repository
-OUT = Path(os.environ.get("MMJAX_NOTEBOOK_OUT", ROOT / "results" / "notebooks")) / "03_gain_sweep"
-OUT.mkdir(parents=True, exist_ok=True)
-print(f"size {SIZE!r}: {P}; outputs in {OUT}")
+nb = mmjax.notebook.setup("03_gain_sweep", PRESETS)  # MMJAX_NOTEBOOK_SIZE picks the preset
+SIZE, P, ROOT, OUT = nb.size, nb.preset, nb.root, nb.out
+show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; 'SMC + NDO', ...
 
-
-def show(paths):
-    """Show PNG files inline in Jupyter; in a plain Python run, print their paths."""
-    try:
-        from IPython.display import Image, display
-
-        get_ipython()  # noqa: F821  (defined only inside IPython)
-    except (ImportError, NameError):
-        print("figures:", *[str(p) for p in paths], sep="\n  ")
-        return
-    for p in paths:
-        display(Image(filename=str(p)))
 
 
 # %% [markdown]

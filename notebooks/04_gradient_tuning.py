@@ -29,15 +29,12 @@
 # `results/notebooks/04_gradient_tuning/` (or under `$MMJAX_NOTEBOOK_OUT`).
 
 # %%
-import os
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 import mmjax
 
-SIZE = os.environ.get("MMJAX_NOTEBOOK_SIZE", "default")
 PRESETS = {
     "smallest": {"steps": 4, "steps_per_call": 2, "train_samples": 4, "val_samples": 16, "val_curve_samples": 4,
                  "train_horizon": 0.5, "train_transient": 0.25, "horizon": 1.0, "transient": 0.5},
@@ -45,25 +42,11 @@ PRESETS = {
     "default": {"steps": 40, "steps_per_call": 10, "train_samples": 12, "val_samples": 128, "val_curve_samples": 16,
                 "train_horizon": 4.0, "train_transient": 2.0, "horizon": 10.0, "transient": 5.0},
 }  # fmt: skip
-P = PRESETS[SIZE]
-ROOT = next(p for p in (Path.cwd(), *Path.cwd().parents) if (p / "sweeps").is_dir())  # the repository
-OUT = Path(os.environ.get("MMJAX_NOTEBOOK_OUT", ROOT / "results" / "notebooks")) / "04_gradient_tuning"
-OUT.mkdir(parents=True, exist_ok=True)
+nb = mmjax.notebook.setup("04_gradient_tuning", PRESETS)  # MMJAX_NOTEBOOK_SIZE picks the preset
+SIZE, P, ROOT, OUT = nb.size, nb.preset, nb.root, nb.out
+show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; 'SMC + NDO', ...
 CONFIG = ROOT / "sweeps" / "tune_paper_mass20_payload_multisine.toml"
-print(f"size {SIZE!r}: {P}; outputs in {OUT}")
 
-
-def show(paths):
-    """Show PNG files inline in Jupyter; in a plain Python run, print their paths."""
-    try:
-        from IPython.display import Image, display
-
-        get_ipython()  # noqa: F821  (defined only inside IPython)
-    except (ImportError, NameError):
-        print("figures:", *[str(p) for p in paths], sep="\n  ")
-        return
-    for p in paths:
-        display(Image(filename=str(p)))
 
 
 # %% [markdown]

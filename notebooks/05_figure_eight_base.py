@@ -31,15 +31,12 @@
 # `$MMJAX_NOTEBOOK_OUT`).
 
 # %%
-import os
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 import mmjax
 
-SIZE = os.environ.get("MMJAX_NOTEBOOK_SIZE", "default")
 PRESETS = {
     # smallest: SMC + NDO only (two compilations fewer)
     "smallest": {"sim_horizon": 2.0, "sim_transient": 1.0, "samples": 16, "horizon": 2.0, "transient": 1.0,
@@ -48,25 +45,10 @@ PRESETS = {
     "default": {"sim_horizon": 20.0, "sim_transient": 5.0, "samples": 256, "horizon": 10.0, "transient": 5.0,
                 "chunk_size": 128, "observers": '["ndo", "none"]', "compare": True},
 }  # fmt: skip
-P = PRESETS[SIZE]
-ROOT = next(p for p in (Path.cwd(), *Path.cwd().parents) if (p / "sweeps").is_dir())  # the repository
-OUT = Path(os.environ.get("MMJAX_NOTEBOOK_OUT", ROOT / "results" / "notebooks")) / "05_figure_eight_base"
-OUT.mkdir(parents=True, exist_ok=True)
-LABEL = {"ndo": "SMC + NDO", "none": "SMC alone"}
-print(f"size {SIZE!r}: {P}; outputs in {OUT}")
+nb = mmjax.notebook.setup("05_figure_eight_base", PRESETS)  # MMJAX_NOTEBOOK_SIZE picks the preset
+SIZE, P, ROOT, OUT = nb.size, nb.preset, nb.root, nb.out
+show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; 'SMC + NDO', ...
 
-
-def show(paths):
-    """Show PNG files inline in Jupyter; in a plain Python run, print their paths."""
-    try:
-        from IPython.display import Image, display
-
-        get_ipython()  # noqa: F821  (defined only inside IPython)
-    except (ImportError, NameError):
-        print("figures:", *[str(p) for p in paths], sep="\n  ")
-        return
-    for p in paths:
-        display(Image(filename=str(p)))
 
 
 # %% [markdown]
@@ -87,7 +69,7 @@ print(sim.summary())
 print("channels:", sim.channels.names, "units:", sim.units("q"), "| inputs:", sim.units("tau"))
 for v in sim.metrics:
     m = sim.metrics[v]
-    print(f"{LABEL[v]}: max base error after {P['sim_transient']:g} s = {m['max_base_error_late'] * 1e3:.3g} mm, "
+    print(f"{run_label(v)}: max base error after {P['sim_transient']:g} s = {m['max_base_error_late'] * 1e3:.3g} mm, "
           f"RMS over the run = {m['rms_base_error'] * 1e3:.3g} mm")  # fmt: skip
 
 # %% [markdown]
@@ -106,9 +88,9 @@ fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
 tr = sim.trajectories
 ax1.plot(tr["ndo"]["pose_d"][:, 0], tr["ndo"]["pose_d"][:, 1], "k--", lw=1, label="path")
 for v, color in zip(sim.metrics, ("tab:blue", "tab:gray"), strict=False):
-    ax1.plot(tr[v]["pose"][:, 0], tr[v]["pose"][:, 1], color=color, lw=1, label=LABEL[v])
+    ax1.plot(tr[v]["pose"][:, 0], tr[v]["pose"][:, 1], color=color, lw=1, label=run_label(v))
     err = np.hypot(*(tr[v]["pose"][:, :2] - tr[v]["pose_d"][:, :2]).T)
-    ax2.plot(tr[v]["t"], err * 100, color=color, lw=1, label=LABEL[v])
+    ax2.plot(tr[v]["t"], err * 100, color=color, lw=1, label=run_label(v))
 ax1.set(xlabel="x (m)", ylabel="y (m)", title="base path", aspect="equal")
 ax1.legend(fontsize=8)
 ax2.set(xlabel="t (s)", ylabel="|(x, y) − (x_d, y_d)| (cm)", title="base position error")
@@ -139,7 +121,7 @@ print(mc.summary())
 for v in mc.variants:
     est = mc.failure[v]
     st = mc.statistics[v]["max_base_error_late"]
-    print(f"{LABEL[v]:<9}: P(base > 10 cm off) = {est.p_hat:.2f} [{est.lo:.2f}, {est.hi:.2f}] ({est.k}/{est.n}); "
+    print(f"{run_label(v):<9}: P(base > 10 cm off) = {est.p_hat:.2f} [{est.lo:.2f}, {est.hi:.2f}] ({est.k}/{est.n}); "
           f"max base error p50 {st['p50'] * 100:.1f} cm, p95 {st['p95'] * 100:.1f} cm")  # fmt: skip
 show([p for p in mc.figures if "base_error" in p.name])
 

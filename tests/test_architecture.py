@@ -26,6 +26,7 @@ LAYERS = {
     "mmjax.reports": 5,
     "mmjax.results": 6,
     "mmjax.api": 7,
+    "mmjax.notebook": 7,  # the tutorials' set-up (notebooks/): stdlib and the domain
     "mmjax.cli": 8,
     "mmjax": 9,  # the package's own __init__: the flat public face
 }

@@ -26,6 +26,7 @@ _runtime.configure()  # XLA flags, one CPU device per core, float64: before JAX 
 
 __version__ = _runtime.VERSION
 
+from mmjax import notebook  # noqa: E402  (the tutorials' set-up: mmjax.notebook.setup, show)
 from mmjax.api import (  # noqa: E402
     assemble,
     load,
@@ -47,6 +48,7 @@ __all__ = [
     "ConfigError",
     "Model",
     "assemble",
+    "notebook",
     "RunSpec",
     "get_model",
     "lagrangian_model",
