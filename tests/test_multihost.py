@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 
 import h5py
@@ -18,6 +17,7 @@ import pytest
 
 import mmjax
 from mmjax.cli import main
+from mmjax.config.loading import to_toml
 from mmjax.engine.lock import claim
 from mmjax.engine.shards import ShardError, shard_from_environment
 from mmjax.store.montecarlo import read_mc
@@ -28,22 +28,7 @@ RAW = {
     "mc": {"samples": 192, "chunk_size": 16, "observers": ["ndo"]},  # 12 chunks, 4 per shard
     "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.3}}},
 }
-TOML = textwrap.dedent(
-    """
-    [run]
-    name = "multi"
-    seed = 3
-    [simulation]
-    horizon = 1.0
-    transient = 0.5
-    [mc]
-    samples = 192
-    chunk_size = 16
-    observers = ["ndo"]
-    [uncertainty.params]
-    m1 = { dist = "uniform", rel = 0.3 }
-    """
-)
+TOML = to_toml(RAW)  # the same config as the CLI reads it
 SCHEDULER_VARS = ("MMJAX_SHARD_RANK", "MMJAX_SHARD_WORLD", "JAX_PROCESS_ID", "JAX_NUM_PROCESSES", "SLURM_PROCID",
                   "SLURM_NTASKS", "SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT", "SLURM_ARRAY_TASK_MIN",
                   "JOB_COMPLETION_INDEX", "JOB_COMPLETIONS")  # fmt: skip
