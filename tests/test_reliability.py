@@ -20,6 +20,7 @@ import pytest
 import mmjax
 from mmjax.cli import main
 from mmjax.domain.choices import Status
+from mmjax.engine.interrupts import interruptible, raise_if_interrupted
 from mmjax.engine.lock import LOCK_NAME, FolderLocked, folder_lock
 from mmjax.store.files import ConfigMismatch
 from mmjax.store.montecarlo import merge_mc, read_mc
@@ -249,8 +250,24 @@ def test_killed_at_random_moments_resumes_bitwise_also_on_another_device_count(r
     _equal(out / "mc.h5", reference.path)
 
 
+def test_a_ctrl_c_swallowed_where_exceptions_are_ignored_is_acted_on_at_the_next_boundary():
+    """A SIGINT whose KeyboardInterrupt lands in a callback that ignores exceptions (JAX's gc callback,
+    a __del__) stays pending; outside the block Python's own handler is back."""
+    with interruptible():
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1)  # the handler runs here
+        except KeyboardInterrupt:
+            pass  # swallowed, as "Exception ignored in: <function _xla_gc_callback ...>" does
+        with pytest.raises(KeyboardInterrupt):
+            raise_if_interrupted()
+        raise_if_interrupted()  # acted on once
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_ctrl_c_leaves_a_resumable_run_and_says_how(tmp_path):
-    (tmp_path / "c.toml").write_text(TOML.replace("samples = 40", "samples = 4000"))
+    # 20,000 samples in 2,500 chunks: the interrupt after the second chunk cannot come after the last
+    (tmp_path / "c.toml").write_text(TOML.replace("samples = 40", "samples = 20000"))
     p = _cli("mc", "c.toml", "--out", "o", cwd=tmp_path)
     deadline = time.time() + 200
     while time.time() < deadline and len(list((tmp_path / "o" / "mc.chunks").glob("chunk_*.npz"))) < 2:

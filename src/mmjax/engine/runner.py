@@ -39,6 +39,7 @@ import jax
 import numpy as np
 
 from mmjax.core.rollout import rollout
+from mmjax.engine.interrupts import interruptible, raise_if_interrupted
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.lock import folder_lock, refuse_if_locked
 from mmjax.engine.progress import ProgressReport
@@ -344,50 +345,53 @@ def run_journaled(
     if max_chunks is not None:
         todo = todo[:max_chunks]
     functions, traces0, t_compile = {}, {}, 0.0
-    if todo:
-        log.info(f"{progress.desc}: compiling ({layout.chunk_size} rows per device, {layout.n_devices} device"
-                 f"{'s' if layout.n_devices > 1 else ''}) ...")  # fmt: skip
-        t, built = time.perf_counter(), False
-        for v, (entry, new) in compile_functions().items():
-            functions[v], built = entry, built or new
-            traces0[v] = 0 if new else entry.traces
-            log.info(f"{progress.desc}: {v} compiled in {entry.compile_seconds:.1f} s" if new else
-                     f"{progress.desc}: {v} already compiled in this process")  # fmt: skip
-        t_compile = time.perf_counter() - t if built else 0.0  # wall time: the variants compile side by side
-        if len(done):
-            log.info(f"{progress.desc}: resuming, {len(done)} of {layout.n_chunks} chunks already done")
-    per = progress.rows_per_unit
-    report = ProgressReport(progress.desc, layout.n_rows / per, progress.unit,
-                            initial=sum(layout.n_valid(c) for c in done if c < layout.n_chunks) / per,
-                            enabled=progress.enabled, rate_unit="sample-steps/s",
-                            rate_per_unit=per * n_steps * max(len(functions), 1))  # fmt: skip
-    t_run, n_run, n_calls = 0.0, 0, 0
-    try:
-        queue = list(todo)
-        while queue:
-            group = []
-            while queue and len(group) < layout.n_devices:
-                c = queue.pop(0)
-                if journal.claim(c, tag):  # else done, or being run by a live process
-                    group.append(c)
-            if not group:
-                break
-            t = time.perf_counter()
-            try:
-                for c, arrays in run_call(functions, layout, group, args_of).items():
-                    journal.write(c, arrays)
-            finally:
-                for c in group:
-                    journal.release(c)
-            t_run += time.perf_counter() - t
-            n_run, n_calls = n_run + len(group), n_calls + 1
-            report.update(sum(layout.n_valid(c) for c in group) / per, f"chunk {n_run}/{len(todo)}")
-    finally:
-        report.close()
-        schema = (lambda: next(iter(functions.values())).schema) if functions else schema_of
-        path, complete, pending = assemble_journal(journal, layout, assemble, schema, shard)
-        if pending:
-            log.info(f"{progress.desc}: this shard's chunks are done; {pending}")
+    with interruptible():  # a Ctrl-C is acted on at the next chunk boundary at the latest
+        if todo:
+            log.info(f"{progress.desc}: compiling ({layout.chunk_size} rows per device, {layout.n_devices} device"
+                     f"{'s' if layout.n_devices > 1 else ''}) ...")  # fmt: skip
+            t, built = time.perf_counter(), False
+            for v, (entry, new) in compile_functions().items():
+                functions[v], built = entry, built or new
+                traces0[v] = 0 if new else entry.traces
+                log.info(f"{progress.desc}: {v} compiled in {entry.compile_seconds:.1f} s" if new else
+                         f"{progress.desc}: {v} already compiled in this process")  # fmt: skip
+            t_compile = time.perf_counter() - t if built else 0.0  # wall time: the variants compile side by side
+            if len(done):
+                log.info(f"{progress.desc}: resuming, {len(done)} of {layout.n_chunks} chunks already done")
+        per = progress.rows_per_unit
+        report = ProgressReport(progress.desc, layout.n_rows / per, progress.unit,
+                                initial=sum(layout.n_valid(c) for c in done if c < layout.n_chunks) / per,
+                                enabled=progress.enabled, rate_unit="sample-steps/s",
+                                rate_per_unit=per * n_steps * max(len(functions), 1))  # fmt: skip
+        t_run, n_run, n_calls = 0.0, 0, 0
+        raise_if_interrupted()
+        try:
+            queue = list(todo)
+            while queue:
+                group = []
+                while queue and len(group) < layout.n_devices:
+                    c = queue.pop(0)
+                    if journal.claim(c, tag):  # else done, or being run by a live process
+                        group.append(c)
+                if not group:
+                    break
+                t = time.perf_counter()
+                try:
+                    for c, arrays in run_call(functions, layout, group, args_of).items():
+                        journal.write(c, arrays)
+                finally:
+                    for c in group:
+                        journal.release(c)
+                t_run += time.perf_counter() - t
+                n_run, n_calls = n_run + len(group), n_calls + 1
+                report.update(sum(layout.n_valid(c) for c in group) / per, f"chunk {n_run}/{len(todo)}")
+                raise_if_interrupted()  # a Ctrl-C swallowed during the chunk (see engine.interrupts)
+        finally:
+            report.close()
+            schema = (lambda: next(iter(functions.values())).schema) if functions else schema_of
+            path, complete, pending = assemble_journal(journal, layout, assemble, schema, shard)
+            if pending:
+                log.info(f"{progress.desc}: this shard's chunks are done; {pending}")
     n_variants = max(len(functions), 1)
     rate = n_calls * layout.call_rows * n_steps * n_variants / t_run if t_run > 0 else 0.0
     traces = {v: f.traces - traces0[v] for v, f in functions.items()}
