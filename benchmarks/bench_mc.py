@@ -187,10 +187,19 @@ def main():
     )
     ap.add_argument("--models", nargs="+", default=["cart2link"], help="also: diffdrive2link (no NumPy baseline)")
     ap.add_argument("--no-numpy", action="store_true")
-    ap.add_argument("--numpy-procs", type=int, default=os.cpu_count() or 1,
-                    help="processes of the all-cores NumPy baseline (1: only the one-process baseline)")
-    ap.add_argument("--variant", action="append", default=[], metavar="NAME=SRC",
-                    help="also run mmjax imported from SRC (a src folder), labelled NAME")
+    ap.add_argument(
+        "--numpy-procs",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="processes of the all-cores NumPy baseline (1: only the one-process baseline)",
+    )
+    ap.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="NAME=SRC",
+        help="also run mmjax imported from SRC (a src folder), labelled NAME",
+    )
     ap.add_argument("--rounds", type=int, default=1, help="interleaved repetitions; each row keeps its best")
     ap.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -227,15 +236,22 @@ def main():
     load1 = os.getloadavg()
     rows = list(best.values())
     for r in rows:  # ratios of the best rates, per (model, samples, dtype)
-        same = [b for b in rows if (b["model"], b["samples"], b["steps"]) == (r["model"], r["samples"], r["steps"])
-                and b["impl"].startswith("numpy") and b["impl"].split()[1] == r["impl"].split()[1]]
+        same = [
+            b
+            for b in rows
+            if (b["model"], b["samples"], b["steps"]) == (r["model"], r["samples"], r["steps"])
+            and b["impl"].startswith("numpy")
+            and b["impl"].split()[1] == r["impl"].split()[1]
+        ]
         for b in same:
             r["vs_" + b["impl"].replace(" ", "_")] = r["rate"] / b["rate"]
     print()
     print(f"load average (1 min) at start {load0[0]:.1f}, at end {load1[0]:.1f} on {os.cpu_count()} cores; "
           f"best of {args.rounds} round(s), {REPEAT} timed pass(es) per mmjax row")  # fmt: skip
-    head = ("| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy "
-            "| × NumPy all cores |")
+    head = (
+        "| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy "
+        "| × NumPy all cores |"
+    )
     print(head + " XLA peak MB | RSS MB |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:

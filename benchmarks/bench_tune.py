@@ -4,7 +4,7 @@ On the ready config (sweeps/tune_paper_mass20_payload_multisine.toml: cart2link,
 inertia, payload 0–1 kg, paper disturbance + random multi-sine) and its training batch and horizon:
 
 - seconds (wall and CPU) of one forward loss evaluation (the rollouts of the batch), of one
-  reverse-mode value-and-gradient (``jax.checkpoint`` segments of `checkpoint_every` steps) and of
+  reverse-mode value-and-gradient (the checkpointed adjoint, segments of `checkpoint_every` steps) and of
   one forward-mode one (``jax.jacfwd``: one tangent per tuned scalar), for the ready config's tuned
   gains per channel (9 scalars), shared across channels (3) and with c1 added (12); the ratio
   gradient / forward rollout;

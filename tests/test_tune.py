@@ -119,9 +119,9 @@ def test_tune_section_defaults_and_errors():
 
 
 def test_auto_mode_takes_forward_for_few_tuned_scalars():
-    cfg = validate({"tune": {"gains": ["k", "h", "L0"]}})  # 9 scalars
+    cfg = validate({"tune": {"gains": ["k", "h"]}})  # 6 scalars
     assert cfg["tune"]["mode"] == "auto" and make_problem(RunSpec.from_config(cfg)).mode == "forward"
-    cfg = validate({"tune": {"gains": ["c1", "k", "h", "L0"]}})  # 12
+    cfg = validate({"tune": {"gains": ["k", "h", "L0"]}})  # 9
     assert make_problem(RunSpec.from_config(cfg)).mode == "reverse"
     cfg = validate({"tune": {"gains": ["c1", "k", "h", "L0"], "per_channel": False}})  # 4
     assert make_problem(RunSpec.from_config(cfg)).mode == "forward"
@@ -215,7 +215,7 @@ def test_gradient_matches_finite_differences_all_gains_1dof_ndo():
 @pytest.mark.skipif(not os.environ.get("MMJAX_SLOW_TESTS"), reason="slow (~30 s of compilation); MMJAX_SLOW_TESTS=1")
 def test_gradient_matches_finite_differences_cart2link_tanh():
     """cart2link, every gain per channel (18 scalars: c1, k, h, η, φ, L0) on perturbed plants, tanh law,
-    float64, every objective term. Forward mode (the one `auto` picks for the ready config); both
+    float64, every objective term. Forward mode (reverse mode: the test above); both
     modes over a range of FD steps, with a figure: benchmarks/gradcheck_tune.py."""
     tune = dict(FULL_OBJECTIVE, gains=["c1", "k", "h", "eta", "phi", "L0"], horizon=0.2, transient=0.1,
                 rho=1e-6, obs_error_weight=1e-3)  # fmt: skip

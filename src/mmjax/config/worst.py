@@ -30,7 +30,7 @@ WORST_SCHEMA: dict[str, tuple] = {
     "steps_per_call": (INT_POS, 10, None),
     "polish_learning_rate": (POS, 0.01, None),
     "switching": (STR, "auto", SEARCH_SWITCHING),
-    "mode": (STR, "auto", ("auto", "forward", "reverse")),  # auto: forward mode up to 9 coordinates
+    "mode": (STR, "auto", ("auto", "forward", "reverse")),  # auto: forward mode up to 6 coordinates
     "horizon": (POS, None, None),
     "transient": (NONNEG, None, None),
     "checkpoint_every": ("int0", 100, None),
@@ -45,7 +45,6 @@ SENSITIVITY_SCHEMA: dict[str, tuple] = {
     "gradient_samples": ("int0", 16, None),
     "gradient_metrics": (STRLIST, ["rms_total_late", "rms_tau"], None),
     "switching": (STR, "auto", SEARCH_SWITCHING),
-    "checkpoint_every": ("int0", 100, None),
 }
 
 

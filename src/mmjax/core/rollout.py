@@ -26,6 +26,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from mmjax.core.adjoint import adjoint_steps
 from mmjax.core.control import NominalTerms, nominal_terms, sliding_mode, sliding_surface
 from mmjax.core.disturbance import Disturbance, disturbance_force
 from mmjax.core.fastmath import sincos_shift
@@ -330,26 +331,14 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
 def _run_steps(step, carry, start, count: int, checkpoint_every: int = 0):
     """Advance `count` steps from index `start` without outputs.
 
-    With ``checkpoint_every > 0`` the steps are grouped in segments whose
-    internals are rematerialized in reverse mode (`jax.checkpoint`), so memory
-    of a gradient grows with count / checkpoint_every, not with count.
+    With ``checkpoint_every > 0`` reverse mode goes through the checkpointed adjoint of
+    `mmjax.core.adjoint` (carries kept every `checkpoint_every` steps, the steps in between
+    recomputed), so memory of a gradient grows with count / checkpoint_every, not with count.
     """
-    body = lambda c, i: (step(c, i)[0], None)  # noqa: E731
-    if checkpoint_every <= 0 or count <= checkpoint_every:
-        idx = start + jnp.arange(count, dtype=jnp.int32)
-        return jax.lax.scan(body, carry, idx)[0]
-    n_seg, rest = divmod(count, checkpoint_every)
-
-    @jax.checkpoint
-    def segment(c, seg):
-        idx = start + seg * checkpoint_every + jnp.arange(checkpoint_every, dtype=jnp.int32)
-        return jax.lax.scan(body, c, idx)[0], None
-
-    carry = jax.lax.scan(segment, carry, jnp.arange(n_seg, dtype=jnp.int32))[0]
-    if rest:
-        idx = start + n_seg * checkpoint_every + jnp.arange(rest, dtype=jnp.int32)
-        carry = jax.lax.scan(body, carry, idx)[0]
-    return carry
+    idx = start + jnp.arange(count, dtype=jnp.int32)
+    if checkpoint_every > 0:
+        return adjoint_steps(lambda c, i: step(c, i)[0], carry, idx, checkpoint_every)
+    return jax.lax.scan(lambda c, i: (step(c, i)[0], None), carry, idx)[0]
 
 
 def rollout(

@@ -90,7 +90,6 @@ def gradient_function(spec: RunSpec, box: UncertaintyBox, targets: list[Target],
     system = spec.system(switching=training_switching(section, spec.switching))
     base = spec.scenario()
     names = gradient_parameters(spec, box)
-    ck = section["checkpoint_every"]
     gains = spec.gains
 
     def at(x):
@@ -100,7 +99,7 @@ def gradient_function(spec: RunSpec, box: UncertaintyBox, targets: list[Target],
 
     def f(p, draws):
         draws = {**draws, **{n: p[i] for i, n in enumerate(names)}}
-        m = rollout(system, scenario_from_draws(spec, draws, base), gains, checkpoint_every=ck).metrics
+        m = rollout(system, scenario_from_draws(spec, draws, base), gains).metrics  # forward mode: no checkpoints
         return jnp.stack([t.value(m) for t in targets])
 
     def one(x):

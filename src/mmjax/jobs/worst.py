@@ -105,13 +105,14 @@ def start_points(d: int, section: dict, seed: int) -> tuple[np.ndarray, list[str
     return np.concatenate([corners, sobol, rand]), kinds
 
 
-def search_value(spec: RunSpec, box: UncertaintyBox, target: Target, section: dict):
-    """``value(u (d,), gains) -> target`` of the search's closed loop (smoothed law, search horizon)."""
+def search_value(spec: RunSpec, box: UncertaintyBox, target: Target, section: dict, mode: str = "reverse"):
+    """``value(u (d,), gains) -> target`` of the search's closed loop (smoothed law, search horizon), to be
+    differentiated in `mode` (the checkpointed adjoint, `worst.checkpoint_every`, is for reverse mode)."""
     system = spec.system(switching=training_switching(section, spec.switching), horizon=section["horizon"],
                          transient=section["transient"])  # fmt: skip
     base = spec.scenario()
     lo, span = jnp.asarray(box.lo), jnp.asarray(box.hi - box.lo)
-    ck = section["checkpoint_every"]
+    ck = section["checkpoint_every"] if mode == "reverse" else 0
 
     def value(u, gains):
         draws = box.draws(lo + span * u)
@@ -240,7 +241,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
     u0, kinds = start_points(box.d, section, spec.seed)
     S, spc = len(u0), section["steps_per_call"]
     mode = search_mode(section["mode"], box.d)
-    ascent = ascent_function(search_value(spec, box, target, section), spc, mode)
+    ascent = ascent_function(search_value(spec, box, target, section, mode), spc, mode)
     variant = str(spec.observer)
     compiled = None
 

@@ -1,0 +1,69 @@
+"""The checkpointed adjoint of the step loop (mmjax.core.adjoint) against plain reverse mode through a
+`lax.scan`: the same values and gradients for carries with integer and boolean leaves, closed-over
+parameters, segments that do and do not divide the step count, under vmap and jit."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mmjax  # noqa: F401  (float64, the runtime)
+from mmjax.core.adjoint import adjoint_steps
+
+
+def make_step(p, w):
+    """A damped pendulum with a step counter, an alive flag and a running peak: float, int and bool leaves."""
+
+    def step(c, i):
+        th, om = c["x"]
+        dt = 0.01 * w
+        om = om + dt * (-p[0] * jnp.sin(th) - p[1] * om + 0.1 * jnp.cos(0.3 * i))
+        th = th + dt * om
+        alive = c["alive"] & (jnp.abs(th) < 10.0)
+        return {"x": (th, om), "n": c["n"] + alive.astype(jnp.int32), "alive": alive,
+                "peak": jnp.maximum(c["peak"], jnp.abs(om))}  # fmt: skip
+
+    return step
+
+
+def loss(p, w, x0, steps, segment):
+    carry = {"x": (x0, 0.0 * x0), "n": jnp.int32(0), "alive": jnp.array(True), "peak": 0.0 * x0}
+    idx = jnp.arange(steps, dtype=jnp.int32)
+    step = make_step(p, w)
+    if segment is None:
+        out = jax.lax.scan(lambda c, i: (step(c, i), None), carry, idx)[0]
+    else:
+        out = adjoint_steps(step, carry, idx, segment)
+    th, om = out["x"]
+    return th**2 + 0.5 * om**2 + out["peak"] + 1e-3 * out["n"]
+
+
+@pytest.mark.parametrize("segment", [0, 1, 7, 25, 100, 1000])
+def test_adjoint_gradient_equals_plain_reverse_mode(segment):
+    p, w = jnp.asarray([2.0, 0.3]), jnp.asarray(1.5)
+    x0 = jnp.asarray([0.4, -1.0, 2.5])
+    plain = jax.jit(jax.vmap(jax.value_and_grad(lambda p, w, x: loss(p, w, x, 100, None), argnums=(0, 1, 2)),
+                             in_axes=(None, None, 0)))  # fmt: skip
+    adj = jax.jit(jax.vmap(jax.value_and_grad(lambda p, w, x: loss(p, w, x, 100, segment), argnums=(0, 1, 2)),
+                           in_axes=(None, None, 0)))  # fmt: skip
+    (v0, g0), (v1, g1) = plain(p, w, x0), adj(p, w, x0)
+    np.testing.assert_allclose(v1, v0, rtol=1e-14)
+    for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g0), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-14)
+    assert np.all(np.abs(g0[0]) > 1e-6)  # the closed-over parameters matter
+
+
+def test_adjoint_forward_value_and_passthrough_of_integer_leaves():
+    """Without differentiation the adjoint is the plain loop, integer and boolean leaves included."""
+    p, w = jnp.asarray([2.0, 0.3]), jnp.asarray(1.0)
+    carry = {"x": (jnp.asarray(0.4), jnp.asarray(0.0)), "n": jnp.int32(0), "alive": jnp.array(True),
+             "peak": jnp.asarray(0.0)}  # fmt: skip
+    idx = jnp.arange(37, dtype=jnp.int32)
+    step = make_step(p, w)
+    a = adjoint_steps(step, carry, idx, 10)
+    b = jax.lax.scan(lambda c, i: (step(c, i), None), carry, idx)[0]
+    assert int(a["n"]) == 37 and a["n"].dtype == jnp.int32 and a["alive"].dtype == jnp.bool_
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(x, y)
