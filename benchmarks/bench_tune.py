@@ -125,7 +125,7 @@ def main(argv=None):
         ref1 = make_reference(long, g0, one)
         th = long.param.init(g0)
         mem = {}
-        for name, mode, ck in [("reverse_no_checkpoint", "reverse", 0),
+        for name, mode, ck in [("reverse_one_segment", "reverse", 0),
                                ("reverse_checkpoint_100", "reverse", 100),
                                ("forward", "forward", 0)]:  # fmt: skip
             prob = dataclasses.replace(long, mode=mode, checkpoint_every=ck)

@@ -37,6 +37,7 @@ from mmjax.jobs.tune import (
     tune_gains,
     value_and_grad,
 )
+from mmjax.jobs.tune.loss import batch_metrics
 from mmjax.store.tune import read_tune
 
 
@@ -279,10 +280,17 @@ def tape_bytes(problem, theta, gains0, scenarios, ref) -> int:
     return sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(res))
 
 
+def plain_tape_bytes(system, scenarios, gains) -> int:
+    """The same for plain reverse mode through the scan (`rollout` without the adjoint)."""
+    res = jax.eval_shape(lambda g: jax.vjp(lambda g: batch_metrics(system, scenarios, g), g)[1], gains)
+    return sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(res))
+
+
 def test_gradient_memory_is_bounded_by_checkpointing():
     """The reverse-mode tape over 10,000 steps: with segments of 100 steps it holds ~T/100 carries
-    instead of every step's residuals, and it grows with T/100, not with T. (Compiled temporaries of
-    cart2link, with and without segments and in forward mode: benchmarks/bench_tune.py.)"""
+    instead of every step's residuals (plain reverse mode), and it grows with T/100, not with T; with
+    checkpoint_every = 0 (one segment) only the start. (Compiled temporaries of cart2link, with and
+    without segments and in forward mode: benchmarks/bench_tune.py.)"""
     scen = batch(mass_scenario())
     g0 = gains_1dof(1.0, 1.0, 2.0)
     ref = Reference(jnp.asarray(1.0), jnp.ones((1, 1)))
@@ -297,9 +305,11 @@ def test_gradient_memory_is_bounded_by_checkpointing():
                 checkpoint_every=ck,
             )
             sizes[steps, ck] = tape_bytes(problem, th, g0, scen, ref)
-    assert sizes[10_000, 100] < sizes[10_000, 0] / 20, sizes
-    assert sizes[10_000, 0] > 4 * sizes[2_000, 0]  # without segments: ∝ T
+        sizes[steps, "plain"] = plain_tape_bytes(problem.system, scen, problem.param.gains(th, g0))
+    assert sizes[10_000, 100] < sizes[10_000, "plain"] / 20, sizes
+    assert sizes[10_000, "plain"] > 4 * sizes[2_000, "plain"]  # every step's residuals: ∝ T
     assert sizes[10_000, 100] < 2 * sizes[2_000, 100] + 10_000, sizes  # with: the carries, T/100 of them
+    assert sizes[10_000, 0] == sizes[2_000, 0] < sizes[2_000, 100], sizes  # one segment: its start
 
 
 def test_divergent_candidates_are_rejected_and_the_step_halved():

@@ -17,6 +17,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from mmjax.config.tune import DEFAULT_MODE, MODES
+from mmjax.core.adjoint import adjoint_segment
 from mmjax.core.gains import Gains
 from mmjax.core.rollout import System, rollout
 from mmjax.domain.choices import Status
@@ -89,7 +90,7 @@ def loss_fn(problem: Problem, theta: dict, gains0: Gains, scenarios, ref: Refere
     (separately compiled) reference pass.
     """
     gains = problem.param.gains(theta, gains0)
-    ck = problem.checkpoint_every if problem.mode == "reverse" else 0
+    ck = adjoint_segment(problem.checkpoint_every, problem.system.n_steps) if problem.mode == "reverse" else 0
     R, J, terms, m = evaluate(problem, gains, scenarios, ck)
     fresh = jnp.isnan(ref.R0)
     ref = Reference(jnp.where(fresh, jax.lax.stop_gradient(R), ref.R0),
