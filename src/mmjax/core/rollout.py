@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
 
 from mmjax.core.adjoint import adjoint_steps
 from mmjax.core.control import NominalTerms, nominal_terms, sliding_mode, sliding_surface
@@ -370,13 +371,20 @@ def rollout(
         if n_steps % record_every:
             raise ValueError(f"output.record_every: {record_every} must divide the number of steps {n_steps}")
 
+        unravel = []  # the signals' structure, set while tracing `block`
+
         def block(c, b):
             i0 = (b * record_every).astype(jnp.int32)
             c, sig = step(c, i0)
             c = _run_steps(step, c, i0 + 1, record_every - 1)
-            return c, to_arrays(sig)
+            # one flat array per record: XLA's whole-loop CPU code copies the stacked buffers of a
+            # multi-output fusion whole at every iteration, so n stacked signals cost O(records²)
+            flat, unravel_signals = ravel_pytree(to_arrays(sig))
+            unravel[:] = [unravel_signals]
+            return c, flat
 
-        carry, trajectory = jax.lax.scan(block, carry, jnp.arange(n_steps // record_every, dtype=jnp.int32))
+        carry, flat = jax.lax.scan(block, carry, jnp.arange(n_steps // record_every, dtype=jnp.int32))
+        trajectory = jax.vmap(unravel[0])(flat)
         trajectory["t"] = jnp.arange(n_steps // record_every, dtype=dtype) * (record_every * system.dt)
     else:
         carry = _run_steps(step, carry, jnp.int32(0), n_steps, checkpoint_every)
