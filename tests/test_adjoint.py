@@ -4,6 +4,9 @@ parameters, segments that do and do not divide the step count, under vmap and ji
 
 from __future__ import annotations
 
+import os
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,6 +14,7 @@ import pytest
 
 import mmjax  # noqa: F401  (float64, the runtime)
 from mmjax.core.adjoint import adjoint_steps
+from mmjax.runtime import MOF_OPTION
 
 
 def make_step(p, w):
@@ -67,3 +71,30 @@ def test_adjoint_forward_value_and_passthrough_of_integer_leaves():
     assert int(a["n"]) == 37 and a["n"].dtype == jnp.int32 and a["alive"].dtype == jnp.bool_
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(x, y)
+
+
+def stacked_update_fusions(hlo: str) -> int:
+    """Fusions of optimized HLO text whose ROOT tuple holds two or more dynamic-update-slices: the
+    pattern XLA's whole-loop CPU code copies whole at every iteration (a cost ∝ steps²)."""
+    count = 0
+    for comp in re.split(r"\n(?=%?\S+ \(|ENTRY)", hlo):
+        for root in re.findall(r"ROOT \S+ = \([^)]*\) tuple\(([^)]*)\)", comp):
+            names = [x.strip().lstrip("%") for x in root.split(",")]
+            updates = [n for n in names if re.search(rf"%?{re.escape(n)} = \S+ dynamic-update-slice\(", comp)]
+            count += len(updates) >= 2
+    return count
+
+
+def test_the_adjoint_stacks_no_residual_buffers_that_xla_would_copy_at_every_step():
+    """Plain reverse mode stacks every residual in its own buffer, and XLA fuses their updates into one
+    multi-output fusion (the gradient then cost 60× a forward rollout on the CPU); the adjoint's loops
+    stack one flat carry per step."""
+    p, w, x0 = jnp.asarray([2.0, 0.3]), jnp.asarray(1.5), jnp.asarray([0.4, -1.0])
+
+    def hlo(segment):
+        g = jax.vmap(jax.grad(lambda p, x: loss(p, w, x, 50, segment)), in_axes=(None, 0))
+        return jax.jit(g).lower(p, x0).compile().as_text()
+
+    if MOF_OPTION in os.environ.get("XLA_FLAGS", ""):  # multi-output fusion on (mmjax.runtime, CPU)
+        assert stacked_update_fusions(hlo(None)) > 0  # the detector sees plain reverse mode's stacks
+    assert stacked_update_fusions(hlo(10)) == 0
