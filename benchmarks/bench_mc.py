@@ -67,9 +67,15 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
     from mmjax.engine.runner import layout_for, mc_arguments, row_function
 
     spec = RunSpec.from_config(validate(config(samples, steps, dtype, model, CHUNK)))
-    layout = layout_for(samples, spec.config["mc"]["chunk_size"])
+    try:
+        layout = layout_for(samples, spec.config["mc"]["chunk_size"], steps)
+    except TypeError:  # an older mmjax (--variant): no pieces
+        layout = layout_for(samples, spec.config["mc"]["chunk_size"])
     t = time.perf_counter()
-    calls = [layout.call(g) for g in layout.groups(range(layout.n_chunks))]  # one chunk per device, as the runner
+    # as the runner: a group of one chunk per device, in `pieces` calls (older mmjax: one call per group)
+    pieces = getattr(layout, "pieces", 1)
+    groups = layout.groups(range(layout.n_chunks))
+    calls = [layout.call(g, p) if pieces > 1 else layout.call(g) for g in groups for p in range(pieces)]
     compiled = row_function(spec, "ndo").lower(*mc_arguments(spec, calls[0])).compile()
     t_compile = time.perf_counter() - t
     mem = compiled.memory_analysis()
@@ -83,7 +89,8 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
         parts = [compiled(*mc_arguments(spec, rows)) for rows in calls]
         parts = jax.block_until_ready(parts)
         t_run = min(t_run, time.perf_counter() - t)
-    metrics, draws = jax.tree.map(lambda *x: np.concatenate(x)[:samples], *parts)
+    first = np.unique(np.concatenate(calls), return_index=True)[1]  # each sample's row in the calls' order
+    metrics, draws = jax.tree.map(lambda *x: np.concatenate(x)[first], *parts)
     out = {
         "impl": f"mmjax {dtype}",
         "samples": samples,

@@ -14,8 +14,9 @@ import pytest
 import mmjax
 from mmjax import RunSpec, validate
 from mmjax.config import ConfigError, to_json
+from mmjax.engine import runner
 from mmjax.engine.journal import ConfigMismatch
-from mmjax.engine.runner import mc_arguments, row_function
+from mmjax.engine.runner import ChunkLayout, CompiledChunk, mc_arguments, row_function, run_call
 from mmjax.store.montecarlo import merge_mc, read_mc
 
 RAW = {
@@ -105,6 +106,47 @@ def test_sample_result_independent_of_chunk_size_and_neighbours(cfg, reference_r
     for k in ("rms_z1", "peak_tau", "rms_obs_error"):
         np.testing.assert_allclose(metrics[k], data.metrics["ndo"][k][np.asarray(idx)], rtol=1e-14, err_msg=k)
     np.testing.assert_array_equal(draws["payload"], data.draws["payload"][np.asarray(idx)])
+
+
+def test_a_chunk_runs_in_pieces_and_each_row_comes_back_to_its_place():
+    """600 rows in chunks of 256 on 2 devices: calls of 128 rows per device (2 pieces per group), and
+    each chunk gets back its own rows in order, the short last chunk only its valid ones."""
+    layout = ChunkLayout(600, 256, 2, n_steps=2000)
+    assert (layout.pieces, layout.piece_rows, layout.call_rows, layout.n_chunks) == (2, 128, 256, 3)
+    assert ChunkLayout(600, 200, 2, 2000).pieces == ChunkLayout(100, 128, 1, 2000).pieces == 1
+    assert ChunkLayout(600, 256, 2, 999).pieces == 1  # short rows: one call per group
+    calls = []
+
+    def fn(rows):
+        calls.append(rows.copy())
+        return {"m": rows * 10.0}, {"d": rows}
+
+    out = run_call({"v": CompiledChunk(fn)}, layout, [2], lambda rows: (rows,))
+    assert [len(r) for r in calls] == [256, 256]  # the last chunk fills both devices' halves
+    np.testing.assert_array_equal(out[2]["draws/d"], np.arange(512, 600))
+    np.testing.assert_array_equal(out[2]["v/m"], np.arange(512, 600) * 10.0)
+    out = run_call({"v": CompiledChunk(fn)}, layout, [0, 1], lambda rows: (rows,))
+    for c in (0, 1):
+        np.testing.assert_array_equal(out[c]["draws/d"], np.arange(256 * c, 256 * (c + 1)))
+
+
+def test_chunk_sizes_in_whole_pieces_give_the_same_bits(cfg, tmp_path):
+    """Chunks of 256 and of 384 rows both run as calls of 128 rows per device: every per-sample value
+    is bitwise the same (the chunk size is then only the journal's and the file's granularity)."""
+    runs = {}
+    for size in (256, 384):
+        raw = {
+            **cfg,
+            "mc": {**cfg["mc"], "samples": 400, "chunk_size": size},
+            "simulation": {**cfg["simulation"], "horizon": 1.0, "transient": 0.5},
+        }  # 1,000 steps: pieces
+        runs[size] = read_mc(mmjax.monte_carlo(validate(raw), out=tmp_path / str(size), progress=False,
+                                               report=False).path)  # fmt: skip
+    assert runner.PIECE_ROWS == 128 and runner.PIECE_MIN_STEPS <= 1000
+    for k, v in runs[256].metrics["ndo"].items():
+        np.testing.assert_array_equal(runs[384].metrics["ndo"][k], v, err_msg=k)
+    for k, v in runs[256].draws.items():
+        np.testing.assert_array_equal(runs[384].draws[k], v, err_msg=k)
 
 
 @pytest.mark.parametrize("devices", [2, 3])

@@ -101,15 +101,32 @@ def sharded_jit(fn: Callable, in_axes) -> Callable:
 
 # ----------------------------------------------------------------------------- chunks
 
+PIECE_ROWS = 128  # rows per device in one call (see ChunkLayout)
+PIECE_MIN_STEPS = 1000  # at 0.1 s (100 steps) pieces ran 20 % slower, at 4 s 3–7 % faster
+
 
 @dataclasses.dataclass(frozen=True)
 class ChunkLayout:
-    """n_rows rows in chunks of chunk_size (the results file's layout); a call runs n_devices chunks,
-    one per device (`call_rows` rows)."""
+    """n_rows rows in chunks of chunk_size (the results file's layout, a journal entry each); a group
+    of n_devices chunks, one per device, runs as `pieces` calls of `call_rows` rows (PIECE_ROWS per
+    device when chunk_size is a larger multiple of it and rows run at least PIECE_MIN_STEPS steps:
+    the step's intermediates of 128 rows stay in cache, 10–20 % faster than 256 at once in
+    benchmarks/bench_mc.py; at short horizons the calls' fixed costs would outweigh it)."""
 
     n_rows: int
     chunk_size: int
     n_devices: int = 1
+    n_steps: int = 0  # time steps per row: in pieces only from PIECE_MIN_STEPS on (0: never)
+
+    @property
+    def pieces(self) -> int:
+        whole = self.chunk_size % PIECE_ROWS == 0 and self.chunk_size > PIECE_ROWS
+        return self.chunk_size // PIECE_ROWS if whole and self.n_steps >= PIECE_MIN_STEPS else 1
+
+    @property
+    def piece_rows(self) -> int:
+        """Rows of one chunk in one call."""
+        return self.chunk_size // self.pieces
 
     @property
     def n_chunks(self) -> int:
@@ -117,7 +134,8 @@ class ChunkLayout:
 
     @property
     def call_rows(self) -> int:
-        return self.chunk_size * self.n_devices
+        """Rows of one call (the compiled function's batch): a piece of each device's chunk."""
+        return self.piece_rows * self.n_devices
 
     def n_valid(self, c: int) -> int:
         """Rows of chunk c that hold results (the last chunk may be short)."""
@@ -133,10 +151,12 @@ class ChunkLayout:
         chunks = list(chunks)
         return [chunks[i : i + self.n_devices] for i in range(0, len(chunks), self.n_devices)]
 
-    def call(self, group: Sequence[int]) -> np.ndarray:
-        """(call_rows,) row indices of a call: the group's chunks, one per device, the last repeated to fill."""
+    def call(self, group: Sequence[int], piece: int = 0) -> np.ndarray:
+        """(call_rows,) row indices of call `piece` of a group: that piece of each of the group's chunks,
+        one per device, the last chunk repeated to fill."""
         filled = list(group) + [group[-1]] * (self.n_devices - len(group))
-        return np.concatenate([self.rows(c) for c in filled])
+        lo = piece * self.piece_rows
+        return np.concatenate([self.rows(c)[lo : lo + self.piece_rows] for c in filled])
 
 
 def layout_record(layout: ChunkLayout) -> dict:
@@ -144,9 +164,11 @@ def layout_record(layout: ChunkLayout) -> dict:
     return {"rows": layout.n_rows, "chunk_size": layout.chunk_size, "chunks": layout.n_chunks}
 
 
-def layout_for(n_rows: int, chunk_size: int) -> ChunkLayout:
-    """The layout of `n_rows` in chunks of `chunk_size` on this process's local devices."""
-    return ChunkLayout(n_rows, min(chunk_size, n_rows) if n_rows else chunk_size, jax.local_device_count())
+def layout_for(n_rows: int, chunk_size: int, n_steps: int = 0) -> ChunkLayout:
+    """The layout of `n_rows` in chunks of `chunk_size` on this process's local devices (rows of
+    `n_steps` time steps each; 0: one call per group of chunks)."""
+    size = min(chunk_size, n_rows) if n_rows else chunk_size
+    return ChunkLayout(n_rows, size, jax.local_device_count(), n_steps)
 
 
 # ----------------------------------------------------------------------------- compiled chunk functions
@@ -263,18 +285,20 @@ def run_folder(folder, results_file: str, config_json: str, overwrite: bool = Fa
 
 
 def run_call(functions: dict[str, CompiledChunk], layout: ChunkLayout, group: Sequence[int], args_of: Callable):
-    """One call (one chunk per device) through every variant: {c: {"<variant>/<metric>": rows,
-    "draws/<name>": rows}} with each chunk's valid rows."""
-    args = args_of(layout.call(group))
-    out: dict[int, dict] = {c: {} for c in group}
-    for v, f in functions.items():
-        metrics, draws = jax.block_until_ready(f.fn(*args))
-        parts = {f"{v}/{k}": np.asarray(x) for k, x in metrics.items()}
-        parts.update({f"draws/{k}": np.asarray(x) for k, x in draws.items()})
-        for j, c in enumerate(group):
-            lo = j * layout.chunk_size
-            out[c].update({k: x[lo : lo + layout.n_valid(c)] for k, x in parts.items()})
-    return out
+    """One group (one chunk per device, in `layout.pieces` calls) through every variant:
+    {c: {"<variant>/<metric>": rows, "draws/<name>": rows}} with each chunk's valid rows."""
+    pieces: dict[int, dict[str, list]] = {c: {} for c in group}
+    for p in range(layout.pieces):
+        args = args_of(layout.call(group, p))
+        for v, f in functions.items():
+            metrics, draws = jax.block_until_ready(f.fn(*args))
+            parts = {f"{v}/{k}": np.asarray(x) for k, x in metrics.items()}
+            parts.update({f"draws/{k}": np.asarray(x) for k, x in draws.items()})
+            for j, c in enumerate(group):
+                lo = j * layout.piece_rows
+                for k, x in parts.items():
+                    pieces[c].setdefault(k, []).append(x[lo : lo + layout.piece_rows])
+    return {c: {k: np.concatenate(xs)[: layout.n_valid(c)] for k, xs in parts.items()} for c, parts in pieces.items()}
 
 
 def collect(functions: dict[str, CompiledChunk], layout: ChunkLayout, args_of: Callable) -> dict[str, np.ndarray]:
@@ -393,7 +417,7 @@ def run_journaled(
             if pending:
                 log.info(f"{progress.desc}: this shard's chunks are done; {pending}")
     n_variants = max(len(functions), 1)
-    rate = n_calls * layout.call_rows * n_steps * n_variants / t_run if t_run > 0 else 0.0
+    rate = n_calls * layout.pieces * layout.call_rows * n_steps * n_variants / t_run if t_run > 0 else 0.0
     traces = {v: f.traces - traces0[v] for v, f in functions.items()}
     return RunStats(path, complete, n_run, t_compile, t_run, rate, traces, pending)
 

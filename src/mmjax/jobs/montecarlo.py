@@ -26,6 +26,7 @@ from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.runner import (
+    ChunkLayout,
     CompiledChunk,
     Progress,
     RunStats,
@@ -55,9 +56,14 @@ def structure_key(spec: RunSpec, variant: str) -> tuple:
     return "mc", variant, to_json(cfg), spec.model
 
 
+def mc_layout(spec: RunSpec) -> ChunkLayout:
+    """The chunk layout of the Monte Carlo run of `spec` on this process's devices."""
+    return layout_for(spec.config["mc"]["samples"], spec.config["mc"]["chunk_size"], spec.n_steps)
+
+
 def chunk_request(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple:
     """What `compile_chunk` needs for one observer variant's chunk function: (key, build, example args)."""
-    layout = layout_for(spec.config["mc"]["samples"], spec.config["mc"]["chunk_size"])
+    layout = mc_layout(spec)
     rows = np.arange(chunk_rows or layout.call_rows)
     return (structure_key(spec, variant), lambda on_trace: row_function(spec, variant, on_trace=on_trace),
             mc_arguments(spec, rows))  # fmt: skip
@@ -92,7 +98,7 @@ def run_monte_carlo(
 def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> RunStats:
     cfg = spec.config
     n = cfg["mc"]["samples"]
-    layout = layout_for(n, cfg["mc"]["chunk_size"])
+    layout = mc_layout(spec)
     journal = ChunkJournal(out / "mc.chunks", to_json(cfg), layout_record(layout), overwrite)
     prov = provenance(spec.seed)
     channels = ChannelInfo.of(spec.model)
@@ -141,7 +147,7 @@ def assemble_monte_carlo(folder, allow_partial: bool = False) -> RunStats:
         raise ValueError(f"{folder}: no Monte Carlo journal there ({meta} is missing)")
     cfg = validate(from_json(json.loads(meta.read_text())["config"]))
     spec = RunSpec.from_config(cfg)
-    layout = layout_for(cfg["mc"]["samples"], cfg["mc"]["chunk_size"])
+    layout = mc_layout(spec)
     journal = ChunkJournal(folder / "mc.chunks", to_json(cfg), layout_record(layout))
     missing = sorted(set(range(layout.n_chunks)) - journal.done())
     if missing and not allow_partial:

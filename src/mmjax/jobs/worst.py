@@ -43,9 +43,9 @@ from mmjax.domain.catalog import PER_CHANNEL_METRICS, ChannelInfo
 from mmjax.domain.specs import FailureSpec
 from mmjax.engine.box import UncertaintyBox, point_function, scenario_from_draws
 from mmjax.engine.journal import ChunkJournal
-from mmjax.engine.runner import ChunkLayout, collect, compile_chunk, layout_for, mc_arguments, output_folder, run_folder
+from mmjax.engine.runner import ChunkLayout, collect, compile_chunk, mc_arguments, output_folder, run_folder
 from mmjax.engine.spec import RunSpec
-from mmjax.jobs.montecarlo import chunk_function
+from mmjax.jobs.montecarlo import chunk_function, mc_layout
 from mmjax.jobs.tune import training_switching
 from mmjax.runtime import provenance
 from mmjax.store.worst import write_worst_file
@@ -293,7 +293,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
             return {"value": np.zeros(0), "seconds": 0.0}
         entry, _ = chunk_function(spec, variant)
         vals, t, k = [], 0.0, 0
-        rows_per_call = layout_for(cfg["mc"]["samples"], cfg["mc"]["chunk_size"]).call_rows
+        rows_per_call = mc_layout(spec).call_rows
         while t < t_search or k == 0:
             rows = np.arange(k * rows_per_call, (k + 1) * rows_per_call)
             t0 = time.perf_counter()
