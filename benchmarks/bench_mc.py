@@ -5,9 +5,10 @@ dt = 1 ms. For each batch size and dtype: sample-steps per second (compile
 time apart), compile time, peak memory of the compiled program (XLA's
 memory analysis: arguments + outputs + temporaries), and, in the same run,
 the NumPy baseline of `numpy_baseline.py` on the same samples, with the
-ratio. mmjax runs N samples as the engine does, one chunk per device per
-call (BENCH_CHUNK samples, default 256; the compiled program and its memory
-depend on the chunk, not on N or the number of steps); NumPy runs all N at
+ratio. mmjax runs N samples as the engine does, one chunk per device
+(BENCH_CHUNK samples, default 256) in the runner's calls (`ChunkLayout.pieces`
+of 128 rows per device from 1,000 steps on; the compiled program and its
+memory depend on the call, not on N or the number of steps); NumPy runs all N at
 once, its fastest way.
 Each configuration runs in its own process so peak RSS is its own.
 
