@@ -250,18 +250,27 @@ def test_killed_at_random_moments_resumes_bitwise_also_on_another_device_count(r
     _equal(out / "mc.h5", reference.path)
 
 
-def test_a_ctrl_c_swallowed_where_exceptions_are_ignored_is_acted_on_at_the_next_boundary():
-    """A SIGINT whose KeyboardInterrupt lands in a callback that ignores exceptions (JAX's gc callback,
-    a __del__) stays pending; outside the block Python's own handler is back."""
+def test_a_ctrl_c_waits_for_the_chunk_boundary_and_a_second_one_stops_at_once():
+    """Within the runner's block a SIGINT raises nowhere (not inside a callback that would swallow it,
+    as JAX's gc callback did) until the boundary acts on it; a second SIGINT raises at once; a Ctrl-C
+    after the last boundary is acted on when the block ends; outside it Python's own handler is back."""
+
+    def sigint():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.2)  # the handler runs here
+
     with interruptible():
-        try:
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(1)  # the handler runs here
-        except KeyboardInterrupt:
-            pass  # swallowed, as "Exception ignored in: <function _xla_gc_callback ...>" does
+        sigint()  # recorded only
         with pytest.raises(KeyboardInterrupt):
             raise_if_interrupted()
         raise_if_interrupted()  # acted on once
+        sigint()
+        with pytest.raises(KeyboardInterrupt):
+            sigint()  # the second one
+        raise_if_interrupted()  # nothing left: the first was acted on with the second
+    with pytest.raises(KeyboardInterrupt):
+        with interruptible():
+            sigint()
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 

@@ -369,26 +369,25 @@ def run_journaled(
     if max_chunks is not None:
         todo = todo[:max_chunks]
     functions, traces0, t_compile = {}, {}, 0.0
-    with interruptible():  # a Ctrl-C is acted on at the next chunk boundary at the latest
-        if todo:
-            log.info(f"{progress.desc}: compiling ({layout.chunk_size} rows per device, {layout.n_devices} device"
-                     f"{'s' if layout.n_devices > 1 else ''}) ...")  # fmt: skip
-            t, built = time.perf_counter(), False
-            for v, (entry, new) in compile_functions().items():
-                functions[v], built = entry, built or new
-                traces0[v] = 0 if new else entry.traces
-                log.info(f"{progress.desc}: {v} compiled in {entry.compile_seconds:.1f} s" if new else
-                         f"{progress.desc}: {v} already compiled in this process")  # fmt: skip
-            t_compile = time.perf_counter() - t if built else 0.0  # wall time: the variants compile side by side
-            if len(done):
-                log.info(f"{progress.desc}: resuming, {len(done)} of {layout.n_chunks} chunks already done")
-        per = progress.rows_per_unit
-        report = ProgressReport(progress.desc, layout.n_rows / per, progress.unit,
-                                initial=sum(layout.n_valid(c) for c in done if c < layout.n_chunks) / per,
-                                enabled=progress.enabled, rate_unit="sample-steps/s",
-                                rate_per_unit=per * n_steps * max(len(functions), 1))  # fmt: skip
-        t_run, n_run, n_calls = 0.0, 0, 0
-        raise_if_interrupted()
+    if todo:
+        log.info(f"{progress.desc}: compiling ({layout.chunk_size} rows per device, {layout.n_devices} device"
+                 f"{'s' if layout.n_devices > 1 else ''}) ...")  # fmt: skip
+        t, built = time.perf_counter(), False
+        for v, (entry, new) in compile_functions().items():
+            functions[v], built = entry, built or new
+            traces0[v] = 0 if new else entry.traces
+            log.info(f"{progress.desc}: {v} compiled in {entry.compile_seconds:.1f} s" if new else
+                     f"{progress.desc}: {v} already compiled in this process")  # fmt: skip
+        t_compile = time.perf_counter() - t if built else 0.0  # wall time: the variants compile side by side
+        if len(done):
+            log.info(f"{progress.desc}: resuming, {len(done)} of {layout.n_chunks} chunks already done")
+    per = progress.rows_per_unit
+    report = ProgressReport(progress.desc, layout.n_rows / per, progress.unit,
+                            initial=sum(layout.n_valid(c) for c in done if c < layout.n_chunks) / per,
+                            enabled=progress.enabled, rate_unit="sample-steps/s",
+                            rate_per_unit=per * n_steps * max(len(functions), 1))  # fmt: skip
+    t_run, n_run, n_calls = 0.0, 0, 0
+    with interruptible():  # a Ctrl-C is acted on after the call in flight
         try:
             queue = list(todo)
             while queue:
@@ -409,7 +408,7 @@ def run_journaled(
                 t_run += time.perf_counter() - t
                 n_run, n_calls = n_run + len(group), n_calls + 1
                 report.update(sum(layout.n_valid(c) for c in group) / per, f"chunk {n_run}/{len(todo)}")
-                raise_if_interrupted()  # a Ctrl-C swallowed during the chunk (see engine.interrupts)
+                raise_if_interrupted()  # a Ctrl-C during the call (see engine.interrupts)
         finally:
             report.close()
             schema = (lambda: next(iter(functions.values())).schema) if functions else schema_of

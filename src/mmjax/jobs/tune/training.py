@@ -22,6 +22,7 @@ import optax
 
 from mmjax.config.tune import TUNABLE
 from mmjax.core.gains import Gains
+from mmjax.engine.interrupts import interruptible, raise_if_interrupted
 from mmjax.jobs.tune.loss import Problem, Reference, make_reference, unset_reference, validation_loss, value_and_grad
 
 
@@ -200,21 +201,23 @@ def tune_gains(problem: Problem, spec: dict, gains0: Gains, train, val=None, pro
         vsteps, vl, vo = (list(x) for x in resume.val)
     else:
         validate_now(0, state.theta)
-    while done < spec["steps"]:
-        t = time.perf_counter()
-        state, h = jax.block_until_ready(run(state, gains0, train))
-        t_run += time.perf_counter() - t
-        hists.append(jax.tree_util.tree_map(np.asarray, h))
-        if done == 0 and not hists[0]["accepted"][0]:
-            raise ValueError("tune: the loss at the starting gains is not finite or a training sample "
-                             "diverges there; start from gains that run (mmjax mc) first")  # fmt: skip
-        done += k
-        v = validate_now(done - 1, state.theta)
-        if checkpoint is not None:
-            leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(state)]
-            checkpoint(Checkpoint(done, leaves, hists, (vsteps, vl, vo), t_run))
-        if progress is not None:
-            progress(done, float(h["loss"][-1]), v)
+    with interruptible():  # a Ctrl-C is acted on after the jitted call in flight
+        while done < spec["steps"]:
+            t = time.perf_counter()
+            state, h = jax.block_until_ready(run(state, gains0, train))
+            t_run += time.perf_counter() - t
+            hists.append(jax.tree_util.tree_map(np.asarray, h))
+            if done == 0 and not hists[0]["accepted"][0]:
+                raise ValueError("tune: the loss at the starting gains is not finite or a training sample "
+                                 "diverges there; start from gains that run (mmjax mc) first")  # fmt: skip
+            done += k
+            v = validate_now(done - 1, state.theta)
+            if checkpoint is not None:
+                leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(state)]
+                checkpoint(Checkpoint(done, leaves, hists, (vsteps, vl, vo), t_run))
+            if progress is not None:
+                progress(done, float(h["loss"][-1]), v)
+            raise_if_interrupted()  # a Ctrl-C during the call: stop here, the checkpoint written
     cat = lambda key: np.concatenate([x[key] for x in hists])  # noqa: E731
     theta_hist = {g: np.concatenate([x["theta"][g] for x in hists]) for g in problem.param.names}
     gains_hist = jax.jit(jax.vmap(lambda th: problem.param.gains(th, gains0)))(theta_hist)
