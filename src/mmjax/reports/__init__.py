@@ -13,7 +13,7 @@ import contextlib
 from pathlib import Path
 
 from mmjax.reports import montecarlo, sensitivity, simulation, sweep, tune, worst
-from mmjax.reports.document import Document
+from mmjax.reports.document import Document, report_folder
 from mmjax.reports.heatmaps import heatmap, stability_boundary_mesh
 from mmjax.reports.histograms import percentile_table_markdown, robustness_histograms, write_percentile_tables
 from mmjax.reports.html import render_html, write_html
@@ -60,7 +60,7 @@ def report(path, out_dir=None, formats=FORMATS, dpi: float | None = None) -> lis
     formats = parse_formats(formats)
     kind = file_kind(path)
     build = DOCUMENTS[kind]
-    out = Path(out_dir) if out_dir is not None else Path(path).parent
+    out = report_folder(path, out_dir)
     with resolution(dpi), keep_figures() if "pdf" in formats else contextlib.nullcontext([]) as figs:
         doc = build(Path(path), out)
         files = [Path(p) for p in doc.files]

@@ -84,6 +84,13 @@ class Document:
 # --------------------------------------------------------------------------- conditions
 
 
+def report_folder(path, out_dir=None) -> Path:
+    """The folder a report of results file `path` goes to (made if missing): `out_dir`, or next to the file."""
+    out = Path(out_dir) if out_dir is not None else Path(path).parent
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
 def _fmt(x) -> str:
     if isinstance(x, float | np.floating):
         return f"{x:.4g}"

@@ -10,7 +10,16 @@ from mmjax.analysis.statistics import result_counts
 from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS
 from mmjax.domain.choices import ObserverKind, variant_label
 from mmjax.domain.specs import FailureSpec
-from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, failure_table, provenance
+from mmjax.reports.document import (
+    Document,
+    Figure,
+    Section,
+    Table,
+    condition_rows,
+    failure_table,
+    provenance,
+    report_folder,
+)
 from mmjax.reports.histograms import percentile_rows, robustness_histograms, write_percentile_tables
 from mmjax.reports.style import conditions_caption
 from mmjax.store.montecarlo import McData, read_mc
@@ -37,7 +46,7 @@ def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
 def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     """The report of an ``mc.h5``: conditions, P(failure), percentiles, result codes, histograms (drawn)."""
     data = read_mc(path, (*metric_names, "status"), draws=False)  # the columns shown, not the whole file
-    out = Path(out_dir) if out_dir is not None else Path(path).parent
+    out = report_folder(path, out_dir)
     cfg = data.cfg
     runs = mc_runs(data)
     ch = data.channels

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance  # noqa: E402
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder  # noqa: E402
 from mmjax.reports.style import save_figure  # noqa: E402
 from mmjax.store.sensitivity import SensitivityData, read_sensitivity  # noqa: E402
 
@@ -105,8 +105,7 @@ def report_sensitivity(path, out_dir=None) -> list[str]:
 def document(path, out_dir=None) -> Document:
     """The report of a ``sensitivity.h5``: conditions, correlations and Sobol indices (tables), figures (drawn)."""
     data = read_sensitivity(path)
-    out = Path(out_dir) if out_dir is not None else Path(path).parent
-    out.mkdir(parents=True, exist_ok=True)
+    out = report_folder(path, out_dir)
     figs = [
         Figure(
             tornado_figure(data, out / "sensitivity_tornado.png"),

@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 from mmjax.analysis.statistics import unit_of  # noqa: E402
 from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, ChannelInfo  # noqa: E402
 from mmjax.domain.choices import ObserverKind, Status, variant_label  # noqa: E402
-from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance  # noqa: E402
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder  # noqa: E402
 from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, save_figure  # noqa: E402
 from mmjax.store.simulation import read_simulation  # noqa: E402
 
@@ -210,8 +210,7 @@ def report_simulation(path, out_dir=None) -> list[str]:
 def document(path, out_dir=None) -> Document:
     """The report of a ``simulate.h5``: conditions, the metrics of each variant, Fig. 2–4 (5) (drawn)."""
     data = read_simulation(path)
-    out = Path(out_dir) if out_dir is not None else Path(path).parent
-    out.mkdir(parents=True, exist_ok=True)
+    out = report_folder(path, out_dir)
     cfg = data.cfg
     label = " vs ".join(variant_label(v) for v in data.trajectories)
     figs = simulation_figures(data.trajectories, data.channels, out, label, conditions_caption(cfg))

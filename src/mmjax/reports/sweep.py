@@ -16,7 +16,7 @@ import numpy as np
 
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import Statistic
-from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
 from mmjax.reports.heatmaps import CMAP, heatmap, stability_boundary_mesh
 from mmjax.reports.margins import margin_figure, margin_rows, margin_text, write_margin_tables
 from mmjax.reports.scale_lines import bootstrap_band, gain_lines, scale_lines
@@ -79,8 +79,7 @@ def document(path, out_dir=None) -> Document:
     """The report of a ``sweep.h5``: conditions, design, best and configured points with P(failure),
     margins, heatmaps, lines, margin figures (drawn), ``sweep_summary.md`` and ``margins.md``."""
     data = read_sweep(path)
-    out = Path(out_dir) if out_dir is not None else Path(path).parent
-    out.mkdir(parents=True, exist_ok=True)
+    out = report_folder(path, out_dir)
     d, cfg = data.design, data.cfg
     n = int(data.attrs["n_samples"])
     done = int(data.points_done.sum())

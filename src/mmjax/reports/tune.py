@@ -14,7 +14,16 @@ from mmjax.analysis.failure import failure_probability  # noqa: E402
 from mmjax.analysis.statistics import unit_of  # noqa: E402
 from mmjax.domain.catalog import GAIN_NAMES, GAIN_UNITS, STATISTICS  # noqa: E402
 from mmjax.domain.specs import FailureSpec  # noqa: E402
-from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, failure_table, provenance  # noqa: E402
+from mmjax.reports.document import (  # noqa: E402
+    Document,
+    Figure,
+    Section,
+    Table,
+    condition_rows,
+    failure_table,
+    provenance,
+    report_folder,
+)
 from mmjax.reports.histograms import robustness_histograms, write_percentile_tables  # noqa: E402
 from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, save_figure  # noqa: E402
 from mmjax.store.tune import RUNS, TuneData, read_tune  # noqa: E402
@@ -91,8 +100,7 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     """The report of a ``tune.h5``: conditions, P(failure) default vs tuned on held-out samples, the
     comparison and gain tables, the loss curve and the histograms (drawn)."""
     data = read_tune(path)
-    out = Path(out_dir) if out_dir is not None else Path(path).parent
-    out.mkdir(parents=True, exist_ok=True)
+    out = report_folder(path, out_dir)
     cfg = data.cfg
     a = data.attrs
     n_val = int(a["n_val"])

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance  # noqa: E402
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder  # noqa: E402
 from mmjax.reports.simulation import simulation_figures  # noqa: E402
 from mmjax.reports.style import save_figure  # noqa: E402
 from mmjax.store.worst import WorstData, read_worst  # noqa: E402
@@ -69,8 +69,7 @@ def report_worst(path, out_dir=None) -> list[str]:
 def document(path, out_dir=None) -> Document:
     """The report of a ``worst.h5``: conditions, the worst case (table), the search, the figures (drawn)."""
     data = read_worst(path)
-    out = Path(out_dir) if out_dir is not None else Path(path).parent
-    out.mkdir(parents=True, exist_ok=True)
+    out = report_folder(path, out_dir)
     a, w = data.attrs, data.worst
     figs = [
         Figure(
