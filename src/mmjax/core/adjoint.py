@@ -61,16 +61,11 @@ def _zero_cotangent(x):
     return np.zeros(np.shape(x), dtype=jax.dtypes.float0)
 
 
-def adjoint_segment(checkpoint_every: int, n_steps: int) -> int:
-    """Segment length of a reverse-mode rollout: `checkpoint_every` steps, or (0) the whole horizon as one
-    segment, whose carries the backward pass then keeps all at once (never plain reverse mode through
-    the scan, whose cost on the CPU grows with the square of the horizon, see above)."""
-    return checkpoint_every if checkpoint_every > 0 else n_steps
-
-
 def adjoint_steps(f, carry, idx, segment: int):
     """``carry`` after ``f(carry, i)`` for every i in `idx` (1-D int array), with the checkpointed
-    adjoint above in reverse mode. segment: steps per checkpoint (0 or ≥ len(idx): one segment)."""
+    adjoint above in reverse mode. segment: steps per checkpoint (0 or ≥ len(idx): one segment, whose
+    carries the backward pass keeps all at once; never plain reverse mode through the scan, whose cost
+    on the CPU grows with the square of the horizon, see above)."""
     count = int(idx.shape[0])
     if count == 0:
         return carry

@@ -329,15 +329,16 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
     return step, carry0
 
 
-def _run_steps(step, carry, start, count: int, checkpoint_every: int = 0):
+def _run_steps(step, carry, start, count: int, checkpoint_every: int | None = None):
     """Advance `count` steps from index `start` without outputs.
 
-    With ``checkpoint_every > 0`` reverse mode goes through the checkpointed adjoint of
-    `mmjax.core.adjoint` (carries kept every `checkpoint_every` steps, the steps in between
-    recomputed), so memory of a gradient grows with count / checkpoint_every, not with count.
+    With a `checkpoint_every` reverse mode goes through the checkpointed adjoint of
+    `mmjax.core.adjoint` (carries kept every `checkpoint_every` steps, 0: the whole horizon as one
+    segment; the steps in between recomputed), so memory of a gradient grows with count /
+    checkpoint_every, not with count. None: a plain scan (values and forward mode).
     """
     idx = start + jnp.arange(count, dtype=jnp.int32)
-    if checkpoint_every > 0:
+    if checkpoint_every is not None:
         return adjoint_steps(lambda c, i: step(c, i)[0], carry, idx, checkpoint_every)
     return jax.lax.scan(lambda c, i: (step(c, i)[0], None), carry, idx)[0]
 
@@ -347,7 +348,7 @@ def rollout(
     scenario: Scenario,
     gains: Gains,
     record_every: int = 0,
-    checkpoint_every: int = 0,
+    checkpoint_every: int | None = None,
 ) -> Rollout:
     """Simulate one closed loop over the horizon.
 
@@ -356,7 +357,8 @@ def rollout(
         scenario: traced per-sample data (cast to ``system.dtype``).
         gains: traced gains, each (n,).
         record_every: keep the signals every this many steps (0: none).
-        checkpoint_every: rematerialization segment length for reverse mode (0: off).
+        checkpoint_every: for reverse mode, the adjoint's segment length in steps (0: the whole
+            horizon as one segment); None (default): a plain scan, for values and forward mode.
     Returns:
         `Rollout` with metrics (see `mmjax.domain.catalog.METRIC_INFO`), the decimated
         trajectory (t plus the signals of `make_step`, each (n_records, ...)) and the final state.

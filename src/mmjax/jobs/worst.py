@@ -37,7 +37,6 @@ from scipy.stats import qmc
 from mmjax.config import to_json
 from mmjax.config.tune import AUTO_FORWARD_MAX
 from mmjax.config.worst import FAILURE_TARGET, WORST_SCHEMA, parse_target, resolved
-from mmjax.core.adjoint import adjoint_segment
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import PER_CHANNEL_METRICS, ChannelInfo
 from mmjax.domain.specs import FailureSpec
@@ -113,7 +112,7 @@ def search_value(spec: RunSpec, box: UncertaintyBox, target: Target, section: di
                          transient=section["transient"])  # fmt: skip
     base = spec.scenario()
     lo, span = jnp.asarray(box.lo), jnp.asarray(box.hi - box.lo)
-    ck = adjoint_segment(section["checkpoint_every"], system.n_steps) if mode == "reverse" else 0
+    ck = section["checkpoint_every"] if mode == "reverse" else None
 
     def value(u, gains):
         draws = box.draws(lo + span * u)

@@ -17,7 +17,6 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from mmjax.config.tune import DEFAULT_MODE, MODES
-from mmjax.core.adjoint import adjoint_segment
 from mmjax.core.gains import Gains
 from mmjax.core.rollout import System, rollout
 from mmjax.domain.choices import Status
@@ -47,7 +46,7 @@ class Problem:
         return (self.system.n_steps - self.system.transient_steps) * self.system.dt
 
 
-def batch_metrics(system: System, scenarios, gains: Gains, checkpoint_every: int = 0) -> dict:
+def batch_metrics(system: System, scenarios, gains: Gains, checkpoint_every: int | None = None) -> dict:
     """Rollout metrics of a batch of scenarios (leading axis B) under shared gains."""
     return jax.vmap(lambda s: rollout(system, s, gains, checkpoint_every=checkpoint_every).metrics)(scenarios)
 
@@ -56,7 +55,7 @@ def _failed(metrics):
     return (metrics["status"] == Status.DIVERGED) | (metrics["status"] == Status.NON_FINITE)
 
 
-def evaluate(problem: Problem, gains: Gains, scenarios, checkpoint_every: int = 0):
+def evaluate(problem: Problem, gains: Gains, scenarios, checkpoint_every: int | None = None):
     """(R, J (B,), terms, metrics) at `gains`: the reduced objective before normalization."""
     m = batch_metrics(problem.system, scenarios, gains, checkpoint_every)
     terms = sample_costs(m, problem.objective, problem.system.horizon, problem.late)
@@ -90,7 +89,7 @@ def loss_fn(problem: Problem, theta: dict, gains0: Gains, scenarios, ref: Refere
     (separately compiled) reference pass.
     """
     gains = problem.param.gains(theta, gains0)
-    ck = adjoint_segment(problem.checkpoint_every, problem.system.n_steps) if problem.mode == "reverse" else 0
+    ck = problem.checkpoint_every if problem.mode == "reverse" else None
     R, J, terms, m = evaluate(problem, gains, scenarios, ck)
     fresh = jnp.isnan(ref.R0)
     ref = Reference(jnp.where(fresh, jax.lax.stop_gradient(R), ref.R0),
