@@ -34,7 +34,9 @@ backend, so the Python API and the CLI run alike:
   identical run and every shard worker after the first load the compiled
   chunk instead of compiling it again. ``MMJAX_CACHE_DIR=off`` turns it off;
   a ``JAX_COMPILATION_CACHE_DIR`` the user set is left alone. The folder may
-  be deleted at any time (it only costs a compile).
+  be deleted at any time (it only costs a compile). Its ``programs/``
+  subfolder keeps traced programs (`program_cache_folder`,
+  `mmjax.engine.programs`), so a warm start skips tracing as well.
 
 The first three take effect only before the backend starts (the first JAX
 computation): ``import mmjax`` before using JAX. `provenance()` records
@@ -130,6 +132,14 @@ def cache_folder() -> Path | None:
         return None if env.strip().lower() in CACHE_OFF else Path(env).expanduser()
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(base) / "mmjax" / "jax"
+
+
+def program_cache_folder() -> Path | None:
+    """Where `mmjax.engine.programs` keeps traced programs: ``programs/`` in the compilation cache
+    folder (a user's ``JAX_COMPILATION_CACHE_DIR`` included); None when the cache is off."""
+    env = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    folder = Path(env).expanduser() if env else cache_folder()
+    return None if folder is None else folder / "programs"
 
 
 def use_compilation_cache() -> Path | None:

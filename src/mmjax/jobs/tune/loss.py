@@ -20,6 +20,7 @@ from mmjax.config.tune import DEFAULT_MODE, MODES
 from mmjax.core.gains import Gains
 from mmjax.core.rollout import System, rollout
 from mmjax.domain.choices import Status
+from mmjax.engine.programs import compile_cached
 from mmjax.jobs.tune.objective import Objective, reduce_costs, sample_costs
 from mmjax.jobs.tune.parameterization import GainParam
 
@@ -63,15 +64,16 @@ def evaluate(problem: Problem, gains: Gains, scenarios, checkpoint_every: int | 
     return reduce_costs(J, problem.objective), J, terms, m
 
 
-@functools.partial(jax.jit, static_argnums=0)
 def _reference(problem: Problem, gains0: Gains, scenarios) -> Reference:
     R, _, _, m = evaluate(problem, gains0, scenarios)
     return Reference(R, m["peak_tau"])
 
 
 def make_reference(problem: Problem, gains0: Gains, scenarios) -> Reference:
-    """Loss normalizers at the starting gains (a forward pass, jitted; cached per problem)."""
-    return _reference(dataclasses.replace(problem, mode="forward"), gains0, scenarios)
+    """Loss normalizers at the starting gains (a forward pass, compiled once per problem and batch)."""
+    problem = dataclasses.replace(problem, mode="forward")
+    run = compile_cached(functools.partial(_reference, problem), (gains0, scenarios), problem, "tune-reference")
+    return run(gains0, scenarios)
 
 
 def unset_reference(scenarios) -> Reference:

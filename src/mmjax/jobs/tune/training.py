@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from typing import Any, NamedTuple
 
@@ -23,7 +24,16 @@ import optax
 from mmjax.config.tune import TUNABLE
 from mmjax.core.gains import Gains
 from mmjax.engine.interrupts import interruptible, raise_if_interrupted
-from mmjax.jobs.tune.loss import Problem, Reference, make_reference, unset_reference, validation_loss, value_and_grad
+from mmjax.engine.programs import compile_cached, eval_shape_cached
+from mmjax.jobs.tune.loss import (
+    Problem,
+    Reference,
+    loss_fn,
+    make_reference,
+    unset_reference,
+    validation_loss,
+    value_and_grad,
+)
 
 
 def make_optimizer(spec: dict) -> optax.GradientTransformation:
@@ -75,7 +85,10 @@ def init_state(problem: Problem, optimizer, gains0: Gains, scenarios) -> TrainSt
     """State whose first candidate is the start θ = 0 (nothing evaluated yet: loss and ref NaN)."""
     theta = problem.param.init(gains0)
     ref = unset_reference(scenarios)
-    (_, aux), _ = jax.eval_shape(value_and_grad(problem), theta, gains0, scenarios, ref)
+    # aux's structure from the loss alone: tracing the gradient for it would take seconds
+    forward = dataclasses.replace(problem, mode="forward")
+    fn = functools.partial(loss_fn, forward)
+    _, aux = eval_shape_cached(fn, (theta, gains0, scenarios, ref), forward, "tune-aux")
     aux0 = jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), aux)
     zeros = jax.tree_util.tree_map(jnp.zeros_like, theta)
     opt0 = optimizer.init(theta)
@@ -178,7 +191,8 @@ def tune_gains(problem: Problem, spec: dict, gains0: Gains, train, val=None, pro
     t0 = time.perf_counter()
     state = init_state(problem, opt, gains0, train)
     k = spec["steps_per_call"]
-    run = train_function(problem, opt, k).lower(state, gains0, train).compile()
+    # the optimizer's settings come from spec: (problem, spec, k) is all the program depends on
+    run = compile_cached(train_function(problem, opt, k), (state, gains0, train), (problem, spec, k), "tune-train")
     if val is not None:
         vref = make_reference(problem, gains0, val)
     compile_s = time.perf_counter() - t0

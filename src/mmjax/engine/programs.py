@@ -1,0 +1,208 @@
+"""Traced programs kept across processes, so that a warm start neither traces nor compiles.
+
+JAX's persistent compilation cache (`mmjax.runtime.use_compilation_cache`) skips XLA's compile,
+but it is keyed by the program, so every process still traces the function first. Tracing a
+gradient through the checkpointed adjoint takes seconds (JAX transforms the step's jaxpr several
+times: linearize, transpose, vmap), far longer than loading the compiled program. `compile_cached`
+therefore stores the traced program itself (`jax.export`, StableHLO) under a key made of:
+
+- the static inputs the caller names (`key`: everything the function closes over that changes
+  the program, e.g. the tuning problem and the optimizer's settings),
+- the arguments' tree structure, shapes and dtypes,
+- the source of the whole mmjax package, the JAX and jaxlib versions, the backend, the devices
+  and the flags that change code generation (``XLA_FLAGS``, float64).
+
+A second process with the same key deserializes the program (milliseconds) and compiles it, which
+the persistent cache turns into a load. A key that cannot be made exactly (a closure, an object of
+unknown type in `key`) is not cached: the function is traced and compiled as usual. Files are
+written atomically; a damaged or outdated one is traced again and replaced.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import enum
+import functools
+import hashlib
+import os
+import pickle
+import tempfile
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mmjax.runtime import program_cache_folder
+
+
+class NoKey(TypeError):
+    """`key` holds something whose identity cannot be written down exactly (then nothing is cached)."""
+
+
+def fingerprint(obj) -> str:
+    """An exact text for a static value: dataclasses, named tuples, tuples, lists, dicts, enums,
+    numbers, strings, numpy arrays and module-level functions (by name: their code is in the source
+    hash). Raises `NoKey` for anything else (closures, lambdas, arbitrary objects)."""
+    if obj is None or isinstance(obj, (bool, int, str, bytes)):
+        return repr(obj)
+    if isinstance(obj, float):
+        return obj.hex()
+    if isinstance(obj, enum.Enum):
+        return f"{type(obj).__qualname__}.{obj.name}"
+    if isinstance(obj, (np.ndarray, np.generic)):
+        a = np.asarray(obj)
+        return f"array({a.dtype.str},{a.shape},{hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()})"
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = ",".join(f"{f.name}={fingerprint(getattr(obj, f.name))}" for f in dataclasses.fields(obj))
+        return f"{_name(type(obj))}({fields})"
+    if isinstance(obj, tuple) and hasattr(obj, "_fields"):
+        return f"{_name(type(obj))}({','.join(fingerprint(x) for x in obj)})"
+    if isinstance(obj, (tuple, list)):
+        return f"{type(obj).__name__}({','.join(fingerprint(x) for x in obj)})"
+    if isinstance(obj, dict):
+        items = sorted((fingerprint(k), fingerprint(v)) for k, v in obj.items())
+        return "dict(" + ",".join(f"{k}:{v}" for k, v in items) + ")"
+    if callable(obj) and hasattr(obj, "__qualname__") and hasattr(obj, "__module__"):
+        if "<" in obj.__qualname__ or getattr(obj, "__closure__", None):
+            raise NoKey(f"{obj.__qualname__} is a closure or a lambda")
+        return f"fn({obj.__module__}.{obj.__qualname__})"
+    raise NoKey(f"no exact key for a {type(obj).__name__}")
+
+
+def _name(cls) -> str:
+    if "<" in cls.__qualname__:
+        raise NoKey(f"{cls.__qualname__} is a local class")
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+@functools.cache
+def _source_digest() -> str:
+    """sha256 of every .py file of the mmjax package (names and contents)."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _environment() -> str:
+    import jaxlib
+
+    devices = jax.local_devices()
+    return fingerprint((jax.__version__, jaxlib.__version__, devices[0].platform, devices[0].device_kind,
+                        len(devices), jax.config.jax_enable_x64, os.environ.get("XLA_FLAGS", ""),
+                        _source_digest()))  # fmt: skip
+
+
+def _abstract(leaf) -> tuple:
+    a = jax.typeof(leaf) if hasattr(jax, "typeof") else jax.core.get_aval(leaf)
+    return (tuple(a.shape), str(a.dtype), bool(getattr(a, "weak_type", False)))
+
+
+_COMPILED: collections.OrderedDict = collections.OrderedDict()  # digest -> compiled call, this process
+_COMPILED_MAX = 32
+
+
+def compile_cached(fn, args: tuple, key, name: str):
+    """``fn(*args)`` compiled, as a callable taking pytrees structured like `args` (one device).
+
+    key: the static inputs of `fn` (see `fingerprint`); it must name everything `fn` closes over
+    that changes the program. name: a readable prefix for the cache file. The same call in the same
+    process returns the same compiled function. Without a program cache folder
+    (``MMJAX_CACHE_DIR=off``) this is ``jax.jit(fn).lower(*args).compile()``, and without an exact
+    key that is all it is, every time.
+    """
+    leaves, in_tree = jax.tree.flatten(args)
+    try:
+        digest = program_key(name, key, args)
+    except NoKey:
+        return jax.jit(fn).lower(*args).compile()
+    if digest in _COMPILED:
+        _COMPILED.move_to_end(digest)
+        return _COMPILED[digest]
+    folder = program_cache_folder()
+    if folder is None:
+        call = jax.jit(fn).lower(*args).compile()
+    else:
+        call = _from_program(fn, leaves, in_tree, folder / f"{name}-{digest}.program", name)
+    _COMPILED[digest] = call
+    if len(_COMPILED) > _COMPILED_MAX:
+        _COMPILED.popitem(last=False)
+    return call
+
+
+def eval_shape_cached(fn, args: tuple, key, name: str):
+    """``jax.eval_shape(fn, *args)`` (a tree of `jax.ShapeDtypeStruct`), kept in the program cache
+    under the same kind of key as `compile_cached` (tracing for shapes alone also takes seconds)."""
+    folder = program_cache_folder()
+    try:
+        path = None if folder is None else folder / f"{name}-{program_key(name, key, args)}.shapes"
+    except NoKey:
+        path = None
+    try:
+        tree, shapes = pickle.loads(path.read_bytes())
+        return jax.tree.unflatten(tree, [jax.ShapeDtypeStruct(s, np.dtype(d)) for s, d in shapes])
+    except Exception:  # no folder, no file, or a damaged one
+        out = jax.eval_shape(fn, *args)
+    if path is not None:
+        leaves, tree = jax.tree.flatten(out)
+        _write(path, pickle.dumps((tree, [(tuple(x.shape), np.dtype(x.dtype).str) for x in leaves])))
+    return out
+
+
+def program_key(name: str, key, args) -> str:
+    """The cache key of program `name` for the static inputs `key` and arguments like `args` (raises `NoKey`)."""
+    leaves, in_tree = jax.tree.flatten(args)
+    text = fingerprint((name, key, str(in_tree), [_abstract(x) for x in leaves], _environment()))
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _from_program(fn, leaves, in_tree, path: Path, name: str):
+    """Compile from the stored program at `path`, tracing `fn` and storing it first if there is none."""
+    loaded = _load(path)
+    if loaded is None:
+        out_tree = []
+
+        def flat(*lv):
+            out_leaves, tree = jax.tree.flatten(fn(*jax.tree.unflatten(in_tree, lv)))
+            out_tree[:] = [tree]
+            return out_leaves
+
+        exported = jax.export.export(jax.jit(flat))(*leaves)
+        loaded = exported, out_tree[0]
+        _write(path, pickle.dumps({"exported": bytes(exported.serialize()), "out_tree": out_tree[0]}))
+    exported, out_tree = loaded
+    compiled = jax.jit(exported.call).lower(*leaves).compile()
+
+    def call(*a):
+        a_leaves, a_tree = jax.tree.flatten(a)
+        if a_tree != in_tree:
+            raise TypeError(f"{name}: called with arguments structured as {a_tree}, compiled for {in_tree}")
+        return jax.tree.unflatten(out_tree, compiled(*a_leaves))
+
+    return call
+
+
+def _load(path: Path):
+    """(Exported, out treedef) from a program file, or None when it is missing or unreadable."""
+    try:
+        entry = pickle.loads(path.read_bytes())
+        return jax.export.deserialize(bytearray(entry["exported"])), entry["out_tree"]
+    except Exception:  # missing, damaged, written by another version: trace again
+        return None
+
+
+def _write(path: Path, data: bytes) -> None:
+    """Write a cache file atomically (a temporary file renamed over it); errors only cost a trace."""
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except OSError:  # a read-only or full cache folder
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
