@@ -8,18 +8,24 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mmjax.core.linalg import spd_solve
+from mmjax.domain.choices import Switching
 from mmjax.engine import programs
 from mmjax.engine.programs import NoKey, compile_cached, eval_shape_cached, fingerprint
+from mmjax.jobs.tune.objective import Objective
 
 
 @dataclasses.dataclass(frozen=True)
-class Knob:
+class UserParams:
     gain: float
-    name: str = "a"
 
 
-def _module_level(x):
+def user_function(x):
     return x
+
+
+def Knob(gain, name="a"):  # noqa: N802  (a static key made of mmjax's own types)
+    return (Objective(W=(gain,), window="late" if name == "a" else "all"), Switching.SAT)
 
 
 def test_fingerprint_is_exact_and_refuses_what_it_cannot_name():
@@ -29,14 +35,13 @@ def test_fingerprint_is_exact_and_refuses_what_it_cannot_name():
     assert fingerprint({"b": 1, "a": [1, 2]}) == fingerprint({"a": [1, 2], "b": 1})
     assert fingerprint((1, 2)) != fingerprint([1, 2])
     assert fingerprint(np.arange(3.0)) != fingerprint(np.arange(3.0) + 1e-12)
-    assert "_module_level" in fingerprint(_module_level)
+    assert fingerprint(jnp.arange(3.0)) == fingerprint(np.arange(3.0))
+    assert "mmjax.core.linalg.spd_solve" in fingerprint(spd_solve)
     y = 2.0
-    with pytest.raises(NoKey):
-        fingerprint(lambda x: x)
-    with pytest.raises(NoKey):
-        fingerprint(lambda x: x * y)
-    with pytest.raises(NoKey):
-        fingerprint(object())
+    # closures, lambdas, and code that is not mmjax's (its source is not in the key) have no exact key
+    for obj in (lambda x: x, lambda x: x * y, object(), UserParams(1.0), user_function, [Knob(1.0), object()]):
+        with pytest.raises(NoKey):
+            fingerprint(obj)
 
 
 @pytest.fixture

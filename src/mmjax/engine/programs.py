@@ -41,15 +41,20 @@ class NoKey(TypeError):
 
 
 def fingerprint(obj) -> str:
-    """An exact text for a static value: dataclasses, named tuples, tuples, lists, dicts, enums,
-    numbers, strings, numpy arrays and module-level functions (by name: their code is in the source
-    hash). Raises `NoKey` for anything else (closures, lambdas, arbitrary objects)."""
+    """An exact text for a static value: tuples, lists, dicts, numbers, strings, NumPy and (concrete) JAX
+    arrays, and mmjax's own dataclasses, named tuples, enums and module-level functions (by name: their
+    code is in the source hash). Raises `NoKey` for anything else: closures, lambdas, and types or
+    functions defined outside mmjax (a user's model: its code is not in the key)."""
     if obj is None or isinstance(obj, (bool, int, str, bytes)):
         return repr(obj)
+    if isinstance(obj, jax.Array):
+        if isinstance(obj, jax.core.Tracer):
+            raise NoKey("a traced value")
+        obj = np.asarray(obj)
     if isinstance(obj, float):
         return obj.hex()
     if isinstance(obj, enum.Enum):
-        return f"{type(obj).__qualname__}.{obj.name}"
+        return f"{_name(type(obj))}.{obj.name}"
     if isinstance(obj, (np.ndarray, np.generic)):
         a = np.asarray(obj)
         return f"array({a.dtype.str},{a.shape},{hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()})"
@@ -64,16 +69,18 @@ def fingerprint(obj) -> str:
         items = sorted((fingerprint(k), fingerprint(v)) for k, v in obj.items())
         return "dict(" + ",".join(f"{k}:{v}" for k, v in items) + ")"
     if callable(obj) and hasattr(obj, "__qualname__") and hasattr(obj, "__module__"):
-        if "<" in obj.__qualname__ or getattr(obj, "__closure__", None):
-            raise NoKey(f"{obj.__qualname__} is a closure or a lambda")
-        return f"fn({obj.__module__}.{obj.__qualname__})"
+        if getattr(obj, "__closure__", None):
+            raise NoKey(f"{obj.__qualname__} is a closure")
+        return f"fn({_name(obj)})"
     raise NoKey(f"no exact key for a {type(obj).__name__}")
 
 
-def _name(cls) -> str:
-    if "<" in cls.__qualname__:
-        raise NoKey(f"{cls.__qualname__} is a local class")
-    return f"{cls.__module__}.{cls.__qualname__}"
+def _name(obj) -> str:
+    """module.qualname of an mmjax class or function defined at a module's top level."""
+    module = obj.__module__ or ""
+    if "<" in obj.__qualname__ or not (module == "mmjax" or module.startswith("mmjax.")):
+        raise NoKey(f"{module}.{obj.__qualname__} is local, a lambda or not mmjax's")
+    return f"{module}.{obj.__qualname__}"
 
 
 @functools.cache

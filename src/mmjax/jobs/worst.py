@@ -42,6 +42,7 @@ from mmjax.domain.catalog import PER_CHANNEL_METRICS, ChannelInfo
 from mmjax.domain.specs import FailureSpec
 from mmjax.engine.box import UncertaintyBox, point_function, scenario_from_draws
 from mmjax.engine.journal import ChunkJournal
+from mmjax.engine.programs import compile_cached
 from mmjax.engine.runner import ChunkLayout, collect, compile_chunk, mc_arguments, output_folder, run_folder
 from mmjax.engine.spec import RunSpec
 from mmjax.jobs.montecarlo import chunk_function, mc_layout
@@ -172,13 +173,14 @@ def ascent_function(value, steps_per_call: int, mode: str = "reverse"):
     return jax.jit(run)
 
 
-def run_ascent(fn, state: Ascent, gains, lr, steps: int, steps_per_call: int, compiled=None):
+def run_ascent(fn, state: Ascent, gains, lr, steps: int, steps_per_call: int, compiled=None, key=None):
     """`steps` ascent steps in calls of `steps_per_call`: (state, history on the host, compiled, compile s,
-    run s); `compiled` reuses a function compiled before (the same shapes)."""
+    run s); `compiled` reuses a function compiled before (the same shapes); key: what `fn` depends on,
+    for the program cache (`mmjax.engine.programs`)."""
     t_compile = 0.0
     if compiled is None:
         t = time.perf_counter()
-        compiled = fn.lower(state, gains, lr).compile()
+        compiled = compile_cached(fn, (state, gains, lr), key, "worst-search")
         t_compile = time.perf_counter() - t
     t = time.perf_counter()
     hists = []
@@ -250,7 +252,9 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
         log.info(f"worst {spec.name}: {S} starts x {section['steps']} steps over {box.d} coordinates "
                  f"({mode} mode) ...")  # fmt: skip
         lr = jnp.full((S, 1), section["learning_rate"])
-        st, hist, compiled, tc, tr = run_ascent(ascent, ascent_start(u0), gains, lr, section["steps"], spc)
+        program = (dataclasses.replace(spec, gains=None), box, target, mode, spc)  # all that `ascent` closes over
+        st, hist, compiled, tc, tr = run_ascent(ascent, ascent_start(u0), gains, lr, section["steps"], spc,
+                                                key=program)  # fmt: skip
         log.info(f"worst {spec.name}: search compiled in {tc:.1f} s, ran in {tr:.1f} s")
         return {"best_u": st.best_u, "best_value": st.best_value, "hist_value": hist["value"],
                 "hist_grad_norm": hist["grad_norm"], "hist_u": hist["u"], "compile_seconds": tc,
