@@ -60,7 +60,7 @@ def main(argv=None):
 
     from mmjax import RunSpec, validate
     from mmjax.config import apply_overrides, load_config
-    from mmjax.engine.sampling import draw_samples
+    from mmjax.engine.sampling import SharedBatch, draw_samples
     from mmjax.jobs.tune import loss_fn, make_problem, make_reference, value_and_grad
 
     sets = []
@@ -72,7 +72,7 @@ def main(argv=None):
     spec = cfg["tune"]
     plan = RunSpec.from_config(cfg)
     idx = jnp.arange(spec["train_samples"], dtype=jnp.int32)
-    scen, _ = jax.jit(lambda i: draw_samples(plan, i))(idx)
+    scen = SharedBatch.of(jax.jit(lambda i: draw_samples(plan, i))(idx)[0])  # as `mmjax tune` batches them
     g0 = plan.gains
     report = {"config": args.config, "samples": spec["train_samples"], "horizon_s": spec["horizon"],
               "steps": round(spec["horizon"] / cfg["simulation"]["dt"]), "tuned": spec["gains"],
@@ -121,7 +121,7 @@ def main(argv=None):
         # a gradient over the full 10 s (10,000 steps) for one sample: compiled temporaries
         long = dataclasses.replace(base, system=dataclasses.replace(base.system, n_steps=10_000,
                                                                     transient_steps=5_000))  # fmt: skip
-        one = jax.tree_util.tree_map(lambda x: x[:1], scen)
+        one = SharedBatch.of(jax.jit(lambda i: draw_samples(plan, i))(idx[:1])[0])
         ref1 = make_reference(long, g0, one)
         th = long.param.init(g0)
         mem = {}

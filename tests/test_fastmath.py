@@ -1,4 +1,5 @@
-"""Fast trigonometry: the RK4 stages' sin/cos by angle addition against the exact form, alone and in the closed loop."""
+"""Fast trigonometry: the RK4 stages' sin/cos by angle addition, and the stages' disturbances by rotation, against
+the exact forms, alone and in the closed loop."""
 
 import dataclasses
 
@@ -7,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mmjax.core.disturbance import Disturbance, disturbance_force, rotations, step_disturbance
 from mmjax.core.fastmath import sincos, sincos_shift
 from mmjax.core.models import CART2LINK, Model
 from mmjax.core.rollout import rollout
@@ -54,3 +56,25 @@ def test_closed_loop_angle_addition_matches_exact_path(short_spec, short_run):
             else:
                 np.testing.assert_allclose(fast.metrics[k], v, rtol=1e-10, atol=0, err_msg=k)
     assert isinstance(CART2LINK, Model) and CART2LINK.angles == (1, 2)
+
+
+def test_stage_disturbances_by_rotation_match_the_exact_sum():
+    """d(t), d(t + dt/2), d(t + dt) from one sincos per mode equal the direct sum of sines and steps
+    to a few ulp of the sine arguments (which alone round to ½ ulp of ω t + φ), over 100 s (ω t up to 3e3 rad),
+    steps switching inside a step included."""
+    rng = np.random.default_rng(3)
+    n, k, dt = 3, 4, 1e-3
+    dist = Disturbance(bias=jnp.asarray(rng.normal(size=n)), sine_amplitude=jnp.asarray(rng.uniform(0, 2, (n, k))),
+                       sine_frequency=jnp.asarray(rng.uniform(0.1, 30.0, (n, k))),
+                       sine_phase=jnp.asarray(rng.uniform(-3, 3, (n, k))),
+                       step_time=jnp.asarray([[0.5], [1.0 + dt / 2], [2.0 + dt]]),
+                       step_height=jnp.ones((n, 1)))  # fmt: skip
+    t = jnp.concatenate([jnp.arange(2500) * dt, 100.0 - jnp.arange(100) * dt])
+    got = jax.jit(jax.vmap(lambda t: [x.array() for x in step_disturbance(rotations(dist, dt), t, dt)]))(t)
+    for h, d in zip((0.0, dt / 2, dt), got, strict=True):
+        want = jax.vmap(lambda t, h=h: disturbance_force(dist, t + h))(t)
+        arg = dist.sine_frequency * (t[:, None, None] + h) + jnp.abs(dist.sine_phase) + 1.0
+        tol = 8 * np.finfo(np.float64).eps * jnp.sum(dist.sine_amplitude * arg, -1)
+        assert bool(jnp.all(jnp.abs(d - want) <= tol)), (h, float(jnp.max(jnp.abs(d - want) / tol)))
+    # the steps switch at the stage whose time reaches them
+    np.testing.assert_array_equal(got[1][1000, 1] - got[0][1000, 1] > 0.5, True)

@@ -15,8 +15,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from mmjax.core.gains import Gains
-from mmjax.core.linalg import matvec
-from mmjax.core.svec import cmap
+from mmjax.core.linalg import entries, matvec
+from mmjax.core.svec import SVec, cmap
 from mmjax.domain.choices import Switching
 
 
@@ -59,6 +59,13 @@ SWITCHING: dict[Switching, Callable] = {Switching.SIGN: _sign, Switching.SAT: _s
 def nominal_terms(model, p_hat, q, qd, trig=None) -> NominalTerms:
     """Evaluate the nominal model once; shared by controller and observer (trig: see `Model.terms`)."""
     return NominalTerms(*model.terms(p_hat, q, qd, trig))
+
+
+def componentwise(terms: NominalTerms) -> NominalTerms:
+    """The terms with M as rows of scalars and C q̇, G as `SVec`s, each split once (see
+    `mmjax.core.svec.unstack`): the controller, the observer and the metrics all read them, and in
+    reverse mode their cotangents then add per entry instead of as (n, n) and (n,) arrays."""
+    return NominalTerms(entries(terms.mass), SVec.of(terms.coriolis), SVec.of(terms.gravity))
 
 
 def sliding_surface(gains: Gains, q, qd, ref: Reference):

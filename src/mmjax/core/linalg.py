@@ -12,9 +12,16 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from mmjax.core.svec import SVec
+from mmjax.core.svec import SVec, unstack
 
 UNROLL_MAX = 8  # above this size the unrolled code grows too large; use LAPACK
+
+
+def entries(M) -> tuple:
+    """The entries of a small (n, n) matrix as rows of scalars, ``M[i][j]`` (split once, see `unstack`)."""
+    if isinstance(M, tuple):
+        return M
+    return tuple(unstack(row) for row in unstack(M))
 
 
 def matvec(M, v):
@@ -24,11 +31,12 @@ def matvec(M, v):
     """
     if isinstance(v, SVec):
         n = len(v)
+        M = entries(M)
         out = []
         for i in range(n):
-            acc = M[i, 0] * v[0]
+            acc = M[i][0] * v[0]
             for j in range(1, n):
-                acc = acc + M[i, j] * v[j]
+                acc = acc + M[i][j] * v[j]
             out.append(acc)
         return SVec(out)
     return jnp.sum(M * v[None, :], axis=1)
@@ -36,22 +44,24 @@ def matvec(M, v):
 
 def spd_solve(M, b):
     """Solve M x = b for a symmetric positive definite M (n, n), b (n,) or SVec; returns x like b."""
-    n = M.shape[-1]
+    n = len(M) if isinstance(M, tuple) else M.shape[-1]
     if n > UNROLL_MAX:
+        M = jnp.asarray(M)
         if isinstance(b, SVec):
             return SVec.of(jnp.linalg.solve(M, b.array()))
         return jnp.linalg.solve(M, b)
+    M = entries(M)
     L = [[None] * n for _ in range(n)]  # unit lower triangular factor
     inv_d = [None] * n  # 1 / D_jj
     d = [None] * n
     for j in range(n):
-        dj = M[j, j]
+        dj = M[j][j]
         for k in range(j):
             dj = dj - L[j][k] * L[j][k] * d[k]
         d[j] = dj
         inv_d[j] = 1.0 / dj
         for i in range(j + 1, n):
-            lij = M[i, j]
+            lij = M[i][j]
             for k in range(j):
                 lij = lij - L[i][k] * L[j][k] * d[k]
             L[i][j] = lij * inv_d[j]

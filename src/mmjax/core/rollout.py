@@ -28,8 +28,8 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
 from mmjax.core.adjoint import adjoint_steps
-from mmjax.core.control import NominalTerms, nominal_terms, sliding_mode, sliding_surface
-from mmjax.core.disturbance import Disturbance, disturbance_force
+from mmjax.core.control import NominalTerms, componentwise, nominal_terms, sliding_mode, sliding_surface
+from mmjax.core.disturbance import Disturbance, rotations, step_disturbance
 from mmjax.core.fastmath import sincos_shift
 from mmjax.core.gains import Gains
 from mmjax.core.linalg import matvec
@@ -160,23 +160,23 @@ def cast(tree, dtype):
     return jax.tree_util.tree_map(_cast, tree)
 
 
-def _rk4(f, x, t, dt, trig=None):
-    """One RK4 step of ẋ = f(x, t, extra) over pytrees; returns (x_next, aux of the first stage).
+def _rk4(f, x, t, dt, trig=None, forces=(None,) * 4):
+    """One RK4 step of ẋ = f(x, t, extra, force) over pytrees; returns (x_next, aux of the first stage).
 
     trig: ``(at_start(x) -> T, shifted(T, dx) -> T)`` giving f's `extra` at each stage from its
     value at the step's start (e.g. the sin/cos of the stage angles, dx the stage's state
-    increment); None: f gets None.
+    increment); None: f gets None. forces: f's `force` at the four stages (t, t + dt/2 twice, t + dt).
     """
     base, shifted = (None, lambda b, dx: None) if trig is None else (trig[0](x), trig[1])
     scale = lambda k, c: jax.tree_util.tree_map(lambda v: c * v, k)  # noqa: E731
     add = lambda a, b: jax.tree_util.tree_map(lambda u, v: u + v, a, b)  # noqa: E731
-    k1, aux = f(x, t, base)
+    k1, aux = f(x, t, base, forces[0])
     d2 = scale(k1, dt / 2)
-    k2, _ = f(add(x, d2), t + dt / 2, shifted(base, d2))
+    k2, _ = f(add(x, d2), t + dt / 2, shifted(base, d2), forces[1])
     d3 = scale(k2, dt / 2)
-    k3, _ = f(add(x, d3), t + dt / 2, shifted(base, d3))
+    k3, _ = f(add(x, d3), t + dt / 2, shifted(base, d3), forces[2])
     d4 = scale(k3, dt)
-    k4, _ = f(add(x, d4), t + dt, shifted(base, d4))
+    k4, _ = f(add(x, d4), t + dt, shifted(base, d4), forces[3])
     x_next = jax.tree_util.tree_map(lambda x0, a, b, c, d: x0 + (dt / 6) * (a + 2 * b + 2 * c + d), x, k1, k2, k3, k4)
     return x_next, aux
 
@@ -208,8 +208,14 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
 
         stage_trig = (lambda x: model.trig(x.q), shifted)
 
-    def plant_accel(q, qd, tau, t, trig=None):
-        d = disturbance_force(plant.disturbance, t)
+    rot = rotations(plant.disturbance, dt)  # once per rollout, outside the time loop
+
+    def stage_forces(t):
+        """The disturbance at the RK4 stages of the step from t: (d(t), d(t + dt/2) twice, d(t + dt))."""
+        d0, dm, d1 = step_disturbance(rot, t, dt)
+        return d0, dm, dm, d1
+
+    def plant_accel(q, qd, tau, d, trig=None):
         force = tau + d
         if system.friction:
             coulomb = cmap(lambda v: jnp.tanh(v / system.friction_speed), qd)
@@ -222,7 +228,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
     def controller(q, qd, xi, t, trig=None):
         """(τ applied, τ commanded, s, d̂, nominal terms, reference) at measured q, q̇."""
         ref = reference(t)
-        terms = nominal_terms(model, scenario.nominal, q.array(), qd.array(), trig)
+        terms = componentwise(nominal_terms(model, scenario.nominal, q.array(), qd.array(), trig))
         d_hat = obs.estimate(gains, xi, qd)
         tau_cmd, s = control(gains, terms, q, qd, ref, d_hat)
         tau = cmap(lambda u, m: jnp.clip(u, -m, m), tau_cmd, plant.tau_max)
@@ -243,9 +249,9 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
 
     if system.mode == TimingMode.CONTINUOUS:
 
-        def deriv(x: State, t, trig):
+        def deriv(x: State, t, trig, force):
             tau, tau_cmd, s, d_hat, terms, ref = controller(x.q, x.qd, x.xi, t, trig)
-            qdd, d = plant_accel(x.q, x.qd, tau, t, trig)
+            qdd, d = plant_accel(x.q, x.qd, tau, force, trig)
             dx = State(
                 x.qd,
                 qdd,
@@ -256,7 +262,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
             return dx, aux
 
         def advance(carry: Carry, i, t):
-            new, sig = _rk4(deriv, carry.state, t, dt, stage_trig)
+            new, sig = _rk4(deriv, carry.state, t, dt, stage_trig, stage_forces(t))
             return new, carry.tau_hold, carry.d_hat_hold, sig
 
     elif system.mode == TimingMode.SAMPLED:
@@ -283,12 +289,12 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
         def advance(carry: Carry, i, t):
             x, tau, d_hat = jax.lax.cond(i % m == 0, tick, hold, carry, i, t)
 
-            def deriv(y: State, tt, trig):
-                qdd, d = plant_accel(y.q, y.qd, tau, tt, trig)
+            def deriv(y: State, tt, trig, force):
+                qdd, d = plant_accel(y.q, y.qd, tau, force, trig)
                 dy = State(y.qd, qdd, pose_rate(y.q, y.qd, y.pose), y.xi * 0)
                 return dy, (qdd, d)
 
-            new, (qdd, d) = _rk4(deriv, x, t, dt, stage_trig)
+            new, (qdd, d) = _rk4(deriv, x, t, dt, stage_trig, stage_forces(t))
             ref = reference(t)
             terms = nominal_terms(model, scenario.nominal, x.q.array(), x.qd.array())
             _, _, s = sliding_surface(gains, x.q, x.qd, ref)

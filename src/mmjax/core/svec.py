@@ -38,10 +38,10 @@ class SVec:
 
     @classmethod
     def of(cls, x) -> SVec:
-        """From an (n,) array (components x[i]) or an SVec (itself)."""
+        """From an (n,) array (components x[i], see `unstack`) or an SVec (itself)."""
         if isinstance(x, SVec):
             return x
-        return cls(x[i] for i in range(x.shape[0]))
+        return cls(unstack(x))
 
     def array(self, dtype=None):
         """The (n,) array (components broadcast to a common shape first); dtype for n = 0."""
@@ -87,20 +87,28 @@ class SVec:
     __pow__ = lambda a, b: cmap(operator.pow, a, b)  # noqa: E731
 
 
-def _component(x, i):
-    if isinstance(x, SVec):
-        return x.c[i]
-    if jnp.ndim(x) == 0:
-        return x
-    return x[i]  # an (n,) array: its i-th channel
+@jax.custom_jvp
+def unstack(x) -> tuple:
+    """(x[0], ..., x[n-1]) of an array along its first axis. Values by indexing (what XLA folds best);
+    tangents by one split, so that reverse mode gathers the components' cotangents with one
+    concatenation, where n reads x[i] would each transpose to an x-shaped array of zeros with one entry
+    set, summed (under `vmap`: interleaved (B, n) arrays, a third of a gradient's work)."""
+    return tuple(x[i] for i in range(x.shape[0]))
+
+
+@unstack.defjvp
+def _unstack_jvp(primals, tangents):
+    (x,), (t,) = primals, tangents
+    return unstack(x), tuple(jnp.squeeze(p, 0) for p in jax.lax.split(t, (1,) * t.shape[0], axis=0))
 
 
 def cmap(f, *args):
-    """f applied per component when any argument is an SVec ((n,) arrays are indexed, scalars shared); else f(*args)."""
+    """f applied per component when any argument is an SVec ((n,) arrays are split, scalars shared); else f(*args)."""
     n = next((len(a) for a in args if isinstance(a, SVec)), None)
     if n is None:
         return f(*args)
-    return SVec(f(*(_component(a, i) for a in args)) for i in range(n))
+    parts = [a.c if isinstance(a, SVec) else (a,) * n if jnp.ndim(a) == 0 else unstack(a) for a in args]
+    return SVec(f(*(p[i] for p in parts)) for i in range(n))
 
 
 def zeros_like(x):

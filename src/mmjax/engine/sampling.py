@@ -236,3 +236,39 @@ def sampler(spec: RunSpec, scales: UncertaintyScales | None = None, seed=None):
 def draw_samples(spec: RunSpec, indices, scales: UncertaintyScales | None = None, seed=None):
     """Scenarios and draws of samples `indices` (int32 (B,)), every leaf batched (see `sampler`)."""
     return jax.vmap(sampler(spec, scales, seed))(indices)
+
+
+@jax.tree_util.register_pytree_node_class
+class SharedBatch:
+    """A batch of B scenarios whose leaves equal in every sample are kept once, unbatched.
+
+    What the samples share (the reference, the configured disturbance, the nominal model, unsampled
+    parameters) is then computed once per step for the whole batch, as in a Monte Carlo chunk, not
+    B times over interleaved (B, n) arrays. scenarios: the leaves, batched (B, ...) or shared;
+    batched: per leaf, in flatten order (static: part of the tree structure); size: B.
+    """
+
+    def __init__(self, scenarios, batched: tuple, size: int):
+        self.scenarios, self.batched, self.size = scenarios, tuple(batched), int(size)
+
+    @classmethod
+    def of(cls, scenarios) -> SharedBatch:
+        """From scenarios with every leaf batched (leading axis B; concrete arrays)."""
+        leaves, tree = jax.tree.flatten(scenarios)
+        size = leaves[0].shape[0]
+        batched = tuple(not bool(jnp.all((x == x[:1]) | ((x != x) & (x[:1] != x[:1])))) for x in leaves)
+        kept = [x if b else x[0] for x, b in zip(leaves, batched, strict=True)]
+        return cls(tree.unflatten(kept), batched, size)
+
+    @property
+    def in_axes(self):
+        """The `jax.vmap` in_axes of `scenarios`: 0 for batched leaves, None for shared ones."""
+        return jax.tree.structure(self.scenarios).unflatten([0 if b else None for b in self.batched])
+
+    def tree_flatten(self):
+        return jax.tree.leaves(self.scenarios), (jax.tree.structure(self.scenarios), self.batched, self.size)
+
+    @classmethod
+    def tree_unflatten(cls, aux, leaves):
+        tree, batched, size = aux
+        return cls(tree.unflatten(leaves), batched, size)

@@ -26,7 +26,7 @@ from mmjax.domain.choices import Switching
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.progress import ProgressReport
 from mmjax.engine.runner import collect, layout_for, mc_arguments, output_folder, run_folder
-from mmjax.engine.sampling import draw_samples
+from mmjax.engine.sampling import SharedBatch, draw_samples
 from mmjax.engine.spec import RunSpec
 from mmjax.jobs.montecarlo import chunk_function
 from mmjax.jobs.tune.loss import Problem
@@ -158,8 +158,9 @@ def _tune(spec: RunSpec, problem: Problem, out: Path, progress, overwrite: bool)
     prov = provenance(spec.seed)
     train_idx, val_idx = sample_indices(tune)
     draw = jax.jit(lambda i: draw_samples(spec, i)[0])
-    train = draw(jnp.asarray(train_idx))
-    curve = draw(jnp.asarray(val_idx[: tune["val_curve_samples"]]))
+    # what all samples share (reference, configured disturbance, ...) is computed once per step
+    train = SharedBatch.of(draw(jnp.asarray(train_idx)))
+    curve = SharedBatch.of(draw(jnp.asarray(val_idx[: tune["val_curve_samples"]])))
     bar = ProgressReport(f"tune {spec.name}", tune["steps"], "step", enabled=progress, every=5.0)
 
     def report_progress(step, loss, vloss):

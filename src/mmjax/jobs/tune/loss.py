@@ -21,6 +21,7 @@ from mmjax.core.gains import Gains
 from mmjax.core.rollout import System, rollout
 from mmjax.domain.choices import Status
 from mmjax.engine.programs import compile_cached
+from mmjax.engine.sampling import SharedBatch
 from mmjax.jobs.tune.objective import Objective, reduce_costs, sample_costs
 from mmjax.jobs.tune.parameterization import GainParam
 
@@ -48,8 +49,12 @@ class Problem:
 
 
 def batch_metrics(system: System, scenarios, gains: Gains, checkpoint_every: int | None = None) -> dict:
-    """Rollout metrics of a batch of scenarios (leading axis B) under shared gains."""
-    return jax.vmap(lambda s: rollout(system, s, gains, checkpoint_every=checkpoint_every).metrics)(scenarios)
+    """Rollout metrics of a batch of scenarios (a `SharedBatch`, or every leaf with leading axis B) under
+    shared gains."""
+    run = lambda s: rollout(system, s, gains, checkpoint_every=checkpoint_every).metrics  # noqa: E731
+    if isinstance(scenarios, SharedBatch):
+        return jax.vmap(run, in_axes=(scenarios.in_axes,), axis_size=scenarios.size)(scenarios.scenarios)
+    return jax.vmap(run)(scenarios)
 
 
 def _failed(metrics):
@@ -78,8 +83,13 @@ def make_reference(problem: Problem, gains0: Gains, scenarios) -> Reference:
 
 def unset_reference(scenarios) -> Reference:
     """A `Reference` of NaNs: `loss_fn` then normalizes by the values at the point it evaluates."""
-    q0 = scenarios.q0
-    return Reference(jnp.asarray(jnp.nan, q0.dtype), jnp.full(q0.shape, jnp.nan, q0.dtype))
+    if isinstance(scenarios, SharedBatch):
+        q0 = scenarios.scenarios.q0
+        shape = (scenarios.size, q0.shape[-1])
+    else:
+        q0 = scenarios.q0
+        shape = q0.shape
+    return Reference(jnp.asarray(jnp.nan, q0.dtype), jnp.full(shape, jnp.nan, q0.dtype))
 
 
 def loss_fn(problem: Problem, theta: dict, gains0: Gains, scenarios, ref: Reference):
