@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mmjax.core.disturbance import Disturbance, disturbance_force, rotations, step_disturbance
-from mmjax.core.fastmath import sincos, sincos_shift
+from mmjax.core.fastmath import clip, maximum, reciprocal, sincos, sincos_shift
 from mmjax.core.models import CART2LINK, Model
 from mmjax.core.rollout import rollout
 
@@ -78,3 +78,24 @@ def test_stage_disturbances_by_rotation_match_the_exact_sum():
         assert bool(jnp.all(jnp.abs(d - want) <= tol)), (h, float(jnp.max(jnp.abs(d - want) / tol)))
     # the steps switch at the stage whose time reaches them
     np.testing.assert_array_equal(got[1][1000, 1] - got[0][1000, 1] > 0.5, True)
+
+
+def test_division_free_derivatives_match_jax_away_from_ties():
+    """reciprocal, maximum and clip give jnp's values bit for bit (NaN included) and, where no tie makes
+    the derivative ambiguous, jnp's derivatives, in both modes."""
+    x = jnp.asarray(np.random.default_rng(0).normal(size=64) * 3)
+    y = x[::-1] + 0.1
+    t = jnp.cos(x)
+    pairs = [(lambda x: reciprocal(x), lambda x: 1.0 / x),
+             (lambda x: maximum(x, y), lambda x: jnp.maximum(x, y)),
+             (lambda x: clip(x, -1.0, 2.0), lambda x: jnp.clip(x, -1.0, 2.0)),
+             (lambda x: clip(2.0, -x, x * x), lambda x: jnp.clip(2.0, -x, x * x))]  # fmt: skip
+    for ours, theirs in pairs:
+        np.testing.assert_array_equal(ours(x), theirs(x))
+        np.testing.assert_allclose(jax.jvp(ours, (x,), (t,))[1], jax.jvp(theirs, (x,), (t,))[1], rtol=1e-15)
+        np.testing.assert_allclose(jax.grad(lambda x, f=ours: jnp.sum(f(x) * t))(x),
+                                   jax.grad(lambda x, f=theirs: jnp.sum(f(x) * t))(x), rtol=1e-15)  # fmt: skip
+    nan = jnp.asarray([jnp.nan, 1.0])
+    np.testing.assert_array_equal(maximum(nan, 0.5), jnp.maximum(nan, 0.5))
+    np.testing.assert_array_equal(maximum(0.5, nan), jnp.maximum(0.5, nan))
+    np.testing.assert_array_equal(clip(nan, 0.0, 0.8), jnp.clip(nan, 0.0, 0.8))

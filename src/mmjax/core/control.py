@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from mmjax.core.fastmath import clip, reciprocal
 from mmjax.core.gains import Gains
 from mmjax.core.linalg import entries, matvec
 from mmjax.core.svec import SVec, cmap
@@ -46,11 +47,11 @@ def _sign(s, phi):
 
 
 def _sat(s, phi):
-    return cmap(lambda s, phi: jnp.clip(s / phi, -1.0, 1.0), s, phi)
+    return cmap(lambda s, phi: clip(s * reciprocal(phi), -1.0, 1.0), s, phi)
 
 
 def _tanh(s, phi):
-    return cmap(lambda s, phi: jnp.tanh(s / phi), s, phi)
+    return cmap(lambda s, phi: jnp.tanh(s * reciprocal(phi)), s, phi)
 
 
 SWITCHING: dict[Switching, Callable] = {Switching.SIGN: _sign, Switching.SAT: _sat, Switching.TANH: _tanh}

@@ -81,6 +81,46 @@ def _sincos_jvp(primals, tangents):
     return (s, c), (c * dx, -s * dx)
 
 
+@jax.custom_jvp
+def reciprocal(x):
+    """1 / x, whose derivative −t/x² is (−r·r)·t with r = 1/x: no further division. Reverse mode through
+    x / y would divide twice more per use (XLA's float64 division costs ~30 multiplies), and the
+    closed loop's pivots and boundary layers made divisions a third of a gradient step's time."""
+    return 1.0 / x
+
+
+@reciprocal.defjvp
+def _reciprocal_jvp(primals, tangents):
+    (x,), (t,) = primals, tangents
+    r = reciprocal(x)
+    return r, -(r * r) * t
+
+
+@jax.custom_jvp
+def maximum(a, b):
+    """`jnp.maximum` (the same values, NaN included) whose tangent is the larger argument's (a's at a tie):
+    JAX's own splits ties evenly through two divisions per element, in every RK4 stage of a gradient."""
+    return jnp.maximum(a, b)
+
+
+@maximum.defjvp
+def _maximum_jvp(primals, tangents):
+    (a, b), (ta, tb) = primals, tangents
+    return maximum(a, b), jnp.where(a >= b, ta, tb)
+
+
+@jax.custom_jvp
+def clip(x, lo, hi):
+    """`jnp.clip` (the same values) whose tangent is x's inside [lo, hi] and the bound's outside (see `maximum`)."""
+    return jnp.clip(x, lo, hi)
+
+
+@clip.defjvp
+def _clip_jvp(primals, tangents):
+    (x, lo, hi), (tx, tlo, thi) = primals, tangents
+    return clip(x, lo, hi), jnp.where(x < lo, tlo, jnp.where(x > hi, thi, tx))
+
+
 def sin(x):
     return sincos(x)[0]
 

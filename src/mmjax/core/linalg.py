@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from mmjax.core.fastmath import reciprocal
 from mmjax.core.svec import SVec, unstack
 
 UNROLL_MAX = 8  # above this size the unrolled code grows too large; use LAPACK
@@ -59,7 +60,7 @@ def spd_solve(M, b):
         for k in range(j):
             dj = dj - L[j][k] * L[j][k] * d[k]
         d[j] = dj
-        inv_d[j] = 1.0 / dj
+        inv_d[j] = reciprocal(dj)
         for i in range(j + 1, n):
             lij = M[i][j]
             for k in range(j):

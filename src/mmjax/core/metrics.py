@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from mmjax.core.fastmath import maximum
 from mmjax.core.svec import SVec, any_true, cmap, to_arrays, total
 from mmjax.domain.choices import Status
 
@@ -101,15 +102,15 @@ def update_metrics(acc: Accumulator, sig: StepSignals, i, transient_steps: int, 
         acc = acc._replace(
             base_sq=acc.base_sq + e2b,
             base_sq_late=acc.base_sq_late + jnp.where(late, e2b, 0.0),
-            base_max_late=jnp.where(late, jnp.maximum(acc.base_max_late, e), acc.base_max_late),
+            base_max_late=jnp.where(late, maximum(acc.base_max_late, e), acc.base_max_late),
         )
     return acc._replace(
         sse=acc.sse + z2,
         sse_late=acc.sse_late + where_late(z2, 0.0),
-        max_late=where_late(cmap(jnp.maximum, acc.max_late, abs_z), acc.max_late),
+        max_late=where_late(cmap(maximum, acc.max_late, abs_z), acc.max_late),
         last_bad=cmap(lambda a, b: jnp.where(a >= tol, i, b), abs_z, acc.last_bad),
         tau_sq=acc.tau_sq + sig.tau * sig.tau,
-        tau_peak=cmap(jnp.maximum, acc.tau_peak, abs(sig.tau)),
+        tau_peak=cmap(maximum, acc.tau_peak, abs(sig.tau)),
         sat_steps=acc.sat_steps + any_true(sig.saturated).astype(jnp.int32),
         chatter=acc.chatter + cmap(lambda d: jnp.where(i > 0, jnp.abs(d), 0.0), sig.tau - acc.prev_tau),
         prev_tau=sig.tau,

@@ -30,7 +30,7 @@ from jax.flatten_util import ravel_pytree
 from mmjax.core.adjoint import adjoint_steps
 from mmjax.core.control import NominalTerms, componentwise, nominal_terms, sliding_mode, sliding_surface
 from mmjax.core.disturbance import Disturbance, rotations, step_disturbance
-from mmjax.core.fastmath import sincos_shift
+from mmjax.core.fastmath import clip, sincos_shift
 from mmjax.core.gains import Gains
 from mmjax.core.linalg import matvec
 from mmjax.core.metrics import (
@@ -231,7 +231,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
         terms = componentwise(nominal_terms(model, scenario.nominal, q.array(), qd.array(), trig))
         d_hat = obs.estimate(gains, xi, qd)
         tau_cmd, s = control(gains, terms, q, qd, ref, d_hat)
-        tau = cmap(lambda u, m: jnp.clip(u, -m, m), tau_cmd, plant.tau_max)
+        tau = cmap(lambda u, m: clip(u, -m, m), tau_cmd, plant.tau_max)
         return tau, tau_cmd, s, d_hat, terms, ref
 
     def lumped(terms: NominalTerms, qdd, tau):
