@@ -4,7 +4,8 @@ On the ready config (sweeps/tune_paper_mass20_payload_multisine.toml: cart2link,
 inertia, payload 0–1 kg, paper disturbance + random multi-sine) and its training batch and horizon:
 
 - seconds (wall and CPU) of one forward loss evaluation (the rollouts of the batch), of one
-  reverse-mode value-and-gradient (the checkpointed adjoint, segments of `checkpoint_every` steps) and of
+  reverse-mode value-and-gradient (the checkpointed adjoint, segments of `checkpoint_every` steps, and with
+  every carry kept: checkpoint_every = 1) and of
   one forward-mode one (``jax.jacfwd``: one tangent per tuned scalar), for the ready config's tuned
   gains per channel (9 scalars), shared across channels (3) and with c1 added (12); the ratio
   gradient / forward rollout;
@@ -92,9 +93,12 @@ def main(argv=None):
         prob = dataclasses.replace(base, param=dataclasses.replace(base.param, names=names, per_channel=per_channel))
         th_p = prob.param.init(g0)
         n_par = sum(x.size for x in jax.tree_util.tree_leaves(th_p))
-        for mode in ("reverse", "forward"):
+        # reverse mode at the config's segments, with every carry kept (checkpoint_every = 1), forward mode
+        variants = [("reverse", prob), ("reverse_every_carry", dataclasses.replace(prob, checkpoint_every=1)),
+                    ("forward", prob)]  # fmt: skip
+        for mode, p in variants:
             t = time.perf_counter()
-            vg = jax.jit(value_and_grad(prob, mode))
+            vg = jax.jit(value_and_grad(p, mode.split("_")[0]))
             jax.block_until_ready(vg(th_p, g0, scen, ref))
             fns[(mode, n_par)] = (lambda vg=vg, th=th_p: vg(th, g0, scen, ref), time.perf_counter() - t, names,
                                   per_channel)  # fmt: skip
@@ -114,7 +118,7 @@ def main(argv=None):
         report["timing"][f"{mode}_{n_par}_params"] = {
             "wall_s": w, "cpu_s": c, "ratio_wall": w / w0, "ratio_cpu": c / c0, "compile_s": comp,
             "n_params": n_par, "gains": list(names), "per_channel": per_channel}  # fmt: skip
-        print(f"{mode:>8} mode, {n_par:2d} tuned scalars: {w:.3f} s wall, {c:.3f} s CPU per gradient = "
+        print(f"{mode:>19} mode, {n_par:2d} tuned scalars: {w:.3f} s wall, {c:.3f} s CPU per gradient = "
               f"{c / c0:.2f}x the forward rollout's CPU time ({w / w0:.2f}x wall)")  # fmt: skip
 
     if not args.skip_memory:
@@ -127,6 +131,7 @@ def main(argv=None):
         mem = {}
         for name, mode, ck in [("reverse_one_segment", "reverse", 0),
                                ("reverse_checkpoint_100", "reverse", 100),
+                               ("reverse_every_carry", "reverse", 1),
                                ("forward", "forward", 0)]:  # fmt: skip
             prob = dataclasses.replace(long, mode=mode, checkpoint_every=ck)
             t = time.perf_counter()

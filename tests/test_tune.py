@@ -121,9 +121,9 @@ def test_tune_section_defaults_and_errors():
 
 def test_auto_mode_takes_forward_for_few_tuned_scalars():
     cfg = validate({"tune": {"gains": ["k", "h"]}})  # 6 scalars
-    assert cfg["tune"]["mode"] == "auto" and make_problem(RunSpec.from_config(cfg)).mode == "forward"
-    cfg = validate({"tune": {"gains": ["k", "h", "L0"]}})  # 9
-    assert make_problem(RunSpec.from_config(cfg)).mode == "reverse"
+    assert cfg["tune"]["mode"] == "auto" and make_problem(RunSpec.from_config(cfg)).mode == "reverse"
+    cfg = validate({"tune": {"gains": ["k", "h", "L0"], "per_channel": False}})  # 3
+    assert make_problem(RunSpec.from_config(cfg)).mode == "forward"
     cfg = validate({"tune": {"gains": ["c1", "k", "h", "L0"], "per_channel": False}})  # 4
     assert make_problem(RunSpec.from_config(cfg)).mode == "forward"
     assert make_problem(RunSpec.from_config(validate({"tune": {"mode": "reverse"}}))).mode == "reverse"

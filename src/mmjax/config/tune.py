@@ -17,12 +17,13 @@ WINDOWS = ("late", "all")
 SCHEDULES = ("constant", "cosine", "exponential")
 TRAIN_SWITCHING = ("auto", Switching.SAT.value, Switching.TANH.value)  # auto: sign -> tanh, else kept
 # Gradient mode. Measured on cart2link (benchmarks/bench_tune.py, 12 samples × 4,000 steps, 2 CPU
-# cores): a reverse-mode gradient (the checkpointed adjoint, mmjax.core.adjoint) costs 6.3 forward
-# rollouts whatever the number P of tuned scalars, a forward-mode one 3.8 (P = 3), 7.9 (P = 9), 10.1
-# (P = 12): they cross near P = 7. "auto" (the default) takes forward mode up to AUTO_FORWARD_MAX
-# tuned scalars (its memory is also independent of the horizon), reverse above.
+# cores, session 6): a reverse-mode gradient (the checkpointed adjoint, mmjax.core.adjoint) costs 5.5
+# forward rollouts whatever the number P of tuned scalars (4.6 with every carry kept), a forward-mode
+# one about 1.4 + P: 4.4 (P = 3), 10.2 (P = 9), 14.6 (P = 12): they cross near P = 4. "auto" (the
+# default) takes forward mode up to AUTO_FORWARD_MAX tuned scalars (its memory is also independent
+# of the horizon), reverse above.
 DEFAULT_MODE = "reverse"  # of a `Problem` built by hand
-AUTO_FORWARD_MAX = 6
+AUTO_FORWARD_MAX = 4
 
 # key -> (kind, default, choices); vectors are per channel
 _SCHEMA: dict[str, tuple] = {

@@ -5,6 +5,7 @@ in `idx`, like a `lax.scan`, under a custom VJP:
 
 - forward: only the carry at the start of every segment of `segment` steps is
   kept, raveled into one flat array (memory: count/segment + segment carries);
+  ``segment = 1`` keeps every carry and recomputes nothing (memory: count carries);
 - backward, segment by segment from the last: the segment's carries are
   recomputed from its start, then the steps are walked back, each by the VJP of
   one step (its forward recomputed there).
@@ -95,6 +96,8 @@ def _segments(f_closed, k: int, consts, carry, idx):
 
     def run_fwd(cs, c):
         def body(c, row):
+            if k == 1:  # every carry kept: the backward pass recomputes nothing
+                return step(c, row[0], cs), ravel_pytree(c)[0]
             return run_segment(c, row, cs), ravel_pytree(c)[0]
 
         out, starts = jax.lax.scan(body, c, idx)
@@ -111,21 +114,23 @@ def _segments(f_closed, k: int, consts, carry, idx):
             g = lambda cf, kf: parts.floats(step(parts.rebuild(cf, c_other), i, cs_parts.rebuild(kf, cs_other)))  # noqa: E731
             return jax.vjp(g, c_float, cs_float)[1](ct)
 
+        def back(acc, y):
+            ct_c, ct_k = acc
+            c_flat, i = y
+            dc, dk = step_back(ct_c, unravel(c_flat), i)
+            return (dc, [a + b for a, b in zip(ct_k, dk, strict=True)]), None
+
         def segment_back(acc, x):
             start_flat, row = x
             forward = lambda c, i: (step(c, i, cs), ravel_pytree(c)[0])  # noqa: E731
             carries = jax.lax.scan(forward, unravel(start_flat), row)[1]
-
-            def back(acc, y):
-                ct_c, ct_k = acc
-                c_flat, i = y
-                dc, dk = step_back(ct_c, unravel(c_flat), i)
-                return (dc, [a + b for a, b in zip(ct_k, dk, strict=True)]), None
-
             return jax.lax.scan(back, acc, (carries, row), reverse=True)[0], None
 
         acc = (parts.floats(ct_out), [jnp.zeros_like(x) for x in cs_float])
-        ct_c, ct_k = jax.lax.scan(segment_back, acc, (starts, idx), reverse=True)[0]
+        if k == 1:
+            ct_c, ct_k = jax.lax.scan(back, acc, (starts, idx[:, 0]), reverse=True)[0]
+        else:
+            ct_c, ct_k = jax.lax.scan(segment_back, acc, (starts, idx), reverse=True)[0]
         return tuple(cs_parts.rebuild(ct_k)), parts.rebuild(ct_c)
 
     run.defvjp(run_fwd, run_bwd)
