@@ -192,6 +192,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
     """
     model = system.model
     dtype = scenario.q0.dtype
+    gains = dataclasses.replace(gains, **{f.name: SVec.of(getattr(gains, f.name)) for f in dataclasses.fields(gains)})
     control = sliding_mode(system.switching)
     obs = make_observer(system.observer, model.n)
     plant = scenario.plant

@@ -102,13 +102,21 @@ def _unstack_jvp(primals, tangents):
     return unstack(x), tuple(jnp.squeeze(p, 0) for p in jax.lax.split(t, (1,) * t.shape[0], axis=0))
 
 
+def _component(x, i):
+    if isinstance(x, SVec):
+        return x.c[i]
+    if jnp.ndim(x) == 0:
+        return x
+    return x[i]  # an (n,) array: its i-th channel
+
+
 def cmap(f, *args):
-    """f applied per component when any argument is an SVec ((n,) arrays are split, scalars shared); else f(*args)."""
+    """f applied per component when any argument is an SVec ((n,) arrays are indexed, scalars shared); else
+    f(*args). Values that carry derivatives should be SVecs already (`SVec.of`): see `unstack`."""
     n = next((len(a) for a in args if isinstance(a, SVec)), None)
     if n is None:
         return f(*args)
-    parts = [a.c if isinstance(a, SVec) else (a,) * n if jnp.ndim(a) == 0 else unstack(a) for a in args]
-    return SVec(f(*(p[i] for p in parts)) for i in range(n))
+    return SVec(f(*(_component(a, i) for a in args)) for i in range(n))
 
 
 def zeros_like(x):
