@@ -100,8 +100,11 @@ def test_without_a_cache_folder_or_an_exact_key_nothing_is_written(tmp_path, mon
     traces = []
     assert compile_cached(_program(traces), ARGS, Knob(1.0), "test")(*ARGS)["n"] == 3
     monkeypatch.setenv("MMJAX_CACHE_DIR", str(tmp_path))
-    compile_cached(_program(traces), ARGS, lambda: None, "test")  # a key that cannot be named exactly
-    assert len(traces) == 2 and not (tmp_path / "programs").exists()
+    user = UserParams(1.0)  # a key that cannot be named exactly: kept in this process only, by equality
+    first = compile_cached(_program(traces), ARGS, user, "test")
+    assert compile_cached(_program(traces), ARGS, UserParams(1.0), "test") is first
+    compile_cached(_program(traces), ARGS, UserParams(2.0), "test")
+    assert len(traces) == 3 and not (tmp_path / "programs").exists()
 
 
 def test_shapes_are_kept_like_programs(cache, monkeypatch):

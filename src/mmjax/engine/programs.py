@@ -118,14 +118,21 @@ def compile_cached(fn, args: tuple, key, name: str):
     key: the static inputs of `fn` (see `fingerprint`); it must name everything `fn` closes over
     that changes the program. name: a readable prefix for the cache file. The same call in the same
     process returns the same compiled function. Without a program cache folder
-    (``MMJAX_CACHE_DIR=off``) this is ``jax.jit(fn).lower(*args).compile()``, and without an exact
-    key that is all it is, every time.
+    (``MMJAX_CACHE_DIR=off``) this is ``jax.jit(fn).lower(*args).compile()``; without an exact key
+    too, kept in this process only (by ``key``'s Python equality, like jit's static arguments).
     """
     leaves, in_tree = jax.tree.flatten(args)
     try:
         digest = program_key(name, key, args)
-    except NoKey:
-        return jax.jit(fn).lower(*args).compile()
+    except NoKey:  # not kept across processes; within this one by Python equality of key, as jit's static args
+        digest = ("local", name, key, str(in_tree), tuple(_abstract(x) for x in leaves))
+        try:
+            hash(digest)
+        except TypeError:
+            return jax.jit(fn).lower(*args).compile()
+        if digest not in _COMPILED:
+            _COMPILED[digest] = jax.jit(fn).lower(*args).compile()
+        return _COMPILED[digest]
     if digest in _COMPILED:
         _COMPILED.move_to_end(digest)
         return _COMPILED[digest]
