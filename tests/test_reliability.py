@@ -49,9 +49,14 @@ TOML = textwrap.dedent(
 )
 
 
+def _terminal_sigint():
+    """SIGINT as a terminal leaves it (a suite started in the background inherits it ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _cli(*args, cwd, env=None):
     return subprocess.Popen([sys.executable, "-m", "mmjax.cli", *args], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
+                            stderr=subprocess.PIPE, text=True, env=env, preexec_fn=_terminal_sigint)  # fmt: skip
 
 
 def _equal(a, b):
@@ -259,6 +264,15 @@ def test_a_ctrl_c_waits_for_the_chunk_boundary_and_a_second_one_stops_at_once():
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(0.2)  # the handler runs here
 
+    # Python's own handler, as in a terminal (a suite started in the background inherits SIGINT ignored)
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        _ctrl_c_blocks(sigint)
+    finally:
+        signal.signal(signal.SIGINT, inherited)
+
+
+def _ctrl_c_blocks(sigint):
     with interruptible():
         sigint()  # recorded only
         with pytest.raises(KeyboardInterrupt):

@@ -25,7 +25,7 @@ from mmjax.core.models import MODELS, Model, register_model
 from mmjax.core.pytree import pytree_dataclass
 from mmjax.core.reference import SineReference
 from mmjax.core.rollout import Plant, Scenario, System
-from mmjax.engine.sampling import draw_samples
+from mmjax.engine.sampling import SharedBatch, draw_samples
 from mmjax.jobs.tune import (
     GainParam,
     Objective,
@@ -417,3 +417,22 @@ def test_to_toml_roundtrip():
          "c": {"d": {"e": {"f": 2.0}}, "g": {}}}  # fmt: skip
     back = tomllib.loads(to_toml(d, "header\nline"))
     assert back == {"a": {"x": 1, "y": [1.5, math.inf], "s": 'q"', "b": True}, "c": {"d": {"e": {"f": 2.0}}, "g": {}}}
+
+
+def test_a_shared_batch_keeps_what_samples_share_once_and_gives_the_same_metrics():
+    cfg = validate({"simulation": {"horizon": 0.05, "transient": 0.02},
+                    "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.2}},
+                                    "disturbance": {"multisine": {"modes": 2, "amplitude": [0.0, 0.5],
+                                                                  "frequency": [0.5, 5.0]}}}})  # fmt: skip
+    spec = RunSpec.from_config(cfg)
+    scen = jax.jit(lambda i: draw_samples(spec, i)[0])(jnp.arange(3, dtype=jnp.int32))
+    batch = SharedBatch.of(scen)
+    leaves = jax.tree.leaves(batch.scenarios)
+    assert any(batch.batched) and not all(batch.batched)
+    assert batch.scenarios.plant.params.m1.shape == (3,) and batch.scenarios.reference.amplitude.ndim == 1
+    assert all(x.ndim == y.ndim - (not b) for x, y, b in zip(leaves, jax.tree.leaves(scen), batch.batched, strict=True))
+    system = spec.system()
+    shared = jax.jit(lambda s: batch_metrics(system, s, spec.gains))(batch)
+    full = jax.jit(lambda s: batch_metrics(system, s, spec.gains))(scen)
+    for k in ("rms_z1", "peak_tau", "rms_obs_error"):
+        np.testing.assert_allclose(shared[k], full[k], rtol=1e-12, err_msg=k)

@@ -5,10 +5,10 @@ in `idx`, like a `lax.scan`, under a custom VJP:
 
 - forward: only the carry at the start of every segment of `segment` steps is
   kept, raveled into one flat array (memory: count/segment + segment carries);
-  ``segment = 1`` keeps every carry and recomputes nothing (memory: count carries);
-- backward, segment by segment from the last: the segment's carries are
-  recomputed from its start, then the steps are walked back, each by the VJP of
-  one step (its forward recomputed there).
+  ``segment = 1`` keeps every carry (memory: count carries);
+- backward, segment by segment from the last: the segment's carries after its
+  start are recomputed (segment − 1 steps: none for ``segment = 1``), then the
+  steps are walked back, each by the VJP of one step (its forward recomputed there).
 
 Why not `jax.checkpoint` around scanned segments: that stores every residual
 of every step in the segment, one stacked buffer per residual, and with the
@@ -96,8 +96,6 @@ def _segments(f_closed, k: int, consts, carry, idx):
 
     def run_fwd(cs, c):
         def body(c, row):
-            if k == 1:  # every carry kept: the backward pass recomputes nothing
-                return step(c, row[0], cs), ravel_pytree(c)[0]
             return run_segment(c, row, cs), ravel_pytree(c)[0]
 
         out, starts = jax.lax.scan(body, c, idx)
@@ -122,15 +120,18 @@ def _segments(f_closed, k: int, consts, carry, idx):
 
         def segment_back(acc, x):
             start_flat, row = x
-            forward = lambda c, i: (step(c, i, cs), ravel_pytree(c)[0])  # noqa: E731
-            carries = jax.lax.scan(forward, unravel(start_flat), row)[1]
+
+            def forward(c, i):
+                c = step(c, i, cs)
+                return c, ravel_pytree(c)[0]
+
+            # the carry before each step: the start, then those after the segment's first k - 1 steps
+            after = jax.lax.scan(forward, unravel(start_flat), row[:-1])[1]
+            carries = jnp.concatenate([start_flat[None], after])
             return jax.lax.scan(back, acc, (carries, row), reverse=True)[0], None
 
         acc = (parts.floats(ct_out), [jnp.zeros_like(x) for x in cs_float])
-        if k == 1:
-            ct_c, ct_k = jax.lax.scan(back, acc, (starts, idx[:, 0]), reverse=True)[0]
-        else:
-            ct_c, ct_k = jax.lax.scan(segment_back, acc, (starts, idx), reverse=True)[0]
+        ct_c, ct_k = jax.lax.scan(segment_back, acc, (starts, idx), reverse=True)[0]
         return tuple(cs_parts.rebuild(ct_k)), parts.rebuild(ct_c)
 
     run.defvjp(run_fwd, run_bwd)

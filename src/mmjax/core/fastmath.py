@@ -83,9 +83,8 @@ def _sincos_jvp(primals, tangents):
 
 @jax.custom_jvp
 def reciprocal(x):
-    """1 / x, whose derivative −t/x² is (−r·r)·t with r = 1/x: no further division. Reverse mode through
-    x / y would divide twice more per use (XLA's float64 division costs ~30 multiplies), and the
-    closed loop's pivots and boundary layers made divisions a third of a gradient step's time."""
+    """1 / x, whose derivative −t/x² is (−r·r)·t with r = 1/x: no further division (JAX's derivative of
+    1 / x divides again; the LDLᵀ pivots and the boundary layer are differentiated in every RK4 stage)."""
     return 1.0 / x
 
 

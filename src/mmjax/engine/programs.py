@@ -104,7 +104,7 @@ def _environment() -> str:
 
 
 def _abstract(leaf) -> tuple:
-    a = jax.typeof(leaf) if hasattr(jax, "typeof") else jax.core.get_aval(leaf)
+    a = jax.typeof(leaf)
     return (tuple(a.shape), str(a.dtype), bool(getattr(a, "weak_type", False)))
 
 

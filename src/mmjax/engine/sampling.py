@@ -33,6 +33,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mmjax.core.disturbance import Disturbance
 from mmjax.core.pytree import pytree_dataclass
@@ -256,7 +257,9 @@ class SharedBatch:
         """From scenarios with every leaf batched (leading axis B; concrete arrays)."""
         leaves, tree = jax.tree.flatten(scenarios)
         size = leaves[0].shape[0]
-        batched = tuple(not bool(jnp.all((x == x[:1]) | ((x != x) & (x[:1] != x[:1])))) for x in leaves)
+        host = [np.asarray(x) for x in leaves]
+        batched = tuple(not np.array_equal(x, np.broadcast_to(x[:1], x.shape), equal_nan=x.dtype.kind in "fc")
+                        for x in host)  # fmt: skip
         kept = [x if b else x[0] for x, b in zip(leaves, batched, strict=True)]
         return cls(tree.unflatten(kept), batched, size)
 

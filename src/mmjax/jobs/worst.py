@@ -173,10 +173,10 @@ def ascent_function(value, steps_per_call: int, mode: str = "reverse"):
     return jax.jit(run)
 
 
-def run_ascent(fn, state: Ascent, gains, lr, steps: int, steps_per_call: int, compiled=None, key=None):
+def run_ascent(fn, state: Ascent, gains, lr, steps: int, steps_per_call: int, key, compiled=None):
     """`steps` ascent steps in calls of `steps_per_call`: (state, history on the host, compiled, compile s,
-    run s); `compiled` reuses a function compiled before (the same shapes); key: what `fn` depends on,
-    for the program cache (`mmjax.engine.programs`)."""
+    run s); key: everything `fn` depends on, for the program cache (`mmjax.engine.programs`);
+    `compiled` reuses a function compiled before (the same shapes)."""
     t_compile = 0.0
     if compiled is None:
         t = time.perf_counter()
@@ -244,6 +244,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
     S, spc = len(u0), section["steps_per_call"]
     mode = search_mode(section["mode"], box.d)
     ascent = ascent_function(search_value(spec, box, target, section, mode), spc, mode)
+    program = (dataclasses.replace(spec, gains=None), box, target, mode, spc)  # all that `ascent` closes over
     variant = str(spec.observer)
     compiled = None
 
@@ -252,9 +253,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
         log.info(f"worst {spec.name}: {S} starts x {section['steps']} steps over {box.d} coordinates "
                  f"({mode} mode) ...")  # fmt: skip
         lr = jnp.full((S, 1), section["learning_rate"])
-        program = (dataclasses.replace(spec, gains=None), box, target, mode, spc)  # all that `ascent` closes over
-        st, hist, compiled, tc, tr = run_ascent(ascent, ascent_start(u0), gains, lr, section["steps"], spc,
-                                                key=program)  # fmt: skip
+        st, hist, compiled, tc, tr = run_ascent(ascent, ascent_start(u0), gains, lr, section["steps"], spc, program)
         log.info(f"worst {spec.name}: search compiled in {tc:.1f} s, ran in {tr:.1f} s")
         return {"best_u": st.best_u, "best_value": st.best_value, "hist_value": hist["value"],
                 "hist_grad_norm": hist["grad_norm"], "hist_u": hist["u"], "compile_seconds": tc,
@@ -272,7 +271,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
             return out
         lr = jnp.asarray(np.geomspace(1.0, 0.1, S)[:, None] * section["polish_learning_rate"])
         st, hist, _, tc, tr = run_ascent(ascent, ascent_start(np.repeat(s["best_u"][i : i + 1], S, 0)), gains,
-                                         lr, section["polish_steps"], spc, compiled)  # fmt: skip
+                                         lr, section["polish_steps"], spc, program, compiled)  # fmt: skip
         j = int(np.argmax(np.where(np.isfinite(st.best_value), st.best_value, -np.inf)))
         if st.best_value[j] > out["value"]:
             out.update(u=st.best_u[j], value=st.best_value[j])
