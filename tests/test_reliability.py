@@ -49,14 +49,15 @@ TOML = textwrap.dedent(
 )
 
 
-def _terminal_sigint():
-    """SIGINT as a terminal leaves it (a suite started in the background inherits it ignored)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+# `mmjax` with Python's own SIGINT handler, as in a terminal (a suite started in the background inherits SIGINT
+# ignored; a preexec_fn would fork the multithreaded test process)
+CLI = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+       "from mmjax.cli import main; sys.exit(main())")  # fmt: skip
 
 
 def _cli(*args, cwd, env=None):
-    return subprocess.Popen([sys.executable, "-m", "mmjax.cli", *args], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, preexec_fn=_terminal_sigint)  # fmt: skip
+    return subprocess.Popen([sys.executable, "-c", CLI, *args], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
 
 
 def _equal(a, b):
