@@ -152,24 +152,33 @@ def test_chunk_sizes_in_whole_pieces_give_the_same_bits(cfg, tmp_path):
 @pytest.mark.parametrize("devices", [2, 3])
 def test_device_count_does_not_change_a_single_bit(reference_run, tmp_path, devices):
     """The same run on 2 and 3 CPU devices (separate processes: the flag must be set before JAX starts):
-    every device runs the same one-chunk program, so every per-sample metric is bitwise equal."""
+    every device runs the same one-chunk program, so every per-sample metric is bitwise equal. Run
+    again with the process's compiled functions dropped, it loads the sharded chunk program from the
+    program cache instead of tracing it, and gives the same bits."""
     res, data = reference_run
     script = tmp_path / "devices.py"
     script.write_text(
         textwrap.dedent(f"""
         import jax, mmjax
         from mmjax.config import from_json
+        from mmjax.engine import runner
         assert jax.local_device_count() == {devices}
-        mmjax.monte_carlo(from_json({to_json(data.cfg)!r}), out={str(tmp_path)!r}, progress=False, report=False)
+        for out in ("first", "again"):
+            res = mmjax.monte_carlo(from_json({to_json(data.cfg)!r}), out={str(tmp_path)!r} + "/" + out,
+                                    progress=False, report=False)
+            runner._CACHE.clear()
+        assert res.times.traces == {{"ndo": 0}}, res.times.traces
     """)
     )
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
     out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
-    other = read_mc(tmp_path / "mc.h5")
-    assert len(other.attrs["devices"].split(", ")) == devices and len(data.attrs["devices"].split(", ")) == 1
-    for k, v in data.metrics["ndo"].items():
-        np.testing.assert_array_equal(other.metrics["ndo"][k], v, err_msg=k)
+    assert len(data.attrs["devices"].split(", ")) == 1
+    for run in ("first", "again"):
+        other = read_mc(tmp_path / run / "mc.h5")
+        assert len(other.attrs["devices"].split(", ")) == devices
+        for k, v in data.metrics["ndo"].items():
+            np.testing.assert_array_equal(other.metrics["ndo"][k], v, err_msg=k)
 
 
 def test_changed_config_never_resumes_into_old_results(cfg, reference_run):

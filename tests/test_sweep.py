@@ -198,8 +198,10 @@ def test_whole_sweeps_trace_once(grid_cfg, grid_run, tmp_path):
     assert other.times.compile_seconds == 0
     entry, new = chunk_function(plan_of(grid_cfg), "ndo")
     assert not new
-    assert entry.traces == 1  # over every sweep of this structure in this module, whatever ran first
-    assert entry.fn._cache_size() == 1
+    assert entry.traces <= 1  # over every sweep of this structure in this module (0: loaded from the program cache)
+    plan = plan_of(grid_cfg)
+    with pytest.raises(TypeError):  # compiled for the chunk's shape: another one is an error, never a retrace
+        entry.fn(*plan.arguments(plan.layout.call([0])[:-1]))
     assert res.times.traces["ndo"] + other.times.traces["ndo"] <= 1
     # only what varies between points is a per-row input
     assert plan_of(cfg).batched == frozenset({"c1", "h"})

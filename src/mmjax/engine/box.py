@@ -209,6 +209,11 @@ POINT_AXES = (0, None)
 def point_function(spec: RunSpec, box: UncertaintyBox, variant: str, on_trace=None):
     """Sharded, jitted ``f(points (B, d), gains) -> (metrics, draws)``: the configured closed loop (observer
     `variant`) at explicit physical box points, one per row (the batch runner's row-function form)."""
+    return sharded_jit(*point_program(spec, box, variant, on_trace))
+
+
+def point_program(spec: RunSpec, box: UncertaintyBox, variant: str, on_trace=None):
+    """``(f, POINT_AXES)``: `point_function` not jitted (the form `mmjax.engine.runner.compile_chunk` takes)."""
     system = spec.system(observer=variant)
     base = spec.scenario()
 
@@ -221,4 +226,4 @@ def point_function(spec: RunSpec, box: UncertaintyBox, variant: str, on_trace=No
             on_trace()
         return jax.vmap(one, in_axes=POINT_AXES)(points, gains)
 
-    return sharded_jit(run, POINT_AXES)
+    return run, POINT_AXES

@@ -130,21 +130,42 @@ def compile_cached(fn, args: tuple, key, name: str):
             hash(digest)
         except TypeError:
             return jax.jit(fn).lower(*args).compile()
-        if digest not in _COMPILED:
-            _COMPILED[digest] = jax.jit(fn).lower(*args).compile()
-        return _COMPILED[digest]
     if digest in _COMPILED:
         _COMPILED.move_to_end(digest)
         return _COMPILED[digest]
-    folder = program_cache_folder()
-    if folder is None:
-        call = jax.jit(fn).lower(*args).compile()
-    else:
-        call = _from_program(fn, leaves, in_tree, folder / f"{name}-{digest}.program", name)
-    _COMPILED[digest] = call
+    _COMPILED[digest] = lower_cached(fn, args, key, name).compile()
     if len(_COMPILED) > _COMPILED_MAX:
         _COMPILED.popitem(last=False)
-    return call
+    return _COMPILED[digest]
+
+
+def lower_cached(fn, args: tuple, key, name: str, in_shardings=None, out_shardings=None):
+    """``jax.jit(fn, in_shardings, out_shardings).lower(*args)``, from the stored program when there is one.
+
+    Returns an object with ``out_info`` (the outputs' tree of shapes and dtypes) and ``compile()``
+    (a callable taking pytrees structured like `args`); key and name as for `compile_cached`.
+    in_shardings: one `NamedSharding` per argument (a tree prefix of `args`, as for `jax.jit`);
+    out_shardings: one for every output. Without a folder or an exact key, nothing is stored.
+    """
+    sharded = {} if in_shardings is None else {"in_shardings": in_shardings, "out_shardings": out_shardings}
+    folder = program_cache_folder()
+    try:
+        if folder is None:
+            raise NoKey("no program cache folder")
+        flat_in = None if in_shardings is None else jax.tree.leaves(jax.tree.broadcast(in_shardings, args))
+        layout = None if flat_in is None else [_sharding_text(s) for s in (*flat_in, out_shardings)]
+        digest = program_key(name, (key, layout), args)
+    except NoKey:
+        return jax.jit(fn, **sharded).lower(*args)
+    return _StoredProgram(fn, args, folder / f"{name}-{digest}.program", name, flat_in, out_shardings)
+
+
+def _sharding_text(s) -> str:
+    """A sharding as the program sees it: the mesh's shape and axes and the partition (not the device ids,
+    which differ between the processes of a multi-host run)."""
+    if not isinstance(s, jax.sharding.NamedSharding):
+        raise NoKey(f"no exact key for a {type(s).__name__}")
+    return f"{dict(s.mesh.shape)}:{s.spec}"
 
 
 def eval_shape_cached(fn, args: tuple, key, name: str):
@@ -173,30 +194,40 @@ def program_key(name: str, key, args) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
-def _from_program(fn, leaves, in_tree, path: Path, name: str):
-    """Compile from the stored program at `path`, tracing `fn` and storing it first if there is none."""
-    loaded = _load(path)
-    if loaded is None:
-        out_tree = []
+class _StoredProgram:
+    """`lower_cached`'s result from a program file: traced (and stored) now when there is none."""
 
-        def flat(*lv):
-            out_leaves, tree = jax.tree.flatten(fn(*jax.tree.unflatten(in_tree, lv)))
-            out_tree[:] = [tree]
-            return out_leaves
+    def __init__(self, fn, args, path: Path, name: str, flat_in=None, out_shardings=None):
+        leaves, self.in_tree = jax.tree.flatten(args)
+        self.name, self.leaves = name, leaves
+        self.sharded = {} if flat_in is None else {"in_shardings": tuple(flat_in), "out_shardings": out_shardings}
+        loaded = _load(path)
+        if loaded is None:
+            out_tree = []
 
-        exported = jax.export.export(jax.jit(flat))(*leaves)
-        loaded = exported, out_tree[0]
-        _write(path, pickle.dumps({"exported": bytes(exported.serialize()), "out_tree": out_tree[0]}))
-    exported, out_tree = loaded
-    compiled = jax.jit(exported.call).lower(*leaves).compile()
+            def flat(*lv):
+                out_leaves, tree = jax.tree.flatten(fn(*jax.tree.unflatten(self.in_tree, lv)))
+                out_tree[:] = [tree]
+                return out_leaves
 
-    def call(*a):
-        a_leaves, a_tree = jax.tree.flatten(a)
-        if a_tree != in_tree:
-            raise TypeError(f"{name}: called with arguments structured as {a_tree}, compiled for {in_tree}")
-        return jax.tree.unflatten(out_tree, compiled(*a_leaves))
+            exported = jax.export.export(jax.jit(flat, **self.sharded))(*leaves)
+            loaded = exported, out_tree[0]
+            _write(path, pickle.dumps({"exported": bytes(exported.serialize()), "out_tree": out_tree[0]}))
+        self.exported, self.out_tree = loaded
+        self.out_info = jax.tree.unflatten(self.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype)
+                                                           for a in self.exported.out_avals])  # fmt: skip
 
-    return call
+    def compile(self):
+        compiled = jax.jit(self.exported.call, **self.sharded).lower(*self.leaves).compile()
+        in_tree, out_tree, name = self.in_tree, self.out_tree, self.name
+
+        def call(*a):
+            a_leaves, a_tree = jax.tree.flatten(a)
+            if a_tree != in_tree:
+                raise TypeError(f"{name}: called with arguments structured as {a_tree}, compiled for {in_tree}")
+            return jax.tree.unflatten(out_tree, compiled(*a_leaves))
+
+        return call
 
 
 def _load(path: Path):

@@ -42,6 +42,7 @@ from mmjax.core.rollout import rollout
 from mmjax.engine.interrupts import interruptible, raise_if_interrupted
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.lock import folder_lock, refuse_if_locked
+from mmjax.engine.programs import lower_cached
 from mmjax.engine.progress import ProgressReport
 from mmjax.engine.sampling import UncertaintyScales, sampler
 from mmjax.engine.spec import RunSpec
@@ -58,7 +59,13 @@ MC_AXES = (0, None, None, None)
 
 
 def row_function(spec: RunSpec, variant: str, in_axes=MC_AXES, on_trace: Callable[[], None] | None = None):
-    """Sharded, jitted ``f(samples, seeds, gains, scales) -> (metrics, draws)``, vmapped over rows.
+    """Sharded, jitted ``f(samples, seeds, gains, scales) -> (metrics, draws)``, vmapped over rows
+    (`row_program`, jitted by `sharded_jit`)."""
+    return sharded_jit(*row_program(spec, variant, in_axes, on_trace))
+
+
+def row_program(spec: RunSpec, variant: str, in_axes=MC_AXES, on_trace: Callable[[], None] | None = None):
+    """``(f, in_axes)``: the row function ``f(samples, seeds, gains, scales) -> (metrics, draws)``, not jitted.
 
     Row r draws sample ``samples[r]`` from ``fold_in(key(seeds[r]), samples[r])`` with the
     uncertainty scaled by ``scales[r]`` and runs it with ``gains[r]`` under observer `variant`.
@@ -77,7 +84,7 @@ def row_function(spec: RunSpec, variant: str, in_axes=MC_AXES, on_trace: Callabl
             on_trace()
         return jax.vmap(one, in_axes=in_axes)(samples, seeds, gains, scales)
 
-    return sharded_jit(run, in_axes)
+    return run, in_axes
 
 
 def mc_arguments(spec: RunSpec, samples: np.ndarray, gains=None) -> tuple:
@@ -88,15 +95,21 @@ def mc_arguments(spec: RunSpec, samples: np.ndarray, gains=None) -> tuple:
 
 def sharded_jit(fn: Callable, in_axes) -> Callable:
     """`jax.jit` with the row axis (in_axes 0) split over the local devices, shared (None) leaves replicated."""
+    return jax.jit(fn, **row_shardings(in_axes))
+
+
+def row_shardings(in_axes) -> dict:
+    """``{in_shardings, out_shardings}`` of a row function on the local devices (`in_axes` a tree prefix of
+    its arguments: rows split over the devices where 0, replicated where None); {} on one device."""
     devices = jax.local_devices()
     if len(devices) == 1:
-        return jax.jit(fn)
+        return {}
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     mesh = Mesh(np.array(devices), ("row",))
     by_row, shared = NamedSharding(mesh, PartitionSpec("row")), NamedSharding(mesh, PartitionSpec())
     shardings = jax.tree.map(lambda a: shared if a is None else by_row, in_axes, is_leaf=lambda a: a is None)
-    return jax.jit(fn, in_shardings=shardings, out_shardings=by_row)
+    return {"in_shardings": shardings, "out_shardings": by_row}
 
 
 # ----------------------------------------------------------------------------- chunks
@@ -176,11 +189,12 @@ def layout_for(n_rows: int, chunk_size: int, n_steps: int = 0) -> ChunkLayout:
 
 @dataclasses.dataclass
 class CompiledChunk:
-    """A jitted row function compiled for the chunk shape.
+    """A row function compiled for the chunk shape (`fn` takes the chunk's arguments; any other shape
+    or structure is an error, never a retrace).
 
-    traces: how many times JAX traced it (a retrace after the first chunk would show here);
-    compile_seconds: its ahead-of-time lowering and compilation; schema: ({metric: (shape, dtype)},
-    {draw: (shape, dtype)}) of one row.
+    traces: how many times JAX traced it (0 when its traced program came from the program cache,
+    `mmjax.engine.programs`); compile_seconds: its lowering and compilation; schema: ({metric:
+    (shape, dtype)}, {draw: (shape, dtype)}) of one row.
     """
 
     fn: Callable
@@ -198,8 +212,8 @@ def compile_chunk(
 ) -> tuple[CompiledChunk, bool]:
     """The compiled function of structure `key`, from the cache or built now: (entry, built now?).
 
-    build(on_trace) returns the jitted function; it is lowered and compiled for `example_args`
-    (which fills the jit cache: the chunk calls neither trace nor compile again).
+    build(on_trace) returns ``(f, in_axes)``, the row function and its axes (`row_program`); it is
+    sharded over the local devices (`row_shardings`), lowered and compiled for `example_args`.
     """
     return compile_chunks({None: (key, build, example_args)})[None]
 
@@ -209,8 +223,9 @@ def compile_chunks(requests: dict) -> dict:
 
     Those not in the cache are traced and lowered one after the other (Python), then compiled
     at the same time in threads (XLA releases the GIL: the observer variants of a run compile
-    side by side on two cores). The persistent compilation cache (`mmjax.runtime`) makes a
-    compile that any earlier process did a load from disk.
+    side by side on two cores). The program cache (`mmjax.engine.programs`, keyed by `key`) makes
+    a trace that any earlier process did a load, and the persistent compilation cache
+    (`mmjax.runtime`) does the same for the compile.
     """
     out, todo = {}, {}
     for name, (key, build, example_args) in requests.items():
@@ -220,9 +235,10 @@ def compile_chunks(requests: dict) -> dict:
             out[name] = (_CACHE[full], False)
             continue
         entry = CompiledChunk(fn=None)
-        entry.fn = build(_counter(entry))
         t = time.perf_counter()
-        lowered = entry.fn.lower(*example_args)
+        fn, in_axes = build(_counter(entry))
+        program = "chunk" if name is None else f"chunk-{name}"  # the program file's prefix
+        lowered = lower_cached(fn, example_args, full, program, **row_shardings(in_axes))
         entry.compile_seconds = time.perf_counter() - t
         entry.schema = tuple({k: (v.shape[1:], np.dtype(v.dtype)) for k, v in part.items()}
                              for part in lowered.out_info)  # fmt: skip
@@ -231,7 +247,7 @@ def compile_chunks(requests: dict) -> dict:
     def finish(item):
         full, entry, lowered = item
         t = time.perf_counter()
-        lowered.compile()  # fills the jit cache of entry.fn (the chunk calls reuse it)
+        entry.fn = lowered.compile()
         return time.perf_counter() - t
 
     if todo:

@@ -38,6 +38,7 @@ from mmjax.engine.runner import (
     mc_arguments,
     output_folder,
     row_function,
+    row_program,
     run_folder,
     run_journaled,
     schema_by_tracing,
@@ -65,7 +66,7 @@ def chunk_request(spec: RunSpec, variant: str, chunk_rows: int | None = None) ->
     """What `compile_chunk` needs for one observer variant's chunk function: (key, build, example args)."""
     layout = mc_layout(spec)
     rows = np.arange(chunk_rows or layout.call_rows)
-    return (structure_key(spec, variant), lambda on_trace: row_function(spec, variant, on_trace=on_trace),
+    return (structure_key(spec, variant), lambda on_trace: row_program(spec, variant, on_trace=on_trace),
             mc_arguments(spec, rows))  # fmt: skip
 
 

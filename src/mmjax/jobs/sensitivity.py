@@ -33,7 +33,7 @@ from mmjax.config import to_json
 from mmjax.config.worst import SENSITIVITY_SCHEMA, resolved
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import PER_CHANNEL_METRICS, ChannelInfo
-from mmjax.engine.box import UncertaintyBox, point_function, scenario_from_draws
+from mmjax.engine.box import UncertaintyBox, point_function, point_program, scenario_from_draws
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.runner import (
     Progress,
@@ -147,7 +147,7 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
     example = (design[layout.call([0])], gains)
 
     def compile_functions():
-        return {variant: compile_chunk(key, lambda on_trace: point_function(spec, box, variant, on_trace), example)}
+        return {variant: compile_chunk(key, lambda on_trace: point_program(spec, box, variant, on_trace), example)}
 
     result: dict = {}
 

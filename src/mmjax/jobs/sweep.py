@@ -44,6 +44,7 @@ from mmjax.engine.runner import (
     layout_record,
     output_folder,
     row_function,
+    row_program,
     run_folder,
     run_journaled,
     schema_by_tracing,
@@ -141,7 +142,7 @@ def make_sweep_plan(spec: RunSpec) -> SweepPlan:
 
 def chunk_request(plan: SweepPlan, variant: str) -> tuple:
     """What `compile_chunk` needs for one variant's chunk function: (key, build, example args)."""
-    return (plan.structure_key(variant), lambda on_trace: row_function(plan.spec, variant, plan.in_axes, on_trace),
+    return (plan.structure_key(variant), lambda on_trace: row_program(plan.spec, variant, plan.in_axes, on_trace),
             plan.arguments(plan.layout.call([0])))  # fmt: skip
 
 

@@ -40,7 +40,7 @@ from mmjax.config.worst import FAILURE_TARGET, WORST_SCHEMA, parse_target, resol
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import PER_CHANNEL_METRICS, ChannelInfo
 from mmjax.domain.specs import FailureSpec
-from mmjax.engine.box import UncertaintyBox, point_function, scenario_from_draws
+from mmjax.engine.box import UncertaintyBox, point_program, scenario_from_draws
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.programs import compile_cached
 from mmjax.engine.runner import ChunkLayout, collect, compile_chunk, mc_arguments, output_folder, run_folder
@@ -200,7 +200,7 @@ def evaluate_points(spec: RunSpec, box: UncertaintyBox, points, variant: str | N
     points = np.asarray(points, np.float64)
     layout = ChunkLayout(len(points), spec.config["mc"]["chunk_size"], jax.local_device_count())
     key = ("box", variant, to_json(spec.config), spec.model, box.names)
-    entry, _ = compile_chunk(key, lambda on_trace: point_function(spec, box, variant, on_trace),
+    entry, _ = compile_chunk(key, lambda on_trace: point_program(spec, box, variant, on_trace),
                              (points[layout.call([0])], gains))  # fmt: skip
     rows = collect({variant: entry}, layout, lambda r: (points[r], gains))
     return {k.split("/", 1)[1]: v for k, v in rows.items() if k.startswith(f"{variant}/")}
