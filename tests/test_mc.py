@@ -159,7 +159,7 @@ def test_device_count_does_not_change_a_single_bit(reference_run, tmp_path, devi
     script = tmp_path / "devices.py"
     script.write_text(
         textwrap.dedent(f"""
-        import jax, mmjax
+        import jax, mmjax, numpy as np
         from mmjax.config import from_json
         from mmjax.engine import runner
         assert jax.local_device_count() == {devices}
@@ -168,12 +168,24 @@ def test_device_count_does_not_change_a_single_bit(reference_run, tmp_path, devi
                                     progress=False, report=False)
             runner._CACHE.clear()
         assert res.times.traces == {{"ndo": 0}}, res.times.traces
+        # gains committed to one device (as tuned gains, another program's results) are moved to the shards
+        from mmjax.engine.runner import mc_arguments
+        from mmjax.engine.spec import RunSpec
+        from mmjax.jobs.montecarlo import chunk_function
+        spec = RunSpec.from_config(from_json({to_json(data.cfg)!r}))
+        entry, _ = chunk_function(spec, "ndo")
+        gains = jax.device_put(spec.gains, jax.devices()[1])
+        rows = np.minimum(np.arange({devices} * 16), {len(data.metrics["ndo"]["rms_z1"]) - 1})  # one call
+        metrics, _ = entry.fn(*mc_arguments(spec, rows, gains))
+        np.save({str(tmp_path)!r} + "/rms_z1.npy", np.asarray(metrics["rms_z1"]))
     """)
     )
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
     out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert len(data.attrs["devices"].split(", ")) == 1
+    rows = np.minimum(np.arange(devices * 16), len(data.metrics["ndo"]["rms_z1"]) - 1)
+    np.testing.assert_array_equal(np.load(tmp_path / "rms_z1.npy"), data.metrics["ndo"]["rms_z1"][rows])
     for run in ("first", "again"):
         other = read_mc(tmp_path / run / "mc.h5")
         assert len(other.attrs["devices"].split(", ")) == devices

@@ -142,22 +142,21 @@ def compile_cached(fn, args: tuple, key, name: str):
 def lower_cached(fn, args: tuple, key, name: str, in_shardings=None, out_shardings=None):
     """``jax.jit(fn, in_shardings, out_shardings).lower(*args)``, from the stored program when there is one.
 
-    Returns an object with ``out_info`` (the outputs' tree of shapes and dtypes) and ``compile()``
-    (a callable taking pytrees structured like `args`); key and name as for `compile_cached`.
+    Returns a `Program` (``out_info``, ``compile()``); key and name as for `compile_cached`.
     in_shardings: one `NamedSharding` per argument (a tree prefix of `args`, as for `jax.jit`);
     out_shardings: one for every output. Without a folder or an exact key, nothing is stored.
     """
     sharded = {} if in_shardings is None else {"in_shardings": in_shardings, "out_shardings": out_shardings}
+    flat_in = None if in_shardings is None else jax.tree.leaves(jax.tree.broadcast(in_shardings, args))
     folder = program_cache_folder()
     try:
+        layout = None if flat_in is None else [_sharding_text(s) for s in (*flat_in, out_shardings)]
         if folder is None:
             raise NoKey("no program cache folder")
-        flat_in = None if in_shardings is None else jax.tree.leaves(jax.tree.broadcast(in_shardings, args))
-        layout = None if flat_in is None else [_sharding_text(s) for s in (*flat_in, out_shardings)]
         digest = program_key(name, (key, layout), args)
     except NoKey:
-        return jax.jit(fn, **sharded).lower(*args)
-    return _StoredProgram(fn, args, folder / f"{name}-{digest}.program", name, flat_in, out_shardings)
+        return Program(jax.jit(fn, **sharded).lower(*args), args, name, flat_in)
+    return _stored_program(fn, args, folder / f"{name}-{digest}.program", name, flat_in, out_shardings)
 
 
 def _sharding_text(s) -> str:
@@ -194,40 +193,55 @@ def program_key(name: str, key, args) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
-class _StoredProgram:
-    """`lower_cached`'s result from a program file: traced (and stored) now when there is none."""
+class Program:
+    """A lowered program (`lower_cached`): ``out_info``, its outputs' shapes and dtypes, and ``compile()``.
 
-    def __init__(self, fn, args, path: Path, name: str, flat_in=None, out_shardings=None):
-        leaves, self.in_tree = jax.tree.flatten(args)
-        self.name, self.leaves = name, leaves
-        self.sharded = {} if flat_in is None else {"in_shardings": tuple(flat_in), "out_shardings": out_shardings}
-        loaded = _load(path)
-        if loaded is None:
-            out_tree = []
+    The compiled callable takes pytrees structured like the example arguments and first puts them on
+    the program's shardings (a compiled program, unlike `jax.jit`, takes no other placement: e.g. the
+    results of another program, committed to one device)."""
 
-            def flat(*lv):
-                out_leaves, tree = jax.tree.flatten(fn(*jax.tree.unflatten(self.in_tree, lv)))
-                out_tree[:] = [tree]
-                return out_leaves
-
-            exported = jax.export.export(jax.jit(flat, **self.sharded))(*leaves)
-            loaded = exported, out_tree[0]
-            _write(path, pickle.dumps({"exported": bytes(exported.serialize()), "out_tree": out_tree[0]}))
-        self.exported, self.out_tree = loaded
-        self.out_info = jax.tree.unflatten(self.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype)
-                                                           for a in self.exported.out_avals])  # fmt: skip
+    def __init__(self, lowered, args, name: str, flat_in=None, out_tree=None):
+        # lowered: of the function itself, or (out_tree given) of its flat form: leaves in, leaves out
+        self.lowered, self.name, self.flat_in, self.out_tree = lowered, name, flat_in, out_tree
+        self.in_tree = jax.tree.structure(args)
+        info = lowered.out_info
+        self.out_info = info if out_tree is None else jax.tree.unflatten(out_tree, info)
 
     def compile(self):
-        compiled = jax.jit(self.exported.call, **self.sharded).lower(*self.leaves).compile()
-        in_tree, out_tree, name = self.in_tree, self.out_tree, self.name
+        compiled, in_tree, out_tree, flat_in, name = (self.lowered.compile(), self.in_tree, self.out_tree,
+                                                      self.flat_in, self.name)  # fmt: skip
 
         def call(*a):
-            a_leaves, a_tree = jax.tree.flatten(a)
-            if a_tree != in_tree:
-                raise TypeError(f"{name}: called with arguments structured as {a_tree}, compiled for {in_tree}")
-            return jax.tree.unflatten(out_tree, compiled(*a_leaves))
+            leaves, tree = jax.tree.flatten(a)
+            if tree != in_tree:
+                raise TypeError(f"{name}: called with arguments structured as {tree}, compiled for {in_tree}")
+            if flat_in is not None:
+                leaves = jax.device_put(leaves, flat_in)
+            if out_tree is None:
+                return compiled(*jax.tree.unflatten(in_tree, leaves))
+            return jax.tree.unflatten(out_tree, compiled(*leaves))
 
         return call
+
+
+def _stored_program(fn, args, path: Path, name: str, flat_in=None, out_shardings=None) -> Program:
+    """`lower_cached`'s program from the file at `path`, traced (and stored) now when there is none."""
+    leaves, in_tree = jax.tree.flatten(args)
+    sharded = {} if flat_in is None else {"in_shardings": tuple(flat_in), "out_shardings": out_shardings}
+    loaded = _load(path)
+    if loaded is None:
+        out_tree = []
+
+        def flat(*lv):
+            out_leaves, tree = jax.tree.flatten(fn(*jax.tree.unflatten(in_tree, lv)))
+            out_tree[:] = [tree]
+            return out_leaves
+
+        exported = jax.export.export(jax.jit(flat, **sharded))(*leaves)
+        loaded = exported, out_tree[0]
+        _write(path, pickle.dumps({"exported": bytes(exported.serialize()), "out_tree": out_tree[0]}))
+    exported, out_tree = loaded
+    return Program(jax.jit(exported.call, **sharded).lower(*leaves), args, name, flat_in, out_tree)
 
 
 def _load(path: Path):
