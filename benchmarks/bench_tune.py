@@ -4,8 +4,8 @@ On the ready config (sweeps/tune_paper_mass20_payload_multisine.toml: cart2link,
 inertia, payload 0–1 kg, paper disturbance + random multi-sine) and its training batch and horizon:
 
 - seconds (wall and CPU) of one forward loss evaluation (the rollouts of the batch), of one
-  reverse-mode value-and-gradient (the checkpointed adjoint, segments of `checkpoint_every` steps, and with
-  every carry kept: checkpoint_every = 1) and of
+  reverse-mode value-and-gradient (the checkpointed adjoint at the config's `checkpoint_every`, "auto":
+  every carry kept within 4 MiB per sample, and at segments of 100 steps) and of
   one forward-mode one (``jax.jacfwd``: one tangent per tuned scalar), for the ready config's tuned
   gains per channel (9 scalars), shared across channels (3) and with c1 added (12); the ratio
   gradient / forward rollout;
@@ -93,8 +93,9 @@ def main(argv=None):
         prob = dataclasses.replace(base, param=dataclasses.replace(base.param, names=names, per_channel=per_channel))
         th_p = prob.param.init(g0)
         n_par = sum(x.size for x in jax.tree_util.tree_leaves(th_p))
-        # reverse mode at the config's segments, with every carry kept (checkpoint_every = 1), forward mode
-        variants = [("reverse", prob), ("reverse_every_carry", dataclasses.replace(prob, checkpoint_every=1)),
+        # reverse mode at the config's checkpoint_every ("auto": every carry within its memory budget),
+        # at segments of 100 steps, and forward mode
+        variants = [("reverse", prob), ("reverse_segments_100", dataclasses.replace(prob, checkpoint_every=100)),
                     ("forward", prob)]  # fmt: skip
         for mode, p in variants:
             t = time.perf_counter()
@@ -118,7 +119,7 @@ def main(argv=None):
         report["timing"][f"{mode}_{n_par}_params"] = {
             "wall_s": w, "cpu_s": c, "ratio_wall": w / w0, "ratio_cpu": c / c0, "compile_s": comp,
             "n_params": n_par, "gains": list(names), "per_channel": per_channel}  # fmt: skip
-        print(f"{mode:>19} mode, {n_par:2d} tuned scalars: {w:.3f} s wall, {c:.3f} s CPU per gradient = "
+        print(f"{mode:>20} mode, {n_par:2d} tuned scalars: {w:.3f} s wall, {c:.3f} s CPU per gradient = "
               f"{c / c0:.2f}x the forward rollout's CPU time ({w / w0:.2f}x wall)")  # fmt: skip
 
     if not args.skip_memory:
@@ -132,6 +133,7 @@ def main(argv=None):
         for name, mode, ck in [("reverse_one_segment", "reverse", 0),
                                ("reverse_checkpoint_100", "reverse", 100),
                                ("reverse_every_carry", "reverse", 1),
+                               ("reverse_auto", "reverse", "auto"),
                                ("forward", "forward", 0)]:  # fmt: skip
             prob = dataclasses.replace(long, mode=mode, checkpoint_every=ck)
             t = time.perf_counter()

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import mmjax  # noqa: F401  (float64, the runtime)
-from mmjax.core.adjoint import adjoint_steps
+from mmjax.core.adjoint import adjoint_steps, auto_segment
 from mmjax.runtime import MOF_OPTION
 
 
@@ -44,7 +44,7 @@ def loss(p, w, x0, steps, segment):
     return th**2 + 0.5 * om**2 + out["peak"] + 1e-3 * out["n"]
 
 
-@pytest.mark.parametrize("segment", [0, 1, 7, 25, 100, 1000])
+@pytest.mark.parametrize("segment", [0, 1, 7, 25, 100, 1000, "auto"])
 def test_adjoint_gradient_equals_plain_reverse_mode(segment):
     p, w = jnp.asarray([2.0, 0.3]), jnp.asarray(1.5)
     x0 = jnp.asarray([0.4, -1.0, 2.5])
@@ -57,6 +57,19 @@ def test_adjoint_gradient_equals_plain_reverse_mode(segment):
     for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g0), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-14)
     assert np.all(np.abs(g0[0]) > 1e-6)  # the closed-over parameters matter
+
+
+def test_auto_segment_keeps_every_carry_within_the_budget_and_the_least_recomputation_beyond():
+    """1 while count carries fit the budget; beyond, the shortest segment whose ⌈count/k⌉ + k carries
+    fit; when none does, ⌈√count⌉ (the least memory)."""
+    assert auto_segment(4_000, 400, budget=4_000 * 400) == 1
+    assert auto_segment(4_001, 400, budget=4_000 * 400) == 2  # 2001 + 2 carries
+    for count in (10_000, 123_457, 10**7):
+        k = auto_segment(count, 400, budget=2**22)
+        slots = 2**22 // 400
+        assert -(-count // k) + k <= slots  # within the budget
+        assert k == 1 or -(-count // (k - 1)) + (k - 1) > slots  # and the shortest such segment
+    assert auto_segment(10**6, 400, budget=400) == 1000  # no segment fits: the least memory
 
 
 def test_adjoint_forward_value_and_passthrough_of_integer_leaves():

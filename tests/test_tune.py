@@ -19,6 +19,7 @@ from jax.flatten_util import ravel_pytree
 
 from mmjax import ConfigError, RunSpec, validate
 from mmjax.config import to_toml
+from mmjax.core.adjoint import AUTO_BYTES_PER_SAMPLE
 from mmjax.core.disturbance import Disturbance
 from mmjax.core.gains import Gains
 from mmjax.core.models import MODELS, Model, register_model
@@ -101,6 +102,8 @@ def test_tune_section_defaults_and_errors():
     cfg = validate({"tune": {"gains": ["L0", "c1"]}})
     assert cfg["tune"]["gains"] == ["c1", "L0"]  # canonical order
     assert cfg["tune"]["horizon"] == 10.0 and cfg["tune"]["W"] == [1.0, 1.0, 1.0]
+    assert cfg["tune"]["checkpoint_every"] == "auto" and validate({"tune": {"checkpoint_every": 0}})["tune"][
+        "checkpoint_every"] == 0  # fmt: skip
     for raw, key in [
         ({"tune": {"bogus": 1}}, "tune.bogus: unknown key"),
         ({"tune": {"gains": ["c1", "tau"]}}, "tune.gains: 'tau' is not a tunable gain"),
@@ -113,6 +116,8 @@ def test_tune_section_defaults_and_errors():
         ({"tune": {"horizon": 1.0, "transient": 2.0}}, "tune.transient: must be shorter"),
         ({"tune": {"W": [1.0, 2.0]}}, "tune.W: expected a number or a list of 3"),
         ({"tune": {"W": 0.0}}, "tune.W: the objective is empty"),
+        ({"tune": {"checkpoint_every": "often"}}, 'tune.checkpoint_every: expected "auto" or a non-negative integer'),
+        ({"tune": {"checkpoint_every": -1}}, 'tune.checkpoint_every: expected "auto" or a non-negative integer'),
     ]:
         with pytest.raises(ConfigError, match=None) as e:
             validate(raw)
@@ -289,15 +294,15 @@ def plain_tape_bytes(system, scenarios, gains) -> int:
 def test_gradient_memory_is_bounded_by_checkpointing():
     """The reverse-mode tape over 10,000 steps: with segments of 100 steps it holds ~T/100 carries
     instead of every step's residuals (plain reverse mode), and it grows with T/100, not with T; with
-    checkpoint_every = 0 (one segment) only the start. (Compiled temporaries of cart2link, with and
-    without segments and in forward mode: benchmarks/bench_tune.py.)"""
+    checkpoint_every = 0 (one segment) only the start; "auto" every carry, within its budget. (Compiled
+    temporaries of cart2link, with and without segments and in forward mode: benchmarks/bench_tune.py.)"""
     scen = batch(mass_scenario())
     g0 = gains_1dof(1.0, 1.0, 2.0)
     ref = Reference(jnp.asarray(1.0), jnp.ones((1, 1)))
     th = {g: jnp.asarray([0.1]) for g in ("c1", "k", "h")}
     sizes = {}
     for steps in (2_000, 10_000):
-        for ck in (0, 100):
+        for ck in (0, 100, "auto"):
             problem = Problem(
                 System(MASS, switching="tanh", observer="none", dt=1e-3, n_steps=steps, transient_steps=steps // 2),
                 Objective(W=(1.0,), rho=1e-3, window="all", reduce="mean"),
@@ -310,6 +315,9 @@ def test_gradient_memory_is_bounded_by_checkpointing():
     assert sizes[10_000, "plain"] > 4 * sizes[2_000, "plain"]  # every step's residuals: ∝ T
     assert sizes[10_000, 100] < 2 * sizes[2_000, 100] + 10_000, sizes  # with: the carries, T/100 of them
     assert sizes[10_000, 0] == sizes[2_000, 0] < sizes[2_000, 100], sizes  # one segment: its start
+    # "auto": every carry while they fit in the budget per sample (faster: nothing recomputed)
+    assert sizes[10_000, 100] < sizes[10_000, "auto"] <= AUTO_BYTES_PER_SAMPLE + sizes[10_000, 0], sizes
+    assert sizes[10_000, "auto"] > 4 * sizes[2_000, "auto"]  # every carry: ∝ T
 
 
 def test_divergent_candidates_are_rejected_and_the_step_halved():

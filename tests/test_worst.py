@@ -108,6 +108,7 @@ def test_box_draws_reproduce_the_sampler():
     ({"steps": 15}, "worst.steps: must be a multiple of worst.steps_per_call"),
     ({"corner_starts": 30}, "worst.corner_starts + worst.sobol_starts"),
     ({"speed": 1}, "worst.speed: unknown key"),
+    ({"checkpoint_every": 2.5}, 'worst.checkpoint_every: expected "auto" or a non-negative integer'),
 ])  # fmt: skip
 def test_bad_worst_keys_are_refused_in_one_line(worst, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]").replace("+", r"\+")) as e:

@@ -27,6 +27,7 @@ FLOAT, POS, NONNEG, INT_POS, STR, BOOL, VEC, VEC_POS, VEC_NONNEG, VEC_POS_INF, D
     "positive float (inf for none) or list of n of them", "table",
 )  # fmt: skip
 STRLIST = "list of strings"
+SEGMENT = '"auto" or a non-negative integer (steps per checkpoint)'
 POSE_VEC = "list of n_pose floats (the model's pose)"
 
 # section -> key -> (kind, default, choices or None)
@@ -170,6 +171,10 @@ def check_value(key: str, v, kind: str, choices, n: int | None):
         if not isinstance(v, int) or isinstance(v, bool) or v < (0 if key.endswith("seed") else 1):
             allowed = "a non-negative integer" if key.endswith("seed") else "a positive integer"
             fail(key, f"expected {allowed}, got {v!r}")
+        return v
+    if kind == SEGMENT:
+        if v != "auto" and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
+            fail(key, f"expected {SEGMENT}, got {v!r}")
         return v
     if kind == DICT:
         if not isinstance(v, Mapping):

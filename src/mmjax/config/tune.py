@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from mmjax.config.schema import ConfigError, check_value, step_count
+from mmjax.config.schema import SEGMENT, ConfigError, check_value, step_count
 from mmjax.domain.catalog import GAIN_NAMES
 from mmjax.domain.choices import ObserverKind, Switching
 from mmjax.domain.stability import first_violation
@@ -31,7 +31,7 @@ _SCHEMA: dict[str, tuple] = {
     "per_channel": ("bool", True, None),
     "switching": ("str", "auto", TRAIN_SWITCHING),
     "mode": ("str", "auto", MODE_CHOICES),
-    "checkpoint_every": ("int0", 100, None),
+    "checkpoint_every": (SEGMENT, "auto", None),
     "steps": ("int", 200, None),
     "steps_per_call": ("int", 10, None),
     "learning_rate": ("pos", 0.05, None),
@@ -104,6 +104,8 @@ def check_tune(raw, cfg, model) -> dict:
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ConfigError(f"{key}: expected a non-negative integer, got {v!r}")
             out[k] = v
+        elif kind == SEGMENT:
+            out[k] = check_value(key, v, SEGMENT, None, None)
         else:
             out[k] = check_value(key, v, _KINDS[kind], None, model.n if kind.startswith("vec") else None)
     if not 0 < out["cvar_level"] < 1:

@@ -10,7 +10,18 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from mmjax.config.schema import BOOL, INT_POS, NONNEG, POS, STR, STRLIST, ConfigError, check_value, step_count
+from mmjax.config.schema import (
+    BOOL,
+    INT_POS,
+    NONNEG,
+    POS,
+    SEGMENT,
+    STR,
+    STRLIST,
+    ConfigError,
+    check_value,
+    step_count,
+)
 from mmjax.domain.catalog import PER_CHANNEL_METRICS, POSE_METRICS, SPEC_METRICS
 from mmjax.domain.choices import Switching
 
@@ -33,7 +44,7 @@ WORST_SCHEMA: dict[str, tuple] = {
     "mode": (STR, "auto", ("auto", "forward", "reverse")),  # auto: forward mode up to 6 coordinates
     "horizon": (POS, None, None),
     "transient": (NONNEG, None, None),
-    "checkpoint_every": ("int0", 100, None),
+    "checkpoint_every": (SEGMENT, "auto", None),
     "converge_tol": (POS, 0.02, None),
     "baseline": (BOOL, True, None),
 }

@@ -24,6 +24,8 @@ cotangents; integer and boolean leaves (counters, flags) are passed through.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -62,14 +64,33 @@ def _zero_cotangent(x):
     return np.zeros(np.shape(x), dtype=jax.dtypes.float0)
 
 
-def adjoint_steps(f, carry, idx, segment: int):
+AUTO = "auto"
+AUTO_BYTES_PER_SAMPLE = 4 * 2**20  # what "auto" lets one sample's gradient keep of carries
+
+
+def auto_segment(count: int, carry_bytes: int, budget: int = AUTO_BYTES_PER_SAMPLE) -> int:
+    """The segment length "auto" takes for `count` steps of a carry of `carry_bytes` bytes (one sample):
+    1 (every carry kept, nothing recomputed: the fastest) when the count carries fit in `budget`, else
+    the shortest segment k whose ⌈count/k⌉ + k carries fit (the least recomputation within it), else
+    ⌈√count⌉ (the least memory). The memory stays bounded by `budget` whatever the horizon."""
+    slots = budget // max(carry_bytes, 1)
+    if count <= slots:
+        return 1
+    root = math.isqrt(count - 1) + 1  # ⌈√count⌉
+    return next((k for k in range(2, root) if -(-count // k) + k <= slots), root)
+
+
+def adjoint_steps(f, carry, idx, segment: int | str):
     """``carry`` after ``f(carry, i)`` for every i in `idx` (1-D int array), with the checkpointed
     adjoint above in reverse mode. segment: steps per checkpoint (0 or ≥ len(idx): one segment, whose
-    carries the backward pass keeps all at once; never plain reverse mode through the scan, whose cost
-    on the CPU grows with the square of the horizon, see above)."""
+    carries the backward pass keeps all at once; ``"auto"``: `auto_segment` of this carry; never plain
+    reverse mode through the scan, whose cost on the CPU grows with the square of the horizon, see above)."""
     count = int(idx.shape[0])
     if count == 0:
         return carry
+    if segment == AUTO:
+        leaves = jax.tree.leaves(carry)
+        segment = auto_segment(count, sum(np.size(x) * jnp.result_type(x).itemsize for x in leaves))
     k = count if segment <= 0 or segment >= count else segment
     n_seg, rest = divmod(count, k)
     f_closed, consts = jax.closure_convert(f, carry, idx[0])

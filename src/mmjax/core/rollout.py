@@ -336,13 +336,14 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
     return step, carry0
 
 
-def _run_steps(step, carry, start, count: int, checkpoint_every: int | None = None):
+def _run_steps(step, carry, start, count: int, checkpoint_every: int | str | None = None):
     """Advance `count` steps from index `start` without outputs.
 
     With a `checkpoint_every` reverse mode goes through the checkpointed adjoint of
     `mmjax.core.adjoint` (carries kept every `checkpoint_every` steps, 0: the whole horizon as one
-    segment; the steps in between recomputed), so memory of a gradient grows with count /
-    checkpoint_every, not with count. None: a plain scan (values and forward mode).
+    segment, "auto": every carry within a memory budget, see `auto_segment`; the steps in between
+    recomputed), so memory of a gradient grows with count / checkpoint_every, not with count.
+    None: a plain scan (values and forward mode).
     """
     idx = start + jnp.arange(count, dtype=jnp.int32)
     if checkpoint_every is not None:
@@ -355,7 +356,7 @@ def rollout(
     scenario: Scenario,
     gains: Gains,
     record_every: int = 0,
-    checkpoint_every: int | None = None,
+    checkpoint_every: int | str | None = None,
 ) -> Rollout:
     """Simulate one closed loop over the horizon.
 
@@ -365,7 +366,8 @@ def rollout(
         gains: traced gains, each (n,).
         record_every: keep the signals every this many steps (0: none).
         checkpoint_every: for reverse mode, the adjoint's segment length in steps (0: the whole
-            horizon as one segment); None (default): a plain scan, for values and forward mode.
+            horizon as one segment; "auto": `mmjax.core.adjoint.auto_segment`); None (default): a
+            plain scan, for values and forward mode.
     Returns:
         `Rollout` with metrics (see `mmjax.domain.catalog.METRIC_INFO`), the decimated
         trajectory (t plus the signals of `make_step`, each (n_records, ...)) and the final state.

@@ -17,6 +17,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from mmjax.config.tune import DEFAULT_MODE, MODES
+from mmjax.core.adjoint import AUTO
 from mmjax.core.gains import Gains
 from mmjax.core.rollout import System, rollout
 from mmjax.domain.choices import Status
@@ -41,7 +42,7 @@ class Problem:
     objective: Objective
     param: GainParam
     mode: str = DEFAULT_MODE
-    checkpoint_every: int = 100
+    checkpoint_every: int | str = AUTO  # of the adjoint (mmjax.core.adjoint.auto_segment)
 
     @property
     def late(self) -> float:
