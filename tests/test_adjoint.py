@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import mmjax  # noqa: F401  (float64, the runtime)
-from mmjax.core.adjoint import adjoint_steps, auto_segment
+from mmjax.core.adjoint import adjoint_steps, auto_segment, carries_kept
 from mmjax.runtime import MOF_OPTION
 
 
@@ -60,16 +60,17 @@ def test_adjoint_gradient_equals_plain_reverse_mode(segment):
 
 
 def test_auto_segment_keeps_every_carry_within_the_budget_and_the_least_recomputation_beyond():
-    """1 while count carries fit the budget; beyond, the shortest segment whose ⌈count/k⌉ + k carries
-    fit; when none does, ⌈√count⌉ (the least memory)."""
+    """1 while count carries fit the budget; beyond, the shortest segment whose carries fit; when none
+    does, the one that keeps the fewest."""
     assert auto_segment(4_000, 400, budget=4_000 * 400) == 1
-    assert auto_segment(4_001, 400, budget=4_000 * 400) == 2  # 2001 + 2 carries
+    assert auto_segment(4_001, 400, budget=4_000 * 400) == 2  # 2001 + 4 carries
     for count in (10_000, 123_457, 10**7):
         k = auto_segment(count, 400, budget=2**22)
         slots = 2**22 // 400
-        assert -(-count // k) + k <= slots  # within the budget
-        assert k == 1 or -(-count // (k - 1)) + (k - 1) > slots  # and the shortest such segment
-    assert auto_segment(10**6, 400, budget=400) == 1000  # no segment fits: the least memory
+        assert carries_kept(count, k) <= slots  # within the budget
+        assert k <= 2 or carries_kept(count, k - 1) > slots  # and the shortest such segment
+    k = auto_segment(10**6, 400, budget=400)  # no segment fits: the fewest carries
+    assert carries_kept(10**6, k) == min(carries_kept(10**6, j) for j in range(2, 10**4))
 
 
 def test_adjoint_forward_value_and_passthrough_of_integer_leaves():

@@ -4,7 +4,7 @@
 in `idx`, like a `lax.scan`, under a custom VJP:
 
 - forward: only the carry at the start of every segment of `segment` steps is
-  kept, raveled into one flat array (memory: count/segment + segment carries);
+  kept, raveled into one flat array (memory: count/segment + 2 segment carries, `carries_kept`);
   ``segment = 1`` keeps every carry (memory: count carries);
 - backward, segment by segment from the last: the segment's carries after its
   start are recomputed (segment − 1 steps: none for ``segment = 1``), then the
@@ -71,13 +71,20 @@ AUTO_BYTES_PER_SAMPLE = 4 * 2**20  # what "auto" lets one sample's gradient keep
 def auto_segment(count: int, carry_bytes: int, budget: int = AUTO_BYTES_PER_SAMPLE) -> int:
     """The segment length "auto" takes for `count` steps of a carry of `carry_bytes` bytes (one sample):
     1 (every carry kept, nothing recomputed: the fastest) when the count carries fit in `budget`, else
-    the shortest segment k whose ⌈count/k⌉ + k carries fit (the least recomputation within it), else
-    ⌈√count⌉ (the least memory). The memory stays bounded by `budget` whatever the horizon."""
+    the shortest segment k whose `carries_kept` fit (the least recomputation within it), else the one
+    that keeps the fewest. The memory stays bounded by `budget` whatever the horizon."""
     slots = budget // max(carry_bytes, 1)
     if count <= slots:
         return 1
-    root = math.isqrt(count - 1) + 1  # ⌈√count⌉
-    return next((k for k in range(2, root) if -(-count // k) + k <= slots), root)
+    least = max(math.isqrt(count // 2), 2)  # ⌈count/k⌉ + 2k is least near k = √(count/2)
+    return next((k for k in range(2, least) if carries_kept(count, k) <= slots), least)
+
+
+def carries_kept(count: int, k: int) -> int:
+    """Carries a gradient over `count` steps in segments of `k` holds at once (one sample): every carry
+    for k = 1; else the segment starts, and a segment's recomputed carries twice (they are stacked
+    after its start)."""
+    return count if k == 1 else -(-count // k) + 2 * k
 
 
 def adjoint_steps(f, carry, idx, segment: int | str):

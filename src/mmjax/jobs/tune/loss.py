@@ -49,7 +49,7 @@ class Problem:
         return (self.system.n_steps - self.system.transient_steps) * self.system.dt
 
 
-def batch_metrics(system: System, scenarios, gains: Gains, checkpoint_every: int | None = None) -> dict:
+def batch_metrics(system: System, scenarios, gains: Gains, checkpoint_every: int | str | None = None) -> dict:
     """Rollout metrics of a batch of scenarios (a `SharedBatch`, or every leaf with leading axis B) under
     shared gains."""
     run = lambda s: rollout(system, s, gains, checkpoint_every=checkpoint_every).metrics  # noqa: E731
@@ -62,7 +62,7 @@ def _failed(metrics):
     return (metrics["status"] == Status.DIVERGED) | (metrics["status"] == Status.NON_FINITE)
 
 
-def evaluate(problem: Problem, gains: Gains, scenarios, checkpoint_every: int | None = None):
+def evaluate(problem: Problem, gains: Gains, scenarios, checkpoint_every: int | str | None = None):
     """(R, J (B,), terms, metrics) at `gains`: the reduced objective before normalization."""
     m = batch_metrics(problem.system, scenarios, gains, checkpoint_every)
     terms = sample_costs(m, problem.objective, problem.system.horizon, problem.late)
