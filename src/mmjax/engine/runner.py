@@ -14,7 +14,10 @@ and the runner does the rest:
   program of ``chunk_size`` rows whatever the device count, and a sample's
   result is bitwise the same on 1, 2 or 16 devices.
 - **Compiled once** (`compile_chunk`): per structure key, in a small cache, so
-  sweeps of the same structure in one process share their compilation.
+  sweeps of the same structure in one process share their compilation; the
+  traced program is kept on disk too (`mmjax.engine.programs`), so another
+  process of the same structure (a rerun, a shard worker) neither traces nor
+  compiles it.
 - **Journal and assembly** (`run_journaled`): each finished chunk goes to the
   `ChunkJournal`; the results file is assembled from the journal in a
   ``finally`` (also after Ctrl-C) by the job's store writer, atomically.
