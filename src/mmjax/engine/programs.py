@@ -3,12 +3,14 @@
 JAX's persistent compilation cache (`mmjax.runtime.use_compilation_cache`) skips XLA's compile,
 but it is keyed by the program, so every process still traces the function first. Tracing a
 gradient through the checkpointed adjoint takes seconds (JAX transforms the step's jaxpr several
-times: linearize, transpose, vmap), far longer than loading the compiled program. `compile_cached`
-therefore stores the traced program itself (`jax.export`, StableHLO) under a key made of:
+times: linearize, transpose, vmap), a Monte Carlo chunk about a second, far longer than loading
+the compiled program. `compile_cached` (one device) and `lower_cached` (sharded, for the batch
+runner's chunks) therefore store the traced program itself (`jax.export`, StableHLO) under a key
+made of:
 
 - the static inputs the caller names (`key`: everything the function closes over that changes
-  the program, e.g. the tuning problem and the optimizer's settings),
-- the arguments' tree structure, shapes and dtypes,
+  the program, e.g. the tuning problem and the optimizer's settings, or a chunk's structure key),
+- the arguments' tree structure, shapes and dtypes, and their shardings (mesh shape and partition),
 - the source of the whole mmjax package, the JAX and jaxlib versions, the backend, the devices
   and the flags that change code generation (``XLA_FLAGS``, float64).
 
