@@ -41,7 +41,7 @@ WORST_SCHEMA: dict[str, tuple] = {
     "steps_per_call": (INT_POS, 10, None),
     "polish_learning_rate": (POS, 0.01, None),
     "switching": (STR, "auto", SEARCH_SWITCHING),
-    "mode": (STR, "auto", ("auto", "forward", "reverse")),  # auto: see resolve_mode
+    "mode": (STR, "auto", ("auto", "forward", "reverse")),  # auto: see jobs.worst.search_mode
     "horizon": (POS, None, None),
     "transient": (NONNEG, None, None),
     "checkpoint_every": (SEGMENT, "auto", None),
