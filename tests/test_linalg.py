@@ -1,5 +1,5 @@
-"""The small SPD solve (mmjax.core.linalg.spd_solve): values, and derivatives from its own rule
-against JAX's derivatives of LAPACK's solve of the same symmetric matrix, in both modes."""
+"""The small SPD solve (mmjax.core.linalg.spd_solve): values, and JAX's derivatives through its unrolled
+LDLᵀ against JAX's derivatives of LAPACK's solve of the same symmetric matrix, in both modes."""
 
 import jax
 import jax.numpy as jnp
