@@ -12,6 +12,13 @@ so they appear as arithmetic (count `round-nearest-even`: one per float64 sincos
     python benchmarks/hlo_ops.py                        # float64 and float32, cart2link
     python benchmarks/hlo_ops.py --dtypes float64 --model diffdrive2link --top 30
     python benchmarks/hlo_ops.py --json results/hlo_ops.json
+    python benchmarks/hlo_ops.py --tune                 # the tuning loss and its gradients instead
+
+``--tune`` counts the loops of the ready tuning config (sweeps/tune_paper_mass20_payload_multisine.toml,
+its training batch, a 97-step horizon): the forward rollout of the loss, and the time-step loops of
+a reverse-mode gradient (the adjoint's forward pass and its backward pass, one step's VJP each) and of
+a forward-mode one (one tangent per tuned scalar), per sample-step, with the number of fused kernels
+each step runs. Their sum over the forward rollout's count is what the gradient costs in operations.
 """
 
 from __future__ import annotations
@@ -126,6 +133,53 @@ def ops_per_sample_step(dtype: str, model: str = "cart2link", chunk: int = 256, 
     }
 
 
+def _fusions(comps: dict, name: str) -> int:
+    """Kernels one iteration of loop body `name` runs (its top-level fusions)."""
+    return sum(1 for line in comps[name] if (m := _INSTR.match(line)) and m.group(2) == "fusion")
+
+
+def tuning_loops(steps: int = 97) -> list[dict]:
+    """[{"program", "loop", "ops", "fusions"}] per sample-step for the time-step loops (trip count `steps`)
+    of the ready tuning config's forward loss, reverse-mode and forward-mode value-and-gradient."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from mmjax import RunSpec, validate
+    from mmjax.config import apply_overrides, load_config
+    from mmjax.engine.sampling import SharedBatch, draw_samples
+    from mmjax.jobs.tune import loss_fn, make_problem, make_reference, value_and_grad
+
+    config = HERE.parent / "sweeps" / "tune_paper_mass20_payload_multisine.toml"
+    sets = [f"tune.horizon={steps / 1000}", f"tune.transient={steps / 2000}", "simulation.dt=0.001"]
+    plan = RunSpec.from_config(validate(apply_overrides(load_config(config), sets)))
+    batch = plan.config["tune"]["train_samples"]
+    scen = SharedBatch.of(jax.jit(lambda i: draw_samples(plan, i))(jnp.arange(batch, dtype=jnp.int32))[0])
+    g0 = plan.gains
+    base = make_problem(plan)
+    ref = make_reference(base, g0, scen)
+    th = base.param.init(g0)
+    programs = {  # the batch as arguments, as `mmjax tune` passes it
+        "forward rollout": (lambda *a: loss_fn(dataclasses.replace(base, mode="forward"), *a)[0]),
+        "reverse mode": value_and_grad(base, "reverse"),
+        "forward mode": value_and_grad(base, "forward"),
+    }
+    rows = []
+    for program, f in programs.items():
+        text = jax.jit(f).lower(th, g0, scen, ref).compile().as_text()
+        comps = computations(text)
+        bodies = [re.search(r"body=%([\w.\-]+)", line).group(1) for line in text.splitlines()
+                  if " while(" in line and (t := _TRIP.search(line)) and int(t.group(1)) == steps]  # fmt: skip
+        for k, body in enumerate(bodies):
+            counts: collections.Counter = collections.Counter()
+            count_ops(comps, body, counts)
+            loop = "" if len(bodies) == 1 else ("adjoint forward pass", "adjoint backward pass")[k] if k < 2 else str(k)
+            rows.append({"program": program, "loop": loop, "ops": sum(counts.values()) / batch,
+                         "fusions": _fusions(comps, body), "samples": batch})  # fmt: skip
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dtypes", nargs="+", default=["float64", "float32"])
@@ -133,9 +187,24 @@ def main(argv=None):
     ap.add_argument("--chunk", type=int, default=256)
     ap.add_argument("--top", type=int, default=12, help="list the most frequent ops")
     ap.add_argument("--json", help="write the counts here")
+    ap.add_argument("--tune", action="store_true", help="count the tuning loss and its gradients instead")
     args = ap.parse_args(argv)
     os.environ.setdefault("MMJAX_CPU_DEVICES", "1")
     import mmjax  # noqa: F401  (runtime configuration before JAX starts)
+
+    if args.tune:
+        rows = tuning_loops()
+        fwd = rows[0]["ops"]
+        for r in rows:
+            print(f"{r['program']:>15} {r['loop']:>22}: {r['ops']:5.0f} ops per sample-step "
+                  f"({r['ops'] / fwd:.2f}x the forward rollout's), {r['fusions']} kernels per step")  # fmt: skip
+        for program in ("reverse mode", "forward mode"):
+            total = sum(r["ops"] for r in rows if r["program"] == program)
+            print(f"{program}: {total:.0f} ops per sample-step in all, {total / fwd:.2f}x the forward rollout's")
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(rows, indent=2))
+        return
 
     rows = [ops_per_sample_step(d, args.model, args.chunk) for d in args.dtypes]
     for r in rows:

@@ -59,6 +59,23 @@ def test_adjoint_gradient_equals_plain_reverse_mode(segment):
     assert np.all(np.abs(g0[0]) > 1e-6)  # the closed-over parameters matter
 
 
+@pytest.mark.parametrize("segment", [1, 7])
+@pytest.mark.parametrize("staged", [False, True], ids=["eager", "jit-constants"])
+def test_adjoint_under_vmap_of_concrete_arrays_closed_over(segment, staged):
+    """A step closing over a vmapped array that is not a tracer of jit (eager, or a constant inside
+    jit) gets the gradient of plain reverse mode; JAX's closure_convert leaves such values closed
+    over, and the backward pass, traced after vmap has ended, met a leaked tracer."""
+    p, w = jnp.asarray([2.0, 0.3]), np.asarray([1.0, 1.5, 2.0])
+    x0 = np.asarray([0.4, -1.0, 2.5])
+
+    def total(p, seg):  # each sample's step closes over its own w
+        return jnp.sum(jax.vmap(lambda x, w: loss(p, w, x, 40, seg))(x0, w))
+
+    grad = (lambda f: jax.jit(jax.grad(f))) if staged else jax.grad
+    np.testing.assert_allclose(grad(lambda p: total(p, segment))(p), grad(lambda p: total(p, None))(p),
+                               rtol=1e-11)  # fmt: skip
+
+
 def test_auto_segment_keeps_every_carry_within_the_budget_and_the_least_recomputation_beyond():
     """1 while count carries fit the budget; beyond, the shortest segment whose carries fit; when none
     does, the one that keeps the fewest."""

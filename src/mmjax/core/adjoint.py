@@ -100,11 +100,25 @@ def adjoint_steps(f, carry, idx, segment: int | str):
         segment = auto_segment(count, sum(np.size(x) * jnp.result_type(x).itemsize for x in leaves))
     k = count if segment <= 0 or segment >= count else segment
     n_seg, rest = divmod(count, k)
-    f_closed, consts = jax.closure_convert(f, carry, idx[0])
+    f_closed, consts = _closure_convert(f, carry, idx[0])
     carry = _segments(f_closed, k, consts, carry, idx[: n_seg * k].reshape(n_seg, k))
     if rest:
         carry = _segments(f_closed, rest, consts, carry, idx[n_seg * k :].reshape(1, rest))
     return carry
+
+
+def _closure_convert(f, carry, i):
+    """``(f_closed, consts)`` with ``f_closed(carry, i, *consts) == f(carry, i)``: every array `f` closes
+    over is hoisted into `consts`. (`jax.closure_convert` keeps closed over the values it judges
+    unperturbed, among them a vmapped concrete array, a tracer of vmap: the backward pass, traced after
+    vmap has ended, would meet it leaked.)"""
+    closed, out_shape = jax.make_jaxpr(f, return_shape=True)(carry, i)
+    out_tree = jax.tree.structure(out_shape)
+
+    def f_closed(c, i, *consts):
+        return jax.tree.unflatten(out_tree, jax.core.eval_jaxpr(closed.jaxpr, consts, *jax.tree.leaves((c, i))))
+
+    return f_closed, list(closed.consts)
 
 
 def _segments(f_closed, k: int, consts, carry, idx):
