@@ -171,12 +171,17 @@ def tuning_loops(steps: int = 97) -> list[dict]:
         comps = computations(text)
         bodies = [re.search(r"body=%([\w.\-]+)", line).group(1) for line in text.splitlines()
                   if " while(" in line and (t := _TRIP.search(line)) and int(t.group(1)) == steps]  # fmt: skip
-        for k, body in enumerate(bodies):
+        loops = []
+        for body in bodies:
             counts: collections.Counter = collections.Counter()
             count_ops(comps, body, counts)
-            loop = "" if len(bodies) == 1 else ("adjoint forward pass", "adjoint backward pass")[k] if k < 2 else str(k)
-            rows.append({"program": program, "loop": loop, "ops": sum(counts.values()) / batch,
-                         "fusions": _fusions(comps, body), "samples": batch})  # fmt: skip
+            loops.append({"program": program, "loop": "", "ops": sum(counts.values()) / batch,
+                          "fusions": _fusions(comps, body), "samples": batch})  # fmt: skip
+        if program == "reverse mode":  # the adjoint's two passes: the backward one does more
+            loops.sort(key=lambda r: r["ops"])
+            for r, name in zip(loops, ("adjoint forward pass", "adjoint backward pass"), strict=True):
+                r["loop"] = name
+        rows += loops
     return rows
 
 
