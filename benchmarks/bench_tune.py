@@ -46,6 +46,30 @@ def _time(f, repeat):
     return wall, cpu
 
 
+def tuning_batch(config=CONFIG, sets=(), samples: int | None = None):
+    """The tuning config with overrides `sets`, batched as `mmjax tune` batches its training samples:
+    a namespace of cfg, problem, gains0, scenarios (`SharedBatch` of the first
+    `samples`, default tune.train_samples), ref (the loss normalizers) and theta0."""
+    import types
+
+    import jax
+    import jax.numpy as jnp
+
+    from mmjax import RunSpec, validate
+    from mmjax.config import apply_overrides, load_config
+    from mmjax.engine.sampling import SharedBatch, draw_samples
+    from mmjax.jobs.tune import make_problem, make_reference
+
+    cfg = validate(apply_overrides(load_config(config), list(sets)))
+    plan = RunSpec.from_config(cfg)
+    idx = jnp.arange(samples or cfg["tune"]["train_samples"], dtype=jnp.int32)
+    scen = SharedBatch.of(jax.jit(lambda i: draw_samples(plan, i))(idx)[0])
+    problem = make_problem(plan)
+    g0 = plan.gains
+    return types.SimpleNamespace(cfg=cfg, problem=problem, gains0=g0, scenarios=scen,
+                                 ref=make_reference(problem, g0, scen), theta0=problem.param.init(g0))  # fmt: skip
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(CONFIG))
@@ -57,31 +81,21 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     import jax
-    import jax.numpy as jnp
 
-    from mmjax import RunSpec, validate
-    from mmjax.config import apply_overrides, load_config
-    from mmjax.engine.sampling import SharedBatch, draw_samples
-    from mmjax.jobs.tune import loss_fn, make_problem, make_reference, value_and_grad
+    from mmjax.jobs.tune import loss_fn, make_reference, value_and_grad
 
-    sets = []
+    overrides = []
     if args.samples:
-        sets.append(f"tune.train_samples={args.samples}")
+        overrides.append(f"tune.train_samples={args.samples}")
     if args.horizon:
-        sets += [f"tune.horizon={args.horizon}", f"tune.transient={args.horizon / 2}"]
-    cfg = validate(apply_overrides(load_config(args.config), sets))
+        overrides += [f"tune.horizon={args.horizon}", f"tune.transient={args.horizon / 2}"]
+    batch = tuning_batch(args.config, overrides)
+    cfg, base, g0, scen, ref, th = batch.cfg, batch.problem, batch.gains0, batch.scenarios, batch.ref, batch.theta0
     spec = cfg["tune"]
-    plan = RunSpec.from_config(cfg)
-    idx = jnp.arange(spec["train_samples"], dtype=jnp.int32)
-    scen = SharedBatch.of(jax.jit(lambda i: draw_samples(plan, i))(idx)[0])  # as `mmjax tune` batches them
-    g0 = plan.gains
     report = {"config": args.config, "samples": spec["train_samples"], "horizon_s": spec["horizon"],
               "steps": round(spec["horizon"] / cfg["simulation"]["dt"]), "tuned": spec["gains"],
               "checkpoint_every": spec["checkpoint_every"], "device": str(jax.devices()[0]), "timing": {}}  # fmt: skip
 
-    base = make_problem(RunSpec.from_config(cfg))
-    ref = make_reference(base, g0, scen)
-    th = base.param.init(g0)
     t = time.perf_counter()
     fwd = jax.jit(lambda th: loss_fn(dataclasses.replace(base, mode="forward"), th, g0, scen, ref)[0])
     fwd(th).block_until_ready()
@@ -126,7 +140,7 @@ def main(argv=None):
         # a gradient over the full 10 s (10,000 steps) for one sample: compiled temporaries
         long = dataclasses.replace(base, system=dataclasses.replace(base.system, n_steps=10_000,
                                                                     transient_steps=5_000))  # fmt: skip
-        one = SharedBatch.of(jax.jit(lambda i: draw_samples(plan, i))(idx[:1])[0])
+        one = tuning_batch(args.config, overrides, samples=1).scenarios
         ref1 = make_reference(long, g0, one)
         th = long.param.init(g0)
         mem = {}

@@ -144,22 +144,15 @@ def tuning_loops(steps: int = 97) -> list[dict]:
     import dataclasses
 
     import jax
-    import jax.numpy as jnp
 
-    from mmjax import RunSpec, validate
-    from mmjax.config import apply_overrides, load_config
-    from mmjax.engine.sampling import SharedBatch, draw_samples
-    from mmjax.jobs.tune import loss_fn, make_problem, make_reference, value_and_grad
+    sys.path.insert(0, str(HERE))
+    from bench_tune import tuning_batch
 
-    config = HERE.parent / "sweeps" / "tune_paper_mass20_payload_multisine.toml"
-    sets = [f"tune.horizon={steps / 1000}", f"tune.transient={steps / 2000}", "simulation.dt=0.001"]
-    plan = RunSpec.from_config(validate(apply_overrides(load_config(config), sets)))
-    batch = plan.config["tune"]["train_samples"]
-    scen = SharedBatch.of(jax.jit(lambda i: draw_samples(plan, i))(jnp.arange(batch, dtype=jnp.int32))[0])
-    g0 = plan.gains
-    base = make_problem(plan)
-    ref = make_reference(base, g0, scen)
-    th = base.param.init(g0)
+    from mmjax.jobs.tune import loss_fn, value_and_grad
+
+    b = tuning_batch(sets=[f"tune.horizon={steps / 1000}", f"tune.transient={steps / 2000}", "simulation.dt=0.001"])
+    base, batch = b.problem, b.cfg["tune"]["train_samples"]
+    args = (b.theta0, b.gains0, b.scenarios, b.ref)
     programs = {  # the batch as arguments, as `mmjax tune` passes it
         "forward rollout": (lambda *a: loss_fn(dataclasses.replace(base, mode="forward"), *a)[0]),
         "reverse mode": value_and_grad(base, "reverse"),
@@ -167,7 +160,7 @@ def tuning_loops(steps: int = 97) -> list[dict]:
     }
     rows = []
     for program, f in programs.items():
-        text = jax.jit(f).lower(th, g0, scen, ref).compile().as_text()
+        text = jax.jit(f).lower(*args).compile().as_text()
         comps = computations(text)
         bodies = [re.search(r"body=%([\w.\-]+)", line).group(1) for line in text.splitlines()
                   if " while(" in line and (t := _TRIP.search(line)) and int(t.group(1)) == steps]  # fmt: skip
