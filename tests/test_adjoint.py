@@ -72,8 +72,9 @@ def test_adjoint_under_vmap_of_concrete_arrays_closed_over(segment, staged):
         return jnp.sum(jax.vmap(lambda x, w: loss(p, w, x, 40, seg))(x0, w))
 
     grad = (lambda f: jax.jit(jax.grad(f))) if staged else jax.grad
-    np.testing.assert_allclose(grad(lambda p: total(p, segment))(p), grad(lambda p: total(p, None))(p),
-                               rtol=1e-11)  # fmt: skip
+    plain = grad(lambda p: total(p, None))(p)
+    np.testing.assert_allclose(grad(lambda p: total(p, segment))(p), plain, rtol=1e-11)
+    assert np.all(np.abs(plain) > 1e-6)  # a gradient that the comparison can get wrong
 
 
 def test_auto_segment_keeps_every_carry_within_the_budget_and_the_least_recomputation_beyond():
