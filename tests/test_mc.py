@@ -42,9 +42,9 @@ CLI_CFG = textwrap.dedent(
     horizon = 1.0
     transient = 0.5
     [mc]
-    samples = 320
-    chunk_size = 32
-    observers = ["ndo"]
+    samples = 1400
+    chunk_size = 256
+    observers = ["ndo", "none"]
     [uncertainty]
     payload = [0.0, 1.0]
     [uncertainty.params]
@@ -128,6 +128,12 @@ def test_a_chunk_runs_in_pieces_and_each_row_comes_back_to_its_place():
     out = run_call({"v": CompiledChunk(fn)}, layout, [0, 1], lambda rows: (rows,))
     for c in (0, 1):
         np.testing.assert_array_equal(out[c]["draws/d"], np.arange(256 * c, 256 * (c + 1)))
+    # two variants (each call returns the draws again): every key one part per piece, in piece order
+    variants = {"v": CompiledChunk(fn), "w": CompiledChunk(lambda rows: ({"m": -rows * 1.0}, {"d": rows}))}
+    rows = runner.collect(variants, layout, lambda rows: (rows,))
+    np.testing.assert_array_equal(rows["draws/d"], np.arange(600))
+    np.testing.assert_array_equal(rows["v/m"], np.arange(600) * 10.0)
+    np.testing.assert_array_equal(rows["w/m"], -np.arange(600.0))
 
 
 def test_chunk_sizes_in_whole_pieces_give_the_same_bits(cfg, tmp_path):
@@ -227,6 +233,8 @@ def _mmjax(*args, cwd):
 
 
 def test_sigkill_mid_run_then_resume_equals_uninterrupted(tmp_path):
+    """The ready configs' layout (chunks of 256 in two pieces, two variants, 1,000 steps, a padded last chunk):
+    killed mid-run and resumed, and run as two shards merged, it gives the uninterrupted file, draws included."""
     (tmp_path / "kill.toml").write_text(CLI_CFG)
     killed = tmp_path / "killed"
     # reference and both shards run concurrently with the run that gets killed
@@ -241,7 +249,7 @@ def test_sigkill_mid_run_then_resume_equals_uninterrupted(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     n_done = len(list(journal.glob("chunk_*.npz")))
-    assert 2 <= n_done < 10, n_done  # killed mid-way
+    assert 2 <= n_done < 6, n_done  # killed mid-way
     if (killed / "mc.h5").exists():  # whatever is there is a readable file
         read_mc(killed / "mc.h5")
     resumed = _mmjax("mc", "kill.toml", "--out", "killed", cwd=tmp_path)

@@ -21,6 +21,7 @@ from mmjax.engine.lock import FolderLocked
 from mmjax.engine.runner import output_folder
 from mmjax.engine.spec import RunSpec, resolve_config
 from mmjax.jobs.montecarlo import assemble_monte_carlo, replay_sample, run_monte_carlo
+from mmjax.jobs.repair import Repair, repair_file
 from mmjax.jobs.sensitivity import run_sensitivity, sensitivity_from_mc
 from mmjax.jobs.simulate import run_simulation
 from mmjax.jobs.sweep import make_sweep_plan, run_sweep
@@ -196,6 +197,13 @@ def merge(paths: Sequence, out, allow_partial: bool = False) -> MonteCarloResult
     return load(path)
 
 
+def repair(path) -> Repair:
+    """Rebuild, in place and atomically, the draws of an ``mc.h5`` that mmjax 0.1.0 stored in the wrong rows
+    (its stored-draws fault: two observer variants, chunks run in pieces). The rows that were right stay bit
+    for bit; a file the fault does not affect is refused, unchanged."""
+    return repair_file(path)
+
+
 # the errors a user can cause, besides ConfigError: a results folder of another config or in use, an output
 # folder that cannot be written, a file that is not a readable results file of the kind asked for
 __all__ = [
@@ -209,6 +217,7 @@ __all__ = [
     "load",
     "merge",
     "monte_carlo",
+    "repair",
     "replay",
     "report",
     "sensitivity",

@@ -1,4 +1,5 @@
-"""Command line: `mmjax simulate | mc | sweep | tune | worst | sensitivity | replay | merge | assemble | report`.
+"""Command line: `mmjax simulate | mc | sweep | tune | worst | sensitivity | replay | merge | assemble | repair |
+report`.
 
 The CLI parses arguments, calls the Python API (`mmjax.api`) and prints. An
 error ends as one line on stderr naming the file, key or argument, never a
@@ -121,6 +122,11 @@ def _cmd_merge(args):
         print("warning: a partial file (--allow-partial): some chunks are in none of the shards", file=sys.stderr)
 
 
+def _cmd_repair(args):
+    for path in args.results:
+        print(api.repair(path).summary())
+
+
 def _cmd_report(args):
     paths = api.report(args.results, args.out, formats=args.format, dpi=args.dpi)
     print(api.load(args.results).summary())
@@ -202,6 +208,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--allow-partial", action="store_true",
                    help="write the file although some chunks are missing (it says so)")  # fmt: skip
     s.set_defaults(func=_cmd_assemble)
+
+    s = sub.add_parser("repair", help="rebuild the draws that mmjax 0.1.0 stored in the wrong rows of an mc.h5, "
+                       "in place (the rows that were right stay bit for bit)")  # fmt: skip
+    s.add_argument("results", nargs="+", help="mc.h5 files")
+    s.set_defaults(func=_cmd_repair)
 
     s = sub.add_parser("report", help="report.html, report.pdf, figures and tables from any results file "
                        "(simulate, mc, sweep, tune, worst, sensitivity)")  # fmt: skip

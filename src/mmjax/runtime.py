@@ -51,7 +51,7 @@ import platform
 import subprocess
 from pathlib import Path
 
-VERSION = "0.1.0"  # of mmjax (the package re-exports it as mmjax.__version__)
+VERSION = "0.1.1"  # of mmjax (the package re-exports it as mmjax.__version__)
 MOF_OPTION = "xla_cpu_use_multi_output_fusion"
 WHOLE_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold=1099511627776"  # every while loop (< 1 TiB)
 VECTOR_WIDTH_FLAG = "--xla_cpu_prefer_vector_width=512"

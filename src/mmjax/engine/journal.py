@@ -30,6 +30,7 @@ import numpy as np
 
 from mmjax.config import config_hash, differences
 from mmjax.engine.lock import claim, claim_lease, describe, owner, release
+from mmjax.runtime import VERSION
 from mmjax.store.files import ConfigMismatch, atomic_file, temporary_path, write_bytes
 
 ASSEMBLED = "assembled.json"
@@ -56,9 +57,27 @@ class ChunkJournal:
             meta.unlink()
         if not meta.exists():
             self.root.mkdir(parents=True, exist_ok=True)
-            payload = json.dumps({"config_hash": self.hash, "config": config_json, "layout": self.layout}).encode()
-            _create_once(meta, payload)
-        self.check(json.loads(meta.read_text()))
+            payload = {"config_hash": self.hash, "config": config_json, "layout": self.layout, "mmjax_version": VERSION}
+            _create_once(meta, json.dumps(payload).encode())
+        self.meta = json.loads(meta.read_text())
+        self.check(self.meta)
+
+    @property
+    def written_by(self) -> str:
+        """The mmjax version that started the journal (journals of 0.1.0 do not record it)."""
+        return str(self.meta.get("mmjax_version", "0.1.0"))
+
+    @property
+    def draws_repaired(self) -> str:
+        """What `mark_draws_repaired` recorded ("" if nothing)."""
+        return str(self.meta.get("draws_repaired", ""))
+
+    def mark_draws_repaired(self, note: str) -> None:
+        """Record in ``meta.json`` that the chunks' draws were rebuilt (`mmjax.jobs.repair`), and drop the
+        assembly marker: the results file is written again from the repaired chunks."""
+        self.meta = {**self.meta, "draws_repaired": note}
+        write_bytes(self.root / "meta.json", json.dumps(self.meta).encode())
+        (self.root / ASSEMBLED).unlink(missing_ok=True)
 
     def check(self, old: dict) -> None:
         """Refuse a journal of another config or layout (`ConfigMismatch` naming what differs)."""

@@ -305,18 +305,24 @@ def run_folder(folder, results_file: str, config_json: str, overwrite: bool = Fa
 
 def run_call(functions: dict[str, CompiledChunk], layout: ChunkLayout, group: Sequence[int], args_of: Callable):
     """One group (one chunk per device, in `layout.pieces` calls) through every variant:
-    {c: {"<variant>/<metric>": rows, "draws/<name>": rows}} with each chunk's valid rows."""
+    {c: {"<variant>/<metric>": rows, "draws/<name>": rows}} with each chunk's valid rows.
+
+    Every variant draws the same samples, so each piece's draws are kept once (from the first variant)
+    and every key gets exactly one part per piece, in piece order.
+    """
     pieces: dict[int, dict[str, list]] = {c: {} for c in group}
     for p in range(layout.pieces):
         args = args_of(layout.call(group, p))
-        for v, f in functions.items():
+        parts = {}
+        for i, (v, f) in enumerate(functions.items()):
             metrics, draws = jax.block_until_ready(f.fn(*args))
-            parts = {f"{v}/{k}": np.asarray(x) for k, x in metrics.items()}
-            parts.update({f"draws/{k}": np.asarray(x) for k, x in draws.items()})
-            for j, c in enumerate(group):
-                lo = j * layout.piece_rows
-                for k, x in parts.items():
-                    pieces[c].setdefault(k, []).append(x[lo : lo + layout.piece_rows])
+            parts.update({f"{v}/{k}": np.asarray(x) for k, x in metrics.items()})
+            if i == 0:
+                parts.update({f"draws/{k}": np.asarray(x) for k, x in draws.items()})
+        for j, c in enumerate(group):
+            lo = j * layout.piece_rows
+            for k, x in parts.items():
+                pieces[c].setdefault(k, []).append(x[lo : lo + layout.piece_rows])
     return {c: {k: np.concatenate(xs)[: layout.n_valid(c)] for k, xs in parts.items()} for c, parts in pieces.items()}
 
 

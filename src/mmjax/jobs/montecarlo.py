@@ -46,14 +46,17 @@ from mmjax.engine.runner import (
 from mmjax.engine.sampling import draw_samples
 from mmjax.engine.shards import resolve_shard
 from mmjax.engine.spec import RunSpec
+from mmjax.jobs.repair import repair_journal
 from mmjax.runtime import provenance
 from mmjax.store.montecarlo import read_mc, write_mc_file
 
 
 def structure_key(spec: RunSpec, variant: str) -> tuple:
-    """What a compiled Monte Carlo chunk depends on: the config but its name and sample count, and the
-    model object (a model registered again under the same name is another model)."""
-    cfg = {**spec.config, "run": {"seed": spec.seed}, "mc": {**spec.config["mc"], "samples": None}}
+    """What a compiled Monte Carlo chunk depends on: the config but its name and ``[mc]`` (sample count, chunk
+    size and failure spec do not enter the row function; the call's rows are in the compile key's shapes,
+    the observer is `variant`), and the model object (a model registered again under the same name is
+    another model)."""
+    cfg = {**spec.config, "run": {"seed": spec.seed}, "mc": None}
     return "mc", variant, to_json(cfg), spec.model
 
 
@@ -101,6 +104,7 @@ def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> Ru
     n = cfg["mc"]["samples"]
     layout = mc_layout(spec)
     journal = ChunkJournal(out / "mc.chunks", to_json(cfg), layout_record(layout), overwrite)
+    repair_journal(journal, spec, layout.rows, layout.chunk_size)  # chunks that mmjax 0.1.0 left
     prov = provenance(spec.seed)
     channels = ChannelInfo.of(spec.model)
     variants = [str(v) for v in spec.variants]
@@ -150,6 +154,7 @@ def assemble_monte_carlo(folder, allow_partial: bool = False) -> RunStats:
     spec = RunSpec.from_config(cfg)
     layout = mc_layout(spec)
     journal = ChunkJournal(folder / "mc.chunks", to_json(cfg), layout_record(layout))
+    repair_journal(journal, spec, layout.rows, layout.chunk_size)
     missing = sorted(set(range(layout.n_chunks)) - journal.done())
     if missing and not allow_partial:
         raise ValueError(

@@ -16,7 +16,7 @@ from mmjax.analysis.failure import FailureEstimate
 from mmjax.domain.choices import variant_label
 from mmjax.runtime import PROVENANCE_KEYS
 
-PROVENANCE = (*PROVENANCE_KEYS, "end_time", "merged_from", "partial")
+PROVENANCE = (*PROVENANCE_KEYS, "end_time", "merged_from", "partial", "draws_repaired")
 
 
 @dataclasses.dataclass

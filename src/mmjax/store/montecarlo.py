@@ -19,17 +19,22 @@ file is always the previous complete version or the new one, never torn.
 from __future__ import annotations
 
 import dataclasses
+import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, worst_index
+from mmjax.config import step_count
 from mmjax.domain.catalog import METRIC_INFO, NOT_SUMMARIZED, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
 from mmjax.domain.choices import variant_label
 from mmjax.runtime import PROVENANCE_KEYS, now
 from mmjax.store.files import (
+    ResultsFileError,
+    atomic_file,
     atomic_h5,
     dimension_scale,
     open_results,
@@ -183,10 +188,20 @@ class McData:
         return np.repeat(self.chunks_done, self.chunk_size)[: self.n_samples]
 
 
-def read_mc(path, metric_names=None, draws: bool = True) -> McData:
+def read_mc(path, metric_names=None, draws: bool = True, allow_draws_fault: bool = False) -> McData:
     """A Monte Carlo file read back; `metric_names`: only these metrics (those present), `draws`: whether
-    to read the draws (a report of a million samples reads the few columns it shows)."""
+    to read the draws (a report of a million samples reads the few columns it shows).
+
+    A file with the stored-draws fault of mmjax 0.1.0 (`draws_fault`) is refused with the repair command,
+    unless `allow_draws_fault` (`mmjax repair` reads it so).
+    """
     with open_results(path, KIND) as f:
+        fault = draws_fault(f.attrs)
+        if fault is not None and not allow_draws_fault:
+            n = int(f.attrs["n_samples"])
+            raise ResultsFileError(f"{path}: its draws/* are wrong in {fault.wrong(n)} of {n} samples "
+                                   f"({fault.text()}); the metrics are right. Rebuild the draws in place with "
+                                   f"`mmjax repair {path}`")  # fmt: skip
         cfg = read_config(f.attrs)
         variants = cfg["mc"]["observers"]
         wanted = (lambda k: True) if metric_names is None else set(metric_names).__contains__
@@ -200,6 +215,74 @@ def read_mc(path, metric_names=None, draws: bool = True) -> McData:
                                              float(a["failure_ci_low"]), float(a["failure_ci_high"]))  # fmt: skip
         return McData(cfg, read_channels(f.attrs), metrics, draws, f["chunks_done"][()], int(f.attrs["chunk_size"]),
                       failure, dict(f.attrs))  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- the stored-draws fault of 0.1.0
+
+# mmjax 0.1.0 ran long chunks in pieces (from 1,000 steps on, chunk sizes a multiple of 128 above 128, in
+# pieces of 128 rows) and, with two or more observer variants, kept each piece's draws once per variant: piece
+# j of a chunk stored the draws of piece j // V. The metrics were right. The rule below is what 0.1.0 did,
+# frozen (not the runner's piece rule of today, which may change).
+DRAWS_FAULT_VERSIONS = ("0.1.0",)
+FAULT_PIECE_ROWS, FAULT_MIN_STEPS = 128, 1000
+
+
+@dataclasses.dataclass(frozen=True)
+class DrawsFault:
+    """How the fault laid out a file's draws: chunks of `chunk_size` rows in `pieces` pieces, `variants` variants."""
+
+    chunk_size: int
+    pieces: int
+    variants: int
+
+    def source_rows(self, n_rows: int) -> np.ndarray:
+        """(n_rows,) the row whose draws the faulty version stored in each row."""
+        chunk, local = np.divmod(np.arange(n_rows), self.chunk_size)
+        rows = self.chunk_size // self.pieces
+        piece, within = np.divmod(local, rows)
+        return chunk * self.chunk_size + piece // self.variants * rows + within
+
+    def wrong(self, n_rows: int) -> int:
+        """How many of `n_rows` rows hold another row's draws."""
+        return int(np.sum(self.source_rows(n_rows) != np.arange(n_rows)))
+
+    def text(self) -> str:
+        return (f"the stored-draws fault of mmjax 0.1.0: chunks of {self.chunk_size} in {self.pieces} pieces, "
+                f"{self.variants} observer variants")  # fmt: skip
+
+
+def draws_fault(attrs) -> DrawsFault | None:
+    """The fault of a Monte Carlo file, judged from what its attributes record (the mmjax version, chunk size,
+    observer variants and step count; a repaired file records ``draws_repaired``); None when not affected."""
+    if attrs.get("kind") != KIND or str(attrs.get("mmjax_version")) not in DRAWS_FAULT_VERSIONS:
+        return None
+    if "draws_repaired" in attrs:
+        return None
+    cfg = read_config(attrs)
+    sim = cfg["simulation"]
+    n_steps = step_count(sim["horizon"], sim["dt"], "simulation.horizon")
+    return layout_fault(int(attrs["chunk_size"]), len(cfg["mc"]["observers"]), n_steps)
+
+
+def layout_fault(chunk_size: int, n_variants: int, n_steps: int) -> DrawsFault | None:
+    """The fault of mmjax 0.1.0 for chunks of `chunk_size` rows, `n_variants` variants, `n_steps` steps (a file's
+    layout or a journal's); None where that version stored every draw in its place."""
+    whole = chunk_size % FAULT_PIECE_ROWS == 0 and chunk_size > FAULT_PIECE_ROWS
+    pieces = chunk_size // FAULT_PIECE_ROWS if whole and n_steps >= FAULT_MIN_STEPS else 1
+    return DrawsFault(chunk_size, pieces, n_variants) if pieces > 1 and n_variants > 1 else None
+
+
+def rewrite_draws(path, draws: dict[str, np.ndarray], note: str) -> Path:
+    """Replace the ``draws/*`` datasets of `path` with `draws` {name: (N, ...)} and record `note` as its
+    ``draws_repaired`` attribute, atomically: a copy is changed, fsynced and renamed over the file."""
+    path = Path(path)
+    with atomic_file(path) as tmp:
+        shutil.copyfile(path, tmp)
+        with h5py.File(tmp, "r+") as f:
+            for k, v in draws.items():
+                f[f"draws/{k}"][...] = v
+            f.attrs["draws_repaired"] = note
+    return path
 
 
 def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
