@@ -204,10 +204,11 @@ show(replay.figures)
 # * With the default gains SMC + NDO misses the spec in about 56 % of the plants
 #   ([53 %, 59 %] at 95 %): the p50 of `rms_total_late` (1.1e-3) already sits at the
 #   1e-3 spec, the p95 is 2.0e-3. SMC alone misses it in every sample (p50 0.54).
-# * The payload drives it (Spearman ≈ +0.9): an unmodelled mass at the end effector, a
+# * The payload drives it (Spearman +0.91): an unmodelled mass at the end effector, a
 #   state-dependent disturbance for the nominal-model controller. It shows mostly on the
-#   elbow θ2 (`rms_z1_late` p50 1.1e-3 rad vs 1.2e-4 on θ1). The ±20 % mass and inertia
-#   errors and the multi-sine matter far less.
+#   elbow θ2 (`rms_z1_late` p50 1.1e-3 rad vs 1.2e-4 on θ1). Next come the elbow link's
+#   mass m2 (+0.22) and the multi-sine on θ2 (+0.13 for one amplitude); the other ±20 %
+#   mass and inertia errors matter far less.
 # * The replay reproduces the worst sample's stored metrics to the last digits and shows
 #   its tracking error, input and disturbance estimate over time.
 # * Next: which gains would meet the spec (notebook 3, a sweep), or tune them (notebook 4).
