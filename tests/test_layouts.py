@@ -216,6 +216,8 @@ def test_repair_makes_a_0_1_0_file_equal_to_a_fixed_one(ready_layout_file, tmp_p
         for k, v in metrics.items():
             np.testing.assert_allclose(new.metrics[variant][k], v, rtol=1e-13, err_msg=f"{variant}/{k}")
     check_file(path, rows=1)
+    merged = mmjax.merge([path], tmp_path / "merged.h5")  # a repaired file merges into a readable one
+    assert merged.complete and "draws_repaired" in merged.provenance
     after, written = path.read_bytes(), ready_layout_file.read_bytes()
     for p in (path, ready_layout_file):  # already repaired; written by this version
         assert main(["repair", str(p)]) == 2

@@ -1,6 +1,7 @@
 """The notebooks cannot rot: each runs top to bottom at its smallest size (in this process, so the
 JAX runtime is shared), writes its figures, and its numbers are what the notebook says they are.
-Each is also a valid jupytext percent-format notebook (text and code cells)."""
+Each is also a valid jupytext percent-format notebook (text and code cells). Notebook 02 runs in a
+real Jupyter kernel instead, in `tests/test_good_citizen.py` (its inline figures are checked too)."""
 
 from __future__ import annotations
 
@@ -57,17 +58,6 @@ def test_paper_reproduction(run_notebook):
     assert np.all(s["tv_rate_sign"] > s["tv_rate_sat"])
     sat = ns["runs"]["sat"]
     assert np.all(sat.metrics["none"]["rms_z1_late"] > 100 * sat.metrics["ndo"]["rms_z1_late"])
-
-
-def test_monte_carlo_robustness(run_notebook):
-    ns, out = run_notebook("02_monte_carlo_robustness")
-    mc, est = ns["mc"], ns["est"]
-    assert mc.complete and est.n == 32 and 0 <= est.lo <= est.p_hat <= est.hi <= 1
-    assert est.k == int(np.sum(mc.metrics["ndo"]["rms_total_late"] > 1e-3))
-    assert ns["top"] and all(abs(r) <= 1 for _, (r, *_) in ns["top"])
-    assert ns["replay"].sample == ns["worst"] == int(np.nanargmax(mc.metrics["ndo"]["rms_total_late"]))
-    _pngs_exist([out / "hist_rms_total_late_by_hand.png", out / "driver_scatter.png", *mc.figures,
-                 *ns["replay"].figures])  # fmt: skip
 
 
 def test_gain_sweep(run_notebook):

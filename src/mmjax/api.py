@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from mmjax import reports
-from mmjax.config import ConfigError, ConfigFileError
+from mmjax.config import ConfigError, ConfigFileError, to_toml
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import variant_label
 from mmjax.engine.lock import FolderLocked
@@ -39,7 +39,8 @@ from mmjax.results import (
     WorstCaseResult,
     load,
 )
-from mmjax.store.files import ConfigMismatch, OutputError, ResultsFileError, file_kind
+from mmjax.runtime import VERSION
+from mmjax.store.files import ConfigMismatch, OutputError, ResultsFileError, file_kind, open_results, read_config
 from mmjax.store.montecarlo import merge_mc
 
 Config = Mapping | str | os.PathLike | None
@@ -204,6 +205,42 @@ def repair(path) -> Repair:
     return repair_file(path)
 
 
+def resolved_config(source: Config = None, overrides: Sequence[str] | None = None) -> dict:
+    """The config a run would use: every default filled in, validated (`mmjax config` prints it as TOML).
+
+    `source`: a dict (raw or validated), a TOML path, None (the paper's scenario), or a results file
+    (``.h5``, of any kind) whose stored config is returned as the run that wrote it resolved it;
+    `overrides` (``section.key=value``, as ``--set``) are applied to either, and the result validated again.
+    """
+    if isinstance(source, (str, os.PathLike)) and str(source).lower().endswith((".h5", ".hdf5")):
+        with open_results(source) as f:
+            try:
+                stored = read_config(f.attrs)
+            except ValueError as e:  # JSON that does not decode
+                raise ResultsFileError(f"{source}: its config attribute is not valid JSON ({e})") from None
+        if not overrides:
+            return stored
+        source = stored
+    return resolve_config(source, list(overrides or []))
+
+
+def resolved_config_toml(source: Config = None, overrides: Sequence[str] | None = None) -> str:
+    """`resolved_config` as TOML text (what `mmjax config` prints), headed by a comment naming its source;
+    `tomllib.loads` of it, validated, is that config again (None values, which TOML cannot hold, are left out
+    and filled in again as defaults)."""
+    cfg = resolved_config(source, overrides)
+    what = source if isinstance(source, (str, os.PathLike)) else "a dict" if source else "the paper's scenario"
+    return to_toml(cfg, f"mmjax config of {what}" + "".join(f" --set {x}" for x in overrides or []))
+
+
+def versions() -> dict[str, str]:
+    """The versions of mmjax, JAX and jaxlib (`mmjax --version`)."""
+    import jax
+    import jaxlib
+
+    return {"mmjax": VERSION, "jax": jax.__version__, "jaxlib": jaxlib.__version__}
+
+
 # the errors a user can cause, besides ConfigError: a results folder of another config or in use, an output
 # folder that cannot be written, a file that is not a readable results file of the kind asked for
 __all__ = [
@@ -220,9 +257,12 @@ __all__ = [
     "repair",
     "replay",
     "report",
+    "resolved_config",
+    "resolved_config_toml",
     "sensitivity",
     "simulate",
     "sweep",
     "tune",
+    "versions",
     "worst_case",
 ]

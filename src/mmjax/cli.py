@@ -1,5 +1,5 @@
 """Command line: `mmjax simulate | mc | sweep | tune | worst | sensitivity | replay | merge | assemble | repair |
-report`.
+report | config`.
 
 The CLI parses arguments, calls the Python API (`mmjax.api`) and prints. An
 error ends as one line on stderr naming the file, key or argument, never a
@@ -14,6 +14,9 @@ traceback (``--debug`` shows it), with these exit codes:
 ``-v`` / ``-q`` set the log level (`logging`, logger ``mmjax``): progress and
 compile times go there. ``--plugin module.path`` imports a module first (e.g.
 one that calls `mmjax.register_model`); so does every ``mmjax.models`` entry point.
+These global flags go before or after the command's name (``mmjax -q mc CFG`` or
+``mmjax mc CFG -q``); given on both sides, ``-v`` counts and ``--plugin`` collects.
+``--version`` prints the versions of mmjax, JAX and jaxlib.
 """
 
 from __future__ import annotations
@@ -134,16 +137,84 @@ def _cmd_report(args):
         print(f"report:  {p}")
 
 
+def _cmd_config(args):
+    print(api.resolved_config_toml(args.source, args.set), end="")
+
+
+GLOBAL_DEFAULTS = {"plugin": [], "verbose": 0, "quiet": False, "debug": False}
+AFTER = "_after"  # suffix of the dests of the global flags given after the command's name
+
+
+def _global_flags(parser: argparse.ArgumentParser, suffix: str = "") -> None:
+    """-v, -q, --debug, --plugin: on the main parser (suffix "", with defaults) and on each command's
+    (suffix AFTER, defaults suppressed, so that only flags given there appear; `_merge_global` joins them)."""
+
+    def default(name):
+        return argparse.SUPPRESS if suffix else GLOBAL_DEFAULTS[name]
+
+    parser.add_argument(
+        "--plugin",
+        action="append",
+        default=default("plugin"),
+        dest="plugin" + suffix,
+        metavar="MODULE",
+        help="import MODULE first (e.g. one that registers a model with mmjax.register_model)",
+    )
+    parser.add_argument(
+        "-v",
+        "--verbose",
+        action="count",
+        default=default("verbose"),
+        dest="verbose" + suffix,
+        help="more log output (-vv: debug)",
+    )
+    parser.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        default=default("quiet"),
+        dest="quiet" + suffix,
+        help="only warnings and errors",
+    )
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        default=default("debug"),
+        dest="debug" + suffix,
+        help="show the traceback of an error",
+    )
+
+
+def _merge_global(args: argparse.Namespace) -> argparse.Namespace:
+    """The global flags given after the command's name added to those given before it."""
+    for name in GLOBAL_DEFAULTS:
+        if hasattr(args, name + AFTER):
+            after = getattr(args, name + AFTER)
+            delattr(args, name + AFTER)
+            before = getattr(args, name)
+            setattr(args, name, before + after if name in ("plugin", "verbose") else before or after)
+    return args
+
+
+def _version() -> str:
+    v = api.versions()
+    return f"mmjax {v['mmjax']} (jax {v['jax']}, jaxlib {v['jaxlib']})"
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The parser. Its namespace keeps the global flags given after the command's name apart (``*_after``);
+    `parse_args` joins them to those given before."""
     p = argparse.ArgumentParser(prog="mmjax", description=__doc__.splitlines()[0],
                                 epilog="exit codes: 0 done, 2 usage or config error, 3 unreadable or wrong input "
                                 "file, 4 run failed, 130 interrupted")  # fmt: skip
-    p.add_argument("--plugin", action="append", default=[], metavar="MODULE",
-                   help="import MODULE first (e.g. one that registers a model with mmjax.register_model)")  # fmt: skip
-    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
-    p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
-    p.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    p.add_argument("--version", action="version", version=_version(), help="print the versions of mmjax, JAX, jaxlib")
+    _global_flags(p)
+    common = argparse.ArgumentParser(add_help=False)
+    _global_flags(common, AFTER)
     sub = p.add_subparsers(dest="command", required=True)
+
+    def command(name, **kwargs):  # every command takes the global flags after its name, too
+        return sub.add_parser(name, parents=[common], **kwargs)
 
     def overrides(s):
         s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
@@ -152,12 +223,12 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--overwrite", action="store_true",
                        help="replace results of another config in the output folder (else refused)")  # fmt: skip
 
-    s = sub.add_parser("simulate", help="one scenario (the paper's by default), HDF5 + Fig. 2–4")
+    s = command("simulate", help="one scenario (the paper's by default), HDF5 + Fig. 2–4")
     s.add_argument("--config", help="TOML config (default: the paper's scenario)")
     overrides(s)
     s.set_defaults(func=_cmd_simulate)
 
-    s = sub.add_parser("mc", help="Monte Carlo robustness run (resumable), per-sample metrics to HDF5")
+    s = command("mc", help="Monte Carlo robustness run (resumable), per-sample metrics to HDF5")
     s.add_argument("config", help="TOML config with [uncertainty] and [mc] sections")
     s.add_argument("--samples", type=_positive, help="number of samples (overrides mc.samples)")
     s.add_argument("--shard", type=_shard, default=(0, 1), metavar="RANK/WORLD|auto",
@@ -167,55 +238,55 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(s)
     s.set_defaults(func=_cmd_mc)
 
-    s = sub.add_parser("sweep", help="gain / uncertainty sweep (grid, random, Latin hypercube), resumable, heatmaps")
+    s = command("sweep", help="gain / uncertainty sweep (grid, random, Latin hypercube), resumable, heatmaps")
     s.add_argument("config", help="TOML config with a [sweep] section (see sweeps/sweep_*.toml)")
     s.add_argument("--samples", type=_positive, help="Monte Carlo samples per design point (overrides mc.samples)")
     overrides(s)
     s.set_defaults(func=_cmd_sweep)
 
-    s = sub.add_parser("tune", help="gradient tuning of c1, k, L0 (h, eta, phi) through the rollout (optax)")
+    s = command("tune", help="gradient tuning of c1, k, L0 (h, eta, phi) through the rollout (optax)")
     s.add_argument("config", help="TOML config with [uncertainty] and [tune] sections (see sweeps/tune_*.toml)")
     overrides(s)
     s.set_defaults(func=_cmd_tune)
 
-    s = sub.add_parser("worst", help="worst case in the uncertainty box: multi-start gradient ascent (resumable)")
+    s = command("worst", help="worst case in the uncertainty box: multi-start gradient ascent (resumable)")
     s.add_argument("config", help="TOML config with [uncertainty] (and optionally [worst]; see sweeps/worst_*.toml)")
     overrides(s)
     s.set_defaults(func=_cmd_worst)
 
-    s = sub.add_parser("sensitivity",
-                       help="sensitivity: correlations of an mc.h5, or Sobol + gradients of a config")  # fmt: skip
+    s = command("sensitivity",
+                help="sensitivity: correlations of an mc.h5, or Sobol + gradients of a config")  # fmt: skip
     s.add_argument("source", help="mc.h5 results file, or a TOML config with [uncertainty] (and [sensitivity])")
     overrides(s)
     s.set_defaults(func=_cmd_sensitivity)
 
-    s = sub.add_parser("replay", help="re-simulate one Monte Carlo sample with full trajectories")
+    s = command("replay", help="re-simulate one Monte Carlo sample with full trajectories")
     s.add_argument("results", help="mc.h5 results file")
     s.add_argument("--sample", type=int, required=True, help="sample index")
     s.add_argument("--variant", help="observer variant (default: the first of the run)")
     s.add_argument("--out", help="figure folder (default next to the results file)")
     s.set_defaults(func=_cmd_replay)
 
-    s = sub.add_parser("merge", help="join the results files of --shard runs into one")
+    s = command("merge", help="join the results files of --shard runs into one")
     s.add_argument("parts", nargs="+", help="mc.h5 files of the shards")
     s.add_argument("--out", required=True, help="merged results file (.h5; never one of the parts)")
     s.add_argument("--allow-partial", action="store_true",
                    help="write the file although some chunks are in none of the parts (it says so)")  # fmt: skip
     s.set_defaults(func=_cmd_merge)
 
-    s = sub.add_parser("assemble", help="write mc.h5 of a folder from the chunks its shards left (no compile)")
+    s = command("assemble", help="write mc.h5 of a folder from the chunks its shards left (no compile)")
     s.add_argument("folder", help="the --out folder the shards of one Monte Carlo run shared")
     s.add_argument("--allow-partial", action="store_true",
                    help="write the file although some chunks are missing (it says so)")  # fmt: skip
     s.set_defaults(func=_cmd_assemble)
 
-    s = sub.add_parser("repair", help="rebuild the draws that mmjax 0.1.0 stored in the wrong rows of an mc.h5, "
-                       "in place (the rows that were right stay bit for bit)")  # fmt: skip
+    s = command("repair", help="rebuild the draws that mmjax 0.1.0 stored in the wrong rows of an mc.h5, "
+                "in place (the rows that were right stay bit for bit)")  # fmt: skip
     s.add_argument("results", nargs="+", help="mc.h5 files")
     s.set_defaults(func=_cmd_repair)
 
-    s = sub.add_parser("report", help="report.html, report.pdf, figures and tables from any results file "
-                       "(simulate, mc, sweep, tune, worst, sensitivity)")  # fmt: skip
+    s = command("report", help="report.html, report.pdf, figures and tables from any results file "
+                "(simulate, mc, sweep, tune, worst, sensitivity)")  # fmt: skip
     s.add_argument("results", help="a results file (.h5)")
     s.add_argument("--out", help="output folder (default next to the results file)")
     s.add_argument("--format", default="html,pdf,md", metavar="html,pdf,md",
@@ -223,6 +294,25 @@ def build_parser() -> argparse.ArgumentParser:
                    "markdown tables (default: all)")  # fmt: skip
     s.add_argument("--dpi", type=float, help="resolution of the PNG figures (default 130; e.g. 60 for small ones)")
     s.set_defaults(func=_cmd_report)
+
+    s = command(
+        "config",
+        help="print the resolved config (every default filled in, validated) as TOML, or the config stored in a "
+        "results file",
+    )
+    s.add_argument(
+        "source",
+        nargs="?",
+        help="TOML config, or a results file (.h5) to take the config of its run from (default: the paper's scenario)",
+    )
+    s.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        default=[],
+        help="override a config value, e.g. controller.c1=8 (then validated again)",
+    )
+    s.set_defaults(func=_cmd_config)
     return p
 
 
@@ -252,8 +342,13 @@ def _logging(args) -> None:
     log.propagate = False
 
 
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line parsed, the global flags given before and after the command's name joined."""
+    return _merge_global(build_parser().parse_args(argv))
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     _logging(args)
 
     def fail(code: int, message: str) -> int:

@@ -2,8 +2,9 @@
 
 ``nb = mmjax.notebook.setup("02_monte_carlo_robustness", PRESETS)`` picks the preset named by
 ``MMJAX_NOTEBOOK_SIZE`` ("default" unless set), finds the repository (the folder holding
-``sweeps/``) from the working directory, and makes ``$MMJAX_NOTEBOOK_OUT/<name>`` (default
-``results/notebooks/<name>``). `show(paths)` displays PNG files inline in Jupyter and prints their
+``sweeps/``) from the working directory, or else the installed package (whose ``sweeps/`` holds the
+ready configs), and makes ``$MMJAX_NOTEBOOK_OUT/<name>`` (default ``results/notebooks/<name>`` in the
+repository or the working directory). `show(paths)` displays PNG files inline in Jupyter and prints their
 paths in a plain Python run.
 """
 
@@ -21,7 +22,8 @@ OUT_VARIABLE = "MMJAX_NOTEBOOK_OUT"
 
 @dataclasses.dataclass(frozen=True)
 class Notebook:
-    """size: the preset's name; preset: its values; root: the repository; out: this notebook's output folder."""
+    """size: the preset's name; preset: its values; root: the repository (or the installed package), whose
+    ``sweeps/`` holds the ready configs; out: this notebook's output folder."""
 
     size: str
     preset: dict
@@ -35,8 +37,9 @@ def setup(name: str, presets: dict) -> Notebook:
     if size not in presets:
         raise ValueError(f"{SIZE_VARIABLE}={size!r}: allowed: {', '.join(presets)}")
     cwd = Path.cwd()
-    root = next((p for p in (cwd, *cwd.parents) if (p / "sweeps").is_dir()), cwd)
-    out = Path(os.environ.get(OUT_VARIABLE, root / "results" / "notebooks")) / name
+    checkout = next((p for p in (cwd, *cwd.parents) if (p / "sweeps").is_dir()), None)
+    root = checkout or Path(__file__).parent  # outside a checkout: the installed package (its sweeps/)
+    out = Path(os.environ.get(OUT_VARIABLE, (checkout or cwd) / "results" / "notebooks")) / name
     out.mkdir(parents=True, exist_ok=True)
     print(f"size {size!r}: {presets[size]}; outputs in {out}")
     return Notebook(size, presets[size], root, out)

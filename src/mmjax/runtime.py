@@ -196,17 +196,27 @@ def now() -> str:
 
 # what `provenance` records (results files add end_time; merged files merged_from and partial)
 PROVENANCE_KEYS = ("mmjax_version", "jax_version", "jaxlib_version", "numpy_version", "optax_version", "h5py_version",
-                   "python_version", "platform", "git_commit", "devices", "xla_flags", "jax_enable_x64", "seed",
-                   "start_time")  # fmt: skip
+                   "scipy_version", "salib_version", "matplotlib_version", "python_version", "platform", "git_commit",
+                   "devices", "xla_flags", "jax_enable_x64", "seed", "start_time")  # fmt: skip
 
 
 def provenance(seed: int | None = None) -> dict:
-    """Versions of mmjax, jax, jaxlib, numpy, optax, h5py, python; git commit; devices; XLA flags; x64."""
+    """Versions of mmjax, jax, jaxlib, numpy, optax, h5py, scipy, SALib, matplotlib, python; git commit;
+    devices; XLA flags; x64. scipy, SALib and matplotlib are read from their installed metadata (not
+    imported: "not installed" if absent)."""
+    from importlib import metadata
+
     import h5py
     import jax
     import jaxlib
     import numpy
     import optax
+
+    def installed(dist: str) -> str:
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return "not installed"
 
     return {
         "mmjax_version": VERSION,
@@ -215,6 +225,9 @@ def provenance(seed: int | None = None) -> dict:
         "numpy_version": numpy.__version__,
         "optax_version": optax.__version__,
         "h5py_version": h5py.__version__,
+        "scipy_version": installed("scipy"),
+        "salib_version": installed("SALib"),
+        "matplotlib_version": installed("matplotlib"),
         "python_version": platform.python_version(),
         "platform": platform.platform(),
         "git_commit": _git_commit(),

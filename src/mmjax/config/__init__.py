@@ -14,6 +14,7 @@ from mmjax.config.loading import (
     to_json,
     to_toml,
 )
+from mmjax.config.ready import config_path, ready_configs
 from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count, window_steps
 from mmjax.config.validation import SECTIONS, validate
 
@@ -25,10 +26,12 @@ __all__ = [
     "apply_overrides",
     "check_value",
     "config_hash",
+    "config_path",
     "default_config",
     "differences",
     "from_json",
     "load_config",
+    "ready_configs",
     "step_count",
     "to_json",
     "to_toml",

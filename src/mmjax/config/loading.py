@@ -6,6 +6,7 @@ import copy
 import hashlib
 import json
 import math
+import numbers
 import tomllib
 from collections.abc import Mapping
 
@@ -111,39 +112,93 @@ def from_json(text: str) -> dict:
     return dec(json.loads(text))
 
 
+_BARE_KEY = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_-")
+_ESCAPES = {"\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r", '"': '\\"', "\\": "\\\\"}
+_INT64 = (-(2**63), 2**63 - 1)
+
+
+def _toml_string(s: str) -> str:
+    """A TOML 1.0 basic string: backslash, quote and control characters escaped (the rest as is, UTF-8)."""
+    out = []
+    for c in s:
+        if c in _ESCAPES:
+            out.append(_ESCAPES[c])
+        elif c < " " or c == "\x7f":
+            out.append(f"\\u{ord(c):04X}")
+        else:
+            out.append(c)
+    return '"' + "".join(out) + '"'
+
+
+def _toml_key(k) -> str:
+    if not isinstance(k, str):
+        raise TypeError(f"cannot write the key {k!r} as TOML: keys are strings")
+    return k if k and set(k) <= _BARE_KEY else _toml_string(k)
+
+
+def _is_table_array(v) -> bool:
+    """A non-empty list of dicts: written as ``[[name]]`` sections."""
+    return isinstance(v, (list, tuple)) and bool(v) and all(isinstance(x, Mapping) for x in v)
+
+
 def _toml_value(v) -> str:
+    """One value on one line: scalars, arrays and inline tables ({ a = 1 }); None has no TOML form."""
     if isinstance(v, bool):
         return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
+    if isinstance(v, numbers.Integral):
+        if not _INT64[0] <= int(v) <= _INT64[1]:
+            raise ValueError(f"cannot write the integer {v} as TOML: outside the 64-bit range")
+        return str(int(v))
+    if isinstance(v, numbers.Real):
+        v = float(v)
+        if math.isnan(v):
+            return "nan"
         if math.isinf(v):
             return "inf" if v > 0 else "-inf"
-        return repr(v)
+        return repr(v)  # always with a '.' or an exponent: 1.0, 1e-05, 1e+300
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return _toml_string(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        items = [f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items() if x is not None]
+        return "{ " + ", ".join(items) + " }" if items else "{}"
     raise TypeError(f"cannot write {type(v).__name__} {v!r} as TOML")
 
 
-def to_toml(cfg: dict, header: str = "") -> str:
-    """A config dict (tables of numbers, strings, booleans, lists and sub-tables) as TOML text.
+def _comment(line: str) -> str:
+    """A comment line: control characters (which TOML refuses in comments) written as \\uXXXX."""
+    return "# " + "".join(f"\\u{ord(c):04X}" if (c < " " and c != "\t") or c == "\x7f" else c for c in line)
 
-    None values are left out (TOML has no null). tomllib reads TOML but does not write it; the
-    subset needed here is small enough not to add a dependency for it.
+
+def to_toml(cfg: Mapping, header: str = "") -> str:
+    """A config dict as TOML 1.0 text that `tomllib` reads back to the same dict.
+
+    Tables become ``[a.b]`` sections, lists of tables ``[[a.b]]`` sections (their sub-tables
+    ``[a.b.c]`` after each), other values ``key = value`` lines: strings escaped, floats with
+    inf / nan, lists (dicts inside them as inline tables). Keys that are not bare are quoted.
+    None values are left out (TOML has no null). `header`: comment lines on top. tomllib reads
+    TOML but does not write it; the subset needed here is small enough not to add a dependency.
     """
-    lines = [f"# {x}" for x in header.splitlines()] if header else []
+    lines = [_comment(x) for x in header.splitlines()] if header else []
 
-    def table(name, d):
-        scalars = {k: v for k, v in d.items() if not isinstance(v, dict) and v is not None}
-        subs = {k: v for k, v in d.items() if isinstance(v, dict)}
-        if name and (scalars or not subs):
+    def table(path: tuple[str, ...], d: Mapping, array_item: bool = False) -> None:
+        values = {k: v for k, v in d.items() if v is not None and not isinstance(v, Mapping) and not _is_table_array(v)}
+        subs = {k: v for k, v in d.items() if isinstance(v, Mapping) or _is_table_array(v)}
+        name = ".".join(path)
+        if array_item:
+            lines.extend(["", f"[[{name}]]"])
+        elif path and (values or not subs):  # a table of sub-tables alone is implied by their headers
             lines.extend(["", f"[{name}]"])
-        for k, v in scalars.items():
-            lines.append(f"{k} = {_toml_value(v)}")
+        for k, v in values.items():
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
         for k, v in subs.items():
-            table(f"{name}.{k}" if name else k, v)
+            sub = (*path, _toml_key(k))
+            if isinstance(v, Mapping):
+                table(sub, v)
+            else:
+                for item in v:
+                    table(sub, item, array_item=True)
 
-    table("", cfg)
+    table((), cfg)
     return "\n".join(lines).lstrip("\n") + "\n"

@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import os
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import jax
@@ -41,14 +40,15 @@ def validate(raw: Mapping | None = None) -> dict:
 
 
 def resolve_config(cfg: Mapping | str | os.PathLike | None = None, overrides: list[str] | None = None) -> dict:
-    """A validated config from a dict (raw or validated), a TOML path or None (the paper's scenario).
+    """A validated config from a dict (raw or validated), a TOML path (or a ready config's name, see
+    `mmjax.config.ready`) or None (the paper's scenario).
 
     overrides: ``section.key=value`` strings applied before validation (as ``--set``).
     """
     if cfg is None:
         raw: Mapping = {}
     elif isinstance(cfg, (str, os.PathLike)):
-        raw = config_lib.load_config(Path(cfg))
+        raw = config_lib.load_config(config_lib.config_path(cfg))  # a file, or a ready config's name
     elif isinstance(cfg, Mapping):
         raw = cfg
     else:

@@ -1,4 +1,4 @@
-"""Figures and tables from results files (host side: matplotlib Agg, NumPy, SciPy).
+"""Figures and tables from results files (host side: matplotlib figures without pyplot, NumPy, SciPy).
 
 `report(path, out_dir, formats)` draws the report of any results file (simulate, Monte
 Carlo, sweep, tune, worst case, sensitivity) from the file alone: figures (PNG), markdown tables, ``report.html``

@@ -11,25 +11,21 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.colors import LogNorm, Normalize
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from matplotlib.transforms import offset_copy
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import LogNorm, Normalize  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
-from matplotlib.transforms import offset_copy  # noqa: E402
-
-from mmjax.analysis.sweep import best_over_gains, design_best  # noqa: E402
-from mmjax.config.design import point_tables  # noqa: E402
-from mmjax.config.sweep import Axis  # noqa: E402
-from mmjax.domain import stability  # noqa: E402
-from mmjax.domain.catalog import GAIN_NAMES  # noqa: E402
-from mmjax.domain.choices import variant_label  # noqa: E402
-from mmjax.domain.specs import FailureSpec, Statistic  # noqa: E402
-from mmjax.reports.style import conditions_caption, save_figure  # noqa: E402
-from mmjax.reports.sweep_common import (  # noqa: E402
+from mmjax.analysis.sweep import best_over_gains, design_best
+from mmjax.config.design import point_tables
+from mmjax.config.sweep import Axis
+from mmjax.domain import stability
+from mmjax.domain.catalog import GAIN_NAMES
+from mmjax.domain.choices import variant_label
+from mmjax.domain.specs import FailureSpec, Statistic
+from mmjax.reports.style import conditions_caption, new_figure, save_figure
+from mmjax.reports.sweep_common import (
     as_sweep,
     best_grid_index,
     config_value,
@@ -38,7 +34,7 @@ from mmjax.reports.sweep_common import (  # noqa: E402
     held_text,
     statistic_title,
 )
-from mmjax.store.sweep import SweepData  # noqa: E402
+from mmjax.store.sweep import SweepData
 
 CMAP = "YlOrRd"  # light = good, dark red = bad (every statistic: bigger is worse)
 SPEC_COLOR = "#1a9850"  # the failure-spec contour (green: it reads apart from the colour map)
@@ -195,7 +191,8 @@ def heatmap(
     cx_, cy_ = (_GridCoord(ax_x), _GridCoord(ax_y)) if grid else (_ValueCoord(ax_x), _ValueCoord(ax_y))
     n_col = len(variants)
     width = max(5.8 * n_col + 0.6, 7.0)
-    fig, axs = plt.subplots(1, n_col, figsize=(width, 5.4), squeeze=False)
+    fig = new_figure((width, 5.4))
+    axs = fig.subplots(1, n_col, squeeze=False)
     axs = axs[0]
     # the star marks the best point of the statistic shown (ties of a failure probability broken by the
     # configured statistic, or p95(rms_total_late))

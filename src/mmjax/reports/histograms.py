@@ -1,4 +1,4 @@
-"""Robustness histograms and percentile tables of Monte Carlo runs (host side, matplotlib Agg).
+"""Robustness histograms and percentile tables of Monte Carlo runs (host side; matplotlib figures, no pyplot).
 
 Every function takes ``runs``: a dict ``label -> metrics`` (e.g.
 ``{"SMC + NDO": m1, "SMC alone": m2}``), each metrics dict as in `mmjax.stats`
@@ -13,13 +13,9 @@ import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mmjax.analysis.failure import clopper_pearson  # noqa: E402
+from mmjax.analysis.failure import clopper_pearson
 from mmjax.analysis.statistics import (
     Channels,
     Units,
@@ -28,9 +24,9 @@ from mmjax.analysis.statistics import (
     summarize,
     summarize_column,
     unit_of,
-)  # noqa: E402
-from mmjax.domain.catalog import METRIC_INFO  # noqa: E402
-from mmjax.reports.style import add_caption, run_colors, save_figure  # noqa: E402
+)
+from mmjax.domain.catalog import METRIC_INFO
+from mmjax.reports.style import add_caption, new_figure, run_colors, save_figure
 
 ROW_HEIGHT = 3.2  # inches per panel row
 FIG_WIDTH = 10.0
@@ -246,13 +242,8 @@ def robustness_histograms(
             panels += [(ch, j, d, part) for ch, j, d in _panels(runs, part, channels)]
         n_max = max(v.size for _, _, d, _ in panels for v in d.values())
         nb = n_bins or int(np.clip(np.sqrt(n_max), 10, 60))
-        fig, axes = plt.subplots(
-            len(panels),
-            2,
-            figsize=(FIG_WIDTH, ROW_HEIGHT * len(panels)),
-            gridspec_kw=dict(width_ratios=[2.5, 1.0]),
-            squeeze=False,
-        )
+        fig = new_figure((FIG_WIDTH, ROW_HEIGHT * len(panels)))
+        axes = fig.subplots(len(panels), 2, gridspec_kw=dict(width_ratios=[2.5, 1.0]), squeeze=False)
         desc = METRIC_INFO.get(name, ("", name))[1]
         for row, (ch, j, data, metric) in enumerate(panels):
             label = metric if ch is None else f"{metric}[{ch}]"

@@ -12,17 +12,13 @@ import csv
 import textwrap
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mmjax.analysis.margins import robustness_margin  # noqa: E402
-from mmjax.domain.choices import variant_label  # noqa: E402
-from mmjax.reports.style import add_caption, conditions_caption, run_colors, save_figure  # noqa: E402
-from mmjax.reports.sweep_common import best_grid_index, format_value, held_text, lines_along  # noqa: E402
-from mmjax.store.sweep import SweepData  # noqa: E402
+from mmjax.analysis.margins import robustness_margin
+from mmjax.domain.choices import variant_label
+from mmjax.reports.style import add_caption, conditions_caption, new_figure, run_colors, save_figure
+from mmjax.reports.sweep_common import best_grid_index, format_value, held_text, lines_along
+from mmjax.store.sweep import SweepData
 
 
 def margin_rows(data: SweepData) -> list[dict]:
@@ -90,7 +86,8 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
     keys = [a.key for a in d.axes]
     ax_a = d.axes[keys.index(against)]
     sc = d.axes[keys.index(scale)]
-    fig, ax = plt.subplots(figsize=(7.2, 4.8))
+    fig = new_figure((7.2, 4.8))
+    ax = fig.subplots()
     colors = run_colors([variant_label(v) for v in data.variants])
     drawn = False
     nones = []
@@ -126,7 +123,6 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
             )
         drawn = True
     if not drawn:
-        plt.close(fig)
         return None
     if ax_a.scale == "log":
         ax.set_xscale("log")

@@ -6,14 +6,11 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
-import matplotlib
+from matplotlib.backends.backend_pdf import PdfPages
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
-
-from mmjax.reports.document import Document, Table  # noqa: E402
-from mmjax.store.files import atomic_file  # noqa: E402
+from mmjax.reports.document import Document, Table
+from mmjax.store.files import atomic_file
 
 PAGE = (8.27, 11.69)  # A4 portrait, inches
 LINES_PER_PAGE = 100
@@ -58,11 +55,10 @@ def write_pdf(doc: Document, figures: list, path) -> Path:
     lines = text_lines(doc)
     with atomic_file(path) as tmp, PdfPages(tmp) as pdf:
         for i in range(0, len(lines), LINES_PER_PAGE):
-            fig = plt.figure(figsize=PAGE)
+            fig = Figure(figsize=PAGE)
             chunk = [x if len(x) <= WIDTH else x[: WIDTH - 1] + "…" for x in lines[i : i + LINES_PER_PAGE]]
             fig.text(0.05, 0.97, "\n".join(chunk), family="monospace", fontsize=6.2, va="top", ha="left")
             pdf.savefig(fig)
-            plt.close(fig)
         for fig in figures:
             pdf.savefig(fig)
     return path

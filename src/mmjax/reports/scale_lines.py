@@ -12,20 +12,17 @@ import textwrap
 import warnings
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib import colormaps
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mmjax.analysis.margins import robustness_margin  # noqa: E402
-from mmjax.config.sweep import Axis  # noqa: E402
-from mmjax.domain.catalog import STATISTICS  # noqa: E402
-from mmjax.domain.choices import variant_label  # noqa: E402
-from mmjax.domain.specs import FailureSpec, Statistic  # noqa: E402
-from mmjax.reports.margins import margin_text  # noqa: E402
-from mmjax.reports.style import add_caption, conditions_caption, run_colors, save_figure  # noqa: E402
-from mmjax.reports.sweep_common import (  # noqa: E402
+from mmjax.analysis.margins import robustness_margin
+from mmjax.config.sweep import Axis
+from mmjax.domain.catalog import STATISTICS
+from mmjax.domain.choices import variant_label
+from mmjax.domain.specs import FailureSpec, Statistic
+from mmjax.reports.margins import margin_text
+from mmjax.reports.style import add_caption, conditions_caption, new_figure, run_colors, save_figure
+from mmjax.reports.sweep_common import (
     as_sweep,
     best_grid_index,
     figure_path,
@@ -33,7 +30,7 @@ from mmjax.reports.sweep_common import (  # noqa: E402
     lines_along,
     statistic_title,
 )
-from mmjax.store.sweep import SweepData  # noqa: E402
+from mmjax.store.sweep import SweepData
 
 DODGE = 0.008  # between the error bars of neighbouring lines, as a fraction of the axis range
 
@@ -112,9 +109,10 @@ def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statisti
         lines = keep
     x = np.asarray(a.values) * a.display_factor
     width = max(5.4 * len(variants) + 0.4, 7.5)
-    fig, axs = plt.subplots(2, len(variants), figsize=(width, 7.0), squeeze=False, sharex=True)
+    fig = new_figure((width, 7.0))
+    axs = fig.subplots(2, len(variants), squeeze=False, sharex=True)
     many = len(lines) > 1  # several lines: intervals as error bars side by side, not overlaid bands
-    colors = plt.cm.viridis(np.linspace(0.05, 0.85, len(lines))) if len(lines) > 1 else [None]
+    colors = colormaps["viridis"](np.linspace(0.05, 0.85, len(lines))) if len(lines) > 1 else [None]
     spec = FailureSpec.parse(cfg["mc"]["failure"], channels=data.channels)
     for col, v in enumerate(variants):
         top, bot = axs[0, col], axs[1, col]
@@ -184,7 +182,8 @@ def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statisti
 
 def gain_lines(data: SweepData, a: Axis, out, stats) -> Path:
     """A one-axis gain sweep: each statistic against the gain, one line per variant."""
-    fig, axs = plt.subplots(len(stats), 1, figsize=(6.4, 2.6 * len(stats)), sharex=True, squeeze=False)
+    fig = new_figure((6.4, 2.6 * len(stats)))
+    axs = fig.subplots(len(stats), 1, sharex=True, squeeze=False)
     colors = run_colors([variant_label(v) for v in data.variants])
     x = np.asarray(a.values) * a.display_factor
     for ax, s in zip(axs[:, 0], stats, strict=True):

@@ -4,15 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder  # noqa: E402
-from mmjax.reports.style import save_figure  # noqa: E402
-from mmjax.store.sensitivity import SensitivityData, read_sensitivity  # noqa: E402
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
+from mmjax.reports.style import new_figure, save_figure
+from mmjax.store.sensitivity import SensitivityData, read_sensitivity
 
 TORNADO_MEASURE = "spearman"
 
@@ -34,7 +30,8 @@ def tornado_figure(data: SensitivityData, path, measure: str = TORNADO_MEASURE, 
     """Horizontal bars of `measure` (and PRCC beside it) of the main output against its top inputs, with intervals."""
     out = main_output(data)
     idx = ranked_inputs(data, out, measure, top)[::-1]
-    fig, ax = plt.subplots(figsize=(8, 0.35 * len(idx) + 1.5))
+    fig = new_figure((8, 0.35 * len(idx) + 1.5))
+    ax = fig.subplots()
     y = np.arange(len(idx))
     for m, off, color in ((measure, 0.18, "C0"), ("prcc", -0.18, "C1")):
         c = data.correlation[m]
@@ -60,7 +57,8 @@ def scatter_matrix_figure(data: SensitivityData, path, top: int = 4) -> Path:
     cols = [data.X[:, i] for i in idx] + [data.Y[:, out]]
     labels = [data.inputs[i] for i in idx] + [data.outputs[out]]
     k = len(cols)
-    fig, axes = plt.subplots(k, k, figsize=(2.2 * k, 2.2 * k), squeeze=False)
+    fig = new_figure((2.2 * k, 2.2 * k))
+    axes = fig.subplots(k, k, squeeze=False)
     for r in range(k):
         for c in range(k):
             ax = axes[r, c]
@@ -81,7 +79,8 @@ def scatter_matrix_figure(data: SensitivityData, path, top: int = 4) -> Path:
 def sobol_figure(data: SensitivityData, path, top: int = 15) -> Path:
     """First-order and total Sobol indices with their intervals, per target (top inputs by total index)."""
     targets = data.sobol_targets
-    fig, axes = plt.subplots(len(targets), 1, figsize=(9, 3.2 * len(targets)), squeeze=False)
+    fig = new_figure((9, 3.2 * len(targets)))
+    axes = fig.subplots(len(targets), 1, squeeze=False)
     for t, ax in enumerate(axes[:, 0]):
         ST, STc, S1, S1c = (data.sobol[k][t] for k in ("ST", "ST_conf", "S1", "S1_conf"))
         idx = np.argsort(-np.nan_to_num(ST))[:top]

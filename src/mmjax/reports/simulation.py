@@ -1,21 +1,17 @@
-"""Figures of single simulations, after the paper's Fig. 2–4 (host side, matplotlib Agg)."""
+"""Figures of single simulations, after the paper's Fig. 2–4 (host side; matplotlib figures, no pyplot)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mmjax.analysis.statistics import unit_of  # noqa: E402
-from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, ChannelInfo  # noqa: E402
-from mmjax.domain.choices import ObserverKind, Status, variant_label  # noqa: E402
-from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder  # noqa: E402
-from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, save_figure  # noqa: E402
-from mmjax.store.simulation import read_simulation  # noqa: E402
+from mmjax.analysis.statistics import unit_of
+from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, ChannelInfo
+from mmjax.domain.choices import ObserverKind, Status, variant_label
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
+from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, new_figure, save_figure
+from mmjax.store.simulation import read_simulation
 
 STYLES = {ObserverKind.NDO: dict(color=RUN_COLORS["SMC + NDO"], lw=1.4),
           ObserverKind.NONE: dict(color=RUN_COLORS["SMC alone"], lw=1.1, ls="--")}  # fmt: skip
@@ -35,7 +31,8 @@ def _channel_label(ch: ChannelInfo, i):
 def tracking_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "") -> str:
     """Fig. 2: position tracking (left) and tracking error (right, log |z1|), one row per channel."""
     n = model.n
-    fig, axes = plt.subplots(n, 2, figsize=(12, 2.4 * n + 0.8), sharex=True, squeeze=False)
+    fig = new_figure((12, 2.4 * n + 0.8))
+    axes = fig.subplots(n, 2, sharex=True, squeeze=False)
     first = next(iter(runs.values()))
     t = np.asarray(first["t"])
     for i in range(n):
@@ -71,7 +68,8 @@ def tracking_figure(runs: dict, model: ChannelInfo, path, title: str = "", capti
 def control_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "") -> str:
     """Fig. 3: control input per channel (axis on the bulk of the signal; each run's peak in the legend)."""
     n = model.n
-    fig, axes = plt.subplots(n, 1, figsize=(10.5, 2.2 * n + 0.8), sharex=True, squeeze=False)
+    fig = new_figure((10.5, 2.2 * n + 0.8))
+    axes = fig.subplots(n, 1, sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[i, 0]
         for name, tr in runs.items():
@@ -100,7 +98,8 @@ def control_figure(runs: dict, model: ChannelInfo, path, title: str = "", captio
 def disturbance_figure(run: dict, model: ChannelInfo, path, title: str = "", caption: str = "") -> str:
     """Fig. 4: external disturbance, lumped disturbance and the NDO's estimate."""
     n = model.n
-    fig, axes = plt.subplots(n, 1, figsize=(10.5, 2.2 * n + 0.8), sharex=True, squeeze=False)
+    fig = new_figure((10.5, 2.2 * n + 0.8))
+    axes = fig.subplots(n, 1, sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[i, 0]
         ax.plot(run["t"], run["d"][:, i], color="k", lw=2.2, alpha=0.35, label="external d")
@@ -125,7 +124,7 @@ def path_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: 
     has_d = bool(np.all(np.isfinite(pose_d[:, :2])))
     arm = list(model.arm)
     n_right = len(arm) + (1 if has_d else 0)
-    fig = plt.figure(figsize=(12, max(5.0, 2.0 * n_right + 1.0)))
+    fig = new_figure((12, max(5.0, 2.0 * n_right + 1.0)))
     grid = fig.add_gridspec(max(n_right, 1), 2, width_ratios=(1.15, 1.0))
     ax = fig.add_subplot(grid[:, 0])
     if has_d:

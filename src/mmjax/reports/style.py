@@ -1,5 +1,9 @@
-"""How every report figure looks and is saved: resolution, run colours, the conditions caption, the one
-figure-saving tail (PNG, and vector PDF beside it and into a collected ``report.pdf`` while one is open)."""
+"""How every report figure is made, looks and is saved: new figures, resolution, run colours, the conditions
+caption, the one figure-saving tail (PNG, and vector PDF beside it and into a collected ``report.pdf`` while one
+is open).
+
+Figures are `matplotlib.figure.Figure` objects, made without pyplot: drawing a report selects no backend, registers
+no figure and changes no rcParams, so a user's own pyplot figures (inline in Jupyter) are left as they are."""
 
 from __future__ import annotations
 
@@ -8,10 +12,7 @@ import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.figure import Figure
 
 DPI = 130
 # one colour per usual run in every figure: SMC + NDO blue, SMC alone red (it is the worse one by design);
@@ -19,6 +20,11 @@ DPI = 130
 RUN_COLORS = {"SMC + NDO": "C0", "SMC alone": "C3", "default": "0.45", "tuned": "C2"}
 CYCLE = ["C0", "C3", "C2", "C1", "C4", "C5", "C6", "C8", "C9", "C7"]
 CAPTION_SIZE = 7.5
+
+
+def new_figure(figsize: tuple[float, float]) -> Figure:
+    """A new figure of `figsize` inches (no pyplot: not registered, no backend; `save_figure` writes it)."""
+    return Figure(figsize=figsize)
 
 
 def run_colors(labels: Sequence[str]) -> dict[str, str]:
@@ -81,20 +87,18 @@ _KEPT: list = []  # while `keep_figures` is open: the list its saved figures go 
 @contextlib.contextmanager
 def keep_figures():
     """While open, every `save_figure` also writes a vector PDF beside its PNG and keeps the figure open in
-    the yielded list (for a collected ``report.pdf``, see `mmjax.reports.pdf`); closed on exit."""
+    the yielded list (for a collected ``report.pdf``, see `mmjax.reports.pdf`)."""
     figs: list = []
     _KEPT.append(figs)
     try:
         yield figs
     finally:
         _KEPT.remove(figs)
-        for f in figs:
-            plt.close(f)
 
 
 def save_figure(fig, path, tight: bool = True) -> Path:
     """Lay out, save as PNG at `DPI` (folders made; a vector PDF beside it and a page of the collected
-    report while `keep_figures` is open), close; returns the PNG path."""
+    report while `keep_figures` is open); returns the PNG path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     lines = getattr(fig, "mmjax_caption_lines", 0)
@@ -105,6 +109,4 @@ def save_figure(fig, path, tight: bool = True) -> Path:
     if _KEPT:
         fig.savefig(path.with_suffix(".pdf"))
         _KEPT[-1].append(fig)
-    else:
-        plt.close(fig)
     return path

@@ -4,17 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mmjax.analysis.failure import failure_probability  # noqa: E402
-from mmjax.analysis.statistics import unit_of  # noqa: E402
-from mmjax.domain.catalog import GAIN_NAMES, GAIN_UNITS, STATISTICS  # noqa: E402
-from mmjax.domain.specs import FailureSpec  # noqa: E402
-from mmjax.reports.document import (  # noqa: E402
+from mmjax.analysis.failure import failure_probability
+from mmjax.analysis.statistics import unit_of
+from mmjax.domain.catalog import GAIN_NAMES, GAIN_UNITS, STATISTICS
+from mmjax.domain.specs import FailureSpec
+from mmjax.reports.document import (
     Document,
     Figure,
     Section,
@@ -24,9 +20,9 @@ from mmjax.reports.document import (  # noqa: E402
     provenance,
     report_folder,
 )
-from mmjax.reports.histograms import robustness_histograms, write_percentile_tables  # noqa: E402
-from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, save_figure  # noqa: E402
-from mmjax.store.tune import RUNS, TuneData, read_tune  # noqa: E402
+from mmjax.reports.histograms import robustness_histograms, write_percentile_tables
+from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, new_figure, save_figure
+from mmjax.store.tune import RUNS, TuneData, read_tune
 
 # the base position errors exist for models with a pose only (report_tune keeps the metrics present)
 REPORT_METRICS = ("rms_total_late", "rms_z1_late", "peak_tau", "rms_tau", "chattering", "settling_time",
@@ -40,7 +36,7 @@ def loss_curve_figure(data: TuneData, out_path, caption: str = "") -> Path:
     tuned = list(data.attrs["tuned"])
     channels = list(data.channels.names)
     has_pen = bool(np.any(h["peak_penalty"] > 0))
-    fig = plt.figure(figsize=(12, 4.6))
+    fig = new_figure((12, 4.6))
     grid = fig.add_gridspec(2 if has_pen else 1, 2, height_ratios=(2.2, 1) if has_pen else (1,))
     ax = fig.add_subplot(grid[0, 0])
     axg = fig.add_subplot(grid[:, 1])

@@ -4,21 +4,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder  # noqa: E402
-from mmjax.reports.simulation import simulation_figures  # noqa: E402
-from mmjax.reports.style import save_figure  # noqa: E402
-from mmjax.store.worst import WorstData, read_worst  # noqa: E402
+from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
+from mmjax.reports.simulation import simulation_figures
+from mmjax.reports.style import new_figure, save_figure
+from mmjax.store.worst import WorstData, read_worst
 
 
 def search_figure(data: WorstData, path) -> Path:
     """The target along the ascent for every start (smoothed law), the worst case and the baseline's worst."""
-    fig, (ax, axb) = plt.subplots(1, 2, figsize=(12, 4))
+    fig = new_figure((12, 4))
+    ax, axb = fig.subplots(1, 2)
     v = data.history["value"]
     kinds = data.starts["kind"]
     colors = {"corner": "C0", "sobol": "C2", "random": "C1"}
@@ -47,7 +44,8 @@ def search_figure(data: WorstData, path) -> Path:
 def box_figure(data: WorstData, path) -> Path:
     """Where the worst case lies in the box (0 = lo, 1 = hi), with every start's best point."""
     d = len(data.names)
-    fig, ax = plt.subplots(figsize=(max(6, 0.3 * d + 2), 4))
+    fig = new_figure((max(6, 0.3 * d + 2), 4))
+    ax = fig.subplots()
     x = np.arange(d)
     for u in data.starts["u"]:
         ax.plot(x, u, ".", color="C7", ms=3, alpha=0.5)

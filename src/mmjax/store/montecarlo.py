@@ -225,6 +225,7 @@ def read_mc(path, metric_names=None, draws: bool = True, allow_draws_fault: bool
 # frozen (not the runner's piece rule of today, which may change).
 DRAWS_FAULT_VERSIONS = ("0.1.0",)
 FAULT_PIECE_ROWS, FAULT_MIN_STEPS = 128, 1000
+REPAIRED = "draws_repaired"  # the attribute that records a repair (`rewrite_draws`)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -256,7 +257,7 @@ def draws_fault(attrs) -> DrawsFault | None:
     observer variants and step count; a repaired file records ``draws_repaired``); None when not affected."""
     if attrs.get("kind") != KIND or str(attrs.get("mmjax_version")) not in DRAWS_FAULT_VERSIONS:
         return None
-    if "draws_repaired" in attrs:
+    if REPAIRED in attrs:
         return None
     cfg = read_config(attrs)
     sim = cfg["simulation"]
@@ -274,14 +275,14 @@ def layout_fault(chunk_size: int, n_variants: int, n_steps: int) -> DrawsFault |
 
 def rewrite_draws(path, draws: dict[str, np.ndarray], note: str) -> Path:
     """Replace the ``draws/*`` datasets of `path` with `draws` {name: (N, ...)} and record `note` as its
-    ``draws_repaired`` attribute, atomically: a copy is changed, fsynced and renamed over the file."""
+    `REPAIRED` attribute, atomically: a copy is changed, fsynced and renamed over the file."""
     path = Path(path)
     with atomic_file(path) as tmp:
         shutil.copyfile(path, tmp)
         with h5py.File(tmp, "r+") as f:
             for k, v in draws.items():
                 f[f"draws/{k}"][...] = v
-            f.attrs["draws_repaired"] = note
+            f.attrs[REPAIRED] = note
     return path
 
 
@@ -325,7 +326,8 @@ def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
     var0 = cfg["mc"]["observers"][0]
     schema = ({k: (v.shape[1:], v.dtype) for k, v in first.metrics[var0].items()},
               {k: (v.shape[1:], v.dtype) for k, v in first.draws.items()})  # fmt: skip
-    prov = {k: first.attrs[k] for k in PROVENANCE_KEYS if k in first.attrs}
+    # the shards' provenance; a repaired shard's record goes along (its draws are right: see `draws_fault`)
+    prov = {k: first.attrs[k] for k in (*PROVENANCE_KEYS, REPAIRED) if k in first.attrs}
     prov["merged_from"] = ", ".join(str(p) for p in paths)
     if missing:
         prov["partial"] = f"{len(missing)} of {len(first.chunks_done)} chunks missing"
