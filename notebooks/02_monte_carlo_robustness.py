@@ -38,8 +38,8 @@ import mmjax
 
 PRESETS = {
     # smallest: SMC + NDO only (one compilation fewer); default: both variants over the paper's 10 s
-    "smallest": {"samples": 32, "horizon": 2.0, "transient": 1.0, "chunk_size": 16, "observers": '["ndo"]'},
-    "default": {"samples": 1024, "horizon": 10.0, "transient": 5.0, "chunk_size": 256, "observers": '["ndo", "none"]'},
+    "smallest": {"samples": 32, "horizon": 2.0, "transient": 1.0, "chunk_size": 16, "observers": ["ndo"]},
+    "default": {"samples": 1024, "horizon": 10.0, "transient": 5.0, "chunk_size": 256, "observers": ["ndo", "none"]},
 }
 nb = mmjax.notebook.setup("02_monte_carlo_robustness", PRESETS)  # MMJAX_NOTEBOOK_SIZE picks the preset
 SIZE, P, ROOT, OUT = nb.size, nb.preset, nb.root, nb.out
@@ -51,22 +51,22 @@ CONFIG = ROOT / "sweeps" / "mc_paper_mass20_payload_multisine.toml"
 # %% [markdown]
 # ## Run the batch
 #
-# `mmjax.monte_carlo` takes the TOML config and `--set`-style overrides. It runs SMC + NDO
-# (`"ndo"`) and SMC alone (`"none"`) on the *same* samples, writes `mc.h5` (resumable: rerun
-# this cell after an interruption and it continues), draws the histograms and returns the
-# result read back from the file.
+# `mmjax.monte_carlo` takes the TOML config and overrides (a dict of Python values, or
+# `--set`-style strings). It runs SMC + NDO (`"ndo"`) and SMC alone (`"none"`) on the *same*
+# samples, writes `mc.h5` (resumable: rerun this cell after an interruption and it continues),
+# draws the histograms and returns the result read back from the file; a bar shows its progress.
 
 # %%
 mc = mmjax.monte_carlo(
     CONFIG,
     samples=P["samples"],
     out=OUT / "mc",
-    overrides=[
-        f"simulation.horizon={P['horizon']}",
-        f"simulation.transient={P['transient']}",
-        f"mc.chunk_size={P['chunk_size']}",
-        f"mc.observers={P['observers']}",
-    ],
+    overrides={
+        "simulation.horizon": P["horizon"],
+        "simulation.transient": P["transient"],
+        "mc.chunk_size": P["chunk_size"],
+        "mc.observers": P["observers"],
+    },
 )
 print(mc.summary())
 print(mc.times.text())

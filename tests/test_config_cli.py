@@ -286,3 +286,17 @@ def test_provenance_records_scipy_salib_matplotlib_and_old_files_still_load(cli_
             del f.attrs[key]
     result = mmjax.load(old)
     assert not set(new) & set(result.provenance) and result.provenance["jax_version"] == jax.__version__
+
+
+def test_overrides_as_a_dict_of_python_values_equal_the_strings():
+    from mmjax.api import resolved_config
+
+    given = resolved_config(None, {"controller.c1": 8, "mc.observers": ["ndo"], "observer": "none"})
+    assert given == resolved_config(None, ["controller.c1=8", 'mc.observers=["ndo"]', "observer=none"])
+    assert given["mc"]["observers"] == ["ndo"] and given["observer"]["kind"] == "none"
+    with pytest.raises(ConfigError, match=r"overrides: expected a list .*; write \['controller.c1=8'\]"):
+        resolved_config(None, "controller.c1=8")
+    with pytest.raises(ConfigError, match=r"controller.c9: unknown key"):
+        resolved_config(None, {"controller.c9": 1})
+    with pytest.raises(ConfigError, match=r"overrides\['controller..c1'\]: expected section.key=value with a non-emp"):
+        resolved_config(None, {"controller..c1": 1})

@@ -99,7 +99,8 @@ def _pngs_exist(paths):
 
 def test_monte_carlo_notebook_in_a_jupyter_kernel_shows_its_own_pyplot_figures(tmp_path, monkeypatch):
     """Notebook 02 at its smallest size in a python3 kernel: the cells that end in ``plt.show()`` (drawn
-    after ``import mmjax``) display a PNG, and its numbers are what the notebook says they are."""
+    after ``import mmjax``) display a PNG, the Monte Carlo cell shows a progress bar, and its numbers are
+    what the notebook says they are."""
     monkeypatch.setenv("MMJAX_NOTEBOOK_SIZE", "smallest")
     monkeypatch.setenv("MMJAX_NOTEBOOK_OUT", str(tmp_path))
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's own default: inline figures
@@ -116,6 +117,9 @@ def test_monte_carlo_notebook_in_a_jupyter_kernel_shows_its_own_pyplot_figures(t
         kinds = [(o.output_type, sorted(o.get("data", {}))) for o in c.outputs]
         assert any(t == "display_data" and "image/png" in d for t, d in kinds), (c.source[-200:], kinds)
 
+    (run,) = [c for c in nb.cells if c.cell_type == "code" and "mmjax.monte_carlo(" in c.source]
+    stderr = "".join(o.get("text", "") for o in run.outputs if o.get("name") == "stderr")
+    assert "mc mc_paper_mass20_payload_multisine" in stderr and "32.0/32 samples" in stderr, stderr[-500:]  # its bar
     stdout = "".join(o.get("text", "") for o in nb.cells[-1].outputs if o.output_type == "stream")
     f = _facts(stdout, "NB02")
     out = tmp_path / "02_monte_carlo_robustness"

@@ -79,7 +79,10 @@ def reference_run(cfg, tmp_path_factory):
 
 
 def test_samples_draw_what_the_config_says(cfg, reference_run):
-    _, data = reference_run
+    res, data = reference_run
+    text = repr(res)  # the summary, not the arrays
+    assert text.startswith(f"<MonteCarloResult {res.path}>\n") and "P(rms_total_late > 1e-3)" in text
+    assert "array(" not in text and len(text) < 2000
     d = data.draws
     assert data.complete and len(d["payload"]) == 40
     assert np.all((d["payload"] >= 0) & (d["payload"] <= 1))

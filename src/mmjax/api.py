@@ -1,7 +1,8 @@
 """The Python API, which the CLI stands on: one function per job, each returning a result object.
 
 ``config`` is a dict (raw or validated), a TOML path, or None for the paper's
-scenario; ``overrides`` are ``section.key=value`` strings (as ``--set``). Bad
+scenario; ``overrides`` are ``section.key=value`` strings (as ``--set``) or a dict of Python values
+(``{"controller.c1": 8, "mc.observers": ["ndo"]}``). Bad
 input raises `mmjax.ConfigError` naming the key, before anything compiles.
 Every job writes its results file under ``out`` (default ``results/<run.name>``),
 draws its report there, and returns the result read back from that file.
@@ -14,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from mmjax import reports
-from mmjax.config import ConfigError, ConfigFileError, to_toml
+from mmjax.config import ConfigError, ConfigFileError, Overrides, override_items, to_toml
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import variant_label
 from mmjax.engine.lock import FolderLocked
@@ -47,19 +48,23 @@ Config = Mapping | str | os.PathLike | None
 JOB_FORMATS = ("html", "md")  # what a job's own report writes (`report` adds report.pdf)
 
 
-def _spec(config: Config, overrides, samples: int | None = None, section: str | None = None) -> RunSpec:
-    extra = list(overrides or [])
+def _spec(config: Config, overrides: Overrides | None, samples: int | None = None,
+          section: str | None = None) -> RunSpec:  # fmt: skip
+    extra = overrides
     if samples is not None:
         if not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
             raise ConfigError(f"samples: expected a positive integer, got {samples!r}")
-        extra.append(f"mc.samples={samples}")
+        if isinstance(overrides, Mapping):
+            extra = {**overrides, "mc.samples": samples}
+        else:
+            extra = [*(overrides or []), f"mc.samples={samples}"]
     cfg = resolve_config(config, extra)
     if section is not None and not cfg.get(section):
         raise ConfigError(f"{section}: this config has no [{section}] section; see sweeps/{section}_*.toml")
     return RunSpec.from_config(cfg)
 
 
-def simulate(config: Config = None, *, out=None, overrides: Sequence[str] | None = None, write: bool = True,
+def simulate(config: Config = None, *, out=None, overrides: Overrides | None = None, write: bool = True,
              figures: bool = True, overwrite: bool = False) -> SimulationResult:  # fmt: skip
     """One scenario (the paper's by default): ``simulate.h5`` and Fig. 2–4 (Fig. 5 on a base path).
 
@@ -83,7 +88,7 @@ def simulate(config: Config = None, *, out=None, overrides: Sequence[str] | None
     return result
 
 
-def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrides: Sequence[str] | None = None,
+def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
                 shard: tuple[int, int] | str = (0, 1), progress: bool | None = None, report: bool = True,
                 max_chunks: int | None = None, overwrite: bool = False) -> MonteCarloResult:  # fmt: skip
     """A Monte Carlo robustness run (resumable): ``mc.h5``, histograms and percentile tables.
@@ -111,7 +116,7 @@ def assemble(folder, *, allow_partial: bool = False, report: bool = True) -> Mon
     return load(stats.path, [Path(p) for p in figs], stats)
 
 
-def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Sequence[str] | None = None,
+def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
           progress: bool | None = None, report: bool = True, max_chunks: int | None = None,
           overwrite: bool = False) -> SweepResult:  # fmt: skip
     """A sweep over gains and uncertainty levels (resumable): ``sweep.h5``, heatmaps, lines, margins.
@@ -124,7 +129,7 @@ def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Se
     return load(stats.path, [Path(p) for p in figs], stats)
 
 
-def tune(config: Config, *, out=None, overrides: Sequence[str] | None = None, progress: bool | None = None,
+def tune(config: Config, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
          report: bool = True, overwrite: bool = False) -> TuneResult:  # fmt: skip
     """Gradient tuning of the gains through the rollout (optax): ``tune.h5``, tuned TOML, loss curve."""
     spec = _spec(config, overrides, section="tune")
@@ -140,7 +145,7 @@ def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: 
     return [Path(p) for p in reports.report(path, out, formats, dpi)]
 
 
-def worst_case(config: Config, *, out=None, overrides: Sequence[str] | None = None, progress: bool | None = None,
+def worst_case(config: Config, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
                report: bool = True, overwrite: bool = False) -> WorstCaseResult:  # fmt: skip
     """The worst point of the ``[uncertainty]`` box for ``worst.metric`` (multi-start projected gradient ascent
     through the rollout, re-evaluated with the configured law; resumable by phase): ``worst.h5``, its figures
@@ -151,7 +156,7 @@ def worst_case(config: Config, *, out=None, overrides: Sequence[str] | None = No
     return load(run.path, [Path(p) for p in figs])
 
 
-def sensitivity(source, *, out=None, overrides: Sequence[str] | None = None, progress: bool | None = None,
+def sensitivity(source, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
                 report: bool = True, overwrite: bool = False,
                 max_chunks: int | None = None) -> SensitivityResult:  # fmt: skip
     """Global sensitivity: from a Monte Carlo results file (``mc.h5``: correlations with bootstrap intervals),
@@ -205,7 +210,7 @@ def repair(path) -> Repair:
     return repair_file(path)
 
 
-def resolved_config(source: Config = None, overrides: Sequence[str] | None = None) -> dict:
+def resolved_config(source: Config = None, overrides: Overrides | None = None) -> dict:
     """The config a run would use: every default filled in, validated (`mmjax config` prints it as TOML).
 
     `source`: a dict (raw or validated), a TOML path, None (the paper's scenario), or a results file
@@ -221,16 +226,21 @@ def resolved_config(source: Config = None, overrides: Sequence[str] | None = Non
         if not overrides:
             return stored
         source = stored
-    return resolve_config(source, list(overrides or []))
+    return resolve_config(source, overrides)
 
 
-def resolved_config_toml(source: Config = None, overrides: Sequence[str] | None = None) -> str:
+def resolved_config_toml(source: Config = None, overrides: Overrides | None = None) -> str:
     """`resolved_config` as TOML text (what `mmjax config` prints), headed by a comment naming its source;
     `tomllib.loads` of it, validated, is that config again (None values, which TOML cannot hold, are left out
     and filled in again as defaults)."""
     cfg = resolved_config(source, overrides)
     what = source if isinstance(source, (str, os.PathLike)) else "a dict" if source else "the paper's scenario"
-    return to_toml(cfg, f"mmjax config of {what}" + "".join(f" --set {x}" for x in overrides or []))
+    given = (
+        "".join(f" --set {k}={v!r}" for k, v, _ in override_items(overrides))
+        if isinstance(overrides, Mapping)
+        else "".join(f" --set {x}" for x in overrides or [])
+    )
+    return to_toml(cfg, f"mmjax config of {what}{given}")
 
 
 def versions() -> dict[str, str]:

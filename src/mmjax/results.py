@@ -36,7 +36,7 @@ from mmjax.store.tune import read_tune
 from mmjax.store.worst import read_worst
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class Result:
     """What every result has: the file, the config, provenance, channels, figures drawn."""
 
@@ -45,6 +45,12 @@ class Result:
     provenance: dict
     channels: ChannelInfo
     figures: list = dataclasses.field(default_factory=list)
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.path}>\n{self.summary()}"
+
+    def summary(self) -> str:
+        return str(self.path)
 
     def units(self, name: str) -> str:
         """Units of a metric, a trajectory signal or a draw, on this model's channels ("m, rad, rad")."""
@@ -71,7 +77,7 @@ def _statistics(metrics: dict) -> dict:
     return out
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class SimulationResult(Result):
     """metrics[variant][name], trajectories[variant][signal] (T, ...); compile/run seconds per variant."""
 
@@ -84,7 +90,7 @@ class SimulationResult(Result):
         return simulation_summary(self.config, self.channels, self.metrics, self.compile_seconds, self.run_seconds)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class MonteCarloResult(Result):
     """A Monte Carlo run.
 
@@ -120,7 +126,7 @@ class MonteCarloResult(Result):
         return mc_report.summary_text(self.path)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class SweepResult(Result):
     """A sweep: the design (axes, points), per-point statistics, P(failure) per point, the best point.
 
@@ -154,7 +160,7 @@ class SweepResult(Result):
         return sweep_report.summary_text(self.data)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class TuneResult(Result):
     """A tuning run: gains["default" | "tuned"][name] (n,), history (loss, gains per step, validation
     curve), validation[run][metric] (N[, n]) on the held-out samples, statistics[run][metric][stat];
@@ -173,7 +179,7 @@ class TuneResult(Result):
         return tune_report.summary_text(self.path)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class ReplayResult(Result):
     """One Monte Carlo sample run again with full trajectories: recomputed and stored metrics."""
 
@@ -188,7 +194,7 @@ class ReplayResult(Result):
         return "\n".join(f"{k:>16}: replayed {self.metrics[k]}  stored {self.stored[k]}" for k in keys)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class WorstCaseResult(Result):
     """A worst-case search: the worst point (names, x physical, u in [0, 1], relative_to_nominal), its
     value and metrics with the configured law, every start, the history, the random baseline and the replay.
@@ -220,7 +226,7 @@ class WorstCaseResult(Result):
         return worst_report.summary_text(self.path)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class SensitivityResult(Result):
     """A sensitivity analysis: correlations (measure -> value/lo/hi (outputs, inputs)), Sobol indices
     (from a config), local gradients (from a config). data: the `mmjax.store.sensitivity.SensitivityData`."""

@@ -6,11 +6,13 @@ with the registered models.
 
 from mmjax.config.loading import (
     ConfigFileError,
+    Overrides,
     apply_overrides,
     config_hash,
     differences,
     from_json,
     load_config,
+    override_items,
     to_json,
     to_toml,
 )
@@ -23,6 +25,7 @@ __all__ = [
     "SECTIONS",
     "ConfigError",
     "ConfigFileError",
+    "Overrides",
     "apply_overrides",
     "check_value",
     "config_hash",
@@ -31,6 +34,7 @@ __all__ = [
     "differences",
     "from_json",
     "load_config",
+    "override_items",
     "ready_configs",
     "step_count",
     "to_json",

@@ -8,7 +8,7 @@ import json
 import math
 import numbers
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 from mmjax.config.schema import PRIMARY_KEY, ConfigError
 
@@ -39,17 +39,35 @@ def _parse_value(text: str):
         return text  # a bare word is a string: observer.kind=none
 
 
-def apply_overrides(raw: Mapping, overrides: list[str] | None) -> dict:
-    """Apply ``section.key=value`` strings (value in TOML syntax; bare words are strings)."""
-    cfg = copy.deepcopy(dict(raw))
-    for item in overrides or []:
-        if "=" not in item:
+Overrides = Sequence[str] | Mapping[str, object]  # ["controller.c1=8"] or {"controller.c1": 8}
+
+
+def override_items(overrides: Overrides | None) -> list[tuple[str, object, str]]:
+    """(key, value, how to name it in an error) of each override: ``section.key=value`` strings (value in
+    TOML syntax; bare words are strings), or a mapping {"section.key": Python value} (the value as it is)."""
+    if not overrides:
+        return []
+    if isinstance(overrides, Mapping):
+        return [(str(k), copy.deepcopy(v), f"overrides[{k!r}]") for k, v in overrides.items()]
+    if isinstance(overrides, str):
+        raise ConfigError(f"overrides: expected a list of section.key=value strings or a dict, got the string "
+                          f"{overrides!r}; write [{overrides!r}]")  # fmt: skip
+    items = []
+    for item in overrides:
+        if not isinstance(item, str) or "=" not in item:
             raise ConfigError(f"--set {item!r}: expected section.key=value")
         key, text = item.split("=", 1)
+        items.append((key, _parse_value(text.strip()), f"--set {item!r}"))
+    return items
+
+
+def apply_overrides(raw: Mapping, overrides: Overrides | None) -> dict:
+    """Apply overrides (see `override_items`) to a copy of `raw`."""
+    cfg = copy.deepcopy(dict(raw))
+    for key, value, name in override_items(overrides):
         key = key.strip()
         if not key or any(not p for p in key.split(".")):
-            raise ConfigError(f"--set {item!r}: expected section.key=value with a non-empty section and key")
-        value = _parse_value(text.strip())
+            raise ConfigError(f"{name}: expected section.key=value with a non-empty section and key")
         parts = key.split(".")
         if len(parts) == 1 and parts[0] in PRIMARY_KEY:
             parts = [parts[0], PRIMARY_KEY[parts[0]]]
@@ -57,7 +75,7 @@ def apply_overrides(raw: Mapping, overrides: list[str] | None) -> dict:
         for p in parts[:-1]:
             node = node.setdefault(p, {})
             if not isinstance(node, dict):
-                raise ConfigError(f"--set {key}: {p!r} is not a section")
+                raise ConfigError(f"{name}: {p!r} is not a section")
         node[parts[-1]] = value
     return cfg
 

@@ -1,8 +1,9 @@
 """Progress of a long run: a bar on a terminal, a one-line log report every few seconds elsewhere.
 
-On a terminal (stderr a tty) it is a tqdm bar. Without one (a Slurm log, a
-pipe) it logs ``<desc>: done/total <unit>s, <rate>, ETA`` to the ``mmjax``
-logger at most every `every` seconds, and once at the end.
+On a terminal (stderr a tty) or in a Jupyter kernel (the cell shows it) it is a
+tqdm bar. Elsewhere (a Slurm log, a pipe) it logs ``<desc>: done/total <unit>s,
+<rate>, ETA`` to the ``mmjax`` logger at most every `every` seconds, and once at
+the end.
 """
 
 from __future__ import annotations
@@ -13,6 +14,15 @@ import sys
 import time
 
 log = logging.getLogger("mmjax")
+
+
+def interactive() -> bool:
+    """Whether someone watches stderr: a terminal, or a Jupyter kernel's cell output."""
+    if sys.stderr.isatty():
+        return True
+    ipython = sys.modules.get("IPython")  # only if the user's session imported it
+    shell = ipython.get_ipython() if ipython is not None and hasattr(ipython, "get_ipython") else None
+    return type(shell).__name__ == "ZMQInteractiveShell"
 
 
 def _clock(seconds: float) -> str:
@@ -27,7 +37,7 @@ class ProgressReport:
         self.desc, self.total, self.unit, self.done, self.every = desc, total, unit, initial, every
         self.rate_unit, self.rate_per_unit = rate_unit, rate_per_unit
         self.start_done, self.t0, self.last = initial, time.perf_counter(), time.perf_counter()
-        tty = sys.stderr.isatty()
+        tty = interactive()
         self.bar = None
         self.logging = (not tty) if enabled is None else (enabled and not tty)
         if (tty if enabled is None else enabled) and tty:

@@ -39,11 +39,13 @@ def validate(raw: Mapping | None = None) -> dict:
     return config_lib.validate(raw, MODELS)
 
 
-def resolve_config(cfg: Mapping | str | os.PathLike | None = None, overrides: list[str] | None = None) -> dict:
+def resolve_config(cfg: Mapping | str | os.PathLike | None = None,
+                   overrides: config_lib.Overrides | None = None) -> dict:  # fmt: skip
     """A validated config from a dict (raw or validated), a TOML path (or a ready config's name, see
     `mmjax.config.ready`) or None (the paper's scenario).
 
-    overrides: ``section.key=value`` strings applied before validation (as ``--set``).
+    overrides: ``section.key=value`` strings (as ``--set``) or a dict {"section.key": value}, applied
+    before validation.
     """
     if cfg is None:
         raw: Mapping = {}
