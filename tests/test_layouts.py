@@ -20,6 +20,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from results_files import equal_files
 
 import mmjax
 from mmjax import RunSpec, validate
@@ -149,20 +150,6 @@ def test_the_ready_layout_runs_in_pieces_and_stores_each_samples_own_draws(ready
     spec = RunSpec.from_config(READY_LAYOUT)
     assert runner.layout_for(300, 256, spec.n_steps).pieces == 2  # the real thresholds
     check_file(ready_layout_file, rows=2)
-
-
-def equal_files(a, b) -> None:
-    """Every dataset bitwise equal (draws, metrics, statistics), and the same config."""
-    import h5py
-
-    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        assert fa.attrs["config"] == fb.attrs["config"]
-        names, other = [], []
-        fa.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
-        fb.visititems(lambda n, o: other.append(n) if isinstance(o, h5py.Dataset) else None)
-        assert sorted(names) == sorted(other)
-        for n in names:
-            np.testing.assert_array_equal(fa[n][()], fb[n][()], err_msg=n)
 
 
 # ----------------------------------------------------------------------------- files that mmjax 0.1.0 wrote

@@ -7,9 +7,9 @@ import sys
 import textwrap
 import time
 
-import h5py
 import numpy as np
 import pytest
+from results_files import equal_files
 
 import mmjax
 from mmjax import RunSpec, validate
@@ -51,19 +51,6 @@ CLI_CFG = textwrap.dedent(
     m2 = { dist = "uniform", rel = 0.2 }
     """
 )
-
-
-def _equal_files(a, b):
-    """Same datasets (values) and the same config: the results a reader sees."""
-    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        assert fa.attrs["config"] == fb.attrs["config"]
-        names = []
-        fa.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
-        other = []
-        fb.visititems(lambda n, o: other.append(n) if isinstance(o, h5py.Dataset) else None)
-        assert sorted(names) == sorted(other)
-        for n in names:
-            np.testing.assert_array_equal(fa[n][()], fb[n][()], err_msg=n)
 
 
 @pytest.fixture(scope="module")
@@ -259,10 +246,10 @@ def test_sigkill_mid_run_then_resume_equals_uninterrupted(tmp_path):
     for p in (ref, resumed, *shards):
         out, err = p.communicate(timeout=300)
         assert p.returncode == 0, err[-3000:]
-    _equal_files(killed / "mc.h5", tmp_path / "ref" / "mc.h5")
+    equal_files(killed / "mc.h5", tmp_path / "ref" / "mc.h5")
     # the shards each hold half; merged they equal the single-process file
     parts = [read_mc(tmp_path / f"shard{r}" / "mc.h5") for r in (0, 1)]
     assert not parts[0].complete and not parts[1].complete
     merged, complete = merge_mc([tmp_path / f"shard{r}" / "mc.h5" for r in (0, 1)], tmp_path / "merged.h5")
     assert complete
-    _equal_files(merged, tmp_path / "ref" / "mc.h5")
+    equal_files(merged, tmp_path / "ref" / "mc.h5")

@@ -11,9 +11,8 @@ import subprocess
 import sys
 import time
 
-import h5py
-import numpy as np
 import pytest
+from results_files import equal_files
 
 import mmjax
 from mmjax.cli import main
@@ -46,15 +45,6 @@ def _shard(rank, cwd):
            _env(JAX_PROCESS_ID=2, JAX_NUM_PROCESSES=3)][rank]  # fmt: skip
     return subprocess.Popen([sys.executable, "-m", "mmjax.cli", "mc", "c.toml", "--out", "shared", "--shard", "auto"],
                             cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-
-
-def _equal(a, b):
-    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        names = []
-        fa.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
-        assert names
-        for n in names:
-            np.testing.assert_array_equal(fa[n][()], fb[n][()], err_msg=n)
 
 
 @pytest.mark.parametrize(
@@ -137,11 +127,11 @@ def test_three_processes_one_killed_and_restarted_equal_one_process(tmp_path):
     assert not list(journal.glob("claim_*.json"))
     final = read_mc(tmp_path / "shared" / "mc.h5")
     assert final.complete
-    _equal(tmp_path / "shared" / "mc.h5", ref.path)
+    equal_files(tmp_path / "shared" / "mc.h5", ref.path)
     # a second assembly finds the file complete and leaves it as it is; a forced one writes the same data
     before = (tmp_path / "shared" / "mc.h5").stat().st_mtime_ns
     assert mmjax.assemble(tmp_path / "shared", report=False).complete
     assert (tmp_path / "shared" / "mc.h5").stat().st_mtime_ns == before
     (journal / "assembled.json").unlink()
     mmjax.assemble(tmp_path / "shared", report=False)
-    _equal(tmp_path / "shared" / "mc.h5", ref.path)
+    equal_files(tmp_path / "shared" / "mc.h5", ref.path)

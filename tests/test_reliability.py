@@ -16,6 +16,7 @@ import time
 import h5py
 import numpy as np
 import pytest
+from results_files import equal_files
 
 import mmjax
 from mmjax.cli import main
@@ -58,14 +59,6 @@ CLI = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_hand
 def _cli(*args, cwd, env=None):
     return subprocess.Popen([sys.executable, "-c", CLI, *args], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
-
-
-def _equal(a, b):
-    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        names = []
-        fa.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
-        for n in names:
-            np.testing.assert_array_equal(fa[n][()], fb[n][()], err_msg=n)
 
 
 @pytest.fixture(scope="module")
@@ -253,7 +246,7 @@ def test_killed_at_random_moments_resumes_bitwise_also_on_another_device_count(r
     p = _cli("-q", "mc", "c.toml", "--out", "killed", cwd=tmp_path, env=env)
     _, err = p.communicate(timeout=300)
     assert p.returncode == 0, err
-    _equal(out / "mc.h5", reference.path)
+    equal_files(out / "mc.h5", reference.path)
 
 
 def test_a_ctrl_c_waits_for_the_chunk_boundary_and_a_second_one_stops_at_once():

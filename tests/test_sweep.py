@@ -8,6 +8,7 @@ import textwrap
 import h5py
 import numpy as np
 import pytest
+from results_files import equal_files
 
 import mmjax
 from mmjax import RunSpec, validate
@@ -53,17 +54,6 @@ def with_sweep(sweep, **mc):
     raw["sweep"] = copy.deepcopy(sweep)
     raw["mc"].update(mc)
     return raw
-
-
-def _equal_files(a, b):
-    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        assert fa.attrs["config"] == fb.attrs["config"]
-        names, other = [], []
-        fa.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
-        fb.visititems(lambda n, o: other.append(n) if isinstance(o, h5py.Dataset) else None)
-        assert sorted(names) == sorted(other)
-        for n in names:
-            np.testing.assert_array_equal(fa[n][()], fb[n][()], err_msg=n)
 
 
 @pytest.fixture(scope="module")
@@ -282,7 +272,7 @@ def test_interrupted_sweep_resumes_to_the_same_file(grid_cfg, grid_run, tmp_path
         assert np.isnan(f["ndo/metrics/rms_total_late"][1, 2]).all()
     rest = run_sweep(grid_cfg, out_dir=tmp_path, progress=False, report=False)
     assert rest.complete and rest.times.chunks_run == 2
-    _equal_files(rest.path, grid_run[0].path)
+    equal_files(rest.path, grid_run[0].path)
     changed = validate(with_sweep({**GRID, "axes": [GRID["axes"][0], {"name": "h", "values": [0.2, 20]}]}))
     with pytest.raises(ConfigMismatch, match="different config"):
         run_sweep(changed, out_dir=tmp_path, progress=False, report=False)
