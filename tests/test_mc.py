@@ -81,6 +81,27 @@ def test_samples_draw_what_the_config_says(cfg, reference_run):
     assert len(np.unique(d["param_m1"])) == 40  # every sample draws its own value
 
 
+def test_histograms_as_figures_and_into_your_own_axes(reference_run, tmp_path):
+    """`MonteCarloResult.histogram`: the report's figure as a Figure object (not saved, no pyplot), or drawn
+    into the user's own Axes (one channel of a per-channel metric, the failure threshold dashed)."""
+    from matplotlib.figure import Figure
+
+    res, data = reference_run
+    fig = res.histogram("rms_total_late")
+    assert isinstance(fig, Figure) and len(fig.axes) == 2 * 4  # the total, then its three channel parts
+    fig.savefig(tmp_path / "h.png")
+    assert (tmp_path / "h.png").stat().st_size > 10_000
+    ax = Figure().subplots()
+    assert res.histogram("rms_z1_late", ax=ax, channel="theta2") is ax
+    assert ax.get_xlabel() == "rms_z1_late [rad]" and ax.patches
+    assert not any(line.get_linestyle() == "--" for line in ax.lines)  # not the failure spec's metric
+    ax = Figure().subplots()
+    res.histogram("rms_total_late", ax=ax)
+    assert [line.get_xdata()[0] for line in ax.lines if line.get_linestyle() == "--"] == [1e-3]
+    with pytest.raises(ValueError, match=r"channel: rms_z1_late has one value per channel; name one of \['x'"):
+        res.histogram("rms_z1_late", ax=ax)
+
+
 def test_sample_result_independent_of_chunk_size_and_neighbours(cfg, reference_run):
     """Another chunk size, order and neighbours: the same draws bitwise, the same metrics to a few ulp.
 

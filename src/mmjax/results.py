@@ -18,7 +18,8 @@ import numpy as np
 from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, worst_index
 from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATISTICS, TRAJECTORY_INFO, ChannelInfo
-from mmjax.domain.specs import Statistic
+from mmjax.domain.choices import variant_label
+from mmjax.domain.specs import FailureSpec, Statistic
 from mmjax.engine.runner import RunStats
 from mmjax.reports import montecarlo as mc_report
 from mmjax.reports import sensitivity as sensitivity_report
@@ -26,6 +27,7 @@ from mmjax.reports import sweep as sweep_report
 from mmjax.reports import tune as tune_report
 from mmjax.reports import worst as worst_report
 from mmjax.reports.document import provenance
+from mmjax.reports.histograms import draw_histogram
 from mmjax.reports.simulation import summary_text as simulation_summary
 from mmjax.store.files import file_kind, read_channels
 from mmjax.store.montecarlo import read_mc
@@ -119,6 +121,32 @@ class MonteCarloResult(Result):
         x = np.asarray(self.metrics[variant][metric], float)
         x = np.where(self.samples_done.reshape(-1, *([1] * (x.ndim - 1))), x, np.nan)
         return int(worst_index(x.max(axis=1) if x.ndim == 2 else x))
+
+    def histogram(self, metric: str = "rms_total_late", ax=None, channel: str | None = None):
+        """The histogram of `metric`, every variant overlaid on the same bins, with the failure threshold.
+
+        Without `ax`: a new `matplotlib.figure.Figure`, as the report draws it (panels per channel, percentile
+        tables); Jupyter shows it, ``fig.savefig(path)`` writes it. With `ax` (a matplotlib Axes of yours):
+        drawn there, of one channel for a per-channel metric (`channel`: its name); returns `ax`.
+        """
+        if ax is None:
+            return mc_report.histogram_of(self.path, metric)
+        names = list(self.channels.names)
+        data = {}
+        for v in self.variants:
+            if metric not in self.metrics[v]:
+                raise ValueError(f"metric: {metric!r} is not in this result; allowed: {sorted(self.metrics[v])}")
+            x = np.asarray(self.metrics[v][metric], float)[self.samples_done]
+            if x.ndim == 2:
+                if channel not in names:
+                    raise ValueError(f"channel: {metric} has one value per channel; name one of {names}")
+                x = x[:, names.index(channel)]
+            data[variant_label(v)] = x
+        spec = FailureSpec.parse(self.failure_spec, channels=names)
+        same = spec.metric == metric and (spec.channel is None or names[spec.channel] == channel)
+        unit = self.units(metric).split(", ")[names.index(channel)] if channel in names else self.units(metric)
+        return draw_histogram(ax, data, xlabel=f"{metric} [{unit}]" if unit else metric,
+                              threshold=spec.threshold if same else None)  # fmt: skip
 
     def summary(self) -> str:
         if self.path is None:  # a shard whose run other processes finish

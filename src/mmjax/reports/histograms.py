@@ -134,6 +134,19 @@ def _nonfinite_bars(ax, data, colors, edges, log_x, never_word):
     sec.tick_params(length=0, pad=1)
 
 
+def draw_histogram(ax, data: Mapping[str, np.ndarray], *, xlabel: str = "", threshold: float | None = None,
+                   n_bins: int | None = None, unit: str = "", title: str | None = None, ax_table=None):  # fmt: skip
+    """Draw overlaid histograms of `data` {label: (N,) values} into the user's matplotlib `ax` (shared bins,
+    log x over more than two decades, hatched bars for non-finite values, the threshold dashed); with
+    `ax_table` also the percentile table there. Returns `ax`."""
+    data = {k: np.asarray(v, float).ravel() for k, v in data.items()}
+    n_max = max(v.size for v in data.values())
+    nb = n_bins or int(np.clip(np.sqrt(n_max), 10, 60))
+    _draw_panel(ax, ax_table, data, run_colors(list(data)), xlabel=xlabel, title=title, threshold=threshold,
+                n_bins=nb, unit=unit)  # fmt: skip
+    return ax
+
+
 def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, unit="", confidence=0.95):
     labels = list(data)
     edges, log_x = _bin_edges([data[k] for k in labels], n_bins)
@@ -174,6 +187,8 @@ def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, u
     ax.set_ylim(0.0, ax.get_ylim()[1] * 1.3)  # headroom so the legend clears the bars
     ax.grid(alpha=0.3, lw=0.5)
     ax.legend(fontsize=7.5, loc="best", framealpha=0.85)
+    if ax_tab is None:
+        return
 
     # percentile table beside the histogram
     rows = ["p50", "p95", "p99", "max"]
@@ -204,6 +219,51 @@ def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, u
     ax_tab.set_title("percentiles", fontsize=9)
 
 
+def histogram_figure(
+    runs: Mapping[str, Mapping[str, np.ndarray]],
+    name: str,
+    channels: Channels = None,
+    thresholds: Mapping[str, float] | None = None,
+    *,
+    units: Units = None,
+    n_bins: int | None = None,
+    caption: str = "",
+):
+    """The `matplotlib.figure.Figure` of metric `name` over `runs` (as `robustness_histograms` draws and saves
+    it): one panel row per channel, each with its percentile table."""
+    colors = run_colors(list(runs))
+    panels = [(None if ch is None else ch, j, d, name) for ch, j, d in _panels(runs, name, channels)]
+    part = CHANNEL_PARTS.get(name)
+    mixed = name in CHANNEL_PARTS and ", " in str(unit_of(units, name, None))
+    if mixed and part and all(part in m for m in runs.values()):
+        panels += [(ch, j, d, part) for ch, j, d in _panels(runs, part, channels)]
+    n_max = max(v.size for _, _, d, _ in panels for v in d.values())
+    nb = n_bins or int(np.clip(np.sqrt(n_max), 10, 60))
+    fig = new_figure((FIG_WIDTH, ROW_HEIGHT * len(panels)))
+    axes = fig.subplots(len(panels), 2, gridspec_kw=dict(width_ratios=[2.5, 1.0]), squeeze=False)
+    desc = METRIC_INFO.get(name, ("", name))[1]
+    for row, (ch, j, data, metric) in enumerate(panels):
+        label = metric if ch is None else f"{metric}[{ch}]"
+        unit = unit_of(units, metric, j)
+        if metric == name and mixed:
+            unit = f"{unit} added: mixed units, see the per-channel panels"
+        title = None if len(panels) == 1 else label
+        _draw_panel(
+            axes[row, 0],
+            axes[row, 1],
+            data,
+            colors,
+            xlabel=f"{label} [{unit}]" if unit else label,
+            unit=unit_of(units, metric, j),
+            title=title,
+            threshold=_threshold_for(thresholds, metric, ch),
+            n_bins=nb,
+        )
+    fig.suptitle(f"{name}: {desc}", fontsize=11)
+    add_caption(fig, caption)
+    return fig
+
+
 def robustness_histograms(
     runs: Mapping[str, Mapping[str, np.ndarray]],
     out_dir: str | Path,
@@ -216,7 +276,7 @@ def robustness_histograms(
     prefix: str = "hist_",
     caption: str = "",
 ) -> list[Path]:
-    """One PNG per metric: overlaid histograms of every run, with a percentile table.
+    """One PNG per metric (`histogram_figure`): overlaid histograms of every run, with a percentile table.
 
     runs: label -> metrics dict. metric_names: which metrics (default all
     present but `status` and `fail_time`). channels: channel names of the
@@ -232,38 +292,9 @@ def robustness_histograms(
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    colors = run_colors(list(runs))
     paths = []
     for name in _metric_names(runs, metric_names):
-        panels = [(None if ch is None else ch, j, d, name) for ch, j, d in _panels(runs, name, channels)]
-        part = CHANNEL_PARTS.get(name)
-        mixed = name in CHANNEL_PARTS and ", " in str(unit_of(units, name, None))
-        if mixed and part and all(part in m for m in runs.values()):
-            panels += [(ch, j, d, part) for ch, j, d in _panels(runs, part, channels)]
-        n_max = max(v.size for _, _, d, _ in panels for v in d.values())
-        nb = n_bins or int(np.clip(np.sqrt(n_max), 10, 60))
-        fig = new_figure((FIG_WIDTH, ROW_HEIGHT * len(panels)))
-        axes = fig.subplots(len(panels), 2, gridspec_kw=dict(width_ratios=[2.5, 1.0]), squeeze=False)
-        desc = METRIC_INFO.get(name, ("", name))[1]
-        for row, (ch, j, data, metric) in enumerate(panels):
-            label = metric if ch is None else f"{metric}[{ch}]"
-            unit = unit_of(units, metric, j)
-            if metric == name and mixed:
-                unit = f"{unit} added: mixed units, see the per-channel panels"
-            title = None if len(panels) == 1 else label
-            _draw_panel(
-                axes[row, 0],
-                axes[row, 1],
-                data,
-                colors,
-                xlabel=f"{label} [{unit}]" if unit else label,
-                unit=unit_of(units, metric, j),
-                title=title,
-                threshold=_threshold_for(thresholds, metric, ch),
-                n_bins=nb,
-            )
-        fig.suptitle(f"{name}: {desc}", fontsize=11)
-        add_caption(fig, caption)
+        fig = histogram_figure(runs, name, channels, thresholds, units=units, n_bins=n_bins, caption=caption)
         paths.append(save_figure(fig, out_dir / f"{prefix}{name}.png"))
     return paths
 

@@ -20,7 +20,13 @@ from mmjax.reports.document import (
     provenance,
     report_folder,
 )
-from mmjax.reports.histograms import percentile_rows, robustness_histograms, write_percentile_tables
+from mmjax.reports.histograms import (
+    CHANNEL_PARTS,
+    histogram_figure,
+    percentile_rows,
+    robustness_histograms,
+    write_percentile_tables,
+)
 from mmjax.reports.style import conditions_caption
 from mmjax.store.montecarlo import McData, read_mc
 
@@ -43,6 +49,24 @@ def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
     return [str(p) for p in document(path, out_dir, metric_names).files]
 
 
+def failure_threshold(cfg: dict, channels) -> dict[str, float]:
+    """{"metric" or "metric[channel]": threshold} of the config's failure spec (the dashed line)."""
+    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=channels.names)
+    label = spec.metric if spec.channel is None else f"{spec.metric}[{channels.names[spec.channel]}]"
+    return {label: spec.threshold}
+
+
+def histogram_of(path, metric: str = "rms_total_late"):
+    """The histogram `matplotlib.figure.Figure` of one metric of an ``mc.h5`` (every variant overlaid, the
+    failure threshold, the percentile table), as the report draws it, not saved."""
+    data = read_mc(path, (metric, CHANNEL_PARTS.get(metric, metric), "status"), draws=False)  # and its parts
+    if not any(metric in m for m in data.metrics.values()):
+        raise ValueError(f"metric: {metric!r} is not in {path}; allowed: {sorted(next(iter(data.metrics.values())))}")
+    ch = data.channels
+    return histogram_figure(mc_runs(data), metric, ch.names, failure_threshold(data.cfg, ch), units=ch.metric_units(),
+                            caption=conditions_caption(data.cfg, int(data.rows_done.sum())))  # fmt: skip
+
+
 def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     """The report of an ``mc.h5``: conditions, P(failure), percentiles, result codes, histograms (drawn)."""
     data = read_mc(path, (*metric_names, "status"), draws=False)  # the columns shown, not the whole file
@@ -50,16 +74,14 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     cfg = data.cfg
     runs = mc_runs(data)
     ch = data.channels
-    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=ch.names)
-    label = spec.metric if spec.channel is None else f"{spec.metric}[{ch.names[spec.channel]}]"
     units = ch.metric_units()
     present = set().union(*(set(m) for m in runs.values()))
     names = [m for m in metric_names if m in present]
     n = int(data.rows_done.sum())
     samples = f"{n}" + ("" if data.complete else f" of {data.n_samples} (INCOMPLETE)")
     caption = conditions_caption(cfg, n)
-    figs = robustness_histograms(runs, out, names, channels=ch.names, thresholds={label: spec.threshold}, units=units,
-                                 caption=caption)  # fmt: skip
+    figs = robustness_histograms(runs, out, names, channels=ch.names, thresholds=failure_threshold(cfg, ch),
+                                 units=units, caption=caption)  # fmt: skip
     doc = Document(f"Monte Carlo robustness: {cfg['run']['name']}", "Monte Carlo", Path(path),
                    condition_rows(cfg, samples), failure_table(data.failure, cfg["mc"]["failure"]), [],
                    provenance(data.attrs))  # fmt: skip
