@@ -32,7 +32,10 @@ def measure(samples: int, steps: int, dtype: str, repeat: int) -> dict:
     sys.path.insert(0, str(HERE))
     from bench_mc import config
 
-    from mmjax import RunSpec, validate
+    from mmjax import RunSpec, configure, validate
+
+
+    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
     from mmjax.engine.runner import mc_arguments, row_function
 
     spec = RunSpec.from_config(validate(config(samples, steps, dtype, "cart2link", samples)))
@@ -64,7 +67,9 @@ def main(argv=None):
     ap.add_argument("--out", help="write the rows as JSON here")
     args = ap.parse_args(argv)
     os.environ.setdefault("MMJAX_CPU_DEVICES", "1")  # on a CPU: one device, like one accelerator
-    import mmjax  # noqa: F401  (runtime configuration before JAX starts)
+    import mmjax
+
+    mmjax.configure()  # the CLI's runtime, before JAX starts
 
     rows = []
     for n in args.samples:

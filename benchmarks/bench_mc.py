@@ -64,7 +64,10 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
     import jax
     import numpy as np
 
-    from mmjax import RunSpec, validate
+    from mmjax import RunSpec, configure, validate
+
+
+    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
     from mmjax.engine.runner import layout_for, mc_arguments, row_function
 
     spec = RunSpec.from_config(validate(config(samples, steps, dtype, model, CHUNK)))
@@ -126,7 +129,10 @@ def measure_numpy(samples: int, steps: int, dtype: str, procs: int = 1) -> dict:
 
     sys.path.insert(0, str(HERE))
 
-    from mmjax import RunSpec, validate
+    from mmjax import RunSpec, configure, validate
+
+
+    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
     from mmjax.core.models import CART2LINK
 
     draws = np.load(HERE / f".draws_{samples}.npy")  # the same samples mmjax drew

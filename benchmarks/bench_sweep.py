@@ -49,7 +49,10 @@ def sweep_runner(points: int, samples: int, steps: int, chunk: int, dtype: str):
     """Compile a fresh (uncached) sweep chunk function; returns (info, run) with run() -> seconds for all chunks."""
     import jax
 
-    from mmjax import RunSpec, validate
+    from mmjax import RunSpec, configure, validate
+
+
+    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
     from mmjax.engine.runner import row_function
     from mmjax.jobs.sweep import make_sweep_plan
 
@@ -78,7 +81,10 @@ def mc_runner(total: int, steps: int, chunk: int, dtype: str):
     """One Monte Carlo run of `total` samples with the same chunk size; returns (info, run)."""
     import jax
 
-    from mmjax import RunSpec, validate
+    from mmjax import RunSpec, configure, validate
+
+
+    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
     from mmjax.engine.runner import layout_for, mc_arguments, row_function
 
     raw = raw_config(1, total, steps, chunk, dtype)
@@ -116,7 +122,10 @@ def main(argv=None) -> int:
 
     import jax
 
-    import mmjax  # noqa: F401  (float64)
+    import mmjax
+
+
+    mmjax.configure()  # the CLI's runtime, before JAX starts
 
     print(f"devices: {jax.devices()}; {a.points} points × {a.samples} samples × {a.steps} steps, chunk {a.chunk}, "
           f"{a.dtype}", flush=True)  # fmt: skip

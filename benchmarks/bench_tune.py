@@ -55,7 +55,10 @@ def tuning_batch(config=CONFIG, sets=(), samples: int | None = None):
     import jax
     import jax.numpy as jnp
 
-    from mmjax import RunSpec, validate
+    from mmjax import RunSpec, configure, validate
+
+
+    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
     from mmjax.config import apply_overrides, load_config
     from mmjax.engine.sampling import SharedBatch, draw_samples
     from mmjax.jobs.tune import make_problem, make_reference

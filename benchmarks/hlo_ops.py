@@ -106,7 +106,10 @@ def hlo_of_chunk(dtype: str, model: str, chunk: int, steps: int) -> str:
     sys.path.insert(0, str(HERE))
     from bench_mc import config
 
-    from mmjax import RunSpec, validate
+    from mmjax import RunSpec, configure, validate
+
+
+    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
     from mmjax.engine.runner import mc_arguments, row_function
 
     spec = RunSpec.from_config(validate(config(chunk, steps, dtype, model, chunk)))
@@ -188,7 +191,9 @@ def main(argv=None):
     ap.add_argument("--tune", action="store_true", help="count the tuning loss and its gradients instead")
     args = ap.parse_args(argv)
     os.environ.setdefault("MMJAX_CPU_DEVICES", "1")
-    import mmjax  # noqa: F401  (runtime configuration before JAX starts)
+    import mmjax
+
+    mmjax.configure()  # the CLI's runtime, before JAX starts
 
     if args.tune:
         rows = tuning_loops()

@@ -24,7 +24,9 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import pytest  # noqa: E402
 
-import mmjax  # noqa: E402, F401  (sets up the runtime: float64, XLA flags)
+import mmjax  # noqa: E402
+
+mmjax.configure()  # the runtime the CLI uses: float64, XLA flags, the compilation cache (before JAX starts)
 from mmjax import RunSpec, validate  # noqa: E402
 from mmjax.core.rollout import rollout  # noqa: E402
 

@@ -76,11 +76,24 @@ def test_bad_input_refused_before_anything_runs(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
-def test_import_mmjax_uses_every_core_as_the_cli_does():
-    code = "import json, jax, mmjax; print(json.dumps([jax.local_device_count(), jax.config.jax_enable_x64]))"
+def test_import_mmjax_changes_no_jax_setting_and_configure_uses_every_core_as_the_cli_does():
+    """`import mmjax`, and a job run through the API, leave the process's JAX as it was (float32 by default,
+    no XLA_FLAGS, one CPU device, no compilation cache) while the job itself runs in float64;
+    `mmjax.configure()` sets the process up as the CLI does (a device per core, float64, XLA flags, cache)."""
+    facts = ("[jax.local_device_count(), jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'), "
+             "jax.config.jax_compilation_cache_dir]")  # fmt: skip
+    job = ("r = mmjax.simulate(overrides={'simulation.horizon': 0.02, 'simulation.transient': 0.01, "
+           "'output.record_every': 1}, write=False)")  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k not in ("MMJAX_CPU_DEVICES", "XLA_FLAGS")}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert json.loads(out.stdout) == [os.cpu_count(), True]
-    env["MMJAX_CPU_DEVICES"] = "3"
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert json.loads(out.stdout) == [3, True]
+
+    def run(code, env=env):
+        code = f"import json, os, jax, mmjax; {code}; print(json.dumps({facts}))"
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return json.loads(out.stdout.splitlines()[-1])
+
+    assert run("pass") == [1, False, None, None]
+    assert run(f"{job}; assert str(r.metrics['ndo']['rms_z1'].dtype) == 'float64'") == [1, False, None, None]
+    n, x64, flags, cache = run("mmjax.configure()")
+    assert (n, x64) == (os.cpu_count(), True) and "xla_cpu_use_multi_output_fusion" in flags and cache
+    assert run("mmjax.configure()", dict(env, MMJAX_CPU_DEVICES="3"))[:2] == [3, True]

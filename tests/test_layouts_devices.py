@@ -31,6 +31,7 @@ def test_every_layout_on_several_devices(ready_layout_file, tmp_path, devices):
         import sys
         sys.path.insert(0, {str(Path(__file__).parent)!r})
         import jax, mmjax
+        mmjax.configure()  # check_file calls the sampler and the rollout directly: float64
         from mmjax.engine import runner
         import test_layouts as t
         assert jax.local_device_count() == {devices}

@@ -177,6 +177,7 @@ def test_device_count_does_not_change_a_single_bit(reference_run, tmp_path, devi
     script.write_text(
         textwrap.dedent(f"""
         import jax, mmjax, numpy as np
+        mmjax.configure()  # the script calls the engine directly: the CLI's runtime (float64)
         from mmjax.config import from_json
         from mmjax.engine import runner
         assert jax.local_device_count() == {devices}

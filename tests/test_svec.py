@@ -104,9 +104,10 @@ def mc_chunk_hlo():
 
 
 def test_multi_output_fusion_is_on():
-    """`import mmjax` in a process without XLA_FLAGS turns on XLA CPU multi-output fusion."""
+    """`mmjax.configure()` in a process without XLA_FLAGS turns on XLA CPU multi-output fusion."""
     code = """
 import re, mmjax, jax, jax.numpy as jnp
+mmjax.configure()
 f = jax.jit(lambda x: (jnp.sin(x) * 2.0 + 1.0, jnp.sin(x) * 3.0))
 hlo = f.lower(jnp.ones(64)).compile().as_text()
 print(any(re.search(r"= \\(.*\\) fusion\\(", line) for line in hlo.splitlines()))
@@ -120,7 +121,7 @@ print(any(re.search(r"= \\(.*\\) fusion\\(", line) for line in hlo.splitlines())
 
 
 def test_configure_respects_user_flags():
-    code = "import os, mmjax; print(os.environ['XLA_FLAGS'])"
+    code = "import os, mmjax; mmjax.configure(); print(os.environ['XLA_FLAGS'])"
     env = dict(os.environ, XLA_FLAGS="--xla_backend_extra_options=xla_cpu_flatten_after_fusion")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "--xla_backend_extra_options=xla_cpu_flatten_after_fusion"

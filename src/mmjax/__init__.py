@@ -20,15 +20,11 @@ and ``config`` (validation, no JAX) → ``analysis`` (statistics, NumPy/SciPy) �
 ``results`` / ``api`` → ``cli``.
 """
 
-from mmjax import runtime as _runtime
-
-_runtime.configure()  # XLA flags, one CPU device per core, float64: before JAX starts (see mmjax.runtime)
-
-__version__ = _runtime.VERSION
-
-from mmjax import notebook  # noqa: E402  (the tutorials' set-up: mmjax.notebook.setup, show)
-from mmjax.api import (  # noqa: E402
+from mmjax import notebook  # the tutorials' set-up: mmjax.notebook.setup, show
+from mmjax.api import (
     assemble,
+    configure,
+    float64_scope,
     load,
     merge,
     monte_carlo,
@@ -41,14 +37,17 @@ from mmjax.api import (  # noqa: E402
     tune,
     worst_case,
 )
-from mmjax.config import ConfigError  # noqa: E402
-from mmjax.core.models import Model, get_model, lagrangian_model, register_model  # noqa: E402
-from mmjax.engine.spec import RunSpec, validate  # noqa: E402
+from mmjax.config import ConfigError
+from mmjax.core.models import Model, get_model, lagrangian_model, register_model
+from mmjax.engine.spec import RunSpec, validate
+from mmjax.runtime import VERSION as __version__  # noqa: F401  (mmjax.__version__)
 
 __all__ = [
     "ConfigError",
     "Model",
     "assemble",
+    "configure",
+    "float64_scope",
     "notebook",
     "RunSpec",
     "get_model",

@@ -5,7 +5,10 @@ scenario; ``overrides`` are ``section.key=value`` strings (as ``--set``) or a di
 (``{"controller.c1": 8, "mc.observers": ["ndo"]}``). Bad
 input raises `mmjax.ConfigError` naming the key, before anything compiles.
 Every job writes its results file under ``out`` (default ``results/<run.name>``),
-draws its report there, and returns the result read back from that file.
+draws its report there, and returns the result read back from that file. Every job runs in
+float64 (`mmjax.runtime.float64`) and leaves the process's JAX settings as they were;
+`configure` applies the CLI's process-wide settings (XLA CPU flags, a device per core, float64,
+the compilation cache) for a script that wants its speed.
 """
 
 from __future__ import annotations
@@ -38,13 +41,14 @@ from mmjax.results import (
     SweepResult,
     TuneResult,
     WorstCaseResult,
-    load,
 )
-from mmjax.runtime import VERSION
+from mmjax.results import load as _load
+from mmjax.runtime import VERSION, configure, float64, float64_scope
 from mmjax.store.files import ConfigMismatch, OutputError, ResultsFileError, file_kind, open_results, read_config
 from mmjax.store.montecarlo import merge_mc
 
 Config = Mapping | str | os.PathLike | None
+load = float64(_load)  # the result object of a results file of any kind
 JOB_FORMATS = ("html", "md")  # what a job's own report writes (`report` adds report.pdf)
 
 
@@ -64,6 +68,7 @@ def _spec(config: Config, overrides: Overrides | None, samples: int | None = Non
     return RunSpec.from_config(cfg)
 
 
+@float64
 def simulate(config: Config = None, *, out=None, overrides: Overrides | None = None, write: bool = True,
              figures: bool = True, overwrite: bool = False) -> SimulationResult:  # fmt: skip
     """One scenario (the paper's by default): ``simulate.h5`` and Fig. 2–4 (Fig. 5 on a base path).
@@ -88,6 +93,7 @@ def simulate(config: Config = None, *, out=None, overrides: Overrides | None = N
     return result
 
 
+@float64
 def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
                 shard: tuple[int, int] | str = (0, 1), progress: bool | None = None, report: bool = True,
                 max_chunks: int | None = None, overwrite: bool = False) -> MonteCarloResult:  # fmt: skip
@@ -106,6 +112,7 @@ def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrid
     return load(stats.path, [Path(p) for p in figs], stats)
 
 
+@float64
 def assemble(folder, *, allow_partial: bool = False, report: bool = True) -> MonteCarloResult:
     """Write ``<folder>/mc.h5`` from the chunks the shards of a Monte Carlo run left in ``<folder>/mc.chunks``.
 
@@ -116,6 +123,7 @@ def assemble(folder, *, allow_partial: bool = False, report: bool = True) -> Mon
     return load(stats.path, [Path(p) for p in figs], stats)
 
 
+@float64
 def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
           progress: bool | None = None, report: bool = True, max_chunks: int | None = None,
           overwrite: bool = False) -> SweepResult:  # fmt: skip
@@ -129,6 +137,7 @@ def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Ov
     return load(stats.path, [Path(p) for p in figs], stats)
 
 
+@float64
 def tune(config: Config, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
          report: bool = True, overwrite: bool = False) -> TuneResult:  # fmt: skip
     """Gradient tuning of the gains through the rollout (optax): ``tune.h5``, tuned TOML, loss curve."""
@@ -138,6 +147,7 @@ def tune(config: Config, *, out=None, overrides: Overrides | None = None, progre
     return load(run.path, [Path(p) for p in figs])
 
 
+@float64
 def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: float | None = None) -> list[Path]:
     """The report of a results file of any kind (next to it unless `out`): figures, markdown tables,
     ``report.html`` (self-contained) and ``report.pdf`` (vector); `formats`: any of "html", "pdf", "md"
@@ -145,6 +155,7 @@ def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: 
     return [Path(p) for p in reports.report(path, out, formats, dpi)]
 
 
+@float64
 def worst_case(config: Config, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
                report: bool = True, overwrite: bool = False) -> WorstCaseResult:  # fmt: skip
     """The worst point of the ``[uncertainty]`` box for ``worst.metric`` (multi-start projected gradient ascent
@@ -156,6 +167,7 @@ def worst_case(config: Config, *, out=None, overrides: Overrides | None = None, 
     return load(run.path, [Path(p) for p in figs])
 
 
+@float64
 def sensitivity(source, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
                 report: bool = True, overwrite: bool = False,
                 max_chunks: int | None = None) -> SensitivityResult:  # fmt: skip
@@ -179,6 +191,7 @@ def sensitivity(source, *, out=None, overrides: Overrides | None = None, progres
     return load(run.path, [Path(p) for p in figs])
 
 
+@float64
 def replay(path, sample: int, *, variant: str | None = None, out=None, figures: bool = True) -> ReplayResult:
     """Sample `sample` of a Monte Carlo file run again with full trajectories (and Fig. 2–4 of it)."""
     r = replay_sample(path, sample, variant)
@@ -193,6 +206,7 @@ def replay(path, sample: int, *, variant: str | None = None, out=None, figures: 
                         trajectory=r.trajectory, metrics=r.metrics, stored=r.stored)  # fmt: skip
 
 
+@float64
 def merge(paths: Sequence, out, allow_partial: bool = False) -> MonteCarloResult:
     """Join the ``mc.h5`` files of ``shard`` runs into the file one process would have written.
 
@@ -203,6 +217,7 @@ def merge(paths: Sequence, out, allow_partial: bool = False) -> MonteCarloResult
     return load(path)
 
 
+@float64
 def repair(path) -> Repair:
     """Rebuild, in place and atomically, the draws of an ``mc.h5`` that mmjax 0.1.0 stored in the wrong rows
     (its stored-draws fault: two observer variants, chunks run in pieces). The rows that were right stay bit
@@ -210,6 +225,7 @@ def repair(path) -> Repair:
     return repair_file(path)
 
 
+@float64
 def resolved_config(source: Config = None, overrides: Overrides | None = None) -> dict:
     """The config a run would use: every default filled in, validated (`mmjax config` prints it as TOML).
 
@@ -261,6 +277,8 @@ __all__ = [
     "OutputError",
     "ResultsFileError",
     "assemble",
+    "configure",
+    "float64_scope",
     "load",
     "merge",
     "monte_carlo",

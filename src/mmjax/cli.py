@@ -348,6 +348,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def main(argv=None) -> int:
+    api.configure()  # the CLI's process: XLA CPU flags, a device per core, float64, the compilation cache
     args = parse_args(argv)
     _logging(args)
 

@@ -1,6 +1,7 @@
 """What every tutorial in ``notebooks/`` sets up: its size preset, its output folder, inline figures.
 
-``nb = mmjax.notebook.setup("02_monte_carlo_robustness", PRESETS)`` picks the preset named by
+``nb = mmjax.notebook.setup("02_monte_carlo_robustness", PRESETS)`` applies the CLI's runtime
+(`mmjax.runtime.configure`), picks the preset named by
 ``MMJAX_NOTEBOOK_SIZE`` ("default" unless set), finds the repository (the folder holding
 ``sweeps/``) from the working directory, or else the installed package (whose ``sweeps/`` holds the
 ready configs), and makes ``$MMJAX_NOTEBOOK_OUT/<name>`` (default ``results/notebooks/<name>`` in the
@@ -33,6 +34,9 @@ class Notebook:
 
 def setup(name: str, presets: dict) -> Notebook:
     """The preset named by ``$MMJAX_NOTEBOOK_SIZE`` and the output folder of notebook `name` (made)."""
+    from mmjax.runtime import configure
+
+    configure()  # the tutorials run as the CLI does (before their first JAX computation)
     size = os.environ.get(SIZE_VARIABLE, "default")
     if size not in presets:
         raise ValueError(f"{SIZE_VARIABLE}={size!r}: allowed: {', '.join(presets)}")

@@ -1,7 +1,10 @@
-"""The runtime, set up in one place: XLA CPU flags, host devices, float64, and their provenance.
+"""The runtime, set up in one place: XLA CPU flags, host devices, float64, the compilation cache, provenance.
 
-`configure()` runs once, from ``import mmjax``, before JAX starts its
-backend, so the Python API and the CLI run alike:
+``import mmjax`` changes none of the user's JAX settings. mmjax's own work runs in float64 within
+`float64` (a context manager and decorator around every job of `mmjax.api`), and the process-wide
+settings below are applied only by `configure()`: the CLI calls it first, the tutorials'
+`mmjax.notebook.setup` calls it, and a script of yours calls ``mmjax.configure()`` right after
+``import mmjax``, before its first JAX computation, to get the same speed as the CLI:
 
 - **XLA CPU code generation** (only when JAX will run on the CPU, see
   `cpu_backend`; a GPU or TPU compiles as XLA chooses):
@@ -25,27 +28,28 @@ backend, so the Python API and the CLI run alike:
   core, so Monte Carlo chunks are sharded over as many devices as cores.
   ``MMJAX_CPU_DEVICES=N`` sets the count; an explicit
   ``--xla_force_host_platform_device_count`` in ``XLA_FLAGS`` is left alone.
-- **float64 available** (``jax_enable_x64``): the accuracy checks and the
-  float64 mode need it; each run's dtype is chosen explicitly
-  (``simulation.dtype``), never implied.
+- **float64 everywhere** (``jax_enable_x64``) for the process, as the CLI runs.
 - **Compile once per machine** (`use_compilation_cache`): JAX's persistent
   compilation cache in ``MMJAX_CACHE_DIR`` (default
-  ``$XDG_CACHE_HOME/mmjax/jax``, i.e. ``~/.cache/mmjax/jax``), so a second
-  identical run and every shard worker after the first load the compiled
-  chunk instead of compiling it again. ``MMJAX_CACHE_DIR=off`` turns it off;
+  ``$XDG_CACHE_HOME/mmjax/jax``, i.e. ``~/.cache/mmjax/jax``), at most
+  ``MMJAX_CACHE_MAX_BYTES`` (default 2 GiB; JAX evicts the least recently used
+  entries), so a second identical run and every shard worker after the first load the
+  compiled chunk instead of compiling it again. ``MMJAX_CACHE_DIR=off`` turns it off;
   a ``JAX_COMPILATION_CACHE_DIR`` the user set is left alone. The folder may
   be deleted at any time (it only costs a compile). Its ``programs/``
   subfolder keeps traced programs (`program_cache_folder`,
   `mmjax.engine.programs`), so a warm start skips tracing as well.
 
-The first three take effect only before the backend starts (the first JAX
-computation): ``import mmjax`` before using JAX. `provenance()` records
-them, with the versions, commit and devices, in every results file.
+The flags and the device count take effect only before the backend starts (the first JAX
+computation). `provenance()` records them, with the versions, commit and devices, in every
+results file.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import functools
 import os
 import platform
 import subprocess
@@ -123,6 +127,7 @@ def use_all_cores() -> int:
 
 CACHE_OFF = ("", "0", "off", "none", "false")
 CACHE_MIN_COMPILE_SECONDS = 0.1  # compiles shorter than this are not worth a file
+CACHE_MAX_BYTES = 2 << 30  # the cache's cap (MMJAX_CACHE_MAX_BYTES overrides)
 
 
 def cache_folder() -> Path | None:
@@ -161,17 +166,46 @@ def use_compilation_cache() -> Path | None:
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    jax.config.update("jax_compilation_cache_max_size", int(os.environ.get("MMJAX_CACHE_MAX_BYTES", CACHE_MAX_BYTES)))
     return folder
 
 
+_CONFIGURED = False
+
+
 def configure() -> None:
-    """All of the above (called by ``import mmjax``)."""
+    """All of the above, for this process: the CLI's set-up, and a script's that wants the CLI's speed
+    (call it before the first JAX computation; later, only float64 and the cache take effect)."""
     import jax
 
+    global _CONFIGURED
+    if _CONFIGURED:  # once per process (the CLI's main, a notebook's set-up and a script may each ask)
+        return
+    _CONFIGURED = True
     enable_cpu_codegen()
     use_all_cores()
     jax.config.update("jax_enable_x64", True)
     use_compilation_cache()
+
+
+@contextlib.contextmanager
+def float64_scope():
+    """float64 within the block only (`jax.enable_x64`), whatever the process's setting."""
+    import jax
+
+    with jax.enable_x64(True):
+        yield
+
+
+def float64(fn):
+    """Run `fn` within `float64_scope` (the jobs of `mmjax.api`: their arrays and programs are float64)."""
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with float64_scope():
+            return fn(*args, **kwargs)
+
+    return wrapped
 
 
 def _git_commit() -> str:
