@@ -32,10 +32,12 @@ def measure(samples: int, steps: int, dtype: str, repeat: int) -> dict:
     sys.path.insert(0, str(HERE))
     from bench_mc import config
 
-    from mmjax import RunSpec, configure, validate
+    import mmjax
+    from mmjax import RunSpec, validate
 
-
-    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
+    # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
+    # (a --variant tree) applied it on import and has no configure()
+    getattr(mmjax, "configure", lambda: None)()
     from mmjax.engine.runner import mc_arguments, row_function
 
     spec = RunSpec.from_config(validate(config(samples, steps, dtype, "cart2link", samples)))
@@ -69,7 +71,7 @@ def main(argv=None):
     os.environ.setdefault("MMJAX_CPU_DEVICES", "1")  # on a CPU: one device, like one accelerator
     import mmjax
 
-    mmjax.configure()  # the CLI's runtime, before JAX starts
+    getattr(mmjax, "configure", lambda: None)()  # the CLI's runtime before JAX starts (0.1.0: on import)
 
     rows = []
     for n in args.samples:

@@ -64,10 +64,12 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
     import jax
     import numpy as np
 
-    from mmjax import RunSpec, configure, validate
+    import mmjax
+    from mmjax import RunSpec, validate
 
-
-    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
+    # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
+    # (a --variant tree) applied it on import and has no configure()
+    getattr(mmjax, "configure", lambda: None)()
     from mmjax.engine.runner import layout_for, mc_arguments, row_function
 
     spec = RunSpec.from_config(validate(config(samples, steps, dtype, model, CHUNK)))
@@ -129,10 +131,12 @@ def measure_numpy(samples: int, steps: int, dtype: str, procs: int = 1) -> dict:
 
     sys.path.insert(0, str(HERE))
 
-    from mmjax import RunSpec, configure, validate
+    import mmjax
+    from mmjax import RunSpec, validate
 
-
-    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
+    # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
+    # (a --variant tree) applied it on import and has no configure()
+    getattr(mmjax, "configure", lambda: None)()
     from mmjax.core.models import CART2LINK
 
     draws = np.load(HERE / f".draws_{samples}.npy")  # the same samples mmjax drew

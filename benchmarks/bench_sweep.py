@@ -49,10 +49,12 @@ def sweep_runner(points: int, samples: int, steps: int, chunk: int, dtype: str):
     """Compile a fresh (uncached) sweep chunk function; returns (info, run) with run() -> seconds for all chunks."""
     import jax
 
-    from mmjax import RunSpec, configure, validate
+    import mmjax
+    from mmjax import RunSpec, validate
 
-
-    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
+    # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
+    # (a --variant tree) applied it on import and has no configure()
+    getattr(mmjax, "configure", lambda: None)()
     from mmjax.engine.runner import row_function
     from mmjax.jobs.sweep import make_sweep_plan
 
@@ -81,10 +83,12 @@ def mc_runner(total: int, steps: int, chunk: int, dtype: str):
     """One Monte Carlo run of `total` samples with the same chunk size; returns (info, run)."""
     import jax
 
-    from mmjax import RunSpec, configure, validate
+    import mmjax
+    from mmjax import RunSpec, validate
 
-
-    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
+    # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
+    # (a --variant tree) applied it on import and has no configure()
+    getattr(mmjax, "configure", lambda: None)()
     from mmjax.engine.runner import layout_for, mc_arguments, row_function
 
     raw = raw_config(1, total, steps, chunk, dtype)
@@ -124,8 +128,7 @@ def main(argv=None) -> int:
 
     import mmjax
 
-
-    mmjax.configure()  # the CLI's runtime, before JAX starts
+    getattr(mmjax, "configure", lambda: None)()  # the CLI's runtime before JAX starts (0.1.0: on import)
 
     print(f"devices: {jax.devices()}; {a.points} points × {a.samples} samples × {a.steps} steps, chunk {a.chunk}, "
           f"{a.dtype}", flush=True)  # fmt: skip

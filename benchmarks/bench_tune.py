@@ -55,10 +55,12 @@ def tuning_batch(config=CONFIG, sets=(), samples: int | None = None):
     import jax
     import jax.numpy as jnp
 
-    from mmjax import RunSpec, configure, validate
+    import mmjax
+    from mmjax import RunSpec, validate
 
-
-    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
+    # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
+    # (a --variant tree) applied it on import and has no configure()
+    getattr(mmjax, "configure", lambda: None)()
     from mmjax.config import apply_overrides, load_config
     from mmjax.engine.sampling import SharedBatch, draw_samples
     from mmjax.jobs.tune import make_problem, make_reference

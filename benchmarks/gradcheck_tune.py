@@ -38,10 +38,12 @@ def main(argv=None):
     import numpy as np
     from jax.flatten_util import ravel_pytree
 
-    from mmjax import RunSpec, configure, validate
+    import mmjax
+    from mmjax import RunSpec, validate
 
-
-    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
+    # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
+    # (a --variant tree) applied it on import and has no configure()
+    getattr(mmjax, "configure", lambda: None)()
     from mmjax.config import apply_overrides, load_config
     from mmjax.engine.sampling import draw_samples
     from mmjax.jobs.tune import loss_fn, make_problem, make_reference, value_and_grad

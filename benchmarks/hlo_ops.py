@@ -106,10 +106,12 @@ def hlo_of_chunk(dtype: str, model: str, chunk: int, steps: int) -> str:
     sys.path.insert(0, str(HERE))
     from bench_mc import config
 
-    from mmjax import RunSpec, configure, validate
+    import mmjax
+    from mmjax import RunSpec, validate
 
-
-    configure()  # the CLI's runtime: float64, XLA CPU flags, a device per core (before JAX starts)
+    # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
+    # (a --variant tree) applied it on import and has no configure()
+    getattr(mmjax, "configure", lambda: None)()
     from mmjax.engine.runner import mc_arguments, row_function
 
     spec = RunSpec.from_config(validate(config(chunk, steps, dtype, model, chunk)))
@@ -193,7 +195,7 @@ def main(argv=None):
     os.environ.setdefault("MMJAX_CPU_DEVICES", "1")
     import mmjax
 
-    mmjax.configure()  # the CLI's runtime, before JAX starts
+    getattr(mmjax, "configure", lambda: None)()  # the CLI's runtime before JAX starts (0.1.0: on import)
 
     if args.tune:
         rows = tuning_loops()
