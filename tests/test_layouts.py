@@ -28,7 +28,7 @@ from mmjax.config import from_json, to_json
 from mmjax.core.rollout import rollout
 from mmjax.engine import runner
 from mmjax.engine.box import scenario_from_draws
-from mmjax.engine.sampling import draw_samples
+from mmjax.jobs.repair import draws_function, sampler_draws
 from mmjax.store.montecarlo import read_mc
 
 PIECE_ROWS, PIECE_MIN_STEPS = 4, 10  # the piece rule, lowered: chunks of 8 and 16 rows run in 2 and 4 pieces
@@ -76,18 +76,8 @@ def _one_sample_rollout(config_json: str, variant: str):
 
 @functools.cache
 def _sampler(config_json: str):
-    """jitted ``indices (B,) -> draws``: the sampler's draws."""
-    spec = RunSpec.from_config(validate(from_json(config_json)))
-    return jax.jit(lambda i: draw_samples(spec, i)[1])
-
-
-def sampler_draws(cfg: dict, n: int, block: int = 64) -> dict:
-    """The sampler's draws of samples 0..n-1, `block` at a time (one compiled shape)."""
-    f, parts = _sampler(_without_mc(cfg)), []
-    for lo in range(0, n, block):
-        idx = np.minimum(np.arange(lo, lo + block), n - 1).astype(np.int32)
-        parts.append({k: np.asarray(v)[: min(block, n - lo)] for k, v in f(idx).items()})
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    """`draws_function` of a config: the sampler's draws, compiled once per config but [mc]."""
+    return draws_function(RunSpec.from_config(validate(from_json(config_json))))
 
 
 def check_file(path, rows: int = 3) -> None:
@@ -96,7 +86,7 @@ def check_file(path, rows: int = 3) -> None:
     data = read_mc(path)
     n = data.n_samples
     assert data.complete
-    want = sampler_draws(data.cfg, n)
+    want = sampler_draws(_sampler(_without_mc(data.cfg)), np.arange(n), 64)
     assert set(data.draws) == set(want)
     for k, v in want.items():
         bad = np.flatnonzero(np.any(data.draws[k].reshape(n, -1) != np.asarray(v).reshape(n, -1), axis=1))

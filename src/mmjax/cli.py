@@ -1,5 +1,4 @@
-"""Command line: `mmjax simulate | mc | sweep | tune | worst | sensitivity | replay | merge | assemble | repair |
-report | config`.
+"""Command line: mmjax simulate, mc, sweep, tune, worst, sensitivity, replay, merge, assemble, repair, report, config.
 
 The CLI parses arguments, calls the Python API (`mmjax.api`) and prints. An
 error ends as one line on stderr naming the file, key or argument, never a
@@ -141,53 +140,28 @@ def _cmd_config(args):
     print(api.resolved_config_toml(args.source, args.set), end="")
 
 
-GLOBAL_DEFAULTS = {"plugin": [], "verbose": 0, "quiet": False, "debug": False}
+# the global flags: dest -> (option strings, default, argparse keywords)
+GLOBAL_FLAGS = {
+    "plugin": (("--plugin",), [], dict(action="append", metavar="MODULE",
+                                       help="import MODULE first (e.g. one that registers a model with "
+                                       "mmjax.register_model)")),
+    "verbose": (("-v", "--verbose"), 0, dict(action="count", help="more log output (-vv: debug)")),
+    "quiet": (("-q", "--quiet"), False, dict(action="store_true", help="only warnings and errors")),
+    "debug": (("--debug",), False, dict(action="store_true", help="show the traceback of an error")),
+}  # fmt: skip
 AFTER = "_after"  # suffix of the dests of the global flags given after the command's name
 
 
 def _global_flags(parser: argparse.ArgumentParser, suffix: str = "") -> None:
     """-v, -q, --debug, --plugin: on the main parser (suffix "", with defaults) and on each command's
     (suffix AFTER, defaults suppressed, so that only flags given there appear; `_merge_global` joins them)."""
-
-    def default(name):
-        return argparse.SUPPRESS if suffix else GLOBAL_DEFAULTS[name]
-
-    parser.add_argument(
-        "--plugin",
-        action="append",
-        default=default("plugin"),
-        dest="plugin" + suffix,
-        metavar="MODULE",
-        help="import MODULE first (e.g. one that registers a model with mmjax.register_model)",
-    )
-    parser.add_argument(
-        "-v",
-        "--verbose",
-        action="count",
-        default=default("verbose"),
-        dest="verbose" + suffix,
-        help="more log output (-vv: debug)",
-    )
-    parser.add_argument(
-        "-q",
-        "--quiet",
-        action="store_true",
-        default=default("quiet"),
-        dest="quiet" + suffix,
-        help="only warnings and errors",
-    )
-    parser.add_argument(
-        "--debug",
-        action="store_true",
-        default=default("debug"),
-        dest="debug" + suffix,
-        help="show the traceback of an error",
-    )
+    for dest, (flags, default, kwargs) in GLOBAL_FLAGS.items():
+        parser.add_argument(*flags, dest=dest + suffix, default=argparse.SUPPRESS if suffix else default, **kwargs)
 
 
 def _merge_global(args: argparse.Namespace) -> argparse.Namespace:
     """The global flags given after the command's name added to those given before it."""
-    for name in GLOBAL_DEFAULTS:
+    for name in GLOBAL_FLAGS:
         if hasattr(args, name + AFTER):
             after = getattr(args, name + AFTER)
             delattr(args, name + AFTER)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate, failure_probability
-from mmjax.analysis.statistics import batch_statistics, worst_index
+from mmjax.analysis.statistics import batch_statistics, unit_of, worst_index
 from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATISTICS, TRAJECTORY_INFO, ChannelInfo
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import FailureSpec, Statistic
@@ -144,7 +144,7 @@ class MonteCarloResult(Result):
             data[variant_label(v)] = x
         spec = FailureSpec.parse(self.failure_spec, channels=names)
         same = spec.metric == metric and (spec.channel is None or names[spec.channel] == channel)
-        unit = self.units(metric).split(", ")[names.index(channel)] if channel in names else self.units(metric)
+        unit = unit_of(self.channels.metric_units(), metric, names.index(channel) if channel in names else None)
         return draw_histogram(ax, data, xlabel=f"{metric} [{unit}]" if unit else metric,
                               threshold=spec.threshold if same else None)  # fmt: skip
 

@@ -42,10 +42,14 @@ class Repair:
                 "right are unchanged bit for bit. Rerun `mmjax report` on it to redraw its figures.")  # fmt: skip
 
 
-def sampler_draws(spec: RunSpec, rows: np.ndarray, block: int) -> dict[str, np.ndarray]:
-    """The sampler's draws {name: (len(rows), ...)} of sample indices `rows`, drawn `block` at a time (one
-    compiled shape; the last block padded)."""
-    f = jax.jit(lambda i: draw_samples(spec, i)[1])
+def draws_function(spec: RunSpec):
+    """jitted ``indices (B,) int32 -> draws {name: (B, ...)}``: the sampler's draws (no rollout)."""
+    return jax.jit(lambda i: draw_samples(spec, i)[1])
+
+
+def sampler_draws(f, rows: np.ndarray, block: int) -> dict[str, np.ndarray]:
+    """The draws {name: (len(rows), ...)} of sample indices `rows` by `f` (`draws_function`), `block` at a time
+    (one compiled shape; the last block padded)."""
     parts: dict[str, list] = {}
     for lo in range(0, len(rows), block):
         part = rows[lo : lo + block]
@@ -72,7 +76,7 @@ def repair_file(path) -> Repair:
                          "of mmjax 0.1.0, or already repaired); nothing was changed")  # fmt: skip
     spec = RunSpec.from_config(validate(data.cfg))
     done = np.flatnonzero(data.rows_done)
-    want = sampler_draws(spec, done, fault.chunk_size)
+    want = sampler_draws(draws_function(spec), done, fault.chunk_size)
     source = fault.source_rows(data.n_samples)[done]
     position = np.searchsorted(done, source)  # the source rows are rows of the same (done) chunk
     check_pattern(path, fault, data.draws, want, done, position)
@@ -116,12 +120,13 @@ def repair_journal(journal: ChunkJournal, spec: RunSpec, rows_of, chunk_size: in
     done = sorted(journal.done())
     if fault is None or not done:
         return 0
+    f = draws_function(spec)  # compiled once for every chunk
     for c in done:
         arrays = journal.read(c)
         n_valid = len(next(iter(arrays.values())))
         rows = np.asarray(rows_of(c))[:n_valid]
         stored = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("draws/")}
-        want = sampler_draws(spec, rows, chunk_size)
+        want = sampler_draws(f, rows, chunk_size)
         source = fault.source_rows(chunk_size)[:n_valid]  # chunk-local: chunk 0's pattern
         check_pattern(journal.path(c), fault, stored, want, np.arange(n_valid), source)
         arrays.update({f"draws/{k}": want[k].astype(v.dtype) for k, v in stored.items()})

@@ -3,7 +3,8 @@
 - `atomic_file(path)`: write to a temporary name beside `path`
   (``.<name>.tmp<host>.<pid>``), fsync, rename over `path`; an error or a kill
   leaves the previous file (or none), never a torn one.
-- `atomic_h5(path)`: the same for an HDF5 file opened for writing.
+- `atomic_h5(path)`: the same for an HDF5 file opened for writing; `atomic_h5_update(path)` for
+  changing an existing one (a copy is changed, then renamed over it).
 - `write_header` / `read_header`: the attributes every results file carries
   (kind, schema_version, config JSON and hash, provenance, channel names and units).
 - `open_results(path, kind)`: open a results file for reading, with a clear
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import socket
 from collections.abc import Iterator
 from pathlib import Path
@@ -117,6 +119,16 @@ def atomic_h5(path) -> Iterator[h5py.File]:
     """An HDF5 file open for writing that replaces `path` only once it is complete."""
     with atomic_file(path) as tmp:
         with h5py.File(tmp, "w") as f:
+            yield f
+
+
+@contextlib.contextmanager
+def atomic_h5_update(path) -> Iterator[h5py.File]:
+    """The existing HDF5 file `path` open for changing, atomically: a copy is changed and renamed over it once
+    complete (an error or a kill leaves `path` as it was)."""
+    with atomic_file(path) as tmp:
+        shutil.copyfile(path, tmp)
+        with h5py.File(tmp, "r+") as f:
             yield f
 
 

@@ -19,11 +19,9 @@ file is always the previous complete version or the new one, never torn.
 from __future__ import annotations
 
 import dataclasses
-import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate, failure_probability
@@ -34,8 +32,8 @@ from mmjax.domain.choices import variant_label
 from mmjax.runtime import PROVENANCE_KEYS, now
 from mmjax.store.files import (
     ResultsFileError,
-    atomic_file,
     atomic_h5,
+    atomic_h5_update,
     dimension_scale,
     open_results,
     put,
@@ -275,15 +273,12 @@ def layout_fault(chunk_size: int, n_variants: int, n_steps: int) -> DrawsFault |
 
 def rewrite_draws(path, draws: dict[str, np.ndarray], note: str) -> Path:
     """Replace the ``draws/*`` datasets of `path` with `draws` {name: (N, ...)} and record `note` as its
-    `REPAIRED` attribute, atomically: a copy is changed, fsynced and renamed over the file."""
-    path = Path(path)
-    with atomic_file(path) as tmp:
-        shutil.copyfile(path, tmp)
-        with h5py.File(tmp, "r+") as f:
-            for k, v in draws.items():
-                f[f"draws/{k}"][...] = v
-            f.attrs[REPAIRED] = note
-    return path
+    `REPAIRED` attribute, atomically (`atomic_h5_update`)."""
+    with atomic_h5_update(path) as f:
+        for k, v in draws.items():
+            f[f"draws/{k}"][...] = v
+        f.attrs[REPAIRED] = note
+    return Path(path)
 
 
 def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
