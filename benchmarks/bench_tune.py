@@ -70,7 +70,7 @@ def tuning_batch(config=CONFIG, sets=(), samples: int | None = None):
     idx = jnp.arange(samples or cfg["tune"]["train_samples"], dtype=jnp.int32)
     scen = SharedBatch.of(jax.jit(lambda i: draw_samples(plan, i))(idx)[0])
     problem = make_problem(plan)
-    g0 = plan.gains
+    g0 = plan.params
     return types.SimpleNamespace(cfg=cfg, problem=problem, gains0=g0, scenarios=scen,
                                  ref=make_reference(problem, g0, scen), theta0=problem.param.init(g0))  # fmt: skip
 

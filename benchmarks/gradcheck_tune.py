@@ -59,7 +59,7 @@ def main(argv=None):
     problem = make_problem(RunSpec.from_config(cfg))
     plan = RunSpec.from_config(cfg)
     scen, _ = draw_samples(plan, jnp.arange(args.samples, dtype=jnp.int32))
-    g0 = plan.gains
+    g0 = plan.params
     ref = make_reference(problem, g0, scen)
     names = problem.param.names
     channels = plan.model.channels

@@ -48,7 +48,6 @@ show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; '
 CONFIG = ROOT / "sweeps" / "tune_paper_mass20_payload_multisine.toml"
 
 
-
 # %% [markdown]
 # ## Tune
 #
@@ -84,7 +83,7 @@ print(tn.summary())
 # %%
 ch = tn.channels.names
 for g in tn.gains["tuned"]:
-    d, t = np.asarray(tn.gains["default"][g]), np.asarray(tn.gains["tuned"][g])
+    d, t = np.atleast_1d(tn.gains["default"][g]), np.atleast_1d(tn.gains["tuned"][g])
     print(f"{g:>3}: default " + " ".join(f"{x:9.4g}" for x in d) + "   tuned " + " ".join(f"{x:9.4g}" for x in t)
           + "   ×" + " ".join(f"{x:.2f}" for x in t / d))  # fmt: skip
 loss = np.asarray(tn.history["loss"])

@@ -54,7 +54,7 @@ def short_run(short_spec):
     """jitted rollout(scenario, gains) of the short paper scenario (NDO), recording every 10 steps."""
     system = short_spec.system()
     f = jax.jit(lambda s, g: rollout(system, s, g, record_every=10))
-    return f, short_spec.scenario(), short_spec.gains
+    return f, short_spec.scenario(), short_spec.params
 
 
 def random_states(key, n, count, scale=1.5):

@@ -32,7 +32,7 @@ OLD_FILE = ROOT / "tests" / "data" / "mmjax-0.1.0" / "file" / "mc.h5"  # a resul
     [
         (
             {"controller": {"gain": 1.0}},
-            r"controller.gain: unknown key; allowed: \['allow_unstable', 'c1'",
+            r"controller.gain: unknown key of law 'smc'; allowed: \['allow_unstable', 'c1'",
         ),
         ({"contoller": {}}, r"contoller: unknown section; allowed:"),
         ({"controller": {"c1": "fast"}}, r"controller.c1: expected a number, got str"),
@@ -66,7 +66,7 @@ OLD_FILE = ROOT / "tests" / "data" / "mmjax-0.1.0" / "file" / "mc.h5"  # a resul
         ),
         (
             {"controller": {"h": 0.01, "c1": 1.0, "k": 1.0}},
-            r"controller: stability condition h \(c1 \+ k\) > 1/4 fails",
+            r"controller: the stability condition of law 'smc' fails on channel 0 .*h \(c1 \+ k\) > 1/4",
         ),
         (
             {"output": {"compare_without_observer": 1}},

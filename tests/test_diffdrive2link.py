@@ -11,7 +11,6 @@ import pytest
 
 import mmjax  # noqa: F401  (enables float64)
 from mmjax.core.disturbance import paper_disturbance
-from mmjax.core.gains import Gains
 from mmjax.core.models import (
     DIFFDRIVE2LINK,
     DIFFDRIVE2LINK_AUTODIFF,
@@ -374,7 +373,10 @@ def test_closed_loop_rollout_smoke():
     q0 = jnp.array([0.0, 0.0, 0.5, -0.4])
     scenario = Scenario(plant, P, ref, q0, zeros, jnp.zeros(3), jnp.zeros(2, jnp.uint32))
     l0 = 80.0 * jnp.diag(CLOSED.mass_matrix(P, q0))
-    gains = Gains(*(jnp.full(n, v) for v in (5.0, 5.0, 20.0, 0.5, 0.05)), l0)
+    gains = {
+        g: jnp.full(n, v) for g, v in zip(("c1", "k", "h", "eta", "phi"), (5.0, 5.0, 20.0, 0.5, 0.05), strict=True)
+    }
+    gains["L0"] = l0
     out = jax.jit(lambda s, g: rollout(system, s, g, record_every=1))(scenario, gains)
     assert int(out.metrics["status"]) == 0
     assert np.all(np.asarray(out.metrics["max_z1_late"]) < 0.1)

@@ -192,7 +192,7 @@ def test_device_count_does_not_change_a_single_bit(reference_run, tmp_path, devi
         from mmjax.jobs.montecarlo import chunk_function
         spec = RunSpec.from_config(from_json({to_json(data.cfg)!r}))
         entry, _ = chunk_function(spec, "ndo")
-        gains = jax.device_put(spec.gains, jax.devices()[1])
+        gains = jax.device_put(spec.params, jax.devices()[1])
         rows = np.minimum(np.arange({devices} * 16), {len(data.metrics["ndo"]["rms_z1"]) - 1})  # one call
         metrics, _ = entry.fn(*mc_arguments(spec, rows, gains))
         np.save({str(tmp_path)!r} + "/rms_z1.npy", np.asarray(metrics["rms_z1"]))

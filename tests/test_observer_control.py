@@ -10,7 +10,7 @@ import scipy.linalg
 from mmjax import RunSpec, validate
 from mmjax.core.control import NominalTerms, Reference, nominal_terms, sliding_mode
 from mmjax.core.models import CART2LINK
-from mmjax.core.observer import ndo
+from mmjax.core.observer import NDO
 from mmjax.core.rollout import rollout
 
 
@@ -21,20 +21,20 @@ def test_observer_error_decays_like_exp_minus_L0_Minv_t():
     qd = jnp.zeros(3)
     d = jnp.array([5.0, -2.0, 1.0])
     L0 = jnp.array([40.0, 6.0, 1.0])
-    gains = dataclasses.replace(RunSpec.from_config(validate()).gains, L0=L0)
-    obs = ndo(3)
+    gains = {**RunSpec.from_config(validate()).params, "L0": L0}
+    obs = NDO
     terms = nominal_terms(CART2LINK, p, q, qd)
     tau = terms.gravity - d  # keeps q̈ = 0
     dt, steps = 2e-4, 1000
 
     def step(xi, _):
-        f = lambda x: obs.rate(gains, terms, x, qd, tau)  # noqa: E731
+        f = lambda x: obs.rate(gains, terms, x, q, qd, tau)  # noqa: E731
         k1 = f(xi)
         k2 = f(xi + dt / 2 * k1)
         k3 = f(xi + dt / 2 * k2)
         k4 = f(xi + dt * k3)
         xi = xi + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return xi, d - obs.estimate(gains, xi, qd)
+        return xi, d - obs.estimate(gains, terms, xi, q, qd)
 
     _, err = jax.lax.scan(step, obs.init(gains, q, qd), None, length=steps)
     A = np.diag(np.asarray(L0)) @ np.linalg.inv(np.asarray(terms.mass))
@@ -69,7 +69,7 @@ def test_stability_condition_refused_then_allowed():
     from mmjax import ConfigError
 
     bad = {"controller": {"c1": 0.1, "k": 0.0, "h": 1.0}}
-    with pytest.raises(ConfigError, match=r"h \(c1 \+ k\) > 1/4"):
+    with pytest.raises(ConfigError, match=r"stability condition of law 'smc' fails on channel 0 .*h \(c1 \+ k\) > 1/4"):
         validate(bad)
     bad["controller"]["allow_unstable"] = True
     assert validate(bad)["controller"]["allow_unstable"]
@@ -77,7 +77,7 @@ def test_stability_condition_refused_then_allowed():
 
 def test_switching_functions_and_control_law():
     """τ = M̂ v + Ĉq̇ + Ĝ − d̂ with v from the backstepping law, for each switching function."""
-    gains = RunSpec.from_config(validate()).gains
+    gains = RunSpec.from_config(validate()).params
     terms = NominalTerms(jnp.diag(jnp.array([2.0, 3.0, 4.0])), jnp.array([0.1, 0.2, 0.3]), jnp.array([1.0, 2.0, 3.0]))
     q, qd = jnp.array([0.01, -0.02, 0.0]), jnp.array([0.0, 0.1, -0.1])
     ref = Reference(jnp.zeros(3), jnp.zeros(3), jnp.ones(3))
@@ -89,7 +89,8 @@ def test_switching_functions_and_control_law():
         ("sat", np.clip(s / phi, -1, 1)),
         ("tanh", np.tanh(s / phi)),
     ]:
-        tau, s_out = sliding_mode(name)(gains, terms, q, qd, ref, d_hat)
+        tau, s_out, state = sliding_mode(name).control(gains, (), terms, q, qd, ref, d_hat)
+        assert state == ()
         v = 1.0 - (k + c1) * qd - h * s - eta * sw
         np.testing.assert_allclose(s_out, s, atol=1e-15)
         np.testing.assert_allclose(
@@ -108,7 +109,7 @@ def test_tanh_rollout_gradients_finite_also_at_s_zero():
         "simulation": {"horizon": 0.2, "transient": 0.1},
     })  # fmt: skip
     system = RunSpec.from_config(cfg).system()
-    scenario, gains = RunSpec.from_config(cfg).scenario(), RunSpec.from_config(cfg).gains
+    scenario, gains = RunSpec.from_config(cfg).scenario(), RunSpec.from_config(cfg).params
 
     def loss(g):
         m = rollout(system, scenario, g).metrics
@@ -117,4 +118,4 @@ def test_tanh_rollout_gradients_finite_also_at_s_zero():
     grads = jax.jit(jax.grad(loss))(gains)
     leaves = jax.tree_util.tree_leaves(grads)
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in leaves)
-    assert float(jnp.abs(grads.h).sum()) > 0  # the gradient is not trivially zero
+    assert float(jnp.abs(grads["h"]).sum()) > 0  # the gradient is not trivially zero

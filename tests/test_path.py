@@ -229,7 +229,7 @@ def test_cart2link_metric_set_unchanged(short_cfg):
 
     spec = RunSpec.from_config(short_cfg)
     system = spec.system()
-    shapes = jax.eval_shape(lambda s, g: rollout(system, s, g).metrics, spec.scenario(), spec.gains)
+    shapes = jax.eval_shape(lambda s, g: rollout(system, s, g).metrics, spec.scenario(), spec.params)
     assert not set(POSE_METRICS) & set(shapes)
     assert set(shapes) == {"rms_z1", "rms_z1_late", "rms_total", "rms_total_late", "max_z1_late", "settling_time",
                            "rms_tau", "peak_tau", "saturation_fraction", "chattering", "rms_obs_error",

@@ -138,4 +138,4 @@ def tune_setup():
     plan = RunSpec.from_config(cfg)
     scen, _ = jax.jit(lambda i: draw_samples(plan, i))(jnp.arange(2, dtype=jnp.int32))
     problem = make_problem(plan)
-    return problem, cfg["tune"], (problem.param.init(plan.gains), plan.gains, scen)
+    return problem, cfg["tune"], (problem.param.init(plan.params), plan.params, scen)

@@ -14,7 +14,7 @@ from mmjax.domain.choices import Status
 
 def _setup(**sections):
     cfg = validate({"simulation": {"horizon": 0.05, "transient": 0.02}, **sections})
-    return RunSpec.from_config(cfg).system(), RunSpec.from_config(cfg).scenario(), RunSpec.from_config(cfg).gains
+    return RunSpec.from_config(cfg).system(), RunSpec.from_config(cfg).scenario(), RunSpec.from_config(cfg).params
 
 
 def test_jit_equals_no_jit():

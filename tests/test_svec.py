@@ -13,10 +13,9 @@ from conftest import spec_of
 
 from mmjax import runtime as backend
 from mmjax.core.control import Reference, nominal_terms, sliding_mode
-from mmjax.core.gains import Gains
 from mmjax.core.linalg import matvec, spd_solve
 from mmjax.core.models import CART2LINK
-from mmjax.core.observer import ndo
+from mmjax.core.observer import NDO
 from mmjax.core.svec import SVec, any_true, cmap, max_abs, to_arrays, total
 
 
@@ -53,18 +52,18 @@ def test_solve_matvec_control_observer_equal_for_both_layouts():
     q, qd, xi, dh = jax.random.normal(key, (4, 3))
     p = CART2LINK.nominal
     terms = nominal_terms(CART2LINK, p, q, qd)
-    gains = Gains(
-        *(jnp.asarray(v) for v in ([5.0] * 3, [5.0] * 3, [20.0] * 3, [0.5] * 3, [0.05] * 3, [80.0, 8.0, 1.0]))
-    )
+    names = ("c1", "k", "h", "eta", "phi", "L0")
+    values = ([5.0] * 3, [5.0] * 3, [20.0] * 3, [0.5] * 3, [0.05] * 3, [80.0, 8.0, 1.0])
+    gains = {g: jnp.asarray(v) for g, v in zip(names, values, strict=True)}
     ref = Reference(jnp.sin(q), jnp.cos(q), -jnp.sin(q))
     for law in ("sign", "sat", "tanh"):
-        tau_a, s_a = sliding_mode(law)(gains, terms, q, qd, ref, dh)
-        tau_s, s_s = sliding_mode(law)(gains, terms, SVec.of(q), SVec.of(qd), ref, SVec.of(dh))
+        tau_a, s_a, _ = sliding_mode(law).control(gains, (), terms, q, qd, ref, dh)
+        tau_s, s_s, _ = sliding_mode(law).control(gains, (), terms, SVec.of(q), SVec.of(qd), ref, SVec.of(dh))
         np.testing.assert_allclose(np.asarray(tau_s.array()), np.asarray(tau_a), rtol=1e-14, atol=1e-14)
         np.testing.assert_allclose(np.asarray(s_s.array()), np.asarray(s_a), rtol=1e-14, atol=1e-14)
-    obs = ndo(3)
-    r_a = obs.rate(gains, terms, xi, qd, dh)
-    r_s = obs.rate(gains, terms, SVec.of(xi), SVec.of(qd), SVec.of(dh))
+    obs = NDO
+    r_a = obs.rate(gains, terms, xi, q, qd, dh)
+    r_s = obs.rate(gains, terms, SVec.of(xi), SVec.of(q), SVec.of(qd), SVec.of(dh))
     np.testing.assert_allclose(np.asarray(r_s.array()), np.asarray(r_a), rtol=1e-13)
     np.testing.assert_allclose(np.asarray(spd_solve(terms.mass, SVec.of(q)).array()),
                                np.linalg.solve(np.asarray(terms.mass), np.asarray(q)), rtol=1e-12)  # fmt: skip

@@ -34,7 +34,8 @@ def plan_of(cfg):
 
 
 def design_of(cfg):
-    return make_design(cfg["sweep"], RunSpec.from_config(cfg).model.channels)
+    spec = RunSpec.from_config(cfg)
+    return make_design(cfg["sweep"], spec.model.channels, spec.law_params)
 
 
 BASE = {
@@ -166,7 +167,7 @@ def test_designs_grid_random_lhs_qmc():
     # L0 through the bandwidth: L0 = bandwidth · diag(M̂(q0)) (the config's default bandwidth is 80)
     cfg = validate(with_sweep({"design": "lhs", "points": 4, "axes": axes}))
     plan = plan_of(cfg)
-    base_L0 = np.asarray(plan.spec.gains.L0)
+    base_L0 = np.asarray(plan.spec.params["L0"])
     np.testing.assert_allclose(plan.tables.gains["L0"], plan.design.values[:, :1] * base_L0[None, :] / 80.0,
                                rtol=1e-12)  # fmt: skip
     np.testing.assert_array_equal(plan.tables.scales["params"], plan.design.values[:, 1])

@@ -20,9 +20,10 @@ from jax.flatten_util import ravel_pytree
 from mmjax import ConfigError, RunSpec, validate
 from mmjax.config import to_toml
 from mmjax.core.adjoint import AUTO_BYTES_PER_SAMPLE
+from mmjax.core.control import SMC, sliding_mode
 from mmjax.core.disturbance import Disturbance
-from mmjax.core.gains import Gains
 from mmjax.core.models import MODELS, Model, register_model
+from mmjax.core.observer import NDO, NO_OBSERVER
 from mmjax.core.pytree import pytree_dataclass
 from mmjax.core.reference import SineReference
 from mmjax.core.rollout import Plant, Scenario, System
@@ -40,6 +41,8 @@ from mmjax.jobs.tune import (
 )
 from mmjax.jobs.tune.loss import batch_metrics
 from mmjax.store.tune import read_tune
+
+TANH_SMC = sliding_mode("tanh")
 
 
 @pytree_dataclass
@@ -82,7 +85,7 @@ def batch(*scenarios):
 
 def gains_1dof(c1, k, h, eta=0.0, phi=0.05, L0=1.0):
     v = lambda x: jnp.asarray([x], jnp.float64)  # noqa: E731
-    return Gains(v(c1), v(k), v(h), v(eta), v(phi), v(L0))
+    return dict(c1=v(c1), k=v(k), h=v(h), eta=v(eta), phi=v(phi), L0=v(L0))
 
 
 SPEC = dict(steps=150, steps_per_call=50, learning_rate=0.1, schedule="cosine", final_lr_factor=0.02,
@@ -106,12 +109,15 @@ def test_tune_section_defaults_and_errors():
         "checkpoint_every"] == 0  # fmt: skip
     for raw, key in [
         ({"tune": {"bogus": 1}}, "tune.bogus: unknown key"),
-        ({"tune": {"gains": ["c1", "tau"]}}, "tune.gains: 'tau' is not a tunable gain"),
+        ({"tune": {"gains": ["c1", "tau"]}}, "tune.gains: 'tau' is not a tunable parameter of controller.law 'smc'"),
         ({"tune": {"cvar_level": 1.0}}, "tune.cvar_level: must be in (0, 1)"),
         ({"tune": {"mode": "sideways"}}, "tune.mode: 'sideways' is not allowed"),
         ({"tune": {"steps": 25, "steps_per_call": 10}}, "tune.steps_per_call: must divide"),
         ({"tune": {"val_offset": 3, "train_samples": 16}}, "tune.val_offset: must be >= tune.train_samples"),
-        ({"tune": {"gains": ["L0"]}, "observer": {"kind": "none"}}, "tune.gains: L0 is tuned but observer"),
+        (
+            {"tune": {"gains": ["L0"]}, "observer": {"kind": "none"}},
+            "with observer 'none'; allowed: ['c1', 'k', 'h', 'eta'",
+        ),
         ({"tune": {"gains": ["eta"]}, "controller": {"eta": 0.0}}, "tune.gains: eta is log-parameterized"),
         ({"tune": {"horizon": 1.0, "transient": 2.0}}, "tune.transient: must be shorter"),
         ({"tune": {"W": [1.0, 2.0]}}, "tune.W: expected a number or a list of 3"),
@@ -140,20 +146,20 @@ def test_auto_mode_takes_forward_for_few_tuned_scalars():
 @pytest.mark.parametrize("names", [("c1", "k", "h"), ("c1", "k"), ("k",), ("h", "L0")])
 def test_reparameterization_keeps_stability_and_starts_at_gains0(names):
     values = ([5.0, 0.2, 0.01], [5.0, 0.05, 0.3], [20.0, 2.0, 0.9], [0.5] * 3, [0.05] * 3, [80.0, 7.0, 0.6])
-    g0 = Gains(*(jnp.asarray(x, jnp.float64) for x in values))
-    assert np.all(np.asarray(g0.h * (g0.c1 + g0.k)) > 0.25)
-    param = GainParam(names, True, max_factor=1e4)
+    g0 = {g: jnp.asarray(x, jnp.float64) for g, x in zip(("c1", "k", "h", "eta", "phi", "L0"), values, strict=True)}
+    assert np.all(np.asarray(g0["h"] * (g0["c1"] + g0["k"])) > 0.25)
+    param = GainParam(names, True, max_factor=1e4, law=SMC)
     th0 = param.init(g0)
     back = param.gains(th0, g0)
-    for f in dataclasses.fields(Gains):
-        np.testing.assert_allclose(getattr(back, f.name), getattr(g0, f.name), rtol=1e-12)
+    for name in g0:
+        np.testing.assert_allclose(back[name], g0[name], rtol=1e-12)
     key = jax.random.key(1)
     for _ in range(20):
         key, sub = jax.random.split(key)
         th = {g: 9.0 * jax.random.normal(jax.random.fold_in(sub, i), (3,)) for i, g in enumerate(names)}
         g = param.gains(th, g0)
-        assert np.all(np.asarray(g.h * (g.c1 + g.k)) > 0.25)
-        assert all(np.all(np.asarray(getattr(g, n)) > 0) for n in ("c1", "h", "L0"))
+        assert np.all(np.asarray(g["h"] * (g["c1"] + g["k"])) > 0.25)
+        assert all(np.all(np.asarray(g[n]) > 0) for n in ("c1", "h", "L0"))
 
 
 def test_cvar_is_the_tail_mean():
@@ -203,9 +209,9 @@ def test_gradient_matches_finite_differences_all_gains_1dof_ndo():
 
     names = ("c1", "k", "h", "eta", "phi", "L0")
     problem = Problem(
-        System(MASS, switching="tanh", observer="ndo", dt=2e-3, n_steps=300, transient_steps=100),
+        System(MASS, controller=TANH_SMC, observer=NDO, dt=2e-3, n_steps=300, transient_steps=100),
         Objective(W=(1.0,), rho=1e-4, obs_error_weight=1e-2, **FULL_OBJECTIVE),
-        GainParam(names),
+        GainParam(names, law=SMC),
         checkpoint_every=40,  # not a divisor of 300: a remainder segment too
     )
     g0 = gains_1dof(2.0, 3.0, 5.0, eta=0.5, phi=0.1, L0=20.0)
@@ -238,7 +244,7 @@ def test_gradient_matches_finite_differences_cart2link_tanh():
     scen, _ = draw_samples(plan, jnp.arange(3, dtype=jnp.int32))
     ref = Reference(jnp.asarray(1e-2), jnp.asarray([[300.0, 40.0, 10.0]] * 3))
     theta = {g: 0.1 * jnp.sin(jnp.arange(3.0) + i) for i, g in enumerate(problem.param.names)}
-    errs, fd = _fd_check(problem, theta, plan.gains, scen, ref, modes=("forward",))
+    errs, fd = _fd_check(problem, theta, plan.params, scen, ref, modes=("forward",))
     assert np.all(np.abs(fd) > 0)
     assert np.max(errs["forward"]) < 1e-4, errs
 
@@ -258,16 +264,16 @@ def test_tuning_reaches_the_closed_form_optimum():
     rho = 3.0 / (5 * a_star**4 * M**2)
     for mode in ("forward",):  # the mode `auto` picks for 3 scalars; reverse mode: the FD test above
         problem = Problem(
-            System(MASS, switching="tanh", observer="none", dt=2e-3, n_steps=1500, transient_steps=750),
+            System(MASS, controller=TANH_SMC, observer=NO_OBSERVER, dt=2e-3, n_steps=1500, transient_steps=750),
             Objective(W=(1.0,), rho=rho, window="all", reduce="mean"),
-            GainParam(("c1", "k", "h"), max_factor=100.0),
+            GainParam(("c1", "k", "h"), max_factor=100.0, law=SMC),
             mode=mode,
             checkpoint_every=100,
         )
         g0 = gains_1dof(1.0, 1.0, 2.0)  # λ = h = 2: half the optimum
         out = tune_gains(problem, SPEC, g0, batch(mass_scenario()))
-        lam = float(out.gains.c1[0] + out.gains.k[0])
-        h = float(out.gains.h[0])
+        lam = float(out.gains["c1"][0] + out.gains["k"][0])
+        h = float(out.gains["h"][0])
         assert abs(lam / a_star - 1) < 0.02 and abs(h / a_star - 1) < 0.02, (mode, lam, h)
         J = lambda a: 1 / (4 * a**3) + 5 * rho * a / 4  # noqa: E731  closed-form J(λ = h = a) / v0²
         np.testing.assert_allclose(out.history.objective[-1], J(a_star) / J(2.0), rtol=0.02)
@@ -304,9 +310,11 @@ def test_gradient_memory_is_bounded_by_checkpointing():
     for steps in (2_000, 10_000):
         for ck in (0, 100, "auto"):
             problem = Problem(
-                System(MASS, switching="tanh", observer="none", dt=1e-3, n_steps=steps, transient_steps=steps // 2),
+                System(
+                    MASS, controller=TANH_SMC, observer=NO_OBSERVER, dt=1e-3, n_steps=steps, transient_steps=steps // 2
+                ),
                 Objective(W=(1.0,), rho=1e-3, window="all", reduce="mean"),
-                GainParam(("c1", "k", "h")),
+                GainParam(("c1", "k", "h"), law=SMC),
                 checkpoint_every=ck,
             )
             sizes[steps, ck] = tape_bytes(problem, th, g0, scen, ref)
@@ -324,9 +332,11 @@ def test_divergent_candidates_are_rejected_and_the_step_halved():
     """dt = 10 ms: a first step to λ, h ≈ 150 /s makes RK4 unstable (λ dt > 2.8); that candidate is
     rejected, the step halved until the closed loop runs, and tuning goes on from there."""
     problem = Problem(
-        System(MASS, switching="tanh", observer="none", dt=1e-2, n_steps=200, transient_steps=100, q_bound=10.0),
+        System(
+            MASS, controller=TANH_SMC, observer=NO_OBSERVER, dt=1e-2, n_steps=200, transient_steps=100, q_bound=10.0
+        ),
         Objective(W=(1.0,), rho=0.0, window="all", reduce="mean"),
-        GainParam(("c1", "k", "h"), max_factor=1e3),
+        GainParam(("c1", "k", "h"), max_factor=1e3, law=SMC),
         mode="forward",
     )
     spec = dict(SPEC, steps=10, steps_per_call=10, learning_rate=5.0, schedule="constant")
@@ -385,9 +395,9 @@ def test_run_tune_end_to_end(tmp_path, monkeypatch):
     assert data.validation["tuned"]["rms_total_late"].shape == (12,)
     # the tuned config reproduces the tuned gains; the snippet is a valid config on its own
     tuned_cfg = validate(tomllib.loads((out / "tuned_config.toml").read_text()))
-    g = RunSpec.from_config(tuned_cfg).gains
+    g = RunSpec.from_config(tuned_cfg).params
     for name in ("c1", "k", "h", "L0"):
-        np.testing.assert_allclose(getattr(g, name), data.gains["tuned"][name], rtol=1e-15)
+        np.testing.assert_allclose(g[name], data.gains["tuned"][name], rtol=1e-15)
     assert tuned_cfg["run"]["name"] == "t_tuned" and "tune" not in tomllib.loads(
         (out / "tuned_config.toml").read_text()
     )
@@ -440,7 +450,7 @@ def test_a_shared_batch_keeps_what_samples_share_once_and_gives_the_same_metrics
     assert batch.scenarios.plant.params.m1.shape == (3,) and batch.scenarios.reference.amplitude.ndim == 1
     assert all(x.ndim == y.ndim - (not b) for x, y, b in zip(leaves, jax.tree.leaves(scen), batch.batched, strict=True))
     system = spec.system()
-    shared = jax.jit(lambda s: batch_metrics(system, s, spec.gains))(batch)
-    full = jax.jit(lambda s: batch_metrics(system, s, spec.gains))(scen)
+    shared = jax.jit(lambda s: batch_metrics(system, s, spec.params))(batch)
+    full = jax.jit(lambda s: batch_metrics(system, s, spec.params))(scen)
     for k in ("rms_z1", "peak_tau", "rms_obs_error"):
         np.testing.assert_allclose(shared[k], full[k], rtol=1e-12, err_msg=k)

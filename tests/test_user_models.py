@@ -110,7 +110,7 @@ def test_config_params_of_a_user_model(registry):
     assert model.nominal.m == M  # the registered nominal is untouched
     # the overrides reach the dynamics the controller and observer use: L0 = bandwidth · M̂(q0)
     np.testing.assert_allclose(spec.model.mass_matrix(spec.nominal, jnp.zeros(1)), [[2.0 * 0.25**2]])
-    np.testing.assert_allclose(spec.gains.L0 / base.gains.L0, 2.0 * 0.25**2 / (M * L**2), rtol=1e-12)
+    np.testing.assert_allclose(spec.params["L0"] / base.params["L0"], 2.0 * 0.25**2 / (M * L**2), rtol=1e-12)
     with pytest.raises(ConfigError, match=r"model\.params\.mass: unknown parameter.*\['m', 'l', 'g'\]"):
         validate({"model": {"name": model.name, "params": {"mass": 2.0}}})
     with pytest.raises(ConfigError, match=r"model\.params\.l"):

@@ -38,13 +38,19 @@ from mmjax.api import (
     worst_case,
 )
 from mmjax.config import ConfigError
+from mmjax.core.law import Controller, Observer, register_controller, register_observer
 from mmjax.core.models import Model, get_model, lagrangian_model, register_model
+from mmjax.domain.params import Option, Param
 from mmjax.engine.spec import RunSpec, validate
 from mmjax.runtime import VERSION as __version__  # noqa: F401  (mmjax.__version__)
 
 __all__ = [
     "ConfigError",
+    "Controller",
     "Model",
+    "Observer",
+    "Option",
+    "Param",
     "assemble",
     "configure",
     "float64_scope",
@@ -55,7 +61,9 @@ __all__ = [
     "load",
     "merge",
     "monte_carlo",
+    "register_controller",
     "register_model",
+    "register_observer",
     "repair",
     "replay",
     "report",

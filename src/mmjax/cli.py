@@ -32,7 +32,7 @@ from mmjax.api import ConfigError, ConfigMismatch, FolderLocked, OutputError, Re
 
 EXIT_USAGE, EXIT_INPUT, EXIT_RUN, EXIT_INTERRUPTED = 2, 3, 4, 130
 
-ENTRY_POINT_GROUP = "mmjax.models"
+ENTRY_POINT_GROUPS = ("mmjax.models", "mmjax.laws")  # user models; user controllers and observers
 
 
 def _shard(text: str) -> tuple[int, int] | str:
@@ -291,12 +291,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def load_plugins(modules) -> None:
-    """Import every ``mmjax.models`` entry point, then each ``--plugin`` module."""
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        try:
-            ep.load()
-        except Exception as e:  # a broken third-party plugin names itself, and the rest still runs
-            raise ConfigError(f"entry point {ep.name!r} ({ep.value}) of group {ENTRY_POINT_GROUP}: {e}") from None
+    """Import every ``mmjax.models`` and ``mmjax.laws`` entry point, then each ``--plugin`` module."""
+    for group in ENTRY_POINT_GROUPS:
+        for ep in metadata.entry_points(group=group):
+            try:
+                ep.load()
+            except Exception as e:  # a broken third-party plugin names itself
+                raise ConfigError(f"entry point {ep.name!r} ({ep.value}) of group {group}: {e}") from None
     for name in modules:
         try:
             importlib.import_module(name)

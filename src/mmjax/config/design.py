@@ -11,12 +11,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 
 from mmjax.config.sweep import Axis, sweep_axes
-from mmjax.domain.catalog import GAIN_NAMES, SCALE_NAMES
-from mmjax.domain.stability import stability_margin
+from mmjax.domain.catalog import SCALE_NAMES
+from mmjax.domain.params import LawContext, Param, resolve_values
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,9 +57,10 @@ def _unit_cube(kind: str, n: int, d: int, seed: int) -> np.ndarray:
         return eng.random(n)
 
 
-def make_design(sweep: dict, channels) -> SweepDesign:
-    """The design points of a validated config's ``[sweep]`` section (deterministic in sweep.seed)."""
-    axes = sweep_axes(sweep, channels)
+def make_design(sweep: dict, channels, params: tuple[Param, ...]) -> SweepDesign:
+    """The design points of a validated config's ``[sweep]`` section (deterministic in sweep.seed);
+    params: the laws' parameters (the gain axes)."""
+    axes = sweep_axes(sweep, channels, params)
     if sweep["design"] == "grid":
         mesh = np.meshgrid(*[np.asarray(a.values, np.float64) for a in axes], indexing="ij")
         values = np.stack([m.reshape(-1) for m in mesh], axis=1)
@@ -74,26 +76,33 @@ def make_design(sweep: dict, channels) -> SweepDesign:
     return SweepDesign(sweep["design"], axes, np.stack(cols, axis=1).astype(np.float64), None)
 
 
-def point_tables(base_gains: dict, unit_L0, axes, values: np.ndarray) -> tuple[dict, dict, np.ndarray]:
-    """Gains, uncertainty scales and stability margins of design points `values` (M, d).
+def point_tables(base_values: dict, params: tuple[Param, ...], context: LawContext, axes, values: np.ndarray,
+                 margin: Callable | None = None) -> tuple[dict, dict, np.ndarray]:  # fmt: skip
+    """Law parameters, uncertainty scales and stability margins of design points `values` (M, d).
 
-    base_gains: name -> (n,) the config's gains; unit_L0: (n,) L0 of bandwidth 1 rad/s
-    (a bandwidth axis sets L0 = bandwidth · unit_L0). Returns (gains[name] (M, n), scales[name] (M,),
-    margin (M,) = min over channels of h (c1 + k) − 1/4); what no axis sets is the config's.
+    base_values: the config's values of `params` (None for a derived default, resolved at every point:
+    a bandwidth axis sets the NDO's L0 = bandwidth · diag M̂(q0)); context: what derived defaults read.
+    margin: the law's stability margin (`Controller.margin`), None for none.
+    Returns (gains[name] (M, n) or (M,), scales[name] (M,), margin (M,): min over channels, +inf
+    without a condition); what no axis sets is the config's.
     """
     m = values.shape[0]
-    gains = {g: np.tile(np.asarray(base_gains[g], np.float64), (m, 1)) for g in GAIN_NAMES}
     scales = {s: np.ones(m, np.float64) for s in SCALE_NAMES}
-    for j, a in enumerate(axes):
-        v = values[:, j]
-        if a.name == "bandwidth":
-            gains["L0"] = v[:, None] * np.asarray(unit_L0, np.float64)[None, :]
-        elif a.name in GAIN_NAMES:
+    by_name = {p.name: p for p in params}
+    points = []
+    for row in values:
+        v = dict(base_values)
+        for j, a in enumerate(axes):
+            if a.is_scale:
+                continue
             if a.channel is None:
-                gains[a.name][:] = v[:, None]
+                v[a.name] = [float(row[j])] * context.n if by_name[a.name].per_channel else float(row[j])
             else:
-                gains[a.name][:, a.channel] = v
-        else:
-            scales[a.name] = v.copy()
-    margin = np.min(stability_margin(gains["c1"], gains["k"], gains["h"]), axis=-1)
-    return gains, scales, margin
+                v[a.name] = [float(row[j]) if c == a.channel else x for c, x in enumerate(v[a.name])]
+        points.append(resolve_values(params, v, context))
+    gains = {p.name: np.stack([np.asarray(pt[p.name], np.float64) for pt in points]) for p in params}
+    for j, a in enumerate(axes):
+        if a.is_scale:
+            scales[a.name] = values[:, j].copy()
+    margins = np.full(m, np.inf) if margin is None else np.min(margin(gains), axis=-1)
+    return gains, scales, margins

@@ -12,7 +12,8 @@ import copy
 import math
 from collections.abc import Mapping
 
-from mmjax.domain.choices import ObserverKind, PathKind, ReferenceKind, Switching, TimingMode, values
+from mmjax.domain.choices import PathKind, ReferenceKind, TimingMode, values
+from mmjax.domain.params import NONNEGATIVE, POSITIVE
 
 
 class ConfigError(ValueError):
@@ -40,20 +41,14 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "name": (STR, "cart2link", "models"),
         "params": (DICT, {}, None),
     },
+    # the law's own options and parameters come on top (`law_keys`): SMC's switching, c1, k, h, eta, phi
     "controller": {
-        "switching": (STR, "sat", values(Switching)),
-        "c1": (VEC_POS, 5.0, None),
-        "k": (VEC_NONNEG, 5.0, None),
-        "h": (VEC_POS, 20.0, None),
-        "eta": (VEC_NONNEG, 0.5, None),
-        "phi": (VEC_POS, 0.05, None),
+        "law": (STR, "smc", "controllers"),
         "allow_unstable": (BOOL, False, None),
     },
+    # the observer's own parameters come on top: the NDO's bandwidth and L0
     "observer": {
-        "kind": (STR, ObserverKind.NDO.value, values(ObserverKind)),
-        # L0 = bandwidth · diag(M̂(q0)) unless L0 is given explicitly
-        "bandwidth": (POS, 80.0, None),
-        "L0": (VEC_POS, None, None),
+        "kind": (STR, "ndo", "observers"),
     },
     "reference": {
         # default per model (Model.config_defaults): "path" for a mobile base
@@ -63,7 +58,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "frequency": (VEC_NONNEG, 1.0, None),
         "phase": (VEC, 0.0, None),
         "offset": (VEC, 0.0, None),
-        # kind = "path" (see mmjax.path): base path, speed (m/s; figure8: mean),
+        # kind = "path" (see mmjax.core.path): base path, speed (m/s; figure8: mean),
         # size (m: circle radius, figure8 half-length), heading (rad), ramp (s, start from rest)
         "path": (STR, "figure8", values(PathKind)),
         "speed": (POS, 0.5, None),
@@ -103,7 +98,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "mc": {
         "samples": (INT_POS, 4096, None),
         "chunk_size": (INT_POS, 256, None),  # samples (rows) per device per call: 256 stay in cache
-        "observers": (STRLIST, list(values(ObserverKind)), values(ObserverKind)),
+        "observers": (STRLIST, ["ndo", "none"], "observers"),
         # failure spec for P(failure): "<metric>[<channel>] <op> <threshold>"
         "failure": (STR, "rms_total_late > 1e-3", None),
         "confidence": (POS, 0.95, None),
@@ -112,6 +107,21 @@ SCHEMA: dict[str, dict[str, tuple]] = {
 
 # sections that accept a bare value as shorthand for one key: --set model=diffdrive2link
 PRIMARY_KEY = {"model": "name", "observer": "kind", "reference": "kind"}
+
+
+# a law parameter's sign and shape -> the kind of its config value
+PARAM_KINDS = {(POSITIVE, True): VEC_POS, (NONNEGATIVE, True): VEC_NONNEG, (None, True): VEC,
+               (POSITIVE, False): POS, (NONNEGATIVE, False): NONNEG, (None, False): FLOAT}  # fmt: skip
+
+
+def law_keys(law) -> dict[str, tuple]:
+    """The config keys of a law's options and parameters: key -> (kind, default, choices), as `SCHEMA`
+    (a derived parameter's default is None: resolved by the engine, see `mmjax.domain.params.Param`)."""
+    keys = {o.name: (STR, o.default, o.choices) for o in law.options}
+    for p in law.params:
+        sign = p.sign if p.sign in (POSITIVE, NONNEGATIVE) else None
+        keys[p.name] = (PARAM_KINDS[sign, p.per_channel], None if p.derived else p.default, None)
+    return keys
 
 
 def default_config() -> dict:

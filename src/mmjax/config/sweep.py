@@ -1,11 +1,13 @@
 """Sweep designs: config section ``[sweep]`` -> design points over gains and uncertainty scales.
 
 A sweep is a set of design points; each point is one Monte Carlo batch of
-``mc.samples`` samples. An axis is a controller or observer gain
-(``c1``, ``k``, ``h``, ``eta``, ``phi``, ``L0``: shared by every channel, or on
-one ``channel``), the observer ``bandwidth`` (L0 = bandwidth · diag(M̂(q0))),
-or an uncertainty scale of `mmjax.uncertainty.UncertaintyScales`
-(``params``, ``payload``, ``disturbance``, ``base_disturbance``).
+``mc.samples`` samples. An axis is any parameter the configured controller or
+observer declares (`mmjax.domain.params.Param`; for SMC + NDO ``c1``, ``k``,
+``h``, ``eta``, ``phi``, ``L0``: shared by every channel, or on one
+``channel``, and the NDO's ``bandwidth``, which sets L0 = bandwidth ·
+diag(M̂(q0))), or an uncertainty scale of
+`mmjax.engine.sampling.UncertaintyScales` (``params``, ``payload``,
+``disturbance``, ``base_disturbance``).
 
 Designs (host side, NumPy / SciPy only):
 
@@ -42,11 +44,11 @@ Clopper–Pearson interval) or ``<stat>(<metric>[<channel>])`` with stat one of
 mean, std, p50, p90, p95, p99, max over the point's samples; a per-channel
 metric without a channel takes its worst channel.
 
-Validation (`check_sweep`, registered in ``mmjax.config.EXTRA_SECTIONS``)
+Validation (`check_sweep`, registered in ``mmjax.config.SECTIONS``)
 refuses an impossible sweep before anything compiles: unknown axis names or
-keys, empty axes, gain values out of their range (c1, h, phi, L0, bandwidth
-> 0; k, eta ≥ 0), uncertainty scales that would make a parameter negative,
-scales of uncertainty families that are not configured.
+keys, empty axes, parameter values of the wrong sign (as the law declares
+them), uncertainty scales that would make a parameter negative, scales of
+uncertainty families that are not configured.
 """
 
 from __future__ import annotations
@@ -56,15 +58,12 @@ import dataclasses
 import numpy as np
 
 from mmjax.config.schema import ConfigError, check_value
-from mmjax.domain.catalog import GAIN_NAMES, SCALE_NAMES
+from mmjax.domain.catalog import SCALE_NAMES
+from mmjax.domain.params import NONNEGATIVE, POSITIVE, Param
 from mmjax.domain.specs import Statistic
 
 DESIGNS = ("grid", "random", "lhs", "sobol", "halton")
 QMC_DESIGNS = ("lhs", "sobol", "halton")
-AXIS_NAMES = (*GAIN_NAMES, "bandwidth", *SCALE_NAMES)
-GAIN_AXES = (*GAIN_NAMES, "bandwidth")
-# gains that must be > 0 (the others ≥ 0), as in the [controller] / [observer] schema
-POSITIVE_GAINS = ("c1", "h", "phi", "L0", "bandwidth")
 SCALES = ("linear", "log")
 
 _SWEEP_KEYS = ("design", "axes", "points", "seed", "common_random_numbers", "statistic",
@@ -72,14 +71,7 @@ _SWEEP_KEYS = ("design", "axes", "points", "seed", "common_random_numbers", "sta
 _AXIS_KEYS = ("name", "channel", "values", "range", "num", "scale", "label", "display_factor")
 DEFAULT_STATISTICS = ("p95(rms_total_late)", "failure", "mean(chattering)", "max(peak_tau)")
 
-AXIS_DESCRIPTIONS = {
-    "c1": "backstepping gain c1 (1/s)",
-    "k": "sliding-surface gain k (1/s)",
-    "h": "reaching-law gain h (1/s)",
-    "eta": "switching gain eta",
-    "phi": "boundary-layer width phi",
-    "L0": "observer gain L0",
-    "bandwidth": "observer bandwidth (rad/s), L0 = bandwidth · diag(M(q0))",
+SCALE_DESCRIPTIONS = {
     "params": "uncertainty scale of the physical parameters (× configured rel / sigma)",
     "payload": "uncertainty scale of the payload mass (× configured range)",
     "disturbance": "uncertainty scale of the random disturbances (× configured amplitudes)",
@@ -112,7 +104,8 @@ class Axis:
 
     @property
     def is_gain(self) -> bool:
-        return self.name in GAIN_AXES
+        """A parameter of the controller or observer (else an uncertainty scale)."""
+        return not self.is_scale
 
     @property
     def is_scale(self) -> bool:
@@ -147,13 +140,13 @@ def _axis_label(name, channel_name):
     return name if channel_name is None else f"{name}[{channel_name}]"
 
 
-def _check_axis_values(key, name, values, cfg):
-    """Gain ranges and scale limits; `values` is a list of floats."""
+def _check_axis_values(key, name, values, cfg, param: Param | None):
+    """Parameter signs and scale limits; `values` is a list of floats."""
     lo = min(values)
-    if name in POSITIVE_GAINS and lo <= 0:
+    if param is not None and param.sign == POSITIVE and lo <= 0:
         raise ConfigError(f"{key}: {name} must be > 0 (as in the [controller]/[observer] sections), got {lo:g}")
-    if lo < 0:
-        what = "a gain" if name in GAIN_AXES else "an uncertainty scale"
+    if (param is None or param.sign == NONNEGATIVE) and lo < 0:
+        what = "a gain" if param is not None else "an uncertainty scale"
         raise ConfigError(f"{key}: {name} is {what} and must be >= 0, got {lo:g}")
     if name not in SCALE_NAMES or cfg is None:
         return
@@ -191,8 +184,12 @@ def _check_axis_values(key, name, values, cfg):
         )
 
 
-def check_axis(i, raw, design, cfg, channels) -> Axis:
-    """One resolved `Axis` from ``sweep.axes[i]``; `cfg` None skips the checks against [uncertainty]."""
+def check_axis(i, raw, design, cfg, channels, params: tuple[Param, ...]) -> Axis:
+    """One resolved `Axis` from ``sweep.axes[i]``; `cfg` None skips the checks against [uncertainty].
+
+    params: the parameters of the configured controller and observer (the gain axes)."""
+    by_name = {p.name: p for p in params}
+    names = (*by_name, *SCALE_NAMES)
     key = f"sweep.axes[{i}]"
     if not isinstance(raw, dict):
         raise ConfigError(f"{key}: expected a table ([[sweep.axes]] with name = ...), got {raw!r}")
@@ -200,13 +197,15 @@ def check_axis(i, raw, design, cfg, channels) -> Axis:
         if k not in _AXIS_KEYS:
             raise ConfigError(f"{key}.{k}: unknown key; allowed: {sorted(_AXIS_KEYS)}")
     if "name" not in raw:
-        raise ConfigError(f"{key}.name: required; allowed: {list(AXIS_NAMES)}")
-    name = check_value(f"{key}.name", raw["name"], "string", AXIS_NAMES, None)
+        raise ConfigError(f"{key}.name: required; allowed: {list(names)}")
+    name = check_value(f"{key}.name", raw["name"], "string", names, None)
+    param = by_name.get(name)
     key = f"sweep.axes[{i}] ({name})"
     channel = channel_name = None
     if raw.get("channel") is not None:
-        if name not in GAIN_NAMES:
-            raise ConfigError(f"{key}.channel: only the per-channel gains {list(GAIN_NAMES)} take a channel")
+        if param is None or not param.per_channel:
+            per_channel = [p.name for p in params if p.per_channel]
+            raise ConfigError(f"{key}.channel: only the per-channel gains {per_channel} take a channel")
         ch = raw["channel"]
         names = [str(c) for c in channels]
         if isinstance(ch, str) and ch in names:
@@ -263,7 +262,7 @@ def check_axis(i, raw, design, cfg, channels) -> Axis:
         if scale is None:  # values spanning more than a decade and a bit are shown on a log axis
             scale = "log" if lo > 0 and hi / lo >= 20 else "linear"
     scale = scale or "linear"
-    _check_axis_values(key, name, values if values is not None else [lo, hi], cfg)
+    _check_axis_values(key, name, values if values is not None else [lo, hi], cfg, param)
     label = raw.get("label", _axis_label(name, channel_name))
     label = check_value(f"{key}.label", label, "string", None, None)
     factor = check_value(f"{key}.display_factor", raw.get("display_factor", 1.0), "positive float", None, None)
@@ -280,7 +279,7 @@ def check_axis(i, raw, design, cfg, channels) -> Axis:
     )
 
 
-def check_sweep(raw, cfg, model) -> dict:
+def check_sweep(raw, cfg, model, laws) -> dict:
     """Validate ``[sweep]``; returns the resolved section ({} when there is none: no sweep).
 
     The resolved section is valid input again (validating a resolved config changes nothing).
@@ -297,9 +296,10 @@ def check_sweep(raw, cfg, model) -> dict:
     if not isinstance(axes_raw, list) or not axes_raw:
         raise ConfigError(
             "sweep.axes: expected a non-empty list of axes ([[sweep.axes]] tables with name = one of "
-            f"{list(AXIS_NAMES)}), got {axes_raw!r}"
+            f"{[p.name for p in laws.params] + list(SCALE_NAMES)}), got {axes_raw!r}"
         )
-    axes = [check_axis(i, a, design, cfg, model.channels) for i, a in enumerate(axes_raw)]
+    axes = [check_axis(i, a, design, cfg, model.channels, laws.params) for i, a in enumerate(axes_raw)]
+    derived = {p.name: p.derived_from for p in laws.params}
     keys = [a.key for a in axes]
     for i, a in enumerate(axes):
         if keys.index(a.key) != i:
@@ -310,10 +310,9 @@ def check_sweep(raw, cfg, model) -> dict:
                     f"sweep.axes[{i}] ({a.key}): conflicts with sweep.axes[{axes.index(b)}] ({b.key}); "
                     "sweep a gain either shared by all channels or per channel"
                 )
-            if {a.name, b.name} == {"L0", "bandwidth"}:
-                raise ConfigError(
-                    f"sweep.axes[{i}] ({a.key}): L0 and bandwidth both set the observer gain; sweep one of them"
-                )
+            if b.name in derived.get(a.name, ()) or a.name in derived.get(b.name, ()):
+                raise ConfigError(f"sweep.axes[{i}] ({a.key}): {a.name} and {b.name} set the same parameter "
+                                  "(one is the other's default); sweep one of them")  # fmt: skip
     if design == "grid":
         points = int(np.prod([len(a.values) for a in axes]))
         if "points" in raw and raw["points"] != points:  # (a resolved grid states its product)
@@ -355,6 +354,6 @@ def _strlist(key, raw):
     return v
 
 
-def sweep_axes(sweep: dict, channels) -> tuple[Axis, ...]:
-    """The `Axis` objects of a resolved ``[sweep]`` section."""
-    return tuple(check_axis(i, a, sweep["design"], None, channels) for i, a in enumerate(sweep["axes"]))
+def sweep_axes(sweep: dict, channels, params: tuple[Param, ...]) -> tuple[Axis, ...]:
+    """The `Axis` objects of a resolved ``[sweep]`` section (params: the laws' parameters)."""
+    return tuple(check_axis(i, a, sweep["design"], None, channels, params) for i, a in enumerate(sweep["axes"]))

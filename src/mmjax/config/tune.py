@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from mmjax.config.schema import SEGMENT, ConfigError, check_value, step_count
-from mmjax.domain.catalog import GAIN_NAMES
-from mmjax.domain.choices import ObserverKind, Switching
-from mmjax.domain.stability import first_violation
+import numpy as np
 
-TUNABLE = GAIN_NAMES  # c1, k, h, eta, phi, L0
+from mmjax.config.schema import SEGMENT, ConfigError, check_value, step_count
+from mmjax.domain.choices import Switching
+from mmjax.domain.params import NONNEGATIVE, POSITIVE
+
 MODES = ("forward", "reverse")
 MODE_CHOICES = ("auto", *MODES)
 REDUCTIONS = ("mean", "cvar")
@@ -27,7 +27,7 @@ AUTO_FORWARD_MAX = 4
 
 # key -> (kind, default, choices); vectors are per channel
 _SCHEMA: dict[str, tuple] = {
-    "gains": ("list", ["c1", "k", "L0"], TUNABLE),
+    "gains": ("list", None, None),  # default: the laws' `tune_default` (SMC + NDO: c1, k, L0)
     "per_channel": ("bool", True, None),
     "switching": ("str", "auto", TRAIN_SWITCHING),
     "mode": ("str", "auto", MODE_CHOICES),
@@ -60,7 +60,21 @@ _KINDS = {"pos": "positive float", "nonneg": "non-negative float",
           "vec_nonneg": "non-negative float or list of n non-negative floats"}  # fmt: skip
 
 
-def check_tune(raw, cfg, model) -> dict:
+def tunable(laws) -> list[str]:
+    """The names ``tune.gains`` may list: the tunable parameters of the controller and observer, in order."""
+    return [p.name for p in laws.params if p.tunable]
+
+
+def default_tuned(laws) -> list[str]:
+    """What ``tune.gains`` means when not given: each law's `tune_default` (else all its tunable ones)."""
+    out = []
+    for law in (laws.controller, laws.observer):
+        own = [p.name for p in law.params if p.tunable]
+        out += [g for g in own if g in law.tune_default] if law.tune_default else own
+    return out
+
+
+def check_tune(raw, cfg, model, laws) -> dict:
     """Validate ``[tune]`` (before anything compiles); returns the resolved section, {} when there is
     none (a config without ``[tune]`` is not a tuning config; the resolved section validates to itself).
 
@@ -79,19 +93,24 @@ def check_tune(raw, cfg, model) -> dict:
     for k, (kind, default, choices) in _SCHEMA.items():
         key = f"tune.{k}"
         v = raw.get(k, default)
-        if v is None:
-            out[k] = None
-            continue
         if kind == "list":
+            choices = tunable(laws)
+            v = default_tuned(laws) if v is None else v
             if not (isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
                 raise ConfigError(f"{key}: expected a non-empty list of gain names, got {v!r}; "
                                   f"allowed names: {list(choices)}")  # fmt: skip
             for x in v:
                 if x not in choices:
-                    raise ConfigError(f"{key}: {x!r} is not a tunable gain; allowed: {list(choices)}")
+                    raise ConfigError(f"{key}: {x!r} is not a tunable parameter of controller.law "
+                                      f"{laws.controller.name!r} with observer {laws.observer.name!r}; "
+                                      f"allowed: {list(choices)}")  # fmt: skip
             if len(set(v)) != len(v):
                 raise ConfigError(f"{key}: duplicates in {v!r}")
-            out[k] = [g for g in TUNABLE if g in v]  # canonical order
+            out[k] = [g for g in choices if g in v]  # canonical order
+            continue
+        if v is None:
+            out[k] = None
+            continue
         elif kind == "bool":
             out[k] = check_value(key, v, "boolean", None, None)
         elif kind == "str":
@@ -138,25 +157,32 @@ def check_tune(raw, cfg, model) -> dict:
     if sim["mode"] == "sampled" and steps % sim["control_period"]:
         raise ConfigError(f"tune.horizon: its {steps} steps must be a multiple of "
                           f"simulation.control_period = {sim['control_period']}")  # fmt: skip
+    law = laws.controller
+    if "switching" not in {o.name for o in law.options} and out["switching"] != "auto":
+        raise ConfigError(f"tune.switching: controller.law {law.name!r} has no switching option; leave it 'auto'")
     out["horizon"], out["transient"] = horizon, transient
-    check_tune_start(out, cfg, model)
+    check_tune_start(out, cfg, laws)
     return out
 
 
-def check_tune_start(spec: dict, cfg: dict, model) -> None:
-    """The checks of ``[tune]`` against the rest of the config (observer, starting gains); run by
-    `check_tune` and again by the tune job (a config without ``[tune]``, e.g. SMC alone or a sweep
-    across the stability boundary, validates for the other jobs)."""
-    out = spec
-    if "L0" in out["gains"] and cfg["observer"]["kind"] != ObserverKind.NDO:
-        raise ConfigError("tune.gains: L0 is tuned but observer.kind = 'none'; set observer.kind = 'ndo' "
-                          "or drop L0")  # fmt: skip
-    ctrl = cfg["controller"]
-    for g in ("k", "eta"):
-        if g in out["gains"] and not all(x > 0 for x in ctrl[g]):
+def check_tune_start(spec: dict, cfg: dict, laws) -> None:
+    """The checks of ``[tune]`` against the starting values (the laws' sections); run by `check_tune`
+    (a config without ``[tune]``, e.g. a sweep across the stability boundary, validates for the other
+    jobs). Log-parameterized parameters must start positive, and the law's stability condition hold."""
+    sections = {"controller": cfg["controller"], "observer": cfg["observer"]}
+    declared = {p.name: p for p in laws.params}
+    for g in spec["gains"]:
+        home = "controller" if g in sections["controller"] else "observer"
+        v = sections[home].get(g)
+        if declared[g].sign in (POSITIVE, NONNEGATIVE) and v is not None and not np.all(np.asarray(v) > 0):
             raise ConfigError(f"tune.gains: {g} is log-parameterized and must start positive; "
-                              f"controller.{g} = {ctrl[g]}")  # fmt: skip
-    bad = first_violation(ctrl["c1"], ctrl["k"], ctrl["h"])
-    if bad is not None:
-        raise ConfigError(f"controller: tuning must start inside the stability condition h (c1 + k) > 1/4, "
-                          f"which fails on channel {bad}; the tuner keeps it by reparameterization")  # fmt: skip
+                              f"{home}.{g} = {v}")  # fmt: skip
+    law = laws.controller
+    if law.margin is not None:
+        values = {p.name: np.asarray(cfg["controller"][p.name], float) for p in law.params
+                  if cfg["controller"].get(p.name) is not None}  # fmt: skip
+        bad = np.flatnonzero(~(np.asarray(law.margin(values)) > 0))
+        if bad.size:
+            raise ConfigError(f"controller: tuning must start inside the stability condition of law "
+                              f"{law.name!r} ({law.condition}), which fails on channel {int(bad[0])}; the "
+                              "tuner keeps it by reparameterization")  # fmt: skip

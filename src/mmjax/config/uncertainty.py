@@ -40,7 +40,7 @@ def _count(key, v):
     return v
 
 
-def check_uncertainty(raw, cfg, model) -> dict:
+def check_uncertainty(raw, cfg, model, laws=None) -> dict:
     """Validate ``[uncertainty]``; returns the resolved section (absent families omitted)."""
     raw = _table("uncertainty", dict(raw or {}), _TOP_KEYS)
     n = model.n

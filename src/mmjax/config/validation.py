@@ -1,11 +1,13 @@
 """Validate a raw config against the schema and the model it names; the resolved config out.
 
-`validate(raw, models)` merges `raw` over the defaults, checks every key,
-type and range, and returns the resolved config (a plain JSON-able dict,
-stored in every results file). The three optional sections are checked by
-their own validators, registered here explicitly (`SECTIONS`). The models
-come in as an argument (name -> model): config imports no JAX; the engine
-passes the model registry (see `mmjax.engine.validate`).
+`validate(raw, models, controllers, observers)` merges `raw` over the
+defaults, checks every key, type and range, and returns the resolved config
+(a plain JSON-able dict, stored in every results file). The optional sections
+are checked by their own validators, registered here explicitly (`SECTIONS`).
+The models and laws come in as arguments (name -> model, name -> law): config
+imports no JAX; the engine passes the registries (see
+`mmjax.engine.spec.validate`). ``[controller]`` and ``[observer]`` hold the
+named law's own options and parameters (`mmjax.config.schema.law_keys`).
 
 What validation needs of a model (`ModelFacts`): ``name``, ``n``,
 ``channels``, ``param_names()``, ``n_pose``, ``with_payload`` and
@@ -16,17 +18,30 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Mapping
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
-from mmjax.config.schema import NONNEG, POS, POSE_VEC, SCHEMA, VEC, check_scalar, check_value, fail, step_count
+import numpy as np
+
+from mmjax.config.schema import (
+    NONNEG,
+    POS,
+    POSE_VEC,
+    SCHEMA,
+    VEC,
+    check_scalar,
+    check_value,
+    fail,
+    law_keys,
+    step_count,
+)
 from mmjax.config.sweep import check_sweep
 from mmjax.config.tune import check_tune
 from mmjax.config.uncertainty import check_uncertainty
 from mmjax.config.worst import check_sensitivity, check_worst
 from mmjax.domain.catalog import POSE_METRICS
 from mmjax.domain.choices import ReferenceKind, TimingMode
+from mmjax.domain.params import Option, Param
 from mmjax.domain.specs import FailureSpec
-from mmjax.domain.stability import EXPLANATION, first_violation, stability_margin
 
 
 class ModelFacts(Protocol):
@@ -41,18 +56,39 @@ class ModelFacts(Protocol):
     def param_names(self) -> tuple[str, ...]: ...
 
 
-# the optional sections and their validators ``check(raw section | None, cfg so far, model) -> section``,
+class LawFacts(Protocol):
+    """What validation needs of a controller or an observer (see `mmjax.core.law`)."""
+
+    name: str
+    params: tuple[Param, ...]
+    options: tuple[Option, ...]
+
+
+class Laws(NamedTuple):
+    """The config's controller and observer (after ``controller.law`` options), for the section validators."""
+
+    controller: Any
+    observer: Any
+
+    @property
+    def params(self) -> tuple[Param, ...]:
+        return tuple(self.controller.params) + tuple(self.observer.params)
+
+
+# the optional sections and their validators ``check(raw section | None, cfg so far, model, laws) -> section``,
 # in order: [sweep] checks its scale axes against [uncertainty]
 SECTIONS: dict[str, Callable] = {"uncertainty": check_uncertainty, "sweep": check_sweep, "tune": check_tune,
                                  "worst": check_worst, "sensitivity": check_sensitivity}  # fmt: skip
 
 
-def validate(raw: Mapping | None, models: Mapping[str, ModelFacts]) -> dict:
+def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers: Mapping[str, LawFacts],
+             observers: Mapping[str, LawFacts]) -> dict:  # fmt: skip
     """Merge `raw` over the defaults, check everything, resolve vectors; returns the config.
 
     Args:
         raw: the config as read from TOML (sections of keys), or None for the paper's scenario.
         models: the models a config may name (name -> model).
+        controllers, observers: the laws it may name (name -> `mmjax.core.law.Controller` / `Observer`).
     Raises:
         ConfigError: naming the first offending key and what is allowed.
     """
@@ -72,12 +108,19 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts]) -> dict:
     model = models[model_name]
     n = model.n
 
+    laws = choose_laws(raw, controllers, observers)
     cfg: dict[str, Any] = {}
     for sec, keys in SCHEMA.items():
         given = dict(raw.get(sec, {}))
+        if sec == "controller":
+            keys = {**keys, **law_keys(laws.controller)}
+        elif sec == "observer":
+            keys = {**keys, **law_keys(laws.observer)}
         for k in given:
             if k not in keys:
-                fail(f"{sec}.{k}", f"unknown key; allowed: {sorted(keys)}")
+                owner = {"controller": f" of law {laws.controller.name!r}",
+                         "observer": f" of observer {laws.observer.name!r}"}.get(sec, "")  # fmt: skip
+                fail(f"{sec}.{k}", f"unknown key{owner}; allowed: {sorted(keys)}")
         out = {}
         model_defaults = model.config_defaults.get(sec, {})
         for k, (kind, default, choices) in keys.items():
@@ -85,8 +128,8 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts]) -> dict:
             if v is None:
                 out[k] = None
                 continue
-            if choices == "models":
-                choices = tuple(models)
+            if choices in ("models", "controllers", "observers"):
+                choices = tuple({"models": models, "controllers": controllers, "observers": observers}[choices])
             if kind == POSE_VEC:
                 if not model.n_pose:
                     fail(f"{sec}.{k}", f"model {model_name} has no pose")
@@ -123,27 +166,52 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts]) -> dict:
     if n_steps % every:
         fail("output.record_every", f"must divide the number of steps {n_steps}")
 
-    check_stability(cfg["controller"])
+    check_stability(cfg["controller"], laws.controller)
     check_failure_spec(cfg["mc"]["failure"], model)
     if not 0 < cfg["mc"]["confidence"] < 1:
         fail("mc.confidence", f"must be in (0, 1), got {cfg['mc']['confidence']}")
 
     for sec, check in SECTIONS.items():
-        cfg[sec] = check(raw.get(sec), cfg, model)
+        cfg[sec] = check(raw.get(sec), cfg, model, laws)
     return cfg
 
 
-def check_stability(ctrl: dict):
-    """Refuse h (c1 + k) ≤ 1/4 on any channel unless ``controller.allow_unstable``."""
-    c1, k, h = ctrl["c1"], ctrl["k"], ctrl["h"]
-    i = first_violation(c1, k, h)
-    if i is not None and not ctrl["allow_unstable"]:
-        fail(
-            "controller",
-            f"stability condition h (c1 + k) > 1/4 fails on channel {i}: "
-            f"h={h[i]}, c1={c1[i]}, k={k[i]} gives {stability_margin(c1[i], k[i], h[i]) + 0.25:.4g}. "
-            f"{EXPLANATION}. Raise h, c1 or k, or set controller.allow_unstable = true to run it anyway.",
-        )
+def choose_laws(raw: Mapping, controllers: Mapping, observers: Mapping) -> Laws:
+    """The controller (built with its configured options) and the observer the raw config names."""
+    ctrl = raw.get("controller", {})
+    name = ctrl.get("law", SCHEMA["controller"]["law"][1])
+    if not isinstance(name, str) or name not in controllers:
+        fail("controller.law", f"{name!r} is not allowed; allowed: {sorted(controllers)}")
+    law = controllers[name]
+    options = {}
+    for o in law.options:
+        v = ctrl.get(o.name, o.default)
+        options[o.name] = check_value(f"controller.{o.name}", v, "string", o.choices, None)
+    if options:
+        law = law.with_options(**options)
+    kind = raw.get("observer", {}).get("kind", SCHEMA["observer"]["kind"][1])
+    if not isinstance(kind, str) or kind not in observers:
+        fail("observer.kind", f"{kind!r} is not allowed; allowed: {sorted(observers)}")
+    obs = observers[kind]
+    clash = {p.name for p in law.params} & {p.name for p in obs.params}
+    if clash:
+        fail("observer.kind", f"{kind!r} and controller.law {name!r} both declare {sorted(clash)}")
+    return Laws(law, obs)
+
+
+def check_stability(ctrl: dict, law) -> None:
+    """Refuse a law's stability condition (`Controller.margin`) failing on any channel unless
+    ``controller.allow_unstable``."""
+    if law.margin is None or ctrl["allow_unstable"]:
+        return
+    margin = law.margin({p.name: np.asarray(ctrl[p.name], float) for p in law.params if ctrl[p.name] is not None})
+    bad = np.flatnonzero(~(np.asarray(margin) > 0))
+    if bad.size:
+        i = int(bad[0])
+        values = ", ".join(f"{p.name}={ctrl[p.name][i]}" for p in law.params if isinstance(ctrl[p.name], list))
+        fail("controller", f"the stability condition of law {law.name!r} fails on channel {i} ({values}): "
+                           f"{law.condition}. Change the gains, or set controller.allow_unstable = true to run "
+                           "it anyway.")  # fmt: skip
 
 
 def check_failure_spec(text: str, model: ModelFacts):

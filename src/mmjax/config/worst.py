@@ -126,7 +126,7 @@ def _check_target(key, text, cfg, model):
         raise ConfigError(f"{key}: {metric!r} needs a model with a pose; {model.name} has none")
 
 
-def check_worst(raw, cfg, model) -> dict:
+def check_worst(raw, cfg, model, laws=None) -> dict:
     """Validate ``[worst]``; {} when absent (the worst-case job then uses the defaults)."""
     out = _section("worst", WORST_SCHEMA, raw, model)
     if not out:
@@ -143,7 +143,7 @@ def check_worst(raw, cfg, model) -> dict:
     return out
 
 
-def check_sensitivity(raw, cfg, model) -> dict:
+def check_sensitivity(raw, cfg, model, laws=None) -> dict:
     """Validate ``[sensitivity]``; {} when absent (the sensitivity job then uses the defaults)."""
     out = _section("sensitivity", SENSITIVITY_SCHEMA, raw, model)
     if not out:

@@ -1,70 +1,60 @@
-"""Nonlinear disturbance observer (Chen et al., 2000 form) as a pure (init, rate, estimate) triple.
+"""The nonlinear disturbance observer (Chen et al., 2000 form) and "none", as `mmjax.core.law.Observer`s.
 
     d̂ = ξ + p(q̇),   p(q̇) = L0 q̇,   L(q) = L0 M̂(q)⁻¹,
     ξ̇ = −L(q) ξ − L(q) [p(q̇) + τ − Ĉ(q, q̇) q̇ − Ĝ(q)].
 
-For an exact model and constant d the error d̃ = d − d̂ obeys d̃̇ = −L0 M̂⁻¹ d̃.
-``observer = "none"`` gives d̂ = 0 with an empty state, so SMC alone runs
-through the same engine.
+For an exact model and constant d the error d̃ = d − d̂ obeys d̃̇ = −L0 M̂⁻¹ d̃, so with the default
+L0 = bandwidth · diag M̂(q0) every channel's error decays at about `bandwidth` rad/s.
+``observer = "none"`` gives d̂ = 0 with an empty state, so a law alone runs through the same engine.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import NamedTuple
-
 import jax.numpy as jnp
 
-from mmjax.core.control import NominalTerms
-from mmjax.core.gains import Gains
+from mmjax.core.law import Observer, register_observer
 from mmjax.core.linalg import spd_solve
 from mmjax.core.svec import SVec, zeros_like
-from mmjax.domain.choices import ObserverKind
+from mmjax.domain.params import POSITIVE, Param
+
+NDO_PARAMS = (
+    Param("bandwidth", 80.0, "rad/s", POSITIVE, per_channel=False, tunable=False,
+          doc="error-decay rate of every channel; sets L0 = bandwidth · diag M̂(q0) unless L0 is given"),
+    Param("L0", lambda v, ctx: [float(v["bandwidth"]) * ctx.mass_q0[i][i] for i in range(ctx.n)], "M/s",
+          POSITIVE, doc="observer gain, L(q) = L0 M̂(q)⁻¹ (default from the bandwidth)",
+          derived_from=("bandwidth",)),
+)  # fmt: skip
 
 
-class Observer(NamedTuple):
-    """init(gains, q, qd) -> ξ0;  rate(gains, terms, ξ, qd, τ) -> ξ̇;  estimate(gains, ξ, qd) -> d̂ (n,)."""
-
-    init: Callable
-    rate: Callable
-    estimate: Callable
+def _ndo_init(p, q, qd):
+    return -p["L0"] * qd  # ξ0 = −L0 q̇0, so that d̂(0) = 0
 
 
-def ndo(n: int) -> Observer:
-    """The NDO on n channels; ξ has shape (n,) and starts at −L0 q̇0 so that d̂(0) = 0."""
-
-    def init(gains: Gains, q, qd):
-        return -gains.L0 * qd
-
-    def estimate(gains: Gains, xi, qd):
-        return xi + gains.L0 * qd
-
-    def rate(gains: Gains, terms: NominalTerms, xi, qd, tau):
-        inner = xi + gains.L0 * qd + tau - terms.coriolis - terms.gravity
-        return -gains.L0 * spd_solve(terms.mass, inner)
-
-    return Observer(init, rate, estimate)
+def _ndo_estimate(p, terms, xi, q, qd):
+    return xi + p["L0"] * qd
 
 
-def no_observer(n: int) -> Observer:
-    """d̂ = 0: SMC alone."""
-
-    def init(gains, q, qd):
-        return SVec(()) if isinstance(qd, SVec) else jnp.zeros((0,), dtype=q.dtype)
-
-    def estimate(gains, xi, qd):
-        return zeros_like(qd)
-
-    def rate(gains, terms, xi, qd, tau):
-        return xi
-
-    return Observer(init, rate, estimate)
+def _ndo_rate(p, terms, xi, q, qd, tau):
+    inner = xi + p["L0"] * qd + tau - terms.coriolis - terms.gravity
+    return -p["L0"] * spd_solve(terms.mass, inner)
 
 
-OBSERVERS: dict[ObserverKind, Callable[[int], Observer]] = {ObserverKind.NDO: ndo, ObserverKind.NONE: no_observer}
+NDO = register_observer(Observer("ndo", NDO_PARAMS, _ndo_init, _ndo_rate, _ndo_estimate,
+                                 doc="nonlinear disturbance observer (Chen et al., 2000)",
+                                 tune_default=("L0",)))  # fmt: skip
 
 
-def make_observer(kind: str, n: int) -> Observer:
-    if kind not in OBSERVERS:
-        raise ValueError(f"observer.kind: {kind!r}; allowed: {[k.value for k in ObserverKind]}")
-    return OBSERVERS[kind](n)
+def _none_init(p, q, qd):
+    return SVec(()) if isinstance(qd, SVec) else jnp.zeros((0,), dtype=q.dtype)
+
+
+def _none_estimate(p, terms, xi, q, qd):
+    return zeros_like(qd)
+
+
+def _none_rate(p, terms, xi, q, qd, tau):
+    return xi
+
+
+NO_OBSERVER = register_observer(Observer("none", (), _none_init, _none_rate, _none_estimate,
+                                         doc="no observer: d̂ = 0 (the law alone)"))  # fmt: skip

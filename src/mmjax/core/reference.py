@@ -35,7 +35,7 @@ def sine_reference(rp: SineReference, t) -> Reference:
     return Reference(rp.offset + rp.amplitude * s, rp.amplitude * w * c, -rp.amplitude * w * w * s)
 
 
-# kind -> evaluate(params, t) -> Reference; "path": a base path plus arm sines (see `mmjax.path`)
+# kind -> evaluate(params, t) -> Reference; "path": a base path plus arm sines (see `mmjax.core.path`)
 REFERENCES: dict[ReferenceKind, Callable] = {ReferenceKind.SINE: sine_reference, ReferenceKind.PATH: path_reference}
 
 

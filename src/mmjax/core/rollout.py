@@ -1,18 +1,19 @@
-"""The closed-loop driver: plant + NDO + SMC stepped by fixed-step RK4 in one `lax.scan`.
+"""The closed-loop driver: plant + observer + controller stepped by fixed-step RK4 in one `lax.scan`.
 
-`System` holds the static structure (model, switching function, observer
-kind, timing mode, step size, horizon); `Scenario` and `Plant` hold the traced
-arrays of one sample (true plant, nominal model, reference, initial state);
-`Gains` the traced gains. `rollout(system, scenario, gains)` is pure and
+`System` holds the static structure (model, the control law and the observer as
+`mmjax.core.law` values, timing mode, step size, horizon); `Scenario` and `Plant`
+hold the traced arrays of one sample (true plant, nominal model, reference,
+initial state); the law parameters are a dict name -> traced array (see
+`mmjax.core.law`). `rollout(system, scenario, params)` is pure and
 jit/vmap/grad-compatible; per-sample metrics are accumulated in the carry,
 trajectories are returned only when `record_every > 0`.
 
 Timing modes:
 - ``continuous``: controller and observer are evaluated inside every RK4
-  stage (the paper's simulation); the observer state is integrated with the plant.
+  stage (the paper's simulation); their states are integrated with the plant.
 - ``sampled``: controller and observer run every ``control_every`` plant steps
   (Ts = control_every·dt) on measured (optionally noisy) q, q̇; τ is held
-  (zero-order hold); the observer state is advanced by forward Euler over Ts,
+  (zero-order hold); their states are advanced by forward Euler over Ts,
   as a digital implementation would.
 """
 
@@ -28,10 +29,10 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
 from mmjax.core.adjoint import adjoint_steps
-from mmjax.core.control import NominalTerms, componentwise, nominal_terms, sliding_mode, sliding_surface
+from mmjax.core.control import SMC, NominalTerms, componentwise, nominal_terms
 from mmjax.core.disturbance import Disturbance, rotations, step_disturbance
 from mmjax.core.fastmath import clip, sincos_shift
-from mmjax.core.gains import Gains
+from mmjax.core.law import Controller, Observer
 from mmjax.core.linalg import matvec
 from mmjax.core.metrics import (
     Accumulator,
@@ -43,11 +44,11 @@ from mmjax.core.metrics import (
     update_metrics,
 )
 from mmjax.core.models.base import Model
-from mmjax.core.observer import make_observer
+from mmjax.core.observer import NDO
 from mmjax.core.pytree import pytree_dataclass
 from mmjax.core.reference import evaluate_reference
 from mmjax.core.svec import SVec, cmap, max_abs, to_arrays
-from mmjax.domain.choices import ObserverKind, ReferenceKind, Status, Switching, TimingMode
+from mmjax.domain.choices import ReferenceKind, Status, TimingMode
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,8 +70,8 @@ class System:
     """
 
     model: Model
-    switching: Switching = Switching.SAT
-    observer: ObserverKind = ObserverKind.NDO
+    controller: Controller = SMC
+    observer: Observer = NDO
     reference: ReferenceKind = ReferenceKind.SINE
     mode: TimingMode = TimingMode.CONTINUOUS
     dt: float = 1e-3
@@ -126,12 +127,14 @@ class Scenario:
 
 
 class State(NamedTuple):
-    """q, q̇ (n,), pose (n_pose,), observer state ξ; `SVec`s inside the scan, arrays outside."""
+    """q, q̇ (n,), pose (n_pose,), observer state ξ, controller state x; `SVec`s inside the scan,
+    arrays outside."""
 
     q: Any
     qd: Any
     pose: Any
     xi: Any
+    xc: Any = ()
 
 
 class Carry(NamedTuple):
@@ -181,20 +184,24 @@ def _rk4(f, x, t, dt, trig=None, forces=(None,) * 4):
     return x_next, aux
 
 
-def make_step(system: System, scenario: Scenario, gains: Gains):
+def channelwise(params: dict) -> dict:
+    """The law parameters with every per-channel (n,) value as an `SVec` (scalars unchanged)."""
+    return {k: SVec.of(v) if jnp.ndim(v) == 1 else v for k, v in params.items()}
+
+
+def make_step(system: System, scenario: Scenario, params: dict):
     """The scan body ``step(carry, i) -> (carry, signals)`` and the initial carry.
 
     `signals` is a dict of the instantaneous values at t_i = i·dt (start of the step).
-    Per-channel quantities are `SVec`s (one scalar per channel, see `mmjax.svec`):
+    Per-channel quantities are `SVec`s (one scalar per channel, see `mmjax.core.svec`):
     under `vmap` each is a contiguous (B,) array, which XLA vectorizes across
     samples. The model's functions are called on (n,) arrays (stacked from the
     components; XLA folds the stack/index pairs away).
     """
     model = system.model
     dtype = scenario.q0.dtype
-    gains = dataclasses.replace(gains, **{f.name: SVec.of(getattr(gains, f.name)) for f in dataclasses.fields(gains)})
-    control = sliding_mode(system.switching)
-    obs = make_observer(system.observer, model.n)
+    p = channelwise(params)
+    law, obs = system.controller, system.observer
     plant = scenario.plant
     dt = system.dt
 
@@ -226,14 +233,14 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
     def pose_rate(q, qd, pose):
         return SVec.of(model.pose_rate(plant.params, q.array(), qd.array(), pose.array(dtype)))
 
-    def controller(q, qd, xi, t, trig=None):
-        """(τ applied, τ commanded, s, d̂, nominal terms, reference) at measured q, q̇."""
+    def controller(q, qd, xi, xc, t, trig=None):
+        """(τ applied, τ commanded, s, ẋc, d̂, nominal terms, reference) at measured q, q̇."""
         ref = reference(t)
         terms = componentwise(nominal_terms(model, scenario.nominal, q.array(), qd.array(), trig))
-        d_hat = obs.estimate(gains, xi, qd)
-        tau_cmd, s = control(gains, terms, q, qd, ref, d_hat)
+        d_hat = obs.estimate(p, terms, xi, q, qd)
+        tau_cmd, s, xc_rate = law.control(p, xc, terms, q, qd, ref, d_hat)
         tau = cmap(lambda u, m: clip(u, -m, m), tau_cmd, plant.tau_max)
-        return tau, tau_cmd, s, d_hat, terms, ref
+        return tau, tau_cmd, s, xc_rate, d_hat, terms, ref
 
     def lumped(terms: NominalTerms, qdd, tau):
         # what the observer should see: M̂ q̈ + Ĉ q̇ + Ĝ − τ with the true q̈
@@ -251,13 +258,14 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
     if system.mode == TimingMode.CONTINUOUS:
 
         def deriv(x: State, t, trig, force):
-            tau, tau_cmd, s, d_hat, terms, ref = controller(x.q, x.qd, x.xi, t, trig)
+            tau, tau_cmd, s, xc_rate, d_hat, terms, ref = controller(x.q, x.qd, x.xi, x.xc, t, trig)
             qdd, d = plant_accel(x.q, x.qd, tau, force, trig)
             dx = State(
                 x.qd,
                 qdd,
                 pose_rate(x.q, x.qd, x.pose),
-                obs.rate(gains, terms, x.xi, x.qd, tau),
+                obs.rate(p, terms, x.xi, x.q, x.qd, tau),
+                xc_rate,
             )
             aux = signals(x.q, x.qd, x.pose, ref, tau, tau_cmd, s, d, lumped(terms, qdd, tau), d_hat)
             return dx, aux
@@ -277,12 +285,15 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
             nq, nqd = jax.random.normal(key, (2, model.n), dtype=q.dtype)
             return q + plant.q_noise * nq, qd + plant.qd_noise * nqd
 
+        def euler(x, rate):
+            return jax.tree_util.tree_map(lambda a, b: a + ts * b, x, rate)
+
         def tick(carry: Carry, i, t):
             x = carry.state
             qm, qdm = measure(x.q, x.qd, i)
-            tau, _, _, d_hat, terms, _ = controller(qm, qdm, x.xi, t)
-            xi = x.xi + ts * obs.rate(gains, terms, x.xi, qdm, tau)
-            return x._replace(xi=xi), tau, d_hat
+            tau, _, _, xc_rate, d_hat, terms, _ = controller(qm, qdm, x.xi, x.xc, t)
+            xi = euler(x.xi, obs.rate(p, terms, x.xi, qm, qdm, tau))
+            return x._replace(xi=xi, xc=euler(x.xc, xc_rate)), tau, d_hat
 
         def hold(carry: Carry, i, t):
             return carry.state, carry.tau_hold, carry.d_hat_hold
@@ -292,13 +303,14 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
 
             def deriv(y: State, tt, trig, force):
                 qdd, d = plant_accel(y.q, y.qd, tau, force, trig)
-                dy = State(y.qd, qdd, pose_rate(y.q, y.qd, y.pose), y.xi * 0)
+                frozen = jax.tree_util.tree_map(lambda v: v * 0, (y.xi, y.xc))
+                dy = State(y.qd, qdd, pose_rate(y.q, y.qd, y.pose), *frozen)
                 return dy, (qdd, d)
 
             new, (qdd, d) = _rk4(deriv, x, t, dt, stage_trig, stage_forces(t))
             ref = reference(t)
             terms = nominal_terms(model, scenario.nominal, x.q.array(), x.qd.array())
-            _, _, s = sliding_surface(gains, x.q, x.qd, ref)
+            s = law.surface(p, x.q, x.qd, ref) if law.surface is not None else cmap(jnp.zeros_like, x.q)
             sig = signals(x.q, x.qd, x.pose, ref, tau, tau, s, d, lumped(terms, qdd, tau), d_hat)
             return new, tau, d_hat, sig
 
@@ -330,7 +342,7 @@ def make_step(system: System, scenario: Scenario, gains: Gains):
 
     n = model.n
     q0, qd0 = SVec.of(scenario.q0), SVec.of(scenario.qd0)
-    x0 = State(q0, qd0, SVec.of(scenario.pose0), obs.init(gains, q0, qd0))
+    x0 = State(q0, qd0, SVec.of(scenario.pose0), obs.init(p, q0, qd0), law.init(p, q0, qd0))
     zeros = SVec.of(jnp.zeros((n,), dtype))
     carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose), jnp.array(True))
     return step, carry0
@@ -354,7 +366,7 @@ def _run_steps(step, carry, start, count: int, checkpoint_every: int | str | Non
 def rollout(
     system: System,
     scenario: Scenario,
-    gains: Gains,
+    params: dict,
     record_every: int = 0,
     checkpoint_every: int | str | None = None,
 ) -> Rollout:
@@ -363,7 +375,7 @@ def rollout(
     Args:
         system: static structure.
         scenario: traced per-sample data (cast to ``system.dtype``).
-        gains: traced gains, each (n,).
+        params: the law parameters, name -> traced (n,) or () (see `mmjax.core.law`).
         record_every: keep the signals every this many steps (0: none).
         checkpoint_every: for reverse mode, the adjoint's segment length in steps (0: the whole
             horizon as one segment; "auto": `mmjax.core.adjoint.auto_segment`); None (default): a
@@ -374,8 +386,8 @@ def rollout(
     """
     dtype = jnp.dtype(system.dtype)
     scenario = cast(scenario, dtype)
-    gains = cast(gains, dtype)
-    step, carry = make_step(system, scenario, gains)
+    params = cast(params, dtype)
+    step, carry = make_step(system, scenario, params)
     n_steps = system.n_steps
     trajectory = None
     if record_every > 0:
@@ -400,5 +412,5 @@ def rollout(
     else:
         carry = _run_steps(step, carry, jnp.int32(0), n_steps, checkpoint_every)
     metrics = finalize_metrics(carry.acc, n_steps, system.transient_steps, system.dt)
-    final = State(*(x.array(dtype) for x in carry.state))
+    final = State(*(x.array(dtype) if isinstance(x, SVec) else to_arrays(x) for x in carry.state))
     return Rollout(metrics, trajectory, final)

@@ -12,7 +12,7 @@ Carlo chunk (2-core CPU): ~2× in float32.
 `SVec` is a pytree (its components are the leaves), supports elementwise
 arithmetic with other SVecs, scalars and (n,) arrays (indexed per
 component), and `cmap` applies any elementwise function per component. The
-engine (`mmjax.rollout`) carries its state as SVecs; `to_arrays` turns a
+engine (`mmjax.core.rollout`) carries its state as SVecs; `to_arrays` turns a
 pytree's SVecs back into (n,) arrays at its boundaries (metrics, recorded
 trajectories, final state). Every helper here also accepts plain arrays, so
 the control law and observer work on either.

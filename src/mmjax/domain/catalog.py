@@ -123,9 +123,7 @@ def trajectory_dims(name: str, ndim: int) -> tuple[str, ...]:
     return ("t", POSE_DIM if name.startswith("pose") else "channel")[:ndim]
 
 
-# ----------------------------------------------------------------------------- gains and scales
-GAIN_NAMES = ("c1", "k", "h", "eta", "phi", "L0")
-GAIN_UNITS = {"c1": "1/s", "k": "1/s", "h": "1/s", "eta": "qdd", "phi": "qd", "L0": "M/s"}
+# ----------------------------------------------------------------------------- uncertainty scales
 # multipliers of the configured uncertainty (sweep axes): see mmjax.engine.sampling.UncertaintyScales
 SCALE_NAMES = ("params", "payload", "disturbance", "base_disturbance")
 

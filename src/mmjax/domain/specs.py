@@ -2,7 +2,7 @@
 
 - `FailureSpec`: ``"<metric>[<channel>] <op> <threshold>"``, e.g.
   ``"rms_total_late > 1e-3"`` or ``"rms_z1_late[theta2] > 1e-4"``; evaluated
-  on a batch by `mmjax.analysis.failure_mask`.
+  on a batch by `mmjax.analysis.failure.failure_mask`.
 - `Statistic`: ``"failure"`` or ``"<stat>(<metric>[<channel>])"``, e.g.
   ``"p95(rms_total_late)"``: what a sweep maps and optimizes.
 

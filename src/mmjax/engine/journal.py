@@ -30,6 +30,7 @@ import numpy as np
 
 from mmjax.config import config_hash, differences
 from mmjax.engine.lock import claim, claim_lease, describe, owner, release
+from mmjax.engine.spec import current_config_json
 from mmjax.runtime import VERSION
 from mmjax.store.files import ConfigMismatch, atomic_file, temporary_path, write_bytes
 
@@ -81,7 +82,7 @@ class ChunkJournal:
 
     def check(self, old: dict) -> None:
         """Refuse a journal of another config or layout (`ConfigMismatch` naming what differs)."""
-        if old["config_hash"] != self.hash:
+        if old["config_hash"] != self.hash and config_hash(current_config_json(old["config"])) != self.hash:
             changed = ", ".join(differences(old["config"], self.config_json))
             raise ConfigMismatch(
                 f"{self.root.parent} holds results of a different config (differs in {changed}); "

@@ -44,7 +44,7 @@ class NoKey(TypeError):
 
 def fingerprint(obj) -> str:
     """An exact text for a static value: tuples, lists, dicts, numbers, strings, NumPy and (concrete) JAX
-    arrays, and mmjax's own dataclasses, named tuples, enums and module-level functions (by name: their
+    arrays, and mmjax's own dataclasses, named tuples, enums, laws and module-level functions (by name: their
     code is in the source hash). Raises `NoKey` for anything else: closures, lambdas, and types or
     functions defined outside mmjax (a user's model: its code is not in the key)."""
     if obj is None or isinstance(obj, (bool, int, str, bytes)):
@@ -55,6 +55,11 @@ def fingerprint(obj) -> str:
         obj = np.asarray(obj)
     if isinstance(obj, float):
         return obj.hex()
+    if hasattr(obj, "cache_identity"):  # a law value (`mmjax.core.law`): by name and options, if mmjax's
+        ident = obj.cache_identity()
+        if ident is None:
+            raise NoKey(f"{type(obj).__name__} {getattr(obj, 'name', '')!r} is not mmjax's")
+        return f"{_name(type(obj))}{fingerprint(ident)}"
     if isinstance(obj, enum.Enum):
         return f"{_name(type(obj))}.{obj.name}"
     if isinstance(obj, (np.ndarray, np.generic)):

@@ -93,7 +93,7 @@ def row_program(spec: RunSpec, variant: str, in_axes=MC_AXES, on_trace: Callable
 def mc_arguments(spec: RunSpec, samples: np.ndarray, gains=None) -> tuple:
     """Arguments of a Monte Carlo row function for sample indices `samples` (B,)."""
     return (jax.numpy.asarray(samples, jax.numpy.int32), np.int64(spec.seed),
-            spec.gains if gains is None else gains, UncertaintyScales())  # fmt: skip
+            spec.params if gains is None else gains, UncertaintyScales())  # fmt: skip
 
 
 def sharded_jit(fn: Callable, in_axes) -> Callable:

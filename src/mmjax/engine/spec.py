@@ -1,11 +1,11 @@
 """The run spec: everything a run needs, resolved once from a validated config.
 
-`RunSpec.from_config(cfg)` looks the model up once and resolves the step
-counts, the structural choices (as enums) and every gain, with the observer
-gain L0 from the bandwidth (`observer_gain`). The engine's objects come from
-it: `system()` (static structure), `scenario()` (the nominal traced
-scenario) and `gains` (traced). `stability_margin` is the one margin of
-h (c1 + k) > 1/4 (`mmjax.domain.stability`) that sweeps and reports use.
+`RunSpec.from_config(cfg)` looks the model, the control law and the observer
+up once and resolves the step counts, the structural choices and every law
+parameter, derived defaults included (the NDO's L0 from its bandwidth). The
+engine's objects come from it: `system()` (static structure), `scenario()`
+(the nominal traced scenario) and `params` (traced law parameters).
+`stability_margin` is the configured law's own margin (`Controller.margin`).
 
 `validate(raw)` is config validation against the registered models, and
 `resolve_config(config)` accepts what the Python API accepts: a dict (raw or
@@ -24,19 +24,38 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax import config as config_lib
+from mmjax.core import baselines  # noqa: F401  (registers the shipped baseline laws)
 from mmjax.core.disturbance import Disturbance
-from mmjax.core.gains import Gains
+from mmjax.core.law import CONTROLLERS, OBSERVERS, Controller, Observer, get_controller, get_observer
 from mmjax.core.models import MODELS, Model, get_model
 from mmjax.core.path import PathReference, start_pose
 from mmjax.core.reference import SineReference
 from mmjax.core.rollout import Plant, Scenario, System
-from mmjax.domain.choices import ObserverKind, ReferenceKind, Switching, TimingMode
-from mmjax.domain.stability import stability_margin
+from mmjax.domain.choices import ReferenceKind, TimingMode
+from mmjax.domain.params import LawContext, Param, resolve_values
 
 
 def validate(raw: Mapping | None = None) -> dict:
-    """Validate a raw config against the registered models (`mmjax.config.validate`)."""
-    return config_lib.validate(raw, MODELS)
+    """Validate a raw config against the registered models and laws (`mmjax.config.validate`)."""
+    return config_lib.validate(raw, MODELS, CONTROLLERS, OBSERVERS)
+
+
+def configured_laws(cfg: Mapping) -> tuple[Controller, Observer]:
+    """The controller (with its options) and observer of a validated config, also one of a results
+    file written before laws were values (no ``controller.law``: the SMC with its ``switching``)."""
+    ctrl = cfg["controller"]
+    law = get_controller(ctrl.get("law", "smc"))
+    law = law.with_options(**{o.name: ctrl[o.name] for o in law.options if o.name in ctrl})
+    return law, get_observer(cfg["observer"]["kind"])
+
+
+def current_config_json(config_json: str) -> str:
+    """A stored config (JSON, of any mmjax version) as this version resolves it: keys added since
+    (e.g. ``controller.law``) at their defaults; the text unchanged when it no longer validates."""
+    try:
+        return config_lib.to_json(validate(config_lib.from_json(config_json)))
+    except (config_lib.ConfigError, ValueError, KeyError, TypeError):
+        return config_json
 
 
 def resolve_config(cfg: Mapping | str | os.PathLike | None = None,
@@ -69,7 +88,8 @@ class RunSpec:
     model: the `Model` named by ``model.name``; nominal: the controller's
     parameters (the model's nominal ones with ``model.params`` overrides).
     dt (s), n_steps, transient_steps: step size and counts (horizon = n_steps·dt).
-    gains: traced `Gains` (each (n,), float64), L0 resolved.
+    controller, observer: the configured law (with its options) and observer (`mmjax.core.law`).
+    params: their parameters, name -> traced (n,) or () float64, derived defaults resolved.
     variants: the observer variants of a Monte Carlo run (``mc.observers``).
     """
 
@@ -81,14 +101,14 @@ class RunSpec:
     transient_steps: int
     record_every: int
     control_every: int
-    switching: Switching
-    observer: ObserverKind
+    controller: Controller
+    observer: Observer
     mode: TimingMode
     reference: ReferenceKind
-    variants: tuple[ObserverKind, ...]
+    variants: tuple[str, ...]
     friction: bool
     dtype: str
-    gains: Gains
+    params: dict
 
     @classmethod
     def from_config(cls, cfg: Mapping) -> RunSpec:
@@ -98,6 +118,7 @@ class RunSpec:
         unc = cfg.get("uncertainty") or {}
         nominal = dataclasses.replace(model.nominal, **cfg["model"]["params"])
         dt = sim["dt"]
+        law, observer = configured_laws(cfg)
         spec = cls(
             config=dict(cfg),
             model=model,
@@ -107,19 +128,16 @@ class RunSpec:
             transient_steps=config_lib.window_steps(sim["transient"], dt),
             record_every=cfg["output"]["record_every"],
             control_every=sim["control_period"],
-            switching=Switching(cfg["controller"]["switching"]),
-            observer=ObserverKind(cfg["observer"]["kind"]),
+            controller=law,
+            observer=observer,
             mode=TimingMode(sim["mode"]),
             reference=ReferenceKind(cfg["reference"]["kind"]),
-            variants=tuple(ObserverKind(v) for v in cfg["mc"]["observers"]),
+            variants=tuple(cfg["mc"]["observers"]),
             friction="viscous" in unc or "coulomb" in unc,
             dtype=sim["dtype"],
-            gains=None,
+            params={},
         )
-        c, o = cfg["controller"], cfg["observer"]
-        L0 = _vec(o["L0"]) if o["L0"] is not None else spec.observer_gain(o["bandwidth"])
-        gains = Gains(_vec(c["c1"]), _vec(c["k"]), _vec(c["h"]), _vec(c["eta"]), _vec(c["phi"]), L0)
-        object.__setattr__(spec, "gains", gains)
+        object.__setattr__(spec, "params", spec.resolve_params(spec.law_values))
         return spec
 
     @property
@@ -134,32 +152,58 @@ class RunSpec:
     def seed(self) -> int:
         return self.config["run"]["seed"]
 
-    def observer_gain(self, bandwidth) -> jnp.ndarray:
-        """L0 = bandwidth · diag(M̂(q0)) (n,): observer bandwidth (rad/s) on every channel."""
+    @property
+    def law_params(self) -> tuple[Param, ...]:
+        """The declared parameters of the configured controller and observer, the controller's first,
+        then those of the other observers of ``mc.observers`` (at their defaults)."""
+        out = list(self.controller.params + self.observer.params)
+        for v in self.variants:
+            out += [p for p in get_observer(v).params if p.name not in {q.name for q in out}]
+        return tuple(out)
+
+    @property
+    def law_values(self) -> dict:
+        """The configured values of `law_params` (lists, floats, or None for a derived default); a
+        variant's own observer parameters at their defaults."""
+        sections = (self.config["controller"], self.config["observer"])
+        given = {k: v for s in sections for k, v in s.items()}
+        return {p.name: given.get(p.name, None if p.derived else p.default) for p in self.law_params}
+
+    @property
+    def law_context(self) -> LawContext:
+        """What derived defaults read: n and M̂(q0) of the nominal model at ``initial.q`` (host floats)."""
         q0 = _vec(self.config["initial"]["q"])
-        return bandwidth * jnp.diag(self.model.mass_matrix(self.nominal, q0))
+        return LawContext(self.model.n, np.asarray(self.model.mass_matrix(self.nominal, q0)))
+
+    def resolve_params(self, values: Mapping) -> dict:
+        """Traced law parameters (float64 arrays) from config-style values (derived ones may be None)."""
+        resolved = resolve_values(self.law_params, values, self.law_context)
+        return {k: jnp.asarray(v, jnp.float64) for k, v in resolved.items()}
 
     @property
     def stability_margin(self) -> np.ndarray:
-        """h (c1 + k) − 1/4 per channel (n,) of the configured gains."""
-        g = self.gains
-        return np.asarray(stability_margin(g.c1, g.k, g.h))
+        """The configured law's stability margin per channel (n,): positive where its condition holds
+        (+inf everywhere for a law that states none)."""
+        if self.controller.margin is None:
+            return np.full(self.model.n, np.inf)
+        return np.asarray(self.controller.margin({k: np.asarray(v) for k, v in self.params.items()}))
 
     def system(
         self,
         observer: str | None = None,
-        switching: str | None = None,
+        controller: Controller | None = None,
         horizon: float | None = None,
         transient: float | None = None,
     ) -> System:
-        """Static structure; observer, switching law, horizon and transient (s) override the configured ones."""
+        """Static structure; observer (a name), controller (a law value), horizon and transient (s)
+        override the configured ones."""
         sim = self.config["simulation"]
         n_steps = self.n_steps if horizon is None else config_lib.step_count(horizon, self.dt, "horizon")
         transient_steps = self.transient_steps if transient is None else config_lib.window_steps(transient, self.dt)
         return System(
             model=self.model,
-            switching=Switching(switching or self.switching),
-            observer=ObserverKind(observer or self.observer),
+            controller=controller or self.controller,
+            observer=self.observer if observer is None else get_observer(observer),
             reference=self.reference,
             mode=self.mode,
             dt=self.dt,

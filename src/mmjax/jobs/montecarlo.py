@@ -207,7 +207,7 @@ def replay_sample(path, sample: int, variant: str | None = None) -> Replay:
         scenarios, _ = draw_samples(spec, i[None])
         return rollout(system, jax.tree.map(lambda x: x[0], scenarios), gains, record_every=spec.record_every)
 
-    r = jax.jit(run)(jnp.int32(sample), spec.gains)
+    r = jax.jit(run)(jnp.int32(sample), spec.params)
     traj = {k: np.asarray(v) for k, v in r.trajectory.items()}
     metrics = {k: np.asarray(v) for k, v in r.metrics.items()}
     stored = {k: v[sample] for k, v in data.metrics[variant].items()}

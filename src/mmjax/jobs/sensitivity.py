@@ -31,6 +31,7 @@ import numpy as np
 from mmjax.analysis.sensitivity import correlations, draw_columns, metric_columns, sobol_design, sobol_indices
 from mmjax.config import to_json
 from mmjax.config.worst import SENSITIVITY_SCHEMA, resolved
+from mmjax.core.law import gradient_law
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import PER_CHANNEL_METRICS, ChannelInfo
 from mmjax.engine.box import UncertaintyBox, point_function, point_program, scenario_from_draws
@@ -47,7 +48,6 @@ from mmjax.engine.runner import (
     schema_by_tracing,
 )
 from mmjax.engine.spec import RunSpec, validate
-from mmjax.jobs.tune import training_switching
 from mmjax.jobs.worst import Target
 from mmjax.runtime import provenance
 from mmjax.store.files import rows_from_chunks
@@ -87,10 +87,10 @@ def gradient_parameters(spec: RunSpec, box: UncertaintyBox) -> list[str]:
 def gradient_function(spec: RunSpec, box: UncertaintyBox, targets: list[Target], section: dict):
     """jitted ``(points (G, d)) -> (at (G, p), values (G, m), jacobian (G, m, p))``: each target and its exact
     gradient with respect to `gradient_parameters` at each box point (smoothed law, full horizon)."""
-    system = spec.system(switching=training_switching(section, spec.switching))
+    system = spec.system(controller=gradient_law(spec.controller, section["switching"]))
     base = spec.scenario()
     names = gradient_parameters(spec, box)
-    gains = spec.gains
+    gains = spec.params
 
     def at(x):
         draws = box.draws(x)
@@ -141,8 +141,8 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
     design = sobol_design(box.names, box.lo, box.hi, N, spec.seed)
     layout = layout_for(len(design), cfg["mc"]["chunk_size"])
     journal = ChunkJournal(out / "sensitivity.chunks", to_json(cfg), layout_record(layout), overwrite)
-    variant = str(spec.observer)
-    gains = spec.gains
+    variant = spec.observer.name
+    gains = spec.params
     key = ("box", variant, to_json(cfg), spec.model, box.names)
     example = (design[layout.call([0])], gains)
 

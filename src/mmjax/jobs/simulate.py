@@ -15,9 +15,9 @@ import jax
 import numpy as np
 
 from mmjax.config import to_json
+from mmjax.core.observer import NO_OBSERVER
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import ChannelInfo
-from mmjax.domain.choices import ObserverKind
 from mmjax.engine.runner import output_folder, run_folder
 from mmjax.engine.spec import RunSpec
 from mmjax.runtime import provenance
@@ -37,9 +37,9 @@ class SimulationRun:
 
 def variants(spec: RunSpec) -> list[str]:
     """The configured observer, and ``none`` beside it when ``output.compare_without_observer``."""
-    out = [str(spec.observer)]
-    if spec.config["output"]["compare_without_observer"] and ObserverKind.NONE not in out:
-        out.append(str(ObserverKind.NONE))
+    out = [spec.observer.name]
+    if spec.config["output"]["compare_without_observer"] and NO_OBSERVER.name not in out:
+        out.append(NO_OBSERVER.name)
     return out
 
 
@@ -56,7 +56,7 @@ def run_simulation(spec: RunSpec, out_dir=None, write: bool = True, overwrite: b
 
 def _simulate(spec: RunSpec, out: Path | None) -> SimulationRun:
     prov = provenance(spec.seed)
-    scenario, gains = spec.scenario(), spec.gains
+    scenario, gains = spec.scenario(), spec.params
     every = spec.record_every
     metrics, trajectories, t_compile, t_run = {}, {}, {}, {}
     for variant in variants(spec):

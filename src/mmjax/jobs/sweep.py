@@ -31,8 +31,7 @@ import numpy as np
 from mmjax.config import ConfigError, to_json
 from mmjax.config.design import SweepDesign, make_design
 from mmjax.config.design import point_tables as design_tables
-from mmjax.core.gains import Gains
-from mmjax.domain.catalog import GAIN_NAMES, SCALE_NAMES, ChannelInfo
+from mmjax.domain.catalog import SCALE_NAMES, ChannelInfo
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.runner import (
     ChunkLayout,
@@ -56,10 +55,12 @@ from mmjax.store.sweep import PointTables, write_sweep_file
 
 
 def point_tables(spec: RunSpec, axes, values: np.ndarray) -> PointTables:
-    """What each design point runs with (`mmjax.config.design.point_tables` on the spec's gains)."""
-    base = {g: np.asarray(getattr(spec.gains, g)) for g in GAIN_NAMES}
-    gains, scales, margin = design_tables(base, np.asarray(spec.observer_gain(1.0)), axes, values)
-    return PointTables(gains, scales, margin, base)
+    """What each design point runs with (`mmjax.config.design.point_tables` on the spec's law values)."""
+    gains, scales, margin = design_tables(spec.law_values, spec.law_params, spec.law_context, axes, values,
+                                          spec.controller.margin)  # fmt: skip
+    base = {k: np.asarray(v) for k, v in spec.params.items()}
+    return PointTables(gains, scales, margin, base, {p.name: p.unit for p in spec.law_params},
+                       spec.controller.condition)  # fmt: skip
 
 
 def point_seeds(seed: int, n_points: int, common: bool) -> np.ndarray:
@@ -100,18 +101,18 @@ class SweepPlan:
         only enter the draws: no measurable cost).
         """
         g = self.tables.gains
-        return frozenset(name for name in GAIN_NAMES if np.any(g[name] != g[name][:1]))
+        return frozenset(name for name in g if np.any(g[name] != g[name][:1]))
 
     @property
     def in_axes(self):
         """vmap axes of the row arguments: 0 per row, None for the gains all points share."""
-        return (0, 0, Gains(**{g: 0 if g in self.batched else None for g in GAIN_NAMES}), 0)
+        return (0, 0, {g: 0 if g in self.batched else None for g in self.tables.gains}, 0)
 
     def arguments(self, rows: np.ndarray) -> tuple:
-        """(samples (B,), seeds (B,), Gains, UncertaintyScales (B,)) of rows `rows`."""
+        """(samples (B,), seeds (B,), law parameters, UncertaintyScales (B,)) of rows `rows`."""
         point, sample = np.divmod(rows, self.n_samples)
         g = self.tables.gains
-        gains = Gains(**{k: jnp.asarray(g[k][point] if k in self.batched else g[k][0]) for k in GAIN_NAMES})
+        gains = {k: jnp.asarray(g[k][point] if k in self.batched else g[k][0]) for k in g}
         scales = UncertaintyScales(**{s: jnp.asarray(self.tables.scales[s][point]) for s in SCALE_NAMES})
         return (jnp.asarray(sample, jnp.int32), jnp.asarray(self.seeds[point], jnp.int64), gains, scales)
 
@@ -133,7 +134,7 @@ def make_sweep_plan(spec: RunSpec) -> SweepPlan:
     if not cfg.get("sweep"):
         raise ConfigError("sweep: this config has no [sweep] section (a sweep needs [[sweep.axes]]; "
                           "see sweeps/sweep_*.toml)")  # fmt: skip
-    design = make_design(cfg["sweep"], spec.model.channels)
+    design = make_design(cfg["sweep"], spec.model.channels, spec.law_params)
     tables = point_tables(spec, design.axes, design.values)
     seeds = point_seeds(spec.seed, design.n_points, cfg["sweep"]["common_random_numbers"])
     layout = layout_for(design.n_points * cfg["mc"]["samples"], cfg["mc"]["chunk_size"])

@@ -4,7 +4,7 @@
    in box coordinates u ∈ [0, 1]^d (`mmjax.engine.box.UncertaintyBox`).
 2. **Search** (`ascent_function`): projected gradient ascent with optax Adam from every start at
    once (vmapped), through the differentiable rollout with the search's smoothing (``sign`` ->
-   ``tanh`` as in tuning, `training_switching`), over the search horizon; after every step u is
+   ``tanh`` as in tuning, `mmjax.core.law.gradient_law`), over the search horizon; after every step u is
    clipped back into [0, 1] (the search never leaves the box). Each start keeps its best point.
 3. **Polish**: the best point, alone, with a smaller learning rate.
 4. **Re-evaluation**: every start's best point and the polished one with the configured law and
@@ -37,6 +37,7 @@ from scipy.stats import qmc
 from mmjax.config import to_json
 from mmjax.config.tune import AUTO_FORWARD_MAX
 from mmjax.config.worst import FAILURE_TARGET, WORST_SCHEMA, parse_target, resolved
+from mmjax.core.law import gradient_law
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import PER_CHANNEL_METRICS, ChannelInfo
 from mmjax.domain.specs import FailureSpec
@@ -46,7 +47,6 @@ from mmjax.engine.programs import compile_cached
 from mmjax.engine.runner import ChunkLayout, collect, compile_chunk, mc_arguments, output_folder, run_folder
 from mmjax.engine.spec import RunSpec
 from mmjax.jobs.montecarlo import chunk_function, mc_layout
-from mmjax.jobs.tune import training_switching
 from mmjax.runtime import provenance
 from mmjax.store.worst import write_worst_file
 
@@ -109,7 +109,7 @@ def start_points(d: int, section: dict, seed: int) -> tuple[np.ndarray, list[str
 def search_value(spec: RunSpec, box: UncertaintyBox, target: Target, section: dict, mode: str = "reverse"):
     """``value(u (d,), gains) -> target`` of the search's closed loop (smoothed law, search horizon), to be
     differentiated in `mode` (the checkpointed adjoint, `worst.checkpoint_every`, is for reverse mode)."""
-    system = spec.system(switching=training_switching(section, spec.switching), horizon=section["horizon"],
+    system = spec.system(controller=gradient_law(spec.controller, section["switching"]), horizon=section["horizon"],
                          transient=section["transient"])  # fmt: skip
     base = spec.scenario()
     lo, span = jnp.asarray(box.lo), jnp.asarray(box.hi - box.lo)
@@ -195,8 +195,8 @@ def run_ascent(fn, state: Ascent, gains, lr, steps: int, steps_per_call: int, ke
 def evaluate_points(spec: RunSpec, box: UncertaintyBox, points, variant: str | None = None, gains=None) -> dict:
     """Metrics {name: (P[, n])} of physical box points (P, d) with the configured law and horizon, through the
     batch runner in chunks of ``mc.chunk_size`` (one compilation per config, cached in this process)."""
-    variant = str(variant or spec.observer)
-    gains = spec.gains if gains is None else gains
+    variant = variant or spec.observer.name
+    gains = spec.params if gains is None else gains
     points = np.asarray(points, np.float64)
     layout = ChunkLayout(len(points), spec.config["mc"]["chunk_size"], jax.local_device_count())
     key = ("box", variant, to_json(spec.config), spec.model, box.names)
@@ -239,13 +239,13 @@ def _phase(journal: ChunkJournal, c: int, name: str, compute):
 def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstRun:
     cfg = spec.config
     journal = ChunkJournal(out / "worst.chunks", to_json(cfg), {"phases": 5}, overwrite)
-    gains = spec.gains
+    gains = spec.params
     u0, kinds = start_points(box.d, section, spec.seed)
     S, spc = len(u0), section["steps_per_call"]
     mode = search_mode(section["mode"], box.d)
     ascent = ascent_function(search_value(spec, box, target, section, mode), spc, mode)
-    program = (dataclasses.replace(spec, gains=None), box, target, mode, spc)  # all that `ascent` closes over
-    variant = str(spec.observer)
+    program = (dataclasses.replace(spec, params={}), box, target, mode, spc)  # all that `ascent` closes over
+    variant = spec.observer.name
     compiled = None
 
     def search():

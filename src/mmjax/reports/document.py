@@ -14,6 +14,7 @@ import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate
 from mmjax.domain.choices import variant_label
+from mmjax.engine.spec import configured_laws
 from mmjax.runtime import PROVENANCE_KEYS
 
 PROVENANCE = (*PROVENANCE_KEYS, "end_time", "merged_from", "partial", "draws_repaired")
@@ -135,7 +136,16 @@ def condition_rows(cfg: dict, samples: int | str | None = None, gains: dict | No
     sim, ctl, obs = cfg["simulation"], cfg["controller"], cfg["observer"]
     model = cfg["model"]["name"] if isinstance(cfg["model"], dict) else str(cfg["model"])
     T, t0 = float(sim["horizon"]), float(sim["transient"])
-    g = gains or {k: ctl[k] for k in ("c1", "k", "h", "eta", "phi")}
+    law, observer = configured_laws(cfg)
+    names = [p.name for p in law.params]
+    g = (
+        {k: v for k, v in gains.items() if k in names}
+        if gains
+        else {k: ctl[k] for k in names if ctl.get(k) is not None}
+    )
+    options = ", ".join(f"{o.name} {ctl[o.name]}" for o in law.options if o.name in ctl)
+    given = {p.name: obs[p.name] for p in observer.params if obs.get(p.name) is not None and not p.derived}
+    derived = {p.name: obs[p.name] for p in observer.params if obs.get(p.name) is not None and p.derived}
     rows = [("model", model), ("uncertainty", uncertainty_text(cfg.get("uncertainty") or {}))]
     if samples is not None:
         rows.append(("samples", str(samples)))
@@ -144,10 +154,9 @@ def condition_rows(cfg: dict, samples: int | str | None = None, gains: dict | No
          if T < 10.0 else f"{T:g} s"),
         ("dt", f"{float(sim['dt']) * 1e3:g} ms ({sim['mode']}, dtype {sim['dtype']})"),
         ("late-metric window", f"[{t0:g}, {T:g}] s"),
-        ("gains", ", ".join(f"{k} = {_vec(v)}" for k, v in g.items() if k != "L0")
-         + f"; switching law {ctl['switching']}"),
-        ("observer", f"{obs['kind']}, " + (f"L0 = {_vec(obs['L0'])}" if obs.get("L0") is not None
-                                           else f"bandwidth {obs['bandwidth']:g} rad/s")),
+        ("controller", f"{law.name} ({law.doc}): " + ", ".join(f"{k} = {_vec(v)}" for k, v in g.items())
+         + (f"; {options}" if options else "")),
+        ("observer", obs["kind"] + "".join(f", {k} = {_vec(v)}" for k, v in (derived or given).items())),
     ]  # fmt: skip
     mc = cfg.get("mc") or {}
     if failure and mc.get("failure"):

@@ -18,12 +18,11 @@ from matplotlib.patches import Patch
 from matplotlib.transforms import offset_copy
 
 from mmjax.analysis.sweep import best_over_gains, design_best
-from mmjax.config.design import point_tables
 from mmjax.config.sweep import Axis
 from mmjax.domain import stability
-from mmjax.domain.catalog import GAIN_NAMES
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import FailureSpec, Statistic
+from mmjax.engine.spec import configured_laws
 from mmjax.reports.style import conditions_caption, new_figure, save_figure
 from mmjax.reports.sweep_common import (
     as_sweep,
@@ -65,23 +64,33 @@ def _slice(data: SweepData, keep: list[int], fixed: dict | None, variant: str, s
 
 
 def stability_boundary_mesh(data: SweepData, ax_x: Axis, ax_y: Axis, gx: np.ndarray, gy: np.ndarray, held: dict):
-    """min over channels of h (c1 + k) − 1/4 on the mesh gx × gy of axis values, shape (len(gy), len(gx)).
+    """min over channels of the law's stability margin (SMC: h (c1 + k) − 1/4) on the mesh gx × gy of
+    axis values, shape (len(gy), len(gx)).
 
-    The other swept axes are at their `held` values, unswept gains as
-    configured. None when neither axis is c1, k or h, or when another swept
-    c1 / k / h axis is not held (the boundary would then depend on it).
+    The other swept axes are at their `held` values, unswept parameters as configured. None when the
+    law states no condition, when neither axis enters it (SMC: c1, k or h), or when another swept axis
+    that enters it is not held (the boundary would then depend on it).
     """
-    if not any(a.name in ("c1", "k", "h") for a in (ax_x, ax_y)):
+    law = configured_laws(data.cfg)[0]
+    enters = set(law.boundary_params)
+    if law.margin is None or not any(a.name in enters for a in (ax_x, ax_y)):
         return None
     others = [a for a in data.design.axes if a.key not in (ax_x.key, ax_y.key)]
-    if any(a.name in ("c1", "k", "h") and a.key not in held for a in others):
+    if any(a.name in enters and a.key not in held for a in others):
         return None
     mx, my = np.meshgrid(gx, gy)
-    axes = [ax_x, ax_y] + [a for a in others if a.key in held]
-    vals = [mx.ravel(), my.ravel()] + [np.full(mx.size, held[a.key]) for a in axes[2:]]
-    base = {g: data.gains[g][0] for g in GAIN_NAMES}  # L0 does not enter the condition
-    _, _, margin = point_tables(base, np.zeros_like(base["L0"]), axes, np.stack(vals, axis=1))
-    return margin.reshape(mx.shape)
+    axes = [ax_x, ax_y] + [a for a in others if a.key in held and a.is_gain]
+    cols = [mx.ravel(), my.ravel()] + [np.full(mx.size, held[a.key]) for a in axes[2:]]
+    values = {g: np.repeat(np.asarray(v[:1], float), mx.size, axis=0) for g, v in data.gains.items()}
+    for a, col in zip(axes, cols, strict=True):
+        if not a.is_gain:  # an uncertainty scale does not enter the condition
+            continue
+        if a.channel is None:
+            values[a.name] = np.broadcast_to(col.reshape(-1, *([1] * (values[a.name].ndim - 1))),
+                                             values[a.name].shape).copy()  # fmt: skip
+        else:
+            values[a.name][:, a.channel] = col
+    return np.min(law.margin(values), axis=-1).reshape(mx.shape)
 
 
 class _GridCoord:

@@ -1,7 +1,7 @@
 """Robustness histograms and percentile tables of Monte Carlo runs (host side; matplotlib figures, no pyplot).
 
 Every function takes ``runs``: a dict ``label -> metrics`` (e.g.
-``{"SMC + NDO": m1, "SMC alone": m2}``), each metrics dict as in `mmjax.stats`
+``{"SMC + NDO": m1, "SMC alone": m2}``), each metrics dict as in `mmjax.analysis.statistics`
 (name -> (N,) or (N, n_channels) array). Runs are drawn overlaid with shared
 bins so that they compare directly.
 """
@@ -282,7 +282,7 @@ def robustness_histograms(
     present but `status` and `fail_time`). channels: channel names of the
     per-channel metrics (one panel row per channel). thresholds: metric name
     (or ``"name[channel]"``) -> spec threshold, drawn as a dashed line.
-    units: name -> unit string or one per channel (see `mmjax.stats.metric_units`).
+    units: name -> unit string or one per channel (see `mmjax.domain.catalog.metric_units`).
     n_bins: number of shared bins (default from the batch size, 10..60).
     The x axis is logarithmic (log-spaced bins) when the finite positive
     values span more than two decades; samples with no finite value get hatched

@@ -12,6 +12,7 @@ from mmjax.analysis.statistics import unit_of
 from mmjax.config.sweep import Axis
 from mmjax.domain.catalog import PER_CHANNEL_METRICS
 from mmjax.domain.specs import Statistic
+from mmjax.engine.spec import configured_laws
 from mmjax.store.sweep import SweepData, read_sweep
 
 STAT_WORDS = {"mean": "mean", "std": "std", "p50": "median", "p90": "p90", "p95": "p95", "p99": "p99", "max": "max"}
@@ -52,9 +53,12 @@ def config_value(data: SweepData, a: Axis) -> float | None:
     if a.is_scale:
         return 1.0
     cfg = data.cfg
-    if a.name == "bandwidth":
-        return None if cfg["observer"]["L0"] is not None else float(cfg["observer"]["bandwidth"])
-    v = np.asarray(data.config_gains[a.name])
+    controller, observer = configured_laws(cfg)
+    sections = {**cfg["controller"], **cfg["observer"]}
+    if any(a.name in p.derived_from and sections.get(p.name) is not None
+           for p in controller.params + observer.params):  # fmt: skip
+        return None  # a parameter it would set is given: the axis' config value has no effect
+    v = np.atleast_1d(np.asarray(data.config_gains[a.name] if a.name in data.config_gains else sections[a.name]))
     if a.channel is not None:
         return float(v[a.channel])
     return float(v[0]) if np.allclose(v, v[0]) else None

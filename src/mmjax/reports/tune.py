@@ -8,8 +8,9 @@ import numpy as np
 
 from mmjax.analysis.failure import failure_probability
 from mmjax.analysis.statistics import unit_of
-from mmjax.domain.catalog import GAIN_NAMES, GAIN_UNITS, STATISTICS
+from mmjax.domain.catalog import STATISTICS
 from mmjax.domain.specs import FailureSpec
+from mmjax.engine.spec import configured_laws
 from mmjax.reports.document import (
     Document,
     Figure,
@@ -104,8 +105,8 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     conditions = condition_rows(cfg, f"{int(a['n_train'])} training, {n_val} held-out validation samples",
                                 data.gains["default"]) + [
         ("tuning", f"{', '.join(a['tuned'])} ({tc['reduce']} of the per-sample cost, {len(data.history['loss'])} "
-                   f"steps, training horizon {tc['horizon']:g} s with the {a['train_switching']} law; validation "
-                   f"over the full horizon with the {a['eval_switching']} law)"),
+                   f"steps, training horizon {tc['horizon']:g} s with the {law_attr(a, 'train')} law; validation "
+                   f"over the full horizon with the {law_attr(a, 'eval')} law)"),
     ]  # fmt: skip
     caption = conditions_caption(cfg, n_val, "validation samples, held out from training")
     figs = [loss_curve_figure(data, out / "loss_curve.png", conditions_caption(cfg))]
@@ -167,12 +168,21 @@ def comparison_tables(data: TuneData) -> tuple[Table, Table]:
     comp = Table(["metric", "unit", "default p50", "default p95", "tuned p50", "tuned p95", "p95 change"], rows,
                  f"Validation on {n_val} held-out samples; '(worse)': p95 up by more than {100 * WORSE:g} %",
                  align="ll" + "r" * 5)  # fmt: skip
-    grows = [[g, _gain_unit(GAIN_UNITS.get(g, ""), data.channels.units),
-              *(f"{x:.4g}" for x in data.gains["default"][g]), *(f"{x:.4g}" for x in data.gains["tuned"][g])]
-             for g in GAIN_NAMES]  # fmt: skip
+    controller, observer = configured_laws(data.cfg)
+    units = {p.name: p.unit for p in controller.params + observer.params}
+    per_channel = lambda x: np.broadcast_to(np.asarray(x, float), (len(channels),))  # noqa: E731
+    grows = [[g, _gain_unit(units.get(g, ""), data.channels.units),
+              *(f"{x:.4g}" for x in per_channel(data.gains["default"][g])),
+              *(f"{x:.4g}" for x in per_channel(data.gains["tuned"][g]))]
+             for g in data.gains["default"]]  # fmt: skip
     gains = Table(["gain", "unit", *(f"default[{c}]" for c in channels), *(f"tuned[{c}]" for c in channels)], grows,
                   "Gains", align="ll" + "r" * 2 * len(channels))  # fmt: skip
     return comp, gains
+
+
+def law_attr(attrs: dict, which: str) -> str:
+    """The training or evaluation law of a tune file ("smc(tanh)"; before 0.2 the switching alone)."""
+    return str(attrs.get(f"{which}_law", attrs.get(f"{which}_switching", "")))
 
 
 def _gain_unit(kind: str, units) -> str:
@@ -188,8 +198,8 @@ def summary_text(path) -> str:
     data = read_tune(path)
     comp, gains = comparison_tables(data)
     lines = [f"{path}: tuned {', '.join(data.attrs['tuned'])} ({data.attrs['mode']} mode, "
-             f"{len(data.history['loss'])} steps, training law {data.attrs['train_switching']}); validation on "
-             f"{data.attrs['n_val']} held-out samples with the {data.attrs['eval_switching']} law", "",
+             f"{len(data.history['loss'])} steps, training law {law_attr(data.attrs, 'train')}); validation on "
+             f"{data.attrs['n_val']} held-out samples with the {law_attr(data.attrs, 'eval')} law", "",
              comp.markdown(), gains.markdown()]  # fmt: skip
     s = {k[8:]: data.attrs[k] for k in data.attrs if k.startswith("seconds_")}
     lines.append(f"time: compile {s.get('compile', 0):.1f} s, training {s.get('train', 0):.1f} s "

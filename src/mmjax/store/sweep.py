@@ -41,7 +41,7 @@ import numpy as np
 from mmjax.analysis.sweep import design_best, point_failures, point_statistics, statistic_values
 from mmjax.config.design import SweepDesign
 from mmjax.config.sweep import Axis
-from mmjax.domain.catalog import GAIN_UNITS, METRIC_INFO, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
+from mmjax.domain.catalog import METRIC_INFO, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import Statistic
 from mmjax.runtime import now
@@ -61,13 +61,18 @@ KIND = "mmjax.sweep"
 
 @dataclasses.dataclass
 class PointTables:
-    """What each design point runs with: gains[name] (P, n), scales[name] (P,), and its stability
-    margin (P,): min over channels of h (c1 + k) − 1/4; config_gains: the config's own gains."""
+    """What each design point runs with: gains[name] (P, n) or (P,) (every parameter of the controller
+    and observer), scales[name] (P,), and its stability margin (P,): min over channels of the law's
+    margin (SMC: h (c1 + k) − 1/4; +inf for a law without a condition); config_gains: the config's
+    own values (derived defaults resolved); units: name -> unit kind (see `ChannelInfo.unit`);
+    condition: the law's stability condition in words."""
 
     gains: dict
     scales: dict
     margin: np.ndarray
-    config_gains: dict  # name -> (n,): the config's own gains (L0 resolved)
+    config_gains: dict  # name -> (n,) or (): the config's own values (L0 resolved)
+    units: dict = dataclasses.field(default_factory=dict)
+    condition: str = ""
 
     @property
     def stable(self) -> np.ndarray:
@@ -137,13 +142,18 @@ def write_sweep_file(
             return put(f, name, arr, units, description, dims=(*dims, *trailing), **attrs)
 
         put_points("points_done", grid(rows_done.all(1)), description="every sample of the point is in the file")
-        put_points("stable", grid(tables.stable), description="h (c1 + k) > 1/4 on every channel (Lyapunov condition)")
-        put_points("stability_margin", grid(tables.margin), description="min over channels of h (c1 + k) - 1/4")
+        condition = tables.condition or "none stated by the law"
+        put_points("stable", grid(tables.stable), description=f"the law's stability condition holds on every "
+                   f"channel ({condition})")  # fmt: skip
+        put_points("stability_margin", grid(tables.margin), description="min over channels of the law's "
+                   "stability margin (positive: the condition holds)")  # fmt: skip
         for g, arr in tables.gains.items():
-            put_points(f"gains/{g}", grid(arr), ["channel"], channels.unit(GAIN_UNITS[g]), f"gain {g} of each point")
+            unit = channels.unit(tables.units.get(g, ""))
+            put_points(f"gains/{g}", grid(arr), ["channel"][: arr.ndim - 1], unit, f"parameter {g} of each point")
         for g, arr in tables.config_gains.items():
-            put(f, f"config_gains/{g}", arr, channels.unit(GAIN_UNITS[g]), f"gain {g} of the config (L0 resolved)",
-                dims=("channel",))  # fmt: skip
+            put(f, f"config_gains/{g}", arr, channels.unit(tables.units.get(g, "")),
+                f"parameter {g} of the config (derived defaults resolved)",
+                dims=("channel",)[: np.ndim(arr)])  # fmt: skip
         for s, arr in tables.scales.items():
             put_points(f"scales/{s}", grid(arr), description=f"uncertainty scale {s} of each point")
         for key, arr in data.items():

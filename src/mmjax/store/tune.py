@@ -4,13 +4,14 @@ Layout of ``tune.h5`` (h5py, written to a temporary name and renamed; every axis
 see `mmjax.store.files.put`, so xarray opens it):
 
     attrs: kind="mmjax.tune", schema_version, config (JSON), config_hash, provenance, channels, tuned (gain names),
-           mode, train_switching, eval_switching, train/validation sizes, timings (s)
+           mode, train_law, eval_law (e.g. "smc(tanh)"; files before 0.2: train_switching, eval_switching),
+           stability, train/validation sizes, timings (s)
     /step (S,), /channel (n,), /statistic (7,)   dimension scales (coordinates)
     /history/<x> (S,)                        loss, objective, peak_penalty, grad_norm, accepted, step_scale
-    /history/gains/<g> (S, n)                every gain after every step
+    /history/gains/<g> (S[, n])              every parameter of the controller and observer after every step
     /history/val_step (C,)                   dimension scale: steps of the validation curve
     /history/val_loss, val_objective (C,)    validation loss curve
-    /gains/default/<g>, /gains/tuned/<g> (n,)
+    /gains/default/<g>, /gains/tuned/<g> ([n])  (attrs: section, the config section it belongs to)
     /train_samples (B,), /val_samples (N,)   sample indices, dimension scales
                                              (draws: mmjax.engine.sampling.draw_samples)
     /validation/<run>/metrics/<m> (N[, n])   run = default | tuned, configured law and horizon
@@ -27,14 +28,13 @@ import numpy as np
 from mmjax.analysis.statistics import batch_statistics
 from mmjax.config import to_toml
 from mmjax.domain.catalog import (
-    GAIN_NAMES,
-    GAIN_UNITS,
     METRIC_INFO,
     NOT_SUMMARIZED,
     STATISTICS,
     ChannelInfo,
     metric_dims,
 )
+from mmjax.domain.params import Param
 from mmjax.runtime import now
 from mmjax.store.files import (
     atomic_h5,
@@ -63,17 +63,17 @@ RUNS = ("default", "tuned")
 
 
 def write_tune_file(path, cfg, prov, channels: ChannelInfo, attrs: dict, history, gains0, gains,
-                    train_idx, val_idx, validation, seconds) -> Path:  # fmt: skip
+                    train_idx, val_idx, validation, seconds, params: tuple[Param, ...]) -> Path:  # fmt: skip
     """Write ``tune.h5`` atomically; returns its path.
 
-    attrs: what was tuned and how (tuned, per_channel, mode, train_switching); history: the
-    `TuneHistory`; gains0, gains: default and tuned `Gains`; validation: run -> metrics (N, ...).
+    attrs: what was tuned and how (tuned, per_channel, mode, train_law, eval_law, stability); history:
+    the `TuneHistory`; gains0, gains: default and tuned parameters (name -> value); validation: run ->
+    metrics (N, ...); params: the declared parameters of the controller and observer (what is stored).
     """
     h = history
     with atomic_h5(path) as f:
-        write_header(f, KIND, cfg, prov, channels, eval_switching=cfg["controller"]["switching"],
-                     stability="kept by reparameterization: h (c1 + k) > 1/4 for every parameter value",
-                     n_train=len(train_idx), n_val=len(val_idx), end_time=now(), **attrs)  # fmt: skip
+        write_header(f, KIND, cfg, prov, channels, n_train=len(train_idx), n_val=len(val_idx), end_time=now(),
+                     **attrs)  # fmt: skip
         for k, v in seconds.items():
             f.attrs[f"seconds_{k}"] = float(v)
         dimension_scale(f, "step", np.arange(len(h.loss)), "optimizer step (0 = start)")
@@ -84,11 +84,11 @@ def write_tune_file(path, cfg, prov, channels: ChannelInfo, attrs: dict, history
         dimension_scale(f, "val_samples", np.asarray(val_idx), "sample index of each validation sample")
         for k in HISTORY_KEYS:
             put(f, f"history/{k}", getattr(h, k), description=HISTORY_INFO[k], dims=("step",))
-        for g in GAIN_NAMES:
-            unit = channels.unit(GAIN_UNITS[g])
-            put(f, f"history/gains/{g}", h.gains[g], unit, f"gain {g} after each step", dims=("step", "channel"))
+        for p in params:
+            g, unit, dims = p.name, channels.unit(p.unit), ("channel",) if p.per_channel else ()
+            put(f, f"history/gains/{g}", h.gains[g], unit, f"{g} after each step: {p.doc}", dims=("step", *dims))
             for run, gs in (("default", gains0), ("tuned", gains)):
-                put(f, f"gains/{run}/{g}", getattr(gs, g), unit, f"{run} gain {g}", dims=("channel",))
+                put(f, f"gains/{run}/{g}", np.asarray(gs[g]), unit, f"{run} {g}: {p.doc}", dims=dims)
         for k in ("val_loss", "val_objective"):
             put(f, f"history/{k}", getattr(h, k), description=HISTORY_INFO[k], dims=("val_step",))
         for run, metrics in validation.items():
@@ -131,19 +131,25 @@ def read_tune(path) -> TuneData:
 # --------------------------------------------------------------------------- TOML
 
 
-def _gain_lists(gains) -> dict:
-    return {g: [float(x) for x in np.asarray(getattr(gains, g) if not isinstance(gains, dict) else gains[g])]
-            for g in GAIN_NAMES}  # fmt: skip
+def _config_value(x):
+    """A parameter value as the config writes it: a list of floats per channel, or a float."""
+    a = np.asarray(x, np.float64)
+    return [float(v) for v in a] if a.ndim else float(a)
 
 
-def write_tuned_toml(out_dir, cfg: dict, gains, results_path) -> tuple[Path, Path]:
-    """``tuned_gains.toml`` ([controller] + [observer] with L0) and ``tuned_config.toml`` (the whole
-    config, [tune] left out, with the tuned gains; run.name gets ``_tuned``). Returns both paths."""
+def write_tuned_toml(out_dir, cfg: dict, gains, results_path, controller_params: tuple[Param, ...],
+                     observer_params: tuple[Param, ...]) -> tuple[Path, Path]:  # fmt: skip
+    """``tuned_gains.toml`` ([controller] + [observer] with every parameter of the law and observer, e.g.
+    SMC's c1, k, h, eta, phi and the NDO's L0) and ``tuned_config.toml`` (the whole config, [tune] left
+    out, with the tuned values; run.name gets ``_tuned``). Returns both paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    g = _gain_lists(gains)
-    controller = {"switching": cfg["controller"]["switching"], **{k: g[k] for k in ("c1", "k", "h", "eta", "phi")}}
-    observer = {"kind": cfg["observer"]["kind"], "L0": g["L0"]}
+    keep = lambda section, params: {k: v for k, v in cfg[section].items()  # noqa: E731
+                                    if k not in {p.name for p in params} and k != "allow_unstable"}  # fmt: skip
+    controller = {**keep("controller", controller_params),
+                  **{p.name: _config_value(gains[p.name]) for p in controller_params}}  # fmt: skip
+    observer = {**keep("observer", observer_params),
+                **{p.name: _config_value(gains[p.name]) for p in observer_params if p.tunable}}  # fmt: skip
     header = (f"Gains tuned by `mmjax tune` (results: {results_path}).\n"
               f"Use: mmjax simulate --config {out / 'tuned_gains.toml'}, or merge these two sections into a "
               "Monte Carlo config\n"

@@ -244,7 +244,7 @@ def base_map(p):
     """(4, 2): wheel and joint rates per unit base speed and yaw rate, q̇ = B [v, ω].
 
     θ̇R = (v + b ω)/r, θ̇L = (v − b ω)/r (the inverse of the rolling constraint); the
-    arm rows are zero. Used by the ``path`` reference (see `mmjax.path`).
+    arm rows are zero. Used by the ``path`` reference (see `mmjax.core.path`).
     """
     inv_r = 1.0 / p.r
     z = jnp.zeros_like(inv_r)
@@ -289,7 +289,7 @@ _META = dict(
     pose_names=POSE_NAMES,
     initial_pose=(0.0, 0.0, 0.0),
     base_map=base_map,
-    # a mobile manipulator follows a base path by default (a figure-eight, see `mmjax.path`);
+    # a mobile manipulator follows a base path by default (a figure-eight, see `mmjax.core.path`);
     # its results go to results/diffdrive2link, not over the paper's
     config_defaults={"reference": {"kind": "path"}, "run": {"name": "diffdrive2link"}},
 )

@@ -8,7 +8,7 @@
 - `job`: the ``tune`` job (training, validation, results files).
 """
 
-from mmjax.jobs.tune.job import TuneRun, make_problem, resolve_mode, run_tune, training_switching
+from mmjax.jobs.tune.job import TuneRun, make_problem, resolve_mode, run_tune
 from mmjax.jobs.tune.loss import Problem, Reference, evaluate, loss_fn, make_reference, value_and_grad
 from mmjax.jobs.tune.objective import Objective, cvar, reduce_costs, sample_costs
 from mmjax.jobs.tune.parameterization import GainParam
@@ -33,7 +33,6 @@ __all__ = [
     "run_tune",
     "sample_costs",
     "train_function",
-    "training_switching",
     "tune_gains",
     "value_and_grad",
 ]

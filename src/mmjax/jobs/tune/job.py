@@ -19,10 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax.config import ConfigError, to_json
-from mmjax.config.tune import AUTO_FORWARD_MAX, check_tune_start
-from mmjax.core.gains import Gains
+from mmjax.config.tune import AUTO_FORWARD_MAX
+from mmjax.core.law import gradient_law
 from mmjax.domain.catalog import ChannelInfo
-from mmjax.domain.choices import Switching
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.progress import ProgressReport
 from mmjax.engine.runner import collect, layout_for, mc_arguments, output_folder, run_folder
@@ -37,13 +36,6 @@ from mmjax.runtime import provenance
 from mmjax.store.tune import write_tune_file, write_tuned_toml
 
 log = logging.getLogger("mmjax")
-
-
-def training_switching(spec: dict, configured: str) -> Switching:
-    """The law used while tuning: ``auto`` replaces ``sign`` by ``tanh`` and keeps sat / tanh."""
-    if spec["switching"] != "auto":
-        return Switching(spec["switching"])
-    return Switching.TANH if configured == Switching.SIGN else Switching(configured)
 
 
 def n_tuned(spec: dict, n: int) -> int:
@@ -65,13 +57,12 @@ def make_problem(spec: RunSpec, mode: str | None = None) -> Problem:
     if not tune:
         raise ConfigError("tune: this config has no [tune] section; add one (e.g. gains = [\"c1\", \"k\", \"L0\"], "
                           "steps = 200; see sweeps/tune_*.toml) to say what to tune and how")  # fmt: skip
-    check_tune_start(tune, spec.config, spec.model)
-    system = spec.system(switching=training_switching(tune, spec.switching), horizon=tune["horizon"],
+    system = spec.system(controller=gradient_law(spec.controller, tune["switching"]), horizon=tune["horizon"],
                          transient=tune["transient"])  # fmt: skip
     return Problem(
         system=system,
         objective=Objective.from_section(tune),
-        param=GainParam(tuple(tune["gains"]), tune["per_channel"], tune["max_factor"]),
+        param=GainParam.of(tune["gains"], tune["per_channel"], tune["max_factor"], spec.controller, spec.law_params),
         mode=mode or resolve_mode(tune, spec.model.n),
         checkpoint_every=tune["checkpoint_every"],
     )
@@ -84,7 +75,7 @@ def sample_indices(spec: dict) -> tuple[np.ndarray, np.ndarray]:
     return train, val
 
 
-def validation_metrics(spec: RunSpec, gains: Gains, indices: np.ndarray, variant: str) -> dict:
+def validation_metrics(spec: RunSpec, gains: dict, indices: np.ndarray, variant: str) -> dict:
     """Full Monte Carlo metrics (configured law and horizon) of samples `indices`, through the batch runner."""
     layout = layout_for(len(indices), spec.config["mc"]["chunk_size"])
     functions = {variant: chunk_function(spec, variant, layout.call_rows)[0]}
@@ -173,21 +164,26 @@ def _tune(spec: RunSpec, problem: Problem, out: Path, progress, overwrite: bool)
     if resume is not None:
         log.info(f"tune {spec.name}: resuming after step {resume.done} of {tune['steps']}")
     t0 = time.perf_counter()
-    outcome = tune_gains(problem, tune, spec.gains, train, curve, progress=report_progress, resume=resume,
+    outcome = tune_gains(problem, tune, spec.params, train, curve, progress=report_progress, resume=resume,
                          checkpoint=lambda cp: _save_checkpoint(journal, cp))  # fmt: skip
     bar.close()
     t_train = time.perf_counter() - t0
     t0 = time.perf_counter()
-    default = validation_metrics(spec, spec.gains, val_idx, spec.observer)
-    tuned = validation_metrics(spec, outcome.gains, val_idx, spec.observer)
+    default = validation_metrics(spec, spec.params, val_idx, spec.observer.name)
+    tuned = validation_metrics(spec, outcome.gains, val_idx, spec.observer.name)
     t_val = time.perf_counter() - t0
     h = outcome.history
     seconds = dict(train=t_train - h.compile_seconds, compile=h.compile_seconds, per_step=h.seconds_per_step,
                    validation=t_val)  # fmt: skip
     attrs = dict(tuned=list(problem.param.names), per_channel=problem.param.per_channel, mode=problem.mode,
-                 train_switching=str(problem.system.switching))  # fmt: skip
+                 train_law=problem.system.controller.label, eval_law=spec.controller.label)  # fmt: skip
     validation = {"default": default, "tuned": tuned}
-    path = write_tune_file(out / "tune.h5", cfg, prov, ChannelInfo.of(spec.model), attrs, h, spec.gains,
-                           outcome.gains, train_idx, val_idx, validation, seconds)  # fmt: skip
-    gains_toml, config_toml = write_tuned_toml(out, cfg, outcome.gains, path)
+    stability = ("" if spec.controller.margin is None else
+                 f"kept by reparameterization: {spec.controller.condition} for every parameter value")  # fmt: skip
+    declared = spec.controller.params + spec.observer.params
+    attrs["stability"] = stability
+    path = write_tune_file(out / "tune.h5", cfg, prov, ChannelInfo.of(spec.model), attrs, h, spec.params,
+                           outcome.gains, train_idx, val_idx, validation, seconds, declared)  # fmt: skip
+    gains_toml, config_toml = write_tuned_toml(out, cfg, outcome.gains, path, spec.controller.params,
+                                               spec.observer.params)  # fmt: skip
     return TuneRun(path, gains_toml, config_toml, default, tuned, outcome, seconds)

@@ -18,7 +18,6 @@ from jax.flatten_util import ravel_pytree
 
 from mmjax.config.tune import DEFAULT_MODE, MODES
 from mmjax.core.adjoint import AUTO
-from mmjax.core.gains import Gains
 from mmjax.core.rollout import System, rollout
 from mmjax.domain.choices import Status
 from mmjax.engine.programs import compile_cached
@@ -49,7 +48,7 @@ class Problem:
         return (self.system.n_steps - self.system.transient_steps) * self.system.dt
 
 
-def batch_metrics(system: System, scenarios, gains: Gains, checkpoint_every: int | str | None = None) -> dict:
+def batch_metrics(system: System, scenarios, gains: dict, checkpoint_every: int | str | None = None) -> dict:
     """Rollout metrics of a batch of scenarios (a `SharedBatch`, or every leaf with leading axis B) under
     shared gains."""
     run = lambda s: rollout(system, s, gains, checkpoint_every=checkpoint_every).metrics  # noqa: E731
@@ -62,7 +61,7 @@ def _failed(metrics):
     return (metrics["status"] == Status.DIVERGED) | (metrics["status"] == Status.NON_FINITE)
 
 
-def evaluate(problem: Problem, gains: Gains, scenarios, checkpoint_every: int | str | None = None):
+def evaluate(problem: Problem, gains: dict, scenarios, checkpoint_every: int | str | None = None):
     """(R, J (B,), terms, metrics) at `gains`: the reduced objective before normalization."""
     m = batch_metrics(problem.system, scenarios, gains, checkpoint_every)
     terms = sample_costs(m, problem.objective, problem.system.horizon, problem.late)
@@ -70,12 +69,12 @@ def evaluate(problem: Problem, gains: Gains, scenarios, checkpoint_every: int | 
     return reduce_costs(J, problem.objective), J, terms, m
 
 
-def _reference(problem: Problem, gains0: Gains, scenarios) -> Reference:
+def _reference(problem: Problem, gains0: dict, scenarios) -> Reference:
     R, _, _, m = evaluate(problem, gains0, scenarios)
     return Reference(R, m["peak_tau"])
 
 
-def make_reference(problem: Problem, gains0: Gains, scenarios) -> Reference:
+def make_reference(problem: Problem, gains0: dict, scenarios) -> Reference:
     """Loss normalizers at the starting gains (a forward pass, compiled once per problem and batch)."""
     problem = dataclasses.replace(problem, mode="forward")
     run = compile_cached(functools.partial(_reference, problem), (gains0, scenarios), problem, "tune-reference")
@@ -93,7 +92,7 @@ def unset_reference(scenarios) -> Reference:
     return Reference(jnp.asarray(jnp.nan, q0.dtype), jnp.full(shape, jnp.nan, q0.dtype))
 
 
-def loss_fn(problem: Problem, theta: dict, gains0: Gains, scenarios, ref: Reference):
+def loss_fn(problem: Problem, theta: dict, gains0: dict, scenarios, ref: Reference):
     """Normalized loss and aux (objective, peak_penalty, n_failed, peak_ratio_max, ref).
 
     With an unset `ref` (NaN, see `unset_reference`) the normalizers are this evaluation's own values
@@ -146,7 +145,7 @@ def value_and_grad(problem: Problem, mode: str | None = None):
     return vg
 
 
-def validation_loss(problem: Problem, gains: Gains, scenarios, ref: Reference) -> tuple[float, float]:
+def validation_loss(problem: Problem, gains: dict, scenarios, ref: Reference) -> tuple[float, float]:
     """(loss, objective) at `gains`, the same as `loss_fn` but through the compiled reference pass
     (shared with the training set's when the batch sizes match), the peak hinge on the host."""
     R, peak = jax.device_get(make_reference(problem, gains, scenarios))

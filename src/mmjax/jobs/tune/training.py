@@ -21,8 +21,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mmjax.config.tune import TUNABLE
-from mmjax.core.gains import Gains
 from mmjax.engine.interrupts import interruptible, raise_if_interrupted
 from mmjax.engine.programs import compile_cached, eval_shape_cached
 from mmjax.jobs.tune.loss import (
@@ -81,7 +79,7 @@ def _finite(tree):
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
 
 
-def init_state(problem: Problem, optimizer, gains0: Gains, scenarios) -> TrainState:
+def init_state(problem: Problem, optimizer, gains0: dict, scenarios) -> TrainState:
     """State whose first candidate is the start θ = 0 (nothing evaluated yet: loss and ref NaN)."""
     theta = problem.param.init(gains0)
     ref = unset_reference(scenarios)
@@ -154,7 +152,7 @@ class TuneHistory:
 
 @dataclasses.dataclass
 class TuneOutcome:
-    gains: Gains
+    gains: dict
     theta: dict
     history: TuneHistory
 
@@ -171,7 +169,7 @@ class Checkpoint:
     t_run: float
 
 
-def tune_gains(problem: Problem, spec: dict, gains0: Gains, train, val=None, progress=None,
+def tune_gains(problem: Problem, spec: dict, gains0: dict, train, val=None, progress=None,
                resume: Checkpoint | None = None, checkpoint=None) -> TuneOutcome:  # fmt: skip
     """Tune `gains0` on the training scenarios `train` (batched, leading axis B).
 
@@ -242,7 +240,7 @@ def tune_gains(problem: Problem, spec: dict, gains0: Gains, train, val=None, pro
         grad_norm=cat("grad_norm"),
         accepted=cat("accepted"),
         step_scale=cat("step_scale"),
-        gains={g: np.asarray(getattr(gains_hist, g)) for g in TUNABLE},
+        gains={g: np.asarray(v) for g, v in gains_hist.items()},
         val_step=np.asarray(vsteps, np.int64),
         val_loss=np.asarray(vl),
         val_objective=np.asarray(vo),

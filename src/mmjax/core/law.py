@@ -1,0 +1,186 @@
+"""Controllers and observers as values: pure functions over declared parameters, and their registries.
+
+In the spirit of optax's ``(init, update)`` pairs, a law is a few pure functions:
+
+    Controller:  init(p, q, qd) -> x                  its own state (a pytree; `STATELESS` for none)
+                 control(p, x, terms, q, qd, ref, d_hat) -> (τ, s, ẋ)
+                 surface(p, q, qd, ref) -> s           optional: s between control ticks (sampled mode)
+    Observer:    init(p, q, qd) -> ξ
+                 rate(p, terms, ξ, q, qd, τ) -> ξ̇
+                 estimate(p, terms, ξ, q, qd) -> d̂
+
+p maps each declared `mmjax.domain.params.Param` name to its traced value ((n,) or ()), for the
+controller and the observer together (their names may not clash). terms are the nominal model at the
+measured state (`mmjax.core.control.NominalTerms`), ref the `Reference` at t, τ and d̂ (n,). Per-channel
+values may be (n,) arrays or `mmjax.core.svec.SVec`s: write laws with elementwise arithmetic,
+`cmap` and `mmjax.core.linalg` (as the shipped ones are), so they run on both. The engine integrates
+x and ξ with the plant (RK4) in ``continuous`` mode, by forward Euler over the control period in
+``sampled`` mode.
+
+`register_controller` / `register_observer` make a law available to configs by name
+(``[controller] law = "<name>"``, ``[observer] kind = "<name>"``), as `register_model` does for models.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+
+from mmjax.domain.params import Option, Param
+
+
+def stateless(p, q, qd):
+    """The state of a law without one: an empty tuple (no leaves, nothing integrated)."""
+    return ()
+
+
+STATELESS = stateless
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Controller:
+    """A control law. See the module docstring for the signatures.
+
+    name: its registry name; params: its parameters; options: its static choices, and
+    `option_values` the ones this instance was built with by ``build(**options) -> Controller``.
+    margin: ``margin(values) -> (..., n)`` of host or traced arrays, positive where the law's stability
+    condition holds (None: the law states none); condition: that condition in words.
+    boundary: ``boundary(name, values) -> (..., n)``, the value of parameter `name` (one of
+    `boundary_params`, in the order tuning prefers them) at which the margin is 0, the others fixed:
+    tuning keeps the condition by reparameterizing one tuned parameter (`mmjax.jobs.tune`).
+    tune_default: the parameters ``tune.gains`` means when it is not given (empty: every tunable one).
+    smooth: the options for gradients (e.g. sign -> tanh), from the built ones; None: unchanged.
+    """
+
+    name: str
+    params: tuple[Param, ...]
+    control: Callable
+    init: Callable = STATELESS
+    surface: Callable | None = None
+    options: tuple[Option, ...] = ()
+    option_values: tuple[tuple[str, str], ...] = ()
+    build: Callable | None = None
+    margin: Callable | None = None
+    condition: str = ""
+    boundary: Callable | None = None
+    boundary_params: tuple[str, ...] = ()
+    smooth: Callable | None = None
+    tune_default: tuple[str, ...] = ()
+    doc: str = ""
+
+    def with_options(self, **options) -> Controller:
+        """This law built with `options` (the others at their current values); cached, so equal
+        options give the same object (the engine's compile cache keys on it)."""
+        current = dict(self.option_values)
+        current.update(options)
+        if current == dict(self.option_values):
+            return self
+        return _build(self.build, tuple(sorted(current.items())))
+
+    def smoothed(self) -> Controller:
+        """The law to differentiate: its `smooth` options, or itself."""
+        return self if self.smooth is None else self.with_options(**self.smooth(dict(self.option_values)))
+
+    @property
+    def label(self) -> str:
+        return _label(self.name, self.option_values)
+
+    def cache_identity(self) -> tuple | None:
+        """What identifies the compiled code of a law shipped with mmjax (its source is in the program
+        cache's key): name and options; None for a user's law (not cached across processes)."""
+        return _identity(self, self.control, self.option_values)
+
+
+def gradient_law(law: Controller, switching: str = "auto") -> Controller:
+    """The law that tuning, the worst-case search and sensitivity differentiate: ``auto``: its
+    `Controller.smoothed` options (SMC: sign -> tanh, sat and tanh kept); else that switching option."""
+    return law.smoothed() if switching == "auto" else law.with_options(switching=switching)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Observer:
+    """A disturbance observer; d̂ is subtracted by the control law. See the module docstring."""
+
+    name: str
+    params: tuple[Param, ...]
+    init: Callable
+    rate: Callable
+    estimate: Callable
+    doc: str = ""
+    tune_default: tuple[str, ...] = ()
+    options: tuple[Option, ...] = ()  # none yet: the same shape as a Controller's, for config validation
+
+    def cache_identity(self) -> tuple | None:
+        """As `Controller.cache_identity`."""
+        return _identity(self, self.rate, ())
+
+    @property
+    def estimates(self) -> bool:
+        """False for the observer that estimates nothing (d̂ = 0 always: ``none``)."""
+        return self.name != "none"
+
+
+def _identity(law, fn, options) -> tuple | None:
+    return (law.name, options) if getattr(fn, "__module__", "").startswith("mmjax.") else None
+
+
+@functools.cache
+def _build(build, options: tuple) -> Controller:
+    return build(**dict(options))
+
+
+def _label(name, options) -> str:
+    return name if not options else f"{name}({', '.join(v for _, v in options)})"
+
+
+CONTROLLERS: dict[str, Controller] = {}
+OBSERVERS: dict[str, Observer] = {}
+
+
+def _register(registry: dict, kind: str, law, cls, replace: bool):
+    if not isinstance(law, cls):
+        raise ValueError(f"register_{kind}: expected a mmjax {cls.__name__}, got {type(law).__name__}")
+    old = registry.get(law.name)
+    if old is not None and old is not law and not replace:
+        raise ValueError(f"register_{kind}: a {kind} named {law.name!r} is already registered; "
+                         "pick another name or pass replace=True")  # fmt: skip
+    names = [p.name for p in law.params]
+    if len(set(names)) != len(names):
+        raise ValueError(f"register_{kind}: {law.name!r} declares a parameter twice: {names}")
+    registry[law.name] = law
+    return law
+
+
+def register_controller(law: Controller, replace: bool = False) -> Controller:
+    """Make a control law available by name (``[controller] law = "<name>"``); returns it."""
+    return _register(CONTROLLERS, "controller", law, Controller, replace)
+
+
+def register_observer(observer: Observer, replace: bool = False) -> Observer:
+    """Make an observer available by name (``[observer] kind = "<name>"``); returns it."""
+    return _register(OBSERVERS, "observer", observer, Observer, replace)
+
+
+def get_controller(name: str, **options) -> Controller:
+    try:
+        law = CONTROLLERS[name]
+    except KeyError:
+        raise KeyError(f"controller.law: unknown law {name!r}; allowed: {sorted(CONTROLLERS)}") from None
+    return law.with_options(**options) if options else law
+
+
+def get_observer(name: str) -> Observer:
+    try:
+        return OBSERVERS[name]
+    except KeyError:
+        raise KeyError(f"observer.kind: unknown observer {name!r}; allowed: {sorted(OBSERVERS)}") from None
+
+
+def pair_params(controller: Controller, observer: Observer) -> tuple[Param, ...]:
+    """The parameters of a (controller, observer) pair, the controller's first (names must not clash)."""
+    clash = {p.name for p in controller.params} & {p.name for p in observer.params}
+    if clash:
+        raise ValueError(f"controller {controller.name!r} and observer {observer.name!r} both declare "
+                         f"{sorted(clash)}; rename one")  # fmt: skip
+    return controller.params + observer.params
