@@ -146,8 +146,8 @@ def measure_numpy(samples: int, steps: int, dtype: str, procs: int = 1) -> dict:
     true = {k: np.full(samples, v) for k, v in nominal.items()}
     true.update({k: draws[:, i] for i, k in enumerate(PARAMS)})
     g = RunSpec.from_config(validate()).params
-    gains = {k: float(np.asarray(getattr(g, k))[0]) for k in ("c1", "k", "h", "eta", "phi")}
-    gains["L0"] = np.asarray(g.L0).tolist()
+    gains = {k: float(np.asarray(g[k])[0]) for k in ("c1", "k", "h", "eta", "phi")}
+    gains["L0"] = np.asarray(g["L0"]).tolist()
     bounds = np.linspace(0, samples, procs + 1).astype(int)
     parts = [({k: v[a:b] for k, v in true.items()}, nominal, gains, steps, dtype)
              for a, b in zip(bounds[:-1], bounds[1:], strict=True)]  # fmt: skip

@@ -130,3 +130,15 @@ def test_monte_carlo_notebook_in_a_jupyter_kernel_shows_its_own_pyplot_figures(t
     assert f["top_r"] and all(abs(r) <= 1 for r in f["top_r"])
     assert f["replay"] == f["worst"] == f["argmax"]
     _pngs_exist([out / "hist_rms_total_late_by_hand.png", out / "driver_scatter.png", *f["figures"]])
+
+
+def test_cache_entries_without_access_time_are_dropped(tmp_path):
+    """An entry of the uncapped cache (no ``-atime`` beside it) would make JAX's capped cache fail on every
+    write: `configure` drops it and keeps the entries that have one."""
+    from mmjax.runtime import drop_entries_without_access_time
+
+    (tmp_path / "jit_a-1-cache").write_bytes(b"x")
+    (tmp_path / "jit_b-2-cache").write_bytes(b"y")
+    (tmp_path / "jit_b-2-atime").write_bytes(b"\0" * 8)
+    drop_entries_without_access_time(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["jit_b-2-atime", "jit_b-2-cache"]

@@ -70,7 +70,7 @@ def _without_mc(cfg: dict) -> str:
 def _one_sample_rollout(config_json: str, variant: str):
     """jitted ``draws -> metrics``: one rollout of the scenario a draws dict describes."""
     spec = RunSpec.from_config(validate(from_json(config_json)))
-    system, base = spec.system(observer=variant), spec.scenario()
+    system, base = spec.system(variant=variant), spec.scenario()
     return jax.jit(lambda draws: rollout(system, scenario_from_draws(spec, draws, base), spec.params).metrics)
 
 

@@ -23,6 +23,7 @@ and ``config`` (validation, no JAX) â†’ ``analysis`` (statistics, NumPy/SciPy) â
 from mmjax import notebook  # the tutorials' set-up: mmjax.notebook.setup, show
 from mmjax.api import (
     assemble,
+    compare,
     configure,
     float64_scope,
     load,
@@ -52,6 +53,7 @@ __all__ = [
     "Option",
     "Param",
     "assemble",
+    "compare",
     "configure",
     "float64_scope",
     "notebook",

@@ -13,6 +13,7 @@ the compilation cache) for a script that wants its speed.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -31,6 +32,7 @@ from mmjax.jobs.simulate import run_simulation
 from mmjax.jobs.sweep import make_sweep_plan, run_sweep
 from mmjax.jobs.tune import run_tune
 from mmjax.jobs.worst import run_worst
+from mmjax.reports.compare import Comparison, compare_runs, failure_rows
 from mmjax.reports.simulation import simulation_figures
 from mmjax.reports.style import conditions_caption
 from mmjax.results import (
@@ -110,6 +112,49 @@ def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrid
         return MonteCarloResult(None, spec.config, {}, ChannelInfo.of(spec.model), times=stats)
     figs = reports.report(stats.path, output_folder(spec, out), JOB_FORMATS) if report and stats.complete else []
     return load(stats.path, [Path(p) for p in figs], stats)
+
+
+@dataclasses.dataclass
+class ComparisonResult:
+    """What `compare` made: the paired comparison (`mmjax.reports.compare.Comparison`: runs, samples, and per
+    run against the reference its P(failure), McNemar test and paired differences) and the files written."""
+
+    comparison: Comparison
+    files: list[Path]
+
+    def __repr__(self) -> str:
+        rows = failure_rows(self.comparison)
+        lines = [" | ".join(rows[0])] + [" | ".join(r) for r in rows[1:]]
+        return f"ComparisonResult of {len(self.comparison.samples)} paired samples\n" + "\n".join(lines)
+
+
+@float64
+def compare(source, other=None, *, variants: Sequence[str] | None = None, samples: int | None = None, out=None,
+            overrides: Overrides | None = None, progress: bool | None = None, overwrite: bool = False,
+            formats: str | Sequence[str] = reports.FORMATS) -> ComparisonResult:  # fmt: skip
+    """Variants side by side on the same samples: P(failure) with the exact McNemar test, paired
+    bootstrap differences of the metrics, who fails where the other does not, overlaid histograms and
+    exceedance curves, in ``compare/`` (``report.html``, ``report.pdf``, ``compare.md``, ``compare.csv``).
+
+    source: an ``mc.h5`` (its variants, or `variants`; the first is the reference), or a config (its
+    Monte Carlo run first, resumable: ``[[mc.variants]]``, see `mmjax.config.validation.check_variants`);
+    other: a second ``mc.h5`` of the same samples (then one variant of each).
+    """
+    paths = [Path(source)] if other is None else [Path(source), Path(other)]
+    if other is None and not _is_results_file(source):
+        mc = monte_carlo(source, samples=samples, out=out, overrides=overrides, progress=progress, report=False,
+                         overwrite=overwrite)  # fmt: skip
+        if not mc.complete:
+            raise ConfigError(f"compare: the Monte Carlo run in {mc.path.parent} is not complete yet")
+        paths = [mc.path]
+    comparison = compare_runs(paths, variants)
+    where = out if out is not None and other is not None else None  # a config's run: compare/ beside its mc.h5
+    files = reports.report_comparison(paths, where, variants, formats, comparison=comparison)
+    return ComparisonResult(comparison, [Path(p) for p in files])
+
+
+def _is_results_file(source) -> bool:
+    return isinstance(source, (str, os.PathLike)) and Path(source).suffix == ".h5"
 
 
 @float64
@@ -277,6 +322,8 @@ __all__ = [
     "OutputError",
     "ResultsFileError",
     "assemble",
+    "compare",
+    "ComparisonResult",
     "configure",
     "float64_scope",
     "load",

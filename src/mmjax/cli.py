@@ -129,6 +129,14 @@ def _cmd_repair(args):
         print(api.repair(path).summary())
 
 
+def _cmd_compare(args):
+    res = api.compare(args.source, args.other, variants=args.variants, samples=args.samples, out=args.out,
+                      overrides=args.set, overwrite=args.overwrite, formats=args.format)  # fmt: skip
+    print(repr(res))
+    for p in res.files:
+        print(f"report:  {p}")
+
+
 def _cmd_report(args):
     paths = api.report(args.results, args.out, formats=args.format, dpi=args.dpi)
     print(api.load(args.results).summary())
@@ -258,6 +266,23 @@ def build_parser() -> argparse.ArgumentParser:
                 "in place (the rows that were right stay bit for bit)")  # fmt: skip
     s.add_argument("results", nargs="+", help="mc.h5 files")
     s.set_defaults(func=_cmd_repair)
+
+    s = command("compare", help="variants side by side on the same samples: P(failure) with McNemar's test, "
+                "paired differences, histograms and exceedance curves")  # fmt: skip
+    s.add_argument("source", help="an mc.h5 (its variants), or a config with [[mc.variants]] (run first, resumable)")
+    s.add_argument("other", nargs="?", help="a second mc.h5 of the same samples (then one variant of each)")
+    s.add_argument("--variants", type=lambda t: [v.strip() for v in t.split(",") if v.strip()], metavar="A,B,...",
+                   help="the variants to compare, the first the reference (default: all; with two files: the "
+                   "first of each)")  # fmt: skip
+    s.add_argument("--samples", type=_positive, help="with a config: number of samples (overrides mc.samples)")
+    s.add_argument(
+        "--format",
+        default="html,pdf,md",
+        metavar="html,pdf,md",
+        help="what to write besides the figures (default: all)",
+    )
+    overrides(s)
+    s.set_defaults(func=_cmd_compare)
 
     s = command("report", help="report.html, report.pdf, figures and tables from any results file "
                 "(simulate, mc, sweep, tune, worst, sensitivity)")  # fmt: skip

@@ -163,11 +163,24 @@ def use_compilation_cache() -> Path | None:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError:  # a read-only home: run without the cache rather than fail
         return None
+    drop_entries_without_access_time(folder)
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_SECONDS)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     jax.config.update("jax_compilation_cache_max_size", int(os.environ.get("MMJAX_CACHE_MAX_BYTES", CACHE_MAX_BYTES)))
     return folder
+
+
+def drop_entries_without_access_time(folder: Path) -> None:
+    """Delete cache entries that have no access-time file beside them (``<key>-cache`` without
+    ``<key>-atime``: written before the size cap, by mmjax 0.1.0). JAX's size-capped cache reads the access
+    time of every entry when it evicts, and fails on such an entry, so that nothing new is cached."""
+    try:
+        for entry in folder.glob("*-cache"):
+            if not entry.with_name(entry.name.removesuffix("-cache") + "-atime").exists():
+                entry.unlink(missing_ok=True)
+    except OSError:  # another process is at it; the next start tries again
+        pass
 
 
 _CONFIGURED = False

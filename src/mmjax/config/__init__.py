@@ -18,7 +18,7 @@ from mmjax.config.loading import (
 )
 from mmjax.config.ready import config_path, ready_configs
 from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count, window_steps
-from mmjax.config.validation import SECTIONS, validate
+from mmjax.config.validation import SECTIONS, validate, variant_labels, variant_names
 
 __all__ = [
     "SCHEMA",
@@ -40,5 +40,7 @@ __all__ = [
     "to_json",
     "to_toml",
     "validate",
+    "variant_labels",
+    "variant_names",
     "window_steps",
 ]

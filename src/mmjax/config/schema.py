@@ -28,6 +28,7 @@ FLOAT, POS, NONNEG, INT_POS, STR, BOOL, VEC, VEC_POS, VEC_NONNEG, VEC_POS_INF, D
     "positive float (inf for none) or list of n of them", "table",
 )  # fmt: skip
 STRLIST = "list of strings"
+LIST = "list of tables"
 SEGMENT = '"auto" or a non-negative integer (steps per checkpoint)'
 POSE_VEC = "list of n_pose floats (the model's pose)"
 
@@ -98,7 +99,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "mc": {
         "samples": (INT_POS, 4096, None),
         "chunk_size": (INT_POS, 256, None),  # samples (rows) per device per call: 256 stay in cache
-        "observers": (STRLIST, ["ndo", "none"], "observers"),
+        "observers": (STRLIST, ["ndo", "none"], "observers"),  # observer variants of the configured law
+        # or (controller, observer) pairs on the same samples: see mmjax.config.validation.check_variants
+        "variants": (LIST, [], None),
         # failure spec for P(failure): "<metric>[<channel>] <op> <threshold>"
         "failure": (STR, "rms_total_late > 1e-3", None),
         "confidence": (POS, 0.95, None),

@@ -28,6 +28,7 @@ from mmjax.config.schema import (
     POSE_VEC,
     SCHEMA,
     VEC,
+    ConfigError,
     check_scalar,
     check_value,
     fail,
@@ -39,7 +40,7 @@ from mmjax.config.tune import check_tune
 from mmjax.config.uncertainty import check_uncertainty
 from mmjax.config.worst import check_sensitivity, check_worst
 from mmjax.domain.catalog import POSE_METRICS
-from mmjax.domain.choices import ReferenceKind, TimingMode
+from mmjax.domain.choices import ReferenceKind, TimingMode, variant_label
 from mmjax.domain.params import Option, Param
 from mmjax.domain.specs import FailureSpec
 
@@ -106,37 +107,16 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers:
     if not isinstance(model_name, str) or model_name not in models:
         fail("model.name", f"{model_name!r} is not allowed; allowed: {sorted(models)}")
     model = models[model_name]
-    n = model.n
 
+    registries = {"models": models, "controllers": controllers, "observers": observers}
     laws = choose_laws(raw, controllers, observers)
     cfg: dict[str, Any] = {}
     for sec, keys in SCHEMA.items():
         given = dict(raw.get(sec, {}))
-        if sec == "controller":
-            keys = {**keys, **law_keys(laws.controller)}
-        elif sec == "observer":
-            keys = {**keys, **law_keys(laws.observer)}
-        for k in given:
-            if k not in keys:
-                owner = {"controller": f" of law {laws.controller.name!r}",
-                         "observer": f" of observer {laws.observer.name!r}"}.get(sec, "")  # fmt: skip
-                fail(f"{sec}.{k}", f"unknown key{owner}; allowed: {sorted(keys)}")
-        out = {}
-        model_defaults = model.config_defaults.get(sec, {})
-        for k, (kind, default, choices) in keys.items():
-            v = given.get(k, copy.deepcopy(model_defaults.get(k, default)))
-            if v is None:
-                out[k] = None
-                continue
-            if choices in ("models", "controllers", "observers"):
-                choices = tuple({"models": models, "controllers": controllers, "observers": observers}[choices])
-            if kind == POSE_VEC:
-                if not model.n_pose:
-                    fail(f"{sec}.{k}", f"model {model_name} has no pose")
-                out[k] = check_value(f"{sec}.{k}", v, VEC, None, model.n_pose)
-                continue
-            out[k] = check_value(f"{sec}.{k}", v, kind, choices, n)
-        cfg[sec] = out
+        if sec == "mc":  # variants are checked below, with the laws
+            keys = {k: v for k, v in keys.items() if k != "variants"}
+            given.pop("variants", None)
+        cfg[sec] = check_section(sec, given, keys_of(sec, keys, laws), model, registries, laws)
     if cfg["reference"]["kind"] == ReferenceKind.PATH and model.base_map is None:
         allowed = sorted(m for m, mod in models.items() if mod.base_map is not None)
         fail(
@@ -167,6 +147,7 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers:
         fail("output.record_every", f"must divide the number of steps {n_steps}")
 
     check_stability(cfg["controller"], laws.controller)
+    cfg["mc"]["variants"] = check_variants(raw, cfg, model, registries)
     check_failure_spec(cfg["mc"]["failure"], model)
     if not 0 < cfg["mc"]["confidence"] < 1:
         fail("mc.confidence", f"must be in (0, 1), got {cfg['mc']['confidence']}")
@@ -174,6 +155,102 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers:
     for sec, check in SECTIONS.items():
         cfg[sec] = check(raw.get(sec), cfg, model, laws)
     return cfg
+
+
+def keys_of(sec: str, keys: dict, laws: Laws) -> dict:
+    """The keys of section `sec`: the schema's, and for ``[controller]`` / ``[observer]`` the law's own."""
+    if sec == "controller":
+        return {**keys, **law_keys(laws.controller)}
+    if sec == "observer":
+        return {**keys, **law_keys(laws.observer)}
+    return keys
+
+
+def check_section(key: str, given: dict, keys: dict, model, registries: Mapping, laws: Laws) -> dict:
+    """One section (or a variant's law table, `key` its name) checked against `keys`, defaults filled in."""
+    sec = key.rsplit(".", 1)[-1]
+    for k in given:
+        if k not in keys:
+            owner = {"controller": f" of law {laws.controller.name!r}",
+                     "observer": f" of observer {laws.observer.name!r}"}.get(sec, "")  # fmt: skip
+            fail(f"{key}.{k}", f"unknown key{owner}; allowed: {sorted(keys)}")
+    out = {}
+    model_defaults = model.config_defaults.get(sec, {})
+    for k, (kind, default, choices) in keys.items():
+        v = given.get(k, copy.deepcopy(model_defaults.get(k, default)))
+        if v is None:
+            out[k] = None
+            continue
+        if isinstance(choices, str):  # a registry's names
+            choices = tuple(registries[choices])
+        if kind == POSE_VEC:
+            if not model.n_pose:
+                fail(f"{key}.{k}", f"model {model.name} has no pose")
+            out[k] = check_value(f"{key}.{k}", v, VEC, None, model.n_pose)
+            continue
+        out[k] = check_value(f"{key}.{k}", v, kind, choices, model.n)
+    return out
+
+
+VARIANT_KEYS = ("name", "label", "controller", "observer")
+
+
+def check_variants(raw: Mapping, cfg: dict, model, registries: Mapping) -> list[dict]:
+    """``[[mc.variants]]``: (controller, observer) pairs run on the same samples, each a table with a
+    ``name`` (its group in results files), an optional ``label`` (figures), and ``controller`` /
+    ``observer`` tables over the configured ones (a table naming another ``law`` or ``kind`` starts
+    from that one's defaults). Returns the resolved tables ([] when none: then ``mc.observers``)."""
+    given = raw.get("mc", {}).get("variants")
+    if given is None or given == []:
+        return []
+    if not isinstance(given, list) or not all(isinstance(v, Mapping) for v in given):
+        fail("mc.variants", f"expected a list of tables ([[mc.variants]] with name = ...), got {given!r}")
+    if "observers" in raw.get("mc", {}):
+        fail("mc.observers", "give either mc.observers (observer variants of the configured law) or "
+                             "[[mc.variants]] (controller and observer pairs), not both")  # fmt: skip
+    out, names = [], set()
+    for i, v in enumerate(given):
+        key = f"mc.variants[{i}]"
+        for k in v:
+            if k not in VARIANT_KEYS:
+                fail(f"{key}.{k}", f"unknown key; allowed: {list(VARIANT_KEYS)}")
+        name = v.get("name")
+        if not (isinstance(name, str) and name and name.replace("_", "").replace("-", "").isalnum()):
+            fail(f"{key}.name", f"expected letters, digits, _ and - (its group in results files), got {name!r}")
+        if name in names or name == "draws":
+            fail(f"{key}.name", f"{name!r} is taken" + (" (by another variant)" if name in names else ""))
+        names.add(name)
+        tables = {}
+        for sec, pick in (("controller", "law"), ("observer", "kind")):
+            t = v.get(sec, {})
+            if not isinstance(t, Mapping):
+                fail(f"{key}.{sec}", f"expected a table, got {t!r}")
+            base = raw.get(sec, {})
+            same = t.get(pick, base.get(pick, SCHEMA[sec][pick][1])) == base.get(pick, SCHEMA[sec][pick][1])
+            tables[sec] = {**base, **t} if same else dict(t)
+        try:
+            laws = choose_laws(tables, registries["controllers"], registries["observers"])
+        except ConfigError as e:
+            raise ConfigError(f"{key}.{e}") from None
+        resolved = {sec: check_section(f"{key}.{sec}", tables[sec], keys_of(sec, SCHEMA[sec], laws), model,
+                                       registries, laws) for sec in ("controller", "observer")}  # fmt: skip
+        check_stability(resolved["controller"], laws.controller, f"{key}.controller")
+        label = v.get("label", f"{laws.controller.name} + {laws.observer.name}")
+        label = check_value(f"{key}.label", label, "string", None, None)
+        out.append({"name": name, "label": label, **resolved})
+    return out
+
+
+def variant_names(cfg: Mapping) -> list[str]:
+    """The run variants of a resolved config, in order: the ``[[mc.variants]]`` names, or else the observers
+    of ``mc.observers`` (each the group of its metrics in results files)."""
+    return [v["name"] for v in cfg["mc"].get("variants") or []] or list(cfg["mc"]["observers"])
+
+
+def variant_labels(cfg: Mapping) -> dict[str, str]:
+    """How figures name each variant: its ``label``; for observer variants, "SMC + NDO" style names."""
+    given = {v["name"]: v["label"] for v in cfg["mc"].get("variants") or []}
+    return {name: given.get(name) or variant_label(name) for name in variant_names(cfg)}
 
 
 def choose_laws(raw: Mapping, controllers: Mapping, observers: Mapping) -> Laws:
@@ -199,9 +276,9 @@ def choose_laws(raw: Mapping, controllers: Mapping, observers: Mapping) -> Laws:
     return Laws(law, obs)
 
 
-def check_stability(ctrl: dict, law) -> None:
+def check_stability(ctrl: dict, law, key: str = "controller") -> None:
     """Refuse a law's stability condition (`Controller.margin`) failing on any channel unless
-    ``controller.allow_unstable``."""
+    ``controller.allow_unstable`` (`key`: the table's name in messages)."""
     if law.margin is None or ctrl["allow_unstable"]:
         return
     margin = law.margin({p.name: np.asarray(ctrl[p.name], float) for p in law.params if ctrl[p.name] is not None})
@@ -209,7 +286,7 @@ def check_stability(ctrl: dict, law) -> None:
     if bad.size:
         i = int(bad[0])
         values = ", ".join(f"{p.name}={ctrl[p.name][i]}" for p in law.params if isinstance(ctrl[p.name], list))
-        fail("controller", f"the stability condition of law {law.name!r} fails on channel {i} ({values}): "
+        fail(key, f"the stability condition of law {law.name!r} fails on channel {i} ({values}): "
                            f"{law.condition}. Change the gains, or set controller.allow_unstable = true to run "
                            "it anyway.")  # fmt: skip
 

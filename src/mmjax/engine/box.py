@@ -214,7 +214,7 @@ def point_function(spec: RunSpec, box: UncertaintyBox, variant: str, on_trace=No
 
 def point_program(spec: RunSpec, box: UncertaintyBox, variant: str, on_trace=None):
     """``(f, POINT_AXES)``: `point_function` not jitted (the form `mmjax.engine.runner.compile_chunk` takes)."""
-    system = spec.system(observer=variant)
+    system = spec.system(variant=variant)
     base = spec.scenario()
 
     def one(x, gains):

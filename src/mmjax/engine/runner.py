@@ -76,7 +76,7 @@ def row_program(spec: RunSpec, variant: str, in_axes=MC_AXES, on_trace: Callable
     what all rows share stays unbatched, so XLA computes it once per step for the whole chunk.
     `on_trace` runs each time JAX traces the function (a Python side effect: trace time only).
     """
-    system = spec.system(observer=variant)
+    system = spec.system(variant=variant)
 
     def one(sample, seed, gains, scales):
         scenario, draws = sampler(spec, scales, seed)(sample)
@@ -90,10 +90,12 @@ def row_program(spec: RunSpec, variant: str, in_axes=MC_AXES, on_trace: Callable
     return run, in_axes
 
 
-def mc_arguments(spec: RunSpec, samples: np.ndarray, gains=None) -> tuple:
-    """Arguments of a Monte Carlo row function for sample indices `samples` (B,)."""
-    return (jax.numpy.asarray(samples, jax.numpy.int32), np.int64(spec.seed),
-            spec.params if gains is None else gains, UncertaintyScales())  # fmt: skip
+def mc_arguments(spec: RunSpec, samples: np.ndarray, gains=None, variant: str | None = None) -> tuple:
+    """Arguments of a Monte Carlo row function for sample indices `samples` (B,): law parameters `gains`,
+    else those of `variant`, else the configured ones."""
+    if gains is None:
+        gains = spec.params if variant is None else spec.variant(variant).params
+    return (jax.numpy.asarray(samples, jax.numpy.int32), np.int64(spec.seed), gains, UncertaintyScales())
 
 
 def sharded_jit(fn: Callable, in_axes) -> Callable:
@@ -308,14 +310,15 @@ def run_call(functions: dict[str, CompiledChunk], layout: ChunkLayout, group: Se
     {c: {"<variant>/<metric>": rows, "draws/<name>": rows}} with each chunk's valid rows.
 
     Every variant draws the same samples, so each piece's draws are kept once (from the first variant)
-    and every key gets exactly one part per piece, in piece order.
+    and every key gets exactly one part per piece, in piece order. `args_of(rows)` gives the functions'
+    arguments: one tuple for every variant, or a dict {variant: tuple} (variants of their own parameters).
     """
     pieces: dict[int, dict[str, list]] = {c: {} for c in group}
     for p in range(layout.pieces):
         args = args_of(layout.call(group, p))
         parts = {}
         for i, (v, f) in enumerate(functions.items()):
-            metrics, draws = jax.block_until_ready(f.fn(*args))
+            metrics, draws = jax.block_until_ready(f.fn(*(args[v] if isinstance(args, dict) else args)))
             parts.update({f"{v}/{k}": np.asarray(x) for k, x in metrics.items()})
             if i == 0:
                 parts.update({f"draws/{k}": np.asarray(x) for k, x in draws.items()})

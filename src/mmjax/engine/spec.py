@@ -31,7 +31,7 @@ from mmjax.core.models import MODELS, Model, get_model
 from mmjax.core.path import PathReference, start_pose
 from mmjax.core.reference import SineReference
 from mmjax.core.rollout import Plant, Scenario, System
-from mmjax.domain.choices import ReferenceKind, TimingMode
+from mmjax.domain.choices import ReferenceKind, TimingMode, variant_label
 from mmjax.domain.params import LawContext, Param, resolve_values
 
 
@@ -82,6 +82,21 @@ def _vec(x) -> jnp.ndarray:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
+class Variant:
+    """One (controller, observer) pair of a run: every variant of a run sees the same samples.
+
+    name: its group in results files ("ndo", "none", or an ``[[mc.variants]]`` name); label: for figures;
+    params: its law parameters (traced, as `RunSpec.params`).
+    """
+
+    name: str
+    label: str
+    controller: Controller
+    observer: Observer
+    params: dict
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class RunSpec:
     """A validated config resolved for the engine.
 
@@ -90,7 +105,8 @@ class RunSpec:
     dt (s), n_steps, transient_steps: step size and counts (horizon = n_steps·dt).
     controller, observer: the configured law (with its options) and observer (`mmjax.core.law`).
     params: their parameters, name -> traced (n,) or () float64, derived defaults resolved.
-    variants: the observer variants of a Monte Carlo run (``mc.observers``).
+    variants: the `Variant`s of a Monte Carlo run: ``[[mc.variants]]``, or the configured law with each
+        observer of ``mc.observers``.
     """
 
     config: dict
@@ -105,7 +121,7 @@ class RunSpec:
     observer: Observer
     mode: TimingMode
     reference: ReferenceKind
-    variants: tuple[str, ...]
+    variants: tuple[Variant, ...]
     friction: bool
     dtype: str
     params: dict
@@ -132,13 +148,45 @@ class RunSpec:
             observer=observer,
             mode=TimingMode(sim["mode"]),
             reference=ReferenceKind(cfg["reference"]["kind"]),
-            variants=tuple(cfg["mc"]["observers"]),
+            variants=(),
             friction="viscous" in unc or "coulomb" in unc,
             dtype=sim["dtype"],
             params={},
         )
         object.__setattr__(spec, "params", spec.resolve_params(spec.law_values))
+        object.__setattr__(spec, "variants", spec.resolve_variants())
         return spec
+
+    def resolve_variants(self) -> tuple[Variant, ...]:
+        """The run's variants (see `Variant`) from ``[[mc.variants]]`` or ``mc.observers``."""
+        mc = self.config["mc"]
+        if not mc.get("variants"):
+            return tuple(Variant(o, variant_label(o), self.controller, get_observer(o), self.params)
+                         for o in mc["observers"])  # fmt: skip
+        out = []
+        for v in mc["variants"]:
+            law, obs = configured_laws(v)
+            given = {**v["controller"], **v["observer"]}
+            values = {p.name: given.get(p.name) for p in law.params + obs.params}
+            resolved = resolve_values(law.params + obs.params, values, self.law_context)
+            params = {k: jnp.asarray(x, jnp.float64) for k, x in resolved.items()}
+            out.append(Variant(v["name"], v["label"], law, obs, params))
+        return tuple(out)
+
+    def variant(self, name: str) -> Variant:
+        """The variant called `name`; also any registered observer with the configured law (its parameters
+        at their defaults; with ``[[mc.variants]]`` only the configured observer, which the gradient jobs
+        run). KeyError naming the run's variants."""
+        for v in self.variants:
+            if v.name == name:
+                return v
+        if name in OBSERVERS and (not self.config["mc"].get("variants") or name == self.observer.name):
+            obs = get_observer(name)
+            own = {p.name: None if p.derived else p.default for p in obs.params if p.name not in self.params}
+            extra = resolve_values(tuple(p for p in obs.params if p.name in own), own, self.law_context)
+            params = {**self.params, **{k: jnp.asarray(x, jnp.float64) for k, x in extra.items()}}
+            return Variant(name, variant_label(name), self.controller, obs, params)
+        raise KeyError(f"variant {name!r}; this run's variants: {[v.name for v in self.variants]}")
 
     @property
     def horizon(self) -> float:
@@ -157,7 +205,7 @@ class RunSpec:
         """The declared parameters of the configured controller and observer, the controller's first,
         then those of the other observers of ``mc.observers`` (at their defaults)."""
         out = list(self.controller.params + self.observer.params)
-        for v in self.variants:
+        for v in [] if self.config["mc"].get("variants") else self.config["mc"]["observers"]:
             out += [p for p in get_observer(v).params if p.name not in {q.name for q in out}]
         return tuple(out)
 
@@ -190,20 +238,20 @@ class RunSpec:
 
     def system(
         self,
-        observer: str | None = None,
+        variant: str | None = None,
         controller: Controller | None = None,
         horizon: float | None = None,
         transient: float | None = None,
     ) -> System:
-        """Static structure; observer (a name), controller (a law value), horizon and transient (s)
-        override the configured ones."""
+        """Static structure; variant (a name of `variants`: its controller and observer), controller (a
+        law value), horizon and transient (s) override the configured ones."""
         sim = self.config["simulation"]
         n_steps = self.n_steps if horizon is None else config_lib.step_count(horizon, self.dt, "horizon")
         transient_steps = self.transient_steps if transient is None else config_lib.window_steps(transient, self.dt)
         return System(
             model=self.model,
-            controller=controller or self.controller,
-            observer=self.observer if observer is None else get_observer(observer),
+            controller=controller or (self.controller if variant is None else self.variant(variant).controller),
+            observer=self.observer if variant is None else self.variant(variant).observer,
             reference=self.reference,
             mode=self.mode,
             dt=self.dt,

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mmjax.config import from_json, to_json
+from mmjax.config import from_json, to_json, variant_names
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.journal import ChunkJournal
@@ -70,7 +70,7 @@ def chunk_request(spec: RunSpec, variant: str, chunk_rows: int | None = None) ->
     layout = mc_layout(spec)
     rows = np.arange(chunk_rows or layout.call_rows)
     return (structure_key(spec, variant), lambda on_trace: row_program(spec, variant, on_trace=on_trace),
-            mc_arguments(spec, rows))  # fmt: skip
+            mc_arguments(spec, rows, variant=variant))  # fmt: skip
 
 
 def chunk_function(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple[CompiledChunk, bool]:
@@ -107,7 +107,7 @@ def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> Ru
     repair_journal(journal, spec, layout.rows, layout.chunk_size)  # chunks that mmjax 0.1.0 left
     prov = provenance(spec.seed)
     channels = ChannelInfo.of(spec.model)
-    variants = [str(v) for v in spec.variants]
+    variants = [v.name for v in spec.variants]
 
     def compile_functions():
         return compile_chunks({v: chunk_request(spec, v, layout.call_rows) for v in variants})
@@ -117,11 +117,12 @@ def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> Ru
 
     def schema_of():
         return schema_of_journal(journal) or schema_by_tracing(
-            row_function(spec, variants[0]), mc_arguments(spec, np.arange(layout.call_rows))
+            row_function(spec, variants[0]), mc_arguments(spec, np.arange(layout.call_rows), variant=variants[0])
         )
 
     return run_journaled(
-        journal, layout, compile_functions, lambda rows: mc_arguments(spec, rows), assemble, schema_of,
+        journal, layout, compile_functions, lambda rows: {v: mc_arguments(spec, rows, variant=v) for v in variants},
+        assemble, schema_of,
         spec.n_steps, Progress(f"mc {spec.name}", "sample", 1, progress), shard, max_chunks,
     )  # fmt: skip
 
@@ -195,19 +196,19 @@ def replay_sample(path, sample: int, variant: str | None = None) -> Replay:
     n = data.n_samples
     if not 0 <= sample < n:
         raise ValueError(f"--sample: must be in [0, {n}), got {sample}")
-    variants = data.cfg["mc"]["observers"]
+    variants = variant_names(data.cfg)
     variant = variant or variants[0]
     if variant not in variants:
         raise ValueError(f"--variant: {variant!r} not in this run; allowed: {variants}")
     if not data.rows_done[sample]:
         raise ValueError(f"--sample: sample {sample} is not in {path} (its chunk has not run, or is in another shard)")
-    system = spec.system(observer=variant)
+    system = spec.system(variant=variant)
 
     def run(i, gains):
         scenarios, _ = draw_samples(spec, i[None])
         return rollout(system, jax.tree.map(lambda x: x[0], scenarios), gains, record_every=spec.record_every)
 
-    r = jax.jit(run)(jnp.int32(sample), spec.params)
+    r = jax.jit(run)(jnp.int32(sample), spec.variant(variant).params)
     traj = {k: np.asarray(v) for k, v in r.trajectory.items()}
     metrics = {k: np.asarray(v) for k, v in r.metrics.items()}
     stored = {k: v[sample] for k, v in data.metrics[variant].items()}

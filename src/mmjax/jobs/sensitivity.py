@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax.analysis.sensitivity import correlations, draw_columns, metric_columns, sobol_design, sobol_indices
-from mmjax.config import to_json
+from mmjax.config import to_json, variant_names
 from mmjax.config.worst import SENSITIVITY_SCHEMA, resolved
 from mmjax.core.law import gradient_law
 from mmjax.core.rollout import rollout
@@ -207,7 +207,7 @@ def sensitivity_from_mc(mc_path, out_dir=None, overwrite: bool = False, variant:
     cfg = validate(data.cfg)
     spec = RunSpec.from_config(cfg)
     section = section or resolved(cfg.get("sensitivity") or {}, SENSITIVITY_SCHEMA, "sensitivity", cfg, spec.model)
-    variant = variant or cfg["mc"]["observers"][0]
+    variant = variant or variant_names(cfg)[0]
     if variant not in data.metrics:
         raise ValueError(f"--variant: {variant!r} not in {mc_path}; allowed: {list(data.metrics)}")
     rows = data.rows_done

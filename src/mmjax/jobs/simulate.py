@@ -36,7 +36,10 @@ class SimulationRun:
 
 
 def variants(spec: RunSpec) -> list[str]:
-    """The configured observer, and ``none`` beside it when ``output.compare_without_observer``."""
+    """The ``[[mc.variants]]`` of the config; else the configured observer, and ``none`` beside it when
+    ``output.compare_without_observer``."""
+    if spec.config["mc"].get("variants"):
+        return [v.name for v in spec.variants]
     out = [spec.observer.name]
     if spec.config["output"]["compare_without_observer"] and NO_OBSERVER.name not in out:
         out.append(NO_OBSERVER.name)
@@ -56,11 +59,11 @@ def run_simulation(spec: RunSpec, out_dir=None, write: bool = True, overwrite: b
 
 def _simulate(spec: RunSpec, out: Path | None) -> SimulationRun:
     prov = provenance(spec.seed)
-    scenario, gains = spec.scenario(), spec.params
+    scenario = spec.scenario()
     every = spec.record_every
     metrics, trajectories, t_compile, t_run = {}, {}, {}, {}
     for variant in variants(spec):
-        system = spec.system(observer=variant)
+        system, gains = spec.system(variant=variant), spec.variant(variant).params
         t = time.perf_counter()
         compiled = jax.jit(lambda s, g, system=system: rollout(system, s, g, record_every=every))
         compiled = compiled.lower(scenario, gains).compile()

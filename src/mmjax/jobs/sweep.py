@@ -165,7 +165,7 @@ def run_sweep(plan: SweepPlan, out_dir=None, progress: bool | None = None, max_c
         journal = ChunkJournal(out / "sweep.chunks", plan.journal_json(), layout_record(plan.layout), overwrite)
         prov = provenance(spec.seed)
         channels = ChannelInfo.of(spec.model)
-        variants = [str(v) for v in spec.variants]
+        variants = [v.name for v in spec.variants]
 
         def assemble(chunks, schema):
             return write_sweep_file(out / "sweep.h5", spec.config, prov, channels, plan.design, plan.tables,

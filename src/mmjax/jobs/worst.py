@@ -308,7 +308,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
     b = _phase(journal, 3, "baseline", baseline)
 
     def replay():
-        system = spec.system(observer=variant)
+        system = spec.system(variant=variant)
         x = jnp.asarray(box.to_physical(candidates[best]))
         run = jax.jit(lambda x, g: rollout(system, scenario_from_draws(spec, box.draws(x)), g,
                                            record_every=spec.record_every).trajectory)  # fmt: skip

@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextlib
 from pathlib import Path
 
-from mmjax.reports import montecarlo, sensitivity, simulation, sweep, tune, worst
+from mmjax.reports import compare, montecarlo, sensitivity, simulation, sweep, tune, worst
 from mmjax.reports.document import Document, report_folder
 from mmjax.reports.heatmaps import heatmap, stability_boundary_mesh
 from mmjax.reports.histograms import percentile_table_markdown, robustness_histograms, write_percentile_tables
@@ -57,12 +57,16 @@ def report(path, out_dir=None, formats=FORMATS, dpi: float | None = None) -> lis
     """The report of a results file (written next to it unless `out_dir`): figures (PNG at `dpi`, default
     `style.DPI`) and markdown tables, ``report.html`` if "html" in `formats`, ``report.pdf`` (and a vector
     PDF beside each PNG) if "pdf". "md" alone writes the figures and tables only. Returns the paths written."""
-    formats = parse_formats(formats)
-    kind = file_kind(path)
-    build = DOCUMENTS[kind]
+    build = DOCUMENTS[file_kind(path)]
     out = report_folder(path, out_dir)
+    return _write(lambda: build(Path(path), out), formats, dpi, out)
+
+
+def _write(build, formats, dpi, out: Path) -> list[str]:
+    """Draw the `Document` of `build()` and write it in `formats` into `out`; returns the paths."""
+    formats = parse_formats(formats)
     with resolution(dpi), keep_figures() if "pdf" in formats else contextlib.nullcontext([]) as figs:
-        doc = build(Path(path), out)
+        doc = build()
         files = [Path(p) for p in doc.files]
         if "pdf" in formats:
             files += [p.with_suffix(".pdf") for p in files if p.suffix == ".png"]
@@ -70,6 +74,18 @@ def report(path, out_dir=None, formats=FORMATS, dpi: float | None = None) -> lis
     if "html" in formats:
         files.append(write_html(doc, out / "report.html"))
     return [str(p) for p in files]
+
+
+def report_comparison(paths, out_dir=None, variants=None, formats=FORMATS, dpi: float | None = None,
+                      comparison=None) -> list[str]:  # fmt: skip
+    """The comparison report of variants of one ``mc.h5``, or of two ``mc.h5`` on the same samples
+    (`mmjax.reports.compare.document`; `comparison`: its `compare_runs`, if made), in ``compare/`` beside
+    the first file unless `out_dir`: figures, ``compare.md``, ``compare.csv``, ``report.html``,
+    ``report.pdf``. Returns the paths written."""
+    first = Path(paths if isinstance(paths, (str, Path)) else paths[0])
+    out = Path(out_dir) if out_dir is not None else first.parent / "compare"
+    out.mkdir(parents=True, exist_ok=True)
+    return _write(lambda: compare.document(paths, out, variants, comparison=comparison), formats, dpi, out)
 
 
 def summary(path) -> str:
@@ -97,6 +113,7 @@ __all__ = [
     "margin_rows",
     "percentile_table_markdown",
     "report",
+    "report_comparison",
     "report_mc",
     "report_simulation",
     "report_sweep",

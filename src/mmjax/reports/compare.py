@@ -7,16 +7,35 @@ threshold they count as failures, as in `mmjax.analysis.failure`.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
+from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from mmjax.analysis.failure import clopper_pearson
+from mmjax.analysis.compare import compare_tables
+from mmjax.analysis.failure import clopper_pearson, failure_mask
+from mmjax.config import variant_labels, variant_names
+from mmjax.domain.catalog import ChannelInfo
+from mmjax.domain.specs import FailureSpec
+from mmjax.reports.document import Document, Section, Table, condition_rows, failure_table
+from mmjax.reports.document import Figure as ReportFigure
 from mmjax.reports.histograms import LOG_DECADES
-from mmjax.reports.style import new_figure, run_colors
+from mmjax.reports.style import add_caption, conditions_caption, new_figure, run_colors, save_figure
+from mmjax.store.files import write_bytes
+from mmjax.store.montecarlo import McData, read_mc
 
 FIGSIZE = (7.0, 4.2)
+
+
+def percent(p: float) -> str:
+    """A probability in percent with 3 significant digits, no trailing dot ("51.2 %", "100 %", "0.0312 %")."""
+    if p == 0:
+        return "0 %"
+    x = 100 * p
+    digits = max(0, 2 - int(np.floor(np.log10(abs(x)))))
+    return f"{x:.{digits}f} %"
 
 
 def _prepare(values: Mapping[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray, bool]:
@@ -97,7 +116,7 @@ def exceedance_curves(
             n_fail = int(np.sum(~(v <= threshold)))  # NaN counts as a failure
             lo, hi = clopper_pearson(n_fail, v.size)
             at = f"{threshold:g} {unit}".rstrip()
-            label += f": P(> {at}) = {100 * n_fail / v.size:#.3g} % (95 % CI {100 * lo:#.2g}–{100 * hi:#.2g} %)"
+            label += f": P(> {at}) = {percent(n_fail / v.size)} (95 % CI {percent(lo)[:-2]}–{percent(hi)})"
             if n_fail:
                 ax.scatter([threshold], [n_fail / v.size], color=c, s=30, zorder=3, edgecolor="k", lw=0.6)
         if x.size:  # from P = 1 at the smallest value to the last level, drawn up to the largest value
@@ -115,3 +134,209 @@ def exceedance_curves(
     ax.grid(alpha=0.3, lw=0.5, which="both")
     ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(0.0, -0.18), frameon=False)  # below: clear of the tail
     return fig
+
+
+# --------------------------------------------------------------------------- the comparison report
+
+COMPARE_METRICS = ("rms_total_late", "rms_z1_late", "max_z1_late", "peak_tau", "rms_tau", "chattering")
+SHOWN_SAMPLES = 12  # sample indices listed per cell of the "who fails where" table (all of them in the CSV)
+
+
+@dataclasses.dataclass
+class Run:
+    """One side of a comparison: a variant of a Monte Carlo file, on the rows both sides have."""
+
+    label: str
+    path: Path
+    variant: str
+    metrics: dict  # name -> (N, ...) on the common rows
+    fail: np.ndarray  # (N,) bool: the failure spec holds (or the sample diverged)
+    failure_values: np.ndarray  # (N,) the failure spec's metric (on its channel)
+
+
+@dataclasses.dataclass
+class Comparison:
+    """The runs (the first is the reference), the sample indices they share, and each run's paired
+    comparison with the reference (`mmjax.analysis.compare.compare_tables`)."""
+
+    runs: list[Run]
+    samples: np.ndarray
+    cfg: dict
+    channels: ChannelInfo
+    spec: FailureSpec
+    tables: dict  # label of a non-reference run -> compare_tables(...)
+
+    @property
+    def reference(self) -> Run:
+        return self.runs[0]
+
+
+def compare_runs(paths, variants=None, confidence: float | None = None, n_boot: int = 1000) -> Comparison:
+    """Pair variants of one ``mc.h5`` (all of them, or `variants`, the first the reference) or of two
+    ``mc.h5`` files (their first variant, or `variants` = one per file) on the samples they share.
+
+    Two files must hold the same samples: every shared row's draws equal, bit for bit (the same seed and
+    uncertainty); otherwise ValueError says which draw differs.
+    """
+    paths = [Path(p) for p in ([paths] if isinstance(paths, (str, Path)) else paths)]
+    if not 1 <= len(paths) <= 2:
+        raise ValueError(f"compare: give one results file (its variants) or two, got {len(paths)}")
+    datas = [read_mc(p) for p in paths]
+    names = [variant_names(d.cfg) for d in datas]
+    if len(paths) == 1:
+        chosen = list(variants) if variants else names[0]
+        pairs = [(0, v) for v in chosen]
+    else:
+        chosen = list(variants) if variants else [names[0][0], names[1][0]]
+        if len(chosen) != 2:
+            raise ValueError(f"--variants: with two files give one variant of each, got {chosen}")
+        pairs = [(0, chosen[0]), (1, chosen[1])]
+    for i, v in pairs:
+        if v not in names[i]:
+            raise ValueError(f"--variants: {v!r} is not a variant of {paths[i]}; allowed: {names[i]}")
+    if len(pairs) < 2:
+        raise ValueError(f"compare: {paths[0]} has one variant ({names[0]}); give two variants or two files")
+    rows = datas[0].rows_done.copy()
+    if len(datas) == 2:
+        rows = check_same_samples(datas[0], datas[1], paths)
+    samples = np.flatnonzero(rows)
+    cfg, ch = datas[0].cfg, datas[0].channels
+    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=ch.names)
+    runs = []
+    for i, v in pairs:
+        d = datas[i]
+        labels = variant_labels(d.cfg)
+        m = {k: x[samples] for k, x in d.metrics[v].items()}
+        values = m[spec.metric] if spec.channel is None else m[spec.metric][:, spec.channel]
+        if values.ndim > 1:  # a per-channel metric without a channel: its worst channel
+            values = np.max(values, axis=1)
+        label = labels[v] if len(paths) == 1 else f"{labels[v]} ({paths[i].parent.name})"
+        runs.append(Run(label, paths[i], v, m, failure_mask(spec, m, ch.names), values))
+    level = confidence or cfg["mc"]["confidence"]
+    keep = lambda m: {k: x for k, x in m.items() if k in COMPARE_METRICS}  # noqa: E731
+    tables = {r.label: compare_tables(keep(runs[0].metrics), keep(r.metrics), runs[0].fail, r.fail, level,
+                                      n_boot=n_boot) for r in runs[1:]}  # fmt: skip
+    return Comparison(runs, samples, cfg, ch, spec, tables)
+
+
+def check_same_samples(a: McData, b: McData, paths) -> np.ndarray:
+    """The rows done in both files, after checking their draws are equal there (ValueError otherwise)."""
+    n = min(a.n_samples, b.n_samples)
+    rows = a.rows_done[:n] & b.rows_done[:n]
+    if not rows.any():
+        raise ValueError(f"compare: {paths[0]} and {paths[1]} share no finished sample")
+    keys = set(a.draws) | set(b.draws)
+    for k in sorted(keys):
+        if k not in a.draws or k not in b.draws:
+            raise ValueError(f"compare: draws/{k} is in only one of {paths[0]}, {paths[1]}: not the same "
+                             "uncertainty, so not the same samples")  # fmt: skip
+        x, y = a.draws[k][:n][rows], b.draws[k][:n][rows]
+        if x.shape != y.shape or not np.array_equal(x, y, equal_nan=True):
+            bad = int(np.flatnonzero(~np.all((x == y).reshape(len(x), -1), axis=1))[0]) if x.shape == y.shape else 0
+            raise ValueError(f"compare: {paths[0]} and {paths[1]} do not hold the same samples: draws/{k} "
+                             f"differs (first at sample {int(np.flatnonzero(rows)[bad])}); compare runs of one "
+                             "seed and uncertainty")  # fmt: skip
+    out = np.zeros(max(a.n_samples, b.n_samples), bool)
+    out[:n] = rows
+    return out[: a.n_samples]
+
+
+def _interval(e, fmt: str = "{:+.3g}") -> str:
+    return f"{fmt.format(e.value)} [{fmt.format(e.lo)}, {fmt.format(e.hi)}]" if np.isfinite(e.value) else "—"
+
+
+def failure_rows(c: Comparison) -> list[list[str]]:
+    """Per non-reference run: P(failure) of both with intervals, the discordant counts, McNemar's p."""
+    ref = c.reference.label
+    rows = []
+    for label, t in c.tables.items():
+        fa, fb, mn = t["failure_a"], t["failure_b"], t["mcnemar"]
+        rows.append([label, f"{fb.p_hat:.4f} [{fb.lo:.4f}, {fb.hi:.4f}]",
+                     f"{fa.p_hat:.4f} [{fa.lo:.4f}, {fa.hi:.4f}]", str(mn.b_only), str(mn.a_only),
+                     f"{mn.p_value:.3g}"])  # fmt: skip
+    return [["run", "P(failure)", f"P(failure) of {ref}", f"fails, {ref} not", f"{ref} fails, it not",
+             "McNemar p (exact)"]] + rows  # fmt: skip
+
+
+def difference_rows(c: Comparison, units: dict) -> list[list[str]]:
+    """Per run and metric: the mean and the p50 / p95 of run − reference, with paired bootstrap intervals."""
+    rows = []
+    for label, t in c.tables.items():
+        for key, d in t["differences"].items():
+            name, _, j = key.partition("[")
+            channel = c.channels.names[int(j[:-1])] if j else ""
+            unit = units.get(name, "")
+            unit = unit[int(j[:-1])] if j and isinstance(unit, tuple) else unit
+            rows.append([label, name, channel, str(unit), _interval(d.mean), _interval(d.percentiles[50.0]),
+                         _interval(d.percentiles[95.0]), str(d.n_used)])  # fmt: skip
+    return rows
+
+
+def discordant_samples(c: Comparison) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """label -> (samples where it fails and the reference does not, where the reference fails and it does not)."""
+    ref = c.reference
+    return {r.label: (c.samples[r.fail & ~ref.fail], c.samples[ref.fail & ~r.fail]) for r in c.runs[1:]}
+
+
+def _listed(idx: np.ndarray) -> str:
+    shown = ", ".join(str(int(i)) for i in idx[:SHOWN_SAMPLES])
+    return (shown + (f", … ({len(idx)} in all)" if len(idx) > SHOWN_SAMPLES else "")) or "—"
+
+
+def document(paths, out_dir=None, variants=None, n_boot: int = 1000, comparison: Comparison | None = None) -> Document:
+    """The comparison report: P(failure) of each run with McNemar's test against the reference, paired
+    differences of the metrics, who fails where the other does not, overlaid histograms and exceedance
+    curves of the failure metric (drawn into `out_dir`, default ``compare/`` beside the first file).
+    comparison: `compare_runs` of the same arguments, if already made."""
+    c = comparison or compare_runs(paths, variants, n_boot=n_boot)
+    out = Path(out_dir) if out_dir is not None else c.reference.path.parent / "compare"
+    out.mkdir(parents=True, exist_ok=True)
+    units = c.channels.metric_units()
+    spec = c.spec
+    unit = units.get(spec.metric, "")
+    unit = unit[spec.channel] if isinstance(unit, tuple) and spec.channel is not None else unit
+    unit = ", ".join(dict.fromkeys(unit)) if isinstance(unit, tuple) else unit
+    metric = spec.metric if spec.channel is None else f"{spec.metric}[{c.channels.names[spec.channel]}]"
+    values = {r.label: r.failure_values for r in c.runs}
+    caption = conditions_caption(c.cfg, len(c.samples))
+    figs = []
+    for name, draw in (("compare_hist", overlaid_histograms), ("compare_exceedance", exceedance_curves)):
+        fig = draw(values, metric, unit, spec.threshold)
+        add_caption(fig, caption)
+        figs.append(save_figure(fig, out / f"{name}.png"))
+    head = failure_rows(c)
+    ftable = Table(head[0], head[1:], f"Against {c.reference.label} on the same {len(c.samples)} samples: "
+                   "P(failure) with Clopper–Pearson intervals, the discordant pairs and the exact McNemar test "
+                   "(two-sided binomial on the discordant pairs)")  # fmt: skip
+    dtable = Table(["run", "metric", "channel", "unit", "mean(run − ref)", "p50(run) − p50(ref)",
+                    "p95(run) − p95(ref)", "N"], difference_rows(c, units),
+                   f"Paired differences against {c.reference.label} (negative: lower than the reference), "
+                   "95 % paired bootstrap intervals (the same samples resampled for both runs)",
+                   align="llll" + "r" * 4)  # fmt: skip
+    disc = discordant_samples(c)
+    wtable = Table(["run", f"fails, {c.reference.label} not", f"{c.reference.label} fails, it not"],
+                   [[k, _listed(a), _listed(b)] for k, (a, b) in disc.items()],
+                   f"Who fails where the other does not (sample indices; all of them in {out / 'compare.csv'})",
+                   align="lll")  # fmt: skip
+    first = c.tables[c.runs[1].label]["failure_a"]  # the reference's estimate (the same in every table)
+    est = {c.reference.label: first, **{r.label: c.tables[r.label]["failure_b"] for r in c.runs[1:]}}
+    sources = ", ".join(f"`{p}`" for p in dict.fromkeys(r.path for r in c.runs))
+    doc = Document(f"Comparison: {', '.join(r.label for r in c.runs)}", "Comparison", c.reference.path,
+                   condition_rows(c.cfg, f"{len(c.samples)} (the same samples for every run)"),
+                   failure_table(est, c.cfg["mc"]["failure"]),
+                   [Section("Failure against the reference", [f"From {sources}."], [ftable, wtable]),
+                    Section("Paired differences", tables=[dtable]),
+                    Section("Figures", [f"The failure metric {metric} of every run; dashed: the threshold "
+                                        f"{spec.threshold:g}. {caption}."],
+                            figures=[ReportFigure(p, "") for p in figs])],
+                   {})  # fmt: skip
+    md = out / "compare.md"
+    parts = [doc.header_markdown(), ftable.markdown(), wtable.markdown(), dtable.markdown()]
+    write_bytes(md, "\n".join(parts).encode())
+    csv = out / "compare.csv"
+    lines = ["run,fails_reference_not,reference_fails_not"] + [
+        f"{k},{' '.join(map(str, a))},{' '.join(map(str, b))}" for k, (a, b) in disc.items()
+    ]
+    write_bytes(csv, ("\n".join(lines) + "\n").encode())
+    doc.files = [*figs, md, csv]
+    return doc

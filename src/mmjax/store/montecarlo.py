@@ -26,7 +26,7 @@ import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, worst_index
-from mmjax.config import step_count
+from mmjax.config import step_count, variant_names
 from mmjax.domain.catalog import METRIC_INFO, NOT_SUMMARIZED, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
 from mmjax.domain.choices import variant_label
 from mmjax.runtime import PROVENANCE_KEYS, now
@@ -65,7 +65,7 @@ def write_mc_file(
     """
     metric_schema, draw_schema = schema
     n_chunks = -(-n_samples // chunk_size)
-    variants = cfg["mc"]["observers"]
+    variants = variant_names(cfg)
     done = np.zeros(n_chunks, bool)
     done[[int(c) for c in chunks]] = True
     complete = bool(done.all())
@@ -201,7 +201,7 @@ def read_mc(path, metric_names=None, draws: bool = True, allow_draws_fault: bool
                                    f"({fault.text()}); the metrics are right. Rebuild the draws in place with "
                                    f"`mmjax repair {path}`")  # fmt: skip
         cfg = read_config(f.attrs)
-        variants = cfg["mc"]["observers"]
+        variants = variant_names(cfg)
         wanted = (lambda k: True) if metric_names is None else set(metric_names).__contains__
         metrics = {v: {k: f[f"{v}/metrics/{k}"][()] for k in f[f"{v}/metrics"] if wanted(k)} for v in variants}
         draws = {k: f[f"draws/{k}"][()] for k in f["draws"]} if draws and "draws" in f else {}
@@ -260,7 +260,7 @@ def draws_fault(attrs) -> DrawsFault | None:
     cfg = read_config(attrs)
     sim = cfg["simulation"]
     n_steps = step_count(sim["horizon"], sim["dt"], "simulation.horizon")
-    return layout_fault(int(attrs["chunk_size"]), len(cfg["mc"]["observers"]), n_steps)
+    return layout_fault(int(attrs["chunk_size"]), len(variant_names(cfg)), n_steps)
 
 
 def layout_fault(chunk_size: int, n_variants: int, n_steps: int) -> DrawsFault | None:
@@ -318,7 +318,7 @@ def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
         raise ValueError(f"chunks {missing[:8]}{' ...' if len(missing) > 8 else ''} are in none of the shards "
                          f"({len(missing)} of {len(first.chunks_done)}); rerun the missing shards, or pass "
                          "--allow-partial to write a partial file")  # fmt: skip
-    var0 = cfg["mc"]["observers"][0]
+    var0 = variant_names(cfg)[0]
     schema = ({k: (v.shape[1:], v.dtype) for k, v in first.metrics[var0].items()},
               {k: (v.shape[1:], v.dtype) for k, v in first.draws.items()})  # fmt: skip
     # the shards' provenance; a repaired shard's record goes along (its draws are right: see `draws_fault`)

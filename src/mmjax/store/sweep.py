@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.sweep import design_best, point_failures, point_statistics, statistic_values
+from mmjax.config import variant_names
 from mmjax.config.design import SweepDesign
 from mmjax.config.sweep import Axis
 from mmjax.domain.catalog import METRIC_INFO, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
@@ -101,7 +102,7 @@ def write_sweep_file(
     metric_schema, draw_schema = schema
     P, N, B = design.n_points, n_samples, chunk_size
     R = P * N
-    variants = cfg["mc"]["observers"]
+    variants = variant_names(cfg)
     data, done = rows_from_chunks(R, B, -(-R // B), draw_schema, metric_schema, variants, chunks)
     complete = bool(done.all())
     rows_done = np.repeat(done, B)[:R].reshape(P, N)
@@ -218,7 +219,7 @@ class SweepData:
 
     @property
     def variants(self) -> list[str]:
-        return list(self.cfg["mc"]["observers"])
+        return list(variant_names(self.cfg))
 
     @property
     def channels(self) -> list[str]:
@@ -253,7 +254,7 @@ def read_sweep(path, per_sample: bool = True) -> SweepData:
         else:
             values = np.stack([f[a.key][()] for a in axes], axis=1)
         design = SweepDesign(str(f.attrs["design"]), axes, values, grid_shape)
-        variants = cfg["mc"]["observers"]
+        variants = variant_names(cfg)
         metrics = (
             {v: {k: flat(f[f"{v}/metrics/{k}"]) for k in f[f"{v}/metrics"]} for v in variants} if per_sample else {}
         )
