@@ -138,7 +138,7 @@ def exceedance_curves(
 
 # --------------------------------------------------------------------------- the comparison report
 
-COMPARE_METRICS = ("rms_total_late", "rms_z1_late", "max_z1_late", "peak_tau", "rms_tau", "chattering")
+COMPARE_METRICS = ("rms_total_late", "rms_z1_late", "peak_tau", "chattering")  # the paired-difference table
 SHOWN_SAMPLES = 12  # sample indices listed per cell of the "who fails where" table (all of them in the CSV)
 
 
@@ -320,7 +320,7 @@ def document(paths, out_dir=None, variants=None, n_boot: int = 1000, comparison:
                    align="lll")  # fmt: skip
     first = c.tables[c.runs[1].label]["failure_a"]  # the reference's estimate (the same in every table)
     est = {c.reference.label: first, **{r.label: c.tables[r.label]["failure_b"] for r in c.runs[1:]}}
-    sources = ", ".join(f"`{p}`" for p in dict.fromkeys(r.path for r in c.runs))
+    sources = ", ".join(str(p) for p in dict.fromkeys(r.path for r in c.runs))
     doc = Document(f"Comparison: {', '.join(r.label for r in c.runs)}", "Comparison", c.reference.path,
                    condition_rows(c.cfg, f"{len(c.samples)} (the same samples for every run)"),
                    failure_table(est, c.cfg["mc"]["failure"]),
