@@ -72,6 +72,8 @@ def test_unknown_law_and_parameter_are_refused_with_the_allowed_names():
         validate({"mc": {"variants": [{"name": "a", "controller": {"law": "x"}}]}})
     with pytest.raises(ConfigError, match=r"mc.observers: give either mc.observers .* not both"):
         validate({"mc": {"observers": ["ndo"], "variants": [{"name": "a"}]}})
+    cfg = validate({"mc": {"variants": VARIANTS}})
+    assert validate(cfg) == cfg  # a resolved config validates to itself
     with pytest.raises(ConfigError, match=r"mc.variants\[0\].controller: the stability condition of law 'smc'"):
         validate({"mc": {"variants": [{"name": "a", "controller": {"h": 0.01}}]}})
 

@@ -46,5 +46,8 @@ def test_the_wheel_runs_a_ready_config_outside_the_checkout(tmp_path):
     assert (work / "run" / "mc.h5").is_file() and (work / "run" / "report.html").is_file()
     out = subprocess.run([sys.executable, "-m", "mmjax.cli", "mc", "no_such_config"], cwd=work, env=env,
                          capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert out.returncode != 0 and "no such config file; the ready configs are compare_paper_laws, mc_diffdrive_figure8" in out.stderr
+    assert (
+        out.returncode != 0
+        and "no such config file; the ready configs are compare_paper_laws, mc_diffdrive_figure8" in out.stderr
+    )
     assert len(out.stderr.strip().splitlines()) == 1

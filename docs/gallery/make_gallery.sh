@@ -21,4 +21,6 @@ small $R/bw/sweep.h5 && cp $R/bw/small/margin_disturbance_vs_bandwidth.png $G/sw
 
 mmjax -q tune sweeps/tune_paper_mass20_payload_multisine.toml --set tune.steps=20 --set tune.val_samples=64 --out $R/tune
 small $R/tune/tune.h5 && cp $R/tune/small/loss_curve.png $G/tune_loss_curve.png
+mmjax -q compare compare_paper_laws --samples 256 --format md --dpi 60 --out $R/compare
+cp $R/compare/compare/compare_exceedance.png $G/compare_exceedance.png
 ls -l $G/*.png

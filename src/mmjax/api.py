@@ -131,14 +131,14 @@ class ComparisonResult:
 @float64
 def compare(source, other=None, *, variants: Sequence[str] | None = None, samples: int | None = None, out=None,
             overrides: Overrides | None = None, progress: bool | None = None, overwrite: bool = False,
-            formats: str | Sequence[str] = reports.FORMATS) -> ComparisonResult:  # fmt: skip
+            formats: str | Sequence[str] = reports.FORMATS, dpi: float | None = None) -> ComparisonResult:  # fmt: skip
     """Variants side by side on the same samples: P(failure) with the exact McNemar test, paired
     bootstrap differences of the metrics, who fails where the other does not, overlaid histograms and
     exceedance curves, in ``compare/`` (``report.html``, ``report.pdf``, ``compare.md``, ``compare.csv``).
 
     source: an ``mc.h5`` (its variants, or `variants`; the first is the reference), or a config (its
     Monte Carlo run first, resumable: ``[[mc.variants]]``, see `mmjax.config.validation.check_variants`);
-    other: a second ``mc.h5`` of the same samples (then one variant of each).
+    other: a second ``mc.h5`` of the same samples (then one variant of each); dpi: of the PNGs.
     """
     paths = [Path(source)] if other is None else [Path(source), Path(other)]
     if other is None and not _is_results_file(source):
@@ -149,7 +149,7 @@ def compare(source, other=None, *, variants: Sequence[str] | None = None, sample
         paths = [mc.path]
     comparison = compare_runs(paths, variants)
     where = out if out is not None and other is not None else None  # a config's run: compare/ beside its mc.h5
-    files = reports.report_comparison(paths, where, variants, formats, comparison=comparison)
+    files = reports.report_comparison(paths, where, variants, formats, dpi, comparison=comparison)
     return ComparisonResult(comparison, [Path(p) for p in files])
 
 

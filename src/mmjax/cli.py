@@ -131,7 +131,7 @@ def _cmd_repair(args):
 
 def _cmd_compare(args):
     res = api.compare(args.source, args.other, variants=args.variants, samples=args.samples, out=args.out,
-                      overrides=args.set, overwrite=args.overwrite, formats=args.format)  # fmt: skip
+                      overrides=args.set, overwrite=args.overwrite, formats=args.format, dpi=args.dpi)  # fmt: skip
     print(repr(res))
     for p in res.files:
         print(f"report:  {p}")
@@ -281,6 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="html,pdf,md",
         help="what to write besides the figures (default: all)",
     )
+    s.add_argument("--dpi", type=float, help="resolution of the PNG figures (default 130; e.g. 60 for small ones)")
     overrides(s)
     s.set_defaults(func=_cmd_compare)
 

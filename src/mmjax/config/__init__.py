@@ -18,7 +18,7 @@ from mmjax.config.loading import (
 )
 from mmjax.config.ready import config_path, ready_configs
 from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count, window_steps
-from mmjax.config.validation import SECTIONS, validate, variant_labels, variant_names
+from mmjax.config.validation import SECTIONS, validate, variant_labels, variant_names, variant_observers
 
 __all__ = [
     "SCHEMA",
@@ -42,5 +42,6 @@ __all__ = [
     "validate",
     "variant_labels",
     "variant_names",
+    "variant_observers",
     "window_steps",
 ]

@@ -288,6 +288,9 @@ def check_sweep(raw, cfg, model, laws) -> dict:
         return {}
     if not isinstance(raw, dict):
         raise ConfigError(f"sweep: expected a table, got {raw!r}")
+    if cfg["mc"].get("variants"):
+        raise ConfigError("sweep: a sweep runs the configured law with the observers of mc.observers; "
+                          "[[mc.variants]] are for mc and compare (sweep each law in its own config)")  # fmt: skip
     for k in raw:
         if k not in _SWEEP_KEYS:
             raise ConfigError(f"sweep.{k}: unknown key; allowed: {sorted(_SWEEP_KEYS)}")

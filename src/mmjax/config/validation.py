@@ -205,7 +205,8 @@ def check_variants(raw: Mapping, cfg: dict, model, registries: Mapping) -> list[
         return []
     if not isinstance(given, list) or not all(isinstance(v, Mapping) for v in given):
         fail("mc.variants", f"expected a list of tables ([[mc.variants]] with name = ...), got {given!r}")
-    if "observers" in raw.get("mc", {}):
+    if raw.get("mc", {}).get("observers", SCHEMA["mc"]["observers"][1]) != SCHEMA["mc"]["observers"][1]:
+        # (a resolved config states the default: it validates to itself)
         fail("mc.observers", "give either mc.observers (observer variants of the configured law) or "
                              "[[mc.variants]] (controller and observer pairs), not both")  # fmt: skip
     out, names = [], set()
@@ -251,6 +252,12 @@ def variant_labels(cfg: Mapping) -> dict[str, str]:
     """How figures name each variant: its ``label``; for observer variants, "SMC + NDO" style names."""
     given = {v["name"]: v["label"] for v in cfg["mc"].get("variants") or []}
     return {name: given.get(name) or variant_label(name) for name in variant_names(cfg)}
+
+
+def variant_observers(cfg: Mapping) -> dict[str, str]:
+    """The observer (``kind``) of each variant: its own, or the variant's name for ``mc.observers``."""
+    given = {v["name"]: v["observer"]["kind"] for v in cfg["mc"].get("variants") or []}
+    return {name: given.get(name, name) for name in variant_names(cfg)}
 
 
 def choose_laws(raw: Mapping, controllers: Mapping, observers: Mapping) -> Laws:

@@ -253,7 +253,7 @@ def failure_rows(c: Comparison) -> list[list[str]]:
         fa, fb, mn = t["failure_a"], t["failure_b"], t["mcnemar"]
         rows.append([label, f"{fb.p_hat:.4f} [{fb.lo:.4f}, {fb.hi:.4f}]",
                      f"{fa.p_hat:.4f} [{fa.lo:.4f}, {fa.hi:.4f}]", str(mn.b_only), str(mn.a_only),
-                     f"{mn.p_value:.3g}"])  # fmt: skip
+                     f"{mn.p_value:.3g}" if mn.p_value > 0 else "< 1e-300"])  # fmt: skip
     return [["run", "P(failure)", f"P(failure) of {ref}", f"fails, {ref} not", f"{ref} fails, it not",
              "McNemar p (exact)"]] + rows  # fmt: skip
 

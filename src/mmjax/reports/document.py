@@ -165,12 +165,14 @@ def condition_rows(cfg: dict, samples: int | str | None = None, gains: dict | No
     return rows
 
 
-def failure_table(estimates: dict, spec: str, caption: str = "") -> Table:
-    """P(failure) with its Clopper–Pearson interval, one row per variant ({variant: FailureEstimate})."""
+def failure_table(estimates: dict, spec: str, caption: str = "", labels: dict | None = None) -> Table:
+    """P(failure) with its Clopper–Pearson interval, one row per variant ({variant: FailureEstimate});
+    labels: how to name each variant (default `variant_label`)."""
     rows = []
     for v, e in estimates.items():
         e = e if isinstance(e, FailureEstimate) else FailureEstimate(*e)
-        rows.append([variant_label(v), f"{e.k}/{e.n}", f"{e.p_hat:.4g}", f"[{e.lo:.4g}, {e.hi:.4g}]"])
+        label = (labels or {}).get(v) or variant_label(v)
+        rows.append([label, f"{e.k}/{e.n}", f"{e.p_hat:.4g}", f"[{e.lo:.4g}, {e.hi:.4g}]"])
     return Table(["variant", "failures", f"P({spec})", "Clopper–Pearson interval"], rows, caption)
 
 

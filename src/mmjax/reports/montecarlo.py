@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.statistics import result_counts
+from mmjax.config import variant_labels, variant_observers
 from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS
-from mmjax.domain.choices import ObserverKind, variant_label
 from mmjax.domain.specs import FailureSpec
 from mmjax.reports.document import (
     Document,
@@ -39,8 +39,9 @@ def mc_runs(data: McData) -> dict:
     """{label: metrics of the finished rows}; the observer metrics are left out of a run without one."""
     rows = data.rows_done
     done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
-    return {variant_label(v): {k: done(x) for k, x in ms.items()
-                               if not (v == ObserverKind.NONE and k in OBSERVER_METRICS)}
+    labels, observers = variant_labels(data.cfg), variant_observers(data.cfg)
+    return {labels[v]: {k: done(x) for k, x in ms.items()
+                        if not (observers[v] == "none" and k in OBSERVER_METRICS)}
             for v, ms in data.metrics.items()}  # fmt: skip
 
 
@@ -83,7 +84,8 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     figs = robustness_histograms(runs, out, names, channels=ch.names, thresholds=failure_threshold(cfg, ch),
                                  units=units, caption=caption)  # fmt: skip
     doc = Document(f"Monte Carlo robustness: {cfg['run']['name']}", "Monte Carlo", Path(path),
-                   condition_rows(cfg, samples), failure_table(data.failure, cfg["mc"]["failure"]), [],
+                   condition_rows(cfg, samples),
+                   failure_table(data.failure, cfg["mc"]["failure"], labels=variant_labels(cfg)), [],
                    provenance(data.attrs))  # fmt: skip
     md, csv = write_percentile_tables(runs, out, names, channels=ch.names, units=units, header=doc.header_markdown())
     doc.sections = [percentile_section(runs, names, ch.names, units),
@@ -123,6 +125,7 @@ def summary_text(data: McData | str | Path) -> str:
     lines = [f"{path or 'Monte Carlo'}: {int(a['n_chunks_done'])}/{len(data.chunks_done)} chunks, "
              f"{data.n_samples} samples{'' if data.complete else ' (INCOMPLETE)'}"]  # fmt: skip
     rows = data.rows_done
+    labels = variant_labels(data.cfg)
     for v, est in data.failure.items():
         m = data.metrics[v]
         x = m["rms_total_late"][rows]
@@ -131,7 +134,7 @@ def summary_text(data: McData | str | Path) -> str:
         worst = int(np.flatnonzero(rows)[np.argmax(np.where(np.isfinite(x), x, -np.inf))]) if finite.size else -1
         counts = result_counts(m["status"][rows])
         lines.append(
-            f"{variant_label(v):>10}: P({data.cfg['mc']['failure']}) = {est.p_hat:.4f} [{est.lo:.4f}, {est.hi:.4f}] "
+            f"{labels[v]:>10}: P({data.cfg['mc']['failure']}) = {est.p_hat:.4f} [{est.lo:.4f}, {est.hi:.4f}] "
             f"({est.k}/{est.n}); rms_total_late p50 {p50:.3e} p95 {p95:.3e} max "
             f"{np.max(finite) if finite.size else np.nan:.3e} (worst sample {worst}); diverged {counts['diverged']}, "
             f"non-finite {counts['non_finite']}, saturated {counts['saturated']}"

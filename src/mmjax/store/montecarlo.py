@@ -26,9 +26,8 @@ import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, worst_index
-from mmjax.config import step_count, variant_names
+from mmjax.config import step_count, variant_labels, variant_names
 from mmjax.domain.catalog import METRIC_INFO, NOT_SUMMARIZED, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
-from mmjax.domain.choices import variant_label
 from mmjax.runtime import PROVENANCE_KEYS, now
 from mmjax.store.files import (
     ResultsFileError,
@@ -89,9 +88,10 @@ def write_mc_file(
             targets[key] = put(f, name, None, channels.unit(unit), desc, chunk_rows=chunk_size,
                                dims=("sample", *trailing), shape=(n_samples, *shape), dtype=dt)  # fmt: skip
         write_rows(targets, chunks, chunk_size, storage_rows(n_samples, chunk_size))
+        labels = variant_labels(cfg)
         for v in variants:
             g = f[v]
-            g.attrs["label"] = variant_label(v)
+            g.attrs["label"] = labels[v]
             if not rows_done.any():
                 continue
             for k in metric_schema:
