@@ -157,10 +157,10 @@ def test_a_user_law_runs_through_every_job_from_the_cli(plugin, capsys):
         '[mc]\nsamples = 8\nchunk_size = 8\nobservers = ["ndo"]\n'
         "[uncertainty]\npayload = [0.0, 1.0]\n"
         '[sweep]\n[[sweep.axes]]\nname = "kp"\nvalues = [50.0, 200.0]\n'
-        '[tune]\ngains = ["kp", "kd"]\nsteps = 2\nsteps_per_call = 1\ntrain_samples = 2\nval_samples = 4\n'
-        "val_curve_samples = 2\n"
+        '[tune]\ngains = ["kp", "kd"]\nper_channel = false\nsteps = 2\nsteps_per_call = 1\ntrain_samples = 2\n'
+        "val_samples = 4\nval_curve_samples = 2\n"
         '[worst]\nmetric = "rms_z1_late[theta2]"\nstarts = 2\ncorner_starts = 0\nsobol_starts = 1\nsteps = 2\n'
-        "steps_per_call = 1\npolish_steps = 0\n"
+        "steps_per_call = 1\npolish_steps = 0\nbaseline = false\n"
     )
     out = plugin / "out"
     for job in ("mc", "sweep", "tune", "worst"):

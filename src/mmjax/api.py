@@ -19,7 +19,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from mmjax import reports
-from mmjax.config import ConfigError, ConfigFileError, Overrides, override_items, to_toml
+from mmjax.config import ConfigError, ConfigFileError, Overrides, override_items, to_toml, variant_labels
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import variant_label
 from mmjax.engine.lock import FolderLocked
@@ -83,9 +83,11 @@ def simulate(config: Config = None, *, out=None, overrides: Overrides | None = N
     if figures:
         folder = output_folder(spec, out)
         folder.mkdir(parents=True, exist_ok=True)
-        label = " vs ".join(variant_label(v) for v in run.trajectories)
+        labels = {v.name: v.label for v in spec.variants} | variant_labels(spec.config)
+        labels = {v: labels.get(v, variant_label(v, spec.controller.name)) for v in run.trajectories}
+        label = " vs ".join(labels.values())
         figs = [Path(p) for p in simulation_figures(run.trajectories, ChannelInfo.of(spec.model), folder, label,
-                                                    conditions_caption(spec.config))]  # fmt: skip
+                                                    conditions_caption(spec.config), labels)]  # fmt: skip
     if write:
         result = load(run.path, figs)
     else:

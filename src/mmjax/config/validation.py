@@ -251,7 +251,8 @@ def variant_names(cfg: Mapping) -> list[str]:
 def variant_labels(cfg: Mapping) -> dict[str, str]:
     """How figures name each variant: its ``label``; for observer variants, "SMC + NDO" style names."""
     given = {v["name"]: v["label"] for v in cfg["mc"].get("variants") or []}
-    return {name: given.get(name) or variant_label(name) for name in variant_names(cfg)}
+    law = cfg["controller"].get("law", "smc")
+    return {name: given.get(name) or variant_label(name, law) for name in variant_names(cfg)}
 
 
 def variant_observers(cfg: Mapping) -> dict[str, str]:

@@ -77,6 +77,9 @@ def values(kind: type[enum.Enum]) -> tuple:
 VARIANT_LABELS = {ObserverKind.NDO: "SMC + NDO", ObserverKind.NONE: "SMC alone"}
 
 
-def variant_label(variant: str) -> str:
-    """How reports name a run variant ("ndo" -> "SMC + NDO"); other names unchanged."""
-    return VARIANT_LABELS.get(variant, variant)
+def variant_label(variant: str, law: str = "smc") -> str:
+    """How reports name an observer variant of `law` ("ndo" -> "SMC + NDO", "none" -> "SMC alone"; another
+    law's "pd_ff + ndo", "pd_ff alone"); other names unchanged."""
+    if law == "smc":
+        return VARIANT_LABELS.get(variant, variant)
+    return f"{law} alone" if variant == ObserverKind.NONE else f"{law} + {variant}"

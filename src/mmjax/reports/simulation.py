@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.statistics import unit_of
+from mmjax.config import variant_labels
 from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, ChannelInfo
 from mmjax.domain.choices import ObserverKind, Status, variant_label
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
@@ -24,11 +25,19 @@ def _titles(fig, title: str, caption: str) -> None:
     add_caption(fig, caption)
 
 
+def _label(variant: str, labels: dict | None) -> str:
+    """A run's name in figures: its `labels` entry (the config's, `mmjax.config.variant_labels`), else the
+    paper's ("SMC + NDO")."""
+    return (labels or {}).get(variant) or variant_label(variant)
+
+
 def _channel_label(ch: ChannelInfo, i):
     return f"{ch.names[i]} [{ch.units[i]}]"
 
 
-def tracking_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "") -> str:
+def tracking_figure(
+    runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "", labels: dict | None = None
+) -> str:
     """Fig. 2: position tracking (left) and tracking error (right, log |z1|), one row per channel."""
     n = model.n
     fig = new_figure((12, 2.4 * n + 0.8))
@@ -39,13 +48,13 @@ def tracking_figure(runs: dict, model: ChannelInfo, path, title: str = "", capti
         ax = axes[i, 0]
         ax.plot(t, first["q_d"][:, i], color="k", lw=2.2, alpha=0.35, label="desired $q_d$")
         for name, tr in runs.items():
-            ax.plot(t, tr["q"][:, i], label=variant_label(name), **STYLES.get(name, {}))
+            ax.plot(t, tr["q"][:, i], label=_label(name, labels), **STYLES.get(name, {}))
         ax.set_ylabel(_channel_label(model, i))
         ax = axes[i, 1]
         lows = []
         for name, tr in runs.items():
             err = np.abs(np.asarray(tr["q"][:, i]) - np.asarray(tr["q_d"][:, i]))
-            ax.semilogy(t, np.maximum(err, 1e-12), label=variant_label(name), **STYLES.get(name, {}))
+            ax.semilogy(t, np.maximum(err, 1e-12), label=_label(name, labels), **STYLES.get(name, {}))
             positive = err[1:][err[1:] > 0]
             if positive.size:
                 lows.append(np.percentile(positive, 1))
@@ -65,7 +74,9 @@ def tracking_figure(runs: dict, model: ChannelInfo, path, title: str = "", capti
     return str(save_figure(fig, path))
 
 
-def control_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "") -> str:
+def control_figure(
+    runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "", labels: dict | None = None
+) -> str:
     """Fig. 3: control input per channel (axis on the bulk of the signal; each run's peak in the legend)."""
     n = model.n
     fig = new_figure((10.5, 2.2 * n + 0.8))
@@ -74,7 +85,7 @@ def control_figure(runs: dict, model: ChannelInfo, path, title: str = "", captio
         ax = axes[i, 0]
         for name, tr in runs.items():
             peak = float(np.max(np.abs(tr["tau"][:, i])))
-            lab = f"{variant_label(name)}\npeak |τ| {peak:.4g} {model.torque_units[i]}"
+            lab = f"{_label(name, labels)}\npeak |τ| {peak:.4g} {model.torque_units[i]}"
             ax.plot(tr["t"], tr["tau"][:, i], label=lab, **STYLES.get(name, {}))
         ax.set_ylabel(f"τ_{model.names[i]} [{model.torque_units[i]}]")
         # the initial transient dominates; zoom the axis to the bulk of the signal
@@ -113,7 +124,9 @@ def disturbance_figure(run: dict, model: ChannelInfo, path, title: str = "", cap
     return str(save_figure(fig, path))
 
 
-def path_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "") -> str:
+def path_figure(
+    runs: dict, model: ChannelInfo, path, title: str = "", caption: str = "", labels: dict | None = None
+) -> str:
     """Base path in the x–y plane (desired vs driven), base position error and arm angles.
 
     For models with a pose; `runs` trajectories hold ``pose`` and ``pose_d`` (T, n_pose).
@@ -132,7 +145,7 @@ def path_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: 
                 label="desired path")  # fmt: skip
     for name, tr in runs.items():
         pose = np.asarray(tr["pose"])
-        ax.plot(pose[:, 0], pose[:, 1], label=f"driven, {variant_label(name)}",
+        ax.plot(pose[:, 0], pose[:, 1], label=f"driven, {_label(name, labels)}",
                 **STYLES.get(name, {}))  # fmt: skip
         ax.plot(pose[-1, 0], pose[-1, 1], marker="s", ms=6, color=STYLES.get(name, {}).get("color"))
     start = np.asarray(first["pose"])[0]
@@ -153,7 +166,7 @@ def path_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: 
         lows = []
         for name, tr in runs.items():
             e = np.hypot(*(np.asarray(tr["pose"])[:, :2] - np.asarray(tr["pose_d"])[:, :2]).T)
-            axe.semilogy(t, np.maximum(e, 1e-12), label=variant_label(name), **STYLES.get(name, {}))
+            axe.semilogy(t, np.maximum(e, 1e-12), label=_label(name, labels), **STYLES.get(name, {}))
             positive = e[1:][e[1:] > 0]
             if positive.size:
                 lows.append(np.percentile(positive, 2))
@@ -169,7 +182,7 @@ def path_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: 
         axa = fig.add_subplot(grid[row + j, 1], sharex=right[0] if right else None)
         axa.plot(t, first["q_d"][:, i], color="k", lw=2.2, alpha=0.35, label="desired")
         for name, tr in runs.items():
-            axa.plot(t, tr["q"][:, i], label=variant_label(name), **STYLES.get(name, {}))
+            axa.plot(t, tr["q"][:, i], label=_label(name, labels), **STYLES.get(name, {}))
         axa.set_ylabel(_channel_label(model, i))
         axa.grid(True, alpha=0.3)
         if j == 0:
@@ -183,21 +196,23 @@ def path_figure(runs: dict, model: ChannelInfo, path, title: str = "", caption: 
     return str(save_figure(fig, path))
 
 
-def simulation_figures(runs: dict, model: ChannelInfo, out_dir, title: str = "", caption: str = "") -> list[str]:
+def simulation_figures(
+    runs: dict, model: ChannelInfo, out_dir, title: str = "", caption: str = "", labels: dict | None = None
+) -> list[str]:
     """Fig. 2–4 (and, for a model with a pose, the path figure) from trajectories
     {variant: trajectory dict}; `title` says which run (e.g. "sample 17 of mc.h5"), `caption` the
     conditions (`conditions_caption`). Returns the PNG paths."""
     out = Path(out_dir)
     kw = dict(title=title, caption=caption)
     paths = [
-        tracking_figure(runs, model, out / "fig2_tracking.png", **kw),
-        control_figure(runs, model, out / "fig3_control.png", **kw),
+        tracking_figure(runs, model, out / "fig2_tracking.png", **kw, labels=labels),
+        control_figure(runs, model, out / "fig3_control.png", **kw, labels=labels),
     ]
     if ObserverKind.NDO in runs:
         paths.append(disturbance_figure(runs[ObserverKind.NDO], model, out / "fig4_disturbance.png", **kw))
     first = next(iter(runs.values()))
     if "pose" in first and np.shape(first["pose"])[-1] >= 2:  # models with a mobile base
-        paths.append(path_figure(runs, model, out / "fig5_path.png", **kw))
+        paths.append(path_figure(runs, model, out / "fig5_path.png", **kw, labels=labels))
     return paths
 
 
@@ -211,8 +226,9 @@ def document(path, out_dir=None) -> Document:
     data = read_simulation(path)
     out = report_folder(path, out_dir)
     cfg = data.cfg
-    label = " vs ".join(variant_label(v) for v in data.trajectories)
-    figs = simulation_figures(data.trajectories, data.channels, out, label, conditions_caption(cfg))
+    labels = variant_labels(cfg)
+    label = " vs ".join(_label(v, labels) for v in data.trajectories)
+    figs = simulation_figures(data.trajectories, data.channels, out, label, conditions_caption(cfg), labels)
     ch = data.channels
     units = ch.metric_units()
     per_rows, run_rows = [], []
@@ -221,10 +237,10 @@ def document(path, out_dir=None) -> Document:
             if name in m and not (v == ObserverKind.NONE and name in OBSERVER_METRICS):
                 vals = np.atleast_1d(np.asarray(m[name], float))
                 unit = ", ".join(dict.fromkeys(unit_of(units, name, j) for j in range(ch.n)))
-                per_rows.append([variant_label(v), name, unit, *(f"{x:.4g}" for x in vals)])
+                per_rows.append([_label(v, labels), name, unit, *(f"{x:.4g}" for x in vals)])
         settle = float(m["settling_time"])
         base = f"{float(m['rms_base_error_late']):.4g}" if "rms_base_error_late" in m else "—"
-        run_rows.append([variant_label(v), f"{settle:.4g}" if np.isfinite(settle) else "did not settle", base,
+        run_rows.append([_label(v, labels), f"{settle:.4g}" if np.isfinite(settle) else "did not settle", base,
                          Status(int(m["status"])).label])  # fmt: skip
     tables = [Table(["run", "metric", "unit", *ch.names], per_rows, "Per channel", align="lll" + "r" * ch.n),
               Table(["run", "settling time [s]", "base position error RMS, late [m]", "status"], run_rows,
