@@ -1,6 +1,7 @@
 """Laws as values: a user's controller through every job (CLI with --plugin), variants of several laws on
 the same samples, and `compare` (McNemar counts, paired differences, two files of the same samples)."""
 
+import dataclasses
 import re
 import sys
 from pathlib import Path
@@ -177,3 +178,21 @@ def test_a_user_law_runs_through_every_job_from_the_cli(plugin, capsys):
         assert list(f.attrs["tuned"]) == ["kp", "kd"] and "1/s^2" in f["gains/tuned/kp"].attrs["units"]
         assert re.fullmatch(r"pd_ff", str(f.attrs["train_law"]))
     assert (out / "worst" / "worst.h5").exists()
+
+
+@pytest.mark.parametrize("mode", ["continuous", "sampled"])
+def test_a_controller_state_is_integrated_with_the_plant(mode):
+    """A law whose state counts time (ẋ = 1 per channel, τ = Ĝ: it only holds gravity) ends at x = horizon in
+    both timing modes: RK4 and forward Euler over the control period are exact for a constant rate."""
+    from mmjax.core.law import Controller
+    from mmjax.core.svec import cmap
+
+    def control(p, x, terms, q, qd, ref, d_hat):
+        return terms.gravity - d_hat, q - ref.q, cmap(lambda v: v * 0 + 1.0, x)
+
+    clock = Controller("utest_clock", (), control, init=lambda p, q, qd: cmap(lambda v: v * 0, q))
+    raw = {"simulation": {"horizon": 0.2, "transient": 0.1, "mode": mode, "control_period": 4}}
+    spec = RunSpec.from_config(validate(raw))
+    system = dataclasses.replace(spec.system(), controller=clock)
+    final = jax.jit(lambda s, g: rollout(system, s, g).final)(spec.scenario(), spec.params)
+    np.testing.assert_allclose(np.asarray(final.xc), 0.2, rtol=1e-12)

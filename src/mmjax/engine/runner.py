@@ -329,6 +329,12 @@ def run_call(functions: dict[str, CompiledChunk], layout: ChunkLayout, group: Se
     return {c: {k: np.concatenate(xs)[: layout.n_valid(c)] for k, xs in parts.items()} for c, parts in pieces.items()}
 
 
+def group_of(arrays: dict, group: str) -> dict:
+    """The entries of `arrays` keyed ``"<group>/<name>"`` (a variant's metrics, ``draws``), by ``name``."""
+    prefix = f"{group}/"
+    return {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
+
+
 def collect(functions: dict[str, CompiledChunk], layout: ChunkLayout, args_of: Callable) -> dict[str, np.ndarray]:
     """Every row of a layout, in memory (no journal): {"<variant>/<metric>": (n_rows, ...), "draws/...": ...}."""
     parts: dict[str, list] = {}

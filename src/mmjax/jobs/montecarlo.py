@@ -33,6 +33,7 @@ from mmjax.engine.runner import (
     assemble_journal,
     compile_chunk,
     compile_chunks,
+    group_of,
     layout_for,
     layout_record,
     mc_arguments,
@@ -134,9 +135,8 @@ def schema_of_journal(journal: ChunkJournal) -> tuple | None:
         return None
     arrays = journal.read(done[0])
     variant = next(k.split("/", 1)[0] for k in arrays if not k.startswith("draws/"))
-    part = {k.split("/", 1)[1]: (v.shape[1:], v.dtype) for k, v in arrays.items() if k.startswith(f"{variant}/")}
-    draws = {k.split("/", 1)[1]: (v.shape[1:], v.dtype) for k, v in arrays.items() if k.startswith("draws/")}
-    return part, draws
+    schema = lambda group: {k: (v.shape[1:], v.dtype) for k, v in group_of(arrays, group).items()}  # noqa: E731
+    return schema(variant), schema("draws")
 
 
 def assemble_monte_carlo(folder, allow_partial: bool = False) -> RunStats:

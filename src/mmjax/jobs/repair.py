@@ -19,6 +19,7 @@ import jax
 import numpy as np
 
 from mmjax.engine.journal import ChunkJournal
+from mmjax.engine.runner import group_of
 from mmjax.engine.sampling import draw_samples
 from mmjax.engine.spec import RunSpec, validate
 from mmjax.runtime import VERSION, now
@@ -125,7 +126,7 @@ def repair_journal(journal: ChunkJournal, spec: RunSpec, rows_of, chunk_size: in
         arrays = journal.read(c)
         n_valid = len(next(iter(arrays.values())))
         rows = np.asarray(rows_of(c))[:n_valid]
-        stored = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("draws/")}
+        stored = group_of(arrays, "draws")
         want = sampler_draws(f, rows, chunk_size)
         source = fault.source_rows(chunk_size)[:n_valid]  # chunk-local: chunk 0's pattern
         check_pattern(journal.path(c), fault, stored, want, np.arange(n_valid), source)

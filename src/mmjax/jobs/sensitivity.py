@@ -40,6 +40,7 @@ from mmjax.engine.runner import (
     Progress,
     RunStats,
     compile_chunk,
+    group_of,
     layout_for,
     layout_record,
     output_folder,
@@ -154,7 +155,7 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
     def assemble(chunks, schema):
         data, done = rows_from_chunks(len(design), layout.chunk_size, layout.n_chunks, schema[1], schema[0],
                                       [variant], chunks)  # fmt: skip
-        result["metrics"] = {k.rsplit("/", 1)[1]: v for k, v in data.items() if k.startswith(f"{variant}/")}
+        result["metrics"] = group_of(data, f"{variant}/metrics")  # keys "<variant>/metrics/<name>"
         return out / "sensitivity.h5", bool(done.all())
 
     def schema_of():

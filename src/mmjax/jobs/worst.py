@@ -34,6 +34,7 @@ import numpy as np
 import optax
 from scipy.stats import qmc
 
+from mmjax.analysis.statistics import worst_index
 from mmjax.config import to_json
 from mmjax.config.tune import AUTO_FORWARD_MAX
 from mmjax.config.worst import FAILURE_TARGET, WORST_SCHEMA, parse_target, resolved
@@ -44,7 +45,7 @@ from mmjax.domain.specs import FailureSpec
 from mmjax.engine.box import UncertaintyBox, point_program, scenario_from_draws
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.programs import compile_cached
-from mmjax.engine.runner import ChunkLayout, collect, compile_chunk, mc_arguments, output_folder, run_folder
+from mmjax.engine.runner import ChunkLayout, collect, compile_chunk, group_of, mc_arguments, output_folder, run_folder
 from mmjax.engine.spec import RunSpec
 from mmjax.jobs.montecarlo import chunk_function, mc_layout
 from mmjax.runtime import provenance
@@ -203,7 +204,7 @@ def evaluate_points(spec: RunSpec, box: UncertaintyBox, points, variant: str | N
     entry, _ = compile_chunk(key, lambda on_trace: point_program(spec, box, variant, on_trace),
                              (points[layout.call([0])], gains))  # fmt: skip
     rows = collect({variant: entry}, layout, lambda r: (points[r], gains))
-    return {k.split("/", 1)[1]: v for k, v in rows.items() if k.startswith(f"{variant}/")}
+    return group_of(rows, variant)
 
 
 @dataclasses.dataclass
@@ -264,7 +265,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
     def polish():
         """The best point, replicated on every start's slot, with learning rates from polish_learning_rate
         down to a tenth of it (the same compiled function: no second compilation)."""
-        i = int(np.argmax(np.where(np.isfinite(s["best_value"]), s["best_value"], -np.inf)))
+        i = max(int(worst_index(s["best_value"])), 0)  # the first start when none is finite
         out = {"u": s["best_u"][i], "value": s["best_value"][i], "start": i, "hist_value": np.zeros(0),
                "compile_seconds": 0.0, "run_seconds": 0.0}  # fmt: skip
         if not section["polish_steps"]:
@@ -272,7 +273,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
         lr = jnp.asarray(np.geomspace(1.0, 0.1, S)[:, None] * section["polish_learning_rate"])
         st, hist, _, tc, tr = run_ascent(ascent, ascent_start(np.repeat(s["best_u"][i : i + 1], S, 0)), gains,
                                          lr, section["polish_steps"], spc, program, compiled)  # fmt: skip
-        j = int(np.argmax(np.where(np.isfinite(st.best_value), st.best_value, -np.inf)))
+        j = max(int(worst_index(st.best_value)), 0)
         if st.best_value[j] > out["value"]:
             out.update(u=st.best_u[j], value=st.best_value[j])
         out.update(hist_value=np.max(hist["value"], 1), compile_seconds=tc, run_seconds=tr)
@@ -287,7 +288,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
     metrics = _phase(journal, 2, "re-evaluation", reevaluate)
     value = np.asarray(target.value(metrics), np.float64)
     finite = np.isfinite(value)
-    best = int(np.argmax(np.where(finite, value, -np.inf))) if finite.any() else len(candidates) - 1
+    best = int(worst_index(value)) if finite.any() else len(candidates) - 1
     t_search = float(s["run_seconds"] + p["run_seconds"])
 
     def baseline():

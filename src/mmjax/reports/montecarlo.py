@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mmjax.analysis.statistics import result_counts
+from mmjax.analysis.statistics import result_counts, worst_index
 from mmjax.config import variant_labels, variant_observers
 from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS
 from mmjax.domain.specs import FailureSpec
@@ -131,7 +131,7 @@ def summary_text(data: McData | str | Path) -> str:
         x = m["rms_total_late"][rows]
         finite = x[np.isfinite(x)]
         p50, p95 = np.percentile(finite, [50, 95]) if finite.size else (np.nan, np.nan)
-        worst = int(np.flatnonzero(rows)[np.argmax(np.where(np.isfinite(x), x, -np.inf))]) if finite.size else -1
+        worst = int(np.flatnonzero(rows)[worst_index(x)]) if finite.size else -1
         counts = result_counts(m["status"][rows])
         lines.append(
             f"{labels[v]:>10}: P({data.cfg['mc']['failure']}) = {est.p_hat:.4f} [{est.lo:.4f}, {est.hi:.4f}] "

@@ -24,7 +24,7 @@ from mmjax.core.law import gradient_law
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.progress import ProgressReport
-from mmjax.engine.runner import collect, layout_for, mc_arguments, output_folder, run_folder
+from mmjax.engine.runner import collect, group_of, layout_for, mc_arguments, output_folder, run_folder
 from mmjax.engine.sampling import SharedBatch, draw_samples
 from mmjax.engine.spec import RunSpec
 from mmjax.jobs.montecarlo import chunk_function
@@ -80,7 +80,7 @@ def validation_metrics(spec: RunSpec, gains: dict, indices: np.ndarray, variant:
     layout = layout_for(len(indices), spec.config["mc"]["chunk_size"])
     functions = {variant: chunk_function(spec, variant, layout.call_rows)[0]}
     rows = collect(functions, layout, lambda r: mc_arguments(spec, indices[r], gains))
-    return {k.split("/", 1)[1]: v for k, v in rows.items() if k.startswith(f"{variant}/")}
+    return group_of(rows, variant)
 
 
 def _save_checkpoint(journal: ChunkJournal, cp: Checkpoint) -> None:
