@@ -10,6 +10,7 @@ The Python API (the CLI calls only these)::
     tn = mmjax.tune("sweeps/tune_paper_mass20_payload_multisine.toml")
     wc = mmjax.worst_case("sweeps/worst_paper_mass20_payload.toml")   # the worst plant in the box
     sa = mmjax.sensitivity(mc.path)                          # correlations (or a config: Sobol, gradients)
+    cm = mmjax.compare("compare_paper_laws", samples=256)     # five laws on the same samples, McNemar
     mmjax.report(mc.path); mmjax.load(mc.path)
 
 Layers (imports run one way, checked by tests/test_architecture.py):
