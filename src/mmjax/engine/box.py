@@ -3,8 +3,8 @@
 A Monte Carlo sample *draws* its quantities (`mmjax.engine.sampling`); the
 worst-case search and the Sobol designs *choose* them. Both meet in the draws
 dict (``param_m0``, ``payload``, ``multisine_amplitude`` (n, modes), ...):
-`scenario_from_draws` builds the scenario a draws dict describes, exactly as
-the sampler would (a test checks it against `sample_scenario`).
+`scenario_from_draws` builds the scenario a draws dict describes with the
+sampler's own builder (`mmjax.engine.sampling.scenario_of_draws`).
 
 `UncertaintyBox.of(spec)` lists the box's free coordinates, one per scalar of
 every draw whose range is not a point, named like ``param_m0`` or
@@ -26,10 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax.analysis.sensitivity import column_names
-from mmjax.core.disturbance import Disturbance
 from mmjax.core.rollout import Scenario, rollout
 from mmjax.engine.runner import sharded_jit
-from mmjax.engine.sampling import sampler
+from mmjax.engine.sampling import sampler, scenario_of_draws
 from mmjax.engine.spec import RunSpec
 
 LOGNORMAL_SIGMAS = 3.0  # a lognormal parameter's box: nominal·exp(±3σ)
@@ -149,57 +148,11 @@ class UncertaintyBox:
 
 
 def scenario_from_draws(spec: RunSpec, draws: dict, base: Scenario | None = None) -> Scenario:
-    """The scenario described by a draws dict (the keys `sample_scenario` returns), traceable.
-
-    Missing keys keep the nominal scenario's values; the configured base disturbance is included
-    unless ``uncertainty.disturbance.include_base = false``; the sensor-noise key is the run seed's.
-    """
+    """The scenario described by a draws dict (`mmjax.engine.sampling.scenario_of_draws` of the spec's
+    ``[uncertainty]``), traceable; missing keys keep the nominal scenario's values, the sensor-noise key
+    is the run seed's."""
     base = spec.scenario() if base is None else base
-    unc = spec.config["uncertainty"]
-    model = spec.model
-    f64 = jnp.float64
-    changes = {k[6:]: v for k, v in draws.items() if k.startswith("param_")}
-    params = dataclasses.replace(base.nominal, **changes)
-    if "payload" in draws:
-        params = model.with_payload(params, draws["payload"])
-    plant = base.plant
-    dist_spec = unc["disturbance"]
-    d = plant.disturbance
-    if dist_spec["include_base"]:
-        bias, amps, freqs, phases = d.bias, [d.sine_amplitude], [d.sine_frequency], [d.sine_phase]
-        st, sh = d.step_time, d.step_height
-    else:
-        n = model.n
-        bias = jnp.zeros((n,), f64)
-        amps = freqs = phases = [jnp.zeros((n, 0), f64)]
-        st = sh = jnp.zeros((n, 0), f64)
-    if "dist_bias" in draws:
-        bias = bias + draws["dist_bias"]
-    if "multisine_amplitude" in draws:
-        amps, freqs, phases = (amps + [draws["multisine_amplitude"]], freqs + [draws["multisine_frequency"]],
-                               phases + [draws["multisine_phase"]])  # fmt: skip
-    if "noise_frequency" in draws:
-        m = dist_spec["noise"]
-        w = draws["noise_frequency"]
-        amps, freqs, phases = (amps + [jnp.full(w.shape, m["std"] * math.sqrt(2.0 / m["modes"]), f64)],
-                               freqs + [w], phases + [draws["noise_phase"]])  # fmt: skip
-    if "step_time" in draws:
-        st, sh = jnp.concatenate([st, draws["step_time"]], 1), jnp.concatenate([sh, draws["step_height"]], 1)
-    disturbance = Disturbance(bias=bias, sine_amplitude=jnp.concatenate(amps, 1),
-                              sine_frequency=jnp.concatenate(freqs, 1), sine_phase=jnp.concatenate(phases, 1),
-                              step_time=st, step_height=sh)  # fmt: skip
-    plant = dataclasses.replace(
-        plant,
-        params=params,
-        viscous=draws.get("friction_viscous", plant.viscous),
-        coulomb=draws.get("friction_coulomb", plant.coulomb),
-        disturbance=disturbance,
-        tau_max=draws.get("tau_max", plant.tau_max),
-        q_noise=jnp.asarray(unc["q_noise"], f64),
-        qd_noise=jnp.asarray(unc["qd_noise"], f64),
-    )
-    return dataclasses.replace(base, plant=plant, q0=draws.get("q0", base.q0), qd0=draws.get("qd0", base.qd0),
-                               pose0=draws.get("pose0", base.pose0))  # fmt: skip
+    return scenario_of_draws(spec.config["uncertainty"], spec.model, base, draws)
 
 
 # vmap axes of a point function's arguments (points, gains): per-row points, shared gains

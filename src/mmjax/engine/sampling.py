@@ -75,16 +75,22 @@ def sample_scenario(
         model: the `Model`; tau_max: nominal actuator limits (n,); key: this sample's key;
         scales: traced multipliers of the uncertainty (default: all 1).
     Returns:
-        (scenario, draws): draws maps a name to the drawn value (for the results file).
+        (scenario, draws): draws maps a name to the drawn value (for the results file); the scenario is
+        `scenario_of_draws` of them, with this sample's sensor-noise key.
     """
-    n = model.n
-    dt = jnp.float64
     sc = scales if scales is not None else UncertaintyScales()
     fam = lambda name: jax.random.fold_in(key, _FAMILY[name])  # noqa: E731
-    draws: dict = {}
+    draws = draw_values(unc, base, model, tau_max, fam, sc)
+    scenario = scenario_of_draws(unc, model, base, draws, sc)
+    return dataclasses.replace(scenario, noise_key=jax.random.key_data(fam("sensor"))), draws
 
+
+def draw_values(unc: dict, base: Scenario, model, tau_max, fam, sc: UncertaintyScales) -> dict:
+    """The drawn quantities of one sample, name -> value (`fam(name)`: the key of each family)."""
+    n = model.n
+    dt = jnp.float64
+    draws: dict = {}
     p = base.nominal
-    changes = {}
     pkey = fam("params")
     for j, name in enumerate(model.param_names()):
         spec = unc["params"].get(name)
@@ -99,122 +105,106 @@ def sample_scenario(
             value = nominal * (1 + sc.params * spec["rel"] * z)
         else:
             value = nominal * jnp.exp(sc.params * spec["sigma"] * jax.random.normal(k, (), dt))
-        changes[name] = value
         draws[f"param_{name}"] = value
-    true_params = dataclasses.replace(p, **changes)
     if "payload" in unc:
-        mass = sc.payload * _uniform(fam("payload"), (), *unc["payload"], dt)
-        true_params = model.with_payload(true_params, mass)
-        draws["payload"] = mass
-
-    plant = base.plant
-
-    def friction(name, default):
-        if name not in unc:
-            return default
-        lo_hi = jnp.asarray(unc[name], dt)  # (2,) or (n, 2) per channel
-        return _uniform(fam(name), (n,), lo_hi[..., 0], lo_hi[..., 1], dt)
-
-    viscous = friction("viscous", plant.viscous)
-    coulomb = friction("coulomb", plant.coulomb)
-    for name, v in (("viscous", viscous), ("coulomb", coulomb)):
+        draws["payload"] = sc.payload * _uniform(fam("payload"), (), *unc["payload"], dt)
+    for name in ("viscous", "coulomb"):
         if name in unc:
-            draws[f"friction_{name}"] = v
-
-    def offset(name, spread):
-        spread = jnp.asarray(spread, dt)
-        return spread * jax.random.uniform(fam(name), (n,), dt, -1.0, 1.0)
-
-    q0 = base.q0 + offset("q0", unc["q0"])
-    qd0 = base.qd0 + offset("qd0", unc["qd0"])
-    if any(unc["q0"]):
-        draws["q0"] = q0
-    if any(unc["qd0"]):
-        draws["qd0"] = qd0
-    pose0 = base.pose0
+            lo_hi = jnp.asarray(unc[name], dt)  # (2,) or (n, 2) per channel
+            draws[f"friction_{name}"] = _uniform(fam(name), (n,), lo_hi[..., 0], lo_hi[..., 1], dt)
+    for name, start in (("q0", base.q0), ("qd0", base.qd0)):
+        if any(unc[name]):
+            spread = jnp.asarray(unc[name], dt)
+            draws[name] = start + spread * jax.random.uniform(fam(name), (n,), dt, -1.0, 1.0)
     if "pose0" in unc:
         spread = jnp.asarray(unc["pose0"], dt)
-        pose0 = pose0 + spread * jax.random.uniform(fam("pose0"), spread.shape, dt, -1.0, 1.0)
-        draws["pose0"] = pose0
-    tau_lim = jnp.asarray(tau_max, dt)
+        draws["pose0"] = base.pose0 + spread * jax.random.uniform(fam("pose0"), spread.shape, dt, -1.0, 1.0)
     if unc["tau_max_rel"] > 0:
-        tau_lim = tau_lim * (1 + unc["tau_max_rel"] * jax.random.uniform(fam("tau_max"), (n,), dt, -1.0, 1.0))
-        draws["tau_max"] = tau_lim
-
-    disturbance, dist_draws = sample_disturbance(unc["disturbance"], plant.disturbance, n, fam, sc)
-    draws.update(dist_draws)
-    plant = dataclasses.replace(
-        plant,
-        params=true_params,
-        viscous=viscous,
-        coulomb=coulomb,
-        disturbance=disturbance,
-        tau_max=tau_lim,
-        q_noise=jnp.asarray(unc["q_noise"], dt),
-        qd_noise=jnp.asarray(unc["qd_noise"], dt),
-    )
-    noise_key = jax.random.key_data(fam("sensor"))
-    return dataclasses.replace(base, plant=plant, q0=q0, qd0=qd0, pose0=pose0, noise_key=noise_key), draws
+        lim = jnp.asarray(tau_max, dt)
+        draws["tau_max"] = lim * (1 + unc["tau_max_rel"] * jax.random.uniform(fam("tau_max"), (n,), dt, -1.0, 1.0))
+    draws.update(draw_disturbance(unc["disturbance"], n, fam, sc))
+    return draws
 
 
-def sample_disturbance(spec: dict, base: Disturbance, n: int, fam, sc: UncertaintyScales) -> tuple[Disturbance, dict]:
-    """The configured base disturbance (scaled by sc.base_disturbance) plus the random families of `spec`
-    (amplitudes scaled by sc.disturbance)."""
+def draw_disturbance(spec: dict, n: int, fam, sc: UncertaintyScales) -> dict:
+    """The random disturbance families of `spec` (amplitudes scaled by sc.disturbance), name -> value."""
     dt = jnp.float64
     draws = {}
-    if spec["include_base"]:
-        b = sc.base_disturbance
-        bias, amp, freq, phase = (
-            b * base.bias,
-            b * base.sine_amplitude,
-            base.sine_frequency,
-            base.sine_phase,
-        )
-        st, sh = base.step_time, b * base.step_height
-    else:
-        bias = jnp.zeros((n,), dt)
-        amp = freq = phase = jnp.zeros((n, 0), dt)
-        st = sh = jnp.zeros((n, 0), dt)
     if "bias" in spec:
-        extra = sc.disturbance * _uniform(fam("bias"), (n,), *spec["bias"], dt)
-        bias = bias + extra
-        draws["dist_bias"] = extra
-    amps, freqs, phases = [amp], [freq], [phase]
+        draws["dist_bias"] = sc.disturbance * _uniform(fam("bias"), (n,), *spec["bias"], dt)
     if "multisine" in spec and spec["multisine"]["modes"]:
         m = spec["multisine"]
         ka, kf, kp = jax.random.split(fam("multisine"), 3)
         shape = (n, m["modes"])
-        a = sc.disturbance * _uniform(ka, shape, *m["amplitude"], dt)
-        w = _uniform(kf, shape, *m["frequency"], dt)
-        ph = _uniform(kp, shape, 0.0, 2 * math.pi, dt)
-        amps.append(a), freqs.append(w), phases.append(ph)
-        draws.update(multisine_amplitude=a, multisine_frequency=w, multisine_phase=ph)
+        draws.update(multisine_amplitude=sc.disturbance * _uniform(ka, shape, *m["amplitude"], dt),
+                     multisine_frequency=_uniform(kf, shape, *m["frequency"], dt),
+                     multisine_phase=_uniform(kp, shape, 0.0, 2 * math.pi, dt))  # fmt: skip
     if "noise" in spec and spec["noise"]["modes"]:
         m = spec["noise"]
         kf, kp = jax.random.split(fam("noise"), 2)
         shape = (n, m["modes"])
-        w = _uniform(kf, shape, 0.0, m["cutoff"], dt)
-        ph = _uniform(kp, shape, 0.0, 2 * math.pi, dt)
-        a = sc.disturbance * jnp.full(shape, m["std"] * math.sqrt(2.0 / m["modes"]), dt)  # Σ a²/2 = std²
-        amps.append(a), freqs.append(w), phases.append(ph)
-        draws.update(noise_frequency=w, noise_phase=ph)
+        draws.update(noise_frequency=_uniform(kf, shape, 0.0, m["cutoff"], dt),
+                     noise_phase=_uniform(kp, shape, 0.0, 2 * math.pi, dt))  # fmt: skip
     if "steps" in spec and spec["steps"]["count"]:
         m = spec["steps"]
         kt, kh = jax.random.split(fam("steps"), 2)
         shape = (n, m["count"])
-        t = _uniform(kt, shape, *m["time"], dt)
-        h = sc.disturbance * _uniform(kh, shape, *m["height"], dt)
-        st, sh = jnp.concatenate([st, t], 1), jnp.concatenate([sh, h], 1)
-        draws.update(step_time=t, step_height=h)
-    dist = Disturbance(
-        bias=bias,
-        sine_amplitude=jnp.concatenate(amps, 1),
-        sine_frequency=jnp.concatenate(freqs, 1),
-        sine_phase=jnp.concatenate(phases, 1),
-        step_time=st,
-        step_height=sh,
+        draws.update(step_time=_uniform(kt, shape, *m["time"], dt),
+                     step_height=sc.disturbance * _uniform(kh, shape, *m["height"], dt))  # fmt: skip
+    return draws
+
+
+def scenario_of_draws(unc: dict, model, base: Scenario, draws: dict, scales: UncertaintyScales | None = None
+                      ) -> Scenario:  # fmt: skip
+    """The scenario a draws dict describes (the keys `draw_values` returns; missing ones keep `base`'s
+    values), traceable: the one place draws become a scenario, for the sampler, the uncertainty box,
+    the Saltelli design and replay. The configured base disturbance (× scales.base_disturbance) is
+    included unless ``uncertainty.disturbance.include_base = false``; the noise modes' amplitude is
+    the configured std (× scales.disturbance); the sensor-noise key is `base`'s."""
+    sc = scales if scales is not None else UncertaintyScales()
+    f64 = jnp.float64
+    n = model.n
+    params = dataclasses.replace(base.nominal, **{k[6:]: v for k, v in draws.items() if k.startswith("param_")})
+    if "payload" in draws:
+        params = model.with_payload(params, draws["payload"])
+    plant = base.plant
+    spec = unc["disturbance"]
+    d = plant.disturbance
+    if spec["include_base"]:
+        b = sc.base_disturbance
+        bias, amps, freqs, phases = b * d.bias, [b * d.sine_amplitude], [d.sine_frequency], [d.sine_phase]
+        st, sh = d.step_time, b * d.step_height
+    else:
+        bias = jnp.zeros((n,), f64)
+        amps = freqs = phases = [jnp.zeros((n, 0), f64)]
+        st = sh = jnp.zeros((n, 0), f64)
+    if "dist_bias" in draws:
+        bias = bias + draws["dist_bias"]
+    if "multisine_amplitude" in draws:
+        amps, freqs, phases = (amps + [draws["multisine_amplitude"]], freqs + [draws["multisine_frequency"]],
+                               phases + [draws["multisine_phase"]])  # fmt: skip
+    if "noise_frequency" in draws:
+        m = spec["noise"]
+        w = draws["noise_frequency"]
+        a = sc.disturbance * jnp.full(w.shape, m["std"] * math.sqrt(2.0 / m["modes"]), f64)  # Σ a²/2 = std²
+        amps, freqs, phases = amps + [a], freqs + [w], phases + [draws["noise_phase"]]
+    if "step_time" in draws:
+        st, sh = jnp.concatenate([st, draws["step_time"]], 1), jnp.concatenate([sh, draws["step_height"]], 1)
+    disturbance = Disturbance(bias=bias, sine_amplitude=jnp.concatenate(amps, 1),
+                              sine_frequency=jnp.concatenate(freqs, 1), sine_phase=jnp.concatenate(phases, 1),
+                              step_time=st, step_height=sh)  # fmt: skip
+    plant = dataclasses.replace(
+        plant,
+        params=params,
+        viscous=draws.get("friction_viscous", plant.viscous),
+        coulomb=draws.get("friction_coulomb", plant.coulomb),
+        disturbance=disturbance,
+        tau_max=draws.get("tau_max", plant.tau_max),
+        q_noise=jnp.asarray(unc["q_noise"], f64),
+        qd_noise=jnp.asarray(unc["qd_noise"], f64),
     )
-    return dist, draws
+    return dataclasses.replace(base, plant=plant, q0=draws.get("q0", base.q0), qd0=draws.get("qd0", base.qd0),
+                               pose0=draws.get("pose0", base.pose0))  # fmt: skip
 
 
 def sampler(spec: RunSpec, scales: UncertaintyScales | None = None, seed=None):
