@@ -2,7 +2,7 @@
 
 In the spirit of optax's ``(init, update)`` pairs, a law is a few pure functions:
 
-    Controller:  init(p, q, qd) -> x                  its own state (a pytree; `STATELESS` for none)
+    Controller:  init(p, q, qd) -> x                  its own state (a pytree; `no_state` for none)
                  control(p, x, terms, q, qd, ref, d_hat) -> (τ, s, ẋ)
                  surface(p, q, qd, ref) -> s           optional: s between control ticks (sampled mode)
     Observer:    init(p, q, qd) -> ξ
@@ -30,12 +30,9 @@ from collections.abc import Callable
 from mmjax.domain.params import Option, Param
 
 
-def stateless(p, q, qd):
+def no_state(p, q, qd):
     """The state of a law without one: an empty tuple (no leaves, nothing integrated)."""
     return ()
-
-
-STATELESS = stateless
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -56,7 +53,7 @@ class Controller:
     name: str
     params: tuple[Param, ...]
     control: Callable
-    init: Callable = STATELESS
+    init: Callable = no_state
     surface: Callable | None = None
     options: tuple[Option, ...] = ()
     option_values: tuple[tuple[str, str], ...] = ()
