@@ -190,8 +190,8 @@ def _st_init(p, q, qd):
 
 def _st_control(p, w, terms: NominalTerms, q, qd, ref: Reference, d_hat):
     """τ = M̂ (q̈_d − λ ż1 + v) + Ĉq̇ + Ĝ − d̂, v = −k1 ⌊σ⌉^½ + w; returns (τ, σ, ẇ = −k2 sign σ)."""
-    z1, z1d = _tracking_error(q, qd, ref)
-    sigma = z1d + p["lam"] * z1
+    _, z1d = _tracking_error(q, qd, ref)
+    sigma = st_surface(p, q, qd, ref)
     v = w - p["k1"] * signed_sqrt(sigma)
     tau = matvec(terms.mass, ref.qdd - p["lam"] * z1d + v) + terms.coriolis + terms.gravity - d_hat
     return tau, sigma, -p["k2"] * cmap(jnp.sign, sigma)

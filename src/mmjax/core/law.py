@@ -27,6 +27,7 @@ import dataclasses
 import functools
 from collections.abc import Callable
 
+from mmjax.core.registry import register
 from mmjax.domain.params import Option, Param
 
 
@@ -112,11 +113,6 @@ class Observer:
         """As `Controller.cache_identity`."""
         return _identity(self, self.rate, ())
 
-    @property
-    def estimates(self) -> bool:
-        """False for the observer that estimates nothing (d̂ = 0 always: ``none``)."""
-        return self.name != "none"
-
 
 def _identity(law, fn, options) -> tuple | None:
     return (law.name, options) if getattr(fn, "__module__", "").startswith("mmjax.") else None
@@ -136,17 +132,10 @@ OBSERVERS: dict[str, Observer] = {}
 
 
 def _register(registry: dict, kind: str, law, cls, replace: bool):
-    if not isinstance(law, cls):
-        raise ValueError(f"register_{kind}: expected a mmjax {cls.__name__}, got {type(law).__name__}")
-    old = registry.get(law.name)
-    if old is not None and old is not law and not replace:
-        raise ValueError(f"register_{kind}: a {kind} named {law.name!r} is already registered; "
-                         "pick another name or pass replace=True")  # fmt: skip
-    names = [p.name for p in law.params]
+    names = [p.name for p in getattr(law, "params", ())]
     if len(set(names)) != len(names):
         raise ValueError(f"register_{kind}: {law.name!r} declares a parameter twice: {names}")
-    registry[law.name] = law
-    return law
+    return register(registry, kind, law, cls, replace)
 
 
 def register_controller(law: Controller, replace: bool = False) -> Controller:

@@ -6,6 +6,7 @@ from mmjax.core.models.base import Model, coriolis_matrix, parameters
 from mmjax.core.models.cart2link import CART2LINK, CART2LINK_AUTODIFF, Cart2LinkParams
 from mmjax.core.models.diffdrive2link import DIFFDRIVE2LINK, DIFFDRIVE2LINK_AUTODIFF, DiffDrive2LinkParams
 from mmjax.core.models.lagrangian import lagrangian_model
+from mmjax.core.registry import register
 
 MODELS: dict[str, Model] = {m.name: m for m in (CART2LINK, CART2LINK_AUTODIFF, DIFFDRIVE2LINK, DIFFDRIVE2LINK_AUTODIFF)}
 
@@ -15,14 +16,7 @@ def register_model(model: Model, replace: bool = False) -> Model:
 
     A name already taken by another model is refused unless ``replace=True``.
     """
-    if not isinstance(model, Model):
-        raise ValueError(f"register_model: expected a mmjax Model (see lagrangian_model), got {type(model).__name__}")
-    old = MODELS.get(model.name)
-    if old is not None and old is not model and not replace:
-        raise ValueError(f"register_model: a model named {model.name!r} is already registered; "
-                         "pick another name or pass replace=True")  # fmt: skip
-    MODELS[model.name] = model
-    return model
+    return register(MODELS, "model", model, Model, replace, hint=" (see lagrangian_model)")
 
 
 def get_model(name: str) -> Model:
