@@ -38,7 +38,7 @@ def measure(samples: int, steps: int, dtype: str, repeat: int) -> dict:
     # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
     # (a --variant tree) applied it on import and has no configure()
     getattr(mmjax, "configure", lambda: None)()
-    from mmjax.engine.runner import mc_arguments, row_function
+    from mmjax.engine.rows import mc_arguments, row_function
 
     spec = RunSpec.from_config(validate(config(samples, steps, dtype, "cart2link", samples)))
     device = jax.devices()[0]

@@ -70,13 +70,18 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
     # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
     # (a --variant tree) applied it on import and has no configure()
     getattr(mmjax, "configure", lambda: None)()
-    from mmjax.engine.runner import layout_for, mc_arguments, row_function
-
-    spec = RunSpec.from_config(validate(config(samples, steps, dtype, model, CHUNK)))
     try:
-        layout = layout_for(samples, spec.config["mc"]["chunk_size"], steps)
+        from mmjax.engine.chunks import layout_for
+        from mmjax.engine.rows import mc_arguments, row_function
+    except ImportError:  # an older mmjax (--variant): the batch runner in one module
+        from mmjax.engine.runner import layout_for, mc_arguments, row_function
+
+    cfg = validate(config(samples, steps, dtype, model, CHUNK))
+    spec = RunSpec.from_config(cfg)
+    try:
+        layout = layout_for(samples, cfg["mc"]["chunk_size"], steps)
     except TypeError:  # an older mmjax (--variant): no pieces
-        layout = layout_for(samples, spec.config["mc"]["chunk_size"])
+        layout = layout_for(samples, cfg["mc"]["chunk_size"])
     t = time.perf_counter()
     # as the runner: a group of one chunk per device, in `pieces` calls (older mmjax: one call per group)
     pieces = getattr(layout, "pieces", 1)

@@ -55,7 +55,7 @@ def sweep_runner(points: int, samples: int, steps: int, chunk: int, dtype: str):
     # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
     # (a --variant tree) applied it on import and has no configure()
     getattr(mmjax, "configure", lambda: None)()
-    from mmjax.engine.runner import row_function
+    from mmjax.engine.rows import row_function
     from mmjax.jobs.sweep import make_sweep_plan
 
     plan = make_sweep_plan(RunSpec.from_config(validate(raw_config(points, samples, steps, chunk, dtype))))
@@ -89,7 +89,8 @@ def mc_runner(total: int, steps: int, chunk: int, dtype: str):
     # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
     # (a --variant tree) applied it on import and has no configure()
     getattr(mmjax, "configure", lambda: None)()
-    from mmjax.engine.runner import layout_for, mc_arguments, row_function
+    from mmjax.engine.chunks import layout_for
+    from mmjax.engine.rows import mc_arguments, row_function
 
     raw = raw_config(1, total, steps, chunk, dtype)
     del raw["sweep"]

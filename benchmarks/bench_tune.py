@@ -63,7 +63,7 @@ def tuning_batch(config=CONFIG, sets=(), samples: int | None = None):
     getattr(mmjax, "configure", lambda: None)()
     from mmjax.config import apply_overrides, load_config
     from mmjax.engine.sampling import SharedBatch, draw_samples
-    from mmjax.jobs.tune import make_problem, make_reference
+    from mmjax.search.tuning import make_problem, make_reference
 
     cfg = validate(apply_overrides(load_config(config), list(sets)))
     plan = RunSpec.from_config(cfg)
@@ -87,7 +87,7 @@ def main(argv=None):
 
     import jax
 
-    from mmjax.jobs.tune import loss_fn, make_reference, value_and_grad
+    from mmjax.search.tuning import loss_fn, make_reference, value_and_grad
 
     overrides = []
     if args.samples:

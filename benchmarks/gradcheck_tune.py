@@ -46,7 +46,7 @@ def main(argv=None):
     getattr(mmjax, "configure", lambda: None)()
     from mmjax.config import apply_overrides, load_config
     from mmjax.engine.sampling import draw_samples
-    from mmjax.jobs.tune import loss_fn, make_problem, make_reference, value_and_grad
+    from mmjax.search.tuning import loss_fn, make_problem, make_reference, value_and_grad
 
     H = args.horizon
     raw = apply_overrides(load_config(CONFIG), [

@@ -1,6 +1,6 @@
 """Elementwise operations per sample-step of the Monte Carlo chunk, counted in XLA's optimized HLO.
 
-Compiles the engine's chunk function (`mmjax.engine.runner.row_function`, the paper's scenario
+Compiles the engine's chunk function (`mmjax.engine.rows.row_function`, the paper's scenario
 with ±20 % mass and inertia as in `bench_mc.py`) for one device, finds the time-step loop (the
 `while` whose trip count is the number of steps) and counts every arithmetic instruction its
 body executes, fusions and nested computations included, weighted by the number of elements it
@@ -112,7 +112,7 @@ def hlo_of_chunk(dtype: str, model: str, chunk: int, steps: int) -> str:
     # the CLI's runtime (float64, XLA CPU flags, a device per core) before JAX starts; mmjax 0.1.0
     # (a --variant tree) applied it on import and has no configure()
     getattr(mmjax, "configure", lambda: None)()
-    from mmjax.engine.runner import mc_arguments, row_function
+    from mmjax.engine.rows import mc_arguments, row_function
 
     spec = RunSpec.from_config(validate(config(chunk, steps, dtype, model, chunk)))
     rows = __import__("numpy").arange(chunk)
@@ -153,7 +153,7 @@ def tuning_loops(steps: int = 97) -> list[dict]:
     sys.path.insert(0, str(HERE))
     from bench_tune import tuning_batch
 
-    from mmjax.jobs.tune import loss_fn, value_and_grad
+    from mmjax.search.tuning import loss_fn, value_and_grad
 
     b = tuning_batch(sets=[f"tune.horizon={steps / 1000}", f"tune.transient={steps / 2000}", "simulation.dt=0.001"])
     base, batch = b.problem, b.cfg["tune"]["train_samples"]

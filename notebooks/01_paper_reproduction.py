@@ -154,7 +154,7 @@ print("HF RMS sign / sat (SMC + NDO):", "  ".join(f"{x:.3g}x" for x in hf_ratio)
 
 # %%
 t0 = P["horizon"] - 0.35
-phi = np.ravel(sat.config["controller"]["phi"])[0]
+phi = np.ravel(sat.config.controller.values["phi"])[0]
 fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
 for j, (variant, label) in enumerate((("ndo", "SMC + NDO"), ("none", "SMC alone"))):
     for law, color in (("sign", "tab:orange"), ("sat", "tab:blue")):
@@ -168,7 +168,7 @@ for j, (variant, label) in enumerate((("ndo", "SMC + NDO"), ("none", "SMC alone"
     axes[1, j].set_xlabel("t (s)")
     axes[0, j].legend(loc="upper right", fontsize=8)
     axes[1, j].legend(loc="upper right", fontsize=8)
-fig.suptitle(f"cart2link, paper scenario, dt = {sat.config['simulation']['dt'] * 1e3:g} ms: sign vs sat")
+fig.suptitle(f"cart2link, paper scenario, dt = {sat.config.simulation.dt * 1e3:g} ms: sign vs sat")
 fig.tight_layout()
 fig.savefig(OUT / "chattering_window.png", dpi=120)
 plt.show()

@@ -133,7 +133,7 @@ ticks = [t for t in (1, 2, 5, 10, 20, 50, 100) if (c1 + k).min() <= t <= (c1 + k
 for ax in (ax1, ax2):
     ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
     ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-fig.suptitle(f"SMC + NDO, {sw.config['mc']['samples']} samples per point, horizon {P['horizon']:g} s")
+fig.suptitle(f"SMC + NDO, {sw.config.mc.samples} samples per point, horizon {P['horizon']:g} s")
 fig.tight_layout()
 fig.savefig(OUT / "versus_c1_plus_k.png", dpi=120)
 plt.show()

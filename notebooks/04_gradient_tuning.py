@@ -100,7 +100,7 @@ show([p for p in tn.figures if p.name.startswith("loss_curve")])
 # with its exact (Clopper–Pearson) 95 % interval; diverged samples count as failures.
 
 # %%
-threshold = float(tn.config["mc"]["failure"].split(">")[1])
+threshold = float(tn.config.mc.failure.split(">")[1])
 u = tn.units("rms_total_late")
 held_out = {}
 for run in ("default", "tuned"):

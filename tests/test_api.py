@@ -40,7 +40,7 @@ def test_monte_carlo_result_holds_arrays_units_statistics_and_failure(mc):
         assert mc.statistics["ndo"]["rms_total_late"][name] == st[i]
     est = failure_probability(m, mc.failure_spec, 0.95, channels=mc.channels.names)
     assert mc.failure["ndo"] == est and est.n == 24 and est.lo <= est.p_hat <= est.hi
-    assert mc.config["mc"]["failure"] == "rms_z1_late[theta2] > 1e-4"
+    assert mc.config.mc.failure == "rms_z1_late[theta2] > 1e-4"
     prov = mc.provenance
     assert prov["jax_version"] and prov["seed"] == 3 and prov["jax_enable_x64"] is True
     assert "xla_cpu_use_multi_output_fusion" in prov["xla_flags"]
@@ -60,7 +60,7 @@ def test_config_may_be_a_toml_path_and_overrides_apply(tmp_path):
     toml = tmp_path / "c.toml"
     toml.write_text("[simulation]\nhorizon = 0.1\ntransient = 0.05\n[output]\nrecord_every = 1\n")
     sim = mmjax.simulate(toml, overrides=["controller.c1=7"], out=tmp_path / "o", figures=False)
-    assert sim.config["controller"]["c1"] == [7.0] * 3
+    assert sim.config.controller.values["c1"] == (7.0,) * 3
     assert sim.trajectories["ndo"]["q"].shape == (100, 3) and set(sim.metrics) == {"ndo", "none"}
     assert sim.path == tmp_path / "o" / "simulate.h5"
     assert mmjax.load(sim.path).metrics["ndo"]["rms_z1"].tolist() == sim.metrics["ndo"]["rms_z1"].tolist()

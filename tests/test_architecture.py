@@ -22,13 +22,14 @@ LAYERS = {
     "mmjax.analysis": 2,
     "mmjax.store": 3,
     "mmjax.engine": 4,
-    "mmjax.jobs": 5,
-    "mmjax.reports": 5,
-    "mmjax.results": 6,
-    "mmjax.api": 7,
-    "mmjax.notebook": 7,  # the tutorials' set-up (notebooks/): stdlib and the domain
-    "mmjax.cli": 8,
-    "mmjax": 9,  # the package's own __init__: the flat public face
+    "mmjax.search": 5,  # the gradient searches (tuning, worst case) over the engine, below the jobs
+    "mmjax.jobs": 6,
+    "mmjax.reports": 6,
+    "mmjax.results": 7,
+    "mmjax.api": 8,
+    "mmjax.notebook": 8,  # the tutorials' set-up (notebooks/): stdlib and the domain
+    "mmjax.cli": 9,
+    "mmjax": 10,  # the package's own __init__: the flat public face
 }
 NUMERICS = {"jax", "jaxlib", "optax"}
 PLOTTING = {"matplotlib"}
@@ -143,6 +144,8 @@ def test_every_module_is_in_a_layer():
     "file, line, expected",
     [
         ("core/rollout.py", "from mmjax.jobs import montecarlo", "mmjax.core (layer 1) may not import mmjax.jobs"),
+        ("search/worst_case.py", "from mmjax.jobs import worst", "mmjax.search (layer 5) may not import mmjax.jobs"),
+        ("engine/batch.py", "from mmjax.search import tuning", "mmjax.engine (layer 4) may not import mmjax.search"),
         ("config/schema.py", "import jax", "config and domain import no JAX"),
         ("config/schema.py", "from mmjax.core.svec import SVec", "may not import mmjax.core"),
         ("store/files.py", "from mmjax.reports.style import DPI", "may not import mmjax.reports"),

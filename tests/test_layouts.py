@@ -24,9 +24,9 @@ from results_files import equal_files
 
 import mmjax
 from mmjax import RunSpec, validate
-from mmjax.config import from_json, to_json
+from mmjax.config import Config, from_json, to_json
 from mmjax.core.rollout import rollout
-from mmjax.engine import runner
+from mmjax.engine import chunks
 from mmjax.engine.box import scenario_from_draws
 from mmjax.jobs.repair import draws_function, sampler_draws
 from mmjax.store.montecarlo import read_mc
@@ -62,7 +62,8 @@ CASES += [(4, v, pad, "short") for v in VARIANTS for pad in (False, True)]
 
 
 # the sampler and the rollout do not depend on [mc]: one compiled function per horizon (and variant)
-def _without_mc(cfg: dict) -> str:
+def _without_mc(cfg: Config) -> str:
+    cfg = cfg.to_dict()
     return to_json({**cfg, "mc": {**cfg["mc"], "samples": 1, "chunk_size": 1, "observers": ["ndo"]}})
 
 
@@ -94,7 +95,7 @@ def check_file(path, rows: int = 3) -> None:
     key = _without_mc(data.cfg)
     for i in np.random.default_rng(n).choice(n, rows, replace=False):
         draws = {k: v[i] for k, v in data.draws.items()}
-        for variant in data.cfg["mc"]["observers"]:
+        for variant in data.cfg.mc.observers:
             got = _one_sample_rollout(key, variant)(draws)
             for m in ("rms_z1", "rms_total_late", "peak_tau"):
                 np.testing.assert_allclose(data.metrics[variant][m][i], np.asarray(got[m]), rtol=1e-12, atol=1e-300,
@@ -103,8 +104,8 @@ def check_file(path, rows: int = 3) -> None:
 
 @pytest.fixture
 def lowered_pieces(monkeypatch):
-    monkeypatch.setattr(runner, "PIECE_ROWS", PIECE_ROWS)
-    monkeypatch.setattr(runner, "PIECE_MIN_STEPS", PIECE_MIN_STEPS)
+    monkeypatch.setattr(chunks, "PIECE_ROWS", PIECE_ROWS)
+    monkeypatch.setattr(chunks, "PIECE_MIN_STEPS", PIECE_MIN_STEPS)
 
 
 IDS = [f"{p}pieces-{v}-{'padded' if pad else 'whole'}-{h}" for p, v, pad, h in CASES]
@@ -113,7 +114,7 @@ IDS = [f"{p}pieces-{v}-{'padded' if pad else 'whole'}-{h}" for p, v, pad, h in C
 @pytest.mark.parametrize("pieces, variants, padded, horizon", CASES, ids=IDS)
 def test_every_layout_stores_each_samples_own_draws(lowered_pieces, tmp_path, pieces, variants, padded, horizon):
     cfg = layout_config(pieces, variants, padded, horizon)
-    layout = runner.layout_for(cfg["mc"]["samples"], cfg["mc"]["chunk_size"], RunSpec.from_config(cfg).n_steps)
+    layout = chunks.layout_for(cfg["mc"]["samples"], cfg["mc"]["chunk_size"], RunSpec.from_config(cfg).n_steps)
     assert layout.pieces == (pieces if horizon == "long" else 1)
     assert (layout.n_valid(layout.n_chunks - 1) < layout.chunk_size) == padded
     res = mmjax.monte_carlo(cfg, out=tmp_path, progress=False, report=False)
@@ -138,7 +139,7 @@ def ready_layout_file(tmp_path_factory):
 
 def test_the_ready_layout_runs_in_pieces_and_stores_each_samples_own_draws(ready_layout_file):
     spec = RunSpec.from_config(READY_LAYOUT)
-    assert runner.layout_for(300, 256, spec.n_steps).pieces == 2  # the real thresholds
+    assert chunks.layout_for(300, 256, spec.n_steps).pieces == 2  # the real thresholds
     check_file(ready_layout_file, rows=2)
 
 

@@ -32,15 +32,15 @@ def test_every_layout_on_several_devices(ready_layout_file, tmp_path, devices):
         sys.path.insert(0, {str(Path(__file__).parent)!r})
         import jax, mmjax
         mmjax.configure()  # check_file calls the sampler and the rollout directly: float64
-        from mmjax.engine import runner
+        from mmjax.engine import chunks
         import test_layouts as t
         assert jax.local_device_count() == {devices}
         if {devices} == 3:
             ready = mmjax.monte_carlo(t.READY_LAYOUT, out={str(tmp_path / "ready")!r}, progress=False, report=False)
-            assert runner.layout_for(300, 256, 1000).pieces == 2
+            assert chunks.layout_for(300, 256, 1000).pieces == 2
             t.equal_files(ready.path, {str(ready_layout_file)!r})
             t.check_file(ready.path, rows=1)
-        runner.PIECE_ROWS, runner.PIECE_MIN_STEPS = t.PIECE_ROWS, t.PIECE_MIN_STEPS
+        chunks.PIECE_ROWS, chunks.PIECE_MIN_STEPS = t.PIECE_ROWS, t.PIECE_MIN_STEPS
         for i, case in enumerate({cases!r}):
             cfg = t.layout_config(*case, devices={devices})
             t.check_file(mmjax.monte_carlo(cfg, out={str(tmp_path)!r} + f"/case{{i}}", progress=False,

@@ -13,10 +13,13 @@ from results_files import equal_files
 
 import mmjax
 from mmjax import RunSpec, validate
-from mmjax.config import ConfigError, to_json
-from mmjax.engine import runner
+from mmjax.config import ConfigError
+from mmjax.engine import chunks
+from mmjax.engine.batch import collect, run_call
+from mmjax.engine.chunks import ChunkLayout
+from mmjax.engine.compiled import CompiledChunk
 from mmjax.engine.journal import ConfigMismatch
-from mmjax.engine.runner import ChunkLayout, CompiledChunk, mc_arguments, row_function, run_call
+from mmjax.engine.rows import mc_arguments, row_function
 from mmjax.store.montecarlo import merge_mc, read_mc
 
 RAW = {
@@ -141,7 +144,7 @@ def test_a_chunk_runs_in_pieces_and_each_row_comes_back_to_its_place():
         np.testing.assert_array_equal(out[c]["draws/d"], np.arange(256 * c, 256 * (c + 1)))
     # two variants (each call returns the draws again): every key one part per piece, in piece order
     variants = {"v": CompiledChunk(fn), "w": CompiledChunk(lambda rows: ({"m": -rows * 1.0}, {"d": rows}))}
-    rows = runner.collect(variants, layout, lambda rows: (rows,))
+    rows = collect(variants, layout, lambda rows: (rows,))
     np.testing.assert_array_equal(rows["draws/d"], np.arange(600))
     np.testing.assert_array_equal(rows["v/m"], np.arange(600) * 10.0)
     np.testing.assert_array_equal(rows["w/m"], -np.arange(600.0))
@@ -159,7 +162,7 @@ def test_chunk_sizes_in_whole_pieces_give_the_same_bits(cfg, tmp_path):
         }  # 1,000 steps: pieces
         runs[size] = read_mc(mmjax.monte_carlo(validate(raw), out=tmp_path / str(size), progress=False,
                                                report=False).path)  # fmt: skip
-    assert runner.PIECE_ROWS == 128 and runner.PIECE_MIN_STEPS <= 1000
+    assert chunks.PIECE_ROWS == 128 and chunks.PIECE_MIN_STEPS <= 1000
     for k, v in runs[256].metrics["ndo"].items():
         np.testing.assert_array_equal(runs[384].metrics["ndo"][k], v, err_msg=k)
     for k, v in runs[256].draws.items():
@@ -179,18 +182,18 @@ def test_device_count_does_not_change_a_single_bit(reference_run, tmp_path, devi
         import jax, mmjax, numpy as np
         mmjax.configure()  # the script calls the engine directly: the CLI's runtime (float64)
         from mmjax.config import from_json
-        from mmjax.engine import runner
+        from mmjax.engine import compiled
         assert jax.local_device_count() == {devices}
         for out in ("first", "again"):
-            res = mmjax.monte_carlo(from_json({to_json(data.cfg)!r}), out={str(tmp_path)!r} + "/" + out,
+            res = mmjax.monte_carlo(from_json({data.cfg.json!r}), out={str(tmp_path)!r} + "/" + out,
                                     progress=False, report=False)
-            runner._CACHE.clear()
+            compiled._CACHE.clear()
         assert res.times.traces == {{"ndo": 0}}, res.times.traces
         # gains committed to one device (as tuned gains, another program's results) are moved to the shards
-        from mmjax.engine.runner import mc_arguments
+        from mmjax.engine.compiled import chunk_function
+        from mmjax.engine.rows import mc_arguments
         from mmjax.engine.spec import RunSpec
-        from mmjax.jobs.montecarlo import chunk_function
-        spec = RunSpec.from_config(from_json({to_json(data.cfg)!r}))
+        spec = RunSpec.from_config(from_json({data.cfg.json!r}))
         entry, _ = chunk_function(spec, "ndo")
         gains = jax.device_put(spec.params, jax.devices()[1])
         rows = np.minimum(np.arange({devices} * 16), {len(data.metrics["ndo"]["rms_z1"]) - 1})  # one call

@@ -70,7 +70,7 @@ def test_gain_sweep(run_notebook):
         assert p95[i] == pytest.approx(p95[j], rel=1e-9)
     assert p95[np.argmax(c1 + k)] < p95[np.argmin(c1 + k)]
     _pngs_exist([out / "versus_c1_plus_k.png", *ns["heatmaps"]])
-    assert len(ns["heatmaps"]) == len(sw.config["sweep"]["statistics"])
+    assert len(ns["heatmaps"]) == len(sw.config.sweep.statistics)
 
 
 def test_gradient_tuning(run_notebook):

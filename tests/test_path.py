@@ -134,7 +134,7 @@ def figure8_run(tmp_path_factory):
 
 def test_figure8_tracks_q_and_base_error_is_small(figure8_run):
     res, _ = figure8_run
-    assert res.config["reference"]["kind"] == "path" and res.config["reference"]["path"] == "figure8"
+    assert res.config.reference.kind == "path" and res.config.reference.path == "figure8"
     m = res.metrics["ndo"]
     assert int(m["status"]) == 0
     assert np.all(m["max_z1_late"] < 2e-4), m["max_z1_late"]  # rad, wheels and arm

@@ -12,7 +12,7 @@ from mmjax.core.linalg import spd_solve
 from mmjax.domain.choices import Switching
 from mmjax.engine import programs
 from mmjax.engine.programs import NoKey, compile_cached, eval_shape_cached, fingerprint
-from mmjax.jobs.tune.objective import Objective
+from mmjax.search.tuning.objective import Objective
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,9 +120,9 @@ def test_the_tuning_program_key_names_the_problem_and_the_optimizer_settings(tun
     problem, spec, args = tune_setup
     digest = lambda p, s: programs.program_key("tune-train", (p, s, 10), args)  # noqa: E731
     base = digest(problem, spec)
-    assert base == digest(problem, dict(spec))
-    assert base != digest(problem, {**spec, "learning_rate": spec["learning_rate"] * 1.000001})
-    assert base != digest(problem, {**spec, "clip_norm": 2.0})
+    assert base == digest(problem, dataclasses.replace(spec))
+    assert base != digest(problem, dataclasses.replace(spec, learning_rate=spec.learning_rate * 1.000001))
+    assert base != digest(problem, dataclasses.replace(spec, clip_norm=2.0))
     assert base != digest(dataclasses.replace(problem, checkpoint_every=50), spec)
     sys2 = dataclasses.replace(problem.system, dt=problem.system.dt * 0.5)
     assert base != digest(dataclasses.replace(problem, system=sys2), spec)
@@ -132,10 +132,10 @@ def test_the_tuning_program_key_names_the_problem_and_the_optimizer_settings(tun
 def tune_setup():
     from mmjax import RunSpec, validate
     from mmjax.engine.sampling import draw_samples
-    from mmjax.jobs.tune import make_problem
+    from mmjax.search.tuning import make_problem
 
     cfg = validate({"tune": {"gains": ["k", "L0"], "train_samples": 2, "horizon": 0.05, "transient": 0.02}})
     plan = RunSpec.from_config(cfg)
     scen, _ = jax.jit(lambda i: draw_samples(plan, i))(jnp.arange(2, dtype=jnp.int32))
     problem = make_problem(plan)
-    return problem, cfg["tune"], (problem.param.init(plan.params), plan.params, scen)
+    return problem, plan.config.tune, (problem.param.init(plan.params), plan.params, scen)

@@ -150,7 +150,7 @@ def test_results_of_another_config_are_refused_without_a_journal(reference, tmp_
     assert (tmp_path / "mc.h5").read_bytes() == before and not (tmp_path / "mc.chunks").exists()
     res = mmjax.monte_carlo(RAW, overrides=["run.seed=12"], out=tmp_path, progress=False, report=False,
                             overwrite=True)  # fmt: skip
-    assert res.complete and res.config["run"]["seed"] == 12
+    assert res.complete and res.config.run.seed == 12
 
 
 def test_a_changed_config_names_the_key_that_differs(reference):

@@ -11,7 +11,8 @@ import mmjax
 from mmjax import RunSpec, validate
 from mmjax.analysis.sensitivity import correlations, ishigami, ishigami_indices, sobol_design, sobol_indices
 from mmjax.engine.box import UncertaintyBox
-from mmjax.jobs.sensitivity import expand_targets, gradient_function
+from mmjax.jobs.sensitivity import expand_targets
+from mmjax.search.local_gradients import gradient_function
 
 SMALL = {
     "run": {"name": "sens_test"},
@@ -73,11 +74,11 @@ def test_heavier_payload_gives_larger_shoulder_torque(from_config):
 def test_gradients_match_finite_differences(from_config):
     spec = RunSpec.from_config(validate(SMALL))
     box = UncertaintyBox.of(spec)
-    targets = expand_targets(["rms_tau[theta1]"], spec.model.channels, spec.config["mc"]["failure"])
-    section = spec.config["sensitivity"]
+    targets = expand_targets(["rms_tau[theta1]"], spec.model.channels, spec.config.mc.failure)
+    section = spec.config.sensitivity
     _, f = gradient_function(spec, box, targets, section)
     g = from_config.data.gradients
-    design = sobol_design(box.names, box.lo, box.hi, section["base_samples"], spec.seed)  # the job's design
+    design = sobol_design(box.names, box.lo, box.hi, section.base_samples, spec.seed)  # the job's design
     x = jnp.asarray(design[0])
     p = jnp.asarray(g["at"][0])
     assert float(f(x, p)[0]) == pytest.approx(float(g["values"][0, 0]), rel=1e-12)

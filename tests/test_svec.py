@@ -90,7 +90,7 @@ def test_batched_step_works_on_contiguous_sample_arrays(mc_chunk_hlo):
 
 @pytest.fixture(scope="module")
 def mc_chunk_hlo():
-    from mmjax.engine.runner import mc_arguments, row_function
+    from mmjax.engine.rows import mc_arguments, row_function
 
     spec = spec_of({
         "simulation": {"horizon": 0.01, "transient": 0.005},

@@ -19,7 +19,7 @@ from mmjax.config import ConfigError, from_json, to_json
 from mmjax.config.design import make_design
 from mmjax.domain.catalog import STATISTICS
 from mmjax.engine.journal import ConfigMismatch
-from mmjax.engine.runner import mc_arguments, row_function
+from mmjax.engine.rows import mc_arguments, row_function
 from mmjax.jobs.sweep import chunk_function, make_sweep_plan
 from mmjax.reports.sweep import heatmap, report_sweep, scale_lines, stability_boundary_mesh, summary_text
 from mmjax.store.sweep import read_sweep
@@ -35,7 +35,7 @@ def plan_of(cfg):
 
 def design_of(cfg):
     spec = RunSpec.from_config(cfg)
-    return make_design(cfg["sweep"], spec.model.channels, spec.law_params)
+    return make_design(spec.config.sweep, spec.model.channels, spec.law_params)
 
 
 BASE = {

@@ -18,7 +18,7 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 from mmjax import ConfigError, RunSpec, validate
-from mmjax.config import to_toml
+from mmjax.config import Config, to_toml
 from mmjax.core.adjoint import AUTO_BYTES_PER_SAMPLE
 from mmjax.core.control import SMC, sliding_mode
 from mmjax.core.disturbance import Disturbance
@@ -28,7 +28,7 @@ from mmjax.core.pytree import pytree_dataclass
 from mmjax.core.reference import SineReference
 from mmjax.core.rollout import Plant, Scenario, System
 from mmjax.engine.sampling import SharedBatch, draw_samples
-from mmjax.jobs.tune import (
+from mmjax.search.tuning import (
     GainParam,
     Objective,
     Problem,
@@ -39,7 +39,7 @@ from mmjax.jobs.tune import (
     tune_gains,
     value_and_grad,
 )
-from mmjax.jobs.tune.loss import batch_metrics
+from mmjax.search.tuning.loss import batch_metrics
 from mmjax.store.tune import read_tune
 
 TANH_SMC = sliding_mode("tanh")
@@ -88,8 +88,9 @@ def gains_1dof(c1, k, h, eta=0.0, phi=0.05, L0=1.0):
     return dict(c1=v(c1), k=v(k), h=v(h), eta=v(eta), phi=v(phi), L0=v(L0))
 
 
-SPEC = dict(steps=150, steps_per_call=50, learning_rate=0.1, schedule="cosine", final_lr_factor=0.02,
-            clip_norm=1.0)  # fmt: skip
+# a resolved [tune] section (the training loop's settings), as the job passes it
+SPEC = Config.of(validate({"tune": dict(steps=150, steps_per_call=50, learning_rate=0.1, schedule="cosine",
+                                        final_lr_factor=0.02, clip_norm=1.0)})).tune  # fmt: skip
 
 
 # --------------------------------------------------------------------------- config
@@ -339,7 +340,7 @@ def test_divergent_candidates_are_rejected_and_the_step_halved():
         GainParam(("c1", "k", "h"), max_factor=1e3, law=SMC),
         mode="forward",
     )
-    spec = dict(SPEC, steps=10, steps_per_call=10, learning_rate=5.0, schedule="constant")
+    spec = dataclasses.replace(SPEC, steps=10, steps_per_call=10, learning_rate=5.0, schedule="constant")
     out = tune_gains(problem, spec, gains_1dof(1.0, 1.0, 2.0), batch(mass_scenario()))
     h = out.history
     assert h.accepted[0] and not h.accepted[1]
@@ -409,7 +410,7 @@ def test_run_tune_end_to_end(tmp_path, monkeypatch):
 
     # interrupted after the first jitted call (10 of 20 steps), then rerun: it resumes from the checkpoint
     import mmjax
-    from mmjax.jobs.tune import job
+    from mmjax.jobs import tune as job
 
     save = job._save_checkpoint
 

@@ -73,7 +73,7 @@ def test_a_user_law_runs_through_every_job_from_the_cli(plugin, capsys):
         captured = capsys.readouterr()
         assert rc == 0, f"{job}: {captured.err}"
     mc = mmjax.load(out / "mc" / "mc.h5")
-    assert mc.config["controller"]["law"] == "pd_ff" and mc.config["controller"]["kp"] == [100.0] * 3
+    assert mc.config.controller.name == "pd_ff" and mc.config.controller.values["kp"] == (100.0,) * 3
     assert np.all(np.asarray(mc.metrics["ndo"]["status"]) == 0)
     assert np.all(np.asarray(mc.metrics["ndo"]["rms_z1_late"]) < 0.05)  # it tracks: |z1(0)| is 0, |ż1(0)| 1
     sw = mmjax.load(out / "sweep" / "sweep.h5")

@@ -289,7 +289,7 @@ def test_cli_plugin_registers_a_model(plugin_dir, capsys, registry):
         assert [str(c) for c in f.attrs["channels"]] == ["theta"]
         assert [str(u) for u in f.attrs["channel_units"]] == ["rad"]
     res = mmjax.load(out / "simulate.h5")
-    assert res.config["model"]["name"] == "utest_plugin_pend" and res.units("rms_z1_late") == "rad"
+    assert res.config.model.name == "utest_plugin_pend" and res.units("rms_z1_late") == "rad"
     assert_tracks(res.metrics["ndo"])
 
 

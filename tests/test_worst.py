@@ -12,7 +12,8 @@ import mmjax
 from mmjax import ConfigError, RunSpec, validate
 from mmjax.engine.box import UncertaintyBox, scenario_from_draws
 from mmjax.engine.sampling import sampler
-from mmjax.jobs.worst import evaluate_points, run_worst
+from mmjax.jobs.worst import run_worst
+from mmjax.search.worst_case import evaluate_points
 from mmjax.store.worst import read_worst
 
 # a metric monotone in one mass, the others fixed: the shoulder's RMS torque against the payload mass at

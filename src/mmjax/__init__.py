@@ -16,9 +16,9 @@ The Python API (the CLI calls only these)::
 Layers (imports run one way, checked by tests/test_architecture.py):
 ``domain`` (vocabulary, stdlib only) and ``runtime`` → ``core`` (numerics, JAX)
 and ``config`` (validation, no JAX) → ``analysis`` (statistics, NumPy/SciPy) →
-``store`` (HDF5) → ``engine`` (run spec, samplers, batch runner) → ``jobs``
-(simulate, Monte Carlo, sweep, tune) and ``reports`` (figures, tables) →
-``results`` / ``api`` → ``cli``.
+``store`` (HDF5) → ``engine`` (run spec, samplers, batch runner) → ``search`` (gradient
+searches: tuning, worst case) → ``jobs`` (simulate, Monte Carlo, sweep, tune, worst, sensitivity)
+and ``reports`` (figures, tables) → ``results`` / ``api`` → ``cli``.
 """
 
 from mmjax import notebook  # the tutorials' set-up: mmjax.notebook.setup, show

@@ -19,11 +19,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from mmjax import reports
-from mmjax.config import ConfigError, ConfigFileError, Overrides, override_items, to_toml, variant_labels
+from mmjax.config import ConfigError, ConfigFileError, Overrides, override_items, to_toml
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import variant_label
 from mmjax.engine.lock import FolderLocked
-from mmjax.engine.runner import output_folder
+from mmjax.engine.output import output_folder
 from mmjax.engine.spec import RunSpec, resolve_config
 from mmjax.jobs.montecarlo import assemble_monte_carlo, replay_sample, run_monte_carlo
 from mmjax.jobs.repair import Repair, repair_file
@@ -49,12 +49,12 @@ from mmjax.runtime import VERSION, configure, float64, float64_scope
 from mmjax.store.files import ConfigMismatch, OutputError, ResultsFileError, file_kind, open_results, read_config
 from mmjax.store.montecarlo import merge_mc
 
-Config = Mapping | str | os.PathLike | None
+ConfigSource = Mapping | str | os.PathLike | None
 load = float64(_load)  # the result object of a results file of any kind
 JOB_FORMATS = ("html", "md")  # what a job's own report writes (`report` adds report.pdf)
 
 
-def _spec(config: Config, overrides: Overrides | None, samples: int | None = None,
+def _spec(config: ConfigSource, overrides: Overrides | None, samples: int | None = None,
           section: str | None = None) -> RunSpec:  # fmt: skip
     extra = overrides
     if samples is not None:
@@ -71,7 +71,7 @@ def _spec(config: Config, overrides: Overrides | None, samples: int | None = Non
 
 
 @float64
-def simulate(config: Config = None, *, out=None, overrides: Overrides | None = None, write: bool = True,
+def simulate(config: ConfigSource = None, *, out=None, overrides: Overrides | None = None, write: bool = True,
              figures: bool = True, overwrite: bool = False) -> SimulationResult:  # fmt: skip
     """One scenario (the paper's by default): ``simulate.h5`` and Fig. 2–4 (Fig. 5 on a base path).
 
@@ -83,7 +83,7 @@ def simulate(config: Config = None, *, out=None, overrides: Overrides | None = N
     if figures:
         folder = output_folder(spec, out)
         folder.mkdir(parents=True, exist_ok=True)
-        labels = {v.name: v.label for v in spec.variants} | variant_labels(spec.config)
+        labels = {v.name: v.label for v in spec.variants} | spec.config.variant_labels
         labels = {v: labels.get(v, variant_label(v, spec.controller.name)) for v in run.trajectories}
         label = " vs ".join(labels.values())
         figs = [Path(p) for p in simulation_figures(run.trajectories, ChannelInfo.of(spec.model), folder, label,
@@ -98,7 +98,7 @@ def simulate(config: Config = None, *, out=None, overrides: Overrides | None = N
 
 
 @float64
-def monte_carlo(config: Config, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
+def monte_carlo(config: ConfigSource, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
                 shard: tuple[int, int] | str = (0, 1), progress: bool | None = None, report: bool = True,
                 max_chunks: int | None = None, overwrite: bool = False) -> MonteCarloResult:  # fmt: skip
     """A Monte Carlo robustness run (resumable): ``mc.h5``, histograms and percentile tables.
@@ -171,7 +171,7 @@ def assemble(folder, *, allow_partial: bool = False, report: bool = True) -> Mon
 
 
 @float64
-def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
+def sweep(config: ConfigSource, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
           progress: bool | None = None, report: bool = True, max_chunks: int | None = None,
           overwrite: bool = False) -> SweepResult:  # fmt: skip
     """A sweep over gains and uncertainty levels (resumable): ``sweep.h5``, heatmaps, lines, margins.
@@ -185,7 +185,7 @@ def sweep(config: Config, *, samples: int | None = None, out=None, overrides: Ov
 
 
 @float64
-def tune(config: Config, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
+def tune(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
          report: bool = True, overwrite: bool = False) -> TuneResult:  # fmt: skip
     """Gradient tuning of the gains through the rollout (optax): ``tune.h5``, tuned TOML, loss curve."""
     spec = _spec(config, overrides, section="tune")
@@ -203,7 +203,7 @@ def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: 
 
 
 @float64
-def worst_case(config: Config, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
+def worst_case(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
                report: bool = True, overwrite: bool = False) -> WorstCaseResult:  # fmt: skip
     """The worst point of the ``[uncertainty]`` box for ``worst.metric`` (multi-start projected gradient ascent
     through the rollout, re-evaluated with the configured law; resumable by phase): ``worst.h5``, its figures
@@ -273,7 +273,7 @@ def repair(path) -> Repair:
 
 
 @float64
-def resolved_config(source: Config = None, overrides: Overrides | None = None) -> dict:
+def resolved_config(source: ConfigSource = None, overrides: Overrides | None = None) -> dict:
     """The config a run would use: every default filled in, validated (`mmjax config` prints it as TOML).
 
     `source`: a dict (raw or validated), a TOML path, None (the paper's scenario), or a results file
@@ -283,7 +283,7 @@ def resolved_config(source: Config = None, overrides: Overrides | None = None) -
     if isinstance(source, (str, os.PathLike)) and str(source).lower().endswith((".h5", ".hdf5")):
         with open_results(source) as f:
             try:
-                stored = read_config(f.attrs)
+                stored = read_config(f.attrs).to_dict()  # the plain tables, as the run resolved them
             except ValueError as e:  # JSON that does not decode
                 raise ResultsFileError(f"{source}: its config attribute is not valid JSON ({e})") from None
         if not overrides:
@@ -292,7 +292,7 @@ def resolved_config(source: Config = None, overrides: Overrides | None = None) -
     return resolve_config(source, overrides)
 
 
-def resolved_config_toml(source: Config = None, overrides: Overrides | None = None) -> str:
+def resolved_config_toml(source: ConfigSource = None, overrides: Overrides | None = None) -> str:
     """`resolved_config` as TOML text (what `mmjax config` prints), headed by a comment naming its source;
     `tomllib.loads` of it, validated, is that config again (None values, which TOML cannot hold, are left out
     and filled in again as defaults)."""

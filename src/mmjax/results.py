@@ -5,7 +5,10 @@ units (`units(name)`), the statistics, P(failure) with its Clopper–Pearson
 interval where there is one, the config, the provenance, the results file's
 path and the figures drawn; `summary()` is the text the CLI prints. They are
 read back from the results file, so a loaded result and the one a job
-returned are the same.
+returned are the same. Their figure methods (`histogram`, `heatmap`, `plot`,
+`plot_history`, `plot_search`) draw what the report draws, with the report's
+own drawing functions: a new `matplotlib.figure.Figure` (no pyplot), or into
+the caller's Axes (``ax=``).
 """
 
 from __future__ import annotations
@@ -20,14 +23,16 @@ from mmjax.analysis.statistics import batch_statistics, unit_of, worst_index
 from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATISTICS, TRAJECTORY_INFO, ChannelInfo
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import FailureSpec, Statistic
-from mmjax.engine.runner import RunStats
+from mmjax.engine.batch import RunStats
 from mmjax.reports import montecarlo as mc_report
 from mmjax.reports import sensitivity as sensitivity_report
 from mmjax.reports import sweep as sweep_report
 from mmjax.reports import tune as tune_report
 from mmjax.reports import worst as worst_report
 from mmjax.reports.document import provenance
+from mmjax.reports.heatmaps import draw_heatmap, heatmap_figure
 from mmjax.reports.histograms import draw_histogram
+from mmjax.reports.scale_lines import draw_gain_line, gain_lines_figure, scale_lines_figure
 from mmjax.reports.simulation import summary_text as simulation_summary
 from mmjax.store.files import file_kind, read_channels
 from mmjax.store.montecarlo import read_mc
@@ -77,6 +82,35 @@ def _statistics(metrics: dict) -> dict:
         st = batch_statistics(x)
         out[k] = {s: st[i] for i, s in enumerate(STATISTICS)}
     return out
+
+
+def _axes_text(axes) -> str:
+    """'2 axes (c1, h)', '1 axis (c1)', 'no axis'."""
+    if not axes:
+        return "no axis"
+    return f"{len(axes)} ax{'is' if len(axes) == 1 else 'es'} ({', '.join(a.key for a in axes)})"
+
+
+def _histogram_into(ax, runs: dict, metric: str, channel, channels: ChannelInfo, failure: str, rows=None):
+    """Overlaid histograms of `metric` of `runs` {label: metrics} (rows `rows`, default all; one `channel` of a
+    per-channel metric) into the user's `ax`, the failure threshold dashed where `failure` is about it."""
+    names = list(channels.names)
+    data = {}
+    for label, ms in runs.items():
+        if metric not in ms:
+            raise ValueError(f"metric: {metric!r} is not in this result; allowed: {sorted(ms)}")
+        x = np.asarray(ms[metric], float)
+        x = x if rows is None else x[rows]
+        if x.ndim == 2:
+            if channel not in names:
+                raise ValueError(f"channel: {metric} has one value per channel; name one of {names}")
+            x = x[:, names.index(channel)]
+        data[label] = x
+    spec = FailureSpec.parse(failure, channels=names)
+    same = spec.metric == metric and (spec.channel is None or names[spec.channel] == channel)
+    unit = unit_of(channels.metric_units(), metric, names.index(channel) if channel in names else None)
+    return draw_histogram(ax, data, xlabel=f"{metric} [{unit}]" if unit else metric,
+                          threshold=spec.threshold if same else None)  # fmt: skip
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
@@ -131,22 +165,8 @@ class MonteCarloResult(Result):
         """
         if ax is None:
             return mc_report.histogram_of(self.path, metric)
-        names = list(self.channels.names)
-        data = {}
-        for v in self.variants:
-            if metric not in self.metrics[v]:
-                raise ValueError(f"metric: {metric!r} is not in this result; allowed: {sorted(self.metrics[v])}")
-            x = np.asarray(self.metrics[v][metric], float)[self.samples_done]
-            if x.ndim == 2:
-                if channel not in names:
-                    raise ValueError(f"channel: {metric} has one value per channel; name one of {names}")
-                x = x[:, names.index(channel)]
-            data[variant_label(v)] = x
-        spec = FailureSpec.parse(self.failure_spec, channels=names)
-        same = spec.metric == metric and (spec.channel is None or names[spec.channel] == channel)
-        unit = unit_of(self.channels.metric_units(), metric, names.index(channel) if channel in names else None)
-        return draw_histogram(ax, data, xlabel=f"{metric} [{unit}]" if unit else metric,
-                              threshold=spec.threshold if same else None)  # fmt: skip
+        runs = {variant_label(v): self.metrics[v] for v in self.variants}
+        return _histogram_into(ax, runs, metric, channel, self.channels, self.failure_spec, self.samples_done)
 
     def summary(self) -> str:
         if self.path is None:  # a shard whose run other processes finish
@@ -184,6 +204,70 @@ class SweepResult(Result):
         st = Statistic.parse(statistic, self.channels.names)
         return self.data.values(st, variant or self.data.variants[0])
 
+    def heatmap(self, statistic: str = "p95(rms_total_late)", x: str | None = None, y: str | None = None, ax=None,
+                variant: str | None = None):  # fmt: skip
+        """The heatmap of `statistic` (in its metric's units; P(failure) from 0 to 1 for ``"failure"``) over
+        sweep axes `x` and `y` (axis keys; default the first two that vary, gains on x), the other grid axes
+        held at the best point, with the stability boundary h (c1 + k) = 1/4, the best point starred and the
+        config's own point circled; the axes show the swept values (× their display factor).
+
+        Without `ax`: a new `matplotlib.figure.Figure`, as the report draws it (one panel per variant, or of
+        `variant` alone). With `ax` (a matplotlib Axes of yours): the panel of `variant` (default the first)
+        drawn there, its colour bar beside it; returns `ax`.
+        """
+        varying = self._varying()
+        if x is None or y is None:
+            if len(varying) < 2:
+                raise ValueError(f"x, y: a heatmap needs two axes with several values; this sweep varies "
+                                 f"{_axes_text(varying)}: use plot(statistic)")  # fmt: skip
+            a, b = varying[:2]
+            first = [b.key, a.key] if a.is_scale and not b.is_scale else [a.key, b.key]  # as the report: gains on x
+            keys = first + [c.key for c in self.design.axes]
+            x = x if x is not None else next(k for k in keys if k != y)
+            y = y if y is not None else next(k for k in keys if k != x)
+        variants = self.data.variants if variant is None and ax is None else [self._variant(variant)]
+        if ax is None:
+            return heatmap_figure(self.data, statistic, x, y, variants)
+        return draw_heatmap(ax, self.data, statistic, x, y, variants[0])
+
+    def plot(self, statistic: str = "p95(rms_total_late)", ax=None):
+        """`statistic` (in its metric's units; P(failure) with its Clopper–Pearson band for ``"failure"``)
+        against the one axis a sweep varies (its values × display factor; other axes have one value each), one
+        line per variant.
+
+        Without `ax`: a new `matplotlib.figure.Figure`, as the report draws it (along an uncertainty scale of a
+        grid: P(failure) above the statistic with its bootstrap band and the robustness margin). With `ax` (a
+        matplotlib Axes of yours): the lines drawn there; returns `ax`.
+        """
+        varying = self._varying()
+        if len(varying) != 1:
+            raise ValueError(f"plot: draws a sweep along one axis; this one varies {_axes_text(varying)}: use "
+                             f"heatmap(statistic, x, y)")  # fmt: skip
+        try:
+            st = Statistic.parse(statistic, self.channels.names)
+        except ValueError as e:
+            raise ValueError(f"statistic: {e}") from None
+        a = varying[0]
+        if ax is not None:
+            return draw_gain_line(ax, self.data, a, st)
+        if a.is_scale and self.design.grid_shape is not None:  # as the report: lines along the scale
+            return scale_lines_figure(self.data, a.key, None if st.stat == "failure" else statistic)
+        return gain_lines_figure(self.data, a, [statistic])
+
+    def _varying(self) -> list:
+        """The design's axes with more than one value (every axis of a sampled design)."""
+        return [a for a in self.design.axes if a.values is None or len(a.values) > 1]
+
+    def _variant(self, variant: str | None) -> str:
+        """A variant's key ("ndo") from its key or label ("SMC + NDO"); None: the first."""
+        names = self.data.variants
+        if variant is None:
+            return names[0]
+        labels = {variant_label(v): v for v in names}
+        if variant not in names and variant not in labels:
+            raise ValueError(f"variant: {variant!r} is not in this sweep; allowed: {names}")
+        return labels.get(variant, variant)
+
     def summary(self) -> str:
         return sweep_report.summary_text(self.data)
 
@@ -202,6 +286,29 @@ class TuneResult(Result):
     failure: dict = dataclasses.field(default_factory=dict)
     gains_toml: Path | None = None
     config_toml: Path | None = None
+
+    def plot_history(self, ax=None):
+        """The loss per optimizer step (training loss and the validation curve, log y; dimensionless, 1 = the
+        default gains' loss; rejected steps crossed).
+
+        Without `ax`: a new `matplotlib.figure.Figure`, as the report draws it (with the peak-torque penalty
+        and every tuned gain relative to its default). With `ax` (a matplotlib Axes of yours): the loss drawn
+        there; returns `ax`.
+        """
+        data = read_tune(self.path)
+        return tune_report.loss_history_figure(data) if ax is None else tune_report.draw_loss_history(ax, data)
+
+    def histogram(self, metric: str = "rms_total_late", ax=None, channel: str | None = None):
+        """The histogram of validation metric `metric` (in its units) with the default and the tuned gains
+        overlaid on the same bins, with the failure threshold.
+
+        Without `ax`: a new `matplotlib.figure.Figure`, as the report draws it (panels per channel, percentile
+        tables). With `ax` (a matplotlib Axes of yours): drawn there, of one channel for a per-channel metric
+        (`channel`: its name); returns `ax`.
+        """
+        if ax is None:
+            return tune_report.histogram_of(self.path, metric)
+        return _histogram_into(ax, self.validation, metric, channel, self.channels, self.config["mc"]["failure"])
 
     def summary(self) -> str:
         return tune_report.summary_text(self.path)
@@ -250,6 +357,18 @@ class WorstCaseResult(Result):
         b = self.data.baseline[np.isfinite(self.data.baseline)]
         return float(b.max()) if b.size else float("nan")
 
+    def plot_search(self, ax=None):
+        """The searched target (in its units) per ascent step of every start, the polish of the best start and
+        the worst case found (dashed).
+
+        Without `ax`: a new `matplotlib.figure.Figure`, as the report draws it (beside the histogram of the
+        random Monte Carlo batch of the same wall time). With `ax` (a matplotlib Axes of yours): the search
+        drawn there; returns `ax`.
+        """
+        if ax is None:
+            return worst_report.search_history_figure(self.data)
+        return worst_report.draw_search(ax, self.data)
+
     def summary(self) -> str:
         return worst_report.summary_text(self.path)
 
@@ -278,6 +397,36 @@ class SensitivityResult(Result):
         t = d.sobol_targets.index(target) if target is not None else 0
         return {n: tuple(float(d.sobol[k][t, j]) for k in ("S1", "S1_conf", "ST", "ST_conf"))
                 for j, n in enumerate(d.inputs)}  # fmt: skip
+
+    def plot(self, measure: str = "spearman", output: str | None = None, ax=None):
+        """Bars of the sensitivity indices of metric column `output` (default the main one) with their
+        intervals, inputs ranked by size: a correlation `measure` (pearson, spearman, prcc, src; dimensionless,
+        −1 to 1; PRCC beside it, as the tornado chart of the report) or ``"sobol"`` (first-order and total
+        Sobol indices, fractions of the output's variance; `output`: a Sobol target).
+
+        Without `ax`: a new `matplotlib.figure.Figure`, as the report draws it (``"sobol"`` without `output`:
+        a panel per target). With `ax` (a matplotlib Axes of yours): drawn there; returns `ax`.
+        """
+        d = self.data
+        allowed = [*d.correlation, "sobol"]
+        if measure not in allowed:
+            raise ValueError(f"measure: {measure!r} is not a sensitivity measure; allowed: {allowed}")
+        if measure == "sobol":
+            if d.sobol is None:
+                raise ValueError(f"measure: {self.path} has no Sobol indices (computed from a config, not from a "
+                                 f"Monte Carlo file); allowed: {allowed[:-1]}")  # fmt: skip
+            if output is not None and output not in d.sobol_targets:
+                raise ValueError(f"output: {output!r} has no Sobol indices; allowed: {d.sobol_targets}")
+            t = None if output is None else d.sobol_targets.index(output)
+            if ax is None:
+                return sensitivity_report.sobol_bars_figure(d, None if t is None else [t])
+            return sensitivity_report.draw_sobol(ax, d, t or 0)
+        if output is not None and output not in d.outputs:
+            raise ValueError(f"output: {output!r} is not a metric column of this file; allowed: {d.outputs}")
+        o = None if output is None else d.outputs.index(output)
+        if ax is None:
+            return sensitivity_report.tornado_chart_figure(d, measure, o)
+        return sensitivity_report.draw_tornado(ax, d, measure, o)
 
     def summary(self) -> str:
         return sensitivity_report.summary_text(self.path)

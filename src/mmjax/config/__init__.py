@@ -1,7 +1,9 @@
 """Run configuration: schema, TOML loading, overrides and validation (no JAX, no optax).
 
-`validate(raw, models)` is the whole check; `mmjax.validate(raw)` calls it
-with the registered models.
+`validate(raw, models, controllers, observers)` is the whole check and returns
+the plain validated config (what results files store); `Config.of` freezes it
+into typed sections, with its JSON and hash computed once. `mmjax.validate(raw)`
+calls it with the registered models and laws.
 """
 
 from mmjax.config.loading import (
@@ -18,14 +20,19 @@ from mmjax.config.loading import (
 )
 from mmjax.config.ready import config_path, ready_configs
 from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count, window_steps
+from mmjax.config.sections import Config, LawSection, Table, VariantSection
 from mmjax.config.validation import SECTIONS, validate, variant_labels, variant_names, variant_observers
 
 __all__ = [
     "SCHEMA",
     "SECTIONS",
+    "Config",
     "ConfigError",
     "ConfigFileError",
+    "LawSection",
     "Overrides",
+    "Table",
+    "VariantSection",
     "apply_overrides",
     "check_value",
     "config_hash",

@@ -15,7 +15,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mmjax.config.sweep import Axis, sweep_axes
+from mmjax.config.sections import SweepSection, thaw
+from mmjax.config.sweep import Axis, check_axis
 from mmjax.domain.catalog import SCALE_NAMES
 from mmjax.domain.params import LawContext, Param, resolve_values
 
@@ -57,15 +58,15 @@ def _unit_cube(kind: str, n: int, d: int, seed: int) -> np.ndarray:
         return eng.random(n)
 
 
-def make_design(sweep: dict, channels, params: tuple[Param, ...]) -> SweepDesign:
+def make_design(sweep: SweepSection, channels, params: tuple[Param, ...]) -> SweepDesign:
     """The design points of a validated config's ``[sweep]`` section (deterministic in sweep.seed);
     params: the laws' parameters (the gain axes)."""
-    axes = sweep_axes(sweep, channels, params)
-    if sweep["design"] == "grid":
+    axes = tuple(check_axis(i, thaw(a), sweep.design, None, channels, params) for i, a in enumerate(sweep.axes))
+    if sweep.design == "grid":
         mesh = np.meshgrid(*[np.asarray(a.values, np.float64) for a in axes], indexing="ij")
         values = np.stack([m.reshape(-1) for m in mesh], axis=1)
         return SweepDesign("grid", axes, values, tuple(len(a.values) for a in axes))
-    u = _unit_cube(sweep["design"], sweep["points"], len(axes), sweep["seed"])
+    u = _unit_cube(sweep.design, sweep.points, len(axes), sweep.seed)
     cols = []
     for j, a in enumerate(axes):
         lo, hi = a.range
@@ -73,7 +74,7 @@ def make_design(sweep: dict, channels, params: tuple[Param, ...]) -> SweepDesign
             cols.append(np.exp(math.log(lo) + u[:, j] * (math.log(hi) - math.log(lo))))
         else:
             cols.append(lo + u[:, j] * (hi - lo))
-    return SweepDesign(sweep["design"], axes, np.stack(cols, axis=1).astype(np.float64), None)
+    return SweepDesign(sweep.design, axes, np.stack(cols, axis=1).astype(np.float64), None)
 
 
 def point_tables(base_values: dict, params: tuple[Param, ...], context: LawContext, axes, values: np.ndarray,

@@ -66,7 +66,7 @@ DESIGNS = ("grid", "random", "lhs", "sobol", "halton")
 QMC_DESIGNS = ("lhs", "sobol", "halton")
 SCALES = ("linear", "log")
 
-_SWEEP_KEYS = ("design", "axes", "points", "seed", "common_random_numbers", "statistic",
+SWEEP_KEYS = ("design", "axes", "points", "seed", "common_random_numbers", "statistic",
                "statistics", "failure_level", "bootstrap")  # fmt: skip
 _AXIS_KEYS = ("name", "channel", "values", "range", "num", "scale", "label", "display_factor")
 DEFAULT_STATISTICS = ("p95(rms_total_late)", "failure", "mean(chattering)", "max(peak_tau)")
@@ -292,8 +292,8 @@ def check_sweep(raw, cfg, model, laws) -> dict:
         raise ConfigError("sweep: a sweep runs the configured law with the observers of mc.observers; "
                           "[[mc.variants]] are for mc and compare (sweep each law in its own config)")  # fmt: skip
     for k in raw:
-        if k not in _SWEEP_KEYS:
-            raise ConfigError(f"sweep.{k}: unknown key; allowed: {sorted(_SWEEP_KEYS)}")
+        if k not in SWEEP_KEYS:
+            raise ConfigError(f"sweep.{k}: unknown key; allowed: {sorted(SWEEP_KEYS)}")
     design = check_value("sweep.design", raw.get("design", "grid"), "string", DESIGNS, None)
     axes_raw = raw.get("axes")
     if not isinstance(axes_raw, list) or not axes_raw:
@@ -355,8 +355,3 @@ def _strlist(key, raw):
     if not (isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
         raise ConfigError(f"{key}: expected a non-empty list of statistics such as {list(DEFAULT_STATISTICS)}")
     return v
-
-
-def sweep_axes(sweep: dict, channels, params: tuple[Param, ...]) -> tuple[Axis, ...]:
-    """The `Axis` objects of a resolved ``[sweep]`` section (params: the laws' parameters)."""
-    return tuple(check_axis(i, a, sweep["design"], None, channels, params) for i, a in enumerate(sweep["axes"]))

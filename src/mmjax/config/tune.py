@@ -26,7 +26,7 @@ DEFAULT_MODE = "reverse"  # of a `Problem` built by hand
 AUTO_FORWARD_MAX = 4
 
 # key -> (kind, default, choices); vectors are per channel
-_SCHEMA: dict[str, tuple] = {
+TUNE_SCHEMA: dict[str, tuple] = {
     "gains": ("list", None, None),  # default: the laws' `tune_default` (SMC + NDO: c1, k, L0)
     "per_channel": ("bool", True, None),
     "switching": ("str", "auto", TRAIN_SWITCHING),
@@ -87,10 +87,10 @@ def check_tune(raw, cfg, model, laws) -> dict:
         raise ConfigError(f"tune: expected a table, got {raw!r}")
     raw = dict(raw)
     for k in raw:
-        if k not in _SCHEMA:
-            raise ConfigError(f"tune.{k}: unknown key; allowed: {sorted(_SCHEMA)}")
+        if k not in TUNE_SCHEMA:
+            raise ConfigError(f"tune.{k}: unknown key; allowed: {sorted(TUNE_SCHEMA)}")
     out: dict[str, Any] = {}
-    for k, (kind, default, choices) in _SCHEMA.items():
+    for k, (kind, default, choices) in TUNE_SCHEMA.items():
         key = f"tune.{k}"
         v = raw.get(k, default)
         if kind == "list":

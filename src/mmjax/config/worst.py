@@ -41,7 +41,7 @@ WORST_SCHEMA: dict[str, tuple] = {
     "steps_per_call": (INT_POS, 10, None),
     "polish_learning_rate": (POS, 0.01, None),
     "switching": (STR, "auto", SEARCH_SWITCHING),
-    "mode": (STR, "auto", ("auto", "forward", "reverse")),  # auto: see jobs.worst.search_mode
+    "mode": (STR, "auto", ("auto", "forward", "reverse")),  # auto: see search.worst_case.search_mode
     "horizon": (POS, None, None),
     "transient": (NONNEG, None, None),
     "checkpoint_every": (SEGMENT, "auto", None),
@@ -86,8 +86,7 @@ def parse_target(key: str, text: str, channels, failure: str | None = None) -> t
 
 
 def _section(name: str, schema: dict, raw, model) -> dict:
-    if raw is None or raw == {}:
-        return {}
+    raw = {} if raw is None else raw
     if not isinstance(raw, dict):
         raise ConfigError(f"{name}: expected a table, got {raw!r}")
     for k in raw:
@@ -127,10 +126,8 @@ def _check_target(key, text, cfg, model):
 
 
 def check_worst(raw, cfg, model, laws=None) -> dict:
-    """Validate ``[worst]``; {} when absent (the worst-case job then uses the defaults)."""
+    """Validate ``[worst]``; returns the resolved section, the defaults when absent."""
     out = _section("worst", WORST_SCHEMA, raw, model)
-    if not out:
-        return {}
     _check_target("worst.metric", out["metric"], cfg, model)
     if out["corner_starts"] + out["sobol_starts"] > out["starts"]:
         raise ConfigError(f"worst.corner_starts + worst.sobol_starts must be <= worst.starts = {out['starts']}")
@@ -144,10 +141,8 @@ def check_worst(raw, cfg, model, laws=None) -> dict:
 
 
 def check_sensitivity(raw, cfg, model, laws=None) -> dict:
-    """Validate ``[sensitivity]``; {} when absent (the sensitivity job then uses the defaults)."""
+    """Validate ``[sensitivity]``; returns the resolved section, the defaults when absent."""
     out = _section("sensitivity", SENSITIVITY_SCHEMA, raw, model)
-    if not out:
-        return {}
     n = out["base_samples"]
     if n & (n - 1):
         raise ConfigError(f"sensitivity.base_samples: must be a power of 2 (Sobol sequence), got {n}")
@@ -158,11 +153,3 @@ def check_sensitivity(raw, cfg, model, laws=None) -> dict:
     for i, t in enumerate(out["gradient_metrics"]):
         _check_target(f"sensitivity.gradient_metrics[{i}]", t, cfg, model)
     return out
-
-
-def resolved(section: dict, schema: dict, name: str, cfg: dict, model) -> dict:
-    """A section with its defaults filled in when the config has none (the jobs' view of it)."""
-    if section:
-        return section
-    check = check_worst if name == "worst" else check_sensitivity
-    return check({k: v[1] for k, v in schema.items() if v[1] is not None}, cfg, model)

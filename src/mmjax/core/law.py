@@ -46,7 +46,7 @@ class Controller:
     condition holds (None: the law states none); condition: that condition in words.
     boundary: ``boundary(name, values) -> (..., n)``, the value of parameter `name` (one of
     `boundary_params`, in the order tuning prefers them) at which the margin is 0, the others fixed:
-    tuning keeps the condition by reparameterizing one tuned parameter (`mmjax.jobs.tune`).
+    tuning keeps the condition by reparameterizing one tuned parameter (`mmjax.search.tuning.parameterization`).
     tune_default: the parameters ``tune.gains`` means when it is not given (empty: every tunable one).
     smooth: the options for gradients (e.g. sign -> tanh), from the built ones; None: unchanged.
     """

@@ -27,7 +27,7 @@ import numpy as np
 
 from mmjax.analysis.sensitivity import column_names
 from mmjax.core.rollout import Scenario, rollout
-from mmjax.engine.runner import sharded_jit
+from mmjax.engine.rows import sharded_jit
 from mmjax.engine.sampling import sampler, scenario_of_draws
 from mmjax.engine.spec import RunSpec
 
@@ -67,7 +67,7 @@ def draw_ranges(spec: RunSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.nda
     """{draw name: (lo, hi, nominal)}, each of the draw's shape; nominal NaN where the nominal plant has
     no such value (frequencies, phases, step times)."""
     shapes = {k: v.shape for k, v in jax.eval_shape(lambda i: sampler(spec)(i)[1], jnp.int32(0)).items()}
-    unc = spec.config["uncertainty"]
+    unc = spec.config.uncertainty
     base = spec.scenario()
     n = spec.model.n
     out = {}
@@ -91,7 +91,7 @@ def draw_ranges(spec: RunSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.nda
             spread = np.asarray(unc[key], np.float64)
             r = (center - spread, center + spread, center)
         elif key == "tau_max":
-            tau = np.asarray(spec.config["simulation"]["tau_max"], np.float64)
+            tau = np.asarray(spec.config.simulation.tau_max, np.float64)
             rel = unc["tau_max_rel"]
             r = (tau * (1 - rel), tau * (1 + rel), tau)
         else:
@@ -152,7 +152,7 @@ def scenario_from_draws(spec: RunSpec, draws: dict, base: Scenario | None = None
     ``[uncertainty]``), traceable; missing keys keep the nominal scenario's values, the sensor-noise key
     is the run seed's."""
     base = spec.scenario() if base is None else base
-    return scenario_of_draws(spec.config["uncertainty"], spec.model, base, draws)
+    return scenario_of_draws(spec.config.uncertainty, spec.model, base, draws)
 
 
 # vmap axes of a point function's arguments (points, gains): per-row points, shared gains
@@ -166,7 +166,7 @@ def point_function(spec: RunSpec, box: UncertaintyBox, variant: str, on_trace=No
 
 
 def point_program(spec: RunSpec, box: UncertaintyBox, variant: str, on_trace=None):
-    """``(f, POINT_AXES)``: `point_function` not jitted (the form `mmjax.engine.runner.compile_chunk` takes)."""
+    """``(f, POINT_AXES)``: `point_function` not jitted (the form `mmjax.engine.compiled.compile_chunk` takes)."""
     system = spec.system(variant=variant)
     base = spec.scenario()
 

@@ -30,6 +30,7 @@ import hashlib
 import os
 import pickle
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 
 import jax
@@ -72,7 +73,7 @@ def fingerprint(obj) -> str:
         return f"{_name(type(obj))}({','.join(fingerprint(x) for x in obj)})"
     if isinstance(obj, (tuple, list)):
         return f"{type(obj).__name__}({','.join(fingerprint(x) for x in obj)})"
-    if isinstance(obj, dict):
+    if isinstance(obj, Mapping):  # a dict, or a frozen config's `Table`
         items = sorted((fingerprint(k), fingerprint(v)) for k, v in obj.items())
         return "dict(" + ",".join(f"{k}:{v}" for k, v in items) + ")"
     if callable(obj) and hasattr(obj, "__qualname__") and hasattr(obj, "__module__"):

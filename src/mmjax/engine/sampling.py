@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 
 import jax
 import jax.numpy as jnp
@@ -66,7 +67,7 @@ def _uniform(key, shape, lo, hi, dtype):
 
 
 def sample_scenario(
-    unc: dict, base: Scenario, model, tau_max, key, scales: UncertaintyScales | None = None
+    unc: Mapping, base: Scenario, model, tau_max, key, scales: UncertaintyScales | None = None
 ) -> tuple[Scenario, dict]:
     """Draw one sample's scenario around `base` (the nominal scenario).
 
@@ -85,7 +86,7 @@ def sample_scenario(
     return dataclasses.replace(scenario, noise_key=jax.random.key_data(fam("sensor"))), draws
 
 
-def draw_values(unc: dict, base: Scenario, model, tau_max, fam, sc: UncertaintyScales) -> dict:
+def draw_values(unc: Mapping, base: Scenario, model, tau_max, fam, sc: UncertaintyScales) -> dict:
     """The drawn quantities of one sample, name -> value (`fam(name)`: the key of each family)."""
     n = model.n
     dt = jnp.float64
@@ -154,7 +155,7 @@ def draw_disturbance(spec: dict, n: int, fam, sc: UncertaintyScales) -> dict:
     return draws
 
 
-def scenario_of_draws(unc: dict, model, base: Scenario, draws: dict, scales: UncertaintyScales | None = None
+def scenario_of_draws(unc: Mapping, model, base: Scenario, draws: dict, scales: UncertaintyScales | None = None
                       ) -> Scenario:  # fmt: skip
     """The scenario a draws dict describes (the keys `draw_values` returns; missing ones keep `base`'s
     values), traceable: the one place draws become a scenario, for the sampler, the uncertainty box,
@@ -215,8 +216,8 @@ def sampler(spec: RunSpec, scales: UncertaintyScales | None = None, seed=None):
     """
     base = spec.scenario()
     root = jax.random.key(spec.seed if seed is None else seed)
-    tau_max = jnp.asarray(spec.config["simulation"]["tau_max"], jnp.float64)
-    unc = spec.config["uncertainty"]
+    tau_max = jnp.asarray(spec.config.simulation.tau_max, jnp.float64)
+    unc = spec.config.uncertainty
 
     def one(i):
         return sample_scenario(unc, base, spec.model, tau_max, jax.random.fold_in(root, i), scales)

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax import config as config_lib
+from mmjax.config import Config, VariantSection
 from mmjax.core import baselines  # noqa: F401  (registers the shipped baseline laws)
 from mmjax.core.disturbance import Disturbance
 from mmjax.core.law import CONTROLLERS, OBSERVERS, Controller, Observer, get_controller, get_observer
@@ -36,17 +37,20 @@ from mmjax.domain.params import LawContext, Param, resolve_values
 
 
 def validate(raw: Mapping | None = None) -> dict:
-    """Validate a raw config against the registered models and laws (`mmjax.config.validate`)."""
+    """Validate a raw config against the registered models and laws (`mmjax.config.validate`); a `Config`
+    (e.g. one read back from a results file) is validated as its plain tables."""
+    if isinstance(raw, Config):
+        raw = raw.to_dict()
     return config_lib.validate(raw, MODELS, CONTROLLERS, OBSERVERS)
 
 
-def configured_laws(cfg: Mapping) -> tuple[Controller, Observer]:
-    """The controller (with its options) and observer of a validated config, also one of a results
-    file written before laws were values (no ``controller.law``: the SMC with its ``switching``)."""
-    ctrl = cfg["controller"]
-    law = get_controller(ctrl.get("law", "smc"))
-    law = law.with_options(**{o.name: ctrl[o.name] for o in law.options if o.name in ctrl})
-    return law, get_observer(cfg["observer"]["kind"])
+def configured_laws(cfg: Config | VariantSection) -> tuple[Controller, Observer]:
+    """The controller (with its options) and observer of a config or of one of its ``[[mc.variants]]``,
+    also of a results file written before laws were values (no ``controller.law``: the SMC)."""
+    ctrl = cfg.controller
+    law = get_controller(ctrl.name)
+    law = law.with_options(**{o.name: ctrl.values[o.name] for o in law.options if o.name in ctrl.values})
+    return law, get_observer(cfg.observer.name)
 
 
 def current_config_json(config_json: str) -> str:
@@ -109,7 +113,7 @@ class RunSpec:
         observer of ``mc.observers``.
     """
 
-    config: dict
+    config: Config
     model: Model
     nominal: Any
     dt: float
@@ -127,30 +131,31 @@ class RunSpec:
     params: dict
 
     @classmethod
-    def from_config(cls, cfg: Mapping) -> RunSpec:
-        """From a validated config (see `validate`)."""
-        model = get_model(cfg["model"]["name"])
-        sim = cfg["simulation"]
-        unc = cfg.get("uncertainty") or {}
-        nominal = dataclasses.replace(model.nominal, **cfg["model"]["params"])
-        dt = sim["dt"]
+    def from_config(cls, cfg: Mapping | Config) -> RunSpec:
+        """From a validated config (see `validate`), plain or frozen (`mmjax.config.Config`)."""
+        cfg = Config.of(cfg)
+        model = get_model(cfg.model.name)
+        sim = cfg.simulation
+        unc = cfg.uncertainty
+        nominal = dataclasses.replace(model.nominal, **cfg.model.params)
+        dt = sim.dt
         law, observer = configured_laws(cfg)
         spec = cls(
-            config=dict(cfg),
+            config=cfg,
             model=model,
             nominal=nominal,
             dt=dt,
-            n_steps=config_lib.step_count(sim["horizon"], dt, "simulation.horizon"),
-            transient_steps=config_lib.window_steps(sim["transient"], dt),
-            record_every=cfg["output"]["record_every"],
-            control_every=sim["control_period"],
+            n_steps=config_lib.step_count(sim.horizon, dt, "simulation.horizon"),
+            transient_steps=config_lib.window_steps(sim.transient, dt),
+            record_every=cfg.output.record_every,
+            control_every=sim.control_period,
             controller=law,
             observer=observer,
-            mode=TimingMode(sim["mode"]),
-            reference=ReferenceKind(cfg["reference"]["kind"]),
+            mode=TimingMode(sim.mode),
+            reference=ReferenceKind(cfg.reference.kind),
             variants=(),
             friction="viscous" in unc or "coulomb" in unc,
-            dtype=sim["dtype"],
+            dtype=sim.dtype,
             params={},
         )
         object.__setattr__(spec, "params", spec.resolve_params(spec.law_values))
@@ -159,18 +164,18 @@ class RunSpec:
 
     def resolve_variants(self) -> tuple[Variant, ...]:
         """The run's variants (see `Variant`) from ``[[mc.variants]]`` or ``mc.observers``."""
-        mc = self.config["mc"]
-        if not mc.get("variants"):
+        mc = self.config.mc
+        if not mc.variants:
             return tuple(Variant(o, variant_label(o), self.controller, get_observer(o), self.params)
-                         for o in mc["observers"])  # fmt: skip
+                         for o in mc.observers)  # fmt: skip
         out = []
-        for v in mc["variants"]:
+        for v in mc.variants:
             law, obs = configured_laws(v)
-            given = {**v["controller"], **v["observer"]}
+            given = {**v.controller.values, **v.observer.values}
             values = {p.name: given.get(p.name) for p in law.params + obs.params}
             resolved = resolve_values(law.params + obs.params, values, self.law_context)
             params = {k: jnp.asarray(x, jnp.float64) for k, x in resolved.items()}
-            out.append(Variant(v["name"], v["label"], law, obs, params))
+            out.append(Variant(v.name, v.label, law, obs, params))
         return tuple(out)
 
     def variant(self, name: str) -> Variant:
@@ -180,7 +185,7 @@ class RunSpec:
         for v in self.variants:
             if v.name == name:
                 return v
-        if name in OBSERVERS and (not self.config["mc"].get("variants") or name == self.observer.name):
+        if name in OBSERVERS and (not self.config.mc.variants or name == self.observer.name):
             obs = get_observer(name)
             own = {p.name: None if p.derived else p.default for p in obs.params if p.name not in self.params}
             extra = resolve_values(tuple(p for p in obs.params if p.name in own), own, self.law_context)
@@ -194,18 +199,18 @@ class RunSpec:
 
     @property
     def name(self) -> str:
-        return self.config["run"]["name"]
+        return self.config.run.name
 
     @property
     def seed(self) -> int:
-        return self.config["run"]["seed"]
+        return self.config.run.seed
 
     @property
     def law_params(self) -> tuple[Param, ...]:
         """The declared parameters of the configured controller and observer, the controller's first,
         then those of the other observers of ``mc.observers`` (at their defaults)."""
         out = list(self.controller.params + self.observer.params)
-        for v in [] if self.config["mc"].get("variants") else self.config["mc"]["observers"]:
+        for v in () if self.config.mc.variants else self.config.mc.observers:
             out += [p for p in get_observer(v).params if p.name not in {q.name for q in out}]
         return tuple(out)
 
@@ -213,14 +218,13 @@ class RunSpec:
     def law_values(self) -> dict:
         """The configured values of `law_params` (lists, floats, or None for a derived default); a
         variant's own observer parameters at their defaults."""
-        sections = (self.config["controller"], self.config["observer"])
-        given = {k: v for s in sections for k, v in s.items()}
+        given = {**self.config.controller.values, **self.config.observer.values}
         return {p.name: given.get(p.name, None if p.derived else p.default) for p in self.law_params}
 
     @property
     def law_context(self) -> LawContext:
         """What derived defaults read: n and M̂(q0) of the nominal model at ``initial.q`` (host floats)."""
-        q0 = _vec(self.config["initial"]["q"])
+        q0 = _vec(self.config.initial.q)
         return LawContext(self.model.n, np.asarray(self.model.mass_matrix(self.nominal, q0)))
 
     def resolve_params(self, values: Mapping) -> dict:
@@ -245,7 +249,7 @@ class RunSpec:
     ) -> System:
         """Static structure; variant (a name of `variants`: its controller and observer), controller (a
         law value), horizon and transient (s) override the configured ones."""
-        sim = self.config["simulation"]
+        sim = self.config.simulation
         n_steps = self.n_steps if horizon is None else config_lib.step_count(horizon, self.dt, "horizon")
         transient_steps = self.transient_steps if transient is None else config_lib.window_steps(transient, self.dt)
         return System(
@@ -258,42 +262,42 @@ class RunSpec:
             n_steps=n_steps,
             control_every=self.control_every,
             transient_steps=transient_steps,
-            settle_tol=sim["settle_tol"],
-            q_bound=sim["q_bound"],
-            qd_bound=sim["qd_bound"],
+            settle_tol=sim.settle_tol,
+            q_bound=sim.q_bound,
+            qd_bound=sim.qd_bound,
             friction=self.friction,
             dtype=self.dtype,
         )
 
     def reference_params(self):
         """The reference's parameter pytree (`SineReference`, or `PathReference` for kind = "path")."""
-        r = self.config["reference"]
-        sines = [_vec(r[k]) for k in ("amplitude", "frequency", "phase", "offset")]
+        r = self.config.reference
+        sines = [_vec(x) for x in (r.amplitude, r.frequency, r.phase, r.offset)]
         if self.reference == ReferenceKind.PATH:
             return PathReference(
-                r["path"], _vec(r["speed"]), _vec(r["size"]), _vec(r["heading"]), _vec(r["ramp"]),
+                r.path, _vec(r.speed), _vec(r.size), _vec(r.heading), _vec(r.ramp),
                 _vec(self.model.base_map(self.nominal)), *sines,
             )  # fmt: skip
         return SineReference(*sines)
 
     def initial_pose(self, reference) -> jnp.ndarray:
         """(n_pose,): ``initial.pose`` if given, else where a path starts, else the model's initial pose."""
-        if self.config["initial"]["pose"] is not None:
-            return _vec(self.config["initial"]["pose"])
+        if self.config.initial.pose is not None:
+            return _vec(self.config.initial.pose)
         if isinstance(reference, PathReference):
             return start_pose(reference)
         return _vec(self.model.initial_pose).reshape(self.model.n_pose)
 
     def disturbance(self) -> Disturbance:
         """The configured ``[disturbance]``: bias + one sine per channel."""
-        d = self.config["disturbance"]
+        d = self.config.disturbance
         n = self.model.n
-        col = lambda k: _vec(d[k]).reshape(n, 1)  # noqa: E731
+        col = lambda x: _vec(x).reshape(n, 1)  # noqa: E731
         return Disturbance(
-            bias=_vec(d["bias"]),
-            sine_amplitude=col("sine_amplitude"),
-            sine_frequency=col("sine_frequency"),
-            sine_phase=col("sine_phase"),
+            bias=_vec(d.bias),
+            sine_amplitude=col(d.sine_amplitude),
+            sine_frequency=col(d.sine_frequency),
+            sine_phase=col(d.sine_phase),
             step_time=jnp.zeros((n, 0)),
             step_height=jnp.zeros((n, 0)),
         )
@@ -306,7 +310,7 @@ class RunSpec:
             viscous=zeros,
             coulomb=zeros,
             disturbance=self.disturbance(),
-            tau_max=_vec(self.config["simulation"]["tau_max"]),
+            tau_max=_vec(self.config.simulation.tau_max),
             q_noise=zeros,
             qd_noise=zeros,
         )
@@ -315,8 +319,8 @@ class RunSpec:
             plant=plant,
             nominal=self.nominal,
             reference=reference,
-            q0=_vec(self.config["initial"]["q"]),
-            qd0=_vec(self.config["initial"]["qd"]),
+            q0=_vec(self.config.initial.q),
+            qd0=_vec(self.config.initial.qd),
             pose0=self.initial_pose(reference),
             noise_key=jax.random.key_data(jax.random.key(self.seed)),
         )

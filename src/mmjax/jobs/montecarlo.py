@@ -1,7 +1,7 @@
 """The Monte Carlo job: thousands of perturbed plants and disturbances, chunked and resumable.
 
 Sample i draws from ``fold_in(key(run.seed), i)`` (`mmjax.engine.sampling`);
-the batch runner (`mmjax.engine.runner`) evaluates the samples in fixed
+the batch runner (`mmjax.engine.batch`) evaluates the samples in fixed
 chunks for every observer variant of ``mc.observers``, journals them under
 ``mc.chunks/`` and assembles ``mc.h5`` (`mmjax.store.montecarlo`).
 ``shard = (rank, world)`` (or ``"auto"``: from Slurm, a Kubernetes indexed Job or
@@ -21,62 +21,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mmjax.config import from_json, to_json, variant_names
+from mmjax.config import from_json
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import ChannelInfo
+from mmjax.engine.batch import Progress, RunStats, assemble_journal, group_of, run_journaled, schema_by_tracing
+from mmjax.engine.chunks import layout_record, mc_layout
+from mmjax.engine.compiled import chunk_request, compile_chunks
 from mmjax.engine.journal import ChunkJournal
-from mmjax.engine.runner import (
-    ChunkLayout,
-    CompiledChunk,
-    Progress,
-    RunStats,
-    assemble_journal,
-    compile_chunk,
-    compile_chunks,
-    group_of,
-    layout_for,
-    layout_record,
-    mc_arguments,
-    output_folder,
-    row_function,
-    row_program,
-    run_folder,
-    run_journaled,
-    schema_by_tracing,
-)
+from mmjax.engine.output import output_folder, run_folder
+from mmjax.engine.rows import mc_arguments, row_function
 from mmjax.engine.sampling import draw_samples
 from mmjax.engine.shards import resolve_shard
 from mmjax.engine.spec import RunSpec
 from mmjax.jobs.repair import repair_journal
 from mmjax.runtime import provenance
 from mmjax.store.montecarlo import read_mc, write_mc_file
-
-
-def structure_key(spec: RunSpec, variant: str) -> tuple:
-    """What a compiled Monte Carlo chunk depends on: the config but its name and ``[mc]`` (sample count, chunk
-    size and failure spec do not enter the row function; the call's rows are in the compile key's shapes,
-    the observer is `variant`), and the model object (a model registered again under the same name is
-    another model)."""
-    cfg = {**spec.config, "run": {"seed": spec.seed}, "mc": None}
-    return "mc", variant, to_json(cfg), spec.model
-
-
-def mc_layout(spec: RunSpec) -> ChunkLayout:
-    """The chunk layout of the Monte Carlo run of `spec` on this process's devices."""
-    return layout_for(spec.config["mc"]["samples"], spec.config["mc"]["chunk_size"], spec.n_steps)
-
-
-def chunk_request(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple:
-    """What `compile_chunk` needs for one observer variant's chunk function: (key, build, example args)."""
-    layout = mc_layout(spec)
-    rows = np.arange(chunk_rows or layout.call_rows)
-    return (structure_key(spec, variant), lambda on_trace: row_program(spec, variant, on_trace=on_trace),
-            mc_arguments(spec, rows, variant=variant))  # fmt: skip
-
-
-def chunk_function(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple[CompiledChunk, bool]:
-    """The compiled chunk function of one observer variant: ``f(samples, seed, gains, scales)``."""
-    return compile_chunk(*chunk_request(spec, variant, chunk_rows))
 
 
 def run_monte_carlo(
@@ -96,15 +55,15 @@ def run_monte_carlo(
     """
     shard = resolve_shard(shard)
     cfg = spec.config
-    with run_folder(output_folder(spec, out_dir), "mc.h5", to_json(cfg), overwrite, shared=shard[1] > 1) as out:
+    with run_folder(output_folder(spec, out_dir), "mc.h5", cfg.json, overwrite, shared=shard[1] > 1) as out:
         return _run(spec, out, shard, progress, max_chunks, overwrite)
 
 
 def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> RunStats:
     cfg = spec.config
-    n = cfg["mc"]["samples"]
+    n = cfg.mc.samples
     layout = mc_layout(spec)
-    journal = ChunkJournal(out / "mc.chunks", to_json(cfg), layout_record(layout), overwrite)
+    journal = ChunkJournal(out / "mc.chunks", cfg.json, layout_record(layout), overwrite)
     repair_journal(journal, spec, layout.rows, layout.chunk_size)  # chunks that mmjax 0.1.0 left
     prov = provenance(spec.seed)
     channels = ChannelInfo.of(spec.model)
@@ -151,10 +110,10 @@ def assemble_monte_carlo(folder, allow_partial: bool = False) -> RunStats:
     meta = folder / "mc.chunks" / "meta.json"
     if not meta.exists():
         raise ValueError(f"{folder}: no Monte Carlo journal there ({meta} is missing)")
-    cfg = validate(from_json(json.loads(meta.read_text())["config"]))
-    spec = RunSpec.from_config(cfg)
+    spec = RunSpec.from_config(validate(from_json(json.loads(meta.read_text())["config"])))
+    cfg = spec.config
     layout = mc_layout(spec)
-    journal = ChunkJournal(folder / "mc.chunks", to_json(cfg), layout_record(layout))
+    journal = ChunkJournal(folder / "mc.chunks", cfg.json, layout_record(layout))
     repair_journal(journal, spec, layout.rows, layout.chunk_size)
     missing = sorted(set(range(layout.n_chunks)) - journal.done())
     if missing and not allow_partial:
@@ -196,7 +155,7 @@ def replay_sample(path, sample: int, variant: str | None = None) -> Replay:
     n = data.n_samples
     if not 0 <= sample < n:
         raise ValueError(f"--sample: must be in [0, {n}), got {sample}")
-    variants = variant_names(data.cfg)
+    variants = data.cfg.variant_names
     variant = variant or variants[0]
     if variant not in variants:
         raise ValueError(f"--variant: {variant!r} not in this run; allowed: {variants}")

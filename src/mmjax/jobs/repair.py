@@ -18,8 +18,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from mmjax.engine.batch import group_of
 from mmjax.engine.journal import ChunkJournal
-from mmjax.engine.runner import group_of
 from mmjax.engine.sampling import draw_samples
 from mmjax.engine.spec import RunSpec, validate
 from mmjax.runtime import VERSION, now

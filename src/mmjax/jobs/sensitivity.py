@@ -12,7 +12,7 @@ From a config (`run_sensitivity`):
 3. exact local sensitivities: ∂target/∂p of every target of ``sensitivity.gradient_metrics`` with
    respect to every physical parameter of the true plant (and the payload), for the first
    ``gradient_samples`` design points, in one batched forward-mode pass (``jax.jacfwd`` under
-   ``vmap``), with the search's smoothing of ``sign`` (as tuning).
+   ``vmap``), with the search's smoothing of ``sign`` (as tuning; `mmjax.search.local_gradients`).
 
 Both write ``sensitivity.h5`` atomically (`mmjax.store.sensitivity`).
 """
@@ -29,28 +29,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax.analysis.sensitivity import correlations, draw_columns, metric_columns, sobol_design, sobol_indices
-from mmjax.config import to_json, variant_names
-from mmjax.config.worst import SENSITIVITY_SCHEMA, resolved
-from mmjax.core.law import gradient_law
-from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import PER_CHANNEL_METRICS, ChannelInfo
-from mmjax.engine.box import UncertaintyBox, point_function, point_program, scenario_from_draws
+from mmjax.engine.batch import Progress, RunStats, group_of, run_journaled, schema_by_tracing
+from mmjax.engine.box import UncertaintyBox, point_function, point_program
+from mmjax.engine.chunks import layout_for, layout_record
+from mmjax.engine.compiled import compile_chunk
 from mmjax.engine.journal import ChunkJournal
-from mmjax.engine.runner import (
-    Progress,
-    RunStats,
-    compile_chunk,
-    group_of,
-    layout_for,
-    layout_record,
-    output_folder,
-    run_folder,
-    run_journaled,
-    schema_by_tracing,
-)
+from mmjax.engine.output import output_folder, run_folder
 from mmjax.engine.spec import RunSpec, validate
-from mmjax.jobs.worst import Target
 from mmjax.runtime import provenance
+from mmjax.search.local_gradients import gradient_function, gradient_parameters
+from mmjax.search.worst_case import Target
 from mmjax.store.files import rows_from_chunks
 from mmjax.store.montecarlo import read_mc
 from mmjax.store.sensitivity import write_sensitivity_file
@@ -79,37 +68,6 @@ def _outputs(metrics: dict, channels, targets) -> tuple[list[str], np.ndarray]:
     return names, Y
 
 
-def gradient_parameters(spec: RunSpec, box: UncertaintyBox) -> list[str]:
-    """The quantities the local sensitivities are taken against: every physical parameter of the true plant
-    (``param_<name>``) and the payload when the box has one."""
-    return [f"param_{n}" for n in spec.model.param_names()] + (["payload"] if "payload" in box.fixed else [])
-
-
-def gradient_function(spec: RunSpec, box: UncertaintyBox, targets: list[Target], section: dict):
-    """jitted ``(points (G, d)) -> (at (G, p), values (G, m), jacobian (G, m, p))``: each target and its exact
-    gradient with respect to `gradient_parameters` at each box point (smoothed law, full horizon)."""
-    system = spec.system(controller=gradient_law(spec.controller, section["switching"]))
-    base = spec.scenario()
-    names = gradient_parameters(spec, box)
-    gains = spec.params
-
-    def at(x):
-        draws = box.draws(x)
-        return jnp.stack([jnp.asarray(draws.get(n, getattr(spec.nominal, n[6:]) if n.startswith("param_") else 0.0),
-                                      jnp.float64) for n in names]), draws  # fmt: skip
-
-    def f(p, draws):
-        draws = {**draws, **{n: p[i] for i, n in enumerate(names)}}
-        m = rollout(system, scenario_from_draws(spec, draws, base), gains).metrics  # forward mode: no checkpoints
-        return jnp.stack([t.value(m) for t in targets])
-
-    def one(x):
-        p, draws = at(x)
-        return p, f(p, draws), jax.jacfwd(f)(p, draws)
-
-    return jax.jit(jax.vmap(one)), jax.jit(lambda x, p: f(p, at(x)[1]))
-
-
 @dataclasses.dataclass
 class SensitivityRun:
     """The results file, whether it is complete, and what the runner did (design rows) and seconds."""
@@ -123,28 +81,27 @@ class SensitivityRun:
 def run_sensitivity(spec: RunSpec, out_dir=None, progress: bool | None = None, overwrite: bool = False,
                     max_chunks: int | None = None) -> SensitivityRun:  # fmt: skip
     """Sobol design through the batch runner, Sobol indices, correlations and local gradients -> sensitivity.h5."""
-    section = resolved(spec.config.get("sensitivity") or {}, SENSITIVITY_SCHEMA, "sensitivity", spec.config,
-                       spec.model)  # fmt: skip
+    section = spec.config.sensitivity
     channels = ChannelInfo.of(spec.model)
-    failure = spec.config["mc"]["failure"]
-    targets = expand_targets(section["metrics"], channels.names, failure)
-    grad_targets = expand_targets(section["gradient_metrics"], channels.names, failure)
+    failure = spec.config.mc.failure
+    targets = expand_targets(section.metrics, channels.names, failure)
+    grad_targets = expand_targets(section.gradient_metrics, channels.names, failure)
     box = UncertaintyBox.of(spec)
     if box.d == 0:
         raise ValueError("sensitivity: the [uncertainty] box is a point; give uncertainty ranges")
-    with run_folder(output_folder(spec, out_dir), "sensitivity.h5", to_json(spec.config), overwrite) as out:
+    with run_folder(output_folder(spec, out_dir), "sensitivity.h5", spec.config.json, overwrite) as out:
         return _run(spec, section, targets, grad_targets, box, channels, out, progress, overwrite, max_chunks)
 
 
 def _run(spec, section, targets, grad_targets, box, channels, out, progress, overwrite, max_chunks):
     cfg = spec.config
-    N, d = section["base_samples"], box.d
+    N, d = section.base_samples, box.d
     design = sobol_design(box.names, box.lo, box.hi, N, spec.seed)
-    layout = layout_for(len(design), cfg["mc"]["chunk_size"])
-    journal = ChunkJournal(out / "sensitivity.chunks", to_json(cfg), layout_record(layout), overwrite)
+    layout = layout_for(len(design), cfg.mc.chunk_size)
+    journal = ChunkJournal(out / "sensitivity.chunks", cfg.json, layout_record(layout), overwrite)
     variant = spec.observer.name
     gains = spec.params
-    key = ("box", variant, to_json(cfg), spec.model, box.names)
+    key = ("box", variant, cfg.json, spec.model, box.names)
     example = (design[layout.call([0])], gains)
 
     def compile_functions():
@@ -173,17 +130,17 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
     sobol = {}
     for t in targets:
         sobol[t.text] = sobol_indices(box.names, box.lo, box.hi, np.asarray(t.value(metrics), np.float64),
-                                      section["resamples"], section["confidence"], spec.seed)  # fmt: skip
+                                      section.resamples, section.confidence, spec.seed)  # fmt: skip
     # the A and B rows of every block of the design (SALib's layout without second order: A, AB_1..AB_d, B)
     block = np.arange(len(design)) % (d + 2)
     rows = (block == 0) | (block == d + 1)
     out_names, Y = _outputs({k: v[rows] for k, v in metrics.items()}, channels.names, targets)
-    corr = correlations(design[rows], Y, box.names, out_names, section["resamples"], section["confidence"],
+    corr = correlations(design[rows], Y, box.names, out_names, section.resamples, section.confidence,
                         spec.seed)  # fmt: skip
     t_analysis = time.perf_counter() - t0
     grads = None
     t_grad = 0.0
-    G = min(section["gradient_samples"], N)
+    G = min(section.gradient_samples, N)
     if G:
         fn, _ = gradient_function(spec, box, grad_targets, section)
         t = time.perf_counter()
@@ -200,15 +157,14 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
     return SensitivityRun(path, True, stats, seconds)
 
 
-def sensitivity_from_mc(mc_path, out_dir=None, overwrite: bool = False, variant: str | None = None,
-                        section: dict | None = None) -> SensitivityRun:  # fmt: skip
+def sensitivity_from_mc(mc_path, out_dir=None, overwrite: bool = False, variant: str | None = None) -> SensitivityRun:
     """Correlations (Pearson, Spearman, PRCC, SRC with bootstrap intervals) of a Monte Carlo file's metrics
     against its draws -> ``sensitivity.h5`` (next to the Monte Carlo file unless `out_dir`)."""
     data = read_mc(mc_path)
-    cfg = validate(data.cfg)
-    spec = RunSpec.from_config(cfg)
-    section = section or resolved(cfg.get("sensitivity") or {}, SENSITIVITY_SCHEMA, "sensitivity", cfg, spec.model)
-    variant = variant or variant_names(cfg)[0]
+    spec = RunSpec.from_config(validate(data.cfg))
+    cfg = spec.config
+    section = cfg.sensitivity
+    variant = variant or cfg.variant_names[0]
     if variant not in data.metrics:
         raise ValueError(f"--variant: {variant!r} not in {mc_path}; allowed: {list(data.metrics)}")
     rows = data.rows_done
@@ -217,12 +173,12 @@ def sensitivity_from_mc(mc_path, out_dir=None, overwrite: bool = False, variant:
     names, X = draw_columns({k: v[rows] for k, v in data.draws.items()})
     if not names:
         raise ValueError(f"{mc_path}: no sampled quantity varies; nothing to analyse")
-    targets = expand_targets(section["metrics"], data.channels.names, cfg["mc"]["failure"])
+    targets = expand_targets(section.metrics, data.channels.names, cfg.mc.failure)
     out_names, Y = _outputs({k: v[rows] for k, v in data.metrics[variant].items()}, data.channels.names, targets)
     folder = Path(out_dir) if out_dir is not None else Path(mc_path).parent
     t0 = time.perf_counter()
-    with run_folder(folder, "sensitivity.h5", to_json(cfg), overwrite) as out:
-        corr = correlations(X, Y, names, out_names, section["resamples"], section["confidence"], spec.seed)
+    with run_folder(folder, "sensitivity.h5", cfg.json, overwrite) as out:
+        corr = correlations(X, Y, names, out_names, section.resamples, section.confidence, spec.seed)
         seconds = {"analysis": time.perf_counter() - t0}
         path = write_sensitivity_file(out / "sensitivity.h5", cfg, provenance(spec.seed), data.channels,
                                       source=str(mc_path), corr=corr, data=(X, Y), seconds=seconds,
@@ -230,5 +186,4 @@ def sensitivity_from_mc(mc_path, out_dir=None, overwrite: bool = False, variant:
     return SensitivityRun(path, True, RunStats(path, True), seconds)
 
 
-__all__ = ["SensitivityRun", "expand_targets", "gradient_function", "gradient_parameters",
-           "run_sensitivity", "sensitivity_from_mc"]  # fmt: skip
+__all__ = ["SensitivityRun", "expand_targets", "run_sensitivity", "sensitivity_from_mc"]

@@ -14,11 +14,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mmjax.config import to_json
 from mmjax.core.observer import NO_OBSERVER
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import ChannelInfo
-from mmjax.engine.runner import output_folder, run_folder
+from mmjax.engine.output import output_folder, run_folder
 from mmjax.engine.spec import RunSpec
 from mmjax.runtime import provenance
 from mmjax.store.simulation import write_simulation
@@ -38,10 +37,10 @@ class SimulationRun:
 def variants(spec: RunSpec) -> list[str]:
     """The ``[[mc.variants]]`` of the config; else the configured observer, and ``none`` beside it when
     ``output.compare_without_observer``."""
-    if spec.config["mc"].get("variants"):
+    if spec.config.mc.variants:
         return [v.name for v in spec.variants]
     out = [spec.observer.name]
-    if spec.config["output"]["compare_without_observer"] and NO_OBSERVER.name not in out:
+    if spec.config.output.compare_without_observer and NO_OBSERVER.name not in out:
         out.append(NO_OBSERVER.name)
     return out
 
@@ -53,7 +52,7 @@ def run_simulation(spec: RunSpec, out_dir=None, write: bool = True, overwrite: b
     """
     if not write:
         return _simulate(spec, None)
-    with run_folder(output_folder(spec, out_dir), "simulate.h5", to_json(spec.config), overwrite) as out:
+    with run_folder(output_folder(spec, out_dir), "simulate.h5", spec.config.json, overwrite) as out:
         return _simulate(spec, out)
 
 

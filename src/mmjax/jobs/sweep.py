@@ -28,26 +28,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mmjax.config import ConfigError, to_json
+from mmjax.config import ConfigError
 from mmjax.config.design import SweepDesign, make_design
 from mmjax.config.design import point_tables as design_tables
 from mmjax.domain.catalog import SCALE_NAMES, ChannelInfo
+from mmjax.engine.batch import Progress, RunStats, run_journaled, schema_by_tracing
+from mmjax.engine.chunks import ChunkLayout, layout_for, layout_record
+from mmjax.engine.compiled import compile_chunk, compile_chunks
 from mmjax.engine.journal import ChunkJournal
-from mmjax.engine.runner import (
-    ChunkLayout,
-    Progress,
-    RunStats,
-    compile_chunk,
-    compile_chunks,
-    layout_for,
-    layout_record,
-    output_folder,
-    row_function,
-    row_program,
-    run_folder,
-    run_journaled,
-    schema_by_tracing,
-)
+from mmjax.engine.output import output_folder, run_folder
+from mmjax.engine.rows import row_function, row_program
 from mmjax.engine.sampling import UncertaintyScales
 from mmjax.engine.spec import RunSpec
 from mmjax.runtime import provenance
@@ -88,7 +78,7 @@ class SweepPlan:
 
     @property
     def n_samples(self) -> int:
-        return self.spec.config["mc"]["samples"]
+        return self.spec.config.mc.samples
 
     @property
     def batched(self) -> frozenset:
@@ -118,26 +108,26 @@ class SweepPlan:
 
     def journal_json(self) -> str:
         """What the chunk journal belongs to: the config and the design points it resolves to."""
-        return json.dumps({"config": to_json(self.spec.config), "design": self.design.values.tolist(),
+        return json.dumps({"config": self.spec.config.json, "design": self.design.values.tolist(),
                            "seeds": self.seeds.tolist()})  # fmt: skip
 
     def structure_key(self, variant: str) -> tuple:
         """What a compiled chunk depends on: the config but the design, names and counts, which gains
         vary between points, and the model object."""
-        cfg = {**self.spec.config, "sweep": None, "run": {"seed": self.spec.seed}, "mc": None}
-        return "sweep", to_json(cfg), variant, self.layout.chunk_size, tuple(sorted(self.batched)), self.spec.model
+        return ("sweep", self.spec.config.key_without("sweep", "mc"), variant, self.layout.chunk_size,
+                tuple(sorted(self.batched)), self.spec.model)
 
 
 def make_sweep_plan(spec: RunSpec) -> SweepPlan:
     """From the run spec of a config with a ``[sweep]`` section."""
     cfg = spec.config
-    if not cfg.get("sweep"):
+    if cfg.sweep is None:
         raise ConfigError("sweep: this config has no [sweep] section (a sweep needs [[sweep.axes]]; "
                           "see sweeps/sweep_*.toml)")  # fmt: skip
-    design = make_design(cfg["sweep"], spec.model.channels, spec.law_params)
+    design = make_design(cfg.sweep, spec.model.channels, spec.law_params)
     tables = point_tables(spec, design.axes, design.values)
-    seeds = point_seeds(spec.seed, design.n_points, cfg["sweep"]["common_random_numbers"])
-    layout = layout_for(design.n_points * cfg["mc"]["samples"], cfg["mc"]["chunk_size"])
+    seeds = point_seeds(spec.seed, design.n_points, cfg.sweep.common_random_numbers)
+    layout = layout_for(design.n_points * cfg.mc.samples, cfg.mc.chunk_size)
     return SweepPlan(spec, design, tables, seeds, layout)
 
 
@@ -161,7 +151,7 @@ def run_sweep(plan: SweepPlan, out_dir=None, progress: bool | None = None, max_c
     replace results of another config in that folder (else they are refused).
     """
     spec = plan.spec
-    with run_folder(output_folder(spec, out_dir), "sweep.h5", to_json(spec.config), overwrite) as out:
+    with run_folder(output_folder(spec, out_dir), "sweep.h5", spec.config.json, overwrite) as out:
         journal = ChunkJournal(out / "sweep.chunks", plan.journal_json(), layout_record(plan.layout), overwrite)
         prov = provenance(spec.seed)
         channels = ChannelInfo.of(spec.model)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.colors import LogNorm, Normalize
+from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.transforms import offset_copy
@@ -163,6 +164,21 @@ def _mesh(coord, n=240):
     return g, coord.from_plot(g)
 
 
+def _resolve(data: SweepData, statistic: str, x: str, y: str):
+    """(statistic, x axis, y axis) of a heatmap, checked (ValueError naming the argument and what is allowed)."""
+    keys = [a.key for a in data.design.axes]
+    for which, k in (("x", x), ("y", y)):
+        if k not in keys:
+            raise ValueError(f"{which}: no axis {k!r} in this sweep; allowed: {keys}")
+    if x == y:
+        raise ValueError(f"y: x and y must be different axes; allowed: {[k for k in keys if k != x]}")
+    try:
+        st = Statistic.parse(statistic, data.channels)
+    except ValueError as e:
+        raise ValueError(f"statistic: {e}") from None
+    return st, data.design.axes[keys.index(x)], data.design.axes[keys.index(y)]
+
+
 def heatmap(
     data: SweepData | str | Path,
     statistic: str,
@@ -173,7 +189,18 @@ def heatmap(
     fixed: dict | None = None,
     path=None,
 ) -> Path:
-    """A heatmap of `statistic` over axes `x` and `y` (axis keys), one panel per variant.
+    """The figure of `heatmap_figure` saved as ``heatmap_<statistic>_<x>_<y>.png`` in `out_dir` (or at
+    `path`). Returns the PNG path."""
+    data = as_sweep(data, per_sample=False)
+    fig = heatmap_figure(data, statistic, x, y, variants, fixed)
+    st = Statistic.parse(statistic, data.channels)
+    return save_figure(fig, figure_path(out_dir, path, f"heatmap_{st.slug}_{x}_{y}.png"), tight=False)
+
+
+def heatmap_figure(data: SweepData | str | Path, statistic: str, x: str, y: str, variants=None,
+                   fixed: dict | None = None) -> Figure:  # fmt: skip
+    """A heatmap of `statistic` over axes `x` and `y` (axis keys), one panel per variant (`draw_heatmap`),
+    with the title and the conditions at its foot; a `matplotlib.figure.Figure`, not saved.
 
     A grid is drawn as evenly spaced cells labelled with the axis values, each
     holding its value; the other grid axes are held at each variant's best point
@@ -182,27 +209,54 @@ def heatmap(
     drawn where it falls on the axes (else a note says how far it is), points
     that break it are hatched (grid) or crossed, the best point (configured
     ``sweep.statistic``, stable points only) is starred and the config's own
-    point circled. Returns the PNG path.
+    point circled.
     """
     data = as_sweep(data, per_sample=False)
-    d = data.design
-    keys = [a.key for a in d.axes]
-    for k in (x, y):
-        if k not in keys:
-            raise ValueError(f"heatmap: no axis {k!r} in this sweep; axes: {keys}")
-    if x == y:
-        raise ValueError("heatmap: x and y must be different axes")
-    st = Statistic.parse(statistic, data.channels)
+    st, ax_x, ax_y = _resolve(data, statistic, x, y)
     variants = list(variants or data.variants)
-    jx, jy = keys.index(x), keys.index(y)
-    ax_x, ax_y = d.axes[jx], d.axes[jy]
-    grid = d.grid_shape is not None
-    cx_, cy_ = (_GridCoord(ax_x), _GridCoord(ax_y)) if grid else (_ValueCoord(ax_x), _ValueCoord(ax_y))
+    grid = data.design.grid_shape is not None
     n_col = len(variants)
     width = max(5.8 * n_col + 0.6, 7.0)
     fig = new_figure((width, 5.4))
-    axs = fig.subplots(1, n_col, squeeze=False)
-    axs = axs[0]
+    axs = fig.subplots(1, n_col, squeeze=False)[0]
+    notes = []
+    for col, v in enumerate(variants):
+        _draw_panel(axs[col], data, st, ax_x, ax_y, v, fixed, notes if col == 0 else None)
+    n = int(data.attrs["n_samples"])
+    interval = (
+        f"; {100 * data.cfg['mc']['confidence']:g} % Clopper–Pearson intervals in the cells"
+        if st.stat == "failure" and grid and len(ax_x.values) * len(ax_y.values) <= 64
+        else ""
+    )
+    title = f"{statistic_title(data, st)} over {ax_x.label} × {ax_y.label} ({n} samples per point{interval})"
+    fig.suptitle(textwrap.fill(title, int(width * 11)), fontsize=11)
+    foot = notes[:1] + [conditions_caption(data.cfg)]
+    text = "\n".join(textwrap.fill(x, int(width * 14)) for x in foot)
+    fig.text(0.5, 0.008, text, ha="center", va="bottom", fontsize=7.5, color="0.3")
+    fig.tight_layout(rect=(0, (0.02 + 0.028 * (text.count("\n") + 1)) * 5.4 / fig.get_figheight(), 1, 1))
+    return fig
+
+
+def draw_heatmap(ax, data: SweepData | str | Path, statistic: str, x: str, y: str, variant: str,
+                 fixed: dict | None = None):  # fmt: skip
+    """One panel of `heatmap_figure` (variant `variant`) drawn into the matplotlib Axes `ax`, its colour bar
+    beside it (taken from `ax`'s room) and the legend below it. Returns `ax`."""
+    data = as_sweep(data, per_sample=False)
+    st, ax_x, ax_y = _resolve(data, statistic, x, y)
+    _draw_panel(ax, data, st, ax_x, ax_y, variant, fixed, None)
+    return ax
+
+
+def _draw_panel(ax, data: SweepData, st: Statistic, ax_x: Axis, ax_y: Axis, v: str, fixed: dict | None,
+                notes: list | None) -> None:  # fmt: skip
+    """Draw variant `v`'s heatmap panel into `ax` (colour bar beside it, legend below it); append the note on
+    the stability boundary to `notes` unless None."""
+    d = data.design
+    keys = [a.key for a in d.axes]
+    x, y = ax_x.key, ax_y.key
+    jx, jy = keys.index(x), keys.index(y)
+    grid = d.grid_shape is not None
+    cx_, cy_ = (_GridCoord(ax_x), _GridCoord(ax_y)) if grid else (_ValueCoord(ax_x), _ValueCoord(ax_y))
     # the star marks the best point of the statistic shown (ties of a failure probability broken by the
     # configured statistic, or p95(rms_total_late))
     primary = st
@@ -218,124 +272,108 @@ def heatmap(
     spec_level = level if st.stat == "failure" else (
         spec.threshold if st.metric == spec.metric and st.channel == spec.channel else None)  # fmt: skip
     # one colour scale for all panels of a failure probability; own scales otherwise (values differ by decades)
-    notes = []
-    above = lambda ax: offset_copy(ax.transData, fig=fig, x=0, y=7 if grid else 0, units="points")  # noqa: E731
-    for col, v in enumerate(variants):
-        ax = axs[col]
-        spec_drawn = False
-        vals = data.values(st, v)
-        norm = _norm(st, vals[data.points_done])
-        prim = data.values(primary, v)
-        tb = data.values(tiebreak, v) if tiebreak else None
+    above = lambda ax: offset_copy(ax.transData, fig=ax.figure, x=0, y=7 if grid else 0, units="points")  # noqa: E731
+    spec_drawn = False
+    vals = data.values(st, v)
+    norm = _norm(st, vals[data.points_done])
+    prim = data.values(primary, v)
+    tb = data.values(tiebreak, v) if tiebreak else None
+    if grid:
+        sub, held = _slice(data, [jx, jy], fixed, v, st)  # (nx, ny) flat point indices
+        z = vals[sub].T  # (ny, nx)
+        nx, ny = sub.shape
+        xe, ye = np.arange(nx + 1) - 0.5, np.arange(ny + 1) - 0.5
+        mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(z), cmap=CMAP, norm=norm, shading="flat")
+        unstable = ~data.stable[sub].T
+        if unstable.any():
+            ax.pcolor(xe, ye, np.ma.masked_where(~unstable, np.ones_like(z)), hatch="///", alpha=0.0,
+                      shading="flat")  # fmt: skip
+        if z.size <= 196:
+            f = data.failure[v]
+            lo, hi = f["ci_low"][sub].T, f["ci_high"][sub].T
+            for (iy, ix), val in np.ndenumerate(z):
+                dark = np.isfinite(val) and norm(val) > 0.6
+                text = format_value(val)
+                if st.stat == "failure" and z.size <= 64:  # the Clopper–Pearson interval below the estimate
+                    text += f"\n{lo[iy, ix]:.2f}–{hi[iy, ix]:.2f}"
+                # below the cell centre, which is kept for the best / config markers
+                ax.annotate(text, (ix, iy), xytext=(0, -4), textcoords="offset points", ha="center",
+                            va="top", fontsize=6 if "\n" in text else 7, color="white" if dark else "black",
+                            linespacing=1.0)  # fmt: skip
+        if spec_level is not None and min(nx, ny) >= 2 and np.nanmin(z) < spec_level < np.nanmax(z):
+            ax.contour(np.arange(nx), np.arange(ny), np.ma.masked_invalid(z), levels=[spec_level],
+                       colors=SPEC_COLOR, linewidths=2.0)  # fmt: skip
+            spec_drawn = True
+        ib = best_over_gains(prim[sub].ravel(), (data.points_done & data.stable)[sub].ravel(), sub.shape,
+                             [ax_x.is_scale, ax_y.is_scale], None if tb is None else tb[sub].ravel())  # fmt: skip
+        best_xy, best_val = (None, None) if ib < 0 else (np.unravel_index(ib, sub.shape), prim[sub].ravel()[ib])
+        held_txt = held_text(held)
+    else:
+        held = {}
+        xv, yv = d.column(x), d.column(y)
+        good = data.points_done
+        mesh = ax.scatter(cx_.to_plot(xv[good]), cy_.to_plot(yv[good]), c=vals[good], cmap=CMAP, norm=norm,
+                          s=46, edgecolors="0.3", linewidths=0.5)  # fmt: skip
+        bad = good & ~data.stable
+        if bad.any():
+            ax.scatter(cx_.to_plot(xv[bad]), cy_.to_plot(yv[bad]), marker="x", color="k", s=30, lw=1.0)
+        ib = design_best(d.grid_shape, [a.is_scale for a in d.axes], prim, data.points_done & data.stable, tb)
+        best_xy = None if ib < 0 else (cx_.to_plot(xv[ib]), cy_.to_plot(yv[ib]))
+        best_val = None if ib < 0 else prim[ib]
+        held_txt = "the other axes vary from point to point" if len(d.axes) > 2 else ""
+    cx_.setup(ax, "x")
+    cy_.setup(ax, "y")
+    handles = []
+    px, vx = _mesh(cx_)
+    py, vy = _mesh(cy_)
+    m = stability_boundary_mesh(data, ax_x, ax_y, vx, vy, held)
+    if m is not None:
+        if np.sum(m < 0) >= 2 and np.sum(m > 0) >= 2:  # a boundary that shows, not one mesh corner
+            ax.contour(px, py, m, levels=[0.0], colors="k", linewidths=1.8, linestyles="--")
+            handles.append(Line2D([], [], color="k", ls="--", lw=1.8, label="h (c1 + k) = 1/4"))
+        elif notes is not None:
+            inside = m[m > 0]
+            notes.append(
+                "The stability boundary h (c1 + k) = 1/4 does not fall on these axes: "
+                f"h (c1 + k) ≥ {inside.min() + stability.BOUND:.3g} over the area shown."
+                if inside.size
+                else "Every point shown breaks h (c1 + k) > 1/4."
+            )
+    if (~data.stable).any():
         if grid:
-            sub, held = _slice(data, [jx, jy], fixed, v, st)  # (nx, ny) flat point indices
-            z = vals[sub].T  # (ny, nx)
-            nx, ny = sub.shape
-            xe, ye = np.arange(nx + 1) - 0.5, np.arange(ny + 1) - 0.5
-            mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(z), cmap=CMAP, norm=norm, shading="flat")
-            unstable = ~data.stable[sub].T
-            if unstable.any():
-                ax.pcolor(xe, ye, np.ma.masked_where(~unstable, np.ones_like(z)), hatch="///", alpha=0.0,
-                          shading="flat")  # fmt: skip
-            if z.size <= 196:
-                f = data.failure[v]
-                lo, hi = f["ci_low"][sub].T, f["ci_high"][sub].T
-                for (iy, ix), val in np.ndenumerate(z):
-                    dark = np.isfinite(val) and norm(val) > 0.6
-                    text = format_value(val)
-                    if st.stat == "failure" and z.size <= 64:  # the Clopper–Pearson interval below the estimate
-                        text += f"\n{lo[iy, ix]:.2f}–{hi[iy, ix]:.2f}"
-                    # below the cell centre, which is kept for the best / config markers
-                    ax.annotate(text, (ix, iy), xytext=(0, -4), textcoords="offset points", ha="center",
-                                va="top", fontsize=6 if "\n" in text else 7, color="white" if dark else "black",
-                                linespacing=1.0)  # fmt: skip
-            if spec_level is not None and min(nx, ny) >= 2 and np.nanmin(z) < spec_level < np.nanmax(z):
-                ax.contour(np.arange(nx), np.arange(ny), np.ma.masked_invalid(z), levels=[spec_level],
-                           colors=SPEC_COLOR, linewidths=2.0)  # fmt: skip
-                spec_drawn = True
-            ib = best_over_gains(prim[sub].ravel(), (data.points_done & data.stable)[sub].ravel(), sub.shape,
-                                 [ax_x.is_scale, ax_y.is_scale], None if tb is None else tb[sub].ravel())  # fmt: skip
-            best_xy, best_val = (None, None) if ib < 0 else (np.unravel_index(ib, sub.shape), prim[sub].ravel()[ib])
-            held_txt = held_text(held)
+            handles.append(Patch(facecolor="none", edgecolor="k", hatch="///", label="breaks h (c1 + k) > 1/4"))
         else:
-            held = {}
-            xv, yv = d.column(x), d.column(y)
-            good = data.points_done
-            mesh = ax.scatter(cx_.to_plot(xv[good]), cy_.to_plot(yv[good]), c=vals[good], cmap=CMAP, norm=norm,
-                              s=46, edgecolors="0.3", linewidths=0.5)  # fmt: skip
-            bad = good & ~data.stable
-            if bad.any():
-                ax.scatter(cx_.to_plot(xv[bad]), cy_.to_plot(yv[bad]), marker="x", color="k", s=30, lw=1.0)
-            ib = design_best(d.grid_shape, [a.is_scale for a in d.axes], prim, data.points_done & data.stable, tb)
-            best_xy = None if ib < 0 else (cx_.to_plot(xv[ib]), cy_.to_plot(yv[ib]))
-            best_val = None if ib < 0 else prim[ib]
-            held_txt = "the other axes vary from point to point" if len(d.axes) > 2 else ""
-        cx_.setup(ax, "x")
-        cy_.setup(ax, "y")
-        handles = []
-        px, vx = _mesh(cx_)
-        py, vy = _mesh(cy_)
-        m = stability_boundary_mesh(data, ax_x, ax_y, vx, vy, held)
-        if m is not None:
-            if np.sum(m < 0) >= 2 and np.sum(m > 0) >= 2:  # a boundary that shows, not one mesh corner
-                ax.contour(px, py, m, levels=[0.0], colors="k", linewidths=1.8, linestyles="--")
-                handles.append(Line2D([], [], color="k", ls="--", lw=1.8, label="h (c1 + k) = 1/4"))
-            elif col == 0:
-                inside = m[m > 0]
-                notes.append(
-                    "The stability boundary h (c1 + k) = 1/4 does not fall on these axes: "
-                    f"h (c1 + k) ≥ {inside.min() + stability.BOUND:.3g} over the area shown."
-                    if inside.size
-                    else "Every point shown breaks h (c1 + k) > 1/4."
-                )
-        if (~data.stable).any():
-            if grid:
-                handles.append(Patch(facecolor="none", edgecolor="k", hatch="///", label="breaks h (c1 + k) > 1/4"))
-            else:
-                handles.append(Line2D([], [], marker="x", color="k", ls="", label="breaks h (c1 + k) > 1/4"))
-        cfx, cfy = config_value(data, ax_x), config_value(data, ax_y)
-        if cfx is not None and cfy is not None:
-            qx, qy = float(cx_.to_plot(cfx)), float(cy_.to_plot(cfy))
-            if cx_.lim[0] <= qx <= cx_.lim[1] and cy_.lim[0] <= qy <= cy_.lim[1]:
-                ax.plot(qx, qy, "o", ms=11, mfc="none", mec="C0", mew=2.0, transform=above(ax))
-                handles.append(Line2D([], [], marker="o", ms=9, mfc="none", mec="C0", mew=2.0, ls="",
-                                      label="as configured"))  # fmt: skip
-        if best_xy is not None:
-            # on a grid above the cell's value; on a sampled design around the point (hollow, so its colour shows)
-            star = dict(ms=14, mfc="white", mew=1.0) if grid else dict(ms=20, mfc="none", mew=1.4)
-            ax.plot(*best_xy, marker="*", mec="k", ls="", transform=above(ax), **star)
-            worst = " (worst case over the scale)" if ax_x.is_scale or ax_y.is_scale else ""
-            what = "lowest P(failure)" if st.stat == "failure" else f"best {primary.text}"
-            handles.append(Line2D([], [], marker="*", ms=12, mfc="white", mec="k", ls="",
-                                  label=f"{what} = {format_value(best_val)}{worst}"))  # fmt: skip
-        if spec_drawn:
-            words = f"P(failure) = {level:g}" if st.stat == "failure" else f"failure threshold {spec_level:g}"
-            handles.append(Line2D([], [], color=SPEC_COLOR, lw=2.0, label=words))
-        ax.set_xlabel(ax_x.label)
-        ax.set_ylabel(ax_y.label)
-        ax.set_title(variant_label(v) + (f"\n({held_txt})" if held_txt else ""), fontsize=10)
-        cb = fig.colorbar(mesh, ax=ax, shrink=0.92, pad=0.02)
-        cb.set_label(statistic_title(data, st) if st.stat != "failure" else "P(failure)", fontsize=8.5)
-        if st.stat != "failure" and type(norm) is Normalize and norm.vmin == 0:
-            finite = vals[data.points_done][np.isfinite(vals[data.points_done])]
-            cb.set_label(f"{cb.ax.get_ylabel()}\n(colour scale from 0; values {format_value(finite.min())}"
-                         f"–{format_value(finite.max())})", fontsize=8)  # fmt: skip
-        if handles:
-            ax.legend(handles=handles, fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2,
-                      frameon=False)  # fmt: skip
-    n = int(data.attrs["n_samples"])
-    interval = (
-        f"; {100 * data.cfg['mc']['confidence']:g} % Clopper–Pearson intervals in the cells"
-        if st.stat == "failure" and grid and len(ax_x.values) * len(ax_y.values) <= 64
-        else ""
-    )
-    title = f"{statistic_title(data, st)} over {ax_x.label} × {ax_y.label} ({n} samples per point{interval})"
-    fig.suptitle(textwrap.fill(title, int(width * 11)), fontsize=11)
-    foot = notes[:1] + [conditions_caption(data.cfg)]
-    text = "\n".join(textwrap.fill(x, int(width * 14)) for x in foot)
-    fig.text(0.5, 0.008, text, ha="center", va="bottom", fontsize=7.5, color="0.3")
-    fig.tight_layout(rect=(0, (0.02 + 0.028 * (text.count("\n") + 1)) * 5.4 / fig.get_figheight(), 1, 1))
-    return save_figure(fig, figure_path(out_dir, path, f"heatmap_{st.slug}_{x}_{y}.png"), tight=False)
+            handles.append(Line2D([], [], marker="x", color="k", ls="", label="breaks h (c1 + k) > 1/4"))
+    cfx, cfy = config_value(data, ax_x), config_value(data, ax_y)
+    if cfx is not None and cfy is not None:
+        qx, qy = float(cx_.to_plot(cfx)), float(cy_.to_plot(cfy))
+        if cx_.lim[0] <= qx <= cx_.lim[1] and cy_.lim[0] <= qy <= cy_.lim[1]:
+            ax.plot(qx, qy, "o", ms=11, mfc="none", mec="C0", mew=2.0, transform=above(ax))
+            handles.append(Line2D([], [], marker="o", ms=9, mfc="none", mec="C0", mew=2.0, ls="",
+                                  label="as configured"))  # fmt: skip
+    if best_xy is not None:
+        # on a grid above the cell's value; on a sampled design around the point (hollow, so its colour shows)
+        star = dict(ms=14, mfc="white", mew=1.0) if grid else dict(ms=20, mfc="none", mew=1.4)
+        ax.plot(*best_xy, marker="*", mec="k", ls="", transform=above(ax), **star)
+        worst = " (worst case over the scale)" if ax_x.is_scale or ax_y.is_scale else ""
+        what = "lowest P(failure)" if st.stat == "failure" else f"best {primary.text}"
+        handles.append(Line2D([], [], marker="*", ms=12, mfc="white", mec="k", ls="",
+                              label=f"{what} = {format_value(best_val)}{worst}"))  # fmt: skip
+    if spec_drawn:
+        words = f"P(failure) = {level:g}" if st.stat == "failure" else f"failure threshold {spec_level:g}"
+        handles.append(Line2D([], [], color=SPEC_COLOR, lw=2.0, label=words))
+    ax.set_xlabel(ax_x.label)
+    ax.set_ylabel(ax_y.label)
+    ax.set_title(variant_label(v) + (f"\n({held_txt})" if held_txt else ""), fontsize=10)
+    cb = ax.figure.colorbar(mesh, ax=ax, shrink=0.92, pad=0.02)
+    cb.set_label(statistic_title(data, st) if st.stat != "failure" else "P(failure)", fontsize=8.5)
+    if st.stat != "failure" and type(norm) is Normalize and norm.vmin == 0:
+        finite = vals[data.points_done][np.isfinite(vals[data.points_done])]
+        cb.set_label(f"{cb.ax.get_ylabel()}\n(colour scale from 0; values {format_value(finite.min())}"
+                     f"–{format_value(finite.max())})", fontsize=8)  # fmt: skip
+    if handles:
+        ax.legend(handles=handles, fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2,
+                  frameon=False)  # fmt: skip
 
 
 def _norm(st: Statistic, vals):

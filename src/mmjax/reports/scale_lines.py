@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib import colormaps
+from matplotlib.figure import Figure
 
 from mmjax.analysis.margins import robustness_margin
 from mmjax.config.sweep import Axis
@@ -75,7 +76,15 @@ def _sample_column(data: SweepData, variant: str, st: Statistic, point: int):
 
 def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statistic: str | None = None,
                 max_lines: int = 5, path=None) -> Path:  # fmt: skip
-    """P(failure) with its Clopper–Pearson band and `statistic` with a bootstrap band against scale axis `scale`.
+    """The figure of `scale_lines_figure` saved as ``lines_<scale>.png`` in `out_dir` (or at `path`)."""
+    fig = scale_lines_figure(data, scale, statistic, max_lines)
+    return save_figure(fig, figure_path(out_dir, path, f"lines_{scale}.png"))
+
+
+def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str | None = None,
+                       max_lines: int = 5) -> Figure:  # fmt: skip
+    """P(failure) with its Clopper–Pearson band and `statistic` with a bootstrap band against scale axis `scale`;
+    a `matplotlib.figure.Figure`, not saved.
 
     One column per variant; with other grid axes, one line per value of the
     first other axis (at most `max_lines`, evenly picked), the rest held at the
@@ -171,36 +180,53 @@ def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statisti
             if many
             else dict(loc="best")
         )  # several lines: the legend beside the axes, off the data
-        top.legend(fontsize=7.5, **outside)
-        bot.legend(fontsize=7.5, **outside)
+        for ax_ in (top, bot):
+            if ax_.get_legend_handles_labels()[0]:  # nothing labelled (one line, no threshold): no empty legend
+                ax_.legend(fontsize=7.5, **outside)
     title = (f"P({cfg['mc']['failure']}) and {statistic_title(data, st)} against {a.label} "
              f"({int(data.attrs['n_samples'])} samples per point)")  # fmt: skip
     fig.suptitle(textwrap.fill(title, int(width * 12)), fontsize=10.5)
     add_caption(fig, conditions_caption(cfg) + ("; error bars of the lines drawn side by side" if many else ""))
-    return save_figure(fig, figure_path(out_dir, path, f"lines_{scale}.png"))
+    return fig
 
 
 def gain_lines(data: SweepData, a: Axis, out, stats) -> Path:
-    """A one-axis gain sweep: each statistic against the gain, one line per variant."""
+    """The figure of `gain_lines_figure` saved as ``lines_<axis>.png`` in `out`."""
+    return save_figure(gain_lines_figure(data, a, stats), Path(out) / f"lines_{a.key}.png")
+
+
+def gain_lines_figure(data: SweepData, a: Axis, stats) -> Figure:
+    """A one-axis sweep: each statistic against the axis (`draw_gain_line`, one panel each); a
+    `matplotlib.figure.Figure`, not saved."""
     fig = new_figure((6.4, 2.6 * len(stats)))
     axs = fig.subplots(len(stats), 1, sharex=True, squeeze=False)
-    colors = run_colors([variant_label(v) for v in data.variants])
-    x = np.asarray(a.values) * a.display_factor
     for ax, s in zip(axs[:, 0], stats, strict=True):
-        st = Statistic.parse(s, data.channels)
-        for v in data.variants:
-            ax.plot(x, data.values(st, v), "o-", color=colors[variant_label(v)], label=variant_label(v))
-        if st.stat == "failure":
-            f = data.failure
-            for v in data.variants:
-                ax.fill_between(x, f[v]["ci_low"], f[v]["ci_high"], color=colors[variant_label(v)], alpha=0.18, lw=0)
-        ax.set_ylabel(statistic_title(data, st), fontsize=8)
-        ax.grid(alpha=0.3, lw=0.5)
-        if a.scale == "log":
-            ax.set_xscale("log")
-        ax.legend(fontsize=7.5)
-    axs[-1, 0].set_xlabel(a.label)
+        draw_gain_line(ax, data, a, Statistic.parse(s, data.channels), xlabel=ax is axs[-1, 0])
     fig.suptitle(f"Against {a.label} ({int(data.attrs['n_samples'])} samples per point; band: Clopper–Pearson)",
                  fontsize=10)  # fmt: skip
     add_caption(fig, conditions_caption(data.cfg))
-    return save_figure(fig, Path(out) / f"lines_{a.key}.png")
+    return fig
+
+
+def draw_gain_line(ax, data: SweepData, a: Axis, st: Statistic, xlabel: bool = True):
+    """Statistic `st` per design point against axis `a` (its values × display factor, in order), one line per
+    variant, a P(failure) with its Clopper–Pearson band, into the matplotlib Axes `ax`. Returns `ax`."""
+    colors = run_colors([variant_label(v) for v in data.variants])
+    x = data.design.column(a.key) * a.display_factor
+    order = np.argsort(x, kind="stable")
+    x = x[order]
+    for v in data.variants:
+        ax.plot(x, data.values(st, v)[order], "o-", color=colors[variant_label(v)], label=variant_label(v))
+    if st.stat == "failure":
+        f = data.failure
+        for v in data.variants:
+            ax.fill_between(x, f[v]["ci_low"][order], f[v]["ci_high"][order], color=colors[variant_label(v)],
+                            alpha=0.18, lw=0)  # fmt: skip
+    ax.set_ylabel(statistic_title(data, st), fontsize=8)
+    ax.grid(alpha=0.3, lw=0.5)
+    if a.scale == "log":
+        ax.set_xscale("log")
+    ax.legend(fontsize=7.5)
+    if xlabel:
+        ax.set_xlabel(a.label)
+    return ax

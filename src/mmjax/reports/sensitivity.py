@@ -11,6 +11,7 @@ from mmjax.reports.style import new_figure, save_figure
 from mmjax.store.sensitivity import SensitivityData, read_sensitivity
 
 TORNADO_MEASURE = "spearman"
+MEASURE_NAMES = {"spearman": "Spearman", "pearson": "Pearson", "prcc": "PRCC", "src": "SRC"}
 
 
 def main_output(data: SensitivityData) -> int:
@@ -27,16 +28,32 @@ def ranked_inputs(data: SensitivityData, out: int, measure: str = TORNADO_MEASUR
 
 
 def tornado_figure(data: SensitivityData, path, measure: str = TORNADO_MEASURE, top: int = 15) -> Path:
-    """Horizontal bars of `measure` (and PRCC beside it) of the main output against its top inputs, with intervals."""
-    out = main_output(data)
+    """The figure of `tornado_chart_figure` (of the main output) saved at `path`; returns the PNG path."""
+    return save_figure(tornado_chart_figure(data, measure, top=top), path)
+
+
+def tornado_chart_figure(data: SensitivityData, measure: str = TORNADO_MEASURE, output: int | None = None,
+                         top: int = 15):  # fmt: skip
+    """The tornado chart (`draw_tornado`) of output column `output` (index; default the main output); a
+    `matplotlib.figure.Figure`, not saved."""
+    fig = new_figure((8, 0.35 * min(top, len(data.inputs)) + 1.5))
+    draw_tornado(fig.subplots(), data, measure, output, top)
+    return fig
+
+
+def draw_tornado(ax, data: SensitivityData, measure: str = TORNADO_MEASURE, output: int | None = None,
+                 top: int = 15):  # fmt: skip
+    """Horizontal bars of correlation `measure` (and PRCC beside it; dimensionless, −1 to 1) of output column
+    `output` (index; default the main output) against its `top` inputs by |measure|, with their bootstrap
+    intervals, into the matplotlib Axes `ax`. Returns `ax`."""
+    out = main_output(data) if output is None else int(output)
     idx = ranked_inputs(data, out, measure, top)[::-1]
-    fig = new_figure((8, 0.35 * len(idx) + 1.5))
-    ax = fig.subplots()
     y = np.arange(len(idx))
-    for m, off, color in ((measure, 0.18, "C0"), ("prcc", -0.18, "C1")):
+    bars = ((measure, 0.18, "C0"), ("prcc", -0.18, "C1")) if measure != "prcc" else (("prcc", 0.0, "C1"),)
+    for m, off, color in bars:
         c = data.correlation[m]
         v, lo, hi = c["value"][out, idx], c["lo"][out, idx], c["hi"][out, idx]
-        ax.barh(y + off, v, height=0.36, color=color, label=m.upper() if m != "spearman" else "Spearman")
+        ax.barh(y + off, v, height=0.36 if len(bars) > 1 else 0.6, color=color, label=MEASURE_NAMES.get(m, m))
         ax.errorbar(v, y + off, xerr=np.abs(np.stack([v - lo, hi - v])), fmt="none", ecolor="k", lw=0.8, capsize=2)
     ax.axvline(0, color="k", lw=0.8)
     ax.set_yticks(y, [data.inputs[i] for i in idx], fontsize=8)
@@ -47,7 +64,7 @@ def tornado_figure(data: SensitivityData, path, measure: str = TORNADO_MEASURE, 
     ax.set_title(f"tornado: what drives {data.outputs[out]}")
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(True, axis="x", alpha=0.3)
-    return save_figure(fig, path)
+    return ax
 
 
 def scatter_matrix_figure(data: SensitivityData, path, top: int = 4) -> Path:
@@ -77,23 +94,38 @@ def scatter_matrix_figure(data: SensitivityData, path, top: int = 4) -> Path:
 
 
 def sobol_figure(data: SensitivityData, path, top: int = 15) -> Path:
-    """First-order and total Sobol indices with their intervals, per target (top inputs by total index)."""
-    targets = data.sobol_targets
+    """The figure of `sobol_bars_figure` (every target) saved at `path`; returns the PNG path."""
+    return save_figure(sobol_bars_figure(data, top=top), path)
+
+
+def sobol_bars_figure(data: SensitivityData, targets=None, top: int = 15):
+    """Sobol bars (`draw_sobol`), one panel per target index in `targets` (default every target); a
+    `matplotlib.figure.Figure`, not saved."""
+    targets = list(range(len(data.sobol_targets)) if targets is None else targets)
     fig = new_figure((9, 3.2 * len(targets)))
     axes = fig.subplots(len(targets), 1, squeeze=False)
-    for t, ax in enumerate(axes[:, 0]):
-        ST, STc, S1, S1c = (data.sobol[k][t] for k in ("ST", "ST_conf", "S1", "S1_conf"))
-        idx = np.argsort(-np.nan_to_num(ST))[:top]
-        x = np.arange(len(idx))
-        ax.bar(x - 0.2, S1[idx], 0.4, yerr=S1c[idx], capsize=2, label="first order S1", color="C0")
-        ax.bar(x + 0.2, ST[idx], 0.4, yerr=STc[idx], capsize=2, label="total ST", color="C3")
-        ax.set_xticks(x, [data.inputs[i] for i in idx], rotation=45, ha="right", fontsize=7)
-        ax.set_ylabel("Sobol index")
-        ax.set_title(f"Sobol indices of {targets[t]} ({data.attrs.get('base_samples')} base samples, "
-                     f"{float(data.attrs['confidence']):.0%} intervals)")  # fmt: skip
-        ax.grid(True, axis="y", alpha=0.3)
-        ax.legend(fontsize=8)
-    return save_figure(fig, path)
+    for t, ax in zip(targets, axes[:, 0], strict=True):
+        draw_sobol(ax, data, t, top)
+    return fig
+
+
+def draw_sobol(ax, data: SensitivityData, target: int = 0, top: int = 15):
+    """First-order and total Sobol indices (fractions of the target's variance, dimensionless) with their
+    intervals of Sobol target `target` (index), top inputs by total index, into the matplotlib Axes `ax`.
+    Returns `ax`."""
+    t = int(target)
+    ST, STc, S1, S1c = (data.sobol[k][t] for k in ("ST", "ST_conf", "S1", "S1_conf"))
+    idx = np.argsort(-np.nan_to_num(ST))[:top]
+    x = np.arange(len(idx))
+    ax.bar(x - 0.2, S1[idx], 0.4, yerr=S1c[idx], capsize=2, label="first order S1", color="C0")
+    ax.bar(x + 0.2, ST[idx], 0.4, yerr=STc[idx], capsize=2, label="total ST", color="C3")
+    ax.set_xticks(x, [data.inputs[i] for i in idx], rotation=45, ha="right", fontsize=7)
+    ax.set_ylabel("Sobol index")
+    ax.set_title(f"Sobol indices of {data.sobol_targets[t]} ({data.attrs.get('base_samples')} base samples, "
+                 f"{float(data.attrs['confidence']):.0%} intervals)")  # fmt: skip
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    return ax
 
 
 def report_sensitivity(path, out_dir=None) -> list[str]:

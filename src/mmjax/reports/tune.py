@@ -21,7 +21,7 @@ from mmjax.reports.document import (
     provenance,
     report_folder,
 )
-from mmjax.reports.histograms import robustness_histograms, write_percentile_tables
+from mmjax.reports.histograms import histogram_figure, robustness_histograms, write_percentile_tables
 from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, new_figure, save_figure
 from mmjax.store.tune import RUNS, TuneData, read_tune
 
@@ -30,17 +30,15 @@ REPORT_METRICS = ("rms_total_late", "rms_z1_late", "peak_tau", "rms_tau", "chatt
                   "rms_obs_error_late", "rms_base_error_late", "max_base_error_late")  # fmt: skip
 
 
-def loss_curve_figure(data: TuneData, out_path, caption: str = "") -> Path:
-    """Training and validation loss per optimizer step (log y), the peak-torque penalty in it (linear, its own
-    panel: it is 0 at most steps, which a log axis cannot show) and every tuned gain relative to its start."""
+def loss_curve_figure(data: TuneData, out_path, caption: str | None = None) -> Path:
+    """The figure of `loss_history_figure` saved at `out_path`; returns the PNG path."""
+    return save_figure(loss_history_figure(data, caption), out_path)
+
+
+def draw_loss_history(ax, data: TuneData):
+    """Training loss per optimizer step and the validation loss at its steps (log y; 1 = the default gains'
+    loss, dotted), rejected steps crossed, into the matplotlib Axes `ax`. Returns `ax`."""
     h = data.history
-    tuned = list(data.attrs["tuned"])
-    channels = list(data.channels.names)
-    has_pen = bool(np.any(h["peak_penalty"] > 0))
-    fig = new_figure((12, 4.6))
-    grid = fig.add_gridspec(2 if has_pen else 1, 2, height_ratios=(2.2, 1) if has_pen else (1,))
-    ax = fig.add_subplot(grid[0, 0])
-    axg = fig.add_subplot(grid[:, 1])
     steps = np.arange(len(h["loss"]))
     loss = np.asarray(h["loss"], float)
     ax.semilogy(steps, np.where(loss > 0, loss, np.nan), color=RUN_COLORS["tuned"], lw=1.4, marker=".", ms=3,
@@ -50,12 +48,31 @@ def loss_curve_figure(data: TuneData, out_path, caption: str = "") -> Path:
     rej = np.flatnonzero(~h["accepted"].astype(bool))
     if rej.size:
         ax.plot(rej, h["loss"][rej], "x", color="k", ms=5, label=f"rejected steps ({rej.size})")
+    ax.set_xlabel("optimizer step")
     ax.set_ylabel("loss (1 = default gains)")
     ax.set_title(f"loss: {data.cfg['tune']['reduce']} over the batch of {int(data.attrs['n_train'])} training "
                  f"samples, {data.attrs['mode']} mode", fontsize=10)  # fmt: skip
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
+    return ax
+
+
+def loss_history_figure(data: TuneData, caption: str | None = None):
+    """Training and validation loss per optimizer step (log y, `draw_loss_history`), the peak-torque penalty in
+    it (linear, its own panel: it is 0 at most steps, which a log axis cannot show) and every tuned gain relative
+    to its start, `caption` (default: the conditions) at its foot; a `matplotlib.figure.Figure`, not saved."""
+    h = data.history
+    tuned = list(data.attrs["tuned"])
+    channels = list(data.channels.names)
+    has_pen = bool(np.any(h["peak_penalty"] > 0))
+    fig = new_figure((12, 4.6))
+    grid = fig.add_gridspec(2 if has_pen else 1, 2, height_ratios=(2.2, 1) if has_pen else (1,))
+    ax = fig.add_subplot(grid[0, 0])
+    axg = fig.add_subplot(grid[:, 1])
+    steps = np.arange(len(h["loss"]))
+    draw_loss_history(ax, data)
     if has_pen:
+        ax.set_xlabel("")
         axp = fig.add_subplot(grid[1, 0], sharex=ax)
         axp.bar(steps, h["peak_penalty"], width=0.8, color="C1", label="peak-torque penalty (part of the loss)")
         axp.set_ylabel("penalty", fontsize=9)
@@ -63,8 +80,6 @@ def loss_curve_figure(data: TuneData, out_path, caption: str = "") -> Path:
         axp.legend(fontsize=7.5)
         ax.tick_params(labelbottom=False)
         axp.set_xlabel("optimizer step")
-    else:
-        ax.set_xlabel("optimizer step")
     styles = ["-", "--", ":", "-."]
     for i, g in enumerate(tuned):
         x = h["gains"][g]
@@ -77,8 +92,29 @@ def loss_curve_figure(data: TuneData, out_path, caption: str = "") -> Path:
     axg.grid(True, which="both", alpha=0.3)
     axg.legend(fontsize=7, ncol=max(1, len(tuned) // 2))
     fig.suptitle("Gradient tuning: loss and gains per optimizer step", fontsize=11)
-    add_caption(fig, caption)
-    return save_figure(fig, out_path)
+    add_caption(fig, conditions_caption(data.cfg) if caption is None else caption)
+    return fig
+
+
+def histogram_arguments(data: TuneData) -> tuple[dict, dict, dict, str]:
+    """(runs {"default" | "tuned": validation metrics}, failure thresholds, metric units, caption): what the
+    report draws the default-vs-tuned histograms of."""
+    cfg = data.cfg
+    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=data.channels.names)
+    label = spec.metric if spec.channel is None else f"{spec.metric}[{data.channels.names[spec.channel]}]"
+    caption = conditions_caption(cfg, int(data.attrs["n_val"]), "validation samples, held out from training")
+    runs = {r: data.validation[r] for r in RUNS}
+    return runs, {label: spec.threshold}, data.channels.metric_units(), caption
+
+
+def histogram_of(data: TuneData | str | Path, metric: str = "rms_total_late"):
+    """The histogram `matplotlib.figure.Figure` of one validation metric of a ``tune.h5`` (default and tuned
+    gains overlaid, the failure threshold, the percentile table), as the report draws it, not saved."""
+    data = data if isinstance(data, TuneData) else read_tune(data)
+    runs, thresholds, units, caption = histogram_arguments(data)
+    if metric not in runs["default"]:
+        raise ValueError(f"metric: {metric!r} is not in this file; allowed: {sorted(runs['default'])}")
+    return histogram_figure(runs, metric, data.channels.names, thresholds, units=units, caption=caption)
 
 
 def report_tune(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
@@ -108,15 +144,11 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
                    f"steps, training horizon {tc['horizon']:g} s with the {law_attr(a, 'train')} law; validation "
                    f"over the full horizon with the {law_attr(a, 'eval')} law)"),
     ]  # fmt: skip
-    caption = conditions_caption(cfg, n_val, "validation samples, held out from training")
     figs = [loss_curve_figure(data, out / "loss_curve.png", conditions_caption(cfg))]
-    runs = {r: data.validation[r] for r in RUNS}
-    units = data.channels.metric_units()
+    runs, thresholds, units, caption = histogram_arguments(data)
     names = [m for m in metric_names if m in runs["default"]]
-    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=data.channels.names)
-    label = spec.metric if spec.channel is None else f"{spec.metric}[{data.channels.names[spec.channel]}]"
     figs += robustness_histograms(runs, out, names, channels=data.channels.names, units=units, caption=caption,
-                                  thresholds={label: spec.threshold})  # fmt: skip
+                                  thresholds=thresholds)  # fmt: skip
     comp, gains = comparison_tables(data)
     doc = Document(f"Gradient tuning: {cfg['run']['name']}", "tune", Path(path), conditions,
                    failure_table(_failure(data), cfg["mc"]["failure"], f"On the {n_val} held-out validation samples"),

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mmjax.analysis.statistics import unit_of
+from mmjax.config.worst import FAILURE_TARGET, parse_target
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
 from mmjax.reports.simulation import simulation_figures
 from mmjax.reports.style import new_figure, save_figure
@@ -13,9 +15,34 @@ from mmjax.store.worst import WorstData, read_worst
 
 
 def search_figure(data: WorstData, path) -> Path:
-    """The target along the ascent for every start (smoothed law), the worst case and the baseline's worst."""
+    """The figure of `search_history_figure` saved at `path`; returns the PNG path."""
+    return save_figure(search_history_figure(data), path)
+
+
+def search_history_figure(data: WorstData):
+    """The target along the ascent for every start (`draw_search`) beside the random baseline's histogram
+    (`draw_baseline`); a `matplotlib.figure.Figure`, not saved."""
     fig = new_figure((12, 4))
     ax, axb = fig.subplots(1, 2)
+    draw_search(ax, data)
+    draw_baseline(axb, data)
+    return fig
+
+
+def target_label(data: WorstData) -> str:
+    """The searched target with its unit, for an axis: 'rms_tau[theta1] [N·m]'."""
+    text, failure = str(data.attrs["target"]), data.cfg["mc"]["failure"]
+    if text == FAILURE_TARGET:
+        return f"{text} (metric / threshold of {failure}; > 1: fails)"
+    metric, ch = parse_target("worst.metric", text, data.channels.names, failure)
+    unit = unit_of(data.channels.metric_units(), metric, ch)
+    return f"{text} [{unit}]" if unit else text
+
+
+def draw_search(ax, data: WorstData):
+    """The target (smoothed law, search horizon) per ascent step of every start, coloured by how the start was
+    picked, the polish of the best start, and the worst case (configured law, dashed), into the matplotlib Axes
+    `ax`. Returns `ax`."""
     v = data.history["value"]
     kinds = data.starts["kind"]
     colors = {"corner": "C0", "sobol": "C2", "random": "C1"}
@@ -26,19 +53,25 @@ def search_figure(data: WorstData, path) -> Path:
         ax.plot(np.arange(len(data.polish)) + len(v), data.polish, color="k", lw=1.5, label="polish (best start)")
     ax.axhline(float(data.worst["value"]), color="C3", ls="--", lw=1, label="worst case (configured law)")
     ax.set_xlabel("ascent step")
-    ax.set_ylabel(str(data.attrs["target"]))
+    ax.set_ylabel(target_label(data))
     ax.set_title(f"{len(kinds)} starts, {int(data.attrs['n_converged'])} converged to the worst case")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
+    return ax
+
+
+def draw_baseline(ax, data: WorstData):
+    """The histogram of the target over the random Monte Carlo batch of the same wall time, its worst (dotted)
+    and the worst case (dashed), into the matplotlib Axes `ax`. Returns `ax`."""
     b = data.baseline[np.isfinite(data.baseline)]
     if b.size:
-        axb.hist(b, bins=40, color="C0", alpha=0.8, label=f"random Monte Carlo ({len(data.baseline)} samples)")
-        axb.axvline(b.max(), color="C0", ls=":", label=f"worst random: {b.max():.4g}")
-    axb.axvline(float(data.worst["value"]), color="C3", ls="--", label=f"worst case: {float(data.worst['value']):.4g}")
-    axb.set_xlabel(str(data.attrs["target"]))
-    axb.set_title("against a random batch of the same wall time")
-    axb.legend(fontsize=7)
-    return save_figure(fig, path)
+        ax.hist(b, bins=40, color="C0", alpha=0.8, label=f"random Monte Carlo ({len(data.baseline)} samples)")
+        ax.axvline(b.max(), color="C0", ls=":", label=f"worst random: {b.max():.4g}")
+    ax.axvline(float(data.worst["value"]), color="C3", ls="--", label=f"worst case: {float(data.worst['value']):.4g}")
+    ax.set_xlabel(target_label(data))
+    ax.set_title("against a random batch of the same wall time")
+    ax.legend(fontsize=7)
+    return ax
 
 
 def box_figure(data: WorstData, path) -> Path:

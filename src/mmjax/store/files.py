@@ -26,7 +26,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from mmjax.config import config_hash, differences, from_json, to_json
+from mmjax.config import Config, config_hash, differences, from_json
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import NOT_RUN
 
@@ -132,12 +132,12 @@ def atomic_h5_update(path) -> Iterator[h5py.File]:
             yield f
 
 
-def write_header(f: h5py.File, kind: str, cfg: dict, prov: dict, channels: ChannelInfo, **attrs) -> None:
-    """The attributes every results file carries."""
-    config_json = to_json(cfg)
+def write_header(f: h5py.File, kind: str, cfg: Config, prov: dict, channels: ChannelInfo, **attrs) -> None:
+    """The attributes every results file carries (cfg: the run's `Config`, or a validated dict)."""
+    cfg = Config.of(cfg)
     f.attrs.update(prov)
     f.attrs.update({
-        "kind": kind, "schema_version": SCHEMA_VERSION, "config": config_json, "config_hash": config_hash(config_json),
+        "kind": kind, "schema_version": SCHEMA_VERSION, "config": cfg.json, "config_hash": cfg.hash,
         "channels": list(channels.names), "channel_units": list(channels.units),
         "input_units": list(channels.torque_units), "arm_channels": list(channels.arm),
     })  # fmt: skip
@@ -153,8 +153,10 @@ def read_channels(attrs) -> ChannelInfo:
     return ChannelInfo(names, units, torque, arm)
 
 
-def read_config(attrs) -> dict:
-    return from_json(attrs["config"])
+def read_config(attrs) -> Config:
+    """The config a results file records, frozen (`mmjax.config.Config`; keys newer than the file at
+    their defaults)."""
+    return Config.of(from_json(attrs["config"]))
 
 
 def file_kind(path) -> str:

@@ -26,7 +26,7 @@ import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, worst_index
-from mmjax.config import step_count, variant_labels, variant_names
+from mmjax.config import Config, step_count
 from mmjax.domain.catalog import METRIC_INFO, NOT_SUMMARIZED, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
 from mmjax.runtime import PROVENANCE_KEYS, now
 from mmjax.store.files import (
@@ -47,7 +47,7 @@ KIND = "mmjax.mc"
 
 def write_mc_file(
     path,
-    cfg: dict,
+    cfg: Config,
     prov: dict,
     channels: ChannelInfo,
     n_samples: int,
@@ -64,7 +64,8 @@ def write_mc_file(
     """
     metric_schema, draw_schema = schema
     n_chunks = -(-n_samples // chunk_size)
-    variants = variant_names(cfg)
+    cfg = Config.of(cfg)
+    variants = cfg.variant_names
     done = np.zeros(n_chunks, bool)
     done[[int(c) for c in chunks]] = True
     complete = bool(done.all())
@@ -88,7 +89,7 @@ def write_mc_file(
             targets[key] = put(f, name, None, channels.unit(unit), desc, chunk_rows=chunk_size,
                                dims=("sample", *trailing), shape=(n_samples, *shape), dtype=dt)  # fmt: skip
         write_rows(targets, chunks, chunk_size, storage_rows(n_samples, chunk_size))
-        labels = variant_labels(cfg)
+        labels = cfg.variant_labels
         for v in variants:
             g = f[v]
             g.attrs["label"] = labels[v]
@@ -107,10 +108,10 @@ def write_mc_file(
                 put(g, f"worst/{k}", worst_index(column), dims=metric_dims(k),
                     description=f"sample index of the largest {k}")  # fmt: skip
             metrics = DoneColumns(g["metrics"], rows_done)
-            est = failure_probability(metrics, cfg["mc"]["failure"], cfg["mc"]["confidence"], channels=channels.names)
-            g.attrs.update({"failure_spec": cfg["mc"]["failure"], "failure_k": est.k, "failure_n": est.n,
+            est = failure_probability(metrics, cfg.mc.failure, cfg.mc.confidence, channels=channels.names)
+            g.attrs.update({"failure_spec": cfg.mc.failure, "failure_k": est.k, "failure_n": est.n,
                             "failure_p": est.p_hat, "failure_ci_low": est.lo, "failure_ci_high": est.hi,
-                            "confidence": cfg["mc"]["confidence"]})  # fmt: skip
+                            "confidence": cfg.mc.confidence})  # fmt: skip
     return Path(path), complete
 
 
@@ -163,7 +164,7 @@ class McData:
     failure[variant]: the stored `FailureEstimate` (absent while no chunk is done).
     """
 
-    cfg: dict
+    cfg: Config
     channels: ChannelInfo
     metrics: dict
     draws: dict
@@ -201,7 +202,7 @@ def read_mc(path, metric_names=None, draws: bool = True, allow_draws_fault: bool
                                    f"({fault.text()}); the metrics are right. Rebuild the draws in place with "
                                    f"`mmjax repair {path}`")  # fmt: skip
         cfg = read_config(f.attrs)
-        variants = variant_names(cfg)
+        variants = cfg.variant_names
         wanted = (lambda k: True) if metric_names is None else set(metric_names).__contains__
         metrics = {v: {k: f[f"{v}/metrics/{k}"][()] for k in f[f"{v}/metrics"] if wanted(k)} for v in variants}
         draws = {k: f[f"draws/{k}"][()] for k in f["draws"]} if draws and "draws" in f else {}
@@ -258,9 +259,9 @@ def draws_fault(attrs) -> DrawsFault | None:
     if REPAIRED in attrs:
         return None
     cfg = read_config(attrs)
-    sim = cfg["simulation"]
-    n_steps = step_count(sim["horizon"], sim["dt"], "simulation.horizon")
-    return layout_fault(int(attrs["chunk_size"]), len(variant_names(cfg)), n_steps)
+    sim = cfg.simulation
+    n_steps = step_count(sim.horizon, sim.dt, "simulation.horizon")
+    return layout_fault(int(attrs["chunk_size"]), len(cfg.variant_names), n_steps)
 
 
 def layout_fault(chunk_size: int, n_variants: int, n_steps: int) -> DrawsFault | None:
@@ -318,7 +319,7 @@ def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
         raise ValueError(f"chunks {missing[:8]}{' ...' if len(missing) > 8 else ''} are in none of the shards "
                          f"({len(missing)} of {len(first.chunks_done)}); rerun the missing shards, or pass "
                          "--allow-partial to write a partial file")  # fmt: skip
-    var0 = variant_names(cfg)[0]
+    var0 = cfg.variant_names[0]
     schema = ({k: (v.shape[1:], v.dtype) for k, v in first.metrics[var0].items()},
               {k: (v.shape[1:], v.dtype) for k, v in first.draws.items()})  # fmt: skip
     # the shards' provenance; a repaired shard's record goes along (its draws are right: see `draws_fault`)

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mmjax.config import Config
 from mmjax.domain.catalog import METRIC_INFO, ChannelInfo, metric_dims
 from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, read_channels, read_config, write_header
 
@@ -87,7 +88,7 @@ def write_sensitivity_file(path, cfg, prov, channels: ChannelInfo, *, source: st
 class SensitivityData:
     """A sensitivity file read back (missing parts None)."""
 
-    cfg: dict
+    cfg: Config
     channels: ChannelInfo
     attrs: dict
     inputs: list

@@ -16,6 +16,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from mmjax.config import Config
 from mmjax.domain.catalog import METRIC_INFO, TRAJECTORY_INFO, ChannelInfo, metric_dims, trajectory_dims
 from mmjax.domain.choices import variant_label
 from mmjax.runtime import now
@@ -24,7 +25,7 @@ from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, rea
 KIND = "mmjax.simulate"
 
 
-def write_simulation(path, cfg: dict, prov: dict, channels: ChannelInfo, runs: dict[str, tuple[dict, dict]]) -> Path:
+def write_simulation(path, cfg: Config, prov: dict, channels: ChannelInfo, runs: dict[str, tuple[dict, dict]]) -> Path:
     """Write a simulation file atomically.
 
     runs: variant name -> (trajectory dict of arrays (T, ...), metrics dict).
@@ -52,7 +53,7 @@ def write_simulation(path, cfg: dict, prov: dict, channels: ChannelInfo, runs: d
 class SimulationData:
     """A ``simulate.h5`` read back: trajectories[variant][signal], metrics[variant][name]."""
 
-    cfg: dict
+    cfg: Config
     channels: ChannelInfo
     trajectories: dict
     metrics: dict

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.sweep import design_best, point_failures, point_statistics, statistic_values
-from mmjax.config import variant_names
+from mmjax.config import Config
 from mmjax.config.design import SweepDesign
 from mmjax.config.sweep import Axis
 from mmjax.domain.catalog import METRIC_INFO, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
@@ -85,7 +85,7 @@ class PointTables:
 
 def write_sweep_file(
     path,
-    cfg: dict,
+    cfg: Config,
     prov: dict,
     channels: ChannelInfo,
     design: SweepDesign,
@@ -102,23 +102,24 @@ def write_sweep_file(
     metric_schema, draw_schema = schema
     P, N, B = design.n_points, n_samples, chunk_size
     R = P * N
-    variants = variant_names(cfg)
+    cfg = Config.of(cfg)
+    variants = cfg.variant_names
     data, done = rows_from_chunks(R, B, -(-R // B), draw_schema, metric_schema, variants, chunks)
     complete = bool(done.all())
     rows_done = np.repeat(done, B)[:R].reshape(P, N)
     data = {k: v.reshape(P, N, *v.shape[1:]) for k, v in data.items()}
     shape = design.shape
     grid = lambda a: a.reshape(*shape, *a.shape[1:])  # noqa: E731  (P, ...) -> (D..., ...)
-    spec, conf = cfg["mc"]["failure"], cfg["mc"]["confidence"]
-    sweep = cfg["sweep"]
-    primary = Statistic.parse(sweep["statistic"], channels.names)
+    spec, conf = cfg.mc.failure, cfg.mc.confidence
+    sweep = cfg.sweep
+    primary = Statistic.parse(sweep.statistic, channels.names)
     tiebreak = Statistic.parse("p95(rms_total_late)", channels.names)
 
     with atomic_h5(path) as f:
         point_dims = [a.key for a in design.axes] if design.grid_shape is not None else ["point"]
         write_header(f, KIND, cfg, prov, channels, design=design.kind,
                      axes=json.dumps([a.to_dict() for a in design.axes]), point_dims=point_dims, n_points=P,
-                     n_samples=N, chunk_size=B, common_random_numbers=bool(sweep["common_random_numbers"]),
+                     n_samples=N, chunk_size=B, common_random_numbers=bool(sweep.common_random_numbers),
                      failure_spec=spec, confidence=conf, complete=complete, n_chunks_done=int(done.sum()))  # fmt: skip
         f.attrs["end_time"] = now()
         dims = [f"{a.key}_axis" for a in design.axes] if design.grid_shape is not None else ["point"]
@@ -203,7 +204,7 @@ class SweepData:
     stable, margin, points_done (P,); design: the `SweepDesign` (axes and values (P, d)).
     """
 
-    cfg: dict
+    cfg: Config
     design: SweepDesign
     metrics: dict
     stats: dict
@@ -219,7 +220,7 @@ class SweepData:
 
     @property
     def variants(self) -> list[str]:
-        return list(variant_names(self.cfg))
+        return self.cfg.variant_names
 
     @property
     def channels(self) -> list[str]:
@@ -254,7 +255,7 @@ def read_sweep(path, per_sample: bool = True) -> SweepData:
         else:
             values = np.stack([f[a.key][()] for a in axes], axis=1)
         design = SweepDesign(str(f.attrs["design"]), axes, values, grid_shape)
-        variants = variant_names(cfg)
+        variants = cfg.variant_names
         metrics = (
             {v: {k: flat(f[f"{v}/metrics/{k}"]) for k in f[f"{v}/metrics"]} for v in variants} if per_sample else {}
         )

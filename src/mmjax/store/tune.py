@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.statistics import batch_statistics
-from mmjax.config import to_toml
+from mmjax.config import Config, to_toml
 from mmjax.domain.catalog import (
     METRIC_INFO,
     NOT_SUMMARIZED,
@@ -107,7 +107,7 @@ def write_tune_file(path, cfg, prov, channels: ChannelInfo, attrs: dict, history
 class TuneData:
     """A ``tune.h5`` read back."""
 
-    cfg: dict
+    cfg: Config
     channels: ChannelInfo
     attrs: dict
     history: dict
@@ -137,13 +137,14 @@ def _config_value(x):
     return [float(v) for v in a] if a.ndim else float(a)
 
 
-def write_tuned_toml(out_dir, cfg: dict, gains, results_path, controller_params: tuple[Param, ...],
+def write_tuned_toml(out_dir, cfg: Config, gains, results_path, controller_params: tuple[Param, ...],
                      observer_params: tuple[Param, ...]) -> tuple[Path, Path]:  # fmt: skip
     """``tuned_gains.toml`` ([controller] + [observer] with every parameter of the law and observer, e.g.
     SMC's c1, k, h, eta, phi and the NDO's L0) and ``tuned_config.toml`` (the whole config, [tune] left
     out, with the tuned values; run.name gets ``_tuned``). Returns both paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    cfg = Config.of(cfg).to_dict()  # the plain tables, to write as TOML
     keep = lambda section, params: {k: v for k, v in cfg[section].items()  # noqa: E731
                                     if k not in {p.name for p in params} and k != "allow_unstable"}  # fmt: skip
     controller = {**keep("controller", controller_params),

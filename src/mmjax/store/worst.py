@@ -26,25 +26,27 @@ from pathlib import Path
 
 import numpy as np
 
+from mmjax.config import Config
 from mmjax.domain.catalog import METRIC_INFO, TRAJECTORY_INFO, ChannelInfo, metric_dims, trajectory_dims
 from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, read_channels, read_config, write_header
 
 KIND = "mmjax.worst"
 
 
-def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, section: dict, *, starts: dict,
+def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, section, *, starts: dict,
                      history: dict, polish: dict, worst: dict, baseline: dict, trajectory: dict,
                      seconds: dict) -> Path:  # fmt: skip
-    """Write ``worst.h5`` (see the module docstring for the layout)."""
+    """Write ``worst.h5`` (see the module docstring for the layout); section: the resolved ``[worst]``
+    (`mmjax.config.sections.WorstSection`) with its gradient mode resolved."""
     u = np.asarray(worst["u"], np.float64)
     x = box.to_physical(u)
     with np.errstate(all="ignore"):
         rel = x / box.nominal - 1
     with atomic_h5(path) as f:
-        write_header(f, KIND, cfg, prov, channels, target=target, starts=len(starts["u0"]), steps=section["steps"],
-                     learning_rate=section["learning_rate"], polish_steps=section["polish_steps"],
-                     converge_tol=section["converge_tol"], n_converged=int(np.sum(starts["converged"])),
-                     gradient_mode=section["mode"],
+        write_header(f, KIND, cfg, prov, channels, target=target, starts=len(starts["u0"]), steps=section.steps,
+                     learning_rate=section.learning_rate, polish_steps=section.polish_steps,
+                     converge_tol=section.converge_tol, n_converged=int(np.sum(starts["converged"])),
+                     gradient_mode=section.mode,
                      **{f"seconds_{k}": v for k, v in seconds.items()})  # fmt: skip
         dimension_scale(f, "parameter", box.names, "free coordinates of the box")
         dimension_scale(f, "start", np.arange(len(starts["u0"])), "search start")
@@ -83,7 +85,7 @@ def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, s
 class WorstData:
     """A worst-case file read back: box (names, lo, hi, nominal), worst, starts, history, baseline, replay."""
 
-    cfg: dict
+    cfg: Config
     channels: ChannelInfo
     attrs: dict
     names: list

@@ -34,9 +34,9 @@ class Objective:
     peak_tau_weight: float = 1000.0
 
     @classmethod
-    def from_section(cls, spec: dict) -> Objective:
-        return cls(**{f.name: (tuple(spec[f.name]) if f.name == "W" else spec[f.name])
-                      for f in dataclasses.fields(cls)})  # fmt: skip
+    def from_section(cls, tune) -> Objective:
+        """From the resolved ``[tune]`` section (`mmjax.config.sections.TuneSection`)."""
+        return cls(**{f.name: getattr(tune, f.name) for f in dataclasses.fields(cls)})
 
 
 def sample_costs(metrics: dict, obj: Objective, horizon: float, late: float) -> dict:

@@ -2,9 +2,11 @@
 
 Training samples are [0, train_samples), validation samples [val_offset,
 val_offset + val_samples), both drawn as a Monte Carlo run draws them; the
-default and the tuned gains are evaluated on the validation samples with the
-configured switching law and horizon through the batch runner, and the
-results go to ``tune.h5`` and two TOML files (`mmjax.store.tune`).
+gains are trained by `mmjax.search.tuning` (the optimizer state checkpointed
+to the journal ``tune.chunks/`` after every jitted call); the default and the
+tuned gains are evaluated on the validation samples with the configured
+switching law and horizon through the batch runner, and the results go to
+``tune.h5`` and two TOML files (`mmjax.store.tune`).
 """
 
 from __future__ import annotations
@@ -18,66 +20,35 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mmjax.config import ConfigError, to_json
-from mmjax.config.tune import AUTO_FORWARD_MAX
-from mmjax.core.law import gradient_law
+from mmjax.config.sections import TuneSection
 from mmjax.domain.catalog import ChannelInfo
+from mmjax.engine.batch import collect, group_of
+from mmjax.engine.chunks import layout_for
+from mmjax.engine.compiled import chunk_function
 from mmjax.engine.journal import ChunkJournal
+from mmjax.engine.output import output_folder, run_folder
 from mmjax.engine.progress import ProgressReport
-from mmjax.engine.runner import collect, group_of, layout_for, mc_arguments, output_folder, run_folder
+from mmjax.engine.rows import mc_arguments
 from mmjax.engine.sampling import SharedBatch, draw_samples
 from mmjax.engine.spec import RunSpec
-from mmjax.jobs.montecarlo import chunk_function
-from mmjax.jobs.tune.loss import Problem
-from mmjax.jobs.tune.objective import Objective
-from mmjax.jobs.tune.parameterization import GainParam
-from mmjax.jobs.tune.training import Checkpoint, TuneOutcome, tune_gains
 from mmjax.runtime import provenance
+from mmjax.search.tuning.loss import Problem, make_problem
+from mmjax.search.tuning.training import Checkpoint, TuneOutcome, tune_gains
 from mmjax.store.tune import write_tune_file, write_tuned_toml
 
 log = logging.getLogger("mmjax")
 
 
-def n_tuned(spec: dict, n: int) -> int:
-    """Number of tuned scalars: one per gain, or one per gain and channel."""
-    return len(spec["gains"]) * (n if spec["per_channel"] else 1)
-
-
-def resolve_mode(spec: dict, n: int) -> str:
-    """``tune.mode``, with ``auto`` resolved: forward mode up to AUTO_FORWARD_MAX tuned scalars."""
-    if spec["mode"] != "auto":
-        return spec["mode"]
-    return "forward" if n_tuned(spec, n) <= AUTO_FORWARD_MAX else "reverse"
-
-
-def make_problem(spec: RunSpec, mode: str | None = None) -> Problem:
-    """The tuning problem of a run spec: the training closed loop (training horizon and switching
-    law), objective, parameterization and gradient mode from ``[tune]``."""
-    tune = spec.config["tune"]
-    if not tune:
-        raise ConfigError("tune: this config has no [tune] section; add one (e.g. gains = [\"c1\", \"k\", \"L0\"], "
-                          "steps = 200; see sweeps/tune_*.toml) to say what to tune and how")  # fmt: skip
-    system = spec.system(controller=gradient_law(spec.controller, tune["switching"]), horizon=tune["horizon"],
-                         transient=tune["transient"])  # fmt: skip
-    return Problem(
-        system=system,
-        objective=Objective.from_section(tune),
-        param=GainParam.of(tune["gains"], tune["per_channel"], tune["max_factor"], spec.controller, spec.law_params),
-        mode=mode or resolve_mode(tune, spec.model.n),
-        checkpoint_every=tune["checkpoint_every"],
-    )
-
-
-def sample_indices(spec: dict) -> tuple[np.ndarray, np.ndarray]:
+def sample_indices(tune: TuneSection) -> tuple[np.ndarray, np.ndarray]:
     """Training indices [0, train_samples) and validation indices [val_offset, val_offset + val_samples)."""
-    train = np.arange(spec["train_samples"], dtype=np.int32)
-    val = (spec["val_offset"] + np.arange(spec["val_samples"])).astype(np.int32)
+    train = np.arange(tune.train_samples, dtype=np.int32)
+    val = (tune.val_offset + np.arange(tune.val_samples)).astype(np.int32)
     return train, val
 
 
 def validation_metrics(spec: RunSpec, gains: dict, indices: np.ndarray, variant: str) -> dict:
     """Full Monte Carlo metrics (configured law and horizon) of samples `indices`, through the batch runner."""
-    layout = layout_for(len(indices), spec.config["mc"]["chunk_size"])
+    layout = layout_for(len(indices), spec.config.mc.chunk_size)
     functions = {variant: chunk_function(spec, variant, layout.call_rows)[0]}
     rows = collect(functions, layout, lambda r: mc_arguments(spec, indices[r], gains))
     return group_of(rows, variant)
@@ -139,30 +110,30 @@ def run_tune(spec: RunSpec, out_dir=None, progress: bool | None = None, overwrit
     config with the tuned gains, for the Monte Carlo and simulate jobs).
     """
     problem = make_problem(spec)  # refused before anything compiles
-    with run_folder(output_folder(spec, out_dir), "tune.h5", to_json(spec.config), overwrite) as out:
+    with run_folder(output_folder(spec, out_dir), "tune.h5", spec.config.json, overwrite) as out:
         return _tune(spec, problem, out, progress, overwrite)
 
 
 def _tune(spec: RunSpec, problem: Problem, out: Path, progress, overwrite: bool) -> TuneRun:
     cfg = spec.config
-    tune = cfg["tune"]
+    tune = cfg.tune
     prov = provenance(spec.seed)
     train_idx, val_idx = sample_indices(tune)
     draw = jax.jit(lambda i: draw_samples(spec, i)[0])
     # what all samples share (reference, configured disturbance, ...) is computed once per step
     train = SharedBatch.of(draw(jnp.asarray(train_idx)))
-    curve = SharedBatch.of(draw(jnp.asarray(val_idx[: tune["val_curve_samples"]])))
-    bar = ProgressReport(f"tune {spec.name}", tune["steps"], "step", enabled=progress, every=5.0)
+    curve = SharedBatch.of(draw(jnp.asarray(val_idx[: tune.val_curve_samples])))
+    bar = ProgressReport(f"tune {spec.name}", tune.steps, "step", enabled=progress, every=5.0)
 
     def report_progress(step, loss, vloss):
         bar.update(step - bar.done, f"loss {loss:.4g}, validation {vloss:.4g}")
 
     # the optimizer state is checkpointed after every jitted call: a killed run resumes where it stopped
-    journal = ChunkJournal(out / "tune.chunks", to_json(cfg), {"steps": tune["steps"],
-                           "steps_per_call": tune["steps_per_call"]}, overwrite)  # fmt: skip
-    resume = _load_checkpoint(journal, tune["steps_per_call"])
+    journal = ChunkJournal(out / "tune.chunks", cfg.json, {"steps": tune.steps,
+                           "steps_per_call": tune.steps_per_call}, overwrite)  # fmt: skip
+    resume = _load_checkpoint(journal, tune.steps_per_call)
     if resume is not None:
-        log.info(f"tune {spec.name}: resuming after step {resume.done} of {tune['steps']}")
+        log.info(f"tune {spec.name}: resuming after step {resume.done} of {tune.steps}")
     t0 = time.perf_counter()
     outcome = tune_gains(problem, tune, spec.params, train, curve, progress=report_progress, resume=resume,
                          checkpoint=lambda cp: _save_checkpoint(journal, cp))  # fmt: skip

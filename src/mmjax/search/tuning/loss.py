@@ -1,6 +1,9 @@
 """The tuning problem and its loss: normalized objective plus the peak-torque hinge, its gradient
 by reverse mode (``jax.value_and_grad``, checkpointed segments) or forward mode (``jax.jacfwd``).
 
+`make_problem` reads the problem off a run spec's ``[tune]``: the training closed loop (training
+horizon and smoothed switching law), the objective, the parameterization and the gradient mode.
+
 The loss normalizers (objective and peak torques at the start) come from the first evaluation
 inside the training scan (gradient stopped), so training compiles one program.
 """
@@ -16,14 +19,18 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from mmjax.config.tune import DEFAULT_MODE, MODES
+from mmjax.config import ConfigError
+from mmjax.config.sections import TuneSection
+from mmjax.config.tune import AUTO_FORWARD_MAX, DEFAULT_MODE, MODES
 from mmjax.core.adjoint import AUTO
+from mmjax.core.law import gradient_law
 from mmjax.core.rollout import System, rollout
 from mmjax.domain.choices import Status
 from mmjax.engine.programs import compile_cached
 from mmjax.engine.sampling import SharedBatch
-from mmjax.jobs.tune.objective import Objective, reduce_costs, sample_costs
-from mmjax.jobs.tune.parameterization import GainParam
+from mmjax.engine.spec import RunSpec
+from mmjax.search.tuning.objective import Objective, reduce_costs, sample_costs
+from mmjax.search.tuning.parameterization import GainParam
 
 
 class Reference(NamedTuple):
@@ -46,6 +53,36 @@ class Problem:
     @property
     def late(self) -> float:
         return (self.system.n_steps - self.system.transient_steps) * self.system.dt
+
+
+def n_tuned(tune: TuneSection, n: int) -> int:
+    """Number of tuned scalars: one per gain, or one per gain and channel."""
+    return len(tune.gains) * (n if tune.per_channel else 1)
+
+
+def resolve_mode(tune: TuneSection, n: int) -> str:
+    """``tune.mode``, with ``auto`` resolved: forward mode up to AUTO_FORWARD_MAX tuned scalars."""
+    if tune.mode != "auto":
+        return tune.mode
+    return "forward" if n_tuned(tune, n) <= AUTO_FORWARD_MAX else "reverse"
+
+
+def make_problem(spec: RunSpec, mode: str | None = None) -> Problem:
+    """The tuning problem of a run spec: the training closed loop (training horizon and switching
+    law), objective, parameterization and gradient mode from ``[tune]``."""
+    tune = spec.config.tune
+    if tune is None:
+        raise ConfigError("tune: this config has no [tune] section; add one (e.g. gains = [\"c1\", \"k\", \"L0\"], "
+                          "steps = 200; see sweeps/tune_*.toml) to say what to tune and how")  # fmt: skip
+    system = spec.system(controller=gradient_law(spec.controller, tune.switching), horizon=tune.horizon,
+                         transient=tune.transient)  # fmt: skip
+    return Problem(
+        system=system,
+        objective=Objective.from_section(tune),
+        param=GainParam.of(tune.gains, tune.per_channel, tune.max_factor, spec.controller, spec.law_params),
+        mode=mode or resolve_mode(tune, spec.model.n),
+        checkpoint_every=tune.checkpoint_every,
+    )
 
 
 def batch_metrics(system: System, scenarios, gains: dict, checkpoint_every: int | str | None = None) -> dict:

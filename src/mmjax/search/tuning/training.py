@@ -21,9 +21,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from mmjax.config.sections import TuneSection
 from mmjax.engine.interrupts import interruptible, raise_if_interrupted
 from mmjax.engine.programs import compile_cached, eval_shape_cached
-from mmjax.jobs.tune.loss import (
+from mmjax.search.tuning.loss import (
     Problem,
     Reference,
     loss_fn,
@@ -34,24 +35,24 @@ from mmjax.jobs.tune.loss import (
 )
 
 
-def make_optimizer(spec: dict) -> optax.GradientTransformation:
+def make_optimizer(tune: TuneSection) -> optax.GradientTransformation:
     """Clip by global norm → Adam → learning-rate schedule (optional linear warmup); non-finite updates skipped."""
-    lr, final, warm = spec["learning_rate"], spec["final_lr_factor"], spec.get("warmup_steps", 0)
-    steps = spec["steps"] - warm
-    if spec["schedule"] == "constant":
+    lr, final, warm = tune.learning_rate, tune.final_lr_factor, tune.warmup_steps
+    steps = tune.steps - warm
+    if tune.schedule == "constant":
         sched = optax.constant_schedule(lr)
-    elif spec["schedule"] == "cosine":
+    elif tune.schedule == "cosine":
         sched = optax.cosine_decay_schedule(lr, steps, alpha=final)
     else:
         sched = optax.exponential_decay(lr, transition_steps=steps, decay_rate=final)
     if warm:
         sched = optax.join_schedules([optax.linear_schedule(lr / warm, lr, warm), sched], [warm])
     tx = optax.chain(
-        optax.clip_by_global_norm(spec["clip_norm"]),
+        optax.clip_by_global_norm(tune.clip_norm),
         optax.scale_by_adam(),
         optax.scale_by_learning_rate(sched),
     )
-    return optax.apply_if_finite(tx, max_consecutive_errors=spec["steps"])
+    return optax.apply_if_finite(tx, max_consecutive_errors=tune.steps)
 
 
 class TrainState(NamedTuple):
@@ -169,13 +170,13 @@ class Checkpoint:
     t_run: float
 
 
-def tune_gains(problem: Problem, spec: dict, gains0: dict, train, val=None, progress=None,
+def tune_gains(problem: Problem, tune: TuneSection, gains0: dict, train, val=None, progress=None,
                resume: Checkpoint | None = None, checkpoint=None) -> TuneOutcome:  # fmt: skip
     """Tune `gains0` on the training scenarios `train` (batched, leading axis B).
 
     Args:
         problem: closed loop (with the training switching law), objective, parameterization, mode.
-        spec: the resolved ``[tune]`` section (steps, steps_per_call, optimizer settings).
+        tune: the resolved ``[tune]`` section (steps, steps_per_call, optimizer settings).
         gains0: starting gains; train, val: batched scenarios (val: for the validation loss curve).
         progress: optional callable(step, loss, val_loss) after every jitted call.
         resume: a `Checkpoint` to go on from (the same problem and spec); checkpoint: optional
@@ -185,12 +186,12 @@ def tune_gains(problem: Problem, spec: dict, gains0: dict, train, val=None, prog
     Raises:
         ValueError: when the loss at the starting gains is not finite or a training sample diverges there.
     """
-    opt = make_optimizer(spec)
+    opt = make_optimizer(tune)
     t0 = time.perf_counter()
     state = init_state(problem, opt, gains0, train)
-    k = spec["steps_per_call"]
-    # the optimizer's settings come from spec: (problem, spec, k) is all the program depends on
-    run = compile_cached(train_function(problem, opt, k), (state, gains0, train), (problem, spec, k), "tune-train")
+    k = tune.steps_per_call
+    # the optimizer's settings come from tune: (problem, tune, k) is all the program depends on
+    run = compile_cached(train_function(problem, opt, k), (state, gains0, train), (problem, tune, k), "tune-train")
     if val is not None:
         vref = make_reference(problem, gains0, val)
     compile_s = time.perf_counter() - t0
@@ -214,7 +215,7 @@ def tune_gains(problem: Problem, spec: dict, gains0: dict, train, val=None, prog
     else:
         validate_now(0, state.theta)
     with interruptible():  # a Ctrl-C is acted on after the jitted call in flight
-        while done < spec["steps"]:
+        while done < tune.steps:
             t = time.perf_counter()
             state, h = jax.block_until_ready(run(state, gains0, train))
             t_run += time.perf_counter() - t

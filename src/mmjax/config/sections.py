@@ -1,0 +1,247 @@
+"""The resolved config as frozen, typed sections: `Config`, built once from a validated config.
+
+A section with fixed keys is a frozen dataclass whose fields are its schema's keys, every default
+filled in (`SCHEMA`, `TUNE_SCHEMA`, `WORST_SCHEMA`, `SENSITIVITY_SCHEMA`, `SWEEP_KEYS`): one list of
+keys per section, the one validation checks. A table whose keys are data (``model.params``, the
+uncertainty families, a law's parameters) is a read-only `Table`; lists are tuples. `Config.json`
+and `Config.hash` are computed here, once: the results files, the journals and the program cache
+all take them from here.
+
+`Config.of` reads any validated config, also one read back from a results file of an older mmjax:
+a key or section it lacks takes its default (``[tune]`` and ``[sweep]``: None, no such job).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator, Mapping
+from typing import Any
+
+from mmjax.config import schema as k
+from mmjax.config.loading import config_hash, from_json, to_json
+from mmjax.config.schema import SCHEMA
+from mmjax.config.sweep import SWEEP_KEYS
+from mmjax.config.tune import TUNE_SCHEMA
+from mmjax.config.worst import SENSITIVITY_SCHEMA, WORST_SCHEMA
+from mmjax.domain.choices import variant_label
+
+
+class Table(Mapping):
+    """A read-only table of a frozen config (keys are data: parameter or family names)."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items: Mapping):
+        self._items = {k: freeze(v) for k, v in items.items()}
+
+    def __getitem__(self, key):
+        return self._items[key]
+
+    def __iter__(self) -> Iterator:
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __repr__(self) -> str:
+        return f"Table({self._items!r})"
+
+    def __hash__(self) -> int:
+        return hash(tuple(self._items.items()))
+
+
+def freeze(v):
+    """A JSON-like value made immutable: dicts -> `Table`, lists -> tuples."""
+    if isinstance(v, Table):
+        return v
+    if isinstance(v, Mapping):
+        return Table(v)
+    if isinstance(v, list | tuple):
+        return tuple(freeze(x) for x in v)
+    return v
+
+
+def thaw(v):
+    """The plain JSON-like value of a frozen one (`Table` -> dict, tuple -> list)."""
+    if isinstance(v, Mapping):
+        return {k: thaw(x) for k, x in v.items()}
+    if isinstance(v, tuple | list):
+        return [thaw(x) for x in v]
+    if dataclasses.is_dataclass(v):
+        return {f.name: thaw(getattr(v, f.name)) for f in dataclasses.fields(v)}
+    return v
+
+
+# a schema kind (`mmjax.config.schema`; [tune] spells some its own way) -> the field's type
+_TYPES = {
+    **dict.fromkeys((k.FLOAT, k.POS, k.NONNEG, "pos", "nonneg"), "float"),
+    **dict.fromkeys((k.INT_POS, "int", "int0"), "int"),
+    **dict.fromkeys((k.STR, "str"), "str"),
+    **dict.fromkeys((k.BOOL, "bool"), "bool"),
+    **dict.fromkeys((k.VEC, k.VEC_POS, k.VEC_NONNEG, k.VEC_POS_INF, k.POSE_VEC, "vec_nonneg"), "tuple[float, ...]"),
+    **dict.fromkeys((k.STRLIST, "list"), "tuple[str, ...]"),
+    k.LIST: "tuple",
+    k.DICT: "Table",
+    k.SEGMENT: "int | str",
+}
+
+
+def _section_class(name: str, title: str, keys: Mapping[str, tuple]) -> type:
+    """A frozen dataclass of one section: a field per key (kind, default) of its schema."""
+
+    def annotation(kind, default) -> str:
+        t = _TYPES.get(kind, "Any")
+        return f"{t} | None" if default is None and t != "Any" else t
+
+    cls = dataclasses.make_dataclass(name, [(k, annotation(kind, d)) for k, (kind, d, _) in keys.items()],
+                                     frozen=True)  # fmt: skip
+    cls.__doc__ = f"The resolved [{title}] section (keys and defaults: its schema)."
+    cls.__module__ = __name__
+    return cls
+
+
+def _read(cls, given: Mapping | None, defaults: Mapping):
+    """A section object from a validated table; a key it lacks (an older file) takes its default."""
+    given = given or {}
+    return cls(**{f.name: freeze(given[f.name] if f.name in given else defaults[f.name][1])
+                  for f in dataclasses.fields(cls)})  # fmt: skip
+
+
+RunSection = _section_class("RunSection", "run", SCHEMA["run"])
+ModelSection = _section_class("ModelSection", "model", SCHEMA["model"])
+ReferenceSection = _section_class("ReferenceSection", "reference", SCHEMA["reference"])
+DisturbanceSection = _section_class("DisturbanceSection", "disturbance", SCHEMA["disturbance"])
+SimulationSection = _section_class("SimulationSection", "simulation", SCHEMA["simulation"])
+InitialSection = _section_class("InitialSection", "initial", SCHEMA["initial"])
+OutputSection = _section_class("OutputSection", "output", SCHEMA["output"])
+McSection = _section_class("McSection", "mc", SCHEMA["mc"])
+TuneSection = _section_class("TuneSection", "tune", TUNE_SCHEMA)
+WorstSection = _section_class("WorstSection", "worst", WORST_SCHEMA)
+SensitivitySection = _section_class("SensitivitySection", "sensitivity", SENSITIVITY_SCHEMA)
+SweepSection = _section_class("SweepSection", "sweep", {k: (None, None, None) for k in SWEEP_KEYS})
+
+
+@dataclasses.dataclass(frozen=True)
+class LawSection:
+    """``[controller]`` or ``[observer]``: the law's name (``law`` / ``kind``) and its table of options and
+    parameters as configured (None: a derived default, resolved by the engine)."""
+
+    name: str
+    values: Table
+    allow_unstable: bool = False
+
+    @classmethod
+    def of(cls, table: Mapping, pick: str, default: str) -> LawSection:
+        values = {k: v for k, v in table.items() if k not in (pick, "allow_unstable")}
+        return cls(table.get(pick, default), Table(values), bool(table.get("allow_unstable", False)))
+
+
+@dataclasses.dataclass(frozen=True)
+class VariantSection:
+    """One ``[[mc.variants]]`` table: its name (group in results files), label (figures) and laws."""
+
+    name: str
+    label: str
+    controller: LawSection
+    observer: LawSection
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """A validated config, frozen and typed, with its JSON text and hash (computed once).
+
+    Sections as in the TOML; ``uncertainty`` is a `Table` of the drawn families (absent ones absent);
+    ``sweep`` and ``tune`` are None in a config without them; ``mc.variants`` holds the
+    `VariantSection`s of ``[[mc.variants]]``.
+    """
+
+    run: Any
+    model: Any
+    controller: LawSection
+    observer: LawSection
+    reference: Any
+    disturbance: Any
+    simulation: Any
+    initial: Any
+    output: Any
+    mc: Any
+    uncertainty: Table
+    sweep: Any
+    tune: Any
+    worst: Any
+    sensitivity: Any
+    json: str = dataclasses.field(repr=False)
+    hash: str = dataclasses.field(repr=False)
+
+    @classmethod
+    def of(cls, cfg: Mapping) -> Config:
+        """From a validated config (`mmjax.config.validate`), or one read back from a results file."""
+        if isinstance(cfg, Config):
+            return cfg
+        text = to_json(cfg)
+        law = SCHEMA["controller"]["law"][1], SCHEMA["observer"]["kind"][1]
+        mc = cfg.get("mc") or {}
+        variants = tuple(VariantSection(v["name"], v["label"], LawSection.of(v["controller"], "law", law[0]),
+                                        LawSection.of(v["observer"], "kind", law[1]))
+                         for v in mc.get("variants") or ())  # fmt: skip
+
+        def section(c, name, keys):
+            return _read(c, cfg.get(name), keys)
+
+        def optional(c, name, keys):  # None: the config has no such job
+            return _read(c, cfg[name], keys) if cfg.get(name) else None
+
+        return cls(
+            run=section(RunSection, "run", SCHEMA["run"]),
+            model=section(ModelSection, "model", SCHEMA["model"]),
+            controller=LawSection.of(cfg.get("controller") or {}, "law", law[0]),
+            observer=LawSection.of(cfg.get("observer") or {}, "kind", law[1]),
+            reference=section(ReferenceSection, "reference", SCHEMA["reference"]),
+            disturbance=section(DisturbanceSection, "disturbance", SCHEMA["disturbance"]),
+            simulation=section(SimulationSection, "simulation", SCHEMA["simulation"]),
+            initial=section(InitialSection, "initial", SCHEMA["initial"]),
+            output=section(OutputSection, "output", SCHEMA["output"]),
+            mc=dataclasses.replace(section(McSection, "mc", SCHEMA["mc"]), variants=variants),
+            uncertainty=Table(cfg.get("uncertainty") or {}),
+            sweep=optional(SweepSection, "sweep", {k: (None, None, None) for k in SWEEP_KEYS}),
+            tune=optional(TuneSection, "tune", TUNE_SCHEMA),
+            worst=optional(WorstSection, "worst", WORST_SCHEMA),
+            sensitivity=optional(SensitivitySection, "sensitivity", SENSITIVITY_SCHEMA),
+            json=text,
+            hash=config_hash(text),
+        )
+
+    def key_without(self, *sections: str) -> tuple:
+        """((name, section), ...) of every section but `sections`, with the run's seed and not its name: what a
+        compiled program of this config depends on, for the program caches (`mmjax.engine.programs`)."""
+        skip = {"run", "json", "hash", *sections}
+        return (("run.seed", self.run.seed),
+                *((f.name, getattr(self, f.name)) for f in dataclasses.fields(self) if f.name not in skip))  # fmt: skip
+
+    def __getitem__(self, section: str):  # TRANSITION: removed once every reader uses the attributes
+        return self.to_dict()[section]
+
+    def get(self, section: str, default=None):  # TRANSITION
+        return self.to_dict().get(section, default)
+
+    def to_dict(self) -> dict:
+        """The plain config (JSON-able dict of lists), as validated: for TOML and for `validate` again."""
+        return from_json(self.json)
+
+    @property
+    def variant_names(self) -> list[str]:
+        """The run's variants in order: the ``[[mc.variants]]`` names, or else the observers of
+        ``mc.observers`` (each the group of its metrics in results files)."""
+        return [v.name for v in self.mc.variants] or list(self.mc.observers)
+
+    @property
+    def variant_labels(self) -> dict[str, str]:
+        """How figures name each variant: its ``label``; for observer variants, "SMC + NDO" style names."""
+        given = {v.name: v.label for v in self.mc.variants}
+        return {n: given.get(n) or variant_label(n, self.controller.name) for n in self.variant_names}
+
+    @property
+    def variant_observers(self) -> dict[str, str]:
+        """The observer (``kind``) of each variant: its own, or the variant's name for ``mc.observers``."""
+        given = {v.name: v.observer.name for v in self.mc.variants}
+        return {n: given.get(n, n) for n in self.variant_names}
