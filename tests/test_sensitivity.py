@@ -37,6 +37,16 @@ def test_ishigami_sobol_indices_match_the_analytic_values():
     assert np.all(s.ST_conf > 0) and np.all(s.ST_conf < 0.1)
 
 
+def test_sobol_intervals_repeat_for_every_seed_zero_included():
+    """SALib seeds its bootstrap only for a truthy seed; run.seed = 0 must repeat too."""
+    names, lo, hi = ["x1", "x2", "x3"], [-np.pi] * 3, [np.pi] * 3
+    y = ishigami(sobol_design(names, lo, hi, 256, seed=0))
+    runs = [sobol_indices(names, lo, hi, y, resamples=50, seed=s) for s in (0, 0, 1)]
+    np.testing.assert_array_equal(runs[0].S1_conf, runs[1].S1_conf)
+    np.testing.assert_array_equal(runs[0].ST_conf, runs[1].ST_conf)
+    assert not np.array_equal(runs[0].ST_conf, runs[2].ST_conf)  # the seed does reach the bootstrap
+
+
 def test_correlation_measures_recover_a_known_structure():
     rng = np.random.default_rng(0)
     X = rng.uniform(size=(1000, 3))

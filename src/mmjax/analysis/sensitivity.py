@@ -194,10 +194,13 @@ def sobol_indices(names, lo, hi, y, resamples: int = 200, confidence: float = 0.
     if bad.all():
         raise ValueError("sobol_indices: no finite output")
     y[bad] = np.max(y[~bad])
+    # SALib seeds its bootstrap only for a truthy seed (seed 0 would draw afresh on every call): a seed >= 1
+    # derived from ours keeps the intervals reproducible for every seed
+    boot_seed = int(np.random.default_rng(seed).integers(1, 2**31))
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
         r = salib_sobol.analyze(salib_problem(names, lo, hi), y, calc_second_order=False, num_resamples=resamples,
-                                conf_level=confidence, seed=seed)  # fmt: skip
+                                conf_level=confidence, seed=boot_seed)  # fmt: skip
     return SobolIndices(list(names), *(np.asarray(r[k]) for k in ("S1", "S1_conf", "ST", "ST_conf")), int(bad.sum()))
 
 
