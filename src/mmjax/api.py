@@ -64,10 +64,10 @@ def _spec(config: ConfigSource, overrides: Overrides | None, samples: int | None
             extra = {**overrides, "mc.samples": samples}
         else:
             extra = [*(overrides or []), f"mc.samples={samples}"]
-    cfg = resolve_config(config, extra)
-    if section is not None and not cfg.get(section):
+    spec = RunSpec.from_config(resolve_config(config, extra))
+    if section is not None and getattr(spec.config, section) is None:
         raise ConfigError(f"{section}: this config has no [{section}] section; see sweeps/{section}_*.toml")
-    return RunSpec.from_config(cfg)
+    return spec
 
 
 @float64

@@ -170,7 +170,7 @@ class MonteCarloResult(Result):
 
     def summary(self) -> str:
         if self.path is None:  # a shard whose run other processes finish
-            return f"mc {self.config['run']['name']}: {self.times.chunks_run} chunks run here; {self.times.pending}"
+            return f"mc {self.config.run.name}: {self.times.chunks_run} chunks run here; {self.times.pending}"
         return mc_report.summary_text(self.path)
 
 
@@ -308,7 +308,7 @@ class TuneResult(Result):
         """
         if ax is None:
             return tune_report.histogram_of(self.path, metric)
-        return _histogram_into(ax, self.validation, metric, channel, self.channels, self.config["mc"]["failure"])
+        return _histogram_into(ax, self.validation, metric, channel, self.channels, self.config.mc.failure)
 
     def summary(self) -> str:
         return tune_report.summary_text(self.path)
@@ -450,7 +450,7 @@ def load(path, figures=(), times: RunStats | None = None):
         done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
         stats = {v: _statistics({k: done(x) for k, x in ms.items()}) for v, ms in d.metrics.items()}
         return MonteCarloResult(**_common(d, path), figures=list(figures), metrics=d.metrics, draws=d.draws,
-                                statistics=stats, failure=dict(d.failure), failure_spec=d.cfg["mc"]["failure"],
+                                statistics=stats, failure=dict(d.failure), failure_spec=d.cfg.mc.failure,
                                 samples_done=rows, complete=d.complete, times=times or RunStats())  # fmt: skip
     if kind == "mmjax.sweep":
         d = read_sweep(path)
@@ -465,7 +465,7 @@ def load(path, figures=(), times: RunStats | None = None):
     d = read_tune(path)
     stats = {r: _statistics(ms) for r, ms in d.validation.items()}
     names = read_channels(d.attrs).names
-    failure = {r: failure_probability(ms, d.cfg["mc"]["failure"], d.cfg["mc"]["confidence"], channels=names)
+    failure = {r: failure_probability(ms, d.cfg.mc.failure, d.cfg.mc.confidence, channels=names)
                for r, ms in d.validation.items()}  # fmt: skip
     folder = Path(path).parent
     return TuneResult(**_common(d, path), figures=list(figures), gains=d.gains, history=d.history,

@@ -21,7 +21,7 @@ from mmjax.config.loading import (
 from mmjax.config.ready import config_path, ready_configs
 from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count, window_steps
 from mmjax.config.sections import Config, LawSection, Table, VariantSection
-from mmjax.config.validation import SECTIONS, validate, variant_labels, variant_names, variant_observers
+from mmjax.config.validation import SECTIONS, validate
 
 __all__ = [
     "SCHEMA",
@@ -47,8 +47,5 @@ __all__ = [
     "to_json",
     "to_toml",
     "validate",
-    "variant_labels",
-    "variant_names",
-    "variant_observers",
     "window_steps",
 ]

@@ -218,12 +218,6 @@ class Config:
         return (("run.seed", self.run.seed),
                 *((f.name, getattr(self, f.name)) for f in dataclasses.fields(self) if f.name not in skip))  # fmt: skip
 
-    def __getitem__(self, section: str):  # TRANSITION: removed once every reader uses the attributes
-        return self.to_dict()[section]
-
-    def get(self, section: str, default=None):  # TRANSITION
-        return self.to_dict().get(section, default)
-
     def to_dict(self) -> dict:
         """The plain config (JSON-able dict of lists), as validated: for TOML and for `validate` again."""
         return from_json(self.json)

@@ -40,7 +40,7 @@ from mmjax.config.tune import check_tune
 from mmjax.config.uncertainty import check_uncertainty
 from mmjax.config.worst import check_sensitivity, check_worst
 from mmjax.domain.catalog import POSE_METRICS
-from mmjax.domain.choices import ReferenceKind, TimingMode, variant_label
+from mmjax.domain.choices import ReferenceKind, TimingMode
 from mmjax.domain.params import Option, Param
 from mmjax.domain.specs import FailureSpec
 
@@ -240,25 +240,6 @@ def check_variants(raw: Mapping, cfg: dict, model, registries: Mapping) -> list[
         label = check_value(f"{key}.label", label, "string", None, None)
         out.append({"name": name, "label": label, **resolved})
     return out
-
-
-def variant_names(cfg: Mapping) -> list[str]:
-    """The run variants of a resolved config, in order: the ``[[mc.variants]]`` names, or else the observers
-    of ``mc.observers`` (each the group of its metrics in results files)."""
-    return [v["name"] for v in cfg["mc"].get("variants") or []] or list(cfg["mc"]["observers"])
-
-
-def variant_labels(cfg: Mapping) -> dict[str, str]:
-    """How figures name each variant: its ``label``; for observer variants, "SMC + NDO" style names."""
-    given = {v["name"]: v["label"] for v in cfg["mc"].get("variants") or []}
-    law = cfg["controller"].get("law", "smc")
-    return {name: given.get(name) or variant_label(name, law) for name in variant_names(cfg)}
-
-
-def variant_observers(cfg: Mapping) -> dict[str, str]:
-    """The observer (``kind``) of each variant: its own, or the variant's name for ``mc.observers``."""
-    given = {v["name"]: v["observer"]["kind"] for v in cfg["mc"].get("variants") or []}
-    return {name: given.get(name, name) for name in variant_names(cfg)}
 
 
 def choose_laws(raw: Mapping, controllers: Mapping, observers: Mapping) -> Laws:

@@ -114,8 +114,14 @@ class SweepPlan:
     def structure_key(self, variant: str) -> tuple:
         """What a compiled chunk depends on: the config but the design, names and counts, which gains
         vary between points, and the model object."""
-        return ("sweep", self.spec.config.key_without("sweep", "mc"), variant, self.layout.chunk_size,
-                tuple(sorted(self.batched)), self.spec.model)
+        return (
+            "sweep",
+            self.spec.config.key_without("sweep", "mc"),
+            variant,
+            self.layout.chunk_size,
+            tuple(sorted(self.batched)),
+            self.spec.model,
+        )
 
 
 def make_sweep_plan(spec: RunSpec) -> SweepPlan:

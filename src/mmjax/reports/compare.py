@@ -16,7 +16,6 @@ from matplotlib.figure import Figure
 
 from mmjax.analysis.compare import compare_tables
 from mmjax.analysis.failure import clopper_pearson, failure_mask
-from mmjax.config import variant_labels, variant_names
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.specs import FailureSpec
 from mmjax.reports.document import Document, Section, Table, condition_rows, failure_table
@@ -182,7 +181,7 @@ def compare_runs(paths, variants=None, confidence: float | None = None, n_boot: 
     if not 1 <= len(paths) <= 2:
         raise ValueError(f"compare: give one results file (its variants) or two, got {len(paths)}")
     datas = [read_mc(p) for p in paths]
-    names = [variant_names(d.cfg) for d in datas]
+    names = [d.cfg.variant_names for d in datas]
     if len(paths) == 1:
         chosen = list(variants) if variants else names[0]
         pairs = [(0, v) for v in chosen]
@@ -201,18 +200,18 @@ def compare_runs(paths, variants=None, confidence: float | None = None, n_boot: 
         rows = check_same_samples(datas[0], datas[1], paths)
     samples = np.flatnonzero(rows)
     cfg, ch = datas[0].cfg, datas[0].channels
-    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=ch.names)
+    spec = FailureSpec.parse(cfg.mc.failure, channels=ch.names)
     runs = []
     for i, v in pairs:
         d = datas[i]
-        labels = variant_labels(d.cfg)
+        labels = d.cfg.variant_labels
         m = {k: x[samples] for k, x in d.metrics[v].items()}
         values = m[spec.metric] if spec.channel is None else m[spec.metric][:, spec.channel]
         if values.ndim > 1:  # a per-channel metric without a channel: its worst channel
             values = np.max(values, axis=1)
         label = labels[v] if len(paths) == 1 else f"{labels[v]} ({paths[i].parent.name})"
         runs.append(Run(label, paths[i], v, m, failure_mask(spec, m, ch.names), values))
-    level = confidence or cfg["mc"]["confidence"]
+    level = confidence or cfg.mc.confidence
     keep = lambda m: {k: x for k, x in m.items() if k in COMPARE_METRICS}  # noqa: E731
     tables = {r.label: compare_tables(keep(runs[0].metrics), keep(r.metrics), runs[0].fail, r.fail, level,
                                       n_boot=n_boot) for r in runs[1:]}  # fmt: skip
@@ -323,7 +322,7 @@ def document(paths, out_dir=None, variants=None, n_boot: int = 1000, comparison:
     sources = ", ".join(str(p) for p in dict.fromkeys(r.path for r in c.runs))
     doc = Document(f"Comparison: {', '.join(r.label for r in c.runs)}", "Comparison", c.reference.path,
                    condition_rows(c.cfg, f"{len(c.samples)} (the same samples for every run)"),
-                   failure_table(est, c.cfg["mc"]["failure"]),
+                   failure_table(est, c.cfg.mc.failure),
                    [Section("Failure against the reference", [f"From {sources}."], [ftable, wtable]),
                     Section("Paired differences", tables=[dtable]),
                     Section("Figures", [f"The failure metric {metric} of every run; dashed: the threshold "

@@ -8,11 +8,13 @@ and `mmjax.reports.pdf` render it. A new kind supplies its sections and figures 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate
+from mmjax.config import Config
 from mmjax.domain.choices import variant_label
 from mmjax.engine.spec import configured_laws
 from mmjax.runtime import PROVENANCE_KEYS
@@ -106,17 +108,17 @@ def _vec(v) -> str:
     return "[" + ", ".join(_fmt(float(x)) for x in a) + "]"
 
 
-def uncertainty_text(unc: dict) -> str:
+def uncertainty_text(unc: Mapping) -> str:
     """The uncertainty box in words: 'm0 uniform ±20 %, ...; payload U[0, 1] kg; multi-sine 3 modes, ...'."""
     parts = []
     params = unc.get("params") or {}
     if params:
         parts.append(", ".join(f"{k} {p.get('dist', '')} ±{100 * p['rel']:g} %" if "rel" in p
-                               else f"{k} {p}" for k, p in params.items()))  # fmt: skip
+                               else f"{k} {dict(p)}" for k, p in params.items()))  # fmt: skip
     if unc.get("payload"):
         lo, hi = unc["payload"]
         parts.append(f"payload U[{lo:g}, {hi:g}] kg")
-    dist = {k: v for k, v in (unc.get("disturbance") or {}).items() if isinstance(v, dict)}
+    dist = {k: v for k, v in (unc.get("disturbance") or {}).items() if isinstance(v, Mapping)}
     for name, d in dist.items():
         words = ", ".join(f"{k} {list(v) if isinstance(v, list | tuple) else v}" for k, v in d.items())
         parts.append(f"{name} disturbance ({words})")
@@ -129,13 +131,12 @@ def uncertainty_text(unc: dict) -> str:
     return "; ".join(parts) or "none (nominal plant)"
 
 
-def condition_rows(cfg: dict, samples: int | str | None = None, gains: dict | None = None,
+def condition_rows(cfg: Config, samples: int | str | None = None, gains: dict | None = None,
                    failure: bool = True) -> list[tuple[str, str]]:  # fmt: skip
     """(label, value) rows: model, uncertainty box, samples, horizon, dt, gains, observer, failure spec
     (if `failure`)."""
-    sim, ctl, obs = cfg["simulation"], cfg["controller"], cfg["observer"]
-    model = cfg["model"]["name"] if isinstance(cfg["model"], dict) else str(cfg["model"])
-    T, t0 = float(sim["horizon"]), float(sim["transient"])
+    sim, ctl, obs = cfg.simulation, cfg.controller.values, cfg.observer.values
+    T, t0 = float(sim.horizon), float(sim.transient)
     law, observer = configured_laws(cfg)
     names = [p.name for p in law.params]
     g = (
@@ -146,22 +147,21 @@ def condition_rows(cfg: dict, samples: int | str | None = None, gains: dict | No
     options = ", ".join(f"{o.name} {ctl[o.name]}" for o in law.options if o.name in ctl)
     given = {p.name: obs[p.name] for p in observer.params if obs.get(p.name) is not None and not p.derived}
     derived = {p.name: obs[p.name] for p in observer.params if obs.get(p.name) is not None and p.derived}
-    rows = [("model", model), ("uncertainty", uncertainty_text(cfg.get("uncertainty") or {}))]
+    rows = [("model", cfg.model.name), ("uncertainty", uncertainty_text(cfg.uncertainty))]
     if samples is not None:
         rows.append(("samples", str(samples)))
     rows += [
         ("horizon", f"{T:g} s" + ("" if T == 10.0 else " (shortened; the paper's scenario runs 10 s)")
          if T < 10.0 else f"{T:g} s"),
-        ("dt", f"{float(sim['dt']) * 1e3:g} ms ({sim['mode']}, dtype {sim['dtype']})"),
+        ("dt", f"{float(sim.dt) * 1e3:g} ms ({sim.mode}, dtype {sim.dtype})"),
         ("late-metric window", f"[{t0:g}, {T:g}] s"),
         ("controller", f"{law.name} ({law.doc}): " + ", ".join(f"{k} = {_vec(v)}" for k, v in g.items())
          + (f"; {options}" if options else "")),
-        ("observer", obs["kind"] + "".join(f", {k} = {_vec(v)}" for k, v in (derived or given).items())),
+        ("observer", cfg.observer.name + "".join(f", {k} = {_vec(v)}" for k, v in (derived or given).items())),
     ]  # fmt: skip
-    mc = cfg.get("mc") or {}
-    if failure and mc.get("failure"):
-        rows.append(("failure spec", f"{mc['failure']} (or diverged / non-finite); "
-                     f"{100 * mc.get('confidence', 0.95):g} % Clopper–Pearson intervals"))  # fmt: skip
+    if failure:
+        rows.append(("failure spec", f"{cfg.mc.failure} (or diverged / non-finite); "
+                     f"{100 * cfg.mc.confidence:g} % Clopper–Pearson intervals"))  # fmt: skip
     return rows
 
 

@@ -224,7 +224,7 @@ def heatmap_figure(data: SweepData | str | Path, statistic: str, x: str, y: str,
         _draw_panel(axs[col], data, st, ax_x, ax_y, v, fixed, notes if col == 0 else None)
     n = int(data.attrs["n_samples"])
     interval = (
-        f"; {100 * data.cfg['mc']['confidence']:g} % Clopper–Pearson intervals in the cells"
+        f"; {100 * data.cfg.mc.confidence:g} % Clopper–Pearson intervals in the cells"
         if st.stat == "failure" and grid and len(ax_x.values) * len(ax_y.values) <= 64
         else ""
     )
@@ -260,14 +260,14 @@ def _draw_panel(ax, data: SweepData, st: Statistic, ax_x: Axis, ax_y: Axis, v: s
     # the star marks the best point of the statistic shown (ties of a failure probability broken by the
     # configured statistic, or p95(rms_total_late))
     primary = st
-    conf_primary = Statistic.parse(data.cfg["sweep"]["statistic"], data.channels)
+    conf_primary = Statistic.parse(data.cfg.sweep.statistic, data.channels)
     tiebreak = (
         (conf_primary.text if conf_primary.stat != "failure" else "p95(rms_total_late)")
         if st.stat == "failure"
         else None
     )
-    spec = FailureSpec.parse(data.cfg["mc"]["failure"], channels=data.channels)
-    level = float(data.cfg["sweep"]["failure_level"])
+    spec = FailureSpec.parse(data.cfg.mc.failure, channels=data.channels)
+    level = float(data.cfg.sweep.failure_level)
     # the failure spec as a contour: P(failure) = sweep.failure_level, or the spec threshold of its metric
     spec_level = level if st.stat == "failure" else (
         spec.threshold if st.metric == spec.metric and st.channel == spec.channel else None)  # fmt: skip

@@ -26,8 +26,8 @@ def margin_rows(data: SweepData) -> list[dict]:
     d = data.design
     if d.grid_shape is None:
         return []
-    level = data.cfg["sweep"]["failure_level"]
-    conf = data.cfg["mc"]["confidence"]
+    level = data.cfg.sweep.failure_level
+    conf = data.cfg.mc.confidence
     rows = []
     for j, a in enumerate(d.axes):
         if not a.is_scale or len(a.values) < 2:
@@ -91,7 +91,7 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
     colors = run_colors([variant_label(v) for v in data.variants])
     drawn = False
     nones = []
-    conf_word = f"{100 * data.cfg['mc']['confidence']:g} % Clopper–Pearson"
+    conf_word = f"{100 * data.cfg.mc.confidence:g} % Clopper–Pearson"
     for v in data.variants:
         rs = [r for r in rows if r["variant"] == v and r["axis"] == scale]
         if len(keys) > 2:
@@ -127,7 +127,7 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
     if ax_a.scale == "log":
         ax.set_xscale("log")
     ax.set_xlabel(ax_a.label)
-    ax.set_ylabel(f"margin: largest {sc.label}\nwith P(failure) ≤ {data.cfg['sweep']['failure_level']:g}", fontsize=9)
+    ax.set_ylabel(f"margin: largest {sc.label}\nwith P(failure) ≤ {data.cfg.sweep.failure_level:g}", fontsize=9)
     top = max(ax.get_ylim()[1], 1e-9)
     if nones:
         strip = -0.14 * top

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.statistics import result_counts, worst_index
-from mmjax.config import variant_labels, variant_observers
 from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS
 from mmjax.domain.specs import FailureSpec
 from mmjax.reports.document import (
@@ -39,7 +38,7 @@ def mc_runs(data: McData) -> dict:
     """{label: metrics of the finished rows}; the observer metrics are left out of a run without one."""
     rows = data.rows_done
     done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
-    labels, observers = variant_labels(data.cfg), variant_observers(data.cfg)
+    labels, observers = data.cfg.variant_labels, data.cfg.variant_observers
     return {labels[v]: {k: done(x) for k, x in ms.items()
                         if not (observers[v] == "none" and k in OBSERVER_METRICS)}
             for v, ms in data.metrics.items()}  # fmt: skip
@@ -52,7 +51,7 @@ def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
 
 def failure_threshold(cfg: dict, channels) -> dict[str, float]:
     """{"metric" or "metric[channel]": threshold} of the config's failure spec (the dashed line)."""
-    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=channels.names)
+    spec = FailureSpec.parse(cfg.mc.failure, channels=channels.names)
     label = spec.metric if spec.channel is None else f"{spec.metric}[{channels.names[spec.channel]}]"
     return {label: spec.threshold}
 
@@ -83,9 +82,9 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     caption = conditions_caption(cfg, n)
     figs = robustness_histograms(runs, out, names, channels=ch.names, thresholds=failure_threshold(cfg, ch),
                                  units=units, caption=caption)  # fmt: skip
-    doc = Document(f"Monte Carlo robustness: {cfg['run']['name']}", "Monte Carlo", Path(path),
+    doc = Document(f"Monte Carlo robustness: {cfg.run.name}", "Monte Carlo", Path(path),
                    condition_rows(cfg, samples),
-                   failure_table(data.failure, cfg["mc"]["failure"], labels=variant_labels(cfg)), [],
+                   failure_table(data.failure, cfg.mc.failure, labels=cfg.variant_labels), [],
                    provenance(data.attrs))  # fmt: skip
     md, csv = write_percentile_tables(runs, out, names, channels=ch.names, units=units, header=doc.header_markdown())
     doc.sections = [percentile_section(runs, names, ch.names, units),
@@ -125,7 +124,7 @@ def summary_text(data: McData | str | Path) -> str:
     lines = [f"{path or 'Monte Carlo'}: {int(a['n_chunks_done'])}/{len(data.chunks_done)} chunks, "
              f"{data.n_samples} samples{'' if data.complete else ' (INCOMPLETE)'}"]  # fmt: skip
     rows = data.rows_done
-    labels = variant_labels(data.cfg)
+    labels = data.cfg.variant_labels
     for v, est in data.failure.items():
         m = data.metrics[v]
         x = m["rms_total_late"][rows]
@@ -134,7 +133,7 @@ def summary_text(data: McData | str | Path) -> str:
         worst = int(np.flatnonzero(rows)[worst_index(x)]) if finite.size else -1
         counts = result_counts(m["status"][rows])
         lines.append(
-            f"{labels[v]:>10}: P({data.cfg['mc']['failure']}) = {est.p_hat:.4f} [{est.lo:.4f}, {est.hi:.4f}] "
+            f"{labels[v]:>10}: P({data.cfg.mc.failure}) = {est.p_hat:.4f} [{est.lo:.4f}, {est.hi:.4f}] "
             f"({est.k}/{est.n}); rms_total_late p50 {p50:.3e} p95 {p95:.3e} max "
             f"{np.max(finite) if finite.size else np.nan:.3e} (worst sample {worst}); diverged {counts['diverged']}, "
             f"non-finite {counts['non_finite']}, saturated {counts['saturated']}"

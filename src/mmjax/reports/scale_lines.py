@@ -100,9 +100,9 @@ def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str 
     j = keys.index(scale)
     a = d.axes[j]
     cfg = data.cfg
-    st = Statistic.parse(statistic or (cfg["sweep"]["statistic"] if cfg["sweep"]["statistic"] != "failure"
+    st = Statistic.parse(statistic or (cfg.sweep.statistic if cfg.sweep.statistic != "failure"
                                        else "p95(rms_total_late)"), data.channels)  # fmt: skip
-    level, conf, nboot = cfg["sweep"]["failure_level"], cfg["mc"]["confidence"], cfg["sweep"]["bootstrap"]
+    level, conf, nboot = cfg.sweep.failure_level, cfg.mc.confidence, cfg.sweep.bootstrap
     variants = data.variants
     lines = lines_along(data, j)
     others = [i for i in range(len(d.axes)) if i != j]
@@ -122,7 +122,7 @@ def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str 
     axs = fig.subplots(2, len(variants), squeeze=False, sharex=True)
     many = len(lines) > 1  # several lines: intervals as error bars side by side, not overlaid bands
     colors = colormaps["viridis"](np.linspace(0.05, 0.85, len(lines))) if len(lines) > 1 else [None]
-    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=data.channels)
+    spec = FailureSpec.parse(cfg.mc.failure, channels=data.channels)
     for col, v in enumerate(variants):
         top, bot = axs[0, col], axs[1, col]
         f = data.failure[v]
@@ -183,7 +183,7 @@ def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str 
         for ax_ in (top, bot):
             if ax_.get_legend_handles_labels()[0]:  # nothing labelled (one line, no threshold): no empty legend
                 ax_.legend(fontsize=7.5, **outside)
-    title = (f"P({cfg['mc']['failure']}) and {statistic_title(data, st)} against {a.label} "
+    title = (f"P({cfg.mc.failure}) and {statistic_title(data, st)} against {a.label} "
              f"({int(data.attrs['n_samples'])} samples per point)")  # fmt: skip
     fig.suptitle(textwrap.fill(title, int(width * 12)), fontsize=10.5)
     add_caption(fig, conditions_caption(cfg) + ("; error bars of the lines drawn side by side" if many else ""))

@@ -172,7 +172,7 @@ def document(path, out_dir=None) -> Document:
                     f"Total Sobol indices of {name}.",
                 )
             )
-    doc = Document(f"Sensitivity: {data.cfg['run']['name']}", "sensitivity", Path(path),
+    doc = Document(f"Sensitivity: {data.cfg.run.name}", "sensitivity", Path(path),
                    condition_rows(data.cfg, samples_text(data), failure=False), None,
                    [Section("Sensitivity", [f"Source: {data.attrs['source']}."], tables=tables),
                     Section("Figures", figures=figs)], provenance(data.attrs))  # fmt: skip

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.statistics import unit_of
-from mmjax.config import variant_labels
 from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, ChannelInfo
 from mmjax.domain.choices import ObserverKind, Status, variant_label
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
@@ -26,7 +25,7 @@ def _titles(fig, title: str, caption: str) -> None:
 
 
 def _label(variant: str, labels: dict | None) -> str:
-    """A run's name in figures: its `labels` entry (the config's, `mmjax.config.variant_labels`), else the
+    """A run's name in figures: its `labels` entry (the config's, `mmjax.config.Config.variant_labels`), else the
     paper's ("SMC + NDO")."""
     return (labels or {}).get(variant) or variant_label(variant)
 
@@ -226,7 +225,7 @@ def document(path, out_dir=None) -> Document:
     data = read_simulation(path)
     out = report_folder(path, out_dir)
     cfg = data.cfg
-    labels = variant_labels(cfg)
+    labels = cfg.variant_labels
     label = " vs ".join(_label(v, labels) for v in data.trajectories)
     figs = simulation_figures(data.trajectories, data.channels, out, label, conditions_caption(cfg), labels)
     ch = data.channels
@@ -249,7 +248,7 @@ def document(path, out_dir=None) -> Document:
     figures = [Figure(Path(p), FIG_CAPTIONS.get(Path(p).stem, "")) for p in figs]
     conditions = condition_rows(cfg, "1 (nominal)", failure=False)
     sections = [Section("Metrics", [" ".join(text)], tables), Section("Figures", figures=figures)]
-    return Document(f"Simulation: {cfg['run']['name']}", "simulate", Path(path), conditions, None, sections,
+    return Document(f"Simulation: {cfg.run.name}", "simulate", Path(path), conditions, None, sections,
                     provenance(data.attrs), [Path(p) for p in figs])  # fmt: skip
 
 
@@ -263,8 +262,8 @@ FIG_CAPTIONS = {
 
 def summary_text(cfg: dict, channels: ChannelInfo, metrics: dict, compile_seconds=None, run_seconds=None) -> str:
     """The figures the paper's scenario must show, per variant, as printable text."""
-    t0 = cfg["simulation"]["transient"]
-    T = cfg["simulation"]["horizon"]
+    t0 = cfg.simulation.transient
+    T = cfg.simulation.horizon
     lines = []
     fmt = lambda v: "[" + ", ".join(f"{x:.3e}" for x in np.atleast_1d(v)) + "]"  # noqa: E731
     for variant, m in metrics.items():

@@ -14,6 +14,8 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
+from mmjax.config import Config
+
 DPI = 130
 # one colour per usual run in every figure: SMC + NDO blue, SMC alone red (it is the worse one by design);
 # default gains gray, tuned gains green (tuned is never red, which would read as "bad")
@@ -40,19 +42,17 @@ def run_colors(labels: Sequence[str]) -> dict[str, str]:
     return out
 
 
-def conditions_caption(cfg: dict, samples: int | None = None, extra: str = "") -> str:
+def conditions_caption(cfg: Config, samples: int | None = None, extra: str = "") -> str:
     """'horizon 2 s (default 10 s), dt 1 ms, metrics over [1, 2] s, 64 samples, failure: ...': what a
     figure was made under, for its caption."""
-    sim = cfg["simulation"]
-    T, dt, t0 = float(sim["horizon"]), float(sim["dt"]), float(sim["transient"])
-    model = cfg["model"]["name"] if isinstance(cfg.get("model"), dict) else str(cfg.get("model", ""))
-    parts = [f"model {model}", f"horizon {T:g} s" + (" (shortened; the paper: 10 s)" if T < 10.0 else ""),
+    sim = cfg.simulation
+    T, dt, t0 = float(sim.horizon), float(sim.dt), float(sim.transient)
+    parts = [f"model {cfg.model.name}", f"horizon {T:g} s" + (" (shortened; the paper: 10 s)" if T < 10.0 else ""),
              f"dt {dt * 1e3:g} ms", f"late metrics over [{t0:g}, {T:g}] s"]  # fmt: skip
     if samples is not None:
         parts.append(f"{samples} samples")
-    mc = cfg.get("mc") or {}
-    if samples is not None and mc.get("failure"):
-        parts.append(f"failure: {mc['failure']}")
+    if samples is not None:
+        parts.append(f"failure: {cfg.mc.failure}")
     if extra:
         parts.append(extra)
     return "; ".join(p for p in parts if p)

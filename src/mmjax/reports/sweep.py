@@ -50,7 +50,7 @@ def _figures(data: SweepData, out: Path) -> tuple[list, list, list]:
     """(heatmaps, lines, margin figures) of a sweep, drawn into `out`."""
     d = data.design
     cfg = data.cfg
-    stats = list(dict.fromkeys([cfg["sweep"]["statistic"], *cfg["sweep"]["statistics"]]))
+    stats = list(dict.fromkeys([cfg.sweep.statistic, *cfg.sweep.statistics]))
     heat, lines, margins = [], [], []
     keys = [a.key for a in d.axes]
     for x, y in itertools.combinations(keys, 2):
@@ -88,8 +88,8 @@ def document(path, out_dir=None) -> Document:
                                           if a.values else f"{a.range}") for a in d.axes)  # fmt: skip
     conditions = condition_rows(cfg, samples) + [
         ("design", f"{d.kind} over {' × '.join(a.key for a in d.axes)}; {axes_txt}"),
-        ("statistic", f"{cfg['sweep']['statistic']} (the best point minimizes it; "
-         f"common random numbers: {'yes' if cfg['sweep']['common_random_numbers'] else 'no'})"),
+        ("statistic", f"{cfg.sweep.statistic} (the best point minimizes it; "
+         f"common random numbers: {'yes' if cfg.sweep.common_random_numbers else 'no'})"),
     ]  # fmt: skip
     heat, lines, margin_figs = _figures(data, out)
     points = point_table(data)
@@ -113,7 +113,7 @@ def document(path, out_dir=None) -> Document:
         Section("Margin figures", figures=[Figure(p, _caption(p)) for p in margin_figs]),
     ]  # fmt: skip
     sections = [s for s in sections if s.tables or s.figures]
-    doc = Document(f"Sweep: {cfg['run']['name']}", "sweep", Path(path), conditions, None, sections,
+    doc = Document(f"Sweep: {cfg.run.name}", "sweep", Path(path), conditions, None, sections,
                    provenance(data.attrs))  # fmt: skip
     files = [*heat, *lines, *margin_figs]
     if rows:
@@ -141,7 +141,7 @@ def _caption(path) -> str:
 def point_table(data: SweepData) -> Table:
     """Per variant: the best point and the config's own point, with the statistic and P(failure) [CI]."""
     d, cfg = data.design, data.cfg
-    primary = Statistic.parse(cfg["sweep"]["statistic"], data.channels)
+    primary = Statistic.parse(cfg.sweep.statistic, data.channels)
     cfg_pt = _config_point(data)
     done = int(data.points_done.sum())
     scale_keys = [a.key for a in d.axes if a.is_scale]
@@ -169,8 +169,8 @@ def point_table(data: SweepData) -> Table:
                     f"{rank}/{done}",
                 ]
             )
-    heads = ["variant", "point", "at", f"{primary.text}{worst}", "failures", f"P({cfg['mc']['failure']})",
-             f"{100 * cfg['mc']['confidence']:g} % Clopper–Pearson", "rank"]  # fmt: skip
+    heads = ["variant", "point", "at", f"{primary.text}{worst}", "failures", f"P({cfg.mc.failure})",
+             f"{100 * cfg.mc.confidence:g} % Clopper–Pearson", "rank"]  # fmt: skip
     return Table(heads, rows, align="lll" + "r" * 5)
 
 
@@ -183,11 +183,11 @@ def summary_text(data: SweepData | str | Path) -> str:
     done = int(data.points_done.sum())
     lines.append(f"{d.kind} sweep over {axes_txt}: {done}/{d.n_points} points × {int(data.attrs['n_samples'])} samples"
                  f"{'' if data.complete else ' (INCOMPLETE)'}; common random numbers: "
-                 f"{'yes' if cfg['sweep']['common_random_numbers'] else 'no (fresh samples per point)'}")  # fmt: skip
+                 f"{'yes' if cfg.sweep.common_random_numbers else 'no (fresh samples per point)'}")  # fmt: skip
     n_bad = int((~data.stable).sum())
     if n_bad:
         lines.append(f"{n_bad} point(s) break h (c1 + k) > 1/4 (flagged in /stable)")
-    primary = Statistic.parse(cfg["sweep"]["statistic"], data.channels)
+    primary = Statistic.parse(cfg.sweep.statistic, data.channels)
     cfg_pt = _config_point(data)
     scale_keys = [a.key for a in d.axes if a.is_scale]
     for v in data.variants:

@@ -38,7 +38,7 @@ def held_text(held: dict) -> str:
 def statistic_title(data: SweepData, st: Statistic) -> str:
     """Human words for a statistic, with units: 'p95 of rms_total_late [m, rad]'."""
     if st.stat == "failure":
-        return f"P(failure), failure = {data.cfg['mc']['failure']}"
+        return f"P(failure), failure = {data.cfg.mc.failure}"
     unit = unit_of(data.channel_info.metric_units(), st.metric, st.channel)
     where = "" if st.channel_name is None else f"[{st.channel_name}]"
     if st.channel is None and st.metric in PER_CHANNEL_METRICS:
@@ -54,7 +54,7 @@ def config_value(data: SweepData, a: Axis) -> float | None:
         return 1.0
     cfg = data.cfg
     controller, observer = configured_laws(cfg)
-    sections = {**cfg["controller"], **cfg["observer"]}
+    sections = {**cfg.controller.values, **cfg.observer.values}
     if any(a.name in p.derived_from and sections.get(p.name) is not None
            for p in controller.params + observer.params):  # fmt: skip
         return None  # a parameter it would set is given: the axis' config value has no effect

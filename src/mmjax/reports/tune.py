@@ -50,7 +50,7 @@ def draw_loss_history(ax, data: TuneData):
         ax.plot(rej, h["loss"][rej], "x", color="k", ms=5, label=f"rejected steps ({rej.size})")
     ax.set_xlabel("optimizer step")
     ax.set_ylabel("loss (1 = default gains)")
-    ax.set_title(f"loss: {data.cfg['tune']['reduce']} over the batch of {int(data.attrs['n_train'])} training "
+    ax.set_title(f"loss: {data.cfg.tune.reduce} over the batch of {int(data.attrs['n_train'])} training "
                  f"samples, {data.attrs['mode']} mode", fontsize=10)  # fmt: skip
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
@@ -100,7 +100,7 @@ def histogram_arguments(data: TuneData) -> tuple[dict, dict, dict, str]:
     """(runs {"default" | "tuned": validation metrics}, failure thresholds, metric units, caption): what the
     report draws the default-vs-tuned histograms of."""
     cfg = data.cfg
-    spec = FailureSpec.parse(cfg["mc"]["failure"], channels=data.channels.names)
+    spec = FailureSpec.parse(cfg.mc.failure, channels=data.channels.names)
     label = spec.metric if spec.channel is None else f"{spec.metric}[{data.channels.names[spec.channel]}]"
     caption = conditions_caption(cfg, int(data.attrs["n_val"]), "validation samples, held out from training")
     runs = {r: data.validation[r] for r in RUNS}
@@ -125,7 +125,7 @@ def report_tune(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
 def _failure(data: TuneData) -> dict:
     """P(failure) of the default and the tuned gains on the validation samples."""
     cfg = data.cfg
-    return {r: failure_probability(data.validation[r], cfg["mc"]["failure"], cfg["mc"]["confidence"],
+    return {r: failure_probability(data.validation[r], cfg.mc.failure, cfg.mc.confidence,
                                    data.channels.names) for r in RUNS}  # fmt: skip
 
 
@@ -137,11 +137,11 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     cfg = data.cfg
     a = data.attrs
     n_val = int(a["n_val"])
-    tc = cfg["tune"]
+    tc = cfg.tune
     conditions = condition_rows(cfg, f"{int(a['n_train'])} training, {n_val} held-out validation samples",
                                 data.gains["default"]) + [
-        ("tuning", f"{', '.join(a['tuned'])} ({tc['reduce']} of the per-sample cost, {len(data.history['loss'])} "
-                   f"steps, training horizon {tc['horizon']:g} s with the {law_attr(a, 'train')} law; validation "
+        ("tuning", f"{', '.join(a['tuned'])} ({tc.reduce} of the per-sample cost, {len(data.history['loss'])} "
+                   f"steps, training horizon {tc.horizon:g} s with the {law_attr(a, 'train')} law; validation "
                    f"over the full horizon with the {law_attr(a, 'eval')} law)"),
     ]  # fmt: skip
     figs = [loss_curve_figure(data, out / "loss_curve.png", conditions_caption(cfg))]
@@ -150,8 +150,8 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     figs += robustness_histograms(runs, out, names, channels=data.channels.names, units=units, caption=caption,
                                   thresholds=thresholds)  # fmt: skip
     comp, gains = comparison_tables(data)
-    doc = Document(f"Gradient tuning: {cfg['run']['name']}", "tune", Path(path), conditions,
-                   failure_table(_failure(data), cfg["mc"]["failure"], f"On the {n_val} held-out validation samples"),
+    doc = Document(f"Gradient tuning: {cfg.run.name}", "tune", Path(path), conditions,
+                   failure_table(_failure(data), cfg.mc.failure, f"On the {n_val} held-out validation samples"),
                    [Section("Default vs tuned", tables=[comp, gains]),
                     Section("Figures", figures=[Figure(p, Path(p).stem) for p in figs])],
                    provenance(a))  # fmt: skip

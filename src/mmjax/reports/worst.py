@@ -31,7 +31,7 @@ def search_history_figure(data: WorstData):
 
 def target_label(data: WorstData) -> str:
     """The searched target with its unit, for an axis: 'rms_tau[theta1] [N·m]'."""
-    text, failure = str(data.attrs["target"]), data.cfg["mc"]["failure"]
+    text, failure = str(data.attrs["target"]), data.cfg.mc.failure
     if text == FAILURE_TARGET:
         return f"{text} (metric / threshold of {failure}; > 1: fails)"
     metric, ch = parse_target("worst.metric", text, data.channels.names, failure)
@@ -112,7 +112,7 @@ def document(path, out_dir=None) -> Document:
     if data.trajectory:
         replay = out / "worst_replay"
         replay.mkdir(exist_ok=True)
-        variant = str(data.cfg["observer"]["kind"])
+        variant = str(data.cfg.observer.kind)
         figs += [
             Figure(Path(p), f"The worst case replayed with the configured law: {Path(p).stem}.")
             for p in simulation_figures({variant: data.trajectory}, data.channels, replay)
@@ -131,7 +131,7 @@ def document(path, out_dir=None) -> Document:
         )
     summary = summary_text(path).splitlines()
     n_head = next(i for i, line in enumerate(summary) if line.lstrip().startswith("coordinate"))
-    doc = Document(f"Worst case: {data.cfg['run']['name']}", "worst case", Path(path),
+    doc = Document(f"Worst case: {data.cfg.run.name}", "worst case", Path(path),
                    condition_rows(data.cfg, failure=False) + [("target", str(a["target"]))], None,
                    [Section("Worst case", summary[:n_head],
                             tables=[Table(["coordinate", "value", "box [lo, hi]", "vs nominal", "in box (0–1)"],
