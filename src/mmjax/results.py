@@ -20,6 +20,7 @@ import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, unit_of, worst_index
+from mmjax.config import Config
 from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATISTICS, TRAJECTORY_INFO, ChannelInfo
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import FailureSpec, Statistic
@@ -48,7 +49,7 @@ class Result:
     """What every result has: the file, the config, provenance, channels, figures drawn."""
 
     path: Path
-    config: dict
+    config: Config  # the run's config, frozen (`mmjax.config.Config`; `.to_dict()`: the plain tables)
     provenance: dict
     channels: ChannelInfo
     figures: list = dataclasses.field(default_factory=list)

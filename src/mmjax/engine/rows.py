@@ -1,5 +1,6 @@
 """The Monte Carlo row functions: one row (a sample) drawn, rolled out, its metrics and draws kept; rows
-vmapped into one call and split over the local devices.
+vmapped into one call and split over the local devices. And one row again with its trajectories
+recorded (`recorded_rollout`): the nominal run of ``simulate``, a replayed sample, the worst case.
 
 A row function is ``f(samples (B,), seeds, gains, scales) -> (metrics, draws)``, each output a
 dict of (B, ...) arrays; `MC_AXES` says which arguments are per row. Every device runs the same
@@ -17,6 +18,15 @@ import numpy as np
 from mmjax.core.rollout import rollout
 from mmjax.engine.sampling import UncertaintyScales, sampler
 from mmjax.engine.spec import RunSpec
+
+
+def recorded_rollout(spec: RunSpec, variant: str, scenario_of: Callable = lambda s: s):
+    """jitted ``(x, params) -> RolloutResult`` with the trajectories recorded every ``output.record_every``
+    steps: `variant`'s closed loop on the scenario ``scenario_of(x)`` (x: a `Scenario` by default, or
+    e.g. a sample index or a box point that `scenario_of` turns into one, inside the program)."""
+    system = spec.system(variant=variant)
+    return jax.jit(lambda x, params: rollout(system, scenario_of(x), params, record_every=spec.record_every))
+
 
 # vmap axes of a row function's arguments (samples, seeds, gains, scales): a Monte Carlo
 # run has per-row samples and shares the seed, gains and scales

@@ -21,15 +21,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mmjax.config import from_json
-from mmjax.core.rollout import rollout
+from mmjax.config import Config, from_json
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.batch import Progress, RunStats, assemble_journal, group_of, run_journaled, schema_by_tracing
 from mmjax.engine.chunks import layout_record, mc_layout
 from mmjax.engine.compiled import chunk_request, compile_chunks
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.output import output_folder, run_folder
-from mmjax.engine.rows import mc_arguments, row_function
+from mmjax.engine.rows import mc_arguments, recorded_rollout, row_function
 from mmjax.engine.sampling import draw_samples
 from mmjax.engine.shards import resolve_shard
 from mmjax.engine.spec import RunSpec
@@ -139,7 +138,7 @@ class Replay:
 
     sample: int
     variant: str
-    config: dict
+    config: Config
     channels: ChannelInfo
     trajectory: dict
     metrics: dict
@@ -161,13 +160,12 @@ def replay_sample(path, sample: int, variant: str | None = None) -> Replay:
         raise ValueError(f"--variant: {variant!r} not in this run; allowed: {variants}")
     if not data.rows_done[sample]:
         raise ValueError(f"--sample: sample {sample} is not in {path} (its chunk has not run, or is in another shard)")
-    system = spec.system(variant=variant)
 
-    def run(i, gains):
+    def scenario_of(i):
         scenarios, _ = draw_samples(spec, i[None])
-        return rollout(system, jax.tree.map(lambda x: x[0], scenarios), gains, record_every=spec.record_every)
+        return jax.tree.map(lambda x: x[0], scenarios)
 
-    r = jax.jit(run)(jnp.int32(sample), spec.variant(variant).params)
+    r = recorded_rollout(spec, variant, scenario_of)(jnp.int32(sample), spec.variant(variant).params)
     traj = {k: np.asarray(v) for k, v in r.trajectory.items()}
     metrics = {k: np.asarray(v) for k, v in r.metrics.items()}
     stored = {k: v[sample] for k, v in data.metrics[variant].items()}

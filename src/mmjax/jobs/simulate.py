@@ -15,9 +15,9 @@ import jax
 import numpy as np
 
 from mmjax.core.observer import NO_OBSERVER
-from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.output import output_folder, run_folder
+from mmjax.engine.rows import recorded_rollout
 from mmjax.engine.spec import RunSpec
 from mmjax.runtime import provenance
 from mmjax.store.simulation import write_simulation
@@ -59,13 +59,11 @@ def run_simulation(spec: RunSpec, out_dir=None, write: bool = True, overwrite: b
 def _simulate(spec: RunSpec, out: Path | None) -> SimulationRun:
     prov = provenance(spec.seed)
     scenario = spec.scenario()
-    every = spec.record_every
     metrics, trajectories, t_compile, t_run = {}, {}, {}, {}
     for variant in variants(spec):
-        system, gains = spec.system(variant=variant), spec.variant(variant).params
+        gains = spec.variant(variant).params
         t = time.perf_counter()
-        compiled = jax.jit(lambda s, g, system=system: rollout(system, s, g, record_every=every))
-        compiled = compiled.lower(scenario, gains).compile()
+        compiled = recorded_rollout(spec, variant).lower(scenario, gains).compile()
         t_compile[variant] = time.perf_counter() - t
         t = time.perf_counter()
         result = jax.block_until_ready(compiled(scenario, gains))

@@ -16,11 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.box import UncertaintyBox, scenario_from_draws
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.output import output_folder, run_folder
+from mmjax.engine.rows import recorded_rollout
 from mmjax.engine.spec import RunSpec
 from mmjax.runtime import provenance
 from mmjax.search.worst_case import (
@@ -106,11 +106,9 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
     b = _phase(journal, 3, "baseline", baseline)
 
     def replay():
-        system = spec.system(variant=variant)
         x = jnp.asarray(box.to_physical(candidates[best]))
-        run = jax.jit(lambda x, g: rollout(system, scenario_from_draws(spec, box.draws(x)), g,
-                                           record_every=spec.record_every).trajectory)  # fmt: skip
-        return jax.device_get(run(x, gains))
+        run = recorded_rollout(spec, variant, lambda x: scenario_from_draws(spec, box.draws(x)))
+        return jax.device_get(run(x, gains).trajectory)
 
     traj = _phase(journal, 4, "replay", replay)
     seconds = {"search": float(s["run_seconds"]), "search_compile": float(s["compile_seconds"]),

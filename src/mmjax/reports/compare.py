@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 
 from mmjax.analysis.compare import compare_tables
 from mmjax.analysis.failure import clopper_pearson, failure_mask
+from mmjax.config import Config
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.specs import FailureSpec
 from mmjax.reports.document import Document, Section, Table, condition_rows, failure_table
@@ -160,7 +161,7 @@ class Comparison:
 
     runs: list[Run]
     samples: np.ndarray
-    cfg: dict
+    cfg: Config
     channels: ChannelInfo
     spec: FailureSpec
     tables: dict  # label of a non-reference run -> compare_tables(...)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.statistics import result_counts, worst_index
+from mmjax.config import Config
 from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS
 from mmjax.domain.specs import FailureSpec
 from mmjax.reports.document import (
@@ -49,7 +50,7 @@ def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
     return [str(p) for p in document(path, out_dir, metric_names).files]
 
 
-def failure_threshold(cfg: dict, channels) -> dict[str, float]:
+def failure_threshold(cfg: Config, channels) -> dict[str, float]:
     """{"metric" or "metric[channel]": threshold} of the config's failure spec (the dashed line)."""
     spec = FailureSpec.parse(cfg.mc.failure, channels=channels.names)
     label = spec.metric if spec.channel is None else f"{spec.metric}[{channels.names[spec.channel]}]"

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from mmjax.analysis.statistics import unit_of
+from mmjax.config import Config
 from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, ChannelInfo
 from mmjax.domain.choices import ObserverKind, Status, variant_label
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
@@ -260,7 +261,7 @@ FIG_CAPTIONS = {
 }
 
 
-def summary_text(cfg: dict, channels: ChannelInfo, metrics: dict, compile_seconds=None, run_seconds=None) -> str:
+def summary_text(cfg: Config, channels: ChannelInfo, metrics: dict, compile_seconds=None, run_seconds=None) -> str:
     """The figures the paper's scenario must show, per variant, as printable text."""
     t0 = cfg.simulation.transient
     T = cfg.simulation.horizon

@@ -112,7 +112,7 @@ def document(path, out_dir=None) -> Document:
     if data.trajectory:
         replay = out / "worst_replay"
         replay.mkdir(exist_ok=True)
-        variant = str(data.cfg.observer.kind)
+        variant = data.cfg.observer.name
         figs += [
             Figure(Path(p), f"The worst case replayed with the configured law: {Path(p).stem}.")
             for p in simulation_figures({variant: data.trajectory}, data.channels, replay)
