@@ -47,6 +47,7 @@ from mmjax.engine.compiled import chunk_function, compile_chunk
 from mmjax.engine.programs import compile_cached
 from mmjax.engine.rows import mc_arguments
 from mmjax.engine.spec import RunSpec
+from mmjax.search import gradients
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,15 +140,7 @@ def ascent_function(value, steps_per_call: int, mode: str = "reverse"):
     ``"forward"`` (``jax.jacfwd``: d tangents) or ``"reverse"`` mode. A step whose value or
     gradient is not finite is not taken (the start goes back to its best point). history: value,
     grad_norm (steps, S) and u (steps, S, d) where each step evaluated."""
-    if mode == "forward":
-
-        def value_and_grad(u, gains):
-            grad, v = jax.jacfwd(lambda x: (value(x, gains),) * 2, has_aux=True)(u)
-            return v, grad
-
-    else:
-        value_and_grad = jax.value_and_grad(value)
-    vg = jax.vmap(value_and_grad, in_axes=(0, None))
+    vg = jax.vmap(gradients.value_and_grad(value, mode), in_axes=(0, None))
     adam = optax.scale_by_adam()
 
     def run(state: Ascent, gains, lr):

@@ -17,7 +17,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.flatten_util import ravel_pytree
 
 from mmjax.config import ConfigError
 from mmjax.config.sections import TuneSection
@@ -29,6 +28,7 @@ from mmjax.domain.choices import Status
 from mmjax.engine.programs import compile_cached
 from mmjax.engine.sampling import SharedBatch
 from mmjax.engine.spec import RunSpec
+from mmjax.search import gradients
 from mmjax.search.tuning.objective import Objective, reduce_costs, sample_costs
 from mmjax.search.tuning.parameterization import GainParam
 
@@ -165,21 +165,7 @@ def value_and_grad(problem: Problem, mode: str | None = None):
     if mode not in MODES:
         raise ValueError(f"tune.mode: {mode!r}; allowed: {list(MODES)}")
     prob = dataclasses.replace(problem, mode=mode)
-    f = lambda th, g0, s, r: loss_fn(prob, th, g0, s, r)  # noqa: E731
-    if mode == "reverse":
-        return jax.value_and_grad(f, has_aux=True)
-
-    def vg(theta, gains0, scenarios, ref):
-        flat, unravel = ravel_pytree(theta)
-
-        def fl(x):
-            loss, aux = f(unravel(x), gains0, scenarios, ref)
-            return loss, (loss, aux)
-
-        jac, (loss, aux) = jax.jacfwd(fl, has_aux=True)(flat)
-        return (loss, aux), unravel(jac)
-
-    return vg
+    return gradients.value_and_grad(lambda th, g0, s, r: loss_fn(prob, th, g0, s, r), mode, has_aux=True)
 
 
 def validation_loss(problem: Problem, gains: dict, scenarios, ref: Reference) -> tuple[float, float]:
