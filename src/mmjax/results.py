@@ -116,7 +116,7 @@ def _histogram_into(ax, runs: dict, metric: str, channel, channels: ChannelInfo,
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class SimulationResult(Result):
-    """metrics[variant][name], trajectories[variant][signal] (T, ...); compile/run seconds per variant."""
+    """`metrics[variant][name]`, `trajectories[variant][signal]` (T, ...); compile/run seconds per variant."""
 
     metrics: dict = dataclasses.field(default_factory=dict)
     trajectories: dict = dataclasses.field(default_factory=dict)
@@ -131,9 +131,9 @@ class SimulationResult(Result):
 class MonteCarloResult(Result):
     """A Monte Carlo run.
 
-    metrics[variant][name]: (N[, n]) per sample (rows not run yet are NaN, status −1);
-    draws[name]: (N, ...) what each sample drew; statistics[variant][name][stat] over the
-    finished samples; failure[variant]: `FailureEstimate` (k, n, p_hat, lo, hi) of
+    `metrics[variant][name]`: (N[, n]) per sample (rows not run yet are NaN, status −1);
+    `draws[name]`: (N, ...) what each sample drew; `statistics[variant][name][stat]` over the
+    finished samples; `failure[variant]`: `FailureEstimate` (k, n, p_hat, lo, hi) of
     `failure_spec`; complete: every chunk is in the file; times: this process's run.
     """
 
@@ -180,7 +180,7 @@ class SweepResult(Result):
     """A sweep: the design (axes, points), per-point statistics, P(failure) per point, the best point.
 
     data: the `mmjax.store.sweep.SweepData` read back (metrics (P, N, ...), stats (P, 7, ...),
-    failure[variant][k|n|p|ci_low|ci_high] (P,), gains, scales, stable); best[variant]: the best
+    `failure[variant][k|n|p|ci_low|ci_high]` (P,), gains, scales, stable); `best[variant]`: the best
     point's index, statistic, value and axis values.
     """
 
@@ -275,9 +275,9 @@ class SweepResult(Result):
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class TuneResult(Result):
-    """A tuning run: gains["default" | "tuned"][name] (n,), history (loss, gains per step, validation
-    curve), validation[run][metric] (N[, n]) on the held-out samples, statistics[run][metric][stat];
-    failure[run]: `FailureEstimate` of ``mc.failure`` on the held-out samples;
+    """A tuning run: `gains["default" | "tuned"][name]` (n,), history (loss, gains per step, validation
+    curve), `validation[run][metric]` (N[, n]) on the held-out samples, `statistics[run][metric][stat]`;
+    `failure[run]`: `FailureEstimate` of ``mc.failure`` on the held-out samples;
     gains_toml / config_toml: the tuned gains as configs."""
 
     gains: dict = dataclasses.field(default_factory=dict)

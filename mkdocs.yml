@@ -1,0 +1,71 @@
+# The documentation site: pip install -e ".[docs]" && mkdocs build --strict (or mkdocs serve)
+site_name: mmjax
+site_description: JAX-vectorized Monte Carlo robustness analysis of sliding-mode control with a nonlinear disturbance observer
+docs_dir: docs
+site_dir: site
+strict: true
+
+extra_css:
+  - stylesheets/extra.css
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+
+# docs/ also holds the generator of the config reference and the gallery's script: not pages
+exclude_docs: |
+  /gen_config_reference.py
+  /gallery/make_gallery.sh
+
+# writes configs.md (the config reference) from the code at every build
+hooks:
+  - docs/gen_config_reference.py
+
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            heading_level: 3
+            members_order: source
+            merge_init_into_class: true
+            separate_signature: true
+            show_signature_annotations: false
+  # docs/notebooks links to notebooks/ (jupytext percent-format .py): rendered, never executed
+  - mkdocs-jupyter:
+      include: ["notebooks/*.py"]
+      execute: false
+      cache: false
+      ignore_h1_titles: true  # the nav's titles, not the notebooks' first headings
+
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.highlight
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Configs: configs.md
+  - API:
+      - Python API: api/mmjax.md
+      - Results: api/results.md
+      - Config: api/config.md
+  - Notebooks:
+      - 1. The paper's scenario: notebooks/01_paper_reproduction.py
+      - 2. Monte Carlo robustness: notebooks/02_monte_carlo_robustness.py
+      - 3. A gain sweep: notebooks/03_gain_sweep.py
+      - 4. Gradient tuning: notebooks/04_gradient_tuning.py
+      - 5. The figure-eight base: notebooks/05_figure_eight_base.py
+  - Gallery: gallery.md
