@@ -1,8 +1,9 @@
 """The run spec: everything a run needs, resolved once from a validated config.
 
-`RunSpec.from_config(cfg)` looks the model, the control law and the observer
-up once and resolves the step counts, the structural choices and every law
-parameter, derived defaults included (the NDO's L0 from its bandwidth). The
+`RunSpec.from_config(cfg)` freezes the validated config into its typed sections
+(`mmjax.config.Config`, held as ``spec.config``), looks the model, the control law
+and the observer up once and resolves the step counts, the structural choices
+and every law parameter, derived defaults included (the NDO's L0 from its bandwidth). The
 engine's objects come from it: `system()` (static structure), `scenario()`
 (the nominal traced scenario) and `params` (traced law parameters).
 `stability_margin` is the configured law's own margin (`Controller.margin`).
