@@ -110,6 +110,8 @@ def test_sensitivity_of_a_monte_carlo_file(tmp_path):
     assert (tmp_path / "sensitivity_tornado.png").exists()
     with pytest.raises(ValueError, match="no Sobol indices"):
         r.sobol()
+    with pytest.raises(ValueError, match=r"measure: 'kendall'; allowed: \[.*'spearman'"):
+        r.correlation("rms_tau[theta1]", "kendall")
     assert [p.name for p in mmjax.report(r.path)][0] == "sensitivity_tornado.png"
 
 

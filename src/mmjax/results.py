@@ -386,6 +386,8 @@ class SensitivityResult(Result):
         d = self.data
         if output not in d.outputs:
             raise ValueError(f"output: {output!r} not in this file; allowed: {d.outputs}")
+        if measure not in d.correlation:
+            raise ValueError(f"measure: {measure!r}; allowed: {sorted(d.correlation)}")
         c, i = d.correlation[measure], d.outputs.index(output)
         return {n: (float(c["value"][i, j]), float(c["lo"][i, j]), float(c["hi"][i, j]))
                 for j, n in enumerate(d.inputs)}  # fmt: skip
