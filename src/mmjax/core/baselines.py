@@ -235,5 +235,11 @@ def _eso_estimate(p, terms: NominalTerms, xi, q, qd):
     return matvec(terms.mass, xi[1])
 
 
+def _eso_error_rate(p, mass) -> float:
+    """Every error mode at −ω_o (1/s), whatever the inertia."""
+    return float(np.asarray(p["omega_o"]))
+
+
 ESO = register_observer(Observer("eso", ESO_PARAMS, _eso_init, _eso_rate, _eso_estimate,
-                                 doc="linear extended-state observer (Gao 2003)"))  # fmt: skip
+                                 doc="linear extended-state observer (Gao 2003)",
+                                 error_rate=_eso_error_rate))  # fmt: skip

@@ -108,6 +108,9 @@ class Observer:
     doc: str = ""
     tune_default: tuple[str, ...] = ()
     options: tuple[Option, ...] = ()  # none yet: the same shape as a Controller's, for config validation
+    # (p, M̂ (n, n) host array) -> the fastest decay rate (1/s) of the estimation error at that inertia, for the
+    # stability of forward Euler over the control period in sampled mode (stable where Ts · rate < 2); None: unknown
+    error_rate: Callable | None = None
 
     def cache_identity(self) -> tuple | None:
         """As `Controller.cache_identity`."""

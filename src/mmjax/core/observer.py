@@ -11,6 +11,7 @@ L0 = bandwidth · diag M̂(q0) every channel's error decays at about `bandwidth`
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from mmjax.core.law import Observer, register_observer
 from mmjax.core.linalg import spd_solve
@@ -39,9 +40,15 @@ def _ndo_rate(p, terms, xi, q, qd, tau):
     return -p["L0"] * spd_solve(terms.mass, inner)
 
 
+def _ndo_error_rate(p, mass) -> float:
+    """The fastest mode of d̃̇ = −L0 M̂⁻¹ d̃ (1/s): the largest eigenvalue of L0 M̂⁻¹ (real: L0 > 0, M̂ SPD)."""
+    L0 = np.broadcast_to(np.asarray(p["L0"], np.float64), (len(mass),))
+    return float(np.max(np.linalg.eigvals(L0[:, None] * np.linalg.inv(mass)).real))
+
+
 NDO = register_observer(Observer("ndo", NDO_PARAMS, _ndo_init, _ndo_rate, _ndo_estimate,
                                  doc="nonlinear disturbance observer (Chen et al., 2000)",
-                                 tune_default=("L0",)))  # fmt: skip
+                                 tune_default=("L0",), error_rate=_ndo_error_rate))  # fmt: skip
 
 
 def _none_init(p, q, qd):

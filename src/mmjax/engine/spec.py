@@ -16,6 +16,7 @@ already validated), a TOML path, or None for the paper's scenario.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 from collections.abc import Mapping
 from typing import Any
@@ -31,7 +32,7 @@ from mmjax.core.disturbance import Disturbance
 from mmjax.core.law import CONTROLLERS, OBSERVERS, Controller, Observer, get_controller, get_observer
 from mmjax.core.models import MODELS, Model, get_model
 from mmjax.core.path import PathReference, start_pose
-from mmjax.core.reference import SineReference
+from mmjax.core.reference import SineReference, evaluate_reference
 from mmjax.core.rollout import Plant, Scenario, System
 from mmjax.domain.choices import ReferenceKind, TimingMode, variant_label
 from mmjax.domain.params import LawContext, Param, resolve_values
@@ -80,6 +81,33 @@ def resolve_config(cfg: Mapping | str | os.PathLike | None = None,
     else:
         raise config_lib.ConfigError(f"config: expected a dict, a TOML path or None, got {type(cfg).__name__}")
     return validate(config_lib.apply_overrides(raw, overrides))
+
+
+log = logging.getLogger("mmjax")
+
+
+def check_sampled_observers(spec: RunSpec) -> None:
+    """In sampled mode each observer is integrated by forward Euler over the control period Ts, stable where
+    Ts · rate < 2 for its fastest error mode (`RunSpec.observer_error_rates`). Refused (`ConfigError`) where
+    that fails all along the reference, unless ``controller.allow_unstable``; a warning where it fails on part."""
+    ts = spec.dt * spec.control_every
+    for name, (lo, hi) in spec.observer_error_rates().items():
+        v = spec.variant(name)
+        bounds = f"Ts < {2e3 / hi:.3g} ms keeps it stable all along, Ts < {2e3 / lo:.3g} ms somewhere"
+        what = (
+            f"the observer {v.observer.name!r} of {v.label!r}, integrated by forward Euler every Ts = {ts * 1e3:g} ms,"
+        )
+        if ts * lo >= 2 and not spec.config.controller.allow_unstable:
+            raise config_lib.ConfigError(
+                f"simulation.control_period: {what} is unstable all along the reference (its fastest error mode "
+                f"is {lo:.0f} to {hi:.0f} /s there, and Ts · rate must stay below 2: {bounds}). Lower "
+                "simulation.control_period or the observer's bandwidth, or set controller.allow_unstable = true "
+                "to run it anyway."
+            )
+        if ts * hi >= 2:
+            log.warning(f"simulation.control_period: {what} is unstable on part of the reference (its fastest "
+                        f"error mode reaches {hi:.0f} /s; {bounds}): expect its estimate and the torque to "
+                        "oscillate there")  # fmt: skip
 
 
 def _vec(x) -> jnp.ndarray:
@@ -161,6 +189,8 @@ class RunSpec:
         )
         object.__setattr__(spec, "params", spec.resolve_params(spec.law_values))
         object.__setattr__(spec, "variants", spec.resolve_variants())
+        if spec.mode == TimingMode.SAMPLED:
+            check_sampled_observers(spec)
         return spec
 
     def resolve_variants(self) -> tuple[Variant, ...]:
@@ -232,6 +262,26 @@ class RunSpec:
         """Traced law parameters (float64 arrays) from config-style values (derived ones may be None)."""
         resolved = resolve_values(self.law_params, values, self.law_context)
         return {k: jnp.asarray(v, jnp.float64) for k, v in resolved.items()}
+
+    def observer_error_rates(self) -> dict[str, tuple[float, float]]:
+        """{variant: (lowest, highest) over the reference of its observer's fastest error mode (1/s)}, from
+        M̂ at ``initial.q`` and at q_d(t) for 65 times over the horizon (`Observer.error_rate`), for the run's
+        variants and the configured observer (simulate's); a variant whose observer states none is left out."""
+        runs = {v.name: v for v in self.variants}
+        runs.setdefault(self.observer.name, self.variant(self.observer.name))
+        rated = [v for v in runs.values() if v.observer.error_rate is not None]
+        if not rated:
+            return {}
+        rp = self.reference_params()
+        qs = jax.vmap(lambda t: evaluate_reference(self.reference, rp, t).q)(jnp.linspace(0.0, self.horizon, 65))
+        qs = jnp.concatenate([_vec(self.config.initial.q)[None], qs])
+        masses = np.asarray(jax.vmap(lambda q: self.model.mass_matrix(self.nominal, q))(qs), np.float64)
+        out = {}
+        for v in rated:
+            p = {k: np.asarray(x) for k, x in v.params.items()}
+            rates = [v.observer.error_rate(p, m) for m in masses]
+            out[v.name] = (min(rates), max(rates))
+        return out
 
     @property
     def stability_margin(self) -> np.ndarray:
