@@ -4,8 +4,8 @@ A section with fixed keys is a frozen dataclass whose fields are its schema's ke
 filled in (`SCHEMA`, `TUNE_SCHEMA`, `WORST_SCHEMA`, `SENSITIVITY_SCHEMA`, `SWEEP_KEYS`): one list of
 keys per section, the one validation checks. A table whose keys are data (``model.params``, the
 uncertainty families, a law's parameters) is a read-only `Table`; lists are tuples. `Config.json`
-and `Config.hash` are computed here, once: the results files, the journals and the program cache
-all take them from here.
+and `Config.hash` are computed here, once: the results files, the run folders and the journals take
+them from here, and the program caches key on the sections themselves (`Config.key_without`).
 
 `Config.of` reads any validated config, also one read back from a results file of an older mmjax:
 a key or section it lacks takes its default (``[tune]`` and ``[sweep]``: None, no such job).
@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Iterator, Mapping
-from typing import Any
+from typing import Any  # noqa: F401  (the generated sections' field annotations name it)
 
-from mmjax.config import schema as k
+from mmjax.config import schema as kinds
 from mmjax.config.loading import config_hash, from_json, to_json
 from mmjax.config.schema import SCHEMA
 from mmjax.config.sweep import SWEEP_KEYS
@@ -74,15 +74,18 @@ def thaw(v):
 
 # a schema kind (`mmjax.config.schema`; [tune] spells some its own way) -> the field's type
 _TYPES = {
-    **dict.fromkeys((k.FLOAT, k.POS, k.NONNEG, "pos", "nonneg"), "float"),
-    **dict.fromkeys((k.INT_POS, "int", "int0"), "int"),
-    **dict.fromkeys((k.STR, "str"), "str"),
-    **dict.fromkeys((k.BOOL, "bool"), "bool"),
-    **dict.fromkeys((k.VEC, k.VEC_POS, k.VEC_NONNEG, k.VEC_POS_INF, k.POSE_VEC, "vec_nonneg"), "tuple[float, ...]"),
-    **dict.fromkeys((k.STRLIST, "list"), "tuple[str, ...]"),
-    k.LIST: "tuple",
-    k.DICT: "Table",
-    k.SEGMENT: "int | str",
+    **dict.fromkeys((kinds.FLOAT, kinds.POS, kinds.NONNEG, "pos", "nonneg"), "float"),
+    **dict.fromkeys((kinds.INT_POS, "int", "int0"), "int"),
+    **dict.fromkeys((kinds.STR, "str"), "str"),
+    **dict.fromkeys((kinds.BOOL, "bool"), "bool"),
+    **dict.fromkeys(
+        (kinds.VEC, kinds.VEC_POS, kinds.VEC_NONNEG, kinds.VEC_POS_INF, kinds.POSE_VEC, "vec_nonneg"),
+        "tuple[float, ...]",
+    ),
+    **dict.fromkeys((kinds.STRLIST, "list"), "tuple[str, ...]"),
+    kinds.LIST: "tuple",
+    kinds.DICT: "Table",
+    kinds.SEGMENT: "int | str",
 }
 
 
@@ -155,26 +158,26 @@ class Config:
     `VariantSection`s of ``[[mc.variants]]``.
     """
 
-    run: Any
-    model: Any
+    run: RunSection
+    model: ModelSection
     controller: LawSection
     observer: LawSection
-    reference: Any
-    disturbance: Any
-    simulation: Any
-    initial: Any
-    output: Any
-    mc: Any
+    reference: ReferenceSection
+    disturbance: DisturbanceSection
+    simulation: SimulationSection
+    initial: InitialSection
+    output: OutputSection
+    mc: McSection
     uncertainty: Table
-    sweep: Any
-    tune: Any
-    worst: Any
-    sensitivity: Any
+    sweep: SweepSection | None
+    tune: TuneSection | None
+    worst: WorstSection | None
+    sensitivity: SensitivitySection | None
     json: str = dataclasses.field(repr=False)
     hash: str = dataclasses.field(repr=False)
 
     @classmethod
-    def of(cls, cfg: Mapping) -> Config:
+    def of(cls, cfg: Mapping | Config) -> Config:
         """From a validated config (`mmjax.config.validate`), or one read back from a results file."""
         if isinstance(cfg, Config):
             return cfg
