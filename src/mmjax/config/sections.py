@@ -121,7 +121,8 @@ McSection = _section_class("McSection", "mc", SCHEMA["mc"])
 TuneSection = _section_class("TuneSection", "tune", TUNE_SCHEMA)
 WorstSection = _section_class("WorstSection", "worst", WORST_SCHEMA)
 SensitivitySection = _section_class("SensitivitySection", "sensitivity", SENSITIVITY_SCHEMA)
-SweepSection = _section_class("SweepSection", "sweep", {k: (None, None, None) for k in SWEEP_KEYS})
+_SWEEP_KEYS = {k: (None, None, None) for k in SWEEP_KEYS}  # no schema of its own: check_sweep fills every key
+SweepSection = _section_class("SweepSection", "sweep", _SWEEP_KEYS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,7 +207,7 @@ class Config:
             output=section(OutputSection, "output", SCHEMA["output"]),
             mc=dataclasses.replace(section(McSection, "mc", SCHEMA["mc"]), variants=variants),
             uncertainty=Table(cfg.get("uncertainty") or {}),
-            sweep=optional(SweepSection, "sweep", {k: (None, None, None) for k in SWEEP_KEYS}),
+            sweep=optional(SweepSection, "sweep", _SWEEP_KEYS),
             tune=optional(TuneSection, "tune", TUNE_SCHEMA),
             worst=optional(WorstSection, "worst", WORST_SCHEMA),
             sensitivity=optional(SensitivitySection, "sensitivity", SENSITIVITY_SCHEMA),
