@@ -1,10 +1,13 @@
 """The worst-case search: finds the known worst corner, never leaves the box, resumes from its journal,
-beats a random batch of the same wall time on a monotone metric; the box and explicit draws reproduce
-the sampler; bad [worst] keys are refused in one line."""
+beats a random batch of the same wall time on a monotone metric; on a multimodal box it reaches the
+brute-force worst and never reports less than its own baseline, the worst of every evaluated point with
+its origin; phases wrap; the box and explicit draws reproduce the sampler; bad [worst] keys are refused
+in one line."""
 
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -13,7 +16,7 @@ from mmjax import ConfigError, RunSpec, validate
 from mmjax.engine.box import UncertaintyBox, scenario_from_draws
 from mmjax.engine.sampling import sampler
 from mmjax.jobs.worst import run_worst
-from mmjax.search.worst_case import evaluate_points
+from mmjax.search.worst_case import ascent_function, ascent_start, clip_to_box, evaluate_points, learning_rates
 from mmjax.store.worst import read_worst
 
 # a metric monotone in one mass, the others fixed: the shoulder's RMS torque against the payload mass at
@@ -110,6 +113,7 @@ def test_box_draws_reproduce_the_sampler():
     ({"corner_starts": 30}, "worst.corner_starts + worst.sobol_starts"),
     ({"speed": 1}, "worst.speed: unknown key"),
     ({"checkpoint_every": 2.5}, 'worst.checkpoint_every: expected "auto" or a non-negative integer'),
+    ({"screen": -1}, 'worst.screen: expected "auto" or a non-negative integer'),
 ])  # fmt: skip
 def test_bad_worst_keys_are_refused_in_one_line(worst, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]").replace("+", r"\+")) as e:
@@ -129,3 +133,126 @@ def test_worst_file_opens_in_xarray_and_has_an_html_report(searched):
     page = (out / "report" / "report.html").read_text()
     assert out / "report" / "report.html" in files and "Worst case" in page and "payload" in page
     assert page.count("<img") == len([f for f in files if f.suffix == ".png"])
+
+
+# A multimodal box: the phase of a 70 rad/s sine of 5 N (N·m) on each channel and the payload, over 0.3 s
+# (the late window 0.2 s: about two periods). Over the phases the target has several local maxima at every
+# payload (counted on the brute-force grid below), pairs of them of about the same height.
+MULTIMODAL = {
+    "run": {"name": "worst_multimodal"},
+    "simulation": {"horizon": 0.3, "transient": 0.1},
+    "output": {"record_every": 10},
+    "mc": {"samples": 64, "chunk_size": 64, "observers": ["ndo"]},
+    "uncertainty": {
+        "payload": [0.0, 1.0],
+        "disturbance": {"multisine": {"modes": 1, "amplitude": [5.0, 5.0], "frequency": [70.0, 70.0]}},
+    },
+    "worst": {
+        "metric": "rms_total_late",
+        "starts": 8,
+        "corner_starts": 2,
+        "sobol_starts": 0,
+        "steps": 20,
+        "steps_per_call": 10,
+        "polish_steps": 10,
+        "converge_tol": 0.01,
+    },
+}
+
+
+@pytest.fixture(scope="module")
+def multimodal(tmp_path_factory):
+    spec = RunSpec.from_config(validate(MULTIMODAL))
+    run = run_worst(spec, tmp_path_factory.mktemp("worst_multimodal"))
+    return spec, read_worst(run.path)
+
+
+@pytest.fixture(scope="module")
+def brute_force(multimodal):
+    """The target on a grid of the box (16^3 phases, the seam included, x 5 payloads), configured law:
+    (u (16, 16, 16, 5, 4), value (16, 16, 16, 5))."""
+    spec, _ = multimodal
+    box = UncertaintyBox.of(spec)
+    axes = [np.arange(16) / 16 if p else np.linspace(0, 1, 5) for p in box.periodic]
+    u = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
+    value = evaluate_points(spec, box, box.to_physical(u.reshape(-1, box.d)))["rms_total_late"]
+    return u, value.reshape(u.shape[:-1])
+
+
+def test_multimodal_worst_is_the_brute_force_worst_and_at_least_its_baseline(multimodal, brute_force):
+    spec, d = multimodal
+    box = UncertaintyBox.of(spec)
+    assert d.names == ["multisine_phase[0,0]", "multisine_phase[1,0]", "multisine_phase[2,0]", "payload"]
+    assert box.periodic.tolist() == [True, True, True, False]
+    u, v = brute_force
+    # multimodal: local maxima over the phase grid (periodic neighbours) at the worst payload and more at the
+    # lightest, all of those far below the worst
+    peaks = []
+    for vp in (v[..., -1], v[..., 0]):
+        peak = np.ones(vp.shape, bool)
+        for ax in range(3):
+            for s in (-1, 1):
+                peak &= vp > np.roll(vp, s, ax)
+        peaks.append(vp[peak])
+    assert v.max() == peaks[0].max() and len(peaks[0]) >= 2 and len(peaks[1]) >= 4
+    assert peaks[1].max() < 0.8 * v.max()
+    worst = float(d.worst["value"])
+    assert worst >= d.baseline.max()  # never below its own same-wall-time random baseline
+    assert worst >= v.max() * (1 - 1e-4)  # reaches the brute-force worst (up to the grid's resolution)
+    assert d.worst["u"][3] == 1.0  # the heaviest payload, as the brute force
+    assert np.all((d.history["u"][..., :3] >= 0) & (d.history["u"][..., :3] < 1))  # phases wrap: never 2π
+
+
+def test_reported_worst_is_the_worst_of_every_evaluated_point_with_its_origin(multimodal):
+    _, d = multimodal
+    ev, w = d.evaluated, d.worst
+    origin = np.array(ev["origin"])
+    kinds = d.starts["kind"]
+    n_screen = int(d.attrs["screen"])
+    assert n_screen == 64  # worst.screen = "auto": 16 per coordinate, a power of 2
+    assert kinds == ["corner"] * 2 + ["screen"] * 6  # the payload's two corners, the best screened points
+    assert sorted(d.starts["u0"][:2, 3]) == [0.0, 1.0]
+    assert origin.tolist() == (["screen"] * n_screen + [f"ascent:{k}" for k in kinds] + ["polish"]
+                               + ["baseline"] * len(d.baseline))  # fmt: skip
+    np.testing.assert_array_equal(ev["value"][origin == "baseline"], d.baseline)
+    np.testing.assert_array_equal(ev["value"][n_screen : n_screen + 8], d.starts["value"])
+    i = int(w["evaluated"])
+    assert ev["value"][i] == np.max(ev["value"]) == float(w["value"])
+    assert w["origin"] == origin[i]
+    np.testing.assert_array_equal(ev["u"][i], w["u"])
+    assert np.all((ev["u"] >= 0) & (ev["u"] <= 1))
+    # converged: within converge_tol of the reported worst, whatever found it
+    tol = float(d.attrs["converge_tol"])
+    assert int(d.attrs["n_converged"]) == int(np.sum(d.starts["value"] >= float(w["value"]) * (1 - tol))) >= 1
+    np.testing.assert_array_equal(d.starts["converged"], d.starts["value"] >= float(w["value"]) * (1 - tol))
+
+
+def test_phases_wrap_and_an_ascent_settles_on_a_maximum_across_the_seam():
+    spec = RunSpec.from_config(validate({"uncertainty": {"payload": [0.0, 1.0], "disturbance": {
+        "multisine": {"modes": 1, "amplitude": [1.0, 1.0], "frequency": [1.0, 2.0]}}}}))  # fmt: skip
+    box = UncertaintyBox.of(spec)
+    phase = np.array([n.startswith("multisine_phase") for n in box.names])
+    assert box.periodic.tolist() == phase.tolist() and phase.sum() == 3 and box.d == 7
+    for u, wrapped, clipped in ((1.25, 0.25, 1.0), (-0.25, 0.75, 0.0), (1.0, 0.0, 1.0)):
+        np.testing.assert_array_equal(np.asarray(box.project(jnp.full(7, u))), np.where(phase, wrapped, clipped))
+    assert box.distance(np.full(7, 0.02) * phase, np.full(7, 0.98) * phase) == pytest.approx(np.sqrt(3) * 0.04)
+
+    # one coordinate whose maximum (u = 0.02) sits just past the seam from the start (u = 0.9)
+    def value(u, gains):
+        return jnp.cos(2 * jnp.pi * (u[0] - 0.02))
+
+    u0, rates = np.array([[0.9]]), jnp.asarray(learning_rates(np.full((1, 1), 0.05), 60))
+    ends = {}
+    for name, project in (("wrap", lambda u: jnp.mod(u, 1.0)), ("clip", clip_to_box)):
+        fn, state = ascent_function(value, 10, project=project), ascent_start(u0)
+        values = []
+        for k in range(6):
+            state, h = fn(state, None, rates[10 * k : 10 * (k + 1)])
+            values.append(h["value"][:, 0])
+        ends[name] = state, np.concatenate(values)
+    state, values = ends["wrap"]
+    assert abs(float(state.best_u[0, 0]) - 0.02) < 1e-3 and float(state.best_value[0]) > 1 - 1e-5
+    assert np.all(np.abs(values[-10:] - 1) < 1e-3)  # the rate decayed: the last steps stay on the maximum
+    assert np.all((np.asarray(state.u) >= 0) & (np.asarray(state.u) < 1))
+    state, _ = ends["clip"]
+    assert float(state.best_u[0, 0]) == 1.0 and float(state.best_value[0]) < 0.993  # stopped at the edge

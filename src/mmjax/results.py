@@ -23,7 +23,7 @@ from mmjax.analysis.statistics import batch_statistics, unit_of, worst_index
 from mmjax.config import Config
 from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATISTICS, TRAJECTORY_INFO, ChannelInfo
 from mmjax.domain.choices import variant_label
-from mmjax.domain.specs import FailureSpec, Statistic
+from mmjax.domain.specs import Statistic, parse_failure
 from mmjax.engine.batch import RunStats
 from mmjax.reports import montecarlo as mc_report
 from mmjax.reports import sensitivity as sensitivity_report
@@ -94,7 +94,7 @@ def _axes_text(axes) -> str:
 
 def _histogram_into(ax, runs: dict, metric: str, channel, channels: ChannelInfo, failure: str, rows=None):
     """Overlaid histograms of `metric` of `runs` {label: metrics} (rows `rows`, default all; one `channel` of a
-    per-channel metric) into the user's `ax`, the failure threshold dashed where `failure` is about it."""
+    per-channel metric) into the user's `ax`, the threshold of the (first) comparison of `failure` on it dashed."""
     names = list(channels.names)
     data = {}
     for label, ms in runs.items():
@@ -107,11 +107,11 @@ def _histogram_into(ax, runs: dict, metric: str, channel, channels: ChannelInfo,
                 raise ValueError(f"channel: {metric} has one value per channel; name one of {names}")
             x = x[:, names.index(channel)]
         data[label] = x
-    spec = FailureSpec.parse(failure, channels=names)
-    same = spec.metric == metric and (spec.channel is None or names[spec.channel] == channel)
+    on_it = [c.threshold for c in parse_failure(failure, channels=names).comparisons
+             if c.metric == metric and (c.channel is None or names[c.channel] == channel)]  # fmt: skip
     unit = unit_of(channels.metric_units(), metric, names.index(channel) if channel in names else None)
     return draw_histogram(ax, data, xlabel=f"{metric} [{unit}]" if unit else metric,
-                          threshold=spec.threshold if same else None)  # fmt: skip
+                          threshold=on_it[0] if on_it else None)  # fmt: skip
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
@@ -333,7 +333,8 @@ class ReplayResult(Result):
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class WorstCaseResult(Result):
     """A worst-case search: the worst point (names, x physical, u in [0, 1], relative_to_nominal), its
-    value and metrics with the configured law, every start, the history, the random baseline and the replay.
+    value and metrics with the configured law and where it came from, every point evaluated (screen,
+    starts' best points, polish, baseline), every start, the history, the random baseline and the replay.
 
     data: the `mmjax.store.worst.WorstData` read back.
     """
@@ -350,7 +351,14 @@ class WorstCaseResult(Result):
         return dict(zip(self.data.names, (float(x) for x in self.data.worst["x"]), strict=True))
 
     @property
+    def origin(self) -> str:
+        """Where the worst case came from (`mmjax.domain.choices.Origin`: "screen", "ascent:corner", ...,
+        "polish", "baseline")."""
+        return str(self.data.worst["origin"])
+
+    @property
     def n_converged(self) -> int:
+        """How many starts ended within ``worst.converge_tol`` of the worst case."""
         return int(self.data.attrs["n_converged"])
 
     @property
@@ -359,12 +367,12 @@ class WorstCaseResult(Result):
         return float(b.max()) if b.size else float("nan")
 
     def plot_search(self, ax=None):
-        """The searched target (in its units) per ascent step of every start, the polish of the best start and
-        the worst case found (dashed).
+        """The searched target (in its units) per ascent step of every start, the polish of the best start, the
+        worst of the random baseline (dotted) and the worst case found (dashed).
 
-        Without `ax`: a new `matplotlib.figure.Figure`, as the report draws it (beside the histogram of the
-        random Monte Carlo batch of the same wall time). With `ax` (a matplotlib Axes of yours): the search
-        drawn there; returns `ax`.
+        Without `ax`: a new `matplotlib.figure.Figure`, as the report draws it (beside the histograms of the
+        screen and of the random Monte Carlo batch of the same wall time, with the worst case on them). With
+        `ax` (a matplotlib Axes of yours): the search drawn there; returns `ax`.
         """
         if ax is None:
             return worst_report.search_history_figure(self.data)

@@ -2,25 +2,60 @@
 
 A sample fails when it meets the `FailureSpec`, when its metric is not
 finite, or when it diverged or went non-finite (whatever the spec says).
-The interval is `scipy.stats.binomtest(...).proportion_ci(method="exact")`.
+For a compound spec (`FailureExpr`: ``and`` / ``or`` over comparisons)
+each comparison's mask (its metric not finite counting as failing) is
+combined with logical and / or, and a diverged or non-finite sample still
+fails. The interval is `scipy.stats.binomtest(...).proportion_ci(method="exact")`.
+
+The failure surrogate (`failure_surrogate`, what the worst-case search and
+the sensitivity targets maximize for ``failure``): a comparison's ratio
+r = metric / threshold (threshold / metric for ``<`` / ``<=``; a per-channel
+metric without a channel: the largest ratio over its channels), the max of
+the terms' r at an ``or`` and their min at an ``and``. With positive
+thresholds and finite metrics it is > 1 exactly where a strict spec fails
+(for ``>=`` / ``<=``, ≥ 1). The max / min are exact, not smoothed: gradient
+ascent through them follows the branch that is largest (``or``) or
+smallest (``and``), which is the branch that decides the spec.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
 from scipy import stats as _sps
 
+from mmjax.domain.catalog import PER_CHANNEL_METRICS
 from mmjax.domain.choices import Status
-from mmjax.domain.specs import FailureSpec
+from mmjax.domain.specs import Failure, FailureSpec, parse_failure
 
 Channels = Sequence[str] | None
 
 
-def failure_mask(spec: FailureSpec, metrics: Mapping[str, np.ndarray], channels: Channels = None) -> np.ndarray:
-    """Boolean (N,) array: True where the sample fails."""
+def failure_mask(spec: Failure, metrics: Mapping[str, np.ndarray], channels: Channels = None) -> np.ndarray:
+    """Boolean (N,) array: True where the sample fails (a `FailureSpec` or a compound `FailureExpr`)."""
+    if isinstance(spec, FailureSpec):
+        cond = comparison_mask(spec, metrics, channels)
+    else:
+        cond = spec.fold(lambda c: comparison_mask(c, metrics, channels), _all_of, _any_of)
+    if "status" in metrics:
+        s = np.asarray(metrics["status"]).reshape(-1)
+        cond = cond | (s == Status.DIVERGED) | (s == Status.NON_FINITE)
+    return cond
+
+
+def _all_of(masks):
+    return np.logical_and.reduce(masks)
+
+
+def _any_of(masks):
+    return np.logical_or.reduce(masks)
+
+
+def comparison_mask(spec: FailureSpec, metrics: Mapping[str, np.ndarray], channels: Channels = None) -> np.ndarray:
+    """Boolean (N,) array: True where one comparison holds or its metric is not finite (status aside)."""
     if spec.metric not in metrics:
         raise ValueError(
             f"failure spec {spec.text!r}: metric {spec.metric!r} not in the results; available: {sorted(metrics)}"
@@ -35,10 +70,26 @@ def failure_mask(spec: FailureSpec, metrics: Mapping[str, np.ndarray], channels:
     cond = spec.holds(v) | ~np.isfinite(v)
     if cond.ndim == 2:
         cond = cond.any(axis=1)
-    if "status" in metrics:
-        s = np.asarray(metrics["status"]).reshape(-1)
-        cond = cond | (s == Status.DIVERGED) | (s == Status.NON_FINITE)
     return cond
+
+
+def failure_surrogate(spec: Failure, metrics: Mapping, xp=np):
+    """The failure surrogate of `spec` on `metrics` (one sample or a batch: leading axes kept),
+    > 1 where the spec fails: per comparison metric / threshold (threshold / metric for ``<``), a per-channel
+    metric without a channel its largest channel's ratio; max over an ``or``, min over an ``and``.
+    Channels must be indices (`resolve` the spec first). xp: the array namespace (`numpy`, or `jax.numpy`
+    inside a traced function)."""
+
+    def ratio(c: FailureSpec):
+        if isinstance(c.channel, str):
+            raise ValueError(f"failure spec {c.text!r}: resolve the channel name {c.channel!r} to an index first")
+        x = metrics[c.metric]
+        if c.metric in PER_CHANNEL_METRICS and c.channel is not None:
+            x = x[..., c.channel]
+        r = x / c.threshold if c.op in (">", ">=") else c.threshold / x
+        return xp.max(r, axis=-1) if c.metric in PER_CHANNEL_METRICS and c.channel is None else r
+
+    return spec.fold(ratio, lambda rs: functools.reduce(xp.minimum, rs), lambda rs: functools.reduce(xp.maximum, rs))
 
 
 class FailureEstimate(NamedTuple):
@@ -59,7 +110,7 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
 
 def failure_probability(
     metrics: Mapping[str, np.ndarray],
-    spec: str | FailureSpec,
+    spec: str | Failure,
     confidence: float = 0.95,
     channels: Channels = None,
 ) -> FailureEstimate:
@@ -71,7 +122,7 @@ def failure_probability(
     """
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    spec = FailureSpec.parse(spec) if isinstance(spec, str) else spec
+    spec = parse_failure(spec) if isinstance(spec, str) else spec
     fail = failure_mask(spec, metrics, channels)
     n = int(fail.size)
     if n == 0:

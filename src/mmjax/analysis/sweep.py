@@ -13,7 +13,7 @@ import numpy as np
 from mmjax.analysis.failure import clopper_pearson, failure_mask
 from mmjax.analysis.statistics import batch_statistics, worst_index
 from mmjax.domain.catalog import NOT_SUMMARIZED, STATISTICS
-from mmjax.domain.specs import FailureSpec, Statistic
+from mmjax.domain.specs import Statistic, parse_failure
 
 
 def point_statistics(metrics: dict, done: np.ndarray) -> tuple[dict, dict]:
@@ -37,7 +37,7 @@ def point_failures(metrics: dict, done: np.ndarray, spec: str, confidence: float
     """P(failure) per point: k, n (finished samples), p = k/n and its Clopper–Pearson interval, each (P,)."""
     p_, n_ = done.shape
     flat = {k: v.reshape(p_ * n_, *v.shape[2:]) for k, v in metrics.items()}
-    fail = failure_mask(FailureSpec.parse(spec, channels=channels), flat, channels).reshape(p_, n_) & done
+    fail = failure_mask(parse_failure(spec, channels=channels), flat, channels).reshape(p_, n_) & done
     k = fail.sum(1)
     n = done.sum(1)
     lo, hi = np.full(p_, np.nan), np.full(p_, np.nan)

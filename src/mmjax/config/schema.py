@@ -12,7 +12,7 @@ import copy
 import math
 from collections.abc import Mapping
 
-from mmjax.domain.choices import PathKind, ReferenceKind, TimingMode, values
+from mmjax.domain.choices import PathKind, ReferenceKind, TimingMode, VelocityEstimate, values
 from mmjax.domain.params import NONNEGATIVE, POSITIVE
 
 
@@ -27,6 +27,7 @@ FLOAT, POS, NONNEG, INT_POS, STR, BOOL, VEC, VEC_POS, VEC_NONNEG, VEC_POS_INF, D
     "non-negative float or list of n non-negative floats",
     "positive float (inf for none) or list of n of them", "table",
 )  # fmt: skip
+INT_NONNEG = "non-negative integer"
 STRLIST = "list of strings"
 LIST = "list of tables"
 SEGMENT = '"auto" or a non-negative integer (steps per checkpoint)'
@@ -84,6 +85,17 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "qd_bound": (POS, 1e4, None),
         "tau_max": (VEC_POS_INF, math.inf, None),
         "dtype": (STR, "float64", ("float64", "float32")),
+        # the loop as it is built (mode = "sampled"; see mmjax.core.implementation): delays in control
+        # periods, encoder resolution (units of q, 0: exact), velocity estimate and its low-pass cutoff
+        # (rad/s), actuator bandwidth (rad/s, inf: instantaneous), constant sensor biases
+        "input_delay": (INT_NONNEG, 0, None),
+        "measurement_delay": (INT_NONNEG, 0, None),
+        "encoder_resolution": (VEC_NONNEG, 0.0, None),
+        "velocity": (STR, "measured", values(VelocityEstimate)),
+        "velocity_cutoff": (POS, 100.0, None),
+        "actuator_bandwidth": (VEC_POS_INF, math.inf, None),
+        "q_bias": (VEC, 0.0, None),
+        "qd_bias": (VEC, 0.0, None),
     },
     "initial": {
         "q": (VEC, 0.0, None),
@@ -179,6 +191,10 @@ def check_value(key: str, v, kind: str, choices, n: int | None):
     if kind == BOOL:
         if not isinstance(v, bool):
             fail(key, f"expected true or false, got {v!r}")
+        return v
+    if kind == INT_NONNEG:
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            fail(key, f"expected a non-negative integer, got {v!r}")
         return v
     if kind == INT_POS:
         if not isinstance(v, int) or isinstance(v, bool) or v < (0 if key.endswith("seed") else 1):

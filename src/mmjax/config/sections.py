@@ -22,7 +22,7 @@ from mmjax.config.loading import config_hash, from_json, to_json
 from mmjax.config.schema import SCHEMA
 from mmjax.config.sweep import SWEEP_KEYS
 from mmjax.config.tune import TUNE_SCHEMA
-from mmjax.config.worst import SENSITIVITY_SCHEMA, WORST_SCHEMA
+from mmjax.config.worst import AUTO_INT0, SENSITIVITY_SCHEMA, WORST_SCHEMA
 from mmjax.domain.choices import variant_label
 
 
@@ -86,6 +86,7 @@ _TYPES = {
     kinds.LIST: "tuple",
     kinds.DICT: "Table",
     kinds.SEGMENT: "int | str",
+    AUTO_INT0: "int | str",
 }
 
 

@@ -7,7 +7,7 @@ observer declares (`mmjax.domain.params.Param`; for SMC + NDO ``c1``, ``k``,
 ``channel``, and the NDO's ``bandwidth``, which sets L0 = bandwidth ·
 diag(M̂(q0))), or an uncertainty scale of
 `mmjax.engine.sampling.UncertaintyScales` (``params``, ``payload``,
-``disturbance``, ``base_disturbance``).
+``disturbance``, ``base_disturbance``, ``sensor``).
 
 Designs (host side, NumPy / SciPy only):
 
@@ -76,6 +76,7 @@ SCALE_DESCRIPTIONS = {
     "payload": "uncertainty scale of the payload mass (× configured range)",
     "disturbance": "uncertainty scale of the random disturbances (× configured amplitudes)",
     "base_disturbance": "scale of the configured [disturbance] (the paper's 5 + 0.15 sin t)",
+    "sensor": "scale of the sensor noise (white and Gauss–Markov std, drawn bias spread)",
 }
 
 
@@ -158,7 +159,7 @@ def _check_axis_values(key, name, values, cfg, param: Param | None):
         if not any(s["dist"] != "fixed" for s in unc["params"].values()):
             raise ConfigError(f"{key}: scale 'params' changes nothing: no [uncertainty.params] are configured")
         for pname, s in unc["params"].items():
-            if s["dist"] == "uniform" and hi * s["rel"] >= 1:
+            if s["dist"] in ("uniform", "beta", "triangular") and hi * s["rel"] >= 1:
                 raise ConfigError(
                     f"{key}: scale {hi:g} × uncertainty.params.{pname}.rel = {s['rel']:g} gives "
                     f"±{100 * hi * s['rel']:.4g} %, which can make {pname} negative; "
@@ -178,6 +179,15 @@ def _check_axis_values(key, name, values, cfg, param: Param | None):
                 f"{key}: scale 'disturbance' changes nothing: no random [uncertainty.disturbance] family "
                 "(bias, multisine, steps, noise) is configured"
             )
+    elif name == "sensor" and not (
+        any(unc["q_noise"])
+        or any(unc["qd_noise"])
+        or any(k in unc for k in ("q_markov", "qd_markov", "q_bias", "qd_bias"))
+    ):
+        raise ConfigError(
+            f"{key}: scale 'sensor' changes nothing: no sensor noise (uncertainty.q_noise, qd_noise, q_markov, "
+            "qd_markov) or drawn bias (q_bias, qd_bias) is configured"
+        )
     elif name == "base_disturbance" and not unc["disturbance"]["include_base"]:
         raise ConfigError(
             f"{key}: scale 'base_disturbance' changes nothing: uncertainty.disturbance.include_base = false"

@@ -6,12 +6,16 @@ draws them. Errors name the key and what is allowed.
 
 from __future__ import annotations
 
+from mmjax.config.dependence import MARGINAL_KEYS, NEW_MARGINALS, check_correlation, check_marginal
 from mmjax.config.schema import ConfigError, check_value
 from mmjax.domain.choices import TimingMode
 
-DISTRIBUTIONS = ("fixed", "uniform", "normal", "lognormal")
+DISTRIBUTIONS = ("fixed", "uniform", "normal", "lognormal", *NEW_MARGINALS)
+# the implementation families (simulation.mode = "sampled"; see mmjax.core.implementation)
+IMPLEMENTATION_KEYS = ("input_delay", "measurement_delay", "actuator_bandwidth", "q_bias", "qd_bias",
+                       "q_markov", "qd_markov", "markov_time")  # fmt: skip
 _TOP_KEYS = ("params", "payload", "viscous", "coulomb", "q0", "qd0", "q_noise", "qd_noise",
-             "tau_max_rel", "disturbance", "pose0")  # fmt: skip
+             "tau_max_rel", "disturbance", "pose0", "correlation", *IMPLEMENTATION_KEYS)  # fmt: skip
 _DIST_KEYS = ("include_base", "bias", "multisine", "steps", "noise")
 
 
@@ -49,7 +53,7 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
     params = {}
     for name, spec in _table("uncertainty.params", raw.get("params", {}), names).items():
         key = f"uncertainty.params.{name}"
-        spec = _table(key, spec, ("dist", "rel", "sigma", "trunc"))
+        spec = _table(key, spec, ("dist", "rel", "sigma", "trunc", *MARGINAL_KEYS))
         dist = check_value(f"{key}.dist", spec.get("dist", "uniform"), "string", DISTRIBUTIONS, None)
         res = {"dist": dist}
         if dist in ("uniform", "normal"):
@@ -66,12 +70,15 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
             if "sigma" not in spec:
                 raise ConfigError(f"{key}.sigma: required for dist = 'lognormal' (σ of the log)")
             res["sigma"] = check_value(f"{key}.sigma", spec["sigma"], "non-negative float", None, None)
+        res.update(check_marginal(key, dist, spec))  # beta, triangular, data (`mmjax.config.dependence`)
         params[name] = res
     out["params"] = params
     if "payload" in raw:
         if model.with_payload is None:
             raise ConfigError(f"uncertainty.payload: model {model.name} has no end effector")
         out["payload"] = _range("uncertainty.payload", raw["payload"])
+    if "correlation" in raw:
+        out["correlation"] = check_correlation(raw["correlation"], params, out.get("payload"))
     for k in ("viscous", "coulomb"):
         if k in raw:
             v = raw[k]
@@ -143,4 +150,50 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
             "std": check_value(f"{k}.std", s.get("std", 0.1), "non-negative float", None, None),
         }
     out["disturbance"] = dist
+    out.update(check_implementation_families(raw, cfg, n))
+    return out
+
+
+def _delay_range(key, v):
+    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
+        raise ConfigError(f"{key}: expected a range [lo, hi] of whole control periods, got {v!r}")
+    if not 0 <= v[0] <= v[1]:
+        raise ConfigError(f"{key}: expected 0 <= lo <= hi, got {v!r}")
+    return list(v)
+
+
+def check_implementation_families(raw: dict, cfg: dict, n: int) -> dict:
+    """The implementation families of ``[uncertainty]`` (see `mmjax.engine.sampling`): delays drawn
+    uniformly among whole control periods [lo, hi], actuator bandwidths (rad/s) uniform in [lo, hi] (or
+    one range per channel), sensor biases ± spread around ``simulation.q_bias`` / ``qd_bias``, and
+    Gauss–Markov sensor noise (stationary std per channel, correlation time ``markov_time`` in s,
+    default 0.1). Absent families are left out. Every one needs ``simulation.mode = "sampled"``."""
+    out: dict = {}
+    given = [k for k in IMPLEMENTATION_KEYS if k in raw]
+    if given and cfg["simulation"]["mode"] != TimingMode.SAMPLED:
+        raise ConfigError(f"uncertainty.{given[0]}: an implementation family needs simulation.mode = 'sampled'")
+    for k in ("input_delay", "measurement_delay"):
+        if k in raw:
+            out[k] = _delay_range(f"uncertainty.{k}", raw[k])
+    if "actuator_bandwidth" in raw:
+        v, key = raw["actuator_bandwidth"], "uncertainty.actuator_bandwidth"
+        if isinstance(v, list) and v and all(isinstance(x, list) for x in v):  # per channel
+            if len(v) != n:
+                raise ConfigError(f"{key}: expected [lo, hi] or {n} of them (one per channel), got {len(v)}")
+            ranges = [_range(f"{key}[{i}]", x) for i, x in enumerate(v)]
+        else:
+            ranges = [_range(key, v)]
+        for i, (lo, _) in enumerate(ranges):
+            if lo <= 0:
+                raise ConfigError(f"{key}{'' if len(ranges) == 1 else f'[{i}]'}: bandwidths must be > 0 rad/s")
+        out["actuator_bandwidth"] = ranges if len(ranges) > 1 else ranges[0]
+    for k in ("q_bias", "qd_bias", "q_markov", "qd_markov"):
+        if k in raw:
+            out[k] = check_value(f"uncertainty.{k}", raw[k], "non-negative float or list of n non-negative floats",
+                                 None, n)  # fmt: skip
+    if "q_markov" in out or "qd_markov" in out:
+        out["markov_time"] = check_value("uncertainty.markov_time", raw.get("markov_time", 0.1), "positive float",
+                                         None, None)  # fmt: skip
+    elif "markov_time" in raw:
+        raise ConfigError("uncertainty.markov_time: the correlation time of q_markov / qd_markov, which are not set")
     return out

@@ -17,6 +17,7 @@ What validation needs of a model (`ModelFacts`): ``name``, ``n``,
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple, Protocol
 
@@ -42,7 +43,7 @@ from mmjax.config.worst import check_sensitivity, check_worst
 from mmjax.domain.catalog import POSE_METRICS
 from mmjax.domain.choices import ReferenceKind, TimingMode
 from mmjax.domain.params import Option, Param
-from mmjax.domain.specs import FailureSpec
+from mmjax.domain.specs import parse_failure
 
 
 class ModelFacts(Protocol):
@@ -142,6 +143,9 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers:
         fail("simulation.transient", f"must be shorter than the horizon {sim['horizon']} s")
     if sim["mode"] == TimingMode.SAMPLED and n_steps % sim["control_period"]:
         fail("simulation.control_period", f"must divide the number of steps {n_steps}")
+    built = implementation_keys_set(sim)
+    if built and sim["mode"] != TimingMode.SAMPLED:
+        fail(f"simulation.{built[0]}", "an implementation effect needs simulation.mode = 'sampled'")
     every = cfg["output"]["record_every"]
     if n_steps % every:
         fail("output.record_every", f"must divide the number of steps {n_steps}")
@@ -155,6 +159,15 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers:
     for sec, check in SECTIONS.items():
         cfg[sec] = check(raw.get(sec), cfg, model, laws)
     return cfg
+
+
+def implementation_keys_set(sim: Mapping) -> list[str]:
+    """The ``[simulation]`` keys of the implementation (`mmjax.core.implementation`) that are not ideal."""
+    ideal = {"input_delay": lambda v: v == 0, "measurement_delay": lambda v: v == 0,
+             "encoder_resolution": lambda v: not any(v), "velocity": lambda v: v == "measured",
+             "actuator_bandwidth": lambda v: all(math.isinf(x) for x in v),
+             "q_bias": lambda v: not any(v), "qd_bias": lambda v: not any(v)}  # fmt: skip
+    return [k for k, is_ideal in ideal.items() if not is_ideal(sim[k])]
 
 
 def keys_of(sec: str, keys: dict, laws: Laws) -> dict:
@@ -281,10 +294,12 @@ def check_stability(ctrl: dict, law, key: str = "controller") -> None:
 
 
 def check_failure_spec(text: str, model: ModelFacts):
-    """``mc.failure`` parses, names a known metric and channel, and fits the model."""
+    """``mc.failure`` (one comparison, or ``and`` / ``or`` / parentheses over comparisons) parses, names known
+    metrics and channels, and fits the model."""
     try:
-        spec = FailureSpec.parse(text, channels=model.channels)
+        spec = parse_failure(text, channels=model.channels)
     except ValueError as e:
         fail("mc.failure", str(e))
-    if spec.metric in POSE_METRICS and not model.n_pose:
-        fail("mc.failure", f"{spec.metric!r} needs a model with a pose; {model.name} has none")
+    for c in spec.comparisons:
+        if c.metric in POSE_METRICS and not model.n_pose:
+            fail("mc.failure", f"{c.metric!r} needs a model with a pose; {model.name} has none")

@@ -3,6 +3,11 @@
 A target is ``"<metric>"`` or ``"<metric>[<channel>]"`` (a per-channel metric without a channel
 means its largest channel), or ``"failure"``: the smooth surrogate metric / threshold of
 ``mc.failure`` (threshold / metric for a ``<`` spec), > 1 where the spec says the sample fails.
+For a compound ``mc.failure`` (``and`` / ``or`` / parentheses over comparisons) the surrogate is
+the max of the terms' surrogates over an ``or`` and their min over an ``and``, again > 1 exactly
+where the spec fails (positive thresholds); the max / min are exact, not a log-sum-exp, so the
+gradient ascent follows the branch that decides the spec
+(`mmjax.analysis.failure.failure_surrogate`).
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ from mmjax.domain.choices import Switching
 
 SEARCH_SWITCHING = ("auto", Switching.SAT.value, Switching.TANH.value)  # auto: sign -> tanh, else kept
 FAILURE_TARGET = "failure"
+AUTO_INT0 = '"auto" or a non-negative integer'  # a [worst] kind: worst.screen
+SCREEN_PER_COORDINATE, SCREEN_MAX = 16, 1024  # worst.screen = "auto": 16·d rounded up to a power of 2, at most 1024
 _TARGET_RE = re.compile(r"^\s*([A-Za-z_]\w*)\s*(?:\[\s*([A-Za-z_][\w.]*|\d+)\s*\])?\s*$")
 
 # key -> (kind, default, choices)
@@ -35,6 +42,7 @@ WORST_SCHEMA: dict[str, tuple] = {
     "starts": (INT_POS, 32, None),
     "corner_starts": ("int0", 8, None),
     "sobol_starts": ("int0", 8, None),
+    "screen": (AUTO_INT0, "auto", None),  # the screening design's size; the other starts: its best points
     "steps": (INT_POS, 40, None),
     "learning_rate": (POS, 0.05, None),
     "polish_steps": ("int0", 20, None),
@@ -102,6 +110,10 @@ def _section(name: str, schema: dict, raw, model) -> dict:
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ConfigError(f"{key}: expected a non-negative integer, got {v!r}")
             out[k] = v
+        elif kind == AUTO_INT0:
+            if v != "auto" and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
+                raise ConfigError(f"{key}: expected {AUTO_INT0}, got {v!r}")
+            out[k] = v
         else:
             out[k] = check_value(key, v, kind, choices, None)
     return out
@@ -117,6 +129,14 @@ def _window(name: str, out: dict, cfg: dict) -> None:
     if sim["mode"] == "sampled" and steps % sim["control_period"]:
         raise ConfigError(f"{name}.horizon: its {steps} steps must be a multiple of simulation.control_period")
     out["horizon"], out["transient"] = horizon, transient
+
+
+def screen_size(screen: int | str, d: int) -> int:
+    """The size of the screening design over d box coordinates: ``worst.screen``, or for ``"auto"``
+    SCREEN_PER_COORDINATE·d rounded up to a power of 2 (a balanced Sobol design), at most SCREEN_MAX."""
+    if screen != "auto":
+        return int(screen)
+    return min(1 << max(SCREEN_PER_COORDINATE * d - 1, 0).bit_length(), SCREEN_MAX)
 
 
 def _check_target(key, text, cfg, model):

@@ -12,9 +12,11 @@ Timing modes:
 - ``continuous``: controller and observer are evaluated inside every RK4
   stage (the paper's simulation); their states are integrated with the plant.
 - ``sampled``: controller and observer run every ``control_every`` plant steps
-  (Ts = control_every·dt) on measured (optionally noisy) q, q̇; τ is held
-  (zero-order hold); their states are advanced by forward Euler over Ts,
-  as a digital implementation would.
+  (Ts = control_every·dt) on measured q, q̇; τ is held (zero-order hold);
+  their states are advanced by forward Euler over Ts, as a digital
+  implementation would. `System.implementation` adds what lies between the
+  plant and the law (sensor noise, bias, quantization, velocity estimates,
+  delays, actuator lag: `mmjax.core.implementation`).
 """
 
 from __future__ import annotations
@@ -32,6 +34,16 @@ from mmjax.core.adjoint import adjoint_steps
 from mmjax.core.control import SMC, NominalTerms, componentwise, nominal_terms
 from mmjax.core.disturbance import Disturbance, rotations, step_disturbance
 from mmjax.core.fastmath import clip, sincos_shift
+from mmjax.core.implementation import (
+    IDEAL,
+    Implementation,
+    ImplementationParams,
+    ImplementationState,
+    actuator_torques,
+    command,
+    init_state,
+    sense,
+)
 from mmjax.core.law import Controller, Observer
 from mmjax.core.linalg import matvec
 from mmjax.core.metrics import (
@@ -63,7 +75,8 @@ class System:
     friction: whether the plant has joint friction (`Plant.viscous`, `Plant.coulomb`);
         False skips its terms (they are then ignored, not evaluated as zeros).
     friction_speed: velocity scale (units of q̇) of the smooth Coulomb friction tanh(q̇/v).
-    sensor_noise: add Gaussian noise (std in `Plant`) to measured q, q̇ (``sampled`` mode).
+    implementation: the sensors, delays and actuators of a ``sampled`` loop (`IDEAL`: none; values
+        in `Plant.implementation`).
     angle_addition: the RK4 stages get the sin/cos of the model's angles (`Model.angles`) from
         the step's start by angle addition (`mmjax.core.fastmath.sincos_shift`); False evaluates
         them at every stage (the reference the tests compare with).
@@ -83,7 +96,7 @@ class System:
     qd_bound: float = 1e4
     friction: bool = True
     friction_speed: float = 1e-2
-    sensor_noise: bool = False
+    implementation: Implementation = IDEAL
     angle_addition: bool = True
     dtype: str = "float64"
 
@@ -98,7 +111,8 @@ class Plant:
 
     params: model parameters (payload included); viscous, coulomb: joint
     friction (n,); disturbance: external d(t); tau_max: actuator limits (n,),
-    +inf for none; q_noise, qd_noise: sensor noise std (n,).
+    +inf for none; q_noise, qd_noise: white sensor-noise std (n,); implementation: the values of
+    the implementation effects (`ImplementationParams`; read only where `System.implementation` has them).
     """
 
     params: Any
@@ -108,6 +122,7 @@ class Plant:
     tau_max: jnp.ndarray
     q_noise: jnp.ndarray
     qd_noise: jnp.ndarray
+    implementation: ImplementationParams = None
 
 
 @pytree_dataclass
@@ -143,6 +158,7 @@ class Carry(NamedTuple):
     d_hat_hold: SVec
     acc: Accumulator
     alive: jnp.ndarray  # bool (): not yet diverged
+    impl: ImplementationState = ImplementationState()  # sampled mode: the command and the implementation
 
 
 class Rollout(NamedTuple):
@@ -272,54 +288,73 @@ def make_step(system: System, scenario: Scenario, params: dict):
 
         def advance(carry: Carry, i, t):
             new, sig = _rk4(deriv, carry.state, t, dt, stage_trig, stage_forces(t))
-            return new, carry.tau_hold, carry.d_hat_hold, sig
+            saturated = cmap(jnp.not_equal, sig["tau_cmd"], sig["tau"])
+            return new, carry.tau_hold, carry.d_hat_hold, sig, saturated, carry.impl
 
     elif system.mode == TimingMode.SAMPLED:
         m = system.control_every
         ts = m * dt
-
-        def measure(q, qd, i):
-            if not system.sensor_noise:
-                return q, qd
-            key = jax.random.fold_in(jax.random.wrap_key_data(scenario.noise_key), i)
-            nq, nqd = jax.random.normal(key, (2, model.n), dtype=q.dtype)
-            return q + plant.q_noise * nq, qd + plant.qd_noise * nqd
+        impl = system.implementation
+        iprm = plant.implementation
 
         def euler(x, rate):
             return jax.tree_util.tree_map(lambda a, b: a + ts * b, x, rate)
 
         def tick(carry: Carry, i, t):
-            x = carry.state
-            qm, qdm = measure(x.q, x.qd, i)
-            tau, _, _, xc_rate, d_hat, terms, _ = controller(qm, qdm, x.xi, x.xc, t)
+            """The law at a control tick: (state with ξ, x_c advanced, held τ, d̂, implementation state)."""
+            x, ist = carry.state, carry.impl
+            if impl.sensors_ideal and not impl.measurement_delay_slots:
+                qm, qdm = x.q, x.qd
+            else:
+                key = scenario.noise_key
+                (qm, qdm), ist = sense(impl, iprm, ist, x.q, x.qd, i // m, ts, key, plant.q_noise, plant.qd_noise)
+            tau, tau_cmd, _, xc_rate, d_hat, terms, _ = controller(qm, qdm, x.xi, x.xc, t)
             xi = euler(x.xi, obs.rate(p, terms, x.xi, qm, qdm, tau))
-            return x._replace(xi=xi, xc=euler(x.xc, xc_rate)), tau, d_hat
+            if impl.ideal:
+                ist = ist._replace(tau_out=tau_cmd)
+            else:
+                ist = command(impl, iprm, ist, tau_cmd)._replace(tau_cmd=tau_cmd)
+                tau = cmap(lambda u, lim: clip(u, -lim, lim), ist.tau_out, plant.tau_max)
+            return x._replace(xi=xi, xc=euler(x.xc, xc_rate)), tau, d_hat, ist
 
         def hold(carry: Carry, i, t):
-            return carry.state, carry.tau_hold, carry.d_hat_hold
+            return carry.state, carry.tau_hold, carry.d_hat_hold, carry.impl
+
+        def saturate(u):
+            return cmap(lambda v, lim: clip(v, -lim, lim), u, plant.tau_max)
 
         def advance(carry: Carry, i, t):
-            x, tau, d_hat = jax.lax.cond(i % m == 0, tick, hold, carry, i, t)
+            x, tau, d_hat, ist = jax.lax.cond(i % m == 0, tick, hold, carry, i, t)
+            tau_pre = ist.tau_out  # before saturation: the command leaving the controller ...
+            stage_tau = (tau,) * 4
+            if impl.actuator_lag:  # ... or the actuators' output
+                before, end = actuator_torques(impl, iprm, ist, dt)
+                tau_pre, stage_tau = before[0], tuple(saturate(u) for u in before)
+                tau = stage_tau[0]
+                ist = ist._replace(tau_act=end)
 
             def deriv(y: State, tt, trig, force):
-                qdd, d = plant_accel(y.q, y.qd, tau, force, trig)
+                d_stage, tau_stage = force
+                qdd, d = plant_accel(y.q, y.qd, tau_stage, d_stage, trig)
                 frozen = jax.tree_util.tree_map(lambda v: v * 0, (y.xi, y.xc))
                 dy = State(y.qd, qdd, pose_rate(y.q, y.qd, y.pose), *frozen)
                 return dy, (qdd, d)
 
-            new, (qdd, d) = _rk4(deriv, x, t, dt, stage_trig, stage_forces(t))
+            forces = tuple(zip(stage_forces(t), stage_tau, strict=True))
+            new, (qdd, d) = _rk4(deriv, x, t, dt, stage_trig, forces)
             ref = reference(t)
             terms = nominal_terms(model, scenario.nominal, x.q.array(), x.qd.array())
             s = law.surface(p, x.q, x.qd, ref) if law.surface is not None else cmap(jnp.zeros_like, x.q)
-            sig = signals(x.q, x.qd, x.pose, ref, tau, tau, s, d, lumped(terms, qdd, tau), d_hat)
-            return new, tau, d_hat, sig
+            tau_cmd = ist.tau_out if impl.ideal else ist.tau_cmd
+            sig = signals(x.q, x.qd, x.pose, ref, tau, tau_cmd, s, d, lumped(terms, qdd, tau), d_hat)
+            return new, tau, d_hat, sig, cmap(jnp.not_equal, tau_pre, tau), ist
 
     else:
         raise ValueError(f"simulation.mode: {system.mode!r}; allowed: {[m.value for m in TimingMode]}")
 
     def step(carry: Carry, i):
         t = i.astype(dtype) * dt
-        new, tau_hold, d_hat_hold, sig = advance(carry, i, t)
+        new, tau_hold, d_hat_hold, sig, saturated, impl_state = advance(carry, i, t)
         finite = functools.reduce(
             operator.and_, [jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(new)]
         )
@@ -327,8 +362,7 @@ def make_step(system: System, scenario: Scenario, params: dict):
         ok = finite & bounded
         acc = update_metrics(
             carry.acc,
-            StepSignals(sig["q"] - sig["q_d"], sig["tau"], cmap(jnp.not_equal, sig["tau_cmd"], sig["tau"]),
-                        sig["d_lumped"], sig["d_hat"],
+            StepSignals(sig["q"] - sig["q_d"], sig["tau"], saturated, sig["d_lumped"], sig["d_hat"],
                         base_position_error(sig["pose"], sig["pose_d"]) if model.n_pose else None),
             i, system.transient_steps, system.settle_tol,
         )  # fmt: skip
@@ -338,13 +372,16 @@ def make_step(system: System, scenario: Scenario, params: dict):
         alive = carry.alive & ok
         # freeze a failed sample at its last good state (double-where keeps gradients finite)
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), new, carry.state)
-        return Carry(state, tau_hold, d_hat_hold, acc, alive), sig
+        return Carry(state, tau_hold, d_hat_hold, acc, alive, impl_state), sig
 
     n = model.n
     q0, qd0 = SVec.of(scenario.q0), SVec.of(scenario.qd0)
     x0 = State(q0, qd0, SVec.of(scenario.pose0), obs.init(p, q0, qd0), law.init(p, q0, qd0))
     zeros = SVec.of(jnp.zeros((n,), dtype))
-    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose), jnp.array(True))
+    impl0 = ImplementationState()
+    if system.mode == TimingMode.SAMPLED:
+        impl0 = init_state(system.implementation, plant.implementation, q0, qd0, scenario.noise_key)
+    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose), jnp.array(True), impl0)
     return step, carry0
 
 

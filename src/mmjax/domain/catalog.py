@@ -88,6 +88,11 @@ DRAW_UNITS = {
     "noise_phase": "rad",
     "step_time": "s",
     "step_height": "tau",
+    "input_delay": "control periods",
+    "measurement_delay": "control periods",
+    "actuator_bandwidth": "rad/s",
+    "q_bias": "q",
+    "qd_bias": "qd",
 }
 
 
@@ -125,7 +130,7 @@ def trajectory_dims(name: str, ndim: int) -> tuple[str, ...]:
 
 # ----------------------------------------------------------------------------- uncertainty scales
 # multipliers of the configured uncertainty (sweep axes): see mmjax.engine.sampling.UncertaintyScales
-SCALE_NAMES = ("params", "payload", "disturbance", "base_disturbance")
+SCALE_NAMES = ("params", "payload", "disturbance", "base_disturbance", "sensor")
 
 
 # ----------------------------------------------------------------------------- units

@@ -33,6 +33,14 @@ class TimingMode(enum.StrEnum):
     SAMPLED = "sampled"
 
 
+class VelocityEstimate(enum.StrEnum):
+    """What a sampled law takes for q̇: the sensor's, or an estimate from the measured positions."""
+
+    MEASURED = "measured"
+    DIFFERENCE = "difference"  # backward difference over the control period
+    FILTER = "filter"  # that difference through a first-order low-pass
+
+
 class ReferenceKind(enum.StrEnum):
     """Desired trajectory: sines per channel, or a base path (models with a mobile base)."""
 
@@ -67,6 +75,20 @@ class Status(enum.IntEnum):
 
 
 NOT_RUN = -1  # status of a row whose chunk is not in the file yet
+
+
+class Origin(enum.StrEnum):
+    """Where a point that the worst-case search evaluated with the configured law came from (``worst.h5``
+    ``/evaluated/origin``): the screening design, the best point of the ascent from a start picked as a
+    corner, a Sobol point, a screened point or a random point, the polished point, a baseline sample."""
+
+    SCREEN = "screen"
+    CORNER = "ascent:corner"
+    SOBOL = "ascent:sobol"
+    SCREENED = "ascent:screen"
+    RANDOM = "ascent:random"
+    POLISH = "polish"
+    BASELINE = "baseline"
 
 
 def values(kind: type[enum.Enum]) -> tuple:

@@ -3,6 +3,15 @@
 - `FailureSpec`: ``"<metric>[<channel>] <op> <threshold>"``, e.g.
   ``"rms_total_late > 1e-3"`` or ``"rms_z1_late[theta2] > 1e-4"``; evaluated
   on a batch by `mmjax.analysis.failure.failure_mask`.
+- `FailureExpr`: ``and`` / ``or`` and parentheses over comparisons, e.g.
+  ``"rms_z1_late[theta2] > 1e-4 or peak_tau[theta1] > 60"``. `parse_failure`
+  reads either (a single comparison gives the `FailureSpec` of today)::
+
+      expression := term ("or" term)*
+      term       := factor ("and" factor)*
+      factor     := comparison | "(" expression ")"
+
+  ``and`` binds tighter than ``or``; the keywords are case-insensitive.
 - `Statistic`: ``"failure"`` or ``"<stat>(<metric>[<channel>])"``, e.g.
   ``"p95(rms_total_late)"``: what a sweep maps and optimizes.
 
@@ -144,6 +153,201 @@ class FailureSpec:
     def holds(self, values):
         """``values <op> threshold`` elementwise (floats or NumPy arrays)."""
         return OPERATORS[self.op](values, self.threshold)
+
+    @property
+    def comparisons(self) -> tuple[FailureSpec, ...]:
+        """The comparisons of the spec: itself."""
+        return (self,)
+
+    def fold(self, leaf, all_of, any_of):
+        """``leaf(self)``: a comparison is a leaf of `FailureExpr.fold`."""
+        return leaf(self)
+
+    def label(self, channels: Channels = None) -> str:
+        """``"<metric>"`` or ``"<metric>[<channel name>]"`` (the index where the names are not given)."""
+        if self.channel is None:
+            return self.metric
+        ch = channels[self.channel] if isinstance(self.channel, int) and channels is not None else self.channel
+        return f"{self.metric}[{ch}]"
+
+
+KEYWORDS = ("and", "or")
+
+
+@dataclasses.dataclass(frozen=True)
+class FailureExpr:
+    """``and`` / ``or`` of failure conditions: a sample fails when all (``and``) or any (``or``) of
+    `terms` say it fails. terms: two or more, each a `FailureSpec` or a `FailureExpr` of the other op.
+
+    Whatever the expression, a diverged or non-finite sample fails, and a comparison whose metric is
+    not finite counts as failing (as for a single `FailureSpec`).
+    """
+
+    op: str  # "and" | "or"
+    terms: tuple[FailureSpec | FailureExpr, ...]
+
+    def __post_init__(self):
+        if self.op not in KEYWORDS:
+            raise ValueError(f"failure expression: op must be one of {', '.join(KEYWORDS)}, got {self.op!r}")
+        if len(self.terms) < 2:
+            raise ValueError(f"failure expression: {self.op!r} needs two or more terms, got {len(self.terms)}")
+        object.__setattr__(self, "terms", tuple(self.terms))
+
+    @property
+    def text(self) -> str:
+        return f" {self.op} ".join(t.text if isinstance(t, FailureSpec) else f"({t.text})" for t in self.terms)
+
+    def __str__(self) -> str:
+        return self.text
+
+    @property
+    def comparisons(self) -> tuple[FailureSpec, ...]:
+        """Every comparison, left to right."""
+        return tuple(c for t in self.terms for c in t.comparisons)
+
+    def fold(self, leaf, all_of, any_of):
+        """The expression evaluated bottom-up: ``leaf(comparison)`` at every comparison, ``all_of([values])``
+        at an ``and``, ``any_of([values])`` at an ``or`` (masks: logical and / or; the failure surrogate:
+        min / max)."""
+        values = [t.fold(leaf, all_of, any_of) for t in self.terms]
+        return all_of(values) if self.op == "and" else any_of(values)
+
+    def resolve(self, channels: Channels, n_channels: int | None = None) -> FailureExpr:
+        """The same expression with every channel an index checked against the channels."""
+        return FailureExpr(self.op, tuple(t.resolve(channels, n_channels) for t in self.terms))
+
+
+Failure = FailureSpec | FailureExpr
+_KEYWORD_RE = re.compile(r"(and|or)(?![\w.])", re.IGNORECASE)
+
+
+def _tokens(text: str) -> list[tuple[str, str, int]]:
+    """(kind, text, position): kind "(" ")" "and" "or" or "cmp" (the text between them, stripped)."""
+    out: list[tuple[str, str, int]] = []
+    start, depth = None, 0
+
+    def flush(end):
+        nonlocal start
+        if start is not None:
+            out.append(("cmp", text[start:end].strip(), start))
+            start = None
+
+    i = 0
+    while i < len(text):
+        c = text[i]
+        if depth == 0 and c in "()":
+            flush(i)
+            out.append((c, c, i))
+            i += 1
+            continue
+        m = _KEYWORD_RE.match(text, i) if depth == 0 else None
+        if m and (i == 0 or not (text[i - 1].isalnum() or text[i - 1] in "_.")):
+            flush(i)
+            out.append((m[1].lower(), m[1], i))
+            i = m.end()
+            continue
+        depth += (c == "[") - (c == "]" and depth > 0)
+        if start is None and not c.isspace():
+            start = i
+        i += 1
+    flush(len(text))
+    return out
+
+
+def _join(op: str, terms: list) -> Failure:
+    if len(terms) == 1:
+        return terms[0]
+    flat = [x for t in terms for x in (t.terms if isinstance(t, FailureExpr) and t.op == op else (t,))]
+    return FailureExpr(op, tuple(flat))
+
+
+def _without_prefix(message: str, *shown: str) -> str:
+    for s in shown:
+        prefix = f"failure spec {s!r}: "
+        if message.startswith(prefix):
+            return message[len(prefix) :]
+    return message
+
+
+class _Parser:
+    """Recursive descent over `_tokens`; errors name the spec text and the position."""
+
+    def __init__(self, text: str, tokens, channels: Channels):
+        self.text, self.tokens, self.channels, self.i = text, tokens, channels, 0
+
+    def error(self, what: str, at: int):
+        before = self.text[:at].strip()
+        where = f"position {at}" + (f", after {before!r}" if before else "")
+        raise ValueError(f"failure spec {self.text!r}: {what} at {where}")
+
+    def peek(self):
+        return self.tokens[self.i] if self.i < len(self.tokens) else None
+
+    def parse(self) -> Failure:
+        out = self.expression()
+        tok = self.peek()
+        if tok is not None:
+            self.error(f"expected 'and', 'or' or the end, got {tok[1]!r}", tok[2])
+        return out
+
+    def expression(self) -> Failure:
+        terms = [self.term()]
+        while (tok := self.peek()) is not None and tok[0] == "or":
+            self.i += 1
+            terms.append(self.term())
+        return _join("or", terms)
+
+    def term(self) -> Failure:
+        terms = [self.factor()]
+        while (tok := self.peek()) is not None and tok[0] == "and":
+            self.i += 1
+            terms.append(self.factor())
+        return _join("and", terms)
+
+    def factor(self) -> Failure:
+        tok = self.peek()
+        if tok is None:
+            self.error("expected a comparison or '(', got the end", len(self.text.rstrip()))
+        kind, piece, at = tok
+        if kind == "cmp":
+            self.i += 1
+            return self.comparison(piece, at)
+        if kind == "(":
+            self.i += 1
+            out = self.expression()
+            close = self.peek()
+            if close is None or close[0] != ")":
+                got = "the end" if close is None else repr(close[1])
+                self.error(f"expected ')' to close the '(' at position {at}, got {got}",
+                           len(self.text.rstrip()) if close is None else close[2])  # fmt: skip
+            self.i += 1
+            return out
+        self.error(f"expected a comparison or '(', got {piece!r}", at)
+
+    def comparison(self, piece: str, at: int) -> FailureSpec:
+        shown = [piece]
+        try:
+            spec = FailureSpec.parse(piece)
+            shown.append(spec.text)
+            return spec.resolve(self.channels) if self.channels is not None else spec
+        except ValueError as e:
+            inner = _without_prefix(str(e), *shown)
+            raise ValueError(f"failure spec {self.text!r}: comparison {piece!r} at position {at}: {inner}") from None
+
+
+def parse_failure(text: str | Failure, channels: Channels = None) -> Failure:
+    """Parse a failure spec: one comparison (a `FailureSpec`, exactly as `FailureSpec.parse`) or ``and`` /
+    ``or`` / parentheses over comparisons (a `FailureExpr`); see the module docstring for the grammar.
+
+    With `channels` given, channel names are checked (and turned into indices) now.
+    """
+    if isinstance(text, (FailureSpec, FailureExpr)):
+        return text.resolve(channels) if channels is not None else text
+    s = str(text)
+    tokens = _tokens(s)
+    if all(kind == "cmp" for kind, _, _ in tokens):  # one comparison (or none): today's parser and messages
+        return FailureSpec.parse(s, channels)
+    return _Parser(s, tokens, channels).parse()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,11 +9,17 @@ sampler's own builder (`mmjax.engine.sampling.scenario_of_draws`).
 `UncertaintyBox.of(spec)` lists the box's free coordinates, one per scalar of
 every draw whose range is not a point, named like ``param_m0`` or
 ``multisine_amplitude[1,2]`` (the same columns `mmjax.analysis.sensitivity.draw_columns`
-makes of a Monte Carlo file's draws). Ranges: uniform parameters nominal·(1 ± rel),
-normal ones nominal·(1 ± rel·trunc), lognormal ones nominal·exp(±3σ); payload,
+makes of a Monte Carlo file's draws). Ranges: uniform, beta and triangular parameters
+nominal·(1 ± rel), normal ones nominal·(1 ± rel·trunc), lognormal ones nominal·exp(±3σ), data
+ones [min, max] of their values; payload,
 friction, bias, multi-sine amplitudes and frequencies, steps: their [lo, hi];
 phases [0, 2π]; initial-state offsets ± spread around the configured state;
-tau_max·(1 ± tau_max_rel). ``box_draws(u)`` maps u ∈ [0, 1]^d to a draws dict.
+tau_max·(1 ± tau_max_rel); delays [lo − ½, hi + ½] (rounded to whole periods, each equally wide);
+actuator bandwidths their [lo, hi]; sensor biases ± spread. ``box_draws(u)`` maps u ∈ [0, 1]^d to a
+draws dict.
+
+Phases (`PERIODIC_DRAWS`) are *periodic* coordinates: 0 and 2π are the same point, so a search wraps
+them (`UncertaintyBox.project`: u mod 1) where it clips the others into [0, 1].
 """
 
 from __future__ import annotations
@@ -32,11 +38,14 @@ from mmjax.engine.sampling import sampler, scenario_of_draws
 from mmjax.engine.spec import RunSpec
 
 LOGNORMAL_SIGMAS = 3.0  # a lognormal parameter's box: nominal·exp(±3σ)
+PERIODIC_DRAWS = frozenset({"multisine_phase", "noise_phase"})  # range [0, 2π]: its two ends are one point
 
 
 def _param_range(spec: dict, nominal: float) -> tuple[float, float]:
-    if spec["dist"] == "uniform":
+    if spec["dist"] in ("uniform", "beta", "triangular"):
         return nominal * (1 - spec["rel"]), nominal * (1 + spec["rel"])
+    if spec["dist"] == "data":
+        return min(spec["values"]), max(spec["values"])
     if spec["dist"] == "normal":
         return nominal * (1 - spec["rel"] * spec["trunc"]), nominal * (1 + spec["rel"] * spec["trunc"])
     s = LOGNORMAL_SIGMAS * spec["sigma"]
@@ -94,6 +103,17 @@ def draw_ranges(spec: RunSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.nda
             tau = np.asarray(spec.config.simulation.tau_max, np.float64)
             rel = unc["tau_max_rel"]
             r = (tau * (1 - rel), tau * (1 + rel), tau)
+        elif key in ("input_delay", "measurement_delay"):  # whole periods: the scenario rounds them
+            lo, hi = unc[key]
+            r = (lo - 0.5 + 1e-9, hi + 0.5 - 1e-9, float(getattr(spec.config.simulation, key)))
+        elif key == "actuator_bandwidth":
+            lo_hi = np.broadcast_to(np.asarray(unc[key], np.float64), (n, 2))
+            nominal = np.asarray(spec.config.simulation.actuator_bandwidth, np.float64)
+            r = (lo_hi[:, 0], lo_hi[:, 1], np.where(np.isinf(nominal), np.nan, nominal))
+        elif key in ("q_bias", "qd_bias"):
+            center = np.asarray(getattr(spec.config.simulation, key), np.float64)
+            spread = np.asarray(unc[key], np.float64)
+            r = (center - spread, center + spread, center)
         else:
             r = _disturbance_range(key, unc["disturbance"])
         out[key] = tuple(full(x, shape) for x in r)
@@ -106,7 +126,8 @@ class UncertaintyBox:
 
     names: (d,) column names; lo, hi, nominal: (d,) physical bounds and nominal values (NaN: none);
     fixed: {draw: (shape) value} of every draw, with the free entries at lo (overwritten by `box_draws`);
-    slots: per column (draw name, flat index into that draw).
+    slots: per column (draw name, flat index into that draw); periodic: (d,) bool, the coordinates whose
+    two ends are one point (phases, `PERIODIC_DRAWS`; none when not given).
     """
 
     names: tuple[str, ...]
@@ -115,6 +136,11 @@ class UncertaintyBox:
     nominal: np.ndarray
     fixed: dict
     slots: tuple[tuple[str, int], ...]
+    periodic: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.periodic is None:
+            object.__setattr__(self, "periodic", np.zeros(len(self.names), bool))
 
     @classmethod
     def of(cls, spec: RunSpec) -> UncertaintyBox:
@@ -125,7 +151,8 @@ class UncertaintyBox:
                                                    strict=True)):  # fmt: skip
                 if b > a:
                     names.append(col), lo.append(a), hi.append(b), nom.append(c), slots.append((key, j))
-        return cls(tuple(names), np.array(lo), np.array(hi), np.array(nom), fixed, tuple(slots))
+        periodic = np.array([key in PERIODIC_DRAWS for key, _ in slots], bool)
+        return cls(tuple(names), np.array(lo), np.array(hi), np.array(nom), fixed, tuple(slots), periodic)
 
     @property
     def d(self) -> int:
@@ -139,12 +166,30 @@ class UncertaintyBox:
         """Physical values (..., d) -> box coordinates in [0, 1]."""
         return (np.asarray(x) - self.lo) / (self.hi - self.lo)
 
+    def project(self, u):
+        """Box coordinates u (..., d), anywhere, back into the box (traceable): periodic coordinates wrap
+        (u mod 1, in [0, 1)), the others are clipped into [0, 1]."""
+        return jnp.where(jnp.asarray(self.periodic), jnp.mod(u, 1.0), jnp.clip(u, 0.0, 1.0))
+
+    def distance(self, a, b):
+        """Euclidean distance (...) between box coordinates a, b (..., d) (NumPy), periodic coordinates
+        measured the short way round."""
+        gap = np.abs(np.asarray(a) - np.asarray(b))
+        gap = np.where(self.periodic, np.minimum(gap, 1.0 - gap), gap)
+        return np.sqrt(np.sum(gap**2, -1))
+
     def draws(self, x) -> dict:
         """The draws dict of physical box values x (d,) (traceable): the free entries set, the rest fixed."""
         out = {k: jnp.asarray(v, jnp.float64).ravel() for k, v in self.fixed.items()}
         for col, (key, j) in enumerate(self.slots):
             out[key] = out[key].at[j].set(x[col])
         return {k: v.reshape(self.fixed[k].shape) for k, v in out.items()}
+
+    def points_of(self, draws: dict) -> np.ndarray:
+        """Batched draws {name: (N, ...)} (e.g. Monte Carlo samples) as physical box points (N, d), the
+        inverse of `draws` on the free entries (values outside [lo, hi] kept as they are)."""
+        cols = [np.asarray(draws[key], np.float64).reshape(len(draws[key]), -1)[:, j] for key, j in self.slots]
+        return np.stack(cols, 1)
 
 
 def scenario_from_draws(spec: RunSpec, draws: dict, base: Scenario | None = None) -> Scenario:

@@ -10,14 +10,26 @@ Families (all optional):
 - ``params.<name> = {dist, rel | sigma, trunc}``: each physical parameter
   ``fixed``, ``uniform`` (nominal·(1 + rel·U(−1, 1))), ``normal``
   (nominal·(1 + rel·N(0, 1)) truncated at ±trunc σ) or ``lognormal``
-  (nominal·exp(sigma·N(0, 1))).
+  (nominal·exp(sigma·N(0, 1))); ``beta`` (``rel, a, b``: nominal·(1 + rel·(2B − 1)),
+  B ~ Beta(a, b)), ``triangular`` (``rel, mode``: nominal·(1 + rel·T), T triangular on [−1, 1]
+  peaking at nominal·(1 + mode)) or ``data`` (``values = [...]``: identified values in SI,
+  resampled uniformly).
 - ``payload = [lo, hi]``: point mass (kg) at the end effector, uniform.
+- ``[uncertainty.correlation]``: ``kind = "rank" | "gaussian"``, ``pairs = [["m1", "J1", 0.8], ...]``
+  or ``names`` + ``matrix``: those parameters (and the payload) drawn through a per-sample Gaussian
+  copula (`mmjax.engine.dependence`, family ``copula``); every other input's draw is unchanged.
 - ``viscous = [lo, hi]``, ``coulomb = [lo, hi]``: joint friction per joint, uniform;
   or one [lo, hi] per channel (e.g. friction on the wheels only).
 - ``q0``, ``qd0``: initial-state offsets, uniform ± (per channel).
 - ``pose0``: initial base-pose offsets, uniform ± (per pose entry; models with a pose).
 - ``q_noise``, ``qd_noise``: sensor noise std (``sampled`` mode only).
 - ``tau_max_rel``: actuator limits simulation.tau_max·(1 + rel·U(−1, 1)).
+- Implementation families (``sampled`` mode, `mmjax.core.implementation`): ``input_delay``,
+  ``measurement_delay = [lo, hi]`` (whole control periods, uniform among them);
+  ``actuator_bandwidth = [lo, hi]`` (rad/s, per joint, or one range per channel);
+  ``q_bias``, ``qd_bias``: sensor bias, uniform ± around ``simulation.q_bias`` / ``qd_bias``;
+  ``q_markov``, ``qd_markov``: first-order Gauss–Markov sensor noise (stationary std) with
+  correlation time ``markov_time`` (s).
 - ``[uncertainty.disturbance]``: ``bias = [lo, hi]`` (added constant),
   ``multisine = {modes, amplitude = [lo, hi], frequency = [lo, hi]}``,
   ``steps = {count, height = [lo, hi], time = [lo, hi]}``,
@@ -36,14 +48,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mmjax.config.dependence import NEW_MARGINALS
 from mmjax.core.disturbance import Disturbance
+from mmjax.core.implementation import ImplementationParams
 from mmjax.core.pytree import pytree_dataclass
 from mmjax.core.rollout import Scenario
+from mmjax.engine.dependence import copula_draws, dependent_names, draw_param
 from mmjax.engine.spec import RunSpec
 
 # fold_in ids of the families: stable, so enabling one family never changes another's draws
+# (copula: the correlated inputs' normal scores, `mmjax.engine.dependence`)
 _FAMILY = dict(params=1, payload=2, viscous=3, coulomb=4, q0=5, qd0=6, tau_max=7,
-               bias=8, multisine=9, steps=10, noise=11, sensor=12, pose0=13)  # fmt: skip
+               bias=8, multisine=9, steps=10, noise=11, sensor=12, pose0=13, input_delay=14,
+               measurement_delay=15, actuator_bandwidth=16, q_bias=17, qd_bias=18, copula=64)  # fmt: skip
 
 
 @pytree_dataclass
@@ -52,7 +69,8 @@ class UncertaintyScales:
 
     params: multiplies every parameter's rel / sigma; payload: the payload mass;
     disturbance: the random disturbance families (bias, multi-sine and noise
-    amplitudes, step heights); base_disturbance: the configured [disturbance].
+    amplitudes, step heights); base_disturbance: the configured [disturbance];
+    sensor: the sensor errors (white and Gauss–Markov noise std, the drawn bias spread).
     Sweeps vmap over these, so an uncertainty level is a traced input.
     """
 
@@ -60,6 +78,7 @@ class UncertaintyScales:
     payload: jnp.ndarray = 1.0
     disturbance: jnp.ndarray = 1.0
     base_disturbance: jnp.ndarray = 1.0
+    sensor: jnp.ndarray = 1.0
 
 
 def _uniform(key, shape, lo, hi, dtype):
@@ -93,13 +112,18 @@ def draw_values(unc: Mapping, base: Scenario, model, tau_max, fam, sc: Uncertain
     draws: dict = {}
     p = base.nominal
     pkey = fam("params")
+    dependent = copula_draws(unc, p, fam("copula"), sc) if dependent_names(unc) else {}
     for j, name in enumerate(model.param_names()):
         spec = unc["params"].get(name)
         if spec is None or spec["dist"] == "fixed":
             continue
         k = jax.random.fold_in(pkey, j)
         nominal = getattr(p, name)
-        if spec["dist"] == "uniform":
+        if f"param_{name}" in dependent:
+            value = dependent[f"param_{name}"]
+        elif spec["dist"] in NEW_MARGINALS:
+            value = draw_param(spec, nominal, k, sc.params)
+        elif spec["dist"] == "uniform":
             value = nominal * (1 + sc.params * spec["rel"] * jax.random.uniform(k, (), dt, -1.0, 1.0))
         elif spec["dist"] == "normal":
             z = jax.random.truncated_normal(k, -spec["trunc"], spec["trunc"], (), dt)
@@ -108,7 +132,7 @@ def draw_values(unc: Mapping, base: Scenario, model, tau_max, fam, sc: Uncertain
             value = nominal * jnp.exp(sc.params * spec["sigma"] * jax.random.normal(k, (), dt))
         draws[f"param_{name}"] = value
     if "payload" in unc:
-        draws["payload"] = sc.payload * _uniform(fam("payload"), (), *unc["payload"], dt)
+        draws["payload"] = dependent.get("payload", sc.payload * _uniform(fam("payload"), (), *unc["payload"], dt))
     for name in ("viscous", "coulomb"):
         if name in unc:
             lo_hi = jnp.asarray(unc[name], dt)  # (2,) or (n, 2) per channel
@@ -124,6 +148,28 @@ def draw_values(unc: Mapping, base: Scenario, model, tau_max, fam, sc: Uncertain
         lim = jnp.asarray(tau_max, dt)
         draws["tau_max"] = lim * (1 + unc["tau_max_rel"] * jax.random.uniform(fam("tau_max"), (n,), dt, -1.0, 1.0))
     draws.update(draw_disturbance(unc["disturbance"], n, fam, sc))
+    draws.update(draw_implementation(unc, base, n, fam, sc))
+    return draws
+
+
+def draw_implementation(unc: Mapping, base: Scenario, n: int, fam, sc: UncertaintyScales) -> dict:
+    """The drawn implementation values (delays int32 (), actuator bandwidths and sensor biases (n,), their
+    spread × sc.sensor)."""
+    draws = {}
+    impl = base.plant.implementation
+    for name in ("input_delay", "measurement_delay"):
+        if name in unc:
+            lo, hi = unc[name]
+            draws[name] = jax.random.randint(fam(name), (), lo, hi + 1, jnp.int32)
+    if "actuator_bandwidth" in unc:
+        lo_hi = jnp.asarray(unc["actuator_bandwidth"], jnp.float64)  # (2,) or (n, 2)
+        draws["actuator_bandwidth"] = _uniform(fam("actuator_bandwidth"), (n,), lo_hi[..., 0], lo_hi[..., 1],
+                                               jnp.float64)  # fmt: skip
+    for name in ("q_bias", "qd_bias"):
+        if name in unc:
+            spread = jnp.asarray(unc[name], jnp.float64)
+            u = jax.random.uniform(fam(name), (n,), jnp.float64, -1.0, 1.0)
+            draws[name] = getattr(impl, name) + sc.sensor * spread * u
     return draws
 
 
@@ -201,11 +247,30 @@ def scenario_of_draws(unc: Mapping, model, base: Scenario, draws: dict, scales: 
         coulomb=draws.get("friction_coulomb", plant.coulomb),
         disturbance=disturbance,
         tau_max=draws.get("tau_max", plant.tau_max),
-        q_noise=jnp.asarray(unc["q_noise"], f64),
-        qd_noise=jnp.asarray(unc["qd_noise"], f64),
+        q_noise=sc.sensor * jnp.asarray(unc["q_noise"], f64),
+        qd_noise=sc.sensor * jnp.asarray(unc["qd_noise"], f64),
+        implementation=implementation_of_draws(unc, plant.implementation, draws, sc.sensor),
     )
     return dataclasses.replace(base, plant=plant, q0=draws.get("q0", base.q0), qd0=draws.get("qd0", base.qd0),
                                pose0=draws.get("pose0", base.pose0))  # fmt: skip
+
+
+def implementation_of_draws(unc: Mapping, impl: ImplementationParams, draws: dict, sensor=1.0
+                            ) -> ImplementationParams:  # fmt: skip
+    """`impl` with the drawn implementation values (delays rounded to whole periods: a box or design may
+    give them as floats) and the configured Gauss–Markov noise (std × `sensor`, the sensor scale)."""
+    if impl is None:  # a scenario made by hand, without implementation values
+        return None
+    changes = {k: draws[k] for k in ("actuator_bandwidth", "q_bias", "qd_bias") if k in draws}
+    for k in ("input_delay", "measurement_delay"):
+        if k in draws:
+            changes[k] = jnp.round(draws[k]).astype(jnp.int32)
+    for k in ("q_markov", "qd_markov"):
+        if k in unc:
+            changes[k] = sensor * jnp.asarray(unc[k], jnp.float64)
+    if "markov_time" in unc:
+        changes["markov_time"] = jnp.asarray(unc["markov_time"], jnp.float64)
+    return dataclasses.replace(impl, **changes)
 
 
 def sampler(spec: RunSpec, scales: UncertaintyScales | None = None, seed=None):

@@ -29,6 +29,7 @@ from mmjax import config as config_lib
 from mmjax.config import Config, VariantSection
 from mmjax.core import baselines  # noqa: F401  (registers the shipped baseline laws)
 from mmjax.core.disturbance import Disturbance
+from mmjax.core.implementation import IDEAL, Implementation, ImplementationParams
 from mmjax.core.law import CONTROLLERS, OBSERVERS, Controller, Observer, get_controller, get_observer
 from mmjax.core.models import MODELS, Model, get_model
 from mmjax.core.path import PathReference, start_pose
@@ -284,6 +285,41 @@ class RunSpec:
         return out
 
     @property
+    def implementation(self) -> Implementation:
+        """Which implementation effects the loop has (`mmjax.core.implementation`): those whose
+        ``[simulation]`` value is not ideal, or that ``[uncertainty]`` draws. `IDEAL` outside sampled mode."""
+        if self.mode != TimingMode.SAMPLED:
+            return IDEAL
+        sim, unc = self.config.simulation, self.config.uncertainty
+        slots = lambda k: max(getattr(sim, k), *unc.get(k, (0, 0)))  # noqa: E731
+        return Implementation(
+            input_delay_slots=slots("input_delay"),
+            measurement_delay_slots=slots("measurement_delay"),
+            quantized=any(sim.encoder_resolution),
+            velocity=sim.velocity,
+            actuator_lag="actuator_bandwidth" in unc or not all(np.isinf(sim.actuator_bandwidth)),
+            white_noise=any(unc.get("q_noise", ())) or any(unc.get("qd_noise", ())),
+            bias=any(sim.q_bias) or any(sim.qd_bias) or "q_bias" in unc or "qd_bias" in unc,
+            markov_noise="q_markov" in unc or "qd_markov" in unc,
+        )
+
+    def implementation_params(self) -> ImplementationParams:
+        """The configured ``[simulation]`` values of the implementation effects (the nominal sample's)."""
+        sim = self.config.simulation
+        return ImplementationParams(
+            input_delay=jnp.int32(sim.input_delay),
+            measurement_delay=jnp.int32(sim.measurement_delay),
+            resolution=_vec(sim.encoder_resolution),
+            velocity_cutoff=_vec(sim.velocity_cutoff),
+            actuator_bandwidth=_vec(sim.actuator_bandwidth),
+            q_bias=_vec(sim.q_bias),
+            qd_bias=_vec(sim.qd_bias),
+            q_markov=jnp.zeros((self.model.n,), jnp.float64),
+            qd_markov=jnp.zeros((self.model.n,), jnp.float64),
+            markov_time=_vec(0.1),
+        )
+
+    @property
     def stability_margin(self) -> np.ndarray:
         """The configured law's stability margin per channel (n,): positive where its condition holds
         (+inf everywhere for a law that states none)."""
@@ -317,6 +353,7 @@ class RunSpec:
             q_bound=sim.q_bound,
             qd_bound=sim.qd_bound,
             friction=self.friction,
+            implementation=self.implementation,
             dtype=self.dtype,
         )
 
@@ -364,6 +401,7 @@ class RunSpec:
             tau_max=_vec(self.config.simulation.tau_max),
             q_noise=zeros,
             qd_noise=zeros,
+            implementation=self.implementation_params(),
         )
         reference = self.reference_params()
         return Scenario(

@@ -14,6 +14,11 @@ From a config (`run_sensitivity`):
    ``gradient_samples`` design points, in one batched forward-mode pass (``jax.jacfwd`` under
    ``vmap``), with the search's smoothing of ``sign`` (as tuning; `mmjax.search.local_gradients`).
 
+With ``[uncertainty.correlation]`` the inputs are dependent and Sobol indices (which assume
+independent inputs) are refused, with the reason logged and kept in the file (``sobol_refused``):
+the design is then 2·``base_samples`` samples of the dependent distribution (the Monte Carlo
+sampler's, samples 0, 1, ...), and the correlations and gradients are computed over them.
+
 Both write ``sensitivity.h5`` atomically (`mmjax.store.sensitivity`).
 """
 
@@ -34,8 +39,10 @@ from mmjax.engine.batch import Progress, RunStats, group_of, run_journaled, sche
 from mmjax.engine.box import UncertaintyBox, point_function, point_program
 from mmjax.engine.chunks import layout_for, layout_record
 from mmjax.engine.compiled import compile_chunk
+from mmjax.engine.dependence import dependent_names
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.output import output_folder, run_folder
+from mmjax.engine.sampling import draw_samples
 from mmjax.engine.spec import RunSpec, validate
 from mmjax.runtime import provenance
 from mmjax.search.local_gradients import gradient_function, gradient_parameters
@@ -45,6 +52,15 @@ from mmjax.store.montecarlo import read_mc
 from mmjax.store.sensitivity import write_sensitivity_file
 
 log = logging.getLogger("mmjax")
+
+
+def sobol_refusal(dependent, rows: int) -> str:
+    """Why a config with ``[uncertainty.correlation]`` gets no Sobol indices, and what it gets instead."""
+    return (
+        f"sensitivity: no Sobol indices: uncertainty.correlation makes {', '.join(dependent)} dependent, and "
+        f"Sobol indices assume independent inputs; giving the correlations (Pearson, Spearman, PRCC, SRC) "
+        f"and gradients over {rows} samples of the dependent distribution instead"
+    )
 
 
 def expand_targets(texts, channels, failure: str) -> list[Target]:
@@ -96,7 +112,13 @@ def run_sensitivity(spec: RunSpec, out_dir=None, progress: bool | None = None, o
 def _run(spec, section, targets, grad_targets, box, channels, out, progress, overwrite, max_chunks):
     cfg = spec.config
     N, d = section.base_samples, box.d
-    design = sobol_design(box.names, box.lo, box.hi, N, spec.seed)
+    dependent = dependent_names(cfg.uncertainty)
+    if dependent:  # Sobol indices need independent inputs: sample the dependent distribution instead
+        log.warning(sobol_refusal(dependent, 2 * N))
+        indices = jnp.arange(2 * N, dtype=jnp.int32)
+        design = box.points_of(jax.device_get(jax.jit(lambda i: draw_samples(spec, i)[1])(indices)))
+    else:
+        design = sobol_design(box.names, box.lo, box.hi, N, spec.seed)
     layout = layout_for(len(design), cfg.mc.chunk_size)
     journal = ChunkJournal(out / "sensitivity.chunks", cfg.json, layout_record(layout), overwrite)
     variant = spec.observer.name
@@ -128,12 +150,12 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
     metrics = result["metrics"]
     t0 = time.perf_counter()
     sobol = {}
-    for t in targets:
+    for t in targets if not dependent else ():
         sobol[t.text] = sobol_indices(box.names, box.lo, box.hi, np.asarray(t.value(metrics), np.float64),
                                       section.resamples, section.confidence, spec.seed)  # fmt: skip
     # the A and B rows of every block of the design (SALib's layout without second order: A, AB_1..AB_d, B)
     block = np.arange(len(design)) % (d + 2)
-    rows = (block == 0) | (block == d + 1)
+    rows = (block == 0) | (block == d + 1) if not dependent else np.ones(len(design), bool)
     out_names, Y = _outputs({k: v[rows] for k, v in metrics.items()}, channels.names, targets)
     corr = correlations(design[rows], Y, box.names, out_names, section.resamples, section.confidence,
                         spec.seed)  # fmt: skip
@@ -144,16 +166,21 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
     if G:
         fn, _ = gradient_function(spec, box, grad_targets, section)
         t = time.perf_counter()
-        at, values, jac = jax.device_get(fn(jnp.asarray(design[: G * (d + 2) : d + 2])))
+        points = design[:G] if dependent else design[: G * (d + 2) : d + 2]  # the first rows / A rows
+        at, values, jac = jax.device_get(fn(jnp.asarray(points)))
         t_grad = time.perf_counter() - t
         grads = dict(parameters=gradient_parameters(spec, box), targets=[t.text for t in grad_targets], at=at,
                      values=values, jacobian=jac)  # fmt: skip
     seconds = {"analysis": t_analysis, "gradients": t_grad, "design": stats.run_seconds,
                "design_compile": stats.compile_seconds}  # fmt: skip
+    if dependent:
+        design_attrs = {"dependent_samples": len(design), "sobol_refused": sobol_refusal(dependent, len(design))}
+    else:
+        design_attrs = {"design_rows": len(design)}
     write_sensitivity_file(path, cfg, provenance(spec.seed), channels, source="config", corr=corr,
                            data=(design[rows], Y), sobol=sobol, box=box, design=(design, metrics), gradients=grads,
-                           seconds=seconds, attrs=dict(base_samples=N, design_rows=len(design),
-                                                       main_target=targets[0].text))  # fmt: skip
+                           seconds=seconds, attrs=dict(base_samples=N, main_target=targets[0].text,
+                                                       **design_attrs))  # fmt: skip
     return SensitivityRun(path, True, stats, seconds)
 
 
@@ -186,4 +213,4 @@ def sensitivity_from_mc(mc_path, out_dir=None, overwrite: bool = False, variant:
     return SensitivityRun(path, True, RunStats(path, True), seconds)
 
 
-__all__ = ["SensitivityRun", "expand_targets", "run_sensitivity", "sensitivity_from_mc"]
+__all__ = ["SensitivityRun", "expand_targets", "run_sensitivity", "sensitivity_from_mc", "sobol_refusal"]

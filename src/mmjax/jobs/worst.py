@@ -1,9 +1,10 @@
 """The worst-case job: the point of the uncertainty box that maximizes a metric of the nonlinear closed loop.
 
-The search itself is `mmjax.search.worst_case`; the job runs its phases — search, polish,
-re-evaluation, baseline — then replays the worst case with full trajectories. Each phase goes to
-the journal ``worst.chunks/`` when done, so a killed run resumes at the phase it was in;
-``worst.h5`` is written atomically at the end (`mmjax.store.worst`).
+The search itself is `mmjax.search.worst_case`; the job runs its phases — screen, search, polish,
+re-evaluation, baseline — then replays the worst case, the worst of every point evaluated with the
+configured law, with full trajectories. Each phase goes to the journal ``worst.chunks/`` when done, so
+a killed run resumes at the phase it was in; ``worst.h5`` is written atomically at the end
+(`mmjax.store.worst`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax.domain.catalog import ChannelInfo
+from mmjax.domain.choices import Origin
 from mmjax.engine.box import UncertaintyBox, scenario_from_draws
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.output import output_folder, run_folder
@@ -27,9 +29,11 @@ from mmjax.search.worst_case import (
     Target,
     ascent_program,
     baseline_values,
+    converged,
     evaluate_points,
     multistart_ascent,
     polish,
+    screen,
     start_points,
     worst_of,
 )
@@ -59,22 +63,33 @@ def run_worst(spec: RunSpec, out_dir=None, progress: bool | None = None, overwri
 
 
 def _phase(journal: ChunkJournal, c: int, name: str, compute):
-    """Phase c's arrays from the journal, or computed now and journaled."""
+    """Phase c's arrays from the journal, or computed now and journaled (a ``metrics`` dict is flattened to
+    ``metric:<name>`` entries there and rebuilt on reading)."""
     if c in journal.done():
         log.info(f"worst: {name} already done (journal)")
-        return journal.read(c)
-    arrays = {k: np.asarray(v) for k, v in compute().items()}
-    journal.write(c, arrays)
-    return arrays
+        arrays = journal.read(c)
+    else:
+        arrays = compute()
+        arrays = {**{k: v for k, v in arrays.items() if k != "metrics"},
+                  **{f"metric:{k}": v for k, v in arrays.get("metrics", {}).items()}}  # fmt: skip
+        arrays = {k: np.asarray(v) for k, v in arrays.items()}
+        journal.write(c, arrays)
+    out = {k: v for k, v in arrays.items() if not k.startswith("metric:")}
+    out["metrics"] = {k[7:]: v for k, v in arrays.items() if k.startswith("metric:")}
+    return out
 
 
 def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstRun:
     cfg = spec.config
-    journal = ChunkJournal(out / "worst.chunks", cfg.json, {"phases": 5}, overwrite)
+    journal = ChunkJournal(out / "worst.chunks", cfg.json, {"phases": 6}, overwrite)
     gains = spec.params
-    u0, kinds = start_points(box.d, section, spec.seed)
-    ascent, program, mode = ascent_program(spec, box, target, section)
     variant = spec.observer.name
+    scr = _phase(journal, 0, "screen", lambda: screen(spec, box, target, section, spec.seed))
+    if len(scr["u"]):
+        log.info(f"worst {spec.name}: screened {len(scr['u'])} points in {float(scr['run_seconds']):.1f} s, "
+                 f"worst {np.nanmax(scr['value']) if np.isfinite(scr['value']).any() else np.nan:.6g}")  # fmt: skip
+    u0, kinds = start_points(box, section, spec.seed, scr["u"], scr["value"])
+    ascent, program, mode = ascent_program(spec, box, target, section)
     compiled = None
 
     def search():
@@ -86,44 +101,65 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
                  f"{arrays['run_seconds']:.1f} s")  # fmt: skip
         return arrays
 
-    s = _phase(journal, 0, "search", search)
-    p = _phase(journal, 1, "polish", lambda: polish(ascent, s, gains, section, program, compiled))
+    s = _phase(journal, 1, "search", search)
+    p = _phase(journal, 2, "polish", lambda: polish(ascent, s, gains, section, program, compiled))
     candidates = np.concatenate([s["best_u"], p["u"][None]])  # (S + 1, d): every start's best, the polished one
 
     def reevaluate():
-        return evaluate_points(spec, box, box.to_physical(candidates), variant)
+        return {"metrics": evaluate_points(spec, box, box.to_physical(candidates), variant)}
 
-    metrics = _phase(journal, 2, "re-evaluation", reevaluate)
+    metrics = _phase(journal, 3, "re-evaluation", reevaluate)["metrics"]
     value = np.asarray(target.value(metrics), np.float64)
-    best, converged = worst_of(value, section.converge_tol)
-    t_search = float(s["run_seconds"] + p["run_seconds"])
+    t_search = float(scr["run_seconds"] + s["run_seconds"] + p["run_seconds"])
 
     def baseline():
         if not section.baseline:
-            return {"value": np.zeros(0), "seconds": 0.0}
-        return baseline_values(spec, target, variant, t_search)
+            return {"value": np.zeros(0), "u": np.zeros((0, box.d)), "seconds": 0.0}
+        return baseline_values(spec, target, variant, t_search, box)
 
-    b = _phase(journal, 3, "baseline", baseline)
+    b = _phase(journal, 4, "baseline", baseline)
+
+    # every point evaluated with the configured law, where it came from, and the worst of them
+    S = len(u0)
+    origin = ([Origin.SCREEN] * len(scr["u"]) + [Origin(f"ascent:{k}") for k in kinds] + [Origin.POLISH]
+              + [Origin.BASELINE] * len(b["u"]))  # fmt: skip
+    ev_u = np.concatenate([scr["u"], candidates, b["u"]])
+    ev_value = np.concatenate([scr["value"], value, b["value"]])
+    best = worst_of(ev_value, fallback=len(scr["u"]) + S)  # the polished point when none is finite
+    where = best - len(scr["u"])  # index among the candidates (starts, polish), then the baseline
+    if where < 0:
+        worst_metrics = {k: v[best] for k, v in scr["metrics"].items()}
+    elif where <= S:
+        worst_metrics = {k: v[where] for k, v in metrics.items()}
+    else:
+        worst_metrics = b["metrics"]
+    value_search = float(p["value"]) if where == S else float(s["best_value"][where]) if 0 <= where < S else np.nan
+    conv = converged(value[:S], float(ev_value[best]), section.converge_tol)
+    log.info(f"worst {spec.name}: worst case {ev_value[best]:.6g} ({origin[best]}); {int(conv.sum())} of {S} "
+             "starts converged to it")  # fmt: skip
 
     def replay():
-        x = jnp.asarray(box.to_physical(candidates[best]))
+        x = jnp.asarray(box.to_physical(ev_u[best]))
         run = recorded_rollout(spec, variant, lambda x: scenario_from_draws(spec, box.draws(x)))
         return jax.device_get(run(x, gains).trajectory)
 
-    traj = _phase(journal, 4, "replay", replay)
-    seconds = {"search": float(s["run_seconds"]), "search_compile": float(s["compile_seconds"]),
+    traj = _phase(journal, 5, "replay", replay)
+    traj.pop("metrics")
+    seconds = {"screen": float(scr["run_seconds"]), "screen_compile": float(scr["compile_seconds"]),
+               "search": float(s["run_seconds"]), "search_compile": float(s["compile_seconds"]),
                "polish": float(p["run_seconds"]), "polish_compile": float(p["compile_seconds"]),
                "baseline": float(b["seconds"])}  # fmt: skip
     path = write_worst_file(
         out / "worst.h5", cfg, provenance(spec.seed), channels, box, target.text,
         dataclasses.replace(section, mode=mode),
         starts=dict(u0=u0, kind=np.array(kinds, dtype="S"), u=s["best_u"], value_search=s["best_value"],
-                    value=value[:-1], converged=converged),
+                    value=value[:S], converged=conv),
         history=dict(value=s["hist_value"], grad_norm=s["hist_grad_norm"], u=s["hist_u"]),
         polish=dict(value=p["hist_value"], start=int(p["start"])),
-        worst=dict(u=candidates[best], value=value[best], value_search=float(p["value"]) if best == len(u0)
-                   else float(s["best_value"][best]), candidate=best,
-                   metrics={k: v[best] for k, v in metrics.items()}),
+        worst=dict(u=ev_u[best], value=ev_value[best], value_search=value_search,
+                   candidate=where if 0 <= where <= S else -1, origin=origin[best], evaluated=best,
+                   metrics=worst_metrics),
+        evaluated=dict(u=ev_u, value=ev_value, origin=origin),
         baseline=dict(value=b["value"]), trajectory=traj, seconds=seconds,
     )  # fmt: skip
     return WorstRun(path, seconds)

@@ -18,7 +18,7 @@ from mmjax.analysis.compare import compare_tables
 from mmjax.analysis.failure import clopper_pearson, failure_mask
 from mmjax.config import Config
 from mmjax.domain.catalog import ChannelInfo
-from mmjax.domain.specs import FailureSpec
+from mmjax.domain.specs import Failure, FailureSpec, parse_failure
 from mmjax.reports.document import Document, Section, Table, condition_rows, failure_table
 from mmjax.reports.document import Figure as ReportFigure
 from mmjax.reports.histograms import LOG_DECADES
@@ -151,7 +151,7 @@ class Run:
     variant: str
     metrics: dict  # name -> (N, ...) on the common rows
     fail: np.ndarray  # (N,) bool: the failure spec holds (or the sample diverged)
-    failure_values: np.ndarray  # (N,) the failure spec's metric (on its channel)
+    failure_values: np.ndarray  # (N,) the failure spec's metric on its channel (compound: the first comparison's)
 
 
 @dataclasses.dataclass
@@ -163,7 +163,7 @@ class Comparison:
     samples: np.ndarray
     cfg: Config
     channels: ChannelInfo
-    spec: FailureSpec
+    spec: Failure  # a FailureSpec or a compound FailureExpr
     tables: dict  # label of a non-reference run -> compare_tables(...)
 
     @property
@@ -201,15 +201,13 @@ def compare_runs(paths, variants=None, confidence: float | None = None, n_boot: 
         rows = check_same_samples(datas[0], datas[1], paths)
     samples = np.flatnonzero(rows)
     cfg, ch = datas[0].cfg, datas[0].channels
-    spec = FailureSpec.parse(cfg.mc.failure, channels=ch.names)
+    spec = parse_failure(cfg.mc.failure, channels=ch.names)
     runs = []
     for i, v in pairs:
         d = datas[i]
         labels = d.cfg.variant_labels
         m = {k: x[samples] for k, x in d.metrics[v].items()}
-        values = m[spec.metric] if spec.channel is None else m[spec.metric][:, spec.channel]
-        if values.ndim > 1:  # a per-channel metric without a channel: its worst channel
-            values = np.max(values, axis=1)
+        values = comparison_values(spec.comparisons[0], m)
         label = labels[v] if len(paths) == 1 else f"{labels[v]} ({paths[i].parent.name})"
         runs.append(Run(label, paths[i], v, m, failure_mask(spec, m, ch.names), values))
     level = confidence or cfg.mc.confidence
@@ -217,6 +215,12 @@ def compare_runs(paths, variants=None, confidence: float | None = None, n_boot: 
     tables = {r.label: compare_tables(keep(runs[0].metrics), keep(r.metrics), runs[0].fail, r.fail, level,
                                       n_boot=n_boot) for r in runs[1:]}  # fmt: skip
     return Comparison(runs, samples, cfg, ch, spec, tables)
+
+
+def comparison_values(c: FailureSpec, metrics: dict) -> np.ndarray:
+    """(N,) the metric of one comparison (on its channel; a per-channel metric without one: its worst channel)."""
+    values = metrics[c.metric] if c.channel is None else metrics[c.metric][:, c.channel]
+    return np.max(values, axis=1) if values.ndim > 1 else values
 
 
 def check_same_samples(a: McData, b: McData, paths) -> np.ndarray:
@@ -292,18 +296,26 @@ def document(paths, out_dir=None, variants=None, n_boot: int = 1000, comparison:
     out = Path(out_dir) if out_dir is not None else c.reference.path.parent / "compare"
     out.mkdir(parents=True, exist_ok=True)
     units = c.channels.metric_units()
-    spec = c.spec
-    unit = units.get(spec.metric, "")
-    unit = unit[spec.channel] if isinstance(unit, tuple) and spec.channel is not None else unit
-    unit = ", ".join(dict.fromkeys(unit)) if isinstance(unit, tuple) else unit
-    metric = spec.metric if spec.channel is None else f"{spec.metric}[{c.channels.names[spec.channel]}]"
-    values = {r.label: r.failure_values for r in c.runs}
+    comparisons = c.spec.comparisons
     caption = conditions_caption(c.cfg, len(c.samples))
-    figs = []
-    for name, draw in (("compare_hist", overlaid_histograms), ("compare_exceedance", exceedance_curves)):
-        fig = draw(values, metric, unit, spec.threshold)
-        add_caption(fig, caption)
-        figs.append(save_figure(fig, out / f"{name}.png"))
+    figs, shown = [], []
+    for j, cmp in enumerate(comparisons):  # one pair of figures per comparison of the spec, on its own metric
+        unit = units.get(cmp.metric, "")
+        unit = unit[cmp.channel] if isinstance(unit, tuple) and cmp.channel is not None else unit
+        unit = ", ".join(dict.fromkeys(unit)) if isinstance(unit, tuple) else unit
+        metric = cmp.label(c.channels.names)
+        shown.append(f"{metric} (threshold {cmp.threshold:g})")
+        values = {r.label: comparison_values(cmp, r.metrics) for r in c.runs}
+        suffix = "" if len(comparisons) == 1 else f"_{j + 1}"
+        for name, draw in (("compare_hist", overlaid_histograms), ("compare_exceedance", exceedance_curves)):
+            fig = draw(values, metric, unit, cmp.threshold)
+            add_caption(fig, caption)
+            figs.append(save_figure(fig, out / f"{name}{suffix}.png"))
+    if len(comparisons) == 1:
+        figures_text = f"The failure metric {metric} of every run; dashed: the threshold {cmp.threshold:g}."
+    else:
+        figures_text = (f"The metric of each comparison of the failure spec {c.spec.text}: {'; '.join(shown)}; "
+                        "dashed: that comparison's threshold (the spec combines them).")  # fmt: skip
     head = failure_rows(c)
     ftable = Table(head[0], head[1:], f"Against {c.reference.label} on the same {len(c.samples)} samples: "
                    "P(failure) with Clopper–Pearson intervals, the discordant pairs and the exact McNemar test "
@@ -326,8 +338,7 @@ def document(paths, out_dir=None, variants=None, n_boot: int = 1000, comparison:
                    failure_table(est, c.cfg.mc.failure),
                    [Section("Failure against the reference", [f"From {sources}."], [ftable, wtable]),
                     Section("Paired differences", tables=[dtable]),
-                    Section("Figures", [f"The failure metric {metric} of every run; dashed: the threshold "
-                                        f"{spec.threshold:g}. {caption}."],
+                    Section("Figures", [f"{figures_text} {caption}."],
                             figures=[ReportFigure(p, "") for p in figs])],
                    {})  # fmt: skip
     md = out / "compare.md"

@@ -114,7 +114,14 @@ def uncertainty_text(unc: Mapping) -> str:
     params = unc.get("params") or {}
     if params:
         parts.append(", ".join(f"{k} {p.get('dist', '')} ±{100 * p['rel']:g} %" if "rel" in p
+                               else f"{k} data ({len(p['values'])} values in [{min(p['values']):g}, "
+                                    f"{max(p['values']):g}])" if "values" in p
                                else f"{k} {dict(p)}" for k, p in params.items()))  # fmt: skip
+    corr = unc.get("correlation")
+    if corr:
+        names, m = corr["names"], corr["matrix"]
+        pairs = [f"{a}–{b} {m[i][j]:+g}" for i, a in enumerate(names) for j, b in enumerate(names) if j > i and m[i][j]]
+        parts.append(f"{corr['kind']} correlation {', '.join(pairs)}")
     if unc.get("payload"):
         lo, hi = unc["payload"]
         parts.append(f"payload U[{lo:g}, {hi:g}] kg")
@@ -128,7 +135,37 @@ def uncertainty_text(unc: Mapping) -> str:
             parts.append(f"{key} ±{_vec(v)}")
     if unc.get("tau_max_rel"):
         parts.append(f"tau_max ±{100 * unc['tau_max_rel']:g} %")
+    for key in ("input_delay", "measurement_delay"):
+        if key in unc:
+            parts.append(f"{key.replace('_', ' ')} {unc[key][0]}–{unc[key][1]} periods")
+    if "actuator_bandwidth" in unc:
+        parts.append(f"actuator bandwidth U{list(unc['actuator_bandwidth'])} rad/s")
+    for key in ("q_bias", "qd_bias", "q_markov", "qd_markov"):
+        if key in unc:
+            parts.append(f"{key} {'±' if key.endswith('bias') else 'σ '}{_vec(unc[key])}")
+    if "markov_time" in unc:
+        parts.append(f"Gauss–Markov time {unc['markov_time']:g} s")
     return "; ".join(parts) or "none (nominal plant)"
+
+
+def implementation_text(cfg: Config) -> str:
+    """The sampled loop's implementation in words: 'Ts 2 ms; encoder 0.001534; q̇ filter (200 rad/s); ...'
+    (`mmjax.core.implementation`; the drawn families are in `uncertainty_text`)."""
+    sim = cfg.simulation
+    parts = [f"Ts {float(sim.dt) * sim.control_period * 1e3:g} ms"]
+    if any(sim.encoder_resolution):
+        parts.append(f"encoder {_vec(sim.encoder_resolution)}")
+    if sim.velocity != "measured":
+        parts.append(f"q̇ {sim.velocity}" + (f" ({sim.velocity_cutoff:g} rad/s)" if sim.velocity == "filter" else ""))
+    for key in ("measurement_delay", "input_delay"):
+        if getattr(sim, key):
+            parts.append(f"{key.replace('_', ' ')} {getattr(sim, key)} periods")
+    if not all(np.isinf(sim.actuator_bandwidth)):
+        parts.append(f"actuator bandwidth {_vec(sim.actuator_bandwidth)} rad/s")
+    for key in ("q_bias", "qd_bias"):
+        if any(getattr(sim, key)):
+            parts.append(f"{key} {_vec(getattr(sim, key))}")
+    return "; ".join(parts)
 
 
 def condition_rows(cfg: Config, samples: int | str | None = None, gains: dict | None = None,
@@ -155,6 +192,7 @@ def condition_rows(cfg: Config, samples: int | str | None = None, gains: dict | 
          if T < 10.0 else f"{T:g} s"),
         ("dt", f"{float(sim.dt) * 1e3:g} ms ({sim.mode}, dtype {sim.dtype})"),
         ("late-metric window", f"[{t0:g}, {T:g}] s"),
+        *([("implementation", implementation_text(cfg))] if sim.mode == "sampled" else []),
         ("controller", f"{law.name} ({law.doc}): " + ", ".join(f"{k} = {_vec(v)}" for k, v in g.items())
          + (f"; {options}" if options else "")),
         ("observer", cfg.observer.name + "".join(f", {k} = {_vec(v)}" for k, v in (derived or given).items())),

@@ -22,7 +22,7 @@ from mmjax.analysis.sweep import best_over_gains, design_best
 from mmjax.config.sweep import Axis
 from mmjax.domain import stability
 from mmjax.domain.choices import variant_label
-from mmjax.domain.specs import FailureSpec, Statistic
+from mmjax.domain.specs import Statistic, parse_failure
 from mmjax.engine.spec import configured_laws
 from mmjax.reports.style import conditions_caption, new_figure, save_figure
 from mmjax.reports.sweep_common import (
@@ -266,11 +266,12 @@ def _draw_panel(ax, data: SweepData, st: Statistic, ax_x: Axis, ax_y: Axis, v: s
         if st.stat == "failure"
         else None
     )
-    spec = FailureSpec.parse(data.cfg.mc.failure, channels=data.channels)
+    comparisons = parse_failure(data.cfg.mc.failure, channels=data.channels).comparisons
     level = float(data.cfg.sweep.failure_level)
-    # the failure spec as a contour: P(failure) = sweep.failure_level, or the spec threshold of its metric
-    spec_level = level if st.stat == "failure" else (
-        spec.threshold if st.metric == spec.metric and st.channel == spec.channel else None)  # fmt: skip
+    # the failure spec as a contour: P(failure) = sweep.failure_level, or the threshold of the (first)
+    # comparison of the spec on the statistic's metric and channel
+    on_it = [c.threshold for c in comparisons if c.metric == st.metric and c.channel == st.channel]
+    spec_level = level if st.stat == "failure" else (on_it[0] if on_it else None)
     # one colour scale for all panels of a failure probability; own scales otherwise (values differ by decades)
     above = lambda ax: offset_copy(ax.transData, fig=ax.figure, x=0, y=7 if grid else 0, units="points")  # noqa: E731
     spec_drawn = False

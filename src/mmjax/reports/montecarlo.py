@@ -9,7 +9,7 @@ import numpy as np
 from mmjax.analysis.statistics import result_counts, worst_index
 from mmjax.config import Config
 from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS
-from mmjax.domain.specs import FailureSpec
+from mmjax.domain.specs import parse_failure
 from mmjax.reports.document import (
     Document,
     Figure,
@@ -51,10 +51,12 @@ def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
 
 
 def failure_threshold(cfg: Config, channels) -> dict[str, float]:
-    """{"metric" or "metric[channel]": threshold} of the config's failure spec (the dashed line)."""
-    spec = FailureSpec.parse(cfg.mc.failure, channels=channels.names)
-    label = spec.metric if spec.channel is None else f"{spec.metric}[{channels.names[spec.channel]}]"
-    return {label: spec.threshold}
+    """{"metric" or "metric[channel]": threshold} of each comparison of the config's failure spec (the dashed
+    line on that metric's figure; of two comparisons on one metric, the first)."""
+    out: dict[str, float] = {}
+    for c in parse_failure(cfg.mc.failure, channels=channels.names).comparisons:
+        out.setdefault(c.label(channels.names), c.threshold)
+    return out
 
 
 def histogram_of(path, metric: str = "rms_total_late"):

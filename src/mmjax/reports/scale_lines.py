@@ -20,7 +20,7 @@ from mmjax.analysis.margins import robustness_margin
 from mmjax.config.sweep import Axis
 from mmjax.domain.catalog import STATISTICS
 from mmjax.domain.choices import variant_label
-from mmjax.domain.specs import FailureSpec, Statistic
+from mmjax.domain.specs import Statistic, parse_failure
 from mmjax.reports.margins import margin_text
 from mmjax.reports.style import add_caption, conditions_caption, new_figure, run_colors, save_figure
 from mmjax.reports.sweep_common import (
@@ -122,7 +122,7 @@ def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str 
     axs = fig.subplots(2, len(variants), squeeze=False, sharex=True)
     many = len(lines) > 1  # several lines: intervals as error bars side by side, not overlaid bands
     colors = colormaps["viridis"](np.linspace(0.05, 0.85, len(lines))) if len(lines) > 1 else [None]
-    spec = FailureSpec.parse(cfg.mc.failure, channels=data.channels)
+    comparisons = parse_failure(cfg.mc.failure, channels=data.channels).comparisons
     for col, v in enumerate(variants):
         top, bot = axs[0, col], axs[1, col]
         f = data.failure[v]
@@ -166,8 +166,9 @@ def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str 
         if many:
             top.set_xlabel(a.label, fontsize=8)
         top.grid(alpha=0.3, lw=0.5)
-        if st.metric == spec.metric and (st.channel == spec.channel or spec.channel is None):
-            bot.axhline(spec.threshold, color="k", ls="--", lw=1.0, label=f"failure threshold {spec.threshold:g}")
+        on_it = [c.threshold for c in comparisons if c.metric == st.metric and c.channel in (st.channel, None)]
+        if on_it:  # the threshold of the (first) comparison of the spec on the statistic's metric
+            bot.axhline(on_it[0], color="k", ls="--", lw=1.0, label=f"failure threshold {on_it[0]:g}")
         finite = vals[np.isfinite(vals)]
         if finite.size and finite.min() > 0 and finite.max() / finite.min() > 20:
             bot.set_yscale("log")

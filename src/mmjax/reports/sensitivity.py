@@ -186,6 +186,9 @@ def samples_text(data: SensitivityData) -> str:
     if "design_rows" in data.attrs:
         return (f"{int(data.attrs['design_rows'])} closed loops (Saltelli design, {int(data.attrs['base_samples'])} "
                 f"base samples); {rows}")  # fmt: skip
+    if "dependent_samples" in data.attrs:
+        return (f"{int(data.attrs['dependent_samples'])} closed loops (samples of the dependent inputs: no Sobol "
+                f"indices, which assume independent ones); {rows}")  # fmt: skip
     return f"{len(data.X)} Monte Carlo samples of {data.attrs['source']}; {rows}"
 
 

@@ -9,7 +9,6 @@ import numpy as np
 from mmjax.analysis.failure import failure_probability
 from mmjax.analysis.statistics import unit_of
 from mmjax.domain.catalog import STATISTICS
-from mmjax.domain.specs import FailureSpec
 from mmjax.engine.spec import configured_laws
 from mmjax.reports.document import (
     Document,
@@ -22,6 +21,7 @@ from mmjax.reports.document import (
     report_folder,
 )
 from mmjax.reports.histograms import histogram_figure, robustness_histograms, write_percentile_tables
+from mmjax.reports.montecarlo import failure_threshold
 from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, new_figure, save_figure
 from mmjax.store.tune import RUNS, TuneData, read_tune
 
@@ -100,11 +100,9 @@ def histogram_arguments(data: TuneData) -> tuple[dict, dict, dict, str]:
     """(runs {"default" | "tuned": validation metrics}, failure thresholds, metric units, caption): what the
     report draws the default-vs-tuned histograms of."""
     cfg = data.cfg
-    spec = FailureSpec.parse(cfg.mc.failure, channels=data.channels.names)
-    label = spec.metric if spec.channel is None else f"{spec.metric}[{data.channels.names[spec.channel]}]"
     caption = conditions_caption(cfg, int(data.attrs["n_val"]), "validation samples, held out from training")
     runs = {r: data.validation[r] for r in RUNS}
-    return runs, {label: spec.threshold}, data.channels.metric_units(), caption
+    return runs, failure_threshold(cfg, data.channels), data.channels.metric_units(), caption
 
 
 def histogram_of(data: TuneData | str | Path, metric: str = "rms_total_late"):

@@ -8,6 +8,7 @@ import numpy as np
 
 from mmjax.analysis.statistics import unit_of
 from mmjax.config.worst import FAILURE_TARGET, parse_target
+from mmjax.domain.specs import parse_failure
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
 from mmjax.reports.simulation import simulation_figures
 from mmjax.reports.style import new_figure, save_figure
@@ -20,8 +21,8 @@ def search_figure(data: WorstData, path) -> Path:
 
 
 def search_history_figure(data: WorstData):
-    """The target along the ascent for every start (`draw_search`) beside the random baseline's histogram
-    (`draw_baseline`); a `matplotlib.figure.Figure`, not saved."""
+    """The target along the ascent for every start (`draw_search`) beside the histograms of the screen and
+    the random baseline (`draw_baseline`); a `matplotlib.figure.Figure`, not saved."""
     fig = new_figure((12, 4))
     ax, axb = fig.subplots(1, 2)
     draw_search(ax, data)
@@ -33,25 +34,39 @@ def target_label(data: WorstData) -> str:
     """The searched target with its unit, for an axis: 'rms_tau[theta1] [N·m]'."""
     text, failure = str(data.attrs["target"]), data.cfg.mc.failure
     if text == FAILURE_TARGET:
+        if len(parse_failure(failure).comparisons) > 1:
+            return f"{text} (metric / threshold, max over or, min over and, of {failure}; > 1: fails)"
         return f"{text} (metric / threshold of {failure}; > 1: fails)"
     metric, ch = parse_target("worst.metric", text, data.channels.names, failure)
     unit = unit_of(data.channels.metric_units(), metric, ch)
     return f"{text} [{unit}]" if unit else text
 
 
+START_COLORS = {"corner": "C0", "sobol": "C2", "screen": "C4", "random": "C1"}
+
+
+def _finite(x) -> np.ndarray:
+    x = np.asarray(x, np.float64)
+    return x[np.isfinite(x)]
+
+
 def draw_search(ax, data: WorstData):
     """The target (smoothed law, search horizon) per ascent step of every start, coloured by how the start was
-    picked, the polish of the best start, and the worst case (configured law, dashed), into the matplotlib Axes
-    `ax`. Returns `ax`."""
+    picked, the polish of the best start, the worst of the random baseline (dotted) and the worst case
+    (configured law, dashed; the last line), into the matplotlib Axes `ax`. Returns `ax`."""
     v = data.history["value"]
     kinds = data.starts["kind"]
-    colors = {"corner": "C0", "sobol": "C2", "random": "C1"}
     for i in range(v.shape[1]):
-        ax.plot(v[:, i], color=colors.get(kinds[i], "C7"), lw=0.8, alpha=0.7,
-                label=kinds[i] if kinds.index(kinds[i]) == i else None)  # fmt: skip
+        ax.plot(v[:, i], color=START_COLORS.get(kinds[i], "C7"), lw=0.8, alpha=0.7,
+                label=f"ascent from {kinds[i]}" if kinds.index(kinds[i]) == i else None)  # fmt: skip
     if len(data.polish):
         ax.plot(np.arange(len(data.polish)) + len(v), data.polish, color="k", lw=1.5, label="polish (best start)")
-    ax.axhline(float(data.worst["value"]), color="C3", ls="--", lw=1, label="worst case (configured law)")
+    b = _finite(data.baseline)
+    if b.size:
+        ax.axhline(b.max(), color="C0", ls=":", lw=1.2, label=f"worst of the random baseline: {b.max():.4g}")
+    w = float(data.worst["value"])
+    origin = data.worst.get("origin", "")
+    ax.axhline(w, color="C3", ls="--", lw=1, label=f"worst case (configured law, from {origin}): {w:.4g}")
     ax.set_xlabel("ascent step")
     ax.set_ylabel(target_label(data))
     ax.set_title(f"{len(kinds)} starts, {int(data.attrs['n_converged'])} converged to the worst case")
@@ -61,15 +76,31 @@ def draw_search(ax, data: WorstData):
 
 
 def draw_baseline(ax, data: WorstData):
-    """The histogram of the target over the random Monte Carlo batch of the same wall time, its worst (dotted)
-    and the worst case (dashed), into the matplotlib Axes `ax`. Returns `ax`."""
-    b = data.baseline[np.isfinite(data.baseline)]
+    """Histograms (densities) of the target over the screening design and over the random Monte Carlo batch
+    of the same wall time, each start's re-evaluated best point (ticks), the worst of the baseline (dotted)
+    and the worst case (dashed), into the matplotlib Axes `ax`; every value with the configured law.
+    Returns `ax`."""
+    b = _finite(data.baseline)
+    origin = np.asarray(data.evaluated.get("origin", []), dtype=str)
+    scr = _finite(np.asarray(data.evaluated.get("value", []))[origin == "screen"]) if origin.size else np.zeros(0)
+    both = np.concatenate([b, scr, _finite(data.starts["value"]), [float(data.worst["value"])]])
+    bins = np.linspace(both.min(), both.max(), 41) if np.ptp(both) > 0 else 40
     if b.size:
-        ax.hist(b, bins=40, color="C0", alpha=0.8, label=f"random Monte Carlo ({len(data.baseline)} samples)")
-        ax.axvline(b.max(), color="C0", ls=":", label=f"worst random: {b.max():.4g}")
-    ax.axvline(float(data.worst["value"]), color="C3", ls="--", label=f"worst case: {float(data.worst['value']):.4g}")
+        ax.hist(b, bins=bins, density=True, color="C0", alpha=0.6,
+                label=f"random baseline ({len(data.baseline)} samples)")  # fmt: skip
+    if scr.size:
+        ax.hist(scr, bins=bins, density=True, histtype="step", color="C4", lw=1.5,
+                label=f"screen ({scr.size} Sobol points)")  # fmt: skip
+    ends = _finite(data.starts["value"])
+    ax.plot(ends, np.zeros_like(ends), "|", color="k", ms=14, mew=1.2, label="each start's best (re-evaluated)")
+    if b.size:
+        ax.axvline(b.max(), color="C0", ls=":", lw=1.2, label=f"worst random: {b.max():.4g}")
+    w = float(data.worst["value"])
+    ax.axvline(w, color="C3", ls="--", label=f"worst case: {w:.4g}")
     ax.set_xlabel(target_label(data))
-    ax.set_title("against a random batch of the same wall time")
+    ax.set_ylabel("density")
+    ratio = f": the worst case is {w / b.max():.4f}x its worst" if b.size and b.max() > 0 else ""
+    ax.set_title(f"against a random batch of the same wall time{ratio}", fontsize=9)
     ax.legend(fontsize=7)
     return ax
 
@@ -105,7 +136,8 @@ def document(path, out_dir=None) -> Document:
     figs = [
         Figure(
             search_figure(data, out / "worst_search.png"),
-            "The target along the ascent of every start (smoothed law) beside the random baseline.",
+            "The target along the ascent of every start (smoothed law) beside the screen and the random baseline "
+            "(configured law); the worst case is the worst of every point evaluated.",
         ),
         Figure(box_figure(data, out / "worst_box.png"), "Where the worst case lies in the box (0: low, 1: high)."),
     ]
@@ -146,15 +178,23 @@ def summary_text(path) -> str:
     data = read_worst(path)
     a, w = data.attrs, data.worst
     b = data.baseline[np.isfinite(data.baseline)]
-    lines = [f"worst case of {a['target']}: {float(w['value']):.6g} (configured law; {float(w['value_search']):.6g} "
-             f"smoothed over the search horizon)",
-             f"search: {int(a['starts'])} starts x {int(a['steps'])} steps in {float(a['seconds_search']):.1f} s "
+    vs = float(w["value_search"])
+    smoothed = f"; {vs:.6g} smoothed over the search horizon" if np.isfinite(vs) else ""
+    lines = [
+        f"worst case of {a['target']}: {float(w['value']):.6g} (configured law{smoothed}), from "
+        f"{w.get('origin', 'the search')}: the worst of {len(data.evaluated['value'])} points evaluated"
+    ]
+    if "seconds_screen" in a:
+        scr = _finite(np.asarray(data.evaluated["value"])[np.asarray(data.evaluated["origin"], str) == "screen"])
+        worst_scr = f", worst {scr.max():.6g}" if scr.size else ""
+        lines.append(f"screen: {int(a['screen'])} Sobol points in {float(a['seconds_screen']):.1f} s{worst_scr}")
+    lines += [f"search: {int(a['starts'])} starts x {int(a['steps'])} steps in {float(a['seconds_search']):.1f} s "
              f"(+ polish {float(a['seconds_polish']):.1f} s; compile {float(a['seconds_search_compile']):.1f} s; "
              f"{a.get('gradient_mode', 'reverse')} mode); "
              f"{int(a['n_converged'])} of {int(a['starts'])} starts converged to it "
              f"(within {float(a['converge_tol']):.0%})"]  # fmt: skip
     if b.size:
-        lines.append(f"random Monte Carlo of the same wall time ({float(a['seconds_baseline']):.1f} s): "
+        lines.append(f"random Monte Carlo of the search's wall time ({float(a['seconds_baseline']):.1f} s): "
                      f"{len(data.baseline)} samples, worst {b.max():.6g}; the worst case is "
                      f"{float(w['value']) / b.max():.3f}x that")  # fmt: skip
     lines.append(f"{'coordinate':>28} {'value':>12} {'box [lo, hi]':>24} {'vs nominal':>11} {'in box':>7}")

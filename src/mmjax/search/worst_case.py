@@ -1,19 +1,29 @@
 """The worst-case search: the point of the uncertainty box that maximizes a metric of the nonlinear closed loop.
 
-1. **Starts** (`start_points`): box corners, a scrambled Sobol sequence and uniform random points,
-   in box coordinates u ∈ [0, 1]^d (`mmjax.engine.box.UncertaintyBox`).
-2. **Search** (`ascent_function`, `multistart_ascent`): projected gradient ascent with optax Adam from
+All points are in box coordinates u ∈ [0, 1]^d (`mmjax.engine.box.UncertaintyBox`); phases are periodic
+(`UncertaintyBox.project`: they wrap where the other coordinates are clipped).
+
+1. **Screen** (`screen_points`, `evaluate_points`): a scrambled Sobol design of ``worst.screen`` points
+   (``auto``: 16·d rounded up to a power of 2, at most 1024; `mmjax.config.worst.screen_size`) with the
+   configured law and horizon through the batch runner.
+2. **Starts** (`start_points`): box corners (the non-periodic coordinates at their bounds), scrambled Sobol
+   points, and for the rest of ``worst.starts`` the best screened points, at least a design spacing apart
+   (`best_screened`; uniform random points without a screen).
+3. **Search** (`ascent_function`, `multistart_ascent`): projected gradient ascent with optax Adam from
    every start at once (vmapped), through the differentiable rollout with the search's smoothing
    (``sign`` -> ``tanh`` as in tuning, `mmjax.core.law.gradient_law`), over the search horizon; after
-   every step u is clipped back into [0, 1] (the search never leaves the box). Each start keeps its
-   best point.
-3. **Polish** (`polish`): the best point, alone, with a smaller learning rate.
-4. **Re-evaluation** (`evaluate_points`, `worst_of`): every start's best point and the polished one with
-   the configured law and horizon through the batch runner (`mmjax.engine.box.point_function`); the
-   worst of them is the worst case, and a start *converged* to it when its value is within
-   ``converge_tol`` of it.
-5. **Baseline** (`baseline_values`): Monte Carlo chunks of the configured uncertainty, run until they
-   have taken the search's wall time (compilation excluded on both sides).
+   every step u is projected back into the box (the search never leaves it). The learning rate decays
+   along a cosine to 1 % of its first value (optax's ``cosine_decay_schedule``, `learning_rates`), so an
+   ascent that circles a maximum settles on it by the last steps. Each start keeps its best point.
+4. **Polish** (`polish`): the best point, alone, with a smaller learning rate.
+5. **Re-evaluation** (`evaluate_points`): every start's best point and the polished one with the configured
+   law and horizon.
+6. **Baseline** (`baseline_values`): Monte Carlo chunks of the configured uncertainty, run until they
+   have taken the search's wall time (screen, ascent and polish; compilation excluded on both sides).
+
+The worst case is the worst of *every* point evaluated with the configured law — screen, starts'
+best points, polish, baseline samples (`mmjax.domain.choices.Origin`, `worst_of`) — so it is never below its own
+baseline; a start *converged* when its re-evaluated best is within ``converge_tol`` of the worst case.
 
 The ``worst`` job around it (journal phases, replay, results file) is `mmjax.jobs.worst`.
 """
@@ -32,14 +42,15 @@ import numpy as np
 import optax
 from scipy.stats import qmc
 
+from mmjax.analysis.failure import failure_surrogate
 from mmjax.analysis.statistics import worst_index
 from mmjax.config.sections import WorstSection
 from mmjax.config.tune import AUTO_FORWARD_MAX
-from mmjax.config.worst import FAILURE_TARGET, parse_target
+from mmjax.config.worst import FAILURE_TARGET, parse_target, screen_size
 from mmjax.core.law import gradient_law
 from mmjax.core.rollout import rollout
 from mmjax.domain.catalog import PER_CHANNEL_METRICS
-from mmjax.domain.specs import FailureSpec
+from mmjax.domain.specs import Failure, FailureSpec, parse_failure
 from mmjax.engine.batch import collect, group_of
 from mmjax.engine.box import UncertaintyBox, point_program, scenario_from_draws
 from mmjax.engine.chunks import ChunkLayout, mc_layout
@@ -53,30 +64,36 @@ from mmjax.search import gradients
 @dataclasses.dataclass(frozen=True)
 class Target:
     """What the search maximizes: a metric (one channel, or its largest channel), or the failure surrogate
-    metric / threshold of a failure spec (threshold / metric for ``<``), > 1 where the spec fails."""
+    of ``mc.failure`` (`mmjax.analysis.failure.failure_surrogate`), > 1 where the spec fails: per comparison
+    metric / threshold (threshold / metric for ``<``), the max over an ``or``, the min over an ``and``
+    (exact, not smoothed: the ascent follows the branch that decides the spec).
+
+    failure: the resolved `mmjax.domain.specs.Failure` (a `FailureSpec` or a compound `FailureExpr`);
+    metric / channel: its comparison's for a single comparison, "failure" / None for a compound spec."""
 
     text: str
     metric: str
     channel: int | None = None
-    failure: FailureSpec | None = None
+    failure: Failure | None = None
 
     @classmethod
     def of(cls, text: str, channels, failure_text: str) -> Target:
         metric, ch = parse_target("worst.metric", text, channels, failure_text)
         if metric == FAILURE_TARGET:
-            spec = FailureSpec.parse(failure_text, channels=channels)
-            return cls(text, spec.metric, spec.channel, spec)
+            spec = parse_failure(failure_text, channels=channels)
+            if isinstance(spec, FailureSpec):
+                return cls(text, spec.metric, spec.channel, spec)
+            return cls(text, FAILURE_TARGET, None, spec)
         return cls(text, metric, ch)
 
     def value(self, metrics: dict):
         """The target of one sample's metrics (or of a batch: leading axes kept); jnp or NumPy arrays."""
+        if self.failure is not None:
+            return failure_surrogate(self.failure, metrics, jnp)
         x = metrics[self.metric]
         if self.metric in PER_CHANNEL_METRICS:
             x = x[..., self.channel] if self.channel is not None else jnp.max(x, axis=-1)
-        if self.failure is None:
-            return x
-        thr = self.failure.threshold
-        return x / thr if self.failure.op in (">", ">=") else thr / x
+        return x
 
 
 def search_mode(mode: str, d: int) -> str:
@@ -86,21 +103,69 @@ def search_mode(mode: str, d: int) -> str:
     return "forward" if d <= AUTO_FORWARD_MAX else "reverse"
 
 
-def start_points(d: int, section: WorstSection, seed: int) -> tuple[np.ndarray, list[str]]:
-    """(starts (S, d) in [0, 1]^d, kind of each): corners (all of them if 2^d fit, else random ones),
-    scrambled Sobol points, then uniform random points."""
+START_KINDS = ("corner", "sobol", "screen", "random")  # how a start was picked (`start_points`); the
+# origin of its ascent's best point is "ascent:<kind>" (`mmjax.domain.choices.Origin`)
+
+
+def screen_points(d: int, n: int, seed: int) -> np.ndarray:
+    """The screening design: n scrambled Sobol points (n, d) in [0, 1)^d (scipy's `qmc.Sobol`; a stream
+    of its own, not the Sobol starts')."""
+    if not n:
+        return np.zeros((0, d))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a Sobol sample that is not a power of 2 is still a fine spread
+        return qmc.Sobol(d, scramble=True, seed=np.random.default_rng([seed, 1])).random(n)
+
+
+def best_screened(box: UncertaintyBox, u: np.ndarray, value: np.ndarray, k: int) -> np.ndarray:
+    """Indices of k screened points u (P, d) by decreasing value (P,), each at least the design's spacing
+    P^(-1/d) from those taken before (`UncertaintyBox.distance`: phases the short way round), so that
+    the starts fall in different basins; the best of the rest fill up if too few are that far apart.
+    Non-finite values come last."""
+    order = np.argsort(-np.where(np.isfinite(value), value, -np.inf), kind="stable")
+    if k <= 0 or not len(order):
+        return order[:0]
+    spacing = len(u) ** (-1.0 / u.shape[1])
+    taken: list[int] = []
+    for i in order:
+        if len(taken) == k:
+            break
+        if not taken or np.min(box.distance(u[taken], u[i])) >= spacing:
+            taken.append(int(i))
+    rest = [int(i) for i in order if i not in set(taken)]
+    return np.array(taken + rest[: k - len(taken)], int)
+
+
+def start_points(box: UncertaintyBox, section: WorstSection, seed: int, screen_u=None,
+                 screen_value=None) -> tuple[np.ndarray, list[str]]:  # fmt: skip
+    """(starts (S, d) in [0, 1]^d, kind of each, `START_KINDS`): corners of the non-periodic coordinates (all
+    of them if they fit in ``corner_starts``, else random ones; periodic coordinates, which have no corner,
+    uniform), scrambled Sobol points, then for the rest of ``starts`` the best screened points
+    (`best_screened` of `screen_u` (P, d), `screen_value` (P,)) and uniform random points for what the
+    screen does not fill."""
     rng = np.random.default_rng(seed)
+    d, periodic = box.d, np.asarray(box.periodic, bool)
     S, nc, ns = section.starts, section.corner_starts, section.sobol_starts
-    if 2**d <= nc:
-        corners = np.array(list(itertools.product((0.0, 1.0), repeat=d)))
+    d_edge = int(np.sum(~periodic))
+    if not d_edge:
+        corners = np.zeros((0, d))
+    elif 2**d_edge <= nc:
+        corners = np.zeros((2**d_edge, d))
+        corners[:, ~periodic] = np.array(list(itertools.product((0.0, 1.0), repeat=d_edge)))
     else:
         corners = rng.integers(0, 2, (nc, d)).astype(np.float64)
+    corners[:, periodic] = rng.uniform(size=(len(corners), int(periodic.sum())))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # a Sobol sample that is not a power of 2 is still a fine spread
         sobol = qmc.Sobol(d, scramble=True, seed=seed).random(ns) if ns else np.zeros((0, d))
-    rand = rng.uniform(size=(S - len(corners) - ns, d))
-    kinds = ["corner"] * len(corners) + ["sobol"] * ns + ["random"] * len(rand)
-    return np.concatenate([corners, sobol, rand]), kinds
+    n_rest = S - len(corners) - ns
+    if screen_u is not None and len(screen_u):
+        screened = np.asarray(screen_u, np.float64)[best_screened(box, screen_u, np.asarray(screen_value), n_rest)]
+    else:
+        screened = np.zeros((0, d))
+    rand = rng.uniform(size=(n_rest - len(screened), d))
+    kinds = ["corner"] * len(corners) + ["sobol"] * ns + ["screen"] * len(screened) + ["random"] * len(rand)
+    return np.concatenate([corners, sobol, screened, rand]), kinds
 
 
 def search_value(spec: RunSpec, box: UncertaintyBox, target: Target, section: WorstSection, mode: str = "reverse"):
@@ -120,8 +185,8 @@ def search_value(spec: RunSpec, box: UncertaintyBox, target: Target, section: Wo
 
 
 class Ascent(NamedTuple):
-    """The state of the multi-start ascent: current points u (S, d), Adam state, each start's best value
-    (S,) and point (S, d)."""
+    """The state of the multi-start ascent: current points u (S, d), the optimizer state of every start
+    (`ascent_optimizer`, vmapped), each start's best value (S,) and point (S, d)."""
 
     u: jnp.ndarray
     opt_state: tuple
@@ -129,70 +194,114 @@ class Ascent(NamedTuple):
     best_u: jnp.ndarray
 
 
+def ascent_optimizer() -> optax.GradientTransformationExtraArgs:
+    """One start's optimizer: Adam's direction (``update(g, state, u, value=-v)``; the value is for step-size
+    rules that read it, none now); the learning rate multiplies its updates outside (`ascent_function`,
+    `learning_rates`: a cosine decay)."""
+    return optax.chain(optax.scale_by_adam())
+
+
 def ascent_start(u0) -> Ascent:
     u0 = jnp.asarray(u0, jnp.float64)
-    return Ascent(u0, optax.scale_by_adam().init(u0), jnp.full(u0.shape[:1], -jnp.inf), u0)
+    return Ascent(u0, jax.vmap(ascent_optimizer().init)(u0), jnp.full(u0.shape[:1], -jnp.inf), u0)
 
 
-def ascent_function(value, steps_per_call: int, mode: str = "reverse"):
-    """jitted ``(state, gains, lr (S, 1)) -> (state, history)``: `steps_per_call` projected Adam ascent steps
-    from every start at once, start i with learning rate lr[i] (box units per step); the gradient in
-    ``"forward"`` (``jax.jacfwd``: d tangents) or ``"reverse"`` mode. A step whose value or
-    gradient is not finite is not taken (the start goes back to its best point). history: value,
-    grad_norm (steps, S) and u (steps, S, d) where each step evaluated."""
+def clip_to_box(u):
+    """The projection of a box without periodic coordinates: u clipped into [0, 1]."""
+    return jnp.clip(u, 0.0, 1.0)
+
+
+def ascent_function(value, steps_per_call: int, mode: str = "reverse", project=clip_to_box):
+    """jitted ``(state, gains, lr (steps_per_call, S, 1)) -> (state, history)``: `steps_per_call` projected Adam
+    ascent steps from every start at once, step k of start i with learning rate lr[k, i] (box units per step;
+    `learning_rates`) (`ascent_optimizer`); the gradient in ``"forward"`` (``jax.jacfwd``: d tangents) or ``"reverse"``
+    mode; `project` takes every new point back into the box (`mmjax.engine.box.UncertaintyBox.project`:
+    phases wrap). A step whose value or gradient is not finite is not taken (the start goes back to its
+    best point). history: value, grad_norm (steps, S) and u (steps, S, d) where each step evaluated."""
     vg = jax.vmap(gradients.value_and_grad(value, mode), in_axes=(0, None))
-    adam = optax.scale_by_adam()
+    update = jax.vmap(ascent_optimizer().update)
 
     def run(state: Ascent, gains, lr):
-        def step(c: Ascent, _):
+        def step(c: Ascent, lr):
             v, g = vg(c.u, gains)
             ok = jnp.isfinite(v) & jnp.all(jnp.isfinite(g), -1)
             better = ok & (v > c.best_value)
             best_v = jnp.where(better, v, c.best_value)
             best_u = jnp.where(better[:, None], c.u, c.best_u)
             g = jnp.where(ok[:, None], g, 0.0)
-            upd, st = adam.update(g, c.opt_state, c.u)  # ascent: along +g
-            nxt = jnp.clip(c.u + lr * upd, 0.0, 1.0)  # the projection onto the box
+            # ascent: along +g
+            upd, st = update(g, c.opt_state, c.u, value=jnp.where(ok, -v, jnp.inf))
+            nxt = project(c.u + lr * upd)
             nxt = jnp.where(ok[:, None], nxt, best_u)
             return Ascent(nxt, st, best_v, best_u), (v, jnp.linalg.norm(g, axis=-1), c.u)
 
-        state, (hv, hg, hu) = jax.lax.scan(step, state, None, length=steps_per_call)
+        state, (hv, hg, hu) = jax.lax.scan(step, state, lr, length=steps_per_call)
         return state, {"value": hv, "grad_norm": hg, "u": hu}
 
     return jax.jit(run)
 
 
+FINAL_RATE = 0.01  # the cosine schedule's last learning rate, a fraction of the first
+
+
+def learning_rates(lr, steps: int) -> np.ndarray:
+    """The learning rate of every step (steps, S, 1) for starts of rates lr (S, 1): each decays from lr to
+    FINAL_RATE·lr along a cosine over the `steps` (optax's ``cosine_decay_schedule``), so that an ascent's
+    steps shrink to a small fraction of the box by its end whatever its gradients."""
+    decay = optax.cosine_decay_schedule(1.0, max(steps - 1, 1), alpha=FINAL_RATE)
+    return np.asarray(decay(np.arange(steps)), np.float64)[:, None, None] * np.asarray(lr, np.float64)[None]
+
+
 def run_ascent(fn, state: Ascent, gains, lr, steps: int, steps_per_call: int, key, compiled=None):
-    """`steps` ascent steps in calls of `steps_per_call`: (state, history on the host, compiled, compile s,
-    run s); key: everything `fn` depends on, for the program cache (`mmjax.engine.programs`);
-    `compiled` reuses a function compiled before (the same shapes)."""
+    """`steps` ascent steps in calls of `steps_per_call`, start i at learning rates `learning_rates` of
+    lr[i] (lr (S, 1)): (state, history on the host, compiled, compile s, run s); key: everything `fn`
+    depends on, for the program cache (`mmjax.engine.programs`); `compiled` reuses a function compiled
+    before (the same shapes)."""
+    rates = jnp.asarray(learning_rates(lr, steps))
     t_compile = 0.0
     if compiled is None:
         t = time.perf_counter()
-        compiled = compile_cached(fn, (state, gains, lr), key, "worst-search")
+        compiled = compile_cached(fn, (state, gains, rates[:steps_per_call]), key, "worst-search")
         t_compile = time.perf_counter() - t
     t = time.perf_counter()
     hists = []
-    for _ in range(steps // steps_per_call):
-        state, h = compiled(state, gains, lr)
+    for k in range(steps // steps_per_call):
+        state, h = compiled(state, gains, rates[k * steps_per_call : (k + 1) * steps_per_call])
         hists.append(jax.device_get(h))
     state = jax.block_until_ready(state)
     hist = {k: np.concatenate([h[k] for h in hists]) for k in hists[0]} if hists else {}
     return jax.device_get(state), hist, compiled, t_compile, time.perf_counter() - t
 
 
-def evaluate_points(spec: RunSpec, box: UncertaintyBox, points, variant: str | None = None, gains=None) -> dict:
+def evaluate_points(spec: RunSpec, box: UncertaintyBox, points, variant: str | None = None, gains=None,
+                    seconds: dict | None = None) -> dict:  # fmt: skip
     """Metrics {name: (P[, n])} of physical box points (P, d) with the configured law and horizon, through the
-    batch runner in chunks of ``mc.chunk_size`` (one compilation per config, cached in this process)."""
+    batch runner in chunks of ``mc.chunk_size`` (one compilation per config, cached in this process);
+    `seconds` (a dict), if given, gets the compile_seconds (0 when cached) and run_seconds it took."""
     variant = variant or spec.observer.name
     gains = spec.params if gains is None else gains
     points = np.asarray(points, np.float64)
     layout = ChunkLayout(len(points), spec.config.mc.chunk_size, jax.local_device_count())
     key = ("box", variant, spec.config.json, spec.model, box.names)
-    entry, _ = compile_chunk(key, lambda on_trace: point_program(spec, box, variant, on_trace),
-                             (points[layout.call([0])], gains))  # fmt: skip
+    t = time.perf_counter()
+    entry, built = compile_chunk(key, lambda on_trace: point_program(spec, box, variant, on_trace),
+                                 (points[layout.call([0])], gains))  # fmt: skip
+    t_compile = time.perf_counter() - t
     rows = collect({variant: entry}, layout, lambda r: (points[r], gains))
+    if seconds is not None:
+        seconds.update(compile_seconds=t_compile if built else 0.0, run_seconds=time.perf_counter() - t - t_compile)
     return group_of(rows, variant)
+
+
+def screen(spec: RunSpec, box: UncertaintyBox, target: Target, section: WorstSection, seed: int) -> dict:
+    """The screening phase: `screen_points` of ``worst.screen`` points (`mmjax.config.worst.screen_size`)
+    evaluated with the configured law: {u (P, d), value (P,), metrics {name: (P[, n])}, compile_seconds,
+    run_seconds}."""
+    u = screen_points(box.d, screen_size(section.screen, box.d), seed)
+    seconds: dict = {"compile_seconds": 0.0, "run_seconds": 0.0}
+    metrics = evaluate_points(spec, box, box.to_physical(u), seconds=seconds) if len(u) else {}
+    value = np.asarray(target.value(metrics), np.float64) if len(u) else np.zeros(0)
+    return {"u": u, "value": value, "metrics": metrics, **seconds}
 
 
 # ----------------------------------------------------------------------------- the phases
@@ -203,7 +312,8 @@ def ascent_program(spec: RunSpec, box: UncertaintyBox, target: Target, section: 
     its key for the program cache (all that it closes over) and its gradient mode (`search_mode`)."""
     mode = search_mode(section.mode, box.d)
     spc = section.steps_per_call
-    ascent = ascent_function(search_value(spec, box, target, section, mode), spc, mode)
+    project = box.project if np.any(box.periodic) else clip_to_box
+    ascent = ascent_function(search_value(spec, box, target, section, mode), spc, mode, project)
     return ascent, (dataclasses.replace(spec, params={}), box, target, mode, spc), mode
 
 
@@ -241,28 +351,46 @@ def polish(ascent, search: dict, gains, section: WorstSection, key, compiled=Non
     return out
 
 
-def worst_of(value: np.ndarray, tol: float) -> tuple[int, np.ndarray]:
-    """(worst, converged (S,)) of the re-evaluated targets (S + 1,) of every start's best point and the
-    polished one: the worst is the largest finite value (the polished point when none is finite); start i
-    converged to it when its value is within `tol` (relative) of it."""
-    finite = np.isfinite(value)
-    best = int(worst_index(value)) if finite.any() else len(value) - 1
-    if not finite[best]:
-        return best, np.zeros(len(value) - 1, bool)
-    return best, finite[:-1] & (value[:-1] >= value[best] * (1 - tol))
+def worst_of(value: np.ndarray, fallback: int = -1) -> int:
+    """The index of the worst case among targets (N,) of points evaluated with the configured law: the
+    largest finite value (`fallback` when none is finite)."""
+    return int(worst_index(value)) if np.isfinite(value).any() else fallback
 
 
-def baseline_values(spec: RunSpec, target: Target, variant: str, seconds: float) -> dict:
+def converged(value: np.ndarray, worst: float, tol: float) -> np.ndarray:
+    """Which starts (re-evaluated best targets (S,)) converged to the worst case `worst`: within `tol`
+    (relative to |worst|) of it."""
+    if not np.isfinite(worst):
+        return np.zeros(len(value), bool)
+    return np.isfinite(value) & (value >= worst - tol * abs(worst))
+
+
+def baseline_values(spec: RunSpec, target: Target, variant: str, seconds: float,
+                    box: UncertaintyBox | None = None) -> dict:  # fmt: skip
     """Monte Carlo chunk calls of the configured uncertainty (observer `variant`), run until they have taken
-    `seconds` (at least one call; compilation excluded): {value (rows,): their targets, seconds}."""
+    `seconds` (at least one call; compilation excluded): {value (rows,): their targets, seconds} and, with
+    `box`, u (rows, d): each sample's draws in box coordinates, and metrics {name: ([n])}: the metrics of
+    the sample of the largest finite target."""
     entry, _ = chunk_function(spec, variant)
-    vals, t, k = [], 0.0, 0
+    vals, us, t, k = [], [], 0.0, 0
+    best, best_metrics = -np.inf, {}
     rows_per_call = mc_layout(spec).call_rows
     while t < seconds or k == 0:
         rows = np.arange(k * rows_per_call, (k + 1) * rows_per_call)
         t0 = time.perf_counter()
-        m, _ = jax.block_until_ready(entry.fn(*mc_arguments(spec, rows)))
+        m, draws = jax.block_until_ready(entry.fn(*mc_arguments(spec, rows)))
         t += time.perf_counter() - t0
-        vals.append(np.asarray(target.value({kk: np.asarray(v) for kk, v in m.items()}), np.float64))
+        m = {kk: np.asarray(v) for kk, v in m.items()}
+        v = np.asarray(target.value(m), np.float64)
+        vals.append(v)
+        if box is not None:
+            flat = {kk: np.asarray(x).reshape(len(rows), -1) for kk, x in draws.items()}
+            us.append(box.to_unit(np.stack([flat[kk][:, j] for kk, j in box.slots], -1)))
+            i = worst_of(v)
+            if i >= 0 and v[i] > best:
+                best, best_metrics = v[i], {kk: x[i] for kk, x in m.items()}
         k += 1
-    return {"value": np.concatenate(vals), "seconds": t}
+    out = {"value": np.concatenate(vals), "seconds": t}
+    if box is not None:
+        out.update(u=np.concatenate(us), metrics=best_metrics)
+    return out
