@@ -2,6 +2,7 @@
 
 `config_reference_markdown()` reads the schemas (`mmjax.config.schema.SCHEMA`,
 `mmjax.config.tune.TUNE_SCHEMA`, `mmjax.config.worst.WORST_SCHEMA` and `SENSITIVITY_SCHEMA`,
+`mmjax.config.rare.RARE_SCHEMA`,
 `mmjax.config.sweep.SWEEP_KEYS`), the uncertainty families (`mmjax.engine.sampling`) and every
 registered controller and observer (`mmjax.core.law.CONTROLLERS`, `OBSERVERS`) and returns the page
 as markdown. MkDocs runs this file as a hook (``hooks:`` in mkdocs.yml): `on_files` adds the page
@@ -115,6 +116,7 @@ def config_reference_markdown() -> str:
     """The config reference page (markdown), read from the schemas and the registered laws."""
     import mmjax  # noqa: F401  (registers the shipped models, controllers and observers)
     from mmjax.config import sweep as sweep_cfg
+    from mmjax.config.rare import RARE_SCHEMA
     from mmjax.config.schema import PRIMARY_KEY, SCHEMA
     from mmjax.config.tune import TUNE_SCHEMA
     from mmjax.config.uncertainty import DISTRIBUTIONS
@@ -195,6 +197,7 @@ def config_reference_markdown() -> str:
         ("tune", TUNE_SCHEMA, "gradient tuning of the law's parameters (`mmjax tune`)"),
         ("worst", WORST_SCHEMA, "the worst case in the `[uncertainty]` box (`mmjax worst`)"),
         ("sensitivity", SENSITIVITY_SCHEMA, "sensitivity analysis (`mmjax sensitivity`)"),
+        ("rare", RARE_SCHEMA, "rare failure probabilities of `mc.failure` (`mmjax rare`)"),
     ):
         out += [f"### `[{name}]`", "", f"Settings of {what}.", "", *_schema_table(name, schema, registries), ""]
 

@@ -125,7 +125,7 @@ def test_cli_short_run_writes_hdf5(cli_short_run):
         t = f["ndo/t"][:]
         q, q_d = f["ndo/q"][:], f["ndo/q_d"][:]
         assert t.shape == (50,) and q.shape == (50, 3)
-        assert f["ndo/q"].attrs["units"] == "m, rad, rad"
+        assert f["ndo/q"].attrs["component_units"].tolist() == ["m", "rad", "rad"]
         np.testing.assert_allclose(q_d[:, 1], np.sin(t), atol=1e-12)
         rms = np.sqrt(np.mean((q[25:] - q_d[25:]) ** 2, axis=0))
         # metric stored = metric recomputed from the (decimated) trajectory, to sampling accuracy

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 import mmjax  # noqa: F401  (registers the shipped models, controllers and observers)
+from mmjax.config.rare import RARE_SCHEMA
 from mmjax.config.schema import SCHEMA
 from mmjax.config.sweep import SWEEP_KEYS
 from mmjax.config.tune import TUNE_SCHEMA
@@ -38,7 +39,13 @@ def page() -> str:
 
 
 def test_every_schema_key_is_in_the_config_reference(page):
-    sections = {**SCHEMA, "tune": TUNE_SCHEMA, "worst": WORST_SCHEMA, "sensitivity": SENSITIVITY_SCHEMA}
+    sections = {
+        **SCHEMA,
+        "tune": TUNE_SCHEMA,
+        "worst": WORST_SCHEMA,
+        "sensitivity": SENSITIVITY_SCHEMA,
+        "rare": RARE_SCHEMA,
+    }
     missing = [f"{s}.{k}" for s, keys in sections.items() for k in keys if f"`{s}.{k}`" not in page]
     missing += [f"sweep.{k}" for k in SWEEP_KEYS if f"`sweep.{k}`" not in page]
     missing += [f"[{s}]" for s in (*sections, "sweep", "uncertainty") if f"`[{s}]`" not in page]

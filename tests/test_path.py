@@ -156,7 +156,7 @@ def test_simulate_writes_pose_and_pose_d(figure8_run):
     with h5py.File(out / "simulate.h5", "r") as f:
         g = f["ndo"]
         assert g["pose"].shape == g["pose_d"].shape == (3000, 3)
-        assert g["pose_d"].attrs["units"] == "m, m, rad"
+        assert list(g["pose_d"].attrs["component_units"]) == ["m", "m", "rad"]
         for name in POSE_METRICS:
             assert name in g["metrics"] and g["metrics"][name].attrs["units"] == "m"
         np.testing.assert_allclose(g["pose_d"][()], res.trajectories["ndo"]["pose_d"])

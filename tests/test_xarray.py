@@ -91,7 +91,11 @@ def open_checked(path, channels=CHANNELS):
             for node in tree.subtree:
                 for name, var in node.to_dataset(inherit=False).variables.items():
                     where = f"{node.path.rstrip('/')}/{name}"
-                    assert var.attrs.get("units") and var.attrs.get("long_name"), where
+                    # one CF unit string, or none and the unit of each channel where they differ
+                    units, per = var.attrs.get("units"), var.attrs.get("component_units")
+                    assert var.attrs.get("long_name") and (units is None) != (per is None), where
+                    assert per is not None or ("," not in units and units.strip()), (where, units)
+                    assert per is None or (len(set(per)) > 1 and all(per)), (where, per)
                     assert not any(d.startswith("phony_dim") for d in var.dims), (where, var.dims)
                     raw = f[where][()]
                     if raw.dtype.kind in "OS":
@@ -108,7 +112,8 @@ def open_checked(path, channels=CHANNELS):
 def test_simulate_file(files):
     tree = open_checked(files["simulate"])
     q = tree["ndo/q"]
-    assert q.dims == ("t", "channel") and q.attrs["units"] == "m, rad, rad" and q.attrs["long_name"]
+    assert q.dims == ("t", "channel") and list(q.attrs["component_units"]) == ["m", "rad", "rad"]
+    assert "units" not in q.attrs and q.attrs["long_name"]
     assert tree["ndo/t"].attrs["units"] == "s" and tree["ndo/t"].size == q.shape[0]
     assert q.sel(channel="theta2").values.tolist() == q.values[:, 2].tolist()
     assert tree["ndo/metrics/rms_z1"].dims == ("channel",) and tree["ndo/metrics/rms_total"].dims == ()
@@ -120,13 +125,13 @@ def test_simulate_file(files):
 def test_monte_carlo_files(files, kind):
     tree = open_checked(files[kind])
     m = tree["ndo/metrics/rms_z1_late"]
-    assert m.dims == ("sample", "channel") and m.attrs["units"] == "m, rad, rad"
+    assert m.dims == ("sample", "channel") and list(m.attrs["component_units"]) == ["m", "rad", "rad"]
     assert tree["sample"].values.tolist() == list(range(6))
     assert tree["statistic"].values.tolist() == list(STATISTICS)
     assert tree["draws/multisine_amplitude"].dims == ("sample", "channel", "multisine_mode")
     assert tree["draws/payload"].attrs["units"] == "kg" and tree["chunks_done"].dims == ("chunk",)
     st = tree["ndo/stats/peak_tau"]
-    assert st.dims == ("statistic", "channel") and st.attrs["units"] == "N, N m, N m"
+    assert st.dims == ("statistic", "channel") and list(st.attrs["component_units"]) == ["N", "N m", "N m"]
     res = mmjax.load(files[kind])
     assert float(st.sel(statistic="p95", channel="x")) == res.statistics["ndo"]["peak_tau"]["p95"][0]
     done = res.samples_done
@@ -166,7 +171,7 @@ def test_tune_file(files):
     assert tree["history/loss"].dims == ("step",) and tree["step"].values.tolist() == [0, 1, 2]
     assert tree["history/val_loss"].dims == ("val_step",)
     assert tree["history/gains/c1"].dims == ("step", "channel")
-    assert tree["history/gains/eta"].attrs["units"] == "m/s^2, m/s^2"
+    assert tree["history/gains/eta"].attrs["units"] == "m/s^2"  # both channels: one unit string
     assert tree["validation/tuned/metrics/rms_z1"].dims == ("val_samples", "channel")
     assert tree["validation/default/stats/rms_total_late"].dims == ("statistic",)
     assert tree["gains/tuned/k"].dims == ("channel",)

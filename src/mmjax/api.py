@@ -26,6 +26,7 @@ from mmjax.engine.lock import FolderLocked
 from mmjax.engine.output import output_folder
 from mmjax.engine.spec import RunSpec, resolve_config
 from mmjax.jobs.montecarlo import assemble_monte_carlo, replay_sample, run_monte_carlo
+from mmjax.jobs.rare import run_rare
 from mmjax.jobs.repair import Repair, repair_file
 from mmjax.jobs.sensitivity import run_sensitivity, sensitivity_from_mc
 from mmjax.jobs.simulate import run_simulation
@@ -37,6 +38,7 @@ from mmjax.reports.simulation import simulation_figures
 from mmjax.reports.style import conditions_caption
 from mmjax.results import (
     MonteCarloResult,
+    RareEventResult,
     ReplayResult,
     SensitivityResult,
     SimulationResult,
@@ -203,6 +205,19 @@ def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: 
 
 
 @float64
+def rare_event(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
+               report: bool = True, overwrite: bool = False) -> RareEventResult:  # fmt: skip
+    """P(``mc.failure``) far out in the tail, by subset simulation and by cross-entropy importance sampling in
+    standard normal space over the ``[uncertainty]`` box (resumable by level): ``rare.h5`` with each estimate,
+    its coefficient of variation, interval and rollouts, the levels and their samples, and its figures.
+    ``[rare]`` (optional) sets the method, the samples per level, p0, the cross-entropy iterations."""
+    spec = _spec(config, overrides)
+    run = run_rare(spec, out, progress=progress, overwrite=overwrite)
+    figs = reports.report(run.path, output_folder(spec, out), JOB_FORMATS) if report else []
+    return load(run.path, [Path(p) for p in figs])
+
+
+@float64
 def worst_case(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
                report: bool = True, overwrite: bool = False) -> WorstCaseResult:  # fmt: skip
     """The worst point of the ``[uncertainty]`` box for ``worst.metric`` (multi-start projected gradient ascent
@@ -331,6 +346,7 @@ __all__ = [
     "load",
     "merge",
     "monte_carlo",
+    "rare_event",
     "repair",
     "replay",
     "report",

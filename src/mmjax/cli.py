@@ -1,4 +1,5 @@
-"""Command line: mmjax simulate, mc, sweep, tune, worst, sensitivity, replay, merge, assemble, repair, report, config.
+"""Command line: mmjax simulate, mc, sweep, tune, worst, rare, sensitivity, replay, merge, assemble, repair, report,
+config.
 
 The CLI parses arguments, calls the Python API (`mmjax.api`) and prints. An
 error ends as one line on stderr naming the file, key or argument, never a
@@ -100,6 +101,12 @@ def _cmd_tune(args):
 
 def _cmd_worst(args):
     res = api.worst_case(args.config, out=args.out, overrides=args.set, overwrite=args.overwrite)
+    print(res.summary())
+    _print_files(res)
+
+
+def _cmd_rare(args):
+    res = api.rare_event(args.config, out=args.out, overrides=args.set, overwrite=args.overwrite)
     print(res.summary())
     _print_files(res)
 
@@ -236,6 +243,13 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(s)
     s.set_defaults(func=_cmd_worst)
 
+    s = command("rare", help="rare failure probability of mc.failure: subset simulation and cross-entropy "
+                "importance sampling (resumable)")  # fmt: skip
+    s.add_argument("config", help="TOML config with [uncertainty] and mc.failure (and optionally [rare]; see "
+                   "sweeps/rare_*.toml)")  # fmt: skip
+    overrides(s)
+    s.set_defaults(func=_cmd_rare)
+
     s = command("sensitivity",
                 help="sensitivity: correlations of an mc.h5, or Sobol + gradients of a config")  # fmt: skip
     s.add_argument("source", help="mc.h5 results file, or a TOML config with [uncertainty] (and [sensitivity])")
@@ -286,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_compare)
 
     s = command("report", help="report.html, report.pdf, figures and tables from any results file "
-                "(simulate, mc, sweep, tune, worst, sensitivity)")  # fmt: skip
+                "(simulate, mc, sweep, tune, worst, rare, sensitivity)")  # fmt: skip
     s.add_argument("results", help="a results file (.h5)")
     s.add_argument("--out", help="output folder (default next to the results file)")
     s.add_argument("--format", default="html,pdf,md", metavar="html,pdf,md",

@@ -26,6 +26,7 @@ from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import Statistic, parse_failure
 from mmjax.engine.batch import RunStats
 from mmjax.reports import montecarlo as mc_report
+from mmjax.reports import rare as rare_report
 from mmjax.reports import sensitivity as sensitivity_report
 from mmjax.reports import sweep as sweep_report
 from mmjax.reports import tune as tune_report
@@ -37,6 +38,7 @@ from mmjax.reports.scale_lines import draw_gain_line, gain_lines_figure, scale_l
 from mmjax.reports.simulation import summary_text as simulation_summary
 from mmjax.store.files import file_kind, read_channels
 from mmjax.store.montecarlo import read_mc
+from mmjax.store.rare import read_rare
 from mmjax.store.sensitivity import read_sensitivity
 from mmjax.store.simulation import read_simulation
 from mmjax.store.sweep import read_sweep
@@ -443,6 +445,40 @@ class SensitivityResult(Result):
         return sensitivity_report.summary_text(self.path)
 
 
+@dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
+class RareEventResult(Result):
+    """Rare failure probabilities of ``mc.failure``: per method ("subset", "importance") the estimate, its
+    coefficient of variation, interval and rollouts (`estimates`), subset simulation's levels, the failure
+    samples found. data: the `mmjax.store.rare.RareData` read back."""
+
+    data: object = None
+
+    @property
+    def estimates(self) -> dict:
+        """{method: {estimate, cov, ci_low, ci_high, rollouts, converged, plain_mc_samples}}."""
+        keys = ("estimate", "cov", "ci_low", "ci_high", "rollouts", "converged", "plain_mc_samples")
+        return {
+            m: {k: (r[k].item() if hasattr(r[k], "item") else r[k]) for k in keys}
+            for m, r in (("subset", self.data.subset), ("importance", self.data.importance))
+            if r is not None
+        }
+
+    @property
+    def estimate(self) -> float:
+        """P(failure) of subset simulation, or of importance sampling when it ran alone."""
+        return float(next(iter(self.estimates.values()))["estimate"])
+
+    def plot(self, ax=None):
+        """Subset simulation's conditional levels with each method's estimate and interval; without `ax` a new
+        `matplotlib.figure.Figure` as the report draws it (with the failure samples beside), else into `ax`."""
+        if ax is None:
+            return rare_report.rare_figure(self.data)
+        return rare_report.draw_levels(ax, self.data)
+
+    def summary(self) -> str:
+        return rare_report.summary_text(self.path)
+
+
 def _common(data, path) -> dict:
     return dict(path=Path(path), config=data.cfg, provenance=provenance(data.attrs), channels=read_channels(data.attrs))
 
@@ -470,6 +506,9 @@ def load(path, figures=(), times: RunStats | None = None):
     if kind == "mmjax.worst":
         d = read_worst(path)
         return WorstCaseResult(**_common(d, path), figures=list(figures), data=d)
+    if kind == "mmjax.rare":
+        d = read_rare(path)
+        return RareEventResult(**_common(d, path), figures=list(figures), data=d)
     if kind == "mmjax.sensitivity":
         d = read_sensitivity(path)
         return SensitivityResult(**_common(d, path), figures=list(figures), data=d)
@@ -484,5 +523,6 @@ def load(path, figures=(), times: RunStats | None = None):
                       gains_toml=folder / "tuned_gains.toml", config_toml=folder / "tuned_config.toml")  # fmt: skip
 
 
-__all__ = ["FailureEstimate", "MonteCarloResult", "ReplayResult", "Result", "RunStats", "SensitivityResult",
+__all__ = ["FailureEstimate", "MonteCarloResult", "RareEventResult", "ReplayResult", "Result", "RunStats",
+           "SensitivityResult",
            "SimulationResult", "SweepResult", "TuneResult", "WorstCaseResult", "load"]  # fmt: skip

@@ -19,6 +19,7 @@ from typing import Any  # noqa: F401  (the generated sections' field annotations
 
 from mmjax.config import schema as kinds
 from mmjax.config.loading import config_hash, from_json, to_json
+from mmjax.config.rare import AUTO_CHUNK, RARE_SCHEMA
 from mmjax.config.schema import SCHEMA
 from mmjax.config.sweep import SWEEP_KEYS
 from mmjax.config.tune import TUNE_SCHEMA
@@ -87,6 +88,7 @@ _TYPES = {
     kinds.DICT: "Table",
     kinds.SEGMENT: "int | str",
     AUTO_INT0: "int | str",
+    AUTO_CHUNK: "int | str",
 }
 
 
@@ -122,6 +124,7 @@ McSection = _section_class("McSection", "mc", SCHEMA["mc"])
 TuneSection = _section_class("TuneSection", "tune", TUNE_SCHEMA)
 WorstSection = _section_class("WorstSection", "worst", WORST_SCHEMA)
 SensitivitySection = _section_class("SensitivitySection", "sensitivity", SENSITIVITY_SCHEMA)
+RareSection = _section_class("RareSection", "rare", RARE_SCHEMA)
 _SWEEP_KEYS = {k: (None, None, None) for k in SWEEP_KEYS}  # no schema of its own: check_sweep fills every key
 SweepSection = _section_class("SweepSection", "sweep", _SWEEP_KEYS)
 
@@ -175,6 +178,7 @@ class Config:
     tune: TuneSection | None
     worst: WorstSection | None
     sensitivity: SensitivitySection | None
+    rare: RareSection | None
     json: str = dataclasses.field(repr=False)
     hash: str = dataclasses.field(repr=False)
 
@@ -212,6 +216,7 @@ class Config:
             tune=optional(TuneSection, "tune", TUNE_SCHEMA),
             worst=optional(WorstSection, "worst", WORST_SCHEMA),
             sensitivity=optional(SensitivitySection, "sensitivity", SENSITIVITY_SCHEMA),
+            rare=optional(RareSection, "rare", RARE_SCHEMA),
             json=text,
             hash=config_hash(text),
         )

@@ -23,6 +23,7 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
+from mmjax.config.rare import check_rare
 from mmjax.config.schema import (
     NONNEG,
     POS,
@@ -80,7 +81,8 @@ class Laws(NamedTuple):
 # the optional sections and their validators ``check(raw section | None, cfg so far, model, laws) -> section``,
 # in order: [sweep] checks its scale axes against [uncertainty]
 SECTIONS: dict[str, Callable] = {"uncertainty": check_uncertainty, "sweep": check_sweep, "tune": check_tune,
-                                 "worst": check_worst, "sensitivity": check_sensitivity}  # fmt: skip
+                                 "worst": check_worst, "sensitivity": check_sensitivity,
+                                 "rare": check_rare}  # fmt: skip
 
 
 def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers: Mapping[str, LawFacts],

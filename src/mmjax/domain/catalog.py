@@ -78,7 +78,7 @@ DRAW_UNITS = {
     "friction_coulomb": "tau",
     "q0": "q",
     "qd0": "qd",
-    "pose0": "m, m, rad",
+    "pose0": "pose",
     "tau_max": "tau",
     "dist_bias": "tau",
     "multisine_amplitude": "tau",
@@ -88,8 +88,8 @@ DRAW_UNITS = {
     "noise_phase": "rad",
     "step_time": "s",
     "step_height": "tau",
-    "input_delay": "control periods",
-    "measurement_delay": "control periods",
+    "input_delay": "1",  # whole control periods
+    "measurement_delay": "1",
     "actuator_bandwidth": "rad/s",
     "q_bias": "q",
     "qd_bias": "qd",
@@ -136,19 +136,38 @@ SCALE_NAMES = ("params", "payload", "disturbance", "base_disturbance", "sensor")
 # ----------------------------------------------------------------------------- units
 
 
-def unit_text(kind: str, units: Sequence[str], torque_units: Sequence[str]) -> str:
-    """A unit string for a unit kind, given a model's channel and input units."""
+def component_units(kind: str, units: Sequence[str], torque_units: Sequence[str]) -> tuple[str, ...] | None:
+    """The unit of each channel (of each pose entry for ``"pose"``) of a unit kind, given a model's channel
+    and input units; None for a kind that is one unit string as it stands (``"s"``, ``"kg"``, ...)."""
     if kind == "q":
-        return ", ".join(units)
+        return tuple(units)
     if kind == "qd":
-        return ", ".join(f"{u}/s" for u in units)
+        return tuple(f"{u}/s" for u in units)
     if kind == "qdd":
-        return ", ".join(f"{u}/s^2" for u in units)
+        return tuple(f"{u}/s^2" for u in units)
     if kind == "tau":
-        return ", ".join(torque_units)
+        return tuple(torque_units)
+    if kind == "tau/qd":  # viscous friction
+        return tuple(f"{t}/({u}/s)" for u, t in zip(units, torque_units, strict=True))
     if kind == "pose":
-        return "m, m, rad"
-    return kind
+        return ("m", "m", "rad")
+    return None
+
+
+def unit_text(kind: str, units: Sequence[str], torque_units: Sequence[str]) -> str:
+    """A unit string for a unit kind, given a model's channel and input units: for figures and tables, the
+    channels' units joined ("m, rad, rad")."""
+    per = component_units(kind, units, torque_units)
+    return kind if per is None else ", ".join(per)
+
+
+def dataset_units(kind: str, units: Sequence[str], torque_units: Sequence[str]) -> str | tuple[str, ...]:
+    """What a results file records as a unit kind's units: one unit string when every channel has the same
+    (a UDUNITS string, as CF, pint and cf_xarray read it), else the unit of each channel (a tuple)."""
+    per = component_units(kind, units, torque_units)
+    if per is None:
+        return kind
+    return per[0] if len(set(per)) == 1 else per
 
 
 def metric_units(units: Sequence[str], torque_units: Sequence[str]) -> dict[str, str | tuple]:
@@ -196,8 +215,12 @@ class ChannelInfo:
         return len(self.names)
 
     def unit(self, kind: str) -> str:
-        """The unit string of a unit kind on these channels (see `unit_text`)."""
+        """The unit string of a unit kind on these channels, for figures (see `unit_text`)."""
         return unit_text(kind, self.units, self.torque_units)
+
+    def dataset_units(self, kind: str) -> str | tuple[str, ...]:
+        """The units a results file records for a unit kind on these channels (see `dataset_units`)."""
+        return dataset_units(kind, self.units, self.torque_units)
 
     def metric_units(self) -> dict[str, str | tuple]:
         return metric_units(self.units, self.torque_units)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextlib
 from pathlib import Path
 
-from mmjax.reports import compare, montecarlo, sensitivity, simulation, sweep, tune, worst
+from mmjax.reports import compare, montecarlo, rare, sensitivity, simulation, sweep, tune, worst
 from mmjax.reports.document import Document, report_folder
 from mmjax.reports.heatmaps import heatmap, stability_boundary_mesh
 from mmjax.reports.histograms import percentile_table_markdown, robustness_histograms, write_percentile_tables
@@ -20,6 +20,7 @@ from mmjax.reports.html import render_html, write_html
 from mmjax.reports.margins import margin_rows
 from mmjax.reports.montecarlo import report_mc
 from mmjax.reports.pdf import write_pdf
+from mmjax.reports.rare import report_rare
 from mmjax.reports.scale_lines import scale_lines
 from mmjax.reports.sensitivity import report_sensitivity
 from mmjax.reports.simulation import report_simulation, simulation_figures
@@ -34,7 +35,7 @@ from mmjax.store.simulation import read_simulation
 # results-file kind -> (path, out_dir) -> Document (drawing its figures and markdown tables)
 DOCUMENTS = {"mmjax.simulate": simulation.document, "mmjax.mc": montecarlo.document, "mmjax.sweep": sweep.document,
              "mmjax.tune": tune.document, "mmjax.worst": worst.document,
-             "mmjax.sensitivity": sensitivity.document}  # fmt: skip
+             "mmjax.sensitivity": sensitivity.document, "mmjax.rare": rare.document}  # fmt: skip
 FORMATS = ("html", "pdf", "md")
 
 
@@ -96,7 +97,7 @@ def summary(path) -> str:
         return simulation_summary(data.cfg, data.channels, data.metrics)
     return {"mmjax.mc": montecarlo.summary_text, "mmjax.sweep": sweep.summary_text,
             "mmjax.tune": tune.summary_text, "mmjax.worst": worst.summary_text,
-            "mmjax.sensitivity": sensitivity.summary_text}[kind](path)  # fmt: skip
+            "mmjax.sensitivity": sensitivity.summary_text, "mmjax.rare": rare.summary_text}[kind](path)  # fmt: skip
 
 
 __all__ = [
@@ -115,6 +116,7 @@ __all__ = [
     "report",
     "report_comparison",
     "report_mc",
+    "report_rare",
     "report_simulation",
     "report_sweep",
     "report_sensitivity",

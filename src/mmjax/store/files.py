@@ -20,7 +20,7 @@ import contextlib
 import os
 import shutil
 import socket
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import h5py
@@ -32,7 +32,7 @@ from mmjax.domain.choices import NOT_RUN
 
 SCHEMA_VERSION = 2  # of the file layouts; readers accept files without the attribute as version 1
 # 2: every axis a named netCDF dimension (see `put`), string coordinates UTF-8; the datasets of 1 kept
-KINDS = ("mmjax.simulate", "mmjax.mc", "mmjax.sweep", "mmjax.tune", "mmjax.worst", "mmjax.sensitivity")
+KINDS = ("mmjax.simulate", "mmjax.mc", "mmjax.sweep", "mmjax.tune", "mmjax.worst", "mmjax.sensitivity", "mmjax.rare")
 
 
 class ResultsFileError(ValueError):
@@ -246,9 +246,18 @@ def dimension(f: h5py.Group, name: str, size: int) -> h5py.Dataset:
     return ds
 
 
-def annotate(ds: h5py.Dataset, units: str | None, description: str | None) -> None:
-    """CF-style ``units`` ("1": dimensionless or a count) and ``long_name`` (and ``description``)."""
-    ds.attrs["units"] = "1" if units in (None, "") else units
+def annotate(ds: h5py.Dataset, units: str | Sequence[str] | None, description: str | None) -> None:
+    """CF-style ``units`` ("1": dimensionless or a count) and ``long_name`` (and ``description``).
+
+    units: one unit string; or one per channel where they differ (a base's m beside an arm's rad): then no
+    ``units``, which CF, pint and cf_xarray read as the one unit of the whole variable, but
+    ``component_units``, the unit of each channel (of each pose entry; for a scalar over channels, such as
+    rms_total, of each channel it combines), see `mmjax.domain.catalog.dataset_units`.
+    """
+    if isinstance(units, tuple | list):
+        ds.attrs["component_units"] = np.array([str(u) for u in units], dtype=h5py.string_dtype())
+    else:
+        ds.attrs["units"] = "1" if units in (None, "") else units
     ds.attrs["long_name"] = description or ds.name.rsplit("/", 1)[-1]
     if description:
         ds.attrs["description"] = description

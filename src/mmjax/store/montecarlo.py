@@ -86,7 +86,7 @@ def write_mc_file(
                 (unit, desc), trailing = draw_info(short), draw_dims(short, len(shape))
             else:
                 (unit, desc), trailing = METRIC_INFO[short], metric_dims(short)
-            targets[key] = put(f, name, None, channels.unit(unit), desc, chunk_rows=chunk_size,
+            targets[key] = put(f, name, None, channels.dataset_units(unit), desc, chunk_rows=chunk_size,
                                dims=("sample", *trailing), shape=(n_samples, *shape), dtype=dt)  # fmt: skip
         write_rows(targets, chunks, chunk_size, storage_rows(n_samples, chunk_size))
         labels = cfg.variant_labels
@@ -101,8 +101,8 @@ def write_mc_file(
                 column = g[f"metrics/{k}"][()]
                 done_rows = column[rows_done]
                 unit, desc = METRIC_INFO[k]
-                put(g, f"stats/{k}", batch_statistics(done_rows), channels.unit(unit), f"statistics of: {desc}",
-                    dims=("statistic", *metric_dims(k)), statistics=list(STATISTICS),
+                put(g, f"stats/{k}", batch_statistics(done_rows), channels.dataset_units(unit),
+                    f"statistics of: {desc}", dims=("statistic", *metric_dims(k)), statistics=list(STATISTICS),
                     n_finite=np.isfinite(done_rows).sum(0))  # the samples each statistic is over  # fmt: skip
                 # the global sample index (rows not in this file are NaN, never the worst)
                 put(g, f"worst/{k}", worst_index(column), dims=metric_dims(k),

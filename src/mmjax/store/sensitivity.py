@@ -62,7 +62,7 @@ def write_sensitivity_file(path, cfg, prov, channels: ChannelInfo, *, source: st
                 dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
             for k, v in metrics.items():
                 unit, desc = METRIC_INFO[k]
-                put(f, f"design/metrics/{k}", v, channels.unit(unit), desc, dims=("point", *metric_dims(k)))
+                put(f, f"design/metrics/{k}", v, channels.dataset_units(unit), desc, dims=("point", *metric_dims(k)))
         if sobol:
             dimension_scale(f, "target", _names(sobol), "metric of the Sobol indices")
             for k in ("S1", "S1_conf", "ST", "ST_conf"):

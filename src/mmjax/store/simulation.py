@@ -41,10 +41,11 @@ def write_simulation(path, cfg: Config, prov: dict, channels: ChannelInfo, runs:
                     continue
                 unit, desc = TRAJECTORY_INFO.get(name, ("", name))
                 arr = np.asarray(arr)
-                put(f, f"{variant}/{name}", arr, channels.unit(unit), desc, dims=trajectory_dims(name, arr.ndim))
+                units = channels.dataset_units(unit)
+                put(f, f"{variant}/{name}", arr, units, desc, dims=trajectory_dims(name, arr.ndim))
             for name, val in metrics.items():
                 unit, desc = METRIC_INFO[name]
-                put(f, f"{variant}/metrics/{name}", val, channels.unit(unit), desc, dims=metric_dims(name))
+                put(f, f"{variant}/metrics/{name}", val, channels.dataset_units(unit), desc, dims=metric_dims(name))
         f.attrs["end_time"] = now()
     return Path(path)
 

@@ -150,10 +150,10 @@ def write_sweep_file(
         put_points("stability_margin", grid(tables.margin), description="min over channels of the law's "
                    "stability margin (positive: the condition holds)")  # fmt: skip
         for g, arr in tables.gains.items():
-            unit = channels.unit(tables.units.get(g, ""))
+            unit = channels.dataset_units(tables.units.get(g, ""))
             put_points(f"gains/{g}", grid(arr), ["channel"][: arr.ndim - 1], unit, f"parameter {g} of each point")
         for g, arr in tables.config_gains.items():
-            put(f, f"config_gains/{g}", arr, channels.unit(tables.units.get(g, "")),
+            put(f, f"config_gains/{g}", arr, channels.dataset_units(tables.units.get(g, "")),
                 f"parameter {g} of the config (derived defaults resolved)",
                 dims=("channel",)[: np.ndim(arr)])  # fmt: skip
         for s, arr in tables.scales.items():
@@ -164,7 +164,7 @@ def write_sweep_file(
                 (unit, desc), trailing = draw_info(name), draw_dims(name, arr.ndim - 2)
             else:
                 (unit, desc), trailing = METRIC_INFO[name], metric_dims(name)
-            put_points(key, grid(arr), ["sample", *trailing], units=channels.unit(unit), description=desc)
+            put_points(key, grid(arr), ["sample", *trailing], units=channels.dataset_units(unit), description=desc)
         for v in variants:
             g = f[v]
             g.attrs["label"] = variant_label(v)
@@ -172,7 +172,7 @@ def write_sweep_file(
             stats, worst = point_statistics(metrics, rows_done)
             for k, st in stats.items():
                 unit, desc = METRIC_INFO[k]
-                put_points(f"{v}/stats/{k}", grid(st), ["statistic", *metric_dims(k)], channels.unit(unit),
+                put_points(f"{v}/stats/{k}", grid(st), ["statistic", *metric_dims(k)], channels.dataset_units(unit),
                            f"statistics of: {desc}", statistics=list(STATISTICS))  # fmt: skip
                 put_points(f"{v}/worst/{k}", grid(worst[k]), metric_dims(k),
                            description=f"sample index of the largest {k}")  # fmt: skip

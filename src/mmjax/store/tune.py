@@ -85,7 +85,7 @@ def write_tune_file(path, cfg, prov, channels: ChannelInfo, attrs: dict, history
         for k in HISTORY_KEYS:
             put(f, f"history/{k}", getattr(h, k), description=HISTORY_INFO[k], dims=("step",))
         for p in params:
-            g, unit, dims = p.name, channels.unit(p.unit), ("channel",) if p.per_channel else ()
+            g, unit, dims = p.name, channels.dataset_units(p.unit), ("channel",) if p.per_channel else ()
             put(f, f"history/gains/{g}", h.gains[g], unit, f"{g} after each step: {p.doc}", dims=("step", *dims))
             for run, gs in (("default", gains0), ("tuned", gains)):
                 put(f, f"gains/{run}/{g}", np.asarray(gs[g]), unit, f"{run} {g}: {p.doc}", dims=dims)
@@ -94,10 +94,10 @@ def write_tune_file(path, cfg, prov, channels: ChannelInfo, attrs: dict, history
         for run, metrics in validation.items():
             for name, x in metrics.items():
                 unit, desc = METRIC_INFO[name]
-                put(f, f"validation/{run}/metrics/{name}", x, channels.unit(unit), desc,
+                put(f, f"validation/{run}/metrics/{name}", x, channels.dataset_units(unit), desc,
                     dims=("val_samples", *metric_dims(name)))  # fmt: skip
                 if name not in NOT_SUMMARIZED:
-                    put(f, f"validation/{run}/stats/{name}", batch_statistics(x), channels.unit(unit),
+                    put(f, f"validation/{run}/stats/{name}", batch_statistics(x), channels.dataset_units(unit),
                         f"statistics of: {desc}", dims=("statistic", *metric_dims(name)),
                         statistics=list(STATISTICS))  # fmt: skip
     return Path(path)

@@ -69,7 +69,7 @@ def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, s
                                 evaluated=int(worst["evaluated"]))  # fmt: skip
         for k, v in worst["metrics"].items():
             unit, desc = METRIC_INFO[k]
-            put(f, f"worst/metrics/{k}", v, channels.unit(unit), desc, dims=metric_dims(k))
+            put(f, f"worst/metrics/{k}", v, channels.dataset_units(unit), desc, dims=metric_dims(k))
         for k, v in starts.items():
             put(f, f"starts/{k}", v, dims=("start", "parameter")[: np.ndim(v)])
         for k, v in history.items():
@@ -95,7 +95,7 @@ def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, s
             if k == "t":
                 continue
             unit, desc = TRAJECTORY_INFO.get(k, ("", k))
-            put(f, f"replay/{k}", v, channels.unit(unit), desc, dims=trajectory_dims(k, np.ndim(v)))
+            put(f, f"replay/{k}", v, channels.dataset_units(unit), desc, dims=trajectory_dims(k, np.ndim(v)))
     return Path(path)
 
 

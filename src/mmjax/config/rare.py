@@ -1,0 +1,91 @@
+"""Validation of the ``[rare]`` section (`mmjax.jobs.rare`): rare failure probabilities of ``mc.failure``.
+
+``method``: ``"subset"`` (subset simulation, Au & Beck 2001, with adaptive conditional sampling,
+Papaioannou et al. 2015), ``"importance"`` (importance sampling with a Gaussian fitted by multi-level
+cross-entropy) or ``"both"``. The estimators work in standard normal space z ∈ R^d, one coordinate per
+box coordinate (`mmjax.engine.box.UncertaintyBox`), mapped to the inputs through each one's own marginal
+(`mmjax.search.rare_event.normal_map`), so they estimate P(``mc.failure``) of the same distribution a
+Monte Carlo run draws from. Sensor noise drawn per sample (``uncertainty.q_noise`` ...) is no box
+coordinate: `check_rare_inputs` refuses it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mmjax.config.schema import BOOL, INT_POS, POS, STR, ConfigError, check_value
+
+RARE_METHODS = ("both", "subset", "importance")
+RARE_STARTS = ("auto", "origin", "subset")  # where the cross-entropy iterations start (see RARE_SCHEMA)
+AUTO_CHUNK = '"auto" or a positive integer'  # a [rare] kind: rare.chunk_size
+SENSOR_NOISE_KEYS = ("q_noise", "qd_noise", "q_markov", "qd_markov")
+
+# key -> (kind, default, choices)
+RARE_SCHEMA: dict[str, tuple] = {
+    "method": (STR, "both", RARE_METHODS),
+    "samples_per_level": (INT_POS, 1000, None),  # N of subset simulation, every level
+    "p0": (POS, 0.1, None),  # the conditional probability of each intermediate level
+    "max_levels": (INT_POS, 12, None),
+    "target_acceptance": (POS, 0.44, None),  # of the adaptive conditional sampling
+    "ce_samples": (INT_POS, 1000, None),  # samples of each cross-entropy iteration
+    "ce_rho": (POS, 0.1, None),  # elite fraction of each cross-entropy iteration
+    "ce_iterations": (INT_POS, 12, None),  # at most
+    "ce_std": (BOOL, False, None),  # also fit each coordinate's std (default: the mean only, std 1)
+    "final_samples": (INT_POS, 10000, None),  # of the final importance-sampling estimate
+    "start": (STR, "auto", RARE_STARTS),  # auto: subset's most probable failure sample with method = both
+    "confidence": (POS, 0.95, None),
+    "seed": ("int0", 0, None),  # added to run.seed
+    "chunk_size": (AUTO_CHUNK, "auto", None),  # rows per device and call; auto: one Markov step per call
+}
+
+
+def check_rare(raw, cfg, model, laws=None) -> dict:
+    """Validate ``[rare]``; returns the resolved section, the defaults when absent."""
+    raw = {} if raw is None else raw
+    if not isinstance(raw, dict):
+        raise ConfigError(f"rare: expected a table, got {raw!r}")
+    for k in raw:
+        if k not in RARE_SCHEMA:
+            raise ConfigError(f"rare.{k}: unknown key; allowed: {sorted(RARE_SCHEMA)}")
+    out: dict[str, Any] = {}
+    for k, (kind, default, choices) in RARE_SCHEMA.items():
+        v, key = raw.get(k, default), f"rare.{k}"
+        if kind == "int0":
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ConfigError(f"{key}: expected a non-negative integer, got {v!r}")
+            out[k] = v
+        elif kind == AUTO_CHUNK:
+            if v != "auto" and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+                raise ConfigError(f"{key}: expected {AUTO_CHUNK}, got {v!r}")
+            out[k] = v
+        else:
+            out[k] = check_value(key, v, kind, choices, None)
+    n, p0 = out["samples_per_level"], out["p0"]
+    if not 0 < p0 <= 0.5:
+        raise ConfigError(f"rare.p0: must be in (0, 0.5], got {p0}")
+    chains = round(n * p0)
+    if abs(n * p0 - chains) > 1e-9 or chains < 2 or n % chains:
+        raise ConfigError(f"rare.samples_per_level: {n} x rare.p0 = {n * p0:g} must be a whole number of chains "
+                          f"(at least 2) that divides {n}")  # fmt: skip
+    if not 0 < out["target_acceptance"] < 1:
+        raise ConfigError(f"rare.target_acceptance: must be in (0, 1), got {out['target_acceptance']}")
+    if not 0 < out["ce_rho"] <= 0.5 or out["ce_samples"] * out["ce_rho"] < 2:
+        raise ConfigError(f"rare.ce_rho: must be in (0, 0.5] with at least 2 elites of rare.ce_samples, got "
+                          f"{out['ce_rho']}")  # fmt: skip
+    if not 0 < out["confidence"] < 1:
+        raise ConfigError(f"rare.confidence: must be in (0, 1), got {out['confidence']}")
+    if out["start"] == "subset" and out["method"] != "both":
+        raise ConfigError(f"rare.start: 'subset' starts the cross-entropy iterations from subset simulation's "
+                          f"failures, which needs rare.method = 'both', not {out['method']!r}")  # fmt: skip
+    return out
+
+
+def check_rare_inputs(cfg) -> None:
+    """Refuse, in one line naming the key, what the normal-space map of `mmjax.jobs.rare` cannot represent:
+    sensor noise drawn per sample from a key (it is no box coordinate). `cfg`: a resolved `Config`."""
+    unc = cfg.uncertainty
+    for k in SENSOR_NOISE_KEYS:
+        if k in unc and any(float(x) != 0 for x in (unc[k] if isinstance(unc[k], (list, tuple)) else [unc[k]])):
+            raise ConfigError(f"uncertainty.{k}: rare estimates P(failure) over the box coordinates of "
+                              "[uncertainty] (parameters, payload, friction, offsets, disturbances, delays, biases); "
+                              "sensor noise drawn per sample is not one: set it to 0 for mmjax rare")  # fmt: skip

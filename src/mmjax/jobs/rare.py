@@ -1,0 +1,163 @@
+"""The rare-event job: P(``mc.failure``) far below what plain Monte Carlo resolves, by subset simulation and
+by cross-entropy importance sampling (`mmjax.search.rare_event`), in standard normal space over the box.
+
+Every subset-simulation level, every cross-entropy iteration and the final importance sample is one journal
+entry of ``rare.chunks/`` when done (its random numbers keyed by (seed, method, level)), so a killed run
+resumes after its last finished level and writes the same ``rare.h5`` as an uninterrupted one; the file
+is written atomically at the end (`mmjax.store.rare`). Every level runs through one compiled program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mmjax.config.rare import check_rare_inputs
+from mmjax.config.schema import ConfigError
+from mmjax.domain.catalog import ChannelInfo
+from mmjax.engine.box import UncertaintyBox
+from mmjax.engine.journal import ChunkJournal
+from mmjax.engine.output import output_folder, run_folder
+from mmjax.engine.spec import RunSpec
+from mmjax.runtime import provenance
+from mmjax.search.rare_event import (
+    FINAL_LEVEL,
+    cross_entropy,
+    importance_estimate,
+    most_probable_failure,
+    plain_mc_samples,
+    rollout_limit_state,
+    subset_simulation,
+)
+from mmjax.store.rare import write_rare_file
+
+log = logging.getLogger("mmjax")
+CE_PHASE = 1000  # journal entries: subset level j -> j, cross-entropy iteration t -> CE_PHASE + t
+FINAL_PHASE = 2 * CE_PHASE - 1  # the final importance sample
+
+
+@dataclasses.dataclass
+class RareRun:
+    """What the rare-event job did: the results file, the seconds of each method, the rollouts."""
+
+    path: Path
+    seconds: dict
+
+
+def chunk_rows(section, devices: int) -> int:
+    """Rows per device and call: ``rare.chunk_size``, or (``auto``) one Markov step of every chain per call."""
+    if section.chunk_size != "auto":
+        return int(section.chunk_size)
+    return max(-(-round(section.samples_per_level * section.p0) // devices), 1)
+
+
+def run_rare(spec: RunSpec, out_dir=None, progress: bool | None = None, overwrite: bool = False) -> RareRun:
+    """The ``rare`` job (see the module) -> ``rare.h5``."""
+    section = spec.config.rare
+    check_rare_inputs(spec.config)  # refused before compiling
+    box = UncertaintyBox.of(spec)
+    if box.d == 0:
+        raise ConfigError(
+            "uncertainty: the box is a point (nothing is drawn); give [uncertainty] ranges for mmjax rare"
+        )
+    with run_folder(output_folder(spec, out_dir), "rare.h5", spec.config.json, overwrite) as out:
+        return _rare(spec, section, box, out, overwrite)
+
+
+def _journaled(journal: ChunkJournal, offset: int):
+    """The `phase` of the estimators: entry offset + c from the journal, or computed now and journaled."""
+
+    def phase(c, name, compute):
+        entry = offset + (FINAL_PHASE - offset if c == FINAL_LEVEL else c)
+        if entry in journal.done():
+            log.info(f"rare: {name} already done (journal)")
+            return journal.read(entry)
+        arrays = {k: np.asarray(v) for k, v in compute().items()}
+        journal.write(entry, arrays)
+        log.info(f"rare: {name} done ({int(arrays['rollouts'])} rollouts)")
+        return arrays
+
+    return phase
+
+
+def _unique_failures(z, y, fail, zmap, log_w=None) -> dict:
+    """The distinct failure samples (a Markov chain repeats a state it does not leave) in the order found."""
+    z, y, fail = np.asarray(z).reshape(-1, np.shape(z)[-1]), np.asarray(y).reshape(-1), np.asarray(fail).reshape(-1)
+    idx = np.flatnonzero(fail.astype(bool))
+    _, first = np.unique(z[idx], axis=0, return_index=True)
+    idx = idx[np.sort(first)]
+    out = {"fail_z": z[idx], "fail_x": zmap(z[idx]) if len(idx) else np.zeros((0, z.shape[1])), "fail_y": y[idx]}
+    if log_w is not None:
+        out["fail_log_w"] = np.asarray(log_w).reshape(-1)[idx]
+    return out
+
+
+def _rare(spec: RunSpec, section, box: UncertaintyBox, out: Path, overwrite: bool) -> RareRun:
+    cfg = spec.config
+    journal = ChunkJournal(out / "rare.chunks", cfg.json, {"phases": "rare"}, overwrite)
+    g, zmap = rollout_limit_state(spec, box, chunk_rows(section, jax.local_device_count()))
+    seed = spec.seed + section.seed
+    seconds, subset, importance = {}, None, None
+    if section.method in ("both", "subset"):
+        r = subset_simulation(g, section.samples_per_level, section.p0, section.max_levels, seed,
+                              section.target_acceptance, section.confidence, _journaled(journal, 0))  # fmt: skip
+        levels = r["levels"]
+        z = np.stack([lev["z"] for lev in levels])
+        L, N, d = z.shape
+        subset = {**{k: r[k] for k in ("estimate", "cov", "ci_low", "ci_high", "rollouts", "converged")},
+                  "plain_mc_samples": plain_mc_samples(r["estimate"], r["cov"]),
+                  "samples_per_level": section.samples_per_level, "p0": section.p0, "z": z,
+                  "x": zmap(z.reshape(-1, d)).reshape(L, N, d),
+                  **{k: np.stack([np.asarray(lev[k]) for lev in levels]) for k in ("y", "fail", "chain")},
+                  **{k: np.array([float(lev[k]) for lev in levels]) for k in ("threshold", "p", "gamma", "delta")},
+                  "acceptance": np.array([np.mean(lev["accept"]) if len(lev["accept"]) else np.nan for lev in levels]),
+                  "lam": np.array([lev["lam"][-1] if len(lev["lam"]) else np.nan for lev in levels]),
+                  **_unique_failures(z, np.stack([lev["y"] for lev in levels]),
+                                     np.stack([lev["fail"] for lev in levels]), zmap)}  # fmt: skip
+        seconds["subset"] = g.seconds
+        log.info(f"rare {spec.name}: subset simulation P = {r['estimate']:.4g} (CoV {r['cov']:.3f}, "
+                 f"[{r['ci_low']:.3g}, {r['ci_high']:.3g}]) in {L} levels, {r['rollouts']} rollouts")  # fmt: skip
+        if not r["converged"]:
+            log.warning(f"rare {spec.name}: subset simulation did not reach the failure domain in rare.max_levels = "
+                        f"{section.max_levels} levels; the estimate counts the failures of its last level")  # fmt: skip
+    if section.method in ("both", "importance"):
+        t0, n0 = g.seconds, g.rollouts
+        mu0, start = None, "origin"
+        if section.start in ("auto", "subset") and subset is not None:
+            mu0 = most_probable_failure(r["levels"])
+            start = "subset" if mu0 is not None else "origin"
+        phase = _journaled(journal, CE_PHASE)
+        ce = cross_entropy(g, box.d, section.ce_samples, section.ce_rho, section.ce_iterations, seed, mu0,
+                           section.ce_std, phase)  # fmt: skip
+        fin = importance_estimate(g, ce["mu"], ce["s"], section.final_samples, seed, section.confidence, phase)
+        its = ce["iterations"]
+        rollouts = int(sum(int(it["rollouts"]) for it in its) + int(fin["rollouts"]))
+        importance = {**{k: fin[k] for k in ("estimate", "cov", "ci_low", "ci_high", "ess")},
+                      "rollouts": rollouts, "converged": ce["converged"], "start": start,
+                      "plain_mc_samples": plain_mc_samples(fin["estimate"], fin["cov"]),
+                      "level": np.array([float(it["level"]) for it in its]),
+                      "elites": np.array([int(it["elites"]) for it in its]),
+                      "mu": np.stack([it["mu"] for it in its]), "s": np.stack([it["s"] for it in its]),
+                      "ce_z": np.stack([it["z"] for it in its]), "ce_y": np.stack([it["y"] for it in its]),
+                      "ce_fail": np.stack([it["fail"] for it in its]), "final_mu": ce["mu"], "final_s": ce["s"],
+                      "z": fin["z"], "x": zmap(fin["z"]), "y": fin["y"], "fail": fin["fail"], "log_w": fin["log_w"],
+                      **_unique_failures(fin["z"], fin["y"], fin["fail"], zmap, fin["log_w"])}  # fmt: skip
+        seconds["importance"] = g.seconds - t0
+        log.info(f"rare {spec.name}: importance sampling P = {fin['estimate']:.4g} (CoV {fin['cov']:.3f}, "
+                 f"[{fin['ci_low']:.3g}, {fin['ci_high']:.3g}]) after {len(its)} cross-entropy iterations, "
+                 f"{g.rollouts - n0} rollouts")  # fmt: skip
+        if not ce["converged"]:
+            log.warning(f"rare {spec.name}: the cross-entropy iterations did not reach the failure domain in "
+                        f"rare.ce_iterations = {section.ce_iterations}; the estimate uses the last")  # fmt: skip
+    names = {"names": box.names, "lo": box.lo, "hi": box.hi, "nominal": box.nominal, "marginal": zmap.kinds}
+    path = write_rare_file(out / "rare.h5", cfg, provenance(spec.seed), ChannelInfo.of(spec.model), names,
+                           subset=subset, importance=importance, seconds=seconds,
+                           confidence=section.confidence)  # fmt: skip
+    return RareRun(path, seconds)
+
+
+__all__ = ["RareRun", "chunk_rows", "run_rare"]
