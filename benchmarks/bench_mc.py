@@ -5,9 +5,10 @@ dt = 1 ms. For each batch size and dtype: sample-steps per second (compile
 time apart), compile time, peak memory of the compiled program (XLA's
 memory analysis: arguments + outputs + temporaries), and, in the same run,
 the NumPy baseline of `numpy_baseline.py` on the same samples, with the
-ratio. mmjax runs N samples as the engine does, one chunk per device
-(BENCH_CHUNK samples, default 256) in the runner's calls (`ChunkLayout.pieces`
-of 128 rows per device from 1,000 steps on; the compiled program and its
+ratio. ``--loop sampled`` or ``as-built`` times mmjax's sampled loop instead, ideal or as built
+(`mmjax.core.implementation`; no NumPy rows: the baseline is the continuous loop).
+mmjax runs N samples as the engine does, one chunk per device (BENCH_CHUNK samples, default 256)
+in the runner's calls (`ChunkLayout.pieces` of 128 rows per device from 1,000 steps on; the compiled program and its
 memory depend on the call, not on N or the number of steps); NumPy runs all N at
 once, its fastest way.
 Each configuration runs in its own process so peak RSS is its own.
@@ -23,6 +24,7 @@ load hits every row alike); the load average is printed.
     python benchmarks/bench_mc.py                    # the issue's sizes (slow: minutes)
     python benchmarks/bench_mc.py --steps 2000 --samples 1024 4096
     python benchmarks/bench_mc.py --devices 2        # one XLA CPU device per core
+    python benchmarks/bench_mc.py --steps 2000 --samples 4096 --loop as-built --no-numpy
     git worktree add /tmp/mmjax-main main
     python benchmarks/bench_mc.py --samples 16384 --steps 2000 --rounds 2 --variant before=/tmp/mmjax-main/src
 """
@@ -43,12 +45,23 @@ PARAMS = ("m0", "m1", "m2", "J1", "J2")
 
 
 CHUNK = int(os.environ.get("BENCH_CHUNK", "256"))  # the engine's chunk: samples per device per call
+# the loop (--loop): the paper's continuous one; sampled at Ts = 2 ms, ideal; or sampled as built
+# (sweeps/mc_paper_as_built.toml: encoder 2π/4096, filtered difference, a one-period measurement delay,
+# 50 Hz actuators)
+LOOPS = {
+    "continuous": {},
+    "sampled": {"mode": "sampled", "control_period": 2},
+    "as-built": {"mode": "sampled", "control_period": 2, "encoder_resolution": 0.0015339807878856412,
+                 "velocity": "filter", "velocity_cutoff": 200.0, "measurement_delay": 1,
+                 "actuator_bandwidth": 314.1592653589793},
+}  # fmt: skip
+LOOP = os.environ.get("BENCH_LOOP", "continuous")
 
 
 def config(samples: int, steps: int, dtype: str, model: str = "cart2link", chunk: int | None = None):
     raw = {
         "model": {"name": model},
-        "simulation": {"horizon": steps * 1e-3, "transient": steps * 0.5e-3, "dtype": dtype},
+        "simulation": {"horizon": steps * 1e-3, "transient": steps * 0.5e-3, "dtype": dtype, **LOOPS[LOOP]},
         "mc": {"samples": samples, "chunk_size": min(chunk or samples, samples), "observers": ["ndo"]},
         "uncertainty": {"params": {k: {"dist": "uniform", "rel": 0.2} for k in PARAMS}},
         "output": {"record_every": 1},
@@ -103,7 +116,7 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
     first = np.unique(np.concatenate(calls), return_index=True)[1]  # each sample's row in the calls' order
     metrics, draws = jax.tree.map(lambda *x: np.concatenate(x)[first], *parts)
     out = {
-        "impl": f"mmjax {dtype}",
+        "impl": f"mmjax {dtype}" + ("" if LOOP == "continuous" else f" {LOOP}"),
         "samples": samples,
         "chunk": layout.chunk_size,
         "steps": steps,
@@ -114,7 +127,7 @@ def measure_jax(samples: int, steps: int, dtype: str, model: str) -> dict:
         "rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "devices": jax.local_device_count(),
     }
-    if model == "cart2link":
+    if model == "cart2link" and LOOP == "continuous":
         np.save(HERE / f".rms_{samples}_{dtype}.npy", np.asarray(metrics["rms_z1"]))
         np.save(HERE / f".draws_{samples}.npy", np.stack([np.asarray(draws[f"param_{k}"]) for k in PARAMS], 1))
     return out
@@ -224,6 +237,10 @@ def main():
         help="also run mmjax imported from SRC (a src folder), labelled NAME",
     )
     ap.add_argument("--rounds", type=int, default=1, help="interleaved repetitions; each row keeps its best")
+    ap.add_argument("--loop", choices=list(LOOPS), default="continuous",
+                    help="the mmjax rows' loop: continuous (the paper's, beside NumPy), sampled (Ts = 2 ms, "
+                         "ideal) or as-built (sampled, with an encoder, a delay and actuator lag); no NumPy rows "
+                         "for a sampled loop")  # fmt: skip
     ap.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -235,6 +252,8 @@ def main():
         print(json.dumps(res))
         return
     variants = [("", None)] + [tuple(v.split("=", 1)) for v in args.variant]
+    os.environ["BENCH_LOOP"] = args.loop  # the children's loop
+    args.no_numpy = args.no_numpy or args.loop != "continuous"  # the NumPy baseline is the continuous loop
     load0 = os.getloadavg()
     best: dict = {}
 
