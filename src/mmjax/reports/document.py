@@ -158,8 +158,8 @@ def implementation_text(cfg: Config) -> str:
     if sim.velocity != "measured":
         parts.append(f"q̇ {sim.velocity}" + (f" ({sim.velocity_cutoff:g} rad/s)" if sim.velocity == "filter" else ""))
     for key in ("measurement_delay", "input_delay"):
-        if getattr(sim, key):
-            parts.append(f"{key.replace('_', ' ')} {getattr(sim, key)} periods")
+        if k := getattr(sim, key):
+            parts.append(f"{key.replace('_', ' ')} {k} period{'s' if k > 1 else ''}")
     if not all(np.isinf(sim.actuator_bandwidth)):
         parts.append(f"actuator bandwidth {_vec(sim.actuator_bandwidth)} rad/s")
     for key in ("q_bias", "qd_bias"):
