@@ -63,15 +63,3 @@ def random_states(key, n, count, scale=1.5):
         jax.random.uniform(kq, (count, n), minval=-scale, maxval=scale, dtype=jnp.float64),
         jax.random.uniform(kv, (count, n), minval=-scale, maxval=scale, dtype=jnp.float64),
     )
-
-
-# The slowest files first (about 1–2 minutes each on 2 cores): `--dist loadfile` hands the files to the
-# workers in collection order, so a slow file collected last would run alone at the end of the suite.
-SLOW_FILES = ("test_notebooks.py", "test_readme.py", "test_worst.py", "test_reliability.py", "test_mc.py",
-              "test_user_laws.py", "test_compound_specs.py", "test_rare.py", "test_dependent_inputs.py",
-              "test_wheel.py")  # fmt: skip
-
-
-def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(SLOW_FILES)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
