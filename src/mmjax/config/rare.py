@@ -11,13 +11,10 @@ coordinate: `check_rare_inputs` refuses it.
 
 from __future__ import annotations
 
-from typing import Any
-
-from mmjax.config.schema import BOOL, INT_POS, POS, STR, ConfigError, check_value
+from mmjax.config.schema import AUTO_INT_POS, BOOL, INT_NONNEG, INT_POS, POS, STR, ConfigError, check_table
 
 RARE_METHODS = ("both", "subset", "importance")
 RARE_STARTS = ("auto", "origin", "subset")  # where the cross-entropy iterations start (see RARE_SCHEMA)
-AUTO_CHUNK = '"auto" or a positive integer'  # a [rare] kind: rare.chunk_size
 SENSOR_NOISE_KEYS = ("q_noise", "qd_noise", "q_markov", "qd_markov")
 
 # key -> (kind, default, choices)
@@ -34,32 +31,14 @@ RARE_SCHEMA: dict[str, tuple] = {
     "final_samples": (INT_POS, 10000, None),  # of the final importance-sampling estimate
     "start": (STR, "auto", RARE_STARTS),  # auto: subset's most probable failure sample with method = both
     "confidence": (POS, 0.95, None),
-    "seed": ("int0", 0, None),  # added to run.seed
-    "chunk_size": (AUTO_CHUNK, "auto", None),  # rows per device and call; auto: one Markov step per call
+    "seed": (INT_NONNEG, 0, None),  # added to run.seed
+    "chunk_size": (AUTO_INT_POS, "auto", None),  # rows per device and call; auto: one Markov step per call
 }
 
 
 def check_rare(raw, cfg, model, laws=None) -> dict:
     """Validate ``[rare]``; returns the resolved section, the defaults when absent."""
-    raw = {} if raw is None else raw
-    if not isinstance(raw, dict):
-        raise ConfigError(f"rare: expected a table, got {raw!r}")
-    for k in raw:
-        if k not in RARE_SCHEMA:
-            raise ConfigError(f"rare.{k}: unknown key; allowed: {sorted(RARE_SCHEMA)}")
-    out: dict[str, Any] = {}
-    for k, (kind, default, choices) in RARE_SCHEMA.items():
-        v, key = raw.get(k, default), f"rare.{k}"
-        if kind == "int0":
-            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-                raise ConfigError(f"{key}: expected a non-negative integer, got {v!r}")
-            out[k] = v
-        elif kind == AUTO_CHUNK:
-            if v != "auto" and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
-                raise ConfigError(f"{key}: expected {AUTO_CHUNK}, got {v!r}")
-            out[k] = v
-        else:
-            out[k] = check_value(key, v, kind, choices, None)
+    out = check_table("rare", raw, RARE_SCHEMA)
     n, p0 = out["samples_per_level"], out["p0"]
     if not 0 < p0 <= 0.5:
         raise ConfigError(f"rare.p0: must be in (0, 0.5], got {p0}")

@@ -28,6 +28,7 @@ FLOAT, POS, NONNEG, INT_POS, STR, BOOL, VEC, VEC_POS, VEC_NONNEG, VEC_POS_INF, D
     "positive float (inf for none) or list of n of them", "table",
 )  # fmt: skip
 INT_NONNEG = "non-negative integer"
+AUTO_INT_NONNEG, AUTO_INT_POS = '"auto" or a non-negative integer', '"auto" or a positive integer'
 STRLIST = "list of strings"
 LIST = "list of tables"
 SEGMENT = '"auto" or a non-negative integer (steps per checkpoint)'
@@ -192,9 +193,14 @@ def check_value(key: str, v, kind: str, choices, n: int | None):
         if not isinstance(v, bool):
             fail(key, f"expected true or false, got {v!r}")
         return v
-    if kind == INT_NONNEG:
+    if kind in (INT_NONNEG, "int0"):  # "int0": how the [worst] and [tune] schemas spell it
         if not isinstance(v, int) or isinstance(v, bool) or v < 0:
             fail(key, f"expected a non-negative integer, got {v!r}")
+        return v
+    if kind in (AUTO_INT_NONNEG, AUTO_INT_POS):
+        least = 0 if kind == AUTO_INT_NONNEG else 1
+        if v != "auto" and (not isinstance(v, int) or isinstance(v, bool) or v < least):
+            fail(key, f"expected {kind}, got {v!r}")
         return v
     if kind == INT_POS:
         if not isinstance(v, int) or isinstance(v, bool) or v < (0 if key.endswith("seed") else 1):
@@ -218,6 +224,22 @@ def check_value(key: str, v, kind: str, choices, n: int | None):
         return [check_scalar(f"{key}[{i}]", x, kind) for i, x in enumerate(v)]
     x = check_scalar(key, v, kind)
     return [x] * n if n is not None else x
+
+
+def check_table(name: str, raw, schema: Mapping[str, tuple]) -> dict:
+    """A section of fixed keys (``[worst]``, ``[sensitivity]``, ``[rare]``) checked against `schema`
+    (key -> (kind, default, choices)), defaults filled in; a None default stays None (resolved later)."""
+    raw = {} if raw is None else raw
+    if not isinstance(raw, Mapping):
+        fail(name, f"expected a table, got {raw!r}")
+    for k in raw:
+        if k not in schema:
+            fail(f"{name}.{k}", f"unknown key; allowed: {sorted(schema)}")
+    out = {}
+    for k, (kind, default, choices) in schema.items():
+        v = raw.get(k, default)
+        out[k] = None if v is None else check_value(f"{name}.{k}", v, kind, choices, None)
+    return out
 
 
 def step_count(duration: float, dt: float, key: str) -> int:

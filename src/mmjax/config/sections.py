@@ -19,11 +19,11 @@ from typing import Any  # noqa: F401  (the generated sections' field annotations
 
 from mmjax.config import schema as kinds
 from mmjax.config.loading import config_hash, from_json, to_json
-from mmjax.config.rare import AUTO_CHUNK, RARE_SCHEMA
+from mmjax.config.rare import RARE_SCHEMA
 from mmjax.config.schema import SCHEMA
 from mmjax.config.sweep import SWEEP_KEYS
 from mmjax.config.tune import TUNE_SCHEMA
-from mmjax.config.worst import AUTO_INT0, SENSITIVITY_SCHEMA, WORST_SCHEMA
+from mmjax.config.worst import SENSITIVITY_SCHEMA, WORST_SCHEMA
 from mmjax.domain.choices import variant_label
 
 
@@ -76,7 +76,7 @@ def thaw(v):
 # a schema kind (`mmjax.config.schema`; [tune] spells some its own way) -> the field's type
 _TYPES = {
     **dict.fromkeys((kinds.FLOAT, kinds.POS, kinds.NONNEG, "pos", "nonneg"), "float"),
-    **dict.fromkeys((kinds.INT_POS, "int", "int0"), "int"),
+    **dict.fromkeys((kinds.INT_POS, kinds.INT_NONNEG, "int", "int0"), "int"),
     **dict.fromkeys((kinds.STR, "str"), "str"),
     **dict.fromkeys((kinds.BOOL, "bool"), "bool"),
     **dict.fromkeys(
@@ -86,9 +86,7 @@ _TYPES = {
     **dict.fromkeys((kinds.STRLIST, "list"), "tuple[str, ...]"),
     kinds.LIST: "tuple",
     kinds.DICT: "Table",
-    kinds.SEGMENT: "int | str",
-    AUTO_INT0: "int | str",
-    AUTO_CHUNK: "int | str",
+    **dict.fromkeys((kinds.SEGMENT, kinds.AUTO_INT_NONNEG, kinds.AUTO_INT_POS), "int | str"),
 }
 
 

@@ -13,10 +13,11 @@ gradient ascent follows the branch that decides the spec
 from __future__ import annotations
 
 import re
-from typing import Any
 
 from mmjax.config.schema import (
+    AUTO_INT_NONNEG,
     BOOL,
+    INT_NONNEG,
     INT_POS,
     NONNEG,
     POS,
@@ -24,7 +25,7 @@ from mmjax.config.schema import (
     STR,
     STRLIST,
     ConfigError,
-    check_value,
+    check_table,
     step_count,
 )
 from mmjax.domain.catalog import PER_CHANNEL_METRICS, POSE_METRICS, SPEC_METRICS
@@ -32,7 +33,6 @@ from mmjax.domain.choices import Switching
 
 SEARCH_SWITCHING = ("auto", Switching.SAT.value, Switching.TANH.value)  # auto: sign -> tanh, else kept
 FAILURE_TARGET = "failure"
-AUTO_INT0 = '"auto" or a non-negative integer'  # a [worst] kind: worst.screen
 SCREEN_PER_COORDINATE, SCREEN_MAX = 16, 1024  # worst.screen = "auto": 16·d rounded up to a power of 2, at most 1024
 _TARGET_RE = re.compile(r"^\s*([A-Za-z_]\w*)\s*(?:\[\s*([A-Za-z_][\w.]*|\d+)\s*\])?\s*$")
 
@@ -40,12 +40,12 @@ _TARGET_RE = re.compile(r"^\s*([A-Za-z_]\w*)\s*(?:\[\s*([A-Za-z_][\w.]*|\d+)\s*\
 WORST_SCHEMA: dict[str, tuple] = {
     "metric": (STR, "rms_total_late", None),
     "starts": (INT_POS, 32, None),
-    "corner_starts": ("int0", 8, None),
-    "sobol_starts": ("int0", 8, None),
-    "screen": (AUTO_INT0, "auto", None),  # the screening design's size; the other starts: its best points
+    "corner_starts": (INT_NONNEG, 8, None),
+    "sobol_starts": (INT_NONNEG, 8, None),
+    "screen": (AUTO_INT_NONNEG, "auto", None),  # the screening design's size; the other starts: its best points
     "steps": (INT_POS, 40, None),
     "learning_rate": (POS, 0.05, None),
-    "polish_steps": ("int0", 20, None),
+    "polish_steps": (INT_NONNEG, 20, None),
     "steps_per_call": (INT_POS, 10, None),
     "polish_learning_rate": (POS, 0.01, None),
     "switching": (STR, "auto", SEARCH_SWITCHING),
@@ -61,7 +61,7 @@ SENSITIVITY_SCHEMA: dict[str, tuple] = {
     "metrics": (STRLIST, ["rms_total_late"], None),
     "resamples": (INT_POS, 100, None),
     "confidence": (POS, 0.95, None),
-    "gradient_samples": ("int0", 16, None),
+    "gradient_samples": (INT_NONNEG, 16, None),
     "gradient_metrics": (STRLIST, ["rms_total_late", "rms_tau"], None),
     "switching": (STR, "auto", SEARCH_SWITCHING),
 }
@@ -93,32 +93,6 @@ def parse_target(key: str, text: str, channels, failure: str | None = None) -> t
     return metric, names.index(ch)
 
 
-def _section(name: str, schema: dict, raw, model) -> dict:
-    raw = {} if raw is None else raw
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{name}: expected a table, got {raw!r}")
-    for k in raw:
-        if k not in schema:
-            raise ConfigError(f"{name}.{k}: unknown key; allowed: {sorted(schema)}")
-    out: dict[str, Any] = {}
-    for k, (kind, default, choices) in schema.items():
-        v = raw.get(k, default)
-        key = f"{name}.{k}"
-        if v is None:
-            out[k] = None
-        elif kind == "int0":
-            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-                raise ConfigError(f"{key}: expected a non-negative integer, got {v!r}")
-            out[k] = v
-        elif kind == AUTO_INT0:
-            if v != "auto" and (not isinstance(v, int) or isinstance(v, bool) or v < 0):
-                raise ConfigError(f"{key}: expected {AUTO_INT0}, got {v!r}")
-            out[k] = v
-        else:
-            out[k] = check_value(key, v, kind, choices, None)
-    return out
-
-
 def _window(name: str, out: dict, cfg: dict) -> None:
     sim = cfg["simulation"]
     horizon = out["horizon"] if out["horizon"] is not None else sim["horizon"]
@@ -147,7 +121,7 @@ def _check_target(key, text, cfg, model):
 
 def check_worst(raw, cfg, model, laws=None) -> dict:
     """Validate ``[worst]``; returns the resolved section, the defaults when absent."""
-    out = _section("worst", WORST_SCHEMA, raw, model)
+    out = check_table("worst", raw, WORST_SCHEMA)
     _check_target("worst.metric", out["metric"], cfg, model)
     if out["corner_starts"] + out["sobol_starts"] > out["starts"]:
         raise ConfigError(f"worst.corner_starts + worst.sobol_starts must be <= worst.starts = {out['starts']}")
@@ -162,7 +136,7 @@ def check_worst(raw, cfg, model, laws=None) -> dict:
 
 def check_sensitivity(raw, cfg, model, laws=None) -> dict:
     """Validate ``[sensitivity]``; returns the resolved section, the defaults when absent."""
-    out = _section("sensitivity", SENSITIVITY_SCHEMA, raw, model)
+    out = check_table("sensitivity", raw, SENSITIVITY_SCHEMA)
     n = out["base_samples"]
     if n & (n - 1):
         raise ConfigError(f"sensitivity.base_samples: must be a power of 2 (Sobol sequence), got {n}")

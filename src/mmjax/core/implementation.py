@@ -76,12 +76,6 @@ class Implementation:
         """No effect at all: exact, undelayed measurement and instantaneous actuators."""
         return self == IDEAL
 
-    @property
-    def sensors_ideal(self) -> bool:
-        """Measured q, q̇ are the true ones (no noise, bias, quantization, velocity estimate)."""
-        noisy = self.quantized or self.white_noise or self.bias or self.markov_noise
-        return not noisy and self.velocity == VelocityEstimate.MEASURED
-
 
 IDEAL = Implementation()
 
@@ -122,8 +116,8 @@ class ImplementationState(NamedTuple):
     commands: the last `input_delay_slots` commands, newest first; q_prev: the previous tick's
     measured position (velocity estimates); velocity: the low-pass state (``filter``);
     markov: the Gauss–Markov states (g_q, g_q̇); tau_act: the actuator outputs τ_a; tau_out: the
-    command leaving the controller, held over the period; tau_cmd: the law's last command (before the
-    input delay; the ideal loop keeps only `tau_out`, which equals it).
+    command leaving the controller, held over the period; tau_cmd: the law's last command, kept where an
+    input delay makes it differ from `tau_out`.
     """
 
     measurements: tuple = ()
@@ -190,7 +184,7 @@ def init_state(impl: Implementation, prm: ImplementationParams, q0: SVec, qd0: S
         markov=markov,
         tau_act=zeros if impl.actuator_lag else (),
         tau_out=zeros,
-        tau_cmd=() if impl.ideal else zeros,
+        tau_cmd=zeros if impl.input_delay_slots else (),
     )
 
 
@@ -240,7 +234,7 @@ def command(impl: Implementation, prm: ImplementationParams, state: Implementati
     """The state after the law commands `tau_cmd` at a tick: the (delayed) command leaving the controller
     is `tau_out` until the next tick (step 6)."""
     out, commands = delay_line(state.commands, tau_cmd, prm.input_delay)
-    return state._replace(commands=commands, tau_out=out)
+    return state._replace(commands=commands, tau_out=out, tau_cmd=tau_cmd if commands else ())
 
 
 def actuator_torques(impl: Implementation, prm: ImplementationParams, state: ImplementationState, dt: float):

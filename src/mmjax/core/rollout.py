@@ -249,13 +249,17 @@ def make_step(system: System, scenario: Scenario, params: dict):
     def pose_rate(q, qd, pose):
         return SVec.of(model.pose_rate(plant.params, q.array(), qd.array(), pose.array(dtype)))
 
+    def saturate(u):
+        """τ within the actuator limits ±tau_max, per channel."""
+        return cmap(lambda v, lim: clip(v, -lim, lim), u, plant.tau_max)
+
     def controller(q, qd, xi, xc, t, trig=None):
         """(τ applied, τ commanded, s, ẋc, d̂, nominal terms, reference) at measured q, q̇."""
         ref = reference(t)
         terms = componentwise(nominal_terms(model, scenario.nominal, q.array(), qd.array(), trig))
         d_hat = obs.estimate(p, terms, xi, q, qd)
         tau_cmd, s, xc_rate = law.control(p, xc, terms, q, qd, ref, d_hat)
-        tau = cmap(lambda u, m: clip(u, -m, m), tau_cmd, plant.tau_max)
+        tau = saturate(tau_cmd)
         return tau, tau_cmd, s, xc_rate, d_hat, terms, ref
 
     def lumped(terms: NominalTerms, qdd, tau):
@@ -303,25 +307,15 @@ def make_step(system: System, scenario: Scenario, params: dict):
         def tick(carry: Carry, i, t):
             """The law at a control tick: (state with ξ, x_c advanced, held τ, d̂, implementation state)."""
             x, ist = carry.state, carry.impl
-            if impl.sensors_ideal and not impl.measurement_delay_slots:
-                qm, qdm = x.q, x.qd
-            else:
-                key = scenario.noise_key
-                (qm, qdm), ist = sense(impl, iprm, ist, x.q, x.qd, i // m, ts, key, plant.q_noise, plant.qd_noise)
+            key = scenario.noise_key
+            (qm, qdm), ist = sense(impl, iprm, ist, x.q, x.qd, i // m, ts, key, plant.q_noise, plant.qd_noise)
             tau, tau_cmd, _, xc_rate, d_hat, terms, _ = controller(qm, qdm, x.xi, x.xc, t)
-            xi = euler(x.xi, obs.rate(p, terms, x.xi, qm, qdm, tau))
-            if impl.ideal:
-                ist = ist._replace(tau_out=tau_cmd)
-            else:
-                ist = command(impl, iprm, ist, tau_cmd)._replace(tau_cmd=tau_cmd)
-                tau = cmap(lambda u, lim: clip(u, -lim, lim), ist.tau_out, plant.tau_max)
-            return x._replace(xi=xi, xc=euler(x.xc, xc_rate)), tau, d_hat, ist
+            xi = euler(x.xi, obs.rate(p, terms, x.xi, qm, qdm, tau))  # the observer sees the law's own τ
+            ist = command(impl, iprm, ist, tau_cmd)
+            return x._replace(xi=xi, xc=euler(x.xc, xc_rate)), saturate(ist.tau_out), d_hat, ist
 
         def hold(carry: Carry, i, t):
             return carry.state, carry.tau_hold, carry.d_hat_hold, carry.impl
-
-        def saturate(u):
-            return cmap(lambda v, lim: clip(v, -lim, lim), u, plant.tau_max)
 
         def advance(carry: Carry, i, t):
             x, tau, d_hat, ist = jax.lax.cond(i % m == 0, tick, hold, carry, i, t)
@@ -345,7 +339,7 @@ def make_step(system: System, scenario: Scenario, params: dict):
             ref = reference(t)
             terms = nominal_terms(model, scenario.nominal, x.q.array(), x.qd.array())
             s = law.surface(p, x.q, x.qd, ref) if law.surface is not None else cmap(jnp.zeros_like, x.q)
-            tau_cmd = ist.tau_out if impl.ideal else ist.tau_cmd
+            tau_cmd = ist.tau_cmd if impl.input_delay_slots else ist.tau_out  # the law's, before the delay
             sig = signals(x.q, x.qd, x.pose, ref, tau, tau_cmd, s, d, lumped(terms, qdd, tau), d_hat)
             return new, tau, d_hat, sig, cmap(jnp.not_equal, tau_pre, tau), ist
 
