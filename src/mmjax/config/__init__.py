@@ -21,7 +21,7 @@ from mmjax.config.loading import (
 from mmjax.config.ready import config_path, ready_configs
 from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count, window_steps
 from mmjax.config.sections import Config, LawSection, Table, VariantSection
-from mmjax.config.validation import SECTIONS, validate
+from mmjax.config.validation import SECTIONS, implementation_keys_set, validate
 
 __all__ = [
     "SCHEMA",
@@ -40,6 +40,7 @@ __all__ = [
     "default_config",
     "differences",
     "from_json",
+    "implementation_keys_set",
     "load_config",
     "override_items",
     "ready_configs",

@@ -164,7 +164,9 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers:
 
 
 def implementation_keys_set(sim: Mapping) -> list[str]:
-    """The ``[simulation]`` keys of the implementation (`mmjax.core.implementation`) that are not ideal."""
+    """The ``[simulation]`` keys of the implementation (`mmjax.core.implementation`) that are not ideal
+    (`sim`: the resolved section as a mapping): the one definition of "ideal" that validation's refusal
+    outside sampled mode and the run spec's `Implementation` both read."""
     ideal = {"input_delay": lambda v: v == 0, "measurement_delay": lambda v: v == 0,
              "encoder_resolution": lambda v: not any(v), "velocity": lambda v: v == "measured",
              "actuator_bandwidth": lambda v: all(math.isinf(x) for x in v),

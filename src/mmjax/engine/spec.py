@@ -291,22 +291,24 @@ class RunSpec:
         if self.mode != TimingMode.SAMPLED:
             return IDEAL
         sim, unc = self.config.simulation, self.config.uncertainty
+        on = set(config_lib.implementation_keys_set(dataclasses.asdict(sim))) | set(unc)  # fixed or drawn
         slots = lambda k: max(getattr(sim, k), *unc.get(k, (0, 0)))  # noqa: E731
         return Implementation(
             input_delay_slots=slots("input_delay"),
             measurement_delay_slots=slots("measurement_delay"),
-            quantized=any(sim.encoder_resolution),
+            quantized="encoder_resolution" in on,
             velocity=sim.velocity,
-            actuator_lag="actuator_bandwidth" in unc or not all(np.isinf(sim.actuator_bandwidth)),
+            actuator_lag="actuator_bandwidth" in on,
             white_noise=any(unc.get("q_noise", ())) or any(unc.get("qd_noise", ())),
-            bias=any(sim.q_bias) or any(sim.qd_bias) or "q_bias" in unc or "qd_bias" in unc,
-            markov_noise="q_markov" in unc or "qd_markov" in unc,
+            bias=bool(on & {"q_bias", "qd_bias"}),
+            markov_noise=bool(on & {"q_markov", "qd_markov"}),
         )
 
     def implementation_params(self) -> ImplementationParams:
         """The configured ``[simulation]`` values of the implementation effects (the nominal sample's)."""
         sim = self.config.simulation
-        return ImplementationParams(
+        return dataclasses.replace(
+            ImplementationParams.ideal(self.model.n),
             input_delay=jnp.int32(sim.input_delay),
             measurement_delay=jnp.int32(sim.measurement_delay),
             resolution=_vec(sim.encoder_resolution),
@@ -314,9 +316,6 @@ class RunSpec:
             actuator_bandwidth=_vec(sim.actuator_bandwidth),
             q_bias=_vec(sim.q_bias),
             qd_bias=_vec(sim.qd_bias),
-            q_markov=jnp.zeros((self.model.n,), jnp.float64),
-            qd_markov=jnp.zeros((self.model.n,), jnp.float64),
-            markov_time=_vec(0.1),
         )
 
     @property
