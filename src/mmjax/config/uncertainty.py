@@ -29,6 +29,15 @@ def _range(key, v, nonneg=True):
     return [lo, hi]
 
 
+def channel_ranges(key, v, n):
+    """One range [lo, hi] for every channel, or one per channel ([[lo, hi], ...], n of them)."""
+    if isinstance(v, list) and v and all(isinstance(x, list) for x in v):  # per channel
+        if len(v) != n:
+            raise ConfigError(f"{key}: expected [lo, hi] or {n} of them (one per channel), got {len(v)}")
+        return [_range(f"{key}[{i}]", x) for i, x in enumerate(v)]
+    return _range(key, v)
+
+
 def _table(key, v, allowed):
     if not isinstance(v, dict):
         raise ConfigError(f"{key}: expected a table, got {v!r}")
@@ -81,15 +90,7 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
         out["correlation"] = check_correlation(raw["correlation"], params, out.get("payload"))
     for k in ("viscous", "coulomb"):
         if k in raw:
-            v = raw[k]
-            if isinstance(v, list) and v and all(isinstance(x, list) for x in v):  # per channel
-                if len(v) != n:
-                    raise ConfigError(
-                        f"uncertainty.{k}: expected [lo, hi] or {n} of them (one per channel), got {len(v)}"
-                    )
-                out[k] = [_range(f"uncertainty.{k}[{i}]", x) for i, x in enumerate(v)]
-            else:
-                out[k] = _range(f"uncertainty.{k}", v)
+            out[k] = channel_ranges(f"uncertainty.{k}", raw[k], n)
     if "pose0" in raw:
         if not model.n_pose:
             raise ConfigError(f"uncertainty.pose0: model {model.name} has no pose")
@@ -176,17 +177,11 @@ def check_implementation_families(raw: dict, cfg: dict, n: int) -> dict:
         if k in raw:
             out[k] = _delay_range(f"uncertainty.{k}", raw[k])
     if "actuator_bandwidth" in raw:
-        v, key = raw["actuator_bandwidth"], "uncertainty.actuator_bandwidth"
-        if isinstance(v, list) and v and all(isinstance(x, list) for x in v):  # per channel
-            if len(v) != n:
-                raise ConfigError(f"{key}: expected [lo, hi] or {n} of them (one per channel), got {len(v)}")
-            ranges = [_range(f"{key}[{i}]", x) for i, x in enumerate(v)]
-        else:
-            ranges = [_range(key, v)]
-        for i, (lo, _) in enumerate(ranges):
-            if lo <= 0:
-                raise ConfigError(f"{key}{'' if len(ranges) == 1 else f'[{i}]'}: bandwidths must be > 0 rad/s")
-        out["actuator_bandwidth"] = ranges if len(ranges) > 1 else ranges[0]
+        key = "uncertainty.actuator_bandwidth"
+        out["actuator_bandwidth"] = ranges = channel_ranges(key, raw["actuator_bandwidth"], n)
+        lowest = min(r[0] for r in ranges) if isinstance(ranges[0], list) else ranges[0]
+        if lowest <= 0:
+            raise ConfigError(f"{key}: bandwidths must be > 0 rad/s, got a range from {lowest:g}")
     for k in ("q_bias", "qd_bias", "q_markov", "qd_markov"):
         if k in raw:
             out[k] = check_value(f"uncertainty.{k}", raw[k], "non-negative float or list of n non-negative floats",
