@@ -57,12 +57,32 @@ markdown_extensions:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
-  - Configs: configs.md
-  - API:
+  - Guide:
+      - Configs: guide/configs.md
+      - Control laws and observers: guide/laws.md
+      - Robots: guide/models.md
+      - Monte Carlo: guide/monte-carlo.md
+      - Comparisons: guide/compare.md
+      - Sweeps: guide/sweeps.md
+      - Tuning: guide/tuning.md
+      - Worst case: guide/worst-case.md
+      - Sensitivity: guide/sensitivity.md
+      - Rare failures: guide/rare-events.md
+      - The loop as it is built: guide/as-built.md
+      - Reports: guide/reports.md
+      - Results files and xarray: guide/results-files.md
+      - Python API: guide/python-api.md
+      - Commands: guide/commands.md
+      - Scale and many hosts: guide/scale.md
+      - Performance: guide/performance.md
+      - float64 or float32: guide/precision.md
+  - Config reference: configs.md
+  - API reference:
       - Python API: api/mmjax.md
       - Results: api/results.md
       - Config: api/config.md
   - Notebooks:
+      - Running the notebooks: guide/notebooks.md
       - 1. The paper's scenario: notebooks/01_paper_reproduction.py
       - 2. Monte Carlo robustness: notebooks/02_monte_carlo_robustness.py
       - 3. A gain sweep: notebooks/03_gain_sweep.py

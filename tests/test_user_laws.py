@@ -1,4 +1,4 @@
-"""A user's law, as the README shows it, through every job from the CLI with --plugin."""
+"""A user's law, as the guide shows it (docs/guide/laws.md), through every job from the CLI with --plugin."""
 
 import re
 import sys
@@ -12,9 +12,9 @@ import mmjax
 from mmjax.cli import main
 from mmjax.core.law import CONTROLLERS
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+LAWS_PAGE = Path(__file__).resolve().parents[1] / "docs" / "guide" / "laws.md"
 
-# the README's user controller, as a plugin module (the test checks the README shows this very code)
+# the guide's user controller, as a plugin module (the test checks the guide shows this very code)
 PLUGIN = '''\
 """pd_ff: PD with the model's gravity and the reference acceleration fed forward (a user's law)."""
 import mmjax
@@ -38,8 +38,8 @@ mmjax.register_controller(mmjax.Controller(
 '''
 
 
-def test_readme_shows_the_plugin_law():
-    text = README.read_text()
+def test_the_guide_shows_the_plugin_law():
+    text = LAWS_PAGE.read_text()
     assert PLUGIN.split('"""', 2)[2].strip() in text  # the code below the module docstring
 
 
@@ -47,7 +47,7 @@ def test_readme_shows_the_plugin_law():
 def plugin(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path))
     (tmp_path / "utest_pd_ff.py").write_text(PLUGIN)
-    CONTROLLERS.pop("pd_ff", None)  # the README's block (tests/test_readme.py) may have registered its own
+    CONTROLLERS.pop("pd_ff", None)  # the guide's block (tests/test_readme.py) may have registered its own
     yield tmp_path
     CONTROLLERS.pop("pd_ff", None)
     sys.modules.pop("utest_pd_ff", None)
