@@ -76,10 +76,12 @@ def test_subset_simulation_recovers_a_closed_form_probability(b):
 def test_importance_sampling_recovers_a_closed_form_probability(b):
     g, p = closed_form(b)
     ce = cross_entropy(g, 4, 1000, 0.1, 12, seed=1)
-    assert ce["converged"]
+    assert ce["converged"] and len(ce["pi"]) == 1  # one failure region: one component
     # the design point of a linear limit state: (b/√2, b/√2, 0, 0); the CE mean is the failures' weighted mean
-    assert np.allclose(ce["mu"][:2], b / math.sqrt(2), atol=0.6) and np.allclose(ce["mu"][2:], 0, atol=0.3)
-    r = importance_estimate(g, ce["mu"], ce["s"], 10000, seed=1)
+    mu = ce["mu"][0]
+    assert np.allclose(mu[:2], b / math.sqrt(2), atol=0.6) and np.allclose(mu[2:], 0, atol=0.3)
+    r = importance_estimate(g, ce, 10000, seed=1)
+    assert r["status"] == "converged"
     assert abs(r["estimate"] - p) <= 3 * r["cov"] * r["estimate"]
     assert r["cov"] < 0.05  # a good importance density: 10^4 samples for 5 % at P = 1e-6
 

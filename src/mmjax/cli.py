@@ -9,6 +9,8 @@ traceback (``--debug`` shows it), with these exit codes:
     2  usage or config error (bad argument or key; an output folder of another config, or in use)
     3  unreadable or wrong input file (config TOML, results file)
     4  the run failed (an error while running; the message says what; --debug for the traceback)
+    5  done, but the estimates disagree: mmjax rare with method = "both" wrote its results, and subset
+       simulation's and importance sampling's intervals do not overlap (at least one is wrong)
     130 interrupted (Ctrl-C): finished chunks are kept, rerun the same command to resume
 
 ``-v`` / ``-q`` set the log level (`logging`, logger ``mmjax``): progress and
@@ -31,7 +33,7 @@ from importlib import metadata
 from mmjax import api
 from mmjax.api import ConfigError, ConfigMismatch, FolderLocked, OutputError, ResultsFileError
 
-EXIT_USAGE, EXIT_INPUT, EXIT_RUN, EXIT_INTERRUPTED = 2, 3, 4, 130
+EXIT_USAGE, EXIT_INPUT, EXIT_RUN, EXIT_DISAGREE, EXIT_INTERRUPTED = 2, 3, 4, 5, 130
 
 ENTRY_POINT_GROUPS = ("mmjax.models", "mmjax.laws")  # user models; user controllers and observers
 
@@ -109,6 +111,10 @@ def _cmd_rare(args):
     res = api.rare_event(args.config, out=args.out, overrides=args.set, overwrite=args.overwrite)
     print(res.summary())
     _print_files(res)
+    if res.agreement == "disjoint":
+        print("mmjax: subset simulation's and importance sampling's intervals do not overlap", file=sys.stderr)
+        return EXIT_DISAGREE
+    return 0
 
 
 def _cmd_sensitivity(args):
@@ -195,7 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
     `parse_args` joins them to those given before."""
     p = argparse.ArgumentParser(prog="mmjax", description=__doc__.splitlines()[0],
                                 epilog="exit codes: 0 done, 2 usage or config error, 3 unreadable or wrong input "
-                                "file, 4 run failed, 130 interrupted")  # fmt: skip
+                                "file, 4 run failed, 5 rare: the two methods' intervals do not overlap, "
+                                "130 interrupted")  # fmt: skip
     p.add_argument("--version", action="version", version=_version(), help="print the versions of mmjax, JAX, jaxlib")
     _global_flags(p)
     common = argparse.ArgumentParser(add_help=False)
@@ -375,7 +382,7 @@ def main(argv=None) -> int:
 
     try:
         load_plugins(args.plugin)
-        args.func(args)
+        code = args.func(args)
     except ConfigError as e:
         code = EXIT_INPUT if isinstance(e, api.ConfigFileError) else EXIT_USAGE
         return fail(code, f"config error: {e}")
@@ -390,7 +397,7 @@ def main(argv=None) -> int:
     except Exception as e:  # noqa: BLE001  (the run failed: one line, the traceback with --debug)
         hint = "" if args.debug else " (rerun with --debug for the traceback)"
         return fail(EXIT_RUN, f"run failed: {type(e).__name__}: {e}{hint}")
-    return 0
+    return code or 0
 
 
 if __name__ == "__main__":

@@ -38,7 +38,7 @@ from mmjax.reports.scale_lines import draw_gain_line, gain_lines_figure, scale_l
 from mmjax.reports.simulation import summary_text as simulation_summary
 from mmjax.store.files import file_kind, read_channels
 from mmjax.store.montecarlo import read_mc
-from mmjax.store.rare import read_rare
+from mmjax.store.rare import ESTIMATE_KEYS, read_rare
 from mmjax.store.sensitivity import read_sensitivity
 from mmjax.store.simulation import read_simulation
 from mmjax.store.sweep import read_sweep
@@ -455,13 +455,19 @@ class RareEventResult(Result):
 
     @property
     def estimates(self) -> dict:
-        """{method: {estimate, cov, ci_low, ci_high, rollouts, converged, plain_mc_samples}}."""
-        keys = ("estimate", "cov", "ci_low", "ci_high", "rollouts", "converged", "plain_mc_samples")
+        """{method: {estimate, cov, ci_low, ci_high, rollouts, converged, plain_mc_samples, status,
+        budget_reached}}; importance sampling's estimate and interval are NaN unless its status is "converged"."""
         return {
-            m: {k: (r[k].item() if hasattr(r[k], "item") else r[k]) for k in keys}
+            m: {k: (r[k].item() if hasattr(r[k], "item") else r[k]) for k in ESTIMATE_KEYS if k in r}
             for m, r in (("subset", self.data.subset), ("importance", self.data.importance))
             if r is not None
         }
+
+    @property
+    def agreement(self) -> str:
+        """With method = "both": "overlap" or "disjoint" (the two intervals); else "not compared: why"."""
+        a = self.data.attrs.get("agreement", "not compared: an older file")
+        return a.decode() if isinstance(a, bytes) else str(a)
 
     @property
     def estimate(self) -> float:

@@ -1,12 +1,13 @@
 """Validation of the ``[rare]`` section (`mmjax.jobs.rare`): rare failure probabilities of ``mc.failure``.
 
 ``method``: ``"subset"`` (subset simulation, Au & Beck 2001, with adaptive conditional sampling,
-Papaioannou et al. 2015), ``"importance"`` (importance sampling with a Gaussian fitted by multi-level
-cross-entropy) or ``"both"``. The estimators work in standard normal space z ∈ R^d, one coordinate per
-box coordinate (`mmjax.engine.box.UncertaintyBox`), mapped to the inputs through each one's own marginal
-(`mmjax.search.rare_event.normal_map`), so they estimate P(``mc.failure``) of the same distribution a
-Monte Carlo run draws from. Sensor noise drawn per sample (``uncertainty.q_noise`` ...) is no box
-coordinate: `check_rare_inputs` refuses it.
+Papaioannou et al. 2015), ``"importance"`` (importance sampling with a Gaussian mixture fitted by
+multi-level cross-entropy, reported only when its weights pass their diagnostics) or ``"both"`` (the
+two, their intervals compared). ``max_rollouts``: each method's budget (0: none). The estimators work in
+standard normal space z ∈ R^d, one coordinate per box coordinate (`mmjax.engine.box.UncertaintyBox`),
+mapped to the inputs through each one's own marginal (`mmjax.search.rare_event.normal_map`), so they
+estimate P(``mc.failure``) of the same distribution a Monte Carlo run draws from. Sensor noise drawn per
+sample (``uncertainty.q_noise`` ...) is no box coordinate: `check_rare_inputs` refuses it.
 """
 
 from __future__ import annotations
@@ -27,9 +28,14 @@ RARE_SCHEMA: dict[str, tuple] = {
     "ce_samples": (INT_POS, 1000, None),  # samples of each cross-entropy iteration
     "ce_rho": (POS, 0.1, None),  # elite fraction of each cross-entropy iteration
     "ce_iterations": (INT_POS, 12, None),  # at most
-    "ce_std": (BOOL, False, None),  # also fit each coordinate's std (default: the mean only, std 1)
-    "final_samples": (INT_POS, 10000, None),  # of the final importance-sampling estimate
-    "start": (STR, "auto", RARE_STARTS),  # auto: subset's most probable failure sample with method = both
+    "ce_std": (BOOL, False, None),  # also fit each component's std per coordinate (default: the means only, std 1)
+    "ce_components": (INT_POS, 4, None),  # at most, in the cross-entropy's Gaussian mixture (BIC picks how many)
+    "final_samples": (INT_POS, 10000, None),  # of the final importance-sampling estimate (at most: max_rollouts)
+    "start": (STR, "auto", RARE_STARTS),  # auto: the mixture fitted to subset's failure samples with method = both
+    "min_ess_fraction": (POS, 0.01, None),  # importance sampling's estimate needs ESS / final samples at least this
+    "max_weight_share": (POS, 0.05, None),  # ... its largest weight at most this share of the sum
+    "max_cov_ratio": (POS, 1.5, None),  # ... the first half's CoV within this factor of what the whole's predicts
+    "max_rollouts": (INT_NONNEG, 0, None),  # each method's budget of rollouts (0: none)
     "confidence": (POS, 0.95, None),
     "seed": (INT_NONNEG, 0, None),  # added to run.seed
     "chunk_size": (AUTO_INT_POS, "auto", None),  # rows per device and call; auto: one Markov step per call
@@ -53,10 +59,27 @@ def check_rare(raw, cfg, model, laws=None) -> dict:
                           f"{out['ce_rho']}")  # fmt: skip
     if not 0 < out["confidence"] < 1:
         raise ConfigError(f"rare.confidence: must be in (0, 1), got {out['confidence']}")
+    for k, hi in (("min_ess_fraction", 1.0), ("max_weight_share", 1.0)):
+        if not out[k] <= hi:
+            raise ConfigError(f"rare.{k}: must be in (0, 1], got {out[k]}")
+    if not out["max_cov_ratio"] > 1:
+        raise ConfigError(f"rare.max_cov_ratio: must be above 1, got {out['max_cov_ratio']}")
+    budget, least = out["max_rollouts"], rollouts_needed(out)
+    if budget and budget < least:
+        raise ConfigError(f"rare.max_rollouts: {budget} is below the {least} rollouts method = {out['method']!r} "
+                          "needs at least (samples_per_level for subset simulation, 2 x ce_samples for importance "
+                          "sampling: an iteration and a final sample); 0 for no budget")  # fmt: skip
     if out["start"] == "subset" and out["method"] != "both":
         raise ConfigError(f"rare.start: 'subset' starts the cross-entropy iterations from subset simulation's "
                           f"failures, which needs rare.method = 'both', not {out['method']!r}")  # fmt: skip
     return out
+
+
+def rollouts_needed(section) -> int:
+    """The least ``max_rollouts`` that each method of ``rare.method`` can keep: subset simulation's first level,
+    importance sampling's first cross-entropy iteration and a final sample as large."""
+    need = [section["samples_per_level"]] if section["method"] in ("both", "subset") else []
+    return max(need + ([2 * section["ce_samples"]] if section["method"] in ("both", "importance") else []))
 
 
 def check_rare_inputs(cfg) -> None:

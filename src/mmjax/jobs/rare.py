@@ -25,10 +25,15 @@ from mmjax.engine.output import output_folder, run_folder
 from mmjax.engine.spec import RunSpec
 from mmjax.runtime import provenance
 from mmjax.search.rare_event import (
+    CLUSTER,
     FINAL_LEVEL,
+    START_LEVEL,
+    compare_intervals,
     cross_entropy,
+    failure_samples,
+    fit_mixture,
     importance_estimate,
-    most_probable_failure,
+    level_rng,
     plain_mc_samples,
     rollout_limit_state,
     subset_simulation,
@@ -38,6 +43,7 @@ from mmjax.store.rare import write_rare_file
 log = logging.getLogger("mmjax")
 CE_PHASE = 1000  # journal entries: subset level j -> j, cross-entropy iteration t -> CE_PHASE + t
 FINAL_PHASE = 2 * CE_PHASE - 1  # the final importance sample
+LIMIT_KEYS = ("min_ess_fraction", "max_weight_share", "max_cov_ratio")  # [rare]'s limits of the weights' diagnostics
 
 
 @dataclasses.dataclass
@@ -96,19 +102,29 @@ def _unique_failures(z, y, fail, zmap, log_w=None) -> dict:
     return out
 
 
+def _padded(a, k: int, key: str) -> np.ndarray:
+    """A mixture's pi (K,) or mu, s (K, d) padded to k components (pi 0, mu and s NaN)."""
+    a = np.asarray(a, np.float64)
+    pad = np.full((k - len(a),) + a.shape[1:], 0.0 if key == "pi" else np.nan)
+    return np.concatenate([a, pad])
+
+
 def _rare(spec: RunSpec, section, box: UncertaintyBox, out: Path, overwrite: bool) -> RareRun:
     cfg = spec.config
     journal = ChunkJournal(out / "rare.chunks", cfg.json, {"phases": "rare"}, overwrite)
     g, zmap = rollout_limit_state(spec, box, chunk_rows(section, jax.local_device_count()))
     seed = spec.seed + section.seed
     seconds, subset, importance = {}, None, None
+    budget = section.max_rollouts
     if section.method in ("both", "subset"):
         r = subset_simulation(g, section.samples_per_level, section.p0, section.max_levels, seed,
-                              section.target_acceptance, section.confidence, _journaled(journal, 0))  # fmt: skip
+                              section.target_acceptance, section.confidence, budget,
+                              _journaled(journal, 0))  # fmt: skip
         levels = r["levels"]
         z = np.stack([lev["z"] for lev in levels])
         L, N, d = z.shape
-        subset = {**{k: r[k] for k in ("estimate", "cov", "ci_low", "ci_high", "rollouts", "converged")},
+        subset = {**{k: r[k] for k in ("estimate", "cov", "ci_low", "ci_high", "rollouts", "converged", "status",
+                                       "budget_reached")},
                   "plain_mc_samples": plain_mc_samples(r["estimate"], r["cov"]),
                   "samples_per_level": section.samples_per_level, "p0": section.p0, "z": z,
                   "x": zmap(z.reshape(-1, d)).reshape(L, N, d),
@@ -122,41 +138,56 @@ def _rare(spec: RunSpec, section, box: UncertaintyBox, out: Path, overwrite: boo
         log.info(f"rare {spec.name}: subset simulation P = {r['estimate']:.4g} (CoV {r['cov']:.3f}, "
                  f"[{r['ci_low']:.3g}, {r['ci_high']:.3g}]) in {L} levels, {r['rollouts']} rollouts")  # fmt: skip
         if not r["converged"]:
-            log.warning(f"rare {spec.name}: subset simulation did not reach the failure domain in rare.max_levels = "
-                        f"{section.max_levels} levels; the estimate counts the failures of its last level")  # fmt: skip
+            log.warning(f"rare {spec.name}: subset simulation {r['status']}")
     if section.method in ("both", "importance"):
         t0, n0 = g.seconds, g.rollouts
-        mu0, start = None, "origin"
+        init, start = None, "origin"
         if section.start in ("auto", "subset") and subset is not None:
-            mu0 = most_probable_failure(r["levels"])
-            start = "subset" if mu0 is not None else "origin"
+            zf = failure_samples(r["levels"])
+            if len(zf) >= 2:
+                init = fit_mixture(zf, np.ones(len(zf)), section.ce_components, section.ce_std,
+                                   level_rng(seed, CLUSTER, START_LEVEL))  # fmt: skip
+                start = "subset"
         phase = _journaled(journal, CE_PHASE)
-        ce = cross_entropy(g, box.d, section.ce_samples, section.ce_rho, section.ce_iterations, seed, mu0,
-                           section.ce_std, phase)  # fmt: skip
-        fin = importance_estimate(g, ce["mu"], ce["s"], section.final_samples, seed, section.confidence, phase)
+        reserve = min(section.final_samples, budget // 2) if budget else 0
+        ce = cross_entropy(g, box.d, section.ce_samples, section.ce_rho, section.ce_iterations, seed, init,
+                           section.ce_std, section.ce_components, budget, reserve, phase)  # fmt: skip
+        m = min(section.final_samples, budget - ce["rollouts"]) if budget else section.final_samples
+        fin = importance_estimate(g, ce, m, seed, section.confidence, ce["converged"], ce["reason"],
+                                  section.min_ess_fraction, section.max_weight_share, section.max_cov_ratio,
+                                  phase)  # fmt: skip
         its = ce["iterations"]
-        rollouts = int(sum(int(it["rollouts"]) for it in its) + int(fin["rollouts"]))
-        importance = {**{k: fin[k] for k in ("estimate", "cov", "ci_low", "ci_high", "ess")},
+        rollouts = ce["rollouts"] + m
+        k_max = max([len(it["pi"]) for it in its] + [len(it["next_pi"]) for it in its])
+        importance = {**{k: fin[k] for k in ("estimate", "cov", "ci_low", "ci_high", "status", "raw_estimate",
+                                             "raw_cov", "ess", "ess_fraction", "max_weight_share", "cov_half",
+                                             "cov_ratio", "component_share")},
                       "rollouts": rollouts, "converged": ce["converged"], "start": start,
+                      "budget_reached": bool(ce["budget_reached"] or m < section.final_samples),
+                      "limits": {k: getattr(section, k) for k in LIMIT_KEYS},
                       "plain_mc_samples": plain_mc_samples(fin["estimate"], fin["cov"]),
                       "level": np.array([float(it["level"]) for it in its]),
                       "elites": np.array([int(it["elites"]) for it in its]),
-                      "mu": np.stack([it["mu"] for it in its]), "s": np.stack([it["s"] for it in its]),
+                      **{k: np.stack([_padded(it[k], k_max, k) for it in its]) for k in ("pi", "mu", "s")},
                       "ce_z": np.stack([it["z"] for it in its]), "ce_y": np.stack([it["y"] for it in its]),
-                      "ce_fail": np.stack([it["fail"] for it in its]), "final_mu": ce["mu"], "final_s": ce["s"],
-                      "z": fin["z"], "x": zmap(fin["z"]), "y": fin["y"], "fail": fin["fail"], "log_w": fin["log_w"],
+                      "ce_fail": np.stack([it["fail"] for it in its]),
+                      **{f"final_{k}": np.asarray(ce[k]) for k in ("pi", "mu", "s")},
+                      "z": fin["z"], "x": zmap(fin["z"]), "y": fin["y"], "fail": fin["fail"],
+                      "component": fin["component"], "log_w": fin["log_w"],
                       **_unique_failures(fin["z"], fin["y"], fin["fail"], zmap, fin["log_w"])}  # fmt: skip
         seconds["importance"] = g.seconds - t0
-        log.info(f"rare {spec.name}: importance sampling P = {fin['estimate']:.4g} (CoV {fin['cov']:.3f}, "
-                 f"[{fin['ci_low']:.3g}, {fin['ci_high']:.3g}]) after {len(its)} cross-entropy iterations, "
-                 f"{g.rollouts - n0} rollouts")  # fmt: skip
-        if not ce["converged"]:
-            log.warning(f"rare {spec.name}: the cross-entropy iterations did not reach the failure domain in "
-                        f"rare.ce_iterations = {section.ce_iterations}; the estimate uses the last")  # fmt: skip
+        log.info(f"rare {spec.name}: importance sampling P = {fin['raw_estimate']:.4g} (CoV {fin['raw_cov']:.3f}) "
+                 f"after {len(its)} cross-entropy iterations ({len(ce['pi'])} components), {g.rollouts - n0} "
+                 f"rollouts: {fin['status']}")  # fmt: skip
+        if fin["status"] != "converged":
+            log.warning(f"rare {spec.name}: importance sampling gives no estimate: {fin['status']}")
+    agreement = compare_intervals(subset, importance) if subset and importance else "not compared: one method"
+    if agreement == "disjoint":
+        log.warning(f"rare {spec.name}: subset simulation's and importance sampling's intervals do not overlap")
     names = {"names": box.names, "lo": box.lo, "hi": box.hi, "nominal": box.nominal, "marginal": zmap.kinds}
     path = write_rare_file(out / "rare.h5", cfg, provenance(spec.seed), ChannelInfo.of(spec.model), names,
-                           subset=subset, importance=importance, seconds=seconds,
-                           confidence=section.confidence)  # fmt: skip
+                           subset=subset, importance=importance, seconds=seconds, confidence=section.confidence,
+                           agreement=agreement, max_rollouts=budget)  # fmt: skip
     return RareRun(path, seconds)
 
 

@@ -54,6 +54,8 @@ def draw_levels(ax, data: RareData):
             ax.annotate(f"{j}", (bj, cj), textcoords="offset points", xytext=(4, 4), fontsize=7, color="C0")
     for i, (m, r) in enumerate(_methods(data)):
         est, lo, hi = float(r["estimate"]), float(r["ci_low"]), float(r["ci_high"])
+        if not (np.isfinite(est) and np.isfinite(lo) and np.isfinite(hi)):
+            continue  # no estimate (not converged) or no interval: the tables and the summary say why
         xoff = 1.0 + (0.004 * (i - 0.5))
         ax.errorbar([xoff], [est], yerr=[[est - lo], [hi - est]], fmt="s" if i else "D", color=f"C{3 + i}",
                     capsize=4, label=f"{METHOD_LABELS[m]}: {est:.3g} [{lo:.3g}, {hi:.3g}], "
@@ -172,16 +174,65 @@ def position_figure(data: RareData, path) -> Path:
     return save_figure(fig, path)
 
 
+def _num(x, fmt: str) -> str:
+    x = float(x)
+    return "–" if np.isnan(x) else format(x, fmt)
+
+
+def status_of(r: dict) -> str:
+    """A method's status ("converged" or "not converged: why"; an older file: from its converged flag)."""
+    s = r.get("status")
+    if s is None:
+        return "converged" if bool(r["converged"]) else "not converged"
+    return s.decode() if isinstance(s, bytes) else str(s)
+
+
 def estimate_rows(data: RareData) -> list[list[str]]:
     rows = []
     for m, r in _methods(data):
-        rows.append([METHOD_LABELS[m], f"{float(r['estimate']):.4g}", f"{float(r['cov']):.3f}",
-                     f"[{float(r['ci_low']):.3g}, {float(r['ci_high']):.3g}]", f"{int(r['rollouts'])}",
-                     f"{float(r['plain_mc_samples']):.3g}", "yes" if bool(r["converged"]) else "no"])  # fmt: skip
+        budget = " (rare.max_rollouts reached)" if bool(r.get("budget_reached", False)) else ""
+        rows.append([METHOD_LABELS[m], _num(r["estimate"], ".4g"), _num(r["cov"], ".3f"),
+                     f"[{_num(r['ci_low'], '.3g')}, {_num(r['ci_high'], '.3g')}]", f"{int(r['rollouts'])}{budget}",
+                     _num(r["plain_mc_samples"], ".3g"), status_of(r)])  # fmt: skip
     return rows
 
 
-ESTIMATE_HEADERS = ["method", "P(failure)", "CoV", "interval", "rollouts", "plain MC for the same CoV", "converged"]
+ESTIMATE_HEADERS = ["method", "P(failure)", "CoV", "interval", "rollouts", "plain MC for the same CoV", "status"]
+
+
+def diagnostic_rows(data: RareData) -> list[list[str]]:
+    """Importance sampling's weight diagnostics against their limits (each passes or not)."""
+    r = data.importance
+    checks = [("ESS / final samples", "ess_fraction", "limit_min_ess_fraction", ">=", lambda v, lim: v >= lim),
+              ("largest weight's share of the sum", "max_weight_share", "limit_max_weight_share", "<=",
+               lambda v, lim: v <= lim),
+              ("CoV of the first half / what the whole's predicts", "cov_ratio", "limit_max_cov_ratio", "within 1/x, x",
+               lambda v, lim: 1 / lim <= v <= lim)]  # fmt: skip
+    rows = []
+    for label, k, lim, rel, ok in checks:
+        v, limit = float(r[k]), float(r[lim])
+        rows.append([label, f"{v:.4g}", f"{rel} {limit:g}", "yes" if ok(v, limit) else "no"])
+    rows.append(["ESS", f"{float(r['ess']):.4g}", "", ""])
+    rows.append(["mean(1_F phi/q), its CoV (reported or not)", f"{float(r['raw_estimate']):.4g}, "
+                 f"{float(r['raw_cov']):.3f}", "", ""])  # fmt: skip
+    share = ", ".join(f"{x:.2f}" for x in np.asarray(r["component_share"]))
+    rows.append(["components of the importance density, their share of the estimate", share, "", ""])
+    return rows
+
+
+DIAGNOSTIC_HEADERS = ["diagnostic (importance sampling's final weights)", "value", "limit", "passes"]
+
+
+def agreement_text(data: RareData) -> str | None:
+    """The comparison of the two methods' intervals (method = "both"), or None."""
+    a = data.attrs.get("agreement")
+    a = a.decode() if isinstance(a, bytes) else a
+    if a == "disjoint":
+        return ("WARNING: subset simulation's and importance sampling's intervals do not overlap: at least one "
+                "estimate is wrong (mmjax rare exits 5)")  # fmt: skip
+    if a == "overlap":
+        return "subset simulation's and importance sampling's intervals overlap"
+    return None
 
 
 def level_rows(data: RareData) -> list[list[str]]:
@@ -243,12 +294,15 @@ def document(path, out_dir=None) -> Document:
             Figure(position_figure(data, out / "rare_failures.png"),
                    "Where the failure samples lie in the box, every coordinate.")]  # fmt: skip
     tables = [Table(ESTIMATE_HEADERS, estimate_rows(data), "Estimates of P(failure)")]
+    if data.importance is not None and "ess_fraction" in data.importance:
+        tables.append(Table(DIAGNOSTIC_HEADERS, diagnostic_rows(data), "Importance sampling: the weights' diagnostics"))
     if data.subset is not None:
         tables.append(Table(LEVEL_HEADERS, level_rows(data), "Subset simulation: the levels"))
     tables.append(Table(LOCATION_HEADERS, location_rows(data), "Where the failures lie"))
     rows = condition_rows(data.cfg) + [("box coordinates", str(len(data.names)))]
     doc = Document(f"Rare failures: {data.cfg.run.name}", "rare failures", Path(path), rows, None,
-                   [Section("Estimates", summary_text(path).splitlines()[:3], tables=tables),
+                   [Section("Estimates", [ln for ln in summary_text(path).splitlines() if not ln.startswith(
+                       "failure samples found")], tables=tables),
                     Section("Figures", figures=figs)], provenance(data.attrs))  # fmt: skip
     md = out / "rare.md"
     md.write_text(doc.header_markdown() + "\n" + "\n".join(t.markdown() for t in tables))
@@ -267,12 +321,22 @@ def summary_text(path) -> str:
         if m == "subset":
             extra = f", {int(r['levels'])} levels of {int(r['samples_per_level'])}"
         else:
-            extra = f", {len(r['level'])} cross-entropy iterations from {r['start']}, ESS {float(r['ess']):.0f}"
+            k = len(np.asarray(r["final_pi"]).reshape(-1))
+            extra = (f", {len(r['level'])} cross-entropy iterations from {r['start']}, {k} mixture "
+                     f"component{'s' if k > 1 else ''}, ESS {float(r['ess']):.0f}")  # fmt: skip
+        budget = " (rare.max_rollouts reached)" if bool(r.get("budget_reached", False)) else ""
+        status = status_of(r)
+        if not np.isfinite(est):
+            lines.append(f"  {METHOD_LABELS[m]}: no estimate, {status}; {int(r['rollouts'])} rollouts{budget}{extra}")
+            continue
         need = float(r["plain_mc_samples"])
         lines.append(f"  {METHOD_LABELS[m]}: {est:.4g} (CoV {cov:.3f}) [{float(r['ci_low']):.3g}, "
-                     f"{float(r['ci_high']):.3g}], {int(r['rollouts'])} rollouts{extra}"
-                     f"{'' if bool(r['converged']) else ' (did not reach the failure domain)'}; plain Monte Carlo "
+                     f"{float(r['ci_high']):.3g}], {int(r['rollouts'])} rollouts{budget}{extra}"
+                     f"{'' if status == 'converged' else ' (' + status + ')'}; plain Monte Carlo "
                      f"needs {need:.3g} for that CoV")  # fmt: skip
+    agree = agreement_text(data)
+    if agree:
+        lines.append(agree)
     x, _ = failure_points(data)
     lead = leading_coordinates(data, 3)
     if len(x):

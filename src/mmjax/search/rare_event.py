@@ -27,12 +27,21 @@ P = ∏ p_j · P_F. Coefficient of variation: δ² = Σ_j δ_j² (levels taken a
 chains' correlation factor γ_j = 2 Σ_τ (1 − τ/Ns)·ρ_j(τ) from the indicator's autocovariance along the
 chains (`chain_gamma`).
 
-**Importance sampling** (`cross_entropy`, `importance_estimate`): a Gaussian q = N(μ, diag(s²)) fitted
-by multi-level cross-entropy (Rubinstein; ρ = ``ce_rho``): from μ_0 (the origin, or the most probable
-failure sample of subset simulation: the design point), each iteration samples q, takes the level
-min(the (1 − ρ) quantile of y, the failure), and refits μ (and s with ``ce_std``) to the elites
-weighted by φ(z)/q(z); it stops at the iteration whose elites are failures. The final estimate
-P = mean(1_F·φ/q) over ``final_samples`` fresh samples of q, CoV = std(1_F·φ/q) / (√M·P).
+**Importance sampling** (`cross_entropy`, `importance_estimate`): a Gaussian mixture q = Σ_k π_k N(μ_k,
+diag(s_k²)) fitted by multi-level cross-entropy (Rubinstein; ρ = ``ce_rho``) so that it can hold several
+failure regions (as the CE with Gaussian mixtures of Geyer, Papaioannou & Straub 2019): it starts from the
+mixture fitted to subset simulation's distinct failure samples (draws of φ given failure; ``method = "both"``)
+or from N(0, I); each iteration samples q, takes the level min(the (1 − ρ) quantile of y, the failure) and
+refits the mixture to the elites weighted by φ/q (`fit_mixture`: weighted k-means++ then weighted EM for
+every K ≤ ``ce_components``, the K of least BIC; the means only, std 1, unless ``ce_std``); it stops at the
+iteration whose elites are failures (converged). The final estimate P = mean(1_F·φ/q) over
+``final_samples`` fresh samples of q, CoV = std(1_F·φ/q) / (√M·P), is reported only when the cross-entropy
+converged and the weights pass their diagnostics (`weight_diagnostics`: ESS / M, the largest weight's
+share, the first half's CoV against the whole's); otherwise it is NaN with a status that says why.
+``method = "both"`` compares the two intervals (`compare_intervals`). ``max_rollouts`` bounds each method:
+subset simulation runs no level that would pass it, the cross-entropy no iteration that would leave less
+than min(``final_samples``, max_rollouts / 2) for the final sample, which takes what is left up to
+``final_samples``.
 
 **Interval** (`lognormal_interval`): P·exp(± z_{(1+c)/2}·√ln(1 + δ²)) — a lognormal with the estimate's
 median and CoV, positive and skewed as these estimators' spread is; ``confidence`` c.
@@ -229,11 +238,12 @@ def level_threshold(y: np.ndarray, n_seeds: int) -> float:
 
 
 def subset_simulation(g: LimitState, n: int, p0: float, max_levels: int, seed: int, target_acceptance: float = 0.44,
-                      confidence: float = 0.95, phase=run_now) -> dict:  # fmt: skip
-    """Subset simulation of P(fail) (see the module): {estimate, cov, ci_low, ci_high, converged, rollouts,
-    levels: [ {z (N, d), y, fail (N,), chain, step (N,), threshold, p, gamma, delta, accept (Ns−1,),
-    lam (Ns−1,), sigma (d,)} per level ]} (level 0: independent samples; chain −1). `phase(c, name,
-    compute)`: how level c is computed (the job journals it)."""
+                      confidence: float = 0.95, max_rollouts: int = 0, phase=run_now) -> dict:  # fmt: skip
+    """Subset simulation of P(fail) (see the module), within `max_rollouts` (0: no budget; a level that would
+    pass it is not run): {estimate, cov, ci_low, ci_high, converged, status ("converged" or "not converged:
+    why"), budget_reached, rollouts, levels: [ {z (N, d), y, fail (N,), chain, step (N,), threshold, p, gamma,
+    delta, accept (Ns−1,), lam (Ns−1,), sigma (d,)} per level ]} (level 0: independent samples; chain −1).
+    `phase(c, name, compute)`: how level c is computed (the job journals it)."""
     d, n_chains = g.d, round(n * p0)
     ns = n // n_chains
 
@@ -245,18 +255,23 @@ def subset_simulation(g: LimitState, n: int, p0: float, max_levels: int, seed: i
                 "rollouts": n}  # fmt: skip
 
     levels = [phase(0, "subset level 0", first)]
-    lam = 0.6
+    lam, stop = 0.6, ""
     while True:
         cur = levels[-1]
         j = len(levels)
         y, fail = np.asarray(cur["y"]), np.asarray(cur["fail"], bool)
-        if fail.sum() >= n_chains or j >= max_levels:
+        if fail.sum() >= n_chains:
+            break
+        if j >= max_levels:
+            stop = f"rare.max_levels = {max_levels} levels reached"
+            break
+        if max_rollouts and n + j * n_chains * (ns - 1) > max_rollouts:
+            stop = f"rare.max_rollouts = {max_rollouts} reached: level {j} would pass it"
             break
         b = level_threshold(y, n_chains)
-        if not np.isfinite(b):
-            break
-        above = np.flatnonzero(y > b)
+        above = np.flatnonzero(y > b) if np.isfinite(b) else np.zeros(0, int)
         if not len(above):
+            stop = f"level {j - 1}'s surrogate has no finite level above which to go on"
             break
         order = above[np.argsort(-y[above], kind="stable")]
         seeds = order[np.arange(n_chains) % len(order)]  # ties at b: the seeds above it, repeated
@@ -293,7 +308,9 @@ def subset_simulation(g: LimitState, n: int, p0: float, max_levels: int, seed: i
                     "rollouts": n_chains * (ns - 1)}  # fmt: skip
 
         levels.append(phase(j, f"subset level {j}", step_level))
-    return subset_estimate(levels, n_chains, ns, confidence)
+    out = subset_estimate(levels, n_chains, ns, confidence)
+    status = "converged" if out["converged"] else f"not converged: {stop}; the estimate counts its last level"
+    return {**out, "status": status, "budget_reached": stop.startswith("rare.max_rollouts")}
 
 
 def subset_estimate(levels: list[dict], n_chains: int, ns: int, confidence: float) -> dict:
@@ -324,39 +341,138 @@ def subset_estimate(levels: list[dict], n_chains: int, ns: int, confidence: floa
             "levels": out_levels}  # fmt: skip
 
 
-def most_probable_failure(levels: list[dict]) -> np.ndarray | None:
-    """The failure sample of smallest |z| among subset simulation's levels (an estimate of the design point),
-    or None without one."""
+def failure_samples(levels: list[dict]) -> np.ndarray:
+    """The distinct failure samples z (K, d) of subset simulation's levels (a chain repeats a state it does not
+    leave), in the order found: approximately draws of φ given failure."""
     z = np.concatenate([np.asarray(lev["z"]) for lev in levels])
     fail = np.concatenate([np.asarray(lev["fail"], bool) for lev in levels])
-    if not fail.any():
-        return None
     zf = z[fail]
-    return zf[int(np.argmin(np.sum(zf**2, 1)))]
+    _, first = np.unique(zf, axis=0, return_index=True)
+    return zf[np.sort(first)]
 
 
 # ----------------------------------------------------------------------------- importance sampling
 
+CLUSTER = 2  # the stream of the mixture fits' k-means++ starts (`level_rng`)
+START_LEVEL = FINAL_LEVEL + 1  # the level of the fit to subset simulation's failure samples (stream CLUSTER)
+EM_STEPS = 200  # at most, per fit
+LLOYD_STEPS = 20  # of the weighted k-means before EM
+STD_FLOOR = 1e-2  # of a fitted component's std (ce_std)
+MIN_COMPONENT_WEIGHT = 1e-3  # EM drops a component of less weight
 
-def log_weights(z, mu, s) -> np.ndarray:
-    """log φ(z) − log q(z) of q = N(mu, diag(s²)), per row of z (N, d)."""
-    z = np.asarray(z)
-    return np.sum(-0.5 * z**2 + 0.5 * ((z - mu) / s) ** 2 + np.log(s), axis=1)
+
+def standard_density(d: int) -> dict:
+    """The mixture {pi (1,), mu (1, d), s (1, d)} of the standard normal itself, in d dimensions."""
+    return {"pi": np.ones(1), "mu": np.zeros((1, d)), "s": np.ones((1, d))}
 
 
-def cross_entropy(g: LimitState, d: int, n: int, rho: float, iterations: int, seed: int, mu0=None,
-                  fit_std: bool = False, phase=run_now) -> dict:  # fmt: skip
-    """Multi-level cross-entropy (see the module): {mu (d,), s (d,), converged, iterations: [ {z (n, d), y, fail,
-    mu, s (the density sampled), level (the elite threshold; 1: the failure), elites, next_mu, next_s} ]}.
+def component_logpdf(z, mu, s) -> np.ndarray:
+    """log N(z; mu_k, diag(s_k²)) + d/2·log 2π per row of z (N, d) and component (K,): (N, K)."""
+    z = np.asarray(z, np.float64)[:, None, :]
+    return np.sum(-0.5 * ((z - mu[None]) / s[None]) ** 2 - np.log(s)[None], axis=2)
+
+
+def mixture_logpdf(z, pi, mu, s) -> np.ndarray:
+    """log q(z) + d/2·log 2π of the mixture q = Σ_k pi_k N(mu_k, diag(s_k²)), per row of z (N, d)."""
+    with np.errstate(divide="ignore"):
+        return special.logsumexp(component_logpdf(z, mu, s) + np.log(pi)[None], axis=1)
+
+
+def log_weights(z, pi, mu, s) -> np.ndarray:
+    """log φ(z) − log q(z) of the mixture q (`mixture_logpdf`), per row of z (N, d)."""
+    return np.sum(-0.5 * np.asarray(z) ** 2, axis=1) - mixture_logpdf(z, pi, mu, s)
+
+
+def sample_mixture(rng: np.random.Generator, n: int, pi, mu, s) -> tuple[np.ndarray, np.ndarray]:
+    """n points of the mixture (z (n, d), their component (n,)): the normals first, then the components."""
+    mu, s = np.asarray(mu), np.asarray(s)
+    e = rng.standard_normal((n, mu.shape[1]))
+    c = rng.choice(len(pi), size=n, p=np.asarray(pi) / np.sum(pi))
+    return mu[c] + s[c] * e, c
+
+
+def _kmeans(z, w, k, rng) -> np.ndarray:
+    """Weighted k-means (k-means++ start from `rng`, then Lloyd): at most k centers (k, d); fewer when the
+    points with weight are fewer than k distinct ones."""
+    centers = [z[rng.choice(len(z), p=w)]]
+    for _ in range(k - 1):
+        d2 = np.min(np.sum((z[:, None, :] - np.array(centers)[None]) ** 2, axis=2), axis=1) * w
+        if d2.sum() <= 0:
+            break
+        centers.append(z[rng.choice(len(z), p=d2 / d2.sum())])
+    c = np.array(centers)
+    for _ in range(LLOYD_STEPS):
+        label = np.argmin(np.sum((z[:, None, :] - c[None]) ** 2, axis=2), axis=1)
+        mass = np.bincount(label, w, len(c))
+        keep = mass > 0
+        c = np.stack([np.bincount(label, w * z[:, i], len(c)) for i in range(z.shape[1])], 1)[keep] / mass[keep, None]
+    return c
+
+
+def _em(z, w, centers, fit_std: bool) -> dict:
+    """Weighted EM of a diagonal Gaussian mixture from `centers` (std 1, equal weights): {pi, mu, s, ll} with ll
+    = Σ w_i log q(z_i) (+ d/2·log 2π). Mean only (s = 1) unless `fit_std`."""
+    mu = np.array(centers, np.float64)
+    s, pi = np.ones_like(mu), np.full(len(mu), 1.0 / len(mu))
+    ll_old = -np.inf
+    for _ in range(EM_STEPS):
+        logr = component_logpdf(z, mu, s) + np.log(pi)[None]
+        ll_i = special.logsumexp(logr, axis=1)
+        wr = w[:, None] * np.exp(logr - ll_i[:, None])
+        nk = wr.sum(0)
+        keep = nk > MIN_COMPONENT_WEIGHT
+        wr, nk = wr[:, keep], nk[keep]
+        pi = nk / nk.sum()
+        mu = (wr.T @ z) / nk[:, None]
+        s = np.sqrt(np.maximum((wr.T @ z**2) / nk[:, None] - mu**2, STD_FLOOR**2)) if fit_std else np.ones_like(mu)
+        ll = float(w @ ll_i)
+        if abs(ll - ll_old) <= 1e-10 * max(abs(ll), 1.0):
+            break
+        ll_old = ll
+    ll = float(w @ mixture_logpdf(z, pi, mu, s))
+    return {"pi": pi, "mu": mu, "s": s, "ll": ll}
+
+
+def fit_mixture(z, w, components: int, fit_std: bool, rng: np.random.Generator) -> dict:
+    """The Gaussian mixture {pi (K,), mu (K, d), s (K, d)} fitted to the points z (n, d) weighted by w (n,) ≥ 0:
+    for every K ≤ `components`, weighted k-means (k-means++ from `rng`) then weighted EM (`_em`); the K of the
+    least BIC = −2·n_e·Σ w̃ log q + p·ln n_e (n_e = (Σw)²/Σw², the weights' effective size; p = K·d means
+    (and K·d stds with `fit_std`) + K − 1 weights). Separate failure regions get a component each."""
+    z, w = np.asarray(z, np.float64), np.asarray(w, np.float64)
+    w = w / w.sum()
+    n_e = 1.0 / float(np.sum(w**2))
+    best = None
+    for k in range(1, min(components, int(np.count_nonzero(w))) + 1):
+        m = _em(z, w, _kmeans(z, w, k, rng), fit_std)
+        kk, d = m["mu"].shape
+        p = kk * d * (2 if fit_std else 1) + kk - 1
+        m["bic"] = -2 * n_e * m["ll"] + p * math.log(max(n_e, 1.0 + 1e-12))
+        if best is None or m["bic"] < best["bic"]:
+            best = m
+    return {k: best[k] for k in ("pi", "mu", "s")}
+
+
+def cross_entropy(g: LimitState, d: int, n: int, rho: float, iterations: int, seed: int, init: dict | None = None,
+                  fit_std: bool = False, components: int = 4, max_rollouts: int = 0, reserve: int = 0,
+                  phase=run_now) -> dict:  # fmt: skip
+    """Multi-level cross-entropy with a Gaussian mixture (see the module): from `init` {pi, mu, s} (None: the
+    standard normal), each iteration samples the mixture, takes the level min(the (1 − rho) quantile of y, the
+    failure) and refits the mixture to the elites weighted by φ/q (`fit_mixture`, at most `components`); it
+    stops at the iteration whose elites are failures (converged), after `iterations`, or before an iteration
+    that would leave less than `reserve` of `max_rollouts` (0: no budget) for the final sample.
+    -> {pi, mu, s (the last fit), converged, reason, budget_reached, rollouts, iterations: [ {z (n, d), y, fail,
+    component (n,), pi, mu, s (the mixture sampled), level (1: the failure), elites, next_pi, next_mu, next_s} ]}.
     Iteration t is `phase(t, ...)`."""
-    mu = np.zeros(d) if mu0 is None else np.asarray(mu0, np.float64)
-    s = np.ones(d)
-    its, converged = [], False
+    q = {k: np.asarray(v, np.float64) for k, v in (init or standard_density(d)).items()}
+    its, converged, budget = [], False, False
     n_elite = max(int(math.ceil(rho * n)), 2)
     for t in range(iterations):
+        if max_rollouts and n * (t + 1) + reserve > max_rollouts:
+            budget = True
+            break
 
-        def step(t=t, mu=mu, s=s):
-            z = mu + s * level_rng(seed, IMPORTANCE, t).standard_normal((n, d))
+        def step(t=t, q=q):
+            z, comp = sample_mixture(level_rng(seed, IMPORTANCE, t), n, q["pi"], q["mu"], q["s"])
             out = g(z)
             y, fail = out["y"], np.asarray(out["fail"], bool)
             if fail.sum() >= n_elite:
@@ -364,43 +480,106 @@ def cross_entropy(g: LimitState, d: int, n: int, rho: float, iterations: int, se
             else:
                 level = float(np.sort(y)[::-1][n_elite - 1])
                 elite = y >= level
-            lw = log_weights(z, mu, s)[elite]
-            w = np.exp(lw - lw.max())
-            w /= w.sum()
-            ze = z[elite]
-            new_mu = w @ ze
-            new_s = np.sqrt(np.maximum(w @ (ze - new_mu) ** 2, 1e-4)) if fit_std else s
-            return {"z": z, "y": y, "fail": fail, "mu": mu, "s": s, "level": level, "elites": int(elite.sum()),
-                    "next_mu": new_mu, "next_s": new_s, "rollouts": n}  # fmt: skip
+            lw = log_weights(z, q["pi"], q["mu"], q["s"])[elite]
+            nxt = fit_mixture(z[elite], np.exp(lw - lw.max()), components, fit_std, level_rng(seed, CLUSTER, t))
+            return {"z": z, "y": y, "fail": fail, "component": comp, **q, "level": level, "elites": int(elite.sum()),
+                    **{f"next_{k}": v for k, v in nxt.items()}, "rollouts": n}  # fmt: skip
 
         it = phase(t, f"cross-entropy iteration {t}", step)
         its.append(it)
-        mu, s = np.asarray(it["next_mu"]), np.asarray(it["next_s"])
+        q = {k: np.asarray(it[f"next_{k}"]) for k in ("pi", "mu", "s")}
         if float(it["level"]) >= 1.0:
             converged = True
             break
-    return {"mu": mu, "s": s, "converged": converged, "iterations": its}
+    if converged:
+        reason = ""
+    elif budget:
+        reason = (f"the cross-entropy had not reached the failure domain after {len(its)} iterations when "
+                  f"rare.max_rollouts = {max_rollouts} left no more")  # fmt: skip
+    else:
+        reason = f"the cross-entropy did not reach the failure domain in rare.ce_iterations = {iterations}"
+    return {**q, "converged": converged, "reason": reason, "budget_reached": budget, "iterations": its,
+            "rollouts": n * len(its)}  # fmt: skip
 
 
-def importance_estimate(g: LimitState, mu, s, m: int, seed: int, confidence: float = 0.95,
+# the default limits of the final weights' diagnostics (`weight_diagnostics`; [rare] sets them)
+MIN_ESS_FRACTION, MAX_WEIGHT_SHARE, MAX_COV_RATIO = 0.01, 0.05, 1.5
+
+
+def weight_diagnostics(v: np.ndarray) -> dict:
+    """Diagnostics of the importance-sampling terms v = 1_F·φ/q (M,): {ess, ess_fraction (ESS / M, ESS =
+    (Σv)²/Σv²: = 1/(1 + M·CoV²)), max_weight_share (max v / Σv), cov_half (the CoV of the first half's
+    estimate), cov_ratio (cov_half / (CoV·√(M / (M//2))): 1 where the CoV falls as 1/√M)}."""
+    v = np.asarray(v, np.float64)
+    m, total = len(v), float(v.sum())
+    if total <= 0:
+        return {"ess": 0.0, "ess_fraction": 0.0, "max_weight_share": float("nan"), "cov_half": float("inf"),
+                "cov_ratio": float("nan")}  # fmt: skip
+    ess = total**2 / float(np.sum(v**2))
+    half = v[: m // 2]
+    cov = float(v.std() / (math.sqrt(m) * v.mean()))
+    cov_half = float(half.std() / (math.sqrt(len(half)) * half.mean())) if half.sum() > 0 else float("inf")
+    ratio = cov_half / (cov * math.sqrt(m / len(half))) if cov > 0 else float("nan")
+    return {"ess": ess, "ess_fraction": ess / m, "max_weight_share": float(v.max()) / total, "cov_half": cov_half,
+            "cov_ratio": ratio}  # fmt: skip
+
+
+def importance_estimate(g: LimitState, q: dict, m: int, seed: int, confidence: float = 0.95, converged: bool = True,
+                        reason: str = "", min_ess_fraction: float = MIN_ESS_FRACTION,
+                        max_weight_share: float = MAX_WEIGHT_SHARE, max_cov_ratio: float = MAX_COV_RATIO,
                         phase=run_now) -> dict:  # fmt: skip
-    """The final importance-sampling estimate with q = N(mu, diag(s²)), m samples: {estimate, cov, ci_low,
-    ci_high, ess (of the failures' weights), z (m, d), y, fail, log_w (m,)}."""
+    """The final importance-sampling estimate with the mixture q {pi, mu, s}, m samples: P = mean(1_F·φ/q),
+    CoV = std(1_F·φ/q)/(√m·P), reported only when the cross-entropy `converged` and the weights pass their
+    diagnostics (`weight_diagnostics`: ESS / m ≥ `min_ess_fraction`, the largest weight's share ≤
+    `max_weight_share`, the CoV ratio within [1/`max_cov_ratio`, `max_cov_ratio`]); otherwise estimate, cov,
+    ci_low, ci_high are NaN and status says why. -> {estimate, cov, ci_low, ci_high, status ("converged" or
+    "not converged: ..."), raw_estimate, raw_cov (whether reported or not), the diagnostics, component_share
+    (K,) (each component's share of Σ 1_F·φ/q), z (m, d), y, fail, component, log_w (m,)}."""
 
     def final():
-        z = mu + s * level_rng(seed, IMPORTANCE, FINAL_LEVEL).standard_normal((m, len(mu)))
+        z, comp = sample_mixture(level_rng(seed, IMPORTANCE, FINAL_LEVEL), m, q["pi"], q["mu"], q["s"])
         out = g(z)
-        return {"z": z, "y": out["y"], "fail": out["fail"], "log_w": log_weights(z, mu, s), "rollouts": m}
+        return {"z": z, "y": out["y"], "fail": out["fail"], "component": comp,
+                "log_w": log_weights(z, q["pi"], q["mu"], q["s"]), "rollouts": m}  # fmt: skip
 
     f = phase(FINAL_LEVEL, "importance sampling", final)
     fail = np.asarray(f["fail"], bool)
     v = np.where(fail, np.exp(np.asarray(f["log_w"])), 0.0)
     est = float(v.mean())
     cov = float(v.std() / (math.sqrt(m) * est)) if est > 0 else float("inf")
-    wf = v[fail]
-    ess = float(wf.sum() ** 2 / np.sum(wf**2)) if wf.size else 0.0
-    lo, hi = lognormal_interval(est, cov, confidence)
-    return {**f, "estimate": est, "cov": cov, "ci_low": lo, "ci_high": hi, "ess": ess}
+    diag = weight_diagnostics(v)
+    reasons = [] if converged else [reason or "the cross-entropy did not converge"]
+    if est == 0:
+        reasons.append(f"no failure among the {m} final samples")
+    else:
+        if diag["ess_fraction"] < min_ess_fraction:
+            reasons.append(f"ESS / M = {diag['ess_fraction']:.3g} (ESS {diag['ess']:.3g} of {m}) is below "
+                           f"rare.min_ess_fraction = {min_ess_fraction:g}")  # fmt: skip
+        if diag["max_weight_share"] > max_weight_share:
+            reasons.append(f"the largest weight is {diag['max_weight_share']:.3g} of the sum, above "
+                           f"rare.max_weight_share = {max_weight_share:g}")  # fmt: skip
+        if not 1 / max_cov_ratio <= diag["cov_ratio"] <= max_cov_ratio:
+            reasons.append(f"the CoV of the first half is {diag['cov_ratio']:.3g} times what 1/√M predicts "
+                           f"from the whole's, outside [1/{max_cov_ratio:g}, {max_cov_ratio:g}] "
+                           "(rare.max_cov_ratio)")  # fmt: skip
+    ok = not reasons
+    lo, hi = lognormal_interval(est, cov, confidence) if ok else (float("nan"), float("nan"))
+    nan = float("nan")
+    comp = np.asarray(f["component"], int)
+    share = np.bincount(comp, v, len(q["pi"])) / v.sum() if v.sum() > 0 else np.zeros(len(q["pi"]))
+    return {**f, "estimate": est if ok else nan, "cov": cov if ok else nan, "ci_low": lo, "ci_high": hi,
+            "status": "converged" if ok else "not converged: " + "; ".join(reasons), "raw_estimate": est,
+            "raw_cov": cov, **diag, "component_share": share}  # fmt: skip
+
+
+def compare_intervals(a: dict, b: dict) -> str:
+    """Whether two estimates' intervals [ci_low, ci_high] overlap: "overlap", "disjoint", or "not compared: ..."
+    where one has no finite interval (not converged, or no failure found)."""
+    bounds = [(float(r["ci_low"]), float(r["ci_high"])) for r in (a, b)]
+    if not all(np.isfinite(lo) and np.isfinite(hi) for lo, hi in bounds):
+        return "not compared: an estimate has no interval"
+    (lo1, hi1), (lo2, hi2) = bounds
+    return "overlap" if lo1 <= hi2 and lo2 <= hi1 else "disjoint"
 
 
 def plain_mc_samples(p: float, cov: float) -> float:

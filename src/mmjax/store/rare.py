@@ -1,16 +1,18 @@
 """Rare-event results files (``rare.h5``), written atomically, read back.
 
 Layout (dimension scales ``parameter``, ``subset_level``, ``subset_sample``, ``ce_iteration``, ``ce_sample``,
-``final_sample``, ``subset_failure``, ``importance_failure``)::
+``ce_component``, ``final_component``, ``final_sample``, ``subset_failure``, ``importance_failure``)::
 
     attrs: kind="mmjax.rare", config, provenance, channels, failure (mc.failure), methods, confidence,
-           seconds_<phase>
+           seconds_<phase>, max_rollouts (each method's budget; 0: none), agreement (method = "both": "overlap"
+           or "disjoint", the two intervals; else "not compared: why")
     /parameter (d,)                              the box's coordinates (names); one standard normal each
     /box/lo, /box/hi, /box/nominal (d,)          physical bounds (the box) and nominal values (NaN: none)
     /box/marginal (d,)                           what maps z to the input: "uniform" (over [lo, hi]) or the
                                                  parameter's dist (normal, lognormal, beta, triangular, data)
-    /subset attrs: estimate, cov, ci_low, ci_high, confidence, rollouts, converged, samples_per_level, p0,
-                   levels, plain_mc_samples (what plain Monte Carlo needs for the same CoV)
+    /subset attrs: estimate, cov, ci_low, ci_high, confidence, rollouts, converged, status ("converged" or
+                   "not converged: why"), budget_reached, samples_per_level, p0, levels, plain_mc_samples
+                   (what plain Monte Carlo needs for the same CoV)
     /subset/threshold, /subset/p, /subset/gamma, /subset/delta, /subset/acceptance, /subset/lam (L,)
         per level: the next level's threshold on the surrogate (the last: 1, the failure), the conditional
         probability of reaching it, Au & Beck's chain correlation γ and the level's CoV δ, the mean
@@ -18,15 +20,21 @@ Layout (dimension scales ``parameter``, ``subset_level``, ``subset_sample``, ``c
     /subset/z, /subset/x (L, N, d), /subset/y, /subset/fail, /subset/chain (L, N)
         every level's samples: standard normal, physical, surrogate, failed, its chain (−1: level 0)
     /subset/failures/z, /subset/failures/x (K, d), /subset/failures/y (K,)   the failure samples found
-    /importance attrs: estimate, cov, ci_low, ci_high, confidence, rollouts, converged, ess, ce_samples,
+    /importance attrs: estimate, cov, ci_low, ci_high (NaN unless status is "converged"), confidence, rollouts,
+                       converged (the cross-entropy), status ("converged", or "not converged: why": the
+                       cross-entropy did not converge or the weights failed a diagnostic), budget_reached,
+                       raw_estimate, raw_cov (mean(1_F φ/q) and its CoV, reported or not), the diagnostics
+                       ess, ess_fraction (ESS / final samples), max_weight_share, cov_half, cov_ratio and their
+                       limits limit_min_ess_fraction, limit_max_weight_share, limit_max_cov_ratio, ce_samples,
                        final_samples, start, plain_mc_samples
-    /importance/level, /importance/elites (T,), /importance/mu, /importance/s (T, d)
+    /importance/level, /importance/elites (T,), /importance/pi (T, K), /importance/mu, /importance/s (T, K, d)
         per cross-entropy iteration: the elite level on the surrogate (1: the failure), the elite count, the
-        density sampled (mean, std)
+        Gaussian mixture sampled (weights, means, stds; K the most components of any, unused ones pi 0, NaN)
     /importance/ce_z (T, M, d), /importance/ce_y, /importance/ce_fail (T, M)   its samples
-    /importance/final_mu, /importance/final_s (d,)    the importance density of the final estimate
-    /importance/z, /importance/x (M_f, d), /importance/y, /importance/fail, /importance/log_w (M_f,)
-        the final estimate's samples and their log-weights log φ(z) − log q(z)
+    /importance/final_pi (K_f,), /importance/final_mu, /importance/final_s (K_f, d)   the importance density
+    /importance/component_share (K_f,)   each component's share of Σ 1_F φ/q in the final estimate
+    /importance/z, /importance/x (M_f, d), /importance/y, /importance/fail, /importance/component,
+    /importance/log_w (M_f,)   the final estimate's samples, their component and log-weights log φ(z) − log q(z)
     /importance/failures/z, /importance/failures/x (K, d), /importance/failures/y, /importance/failures/log_w (K,)
 """
 
@@ -42,18 +50,22 @@ from mmjax.domain.catalog import ChannelInfo
 from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, read_channels, read_config, write_header
 
 KIND = "mmjax.rare"
-ESTIMATE_KEYS = ("estimate", "cov", "ci_low", "ci_high", "rollouts", "converged", "plain_mc_samples")
+ESTIMATE_KEYS = ("estimate", "cov", "ci_low", "ci_high", "rollouts", "converged", "plain_mc_samples", "status",
+                 "budget_reached")  # fmt: skip
+DIAGNOSTIC_KEYS = ("raw_estimate", "raw_cov", "ess", "ess_fraction", "max_weight_share", "cov_half", "cov_ratio")
 
 
 def write_rare_file(path, cfg, prov, channels: ChannelInfo, box: dict, *, subset: dict | None,
-                    importance: dict | None, seconds: dict, confidence: float) -> Path:  # fmt: skip
+                    importance: dict | None, seconds: dict, confidence: float, agreement: str,
+                    max_rollouts: int) -> Path:  # fmt: skip
     """Write ``rare.h5`` (see the module docstring); box: {names, lo, hi, nominal, marginal}; subset / importance:
     the arrays of `mmjax.jobs.rare` (None: not run)."""
     names = list(box["names"])
     methods = [m for m, r in (("subset", subset), ("importance", importance)) if r is not None]
     with atomic_h5(path) as f:
         write_header(f, KIND, cfg, prov, channels, failure=Config.of(cfg).mc.failure, methods=methods,
-                     confidence=confidence, **{f"seconds_{k}": float(v) for k, v in seconds.items()})  # fmt: skip
+                     confidence=confidence, agreement=agreement, max_rollouts=int(max_rollouts),
+                     **{f"seconds_{k}": float(v) for k, v in seconds.items()})  # fmt: skip
         dimension_scale(f, "parameter", names, "box coordinates; one standard normal each")
         for k in ("lo", "hi", "nominal"):
             put(f, f"box/{k}", np.asarray(box[k], np.float64), description=f"{k} of each box coordinate (physical, SI)",
@@ -68,8 +80,8 @@ def write_rare_file(path, cfg, prov, channels: ChannelInfo, box: dict, *, subset
 
 
 def _attrs(group, r: dict, confidence: float, **extra) -> None:
-    group.attrs.update({k: (bool(r[k]) if k == "converged" else int(r[k]) if k == "rollouts" else float(r[k]))
-                        for k in ESTIMATE_KEYS}, confidence=confidence, **extra)  # fmt: skip
+    kinds = {"converged": bool, "budget_reached": bool, "rollouts": int, "status": str}
+    group.attrs.update({k: kinds.get(k, float)(r[k]) for k in ESTIMATE_KEYS}, confidence=confidence, **extra)
 
 
 def _failures(f, group: str, dim: str, z, x, y, log_w=None) -> None:
@@ -114,19 +126,34 @@ def _write_importance(f, r: dict, confidence: float) -> None:
     dimension_scale(f, "ce_sample", np.arange(M), "sample of a cross-entropy iteration")
     dimension_scale(f, "final_sample", np.arange(len(r["y"])), "sample of the final importance-sampling estimate")
     g = f.create_group("importance")
-    _attrs(g, r, confidence, ess=float(r["ess"]), ce_samples=M, final_samples=len(r["y"]), start=str(r["start"]))
+    _attrs(g, r, confidence, **{k: float(r[k]) for k in DIAGNOSTIC_KEYS}, ce_samples=M, final_samples=len(r["y"]),
+           start=str(r["start"]), **{f"limit_{k}": float(v) for k, v in r["limits"].items()})  # fmt: skip
+    dimension_scale(f, "ce_component", np.arange(np.shape(r["pi"])[1]), "component of a cross-entropy mixture")
+    dimension_scale(f, "final_component", np.arange(len(r["final_pi"])), "component of the importance density")
     put(f, "importance/level", r["level"], description="elite level on the failure surrogate (1: the failure)",
         dims=("ce_iteration",))  # fmt: skip
     put(f, "importance/elites", r["elites"], description="elite samples of the iteration", dims=("ce_iteration",))
-    put(f, "importance/mu", r["mu"], description="mean of the density sampled", dims=("ce_iteration", "parameter"))
-    put(f, "importance/s", r["s"], description="std of the density sampled", dims=("ce_iteration", "parameter"))
+    put(f, "importance/pi", r["pi"], description="component weights of the mixture sampled (0: unused)",
+        dims=("ce_iteration", "ce_component"))  # fmt: skip
+    put(f, "importance/mu", r["mu"], description="component means of the mixture sampled (NaN: unused)",
+        dims=("ce_iteration", "ce_component", "parameter"))  # fmt: skip
+    put(f, "importance/s", r["s"], description="component stds of the mixture sampled (NaN: unused)",
+        dims=("ce_iteration", "ce_component", "parameter"))  # fmt: skip
     put(f, "importance/ce_z", r["ce_z"], description="the iteration's samples, standard normal",
         dims=("ce_iteration", "ce_sample", "parameter"))  # fmt: skip
     put(f, "importance/ce_y", r["ce_y"], description="their failure surrogate", dims=("ce_iteration", "ce_sample"))
     put(f, "importance/ce_fail", np.asarray(r["ce_fail"], np.int8), description="1 where the sample fails",
         dims=("ce_iteration", "ce_sample"))  # fmt: skip
-    put(f, "importance/final_mu", r["final_mu"], description="mean of the importance density", dims=("parameter",))
-    put(f, "importance/final_s", r["final_s"], description="std of the importance density", dims=("parameter",))
+    put(f, "importance/final_pi", r["final_pi"], description="component weights of the importance density",
+        dims=("final_component",))  # fmt: skip
+    put(f, "importance/final_mu", r["final_mu"], description="component means of the importance density",
+        dims=("final_component", "parameter"))  # fmt: skip
+    put(f, "importance/final_s", r["final_s"], description="component stds of the importance density",
+        dims=("final_component", "parameter"))  # fmt: skip
+    put(f, "importance/component_share", r["component_share"], description="each component's share of the "
+        "sum of 1_F phi/q over the final samples", dims=("final_component",))  # fmt: skip
+    put(f, "importance/component", np.asarray(r["component"], np.int64), description="the component each final "
+        "sample was drawn from", dims=("final_sample",))  # fmt: skip
     put(f, "importance/z", r["z"], description="the final samples, standard normal", dims=("final_sample", "parameter"))
     put(f, "importance/x", r["x"], description="the final samples, physical", dims=("final_sample", "parameter"))
     put(f, "importance/y", r["y"], description="their failure surrogate", dims=("final_sample",))
@@ -168,6 +195,7 @@ def read_rare(path) -> RareData:
         subset = _group(f, "subset") if "subset" in f else None
         imp = _group(f, "importance") if "importance" in f else None
         for r in (subset, imp):
-            if r is not None and isinstance(r.get("start"), bytes):
-                r["start"] = r["start"].decode()
+            for k in ("start", "status"):
+                if r is not None and isinstance(r.get(k), bytes):
+                    r[k] = r[k].decode()
         return RareData(read_config(f.attrs), read_channels(f.attrs), dict(f.attrs), names, box, subset, imp)
