@@ -1,8 +1,13 @@
 """Rare failure probabilities: subset simulation and cross-entropy importance sampling recover a closed-form
 probability in standard normal space (no rollout) and agree with brute-force Monte Carlo of the sampler on a
-short closed loop; the normal-space map reproduces the sampler's marginals; a run killed after a level
-resumes to the identical file; bad [rare] keys and inputs rare cannot represent are refused in one line."""
+short closed loop; the cross-entropy's mixture finds both regions of a two-region failure domain; importance
+sampling whose weights fail their diagnostics gives no estimate; every method keeps max_rollouts; method =
+both flags disjoint intervals (summary, report, exit 5); the normal-space map reproduces the sampler's
+marginals; a run killed after a level or a cross-entropy iteration resumes to the identical file; bad [rare]
+keys and inputs rare cannot represent are refused in one line."""
 
+import contextlib
+import io
 import math
 
 import h5py
@@ -12,18 +17,27 @@ from scipy import stats
 
 import mmjax
 from mmjax import ConfigError, RunSpec, validate
+from mmjax.cli import EXIT_DISAGREE, main
+from mmjax.config.loading import to_toml
 from mmjax.engine.box import UncertaintyBox
 from mmjax.engine.journal import ChunkJournal
 from mmjax.jobs import rare as rare_job
 from mmjax.jobs.rare import run_rare
 from mmjax.search.rare_event import (
+    CLUSTER,
+    START_LEVEL,
     LimitState,
     chain_gamma,
+    compare_intervals,
     cross_entropy,
+    failure_samples,
+    fit_mixture,
     importance_estimate,
+    level_rng,
     lognormal_interval,
     normal_map,
     subset_simulation,
+    weight_diagnostics,
 )
 from mmjax.store.rare import read_rare
 
@@ -135,9 +149,10 @@ def test_both_estimators_agree_with_brute_force(rare_run, brute_force):
     p_mc = k / n
     assert 20 < k < 400  # the brute force resolves it: P near 5e-3
     se_mc = math.sqrt(p_mc * (1 - p_mc) / n)
+    assert d.attrs["agreement"] == "overlap" and d.attrs["max_rollouts"] == 0
     for r in (d.subset, d.importance):
         est, cov = float(r["estimate"]), float(r["cov"])
-        assert bool(r["converged"])
+        assert bool(r["converged"]) and r["status"] == "converged" and not bool(r["budget_reached"])
         assert abs(est - p_mc) <= 3 * math.hypot(cov * est, se_mc), (est, cov, p_mc)
         assert int(r["rollouts"]) < n / 4
     # the failure samples found fail, and lie where the failures are: heavy payload
@@ -163,7 +178,7 @@ def _datasets(path) -> dict:
     out = {}
     with h5py.File(path) as f:
         f.visititems(lambda k, v: out.__setitem__(k, v[()]) if isinstance(v, h5py.Dataset) else None)
-        for g in ("subset", "importance"):
+        for g in set(f) & {"subset", "importance"}:
             out.update({f"{g}@{k}": v for k, v in f[g].attrs.items()})
     return out
 
@@ -203,6 +218,10 @@ def test_a_run_killed_after_a_level_resumes_to_the_same_file(short_spec, rare_ru
         ({"rare": {"method": "subset", "start": "subset"}}, "rare.start: 'subset'"),
         ({"rare": {"ce_rho": 0.9}}, "rare.ce_rho"),
         ({"rare": {"levels": 3}}, "rare.levels: unknown key"),
+        ({"rare": {"max_rollouts": 1500}}, "rare.max_rollouts: 1500 is below the 2000 rollouts"),
+        ({"rare": {"method": "subset", "max_rollouts": 999}}, "rare.max_rollouts: 999 is below the 1000"),
+        ({"rare": {"max_cov_ratio": 1.0}}, "rare.max_cov_ratio: must be above 1"),
+        ({"rare": {"min_ess_fraction": 2.0}}, "rare.min_ess_fraction: must be in (0, 1]"),
     ],
 )
 def test_bad_rare_keys_are_refused_in_one_line(change, message):
@@ -233,3 +252,168 @@ def test_normal_map_takes_the_copula_of_correlated_inputs():
     assert abs(stats.spearmanr(x[:, i], x[:, k]).statistic) < 0.05
     u = (x - box.lo) / (box.hi - box.lo)
     assert stats.kstest(u[:, i], "uniform").pvalue > 1e-3 and stats.kstest(u[:, j], "uniform").pvalue > 1e-3
+
+
+# ----------------------------------------------------------------------------- the mixture, the diagnostics, the budget
+
+A = np.ones(10) / math.sqrt(10)  # ‖a‖ = 1: P(|a·z| > 3.5) = 2 Φ(−3.5) = 4.65e-4 over z ∈ R^10
+TWO_REGIONS = 2 * stats.norm.sf(3.5)
+
+
+def two_regions():
+    """|a·z| > 3.5 in 10 dimensions: two failure regions, on either side of the origin."""
+
+    def fn(z):
+        y = np.abs(z @ A) / 3.5
+        return {"y": y, "fail": y > 1}
+
+    return LimitState(fn, 10)
+
+
+def test_the_two_region_closed_form():
+    # a·z ~ N(0, 1) for ‖a‖ = 1, so (a·z)² ~ χ²_1: P = χ²_1.sf(3.5²), and plain Monte Carlo within 3 sigma
+    assert TWO_REGIONS == pytest.approx(stats.chi2(1).sf(3.5**2), rel=1e-9) == pytest.approx(4.6525e-4, rel=1e-4)
+    n = 400_000
+    z = np.random.default_rng(0).standard_normal((n, 10))
+    assert np.mean(two_regions()(z)["fail"]) == pytest.approx(TWO_REGIONS, rel=3 / math.sqrt(n * TWO_REGIONS))
+
+
+def test_the_mixture_finds_both_failure_regions():
+    g = two_regions()
+    ce = cross_entropy(g, 10, 1000, 0.1, 12, seed=0)  # from the origin
+    assert ce["converged"] and len(ce["pi"]) == 2
+    proj = np.sort(ce["mu"] @ A)  # one component on each side, at the regions' conditional means ±3.76
+    assert proj[0] == pytest.approx(-3.76, abs=0.3) and proj[1] == pytest.approx(3.76, abs=0.3)
+    r = importance_estimate(g, ce, 10000, seed=0)
+    assert r["status"] == "converged" and r["ci_low"] <= TWO_REGIONS <= r["ci_high"]
+    assert np.all(r["component_share"] > 0.3)  # both components carry the estimate
+    # from subset simulation's failure samples: they lie in both regions, and so does the fitted mixture
+    levels = subset_simulation(two_regions(), 1000, 0.1, 12, seed=0)["levels"]
+    zf = failure_samples(levels)
+    q = fit_mixture(zf, np.ones(len(zf)), 4, False, level_rng(0, CLUSTER, START_LEVEL))
+    side = np.sign(q["mu"] @ A)
+    assert {-1.0, 1.0} <= set(side) and 0.3 < q["pi"][side > 0].sum() < 0.7
+
+
+def test_weight_diagnostics_by_hand():
+    v = np.array([0.0, 1.0, 1.0, 2.0, 0.0, 4.0])
+    d = weight_diagnostics(v)
+    assert d["ess"] == pytest.approx(8**2 / 22) and d["ess_fraction"] == pytest.approx(8**2 / 22 / 6)
+    assert d["max_weight_share"] == pytest.approx(0.5)
+    cov = v.std() / (math.sqrt(6) * v.mean())
+    assert d["ess_fraction"] == pytest.approx(1 / (1 + 6 * cov**2))  # ESS / M = 1 / (1 + M CoV²)
+    half = v[:3]
+    assert d["cov_half"] == pytest.approx(half.std() / (math.sqrt(3) * half.mean()))
+    assert d["cov_ratio"] == pytest.approx(d["cov_half"] / (cov * math.sqrt(2)))
+
+
+def test_importance_sampling_that_fails_its_diagnostics_gives_no_estimate():
+    # |z|² > χ²_10(1 − 1e-5): the failure domain is a whole shell, which a few Gaussians cannot cover; the
+    # weights of the samples of q degenerate (ESS of a few), and the raw estimate is far below 1e-5
+    c = stats.chi2(10).isf(1e-5)
+    g = LimitState(lambda z: {"y": np.sum(z**2, 1) / c, "fail": np.sum(z**2, 1) > c}, 10)
+    ce = cross_entropy(g, 10, 1000, 0.1, 12, seed=0)
+    assert ce["converged"]  # the cross-entropy alone would say it is fine
+    r = importance_estimate(g, ce, 10000, seed=0, converged=ce["converged"])
+    assert r["status"].startswith("not converged: ESS / M = ") and "rare.max_weight_share" in r["status"]
+    assert all(math.isnan(r[k]) for k in ("estimate", "cov", "ci_low", "ci_high"))
+    assert r["raw_estimate"] < 0.5e-5 and r["ess_fraction"] < 0.01 and r["max_weight_share"] > 0.05
+    # a cross-entropy that never reaches the failure domain: no estimate either, whatever the weights
+    ce = cross_entropy(two_regions(), 10, 1000, 0.1, 1, seed=0)
+    r = importance_estimate(two_regions(), ce, 2000, seed=0, converged=ce["converged"], reason=ce["reason"])
+    assert not ce["converged"] and math.isnan(r["estimate"])
+    assert r["status"].startswith("not converged: the cross-entropy did not reach the failure domain in rare.ce_")
+
+
+def test_every_method_keeps_max_rollouts():
+    g, p = closed_form(4.75)  # 7 levels unbounded: 1000 + 6 x 900 rollouts
+    r = subset_simulation(g, 1000, 0.1, 12, seed=1, max_rollouts=4000)
+    assert r["rollouts"] == g.rollouts == 1000 + 3 * 900 and len(r["levels"]) == 4
+    assert r["budget_reached"] and not r["converged"]
+    assert r["status"].startswith("not converged: rare.max_rollouts = 4000 reached: level 4 would pass it")
+    # importance sampling: iterations while they leave min(final_samples, budget / 2) for the final sample, which
+    # takes the rest: the budget exactly
+    g, p = closed_form(2.5)
+    ce = cross_entropy(g, 4, 1000, 0.1, 12, seed=1, max_rollouts=5000, reserve=2500)
+    assert ce["converged"] and ce["rollouts"] == g.rollouts
+    m = 5000 - ce["rollouts"]
+    r = importance_estimate(g, ce, m, seed=1)
+    assert g.rollouts == 5000 and r["status"] == "converged"
+    g, _ = closed_form(4.75)
+    ce = cross_entropy(g, 4, 1000, 0.1, 12, seed=1, max_rollouts=3000, reserve=1500)
+    assert g.rollouts == 1000 and ce["budget_reached"] and not ce["converged"]
+    assert "rare.max_rollouts = 3000 left no more" in ce["reason"]
+
+
+def _job_on(monkeypatch, g_of):
+    """The rare job with its limit state replaced by `g_of(box)` (a LimitState of numpy, no rollout)."""
+    real = rare_job.rollout_limit_state
+
+    def limit_state(spec, box, chunk_size, variant=None):
+        _, zmap = real(spec, box, chunk_size, variant)
+        return g_of(box), zmap
+
+    monkeypatch.setattr(rare_job, "rollout_limit_state", limit_state)
+
+
+def test_the_job_keeps_max_rollouts(short_spec, tmp_path, monkeypatch):
+    _job_on(monkeypatch, lambda box: closed_form(4.75)[0])
+    cfg = {**SHORT, "rare": {**SHORT["rare"], "max_rollouts": 2000, "ce_samples": 400, "final_samples": 4000}}
+    d = read_rare(run_rare(RunSpec.from_config(validate(cfg)), tmp_path).path)
+    assert d.attrs["max_rollouts"] == 2000
+    assert int(d.subset["rollouts"]) == 400 + 4 * 360 and bool(d.subset["budget_reached"])
+    assert int(d.importance["rollouts"]) == 2000 and bool(d.importance["budget_reached"])
+
+
+def test_both_with_disjoint_intervals_is_flagged(tmp_path, monkeypatch, capsys):
+    # built to disagree: the limit state fails above b = 2.5 for subset simulation's batches (P = 6.2e-3: 1000 and
+    # 100 rows) and above b = 3 for importance sampling's (P = 1.3e-3: 500 and 10000 rows)
+    assert compare_intervals({"ci_low": 1, "ci_high": 2}, {"ci_low": 2.5, "ci_high": 3}) == "disjoint"
+    assert compare_intervals({"ci_low": 1, "ci_high": 2}, {"ci_low": 2, "ci_high": 3}) == "overlap"
+    assert compare_intervals({"ci_low": 1, "ci_high": 2}, {"ci_low": np.nan, "ci_high": np.nan}).startswith("not ")
+
+    def fn(z):
+        y = (z[:, 0] + z[:, 1]) / (math.sqrt(2) * (3.0 if len(z) in (500, 10000) else 2.5))
+        return {"y": y, "fail": y > 1}
+
+    _job_on(monkeypatch, lambda box: LimitState(fn, box.d))
+    cfg = tmp_path / "rare.toml"
+    cfg.write_text(to_toml({**SHORT, "rare": {"samples_per_level": 1000, "ce_samples": 500, "final_samples": 10000}}))
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = main(["-q", "rare", str(cfg), "--out", str(tmp_path / "run")])
+    assert code == EXIT_DISAGREE == 5
+    assert "intervals do not overlap" in capsys.readouterr().err
+    assert "WARNING: subset simulation's and importance sampling's intervals do not overlap" in out.getvalue()
+    d = read_rare(tmp_path / "run" / "rare.h5")
+    assert d.attrs["agreement"] == "disjoint"
+    assert float(d.subset["ci_low"]) > float(d.importance["ci_high"])
+    files = mmjax.report(tmp_path / "run" / "rare.h5", out=tmp_path / "report", formats="html")
+    html = next(p for p in files if p.suffix == ".html").read_text()
+    assert "intervals do not overlap" in html
+
+
+def test_a_run_killed_in_the_cross_entropy_resumes_to_the_same_file(tmp_path, monkeypatch):
+    _job_on(monkeypatch, lambda box: closed_form(3.5)[0])  # from the origin: 3 cross-entropy iterations
+    spec = RunSpec.from_config(validate({**SHORT, "rare": {**SHORT["rare"], "method": "importance"}}))
+    whole = run_rare(spec, tmp_path / "whole")
+    writes = []
+    original = ChunkJournal.write
+
+    def write_then_die(self, c, arrays):
+        original(self, c, arrays)
+        writes.append(c)
+        if len(writes) == 2:  # after cross-entropy iteration 1
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(ChunkJournal, "write", write_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        run_rare(spec, tmp_path / "killed")
+    assert writes == [rare_job.CE_PHASE, rare_job.CE_PHASE + 1]
+    monkeypatch.setattr(ChunkJournal, "write", original)
+    again = run_rare(spec, tmp_path / "killed")
+    a, b = _datasets(whole.path), _datasets(again.path)
+    assert a.keys() == b.keys() and len(a["importance/level"]) == 3
+    for k in a:
+        nan = np.asarray(a[k]).dtype.kind == "f"
+        assert np.array_equal(a[k], b[k], equal_nan=nan), k

@@ -519,7 +519,7 @@ def weight_diagnostics(v: np.ndarray) -> dict:
     half = v[: m // 2]
     cov = float(v.std() / (math.sqrt(m) * v.mean()))
     cov_half = float(half.std() / (math.sqrt(len(half)) * half.mean())) if half.sum() > 0 else float("inf")
-    ratio = cov_half / (cov * math.sqrt(m / len(half))) if cov > 0 else float("nan")
+    ratio = cov_half / (cov * math.sqrt(m / len(half))) if cov > 0 else 1.0 if cov_half == 0 else float("inf")
     return {"ess": ess, "ess_fraction": ess / m, "max_weight_share": float(v.max()) / total, "cov_half": cov_half,
             "cov_ratio": ratio}  # fmt: skip
 
