@@ -8,6 +8,13 @@ standard normal space z ∈ R^d, one coordinate per box coordinate (`mmjax.engin
 mapped to the inputs through each one's own marginal (`mmjax.search.rare_event.normal_map`), so they
 estimate P(``mc.failure``) of the same distribution a Monte Carlo run draws from. Sensor noise drawn per
 sample (``uncertainty.q_noise`` ...) is no box coordinate: `check_rare_inputs` refuses it.
+
+The default ``method = "both"``, from the validation (``benchmarks/validate_rare.py``, README "Rare
+failures"): subset simulation's intervals cover the truth about as often as they claim on every case
+(two failure regions, 1e-6, a shell no few Gaussians cover), with a CoV of 0.2–0.35; importance sampling
+is about ten times more precise where it holds and says "not converged" where it cannot. Neither checks
+itself: together, the mixture starts from subset simulation's failure samples (about one cross-entropy
+iteration) and disjoint intervals are flagged (exit 5), for about 4 times subset simulation's rollouts.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ SENSOR_NOISE_KEYS = ("q_noise", "qd_noise", "q_markov", "qd_markov")
 
 # key -> (kind, default, choices)
 RARE_SCHEMA: dict[str, tuple] = {
-    "method": (STR, "both", RARE_METHODS),
+    "method": (STR, "both", RARE_METHODS),  # both: each checks the other (see the module)
     "samples_per_level": (INT_POS, 1000, None),  # N of subset simulation, every level
     "p0": (POS, 0.1, None),  # the conditional probability of each intermediate level
     "max_levels": (INT_POS, 12, None),
