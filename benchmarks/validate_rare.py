@@ -1,6 +1,6 @@
 """Validation of `mmjax rare`: subset simulation and importance sampling against closed forms and plain Monte Carlo.
 
-Prints a Markdown table (run by hand, not a test; README "Rare failures" carries its output):
+Prints a Markdown table (run by hand, not a test; docs/guide/rare-events.md carries its output):
 
 - closed forms in standard normal space, a `LimitState` of numpy (no rollout), over ``--seeds`` seeds each:
   (a) two failure regions, |a·z| > 3.5 in 10 dimensions (‖a‖ = 1): P = 2·Φ(−3.5) = 4.65e-4 (a·z ~ N(0, 1));
@@ -39,7 +39,7 @@ A = np.ones(D) / math.sqrt(D)  # ‖a‖ = 1
 BETA_1E6 = 4.7534
 SHELL = stats.chi2(D).isf(1e-5)  # |z|² > SHELL: P = 1e-5
 READY = Path(__file__).resolve().parents[1] / "sweeps" / "rare_paper_mass20_payload.toml"
-THRESHOLDS = (6.39e-3, 6.56e-3)  # P ≈ 1.1e-3 and 1.1e-4 on the ready config (README "Rare failures")
+THRESHOLDS = (6.39e-3, 6.56e-3)  # P ≈ 1.1e-3 and 1.1e-4 on the ready config (docs/guide/rare-events.md)
 
 
 def limit_state(case: str):

@@ -9,8 +9,8 @@ mapped to the inputs through each one's own marginal (`mmjax.search.rare_event.n
 estimate P(``mc.failure``) of the same distribution a Monte Carlo run draws from. Sensor noise drawn per
 sample (``uncertainty.q_noise`` ...) is no box coordinate: `check_rare_inputs` refuses it.
 
-The default ``method = "both"``, from the validation (``benchmarks/validate_rare.py``, README "Rare
-failures"): subset simulation's intervals cover the truth about as often as they claim on every case
+The default ``method = "both"``, from the validation (``benchmarks/validate_rare.py``, its table in
+docs/guide/rare-events.md): subset simulation's intervals cover the truth about as often as they claim on every case
 (two failure regions, 1e-6, a shell no few Gaussians cover), with a CoV of 0.2–0.35; importance sampling
 is about ten times more precise where it holds and says "not converged" where it cannot. Neither checks
 itself: together, the mixture starts from subset simulation's failure samples (about one cross-entropy
