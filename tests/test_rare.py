@@ -357,12 +357,21 @@ def _job_on(monkeypatch, g_of):
 
 
 def test_the_job_keeps_max_rollouts(short_spec, tmp_path, monkeypatch):
-    _job_on(monkeypatch, lambda box: closed_form(4.75)[0])
+    _job_on(monkeypatch, lambda box: closed_form(6.0)[0])  # P = 1e-9
     cfg = {**SHORT, "rare": {**SHORT["rare"], "max_rollouts": 2000, "ce_samples": 400, "final_samples": 4000}}
     d = read_rare(run_rare(RunSpec.from_config(validate(cfg)), tmp_path).path)
     assert d.attrs["max_rollouts"] == 2000
     assert int(d.subset["rollouts"]) == 400 + 4 * 360 and bool(d.subset["budget_reached"])
     assert int(d.importance["rollouts"]) == 2000 and bool(d.importance["budget_reached"])
+    # 1e-9 is out of reach of 2000 rollouts: importance sampling says so, and gives no estimate
+    assert d.importance["status"].startswith("not converged: the cross-entropy had not reached the failure domain")
+    assert math.isnan(float(d.importance["estimate"])) and math.isnan(float(d.importance["ci_high"]))
+    res = mmjax.load(tmp_path / "rare.h5")
+    assert "importance sampling (cross-entropy): no estimate, not converged: the cross-entropy" in res.summary()
+    assert "(rare.max_rollouts reached)" in res.summary() and res.agreement.startswith("not compared")
+    mmjax.report(tmp_path / "rare.h5", out=tmp_path / "report", formats="md")
+    md = (tmp_path / "report" / "rare.md").read_text()
+    assert "| ESS / final samples |" in md and "not converged: the cross-entropy had not reached" in md
 
 
 def test_both_with_disjoint_intervals_is_flagged(tmp_path, monkeypatch, capsys):
