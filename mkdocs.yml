@@ -13,10 +13,16 @@ theme:
   features:
     - navigation.sections
     - content.code.copy
+    - search.suggest
+    - search.highlight
 
-# docs/ also holds the generator of the config reference and the gallery's script: not pages
+# the repository's address (the header's link to it): set MMJAX_REPO_URL when building the site
+repo_url: !ENV MMJAX_REPO_URL
+
+# docs/ also holds the generator of the config reference, the notebooks' runner and the gallery's script: not pages
 exclude_docs: |
   /gen_config_reference.py
+  /execute_notebooks.py
   /gallery/make_gallery.sh
 
 # writes configs.md (the config reference) from the code at every build
@@ -39,9 +45,10 @@ plugins:
             merge_init_into_class: true
             separate_signature: true
             show_signature_annotations: false
-  # docs/notebooks links to notebooks/ (jupytext percent-format .py): rendered, never executed
+  # docs/notebooks/*.ipynb: the tutorials of notebooks/ with the outputs of a real run, stored by
+  # `python docs/execute_notebooks.py` (tests/test_docs_site.py checks they are fresh): rendered, not run here
   - mkdocs-jupyter:
-      include: ["notebooks/*.py"]
+      include: ["notebooks/*.ipynb"]
       execute: false
       cache: false
       ignore_h1_titles: true  # the nav's titles, not the notebooks' first headings
@@ -83,9 +90,9 @@ nav:
       - Config: api/config.md
   - Notebooks:
       - Running the notebooks: guide/notebooks.md
-      - 1. The paper's scenario: notebooks/01_paper_reproduction.py
-      - 2. Monte Carlo robustness: notebooks/02_monte_carlo_robustness.py
-      - 3. A gain sweep: notebooks/03_gain_sweep.py
-      - 4. Gradient tuning: notebooks/04_gradient_tuning.py
-      - 5. The figure-eight base: notebooks/05_figure_eight_base.py
+      - 1. The paper's scenario: notebooks/01_paper_reproduction.ipynb
+      - 2. Monte Carlo robustness: notebooks/02_monte_carlo_robustness.ipynb
+      - 3. A gain sweep: notebooks/03_gain_sweep.ipynb
+      - 4. Gradient tuning: notebooks/04_gradient_tuning.ipynb
+      - 5. The figure-eight base: notebooks/05_figure_eight_base.ipynb
   - Gallery: gallery.md

@@ -1,10 +1,11 @@
 """The config reference page, generated from the code so that it cannot drift from it.
 
-`config_reference_markdown()` reads the schemas (`mmjax.config.schema.SCHEMA`,
-`mmjax.config.tune.TUNE_SCHEMA`, `mmjax.config.worst.WORST_SCHEMA` and `SENSITIVITY_SCHEMA`,
-`mmjax.config.rare.RARE_SCHEMA`,
-`mmjax.config.sweep.SWEEP_KEYS`), the uncertainty families (`mmjax.engine.sampling`) and every
-registered controller and observer (`mmjax.core.law.CONTROLLERS`, `OBSERVERS`) and returns the page
+`config_reference_markdown()` reads the declared keys of every section (`mmjax.config.SECTION_KEYS`:
+each key's kind, default, choices, unit and meaning, declared once beside its check in
+`mmjax.config.schema.SCHEMA`, `mmjax.config.tune.TUNE_SCHEMA`, `mmjax.config.worst.WORST_SCHEMA` and
+`SENSITIVITY_SCHEMA`, `mmjax.config.rare.RARE_SCHEMA`, `mmjax.config.sweep.SWEEP_KEYS` and
+`AXIS_KEYS`), the uncertainty families (`mmjax.engine.sampling`) and every registered controller and
+observer (`mmjax.core.law.CONTROLLERS`, `OBSERVERS`) and returns the page
 as markdown. MkDocs runs this file as a hook (``hooks:`` in mkdocs.yml): `on_files` adds the page
 as ``configs.md`` (generated, never written into docs/). Run it as a script to print the page.
 """
@@ -30,9 +31,12 @@ _SHORT_KINDS = {
 }
 
 
-def _cell(text) -> str:
-    """Text safe in a markdown table cell."""
-    return str(text).replace("|", "\\|").replace("\n", " ")
+def cell(text) -> str:
+    """Text safe in a markdown table cell: pipes escaped, and outside code spans ``<name>`` shown, not read as
+    HTML."""
+    parts = str(text).replace("|", "\\|").replace("\n", " ").split("`")
+    parts[::2] = [s.replace("<", "&lt;").replace(">", "&gt;") for s in parts[::2]]
+    return "`".join(parts)
 
 
 def _value(v) -> str:
@@ -60,14 +64,15 @@ def _choices(choices, registries) -> str:
 
 
 def _schema_table(section: str, schema: dict, registries) -> list[str]:
-    lines = ["| key | kind | default | allowed |", "|---|---|---|---|"]
-    for key, (kind, default, choices) in schema.items():
-        kind = _SHORT_KINDS.get(kind, kind)
-        if key.endswith("seed") and kind == "positive integer":  # as check_value: a seed may be 0
+    """The keys of one section: name, unit, meaning, kind, default and allowed values, from their `Key`."""
+    lines = ["| key | unit | meaning | kind | default | allowed |", "|---|---|---|---|---|---|"]
+    for name, key in schema.items():
+        kind = _SHORT_KINDS.get(key.kind, key.kind)
+        if name.endswith("seed") and kind == "positive integer":  # as check_value: a seed may be 0
             kind = "non-negative integer"
-        lines.append(
-            f"| `{section}.{key}` | {_cell(kind)} | {_cell(_value(default))} | {_cell(_choices(choices, registries))} |"
-        )
+        cells = (f"`{section}.{name}`", key.unit, key.meaning, kind, _value(key.default),
+                 _choices(key.choices, registries))  # fmt: skip
+        lines.append("| " + " | ".join(cell(c) for c in cells) + " |")
     return lines
 
 
@@ -98,14 +103,14 @@ def _law_section(law, kind: str) -> list[str]:
         out += ["| option | default | allowed | description |", "|---|---|---|---|"]
         for o in law.options:
             allowed = ", ".join(f"`{c}`" for c in o.choices)
-            out.append(f"| `{kind}.{o.name}` | {_value(o.default)} | {allowed} | {_cell(o.doc)} |")
+            out.append(f"| `{kind}.{o.name}` | {_value(o.default)} | {allowed} | {cell(o.doc)} |")
         out.append("")
     if law.params:
         out += ["| parameter | default | unit | values | description |", "|---|---|---|---|---|"]
         for p in law.params:
             default = "derived" if p.derived else _value(p.default)
             values = f"{p.sign}, {'per channel' if p.per_channel else 'scalar'}, {'' if p.tunable else 'not '}tunable"
-            out.append(f"| `{kind}.{p.name}` | {default} | {_cell(p.unit)} | {values} | {_cell(p.doc)} |")
+            out.append(f"| `{kind}.{p.name}` | {default} | {cell(p.unit)} | {values} | {cell(p.doc)} |")
         out.append("")
     else:
         out += ["No parameters.", ""]
@@ -115,22 +120,25 @@ def _law_section(law, kind: str) -> list[str]:
 def config_reference_markdown() -> str:
     """The config reference page (markdown), read from the schemas and the registered laws."""
     import mmjax  # noqa: F401  (registers the shipped models, controllers and observers)
+    from mmjax.config import SCHEMA, SECTION_KEYS
     from mmjax.config import sweep as sweep_cfg
-    from mmjax.config.rare import RARE_SCHEMA
-    from mmjax.config.schema import PRIMARY_KEY, SCHEMA
-    from mmjax.config.tune import TUNE_SCHEMA
+    from mmjax.config.schema import PRIMARY_KEY
     from mmjax.config.uncertainty import DISTRIBUTIONS
-    from mmjax.config.worst import SENSITIVITY_SCHEMA, WORST_SCHEMA
     from mmjax.core.law import CONTROLLERS, OBSERVERS
     from mmjax.core.models import MODELS
     from mmjax.engine import sampling
 
     registries = {"models": MODELS, "controllers": CONTROLLERS, "observers": OBSERVERS}
     out = [
+        "---",
+        "hide: [navigation]",  # the site's menu off this page: its tables take the width (its own contents stay)
+        "---",
+        "",
         "# Config reference",
         "",
         "Generated from the code when the site is built (`docs/gen_config_reference.py`), so it lists exactly",
-        "what validation accepts. Every job takes a TOML config (default: the paper's scenario) and",
+        "what validation accepts, with each key's unit (— where it has none: a ratio, a count, a name or a",
+        "switch) and meaning. Every job takes a TOML config (default: the paper's scenario) and",
         "`--set section.key=value` overrides; `mmjax config CONFIG` prints the resolved config with every",
         "default filled in. Unknown keys and values of the wrong kind are refused with the key and what is",
         'allowed. A *per-channel* value ("list of n") takes one number for all channels or a list of n',
@@ -169,7 +177,12 @@ def config_reference_markdown() -> str:
     out += [
         "### `[sweep]`",
         "",
-        "Keys: " + ", ".join(f"`sweep.{k}`" for k in sweep_cfg.SWEEP_KEYS) + ".",
+        *_schema_table("sweep", SECTION_KEYS["sweep"], registries),
+        "",
+        "The keys of each `[[sweep.axes]]` table:",
+        "",
+        *_schema_table("sweep.axes", SECTION_KEYS["sweep.axes"], registries),
+        "",
         "Designs: "
         + ", ".join(f"`{d}`" for d in sweep_cfg.DESIGNS)
         + "; axis scales: "
@@ -181,7 +194,7 @@ def config_reference_markdown() -> str:
         "",
         "| scale | meaning |",
         "|---|---|",
-        *(f"| `{name}` | {_cell(text)} |" for name, text in sweep_cfg.SCALE_DESCRIPTIONS.items()),
+        *(f"| `{name}` | {cell(text)} |" for name, text in sweep_cfg.SCALE_DESCRIPTIONS.items()),
         "",
         "An example with every key (from `mmjax.config.sweep`):",
         "",
@@ -193,13 +206,20 @@ def config_reference_markdown() -> str:
         "",
     ]
 
-    for name, schema, what in (
-        ("tune", TUNE_SCHEMA, "gradient tuning of the law's parameters (`mmjax tune`)"),
-        ("worst", WORST_SCHEMA, "the worst case in the `[uncertainty]` box (`mmjax worst`)"),
-        ("sensitivity", SENSITIVITY_SCHEMA, "sensitivity analysis (`mmjax sensitivity`)"),
-        ("rare", RARE_SCHEMA, "rare failure probabilities of `mc.failure` (`mmjax rare`)"),
+    for name, what in (
+        ("tune", "gradient tuning of the law's parameters (`mmjax tune`)"),
+        ("worst", "the worst case in the `[uncertainty]` box (`mmjax worst`)"),
+        ("sensitivity", "sensitivity analysis (`mmjax sensitivity`)"),
+        ("rare", "rare failure probabilities of `mc.failure` (`mmjax rare`)"),
     ):
-        out += [f"### `[{name}]`", "", f"Settings of {what}.", "", *_schema_table(name, schema, registries), ""]
+        out += [
+            f"### `[{name}]`",
+            "",
+            f"Settings of {what}.",
+            "",
+            *_schema_table(name, SECTION_KEYS[name], registries),
+            "",
+        ]
 
     out += [
         "## Control laws",

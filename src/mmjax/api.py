@@ -19,7 +19,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from mmjax import reports
-from mmjax.config import ConfigError, ConfigFileError, Overrides, override_items, to_toml
+from mmjax.config import NONE as NO_UNIT
+from mmjax.config import SECTION_KEYS, ConfigError, ConfigFileError, Overrides, override_items, to_toml
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import variant_label
 from mmjax.engine.lock import FolderLocked
@@ -332,6 +333,8 @@ def versions() -> dict[str, str]:
 # the errors a user can cause, besides ConfigError: a results folder of another config or in use, an output
 # folder that cannot be written, a file that is not a readable results file of the kind asked for
 __all__ = [
+    "NO_UNIT",
+    "SECTION_KEYS",  # the declared keys of every config section: `mmjax <job> --help` lists them
     "ConfigError",
     "ConfigFileError",
     "ConfigMismatch",

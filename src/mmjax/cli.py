@@ -1,5 +1,5 @@
-"""Command line: mmjax simulate, mc, sweep, tune, worst, rare, sensitivity, replay, merge, assemble, repair, report,
-config.
+"""Command line: mmjax simulate, mc, sweep, tune, worst, rare, sensitivity, replay, merge, assemble, repair,
+compare, report, config.
 
 The CLI parses arguments, calls the Python API (`mmjax.api`) and prints. An
 error ends as one line on stderr naming the file, key or argument, never a
@@ -196,10 +196,58 @@ def _version() -> str:
     return f"mmjax {v['mmjax']} (jax {v['jax']}, jaxlib {v['jaxlib']})"
 
 
+# the config sections whose keys `mmjax <command> --help` lists (every key: `mmjax config`, the config reference)
+HELP_SECTIONS = {"simulate": ("simulation",), "mc": ("mc",), "compare": ("mc",), "sweep": ("sweep", "sweep.axes"),
+                 "tune": ("tune",), "worst": ("worst",), "rare": ("rare",),
+                 "sensitivity": ("sensitivity",)}  # fmt: skip
+
+
+def keys_epilog(command: str) -> str:
+    """The keys of `command`'s config sections (`HELP_SECTIONS`) as `api.SECTION_KEYS` declares them: a line
+    each with its default, unit and meaning ("" for a command without a section)."""
+    blocks = []
+    for section in HELP_SECTIONS.get(command, ()):
+        keys = api.SECTION_KEYS[section]
+        if section == "sweep.axes":
+            head = "keys of each [[sweep.axes]] table:"
+        else:
+            head = f"[{section}] keys (--set {section}.KEY=VALUE; every key: mmjax config):"
+        left = {k: f"{k} = {_toml_default(key.default)}" for k, key in keys.items()}
+        width = min(max(map(len, left.values())), 44)
+        lines = [head]
+        for k, key in keys.items():
+            unit = "" if key.unit == api.NO_UNIT else f" [{key.unit}]"
+            lines.append(f"  {left[k]:<{width}}  {key.meaning}{unit}")
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
+
+
+def _toml_default(v) -> str:
+    """A default as TOML writes it (unset: no default, resolved or required)."""
+    if v is None:
+        return "unset"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_default(x) for x in v) + "]"
+    return "inf" if v == float("inf") else repr(v)
+
+
+def _with_keys(command: str, kwargs: dict) -> dict:
+    """`kwargs` of a command's parser with its section's keys (`keys_epilog`) after its epilog, kept as written."""
+    keys = keys_epilog(command)
+    if not keys:
+        return kwargs
+    epilog = "\n\n".join(x for x in (kwargs.get("epilog"), keys) if x)
+    return {**kwargs, "epilog": epilog, "formatter_class": argparse.RawDescriptionHelpFormatter}
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser. Its namespace keeps the global flags given after the command's name apart (``*_after``);
     `parse_args` joins them to those given before."""
-    p = argparse.ArgumentParser(prog="mmjax", description=__doc__.splitlines()[0],
+    p = argparse.ArgumentParser(prog="mmjax", description=" ".join(__doc__.split("\n\n")[0].split()),
                                 epilog="exit codes: 0 done, 2 usage or config error, 3 unreadable or wrong input "
                                 "file, 4 run failed, 5 rare: the two methods' intervals do not overlap, "
                                 "130 interrupted")  # fmt: skip
@@ -210,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     def command(name, **kwargs):  # every command takes the global flags after its name, too
-        return sub.add_parser(name, parents=[common], **kwargs)
+        return sub.add_parser(name, parents=[common], **_with_keys(name, kwargs))
 
     def overrides(s):
         s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],

@@ -19,16 +19,19 @@ from mmjax.config.loading import (
     to_toml,
 )
 from mmjax.config.ready import config_path, ready_configs
-from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count, window_steps
-from mmjax.config.sections import Config, LawSection, Table, VariantSection
+from mmjax.config.schema import NONE, SCHEMA, ConfigError, Key, check_value, default_config, step_count, window_steps
+from mmjax.config.sections import SECTION_KEYS, Config, LawSection, Table, VariantSection
 from mmjax.config.validation import SECTIONS, implementation_keys_set, validate
 
 __all__ = [
+    "NONE",
     "SCHEMA",
     "SECTIONS",
+    "SECTION_KEYS",
     "Config",
     "ConfigError",
     "ConfigFileError",
+    "Key",
     "LawSection",
     "Overrides",
     "Table",

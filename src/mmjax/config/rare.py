@@ -19,33 +19,33 @@ iteration) and disjoint intervals are flagged (exit 5), for about 4 times subset
 
 from __future__ import annotations
 
-from mmjax.config.schema import AUTO_INT_POS, BOOL, INT_NONNEG, INT_POS, POS, STR, ConfigError, check_table
+from mmjax.config.schema import AUTO_INT_POS, BOOL, INT_NONNEG, INT_POS, NONE, POS, STR, ConfigError, Key, check_table
 
 RARE_METHODS = ("both", "subset", "importance")
 RARE_STARTS = ("auto", "origin", "subset")  # where the cross-entropy iterations start (see RARE_SCHEMA)
 SENSOR_NOISE_KEYS = ("q_noise", "qd_noise", "q_markov", "qd_markov")
 
-# key -> (kind, default, choices)
-RARE_SCHEMA: dict[str, tuple] = {
-    "method": (STR, "both", RARE_METHODS),  # both: each checks the other (see the module)
-    "samples_per_level": (INT_POS, 1000, None),  # N of subset simulation, every level
-    "p0": (POS, 0.1, None),  # the conditional probability of each intermediate level
-    "max_levels": (INT_POS, 12, None),
-    "target_acceptance": (POS, 0.44, None),  # of the adaptive conditional sampling
-    "ce_samples": (INT_POS, 1000, None),  # samples of each cross-entropy iteration
-    "ce_rho": (POS, 0.1, None),  # elite fraction of each cross-entropy iteration
-    "ce_iterations": (INT_POS, 12, None),  # at most
-    "ce_std": (BOOL, False, None),  # also fit each component's std per coordinate (default: the means only, std 1)
-    "ce_components": (INT_POS, 4, None),  # at most, in the cross-entropy's Gaussian mixture (BIC picks how many)
-    "final_samples": (INT_POS, 10000, None),  # of the final importance-sampling estimate (at most: max_rollouts)
-    "start": (STR, "auto", RARE_STARTS),  # auto: the mixture fitted to subset's failure samples with method = both
-    "min_ess_fraction": (POS, 0.01, None),  # importance sampling's estimate needs ESS / final samples at least this
-    "max_weight_share": (POS, 0.05, None),  # ... its largest weight at most this share of the sum
-    "max_cov_ratio": (POS, 1.5, None),  # ... the first half's CoV within this factor of what the whole's predicts
-    "max_rollouts": (INT_NONNEG, 0, None),  # each method's budget of rollouts (0: none)
-    "confidence": (POS, 0.95, None),
-    "seed": (INT_NONNEG, 0, None),  # added to run.seed
-    "chunk_size": (AUTO_INT_POS, "auto", None),  # rows per device and call; auto: one Markov step per call
+# key -> Key(kind, default, choices, unit, meaning)
+RARE_SCHEMA: dict[str, Key] = {
+    "method": Key(STR, "both", RARE_METHODS, NONE, "subset, importance, or both: each checks the other (the module)"),
+    "samples_per_level": Key(INT_POS, 1000, None, "samples", "N of subset simulation, every level"),
+    "p0": Key(POS, 0.1, None, NONE, "conditional probability of each intermediate level"),
+    "max_levels": Key(INT_POS, 12, None, "levels", "at most this many levels of subset simulation"),
+    "target_acceptance": Key(POS, 0.44, None, NONE, "acceptance rate the conditional sampling adapts toward"),
+    "ce_samples": Key(INT_POS, 1000, None, "samples", "samples of each cross-entropy iteration"),
+    "ce_rho": Key(POS, 0.1, None, NONE, "elite fraction of each cross-entropy iteration"),
+    "ce_iterations": Key(INT_POS, 12, None, "iterations", "at most this many cross-entropy iterations"),
+    "ce_std": Key(BOOL, False, None, NONE, "also fit each component's std per coordinate (false: the means, std 1)"),
+    "ce_components": Key(INT_POS, 4, None, "components", "at most, in the cross-entropy's Gaussian mixture (BIC)"),
+    "final_samples": Key(INT_POS, 10000, None, "samples", "of the final importance-sampling estimate (≤ max_rollouts)"),
+    "start": Key(STR, "auto", RARE_STARTS, NONE, "cross-entropy start (auto: fit to subset's failures if both)"),
+    "min_ess_fraction": Key(POS, 0.01, None, NONE, "an IS estimate needs ESS / final samples ≥ this"),
+    "max_weight_share": Key(POS, 0.05, None, NONE, "an IS estimate needs its largest weight ≤ this share of the sum"),
+    "max_cov_ratio": Key(POS, 1.5, None, NONE, "an IS estimate's first-half CoV at most this × the whole's prediction"),
+    "max_rollouts": Key(INT_NONNEG, 0, None, "rollouts", "each method's budget of rollouts (0: none)"),
+    "confidence": Key(POS, 0.95, None, NONE, "confidence level of the intervals"),
+    "seed": Key(INT_NONNEG, 0, None, NONE, "added to run.seed"),
+    "chunk_size": Key(AUTO_INT_POS, "auto", None, "samples", "rows per device and call (auto: one Markov step)"),
 }
 
 

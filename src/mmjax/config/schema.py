@@ -1,6 +1,6 @@
 """The config schema: sections, keys, kinds of values, defaults, and the checks of one value.
 
-`SCHEMA` maps section -> key -> (kind, default, choices). `check_value`
+`SCHEMA` maps section -> key -> `Key` (kind, default, choices, unit, meaning). `check_value`
 checks one value against its kind and returns it normalized (per-channel
 vectors as lists of n floats); every error is a `ConfigError` naming the key
 and what is allowed. Nothing here imports JAX.
@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Mapping
+from typing import Any
 
 from mmjax.domain.choices import PathKind, ReferenceKind, TimingMode, VelocityEstimate, values
 from mmjax.domain.params import NONNEGATIVE, POSITIVE
@@ -34,90 +35,116 @@ LIST = "list of tables"
 SEGMENT = '"auto" or a non-negative integer (steps per checkpoint)'
 POSE_VEC = "list of n_pose floats (the model's pose)"
 
-# section -> key -> (kind, default, choices or None)
-SCHEMA: dict[str, dict[str, tuple]] = {
+NONE = "—"  # the unit of a key that is dimensionless, a name, a switch or a table
+
+
+class Key(tuple):
+    """One config key, declared once: the triple ``(kind, default, choices)`` the checks unpack (kind of
+    value; default, None: resolved elsewhere; allowed choices: a tuple, a registry's name such as "models",
+    or None: any), with its `unit` (`NONE` for a dimensionless value, a count, a name or a switch) and its
+    `meaning` in one line as attributes (the config reference and ``mmjax <job> --help`` print both)."""
+
+    def __new__(cls, kind: str, default: Any, choices: Any, unit: str, meaning: str):
+        key = super().__new__(cls, (kind, default, choices))
+        key.unit, key.meaning = unit, meaning
+        return key
+
+    kind = property(lambda self: self[0])
+    default = property(lambda self: self[1])
+    choices = property(lambda self: self[2])
+
+    def __reduce__(self):
+        return Key, (*self, self.unit, self.meaning)
+
+    def __repr__(self) -> str:
+        return f"Key{(*self, self.unit, self.meaning)!r}"
+
+
+Q = "unit of q"  # per channel: m or rad on cart2link, rad on the wheels of diffdrive2link
+QD = "unit of q̇"
+TAU = "unit of τ"  # per channel: N or N m
+
+# section -> key -> Key(kind, default, choices, unit, meaning)
+SCHEMA: dict[str, dict[str, Key]] = {
     "run": {
-        "name": (STR, "paper", None),
-        "seed": (INT_POS, 0, None),
+        "name": Key(STR, "paper", None, NONE, "the run's name: results/<name>/ unless --out"),
+        "seed": Key(INT_POS, 0, None, NONE, "the random seed: sample i draws from fold_in(key(seed), i)"),
     },
     "model": {
-        "name": (STR, "cart2link", "models"),
-        "params": (DICT, {}, None),
+        "name": Key(STR, "cart2link", "models", NONE, "the robot (a registered model)"),
+        "params": Key(DICT, {}, None, "SI", "overrides of the model's nominal physical parameters, name -> value"),
     },
     # the law's own options and parameters come on top (`law_keys`): SMC's switching, c1, k, h, eta, phi
     "controller": {
-        "law": (STR, "smc", "controllers"),
-        "allow_unstable": (BOOL, False, None),
+        "law": Key(STR, "smc", "controllers", NONE, "the control law (a registered controller)"),
+        "allow_unstable": Key(BOOL, False, None, NONE, "run a law whose stability condition or sampled bound fails"),
     },
     # the observer's own parameters come on top: the NDO's bandwidth and L0
     "observer": {
-        "kind": (STR, "ndo", "observers"),
+        "kind": Key(STR, "ndo", "observers", NONE, "the disturbance observer (a registered observer; none: d̂ = 0)"),
     },
     "reference": {
         # default per model (Model.config_defaults): "path" for a mobile base
-        "kind": (STR, "sine", values(ReferenceKind)),
+        "kind": Key(STR, "sine", values(ReferenceKind), NONE, "sine: q_d = offset + amplitude sin(ωt + phase); path"),
         # sines; with kind = "path" on the channels the base does not drive (the arm)
-        "amplitude": (VEC, 1.0, None),
-        "frequency": (VEC_NONNEG, 1.0, None),
-        "phase": (VEC, 0.0, None),
-        "offset": (VEC, 0.0, None),
-        # kind = "path" (see mmjax.core.path): base path, speed (m/s; figure8: mean),
-        # size (m: circle radius, figure8 half-length), heading (rad), ramp (s, start from rest)
-        "path": (STR, "figure8", values(PathKind)),
-        "speed": (POS, 0.5, None),
-        "size": (POS, 0.75, None),
-        "heading": (FLOAT, 0.0, None),
-        "ramp": (NONNEG, 1.0, None),
+        "amplitude": Key(VEC, 1.0, None, Q, "amplitude of the reference sine per channel"),
+        "frequency": Key(VEC_NONNEG, 1.0, None, "rad/s", "angular frequency of the reference sine per channel"),
+        "phase": Key(VEC, 0.0, None, "rad", "phase of the reference sine per channel"),
+        "offset": Key(VEC, 0.0, None, Q, "constant added to the reference sine per channel"),
+        # kind = "path" (see mmjax.core.path)
+        "path": Key(STR, "figure8", values(PathKind), NONE, "the base path (figure8: the lemniscate of Gerono)"),
+        "speed": Key(POS, 0.5, None, "m/s", "the base's speed along the path (figure8: its mean)"),
+        "size": Key(POS, 0.75, None, "m", "the circle's radius or the figure-eight's half-length"),
+        "heading": Key(FLOAT, 0.0, None, "rad", "rotation of the path in the plane"),
+        "ramp": Key(NONNEG, 1.0, None, "s", "the path's reference starts from rest over this time"),
     },
     "disturbance": {
-        "bias": (VEC, 5.0, None),
-        "sine_amplitude": (VEC, 0.15, None),
-        "sine_frequency": (VEC_NONNEG, 1.0, None),
-        "sine_phase": (VEC, 0.0, None),
+        "bias": Key(VEC, 5.0, None, TAU, "constant external disturbance per channel"),
+        "sine_amplitude": Key(VEC, 0.15, None, TAU, "amplitude of the disturbance sine per channel"),
+        "sine_frequency": Key(VEC_NONNEG, 1.0, None, "rad/s", "angular frequency of the disturbance sine"),
+        "sine_phase": Key(VEC, 0.0, None, "rad", "phase of the disturbance sine"),
     },
     "simulation": {
-        "dt": (POS, 1e-3, None),
-        "horizon": (POS, 10.0, None),
-        "mode": (STR, "continuous", values(TimingMode)),
-        "control_period": (INT_POS, 1, None),
-        "transient": (NONNEG, 5.0, None),
-        "settle_tol": (POS, 1e-3, None),
-        "q_bound": (POS, 1e3, None),
-        "qd_bound": (POS, 1e4, None),
-        "tau_max": (VEC_POS_INF, math.inf, None),
-        "dtype": (STR, "float64", ("float64", "float32")),
-        # the loop as it is built (mode = "sampled"; see mmjax.core.implementation): delays in control
-        # periods, encoder resolution (units of q, 0: exact), velocity estimate and its low-pass cutoff
-        # (rad/s), actuator bandwidth (rad/s, inf: instantaneous), constant sensor biases
-        "input_delay": (INT_NONNEG, 0, None),
-        "measurement_delay": (INT_NONNEG, 0, None),
-        "encoder_resolution": (VEC_NONNEG, 0.0, None),
-        "velocity": (STR, "measured", values(VelocityEstimate)),
-        "velocity_cutoff": (POS, 100.0, None),
-        "actuator_bandwidth": (VEC_POS_INF, math.inf, None),
-        "q_bias": (VEC, 0.0, None),
-        "qd_bias": (VEC, 0.0, None),
+        "dt": Key(POS, 1e-3, None, "s", "RK4 integration step"),
+        "horizon": Key(POS, 10.0, None, "s", "simulated time (a whole number of steps dt)"),
+        "mode": Key(
+            STR, "continuous", values(TimingMode), NONE, "continuous: law in every RK4 stage; sampled: held over Ts"
+        ),
+        "control_period": Key(INT_POS, 1, None, "steps", "the sampled loop's period Ts in steps of dt"),
+        "transient": Key(NONNEG, 5.0, None, "s", "start-up time excluded from the late metrics (*_late)"),
+        "settle_tol": Key(POS, 1e-3, None, Q, "tolerance on |z1| of the settling time"),
+        "q_bound": Key(POS, 1e3, None, Q, "a sample with |q| above this is diverged"),
+        "qd_bound": Key(POS, 1e4, None, QD, "a sample with |q̇| above this is diverged"),
+        "tau_max": Key(VEC_POS_INF, math.inf, None, TAU, "actuator limit |τ| ≤ tau_max per channel (inf: none)"),
+        "dtype": Key(STR, "float64", ("float64", "float32"), NONE, "floating-point precision of the rollout"),
+        # the loop as it is built (mode = "sampled"; see mmjax.core.implementation)
+        "input_delay": Key(INT_NONNEG, 0, None, "control periods", "delay of the command before the actuators"),
+        "measurement_delay": Key(INT_NONNEG, 0, None, "control periods", "delay of the measurement before the law"),
+        "encoder_resolution": Key(VEC_NONNEG, 0.0, None, Q, "quantization step of the measured q (0: exact)"),
+        "velocity": Key(STR, "measured", values(VelocityEstimate), NONE, "the q̇ the law takes: measured or from q"),
+        "velocity_cutoff": Key(POS, 100.0, None, "rad/s", "cutoff of the velocity filter (velocity = filter)"),
+        "actuator_bandwidth": Key(VEC_POS_INF, math.inf, None, "rad/s", "first-order actuator lag (inf: none)"),
+        "q_bias": Key(VEC, 0.0, None, Q, "constant bias of the measured q"),
+        "qd_bias": Key(VEC, 0.0, None, QD, "constant bias of the measured q̇"),
     },
     "initial": {
-        "q": (VEC, 0.0, None),
-        "qd": (VEC, 0.0, None),
-        # models with a pose: [x (m), y (m), φ (rad)]; default the reference's start pose
-        # (kind = "path": on the path) or the model's initial pose
-        "pose": (POSE_VEC, None, None),
+        "q": Key(VEC, 0.0, None, Q, "initial q per channel"),
+        "qd": Key(VEC, 0.0, None, QD, "initial q̇ per channel"),
+        # default: the reference's start pose (kind = "path": on the path) or the model's initial pose
+        "pose": Key(POSE_VEC, None, None, "m, m, rad", "initial base pose [x, y, φ] of a model with a pose"),
     },
     "output": {
-        "record_every": (INT_POS, 10, None),
-        "compare_without_observer": (BOOL, True, None),
+        "record_every": Key(INT_POS, 10, None, "steps", "trajectories (simulate, replay) keep every this many steps"),
+        "compare_without_observer": Key(BOOL, True, None, NONE, "simulate also runs the law without its observer"),
     },
     "mc": {
-        "samples": (INT_POS, 4096, None),
-        "chunk_size": (INT_POS, 256, None),  # samples (rows) per device per call: 256 stay in cache
-        "observers": (STRLIST, ["ndo", "none"], "observers"),  # observer variants of the configured law
+        "samples": Key(INT_POS, 4096, None, "samples", "number of Monte Carlo samples (perturbed plants)"),
+        "chunk_size": Key(INT_POS, 256, None, "samples", "samples per device and call, the journal's unit"),
+        "observers": Key(STRLIST, ["ndo", "none"], "observers", NONE, "observer variants of the configured law"),
         # or (controller, observer) pairs on the same samples: see mmjax.config.validation.check_variants
-        "variants": (LIST, [], None),
-        # failure spec for P(failure): "<metric>[<channel>] <op> <threshold>"
-        "failure": (STR, "rms_total_late > 1e-3", None),
-        "confidence": (POS, 0.95, None),
+        "variants": Key(LIST, [], None, NONE, "(controller, observer) pairs run on the same samples, instead"),
+        "failure": Key(STR, "rms_total_late > 1e-3", None, NONE, "'<metric>[<channel>] <op> <threshold>', and, or"),
+        "confidence": Key(POS, 0.95, None, NONE, "confidence level of the Clopper–Pearson intervals"),
     },
 }
 
@@ -130,19 +157,21 @@ PARAM_KINDS = {(POSITIVE, True): VEC_POS, (NONNEGATIVE, True): VEC_NONNEG, (None
                (POSITIVE, False): POS, (NONNEGATIVE, False): NONNEG, (None, False): FLOAT}  # fmt: skip
 
 
-def law_keys(law) -> dict[str, tuple]:
-    """The config keys of a law's options and parameters: key -> (kind, default, choices), as `SCHEMA`
-    (a derived parameter's default is None: resolved by the engine, see `mmjax.domain.params.Param`)."""
-    keys = {o.name: (STR, o.default, o.choices) for o in law.options}
+def law_keys(law) -> dict[str, Key]:
+    """The config keys of a law's options and parameters: key -> `Key`, as `SCHEMA`, with the unit and
+    meaning the law declares (a derived parameter's default is None: resolved by the engine, see
+    `mmjax.domain.params.Param`)."""
+    keys = {o.name: Key(STR, o.default, o.choices, NONE, o.doc) for o in law.options}
     for p in law.params:
         sign = p.sign if p.sign in (POSITIVE, NONNEGATIVE) else None
-        keys[p.name] = (PARAM_KINDS[sign, p.per_channel], None if p.derived else p.default, None)
+        kind = PARAM_KINDS[sign, p.per_channel]
+        keys[p.name] = Key(kind, None if p.derived else p.default, None, p.unit or NONE, p.doc)
     return keys
 
 
 def default_config() -> dict:
     """The paper's scenario, unresolved (vectors still scalars where given so)."""
-    return {sec: {k: copy.deepcopy(v[1]) for k, v in keys.items()} for sec, keys in SCHEMA.items()}
+    return {sec: {k: copy.deepcopy(v.default) for k, v in keys.items()} for sec, keys in SCHEMA.items()}
 
 
 def fail(key, msg):
@@ -228,7 +257,7 @@ def check_value(key: str, v, kind: str, choices, n: int | None):
 
 def check_table(name: str, raw, schema: Mapping[str, tuple]) -> dict:
     """A section of fixed keys (``[worst]``, ``[sensitivity]``, ``[rare]``) checked against `schema`
-    (key -> (kind, default, choices)), defaults filled in; a None default stays None (resolved later)."""
+    (key -> `Key`), defaults filled in; a None default stays None (resolved later)."""
     raw = {} if raw is None else raw
     if not isinstance(raw, Mapping):
         fail(name, f"expected a table, got {raw!r}")
@@ -236,9 +265,9 @@ def check_table(name: str, raw, schema: Mapping[str, tuple]) -> dict:
         if k not in schema:
             fail(f"{name}.{k}", f"unknown key; allowed: {sorted(schema)}")
     out = {}
-    for k, (kind, default, choices) in schema.items():
-        v = raw.get(k, default)
-        out[k] = None if v is None else check_value(f"{name}.{k}", v, kind, choices, None)
+    for k, key in schema.items():
+        v = raw.get(k, key.default)
+        out[k] = None if v is None else check_value(f"{name}.{k}", v, key.kind, key.choices, None)
     return out
 
 

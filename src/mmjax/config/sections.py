@@ -20,8 +20,8 @@ from typing import Any  # noqa: F401  (the generated sections' field annotations
 from mmjax.config import schema as kinds
 from mmjax.config.loading import config_hash, from_json, to_json
 from mmjax.config.rare import RARE_SCHEMA
-from mmjax.config.schema import SCHEMA
-from mmjax.config.sweep import SWEEP_KEYS
+from mmjax.config.schema import SCHEMA, Key
+from mmjax.config.sweep import AXIS_KEYS, SWEEP_KEYS
 from mmjax.config.tune import TUNE_SCHEMA
 from mmjax.config.worst import SENSITIVITY_SCHEMA, WORST_SCHEMA
 from mmjax.domain.choices import variant_label
@@ -90,15 +90,14 @@ _TYPES = {
 }
 
 
-def _section_class(name: str, title: str, keys: Mapping[str, tuple]) -> type:
-    """A frozen dataclass of one section: a field per key (kind, default) of its schema."""
+def _section_class(name: str, title: str, keys: Mapping[str, Key]) -> type:
+    """A frozen dataclass of one section: a field per key (its kind and default) of its schema."""
 
-    def annotation(kind, default) -> str:
-        t = _TYPES.get(kind, "Any")
-        return f"{t} | None" if default is None and t != "Any" else t
+    def annotation(key: Key) -> str:
+        t = _TYPES.get(key.kind, "Any")
+        return f"{t} | None" if key.default is None and t != "Any" else t
 
-    cls = dataclasses.make_dataclass(name, [(k, annotation(kind, d)) for k, (kind, d, _) in keys.items()],
-                                     frozen=True)  # fmt: skip
+    cls = dataclasses.make_dataclass(name, [(k, annotation(key)) for k, key in keys.items()], frozen=True)
     cls.__doc__ = f"The resolved [{title}] section (keys and defaults: its schema)."
     cls.__module__ = __name__
     return cls
@@ -107,7 +106,7 @@ def _section_class(name: str, title: str, keys: Mapping[str, tuple]) -> type:
 def _read(cls, given: Mapping | None, defaults: Mapping):
     """A section object from a validated table; a key it lacks (an older file) takes its default."""
     given = given or {}
-    return cls(**{f.name: freeze(given[f.name] if f.name in given else defaults[f.name][1])
+    return cls(**{f.name: freeze(given[f.name] if f.name in given else defaults[f.name].default)
                   for f in dataclasses.fields(cls)})  # fmt: skip
 
 
@@ -123,8 +122,21 @@ TuneSection = _section_class("TuneSection", "tune", TUNE_SCHEMA)
 WorstSection = _section_class("WorstSection", "worst", WORST_SCHEMA)
 SensitivitySection = _section_class("SensitivitySection", "sensitivity", SENSITIVITY_SCHEMA)
 RareSection = _section_class("RareSection", "rare", RARE_SCHEMA)
-_SWEEP_KEYS = {k: (None, None, None) for k in SWEEP_KEYS}  # no schema of its own: check_sweep fills every key
+# a resolved [sweep] has every key (check_sweep fills them): its fields take no default
+_SWEEP_KEYS = {k: Key(None, None, None, key.unit, key.meaning) for k, key in SWEEP_KEYS.items()}
 SweepSection = _section_class("SweepSection", "sweep", _SWEEP_KEYS)
+
+# every section of fixed keys (and the keys of one [[sweep.axes]] table) -> its declarations, each a
+# `mmjax.config.schema.Key` with its unit and meaning: what the config reference and `mmjax <job> --help` print
+SECTION_KEYS: dict[str, Mapping[str, Key]] = {
+    **SCHEMA,
+    "sweep": SWEEP_KEYS,
+    "sweep.axes": AXIS_KEYS,
+    "tune": TUNE_SCHEMA,
+    "worst": WORST_SCHEMA,
+    "sensitivity": SENSITIVITY_SCHEMA,
+    "rare": RARE_SCHEMA,
+}
 
 
 @dataclasses.dataclass(frozen=True)

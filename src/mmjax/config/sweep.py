@@ -57,7 +57,7 @@ import dataclasses
 
 import numpy as np
 
-from mmjax.config.schema import ConfigError, check_value
+from mmjax.config.schema import BOOL, INT_POS, LIST, NONE, POS, STR, STRLIST, ConfigError, Key, check_value
 from mmjax.domain.catalog import SCALE_NAMES
 from mmjax.domain.params import NONNEGATIVE, POSITIVE, Param
 from mmjax.domain.specs import Statistic
@@ -66,10 +66,30 @@ DESIGNS = ("grid", "random", "lhs", "sobol", "halton")
 QMC_DESIGNS = ("lhs", "sobol", "halton")
 SCALES = ("linear", "log")
 
-SWEEP_KEYS = ("design", "axes", "points", "seed", "common_random_numbers", "statistic",
-               "statistics", "failure_level", "bootstrap")  # fmt: skip
-_AXIS_KEYS = ("name", "channel", "values", "range", "num", "scale", "label", "display_factor")
 DEFAULT_STATISTICS = ("p95(rms_total_late)", "failure", "mean(chattering)", "max(peak_tau)")
+# the [sweep] keys, checked by `check_sweep` (which reads the defaults here); axes has no default: required
+SWEEP_KEYS: dict[str, Key] = {
+    "design": Key(STR, "grid", DESIGNS, NONE, "how the design points are placed over the axes"),
+    "axes": Key(LIST, None, None, NONE, "one [[sweep.axes]] table per axis (required; keys: sweep.axes.*)"),
+    "points": Key(INT_POS, 64, None, "points", "number of design points of the random and qmc designs"),
+    "seed": Key(INT_POS, 0, None, NONE, "seed of the random and qmc designs (not of the samples)"),
+    "common_random_numbers": Key(BOOL, True, None, NONE, "every point runs the same samples (false: fresh ones)"),
+    "statistic": Key(STR, DEFAULT_STATISTICS[0], None, NONE, "what the best point minimizes"),
+    "statistics": Key(STRLIST, list(DEFAULT_STATISTICS), None, NONE, "the statistics the report maps"),
+    "failure_level": Key(POS, 0.05, None, NONE, "robustness margin: the largest scale with P(failure) ≤ this"),
+    "bootstrap": Key(INT_POS, 999, None, "resamples", "bootstrap resamples of the percentile bands"),
+}
+# the keys of one [[sweep.axes]] table, checked by `check_axis`
+AXIS_KEYS: dict[str, Key] = {
+    "name": Key(STR, None, None, NONE, "a parameter of the law or observer, or an uncertainty scale (required)"),
+    "channel": Key("string or non-negative integer", None, None, NONE, "a per-channel gain on this channel only"),
+    "values": Key("list of floats", None, None, "the parameter's", "the grid's values of the axis"),
+    "range": Key("[lo, hi] floats", None, None, "the parameter's", "the sampled designs' range, or a grid's with num"),
+    "num": Key(INT_POS, None, None, "values", "number of grid values over range"),
+    "scale": Key(STR, None, SCALES, NONE, "spacing of the values (default: log where they span 20× or more)"),
+    "label": Key(STR, None, None, NONE, "the axis label of the figures"),
+    "display_factor": Key(POS, 1.0, None, NONE, "figures show the value × this (50: a scale of ±50 % in %)"),
+}
 
 SCALE_DESCRIPTIONS = {
     "params": "uncertainty scale of the physical parameters (× configured rel / sigma)",
@@ -204,8 +224,8 @@ def check_axis(i, raw, design, cfg, channels, params: tuple[Param, ...]) -> Axis
     if not isinstance(raw, dict):
         raise ConfigError(f"{key}: expected a table ([[sweep.axes]] with name = ...), got {raw!r}")
     for k in raw:
-        if k not in _AXIS_KEYS:
-            raise ConfigError(f"{key}.{k}: unknown key; allowed: {sorted(_AXIS_KEYS)}")
+        if k not in AXIS_KEYS:
+            raise ConfigError(f"{key}.{k}: unknown key; allowed: {sorted(AXIS_KEYS)}")
     if "name" not in raw:
         raise ConfigError(f"{key}.name: required; allowed: {list(names)}")
     name = check_value(f"{key}.name", raw["name"], "string", names, None)
@@ -275,7 +295,8 @@ def check_axis(i, raw, design, cfg, channels, params: tuple[Param, ...]) -> Axis
     _check_axis_values(key, name, values if values is not None else [lo, hi], cfg, param)
     label = raw.get("label", _axis_label(name, channel_name))
     label = check_value(f"{key}.label", label, "string", None, None)
-    factor = check_value(f"{key}.display_factor", raw.get("display_factor", 1.0), "positive float", None, None)
+    factor = raw.get("display_factor", AXIS_KEYS["display_factor"].default)
+    factor = check_value(f"{key}.display_factor", factor, AXIS_KEYS["display_factor"].kind, None, None)
     return Axis(
         name=name,
         key=name if channel_name is None else f"{name}_{channel_name}",
@@ -304,7 +325,7 @@ def check_sweep(raw, cfg, model, laws) -> dict:
     for k in raw:
         if k not in SWEEP_KEYS:
             raise ConfigError(f"sweep.{k}: unknown key; allowed: {sorted(SWEEP_KEYS)}")
-    design = check_value("sweep.design", raw.get("design", "grid"), "string", DESIGNS, None)
+    design = _key(raw, "design")
     axes_raw = raw.get("axes")
     if not isinstance(axes_raw, list) or not axes_raw:
         raise ConfigError(
@@ -332,21 +353,21 @@ def check_sweep(raw, cfg, model, laws) -> dict:
             raise ConfigError("sweep.points: only for the random / lhs / sobol / halton designs; a grid has "
                               f"the product of its axes' lengths ({points} here)")  # fmt: skip
     else:
-        points = check_value("sweep.points", raw.get("points", 64), "positive integer", None, None)
-    seed = check_value("sweep.seed", raw.get("seed", 0), "positive integer", None, None)  # ≥ 0 for *.seed
-    crn = check_value("sweep.common_random_numbers", raw.get("common_random_numbers", True), "boolean", None, None)
+        points = _key(raw, "points")
+    seed = _key(raw, "seed")  # ≥ 0 for *.seed
+    crn = _key(raw, "common_random_numbers")
     stats = []
-    for key, text in [("sweep.statistic", raw.get("statistic", DEFAULT_STATISTICS[0]))] + [
+    for key, text in [("sweep.statistic", raw.get("statistic", SWEEP_KEYS["statistic"].default))] + [
         (f"sweep.statistics[{j}]", t) for j, t in enumerate(_strlist("sweep.statistics", raw))
     ]:
         try:
             stats.append(Statistic.parse(text, model.channels).text)
         except ValueError as e:
             raise ConfigError(f"{key}: {e}") from None
-    level = check_value("sweep.failure_level", raw.get("failure_level", 0.05), "positive float", None, None)
+    level = _key(raw, "failure_level")
     if not 0 < level < 1:
         raise ConfigError(f"sweep.failure_level: must be in (0, 1), got {level}")
-    boot = check_value("sweep.bootstrap", raw.get("bootstrap", 999), "positive integer", None, None)
+    boot = _key(raw, "bootstrap")
     return {
         "design": design,
         "axes": [a.to_config() for a in axes],
@@ -360,8 +381,14 @@ def check_sweep(raw, cfg, model, laws) -> dict:
     }
 
 
+def _key(raw, k):
+    """``sweep.<k>`` as given, or its default, checked against its declaration in `SWEEP_KEYS`."""
+    spec = SWEEP_KEYS[k]
+    return check_value(f"sweep.{k}", raw.get(k, spec.default), spec.kind, spec.choices, None)
+
+
 def _strlist(key, raw):
-    v = raw.get("statistics", list(DEFAULT_STATISTICS))
+    v = raw.get("statistics", SWEEP_KEYS["statistics"].default)
     if not (isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
         raise ConfigError(f"{key}: expected a non-empty list of statistics such as {list(DEFAULT_STATISTICS)}")
     return v

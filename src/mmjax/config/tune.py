@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from mmjax.config.schema import SEGMENT, ConfigError, check_value, step_count
+from mmjax.config.schema import NONE, SEGMENT, ConfigError, Key, check_value, step_count
 from mmjax.domain.choices import Switching
 from mmjax.domain.params import NONNEGATIVE, POSITIVE
 
@@ -25,36 +25,37 @@ TRAIN_SWITCHING = ("auto", Switching.SAT.value, Switching.TANH.value)  # auto: s
 DEFAULT_MODE = "reverse"  # of a `Problem` built by hand
 AUTO_FORWARD_MAX = 4
 
-# key -> (kind, default, choices); vectors are per channel
-TUNE_SCHEMA: dict[str, tuple] = {
-    "gains": ("list", None, None),  # default: the laws' `tune_default` (SMC + NDO: c1, k, L0)
-    "per_channel": ("bool", True, None),
-    "switching": ("str", "auto", TRAIN_SWITCHING),
-    "mode": ("str", "auto", MODE_CHOICES),
-    "checkpoint_every": (SEGMENT, "auto", None),
-    "steps": ("int", 200, None),
-    "steps_per_call": ("int", 10, None),
-    "learning_rate": ("pos", 0.05, None),
-    "schedule": ("str", "cosine", SCHEDULES),
-    "final_lr_factor": ("pos", 0.1, None),
-    "warmup_steps": ("int0", 0, None),
-    "clip_norm": ("pos", 1.0, None),
-    "max_factor": ("pos", 20.0, None),
-    "reduce": ("str", "cvar", REDUCTIONS),
-    "cvar_level": ("pos", 0.8, None),
-    "window": ("str", "late", WINDOWS),
-    "W": ("vec_nonneg", 1.0, None),
-    "rho": ("nonneg", 0.0, None),
-    "chattering_weight": ("nonneg", 0.0, None),
-    "obs_error_weight": ("nonneg", 0.0, None),
-    "peak_tau_limit": ("nonneg", 0.0, None),
-    "peak_tau_weight": ("nonneg", 1000.0, None),
-    "train_samples": ("int", 16, None),
-    "val_samples": ("int", 256, None),
-    "val_curve_samples": ("int", 16, None),
-    "val_offset": ("int", 1_000_000, None),
-    "horizon": ("pos", None, None),
-    "transient": ("nonneg", None, None),
+# key -> Key(kind, default, choices, unit, meaning); vectors are per channel
+TUNE_SCHEMA: dict[str, Key] = {
+    "gains": Key("list", None, None, NONE, "the tuned parameters (default: the laws' own choice; SMC + NDO c1, k, L0)"),
+    "per_channel": Key("bool", True, None, NONE, "one factor per channel of a per-channel gain (false: one for all)"),
+    "switching": Key("str", "auto", TRAIN_SWITCHING, NONE, "the switching function in training (auto: sign -> tanh)"),
+    "mode": Key("str", "auto", MODE_CHOICES, NONE, "gradient mode (auto: forward up to 4 tuned scalars, else reverse)"),
+    "checkpoint_every": Key(SEGMENT, "auto", None, "steps", "adjoint segment length (auto: fit 4 MiB per sample)"),
+    "steps": Key("int", 200, None, "steps", "optimizer steps"),
+    "steps_per_call": Key("int", 10, None, "steps", "optimizer steps per jitted call"),
+    "learning_rate": Key("pos", 0.05, None, NONE, "Adam's learning rate on the log-gains"),
+    "schedule": Key("str", "cosine", SCHEDULES, NONE, "learning-rate schedule over the steps"),
+    "final_lr_factor": Key("pos", 0.1, None, NONE, "the schedule's final learning rate / its first"),
+    "warmup_steps": Key("int0", 0, None, "steps", "linear warm-up of the learning rate"),
+    "clip_norm": Key("pos", 1.0, None, NONE, "clip of the gradient's global norm"),
+    "max_factor": Key("pos", 20.0, None, NONE, "each gain's free part stays within ×/÷ this of its start"),
+    "reduce": Key("str", "cvar", REDUCTIONS, NONE, "the loss over the batch: mean, or CVaR of the bad tail"),
+    "cvar_level": Key("pos", 0.8, None, NONE, "α of the CVaR: the mean of the worst 1 − α of the samples"),
+    "window": Key("str", "late", WINDOWS, NONE, "tracking integral after the transient (late) or over the run"),
+    # the objective per sample is in the unit of its tracking term ∫ z1ᵀ W z1 dt: (unit of q)² s
+    "W": Key("vec_nonneg", 1.0, None, NONE, "per-channel weights of the tracking term ∫ z1ᵀ W z1 dt"),
+    "rho": Key("nonneg", 0.0, None, "(q/τ)²", "weight of ∫ τᵀτ dt (q, τ: their units)"),
+    "chattering_weight": Key("nonneg", 0.0, None, "q² s/τ", "weight of the chattering summed over channels"),
+    "obs_error_weight": Key("nonneg", 0.0, None, "(q/τ)²", "weight of ∫ |d_lumped − d̂|² dt"),
+    "peak_tau_limit": Key("nonneg", 0.0, None, NONE, "peak |τ| hinge at this multiple of its start (0: none)"),
+    "peak_tau_weight": Key("nonneg", 1000.0, None, NONE, "weight of the peak-torque hinge"),
+    "train_samples": Key("int", 16, None, "samples", "training samples [0, train_samples)"),
+    "val_samples": Key("int", 256, None, "samples", "held-out validation samples of the default and tuned gains"),
+    "val_curve_samples": Key("int", 16, None, "samples", "validation samples of the loss curve"),
+    "val_offset": Key("int", 1_000_000, None, NONE, "index of the first validation sample"),
+    "horizon": Key("pos", None, None, "s", "training horizon (default: simulation.horizon)"),
+    "transient": Key("nonneg", None, None, "s", "training transient (default: simulation.transient, ≤ horizon / 2)"),
 }
 _KINDS = {"pos": "positive float", "nonneg": "non-negative float",
           "vec_nonneg": "non-negative float or list of n non-negative floats"}  # fmt: skip
@@ -90,9 +91,9 @@ def check_tune(raw, cfg, model, laws) -> dict:
         if k not in TUNE_SCHEMA:
             raise ConfigError(f"tune.{k}: unknown key; allowed: {sorted(TUNE_SCHEMA)}")
     out: dict[str, Any] = {}
-    for k, (kind, default, choices) in TUNE_SCHEMA.items():
-        key = f"tune.{k}"
-        v = raw.get(k, default)
+    for k, spec in TUNE_SCHEMA.items():
+        key, kind, choices = f"tune.{k}", spec.kind, spec.choices
+        v = raw.get(k, spec.default)
         if kind == "list":
             choices = tunable(laws)
             v = default_tuned(laws) if v is None else v

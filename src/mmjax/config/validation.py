@@ -193,8 +193,9 @@ def check_section(key: str, given: dict, keys: dict, model, registries: Mapping,
             fail(f"{key}.{k}", f"unknown key{owner}; allowed: {sorted(keys)}")
     out = {}
     model_defaults = model.config_defaults.get(sec, {})
-    for k, (kind, default, choices) in keys.items():
-        v = given.get(k, copy.deepcopy(model_defaults.get(k, default)))
+    for k, spec in keys.items():
+        kind, choices = spec.kind, spec.choices
+        v = given.get(k, copy.deepcopy(model_defaults.get(k, spec.default)))
         if v is None:
             out[k] = None
             continue

@@ -19,12 +19,14 @@ from mmjax.config.schema import (
     BOOL,
     INT_NONNEG,
     INT_POS,
+    NONE,
     NONNEG,
     POS,
     SEGMENT,
     STR,
     STRLIST,
     ConfigError,
+    Key,
     check_table,
     step_count,
 )
@@ -36,34 +38,34 @@ FAILURE_TARGET = "failure"
 SCREEN_PER_COORDINATE, SCREEN_MAX = 16, 1024  # worst.screen = "auto": 16·d rounded up to a power of 2, at most 1024
 _TARGET_RE = re.compile(r"^\s*([A-Za-z_]\w*)\s*(?:\[\s*([A-Za-z_][\w.]*|\d+)\s*\])?\s*$")
 
-# key -> (kind, default, choices)
-WORST_SCHEMA: dict[str, tuple] = {
-    "metric": (STR, "rms_total_late", None),
-    "starts": (INT_POS, 32, None),
-    "corner_starts": (INT_NONNEG, 8, None),
-    "sobol_starts": (INT_NONNEG, 8, None),
-    "screen": (AUTO_INT_NONNEG, "auto", None),  # the screening design's size; the other starts: its best points
-    "steps": (INT_POS, 40, None),
-    "learning_rate": (POS, 0.05, None),
-    "polish_steps": (INT_NONNEG, 20, None),
-    "steps_per_call": (INT_POS, 10, None),
-    "polish_learning_rate": (POS, 0.01, None),
-    "switching": (STR, "auto", SEARCH_SWITCHING),
-    "mode": (STR, "auto", ("auto", "forward", "reverse")),  # auto: see search.worst_case.search_mode
-    "horizon": (POS, None, None),
-    "transient": (NONNEG, None, None),
-    "checkpoint_every": (SEGMENT, "auto", None),
-    "converge_tol": (POS, 0.02, None),
-    "baseline": (BOOL, True, None),
+# key -> Key(kind, default, choices, unit, meaning)
+WORST_SCHEMA: dict[str, Key] = {
+    "metric": Key(STR, "rms_total_late", None, NONE, "what is maximized: a metric, metric[channel] or failure"),
+    "starts": Key(INT_POS, 32, None, "starts", "gradient ascents run at once"),
+    "corner_starts": Key(INT_NONNEG, 8, None, "starts", "of them from corners of the box"),
+    "sobol_starts": Key(INT_NONNEG, 8, None, "starts", "of them from Sobol points (the rest: the best screened)"),
+    "screen": Key(AUTO_INT_NONNEG, "auto", None, "points", "Sobol screening points (auto: 16 per coordinate, ≤ 1024)"),
+    "steps": Key(INT_POS, 40, None, "steps", "ascent steps of every start"),
+    "learning_rate": Key(POS, 0.05, None, NONE, "Adam's first step in box coordinates u ∈ [0, 1]^d (cosine decay)"),
+    "polish_steps": Key(INT_NONNEG, 20, None, "steps", "ascent steps polishing the best start"),
+    "steps_per_call": Key(INT_POS, 10, None, "steps", "ascent steps per jitted call"),
+    "polish_learning_rate": Key(POS, 0.01, None, NONE, "Adam's step of the polish"),
+    "switching": Key(STR, "auto", SEARCH_SWITCHING, NONE, "the switching function of the ascent (auto: sign -> tanh)"),
+    "mode": Key(STR, "auto", ("auto", "forward", "reverse"), NONE, "gradient mode (auto: forward up to 4 coordinates)"),
+    "horizon": Key(POS, None, None, "s", "the search's horizon (default: simulation.horizon)"),
+    "transient": Key(NONNEG, None, None, "s", "the search's transient (default: simulation.transient, ≤ horizon / 2)"),
+    "checkpoint_every": Key(SEGMENT, "auto", None, "steps", "adjoint segment length of reverse mode"),
+    "converge_tol": Key(POS, 0.02, None, NONE, "a start converged when it ends within this relative gap of the worst"),
+    "baseline": Key(BOOL, True, None, NONE, "also run random samples for the search's wall time"),
 }
-SENSITIVITY_SCHEMA: dict[str, tuple] = {
-    "base_samples": (INT_POS, 64, None),
-    "metrics": (STRLIST, ["rms_total_late"], None),
-    "resamples": (INT_POS, 100, None),
-    "confidence": (POS, 0.95, None),
-    "gradient_samples": (INT_NONNEG, 16, None),
-    "gradient_metrics": (STRLIST, ["rms_total_late", "rms_tau"], None),
-    "switching": (STR, "auto", SEARCH_SWITCHING),
+SENSITIVITY_SCHEMA: dict[str, Key] = {
+    "base_samples": Key(INT_POS, 64, None, "samples", "N of the Saltelli design (a power of 2): N·(d + 2) runs"),
+    "metrics": Key(STRLIST, ["rms_total_late"], None, NONE, "the metrics of the Sobol indices and correlations"),
+    "resamples": Key(INT_POS, 100, None, "resamples", "bootstrap resamples of the intervals"),
+    "confidence": Key(POS, 0.95, None, NONE, "confidence level of the intervals"),
+    "gradient_samples": Key(INT_NONNEG, 16, None, "samples", "samples of the exact local gradients (0: none)"),
+    "gradient_metrics": Key(STRLIST, ["rms_total_late", "rms_tau"], None, NONE, "the targets of the gradients"),
+    "switching": Key(STR, "auto", SEARCH_SWITCHING, NONE, "switching function of the gradients (auto: sign -> tanh)"),
 }
 
 
