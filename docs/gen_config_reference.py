@@ -168,7 +168,15 @@ def config_reference_markdown() -> str:
         "### `[uncertainty]`",
         "",
         "What each Monte Carlo sample draws (from `mmjax.engine.sampling`). Distributions of a physical",
-        "parameter: " + ", ".join(f"`{d}`" for d in DISTRIBUTIONS) + ".",
+        "parameter: " + ", ".join(f"`{d}`" for d in DISTRIBUTIONS) + ". A key without a default is not drawn.",
+        "",
+        *_schema_table("uncertainty", SECTION_KEYS["uncertainty"], registries),
+        "",
+    ]
+    for table in [s for s in SECTION_KEYS if s.startswith("uncertainty.")]:
+        out += [f"Keys of `[{table}]`:", "", *_schema_table(table, SECTION_KEYS[table], registries), ""]
+    out += [
+        "How each family is drawn:",
         "",
         _rst_to_md(_docstring_part(sampling.__doc__, "Families")),
         "",

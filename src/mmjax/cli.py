@@ -197,8 +197,8 @@ def _version() -> str:
 
 
 # the config sections whose keys `mmjax <command> --help` lists (every key: `mmjax config`, the config reference)
-HELP_SECTIONS = {"simulate": ("simulation",), "mc": ("mc",), "compare": ("mc",), "sweep": ("sweep", "sweep.axes"),
-                 "tune": ("tune",), "worst": ("worst",), "rare": ("rare",),
+HELP_SECTIONS = {"simulate": ("simulation",), "mc": ("mc", "uncertainty"), "compare": ("mc",),
+                 "sweep": ("sweep", "sweep.axes"), "tune": ("tune",), "worst": ("worst",), "rare": ("rare",),
                  "sensitivity": ("sensitivity",)}  # fmt: skip
 
 
@@ -210,6 +210,8 @@ def keys_epilog(command: str) -> str:
         keys = api.SECTION_KEYS[section]
         if section == "sweep.axes":
             head = "keys of each [[sweep.axes]] table:"
+        elif section == "uncertainty":
+            head = "[uncertainty] keys (what each sample draws; unset: not drawn; its tables: the config reference):"
         else:
             head = f"[{section}] keys (--set {section}.KEY=VALUE; every key: mmjax config):"
         left = {k: f"{k} = {_toml_default(key.default)}" for k, key in keys.items()}

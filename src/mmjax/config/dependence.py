@@ -19,11 +19,18 @@ import math
 
 import numpy as np
 
-from mmjax.config.schema import ConfigError, check_value
+from mmjax.config.schema import NONE, STR, STRLIST, ConfigError, Key, check_value
 
 NEW_MARGINALS = ("beta", "triangular", "data")
 MARGINAL_KEYS = {"a": "beta", "b": "beta", "mode": "triangular", "values": "data"}
 CORRELATION_KINDS = ("rank", "gaussian")
+# [uncertainty.correlation]: key -> Key(kind, default, choices, unit, meaning); pairs or names + matrix
+CORRELATION_KEYS: dict[str, Key] = {
+    "kind": Key(STR, "rank", CORRELATION_KINDS, NONE, "rank: Spearman's ρ; gaussian: Pearson's of the normal scores"),
+    "pairs": Key("list of [name, name, ρ]", None, None, NONE, "the correlated pairs (unlisted pairs: 0)"),
+    "names": Key(STRLIST, None, None, NONE, "the correlated inputs, with matrix"),
+    "matrix": Key("list of lists of floats", None, None, NONE, "their full correlation matrix"),
+}
 BETA_MAX_SHAPE = 1000.0  # a, b: `mmjax.core.marginals.betainc_fixed`'s terms are accurate up to here
 
 
@@ -92,9 +99,9 @@ def check_correlation(raw, params: dict, payload) -> dict:
     if not isinstance(raw, dict):
         raise ConfigError(f"{key}: expected a table, got {raw!r}")
     for k in raw:
-        if k not in ("kind", "pairs", "names", "matrix"):
-            raise ConfigError(f"{key}.{k}: unknown key; allowed: ['kind', 'matrix', 'names', 'pairs']")
-    kind = check_value(f"{key}.kind", raw.get("kind", "rank"), "string", CORRELATION_KINDS, None)
+        if k not in CORRELATION_KEYS:
+            raise ConfigError(f"{key}.{k}: unknown key; allowed: {sorted(CORRELATION_KEYS)}")
+    kind = check_value(f"{key}.kind", raw.get("kind", CORRELATION_KEYS["kind"].default), STR, CORRELATION_KINDS, None)
     drawn = [n for n, s in params.items() if s["dist"] != "fixed"]
     if payload is not None and payload[1] > payload[0]:
         drawn.append("payload")
@@ -155,5 +162,5 @@ def check_correlation(raw, params: dict, payload) -> dict:
     return {"kind": kind, "names": names, "matrix": matrix}
 
 
-__all__ = ["BETA_MAX_SHAPE", "CORRELATION_KINDS", "MARGINAL_KEYS", "NEW_MARGINALS", "check_correlation",
-           "check_marginal", "copula_matrix"]  # fmt: skip
+__all__ = ["BETA_MAX_SHAPE", "CORRELATION_KEYS", "CORRELATION_KINDS", "MARGINAL_KEYS", "NEW_MARGINALS",
+           "check_correlation", "check_marginal", "copula_matrix"]  # fmt: skip

@@ -18,11 +18,20 @@ from collections.abc import Iterator, Mapping
 from typing import Any  # noqa: F401  (the generated sections' field annotations name it)
 
 from mmjax.config import schema as kinds
+from mmjax.config.dependence import CORRELATION_KEYS
 from mmjax.config.loading import config_hash, from_json, to_json
 from mmjax.config.rare import RARE_SCHEMA
 from mmjax.config.schema import SCHEMA, Key
 from mmjax.config.sweep import AXIS_KEYS, SWEEP_KEYS
 from mmjax.config.tune import TUNE_SCHEMA
+from mmjax.config.uncertainty import (
+    DISTURBANCE_KEYS,
+    MULTISINE_KEYS,
+    NOISE_KEYS,
+    PARAM_KEYS,
+    STEP_KEYS,
+    UNCERTAINTY_KEYS,
+)
 from mmjax.config.worst import SENSITIVITY_SCHEMA, WORST_SCHEMA
 from mmjax.domain.choices import variant_label
 
@@ -126,8 +135,8 @@ RareSection = _section_class("RareSection", "rare", RARE_SCHEMA)
 _SWEEP_KEYS = {k: Key(None, None, None, key.unit, key.meaning) for k, key in SWEEP_KEYS.items()}
 SweepSection = _section_class("SweepSection", "sweep", _SWEEP_KEYS)
 
-# every section of fixed keys (and the keys of one [[sweep.axes]] table) -> its declarations, each a
-# `mmjax.config.schema.Key` with its unit and meaning: what the config reference and `mmjax <job> --help` print
+# every section of fixed keys, and the keys of its tables ([[sweep.axes]], [uncertainty]'s) -> their declarations,
+# each a `mmjax.config.schema.Key` with its unit and meaning: what the config reference and `mmjax <job> --help` print
 SECTION_KEYS: dict[str, Mapping[str, Key]] = {
     **SCHEMA,
     "sweep": SWEEP_KEYS,
@@ -136,6 +145,13 @@ SECTION_KEYS: dict[str, Mapping[str, Key]] = {
     "worst": WORST_SCHEMA,
     "sensitivity": SENSITIVITY_SCHEMA,
     "rare": RARE_SCHEMA,
+    "uncertainty": UNCERTAINTY_KEYS,
+    "uncertainty.params.<name>": PARAM_KEYS,
+    "uncertainty.correlation": CORRELATION_KEYS,
+    "uncertainty.disturbance": DISTURBANCE_KEYS,
+    "uncertainty.disturbance.multisine": MULTISINE_KEYS,
+    "uncertainty.disturbance.steps": STEP_KEYS,
+    "uncertainty.disturbance.noise": NOISE_KEYS,
 }
 
 

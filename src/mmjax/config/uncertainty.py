@@ -6,17 +6,90 @@ draws them. Errors name the key and what is allowed.
 
 from __future__ import annotations
 
-from mmjax.config.dependence import MARGINAL_KEYS, NEW_MARGINALS, check_correlation, check_marginal
-from mmjax.config.schema import ConfigError, check_value
+from mmjax.config.dependence import NEW_MARGINALS, check_correlation, check_marginal
+from mmjax.config.schema import (
+    BOOL,
+    FLOAT,
+    INT_NONNEG,
+    NONE,
+    NONNEG,
+    POS,
+    QD,
+    STR,
+    TAU,
+    VEC_NONNEG,
+    ConfigError,
+    Key,
+    Q,
+    check_value,
+)
 from mmjax.domain.choices import TimingMode
 
 DISTRIBUTIONS = ("fixed", "uniform", "normal", "lognormal", *NEW_MARGINALS)
 # the implementation families (simulation.mode = "sampled"; see mmjax.core.implementation)
 IMPLEMENTATION_KEYS = ("input_delay", "measurement_delay", "actuator_bandwidth", "q_bias", "qd_bias",
                        "q_markov", "qd_markov", "markov_time")  # fmt: skip
-_TOP_KEYS = ("params", "payload", "viscous", "coulomb", "q0", "qd0", "q_noise", "qd_noise",
-             "tau_max_rel", "disturbance", "pose0", "correlation", *IMPLEMENTATION_KEYS)  # fmt: skip
-_DIST_KEYS = ("include_base", "bias", "multisine", "steps", "noise")
+RANGE, CHANNEL_RANGE = "[lo, hi]", "[lo, hi], or one [lo, hi] per channel"
+TABLE = "table"
+
+# key -> Key(kind, default (None: not drawn), choices, unit, meaning) of every key of [uncertainty] and its
+# tables: what `check_uncertainty` accepts and the defaults it fills in (the families: `mmjax.engine.sampling`)
+UNCERTAINTY_KEYS: dict[str, Key] = {
+    "params": Key(TABLE, {}, None, NONE, "one table per drawn physical parameter (uncertainty.params.<name>)"),
+    "payload": Key(RANGE, None, None, "kg", "point mass at the end effector, uniform"),
+    "viscous": Key(CHANNEL_RANGE, None, None, "(unit of τ)/(unit of q̇)", "viscous joint friction coefficient, uniform"),
+    "coulomb": Key(CHANNEL_RANGE, None, None, TAU, "(smooth) Coulomb joint friction level, uniform"),
+    "q0": Key(VEC_NONNEG, 0.0, None, Q, "initial offset of q, uniform ±"),
+    "qd0": Key(VEC_NONNEG, 0.0, None, QD, "initial offset of q̇, uniform ±"),
+    "q_noise": Key(VEC_NONNEG, 0.0, None, Q, "white noise std of the measured q (sampled mode)"),
+    "qd_noise": Key(VEC_NONNEG, 0.0, None, QD, "white noise std of the measured q̇ (sampled mode)"),
+    "tau_max_rel": Key(NONNEG, 0.0, None, NONE, "actuator limits simulation.tau_max·(1 + rel·U(−1, 1)), rel < 1"),
+    "disturbance": Key(TABLE, {}, None, NONE, "random disturbances on top of [disturbance] (uncertainty.disturbance)"),
+    "pose0": Key(VEC_NONNEG, None, None, "m, m, rad", "initial base-pose offsets, uniform ± (models with a pose)"),
+    "correlation": Key(TABLE, None, None, NONE, "parameters and payload drawn jointly (uncertainty.correlation)"),
+    "input_delay": Key("[lo, hi] integers", None, None, "control periods", "input delay, uniform among whole periods"),
+    "measurement_delay": Key("[lo, hi] integers", None, None, "control periods", "measurement delay, likewise"),
+    "actuator_bandwidth": Key(CHANNEL_RANGE, None, None, "rad/s", "actuator bandwidth, uniform"),
+    "q_bias": Key(VEC_NONNEG, None, None, Q, "bias of the measured q, uniform ± around simulation.q_bias"),
+    "qd_bias": Key(VEC_NONNEG, None, None, QD, "bias of the measured q̇, uniform ± around simulation.qd_bias"),
+    "q_markov": Key(VEC_NONNEG, None, None, Q, "stationary std of first-order Gauss–Markov noise on q"),
+    "qd_markov": Key(VEC_NONNEG, None, None, QD, "stationary std of first-order Gauss–Markov noise on q̇"),
+    "markov_time": Key(POS, 0.1, None, "s", "correlation time of the Gauss–Markov noise"),
+}
+# uncertainty.params.<name>: one physical parameter of the model (its nominal value: the model's)
+PARAM_KEYS: dict[str, Key] = {
+    "dist": Key(STR, "uniform", DISTRIBUTIONS, NONE, "its distribution around the nominal value"),
+    "rel": Key(NONNEG, None, None, NONE, "relative half-range (uniform, beta, triangular) or σ (normal)"),
+    "sigma": Key(NONNEG, None, None, NONE, "σ of the log (lognormal)"),
+    "trunc": Key(POS, 2.0, None, "σ", "a normal's truncation at ± trunc σ"),
+    "a": Key(POS, None, None, NONE, "beta: first shape parameter"),
+    "b": Key(POS, None, None, NONE, "beta: second shape parameter"),
+    "mode": Key(FLOAT, 0.0, None, NONE, "triangular: its peak at nominal·(1 + mode), |mode| ≤ rel"),
+    "values": Key("list of floats", None, None, "SI", "data: identified values, resampled uniformly"),
+}
+# uncertainty.disturbance and its families, summed with the configured [disturbance]
+DISTURBANCE_KEYS: dict[str, Key] = {
+    "include_base": Key(BOOL, True, None, NONE, "keep the configured [disturbance] under the drawn ones"),
+    "bias": Key(RANGE, None, None, TAU, "an added constant, uniform"),
+    "multisine": Key(TABLE, None, None, NONE, "random multi-sine (uncertainty.disturbance.multisine)"),
+    "steps": Key(TABLE, None, None, NONE, "steps at random times (uncertainty.disturbance.steps)"),
+    "noise": Key(TABLE, None, None, NONE, "band-limited noise (uncertainty.disturbance.noise)"),
+}
+MULTISINE_KEYS: dict[str, Key] = {
+    "modes": Key(INT_NONNEG, 3, None, "modes", "sine modes per channel"),
+    "amplitude": Key(RANGE, [0.0, 1.0], None, TAU, "each mode's amplitude, uniform"),
+    "frequency": Key(RANGE, [0.5, 5.0], None, "rad/s", "each mode's angular frequency, uniform (phase uniform)"),
+}
+STEP_KEYS: dict[str, Key] = {
+    "count": Key(INT_NONNEG, 1, None, "steps", "steps per channel"),
+    "height": Key(RANGE, [-1.0, 1.0], None, TAU, "each step's height, uniform"),
+    "time": Key(RANGE, None, None, "s", "each step's time, uniform (default: the whole horizon)"),
+}
+NOISE_KEYS: dict[str, Key] = {
+    "modes": Key(INT_NONNEG, 16, None, "modes", "random Fourier modes per channel"),
+    "cutoff": Key(POS, 10.0, None, "rad/s", "frequencies uniform below this"),
+    "std": Key(NONNEG, 0.1, None, TAU, "total standard deviation"),
+}
 
 
 def _range(key, v, nonneg=True):
@@ -55,15 +128,15 @@ def _count(key, v):
 
 def check_uncertainty(raw, cfg, model, laws=None) -> dict:
     """Validate ``[uncertainty]``; returns the resolved section (absent families omitted)."""
-    raw = _table("uncertainty", dict(raw or {}), _TOP_KEYS)
+    raw = _table("uncertainty", dict(raw or {}), UNCERTAINTY_KEYS)
     n = model.n
     out: dict = {}
     names = model.param_names()
     params = {}
     for name, spec in _table("uncertainty.params", raw.get("params", {}), names).items():
         key = f"uncertainty.params.{name}"
-        spec = _table(key, spec, ("dist", "rel", "sigma", "trunc", *MARGINAL_KEYS))
-        dist = check_value(f"{key}.dist", spec.get("dist", "uniform"), "string", DISTRIBUTIONS, None)
+        spec = _table(key, spec, PARAM_KEYS)
+        dist = check_value(f"{key}.dist", spec.get("dist", PARAM_KEYS["dist"].default), STR, DISTRIBUTIONS, None)
         res = {"dist": dist}
         if dist in ("uniform", "normal"):
             if "rel" not in spec:
@@ -72,7 +145,8 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
             if dist == "uniform" and res["rel"] >= 1:
                 raise ConfigError(f"{key}.rel: must be < 1 so the parameter stays positive, got {res['rel']}")
             if dist == "normal":
-                res["trunc"] = check_value(f"{key}.trunc", spec.get("trunc", 2.0), "positive float", None, None)
+                trunc = spec.get("trunc", PARAM_KEYS["trunc"].default)
+                res["trunc"] = check_value(f"{key}.trunc", trunc, "positive float", None, None)
                 if res["rel"] * res["trunc"] >= 1:
                     raise ConfigError(f"{key}: rel·trunc must be < 1 so the parameter stays positive")
         if dist == "lognormal":
@@ -101,24 +175,23 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
     for k in ("q0", "qd0", "q_noise", "qd_noise"):
         out[k] = check_value(
             f"uncertainty.{k}",
-            raw.get(k, 0.0),
+            raw.get(k, UNCERTAINTY_KEYS[k].default),
             "non-negative float or list of n non-negative floats",
             None,
             n,
         )
     if (any(out["q_noise"]) or any(out["qd_noise"])) and cfg["simulation"]["mode"] != TimingMode.SAMPLED:
         raise ConfigError("uncertainty.q_noise: sensor noise needs simulation.mode = 'sampled'")
-    out["tau_max_rel"] = check_value(
-        "uncertainty.tau_max_rel", raw.get("tau_max_rel", 0.0), "non-negative float", None, None
-    )
+    rel = raw.get("tau_max_rel", UNCERTAINTY_KEYS["tau_max_rel"].default)
+    out["tau_max_rel"] = check_value("uncertainty.tau_max_rel", rel, "non-negative float", None, None)
     if out["tau_max_rel"] >= 1:
         raise ConfigError("uncertainty.tau_max_rel: must be < 1")
 
-    d = _table("uncertainty.disturbance", raw.get("disturbance", {}), _DIST_KEYS)
+    d = _table("uncertainty.disturbance", raw.get("disturbance", {}), DISTURBANCE_KEYS)
     dist: dict = {
         "include_base": check_value(
             "uncertainty.disturbance.include_base",
-            d.get("include_base", True),
+            d.get("include_base", DISTURBANCE_KEYS["include_base"].default),
             "boolean",
             None,
             None,
@@ -128,27 +201,27 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
         dist["bias"] = _range("uncertainty.disturbance.bias", d["bias"], nonneg=False)
     if "multisine" in d:
         k = "uncertainty.disturbance.multisine"
-        m = _table(k, d["multisine"], ("modes", "amplitude", "frequency"))
+        m = _table(k, d["multisine"], MULTISINE_KEYS)
         dist["multisine"] = {
-            "modes": _count(f"{k}.modes", m.get("modes", 3)),
-            "amplitude": _range(f"{k}.amplitude", m.get("amplitude", [0.0, 1.0])),
-            "frequency": _range(f"{k}.frequency", m.get("frequency", [0.5, 5.0])),
+            "modes": _count(f"{k}.modes", m.get("modes", MULTISINE_KEYS["modes"].default)),
+            "amplitude": _range(f"{k}.amplitude", m.get("amplitude", MULTISINE_KEYS["amplitude"].default)),
+            "frequency": _range(f"{k}.frequency", m.get("frequency", MULTISINE_KEYS["frequency"].default)),
         }
     if "steps" in d:
         k = "uncertainty.disturbance.steps"
-        s = _table(k, d["steps"], ("count", "height", "time"))
+        s = _table(k, d["steps"], STEP_KEYS)
         dist["steps"] = {
-            "count": _count(f"{k}.count", s.get("count", 1)),
-            "height": _range(f"{k}.height", s.get("height", [-1.0, 1.0]), nonneg=False),
+            "count": _count(f"{k}.count", s.get("count", STEP_KEYS["count"].default)),
+            "height": _range(f"{k}.height", s.get("height", STEP_KEYS["height"].default), nonneg=False),
             "time": _range(f"{k}.time", s.get("time", [0.0, cfg["simulation"]["horizon"]])),
         }
     if "noise" in d:
         k = "uncertainty.disturbance.noise"
-        s = _table(k, d["noise"], ("modes", "cutoff", "std"))
+        s = _table(k, d["noise"], NOISE_KEYS)
         dist["noise"] = {
-            "modes": _count(f"{k}.modes", s.get("modes", 16)),
-            "cutoff": check_value(f"{k}.cutoff", s.get("cutoff", 10.0), "positive float", None, None),
-            "std": check_value(f"{k}.std", s.get("std", 0.1), "non-negative float", None, None),
+            "modes": _count(f"{k}.modes", s.get("modes", NOISE_KEYS["modes"].default)),
+            "cutoff": check_value(f"{k}.cutoff", s.get("cutoff", NOISE_KEYS["cutoff"].default), POS, None, None),
+            "std": check_value(f"{k}.std", s.get("std", NOISE_KEYS["std"].default), NONNEG, None, None),
         }
     out["disturbance"] = dist
     out.update(check_implementation_families(raw, cfg, n))
@@ -187,8 +260,8 @@ def check_implementation_families(raw: dict, cfg: dict, n: int) -> dict:
             out[k] = check_value(f"uncertainty.{k}", raw[k], "non-negative float or list of n non-negative floats",
                                  None, n)  # fmt: skip
     if "q_markov" in out or "qd_markov" in out:
-        out["markov_time"] = check_value("uncertainty.markov_time", raw.get("markov_time", 0.1), "positive float",
-                                         None, None)  # fmt: skip
+        time = raw.get("markov_time", UNCERTAINTY_KEYS["markov_time"].default)
+        out["markov_time"] = check_value("uncertainty.markov_time", time, "positive float", None, None)
     elif "markov_time" in raw:
         raise ConfigError("uncertainty.markov_time: the correlation time of q_markov / qd_markov, which are not set")
     return out
