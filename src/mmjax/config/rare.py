@@ -27,7 +27,9 @@ SENSOR_NOISE_KEYS = ("q_noise", "qd_noise", "q_markov", "qd_markov")
 
 # key -> Key(kind, default, choices, unit, meaning)
 RARE_SCHEMA: dict[str, Key] = {
-    "method": Key(STR, "both", RARE_METHODS, NONE, "subset, importance, or both: each checks the other (the module)"),
+    "method": Key(
+        STR, "both", RARE_METHODS, NONE, "subset simulation, importance sampling, or both (they check each other)"
+    ),
     "samples_per_level": Key(INT_POS, 1000, None, "samples", "N of subset simulation, every level"),
     "p0": Key(POS, 0.1, None, NONE, "conditional probability of each intermediate level"),
     "max_levels": Key(INT_POS, 12, None, "levels", "at most this many levels of subset simulation"),
