@@ -23,7 +23,8 @@ At a control tick k (t = k·Ts), in this order:
    a = 1 − exp(−ω_c Ts) (cutoff ω_c, rad/s). Both start from zero velocity
    (the first tick's difference is 0).
 4. **Measurement delay** of d_m whole periods: the law at tick k sees the
-   measurement of tick k − d_m (before the first d_m ticks: the initial state).
+   measurement of tick k − d_m (before the first d_m ticks: the first tick's measurement,
+   with its bias, noise and quantization; the sensors give nothing earlier).
 5. The law computes τ_cmd (its observer sees its own saturated command).
 6. **Input delay** of d_u whole periods: the command of tick k − d_u leaves the
    controller at tick k (before: zero), and is held over the period.
@@ -168,8 +169,9 @@ def lag_response(tau_act, target, bandwidth, h):
 
 
 def init_state(impl: Implementation, prm: ImplementationParams, q0: SVec, qd0: SVec, key) -> ImplementationState:
-    """The implementation's state at t = 0: buffers full of the initial state (measurements) and of zeros
-    (commands); Gauss–Markov states from their stationary law (key: this sample's sensor key)."""
+    """The implementation's state at t = 0: buffers of zeros (commands) and of the initial state (measurements:
+    placeholders, `sense` fills them with the first tick's measurement); Gauss–Markov states from their stationary
+    law (key: this sample's sensor key)."""
     zeros = cmap(jnp.zeros_like, q0)
     markov = ()
     if impl.markov_noise:
@@ -214,8 +216,8 @@ def sense(impl: Implementation, prm: ImplementationParams, state: Implementation
     if impl.quantized:
         qs = quantize(qs, prm.resolution)
     q_prev, velocity = state.q_prev, state.velocity
+    first = k == 0
     if impl.velocity != VelocityEstimate.MEASURED:
-        first = k == 0
         diff = cmap(lambda a, b: jnp.where(first, 0.0, (a - b) / ts), qs, q_prev)
         if impl.velocity == VelocityEstimate.FILTER:
             a = 1 - jnp.exp(-prm.velocity_cutoff * ts)
@@ -224,7 +226,11 @@ def sense(impl: Implementation, prm: ImplementationParams, state: Implementation
         else:
             qds = diff
         q_prev = qs
-    seen, measurements = delay_line(state.measurements, (qs, qds), prm.measurement_delay)
+    buffer = state.measurements
+    if buffer:  # before the first d_m ticks the law sees the first measurement (tick 0's), not the true state
+        fill = lambda old, new: jnp.where(first, new, old)  # noqa: E731
+        buffer = tuple(jax.tree_util.tree_map(fill, entry, (qs, qds)) for entry in buffer)
+    seen, measurements = delay_line(buffer, (qs, qds), prm.measurement_delay)
     new = state._replace(measurements=measurements, q_prev=q_prev, velocity=velocity, markov=markov)
     return seen, new
 

@@ -26,7 +26,8 @@ from mmjax.reports.style import add_caption, conditions_caption, new_figure, run
 from mmjax.store.files import write_bytes
 from mmjax.store.montecarlo import McData, read_mc
 
-FIGSIZE = (7.0, 4.2)
+FIGSIZE = (7.0, 3.6)  # inches, and LEGEND_ROW more per legend entry (the legend is below the axes)
+LEGEND_ROW = 0.17
 
 
 def percent(p: float) -> str:
@@ -79,8 +80,7 @@ def overlaid_histograms(
     else:
         edges = np.histogram_bin_edges(finite, bins=n_bins)
     same_n = len({v.size for v in data.values()}) == 1
-    fig = new_figure(FIGSIZE)
-    ax = fig.subplots()
+    fig, ax, ax_legend = _figure_with_legend(len(data) + (threshold is not None))
     for (k, v), c in zip(data.items(), run_colors(list(data)).values(), strict=True):
         shown = v[np.isfinite(v)]
         w = None if same_n else np.full(shown.size, 1.0 / v.size)
@@ -89,13 +89,27 @@ def overlaid_histograms(
     _threshold_line(ax, threshold, unit)
     if log_x:
         ax.set_xscale("log")
-    ax.set_ylim(0.0, ax.get_ylim()[1] * 1.25)  # headroom for the legend
+    ax.set_ylim(0.0, ax.get_ylim()[1] * 1.05)
     ax.set_xlabel(_xlabel(metric, unit))
     ax.set_ylabel("samples per bin" if same_n else "fraction of samples per bin")
     ax.set_title(f"{metric}: distribution per variant", fontsize=10)
     ax.grid(alpha=0.3, lw=0.5)
-    ax.legend(fontsize=8, framealpha=0.85)
+    _legend_below(ax, ax_legend)
     return fig
+
+
+def _figure_with_legend(entries: int):
+    """(figure, plot axes, legend axes below it, `LEGEND_ROW` inches per entry): a legend inside the plot
+    would cover the curves of ten variants; in its own axes the layout keeps it clear of the x label."""
+    fig = new_figure((FIGSIZE[0], FIGSIZE[1] + LEGEND_ROW * entries))
+    ax, ax_legend = fig.subplots(2, 1, gridspec_kw=dict(height_ratios=[FIGSIZE[1], LEGEND_ROW * entries]))
+    ax_legend.axis("off")
+    return fig, ax, ax_legend
+
+
+def _legend_below(ax, ax_legend) -> None:
+    ax_legend.legend(*ax.get_legend_handles_labels(), fontsize=7.5, loc="upper left", frameon=False,
+                     borderaxespad=0.0)  # fmt: skip
 
 
 def exceedance_curves(
@@ -105,8 +119,7 @@ def exceedance_curves(
     and they span more than two decades), non-finite values counting as above every x. With `threshold`:
     the threshold dashed, and each variant's P(X > threshold) (95 % Clopper–Pearson) marked and in the legend."""
     data, _, log_x = _prepare(values)
-    fig = new_figure((FIGSIZE[0], FIGSIZE[1] + 0.1 * len(data)))  # room for the legend below
-    ax = fig.subplots()
+    fig, ax, ax_legend = _figure_with_legend(len(data) + (threshold is not None))
     for (k, v), c in zip(data.items(), run_colors(list(data)).values(), strict=True):
         x = np.sort(v[np.isfinite(v)])
         p = (v.size - np.arange(1, x.size + 1)) / v.size  # P(X > x_i), ties aside
@@ -132,7 +145,7 @@ def exceedance_curves(
     ax.set_ylabel(f"P({metric} > x)")
     ax.set_title(f"{metric}: exceedance per variant", fontsize=10)
     ax.grid(alpha=0.3, lw=0.5, which="both")
-    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(0.0, -0.18), frameon=False)  # below: clear of the tail
+    _legend_below(ax, ax_legend)
     return fig
 
 

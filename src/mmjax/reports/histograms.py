@@ -9,7 +9,6 @@ bins so that they compare directly.
 from __future__ import annotations
 
 import csv
-import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -26,10 +25,12 @@ from mmjax.analysis.statistics import (
     unit_of,
 )
 from mmjax.domain.catalog import METRIC_INFO
-from mmjax.reports.style import add_caption, new_figure, run_colors, save_figure
+from mmjax.reports.style import add_caption, draw_table, new_figure, run_colors, save_figure, table_layout
 
-ROW_HEIGHT = 3.2  # inches per panel row
+ROW_HEIGHT = 2.7  # inches: a panel's histogram (its table below it takes what its rows need)
+PANEL_MARGIN = 0.4  # inches per panel for its title, x label and the gaps
 FIG_WIDTH = 10.0
+TABLE_WIDTH = FIG_WIDTH - 1.0  # inches a panel's table may take (wider: smaller font, then narrower labels)
 LOG_DECADES = 2.0  # log-x axis when the finite positive values span more than this
 FLAT_REL = 1e-9  # values that agree to this (relative) are one value: drawn on an axis ±5 % around it
 # a metric over all channels added in their units (m and rad) is drawn with its per-channel parts below it
@@ -147,29 +148,36 @@ def draw_histogram(ax, data: Mapping[str, np.ndarray], *, xlabel: str = "", thre
     return ax
 
 
-def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, unit="", confidence=0.95):
+def _not_drawn(v: np.ndarray, log_x: bool, xlabel: str) -> list[str]:
+    """What of one run's values (N,) its histogram does not show (["3 diverged", "1 did not settle"])."""
+    extra = []
+    n_nan, n_inf = int(np.sum(np.isnan(v))), int(np.sum(np.isinf(v)))
+    if n_inf:  # +inf: a settling time that never came
+        extra.append(f"{n_inf} did not settle" if xlabel.startswith("settling_time") else f"{n_inf} infinite")
+    if n_nan:  # NaN: the metrics of a diverged or non-finite sample
+        extra.append(f"{n_nan} diverged")
+    n_hidden = int(np.sum(np.isfinite(v) & (v <= 0))) if log_x else 0  # no place on a log axis
+    if n_hidden:
+        extra.append(f"{n_hidden} ≤ 0 not shown")
+    return extra
+
+
+def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, unit="", confidence=0.95,
+                table_width=None):  # fmt: skip
     labels = list(data)
     edges, log_x = _bin_edges([data[k] for k in labels], n_bins)
     sizes = {k: data[k].size for k in labels}
     same_n = len(set(sizes.values())) == 1
     for k in labels:
         v = data[k]
-        keep = np.isfinite(v) & ((v > 0) if log_x else True)
-        shown = v[keep]
+        shown = v[np.isfinite(v) & ((v > 0) if log_x else True)]
         weights = None if same_n else np.full(shown.size, 1.0 / max(v.size, 1))
-        extra = []
-        n_nan, n_inf = int(np.sum(np.isnan(v))), int(np.sum(np.isinf(v)))
-        if n_inf:  # +inf: a settling time that never came
-            extra.append(f"{n_inf} did not settle" if xlabel.startswith("settling_time") else f"{n_inf} infinite")
-        if n_nan:  # NaN: the metrics of a diverged or non-finite sample
-            extra.append(f"{n_nan} diverged")
-        n_hidden = int(np.sum(np.isfinite(v) & ~keep))
-        if n_hidden:
-            extra.append(f"{n_hidden} ≤ 0 not shown")
+        extra = _not_drawn(v, log_x, xlabel)
         lab = f"{k} (N={v.size}" + ("; " + ", ".join(extra) if extra else "") + ")"
         c = colors[k]
         ax.hist(shown, bins=edges, weights=weights, histtype="stepfilled", color=c, alpha=0.25)
-        ax.hist(shown, bins=edges, weights=weights, histtype="step", color=c, lw=1.4, label=lab)
+        hist_label = lab if ax_tab is None else None  # with a table, its rows name the runs
+        ax.hist(shown, bins=edges, weights=weights, histtype="step", color=c, lw=1.4, label=hist_label)
     if log_x:
         ax.set_xscale("log")
     finite = np.concatenate([data[k][np.isfinite(data[k])] for k in labels])
@@ -186,37 +194,39 @@ def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, u
         ax.set_title(title, fontsize=10)
     ax.set_ylim(0.0, ax.get_ylim()[1] * 1.3)  # headroom so the legend clears the bars
     ax.grid(alpha=0.3, lw=0.5)
-    ax.legend(fontsize=7.5, loc="best", framealpha=0.85)
-    if ax_tab is None:
-        return
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7.5, loc="best", framealpha=0.85)
+    if ax_tab is not None:
+        width = table_width or ax_tab.get_position().width * ax_tab.figure.get_figwidth()
+        layout = percentile_layout(ax_tab.figure, data, threshold, width, xlabel=xlabel, n_bins=n_bins,
+                                   confidence=confidence)  # fmt: skip
+        draw_table(ax_tab, layout, [colors[k] for k in labels])
 
-    # percentile table beside the histogram
-    rows = ["p50", "p95", "p99", "max"]
-    summ = {k: summarize_column(data[k]) for k in labels}
-    cell = [[_fmt(getattr(summ[k], r)) for k in labels] for r in rows]
+
+def percentile_layout(fig, data: Mapping[str, np.ndarray], threshold, max_width: float, *, xlabel: str = "",
+                      n_bins: int = 10, confidence: float = 0.95):  # fmt: skip
+    """The percentile table of a histogram panel of `data` {run: (N,)} in `fig`, one row per run, at most
+    `max_width` inches wide (`mmjax.reports.style.table_layout`): N, p50, p95, p99 and max of the finite values;
+    with a threshold the share above it (non-finite values count as above) and its Clopper–Pearson interval;
+    and, where any, what the histogram does not show."""
+    head = ["run", "N", "p50", "p95", "p99", "max"]
+    rows = []
+    for k, v in data.items():
+        summ = summarize_column(v)
+        rows.append([k, str(v.size), *(_fmt(getattr(summ, r)) for r in ("p50", "p95", "p99", "max"))])
     if threshold is not None:
-        # share of samples above the threshold; non-finite values count as above
-        rows.append(f"P(> {threshold:.3g})")
-        rows.append(f"{100 * confidence:g} % CI")
-        above = {k: int(np.sum((data[k] > threshold) | ~np.isfinite(data[k]))) for k in labels}
-        cell.append([f"{100 * above[k] / max(data[k].size, 1):.3g} %" for k in labels])
-        ci = {k: clopper_pearson(above[k], data[k].size, confidence) for k in labels}
-        cell.append([f"[{100 * ci[k][0]:.3g}, {100 * ci[k][1]:.3g}] %" for k in labels])
-    ax_tab.axis("off")
-    col_labels = [textwrap.fill(k, 11) for k in labels]
-    tab = ax_tab.table(cellText=cell, rowLabels=rows, colLabels=col_labels, loc="upper center", cellLoc="right")
-    tab.auto_set_font_size(False)
-    tab.set_fontsize(8)
-    n_lines = max(lab.count("\n") + 1 for lab in col_labels)
-    tab.scale(1.0, 1.35)
-    for j, k in enumerate(labels):
-        head = tab[0, j]
-        head.set_facecolor(colors[k])
-        head.set_alpha(0.3)
-        head.set_height(head.get_height() * n_lines)
-        head.get_text().set_fontweight("bold")
-        head.get_text().set_horizontalalignment("center")
-    ax_tab.set_title("percentiles", fontsize=9)
+        head += [f"P(> {threshold:.3g})", f"{100 * confidence:g} % CI"]
+        for row, v in zip(rows, data.values(), strict=True):
+            above = int(np.sum((v > threshold) | ~np.isfinite(v)))
+            lo, hi = clopper_pearson(above, v.size, confidence)
+            row += [f"{100 * above / max(v.size, 1):.3g} %", f"[{100 * lo:.3g}, {100 * hi:.3g}] %"]
+    _, log_x = _bin_edges(list(data.values()), n_bins)
+    notes = [", ".join(_not_drawn(v, log_x, xlabel)) for v in data.values()]
+    if any(notes):
+        head.append("not drawn")
+        for row, n in zip(rows, notes, strict=True):
+            row.append(n or "—")
+    return table_layout(fig, head, rows, max_width)
 
 
 def histogram_figure(
@@ -239,27 +249,29 @@ def histogram_figure(
         panels += [(ch, j, d, part) for ch, j, d in _panels(runs, part, channels)]
     n_max = max(v.size for _, _, d, _ in panels for v in d.values())
     nb = n_bins or int(np.clip(np.sqrt(n_max), 10, 60))
-    fig = new_figure((FIG_WIDTH, ROW_HEIGHT * len(panels)))
-    axes = fig.subplots(len(panels), 2, gridspec_kw=dict(width_ratios=[2.5, 1.0]), squeeze=False)
-    desc = METRIC_INFO.get(name, ("", name))[1]
-    for row, (ch, j, data, metric) in enumerate(panels):
+    # each panel: the histogram over the figure's width, its table of one row per run below it, sized from
+    # the table's rendered text (rows wrap long labels), so that no two texts overlap for any number of runs
+    fig = new_figure((FIG_WIDTH, 1.0))
+    width = TABLE_WIDTH
+    drawn = []
+    for ch, j, data, metric in panels:
         label = metric if ch is None else f"{metric}[{ch}]"
         unit = unit_of(units, metric, j)
         if metric == name and mixed:
             unit = f"{unit} added: mixed units, see the per-channel panels"
-        title = None if len(panels) == 1 else label
-        _draw_panel(
-            axes[row, 0],
-            axes[row, 1],
-            data,
-            colors,
-            xlabel=f"{label} [{unit}]" if unit else label,
-            unit=unit_of(units, metric, j),
-            title=title,
-            threshold=_threshold_for(thresholds, metric, ch),
-            n_bins=nb,
-        )
-    fig.suptitle(f"{name}: {desc}", fontsize=11)
+        xlabel = f"{label} [{unit}]" if unit else label
+        threshold = _threshold_for(thresholds, metric, ch)
+        height = percentile_layout(fig, data, threshold, width, xlabel=xlabel, n_bins=nb).height()
+        drawn.append((data, xlabel, unit_of(units, metric, j), None if len(panels) == 1 else label, threshold, height))
+    heights = [h for d in drawn for h in (ROW_HEIGHT, d[-1])]
+    fig.set_figheight(sum(heights) + PANEL_MARGIN * len(panels) + 0.6)
+    axes = fig.subplots(2 * len(panels), 1, gridspec_kw=dict(height_ratios=heights), squeeze=False)[:, 0]
+    desc = METRIC_INFO.get(name, ("", name))[1]
+    for row, (data, xlabel, unit, title, threshold, _) in enumerate(drawn):
+        _draw_panel(axes[2 * row], axes[2 * row + 1], data, colors, xlabel=xlabel, unit=unit, title=title,
+                    threshold=threshold, n_bins=nb, table_width=width)  # fmt: skip
+    # near the top at any height (at its default y = 0.98 it would come down onto a tall figure's first panel)
+    fig.suptitle(f"{name}: {desc}", fontsize=11, y=1 - 0.08 / fig.get_figheight(), va="top")
     add_caption(fig, caption)
     return fig
 
