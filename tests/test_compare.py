@@ -4,6 +4,9 @@ NumPy, SciPy and matplotlib only: no JAX is compiled here."""
 
 from __future__ import annotations
 
+import itertools
+from pathlib import Path
+
 import numpy as np
 import pytest
 from matplotlib.figure import Figure
@@ -13,6 +16,10 @@ from mmjax.analysis import compare
 from mmjax.analysis.compare import compare_tables, mcnemar_exact, paired_difference
 from mmjax.analysis.failure import clopper_pearson
 from mmjax.reports.compare import exceedance_curves, overlaid_histograms
+from mmjax.reports.histograms import histogram_figure
+from mmjax.reports.style import add_caption, save_figure
+
+DATA = Path(__file__).parent / "data"
 
 
 def _pairs(a_only: int, b_only: int, both: int = 3, neither: int = 11):
@@ -170,11 +177,11 @@ def test_overlaid_histograms():
     vals["SMC alone"][:3] = np.nan
     fig = overlaid_histograms(vals, "rms_total_late", "m", threshold=0.1)
     assert isinstance(fig, Figure) and fig.canvas.manager is None  # not a pyplot figure
-    (ax,) = fig.axes
+    ax, below = fig.axes  # the plot, and its legend's own axes under it
     assert len(ax.patches) == 2 * len(vals)  # a fill and an outline per variant
     assert len(_threshold_lines(ax, 0.1)) == 1
     assert ax.get_xscale() == "log" and "[m]" in ax.get_xlabel()
-    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    legend = [t.get_text() for t in below.get_legend().get_texts()]
     assert legend == ["SMC + NDO (N=400)", "SMC alone (N=400; 3 not finite: not drawn)", "failure threshold 0.1 m"]
     lin = overlaid_histograms({"a": np.linspace(1, 2, 50), "b": np.linspace(1.5, 2.5, 50)}, "settling_time", "s")
     assert lin.axes[0].get_xscale() == "linear" and len(lin.axes[0].lines) == 0
@@ -184,7 +191,7 @@ def test_exceedance_curves():
     vals = _variants()
     fig = exceedance_curves(vals, "rms_total_late", "m", threshold=0.1)
     assert isinstance(fig, Figure) and fig.canvas.manager is None
-    (ax,) = fig.axes
+    ax, _ = fig.axes
     assert len(ax.lines) == len(vals) + 1 and len(_threshold_lines(ax, 0.1)) == 1
     assert ax.get_yscale() == "log" and ax.get_xscale() == "log"
     marked = [c.get_offsets()[0] for c in ax.collections]
@@ -194,3 +201,98 @@ def test_exceedance_curves():
         assert (x, p) == (0.1, pytest.approx(np.mean(v > 0.1)))
         assert f"{k} (N={v.size}): P(> 0.1 m) = {100 * np.mean(v > 0.1):#.3g} %" in line.get_label()
     assert len(marked) == len(vals)
+
+
+# --------------------------------------------------------------------------- figures of 2 to 10 variants
+
+# tests/data/compare_paper_laws_64.npz: rms_total_late and rms_z1_late of the six laws of
+# sweeps/compare_paper_laws.toml, `mmjax mc sweeps/compare_paper_laws.toml --samples 64
+# --set simulation.horizon=0.5 --set simulation.transient=0.25` (the stored metrics, no run here)
+MORE = ["SMC + NDO, gains tuned by tune_paper_mass20_payload_multisine (Adam, 40 steps)", "PD + G without NDO",
+        "computed torque + NDO, ω_o = 80 rad/s", "super-twisting + NDO with a 2 ms control period"]  # fmt: skip
+CAPTION = ("model cart2link; horizon 0.5 s (shortened; the paper: 10 s); dt 1 ms; late metrics over [0.25, 0.5] s; "
+           "64 samples; failure: rms_total_late > 1e-3")  # fmt: skip
+
+
+def six_laws(n_variants: int) -> dict:
+    """label -> {rms_total_late (64,), rms_z1_late (64, 3)}: the stored six laws, the first `n_variants` of them,
+    or past six more with long labels (the stored ones scaled); a few diverged and infinite values."""
+    d = np.load(DATA / "compare_paper_laws_64.npz")
+    runs = {str(lab): {m: d[f"{i}/{m}"].copy() for m in ("rms_total_late", "rms_z1_late")}
+            for i, lab in enumerate(d["labels"])}  # fmt: skip
+    for j, lab in enumerate(MORE[: max(0, n_variants - 6)]):
+        base = list(runs.values())[j]
+        runs[lab] = {m: v * (1.3 + 0.4 * j) for m, v in base.items()}
+    runs = dict(list(runs.items())[:n_variants])
+    last = list(runs.values())[-1]
+    last["rms_total_late"][:3] = np.nan  # diverged
+    last["rms_z1_late"][:3] = np.nan
+    last["rms_total_late"][3] = np.inf
+    return runs
+
+
+def overlapping_texts(fig) -> list[tuple[str, str]]:
+    """The pairs of visible, non-empty texts of a laid-out `fig` whose rendered extents overlap, and the texts
+    that reach outside the figure (paired with "the figure's edge"). Visible: drawn when the figure is drawn
+    (not the labels of ticks outside the view or of an axis switched off, which exist but are not drawn)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    texts, draw = [], Text.draw
+
+    def recorded(self, renderer):
+        if self.get_visible() and self.get_text().strip():
+            texts.append(self)
+        return draw(self, renderer)
+
+    Text.draw = recorded
+    try:
+        canvas.draw()
+    finally:
+        Text.draw = draw
+    renderer = canvas.get_renderer()
+    boxes = [(t.get_text(), t.get_window_extent(renderer)) for t in texts]
+    out = [(a, b) for (a, ba), (b, bb) in itertools.combinations(boxes, 2)
+           if min(ba.x1, bb.x1) - max(ba.x0, bb.x0) > 0.5 and min(ba.y1, bb.y1) - max(ba.y0, bb.y0) > 0.5]  # fmt: skip
+    edge = fig.bbox
+    out += [(a, "the figure's edge") for a, b in boxes
+            if min(b.x0 - edge.x0, b.y0 - edge.y0, edge.x1 - b.x1, edge.y1 - b.y1) < -0.5]
+    return out
+
+
+@pytest.mark.parametrize("n_variants", [2, 6, 10])
+def test_no_two_texts_of_a_comparison_figure_overlap(n_variants, tmp_path):
+    """The six-law comparison (and 2 and 10 variants): the histogram with its percentile tables, the overlaid
+    histograms and the exceedance curves, laid out and saved as the reports do; no two texts overlap and none
+    leaves the figure. Every run is in each table, one row each."""
+    runs = six_laws(n_variants)
+    # six: the report's figure, a panel of the mixed-unit total and one per channel; 2 and 10: the first panel
+    units = {"rms_total_late": "m, rad" if n_variants == 6 else "m", "rms_z1_late": ("m", "rad", "rad")}
+    hist = histogram_figure(runs, "rms_total_late", ("x", "theta1", "theta2"), {"rms_total_late": 1e-3},
+                            units=units, caption=CAPTION)  # fmt: skip
+    panels = 4 if n_variants == 6 else 1
+    values = {k: m["rms_total_late"] for k, m in runs.items()}
+    figures = {"hist": hist, "compare_hist": overlaid_histograms(values, "rms_total_late", "m, rad", 1e-3),
+               "compare_exceedance": exceedance_curves(values, "rms_total_late", "m, rad", 1e-3)}  # fmt: skip
+    for name, fig in figures.items():
+        if name != "hist":
+            add_caption(fig, CAPTION)
+        save_figure(fig, tmp_path / f"{name}_{n_variants}.png")
+        assert overlapping_texts(fig) == [], name
+    shown = [t.get_text().replace("\n", " ") for t in hist.findobj(lambda a: hasattr(a, "get_text"))]
+    for label in runs:
+        assert shown.count(label) == panels  # a row in the table of each panel
+    assert shown.count("1 infinite, 3 diverged") == 1 and shown.count("3 diverged") == panels - 1
+
+
+def test_the_overlap_check_finds_overlapping_texts():
+    """The check itself: two texts drawn on top of each other, and one past the figure's right edge."""
+    fig = Figure(figsize=(3, 2))
+    fig.text(0.1, 0.5, "SMC without feedforward + NDO")
+    fig.text(0.3, 0.5, "PD + G + NDO")
+    fig.text(0.9, 0.1, "outside")
+    fig.text(0.1, 0.2, "")  # empty, and invisible: not texts on the figure
+    fig.text(0.1, 0.2, "hidden", visible=False)
+    assert overlapping_texts(fig) == [("SMC without feedforward + NDO", "PD + G + NDO"),
+                                      ("outside", "the figure's edge")]  # fmt: skip

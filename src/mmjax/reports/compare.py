@@ -22,12 +22,13 @@ from mmjax.domain.specs import Failure, FailureSpec, parse_failure
 from mmjax.reports.document import Document, Section, Table, condition_rows, failure_table
 from mmjax.reports.document import Figure as ReportFigure
 from mmjax.reports.histograms import LOG_DECADES
-from mmjax.reports.style import add_caption, conditions_caption, new_figure, run_colors, save_figure
+from mmjax.reports.style import add_caption, conditions_caption, new_figure, run_colors, save_figure, wrap_to
 from mmjax.store.files import write_bytes
 from mmjax.store.montecarlo import McData, read_mc
 
 FIGSIZE = (7.0, 3.6)  # inches, and LEGEND_ROW more per legend entry (the legend is below the axes)
 LEGEND_ROW = 0.17
+LEGEND_SIZE = 7.5  # points
 
 
 def percent(p: float) -> str:
@@ -108,8 +109,14 @@ def _figure_with_legend(entries: int):
 
 
 def _legend_below(ax, ax_legend) -> None:
-    ax_legend.legend(*ax.get_legend_handles_labels(), fontsize=7.5, loc="upper left", frameon=False,
-                     borderaxespad=0.0)  # fmt: skip
+    """The plot's legend in `ax_legend`, each label wrapped to the figure's width, the figure as tall as its lines."""
+    fig = ax.figure
+    handles, labels = ax.get_legend_handles_labels()
+    labels = [wrap_to(fig, lab, fig.get_figwidth() - 1.8, LEGEND_SIZE) for lab in labels]  # axes margin, handle
+    lines = sum(lab.count("\n") + 1 for lab in labels)
+    fig.set_figheight(FIGSIZE[1] + LEGEND_ROW * lines)
+    ax.get_gridspec().set_height_ratios([FIGSIZE[1], LEGEND_ROW * lines])
+    ax_legend.legend(handles, labels, fontsize=LEGEND_SIZE, loc="upper left", frameon=False, borderaxespad=0.0)
 
 
 def exceedance_curves(

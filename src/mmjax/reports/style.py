@@ -91,9 +91,10 @@ def text_width(fig, text: str, size: float, weight: str = "normal") -> float:
 def wrap_to(fig, text: str, width: float, size: float) -> str:
     """`text` wrapped at spaces into lines no wider than `width` inches at `size` points where it can be
     (a single word longer than that stays whole)."""
-    if text_width(fig, text, size) <= width:
+    full = text_width(fig, text, size)
+    if full <= width:
         return text
-    for chars in range(len(text) - 1, 0, -1):
+    for chars in range(max(1, int(len(text) * width / full)), 0, -1):  # from the average character's width down
         wrapped = textwrap.fill(text, chars, break_long_words=False, break_on_hyphens=False)
         if text_width(fig, wrapped, size) <= width or chars == 1:
             return wrapped
