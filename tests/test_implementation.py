@@ -113,6 +113,32 @@ def test_bias_is_added_exactly():
     np.testing.assert_array_equal(qdm.array(), qd.array() + prm.qd_bias)
 
 
+def test_a_delayed_measurement_starts_from_the_first_measured_sample():
+    """Delay 2 with bias, quantization and white noise, by hand: ticks 0 and 1 see tick 0's measurement
+    (q + b + w_0 quantized, with its own noise draw), never the true initial state; tick k ≥ 2 sees tick k − 2's."""
+    impl = Implementation(measurement_delay_slots=3, quantized=True, bias=True, white_noise=True)
+    prm = params(measurement_delay=jnp.int32(2), resolution=jnp.full(N, 1e-3), q_bias=jnp.array([4e-3, 0.0, -2e-3]),
+                 qd_bias=jnp.array([0.1, 0.2, 0.3]))  # fmt: skip
+    key = jax.random.key_data(jax.random.key(7))
+    q_noise, qd_noise = jnp.full(N, 3e-3), jnp.full(N, 0.05)
+    qs = [np.array([0.5, 0.6, 0.7]) + 0.01 * k for k in range(5)]
+    qds = [np.array([1.0, 2.0, 3.0]) * (k + 1) for k in range(5)]
+
+    def measured(k):  # step 1 and 2 of the module docstring, written out
+        nq, nqd = np.asarray(jax.random.normal(jax.random.fold_in(jax.random.wrap_key_data(key), k), (2, N)))
+        q = qs[k] + np.asarray(prm.q_bias) + 3e-3 * nq
+        return 1e-3 * np.round(q / 1e-3), qds[k] + np.asarray(prm.qd_bias) + 0.05 * nqd
+
+    state = init_state(impl, prm, SVec.of(jnp.asarray(qs[0])), SVec.of(jnp.asarray(qds[0])), key)
+    for k in range(5):
+        (qm, qdm), state = sense(impl, prm, state, SVec.of(jnp.asarray(qs[k])), SVec.of(jnp.asarray(qds[k])),
+                                 jnp.int32(k), 2e-3, key, q_noise, qd_noise)  # fmt: skip
+        q_expect, qd_expect = measured(max(k - 2, 0))
+        np.testing.assert_allclose(qm.array(), q_expect, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(qdm.array(), qd_expect, rtol=1e-15)
+        assert np.all(qm.array() != qs[0]) and np.all(qdm.array() != qds[0])  # never the true state
+
+
 def test_gauss_markov_noise_has_its_std_and_correlation():
     """σ = 2e-3, τ_c = 20 ms sampled at 2 ms: stationary std σ and lag-1 autocorrelation φ = e^(−0.1), over
     4096 independent sequences of 64 ticks (the first tick already stationary)."""

@@ -13,6 +13,7 @@ from mmjax.domain.catalog import METRIC_INFO, PER_CHANNEL_METRICS, STATISTICS, m
 from mmjax.domain.specs import FailureSpec
 from mmjax.reports.histograms import (
     CSV_COLUMNS,
+    ROW_HEIGHT,
     percentile_table_markdown,
     robustness_histograms,
     write_percentile_tables,
@@ -196,8 +197,8 @@ def test_histograms_write_pngs(tmp_path):
     assert [p.name for p in paths] == ["hist_rms_z1_late.png", "hist_settling_time.png"]
     for p in paths:
         assert p.exists() and p.stat().st_size > 20_000
-    h, w = mpimg.imread(paths[0]).shape[:2]  # three panel rows at dpi 130
-    assert w == 1300 and h == pytest.approx(130 * 3.2 * 3, abs=2)
+    h, w = mpimg.imread(paths[0]).shape[:2]  # three panels at dpi 130: a histogram and its two-row table each
+    assert w == 1300 and 130 * 3 * ROW_HEIGHT < h < 130 * 3 * (ROW_HEIGHT + 1.5)
 
 
 def test_histogram_log_and_linear_axes(tmp_path, monkeypatch):
