@@ -14,6 +14,7 @@ from scipy import stats
 import mmjax
 from mmjax import RunSpec, validate
 from mmjax.config import ConfigError
+from mmjax.config.dependence import rank_correlation, tie_levels
 from mmjax.config.loading import from_json
 from mmjax.core.marginals import beta_ppf, empirical_ppf, triangular_ppf, truncated_normal_ppf
 from mmjax.engine.box import UncertaintyBox
@@ -69,6 +70,45 @@ def test_sample_rank_correlation_matches_the_requested_one(correlated, independe
         assert abs(math.atanh(r0)) < 4 * se  # without the table: independent
     r = stats.spearmanr(correlated["param_m1"], correlated["param_J2"])[0]  # not listed: 0
     assert abs(math.atanh(r)) < 4 * se
+
+
+TIES = {"m1": {"dist": "uniform", "rel": 0.3}, "m2": {"dist": "data", "values": [1.2, 1.4, 1.4, 1.9]},
+        "J2": {"dist": "data", "values": [0.01, 0.02, 0.02, 0.02, 0.03]}}  # fmt: skip
+
+
+def test_a_rank_correlation_with_data_marginals_is_met_despite_their_ties():
+    """Data marginals with 3 distinct values (ties): the sample Spearman ρ (mid-ranks, 40,000 samples) meets
+    the requested 0.70 and −0.5, where 2 sin(π ρ_s / 6) alone gives a ρ_s of about 0.6 (the tie-free formula
+    `rank_correlation` computes, checked here against the sample too)."""
+    n = 40_000
+    pairs = [["m1", "m2", 0.7], ["m2", "J2", -0.5]]
+    raw = {"uncertainty": {"params": TIES, "correlation": {"kind": "rank", "pairs": pairs}}}
+    spec = RunSpec.from_config(validate(raw))
+    d = {k: np.asarray(v) for k, v in draw_samples(spec, jnp.arange(n, dtype=jnp.int32))[1].items()}
+    se = math.sqrt(1.06 / (n - 3))
+    for a, b, rho in pairs:
+        r = stats.spearmanr(d[f"param_{a}"], d[f"param_{b}"])[0]  # average ranks for ties
+        assert abs(math.atanh(r) - math.atanh(rho)) < 4 * se, (a, b, r, rho)
+    levels = {k: tie_levels(v) for k, v in TIES.items()}
+    naive = rank_correlation(2 * math.sin(math.pi * 0.7 / 6), levels["m2"], None)
+    assert naive < 0.66  # without the correction: the rank correlation the issue saw
+    rng = np.random.default_rng(3)  # the formula itself against a sample at that naive parameter
+    z = rng.standard_normal((n, 2))
+    rho = 2 * math.sin(math.pi * 0.7 / 6)
+    u = stats.norm.cdf(np.c_[z[:, 0], rho * z[:, 0] + math.sqrt(1 - rho**2) * z[:, 1]])
+    m2 = np.asarray(TIES["m2"]["values"])[np.floor(4 * u[:, 1]).astype(int)]  # each listed value 1/4 of the time
+    assert stats.spearmanr(u[:, 0], m2)[0] == pytest.approx(naive, abs=4 * se)
+
+
+def test_a_rank_correlation_past_what_the_ties_allow_is_refused():
+    """Two values each drawn half the time: at most √3/2 = 0.866 with a continuous input (the closed form of a
+    binary mid-rank against a uniform one)."""
+    assert rank_correlation(1 - 1e-12, tie_levels({"dist": "data", "values": [1.0, 2.0]}), None) == pytest.approx(
+        math.sqrt(3) / 2, abs=1e-6)  # fmt: skip
+    params = {"m1": {"dist": "uniform", "rel": 0.3}, "m2": {"dist": "data", "values": [1.2, 1.6]}}
+    with pytest.raises(ConfigError, match=r"^uncertainty.correlation \(m1, m2\): a rank correlation of 0.9 is out "
+                                          r"of reach .* at most 0.8660 in magnitude"):  # fmt: skip
+        validate({"uncertainty": {"params": params, "correlation": {"pairs": [["m1", "m2", 0.9]]}}})
 
 
 def test_gaussian_kind_sets_the_normal_scores_pearson_correlation():

@@ -8,14 +8,19 @@
   ``names = [...]`` with a full symmetric ``matrix``. Resolved to ``{kind, names, matrix}``.
   Names: drawn scalars (a parameter whose dist is not fixed, or ``payload``).
 
-`copula_matrix` turns the requested matrix into the Gaussian copula's: ρ = 2 sin(π ρ_s / 6) for
-``rank`` (exact for a Gaussian copula), as given for ``gaussian``; that matrix must be positive
-definite (the error gives its smallest eigenvalue). NumPy only.
+`copula_matrix` turns the requested matrix into the Gaussian copula's: for ``rank``, ρ = 2 sin(π ρ_s / 6)
+between continuous marginals (exact for a Gaussian copula); a ``data`` marginal has ties, and its rank
+correlation (Spearman's ρ with mid-ranks, the population value a large sample's `scipy.stats.spearmanr`
+tends to) is smaller at the same ρ, so there ρ is the root of the exact discrete formula
+(`rank_correlation`), and a ρ_s above what the ties allow is refused. ``gaussian``: as given. The
+copula's matrix must be positive definite (the error gives its smallest eigenvalue). NumPy only.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
+from statistics import NormalDist
 
 import numpy as np
 
@@ -77,12 +82,100 @@ def check_marginal(key: str, dist: str, spec) -> dict:
     return {}
 
 
-def copula_matrix(kind: str, matrix) -> np.ndarray:
-    """The Gaussian copula's correlation matrix (k, k) of a requested one (``rank``: 2 sin(π ρ_s / 6))."""
+RANK_NODES = 64  # Gauss–Legendre nodes of `rank_correlation`'s integral over the copula parameter
+RANK_MAX_PARAMETER = 1 - 1e-9  # the copula parameter |ρ| stays below this (the matrix must stay definite)
+
+
+def tie_levels(spec: Mapping | None) -> np.ndarray | None:
+    """The probabilities (K,) of a ``data`` marginal's distinct values, ascending (each listed value drawn with
+    probability 1/m: a repeated value is a tie of larger weight); None for a continuous marginal."""
+    if not spec or spec.get("dist") != "data":
+        return None
+    _, counts = np.unique(np.asarray(spec["values"], np.float64), return_counts=True)
+    return counts / counts.sum()
+
+
+def _jumps(levels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(normal-score thresholds t_k, jumps J_k) of a discrete marginal's mid-distribution function of the score:
+    G(z) = c_{k−1} + p_k / 2 on (t_{k−1}, t_k], t_k = Φ⁻¹(c_k), J_k = (p_k + p_{k+1}) / 2."""
+    c = np.cumsum(levels)[:-1]
+    return np.array([NormalDist().inv_cdf(float(x)) for x in c]), (levels[:-1] + levels[1:]) / 2
+
+
+def rank_correlation(rho: float, a: np.ndarray | None, b: np.ndarray | None) -> float:
+    """Spearman's ρ_s (mid-ranks, in population) of two inputs joined by a Gaussian copula of parameter `rho`;
+    a, b: `tie_levels` of their marginals (None: continuous, ρ_s = (6/π) asin(ρ/2)).
+
+    ρ_s = Cov(G_a(Z_a), G_b(Z_b)) / (σ_a σ_b) with G the mid-distribution function of the normal score
+    (Φ for a continuous marginal, a step function for data; σ² = (1 − Σ p_k³) / 12). By Price's theorem
+    dCov/ds = E[G_a'(Z_a) G_b'(Z_b)] at copula parameter s, in closed form (G' = φ, or jumps at the
+    thresholds), integrated over s = sin θ, θ ∈ [0, asin ρ], by `RANK_NODES`-point Gauss–Legendre."""
+    if a is None and b is None:
+        return 6 / math.pi * math.asin(rho / 2)
+    if a is None:
+        a, b = b, a
+    ta, ja = _jumps(a)
+    x, w = np.polynomial.legendre.leggauss(RANK_NODES)
+    top = math.asin(float(np.clip(rho, -1.0, 1.0)))
+    theta = top * (x + 1) / 2
+    s, ds = np.sin(theta), np.cos(theta) * w * top / 2  # ds/dθ = cos θ
+    s2 = s[:, None] ** 2
+    if b is None:  # E[δ(Z_a − t) φ(Z_b)] = φ(t) E[φ(Z_b) | Z_a = t], Z_b | t ~ N(s t, 1 − s²)
+        rate = (ja * np.exp(-ta**2 / 2) / math.sqrt(2 * math.pi) * np.exp(-s2 * ta**2 / (2 * (2 - s2)))
+                / np.sqrt(2 * math.pi * (2 - s2)))  # fmt: skip
+        var_b = 1 / 12
+    else:  # E[δ(Z_a − t) δ(Z_b − u)] = φ₂(t, u; s); times √(1 − s²) = cos θ, which ds already carries
+        tb, jb = _jumps(b)
+        t, u = ta[None, :, None], tb[None, None, :]
+        s3, c3 = s[:, None, None], np.cos(theta)[:, None, None]
+        dens = np.exp(-(t**2 - 2 * s3 * t * u + u**2) / (2 * c3**2)) / (2 * math.pi)
+        rate = (ja[None, :, None] * jb[None, None, :] * dens).sum(axis=2)
+        ds = w * top / 2  # the cos θ of ds cancels φ₂'s 1 / √(1 − s²)
+        var_b = (1 - np.sum(b**3)) / 12
+    cov = float(np.sum(rate.sum(axis=1) * ds))
+    return cov / math.sqrt((1 - np.sum(a**3)) / 12 * var_b)
+
+
+def rank_parameter(rho_s: float, a: np.ndarray | None, b: np.ndarray | None, key: str = "") -> float:
+    """The Gaussian copula parameter whose `rank_correlation` is `rho_s` (bisection; 2 sin(π ρ_s / 6) when both
+    marginals are continuous). ConfigError (naming `key`) when ties keep |ρ_s| out of reach."""
+    if a is None and b is None:
+        return 2 * math.sin(math.pi * rho_s / 6)
+    reach = rank_correlation(math.copysign(RANK_MAX_PARAMETER, rho_s), a, b)
+    if abs(rho_s) > abs(reach):
+        raise ConfigError(f"{key}: a rank correlation of {rho_s:g} is out of reach with the ties of a 'data' "
+                          f"marginal (its repeated ranks): at most {abs(reach):.4f} in magnitude here")  # fmt: skip
+    lo, hi = (0.0, RANK_MAX_PARAMETER) if rho_s >= 0 else (-RANK_MAX_PARAMETER, 0.0)
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if rank_correlation(mid, a, b) < rho_s else (lo, mid)
+    return (lo + hi) / 2
+
+
+def copula_matrix(kind: str, matrix, marginals: Sequence[Mapping | None] = (), names: Sequence[str] = ()
+                  ) -> np.ndarray:  # fmt: skip
+    """The Gaussian copula's correlation matrix (k, k) of a requested one: ``rank``: 2 sin(π ρ_s / 6), or where
+    either input has a ``data`` marginal (`marginals`: the resolved spec per name, None for the payload; see
+    `correlation_marginals`) the parameter that gives ρ_s with its ties (`rank_parameter`; `names` for its
+    error); ``gaussian``: as given."""
     m = np.asarray(matrix, np.float64)
-    if kind == "rank":
-        m = 2 * np.sin(math.pi * m / 6)  # 1 stays 1 on the diagonal
-    return m
+    if kind != "rank":
+        return m
+    out = 2 * np.sin(math.pi * m / 6)  # 1 stays 1 on the diagonal
+    levels = [tie_levels(s) for s in marginals]
+    levels += [None] * (len(m) - len(levels))
+    for i, j in zip(*np.triu_indices(len(m), 1), strict=True):
+        if (levels[i] is not None or levels[j] is not None) and m[i, j]:
+            pair = f" ({names[i]}, {names[j]})" if names else ""
+            out[i, j] = out[j, i] = rank_parameter(
+                float(m[i, j]), levels[i], levels[j], "uncertainty.correlation" + pair
+            )
+    return out
+
+
+def correlation_marginals(unc: Mapping) -> list:
+    """The resolved marginal of each name of ``unc["correlation"]`` (None for the payload), for `copula_matrix`."""
+    return [unc["params"].get(n) if n != "payload" else None for n in unc["correlation"]["names"]]
 
 
 def _entry(key: str, v) -> float:
@@ -154,7 +247,8 @@ def check_correlation(raw, params: dict, payload) -> dict:
                 _entry(f"{key}.matrix[{i}][{j}]", matrix[i][j])
     if len(names) < 2:
         raise ConfigError(f"{key}: needs at least two names, got {names}")
-    lam = float(np.linalg.eigvalsh(copula_matrix(kind, matrix)).min())
+    marginals = [params.get(n) if n != "payload" else None for n in names]
+    lam = float(np.linalg.eigvalsh(copula_matrix(kind, matrix, marginals, names)).min())
     if lam <= 1e-10:
         what = "the Gaussian copula's matrix 2 sin(π ρ/6)" if kind == "rank" else "the matrix"
         raise ConfigError(f"{key}: {what} is not positive definite (smallest eigenvalue {lam:.3g}); "
@@ -163,4 +257,5 @@ def check_correlation(raw, params: dict, payload) -> dict:
 
 
 __all__ = ["BETA_MAX_SHAPE", "CORRELATION_KEYS", "CORRELATION_KINDS", "MARGINAL_KEYS", "NEW_MARGINALS",
-           "check_correlation", "check_marginal", "copula_matrix"]  # fmt: skip
+           "check_correlation", "check_marginal", "copula_matrix", "correlation_marginals", "rank_correlation",
+           "rank_parameter", "tie_levels"]  # fmt: skip

@@ -6,7 +6,9 @@
 the copula's matrix R, u = Φ(z), and each named input x = F⁻¹(u) through its own marginal
 (`param_of_score`: uniform, truncated normal, lognormal, beta, triangular, data; the payload's
 uniform). Each marginal is kept exactly; a requested rank (Spearman) correlation ρ_s is met in
-distribution with R = 2 sin(π ρ_s / 6), exact for a Gaussian copula.
+distribution: R = 2 sin(π ρ_s / 6) between continuous marginals (exact for a Gaussian copula), and
+where a ``data`` marginal's ties lower the rank correlation, the R that gives ρ_s with them
+(`mmjax.config.dependence.copula_matrix`; one out of the ties' reach is refused at validation).
 
 Iman–Conover is not used: it rearranges a whole batch of draws to reach the target ranks, so
 sample i would depend on the other samples drawn with it (the batch size, the chunking), and
@@ -29,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import ndtr
 
-from mmjax.config.dependence import copula_matrix
+from mmjax.config.dependence import copula_matrix, correlation_marginals
 from mmjax.core.marginals import beta_ppf, empirical_ppf, triangular_ppf, truncated_normal_ppf
 
 F64 = jnp.float64
@@ -85,7 +87,7 @@ def copula_draws(unc: Mapping, nominal, key, sc) -> dict:
     """
     corr = unc["correlation"]
     names = list(corr["names"])
-    chol = np.linalg.cholesky(copula_matrix(corr["kind"], corr["matrix"]))
+    chol = np.linalg.cholesky(copula_matrix(corr["kind"], corr["matrix"], correlation_marginals(unc)))
     e = jax.random.normal(key, (len(names),), F64)
     # z = chol·e as scalar products summed in a fixed order, not a batched matvec, whose summation
     # order (hence last bits) would depend on the batch size

@@ -65,7 +65,7 @@ import numpy as np
 from scipy import special, stats
 
 from mmjax.analysis.failure import failure_mask, failure_surrogate
-from mmjax.config.dependence import copula_matrix
+from mmjax.config.dependence import copula_matrix, correlation_marginals
 from mmjax.config.rare import check_rare_inputs
 from mmjax.domain.specs import parse_failure
 from mmjax.engine.batch import collect, group_of
@@ -138,7 +138,7 @@ def normal_map(spec: RunSpec, box: UncertaintyBox) -> NormalMap:
         where = {key: i for i, (key, _) in enumerate(box.slots)}
         names = list(corr["names"])
         index = np.array([where["payload" if n == "payload" else f"param_{n}"] for n in names], int)
-        chol = np.linalg.cholesky(copula_matrix(corr["kind"], corr["matrix"]))
+        chol = np.linalg.cholesky(copula_matrix(corr["kind"], corr["matrix"], correlation_marginals(unc)))
     return NormalMap(box, tuple(kinds), tuple(specs), np.asarray(box.nominal, np.float64), index, chol)
 
 
