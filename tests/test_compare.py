@@ -257,7 +257,7 @@ def overlapping_texts(fig) -> list[tuple[str, str]]:
            if min(ba.x1, bb.x1) - max(ba.x0, bb.x0) > 0.5 and min(ba.y1, bb.y1) - max(ba.y0, bb.y0) > 0.5]  # fmt: skip
     edge = fig.bbox
     out += [(a, "the figure's edge") for a, b in boxes
-            if min(b.x0 - edge.x0, b.y0 - edge.y0, edge.x1 - b.x1, edge.y1 - b.y1) < -0.5]
+            if min(b.x0 - edge.x0, b.y0 - edge.y0, edge.x1 - b.x1, edge.y1 - b.y1) < -0.5]  # fmt: skip
     return out
 
 
