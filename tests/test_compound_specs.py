@@ -226,7 +226,7 @@ def test_surrogate_is_the_max_over_or_and_the_min_over_and():
     m = {"rms_total_late": np.array(3.0), "peak_tau": np.array([0.0, 30.0, 0.0]), "rms_tau": np.array([1.0, 2.0, 10.0]),
          "settling_time": np.array(0.25)}  # fmt: skip
     ra, rb, rc = 3.0 / 1.0, 30.0 / 60.0, 10.0 / 5.0  # a per-channel metric without a channel: its worst channel
-    rd = 0.5 / 0.25  # "<": threshold / metric
+    rd = 1 + (0.5 - 0.25) / 0.5  # "<": the margin 1 + (t − x)/|t|
     cases = {
         f"{A} or {B}": max(ra, rb), f"{A} and {B}": min(ra, rb), f"{A} or {B} and {C}": max(ra, min(rb, rc)),
         f"({A} or {B}) and {C}": min(max(ra, rb), rc), f"{B} and settling_time < 0.5": min(rb, rd),
@@ -249,7 +249,7 @@ def test_single_comparison_targets_keep_their_metric_and_value():
     t = Target.of("failure", CHANNELS, "rms_z1_late > 1e-4")  # any channel: the largest
     assert np.array_equal(np.asarray(t.value({"rms_z1_late": x})), np.max(x, axis=-1) / 1e-4)
     t = Target.of("failure", CHANNELS, "rms_z1_late < 1e-4")  # "<" on any channel: the smallest decides
-    assert np.array_equal(np.asarray(t.value({"rms_z1_late": x})), 1e-4 / np.min(x, axis=-1))
+    np.testing.assert_allclose(np.asarray(t.value({"rms_z1_late": x})), 2 - np.min(x, axis=-1) / 1e-4, rtol=1e-15)
     c = Target.of("failure", CHANNELS, f"{A} or {B}")
     assert (c.metric, c.channel) == ("failure", None) and isinstance(c.failure, FailureExpr)
     m = Target.of("peak_tau[theta1]", CHANNELS, f"{A} or {B}")

@@ -7,15 +7,21 @@ each comparison's mask (its metric not finite counting as failing) is
 combined with logical and / or, and a diverged or non-finite sample still
 fails. The interval is `scipy.stats.binomtest(...).proportion_ci(method="exact")`.
 
-The failure surrogate (`failure_surrogate`, what the worst-case search and
-the sensitivity targets maximize for ``failure``): a comparison's ratio
-r = metric / threshold (threshold / metric for ``<`` / ``<=``; a per-channel
-metric without a channel: the largest ratio over its channels), the max of
-the terms' r at an ``or`` and their min at an ``and``. With positive
-thresholds and finite metrics it is > 1 exactly where a strict spec fails
-(for ``>=`` / ``<=``, ≥ 1). The max / min are exact, not smoothed: gradient
-ascent through them follows the branch that is largest (``or``) or
-smallest (``and``), which is the branch that decides the spec.
+The failure surrogate (`failure_surrogate`, what the worst-case search, the rare-event job and the
+sensitivity targets climb for ``failure``) is a signed, scaled margin per comparison (`margin`):
+
+    s = 1 + (x − t) / |t|   for ``>`` / ``>=``,     s = 1 + (t − x) / |t|   for ``<`` / ``<=``
+
+with |t| replaced by the unit scale `ZERO_THRESHOLD_SCALE` (1, in the metric's SI unit) where the threshold
+t is 0. So s > 1 exactly where a strict comparison holds (s ≥ 1 for ``>=`` / ``<=``), for either comparison
+and any threshold sign; s is finite (and differentiable) for every finite metric; a metric that is not finite
+(±inf, NaN) gives s = +inf, failing under ``<`` as under ``>``, as in the mask. For ``>`` with t > 0 it is
+computed as x / t (the same number, bit for bit what the ratio surrogate of earlier versions stored). A
+per-channel metric without a channel: the largest channel's s (any channel failing fails). Compound specs:
+the max of the terms' s at an ``or``, their min at an ``and``, > 1 exactly where the expression fails, since
+max / min of values compared with 1 are the or / and of the comparisons. The max / min are exact, not
+smoothed: gradient ascent through them follows the branch that is largest (``or``) or smallest (``and``),
+which is the branch that decides the spec.
 """
 
 from __future__ import annotations
@@ -73,23 +79,42 @@ def comparison_mask(spec: FailureSpec, metrics: Mapping[str, np.ndarray], channe
     return cond
 
 
-def failure_surrogate(spec: Failure, metrics: Mapping, xp=np):
-    """The failure surrogate of `spec` on `metrics` (one sample or a batch: leading axes kept),
-    > 1 where the spec fails: per comparison metric / threshold (threshold / metric for ``<``), a per-channel
-    metric without a channel its largest channel's ratio; max over an ``or``, min over an ``and``.
-    Channels must be indices (`resolve` the spec first). xp: the array namespace (`numpy`, or `jax.numpy`
-    inside a traced function)."""
+ZERO_THRESHOLD_SCALE = 1.0  # the margin's scale where a threshold is 0: one SI unit of the metric (`margin`)
 
-    def ratio(c: FailureSpec):
+
+def margin(c: FailureSpec, x, xp=np):
+    """The scaled, signed margin of one comparison `c` at metric values x (any shape): 1 + (x − t)/|t| for ``>``,
+    1 + (t − x)/|t| for ``<`` (|t| -> `ZERO_THRESHOLD_SCALE` at t = 0), > 1 exactly where a strict comparison
+    holds; +inf where x is not finite (with a gradient of 0 there: the double-where trick)."""
+    t = float(c.threshold)
+    finite = xp.isfinite(x)
+    x = xp.where(finite, x, 0.0)
+    scale = abs(t) if t != 0 else ZERO_THRESHOLD_SCALE
+    sign = (t > 0) - (t < 0)  # t / scale: 1, 0 or −1
+    if c.op in (">", ">="):
+        s = x / t if t > 0 else x / scale + (1 - sign)  # t > 0: 1 + (x − t)/t = x/t
+    else:
+        s = (1 + sign) - x / scale
+    return xp.where(finite, s, xp.inf)
+
+
+def failure_surrogate(spec: Failure, metrics: Mapping, xp=np):
+    """The failure surrogate of `spec` on `metrics` (one sample or a batch: leading axes kept), > 1 exactly where
+    the spec fails, finite for finite metrics: per comparison its `margin`, a per-channel metric without a
+    channel its largest channel's; max over an ``or``, min over an ``and`` (see the module). Channels must be
+    indices (`resolve` the spec first). xp: the array namespace (`numpy`, or `jax.numpy` inside a traced
+    function)."""
+
+    def leaf(c: FailureSpec):
         if isinstance(c.channel, str):
             raise ValueError(f"failure spec {c.text!r}: resolve the channel name {c.channel!r} to an index first")
         x = metrics[c.metric]
         if c.metric in PER_CHANNEL_METRICS and c.channel is not None:
             x = x[..., c.channel]
-        r = x / c.threshold if c.op in (">", ">=") else c.threshold / x
-        return xp.max(r, axis=-1) if c.metric in PER_CHANNEL_METRICS and c.channel is None else r
+        s = margin(c, x, xp)
+        return xp.max(s, axis=-1) if c.metric in PER_CHANNEL_METRICS and c.channel is None else s
 
-    return spec.fold(ratio, lambda rs: functools.reduce(xp.minimum, rs), lambda rs: functools.reduce(xp.maximum, rs))
+    return spec.fold(leaf, lambda rs: functools.reduce(xp.minimum, rs), lambda rs: functools.reduce(xp.maximum, rs))
 
 
 class FailureEstimate(NamedTuple):

@@ -1,11 +1,12 @@
 """Validation of the ``[worst]`` and ``[sensitivity]`` sections (`mmjax.jobs.worst`, `mmjax.jobs.sensitivity`).
 
 A target is ``"<metric>"`` or ``"<metric>[<channel>]"`` (a per-channel metric without a channel
-means its largest channel), or ``"failure"``: the smooth surrogate metric / threshold of
-``mc.failure`` (threshold / metric for a ``<`` spec), > 1 where the spec says the sample fails.
+means its largest channel), or ``"failure"``: the failure surrogate of ``mc.failure``, a signed margin
+scaled by the threshold (1 + (x − t)/|t| for ``>``, 1 + (t − x)/|t| for ``<``; a unit scale at t = 0),
+> 1 exactly where the spec says the sample fails, for any threshold sign.
 For a compound ``mc.failure`` (``and`` / ``or`` / parentheses over comparisons) the surrogate is
 the max of the terms' surrogates over an ``or`` and their min over an ``and``, again > 1 exactly
-where the spec fails (positive thresholds); the max / min are exact, not a log-sum-exp, so the
+where the spec fails; the max / min are exact, not a log-sum-exp, so the
 gradient ascent follows the branch that decides the spec
 (`mmjax.analysis.failure.failure_surrogate`).
 """

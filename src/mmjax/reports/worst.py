@@ -35,8 +35,8 @@ def target_label(data: WorstData) -> str:
     text, failure = str(data.attrs["target"]), data.cfg.mc.failure
     if text == FAILURE_TARGET:
         if len(parse_failure(failure).comparisons) > 1:
-            return f"{text} (metric / threshold, max over or, min over and, of {failure}; > 1: fails)"
-        return f"{text} (metric / threshold of {failure}; > 1: fails)"
+            return f"{text} (margin 1 ± (x − t)/|t|, max over or, min over and, of {failure}; > 1: fails)"
+        return f"{text} (margin 1 ± (x − t)/|t| of {failure}; > 1: fails)"
     metric, ch = parse_target("worst.metric", text, data.channels.names, failure)
     unit = unit_of(data.channels.metric_units(), metric, ch)
     return f"{text} [{unit}]" if unit else text

@@ -64,9 +64,9 @@ from mmjax.search import gradients
 @dataclasses.dataclass(frozen=True)
 class Target:
     """What the search maximizes: a metric (one channel, or its largest channel), or the failure surrogate
-    of ``mc.failure`` (`mmjax.analysis.failure.failure_surrogate`), > 1 where the spec fails: per comparison
-    metric / threshold (threshold / metric for ``<``), the max over an ``or``, the min over an ``and``
-    (exact, not smoothed: the ascent follows the branch that decides the spec).
+    of ``mc.failure`` (`mmjax.analysis.failure.failure_surrogate`), > 1 exactly where the spec fails: per
+    comparison a signed margin scaled by the threshold (`mmjax.analysis.failure.margin`), the max over an ``or``,
+    the min over an ``and`` (exact, not smoothed: the ascent follows the branch that decides the spec).
 
     failure: the resolved `mmjax.domain.specs.Failure` (a `FailureSpec` or a compound `FailureExpr`);
     metric / channel: its comparison's for a single comparison, "failure" / None for a compound spec."""
