@@ -2,9 +2,19 @@
 
 The families and their keys are described in `mmjax.engine.sampling`, which
 draws them. Errors name the key and what is allowed.
+
+A ``normal`` parameter is nominal·(1 + rel·Z), Z ~ N(0, 1), untruncated unless the config gives
+``trunc = k`` (then Z is truncated to [−k, k], and rel·k < 1 keeps the parameter positive). Every model
+parameter is a positive physical quantity (mass, inertia, length, ...), so an untruncated normal is
+refused when P(parameter ≤ 0) = Φ(−1/rel) exceeds `NEGATIVE_PROBABILITY` = 1e-9 (rel > 0.1666): three
+decades below the smallest failure probability the rare-event job estimates (1e-6), so a non-physical
+draw never weighs on an estimate, and ~0.1 expected in a 10⁸-sample Monte Carlo run. The message suggests
+``lognormal`` or an explicit ``trunc``.
 """
 
 from __future__ import annotations
+
+import math
 
 from mmjax.config.dependence import NEW_MARGINALS, check_correlation, check_marginal
 from mmjax.config.schema import (
@@ -61,7 +71,7 @@ PARAM_KEYS: dict[str, Key] = {
     "dist": Key(STR, "uniform", DISTRIBUTIONS, NONE, "its distribution around the nominal value"),
     "rel": Key(NONNEG, None, None, NONE, "relative half-range (uniform, beta, triangular) or σ (normal)"),
     "sigma": Key(NONNEG, None, None, NONE, "σ of the log (lognormal)"),
-    "trunc": Key(POS, 2.0, None, "σ", "a normal's truncation at ± trunc σ"),
+    "trunc": Key(POS, None, None, "σ", "a normal's truncation at ± trunc σ (absent: untruncated)"),
     "a": Key(POS, None, None, NONE, "beta: first shape parameter"),
     "b": Key(POS, None, None, NONE, "beta: second shape parameter"),
     "mode": Key(FLOAT, 0.0, None, NONE, "triangular: its peak at nominal·(1 + mode), |mode| ≤ rel"),
@@ -90,6 +100,35 @@ NOISE_KEYS: dict[str, Key] = {
     "cutoff": Key(POS, 10.0, None, "rad/s", "frequencies uniform below this"),
     "std": Key(NONNEG, 0.1, None, TAU, "total standard deviation"),
 }
+
+
+NEGATIVE_PROBABILITY = 1e-9  # the largest P(parameter ≤ 0) an untruncated normal may give (see the module)
+
+
+def normal_negative_probability(rel: float, scale: float = 1.0) -> float:
+    """P(nominal·(1 + scale·rel·Z) ≤ 0) = Φ(−1/(scale·rel)) of an untruncated normal parameter."""
+    width = scale * rel
+    return 0.0 if width <= 0 else 0.5 * math.erfc(1 / (width * math.sqrt(2)))
+
+
+def normal_positive_limit(spec: dict) -> float:
+    """The largest uncertainty scale s at which the normal parameter `spec` stays positive: rel·trunc·s < 1
+    truncated, Φ(−1/(s·rel)) ≤ `NEGATIVE_PROBABILITY` untruncated (inf at rel = 0)."""
+    if spec["rel"] <= 0:
+        return math.inf
+    if spec.get("trunc") is not None:
+        return 1 / (spec["rel"] * spec["trunc"])
+    lo, hi = 0.0, 1 / spec["rel"]  # bisection on the monotone tail probability of the width s·rel
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if normal_negative_probability(spec["rel"], mid) <= NEGATIVE_PROBABILITY else (lo, mid)
+    return lo
+
+
+def truncations(unc: dict) -> dict[str, float]:
+    """{parameter: k} of the normal parameters the config truncates to ±k σ (the others are untruncated)."""
+    return {k: float(p["trunc"]) for k, p in (unc.get("params") or {}).items()
+            if p.get("dist") == "normal" and p.get("trunc") is not None}  # fmt: skip
 
 
 def _range(key, v, nonneg=True):
@@ -144,11 +183,19 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
             res["rel"] = check_value(f"{key}.rel", spec["rel"], "non-negative float", None, None)
             if dist == "uniform" and res["rel"] >= 1:
                 raise ConfigError(f"{key}.rel: must be < 1 so the parameter stays positive, got {res['rel']}")
-            if dist == "normal":
-                trunc = spec.get("trunc", PARAM_KEYS["trunc"].default)
-                res["trunc"] = check_value(f"{key}.trunc", trunc, "positive float", None, None)
+            if dist == "normal" and spec.get("trunc", PARAM_KEYS["trunc"].default) is not None:
+                res["trunc"] = check_value(f"{key}.trunc", spec["trunc"], "positive float", None, None)
                 if res["rel"] * res["trunc"] >= 1:
                     raise ConfigError(f"{key}: rel·trunc must be < 1 so the parameter stays positive")
+            elif dist == "normal" and normal_negative_probability(res["rel"]) > NEGATIVE_PROBABILITY:
+                raise ConfigError(
+                    f"{key}: an untruncated normal of rel = {res['rel']:g} makes {name} ≤ 0 with probability "
+                    f"{normal_negative_probability(res['rel']):.2g} (allowed: ≤ {NEGATIVE_PROBABILITY:g}, "
+                    f"rel ≤ {normal_positive_limit({'rel': 1.0}):.4g}); use dist = 'lognormal' or truncate it "
+                    f"(trunc = k σ with rel·k < 1)"
+                )
+        if "trunc" in spec and dist != "normal":
+            raise ConfigError(f"{key}.trunc: only a normal is truncated (dist = 'normal'), got dist = {dist!r}")
         if dist == "lognormal":
             if "sigma" not in spec:
                 raise ConfigError(f"{key}.sigma: required for dist = 'lognormal' (σ of the log)")

@@ -10,7 +10,7 @@ sampler's own builder (`mmjax.engine.sampling.scenario_of_draws`).
 every draw whose range is not a point, named like ``param_m0`` or
 ``multisine_amplitude[1,2]`` (the same columns `mmjax.analysis.sensitivity.draw_columns`
 makes of a Monte Carlo file's draws). Ranges: uniform, beta and triangular parameters
-nominal·(1 ± rel), normal ones nominal·(1 ± rel·trunc), lognormal ones nominal·exp(±3σ), data
+nominal·(1 ± rel), normal ones nominal·(1 ± rel·trunc) (untruncated: ± 3·rel), lognormal ones nominal·exp(±3σ), data
 ones [min, max] of their values; payload,
 friction, bias, multi-sine amplitudes and frequencies, steps: their [lo, hi];
 phases [0, 2π]; initial-state offsets ± spread around the configured state;
@@ -38,6 +38,7 @@ from mmjax.engine.sampling import sampler, scenario_of_draws
 from mmjax.engine.spec import RunSpec
 
 LOGNORMAL_SIGMAS = 3.0  # a lognormal parameter's box: nominal·exp(±3σ)
+NORMAL_SIGMAS = 3.0  # an untruncated normal parameter's box: nominal·(1 ± 3·rel) (truncated: ± rel·trunc)
 PERIODIC_DRAWS = frozenset({"multisine_phase", "noise_phase"})  # range [0, 2π]: its two ends are one point
 
 
@@ -47,7 +48,8 @@ def _param_range(spec: dict, nominal: float) -> tuple[float, float]:
     if spec["dist"] == "data":
         return min(spec["values"]), max(spec["values"])
     if spec["dist"] == "normal":
-        return nominal * (1 - spec["rel"] * spec["trunc"]), nominal * (1 + spec["rel"] * spec["trunc"])
+        k = spec.get("trunc", NORMAL_SIGMAS)
+        return nominal * (1 - spec["rel"] * k), nominal * (1 + spec["rel"] * k)
     s = LOGNORMAL_SIGMAS * spec["sigma"]
     return nominal * math.exp(-s), nominal * math.exp(s)
 

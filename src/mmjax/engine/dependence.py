@@ -66,8 +66,9 @@ def param_of_score(spec: Mapping, nominal, z, s):
     u = ndtr(z)
     if dist == "uniform":
         return nominal * (1 + s * spec["rel"] * (2 * u - 1))
-    if dist == "normal":
-        return nominal * (1 + s * spec["rel"] * truncated_normal_ppf(u, spec["trunc"]))
+    if dist == "normal":  # untruncated: z itself; truncated at ±trunc σ: its quantile
+        z = z if spec.get("trunc") is None else truncated_normal_ppf(u, spec["trunc"])
+        return nominal * (1 + s * spec["rel"] * z)
     if dist == "beta":
         return nominal * (1 + s * spec["rel"] * (2 * beta_ppf(u, spec["a"], spec["b"]) - 1))
     if dist == "triangular":

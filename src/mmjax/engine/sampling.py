@@ -9,7 +9,7 @@ Families (all optional):
 
 - ``params.<name> = {dist, rel | sigma, trunc}``: each physical parameter
   ``fixed``, ``uniform`` (nominal·(1 + rel·U(−1, 1))), ``normal``
-  (nominal·(1 + rel·N(0, 1)) truncated at ±trunc σ) or ``lognormal``
+  (nominal·(1 + rel·N(0, 1)), untruncated; truncated at ±trunc σ where ``trunc`` is given) or ``lognormal``
   (nominal·exp(sigma·N(0, 1))); ``beta`` (``rel, a, b``: nominal·(1 + rel·(2B − 1)),
   B ~ Beta(a, b)), ``triangular`` (``rel, mode``: nominal·(1 + rel·T), T triangular on [−1, 1]
   peaking at nominal·(1 + mode)) or ``data`` (``values = [...]``: identified values in SI,
@@ -125,8 +125,9 @@ def draw_values(unc: Mapping, base: Scenario, model, tau_max, fam, sc: Uncertain
             value = draw_param(spec, nominal, k, sc.params)
         elif spec["dist"] == "uniform":
             value = nominal * (1 + sc.params * spec["rel"] * jax.random.uniform(k, (), dt, -1.0, 1.0))
-        elif spec["dist"] == "normal":
-            z = jax.random.truncated_normal(k, -spec["trunc"], spec["trunc"], (), dt)
+        elif spec["dist"] == "normal":  # untruncated unless the config truncates it (``trunc = k`` σ)
+            trunc = spec.get("trunc")
+            z = jax.random.normal(k, (), dt) if trunc is None else jax.random.truncated_normal(k, -trunc, trunc, (), dt)
             value = nominal * (1 + sc.params * spec["rel"] * z)
         else:
             value = nominal * jnp.exp(sc.params * spec["sigma"] * jax.random.normal(k, (), dt))

@@ -108,15 +108,24 @@ def _vec(v) -> str:
     return "[" + ", ".join(_fmt(float(x)) for x in a) + "]"
 
 
+def _param_text(k: str, p: Mapping) -> str:
+    """One parameter's distribution in words: 'm0 uniform ±20 %', 'J2 normal σ 10 % truncated at ±2σ'."""
+    if p.get("dist") == "normal":
+        return f"{k} normal σ {100 * p['rel']:g} % " + (f"truncated at ±{p['trunc']:g}σ" if p.get("trunc")
+                                                          else "(untruncated)")  # fmt: skip
+    if "rel" in p:
+        return f"{k} {p.get('dist', '')} ±{100 * p['rel']:g} %"
+    if "values" in p:
+        return f"{k} data ({len(p['values'])} values in [{min(p['values']):g}, {max(p['values']):g}])"
+    return f"{k} {dict(p)}"
+
+
 def uncertainty_text(unc: Mapping) -> str:
     """The uncertainty box in words: 'm0 uniform ±20 %, ...; payload U[0, 1] kg; multi-sine 3 modes, ...'."""
     parts = []
     params = unc.get("params") or {}
     if params:
-        parts.append(", ".join(f"{k} {p.get('dist', '')} ±{100 * p['rel']:g} %" if "rel" in p
-                               else f"{k} data ({len(p['values'])} values in [{min(p['values']):g}, "
-                                    f"{max(p['values']):g}])" if "values" in p
-                               else f"{k} {dict(p)}" for k, p in params.items()))  # fmt: skip
+        parts.append(", ".join(_param_text(k, p) for k, p in params.items()))
     corr = unc.get("correlation")
     if corr:
         names, m = corr["names"], corr["matrix"]

@@ -6,7 +6,8 @@
 - `atomic_h5(path)`: the same for an HDF5 file opened for writing; `atomic_h5_update(path)` for
   changing an existing one (a copy is changed, then renamed over it).
 - `write_header` / `read_header`: the attributes every results file carries
-  (kind, schema_version, config JSON and hash, provenance, channel names and units).
+  (kind, schema_version, config JSON and hash, provenance, channel names and units; ``normal_truncation``
+  where the config truncates a normal parameter).
 - `open_results(path, kind)`: open a results file for reading, with a clear
   error naming the file when it is missing, not HDF5, truncated or another kind.
 - `put` writes a dataset with its units, description and named dimensions (`dimension_scale`:
@@ -27,6 +28,7 @@ import h5py
 import numpy as np
 
 from mmjax.config import Config, config_hash, differences, from_json
+from mmjax.config.uncertainty import truncations
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import NOT_RUN
 
@@ -141,6 +143,9 @@ def write_header(f: h5py.File, kind: str, cfg: Config, prov: dict, channels: Cha
         "channels": list(channels.names), "channel_units": list(channels.units),
         "input_units": list(channels.torque_units), "arm_channels": list(channels.arm),
     })  # fmt: skip
+    trunc = truncations(cfg.uncertainty)
+    if trunc:  # where the config truncates a normal: "m0 ±2σ; J2 ±3σ" (the others are untruncated)
+        f.attrs["normal_truncation"] = "; ".join(f"{k} ±{v:g}σ" for k, v in trunc.items())
     f.attrs.update(attrs)
 
 
