@@ -16,7 +16,15 @@ from mmjax import ConfigError, RunSpec, validate
 from mmjax.engine.box import UncertaintyBox, scenario_from_draws
 from mmjax.engine.sampling import sampler
 from mmjax.jobs.worst import run_worst
-from mmjax.search.worst_case import ascent_function, ascent_start, clip_to_box, evaluate_points, learning_rates
+from mmjax.search.worst_case import (
+    FINAL_RATE,
+    ascent_function,
+    ascent_start,
+    clip_to_box,
+    evaluate_points,
+    polish_starts,
+    run_ascent,
+)
 from mmjax.store.worst import read_worst
 
 # a metric monotone in one mass, the others fixed: the shoulder's RMS torque against the payload mass at
@@ -73,7 +81,10 @@ def test_search_never_leaves_the_box(searched):
     u = d.history["u"]
     assert u.shape == (10, 4, 1)
     assert np.all((u >= 0) & (u <= 1)) and np.all((d.starts["u"] >= 0) & (d.starts["u"] <= 1))
-    assert np.any((u[-1] == 0.0) | (u[-1] == 1.0))  # it pressed against a bound and stayed on it
+    assert np.all((d.starts["u"] == 0.0) | (d.starts["u"] == 1.0))  # every slot pressed against the bound
+    # a run on the bound finds nothing higher: its step shrinks until it is spent and its slot restarts
+    assert d.history["restart"].any() and np.all(d.starts["restarts"] == d.history["restart"].sum(0))
+    assert np.all(d.history["lr"] <= 0.2) and d.history["lr"].min() < 0.2 * 2 * FINAL_RATE
     lo, hi = d.box["lo"], d.box["hi"]
     assert np.all((d.worst["x"] >= lo) & (d.worst["x"] <= hi))
 
@@ -212,8 +223,8 @@ def test_reported_worst_is_the_worst_of_every_evaluated_point_with_its_origin(mu
     assert n_screen == 64  # worst.screen = "auto": 16 per coordinate, a power of 2
     assert kinds == ["corner"] * 2 + ["screen"] * 6  # the payload's two corners, the best screened points
     assert sorted(d.starts["u0"][:2, 3]) == [0.0, 1.0]
-    assert origin.tolist() == (["screen"] * n_screen + [f"ascent:{k}" for k in kinds] + ["polish"]
-                               + ["baseline"] * len(d.baseline))  # fmt: skip
+    assert origin.tolist() == (["screen"] * n_screen + [f"ascent:{k}" for k in kinds]
+                               + ["baseline"] * len(d.baseline) + ["polish"] * 8)  # fmt: skip
     np.testing.assert_array_equal(ev["value"][origin == "baseline"], d.baseline)
     np.testing.assert_array_equal(ev["value"][n_screen : n_screen + 8], d.starts["value"])
     i = int(w["evaluated"])
@@ -241,18 +252,79 @@ def test_phases_wrap_and_an_ascent_settles_on_a_maximum_across_the_seam():
     def value(u, gains):
         return jnp.cos(2 * jnp.pi * (u[0] - 0.02))
 
-    u0, rates = np.array([[0.9]]), jnp.asarray(learning_rates(np.full((1, 1), 0.05), 60))
+    u0, lr0 = np.array([[0.9]]), np.full((1, 1), 0.05)
     ends = {}
     for name, project in (("wrap", lambda u: jnp.mod(u, 1.0)), ("clip", clip_to_box)):
-        fn, state = ascent_function(value, 10, project=project), ascent_start(u0)
-        values = []
-        for k in range(6):
-            state, h = fn(state, None, rates[10 * k : 10 * (k + 1)])
-            values.append(h["value"][:, 0])
-        ends[name] = state, np.concatenate(values)
+        fn = ascent_function(value, 10, project=project)
+        state, h, *_ = run_ascent(fn, ascent_start(u0, lr0), None, lr0, np.zeros((0, 1)), 60, 10, (name,))
+        ends[name] = state, h["value"][:, 0]
     state, values = ends["wrap"]
     assert abs(float(state.best_u[0, 0]) - 0.02) < 1e-3 and float(state.best_value[0]) > 1 - 1e-5
-    assert np.all(np.abs(values[-10:] - 1) < 1e-3)  # the rate decayed: the last steps stay on the maximum
+    assert np.all(np.abs(values[-10:] - 1) < 1e-3)  # the step shrank: the last steps stay on the maximum
     assert np.all((np.asarray(state.u) >= 0) & (np.asarray(state.u) < 1))
     state, _ = ends["clip"]
     assert float(state.best_u[0, 0]) == 1.0 and float(state.best_value[0]) < 0.993  # stopped at the edge
+
+
+# --------------------------------------------------------------------------- the ascent on known functions
+
+
+def peaks(u, gains=None):
+    """A cheap function on [0, 1]^2 with a known maximum: a narrow peak of height 2 at (0.8, 0.3) (width
+    0.03) on a landscape of broad bumps of height ≤ 0.5 (the global maximum 2 + bump(0.8, 0.3) ≈ 2.0)."""
+    x = u - jnp.array([0.8, 0.3])
+    return 2 * jnp.exp(-jnp.sum(x**2) / 0.002) + 0.5 * jnp.sin(6 * u[0]) * jnp.cos(5 * u[1])
+
+
+@pytest.fixture(scope="module")
+def peaks_ascent():
+    return ascent_function(peaks, 10)
+
+
+def test_every_run_climbs_monotonically_and_never_ends_below_its_start(peaks_ascent):
+    rng = np.random.default_rng(1)
+    u0, lr0 = rng.uniform(size=(6, 2)), np.full((6, 1), 0.05)
+    start = np.asarray(jax.vmap(peaks)(jnp.asarray(u0)))
+    state, h, *_ = run_ascent(peaks_ascent, ascent_start(u0, lr0), None, lr0, np.zeros((0, 2)), 40, 10, ("p",))
+    assert np.all(np.asarray(state.best_value) >= start) and np.all(np.asarray(state.best_value) > start + 1e-3)
+    # the best so far of each slot never drops, and the step only grows after a step that climbed
+    best = np.maximum.accumulate(h["value"], 0)
+    assert np.all(np.diff(best, axis=0) >= 0)
+    grew = np.diff(h["lr"], axis=0) > 0
+    climbed = h["value"][:-1] >= best[:-1]  # the evaluation that set the step after it
+    assert np.all(climbed[grew])
+    assert np.all(h["lr"] <= 0.05 + 1e-15) and not h["restart"].any()  # no pool: no restart
+
+
+def test_spent_runs_restart_from_the_pool_and_find_the_narrow_peak(peaks_ascent):
+    # two slots started on broad bumps far from the peak; the pool: a coarse grid ranked by value, as a screen
+    g = (np.arange(8) + 0.5) / 8
+    pool = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    pool = pool[np.argsort(-np.asarray(jax.vmap(peaks)(jnp.asarray(pool))))]
+    u0, lr0 = np.array([[0.1, 0.9], [0.3, 0.1]]), np.full((2, 1), 0.05)
+    state, h, *_ = run_ascent(peaks_ascent, ascent_start(u0, lr0), None, lr0, pool, 100, 10, ("p",), pool_rows=64)
+    restarts = np.asarray(state.restarts)
+    assert restarts.sum() >= 1 and int(state.next_pool) == restarts.sum()
+    assert np.all(h["lr"][h["restart"]] < FINAL_RATE * 0.05 * (1 / 0.5))  # a slot restarts only once spent
+    assert float(np.max(state.best_value)) > 1.9  # the narrow peak (the pool's best point lies at its foot)
+    # the same budget without restarts stays on the bumps
+    alone, *_ = run_ascent(peaks_ascent, ascent_start(u0, lr0), None, lr0, np.zeros((0, 2)), 100, 10, ("p",),
+                           pool_rows=64)  # fmt: skip
+    assert float(np.max(alone.best_value)) < 0.6
+
+
+def test_the_polish_starts_from_the_best_point_found_anywhere(peaks_ascent):
+    """A random baseline's best point is at the foot of the peak, above everything the search found: the
+    polish starts there (the baseline included) and climbs strictly above it."""
+    box = UncertaintyBox(("a", "b"), np.zeros(2), np.ones(2), np.full(2, np.nan), {}, (("a", 0), ("b", 0)))
+    rng = np.random.default_rng(3)
+    search_u = np.array([[0.1, 0.9], [0.3, 0.1]])  # the slots' best points, on the bumps
+    base_u = np.concatenate([rng.uniform(size=(31, 2)), [[0.77, 0.32]]])
+    found_u = np.concatenate([search_u, base_u])
+    found = np.asarray(jax.vmap(peaks)(jnp.asarray(found_u)))
+    assert found.argmax() == len(found) - 1  # the baseline's sample at the foot of the peak is the best found
+    starts, rest = polish_starts(box, found_u, found, 2, 64)
+    np.testing.assert_array_equal(starts[0], [0.77, 0.32])
+    lr0 = np.full((2, 1), 0.01)
+    state, *_ = run_ascent(peaks_ascent, ascent_start(starts, lr0), None, lr0, rest, 20, 10, ("p",), pool_rows=64)
+    assert float(np.max(state.best_value)) > found.max() + 0.1  # strictly above the best found, baseline's included

@@ -1,10 +1,10 @@
 """The worst-case job: the point of the uncertainty box that maximizes a metric of the nonlinear closed loop.
 
-The search itself is `mmjax.search.worst_case`; the job runs its phases — screen, search, polish,
-re-evaluation, baseline — then replays the worst case, the worst of every point evaluated with the
-configured law, with full trajectories. Each phase goes to the journal ``worst.chunks/`` when done, so
-a killed run resumes at the phase it was in; ``worst.h5`` is written atomically at the end
-(`mmjax.store.worst`).
+The search itself is `mmjax.search.worst_case`; the job runs its phases — screen, search, re-evaluation,
+baseline, polish (from the best points found anywhere, the baseline's included) — then replays the worst
+case, the worst of every point evaluated with the configured law, with full trajectories. Each phase goes
+to the journal ``worst.chunks/`` when done, so a killed run resumes at the phase it was in; ``worst.h5`` is
+written atomically at the end (`mmjax.store.worst`).
 """
 
 from __future__ import annotations
@@ -33,6 +33,9 @@ from mmjax.search.worst_case import (
     evaluate_points,
     multistart_ascent,
     polish,
+    polish_starts,
+    pool_size,
+    restart_pool,
     screen,
     start_points,
     worst_of,
@@ -81,7 +84,8 @@ def _phase(journal: ChunkJournal, c: int, name: str, compute):
 
 def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstRun:
     cfg = spec.config
-    journal = ChunkJournal(out / "worst.chunks", cfg.json, {"phases": 6}, overwrite)
+    journal = ChunkJournal(out / "worst.chunks", cfg.json, {"phases": 6, "order": "search-baseline-polish"},
+                           overwrite)  # fmt: skip
     gains = spec.params
     variant = spec.observer.name
     scr = _phase(journal, 0, "screen", lambda: screen(spec, box, target, section, spec.seed))
@@ -89,6 +93,7 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
         log.info(f"worst {spec.name}: screened {len(scr['u'])} points in {float(scr['run_seconds']):.1f} s, "
                  f"worst {np.nanmax(scr['value']) if np.isfinite(scr['value']).any() else np.nan:.6g}")  # fmt: skip
     u0, kinds = start_points(box, section, spec.seed, scr["u"], scr["value"])
+    pool = restart_pool(box, section, spec.seed, scr["u"], scr["value"], u0)
     ascent, program, mode = ascent_program(spec, box, target, section)
     compiled = None
 
@@ -96,45 +101,62 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
         nonlocal compiled
         log.info(f"worst {spec.name}: {len(u0)} starts x {section.steps} steps over {box.d} coordinates "
                  f"({mode} mode) ...")  # fmt: skip
-        arrays, compiled = multistart_ascent(ascent, u0, gains, section, program)
+        arrays, compiled = multistart_ascent(ascent, u0, pool, gains, section, program)
         log.info(f"worst {spec.name}: search compiled in {arrays['compile_seconds']:.1f} s, ran in "
-                 f"{arrays['run_seconds']:.1f} s")  # fmt: skip
+                 f"{arrays['run_seconds']:.1f} s, {int(np.sum(arrays['restarts']))} restarts")  # fmt: skip
         return arrays
 
     s = _phase(journal, 1, "search", search)
-    p = _phase(journal, 2, "polish", lambda: polish(ascent, s, gains, section, program, compiled))
-    candidates = np.concatenate([s["best_u"], p["u"][None]])  # (S + 1, d): every start's best, the polished one
+    S = len(u0)
 
     def reevaluate():
-        return {"metrics": evaluate_points(spec, box, box.to_physical(candidates), variant)}
+        return {"metrics": evaluate_points(spec, box, box.to_physical(s["best_u"]), variant)}
 
-    metrics = _phase(journal, 3, "re-evaluation", reevaluate)["metrics"]
+    metrics = _phase(journal, 2, "re-evaluation", reevaluate)["metrics"]
     value = np.asarray(target.value(metrics), np.float64)
-    t_search = float(scr["run_seconds"] + s["run_seconds"] + p["run_seconds"])
+    # the baseline's wall time: the screen, the search and the polish (as many steps as the search's, each the
+    # same compiled call: its time estimated from the search's)
+    t_search = float(scr["run_seconds"] + s["run_seconds"] * (1 + section.polish_steps / section.steps))
 
     def baseline():
         if not section.baseline:
             return {"value": np.zeros(0), "u": np.zeros((0, box.d)), "seconds": 0.0}
         return baseline_values(spec, target, variant, t_search, box)
 
-    b = _phase(journal, 4, "baseline", baseline)
+    b = _phase(journal, 3, "baseline", baseline)
+
+    # the polish: the search's ascent again from the best points found anywhere (baseline included)
+    def polish_phase():
+        found_u = np.concatenate([scr["u"], s["best_u"], b["u"]]).reshape(-1, box.d)
+        found = np.concatenate([scr["value"], value, b["value"]])
+        starts, rest = polish_starts(box, found_u, found, S, pool_size(section, box.d))
+        p = polish(ascent, starts, rest, gains, section, program, compiled)
+        return {**p, "metrics": evaluate_points(spec, box, box.to_physical(p["u"]), variant)}
+
+    p = _phase(journal, 4, "polish", polish_phase)
+    p_value = np.asarray(target.value(p["metrics"]), np.float64)
 
     # every point evaluated with the configured law, where it came from, and the worst of them
-    S = len(u0)
-    origin = ([Origin.SCREEN] * len(scr["u"]) + [Origin(f"ascent:{k}") for k in kinds] + [Origin.POLISH]
-              + [Origin.BASELINE] * len(b["u"]))  # fmt: skip
-    ev_u = np.concatenate([scr["u"], candidates, b["u"]])
-    ev_value = np.concatenate([scr["value"], value, b["value"]])
-    best = worst_of(ev_value, fallback=len(scr["u"]) + S)  # the polished point when none is finite
-    where = best - len(scr["u"])  # index among the candidates (starts, polish), then the baseline
+    origin = ([Origin.SCREEN] * len(scr["u"]) + [Origin(f"ascent:{k}") for k in kinds]
+              + [Origin.BASELINE] * len(b["u"]) + [Origin.POLISH] * len(p["u"]))  # fmt: skip
+    ev_u = np.concatenate([scr["u"], s["best_u"], b["u"], p["u"]])
+    ev_value = np.concatenate([scr["value"], value, b["value"], p_value])
+    n_scr, n_b = len(scr["u"]), len(b["u"])
+    best = worst_of(ev_value, fallback=n_scr)  # the first start's best when none is finite
+    where = best - n_scr  # index among the starts, then the baseline, then the polished points
     if where < 0:
         worst_metrics = {k: v[best] for k, v in scr["metrics"].items()}
-    elif where <= S:
+        value_search, candidate = np.nan, -1
+    elif where < S:
         worst_metrics = {k: v[where] for k, v in metrics.items()}
+        value_search, candidate = float(s["best_value"][where]), where
+    elif where < S + n_b:
+        worst_metrics, value_search, candidate = b["metrics"], np.nan, -1
     else:
-        worst_metrics = b["metrics"]
-    value_search = float(p["value"]) if where == S else float(s["best_value"][where]) if 0 <= where < S else np.nan
-    conv = converged(value[:S], float(ev_value[best]), section.converge_tol)
+        j = where - S - n_b
+        worst_metrics = {k: v[j] for k, v in p["metrics"].items()}
+        value_search, candidate = float(p["value_search"][j]), S
+    conv = converged(value, float(ev_value[best]), section.converge_tol)
     log.info(f"worst {spec.name}: worst case {ev_value[best]:.6g} ({origin[best]}); {int(conv.sum())} of {S} "
              "starts converged to it")  # fmt: skip
 
@@ -149,16 +171,16 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
                "search": float(s["run_seconds"]), "search_compile": float(s["compile_seconds"]),
                "polish": float(p["run_seconds"]), "polish_compile": float(p["compile_seconds"]),
                "baseline": float(b["seconds"])}  # fmt: skip
+    history = {k[5:]: s[k] for k in ("hist_value", "hist_grad_norm", "hist_u", "hist_lr", "hist_restart") if k in s}
     path = write_worst_file(
         out / "worst.h5", cfg, provenance(spec.seed), channels, box, target.text,
         dataclasses.replace(section, mode=mode),
         starts=dict(u0=u0, kind=np.array(kinds, dtype="S"), u=s["best_u"], value_search=s["best_value"],
-                    value=value[:S], converged=conv),
-        history=dict(value=s["hist_value"], grad_norm=s["hist_grad_norm"], u=s["hist_u"]),
-        polish=dict(value=p["hist_value"], start=int(p["start"])),
-        worst=dict(u=ev_u[best], value=ev_value[best], value_search=value_search,
-                   candidate=where if 0 <= where <= S else -1, origin=origin[best], evaluated=best,
-                   metrics=worst_metrics),
+                    value=value, converged=conv, restarts=s["restarts"]),
+        history=history,
+        polish=dict(value=p["hist_value"], start=int(np.argmax(np.where(np.isfinite(p_value), p_value, -np.inf)))),
+        worst=dict(u=ev_u[best], value=ev_value[best], value_search=value_search, candidate=candidate,
+                   origin=origin[best], evaluated=best, metrics=worst_metrics),
         evaluated=dict(u=ev_u, value=ev_value, origin=origin),
         baseline=dict(value=b["value"]), trajectory=traj, seconds=seconds,
     )  # fmt: skip

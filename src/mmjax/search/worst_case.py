@@ -8,22 +8,29 @@ All points are in box coordinates u ∈ [0, 1]^d (`mmjax.engine.box.UncertaintyB
    configured law and horizon through the batch runner.
 2. **Starts** (`start_points`): box corners (the non-periodic coordinates at their bounds), scrambled Sobol
    points, and for the rest of ``worst.starts`` the best screened points, at least a design spacing apart
-   (`best_screened`; uniform random points without a screen).
-3. **Search** (`ascent_function`, `multistart_ascent`): projected gradient ascent with optax Adam from
-   every start at once (vmapped), through the differentiable rollout with the search's smoothing
-   (``sign`` -> ``tanh`` as in tuning, `mmjax.core.law.gradient_law`), over the search horizon; after
-   every step u is projected back into the box (the search never leaves it). The learning rate decays
-   along a cosine to 1 % of its first value (optax's ``cosine_decay_schedule``, `learning_rates`), so an
-   ascent that circles a maximum settles on it by the last steps. Each start keeps its best point.
-4. **Polish** (`polish`): the best point, alone, with a smaller learning rate.
-5. **Re-evaluation** (`evaluate_points`): every start's best point and the polished one with the configured
-   law and horizon.
-6. **Baseline** (`baseline_values`): Monte Carlo chunks of the configured uncertainty, run until they
-   have taken the search's wall time (screen, ascent and polish; compilation excluded on both sides).
+   (`best_screened`; uniform random points without a screen). The best screened points not started yet,
+   then random points, are the *restart pool* (`restart_pool`).
+3. **Search** (`ascent_function`, `multistart_ascent`): ``worst.starts`` slots, vmapped, through the
+   differentiable rollout with the search's smoothing (``sign`` -> ``tanh`` as in tuning,
+   `mmjax.core.law.gradient_law`), over the search horizon. Each slot runs a monotone projected ascent
+   with an adaptive step: a step that climbs is kept (the gradient there, RMS-scaled per coordinate as
+   Adam's, the step × 1.5 up to
+   ``learning_rate``), one that does not is tried again from the run's best point at half the step; a
+   run whose step fell below 1 % of its first has converged, and its slot restarts from the next pool
+   point. So no run ends below where it began, and the budget (``starts`` × ``steps`` gradient rollouts)
+   goes to runs that climb instead of circling a maximum or wandering off a narrow peak.
+4. **Re-evaluation** (`evaluate_points`): every slot's best point with the configured law and horizon.
+5. **Baseline** (`baseline_values`): Monte Carlo chunks of the configured uncertainty, run until they
+   have taken the search's wall time (screen, ascent and the polish's estimate; compilation excluded on
+   both sides).
+6. **Polish** (`polish_starts`, `polish`): the same ascent (no second compilation), ``polish_steps`` steps
+   at ``polish_learning_rate``, from the best points evaluated *anywhere* — screen, the slots' best points
+   and the baseline's samples, a design spacing apart — then re-evaluated with the configured law.
 
 The worst case is the worst of *every* point evaluated with the configured law — screen, starts'
-best points, polish, baseline samples (`mmjax.domain.choices.Origin`, `worst_of`) — so it is never below its own
-baseline; a start *converged* when its re-evaluated best is within ``converge_tol`` of the worst case.
+best points, baseline samples, polished points (`mmjax.domain.choices.Origin`, `worst_of`) — so it is
+never below its own baseline, and the polish ascends from the baseline's best when that is the best
+found; a start *converged* when its re-evaluated best is within ``converge_tol`` of the worst case.
 
 The ``worst`` job around it (journal phases, replay, results file) is `mmjax.jobs.worst`.
 """
@@ -185,25 +192,42 @@ def search_value(spec: RunSpec, box: UncertaintyBox, target: Target, section: Wo
 
 
 class Ascent(NamedTuple):
-    """The state of the multi-start ascent: current points u (S, d), the optimizer state of every start
-    (`ascent_optimizer`, vmapped), each start's best value (S,) and point (S, d)."""
+    """The state of the multi-start ascent, per slot (S of them): the point to evaluate next u (S, d), the slot's
+    best value (S,) and point (S, d) over all its runs, the current run's best value (S,), point (S, d) and
+    direction there (S, d), its step (S, 1), its optimizer state (`ascent_optimizer`, vmapped), the slot's
+    restart count (S,) and the index of the next unused pool point (a scalar)."""
 
     u: jnp.ndarray
-    opt_state: tuple
     best_value: jnp.ndarray
     best_u: jnp.ndarray
+    run_value: jnp.ndarray
+    run_u: jnp.ndarray
+    run_dir: jnp.ndarray
+    lr: jnp.ndarray
+    opt_state: tuple
+    restarts: jnp.ndarray
+    next_pool: jnp.ndarray
+
+
+GROW, SHRINK = 1.5, 0.5  # a run's step after a step that climbed (at most its first step) / that did not
+FINAL_RATE = 0.01  # a run is spent once its step falls below this fraction of its first step
 
 
 def ascent_optimizer() -> optax.GradientTransformationExtraArgs:
-    """One start's optimizer: Adam's direction (``update(g, state, u, value=-v)``; the value is for step-size
-    rules that read it, none now); the learning rate multiplies its updates outside (`ascent_function`,
-    `learning_rates`: a cosine decay)."""
-    return optax.chain(optax.scale_by_adam())
+    """One run's direction at its best point: the gradient there scaled per coordinate by the RMS of the
+    gradients at the points where the run climbed (Adam's second moment without its first, ``b1 = 0``: a
+    momentum would carry the direction past a maximum, and a direction that does not ascend at the best point
+    would leave the run shrinking its step in vain); the step size multiplies it outside (`ascent_function`)."""
+    return optax.chain(optax.scale_by_adam(b1=0.0))
 
 
-def ascent_start(u0) -> Ascent:
+def ascent_start(u0, lr0) -> Ascent:
+    """The state of runs from u0 (S, d) with first steps lr0 (S, 1) (box widths)."""
     u0 = jnp.asarray(u0, jnp.float64)
-    return Ascent(u0, jax.vmap(ascent_optimizer().init)(u0), jnp.full(u0.shape[:1], -jnp.inf), u0)
+    S = u0.shape[0]
+    minus = jnp.full((S,), -jnp.inf)
+    return Ascent(u0, minus, u0, minus, u0, jnp.zeros_like(u0), jnp.asarray(lr0, jnp.float64),
+                  jax.vmap(ascent_optimizer().init)(u0), jnp.zeros((S,), jnp.int32), jnp.int32(0))  # fmt: skip
 
 
 def clip_to_box(u):
@@ -211,62 +235,91 @@ def clip_to_box(u):
     return jnp.clip(u, 0.0, 1.0)
 
 
-def ascent_function(value, steps_per_call: int, mode: str = "reverse", project=clip_to_box):
-    """jitted ``(state, gains, lr (steps_per_call, S, 1)) -> (state, history)``: `steps_per_call` projected Adam
-    ascent steps from every start at once, step k of start i with learning rate lr[k, i] (box units per step;
-    `learning_rates`) (`ascent_optimizer`); the gradient in ``"forward"`` (``jax.jacfwd``: d tangents) or ``"reverse"``
-    mode; `project` takes every new point back into the box (`mmjax.engine.box.UncertaintyBox.project`:
-    phases wrap). A step whose value or gradient is not finite is not taken (the start goes back to its
-    best point). history: value, grad_norm (steps, S) and u (steps, S, d) where each step evaluated."""
-    vg = jax.vmap(gradients.value_and_grad(value, mode), in_axes=(0, None))
-    update = jax.vmap(ascent_optimizer().update)
+def _where(mask, a, b):
+    """Per slot: a where mask (S,), else b (leaves with a leading slot axis, any rank)."""
+    return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)
 
-    def run(state: Ascent, gains, lr):
-        def step(c: Ascent, lr):
+
+def ascent_function(value, steps_per_call: int, mode: str = "reverse", project=clip_to_box):
+    """jitted ``(state, gains, lr0 (S, 1), pool (P, d), n_pool) -> (state, history)``: `steps_per_call` steps of
+    every slot at once, each a monotone projected ascent with an adaptive step (`Ascent`):
+
+    - evaluate the value and gradient at u (``"forward"``: ``jax.jacfwd``, d tangents; or ``"reverse"`` mode);
+    - if it is above the run's best (finite value and gradient): it is the run's new best, Adam's direction
+      there (`ascent_optimizer`) the run's direction, the step grows by GROW (at most the run's first step
+      lr0); otherwise the step shrinks by SHRINK and the run tries again from its best point, along the
+      same direction, a shorter way;
+    - the next point: `project` (best + step · direction) (`mmjax.engine.box.UncertaintyBox.project`: phases
+      wrap, the rest is clipped);
+    - a run whose step fell below FINAL_RATE·lr0 has converged (or found nothing above its best): the slot
+      restarts from the next unused point of `pool` (the first `n_pool` rows: e.g. the best screened points
+      not started yet), with a fresh step and optimizer, so the budget goes where ascents climb; without one
+      left it goes on refining its best point.
+
+    Every evaluation is either a new best of its run or a shorter try from it, so a run never ends below
+    where it started. history: value, grad_norm, lr (steps, S), restart (steps, S) bool and u (steps, S, d)
+    where each step evaluated."""
+    vg = jax.vmap(gradients.value_and_grad(value, mode), in_axes=(0, None))
+    opt = ascent_optimizer()
+    update = jax.vmap(opt.update)
+
+    def run(state: Ascent, gains, lr0, pool, n_pool):
+        def step(c: Ascent, _):
             v, g = vg(c.u, gains)
             ok = jnp.isfinite(v) & jnp.all(jnp.isfinite(g), -1)
-            better = ok & (v > c.best_value)
-            best_v = jnp.where(better, v, c.best_value)
-            best_u = jnp.where(better[:, None], c.u, c.best_u)
+            climbed = ok & (v > c.run_value)
             g = jnp.where(ok[:, None], g, 0.0)
-            # ascent: along +g
-            upd, st = update(g, c.opt_state, c.u, value=jnp.where(ok, -v, jnp.inf))
-            nxt = project(c.u + lr * upd)
-            nxt = jnp.where(ok[:, None], nxt, best_u)
-            return Ascent(nxt, st, best_v, best_u), (v, jnp.linalg.norm(g, axis=-1), c.u)
+            direction, opt_new = update(g, c.opt_state)
+            opt_state = _where(climbed, opt_new, c.opt_state)
+            run_dir = jnp.where(climbed[:, None], direction, c.run_dir)
+            run_u = jnp.where(climbed[:, None], c.u, c.run_u)
+            run_value = jnp.where(climbed, v, c.run_value)
+            lr = jnp.where(climbed[:, None], jnp.minimum(c.lr * GROW, lr0), c.lr * SHRINK)
+            better = ok & (v > c.best_value)
+            best_value = jnp.where(better, v, c.best_value)
+            best_u = jnp.where(better[:, None], c.u, c.best_u)
+            nxt = project(run_u + lr * run_dir)
+            # spent runs take the next pool points, in slot order
+            spent = lr[:, 0] < FINAL_RATE * lr0[:, 0]
+            k = c.next_pool + jnp.cumsum(spent) - 1
+            take = spent & (k < n_pool)
+            fresh = pool[jnp.clip(k, 0, pool.shape[0] - 1)]
+            restart = ascent_start(fresh, lr0)
+            nxt = jnp.where(take[:, None], fresh, nxt)
+            out = Ascent(nxt, best_value, best_u, run_value, run_u, run_dir, lr, opt_state,
+                         c.restarts + take, c.next_pool + jnp.sum(take).astype(jnp.int32))  # fmt: skip
+            keep = ("u", "best_value", "best_u", "restarts", "next_pool")  # the slot's, not the run's
+            out = out._replace(**{f: _where(take, getattr(restart, f), getattr(out, f))
+                                  for f in Ascent._fields if f not in keep})  # fmt: skip
+            return out, (v, jnp.linalg.norm(g, axis=-1), c.lr[:, 0], take, c.u)
 
-        state, (hv, hg, hu) = jax.lax.scan(step, state, lr, length=steps_per_call)
-        return state, {"value": hv, "grad_norm": hg, "u": hu}
+        state, (hv, hg, hl, hr, hu) = jax.lax.scan(step, state, None, length=steps_per_call)
+        return state, {"value": hv, "grad_norm": hg, "lr": hl, "restart": hr, "u": hu}
 
     return jax.jit(run)
 
 
-FINAL_RATE = 0.01  # the cosine schedule's last learning rate, a fraction of the first
-
-
-def learning_rates(lr, steps: int) -> np.ndarray:
-    """The learning rate of every step (steps, S, 1) for starts of rates lr (S, 1): each decays from lr to
-    FINAL_RATE·lr along a cosine over the `steps` (optax's ``cosine_decay_schedule``), so that an ascent's
-    steps shrink to a small fraction of the box by its end whatever its gradients."""
-    decay = optax.cosine_decay_schedule(1.0, max(steps - 1, 1), alpha=FINAL_RATE)
-    return np.asarray(decay(np.arange(steps)), np.float64)[:, None, None] * np.asarray(lr, np.float64)[None]
-
-
-def run_ascent(fn, state: Ascent, gains, lr, steps: int, steps_per_call: int, key, compiled=None):
-    """`steps` ascent steps in calls of `steps_per_call`, start i at learning rates `learning_rates` of
-    lr[i] (lr (S, 1)): (state, history on the host, compiled, compile s, run s); key: everything `fn`
-    depends on, for the program cache (`mmjax.engine.programs`); `compiled` reuses a function compiled
-    before (the same shapes)."""
-    rates = jnp.asarray(learning_rates(lr, steps))
+def run_ascent(fn, state: Ascent, gains, lr0, pool, steps: int, steps_per_call: int, key, compiled=None,
+               pool_rows: int = 1):  # fmt: skip
+    """`steps` ascent steps in calls of `steps_per_call` of slots of first steps lr0 (S, 1), restarting from the
+    rows of `pool` (≤ pool_rows, d) (`ascent_function`; padded to pool_rows rows that are never taken, so that
+    the search and the polish have one shape): (state, history on the host, compiled, compile s, run s); key:
+    everything `fn` depends on, for the program cache (`mmjax.engine.programs`); `compiled` reuses a function
+    compiled before (the same shapes)."""
+    lr0 = jnp.asarray(lr0, jnp.float64)
+    pool = np.asarray(pool, np.float64).reshape(-1, state.u.shape[1])
+    n_pool = jnp.int32(len(pool))
+    pool = jnp.asarray(np.concatenate([pool, np.zeros((max(pool_rows, 1) - len(pool), pool.shape[1]))])
+                       if len(pool) < max(pool_rows, 1) else pool)  # fmt: skip
     t_compile = 0.0
     if compiled is None:
         t = time.perf_counter()
-        compiled = compile_cached(fn, (state, gains, rates[:steps_per_call]), key, "worst-search")
+        compiled = compile_cached(fn, (state, gains, lr0, pool, n_pool), key, "worst-search")
         t_compile = time.perf_counter() - t
     t = time.perf_counter()
     hists = []
-    for k in range(steps // steps_per_call):
-        state, h = compiled(state, gains, rates[k * steps_per_call : (k + 1) * steps_per_call])
+    for _ in range(steps // steps_per_call):
+        state, h = compiled(state, gains, lr0, pool, n_pool)
         hists.append(jax.device_get(h))
     state = jax.block_until_ready(state)
     hist = {k: np.concatenate([h[k] for h in hists]) for k in hists[0]} if hists else {}
@@ -317,37 +370,67 @@ def ascent_program(spec: RunSpec, box: UncertaintyBox, target: Target, section: 
     return ascent, (dataclasses.replace(spec, params={}), box, target, mode, spc), mode
 
 
-def multistart_ascent(ascent, u0, gains, section: WorstSection, key) -> tuple[dict, object]:
-    """The search: ``steps`` ascent steps from every start u0 (S, d) at ``learning_rate``: ({best_u (S, d),
-    best_value (S,), hist_value, hist_grad_norm (steps, S), hist_u (steps, S, d), compile_seconds,
-    run_seconds}, the compiled ascent, for `polish`)."""
-    lr = jnp.full((len(u0), 1), section.learning_rate)
-    st, hist, compiled, tc, tr = run_ascent(ascent, ascent_start(u0), gains, lr, section.steps,
-                                            section.steps_per_call, key)  # fmt: skip
-    return {"best_u": st.best_u, "best_value": st.best_value, "hist_value": hist["value"],
-            "hist_grad_norm": hist["grad_norm"], "hist_u": hist["u"], "compile_seconds": tc,
-            "run_seconds": tr}, compiled  # fmt: skip
+def pool_size(section: WorstSection, d: int) -> int:
+    """The rows of the restart pool (`restart_pool`, `polish_pool`): the screen's size (at least 1), so that
+    the search and the polish call one compiled ascent."""
+    return max(screen_size(section.screen, d), 1)
 
 
-def polish(ascent, search: dict, gains, section: WorstSection, key, compiled=None) -> dict:
-    """The best point of `search` (`multistart_ascent`'s arrays), replicated on every start's slot, with
-    learning rates from polish_learning_rate down to a tenth of it (`compiled`, the search's function:
-    no second compilation): {u (d,), value, start, hist_value (polish_steps,), compile_seconds,
-    run_seconds}."""
-    S = len(search["best_u"])
-    i = max(int(worst_index(search["best_value"])), 0)  # the first start when none is finite
-    out = {"u": search["best_u"][i], "value": search["best_value"][i], "start": i, "hist_value": np.zeros(0),
+def restart_pool(box: UncertaintyBox, section: WorstSection, seed: int, screen_u, screen_value, started) -> np.ndarray:
+    """Where spent runs restart (`ascent_function`): the best screened points (`best_screened`: a design spacing
+    apart, by decreasing value) not among the starts `started` (R, d), then uniform random points (a stream of
+    their own) up to `pool_size` rows."""
+    P = pool_size(section, box.d)
+    u = np.asarray(screen_u, np.float64).reshape(-1, box.d)
+    if len(u):
+        order = best_screened(box, u, np.asarray(screen_value), len(u))
+        used = np.zeros(len(u), bool)
+        for x in np.asarray(started, np.float64).reshape(-1, box.d):
+            used |= np.all(u == x, -1)
+        u = u[order][~used[order]]
+    rand = np.random.default_rng([seed, 2]).uniform(size=(max(P - len(u), 0), box.d))
+    return np.concatenate([u, rand])[:P]
+
+
+def multistart_ascent(ascent, u0, pool, gains, section: WorstSection, key) -> tuple[dict, object]:
+    """The search: ``steps`` steps of every slot from u0 (S, d) at first steps ``learning_rate``, spent runs
+    restarting from `pool` (`restart_pool`): ({best_u (S, d), best_value (S,), restarts (S,), hist_value,
+    hist_grad_norm, hist_lr, hist_restart (steps, S), hist_u (steps, S, d), compile_seconds, run_seconds},
+    the compiled ascent, for `polish`)."""
+    lr0 = jnp.full((len(u0), 1), section.learning_rate)
+    rows = pool_size(section, len(u0[0]))
+    st, hist, compiled, tc, tr = run_ascent(ascent, ascent_start(u0, lr0), gains, lr0, pool, section.steps,
+                                            section.steps_per_call, key, pool_rows=rows)  # fmt: skip
+    arrays = {"best_u": st.best_u, "best_value": st.best_value, "restarts": st.restarts,
+              **{f"hist_{k}": v for k, v in hist.items()}, "compile_seconds": tc, "run_seconds": tr}  # fmt: skip
+    return arrays, compiled
+
+
+def polish_starts(box: UncertaintyBox, u, value, S: int, P: int) -> tuple[np.ndarray, np.ndarray]:
+    """(starts (S, d), pool (≤ P, d)) of the polish: the best points evaluated anywhere (u (N, d), value (N,),
+    configured law: screen, the slots' best points, the baseline), a design spacing apart (`best_screened`);
+    the first S start the slots, the next P are their restart pool."""
+    order = best_screened(box, np.asarray(u, np.float64), np.asarray(value), min(S + P, len(u)))
+    return np.asarray(u)[order[:S]], np.asarray(u)[order[S : S + P]]
+
+
+def polish(ascent, starts, pool, gains, section: WorstSection, key, compiled=None) -> dict:
+    """``polish_steps`` steps of the search's ascent (`compiled`: no second compilation) from `starts` (S, d)
+    (`polish_starts`: the best points found anywhere) at first steps ``polish_learning_rate``, spent runs
+    restarting from `pool`: {u (S, d), value_search (S,): each slot's best point and value (smoothed law),
+    hist_value (polish_steps,): the best value of each step over the slots, compile_seconds, run_seconds}."""
+    S = len(starts)
+    out = {"u": np.asarray(starts, np.float64), "value_search": np.full(S, -np.inf), "hist_value": np.zeros(0),
            "compile_seconds": 0.0, "run_seconds": 0.0}  # fmt: skip
     if not section.polish_steps:
         return out
-    lr = jnp.asarray(np.geomspace(1.0, 0.1, S)[:, None] * section.polish_learning_rate)
-    st, hist, _, tc, tr = run_ascent(ascent, ascent_start(np.repeat(search["best_u"][i : i + 1], S, 0)), gains,
-                                     lr, section.polish_steps, section.steps_per_call, key,
-                                     compiled)  # fmt: skip
-    j = max(int(worst_index(st.best_value)), 0)
-    if st.best_value[j] > out["value"]:
-        out.update(u=st.best_u[j], value=st.best_value[j])
-    out.update(hist_value=np.max(hist["value"], 1), compile_seconds=tc, run_seconds=tr)
+    lr0 = jnp.full((S, 1), section.polish_learning_rate)
+    rows = pool_size(section, starts.shape[1])
+    st, hist, _, tc, tr = run_ascent(ascent, ascent_start(starts, lr0), gains, lr0, pool, section.polish_steps,
+                                     section.steps_per_call, key, compiled, rows)  # fmt: skip
+    finite = np.where(np.isfinite(hist["value"]), hist["value"], -np.inf)
+    out.update(u=np.asarray(st.best_u), value_search=np.asarray(st.best_value), hist_value=np.max(finite, 1),
+               compile_seconds=tc, run_seconds=tr)  # fmt: skip
     return out
 
 
