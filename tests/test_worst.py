@@ -18,6 +18,7 @@ from mmjax.engine.sampling import sampler
 from mmjax.jobs.worst import run_worst
 from mmjax.search.worst_case import (
     FINAL_RATE,
+    STEP_MAX,
     ascent_function,
     ascent_start,
     clip_to_box,
@@ -84,7 +85,7 @@ def test_search_never_leaves_the_box(searched):
     assert np.all((d.starts["u"] == 0.0) | (d.starts["u"] == 1.0))  # every slot pressed against the bound
     # a run on the bound finds nothing higher: its step shrinks until it is spent and its slot restarts
     assert d.history["restart"].any() and np.all(d.starts["restarts"] == d.history["restart"].sum(0))
-    assert np.all(d.history["lr"] <= 0.2) and d.history["lr"].min() < 0.2 * 2 * FINAL_RATE
+    assert np.all(d.history["lr"] <= STEP_MAX) and d.history["lr"].min() < 0.2 * 2 * FINAL_RATE
     lo, hi = d.box["lo"], d.box["hi"]
     assert np.all((d.worst["x"] >= lo) & (d.worst["x"] <= hi))
 
@@ -293,7 +294,7 @@ def test_every_run_climbs_monotonically_and_never_ends_below_its_start(peaks_asc
     grew = np.diff(h["lr"], axis=0) > 0
     climbed = h["value"][:-1] >= best[:-1]  # the evaluation that set the step after it
     assert np.all(climbed[grew])
-    assert np.all(h["lr"] <= 0.05 + 1e-15) and not h["restart"].any()  # no pool: no restart
+    assert np.all(h["lr"] <= STEP_MAX) and h["lr"].max() > 0.05 and not h["restart"].any()  # no pool: no restart
 
 
 def test_spent_runs_restart_from_the_pool_and_find_the_narrow_peak(peaks_ascent):

@@ -13,12 +13,13 @@ All points are in box coordinates u ∈ [0, 1]^d (`mmjax.engine.box.UncertaintyB
 3. **Search** (`ascent_function`, `multistart_ascent`): ``worst.starts`` slots, vmapped, through the
    differentiable rollout with the search's smoothing (``sign`` -> ``tanh`` as in tuning,
    `mmjax.core.law.gradient_law`), over the search horizon. Each slot runs a monotone projected ascent
-   with an adaptive step: a step that climbs is kept (the gradient there, RMS-scaled per coordinate as
-   Adam's, the step × 1.5 up to
-   ``learning_rate``), one that does not is tried again from the run's best point at half the step; a
-   run whose step fell below 1 % of its first has converged, and its slot restarts from the next pool
-   point. So no run ends below where it began, and the budget (``starts`` × ``steps`` gradient rollouts)
-   goes to runs that climb instead of circling a maximum or wandering off a narrow peak.
+   with a step per coordinate (Rprop's, with a line search): a step that climbs is kept, and each
+   coordinate's step grows ×1.2 where the gradient kept its sign and halves where it flipped; one that
+   does not climb is tried again from the run's best point at half the steps. The first steps are
+   ``learning_rate`` box widths. A run whose steps all fell below 1 % of that has converged, and its slot
+   restarts from the next pool point. So no run ends below where it began, and the budget (``starts`` ×
+   ``steps`` gradient rollouts) goes to runs that climb instead of circling a maximum or wandering off a
+   narrow peak.
 4. **Re-evaluation** (`evaluate_points`): every slot's best point with the configured law and horizon.
 5. **Baseline** (`baseline_values`): Monte Carlo chunks of the configured uncertainty, run until they
    have taken the search's wall time (screen, ascent and the polish's estimate; compilation excluded on
@@ -46,7 +47,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from scipy.stats import qmc
 
 from mmjax.analysis.failure import failure_surrogate
@@ -193,41 +193,34 @@ def search_value(spec: RunSpec, box: UncertaintyBox, target: Target, section: Wo
 
 class Ascent(NamedTuple):
     """The state of the multi-start ascent, per slot (S of them): the point to evaluate next u (S, d), the slot's
-    best value (S,) and point (S, d) over all its runs, the current run's best value (S,), point (S, d) and
-    direction there (S, d), its step (S, 1), its optimizer state (`ascent_optimizer`, vmapped), the slot's
-    restart count (S,) and the index of the next unused pool point (a scalar)."""
+    best value (S,) and point (S, d) over all its runs, the current run's best value (S,), point (S, d), the
+    gradient's signs there (S, d) and its per-coordinate steps (S, d) (box widths), the slot's restart count
+    (S,) and the index of the next unused pool point (a scalar)."""
 
     u: jnp.ndarray
     best_value: jnp.ndarray
     best_u: jnp.ndarray
     run_value: jnp.ndarray
     run_u: jnp.ndarray
-    run_dir: jnp.ndarray
+    run_sign: jnp.ndarray
     lr: jnp.ndarray
-    opt_state: tuple
     restarts: jnp.ndarray
     next_pool: jnp.ndarray
 
 
-GROW, SHRINK = 1.5, 0.5  # a run's step after a step that climbed (at most its first step) / that did not
-FINAL_RATE = 0.01  # a run is spent once its step falls below this fraction of its first step
-
-
-def ascent_optimizer() -> optax.GradientTransformationExtraArgs:
-    """One run's direction at its best point: the gradient there scaled per coordinate by the RMS of the
-    gradients at the points where the run climbed (Adam's second moment without its first, ``b1 = 0``: a
-    momentum would carry the direction past a maximum, and a direction that does not ascend at the best point
-    would leave the run shrinking its step in vain); the step size multiplies it outside (`ascent_function`)."""
-    return optax.chain(optax.scale_by_adam(b1=0.0))
+# Rprop's factors (Riedmiller & Braun 1993): a coordinate's step after a climb whose gradient kept its sign / flipped
+GROW, SHRINK = 1.2, 0.5
+STEP_MAX = 0.5  # the largest step of a coordinate, box widths
+FINAL_RATE = 0.01  # a run is spent once all its steps fell below this fraction of its first step
 
 
 def ascent_start(u0, lr0) -> Ascent:
-    """The state of runs from u0 (S, d) with first steps lr0 (S, 1) (box widths)."""
+    """The state of runs from u0 (S, d) with first steps lr0 (S, 1) (box widths, every coordinate)."""
     u0 = jnp.asarray(u0, jnp.float64)
     S = u0.shape[0]
     minus = jnp.full((S,), -jnp.inf)
-    return Ascent(u0, minus, u0, minus, u0, jnp.zeros_like(u0), jnp.asarray(lr0, jnp.float64),
-                  jax.vmap(ascent_optimizer().init)(u0), jnp.zeros((S,), jnp.int32), jnp.int32(0))  # fmt: skip
+    lr = jnp.broadcast_to(jnp.asarray(lr0, jnp.float64), u0.shape)
+    return Ascent(u0, minus, u0, minus, u0, jnp.zeros_like(u0), lr, jnp.zeros((S,), jnp.int32), jnp.int32(0))
 
 
 def clip_to_box(u):
@@ -242,26 +235,27 @@ def _where(mask, a, b):
 
 def ascent_function(value, steps_per_call: int, mode: str = "reverse", project=clip_to_box):
     """jitted ``(state, gains, lr0 (S, 1), pool (P, d), n_pool) -> (state, history)``: `steps_per_call` steps of
-    every slot at once, each a monotone projected ascent with an adaptive step (`Ascent`):
+    every slot at once, each a monotone projected ascent with a step per coordinate (`Ascent`; Rprop's steps
+    with a line search on the value):
 
     - evaluate the value and gradient at u (``"forward"``: ``jax.jacfwd``, d tangents; or ``"reverse"`` mode);
-    - if it is above the run's best (finite value and gradient): it is the run's new best, Adam's direction
-      there (`ascent_optimizer`) the run's direction, the step grows by GROW (at most the run's first step
-      lr0); otherwise the step shrinks by SHRINK and the run tries again from its best point, along the
-      same direction, a shorter way;
-    - the next point: `project` (best + step · direction) (`mmjax.engine.box.UncertaintyBox.project`: phases
+    - if it is above the run's best (finite value and gradient), it is the run's new best and the direction
+      is the gradient's signs there; a coordinate whose sign is the one at the previous best grows its step
+      by GROW (at most STEP_MAX), one whose sign flipped (it passed a maximum along it) shrinks it by SHRINK;
+      otherwise every step shrinks by SHRINK and the run tries again from its best point, a shorter way.
+      So a coordinate along which the target rises steadily (a mass pressing to its bound) takes long steps
+      while one with narrow ripples (a frequency) takes short ones;
+    - the next point: `project` (best + steps · signs) (`mmjax.engine.box.UncertaintyBox.project`: phases
       wrap, the rest is clipped);
-    - a run whose step fell below FINAL_RATE·lr0 has converged (or found nothing above its best): the slot
-      restarts from the next unused point of `pool` (the first `n_pool` rows: e.g. the best screened points
-      not started yet), with a fresh step and optimizer, so the budget goes where ascents climb; without one
-      left it goes on refining its best point.
+    - a run whose steps all fell below FINAL_RATE·lr0 has converged (or found nothing above its best): the
+      slot restarts from the next unused point of `pool` (the first `n_pool` rows: e.g. the best screened
+      points not started yet), so the budget goes where ascents climb; without one left it goes on
+      refining its best point.
 
     Every evaluation is either a new best of its run or a shorter try from it, so a run never ends below
-    where it started. history: value, grad_norm, lr (steps, S), restart (steps, S) bool and u (steps, S, d)
-    where each step evaluated."""
+    where it started. history: value, grad_norm, lr (the largest step), restart (steps, S) bool and u
+    (steps, S, d) where each step evaluated."""
     vg = jax.vmap(gradients.value_and_grad(value, mode), in_axes=(0, None))
-    opt = ascent_optimizer()
-    update = jax.vmap(opt.update)
 
     def run(state: Ascent, gains, lr0, pool, n_pool):
         def step(c: Ascent, _):
@@ -269,29 +263,30 @@ def ascent_function(value, steps_per_call: int, mode: str = "reverse", project=c
             ok = jnp.isfinite(v) & jnp.all(jnp.isfinite(g), -1)
             climbed = ok & (v > c.run_value)
             g = jnp.where(ok[:, None], g, 0.0)
-            direction, opt_new = update(g, c.opt_state)
-            opt_state = _where(climbed, opt_new, c.opt_state)
-            run_dir = jnp.where(climbed[:, None], direction, c.run_dir)
+            sign = jnp.sign(g)
+            same = sign * c.run_sign
+            grown = jnp.where(same > 0, jnp.minimum(c.lr * GROW, STEP_MAX), jnp.where(same < 0, c.lr * SHRINK, c.lr))
+            lr = jnp.where(climbed[:, None], grown, c.lr * SHRINK)
+            run_sign = jnp.where(climbed[:, None], sign, c.run_sign)
             run_u = jnp.where(climbed[:, None], c.u, c.run_u)
             run_value = jnp.where(climbed, v, c.run_value)
-            lr = jnp.where(climbed[:, None], jnp.minimum(c.lr * GROW, lr0), c.lr * SHRINK)
             better = ok & (v > c.best_value)
             best_value = jnp.where(better, v, c.best_value)
             best_u = jnp.where(better[:, None], c.u, c.best_u)
-            nxt = project(run_u + lr * run_dir)
+            nxt = project(run_u + lr * run_sign)
             # spent runs take the next pool points, in slot order
-            spent = lr[:, 0] < FINAL_RATE * lr0[:, 0]
+            spent = jnp.max(lr, -1) < FINAL_RATE * lr0[:, 0]
             k = c.next_pool + jnp.cumsum(spent) - 1
             take = spent & (k < n_pool)
             fresh = pool[jnp.clip(k, 0, pool.shape[0] - 1)]
             restart = ascent_start(fresh, lr0)
             nxt = jnp.where(take[:, None], fresh, nxt)
-            out = Ascent(nxt, best_value, best_u, run_value, run_u, run_dir, lr, opt_state,
-                         c.restarts + take, c.next_pool + jnp.sum(take).astype(jnp.int32))  # fmt: skip
+            out = Ascent(nxt, best_value, best_u, run_value, run_u, run_sign, lr, c.restarts + take,
+                         c.next_pool + jnp.sum(take).astype(jnp.int32))  # fmt: skip
             keep = ("u", "best_value", "best_u", "restarts", "next_pool")  # the slot's, not the run's
             out = out._replace(**{f: _where(take, getattr(restart, f), getattr(out, f))
                                   for f in Ascent._fields if f not in keep})  # fmt: skip
-            return out, (v, jnp.linalg.norm(g, axis=-1), c.lr[:, 0], take, c.u)
+            return out, (v, jnp.linalg.norm(g, axis=-1), jnp.max(c.lr, -1), take, c.u)
 
         state, (hv, hg, hl, hr, hu) = jax.lax.scan(step, state, None, length=steps_per_call)
         return state, {"value": hv, "grad_norm": hg, "lr": hl, "restart": hr, "u": hu}
