@@ -35,6 +35,7 @@ from mmjax.jobs.sweep import make_sweep_plan, run_sweep
 from mmjax.jobs.tune import run_tune
 from mmjax.jobs.worst import run_worst
 from mmjax.reports.compare import Comparison, compare_runs, failure_rows
+from mmjax.reports.frames import comparison_frame
 from mmjax.reports.simulation import simulation_figures
 from mmjax.reports.style import conditions_caption
 from mmjax.results import (
@@ -131,6 +132,11 @@ class ComparisonResult:
         rows = failure_rows(self.comparison)
         lines = [" | ".join(rows[0])] + [" | ".join(r) for r in rows[1:]]
         return f"ComparisonResult of {len(self.comparison.samples)} paired samples\n" + "\n".join(lines)
+
+    def to_dataframe(self, table: str = "differences"):
+        """A pandas DataFrame of the comparison, as numbers: ``"differences"`` (paired, with bootstrap
+        intervals) or ``"failure"`` (P(failure), discordant pairs, McNemar), see `reports.frames.comparison_frame`."""
+        return comparison_frame(self.comparison, table)
 
 
 @float64

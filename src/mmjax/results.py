@@ -25,6 +25,7 @@ from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATIS
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import Statistic, parse_failure
 from mmjax.engine.batch import RunStats
+from mmjax.reports import frames
 from mmjax.reports import montecarlo as mc_report
 from mmjax.reports import rare as rare_report
 from mmjax.reports import sensitivity as sensitivity_report
@@ -33,7 +34,7 @@ from mmjax.reports import tune as tune_report
 from mmjax.reports import worst as worst_report
 from mmjax.reports.document import provenance
 from mmjax.reports.heatmaps import draw_heatmap, heatmap_figure
-from mmjax.reports.histograms import draw_histogram
+from mmjax.reports.histograms import CSV_COLUMNS, draw_histogram, percentile_rows
 from mmjax.reports.scale_lines import draw_gain_line, gain_lines_figure, scale_lines_figure
 from mmjax.reports.simulation import summary_text as simulation_summary
 from mmjax.store.files import file_kind, read_channels
@@ -170,6 +171,19 @@ class MonteCarloResult(Result):
             return mc_report.histogram_of(self.path, metric)
         runs = {variant_label(v): self.metrics[v] for v in self.variants}
         return _histogram_into(ax, runs, metric, channel, self.channels, self.failure_spec, self.samples_done)
+
+    def to_dataframe(self, table: str = "samples"):
+        """A pandas DataFrame: ``"samples"``: one row per (variant, sample), a column per metric and channel
+        (``rms_z1_late[theta1]``), the stored values (`reports.frames.sample_frame`); ``"percentiles"``: the
+        rows of ``percentiles.csv`` (the report's metrics, over the finished samples, full precision)."""
+        if table == "samples":
+            return frames.sample_frame(self.metrics, self.channels.names, self.channels.metric_units())
+        if table == "percentiles":
+            runs = mc_report.mc_runs(read_mc(self.path, (*mc_report.REPORT_METRICS, "status"), draws=False))
+            names = [m for m in mc_report.REPORT_METRICS if any(m in r for r in runs.values())]
+            rows = percentile_rows(runs, names, self.channels.names, units=self.channels.metric_units())
+            return frames.rows_frame(rows, CSV_COLUMNS)
+        raise ValueError(f"table: {table!r} is not a table of a Monte Carlo result; allowed: 'samples', 'percentiles'")
 
     def summary(self) -> str:
         if self.path is None:  # a shard whose run other processes finish

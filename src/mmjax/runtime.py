@@ -53,6 +53,7 @@ import functools
 import os
 import platform
 import subprocess
+from collections.abc import Mapping
 from pathlib import Path
 
 VERSION = "0.1.1"  # of mmjax (the package re-exports it as mmjax.__version__)
@@ -62,9 +63,31 @@ VECTOR_WIDTH_FLAG = "--xla_cpu_prefer_vector_width=512"
 
 
 def _backend_started() -> bool:
-    from jax._src import xla_bridge
+    """Whether JAX's backends have started (XLA reads ``XLA_FLAGS`` and the CPU device count once, then).
 
-    return xla_bridge.backends_are_initialized()
+    JAX has no public query for it: JAX's own ``xla_bridge.backends_are_initialized`` where it is (JAX 0.10
+    to 0.12), guarded; else the public rule that ``jax_num_cpu_devices`` cannot change once they have
+    (`_backend_started_by_config`)."""
+    try:
+        from jax._src import xla_bridge
+
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):
+        return _backend_started_by_config()
+
+
+def _backend_started_by_config() -> bool:
+    """`_backend_started` by public API only: JAX refuses (RuntimeError) to change ``jax_num_cpu_devices``
+    after its backends have started; a change that is accepted is undone at once."""
+    import jax
+
+    value = jax.config.jax_num_cpu_devices
+    try:
+        jax.config.update("jax_num_cpu_devices", value + 1 if value > 0 else 1)
+    except RuntimeError:
+        return True
+    jax.config.update("jax_num_cpu_devices", value)
+    return False
 
 
 def cpu_backend() -> bool:
@@ -247,6 +270,29 @@ PROVENANCE_KEYS = ("mmjax_version", "jax_version", "jaxlib_version", "numpy_vers
                    "devices", "xla_flags", "jax_enable_x64", "seed", "start_time")  # fmt: skip
 
 
+JAX_KEYS = ("jax_version", "jaxlib_version")  # what pieces of one run (chunks, shards) must agree on
+
+
+def jax_versions() -> dict[str, str]:
+    """{"jax_version", "jaxlib_version"} of this process, as journals and results files record them."""
+    import jax
+    import jaxlib
+
+    return {"jax_version": jax.__version__, "jaxlib_version": jaxlib.__version__}
+
+
+def jax_text(record: Mapping) -> str:
+    """The JAX of a record (provenance, a journal's meta), e.g. "JAX 0.10.2 (jaxlib 0.10.2)"."""
+    return f"JAX {record.get('jax_version', '?')} (jaxlib {record.get('jaxlib_version', '?')})"
+
+
+def same_jax(a: Mapping, b: Mapping) -> bool:
+    """Whether two records were made by the same jax and jaxlib; a record without them (a journal of
+    mmjax <= 0.1.1) matches any. JAX changes results in their last digits between versions, so pieces
+    of one run (chunks, shards) made by two of them are not joined."""
+    return all(str(a[k]) == str(b[k]) for k in JAX_KEYS if k in a and k in b)
+
+
 def provenance(seed: int | None = None) -> dict:
     """Versions of mmjax, jax, jaxlib, numpy, optax, h5py, scipy, SALib, matplotlib, python; git commit;
     devices; XLA flags; x64. scipy, SALib and matplotlib are read from their installed metadata (not
@@ -255,7 +301,6 @@ def provenance(seed: int | None = None) -> dict:
 
     import h5py
     import jax
-    import jaxlib
     import numpy
     import optax
 
@@ -267,8 +312,7 @@ def provenance(seed: int | None = None) -> dict:
 
     return {
         "mmjax_version": VERSION,
-        "jax_version": jax.__version__,
-        "jaxlib_version": jaxlib.__version__,
+        **jax_versions(),
         "numpy_version": numpy.__version__,
         "optax_version": optax.__version__,
         "h5py_version": h5py.__version__,

@@ -31,7 +31,7 @@ import numpy as np
 from mmjax.config import config_hash, differences
 from mmjax.engine.lock import claim, claim_lease, describe, owner, release
 from mmjax.engine.spec import current_config_json
-from mmjax.runtime import VERSION
+from mmjax.runtime import VERSION, jax_text, jax_versions, same_jax
 from mmjax.store.files import ConfigMismatch, atomic_file, temporary_path, write_bytes
 
 ASSEMBLED = "assembled.json"
@@ -42,8 +42,8 @@ class ChunkJournal:
     """Chunk files ``chunk_<c>.npz`` under `root`, for the config whose JSON is `config_json` and the
     chunk layout `layout` (rows, chunk size: the row ranges of every chunk).
 
-    A journal of another config or layout is refused (naming what differs) unless `overwrite`,
-    which empties it first.
+    A journal of another config or layout, or one whose chunks another jax or jaxlib made (``meta.json``
+    records both), is refused (naming what differs) unless `overwrite`, which empties it first.
     """
 
     def __init__(self, root, config_json: str, layout: dict, overwrite: bool = False):
@@ -58,7 +58,8 @@ class ChunkJournal:
             meta.unlink()
         if not meta.exists():
             self.root.mkdir(parents=True, exist_ok=True)
-            payload = {"config_hash": self.hash, "config": config_json, "layout": self.layout, "mmjax_version": VERSION}
+            payload = {"config_hash": self.hash, "config": config_json, "layout": self.layout, "mmjax_version": VERSION,
+                       **jax_versions()}  # fmt: skip
             _create_once(meta, json.dumps(payload).encode())
         self.meta = json.loads(meta.read_text())
         self.check(self.meta)
@@ -81,7 +82,7 @@ class ChunkJournal:
         (self.root / ASSEMBLED).unlink(missing_ok=True)
 
     def check(self, old: dict) -> None:
-        """Refuse a journal of another config or layout (`ConfigMismatch` naming what differs)."""
+        """Refuse a journal of another config, layout or JAX version (`ConfigMismatch` naming what differs)."""
         if old["config_hash"] != self.hash and config_hash(current_config_json(old["config"])) != self.hash:
             changed = ", ".join(differences(old["config"], self.config_json))
             raise ConfigMismatch(
@@ -92,6 +93,13 @@ class ChunkJournal:
             raise ConfigMismatch(
                 f"{self.root.parent}: its chunks were laid out as {old.get('layout')}, this run as "
                 f"{self.layout}; nothing was changed there. Use another --out folder, or --overwrite."
+            )
+        if not same_jax(old, jax_versions()):
+            raise ConfigMismatch(
+                f"{self.root.parent}: its chunks were made by {jax_text(old)}, this process runs "
+                f"{jax_text(jax_versions())}; chunks of two JAX versions are not joined (their numbers differ in "
+                "the last digits), nothing was changed there. Run it with the same JAX, or use another --out "
+                "folder, or --overwrite."
             )
 
     def path(self, c: int) -> Path:

@@ -51,9 +51,10 @@ def fingerprint(obj) -> str:
     if obj is None or isinstance(obj, (bool, int, str, bytes)):
         return repr(obj)
     if isinstance(obj, jax.Array):
-        if isinstance(obj, jax.core.Tracer):
-            raise NoKey("a traced value")
-        obj = np.asarray(obj)
+        try:  # a traced value has no value to write down (public API: JAX's error for reading one)
+            obj = np.asarray(obj)
+        except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+            raise NoKey("a traced value") from None
     if isinstance(obj, float):
         return obj.hex()
     if hasattr(obj, "cache_identity"):  # a law value (`mmjax.core.law`): by name and options, if mmjax's

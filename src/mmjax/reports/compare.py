@@ -349,5 +349,7 @@ def document(paths, out_dir=None, variants=None, n_boot: int = 1000, comparison:
         f"{k},{' '.join(map(str, a))},{' '.join(map(str, b))}" for k, (a, b) in disc.items()
     ]
     write_bytes(csv, ("\n".join(lines) + "\n").encode())
-    doc.files = [*figs, md, csv]
+    tex = out / "compare.tex"  # the tables of compare.md, for a paper
+    write_bytes(tex, "\n".join(t.latex() for t in (ftable, wtable, dtable)).encode())
+    doc.files = [*figs, md, csv, tex]
     return doc

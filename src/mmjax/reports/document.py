@@ -17,6 +17,7 @@ from mmjax.analysis.failure import FailureEstimate
 from mmjax.config import Config
 from mmjax.domain.choices import variant_label
 from mmjax.engine.spec import configured_laws
+from mmjax.reports import latex
 from mmjax.runtime import PROVENANCE_KEYS
 
 PROVENANCE = (*PROVENANCE_KEYS, "end_time", "merged_from", "partial", "draws_repaired")
@@ -38,6 +39,12 @@ class Table:
                  "|" + "|".join("---:" if a == "r" else "---" for a in al) + "|"]  # fmt: skip
         lines += ["| " + " | ".join(cell(c) for c in r) + " |" for r in self.rows]
         return (f"{self.caption}\n\n" if self.caption else "") + "\n".join(lines) + "\n"
+
+    def latex(self) -> str:
+        """The same table for a paper: booktabs, escaped, a ``unit`` column in the headers (`mmjax.reports.latex`)."""
+        align = self.align or "l" + "r" * (len(self.headers) - 1)
+        headers, rows, align = latex.units_in_headers(self.headers, self.rows, align)
+        return latex.booktabs(headers, rows, align, self.caption)
 
 
 @dataclasses.dataclass

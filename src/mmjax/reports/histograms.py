@@ -26,6 +26,7 @@ from mmjax.analysis.statistics import (
     unit_of,
 )
 from mmjax.domain.catalog import METRIC_INFO
+from mmjax.reports import latex
 from mmjax.reports.style import add_caption, new_figure, run_colors, save_figure
 
 ROW_HEIGHT = 3.2  # inches per panel row
@@ -360,6 +361,13 @@ def percentile_table_markdown(
     return "\n".join(lines) + "\n"
 
 
+def percentile_table_latex(rows: Sequence[dict], caption: str = "") -> str:
+    """The rows of `percentile_rows` as a booktabs table (`mmjax.reports.latex`; numbers as in the Markdown)."""
+    align = "".join("l" if c in ("run", "metric", "channel", "unit") else "r" for c in CSV_COLUMNS)
+    headers, cells, align = latex.units_in_headers(CSV_COLUMNS, [[r[c] for c in CSV_COLUMNS] for r in rows], align)
+    return latex.booktabs(headers, cells, align, caption)
+
+
 def result_counts_markdown(runs: Mapping[str, Mapping[str, np.ndarray]]) -> str:
     """Markdown table of the result codes per run (runs without `status` are left out)."""
     counts = {run: result_counts(m["status"]) for run, m in runs.items() if "status" in m}
@@ -386,10 +394,10 @@ def write_percentile_tables(
     header: str = "",
 ) -> tuple[Path, Path]:
     """Write ``percentiles.md`` (`header`, e.g. the conditions and P(failure), the percentile table, then
-    result codes) and ``percentiles.csv``.
+    result codes), ``percentiles.csv`` and ``percentiles.tex`` (the table for a paper, booktabs).
 
     The CSV has the columns `CSV_COLUMNS` at full precision (``repr`` of the
-    floats, ``nan`` when no value was finite); returns (md_path, csv_path).
+    floats, ``nan`` when no value was finite); returns (md_path, csv_path) (the .tex beside them).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -407,4 +415,6 @@ def write_percentile_tables(
         w.writeheader()
         for r in rows:
             w.writerow({k: repr(v) if isinstance(v, float) else v for k, v in r.items()})
+    (out_dir / "percentiles.tex").write_text(percentile_table_latex(rows, "Percentiles over the samples"),
+                                             encoding="utf-8")  # fmt: skip
     return md_path, csv_path

@@ -94,7 +94,7 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
                     Section("Figures", [f"Histograms of every run over the same bins; dashed: the failure "
                                         f"threshold. {caption}."],
                             figures=[Figure(p, _fig_caption(p)) for p in figs])]  # fmt: skip
-    doc.files = [*figs, md, csv]
+    doc.files = [*figs, md, csv, md.with_suffix(".tex")]
     return doc
 
 

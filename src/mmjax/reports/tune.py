@@ -158,7 +158,7 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     summ = out / "tune_summary.md"
     summ.write_text(doc.header_markdown() + "\n## Default vs tuned\n\n" + comp.markdown() + "\n" + gains.markdown(),
                     encoding="utf-8")  # fmt: skip
-    doc.files = [*figs, md, csv, summ]
+    doc.files = [*figs, md, csv, md.with_suffix(".tex"), summ]
     return doc
 
 

@@ -6,7 +6,7 @@
 - `atomic_h5(path)`: the same for an HDF5 file opened for writing; `atomic_h5_update(path)` for
   changing an existing one (a copy is changed, then renamed over it).
 - `write_header` / `read_header`: the attributes every results file carries
-  (kind, schema_version, config JSON and hash, provenance, channel names and units).
+  (CF Conventions, kind, schema_version, config JSON and hash, provenance, channel names and units).
 - `open_results(path, kind)`: open a results file for reading, with a clear
   error naming the file when it is missing, not HDF5, truncated or another kind.
 - `put` writes a dataset with its units, description and named dimensions (`dimension_scale`:
@@ -27,8 +27,8 @@ import h5py
 import numpy as np
 
 from mmjax.config import Config, config_hash, differences, from_json
-from mmjax.domain.catalog import ChannelInfo
-from mmjax.domain.choices import NOT_RUN
+from mmjax.domain.catalog import POSE_DIM, ChannelInfo
+from mmjax.domain.choices import NOT_RUN, Status
 
 SCHEMA_VERSION = 2  # of the file layouts; readers accept files without the attribute as version 1
 # 2: every axis a named netCDF dimension (see `put`), string coordinates UTF-8; the datasets of 1 kept
@@ -137,7 +137,8 @@ def write_header(f: h5py.File, kind: str, cfg: Config, prov: dict, channels: Cha
     cfg = Config.of(cfg)
     f.attrs.update(prov)
     f.attrs.update({
-        "kind": kind, "schema_version": SCHEMA_VERSION, "config": cfg.json, "config_hash": cfg.hash,
+        "Conventions": CONVENTIONS, "kind": kind, "schema_version": SCHEMA_VERSION, "config": cfg.json,
+        "config_hash": cfg.hash,
         "channels": list(channels.names), "channel_units": list(channels.units),
         "input_units": list(channels.torque_units), "arm_channels": list(channels.arm),
     })  # fmt: skip
@@ -216,12 +217,22 @@ def dataset_options(shape: tuple, chunk_rows: int | None = None) -> dict:
 
 # ----------------------------------------------------------------------------- datasets and dimensions
 # Every dataset's axes are named netCDF dimensions (HDF5 dimension scales), so that
-# ``xarray.open_datatree(path, engine="h5netcdf")`` and netCDF tools open every group: a dimension
-# with coordinates (sample, channel, statistic, step, t, sweep axes) is a 1-D dataset made a scale
-# (`dimension_scale`); one without (chunk, multisine_mode, ...) a netCDF "dimension but not a
-# variable", made at the root when first used. Variables carry CF-style ``units`` and ``long_name``.
+# ``xarray.open_datatree(path, engine="h5netcdf")`` and netCDF tools open every group, and every
+# dimension has coordinates (a 1-D dataset made its scale, `dimension_scale`): its values where the
+# writer has them (sample, channel, statistic, step, t, sweep axes), else made at the root when first
+# used (`dimension`): the labels of `DIMENSION_LABELS`, or the index 0, 1, ... described by
+# `DIMENSION_INFO`. Variables carry CF ``units`` and ``long_name``, status codes CF ``flag_values`` and
+# ``flag_meanings`` (`status_flags`), every file ``Conventions`` (`CONVENTIONS`).
 
-NOT_A_VARIABLE = "This is a netCDF dimension but not a netCDF variable."
+CONVENTIONS = "CF-1.10"  # the CF version whose attributes the files carry (groups: CF >= 1.8)
+DIMENSION_INFO = {  # long_name of the index coordinate of a dimension made without values
+    "chunk": "journal chunk (chunk c holds the rows c·chunk_size to (c + 1)·chunk_size − 1)",
+    "multisine_mode": "mode of the multisine disturbance",
+    "noise_mode": "mode of the band-limited noise disturbance",
+    "disturbance_step": "step of the step disturbance",
+    "pose_component": "component of a base pose (x, y in m; psi in rad)",
+}
+DIMENSION_LABELS = {POSE_DIM: ("x", "y", "psi")}  # string coordinates where the entries have names
 
 
 def find_dimension(group: h5py.Group, name: str) -> h5py.Dataset | None:
@@ -236,11 +247,13 @@ def find_dimension(group: h5py.Group, name: str) -> h5py.Dataset | None:
 
 
 def dimension(f: h5py.Group, name: str, size: int) -> h5py.Dataset:
-    """The dimension `name` of `size` entries visible from `f`; made at the root (no coordinates) if missing."""
+    """The dimension `name` of `size` entries visible from `f`; if missing, made at the root with coordinates:
+    its `DIMENSION_LABELS` (of that size), else the index 0 .. size − 1 (int64, `DIMENSION_INFO`)."""
     ds = find_dimension(f, name)
     if ds is None:
-        ds = f.file.create_dataset(name, shape=(size,), dtype="f4")
-        ds.make_scale(f"{NOT_A_VARIABLE}{size:10d}")
+        labels = DIMENSION_LABELS.get(name, ())
+        values = list(labels) if len(labels) == size else np.arange(size, dtype=np.int64)
+        ds = dimension_scale(f.file, name, values, DIMENSION_INFO.get(name, f"index along {name}"))
     if len(ds) != size:
         raise ValueError(f"{f.name}: dimension {name!r} has {len(ds)} entries, not {size}")
     return ds
@@ -286,6 +299,8 @@ def put(f: h5py.File, name: str, data, units: str | None = None, description: st
         shape = data.shape
     ds = f.create_dataset(name, **kw, **dataset_options(shape, chunk_rows))
     annotate(ds, units, description)
+    if name.rsplit("/", 1)[-1] == "status":
+        ds.attrs.update(status_flags(ds.dtype))
     ds.attrs.update(attrs)
     dims = tuple(dims)
     if len(dims) > len(shape):
@@ -313,6 +328,13 @@ def dimension_scale(f: h5py.File, name: str, values, description: str = "", unit
     ds.make_scale(name.rsplit("/", 1)[-1])
     annotate(ds, units, description)
     return ds
+
+
+def status_flags(dtype) -> dict:
+    """CF ``flag_values`` (of `dtype`, as the variable) and ``flag_meanings`` of a ``status`` variable: the
+    result codes (`mmjax.domain.choices.Status`) and `NOT_RUN`."""
+    codes = {NOT_RUN: "not_run", **{int(s): s.label for s in Status}}
+    return {"flag_values": np.array(list(codes), dtype), "flag_meanings": " ".join(codes.values())}
 
 
 def fill_value(dtype) -> float | int:

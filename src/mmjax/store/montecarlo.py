@@ -28,7 +28,7 @@ from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, worst_index
 from mmjax.config import Config, step_count
 from mmjax.domain.catalog import METRIC_INFO, NOT_SUMMARIZED, STATISTICS, ChannelInfo, draw_dims, draw_info, metric_dims
-from mmjax.runtime import PROVENANCE_KEYS, now
+from mmjax.runtime import PROVENANCE_KEYS, jax_text, now, same_jax
 from mmjax.store.files import (
     ResultsFileError,
     atomic_h5,
@@ -285,8 +285,9 @@ def rewrite_draws(path, draws: dict[str, np.ndarray], note: str) -> Path:
 def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
     """Join the files of several shards (same config) into the file one process would write.
 
-    Refused: an output that is one of the inputs, the same file twice, shards that overlap (a chunk in
-    two of them), and a missing chunk unless `allow_partial` (the file then says ``partial``).
+    Refused: an output that is one of the inputs, the same file twice, shards of another config, chunk size,
+    jax or jaxlib, shards that overlap (a chunk in two of them), and a missing chunk unless `allow_partial`
+    (the file then says ``partial``).
     """
     paths = [Path(p) for p in paths]
     out_path = Path(out_path)
@@ -301,6 +302,9 @@ def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
     for p, part in zip(paths, parts, strict=True):
         if part.attrs["config_hash"] != first.attrs["config_hash"] or part.chunk_size != first.chunk_size:
             raise ValueError(f"{p}: results of a different config or chunk size than {paths[0]}; cannot merge")
+        if not same_jax(part.attrs, first.attrs):
+            raise ValueError(f"{p}: made by {jax_text(part.attrs)}, {paths[0]} by {jax_text(first.attrs)}; shards of "
+                             "two JAX versions are not merged (their numbers differ in the last digits)")  # fmt: skip
     cfg, n, cs = first.cfg, first.n_samples, first.chunk_size
     owner: dict[int, Path] = {}
     chunks = {}
