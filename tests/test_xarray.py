@@ -175,3 +175,44 @@ def test_tune_file(files):
     assert tree["validation/tuned/metrics/rms_z1"].dims == ("val_samples", "channel")
     assert tree["validation/default/stats/rms_total_late"].dims == ("statistic",)
     assert tree["gains/tuned/k"].dims == ("channel",)
+
+
+@pytest.mark.parametrize("kind", ["simulate", "mc_merged", "sweep_grid", "sweep_lhs", "tune"])
+def test_cf_coordinates_flags_and_conventions(files, kind):
+    """Every dimension of every variable has a coordinate variable (chunk, multisine_mode, pose_component
+    included); status carries CF flag_values (of its own type) and flag_meanings; the file says Conventions."""
+    from mmjax.domain.choices import NOT_RUN, Status
+
+    tree = mmjax.load(files[kind]).to_xarray()
+    assert tree.attrs["Conventions"] == "CF-1.10"
+    n_status = 0
+    for node in tree.subtree:
+        ds = node.to_dataset()  # coordinates of the ancestors included, as netCDF scopes dimensions
+        for name, var in ds.variables.items():
+            for d in var.dims:
+                assert d in ds.coords and ds.coords[d].dims == (d,), (node.path, name, d)
+            if name == "status":
+                n_status += 1
+                assert var.attrs["flag_values"].dtype == var.dtype
+                codes = dict(zip(var.attrs["flag_values"].tolist(), var.attrs["flag_meanings"].split(), strict=True))
+                assert codes == {NOT_RUN: "not_run", **{int(s): s.name.lower() for s in Status}}
+                assert set(np.unique(var.values).tolist()) <= set(codes)
+    assert n_status > 0
+    if kind == "mc_merged":
+        assert tree["chunk"].values.tolist() == [0, 1] and tree["multisine_mode"].values.tolist() == [0, 1]
+
+
+def test_dimensions_made_without_values_get_coordinates(tmp_path):
+    """A dimension the writer gives no values: labels where its entries have names (a pose's x, y, psi;
+    not at another size), else the index, described."""
+    from mmjax.store.files import dimension_scale, put
+
+    with h5py.File(tmp_path / "d.h5", "w") as f:
+        dimension_scale(f, "t", [0.0, 0.5], "time", "s")
+        put(f, "g/pose", np.zeros((2, 3)), "m", "a pose", dims=("t", "pose_component"))
+        put(f, "g/odd", np.zeros((2, 4)), "1", "four entries", dims=("t", "mode_x"))
+        put(f, "g/more", np.zeros(4), "1", "the same dimension again", dims=("mode_x",))
+    tree = xr.open_datatree(tmp_path / "d.h5", engine="h5netcdf")
+    assert tree["pose_component"].values.tolist() == ["x", "y", "psi"]
+    assert tree["mode_x"].values.tolist() == [0, 1, 2, 3] and tree["mode_x"].attrs["long_name"] == "index along mode_x"
+    assert tree["g/odd"].dims == ("t", "mode_x") and tree["g/more"].dims == ("mode_x",)
