@@ -27,7 +27,7 @@ def test_jit_equals_no_jit():
     np.testing.assert_allclose(jitted.trajectory["q"], eager.trajectory["q"], rtol=1e-12, atol=1e-14)
 
 
-ULPS = 4  # how far apart two programs equal only by mathematics may be (test_friction_is_structure_only_...)
+RTOL = 1e-12  # how far apart two programs equal only by mathematics may be (test_friction_is_structure_only_...)
 
 
 def test_friction_is_structure_only_when_sampled():
@@ -38,16 +38,16 @@ def test_friction_is_structure_only_when_sampled():
     run = lambda sys_: jax.jit(lambda s, g: rollout(sys_, s, g).metrics)(scenario, gains)  # noqa: E731
     without, with_zero = run(system), run(dataclasses.replace(system, friction=True))
     # Two programs equal only by mathematics (the friction terms are zero times something, added): XLA may
-    # fuse and order them differently, and does on JAX 0.12.1 (1 ulp of chattering[2]; bit for bit on
-    # 0.10.2). So ulps, deliberately: at most ULPS apart, where a real change of the loop moves the
-    # metrics by far more (1e-3 relative, below).
+    # fuse and order them differently, and does on JAX 0.12.1 (bit for bit on 0.10.2): 1 ulp of
+    # chattering[2], and up to 103 ulps (1.3e-14 relative) of rms_obs_error_late, the RMS of d̂ − d, a
+    # difference of two near-equal terms that scales up the last bit. So a relative tolerance, deliberately:
+    # RTOL, 75x that, where a real change of the loop moves the metrics by far more (1e-3, below); codes exact.
     for k in without:
         a, b = np.asarray(without[k]), np.asarray(with_zero[k])
         if a.dtype.kind != "f":
             np.testing.assert_array_equal(a, b, err_msg=k)
-            continue
-        np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=k)
-        np.testing.assert_array_max_ulp(a[~np.isnan(a)], b[~np.isnan(b)], maxulp=ULPS)
+        else:
+            np.testing.assert_allclose(a, b, rtol=RTOL, atol=0, err_msg=k)
     rubbing = dataclasses.replace(scenario.plant, viscous=jnp.full(3, 5.0))
     moved = jax.jit(lambda s, g: rollout(dataclasses.replace(system, friction=True), s, g).metrics)(
         dataclasses.replace(scenario, plant=rubbing), gains
