@@ -230,7 +230,7 @@ DIMENSION_INFO = {  # long_name of the index coordinate of a dimension made with
     "multisine_mode": "mode of the multisine disturbance",
     "noise_mode": "mode of the band-limited noise disturbance",
     "disturbance_step": "step of the step disturbance",
-    "pose_component": "component of a base pose (x, y in m; psi in rad)",
+    POSE_DIM: "component of a base pose (x, y in m; psi in rad)",
 }
 DIMENSION_LABELS = {POSE_DIM: ("x", "y", "psi")}  # string coordinates where the entries have names
 
