@@ -43,8 +43,9 @@ def state():
     rng = np.random.default_rng(7)
     q, qd, q_r, qd_r, qdd_r, d_hat, w, z2, z3 = (rng.normal(size=N) for _ in range(9))
     M, cqd, G = (np.asarray(a) for a in MODEL.terms(P, jnp.asarray(q), jnp.asarray(qd)))
+    gains = rng.uniform(0.5, 20.0, size=(4, N))
     return dict(q=q, qd=qd, q_r=q_r, qd_r=qd_r, qdd_r=qdd_r, d_hat=d_hat, w=w, z2=z2, z3=z3, M=M, cqd=cqd, G=G,
-                gains=rng.uniform(0.5, 20.0, size=(4, N)))  # fmt: skip
+                gains=gains, z1=rng.normal(size=N))  # fmt: skip
 
 
 def terms_of(s) -> NominalTerms:
@@ -76,8 +77,9 @@ def test_registered_and_no_clash():
         assert CONTROLLERS[law.name] is law
         pair_params(law, NDO)  # raises on a clash
         pair_params(law, baselines.ESO)
-    assert OBSERVERS["eso"] is baselines.ESO
+    assert OBSERVERS["eso"] is baselines.ESO and OBSERVERS["eso_velocity"] is baselines.ESO_VELOCITY
     pair_params(SMC, baselines.ESO)
+    pair_params(SMC, baselines.ESO_VELOCITY)
     assert {p.name for p in baselines.ESO.params}.isdisjoint(p.name for law in CONTROLLERS.values() for p in law.params)
 
 
@@ -121,21 +123,61 @@ def test_super_twisting_formula(state):
     np.testing.assert_array_equal(baselines.SUPER_TWISTING.init(p, s["q"], s["qd"]), np.zeros(N))
 
 
-def test_eso_formula(state):
+def test_eso_velocity_formula(state):
     s = state
     p = traced({"omega_o": 37.0})
     xi = (jnp.asarray(s["z2"]), jnp.asarray(s["z3"]))
     tau = s["gains"][0]
-    z2_rate, z3_rate = baselines.ESO.rate(p, terms_of(s), xi, s["q"], s["qd"], jnp.asarray(tau))
+    z2_rate, z3_rate = baselines.ESO_VELOCITY.rate(p, terms_of(s), xi, s["q"], s["qd"], jnp.asarray(tau))
     e = s["qd"] - s["z2"]
     want2 = np.linalg.solve(s["M"], tau - s["cqd"] - s["G"]) + s["z3"] + 2 * 37.0 * e
     np.testing.assert_allclose(z2_rate, want2, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(z3_rate, 37.0**2 * e, rtol=1e-12, atol=1e-12)
-    d_hat = baselines.ESO.estimate(p, terms_of(s), xi, s["q"], s["qd"])
+    d_hat = baselines.ESO_VELOCITY.estimate(p, terms_of(s), xi, s["q"], s["qd"])
     np.testing.assert_allclose(d_hat, s["M"] @ s["z3"], rtol=1e-12, atol=1e-12)
-    z2_0, z3_0 = baselines.ESO.init(p, jnp.asarray(s["q"]), jnp.asarray(s["qd"]))
+    z2_0, z3_0 = baselines.ESO_VELOCITY.init(p, jnp.asarray(s["q"]), jnp.asarray(s["qd"]))
     np.testing.assert_array_equal(z2_0, s["qd"])
-    np.testing.assert_array_equal(baselines.ESO.estimate(p, terms_of(s), (z2_0, z3_0), s["q"], s["qd"]), np.zeros(N))
+    np.testing.assert_array_equal(baselines.ESO_VELOCITY.estimate(p, terms_of(s), (z2_0, z3_0), s["q"], s["qd"]), np.zeros(N))
+
+
+def test_eso_formula(state):
+    s, w = state, 37.0
+    p = traced({"omega_o": w})
+    xi = tuple(jnp.asarray(s[k]) for k in ("z1", "z2", "z3"))
+    tau = s["gains"][0]
+    z1_rate, z2_rate, z3_rate = baselines.ESO.rate(p, terms_of(s), xi, s["q"], s["qd"], jnp.asarray(tau))
+    e = s["q"] - s["z1"]
+    np.testing.assert_allclose(z1_rate, s["z2"] + 3 * w * e, rtol=1e-12, atol=1e-12)
+    want2 = s["z3"] + np.linalg.solve(s["M"], tau - s["cqd"] - s["G"]) + 3 * w**2 * e
+    np.testing.assert_allclose(z2_rate, want2, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(z3_rate, w**3 * e, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(baselines.ESO.estimate(p, terms_of(s), xi, s["q"], s["qd"]), s["M"] @ s["z3"],
+                               rtol=1e-12, atol=1e-12)  # fmt: skip
+    x0 = baselines.ESO.init(p, jnp.asarray(s["q"]), jnp.asarray(s["qd"]))
+    np.testing.assert_array_equal(x0[0], s["q"])
+    np.testing.assert_array_equal(x0[1], s["qd"])
+    np.testing.assert_array_equal(baselines.ESO.estimate(p, terms_of(s), x0, s["q"], s["qd"]), np.zeros(N))
+    # position only: q̇ reaches the rates through Ĉq̇ alone (the terms are given, so not at all here)
+    moved = baselines.ESO.rate(p, terms_of(s), xi, s["q"], s["qd"] + 1.0, jnp.asarray(tau))
+    for a, b in zip(moved, (z1_rate, z2_rate, z3_rate), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_eso_error_dynamics(state):
+    """Exact model, constant d, frozen state: ė = A e for e = (ẑ1 − q, ẑ2 − q̇, ẑ3 − M̂⁻¹ d), A =
+    [[−β1, 1, 0], [−β2, 0, 1], [−β3, 0, 0]] with the triple eigenvalue −ω_o, q̈ from the forward dynamics."""
+    s, w = state, 37.0
+    p = traced({"omega_o": w})
+    d = np.array([5.0, -2.0, 0.7])
+    tau = jnp.asarray(s["gains"][1])
+    xi = tuple(jnp.asarray(s[k]) for k in ("z1", "z2", "z3"))
+    rates = baselines.ESO.rate(p, terms_of(s), xi, s["q"], s["qd"], tau)
+    qdd = np.asarray(MODEL.forward_dynamics(P, jnp.asarray(s["q"]), jnp.asarray(s["qd"]), tau + d))
+    e = np.stack([s["z1"] - s["q"], s["z2"] - s["qd"], s["z3"] - np.linalg.solve(s["M"], d)])
+    a = np.array([[-3 * w, 1.0, 0.0], [-3 * w**2, 0.0, 1.0], [-(w**3), 0.0, 0.0]])
+    got = np.stack([rates[0] - s["qd"], rates[1] - qdd, rates[2]])  # d is constant
+    np.testing.assert_allclose(got, a @ e, rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.eigvals(a), [-w] * 3, rtol=1e-4)  # a triple root: to ~ε^(1/3)
 
 
 def test_svec_path_equals_arrays(state):
@@ -162,11 +204,16 @@ def test_svec_path_equals_arrays(state):
     xi = (jnp.asarray(s["z2"]), jnp.asarray(s["z3"]))
     xis = tuple(SVec.of(v) for v in xi)
     tau = jnp.asarray(s["gains"][0])
-    for a, b in zip(baselines.ESO.rate(p, comp, xis, q, qd, SVec.of(tau)),
-                    baselines.ESO.rate(p, terms_of(s), xi, s["q"], s["qd"], tau), strict=True):  # fmt: skip
+    for a, b in zip(baselines.ESO_VELOCITY.rate(p, comp, xis, q, qd, SVec.of(tau)),
+                    baselines.ESO_VELOCITY.rate(p, terms_of(s), xi, s["q"], s["qd"], tau), strict=True):  # fmt: skip
         np.testing.assert_allclose(a.array(), b, rtol=1e-12, atol=1e-12)
-    got = baselines.ESO.estimate(p, comp, xis, q, qd)
-    np.testing.assert_allclose(got.array(), baselines.ESO.estimate(p, terms_of(s), xi, s["q"], s["qd"]), rtol=1e-12)
+    got = baselines.ESO_VELOCITY.estimate(p, comp, xis, q, qd)
+    np.testing.assert_allclose(got.array(), baselines.ESO_VELOCITY.estimate(p, terms_of(s), xi, s["q"], s["qd"]), rtol=1e-12)
+    assert all(isinstance(v, SVec) for v in baselines.ESO_VELOCITY.init(p, q, qd))
+    xi3 = tuple(jnp.asarray(s[k]) for k in ("z1", "z2", "z3"))
+    for a, b in zip(baselines.ESO.rate(p, comp, tuple(SVec.of(v) for v in xi3), q, qd, SVec.of(tau)),
+                    baselines.ESO.rate(p, terms_of(s), xi3, s["q"], s["qd"], tau), strict=True):  # fmt: skip
+        np.testing.assert_allclose(a.array(), b, rtol=1e-12, atol=1e-12)
     assert all(isinstance(v, SVec) for v in baselines.ESO.init(p, q, qd))
 
 
@@ -220,7 +267,7 @@ def test_super_twisting_on_the_surface(state):
     assert np.all(np.isfinite(dtau))
 
 
-def test_eso_error_dynamics(state):
+def test_eso_velocity_error_dynamics(state):
     """Exact model, constant d, frozen state: (ė2, ė3) = A (e2, e3), A = [[−β1, 1], [−β2, 0]], for
     e2 = ẑ2 − q̇, e3 = ẑ3 − M̂⁻¹ d, with q̈ from the forward dynamics under τ + d."""
     s, w = state, 37.0
@@ -228,7 +275,7 @@ def test_eso_error_dynamics(state):
     d = np.array([5.0, -2.0, 0.7])
     tau = jnp.asarray(s["gains"][1])
     xi = (jnp.asarray(s["z2"]), jnp.asarray(s["z3"]))
-    z2_rate, z3_rate = baselines.ESO.rate(p, terms_of(s), xi, s["q"], s["qd"], tau)
+    z2_rate, z3_rate = baselines.ESO_VELOCITY.rate(p, terms_of(s), xi, s["q"], s["qd"], tau)
     qdd = np.asarray(MODEL.forward_dynamics(P, jnp.asarray(s["q"]), jnp.asarray(s["qd"]), tau + d))
     e2, e3 = s["z2"] - s["qd"], s["z3"] - np.linalg.solve(s["M"], d)
     b1, b2 = 2 * w, w * w
@@ -289,7 +336,8 @@ def test_eso_defaults():
 @pytest.mark.parametrize(
     ("law", "observer", "mode"),
     [("pd_gravity", "ndo", "continuous"), ("computed_torque", "eso", "continuous"),
-     ("super_twisting", "ndo", "continuous"), ("super_twisting", "eso", "sampled"), ("smc", "eso", "continuous")],
+     ("super_twisting", "ndo", "continuous"), ("super_twisting", "eso", "sampled"), ("smc", "eso", "continuous"),
+     ("smc", "eso_velocity", "sampled")],
 )  # fmt: skip
 def test_closed_loop_smoke(law, observer, mode):
     """1 s of the paper's scenario: finite, and tracking (errors of a few 1e-2 rad at most; a wrong sign

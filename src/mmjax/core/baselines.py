@@ -1,4 +1,4 @@
-"""Baseline control laws and an observer shipped beside SMC + NDO, as `mmjax.core.law` values
+"""Baseline control laws and two extended-state observers shipped beside SMC + NDO, as `mmjax.core.law` values
 (registered on import). Per channel i, z1 = q − q_d, ż1 = q̇ − q̇_d; M̂, Ĉq̇, Ĝ are the nominal
 model at the measured state (`mmjax.core.control.NominalTerms`), d̂ the observer's estimate.
 
@@ -21,14 +21,21 @@ at dt = 1e-3, set by the discrete-time chattering), linear below ~ε, and with a
 everywhere (at most 1/√ε = 1e6, at σ = 0) where the exact one is infinite at 0. sign is exact (its
 derivative is 0 almost everywhere; the gains k1, k2, λ still get gradients). The state is w (n,).
 
-``eso``: linear extended-state observer (ADRC, Gao 2003 bandwidth parameterization) on the measured q̇,
-states ẑ2 ≈ q̇ and ẑ3 ≈ M̂⁻¹ d (the lumped disturbance in acceleration units) per channel
+``eso``: the linear extended-state observer of the literature (ADRC, Gao 2003 bandwidth
+parameterization), third order and fed with the measured q only; per channel, with
+u0 = M̂⁻¹ (τ − Ĉq̇ − Ĝ) and e = q − ẑ1,
+
+    ẑ1' = ẑ2 + β1 e,   ẑ2' = ẑ3 + u0 + β2 e,   ẑ3' = β3 e,   d̂ = M̂(q) ẑ3,
+    β1 = 3 ω_o, β2 = 3 ω_o², β3 = ω_o³;   (ẑ1, ẑ2, ẑ3)(0) = (q0, q̇0, 0), so d̂(0) = 0 as the NDO's.
+
+ẑ1 ≈ q, ẑ2 ≈ q̇, ẑ3 ≈ M̂⁻¹ d (the lumped disturbance in acceleration units). With an exact model and
+constant M̂⁻¹ d the errors e = ẑ − (q, q̇, M̂⁻¹ d) obey ė = [[−β1, 1, 0], [−β2, 0, 1], [−β3, 0, 0]] e:
+a triple pole at −ω_o.
+
+``eso_velocity``: the second-order observer on the measured q̇ (ẑ2 ≈ q̇, ẑ3 ≈ M̂⁻¹ d per channel)
 
     ẑ2' = M̂⁻¹ (τ − Ĉq̇ − Ĝ) + ẑ3 + β1 (q̇ − ẑ2),   ẑ3' = β2 (q̇ − ẑ2),   d̂ = M̂(q) ẑ3,
-    β1 = 2 ω_o, β2 = ω_o²;   ẑ2(0) = q̇0, ẑ3(0) = 0 (so d̂(0) = 0, as the NDO's).
-
-With an exact model and constant d, at a frozen configuration the errors e = (ẑ2 − q̇, ẑ3 − M̂⁻¹d)
-obey ė = [[−β1, 1], [−β2, 0]] e: a double pole at −ω_o.
+    β1 = 2 ω_o, β2 = ω_o²;   ẑ2(0) = q̇0, ẑ3(0) = 0; its errors have a double pole at −ω_o.
 
 Fair defaults (the comparison with the paper's SMC + NDO changes the law, not the speed asked of it).
 With an exact model and d̂ = d, the SMC gives ṡ = −h s − η sw(s) and, with s = (k + c1) z1 + ż1,
@@ -52,15 +59,16 @@ c1 = k = 5 1/s), reached at the faster rate h = 20 1/s. The baselines get that s
   bias 5 through the configuration-dependent M̂(q)⁻¹, not the sine: M̂⁻¹ḋ alone is ≤ [0.03, 1.1, 5]),
   so L = 100 covers the law alone, the paper's no-observer comparison; with the NDO ρ is the observer's
   small error after its transient. Hence k1 = 15 qdd/√qd, k2 = 110 qdd/s.
-- ESO: ω_o = 80 rad/s, the NDO's default bandwidth: the same nominal rate, every error mode of the
-  ESO at exactly −80 (double: (1 + 80 t) e^{−80 t}). The NDO's error matrix L0 M̂⁻¹ with
-  L0 = 80 diag M̂(q0) has the rate 80 only on decoupled channels (on cart2link at q0 = 0: 80 for the
-  base, 43 and 523 rad/s for the coupled arm). To a slowly varying input the ESO lags by 2/ω_o (the
-  NDO by 1/ω_o); in exchange it does not pass q̇ noise straight through (the NDO's d̂ = ξ + L0 q̇ has
-  gain L0 at high frequency; the ESO's falls off as ω_o²/s). Its lumped state is M̂⁻¹ d, which moves
-  with the configuration even for a constant d (|d/dt M̂⁻¹ d| up to ~100 on the paper's scenario,
-  above), which the ESO must follow with its lag: late in that scenario (t > 5 s) SMC + ESO has an
-  elbow RMS error of 5.5e-3 rad against SMC + NDO's 5.8e-5. An ESO whose third state is d itself
+- ESO: ω_o = 80 rad/s, the NDO's default bandwidth: the same nominal rate, every error mode of
+  either ESO at exactly −80 (triple for `eso`, double for `eso_velocity`). The NDO's error matrix
+  L0 M̂⁻¹ with L0 = 80 diag M̂(q0) has the rate 80 only on decoupled channels (on cart2link at q0 = 0:
+  80 for the base, 43 and 523 rad/s for the coupled arm). To a slowly varying input `eso` lags by
+  3/ω_o, `eso_velocity` by 2/ω_o, the NDO by 1/ω_o; in exchange the ESOs do not pass q̇ noise
+  straight through (the NDO's d̂ = ξ + L0 q̇ has gain L0 at high frequency), and `eso` needs no q̇
+  but in Ĉq̇. Their lumped state is M̂⁻¹ d, which moves with the configuration even for a constant d
+  (|d/dt M̂⁻¹ d| up to ~100 on the paper's scenario, above), which an ESO must follow with its lag:
+  late in that scenario (t > 5 s) the elbow's RMS error is 9.1e-3 rad with `eso`, 5.5e-3 with
+  `eso_velocity` and 5.8e-5 with the NDO. An ESO whose third state is d itself
   (ẑ2' = M̂⁻¹ (τ − Ĉq̇ − Ĝ + ẑ3) + β1 (q̇ − ẑ2), ẑ3' = β2 M̂ (q̇ − ẑ2), d̂ = ẑ3; the same poles) got
   2.6e-4 there; it is not shipped.
 """
@@ -208,20 +216,54 @@ SUPER_TWISTING = register_controller(Controller(
 ))  # fmt: skip
 
 
-# --- extended-state observer ------------------------------------------------------------------------
+# --- extended-state observers -----------------------------------------------------------------------
 
 ESO_PARAMS = (
+    Param("omega_o", ESO_BANDWIDTH, "rad/s", POSITIVE, per_channel=False,
+          doc="observer bandwidth: β1 = 3 ω_o, β2 = 3 ω_o², β3 = ω_o³ (triple pole at −ω_o)"),
+)  # fmt: skip
+
+
+def _eso_init(p, q, qd):
+    """(ẑ1, ẑ2, ẑ3) = (q0, q̇0, 0), each (n,)."""
+    return q, qd, zeros_like(q)
+
+
+def _eso_rate(p, terms: NominalTerms, xi, q, qd, tau):
+    """(ẑ1', ẑ2', ẑ3'), each (n,): the innovation is q − ẑ1 (q̇ enters only through Ĉq̇ in u0)."""
+    z1, z2, z3 = xi
+    w = p["omega_o"]
+    e = q - z1
+    u0 = spd_solve(terms.mass, tau - terms.coriolis - terms.gravity)
+    return z2 + (3.0 * w) * e, z3 + u0 + (3.0 * w * w) * e, (w * w * w) * e
+
+
+def _eso_estimate(p, terms: NominalTerms, xi, q, qd):
+    """d̂ = M̂(q) ẑ3, (n,) (units of the generalized forces)."""
+    return matvec(terms.mass, xi[2])
+
+
+def _eso_error_rate(p, mass) -> float:
+    """Every error mode at −ω_o (1/s), whatever the inertia (both ESOs)."""
+    return float(np.asarray(p["omega_o"]))
+
+
+ESO = register_observer(Observer("eso", ESO_PARAMS, _eso_init, _eso_rate, _eso_estimate,
+                                 doc="linear extended-state observer on q (third order, Gao 2003)",
+                                 error_rate=_eso_error_rate))  # fmt: skip
+
+ESO_VELOCITY_PARAMS = (
     Param("omega_o", ESO_BANDWIDTH, "rad/s", POSITIVE, per_channel=False,
           doc="observer bandwidth: β1 = 2 ω_o, β2 = ω_o² (double pole at −ω_o)"),
 )  # fmt: skip
 
 
-def _eso_init(p, q, qd):
+def _eso_velocity_init(p, q, qd):
     """(ẑ2, ẑ3) = (q̇0, 0), each (n,)."""
     return qd, zeros_like(qd)
 
 
-def _eso_rate(p, terms: NominalTerms, xi, q, qd, tau):
+def _eso_velocity_rate(p, terms: NominalTerms, xi, q, qd, tau):
     """(ẑ2', ẑ3'), each (n,)."""
     z2, z3 = xi
     w = p["omega_o"]
@@ -230,16 +272,12 @@ def _eso_rate(p, terms: NominalTerms, xi, q, qd, tau):
     return z2_rate, (w * w) * innovation
 
 
-def _eso_estimate(p, terms: NominalTerms, xi, q, qd):
-    """d̂ = M̂(q) ẑ3, (n,) (units of the generalized forces)."""
+def _eso_velocity_estimate(p, terms: NominalTerms, xi, q, qd):
+    """d̂ = M̂(q) ẑ3, (n,)."""
     return matvec(terms.mass, xi[1])
 
 
-def _eso_error_rate(p, mass) -> float:
-    """Every error mode at −ω_o (1/s), whatever the inertia."""
-    return float(np.asarray(p["omega_o"]))
-
-
-ESO = register_observer(Observer("eso", ESO_PARAMS, _eso_init, _eso_rate, _eso_estimate,
-                                 doc="linear extended-state observer (Gao 2003)",
-                                 error_rate=_eso_error_rate))  # fmt: skip
+ESO_VELOCITY = register_observer(Observer("eso_velocity", ESO_VELOCITY_PARAMS, _eso_velocity_init,
+                                          _eso_velocity_rate, _eso_velocity_estimate,
+                                          doc="second-order extended-state observer on the measured q̇",
+                                          error_rate=_eso_error_rate))  # fmt: skip
