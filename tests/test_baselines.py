@@ -137,7 +137,8 @@ def test_eso_velocity_formula(state):
     np.testing.assert_allclose(d_hat, s["M"] @ s["z3"], rtol=1e-12, atol=1e-12)
     z2_0, z3_0 = baselines.ESO_VELOCITY.init(p, jnp.asarray(s["q"]), jnp.asarray(s["qd"]))
     np.testing.assert_array_equal(z2_0, s["qd"])
-    np.testing.assert_array_equal(baselines.ESO_VELOCITY.estimate(p, terms_of(s), (z2_0, z3_0), s["q"], s["qd"]), np.zeros(N))
+    d0 = baselines.ESO_VELOCITY.estimate(p, terms_of(s), (z2_0, z3_0), s["q"], s["qd"])
+    np.testing.assert_array_equal(d0, np.zeros(N))
 
 
 def test_eso_formula(state):
@@ -208,7 +209,8 @@ def test_svec_path_equals_arrays(state):
                     baselines.ESO_VELOCITY.rate(p, terms_of(s), xi, s["q"], s["qd"], tau), strict=True):  # fmt: skip
         np.testing.assert_allclose(a.array(), b, rtol=1e-12, atol=1e-12)
     got = baselines.ESO_VELOCITY.estimate(p, comp, xis, q, qd)
-    np.testing.assert_allclose(got.array(), baselines.ESO_VELOCITY.estimate(p, terms_of(s), xi, s["q"], s["qd"]), rtol=1e-12)
+    want = baselines.ESO_VELOCITY.estimate(p, terms_of(s), xi, s["q"], s["qd"])
+    np.testing.assert_allclose(got.array(), want, rtol=1e-12)
     assert all(isinstance(v, SVec) for v in baselines.ESO_VELOCITY.init(p, q, qd))
     xi3 = tuple(jnp.asarray(s[k]) for k in ("z1", "z2", "z3"))
     for a, b in zip(baselines.ESO.rate(p, comp, tuple(SVec.of(v) for v in xi3), q, qd, SVec.of(tau)),

@@ -14,8 +14,10 @@ traceback (``--debug`` shows it), with these exit codes:
     130 interrupted (Ctrl-C): finished chunks are kept, rerun the same command to resume
 
 ``-v`` / ``-q`` set the log level (`logging`, logger ``mmjax``): progress and
-compile times go there. ``--plugin module.path`` imports a module first (e.g.
-one that calls `mmjax.register_model`); so does every ``mmjax.models`` entry point.
+compile times go there. ``--plugin MODULE`` imports a module first (e.g. one that calls
+`mmjax.register_model` or `mmjax.register_controller`): a module name (found on the Python path, then in
+the current folder) or a file path (``--plugin ./my_law.py``); so is every ``mmjax.models`` and
+``mmjax.laws`` entry point.
 These global flags go before or after the command's name (``mmjax -q mc CFG`` or
 ``mmjax mc CFG -q``); given on both sides, ``-v`` counts and ``--plugin`` collects.
 ``--version`` prints the versions of mmjax, JAX and jaxlib.
@@ -25,7 +27,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import logging
+import os
 import sys
 import traceback
 from importlib import metadata
@@ -164,8 +168,8 @@ def _cmd_config(args):
 # the global flags: dest -> (option strings, default, argparse keywords)
 GLOBAL_FLAGS = {
     "plugin": (("--plugin",), [], dict(action="append", metavar="MODULE",
-                                       help="import MODULE first (e.g. one that registers a model with "
-                                       "mmjax.register_model)")),
+                                       help="import MODULE first (e.g. one that registers a model or a law): a "
+                                       "module name (on the Python path or in the current folder) or a .py file")),
     "verbose": (("-v", "--verbose"), 0, dict(action="count", help="more log output (-vv: debug)")),
     "quiet": (("-q", "--quiet"), False, dict(action="store_true", help="only warnings and errors")),
     "debug": (("--debug",), False, dict(action="store_true", help="show the traceback of an error")),
@@ -347,11 +351,46 @@ def load_plugins(modules) -> None:
                 raise ConfigError(f"entry point {ep.name!r} ({ep.value}) of group {group}: {e}") from None
     for name in modules:
         try:
-            importlib.import_module(name)
+            import_plugin(name)
+        except ConfigError:
+            raise
         except ImportError as e:
             raise ConfigError(f"--plugin {name}: cannot import it ({e})") from None
         except Exception as e:  # a plugin that fails while importing names itself, as an entry point does
             raise ConfigError(f"--plugin {name}: failed while importing: {type(e).__name__}: {e}") from None
+
+
+def import_plugin(name: str):
+    """Import ``--plugin`` `name`: a file path (it names a .py file or holds a path separator) as a module
+    called by its stem, else a module name, looked for on the Python path, then in the current folder."""
+    if name.endswith(".py") or "/" in name or os.sep in name:
+        path = os.path.abspath(name)
+        if not os.path.isfile(path):
+            raise ConfigError(f"--plugin {name}: no such file")
+        module = os.path.splitext(os.path.basename(path))[0]
+        if module in sys.modules and os.path.abspath(getattr(sys.modules[module], "__file__", "") or "") == path:
+            return sys.modules[module]
+        spec = importlib.util.spec_from_file_location(module, path)
+        if spec is None or spec.loader is None:
+            raise ConfigError(f"--plugin {name}: not a Python module file (expected a .py file)")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[module] = mod
+        try:
+            spec.loader.exec_module(mod)
+        except BaseException:
+            sys.modules.pop(module, None)
+            raise
+        return mod
+    here = os.getcwd()
+    if importlib.util.find_spec(name.split(".")[0]) is None and here not in sys.path:
+        sys.path.append(here)  # last: the current folder never shadows an installed module
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as e:
+        if e.name is not None and name.split(".")[0] == e.name.split(".")[0]:
+            raise ConfigError(f"--plugin {name}: no module named {e.name!r} on the Python path or in the current "
+                              f"folder ({here}); give a module name or a file path (e.g. ./{name}.py)") from None
+        raise
 
 
 def _logging(args) -> None:

@@ -19,13 +19,14 @@ x and ξ with the plant (RK4) in ``continuous`` mode, by forward Euler over the 
 
 `register_controller` / `register_observer` make a law available to configs by name
 (``[controller] law = "<name>"``, ``[observer] kind = "<name>"``), as `register_model` does for models.
+`LawInfo` describes a law as plain data (what results files store, so that reading one needs no law code).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 from mmjax.core.registry import register
 from mmjax.domain.params import Option, Param
@@ -128,6 +129,70 @@ def _build(build, options: tuple) -> Controller:
 
 def _label(name, options) -> str:
     return name if not options else f"{name}({', '.join(v for _, v in options)})"
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamInfo:
+    """A `Param` as plain data: default None when derived (computed by the law's code)."""
+
+    name: str
+    unit: str
+    sign: str
+    per_channel: bool
+    tunable: bool
+    doc: str
+    derived: bool
+    derived_from: tuple[str, ...]
+    default: float | tuple | None
+
+
+@dataclasses.dataclass(frozen=True)
+class LawInfo:
+    """What the reports read of a controller or observer, as plain data (`describe` / `LawInfo.from_dict`).
+
+    kind: "controller" or "observer"; options: the names of its static options; condition, boundary_params:
+    as `Controller`'s (empty for an observer); margin: the law's margin function where its code is at hand
+    (`describe` of a law), None for a description read back from a file.
+    """
+
+    kind: str
+    name: str
+    doc: str
+    params: tuple[ParamInfo, ...]
+    options: tuple[str, ...] = ()
+    condition: str = ""
+    boundary_params: tuple[str, ...] = ()
+    margin: Callable | None = dataclasses.field(default=None, compare=False)
+
+    def to_dict(self) -> dict:
+        """JSON-able (the margin, code, left out)."""
+        d = dataclasses.asdict(self)
+        d.pop("margin")
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> LawInfo:
+        params = tuple(ParamInfo(**{**p, "derived_from": tuple(p["derived_from"]),
+                                    "default": tuple(p["default"]) if isinstance(p["default"], list) else p["default"]})
+                       for p in d["params"])  # fmt: skip
+        return cls(d["kind"], d["name"], d["doc"], params, tuple(d["options"]), d["condition"],
+                   tuple(d["boundary_params"]))  # fmt: skip
+
+
+def _plain(default) -> float | tuple:
+    return tuple(float(x) for x in default) if isinstance(default, (list, tuple)) else float(default)
+
+
+def describe(law: Controller | Observer) -> LawInfo:
+    """The `LawInfo` of a controller or observer."""
+    params = tuple(ParamInfo(p.name, p.unit, p.sign, p.per_channel, p.tunable, p.doc, p.derived, tuple(p.derived_from),
+                             None if p.derived else _plain(p.default))
+                   for p in law.params)  # fmt: skip
+    options = tuple(o.name for o in law.options)
+    if isinstance(law, Controller):
+        return LawInfo("controller", law.name, law.doc, params, options, law.condition, tuple(law.boundary_params),
+                       law.margin)  # fmt: skip
+    return LawInfo("observer", law.name, law.doc, params, options)
 
 
 CONTROLLERS: dict[str, Controller] = {}

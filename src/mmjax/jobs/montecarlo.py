@@ -34,6 +34,7 @@ from mmjax.engine.shards import resolve_shard
 from mmjax.engine.spec import RunSpec
 from mmjax.jobs.repair import repair_journal
 from mmjax.runtime import provenance
+from mmjax.store.laws import require_registered
 from mmjax.store.montecarlo import read_mc, write_mc_file
 
 
@@ -150,6 +151,7 @@ def replay_sample(path, sample: int, variant: str | None = None) -> Replay:
     from mmjax.engine.spec import validate
 
     data = read_mc(path)
+    require_registered(data.cfg, path, "replaying a sample")
     spec = RunSpec.from_config(validate(data.cfg))
     n = data.n_samples
     if not 0 <= sample < n:

@@ -48,6 +48,7 @@ from mmjax.runtime import provenance
 from mmjax.search.local_gradients import gradient_function, gradient_parameters
 from mmjax.search.worst_case import Target
 from mmjax.store.files import rows_from_chunks
+from mmjax.store.laws import read_laws, registered
 from mmjax.store.montecarlo import read_mc
 from mmjax.store.sensitivity import write_sensitivity_file
 
@@ -188,8 +189,10 @@ def sensitivity_from_mc(mc_path, out_dir=None, overwrite: bool = False, variant:
     """Correlations (Pearson, Spearman, PRCC, SRC with bootstrap intervals) of a Monte Carlo file's metrics
     against its draws -> ``sensitivity.h5`` (next to the Monte Carlo file unless `out_dir`)."""
     data = read_mc(mc_path)
-    spec = RunSpec.from_config(validate(data.cfg))
-    cfg = spec.config
+    cfg = data.cfg  # as its run resolved it; validated again (newer keys at their defaults) where its laws are here
+    if registered(cfg) or cfg.sensitivity is None:
+        cfg = RunSpec.from_config(validate(cfg)).config
+    seed = cfg.run.seed
     section = cfg.sensitivity
     variant = variant or cfg.variant_names[0]
     if variant not in data.metrics:
@@ -205,11 +208,12 @@ def sensitivity_from_mc(mc_path, out_dir=None, overwrite: bool = False, variant:
     folder = Path(out_dir) if out_dir is not None else Path(mc_path).parent
     t0 = time.perf_counter()
     with run_folder(folder, "sensitivity.h5", cfg.json, overwrite) as out:
-        corr = correlations(X, Y, names, out_names, section.resamples, section.confidence, spec.seed)
+        corr = correlations(X, Y, names, out_names, section.resamples, section.confidence, seed)
         seconds = {"analysis": time.perf_counter() - t0}
-        path = write_sensitivity_file(out / "sensitivity.h5", cfg, provenance(spec.seed), data.channels,
+        path = write_sensitivity_file(out / "sensitivity.h5", cfg, provenance(seed), data.channels,
                                       source=str(mc_path), corr=corr, data=(X, Y), seconds=seconds,
-                                      attrs=dict(variant=variant, main_target=targets[0].text))  # fmt: skip
+                                      attrs=dict(variant=variant, main_target=targets[0].text),
+                                      laws=read_laws(data.attrs))  # fmt: skip
     return SensitivityRun(path, True, RunStats(path, True), seconds)
 
 

@@ -16,8 +16,8 @@ import numpy as np
 from mmjax.analysis.failure import FailureEstimate
 from mmjax.config import Config
 from mmjax.domain.choices import variant_label
-from mmjax.engine.spec import configured_laws
 from mmjax.runtime import PROVENANCE_KEYS
+from mmjax.store.laws import FileLaws
 
 PROVENANCE = (*PROVENANCE_KEYS, "end_time", "merged_from", "partial", "draws_repaired")
 
@@ -169,19 +169,19 @@ def implementation_text(cfg: Config) -> str:
 
 
 def condition_rows(cfg: Config, samples: int | str | None = None, gains: dict | None = None,
-                   failure: bool = True) -> list[tuple[str, str]]:  # fmt: skip
+                   failure: bool = True, laws: FileLaws | None = None) -> list[tuple[str, str]]:  # fmt: skip
     """(label, value) rows: model, uncertainty box, samples, horizon, dt, gains, observer, failure spec
-    (if `failure`)."""
+    (if `failure`); laws: the results file's (`mmjax.store.laws.read_laws`; None: the registry's)."""
     sim, ctl, obs = cfg.simulation, cfg.controller.values, cfg.observer.values
     T, t0 = float(sim.horizon), float(sim.transient)
-    law, observer = configured_laws(cfg)
+    law, observer = (laws or FileLaws()).of(cfg)
     names = [p.name for p in law.params]
     g = (
         {k: v for k, v in gains.items() if k in names}
         if gains
         else {k: ctl[k] for k in names if ctl.get(k) is not None}
     )
-    options = ", ".join(f"{o.name} {ctl[o.name]}" for o in law.options if o.name in ctl)
+    options = ", ".join(f"{o} {ctl[o]}" for o in law.options if o in ctl)
     given = {p.name: obs[p.name] for p in observer.params if obs.get(p.name) is not None and not p.derived}
     derived = {p.name: obs[p.name] for p in observer.params if obs.get(p.name) is not None and p.derived}
     rows = [("model", cfg.model.name), ("uncertainty", uncertainty_text(cfg.uncertainty))]
@@ -193,8 +193,8 @@ def condition_rows(cfg: Config, samples: int | str | None = None, gains: dict | 
         ("dt", f"{float(sim.dt) * 1e3:g} ms ({sim.mode}, dtype {sim.dtype})"),
         ("late-metric window", f"[{t0:g}, {T:g}] s"),
         *([("implementation", implementation_text(cfg))] if sim.mode == "sampled" else []),
-        ("controller", f"{law.name} ({law.doc}): " + ", ".join(f"{k} = {_vec(v)}" for k, v in g.items())
-         + (f"; {options}" if options else "")),
+        ("controller", law.name + (f" ({law.doc})" if law.doc else "") + ": "
+         + ", ".join(f"{k} = {_vec(v)}" for k, v in g.items()) + (f"; {options}" if options else "")),
         ("observer", cfg.observer.name + "".join(f", {k} = {_vec(v)}" for k, v in (derived or given).items())),
     ]  # fmt: skip
     if failure:

@@ -23,7 +23,6 @@ from mmjax.config.sweep import Axis
 from mmjax.domain import stability
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import Statistic, parse_failure
-from mmjax.engine.spec import configured_laws
 from mmjax.reports.style import conditions_caption, new_figure, save_figure
 from mmjax.reports.sweep_common import (
     as_sweep,
@@ -34,6 +33,7 @@ from mmjax.reports.sweep_common import (
     held_text,
     statistic_title,
 )
+from mmjax.store.laws import read_laws
 from mmjax.store.sweep import SweepData
 
 CMAP = "YlOrRd"  # light = good, dark red = bad (every statistic: bigger is worse)
@@ -72,7 +72,7 @@ def stability_boundary_mesh(data: SweepData, ax_x: Axis, ax_y: Axis, gx: np.ndar
     law states no condition, when neither axis enters it (SMC: c1, k or h), or when another swept axis
     that enters it is not held (the boundary would then depend on it).
     """
-    law = configured_laws(data.cfg)[0]
+    law = read_laws(data.attrs).of(data.cfg)[0]
     enters = set(law.boundary_params)
     if law.margin is None or not any(a.name in enters for a in (ax_x, ax_y)):
         return None

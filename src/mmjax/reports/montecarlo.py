@@ -28,6 +28,7 @@ from mmjax.reports.histograms import (
     write_percentile_tables,
 )
 from mmjax.reports.style import conditions_caption
+from mmjax.store.laws import read_laws
 from mmjax.store.montecarlo import McData, read_mc
 
 # the base position errors exist for models with a pose only (the report keeps the metrics present)
@@ -86,7 +87,7 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     figs = robustness_histograms(runs, out, names, channels=ch.names, thresholds=failure_threshold(cfg, ch),
                                  units=units, caption=caption)  # fmt: skip
     doc = Document(f"Monte Carlo robustness: {cfg.run.name}", "Monte Carlo", Path(path),
-                   condition_rows(cfg, samples),
+                   condition_rows(cfg, samples, laws=read_laws(data.attrs)),
                    failure_table(data.failure, cfg.mc.failure, labels=cfg.variant_labels), [],
                    provenance(data.attrs))  # fmt: skip
     md, csv = write_percentile_tables(runs, out, names, channels=ch.names, units=units, header=doc.header_markdown())

@@ -8,6 +8,7 @@ import numpy as np
 
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
 from mmjax.reports.style import new_figure, save_figure
+from mmjax.store.laws import read_laws
 from mmjax.store.sensitivity import SensitivityData, read_sensitivity
 
 TORNADO_MEASURE = "spearman"
@@ -173,7 +174,7 @@ def document(path, out_dir=None) -> Document:
                 )
             )
     doc = Document(f"Sensitivity: {data.cfg.run.name}", "sensitivity", Path(path),
-                   condition_rows(data.cfg, samples_text(data), failure=False), None,
+                   condition_rows(data.cfg, samples_text(data), failure=False, laws=read_laws(data.attrs)), None,
                    [Section("Sensitivity", [f"Source: {data.attrs['source']}."], tables=tables),
                     Section("Figures", figures=figs)], provenance(data.attrs))  # fmt: skip
     doc.files = [f.path for f in figs]

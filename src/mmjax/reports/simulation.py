@@ -12,6 +12,7 @@ from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, ChannelInfo
 from mmjax.domain.choices import ObserverKind, Status, variant_label
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
 from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, new_figure, save_figure
+from mmjax.store.laws import read_laws
 from mmjax.store.simulation import read_simulation
 
 STYLES = {ObserverKind.NDO: dict(color=RUN_COLORS["SMC + NDO"], lw=1.4),
@@ -247,7 +248,7 @@ def document(path, out_dir=None) -> Document:
                     "Per run", align="lrrl")]  # fmt: skip
     text = [f"{n}: {METRIC_INFO[n][1]}." for n in ("rms_z1_late", "max_z1_late", "peak_tau", "chattering")]
     figures = [Figure(Path(p), FIG_CAPTIONS.get(Path(p).stem, "")) for p in figs]
-    conditions = condition_rows(cfg, "1 (nominal)", failure=False)
+    conditions = condition_rows(cfg, "1 (nominal)", failure=False, laws=read_laws(data.attrs))
     sections = [Section("Metrics", [" ".join(text)], tables), Section("Figures", figures=figures)]
     return Document(f"Simulation: {cfg.run.name}", "simulate", Path(path), conditions, None, sections,
                     provenance(data.attrs), [Path(p) for p in figs])  # fmt: skip

@@ -22,6 +22,7 @@ from mmjax.reports.margins import margin_figure, margin_rows, margin_text, write
 from mmjax.reports.scale_lines import bootstrap_band, gain_lines, scale_lines
 from mmjax.reports.style import conditions_caption
 from mmjax.reports.sweep_common import STAT_WORDS, as_sweep, config_value, format_value, held_text, statistic_title
+from mmjax.store.laws import read_laws
 from mmjax.store.sweep import SweepData, read_sweep
 
 __all__ = [
@@ -86,7 +87,7 @@ def document(path, out_dir=None) -> Document:
     samples = f"{n} per point × {done}/{d.n_points} points" + ("" if data.complete else " (INCOMPLETE)")
     axes_txt = "; ".join(f"{a.label}: " + (", ".join(format_value(v * a.display_factor) for v in a.values)
                                           if a.values else f"{a.range}") for a in d.axes)  # fmt: skip
-    conditions = condition_rows(cfg, samples) + [
+    conditions = condition_rows(cfg, samples, laws=read_laws(data.attrs)) + [
         ("design", f"{d.kind} over {' × '.join(a.key for a in d.axes)}; {axes_txt}"),
         ("statistic", f"{cfg.sweep.statistic} (the best point minimizes it; "
          f"common random numbers: {'yes' if cfg.sweep.common_random_numbers else 'no'})"),

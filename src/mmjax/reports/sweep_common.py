@@ -12,7 +12,7 @@ from mmjax.analysis.statistics import unit_of
 from mmjax.config.sweep import Axis
 from mmjax.domain.catalog import PER_CHANNEL_METRICS
 from mmjax.domain.specs import Statistic
-from mmjax.engine.spec import configured_laws
+from mmjax.store.laws import read_laws
 from mmjax.store.sweep import SweepData, read_sweep
 
 STAT_WORDS = {"mean": "mean", "std": "std", "p50": "median", "p90": "p90", "p95": "p95", "p99": "p99", "max": "max"}
@@ -53,7 +53,7 @@ def config_value(data: SweepData, a: Axis) -> float | None:
     if a.is_scale:
         return 1.0
     cfg = data.cfg
-    controller, observer = configured_laws(cfg)
+    controller, observer = read_laws(data.attrs).of(cfg)
     sections = {**cfg.controller.values, **cfg.observer.values}
     if any(a.name in p.derived_from and sections.get(p.name) is not None
            for p in controller.params + observer.params):  # fmt: skip

@@ -9,7 +9,6 @@ import numpy as np
 from mmjax.analysis.failure import failure_probability
 from mmjax.analysis.statistics import unit_of
 from mmjax.domain.catalog import STATISTICS
-from mmjax.engine.spec import configured_laws
 from mmjax.reports.document import (
     Document,
     Figure,
@@ -23,6 +22,7 @@ from mmjax.reports.document import (
 from mmjax.reports.histograms import histogram_figure, robustness_histograms, write_percentile_tables
 from mmjax.reports.montecarlo import failure_threshold
 from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, new_figure, save_figure
+from mmjax.store.laws import read_laws
 from mmjax.store.tune import RUNS, TuneData, read_tune
 
 # the base position errors exist for models with a pose only (report_tune keeps the metrics present)
@@ -137,7 +137,7 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     n_val = int(a["n_val"])
     tc = cfg.tune
     conditions = condition_rows(cfg, f"{int(a['n_train'])} training, {n_val} held-out validation samples",
-                                data.gains["default"]) + [
+                                data.gains["default"], laws=read_laws(a)) + [
         ("tuning", f"{', '.join(a['tuned'])} ({tc.reduce} of the per-sample cost, {len(data.history['loss'])} "
                    f"steps, training horizon {tc.horizon:g} s with the {law_attr(a, 'train')} law; validation "
                    f"over the full horizon with the {law_attr(a, 'eval')} law)"),
@@ -198,7 +198,7 @@ def comparison_tables(data: TuneData) -> tuple[Table, Table]:
     comp = Table(["metric", "unit", "default p50", "default p95", "tuned p50", "tuned p95", "p95 change"], rows,
                  f"Validation on {n_val} held-out samples; '(worse)': p95 up by more than {100 * WORSE:g} %",
                  align="ll" + "r" * 5)  # fmt: skip
-    controller, observer = configured_laws(data.cfg)
+    controller, observer = read_laws(data.attrs).of(data.cfg)
     units = {p.name: p.unit for p in controller.params + observer.params}
     per_channel = lambda x: np.broadcast_to(np.asarray(x, float), (len(channels),))  # noqa: E731
     grows = [[g, _gain_unit(units.get(g, ""), data.channels.units),

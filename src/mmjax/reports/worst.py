@@ -12,6 +12,7 @@ from mmjax.domain.specs import parse_failure
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
 from mmjax.reports.simulation import simulation_figures
 from mmjax.reports.style import new_figure, save_figure
+from mmjax.store.laws import read_laws
 from mmjax.store.worst import WorstData, read_worst
 
 
@@ -164,7 +165,7 @@ def document(path, out_dir=None) -> Document:
     summary = summary_text(path).splitlines()
     n_head = next(i for i, line in enumerate(summary) if line.lstrip().startswith("coordinate"))
     doc = Document(f"Worst case: {data.cfg.run.name}", "worst case", Path(path),
-                   condition_rows(data.cfg, failure=False) + [("target", str(a["target"]))], None,
+                   condition_rows(data.cfg, failure=False, laws=read_laws(a)) + [("target", str(a["target"]))], None,
                    [Section("Worst case", summary[:n_head],
                             tables=[Table(["coordinate", "value", "box [lo, hi]", "vs nominal", "in box (0–1)"],
                                           rows)]),

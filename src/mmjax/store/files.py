@@ -6,7 +6,8 @@
 - `atomic_h5(path)`: the same for an HDF5 file opened for writing; `atomic_h5_update(path)` for
   changing an existing one (a copy is changed, then renamed over it).
 - `write_header` / `read_header`: the attributes every results file carries
-  (kind, schema_version, config JSON and hash, provenance, channel names and units).
+  (kind, schema_version, config JSON and hash, provenance, channel names and units, and the laws it
+  names described, `mmjax.store.laws`).
 - `open_results(path, kind)`: open a results file for reading, with a clear
   error naming the file when it is missing, not HDF5, truncated or another kind.
 - `put` writes a dataset with its units, description and named dimensions (`dimension_scale`:
@@ -29,6 +30,7 @@ import numpy as np
 from mmjax.config import Config, config_hash, differences, from_json
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import NOT_RUN
+from mmjax.store.laws import LAWS_ATTR, FileLaws, laws_json
 
 SCHEMA_VERSION = 2  # of the file layouts; readers accept files without the attribute as version 1
 # 2: every axis a named netCDF dimension (see `put`), string coordinates UTF-8; the datasets of 1 kept
@@ -132,14 +134,16 @@ def atomic_h5_update(path) -> Iterator[h5py.File]:
             yield f
 
 
-def write_header(f: h5py.File, kind: str, cfg: Config, prov: dict, channels: ChannelInfo, **attrs) -> None:
-    """The attributes every results file carries (cfg: the run's `Config`, or a validated dict)."""
+def write_header(f: h5py.File, kind: str, cfg: Config, prov: dict, channels: ChannelInfo,
+                 laws: FileLaws | None = None, **attrs) -> None:  # fmt: skip
+    """The attributes every results file carries (cfg: the run's `Config`, or a validated dict; laws: the
+    descriptions of laws not registered here, from the file this one is made from)."""
     cfg = Config.of(cfg)
     f.attrs.update(prov)
     f.attrs.update({
         "kind": kind, "schema_version": SCHEMA_VERSION, "config": cfg.json, "config_hash": cfg.hash,
         "channels": list(channels.names), "channel_units": list(channels.units),
-        "input_units": list(channels.torque_units), "arm_channels": list(channels.arm),
+        "input_units": list(channels.torque_units), "arm_channels": list(channels.arm), LAWS_ATTR: laws_json(cfg, laws),
     })  # fmt: skip
     f.attrs.update(attrs)
 

@@ -41,6 +41,7 @@ from mmjax.store.files import (
     storage_rows,
     write_header,
 )
+from mmjax.store.laws import FileLaws, read_laws
 
 KIND = "mmjax.mc"
 
@@ -54,8 +55,10 @@ def write_mc_file(
     chunk_size: int,
     schema: tuple[dict, dict],
     chunks: Mapping[int, dict],
+    laws: FileLaws | None = None,
 ) -> tuple[Path, bool]:
-    """Write ``mc.h5`` from chunk arrays {c: {"draws/x": rows, "<variant>/<metric>": rows}}.
+    """Write ``mc.h5`` from chunk arrays {c: {"draws/x": rows, "<variant>/<metric>": rows}} (laws: see
+    `mmjax.store.files.write_header`).
 
     schema: ({metric: (shape, dtype)}, {draw: (shape, dtype)}) of one sample. `chunks` may read
     each chunk when asked (`mmjax.engine.journal.LazyChunks`): the datasets are written in blocks
@@ -71,8 +74,8 @@ def write_mc_file(
     complete = bool(done.all())
     rows_done = np.repeat(done, chunk_size)[:n_samples]
     with atomic_h5(path) as f:
-        write_header(f, KIND, cfg, prov, channels, n_samples=n_samples, chunk_size=chunk_size, complete=complete,
-                     n_chunks_done=int(done.sum()))  # fmt: skip
+        write_header(f, KIND, cfg, prov, channels, laws, n_samples=n_samples, chunk_size=chunk_size,
+                     complete=complete, n_chunks_done=int(done.sum()))  # fmt: skip
         f.attrs["end_time"] = now()
         dimension_scale(f, "sample", np.arange(n_samples), "Monte Carlo sample index")
         dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
@@ -327,4 +330,4 @@ def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
     prov["merged_from"] = ", ".join(str(p) for p in paths)
     if missing:
         prov["partial"] = f"{len(missing)} of {len(first.chunks_done)} chunks missing"
-    return write_mc_file(out_path, cfg, prov, first.channels, n, cs, schema, chunks)
+    return write_mc_file(out_path, cfg, prov, first.channels, n, cs, schema, chunks, laws=read_laws(first.attrs))

@@ -24,6 +24,7 @@ import numpy as np
 from mmjax.config import Config
 from mmjax.domain.catalog import METRIC_INFO, ChannelInfo, metric_dims
 from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, read_channels, read_config, write_header
+from mmjax.store.laws import FileLaws
 
 KIND = "mmjax.sensitivity"
 
@@ -34,11 +35,12 @@ def _names(values) -> np.ndarray:
 
 def write_sensitivity_file(path, cfg, prov, channels: ChannelInfo, *, source: str, corr, data, seconds: dict,
                            sobol: dict | None = None, box=None, design=None, gradients: dict | None = None,
-                           attrs: dict | None = None) -> Path:  # fmt: skip
-    """Write ``sensitivity.h5`` (see the module docstring); corr: `Correlations`; data: (X, Y) rows."""
+                           attrs: dict | None = None, laws: FileLaws | None = None) -> Path:  # fmt: skip
+    """Write ``sensitivity.h5`` (see the module docstring); corr: `Correlations`; data: (X, Y) rows; laws:
+    the source file's descriptions (`mmjax.store.files.write_header`)."""
     X, Y = data
     with atomic_h5(path) as f:
-        write_header(f, KIND, cfg, prov, channels, source=source, confidence=corr.confidence,
+        write_header(f, KIND, cfg, prov, channels, laws, source=source, confidence=corr.confidence,
                      resamples=corr.resamples, n_used=corr.n_used, **{f"seconds_{k}": v for k, v in seconds.items()},
                      **(attrs or {}))  # fmt: skip
         dimension_scale(f, "input", _names(corr.inputs), "sampled quantity")
