@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import importlib.util
 import logging
 import os
@@ -36,6 +37,7 @@ from importlib import metadata
 
 from mmjax import api
 from mmjax.api import ConfigError, ConfigMismatch, FolderLocked, OutputError, ResultsFileError
+from mmjax.config.rare import RARE_METHODS, RARE_SCHEMA
 
 EXIT_USAGE, EXIT_INPUT, EXIT_RUN, EXIT_DISAGREE, EXIT_INTERRUPTED = 2, 3, 4, 5, 130
 
@@ -200,6 +202,24 @@ def _version() -> str:
     return f"mmjax {v['mmjax']} (jax {v['jax']}, jaxlib {v['jaxlib']})"
 
 
+RARE_METHOD_WORDS = {
+    "both": "subset simulation, then importance sampling; both estimates reported",
+    "subset": "subset simulation (Au & Beck 2001) with adaptive conditional sampling",
+    "importance": "importance sampling with a density fitted by multi-level cross-entropy",
+}
+
+
+def rare_epilog() -> str:
+    """``mmjax rare --help``'s list of the methods and of the ``[rare]`` keys with their defaults (from the schema)."""
+    lines = ["methods (rare.method):"]
+    lines += [f"  {m:<12}{RARE_METHOD_WORDS.get(m, '')}" for m in RARE_METHODS]
+    lines.append("[rare] keys (default; allowed):")
+    for key, (_, default, choices) in RARE_SCHEMA.items():
+        allowed = f"; {', '.join(map(str, choices))}" if choices else ""
+        lines.append(f"  {key} = {json.dumps(default)}{allowed}")
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser. Its namespace keeps the global flags given after the command's name apart (``*_after``);
     `parse_args` joins them to those given before."""
@@ -255,9 +275,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_worst)
 
     s = command("rare", help="rare failure probability of mc.failure: subset simulation and cross-entropy "
-                "importance sampling (resumable)")  # fmt: skip
-    s.add_argument("config", help="TOML config with [uncertainty] and mc.failure (and optionally [rare]; see "
-                   "sweeps/rare_*.toml)")  # fmt: skip
+                "importance sampling (resumable)", epilog=rare_epilog(),
+                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    s.add_argument("config", help="TOML config with [uncertainty] and mc.failure, and optionally [rare] (keys "
+                   "below), or a ready config's name (e.g. rare_paper_mass20_payload)")  # fmt: skip
     overrides(s)
     s.set_defaults(func=_cmd_rare)
 

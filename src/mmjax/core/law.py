@@ -68,6 +68,9 @@ class Controller:
     tune_default: tuple[str, ...] = ()
     doc: str = ""
 
+    def __post_init__(self):
+        explain_svec_errors(self, ("init", "control", "surface", "margin", "boundary"))
+
     def with_options(self, **options) -> Controller:
         """This law built with `options` (the others at their current values); cached, so equal
         options give the same object (the engine's compile cache keys on it)."""
@@ -113,9 +116,42 @@ class Observer:
     # stability of forward Euler over the control period in sampled mode (stable where Ts · rate < 2); None: unknown
     error_rate: Callable | None = None
 
+    def __post_init__(self):
+        explain_svec_errors(self, ("init", "rate", "estimate"))
+
     def cache_identity(self) -> tuple | None:
         """As `Controller.cache_identity`."""
         return _identity(self, self.rate, ())
+
+
+SVEC_HINT = ("per-channel values reach a law as mmjax.core.svec.SVec (one scalar per channel), which jnp functions "
+             "do not take: use mmjax.core.svec.zeros_like(q) for jnp.zeros_like(q), mmjax.core.svec.cmap(f, x) to "
+             "apply a jnp function per channel, and mmjax.core.linalg for matrices")  # fmt: skip
+
+
+def explain_svec_errors(law, fields: tuple[str, ...]) -> None:
+    """Wrap the user's functions of `law` (not mmjax's own) so that JAX's error on an `SVec` argument
+    ("zeros_like requires ndarray ... got SVec") names the helpers to use (`SVEC_HINT`). The wrapper runs
+    while JAX traces, so the compiled code is the same."""
+    for field in fields:
+        fn = getattr(law, field)
+        if fn is None or getattr(fn, "__module__", "").startswith("mmjax.") or hasattr(fn, "_svec_hint"):
+            continue
+        object.__setattr__(law, field, _hinted(fn, f"{type(law).__name__.lower()} {law.name!r}: {field}"))
+
+
+def _hinted(fn, where: str):
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except (TypeError, AttributeError) as e:
+            if "SVec" not in str(e):
+                raise
+            raise type(e)(f"{where}: {e} ({SVEC_HINT})") from e
+
+    call._svec_hint = True
+    return call
 
 
 def _identity(law, fn, options) -> tuple | None:

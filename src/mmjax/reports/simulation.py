@@ -262,6 +262,16 @@ FIG_CAPTIONS = {
 }
 
 
+def observer_pairs(cfg: Config, variants: list[str]) -> list[tuple[str, str]]:
+    """(variant without an observer, variant with one) of `variants` that run the same controller (the same
+    law and values): the pairs whose tracking ratio shows what the observer is worth."""
+    observers = cfg.variant_observers
+    given = {v.name: v.controller for v in cfg.mc.variants}
+    law = {v: given.get(v, cfg.controller) for v in variants}
+    return [(a, b) for a in variants if observers[a] == ObserverKind.NONE
+            for b in variants if observers[b] != ObserverKind.NONE and law[b] == law[a]]  # fmt: skip
+
+
 def summary_text(cfg: Config, channels: ChannelInfo, metrics: dict, compile_seconds=None, run_seconds=None) -> str:
     """The figures the paper's scenario must show, per variant, as printable text."""
     t0 = cfg.simulation.transient
@@ -282,11 +292,11 @@ def summary_text(cfg: Config, channels: ChannelInfo, metrics: dict, compile_seco
                          f"{float(m['rms_base_error_late']):.3e} m, max "
                          f"{float(m['max_base_error_late']):.3e} m (whole run RMS "
                          f"{float(m['rms_base_error']):.3e} m)")  # fmt: skip
-    ndo, none = ObserverKind.NDO, ObserverKind.NONE
-    if ndo in metrics and none in metrics:
-        ratio = metrics[none]["rms_z1_late"] / metrics[ndo]["rms_z1_late"]
-        lines.append(f"tracking RMS ratio SMC alone / SMC + NDO per channel: "
-                     f"{', '.join(f'{r:.0f}x' for r in ratio)}")  # fmt: skip
+    labels = cfg.variant_labels
+    for alone, with_observer in observer_pairs(cfg, list(metrics)):
+        ratio = metrics[alone]["rms_z1_late"] / metrics[with_observer]["rms_z1_late"]
+        lines.append(f"tracking RMS ratio {labels[alone]} / {labels[with_observer]} per channel: "
+                     f"{', '.join(f'{r:.0f}x' if r >= 10 else f'{r:.2g}x' for r in ratio)}")  # fmt: skip
     for v in compile_seconds or {}:
         lines.append(f"{v:>5}: compile {compile_seconds[v]:.2f} s, run {run_seconds[v]:.3f} s")
     return "\n".join(lines)
