@@ -27,8 +27,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import importlib.util
+import json
 import logging
 import os
 import sys
