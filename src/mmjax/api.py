@@ -20,6 +20,7 @@ from pathlib import Path
 
 from mmjax import reports
 from mmjax.config import ConfigError, ConfigFileError, Overrides, override_items, to_toml
+from mmjax.config.rare import RARE_METHODS, RARE_SCHEMA  # noqa: F401  (for the CLI's help)
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import variant_label
 from mmjax.engine.lock import FolderLocked

@@ -37,7 +37,6 @@ from importlib import metadata
 
 from mmjax import api
 from mmjax.api import ConfigError, ConfigMismatch, FolderLocked, OutputError, ResultsFileError
-from mmjax.config.rare import RARE_METHODS, RARE_SCHEMA
 
 EXIT_USAGE, EXIT_INPUT, EXIT_RUN, EXIT_DISAGREE, EXIT_INTERRUPTED = 2, 3, 4, 5, 130
 
@@ -212,9 +211,9 @@ RARE_METHOD_WORDS = {
 def rare_epilog() -> str:
     """``mmjax rare --help``'s list of the methods and of the ``[rare]`` keys with their defaults (from the schema)."""
     lines = ["methods (rare.method):"]
-    lines += [f"  {m:<12}{RARE_METHOD_WORDS.get(m, '')}" for m in RARE_METHODS]
+    lines += [f"  {m:<12}{RARE_METHOD_WORDS.get(m, '')}" for m in api.RARE_METHODS]
     lines.append("[rare] keys (default; allowed):")
-    for key, (_, default, choices) in RARE_SCHEMA.items():
+    for key, (_, default, choices) in api.RARE_SCHEMA.items():
         allowed = f"; {', '.join(map(str, choices))}" if choices else ""
         lines.append(f"  {key} = {json.dumps(default)}{allowed}")
     return "\n".join(lines)
@@ -409,8 +408,9 @@ def import_plugin(name: str):
         return importlib.import_module(name)
     except ModuleNotFoundError as e:
         if e.name is not None and name.split(".")[0] == e.name.split(".")[0]:
-            raise ConfigError(f"--plugin {name}: no module named {e.name!r} on the Python path or in the current "
-                              f"folder ({here}); give a module name or a file path (e.g. ./{name}.py)") from None
+            raise ConfigError(f"--plugin {name}: cannot import it (no module named {e.name!r} on the Python path or "
+                              f"in the current folder {here}; give a module name or a file path, e.g. "
+                              f"./{name}.py)") from None
         raise
 
 
