@@ -4,6 +4,7 @@ import contextlib
 import io
 import json
 import math
+import re
 import shutil
 import tomllib
 from importlib import metadata
@@ -213,6 +214,39 @@ def test_a_plugin_given_after_the_command_is_imported(capsys):
     assert main(["config", "--plugin", "mmjax_no_such_plugin"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("mmjax: config error: --plugin mmjax_no_such_plugin: cannot import it") and "\n" not in err
+
+
+def test_rare_help_lists_the_methods_and_keys(capsys):
+    from mmjax.config.rare import RARE_METHODS, RARE_SCHEMA
+
+    with pytest.raises(SystemExit):
+        main(["rare", "--help"])
+    out = capsys.readouterr().out
+    assert "sweeps/" not in out  # a ready config goes by its name, no repository path
+    for m in RARE_METHODS:
+        assert re.search(rf"^  {m} +\w", out, re.M), m
+    for key, (_, default, _) in RARE_SCHEMA.items():
+        assert f"  {key} = {json.dumps(default)}" in out, key
+
+
+def test_simulate_prints_the_observer_ratio_of_the_pairs_it_ran():
+    from mmjax.config import Config
+    from mmjax.domain.catalog import ChannelInfo
+    from mmjax.reports.simulation import summary_text
+
+    def metrics(rms):
+        return {"rms_z1_late": np.array(rms), "rms_obs_error_late": np.ones(3), "peak_tau": np.ones(3),
+                "settling_time": np.array(1.0), "status": np.array(0)}  # fmt: skip
+
+    ch = ChannelInfo(("x", "theta1", "theta2"), ("m", "rad", "rad"), ("N", "N m", "N m"))
+    cfg = Config.of(validate({"controller": {"law": "pd_gravity"}}))
+    text = summary_text(cfg, ch, {"ndo": metrics([1e-4, 2e-4, 1e-3]), "none": metrics([2e-3, 2e-4, 5e-4])})
+    assert "tracking RMS ratio pd_gravity alone / pd_gravity + ndo per channel: 20x, 1x, 0.5x" in text
+    assert "SMC" not in text
+    variants = {"mc": {"variants": [{"name": "a", "controller": {"law": "pd_gravity"}, "observer": {"kind": "none"}},
+                                    {"name": "b", "observer": {"kind": "ndo"}}]}}  # fmt: skip
+    cfg = Config.of(validate(variants))  # different laws: no ratio says what the observer is worth
+    assert "ratio" not in summary_text(cfg, ch, {"a": metrics([1.0] * 3), "b": metrics([1.0] * 3)})
 
 
 # ----------------------------------------------------------------------------- mmjax config

@@ -178,7 +178,8 @@ def pid_law():
 
 def test_the_law_state_is_the_integral_of_the_tracking_error(pid_law):
     """Through the engine (channel vectors), without observer: x(T) = ∫ (q − q_d) dt of the recorded run, and
-    the integral rejects the constant part of the paper's disturbance that the PD terms alone leave."""
+    the integral reduces the error that the paper's constant disturbance leaves to the PD terms alone (most on
+    the base, whose inertia, and so M̂⁻¹ d, is constant)."""
     spec = RunSpec.from_config(
         validate({"observer": {"kind": "none"}, "simulation": {"horizon": 2.0, "transient": 1.0}})
     )
@@ -191,7 +192,8 @@ def test_the_law_state_is_the_integral_of_the_tracking_error(pid_law):
     integral = np.sum(0.5 * (e[1:] + e[:-1]) * np.diff(t)[:, None], axis=0)
     np.testing.assert_allclose(np.asarray(r.final.xc), integral, rtol=1e-4, atol=1e-9)
     without = run({**gains, "ki": jnp.full(3, 1e-9)})
-    assert np.all(np.asarray(r.metrics["rms_z1_late"]) < 0.2 * np.asarray(without.metrics["rms_z1_late"]))
+    late, late_without = np.asarray(r.metrics["rms_z1_late"]), np.asarray(without.metrics["rms_z1_late"])
+    assert np.all(late < late_without) and late[0] < 0.1 * late_without[0]  # measured: 30x on the base
 
 
 def test_jnp_on_a_channel_vector_names_the_helper(pid_law):
