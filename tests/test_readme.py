@@ -55,7 +55,7 @@ def test_every_python_block_runs(tmp_path, monkeypatch):
         from mmjax.core.models import MODELS
 
         MODELS.pop("pendulum", None)  # the pages register a model and a law; leave the registries as they were
-        CONTROLLERS.pop("pd_ff", None)
+        CONTROLLERS.pop("pid_i", None)
     assert (tmp_path / "results" / "tour" / "mc" / "mc.h5").exists()
     assert namespace["est"].n == 64
     assert namespace["run"].config.model.name == "pendulum"  # the user model of models.md ran
