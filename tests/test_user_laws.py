@@ -1,6 +1,7 @@
-"""A user's law, as the guide shows it (docs/guide/laws.md: a PID whose integral is the law's state), through every job from the CLI
-with --plugin; the results files then read, report, compare and analyse without the plugin; --plugin as a
-module name, a module in the current folder or a file path; jnp functions on channel vectors name the helper."""
+"""A user's law, as the guide shows it (docs/guide/laws.md: a PID whose integral is the law's state), through
+every job from the CLI with --plugin; the results files then read, report, compare and analyse without the
+plugin; --plugin as a module name, a module in the current folder or a file path; jnp functions on channel
+vectors name the helper."""
 
 import dataclasses
 import re

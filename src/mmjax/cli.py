@@ -408,9 +408,11 @@ def import_plugin(name: str):
         return importlib.import_module(name)
     except ModuleNotFoundError as e:
         if e.name is not None and name.split(".")[0] == e.name.split(".")[0]:
-            raise ConfigError(f"--plugin {name}: cannot import it (no module named {e.name!r} on the Python path or "
-                              f"in the current folder {here}; give a module name or a file path, e.g. "
-                              f"./{name}.py)") from None
+            raise ConfigError(
+                f"--plugin {name}: cannot import it (no module named {e.name!r} on the Python path or "
+                f"in the current folder {here}; give a module name or a file path, e.g. "
+                f"./{name}.py)"
+            ) from None
         raise
 
 
