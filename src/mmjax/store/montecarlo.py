@@ -3,7 +3,8 @@
 Layout (h5py; every axis a named dimension, see `mmjax.store.files.put`, so xarray opens it)::
 
     attrs: kind="mmjax.mc", schema_version, config (JSON), config_hash, provenance, n_samples,
-           chunk_size, channels, channel_units, input_units, complete, n_chunks_done
+           chunk_size, channels, channel_units, input_units, laws (JSON, `mmjax.store.laws`), complete,
+           n_chunks_done
     /sample (N,), /channel (n,), /statistic (7,)   dimension scales (coordinates)
     /chunks_done (n_chunks,) bool             which chunks are in the file
     /draws/<name> (N, ...)                    per-sample drawn parameters and disturbances
