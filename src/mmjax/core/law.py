@@ -135,7 +135,7 @@ def explain_svec_errors(law, fields: tuple[str, ...]) -> None:
     while JAX traces, so the compiled code is the same."""
     for field in fields:
         fn = getattr(law, field)
-        if fn is None or getattr(fn, "__module__", "").startswith("mmjax.") or hasattr(fn, "_svec_hint"):
+        if fn is None or _shipped(fn) or hasattr(fn, "_svec_hint"):
             continue
         object.__setattr__(law, field, _hinted(fn, f"{type(law).__name__.lower()} {law.name!r}: {field}"))
 
@@ -154,8 +154,13 @@ def _hinted(fn, where: str):
     return call
 
 
+def _shipped(fn) -> bool:
+    """Whether `fn` is mmjax's own code (a function exec'd without a module has __module__ None)."""
+    return (getattr(fn, "__module__", None) or "").startswith("mmjax.")
+
+
 def _identity(law, fn, options) -> tuple | None:
-    return (law.name, options) if getattr(fn, "__module__", "").startswith("mmjax.") else None
+    return (law.name, options) if _shipped(fn) else None
 
 
 @functools.cache
