@@ -202,9 +202,9 @@ def _version() -> str:
 
 
 RARE_METHOD_WORDS = {
-    "both": "subset simulation, then importance sampling; both estimates reported",
+    "both": "subset simulation, then importance sampling, each checking the other (exit 5 when they disagree)",
     "subset": "subset simulation (Au & Beck 2001) with adaptive conditional sampling",
-    "importance": "importance sampling with a density fitted by multi-level cross-entropy",
+    "importance": "importance sampling with a Gaussian mixture fitted by multi-level cross-entropy",
 }
 
 
