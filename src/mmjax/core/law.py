@@ -19,13 +19,14 @@ x and ξ with the plant (RK4) in ``continuous`` mode, by forward Euler over the 
 
 `register_controller` / `register_observer` make a law available to configs by name
 (``[controller] law = "<name>"``, ``[observer] kind = "<name>"``), as `register_model` does for models.
+`LawInfo` describes a law as plain data (what results files store, so that reading one needs no law code).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 from mmjax.core.registry import register
 from mmjax.domain.params import Option, Param
@@ -66,6 +67,9 @@ class Controller:
     smooth: Callable | None = None
     tune_default: tuple[str, ...] = ()
     doc: str = ""
+
+    def __post_init__(self):
+        explain_svec_errors(self, ("init", "control", "surface", "margin", "boundary"))
 
     def with_options(self, **options) -> Controller:
         """This law built with `options` (the others at their current values); cached, so equal
@@ -112,13 +116,51 @@ class Observer:
     # stability of forward Euler over the control period in sampled mode (stable where Ts · rate < 2); None: unknown
     error_rate: Callable | None = None
 
+    def __post_init__(self):
+        explain_svec_errors(self, ("init", "rate", "estimate"))
+
     def cache_identity(self) -> tuple | None:
         """As `Controller.cache_identity`."""
         return _identity(self, self.rate, ())
 
 
+SVEC_HINT = ("per-channel values reach a law as mmjax.core.svec.SVec (one scalar per channel), which jnp functions "
+             "do not take: use mmjax.core.svec.zeros_like(q) for jnp.zeros_like(q), mmjax.core.svec.cmap(f, x) to "
+             "apply a jnp function per channel, and mmjax.core.linalg for matrices")  # fmt: skip
+
+
+def explain_svec_errors(law, fields: tuple[str, ...]) -> None:
+    """Wrap the user's functions of `law` (not mmjax's own) so that JAX's error on an `SVec` argument
+    ("zeros_like requires ndarray ... got SVec") names the helpers to use (`SVEC_HINT`). The wrapper runs
+    while JAX traces, so the compiled code is the same."""
+    for field in fields:
+        fn = getattr(law, field)
+        if fn is None or _shipped(fn) or hasattr(fn, "_svec_hint"):
+            continue
+        object.__setattr__(law, field, _hinted(fn, f"{type(law).__name__.lower()} {law.name!r}: {field}"))
+
+
+def _hinted(fn, where: str):
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except (TypeError, AttributeError) as e:
+            if "SVec" not in str(e):
+                raise
+            raise type(e)(f"{where}: {e} ({SVEC_HINT})") from e
+
+    call._svec_hint = True
+    return call
+
+
+def _shipped(fn) -> bool:
+    """Whether `fn` is mmjax's own code (a function exec'd without a module has __module__ None)."""
+    return (getattr(fn, "__module__", None) or "").startswith("mmjax.")
+
+
 def _identity(law, fn, options) -> tuple | None:
-    return (law.name, options) if getattr(fn, "__module__", "").startswith("mmjax.") else None
+    return (law.name, options) if _shipped(fn) else None
 
 
 @functools.cache
@@ -128,6 +170,70 @@ def _build(build, options: tuple) -> Controller:
 
 def _label(name, options) -> str:
     return name if not options else f"{name}({', '.join(v for _, v in options)})"
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamInfo:
+    """A `Param` as plain data: default None when derived (computed by the law's code)."""
+
+    name: str
+    unit: str
+    sign: str
+    per_channel: bool
+    tunable: bool
+    doc: str
+    derived: bool
+    derived_from: tuple[str, ...]
+    default: float | tuple | None
+
+
+@dataclasses.dataclass(frozen=True)
+class LawInfo:
+    """What the reports read of a controller or observer, as plain data (`describe` / `LawInfo.from_dict`).
+
+    kind: "controller" or "observer"; options: the names of its static options; condition, boundary_params:
+    as `Controller`'s (empty for an observer); margin: the law's margin function where its code is at hand
+    (`describe` of a law), None for a description read back from a file.
+    """
+
+    kind: str
+    name: str
+    doc: str
+    params: tuple[ParamInfo, ...]
+    options: tuple[str, ...] = ()
+    condition: str = ""
+    boundary_params: tuple[str, ...] = ()
+    margin: Callable | None = dataclasses.field(default=None, compare=False)
+
+    def to_dict(self) -> dict:
+        """JSON-able (the margin, code, left out)."""
+        d = dataclasses.asdict(self)
+        d.pop("margin")
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> LawInfo:
+        params = tuple(ParamInfo(**{**p, "derived_from": tuple(p["derived_from"]),
+                                    "default": tuple(p["default"]) if isinstance(p["default"], list) else p["default"]})
+                       for p in d["params"])  # fmt: skip
+        return cls(d["kind"], d["name"], d["doc"], params, tuple(d["options"]), d["condition"],
+                   tuple(d["boundary_params"]))  # fmt: skip
+
+
+def _plain(default) -> float | tuple:
+    return tuple(float(x) for x in default) if isinstance(default, (list, tuple)) else float(default)
+
+
+def describe(law: Controller | Observer) -> LawInfo:
+    """The `LawInfo` of a controller or observer."""
+    params = tuple(ParamInfo(p.name, p.unit, p.sign, p.per_channel, p.tunable, p.doc, p.derived, tuple(p.derived_from),
+                             None if p.derived else _plain(p.default))
+                   for p in law.params)  # fmt: skip
+    options = tuple(o.name for o in law.options)
+    if isinstance(law, Controller):
+        return LawInfo("controller", law.name, law.doc, params, options, law.condition, tuple(law.boundary_params),
+                       law.margin)  # fmt: skip
+    return LawInfo("observer", law.name, law.doc, params, options)
 
 
 CONTROLLERS: dict[str, Controller] = {}

@@ -12,6 +12,7 @@ from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS, ChannelInfo
 from mmjax.domain.choices import ObserverKind, Status, variant_label
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
 from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, new_figure, save_figure
+from mmjax.store.laws import read_laws
 from mmjax.store.simulation import read_simulation
 
 STYLES = {ObserverKind.NDO: dict(color=RUN_COLORS["SMC + NDO"], lw=1.4),
@@ -247,7 +248,7 @@ def document(path, out_dir=None) -> Document:
                     "Per run", align="lrrl")]  # fmt: skip
     text = [f"{n}: {METRIC_INFO[n][1]}." for n in ("rms_z1_late", "max_z1_late", "peak_tau", "chattering")]
     figures = [Figure(Path(p), FIG_CAPTIONS.get(Path(p).stem, "")) for p in figs]
-    conditions = condition_rows(cfg, "1 (nominal)", failure=False)
+    conditions = condition_rows(cfg, "1 (nominal)", failure=False, laws=read_laws(data.attrs))
     sections = [Section("Metrics", [" ".join(text)], tables), Section("Figures", figures=figures)]
     return Document(f"Simulation: {cfg.run.name}", "simulate", Path(path), conditions, None, sections,
                     provenance(data.attrs), [Path(p) for p in figs])  # fmt: skip
@@ -259,6 +260,16 @@ FIG_CAPTIONS = {
     "fig4_disturbance": "Fig. 4: the external disturbance, the lumped disturbance the observer should estimate, d̂.",
     "fig5_path": "Fig. 5: the base path in the plane, its position error and the arm angles.",
 }
+
+
+def observer_pairs(cfg: Config, variants: list[str]) -> list[tuple[str, str]]:
+    """(variant without an observer, variant with one) of `variants` that run the same controller (the same
+    law and values): the pairs whose tracking ratio shows what the observer is worth."""
+    observers = cfg.variant_observers
+    given = {v.name: v.controller for v in cfg.mc.variants}
+    law = {v: given.get(v, cfg.controller) for v in variants}
+    return [(a, b) for a in variants if observers[a] == ObserverKind.NONE
+            for b in variants if observers[b] != ObserverKind.NONE and law[b] == law[a]]  # fmt: skip
 
 
 def summary_text(cfg: Config, channels: ChannelInfo, metrics: dict, compile_seconds=None, run_seconds=None) -> str:
@@ -281,11 +292,11 @@ def summary_text(cfg: Config, channels: ChannelInfo, metrics: dict, compile_seco
                          f"{float(m['rms_base_error_late']):.3e} m, max "
                          f"{float(m['max_base_error_late']):.3e} m (whole run RMS "
                          f"{float(m['rms_base_error']):.3e} m)")  # fmt: skip
-    ndo, none = ObserverKind.NDO, ObserverKind.NONE
-    if ndo in metrics and none in metrics:
-        ratio = metrics[none]["rms_z1_late"] / metrics[ndo]["rms_z1_late"]
-        lines.append(f"tracking RMS ratio SMC alone / SMC + NDO per channel: "
-                     f"{', '.join(f'{r:.0f}x' for r in ratio)}")  # fmt: skip
+    labels = cfg.variant_labels
+    for alone, with_observer in observer_pairs(cfg, list(metrics)):
+        ratio = metrics[alone]["rms_z1_late"] / metrics[with_observer]["rms_z1_late"]
+        lines.append(f"tracking RMS ratio {labels[alone]} / {labels[with_observer]} per channel: "
+                     f"{', '.join(f'{r:.0f}x' if r >= 10 else f'{r:.2g}x' for r in ratio)}")  # fmt: skip
     for v in compile_seconds or {}:
         lines.append(f"{v:>5}: compile {compile_seconds[v]:.2f} s, run {run_seconds[v]:.3f} s")
     return "\n".join(lines)
