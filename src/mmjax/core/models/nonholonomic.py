@@ -60,13 +60,29 @@ def reduced_terms(kinetic_full: Callable, potential_full: Callable, selector: Ca
     def mass(p_, qf):
         return full_mass_matrix(kinetic_full, p_, qf)
 
-    S = selector(p, q_f)
+    def full_terms(qf, qd_f):
+        M_f = mass(p, qf)
+        c_f = coriolis_matrix(mass, p, qf, qd_f) @ qd_f
+        return M_f, c_f, jax.grad(potential_full, argnums=1)(p, qf)
+
+    return constrained_terms(full_terms, lambda qf: selector(p, qf), q_f, qd)
+
+
+def constrained_terms(full_terms: Callable, selector: Callable, q_f, qd):
+    """The reduced terms (M_r, h_r, G_r) from the full ones.
+
+    Args:
+        full_terms: (q_f, qd_f) -> (M_f (N, N), C_f q̇_f (N,), G_f (N,)).
+        selector: q_f -> S (N, n), admissible velocities qd_f = S qd.
+        q_f: full coordinates (N,); qd: reduced velocities (n,).
+    Returns:
+        (Sᵀ M_f S, Sᵀ (M_f Ṡ q̇ + C_f S q̇), Sᵀ G_f).
+    """
+    S = selector(q_f)
     qd_f = S @ qd
     # Ṡ q̇ = (dS/dt along qd_f) q̇: a directional derivative of q_f -> S(q_f) q̇
-    _, sdot_qd = jax.jvp(lambda qf: selector(p, qf) @ qd, (q_f,), (qd_f,))
-    M_f = mass(p, q_f)
-    c_f = coriolis_matrix(mass, p, q_f, qd_f) @ qd_f
-    g_f = jax.grad(potential_full, argnums=1)(p, q_f)
+    _, sdot_qd = jax.jvp(lambda qf: selector(qf) @ qd, (q_f,), (qd_f,))
+    M_f, c_f, g_f = full_terms(q_f, qd_f)
     return S.T @ M_f @ S, S.T @ (M_f @ sdot_qd + c_f), S.T @ g_f
 
 
