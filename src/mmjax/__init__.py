@@ -42,7 +42,7 @@ from mmjax.api import (
 )
 from mmjax.config import ConfigError
 from mmjax.core.law import Controller, Observer, register_controller, register_observer
-from mmjax.core.models import Model, get_model, lagrangian_model, register_model
+from mmjax.core.models import Model, get_model, lagrangian_model, register_model, robot
 from mmjax.domain.params import Option, Param
 from mmjax.engine.spec import RunSpec, validate
 from mmjax.runtime import VERSION as __version__  # noqa: F401  (mmjax.__version__)
@@ -70,6 +70,7 @@ __all__ = [
     "register_model",
     "register_observer",
     "repair",
+    "robot",
     "replay",
     "report",
     "sensitivity",

@@ -19,11 +19,15 @@ from mmjax.config.loading import (
     to_toml,
 )
 from mmjax.config.ready import config_path, ready_configs
+from mmjax.config.robot import ROBOT_KEYS, check_robot, robot_table
 from mmjax.config.schema import SCHEMA, ConfigError, check_value, default_config, step_count, window_steps
 from mmjax.config.sections import Config, LawSection, Table, VariantSection
 from mmjax.config.validation import SECTIONS, implementation_keys_set, validate
 
 __all__ = [
+    "ROBOT_KEYS",
+    "check_robot",
+    "robot_table",
     "SCHEMA",
     "SECTIONS",
     "Config",

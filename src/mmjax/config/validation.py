@@ -24,6 +24,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 from mmjax.config.rare import check_rare
+from mmjax.config.robot import check_robot, robot_table
 from mmjax.config.schema import (
     NONNEG,
     POS,
@@ -114,8 +115,11 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers:
     registries = {"models": models, "controllers": controllers, "observers": observers}
     laws = choose_laws(raw, controllers, observers)
     cfg: dict[str, Any] = {}
+    robot = robot_table(raw.get("model", {}))  # a description's keys (mmjax.config.robot), only when given
     for sec, keys in SCHEMA.items():
         given = dict(raw.get(sec, {}))
+        if sec == "model":
+            given = {k: v for k, v in given.items() if k not in robot}
         if sec == "mc":  # variants are checked below, with the laws
             keys = {k: v for k, v in keys.items() if k != "variants"}
             given.pop("variants", None)
@@ -136,6 +140,8 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers:
             fail(f"model.params.{k}", f"unknown parameter of {model_name}; allowed: {list(names)}")
         params[k] = check_scalar(f"model.params.{k}", v, NONNEG if k == "g" else POS)
     cfg["model"]["params"] = params
+    if robot:
+        cfg["model"].update(check_robot(robot))
 
     sim = cfg["simulation"]
     if sim["dt"] > sim["horizon"]:

@@ -31,7 +31,7 @@ from mmjax.core import baselines  # noqa: F401  (registers the shipped baseline 
 from mmjax.core.disturbance import Disturbance
 from mmjax.core.implementation import IDEAL, Implementation, ImplementationParams
 from mmjax.core.law import CONTROLLERS, OBSERVERS, Controller, Observer, get_controller, get_observer
-from mmjax.core.models import MODELS, Model, get_model
+from mmjax.core.models import MODELS, DescriptionError, Model, get_model, robot, robot_info
 from mmjax.core.path import PathReference, start_pose
 from mmjax.core.reference import SineReference, evaluate_reference
 from mmjax.core.rollout import Plant, Scenario, System
@@ -44,7 +44,61 @@ def validate(raw: Mapping | None = None) -> dict:
     (e.g. one read back from a results file) is validated as its plain tables."""
     if isinstance(raw, Config):
         raw = raw.to_dict()
-    return config_lib.validate(raw, MODELS, CONTROLLERS, OBSERVERS)
+    raw = with_robot(raw)
+    cfg = config_lib.validate(raw, MODELS, CONTROLLERS, OBSERVERS)
+    check_reference_limits(cfg)
+    return cfg
+
+
+def with_robot(raw: Mapping | None, base_dir=None) -> Mapping | None:
+    """`raw` with ``model.name`` set to the robot its ``model.description`` builds (`mmjax.core.models.robot`,
+    registered), the description's path made absolute (from `base_dir`, default the working folder); `raw`
+    itself when it names no description.
+
+    Raises:
+        ConfigError: a robot key that does not check, or a description mmjax cannot use (the file's message).
+    """
+    table = config_lib.robot_table((raw or {}).get("model", {}))
+    if not table:
+        return raw
+    keys = config_lib.check_robot(table, base_dir)
+    try:
+        model = robot(keys["description"], base=keys["base"], joints=keys.get("joints"), locked=keys["locked"],
+                      payload_body=keys.get("payload_body"), payload_com=keys["payload_com"],
+                      repair_inertia=keys["repair_inertia"], wheels=keys.get("wheels"),
+                      wheel_radius=keys.get("wheel_radius"))  # fmt: skip
+    except DescriptionError as e:
+        raise config_lib.ConfigError(f"model.description: {e}") from None
+    given = raw["model"].get("name")
+    if given is not None and given != model.name and given in MODELS and robot_info(MODELS[given]) is None:
+        raise config_lib.ConfigError(f"model.name: {given!r} is a built-in model; a config with model.description "
+                                     "names its robot by the description")  # fmt: skip
+    return {**raw, "model": {**raw["model"], **keys, "name": model.name}}
+
+
+def check_reference_limits(cfg: Mapping) -> None:
+    """Refuse a sine reference that leaves a robot joint's position limits (`ConfigError` naming the joint and
+    the first time it does, on the simulation's step grid); nothing to check for other models."""
+    info = robot_info(get_model(cfg["model"]["name"]))
+    if info is None or cfg["reference"]["kind"] != ReferenceKind.SINE:
+        return
+    r, sim = cfg["reference"], cfg["simulation"]
+    t = np.arange(config_lib.step_count(sim["horizon"], sim["dt"], "simulation.horizon") + 1) * sim["dt"]
+    n = len(r["amplitude"])
+    offset = n - len(info.limits)  # a planar base's coordinates come first and have no limits
+    for k, lim in enumerate(info.limits):
+        if lim is None:
+            continue
+        i = offset + k
+        q = r["offset"][i] + r["amplitude"][i] * np.sin(2 * np.pi * r["frequency"][i] * t + r["phase"][i])
+        out = np.flatnonzero((q < lim[0] - 1e-12) | (q > lim[1] + 1e-12))
+        if out.size:
+            j = out[0]
+            name = get_model(cfg["model"]["name"]).channels[i]
+            raise config_lib.ConfigError(
+                f"reference: joint {name!r} leaves its position limits [{lim[0]:.6g}, {lim[1]:.6g}] at t = "
+                f"{t[j]:.6g} s (q_d = {q[j]:.6g}); change reference.offset / amplitude for it"
+            )
 
 
 def configured_laws(cfg: Config | VariantSection) -> tuple[Controller, Observer]:
@@ -76,7 +130,8 @@ def resolve_config(cfg: Mapping | str | os.PathLike | None = None,
     if cfg is None:
         raw: Mapping = {}
     elif isinstance(cfg, (str, os.PathLike)):
-        raw = config_lib.load_config(config_lib.config_path(cfg))  # a file, or a ready config's name
+        path = config_lib.config_path(cfg)  # a file, or a ready config's name
+        raw = with_robot(config_lib.load_config(path), os.path.dirname(os.path.abspath(path)))
     elif isinstance(cfg, Mapping):
         raw = cfg
     else:

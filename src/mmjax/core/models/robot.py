@@ -215,7 +215,7 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
         nominal.update(payload_mass=0.0, payload_x=float(payload_com[0]), payload_y=float(payload_com[1]),
                        payload_z=float(payload_com[2]))  # fmt: skip
     stem = re.sub(r"\.(urdf|xml)$", "", str(path).replace("\\", "/").rsplit("/", 1)[-1])
-    model_name = name or stem
+    model_name = name or (stem if base == "fixed" else f"{stem}_{base}")
     params0 = parameters(model_name, nominal)
 
     def node_inertia(p, dtype):
@@ -267,10 +267,12 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
     units = [{"hinge": "rad", "slide": "m"}[desc.joints[j].kind] for j in kept]
     torque = [{"hinge": "N m", "slide": "N"}[desc.joints[j].kind] for j in kept]
     effort = [desc.joints[j].effort for j in kept]
-    meta = dict(with_payload=with_payload if pay is not None else None)
     if base == "planar":
         chan, units = ["base_x", "base_y", "base_yaw", *chan], ["m", "m", "rad", *units]
         torque, effort = ["N", "N", "N m", *torque], [math.inf] * 3 + effort
+    # the description's effort limits are the default saturation (simulation.tau_max)
+    defaults = {"simulation": {"tau_max": list(effort)}, "run": {"name": model_name}}
+    meta = dict(with_payload=with_payload if pay is not None else None, config_defaults=defaults)
     info = RobotInfo(description=desc, tree=tree, kept=tuple(kept), locked=tuple((jnames[i], values[i]) for i in
                      lock_idx), base=base, payload_link=payload_link, effort=tuple(effort),
                      limits=tuple(desc.joints[j].limits for j in kept))  # fmt: skip
@@ -395,7 +397,7 @@ def _diffdrive(desc, tree, info, full_terms, potential_full, params0, model_name
         channels=tuple(chan), units=tuple(units), torque_units=tuple(torque), n_pose=3,
         pose_rate=pose_rate, pose_names=("x", "y", "phi"), terms_fn=terms,
         base_map=lambda p: _base_map(n, wR, wL, sR * r, sL * r, yR, yL, perm),
-        config_defaults={"reference": {"kind": "path"}}, **meta,
+        **{**meta, "config_defaults": {**meta["config_defaults"], "reference": {"kind": "path"}}},
     )  # fmt: skip
     ROBOTS[model] = info
     return model
