@@ -47,7 +47,29 @@ def validate(raw: Mapping | None = None) -> dict:
     raw = with_robot(raw)
     cfg = config_lib.validate(raw, MODELS, CONTROLLERS, OBSERVERS)
     check_reference_limits(cfg)
+    check_conditioning(cfg)
     return cfg
+
+
+# cond(M(q0)) above which float32 gives meaningless accelerations (its ~1e-7 relative precision, times cond)
+FLOAT32_COND = 1e6
+
+
+def check_conditioning(cfg: Mapping) -> None:
+    """Refuse ``simulation.dtype = "float32"`` for a robot whose M(q0) has a condition number > `FLOAT32_COND`
+    (computed in float64, eagerly, before anything compiles)."""
+    model = get_model(cfg["model"]["name"])
+    if cfg["simulation"]["dtype"] != "float32" or robot_info(model) is None:
+        return
+    nominal = dataclasses.replace(model.nominal, **cfg["model"]["params"])
+    with jax.enable_x64(True):
+        q0 = np.asarray(cfg["initial"]["q"], np.float64)
+        cond = float(np.linalg.cond(np.asarray(model.mass_matrix(nominal, jnp.asarray(q0)))))
+    if cond > FLOAT32_COND:
+        raise config_lib.ConfigError(
+            f"simulation.dtype: float32 is refused for {model.name}: its mass matrix at initial.q has condition "
+            f"number {cond:.3g} > {FLOAT32_COND:.0e}, so float32 accelerations would be noise; use float64"
+        )
 
 
 def with_robot(raw: Mapping | None, base_dir=None) -> Mapping | None:

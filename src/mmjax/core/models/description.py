@@ -117,8 +117,9 @@ def quat_to_matrix(q) -> np.ndarray:
     ])  # fmt: skip
 
 
-def _spec(path: str, repair_inertia: bool):
-    """The parsed `mujoco.MjSpec`, stripped of geometry and checked; (spec, cylinder radii, repaired)."""
+def prepared_spec(path: str, repair_inertia: bool = False):
+    """The parsed `mujoco.MjSpec` with mmjax's compiler options, stripped of geometry and checked (see the module
+    docstring): (spec, cylinder radius per link name, repaired links, joint couplings)."""
     import mujoco
 
     if not os.path.isfile(path):
@@ -126,7 +127,7 @@ def _spec(path: str, repair_inertia: bool):
     try:
         spec = mujoco.MjSpec.from_file(path)
     except Exception as e:  # MuJoCo's parser raises ValueError with its own message
-        raise DescriptionError(f"{path}: MuJoCo could not parse the description: {e}") from None
+        raise DescriptionError(f"{path}: MuJoCo could not parse the description: {_line(e)}") from None
     if spec.tendons:
         raise DescriptionError(f"{path}: tendon {spec.tendons[0].name or '#0'!r}: not supported (mmjax models "
                                "open kinematic trees of hinge and slide joints)")  # fmt: skip
@@ -143,6 +144,14 @@ def _spec(path: str, repair_inertia: bool):
             raise DescriptionError(f"{path}: joint {j.name!r} of link {j.parent.name!r} is a {kind} joint: not "
                                    "supported (hinge and slide joints only; for a mobile base use base = 'planar' "
                                    "or 'diffdrive')")  # fmt: skip
+    def carried(body) -> float:
+        """The mass of `body` and of the links welded to it (children without joints, recursively)."""
+        return body.mass + sum(carried(c) for c in body.bodies if not c.joints)
+
+    for b in spec.bodies[1:]:
+        if b.joints and carried(b) <= 0:
+            raise DescriptionError(f"{path}: link {b.name!r} moves (joint {b.joints[0].name!r}) but has no mass (no "
+                                   "<inertial>, and none on the links welded to it): give it an <inertial>")  # fmt: skip
     radius = {}
     for g in spec.geoms:
         if g.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
@@ -174,7 +183,7 @@ def _spec(path: str, repair_inertia: bool):
         if d[big] > rest:  # still against the triangle inequality: raise the two smaller moments to it
             others = [i for i in range(3) if i != big]
             d[others] = d[others] * (d[big] / rest) if rest > 0 else 0.5 * d[big]
-        b.fullinertia = np.array([d[0], d[1], d[2], 0.0, 0.0, 0.0])
+        b.fullinertia = np.full(6, np.nan)  # unset: the principal moments below, in the inertial frame
         b.inertia = d
         repaired.append(b.name)
     return spec, radius, tuple(repaired), tuple(couplings)
@@ -193,6 +202,11 @@ def inertia_problem(tensor: np.ndarray) -> str | None:
     return None
 
 
+def _line(e) -> str:
+    """MuJoCo's message on one line."""
+    return " ".join(str(e).split())
+
+
 def _fmt(x) -> str:
     return "[" + ", ".join(f"{v:.4g}" for v in np.ravel(x)) + "]"
 
@@ -207,11 +221,11 @@ def compile_description(path, repair_inertia: bool = False):
     import mujoco
 
     path = os.fspath(path)
-    spec, radius, repaired, couplings = _spec(path, repair_inertia)
+    spec, radius, repaired, couplings = prepared_spec(path, repair_inertia)
     try:
         m = spec.compile()
     except Exception as e:
-        raise DescriptionError(f"{path}: MuJoCo could not compile the description: {e}") from None
+        raise DescriptionError(f"{path}: MuJoCo could not compile the description: {_line(e)}") from None
     return m, _description(m, path, radius, repaired, couplings)
 
 

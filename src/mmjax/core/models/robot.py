@@ -218,47 +218,45 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
     model_name = name or (stem if base == "fixed" else f"{stem}_{base}")
     params0 = parameters(model_name, nominal)
 
-    def node_inertia(p, dtype):
-        """The nodes' own rigid-body inertias [(m, h, Ī)] (node coordinates) from the parameters."""
-        out = [[jnp.zeros((), dtype), jnp.zeros(3, dtype), jnp.zeros((3, 3), dtype)] for _ in range(tree.n)]
-        eye = jnp.eye(3, dtype=dtype)
-
-        def add(k, m, c, Ic):
-            out[k][0] = out[k][0] + m
-            out[k][1] = out[k][1] + m * c
-            out[k][2] = out[k][2] + Ic + m * ((c @ c) * eye - jnp.outer(c, c))
-
+    def node_inertia(p):
+        """The nodes' own rigid-body inertias [(m, h, Ī)] (node coordinates, `rigid_body` scalars) from the
+        parameters."""
+        out = [(0.0, rb.ZERO3, rb.ZERO33) for _ in range(tree.n)]
         for k, li, R, pos in attached:
             b = desc.links[li]
             if b.mass <= 0:
                 continue
             nm = pname[li]
-            m = jnp.asarray(getattr(p, f"mass_{nm}"), dtype)
-            offset = jnp.stack([getattr(p, f"com_{nm}_{a}") for a in ("dx", "dy", "dz")]).astype(dtype)
-            c = jnp.asarray(pos + R @ np.asarray(b.ipos), dtype) + jnp.asarray(R, dtype) @ offset
+            m = getattr(p, f"mass_{nm}")
+            offset = tuple(getattr(p, f"com_{nm}_{a}") for a in ("dx", "dy", "dz"))
+            c = rb.vadd(rb.constants(pos + R @ np.asarray(b.ipos)), rb.matvec(rb.constants(R), offset))
             scale = getattr(p, f"inertia_{nm}") * m / b.mass
-            add(k, m, c, scale * jnp.asarray(R @ b.inertia_matrix() @ R.T, dtype))
+            out[k] = rb.add_inertia(out[k], rb.rigid_inertia(m, c, rb.mscale(scale, rb.constants(
+                R @ b.inertia_matrix() @ R.T))))  # fmt: skip
         if pay is not None:
             k, R, pos = pay
-            c = jnp.asarray(pos, dtype) + jnp.asarray(R, dtype) @ jnp.stack([p.payload_x, p.payload_y,
-                                                                            p.payload_z]).astype(dtype)  # fmt: skip
-            add(k, jnp.asarray(p.payload_mass, dtype), c, jnp.zeros((3, 3), dtype))
-        return [tuple(x) for x in out]
+            c = rb.vadd(rb.constants(pos), rb.matvec(rb.constants(R), (p.payload_x, p.payload_y, p.payload_z)))
+            out[k] = rb.add_inertia(out[k], rb.rigid_inertia(p.payload_mass, c, rb.ZERO33))
+        return out
 
     def full_terms(p, q, qd, trig=None):
         """(M, C q̇, G) of the tree (armature included) at q, q̇ (tree.n,)."""
         dtype = q.dtype
-        X = rb.transforms(tree, q, trig)
-        inertia = node_inertia(p, dtype)
-        Ic = rb.composite(tree, X, inertia)
-        M = rb.mass_matrix(tree, X, Ic, dtype)
-        if armature:
-            idx = np.asarray(list(armature))
-            M = M.at[idx, idx].add(jnp.stack([getattr(p, armature[k]) for k in armature]).astype(dtype))
-        return M, rb.velocity_force(tree, X, inertia, qd), rb.gravity_force(tree, X, Ic, dtype)
+        p = jax.tree.map(lambda x: jnp.asarray(x, dtype), p)
+        with rb.fusion_barriers(jnp.cos(0.0 * q[0])):
+            X = rb.transforms(tree, q, trig)
+            inertia = node_inertia(p)
+            Ic = rb.composite(tree, X, inertia)
+            rows = rb.mass_matrix(tree, X, Ic)
+            for k, name_ in armature.items():
+                rows[k][k] = rb.add(rows[k][k], getattr(p, name_))
+            as_array = lambda x: rb.to_array(tuple(x), dtype)  # noqa: E731
+            M = jnp.stack([as_array(row) for row in rows])
+            return M, as_array(rb.velocity_force(tree, X, inertia, qd)), as_array(rb.gravity_force(tree, X, Ic))
 
     def potential_full(p, q):
-        return rb.potential(tree, rb.transforms(tree, q), node_inertia(p, q.dtype), q.dtype)
+        p = jax.tree.map(lambda x: jnp.asarray(x, q.dtype), p)
+        return rb.to_array(rb.potential(tree, rb.transforms(tree, q), node_inertia(p)), q.dtype)
 
     def with_payload(p, mass):
         return replace(p, payload_mass=p.payload_mass + mass)
@@ -411,5 +409,3 @@ def _base_map(n, wR, wL, vR, vL, yR, yL, perm):
     B[wL] = [1.0 / vL, -yL / vL]
     return jnp.asarray(B[perm])
 
-
-del jax
