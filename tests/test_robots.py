@@ -8,6 +8,7 @@ frame, meshes that are not shipped) is the test robot; the Panda, UR5 and TIAGo 
 """
 
 import dataclasses
+import functools
 import glob
 import os
 import shutil
@@ -75,7 +76,9 @@ def mujoco_reference(path, model, base="fixed", repair_inertia=False):
     return at
 
 
+@functools.cache
 def batched_terms(model):
+    """jit(vmap(model.terms)), once per model (the compiled program shared by the tests)."""
     return jax.jit(jax.vmap(model.terms, in_axes=(None, 0, 0)))
 
 
@@ -390,3 +393,12 @@ def test_float32_refused_on_an_ill_conditioned_robot(tmp_path):
     with pytest.raises(ConfigError, match=r"simulation.dtype: float32 is refused .* condition number [\d.e+]+ > 1e\+06"):
         mmjax.validate({"model": {"description": path}, "simulation": {"dtype": "float32"}})
     mmjax.validate({"model": {"description": path}})  # float64 is fine
+
+
+@pytest.mark.parametrize("name", ["mc_panda_payload_masses", "worst_panda_payload_friction", "compare_tiago_smc_ctc"])
+def test_ready_robot_configs_validate(name):
+    _erd("panda_description/urdf/panda.urdf")
+    cfg = mmjax.engine.spec.resolve_config(name)
+    spec = mmjax.RunSpec.from_config(cfg)
+    assert robot_info(spec.model) is not None and cfg["model"]["description"].endswith(".urdf")
+    assert all(np.isfinite(cfg["simulation"]["tau_max"][-7:]))  # the URDF's effort limits

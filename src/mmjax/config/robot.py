@@ -1,7 +1,8 @@
 """The robot keys of ``[model]``: a description file (URDF or MJCF) in place of a built-in model's name.
 
     [model]
-    description = "robots/arm.urdf"   # relative to the config file (a dict config: to the working folder)
+    description = "robots/arm.urdf"   # relative to the config file (a dict config: to the working folder),
+                                      # or "example-robot-data:panda_description/urdf/panda.urdf"
     base = "planar"                   # "fixed" | "planar" | "diffdrive"
     joints = ["shoulder", "elbow"]    # the kept joints, in order (default: all)
     locked = { wrist = 0.3 }          # values (rad or m) of joints not kept (default 0)
@@ -19,6 +20,7 @@ unchanged). `check_robot` checks their types here (no JAX); the engine builds th
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Mapping
 
 from mmjax.config.schema import BOOL, FLOAT, POS, STR, STRLIST, VEC, ConfigError, check_value
@@ -26,6 +28,22 @@ from mmjax.config.schema import BOOL, FLOAT, POS, STR, STRLIST, VEC, ConfigError
 ROBOT_KEYS = ("description", "base", "joints", "locked", "payload_body", "payload_com", "repair_inertia", "wheels",
               "wheel_radius")  # fmt: skip
 BASES = ("fixed", "planar", "diffdrive")
+
+
+EXAMPLE_ROBOT_DATA = "example-robot-data:"
+
+
+def description_path(path: str, base_dir=None) -> str:
+    """The absolute path of a description: relative to `base_dir` (default the working folder), or
+    ``example-robot-data:<robot>/...`` inside the example-robot-data package (the ``robots`` extra)."""
+    if path.startswith(EXAMPLE_ROBOT_DATA):
+        rel = path[len(EXAMPLE_ROBOT_DATA):]
+        for entry in sys.path:
+            root = os.path.join(entry, "cmeel.prefix", "share", "example-robot-data", "robots")
+            if os.path.isdir(root):
+                return os.path.join(root, rel)
+        raise ConfigError(f"model.description: {path!r} needs example-robot-data: pip install 'mmjax[robots]'")
+    return os.path.abspath(os.path.join(base_dir or "", os.path.expanduser(path)))
 
 
 def robot_table(model: Mapping) -> dict:
@@ -45,7 +63,7 @@ def check_robot(table: Mapping, base_dir: str | os.PathLike | None = None) -> di
     path = check_value("model.description", table["description"], STR, None, None)
     if not path.endswith((".urdf", ".xml", ".URDF", ".XML")):
         raise ConfigError(f"model.description: expected a URDF (.urdf) or MJCF (.xml) file, got {path!r}")
-    out["description"] = os.path.abspath(os.path.join(base_dir or "", os.path.expanduser(path)))
+    out["description"] = description_path(path, base_dir)
     out["base"] = check_value("model.base", table.get("base", "fixed"), STR, BASES, None)
     if "joints" in table:
         out["joints"] = check_value("model.joints", table["joints"], STRLIST, None, None)
