@@ -283,6 +283,11 @@ def test_effort_limits_and_position_limits_from_the_description():
     joints = {"model": {"description": ARM, "joints": ARM_JOINTS}, "reference": {"amplitude": 0.5}}
     cfg = mmjax.validate(joints)
     assert cfg["simulation"]["tau_max"] == [60.0, 80.0, 40.0]  # the <limit effort>s
+    # COM offsets are signed, the payload mass may be 0
+    signed = {**joints["model"], "params": {"com_forearm_link_dx": -0.02, "payload_mass": 0.0}}
+    assert mmjax.validate({**joints, "model": signed})["model"]["params"]["com_forearm_link_dx"] == -0.02
+    with pytest.raises(ConfigError, match=r"model\.params\.mass_forearm_link"):
+        mmjax.validate({**joints, "model": {**joints["model"], "params": {"mass_forearm_link": -1.0}}})
     with pytest.raises(ConfigError, match=r"reference: joint 'shoulder_pitch' leaves its position limits "
                                           r"\[-1\.8, 1\.8\] at t = 0\.\d+ s"):  # fmt: skip
         mmjax.validate({**joints, "reference": {"amplitude": 0.5, "offset": [0.0, 1.5, 0.0]}})

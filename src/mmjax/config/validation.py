@@ -138,7 +138,9 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers:
     for k, v in cfg["model"]["params"].items():
         if k not in names:
             fail(f"model.params.{k}", f"unknown parameter of {model_name}; allowed: {list(names)}")
-        params[k] = check_scalar(f"model.params.{k}", v, NONNEG if k == "g" else POS)
+        # a model may declare other kinds for some parameters (a robot's COM offsets are signed)
+        kind = model.config_defaults.get("model", {}).get("param_kinds", {}).get(k, NONNEG if k == "g" else POS)
+        params[k] = check_scalar(f"model.params.{k}", v, kind)
     cfg["model"]["params"] = params
     if robot:
         cfg["model"].update(check_robot(robot))

@@ -269,7 +269,10 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
         chan, units = ["base_x", "base_y", "base_yaw", *chan], ["m", "m", "rad", *units]
         torque, effort = ["N", "N", "N m", *torque], [math.inf] * 3 + effort
     # the description's effort limits are the default saturation (simulation.tau_max)
-    defaults = {"simulation": {"tau_max": list(effort)}, "run": {"name": model_name}}
+    kinds = {k: "float" for k in nominal if k.startswith("com_") or k in ("payload_x", "payload_y", "payload_z")}
+    kinds.update({k: "non-negative float" for k in nominal if k.startswith("armature_") or k == "payload_mass"})
+    defaults = {"simulation": {"tau_max": list(effort)}, "run": {"name": model_name},
+                "model": {"param_kinds": kinds}}  # fmt: skip
     meta = dict(with_payload=with_payload if pay is not None else None, config_defaults=defaults)
     info = RobotInfo(description=desc, tree=tree, kept=tuple(kept), locked=tuple((jnames[i], values[i]) for i in
                      lock_idx), base=base, payload_link=payload_link, effort=tuple(effort),
