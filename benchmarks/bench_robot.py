@@ -70,7 +70,14 @@ def main():
     q, qd = rng.uniform(-1.5, 1.5, (N, n)), rng.uniform(-1.5, 1.5, (N, n))
     print(f"{os.path.basename(path)}: n = {n}, {N} states, float64, load average {os.getloadavg()[0]:.1f} "
           f"on {os.cpu_count()} cores")  # fmt: skip
-    rows = []
+    print(f"{'':72s} {'µs/state':>9s} {'compile s':>9s}")
+
+    class Rows(list):
+        def append(self, row):
+            name, sec, cs = row
+            print(f"{name:72s} {sec / N * 1e6:9.2f} {cs:9.1f}", flush=True)
+
+    rows = Rows()
 
     f = jax.jit(jax.vmap(model.terms, in_axes=(None, 0, 0)))
     qj, qdj = jnp.asarray(q), jnp.asarray(qd)
@@ -143,10 +150,6 @@ def main():
             fc = fw.lower(a, b).compile()
             cs = time.perf_counter() - t
             rows.append(("MJX forward (the general path)", best(lambda: fc(a, b), args.rounds), cs))
-
-    print(f"{'':72s} {'µs/state':>9s} {'compile s':>9s}")
-    for name, sec, cs in rows:
-        print(f"{name:72s} {sec / N * 1e6:9.2f} {cs:9.1f}")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ import dataclasses
 import functools
 import glob
 import os
-import shutil
 import sysconfig
 import textwrap
 from importlib import resources
@@ -20,7 +19,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import spec_of
 
 import mmjax
 from mmjax import ConfigError
@@ -252,8 +250,11 @@ def test_diffdrive2link_as_mjcf_equals_the_builtin_model():
     pose = jnp.asarray([0.3, -0.2, 0.7])
     for i in range(3):
         qi, qdi = jnp.asarray(q[i]), jnp.asarray(qd[i])
-        np.testing.assert_allclose(model.pose_rate(model.nominal, qi, qdi, pose),
-                                   DIFFDRIVE2LINK.pose_rate(DIFFDRIVE2LINK.nominal, qi, qdi, pose), atol=1e-15)
+        np.testing.assert_allclose(
+            model.pose_rate(model.nominal, qi, qdi, pose),
+            DIFFDRIVE2LINK.pose_rate(DIFFDRIVE2LINK.nominal, qi, qdi, pose),
+            atol=1e-15,
+        )
     np.testing.assert_allclose(model.base_map(model.nominal), DIFFDRIVE2LINK.base_map(DIFFDRIVE2LINK.nominal),
                                atol=1e-15)  # fmt: skip
 
@@ -369,8 +370,11 @@ def test_bad_descriptions_one_clear_line_each(tmp_path):
 
 
 def test_unknown_names_list_the_names(arm):
-    with pytest.raises(DescriptionError, match=r"joint 'wrist' does not exist; the joints: \['wheel_right_joint', "
-                                               r"'wheel_left_joint', 'shoulder_yaw', 'shoulder_pitch', 'elbow'\]"):
+    with pytest.raises(
+        DescriptionError,
+        match=r"joint 'wrist' does not exist; the joints: \['wheel_right_joint', "
+        r"'wheel_left_joint', 'shoulder_yaw', 'shoulder_pitch', 'elbow'\]",
+    ):
         mmjax.robot(ARM, joints=["shoulder_yaw", "wrist"])
     with pytest.raises(DescriptionError, match=r"link 'gripper' does not exist; the links: \['base_link', .*'hand'\]"):
         mmjax.robot(ARM, payload_body="gripper")
@@ -391,11 +395,15 @@ def test_absent_meshes_still_load(arm):
 
 def test_float32_refused_on_an_ill_conditioned_robot(tmp_path):
     # a 100 kg base on a slide carrying a 1 g, 1 mm arm: cond(M) ~ 1e9
-    text = ("<mujoco><worldbody><body name='cart'><joint name='x' type='slide' axis='1 0 0'/><inertial pos='0 0 0' "
-            "mass='100' diaginertia='1 1 1'/><body name='arm'><joint name='t' axis='0 -1 0'/><inertial "
-            "pos='0.001 0 0' mass='0.001' diaginertia='1e-10 1e-10 1e-10'/></body></body></worldbody></mujoco>")
+    text = (
+        "<mujoco><worldbody><body name='cart'><joint name='x' type='slide' axis='1 0 0'/><inertial pos='0 0 0' "
+        "mass='100' diaginertia='1 1 1'/><body name='arm'><joint name='t' axis='0 -1 0'/><inertial "
+        "pos='0.001 0 0' mass='0.001' diaginertia='1e-10 1e-10 1e-10'/></body></body></worldbody></mujoco>"
+    )
     path = _write(tmp_path, "stiff.xml", text)
-    with pytest.raises(ConfigError, match=r"simulation.dtype: float32 is refused .* condition number [\d.e+]+ > 1e\+06"):
+    with pytest.raises(
+        ConfigError, match=r"simulation.dtype: float32 is refused .* condition number [\d.e+]+ > 1e\+06"
+    ):
         mmjax.validate({"model": {"description": path}, "simulation": {"dtype": "float32"}})
     mmjax.validate({"model": {"description": path}})  # float64 is fine
 

@@ -37,7 +37,7 @@ def description_path(path: str, base_dir=None) -> str:
     """The absolute path of a description: relative to `base_dir` (default the working folder), or
     ``example-robot-data:<robot>/...`` inside the example-robot-data package (the ``robots`` extra)."""
     if path.startswith(EXAMPLE_ROBOT_DATA):
-        rel = path[len(EXAMPLE_ROBOT_DATA):]
+        rel = path[len(EXAMPLE_ROBOT_DATA) :]
         for entry in sys.path:
             root = os.path.join(entry, "cmeel.prefix", "share", "example-robot-data", "robots")
             if os.path.isdir(root):

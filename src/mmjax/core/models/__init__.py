@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from mmjax.core.models.base import Model, coriolis_matrix, parameters
 from mmjax.core.models.cart2link import CART2LINK, CART2LINK_AUTODIFF, Cart2LinkParams
-from mmjax.core.models.diffdrive2link import DIFFDRIVE2LINK, DIFFDRIVE2LINK_AUTODIFF, DiffDrive2LinkParams
 from mmjax.core.models.description import DescriptionError
+from mmjax.core.models.diffdrive2link import DIFFDRIVE2LINK, DIFFDRIVE2LINK_AUTODIFF, DiffDrive2LinkParams
 from mmjax.core.models.lagrangian import lagrangian_model
 from mmjax.core.models.robot import robot_info, robot_model
 from mmjax.core.registry import register

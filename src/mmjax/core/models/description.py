@@ -144,14 +144,16 @@ def prepared_spec(path: str, repair_inertia: bool = False):
             raise DescriptionError(f"{path}: joint {j.name!r} of link {j.parent.name!r} is a {kind} joint: not "
                                    "supported (hinge and slide joints only; for a mobile base use base = 'planar' "
                                    "or 'diffdrive')")  # fmt: skip
+
     def carried(body) -> float:
         """The mass of `body` and of the links welded to it (children without joints, recursively)."""
         return body.mass + sum(carried(c) for c in body.bodies if not c.joints)
 
     for b in spec.bodies[1:]:
         if b.joints and carried(b) <= 0:
-            raise DescriptionError(f"{path}: link {b.name!r} moves (joint {b.joints[0].name!r}) but has no mass (no "
-                                   "<inertial>, and none on the links welded to it): give it an <inertial>")  # fmt: skip
+            raise DescriptionError(f"{path}: link {b.name!r} moves (joint {b.joints[0].name!r}) but has no mass "
+                                   "(no <inertial>, and none on the links welded to it): "
+                                   "give it an <inertial>")  # fmt: skip
     radius = {}
     for g in spec.geoms:
         if g.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
@@ -218,7 +220,6 @@ def compile_description(path, repair_inertia: bool = False):
         DescriptionError: the file does not parse or compile, or holds what mmjax refuses (one line naming
             the file and the element).
     """
-    import mujoco
 
     path = os.fspath(path)
     spec, radius, repaired, couplings = prepared_spec(path, repair_inertia)

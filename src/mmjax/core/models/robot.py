@@ -136,7 +136,8 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
     for cname, a, b in desc.couplings:
         if a in [jnames[j] for j in kept] or b in [jnames[j] for j in kept]:
             raise DescriptionError(f"{path}: joints {a!r} and {b!r} are coupled (equality / <mimic> {cname!r}): "
-                                   "not supported among the kept joints; lock both (leave them out of joints)")  # fmt: skip
+                                   "not supported among the kept joints; "
+                                   "lock both (leave them out of joints)")  # fmt: skip
     if payload_body is not None:
         payload_link = _choose("link", [payload_body], lnames, path)[0]
     else:
@@ -182,7 +183,7 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
 
     # links onto nodes: (node, link, R (link axes -> node axes), p (link origin in node coordinates))
     attached = []
-    for li, b in enumerate(desc.links):
+    for li in range(len(desc.links)):
         k = owner(li)
         if k < 0:
             continue
@@ -197,7 +198,8 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
         if carried[k] <= 0:
             link = desc.links[desc.joints[j].link].name
             raise DescriptionError(f"{path}: link {link!r} moves (joint {desc.joints[j].name!r}) but has no mass "
-                                   "(no <inertial>, and none on the links welded to it): give it an <inertial>")  # fmt: skip
+                                   "(no <inertial>, and none on the links welded to it): "
+                                   "give it an <inertial>")  # fmt: skip
     pname = {li: identifier(desc.links[li].name) for _, li, _, _ in attached}
     nominal: dict = {}
     for _, li, _, _ in attached:
@@ -350,7 +352,7 @@ def _diffdrive(desc, tree, info, full_terms, potential_full, params0, model_name
                                f"(forward positions {xs[0]:g}, {xs[1]:g} m)")  # fmt: skip
     xw = xs[0]
     sR, sL = signs
-    N, n = tree.n, tree.n - 3
+    n = tree.n - 3
     wR, wL = node_of[wheel_idx[0]] - 3, node_of[wheel_idx[1]] - 3
     # reduced coordinates: the kept joints in the order given (wheels first); full ones: base chain + tree order
     order = sorted(node_of, key=lambda j: node_of[j])
@@ -411,4 +413,3 @@ def _base_map(n, wR, wL, vR, vL, yR, yL, perm):
     B[wR] = [1.0 / vR, -yR / vR]
     B[wL] = [1.0 / vL, -yL / vL]
     return jnp.asarray(B[perm])
-
