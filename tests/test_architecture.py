@@ -26,10 +26,11 @@ LAYERS = {
     "mmjax.jobs": 6,
     "mmjax.reports": 6,
     "mmjax.results": 7,
-    "mmjax.api": 8,
-    "mmjax.notebook": 8,  # the tutorials' set-up (notebooks/): stdlib and the domain
-    "mmjax.cli": 9,
-    "mmjax": 10,  # the package's own __init__: the flat public face
+    "mmjax.kinds": 8,  # the table of job kinds: each kind's runner, store reader, result, report and summary
+    "mmjax.api": 9,
+    "mmjax.notebook": 9,  # the tutorials' set-up (notebooks/): stdlib and the domain
+    "mmjax.cli": 10,
+    "mmjax": 11,  # the package's own __init__: the flat public face
 }
 NUMERICS = {"jax", "jaxlib", "optax"}
 PLOTTING = {"matplotlib"}

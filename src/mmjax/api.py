@@ -13,7 +13,6 @@ the compilation cache) for a script that wants its speed.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -23,22 +22,21 @@ from mmjax.config import NONE as NO_UNIT
 from mmjax.config import SECTION_KEYS, ConfigError, ConfigFileError, Overrides, override_items, to_toml
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.choices import variant_label
+from mmjax.engine.batch import RunStats
 from mmjax.engine.lock import FolderLocked
 from mmjax.engine.output import output_folder
 from mmjax.engine.spec import RunSpec, resolve_config
-from mmjax.jobs.montecarlo import assemble_monte_carlo, replay_sample, run_monte_carlo
-from mmjax.jobs.rare import run_rare
+from mmjax.jobs.montecarlo import assemble_monte_carlo, replay_sample
 from mmjax.jobs.repair import Repair, repair_file
-from mmjax.jobs.sensitivity import run_sensitivity, sensitivity_from_mc
-from mmjax.jobs.simulate import run_simulation
-from mmjax.jobs.sweep import make_sweep_plan, run_sweep
-from mmjax.jobs.tune import run_tune
-from mmjax.jobs.worst import run_worst
-from mmjax.reports.compare import Comparison, compare_runs, failure_rows
-from mmjax.reports.frames import comparison_frame
+from mmjax.jobs.sensitivity import sensitivity_from_mc
+from mmjax.kinds import KINDS, JobKind, job
+from mmjax.kinds import load as _load
+from mmjax.kinds import report as _report
+from mmjax.reports.compare import compare_runs
 from mmjax.reports.simulation import simulation_figures
 from mmjax.reports.style import conditions_caption
 from mmjax.results import (
+    ComparisonResult,
     MonteCarloResult,
     RareEventResult,
     ReplayResult,
@@ -48,7 +46,6 @@ from mmjax.results import (
     TuneResult,
     WorstCaseResult,
 )
-from mmjax.results import load as _load
 from mmjax.runtime import VERSION, configure, float64, float64_scope
 from mmjax.store.files import ConfigMismatch, OutputError, ResultsFileError, file_kind, open_results, read_config
 from mmjax.store.montecarlo import merge_mc
@@ -59,7 +56,7 @@ JOB_FORMATS = ("html", "md")  # what a job's own report writes (`report` adds re
 
 
 def _spec(config: ConfigSource, overrides: Overrides | None, samples: int | None = None,
-          section: str | None = None) -> RunSpec:  # fmt: skip
+          kind: JobKind | None = None) -> RunSpec:  # fmt: skip
     extra = overrides
     if samples is not None:
         if not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
@@ -69,9 +66,24 @@ def _spec(config: ConfigSource, overrides: Overrides | None, samples: int | None
         else:
             extra = [*(overrides or []), f"mc.samples={samples}"]
     spec = RunSpec.from_config(resolve_config(config, extra))
+    section = kind.requires if kind is not None else None
     if section is not None and getattr(spec.config, section) is None:
         raise ConfigError(f"{section}: this config has no [{section}] section; see sweeps/{section}_*.toml")
     return spec
+
+
+def _job(name: str, config: ConfigSource, overrides: Overrides | None, out, report: bool,
+         samples: int | None = None, **options):  # fmt: skip
+    """Run job `name` of the table (`mmjax.kinds`) on a config, and `_finish` it."""
+    spec = _spec(config, overrides, samples, kind=job(name))
+    return _finish(job(name).run(spec, out, **options), output_folder(spec, out), report)
+
+
+def _finish(run, folder, report: bool):
+    """The result of what a job did (`run`: ``.path``, and ``.complete`` where it may not be), read back from
+    its file, its report (`JOB_FORMATS`) drawn into `folder` first if `report` and the file is complete."""
+    figs = _report(run.path, folder, JOB_FORMATS) if report and getattr(run, "complete", True) else []
+    return load(run.path, [Path(p) for p in figs], run if isinstance(run, RunStats) else None)
 
 
 @float64
@@ -81,8 +93,8 @@ def simulate(config: ConfigSource = None, *, out=None, overrides: Overrides | No
 
     With ``write=False`` nothing is written and the result holds the arrays only (path None).
     """
-    spec = _spec(config, overrides)
-    run = run_simulation(spec, out, write=write, overwrite=overwrite)
+    spec = _spec(config, overrides, kind=job("simulate"))
+    run = job("simulate").run(spec, out, write=write, overwrite=overwrite)
     figs = []
     if figures:
         folder = output_folder(spec, out)
@@ -112,31 +124,11 @@ def monte_carlo(config: ConfigSource, *, samples: int | None = None, out=None, o
     folder (the last to finish writes ``mc.h5``; see `assemble`), or each its own (join the files
     with `merge`); max_chunks: stop after this many chunks (trial runs).
     """
-    spec = _spec(config, overrides, samples)
-    stats = run_monte_carlo(spec, out, shard=shard, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
+    spec = _spec(config, overrides, samples, kind=job("mc"))
+    stats = job("mc").run(spec, out, shard=shard, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
     if stats.path is None:  # a shard of a shared folder, others still running: nothing to read yet
         return MonteCarloResult(None, spec.config, {}, ChannelInfo.of(spec.model), times=stats)
-    figs = reports.report(stats.path, output_folder(spec, out), JOB_FORMATS) if report and stats.complete else []
-    return load(stats.path, [Path(p) for p in figs], stats)
-
-
-@dataclasses.dataclass
-class ComparisonResult:
-    """What `compare` made: the paired comparison (`mmjax.reports.compare.Comparison`: runs, samples, and per
-    run against the reference its P(failure), McNemar test and paired differences) and the files written."""
-
-    comparison: Comparison
-    files: list[Path]
-
-    def __repr__(self) -> str:
-        rows = failure_rows(self.comparison)
-        lines = [" | ".join(rows[0])] + [" | ".join(r) for r in rows[1:]]
-        return f"ComparisonResult of {len(self.comparison.samples)} paired samples\n" + "\n".join(lines)
-
-    def to_dataframe(self, table: str = "differences"):
-        """A pandas DataFrame of the comparison, as numbers: ``"differences"`` (paired, with bootstrap
-        intervals) or ``"failure"`` (P(failure), discordant pairs, McNemar), see `reports.frames.comparison_frame`."""
-        return comparison_frame(self.comparison, table)
+    return _finish(stats, output_folder(spec, out), report)
 
 
 @float64
@@ -174,9 +166,7 @@ def assemble(folder, *, allow_partial: bool = False, report: bool = True) -> Mon
 
     Nothing is compiled or run. A missing chunk is refused (ValueError naming it) unless `allow_partial`.
     """
-    stats = assemble_monte_carlo(folder, allow_partial)
-    figs = reports.report(stats.path, Path(folder), JOB_FORMATS) if report and stats.complete else []
-    return load(stats.path, [Path(p) for p in figs], stats)
+    return _finish(assemble_monte_carlo(folder, allow_partial), Path(folder), report)
 
 
 @float64
@@ -187,20 +177,15 @@ def sweep(config: ConfigSource, *, samples: int | None = None, out=None, overrid
 
     samples: Monte Carlo samples per design point (overrides ``mc.samples``).
     """
-    spec = _spec(config, overrides, samples, section="sweep")
-    stats = run_sweep(make_sweep_plan(spec), out, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
-    figs = reports.report(stats.path, output_folder(spec, out), JOB_FORMATS) if report and stats.complete else []
-    return load(stats.path, [Path(p) for p in figs], stats)
+    return _job("sweep", config, overrides, out, report, samples, progress=progress, max_chunks=max_chunks,
+                overwrite=overwrite)  # fmt: skip
 
 
 @float64
 def tune(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
          report: bool = True, overwrite: bool = False) -> TuneResult:  # fmt: skip
     """Gradient tuning of the gains through the rollout (optax): ``tune.h5``, tuned TOML, loss curve."""
-    spec = _spec(config, overrides, section="tune")
-    run = run_tune(spec, out, progress=progress, overwrite=overwrite)
-    figs = reports.report(run.path, output_folder(spec, out), JOB_FORMATS) if report else []
-    return load(run.path, [Path(p) for p in figs])
+    return _job("tune", config, overrides, out, report, progress=progress, overwrite=overwrite)
 
 
 @float64
@@ -208,7 +193,7 @@ def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: 
     """The report of a results file of any kind (next to it unless `out`): figures, markdown tables,
     ``report.html`` (self-contained) and ``report.pdf`` (vector); `formats`: any of "html", "pdf", "md"
     (a list or "html,pdf"; "md" alone: figures and tables only); dpi: of the PNGs (default 130)."""
-    return [Path(p) for p in reports.report(path, out, formats, dpi)]
+    return [Path(p) for p in _report(path, out, formats, dpi)]
 
 
 @float64
@@ -218,10 +203,7 @@ def rare_event(config: ConfigSource, *, out=None, overrides: Overrides | None = 
     standard normal space over the ``[uncertainty]`` box (resumable by level): ``rare.h5`` with each estimate,
     its coefficient of variation, interval and rollouts, the levels and their samples, and its figures.
     ``[rare]`` (optional) sets the method, the samples per level, p0, the cross-entropy iterations."""
-    spec = _spec(config, overrides)
-    run = run_rare(spec, out, progress=progress, overwrite=overwrite)
-    figs = reports.report(run.path, output_folder(spec, out), JOB_FORMATS) if report else []
-    return load(run.path, [Path(p) for p in figs])
+    return _job("rare", config, overrides, out, report, progress=progress, overwrite=overwrite)
 
 
 @float64
@@ -230,10 +212,7 @@ def worst_case(config: ConfigSource, *, out=None, overrides: Overrides | None = 
     """The worst point of the ``[uncertainty]`` box for ``worst.metric`` (multi-start projected gradient ascent
     through the rollout, re-evaluated with the configured law; resumable by phase): ``worst.h5``, its figures
     and the replay of the worst case. ``[worst]`` (optional) sets starts, steps, learning rates, the metric."""
-    spec = _spec(config, overrides)
-    run = run_worst(spec, out, progress=progress, overwrite=overwrite)
-    figs = reports.report(run.path, output_folder(spec, out), JOB_FORMATS) if report else []
-    return load(run.path, [Path(p) for p in figs])
+    return _job("worst", config, overrides, out, report, progress=progress, overwrite=overwrite)
 
 
 @float64
@@ -248,16 +227,13 @@ def sensitivity(source, *, out=None, overrides: Overrides | None = None, progres
             raise ResultsFileError(f"{source}: a {file_kind(source)!r} results file; sensitivity reads Monte Carlo "
                                    "files (mmjax.mc) or a config")  # fmt: skip
         run = sensitivity_from_mc(source, out, overwrite=overwrite)
-        folder = run.path.parent
-    else:
-        spec = _spec(source, overrides)
-        run = run_sensitivity(spec, out, progress=progress, overwrite=overwrite, max_chunks=max_chunks)
-        folder = output_folder(spec, out)
-        if not run.complete:
-            raise RuntimeError(f"sensitivity: {run.stats.chunks_run} chunks run, the design is not complete; "
-                               "run it again to resume")  # fmt: skip
-    figs = reports.report(run.path, folder, JOB_FORMATS) if report else []
-    return load(run.path, [Path(p) for p in figs])
+        return _finish(run, run.path.parent, report)
+    spec = _spec(source, overrides, kind=job("sensitivity"))
+    run = job("sensitivity").run(spec, out, progress=progress, overwrite=overwrite, max_chunks=max_chunks)
+    if not run.complete:
+        raise RuntimeError(f"sensitivity: {run.stats.chunks_run} chunks run, the design is not complete; "
+                           "run it again to resume")  # fmt: skip
+    return _finish(run, output_folder(spec, out), report)
 
 
 @float64
@@ -350,6 +326,8 @@ __all__ = [
     "assemble",
     "compare",
     "ComparisonResult",
+    "JobKind",
+    "KINDS",  # the table of job kinds (`mmjax.kinds`): each kind's sections, runner, reader, result, report
     "configure",
     "float64_scope",
     "load",

@@ -200,10 +200,9 @@ def _version() -> str:
     return f"mmjax {v['mmjax']} (jax {v['jax']}, jaxlib {v['jaxlib']})"
 
 
-# the config sections whose keys `mmjax <command> --help` lists (every key: `mmjax config`, the config reference)
-HELP_SECTIONS = {"simulate": ("simulation",), "mc": ("mc", "uncertainty"), "compare": ("mc",),
-                 "sweep": ("sweep", "sweep.axes"), "tune": ("tune",), "worst": ("worst",), "rare": ("rare",),
-                 "sensitivity": ("sensitivity",)}  # fmt: skip
+# the config sections whose keys `mmjax <command> --help` lists (every key: `mmjax config`, the config reference):
+# each job's sections as the table of job kinds (`mmjax.kinds`) records them; compare runs a Monte Carlo job
+HELP_SECTIONS = {**{k.name: k.sections for k in api.KINDS.values()}, "compare": ("mc",)}
 
 
 def keys_epilog(command: str) -> str:
@@ -361,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_compare)
 
     s = command("report", help="report.html, report.pdf, figures and tables from any results file "
-                "(simulate, mc, sweep, tune, worst, rare, sensitivity)")  # fmt: skip
+                f"({', '.join(k.name for k in api.KINDS.values())})")  # fmt: skip
     s.add_argument("results", help="a results file (.h5)")
     s.add_argument("--out", help="output folder (default next to the results file)")
     s.add_argument("--format", default="html,pdf,md", metavar="html,pdf,md",

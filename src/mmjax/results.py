@@ -32,19 +32,16 @@ from mmjax.reports import sensitivity as sensitivity_report
 from mmjax.reports import sweep as sweep_report
 from mmjax.reports import tune as tune_report
 from mmjax.reports import worst as worst_report
+from mmjax.reports.compare import Comparison, failure_rows
 from mmjax.reports.document import provenance
 from mmjax.reports.heatmaps import draw_heatmap, heatmap_figure
 from mmjax.reports.histograms import CSV_COLUMNS, draw_histogram, percentile_rows
 from mmjax.reports.scale_lines import draw_gain_line, gain_lines_figure, scale_lines_figure
 from mmjax.reports.simulation import summary_text as simulation_summary
-from mmjax.store.files import file_kind, read_channels
+from mmjax.store.files import read_channels
 from mmjax.store.montecarlo import read_mc
-from mmjax.store.rare import ESTIMATE_KEYS, read_rare
-from mmjax.store.sensitivity import read_sensitivity
-from mmjax.store.simulation import read_simulation
-from mmjax.store.sweep import read_sweep
+from mmjax.store.rare import ESTIMATE_KEYS
 from mmjax.store.tune import read_tune
-from mmjax.store.worst import read_worst
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
@@ -56,6 +53,12 @@ class Result:
     provenance: dict
     channels: ChannelInfo
     figures: list = dataclasses.field(default_factory=list)
+
+    @classmethod
+    def from_data(cls, data, path, figures=(), times: RunStats | None = None) -> Result:
+        """The result of a results file at `path` from what its store reader read (`data`: with ``cfg`` and
+        ``attrs``); figures: the files drawn; times: what this process's run did (a job's, else none)."""
+        return cls(**common_fields(data, path, figures))
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.path}>\n{self.summary()}"
@@ -75,6 +78,12 @@ class Result:
         import xarray  # lazily: only this method needs it
 
         return xarray.open_datatree(self.path, engine="h5netcdf")
+
+
+def common_fields(data, path, figures=()) -> dict:
+    """The fields every `Result` has, from what a store reader read of the file at `path` (``cfg``, ``attrs``)."""
+    return dict(path=Path(path), config=data.cfg, provenance=provenance(data.attrs), channels=read_channels(data.attrs),
+                figures=list(figures))  # fmt: skip
 
 
 def _statistics(metrics: dict) -> dict:
@@ -125,6 +134,10 @@ class SimulationResult(Result):
     trajectories: dict = dataclasses.field(default_factory=dict)
     compile_seconds: dict = dataclasses.field(default_factory=dict)
     run_seconds: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def from_data(cls, data, path, figures=(), times=None) -> SimulationResult:
+        return cls(**common_fields(data, path, figures), metrics=data.metrics, trajectories=data.trajectories)
 
     def summary(self) -> str:
         return simulation_summary(self.config, self.channels, self.metrics, self.compile_seconds, self.run_seconds)
@@ -184,6 +197,15 @@ class MonteCarloResult(Result):
             rows = percentile_rows(runs, names, self.channels.names, units=self.channels.metric_units())
             return frames.rows_frame(rows, CSV_COLUMNS)
         raise ValueError(f"table: {table!r} is not a table of a Monte Carlo result; allowed: 'samples', 'percentiles'")
+
+    @classmethod
+    def from_data(cls, data, path, figures=(), times=None) -> MonteCarloResult:
+        rows = data.rows_done
+        done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
+        stats = {v: _statistics({k: done(x) for k, x in ms.items()}) for v, ms in data.metrics.items()}
+        return cls(**common_fields(data, path, figures), metrics=data.metrics, draws=data.draws, statistics=stats,
+                   failure=dict(data.failure), failure_spec=data.cfg.mc.failure, samples_done=rows,
+                   complete=data.complete, times=times or RunStats())  # fmt: skip
 
     def summary(self) -> str:
         if self.path is None:  # a shard whose run other processes finish
@@ -285,6 +307,10 @@ class SweepResult(Result):
             raise ValueError(f"variant: {variant!r} is not in this sweep; allowed: {names}")
         return labels.get(variant, variant)
 
+    @classmethod
+    def from_data(cls, data, path, figures=(), times=None) -> SweepResult:
+        return cls(**common_fields(data, path, figures), data=data, complete=data.complete, times=times or RunStats())
+
     def summary(self) -> str:
         return sweep_report.summary_text(self.data)
 
@@ -327,6 +353,18 @@ class TuneResult(Result):
             return tune_report.histogram_of(self.path, metric)
         return _histogram_into(ax, self.validation, metric, channel, self.channels, self.config.mc.failure)
 
+    @classmethod
+    def from_data(cls, data, path, figures=(), times=None) -> TuneResult:
+        cfg = data.cfg
+        names = read_channels(data.attrs).names
+        failure = {r: failure_probability(ms, cfg.mc.failure, cfg.mc.confidence, channels=names)
+                   for r, ms in data.validation.items()}  # fmt: skip
+        folder = Path(path).parent
+        return cls(**common_fields(data, path, figures), gains=data.gains, history=data.history,
+                   validation=data.validation, statistics={r: _statistics(ms) for r, ms in data.validation.items()},
+                   failure=failure, gains_toml=folder / "tuned_gains.toml",
+                   config_toml=folder / "tuned_config.toml")  # fmt: skip
+
     def summary(self) -> str:
         return tune_report.summary_text(self.path)
 
@@ -344,6 +382,25 @@ class ReplayResult(Result):
     def summary(self) -> str:
         keys = ("rms_total_late", "rms_z1_late", "peak_tau", "status")
         return "\n".join(f"{k:>16}: replayed {self.metrics[k]}  stored {self.stored[k]}" for k in keys)
+
+
+@dataclasses.dataclass
+class ComparisonResult:
+    """What `mmjax.compare` made: the paired comparison (`mmjax.reports.compare.Comparison`: runs, samples, and
+    per run against the reference its P(failure), McNemar test and paired differences) and the files written."""
+
+    comparison: Comparison
+    files: list[Path]
+
+    def __repr__(self) -> str:
+        rows = failure_rows(self.comparison)
+        lines = [" | ".join(rows[0])] + [" | ".join(r) for r in rows[1:]]
+        return f"ComparisonResult of {len(self.comparison.samples)} paired samples\n" + "\n".join(lines)
+
+    def to_dataframe(self, table: str = "differences"):
+        """A pandas DataFrame of the comparison, as numbers: ``"differences"`` (paired, with bootstrap
+        intervals) or ``"failure"`` (P(failure), discordant pairs, McNemar), see `reports.frames.comparison_frame`."""
+        return frames.comparison_frame(self.comparison, table)
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
@@ -393,6 +450,10 @@ class WorstCaseResult(Result):
         if ax is None:
             return worst_report.search_history_figure(self.data)
         return worst_report.draw_search(ax, self.data)
+
+    @classmethod
+    def from_data(cls, data, path, figures=(), times=None) -> WorstCaseResult:
+        return cls(**common_fields(data, path, figures), data=data)
 
     def summary(self) -> str:
         return worst_report.summary_text(self.path)
@@ -455,6 +516,10 @@ class SensitivityResult(Result):
             return sensitivity_report.tornado_chart_figure(d, measure, o)
         return sensitivity_report.draw_tornado(ax, d, measure, o)
 
+    @classmethod
+    def from_data(cls, data, path, figures=(), times=None) -> SensitivityResult:
+        return cls(**common_fields(data, path, figures), data=data)
+
     def summary(self) -> str:
         return sensitivity_report.summary_text(self.path)
 
@@ -495,54 +560,15 @@ class RareEventResult(Result):
             return rare_report.rare_figure(self.data)
         return rare_report.draw_levels(ax, self.data)
 
+    @classmethod
+    def from_data(cls, data, path, figures=(), times=None) -> RareEventResult:
+        return cls(**common_fields(data, path, figures), data=data)
+
     def summary(self) -> str:
         return rare_report.summary_text(self.path)
 
 
-def _common(data, path) -> dict:
-    return dict(path=Path(path), config=data.cfg, provenance=provenance(data.attrs), channels=read_channels(data.attrs))
 
-
-def load(path, figures=(), times: RunStats | None = None):
-    """The result object of a results file of any kind (simulate, mc, sweep, tune, worst, sensitivity)."""
-    kind = file_kind(path)
-    if kind == "mmjax.simulate":
-        d = read_simulation(path)
-        return SimulationResult(
-            **_common(d, path), figures=list(figures), metrics=d.metrics, trajectories=d.trajectories
-        )
-    if kind == "mmjax.mc":
-        d = read_mc(path)
-        rows = d.rows_done
-        done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
-        stats = {v: _statistics({k: done(x) for k, x in ms.items()}) for v, ms in d.metrics.items()}
-        return MonteCarloResult(**_common(d, path), figures=list(figures), metrics=d.metrics, draws=d.draws,
-                                statistics=stats, failure=dict(d.failure), failure_spec=d.cfg.mc.failure,
-                                samples_done=rows, complete=d.complete, times=times or RunStats())  # fmt: skip
-    if kind == "mmjax.sweep":
-        d = read_sweep(path)
-        return SweepResult(**_common(d, path), figures=list(figures), data=d, complete=d.complete,
-                           times=times or RunStats())  # fmt: skip
-    if kind == "mmjax.worst":
-        d = read_worst(path)
-        return WorstCaseResult(**_common(d, path), figures=list(figures), data=d)
-    if kind == "mmjax.rare":
-        d = read_rare(path)
-        return RareEventResult(**_common(d, path), figures=list(figures), data=d)
-    if kind == "mmjax.sensitivity":
-        d = read_sensitivity(path)
-        return SensitivityResult(**_common(d, path), figures=list(figures), data=d)
-    d = read_tune(path)
-    stats = {r: _statistics(ms) for r, ms in d.validation.items()}
-    names = read_channels(d.attrs).names
-    failure = {r: failure_probability(ms, d.cfg.mc.failure, d.cfg.mc.confidence, channels=names)
-               for r, ms in d.validation.items()}  # fmt: skip
-    folder = Path(path).parent
-    return TuneResult(**_common(d, path), figures=list(figures), gains=d.gains, history=d.history,
-                      validation=d.validation, statistics=stats, failure=failure,
-                      gains_toml=folder / "tuned_gains.toml", config_toml=folder / "tuned_config.toml")  # fmt: skip
-
-
-__all__ = ["FailureEstimate", "MonteCarloResult", "RareEventResult", "ReplayResult", "Result", "RunStats",
-           "SensitivityResult",
-           "SimulationResult", "SweepResult", "TuneResult", "WorstCaseResult", "load"]  # fmt: skip
+__all__ = ["ComparisonResult", "FailureEstimate", "MonteCarloResult", "RareEventResult", "ReplayResult", "Result",
+           "RunStats", "SensitivityResult", "SimulationResult", "SweepResult", "TuneResult", "WorstCaseResult",
+           "common_fields"]  # fmt: skip

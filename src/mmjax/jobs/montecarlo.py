@@ -24,7 +24,7 @@ import numpy as np
 from mmjax.config import Config, from_json
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.batch import Progress, RunStats, assemble_journal, group_of, run_journaled, schema_by_tracing
-from mmjax.engine.chunks import layout_record, mc_layout
+from mmjax.engine.chunks import mc_layout
 from mmjax.engine.compiled import chunk_request, compile_chunks
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.output import output_folder, run_folder
@@ -32,7 +32,7 @@ from mmjax.engine.rows import mc_arguments, recorded_rollout, row_function
 from mmjax.engine.sampling import draw_samples
 from mmjax.engine.shards import resolve_shard
 from mmjax.engine.spec import RunSpec
-from mmjax.jobs.repair import repair_journal
+from mmjax.jobs.repair import open_mc_journal
 from mmjax.runtime import provenance
 from mmjax.store.laws import require_registered
 from mmjax.store.montecarlo import read_mc, write_mc_file
@@ -63,8 +63,7 @@ def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> Ru
     cfg = spec.config
     n = cfg.mc.samples
     layout = mc_layout(spec)
-    journal = ChunkJournal(out / "mc.chunks", cfg.json, layout_record(layout), overwrite)
-    repair_journal(journal, spec, layout.rows, layout.chunk_size)  # chunks that mmjax 0.1.0 left
+    journal = open_mc_journal(out / "mc.chunks", spec, layout, overwrite)
     prov = provenance(spec.seed)
     channels = ChannelInfo.of(spec.model)
     variants = [v.name for v in spec.variants]
@@ -113,8 +112,7 @@ def assemble_monte_carlo(folder, allow_partial: bool = False) -> RunStats:
     spec = RunSpec.from_config(validate(from_json(json.loads(meta.read_text())["config"])))
     cfg = spec.config
     layout = mc_layout(spec)
-    journal = ChunkJournal(folder / "mc.chunks", cfg.json, layout_record(layout))
-    repair_journal(journal, spec, layout.rows, layout.chunk_size)
+    journal = open_mc_journal(folder / "mc.chunks", spec, layout)
     missing = sorted(set(range(layout.n_chunks)) - journal.done())
     if missing and not allow_partial:
         raise ValueError(

@@ -6,7 +6,8 @@ drawn again without a rollout. A file is changed only once it checks out: every 
 sampler's draw bit for bit, which also proves that this sampler reproduces that run's draws. The new file
 replaces the old one atomically and records the repair (``draws_repaired``); its datasets are those a
 fixed version writes. A journal of 0.1.0 (``mc.chunks/``) is repaired the same way, chunk file by chunk
-file, before a run resumes into it (`repair_journal`).
+file, when the journal is opened to resume into it (`open_mc_journal`, the one place a Monte Carlo journal
+is opened; a journal of a fixed version is opened as it is).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import jax
 import numpy as np
 
 from mmjax.engine.batch import group_of
+from mmjax.engine.chunks import layout_record
 from mmjax.engine.journal import ChunkJournal
 from mmjax.engine.sampling import draw_samples
 from mmjax.engine.spec import RunSpec, validate
@@ -136,3 +138,12 @@ def repair_journal(journal: ChunkJournal, spec: RunSpec, rows_of, chunk_size: in
     log.info(f"{journal.root}: rebuilt the draws of {len(done)} chunks written by mmjax 0.1.0 (its stored-draws "
              "fault); resuming")  # fmt: skip
     return len(done)
+
+
+def open_mc_journal(root, spec: RunSpec, layout, overwrite: bool = False) -> ChunkJournal:
+    """The Monte Carlo journal at `root` of `spec` laid out as `layout` (`mmjax.engine.chunks.mc_layout`); one that
+    mmjax 0.1.0 started has its chunks' draws rebuilt first (`repair_journal`)."""
+    journal = ChunkJournal(root, spec.config.json, layout_record(layout), overwrite)
+    if journal.written_by in DRAWS_FAULT_VERSIONS:
+        repair_journal(journal, spec, layout.rows, layout.chunk_size)
+    return journal

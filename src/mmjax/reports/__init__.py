@@ -1,10 +1,10 @@
 """Figures and tables from results files (host side: matplotlib figures without pyplot, NumPy, SciPy).
 
-`report(path, out_dir, formats)` draws the report of any results file (simulate, Monte
-Carlo, sweep, tune, worst case, sensitivity) from the file alone: figures (PNG), markdown tables, ``report.html``
-(self-contained) and ``report.pdf`` (vector; a PDF beside each PNG too). A kind of results
-file supplies a `Document` builder (`DOCUMENTS`, `register_document`); `summary(path)` is
-its printable summary.
+Each kind of results file has a `Document` builder here (``<kind>.document(path, out_dir)``: its figures
+and markdown tables) and a printable summary (``<kind>.summary_text(path)``); the table of job kinds
+(`mmjax.kinds`) names them. `write_report(build, formats, dpi, out)` writes a document's figures (PNG),
+markdown tables, ``report.html`` (self-contained) and ``report.pdf`` (vector; a PDF beside each PNG too);
+`mmjax.report(path)` does so for any results file from the file alone.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextlib
 from pathlib import Path
 
-from mmjax.reports import compare, montecarlo, rare, sensitivity, simulation, sweep, tune, worst
+from mmjax.reports import compare
 from mmjax.reports.document import Document, report_folder
 from mmjax.reports.heatmaps import heatmap, stability_boundary_mesh
 from mmjax.reports.histograms import percentile_table_markdown, robustness_histograms, write_percentile_tables
@@ -24,24 +24,12 @@ from mmjax.reports.rare import report_rare
 from mmjax.reports.scale_lines import scale_lines
 from mmjax.reports.sensitivity import report_sensitivity
 from mmjax.reports.simulation import report_simulation, simulation_figures
-from mmjax.reports.simulation import summary_text as simulation_summary
 from mmjax.reports.style import keep_figures, resolution
 from mmjax.reports.sweep import report_sweep
 from mmjax.reports.tune import loss_curve_figure, report_tune
 from mmjax.reports.worst import report_worst
-from mmjax.store.files import file_kind
-from mmjax.store.simulation import read_simulation
 
-# results-file kind -> (path, out_dir) -> Document (drawing its figures and markdown tables)
-DOCUMENTS = {"mmjax.simulate": simulation.document, "mmjax.mc": montecarlo.document, "mmjax.sweep": sweep.document,
-             "mmjax.tune": tune.document, "mmjax.worst": worst.document,
-             "mmjax.sensitivity": sensitivity.document, "mmjax.rare": rare.document}  # fmt: skip
 FORMATS = ("html", "pdf", "md")
-
-
-def register_document(kind: str, builder) -> None:
-    """Give results files of `kind` (their ``kind`` attribute) a report: `builder(path, out_dir) -> Document`."""
-    DOCUMENTS[kind] = builder
 
 
 def parse_formats(formats) -> tuple[str, ...]:
@@ -54,17 +42,10 @@ def parse_formats(formats) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
-def report(path, out_dir=None, formats=FORMATS, dpi: float | None = None) -> list[str]:
-    """The report of a results file (written next to it unless `out_dir`): figures (PNG at `dpi`, default
-    `style.DPI`) and markdown tables, ``report.html`` if "html" in `formats`, ``report.pdf`` (and a vector
-    PDF beside each PNG) if "pdf". "md" alone writes the figures and tables only. Returns the paths written."""
-    build = DOCUMENTS[file_kind(path)]
-    out = report_folder(path, out_dir)
-    return _write(lambda: build(Path(path), out), formats, dpi, out)
-
-
-def _write(build, formats, dpi, out: Path) -> list[str]:
-    """Draw the `Document` of `build()` and write it in `formats` into `out`; returns the paths."""
+def write_report(build, formats, dpi: float | None, out: Path) -> list[str]:
+    """Draw the `Document` of `build()` and write it into `out`: figures (PNG at `dpi`, default `style.DPI`) and
+    markdown tables, ``report.html`` if "html" in `formats`, ``report.pdf`` (and a vector PDF beside each PNG)
+    if "pdf" ("md" alone: the figures and tables only); returns the paths written."""
     formats = parse_formats(formats)
     with resolution(dpi), keep_figures() if "pdf" in formats else contextlib.nullcontext([]) as figs:
         doc = build()
@@ -86,26 +67,14 @@ def report_comparison(paths, out_dir=None, variants=None, formats=FORMATS, dpi: 
     first = Path(paths if isinstance(paths, (str, Path)) else paths[0])
     out = Path(out_dir) if out_dir is not None else first.parent / "compare"
     out.mkdir(parents=True, exist_ok=True)
-    return _write(lambda: compare.document(paths, out, variants, comparison=comparison), formats, dpi, out)
-
-
-def summary(path) -> str:
-    """The printable summary of a results file of any kind."""
-    kind = file_kind(path)
-    if kind == "mmjax.simulate":
-        data = read_simulation(path)
-        return simulation_summary(data.cfg, data.channels, data.metrics)
-    return {"mmjax.mc": montecarlo.summary_text, "mmjax.sweep": sweep.summary_text,
-            "mmjax.tune": tune.summary_text, "mmjax.worst": worst.summary_text,
-            "mmjax.sensitivity": sensitivity.summary_text, "mmjax.rare": rare.summary_text}[kind](path)  # fmt: skip
+    return write_report(lambda: compare.document(paths, out, variants, comparison=comparison), formats, dpi, out)
 
 
 __all__ = [
-    "DOCUMENTS",
     "FORMATS",
     "Document",
     "parse_formats",
-    "register_document",
+    "report_folder",
     "render_html",
     "write_html",
     "write_pdf",
@@ -113,7 +82,6 @@ __all__ = [
     "loss_curve_figure",
     "margin_rows",
     "percentile_table_markdown",
-    "report",
     "report_comparison",
     "report_mc",
     "report_rare",
@@ -126,6 +94,6 @@ __all__ = [
     "scale_lines",
     "simulation_figures",
     "stability_boundary_mesh",
-    "summary",
     "write_percentile_tables",
+    "write_report",
 ]

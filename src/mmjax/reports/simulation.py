@@ -300,3 +300,9 @@ def summary_text(cfg: Config, channels: ChannelInfo, metrics: dict, compile_seco
     for v in compile_seconds or {}:
         lines.append(f"{v:>5}: compile {compile_seconds[v]:.2f} s, run {run_seconds[v]:.3f} s")
     return "\n".join(lines)
+
+
+def file_summary(path) -> str:
+    """The printable summary of a ``simulate.h5`` (`summary_text` of what it stores)."""
+    data = read_simulation(path)
+    return summary_text(data.cfg, data.channels, data.metrics)

@@ -10,7 +10,8 @@
   the laws it names described, `mmjax.store.laws`; ``normal_truncation`` where the config truncates a
   normal parameter).
 - `open_results(path, kind)`: open a results file for reading, with a clear
-  error naming the file when it is missing, not HDF5, truncated or another kind.
+  error naming the file when it is missing, not HDF5, truncated or another kind (the kinds: `KINDS`,
+  filled by the table of job kinds, `mmjax.kinds`).
 - `put` writes a dataset with its units, description and named dimensions (`dimension_scale`:
   a coordinate axis), so xarray and netCDF tools open every group, stored as `dataset_options`
   says (chunked, compressed); `rows_from_chunks` lays the journal's chunks out as per-row arrays.
@@ -36,7 +37,13 @@ from mmjax.store.laws import LAWS_ATTR, FileLaws, laws_json
 
 SCHEMA_VERSION = 2  # of the file layouts; readers accept files without the attribute as version 1
 # 2: every axis a named netCDF dimension (see `put`), string coordinates UTF-8; the datasets of 1 kept
-KINDS = ("mmjax.simulate", "mmjax.mc", "mmjax.sweep", "mmjax.tune", "mmjax.worst", "mmjax.sensitivity", "mmjax.rare")
+KINDS: list[str] = []  # the ``kind`` attribute of each kind of results file, as `mmjax.kinds` registers them
+
+
+def register_kind(kind: str) -> None:
+    """Let `open_results` read results files whose ``kind`` attribute is `kind` (`mmjax.kinds.register` calls it)."""
+    if kind not in KINDS:
+        KINDS.append(kind)
 
 
 class ResultsFileError(ValueError):
