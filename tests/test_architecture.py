@@ -135,6 +135,20 @@ def test_the_cli_stands_on_the_api_alone():
     assert {t for t, _ in internal["mmjax.cli"]} == {"mmjax.api"}
 
 
+def test_reports_read_labels_from_the_file_not_the_engine():
+    """No module under mmjax.reports imports the engine (or the numerics below it), directly or through another:
+    drawing a figure from a file needs no JAX engine."""
+    internal, _, _ = read_graph(SRC)
+    pulled = set()
+    stack = [t for m in internal if part_of(m) == "mmjax.reports" for t, _ in internal[m]]
+    while stack:
+        t = stack.pop()
+        if t not in pulled:
+            pulled.add(t)
+            stack.extend(u for u, _ in internal[t])
+    assert not {part_of(t) for t in pulled} & {"mmjax.engine", "mmjax.search", "mmjax.jobs"}
+
+
 def test_every_module_is_in_a_layer():
     internal, _, _ = read_graph(SRC)
     for module in internal:

@@ -206,3 +206,30 @@ def test_jnp_on_a_channel_vector_names_the_helper(pid_law):
     gains = {**spec.params, **{k: jnp.full(3, 1.0) for k in ("kp", "ki", "kd")}}
     with pytest.raises(TypeError, match=r"controller 'pid_i': init: .*use mmjax\.core\.svec\.zeros_like\(q\)"):
         rollout(dataclasses.replace(spec.system(), controller=law), spec.scenario(), gains)
+
+
+def test_a_law_passed_as_a_value_runs_and_its_file_describes_it(pid_law, tmp_path):
+    """``controller=`` a `Controller` value (never registered): the job runs it under its own name, the
+    results file describes it, and the registry is as before (nothing to clean up)."""
+    assert "pid_i" not in CONTROLLERS
+    raw = {"simulation": {"horizon": 0.3, "transient": 0.15}, "output": {"record_every": 10},
+           "mc": {"samples": 8, "chunk_size": 8, "observers": ["ndo"]}, "uncertainty": {"payload": [0.0, 1.0]}}  # fmt: skip
+    mc = mmjax.monte_carlo(raw, controller=pid_law, out=tmp_path / "mc", progress=False, report=False)
+    assert "pid_i" not in CONTROLLERS  # lent while the job ran, gone after
+    assert mc.config.controller.name == "pid_i" and mc.config.controller.values["ki"] == (1000.0,) * 3
+    assert np.all(np.asarray(mc.metrics["ndo"]["status"]) == 0)
+    assert np.all(np.asarray(mc.metrics["ndo"]["rms_z1_late"]) < 0.05)  # it tracks, as from the plugin
+    with h5py.File(mc.path) as f:
+        assert "PID with model feedforward" in f.attrs["laws"]
+    files = mmjax.report(mc.path, tmp_path / "rep", formats="md")  # read back without the law's code
+    assert any(p.name == "percentiles.md" for p in files)
+    assert "pid_i (PID with model feedforward" in (tmp_path / "rep" / "percentiles.md").read_text()
+
+
+def test_a_value_of_a_registered_name_or_the_wrong_type_is_refused(pid_law):
+    smc = dataclasses.replace(pid_law, name="smc")  # another law under the SMC's name
+    with pytest.raises(mmjax.ConfigError, match=r"controller: another controller named 'smc' is registered"):
+        mmjax.simulate(controller=smc, write=False, figures=False)
+    with pytest.raises(mmjax.ConfigError, match=r"observer: expected a mmjax\.Observer, got Controller"):
+        mmjax.simulate(observer=pid_law, write=False, figures=False)
+    assert CONTROLLERS["smc"] is not smc

@@ -13,6 +13,8 @@ the compilation cache) for a script that wants its speed.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -25,7 +27,7 @@ from mmjax.domain.choices import variant_label
 from mmjax.engine.batch import RunStats
 from mmjax.engine.lock import FolderLocked
 from mmjax.engine.output import output_folder
-from mmjax.engine.spec import RunSpec, resolve_config
+from mmjax.engine.spec import LAW_ARGUMENTS, RunSpec, laws_lent, named_by, resolve_config
 from mmjax.jobs.montecarlo import assemble_monte_carlo, replay_sample
 from mmjax.jobs.repair import Repair, repair_file
 from mmjax.jobs.sensitivity import sensitivity_from_mc
@@ -53,6 +55,31 @@ from mmjax.store.montecarlo import merge_mc
 ConfigSource = Mapping | str | os.PathLike | None
 load = float64(_load)  # the result object of a results file of any kind
 JOB_FORMATS = ("html", "md")  # what a job's own report writes (`report` adds report.pdf)
+
+
+def takes_laws(names: bool = True):
+    """A job that also takes ``model=``, ``controller=`` and ``observer=`` values (a `mmjax.Model`,
+    `mmjax.Controller`, `mmjax.Observer`, keyword-only, default None) beside its config: lent to the registries
+    under their own names while it runs (`mmjax.engine.spec.laws_lent`), and, if `names`, set as the config's
+    ``model.name``, ``controller.law``, ``observer.kind`` (``overrides``); a job of a results file (`names`
+    False) gets the code of the laws the file names."""
+
+    def decorate(job):
+        signature = inspect.signature(job)
+        extra = [inspect.Parameter(a, inspect.Parameter.KEYWORD_ONLY, default=None) for a in LAW_ARGUMENTS]
+
+        @functools.wraps(job)
+        def run(*args, model=None, controller=None, observer=None, **kwargs):
+            values = dict(model=model, controller=controller, observer=observer)
+            if names and any(v is not None for v in values.values()):
+                kwargs["overrides"] = named_by(kwargs.get("overrides"), **values)
+            with laws_lent(**values):
+                return job(*args, **kwargs)
+
+        run.__signature__ = signature.replace(parameters=[*signature.parameters.values(), *extra])
+        return run
+
+    return decorate
 
 
 def _spec(config: ConfigSource, overrides: Overrides | None, samples: int | None = None,
@@ -87,6 +114,7 @@ def _finish(run, folder, report: bool):
 
 
 @float64
+@takes_laws()
 def simulate(config: ConfigSource = None, *, out=None, overrides: Overrides | None = None, write: bool = True,
              figures: bool = True, overwrite: bool = False) -> SimulationResult:  # fmt: skip
     """One scenario (the paper's by default): ``simulate.h5`` and Fig. 2–4 (Fig. 5 on a base path).
@@ -114,6 +142,7 @@ def simulate(config: ConfigSource = None, *, out=None, overrides: Overrides | No
 
 
 @float64
+@takes_laws()
 def monte_carlo(config: ConfigSource, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
                 shard: tuple[int, int] | str = (0, 1), progress: bool | None = None, report: bool = True,
                 max_chunks: int | None = None, overwrite: bool = False) -> MonteCarloResult:  # fmt: skip
@@ -132,6 +161,7 @@ def monte_carlo(config: ConfigSource, *, samples: int | None = None, out=None, o
 
 
 @float64
+@takes_laws()
 def compare(source, other=None, *, variants: Sequence[str] | None = None, samples: int | None = None, out=None,
             overrides: Overrides | None = None, progress: bool | None = None, overwrite: bool = False,
             formats: str | Sequence[str] = reports.FORMATS, dpi: float | None = None) -> ComparisonResult:  # fmt: skip
@@ -161,6 +191,7 @@ def _is_results_file(source) -> bool:
 
 
 @float64
+@takes_laws(names=False)
 def assemble(folder, *, allow_partial: bool = False, report: bool = True) -> MonteCarloResult:
     """Write ``<folder>/mc.h5`` from the chunks the shards of a Monte Carlo run left in ``<folder>/mc.chunks``.
 
@@ -170,6 +201,7 @@ def assemble(folder, *, allow_partial: bool = False, report: bool = True) -> Mon
 
 
 @float64
+@takes_laws()
 def sweep(config: ConfigSource, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
           progress: bool | None = None, report: bool = True, max_chunks: int | None = None,
           overwrite: bool = False) -> SweepResult:  # fmt: skip
@@ -182,6 +214,7 @@ def sweep(config: ConfigSource, *, samples: int | None = None, out=None, overrid
 
 
 @float64
+@takes_laws()
 def tune(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
          report: bool = True, overwrite: bool = False) -> TuneResult:  # fmt: skip
     """Gradient tuning of the gains through the rollout (optax): ``tune.h5``, tuned TOML, loss curve."""
@@ -197,6 +230,7 @@ def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: 
 
 
 @float64
+@takes_laws()
 def rare_event(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
                report: bool = True, overwrite: bool = False) -> RareEventResult:  # fmt: skip
     """P(``mc.failure``) far out in the tail, by subset simulation and by cross-entropy importance sampling in
@@ -207,6 +241,7 @@ def rare_event(config: ConfigSource, *, out=None, overrides: Overrides | None = 
 
 
 @float64
+@takes_laws()
 def worst_case(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
                report: bool = True, overwrite: bool = False) -> WorstCaseResult:  # fmt: skip
     """The worst point of the ``[uncertainty]`` box for ``worst.metric`` (multi-start projected gradient ascent
@@ -216,6 +251,7 @@ def worst_case(config: ConfigSource, *, out=None, overrides: Overrides | None = 
 
 
 @float64
+@takes_laws()
 def sensitivity(source, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
                 report: bool = True, overwrite: bool = False,
                 max_chunks: int | None = None) -> SensitivityResult:  # fmt: skip
@@ -237,6 +273,7 @@ def sensitivity(source, *, out=None, overrides: Overrides | None = None, progres
 
 
 @float64
+@takes_laws(names=False)
 def replay(path, sample: int, *, variant: str | None = None, out=None, figures: bool = True) -> ReplayResult:
     """Sample `sample` of a Monte Carlo file run again with full trajectories (and Fig. 2–4 of it)."""
     r = replay_sample(path, sample, variant)
@@ -263,6 +300,7 @@ def merge(paths: Sequence, out, allow_partial: bool = False) -> MonteCarloResult
 
 
 @float64
+@takes_laws(names=False)
 def repair(path) -> Repair:
     """Rebuild, in place and atomically, the draws of an ``mc.h5`` that mmjax 0.1.0 stored in the wrong rows
     (its stored-draws fault: two observer variants, chunks run in pieces). The rows that were right stay bit

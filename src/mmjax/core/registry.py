@@ -1,6 +1,10 @@
-"""Registries by name (models, controllers, observers): the one rule for adding to them."""
+"""Registries by name (models, controllers, observers): the one rule for adding to them (`register`), and for
+lending a value to them while a job runs (`lent`)."""
 
 from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
 
 
 def register(registry: dict, kind: str, item, cls: type, replace: bool = False, hint: str = ""):
@@ -17,3 +21,22 @@ def register(registry: dict, kind: str, item, cls: type, replace: bool = False, 
                          "pick another name or pass replace=True")  # fmt: skip
     registry[item.name] = item
     return item
+
+
+@contextlib.contextmanager
+def lent(registry: dict, kind: str, item, cls: type, hint: str = "") -> Iterator:
+    """`item` in `registry` under ``item.name`` while the block runs (a value passed to a job), then gone again.
+
+    None lends nothing. A name registered for another item is refused (`register`): a results file names its
+    laws, and one name must mean one law.
+    """
+    if item is None:
+        yield None
+        return
+    had = registry.get(item.name) is item
+    register(registry, kind, item, cls, hint=hint)
+    try:
+        yield item
+    finally:
+        if not had:
+            registry.pop(item.name, None)

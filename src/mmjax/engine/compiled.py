@@ -110,9 +110,10 @@ def _counter(entry: CompiledChunk) -> Callable[[], None]:
 def structure_key(spec: RunSpec, variant: str) -> tuple:
     """What a compiled Monte Carlo chunk depends on: the config but its name and ``[mc]`` (sample count, chunk
     size and failure spec do not enter the row function; the call's rows are in the compile key's shapes,
-    the observer is `variant`), and the model object (a model registered again under the same name is
-    another model)."""
-    return "mc", variant, spec.config.key_without("mc"), spec.model
+    the observer is `variant`), and the model and law objects (a model or a law registered again, or passed
+    as a value, under the same name is another one)."""
+    laws = spec.variant(variant)
+    return "mc", variant, spec.config.key_without("mc"), spec.model, laws.controller, laws.observer
 
 
 def chunk_request(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple:

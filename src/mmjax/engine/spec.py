@@ -15,7 +15,9 @@ already validated), a TOML path, or None for the paper's scenario.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import json
 import logging
 import os
 from collections.abc import Mapping
@@ -34,6 +36,7 @@ from mmjax.core.law import CONTROLLERS, OBSERVERS, Controller, Observer, get_con
 from mmjax.core.models import MODELS, DescriptionError, Model, get_model, robot, robot_info
 from mmjax.core.path import PathReference, start_pose
 from mmjax.core.reference import SineReference, evaluate_reference
+from mmjax.core.registry import lent
 from mmjax.core.rollout import Plant, Scenario, System
 from mmjax.domain.choices import ReferenceKind, TimingMode, variant_label
 from mmjax.domain.params import LawContext, Param, resolve_values
@@ -130,6 +133,44 @@ def configured_laws(cfg: Config | VariantSection) -> tuple[Controller, Observer]
     law = get_controller(ctrl.name)
     law = law.with_options(**{o.name: ctrl.values[o.name] for o in law.options if o.name in ctrl.values})
     return law, get_observer(cfg.observer.name)
+
+
+LAW_ARGUMENTS = {"model": "model.name", "controller": "controller.law", "observer": "observer.kind"}  # the
+# values a job takes beside its config, and the config key that names each
+
+
+@contextlib.contextmanager
+def laws_lent(model: Model | None = None, controller: Controller | None = None, observer: Observer | None = None):
+    """A `Model`, `Controller` and `Observer` value passed to a job (None: not passed), in the registries under
+    their own names while the job runs (`mmjax.core.registry.lent`), so that the config names them and the
+    results file describes them (`mmjax.store.laws`); gone again after. A value of the wrong type, or of a name
+    registered for another one, is refused naming the argument."""
+    given = {"model": (model, MODELS, Model), "controller": (controller, CONTROLLERS, Controller),
+             "observer": (observer, OBSERVERS, Observer)}  # fmt: skip
+    for arg, (item, registry, cls) in given.items():
+        if item is None:
+            continue
+        if not isinstance(item, cls):
+            raise config_lib.ConfigError(f"{arg}: expected a mmjax.{cls.__name__}, got {type(item).__name__}")
+        if registry.get(item.name, item) is not item:
+            raise config_lib.ConfigError(f"{arg}: another {arg} named {item.name!r} is registered; name this one "
+                                         "otherwise (dataclasses.replace(value, name=...))")  # fmt: skip
+    with contextlib.ExitStack() as stack:
+        for arg, (item, registry, cls) in given.items():
+            stack.enter_context(lent(registry, arg, item, cls))
+        yield
+
+
+def named_by(overrides, model=None, controller=None, observer=None):
+    """`overrides` (``section.key=value`` strings or a dict) with the config keys that name the values passed
+    (`LAW_ARGUMENTS`) set to their names."""
+    names = {LAW_ARGUMENTS[a]: v.name for a, v in (("model", model), ("controller", controller),
+                                                    ("observer", observer)) if v is not None}  # fmt: skip
+    if not names:
+        return overrides
+    if isinstance(overrides, Mapping) or not overrides:
+        return {**(overrides or {}), **names}
+    return [*overrides, *(f"{k}={json.dumps(v)}" for k, v in names.items())]
 
 
 def current_config_json(config_json: str) -> str:
