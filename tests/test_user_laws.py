@@ -212,8 +212,12 @@ def test_a_law_passed_as_a_value_runs_and_its_file_describes_it(pid_law, tmp_pat
     """``controller=`` a `Controller` value (never registered): the job runs it under its own name, the
     results file describes it, and the registry is as before (nothing to clean up)."""
     assert "pid_i" not in CONTROLLERS
-    raw = {"simulation": {"horizon": 0.3, "transient": 0.15}, "output": {"record_every": 10},
-           "mc": {"samples": 8, "chunk_size": 8, "observers": ["ndo"]}, "uncertainty": {"payload": [0.0, 1.0]}}  # fmt: skip
+    raw = {
+        "simulation": {"horizon": 0.3, "transient": 0.15},
+        "output": {"record_every": 10},
+        "mc": {"samples": 8, "chunk_size": 8, "observers": ["ndo"]},
+        "uncertainty": {"payload": [0.0, 1.0]},
+    }
     mc = mmjax.monte_carlo(raw, controller=pid_law, out=tmp_path / "mc", progress=False, report=False)
     assert "pid_i" not in CONTROLLERS  # lent while the job ran, gone after
     assert mc.config.controller.name == "pid_i" and mc.config.controller.values["ki"] == (1000.0,) * 3
