@@ -1,8 +1,8 @@
 """What a report says, whatever its format: a title, the conditions it was made under, P(failure) per
 variant, tables, figures and provenance (`Document`), and its markdown.
 
-Every kind of results file supplies one `Document` (see `mmjax.reports.report`); `mmjax.reports.html`
-and `mmjax.reports.pdf` render it. A new kind supplies its sections and figures only.
+Every kind of results file supplies one `Document` (the table of job kinds, `mmjax.kinds`, names it);
+`mmjax.reports.html` and `mmjax.reports.pdf` render it. A new kind supplies its sections and figures only.
 """
 
 from __future__ import annotations
