@@ -223,8 +223,8 @@ def test_rare_help_lists_the_methods_and_keys(capsys):
         main(["rare", "--help"])
     out = capsys.readouterr().out
     assert "sweeps/" not in out  # a ready config goes by its name, no repository path
-    for m in RARE_METHODS:
-        assert re.search(rf"^  {m} +\w", out, re.M), m
+    method = re.search(r"^  method = \"both\" +(.+)$", out, re.M)
+    assert method and method.group(1).endswith("one of: " + ", ".join(RARE_METHODS)), out
     for key, (_, default, _) in RARE_SCHEMA.items():
         assert f"  {key} = {json.dumps(default)}" in out, key
 

@@ -222,7 +222,8 @@ def keys_epilog(command: str) -> str:
         lines = [head]
         for k, key in keys.items():
             unit = "" if key.unit == api.NO_UNIT else f" [{key.unit}]"
-            lines.append(f"  {left[k]:<{width}}  {key.meaning}{unit}")
+            choices = f"; one of: {', '.join(map(str, key.choices))}" if isinstance(key.choices, (tuple, list)) else ""
+            lines.append(f"  {left[k]:<{width}}  {key.meaning}{unit}{choices}")
         blocks.append("\n".join(lines))
     return "\n\n".join(blocks)
 
