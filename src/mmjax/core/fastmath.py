@@ -153,6 +153,6 @@ def sincos_shift(s0, c0, delta):
     sd = delta + delta * z * _poly(z, _SIN_TAYLOR[:n_sin])
     cd = 1.0 + z * _poly(z, _COS_TAYLOR[:n_cos])
     far = jnp.abs(delta) > SHIFT_BOUND
-    sd_exact, cd_exact = sincos(delta)
+    sd_exact, cd_exact = jnp.sin(delta), jnp.cos(delta)
     sd, cd = jnp.where(far, sd_exact, sd), jnp.where(far, cd_exact, cd)
     return s0 * cd + c0 * sd, c0 * cd - s0 * sd
