@@ -14,8 +14,9 @@ from scipy import stats
 import mmjax
 from mmjax import RunSpec, validate
 from mmjax.config import ConfigError
-from mmjax.config.dependence import rank_correlation, tie_levels
+from mmjax.config.dependence import rank_correlation
 from mmjax.config.loading import from_json
+from mmjax.config.marginals import Data, marginal_of
 from mmjax.core.marginals import beta_ppf, empirical_ppf, triangular_ppf, truncated_normal_ppf
 from mmjax.engine.box import UncertaintyBox
 from mmjax.engine.sampling import draw_samples
@@ -89,7 +90,7 @@ def test_a_rank_correlation_with_data_marginals_is_met_despite_their_ties():
     for a, b, rho in pairs:
         r = stats.spearmanr(d[f"param_{a}"], d[f"param_{b}"])[0]  # average ranks for ties
         assert abs(math.atanh(r) - math.atanh(rho)) < 4 * se, (a, b, r, rho)
-    levels = {k: tie_levels(v) for k, v in TIES.items()}
+    levels = {k: marginal_of(v).ties for k, v in TIES.items()}
     naive = rank_correlation(2 * math.sin(math.pi * 0.7 / 6), levels["m2"], None)
     assert naive < 0.66  # without the correction: the rank correlation the issue saw
     rng = np.random.default_rng(3)  # the formula itself against a sample at that naive parameter
@@ -103,7 +104,7 @@ def test_a_rank_correlation_with_data_marginals_is_met_despite_their_ties():
 def test_a_rank_correlation_past_what_the_ties_allow_is_refused():
     """Two values each drawn half the time: at most √3/2 = 0.866 with a continuous input (the closed form of a
     binary mid-rank against a uniform one)."""
-    assert rank_correlation(1 - 1e-12, tie_levels({"dist": "data", "values": [1.0, 2.0]}), None) == pytest.approx(
+    assert rank_correlation(1 - 1e-12, Data(values=(1.0, 2.0)).ties, None) == pytest.approx(
         math.sqrt(3) / 2, abs=1e-6)  # fmt: skip
     params = {"m1": {"dist": "uniform", "rel": 0.3}, "m2": {"dist": "data", "values": [1.2, 1.6]}}
     with pytest.raises(ConfigError, match=r"^uncertainty.correlation \(m1, m2\): a rank correlation of 0.9 is out "
@@ -179,8 +180,9 @@ def test_the_resolved_config_validates_again_to_itself_and_the_box_covers_the_ne
     spec = RunSpec.from_config(validate(unc({"kind": "rank", "pairs": PAIRS})))
     cfg = spec.config
     assert RunSpec.from_config(validate(from_json(cfg.json))).config.json == cfg.json  # as results files do
-    corr = cfg.uncertainty["correlation"]
-    assert corr["names"] == ("m1", "J1", "payload", "m0", "J2", "l1") and corr["matrix"][0][1] == 0.8
+    corr = cfg.uncertainty.correlation
+    assert corr.names == ("m1", "J1", "payload", "m0", "J2", "l1") and corr.matrix[0][1] == 0.8
+    assert corr.draws[2] == "payload" and corr.marginals[2] == cfg.uncertainty.payload
     box = UncertaintyBox.of(spec)
     col = {n: i for i, n in enumerate(box.names)}
     nom = spec.nominal

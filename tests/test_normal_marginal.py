@@ -16,6 +16,7 @@ from scipy import stats
 
 from mmjax import RunSpec, validate
 from mmjax.config import ConfigError
+from mmjax.config.marginals import marginal_of
 from mmjax.config.uncertainty import NEGATIVE_PROBABILITY, normal_negative_probability, normal_positive_limit
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.box import UncertaintyBox
@@ -53,7 +54,7 @@ def test_an_untruncated_normal_is_the_normal_of_scipy(drawn):
     zj = (d["param_J2"] / (1.5 * 0.4**2 / 12.0) - 1) / 0.05  # inside the copula: the normal score itself
     assert stats.kstest(zj, stats.norm.cdf).pvalue > 1e-3 and np.abs(zj).max() > 2.5
     # the copula's (and the rare-event map's) quantile of an untruncated normal: nominal·(1 + rel·z), z itself
-    spec = {"dist": "normal", "rel": 0.1}
+    spec = marginal_of({"dist": "normal", "rel": 0.1})
     for zz in (-4.0, -1.0, 0.3, 5.0):
         assert float(param_of_score(spec, 2.0, jnp.float64(zz), 1.0)) == 2.0 * (1 + 0.1 * zz)
 
@@ -64,7 +65,7 @@ def test_a_truncated_normal_stays_within_its_bounds(drawn):
     assert np.abs(z).max() <= 1.5 + 1e-12 and np.abs(z).max() > 1.4
     assert stats.kstest(z, stats.truncnorm(-1.5, 1.5).cdf).pvalue > 1e-3
     u = np.linspace(0.001, 0.999, 7)
-    spec = {"dist": "normal", "rel": 0.1, "trunc": 1.5}
+    spec = marginal_of({"dist": "normal", "rel": 0.1, "trunc": 1.5})
     got = [float(param_of_score(spec, 2.0, jnp.float64(stats.norm.ppf(x)), 1.0)) for x in u]
     np.testing.assert_allclose(got, 2.0 * (1 + 0.1 * stats.truncnorm.ppf(u, -1.5, 1.5)), rtol=1e-12)
 

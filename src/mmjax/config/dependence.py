@@ -1,12 +1,9 @@
-"""Validation of dependent inputs and of the beta, triangular and data marginals of ``[uncertainty]``.
+"""Dependent inputs: ``[uncertainty.correlation]``, validated and resolved to a `Correlation` value.
 
-- ``params.<name> = {dist = "beta", rel, a, b}``, ``{dist = "triangular", rel, mode}``,
-  ``{dist = "data", values = [...]}``: the marginals `check_marginal` resolves (drawn in
-  `mmjax.engine.dependence`).
-- ``[uncertainty.correlation]``: ``kind = "rank"`` (Spearman) or ``"gaussian"`` (Pearson of the
-  normal scores), and either ``pairs = [["m1", "J1", 0.8], ...]`` (unlisted pairs 0) or
-  ``names = [...]`` with a full symmetric ``matrix``. Resolved to ``{kind, names, matrix}``.
-  Names: drawn scalars (a parameter whose dist is not fixed, or ``payload``).
+``kind = "rank"`` (Spearman) or ``"gaussian"`` (Pearson of the normal scores), and either
+``pairs = [["m1", "J1", 0.8], ...]`` (unlisted pairs 0) or ``names = [...]`` with a full symmetric
+``matrix``. Resolved to ``{kind, names, matrix}``. Names: drawn scalars (a parameter whose dist is not
+fixed, or ``payload``). The marginals themselves (beta, triangular, data, ...) are `mmjax.config.marginals`.
 
 `copula_matrix` turns the requested matrix into the Gaussian copula's: for ``rank``, ρ = 2 sin(π ρ_s / 6)
 between continuous marginals (exact for a Gaussian copula); a ``data`` marginal has ties, and its rank
@@ -18,16 +15,17 @@ copula's matrix must be positive definite (the error gives its smallest eigenval
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from statistics import NormalDist
 
 import numpy as np
 
+from mmjax.config.marginals import Marginal, Range
 from mmjax.config.schema import NONE, STR, STRLIST, ConfigError, Key, check_value
 
-NEW_MARGINALS = ("beta", "triangular", "data")
-MARGINAL_KEYS = {"a": "beta", "b": "beta", "mode": "triangular", "values": "data"}
 CORRELATION_KINDS = ("rank", "gaussian")
 # [uncertainty.correlation]: key -> Key(kind, default, choices, unit, meaning); pairs or names + matrix
 CORRELATION_KEYS: dict[str, Key] = {
@@ -36,63 +34,10 @@ CORRELATION_KEYS: dict[str, Key] = {
     "names": Key(STRLIST, None, None, NONE, "the correlated inputs, with matrix"),
     "matrix": Key("list of lists of floats", None, None, NONE, "their full correlation matrix"),
 }
-BETA_MAX_SHAPE = 1000.0  # a, b: `mmjax.core.marginals.betainc_fixed`'s terms are accurate up to here
-
-
-def _rel(key: str, spec, dist: str) -> float:
-    if "rel" not in spec:
-        raise ConfigError(f"{key}.rel: required for dist = {dist!r} (relative half-range)")
-    rel = check_value(f"{key}.rel", spec["rel"], "non-negative float", None, None)
-    if rel >= 1:
-        raise ConfigError(f"{key}.rel: must be < 1 so the parameter stays positive, got {rel}")
-    return rel
-
-
-def check_marginal(key: str, dist: str, spec) -> dict:
-    """The resolved keys of a ``beta`` / ``triangular`` / ``data`` marginal (none for the other dists);
-    refuses a key of one of these marginals given with another dist. `key`: ``uncertainty.params.<name>``."""
-    for k, owner in MARGINAL_KEYS.items():
-        if k in spec and dist != owner:
-            raise ConfigError(f"{key}.{k}: only for dist = {owner!r}, got dist = {dist!r}")
-    if dist == "beta":
-        out = {"rel": _rel(key, spec, dist)}
-        for k in ("a", "b"):
-            if k not in spec:
-                raise ConfigError(f"{key}.{k}: required for dist = 'beta' (shape parameter > 0)")
-            out[k] = check_value(f"{key}.{k}", spec[k], "positive float", None, None)
-            if out[k] > BETA_MAX_SHAPE:
-                raise ConfigError(f"{key}.{k}: at most {BETA_MAX_SHAPE:g} (the beta quantile's accuracy), got {out[k]}")
-        return out
-    if dist == "triangular":
-        rel = _rel(key, spec, dist)
-        mode = check_value(f"{key}.mode", spec.get("mode", 0.0), "float", None, None)
-        if abs(mode) > rel:
-            raise ConfigError(f"{key}.mode: the mode's relative offset must lie in [-rel, rel] = [{-rel}, {rel}], "
-                              f"got {mode}")  # fmt: skip
-        return {"rel": rel, "mode": mode}
-    if dist == "data":
-        v = spec.get("values")
-        if not isinstance(v, list | tuple) or len(v) < 2:
-            raise ConfigError(f"{key}.values: required for dist = 'data': a list of at least 2 identified "
-                              f"values (SI, > 0), got {v!r}")  # fmt: skip
-        values = [check_value(f"{key}.values[{i}]", x, "positive float", None, None) for i, x in enumerate(v)]
-        if min(values) == max(values):
-            raise ConfigError(f"{key}.values: all values are equal ({values[0]}); use dist = 'fixed'")
-        return {"values": values}
-    return {}
 
 
 RANK_NODES = 64  # Gauss–Legendre nodes of `rank_correlation`'s integral over the copula parameter
 RANK_MAX_PARAMETER = 1 - 1e-9  # the copula parameter |ρ| stays below this (the matrix must stay definite)
-
-
-def tie_levels(spec: Mapping | None) -> np.ndarray | None:
-    """The probabilities (K,) of a ``data`` marginal's distinct values, ascending (each listed value drawn with
-    probability 1/m: a repeated value is a tie of larger weight); None for a continuous marginal."""
-    if not spec or spec.get("dist") != "data":
-        return None
-    _, counts = np.unique(np.asarray(spec["values"], np.float64), return_counts=True)
-    return counts / counts.sum()
 
 
 def _jumps(levels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -104,7 +49,7 @@ def _jumps(levels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def rank_correlation(rho: float, a: np.ndarray | None, b: np.ndarray | None) -> float:
     """Spearman's ρ_s (mid-ranks, in population) of two inputs joined by a Gaussian copula of parameter `rho`;
-    a, b: `tie_levels` of their marginals (None: continuous, ρ_s = (6/π) asin(ρ/2)).
+    a, b: the `Marginal.ties` of their marginals (None: continuous, ρ_s = (6/π) asin(ρ/2)).
 
     ρ_s = Cov(G_a(Z_a), G_b(Z_b)) / (σ_a σ_b) with G the mid-distribution function of the normal score
     (Φ for a continuous marginal, a step function for data; σ² = (1 − Σ p_k³) / 12). By Price's theorem
@@ -152,17 +97,17 @@ def rank_parameter(rho_s: float, a: np.ndarray | None, b: np.ndarray | None, key
     return (lo + hi) / 2
 
 
-def copula_matrix(kind: str, matrix, marginals: Sequence[Mapping | None] = (), names: Sequence[str] = ()
+def copula_matrix(kind: str, matrix, marginals: Sequence[Marginal | None] = (), names: Sequence[str] = ()
                   ) -> np.ndarray:  # fmt: skip
     """The Gaussian copula's correlation matrix (k, k) of a requested one: ``rank``: 2 sin(π ρ_s / 6), or where
-    either input has a ``data`` marginal (`marginals`: the resolved spec per name, None for the payload; see
-    `correlation_marginals`) the parameter that gives ρ_s with its ties (`rank_parameter`; `names` for its
-    error); ``gaussian``: as given."""
+    either input has ties (a ``data`` marginal; `marginals`: the `Marginal` per name, None or a `Range` for the
+    payload) the parameter that gives ρ_s with them (`rank_parameter`; `names` for its error); ``gaussian``:
+    as given."""
     m = np.asarray(matrix, np.float64)
     if kind != "rank":
         return m
     out = 2 * np.sin(math.pi * m / 6)  # 1 stays 1 on the diagonal
-    levels = [tie_levels(s) for s in marginals]
+    levels = [None if s is None else s.ties for s in marginals]
     levels += [None] * (len(m) - len(levels))
     for i, j in zip(*np.triu_indices(len(m), 1), strict=True):
         if (levels[i] is not None or levels[j] is not None) and m[i, j]:
@@ -173,9 +118,42 @@ def copula_matrix(kind: str, matrix, marginals: Sequence[Mapping | None] = (), n
     return out
 
 
-def correlation_marginals(unc: Mapping) -> list:
-    """The resolved marginal of each name of ``unc["correlation"]`` (None for the payload), for `copula_matrix`."""
-    return [unc["params"].get(n) if n != "payload" else None for n in unc["correlation"]["names"]]
+def draw_name(name: str) -> str:
+    """The draw (results-file column) of a correlated input: ``payload`` or ``param_<name>``."""
+    return "payload" if name == "payload" else f"param_{name}"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Correlation:
+    """A resolved ``[uncertainty.correlation]``: kind, names (k,), the requested matrix (k, k) and each name's
+    marginal (the payload's `Range`); the copula's matrix and its Cholesky factor computed once."""
+
+    kind: str
+    names: tuple[str, ...]
+    matrix: tuple[tuple[float, ...], ...]
+    marginals: tuple[Marginal, ...]
+
+    @classmethod
+    def of(cls, resolved: Mapping, marginals: Mapping[str, Marginal], payload: Marginal | None) -> Correlation:
+        """From ``{kind, names, matrix}`` and the drawn marginals {name: marginal} and payload."""
+        names = tuple(resolved["names"])
+        return cls(resolved["kind"], names, tuple(tuple(float(x) for x in r) for r in resolved["matrix"]),
+                   tuple(payload if n == "payload" else marginals[n] for n in names))  # fmt: skip
+
+    @functools.cached_property
+    def copula(self) -> np.ndarray:
+        """The Gaussian copula's matrix (k, k) (`copula_matrix`)."""
+        return copula_matrix(self.kind, self.matrix, self.marginals, self.names)
+
+    @functools.cached_property
+    def cholesky(self) -> np.ndarray:
+        """The lower Cholesky factor (k, k) of `copula`."""
+        return np.linalg.cholesky(self.copula)
+
+    @property
+    def draws(self) -> tuple[str, ...]:
+        """The draw of each name (`draw_name`)."""
+        return tuple(draw_name(n) for n in self.names)
 
 
 def _entry(key: str, v) -> float:
@@ -185,9 +163,9 @@ def _entry(key: str, v) -> float:
     return rho
 
 
-def check_correlation(raw, params: dict, payload) -> dict:
-    """Validate ``[uncertainty.correlation]`` against the resolved params and payload; returns
-    ``{kind, names, matrix}`` (matrix: the requested one, full and symmetric, as lists)."""
+def check_correlation(raw, params: Mapping[str, Marginal], payload: Range | None) -> dict:
+    """Validate ``[uncertainty.correlation]`` against the drawn parameters {name: marginal} and the payload's
+    range; returns ``{kind, names, matrix}`` (matrix: the requested one, full and symmetric, as lists)."""
     key = "uncertainty.correlation"
     if not isinstance(raw, dict):
         raise ConfigError(f"{key}: expected a table, got {raw!r}")
@@ -195,8 +173,8 @@ def check_correlation(raw, params: dict, payload) -> dict:
         if k not in CORRELATION_KEYS:
             raise ConfigError(f"{key}.{k}: unknown key; allowed: {sorted(CORRELATION_KEYS)}")
     kind = check_value(f"{key}.kind", raw.get("kind", CORRELATION_KEYS["kind"].default), STR, CORRELATION_KINDS, None)
-    drawn = [n for n, s in params.items() if s["dist"] != "fixed"]
-    if payload is not None and payload[1] > payload[0]:
+    drawn = list(params)
+    if payload is not None and payload.hi > payload.lo:
         drawn.append("payload")
 
     def known(k, name):
@@ -247,7 +225,7 @@ def check_correlation(raw, params: dict, payload) -> dict:
                 _entry(f"{key}.matrix[{i}][{j}]", matrix[i][j])
     if len(names) < 2:
         raise ConfigError(f"{key}: needs at least two names, got {names}")
-    marginals = [params.get(n) if n != "payload" else None for n in names]
+    marginals = [params.get(n) if n != "payload" else payload for n in names]
     lam = float(np.linalg.eigvalsh(copula_matrix(kind, matrix, marginals, names)).min())
     if lam <= 1e-10:
         what = "the Gaussian copula's matrix 2 sin(π ρ/6)" if kind == "rank" else "the matrix"
@@ -256,6 +234,5 @@ def check_correlation(raw, params: dict, payload) -> dict:
     return {"kind": kind, "names": names, "matrix": matrix}
 
 
-__all__ = ["BETA_MAX_SHAPE", "CORRELATION_KEYS", "CORRELATION_KINDS", "MARGINAL_KEYS", "NEW_MARGINALS",
-           "check_correlation", "check_marginal", "copula_matrix", "correlation_marginals", "rank_correlation",
-           "rank_parameter", "tie_levels"]  # fmt: skip
+__all__ = ["CORRELATION_KEYS", "CORRELATION_KINDS", "Correlation", "check_correlation", "copula_matrix",
+           "draw_name", "rank_correlation", "rank_parameter"]  # fmt: skip

@@ -14,12 +14,14 @@ a key or section it lacks takes its default (``[tune]`` and ``[sweep]``: None, n
 from __future__ import annotations
 
 import dataclasses
+import types
 from collections.abc import Iterator, Mapping
 from typing import Any  # noqa: F401  (the generated sections' field annotations name it)
 
 from mmjax.config import schema as kinds
-from mmjax.config.dependence import CORRELATION_KEYS
+from mmjax.config.dependence import CORRELATION_KEYS, Correlation
 from mmjax.config.loading import config_hash, from_json, to_json
+from mmjax.config.marginals import Marginal, Range, drawn_marginals
 from mmjax.config.rare import RARE_SCHEMA
 from mmjax.config.schema import SCHEMA, Key
 from mmjax.config.sweep import AXIS_KEYS, SWEEP_KEYS
@@ -58,6 +60,28 @@ class Table(Mapping):
 
     def __hash__(self) -> int:
         return hash(tuple(self._items.items()))
+
+
+class Uncertainty(Table):
+    """The resolved ``[uncertainty]``: a read-only table of its families as resolved (absent ones absent;
+    what the JSON and the reports show), with the parameter families typed once:
+
+    params: {name: `mmjax.config.marginals.Marginal`} of the drawn parameters (``fixed`` ones left out);
+    payload: the payload's `Range` (None: no payload drawn); correlation: the `Correlation` of
+    ``[uncertainty.correlation]`` (None: the inputs are independent). Everything past `mmjax.config` reads
+    the parameter families through these."""
+
+    __slots__ = ("params", "payload", "correlation")
+
+    def __init__(self, items: Mapping):
+        super().__init__(items)
+        self.params: Mapping[str, Marginal] = types.MappingProxyType(drawn_marginals(items.get("params")))
+        self.payload: Range | None = Range(*items["payload"]) if items.get("payload") is not None else None
+        corr = items.get("correlation")
+        self.correlation = Correlation.of(corr, self.params, self.payload) if corr else None
+
+    def __repr__(self) -> str:
+        return f"Uncertainty({self._items!r})"
 
 
 def freeze(v):
@@ -184,7 +208,7 @@ class VariantSection:
 class Config:
     """A validated config, frozen and typed, with its JSON text and hash (computed once).
 
-    Sections as in the TOML; ``uncertainty`` is a `Table` of the drawn families (absent ones absent);
+    Sections as in the TOML; ``uncertainty`` is the `Uncertainty` of the drawn families (absent ones absent);
     ``sweep`` and ``tune`` are None in a config without them; ``mc.variants`` holds the
     `VariantSection`s of ``[[mc.variants]]``.
     """
@@ -199,7 +223,7 @@ class Config:
     initial: InitialSection
     output: OutputSection
     mc: McSection
-    uncertainty: Table
+    uncertainty: Uncertainty
     sweep: SweepSection | None
     tune: TuneSection | None
     worst: WorstSection | None
@@ -237,7 +261,7 @@ class Config:
             initial=section(InitialSection, "initial", SCHEMA["initial"]),
             output=section(OutputSection, "output", SCHEMA["output"]),
             mc=dataclasses.replace(section(McSection, "mc", SCHEMA["mc"]), variants=variants),
-            uncertainty=Table(cfg.get("uncertainty") or {}),
+            uncertainty=Uncertainty(cfg.get("uncertainty") or {}),
             sweep=optional(SweepSection, "sweep", _SWEEP_KEYS),
             tune=optional(TuneSection, "tune", TUNE_SCHEMA),
             worst=optional(WorstSection, "worst", WORST_SCHEMA),

@@ -57,8 +57,8 @@ import dataclasses
 
 import numpy as np
 
+from mmjax.config.marginals import drawn_marginals
 from mmjax.config.schema import BOOL, INT_POS, LIST, NONE, POS, STR, STRLIST, ConfigError, Key, check_value
-from mmjax.config.uncertainty import NEGATIVE_PROBABILITY, normal_negative_probability, normal_positive_limit
 from mmjax.domain.catalog import SCALE_NAMES
 from mmjax.domain.params import NONNEGATIVE, POSITIVE, Param
 from mmjax.domain.specs import Statistic
@@ -177,27 +177,11 @@ def _check_axis_values(key, name, values, cfg, param: Param | None):
     if unc is None:  # pragma: no cover - [uncertainty] is registered before [sweep]
         raise ConfigError(f"{key}: scale axes need the [uncertainty] section")
     if name == "params":
-        if not any(s["dist"] != "fixed" for s in unc["params"].values()):
+        marginals = drawn_marginals(unc["params"])
+        if not marginals:
             raise ConfigError(f"{key}: scale 'params' changes nothing: no [uncertainty.params] are configured")
-        for pname, s in unc["params"].items():
-            if s["dist"] in ("uniform", "beta", "triangular") and hi * s["rel"] >= 1:
-                raise ConfigError(
-                    f"{key}: scale {hi:g} × uncertainty.params.{pname}.rel = {s['rel']:g} gives "
-                    f"±{100 * hi * s['rel']:.4g} %, which can make {pname} negative; "
-                    f"allowed: scale < {1 / s['rel']:.4g}"
-                )
-            if s["dist"] == "normal" and "trunc" in s and hi * s["rel"] * s["trunc"] >= 1:
-                raise ConfigError(
-                    f"{key}: scale {hi:g} × uncertainty.params.{pname}.rel·trunc = {s['rel'] * s['trunc']:g} can make "
-                    f"{pname} negative; allowed: scale < {1 / (s['rel'] * s['trunc']):.4g}"
-                )
-            if s["dist"] == "normal" and "trunc" not in s and hi > normal_positive_limit(s):
-                raise ConfigError(
-                    f"{key}: scale {hi:g} × uncertainty.params.{pname}.rel = {s['rel']:g} (untruncated normal) makes "
-                    f"{pname} ≤ 0 with probability {normal_negative_probability(s['rel'], hi):.2g} (allowed: "
-                    f"≤ {NEGATIVE_PROBABILITY:g}, scale ≤ {normal_positive_limit(s):.4g}); use dist = 'lognormal' or "
-                    f"truncate it (trunc = k σ)"
-                )
+        for pname, m in marginals.items():  # each marginal's own limit (`mmjax.config.marginals`)
+            m.check_scale(key, pname, hi)
     elif name == "payload" and "payload" not in unc:
         raise ConfigError(f"{key}: scale 'payload' changes nothing: uncertainty.payload is not configured")
     elif name == "disturbance":

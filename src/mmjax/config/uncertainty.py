@@ -14,18 +14,23 @@ draw never weighs on an estimate, and ~0.1 expected in a 10⁸-sample Monte Carl
 
 from __future__ import annotations
 
-import math
+from collections.abc import Mapping
 
-from mmjax.config.dependence import NEW_MARGINALS, check_correlation, check_marginal
+from mmjax.config.dependence import check_correlation
+from mmjax.config.marginals import (
+    PARAM_KEYS,
+    Normal,
+    Range,
+    check_param,
+    drawn_marginals,
+)
 from mmjax.config.schema import (
     BOOL,
-    FLOAT,
     INT_NONNEG,
     NONE,
     NONNEG,
     POS,
     QD,
-    STR,
     TAU,
     VEC_NONNEG,
     ConfigError,
@@ -35,7 +40,6 @@ from mmjax.config.schema import (
 )
 from mmjax.domain.choices import TimingMode
 
-DISTRIBUTIONS = ("fixed", "uniform", "normal", "lognormal", *NEW_MARGINALS)
 # the implementation families (simulation.mode = "sampled"; see mmjax.core.implementation)
 IMPLEMENTATION_KEYS = ("input_delay", "measurement_delay", "actuator_bandwidth", "q_bias", "qd_bias",
                        "q_markov", "qd_markov", "markov_time")  # fmt: skip
@@ -66,17 +70,6 @@ UNCERTAINTY_KEYS: dict[str, Key] = {
     "qd_markov": Key(VEC_NONNEG, None, None, QD, "stationary std of first-order Gauss–Markov noise on q̇"),
     "markov_time": Key(POS, 0.1, None, "s", "correlation time of the Gauss–Markov noise"),
 }
-# uncertainty.params.<name>: one physical parameter of the model (its nominal value: the model's)
-PARAM_KEYS: dict[str, Key] = {
-    "dist": Key(STR, "uniform", DISTRIBUTIONS, NONE, "its distribution around the nominal value"),
-    "rel": Key(NONNEG, None, None, NONE, "relative half-range (uniform, beta, triangular) or σ (normal)"),
-    "sigma": Key(NONNEG, None, None, NONE, "σ of the log (lognormal)"),
-    "trunc": Key(POS, None, None, "σ", "a normal's truncation at ± trunc σ (absent: untruncated)"),
-    "a": Key(POS, None, None, NONE, "beta: first shape parameter"),
-    "b": Key(POS, None, None, NONE, "beta: second shape parameter"),
-    "mode": Key(FLOAT, 0.0, None, NONE, "triangular: its peak at nominal·(1 + mode), |mode| ≤ rel"),
-    "values": Key("list of floats", None, None, "SI", "data: identified values, resampled uniformly"),
-}
 # uncertainty.disturbance and its families, summed with the configured [disturbance]
 DISTURBANCE_KEYS: dict[str, Key] = {
     "include_base": Key(BOOL, True, None, NONE, "keep the configured [disturbance] under the drawn ones"),
@@ -102,33 +95,16 @@ NOISE_KEYS: dict[str, Key] = {
 }
 
 
-NEGATIVE_PROBABILITY = 1e-9  # the largest P(parameter ≤ 0) an untruncated normal may give (see the module)
+def normal_positive_limit(spec: Mapping) -> float:
+    """The largest uncertainty scale s at which the normal parameter `spec` ({rel, trunc}) stays positive:
+    rel·trunc·s < 1 truncated, Φ(−1/(s·rel)) ≤ `NEGATIVE_PROBABILITY` untruncated (inf at rel = 0)."""
+    return Normal(rel=spec["rel"], trunc=spec.get("trunc")).positive_limit()
 
 
-def normal_negative_probability(rel: float, scale: float = 1.0) -> float:
-    """P(nominal·(1 + scale·rel·Z) ≤ 0) = Φ(−1/(scale·rel)) of an untruncated normal parameter."""
-    width = scale * rel
-    return 0.0 if width <= 0 else 0.5 * math.erfc(1 / (width * math.sqrt(2)))
-
-
-def normal_positive_limit(spec: dict) -> float:
-    """The largest uncertainty scale s at which the normal parameter `spec` stays positive: rel·trunc·s < 1
-    truncated, Φ(−1/(s·rel)) ≤ `NEGATIVE_PROBABILITY` untruncated (inf at rel = 0)."""
-    if spec["rel"] <= 0:
-        return math.inf
-    if spec.get("trunc") is not None:
-        return 1 / (spec["rel"] * spec["trunc"])
-    lo, hi = 0.0, 1 / spec["rel"]  # bisection on the monotone tail probability of the width s·rel
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if normal_negative_probability(spec["rel"], mid) <= NEGATIVE_PROBABILITY else (lo, mid)
-    return lo
-
-
-def truncations(unc: dict) -> dict[str, float]:
+def truncations(unc: Mapping) -> dict[str, float]:
     """{parameter: k} of the normal parameters the config truncates to ±k σ (the others are untruncated)."""
-    return {k: float(p["trunc"]) for k, p in (unc.get("params") or {}).items()
-            if p.get("dist") == "normal" and p.get("trunc") is not None}  # fmt: skip
+    marginals = drawn_marginals(unc.get("params"))
+    return {k: m.truncation for k, m in marginals.items() if m.truncation is not None}
 
 
 def _range(key, v, nonneg=True):
@@ -175,40 +151,15 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
     for name, spec in _table("uncertainty.params", raw.get("params", {}), names).items():
         key = f"uncertainty.params.{name}"
         spec = _table(key, spec, PARAM_KEYS)
-        dist = check_value(f"{key}.dist", spec.get("dist", PARAM_KEYS["dist"].default), STR, DISTRIBUTIONS, None)
-        res = {"dist": dist}
-        if dist in ("uniform", "normal"):
-            if "rel" not in spec:
-                raise ConfigError(f"{key}.rel: required for dist = {dist!r} (relative half-range or σ)")
-            res["rel"] = check_value(f"{key}.rel", spec["rel"], "non-negative float", None, None)
-            if dist == "uniform" and res["rel"] >= 1:
-                raise ConfigError(f"{key}.rel: must be < 1 so the parameter stays positive, got {res['rel']}")
-            if dist == "normal" and spec.get("trunc", PARAM_KEYS["trunc"].default) is not None:
-                res["trunc"] = check_value(f"{key}.trunc", spec["trunc"], "positive float", None, None)
-                if res["rel"] * res["trunc"] >= 1:
-                    raise ConfigError(f"{key}: rel·trunc must be < 1 so the parameter stays positive")
-            elif dist == "normal" and normal_negative_probability(res["rel"]) > NEGATIVE_PROBABILITY:
-                raise ConfigError(
-                    f"{key}: an untruncated normal of rel = {res['rel']:g} makes {name} ≤ 0 with probability "
-                    f"{normal_negative_probability(res['rel']):.2g} (allowed: ≤ {NEGATIVE_PROBABILITY:g}, "
-                    f"rel ≤ {normal_positive_limit({'rel': 1.0}):.4g}); use dist = 'lognormal' or truncate it "
-                    f"(trunc = k σ with rel·k < 1)"
-                )
-        if "trunc" in spec and dist != "normal":
-            raise ConfigError(f"{key}.trunc: only a normal is truncated (dist = 'normal'), got dist = {dist!r}")
-        if dist == "lognormal":
-            if "sigma" not in spec:
-                raise ConfigError(f"{key}.sigma: required for dist = 'lognormal' (σ of the log)")
-            res["sigma"] = check_value(f"{key}.sigma", spec["sigma"], "non-negative float", None, None)
-        res.update(check_marginal(key, dist, spec))  # beta, triangular, data (`mmjax.config.dependence`)
-        params[name] = res
+        params[name] = check_param(key, name, spec)  # `mmjax.config.marginals`
     out["params"] = params
     if "payload" in raw:
         if model.with_payload is None:
             raise ConfigError(f"uncertainty.payload: model {model.name} has no end effector")
         out["payload"] = _range("uncertainty.payload", raw["payload"])
     if "correlation" in raw:
-        out["correlation"] = check_correlation(raw["correlation"], params, out.get("payload"))
+        payload = Range(*out["payload"]) if "payload" in out else None
+        out["correlation"] = check_correlation(raw["correlation"], drawn_marginals(params), payload)
     for k in ("viscous", "coulomb"):
         if k in raw:
             out[k] = channel_ranges(f"uncertainty.{k}", raw[k], n)

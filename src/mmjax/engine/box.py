@@ -9,9 +9,9 @@ sampler's own builder (`mmjax.engine.sampling.scenario_of_draws`).
 `UncertaintyBox.of(spec)` lists the box's free coordinates, one per scalar of
 every draw whose range is not a point, named like ``param_m0`` or
 ``multisine_amplitude[1,2]`` (the same columns `mmjax.analysis.sensitivity.draw_columns`
-makes of a Monte Carlo file's draws). Ranges: uniform, beta and triangular parameters
-nominal·(1 ± rel), normal ones nominal·(1 ± rel·trunc) (untruncated: ± 3·rel), lognormal ones nominal·exp(±3σ), data
-ones [min, max] of their values; payload,
+makes of a Monte Carlo file's draws). Ranges: each parameter's marginal gives its own
+(`mmjax.config.marginals.Marginal.box`: uniform, beta and triangular nominal·(1 ± rel), normal
+nominal·(1 ± rel·trunc) (untruncated: ± 3·rel), lognormal nominal·exp(±3σ), data [min, max] of its values); payload,
 friction, bias, multi-sine amplitudes and frequencies, steps: their [lo, hi];
 phases [0, 2π]; initial-state offsets ± spread around the configured state;
 tau_max·(1 ± tau_max_rel); delays [lo − ½, hi + ½] (rounded to whole periods, each equally wide);
@@ -37,21 +37,7 @@ from mmjax.engine.rows import sharded_jit
 from mmjax.engine.sampling import sampler, scenario_of_draws
 from mmjax.engine.spec import RunSpec
 
-LOGNORMAL_SIGMAS = 3.0  # a lognormal parameter's box: nominal·exp(±3σ)
-NORMAL_SIGMAS = 3.0  # an untruncated normal parameter's box: nominal·(1 ± 3·rel) (truncated: ± rel·trunc)
 PERIODIC_DRAWS = frozenset({"multisine_phase", "noise_phase"})  # range [0, 2π]: its two ends are one point
-
-
-def _param_range(spec: dict, nominal: float) -> tuple[float, float]:
-    if spec["dist"] in ("uniform", "beta", "triangular"):
-        return nominal * (1 - spec["rel"]), nominal * (1 + spec["rel"])
-    if spec["dist"] == "data":
-        return min(spec["values"]), max(spec["values"])
-    if spec["dist"] == "normal":
-        k = spec.get("trunc", NORMAL_SIGMAS)
-        return nominal * (1 - spec["rel"] * k), nominal * (1 + spec["rel"] * k)
-    s = LOGNORMAL_SIGMAS * spec["sigma"]
-    return nominal * math.exp(-s), nominal * math.exp(s)
 
 
 def _disturbance_range(key: str, d: dict) -> tuple:
@@ -87,13 +73,11 @@ def draw_ranges(spec: RunSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.nda
         return np.broadcast_to(np.asarray(x, np.float64), shape).copy()
 
     for key, shape in shapes.items():
-        if key.startswith("param_"):
-            name = key[6:]
-            nom = float(getattr(spec.nominal, name))
-            lo, hi = _param_range(unc["params"][name], nom)
-            r = (lo, hi, nom)
+        if key.startswith("param_"):  # the marginal's own range (`mmjax.config.marginals.Marginal.box`)
+            nom = float(getattr(spec.nominal, key[6:]))
+            r = (*unc.params[key[6:]].box(nom), nom)
         elif key == "payload":
-            r = (*unc["payload"], 0.0)
+            r = (*unc.payload.box(0.0), 0.0)
         elif key.startswith("friction_"):
             lo_hi = np.broadcast_to(np.asarray(unc[key[9:]], np.float64), (n, 2))
             r = (lo_hi[:, 0], lo_hi[:, 1], 0.0)

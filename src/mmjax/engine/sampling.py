@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mmjax.config.dependence import NEW_MARGINALS
+from mmjax.config.sections import Uncertainty
 from mmjax.core.disturbance import Disturbance
 from mmjax.core.implementation import ImplementationParams
 from mmjax.core.pytree import pytree_dataclass
@@ -86,12 +86,12 @@ def _uniform(key, shape, lo, hi, dtype):
 
 
 def sample_scenario(
-    unc: Mapping, base: Scenario, model, tau_max, key, scales: UncertaintyScales | None = None
+    unc: Uncertainty, base: Scenario, model, tau_max, key, scales: UncertaintyScales | None = None
 ) -> tuple[Scenario, dict]:
     """Draw one sample's scenario around `base` (the nominal scenario).
 
     Args:
-        unc: resolved ``[uncertainty]`` section; base: nominal `Scenario` (float64);
+        unc: the resolved `Uncertainty` (``Config.uncertainty``); base: nominal `Scenario` (float64);
         model: the `Model`; tau_max: nominal actuator limits (n,); key: this sample's key;
         scales: traced multipliers of the uncertainty (default: all 1).
     Returns:
@@ -105,7 +105,7 @@ def sample_scenario(
     return dataclasses.replace(scenario, noise_key=jax.random.key_data(fam("sensor"))), draws
 
 
-def draw_values(unc: Mapping, base: Scenario, model, tau_max, fam, sc: UncertaintyScales) -> dict:
+def draw_values(unc: Uncertainty, base: Scenario, model, tau_max, fam, sc: UncertaintyScales) -> dict:
     """The drawn quantities of one sample, name -> value (`fam(name)`: the key of each family)."""
     n = model.n
     dt = jnp.float64
@@ -114,26 +114,14 @@ def draw_values(unc: Mapping, base: Scenario, model, tau_max, fam, sc: Uncertain
     pkey = fam("params")
     dependent = copula_draws(unc, p, fam("copula"), sc) if dependent_names(unc) else {}
     for j, name in enumerate(model.param_names()):
-        spec = unc["params"].get(name)
-        if spec is None or spec["dist"] == "fixed":
+        marginal = unc.params.get(name)  # `mmjax.config.marginals`: the drawn ones only
+        if marginal is None:
             continue
         k = jax.random.fold_in(pkey, j)
-        nominal = getattr(p, name)
-        if f"param_{name}" in dependent:
-            value = dependent[f"param_{name}"]
-        elif spec["dist"] in NEW_MARGINALS:
-            value = draw_param(spec, nominal, k, sc.params)
-        elif spec["dist"] == "uniform":
-            value = nominal * (1 + sc.params * spec["rel"] * jax.random.uniform(k, (), dt, -1.0, 1.0))
-        elif spec["dist"] == "normal":  # untruncated unless the config truncates it (``trunc = k`` σ)
-            trunc = spec.get("trunc")
-            z = jax.random.normal(k, (), dt) if trunc is None else jax.random.truncated_normal(k, -trunc, trunc, (), dt)
-            value = nominal * (1 + sc.params * spec["rel"] * z)
-        else:
-            value = nominal * jnp.exp(sc.params * spec["sigma"] * jax.random.normal(k, (), dt))
-        draws[f"param_{name}"] = value
-    if "payload" in unc:
-        draws["payload"] = dependent.get("payload", sc.payload * _uniform(fam("payload"), (), *unc["payload"], dt))
+        draw = f"param_{name}"
+        draws[draw] = dependent[draw] if draw in dependent else draw_param(marginal, getattr(p, name), k, sc.params)
+    if unc.payload is not None:
+        draws["payload"] = dependent.get("payload", draw_param(unc.payload, 0.0, fam("payload"), sc.payload))
     for name in ("viscous", "coulomb"):
         if name in unc:
             lo_hi = jnp.asarray(unc[name], dt)  # (2,) or (n, 2) per channel

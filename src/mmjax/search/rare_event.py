@@ -4,7 +4,7 @@
 inputs are x_i = F_i⁻¹(Φ(z_i)) through the marginal a Monte Carlo sample draws it from (`normal_map`):
 uniform over the box range for payload, friction, offsets, disturbances, delays (rounded to whole
 periods as the sampler's), biases and uniform parameters; the truncated normal, lognormal, beta,
-triangular and data parameters through their own quantile (`mmjax.engine.dependence.param_of_score`,
+triangular and data parameters through their own quantile (`mmjax.config.marginals.Marginal.of_score`,
 the copula's map); the inputs of ``[uncertainty.correlation]`` take the copula's scores L·z (L: the
 Cholesky factor of its matrix). z ~ N(0, I) so gives exactly the distribution a Monte Carlo run draws
 (sensor noise drawn per sample from a key excepted: `mmjax.config.rare.check_rare_inputs` refuses it).
@@ -65,7 +65,6 @@ import numpy as np
 from scipy import special, stats
 
 from mmjax.analysis.failure import failure_mask, failure_surrogate
-from mmjax.config.dependence import copula_matrix, correlation_marginals
 from mmjax.config.rare import check_rare_inputs
 from mmjax.domain.specs import parse_failure
 from mmjax.engine.batch import collect, group_of
@@ -99,15 +98,15 @@ class NormalMap:
 
     box: UncertaintyBox
     kinds: tuple[str, ...]
-    specs: tuple  # per coordinate: the parameter's spec (uniform-on-the-box coordinates: None)
+    marginals: tuple  # per coordinate: the parameter's `Marginal` (uniform-on-the-box coordinates: None)
     nominal: np.ndarray
     corr_index: np.ndarray  # (k,) coordinates of the correlated inputs, in the copula's order
     chol: np.ndarray | None  # (k, k) Cholesky factor of the copula's matrix
 
     def __post_init__(self):
-        ppf = lambda s, n: jax.jit(jax.vmap(lambda zi: param_of_score(s, n, zi, 1.0)))  # noqa: E731
-        object.__setattr__(self, "ppfs", tuple(None if s is None else ppf(s, float(self.nominal[i]))
-                                               for i, s in enumerate(self.specs)))  # fmt: skip
+        ppf = lambda m, n: jax.jit(jax.vmap(lambda zi: param_of_score(m, n, zi, 1.0)))  # noqa: E731
+        object.__setattr__(self, "ppfs", tuple(None if m is None else ppf(m, float(self.nominal[i]))
+                                               for i, m in enumerate(self.marginals)))  # fmt: skip
 
     def __call__(self, z) -> np.ndarray:
         z = np.array(z, np.float64, ndmin=2)
@@ -124,22 +123,20 @@ def normal_map(spec: RunSpec, box: UncertaintyBox) -> NormalMap:
     """The map of z ~ N(0, I) to the distribution a Monte Carlo sample of `spec` draws (see the module)."""
     check_rare_inputs(spec.config)
     unc = spec.config.uncertainty
-    params = unc.get("params", {})
-    kinds, specs = [], []
-    for key, _ in box.slots:
-        p = params.get(key[6:]) if key.startswith("param_") else None
-        if p is not None and p["dist"] != "uniform":
-            kinds.append(str(p["dist"])), specs.append(p)
+    kinds, marginals = [], []
+    for key, _ in box.slots:  # a uniform marginal (`Marginal.box_uniform`) is uniform over its box range
+        m = unc.params.get(key[6:]) if key.startswith("param_") else None
+        if m is not None and not m.box_uniform:
+            kinds.append(m.kind), marginals.append(m)
         else:
-            kinds.append("uniform"), specs.append(None)
-    corr = unc.get("correlation")
+            kinds.append("uniform"), marginals.append(None)
+    corr = unc.correlation
     index, chol = np.zeros(0, int), None
     if corr:
         where = {key: i for i, (key, _) in enumerate(box.slots)}
-        names = list(corr["names"])
-        index = np.array([where["payload" if n == "payload" else f"param_{n}"] for n in names], int)
-        chol = np.linalg.cholesky(copula_matrix(corr["kind"], corr["matrix"], correlation_marginals(unc)))
-    return NormalMap(box, tuple(kinds), tuple(specs), np.asarray(box.nominal, np.float64), index, chol)
+        index = np.array([where[d] for d in corr.draws], int)
+        chol = corr.cholesky
+    return NormalMap(box, tuple(kinds), tuple(marginals), np.asarray(box.nominal, np.float64), index, chol)
 
 
 @dataclasses.dataclass
