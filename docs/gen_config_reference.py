@@ -122,8 +122,8 @@ def config_reference_markdown() -> str:
     import mmjax  # noqa: F401  (registers the shipped models, controllers and observers)
     from mmjax.config import SCHEMA, SECTION_KEYS
     from mmjax.config import sweep as sweep_cfg
+    from mmjax.config.marginals import DISTRIBUTIONS
     from mmjax.config.schema import PRIMARY_KEY
-    from mmjax.config.uncertainty import DISTRIBUTIONS
     from mmjax.core.law import CONTROLLERS, OBSERVERS
     from mmjax.core.models import MODELS
     from mmjax.engine import sampling

@@ -13,11 +13,11 @@ import pytest
 import mmjax  # noqa: F401  (registers the shipped models, controllers and observers)
 from mmjax.cli import HELP_SECTIONS, build_parser
 from mmjax.config import NONE, SECTION_KEYS
+from mmjax.config.marginals import DISTRIBUTIONS
 from mmjax.config.rare import RARE_SCHEMA
 from mmjax.config.schema import SCHEMA, law_keys
 from mmjax.config.sweep import SWEEP_KEYS
 from mmjax.config.tune import TUNE_SCHEMA
-from mmjax.config.uncertainty import DISTRIBUTIONS
 from mmjax.config.worst import SENSITIVITY_SCHEMA, WORST_SCHEMA
 from mmjax.core.law import CONTROLLERS, OBSERVERS
 

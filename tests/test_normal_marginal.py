@@ -16,8 +16,8 @@ from scipy import stats
 
 from mmjax import RunSpec, validate
 from mmjax.config import ConfigError
-from mmjax.config.marginals import marginal_of
-from mmjax.config.uncertainty import NEGATIVE_PROBABILITY, normal_negative_probability, normal_positive_limit
+from mmjax.config.marginals import NEGATIVE_PROBABILITY, marginal_of, normal_negative_probability
+from mmjax.config.uncertainty import normal_positive_limit
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.box import UncertaintyBox
 from mmjax.engine.dependence import param_of_score

@@ -21,7 +21,7 @@ from typing import Any  # noqa: F401  (the generated sections' field annotations
 from mmjax.config import schema as kinds
 from mmjax.config.dependence import CORRELATION_KEYS, Correlation
 from mmjax.config.loading import config_hash, from_json, to_json
-from mmjax.config.marginals import Marginal, Range, drawn_marginals
+from mmjax.config.marginals import PARAM_KEYS, Marginal, Range, drawn_marginals
 from mmjax.config.rare import RARE_SCHEMA
 from mmjax.config.schema import SCHEMA, Key
 from mmjax.config.sweep import AXIS_KEYS, SWEEP_KEYS
@@ -30,7 +30,6 @@ from mmjax.config.uncertainty import (
     DISTURBANCE_KEYS,
     MULTISINE_KEYS,
     NOISE_KEYS,
-    PARAM_KEYS,
     STEP_KEYS,
     UNCERTAINTY_KEYS,
 )
