@@ -17,7 +17,7 @@ s is the uncertainty scale (`mmjax.engine.sampling.UncertaintyScales.params`, tr
 or σ, and scales a data value geometrically around the nominal. Draws and quantiles are written with the
 primitives of `Ops` (JAX's, `mmjax.engine.dependence.JAX_OPS`), so config stays free of JAX; each formula
 is the one the sampler always used, so every draw is bit for bit the same. A new marginal is one class
-here, added to `MARGINALS`.
+here, added to the `MARGINALS` table (tests/test_normal_marginal.py adds a toy one so).
 """
 
 from __future__ import annotations
@@ -406,20 +406,25 @@ class Fixed(Marginal):
     kind: ClassVar[str] = "fixed"
 
 
-# dist -> its marginal; the order of the choices of uncertainty.params.<name>.dist
+# dist -> its marginal, the one table of them (the order of the choices of uncertainty.params.<name>.dist)
 MARGINALS: dict[str, type[Marginal]] = {m.kind: m for m in (Fixed, Uniform, Normal, Lognormal, Beta, Triangular, Data)}
-DISTRIBUTIONS = tuple(MARGINALS)
-# uncertainty.params.<name>: one physical parameter of the model (its nominal value: the model's)
-PARAM_KEYS: dict[str, Key] = {
-    "dist": Key(STR, "uniform", DISTRIBUTIONS, NONE, "its distribution around the nominal value"),
-    **{k: key for m in MARGINALS.values() for k, key in m.keys.items()},
-}
+
+
+def param_keys() -> dict[str, Key]:
+    """The keys of uncertainty.params.<name> (one physical parameter of the model; its nominal value: the
+    model's): dist, among `MARGINALS`, and the keys of every marginal, read from the table when called."""
+    dist = Key(STR, "uniform", tuple(MARGINALS), NONE, "its distribution around the nominal value")
+    return {"dist": dist, **{k: key for m in MARGINALS.values() for k, key in m.keys.items()}}
+
+
+DISTRIBUTIONS = tuple(MARGINALS)  # the shipped ones, for the config reference
+PARAM_KEYS = param_keys()
 
 
 def check_param(key: str, name: str, spec: Mapping) -> dict:
     """The resolved table ``{dist, ...}`` of ``uncertainty.params.<name>`` (`key`); `spec`: its keys checked
-    against `PARAM_KEYS`. A key that belongs to another dist is refused."""
-    dist = check_value(f"{key}.dist", spec.get("dist", PARAM_KEYS["dist"].default), STR, DISTRIBUTIONS, None)
+    against `param_keys`. A key that belongs to another dist is refused."""
+    dist = check_value(f"{key}.dist", spec.get("dist", PARAM_KEYS["dist"].default), STR, tuple(MARGINALS), None)
     cls = MARGINALS[dist]
     out = {"dist": dist, **cls.check(key, name, spec)}
     for other in MARGINALS.values():
@@ -481,6 +486,7 @@ __all__ = [
     "drawn_marginals",
     "marginal_of",
     "normal_negative_probability",
+    "param_keys",
     "tie_levels",
     "untruncated_positive_limit",
 ]

@@ -18,11 +18,11 @@ from collections.abc import Mapping
 
 from mmjax.config.dependence import check_correlation
 from mmjax.config.marginals import (
-    PARAM_KEYS,
     Normal,
     Range,
     check_param,
     drawn_marginals,
+    param_keys,
 )
 from mmjax.config.schema import (
     BOOL,
@@ -150,7 +150,7 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
     params = {}
     for name, spec in _table("uncertainty.params", raw.get("params", {}), names).items():
         key = f"uncertainty.params.{name}"
-        spec = _table(key, spec, PARAM_KEYS)
+        spec = _table(key, spec, param_keys())
         params[name] = check_param(key, name, spec)  # `mmjax.config.marginals`
     out["params"] = params
     if "payload" in raw:
