@@ -103,15 +103,15 @@ def test_the_typed_families_of_a_config():
         validate({"uncertainty": {"params": {"m0": {"dist": "loguniform"}}}})  # not in the table: refused
 
 
-# reads of the parameter families by string, what `Config.uncertainty`'s typed values replace: a marginal's keys
-# anywhere, the families' tables on an uncertainty section (unc)
+# reads of the families by string, what `Config.uncertainty`'s typed values replace: a marginal's keys anywhere,
+# a family of an uncertainty section (unc) but the disturbance's (still a table)
 STRING_READS = re.compile(
     r"""\[["'](dist|rel|sigma|trunc)["']\]|\.get\(["'](dist|trunc)["']"""
-    r"""|unc(ertainty)?(\.get\(|\[)["'](params|payload|correlation)["']"""
+    r"""|unc(ertainty)?(\.get\(|\[)["'](?!disturbance)|\bin unc(ertainty)?\b"""
 )
 
 
-def test_nothing_past_config_reads_the_parameter_families_by_string():
+def test_nothing_past_config_reads_the_uncertainty_families_by_string():
     hits = []
     for part in ("core", "analysis", "store", "engine", "search", "jobs"):
         for path in sorted((SRC / part).rglob("*.py")):

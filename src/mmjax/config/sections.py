@@ -28,6 +28,7 @@ from mmjax.config.sweep import AXIS_KEYS, SWEEP_KEYS
 from mmjax.config.tune import TUNE_SCHEMA
 from mmjax.config.uncertainty import (
     DISTURBANCE_KEYS,
+    IMPLEMENTATION_KEYS,
     MULTISINE_KEYS,
     NOISE_KEYS,
     STEP_KEYS,
@@ -61,16 +62,22 @@ class Table(Mapping):
         return hash(tuple(self._items.items()))
 
 
+# the families of [uncertainty] typed as `Uncertainty` attributes beside the parameters' (each its resolved
+# value, None where absent; `mmjax.engine.sampling` draws them); the disturbance's stays a table
+FAMILIES = ("viscous", "coulomb", "q0", "qd0", "pose0", "q_noise", "qd_noise", "tau_max_rel", *IMPLEMENTATION_KEYS)
+
+
 class Uncertainty(Table):
     """The resolved ``[uncertainty]``: a read-only table of its families as resolved (absent ones absent;
-    what the JSON and the reports show), with the parameter families typed once:
+    what the JSON and the reports show), with the families typed once:
 
     params: {name: `mmjax.config.marginals.Marginal`} of the drawn parameters (``fixed`` ones left out);
     payload: the payload's `Range` (None: no payload drawn); correlation: the `Correlation` of
-    ``[uncertainty.correlation]`` (None: the inputs are independent). Everything past `mmjax.config` reads
-    the parameter families through these."""
+    ``[uncertainty.correlation]`` (None: the inputs are independent); and one attribute per name of
+    `FAMILIES` (viscous, q0, tau_max_rel, input_delay, ...: its resolved value, tuples; None where absent).
+    Everything past `mmjax.config` reads these families through the attributes."""
 
-    __slots__ = ("params", "payload", "correlation")
+    __slots__ = ("params", "payload", "correlation", *FAMILIES)
 
     def __init__(self, items: Mapping):
         super().__init__(items)
@@ -78,6 +85,18 @@ class Uncertainty(Table):
         self.payload: Range | None = Range(*items["payload"]) if items.get("payload") is not None else None
         corr = items.get("correlation")
         self.correlation = Correlation.of(corr, self.params, self.payload) if corr else None
+        for name in FAMILIES:
+            setattr(self, name, self._items.get(name))
+
+    @property
+    def friction(self) -> bool:
+        """Whether joint friction is drawn (viscous or Coulomb)."""
+        return self.viscous is not None or self.coulomb is not None
+
+    @property
+    def implementation_drawn(self) -> frozenset[str]:
+        """The implementation families it draws (`IMPLEMENTATION_KEYS` present)."""
+        return frozenset(k for k in IMPLEMENTATION_KEYS if getattr(self, k) is not None)
 
     def __repr__(self) -> str:
         return f"Uncertainty({self._items!r})"

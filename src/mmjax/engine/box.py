@@ -79,26 +79,26 @@ def draw_ranges(spec: RunSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.nda
         elif key == "payload":
             r = (*unc.payload.box(0.0), 0.0)
         elif key.startswith("friction_"):
-            lo_hi = np.broadcast_to(np.asarray(unc[key[9:]], np.float64), (n, 2))
+            lo_hi = np.broadcast_to(np.asarray(getattr(unc, key[9:]), np.float64), (n, 2))
             r = (lo_hi[:, 0], lo_hi[:, 1], 0.0)
         elif key in ("q0", "qd0", "pose0"):
             center = np.asarray(getattr(base, key), np.float64)
-            spread = np.asarray(unc[key], np.float64)
+            spread = np.asarray(getattr(unc, key), np.float64)
             r = (center - spread, center + spread, center)
         elif key == "tau_max":
             tau = np.asarray(spec.config.simulation.tau_max, np.float64)
-            rel = unc["tau_max_rel"]
+            rel = unc.tau_max_rel
             r = (tau * (1 - rel), tau * (1 + rel), tau)
         elif key in ("input_delay", "measurement_delay"):  # whole periods: the scenario rounds them
-            lo, hi = unc[key]
+            lo, hi = getattr(unc, key)
             r = (lo - 0.5 + 1e-9, hi + 0.5 - 1e-9, float(getattr(spec.config.simulation, key)))
         elif key == "actuator_bandwidth":
-            lo_hi = np.broadcast_to(np.asarray(unc[key], np.float64), (n, 2))
+            lo_hi = np.broadcast_to(np.asarray(getattr(unc, key), np.float64), (n, 2))
             nominal = np.asarray(spec.config.simulation.actuator_bandwidth, np.float64)
             r = (lo_hi[:, 0], lo_hi[:, 1], np.where(np.isinf(nominal), np.nan, nominal))
         elif key in ("q_bias", "qd_bias"):
             center = np.asarray(getattr(spec.config.simulation, key), np.float64)
-            spread = np.asarray(unc[key], np.float64)
+            spread = np.asarray(getattr(unc, key), np.float64)
             r = (center - spread, center + spread, center)
         else:
             r = _disturbance_range(key, unc["disturbance"])

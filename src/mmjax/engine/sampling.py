@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
 
 import jax
 import jax.numpy as jnp
@@ -123,40 +122,40 @@ def draw_values(unc: Uncertainty, base: Scenario, model, tau_max, fam, sc: Uncer
     if unc.payload is not None:
         draws["payload"] = dependent.get("payload", draw_param(unc.payload, 0.0, fam("payload"), sc.payload))
     for name in ("viscous", "coulomb"):
-        if name in unc:
-            lo_hi = jnp.asarray(unc[name], dt)  # (2,) or (n, 2) per channel
+        if getattr(unc, name) is not None:
+            lo_hi = jnp.asarray(getattr(unc, name), dt)  # (2,) or (n, 2) per channel
             draws[f"friction_{name}"] = _uniform(fam(name), (n,), lo_hi[..., 0], lo_hi[..., 1], dt)
     for name, start in (("q0", base.q0), ("qd0", base.qd0)):
-        if any(unc[name]):
-            spread = jnp.asarray(unc[name], dt)
+        if any(getattr(unc, name)):
+            spread = jnp.asarray(getattr(unc, name), dt)
             draws[name] = start + spread * jax.random.uniform(fam(name), (n,), dt, -1.0, 1.0)
-    if "pose0" in unc:
-        spread = jnp.asarray(unc["pose0"], dt)
+    if unc.pose0 is not None:
+        spread = jnp.asarray(unc.pose0, dt)
         draws["pose0"] = base.pose0 + spread * jax.random.uniform(fam("pose0"), spread.shape, dt, -1.0, 1.0)
-    if unc["tau_max_rel"] > 0:
+    if unc.tau_max_rel > 0:
         lim = jnp.asarray(tau_max, dt)
-        draws["tau_max"] = lim * (1 + unc["tau_max_rel"] * jax.random.uniform(fam("tau_max"), (n,), dt, -1.0, 1.0))
+        draws["tau_max"] = lim * (1 + unc.tau_max_rel * jax.random.uniform(fam("tau_max"), (n,), dt, -1.0, 1.0))
     draws.update(draw_disturbance(unc["disturbance"], n, fam, sc))
     draws.update(draw_implementation(unc, base, n, fam, sc))
     return draws
 
 
-def draw_implementation(unc: Mapping, base: Scenario, n: int, fam, sc: UncertaintyScales) -> dict:
+def draw_implementation(unc: Uncertainty, base: Scenario, n: int, fam, sc: UncertaintyScales) -> dict:
     """The drawn implementation values (delays int32 (), actuator bandwidths and sensor biases (n,), their
     spread × sc.sensor)."""
     draws = {}
     impl = base.plant.implementation
     for name in ("input_delay", "measurement_delay"):
-        if name in unc:
-            lo, hi = unc[name]
+        if getattr(unc, name) is not None:
+            lo, hi = getattr(unc, name)
             draws[name] = jax.random.randint(fam(name), (), lo, hi + 1, jnp.int32)
-    if "actuator_bandwidth" in unc:
-        lo_hi = jnp.asarray(unc["actuator_bandwidth"], jnp.float64)  # (2,) or (n, 2)
+    if unc.actuator_bandwidth is not None:
+        lo_hi = jnp.asarray(unc.actuator_bandwidth, jnp.float64)  # (2,) or (n, 2)
         draws["actuator_bandwidth"] = _uniform(fam("actuator_bandwidth"), (n,), lo_hi[..., 0], lo_hi[..., 1],
                                                jnp.float64)  # fmt: skip
     for name in ("q_bias", "qd_bias"):
-        if name in unc:
-            spread = jnp.asarray(unc[name], jnp.float64)
+        if getattr(unc, name) is not None:
+            spread = jnp.asarray(getattr(unc, name), jnp.float64)
             u = jax.random.uniform(fam(name), (n,), jnp.float64, -1.0, 1.0)
             draws[name] = getattr(impl, name) + sc.sensor * spread * u
     return draws
@@ -190,7 +189,7 @@ def draw_disturbance(spec: dict, n: int, fam, sc: UncertaintyScales) -> dict:
     return draws
 
 
-def scenario_of_draws(unc: Mapping, model, base: Scenario, draws: dict, scales: UncertaintyScales | None = None
+def scenario_of_draws(unc: Uncertainty, model, base: Scenario, draws: dict, scales: UncertaintyScales | None = None
                       ) -> Scenario:  # fmt: skip
     """The scenario a draws dict describes (the keys `draw_values` returns; missing ones keep `base`'s
     values), traceable: the one place draws become a scenario, for the sampler, the uncertainty box,
@@ -236,15 +235,15 @@ def scenario_of_draws(unc: Mapping, model, base: Scenario, draws: dict, scales: 
         coulomb=draws.get("friction_coulomb", plant.coulomb),
         disturbance=disturbance,
         tau_max=draws.get("tau_max", plant.tau_max),
-        q_noise=sc.sensor * jnp.asarray(unc["q_noise"], f64),
-        qd_noise=sc.sensor * jnp.asarray(unc["qd_noise"], f64),
+        q_noise=sc.sensor * jnp.asarray(unc.q_noise, f64),
+        qd_noise=sc.sensor * jnp.asarray(unc.qd_noise, f64),
         implementation=implementation_of_draws(unc, plant.implementation, draws, sc.sensor),
     )
     return dataclasses.replace(base, plant=plant, q0=draws.get("q0", base.q0), qd0=draws.get("qd0", base.qd0),
                                pose0=draws.get("pose0", base.pose0))  # fmt: skip
 
 
-def implementation_of_draws(unc: Mapping, impl: ImplementationParams, draws: dict, sensor=1.0
+def implementation_of_draws(unc: Uncertainty, impl: ImplementationParams, draws: dict, sensor=1.0
                             ) -> ImplementationParams:  # fmt: skip
     """`impl` with the drawn implementation values (delays rounded to whole periods: a box or design may
     give them as floats) and the configured Gauss–Markov noise (std × `sensor`, the sensor scale)."""
@@ -255,10 +254,10 @@ def implementation_of_draws(unc: Mapping, impl: ImplementationParams, draws: dic
         if k in draws:
             changes[k] = jnp.round(draws[k]).astype(jnp.int32)
     for k in ("q_markov", "qd_markov"):
-        if k in unc:
-            changes[k] = sensor * jnp.asarray(unc[k], jnp.float64)
-    if "markov_time" in unc:
-        changes["markov_time"] = jnp.asarray(unc["markov_time"], jnp.float64)
+        if getattr(unc, k) is not None:
+            changes[k] = sensor * jnp.asarray(getattr(unc, k), jnp.float64)
+    if unc.markov_time is not None:
+        changes["markov_time"] = jnp.asarray(unc.markov_time, jnp.float64)
     return dataclasses.replace(impl, **changes)
 
 

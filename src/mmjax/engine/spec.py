@@ -261,7 +261,7 @@ class RunSpec:
             mode=TimingMode(sim.mode),
             reference=ReferenceKind(cfg.reference.kind),
             variants=(),
-            friction="viscous" in unc or "coulomb" in unc,
+            friction=unc.friction,
             dtype=sim.dtype,
             params={},
         )
@@ -368,15 +368,16 @@ class RunSpec:
         if self.mode != TimingMode.SAMPLED:
             return IDEAL
         sim, unc = self.config.simulation, self.config.uncertainty
-        on = set(config_lib.implementation_keys_set(dataclasses.asdict(sim))) | set(unc)  # fixed or drawn
-        slots = lambda k: max(getattr(sim, k), *unc.get(k, (0, 0)))  # noqa: E731
+        fixed = config_lib.implementation_keys_set(dataclasses.asdict(sim))
+        on = set(fixed) | unc.implementation_drawn  # fixed or drawn
+        slots = lambda k: max(getattr(sim, k), *(getattr(unc, k) or (0, 0)))  # noqa: E731
         return Implementation(
             input_delay_slots=slots("input_delay"),
             measurement_delay_slots=slots("measurement_delay"),
             quantized="encoder_resolution" in on,
             velocity=sim.velocity,
             actuator_lag="actuator_bandwidth" in on,
-            white_noise=any(unc.get("q_noise", ())) or any(unc.get("qd_noise", ())),
+            white_noise=any(unc.q_noise or ()) or any(unc.qd_noise or ()),
             bias=bool(on & {"q_bias", "qd_bias"}),
             markov_noise=bool(on & {"q_markov", "qd_markov"}),
         )
