@@ -21,7 +21,7 @@ from mmjax.config.loading import (
 from mmjax.config.ready import config_path, ready_configs
 from mmjax.config.robot import ROBOT_KEYS, check_robot, robot_table
 from mmjax.config.schema import NONE, SCHEMA, ConfigError, Key, check_value, default_config, step_count, window_steps
-from mmjax.config.sections import SECTION_KEYS, Config, LawSection, Table, VariantSection
+from mmjax.config.sections import SECTION_KEYS, Config, LawSection, Table, Uncertainty, VariantSection
 from mmjax.config.validation import SECTIONS, implementation_keys_set, validate
 
 __all__ = [
@@ -39,6 +39,7 @@ __all__ = [
     "LawSection",
     "Overrides",
     "Table",
+    "Uncertainty",
     "VariantSection",
     "apply_overrides",
     "check_value",

@@ -1,15 +1,17 @@
 """Validation of the ``[uncertainty]`` section (what each Monte Carlo sample draws).
 
 The families and their keys are described in `mmjax.engine.sampling`, which
-draws them. Errors name the key and what is allowed.
+draws them; each parameter's table is checked by its marginal (`mmjax.config.marginals`), and the
+resolved section is typed once as `mmjax.config.sections.Uncertainty`. Errors name the key and what
+is allowed.
 
 A ``normal`` parameter is nominal·(1 + rel·Z), Z ~ N(0, 1), untruncated unless the config gives
 ``trunc = k`` (then Z is truncated to [−k, k], and rel·k < 1 keeps the parameter positive). Every model
 parameter is a positive physical quantity (mass, inertia, length, ...), so an untruncated normal is
-refused when P(parameter ≤ 0) = Φ(−1/rel) exceeds `NEGATIVE_PROBABILITY` = 1e-9 (rel > 0.1666): three
-decades below the smallest failure probability the rare-event job estimates (1e-6), so a non-physical
-draw never weighs on an estimate, and ~0.1 expected in a 10⁸-sample Monte Carlo run. The message suggests
-``lognormal`` or an explicit ``trunc``.
+refused when P(parameter ≤ 0) = Φ(−1/rel) exceeds `mmjax.config.marginals.NEGATIVE_PROBABILITY` = 1e-9
+(rel > 0.1666): three decades below the smallest failure probability the rare-event job estimates (1e-6),
+so a non-physical draw never weighs on an estimate, and ~0.1 expected in a 10⁸-sample Monte Carlo run.
+The message suggests ``lognormal`` or an explicit ``trunc``.
 """
 
 from __future__ import annotations
