@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pickle
 import re
 from pathlib import Path
 from typing import ClassVar
@@ -99,6 +100,8 @@ def test_the_typed_families_of_a_config():
     assert unc.correlation.draws == ("param_J1", "payload")
     np.testing.assert_allclose(unc.correlation.cholesky @ unc.correlation.cholesky.T, [[1, 0.5], [0.5, 1]])
     assert marginal_of(dict(unc["params"]["m0"])) == unc.params["m0"]  # the resolved table reads back to it
+    again = pickle.loads(pickle.dumps(unc))
+    assert again == unc and again.params == unc.params and again.correlation.names == ("J1", "payload")
     with pytest.raises(ConfigError, match=r"^uncertainty.params.m0.dist: "):
         validate({"uncertainty": {"params": {"m0": {"dist": "loguniform"}}}})  # not in the table: refused
 

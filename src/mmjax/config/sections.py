@@ -98,6 +98,9 @@ class Uncertainty(Table):
         """The implementation families it draws (`IMPLEMENTATION_KEYS` present)."""
         return frozenset(k for k in IMPLEMENTATION_KEYS if getattr(self, k) is not None)
 
+    def __reduce__(self):  # pickled and copied as its table: the typed values are made again from it
+        return type(self), (dict(self._items),)
+
     def __repr__(self) -> str:
         return f"Uncertainty({self._items!r})"
 
