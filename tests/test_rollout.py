@@ -18,7 +18,8 @@ def _setup(**sections):
 
 
 def test_jit_equals_no_jit():
-    system, scenario, gains = _setup()
+    # 20 steps (op by op without jit: each step costs what a compile of it does)
+    system, scenario, gains = _setup(simulation={"horizon": 0.02, "transient": 0.01})
     jitted = jax.jit(lambda s, g: rollout(system, s, g, record_every=5))(scenario, gains)
     with jax.disable_jit():
         eager = rollout(system, scenario, gains, record_every=5)
