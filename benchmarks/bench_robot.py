@@ -9,6 +9,14 @@ One process, float64, N random states (default 4096), the same states for every 
   ``jit(vmap(kinematics -> com_pos -> crb -> factor_m/full M -> com_vel -> rne))`` with the Data made once
   and only qpos / qvel replaced per state (``--mjx-forward`` times ``mjx.forward`` instead).
 
+Then (the Panda only, ``--no-mc`` skips it) the closed loop: the engine's Monte Carlo chunk
+(`mmjax.engine.rows.row_function`) of ``sweeps/mc_panda_payload_masses.toml`` (SMC + NDO, continuous
+mode: the law in every RK4 stage) and of the paper's cart2link with ±20 % masses and inertias, both on one
+CPU device (one core), ``--mc-samples`` samples of ``--mc-steps`` steps, in sample-steps/s, with the
+elementwise operations per sample-step counted in XLA's optimized HLO (`hlo_ops.py`); beside them a
+Python loop that integrates the Panda with RK4 calling Pinocchio at each stage (``crba`` +
+``nonLinearEffects`` + a Cholesky solve: four M + n per step, the plant's only, no law), on one core.
+
 The load average is printed: on a shared machine every row is slowed alike.
 
     python benchmarks/bench_robot.py                      # the Panda (needs mmjax[robots])
@@ -20,18 +28,27 @@ from __future__ import annotations
 import argparse
 import glob
 import os
+import sys
 import sysconfig
 import time
+from pathlib import Path
 
-import jax
-import numpy as np
-
-jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
-
+os.environ.setdefault("MMJAX_CPU_DEVICES", "1")  # one XLA CPU device: the rates below are per core
 import mmjax  # noqa: E402
+
+mmjax.configure()  # the CLI's runtime (float64, XLA CPU flags) before JAX starts
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
 from mmjax.core.models import robot_info  # noqa: E402
 from mmjax.core.models.description import compile_description  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+# the engine's XLA CPU flags (`mmjax.runtime`): multi-output fusion on unless MMJAX_XLA_MOF=0
+MOF = "xla_cpu_use_multi_output_fusion" in os.environ.get("XLA_FLAGS", "")
+TAG = "" if MOF else ", no multi-output fusion"
+PANDA_MC = HERE.parent / "src" / "mmjax" / "sweeps" / "mc_panda_payload_masses.toml"
 
 
 def panda() -> str:
@@ -58,6 +75,10 @@ def main():
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--no-mjx", action="store_true")
     ap.add_argument("--mjx-forward", action="store_true", help="time mjx.forward (the general path) as well")
+    ap.add_argument("--no-mc", action="store_true", help="skip the Monte Carlo rows")
+    ap.add_argument("--mc-samples", type=int, default=256)
+    ap.add_argument("--mc-steps", type=int, default=500)
+    ap.add_argument("--mmjax-only", action="store_true", help="only the mmjax rows (the run without MOF)")
     args = ap.parse_args()
     path = args.robot or panda()
     joints = args.joints
@@ -85,7 +106,16 @@ def main():
     c = f.lower(model.nominal, qj, qdj).compile()
     compile_s = time.perf_counter() - t
     M, h, G = c(model.nominal, qj, qdj)
-    rows.append(("mmjax CRBA + RNEA (jit, vmap)", best(lambda: c(model.nominal, qj, qdj), args.rounds), compile_s))
+    rows.append((f"mmjax CRBA + RNEA (jit, vmap{TAG})", best(lambda: c(model.nominal, qj, qdj), args.rounds),
+                 compile_s))  # fmt: skip
+    if args.mmjax_only:
+        if not args.no_mc and args.robot is None:
+            monte_carlo(args.mc_samples, args.mc_steps, path, joints, pinocchio=False)
+        return
+    if MOF:  # the same rows without multi-output fusion, in a process of their own (the flags are per process)
+        env = {**os.environ, "MMJAX_XLA_MOF": "0", "XLA_FLAGS": os.environ["XLA_FLAGS"].replace(
+            "xla_cpu_use_multi_output_fusion,", "")}  # fmt: skip
+        __import__("subprocess").run([sys.executable, __file__, "--mmjax-only", *sys.argv[1:]], env=env, check=True)
 
     m, _ = compile_description(path)
     dofs = [int(m.jnt_dofadr[j]) for j in info.kept]
@@ -150,6 +180,81 @@ def main():
             fc = fw.lower(a, b).compile()
             cs = time.perf_counter() - t
             rows.append(("MJX forward (the general path)", best(lambda: fc(a, b), args.rounds), cs))
+
+    if not args.no_mc and args.robot is None:
+        monte_carlo(args.mc_samples, args.mc_steps, path, joints)
+
+
+def mc_rate(raw, samples: int, steps: int, name: str) -> float:
+    """Time the engine's chunk of `raw` (a config) on one device; print and return sample-steps/s."""
+    sys.path.insert(0, str(HERE))
+    from hlo_ops import computations, count_ops, step_loop
+
+    from mmjax import RunSpec
+    from mmjax.engine.rows import mc_arguments, row_function
+    from mmjax.engine.spec import resolve_config
+
+    over = [f"mc.samples={samples}", f"mc.chunk_size={samples}", f"simulation.horizon={steps * 1e-3}",
+            f"simulation.transient={steps * 0.5e-3}", "simulation.dt=0.001", 'mc.observers=["ndo"]']  # fmt: skip
+    spec = RunSpec.from_config(resolve_config(raw, over))
+    rows = mc_arguments(spec, np.arange(samples))
+    t = time.perf_counter()
+    c = row_function(spec, "ndo").lower(*rows).compile()
+    compile_s = time.perf_counter() - t
+    text = c.as_text()
+    comps = computations(text)
+    counts = __import__("collections").Counter()
+    count_ops(comps, step_loop(text, comps, steps), counts)
+    ops = sum(counts.values()) / samples
+    metrics, _ = jax.block_until_ready(c(*rows))
+    run_s = best(lambda: c(*rows), 2)
+    rate = samples * steps / run_s
+    finite = float(np.mean(np.isfinite(np.asarray(metrics["rms_total_late"]))))
+    print(f"{name:52s} {rate:12.4g} {ops:10.0f} {compile_s:9.1f}   (finite {finite:.0%})", flush=True)
+    return rate
+
+
+def monte_carlo(samples: int, steps: int, path: str, joints, pinocchio: bool = True) -> None:
+    """The closed-loop rows (see the module): mmjax's Monte Carlo chunk and a Pinocchio RK4 loop."""
+    print(f"\nMonte Carlo, SMC + NDO, {samples} samples x {steps} steps of 1 ms, float64, one device "
+          f"(load average {os.getloadavg()[0]:.1f})")  # fmt: skip
+    print(f"{'':52s} {'sample-steps/s':>12s} {'ops/step':>10s} {'compile s':>9s}")
+    params = {k: {"dist": "uniform", "rel": 0.2} for k in ("m0", "m1", "m2", "J1", "J2")}
+    cart = {"model": {"name": "cart2link"}, "uncertainty": {"params": params}}
+    mc_rate(cart, samples, steps, f"mmjax cart2link (n = 3), ±20 % masses{TAG}")
+    mc_rate(str(PANDA_MC), samples, steps, f"mmjax Panda (n = 7), mc_panda_payload_masses{TAG}")
+    if not pinocchio:
+        return
+    try:
+        import pinocchio as pin
+    except ImportError:
+        print("pinocchio not installed: pip install pin")
+        return
+    pm = pin.buildModelFromUrdf(path)
+    pdata = pm.createData()
+    idx = [pm.joints[pm.getJointId(j)].idx_q for j in joints]
+    q = pin.neutral(pm)
+    q[idx] = [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]
+    v = np.zeros(pm.nv)
+    h = 1e-3
+
+    def accel(q, v):
+        M = pin.crba(pm, pdata, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        nle = pin.nonLinearEffects(pm, pdata, q, v)
+        return np.linalg.solve(M, -nle)  # free motion: τ = 0 (the law's cost not counted)
+
+    n_steps = min(steps, 1000)
+    t = time.perf_counter()
+    for _ in range(n_steps):
+        a1 = accel(q, v)
+        a2 = accel(q + h / 2 * v, v + h / 2 * a1)
+        a3 = accel(q + h / 2 * (v + h / 2 * a1), v + h / 2 * a2)
+        a4 = accel(q + h * (v + h / 2 * a2), v + h * a3)
+        q, v = q + h * v + h * h / 6 * (a1 + a2 + a3), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+    rate = n_steps / (time.perf_counter() - t)
+    print(f"{'Pinocchio RK4 loop, 4 x (crba + nle + solve) per step':52s} {rate:12.4g} {'':>10s} {0.0:9.1f}   "
+          f"(Python loop, 1 core)", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":
