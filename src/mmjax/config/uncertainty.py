@@ -28,6 +28,7 @@ from mmjax.config.schema import (
     STR,
     TAU,
     VEC_NONNEG,
+    VEC_POS,
     ConfigError,
     Key,
     Q,
@@ -77,28 +78,31 @@ PARAM_KEYS: dict[str, Key] = {
     "mode": Key(FLOAT, 0.0, None, NONE, "triangular: its peak at nominal·(1 + mode), |mode| ≤ rel"),
     "values": Key("list of floats", None, None, "SI", "data: identified values, resampled uniformly"),
 }
-# uncertainty.disturbance and its families, summed with the configured [disturbance]
+# uncertainty.disturbance and its families, summed with the configured [disturbance]; each range or level
+# one for every channel, or one per channel (a base force and a wrist torque differ by orders of magnitude)
+CHANNEL_LEVEL = "non-negative float, or one per channel"
+CHANNEL_POS = "positive float, or one per channel"
 DISTURBANCE_KEYS: dict[str, Key] = {
     "include_base": Key(BOOL, True, None, NONE, "keep the configured [disturbance] under the drawn ones"),
-    "bias": Key(RANGE, None, None, TAU, "an added constant, uniform"),
+    "bias": Key(CHANNEL_RANGE, None, None, TAU, "an added constant, uniform"),
     "multisine": Key(TABLE, None, None, NONE, "random multi-sine (uncertainty.disturbance.multisine)"),
     "steps": Key(TABLE, None, None, NONE, "steps at random times (uncertainty.disturbance.steps)"),
     "noise": Key(TABLE, None, None, NONE, "band-limited noise (uncertainty.disturbance.noise)"),
 }
 MULTISINE_KEYS: dict[str, Key] = {
     "modes": Key(INT_NONNEG, 3, None, "modes", "sine modes per channel"),
-    "amplitude": Key(RANGE, [0.0, 1.0], None, TAU, "each mode's amplitude, uniform"),
-    "frequency": Key(RANGE, [0.5, 5.0], None, "rad/s", "each mode's angular frequency, uniform (phase uniform)"),
+    "amplitude": Key(CHANNEL_RANGE, [0.0, 1.0], None, TAU, "each mode's amplitude, uniform"),
+    "frequency": Key(CHANNEL_RANGE, [0.5, 5.0], None, "rad/s", "each mode's angular frequency, uniform (phase too)"),
 }
 STEP_KEYS: dict[str, Key] = {
     "count": Key(INT_NONNEG, 1, None, "steps", "steps per channel"),
-    "height": Key(RANGE, [-1.0, 1.0], None, TAU, "each step's height, uniform"),
-    "time": Key(RANGE, None, None, "s", "each step's time, uniform (default: the whole horizon)"),
+    "height": Key(CHANNEL_RANGE, [-1.0, 1.0], None, TAU, "each step's height, uniform"),
+    "time": Key(CHANNEL_RANGE, None, None, "s", "each step's time, uniform (default: the whole horizon)"),
 }
 NOISE_KEYS: dict[str, Key] = {
     "modes": Key(INT_NONNEG, 16, None, "modes", "random Fourier modes per channel"),
-    "cutoff": Key(POS, 10.0, None, "rad/s", "frequencies uniform below this"),
-    "std": Key(NONNEG, 0.1, None, TAU, "total standard deviation"),
+    "cutoff": Key(CHANNEL_POS, 10.0, None, "rad/s", "frequencies uniform below this"),
+    "std": Key(CHANNEL_LEVEL, 0.1, None, TAU, "total standard deviation"),
 }
 
 
@@ -141,13 +145,20 @@ def _range(key, v, nonneg=True):
     return [lo, hi]
 
 
-def channel_ranges(key, v, n):
+def channel_ranges(key, v, n, nonneg=True):
     """One range [lo, hi] for every channel, or one per channel ([[lo, hi], ...], n of them)."""
     if isinstance(v, list) and v and all(isinstance(x, list) for x in v):  # per channel
         if len(v) != n:
-            raise ConfigError(f"{key}: expected [lo, hi] or {n} of them (one per channel), got {len(v)}")
-        return [_range(f"{key}[{i}]", x) for i, x in enumerate(v)]
-    return _range(key, v)
+            raise ConfigError(f"{key}: expected [lo, hi] or {n} of them (one per channel of the model), got {len(v)}")
+        return [_range(f"{key}[{i}]", x, nonneg) for i, x in enumerate(v)]
+    return _range(key, v, nonneg)
+
+
+def channel_level(key, v, kind, n):
+    """A level for every channel (a number, kept a number) or one per channel (a list of n)."""
+    if isinstance(v, list) and len(v) != n:
+        raise ConfigError(f"{key}: expected a number or {n} of them (one per channel of the model), got {len(v)}")
+    return check_value(key, v, kind, None, n if isinstance(v, list) else None)
 
 
 def _table(key, v, allowed):
@@ -245,30 +256,30 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
         )
     }
     if "bias" in d:
-        dist["bias"] = _range("uncertainty.disturbance.bias", d["bias"], nonneg=False)
+        dist["bias"] = channel_ranges("uncertainty.disturbance.bias", d["bias"], n, nonneg=False)
     if "multisine" in d:
         k = "uncertainty.disturbance.multisine"
         m = _table(k, d["multisine"], MULTISINE_KEYS)
         dist["multisine"] = {
             "modes": _count(f"{k}.modes", m.get("modes", MULTISINE_KEYS["modes"].default)),
-            "amplitude": _range(f"{k}.amplitude", m.get("amplitude", MULTISINE_KEYS["amplitude"].default)),
-            "frequency": _range(f"{k}.frequency", m.get("frequency", MULTISINE_KEYS["frequency"].default)),
+            "amplitude": channel_ranges(f"{k}.amplitude", m.get("amplitude", MULTISINE_KEYS["amplitude"].default), n),
+            "frequency": channel_ranges(f"{k}.frequency", m.get("frequency", MULTISINE_KEYS["frequency"].default), n),
         }
     if "steps" in d:
         k = "uncertainty.disturbance.steps"
         s = _table(k, d["steps"], STEP_KEYS)
         dist["steps"] = {
             "count": _count(f"{k}.count", s.get("count", STEP_KEYS["count"].default)),
-            "height": _range(f"{k}.height", s.get("height", STEP_KEYS["height"].default), nonneg=False),
-            "time": _range(f"{k}.time", s.get("time", [0.0, cfg["simulation"]["horizon"]])),
+            "height": channel_ranges(f"{k}.height", s.get("height", STEP_KEYS["height"].default), n, nonneg=False),
+            "time": channel_ranges(f"{k}.time", s.get("time", [0.0, cfg["simulation"]["horizon"]]), n),
         }
     if "noise" in d:
         k = "uncertainty.disturbance.noise"
         s = _table(k, d["noise"], NOISE_KEYS)
         dist["noise"] = {
             "modes": _count(f"{k}.modes", s.get("modes", NOISE_KEYS["modes"].default)),
-            "cutoff": check_value(f"{k}.cutoff", s.get("cutoff", NOISE_KEYS["cutoff"].default), POS, None, None),
-            "std": check_value(f"{k}.std", s.get("std", NOISE_KEYS["std"].default), NONNEG, None, None),
+            "cutoff": channel_level(f"{k}.cutoff", s.get("cutoff", NOISE_KEYS["cutoff"].default), VEC_POS, n),
+            "std": channel_level(f"{k}.std", s.get("std", NOISE_KEYS["std"].default), VEC_NONNEG, n),
         }
     out["disturbance"] = dist
     out.update(check_implementation_families(raw, cfg, n))

@@ -54,23 +54,31 @@ def _param_range(spec: dict, nominal: float) -> tuple[float, float]:
     return nominal * math.exp(-s), nominal * math.exp(s)
 
 
-def _disturbance_range(key: str, d: dict) -> tuple:
-    """(lo, hi, nominal) of a drawn disturbance quantity from ``[uncertainty.disturbance]``."""
+def _channels(r, ndim: int) -> tuple:
+    """(lo, hi) of a range shared by every channel, or (n, 1, ...) arrays of one range per channel."""
+    a = np.asarray(r, np.float64)
+    return tuple(a) if a.ndim == 1 else tuple(a[:, i].reshape((len(a),) + (1,) * (ndim - 1)) for i in (0, 1))
+
+
+def _disturbance_range(key: str, d: dict, ndim: int) -> tuple:
+    """(lo, hi, nominal) of a drawn disturbance quantity from ``[uncertainty.disturbance]`` (`ndim`: its
+    number of axes, the first the channel)."""
     nan, two_pi = np.nan, 2 * math.pi
     if key == "dist_bias":
-        return (*d["bias"], 0.0)
+        return (*_channels(d["bias"], ndim), 0.0)
     if key == "multisine_amplitude":
-        return (*d["multisine"]["amplitude"], 0.0)
+        return (*_channels(d["multisine"]["amplitude"], ndim), 0.0)
     if key == "multisine_frequency":
-        return (*d["multisine"]["frequency"], nan)
+        return (*_channels(d["multisine"]["frequency"], ndim), nan)
     if key == "noise_frequency":
-        return (0.0, d["noise"]["cutoff"], nan)
+        cutoff = np.asarray(d["noise"]["cutoff"], np.float64)
+        return (0.0, cutoff if cutoff.ndim == 0 else cutoff.reshape((-1,) + (1,) * (ndim - 1)), nan)
     if key in ("multisine_phase", "noise_phase"):
         return (0.0, two_pi, nan)
     if key == "step_time":
-        return (*d["steps"]["time"], nan)
+        return (*_channels(d["steps"]["time"], ndim), nan)
     if key == "step_height":
-        return (*d["steps"]["height"], 0.0)
+        return (*_channels(d["steps"]["height"], ndim), 0.0)
     raise KeyError(f"uncertainty: no box range for the draw {key!r}")
 
 
@@ -117,7 +125,7 @@ def draw_ranges(spec: RunSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.nda
             spread = np.asarray(unc[key], np.float64)
             r = (center - spread, center + spread, center)
         else:
-            r = _disturbance_range(key, unc["disturbance"])
+            r = _disturbance_range(key, unc["disturbance"], len(shape))
         out[key] = tuple(full(x, shape) for x in r)
     return out
 

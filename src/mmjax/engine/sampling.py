@@ -35,7 +35,8 @@ Families (all optional):
   ``steps = {count, height = [lo, hi], time = [lo, hi]}``,
   ``noise = {modes, cutoff, std}`` (band-limited: random Fourier modes with
   frequencies U(0, cutoff) and total std), summed with the configured
-  ``[disturbance]`` (the paper's 5 + 0.15 sin t) unless ``include_base = false``.
+  ``[disturbance]`` (the paper's 5 + 0.15 sin t) unless ``include_base = false``. Each range
+  may instead be one [lo, hi] per channel, and ``cutoff`` and ``std`` one value per channel.
 """
 
 from __future__ import annotations
@@ -174,31 +175,46 @@ def draw_implementation(unc: Mapping, base: Scenario, n: int, fam, sc: Uncertain
     return draws
 
 
+def channel_bounds(r, ndim: int = 1):
+    """(lo, hi) of a range [lo, hi] shared by every channel (two floats), or of one range per channel
+    ([[lo, hi], ...]: two (n,) arrays, shaped (n, 1, ...) to broadcast over `ndim` − 1 trailing axes)."""
+    if isinstance(r[0], list | tuple):
+        a = np.asarray(r, np.float64).reshape((len(r), 2) + (1,) * (ndim - 1))
+        return jnp.asarray(a[:, 0]), jnp.asarray(a[:, 1])
+    return r[0], r[1]
+
+
+def channel_column(v):
+    """A level shared by every channel (the float) or one per channel (an (n, 1) array)."""
+    return jnp.asarray(np.asarray(v, np.float64)[:, None]) if isinstance(v, list | tuple) else v
+
+
 def draw_disturbance(spec: dict, n: int, fam, sc: UncertaintyScales) -> dict:
-    """The random disturbance families of `spec` (amplitudes scaled by sc.disturbance), name -> value."""
+    """The random disturbance families of `spec` (amplitudes scaled by sc.disturbance), name -> value.
+    A range or level shared by every channel draws exactly as one given per channel with equal entries."""
     dt = jnp.float64
     draws = {}
     if "bias" in spec:
-        draws["dist_bias"] = sc.disturbance * _uniform(fam("bias"), (n,), *spec["bias"], dt)
+        draws["dist_bias"] = sc.disturbance * _uniform(fam("bias"), (n,), *channel_bounds(spec["bias"]), dt)
     if "multisine" in spec and spec["multisine"]["modes"]:
         m = spec["multisine"]
         ka, kf, kp = jax.random.split(fam("multisine"), 3)
         shape = (n, m["modes"])
-        draws.update(multisine_amplitude=sc.disturbance * _uniform(ka, shape, *m["amplitude"], dt),
-                     multisine_frequency=_uniform(kf, shape, *m["frequency"], dt),
+        draws.update(multisine_amplitude=sc.disturbance * _uniform(ka, shape, *channel_bounds(m["amplitude"], 2), dt),
+                     multisine_frequency=_uniform(kf, shape, *channel_bounds(m["frequency"], 2), dt),
                      multisine_phase=_uniform(kp, shape, 0.0, 2 * math.pi, dt))  # fmt: skip
     if "noise" in spec and spec["noise"]["modes"]:
         m = spec["noise"]
         kf, kp = jax.random.split(fam("noise"), 2)
         shape = (n, m["modes"])
-        draws.update(noise_frequency=_uniform(kf, shape, 0.0, m["cutoff"], dt),
+        draws.update(noise_frequency=_uniform(kf, shape, 0.0, channel_column(m["cutoff"]), dt),
                      noise_phase=_uniform(kp, shape, 0.0, 2 * math.pi, dt))  # fmt: skip
     if "steps" in spec and spec["steps"]["count"]:
         m = spec["steps"]
         kt, kh = jax.random.split(fam("steps"), 2)
         shape = (n, m["count"])
-        draws.update(step_time=_uniform(kt, shape, *m["time"], dt),
-                     step_height=sc.disturbance * _uniform(kh, shape, *m["height"], dt))  # fmt: skip
+        draws.update(step_time=_uniform(kt, shape, *channel_bounds(m["time"], 2), dt),
+                     step_height=sc.disturbance * _uniform(kh, shape, *channel_bounds(m["height"], 2), dt))  # fmt: skip
     return draws
 
 
@@ -234,7 +250,8 @@ def scenario_of_draws(unc: Mapping, model, base: Scenario, draws: dict, scales: 
     if "noise_frequency" in draws:
         m = spec["noise"]
         w = draws["noise_frequency"]
-        a = sc.disturbance * jnp.full(w.shape, m["std"] * math.sqrt(2.0 / m["modes"]), f64)  # Σ a²/2 = std²
+        std = channel_column(m["std"])  # Σ a²/2 = std² per channel
+        a = sc.disturbance * jnp.broadcast_to(jnp.asarray(std * math.sqrt(2.0 / m["modes"]), f64), w.shape)
         amps, freqs, phases = amps + [a], freqs + [w], phases + [draws["noise_phase"]]
     if "step_time" in draws:
         st, sh = jnp.concatenate([st, draws["step_time"]], 1), jnp.concatenate([sh, draws["step_height"]], 1)
