@@ -19,6 +19,7 @@ from mmjax.config.loading import (
     to_toml,
 )
 from mmjax.config.ready import config_path, ready_configs
+from mmjax.config.reference_file import read_reference_file, with_reference_path
 from mmjax.config.robot import ROBOT_KEYS, check_robot, robot_table
 from mmjax.config.schema import NONE, SCHEMA, ConfigError, Key, check_value, default_config, step_count, window_steps
 from mmjax.config.sections import SECTION_KEYS, Config, LawSection, Table, VariantSection
@@ -50,10 +51,12 @@ __all__ = [
     "implementation_keys_set",
     "load_config",
     "override_items",
+    "read_reference_file",
     "ready_configs",
     "step_count",
     "to_json",
     "to_toml",
     "validate",
     "window_steps",
+    "with_reference_path",
 ]

@@ -24,6 +24,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 
 from mmjax.config.rare import check_rare
+from mmjax.config.reference_file import check_reference_file
 from mmjax.config.robot import check_robot, robot_table
 from mmjax.config.schema import (
     NONNEG,
@@ -131,6 +132,7 @@ def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers:
             f"'path' drives a mobile base along a path; model {model_name} has none "
             f"(no Model.base_map). Models with a mobile base: {allowed}",
         )
+    check_reference_file(cfg, model.channels)
 
     # physical parameters: known names, positive (g may be 0)
     names = model.param_names()

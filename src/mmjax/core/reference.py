@@ -15,6 +15,7 @@ from mmjax.core.control import Reference
 from mmjax.core.fastmath import sincos
 from mmjax.core.path import path_reference
 from mmjax.core.pytree import pytree_dataclass
+from mmjax.core.spline import spline_reference
 from mmjax.domain.choices import ReferenceKind
 
 
@@ -35,8 +36,10 @@ def sine_reference(rp: SineReference, t) -> Reference:
     return Reference(rp.offset + rp.amplitude * s, rp.amplitude * w * c, -rp.amplitude * w * w * s)
 
 
-# kind -> evaluate(params, t) -> Reference; "path": a base path plus arm sines (see `mmjax.core.path`)
-REFERENCES: dict[ReferenceKind, Callable] = {ReferenceKind.SINE: sine_reference, ReferenceKind.PATH: path_reference}
+# kind -> evaluate(params, t) -> Reference; "path": a base path plus arm sines (see `mmjax.core.path`); "file": a
+# planner's samples as a cubic spline (`mmjax.core.spline`)
+REFERENCES: dict[ReferenceKind, Callable] = {ReferenceKind.SINE: sine_reference, ReferenceKind.PATH: path_reference,
+                                             ReferenceKind.FILE: spline_reference}  # fmt: skip
 
 
 def evaluate_reference(kind: str, rp, t) -> Reference:

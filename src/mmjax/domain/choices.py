@@ -42,10 +42,12 @@ class VelocityEstimate(enum.StrEnum):
 
 
 class ReferenceKind(enum.StrEnum):
-    """Desired trajectory: sines per channel, or a base path (models with a mobile base)."""
+    """Desired trajectory: sines per channel, a base path (models with a mobile base), or a sampled q_d(t)
+    read from a file and interpolated by a cubic spline."""
 
     SINE = "sine"
     PATH = "path"
+    FILE = "file"
 
 
 class PathKind(enum.StrEnum):

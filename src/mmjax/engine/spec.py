@@ -16,6 +16,7 @@ already validated), a TOML path, or None for the paper's scenario.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import os
 from collections.abc import Mapping
@@ -35,6 +36,7 @@ from mmjax.core.models import MODELS, DescriptionError, Model, get_model, robot,
 from mmjax.core.path import PathReference, start_pose
 from mmjax.core.reference import SineReference, evaluate_reference
 from mmjax.core.rollout import Plant, Scenario, System
+from mmjax.core.spline import SplineReference, cubic_spline, spline_values
 from mmjax.domain.choices import ReferenceKind, TimingMode, variant_label
 from mmjax.domain.params import LawContext, Param, resolve_values
 
@@ -98,28 +100,48 @@ def with_robot(raw: Mapping | None, base_dir=None) -> Mapping | None:
     return {**raw, "model": {**raw["model"], **keys, "name": model.name}}
 
 
+@functools.lru_cache(maxsize=8)
+def _file_spline(path: str, mtime: float, channels: tuple, horizon: float, end: str):
+    t, q = config_lib.read_reference_file(path, channels, horizon)
+    return cubic_spline(t, q, end)
+
+
+def file_spline(path: str, end: str, channels, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """(knots, coef) of the cubic spline (end conditions `end`) through the samples of reference file `path`
+    (`mmjax.core.spline`), fitted once per file version."""
+    return _file_spline(path, os.path.getmtime(path), tuple(channels), float(horizon), end)
+
+
 def check_reference_limits(cfg: Mapping) -> None:
-    """Refuse a sine reference that leaves a robot joint's position limits (`ConfigError` naming the joint and
-    the first time it does, on the simulation's step grid); nothing to check for other models."""
-    info = robot_info(get_model(cfg["model"]["name"]))
-    if info is None or cfg["reference"]["kind"] != ReferenceKind.SINE:
+    """Refuse a sine or file reference that leaves a robot joint's position limits (`ConfigError` naming the
+    joint and the first time it does, on the simulation's step grid); nothing to check for other models."""
+    model = get_model(cfg["model"]["name"])
+    info = robot_info(model)
+    if info is None or cfg["reference"]["kind"] not in (ReferenceKind.SINE, ReferenceKind.FILE):
         return
     r, sim = cfg["reference"], cfg["simulation"]
     t = np.arange(config_lib.step_count(sim["horizon"], sim["dt"], "simulation.horizon") + 1) * sim["dt"]
-    n = len(r["amplitude"])
+    n = model.n
+    if r["kind"] == ReferenceKind.FILE:
+        qs = spline_values(*file_spline(r["file"], r["spline"], model.channels, sim["horizon"]), t)[0]
+        fix = f"change the samples of {r['file']} for it"
+    else:  # frequency in rad/s: q_d = offset + amplitude sin(ωt + phase)
+        qs = np.stack([r["offset"][i] + r["amplitude"][i] * np.sin(r["frequency"][i] * t + r["phase"][i])
+                       for i in range(n)], axis=1)  # fmt: skip
+        fix = "change reference.offset / amplitude for it"
     offset = n - len(info.limits)  # a planar base's coordinates come first and have no limits
     for k, lim in enumerate(info.limits):
         if lim is None:
             continue
         i = offset + k
-        q = r["offset"][i] + r["amplitude"][i] * np.sin(2 * np.pi * r["frequency"][i] * t + r["phase"][i])
+        q = qs[:, i]
         out = np.flatnonzero((q < lim[0] - 1e-12) | (q > lim[1] + 1e-12))
         if out.size:
             j = out[0]
             name = get_model(cfg["model"]["name"]).channels[i]
             raise config_lib.ConfigError(
                 f"reference: joint {name!r} leaves its position limits [{lim[0]:.6g}, {lim[1]:.6g}] at t = "
-                f"{t[j]:.6g} s (q_d = {q[j]:.6g}); change reference.offset / amplitude for it"
+                f"{t[j]:.6g} s (q_d = {q[j]:.6g}); {fix}"
             )
 
 
@@ -153,7 +175,8 @@ def resolve_config(cfg: Mapping | str | os.PathLike | None = None,
         raw: Mapping = {}
     elif isinstance(cfg, (str, os.PathLike)):
         path = config_lib.config_path(cfg)  # a file, or a ready config's name
-        raw = with_robot(config_lib.load_config(path), os.path.dirname(os.path.abspath(path)))
+        folder = os.path.dirname(os.path.abspath(path))
+        raw = with_robot(config_lib.with_reference_path(config_lib.load_config(path), folder), folder)
     elif isinstance(cfg, Mapping):
         raw = cfg
     else:
@@ -434,9 +457,13 @@ class RunSpec:
         )
 
     def reference_params(self):
-        """The reference's parameter pytree (`SineReference`, or `PathReference` for kind = "path")."""
+        """The reference's parameter pytree (`SineReference`, `PathReference` for kind = "path", `SplineReference`
+        for kind = "file")."""
         r = self.config.reference
         sines = [_vec(x) for x in (r.amplitude, r.frequency, r.phase, r.offset)]
+        if self.reference == ReferenceKind.FILE:
+            fit = file_spline(r.file, r.spline, self.model.channels, self.config.simulation.horizon)
+            return SplineReference(*(jnp.asarray(a, jnp.float64) for a in fit))
         if self.reference == ReferenceKind.PATH:
             return PathReference(
                 r.path, _vec(r.speed), _vec(r.size), _vec(r.heading), _vec(r.ramp),
