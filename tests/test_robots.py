@@ -289,9 +289,35 @@ def test_effort_limits_and_position_limits_from_the_description():
     assert mmjax.validate({**joints, "model": signed})["model"]["params"]["com_forearm_link_dx"] == -0.02
     with pytest.raises(ConfigError, match=r"model\.params\.mass_forearm_link"):
         mmjax.validate({**joints, "model": {**joints["model"], "params": {"mass_forearm_link": -1.0}}})
+    # 1.5 + 0.5 sin(ωt), ω = 1 rad/s, passes 1.8 at t = asin(0.6) = 0.6435 s (the first step after: 0.644 s)
     with pytest.raises(ConfigError, match=r"reference: joint 'shoulder_pitch' leaves its position limits "
-                                          r"\[-1\.8, 1\.8\] at t = 0\.\d+ s"):  # fmt: skip
+                                          r"\[-1\.8, 1\.8\] at t = 0\.644 s"):  # fmt: skip
         mmjax.validate({**joints, "reference": {"amplitude": 0.5, "offset": [0.0, 1.5, 0.0]}})
+
+
+def test_a_file_reference_is_checked_against_the_position_limits(tmp_path):
+    """A planner's samples that stay inside the limits while the spline through them overshoots are refused at
+    the first step it leaves them, naming the joint and the time."""
+    t = np.linspace(0.0, 0.5, 6)
+    q = np.zeros((6, 3))
+    q[:, 1] = [0.0, 0.5, 1.79, 1.79, 0.5, 0.0]  # inside [-1.8, 1.8]; the cubic between 0.2 and 0.3 s is not
+    path = tmp_path / "plan.csv"
+    np.savetxt(path, np.c_[t, q], delimiter=",", header="time," + ",".join(ARM_JOINTS), comments="")
+    cfg = {"model": {"description": ARM, "joints": ARM_JOINTS}, "reference": {"kind": "file", "file": str(path)},
+           "simulation": {"horizon": 0.5, "transient": 0.2}}  # fmt: skip
+    from mmjax.core.spline import cubic_spline, spline_values
+
+    grid = np.arange(501) * 1e-3
+    first = grid[np.argmax(spline_values(*cubic_spline(t, q), grid)[0][:, 1] > 1.8 + 1e-12)]
+    assert 0.2 < first < 0.25
+    with pytest.raises(ConfigError, match=rf"^reference: joint 'shoulder_pitch' leaves its position limits "
+                                          rf"\[-1\.8, 1\.8\] at t = {first:g} s \(q_d = 1\.8\d*\); change the "
+                                          rf"samples of {path} for it$"):  # fmt: skip
+        mmjax.validate(cfg)
+    q[2:4, 1] = 1.6  # now the spline stays inside
+    np.savetxt(path, np.c_[t, q], delimiter=",")
+    os.utime(path, (1, 2))  # another version of the file: fitted again
+    assert mmjax.validate(cfg)["reference"]["file"] == str(path)
 
 
 def test_payload_at_a_welded_link_and_drawn_masses(tmp_path, cart_mjcf):
