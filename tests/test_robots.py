@@ -434,7 +434,15 @@ def test_float32_refused_on_an_ill_conditioned_robot(tmp_path):
     mmjax.validate({"model": {"description": path}})  # float64 is fine
 
 
-@pytest.mark.parametrize("name", ["mc_panda_payload_masses", "worst_panda_payload_friction", "compare_tiago_smc_ctc"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "mc_panda_payload_masses",
+        "worst_panda_payload_friction",
+        "compare_tiago_smc_ctc",
+        "mc_ur5_base_wrist_disturbances",
+    ],
+)
 def test_ready_robot_configs_validate(name):
     _erd("panda_description/urdf/panda.urdf")
     cfg = mmjax.engine.spec.resolve_config(name)
