@@ -15,9 +15,13 @@ mode: the law in every RK4 stage) and of the paper's cart2link with ±20 % masse
 CPU device (one core), ``--mc-samples`` samples of ``--mc-steps`` steps, in sample-steps/s, with the
 elementwise operations per sample-step counted in XLA's optimized HLO (`hlo_ops.py`); beside them a
 Python loop that integrates the Panda with RK4 calling Pinocchio at each stage (``crba`` +
-``nonLinearEffects`` + a Cholesky solve: four M + n per step, the plant's only, no law), on one core.
+``nonLinearEffects`` + ``numpy.linalg.solve``: four M + n per step, the plant's only, no law), on one core.
 
-The load average is printed: on a shared machine every row is slowed alike.
+The engine's XLA CPU flags are on (`mmjax.configure`: multi-output fusion, as the CLI runs); the mmjax rows
+run again in a process of their own without multi-output fusion (``MMJAX_XLA_MOF=0``), but for the Panda's
+Monte Carlo chunk, which XLA does not compile in reasonable time and memory that way. The compilation cache
+is on: a compile time of a second or two is a cache hit. The load average is printed: on a shared machine
+every row is slowed alike.
 
     python benchmarks/bench_robot.py                      # the Panda (needs mmjax[robots])
     python benchmarks/bench_robot.py --robot src/mmjax/robots/arm3.urdf --states 1024
@@ -76,8 +80,8 @@ def main():
     ap.add_argument("--no-mjx", action="store_true")
     ap.add_argument("--mjx-forward", action="store_true", help="time mjx.forward (the general path) as well")
     ap.add_argument("--no-mc", action="store_true", help="skip the Monte Carlo rows")
-    ap.add_argument("--mc-samples", type=int, default=256)
-    ap.add_argument("--mc-steps", type=int, default=500)
+    ap.add_argument("--mc-samples", type=int, default=128)
+    ap.add_argument("--mc-steps", type=int, default=200)
     ap.add_argument("--mmjax-only", action="store_true", help="only the mmjax rows (the run without MOF)")
     args = ap.parse_args()
     path = args.robot or panda()
@@ -222,7 +226,10 @@ def monte_carlo(samples: int, steps: int, path: str, joints, pinocchio: bool = T
     params = {k: {"dist": "uniform", "rel": 0.2} for k in ("m0", "m1", "m2", "J1", "J2")}
     cart = {"model": {"name": "cart2link"}, "uncertainty": {"params": params}}
     mc_rate(cart, samples, steps, f"mmjax cart2link (n = 3), ±20 % masses{TAG}")
-    mc_rate(str(PANDA_MC), samples, steps, f"mmjax Panda (n = 7), mc_panda_payload_masses{TAG}")
+    if MOF:
+        mc_rate(str(PANDA_MC), samples, steps, "mmjax Panda (n = 7), mc_panda_payload_masses")
+    else:  # XLA recomputes each shared intermediate in every consumer: > 10 GB and > 8 min of compiling here
+        print(f"{'mmjax Panda, no multi-output fusion':52s} not run (its compile does not end in reasonable time)")
     if not pinocchio:
         return
     try:

@@ -335,6 +335,26 @@ def test_payload_at_a_welded_link_and_drawn_masses(tmp_path, cart_mjcf):
     assert np.all(np.abs(res.draws["param_mass_link2"] / 1.5 - 1) <= 0.15)
 
 
+def test_a_robot_runs_through_the_jobs(tmp_path, cart_mjcf):
+    """A description's model where a built-in one goes: a Monte Carlo of two laws, their comparison (McNemar),
+    one sample replayed (its stored metrics recomputed), the report, and a worst-case search over its box."""
+    cfg = {"model": {"name": cart_mjcf.name}, **SHORT, "output": {"record_every": 50},
+           "mc": {"samples": 4, "chunk_size": 4, "failure": "rms_total_late > 1e-3",
+                  "variants": [{"name": "smc_ndo"}, {"name": "ct", "controller": {"law": "computed_torque"}}]},
+           "uncertainty": {"payload": [0.0, 2.0], "params": {"mass_link2": {"rel": 0.15}}}}  # fmt: skip
+    mc = mmjax.monte_carlo(cfg, out=tmp_path / "mc", progress=False, report=False)
+    cmp = mmjax.compare(mc.path, out=tmp_path / "cmp", formats="md")
+    md = next(f for f in cmp.files if f.name == "compare.md").read_text()
+    assert len(cmp.comparison.samples) == 4 and "McNemar" in md
+    rep = mmjax.replay(mc.path, 2, variant="ct", figures=False)
+    np.testing.assert_allclose(rep.metrics["rms_z1"], rep.stored["rms_z1"], rtol=1e-12)
+    assert any(p.suffix == ".png" for p in mmjax.report(mc.path, formats="md"))
+    worst = {**cfg, "mc": {**cfg["mc"], "variants": []}, "worst": {"metric": "rms_total_late", "starts": 2,
+             "corner_starts": 0, "sobol_starts": 2, "steps": 2, "steps_per_call": 2, "polish_steps": 0}}  # fmt: skip
+    w = mmjax.worst_case(worst, out=tmp_path / "worst", progress=False, report=False)
+    assert np.isfinite(w.value) and 0.0 <= w.worst["payload"] <= 2.0
+
+
 # --------------------------------------------------------------------------- 5. bad input
 
 
