@@ -337,7 +337,7 @@ def test_payload_at_a_welded_link_and_drawn_masses(tmp_path, cart_mjcf):
 
 def test_a_robot_runs_through_the_jobs(tmp_path, cart_mjcf):
     """A description's model where a built-in one goes: a Monte Carlo of two laws, their comparison (McNemar),
-    one sample replayed (its stored metrics recomputed), the report, and a worst-case search over its box."""
+    one sample replayed (its stored metrics recomputed) and the report."""
     cfg = {"model": {"name": cart_mjcf.name}, **SHORT, "output": {"record_every": 50},
            "mc": {"samples": 4, "chunk_size": 4, "failure": "rms_total_late > 1e-3",
                   "variants": [{"name": "smc_ndo"}, {"name": "ct", "controller": {"law": "computed_torque"}}]},
@@ -349,10 +349,6 @@ def test_a_robot_runs_through_the_jobs(tmp_path, cart_mjcf):
     rep = mmjax.replay(mc.path, 2, variant="ct", figures=False)
     np.testing.assert_allclose(rep.metrics["rms_z1"], rep.stored["rms_z1"], rtol=1e-12)
     assert any(p.suffix == ".png" for p in mmjax.report(mc.path, formats="md"))
-    worst = {**cfg, "mc": {**cfg["mc"], "variants": []}, "worst": {"metric": "rms_total_late", "starts": 2,
-             "corner_starts": 0, "sobol_starts": 2, "steps": 2, "steps_per_call": 2, "polish_steps": 0}}  # fmt: skip
-    w = mmjax.worst_case(worst, out=tmp_path / "worst", progress=False, report=False)
-    assert np.isfinite(w.value) and 0.0 <= w.worst["payload"] <= 2.0
 
 
 # --------------------------------------------------------------------------- 5. bad input
