@@ -155,6 +155,35 @@ def test_panda_matches_pinocchio():
 # --------------------------------------------------------------------------- 2. derivatives and invariants
 
 
+def test_link_parameters_and_payload_against_mujoco_with_the_same_changes(arm):
+    """A link's mass (its inertia follows), inertia factor and COM offset, and a payload at a welded link, as
+    mmjax's parameters, equal MuJoCo's C engine on the description changed the same way (to 1e-10)."""
+    p = dataclasses.replace(arm.nominal, mass_forearm_link=1.8, inertia_forearm_link=1.3, com_forearm_link_dx=0.02,
+                            com_forearm_link_dz=-0.01, payload_mass=0.7, payload_x=0.03, payload_y=0.01)  # fmt: skip
+    spec = prepared_spec(ARM)[0]
+    b = spec.body("forearm_link")
+    b.fullinertia = np.asarray(b.fullinertia) * 1.3 * 1.8 / b.mass
+    b.mass, b.ipos = 1.8, np.asarray(b.ipos) + [0.02, 0.0, -0.01]
+    point = spec.body("hand").add_body(name="payload", pos=[0.03, 0.01, 0.0])  # a point mass welded to the hand
+    point.mass, point.ipos, point.inertia, point.explicitinertial = 0.7, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], True
+    m = mujoco.MjSpec.compile(spec)
+    d = mujoco.MjData(m)
+    dofs = [m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, nm)] for nm in ARM_JOINTS]
+    q, qd = states(3, count=20, seed=4)
+    M, h, G = batched_terms(arm)(p, jnp.asarray(q), jnp.asarray(qd))
+    M0 = batched_terms(arm)(arm.nominal, jnp.asarray(q), jnp.asarray(qd))[0]
+    assert float(jnp.max(jnp.abs(M - M0))) > 1e-2  # the changes matter
+    for i in range(len(q)):
+        d.qpos[:], d.qvel[:] = 0.0, 0.0
+        d.qpos[dofs], d.qvel[dofs] = q[i], qd[i]
+        mujoco.mj_forward(m, d)
+        full = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, full)
+        Mr, br = full[np.ix_(dofs, dofs)], d.qfrc_bias[dofs]
+        np.testing.assert_allclose(M[i], Mr, rtol=0, atol=1e-10 * np.max(np.abs(Mr)))
+        np.testing.assert_allclose(h[i] + G[i], br, rtol=0, atol=1e-10 * np.max(np.abs(br)))
+
+
 def test_gradients_against_finite_differences(arm_planar):
     model, p = arm_planar, arm_planar.nominal
     q, qd = (jnp.asarray(x[0]) for x in states(model.n, count=1, seed=3))
