@@ -211,6 +211,30 @@ def check_sampled_observers(spec: RunSpec) -> None:
                         "oscillate there")  # fmt: skip
 
 
+RK4_REAL_BOUND = 2.785293563405282  # RK4 is stable for dt·λ below this on the negative real axis
+
+
+def check_continuous_observers(spec: RunSpec) -> None:
+    """In continuous mode each observer is integrated by RK4 with the step dt, stable where dt · rate stays below
+    `RK4_REAL_BOUND` for its fastest error mode (`RunSpec.observer_error_rates`: real for the NDO). Refused
+    (`ConfigError`) where that fails anywhere along the reference (an RK4-unstable mode grows by a factor of
+    several per step and the run diverges), unless ``controller.allow_unstable``. On a robot whose M̂ couples
+    its joints strongly the NDO's derived L0 = bandwidth · diag M̂(q0) puts modes far above the bandwidth."""
+    if spec.config.controller.allow_unstable:
+        return
+    for name, (lo, hi) in spec.observer_error_rates().items():
+        if spec.dt * hi < RK4_REAL_BOUND:
+            continue
+        v = spec.variant(name)
+        raise config_lib.ConfigError(
+            f"observer.bandwidth: the observer {v.observer.name!r} of {v.label!r}, integrated by RK4 with dt = "
+            f"{spec.dt * 1e3:g} ms, is unstable on the reference: its fastest error mode is {lo:.4g} to {hi:.4g} /s "
+            f"there and dt · rate must stay below {RK4_REAL_BOUND:.4g} (rate < {RK4_REAL_BOUND / spec.dt:.4g} /s). "
+            "Lower the observer's bandwidth or L0 (its modes scale with them), or simulation.dt, or set "
+            "controller.allow_unstable = true to run it anyway."
+        )
+
+
 def _vec(x) -> jnp.ndarray:
     return jnp.asarray(x, jnp.float64)
 
@@ -292,6 +316,8 @@ class RunSpec:
         object.__setattr__(spec, "variants", spec.resolve_variants())
         if spec.mode == TimingMode.SAMPLED:
             check_sampled_observers(spec)
+        else:
+            check_continuous_observers(spec)
         return spec
 
     def resolve_variants(self) -> tuple[Variant, ...]:
