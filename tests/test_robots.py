@@ -479,6 +479,28 @@ def test_float32_refused_on_an_ill_conditioned_robot(tmp_path):
     mmjax.validate({"model": {"description": path}})  # float64 is fine
 
 
+def test_an_rk4_unstable_observer_is_refused_naming_its_modes():
+    """Continuous mode integrates the NDO by RK4 (stable for dt·λ < 2.785): the paper's modes are 262–523 /s at
+    bandwidth 80 and scale with it, so 5000 passes the bound; the Panda's derived L0 = 80·diag M̂(q0) does too."""
+    with pytest.raises(ConfigError, match=r"^observer\.bandwidth: the observer 'ndo' of 'SMC \+ NDO', integrated by "
+                                          r"RK4 with dt = 1 ms, is unstable on the reference: its fastest error mode "
+                                          r"is 1\.637e\+04 to 3\.268e\+04 /s there") as e:  # fmt: skip
+        mmjax.RunSpec.from_config(mmjax.validate({"observer": {"bandwidth": 5000.0}}))
+    assert "\n" not in str(e.value)
+    allowed = {"observer": {"bandwidth": 5000.0}, "controller": {"allow_unstable": True}}
+    assert mmjax.RunSpec.from_config(mmjax.validate(allowed)).observer_error_rates()["ndo"][1] > 3e4
+    _erd("panda_description/urdf/panda.urdf")
+    import tomllib
+
+    from mmjax.config import config_path
+
+    raw = tomllib.loads(open(config_path("mc_panda_payload_masses")).read())
+    raw["model"]["description"] = mmjax.config.robot.description_path(raw["model"]["description"])
+    raw.pop("observer")  # the derived L0
+    with pytest.raises(ConfigError, match=r"fastest error mode is 1922 to 5168 /s"):
+        mmjax.RunSpec.from_config(mmjax.validate(raw))
+
+
 @pytest.mark.parametrize(
     "name",
     [
@@ -493,4 +515,5 @@ def test_ready_robot_configs_validate(name):
     cfg = mmjax.engine.spec.resolve_config(name)
     spec = mmjax.RunSpec.from_config(cfg)
     assert robot_info(spec.model) is not None and cfg["model"]["description"].endswith(".urdf")
-    assert all(np.isfinite(cfg["simulation"]["tau_max"][-7:]))  # the URDF's effort limits
+    joints = cfg["simulation"]["tau_max"][3 if cfg["model"]["base"] == "planar" else 0 :]
+    assert all(np.isfinite(joints))  # the URDF's effort limits (a planar base's x, y, yaw have none)
