@@ -19,7 +19,8 @@ Python loop that integrates the Panda with RK4 calling Pinocchio at each stage (
 
 The engine's XLA CPU flags are on (`mmjax.configure`: multi-output fusion, as the CLI runs); the mmjax rows
 run again in a process of their own without multi-output fusion (``MMJAX_XLA_MOF=0``), but for the Panda's
-Monte Carlo chunk, which XLA does not compile in reasonable time and memory that way. The compilation cache
+Monte Carlo chunk, which XLA does not compile in reasonable time and memory that way; MJX runs there only
+(XLA 0.10's CPU compiler aborts on it with multi-output fusion). The compilation cache
 is on: a compile time of a second or two is a cache hit. The load average is printed: on a shared machine
 every row is slowed alike.
 
@@ -112,18 +113,20 @@ def main():
     M, h, G = c(model.nominal, qj, qdj)
     rows.append((f"mmjax CRBA + RNEA (jit, vmap{TAG})", best(lambda: c(model.nominal, qj, qdj), args.rounds),
                  compile_s))  # fmt: skip
-    if args.mmjax_only:
-        if not args.no_mc and args.robot is None:
-            monte_carlo(args.mc_samples, args.mc_steps, path, joints, pinocchio=False)
-        return
-    if MOF:  # the same rows without multi-output fusion, in a process of their own (the flags are per process)
-        env = {**os.environ, "MMJAX_XLA_MOF": "0", "XLA_FLAGS": os.environ["XLA_FLAGS"].replace(
-            "xla_cpu_use_multi_output_fusion,", "")}  # fmt: skip
-        __import__("subprocess").run([sys.executable, __file__, "--mmjax-only", *sys.argv[1:]], env=env, check=True)
-
     m, _ = compile_description(path)
     dofs = [int(m.jnt_dofadr[j]) for j in info.kept]
     qadr = [int(m.jnt_qposadr[j]) for j in info.kept]
+    if args.mmjax_only or not MOF:
+        if not args.no_mjx:
+            mjx_rows(m, q, qd, dofs, qadr, M, h, G, rows, args, N)
+        if args.mmjax_only:
+            if not args.no_mc and args.robot is None:
+                monte_carlo(args.mc_samples, args.mc_steps, path, joints, pinocchio=False)
+            return
+    if MOF:  # the same rows without multi-output fusion, in a process of their own (the flags are per process)
+        env = {**os.environ, "MMJAX_XLA_MOF": "0", "XLA_FLAGS": os.environ["XLA_FLAGS"].replace(
+            "xla_cpu_use_multi_output_fusion,", "")}  # fmt: skip
+        __import__("subprocess").run([sys.executable, __file__, "--mmjax-only", *sys.argv[1:]], env=env, check=False)
     try:
         import pinocchio as pin
 
@@ -149,44 +152,47 @@ def main():
     except ImportError:
         print("pinocchio not installed: pip install pin")
 
-    if not args.no_mjx:
-        import mujoco
-        from mujoco import mjx
-
-        mx = mjx.put_model(m)
-        d0 = mjx.make_data(mx)
-        qpos0 = np.zeros((N, m.nq))
-        qvel0 = np.zeros((N, m.nv))
-        qpos0[:, qadr], qvel0[:, dofs] = q, qd
-        del mujoco
-
-        def smooth(qpos, qvel):
-            d = d0.replace(qpos=qpos, qvel=qvel)
-            d = mjx.kinematics(mx, d)
-            d = mjx.com_pos(mx, d)
-            d = mjx.crb(mx, d)
-            d = mjx.com_vel(mx, d)
-            d = mjx.rne(mx, d)
-            return mjx.full_m(mx, d), d.qfrc_bias
-
-        g = jax.jit(jax.vmap(smooth))
-        a, b = jnp.asarray(qpos0), jnp.asarray(qvel0)
-        t = time.perf_counter()
-        gc = g.lower(a, b).compile()
-        cs = time.perf_counter() - t
-        Mx, bx = gc(a, b)
-        err = max(float(jnp.max(jnp.abs(Mx[:, dofs][:, :, dofs] - M))), float(jnp.max(jnp.abs(bx[:, dofs] - h - G))))
-        rows.append((f"MJX kinematics..rne + full_m (jit, vmap; |Δ| {err:.1e})", best(lambda: gc(a, b), args.rounds),
-                     cs))  # fmt: skip
-        if args.mjx_forward:
-            fw = jax.jit(jax.vmap(lambda qp, qv: mjx.forward(mx, d0.replace(qpos=qp, qvel=qv)).qfrc_bias))
-            t = time.perf_counter()
-            fc = fw.lower(a, b).compile()
-            cs = time.perf_counter() - t
-            rows.append(("MJX forward (the general path)", best(lambda: fc(a, b), args.rounds), cs))
-
     if not args.no_mc and args.robot is None:
         monte_carlo(args.mc_samples, args.mc_steps, path, joints)
+
+
+def mjx_rows(m, q, qd, dofs, qadr, M, h, G, rows, args, N):
+    """The MJX rows on the same states (in the process without multi-output fusion: XLA's CPU emitter aborts
+    on MJX's programs with it, a failed check in its symbolic indexing maps)."""
+    import mujoco
+    from mujoco import mjx
+
+    mx = mjx.put_model(m)
+    d0 = mjx.make_data(mx)
+    qpos0 = np.zeros((N, m.nq))
+    qvel0 = np.zeros((N, m.nv))
+    qpos0[:, qadr], qvel0[:, dofs] = q, qd
+    del mujoco
+
+    def smooth(qpos, qvel):
+        d = d0.replace(qpos=qpos, qvel=qvel)
+        d = mjx.kinematics(mx, d)
+        d = mjx.com_pos(mx, d)
+        d = mjx.crb(mx, d)
+        d = mjx.com_vel(mx, d)
+        d = mjx.rne(mx, d)
+        return mjx.full_m(mx, d), d.qfrc_bias
+
+    g = jax.jit(jax.vmap(smooth))
+    a, b = jnp.asarray(qpos0), jnp.asarray(qvel0)
+    t = time.perf_counter()
+    gc = g.lower(a, b).compile()
+    cs = time.perf_counter() - t
+    Mx, bx = gc(a, b)
+    err = max(float(jnp.max(jnp.abs(Mx[:, dofs][:, :, dofs] - M))), float(jnp.max(jnp.abs(bx[:, dofs] - h - G))))
+    rows.append((f"MJX kinematics..rne + full_m (jit, vmap; |Δ| {err:.1e})", best(lambda: gc(a, b), args.rounds),
+                 cs))  # fmt: skip
+    if args.mjx_forward:
+        fw = jax.jit(jax.vmap(lambda qp, qv: mjx.forward(mx, d0.replace(qpos=qp, qvel=qv)).qfrc_bias))
+        t = time.perf_counter()
+        fc = fw.lower(a, b).compile()
+        cs = time.perf_counter() - t
+        rows.append(("MJX forward (the general path)", best(lambda: fc(a, b), args.rounds), cs))
 
 
 def mc_rate(raw, samples: int, steps: int, name: str) -> float:

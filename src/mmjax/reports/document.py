@@ -204,8 +204,8 @@ def condition_rows(cfg: Config, samples: int | str | None = None, gains: dict | 
     if samples is not None:
         rows.append(("samples", str(samples)))
     rows += [
-        ("horizon", f"{T:g} s" + ("" if T == 10.0 else " (shortened; the paper's scenario runs 10 s)")
-         if T < 10.0 else f"{T:g} s"),
+        ("horizon", f"{T:g} s" + " (shortened; the paper's scenario runs 10 s)"
+         if T < 10.0 and cfg.model.name.startswith("cart2link") else f"{T:g} s"),
         ("dt", f"{float(sim.dt) * 1e3:g} ms ({sim.mode}, dtype {sim.dtype})"),
         ("late-metric window", f"[{t0:g}, {T:g}] s"),
         *([("implementation", implementation_text(cfg))] if sim.mode == "sampled" else []),

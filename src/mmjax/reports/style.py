@@ -58,7 +58,8 @@ def conditions_caption(cfg: Config, samples: int | None = None, extra: str = "")
     figure was made under, for its caption."""
     sim = cfg.simulation
     T, dt, t0 = float(sim.horizon), float(sim.dt), float(sim.transient)
-    parts = [f"model {cfg.model.name}", f"horizon {T:g} s" + (" (shortened; the paper: 10 s)" if T < 10.0 else ""),
+    paper = T < 10.0 and cfg.model.name.startswith("cart2link")  # the paper's scenario (a robot's is its own)
+    parts = [f"model {cfg.model.name}", f"horizon {T:g} s" + (" (shortened; the paper: 10 s)" if paper else ""),
              f"dt {dt * 1e3:g} ms", f"late metrics over [{t0:g}, {T:g}] s"]  # fmt: skip
     if samples is not None:
         parts.append(f"{samples} samples")
