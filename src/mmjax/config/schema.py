@@ -85,8 +85,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "reference": {
         # default per model (Model.config_defaults): "path" for a mobile base
-        "kind": Key(STR, "sine", values(ReferenceKind), NONE,
-                    "sine: q_d = offset + amplitude sin(ωt + phase); path; file: a planner's samples"),
+        "kind": Key(
+            STR,
+            "sine",
+            values(ReferenceKind),
+            NONE,
+            "sine: q_d = offset + amplitude sin(ωt + phase); path; file: a planner's samples",
+        ),
         # sines; with kind = "path" on the channels the base does not drive (the arm)
         "amplitude": Key(VEC, 1.0, None, Q, "amplitude of the reference sine per channel"),
         "frequency": Key(VEC_NONNEG, 1.0, None, "rad/s", "angular frequency of the reference sine per channel"),
@@ -100,8 +105,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "ramp": Key(NONNEG, 1.0, None, "s", "the path's reference starts from rest over this time"),
         # kind = "file" (see mmjax.config.reference_file and mmjax.core.spline)
         "file": Key(STR, None, None, NONE, "a sampled q_d(t): CSV or NPZ, time (s) then one column per channel"),
-        "spline": Key(STR, "not-a-knot", ("not-a-knot", "clamped", "natural"), NONE,
-                      "the cubic spline's end conditions (clamped: q̇_d = 0, natural: q̈_d = 0 at both ends)"),
+        "spline": Key(
+            STR,
+            "not-a-knot",
+            ("not-a-knot", "clamped", "natural"),
+            NONE,
+            "the cubic spline's end conditions (clamped: q̇_d = 0, natural: q̈_d = 0 at both ends)",
+        ),
     },
     "disturbance": {
         "bias": Key(VEC, 5.0, None, TAU, "constant external disturbance per channel"),
