@@ -155,6 +155,35 @@ def test_panda_matches_pinocchio():
 # --------------------------------------------------------------------------- 2. derivatives and invariants
 
 
+def test_link_parameters_and_payload_against_mujoco_with_the_same_changes(arm):
+    """A link's mass (its inertia follows), inertia factor and COM offset, and a payload at a welded link, as
+    mmjax's parameters, equal MuJoCo's C engine on the description changed the same way (to 1e-10)."""
+    p = dataclasses.replace(arm.nominal, mass_forearm_link=1.8, inertia_forearm_link=1.3, com_forearm_link_dx=0.02,
+                            com_forearm_link_dz=-0.01, payload_mass=0.7, payload_x=0.03, payload_y=0.01)  # fmt: skip
+    spec = prepared_spec(ARM)[0]
+    b = spec.body("forearm_link")
+    b.fullinertia = np.asarray(b.fullinertia) * 1.3 * 1.8 / b.mass
+    b.mass, b.ipos = 1.8, np.asarray(b.ipos) + [0.02, 0.0, -0.01]
+    point = spec.body("hand").add_body(name="payload", pos=[0.03, 0.01, 0.0])  # a point mass welded to the hand
+    point.mass, point.ipos, point.inertia, point.explicitinertial = 0.7, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], True
+    m = mujoco.MjSpec.compile(spec)
+    d = mujoco.MjData(m)
+    dofs = [m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, nm)] for nm in ARM_JOINTS]
+    q, qd = states(3, count=20, seed=4)
+    M, h, G = batched_terms(arm)(p, jnp.asarray(q), jnp.asarray(qd))
+    M0 = batched_terms(arm)(arm.nominal, jnp.asarray(q), jnp.asarray(qd))[0]
+    assert float(jnp.max(jnp.abs(M - M0))) > 1e-2  # the changes matter
+    for i in range(len(q)):
+        d.qpos[:], d.qvel[:] = 0.0, 0.0
+        d.qpos[dofs], d.qvel[dofs] = q[i], qd[i]
+        mujoco.mj_forward(m, d)
+        full = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, full)
+        Mr, br = full[np.ix_(dofs, dofs)], d.qfrc_bias[dofs]
+        np.testing.assert_allclose(M[i], Mr, rtol=0, atol=1e-10 * np.max(np.abs(Mr)))
+        np.testing.assert_allclose(h[i] + G[i], br, rtol=0, atol=1e-10 * np.max(np.abs(br)))
+
+
 def test_gradients_against_finite_differences(arm_planar):
     model, p = arm_planar, arm_planar.nominal
     q, qd = (jnp.asarray(x[0]) for x in states(model.n, count=1, seed=3))
@@ -289,9 +318,35 @@ def test_effort_limits_and_position_limits_from_the_description():
     assert mmjax.validate({**joints, "model": signed})["model"]["params"]["com_forearm_link_dx"] == -0.02
     with pytest.raises(ConfigError, match=r"model\.params\.mass_forearm_link"):
         mmjax.validate({**joints, "model": {**joints["model"], "params": {"mass_forearm_link": -1.0}}})
+    # 1.5 + 0.5 sin(ωt), ω = 1 rad/s, passes 1.8 at t = asin(0.6) = 0.6435 s (the first step after: 0.644 s)
     with pytest.raises(ConfigError, match=r"reference: joint 'shoulder_pitch' leaves its position limits "
-                                          r"\[-1\.8, 1\.8\] at t = 0\.\d+ s"):  # fmt: skip
+                                          r"\[-1\.8, 1\.8\] at t = 0\.644 s"):  # fmt: skip
         mmjax.validate({**joints, "reference": {"amplitude": 0.5, "offset": [0.0, 1.5, 0.0]}})
+
+
+def test_a_file_reference_is_checked_against_the_position_limits(tmp_path):
+    """A planner's samples that stay inside the limits while the spline through them overshoots are refused at
+    the first step it leaves them, naming the joint and the time."""
+    t = np.linspace(0.0, 0.5, 6)
+    q = np.zeros((6, 3))
+    q[:, 1] = [0.0, 0.5, 1.79, 1.79, 0.5, 0.0]  # inside [-1.8, 1.8]; the cubic between 0.2 and 0.3 s is not
+    path = tmp_path / "plan.csv"
+    np.savetxt(path, np.c_[t, q], delimiter=",", header="time," + ",".join(ARM_JOINTS), comments="")
+    cfg = {"model": {"description": ARM, "joints": ARM_JOINTS}, "reference": {"kind": "file", "file": str(path)},
+           "simulation": {"horizon": 0.5, "transient": 0.2}}  # fmt: skip
+    from mmjax.core.spline import cubic_spline, spline_values
+
+    grid = np.arange(501) * 1e-3
+    first = grid[np.argmax(spline_values(*cubic_spline(t, q), grid)[0][:, 1] > 1.8 + 1e-12)]
+    assert 0.2 < first < 0.25
+    with pytest.raises(ConfigError, match=rf"^reference: joint 'shoulder_pitch' leaves its position limits "
+                                          rf"\[-1\.8, 1\.8\] at t = {first:g} s \(q_d = 1\.8\d*\); change the "
+                                          rf"samples of {path} for it$"):  # fmt: skip
+        mmjax.validate(cfg)
+    q[2:4, 1] = 1.6  # now the spline stays inside
+    np.savetxt(path, np.c_[t, q], delimiter=",")
+    os.utime(path, (1, 2))  # another version of the file: fitted again
+    assert mmjax.validate(cfg)["reference"]["file"] == str(path)
 
 
 def test_payload_at_a_welded_link_and_drawn_masses(tmp_path, cart_mjcf):
@@ -307,6 +362,22 @@ def test_payload_at_a_welded_link_and_drawn_masses(tmp_path, cart_mjcf):
     res = mmjax.monte_carlo(cfg, samples=4, out=tmp_path / "mc", progress=False, report=False)
     assert res.draws["payload"].shape == (4,) and np.all(np.isfinite(res.metrics["ndo"]["rms_z1"]))
     assert np.all(np.abs(res.draws["param_mass_link2"] / 1.5 - 1) <= 0.15)
+
+
+def test_a_robot_runs_through_the_jobs(tmp_path, cart_mjcf):
+    """A description's model where a built-in one goes: a Monte Carlo of two laws, their comparison (McNemar),
+    one sample replayed (its stored metrics recomputed) and the report."""
+    cfg = {"model": {"name": cart_mjcf.name}, **SHORT, "output": {"record_every": 50},
+           "mc": {"samples": 4, "chunk_size": 4, "failure": "rms_total_late > 1e-3",
+                  "variants": [{"name": "smc_ndo"}, {"name": "ct", "controller": {"law": "computed_torque"}}]},
+           "uncertainty": {"payload": [0.0, 2.0], "params": {"mass_link2": {"rel": 0.15}}}}  # fmt: skip
+    mc = mmjax.monte_carlo(cfg, out=tmp_path / "mc", progress=False, report=False)
+    cmp = mmjax.compare(mc.path, out=tmp_path / "cmp", formats="md")
+    md = next(f for f in cmp.files if f.name == "compare.md").read_text()
+    assert len(cmp.comparison.samples) == 4 and "McNemar" in md
+    rep = mmjax.replay(mc.path, 2, variant="ct", figures=False)
+    np.testing.assert_allclose(rep.metrics["rms_z1"], rep.stored["rms_z1"], rtol=1e-12)
+    assert any(p.suffix == ".png" for p in mmjax.report(mc.path, formats="md"))
 
 
 # --------------------------------------------------------------------------- 5. bad input
@@ -408,10 +479,41 @@ def test_float32_refused_on_an_ill_conditioned_robot(tmp_path):
     mmjax.validate({"model": {"description": path}})  # float64 is fine
 
 
-@pytest.mark.parametrize("name", ["mc_panda_payload_masses", "worst_panda_payload_friction", "compare_tiago_smc_ctc"])
+def test_an_rk4_unstable_observer_is_refused_naming_its_modes():
+    """Continuous mode integrates the NDO by RK4 (stable for dt·λ < 2.785): the paper's modes are 262–523 /s at
+    bandwidth 80 and scale with it, so 5000 passes the bound; the Panda's derived L0 = 80·diag M̂(q0) does too."""
+    with pytest.raises(ConfigError, match=r"^observer\.bandwidth: the observer 'ndo' of 'SMC \+ NDO', integrated by "
+                                          r"RK4 with dt = 1 ms, is unstable on the reference: its fastest error mode "
+                                          r"is 1\.637e\+04 to 3\.268e\+04 /s there") as e:  # fmt: skip
+        mmjax.RunSpec.from_config(mmjax.validate({"observer": {"bandwidth": 5000.0}}))
+    assert "\n" not in str(e.value)
+    allowed = {"observer": {"bandwidth": 5000.0}, "controller": {"allow_unstable": True}}
+    assert mmjax.RunSpec.from_config(mmjax.validate(allowed)).observer_error_rates()["ndo"][1] > 3e4
+    _erd("panda_description/urdf/panda.urdf")
+    import tomllib
+
+    from mmjax.config import config_path
+
+    raw = tomllib.loads(open(config_path("mc_panda_payload_masses")).read())
+    raw["model"]["description"] = mmjax.config.robot.description_path(raw["model"]["description"])
+    raw.pop("observer")  # the derived L0
+    with pytest.raises(ConfigError, match=r"fastest error mode is 1922 to 5168 /s"):
+        mmjax.RunSpec.from_config(mmjax.validate(raw))
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "mc_panda_payload_masses",
+        "worst_panda_payload_friction",
+        "compare_tiago_smc_ctc",
+        "mc_ur5_base_wrist_disturbances",
+    ],
+)
 def test_ready_robot_configs_validate(name):
     _erd("panda_description/urdf/panda.urdf")
     cfg = mmjax.engine.spec.resolve_config(name)
     spec = mmjax.RunSpec.from_config(cfg)
     assert robot_info(spec.model) is not None and cfg["model"]["description"].endswith(".urdf")
-    assert all(np.isfinite(cfg["simulation"]["tau_max"][-7:]))  # the URDF's effort limits
+    joints = cfg["simulation"]["tau_max"][3 if cfg["model"]["base"] == "planar" else 0 :]
+    assert all(np.isfinite(joints))  # the URDF's effort limits (a planar base's x, y, yaw have none)
