@@ -54,10 +54,18 @@ def measure(samples: int, steps: int, dtype: str, repeat: int) -> dict:
         best = min(best, time.perf_counter() - t)
     rms = np.asarray(metrics["rms_z1"])
     return {
-        "samples": samples, "steps": steps, "dtype": dtype, "device": str(device), "devices": jax.local_device_count(),
-        "platform": device.platform, "compile_s": t_compile, "run_s": best, "rate": samples * steps / best,
-        "finite_fraction": float(np.mean(np.isfinite(rms))), "median_rms_z1": float(np.nanmedian(rms)),
-    }  # fmt: skip
+        "samples": samples,
+        "steps": steps,
+        "dtype": dtype,
+        "device": str(device),
+        "devices": jax.local_device_count(),
+        "platform": device.platform,
+        "compile_s": t_compile,
+        "run_s": best,
+        "rate": samples * steps / best,
+        "finite_fraction": float(np.mean(np.isfinite(rms))),
+        "median_rms_z1": float(np.nanmedian(rms)),
+    }
 
 
 def main(argv=None):
@@ -81,8 +89,10 @@ def main(argv=None):
             print(json.dumps(r), flush=True)
     print("\n| device | dtype | samples | steps | compile s | run s | sample-steps/s |\n|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['device']} | {r['dtype']} | {r['samples']} | {r['steps']} | {r['compile_s']:.1f} | "
-              f"{r['run_s']:.3f} | {r['rate']:.3g} |")  # fmt: skip
+        print(
+            f"| {r['device']} | {r['dtype']} | {r['samples']} | {r['steps']} | {r['compile_s']:.1f} | "
+            f"{r['run_s']:.3f} | {r['rate']:.3g} |"
+        )
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(rows, indent=2))

@@ -51,10 +51,16 @@ CHUNK = int(os.environ.get("BENCH_CHUNK", "256"))  # the engine's chunk: samples
 LOOPS = {
     "continuous": {},
     "sampled": {"mode": "sampled", "control_period": 2},
-    "as-built": {"mode": "sampled", "control_period": 2, "encoder_resolution": 0.0015339807878856412,
-                 "velocity": "filter", "velocity_cutoff": 200.0, "measurement_delay": 1,
-                 "actuator_bandwidth": 314.1592653589793},
-}  # fmt: skip
+    "as-built": {
+        "mode": "sampled",
+        "control_period": 2,
+        "encoder_resolution": 0.0015339807878856412,
+        "velocity": "filter",
+        "velocity_cutoff": 200.0,
+        "measurement_delay": 1,
+        "actuator_bandwidth": 314.1592653589793,
+    },
+}
 LOOP = os.environ.get("BENCH_LOOP", "continuous")
 
 
@@ -167,8 +173,10 @@ def measure_numpy(samples: int, steps: int, dtype: str, procs: int = 1) -> dict:
     gains = {k: float(np.asarray(g[k])[0]) for k in ("c1", "k", "h", "eta", "phi")}
     gains["L0"] = np.asarray(g["L0"]).tolist()
     bounds = np.linspace(0, samples, procs + 1).astype(int)
-    parts = [({k: v[a:b] for k, v in true.items()}, nominal, gains, steps, dtype)
-             for a, b in zip(bounds[:-1], bounds[1:], strict=True)]  # fmt: skip
+    parts = [
+        ({k: v[a:b] for k, v in true.items()}, nominal, gains, steps, dtype)
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+    ]
     if procs == 1:
         t = time.perf_counter()
         rms = _numpy_part(parts[0])
@@ -237,10 +245,14 @@ def main():
         help="also run mmjax imported from SRC (a src folder), labelled NAME",
     )
     ap.add_argument("--rounds", type=int, default=1, help="interleaved repetitions; each row keeps its best")
-    ap.add_argument("--loop", choices=list(LOOPS), default="continuous",
-                    help="the mmjax rows' loop: continuous (the paper's, beside NumPy), sampled (Ts = 2 ms, "
-                         "ideal) or as-built (sampled, with an encoder, a delay and actuator lag); no NumPy rows "
-                         "for a sampled loop")  # fmt: skip
+    ap.add_argument(
+        "--loop",
+        choices=list(LOOPS),
+        default="continuous",
+        help="the mmjax rows' loop: continuous (the paper's, beside NumPy), sampled (Ts = 2 ms, "
+        "ideal) or as-built (sampled, with an encoder, a delay and actuator lag); no NumPy rows "
+        "for a sampled loop",
+    )
     ap.add_argument("--child", nargs=6, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -288,8 +300,10 @@ def main():
         for b in same:
             r["vs_" + b["impl"].replace(" ", "_")] = r["rate"] / b["rate"]
     print()
-    print(f"load average (1 min) at start {load0[0]:.1f}, at end {load1[0]:.1f} on {os.cpu_count()} cores; "
-          f"best of {args.rounds} round(s), {REPEAT} timed pass(es) per mmjax row")  # fmt: skip
+    print(
+        f"load average (1 min) at start {load0[0]:.1f}, at end {load1[0]:.1f} on {os.cpu_count()} cores; "
+        f"best of {args.rounds} round(s), {REPEAT} timed pass(es) per mmjax row"
+    )
     head = (
         "| model | impl | samples | steps | devices | compile s | run s | sample-steps/s | × NumPy "
         "| × NumPy all cores |"
@@ -302,13 +316,17 @@ def main():
         many = next((v for k, v in r.items() if k.startswith("vs_numpy") and "×" in k), None)
         numpy_row = r["impl"].startswith("numpy")
         fmt = lambda v, skip=numpy_row: "" if v is None or skip else f"{v:.2f}"  # noqa: E731
-        print(f"| {r['model']} | {r['impl']} | {r['samples']} | {r['steps']} | {r['devices']} | "
-              f"{r['compile_s']:.1f} | {r['run_s']:.2f} | {r['rate']:.3g} | {fmt(one)} | {fmt(many)} | {xla} | "
-              f"{r['rss_MB']:.0f} |")  # fmt: skip
+        print(
+            f"| {r['model']} | {r['impl']} | {r['samples']} | {r['steps']} | {r['devices']} | "
+            f"{r['compile_s']:.1f} | {r['run_s']:.2f} | {r['rate']:.3g} | {fmt(one)} | {fmt(many)} | {xla} | "
+            f"{r['rss_MB']:.0f} |"
+        )
     for r in rows:
         if "max_rel_diff_vs_mmjax" in r:
-            print(f"check {r['impl']} N={r['samples']}: max relative difference of rms_z1 vs mmjax "
-                  f"{r['max_rel_diff_vs_mmjax']:.2e}")  # fmt: skip
+            print(
+                f"check {r['impl']} N={r['samples']}: max relative difference of rms_z1 vs mmjax "
+                f"{r['max_rel_diff_vs_mmjax']:.2e}"
+            )
 
 
 def print_row(r):

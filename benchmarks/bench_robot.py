@@ -94,8 +94,10 @@ def main():
     n, N = model.n, args.states
     rng = np.random.default_rng(0)
     q, qd = rng.uniform(-1.5, 1.5, (N, n)), rng.uniform(-1.5, 1.5, (N, n))
-    print(f"{os.path.basename(path)}: n = {n}, {N} states, float64, load average {os.getloadavg()[0]:.1f} "
-          f"on {os.cpu_count()} cores")  # fmt: skip
+    print(
+        f"{os.path.basename(path)}: n = {n}, {N} states, float64, load average {os.getloadavg()[0]:.1f} "
+        f"on {os.cpu_count()} cores"
+    )
     print(f"{'':72s} {'µs/state':>9s} {'compile s':>9s}")
 
     class Rows(list):
@@ -111,8 +113,9 @@ def main():
     c = f.lower(model.nominal, qj, qdj).compile()
     compile_s = time.perf_counter() - t
     M, h, G = c(model.nominal, qj, qdj)
-    rows.append((f"mmjax CRBA + RNEA (jit, vmap{TAG})", best(lambda: c(model.nominal, qj, qdj), args.rounds),
-                 compile_s))  # fmt: skip
+    rows.append(
+        (f"mmjax CRBA + RNEA (jit, vmap{TAG})", best(lambda: c(model.nominal, qj, qdj), args.rounds), compile_s)
+    )
     m, _ = compile_description(path)
     dofs = [int(m.jnt_dofadr[j]) for j in info.kept]
     qadr = [int(m.jnt_qposadr[j]) for j in info.kept]
@@ -124,8 +127,11 @@ def main():
                 monte_carlo(args.mc_samples, args.mc_steps, path, joints, pinocchio=False)
             return
     if MOF:  # the same rows without multi-output fusion, in a process of their own (the flags are per process)
-        env = {**os.environ, "MMJAX_XLA_MOF": "0", "XLA_FLAGS": os.environ["XLA_FLAGS"].replace(
-            "xla_cpu_use_multi_output_fusion,", "")}  # fmt: skip
+        env = {
+            **os.environ,
+            "MMJAX_XLA_MOF": "0",
+            "XLA_FLAGS": os.environ["XLA_FLAGS"].replace("xla_cpu_use_multi_output_fusion,", ""),
+        }
         __import__("subprocess").run([sys.executable, __file__, "--mmjax-only", *sys.argv[1:]], env=env, check=False)
     try:
         import pinocchio as pin
@@ -147,8 +153,13 @@ def main():
             return jnp.asarray(err)
 
         err = float(pin_loop())
-        rows.append((f"Pinocchio crba + nonLinearEffects (Python loop, 1 core; |Δ| {err:.1e})",
-                     best(pin_loop, max(1, args.rounds // 2)), 0.0))  # fmt: skip
+        rows.append(
+            (
+                f"Pinocchio crba + nonLinearEffects (Python loop, 1 core; |Δ| {err:.1e})",
+                best(pin_loop, max(1, args.rounds // 2)),
+                0.0,
+            )
+        )
     except ImportError:
         print("pinocchio not installed: pip install pin")
 
@@ -185,8 +196,7 @@ def mjx_rows(m, q, qd, dofs, qadr, M, h, G, rows, args, N):
     cs = time.perf_counter() - t
     Mx, bx = gc(a, b)
     err = max(float(jnp.max(jnp.abs(Mx[:, dofs][:, :, dofs] - M))), float(jnp.max(jnp.abs(bx[:, dofs] - h - G))))
-    rows.append((f"MJX kinematics..rne + full_m (jit, vmap; |Δ| {err:.1e})", best(lambda: gc(a, b), args.rounds),
-                 cs))  # fmt: skip
+    rows.append((f"MJX kinematics..rne + full_m (jit, vmap; |Δ| {err:.1e})", best(lambda: gc(a, b), args.rounds), cs))
     if args.mjx_forward:
         fw = jax.jit(jax.vmap(lambda qp, qv: mjx.forward(mx, d0.replace(qpos=qp, qvel=qv)).qfrc_bias))
         t = time.perf_counter()
@@ -204,8 +214,14 @@ def mc_rate(raw, samples: int, steps: int, name: str) -> float:
     from mmjax.engine.rows import mc_arguments, row_function
     from mmjax.engine.spec import resolve_config
 
-    over = [f"mc.samples={samples}", f"mc.chunk_size={samples}", f"simulation.horizon={steps * 1e-3}",
-            f"simulation.transient={steps * 0.5e-3}", "simulation.dt=0.001", 'mc.observers=["ndo"]']  # fmt: skip
+    over = [
+        f"mc.samples={samples}",
+        f"mc.chunk_size={samples}",
+        f"simulation.horizon={steps * 1e-3}",
+        f"simulation.transient={steps * 0.5e-3}",
+        "simulation.dt=0.001",
+        'mc.observers=["ndo"]',
+    ]
     spec = RunSpec.from_config(resolve_config(raw, over))
     rows = mc_arguments(spec, np.arange(samples))
     t = time.perf_counter()
@@ -226,8 +242,10 @@ def mc_rate(raw, samples: int, steps: int, name: str) -> float:
 
 def monte_carlo(samples: int, steps: int, path: str, joints, pinocchio: bool = True) -> None:
     """The closed-loop rows (see the module): mmjax's Monte Carlo chunk and a Pinocchio RK4 loop."""
-    print(f"\nMonte Carlo, SMC + NDO, {samples} samples x {steps} steps of 1 ms, float64, one device "
-          f"(load average {os.getloadavg()[0]:.1f})")  # fmt: skip
+    print(
+        f"\nMonte Carlo, SMC + NDO, {samples} samples x {steps} steps of 1 ms, float64, one device "
+        f"(load average {os.getloadavg()[0]:.1f})"
+    )
     print(f"{'':52s} {'sample-steps/s':>12s} {'ops/step':>10s} {'compile s':>9s}")
     params = {k: {"dist": "uniform", "rel": 0.2} for k in ("m0", "m1", "m2", "J1", "J2")}
     cart = {"model": {"name": "cart2link"}, "uncertainty": {"params": params}}
@@ -266,8 +284,11 @@ def monte_carlo(samples: int, steps: int, path: str, joints, pinocchio: bool = T
         a4 = accel(q + h * (v + h / 2 * a2), v + h * a3)
         q, v = q + h * v + h * h / 6 * (a1 + a2 + a3), v + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
     rate = n_steps / (time.perf_counter() - t)
-    print(f"{'Pinocchio RK4 loop, 4 x (crba + nle + solve) per step':52s} {rate:12.4g} {'':>10s} {0.0:9.1f}   "
-          f"(Python loop, 1 core)", flush=True)  # fmt: skip
+    print(
+        f"{'Pinocchio RK4 loop, 4 x (crba + nle + solve) per step':52s} {rate:12.4g} {'':>10s} {0.0:9.1f}   "
+        f"(Python loop, 1 core)",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

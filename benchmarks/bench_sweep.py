@@ -65,8 +65,15 @@ def sweep_runner(points: int, samples: int, steps: int, chunk: int, dtype: str):
     t = time.perf_counter()
     calls = [layout.call(g) for g in layout.groups(range(layout.n_chunks))]
     fn.lower(*plan.arguments(calls[0])).compile()
-    info = {"points": points, "samples": samples, "steps": steps, "chunk": layout.chunk_size,
-            "chunks": layout.n_chunks, "compile_s": time.perf_counter() - t, "traces": traces}  # fmt: skip
+    info = {
+        "points": points,
+        "samples": samples,
+        "steps": steps,
+        "chunk": layout.chunk_size,
+        "chunks": layout.n_chunks,
+        "compile_s": time.perf_counter() - t,
+        "traces": traces,
+    }
     args = [plan.arguments(rows) for rows in calls]
     jax.block_until_ready(fn(*args[0]))  # warm (the first call after compiling)
 
@@ -99,8 +106,13 @@ def mc_runner(total: int, steps: int, chunk: int, dtype: str):
     t = time.perf_counter()
     calls = [layout.call(g) for g in layout.groups(range(layout.n_chunks))]
     fn = row_function(spec, "ndo").lower(*mc_arguments(spec, calls[0])).compile()
-    info = {"samples": total, "steps": steps, "chunk": layout.chunk_size, "chunks": layout.n_chunks,
-            "compile_s": time.perf_counter() - t}  # fmt: skip
+    info = {
+        "samples": total,
+        "steps": steps,
+        "chunk": layout.chunk_size,
+        "chunks": layout.n_chunks,
+        "compile_s": time.perf_counter() - t,
+    }
     args = [mc_arguments(spec, rows) for rows in calls]
     jax.block_until_ready(fn(*args[0]))
 
@@ -131,11 +143,15 @@ def main(argv=None) -> int:
 
     getattr(mmjax, "configure", lambda: None)()  # the CLI's runtime before JAX starts (0.1.0: on import)
 
-    print(f"devices: {jax.devices()}; {a.points} points × {a.samples} samples × {a.steps} steps, chunk {a.chunk}, "
-          f"{a.dtype}", flush=True)  # fmt: skip
+    print(
+        f"devices: {jax.devices()}; {a.points} points × {a.samples} samples × {a.steps} steps, chunk {a.chunk}, "
+        f"{a.dtype}",
+        flush=True,
+    )
     few, _ = sweep_runner(a.few_points, a.samples, a.steps, a.chunk, a.dtype)
-    print(f"sweep, {few['points']:>4} points: compile {few['compile_s']:6.2f} s, traces {len(few['traces'])}",
-          flush=True)  # fmt: skip
+    print(
+        f"sweep, {few['points']:>4} points: compile {few['compile_s']:6.2f} s, traces {len(few['traces'])}", flush=True
+    )
     big, run_sweep = sweep_runner(a.points, a.samples, a.steps, a.chunk, a.dtype)
     mc, run_mc = mc_runner(a.points * a.samples, a.steps, a.chunk, a.dtype)
     # alternate the two runs and keep the best of each: load from other processes hits both alike
@@ -143,17 +159,24 @@ def main(argv=None) -> int:
     for r in range(a.repeat):
         times["sweep"].append(run_sweep())
         times["mc"].append(run_mc())
-        print(f"  repeat {r + 1}/{a.repeat}: sweep {times['sweep'][-1]:.2f} s, Monte Carlo {times['mc'][-1]:.2f} s",
-              flush=True)  # fmt: skip
+        print(
+            f"  repeat {r + 1}/{a.repeat}: sweep {times['sweep'][-1]:.2f} s, Monte Carlo {times['mc'][-1]:.2f} s",
+            flush=True,
+        )
     work = big["chunks"] * big["chunk"] * a.steps
     big.update(run_s=min(times["sweep"]), rate=work / min(times["sweep"]), traces=len(big["traces"]))
     few["traces"] = len(few["traces"])
     mc.update(run_s=min(times["mc"]), rate=mc["chunks"] * mc["chunk"] * a.steps / min(times["mc"]))
-    print(f"sweep, {big['points']:>4} points: compile {big['compile_s']:6.2f} s, traces {big['traces']} "
-          f"over {big['chunks']} chunks; run {big['run_s']:.2f} s, {big['rate']:.4g} sample-steps/s",
-          flush=True)  # fmt: skip
-    print(f"Monte Carlo, {mc['samples']} samples: compile {mc['compile_s']:6.2f} s; run {mc['run_s']:.2f} s, "
-          f"{mc['rate']:.4g} sample-steps/s", flush=True)  # fmt: skip
+    print(
+        f"sweep, {big['points']:>4} points: compile {big['compile_s']:6.2f} s, traces {big['traces']} "
+        f"over {big['chunks']} chunks; run {big['run_s']:.2f} s, {big['rate']:.4g} sample-steps/s",
+        flush=True,
+    )
+    print(
+        f"Monte Carlo, {mc['samples']} samples: compile {mc['compile_s']:6.2f} s; run {mc['run_s']:.2f} s, "
+        f"{mc['rate']:.4g} sample-steps/s",
+        flush=True,
+    )
 
     ratio = big["rate"] / mc["rate"]
     growth = big["compile_s"] / few["compile_s"]
@@ -164,14 +187,27 @@ def main(argv=None) -> int:
         "one trace per sweep": big["traces"] == 1 and few["traces"] == 1,
     }
     print(f"sweep / Monte Carlo rate: {ratio:.3f}; compile {a.points} vs {a.few_points} points: {growth:.2f}×")
-    print(f"extrapolated to 64 × 1024 × 10,000 = {full:.3g} sample-steps at this rate: "
-          f"{full / big['rate'] / 60:.1f} min (sweep), {full / mc['rate'] / 60:.1f} min (Monte Carlo)")  # fmt: skip
+    print(
+        f"extrapolated to 64 × 1024 × 10,000 = {full:.3g} sample-steps at this rate: "
+        f"{full / big['rate'] / 60:.1f} min (sweep), {full / mc['rate'] / 60:.1f} min (Monte Carlo)"
+    )
     for name, ok in checks.items():
         print(f"  {'PASS' if ok else 'FAIL'}  {name}")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"args": vars(a), "few": few, "sweep": big, "mc": mc, "ratio": ratio,
-                       "compile_growth": growth, "checks": checks}, f, indent=2)  # fmt: skip
+            json.dump(
+                {
+                    "args": vars(a),
+                    "few": few,
+                    "sweep": big,
+                    "mc": mc,
+                    "ratio": ratio,
+                    "compile_growth": growth,
+                    "checks": checks,
+                },
+                f,
+                indent=2,
+            )
     return 0 if all(checks.values()) else 1
 
 

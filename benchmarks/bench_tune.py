@@ -71,8 +71,14 @@ def tuning_batch(config=CONFIG, sets=(), samples: int | None = None):
     scen = SharedBatch.of(jax.jit(lambda i: draw_samples(plan, i))(idx)[0])
     problem = make_problem(plan)
     g0 = plan.params
-    return types.SimpleNamespace(cfg=cfg, problem=problem, gains0=g0, scenarios=scen,
-                                 ref=make_reference(problem, g0, scen), theta0=problem.param.init(g0))  # fmt: skip
+    return types.SimpleNamespace(
+        cfg=cfg,
+        problem=problem,
+        gains0=g0,
+        scenarios=scen,
+        ref=make_reference(problem, g0, scen),
+        theta0=problem.param.init(g0),
+    )
 
 
 def main(argv=None):
@@ -97,9 +103,16 @@ def main(argv=None):
     batch = tuning_batch(args.config, overrides)
     cfg, base, g0, scen, ref, th = batch.cfg, batch.problem, batch.gains0, batch.scenarios, batch.ref, batch.theta0
     spec = cfg["tune"]
-    report = {"config": args.config, "samples": spec["train_samples"], "horizon_s": spec["horizon"],
-              "steps": round(spec["horizon"] / cfg["simulation"]["dt"]), "tuned": spec["gains"],
-              "checkpoint_every": spec["checkpoint_every"], "device": str(jax.devices()[0]), "timing": {}}  # fmt: skip
+    report = {
+        "config": args.config,
+        "samples": spec["train_samples"],
+        "horizon_s": spec["horizon"],
+        "steps": round(spec["horizon"] / cfg["simulation"]["dt"]),
+        "tuned": spec["gains"],
+        "checkpoint_every": spec["checkpoint_every"],
+        "device": str(jax.devices()[0]),
+        "timing": {},
+    }
 
     t = time.perf_counter()
     fwd = jax.jit(lambda th: loss_fn(dataclasses.replace(base, mode="forward"), th, g0, scen, ref)[0])
@@ -114,14 +127,21 @@ def main(argv=None):
         n_par = sum(x.size for x in jax.tree_util.tree_leaves(th_p))
         # reverse mode at the config's checkpoint_every ("auto": every carry within its memory budget),
         # at segments of 100 steps, and forward mode
-        variants = [("reverse", prob), ("reverse_segments_100", dataclasses.replace(prob, checkpoint_every=100)),
-                    ("forward", prob)]  # fmt: skip
+        variants = [
+            ("reverse", prob),
+            ("reverse_segments_100", dataclasses.replace(prob, checkpoint_every=100)),
+            ("forward", prob),
+        ]
         for mode, p in variants:
             t = time.perf_counter()
             vg = jax.jit(value_and_grad(p, mode.split("_")[0]))
             jax.block_until_ready(vg(th_p, g0, scen, ref))
-            fns[(mode, n_par)] = (lambda vg=vg, th=th_p: vg(th, g0, scen, ref), time.perf_counter() - t, names,
-                                  per_channel)  # fmt: skip
+            fns[(mode, n_par)] = (
+                lambda vg=vg, th=th_p: vg(th, g0, scen, ref),
+                time.perf_counter() - t,
+                names,
+                per_channel,
+            )
             print(f"compiled {mode} mode, {n_par} scalars ({time.perf_counter() - t:.1f} s)", flush=True)
     # interleaved rounds, so that a load change on a shared machine hits every variant alike
     best = {k: (float("inf"), float("inf")) for k in [("forward_rollout", 0), *fns]}
@@ -136,31 +156,43 @@ def main(argv=None):
     for (mode, n_par), (_, comp, names, per_channel) in fns.items():
         w, c = best[(mode, n_par)]
         report["timing"][f"{mode}_{n_par}_params"] = {
-            "wall_s": w, "cpu_s": c, "ratio_wall": w / w0, "ratio_cpu": c / c0, "compile_s": comp,
-            "n_params": n_par, "gains": list(names), "per_channel": per_channel}  # fmt: skip
-        print(f"{mode:>20} mode, {n_par:2d} tuned scalars: {w:.3f} s wall, {c:.3f} s CPU per gradient = "
-              f"{c / c0:.2f}x the forward rollout's CPU time ({w / w0:.2f}x wall)")  # fmt: skip
+            "wall_s": w,
+            "cpu_s": c,
+            "ratio_wall": w / w0,
+            "ratio_cpu": c / c0,
+            "compile_s": comp,
+            "n_params": n_par,
+            "gains": list(names),
+            "per_channel": per_channel,
+        }
+        print(
+            f"{mode:>20} mode, {n_par:2d} tuned scalars: {w:.3f} s wall, {c:.3f} s CPU per gradient = "
+            f"{c / c0:.2f}x the forward rollout's CPU time ({w / w0:.2f}x wall)"
+        )
 
     if not args.skip_memory:
         # a gradient over the full 10 s (10,000 steps) for one sample: compiled temporaries
-        long = dataclasses.replace(base, system=dataclasses.replace(base.system, n_steps=10_000,
-                                                                    transient_steps=5_000))  # fmt: skip
+        long = dataclasses.replace(base, system=dataclasses.replace(base.system, n_steps=10_000, transient_steps=5_000))
         one = tuning_batch(args.config, overrides, samples=1).scenarios
         ref1 = make_reference(long, g0, one)
         th = long.param.init(g0)
         mem = {}
-        for name, mode, ck in [("reverse_one_segment", "reverse", 0),
-                               ("reverse_checkpoint_100", "reverse", 100),
-                               ("reverse_every_carry", "reverse", 1),
-                               ("reverse_auto", "reverse", "auto"),
-                               ("forward", "forward", 0)]:  # fmt: skip
+        for name, mode, ck in [
+            ("reverse_one_segment", "reverse", 0),
+            ("reverse_checkpoint_100", "reverse", 100),
+            ("reverse_every_carry", "reverse", 1),
+            ("reverse_auto", "reverse", "auto"),
+            ("forward", "forward", 0),
+        ]:
             prob = dataclasses.replace(long, mode=mode, checkpoint_every=ck)
             t = time.perf_counter()
             compiled = jax.jit(value_and_grad(prob)).lower(th, g0, one, ref1).compile()
             ma = compiled.memory_analysis()
             mem[name] = {"temp_bytes": int(ma.temp_size_in_bytes), "compile_s": time.perf_counter() - t}
-            print(f"memory of a 10,000-step gradient, {name}: {ma.temp_size_in_bytes / 2**20:.2f} MiB temporaries",
-                  flush=True)  # fmt: skip
+            print(
+                f"memory of a 10,000-step gradient, {name}: {ma.temp_size_in_bytes / 2**20:.2f} MiB temporaries",
+                flush=True,
+            )
         report["memory_10000_steps_one_sample"] = mem
 
     out = Path(args.out)

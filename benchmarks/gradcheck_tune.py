@@ -49,12 +49,24 @@ def main(argv=None):
     from mmjax.search.tuning import loss_fn, make_problem, make_reference, value_and_grad
 
     H = args.horizon
-    raw = apply_overrides(load_config(CONFIG), [
-        "controller.switching=tanh", f"simulation.horizon={H}", f"simulation.transient={H / 2}",
-        'tune.gains=["c1", "k", "h", "eta", "phi", "L0"]', f"tune.horizon={H}", f"tune.transient={H / 2}",
-        "tune.rho=1e-6", "tune.chattering_weight=0.1", "tune.obs_error_weight=1e-3", "tune.peak_tau_limit=0.9",
-        "tune.peak_tau_weight=10.0", "tune.cvar_level=0.5", "simulation.dtype=float64",
-    ])  # fmt: skip
+    raw = apply_overrides(
+        load_config(CONFIG),
+        [
+            "controller.switching=tanh",
+            f"simulation.horizon={H}",
+            f"simulation.transient={H / 2}",
+            'tune.gains=["c1", "k", "h", "eta", "phi", "L0"]',
+            f"tune.horizon={H}",
+            f"tune.transient={H / 2}",
+            "tune.rho=1e-6",
+            "tune.chattering_weight=0.1",
+            "tune.obs_error_weight=1e-3",
+            "tune.peak_tau_limit=0.9",
+            "tune.peak_tau_weight=10.0",
+            "tune.cvar_level=0.5",
+            "simulation.dtype=float64",
+        ],
+    )
     cfg = validate(raw)
     problem = make_problem(RunSpec.from_config(cfg))
     plan = RunSpec.from_config(cfg)

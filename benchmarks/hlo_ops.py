@@ -35,13 +35,54 @@ HERE = Path(__file__).resolve().parent
 
 # instructions that move, view or package data without arithmetic
 NON_ARITHMETIC = {
-    "parameter", "constant", "get-tuple-element", "tuple", "bitcast", "broadcast", "copy", "fusion",
-    "slice", "dynamic-slice", "dynamic-update-slice", "concatenate", "reshape", "transpose", "iota",
-    "while", "call", "conditional", "custom-call", "after-all", "pad", "gather", "scatter", "reverse",
-    "copy-start", "copy-done", "bitcast-convert", "partition-id", "replica-id", "opt-barrier",
-}  # fmt: skip
-TRANSCENDENTAL = {"sine", "cosine", "tanh", "exponential", "exponential-minus-one", "log", "log-plus-one",
-                  "sqrt", "rsqrt", "cbrt", "power", "atan2", "logistic", "erf", "tan"}  # fmt: skip
+    "parameter",
+    "constant",
+    "get-tuple-element",
+    "tuple",
+    "bitcast",
+    "broadcast",
+    "copy",
+    "fusion",
+    "slice",
+    "dynamic-slice",
+    "dynamic-update-slice",
+    "concatenate",
+    "reshape",
+    "transpose",
+    "iota",
+    "while",
+    "call",
+    "conditional",
+    "custom-call",
+    "after-all",
+    "pad",
+    "gather",
+    "scatter",
+    "reverse",
+    "copy-start",
+    "copy-done",
+    "bitcast-convert",
+    "partition-id",
+    "replica-id",
+    "opt-barrier",
+}
+TRANSCENDENTAL = {
+    "sine",
+    "cosine",
+    "tanh",
+    "exponential",
+    "exponential-minus-one",
+    "log",
+    "log-plus-one",
+    "sqrt",
+    "rsqrt",
+    "cbrt",
+    "power",
+    "atan2",
+    "logistic",
+    "erf",
+    "tan",
+}
 
 _COMP = re.compile(r"^(?:ENTRY )?%(\S+) \(.*\{$")
 _INSTR = re.compile(r"^\s*(?:ROOT )?%\S+ = (\(.*?\)|\S+) ([a-z][a-z0-9\-]*)\(")
@@ -167,14 +208,24 @@ def tuning_loops(steps: int = 97) -> list[dict]:
     for program, f in programs.items():
         text = jax.jit(f).lower(*args).compile().as_text()
         comps = computations(text)
-        bodies = [re.search(r"body=%([\w.\-]+)", line).group(1) for line in text.splitlines()
-                  if " while(" in line and (t := _TRIP.search(line)) and int(t.group(1)) == steps]  # fmt: skip
+        bodies = [
+            re.search(r"body=%([\w.\-]+)", line).group(1)
+            for line in text.splitlines()
+            if " while(" in line and (t := _TRIP.search(line)) and int(t.group(1)) == steps
+        ]
         loops = []
         for body in bodies:
             counts: collections.Counter = collections.Counter()
             count_ops(comps, body, counts)
-            loops.append({"program": program, "loop": "", "ops": sum(counts.values()) / batch,
-                          "fusions": _fusions(comps, body), "samples": batch})  # fmt: skip
+            loops.append(
+                {
+                    "program": program,
+                    "loop": "",
+                    "ops": sum(counts.values()) / batch,
+                    "fusions": _fusions(comps, body),
+                    "samples": batch,
+                }
+            )
         if program == "reverse mode":  # the adjoint's two passes: the backward one does more
             loops.sort(key=lambda r: r["ops"])
             for r, name in zip(loops, ("adjoint forward pass", "adjoint backward pass"), strict=True):
@@ -201,8 +252,10 @@ def main(argv=None):
         rows = tuning_loops()
         fwd = rows[0]["ops"]
         for r in rows:
-            print(f"{r['program']:>15} {r['loop']:>22}: {r['ops']:5.0f} ops per sample-step "
-                  f"({r['ops'] / fwd:.2f}x the forward rollout's), {r['fusions']} kernels per step")  # fmt: skip
+            print(
+                f"{r['program']:>15} {r['loop']:>22}: {r['ops']:5.0f} ops per sample-step "
+                f"({r['ops'] / fwd:.2f}x the forward rollout's), {r['fusions']} kernels per step"
+            )
         for program in ("reverse mode", "forward mode"):
             total = sum(r["ops"] for r in rows if r["program"] == program)
             print(f"{program}: {total:.0f} ops per sample-step in all, {total / fwd:.2f}x the forward rollout's")
@@ -214,9 +267,11 @@ def main(argv=None):
     rows = [ops_per_sample_step(d, args.model, args.chunk) for d in args.dtypes]
     for r in rows:
         top = ", ".join(f"{op} {v:.0f}" for op, v in list(r["by_op"].items())[: args.top])
-        print(f"{r['model']} {r['dtype']}: {r['total']:.0f} elementwise ops per sample-step "
-              f"({r['transcendental']:.0f} transcendental, {r['sincos64']:.0f} float64 sincos polynomials)\n"
-              f"  {top}")  # fmt: skip
+        print(
+            f"{r['model']} {r['dtype']}: {r['total']:.0f} elementwise ops per sample-step "
+            f"({r['transcendental']:.0f} transcendental, {r['sincos64']:.0f} float64 sincos polynomials)\n"
+            f"  {top}"
+        )
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(rows, indent=2))

@@ -96,8 +96,9 @@ def run(true_params: dict, nominal: dict, gains: dict, n_steps: int, dt: float =
         b = _bias(p, c1, s2, c12, w1, w2)
         qdd = _solve(m, (tau[0] + d - b[0], tau[1] + d - b[1], tau[2] + d - b[2]))
         # observer
-        inner = _solve(mh, (x0 + L0[0] * w0 + tau[0] - bh[0], x1 + L0[1] * w1 + tau[1] - bh[1],
-                            x2 + L0[2] * w2 + tau[2] - bh[2]))  # fmt: skip
+        inner = _solve(
+            mh, (x0 + L0[0] * w0 + tau[0] - bh[0], x1 + L0[1] * w1 + tau[1] - bh[1], x2 + L0[2] * w2 + tau[2] - bh[2])
+        )
         dxi = (-L0[0] * inner[0], -L0[1] * inner[1], -L0[2] * inner[2])
         return [w0, w1, w2, *qdd, *dxi], (q0 - st, q1 - st, q2 - st)
 

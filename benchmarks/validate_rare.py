@@ -61,8 +61,11 @@ def limit_state(case: str):
 
 
 TRUTH = {"two": 2 * stats.norm.sf(3.5), "linear": stats.norm.sf(BETA_1E6), "shell": 1e-5}
-CASE_LABEL = {"two": "(a) two regions, \\|a·z\\| > 3.5, 10-d", "linear": "(b) linear, a·z > 4.7534, 10-d",
-              "shell": "(d) shell, \\|z\\|² > χ²₁₀ quantile, 10-d"}  # fmt: skip
+CASE_LABEL = {
+    "two": "(a) two regions, \\|a·z\\| > 3.5, 10-d",
+    "linear": "(b) linear, a·z > 4.7534, 10-d",
+    "shell": "(d) shell, \\|z\\|² > χ²₁₀ quantile, 10-d",
+}
 
 
 def run_methods(case: str, seed: int) -> dict:
@@ -103,11 +106,13 @@ def closed_form_rows(seeds: int) -> list[str]:
             spread = float(np.std(est[ok]) / np.mean(est[ok])) if ok.sum() > 1 else float("nan")
             label = f"{CASE_LABEL[case]}, P = {p:.3e}" if j == 0 else ""
             comp = f" ({np.mean([r['components'] for r in rs]):.1f} comp.)" if "components" in r0 else ""
-            rows.append(f"| {label} | {m}{comp} | {fmt(np.mean(est[ok]) if ok.any() else np.nan)} "
-                        f"({fmt(spread, '.2f')} / {fmt(np.mean(cov) if len(cov) else np.nan, '.2f')}) | "
-                        f"{fmt(float(r0['estimate']))} [{fmt(float(r0['ci_low']))}, {fmt(float(r0['ci_high']))}] | "
-                        f"{np.mean([r['rollouts'] for r in rs]):,.0f} | {cover} of {int(ok.sum())}"
-                        f"{'' if ok.all() else f' ({int((~ok).sum())} no estimate)'} |")  # fmt: skip
+            rows.append(
+                f"| {label} | {m}{comp} | {fmt(np.mean(est[ok]) if ok.any() else np.nan)} "
+                f"({fmt(spread, '.2f')} / {fmt(np.mean(cov) if len(cov) else np.nan, '.2f')}) | "
+                f"{fmt(float(r0['estimate']))} [{fmt(float(r0['ci_low']))}, {fmt(float(r0['ci_high']))}] | "
+                f"{np.mean([r['rollouts'] for r in rs]):,.0f} | {cover} of {int(ok.sum())}"
+                f"{'' if ok.all() else f' ({int((~ok).sum())} no estimate)'} |"
+            )
     return rows
 
 
@@ -123,19 +128,24 @@ def loop_rows(mc_samples: int, out: Path) -> list[str]:
     for thr in THRESHOLDS:
         spec = f"rms_total_late > {thr:g}"
         f = failure_probability(metrics, spec, 0.95, list(mc.channels.names))
-        rows.append(f"| ready config, `{spec}` | plain Monte Carlo ({mc_seconds:.0f} s) | {f.p_hat:.3e} "
-                    f"({f.k} failures) | [{f.lo:.3e}, {f.hi:.3e}] | {f.n:,} | – |")  # fmt: skip
+        rows.append(
+            f"| ready config, `{spec}` | plain Monte Carlo ({mc_seconds:.0f} s) | {f.p_hat:.3e} "
+            f"({f.k} failures) | [{f.lo:.3e}, {f.hi:.3e}] | {f.n:,} | – |"
+        )
         t = time.perf_counter()
-        res = mmjax.rare_event(READY, out=out / f"rare_{thr:g}", overrides=[f"mc.failure={spec}"], report=False,
-                               overwrite=True)  # fmt: skip
+        res = mmjax.rare_event(
+            READY, out=out / f"rare_{thr:g}", overrides=[f"mc.failure={spec}"], report=False, overwrite=True
+        )
         sec = time.perf_counter() - t
         for m, r in res.estimates.items():
             label = {"subset": "subset simulation", "importance": "IS after subset"}[m]
             overlap = "overlaps" if r["ci_low"] <= f.hi and f.lo <= r["ci_high"] else "is disjoint from"
             hit = "" if not np.isfinite(r["estimate"]) else f"; {overlap} plain MC's interval"
-            rows.append(f"| | {label} | {fmt(r['estimate'])} (CoV {fmt(r['cov'], '.2f')}) | "
-                        f"[{fmt(r['ci_low'])}, {fmt(r['ci_high'])}] | {r['rollouts']:,} | "
-                        f"{r['status'][:90]}{hit} |")  # fmt: skip
+            rows.append(
+                f"| | {label} | {fmt(r['estimate'])} (CoV {fmt(r['cov'], '.2f')}) | "
+                f"[{fmt(r['ci_low'])}, {fmt(r['ci_high'])}] | {r['rollouts']:,} | "
+                f"{r['status'][:90]}{hit} |"
+            )
         rows.append(f"| | (both: {res.agreement}, {sec:.0f} s) | | | | |")
     return rows
 
@@ -153,8 +163,10 @@ def main():
     mmjax.configure()
     if not args.no_closed:
         t = time.perf_counter()
-        print("| case | method | estimate (mean over seeds: spread / mean CoV) | seed 0: estimate [95 % interval] | "
-              "rollouts (mean) | intervals covering the truth |")  # fmt: skip
+        print(
+            "| case | method | estimate (mean over seeds: spread / mean CoV) | seed 0: estimate [95 % interval] | "
+            "rollouts (mean) | intervals covering the truth |"
+        )
         print("|---|---|---:|---:|---:|---:|")
         for row in closed_form_rows(args.seeds):
             print(row, flush=True)

@@ -82,12 +82,24 @@ def main(argv=None) -> list[dict]:
     gradient, forward = S * (w["steps"] + w["polish_steps"]), screen + 2 * S
     rollouts = gradient + forward
     seconds = {k[8:]: float(v) for k, v in a.items() if k.startswith("seconds_")}
-    rows.append({"method": "search", "rollouts": rollouts, "gradient_rollouts": gradient, "value": result.value,
-                 "origin": result.origin, "seconds": seconds, "wall_s": wall, "d": box.d})  # fmt: skip
+    rows.append(
+        {
+            "method": "search",
+            "rollouts": rollouts,
+            "gradient_rollouts": gradient,
+            "value": result.value,
+            "origin": result.origin,
+            "seconds": seconds,
+            "wall_s": wall,
+            "d": box.d,
+        }
+    )
     print(f"box: {box.d} coordinates {list(box.names)}; horizon {args.horizon:g} s, transient {transient:g} s")
-    print(f"search: worst {result.value:.6g} (from {result.origin}) in {rollouts} rollouts ({screen} screen, "
-          f"{gradient} gradient, {2 * S} re-evaluations); search {seconds.get('search', 0):.1f} s + compile "
-          f"{seconds.get('search_compile', 0):.1f} s, whole run {wall:.0f} s")  # fmt: skip
+    print(
+        f"search: worst {result.value:.6g} (from {result.origin}) in {rollouts} rollouts ({screen} screen, "
+        f"{gradient} gradient, {2 * S} re-evaluations); search {seconds.get('search', 0):.1f} s + compile "
+        f"{seconds.get('search_compile', 0):.1f} s, whole run {wall:.0f} s"
+    )
     for factor in (1, 10):
         n = factor * rollouts
         best = []
@@ -96,8 +108,15 @@ def main(argv=None) -> list[dict]:
             t = time.perf_counter()
             v = np.asarray(evaluate_points(spec, box, box.to_physical(u))["rms_total_late"])
             best.append(float(np.nanmax(v)))
-            rows.append({"method": f"random x{factor}", "rollouts": n, "seed": seed, "value": best[-1],
-                         "wall_s": time.perf_counter() - t})  # fmt: skip
+            rows.append(
+                {
+                    "method": f"random x{factor}",
+                    "rollouts": n,
+                    "seed": seed,
+                    "value": best[-1],
+                    "wall_s": time.perf_counter() - t,
+                }
+            )
         print(
             f"random sampling, {factor}x the rollouts ({n}): best {', '.join(f'{b:.6g}' for b in best)} "
             f"(seeds 0..{args.repeats - 1}); search / median = {result.value / float(np.median(best)):.4f}"

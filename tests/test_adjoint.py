@@ -26,8 +26,12 @@ def make_step(p, w):
         om = om + dt * (-p[0] * jnp.sin(th) - p[1] * om + 0.1 * jnp.cos(0.3 * i))
         th = th + dt * om
         alive = c["alive"] & (jnp.abs(th) < 10.0)
-        return {"x": (th, om), "n": c["n"] + alive.astype(jnp.int32), "alive": alive,
-                "peak": jnp.maximum(c["peak"], jnp.abs(om))}  # fmt: skip
+        return {
+            "x": (th, om),
+            "n": c["n"] + alive.astype(jnp.int32),
+            "alive": alive,
+            "peak": jnp.maximum(c["peak"], jnp.abs(om)),
+        }
 
     return step
 
@@ -48,10 +52,16 @@ def loss(p, w, x0, steps, segment):
 def test_adjoint_gradient_equals_plain_reverse_mode(segment):
     p, w = jnp.asarray([2.0, 0.3]), jnp.asarray(1.5)
     x0 = jnp.asarray([0.4, -1.0, 2.5])
-    plain = jax.jit(jax.vmap(jax.value_and_grad(lambda p, w, x: loss(p, w, x, 100, None), argnums=(0, 1, 2)),
-                             in_axes=(None, None, 0)))  # fmt: skip
-    adj = jax.jit(jax.vmap(jax.value_and_grad(lambda p, w, x: loss(p, w, x, 100, segment), argnums=(0, 1, 2)),
-                           in_axes=(None, None, 0)))  # fmt: skip
+    plain = jax.jit(
+        jax.vmap(
+            jax.value_and_grad(lambda p, w, x: loss(p, w, x, 100, None), argnums=(0, 1, 2)), in_axes=(None, None, 0)
+        )
+    )
+    adj = jax.jit(
+        jax.vmap(
+            jax.value_and_grad(lambda p, w, x: loss(p, w, x, 100, segment), argnums=(0, 1, 2)), in_axes=(None, None, 0)
+        )
+    )
     (v0, g0), (v1, g1) = plain(p, w, x0), adj(p, w, x0)
     np.testing.assert_allclose(v1, v0, rtol=1e-14)
     for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g0), strict=True):
@@ -94,8 +104,12 @@ def test_auto_segment_keeps_every_carry_within_the_budget_and_the_least_recomput
 def test_adjoint_forward_value_and_passthrough_of_integer_leaves():
     """Without differentiation the adjoint is the plain loop, integer and boolean leaves included."""
     p, w = jnp.asarray([2.0, 0.3]), jnp.asarray(1.0)
-    carry = {"x": (jnp.asarray(0.4), jnp.asarray(0.0)), "n": jnp.int32(0), "alive": jnp.array(True),
-             "peak": jnp.asarray(0.0)}  # fmt: skip
+    carry = {
+        "x": (jnp.asarray(0.4), jnp.asarray(0.0)),
+        "n": jnp.int32(0),
+        "alive": jnp.array(True),
+        "peak": jnp.asarray(0.0),
+    }
     idx = jnp.arange(37, dtype=jnp.int32)
     step = make_step(p, w)
     a = adjoint_steps(step, carry, idx, 10)

@@ -80,10 +80,14 @@ def test_import_mmjax_changes_no_jax_setting_and_configure_uses_every_core_as_th
     """`import mmjax`, and a job run through the API, leave the process's JAX as it was (float32 by default,
     no XLA_FLAGS, one CPU device, no compilation cache) while the job itself runs in float64;
     `mmjax.configure()` sets the process up as the CLI does (a device per core, float64, XLA flags, cache)."""
-    facts = ("[jax.local_device_count(), jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'), "
-             "jax.config.jax_compilation_cache_dir]")  # fmt: skip
-    job = ("r = mmjax.simulate(overrides={'simulation.horizon': 0.02, 'simulation.transient': 0.01, "
-           "'output.record_every': 1}, write=False)")  # fmt: skip
+    facts = (
+        "[jax.local_device_count(), jax.config.jax_enable_x64, os.environ.get('XLA_FLAGS'), "
+        "jax.config.jax_compilation_cache_dir]"
+    )
+    job = (
+        "r = mmjax.simulate(overrides={'simulation.horizon': 0.02, 'simulation.transient': 0.01, "
+        "'output.record_every': 1}, write=False)"
+    )
     env = {k: v for k, v in os.environ.items() if k not in ("MMJAX_CPU_DEVICES", "XLA_FLAGS")}
 
     def run(code, env=env):

@@ -95,8 +95,10 @@ def violations(src: Path) -> list[str]:
         for target, line in edges:
             tpart = part_of(target)
             if tpart != part and LAYERS[tpart] >= LAYERS[part]:
-                out.append(f"{module}:{line} imports {target}: {part} (layer {LAYERS[part]}) may not import "
-                           f"{tpart} (layer {LAYERS[tpart]})")  # fmt: skip
+                out.append(
+                    f"{module}:{line} imports {target}: {part} (layer {LAYERS[part]}) may not import "
+                    f"{tpart} (layer {LAYERS[tpart]})"
+                )
         allowed = THIRD_PARTY.get(part)
         if allowed is not None and external[module] - allowed:
             out.append(f"{module} imports {sorted(external[module] - allowed)}; {part} may import {sorted(allowed)}")

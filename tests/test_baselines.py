@@ -44,8 +44,22 @@ def state():
     q, qd, q_r, qd_r, qdd_r, d_hat, w, z2, z3 = (rng.normal(size=N) for _ in range(9))
     M, cqd, G = (np.asarray(a) for a in MODEL.terms(P, jnp.asarray(q), jnp.asarray(qd)))
     gains = rng.uniform(0.5, 20.0, size=(4, N))
-    return dict(q=q, qd=qd, q_r=q_r, qd_r=qd_r, qdd_r=qdd_r, d_hat=d_hat, w=w, z2=z2, z3=z3, M=M, cqd=cqd, G=G,
-                gains=gains, z1=rng.normal(size=N))  # fmt: skip
+    return dict(
+        q=q,
+        qd=qd,
+        q_r=q_r,
+        qd_r=qd_r,
+        qdd_r=qdd_r,
+        d_hat=d_hat,
+        w=w,
+        z2=z2,
+        z3=z3,
+        M=M,
+        cqd=cqd,
+        G=G,
+        gains=gains,
+        z1=rng.normal(size=N),
+    )
 
 
 def terms_of(s) -> NominalTerms:
@@ -152,8 +166,9 @@ def test_eso_formula(state):
     want2 = s["z3"] + np.linalg.solve(s["M"], tau - s["cqd"] - s["G"]) + 3 * w**2 * e
     np.testing.assert_allclose(z2_rate, want2, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(z3_rate, w**3 * e, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(baselines.ESO.estimate(p, terms_of(s), xi, s["q"], s["qd"]), s["M"] @ s["z3"],
-                               rtol=1e-12, atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        baselines.ESO.estimate(p, terms_of(s), xi, s["q"], s["qd"]), s["M"] @ s["z3"], rtol=1e-12, atol=1e-12
+    )
     x0 = baselines.ESO.init(p, jnp.asarray(s["q"]), jnp.asarray(s["qd"]))
     np.testing.assert_array_equal(x0[0], s["q"])
     np.testing.assert_array_equal(x0[1], s["qd"])
@@ -205,16 +220,22 @@ def test_svec_path_equals_arrays(state):
     xi = (jnp.asarray(s["z2"]), jnp.asarray(s["z3"]))
     xis = tuple(SVec.of(v) for v in xi)
     tau = jnp.asarray(s["gains"][0])
-    for a, b in zip(baselines.ESO_VELOCITY.rate(p, comp, xis, q, qd, SVec.of(tau)),
-                    baselines.ESO_VELOCITY.rate(p, terms_of(s), xi, s["q"], s["qd"], tau), strict=True):  # fmt: skip
+    for a, b in zip(
+        baselines.ESO_VELOCITY.rate(p, comp, xis, q, qd, SVec.of(tau)),
+        baselines.ESO_VELOCITY.rate(p, terms_of(s), xi, s["q"], s["qd"], tau),
+        strict=True,
+    ):
         np.testing.assert_allclose(a.array(), b, rtol=1e-12, atol=1e-12)
     got = baselines.ESO_VELOCITY.estimate(p, comp, xis, q, qd)
     want = baselines.ESO_VELOCITY.estimate(p, terms_of(s), xi, s["q"], s["qd"])
     np.testing.assert_allclose(got.array(), want, rtol=1e-12)
     assert all(isinstance(v, SVec) for v in baselines.ESO_VELOCITY.init(p, q, qd))
     xi3 = tuple(jnp.asarray(s[k]) for k in ("z1", "z2", "z3"))
-    for a, b in zip(baselines.ESO.rate(p, comp, tuple(SVec.of(v) for v in xi3), q, qd, SVec.of(tau)),
-                    baselines.ESO.rate(p, terms_of(s), xi3, s["q"], s["qd"], tau), strict=True):  # fmt: skip
+    for a, b in zip(
+        baselines.ESO.rate(p, comp, tuple(SVec.of(v) for v in xi3), q, qd, SVec.of(tau)),
+        baselines.ESO.rate(p, terms_of(s), xi3, s["q"], s["qd"], tau),
+        strict=True,
+    ):
         np.testing.assert_allclose(a.array(), b, rtol=1e-12, atol=1e-12)
     assert all(isinstance(v, SVec) for v in baselines.ESO.init(p, q, qd))
 
@@ -225,8 +246,9 @@ def test_svec_path_equals_arrays(state):
 def test_computed_torque_error_dynamics(state):
     """Exact model, no disturbance: z̈1 = −kd ż1 − kp z1."""
     s, p = state, random_params(baselines.COMPUTED_TORQUE, state)
-    tau, _, _ = baselines.COMPUTED_TORQUE.control(p, (), terms_of(s), jnp.asarray(s["q"]), jnp.asarray(s["qd"]),
-                                                  ref_of(s), jnp.zeros(N))  # fmt: skip
+    tau, _, _ = baselines.COMPUTED_TORQUE.control(
+        p, (), terms_of(s), jnp.asarray(s["q"]), jnp.asarray(s["qd"]), ref_of(s), jnp.zeros(N)
+    )
     qdd = MODEL.forward_dynamics(P, jnp.asarray(s["q"]), jnp.asarray(s["qd"]), tau)
     z1, z1d = s["q"] - s["q_r"], s["qd"] - s["qd_r"]
     np.testing.assert_allclose(qdd - s["qdd_r"], -np.asarray(p["kd"]) * z1d - np.asarray(p["kp"]) * z1, atol=1e-10)
@@ -236,8 +258,9 @@ def test_pd_gravity_on_the_reference(state):
     """q = q_d, q̇ = q̇_d, d̂ = 0: τ = Ĝ(q) exactly."""
     s, p = state, random_params(baselines.PD_GRAVITY, state)
     ref = Reference(jnp.asarray(s["q"]), jnp.asarray(s["qd"]), jnp.asarray(s["qdd_r"]))
-    tau, _, _ = baselines.PD_GRAVITY.control(p, (), terms_of(s), jnp.asarray(s["q"]), jnp.asarray(s["qd"]), ref,
-                                             jnp.zeros(N))  # fmt: skip
+    tau, _, _ = baselines.PD_GRAVITY.control(
+        p, (), terms_of(s), jnp.asarray(s["q"]), jnp.asarray(s["qd"]), ref, jnp.zeros(N)
+    )
     np.testing.assert_array_equal(tau, s["G"])
 
 
@@ -255,17 +278,26 @@ def test_super_twisting_on_the_surface(state):
     # σ = 0 with z1 ≠ 0 (up to rounding): v = w, the error on the surface ż1 = −λ z1
     z1 = s["q"] - s["q_r"]
     ref = Reference(jnp.asarray(s["q_r"]), jnp.asarray(s["qd"] + lam * z1), jnp.asarray(s["qdd_r"]))
-    tau, sig, _ = law.control(p, w, terms_of(s), jnp.asarray(s["q"]), jnp.asarray(s["qd"]), ref,
-                              jnp.asarray(s["d_hat"]))  # fmt: skip
+    tau, sig, _ = law.control(
+        p, w, terms_of(s), jnp.asarray(s["q"]), jnp.asarray(s["qd"]), ref, jnp.asarray(s["d_hat"])
+    )
     np.testing.assert_allclose(sig, 0.0, atol=1e-14)
     want = s["M"] @ (s["qdd_r"] + lam * lam * z1 + s["w"]) + s["cqd"] + s["G"] - s["d_hat"]
     np.testing.assert_allclose(tau, want, rtol=1e-6, atol=1e-6)
     # the derivative of the signed root at σ = 0 is finite (1/√ε), not infinite
     g = jax.grad(lambda x: baselines.signed_sqrt(x))(0.0)
     assert np.isfinite(g) and g == pytest.approx(baselines.ST_EPS**-0.5)
-    dtau = jax.jacfwd(lambda q: law.control(p, w, terms_of(s), q, jnp.asarray(s["qd"]), Reference(
-        jnp.asarray(s["q"]), jnp.asarray(s["qd"]), jnp.asarray(s["qdd_r"])), jnp.asarray(s["d_hat"]))[0])(
-        jnp.asarray(s["q"]))  # fmt: skip
+    dtau = jax.jacfwd(
+        lambda q: law.control(
+            p,
+            w,
+            terms_of(s),
+            q,
+            jnp.asarray(s["qd"]),
+            Reference(jnp.asarray(s["q"]), jnp.asarray(s["qd"]), jnp.asarray(s["qdd_r"])),
+            jnp.asarray(s["d_hat"]),
+        )[0]
+    )(jnp.asarray(s["q"]))
     assert np.all(np.isfinite(dtau))
 
 
@@ -337,18 +369,26 @@ def test_eso_defaults():
 
 @pytest.mark.parametrize(
     ("law", "observer", "mode"),
-    [("pd_gravity", "ndo", "continuous"), ("computed_torque", "eso", "continuous"),
-     ("super_twisting", "ndo", "continuous"), ("super_twisting", "eso", "sampled"), ("smc", "eso", "continuous"),
-     ("smc", "eso_velocity", "sampled")],
-)  # fmt: skip
+    [
+        ("pd_gravity", "ndo", "continuous"),
+        ("computed_torque", "eso", "continuous"),
+        ("super_twisting", "ndo", "continuous"),
+        ("super_twisting", "eso", "sampled"),
+        ("smc", "eso", "continuous"),
+        ("smc", "eso_velocity", "sampled"),
+    ],
+)
 def test_closed_loop_smoke(law, observer, mode):
     """1 s of the paper's scenario: finite, and tracking (errors of a few 1e-2 rad at most; a wrong sign
     diverges)."""
     from mmjax.core.rollout import rollout
     from mmjax.engine.spec import RunSpec, validate
 
-    raw = {"controller": {"law": law}, "observer": {"kind": observer},
-           "simulation": {"horizon": 1.0, "transient": 0.5, "mode": mode, "control_period": 2}}  # fmt: skip
+    raw = {
+        "controller": {"law": law},
+        "observer": {"kind": observer},
+        "simulation": {"horizon": 1.0, "transient": 0.5, "mode": mode, "control_period": 2},
+    }
     spec = RunSpec.from_config(validate(raw))
     out = rollout(spec.system(), spec.scenario(), spec.params)
     rms = np.asarray(out.metrics["rms_z1"])

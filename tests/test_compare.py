@@ -208,18 +208,26 @@ def test_exceedance_curves():
 # tests/data/compare_paper_laws_64.npz: rms_total_late and rms_z1_late of the six laws of
 # sweeps/compare_paper_laws.toml, `mmjax mc sweeps/compare_paper_laws.toml --samples 64
 # --set simulation.horizon=0.5 --set simulation.transient=0.25` (the stored metrics, no run here)
-MORE = ["SMC + NDO, gains tuned by tune_paper_mass20_payload_multisine (Adam, 40 steps)", "PD + G without NDO",
-        "computed torque + NDO, ω_o = 80 rad/s", "super-twisting + NDO with a 2 ms control period"]  # fmt: skip
-CAPTION = ("model cart2link; horizon 0.5 s (shortened; the paper: 10 s); dt 1 ms; late metrics over [0.25, 0.5] s; "
-           "64 samples; failure: rms_total_late > 1e-3")  # fmt: skip
+MORE = [
+    "SMC + NDO, gains tuned by tune_paper_mass20_payload_multisine (Adam, 40 steps)",
+    "PD + G without NDO",
+    "computed torque + NDO, ω_o = 80 rad/s",
+    "super-twisting + NDO with a 2 ms control period",
+]
+CAPTION = (
+    "model cart2link; horizon 0.5 s (shortened; the paper: 10 s); dt 1 ms; late metrics over [0.25, 0.5] s; "
+    "64 samples; failure: rms_total_late > 1e-3"
+)
 
 
 def six_laws(n_variants: int) -> dict:
     """label -> {rms_total_late (64,), rms_z1_late (64, 3)}: the stored six laws, the first `n_variants` of them,
     or past six more with long labels (the stored ones scaled); a few diverged and infinite values."""
     d = np.load(DATA / "compare_paper_laws_64.npz")
-    runs = {str(lab): {m: d[f"{i}/{m}"].copy() for m in ("rms_total_late", "rms_z1_late")}
-            for i, lab in enumerate(d["labels"])}  # fmt: skip
+    runs = {
+        str(lab): {m: d[f"{i}/{m}"].copy() for m in ("rms_total_late", "rms_z1_late")}
+        for i, lab in enumerate(d["labels"])
+    }
     for j, lab in enumerate(MORE[: max(0, n_variants - 6)]):
         base = list(runs.values())[j]
         runs[lab] = {m: v * (1.3 + 0.4 * j) for m, v in base.items()}
@@ -253,11 +261,17 @@ def overlapping_texts(fig) -> list[tuple[str, str]]:
         Text.draw = draw
     renderer = canvas.get_renderer()
     boxes = [(t.get_text(), t.get_window_extent(renderer)) for t in texts]
-    out = [(a, b) for (a, ba), (b, bb) in itertools.combinations(boxes, 2)
-           if min(ba.x1, bb.x1) - max(ba.x0, bb.x0) > 0.5 and min(ba.y1, bb.y1) - max(ba.y0, bb.y0) > 0.5]  # fmt: skip
+    out = [
+        (a, b)
+        for (a, ba), (b, bb) in itertools.combinations(boxes, 2)
+        if min(ba.x1, bb.x1) - max(ba.x0, bb.x0) > 0.5 and min(ba.y1, bb.y1) - max(ba.y0, bb.y0) > 0.5
+    ]
     edge = fig.bbox
-    out += [(a, "the figure's edge") for a, b in boxes
-            if min(b.x0 - edge.x0, b.y0 - edge.y0, edge.x1 - b.x1, edge.y1 - b.y1) < -0.5]  # fmt: skip
+    out += [
+        (a, "the figure's edge")
+        for a, b in boxes
+        if min(b.x0 - edge.x0, b.y0 - edge.y0, edge.x1 - b.x1, edge.y1 - b.y1) < -0.5
+    ]
     return out
 
 
@@ -269,12 +283,16 @@ def test_no_two_texts_of_a_comparison_figure_overlap(n_variants, tmp_path):
     runs = six_laws(n_variants)
     # six: the report's figure, a panel of the mixed-unit total and one per channel; 2 and 10: the first panel
     units = {"rms_total_late": "m, rad" if n_variants == 6 else "m", "rms_z1_late": ("m", "rad", "rad")}
-    hist = histogram_figure(runs, "rms_total_late", ("x", "theta1", "theta2"), {"rms_total_late": 1e-3},
-                            units=units, caption=CAPTION)  # fmt: skip
+    hist = histogram_figure(
+        runs, "rms_total_late", ("x", "theta1", "theta2"), {"rms_total_late": 1e-3}, units=units, caption=CAPTION
+    )
     panels = 4 if n_variants == 6 else 1
     values = {k: m["rms_total_late"] for k, m in runs.items()}
-    figures = {"hist": hist, "compare_hist": overlaid_histograms(values, "rms_total_late", "m, rad", 1e-3),
-               "compare_exceedance": exceedance_curves(values, "rms_total_late", "m, rad", 1e-3)}  # fmt: skip
+    figures = {
+        "hist": hist,
+        "compare_hist": overlaid_histograms(values, "rms_total_late", "m, rad", 1e-3),
+        "compare_exceedance": exceedance_curves(values, "rms_total_late", "m, rad", 1e-3),
+    }
     for name, fig in figures.items():
         if name != "hist":
             add_caption(fig, CAPTION)
@@ -294,5 +312,7 @@ def test_the_overlap_check_finds_overlapping_texts():
     fig.text(0.9, 0.1, "outside")
     fig.text(0.1, 0.2, "")  # empty, and invisible: not texts on the figure
     fig.text(0.1, 0.2, "hidden", visible=False)
-    assert overlapping_texts(fig) == [("SMC without feedforward + NDO", "PD + G + NDO"),
-                                      ("outside", "the figure's edge")]  # fmt: skip
+    assert overlapping_texts(fig) == [
+        ("SMC without feedforward + NDO", "PD + G + NDO"),
+        ("outside", "the figure's edge"),
+    ]

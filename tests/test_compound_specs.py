@@ -55,8 +55,10 @@ def test_and_binds_tighter_than_or_and_parentheses_group():
 
 def test_channels_by_name_and_index_and_text_round_trips():
     e = parse_failure("rms_z1_late[theta2] > 1e-4 or peak_tau[1] > 60", CHANNELS)
-    assert [(c.metric, c.channel, c.threshold) for c in e.comparisons] == [("rms_z1_late", 2, 1e-4),
-                                                                           ("peak_tau", 1, 60.0)]  # fmt: skip
+    assert [(c.metric, c.channel, c.threshold) for c in e.comparisons] == [
+        ("rms_z1_late", 2, 1e-4),
+        ("peak_tau", 1, 60.0),
+    ]
     unresolved = parse_failure("rms_z1_late[theta2] > 1e-4 or peak_tau[1] > 60")
     assert [c.channel for c in unresolved.comparisons] == ["theta2", 1]
     assert unresolved.resolve(CHANNELS) == e
@@ -69,17 +71,34 @@ def test_channels_by_name_and_index_and_text_round_trips():
 
 @pytest.mark.parametrize(
     "text",
-    ["rms_total_late > 1e-3", "rms_z1_late[theta2] > 1e-4", "rms_z1_late[2] >= 1e-4", "  chattering<0.5 ",
-     "peak_tau > 60", "settling_time <= 1.5"],
-)  # fmt: skip
+    [
+        "rms_total_late > 1e-3",
+        "rms_z1_late[theta2] > 1e-4",
+        "rms_z1_late[2] >= 1e-4",
+        "  chattering<0.5 ",
+        "peak_tau > 60",
+        "settling_time <= 1.5",
+    ],
+)
 def test_a_single_comparison_is_the_failure_spec_of_before(text):
     assert type(parse_failure(text)) is FailureSpec
     assert parse_failure(text) == FailureSpec.parse(text)
     assert parse_failure(text, CHANNELS) == FailureSpec.parse(text, channels=CHANNELS)
 
 
-@pytest.mark.parametrize("text", ["", "nope > 1", "rms_tau >> 1", "rms_tau[] > 1", "rms_tau > x", "rms_total[0] > 1",
-                                  "rms_tau[theta9] > 1", "rms_tau > 1 2"])  # fmt: skip
+@pytest.mark.parametrize(
+    "text",
+    [
+        "",
+        "nope > 1",
+        "rms_tau >> 1",
+        "rms_tau[] > 1",
+        "rms_tau > x",
+        "rms_total[0] > 1",
+        "rms_tau[theta9] > 1",
+        "rms_tau > 1 2",
+    ],
+)
 def test_a_single_comparison_is_refused_word_for_word_as_before(text):
     with pytest.raises(ValueError) as old:
         FailureSpec.parse(text, channels=CHANNELS)
@@ -105,7 +124,7 @@ def test_a_single_comparison_is_refused_word_for_word_as_before(text):
         (f"{A} and rms_total[x] > 2", "comparison 'rms_total[x] > 2' at position 23: 'rms_total' is one value"),
         (f"{A} or peak_tau > x", "comparison 'peak_tau > x' at position 22: threshold 'x' is not a number"),
     ],
-)  # fmt: skip
+)
 def test_errors_are_one_line_naming_the_spec_and_the_position(text, says):
     with pytest.raises(ValueError) as e:
         parse_failure(text, CHANNELS)
@@ -134,8 +153,12 @@ def truth_table_metrics():
     peak[:, 0] = 100.0  # another channel above 60: not the channel the spec names
     rms_tau = np.full((n, 3), 1.0)
     rms_tau[:, 2] = np.where(rows[:, 2], 6.0, 4.0)
-    m = {"rms_total_late": np.where(rows[:, 0], 2.0, 0.5), "peak_tau": peak, "rms_tau": rms_tau,
-         "status": np.zeros(n, np.int8)}  # fmt: skip
+    m = {
+        "rms_total_late": np.where(rows[:, 0], 2.0, 0.5),
+        "peak_tau": peak,
+        "rms_tau": rms_tau,
+        "status": np.zeros(n, np.int8),
+    }
     return rows, m
 
 
@@ -200,15 +223,26 @@ def failure_mask_before(spec: FailureSpec, metrics, channels=None):
 
 @pytest.mark.parametrize(
     "text",
-    ["rms_total_late > 0.5", "rms_z1_late[theta2] > 0.5", "rms_z1_late[1] <= 0.3", "rms_z1_late > 0.9",
-     "rms_z1_late < 0.1", "settling_time >= 0.7", "(rms_total_late > 0.5)"],
-)  # fmt: skip
+    [
+        "rms_total_late > 0.5",
+        "rms_z1_late[theta2] > 0.5",
+        "rms_z1_late[1] <= 0.3",
+        "rms_z1_late > 0.9",
+        "rms_z1_late < 0.1",
+        "settling_time >= 0.7",
+        "(rms_total_late > 0.5)",
+    ],
+)
 def test_a_single_comparison_gives_bitwise_the_mask_and_probability_of_before(text):
     rng = np.random.default_rng(0)
     n = 500
     status = rng.choice([0, 0, 0, 1, 2, 3], size=n).astype(np.int8)
-    m = {"rms_total_late": rng.uniform(size=n), "rms_z1_late": rng.uniform(size=(n, 3)),
-         "settling_time": rng.uniform(size=n), "status": status}  # fmt: skip
+    m = {
+        "rms_total_late": rng.uniform(size=n),
+        "rms_z1_late": rng.uniform(size=(n, 3)),
+        "settling_time": rng.uniform(size=n),
+        "status": status,
+    }
     for k in ("rms_total_late", "settling_time"):
         m[k][rng.choice(n, 20)] = np.nan
     m["rms_z1_late"][rng.choice(n, 20), rng.choice(3, 20)] = np.inf
@@ -223,15 +257,25 @@ def test_a_single_comparison_gives_bitwise_the_mask_and_probability_of_before(te
 
 
 def test_surrogate_is_the_max_over_or_and_the_min_over_and():
-    m = {"rms_total_late": np.array(3.0), "peak_tau": np.array([0.0, 30.0, 0.0]), "rms_tau": np.array([1.0, 2.0, 10.0]),
-         "settling_time": np.array(0.25)}  # fmt: skip
+    m = {
+        "rms_total_late": np.array(3.0),
+        "peak_tau": np.array([0.0, 30.0, 0.0]),
+        "rms_tau": np.array([1.0, 2.0, 10.0]),
+        "settling_time": np.array(0.25),
+    }
     ra, rb, rc = 3.0 / 1.0, 30.0 / 60.0, 10.0 / 5.0  # a per-channel metric without a channel: its worst channel
     rd = 1 + (0.5 - 0.25) / 0.5  # "<": the margin 1 + (t − x)/|t|
     cases = {
-        f"{A} or {B}": max(ra, rb), f"{A} and {B}": min(ra, rb), f"{A} or {B} and {C}": max(ra, min(rb, rc)),
-        f"({A} or {B}) and {C}": min(max(ra, rb), rc), f"{B} and settling_time < 0.5": min(rb, rd),
-        A: ra, B: rb, C: rc, "settling_time < 0.5": rd,
-    }  # fmt: skip
+        f"{A} or {B}": max(ra, rb),
+        f"{A} and {B}": min(ra, rb),
+        f"{A} or {B} and {C}": max(ra, min(rb, rc)),
+        f"({A} or {B}) and {C}": min(max(ra, rb), rc),
+        f"{B} and settling_time < 0.5": min(rb, rd),
+        A: ra,
+        B: rb,
+        C: rc,
+        "settling_time < 0.5": rd,
+    }
     for text, want in cases.items():
         parsed = parse_failure(text, CHANNELS)
         assert float(failure_surrogate(parsed, m)) == pytest.approx(want, rel=1e-15)
@@ -258,17 +302,31 @@ def test_single_comparison_targets_keep_their_metric_and_value():
 
 @pytest.mark.parametrize(
     "text",
-    [f"{A} or {B}", f"{A} and {B}", f"{A} or {B} and settling_time < 0.5", f"({A} or {B}) and settling_time <= 0.5",
-     f"rms_tau >= 5 and ({A} or settling_time < 0.5)", "rms_tau >= 5 or settling_time <= 0.5", A,
-     "settling_time < 0.5", "rms_tau > 5", "rms_tau < 5"],
-)  # fmt: skip
+    [
+        f"{A} or {B}",
+        f"{A} and {B}",
+        f"{A} or {B} and settling_time < 0.5",
+        f"({A} or {B}) and settling_time <= 0.5",
+        f"rms_tau >= 5 and ({A} or settling_time < 0.5)",
+        "rms_tau >= 5 or settling_time <= 0.5",
+        A,
+        "settling_time < 0.5",
+        "rms_tau > 5",
+        "rms_tau < 5",
+    ],
+)
 def test_surrogate_is_above_one_exactly_where_the_spec_fails(text):
     # a grid through every threshold (exactly on it included), finite and positive metric values
     g = np.array([0.1, 0.25, 0.4, 0.5, 0.7, 1.0, 1.3, 4.0, 5.0, 6.0, 59.0, 60.0, 61.0])
     a, b, c, d = (x.ravel() for x in np.meshgrid(g, g, g, g, indexing="ij"))
     rms_tau = np.stack([0.5 * c, c, 0.8 * c], -1)  # any channel: the largest (c) for ">", the smallest for "<"
-    m = {"rms_total_late": a, "peak_tau": np.stack([d, b, d], -1), "rms_tau": rms_tau, "settling_time": d,
-         "status": np.zeros(a.size, np.int8)}  # fmt: skip
+    m = {
+        "rms_total_late": a,
+        "peak_tau": np.stack([d, b, d], -1),
+        "rms_tau": rms_tau,
+        "settling_time": d,
+        "status": np.zeros(a.size, np.int8),
+    }
     parsed = parse_failure(text, CHANNELS)
     fails = failure_mask(parsed, m, CHANNELS)
     assert 0 < fails.sum() < fails.size
@@ -383,9 +441,18 @@ def test_worst_case_maximizes_the_surrogate_of_a_compound_spec(tmp_path):
         "output": {"record_every": 10},
         "mc": {"samples": 16, "chunk_size": 8, "observers": ["ndo"], "failure": failure},
         "uncertainty": {"payload": [0.0, 1.0]},
-        "worst": {"metric": "failure", "starts": 2, "corner_starts": 0, "sobol_starts": 1, "steps": 4,
-                  "steps_per_call": 2, "learning_rate": 0.2, "polish_steps": 2, "baseline": False},
-    }  # fmt: skip
+        "worst": {
+            "metric": "failure",
+            "starts": 2,
+            "corner_starts": 0,
+            "sobol_starts": 1,
+            "steps": 4,
+            "steps_per_call": 2,
+            "learning_rate": 0.2,
+            "polish_steps": 2,
+            "baseline": False,
+        },
+    }
     res = mmjax.worst_case(raw, out=tmp_path, progress=False, report=False)
     m = res.data.worst["metrics"]  # the worst point re-evaluated with the configured law
     want = max(min(m["rms_tau"][1] / 40, m["peak_tau"][1] / 50), m["rms_z1_late"][2] / 1e-2)

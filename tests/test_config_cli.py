@@ -235,16 +235,27 @@ def test_simulate_prints_the_observer_ratio_of_the_pairs_it_ran():
     from mmjax.reports.simulation import summary_text
 
     def metrics(rms):
-        return {"rms_z1_late": np.array(rms), "rms_obs_error_late": np.ones(3), "peak_tau": np.ones(3),
-                "settling_time": np.array(1.0), "status": np.array(0)}  # fmt: skip
+        return {
+            "rms_z1_late": np.array(rms),
+            "rms_obs_error_late": np.ones(3),
+            "peak_tau": np.ones(3),
+            "settling_time": np.array(1.0),
+            "status": np.array(0),
+        }
 
     ch = ChannelInfo(("x", "theta1", "theta2"), ("m", "rad", "rad"), ("N", "N m", "N m"))
     cfg = Config.of(validate({"controller": {"law": "pd_gravity"}}))
     text = summary_text(cfg, ch, {"ndo": metrics([1e-4, 2e-4, 1e-3]), "none": metrics([2e-3, 2e-4, 5e-4])})
     assert "tracking RMS ratio pd_gravity alone / pd_gravity + ndo per channel: 20x, 1x, 0.5x" in text
     assert "SMC" not in text
-    variants = {"mc": {"variants": [{"name": "a", "controller": {"law": "pd_gravity"}, "observer": {"kind": "none"}},
-                                    {"name": "b", "observer": {"kind": "ndo"}}]}}  # fmt: skip
+    variants = {
+        "mc": {
+            "variants": [
+                {"name": "a", "controller": {"law": "pd_gravity"}, "observer": {"kind": "none"}},
+                {"name": "b", "observer": {"kind": "ndo"}},
+            ]
+        }
+    }
     cfg = Config.of(validate(variants))  # different laws: no ratio says what the observer is worth
     assert "ratio" not in summary_text(cfg, ch, {"a": metrics([1.0] * 3), "b": metrics([1.0] * 3)})
 

@@ -34,8 +34,7 @@ PAIRS = [["m1", "J1", 0.8], ["J1", "payload", -0.4], ["m0", "J2", 0.5], ["l1", "
 
 
 def unc(correlation=None, **extra):
-    u = {"params": PARAMS, "payload": [0.0, 1.0], "q0": 0.05,
-         "disturbance": {"multisine": {"modes": 2}}, **extra}  # fmt: skip
+    u = {"params": PARAMS, "payload": [0.0, 1.0], "q0": 0.05, "disturbance": {"multisine": {"modes": 2}}, **extra}
     if correlation is not None:
         u["correlation"] = correlation
     return {"uncertainty": u}
@@ -73,8 +72,11 @@ def test_sample_rank_correlation_matches_the_requested_one(correlated, independe
     assert abs(math.atanh(r)) < 4 * se
 
 
-TIES = {"m1": {"dist": "uniform", "rel": 0.3}, "m2": {"dist": "data", "values": [1.2, 1.4, 1.4, 1.9]},
-        "J2": {"dist": "data", "values": [0.01, 0.02, 0.02, 0.02, 0.03]}}  # fmt: skip
+TIES = {
+    "m1": {"dist": "uniform", "rel": 0.3},
+    "m2": {"dist": "data", "values": [1.2, 1.4, 1.4, 1.9]},
+    "J2": {"dist": "data", "values": [0.01, 0.02, 0.02, 0.02, 0.03]},
+}
 
 
 def test_a_rank_correlation_with_data_marginals_is_met_despite_their_ties():
@@ -104,11 +106,13 @@ def test_a_rank_correlation_with_data_marginals_is_met_despite_their_ties():
 def test_a_rank_correlation_past_what_the_ties_allow_is_refused():
     """Two values each drawn half the time: at most √3/2 = 0.866 with a continuous input (the closed form of a
     binary mid-rank against a uniform one)."""
-    assert rank_correlation(1 - 1e-12, Data(values=(1.0, 2.0)).ties, None) == pytest.approx(
-        math.sqrt(3) / 2, abs=1e-6)  # fmt: skip
+    assert rank_correlation(1 - 1e-12, Data(values=(1.0, 2.0)).ties, None) == pytest.approx(math.sqrt(3) / 2, abs=1e-6)
     params = {"m1": {"dist": "uniform", "rel": 0.3}, "m2": {"dist": "data", "values": [1.2, 1.6]}}
-    with pytest.raises(ConfigError, match=r"^uncertainty.correlation \(m1, m2\): a rank correlation of 0.9 is out "
-                                          r"of reach .* at most 0.8660 in magnitude"):  # fmt: skip
+    with pytest.raises(
+        ConfigError,
+        match=r"^uncertainty.correlation \(m1, m2\): a rank correlation of 0.9 is out "
+        r"of reach .* at most 0.8660 in magnitude",
+    ):
         validate({"uncertainty": {"params": params, "correlation": {"pairs": [["m1", "m2", 0.9]]}}})
 
 
@@ -169,8 +173,7 @@ def test_inverse_cdfs_match_scipy():
     for a, b in ((2.0, 5.0), (0.5, 0.5), (0.3, 3.0), (5.0, 1.2)):
         np.testing.assert_allclose(beta_ppf(jnp.asarray(u), a, b), stats.beta.ppf(u, a, b), atol=1e-10)
     for c in (-1.0, -0.3, 0.0, 0.7, 1.0):
-        np.testing.assert_allclose(triangular_ppf(u, c), stats.triang.ppf(u, (c + 1) / 2, loc=-1, scale=2),
-                                   atol=1e-12)  # fmt: skip
+        np.testing.assert_allclose(triangular_ppf(u, c), stats.triang.ppf(u, (c + 1) / 2, loc=-1, scale=2), atol=1e-12)
     np.testing.assert_allclose(truncated_normal_ppf(u, 1.5), stats.truncnorm.ppf(u, -1.5, 1.5), atol=1e-12)
     v = np.array([1.0, 2.0, 4.0])
     np.testing.assert_array_equal(empirical_ppf(jnp.array([0.0, 0.33, 0.34, 0.99, 1.0]), v), [1, 1, 2, 4, 4])
@@ -193,8 +196,10 @@ def test_the_resolved_config_validates_again_to_itself_and_the_box_covers_the_ne
 @pytest.mark.parametrize(
     "corr, match",
     [
-        ({"names": ["m1", "J1", "m0"], "matrix": [[1, 0.9, 0.9], [0.9, 1, -0.9], [0.9, -0.9, 1]]},
-         r"uncertainty.correlation: the Gaussian copula's matrix .* not positive definite \(smallest eigenvalue -"),
+        (
+            {"names": ["m1", "J1", "m0"], "matrix": [[1, 0.9, 0.9], [0.9, 1, -0.9], [0.9, -0.9, 1]]},
+            r"uncertainty.correlation: the Gaussian copula's matrix .* not positive definite \(smallest eigenvalue -",
+        ),
         ({"pairs": [["m1", "m7", 0.5]]}, r"uncertainty.correlation.pairs\[0\]: 'm7' is not a drawn scalar; allowed"),
         ({"pairs": [["m1", "l2", 0.5]]}, r"uncertainty.correlation.pairs\[0\]: 'l2' is not a drawn scalar"),  # fixed
         ({"pairs": [["m1", "J1", 1.0]]}, r"correlation.pairs\[0\]\[2\]: a correlation must lie in \(-1, 1\)"),
@@ -204,7 +209,7 @@ def test_the_resolved_config_validates_again_to_itself_and_the_box_covers_the_ne
         ({"pairs": [["m1", "J1", 0.5]], "names": ["m1"]}, r"uncertainty.correlation: give either pairs"),
         ({"pairs": [["m1", "J1", 0.5]], "rho": 1}, r"uncertainty.correlation.rho: unknown key"),
     ],
-)  # fmt: skip
+)
 def test_bad_correlations_are_refused_naming_the_key(corr, match):
     with pytest.raises(ConfigError, match=match):
         validate(unc(corr))
@@ -232,12 +237,19 @@ def test_sensitivity_refuses_sobol_on_dependent_inputs_but_gives_correlations_an
         "simulation": {"horizon": 0.3, "transient": 0.15},
         "output": {"record_every": 10},
         "mc": {"chunk_size": 16, "observers": ["ndo"]},
-        "uncertainty": {"payload": [0.0, 1.0], "params": {"m2": {"dist": "uniform", "rel": 0.2},
-                                                          "J2": {"dist": "beta", "rel": 0.2, "a": 2, "b": 2}},
-                        "correlation": {"pairs": [["m2", "J2", 0.9]]}},
-        "sensitivity": {"base_samples": 8, "resamples": 20, "gradient_samples": 2,
-                        "metrics": ["rms_tau[theta1]"], "gradient_metrics": ["rms_tau[theta1]"]},
-    }  # fmt: skip
+        "uncertainty": {
+            "payload": [0.0, 1.0],
+            "params": {"m2": {"dist": "uniform", "rel": 0.2}, "J2": {"dist": "beta", "rel": 0.2, "a": 2, "b": 2}},
+            "correlation": {"pairs": [["m2", "J2", 0.9]]},
+        },
+        "sensitivity": {
+            "base_samples": 8,
+            "resamples": 20,
+            "gradient_samples": 2,
+            "metrics": ["rms_tau[theta1]"],
+            "gradient_metrics": ["rms_tau[theta1]"],
+        },
+    }
     with caplog.at_level("WARNING", logger="mmjax"):
         r = mmjax.sensitivity(raw, out=tmp_path, report=False)
     assert "no Sobol indices: uncertainty.correlation makes m2, J2 dependent" in caplog.text

@@ -38,9 +38,14 @@ P = DIFFDRIVE2LINK.nominal
 CLOSED, AUTO = DIFFDRIVE2LINK, DIFFDRIVE2LINK_AUTODIFF
 # Lagrange's equations applied to the constrained kinetic energy: wrong for this system
 NAIVE = lagrangian_model(
-    "diffdrive2link_naive", 4, P, kinetic_energy, potential_energy,
-    n_pose=3, pose_rate=DIFFDRIVE2LINK.pose_rate,
-)  # fmt: skip
+    "diffdrive2link_naive",
+    4,
+    P,
+    kinetic_energy,
+    potential_energy,
+    n_pose=3,
+    pose_rate=DIFFDRIVE2LINK.pose_rate,
+)
 
 
 def perturbed_params(key, count):

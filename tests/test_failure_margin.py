@@ -18,8 +18,17 @@ from mmjax.search.rare_event import surrogate_levels
 
 CHANNELS = ["x", "theta1", "theta2"]
 THRESHOLDS = (-1.0, -1e-3, 0.0, 1e-3, 0.5, 60.0)
-GRID = np.unique(np.concatenate([np.array(THRESHOLDS), np.linspace(-3, 3, 25), [-70.0, 59.0, 61.0, 100.0],
-                                 np.array(THRESHOLDS) * (1 + 1e-12), np.array(THRESHOLDS) - 1e-9]))  # fmt: skip
+GRID = np.unique(
+    np.concatenate(
+        [
+            np.array(THRESHOLDS),
+            np.linspace(-3, 3, 25),
+            [-70.0, 59.0, 61.0, 100.0],
+            np.array(THRESHOLDS) * (1 + 1e-12),
+            np.array(THRESHOLDS) - 1e-9,
+        ]
+    )
+)
 
 
 def mask_of(text, values):
@@ -56,8 +65,9 @@ def test_the_cases_of_the_issue():
     np.testing.assert_array_equal(s, [np.inf, 1.5, 0.0])  # an infinite settling time fails (was 0)
     # a positive threshold under ">": metric / threshold, bit for bit what earlier versions stored
     x = np.array([1.2345e-4, 6.7e-3, 0.0, 3.3])
-    assert np.array_equal(failure_surrogate(parse_failure("rms_total_late > 2.734e-3"), {"rms_total_late": x}),
-                          x / 2.734e-3)  # fmt: skip
+    assert np.array_equal(
+        failure_surrogate(parse_failure("rms_total_late > 2.734e-3"), {"rms_total_late": x}), x / 2.734e-3
+    )
 
 
 @pytest.mark.parametrize("op", [">", ">=", "<", "<="])
@@ -89,8 +99,13 @@ COMPOUND = [
 def test_compound_specs_of_any_threshold_sign(text):
     g = np.array([-2.0, -1.0, -0.5, -1e-3, -1e-4, 0.0, 1e-4, 0.5, 0.7, 2.0, np.inf, np.nan])
     a, b, c = (v.ravel() for v in np.meshgrid(g, g, g, indexing="ij"))
-    m = {"rms_total_late": a, "settling_time": b, "peak_tau": np.stack([c, b, c], -1),
-         "rms_tau": np.stack([c, 0.5 * c, c], -1), "status": np.zeros(a.size, np.int8)}  # fmt: skip
+    m = {
+        "rms_total_late": a,
+        "settling_time": b,
+        "peak_tau": np.stack([c, b, c], -1),
+        "rms_tau": np.stack([c, 0.5 * c, c], -1),
+        "status": np.zeros(a.size, np.int8),
+    }
     parsed = parse_failure(text, CHANNELS)
     fails = failure_mask(parsed, m, CHANNELS)
     assert 0 < fails.sum() < fails.size
@@ -109,9 +124,16 @@ def test_compound_specs_of_any_threshold_sign(text):
     np.testing.assert_allclose(np.asarray(failure_surrogate(parsed, jm, jnp)), s, rtol=1e-14)
 
 
-@pytest.mark.parametrize("text", ["rms_total_late > 0", "rms_total_late < -1", "rms_total_late >= 2e-3",
-                                  "rms_total_late < 0 or settling_time > -0.5",
-                                  "rms_total_late > 0 and settling_time < 0.5"])  # fmt: skip
+@pytest.mark.parametrize(
+    "text",
+    [
+        "rms_total_late > 0",
+        "rms_total_late < -1",
+        "rms_total_late >= 2e-3",
+        "rms_total_late < 0 or settling_time > -0.5",
+        "rms_total_late > 0 and settling_time < 0.5",
+    ],
+)
 def test_gradients_are_finite_and_match_finite_differences(text):
     parsed = parse_failure(text, CHANNELS)
 

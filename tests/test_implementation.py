@@ -33,8 +33,11 @@ RES = 2 * math.pi / 4096
 def sampled(sim=None, unc=None, horizon=0.4) -> dict:
     """The paper's scenario in sampled mode, Ts = 2 ms, over `horizon` s."""
     base = {"horizon": horizon, "transient": horizon / 2, "mode": "sampled", "control_period": 2}
-    return {"simulation": {**base, **(sim or {})}, "uncertainty": unc or {},
-            "output": {"record_every": 1, "compare_without_observer": False}}  # fmt: skip
+    return {
+        "simulation": {**base, **(sim or {})},
+        "uncertainty": unc or {},
+        "output": {"record_every": 1, "compare_without_observer": False},
+    }
 
 
 def run(raw, record_every=1):
@@ -98,8 +101,18 @@ def test_difference_of_a_ramp_is_its_slope_and_the_filter_converges_to_it():
     state = init_state(impl, prm, SVec.of(jnp.zeros(N)), SVec.of(jnp.zeros(N)), None)
     v = np.zeros(N)
     for k in range(4):
-        (_, qdm), state = sense(impl, prm, state, SVec.of(jnp.asarray(slope * k * ts)), SVec.of(jnp.zeros(N)),
-                                jnp.int32(k), ts, None, 0.0, 0.0)  # fmt: skip
+        (_, qdm), state = sense(
+            impl,
+            prm,
+            state,
+            SVec.of(jnp.asarray(slope * k * ts)),
+            SVec.of(jnp.zeros(N)),
+            jnp.int32(k),
+            ts,
+            None,
+            0.0,
+            0.0,
+        )
         v = v + a * ((slope if k else 0.0) - v)
         np.testing.assert_allclose(qdm.array(), v, rtol=1e-12)
 
@@ -117,8 +130,12 @@ def test_a_delayed_measurement_starts_from_the_first_measured_sample():
     """Delay 2 with bias, quantization and white noise, by hand: ticks 0 and 1 see tick 0's measurement
     (q + b + w_0 quantized, with its own noise draw), never the true initial state; tick k ≥ 2 sees tick k − 2's."""
     impl = Implementation(measurement_delay_slots=3, quantized=True, bias=True, white_noise=True)
-    prm = params(measurement_delay=jnp.int32(2), resolution=jnp.full(N, 1e-3), q_bias=jnp.array([4e-3, 0.0, -2e-3]),
-                 qd_bias=jnp.array([0.1, 0.2, 0.3]))  # fmt: skip
+    prm = params(
+        measurement_delay=jnp.int32(2),
+        resolution=jnp.full(N, 1e-3),
+        q_bias=jnp.array([4e-3, 0.0, -2e-3]),
+        qd_bias=jnp.array([0.1, 0.2, 0.3]),
+    )
     key = jax.random.key_data(jax.random.key(7))
     q_noise, qd_noise = jnp.full(N, 3e-3), jnp.full(N, 0.05)
     qs = [np.array([0.5, 0.6, 0.7]) + 0.01 * k for k in range(5)]
@@ -131,8 +148,18 @@ def test_a_delayed_measurement_starts_from_the_first_measured_sample():
 
     state = init_state(impl, prm, SVec.of(jnp.asarray(qs[0])), SVec.of(jnp.asarray(qds[0])), key)
     for k in range(5):
-        (qm, qdm), state = sense(impl, prm, state, SVec.of(jnp.asarray(qs[k])), SVec.of(jnp.asarray(qds[k])),
-                                 jnp.int32(k), 2e-3, key, q_noise, qd_noise)  # fmt: skip
+        (qm, qdm), state = sense(
+            impl,
+            prm,
+            state,
+            SVec.of(jnp.asarray(qs[k])),
+            SVec.of(jnp.asarray(qds[k])),
+            jnp.int32(k),
+            2e-3,
+            key,
+            q_noise,
+            qd_noise,
+        )
         q_expect, qd_expect = measured(max(k - 2, 0))
         np.testing.assert_allclose(qm.array(), q_expect, rtol=0, atol=1e-15)
         np.testing.assert_allclose(qdm.array(), qd_expect, rtol=1e-15)
@@ -189,8 +216,9 @@ def test_effects_at_zero_are_the_ideal_loop_bit_for_bit(ideal_run):
     m0, tr0 = ideal_run
     with float64_scope():
         spec = RunSpec.from_config(validate(sampled()))
-        impl = Implementation(input_delay_slots=2, measurement_delay_slots=1, quantized=True, actuator_lag=True,
-                              bias=True)  # fmt: skip
+        impl = Implementation(
+            input_delay_slots=2, measurement_delay_slots=1, quantized=True, actuator_lag=True, bias=True
+        )
         system = dataclasses.replace(spec.system(), implementation=impl)
         r = jax.jit(lambda s, g: rollout(system, s, g, record_every=1))(spec.scenario(), spec.params)
     for k, v in m0.items():
@@ -268,8 +296,14 @@ def test_bad_keys_are_refused_naming_them(raw, match):
 
 
 def test_the_loop_has_exactly_the_configured_effects():
-    spec = RunSpec.from_config(validate(sampled({"input_delay": 1, "encoder_resolution": RES, "velocity": "filter"},
-                                                {"measurement_delay": [0, 2], "q_markov": 1e-4})))  # fmt: skip
+    spec = RunSpec.from_config(
+        validate(
+            sampled(
+                {"input_delay": 1, "encoder_resolution": RES, "velocity": "filter"},
+                {"measurement_delay": [0, 2], "q_markov": 1e-4},
+            )
+        )
+    )
     assert spec.system().implementation == Implementation(
         input_delay_slots=1, measurement_delay_slots=2, quantized=True, velocity="filter", markov_noise=True
     )
@@ -277,8 +311,11 @@ def test_the_loop_has_exactly_the_configured_effects():
 
 
 def test_drawn_delays_bandwidths_and_biases():
-    unc = {"input_delay": [1, 3], "actuator_bandwidth": [[100.0, 200.0], [300.0, 400.0], [50.0, 60.0]],
-           "q_bias": [1e-3, 0.0, 2e-3]}  # fmt: skip
+    unc = {
+        "input_delay": [1, 3],
+        "actuator_bandwidth": [[100.0, 200.0], [300.0, 400.0], [50.0, 60.0]],
+        "q_bias": [1e-3, 0.0, 2e-3],
+    }
     with float64_scope():
         spec = RunSpec.from_config(validate(sampled({"q_bias": 1e-2}, unc)))
         scenarios, draws = draw_samples(spec, jnp.arange(400, dtype=jnp.int32))

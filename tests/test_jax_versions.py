@@ -73,8 +73,10 @@ def test_resume_and_assemble_refuse_a_journal_of_another_jax(shards, tmp_path):
     meta = folder / "mc.chunks" / "meta.json"
     meta.write_text(json.dumps({**json.loads(meta.read_text()), **OTHER}))
     before = sorted(p.name for p in (folder / "mc.chunks").iterdir())
-    for attempt in (lambda: mmjax.monte_carlo(RAW, out=folder, progress=False, report=False),
-                    lambda: assemble_monte_carlo(folder, allow_partial=True)):  # fmt: skip
+    for attempt in (
+        lambda: mmjax.monte_carlo(RAW, out=folder, progress=False, report=False),
+        lambda: assemble_monte_carlo(folder, allow_partial=True),
+    ):
         with pytest.raises(ConfigMismatch) as e:
             attempt()
         msg = str(e.value)

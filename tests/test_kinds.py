@@ -65,14 +65,23 @@ def toy_document(path, out_dir) -> Document:
     data = read_toy(path)
     table = Table(["i", "value [m]"], [[str(i), f"{v:g}"] for i, v in enumerate(data.values)])
     (Path(out_dir) / "toy.md").write_text(table.markdown())
-    return Document("Toy", TOY, Path(path), [("samples", str(len(data.values)))], None,
-                    [Section("values", tables=[table])], {}, [Path(out_dir) / "toy.md"])  # fmt: skip
+    return Document(
+        "Toy",
+        TOY,
+        Path(path),
+        [("samples", str(len(data.values)))],
+        None,
+        [Section("values", tables=[table])],
+        {},
+        [Path(out_dir) / "toy.md"],
+    )
 
 
 @pytest.fixture
 def toy_kind():
-    record = kinds.register(kinds.JobKind("toy", TOY, "toy.h5", ToyResult, read_toy, toy_document, toy_summary,
-                                          write=write_toy))  # fmt: skip
+    record = kinds.register(
+        kinds.JobKind("toy", TOY, "toy.h5", ToyResult, read_toy, toy_document, toy_summary, write=write_toy)
+    )
     yield record
     kinds.KINDS.pop(TOY)
     files.KINDS.remove(TOY)

@@ -41,18 +41,20 @@ def layout_config(pieces: int, variants: str, padded: bool, horizon: str, device
     chunk = pieces * PIECE_ROWS
     samples = 3 * chunk * devices + (3 if padded else 0)  # three groups of chunks, and a short last chunk
     h = HORIZONS[horizon]
-    return validate({
-        "run": {"name": "layout", "seed": 5},
-        "simulation": {"horizon": h, "transient": h / 2},
-        "output": {"record_every": 2},
-        "mc": {"samples": samples, "chunk_size": chunk, "observers": VARIANTS[variants]},
-        "uncertainty": {
-            "params": {"m1": {"dist": "uniform", "rel": 0.2}, "J2": {"dist": "lognormal", "sigma": 0.1}},
-            "payload": [0.0, 1.0],
-            "q0": [0.0, 0.05, 0.05],
-            "disturbance": {"multisine": {"modes": 2}, "bias": [-1.0, 1.0]},
-        },
-    })  # fmt: skip
+    return validate(
+        {
+            "run": {"name": "layout", "seed": 5},
+            "simulation": {"horizon": h, "transient": h / 2},
+            "output": {"record_every": 2},
+            "mc": {"samples": samples, "chunk_size": chunk, "observers": VARIANTS[variants]},
+            "uncertainty": {
+                "params": {"m1": {"dist": "uniform", "rel": 0.2}, "J2": {"dist": "lognormal", "sigma": 0.1}},
+                "payload": [0.0, 1.0],
+                "q0": [0.0, 0.05, 0.05],
+                "disturbance": {"multisine": {"modes": 2}, "bias": [-1.0, 1.0]},
+            },
+        }
+    )
 
 
 # every long-horizon layout runs calls of PIECE_ROWS rows (one compiled program per variant); at the short
@@ -98,8 +100,13 @@ def check_file(path, rows: int = 3) -> None:
         for variant in data.cfg.mc.observers:
             got = _one_sample_rollout(key, variant)(draws)
             for m in ("rms_z1", "rms_total_late", "peak_tau"):
-                np.testing.assert_allclose(data.metrics[variant][m][i], np.asarray(got[m]), rtol=1e-12, atol=1e-300,
-                                           err_msg=f"{variant}/{m} of sample {i}")  # fmt: skip
+                np.testing.assert_allclose(
+                    data.metrics[variant][m][i],
+                    np.asarray(got[m]),
+                    rtol=1e-12,
+                    atol=1e-300,
+                    err_msg=f"{variant}/{m} of sample {i}",
+                )
 
 
 @pytest.fixture
@@ -123,12 +130,14 @@ def test_every_layout_stores_each_samples_own_draws(lowered_pieces, tmp_path, pi
 
 # the ready configs' layout at their real thresholds: chunks of 256 in two pieces of 128, two variants, 1,000
 # steps (tests/data/mmjax-0.1.0 holds what mmjax 0.1.0 wrote of this config)
-READY_LAYOUT = validate({
-    "run": {"name": "ready-layout", "seed": 3},
-    "simulation": {"horizon": 1.0, "transient": 0.5},
-    "mc": {"samples": 300, "chunk_size": 256, "observers": ["ndo", "none"]},
-    "uncertainty": {"params": {"m0": {"dist": "uniform", "rel": 0.2}}, "payload": [0.0, 1.0]},
-})  # fmt: skip
+READY_LAYOUT = validate(
+    {
+        "run": {"name": "ready-layout", "seed": 3},
+        "simulation": {"horizon": 1.0, "transient": 0.5},
+        "mc": {"samples": 300, "chunk_size": 256, "observers": ["ndo", "none"]},
+        "uncertainty": {"params": {"m0": {"dist": "uniform", "rel": 0.2}}, "payload": [0.0, 1.0]},
+    }
+)
 
 
 @pytest.fixture(scope="module")
@@ -156,8 +165,12 @@ def test_a_file_of_0_1_0_is_refused_with_the_repair_hint(tmp_path, capsys):
     shutil.copyfile(OLD / "file" / "mc.h5", path)
     before = path.read_bytes()
     hint = rf"{path}: its draws/\* are wrong in 128 of 300 samples .*mmjax 0\.1\.0.* `mmjax repair {path}`"
-    for read in (read_mc, mmjax.load, lambda p: mmjax.merge([p], tmp_path / "merged.h5"),
-                 lambda p: mmjax.report(p, tmp_path / "report")):  # fmt: skip
+    for read in (
+        read_mc,
+        mmjax.load,
+        lambda p: mmjax.merge([p], tmp_path / "merged.h5"),
+        lambda p: mmjax.report(p, tmp_path / "report"),
+    ):
         with pytest.raises(ResultsFileError, match=hint):
             read(path)
     assert main(["sensitivity", str(path), "--out", str(tmp_path / "s")]) == 3

@@ -27,7 +27,8 @@ DEVICE_CASES = {2: [(1, "one", False, "long"), (2, "two", True, "long"), (4, "tw
 def test_every_layout_on_several_devices(ready_layout_file, tmp_path, devices):
     cases = DEVICE_CASES[devices]
     script = tmp_path / "devices.py"
-    script.write_text(textwrap.dedent(f"""
+    script.write_text(
+        textwrap.dedent(f"""
         import sys
         sys.path.insert(0, {str(Path(__file__).parent)!r})
         import jax, mmjax
@@ -45,7 +46,8 @@ def test_every_layout_on_several_devices(ready_layout_file, tmp_path, devices):
             cfg = t.layout_config(*case, devices={devices})
             t.check_file(mmjax.monte_carlo(cfg, out={str(tmp_path)!r} + f"/case{{i}}", progress=False,
                                            report=False).path)
-    """))  # fmt: skip
+    """)
+    )
     env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
     out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]

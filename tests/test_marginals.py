@@ -91,9 +91,15 @@ def test_a_toy_marginal_takes_part_in_the_copula(toy):
 
 
 def test_the_typed_families_of_a_config():
-    raw = {"params": {"m0": {"dist": "normal", "rel": 0.1, "trunc": 2.0}, "m1": {"dist": "fixed"},
-                      "J1": {"dist": "uniform", "rel": 0.2}},
-           "payload": [0.0, 1.0], "correlation": {"kind": "gaussian", "pairs": [["J1", "payload", 0.5]]}}  # fmt: skip
+    raw = {
+        "params": {
+            "m0": {"dist": "normal", "rel": 0.1, "trunc": 2.0},
+            "m1": {"dist": "fixed"},
+            "J1": {"dist": "uniform", "rel": 0.2},
+        },
+        "payload": [0.0, 1.0],
+        "correlation": {"kind": "gaussian", "pairs": [["J1", "payload", 0.5]]},
+    }
     unc = RunSpec.from_config(validate({"uncertainty": raw})).config.uncertainty
     assert dict(unc.params) == {"m0": Normal(rel=0.1, trunc=2.0), "J1": Uniform(rel=0.2)}  # fixed: not drawn
     assert unc.payload == Range(0.0, 1.0) and unc.params["m0"].truncation == 2.0

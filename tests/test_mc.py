@@ -27,15 +27,22 @@ RAW = {
     "simulation": {"horizon": 0.2, "transient": 0.1},
     "mc": {"samples": 40, "chunk_size": 16, "observers": ["ndo"], "failure": "rms_total_late > 1e-3"},
     "uncertainty": {
-        "params": {"m1": {"dist": "uniform", "rel": 0.2}, "J2": {"dist": "lognormal", "sigma": 0.1},
-                   "m0": {"dist": "normal", "rel": 0.1, "trunc": 2.0}},
+        "params": {
+            "m1": {"dist": "uniform", "rel": 0.2},
+            "J2": {"dist": "lognormal", "sigma": 0.1},
+            "m0": {"dist": "normal", "rel": 0.1, "trunc": 2.0},
+        },
         "payload": [0.0, 1.0],
         "viscous": [0.0, 0.3],
         "q0": [0.0, 0.05, 0.05],
-        "disturbance": {"multisine": {"modes": 2}, "steps": {"count": 1, "height": [-1.0, 1.0]},
-                        "noise": {"modes": 4, "cutoff": 20.0, "std": 0.2}, "bias": [-1.0, 1.0]},
+        "disturbance": {
+            "multisine": {"modes": 2},
+            "steps": {"count": 1, "height": [-1.0, 1.0]},
+            "noise": {"modes": 4, "cutoff": 20.0, "std": 0.2},
+            "bias": [-1.0, 1.0],
+        },
     },
-}  # fmt: skip
+}
 
 CLI_CFG = textwrap.dedent(
     """
@@ -160,8 +167,9 @@ def test_chunk_sizes_in_whole_pieces_give_the_same_bits(cfg, tmp_path):
             "mc": {**cfg["mc"], "samples": 400, "chunk_size": size},
             "simulation": {**cfg["simulation"], "horizon": 1.0, "transient": 0.5},
         }  # 1,000 steps: pieces
-        runs[size] = read_mc(mmjax.monte_carlo(validate(raw), out=tmp_path / str(size), progress=False,
-                                               report=False).path)  # fmt: skip
+        runs[size] = read_mc(
+            mmjax.monte_carlo(validate(raw), out=tmp_path / str(size), progress=False, report=False).path
+        )
     assert chunks.PIECE_ROWS == 128 and chunks.PIECE_MIN_STEPS <= 1000
     for k, v in runs[256].metrics["ndo"].items():
         np.testing.assert_array_equal(runs[384].metrics["ndo"][k], v, err_msg=k)
@@ -243,8 +251,9 @@ def test_replay_reproduces_stored_metrics(reference_run, tmp_path):
 
 
 def _mmjax(*args, cwd):
-    return subprocess.Popen([sys.executable, "-m", "mmjax.cli", *args], cwd=cwd,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "mmjax.cli", *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def test_sigkill_mid_run_then_resume_equals_uninterrupted(tmp_path):

@@ -28,9 +28,19 @@ RAW = {
     "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.3}}},
 }
 TOML = to_toml(RAW)  # the same config as the CLI reads it
-SCHEDULER_VARS = ("MMJAX_SHARD_RANK", "MMJAX_SHARD_WORLD", "JAX_PROCESS_ID", "JAX_NUM_PROCESSES", "SLURM_PROCID",
-                  "SLURM_NTASKS", "SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT", "SLURM_ARRAY_TASK_MIN",
-                  "JOB_COMPLETION_INDEX", "JOB_COMPLETIONS")  # fmt: skip
+SCHEDULER_VARS = (
+    "MMJAX_SHARD_RANK",
+    "MMJAX_SHARD_WORLD",
+    "JAX_PROCESS_ID",
+    "JAX_NUM_PROCESSES",
+    "SLURM_PROCID",
+    "SLURM_NTASKS",
+    "SLURM_ARRAY_TASK_ID",
+    "SLURM_ARRAY_TASK_COUNT",
+    "SLURM_ARRAY_TASK_MIN",
+    "JOB_COMPLETION_INDEX",
+    "JOB_COMPLETIONS",
+)
 
 
 def _env(**scheduler):
@@ -40,11 +50,19 @@ def _env(**scheduler):
 
 def _shard(rank, cwd):
     """`mmjax mc --shard auto` as rank `rank` of 3, each told so by another scheduler's variables."""
-    env = [_env(SLURM_ARRAY_TASK_ID=7, SLURM_ARRAY_TASK_MIN=7, SLURM_ARRAY_TASK_COUNT=3),
-           _env(JOB_COMPLETION_INDEX=1, MMJAX_SHARD_WORLD=3),
-           _env(JAX_PROCESS_ID=2, JAX_NUM_PROCESSES=3)][rank]  # fmt: skip
-    return subprocess.Popen([sys.executable, "-m", "mmjax.cli", "mc", "c.toml", "--out", "shared", "--shard", "auto"],
-                            cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    env = [
+        _env(SLURM_ARRAY_TASK_ID=7, SLURM_ARRAY_TASK_MIN=7, SLURM_ARRAY_TASK_COUNT=3),
+        _env(JOB_COMPLETION_INDEX=1, MMJAX_SHARD_WORLD=3),
+        _env(JAX_PROCESS_ID=2, JAX_NUM_PROCESSES=3),
+    ][rank]
+    return subprocess.Popen(
+        [sys.executable, "-m", "mmjax.cli", "mc", "c.toml", "--out", "shared", "--shard", "auto"],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 @pytest.mark.parametrize(

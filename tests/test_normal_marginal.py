@@ -39,9 +39,15 @@ def draws_of(cfg) -> dict:
 
 @pytest.fixture(scope="module")
 def drawn():
-    cfg = config({"m0": {"dist": "normal", "rel": 0.1}, "m1": {"dist": "normal", "rel": 0.1, "trunc": 1.5},
-                  "J1": {"dist": "uniform", "rel": 0.2}, "J2": {"dist": "normal", "rel": 0.05}},
-                 correlation={"kind": "gaussian", "names": ["J1", "J2"], "matrix": [[1, 0.5], [0.5, 1]]})  # fmt: skip
+    cfg = config(
+        {
+            "m0": {"dist": "normal", "rel": 0.1},
+            "m1": {"dist": "normal", "rel": 0.1, "trunc": 1.5},
+            "J1": {"dist": "uniform", "rel": 0.2},
+            "J2": {"dist": "normal", "rel": 0.05},
+        },
+        correlation={"kind": "gaussian", "names": ["J1", "J2"], "matrix": [[1, 0.5], [0.5, 1]]},
+    )
     return cfg, draws_of(cfg)
 
 

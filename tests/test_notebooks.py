@@ -92,5 +92,11 @@ def test_figure_eight_base(run_notebook):
     assert est.n == 16 and est.hi <= 1
     r = ns["replay"]
     assert r.metrics["max_base_error_late"] == pytest.approx(r.stored["max_base_error_late"], rel=1e-9)
-    _pngs_exist([out / "base_path_nominal.png", out / "base_error_vs_odometry.png",
-                 *[p for p in sim.figures if p.name.startswith("fig5")], *r.figures])  # fmt: skip
+    _pngs_exist(
+        [
+            out / "base_path_nominal.png",
+            out / "base_error_vs_odometry.png",
+            *[p for p in sim.figures if p.name.startswith("fig5")],
+            *r.figures,
+        ]
+    )

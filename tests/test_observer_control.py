@@ -102,12 +102,14 @@ def test_switching_functions_and_control_law():
 
 def test_tanh_rollout_gradients_finite_also_at_s_zero():
     """Start exactly on the surface (s = 0, z1 = 0 with q̇_d(0) = 0): gradients stay finite."""
-    cfg = validate({
-        "controller": {"switching": "tanh"},
-        "reference": {"phase": 1.5707963267948966},  # q_d = cos t: q̇_d(0) = 0
-        "initial": {"q": 1.0},
-        "simulation": {"horizon": 0.2, "transient": 0.1},
-    })  # fmt: skip
+    cfg = validate(
+        {
+            "controller": {"switching": "tanh"},
+            "reference": {"phase": 1.5707963267948966},  # q_d = cos t: q̇_d(0) = 0
+            "initial": {"q": 1.0},
+            "simulation": {"horizon": 0.2, "transient": 0.1},
+        }
+    )
     system = RunSpec.from_config(cfg).system()
     scenario, gains = RunSpec.from_config(cfg).scenario(), RunSpec.from_config(cfg).params
 

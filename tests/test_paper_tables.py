@@ -22,11 +22,17 @@ LABELS = {"ndo": "SMC_NDO & 100% #1", "none": "SMC {alone} ~2"}
 RAW = {
     "run": {"name": "tex", "seed": 2},
     "simulation": {"horizon": 0.05, "transient": 0.02},
-    "mc": {"samples": 6, "chunk_size": 3, "failure": "rms_total_late > 0.001",
-           "variants": [{"name": "ndo", "label": LABELS["ndo"]},
-                        {"name": "none", "label": LABELS["none"], "observer": {"kind": "none"}}]},
+    "mc": {
+        "samples": 6,
+        "chunk_size": 3,
+        "failure": "rms_total_late > 0.001",
+        "variants": [
+            {"name": "ndo", "label": LABELS["ndo"]},
+            {"name": "none", "label": LABELS["none"], "observer": {"kind": "none"}},
+        ],
+    },
     "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.2}}, "payload": [0.0, 1.0]},
-}  # fmt: skip
+}
 
 
 @pytest.fixture(scope="module")

@@ -18,13 +18,21 @@ from mmjax.domain.choices import PathKind, values
 PATHS = values(PathKind)
 
 P = DIFFDRIVE2LINK.nominal
-ARM = {"amplitude": [0.0, 0.0, 0.8, -0.5], "frequency": [0.0, 0.0, 1.3, 0.7],
-       "phase": [0.0, 0.0, 0.4, 0.0], "offset": [0.0, 0.0, 0.2, -0.3]}  # fmt: skip
+ARM = {
+    "amplitude": [0.0, 0.0, 0.8, -0.5],
+    "frequency": [0.0, 0.0, 1.3, 0.7],
+    "phase": [0.0, 0.0, 0.4, 0.0],
+    "offset": [0.0, 0.0, 0.2, -0.3],
+}
 
 
 def path_cfg(path, **reference):
-    return validate({"model": {"name": "diffdrive2link"},
-                     "reference": {"kind": "path", "path": path, "heading": 0.3, **ARM, **reference}})  # fmt: skip
+    return validate(
+        {
+            "model": {"name": "diffdrive2link"},
+            "reference": {"kind": "path", "path": path, "heading": 0.3, **ARM, **reference},
+        }
+    )
 
 
 _EVALUATE = jax.jit(jax.vmap(path_reference, in_axes=(None, 0)))
@@ -126,9 +134,11 @@ def figure8_run(tmp_path_factory):
     Every step recorded: exact trajectory checks, and it compiles faster than a decimated recording.
     """
     out = tmp_path_factory.mktemp("figure8")
-    cfg = {"model": {"name": "diffdrive2link"},
-           "simulation": {"horizon": 3.0, "transient": 1.5},
-           "output": {"record_every": 1, "compare_without_observer": False}}  # fmt: skip
+    cfg = {
+        "model": {"name": "diffdrive2link"},
+        "simulation": {"horizon": 3.0, "transient": 1.5},
+        "output": {"record_every": 1, "compare_without_observer": False},
+    }
     return mmjax.simulate(cfg, out=out), out
 
 
@@ -170,21 +180,23 @@ def test_simulate_writes_pose_and_pose_d(figure8_run):
 def test_tiny_monte_carlo_on_diffdrive(tmp_path):
     from mmjax.store.montecarlo import read_mc
 
-    cfg = validate({
-        "run": {"name": "mc_dd"},
-        "model": {"name": "diffdrive2link"},
-        "simulation": {"horizon": 0.2, "transient": 0.1},
-        # SMC alone (compiles in half the time of SMC + NDO), no external disturbance: over 0.2 s
-        # from rest the base moves ~3 mm, so its error is the drawn initial offset
-        "disturbance": {"bias": 0.0, "sine_amplitude": 0.0},
-        "mc": {"samples": 8, "chunk_size": 8, "observers": ["none"], "failure": "max_base_error_late > 0.01"},
-        "uncertainty": {
-            "params": {k: {"dist": "uniform", "rel": 0.1} for k in ("r", "b", "m0", "I0", "Iw", "m1", "J1")},
-            "payload": [0.0, 0.5],
-            "viscous": [[0.0, 0.05], [0.0, 0.05], [0.0, 0.0], [0.0, 0.0]],
-            "pose0": [0.01, 0.0, 0.0],
-        },
-    })  # fmt: skip
+    cfg = validate(
+        {
+            "run": {"name": "mc_dd"},
+            "model": {"name": "diffdrive2link"},
+            "simulation": {"horizon": 0.2, "transient": 0.1},
+            # SMC alone (compiles in half the time of SMC + NDO), no external disturbance: over 0.2 s
+            # from rest the base moves ~3 mm, so its error is the drawn initial offset
+            "disturbance": {"bias": 0.0, "sine_amplitude": 0.0},
+            "mc": {"samples": 8, "chunk_size": 8, "observers": ["none"], "failure": "max_base_error_late > 0.01"},
+            "uncertainty": {
+                "params": {k: {"dist": "uniform", "rel": 0.1} for k in ("r", "b", "m0", "I0", "Iw", "m1", "J1")},
+                "payload": [0.0, 0.5],
+                "viscous": [[0.0, 0.05], [0.0, 0.05], [0.0, 0.0], [0.0, 0.0]],
+                "pose0": [0.01, 0.0, 0.0],
+            },
+        }
+    )
     res = mmjax.monte_carlo(cfg, out=tmp_path, report=False)
     assert res.complete
     data = read_mc(res.path)
@@ -231,6 +243,19 @@ def test_cart2link_metric_set_unchanged(short_cfg):
     system = spec.system()
     shapes = jax.eval_shape(lambda s, g: rollout(system, s, g).metrics, spec.scenario(), spec.params)
     assert not set(POSE_METRICS) & set(shapes)
-    assert set(shapes) == {"rms_z1", "rms_z1_late", "rms_total", "rms_total_late", "max_z1_late", "settling_time",
-                           "rms_tau", "peak_tau", "saturation_fraction", "chattering", "rms_obs_error",
-                           "rms_obs_error_late", "status", "fail_time"}  # fmt: skip
+    assert set(shapes) == {
+        "rms_z1",
+        "rms_z1_late",
+        "rms_total",
+        "rms_total_late",
+        "max_z1_late",
+        "settling_time",
+        "rms_tau",
+        "peak_tau",
+        "saturation_fraction",
+        "chattering",
+        "rms_obs_error",
+        "rms_obs_error_late",
+        "status",
+        "fail_time",
+    }

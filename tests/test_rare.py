@@ -231,8 +231,11 @@ def test_bad_rare_keys_are_refused_in_one_line(change, message):
 
 
 def test_sensor_noise_is_refused_before_compiling(tmp_path):
-    cfg = {**SHORT, "simulation": {**SHORT["simulation"], "mode": "sampled"},
-           "uncertainty": {**SHORT["uncertainty"], "q_noise": 1e-4}}  # fmt: skip
+    cfg = {
+        **SHORT,
+        "simulation": {**SHORT["simulation"], "mode": "sampled"},
+        "uncertainty": {**SHORT["uncertainty"], "q_noise": 1e-4},
+    }
     spec = RunSpec.from_config(validate(cfg))
     with pytest.raises(ConfigError, match=r"^uncertainty.q_noise: rare estimates") as e:
         run_rare(spec, tmp_path)

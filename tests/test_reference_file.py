@@ -102,8 +102,9 @@ def test_csv_without_header_and_npz_give_the_same_reference(followed, tmp_path):
 
 def test_a_relative_file_is_found_from_the_config_file(followed, tmp_path):
     folder, *_ = followed
-    (folder / "run.toml").write_text('[reference]\nkind = "file"\nfile = "plan.csv"\n[simulation]\nhorizon = 0.4\n'
-                                     "transient = 0.2\n")  # fmt: skip
+    (folder / "run.toml").write_text(
+        '[reference]\nkind = "file"\nfile = "plan.csv"\n[simulation]\nhorizon = 0.4\ntransient = 0.2\n'
+    )
     cfg = mmjax.engine.spec.resolve_config(str(folder / "run.toml"))
     assert cfg["reference"]["file"] == str(folder / "plan.csv")
 
@@ -125,7 +126,7 @@ def _bad(tmp_path, name, text):
         ("0,0,0,0\n0.2,0,0,0\n0.4,0,0,0\n", r"3 samples; the spline needs at least 4"),
         ("0,0,0,0\n0.1,0,nan,0\n0.2,0,0,0\n0.4,0,0,0\n", r"a value that is not finite in sample 1 \(counting from 0\)"),
     ],
-)  # fmt: skip
+)
 def test_a_bad_file_is_one_line_naming_it(tmp_path, content, message):
     path = _bad(tmp_path, "plan.csv", content)
     with pytest.raises(ConfigError, match=rf"^reference\.file: {path}: {message}") as e:

@@ -52,13 +52,16 @@ TOML = textwrap.dedent(
 
 # `mmjax` with Python's own SIGINT handler, as in a terminal (a suite started in the background inherits SIGINT
 # ignored; a preexec_fn would fork the multithreaded test process)
-CLI = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-       "from mmjax.cli import main; sys.exit(main())")  # fmt: skip
+CLI = (
+    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "from mmjax.cli import main; sys.exit(main())"
+)
 
 
 def _cli(*args, cwd, env=None):
-    return subprocess.Popen([sys.executable, "-c", CLI, *args], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-c", CLI, *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
 
 
 @pytest.fixture(scope="module")
@@ -148,8 +151,7 @@ def test_results_of_another_config_are_refused_without_a_journal(reference, tmp_
     with pytest.raises(ConfigMismatch, match=r"differs in run.seed \(11 -> 12\)"):
         mmjax.monte_carlo(RAW, overrides=["run.seed=12"], out=tmp_path, progress=False, report=False)
     assert (tmp_path / "mc.h5").read_bytes() == before and not (tmp_path / "mc.chunks").exists()
-    res = mmjax.monte_carlo(RAW, overrides=["run.seed=12"], out=tmp_path, progress=False, report=False,
-                            overwrite=True)  # fmt: skip
+    res = mmjax.monte_carlo(RAW, overrides=["run.seed=12"], out=tmp_path, progress=False, report=False, overwrite=True)
     assert res.complete and res.config.run.seed == 12
 
 
@@ -191,8 +193,12 @@ def test_merge_refuses_what_would_lose_or_double_data(tmp_path):
 
 
 def test_failed_samples_are_marked_not_frozen(tmp_path):
-    raw = {**RAW, "simulation": {"horizon": 0.2, "transient": 0.1, "q_bound": 0.5},  # about half diverge
-           "uncertainty": {"disturbance": {"bias": [-300.0, 300.0]}}, "mc": {**RAW["mc"], "samples": 16}}  # fmt: skip
+    raw = {
+        **RAW,
+        "simulation": {"horizon": 0.2, "transient": 0.1, "q_bound": 0.5},  # about half diverge
+        "uncertainty": {"disturbance": {"bias": [-300.0, 300.0]}},
+        "mc": {**RAW["mc"], "samples": 16},
+    }
     mc = mmjax.monte_carlo(raw, out=tmp_path, progress=False, report=False)
     m = mc.metrics["ndo"]
     failed = m["status"] == Status.DIVERGED

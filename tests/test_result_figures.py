@@ -40,17 +40,22 @@ def grid(tmp_path_factory):
 @pytest.fixture(scope="module")
 def gain_line(tmp_path_factory):
     """A sweep along one gain, c1 (h held at one value)."""
-    return _sweep(tmp_path_factory.mktemp("gain"), {"axes": [{"name": "c1", "values": [1.0, 3.0, 5.0]},
-                                                             {"name": "h", "values": [20.0]}],
-                                                    "statistics": ["failure"]})  # fmt: skip
+    return _sweep(
+        tmp_path_factory.mktemp("gain"),
+        {
+            "axes": [{"name": "c1", "values": [1.0, 3.0, 5.0]}, {"name": "h", "values": [20.0]}],
+            "statistics": ["failure"],
+        },
+    )
 
 
 @pytest.fixture(scope="module")
 def scale_line(tmp_path_factory):
     """A sweep along one uncertainty scale (params)."""
-    return _sweep(tmp_path_factory.mktemp("scale"),
-                  {"axes": [{"name": "params", "values": [0.0, 2.0, 4.0]}], "statistics": ["failure"],
-                   "bootstrap": 99})  # fmt: skip
+    return _sweep(
+        tmp_path_factory.mktemp("scale"),
+        {"axes": [{"name": "params", "values": [0.0, 2.0, 4.0]}], "statistics": ["failure"], "bootstrap": 99},
+    )
 
 
 @pytest.fixture(scope="module")
@@ -232,11 +237,15 @@ SESSION = textwrap.dedent(
 
 
 def test_figures_leave_the_backend_alone(grid, gain_line, scale_line, tuned, worst, sensitivity, tmp_path):
-    paths = {"grid": grid, "gain": gain_line, "scale": scale_line, "tune": tuned, "worst": worst,
-             "sens": sensitivity}  # fmt: skip
-    p = subprocess.run([sys.executable, "-c", SESSION, json.dumps({k: str(r.path) for k, r in paths.items()})],
-                       cwd=tmp_path, env={**os.environ, "MPLBACKEND": "svg"}, capture_output=True, text=True,
-                       timeout=300)  # fmt: skip
+    paths = {"grid": grid, "gain": gain_line, "scale": scale_line, "tune": tuned, "worst": worst, "sens": sensitivity}
+    p = subprocess.run(
+        [sys.executable, "-c", SESSION, json.dumps({k: str(r.path) for k, r in paths.items()})],
+        cwd=tmp_path,
+        env={**os.environ, "MPLBACKEND": "svg"},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     (line,) = [x for x in p.stdout.splitlines() if x.startswith("FACTS ")]
     facts = json.loads(line[len("FACTS ") :])

@@ -49,8 +49,11 @@ def mujoco_reference(path, model, base="fixed", repair_inertia=False):
     spec = prepared_spec(path, repair_inertia)[0]
     if base == "planar":
         root = spec.worldbody.first_body()
-        for axis, kind in (([1, 0, 0], mujoco.mjtJoint.mjJNT_SLIDE), ([0, 1, 0], mujoco.mjtJoint.mjJNT_SLIDE),
-                           ([0, 0, 1], mujoco.mjtJoint.mjJNT_HINGE)):  # fmt: skip
+        for axis, kind in (
+            ([1, 0, 0], mujoco.mjtJoint.mjJNT_SLIDE),
+            ([0, 1, 0], mujoco.mjtJoint.mjJNT_SLIDE),
+            ([0, 0, 1], mujoco.mjtJoint.mjJNT_HINGE),
+        ):
             root.add_joint(name=f"base_{'xyz'[axis.index(1)]}", type=kind, axis=axis)
     m = mujoco.MjSpec.compile(spec)
     d = mujoco.MjData(m)
@@ -122,10 +125,14 @@ def test_arm_fixed_and_planar_match_mujoco(arm, arm_planar):
     [
         ("panda_description/urdf/panda.urdf", "fixed", [f"panda_joint{i}" for i in range(1, 8)], False),
         ("ur_description/urdf/ur5_robot.urdf", "fixed", None, False),
-        ("tiago_description/robots/tiago.urdf", "planar",
-         ["torso_lift_joint"] + [f"arm_{i}_joint" for i in range(1, 8)], True),
+        (
+            "tiago_description/robots/tiago.urdf",
+            "planar",
+            ["torso_lift_joint"] + [f"arm_{i}_joint" for i in range(1, 8)],
+            True,
+        ),
     ],
-)  # fmt: skip
+)
 def test_real_robots_match_mujoco(rel, base, joints, repair):
     path = _erd(rel)
     model = mmjax.robot(path, base=base, joints=joints, repair_inertia=repair)
@@ -158,8 +165,16 @@ def test_panda_matches_pinocchio():
 def test_link_parameters_and_payload_against_mujoco_with_the_same_changes(arm):
     """A link's mass (its inertia follows), inertia factor and COM offset, and a payload at a welded link, as
     mmjax's parameters, equal MuJoCo's C engine on the description changed the same way (to 1e-10)."""
-    p = dataclasses.replace(arm.nominal, mass_forearm_link=1.8, inertia_forearm_link=1.3, com_forearm_link_dx=0.02,
-                            com_forearm_link_dz=-0.01, payload_mass=0.7, payload_x=0.03, payload_y=0.01)  # fmt: skip
+    p = dataclasses.replace(
+        arm.nominal,
+        mass_forearm_link=1.8,
+        inertia_forearm_link=1.3,
+        com_forearm_link_dx=0.02,
+        com_forearm_link_dz=-0.01,
+        payload_mass=0.7,
+        payload_x=0.03,
+        payload_y=0.01,
+    )
     spec = prepared_spec(ARM)[0]
     b = spec.body("forearm_link")
     b.fullinertia = np.asarray(b.fullinertia) * 1.3 * 1.8 / b.mass
@@ -266,8 +281,9 @@ def test_cart2link_as_mjcf_equals_the_builtin_model(cart_mjcf):
 
 
 def test_diffdrive2link_as_mjcf_equals_the_builtin_model():
-    model = mmjax.robot(os.path.join(DATA, "diffdrive2link.xml"), base="diffdrive", wheels=["wheel_r", "wheel_l"],
-                        wheel_radius=0.1)  # fmt: skip
+    model = mmjax.robot(
+        os.path.join(DATA, "diffdrive2link.xml"), base="diffdrive", wheels=["wheel_r", "wheel_l"], wheel_radius=0.1
+    )
     assert model.n == 4 and model.n_pose == 3 and model.channels == ("wheel_r", "wheel_l", "theta1", "theta2")
     assert model.config_defaults["reference"] == {"kind": "path"}
     q, qd = states(4, count=50)
@@ -284,8 +300,9 @@ def test_diffdrive2link_as_mjcf_equals_the_builtin_model():
             DIFFDRIVE2LINK.pose_rate(DIFFDRIVE2LINK.nominal, qi, qdi, pose),
             atol=1e-15,
         )
-    np.testing.assert_allclose(model.base_map(model.nominal), DIFFDRIVE2LINK.base_map(DIFFDRIVE2LINK.nominal),
-                               atol=1e-15)  # fmt: skip
+    np.testing.assert_allclose(
+        model.base_map(model.nominal), DIFFDRIVE2LINK.base_map(DIFFDRIVE2LINK.nominal), atol=1e-15
+    )
 
 
 # --------------------------------------------------------------------------- 4. configs, limits, payload
@@ -300,8 +317,9 @@ def test_config_description_relative_to_the_file(tmp_path, cart_mjcf):
     """``[model] description`` relative to the config file gives the same model as `mmjax.robot`."""
     path = tmp_path / "cart.toml"
     rel = os.path.relpath(os.path.join(DATA, "cart2link.xml"), tmp_path).replace(os.sep, "/")
-    path.write_text(f'[model]\ndescription = "{rel}"\npayload_body = "tip"\n[simulation]\nhorizon = 0.5\n'
-                    'transient = 0.2\n')  # fmt: skip
+    path.write_text(
+        f'[model]\ndescription = "{rel}"\npayload_body = "tip"\n[simulation]\nhorizon = 0.5\ntransient = 0.2\n'
+    )
     res = mmjax.simulate(str(path), write=False, figures=False)
     assert res.config.model.name == cart_mjcf.name
     cfg = mmjax.engine.spec.resolve_config(str(path))
@@ -319,8 +337,11 @@ def test_effort_limits_and_position_limits_from_the_description():
     with pytest.raises(ConfigError, match=r"model\.params\.mass_forearm_link"):
         mmjax.validate({**joints, "model": {**joints["model"], "params": {"mass_forearm_link": -1.0}}})
     # 1.5 + 0.5 sin(ωt), ω = 1 rad/s, passes 1.8 at t = asin(0.6) = 0.6435 s (the first step after: 0.644 s)
-    with pytest.raises(ConfigError, match=r"reference: joint 'shoulder_pitch' leaves its position limits "
-                                          r"\[-1\.8, 1\.8\] at t = 0\.644 s"):  # fmt: skip
+    with pytest.raises(
+        ConfigError,
+        match=r"reference: joint 'shoulder_pitch' leaves its position limits "
+        r"\[-1\.8, 1\.8\] at t = 0\.644 s",
+    ):
         mmjax.validate({**joints, "reference": {"amplitude": 0.5, "offset": [0.0, 1.5, 0.0]}})
 
 
@@ -332,16 +353,22 @@ def test_a_file_reference_is_checked_against_the_position_limits(tmp_path):
     q[:, 1] = [0.0, 0.5, 1.79, 1.79, 0.5, 0.0]  # inside [-1.8, 1.8]; the cubic between 0.2 and 0.3 s is not
     path = tmp_path / "plan.csv"
     np.savetxt(path, np.c_[t, q], delimiter=",", header="time," + ",".join(ARM_JOINTS), comments="")
-    cfg = {"model": {"description": ARM, "joints": ARM_JOINTS}, "reference": {"kind": "file", "file": str(path)},
-           "simulation": {"horizon": 0.5, "transient": 0.2}}  # fmt: skip
+    cfg = {
+        "model": {"description": ARM, "joints": ARM_JOINTS},
+        "reference": {"kind": "file", "file": str(path)},
+        "simulation": {"horizon": 0.5, "transient": 0.2},
+    }
     from mmjax.core.spline import cubic_spline, spline_values
 
     grid = np.arange(501) * 1e-3
     first = grid[np.argmax(spline_values(*cubic_spline(t, q), grid)[0][:, 1] > 1.8 + 1e-12)]
     assert 0.2 < first < 0.25
-    with pytest.raises(ConfigError, match=rf"^reference: joint 'shoulder_pitch' leaves its position limits "
-                                          rf"\[-1\.8, 1\.8\] at t = {first:g} s \(q_d = 1\.8\d*\); change the "
-                                          rf"samples of {path} for it$"):  # fmt: skip
+    with pytest.raises(
+        ConfigError,
+        match=rf"^reference: joint 'shoulder_pitch' leaves its position limits "
+        rf"\[-1\.8, 1\.8\] at t = {first:g} s \(q_d = 1\.8\d*\); change the "
+        rf"samples of {path} for it$",
+    ):
         mmjax.validate(cfg)
     q[2:4, 1] = 1.6  # now the spline stays inside
     np.savetxt(path, np.c_[t, q], delimiter=",")
@@ -357,8 +384,11 @@ def test_payload_at_a_welded_link_and_drawn_masses(tmp_path, cart_mjcf):
     theirs = CART2LINK.terms(CART2LINK.with_payload(CART2LINK.nominal, 1.3), q, qd)
     for a, b in zip(mine, theirs, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(b))))
-    cfg = {"model": {"name": cart_mjcf.name}, **SHORT,
-           "uncertainty": {"payload": [0.0, 2.0], "params": {"mass_link2": {"rel": 0.15}}}}  # fmt: skip
+    cfg = {
+        "model": {"name": cart_mjcf.name},
+        **SHORT,
+        "uncertainty": {"payload": [0.0, 2.0], "params": {"mass_link2": {"rel": 0.15}}},
+    }
     res = mmjax.monte_carlo(cfg, samples=4, out=tmp_path / "mc", progress=False, report=False)
     assert res.draws["payload"].shape == (4,) and np.all(np.isfinite(res.metrics["ndo"]["rms_z1"]))
     assert np.all(np.abs(res.draws["param_mass_link2"] / 1.5 - 1) <= 0.15)
@@ -367,10 +397,18 @@ def test_payload_at_a_welded_link_and_drawn_masses(tmp_path, cart_mjcf):
 def test_a_robot_runs_through_the_jobs(tmp_path, cart_mjcf):
     """A description's model where a built-in one goes: a Monte Carlo of two laws, their comparison (McNemar),
     one sample replayed (its stored metrics recomputed) and the report."""
-    cfg = {"model": {"name": cart_mjcf.name}, **SHORT, "output": {"record_every": 50},
-           "mc": {"samples": 4, "chunk_size": 4, "failure": "rms_total_late > 1e-3",
-                  "variants": [{"name": "smc_ndo"}, {"name": "ct", "controller": {"law": "computed_torque"}}]},
-           "uncertainty": {"payload": [0.0, 2.0], "params": {"mass_link2": {"rel": 0.15}}}}  # fmt: skip
+    cfg = {
+        "model": {"name": cart_mjcf.name},
+        **SHORT,
+        "output": {"record_every": 50},
+        "mc": {
+            "samples": 4,
+            "chunk_size": 4,
+            "failure": "rms_total_late > 1e-3",
+            "variants": [{"name": "smc_ndo"}, {"name": "ct", "controller": {"law": "computed_torque"}}],
+        },
+        "uncertainty": {"payload": [0.0, 2.0], "params": {"mass_link2": {"rel": 0.15}}},
+    }
     mc = mmjax.monte_carlo(cfg, out=tmp_path / "mc", progress=False, report=False)
     cmp = mmjax.compare(mc.path, out=tmp_path / "cmp", formats="md")
     md = next(f for f in cmp.files if f.name == "compare.md").read_text()
@@ -389,8 +427,10 @@ def _write(tmp_path, name, text):
     return str(path)
 
 
-LINK = '<link name="{0}"><inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/>' \
-       '</inertial></link>'  # fmt: skip
+LINK = (
+    '<link name="{0}"><inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1" ixy="0" ixz="0" iyz="0"/>'
+    "</inertial></link>"
+)
 
 
 def _urdf(*body):
@@ -398,33 +438,55 @@ def _urdf(*body):
 
 
 def _joint(name, parent, child, kind="revolute"):
-    return (f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
-            '<axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="5" velocity="1"/></joint>')  # fmt: skip
+    return (
+        f'<joint name="{name}" type="{kind}"><parent link="{parent}"/><child link="{child}"/>'
+        '<axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="5" velocity="1"/></joint>'
+    )
 
 
 def test_bad_descriptions_one_clear_line_each(tmp_path):
     cases = {
         "broken.urdf": ("<robot name='r'><link name='a'>", r"broken\.urdf: MuJoCo could not parse"),
-        "free.xml": ("<mujoco><worldbody><body name='b'><freejoint name='float'/><inertial pos='0 0 0' mass='1' "
-                     "diaginertia='1 1 1'/></body></worldbody></mujoco>", r"joint 'float' of link 'b' is a free joint"),
-        "ball.xml": ("<mujoco><worldbody><body name='b'><joint name='ball' type='ball'/><inertial pos='0 0 0' "
-                     "mass='1' diaginertia='1 1 1'/></body></worldbody></mujoco>", r"joint 'ball' .* ball joint"),
-        "tendon.xml": ("<mujoco><worldbody><body name='b'><joint name='j' axis='0 0 1'/><inertial pos='0 0 0' "
-                       "mass='1' diaginertia='1 1 1'/></body></worldbody><tendon><fixed name='tie'><joint "
-                       "joint='j' coef='1'/></fixed></tendon></mujoco>", r"tendon 'tie': not supported"),
-        "loop.xml": ("<mujoco><worldbody><body name='a'><joint name='j1' axis='0 0 1'/><inertial pos='0 0 0' "
-                     "mass='1' diaginertia='1 1 1'/></body><body name='b' pos='1 0 0'><joint name='j2' "
-                     "axis='0 0 1'/><inertial pos='0 0 0' mass='1' diaginertia='1 1 1'/></body></worldbody>"
-                     "<equality><connect name='loop' body1='a' body2='b' anchor='0.5 0 0'/></equality></mujoco>",
-                     r"equality constraint 'loop' \(mjEQ_CONNECT\): not supported .*closed chains"),
-        "massless.urdf": (_urdf(LINK.format("base"), '<link name="arm"/>', _joint("j", "base", "arm")),
-                          r"link 'arm' moves \(joint 'j'\) but has no mass .*<inertial>"),
-        "indefinite.urdf": (_urdf(LINK.format("base"), LINK.format("arm"), '<link name="antenna"><inertial><mass '
-                                  'value="1e-6"/><inertia ixx="2.4e-8" iyy="2.8e-8" izz="3.8e-8" ixy="6.1e-8" '
-                                  'ixz="1.2e-8" iyz="7.7e-9"/></inertial></link>', _joint("j", "base", "arm"),
-                                  _joint("fix", "arm", "antenna", "fixed")),
-                            r"link 'antenna': inertia tensor .* not physically possible .*repair_inertia"),
-    }  # fmt: skip
+        "free.xml": (
+            "<mujoco><worldbody><body name='b'><freejoint name='float'/><inertial pos='0 0 0' mass='1' "
+            "diaginertia='1 1 1'/></body></worldbody></mujoco>",
+            r"joint 'float' of link 'b' is a free joint",
+        ),
+        "ball.xml": (
+            "<mujoco><worldbody><body name='b'><joint name='ball' type='ball'/><inertial pos='0 0 0' "
+            "mass='1' diaginertia='1 1 1'/></body></worldbody></mujoco>",
+            r"joint 'ball' .* ball joint",
+        ),
+        "tendon.xml": (
+            "<mujoco><worldbody><body name='b'><joint name='j' axis='0 0 1'/><inertial pos='0 0 0' "
+            "mass='1' diaginertia='1 1 1'/></body></worldbody><tendon><fixed name='tie'><joint "
+            "joint='j' coef='1'/></fixed></tendon></mujoco>",
+            r"tendon 'tie': not supported",
+        ),
+        "loop.xml": (
+            "<mujoco><worldbody><body name='a'><joint name='j1' axis='0 0 1'/><inertial pos='0 0 0' "
+            "mass='1' diaginertia='1 1 1'/></body><body name='b' pos='1 0 0'><joint name='j2' "
+            "axis='0 0 1'/><inertial pos='0 0 0' mass='1' diaginertia='1 1 1'/></body></worldbody>"
+            "<equality><connect name='loop' body1='a' body2='b' anchor='0.5 0 0'/></equality></mujoco>",
+            r"equality constraint 'loop' \(mjEQ_CONNECT\): not supported .*closed chains",
+        ),
+        "massless.urdf": (
+            _urdf(LINK.format("base"), '<link name="arm"/>', _joint("j", "base", "arm")),
+            r"link 'arm' moves \(joint 'j'\) but has no mass .*<inertial>",
+        ),
+        "indefinite.urdf": (
+            _urdf(
+                LINK.format("base"),
+                LINK.format("arm"),
+                '<link name="antenna"><inertial><mass '
+                'value="1e-6"/><inertia ixx="2.4e-8" iyy="2.8e-8" izz="3.8e-8" ixy="6.1e-8" '
+                'ixz="1.2e-8" iyz="7.7e-9"/></inertial></link>',
+                _joint("j", "base", "arm"),
+                _joint("fix", "arm", "antenna", "fixed"),
+            ),
+            r"link 'antenna': inertia tensor .* not physically possible .*repair_inertia",
+        ),
+    }
     for name, (text, message) in cases.items():
         path = _write(tmp_path, name, text)
         with pytest.raises(DescriptionError, match=message) as e:
@@ -482,9 +544,12 @@ def test_float32_refused_on_an_ill_conditioned_robot(tmp_path):
 def test_an_rk4_unstable_observer_is_refused_naming_its_modes():
     """Continuous mode integrates the NDO by RK4 (stable for dt·λ < 2.785): the paper's modes are 262–523 /s at
     bandwidth 80 and scale with it, so 5000 passes the bound; the Panda's derived L0 = 80·diag M̂(q0) does too."""
-    with pytest.raises(ConfigError, match=r"^observer\.bandwidth: the observer 'ndo' of 'SMC \+ NDO', integrated by "
-                                          r"RK4 with dt = 1 ms, is unstable on the reference: its fastest error mode "
-                                          r"is 1\.637e\+04 to 3\.268e\+04 /s there") as e:  # fmt: skip
+    with pytest.raises(
+        ConfigError,
+        match=r"^observer\.bandwidth: the observer 'ndo' of 'SMC \+ NDO', integrated by "
+        r"RK4 with dt = 1 ms, is unstable on the reference: its fastest error mode "
+        r"is 1\.637e\+04 to 3\.268e\+04 /s there",
+    ) as e:
         mmjax.RunSpec.from_config(mmjax.validate({"observer": {"bandwidth": 5000.0}}))
     assert "\n" not in str(e.value)
     allowed = {"observer": {"bandwidth": 5000.0}, "controller": {"allow_unstable": True}}

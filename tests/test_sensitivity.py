@@ -19,11 +19,18 @@ SMALL = {
     "simulation": {"horizon": 0.3, "transient": 0.15},
     "output": {"record_every": 10},
     "mc": {"samples": 48, "chunk_size": 16, "observers": ["ndo"]},
-    "uncertainty": {"payload": [0.0, 1.0], "params": {"m1": {"dist": "uniform", "rel": 0.2},
-                                                      "m2": {"dist": "uniform", "rel": 0.2}}},
-    "sensitivity": {"base_samples": 8, "resamples": 50, "gradient_samples": 3,
-                    "metrics": ["rms_tau[theta1]"], "gradient_metrics": ["rms_tau[theta1]"]},
-}  # fmt: skip
+    "uncertainty": {
+        "payload": [0.0, 1.0],
+        "params": {"m1": {"dist": "uniform", "rel": 0.2}, "m2": {"dist": "uniform", "rel": 0.2}},
+    },
+    "sensitivity": {
+        "base_samples": 8,
+        "resamples": 50,
+        "gradient_samples": 3,
+        "metrics": ["rms_tau[theta1]"],
+        "gradient_metrics": ["rms_tau[theta1]"],
+    },
+}
 
 
 def test_ishigami_sobol_indices_match_the_analytic_values():

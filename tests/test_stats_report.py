@@ -270,5 +270,6 @@ def test_batch_statistics_is_what_summaries_report():
             # (one computation; NumPy's reduction order over a column vs a matrix differs by an ulp)
             np.testing.assert_allclose(getattr(rows[f"peak_tau[{ch}]"], name), st[i, j], rtol=1e-14)
     finite = x[:, 1][np.isfinite(x[:, 1])]
-    np.testing.assert_allclose(st[:, 1], [finite.mean(), finite.std(ddof=1), *np.percentile(finite, [50, 90, 95, 99]),
-                                          finite.max()])  # fmt: skip
+    np.testing.assert_allclose(
+        st[:, 1], [finite.mean(), finite.std(ddof=1), *np.percentile(finite, [50, 90, 95, 99]), finite.max()]
+    )

@@ -24,12 +24,19 @@ def test_arithmetic_equals_arrays():
     a, b = rng.normal(size=3), rng.normal(size=3) + 3.0
     A, B = SVec.of(jnp.asarray(a)), SVec.of(jnp.asarray(b))
     cases = {
-        "a + b": (A + B, a + b), "a - b": (A - B, a - b), "a * b": (A * B, a * b),
-        "a / b": (A / B, a / b), "-a": (-A, -a), "|a|": (abs(A), np.abs(a)), "a ** 2": (A**2, a**2),
-        "array * a": (jnp.asarray(b) * A, b * a), "numpy - a": (b - A, b - a),
-        "2 / b": (2.0 / B, 2.0 / b), "a + 1": (A + 1.0, a + 1.0),
+        "a + b": (A + B, a + b),
+        "a - b": (A - B, a - b),
+        "a * b": (A * B, a * b),
+        "a / b": (A / B, a / b),
+        "-a": (-A, -a),
+        "|a|": (abs(A), np.abs(a)),
+        "a ** 2": (A**2, a**2),
+        "array * a": (jnp.asarray(b) * A, b * a),
+        "numpy - a": (b - A, b - a),
+        "2 / b": (2.0 / B, 2.0 / b),
+        "a + 1": (A + 1.0, a + 1.0),
         "clip": (cmap(lambda x, m: jnp.clip(x, -m, m), A, jnp.asarray(b) / 4), np.clip(a, -b / 4, b / 4)),
-    }  # fmt: skip
+    }
     for name, (got, want) in cases.items():
         assert isinstance(got, SVec), name
         np.testing.assert_allclose(np.asarray(got.array()), want, rtol=1e-15, err_msg=name)
@@ -65,10 +72,14 @@ def test_solve_matvec_control_observer_equal_for_both_layouts():
     r_a = obs.rate(gains, terms, xi, q, qd, dh)
     r_s = obs.rate(gains, terms, SVec.of(xi), SVec.of(q), SVec.of(qd), SVec.of(dh))
     np.testing.assert_allclose(np.asarray(r_s.array()), np.asarray(r_a), rtol=1e-13)
-    np.testing.assert_allclose(np.asarray(spd_solve(terms.mass, SVec.of(q)).array()),
-                               np.linalg.solve(np.asarray(terms.mass), np.asarray(q)), rtol=1e-12)  # fmt: skip
-    np.testing.assert_allclose(np.asarray(matvec(terms.mass, SVec.of(q)).array()),
-                               np.asarray(terms.mass) @ np.asarray(q), rtol=1e-14)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(spd_solve(terms.mass, SVec.of(q)).array()),
+        np.linalg.solve(np.asarray(terms.mass), np.asarray(q)),
+        rtol=1e-12,
+    )
+    np.testing.assert_allclose(
+        np.asarray(matvec(terms.mass, SVec.of(q)).array()), np.asarray(terms.mass) @ np.asarray(q), rtol=1e-14
+    )
 
 
 def test_batched_step_works_on_contiguous_sample_arrays(mc_chunk_hlo):
@@ -92,11 +103,13 @@ def test_batched_step_works_on_contiguous_sample_arrays(mc_chunk_hlo):
 def mc_chunk_hlo():
     from mmjax.engine.rows import mc_arguments, row_function
 
-    spec = spec_of({
-        "simulation": {"horizon": 0.01, "transient": 0.005},
-        "mc": {"samples": 16, "chunk_size": 16, "observers": ["ndo"]},
-        "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.2}}},
-    })  # fmt: skip
+    spec = spec_of(
+        {
+            "simulation": {"horizon": 0.01, "transient": 0.005},
+            "mc": {"samples": 16, "chunk_size": 16, "observers": ["ndo"]},
+            "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.2}}},
+        }
+    )
     args = mc_arguments(spec, np.arange(16))
     local = 16 // jax.local_device_count()
     return row_function(spec, "ndo").lower(*args).compile().as_text(), local

@@ -42,12 +42,17 @@ BASE = {
     "run": {"name": "sweep-test", "seed": 3},
     "simulation": {"horizon": 0.2, "transient": 0.1},
     "mc": {"samples": 3, "chunk_size": 8, "observers": ["ndo"], "failure": "rms_total_late > 0.02"},
-    "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.2}}, "payload": [0.0, 1.0],
-                    "disturbance": {"multisine": {"modes": 1, "amplitude": [0.0, 0.5]}}},
-}  # fmt: skip
+    "uncertainty": {
+        "params": {"m1": {"dist": "uniform", "rel": 0.2}},
+        "payload": [0.0, 1.0],
+        "disturbance": {"multisine": {"modes": 1, "amplitude": [0.0, 0.5]}},
+    },
+}
 # c1 × h: h = 0.01 breaks h (c1 + k) > 1/4 (k = 5): flagged, not refused; (c1, h) = (5, 20) is the config's point
-GRID = {"axes": [{"name": "c1", "values": [1.0, 5.0]}, {"name": "h", "values": [0.01, 0.2, 20.0]}],
-        "statistics": ["p95(rms_total_late)", "failure"]}  # fmt: skip
+GRID = {
+    "axes": [{"name": "c1", "values": [1.0, 5.0]}, {"name": "h", "values": [0.01, 0.2, 20.0]}],
+    "statistics": ["p95(rms_total_late)", "failure"],
+}
 
 
 def with_sweep(sweep, **mc):
@@ -81,8 +86,10 @@ def grid_run(grid_cfg, tmp_path_factory):
         ({"axes": [{"name": "c1", "values": [1.0, -2.0]}]}, r"sweep.axes\[0\] \(c1\): c1 must be > 0"),
         ({"axes": [{"name": "k", "values": [-1.0]}]}, r"\(k\): k is a gain and must be >= 0"),
         ({"axes": [{"name": "bandwidth", "range": [0.0, 10.0], "num": 3}]}, r"bandwidth must be > 0"),
-        ({"axes": [{"name": "params", "values": [0.0, 6.0]}]},
-         r"scale 6 × uncertainty.params.m1.rel = 0.2 .* can make m1 negative; allowed: scale < 5"),
+        (
+            {"axes": [{"name": "params", "values": [0.0, 6.0]}]},
+            r"scale 6 × uncertainty.params.m1.rel = 0.2 .* can make m1 negative; allowed: scale < 5",
+        ),
         ({"axes": [{"name": "payload", "values": [-1.0, 1.0]}]}, r"payload is an uncertainty scale and must be >= 0"),
         ({"axes": [{"name": "c1", "values": [1.0]}], "desing": "grid"}, r"sweep.desing: unknown key"),
         ({"axes": [{"name": "c1", "values": [1.0], "step": 1}]}, r"sweep.axes\[0\].step: unknown key"),
@@ -92,8 +99,10 @@ def grid_run(grid_cfg, tmp_path_factory):
         ({"points": 4, "axes": [{"name": "c1", "values": [1.0]}]}, r"sweep.points: only for the random"),
         ({"axes": [{"name": "c1", "range": [1.0, 2.0]}]}, r"\(c1\).num: expected a positive integer"),
         ({"axes": [{"name": "c1", "range": [0.0, 2.0], "num": 3, "scale": "log"}]}, r"scale = 'log' needs lo > 0"),
-        ({"axes": [{"name": "c1", "values": [1.0]}, {"name": "c1", "channel": "x", "values": [1.0]}]},
-         r"sweep.axes\[1\] \(c1_x\): conflicts with sweep.axes\[0\] \(c1\)"),
+        (
+            {"axes": [{"name": "c1", "values": [1.0]}, {"name": "c1", "channel": "x", "values": [1.0]}]},
+            r"sweep.axes\[1\] \(c1_x\): conflicts with sweep.axes\[0\] \(c1\)",
+        ),
         ({"axes": [{"name": "L0", "values": [1.0]}, {"name": "bandwidth", "values": [1.0]}]}, r"sweep one of them"),
         ({"axes": [{"name": "c1", "channel": "theta3", "values": [1.0]}]}, r"\(c1\).channel: 'theta3' is not a"),
         ({"axes": [{"name": "params", "channel": 0, "values": [1.0]}]}, r"only the per-channel gains"),
@@ -102,7 +111,7 @@ def grid_run(grid_cfg, tmp_path_factory):
         ({"axes": [{"name": "c1", "values": [1.0]}], "statistics": ["p42(peak_tau)"]}, r"unknown statistic 'p42'"),
         ({"axes": [{"name": "c1", "values": [1.0]}], "failure_level": 1.5}, r"sweep.failure_level: must be in"),
     ],
-)  # fmt: skip
+)
 def test_impossible_sweep_refused_before_compiling(sweep, match):
     with pytest.raises(ConfigError, match=match):
         validate(with_sweep(sweep))
@@ -123,11 +132,21 @@ def test_scale_of_unconfigured_family_refused():
 
 def test_resolved_config_validates_to_itself():
     # every job may validate a resolved config again (e.g. simulate from a results file's config)
-    for raw in (copy.deepcopy(BASE), with_sweep(GRID),
-                with_sweep({"design": "lhs", "points": 5, "axes": [
+    for raw in (
+        copy.deepcopy(BASE),
+        with_sweep(GRID),
+        with_sweep(
+            {
+                "design": "lhs",
+                "points": 5,
+                "axes": [
                     {"name": "k", "channel": "theta1", "range": [1.0, 3.0], "scale": "log"},
-                    {"name": "bandwidth", "range": [10.0, 100.0]}]}),
-                with_sweep({"axes": [{"name": "c1", "range": [1.0, 9.0], "num": 3}]})):  # fmt: skip
+                    {"name": "bandwidth", "range": [10.0, 100.0]},
+                ],
+            }
+        ),
+        with_sweep({"axes": [{"name": "c1", "range": [1.0, 9.0], "num": 3}]}),
+    ):
         cfg = validate(raw)
         assert validate(from_json(to_json(cfg))) == cfg
     assert validate(copy.deepcopy(BASE))["sweep"] == {}  # no [sweep]: no sweep
@@ -168,8 +187,7 @@ def test_designs_grid_random_lhs_qmc():
     cfg = validate(with_sweep({"design": "lhs", "points": 4, "axes": axes}))
     plan = plan_of(cfg)
     base_L0 = np.asarray(plan.spec.params["L0"])
-    np.testing.assert_allclose(plan.tables.gains["L0"], plan.design.values[:, :1] * base_L0[None, :] / 80.0,
-                               rtol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(plan.tables.gains["L0"], plan.design.values[:, :1] * base_L0[None, :] / 80.0, rtol=1e-12)
     np.testing.assert_array_equal(plan.tables.scales["params"], plan.design.values[:, 1])
 
 
@@ -181,8 +199,11 @@ def test_whole_sweeps_trace_once(grid_cfg, grid_run, tmp_path):
     sizes, padded last chunks) runs through one compiled function, built once."""
     res, _ = grid_run
     assert res.complete and res.times.chunks_run == 3  # 6 points × 3 samples = 18 rows in chunks of 8, the last padded
-    lhs = {"design": "lhs", "points": 7, "axes": [{"name": "h", "range": [0.1, 50.0], "scale": "log"},
-                                                  {"name": "c1", "range": [1.0, 9.0]}]}  # fmt: skip
+    lhs = {
+        "design": "lhs",
+        "points": 7,
+        "axes": [{"name": "h", "range": [0.1, 50.0], "scale": "log"}, {"name": "c1", "range": [1.0, 9.0]}],
+    }
     cfg = validate(with_sweep(lhs, samples=5))
     other = run_sweep(cfg, out_dir=tmp_path, progress=False, report=False)
     assert other.complete and other.times.chunks_run == 5 and other.times.traces == {"ndo": 0}
@@ -311,13 +332,22 @@ def test_heatmaps_lines_margins_and_boundary(grid_run, tmp_path):
         heatmap(data, "failure", "c1", "k", tmp_path)
 
     # three axes (c1 × h as above, the same compiled function) with an uncertainty scale: lines and margins
-    axes = [{"name": "c1", "values": [2.0, 5.0]}, {"name": "h", "values": [0.2, 20.0]},
-            {"name": "params", "values": [0.0, 2.0, 4.0]}]  # fmt: skip
+    axes = [
+        {"name": "c1", "values": [2.0, 5.0]},
+        {"name": "h", "values": [0.2, 20.0]},
+        {"name": "params", "values": [0.0, 2.0, 4.0]},
+    ]
     raw = with_sweep({"axes": axes, "statistics": ["failure"], "bootstrap": 99})
     sc = run_sweep(validate(raw), out_dir=tmp_path / "scale", progress=False)
     names = {p.name for p in sc.figures}
-    assert {"heatmap_failure_c1_h.png", "heatmap_failure_c1_params.png", "lines_params.png", "margins.md",
-            "margins.csv", "margin_params_vs_c1.png"} <= names  # fmt: skip
+    assert {
+        "heatmap_failure_c1_h.png",
+        "heatmap_failure_c1_params.png",
+        "lines_params.png",
+        "margins.md",
+        "margins.csv",
+        "margin_params_vs_c1.png",
+    } <= names
     assert len(read_sweep(sc.path, per_sample=False).values("failure", "ndo")) == 12
     assert "margin in params" in summary_text(sc.path)
     assert scale_lines(sc.path, "params", tmp_path, statistic="p90(rms_z1_late[theta2])").exists()
@@ -325,7 +355,8 @@ def test_heatmaps_lines_margins_and_boundary(grid_run, tmp_path):
 
 def test_cli_sweep_and_report(tmp_path, capsys):
     toml = tmp_path / "s.toml"
-    toml.write_text(textwrap.dedent("""
+    toml.write_text(
+        textwrap.dedent("""
         [run]
         name = "cli-sweep"
         seed = 3
@@ -352,7 +383,8 @@ def test_cli_sweep_and_report(tmp_path, capsys):
         [[sweep.axes]]
         name = "h"
         values = [0.2, 20.0]
-    """))  # fmt: skip
+    """)
+    )
     assert main(["sweep", str(toml), "--out", str(tmp_path / "o"), "--samples", "2"]) == 0
     out, err = capsys.readouterr()
     assert "grid sweep over c1 (2) × h (2): 4/4 points × 2 samples" in out and "results:" in out

@@ -89,8 +89,15 @@ def gains_1dof(c1, k, h, eta=0.0, phi=0.05, L0=1.0):
 
 
 # a resolved [tune] section (the training loop's settings), as the job passes it
-SPEC = Config.of(validate({"tune": dict(steps=150, steps_per_call=50, learning_rate=0.1, schedule="cosine",
-                                        final_lr_factor=0.02, clip_norm=1.0)})).tune  # fmt: skip
+SPEC = Config.of(
+    validate(
+        {
+            "tune": dict(
+                steps=150, steps_per_call=50, learning_rate=0.1, schedule="cosine", final_lr_factor=0.02, clip_norm=1.0
+            )
+        }
+    )
+).tune
 
 
 # --------------------------------------------------------------------------- config
@@ -106,8 +113,10 @@ def test_tune_section_defaults_and_errors():
     cfg = validate({"tune": {"gains": ["L0", "c1"]}})
     assert cfg["tune"]["gains"] == ["c1", "L0"]  # canonical order
     assert cfg["tune"]["horizon"] == 10.0 and cfg["tune"]["W"] == [1.0, 1.0, 1.0]
-    assert cfg["tune"]["checkpoint_every"] == "auto" and validate({"tune": {"checkpoint_every": 0}})["tune"][
-        "checkpoint_every"] == 0  # fmt: skip
+    assert (
+        cfg["tune"]["checkpoint_every"] == "auto"
+        and validate({"tune": {"checkpoint_every": 0}})["tune"]["checkpoint_every"] == 0
+    )
     for raw, key in [
         ({"tune": {"bogus": 1}}, "tune.bogus: unknown key"),
         ({"tune": {"gains": ["c1", "tau"]}}, "tune.gains: 'tau' is not a tunable parameter of controller.law 'smc'"),
@@ -192,8 +201,9 @@ def _fd_check(problem, theta, gains0, scenarios, ref, modes=("reverse", "forward
     return out, fd
 
 
-FULL_OBJECTIVE = dict(reduce="cvar", cvar_level=0.5, window="late", chattering_weight=0.1, peak_tau_limit=1.0,
-                      peak_tau_weight=10.0)  # fmt: skip
+FULL_OBJECTIVE = dict(
+    reduce="cvar", cvar_level=0.5, window="late", chattering_weight=0.1, peak_tau_limit=1.0, peak_tau_weight=10.0
+)
 
 
 def test_gradient_matches_finite_differences_all_gains_1dof_ndo():
@@ -230,15 +240,26 @@ def test_gradient_matches_finite_differences_cart2link_tanh():
     """cart2link, every gain per channel (18 scalars: c1, k, h, η, φ, L0) on perturbed plants, tanh law,
     float64, every objective term. Forward mode (reverse mode: the test above); both
     modes over a range of FD steps, with a figure: benchmarks/gradcheck_tune.py."""
-    tune = dict(FULL_OBJECTIVE, gains=["c1", "k", "h", "eta", "phi", "L0"], horizon=0.2, transient=0.1,
-                rho=1e-6, obs_error_weight=1e-3)  # fmt: skip
-    cfg = validate({
-        "simulation": {"horizon": 0.2, "transient": 0.1, "dt": 2e-3},
-        "controller": {"switching": "tanh"},
-        "uncertainty": {"payload": [0.0, 1.0], "params": {"m1": {"dist": "uniform", "rel": 0.2}},
-                        "disturbance": {"multisine": {"modes": 2, "amplitude": [0.0, 0.5]}}},
-        "tune": tune,
-    })  # fmt: skip
+    tune = dict(
+        FULL_OBJECTIVE,
+        gains=["c1", "k", "h", "eta", "phi", "L0"],
+        horizon=0.2,
+        transient=0.1,
+        rho=1e-6,
+        obs_error_weight=1e-3,
+    )
+    cfg = validate(
+        {
+            "simulation": {"horizon": 0.2, "transient": 0.1, "dt": 2e-3},
+            "controller": {"switching": "tanh"},
+            "uncertainty": {
+                "payload": [0.0, 1.0],
+                "params": {"m1": {"dist": "uniform", "rel": 0.2}},
+                "disturbance": {"multisine": {"modes": 2, "amplitude": [0.0, 0.5]}},
+            },
+            "tune": tune,
+        }
+    )
     problem = make_problem(RunSpec.from_config(cfg))
     assert problem.system.switching == "tanh"
     plan = RunSpec.from_config(cfg)
@@ -354,22 +375,34 @@ def test_divergent_candidates_are_rejected_and_the_step_halved():
 
 
 TUNE_RAW = {
-        "run": {"name": "t"},
-        "model": {"name": MASS.name},
-        "reference": {"amplitude": 0.0},
-        "disturbance": {"bias": 0.5, "sine_amplitude": 0.2},
-        "initial": {"qd": 1.0},
-        "controller": {"c1": 1.0, "k": 1.0, "h": 2.0},
-        "observer": {"L0": 5.0},
-        "simulation": {"horizon": 2.0, "transient": 1.0, "dt": 2e-3},
-        "output": {"record_every": 1},
-        "mc": {"chunk_size": 8, "observers": ["ndo"]},
-        "uncertainty": {"params": {"m": {"dist": "uniform", "rel": 0.2}},
-                        "disturbance": {"multisine": {"modes": 1, "amplitude": [0.0, 0.3]}}},
-        "tune": {"gains": ["c1", "k", "h", "L0"], "rho": 1e-4, "train_samples": 4, "val_samples": 12,
-                 "val_curve_samples": 4, "val_offset": 100, "steps": 20, "steps_per_call": 10,
-                 "horizon": 1.0, "transient": 0.5, "learning_rate": 0.1},
-    }  # fmt: skip
+    "run": {"name": "t"},
+    "model": {"name": MASS.name},
+    "reference": {"amplitude": 0.0},
+    "disturbance": {"bias": 0.5, "sine_amplitude": 0.2},
+    "initial": {"qd": 1.0},
+    "controller": {"c1": 1.0, "k": 1.0, "h": 2.0},
+    "observer": {"L0": 5.0},
+    "simulation": {"horizon": 2.0, "transient": 1.0, "dt": 2e-3},
+    "output": {"record_every": 1},
+    "mc": {"chunk_size": 8, "observers": ["ndo"]},
+    "uncertainty": {
+        "params": {"m": {"dist": "uniform", "rel": 0.2}},
+        "disturbance": {"multisine": {"modes": 1, "amplitude": [0.0, 0.3]}},
+    },
+    "tune": {
+        "gains": ["c1", "k", "h", "L0"],
+        "rho": 1e-4,
+        "train_samples": 4,
+        "val_samples": 12,
+        "val_curve_samples": 4,
+        "val_offset": 100,
+        "steps": 20,
+        "steps_per_call": 10,
+        "horizon": 1.0,
+        "transient": 0.5,
+        "learning_rate": 0.1,
+    },
+}
 
 
 def test_run_tune_end_to_end(tmp_path, monkeypatch):
@@ -432,17 +465,21 @@ def test_run_tune_end_to_end(tmp_path, monkeypatch):
 
 
 def test_to_toml_roundtrip():
-    d = {"a": {"x": 1, "y": [1.5, math.inf], "s": 'q"', "b": True, "n": None},
-         "c": {"d": {"e": {"f": 2.0}}, "g": {}}}  # fmt: skip
+    d = {"a": {"x": 1, "y": [1.5, math.inf], "s": 'q"', "b": True, "n": None}, "c": {"d": {"e": {"f": 2.0}}, "g": {}}}
     back = tomllib.loads(to_toml(d, "header\nline"))
     assert back == {"a": {"x": 1, "y": [1.5, math.inf], "s": 'q"', "b": True}, "c": {"d": {"e": {"f": 2.0}}, "g": {}}}
 
 
 def test_a_shared_batch_keeps_what_samples_share_once_and_gives_the_same_metrics():
-    cfg = validate({"simulation": {"horizon": 0.05, "transient": 0.02},
-                    "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.2}},
-                                    "disturbance": {"multisine": {"modes": 2, "amplitude": [0.0, 0.5],
-                                                                  "frequency": [0.5, 5.0]}}}})  # fmt: skip
+    cfg = validate(
+        {
+            "simulation": {"horizon": 0.05, "transient": 0.02},
+            "uncertainty": {
+                "params": {"m1": {"dist": "uniform", "rel": 0.2}},
+                "disturbance": {"multisine": {"modes": 2, "amplitude": [0.0, 0.5], "frequency": [0.5, 5.0]}},
+            },
+        }
+    )
     spec = RunSpec.from_config(cfg)
     scen = jax.jit(lambda i: draw_samples(spec, i)[0])(jnp.arange(3, dtype=jnp.int32))
     batch = SharedBatch.of(scen)

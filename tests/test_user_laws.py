@@ -87,8 +87,9 @@ def runs(tmp_path_factory):
     codes = {}
     try:
         for job in ("mc", "sweep", "tune", "worst"):
-            codes[job] = main(["--plugin", "utest_pid_i", job, str(folder / "pid_i.toml"), "--out",
-                               str(folder / "out" / job), "-q"])  # fmt: skip
+            codes[job] = main(
+                ["--plugin", "utest_pid_i", job, str(folder / "pid_i.toml"), "--out", str(folder / "out" / job), "-q"]
+            )
     finally:
         sys.path.remove(str(folder))
         forget()
@@ -155,9 +156,14 @@ def test_plugin_as_a_file_path_or_a_module_of_the_current_folder(tmp_path, monke
         assert "ki = [1000.0, 1000.0, 1000.0]" in capsys.readouterr().out
     finally:
         forget("utest_pid_file")
-    for arg, msg in (("./no_such_law.py", r"--plugin \./no_such_law\.py: no such file"),
-                     ("no_such_law", r"--plugin no_such_law: cannot import it \(no module named 'no_such_law' on the "
-                                     r"Python path or in the current folder")):  # fmt: skip
+    for arg, msg in (
+        ("./no_such_law.py", r"--plugin \./no_such_law\.py: no such file"),
+        (
+            "no_such_law",
+            r"--plugin no_such_law: cannot import it \(no module named 'no_such_law' on the "
+            r"Python path or in the current folder",
+        ),
+    ):
         assert main(["--plugin", arg, "config", str(cfg)]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and re.search(msg, err), err

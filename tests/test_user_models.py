@@ -207,8 +207,14 @@ def test_nominal_that_is_not_parameters_is_refused(nominal, message):
 
 
 def test_model_fields_are_checked_directly():
-    ok = dict(name="utest_direct", n=1, nominal={"m": M}, mass_matrix=lambda p, q: p.m * jnp.eye(1),
-              coriolis_force=lambda p, q, qd: jnp.zeros(1), gravity=lambda p, q: jnp.zeros(1))  # fmt: skip
+    ok = dict(
+        name="utest_direct",
+        n=1,
+        nominal={"m": M},
+        mass_matrix=lambda p, q: p.m * jnp.eye(1),
+        coriolis_force=lambda p, q, qd: jnp.zeros(1),
+        gravity=lambda p, q: jnp.zeros(1),
+    )
     model = Model(**ok)  # a dict nominal is made a parameter pytree by Model itself
     assert model.param_names() == ("m",) and model.nominal.m == M and model.n == 1
     assert Model(**{**ok, "n": np.int64(1)}).n == 1 and type(Model(**{**ok, "n": np.int64(1)}).n) is int
@@ -279,8 +285,19 @@ def test_cli_plugin_registers_a_model(plugin_dir, capsys, registry):
     registry.names.append("utest_plugin_pend")
     assert "utest_plugin_pend" not in MODELS
     out = plugin_dir / "out"
-    argv = ["--plugin", "utest_plugin_models", "simulate", "--set", "model=utest_plugin_pend",
-            "--set", "simulation.horizon=0.3", "--set", "simulation.transient=0.1", "--out", str(out)]  # fmt: skip
+    argv = [
+        "--plugin",
+        "utest_plugin_models",
+        "simulate",
+        "--set",
+        "model=utest_plugin_pend",
+        "--set",
+        "simulation.horizon=0.3",
+        "--set",
+        "simulation.transient=0.1",
+        "--out",
+        str(out),
+    ]
     rc = main(argv)
     captured = capsys.readouterr()
     assert rc == 0, captured.err

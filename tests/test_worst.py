@@ -102,11 +102,22 @@ def test_worst_case_beats_a_random_batch_of_the_same_wall_time_and_resumes(searc
 
 
 def test_box_draws_reproduce_the_sampler():
-    spec = RunSpec.from_config(validate({"uncertainty": {
-        "payload": [0.0, 1.0], "params": {"m1": {"dist": "normal", "rel": 0.1}},
-        "viscous": [0.0, 0.1], "q0": [0.01, 0.0, 0.02],
-        "disturbance": {"multisine": {"modes": 2, "amplitude": [0, 0.5], "frequency": [0.5, 5.0]},
-                        "bias": [-1.0, 1.0]}}}))  # fmt: skip
+    spec = RunSpec.from_config(
+        validate(
+            {
+                "uncertainty": {
+                    "payload": [0.0, 1.0],
+                    "params": {"m1": {"dist": "normal", "rel": 0.1}},
+                    "viscous": [0.0, 0.1],
+                    "q0": [0.01, 0.0, 0.02],
+                    "disturbance": {
+                        "multisine": {"modes": 2, "amplitude": [0, 0.5], "frequency": [0.5, 5.0]},
+                        "bias": [-1.0, 1.0],
+                    },
+                }
+            }
+        )
+    )
     box = UncertaintyBox.of(spec)
     assert "param_m1" in box.names and "payload" in box.names and "q0[0]" in box.names and "q0[1]" not in box.names
     sc, draws = sampler(spec)(5)
@@ -117,16 +128,19 @@ def test_box_draws_reproduce_the_sampler():
     assert np.all((x >= box.lo) & (x <= box.hi))  # every Monte Carlo draw lies in the box
 
 
-@pytest.mark.parametrize("worst, message", [
-    ({"starts": 0}, "worst.starts"),
-    ({"metric": "rms_foo"}, "worst.metric: unknown metric 'rms_foo'"),
-    ({"metric": "rms_tau[wrist]"}, "worst.metric: unknown channel 'wrist'"),
-    ({"steps": 15}, "worst.steps: must be a multiple of worst.steps_per_call"),
-    ({"corner_starts": 30}, "worst.corner_starts + worst.sobol_starts"),
-    ({"speed": 1}, "worst.speed: unknown key"),
-    ({"checkpoint_every": 2.5}, 'worst.checkpoint_every: expected "auto" or a non-negative integer'),
-    ({"screen": -1}, 'worst.screen: expected "auto" or a non-negative integer'),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "worst, message",
+    [
+        ({"starts": 0}, "worst.starts"),
+        ({"metric": "rms_foo"}, "worst.metric: unknown metric 'rms_foo'"),
+        ({"metric": "rms_tau[wrist]"}, "worst.metric: unknown channel 'wrist'"),
+        ({"steps": 15}, "worst.steps: must be a multiple of worst.steps_per_call"),
+        ({"corner_starts": 30}, "worst.corner_starts + worst.sobol_starts"),
+        ({"speed": 1}, "worst.speed: unknown key"),
+        ({"checkpoint_every": 2.5}, 'worst.checkpoint_every: expected "auto" or a non-negative integer'),
+        ({"screen": -1}, 'worst.screen: expected "auto" or a non-negative integer'),
+    ],
+)
 def test_bad_worst_keys_are_refused_in_one_line(worst, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]").replace("+", r"\+")) as e:
         validate({"worst": worst})
@@ -224,8 +238,9 @@ def test_reported_worst_is_the_worst_of_every_evaluated_point_with_its_origin(mu
     assert n_screen == 64  # worst.screen = "auto": 16 per coordinate, a power of 2
     assert kinds == ["corner"] * 2 + ["screen"] * 6  # the payload's two corners, the best screened points
     assert sorted(d.starts["u0"][:2, 3]) == [0.0, 1.0]
-    assert origin.tolist() == (["screen"] * n_screen + [f"ascent:{k}" for k in kinds]
-                               + ["baseline"] * len(d.baseline) + ["polish"] * 8)  # fmt: skip
+    assert origin.tolist() == (
+        ["screen"] * n_screen + [f"ascent:{k}" for k in kinds] + ["baseline"] * len(d.baseline) + ["polish"] * 8
+    )
     np.testing.assert_array_equal(ev["value"][origin == "baseline"], d.baseline)
     np.testing.assert_array_equal(ev["value"][n_screen : n_screen + 8], d.starts["value"])
     i = int(w["evaluated"])
@@ -240,8 +255,16 @@ def test_reported_worst_is_the_worst_of_every_evaluated_point_with_its_origin(mu
 
 
 def test_phases_wrap_and_an_ascent_settles_on_a_maximum_across_the_seam():
-    spec = RunSpec.from_config(validate({"uncertainty": {"payload": [0.0, 1.0], "disturbance": {
-        "multisine": {"modes": 1, "amplitude": [1.0, 1.0], "frequency": [1.0, 2.0]}}}}))  # fmt: skip
+    spec = RunSpec.from_config(
+        validate(
+            {
+                "uncertainty": {
+                    "payload": [0.0, 1.0],
+                    "disturbance": {"multisine": {"modes": 1, "amplitude": [1.0, 1.0], "frequency": [1.0, 2.0]}},
+                }
+            }
+        )
+    )
     box = UncertaintyBox.of(spec)
     phase = np.array([n.startswith("multisine_phase") for n in box.names])
     assert box.periodic.tolist() == phase.tolist() and phase.sum() == 3 and box.d == 7
@@ -309,8 +332,9 @@ def test_spent_runs_restart_from_the_pool_and_find_the_narrow_peak(peaks_ascent)
     assert np.all(h["lr"][h["restart"]] < FINAL_RATE * 0.05 * (1 / 0.5))  # a slot restarts only once spent
     assert float(np.max(state.best_value)) > 1.9  # the narrow peak (the pool's best point lies at its foot)
     # the same budget without restarts stays on the bumps
-    alone, *_ = run_ascent(peaks_ascent, ascent_start(u0, lr0), None, lr0, np.zeros((0, 2)), 100, 10, ("p",),
-                           pool_rows=64)  # fmt: skip
+    alone, *_ = run_ascent(
+        peaks_ascent, ascent_start(u0, lr0), None, lr0, np.zeros((0, 2)), 100, 10, ("p",), pool_rows=64
+    )
     assert float(np.max(alone.best_value)) < 0.6
 
 

@@ -25,9 +25,12 @@ RAW = {
     "simulation": {"horizon": 0.2, "transient": 0.1},
     "output": {"compare_without_observer": False},  # one variant: one compile per job
     "mc": {"samples": 6, "chunk_size": 3, "observers": ["ndo"], "failure": "rms_total_late > 0.02"},
-    "uncertainty": {"params": {"m1": {"dist": "uniform", "rel": 0.2}}, "payload": [0.0, 1.0],
-                    "disturbance": {"multisine": {"modes": 2, "amplitude": [0.0, 0.5]}}},
-}  # fmt: skip
+    "uncertainty": {
+        "params": {"m1": {"dist": "uniform", "rel": 0.2}},
+        "payload": [0.0, 1.0],
+        "disturbance": {"multisine": {"modes": 2, "amplitude": [0.0, 0.5]}},
+    },
+}
 CHANNELS = ["x", "theta1", "theta2"]
 
 
@@ -37,16 +40,32 @@ class MassParams:
 
 
 # a free point mass in the plane: tuning through it compiles in half the time of the default model
-MASS = Model(name="xarray_test_mass", n=2, nominal=MassParams(jnp.asarray(1.0)),
-             mass_matrix=lambda p, q: p.m * jnp.eye(2, dtype=q.dtype),
-             coriolis_force=lambda p, q, qd: jnp.zeros_like(qd), gravity=lambda p, q: jnp.zeros_like(q),
-             channels=("x", "y"), units=("m", "m"), torque_units=("N", "N"))  # fmt: skip
+MASS = Model(
+    name="xarray_test_mass",
+    n=2,
+    nominal=MassParams(jnp.asarray(1.0)),
+    mass_matrix=lambda p, q: p.m * jnp.eye(2, dtype=q.dtype),
+    coriolis_force=lambda p, q, qd: jnp.zeros_like(qd),
+    gravity=lambda p, q: jnp.zeros_like(q),
+    channels=("x", "y"),
+    units=("m", "m"),
+    torque_units=("N", "N"),
+)
 TUNE_RAW = {
-    "run": {"name": "xr-tune"}, "model": {"name": MASS.name}, "simulation": {"horizon": 0.2, "transient": 0.1},
-    "mc": {"observers": ["ndo"]}, "uncertainty": {"params": {"m": {"dist": "uniform", "rel": 0.2}}},
-    "tune": {"gains": ["c1", "k"], "train_samples": 2, "val_samples": 3, "val_curve_samples": 2, "steps": 3,
-             "steps_per_call": 3},
-}  # fmt: skip
+    "run": {"name": "xr-tune"},
+    "model": {"name": MASS.name},
+    "simulation": {"horizon": 0.2, "transient": 0.1},
+    "mc": {"observers": ["ndo"]},
+    "uncertainty": {"params": {"m": {"dist": "uniform", "rel": 0.2}}},
+    "tune": {
+        "gains": ["c1", "k"],
+        "train_samples": 2,
+        "val_samples": 3,
+        "val_curve_samples": 2,
+        "steps": 3,
+        "steps_per_call": 3,
+    },
+}
 
 
 def with_(**sections):
@@ -68,8 +87,11 @@ def files(tmp_path_factory):
     small = {"samples": 3, "chunk_size": 3}
     grid = {"axes": [{"name": "c1", "values": [1.0, 5.0]}, {"name": "params", "values": [0.5, 1.0]}]}
     paths["sweep_grid"] = mmjax.sweep(with_(mc=small, sweep=grid), out=out / "grid", **quiet).path
-    lhs = {"design": "lhs", "points": 3, "axes": [{"name": "c1", "range": [1.0, 5.0]},
-                                                   {"name": "params", "range": [0.5, 1.0]}]}  # fmt: skip
+    lhs = {
+        "design": "lhs",
+        "points": 3,
+        "axes": [{"name": "c1", "range": [1.0, 5.0]}, {"name": "params", "range": [0.5, 1.0]}],
+    }
     paths["sweep_lhs"] = mmjax.sweep(with_(mc=small, sweep=lhs), out=out / "lhs", **quiet).path
     register_model(MASS)
     try:

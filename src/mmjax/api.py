@@ -82,8 +82,9 @@ def takes_laws(names: bool = True):
     return decorate
 
 
-def _spec(config: ConfigSource, overrides: Overrides | None, samples: int | None = None,
-          kind: JobKind | None = None) -> RunSpec:  # fmt: skip
+def _spec(
+    config: ConfigSource, overrides: Overrides | None, samples: int | None = None, kind: JobKind | None = None
+) -> RunSpec:
     extra = overrides
     if samples is not None:
         if not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
@@ -99,8 +100,15 @@ def _spec(config: ConfigSource, overrides: Overrides | None, samples: int | None
     return spec
 
 
-def _job(name: str, config: ConfigSource, overrides: Overrides | None, out, report: bool,
-         samples: int | None = None, **options):  # fmt: skip
+def _job(
+    name: str,
+    config: ConfigSource,
+    overrides: Overrides | None,
+    out,
+    report: bool,
+    samples: int | None = None,
+    **options,
+):
     """Run job `name` of the table (`mmjax.kinds`) on a config, and `_finish` it."""
     spec = _spec(config, overrides, samples, kind=job(name))
     return _finish(job(name).run(spec, out, **options), output_folder(spec, out), report)
@@ -115,8 +123,15 @@ def _finish(run, folder, report: bool):
 
 @float64
 @takes_laws()
-def simulate(config: ConfigSource = None, *, out=None, overrides: Overrides | None = None, write: bool = True,
-             figures: bool = True, overwrite: bool = False) -> SimulationResult:  # fmt: skip
+def simulate(
+    config: ConfigSource = None,
+    *,
+    out=None,
+    overrides: Overrides | None = None,
+    write: bool = True,
+    figures: bool = True,
+    overwrite: bool = False,
+) -> SimulationResult:
     """One scenario (the paper's by default): ``simulate.h5`` and Fig. 2–4 (Fig. 5 on a base path).
 
     With ``write=False`` nothing is written and the result holds the arrays only (path None).
@@ -130,8 +145,12 @@ def simulate(config: ConfigSource = None, *, out=None, overrides: Overrides | No
         labels = {v.name: v.label for v in spec.variants} | spec.config.variant_labels
         labels = {v: labels.get(v, variant_label(v, spec.controller.name)) for v in run.trajectories}
         label = " vs ".join(labels.values())
-        figs = [Path(p) for p in simulation_figures(run.trajectories, ChannelInfo.of(spec.model), folder, label,
-                                                    conditions_caption(spec.config), labels)]  # fmt: skip
+        figs = [
+            Path(p)
+            for p in simulation_figures(
+                run.trajectories, ChannelInfo.of(spec.model), folder, label, conditions_caption(spec.config), labels
+            )
+        ]
     if write:
         result = load(run.path, figs)
     else:
@@ -143,9 +162,18 @@ def simulate(config: ConfigSource = None, *, out=None, overrides: Overrides | No
 
 @float64
 @takes_laws()
-def monte_carlo(config: ConfigSource, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
-                shard: tuple[int, int] | str = (0, 1), progress: bool | None = None, report: bool = True,
-                max_chunks: int | None = None, overwrite: bool = False) -> MonteCarloResult:  # fmt: skip
+def monte_carlo(
+    config: ConfigSource,
+    *,
+    samples: int | None = None,
+    out=None,
+    overrides: Overrides | None = None,
+    shard: tuple[int, int] | str = (0, 1),
+    progress: bool | None = None,
+    report: bool = True,
+    max_chunks: int | None = None,
+    overwrite: bool = False,
+) -> MonteCarloResult:
     """A Monte Carlo robustness run (resumable): ``mc.h5``, histograms and percentile tables.
 
     samples: overrides ``mc.samples``; shard: (rank, world), "RANK/WORLD" or "auto" (from Slurm, a
@@ -162,9 +190,19 @@ def monte_carlo(config: ConfigSource, *, samples: int | None = None, out=None, o
 
 @float64
 @takes_laws()
-def compare(source, other=None, *, variants: Sequence[str] | None = None, samples: int | None = None, out=None,
-            overrides: Overrides | None = None, progress: bool | None = None, overwrite: bool = False,
-            formats: str | Sequence[str] = reports.FORMATS, dpi: float | None = None) -> ComparisonResult:  # fmt: skip
+def compare(
+    source,
+    other=None,
+    *,
+    variants: Sequence[str] | None = None,
+    samples: int | None = None,
+    out=None,
+    overrides: Overrides | None = None,
+    progress: bool | None = None,
+    overwrite: bool = False,
+    formats: str | Sequence[str] = reports.FORMATS,
+    dpi: float | None = None,
+) -> ComparisonResult:
     """Variants side by side on the same samples: P(failure) with the exact McNemar test, paired
     bootstrap differences of the metrics, who fails where the other does not, overlaid histograms and
     exceedance curves, in ``compare/`` (``report.html``, ``report.pdf``, ``compare.md``, ``compare.csv``).
@@ -175,8 +213,9 @@ def compare(source, other=None, *, variants: Sequence[str] | None = None, sample
     """
     paths = [Path(source)] if other is None else [Path(source), Path(other)]
     if other is None and not _is_results_file(source):
-        mc = monte_carlo(source, samples=samples, out=out, overrides=overrides, progress=progress, report=False,
-                         overwrite=overwrite)  # fmt: skip
+        mc = monte_carlo(
+            source, samples=samples, out=out, overrides=overrides, progress=progress, report=False, overwrite=overwrite
+        )
         if not mc.complete:
             raise ConfigError(f"compare: the Monte Carlo run in {mc.path.parent} is not complete yet")
         paths = [mc.path]
@@ -202,21 +241,37 @@ def assemble(folder, *, allow_partial: bool = False, report: bool = True) -> Mon
 
 @float64
 @takes_laws()
-def sweep(config: ConfigSource, *, samples: int | None = None, out=None, overrides: Overrides | None = None,
-          progress: bool | None = None, report: bool = True, max_chunks: int | None = None,
-          overwrite: bool = False) -> SweepResult:  # fmt: skip
+def sweep(
+    config: ConfigSource,
+    *,
+    samples: int | None = None,
+    out=None,
+    overrides: Overrides | None = None,
+    progress: bool | None = None,
+    report: bool = True,
+    max_chunks: int | None = None,
+    overwrite: bool = False,
+) -> SweepResult:
     """A sweep over gains and uncertainty levels (resumable): ``sweep.h5``, heatmaps, lines, margins.
 
     samples: Monte Carlo samples per design point (overrides ``mc.samples``).
     """
-    return _job("sweep", config, overrides, out, report, samples, progress=progress, max_chunks=max_chunks,
-                overwrite=overwrite)  # fmt: skip
+    return _job(
+        "sweep", config, overrides, out, report, samples, progress=progress, max_chunks=max_chunks, overwrite=overwrite
+    )
 
 
 @float64
 @takes_laws()
-def tune(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
-         report: bool = True, overwrite: bool = False) -> TuneResult:  # fmt: skip
+def tune(
+    config: ConfigSource,
+    *,
+    out=None,
+    overrides: Overrides | None = None,
+    progress: bool | None = None,
+    report: bool = True,
+    overwrite: bool = False,
+) -> TuneResult:
     """Gradient tuning of the gains through the rollout (optax): ``tune.h5``, tuned TOML, loss curve."""
     return _job("tune", config, overrides, out, report, progress=progress, overwrite=overwrite)
 
@@ -231,8 +286,15 @@ def report(path, out=None, formats: str | Sequence[str] = reports.FORMATS, dpi: 
 
 @float64
 @takes_laws()
-def rare_event(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
-               report: bool = True, overwrite: bool = False) -> RareEventResult:  # fmt: skip
+def rare_event(
+    config: ConfigSource,
+    *,
+    out=None,
+    overrides: Overrides | None = None,
+    progress: bool | None = None,
+    report: bool = True,
+    overwrite: bool = False,
+) -> RareEventResult:
     """P(``mc.failure``) far out in the tail, by subset simulation and by cross-entropy importance sampling in
     standard normal space over the ``[uncertainty]`` box (resumable by level): ``rare.h5`` with each estimate,
     its coefficient of variation, interval and rollouts, the levels and their samples, and its figures.
@@ -242,8 +304,15 @@ def rare_event(config: ConfigSource, *, out=None, overrides: Overrides | None = 
 
 @float64
 @takes_laws()
-def worst_case(config: ConfigSource, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
-               report: bool = True, overwrite: bool = False) -> WorstCaseResult:  # fmt: skip
+def worst_case(
+    config: ConfigSource,
+    *,
+    out=None,
+    overrides: Overrides | None = None,
+    progress: bool | None = None,
+    report: bool = True,
+    overwrite: bool = False,
+) -> WorstCaseResult:
     """The worst point of the ``[uncertainty]`` box for ``worst.metric`` (multi-start projected gradient ascent
     through the rollout, re-evaluated with the configured law; resumable by phase): ``worst.h5``, its figures
     and the replay of the worst case. ``[worst]`` (optional) sets starts, steps, learning rates, the metric."""
@@ -252,23 +321,33 @@ def worst_case(config: ConfigSource, *, out=None, overrides: Overrides | None = 
 
 @float64
 @takes_laws()
-def sensitivity(source, *, out=None, overrides: Overrides | None = None, progress: bool | None = None,
-                report: bool = True, overwrite: bool = False,
-                max_chunks: int | None = None) -> SensitivityResult:  # fmt: skip
+def sensitivity(
+    source,
+    *,
+    out=None,
+    overrides: Overrides | None = None,
+    progress: bool | None = None,
+    report: bool = True,
+    overwrite: bool = False,
+    max_chunks: int | None = None,
+) -> SensitivityResult:
     """Global sensitivity: from a Monte Carlo results file (``mc.h5``: correlations with bootstrap intervals),
     or from a config (dict or TOML: a Saltelli design through the batch runner, resumable, Sobol indices,
     correlations, exact local gradients): ``sensitivity.h5``, tornado chart, scatter matrix, Sobol bars."""
     if isinstance(source, (str, os.PathLike)) and str(source).endswith(".h5"):
         if file_kind(source) != "mmjax.mc":
-            raise ResultsFileError(f"{source}: a {file_kind(source)!r} results file; sensitivity reads Monte Carlo "
-                                   "files (mmjax.mc) or a config")  # fmt: skip
+            raise ResultsFileError(
+                f"{source}: a {file_kind(source)!r} results file; sensitivity reads Monte Carlo "
+                "files (mmjax.mc) or a config"
+            )
         run = sensitivity_from_mc(source, out, overwrite=overwrite)
         return _finish(run, run.path.parent, report)
     spec = _spec(source, overrides, kind=job("sensitivity"))
     run = job("sensitivity").run(spec, out, progress=progress, overwrite=overwrite, max_chunks=max_chunks)
     if not run.complete:
-        raise RuntimeError(f"sensitivity: {run.stats.chunks_run} chunks run, the design is not complete; "
-                           "run it again to resume")  # fmt: skip
+        raise RuntimeError(
+            f"sensitivity: {run.stats.chunks_run} chunks run, the design is not complete; run it again to resume"
+        )
     return _finish(run, output_folder(spec, out), report)
 
 
@@ -284,8 +363,18 @@ def replay(path, sample: int, *, variant: str | None = None, out=None, figures: 
         title = f"sample {sample} of {Path(path).name} ({variant_label(r.variant)})"
         caption = conditions_caption(r.config, extra=f"replayed sample {sample}")
         figs = [Path(p) for p in simulation_figures({r.variant: r.trajectory}, r.channels, folder, title, caption)]
-    return ReplayResult(Path(path), r.config, {}, r.channels, figs, sample=sample, variant=r.variant,
-                        trajectory=r.trajectory, metrics=r.metrics, stored=r.stored)  # fmt: skip
+    return ReplayResult(
+        Path(path),
+        r.config,
+        {},
+        r.channels,
+        figs,
+        sample=sample,
+        variant=r.variant,
+        trajectory=r.trajectory,
+        metrics=r.metrics,
+        stored=r.stored,
+    )
 
 
 @float64

@@ -77,8 +77,9 @@ def _cmd_simulate(args):
 
 
 def _cmd_mc(args):
-    res = api.monte_carlo(args.config, samples=args.samples, out=args.out, overrides=args.set, shard=args.shard,
-                          overwrite=args.overwrite)  # fmt: skip
+    res = api.monte_carlo(
+        args.config, samples=args.samples, out=args.out, overrides=args.set, shard=args.shard, overwrite=args.overwrite
+    )
     print(res.summary())
     print(res.times.text())
     if res.path is not None:
@@ -147,8 +148,17 @@ def _cmd_repair(args):
 
 
 def _cmd_compare(args):
-    res = api.compare(args.source, args.other, variants=args.variants, samples=args.samples, out=args.out,
-                      overrides=args.set, overwrite=args.overwrite, formats=args.format, dpi=args.dpi)  # fmt: skip
+    res = api.compare(
+        args.source,
+        args.other,
+        variants=args.variants,
+        samples=args.samples,
+        out=args.out,
+        overrides=args.set,
+        overwrite=args.overwrite,
+        formats=args.format,
+        dpi=args.dpi,
+    )
     print(repr(res))
     for p in res.files:
         print(f"report:  {p}")
@@ -167,13 +177,20 @@ def _cmd_config(args):
 
 # the global flags: dest -> (option strings, default, argparse keywords)
 GLOBAL_FLAGS = {
-    "plugin": (("--plugin",), [], dict(action="append", metavar="MODULE",
-                                       help="import MODULE first (e.g. one that registers a model or a law): a "
-                                       "module name (on the Python path or in the current folder) or a .py file")),
+    "plugin": (
+        ("--plugin",),
+        [],
+        dict(
+            action="append",
+            metavar="MODULE",
+            help="import MODULE first (e.g. one that registers a model or a law): a "
+            "module name (on the Python path or in the current folder) or a .py file",
+        ),
+    ),
     "verbose": (("-v", "--verbose"), 0, dict(action="count", help="more log output (-vv: debug)")),
     "quiet": (("-q", "--quiet"), False, dict(action="store_true", help="only warnings and errors")),
     "debug": (("--debug",), False, dict(action="store_true", help="show the traceback of an error")),
-}  # fmt: skip
+}
 AFTER = "_after"  # suffix of the dests of the global flags given after the command's name
 
 
@@ -253,10 +270,13 @@ def _with_keys(command: str, kwargs: dict) -> dict:
 def build_parser() -> argparse.ArgumentParser:
     """The parser. Its namespace keeps the global flags given after the command's name apart (``*_after``);
     `parse_args` joins them to those given before."""
-    p = argparse.ArgumentParser(prog="mmjax", description=" ".join(__doc__.split("\n\n")[0].split()),
-                                epilog="exit codes: 0 done, 2 usage or config error, 3 unreadable or wrong input "
-                                "file, 4 run failed, 5 rare: the two methods' intervals do not overlap, "
-                                "130 interrupted")  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="mmjax",
+        description=" ".join(__doc__.split("\n\n")[0].split()),
+        epilog="exit codes: 0 done, 2 usage or config error, 3 unreadable or wrong input "
+        "file, 4 run failed, 5 rare: the two methods' intervals do not overlap, "
+        "130 interrupted",
+    )
     p.add_argument("--version", action="version", version=_version(), help="print the versions of mmjax, JAX, jaxlib")
     _global_flags(p)
     common = argparse.ArgumentParser(add_help=False)
@@ -267,11 +287,19 @@ def build_parser() -> argparse.ArgumentParser:
         return sub.add_parser(name, parents=[common], **_with_keys(name, kwargs))
 
     def overrides(s):
-        s.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
-                       help="override a config value, e.g. controller.c1=8 or observer=none")  # fmt: skip
+        s.add_argument(
+            "--set",
+            action="append",
+            metavar="KEY=VALUE",
+            default=[],
+            help="override a config value, e.g. controller.c1=8 or observer=none",
+        )
         s.add_argument("--out", help="output folder (default results/<run.name>)")
-        s.add_argument("--overwrite", action="store_true",
-                       help="replace results of another config in the output folder (else refused)")  # fmt: skip
+        s.add_argument(
+            "--overwrite",
+            action="store_true",
+            help="replace results of another config in the output folder (else refused)",
+        )
 
     s = command("simulate", help="one scenario (the paper's by default), HDF5 + Fig. 2–4")
     s.add_argument("--config", help="TOML config (default: the paper's scenario)")
@@ -281,10 +309,15 @@ def build_parser() -> argparse.ArgumentParser:
     s = command("mc", help="Monte Carlo robustness run (resumable), per-sample metrics to HDF5")
     s.add_argument("config", help="TOML config with [uncertainty] and [mc] sections")
     s.add_argument("--samples", type=_positive, help="number of samples (overrides mc.samples)")
-    s.add_argument("--shard", type=_shard, default=(0, 1), metavar="RANK/WORLD|auto",
-                   help="run only the chunks c with c %% WORLD == RANK; auto: from Slurm, a Kubernetes indexed "
-                   "Job or jax.distributed. Shards sharing one --out: the last to finish writes mc.h5 "
-                   "(else `mmjax assemble DIR`); each its own --out: join with `mmjax merge`")  # fmt: skip
+    s.add_argument(
+        "--shard",
+        type=_shard,
+        default=(0, 1),
+        metavar="RANK/WORLD|auto",
+        help="run only the chunks c with c %% WORLD == RANK; auto: from Slurm, a Kubernetes indexed "
+        "Job or jax.distributed. Shards sharing one --out: the last to finish writes mc.h5 "
+        "(else `mmjax assemble DIR`); each its own --out: join with `mmjax merge`",
+    )
     overrides(s)
     s.set_defaults(func=_cmd_mc)
 
@@ -304,15 +337,20 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(s)
     s.set_defaults(func=_cmd_worst)
 
-    s = command("rare", help="rare failure probability of mc.failure: subset simulation and cross-entropy "
-                "importance sampling (resumable)")  # fmt: skip
-    s.add_argument("config", help="TOML config with [uncertainty] and mc.failure, and optionally [rare] (keys "
-                   "below), or a ready config's name (e.g. rare_paper_mass20_payload)")  # fmt: skip
+    s = command(
+        "rare",
+        help="rare failure probability of mc.failure: subset simulation and cross-entropy "
+        "importance sampling (resumable)",
+    )
+    s.add_argument(
+        "config",
+        help="TOML config with [uncertainty] and mc.failure, and optionally [rare] (keys "
+        "below), or a ready config's name (e.g. rare_paper_mass20_payload)",
+    )
     overrides(s)
     s.set_defaults(func=_cmd_rare)
 
-    s = command("sensitivity",
-                help="sensitivity: correlations of an mc.h5, or Sobol + gradients of a config")  # fmt: skip
+    s = command("sensitivity", help="sensitivity: correlations of an mc.h5, or Sobol + gradients of a config")
     s.add_argument("source", help="mc.h5 results file, or a TOML config with [uncertainty] (and [sensitivity])")
     overrides(s)
     s.set_defaults(func=_cmd_sensitivity)
@@ -327,28 +365,41 @@ def build_parser() -> argparse.ArgumentParser:
     s = command("merge", help="join the results files of --shard runs into one")
     s.add_argument("parts", nargs="+", help="mc.h5 files of the shards")
     s.add_argument("--out", required=True, help="merged results file (.h5; never one of the parts)")
-    s.add_argument("--allow-partial", action="store_true",
-                   help="write the file although some chunks are in none of the parts (it says so)")  # fmt: skip
+    s.add_argument(
+        "--allow-partial",
+        action="store_true",
+        help="write the file although some chunks are in none of the parts (it says so)",
+    )
     s.set_defaults(func=_cmd_merge)
 
     s = command("assemble", help="write mc.h5 of a folder from the chunks its shards left (no compile)")
     s.add_argument("folder", help="the --out folder the shards of one Monte Carlo run shared")
-    s.add_argument("--allow-partial", action="store_true",
-                   help="write the file although some chunks are missing (it says so)")  # fmt: skip
+    s.add_argument(
+        "--allow-partial", action="store_true", help="write the file although some chunks are missing (it says so)"
+    )
     s.set_defaults(func=_cmd_assemble)
 
-    s = command("repair", help="rebuild the draws that mmjax 0.1.0 stored in the wrong rows of an mc.h5, "
-                "in place (the rows that were right stay bit for bit)")  # fmt: skip
+    s = command(
+        "repair",
+        help="rebuild the draws that mmjax 0.1.0 stored in the wrong rows of an mc.h5, "
+        "in place (the rows that were right stay bit for bit)",
+    )
     s.add_argument("results", nargs="+", help="mc.h5 files")
     s.set_defaults(func=_cmd_repair)
 
-    s = command("compare", help="variants side by side on the same samples: P(failure) with McNemar's test, "
-                "paired differences, histograms and exceedance curves")  # fmt: skip
+    s = command(
+        "compare",
+        help="variants side by side on the same samples: P(failure) with McNemar's test, "
+        "paired differences, histograms and exceedance curves",
+    )
     s.add_argument("source", help="an mc.h5 (its variants), or a config with [[mc.variants]] (run first, resumable)")
     s.add_argument("other", nargs="?", help="a second mc.h5 of the same samples (then one variant of each)")
-    s.add_argument("--variants", type=lambda t: [v.strip() for v in t.split(",") if v.strip()], metavar="A,B,...",
-                   help="the variants to compare, the first the reference (default: all; with two files: the "
-                   "first of each)")  # fmt: skip
+    s.add_argument(
+        "--variants",
+        type=lambda t: [v.strip() for v in t.split(",") if v.strip()],
+        metavar="A,B,...",
+        help="the variants to compare, the first the reference (default: all; with two files: the first of each)",
+    )
     s.add_argument("--samples", type=_positive, help="with a config: number of samples (overrides mc.samples)")
     s.add_argument(
         "--format",
@@ -360,13 +411,20 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(s)
     s.set_defaults(func=_cmd_compare)
 
-    s = command("report", help="report.html, report.pdf, figures and tables from any results file "
-                f"({', '.join(k.name for k in api.KINDS.values())})")  # fmt: skip
+    s = command(
+        "report",
+        help="report.html, report.pdf, figures and tables from any results file "
+        f"({', '.join(k.name for k in api.KINDS.values())})",
+    )
     s.add_argument("results", help="a results file (.h5)")
     s.add_argument("--out", help="output folder (default next to the results file)")
-    s.add_argument("--format", default="html,pdf,md", metavar="html,pdf,md",
-                   help="what to write besides the figures: report.html, report.pdf (and a PDF per figure), "
-                   "markdown tables (default: all)")  # fmt: skip
+    s.add_argument(
+        "--format",
+        default="html,pdf,md",
+        metavar="html,pdf,md",
+        help="what to write besides the figures: report.html, report.pdf (and a PDF per figure), "
+        "markdown tables (default: all)",
+    )
     s.add_argument("--dpi", type=float, help="resolution of the PNG figures (default 130; e.g. 60 for small ones)")
     s.set_defaults(func=_cmd_report)
 

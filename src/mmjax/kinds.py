@@ -228,7 +228,7 @@ TABLE = (
         run_rare,
         rare_store.write_rare_file,
     ),
-)  # fmt: skip  (a table: one record per kind, its fields in `JobKind`'s order)
+)  # a table: one record per kind, its fields in `JobKind`'s order
 for record in TABLE:
     register(record)
 

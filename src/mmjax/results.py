@@ -82,8 +82,13 @@ class Result:
 
 def common_fields(data, path, figures=()) -> dict:
     """The fields every `Result` has, from what a store reader read of the file at `path` (``cfg``, ``attrs``)."""
-    return dict(path=Path(path), config=data.cfg, provenance=provenance(data.attrs), channels=read_channels(data.attrs),
-                figures=list(figures))  # fmt: skip
+    return dict(
+        path=Path(path),
+        config=data.cfg,
+        provenance=provenance(data.attrs),
+        channels=read_channels(data.attrs),
+        figures=list(figures),
+    )
 
 
 def _statistics(metrics: dict) -> dict:
@@ -119,11 +124,15 @@ def _histogram_into(ax, runs: dict, metric: str, channel, channels: ChannelInfo,
                 raise ValueError(f"channel: {metric} has one value per channel; name one of {names}")
             x = x[:, names.index(channel)]
         data[label] = x
-    on_it = [c.threshold for c in parse_failure(failure, channels=names).comparisons
-             if c.metric == metric and (c.channel is None or names[c.channel] == channel)]  # fmt: skip
+    on_it = [
+        c.threshold
+        for c in parse_failure(failure, channels=names).comparisons
+        if c.metric == metric and (c.channel is None or names[c.channel] == channel)
+    ]
     unit = unit_of(channels.metric_units(), metric, names.index(channel) if channel in names else None)
-    return draw_histogram(ax, data, xlabel=f"{metric} [{unit}]" if unit else metric,
-                          threshold=on_it[0] if on_it else None)  # fmt: skip
+    return draw_histogram(
+        ax, data, xlabel=f"{metric} [{unit}]" if unit else metric, threshold=on_it[0] if on_it else None
+    )
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
@@ -203,9 +212,17 @@ class MonteCarloResult(Result):
         rows = data.rows_done
         done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
         stats = {v: _statistics({k: done(x) for k, x in ms.items()}) for v, ms in data.metrics.items()}
-        return cls(**common_fields(data, path, figures), metrics=data.metrics, draws=data.draws, statistics=stats,
-                   failure=dict(data.failure), failure_spec=data.cfg.mc.failure, samples_done=rows,
-                   complete=data.complete, times=times or RunStats())  # fmt: skip
+        return cls(
+            **common_fields(data, path, figures),
+            metrics=data.metrics,
+            draws=data.draws,
+            statistics=stats,
+            failure=dict(data.failure),
+            failure_spec=data.cfg.mc.failure,
+            samples_done=rows,
+            complete=data.complete,
+            times=times or RunStats(),
+        )
 
     def summary(self) -> str:
         if self.path is None:  # a shard whose run other processes finish
@@ -243,8 +260,14 @@ class SweepResult(Result):
         st = Statistic.parse(statistic, self.channels.names)
         return self.data.values(st, variant or self.data.variants[0])
 
-    def heatmap(self, statistic: str = "p95(rms_total_late)", x: str | None = None, y: str | None = None, ax=None,
-                variant: str | None = None):  # fmt: skip
+    def heatmap(
+        self,
+        statistic: str = "p95(rms_total_late)",
+        x: str | None = None,
+        y: str | None = None,
+        ax=None,
+        variant: str | None = None,
+    ):
         """The heatmap of `statistic` (in its metric's units; P(failure) from 0 to 1 for ``"failure"``) over
         sweep axes `x` and `y` (axis keys; default the first two that vary, gains on x), the other grid axes
         held at the best point, with the stability boundary h (c1 + k) = 1/4, the best point starred and the
@@ -257,8 +280,10 @@ class SweepResult(Result):
         varying = self._varying()
         if x is None or y is None:
             if len(varying) < 2:
-                raise ValueError(f"x, y: a heatmap needs two axes with several values; this sweep varies "
-                                 f"{_axes_text(varying)}: use plot(statistic)")  # fmt: skip
+                raise ValueError(
+                    f"x, y: a heatmap needs two axes with several values; this sweep varies "
+                    f"{_axes_text(varying)}: use plot(statistic)"
+                )
             a, b = varying[:2]
             first = [b.key, a.key] if a.is_scale and not b.is_scale else [a.key, b.key]  # as the report: gains on x
             keys = first + [c.key for c in self.design.axes]
@@ -280,8 +305,10 @@ class SweepResult(Result):
         """
         varying = self._varying()
         if len(varying) != 1:
-            raise ValueError(f"plot: draws a sweep along one axis; this one varies {_axes_text(varying)}: use "
-                             f"heatmap(statistic, x, y)")  # fmt: skip
+            raise ValueError(
+                f"plot: draws a sweep along one axis; this one varies {_axes_text(varying)}: use "
+                f"heatmap(statistic, x, y)"
+            )
         try:
             st = Statistic.parse(statistic, self.channels.names)
         except ValueError as e:
@@ -357,13 +384,21 @@ class TuneResult(Result):
     def from_data(cls, data, path, figures=(), times=None) -> TuneResult:
         cfg = data.cfg
         names = read_channels(data.attrs).names
-        failure = {r: failure_probability(ms, cfg.mc.failure, cfg.mc.confidence, channels=names)
-                   for r, ms in data.validation.items()}  # fmt: skip
+        failure = {
+            r: failure_probability(ms, cfg.mc.failure, cfg.mc.confidence, channels=names)
+            for r, ms in data.validation.items()
+        }
         folder = Path(path).parent
-        return cls(**common_fields(data, path, figures), gains=data.gains, history=data.history,
-                   validation=data.validation, statistics={r: _statistics(ms) for r, ms in data.validation.items()},
-                   failure=failure, gains_toml=folder / "tuned_gains.toml",
-                   config_toml=folder / "tuned_config.toml")  # fmt: skip
+        return cls(
+            **common_fields(data, path, figures),
+            gains=data.gains,
+            history=data.history,
+            validation=data.validation,
+            statistics={r: _statistics(ms) for r, ms in data.validation.items()},
+            failure=failure,
+            gains_toml=folder / "tuned_gains.toml",
+            config_toml=folder / "tuned_config.toml",
+        )
 
     def summary(self) -> str:
         return tune_report.summary_text(self.path)
@@ -474,8 +509,9 @@ class SensitivityResult(Result):
         if measure not in d.correlation:
             raise ValueError(f"measure: {measure!r}; allowed: {sorted(d.correlation)}")
         c, i = d.correlation[measure], d.outputs.index(output)
-        return {n: (float(c["value"][i, j]), float(c["lo"][i, j]), float(c["hi"][i, j]))
-                for j, n in enumerate(d.inputs)}  # fmt: skip
+        return {
+            n: (float(c["value"][i, j]), float(c["lo"][i, j]), float(c["hi"][i, j])) for j, n in enumerate(d.inputs)
+        }
 
     def sobol(self, target: str | None = None) -> dict:
         """{input: (S1, S1_conf, ST, ST_conf)} of a Sobol target (default the first)."""
@@ -483,8 +519,10 @@ class SensitivityResult(Result):
         if d.sobol is None:
             raise ValueError(f"{self.path}: no Sobol indices (computed from a config, not from a Monte Carlo file)")
         t = d.sobol_targets.index(target) if target is not None else 0
-        return {n: tuple(float(d.sobol[k][t, j]) for k in ("S1", "S1_conf", "ST", "ST_conf"))
-                for j, n in enumerate(d.inputs)}  # fmt: skip
+        return {
+            n: tuple(float(d.sobol[k][t, j]) for k in ("S1", "S1_conf", "ST", "ST_conf"))
+            for j, n in enumerate(d.inputs)
+        }
 
     def plot(self, measure: str = "spearman", output: str | None = None, ax=None):
         """Bars of the sensitivity indices of metric column `output` (default the main one) with their
@@ -501,8 +539,10 @@ class SensitivityResult(Result):
             raise ValueError(f"measure: {measure!r} is not a sensitivity measure; allowed: {allowed}")
         if measure == "sobol":
             if d.sobol is None:
-                raise ValueError(f"measure: {self.path} has no Sobol indices (computed from a config, not from a "
-                                 f"Monte Carlo file); allowed: {allowed[:-1]}")  # fmt: skip
+                raise ValueError(
+                    f"measure: {self.path} has no Sobol indices (computed from a config, not from a "
+                    f"Monte Carlo file); allowed: {allowed[:-1]}"
+                )
             if output is not None and output not in d.sobol_targets:
                 raise ValueError(f"output: {output!r} has no Sobol indices; allowed: {d.sobol_targets}")
             t = None if output is None else d.sobol_targets.index(output)
@@ -568,7 +608,18 @@ class RareEventResult(Result):
         return rare_report.summary_text(self.path)
 
 
-
-__all__ = ["ComparisonResult", "FailureEstimate", "MonteCarloResult", "RareEventResult", "ReplayResult", "Result",
-           "RunStats", "SensitivityResult", "SimulationResult", "SweepResult", "TuneResult", "WorstCaseResult",
-           "common_fields"]  # fmt: skip
+__all__ = [
+    "ComparisonResult",
+    "FailureEstimate",
+    "MonteCarloResult",
+    "RareEventResult",
+    "ReplayResult",
+    "Result",
+    "RunStats",
+    "SensitivityResult",
+    "SimulationResult",
+    "SweepResult",
+    "TuneResult",
+    "WorstCaseResult",
+    "common_fields",
+]

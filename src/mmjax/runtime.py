@@ -251,8 +251,11 @@ def _git_commit() -> str:
         if out.returncode == 0:
             dirty = subprocess.run(
                 ["git", "status", "--porcelain", "--untracked-files=no"],
-                cwd=here, capture_output=True, text=True, timeout=5,
-            ).stdout.strip()  # fmt: skip
+                cwd=here,
+                capture_output=True,
+                text=True,
+                timeout=5,
+            ).stdout.strip()
             return out.stdout.strip() + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         pass
@@ -265,9 +268,25 @@ def now() -> str:
 
 
 # what `provenance` records (results files add end_time; merged files merged_from and partial)
-PROVENANCE_KEYS = ("mmjax_version", "jax_version", "jaxlib_version", "numpy_version", "optax_version", "h5py_version",
-                   "scipy_version", "salib_version", "matplotlib_version", "python_version", "platform", "git_commit",
-                   "devices", "xla_flags", "jax_enable_x64", "seed", "start_time")  # fmt: skip
+PROVENANCE_KEYS = (
+    "mmjax_version",
+    "jax_version",
+    "jaxlib_version",
+    "numpy_version",
+    "optax_version",
+    "h5py_version",
+    "scipy_version",
+    "salib_version",
+    "matplotlib_version",
+    "python_version",
+    "platform",
+    "git_commit",
+    "devices",
+    "xla_flags",
+    "jax_enable_x64",
+    "seed",
+    "start_time",
+)
 
 
 JAX_KEYS = ("jax_version", "jaxlib_version")  # what pieces of one run (chunks, shards) must agree on

@@ -127,8 +127,7 @@ def _with_intervals(X, Y, resamples, confidence, rng):
     return value, lo, hi
 
 
-def correlations(X, Y, inputs, outputs, resamples: int = 200, confidence: float = 0.95,
-                 seed: int = 0) -> Correlations:  # fmt: skip
+def correlations(X, Y, inputs, outputs, resamples: int = 200, confidence: float = 0.95, seed: int = 0) -> Correlations:
     """Every measure of `MEASURES` of each output column against each input column, with bootstrap intervals.
 
     Each output is taken over the rows where it is finite (a diverged sample has NaN metrics, a sample
@@ -182,8 +181,7 @@ class SobolIndices:
     n_nonfinite: int
 
 
-def sobol_indices(names, lo, hi, y, resamples: int = 200, confidence: float = 0.95,
-                  seed: int = 0) -> SobolIndices:  # fmt: skip
+def sobol_indices(names, lo, hi, y, resamples: int = 200, confidence: float = 0.95, seed: int = 0) -> SobolIndices:
     """Sobol indices of outputs `y` (one per point of `sobol_design`, in its order).
 
     A non-finite output (a diverged sample) is replaced by the largest finite one (the worst: every
@@ -199,8 +197,14 @@ def sobol_indices(names, lo, hi, y, resamples: int = 200, confidence: float = 0.
     boot_seed = int(np.random.default_rng(seed).integers(1, 2**31))
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
-        r = salib_sobol.analyze(salib_problem(names, lo, hi), y, calc_second_order=False, num_resamples=resamples,
-                                conf_level=confidence, seed=boot_seed)  # fmt: skip
+        r = salib_sobol.analyze(
+            salib_problem(names, lo, hi),
+            y,
+            calc_second_order=False,
+            num_resamples=resamples,
+            conf_level=confidence,
+            seed=boot_seed,
+        )
     return SobolIndices(list(names), *(np.asarray(r[k]) for k in ("S1", "S1_conf", "ST", "ST_conf")), int(bad.sum()))
 
 

@@ -119,10 +119,14 @@ def batch_statistics(x, axis: int = 0) -> np.ndarray:
     finite = np.where(np.isfinite(x), x, np.nan)
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return np.stack([
-            np.nanmean(finite, 0), np.nanstd(finite, 0, ddof=1),
-            *np.nanpercentile(finite, PERCENTILES, axis=0), np.nanmax(finite, 0),
-        ])  # fmt: skip
+        return np.stack(
+            [
+                np.nanmean(finite, 0),
+                np.nanstd(finite, 0, ddof=1),
+                *np.nanpercentile(finite, PERCENTILES, axis=0),
+                np.nanmax(finite, 0),
+            ]
+        )
 
 
 def worst_index(x, axis: int = 0) -> np.ndarray:

@@ -66,8 +66,13 @@ def rank_correlation(rho: float, a: np.ndarray | None, b: np.ndarray | None) -> 
     s, ds = np.sin(theta), np.cos(theta) * w * top / 2  # ds/dθ = cos θ
     s2 = s[:, None] ** 2
     if b is None:  # E[δ(Z_a − t) φ(Z_b)] = φ(t) E[φ(Z_b) | Z_a = t], Z_b | t ~ N(s t, 1 − s²)
-        rate = (ja * np.exp(-ta**2 / 2) / math.sqrt(2 * math.pi) * np.exp(-s2 * ta**2 / (2 * (2 - s2)))
-                / np.sqrt(2 * math.pi * (2 - s2)))  # fmt: skip
+        rate = (
+            ja
+            * np.exp(-(ta**2) / 2)
+            / math.sqrt(2 * math.pi)
+            * np.exp(-s2 * ta**2 / (2 * (2 - s2)))
+            / np.sqrt(2 * math.pi * (2 - s2))
+        )
         var_b = 1 / 12
     else:  # E[δ(Z_a − t) δ(Z_b − u)] = φ₂(t, u; s); times √(1 − s²) = cos θ, which ds already carries
         tb, jb = _jumps(b)
@@ -88,8 +93,10 @@ def rank_parameter(rho_s: float, a: np.ndarray | None, b: np.ndarray | None, key
         return 2 * math.sin(math.pi * rho_s / 6)
     reach = rank_correlation(math.copysign(RANK_MAX_PARAMETER, rho_s), a, b)
     if abs(rho_s) > abs(reach):
-        raise ConfigError(f"{key}: a rank correlation of {rho_s:g} is out of reach with the ties of a 'data' "
-                          f"marginal (its repeated ranks): at most {abs(reach):.4f} in magnitude here")  # fmt: skip
+        raise ConfigError(
+            f"{key}: a rank correlation of {rho_s:g} is out of reach with the ties of a 'data' "
+            f"marginal (its repeated ranks): at most {abs(reach):.4f} in magnitude here"
+        )
     lo, hi = (0.0, RANK_MAX_PARAMETER) if rho_s >= 0 else (-RANK_MAX_PARAMETER, 0.0)
     for _ in range(60):
         mid = (lo + hi) / 2
@@ -97,8 +104,9 @@ def rank_parameter(rho_s: float, a: np.ndarray | None, b: np.ndarray | None, key
     return (lo + hi) / 2
 
 
-def copula_matrix(kind: str, matrix, marginals: Sequence[Marginal | None] = (), names: Sequence[str] = ()
-                  ) -> np.ndarray:  # fmt: skip
+def copula_matrix(
+    kind: str, matrix, marginals: Sequence[Marginal | None] = (), names: Sequence[str] = ()
+) -> np.ndarray:
     """The Gaussian copula's correlation matrix (k, k) of a requested one: ``rank``: 2 sin(π ρ_s / 6), or where
     either input has ties (a ``data`` marginal; `marginals`: the `Marginal` per name, None or a `Range` for the
     payload) the parameter that gives ρ_s with them (`rank_parameter`; `names` for its error); ``gaussian``:
@@ -137,8 +145,12 @@ class Correlation:
     def of(cls, resolved: Mapping, marginals: Mapping[str, Marginal], payload: Marginal | None) -> Correlation:
         """From ``{kind, names, matrix}`` and the drawn marginals {name: marginal} and payload."""
         names = tuple(resolved["names"])
-        return cls(resolved["kind"], names, tuple(tuple(float(x) for x in r) for r in resolved["matrix"]),
-                   tuple(payload if n == "payload" else marginals[n] for n in names))  # fmt: skip
+        return cls(
+            resolved["kind"],
+            names,
+            tuple(tuple(float(x) for x in r) for r in resolved["matrix"]),
+            tuple(payload if n == "payload" else marginals[n] for n in names),
+        )
 
     @functools.cached_property
     def copula(self) -> np.ndarray:
@@ -179,8 +191,10 @@ def check_correlation(raw, params: Mapping[str, Marginal], payload: Range | None
 
     def known(k, name):
         if not isinstance(name, str) or name not in drawn:
-            raise ConfigError(f"{k}: {name!r} is not a drawn scalar; allowed: {sorted(drawn)} (parameters with "
-                              "a dist other than 'fixed', and payload)")  # fmt: skip
+            raise ConfigError(
+                f"{k}: {name!r} is not a drawn scalar; allowed: {sorted(drawn)} (parameters with "
+                "a dist other than 'fixed', and payload)"
+            )
         return name
 
     if ("pairs" in raw) == ("names" in raw or "matrix" in raw):
@@ -210,18 +224,23 @@ def check_correlation(raw, params: Mapping[str, Marginal], payload: Range | None
         names = [known(f"{key}.names", n) for n in names]
         k = len(names)
         m = raw["matrix"]
-        if not (isinstance(m, list | tuple) and len(m) == k and all(isinstance(r, list | tuple) and len(r) == k
-                                                                     for r in m)):  # fmt: skip
+        if not (
+            isinstance(m, list | tuple) and len(m) == k and all(isinstance(r, list | tuple) and len(r) == k for r in m)
+        ):
             raise ConfigError(f"{key}.matrix: expected {k} rows of {k} numbers (one per name), got {m!r}")
-        matrix = [[check_value(f"{key}.matrix[{i}][{j}]", x, "float", None, None) for j, x in enumerate(r)]
-                  for i, r in enumerate(m)]  # fmt: skip
+        matrix = [
+            [check_value(f"{key}.matrix[{i}][{j}]", x, "float", None, None) for j, x in enumerate(r)]
+            for i, r in enumerate(m)
+        ]
         for i in range(k):
             if matrix[i][i] != 1:
                 raise ConfigError(f"{key}.matrix[{i}][{i}]: the diagonal must be 1, got {matrix[i][i]}")
             for j in range(i):
                 if matrix[i][j] != matrix[j][i]:
-                    raise ConfigError(f"{key}.matrix[{i}][{j}]: the matrix must be symmetric, got {matrix[i][j]} "
-                                      f"and [{j}][{i}] = {matrix[j][i]}")  # fmt: skip
+                    raise ConfigError(
+                        f"{key}.matrix[{i}][{j}]: the matrix must be symmetric, got {matrix[i][j]} "
+                        f"and [{j}][{i}] = {matrix[j][i]}"
+                    )
                 _entry(f"{key}.matrix[{i}][{j}]", matrix[i][j])
     if len(names) < 2:
         raise ConfigError(f"{key}: needs at least two names, got {names}")
@@ -229,10 +248,19 @@ def check_correlation(raw, params: Mapping[str, Marginal], payload: Range | None
     lam = float(np.linalg.eigvalsh(copula_matrix(kind, matrix, marginals, names)).min())
     if lam <= 1e-10:
         what = "the Gaussian copula's matrix 2 sin(π ρ/6)" if kind == "rank" else "the matrix"
-        raise ConfigError(f"{key}: {what} is not positive definite (smallest eigenvalue {lam:.3g}); "
-                          "weaken the correlations")  # fmt: skip
+        raise ConfigError(
+            f"{key}: {what} is not positive definite (smallest eigenvalue {lam:.3g}); weaken the correlations"
+        )
     return {"kind": kind, "names": names, "matrix": matrix}
 
 
-__all__ = ["CORRELATION_KEYS", "CORRELATION_KINDS", "Correlation", "check_correlation", "copula_matrix",
-           "draw_name", "rank_correlation", "rank_parameter"]  # fmt: skip
+__all__ = [
+    "CORRELATION_KEYS",
+    "CORRELATION_KINDS",
+    "Correlation",
+    "check_correlation",
+    "copula_matrix",
+    "draw_name",
+    "rank_correlation",
+    "rank_parameter",
+]

@@ -77,8 +77,14 @@ def make_design(sweep: SweepSection, channels, params: tuple[Param, ...]) -> Swe
     return SweepDesign(sweep.design, axes, np.stack(cols, axis=1).astype(np.float64), None)
 
 
-def point_tables(base_values: dict, params: tuple[Param, ...], context: LawContext, axes, values: np.ndarray,
-                 margin: Callable | None = None) -> tuple[dict, dict, np.ndarray]:  # fmt: skip
+def point_tables(
+    base_values: dict,
+    params: tuple[Param, ...],
+    context: LawContext,
+    axes,
+    values: np.ndarray,
+    margin: Callable | None = None,
+) -> tuple[dict, dict, np.ndarray]:
     """Law parameters, uncertainty scales and stability margins of design points `values` (M, d).
 
     base_values: the config's values of `params` (None for a derived default, resolved at every point:

@@ -50,8 +50,10 @@ def override_items(overrides: Overrides | None) -> list[tuple[str, object, str]]
     if isinstance(overrides, Mapping):
         return [(str(k), copy.deepcopy(v), f"overrides[{k!r}]") for k, v in overrides.items()]
     if isinstance(overrides, str):
-        raise ConfigError(f"overrides: expected a list of section.key=value strings or a dict, got the string "
-                          f"{overrides!r}; write [{overrides!r}]")  # fmt: skip
+        raise ConfigError(
+            f"overrides: expected a list of section.key=value strings or a dict, got the string "
+            f"{overrides!r}; write [{overrides!r}]"
+        )
     items = []
     for item in overrides:
         if not isinstance(item, str) or "=" not in item:

@@ -59,13 +59,16 @@ def check_rare(raw, cfg, model, laws=None) -> dict:
         raise ConfigError(f"rare.p0: must be in (0, 0.5], got {p0}")
     chains = round(n * p0)
     if abs(n * p0 - chains) > 1e-9 or chains < 2 or n % chains:
-        raise ConfigError(f"rare.samples_per_level: {n} x rare.p0 = {n * p0:g} must be a whole number of chains "
-                          f"(at least 2) that divides {n}")  # fmt: skip
+        raise ConfigError(
+            f"rare.samples_per_level: {n} x rare.p0 = {n * p0:g} must be a whole number of chains "
+            f"(at least 2) that divides {n}"
+        )
     if not 0 < out["target_acceptance"] < 1:
         raise ConfigError(f"rare.target_acceptance: must be in (0, 1), got {out['target_acceptance']}")
     if not 0 < out["ce_rho"] <= 0.5 or out["ce_samples"] * out["ce_rho"] < 2:
-        raise ConfigError(f"rare.ce_rho: must be in (0, 0.5] with at least 2 elites of rare.ce_samples, got "
-                          f"{out['ce_rho']}")  # fmt: skip
+        raise ConfigError(
+            f"rare.ce_rho: must be in (0, 0.5] with at least 2 elites of rare.ce_samples, got {out['ce_rho']}"
+        )
     if not 0 < out["confidence"] < 1:
         raise ConfigError(f"rare.confidence: must be in (0, 1), got {out['confidence']}")
     for k, hi in (("min_ess_fraction", 1.0), ("max_weight_share", 1.0)):
@@ -75,12 +78,16 @@ def check_rare(raw, cfg, model, laws=None) -> dict:
         raise ConfigError(f"rare.max_cov_ratio: must be above 1, got {out['max_cov_ratio']}")
     budget, least = out["max_rollouts"], rollouts_needed(out)
     if budget and budget < least:
-        raise ConfigError(f"rare.max_rollouts: {budget} is below the {least} rollouts method = {out['method']!r} "
-                          "needs at least (samples_per_level for subset simulation, 2 x ce_samples for importance "
-                          "sampling: an iteration and a final sample); 0 for no budget")  # fmt: skip
+        raise ConfigError(
+            f"rare.max_rollouts: {budget} is below the {least} rollouts method = {out['method']!r} "
+            "needs at least (samples_per_level for subset simulation, 2 x ce_samples for importance "
+            "sampling: an iteration and a final sample); 0 for no budget"
+        )
     if out["start"] == "subset" and out["method"] != "both":
-        raise ConfigError(f"rare.start: 'subset' starts the cross-entropy iterations from subset simulation's "
-                          f"failures, which needs rare.method = 'both', not {out['method']!r}")  # fmt: skip
+        raise ConfigError(
+            f"rare.start: 'subset' starts the cross-entropy iterations from subset simulation's "
+            f"failures, which needs rare.method = 'both', not {out['method']!r}"
+        )
     return out
 
 
@@ -97,6 +104,8 @@ def check_rare_inputs(cfg) -> None:
     unc = cfg.uncertainty
     for k in SENSOR_NOISE_KEYS:
         if k in unc and any(float(x) != 0 for x in (unc[k] if isinstance(unc[k], (list, tuple)) else [unc[k]])):
-            raise ConfigError(f"uncertainty.{k}: rare estimates P(failure) over the box coordinates of "
-                              "[uncertainty] (parameters, payload, friction, offsets, disturbances, delays, biases); "
-                              "sensor noise drawn per sample is not one: set it to 0 for mmjax rare")  # fmt: skip
+            raise ConfigError(
+                f"uncertainty.{k}: rare estimates P(failure) over the box coordinates of "
+                "[uncertainty] (parameters, payload, friction, offsets, disturbances, delays, biases); "
+                "sensor noise drawn per sample is not one: set it to 0 for mmjax rare"
+            )

@@ -45,8 +45,11 @@ def _csv(path: str, channels) -> tuple[np.ndarray, np.ndarray]:
     for no, ln in lines:
         cells = ln.split(",")
         if len(cells) != len(channels) + 1:
-            _bad(path, f"line {no}: {len(cells)} columns, expected {len(channels) + 1} (time and {len(channels)} "
-                       f"channels {list(channels)})")  # fmt: skip
+            _bad(
+                path,
+                f"line {no}: {len(cells)} columns, expected {len(channels) + 1} (time and {len(channels)} "
+                f"channels {list(channels)})",
+            )
         try:
             rows.append([float(x) for x in cells])
         except ValueError:
@@ -69,8 +72,11 @@ def _npz(path: str, channels) -> tuple[np.ndarray, np.ndarray]:
         elif all(c in data.files for c in channels):
             q = np.stack([np.asarray(data[c], np.float64) for c in channels], axis=-1)
         else:
-            _bad(path, f"expected an array 'q' (N, {len(channels)}) or one per channel {list(channels)}, "
-                       f"got {sorted(data.files)}")  # fmt: skip
+            _bad(
+                path,
+                f"expected an array 'q' (N, {len(channels)}) or one per channel {list(channels)}, "
+                f"got {sorted(data.files)}",
+            )
     if t.ndim != 1 or q.shape != (len(t), len(channels)):
         _bad(path, f"expected time (N,) and q (N, {len(channels)}), got {t.shape} and {q.shape}")
     return t, q
@@ -101,8 +107,7 @@ def read_reference_file(path: str, channels, horizon: float) -> tuple[np.ndarray
         j = int(back[0])
         _bad(path, f"times must increase: sample {j + 1} at t = {t[j + 1]:g} s follows t = {t[j]:g} s")
     if t[0] > 0 or t[-1] < horizon * (1 - 1e-12):
-        _bad(path, f"the samples cover [{t[0]:g}, {t[-1]:g}] s; the run needs [0, {horizon:g}] s "
-                   "(simulation.horizon)")  # fmt: skip
+        _bad(path, f"the samples cover [{t[0]:g}, {t[-1]:g}] s; the run needs [0, {horizon:g}] s (simulation.horizon)")
     return t, q
 
 

@@ -25,8 +25,17 @@ from collections.abc import Mapping
 
 from mmjax.config.schema import BOOL, FLOAT, POS, STR, STRLIST, VEC, ConfigError, check_value
 
-ROBOT_KEYS = ("description", "base", "joints", "locked", "payload_body", "payload_com", "repair_inertia", "wheels",
-              "wheel_radius")  # fmt: skip
+ROBOT_KEYS = (
+    "description",
+    "base",
+    "joints",
+    "locked",
+    "payload_body",
+    "payload_com",
+    "repair_inertia",
+    "wheels",
+    "wheel_radius",
+)
 BASES = ("fixed", "planar", "diffdrive")
 
 
@@ -75,8 +84,7 @@ def check_robot(table: Mapping, base_dir: str | os.PathLike | None = None) -> di
         out["payload_body"] = check_value("model.payload_body", table["payload_body"], STR, None, None)
     com = table.get("payload_com", [0.0, 0.0, 0.0])
     out["payload_com"] = check_value("model.payload_com", com, VEC, None, 3)
-    out["repair_inertia"] = check_value("model.repair_inertia", table.get("repair_inertia", False), BOOL, None,
-                                        None)  # fmt: skip
+    out["repair_inertia"] = check_value("model.repair_inertia", table.get("repair_inertia", False), BOOL, None, None)
     if out["base"] == "diffdrive":
         if "wheels" not in table:
             raise ConfigError("model.wheels: base = 'diffdrive' needs wheels = [right, left] (two joint names)")
@@ -84,8 +92,7 @@ def check_robot(table: Mapping, base_dir: str | os.PathLike | None = None) -> di
         if len(out["wheels"]) != 2:
             raise ConfigError(f"model.wheels: expected two joint names [right, left], got {out['wheels']!r}")
         if "wheel_radius" in table:
-            out["wheel_radius"] = check_value("model.wheel_radius", table["wheel_radius"], POS, None,
-                                              None)  # fmt: skip
+            out["wheel_radius"] = check_value("model.wheel_radius", table["wheel_radius"], POS, None, None)
     else:
         for k in ("wheels", "wheel_radius"):
             if k in table:

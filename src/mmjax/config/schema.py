@@ -23,11 +23,18 @@ class ConfigError(ValueError):
 
 # kinds of values
 FLOAT, POS, NONNEG, INT_POS, STR, BOOL, VEC, VEC_POS, VEC_NONNEG, VEC_POS_INF, DICT = (
-    "float", "positive float", "non-negative float", "positive integer", "string", "boolean",
-    "float or list of n floats", "positive float or list of n positive floats",
+    "float",
+    "positive float",
+    "non-negative float",
+    "positive integer",
+    "string",
+    "boolean",
+    "float or list of n floats",
+    "positive float or list of n positive floats",
     "non-negative float or list of n non-negative floats",
-    "positive float (inf for none) or list of n of them", "table",
-)  # fmt: skip
+    "positive float (inf for none) or list of n of them",
+    "table",
+)
 INT_NONNEG = "non-negative integer"
 AUTO_INT_NONNEG, AUTO_INT_POS = '"auto" or a non-negative integer', '"auto" or a positive integer'
 STRLIST = "list of strings"
@@ -168,8 +175,14 @@ PRIMARY_KEY = {"model": "name", "observer": "kind", "reference": "kind"}
 
 
 # a law parameter's sign and shape -> the kind of its config value
-PARAM_KINDS = {(POSITIVE, True): VEC_POS, (NONNEGATIVE, True): VEC_NONNEG, (None, True): VEC,
-               (POSITIVE, False): POS, (NONNEGATIVE, False): NONNEG, (None, False): FLOAT}  # fmt: skip
+PARAM_KINDS = {
+    (POSITIVE, True): VEC_POS,
+    (NONNEGATIVE, True): VEC_NONNEG,
+    (None, True): VEC,
+    (POSITIVE, False): POS,
+    (NONNEGATIVE, False): NONNEG,
+    (None, False): FLOAT,
+}
 
 
 def law_keys(law) -> dict[str, Key]:
@@ -293,8 +306,11 @@ def step_count(duration: float, dt: float, key: str) -> int:
         fail(key, f"must be at least one step dt = {dt:g} s, got {duration:g} s")
     if abs(steps - round(steps)) > 1e-6 * max(steps, 1):
         n = math.floor(steps)
-        fail(key, f"must be a whole number of steps dt = {dt:g} s, got {duration:g} s "
-                  f"(= {steps:.6g} steps; e.g. {n * dt:g} or {(n + 1) * dt:g})")  # fmt: skip
+        fail(
+            key,
+            f"must be a whole number of steps dt = {dt:g} s, got {duration:g} s "
+            f"(= {steps:.6g} steps; e.g. {n * dt:g} or {(n + 1) * dt:g})",
+        )
     return round(steps)
 
 

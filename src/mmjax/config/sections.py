@@ -160,8 +160,12 @@ def _section_class(name: str, title: str, keys: Mapping[str, Key]) -> type:
 def _read(cls, given: Mapping | None, defaults: Mapping):
     """A section object from a validated table; a key it lacks (an older file) takes its default."""
     given = given or {}
-    return cls(**{f.name: freeze(given[f.name] if f.name in given else defaults[f.name].default)
-                  for f in dataclasses.fields(cls)})  # fmt: skip
+    return cls(
+        **{
+            f.name: freeze(given[f.name] if f.name in given else defaults[f.name].default)
+            for f in dataclasses.fields(cls)
+        }
+    )
 
 
 RunSection = _section_class("RunSection", "run", SCHEMA["run"])
@@ -261,9 +265,15 @@ class Config:
         text = to_json(cfg)
         law = SCHEMA["controller"]["law"][1], SCHEMA["observer"]["kind"][1]
         mc = cfg.get("mc") or {}
-        variants = tuple(VariantSection(v["name"], v["label"], LawSection.of(v["controller"], "law", law[0]),
-                                        LawSection.of(v["observer"], "kind", law[1]))
-                         for v in mc.get("variants") or ())  # fmt: skip
+        variants = tuple(
+            VariantSection(
+                v["name"],
+                v["label"],
+                LawSection.of(v["controller"], "law", law[0]),
+                LawSection.of(v["observer"], "kind", law[1]),
+            )
+            for v in mc.get("variants") or ()
+        )
 
         def section(c, name, keys):
             return _read(c, cfg.get(name), keys)
@@ -296,8 +306,10 @@ class Config:
         """((name, section), ...) of every section but `sections`, with the run's seed and not its name: what a
         compiled program of this config depends on, for the program caches (`mmjax.engine.programs`)."""
         skip = {"run", "json", "hash", *sections}
-        return (("run.seed", self.run.seed),
-                *((f.name, getattr(self, f.name)) for f in dataclasses.fields(self) if f.name not in skip))  # fmt: skip
+        return (
+            ("run.seed", self.run.seed),
+            *((f.name, getattr(self, f.name)) for f in dataclasses.fields(self) if f.name not in skip),
+        )
 
     def to_dict(self) -> dict:
         """The plain config (JSON-able dict of lists), as validated: for TOML and for `validate` again."""

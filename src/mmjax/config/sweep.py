@@ -312,8 +312,10 @@ def check_sweep(raw, cfg, model, laws) -> dict:
     if not isinstance(raw, dict):
         raise ConfigError(f"sweep: expected a table, got {raw!r}")
     if cfg["mc"].get("variants"):
-        raise ConfigError("sweep: a sweep runs the configured law with the observers of mc.observers; "
-                          "[[mc.variants]] are for mc and compare (sweep each law in its own config)")  # fmt: skip
+        raise ConfigError(
+            "sweep: a sweep runs the configured law with the observers of mc.observers; "
+            "[[mc.variants]] are for mc and compare (sweep each law in its own config)"
+        )
     for k in raw:
         if k not in SWEEP_KEYS:
             raise ConfigError(f"sweep.{k}: unknown key; allowed: {sorted(SWEEP_KEYS)}")
@@ -337,13 +339,17 @@ def check_sweep(raw, cfg, model, laws) -> dict:
                     "sweep a gain either shared by all channels or per channel"
                 )
             if b.name in derived.get(a.name, ()) or a.name in derived.get(b.name, ()):
-                raise ConfigError(f"sweep.axes[{i}] ({a.key}): {a.name} and {b.name} set the same parameter "
-                                  "(one is the other's default); sweep one of them")  # fmt: skip
+                raise ConfigError(
+                    f"sweep.axes[{i}] ({a.key}): {a.name} and {b.name} set the same parameter "
+                    "(one is the other's default); sweep one of them"
+                )
     if design == "grid":
         points = int(np.prod([len(a.values) for a in axes]))
         if "points" in raw and raw["points"] != points:  # (a resolved grid states its product)
-            raise ConfigError("sweep.points: only for the random / lhs / sobol / halton designs; a grid has "
-                              f"the product of its axes' lengths ({points} here)")  # fmt: skip
+            raise ConfigError(
+                "sweep.points: only for the random / lhs / sobol / halton designs; a grid has "
+                f"the product of its axes' lengths ({points} here)"
+            )
     else:
         points = _key(raw, "points")
     seed = _key(raw, "seed")  # ≥ 0 for *.seed

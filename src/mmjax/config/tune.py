@@ -57,8 +57,11 @@ TUNE_SCHEMA: dict[str, Key] = {
     "horizon": Key("pos", None, None, "s", "training horizon (default: simulation.horizon)"),
     "transient": Key("nonneg", None, None, "s", "training transient (default: simulation.transient, ≤ horizon / 2)"),
 }
-_KINDS = {"pos": "positive float", "nonneg": "non-negative float",
-          "vec_nonneg": "non-negative float or list of n non-negative floats"}  # fmt: skip
+_KINDS = {
+    "pos": "positive float",
+    "nonneg": "non-negative float",
+    "vec_nonneg": "non-negative float or list of n non-negative floats",
+}
 
 
 def tunable(laws) -> list[str]:
@@ -98,13 +101,16 @@ def check_tune(raw, cfg, model, laws) -> dict:
             choices = tunable(laws)
             v = default_tuned(laws) if v is None else v
             if not (isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
-                raise ConfigError(f"{key}: expected a non-empty list of gain names, got {v!r}; "
-                                  f"allowed names: {list(choices)}")  # fmt: skip
+                raise ConfigError(
+                    f"{key}: expected a non-empty list of gain names, got {v!r}; allowed names: {list(choices)}"
+                )
             for x in v:
                 if x not in choices:
-                    raise ConfigError(f"{key}: {x!r} is not a tunable parameter of controller.law "
-                                      f"{laws.controller.name!r} with observer {laws.observer.name!r}; "
-                                      f"allowed: {list(choices)}")  # fmt: skip
+                    raise ConfigError(
+                        f"{key}: {x!r} is not a tunable parameter of controller.law "
+                        f"{laws.controller.name!r} with observer {laws.observer.name!r}; "
+                        f"allowed: {list(choices)}"
+                    )
             if len(set(v)) != len(v):
                 raise ConfigError(f"{key}: duplicates in {v!r}")
             out[k] = [g for g in choices if g in v]  # canonical order
@@ -137,8 +143,7 @@ def check_tune(raw, cfg, model, laws) -> dict:
     if out["warmup_steps"] >= out["steps"]:
         raise ConfigError(f"tune.warmup_steps: must be < tune.steps = {out['steps']}")
     if out["steps"] % out["steps_per_call"]:
-        raise ConfigError(f"tune.steps_per_call: must divide tune.steps = {out['steps']}, "
-                          f"got {out['steps_per_call']}")  # fmt: skip
+        raise ConfigError(f"tune.steps_per_call: must divide tune.steps = {out['steps']}, got {out['steps_per_call']}")
     if out["val_curve_samples"] > out["val_samples"]:
         raise ConfigError(f"tune.val_curve_samples: must be <= tune.val_samples = {out['val_samples']}")
     if out["val_offset"] < out["train_samples"]:
@@ -147,8 +152,9 @@ def check_tune(raw, cfg, model, laws) -> dict:
             "training and validation samples are disjoint"
         )
     if not any(out["W"]) and out["rho"] == 0 and out["chattering_weight"] == 0 and out["obs_error_weight"] == 0:
-        raise ConfigError("tune.W: the objective is empty; give a positive W, rho, chattering_weight or "
-                          "obs_error_weight")  # fmt: skip
+        raise ConfigError(
+            "tune.W: the objective is empty; give a positive W, rho, chattering_weight or obs_error_weight"
+        )
     sim = cfg["simulation"]
     horizon = out["horizon"] if out["horizon"] is not None else sim["horizon"]
     transient = out["transient"] if out["transient"] is not None else min(sim["transient"], horizon / 2)
@@ -156,8 +162,9 @@ def check_tune(raw, cfg, model, laws) -> dict:
     if transient >= horizon:
         raise ConfigError(f"tune.transient: must be shorter than the training horizon {horizon} s")
     if sim["mode"] == "sampled" and steps % sim["control_period"]:
-        raise ConfigError(f"tune.horizon: its {steps} steps must be a multiple of "
-                          f"simulation.control_period = {sim['control_period']}")  # fmt: skip
+        raise ConfigError(
+            f"tune.horizon: its {steps} steps must be a multiple of simulation.control_period = {sim['control_period']}"
+        )
     law = laws.controller
     if "switching" not in {o.name for o in law.options} and out["switching"] != "auto":
         raise ConfigError(f"tune.switching: controller.law {law.name!r} has no switching option; leave it 'auto'")
@@ -176,14 +183,18 @@ def check_tune_start(spec: dict, cfg: dict, laws) -> None:
         home = "controller" if g in sections["controller"] else "observer"
         v = sections[home].get(g)
         if declared[g].sign in (POSITIVE, NONNEGATIVE) and v is not None and not np.all(np.asarray(v) > 0):
-            raise ConfigError(f"tune.gains: {g} is log-parameterized and must start positive; "
-                              f"{home}.{g} = {v}")  # fmt: skip
+            raise ConfigError(f"tune.gains: {g} is log-parameterized and must start positive; {home}.{g} = {v}")
     law = laws.controller
     if law.margin is not None:
-        values = {p.name: np.asarray(cfg["controller"][p.name], float) for p in law.params
-                  if cfg["controller"].get(p.name) is not None}  # fmt: skip
+        values = {
+            p.name: np.asarray(cfg["controller"][p.name], float)
+            for p in law.params
+            if cfg["controller"].get(p.name) is not None
+        }
         bad = np.flatnonzero(~(np.asarray(law.margin(values)) > 0))
         if bad.size:
-            raise ConfigError(f"controller: tuning must start inside the stability condition of law "
-                              f"{law.name!r} ({law.condition}), which fails on channel {int(bad[0])}; the "
-                              "tuner keeps it by reparameterization")  # fmt: skip
+            raise ConfigError(
+                f"controller: tuning must start inside the stability condition of law "
+                f"{law.name!r} ({law.condition}), which fails on channel {int(bad[0])}; the "
+                "tuner keeps it by reparameterization"
+            )

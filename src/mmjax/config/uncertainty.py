@@ -44,8 +44,16 @@ from mmjax.config.schema import (
 from mmjax.domain.choices import TimingMode
 
 # the implementation families (simulation.mode = "sampled"; see mmjax.core.implementation)
-IMPLEMENTATION_KEYS = ("input_delay", "measurement_delay", "actuator_bandwidth", "q_bias", "qd_bias",
-                       "q_markov", "qd_markov", "markov_time")  # fmt: skip
+IMPLEMENTATION_KEYS = (
+    "input_delay",
+    "measurement_delay",
+    "actuator_bandwidth",
+    "q_bias",
+    "qd_bias",
+    "q_markov",
+    "qd_markov",
+    "markov_time",
+)
 RANGE, CHANNEL_RANGE = "[lo, hi]", "[lo, hi], or one [lo, hi] per channel"
 TABLE = "table"
 
@@ -116,8 +124,9 @@ def truncations(unc: Mapping) -> dict[str, float]:
 def _range(key, v, nonneg=True):
     if not (isinstance(v, list) and len(v) == 2):
         raise ConfigError(f"{key}: expected a range [lo, hi], got {v!r}")
-    lo, hi = (check_value(f"{key}[{i}]", x, "non-negative float" if nonneg else "float", None, None)
-              for i, x in enumerate(v))  # fmt: skip
+    lo, hi = (
+        check_value(f"{key}[{i}]", x, "non-negative float" if nonneg else "float", None, None) for i, x in enumerate(v)
+    )
     if hi < lo:
         raise ConfigError(f"{key}: expected lo <= hi, got {v!r}")
     return [lo, hi]
@@ -180,9 +189,12 @@ def check_uncertainty(raw, cfg, model, laws=None) -> dict:
         if not model.n_pose:
             raise ConfigError(f"uncertainty.pose0: model {model.name} has no pose")
         out["pose0"] = check_value(
-            "uncertainty.pose0", raw["pose0"],
-            "non-negative float or list of n non-negative floats", None, model.n_pose,
-        )  # fmt: skip
+            "uncertainty.pose0",
+            raw["pose0"],
+            "non-negative float or list of n non-negative floats",
+            None,
+            model.n_pose,
+        )
     for k in ("q0", "qd0", "q_noise", "qd_noise"):
         out[k] = check_value(
             f"uncertainty.{k}",
@@ -268,8 +280,9 @@ def check_implementation_families(raw: dict, cfg: dict, n: int) -> dict:
             raise ConfigError(f"{key}: bandwidths must be > 0 rad/s, got a range from {lowest:g}")
     for k in ("q_bias", "qd_bias", "q_markov", "qd_markov"):
         if k in raw:
-            out[k] = check_value(f"uncertainty.{k}", raw[k], "non-negative float or list of n non-negative floats",
-                                 None, n)  # fmt: skip
+            out[k] = check_value(
+                f"uncertainty.{k}", raw[k], "non-negative float or list of n non-negative floats", None, n
+            )
     if "q_markov" in out or "qd_markov" in out:
         time = raw.get("markov_time", UNCERTAINTY_KEYS["markov_time"].default)
         out["markov_time"] = check_value("uncertainty.markov_time", time, "positive float", None, None)

@@ -82,13 +82,22 @@ class Laws(NamedTuple):
 
 # the optional sections and their validators ``check(raw section | None, cfg so far, model, laws) -> section``,
 # in order: [sweep] checks its scale axes against [uncertainty]
-SECTIONS: dict[str, Callable] = {"uncertainty": check_uncertainty, "sweep": check_sweep, "tune": check_tune,
-                                 "worst": check_worst, "sensitivity": check_sensitivity,
-                                 "rare": check_rare}  # fmt: skip
+SECTIONS: dict[str, Callable] = {
+    "uncertainty": check_uncertainty,
+    "sweep": check_sweep,
+    "tune": check_tune,
+    "worst": check_worst,
+    "sensitivity": check_sensitivity,
+    "rare": check_rare,
+}
 
 
-def validate(raw: Mapping | None, models: Mapping[str, ModelFacts], controllers: Mapping[str, LawFacts],
-             observers: Mapping[str, LawFacts]) -> dict:  # fmt: skip
+def validate(
+    raw: Mapping | None,
+    models: Mapping[str, ModelFacts],
+    controllers: Mapping[str, LawFacts],
+    observers: Mapping[str, LawFacts],
+) -> dict:
     """Merge `raw` over the defaults, check everything, resolve vectors; returns the config.
 
     Args:
@@ -177,10 +186,15 @@ def implementation_keys_set(sim: Mapping) -> list[str]:
     """The ``[simulation]`` keys of the implementation (`mmjax.core.implementation`) that are not ideal
     (`sim`: the resolved section as a mapping): the one definition of "ideal" that validation's refusal
     outside sampled mode and the run spec's `Implementation` both read."""
-    ideal = {"input_delay": lambda v: v == 0, "measurement_delay": lambda v: v == 0,
-             "encoder_resolution": lambda v: not any(v), "velocity": lambda v: v == "measured",
-             "actuator_bandwidth": lambda v: all(math.isinf(x) for x in v),
-             "q_bias": lambda v: not any(v), "qd_bias": lambda v: not any(v)}  # fmt: skip
+    ideal = {
+        "input_delay": lambda v: v == 0,
+        "measurement_delay": lambda v: v == 0,
+        "encoder_resolution": lambda v: not any(v),
+        "velocity": lambda v: v == "measured",
+        "actuator_bandwidth": lambda v: all(math.isinf(x) for x in v),
+        "q_bias": lambda v: not any(v),
+        "qd_bias": lambda v: not any(v),
+    }
     return [k for k, is_ideal in ideal.items() if not is_ideal(sim[k])]
 
 
@@ -198,8 +212,10 @@ def check_section(key: str, given: dict, keys: dict, model, registries: Mapping,
     sec = key.rsplit(".", 1)[-1]
     for k in given:
         if k not in keys:
-            owner = {"controller": f" of law {laws.controller.name!r}",
-                     "observer": f" of observer {laws.observer.name!r}"}.get(sec, "")  # fmt: skip
+            owner = {
+                "controller": f" of law {laws.controller.name!r}",
+                "observer": f" of observer {laws.observer.name!r}",
+            }.get(sec, "")
             fail(f"{key}.{k}", f"unknown key{owner}; allowed: {sorted(keys)}")
     out = {}
     model_defaults = model.config_defaults.get(sec, {})
@@ -235,8 +251,11 @@ def check_variants(raw: Mapping, cfg: dict, model, registries: Mapping) -> list[
         fail("mc.variants", f"expected a list of tables ([[mc.variants]] with name = ...), got {given!r}")
     if raw.get("mc", {}).get("observers", SCHEMA["mc"]["observers"][1]) != SCHEMA["mc"]["observers"][1]:
         # (a resolved config states the default: it validates to itself)
-        fail("mc.observers", "give either mc.observers (observer variants of the configured law) or "
-                             "[[mc.variants]] (controller and observer pairs), not both")  # fmt: skip
+        fail(
+            "mc.observers",
+            "give either mc.observers (observer variants of the configured law) or "
+            "[[mc.variants]] (controller and observer pairs), not both",
+        )
     out, names = [], set()
     for i, v in enumerate(given):
         key = f"mc.variants[{i}]"
@@ -261,8 +280,10 @@ def check_variants(raw: Mapping, cfg: dict, model, registries: Mapping) -> list[
             laws = choose_laws(tables, registries["controllers"], registries["observers"])
         except ConfigError as e:
             raise ConfigError(f"{key}.{e}") from None
-        resolved = {sec: check_section(f"{key}.{sec}", tables[sec], keys_of(sec, SCHEMA[sec], laws), model,
-                                       registries, laws) for sec in ("controller", "observer")}  # fmt: skip
+        resolved = {
+            sec: check_section(f"{key}.{sec}", tables[sec], keys_of(sec, SCHEMA[sec], laws), model, registries, laws)
+            for sec in ("controller", "observer")
+        }
         check_stability(resolved["controller"], laws.controller, f"{key}.controller")
         label = v.get("label", f"{laws.controller.name} + {laws.observer.name}")
         label = check_value(f"{key}.label", label, "string", None, None)
@@ -303,9 +324,12 @@ def check_stability(ctrl: dict, law, key: str = "controller") -> None:
     if bad.size:
         i = int(bad[0])
         values = ", ".join(f"{p.name}={ctrl[p.name][i]}" for p in law.params if isinstance(ctrl[p.name], list))
-        fail(key, f"the stability condition of law {law.name!r} fails on channel {i} ({values}): "
-                           f"{law.condition}. Change the gains, or set controller.allow_unstable = true to run "
-                           "it anyway.")  # fmt: skip
+        fail(
+            key,
+            f"the stability condition of law {law.name!r} fails on channel {i} ({values}): "
+            f"{law.condition}. Change the gains, or set controller.allow_unstable = true to run "
+            "it anyway.",
+        )
 
 
 def check_failure_spec(text: str, model: ModelFacts):

@@ -106,30 +106,66 @@ def _tracking_error(q, qd, ref: Reference):
     return q - ref.q, qd - ref.qd
 
 
-_OMEGA = Param("omega_c", OMEGA_C, "rad/s", POSITIVE, per_channel=False, tunable=False,
-               doc="closed-loop natural frequency ω of the error dynamics; sets kp and kd unless given")  # fmt: skip
-_ZETA = Param("zeta", ZETA, "1", POSITIVE, per_channel=False, tunable=False,
-              doc="closed-loop damping ratio ζ; sets kd unless given")  # fmt: skip
+_OMEGA = Param(
+    "omega_c",
+    OMEGA_C,
+    "rad/s",
+    POSITIVE,
+    per_channel=False,
+    tunable=False,
+    doc="closed-loop natural frequency ω of the error dynamics; sets kp and kd unless given",
+)
+_ZETA = Param(
+    "zeta",
+    ZETA,
+    "1",
+    POSITIVE,
+    per_channel=False,
+    tunable=False,
+    doc="closed-loop damping ratio ζ; sets kd unless given",
+)
 
 PD_GRAVITY_PARAMS = (
     _OMEGA,
     _ZETA,
-    Param("kp", lambda v, ctx: [b * float(v["omega_c"]) ** 2 for b in _inertia(ctx)], "M/s²", POSITIVE,
-          doc="proportional gain (force per unit of q); default B ω², B = diag M̂(q0)",
-          derived_from=("omega_c",)),
-    Param("kd", lambda v, ctx: [2.0 * float(v["zeta"]) * float(v["omega_c"]) * b for b in _inertia(ctx)], "M/s",
-          POSITIVE, doc="derivative gain (force per unit of q̇); default 2 ζ B ω, B = diag M̂(q0)",
-          derived_from=("omega_c", "zeta")),
-)  # fmt: skip
+    Param(
+        "kp",
+        lambda v, ctx: [b * float(v["omega_c"]) ** 2 for b in _inertia(ctx)],
+        "M/s²",
+        POSITIVE,
+        doc="proportional gain (force per unit of q); default B ω², B = diag M̂(q0)",
+        derived_from=("omega_c",),
+    ),
+    Param(
+        "kd",
+        lambda v, ctx: [2.0 * float(v["zeta"]) * float(v["omega_c"]) * b for b in _inertia(ctx)],
+        "M/s",
+        POSITIVE,
+        doc="derivative gain (force per unit of q̇); default 2 ζ B ω, B = diag M̂(q0)",
+        derived_from=("omega_c", "zeta"),
+    ),
+)
 
 COMPUTED_TORQUE_PARAMS = (
     _OMEGA,
     _ZETA,
-    Param("kp", lambda v, ctx: [float(v["omega_c"]) ** 2] * ctx.n, "1/s²", POSITIVE,
-          doc="proportional gain of the outer loop; default ω²", derived_from=("omega_c",)),
-    Param("kd", lambda v, ctx: [2.0 * float(v["zeta"]) * float(v["omega_c"])] * ctx.n, "1/s", POSITIVE,
-          doc="derivative gain of the outer loop; default 2 ζ ω", derived_from=("omega_c", "zeta")),
-)  # fmt: skip
+    Param(
+        "kp",
+        lambda v, ctx: [float(v["omega_c"]) ** 2] * ctx.n,
+        "1/s²",
+        POSITIVE,
+        doc="proportional gain of the outer loop; default ω²",
+        derived_from=("omega_c",),
+    ),
+    Param(
+        "kd",
+        lambda v, ctx: [2.0 * float(v["zeta"]) * float(v["omega_c"])] * ctx.n,
+        "1/s",
+        POSITIVE,
+        doc="derivative gain of the outer loop; default 2 ζ ω",
+        derived_from=("omega_c", "zeta"),
+    ),
+)
 
 
 def _no_surface(z1):
@@ -151,34 +187,56 @@ def _computed_torque_control(p, x, terms: NominalTerms, q, qd, ref: Reference, d
     return tau, _no_surface(z1), x
 
 
-PD_GRAVITY = register_controller(Controller(
-    name="pd_gravity",
-    params=PD_GRAVITY_PARAMS,
-    control=_pd_gravity_control,
-    tune_default=("kp", "kd"),
-    doc="PD with gravity compensation",
-))  # fmt: skip
+PD_GRAVITY = register_controller(
+    Controller(
+        name="pd_gravity",
+        params=PD_GRAVITY_PARAMS,
+        control=_pd_gravity_control,
+        tune_default=("kp", "kd"),
+        doc="PD with gravity compensation",
+    )
+)
 
-COMPUTED_TORQUE = register_controller(Controller(
-    name="computed_torque",
-    params=COMPUTED_TORQUE_PARAMS,
-    control=_computed_torque_control,
-    tune_default=("kp", "kd"),
-    doc="computed torque (inverse dynamics + PD)",
-))  # fmt: skip
+COMPUTED_TORQUE = register_controller(
+    Controller(
+        name="computed_torque",
+        params=COMPUTED_TORQUE_PARAMS,
+        control=_computed_torque_control,
+        tune_default=("kp", "kd"),
+        doc="computed torque (inverse dynamics + PD)",
+    )
+)
 
 
 # --- super-twisting ---------------------------------------------------------------------------------
 
 SUPER_TWISTING_PARAMS = (
     Param("lam", OMEGA_C, "1/s", POSITIVE, doc="sliding-variable gain, σ = ż1 + λ z1"),
-    Param("lipschitz", ST_LIPSCHITZ, "qdd/s", POSITIVE, tunable=False,
-          doc="bound L on |dρ/dt|, ρ the perturbation of σ̇; sets k1 and k2 unless given"),
-    Param("k1", lambda v, ctx: [1.5 * x**0.5 for x in _channels(v["lipschitz"], ctx)], "qdd/√qd", POSITIVE,
-          doc="gain of |σ|^½ sign σ; default 1.5 √L", derived_from=("lipschitz",)),
-    Param("k2", lambda v, ctx: [1.1 * x for x in _channels(v["lipschitz"], ctx)], "qdd/s", POSITIVE,
-          doc="gain of the integral of sign σ; default 1.1 L", derived_from=("lipschitz",)),
-)  # fmt: skip
+    Param(
+        "lipschitz",
+        ST_LIPSCHITZ,
+        "qdd/s",
+        POSITIVE,
+        tunable=False,
+        doc="bound L on |dρ/dt|, ρ the perturbation of σ̇; sets k1 and k2 unless given",
+    ),
+    Param(
+        "k1",
+        lambda v, ctx: [1.5 * x**0.5 for x in _channels(v["lipschitz"], ctx)],
+        "qdd/√qd",
+        POSITIVE,
+        doc="gain of |σ|^½ sign σ; default 1.5 √L",
+        derived_from=("lipschitz",),
+    ),
+    Param(
+        "k2",
+        lambda v, ctx: [1.1 * x for x in _channels(v["lipschitz"], ctx)],
+        "qdd/s",
+        POSITIVE,
+        doc="gain of the integral of sign σ; default 1.1 L",
+        derived_from=("lipschitz",),
+    ),
+)
 
 
 def signed_sqrt(s):
@@ -205,23 +263,31 @@ def _st_control(p, w, terms: NominalTerms, q, qd, ref: Reference, d_hat):
     return tau, sigma, -p["k2"] * cmap(jnp.sign, sigma)
 
 
-SUPER_TWISTING = register_controller(Controller(
-    name="super_twisting",
-    params=SUPER_TWISTING_PARAMS,
-    control=_st_control,
-    init=_st_init,
-    surface=st_surface,
-    tune_default=("k1", "k2"),
-    doc="super-twisting second-order sliding mode (Levant)",
-))  # fmt: skip
+SUPER_TWISTING = register_controller(
+    Controller(
+        name="super_twisting",
+        params=SUPER_TWISTING_PARAMS,
+        control=_st_control,
+        init=_st_init,
+        surface=st_surface,
+        tune_default=("k1", "k2"),
+        doc="super-twisting second-order sliding mode (Levant)",
+    )
+)
 
 
 # --- extended-state observers -----------------------------------------------------------------------
 
 ESO_PARAMS = (
-    Param("omega_o", ESO_BANDWIDTH, "rad/s", POSITIVE, per_channel=False,
-          doc="observer bandwidth: β1 = 3 ω_o, β2 = 3 ω_o², β3 = ω_o³ (triple pole at −ω_o)"),
-)  # fmt: skip
+    Param(
+        "omega_o",
+        ESO_BANDWIDTH,
+        "rad/s",
+        POSITIVE,
+        per_channel=False,
+        doc="observer bandwidth: β1 = 3 ω_o, β2 = 3 ω_o², β3 = ω_o³ (triple pole at −ω_o)",
+    ),
+)
 
 
 def _eso_init(p, q, qd):
@@ -248,14 +314,28 @@ def _eso_error_rate(p, mass) -> float:
     return float(np.asarray(p["omega_o"]))
 
 
-ESO = register_observer(Observer("eso", ESO_PARAMS, _eso_init, _eso_rate, _eso_estimate,
-                                 doc="linear extended-state observer on q (third order, Gao 2003)",
-                                 error_rate=_eso_error_rate))  # fmt: skip
+ESO = register_observer(
+    Observer(
+        "eso",
+        ESO_PARAMS,
+        _eso_init,
+        _eso_rate,
+        _eso_estimate,
+        doc="linear extended-state observer on q (third order, Gao 2003)",
+        error_rate=_eso_error_rate,
+    )
+)
 
 ESO_VELOCITY_PARAMS = (
-    Param("omega_o", ESO_BANDWIDTH, "rad/s", POSITIVE, per_channel=False,
-          doc="observer bandwidth: β1 = 2 ω_o, β2 = ω_o² (double pole at −ω_o)"),
-)  # fmt: skip
+    Param(
+        "omega_o",
+        ESO_BANDWIDTH,
+        "rad/s",
+        POSITIVE,
+        per_channel=False,
+        doc="observer bandwidth: β1 = 2 ω_o, β2 = ω_o² (double pole at −ω_o)",
+    ),
+)
 
 
 def _eso_velocity_init(p, q, qd):
@@ -277,7 +357,14 @@ def _eso_velocity_estimate(p, terms: NominalTerms, xi, q, qd):
     return matvec(terms.mass, xi[1])
 
 
-ESO_VELOCITY = register_observer(Observer("eso_velocity", ESO_VELOCITY_PARAMS, _eso_velocity_init,
-                                          _eso_velocity_rate, _eso_velocity_estimate,
-                                          doc="second-order extended-state observer on the measured q̇",
-                                          error_rate=_eso_error_rate))  # fmt: skip
+ESO_VELOCITY = register_observer(
+    Observer(
+        "eso_velocity",
+        ESO_VELOCITY_PARAMS,
+        _eso_velocity_init,
+        _eso_velocity_rate,
+        _eso_velocity_estimate,
+        doc="second-order extended-state observer on the measured q̇",
+        error_rate=_eso_error_rate,
+    )
+)

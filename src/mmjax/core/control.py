@@ -88,8 +88,11 @@ SMC_PARAMS = (
     Param("eta", 0.5, "qdd", NONNEGATIVE, doc="switching gain (units of q̈)"),
     Param("phi", 0.05, "qd", POSITIVE, doc="boundary-layer width of sat and tanh (units of s)"),
 )
-SWITCHING_OPTION = Option("switching", (Switching.SAT.value, Switching.SIGN.value, Switching.TANH.value),
-                          "switching function sw(s): sat(s/φ), sign(s) (the paper's) or tanh(s/φ)")  # fmt: skip
+SWITCHING_OPTION = Option(
+    "switching",
+    (Switching.SAT.value, Switching.SIGN.value, Switching.TANH.value),
+    "switching function sw(s): sat(s/φ), sign(s) (the paper's) or tanh(s/φ)",
+)
 
 
 INERTIA = Param(

@@ -63,8 +63,9 @@ def rotations(dist: Disturbance, dt: float) -> Rotations:
     se, ce = sincos(dist.sine_frequency * dt)
     parts = (dist.sine_amplitude, dist.sine_frequency, dist.sine_phase, sh, ch, se, ce)
     modes = tuple(tuple(tuple(a[i, j] for a in parts) for j in range(k)) for i in range(n))
-    steps = tuple(tuple((dist.step_time[i, j], dist.step_height[i, j]) for j in range(dist.step_time.shape[1]))
-                  for i in range(n))  # fmt: skip
+    steps = tuple(
+        tuple((dist.step_time[i, j], dist.step_height[i, j]) for j in range(dist.step_time.shape[1])) for i in range(n)
+    )
     return Rotations(tuple(dist.bias[i] for i in range(n)), modes, steps)
 
 

@@ -106,8 +106,18 @@ class ImplementationParams:
     def ideal(cls, n: int, dtype=jnp.float64) -> ImplementationParams:
         """No delay, no quantization, instantaneous actuators, no sensor errors."""
         zeros = jnp.zeros((n,), dtype)
-        return cls(jnp.int32(0), jnp.int32(0), zeros, jnp.asarray(100.0, dtype), jnp.full((n,), jnp.inf, dtype),
-                   zeros, zeros, zeros, zeros, jnp.asarray(0.1, dtype))  # fmt: skip
+        return cls(
+            jnp.int32(0),
+            jnp.int32(0),
+            zeros,
+            jnp.asarray(100.0, dtype),
+            jnp.full((n,), jnp.inf, dtype),
+            zeros,
+            zeros,
+            zeros,
+            zeros,
+            jnp.asarray(0.1, dtype),
+        )
 
 
 class ImplementationState(NamedTuple):
@@ -190,8 +200,18 @@ def init_state(impl: Implementation, prm: ImplementationParams, q0: SVec, qd0: S
     )
 
 
-def sense(impl: Implementation, prm: ImplementationParams, state: ImplementationState, q, qd, k, ts: float,
-          key, q_noise, qd_noise) -> tuple[tuple, ImplementationState]:  # fmt: skip
+def sense(
+    impl: Implementation,
+    prm: ImplementationParams,
+    state: ImplementationState,
+    q,
+    qd,
+    k,
+    ts: float,
+    key,
+    q_noise,
+    qd_noise,
+) -> tuple[tuple, ImplementationState]:
     """((q, q̇) the law sees at tick k, new state) from the true q, q̇ (steps 1–4 of the module docstring).
 
     k: int32 () tick index; ts: the control period (s); key: this sample's sensor key data (white and
@@ -235,8 +255,9 @@ def sense(impl: Implementation, prm: ImplementationParams, state: Implementation
     return seen, new
 
 
-def command(impl: Implementation, prm: ImplementationParams, state: ImplementationState, tau_cmd
-            ) -> ImplementationState:  # fmt: skip
+def command(
+    impl: Implementation, prm: ImplementationParams, state: ImplementationState, tau_cmd
+) -> ImplementationState:
     """The state after the law commands `tau_cmd` at a tick: the (delayed) command leaving the controller
     is `tau_out` until the next tick (step 6)."""
     out, commands = delay_line(state.commands, tau_cmd, prm.input_delay)
@@ -248,8 +269,10 @@ def actuator_torques(impl: Implementation, prm: ImplementationParams, state: Imp
     An infinite bandwidth follows the command at once, from the step's start (the loop without lag)."""
     if not impl.actuator_lag:
         return (state.tau_out,) * 4, state.tau_out
-    at = lambda h: cmap(lambda a, u, w: lag_response(a, u, w, h), state.tau_act, state.tau_out,  # noqa: E731
-                        prm.actuator_bandwidth)  # fmt: skip
+
+    def at(h):
+        return cmap(lambda a, u, w: lag_response(a, u, w, h), state.tau_act, state.tau_out, prm.actuator_bandwidth)
+
     start = cmap(lambda a, u, w: jnp.where(jnp.isinf(w), u, a), state.tau_act, state.tau_out, prm.actuator_bandwidth)
     half, end = at(dt / 2), at(dt)
     return (start, half, half, end), end

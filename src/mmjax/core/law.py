@@ -124,9 +124,11 @@ class Observer:
         return _identity(self, self.rate, ())
 
 
-SVEC_HINT = ("per-channel values reach a law as mmjax.core.svec.SVec (one scalar per channel), which jnp functions "
-             "do not take: use mmjax.core.svec.zeros_like(q) for jnp.zeros_like(q), mmjax.core.svec.cmap(f, x) to "
-             "apply a jnp function per channel, and mmjax.core.linalg for matrices")  # fmt: skip
+SVEC_HINT = (
+    "per-channel values reach a law as mmjax.core.svec.SVec (one scalar per channel), which jnp functions "
+    "do not take: use mmjax.core.svec.zeros_like(q) for jnp.zeros_like(q), mmjax.core.svec.cmap(f, x) to "
+    "apply a jnp function per channel, and mmjax.core.linalg for matrices"
+)
 
 
 def explain_svec_errors(law, fields: tuple[str, ...]) -> None:
@@ -213,11 +215,19 @@ class LawInfo:
 
     @classmethod
     def from_dict(cls, d: Mapping) -> LawInfo:
-        params = tuple(ParamInfo(**{**p, "derived_from": tuple(p["derived_from"]),
-                                    "default": tuple(p["default"]) if isinstance(p["default"], list) else p["default"]})
-                       for p in d["params"])  # fmt: skip
-        return cls(d["kind"], d["name"], d["doc"], params, tuple(d["options"]), d["condition"],
-                   tuple(d["boundary_params"]))  # fmt: skip
+        params = tuple(
+            ParamInfo(
+                **{
+                    **p,
+                    "derived_from": tuple(p["derived_from"]),
+                    "default": tuple(p["default"]) if isinstance(p["default"], list) else p["default"],
+                }
+            )
+            for p in d["params"]
+        )
+        return cls(
+            d["kind"], d["name"], d["doc"], params, tuple(d["options"]), d["condition"], tuple(d["boundary_params"])
+        )
 
 
 def _plain(default) -> float | tuple:
@@ -226,13 +236,25 @@ def _plain(default) -> float | tuple:
 
 def describe(law: Controller | Observer) -> LawInfo:
     """The `LawInfo` of a controller or observer."""
-    params = tuple(ParamInfo(p.name, p.unit, p.sign, p.per_channel, p.tunable, p.doc, p.derived, tuple(p.derived_from),
-                             None if p.derived else _plain(p.default))
-                   for p in law.params)  # fmt: skip
+    params = tuple(
+        ParamInfo(
+            p.name,
+            p.unit,
+            p.sign,
+            p.per_channel,
+            p.tunable,
+            p.doc,
+            p.derived,
+            tuple(p.derived_from),
+            None if p.derived else _plain(p.default),
+        )
+        for p in law.params
+    )
     options = tuple(o.name for o in law.options)
     if isinstance(law, Controller):
-        return LawInfo("controller", law.name, law.doc, params, options, law.condition, tuple(law.boundary_params),
-                       law.margin)  # fmt: skip
+        return LawInfo(
+            "controller", law.name, law.doc, params, options, law.condition, tuple(law.boundary_params), law.margin
+        )
     return LawInfo("observer", law.name, law.doc, params, options)
 
 
@@ -276,6 +298,7 @@ def pair_params(controller: Controller, observer: Observer) -> tuple[Param, ...]
     """The parameters of a (controller, observer) pair, the controller's first (names must not clash)."""
     clash = {p.name for p in controller.params} & {p.name for p in observer.params}
     if clash:
-        raise ValueError(f"controller {controller.name!r} and observer {observer.name!r} both declare "
-                         f"{sorted(clash)}; rename one")  # fmt: skip
+        raise ValueError(
+            f"controller {controller.name!r} and observer {observer.name!r} both declare {sorted(clash)}; rename one"
+        )
     return controller.params + observer.params

@@ -42,8 +42,10 @@ def betainc_fixed(a: float, b: float, x):
     def step(m, state):
         c, d, h = state
         m = (m + 1).astype(jnp.float64)
-        for aa in (m * (q - m) * y / ((p - 1 + 2 * m) * (p + 2 * m)),
-                   -(p + m) * (p + q + m) * y / ((p + 2 * m) * (p + 1 + 2 * m))):  # fmt: skip
+        for aa in (
+            m * (q - m) * y / ((p - 1 + 2 * m) * (p + 2 * m)),
+            -(p + m) * (p + q + m) * y / ((p + 2 * m) * (p + 1 + 2 * m)),
+        ):
             d = 1 / _nonzero(1 + aa * d)
             c = _nonzero(1 + aa / c)
             h = h * d * c

@@ -19,12 +19,24 @@ from mmjax.core.svec import SVec, zeros_like
 from mmjax.domain.params import POSITIVE, Param
 
 NDO_PARAMS = (
-    Param("bandwidth", 80.0, "rad/s", POSITIVE, per_channel=False, tunable=False,
-          doc="error-decay rate of every channel; sets L0 = bandwidth · diag M̂(q0) unless L0 is given"),
-    Param("L0", lambda v, ctx: [float(v["bandwidth"]) * ctx.mass_q0[i][i] for i in range(ctx.n)], "M/s",
-          POSITIVE, doc="observer gain, L(q) = L0 M̂(q)⁻¹ (default from the bandwidth)",
-          derived_from=("bandwidth",)),
-)  # fmt: skip
+    Param(
+        "bandwidth",
+        80.0,
+        "rad/s",
+        POSITIVE,
+        per_channel=False,
+        tunable=False,
+        doc="error-decay rate of every channel; sets L0 = bandwidth · diag M̂(q0) unless L0 is given",
+    ),
+    Param(
+        "L0",
+        lambda v, ctx: [float(v["bandwidth"]) * ctx.mass_q0[i][i] for i in range(ctx.n)],
+        "M/s",
+        POSITIVE,
+        doc="observer gain, L(q) = L0 M̂(q)⁻¹ (default from the bandwidth)",
+        derived_from=("bandwidth",),
+    ),
+)
 
 
 def _ndo_init(p, q, qd):
@@ -46,9 +58,18 @@ def _ndo_error_rate(p, mass) -> float:
     return float(np.max(np.linalg.eigvals(L0[:, None] * np.linalg.inv(mass)).real))
 
 
-NDO = register_observer(Observer("ndo", NDO_PARAMS, _ndo_init, _ndo_rate, _ndo_estimate,
-                                 doc="nonlinear disturbance observer (Chen et al., 2000)",
-                                 tune_default=("L0",), error_rate=_ndo_error_rate))  # fmt: skip
+NDO = register_observer(
+    Observer(
+        "ndo",
+        NDO_PARAMS,
+        _ndo_init,
+        _ndo_rate,
+        _ndo_estimate,
+        doc="nonlinear disturbance observer (Chen et al., 2000)",
+        tune_default=("L0",),
+        error_rate=_ndo_error_rate,
+    )
+)
 
 
 def _none_init(p, q, qd):
@@ -63,5 +84,6 @@ def _none_rate(p, terms, xi, q, qd, tau):
     return xi
 
 
-NO_OBSERVER = register_observer(Observer("none", (), _none_init, _none_rate, _none_estimate,
-                                         doc="no observer: d̂ = 0 (the law alone)"))  # fmt: skip
+NO_OBSERVER = register_observer(
+    Observer("none", (), _none_init, _none_rate, _none_estimate, doc="no observer: d̂ = 0 (the law alone)")
+)

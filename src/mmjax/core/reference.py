@@ -38,8 +38,11 @@ def sine_reference(rp: SineReference, t) -> Reference:
 
 # kind -> evaluate(params, t) -> Reference; "path": a base path plus arm sines (see `mmjax.core.path`); "file": a
 # planner's samples as a cubic spline (`mmjax.core.spline`)
-REFERENCES: dict[ReferenceKind, Callable] = {ReferenceKind.SINE: sine_reference, ReferenceKind.PATH: path_reference,
-                                             ReferenceKind.FILE: spline_reference}  # fmt: skip
+REFERENCES: dict[ReferenceKind, Callable] = {
+    ReferenceKind.SINE: sine_reference,
+    ReferenceKind.PATH: path_reference,
+    ReferenceKind.FILE: spline_reference,
+}
 
 
 def evaluate_reference(kind: str, rp, t) -> Reference:

@@ -17,8 +17,10 @@ def register(registry: dict, kind: str, item, cls: type, replace: bool = False, 
         raise ValueError(f"register_{kind}: expected a mmjax {cls.__name__}{hint}, got {type(item).__name__}")
     old = registry.get(item.name)
     if old is not None and old is not item and not replace:
-        raise ValueError(f"register_{kind}: a {kind} named {item.name!r} is already registered; "
-                         "pick another name or pass replace=True")  # fmt: skip
+        raise ValueError(
+            f"register_{kind}: a {kind} named {item.name!r} is already registered; "
+            "pick another name or pass replace=True"
+        )
     registry[item.name] = item
     return item
 

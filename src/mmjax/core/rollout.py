@@ -268,9 +268,17 @@ def make_step(system: System, scenario: Scenario, params: dict):
 
     def signals(q, qd, pose, ref, tau, tau_cmd, s, d, d_lumped, d_hat):
         sig = dict(
-            q=q, qd=qd, pose=pose, q_d=ref.q, tau=tau, tau_cmd=tau_cmd, s=s,
-            d=d, d_lumped=d_lumped, d_hat=d_hat,
-        )  # fmt: skip
+            q=q,
+            qd=qd,
+            pose=pose,
+            q_d=ref.q,
+            tau=tau,
+            tau_cmd=tau_cmd,
+            s=s,
+            d=d,
+            d_lumped=d_lumped,
+            d_hat=d_hat,
+        )
         if model.n_pose:  # desired pose of the reference; NaN when it prescribes none
             sig["pose_d"] = ref.pose if ref.pose is not None else cmap(lambda x: jnp.full_like(x, jnp.nan), pose)
         return sig
@@ -356,10 +364,18 @@ def make_step(system: System, scenario: Scenario, params: dict):
         ok = finite & bounded
         acc = update_metrics(
             carry.acc,
-            StepSignals(sig["q"] - sig["q_d"], sig["tau"], saturated, sig["d_lumped"], sig["d_hat"],
-                        base_position_error(sig["pose"], sig["pose_d"]) if model.n_pose else None),
-            i, system.transient_steps, system.settle_tol,
-        )  # fmt: skip
+            StepSignals(
+                sig["q"] - sig["q_d"],
+                sig["tau"],
+                saturated,
+                sig["d_lumped"],
+                sig["d_hat"],
+                base_position_error(sig["pose"], sig["pose_d"]) if model.n_pose else None,
+            ),
+            i,
+            system.transient_steps,
+            system.settle_tol,
+        )
         # a failed sample's sums go on from its frozen state: finalize_metrics makes its metrics NaN anyway
         newly_failed = carry.alive & ~ok
         acc = mark_failure(acc, newly_failed, jnp.where(finite, int(Status.DIVERGED), int(Status.NON_FINITE)), i)

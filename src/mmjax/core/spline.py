@@ -52,8 +52,9 @@ def cubic_spline(t, y, end: str = "not-a-knot") -> tuple[np.ndarray, np.ndarray]
     if end not in END_CONDITIONS:
         raise ValueError(f"end condition {end!r}; allowed: {list(END_CONDITIONS)}")
     if t.ndim != 1 or len(t) < MIN_SAMPLES or y.shape[0] != len(t) or np.any(np.diff(t) <= 0):
-        raise ValueError(f"expected at least {MIN_SAMPLES} samples at increasing times, got times {t.shape}, "
-                         f"values {y.shape}")  # fmt: skip
+        raise ValueError(
+            f"expected at least {MIN_SAMPLES} samples at increasing times, got times {t.shape}, values {y.shape}"
+        )
     y2 = y.reshape(len(t), -1)
     dx = np.diff(t)
     slope = np.diff(y2, axis=0) / dx[:, None]

@@ -38,9 +38,8 @@ POSE_METRICS = ("rms_base_error", "rms_base_error_late", "max_base_error_late")
 
 # metrics with one value per channel ((N, n) over a batch); the others are one value per sample
 PER_CHANNEL_METRICS = frozenset(
-    {"rms_z1", "rms_z1_late", "max_z1_late", "rms_tau", "peak_tau", "chattering", "rms_obs_error",
-     "rms_obs_error_late"}
-)  # fmt: skip
+    {"rms_z1", "rms_z1_late", "max_z1_late", "rms_tau", "peak_tau", "chattering", "rms_obs_error", "rms_obs_error_late"}
+)
 
 # metrics of the disturbance estimate: meaningless for a run without an observer (d̂ = 0), left out of its report
 OBSERVER_METRICS = frozenset({"rms_obs_error", "rms_obs_error_late"})
@@ -193,8 +192,9 @@ class ChannelInfo:
 
     __slots__ = ("names", "units", "torque_units", "arm")
 
-    def __init__(self, names: Sequence[str], units: Sequence[str], torque_units: Sequence[str],
-                 arm: Sequence[int] | None = None):  # fmt: skip
+    def __init__(
+        self, names: Sequence[str], units: Sequence[str], torque_units: Sequence[str], arm: Sequence[int] | None = None
+    ):
         self.names = tuple(str(x) for x in names)
         self.units = tuple(str(x) for x in units) or ("",) * len(self.names)
         self.torque_units = tuple(str(x) for x in torque_units) or ("",) * len(self.names)
@@ -227,7 +227,11 @@ class ChannelInfo:
 
     def __eq__(self, other):
         return isinstance(other, ChannelInfo) and (self.names, self.units, self.torque_units, self.arm) == (
-            other.names, other.units, other.torque_units, other.arm)  # fmt: skip
+            other.names,
+            other.units,
+            other.torque_units,
+            other.arm,
+        )
 
     def __repr__(self):
         return f"ChannelInfo({self.names}, {self.units}, {self.torque_units}, arm={self.arm})"

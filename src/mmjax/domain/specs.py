@@ -318,8 +318,10 @@ class _Parser:
             close = self.peek()
             if close is None or close[0] != ")":
                 got = "the end" if close is None else repr(close[1])
-                self.error(f"expected ')' to close the '(' at position {at}, got {got}",
-                           len(self.text.rstrip()) if close is None else close[2])  # fmt: skip
+                self.error(
+                    f"expected ')' to close the '(' at position {at}, got {got}",
+                    len(self.text.rstrip()) if close is None else close[2],
+                )
             self.i += 1
             return out
         self.error(f"expected a comparison or '(', got {piece!r}", at)

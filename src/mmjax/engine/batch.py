@@ -101,8 +101,10 @@ class RunStats:
     pending: str = ""
 
     def text(self) -> str:
-        return (f"compile {self.compile_seconds:.1f} s, run {self.run_seconds:.1f} s for {self.chunks_run} chunks "
-                f"({self.sample_steps_per_second:.3g} sample-steps/s)")  # fmt: skip
+        return (
+            f"compile {self.compile_seconds:.1f} s, run {self.run_seconds:.1f} s for {self.chunks_run} chunks "
+            f"({self.sample_steps_per_second:.3g} sample-steps/s)"
+        )
 
 
 def run_journaled(
@@ -134,22 +136,32 @@ def run_journaled(
         todo = todo[:max_chunks]
     functions, traces0, t_compile = {}, {}, 0.0
     if todo:
-        log.info(f"{progress.desc}: compiling ({layout.chunk_size} rows per device, {layout.n_devices} device"
-                 f"{'s' if layout.n_devices > 1 else ''}) ...")  # fmt: skip
+        log.info(
+            f"{progress.desc}: compiling ({layout.chunk_size} rows per device, {layout.n_devices} device"
+            f"{'s' if layout.n_devices > 1 else ''}) ..."
+        )
         t, built = time.perf_counter(), False
         for v, (entry, new) in compile_functions().items():
             functions[v], built = entry, built or new
             traces0[v] = 0 if new else entry.traces
-            log.info(f"{progress.desc}: {v} compiled in {entry.compile_seconds:.1f} s" if new else
-                     f"{progress.desc}: {v} already compiled in this process")  # fmt: skip
+            log.info(
+                f"{progress.desc}: {v} compiled in {entry.compile_seconds:.1f} s"
+                if new
+                else f"{progress.desc}: {v} already compiled in this process"
+            )
         t_compile = time.perf_counter() - t if built else 0.0  # wall time: the variants compile side by side
         if len(done):
             log.info(f"{progress.desc}: resuming, {len(done)} of {layout.n_chunks} chunks already done")
     per = progress.rows_per_unit
-    report = ProgressReport(progress.desc, layout.n_rows / per, progress.unit,
-                            initial=sum(layout.n_valid(c) for c in done if c < layout.n_chunks) / per,
-                            enabled=progress.enabled, rate_unit="sample-steps/s",
-                            rate_per_unit=per * n_steps * max(len(functions), 1))  # fmt: skip
+    report = ProgressReport(
+        progress.desc,
+        layout.n_rows / per,
+        progress.unit,
+        initial=sum(layout.n_valid(c) for c in done if c < layout.n_chunks) / per,
+        enabled=progress.enabled,
+        rate_unit="sample-steps/s",
+        rate_per_unit=per * n_steps * max(len(functions), 1),
+    )
     t_run, n_run, n_calls = 0.0, 0, 0
     with interruptible():  # a Ctrl-C is acted on after the call in flight
         try:
@@ -185,8 +197,9 @@ def run_journaled(
     return RunStats(path, complete, n_run, t_compile, t_run, rate, traces, pending)
 
 
-def assemble_journal(journal: ChunkJournal, layout: ChunkLayout, assemble: Callable, schema_of: Callable,
-                     shard: tuple[int, int] = (0, 1)) -> tuple[Path | None, bool, str]:  # fmt: skip
+def assemble_journal(
+    journal: ChunkJournal, layout: ChunkLayout, assemble: Callable, schema_of: Callable, shard: tuple[int, int] = (0, 1)
+) -> tuple[Path | None, bool, str]:
     """Assemble the results file from the journal, once, under its assembly lock: (path, complete, pending).
 
     A complete journal is assembled unless the file already holds every chunk. An incomplete one is
@@ -205,8 +218,14 @@ def assemble_journal(journal: ChunkJournal, layout: ChunkLayout, assemble: Calla
         if not complete and world > 1 and others:
             missing = journal.missing_text(sorted(set(range(layout.n_chunks)) - done))
             path = marker["path"] if marker is not None and marker["path"].exists() else None
-            return path, False, (f"{missing} are still to run in other processes; the one that finishes last "
-                                 f"writes the results file, or run `mmjax assemble {journal.root.parent}`")  # fmt: skip
+            return (
+                path,
+                False,
+                (
+                    f"{missing} are still to run in other processes; the one that finishes last "
+                    f"writes the results file, or run `mmjax assemble {journal.root.parent}`"
+                ),
+            )
         path, complete = assemble(journal.chunks(layout.n_valid), schema_of())
         journal.mark_assembled(path, len(done))
         return path, complete, ""

@@ -141,8 +141,9 @@ class UncertaintyBox:
         names, lo, hi, nom, slots, fixed = [], [], [], [], [], {}
         for key, (l, h, m) in draw_ranges(spec).items():
             fixed[key] = l.copy()
-            for j, (col, a, b, c) in enumerate(zip(column_names(key, l.shape), l.ravel(), h.ravel(), m.ravel(),
-                                                   strict=True)):  # fmt: skip
+            for j, (col, a, b, c) in enumerate(
+                zip(column_names(key, l.shape), l.ravel(), h.ravel(), m.ravel(), strict=True)
+            ):
                 if b > a:
                     names.append(col), lo.append(a), hi.append(b), nom.append(c), slots.append((key, j))
         periodic = np.array([key in PERIODIC_DRAWS for key, _ in slots], bool)

@@ -76,8 +76,9 @@ def compile_chunks(requests: dict) -> dict:
         program = "chunk" if name is None else f"chunk-{name}"  # the program file's prefix
         lowered = lower_cached(fn, example_args, full, program, **row_shardings(in_axes))
         entry.compile_seconds = time.perf_counter() - t
-        entry.schema = tuple({k: (v.shape[1:], np.dtype(v.dtype)) for k, v in part.items()}
-                             for part in lowered.out_info)  # fmt: skip
+        entry.schema = tuple(
+            {k: (v.shape[1:], np.dtype(v.dtype)) for k, v in part.items()} for part in lowered.out_info
+        )
         todo[name] = (full, entry, lowered)
 
     def finish(item):
@@ -120,8 +121,11 @@ def chunk_request(spec: RunSpec, variant: str, chunk_rows: int | None = None) ->
     """What `compile_chunk` needs for one observer variant's chunk function: (key, build, example args)."""
     layout = mc_layout(spec)
     rows = np.arange(chunk_rows or layout.call_rows)
-    return (structure_key(spec, variant), lambda on_trace: row_program(spec, variant, on_trace=on_trace),
-            mc_arguments(spec, rows, variant=variant))  # fmt: skip
+    return (
+        structure_key(spec, variant),
+        lambda on_trace: row_program(spec, variant, on_trace=on_trace),
+        mc_arguments(spec, rows, variant=variant),
+    )
 
 
 def chunk_function(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple[CompiledChunk, bool]:

@@ -75,8 +75,7 @@ def copula_draws(unc: Uncertainty, nominal, key, sc) -> dict:
     e = jax.random.normal(key, (k,), F64)
     # z = chol·e as scalar products summed in a fixed order, not a batched matvec, whose summation
     # order (hence last bits) would depend on the batch size
-    z = [sum((float(chol[i, j]) * e[j] for j in range(i + 1) if chol[i, j] != 0), jnp.zeros((), F64))
-         for i in range(k)]  # fmt: skip
+    z = [sum((float(chol[i, j]) * e[j] for j in range(i + 1) if chol[i, j] != 0), jnp.zeros((), F64)) for i in range(k)]
     out = {}
     for i, (name, draw, marginal) in enumerate(zip(corr.names, corr.draws, corr.marginals, strict=True)):
         if name == "payload":

@@ -58,8 +58,13 @@ class ChunkJournal:
             meta.unlink()
         if not meta.exists():
             self.root.mkdir(parents=True, exist_ok=True)
-            payload = {"config_hash": self.hash, "config": config_json, "layout": self.layout, "mmjax_version": VERSION,
-                       **jax_versions()}  # fmt: skip
+            payload = {
+                "config_hash": self.hash,
+                "config": config_json,
+                "layout": self.layout,
+                "mmjax_version": VERSION,
+                **jax_versions(),
+            }
             _create_once(meta, json.dumps(payload).encode())
         self.meta = json.loads(meta.read_text())
         self.check(self.meta)
@@ -117,8 +122,10 @@ class ChunkJournal:
         with np.load(self.path(c)) as z:
             arrays = {k: z[k] for k in z.files}
         if rows is not None and any(len(v) != rows for v in arrays.values()):
-            raise ConfigMismatch(f"{self.path(c)}: holds {len(next(iter(arrays.values())))} rows, the layout says "
-                                 f"{rows}; nothing was changed. Use another --out folder, or --overwrite.")  # fmt: skip
+            raise ConfigMismatch(
+                f"{self.path(c)}: holds {len(next(iter(arrays.values())))} rows, the layout says "
+                f"{rows}; nothing was changed. Use another --out folder, or --overwrite."
+            )
         return arrays
 
     def chunks(self, rows_of) -> LazyChunks:

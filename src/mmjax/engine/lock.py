@@ -136,6 +136,8 @@ def refuse_if_locked(folder) -> None:
     path = Path(folder) / LOCK_NAME
     info = owner(path)
     if info is not None and not is_stale(info):
-        raise FolderLocked(f"{folder} is being written by {describe(info)} (a one-process run); wait for it to "
-                           f"finish or stop it (a lock left on another host by a process that is gone: delete "
-                           f"{path})")  # fmt: skip
+        raise FolderLocked(
+            f"{folder} is being written by {describe(info)} (a one-process run); wait for it to "
+            f"finish or stop it (a lock left on another host by a process that is gone: delete "
+            f"{path})"
+        )

@@ -18,8 +18,9 @@ def output_folder(spec: RunSpec, out_dir=None) -> Path:
 
 
 @contextlib.contextmanager
-def run_folder(folder, results_file: str, config_json: str, overwrite: bool = False,
-               shared: bool = False) -> Iterator[Path]:  # fmt: skip
+def run_folder(
+    folder, results_file: str, config_json: str, overwrite: bool = False, shared: bool = False
+) -> Iterator[Path]:
     """The output folder of one run, checked before anything compiles and held for the run.
 
     It must be writable; a results file `results_file` of another config there is refused
@@ -30,8 +31,10 @@ def run_folder(folder, results_file: str, config_json: str, overwrite: bool = Fa
     folder = prepare_output(folder)
     if shared:
         if overwrite:
-            raise ValueError(f"--overwrite: not with --shard ({folder} is shared by the shards, which would delete "
-                             "each other's chunks); empty the folder first, or use another --out")  # fmt: skip
+            raise ValueError(
+                f"--overwrite: not with --shard ({folder} is shared by the shards, which would delete "
+                "each other's chunks); empty the folder first, or use another --out"
+            )
         refuse_if_locked(folder)
         refuse_other_config(folder / results_file, config_json)
         yield folder

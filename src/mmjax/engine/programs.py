@@ -107,9 +107,18 @@ def _environment() -> str:
     import jaxlib
 
     devices = jax.local_devices()
-    return fingerprint((jax.__version__, jaxlib.__version__, devices[0].platform, devices[0].device_kind,
-                        len(devices), jax.config.jax_enable_x64, os.environ.get("XLA_FLAGS", ""),
-                        _source_digest()))  # fmt: skip
+    return fingerprint(
+        (
+            jax.__version__,
+            jaxlib.__version__,
+            devices[0].platform,
+            devices[0].device_kind,
+            len(devices),
+            jax.config.jax_enable_x64,
+            os.environ.get("XLA_FLAGS", ""),
+            _source_digest(),
+        )
+    )
 
 
 def _abstract(leaf) -> tuple:
@@ -217,8 +226,13 @@ class Program:
         self.out_info = info if out_tree is None else jax.tree.unflatten(out_tree, info)
 
     def compile(self):
-        compiled, in_tree, out_tree, flat_in, name = (self.lowered.compile(), self.in_tree, self.out_tree,
-                                                      self.flat_in, self.name)  # fmt: skip
+        compiled, in_tree, out_tree, flat_in, name = (
+            self.lowered.compile(),
+            self.in_tree,
+            self.out_tree,
+            self.flat_in,
+            self.name,
+        )
 
         def call(*a):
             leaves, tree = jax.tree.flatten(a)

@@ -32,8 +32,17 @@ def _clock(seconds: float) -> str:
 class ProgressReport:
     """Progress over `total` units (samples, points, steps); `update(n)` after each piece of work."""
 
-    def __init__(self, desc: str, total: float, unit: str, initial: float = 0.0, enabled: bool | None = None,
-                 every: float = 5.0, rate_unit: str = "", rate_per_unit: float = 0.0):  # fmt: skip
+    def __init__(
+        self,
+        desc: str,
+        total: float,
+        unit: str,
+        initial: float = 0.0,
+        enabled: bool | None = None,
+        every: float = 5.0,
+        rate_unit: str = "",
+        rate_per_unit: float = 0.0,
+    ):
         self.desc, self.total, self.unit, self.done, self.every = desc, total, unit, initial, every
         self.rate_unit, self.rate_per_unit = rate_unit, rate_per_unit
         self.start_done, self.t0, self.last = initial, time.perf_counter(), time.perf_counter()

@@ -58,9 +58,27 @@ from mmjax.engine.spec import RunSpec
 
 # fold_in ids of the families: stable, so enabling one family never changes another's draws
 # (copula: the correlated inputs' normal scores, `mmjax.engine.dependence`)
-_FAMILY = dict(params=1, payload=2, viscous=3, coulomb=4, q0=5, qd0=6, tau_max=7,
-               bias=8, multisine=9, steps=10, noise=11, sensor=12, pose0=13, input_delay=14,
-               measurement_delay=15, actuator_bandwidth=16, q_bias=17, qd_bias=18, copula=64)  # fmt: skip
+_FAMILY = dict(
+    params=1,
+    payload=2,
+    viscous=3,
+    coulomb=4,
+    q0=5,
+    qd0=6,
+    tau_max=7,
+    bias=8,
+    multisine=9,
+    steps=10,
+    noise=11,
+    sensor=12,
+    pose0=13,
+    input_delay=14,
+    measurement_delay=15,
+    actuator_bandwidth=16,
+    q_bias=17,
+    qd_bias=18,
+    copula=64,
+)
 
 
 @pytree_dataclass
@@ -152,8 +170,9 @@ def draw_implementation(unc: Uncertainty, base: Scenario, n: int, fam, sc: Uncer
             draws[name] = jax.random.randint(fam(name), (), lo, hi + 1, jnp.int32)
     if unc.actuator_bandwidth is not None:
         lo_hi = jnp.asarray(unc.actuator_bandwidth, jnp.float64)  # (2,) or (n, 2)
-        draws["actuator_bandwidth"] = _uniform(fam("actuator_bandwidth"), (n,), lo_hi[..., 0], lo_hi[..., 1],
-                                               jnp.float64)  # fmt: skip
+        draws["actuator_bandwidth"] = _uniform(
+            fam("actuator_bandwidth"), (n,), lo_hi[..., 0], lo_hi[..., 1], jnp.float64
+        )
     for name in ("q_bias", "qd_bias"):
         if getattr(unc, name) is not None:
             spread = jnp.asarray(getattr(unc, name), jnp.float64)
@@ -187,26 +206,33 @@ def draw_disturbance(spec: dict, n: int, fam, sc: UncertaintyScales) -> dict:
         m = spec["multisine"]
         ka, kf, kp = jax.random.split(fam("multisine"), 3)
         shape = (n, m["modes"])
-        draws.update(multisine_amplitude=sc.disturbance * _uniform(ka, shape, *channel_bounds(m["amplitude"], 2), dt),
-                     multisine_frequency=_uniform(kf, shape, *channel_bounds(m["frequency"], 2), dt),
-                     multisine_phase=_uniform(kp, shape, 0.0, 2 * math.pi, dt))  # fmt: skip
+        draws.update(
+            multisine_amplitude=sc.disturbance * _uniform(ka, shape, *channel_bounds(m["amplitude"], 2), dt),
+            multisine_frequency=_uniform(kf, shape, *channel_bounds(m["frequency"], 2), dt),
+            multisine_phase=_uniform(kp, shape, 0.0, 2 * math.pi, dt),
+        )
     if "noise" in spec and spec["noise"]["modes"]:
         m = spec["noise"]
         kf, kp = jax.random.split(fam("noise"), 2)
         shape = (n, m["modes"])
-        draws.update(noise_frequency=_uniform(kf, shape, 0.0, channel_column(m["cutoff"]), dt),
-                     noise_phase=_uniform(kp, shape, 0.0, 2 * math.pi, dt))  # fmt: skip
+        draws.update(
+            noise_frequency=_uniform(kf, shape, 0.0, channel_column(m["cutoff"]), dt),
+            noise_phase=_uniform(kp, shape, 0.0, 2 * math.pi, dt),
+        )
     if "steps" in spec and spec["steps"]["count"]:
         m = spec["steps"]
         kt, kh = jax.random.split(fam("steps"), 2)
         shape = (n, m["count"])
-        draws.update(step_time=_uniform(kt, shape, *channel_bounds(m["time"], 2), dt),
-                     step_height=sc.disturbance * _uniform(kh, shape, *channel_bounds(m["height"], 2), dt))  # fmt: skip
+        draws.update(
+            step_time=_uniform(kt, shape, *channel_bounds(m["time"], 2), dt),
+            step_height=sc.disturbance * _uniform(kh, shape, *channel_bounds(m["height"], 2), dt),
+        )
     return draws
 
 
-def scenario_of_draws(unc: Uncertainty, model, base: Scenario, draws: dict, scales: UncertaintyScales | None = None
-                      ) -> Scenario:  # fmt: skip
+def scenario_of_draws(
+    unc: Uncertainty, model, base: Scenario, draws: dict, scales: UncertaintyScales | None = None
+) -> Scenario:
     """The scenario a draws dict describes (the keys `draw_values` returns; missing ones keep `base`'s
     values), traceable: the one place draws become a scenario, for the sampler, the uncertainty box,
     the Saltelli design and replay. The configured base disturbance (× scales.base_disturbance) is
@@ -232,8 +258,11 @@ def scenario_of_draws(unc: Uncertainty, model, base: Scenario, draws: dict, scal
     if "dist_bias" in draws:
         bias = bias + draws["dist_bias"]
     if "multisine_amplitude" in draws:
-        amps, freqs, phases = (amps + [draws["multisine_amplitude"]], freqs + [draws["multisine_frequency"]],
-                               phases + [draws["multisine_phase"]])  # fmt: skip
+        amps, freqs, phases = (
+            amps + [draws["multisine_amplitude"]],
+            freqs + [draws["multisine_frequency"]],
+            phases + [draws["multisine_phase"]],
+        )
     if "noise_frequency" in draws:
         m = spec["noise"]
         w = draws["noise_frequency"]
@@ -242,9 +271,14 @@ def scenario_of_draws(unc: Uncertainty, model, base: Scenario, draws: dict, scal
         amps, freqs, phases = amps + [a], freqs + [w], phases + [draws["noise_phase"]]
     if "step_time" in draws:
         st, sh = jnp.concatenate([st, draws["step_time"]], 1), jnp.concatenate([sh, draws["step_height"]], 1)
-    disturbance = Disturbance(bias=bias, sine_amplitude=jnp.concatenate(amps, 1),
-                              sine_frequency=jnp.concatenate(freqs, 1), sine_phase=jnp.concatenate(phases, 1),
-                              step_time=st, step_height=sh)  # fmt: skip
+    disturbance = Disturbance(
+        bias=bias,
+        sine_amplitude=jnp.concatenate(amps, 1),
+        sine_frequency=jnp.concatenate(freqs, 1),
+        sine_phase=jnp.concatenate(phases, 1),
+        step_time=st,
+        step_height=sh,
+    )
     plant = dataclasses.replace(
         plant,
         params=params,
@@ -256,12 +290,18 @@ def scenario_of_draws(unc: Uncertainty, model, base: Scenario, draws: dict, scal
         qd_noise=sc.sensor * jnp.asarray(unc.qd_noise, f64),
         implementation=implementation_of_draws(unc, plant.implementation, draws, sc.sensor),
     )
-    return dataclasses.replace(base, plant=plant, q0=draws.get("q0", base.q0), qd0=draws.get("qd0", base.qd0),
-                               pose0=draws.get("pose0", base.pose0))  # fmt: skip
+    return dataclasses.replace(
+        base,
+        plant=plant,
+        q0=draws.get("q0", base.q0),
+        qd0=draws.get("qd0", base.qd0),
+        pose0=draws.get("pose0", base.pose0),
+    )
 
 
-def implementation_of_draws(unc: Uncertainty, impl: ImplementationParams, draws: dict, sensor=1.0
-                            ) -> ImplementationParams:  # fmt: skip
+def implementation_of_draws(
+    unc: Uncertainty, impl: ImplementationParams, draws: dict, sensor=1.0
+) -> ImplementationParams:
     """`impl` with the drawn implementation values (delays rounded to whole periods: a box or design may
     give them as floats) and the configured Gauss–Markov noise (std × `sensor`, the sensor scale)."""
     if impl is None:  # a scenario made by hand, without implementation values
@@ -319,8 +359,9 @@ class SharedBatch:
         leaves, tree = jax.tree.flatten(scenarios)
         size = leaves[0].shape[0]
         host = [np.asarray(x) for x in leaves]
-        batched = tuple(not np.array_equal(x, np.broadcast_to(x[:1], x.shape), equal_nan=x.dtype.kind in "fc")
-                        for x in host)  # fmt: skip
+        batched = tuple(
+            not np.array_equal(x, np.broadcast_to(x[:1], x.shape), equal_nan=x.dtype.kind in "fc") for x in host
+        )
         kept = [x if b else x[0] for x, b in zip(leaves, batched, strict=True)]
         return cls(tree.unflatten(kept), batched, size)
 

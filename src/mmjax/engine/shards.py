@@ -55,19 +55,29 @@ def shard_from_environment(env: Mapping | None = None, use_jax: bool = True) -> 
     array = "SLURM_ARRAY_TASK_ID" in env and "SLURM_ARRAY_TASK_COUNT" in env
     tasks = "SLURM_PROCID" in env and int(env.get("SLURM_NTASKS", "1") or 1) > 1
     if array or tasks:
-        a_rank, a_world = ((_int(env, "SLURM_ARRAY_TASK_ID") - int(env.get("SLURM_ARRAY_TASK_MIN", 0)),
-                            _int(env, "SLURM_ARRAY_TASK_COUNT")) if array else (0, 1))  # fmt: skip
+        a_rank, a_world = (
+            (
+                _int(env, "SLURM_ARRAY_TASK_ID") - int(env.get("SLURM_ARRAY_TASK_MIN", 0)),
+                _int(env, "SLURM_ARRAY_TASK_COUNT"),
+            )
+            if array
+            else (0, 1)
+        )
         t_rank, t_world = (_int(env, "SLURM_PROCID"), _int(env, "SLURM_NTASKS")) if tasks else (0, 1)
         return (a_rank * t_world + t_rank, a_world * t_world), "Slurm"
     if "JOB_COMPLETION_INDEX" in env:
         world = next((n for n in ("MMJAX_SHARD_WORLD", "JOB_COMPLETIONS") if n in env), None)
         if world is None:
-            raise ShardError("--shard auto: JOB_COMPLETION_INDEX is set (a Kubernetes indexed Job) but not the "
-                             "world size: set MMJAX_SHARD_WORLD to the Job's completions")  # fmt: skip
+            raise ShardError(
+                "--shard auto: JOB_COMPLETION_INDEX is set (a Kubernetes indexed Job) but not the "
+                "world size: set MMJAX_SHARD_WORLD to the Job's completions"
+            )
         return (_int(env, "JOB_COMPLETION_INDEX"), _int(env, world)), "Kubernetes indexed Job"
-    raise ShardError("--shard auto: no rank and world in the environment (looked for MMJAX_SHARD_RANK/WORLD, "
-                     "jax.distributed, JAX_PROCESS_ID/JAX_NUM_PROCESSES, SLURM_ARRAY_TASK_ID/COUNT, "
-                     "SLURM_PROCID/NTASKS, JOB_COMPLETION_INDEX); give --shard RANK/WORLD")  # fmt: skip
+    raise ShardError(
+        "--shard auto: no rank and world in the environment (looked for MMJAX_SHARD_RANK/WORLD, "
+        "jax.distributed, JAX_PROCESS_ID/JAX_NUM_PROCESSES, SLURM_ARRAY_TASK_ID/COUNT, "
+        "SLURM_PROCID/NTASKS, JOB_COMPLETION_INDEX); give --shard RANK/WORLD"
+    )
 
 
 def resolve_shard(shard) -> tuple[int, int]:

@@ -90,16 +90,25 @@ def with_robot(raw: Mapping | None, base_dir=None) -> Mapping | None:
         return raw
     keys = config_lib.check_robot(table, base_dir)
     try:
-        model = robot(keys["description"], base=keys["base"], joints=keys.get("joints"), locked=keys["locked"],
-                      payload_body=keys.get("payload_body"), payload_com=keys["payload_com"],
-                      repair_inertia=keys["repair_inertia"], wheels=keys.get("wheels"),
-                      wheel_radius=keys.get("wheel_radius"))  # fmt: skip
+        model = robot(
+            keys["description"],
+            base=keys["base"],
+            joints=keys.get("joints"),
+            locked=keys["locked"],
+            payload_body=keys.get("payload_body"),
+            payload_com=keys["payload_com"],
+            repair_inertia=keys["repair_inertia"],
+            wheels=keys.get("wheels"),
+            wheel_radius=keys.get("wheel_radius"),
+        )
     except DescriptionError as e:
         raise config_lib.ConfigError(f"model.description: {e}") from None
     given = raw["model"].get("name")
     if given is not None and given != model.name and given in MODELS and robot_info(MODELS[given]) is None:
-        raise config_lib.ConfigError(f"model.name: {given!r} is a built-in model; a config with model.description "
-                                     "names its robot by the description")  # fmt: skip
+        raise config_lib.ConfigError(
+            f"model.name: {given!r} is a built-in model; a config with model.description "
+            "names its robot by the description"
+        )
     return {**raw, "model": {**raw["model"], **keys, "name": model.name}}
 
 
@@ -129,8 +138,10 @@ def check_reference_limits(cfg: Mapping) -> None:
         qs = spline_values(*file_spline(r["file"], r["spline"], model.channels, sim["horizon"]), t)[0]
         fix = f"change the samples of {r['file']} for it"
     else:  # frequency in rad/s: q_d = offset + amplitude sin(ωt + phase)
-        qs = np.stack([r["offset"][i] + r["amplitude"][i] * np.sin(r["frequency"][i] * t + r["phase"][i])
-                       for i in range(n)], axis=1)  # fmt: skip
+        qs = np.stack(
+            [r["offset"][i] + r["amplitude"][i] * np.sin(r["frequency"][i] * t + r["phase"][i]) for i in range(n)],
+            axis=1,
+        )
         fix = "change reference.offset / amplitude for it"
     offset = n - len(info.limits)  # a planar base's coordinates come first and have no limits
     for k, lim in enumerate(info.limits):
@@ -167,16 +178,21 @@ def laws_lent(model: Model | None = None, controller: Controller | None = None, 
     their own names while the job runs (`mmjax.core.registry.lent`), so that the config names them and the
     results file describes them (`mmjax.store.laws`); gone again after. A value of the wrong type, or of a name
     registered for another one, is refused naming the argument."""
-    given = {"model": (model, MODELS, Model), "controller": (controller, CONTROLLERS, Controller),
-             "observer": (observer, OBSERVERS, Observer)}  # fmt: skip
+    given = {
+        "model": (model, MODELS, Model),
+        "controller": (controller, CONTROLLERS, Controller),
+        "observer": (observer, OBSERVERS, Observer),
+    }
     for arg, (item, registry, cls) in given.items():
         if item is None:
             continue
         if not isinstance(item, cls):
             raise config_lib.ConfigError(f"{arg}: expected a mmjax.{cls.__name__}, got {type(item).__name__}")
         if registry.get(item.name, item) is not item:
-            raise config_lib.ConfigError(f"{arg}: another {arg} named {item.name!r} is registered; name this one "
-                                         "otherwise (dataclasses.replace(value, name=...))")  # fmt: skip
+            raise config_lib.ConfigError(
+                f"{arg}: another {arg} named {item.name!r} is registered; name this one "
+                "otherwise (dataclasses.replace(value, name=...))"
+            )
     with contextlib.ExitStack() as stack:
         for arg, (item, registry, cls) in given.items():
             stack.enter_context(lent(registry, arg, item, cls))
@@ -186,8 +202,11 @@ def laws_lent(model: Model | None = None, controller: Controller | None = None, 
 def named_by(overrides, model=None, controller=None, observer=None):
     """`overrides` (``section.key=value`` strings or a dict) with the config keys that name the values passed
     (`LAW_ARGUMENTS`) set to their names."""
-    names = {LAW_ARGUMENTS[a]: v.name for a, v in (("model", model), ("controller", controller),
-                                                    ("observer", observer)) if v is not None}  # fmt: skip
+    names = {
+        LAW_ARGUMENTS[a]: v.name
+        for a, v in (("model", model), ("controller", controller), ("observer", observer))
+        if v is not None
+    }
     if not names:
         return overrides
     if isinstance(overrides, Mapping) or not overrides:
@@ -204,8 +223,9 @@ def current_config_json(config_json: str) -> str:
         return config_json
 
 
-def resolve_config(cfg: Mapping | str | os.PathLike | None = None,
-                   overrides: config_lib.Overrides | None = None) -> dict:  # fmt: skip
+def resolve_config(
+    cfg: Mapping | str | os.PathLike | None = None, overrides: config_lib.Overrides | None = None
+) -> dict:
     """A validated config from a dict (raw or validated), a TOML path (or a ready config's name, see
     `mmjax.config.ready`) or None (the paper's scenario).
 
@@ -247,9 +267,11 @@ def check_sampled_observers(spec: RunSpec) -> None:
                 "to run it anyway."
             )
         if ts * hi >= 2:
-            log.warning(f"simulation.control_period: {what} is unstable on part of the reference (its fastest "
-                        f"error mode reaches {hi:.0f} /s; {bounds}): expect its estimate and the torque to "
-                        "oscillate there")  # fmt: skip
+            log.warning(
+                f"simulation.control_period: {what} is unstable on part of the reference (its fastest "
+                f"error mode reaches {hi:.0f} /s; {bounds}): expect its estimate and the torque to "
+                "oscillate there"
+            )
 
 
 RK4_REAL_BOUND = 2.785293563405282  # RK4 is stable for dt·λ below this on the negative real axis
@@ -365,8 +387,9 @@ class RunSpec:
         """The run's variants (see `Variant`) from ``[[mc.variants]]`` or ``mc.observers``."""
         mc = self.config.mc
         if not mc.variants:
-            return tuple(Variant(o, variant_label(o), self.controller, get_observer(o), self.params)
-                         for o in mc.observers)  # fmt: skip
+            return tuple(
+                Variant(o, variant_label(o), self.controller, get_observer(o), self.params) for o in mc.observers
+            )
         out = []
         for v in mc.variants:
             law, obs = configured_laws(v)
@@ -534,9 +557,14 @@ class RunSpec:
             return SplineReference(*(jnp.asarray(a, jnp.float64) for a in fit))
         if self.reference == ReferenceKind.PATH:
             return PathReference(
-                r.path, _vec(r.speed), _vec(r.size), _vec(r.heading), _vec(r.ramp),
-                _vec(self.model.base_map(self.nominal)), *sines,
-            )  # fmt: skip
+                r.path,
+                _vec(r.speed),
+                _vec(r.size),
+                _vec(r.heading),
+                _vec(r.ramp),
+                _vec(self.model.base_map(self.nominal)),
+                *sines,
+            )
         return SineReference(*sines)
 
     def initial_pose(self, reference) -> jnp.ndarray:

@@ -80,10 +80,17 @@ def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> Ru
         )
 
     return run_journaled(
-        journal, layout, compile_functions, lambda rows: {v: mc_arguments(spec, rows, variant=v) for v in variants},
-        assemble, schema_of,
-        spec.n_steps, Progress(f"mc {spec.name}", "sample", 1, progress), shard, max_chunks,
-    )  # fmt: skip
+        journal,
+        layout,
+        compile_functions,
+        lambda rows: {v: mc_arguments(spec, rows, variant=v) for v in variants},
+        assemble,
+        schema_of,
+        spec.n_steps,
+        Progress(f"mc {spec.name}", "sample", 1, progress),
+        shard,
+        max_chunks,
+    )
 
 
 def schema_of_journal(journal: ChunkJournal) -> tuple | None:

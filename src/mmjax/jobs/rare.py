@@ -117,26 +117,43 @@ def _rare(spec: RunSpec, section, box: UncertaintyBox, out: Path, overwrite: boo
     seconds, subset, importance = {}, None, None
     budget = section.max_rollouts
     if section.method in ("both", "subset"):
-        r = subset_simulation(g, section.samples_per_level, section.p0, section.max_levels, seed,
-                              section.target_acceptance, section.confidence, budget,
-                              _journaled(journal, 0))  # fmt: skip
+        r = subset_simulation(
+            g,
+            section.samples_per_level,
+            section.p0,
+            section.max_levels,
+            seed,
+            section.target_acceptance,
+            section.confidence,
+            budget,
+            _journaled(journal, 0),
+        )
         levels = r["levels"]
         z = np.stack([lev["z"] for lev in levels])
         L, N, d = z.shape
-        subset = {**{k: r[k] for k in ("estimate", "cov", "ci_low", "ci_high", "rollouts", "converged", "status",
-                                       "budget_reached")},
-                  "plain_mc_samples": plain_mc_samples(r["estimate"], r["cov"]),
-                  "samples_per_level": section.samples_per_level, "p0": section.p0, "z": z,
-                  "x": zmap(z.reshape(-1, d)).reshape(L, N, d),
-                  **{k: np.stack([np.asarray(lev[k]) for lev in levels]) for k in ("y", "fail", "chain")},
-                  **{k: np.array([float(lev[k]) for lev in levels]) for k in ("threshold", "p", "gamma", "delta")},
-                  "acceptance": np.array([np.mean(lev["accept"]) if len(lev["accept"]) else np.nan for lev in levels]),
-                  "lam": np.array([lev["lam"][-1] if len(lev["lam"]) else np.nan for lev in levels]),
-                  **_unique_failures(z, np.stack([lev["y"] for lev in levels]),
-                                     np.stack([lev["fail"] for lev in levels]), zmap)}  # fmt: skip
+        subset = {
+            **{
+                k: r[k]
+                for k in ("estimate", "cov", "ci_low", "ci_high", "rollouts", "converged", "status", "budget_reached")
+            },
+            "plain_mc_samples": plain_mc_samples(r["estimate"], r["cov"]),
+            "samples_per_level": section.samples_per_level,
+            "p0": section.p0,
+            "z": z,
+            "x": zmap(z.reshape(-1, d)).reshape(L, N, d),
+            **{k: np.stack([np.asarray(lev[k]) for lev in levels]) for k in ("y", "fail", "chain")},
+            **{k: np.array([float(lev[k]) for lev in levels]) for k in ("threshold", "p", "gamma", "delta")},
+            "acceptance": np.array([np.mean(lev["accept"]) if len(lev["accept"]) else np.nan for lev in levels]),
+            "lam": np.array([lev["lam"][-1] if len(lev["lam"]) else np.nan for lev in levels]),
+            **_unique_failures(
+                z, np.stack([lev["y"] for lev in levels]), np.stack([lev["fail"] for lev in levels]), zmap
+            ),
+        }
         seconds["subset"] = g.seconds
-        log.info(f"rare {spec.name}: subset simulation P = {r['estimate']:.4g} (CoV {r['cov']:.3f}, "
-                 f"[{r['ci_low']:.3g}, {r['ci_high']:.3g}]) in {L} levels, {r['rollouts']} rollouts")  # fmt: skip
+        log.info(
+            f"rare {spec.name}: subset simulation P = {r['estimate']:.4g} (CoV {r['cov']:.3f}, "
+            f"[{r['ci_low']:.3g}, {r['ci_high']:.3g}]) in {L} levels, {r['rollouts']} rollouts"
+        )
         if not r["converged"]:
             log.warning(f"rare {spec.name}: subset simulation {r['status']}")
     if section.method in ("both", "importance"):
@@ -145,49 +162,108 @@ def _rare(spec: RunSpec, section, box: UncertaintyBox, out: Path, overwrite: boo
         if section.start in ("auto", "subset") and subset is not None:
             zf = failure_samples(r["levels"])
             if len(zf) >= 2:
-                init = fit_mixture(zf, np.ones(len(zf)), section.ce_components, section.ce_std,
-                                   level_rng(seed, CLUSTER, START_LEVEL))  # fmt: skip
+                init = fit_mixture(
+                    zf, np.ones(len(zf)), section.ce_components, section.ce_std, level_rng(seed, CLUSTER, START_LEVEL)
+                )
                 start = "subset"
         phase = _journaled(journal, CE_PHASE)
         reserve = min(section.final_samples, budget // 2) if budget else 0
-        ce = cross_entropy(g, box.d, section.ce_samples, section.ce_rho, section.ce_iterations, seed, init,
-                           section.ce_std, section.ce_components, budget, reserve, phase)  # fmt: skip
+        ce = cross_entropy(
+            g,
+            box.d,
+            section.ce_samples,
+            section.ce_rho,
+            section.ce_iterations,
+            seed,
+            init,
+            section.ce_std,
+            section.ce_components,
+            budget,
+            reserve,
+            phase,
+        )
         m = min(section.final_samples, budget - ce["rollouts"]) if budget else section.final_samples
-        fin = importance_estimate(g, ce, m, seed, section.confidence, ce["converged"], ce["reason"],
-                                  section.min_ess_fraction, section.max_weight_share, section.max_cov_ratio,
-                                  phase)  # fmt: skip
+        fin = importance_estimate(
+            g,
+            ce,
+            m,
+            seed,
+            section.confidence,
+            ce["converged"],
+            ce["reason"],
+            section.min_ess_fraction,
+            section.max_weight_share,
+            section.max_cov_ratio,
+            phase,
+        )
         its = ce["iterations"]
         rollouts = ce["rollouts"] + m
         k_max = max([len(it["pi"]) for it in its] + [len(it["next_pi"]) for it in its])
-        importance = {**{k: fin[k] for k in ("estimate", "cov", "ci_low", "ci_high", "status", "raw_estimate",
-                                             "raw_cov", "ess", "ess_fraction", "max_weight_share", "cov_half",
-                                             "cov_ratio", "component_share")},
-                      "rollouts": rollouts, "converged": ce["converged"], "start": start,
-                      "budget_reached": bool(ce["budget_reached"] or m < section.final_samples),
-                      "limits": {k: getattr(section, k) for k in LIMIT_KEYS},
-                      "plain_mc_samples": plain_mc_samples(fin["estimate"], fin["cov"]),
-                      "level": np.array([float(it["level"]) for it in its]),
-                      "elites": np.array([int(it["elites"]) for it in its]),
-                      **{k: np.stack([_padded(it[k], k_max, k) for it in its]) for k in ("pi", "mu", "s")},
-                      "ce_z": np.stack([it["z"] for it in its]), "ce_y": np.stack([it["y"] for it in its]),
-                      "ce_fail": np.stack([it["fail"] for it in its]),
-                      **{f"final_{k}": np.asarray(ce[k]) for k in ("pi", "mu", "s")},
-                      "z": fin["z"], "x": zmap(fin["z"]), "y": fin["y"], "fail": fin["fail"],
-                      "component": fin["component"], "log_w": fin["log_w"],
-                      **_unique_failures(fin["z"], fin["y"], fin["fail"], zmap, fin["log_w"])}  # fmt: skip
+        importance = {
+            **{
+                k: fin[k]
+                for k in (
+                    "estimate",
+                    "cov",
+                    "ci_low",
+                    "ci_high",
+                    "status",
+                    "raw_estimate",
+                    "raw_cov",
+                    "ess",
+                    "ess_fraction",
+                    "max_weight_share",
+                    "cov_half",
+                    "cov_ratio",
+                    "component_share",
+                )
+            },
+            "rollouts": rollouts,
+            "converged": ce["converged"],
+            "start": start,
+            "budget_reached": bool(ce["budget_reached"] or m < section.final_samples),
+            "limits": {k: getattr(section, k) for k in LIMIT_KEYS},
+            "plain_mc_samples": plain_mc_samples(fin["estimate"], fin["cov"]),
+            "level": np.array([float(it["level"]) for it in its]),
+            "elites": np.array([int(it["elites"]) for it in its]),
+            **{k: np.stack([_padded(it[k], k_max, k) for it in its]) for k in ("pi", "mu", "s")},
+            "ce_z": np.stack([it["z"] for it in its]),
+            "ce_y": np.stack([it["y"] for it in its]),
+            "ce_fail": np.stack([it["fail"] for it in its]),
+            **{f"final_{k}": np.asarray(ce[k]) for k in ("pi", "mu", "s")},
+            "z": fin["z"],
+            "x": zmap(fin["z"]),
+            "y": fin["y"],
+            "fail": fin["fail"],
+            "component": fin["component"],
+            "log_w": fin["log_w"],
+            **_unique_failures(fin["z"], fin["y"], fin["fail"], zmap, fin["log_w"]),
+        }
         seconds["importance"] = g.seconds - t0
-        log.info(f"rare {spec.name}: importance sampling P = {fin['raw_estimate']:.4g} (CoV {fin['raw_cov']:.3f}) "
-                 f"after {len(its)} cross-entropy iterations ({len(ce['pi'])} components), {g.rollouts - n0} "
-                 f"rollouts: {fin['status']}")  # fmt: skip
+        log.info(
+            f"rare {spec.name}: importance sampling P = {fin['raw_estimate']:.4g} (CoV {fin['raw_cov']:.3f}) "
+            f"after {len(its)} cross-entropy iterations ({len(ce['pi'])} components), {g.rollouts - n0} "
+            f"rollouts: {fin['status']}"
+        )
         if fin["status"] != "converged":
             log.warning(f"rare {spec.name}: importance sampling gives no estimate: {fin['status']}")
     agreement = compare_intervals(subset, importance) if subset and importance else "not compared: one method"
     if agreement == "disjoint":
         log.warning(f"rare {spec.name}: subset simulation's and importance sampling's intervals do not overlap")
     names = {"names": box.names, "lo": box.lo, "hi": box.hi, "nominal": box.nominal, "marginal": zmap.kinds}
-    path = write_rare_file(out / "rare.h5", cfg, provenance(spec.seed), ChannelInfo.of(spec.model), names,
-                           subset=subset, importance=importance, seconds=seconds, confidence=section.confidence,
-                           agreement=agreement, max_rollouts=budget)  # fmt: skip
+    path = write_rare_file(
+        out / "rare.h5",
+        cfg,
+        provenance(spec.seed),
+        ChannelInfo.of(spec.model),
+        names,
+        subset=subset,
+        importance=importance,
+        seconds=seconds,
+        confidence=section.confidence,
+        agreement=agreement,
+        max_rollouts=budget,
+    )
     return RareRun(path, seconds)
 
 

@@ -41,8 +41,10 @@ class Repair:
     note: str
 
     def summary(self) -> str:
-        return (f"{self.path}: draws rebuilt in {self.changed} of {self.checked} samples; the rows that were "
-                "right are unchanged bit for bit. Rerun `mmjax report` on it to redraw its figures.")  # fmt: skip
+        return (
+            f"{self.path}: draws rebuilt in {self.changed} of {self.checked} samples; the rows that were "
+            "right are unchanged bit for bit. Rerun `mmjax report` on it to redraw its figures."
+        )
 
 
 def draws_function(spec: RunSpec):
@@ -70,13 +72,17 @@ def repair_file(path) -> Repair:
     """
     path = Path(path)
     if file_kind(path) != "mmjax.mc":
-        raise ResultsFileError(f"{path}: is a {file_kind(path)} file; only Monte Carlo files (mc.h5) had the "
-                               "stored-draws fault, nothing to repair")  # fmt: skip
+        raise ResultsFileError(
+            f"{path}: is a {file_kind(path)} file; only Monte Carlo files (mc.h5) had the "
+            "stored-draws fault, nothing to repair"
+        )
     data = read_mc(path, allow_draws_fault=True)
     fault = draws_fault(data.attrs)
     if fault is None:
-        raise ValueError(f"{path}: its draws are stored in their rows (not written with the stored-draws fault "
-                         "of mmjax 0.1.0, or already repaired); nothing was changed")  # fmt: skip
+        raise ValueError(
+            f"{path}: its draws are stored in their rows (not written with the stored-draws fault "
+            "of mmjax 0.1.0, or already repaired); nothing was changed"
+        )
     spec = RunSpec.from_config(validate(data.cfg))
     done = np.flatnonzero(data.rows_done)
     want = sampler_draws(draws_function(spec), done, fault.chunk_size)
@@ -89,8 +95,10 @@ def repair_file(path) -> Repair:
         fixed[done] = want[k].astype(stored.dtype)
         draws[k] = fixed
     changed = int(np.sum(source != done))
-    note = (f"{now()}: draws/* rebuilt from the sampler by mmjax {VERSION} in {changed} of {len(done)} samples "
-            f"({fault.text()})")  # fmt: skip
+    note = (
+        f"{now()}: draws/* rebuilt from the sampler by mmjax {VERSION} in {changed} of {len(done)} samples "
+        f"({fault.text()})"
+    )
     rewrite_draws(path, draws, note)
     return Repair(path, changed, len(done), note)
 
@@ -99,15 +107,19 @@ def check_pattern(where, fault: DrawsFault, stored: dict, want: dict, rows: np.n
     """Refuse (nothing changed) unless stored draws of `rows` equal the sampler's draws `want` (of `rows`) at
     the rows the fault copied into them (`position`: index into `rows` of each row's source)."""
     if set(stored) != set(want):
-        raise ValueError(f"{where}: stores the draws {sorted(stored)}, this version's sampler gives {sorted(want)}; "
-                         "nothing was changed")  # fmt: skip
+        raise ValueError(
+            f"{where}: stores the draws {sorted(stored)}, this version's sampler gives {sorted(want)}; "
+            "nothing was changed"
+        )
     for k, w in want.items():
         expected = w[position].astype(stored[k].dtype)
         if not np.array_equal(stored[k][rows], expected, equal_nan=True):
             bad = int(np.sum(np.any((stored[k][rows] != expected).reshape(len(rows), -1), axis=1)))
-            raise ValueError(f"{where}: draws/{k} differs from the sampler's draws in {bad} samples where the "
-                             f"fault predicts them ({fault.text()}); not written by "
-                             "this sampler, so it cannot be repaired; nothing was changed")  # fmt: skip
+            raise ValueError(
+                f"{where}: draws/{k} differs from the sampler's draws in {bad} samples where the "
+                f"fault predicts them ({fault.text()}); not written by "
+                "this sampler, so it cannot be repaired; nothing was changed"
+            )
 
 
 def repair_journal(journal: ChunkJournal, spec: RunSpec, rows_of, chunk_size: int) -> int:
@@ -135,8 +147,10 @@ def repair_journal(journal: ChunkJournal, spec: RunSpec, rows_of, chunk_size: in
         arrays.update({f"draws/{k}": want[k].astype(v.dtype) for k, v in stored.items()})
         journal.write(c, arrays)
     journal.mark_draws_repaired(f"{now()}: draws of {len(done)} chunks rebuilt by mmjax {VERSION}")
-    log.info(f"{journal.root}: rebuilt the draws of {len(done)} chunks written by mmjax 0.1.0 (its stored-draws "
-             "fault); resuming")  # fmt: skip
+    log.info(
+        f"{journal.root}: rebuilt the draws of {len(done)} chunks written by mmjax 0.1.0 (its stored-draws "
+        "fault); resuming"
+    )
     return len(done)
 
 

@@ -95,8 +95,9 @@ class SensitivityRun:
     seconds: dict
 
 
-def run_sensitivity(spec: RunSpec, out_dir=None, progress: bool | None = None, overwrite: bool = False,
-                    max_chunks: int | None = None) -> SensitivityRun:  # fmt: skip
+def run_sensitivity(
+    spec: RunSpec, out_dir=None, progress: bool | None = None, overwrite: bool = False, max_chunks: int | None = None
+) -> SensitivityRun:
     """Sobol design through the batch runner, Sobol indices, correlations and local gradients -> sensitivity.h5."""
     section = spec.config.sensitivity
     channels = ChannelInfo.of(spec.model)
@@ -133,17 +134,27 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
     result: dict = {}
 
     def assemble(chunks, schema):
-        data, done = rows_from_chunks(len(design), layout.chunk_size, layout.n_chunks, schema[1], schema[0],
-                                      [variant], chunks)  # fmt: skip
+        data, done = rows_from_chunks(
+            len(design), layout.chunk_size, layout.n_chunks, schema[1], schema[0], [variant], chunks
+        )
         result["metrics"] = group_of(data, f"{variant}/metrics")  # keys "<variant>/metrics/<name>"
         return out / "sensitivity.h5", bool(done.all())
 
     def schema_of():
         return schema_by_tracing(point_function(spec, box, variant), example)
 
-    stats = run_journaled(journal, layout, compile_functions, lambda r: (design[r], gains), assemble, schema_of,
-                          spec.n_steps, Progress(f"sensitivity {spec.name}", "point", 1, progress), (0, 1),
-                          max_chunks)  # fmt: skip
+    stats = run_journaled(
+        journal,
+        layout,
+        compile_functions,
+        lambda r: (design[r], gains),
+        assemble,
+        schema_of,
+        spec.n_steps,
+        Progress(f"sensitivity {spec.name}", "point", 1, progress),
+        (0, 1),
+        max_chunks,
+    )
     path = out / "sensitivity.h5"
     if not stats.complete:
         log.info(f"sensitivity {spec.name}: {stats.chunks_run} chunks run, not complete; rerun to resume")
@@ -152,14 +163,20 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
     t0 = time.perf_counter()
     sobol = {}
     for t in targets if not dependent else ():
-        sobol[t.text] = sobol_indices(box.names, box.lo, box.hi, np.asarray(t.value(metrics), np.float64),
-                                      section.resamples, section.confidence, spec.seed)  # fmt: skip
+        sobol[t.text] = sobol_indices(
+            box.names,
+            box.lo,
+            box.hi,
+            np.asarray(t.value(metrics), np.float64),
+            section.resamples,
+            section.confidence,
+            spec.seed,
+        )
     # the A and B rows of every block of the design (SALib's layout without second order: A, AB_1..AB_d, B)
     block = np.arange(len(design)) % (d + 2)
     rows = (block == 0) | (block == d + 1) if not dependent else np.ones(len(design), bool)
     out_names, Y = _outputs({k: v[rows] for k, v in metrics.items()}, channels.names, targets)
-    corr = correlations(design[rows], Y, box.names, out_names, section.resamples, section.confidence,
-                        spec.seed)  # fmt: skip
+    corr = correlations(design[rows], Y, box.names, out_names, section.resamples, section.confidence, spec.seed)
     t_analysis = time.perf_counter() - t0
     grads = None
     t_grad = 0.0
@@ -170,18 +187,38 @@ def _run(spec, section, targets, grad_targets, box, channels, out, progress, ove
         points = design[:G] if dependent else design[: G * (d + 2) : d + 2]  # the first rows / A rows
         at, values, jac = jax.device_get(fn(jnp.asarray(points)))
         t_grad = time.perf_counter() - t
-        grads = dict(parameters=gradient_parameters(spec, box), targets=[t.text for t in grad_targets], at=at,
-                     values=values, jacobian=jac)  # fmt: skip
-    seconds = {"analysis": t_analysis, "gradients": t_grad, "design": stats.run_seconds,
-               "design_compile": stats.compile_seconds}  # fmt: skip
+        grads = dict(
+            parameters=gradient_parameters(spec, box),
+            targets=[t.text for t in grad_targets],
+            at=at,
+            values=values,
+            jacobian=jac,
+        )
+    seconds = {
+        "analysis": t_analysis,
+        "gradients": t_grad,
+        "design": stats.run_seconds,
+        "design_compile": stats.compile_seconds,
+    }
     if dependent:
         design_attrs = {"dependent_samples": len(design), "sobol_refused": sobol_refusal(dependent, len(design))}
     else:
         design_attrs = {"design_rows": len(design)}
-    write_sensitivity_file(path, cfg, provenance(spec.seed), channels, source="config", corr=corr,
-                           data=(design[rows], Y), sobol=sobol, box=box, design=(design, metrics), gradients=grads,
-                           seconds=seconds, attrs=dict(base_samples=N, main_target=targets[0].text,
-                                                       **design_attrs))  # fmt: skip
+    write_sensitivity_file(
+        path,
+        cfg,
+        provenance(spec.seed),
+        channels,
+        source="config",
+        corr=corr,
+        data=(design[rows], Y),
+        sobol=sobol,
+        box=box,
+        design=(design, metrics),
+        gradients=grads,
+        seconds=seconds,
+        attrs=dict(base_samples=N, main_target=targets[0].text, **design_attrs),
+    )
     return SensitivityRun(path, True, stats, seconds)
 
 
@@ -210,10 +247,18 @@ def sensitivity_from_mc(mc_path, out_dir=None, overwrite: bool = False, variant:
     with run_folder(folder, "sensitivity.h5", cfg.json, overwrite) as out:
         corr = correlations(X, Y, names, out_names, section.resamples, section.confidence, seed)
         seconds = {"analysis": time.perf_counter() - t0}
-        path = write_sensitivity_file(out / "sensitivity.h5", cfg, provenance(seed), data.channels,
-                                      source=str(mc_path), corr=corr, data=(X, Y), seconds=seconds,
-                                      attrs=dict(variant=variant, main_target=targets[0].text),
-                                      laws=read_laws(data.attrs))  # fmt: skip
+        path = write_sensitivity_file(
+            out / "sensitivity.h5",
+            cfg,
+            provenance(seed),
+            data.channels,
+            source=str(mc_path),
+            corr=corr,
+            data=(X, Y),
+            seconds=seconds,
+            attrs=dict(variant=variant, main_target=targets[0].text),
+            laws=read_laws(data.attrs),
+        )
     return SensitivityRun(path, True, RunStats(path, True), seconds)
 
 

@@ -46,11 +46,13 @@ from mmjax.store.sweep import PointTables, write_sweep_file
 
 def point_tables(spec: RunSpec, axes, values: np.ndarray) -> PointTables:
     """What each design point runs with (`mmjax.config.design.point_tables` on the spec's law values)."""
-    gains, scales, margin = design_tables(spec.law_values, spec.law_params, spec.law_context, axes, values,
-                                          spec.controller.margin)  # fmt: skip
+    gains, scales, margin = design_tables(
+        spec.law_values, spec.law_params, spec.law_context, axes, values, spec.controller.margin
+    )
     base = {k: np.asarray(v) for k, v in spec.params.items()}
-    return PointTables(gains, scales, margin, base, {p.name: p.unit for p in spec.law_params},
-                       spec.controller.condition)  # fmt: skip
+    return PointTables(
+        gains, scales, margin, base, {p.name: p.unit for p in spec.law_params}, spec.controller.condition
+    )
 
 
 def point_seeds(seed: int, n_points: int, common: bool) -> np.ndarray:
@@ -108,8 +110,9 @@ class SweepPlan:
 
     def journal_json(self) -> str:
         """What the chunk journal belongs to: the config and the design points it resolves to."""
-        return json.dumps({"config": self.spec.config.json, "design": self.design.values.tolist(),
-                           "seeds": self.seeds.tolist()})  # fmt: skip
+        return json.dumps(
+            {"config": self.spec.config.json, "design": self.design.values.tolist(), "seeds": self.seeds.tolist()}
+        )
 
     def structure_key(self, variant: str) -> tuple:
         """What a compiled chunk depends on: the config but the design, names and counts, which gains
@@ -128,8 +131,9 @@ def make_sweep_plan(spec: RunSpec) -> SweepPlan:
     """From the run spec of a config with a ``[sweep]`` section."""
     cfg = spec.config
     if cfg.sweep is None:
-        raise ConfigError("sweep: this config has no [sweep] section (a sweep needs [[sweep.axes]]; "
-                          "see sweeps/sweep_*.toml)")  # fmt: skip
+        raise ConfigError(
+            "sweep: this config has no [sweep] section (a sweep needs [[sweep.axes]]; see sweeps/sweep_*.toml)"
+        )
     design = make_design(cfg.sweep, spec.model.channels, spec.law_params)
     tables = point_tables(spec, design.axes, design.values)
     seeds = point_seeds(spec.seed, design.n_points, cfg.sweep.common_random_numbers)
@@ -139,8 +143,11 @@ def make_sweep_plan(spec: RunSpec) -> SweepPlan:
 
 def chunk_request(plan: SweepPlan, variant: str) -> tuple:
     """What `compile_chunk` needs for one variant's chunk function: (key, build, example args)."""
-    return (plan.structure_key(variant), lambda on_trace: row_program(plan.spec, variant, plan.in_axes, on_trace),
-            plan.arguments(plan.layout.call([0])))  # fmt: skip
+    return (
+        plan.structure_key(variant),
+        lambda on_trace: row_program(plan.spec, variant, plan.in_axes, on_trace),
+        plan.arguments(plan.layout.call([0])),
+    )
 
 
 def chunk_function(plan: SweepPlan, variant: str):
@@ -148,8 +155,9 @@ def chunk_function(plan: SweepPlan, variant: str):
     return compile_chunk(*chunk_request(plan, variant))
 
 
-def run_sweep(plan: SweepPlan, out_dir=None, progress: bool | None = None, max_chunks: int | None = None,
-              overwrite: bool = False) -> RunStats:  # fmt: skip
+def run_sweep(
+    plan: SweepPlan, out_dir=None, progress: bool | None = None, max_chunks: int | None = None, overwrite: bool = False
+) -> RunStats:
     """Run (or resume) a sweep; returns what the runner did (``.path`` is ``sweep.h5``).
 
     out_dir: output folder (default ``results/<run.name>``): ``sweep.h5`` and the journal
@@ -164,15 +172,31 @@ def run_sweep(plan: SweepPlan, out_dir=None, progress: bool | None = None, max_c
         variants = [v.name for v in spec.variants]
 
         def assemble(chunks, schema):
-            return write_sweep_file(out / "sweep.h5", spec.config, prov, channels, plan.design, plan.tables,
-                                    plan.n_samples, plan.layout.chunk_size, schema, chunks)  # fmt: skip
+            return write_sweep_file(
+                out / "sweep.h5",
+                spec.config,
+                prov,
+                channels,
+                plan.design,
+                plan.tables,
+                plan.n_samples,
+                plan.layout.chunk_size,
+                schema,
+                chunks,
+            )
 
         def schema_of():
             fn = row_function(spec, variants[0], plan.in_axes)
             return schema_by_tracing(fn, plan.arguments(plan.layout.call([0])))
 
         return run_journaled(
-            journal, plan.layout, lambda: compile_chunks({v: chunk_request(plan, v) for v in variants}),
-            plan.arguments, assemble, schema_of, spec.n_steps,
-            Progress(f"sweep {spec.name}", "point", plan.n_samples, progress), max_chunks=max_chunks,
-        )  # fmt: skip
+            journal,
+            plan.layout,
+            lambda: compile_chunks({v: chunk_request(plan, v) for v in variants}),
+            plan.arguments,
+            assemble,
+            schema_of,
+            spec.n_steps,
+            Progress(f"sweep {spec.name}", "point", plan.n_samples, progress),
+            max_chunks=max_chunks,
+        )

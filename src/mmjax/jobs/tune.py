@@ -129,14 +129,23 @@ def _tune(spec: RunSpec, problem: Problem, out: Path, progress, overwrite: bool)
         bar.update(step - bar.done, f"loss {loss:.4g}, validation {vloss:.4g}")
 
     # the optimizer state is checkpointed after every jitted call: a killed run resumes where it stopped
-    journal = ChunkJournal(out / "tune.chunks", cfg.json, {"steps": tune.steps,
-                           "steps_per_call": tune.steps_per_call}, overwrite)  # fmt: skip
+    journal = ChunkJournal(
+        out / "tune.chunks", cfg.json, {"steps": tune.steps, "steps_per_call": tune.steps_per_call}, overwrite
+    )
     resume = _load_checkpoint(journal, tune.steps_per_call)
     if resume is not None:
         log.info(f"tune {spec.name}: resuming after step {resume.done} of {tune.steps}")
     t0 = time.perf_counter()
-    outcome = tune_gains(problem, tune, spec.params, train, curve, progress=report_progress, resume=resume,
-                         checkpoint=lambda cp: _save_checkpoint(journal, cp))  # fmt: skip
+    outcome = tune_gains(
+        problem,
+        tune,
+        spec.params,
+        train,
+        curve,
+        progress=report_progress,
+        resume=resume,
+        checkpoint=lambda cp: _save_checkpoint(journal, cp),
+    )
     bar.close()
     t_train = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -144,17 +153,40 @@ def _tune(spec: RunSpec, problem: Problem, out: Path, progress, overwrite: bool)
     tuned = validation_metrics(spec, outcome.gains, val_idx, spec.observer.name)
     t_val = time.perf_counter() - t0
     h = outcome.history
-    seconds = dict(train=t_train - h.compile_seconds, compile=h.compile_seconds, per_step=h.seconds_per_step,
-                   validation=t_val)  # fmt: skip
-    attrs = dict(tuned=list(problem.param.names), per_channel=problem.param.per_channel, mode=problem.mode,
-                 train_law=problem.system.controller.label, eval_law=spec.controller.label)  # fmt: skip
+    seconds = dict(
+        train=t_train - h.compile_seconds, compile=h.compile_seconds, per_step=h.seconds_per_step, validation=t_val
+    )
+    attrs = dict(
+        tuned=list(problem.param.names),
+        per_channel=problem.param.per_channel,
+        mode=problem.mode,
+        train_law=problem.system.controller.label,
+        eval_law=spec.controller.label,
+    )
     validation = {"default": default, "tuned": tuned}
-    stability = ("" if spec.controller.margin is None else
-                 f"kept by reparameterization: {spec.controller.condition} for every parameter value")  # fmt: skip
+    stability = (
+        ""
+        if spec.controller.margin is None
+        else f"kept by reparameterization: {spec.controller.condition} for every parameter value"
+    )
     declared = spec.controller.params + spec.observer.params
     attrs["stability"] = stability
-    path = write_tune_file(out / "tune.h5", cfg, prov, ChannelInfo.of(spec.model), attrs, h, spec.params,
-                           outcome.gains, train_idx, val_idx, validation, seconds, declared)  # fmt: skip
-    gains_toml, config_toml = write_tuned_toml(out, cfg, outcome.gains, path, spec.controller.params,
-                                               spec.observer.params)  # fmt: skip
+    path = write_tune_file(
+        out / "tune.h5",
+        cfg,
+        prov,
+        ChannelInfo.of(spec.model),
+        attrs,
+        h,
+        spec.params,
+        outcome.gains,
+        train_idx,
+        val_idx,
+        validation,
+        seconds,
+        declared,
+    )
+    gains_toml, config_toml = write_tuned_toml(
+        out, cfg, outcome.gains, path, spec.controller.params, spec.observer.params
+    )
     return TuneRun(path, gains_toml, config_toml, default, tuned, outcome, seconds)

@@ -73,8 +73,10 @@ def _phase(journal: ChunkJournal, c: int, name: str, compute):
         arrays = journal.read(c)
     else:
         arrays = compute()
-        arrays = {**{k: v for k, v in arrays.items() if k != "metrics"},
-                  **{f"metric:{k}": v for k, v in arrays.get("metrics", {}).items()}}  # fmt: skip
+        arrays = {
+            **{k: v for k, v in arrays.items() if k != "metrics"},
+            **{f"metric:{k}": v for k, v in arrays.get("metrics", {}).items()},
+        }
         arrays = {k: np.asarray(v) for k, v in arrays.items()}
         journal.write(c, arrays)
     out = {k: v for k, v in arrays.items() if not k.startswith("metric:")}
@@ -84,14 +86,15 @@ def _phase(journal: ChunkJournal, c: int, name: str, compute):
 
 def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstRun:
     cfg = spec.config
-    journal = ChunkJournal(out / "worst.chunks", cfg.json, {"phases": 6, "order": "search-baseline-polish"},
-                           overwrite)  # fmt: skip
+    journal = ChunkJournal(out / "worst.chunks", cfg.json, {"phases": 6, "order": "search-baseline-polish"}, overwrite)
     gains = spec.params
     variant = spec.observer.name
     scr = _phase(journal, 0, "screen", lambda: screen(spec, box, target, section, spec.seed))
     if len(scr["u"]):
-        log.info(f"worst {spec.name}: screened {len(scr['u'])} points in {float(scr['run_seconds']):.1f} s, "
-                 f"worst {np.nanmax(scr['value']) if np.isfinite(scr['value']).any() else np.nan:.6g}")  # fmt: skip
+        log.info(
+            f"worst {spec.name}: screened {len(scr['u'])} points in {float(scr['run_seconds']):.1f} s, "
+            f"worst {np.nanmax(scr['value']) if np.isfinite(scr['value']).any() else np.nan:.6g}"
+        )
     u0, kinds = start_points(box, section, spec.seed, scr["u"], scr["value"])
     pool = restart_pool(box, section, spec.seed, scr["u"], scr["value"], u0)
     ascent, program, mode = ascent_program(spec, box, target, section)
@@ -99,11 +102,14 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
 
     def search():
         nonlocal compiled
-        log.info(f"worst {spec.name}: {len(u0)} starts x {section.steps} steps over {box.d} coordinates "
-                 f"({mode} mode) ...")  # fmt: skip
+        log.info(
+            f"worst {spec.name}: {len(u0)} starts x {section.steps} steps over {box.d} coordinates ({mode} mode) ..."
+        )
         arrays, compiled = multistart_ascent(ascent, u0, pool, gains, section, program)
-        log.info(f"worst {spec.name}: search compiled in {arrays['compile_seconds']:.1f} s, ran in "
-                 f"{arrays['run_seconds']:.1f} s, {int(np.sum(arrays['restarts']))} restarts")  # fmt: skip
+        log.info(
+            f"worst {spec.name}: search compiled in {arrays['compile_seconds']:.1f} s, ran in "
+            f"{arrays['run_seconds']:.1f} s, {int(np.sum(arrays['restarts']))} restarts"
+        )
         return arrays
 
     s = _phase(journal, 1, "search", search)
@@ -137,8 +143,12 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
     p_value = np.asarray(target.value(p["metrics"]), np.float64)
 
     # every point evaluated with the configured law, where it came from, and the worst of them
-    origin = ([Origin.SCREEN] * len(scr["u"]) + [Origin(f"ascent:{k}") for k in kinds]
-              + [Origin.BASELINE] * len(b["u"]) + [Origin.POLISH] * len(p["u"]))  # fmt: skip
+    origin = (
+        [Origin.SCREEN] * len(scr["u"])
+        + [Origin(f"ascent:{k}") for k in kinds]
+        + [Origin.BASELINE] * len(b["u"])
+        + [Origin.POLISH] * len(p["u"])
+    )
     ev_u = np.concatenate([scr["u"], s["best_u"], b["u"], p["u"]])
     ev_value = np.concatenate([scr["value"], value, b["value"], p_value])
     n_scr, n_b = len(scr["u"]), len(b["u"])
@@ -157,8 +167,10 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
         worst_metrics = {k: v[j] for k, v in p["metrics"].items()}
         value_search, candidate = float(p["value_search"][j]), S
     conv = converged(value, float(ev_value[best]), section.converge_tol)
-    log.info(f"worst {spec.name}: worst case {ev_value[best]:.6g} ({origin[best]}); {int(conv.sum())} of {S} "
-             "starts converged to it")  # fmt: skip
+    log.info(
+        f"worst {spec.name}: worst case {ev_value[best]:.6g} ({origin[best]}); {int(conv.sum())} of {S} "
+        "starts converged to it"
+    )
 
     def replay():
         x = jnp.asarray(box.to_physical(ev_u[best]))
@@ -167,21 +179,47 @@ def _worst(spec, section, target, box, channels, out: Path, overwrite) -> WorstR
 
     traj = _phase(journal, 5, "replay", replay)
     traj.pop("metrics")
-    seconds = {"screen": float(scr["run_seconds"]), "screen_compile": float(scr["compile_seconds"]),
-               "search": float(s["run_seconds"]), "search_compile": float(s["compile_seconds"]),
-               "polish": float(p["run_seconds"]), "polish_compile": float(p["compile_seconds"]),
-               "baseline": float(b["seconds"])}  # fmt: skip
+    seconds = {
+        "screen": float(scr["run_seconds"]),
+        "screen_compile": float(scr["compile_seconds"]),
+        "search": float(s["run_seconds"]),
+        "search_compile": float(s["compile_seconds"]),
+        "polish": float(p["run_seconds"]),
+        "polish_compile": float(p["compile_seconds"]),
+        "baseline": float(b["seconds"]),
+    }
     history = {k[5:]: s[k] for k in ("hist_value", "hist_grad_norm", "hist_u", "hist_lr", "hist_restart") if k in s}
     path = write_worst_file(
-        out / "worst.h5", cfg, provenance(spec.seed), channels, box, target.text,
+        out / "worst.h5",
+        cfg,
+        provenance(spec.seed),
+        channels,
+        box,
+        target.text,
         dataclasses.replace(section, mode=mode),
-        starts=dict(u0=u0, kind=np.array(kinds, dtype="S"), u=s["best_u"], value_search=s["best_value"],
-                    value=value, converged=conv, restarts=s["restarts"]),
+        starts=dict(
+            u0=u0,
+            kind=np.array(kinds, dtype="S"),
+            u=s["best_u"],
+            value_search=s["best_value"],
+            value=value,
+            converged=conv,
+            restarts=s["restarts"],
+        ),
         history=history,
         polish=dict(value=p["hist_value"], start=int(np.argmax(np.where(np.isfinite(p_value), p_value, -np.inf)))),
-        worst=dict(u=ev_u[best], value=ev_value[best], value_search=value_search, candidate=candidate,
-                   origin=origin[best], evaluated=best, metrics=worst_metrics),
+        worst=dict(
+            u=ev_u[best],
+            value=ev_value[best],
+            value_search=value_search,
+            candidate=candidate,
+            origin=origin[best],
+            evaluated=best,
+            metrics=worst_metrics,
+        ),
         evaluated=dict(u=ev_u, value=ev_value, origin=origin),
-        baseline=dict(value=b["value"]), trajectory=traj, seconds=seconds,
-    )  # fmt: skip
+        baseline=dict(value=b["value"]),
+        trajectory=traj,
+        seconds=seconds,
+    )
     return WorstRun(path, seconds)

@@ -37,8 +37,10 @@ def parse_formats(formats) -> tuple[str, ...]:
     names = [f.strip().lower() for f in (formats.split(",") if isinstance(formats, str) else formats)]
     bad = [f for f in names if f not in FORMATS]
     if bad or not names:
-        raise ValueError(f"--format: unknown report format(s) {', '.join(map(repr, bad)) or '(none given)'}; "
-                         f"allowed: {', '.join(FORMATS)} (comma-separated)")  # fmt: skip
+        raise ValueError(
+            f"--format: unknown report format(s) {', '.join(map(repr, bad)) or '(none given)'}; "
+            f"allowed: {', '.join(FORMATS)} (comma-separated)"
+        )
     return tuple(dict.fromkeys(names))
 
 
@@ -58,8 +60,9 @@ def write_report(build, formats, dpi: float | None, out: Path) -> list[str]:
     return [str(p) for p in files]
 
 
-def report_comparison(paths, out_dir=None, variants=None, formats=FORMATS, dpi: float | None = None,
-                      comparison=None) -> list[str]:  # fmt: skip
+def report_comparison(
+    paths, out_dir=None, variants=None, formats=FORMATS, dpi: float | None = None, comparison=None
+) -> list[str]:
     """The comparison report of variants of one ``mc.h5``, or of two ``mc.h5`` on the same samples
     (`mmjax.reports.compare.document`; `comparison`: its `compare_runs`, if made), in ``compare/`` beside
     the first file unless `out_dir`: figures, ``compare.md``, ``compare.csv``, ``report.html``,

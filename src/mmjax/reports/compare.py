@@ -232,8 +232,10 @@ def compare_runs(paths, variants=None, confidence: float | None = None, n_boot: 
         runs.append(Run(label, paths[i], v, m, failure_mask(spec, m, ch.names), values))
     level = confidence or cfg.mc.confidence
     keep = lambda m: {k: x for k, x in m.items() if k in COMPARE_METRICS}  # noqa: E731
-    tables = {r.label: compare_tables(keep(runs[0].metrics), keep(r.metrics), runs[0].fail, r.fail, level,
-                                      n_boot=n_boot) for r in runs[1:]}  # fmt: skip
+    tables = {
+        r.label: compare_tables(keep(runs[0].metrics), keep(r.metrics), runs[0].fail, r.fail, level, n_boot=n_boot)
+        for r in runs[1:]
+    }
     return Comparison(runs, samples, cfg, ch, spec, tables)
 
 
@@ -252,14 +254,18 @@ def check_same_samples(a: McData, b: McData, paths) -> np.ndarray:
     keys = set(a.draws) | set(b.draws)
     for k in sorted(keys):
         if k not in a.draws or k not in b.draws:
-            raise ValueError(f"compare: draws/{k} is in only one of {paths[0]}, {paths[1]}: not the same "
-                             "uncertainty, so not the same samples")  # fmt: skip
+            raise ValueError(
+                f"compare: draws/{k} is in only one of {paths[0]}, {paths[1]}: not the same "
+                "uncertainty, so not the same samples"
+            )
         x, y = a.draws[k][:n][rows], b.draws[k][:n][rows]
         if x.shape != y.shape or not np.array_equal(x, y, equal_nan=True):
             bad = int(np.flatnonzero(~np.all((x == y).reshape(len(x), -1), axis=1))[0]) if x.shape == y.shape else 0
-            raise ValueError(f"compare: {paths[0]} and {paths[1]} do not hold the same samples: draws/{k} "
-                             f"differs (first at sample {int(np.flatnonzero(rows)[bad])}); compare runs of one "
-                             "seed and uncertainty")  # fmt: skip
+            raise ValueError(
+                f"compare: {paths[0]} and {paths[1]} do not hold the same samples: draws/{k} "
+                f"differs (first at sample {int(np.flatnonzero(rows)[bad])}); compare runs of one "
+                "seed and uncertainty"
+            )
     out = np.zeros(max(a.n_samples, b.n_samples), bool)
     out[:n] = rows
     return out[: a.n_samples]
@@ -275,11 +281,19 @@ def failure_rows(c: Comparison) -> list[list[str]]:
     rows = []
     for label, t in c.tables.items():
         fa, fb, mn = t["failure_a"], t["failure_b"], t["mcnemar"]
-        rows.append([label, f"{fb.p_hat:.4f} [{fb.lo:.4f}, {fb.hi:.4f}]",
-                     f"{fa.p_hat:.4f} [{fa.lo:.4f}, {fa.hi:.4f}]", str(mn.b_only), str(mn.a_only),
-                     f"{mn.p_value:.3g}" if mn.p_value > 0 else "< 1e-300"])  # fmt: skip
-    return [["run", "P(failure)", f"P(failure) of {ref}", f"fails, {ref} not", f"{ref} fails, it not",
-             "McNemar p (exact)"]] + rows  # fmt: skip
+        rows.append(
+            [
+                label,
+                f"{fb.p_hat:.4f} [{fb.lo:.4f}, {fb.hi:.4f}]",
+                f"{fa.p_hat:.4f} [{fa.lo:.4f}, {fa.hi:.4f}]",
+                str(mn.b_only),
+                str(mn.a_only),
+                f"{mn.p_value:.3g}" if mn.p_value > 0 else "< 1e-300",
+            ]
+        )
+    return [
+        ["run", "P(failure)", f"P(failure) of {ref}", f"fails, {ref} not", f"{ref} fails, it not", "McNemar p (exact)"]
+    ] + rows
 
 
 def difference_rows(c: Comparison, units: dict) -> list[list[str]]:
@@ -291,8 +305,18 @@ def difference_rows(c: Comparison, units: dict) -> list[list[str]]:
             channel = c.channels.names[int(j[:-1])] if j else ""
             unit = units.get(name, "")
             unit = unit[int(j[:-1])] if j and isinstance(unit, tuple) else unit
-            rows.append([label, name, channel, str(unit), _interval(d.mean), _interval(d.percentiles[50.0]),
-                         _interval(d.percentiles[95.0]), str(d.n_used)])  # fmt: skip
+            rows.append(
+                [
+                    label,
+                    name,
+                    channel,
+                    str(unit),
+                    _interval(d.mean),
+                    _interval(d.percentiles[50.0]),
+                    _interval(d.percentiles[95.0]),
+                    str(d.n_used),
+                ]
+            )
     return rows
 
 
@@ -334,33 +358,48 @@ def document(paths, out_dir=None, variants=None, n_boot: int = 1000, comparison:
     if len(comparisons) == 1:
         figures_text = f"The failure metric {metric} of every run; dashed: the threshold {cmp.threshold:g}."
     else:
-        figures_text = (f"The metric of each comparison of the failure spec {c.spec.text}: {'; '.join(shown)}; "
-                        "dashed: that comparison's threshold (the spec combines them).")  # fmt: skip
+        figures_text = (
+            f"The metric of each comparison of the failure spec {c.spec.text}: {'; '.join(shown)}; "
+            "dashed: that comparison's threshold (the spec combines them)."
+        )
     head = failure_rows(c)
-    ftable = Table(head[0], head[1:], f"Against {c.reference.label} on the same {len(c.samples)} samples: "
-                   "P(failure) with Clopper–Pearson intervals, the discordant pairs and the exact McNemar test "
-                   "(two-sided binomial on the discordant pairs)")  # fmt: skip
-    dtable = Table(["run", "metric", "channel", "unit", "mean(run − ref)", "p50(run) − p50(ref)",
-                    "p95(run) − p95(ref)", "N"], difference_rows(c, units),
-                   f"Paired differences against {c.reference.label} (negative: lower than the reference), "
-                   "95 % paired bootstrap intervals (the same samples resampled for both runs)",
-                   align="llll" + "r" * 4)  # fmt: skip
+    ftable = Table(
+        head[0],
+        head[1:],
+        f"Against {c.reference.label} on the same {len(c.samples)} samples: "
+        "P(failure) with Clopper–Pearson intervals, the discordant pairs and the exact McNemar test "
+        "(two-sided binomial on the discordant pairs)",
+    )
+    dtable = Table(
+        ["run", "metric", "channel", "unit", "mean(run − ref)", "p50(run) − p50(ref)", "p95(run) − p95(ref)", "N"],
+        difference_rows(c, units),
+        f"Paired differences against {c.reference.label} (negative: lower than the reference), "
+        "95 % paired bootstrap intervals (the same samples resampled for both runs)",
+        align="llll" + "r" * 4,
+    )
     disc = discordant_samples(c)
-    wtable = Table(["run", f"fails, {c.reference.label} not", f"{c.reference.label} fails, it not"],
-                   [[k, _listed(a), _listed(b)] for k, (a, b) in disc.items()],
-                   f"Who fails where the other does not (sample indices; all of them in {out / 'compare.csv'})",
-                   align="lll")  # fmt: skip
+    wtable = Table(
+        ["run", f"fails, {c.reference.label} not", f"{c.reference.label} fails, it not"],
+        [[k, _listed(a), _listed(b)] for k, (a, b) in disc.items()],
+        f"Who fails where the other does not (sample indices; all of them in {out / 'compare.csv'})",
+        align="lll",
+    )
     first = c.tables[c.runs[1].label]["failure_a"]  # the reference's estimate (the same in every table)
     est = {c.reference.label: first, **{r.label: c.tables[r.label]["failure_b"] for r in c.runs[1:]}}
     sources = ", ".join(str(p) for p in dict.fromkeys(r.path for r in c.runs))
-    doc = Document(f"Comparison: {', '.join(r.label for r in c.runs)}", "Comparison", c.reference.path,
-                   condition_rows(c.cfg, f"{len(c.samples)} (the same samples for every run)"),
-                   failure_table(est, c.cfg.mc.failure),
-                   [Section("Failure against the reference", [f"From {sources}."], [ftable, wtable]),
-                    Section("Paired differences", tables=[dtable]),
-                    Section("Figures", [f"{figures_text} {caption}."],
-                            figures=[ReportFigure(p, "") for p in figs])],
-                   {})  # fmt: skip
+    doc = Document(
+        f"Comparison: {', '.join(r.label for r in c.runs)}",
+        "Comparison",
+        c.reference.path,
+        condition_rows(c.cfg, f"{len(c.samples)} (the same samples for every run)"),
+        failure_table(est, c.cfg.mc.failure),
+        [
+            Section("Failure against the reference", [f"From {sources}."], [ftable, wtable]),
+            Section("Paired differences", tables=[dtable]),
+            Section("Figures", [f"{figures_text} {caption}."], figures=[ReportFigure(p, "") for p in figs]),
+        ],
+        {},
+    )
     md = out / "compare.md"
     parts = [doc.header_markdown(), ftable.markdown(), wtable.markdown(), dtable.markdown()]
     write_bytes(md, "\n".join(parts).encode())

@@ -35,8 +35,10 @@ class Table:
     def markdown(self) -> str:
         al = self.align or "l" + "r" * (len(self.headers) - 1)
         cell = lambda s: str(s).replace("|", "\\|")  # noqa: E731
-        lines = ["| " + " | ".join(cell(h) for h in self.headers) + " |",
-                 "|" + "|".join("---:" if a == "r" else "---" for a in al) + "|"]  # fmt: skip
+        lines = [
+            "| " + " | ".join(cell(h) for h in self.headers) + " |",
+            "|" + "|".join("---:" if a == "r" else "---" for a in al) + "|",
+        ]
         lines += ["| " + " | ".join(cell(c) for c in r) + " |" for r in self.rows]
         return (f"{self.caption}\n\n" if self.caption else "") + "\n".join(lines) + "\n"
 
@@ -84,8 +86,15 @@ class Document:
 
     def header_markdown(self) -> str:
         """The conditions and P(failure), as the top of every markdown table file."""
-        out = [f"# {self.title}", "", f"From `{self.source}`.", "", "## Conditions", "",
-               Table(["condition", "value"], [[k, v] for k, v in self.conditions], align="ll").markdown()]  # fmt: skip
+        out = [
+            f"# {self.title}",
+            "",
+            f"From `{self.source}`.",
+            "",
+            "## Conditions",
+            "",
+            Table(["condition", "value"], [[k, v] for k, v in self.conditions], align="ll").markdown(),
+        ]
         if self.failure is not None:
             out += ["## P(failure)", "", self.failure.markdown()]
         return "\n".join(out)
@@ -118,8 +127,9 @@ def _vec(v) -> str:
 def _param_text(k: str, p: Mapping) -> str:
     """One parameter's distribution in words: 'm0 uniform ±20 %', 'J2 normal σ 10 % truncated at ±2σ'."""
     if p.get("dist") == "normal":
-        return f"{k} normal σ {100 * p['rel']:g} % " + (f"truncated at ±{p['trunc']:g}σ" if p.get("trunc")
-                                                          else "(untruncated)")  # fmt: skip
+        return f"{k} normal σ {100 * p['rel']:g} % " + (
+            f"truncated at ±{p['trunc']:g}σ" if p.get("trunc") else "(untruncated)"
+        )
     if "rel" in p:
         return f"{k} {p.get('dist', '')} ±{100 * p['rel']:g} %"
     if "values" in p:
@@ -184,8 +194,13 @@ def implementation_text(cfg: Config) -> str:
     return "; ".join(parts)
 
 
-def condition_rows(cfg: Config, samples: int | str | None = None, gains: dict | None = None,
-                   failure: bool = True, laws: FileLaws | None = None) -> list[tuple[str, str]]:  # fmt: skip
+def condition_rows(
+    cfg: Config,
+    samples: int | str | None = None,
+    gains: dict | None = None,
+    failure: bool = True,
+    laws: FileLaws | None = None,
+) -> list[tuple[str, str]]:
     """(label, value) rows: model, uncertainty box, samples, horizon, dt, gains, observer, failure spec
     (if `failure`); laws: the results file's (`mmjax.store.laws.read_laws`; None: the registry's)."""
     sim, ctl, obs = cfg.simulation, cfg.controller.values, cfg.observer.values
@@ -204,18 +219,32 @@ def condition_rows(cfg: Config, samples: int | str | None = None, gains: dict | 
     if samples is not None:
         rows.append(("samples", str(samples)))
     rows += [
-        ("horizon", f"{T:g} s" + " (shortened; the paper's scenario runs 10 s)"
-         if T < 10.0 and cfg.model.name.startswith("cart2link") else f"{T:g} s"),
+        (
+            "horizon",
+            f"{T:g} s" + " (shortened; the paper's scenario runs 10 s)"
+            if T < 10.0 and cfg.model.name.startswith("cart2link")
+            else f"{T:g} s",
+        ),
         ("dt", f"{float(sim.dt) * 1e3:g} ms ({sim.mode}, dtype {sim.dtype})"),
         ("late-metric window", f"[{t0:g}, {T:g}] s"),
         *([("implementation", implementation_text(cfg))] if sim.mode == "sampled" else []),
-        ("controller", law.name + (f" ({law.doc})" if law.doc else "") + ": "
-         + ", ".join(f"{k} = {_vec(v)}" for k, v in g.items()) + (f"; {options}" if options else "")),
+        (
+            "controller",
+            law.name
+            + (f" ({law.doc})" if law.doc else "")
+            + ": "
+            + ", ".join(f"{k} = {_vec(v)}" for k, v in g.items())
+            + (f"; {options}" if options else ""),
+        ),
         ("observer", cfg.observer.name + "".join(f", {k} = {_vec(v)}" for k, v in (derived or given).items())),
-    ]  # fmt: skip
+    ]
     if failure:
-        rows.append(("failure spec", f"{cfg.mc.failure} (or diverged / non-finite); "
-                     f"{100 * cfg.mc.confidence:g} % Clopper–Pearson intervals"))  # fmt: skip
+        rows.append(
+            (
+                "failure spec",
+                f"{cfg.mc.failure} (or diverged / non-finite); {100 * cfg.mc.confidence:g} % Clopper–Pearson intervals",
+            )
+        )
     return rows
 
 

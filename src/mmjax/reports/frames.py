@@ -60,10 +60,21 @@ def comparison_frame(comparison, table: str = "differences") -> object:
     if table == "failure":
         for label, t in c.tables.items():
             fa, fb, mn = t["failure_a"], t["failure_b"], t["mcnemar"]
-            rows.append({"run": label, "reference": c.reference.label, "p_failure": fb.p_hat, "p_failure_lo": fb.lo,
-                         "p_failure_hi": fb.hi, "p_failure_reference": fa.p_hat, "p_failure_reference_lo": fa.lo,
-                         "p_failure_reference_hi": fa.hi, "fails_reference_not": mn.b_only,
-                         "reference_fails_not": mn.a_only, "mcnemar_p": mn.p_value})  # fmt: skip
+            rows.append(
+                {
+                    "run": label,
+                    "reference": c.reference.label,
+                    "p_failure": fb.p_hat,
+                    "p_failure_lo": fb.lo,
+                    "p_failure_hi": fb.hi,
+                    "p_failure_reference": fa.p_hat,
+                    "p_failure_reference_lo": fa.lo,
+                    "p_failure_reference_hi": fa.hi,
+                    "fails_reference_not": mn.b_only,
+                    "reference_fails_not": mn.a_only,
+                    "mcnemar_p": mn.p_value,
+                }
+            )
     elif table == "differences":
         units = c.channels.metric_units()
         for label, t in c.tables.items():
@@ -71,8 +82,12 @@ def comparison_frame(comparison, table: str = "differences") -> object:
                 name, _, j = key.partition("[")
                 unit = units.get(name, "")
                 unit = unit[int(j[:-1])] if j and isinstance(unit, tuple) else unit
-                row = {"run": label, "metric": name, "channel": c.channels.names[int(j[:-1])] if j else "",
-                       "unit": str(unit)}  # fmt: skip
+                row = {
+                    "run": label,
+                    "metric": name,
+                    "channel": c.channels.names[int(j[:-1])] if j else "",
+                    "unit": str(unit),
+                }
                 for stat, e in (("mean", d.mean), ("p50", d.percentiles[50.0]), ("p95", d.percentiles[95.0])):
                     row.update({stat: e.value, f"{stat}_lo": e.lo, f"{stat}_hi": e.hi})
                 rows.append({**row, "n": d.n_used})

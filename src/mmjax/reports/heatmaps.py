@@ -87,8 +87,9 @@ def stability_boundary_mesh(data: SweepData, ax_x: Axis, ax_y: Axis, gx: np.ndar
         if not a.is_gain:  # an uncertainty scale does not enter the condition
             continue
         if a.channel is None:
-            values[a.name] = np.broadcast_to(col.reshape(-1, *([1] * (values[a.name].ndim - 1))),
-                                             values[a.name].shape).copy()  # fmt: skip
+            values[a.name] = np.broadcast_to(
+                col.reshape(-1, *([1] * (values[a.name].ndim - 1))), values[a.name].shape
+            ).copy()
         else:
             values[a.name][:, a.channel] = col
     return np.min(law.margin(values), axis=-1).reshape(mx.shape)
@@ -197,8 +198,9 @@ def heatmap(
     return save_figure(fig, figure_path(out_dir, path, f"heatmap_{st.slug}_{x}_{y}.png"), tight=False)
 
 
-def heatmap_figure(data: SweepData | str | Path, statistic: str, x: str, y: str, variants=None,
-                   fixed: dict | None = None) -> Figure:  # fmt: skip
+def heatmap_figure(
+    data: SweepData | str | Path, statistic: str, x: str, y: str, variants=None, fixed: dict | None = None
+) -> Figure:
     """A heatmap of `statistic` over axes `x` and `y` (axis keys), one panel per variant (`draw_heatmap`),
     with the title and the conditions at its foot; a `matplotlib.figure.Figure`, not saved.
 
@@ -237,8 +239,9 @@ def heatmap_figure(data: SweepData | str | Path, statistic: str, x: str, y: str,
     return fig
 
 
-def draw_heatmap(ax, data: SweepData | str | Path, statistic: str, x: str, y: str, variant: str,
-                 fixed: dict | None = None):  # fmt: skip
+def draw_heatmap(
+    ax, data: SweepData | str | Path, statistic: str, x: str, y: str, variant: str, fixed: dict | None = None
+):
     """One panel of `heatmap_figure` (variant `variant`) drawn into the matplotlib Axes `ax`, its colour bar
     beside it (taken from `ax`'s room) and the legend below it. Returns `ax`."""
     data = as_sweep(data, per_sample=False)
@@ -247,8 +250,9 @@ def draw_heatmap(ax, data: SweepData | str | Path, statistic: str, x: str, y: st
     return ax
 
 
-def _draw_panel(ax, data: SweepData, st: Statistic, ax_x: Axis, ax_y: Axis, v: str, fixed: dict | None,
-                notes: list | None) -> None:  # fmt: skip
+def _draw_panel(
+    ax, data: SweepData, st: Statistic, ax_x: Axis, ax_y: Axis, v: str, fixed: dict | None, notes: list | None
+) -> None:
     """Draw variant `v`'s heatmap panel into `ax` (colour bar beside it, legend below it); append the note on
     the stability boundary to `notes` unless None."""
     d = data.design
@@ -287,8 +291,7 @@ def _draw_panel(ax, data: SweepData, st: Statistic, ax_x: Axis, ax_y: Axis, v: s
         mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(z), cmap=CMAP, norm=norm, shading="flat")
         unstable = ~data.stable[sub].T
         if unstable.any():
-            ax.pcolor(xe, ye, np.ma.masked_where(~unstable, np.ones_like(z)), hatch="///", alpha=0.0,
-                      shading="flat")  # fmt: skip
+            ax.pcolor(xe, ye, np.ma.masked_where(~unstable, np.ones_like(z)), hatch="///", alpha=0.0, shading="flat")
         if z.size <= 196:
             f = data.failure[v]
             lo, hi = f["ci_low"][sub].T, f["ci_high"][sub].T
@@ -298,23 +301,50 @@ def _draw_panel(ax, data: SweepData, st: Statistic, ax_x: Axis, ax_y: Axis, v: s
                 if st.stat == "failure" and z.size <= 64:  # the Clopper–Pearson interval below the estimate
                     text += f"\n{lo[iy, ix]:.2f}–{hi[iy, ix]:.2f}"
                 # below the cell centre, which is kept for the best / config markers
-                ax.annotate(text, (ix, iy), xytext=(0, -4), textcoords="offset points", ha="center",
-                            va="top", fontsize=6 if "\n" in text else 7, color="white" if dark else "black",
-                            linespacing=1.0)  # fmt: skip
+                ax.annotate(
+                    text,
+                    (ix, iy),
+                    xytext=(0, -4),
+                    textcoords="offset points",
+                    ha="center",
+                    va="top",
+                    fontsize=6 if "\n" in text else 7,
+                    color="white" if dark else "black",
+                    linespacing=1.0,
+                )
         if spec_level is not None and min(nx, ny) >= 2 and np.nanmin(z) < spec_level < np.nanmax(z):
-            ax.contour(np.arange(nx), np.arange(ny), np.ma.masked_invalid(z), levels=[spec_level],
-                       colors=SPEC_COLOR, linewidths=2.0)  # fmt: skip
+            ax.contour(
+                np.arange(nx),
+                np.arange(ny),
+                np.ma.masked_invalid(z),
+                levels=[spec_level],
+                colors=SPEC_COLOR,
+                linewidths=2.0,
+            )
             spec_drawn = True
-        ib = best_over_gains(prim[sub].ravel(), (data.points_done & data.stable)[sub].ravel(), sub.shape,
-                             [ax_x.is_scale, ax_y.is_scale], None if tb is None else tb[sub].ravel())  # fmt: skip
+        ib = best_over_gains(
+            prim[sub].ravel(),
+            (data.points_done & data.stable)[sub].ravel(),
+            sub.shape,
+            [ax_x.is_scale, ax_y.is_scale],
+            None if tb is None else tb[sub].ravel(),
+        )
         best_xy, best_val = (None, None) if ib < 0 else (np.unravel_index(ib, sub.shape), prim[sub].ravel()[ib])
         held_txt = held_text(held)
     else:
         held = {}
         xv, yv = d.column(x), d.column(y)
         good = data.points_done
-        mesh = ax.scatter(cx_.to_plot(xv[good]), cy_.to_plot(yv[good]), c=vals[good], cmap=CMAP, norm=norm,
-                          s=46, edgecolors="0.3", linewidths=0.5)  # fmt: skip
+        mesh = ax.scatter(
+            cx_.to_plot(xv[good]),
+            cy_.to_plot(yv[good]),
+            c=vals[good],
+            cmap=CMAP,
+            norm=norm,
+            s=46,
+            edgecolors="0.3",
+            linewidths=0.5,
+        )
         bad = good & ~data.stable
         if bad.any():
             ax.scatter(cx_.to_plot(xv[bad]), cy_.to_plot(yv[bad]), marker="x", color="k", s=30, lw=1.0)
@@ -350,16 +380,27 @@ def _draw_panel(ax, data: SweepData, st: Statistic, ax_x: Axis, ax_y: Axis, v: s
         qx, qy = float(cx_.to_plot(cfx)), float(cy_.to_plot(cfy))
         if cx_.lim[0] <= qx <= cx_.lim[1] and cy_.lim[0] <= qy <= cy_.lim[1]:
             ax.plot(qx, qy, "o", ms=11, mfc="none", mec="C0", mew=2.0, transform=above(ax))
-            handles.append(Line2D([], [], marker="o", ms=9, mfc="none", mec="C0", mew=2.0, ls="",
-                                  label="as configured"))  # fmt: skip
+            handles.append(
+                Line2D([], [], marker="o", ms=9, mfc="none", mec="C0", mew=2.0, ls="", label="as configured")
+            )
     if best_xy is not None:
         # on a grid above the cell's value; on a sampled design around the point (hollow, so its colour shows)
         star = dict(ms=14, mfc="white", mew=1.0) if grid else dict(ms=20, mfc="none", mew=1.4)
         ax.plot(*best_xy, marker="*", mec="k", ls="", transform=above(ax), **star)
         worst = " (worst case over the scale)" if ax_x.is_scale or ax_y.is_scale else ""
         what = "lowest P(failure)" if st.stat == "failure" else f"best {primary.text}"
-        handles.append(Line2D([], [], marker="*", ms=12, mfc="white", mec="k", ls="",
-                              label=f"{what} = {format_value(best_val)}{worst}"))  # fmt: skip
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="*",
+                ms=12,
+                mfc="white",
+                mec="k",
+                ls="",
+                label=f"{what} = {format_value(best_val)}{worst}",
+            )
+        )
     if spec_drawn:
         words = f"P(failure) = {level:g}" if st.stat == "failure" else f"failure threshold {spec_level:g}"
         handles.append(Line2D([], [], color=SPEC_COLOR, lw=2.0, label=words))
@@ -370,11 +411,13 @@ def _draw_panel(ax, data: SweepData, st: Statistic, ax_x: Axis, ax_y: Axis, v: s
     cb.set_label(statistic_title(data, st) if st.stat != "failure" else "P(failure)", fontsize=8.5)
     if st.stat != "failure" and type(norm) is Normalize and norm.vmin == 0:
         finite = vals[data.points_done][np.isfinite(vals[data.points_done])]
-        cb.set_label(f"{cb.ax.get_ylabel()}\n(colour scale from 0; values {format_value(finite.min())}"
-                     f"–{format_value(finite.max())})", fontsize=8)  # fmt: skip
+        cb.set_label(
+            f"{cb.ax.get_ylabel()}\n(colour scale from 0; values {format_value(finite.min())}"
+            f"–{format_value(finite.max())})",
+            fontsize=8,
+        )
     if handles:
-        ax.legend(handles=handles, fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2,
-                  frameon=False)  # fmt: skip
+        ax.legend(handles=handles, fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, frameon=False)
 
 
 def _norm(st: Statistic, vals):

@@ -126,8 +126,17 @@ def _nonfinite_bars(ax, data, colors, edges, log_x, never_word):
                 continue
             wl, wr = width(x)
             left = x - wl + (wl + wr) * r / n_runs
-            ax.bar(left, n, width=(wl + wr) / n_runs, align="edge", color=colors[k], alpha=0.35, hatch="//",
-                   edgecolor=colors[k], lw=1.2)  # fmt: skip
+            ax.bar(
+                left,
+                n,
+                width=(wl + wr) / n_runs,
+                align="edge",
+                color=colors[k],
+                alpha=0.35,
+                hatch="//",
+                edgecolor=colors[k],
+                lw=1.2,
+            )
         ticks.append((x, word))
     ax.axvline(0.5 * (edges[-1] + at(0)) if not log_x else np.sqrt(edges[-1] * at(0)), color="0.6", lw=0.8, ls=":")
     ax.set_xlim(right=at(len(kinds) - 1) * (step if log_x else 1) + (0 if log_x else step))
@@ -136,16 +145,34 @@ def _nonfinite_bars(ax, data, colors, edges, log_x, never_word):
     sec.tick_params(length=0, pad=1)
 
 
-def draw_histogram(ax, data: Mapping[str, np.ndarray], *, xlabel: str = "", threshold: float | None = None,
-                   n_bins: int | None = None, unit: str = "", title: str | None = None, ax_table=None):  # fmt: skip
+def draw_histogram(
+    ax,
+    data: Mapping[str, np.ndarray],
+    *,
+    xlabel: str = "",
+    threshold: float | None = None,
+    n_bins: int | None = None,
+    unit: str = "",
+    title: str | None = None,
+    ax_table=None,
+):
     """Draw overlaid histograms of `data` {label: (N,) values} into the user's matplotlib `ax` (shared bins,
     log x over more than two decades, hatched bars for non-finite values, the threshold dashed); with
     `ax_table` also the percentile table there. Returns `ax`."""
     data = {k: np.asarray(v, float).ravel() for k, v in data.items()}
     n_max = max(v.size for v in data.values())
     nb = n_bins or int(np.clip(np.sqrt(n_max), 10, 60))
-    _draw_panel(ax, ax_table, data, run_colors(list(data)), xlabel=xlabel, title=title, threshold=threshold,
-                n_bins=nb, unit=unit)  # fmt: skip
+    _draw_panel(
+        ax,
+        ax_table,
+        data,
+        run_colors(list(data)),
+        xlabel=xlabel,
+        title=title,
+        threshold=threshold,
+        n_bins=nb,
+        unit=unit,
+    )
     return ax
 
 
@@ -163,8 +190,9 @@ def _not_drawn(v: np.ndarray, log_x: bool, xlabel: str) -> list[str]:
     return extra
 
 
-def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, unit="", confidence=0.95,
-                table_width=None):  # fmt: skip
+def _draw_panel(
+    ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, unit="", confidence=0.95, table_width=None
+):
     labels = list(data)
     edges, log_x = _bin_edges([data[k] for k in labels], n_bins)
     sizes = {k: data[k].size for k in labels}
@@ -183,8 +211,14 @@ def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, u
         ax.set_xscale("log")
     finite = np.concatenate([data[k][np.isfinite(data[k])] for k in labels])
     if finite.size and np.ptp(finite) <= FLAT_REL * np.max(np.abs(finite)):
-        ax.text(0.02, 0.95, f"every sample of every run: {finite[0]:.6g} {unit}", transform=ax.transAxes, fontsize=8,
-                va="top")  # fmt: skip
+        ax.text(
+            0.02,
+            0.95,
+            f"every sample of every run: {finite[0]:.6g} {unit}",
+            transform=ax.transAxes,
+            fontsize=8,
+            va="top",
+        )
     never = "did not settle" if xlabel.startswith("settling_time") else "+inf"
     _nonfinite_bars(ax, data, colors, edges, log_x, never)
     if threshold is not None and (threshold > 0 or not log_x):
@@ -199,13 +233,22 @@ def _draw_panel(ax, ax_tab, data, colors, *, xlabel, title, threshold, n_bins, u
         ax.legend(fontsize=7.5, loc="best", framealpha=0.85)
     if ax_tab is not None:
         width = table_width or ax_tab.get_position().width * ax_tab.figure.get_figwidth()
-        layout = percentile_layout(ax_tab.figure, data, threshold, width, xlabel=xlabel, n_bins=n_bins,
-                                   confidence=confidence)  # fmt: skip
+        layout = percentile_layout(
+            ax_tab.figure, data, threshold, width, xlabel=xlabel, n_bins=n_bins, confidence=confidence
+        )
         draw_table(ax_tab, layout, [colors[k] for k in labels])
 
 
-def percentile_layout(fig, data: Mapping[str, np.ndarray], threshold, max_width: float, *, xlabel: str = "",
-                      n_bins: int = 10, confidence: float = 0.95):  # fmt: skip
+def percentile_layout(
+    fig,
+    data: Mapping[str, np.ndarray],
+    threshold,
+    max_width: float,
+    *,
+    xlabel: str = "",
+    n_bins: int = 10,
+    confidence: float = 0.95,
+):
     """The percentile table of a histogram panel of `data` {run: (N,)} in `fig`, one row per run, at most
     `max_width` inches wide (`mmjax.reports.style.table_layout`): N, p50, p95, p99 and max of the finite values;
     with a threshold the share above it (non-finite values count as above) and its Clopper–Pearson interval;
@@ -269,8 +312,18 @@ def histogram_figure(
     axes = fig.subplots(2 * len(panels), 1, gridspec_kw=dict(height_ratios=heights), squeeze=False)[:, 0]
     desc = METRIC_INFO.get(name, ("", name))[1]
     for row, (data, xlabel, unit, title, threshold, _) in enumerate(drawn):
-        _draw_panel(axes[2 * row], axes[2 * row + 1], data, colors, xlabel=xlabel, unit=unit, title=title,
-                    threshold=threshold, n_bins=nb, table_width=width)  # fmt: skip
+        _draw_panel(
+            axes[2 * row],
+            axes[2 * row + 1],
+            data,
+            colors,
+            xlabel=xlabel,
+            unit=unit,
+            title=title,
+            threshold=threshold,
+            n_bins=nb,
+            table_width=width,
+        )
     # near the top at any height (at its default y = 0.98 it would come down onto a tall figure's first panel)
     fig.suptitle(f"{name}: {desc}", fontsize=11, y=1 - 0.08 / fig.get_figheight(), va="top")
     add_caption(fig, caption)
@@ -427,6 +480,7 @@ def write_percentile_tables(
         w.writeheader()
         for r in rows:
             w.writerow({k: repr(v) if isinstance(v, float) else v for k, v in r.items()})
-    (out_dir / "percentiles.tex").write_text(percentile_table_latex(rows, "Percentiles over the samples"),
-                                             encoding="utf-8")  # fmt: skip
+    (out_dir / "percentiles.tex").write_text(
+        percentile_table_latex(rows, "Percentiles over the samples"), encoding="utf-8"
+    )
     return md_path, csv_path

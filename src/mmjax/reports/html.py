@@ -66,11 +66,14 @@ def render_html(doc: Document) -> str:
     prov = Table(["key", "value"], [[k, str(v)] for k, v in doc.provenance.items()], align="ll")
     sections.append(("Provenance", _table(prov, "prov")))
     nav = " ".join(f'<a href="#{_anchor(t)}">{html.escape(t)}</a>' for t, _ in sections)
-    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
-             f"<title>{html.escape(doc.title)}</title><style>{CSS}</style></head><body>",
-             f"<h1>{html.escape(doc.title)}</h1>",
-             f'<p class="source">{html.escape(doc.kind)} results file <code>{html.escape(str(doc.source))}</code></p>',
-             f"<nav>{nav}</nav>"]  # fmt: skip
+    parts = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>{html.escape(doc.title)}</title><style>{CSS}</style></head><body>",
+        f"<h1>{html.escape(doc.title)}</h1>",
+        f'<p class="source">{html.escape(doc.kind)} results file <code>{html.escape(str(doc.source))}</code></p>',
+        f"<nav>{nav}</nav>",
+    ]
     for title, body in sections:
         parts.append(f'<section id="{_anchor(title)}"><h2>{html.escape(title)}</h2>\n{body}\n</section>')
     parts.append("</body></html>")

@@ -14,10 +14,28 @@ import math
 import re
 from collections.abc import Sequence
 
-SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{",
-           "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "<": r"\textless{}",
-           ">": r"\textgreater{}", "−": "$-$", "—": "---", "–": "--", "…": r"\ldots{}", "×": r"$\times$",
-           "±": r"$\pm$", "ψ": r"$\psi$", "·": r"$\cdot$"}  # fmt: skip
+SPECIAL = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "<": r"\textless{}",
+    ">": r"\textgreater{}",
+    "−": "$-$",
+    "—": "---",
+    "–": "--",
+    "…": r"\ldots{}",
+    "×": r"$\times$",
+    "±": r"$\pm$",
+    "ψ": r"$\psi$",
+    "·": r"$\cdot$",
+}
 _SPECIAL = re.compile("|".join(re.escape(k) for k in SPECIAL))
 
 
@@ -43,8 +61,9 @@ def cell(v) -> str:
     return number(v) if isinstance(v, float) else escape(v)
 
 
-def units_in_headers(headers: Sequence[str], rows: Sequence[Sequence], align: str,
-                     label: str = "metric") -> tuple[list[str], list[list], str]:  # fmt: skip
+def units_in_headers(
+    headers: Sequence[str], rows: Sequence[Sequence], align: str, label: str = "metric"
+) -> tuple[list[str], list[list], str]:
     """(headers, rows, align) with the ``unit`` column moved into the headers: one unit for every row ->
     ``[unit]`` after each right-aligned (number) column's header; else after the `label` column's cells.
     A table without a ``unit`` column is returned as it is."""
@@ -71,8 +90,10 @@ def booktabs(headers: Sequence[str], rows: Sequence[Sequence], align: str = "", 
     `caption` (escaped) above it, if given."""
     align = align or "l" + "r" * (len(headers) - 1)
     if len(align) != len(headers) or any(len(r) != len(headers) for r in rows):
-        raise ValueError(f"booktabs: {len(headers)} headers, align {align!r} and rows of "
-                         f"{sorted({len(r) for r in rows})} cells do not match")  # fmt: skip
+        raise ValueError(
+            f"booktabs: {len(headers)} headers, align {align!r} and rows of "
+            f"{sorted({len(r) for r in rows})} cells do not match"
+        )
 
     def line(cells) -> str:  # "{}" first: a row starting with "[" is not read as \\[...] or \midrule[...]
         text = " & ".join(cells)

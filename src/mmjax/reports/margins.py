@@ -38,11 +38,21 @@ def margin_rows(data: SweepData) -> list[dict]:
                 if not data.points_done[pts].all():
                     continue
                 m = robustness_margin(np.asarray(a.values), f["k"][pts], f["n"][pts], level, conf)
-                rows.append(dict(variant=v, axis=a.key, label=a.label, held=held, level=level,
-                                 estimate=m.estimate * a.display_factor, lo=m.lo * a.display_factor,
-                                 hi=m.hi * a.display_factor, censored=m.censored,
-                                 smallest=min(a.values) * a.display_factor,
-                                 samples=int(data.attrs["n_samples"])))  # fmt: skip
+                rows.append(
+                    dict(
+                        variant=v,
+                        axis=a.key,
+                        label=a.label,
+                        held=held,
+                        level=level,
+                        estimate=m.estimate * a.display_factor,
+                        lo=m.lo * a.display_factor,
+                        hi=m.hi * a.display_factor,
+                        censored=m.censored,
+                        smallest=min(a.values) * a.display_factor,
+                        samples=int(data.attrs["n_samples"]),
+                    )
+                )
     return rows
 
 
@@ -59,11 +69,16 @@ def write_margin_tables(rows: list[dict], out_dir) -> tuple[Path, Path]:
     """``margins.md`` and ``margins.csv`` of `margin_rows`."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    md = ["## Robustness margins", "",
-          "Largest uncertainty scale at which P(failure) ≤ level; [lo, hi] from the Clopper–Pearson "
-          "upper / lower bounds at every scale up to it (lo: certified, hi: not yet refuted); "
-          "≥: no scale run failed; —: no scale qualifies.", "",
-          "| variant | axis | other axes | level | margin [lo, hi] |", "|---|---|---|---:|---|"]  # fmt: skip
+    md = [
+        "## Robustness margins",
+        "",
+        "Largest uncertainty scale at which P(failure) ≤ level; [lo, hi] from the Clopper–Pearson "
+        "upper / lower bounds at every scale up to it (lo: certified, hi: not yet refuted); "
+        "≥: no scale run failed; —: no scale qualifies.",
+        "",
+        "| variant | axis | other axes | level | margin [lo, hi] |",
+        "|---|---|---|---:|---|",
+    ]
     for r in rows:
         held = held_text(r["held"]) or "—"
         md.append(f"| {variant_label(r['variant'])} | {r['label']} | {held} | {r['level']:g} | {margin_text(r)} |")
@@ -75,8 +90,19 @@ def write_margin_tables(rows: list[dict], out_dir) -> tuple[Path, Path]:
         w.writerow(["variant", "axis", "held", "level", "estimate", "lo", "hi", "censored", "samples"])
         for r in rows:
             held = ";".join(f"{k}={v!r}" for k, v in r["held"].items())
-            w.writerow([r["variant"], r["axis"], held, r["level"], repr(r["estimate"]), repr(r["lo"]),
-                        repr(r["hi"]), r["censored"], r["samples"]])  # fmt: skip
+            w.writerow(
+                [
+                    r["variant"],
+                    r["axis"],
+                    held,
+                    r["level"],
+                    repr(r["estimate"]),
+                    repr(r["lo"]),
+                    repr(r["hi"]),
+                    r["censored"],
+                    r["samples"],
+                ]
+            )
     return md_path, csv_path
 
 
@@ -105,8 +131,9 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
         c = colors[variant_label(v)]
         ax.plot(xa, est, "o-", color=c, lw=1.6, label=f"{variant_label(v)} (band: {conf_word})")
         ok = np.isfinite(est) & np.isfinite(hi)  # lo not finite: nothing certified, the band starts at 0
-        ax.fill_between(xa, np.where(ok, np.nan_to_num(lo, nan=0.0), np.nan), np.where(ok, hi, np.nan), color=c,
-                        alpha=0.18, lw=0)  # fmt: skip
+        ax.fill_between(
+            xa, np.where(ok, np.nan_to_num(lo, nan=0.0), np.nan), np.where(ok, hi, np.nan), color=c, alpha=0.18, lw=0
+        )
         none = ~np.isfinite(est)
         if none.any():  # no margin is not a margin of 0: drawn in the strip below the axis, apart
             nones.append((xa[none], c, variant_label(v)))
@@ -132,11 +159,27 @@ def margin_figure(data: SweepData, rows: list[dict], scale: str, against: str, o
     if nones:
         strip = -0.14 * top
         ax.axhspan(strip, 0, color="0.88", lw=0)
-        ax.text(0.995, strip / 2, "no margin ", transform=ax.get_yaxis_transform(), va="center", ha="right",
-                fontsize=7.5, color="0.3")  # fmt: skip
+        ax.text(
+            0.995,
+            strip / 2,
+            "no margin ",
+            transform=ax.get_yaxis_transform(),
+            va="center",
+            ha="right",
+            fontsize=7.5,
+            color="0.3",
+        )
         for xs, c, lab in nones:
-            ax.plot(xs, np.full(xs.size, strip / 2), "x", color=c, ms=8, mew=1.8, ls="",
-                    label=f"{lab}: no margin (P(failure) > level already at the smallest scale)")  # fmt: skip
+            ax.plot(
+                xs,
+                np.full(xs.size, strip / 2),
+                "x",
+                color=c,
+                ms=8,
+                mew=1.8,
+                ls="",
+                label=f"{lab}: no margin (P(failure) > level already at the smallest scale)",
+            )
         ax.set_ylim(strip, top)
     else:
         ax.set_ylim(0, top)

@@ -32,8 +32,17 @@ from mmjax.store.laws import read_laws
 from mmjax.store.montecarlo import McData, read_mc
 
 # the base position errors exist for models with a pose only (the report keeps the metrics present)
-REPORT_METRICS = ("rms_total_late", "rms_z1_late", "max_z1_late", "settling_time", "peak_tau", "chattering",
-                  "rms_obs_error_late", "rms_base_error_late", "max_base_error_late")  # fmt: skip
+REPORT_METRICS = (
+    "rms_total_late",
+    "rms_z1_late",
+    "max_z1_late",
+    "settling_time",
+    "peak_tau",
+    "chattering",
+    "rms_obs_error_late",
+    "rms_base_error_late",
+    "max_base_error_late",
+)
 
 
 def mc_runs(data: McData) -> dict:
@@ -41,9 +50,10 @@ def mc_runs(data: McData) -> dict:
     rows = data.rows_done
     done = (lambda x: x) if rows.all() else (lambda x: x[rows])  # no copy of a complete run's columns
     labels, observers = data.cfg.variant_labels, data.cfg.variant_observers
-    return {labels[v]: {k: done(x) for k, x in ms.items()
-                        if not (observers[v] == "none" and k in OBSERVER_METRICS)}
-            for v, ms in data.metrics.items()}  # fmt: skip
+    return {
+        labels[v]: {k: done(x) for k, x in ms.items() if not (observers[v] == "none" and k in OBSERVER_METRICS)}
+        for v, ms in data.metrics.items()
+    }
 
 
 def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
@@ -67,8 +77,14 @@ def histogram_of(path, metric: str = "rms_total_late"):
     if not any(metric in m for m in data.metrics.values()):
         raise ValueError(f"metric: {metric!r} is not in {path}; allowed: {sorted(next(iter(data.metrics.values())))}")
     ch = data.channels
-    return histogram_figure(mc_runs(data), metric, ch.names, failure_threshold(data.cfg, ch), units=ch.metric_units(),
-                            caption=conditions_caption(data.cfg, int(data.rows_done.sum())))  # fmt: skip
+    return histogram_figure(
+        mc_runs(data),
+        metric,
+        ch.names,
+        failure_threshold(data.cfg, ch),
+        units=ch.metric_units(),
+        caption=conditions_caption(data.cfg, int(data.rows_done.sum())),
+    )
 
 
 def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
@@ -84,17 +100,27 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     n = int(data.rows_done.sum())
     samples = f"{n}" + ("" if data.complete else f" of {data.n_samples} (INCOMPLETE)")
     caption = conditions_caption(cfg, n)
-    figs = robustness_histograms(runs, out, names, channels=ch.names, thresholds=failure_threshold(cfg, ch),
-                                 units=units, caption=caption)  # fmt: skip
-    doc = Document(f"Monte Carlo robustness: {cfg.run.name}", "Monte Carlo", Path(path),
-                   condition_rows(cfg, samples, laws=read_laws(data.attrs)),
-                   failure_table(data.failure, cfg.mc.failure, labels=cfg.variant_labels), [],
-                   provenance(data.attrs))  # fmt: skip
+    figs = robustness_histograms(
+        runs, out, names, channels=ch.names, thresholds=failure_threshold(cfg, ch), units=units, caption=caption
+    )
+    doc = Document(
+        f"Monte Carlo robustness: {cfg.run.name}",
+        "Monte Carlo",
+        Path(path),
+        condition_rows(cfg, samples, laws=read_laws(data.attrs)),
+        failure_table(data.failure, cfg.mc.failure, labels=cfg.variant_labels),
+        [],
+        provenance(data.attrs),
+    )
     md, csv = write_percentile_tables(runs, out, names, channels=ch.names, units=units, header=doc.header_markdown())
-    doc.sections = [percentile_section(runs, names, ch.names, units),
-                    Section("Figures", [f"Histograms of every run over the same bins; dashed: the failure "
-                                        f"threshold. {caption}."],
-                            figures=[Figure(p, _fig_caption(p)) for p in figs])]  # fmt: skip
+    doc.sections = [
+        percentile_section(runs, names, ch.names, units),
+        Section(
+            "Figures",
+            [f"Histograms of every run over the same bins; dashed: the failure threshold. {caption}."],
+            figures=[Figure(p, _fig_caption(p)) for p in figs],
+        ),
+    ]
     doc.files = [*figs, md, csv, md.with_suffix(".tex")]
     return doc
 
@@ -109,13 +135,24 @@ def percentile_section(runs: dict, names, channels, units) -> Section:
     cols = ("run", "metric", "channel", "unit", "mean", "p50", "p95", "p99", "max", "worst_index", "n_nonfinite")
     fmt = lambda v: (f"{v:.4g}" if np.isfinite(v) else "—") if isinstance(v, float) else str(v)  # noqa: E731
     rows = [[fmt(r[c]) for c in cols] for r in percentile_rows(runs, names, channels, units=units)]
-    tables = [Table(list(cols), rows, "Percentiles over the finished samples (non-finite values counted apart)",
-                    align="llll" + "r" * (len(cols) - 4))]  # fmt: skip
+    tables = [
+        Table(
+            list(cols),
+            rows,
+            "Percentiles over the finished samples (non-finite values counted apart)",
+            align="llll" + "r" * (len(cols) - 4),
+        )
+    ]
     counts = {k: result_counts(m["status"]) for k, m in runs.items() if "status" in m}
     if counts:
         codes = list(dict.fromkeys(c for cs in counts.values() for c in cs))
-        tables.append(Table(["run", "N", *codes], [[k, str(sum(cs.values())), *(str(cs.get(c, 0)) for c in codes)]
-                                                   for k, cs in counts.items()], "Result codes"))  # fmt: skip
+        tables.append(
+            Table(
+                ["run", "N", *codes],
+                [[k, str(sum(cs.values())), *(str(cs.get(c, 0)) for c in codes)] for k, cs in counts.items()],
+                "Result codes",
+            )
+        )
     return Section("Percentiles", tables=tables)
 
 
@@ -125,8 +162,10 @@ def summary_text(data: McData | str | Path) -> str:
     if not isinstance(data, McData):
         path, data = data, read_mc(data, ("rms_total_late", "status"), draws=False)
     a = data.attrs
-    lines = [f"{path or 'Monte Carlo'}: {int(a['n_chunks_done'])}/{len(data.chunks_done)} chunks, "
-             f"{data.n_samples} samples{'' if data.complete else ' (INCOMPLETE)'}"]  # fmt: skip
+    lines = [
+        f"{path or 'Monte Carlo'}: {int(a['n_chunks_done'])}/{len(data.chunks_done)} chunks, "
+        f"{data.n_samples} samples{'' if data.complete else ' (INCOMPLETE)'}"
+    ]
     rows = data.rows_done
     labels = data.cfg.variant_labels
     for v, est in data.failure.items():

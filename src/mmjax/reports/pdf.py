@@ -21,8 +21,10 @@ def _table_lines(t: Table) -> list[str]:
     cols = [t.headers, *t.rows]
     w = [max(len(str(r[j])) for r in cols) for j in range(len(t.headers))]
     al = t.align or "l" + "r" * (len(t.headers) - 1)
-    fmt = lambda r: "  ".join(str(c).rjust(w[j]) if al[j] == "r" else str(c).ljust(w[j])  # noqa: E731
-                              for j, c in enumerate(r))  # fmt: skip
+
+    def fmt(r):
+        return "  ".join(str(c).rjust(w[j]) if al[j] == "r" else str(c).ljust(w[j]) for j, c in enumerate(r))
+
     out = [t.caption] if t.caption else []
     if any(t.headers):
         out += [fmt(t.headers), "  ".join("-" * x for x in w)]

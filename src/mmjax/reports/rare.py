@@ -57,9 +57,15 @@ def draw_levels(ax, data: RareData):
         if not (np.isfinite(est) and np.isfinite(lo) and np.isfinite(hi)):
             continue  # no estimate (not converged) or no interval: the tables and the summary say why
         xoff = 1.0 + (0.004 * (i - 0.5))
-        ax.errorbar([xoff], [est], yerr=[[est - lo], [hi - est]], fmt="s" if i else "D", color=f"C{3 + i}",
-                    capsize=4, label=f"{METHOD_LABELS[m]}: {est:.3g} [{lo:.3g}, {hi:.3g}], "
-                    f"{int(r['rollouts'])} rollouts")  # fmt: skip
+        ax.errorbar(
+            [xoff],
+            [est],
+            yerr=[[est - lo], [hi - est]],
+            fmt="s" if i else "D",
+            color=f"C{3 + i}",
+            capsize=4,
+            label=f"{METHOD_LABELS[m]}: {est:.3g} [{lo:.3g}, {hi:.3g}], {int(r['rollouts'])} rollouts",
+        )
     ax.axvline(1.0, color="k", ls="--", lw=0.8, label="failure (surrogate = 1)")
     ax.set_yscale("log")
     ax.set_xlabel(f"threshold b on the failure surrogate of {data.cfg.mc.failure} (> 1: fails)")
@@ -81,15 +87,28 @@ def draw_failures(ax, data: RareData, i: int, j: int):
     if data.importance is not None:
         x = np.asarray(data.importance["x"])
         ok = ~np.asarray(data.importance["fail"]).astype(bool)
-        ax.plot(x[ok][:300, i], x[ok][:300, j], ".", color="C9", ms=2, alpha=0.3,
-                label="importance samples (not failing, 300)")  # fmt: skip
+        ax.plot(
+            x[ok][:300, i],
+            x[ok][:300, j],
+            ".",
+            color="C9",
+            ms=2,
+            alpha=0.3,
+            label="importance samples (not failing, 300)",
+        )
     for m, r in reversed(_methods(data)):  # subset simulation's failures on top
         x = np.asarray(r["failures"]["x"]).reshape(-1, len(names))
         shown = x[:FAILURES_SHOWN]
         more = f", {FAILURES_SHOWN} shown" if len(x) > FAILURES_SHOWN else ""
-        ax.plot(shown[:, i], shown[:, j], "+" if m == "subset" else "x", color=METHOD_COLORS[m],
-                ms=6 if m == "subset" else 3, alpha=0.8 if m == "subset" else 0.4,
-                label=f"failures, {METHOD_LABELS[m]} ({len(x)}{more})")  # fmt: skip
+        ax.plot(
+            shown[:, i],
+            shown[:, j],
+            "+" if m == "subset" else "x",
+            color=METHOD_COLORS[m],
+            ms=6 if m == "subset" else 3,
+            alpha=0.8 if m == "subset" else 0.4,
+            label=f"failures, {METHOD_LABELS[m]} ({len(x)}{more})",
+        )
     x, _ = failure_points(data)
     zoomed = []
     for k, setter in ((i, ax.set_xlim), (j, ax.set_ylim)):
@@ -161,9 +180,18 @@ def position_figure(data: RareData, path) -> Path:
             u = (x - data.box["lo"]) / (data.box["hi"] - data.box["lo"])
             ax.plot(xs[None, :] + jitter + 0 * u, u, ".", color=METHOD_COLORS[m], ms=2, alpha=0.3)
         q = failure_quantiles(data, m, r)
-        ax.errorbar(xs + jitter, q[1], yerr=[q[1] - q[0], q[2] - q[1]], fmt="_", ms=14, mew=2, capsize=3,
-                    color=METHOD_COLORS[m], label=f"{METHOD_LABELS[m]}: median and 10–90 % of the failures"
-                    + (" (weighted)" if m == "importance" else f" ({len(x)} samples, dots)"))  # fmt: skip
+        ax.errorbar(
+            xs + jitter,
+            q[1],
+            yerr=[q[1] - q[0], q[2] - q[1]],
+            fmt="_",
+            ms=14,
+            mew=2,
+            capsize=3,
+            color=METHOD_COLORS[m],
+            label=f"{METHOD_LABELS[m]}: median and 10–90 % of the failures"
+            + (" (weighted)" if m == "importance" else f" ({len(x)} samples, dots)"),
+        )
     ax.set_xticks(xs, data.names, rotation=45, ha="right", fontsize=8)
     ax.set_ylim(-0.05, 1.3)
     ax.set_yticks(np.linspace(0, 1, 6))
@@ -191,9 +219,17 @@ def estimate_rows(data: RareData) -> list[list[str]]:
     rows = []
     for m, r in _methods(data):
         budget = " (rare.max_rollouts reached)" if bool(r.get("budget_reached", False)) else ""
-        rows.append([METHOD_LABELS[m], _num(r["estimate"], ".4g"), _num(r["cov"], ".3f"),
-                     f"[{_num(r['ci_low'], '.3g')}, {_num(r['ci_high'], '.3g')}]", f"{int(r['rollouts'])}{budget}",
-                     _num(r["plain_mc_samples"], ".3g"), status_of(r)])  # fmt: skip
+        rows.append(
+            [
+                METHOD_LABELS[m],
+                _num(r["estimate"], ".4g"),
+                _num(r["cov"], ".3f"),
+                f"[{_num(r['ci_low'], '.3g')}, {_num(r['ci_high'], '.3g')}]",
+                f"{int(r['rollouts'])}{budget}",
+                _num(r["plain_mc_samples"], ".3g"),
+                status_of(r),
+            ]
+        )
     return rows
 
 
@@ -203,18 +239,36 @@ ESTIMATE_HEADERS = ["method", "P(failure)", "CoV", "interval", "rollouts", "plai
 def diagnostic_rows(data: RareData) -> list[list[str]]:
     """Importance sampling's weight diagnostics against their limits (each passes or not)."""
     r = data.importance
-    checks = [("ESS / final samples", "ess_fraction", "limit_min_ess_fraction", ">=", lambda v, lim: v >= lim),
-              ("largest weight's share of the sum", "max_weight_share", "limit_max_weight_share", "<=",
-               lambda v, lim: v <= lim),
-              ("CoV of the first half / what the whole's predicts", "cov_ratio", "limit_max_cov_ratio", "within 1/x, x",
-               lambda v, lim: 1 / lim <= v <= lim)]  # fmt: skip
+    checks = [
+        ("ESS / final samples", "ess_fraction", "limit_min_ess_fraction", ">=", lambda v, lim: v >= lim),
+        (
+            "largest weight's share of the sum",
+            "max_weight_share",
+            "limit_max_weight_share",
+            "<=",
+            lambda v, lim: v <= lim,
+        ),
+        (
+            "CoV of the first half / what the whole's predicts",
+            "cov_ratio",
+            "limit_max_cov_ratio",
+            "within 1/x, x",
+            lambda v, lim: 1 / lim <= v <= lim,
+        ),
+    ]
     rows = []
     for label, k, lim, rel, ok in checks:
         v, limit = float(r[k]), float(r[lim])
         rows.append([label, f"{v:.4g}", f"{rel} {limit:g}", "yes" if ok(v, limit) else "no"])
     rows.append(["ESS", f"{float(r['ess']):.4g}", "", ""])
-    rows.append(["mean(1_F phi/q), its CoV (reported or not)", f"{float(r['raw_estimate']):.4g}, "
-                 f"{float(r['raw_cov']):.3f}", "", ""])  # fmt: skip
+    rows.append(
+        [
+            "mean(1_F phi/q), its CoV (reported or not)",
+            f"{float(r['raw_estimate']):.4g}, {float(r['raw_cov']):.3f}",
+            "",
+            "",
+        ]
+    )
     share = ", ".join(f"{x:.2f}" for x in np.asarray(r["component_share"]))
     rows.append(["components of the importance density, their share of the estimate", share, "", ""])
     return rows
@@ -228,8 +282,10 @@ def agreement_text(data: RareData) -> str | None:
     a = data.attrs.get("agreement")
     a = a.decode() if isinstance(a, bytes) else a
     if a == "disjoint":
-        return ("WARNING: subset simulation's and importance sampling's intervals do not overlap: at least one "
-                "estimate is wrong (mmjax rare exits 5)")  # fmt: skip
+        return (
+            "WARNING: subset simulation's and importance sampling's intervals do not overlap: at least one "
+            "estimate is wrong (mmjax rare exits 5)"
+        )
     if a == "overlap":
         return "subset simulation's and importance sampling's intervals overlap"
     return None
@@ -241,14 +297,29 @@ def level_rows(data: RareData) -> list[list[str]]:
     cum = np.cumprod(np.asarray(s["p"]))
     for j in range(len(s["p"])):
         acc = float(s["acceptance"][j])
-        rows.append([str(j), f"{float(s['threshold'][j]):.5g}", f"{float(s['p'][j]):.4f}", f"{cum[j]:.4g}",
-                     f"{float(s['gamma'][j]):.2f}", f"{float(s['delta'][j]):.3f}",
-                     f"{acc:.2f}" if np.isfinite(acc) else "–"])  # fmt: skip
+        rows.append(
+            [
+                str(j),
+                f"{float(s['threshold'][j]):.5g}",
+                f"{float(s['p'][j]):.4f}",
+                f"{cum[j]:.4g}",
+                f"{float(s['gamma'][j]):.2f}",
+                f"{float(s['delta'][j]):.3f}",
+                f"{acc:.2f}" if np.isfinite(acc) else "–",
+            ]
+        )
     return rows
 
 
-LEVEL_HEADERS = ["level", "threshold b (surrogate)", "p (conditional)", "P(surrogate > b)", "gamma", "delta",
-                 "acceptance"]  # fmt: skip
+LEVEL_HEADERS = [
+    "level",
+    "threshold b (surrogate)",
+    "p (conditional)",
+    "P(surrogate > b)",
+    "gamma",
+    "delta",
+    "acceptance",
+]
 
 
 def location_rows(data: RareData) -> list[list[str]]:
@@ -288,11 +359,17 @@ def document(path, out_dir=None) -> Document:
     figures)."""
     data = read_rare(path)
     out = report_folder(path, out_dir)
-    figs = [Figure(save_figure(rare_figure(data), out / "rare_levels.png"),
-                   "Subset simulation's conditional levels with each method's estimate and interval (left); the "
-                   "failure samples found, in the two coordinates most associated with failure (right)."),
-            Figure(position_figure(data, out / "rare_failures.png"),
-                   "Where the failure samples lie in the box, every coordinate.")]  # fmt: skip
+    figs = [
+        Figure(
+            save_figure(rare_figure(data), out / "rare_levels.png"),
+            "Subset simulation's conditional levels with each method's estimate and interval (left); the "
+            "failure samples found, in the two coordinates most associated with failure (right).",
+        ),
+        Figure(
+            position_figure(data, out / "rare_failures.png"),
+            "Where the failure samples lie in the box, every coordinate.",
+        ),
+    ]
     tables = [Table(ESTIMATE_HEADERS, estimate_rows(data), "Estimates of P(failure)")]
     if data.importance is not None and "ess_fraction" in data.importance:
         tables.append(Table(DIAGNOSTIC_HEADERS, diagnostic_rows(data), "Importance sampling: the weights' diagnostics"))
@@ -300,10 +377,22 @@ def document(path, out_dir=None) -> Document:
         tables.append(Table(LEVEL_HEADERS, level_rows(data), "Subset simulation: the levels"))
     tables.append(Table(LOCATION_HEADERS, location_rows(data), "Where the failures lie"))
     rows = condition_rows(data.cfg) + [("box coordinates", str(len(data.names)))]
-    doc = Document(f"Rare failures: {data.cfg.run.name}", "rare failures", Path(path), rows, None,
-                   [Section("Estimates", [ln for ln in summary_text(path).splitlines() if not ln.startswith(
-                       "failure samples found")], tables=tables),
-                    Section("Figures", figures=figs)], provenance(data.attrs))  # fmt: skip
+    doc = Document(
+        f"Rare failures: {data.cfg.run.name}",
+        "rare failures",
+        Path(path),
+        rows,
+        None,
+        [
+            Section(
+                "Estimates",
+                [ln for ln in summary_text(path).splitlines() if not ln.startswith("failure samples found")],
+                tables=tables,
+            ),
+            Section("Figures", figures=figs),
+        ],
+        provenance(data.attrs),
+    )
     md = out / "rare.md"
     md.write_text(doc.header_markdown() + "\n" + "\n".join(t.markdown() for t in tables))
     doc.files = [f.path for f in figs] + [md]
@@ -313,8 +402,10 @@ def document(path, out_dir=None) -> Document:
 def summary_text(path) -> str:
     data = read_rare(path)
     conf = float(data.attrs.get("confidence", 0.95))
-    lines = [f"P({data.cfg.mc.failure}) over {len(data.names)} box coordinates in standard normal space "
-             f"({conf:.0%} intervals, lognormal with the estimate's CoV):"]  # fmt: skip
+    lines = [
+        f"P({data.cfg.mc.failure}) over {len(data.names)} box coordinates in standard normal space "
+        f"({conf:.0%} intervals, lognormal with the estimate's CoV):"
+    ]
     for m, r in _methods(data):
         est, cov = float(r["estimate"]), float(r["cov"])
         extra = ""
@@ -322,27 +413,36 @@ def summary_text(path) -> str:
             extra = f", {int(r['levels'])} levels of {int(r['samples_per_level'])}"
         else:
             k = len(np.asarray(r["final_pi"]).reshape(-1))
-            extra = (f", {len(r['level'])} cross-entropy iterations from {r['start']}, {k} mixture "
-                     f"component{'s' if k > 1 else ''}, ESS {float(r['ess']):.0f}")  # fmt: skip
+            extra = (
+                f", {len(r['level'])} cross-entropy iterations from {r['start']}, {k} mixture "
+                f"component{'s' if k > 1 else ''}, ESS {float(r['ess']):.0f}"
+            )
         budget = " (rare.max_rollouts reached)" if bool(r.get("budget_reached", False)) else ""
         status = status_of(r)
         if not np.isfinite(est):
             lines.append(f"  {METHOD_LABELS[m]}: no estimate, {status}; {int(r['rollouts'])} rollouts{budget}{extra}")
             continue
         need = float(r["plain_mc_samples"])
-        lines.append(f"  {METHOD_LABELS[m]}: {est:.4g} (CoV {cov:.3f}) [{float(r['ci_low']):.3g}, "
-                     f"{float(r['ci_high']):.3g}], {int(r['rollouts'])} rollouts{budget}{extra}"
-                     f"{'' if status == 'converged' else ' (' + status + ')'}; plain Monte Carlo "
-                     f"needs {need:.3g} for that CoV")  # fmt: skip
+        lines.append(
+            f"  {METHOD_LABELS[m]}: {est:.4g} (CoV {cov:.3f}) [{float(r['ci_low']):.3g}, "
+            f"{float(r['ci_high']):.3g}], {int(r['rollouts'])} rollouts{budget}{extra}"
+            f"{'' if status == 'converged' else ' (' + status + ')'}; plain Monte Carlo "
+            f"needs {need:.3g} for that CoV"
+        )
     agree = agreement_text(data)
     if agree:
         lines.append(agree)
     x, _ = failure_points(data)
     lead = leading_coordinates(data, 3)
     if len(x):
-        lines.append(f"failure samples found: {len(x)}; most associated with failure: "
-                     + ", ".join(f"{data.names[i]} (median {np.median(x[:, i]):.4g} in [{data.box['lo'][i]:.4g}, "
-                                 f"{data.box['hi'][i]:.4g}])" for i in lead))  # fmt: skip
+        lines.append(
+            f"failure samples found: {len(x)}; most associated with failure: "
+            + ", ".join(
+                f"{data.names[i]} (median {np.median(x[:, i]):.4g} in [{data.box['lo'][i]:.4g}, "
+                f"{data.box['hi'][i]:.4g}])"
+                for i in lead
+            )
+        )
     return "\n".join(lines)
 
 

@@ -74,15 +74,17 @@ def _sample_column(data: SweepData, variant: str, st: Statistic, point: int):
     return x
 
 
-def scale_lines(data: SweepData | str | Path, scale: str, out_dir=None, statistic: str | None = None,
-                max_lines: int = 5, path=None) -> Path:  # fmt: skip
+def scale_lines(
+    data: SweepData | str | Path, scale: str, out_dir=None, statistic: str | None = None, max_lines: int = 5, path=None
+) -> Path:
     """The figure of `scale_lines_figure` saved as ``lines_<scale>.png`` in `out_dir` (or at `path`)."""
     fig = scale_lines_figure(data, scale, statistic, max_lines)
     return save_figure(fig, figure_path(out_dir, path, f"lines_{scale}.png"))
 
 
-def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str | None = None,
-                       max_lines: int = 5) -> Figure:  # fmt: skip
+def scale_lines_figure(
+    data: SweepData | str | Path, scale: str, statistic: str | None = None, max_lines: int = 5
+) -> Figure:
     """P(failure) with its Clopper–Pearson band and `statistic` with a bootstrap band against scale axis `scale`;
     a `matplotlib.figure.Figure`, not saved.
 
@@ -100,8 +102,9 @@ def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str 
     j = keys.index(scale)
     a = d.axes[j]
     cfg = data.cfg
-    st = Statistic.parse(statistic or (cfg.sweep.statistic if cfg.sweep.statistic != "failure"
-                                       else "p95(rms_total_late)"), data.channels)  # fmt: skip
+    st = Statistic.parse(
+        statistic or (cfg.sweep.statistic if cfg.sweep.statistic != "failure" else "p95(rms_total_late)"), data.channels
+    )
     level, conf, nboot = cfg.sweep.failure_level, cfg.mc.confidence, cfg.sweep.bootstrap
     variants = data.variants
     lines = lines_along(data, j)
@@ -137,11 +140,14 @@ def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str 
             band = np.array([bootstrap_band(_sample_column(data, v, st, p), st, conf, nboot) for p in pts])
             if many:
                 xs = x + (li - (len(lines) - 1) / 2) * DODGE * np.ptp(x)  # side by side, in data units
-                for ax_, y, lo, hi in ((top, f["p"][pts], f["ci_low"][pts], f["ci_high"][pts]),
-                                       (bot, vals[pts], band[:, 0], band[:, 1])):  # fmt: skip
+                for ax_, y, lo, hi in (
+                    (top, f["p"][pts], f["ci_low"][pts], f["ci_high"][pts]),
+                    (bot, vals[pts], band[:, 0], band[:, 1]),
+                ):
                     err = np.abs(np.stack([y - lo, hi - y]))
-                    ax_.errorbar(xs, y, yerr=err, fmt="o-", color=c, lw=1.3, ms=3.5, elinewidth=1.0, capsize=2,
-                                 label=lab)  # fmt: skip
+                    ax_.errorbar(
+                        xs, y, yerr=err, fmt="o-", color=c, lw=1.3, ms=3.5, elinewidth=1.0, capsize=2, label=lab
+                    )
             else:
                 top.plot(x, f["p"][pts], "o-", color=c, lw=1.5, ms=4, label=lab)
                 top.fill_between(x, f["ci_low"][pts], f["ci_high"][pts], color=c, alpha=0.18, lw=0)
@@ -172,8 +178,9 @@ def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str 
         finite = vals[np.isfinite(vals)]
         if finite.size and finite.min() > 0 and finite.max() / finite.min() > 20:
             bot.set_yscale("log")
-        bot.set_ylabel(f"{statistic_title(data, st)}\n({conf:.0%} bootstrap {'interval' if many else 'band'})",
-                       fontsize=9)  # fmt: skip
+        bot.set_ylabel(
+            f"{statistic_title(data, st)}\n({conf:.0%} bootstrap {'interval' if many else 'band'})", fontsize=9
+        )
         bot.set_xlabel(a.label)
         bot.grid(alpha=0.3, lw=0.5, which="both")
         outside = (
@@ -184,8 +191,10 @@ def scale_lines_figure(data: SweepData | str | Path, scale: str, statistic: str 
         for ax_ in (top, bot):
             if ax_.get_legend_handles_labels()[0]:  # nothing labelled (one line, no threshold): no empty legend
                 ax_.legend(fontsize=7.5, **outside)
-    title = (f"P({cfg.mc.failure}) and {statistic_title(data, st)} against {a.label} "
-             f"({int(data.attrs['n_samples'])} samples per point)")  # fmt: skip
+    title = (
+        f"P({cfg.mc.failure}) and {statistic_title(data, st)} against {a.label} "
+        f"({int(data.attrs['n_samples'])} samples per point)"
+    )
     fig.suptitle(textwrap.fill(title, int(width * 12)), fontsize=10.5)
     add_caption(fig, conditions_caption(cfg) + ("; error bars of the lines drawn side by side" if many else ""))
     return fig
@@ -203,8 +212,9 @@ def gain_lines_figure(data: SweepData, a: Axis, stats) -> Figure:
     axs = fig.subplots(len(stats), 1, sharex=True, squeeze=False)
     for ax, s in zip(axs[:, 0], stats, strict=True):
         draw_gain_line(ax, data, a, Statistic.parse(s, data.channels), xlabel=ax is axs[-1, 0])
-    fig.suptitle(f"Against {a.label} ({int(data.attrs['n_samples'])} samples per point; band: Clopper–Pearson)",
-                 fontsize=10)  # fmt: skip
+    fig.suptitle(
+        f"Against {a.label} ({int(data.attrs['n_samples'])} samples per point; band: Clopper–Pearson)", fontsize=10
+    )
     add_caption(fig, conditions_caption(data.cfg))
     return fig
 
@@ -221,8 +231,9 @@ def draw_gain_line(ax, data: SweepData, a: Axis, st: Statistic, xlabel: bool = T
     if st.stat == "failure":
         f = data.failure
         for v in data.variants:
-            ax.fill_between(x, f[v]["ci_low"][order], f[v]["ci_high"][order], color=colors[variant_label(v)],
-                            alpha=0.18, lw=0)  # fmt: skip
+            ax.fill_between(
+                x, f[v]["ci_low"][order], f[v]["ci_high"][order], color=colors[variant_label(v)], alpha=0.18, lw=0
+            )
     ax.set_ylabel(statistic_title(data, st), fontsize=8)
     ax.grid(alpha=0.3, lw=0.5)
     if a.scale == "log":

@@ -33,8 +33,9 @@ def tornado_figure(data: SensitivityData, path, measure: str = TORNADO_MEASURE, 
     return save_figure(tornado_chart_figure(data, measure, top=top), path)
 
 
-def tornado_chart_figure(data: SensitivityData, measure: str = TORNADO_MEASURE, output: int | None = None,
-                         top: int = 15):  # fmt: skip
+def tornado_chart_figure(
+    data: SensitivityData, measure: str = TORNADO_MEASURE, output: int | None = None, top: int = 15
+):
     """The tornado chart (`draw_tornado`) of output column `output` (index; default the main output); a
     `matplotlib.figure.Figure`, not saved."""
     fig = new_figure((8, 0.35 * min(top, len(data.inputs)) + 1.5))
@@ -42,8 +43,7 @@ def tornado_chart_figure(data: SensitivityData, measure: str = TORNADO_MEASURE, 
     return fig
 
 
-def draw_tornado(ax, data: SensitivityData, measure: str = TORNADO_MEASURE, output: int | None = None,
-                 top: int = 15):  # fmt: skip
+def draw_tornado(ax, data: SensitivityData, measure: str = TORNADO_MEASURE, output: int | None = None, top: int = 15):
     """Horizontal bars of correlation `measure` (and PRCC beside it; dimensionless, −1 to 1) of output column
     `output` (index; default the main output) against its `top` inputs by |measure|, with their bootstrap
     intervals, into the matplotlib Axes `ax`. Returns `ax`."""
@@ -122,8 +122,10 @@ def draw_sobol(ax, data: SensitivityData, target: int = 0, top: int = 15):
     ax.bar(x + 0.2, ST[idx], 0.4, yerr=STc[idx], capsize=2, label="total ST", color="C3")
     ax.set_xticks(x, [data.inputs[i] for i in idx], rotation=45, ha="right", fontsize=7)
     ax.set_ylabel("Sobol index")
-    ax.set_title(f"Sobol indices of {data.sobol_targets[t]} ({data.attrs.get('base_samples')} base samples, "
-                 f"{float(data.attrs['confidence']):.0%} intervals)")  # fmt: skip
+    ax.set_title(
+        f"Sobol indices of {data.sobol_targets[t]} ({data.attrs.get('base_samples')} base samples, "
+        f"{float(data.attrs['confidence']):.0%} intervals)"
+    )
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=8)
     return ax
@@ -157,9 +159,14 @@ def document(path, out_dir=None) -> Document:
         )
     o = main_output(data)
     c = data.correlation[TORNADO_MEASURE]
-    corr = Table(["quantity", "Spearman", "interval"],
-                 [[data.inputs[i], f"{c['value'][o, i]:+.3f}", f"[{c['lo'][o, i]:+.3f}, {c['hi'][o, i]:+.3f}]"]
-                  for i in ranked_inputs(data, o)], f"Rank correlation with {data.outputs[o]}.")  # fmt: skip
+    corr = Table(
+        ["quantity", "Spearman", "interval"],
+        [
+            [data.inputs[i], f"{c['value'][o, i]:+.3f}", f"[{c['lo'][o, i]:+.3f}, {c['hi'][o, i]:+.3f}]"]
+            for i in ranked_inputs(data, o)
+        ],
+        f"Rank correlation with {data.outputs[o]}.",
+    )
     tables = [corr]
     if data.sobol is not None:
         for t, name in enumerate(data.sobol_targets):
@@ -173,10 +180,15 @@ def document(path, out_dir=None) -> Document:
                     f"Total Sobol indices of {name}.",
                 )
             )
-    doc = Document(f"Sensitivity: {data.cfg.run.name}", "sensitivity", Path(path),
-                   condition_rows(data.cfg, samples_text(data), failure=False, laws=read_laws(data.attrs)), None,
-                   [Section("Sensitivity", [f"Source: {data.attrs['source']}."], tables=tables),
-                    Section("Figures", figures=figs)], provenance(data.attrs))  # fmt: skip
+    doc = Document(
+        f"Sensitivity: {data.cfg.run.name}",
+        "sensitivity",
+        Path(path),
+        condition_rows(data.cfg, samples_text(data), failure=False, laws=read_laws(data.attrs)),
+        None,
+        [Section("Sensitivity", [f"Source: {data.attrs['source']}."], tables=tables), Section("Figures", figures=figs)],
+        provenance(data.attrs),
+    )
     doc.files = [f.path for f in figs]
     return doc
 
@@ -185,27 +197,35 @@ def samples_text(data: SensitivityData) -> str:
     """What the statistics are over: the Saltelli design's closed loops, or the Monte Carlo file's samples."""
     rows = f"correlations over {len(data.X)} rows"
     if "design_rows" in data.attrs:
-        return (f"{int(data.attrs['design_rows'])} closed loops (Saltelli design, {int(data.attrs['base_samples'])} "
-                f"base samples); {rows}")  # fmt: skip
+        return (
+            f"{int(data.attrs['design_rows'])} closed loops (Saltelli design, {int(data.attrs['base_samples'])} "
+            f"base samples); {rows}"
+        )
     if "dependent_samples" in data.attrs:
-        return (f"{int(data.attrs['dependent_samples'])} closed loops (samples of the dependent inputs: no Sobol "
-                f"indices, which assume independent ones); {rows}")  # fmt: skip
+        return (
+            f"{int(data.attrs['dependent_samples'])} closed loops (samples of the dependent inputs: no Sobol "
+            f"indices, which assume independent ones); {rows}"
+        )
     return f"{len(data.X)} Monte Carlo samples of {data.attrs['source']}; {rows}"
 
 
 def top_sobol(data: SensitivityData, target: int = 0, top: int = 3) -> list[tuple[str, float, float, float]]:
     """(input, ST, ST − conf, ST + conf) of the `top` inputs by total index of a target."""
     ST, c = data.sobol["ST"][target], data.sobol["ST_conf"][target]
-    return [(data.inputs[i], float(ST[i]), float(ST[i] - c[i]), float(ST[i] + c[i]))
-            for i in np.argsort(-np.nan_to_num(ST))[:top]]  # fmt: skip
+    return [
+        (data.inputs[i], float(ST[i]), float(ST[i] - c[i]), float(ST[i] + c[i]))
+        for i in np.argsort(-np.nan_to_num(ST))[:top]
+    ]
 
 
 def summary_text(path) -> str:
     data = read_sensitivity(path)
     out = main_output(data)
     n = int(data.n_rows[out]) if data.n_rows is not None else int(data.attrs["n_used"])
-    lines = [f"sensitivity of {len(data.outputs)} metric columns to {len(data.inputs)} sampled quantities "
-             f"({n} rows for {data.outputs[out]}; source {data.attrs['source']})"]  # fmt: skip
+    lines = [
+        f"sensitivity of {len(data.outputs)} metric columns to {len(data.inputs)} sampled quantities "
+        f"({n} rows for {data.outputs[out]}; source {data.attrs['source']})"
+    ]
     c = data.correlation[TORNADO_MEASURE]
     lines.append(f"strongest Spearman correlations with {data.outputs[out]}:")
     for i in ranked_inputs(data, out, top=5):

@@ -15,8 +15,10 @@ from mmjax.reports.style import RUN_COLORS, add_caption, conditions_caption, new
 from mmjax.store.laws import read_laws
 from mmjax.store.simulation import read_simulation
 
-STYLES = {ObserverKind.NDO: dict(color=RUN_COLORS["SMC + NDO"], lw=1.4),
-          ObserverKind.NONE: dict(color=RUN_COLORS["SMC alone"], lw=1.1, ls="--")}  # fmt: skip
+STYLES = {
+    ObserverKind.NDO: dict(color=RUN_COLORS["SMC + NDO"], lw=1.4),
+    ObserverKind.NONE: dict(color=RUN_COLORS["SMC alone"], lw=1.1, ls="--"),
+}
 OUTSIDE = dict(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=8, frameon=False)
 
 
@@ -142,18 +144,20 @@ def path_figure(
     grid = fig.add_gridspec(max(n_right, 1), 2, width_ratios=(1.15, 1.0))
     ax = fig.add_subplot(grid[:, 0])
     if has_d:
-        ax.plot(pose_d[:, 0], pose_d[:, 1], color="k", lw=5, alpha=0.2, solid_capstyle="round",
-                label="desired path")  # fmt: skip
+        ax.plot(pose_d[:, 0], pose_d[:, 1], color="k", lw=5, alpha=0.2, solid_capstyle="round", label="desired path")
     for name, tr in runs.items():
         pose = np.asarray(tr["pose"])
-        ax.plot(pose[:, 0], pose[:, 1], label=f"driven, {_label(name, labels)}",
-                **STYLES.get(name, {}))  # fmt: skip
+        ax.plot(pose[:, 0], pose[:, 1], label=f"driven, {_label(name, labels)}", **STYLES.get(name, {}))
         ax.plot(pose[-1, 0], pose[-1, 1], marker="s", ms=6, color=STYLES.get(name, {}).get("color"))
     start = np.asarray(first["pose"])[0]
     ax.plot(start[0], start[1], marker="o", ms=8, color="k", ls="none", label="start")
     reach = 0.06 * max(np.ptp(pose_d[:, 0]) if has_d else 1.0, np.ptp(pose_d[:, 1]) if has_d else 1.0, 0.5)
-    ax.annotate("", xy=(start[0] + reach * np.cos(start[2]), start[1] + reach * np.sin(start[2])),
-                xytext=(start[0], start[1]), arrowprops=dict(arrowstyle="->", color="k", lw=1.5))  # fmt: skip
+    ax.annotate(
+        "",
+        xy=(start[0] + reach * np.cos(start[2]), start[1] + reach * np.sin(start[2])),
+        xytext=(start[0], start[1]),
+        arrowprops=dict(arrowstyle="->", color="k", lw=1.5),
+    )
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -241,17 +245,37 @@ def document(path, out_dir=None) -> Document:
                 per_rows.append([_label(v, labels), name, unit, *(f"{x:.4g}" for x in vals)])
         settle = float(m["settling_time"])
         base = f"{float(m['rms_base_error_late']):.4g}" if "rms_base_error_late" in m else "—"
-        run_rows.append([_label(v, labels), f"{settle:.4g}" if np.isfinite(settle) else "did not settle", base,
-                         Status(int(m["status"])).label])  # fmt: skip
-    tables = [Table(["run", "metric", "unit", *ch.names], per_rows, "Per channel", align="lll" + "r" * ch.n),
-              Table(["run", "settling time [s]", "base position error RMS, late [m]", "status"], run_rows,
-                    "Per run", align="lrrl")]  # fmt: skip
+        run_rows.append(
+            [
+                _label(v, labels),
+                f"{settle:.4g}" if np.isfinite(settle) else "did not settle",
+                base,
+                Status(int(m["status"])).label,
+            ]
+        )
+    tables = [
+        Table(["run", "metric", "unit", *ch.names], per_rows, "Per channel", align="lll" + "r" * ch.n),
+        Table(
+            ["run", "settling time [s]", "base position error RMS, late [m]", "status"],
+            run_rows,
+            "Per run",
+            align="lrrl",
+        ),
+    ]
     text = [f"{n}: {METRIC_INFO[n][1]}." for n in ("rms_z1_late", "max_z1_late", "peak_tau", "chattering")]
     figures = [Figure(Path(p), FIG_CAPTIONS.get(Path(p).stem, "")) for p in figs]
     conditions = condition_rows(cfg, "1 (nominal)", failure=False, laws=read_laws(data.attrs))
     sections = [Section("Metrics", [" ".join(text)], tables), Section("Figures", figures=figures)]
-    return Document(f"Simulation: {cfg.run.name}", "simulate", Path(path), conditions, None, sections,
-                    provenance(data.attrs), [Path(p) for p in figs])  # fmt: skip
+    return Document(
+        f"Simulation: {cfg.run.name}",
+        "simulate",
+        Path(path),
+        conditions,
+        None,
+        sections,
+        provenance(data.attrs),
+        [Path(p) for p in figs],
+    )
 
 
 FIG_CAPTIONS = {
@@ -268,8 +292,13 @@ def observer_pairs(cfg: Config, variants: list[str]) -> list[tuple[str, str]]:
     observers = cfg.variant_observers
     given = {v.name: v.controller for v in cfg.mc.variants}
     law = {v: given.get(v, cfg.controller) for v in variants}
-    return [(a, b) for a in variants if observers[a] == ObserverKind.NONE
-            for b in variants if observers[b] != ObserverKind.NONE and law[b] == law[a]]  # fmt: skip
+    return [
+        (a, b)
+        for a in variants
+        if observers[a] == ObserverKind.NONE
+        for b in variants
+        if observers[b] != ObserverKind.NONE and law[b] == law[a]
+    ]
 
 
 def summary_text(cfg: Config, channels: ChannelInfo, metrics: dict, compile_seconds=None, run_seconds=None) -> str:
@@ -279,24 +308,31 @@ def summary_text(cfg: Config, channels: ChannelInfo, metrics: dict, compile_seco
     lines = []
     fmt = lambda v: "[" + ", ".join(f"{x:.3e}" for x in np.atleast_1d(v)) + "]"  # noqa: E731
     for variant, m in metrics.items():
-        lines.append(f"{variant:>5}: tracking RMS over t ∈ [{t0:g}, {T:g}] s per channel "
-                     f"{channels.names}: {fmt(m['rms_z1_late'])}")  # fmt: skip
+        lines.append(
+            f"{variant:>5}: tracking RMS over t ∈ [{t0:g}, {T:g}] s per channel "
+            f"{channels.names}: {fmt(m['rms_z1_late'])}"
+        )
         if variant != ObserverKind.NONE:  # no observer, no estimate
-            lines.append(f"{'':>5}  disturbance-estimate RMS error over [{t0:g}, {T:g}] s: "
-                         f"{fmt(m['rms_obs_error_late'])}")  # fmt: skip
+            lines.append(
+                f"{'':>5}  disturbance-estimate RMS error over [{t0:g}, {T:g}] s: {fmt(m['rms_obs_error_late'])}"
+            )
         settle = float(m["settling_time"])
         settled = f"settling time {settle:.3f} s" if np.isfinite(settle) else "did not settle"
         lines.append(f"{'':>5}  peak |τ| {fmt(m['peak_tau'])}, {settled}, status {Status(int(m['status'])).label}")
         if "rms_base_error_late" in m:  # models with a pose
-            lines.append(f"{'':>5}  base position error over [{t0:g}, {T:g}] s: RMS "
-                         f"{float(m['rms_base_error_late']):.3e} m, max "
-                         f"{float(m['max_base_error_late']):.3e} m (whole run RMS "
-                         f"{float(m['rms_base_error']):.3e} m)")  # fmt: skip
+            lines.append(
+                f"{'':>5}  base position error over [{t0:g}, {T:g}] s: RMS "
+                f"{float(m['rms_base_error_late']):.3e} m, max "
+                f"{float(m['max_base_error_late']):.3e} m (whole run RMS "
+                f"{float(m['rms_base_error']):.3e} m)"
+            )
     labels = cfg.variant_labels
     for alone, with_observer in observer_pairs(cfg, list(metrics)):
         ratio = metrics[alone]["rms_z1_late"] / metrics[with_observer]["rms_z1_late"]
-        lines.append(f"tracking RMS ratio {labels[alone]} / {labels[with_observer]} per channel: "
-                     f"{', '.join(f'{r:.0f}x' if r >= 10 else f'{r:.2g}x' for r in ratio)}")  # fmt: skip
+        lines.append(
+            f"tracking RMS ratio {labels[alone]} / {labels[with_observer]} per channel: "
+            f"{', '.join(f'{r:.0f}x' if r >= 10 else f'{r:.2g}x' for r in ratio)}"
+        )
     for v in compile_seconds or {}:
         lines.append(f"{v:>5}: compile {compile_seconds[v]:.2f} s, run {run_seconds[v]:.3f} s")
     return "\n".join(lines)

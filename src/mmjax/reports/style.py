@@ -59,8 +59,12 @@ def conditions_caption(cfg: Config, samples: int | None = None, extra: str = "")
     sim = cfg.simulation
     T, dt, t0 = float(sim.horizon), float(sim.dt), float(sim.transient)
     paper = T < 10.0 and cfg.model.name.startswith("cart2link")  # the paper's scenario (a robot's is its own)
-    parts = [f"model {cfg.model.name}", f"horizon {T:g} s" + (" (shortened; the paper: 10 s)" if paper else ""),
-             f"dt {dt * 1e3:g} ms", f"late metrics over [{t0:g}, {T:g}] s"]  # fmt: skip
+    parts = [
+        f"model {cfg.model.name}",
+        f"horizon {T:g} s" + (" (shortened; the paper: 10 s)" if paper else ""),
+        f"dt {dt * 1e3:g} ms",
+        f"late metrics over [{t0:g}, {T:g}] s",
+    ]
     if samples is not None:
         parts.append(f"{samples} samples")
     if samples is not None:
@@ -76,8 +80,7 @@ def add_caption(fig, text: str, width: int | None = None) -> None:
     if width is None:
         width = int(CAPTION_CHARS_PER_INCH * fig.get_figwidth())
     if text:
-        fig.text(0.005, 0.003, textwrap.fill(text, width), ha="left", va="bottom", fontsize=CAPTION_SIZE,
-                 color="0.35")  # fmt: skip
+        fig.text(0.005, 0.003, textwrap.fill(text, width), ha="left", va="bottom", fontsize=CAPTION_SIZE, color="0.35")
         fig.mmjax_caption_lines = textwrap.fill(text, width).count("\n") + 1
 
 
@@ -126,18 +129,28 @@ class TableLayout:
         return (self.lines + 0.5) * TABLE_LINE * self.size / 72
 
 
-def table_layout(fig, header: Sequence[str], rows: Sequence[Sequence[str]], max_width: float,
-                 label_width: float = 3.0, size: float = TABLE_SIZE) -> TableLayout:  # fmt: skip
+def table_layout(
+    fig,
+    header: Sequence[str],
+    rows: Sequence[Sequence[str]],
+    max_width: float,
+    label_width: float = 3.0,
+    size: float = TABLE_SIZE,
+) -> TableLayout:
     """Lay out a table with one row per entry of `rows` (the first column a label, wrapped to `label_width`
     inches) within `max_width` inches: column widths are the widest rendered text of each column; a table
     still too wide gets a smaller font (down to 6 pt), then narrower labels."""
     while True:
         labels = [wrap_to(fig, str(r[0]), label_width, size) for r in rows]
         cells = [[lab, *map(str, r[1:])] for lab, r in zip(labels, rows, strict=True)]
-        widths = [max(text_width(fig, c[j], size, "bold" if i == 0 else "normal")
-                      for i, c in enumerate([list(header), *cells])) for j in range(len(header))]  # fmt: skip
-        layout = TableLayout(size, widths, list(header), cells,
-                             [1] + [c[0].count("\n") + 1 for c in cells])  # fmt: skip
+        widths = [
+            max(
+                text_width(fig, c[j], size, "bold" if i == 0 else "normal")
+                for i, c in enumerate([list(header), *cells])
+            )
+            for j in range(len(header))
+        ]
+        layout = TableLayout(size, widths, list(header), cells, [1] + [c[0].count("\n") + 1 for c in cells])
         if layout.width <= max_width or (size <= 6.0 and label_width <= 1.0):
             return layout
         if size > 6.0:
@@ -164,17 +177,36 @@ def draw_table(ax, layout: TableLayout, colors: Sequence[str] | None = None) -> 
         row = at(1 - (line + n / 2) / total)  # the row's middle, as a fraction of the axes' height
         for j, text in enumerate(cells):
             right = j > 0
-            ax.text(lefts[j] + (layout.widths[j] if right else 0), 0, text, transform=row, fontsize=layout.size,
-                    ha="right" if right else "left", va="center", fontweight="bold" if i == 0 else "normal",
-                    linespacing=1.15, clip_on=False)  # fmt: skip
+            ax.text(
+                lefts[j] + (layout.widths[j] if right else 0),
+                0,
+                text,
+                transform=row,
+                fontsize=layout.size,
+                ha="right" if right else "left",
+                va="center",
+                fontweight="bold" if i == 0 else "normal",
+                linespacing=1.15,
+                clip_on=False,
+            )
         if i > 0 and colors is not None:
             h = SWATCH[1] * layout.size / TABLE_SIZE
-            ax.add_patch(Rectangle((x0, -h / 2), SWATCH[0], h, transform=row, facecolor=colors[i - 1],
-                                   edgecolor=colors[i - 1], alpha=0.5, lw=1.2, clip_on=False))  # fmt: skip
+            ax.add_patch(
+                Rectangle(
+                    (x0, -h / 2),
+                    SWATCH[0],
+                    h,
+                    transform=row,
+                    facecolor=colors[i - 1],
+                    edgecolor=colors[i - 1],
+                    alpha=0.5,
+                    lw=1.2,
+                    clip_on=False,
+                )
+            )
         line += n
         if i == 0:
-            ax.add_line(Line2D([x0, -x0], [0, 0], transform=at(1 - line / total), color="0.3", lw=0.6,
-                               clip_on=False))  # fmt: skip
+            ax.add_line(Line2D([x0, -x0], [0, 0], transform=at(1 - line / total), color="0.3", lw=0.6, clip_on=False))
 
 
 _DPI: list = []  # while `resolution` is open: the PNG resolution it set

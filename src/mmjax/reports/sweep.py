@@ -85,37 +85,56 @@ def document(path, out_dir=None) -> Document:
     n = int(data.attrs["n_samples"])
     done = int(data.points_done.sum())
     samples = f"{n} per point × {done}/{d.n_points} points" + ("" if data.complete else " (INCOMPLETE)")
-    axes_txt = "; ".join(f"{a.label}: " + (", ".join(format_value(v * a.display_factor) for v in a.values)
-                                          if a.values else f"{a.range}") for a in d.axes)  # fmt: skip
+    axes_txt = "; ".join(
+        f"{a.label}: " + (", ".join(format_value(v * a.display_factor) for v in a.values) if a.values else f"{a.range}")
+        for a in d.axes
+    )
     conditions = condition_rows(cfg, samples, laws=read_laws(data.attrs)) + [
         ("design", f"{d.kind} over {' × '.join(a.key for a in d.axes)}; {axes_txt}"),
-        ("statistic", f"{cfg.sweep.statistic} (the best point minimizes it; "
-         f"common random numbers: {'yes' if cfg.sweep.common_random_numbers else 'no'})"),
-    ]  # fmt: skip
+        (
+            "statistic",
+            f"{cfg.sweep.statistic} (the best point minimizes it; "
+            f"common random numbers: {'yes' if cfg.sweep.common_random_numbers else 'no'})",
+        ),
+    ]
     heat, lines, margin_figs = _figures(data, out)
     points = point_table(data)
     rows = margin_rows(data)
     tables = []
     if rows:
-        tables.append(Table(["variant", "axis", "other axes", "level", "margin [lo, hi]"],
-                            [[variant_label(r["variant"]), r["label"], held_text(r["held"]) or "—", f"{r['level']:g}",
-                              margin_text(r)] for r in rows],
-                            "Largest uncertainty scale with P(failure) ≤ level; [lo, hi] from the Clopper–Pearson "
-                            "bounds (lo certified, hi not yet refuted); ≥: no scale run failed",
-                            align="lllrl"))  # fmt: skip
+        tables.append(
+            Table(
+                ["variant", "axis", "other axes", "level", "margin [lo, hi]"],
+                [
+                    [
+                        variant_label(r["variant"]),
+                        r["label"],
+                        held_text(r["held"]) or "—",
+                        f"{r['level']:g}",
+                        margin_text(r),
+                    ]
+                    for r in rows
+                ],
+                "Largest uncertainty scale with P(failure) ≤ level; [lo, hi] from the Clopper–Pearson "
+                "bounds (lo certified, hi not yet refuted); ≥: no scale run failed",
+                align="lllrl",
+            )
+        )
     cap = conditions_caption(cfg, n)
     sections = [Section("Best and configured points", tables=[points])]
     if tables:
         sections.append(Section("Robustness margins", tables=tables))
     sections += [
-        Section("Heatmaps", [f"One panel per variant; the other axes held at each variant's best point. {cap}."],
-                figures=[Figure(p, _caption(p)) for p in heat]),
+        Section(
+            "Heatmaps",
+            [f"One panel per variant; the other axes held at each variant's best point. {cap}."],
+            figures=[Figure(p, _caption(p)) for p in heat],
+        ),
         Section("Along the uncertainty scales", figures=[Figure(p, _caption(p)) for p in lines]),
         Section("Margin figures", figures=[Figure(p, _caption(p)) for p in margin_figs]),
-    ]  # fmt: skip
+    ]
     sections = [s for s in sections if s.tables or s.figures]
-    doc = Document(f"Sweep: {cfg.run.name}", "sweep", Path(path), conditions, None, sections,
-                   provenance(data.attrs))  # fmt: skip
+    doc = Document(f"Sweep: {cfg.run.name}", "sweep", Path(path), conditions, None, sections, provenance(data.attrs))
     files = [*heat, *lines, *margin_figs]
     if rows:
         files.extend(write_margin_tables(rows, out))
@@ -132,10 +151,12 @@ def _caption(path) -> str:
     """What a sweep figure shows, from its file name."""
     stem = Path(path).stem
     kind, _, rest = stem.partition("_")
-    words = {"heatmap": "Heatmap (star: the best point of the statistic shown; circle: as configured; green: the "
-                        "failure spec where it falls on the axes).",
-             "lines": "P(failure) and the statistic along the axis, with their intervals.",
-             "margin": "Robustness margin: the largest scale with P(failure) ≤ level, with its interval."}  # fmt: skip
+    words = {
+        "heatmap": "Heatmap (star: the best point of the statistic shown; circle: as configured; green: the "
+        "failure spec where it falls on the axes).",
+        "lines": "P(failure) and the statistic along the axis, with their intervals.",
+        "margin": "Robustness margin: the largest scale with P(failure) ≤ level, with its interval.",
+    }
     return f"{words.get(kind, '')} ({rest})" if kind in words else stem
 
 
@@ -154,8 +175,9 @@ def point_table(data: SweepData) -> Table:
         for what, ip in (("best", int(data.best[v].get("point", -1))), ("as configured", cfg_pt)):
             if ip is None or ip < 0:
                 continue
-            at = ", ".join(f"{a.key} = {format_value(d.values[ip, j] * a.display_factor)}"
-                           for j, a in enumerate(d.axes))  # fmt: skip
+            at = ", ".join(
+                f"{a.key} = {format_value(d.values[ip, j] * a.display_factor)}" for j, a in enumerate(d.axes)
+            )
             rank = int(np.sum(vals[data.points_done] < vals[ip])) + 1
             value = data.best[v].get("value", np.nan) if what == "best" and scale_keys else vals[ip]
             rows.append(
@@ -170,8 +192,16 @@ def point_table(data: SweepData) -> Table:
                     f"{rank}/{done}",
                 ]
             )
-    heads = ["variant", "point", "at", f"{primary.text}{worst}", "failures", f"P({cfg.mc.failure})",
-             f"{100 * cfg.mc.confidence:g} % Clopper–Pearson", "rank"]  # fmt: skip
+    heads = [
+        "variant",
+        "point",
+        "at",
+        f"{primary.text}{worst}",
+        "failures",
+        f"P({cfg.mc.failure})",
+        f"{100 * cfg.mc.confidence:g} % Clopper–Pearson",
+        "rank",
+    ]
     return Table(heads, rows, align="lll" + "r" * 5)
 
 
@@ -182,9 +212,11 @@ def summary_text(data: SweepData | str | Path) -> str:
     lines = []
     axes_txt = " × ".join(f"{a.key} ({len(a.values)})" if a.values else a.key for a in d.axes)
     done = int(data.points_done.sum())
-    lines.append(f"{d.kind} sweep over {axes_txt}: {done}/{d.n_points} points × {int(data.attrs['n_samples'])} samples"
-                 f"{'' if data.complete else ' (INCOMPLETE)'}; common random numbers: "
-                 f"{'yes' if cfg.sweep.common_random_numbers else 'no (fresh samples per point)'}")  # fmt: skip
+    lines.append(
+        f"{d.kind} sweep over {axes_txt}: {done}/{d.n_points} points × {int(data.attrs['n_samples'])} samples"
+        f"{'' if data.complete else ' (INCOMPLETE)'}; common random numbers: "
+        f"{'yes' if cfg.sweep.common_random_numbers else 'no (fresh samples per point)'}"
+    )
     n_bad = int((~data.stable).sum())
     if n_bad:
         lines.append(f"{n_bad} point(s) break h (c1 + k) > 1/4 (flagged in /stable)")
@@ -200,24 +232,30 @@ def summary_text(data: SweepData | str | Path) -> str:
                 f"{a.key} = {format_value(d.values[ib, j] * a.display_factor)}" for j, a in enumerate(d.axes)
             )
             worst = f" (worst case over {', '.join(scale_keys)})" if scale_keys else ""
-            lines.append(f"{variant_label(v):>10}: best {primary.text} = {format_value(b.get('value', np.nan))}{worst} "
-                         f"at {at} (P(failure) {f['p'][ib]:.3g} "
-                         f"[{f['ci_low'][ib]:.3g}, {f['ci_high'][ib]:.3g}])")  # fmt: skip
+            lines.append(
+                f"{variant_label(v):>10}: best {primary.text} = {format_value(b.get('value', np.nan))}{worst} "
+                f"at {at} (P(failure) {f['p'][ib]:.3g} "
+                f"[{f['ci_low'][ib]:.3g}, {f['ci_high'][ib]:.3g}])"
+            )
         else:
             lines.append(f"{variant_label(v):>10}:")
         if cfg_pt is not None:
             val = data.values(primary, v)[cfg_pt]
             rank = int(np.sum(data.values(primary, v)[data.points_done] < val)) + 1
-            lines.append(f"{'':>10}  as configured: {primary.text} = {format_value(val)}, "
-                         f"P(failure) {f['p'][cfg_pt]:.3g} [{f['ci_low'][cfg_pt]:.3g}, {f['ci_high'][cfg_pt]:.3g}], "
-                         f"rank {rank}/{done}")  # fmt: skip
+            lines.append(
+                f"{'':>10}  as configured: {primary.text} = {format_value(val)}, "
+                f"P(failure) {f['p'][cfg_pt]:.3g} [{f['ci_low'][cfg_pt]:.3g}, {f['ci_high'][cfg_pt]:.3g}], "
+                f"rank {rank}/{done}"
+            )
     for r in margin_rows(data):
         held = held_text(r["held"])
         ib = int(data.best[r["variant"]].get("point", -1))
         at_best = ib >= 0 and all(np.isclose(d.column(k)[ib], val) for k, val in r["held"].items())
         if len(d.axes) <= 2 or at_best:  # more axes: the margin at the best gains only (all in margins.md)
-            lines.append(f"{variant_label(r['variant']):>10}: margin in {r['label']} (P(failure) ≤ {r['level']:g})"
-                         f"{' at ' + held if held else ''}: {margin_text(r)}")  # fmt: skip
+            lines.append(
+                f"{variant_label(r['variant']):>10}: margin in {r['label']} (P(failure) ≤ {r['level']:g})"
+                f"{' at ' + held if held else ''}: {margin_text(r)}"
+            )
     return "\n".join(lines)
 
 

@@ -55,8 +55,7 @@ def config_value(data: SweepData, a: Axis) -> float | None:
     cfg = data.cfg
     controller, observer = read_laws(data.attrs).of(cfg)
     sections = {**cfg.controller.values, **cfg.observer.values}
-    if any(a.name in p.derived_from and sections.get(p.name) is not None
-           for p in controller.params + observer.params):  # fmt: skip
+    if any(a.name in p.derived_from and sections.get(p.name) is not None for p in controller.params + observer.params):
         return None  # a parameter it would set is given: the axis' config value has no effect
     v = np.atleast_1d(np.asarray(data.config_gains[a.name] if a.name in data.config_gains else sections[a.name]))
     if a.channel is not None:

@@ -26,8 +26,17 @@ from mmjax.store.laws import read_laws
 from mmjax.store.tune import RUNS, TuneData, read_tune
 
 # the base position errors exist for models with a pose only (report_tune keeps the metrics present)
-REPORT_METRICS = ("rms_total_late", "rms_z1_late", "peak_tau", "rms_tau", "chattering", "settling_time",
-                  "rms_obs_error_late", "rms_base_error_late", "max_base_error_late")  # fmt: skip
+REPORT_METRICS = (
+    "rms_total_late",
+    "rms_z1_late",
+    "peak_tau",
+    "rms_tau",
+    "chattering",
+    "settling_time",
+    "rms_obs_error_late",
+    "rms_base_error_late",
+    "max_base_error_late",
+)
 
 
 def loss_curve_figure(data: TuneData, out_path, caption: str | None = None) -> Path:
@@ -41,8 +50,15 @@ def draw_loss_history(ax, data: TuneData):
     h = data.history
     steps = np.arange(len(h["loss"]))
     loss = np.asarray(h["loss"], float)
-    ax.semilogy(steps, np.where(loss > 0, loss, np.nan), color=RUN_COLORS["tuned"], lw=1.4, marker=".", ms=3,
-                label="training loss")  # fmt: skip
+    ax.semilogy(
+        steps,
+        np.where(loss > 0, loss, np.nan),
+        color=RUN_COLORS["tuned"],
+        lw=1.4,
+        marker=".",
+        ms=3,
+        label="training loss",
+    )
     ax.semilogy(h["val_step"], h["val_loss"], "s--", color="k", ms=4, lw=1, label="validation loss")
     ax.axhline(1.0, color=RUN_COLORS["default"], lw=1.0, ls=":", label="default gains (1)")
     rej = np.flatnonzero(~h["accepted"].astype(bool))
@@ -50,8 +66,11 @@ def draw_loss_history(ax, data: TuneData):
         ax.plot(rej, h["loss"][rej], "x", color="k", ms=5, label=f"rejected steps ({rej.size})")
     ax.set_xlabel("optimizer step")
     ax.set_ylabel("loss (1 = default gains)")
-    ax.set_title(f"loss: {data.cfg.tune.reduce} over the batch of {int(data.attrs['n_train'])} training "
-                 f"samples, {data.attrs['mode']} mode", fontsize=10)  # fmt: skip
+    ax.set_title(
+        f"loss: {data.cfg.tune.reduce} over the batch of {int(data.attrs['n_train'])} training "
+        f"samples, {data.attrs['mode']} mode",
+        fontsize=10,
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     return ax
@@ -84,8 +103,7 @@ def loss_history_figure(data: TuneData, caption: str | None = None):
     for i, g in enumerate(tuned):
         x = h["gains"][g]
         for j in range(x.shape[1]):
-            axg.semilogy(steps, x[:, j] / x[0, j], styles[j % 4], color=f"C{i}", lw=1.2,
-                         label=f"{g}[{channels[j]}]")  # fmt: skip
+            axg.semilogy(steps, x[:, j] / x[0, j], styles[j % 4], color=f"C{i}", lw=1.2, label=f"{g}[{channels[j]}]")
     axg.set_xlabel("optimizer step")
     axg.set_ylabel("gain / default gain")
     axg.set_title("tuned gains", fontsize=10)
@@ -123,8 +141,9 @@ def report_tune(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
 def _failure(data: TuneData) -> dict:
     """P(failure) of the default and the tuned gains on the validation samples."""
     cfg = data.cfg
-    return {r: failure_probability(data.validation[r], cfg.mc.failure, cfg.mc.confidence,
-                                   data.channels.names) for r in RUNS}  # fmt: skip
+    return {
+        r: failure_probability(data.validation[r], cfg.mc.failure, cfg.mc.confidence, data.channels.names) for r in RUNS
+    }
 
 
 def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
@@ -136,28 +155,46 @@ def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     a = data.attrs
     n_val = int(a["n_val"])
     tc = cfg.tune
-    conditions = condition_rows(cfg, f"{int(a['n_train'])} training, {n_val} held-out validation samples",
-                                data.gains["default"], laws=read_laws(a)) + [
-        ("tuning", f"{', '.join(a['tuned'])} ({tc.reduce} of the per-sample cost, {len(data.history['loss'])} "
-                   f"steps, training horizon {tc.horizon:g} s with the {law_attr(a, 'train')} law; validation "
-                   f"over the full horizon with the {law_attr(a, 'eval')} law)"),
-    ]  # fmt: skip
+    conditions = condition_rows(
+        cfg,
+        f"{int(a['n_train'])} training, {n_val} held-out validation samples",
+        data.gains["default"],
+        laws=read_laws(a),
+    ) + [
+        (
+            "tuning",
+            f"{', '.join(a['tuned'])} ({tc.reduce} of the per-sample cost, {len(data.history['loss'])} "
+            f"steps, training horizon {tc.horizon:g} s with the {law_attr(a, 'train')} law; validation "
+            f"over the full horizon with the {law_attr(a, 'eval')} law)",
+        ),
+    ]
     figs = [loss_curve_figure(data, out / "loss_curve.png", conditions_caption(cfg))]
     runs, thresholds, units, caption = histogram_arguments(data)
     names = [m for m in metric_names if m in runs["default"]]
-    figs += robustness_histograms(runs, out, names, channels=data.channels.names, units=units, caption=caption,
-                                  thresholds=thresholds)  # fmt: skip
+    figs += robustness_histograms(
+        runs, out, names, channels=data.channels.names, units=units, caption=caption, thresholds=thresholds
+    )
     comp, gains = comparison_tables(data)
-    doc = Document(f"Gradient tuning: {cfg.run.name}", "tune", Path(path), conditions,
-                   failure_table(_failure(data), cfg.mc.failure, f"On the {n_val} held-out validation samples"),
-                   [Section("Default vs tuned", tables=[comp, gains]),
-                    Section("Figures", figures=[Figure(p, Path(p).stem) for p in figs])],
-                   provenance(a))  # fmt: skip
-    md, csv = write_percentile_tables(runs, out, names, channels=data.channels.names, units=units,
-                                      header=doc.header_markdown())  # fmt: skip
+    doc = Document(
+        f"Gradient tuning: {cfg.run.name}",
+        "tune",
+        Path(path),
+        conditions,
+        failure_table(_failure(data), cfg.mc.failure, f"On the {n_val} held-out validation samples"),
+        [
+            Section("Default vs tuned", tables=[comp, gains]),
+            Section("Figures", figures=[Figure(p, Path(p).stem) for p in figs]),
+        ],
+        provenance(a),
+    )
+    md, csv = write_percentile_tables(
+        runs, out, names, channels=data.channels.names, units=units, header=doc.header_markdown()
+    )
     summ = out / "tune_summary.md"
-    summ.write_text(doc.header_markdown() + "\n## Default vs tuned\n\n" + comp.markdown() + "\n" + gains.markdown(),
-                    encoding="utf-8")  # fmt: skip
+    summ.write_text(
+        doc.header_markdown() + "\n## Default vs tuned\n\n" + comp.markdown() + "\n" + gains.markdown(),
+        encoding="utf-8",
+    )
     doc.files = [*figs, md, csv, md.with_suffix(".tex"), summ]
     return doc
 
@@ -174,8 +211,13 @@ def comparison(data: TuneData) -> dict:
         if m not in data.stats["default"]:
             continue
         d, t = data.stats["default"][m], data.stats["tuned"][m]
-        out[m] = {"default_p50": d[i50], "default_p95": d[i95], "tuned_p50": t[i50], "tuned_p95": t[i95],
-                  "change_p95": t[i95] / d[i95] - 1.0}  # fmt: skip
+        out[m] = {
+            "default_p50": d[i50],
+            "default_p95": d[i95],
+            "tuned_p50": t[i50],
+            "tuned_p95": t[i95],
+            "change_p95": t[i95] / d[i95] - 1.0,
+        }
     return out
 
 
@@ -191,22 +233,39 @@ def comparison_tables(data: TuneData) -> tuple[Table, Table]:
             sel = (lambda x: x) if k is None else (lambda x, k=k: x[k])  # noqa: E731
             ch = sel(e["change_p95"])
             flag = " (worse)" if ch > WORSE else ""
-            rows.append([name if k is None else f"{name}[{channels[k]}]", unit_of(units, name, k),
-                         *(f"{sel(e[c]):.4g}" for c in ("default_p50", "default_p95", "tuned_p50", "tuned_p95")),
-                         f"{100 * ch:+.1f} %{flag}"])  # fmt: skip
+            rows.append(
+                [
+                    name if k is None else f"{name}[{channels[k]}]",
+                    unit_of(units, name, k),
+                    *(f"{sel(e[c]):.4g}" for c in ("default_p50", "default_p95", "tuned_p50", "tuned_p95")),
+                    f"{100 * ch:+.1f} %{flag}",
+                ]
+            )
     n_val = int(data.attrs["n_val"])
-    comp = Table(["metric", "unit", "default p50", "default p95", "tuned p50", "tuned p95", "p95 change"], rows,
-                 f"Validation on {n_val} held-out samples; '(worse)': p95 up by more than {100 * WORSE:g} %",
-                 align="ll" + "r" * 5)  # fmt: skip
+    comp = Table(
+        ["metric", "unit", "default p50", "default p95", "tuned p50", "tuned p95", "p95 change"],
+        rows,
+        f"Validation on {n_val} held-out samples; '(worse)': p95 up by more than {100 * WORSE:g} %",
+        align="ll" + "r" * 5,
+    )
     controller, observer = read_laws(data.attrs).of(data.cfg)
     units = {p.name: p.unit for p in controller.params + observer.params}
     per_channel = lambda x: np.broadcast_to(np.asarray(x, float), (len(channels),))  # noqa: E731
-    grows = [[g, _gain_unit(units.get(g, ""), data.channels.units),
-              *(f"{x:.4g}" for x in per_channel(data.gains["default"][g])),
-              *(f"{x:.4g}" for x in per_channel(data.gains["tuned"][g]))]
-             for g in data.gains["default"]]  # fmt: skip
-    gains = Table(["gain", "unit", *(f"default[{c}]" for c in channels), *(f"tuned[{c}]" for c in channels)], grows,
-                  "Gains", align="ll" + "r" * 2 * len(channels))  # fmt: skip
+    grows = [
+        [
+            g,
+            _gain_unit(units.get(g, ""), data.channels.units),
+            *(f"{x:.4g}" for x in per_channel(data.gains["default"][g])),
+            *(f"{x:.4g}" for x in per_channel(data.gains["tuned"][g])),
+        ]
+        for g in data.gains["default"]
+    ]
+    gains = Table(
+        ["gain", "unit", *(f"default[{c}]" for c in channels), *(f"tuned[{c}]" for c in channels)],
+        grows,
+        "Gains",
+        align="ll" + "r" * 2 * len(channels),
+    )
     return comp, gains
 
 
@@ -227,11 +286,17 @@ def summary_text(path) -> str:
     """Default vs tuned on the validation set, printable (markdown tables)."""
     data = read_tune(path)
     comp, gains = comparison_tables(data)
-    lines = [f"{path}: tuned {', '.join(data.attrs['tuned'])} ({data.attrs['mode']} mode, "
-             f"{len(data.history['loss'])} steps, training law {law_attr(data.attrs, 'train')}); validation on "
-             f"{data.attrs['n_val']} held-out samples with the {law_attr(data.attrs, 'eval')} law", "",
-             comp.markdown(), gains.markdown()]  # fmt: skip
+    lines = [
+        f"{path}: tuned {', '.join(data.attrs['tuned'])} ({data.attrs['mode']} mode, "
+        f"{len(data.history['loss'])} steps, training law {law_attr(data.attrs, 'train')}); validation on "
+        f"{data.attrs['n_val']} held-out samples with the {law_attr(data.attrs, 'eval')} law",
+        "",
+        comp.markdown(),
+        gains.markdown(),
+    ]
     s = {k[8:]: data.attrs[k] for k in data.attrs if k.startswith("seconds_")}
-    lines.append(f"time: compile {s.get('compile', 0):.1f} s, training {s.get('train', 0):.1f} s "
-                 f"({s.get('per_step', 0):.3f} s per step), validation {s.get('validation', 0):.1f} s")  # fmt: skip
+    lines.append(
+        f"time: compile {s.get('compile', 0):.1f} s, training {s.get('train', 0):.1f} s "
+        f"({s.get('per_step', 0):.3f} s per step), validation {s.get('validation', 0):.1f} s"
+    )
     return "\n".join(lines)

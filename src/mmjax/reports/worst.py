@@ -58,8 +58,13 @@ def draw_search(ax, data: WorstData):
     v = data.history["value"]
     kinds = data.starts["kind"]
     for i in range(v.shape[1]):
-        ax.plot(v[:, i], color=START_COLORS.get(kinds[i], "C7"), lw=0.8, alpha=0.7,
-                label=f"ascent from {kinds[i]}" if kinds.index(kinds[i]) == i else None)  # fmt: skip
+        ax.plot(
+            v[:, i],
+            color=START_COLORS.get(kinds[i], "C7"),
+            lw=0.8,
+            alpha=0.7,
+            label=f"ascent from {kinds[i]}" if kinds.index(kinds[i]) == i else None,
+        )
     if len(data.polish):
         ax.plot(np.arange(len(data.polish)) + len(v), data.polish, color="k", lw=1.5, label="polish (best start)")
     b = _finite(data.baseline)
@@ -87,11 +92,13 @@ def draw_baseline(ax, data: WorstData):
     both = np.concatenate([b, scr, _finite(data.starts["value"]), [float(data.worst["value"])]])
     bins = np.linspace(both.min(), both.max(), 41) if np.ptp(both) > 0 else 40
     if b.size:
-        ax.hist(b, bins=bins, density=True, color="C0", alpha=0.6,
-                label=f"random baseline ({len(data.baseline)} samples)")  # fmt: skip
+        ax.hist(
+            b, bins=bins, density=True, color="C0", alpha=0.6, label=f"random baseline ({len(data.baseline)} samples)"
+        )
     if scr.size:
-        ax.hist(scr, bins=bins, density=True, histtype="step", color="C4", lw=1.5,
-                label=f"screen ({scr.size} Sobol points)")  # fmt: skip
+        ax.hist(
+            scr, bins=bins, density=True, histtype="step", color="C4", lw=1.5, label=f"screen ({scr.size} Sobol points)"
+        )
     ends = _finite(data.starts["value"])
     ax.plot(ends, np.zeros_like(ends), "|", color="k", ms=14, mew=1.2, label="each start's best (re-evaluated)")
     if b.size:
@@ -164,13 +171,22 @@ def document(path, out_dir=None) -> Document:
         )
     summary = summary_text(path).splitlines()
     n_head = next(i for i, line in enumerate(summary) if line.lstrip().startswith("coordinate"))
-    doc = Document(f"Worst case: {data.cfg.run.name}", "worst case", Path(path),
-                   condition_rows(data.cfg, failure=False, laws=read_laws(a)) + [("target", str(a["target"]))], None,
-                   [Section("Worst case", summary[:n_head],
-                            tables=[Table(["coordinate", "value", "box [lo, hi]", "vs nominal", "in box (0–1)"],
-                                          rows)]),
-                    Section("Figures", figures=figs)],
-                   provenance(data.attrs))  # fmt: skip
+    doc = Document(
+        f"Worst case: {data.cfg.run.name}",
+        "worst case",
+        Path(path),
+        condition_rows(data.cfg, failure=False, laws=read_laws(a)) + [("target", str(a["target"]))],
+        None,
+        [
+            Section(
+                "Worst case",
+                summary[:n_head],
+                tables=[Table(["coordinate", "value", "box [lo, hi]", "vs nominal", "in box (0–1)"], rows)],
+            ),
+            Section("Figures", figures=figs),
+        ],
+        provenance(data.attrs),
+    )
     doc.files = [f.path for f in figs]
     return doc
 
@@ -189,19 +205,25 @@ def summary_text(path) -> str:
         scr = _finite(np.asarray(data.evaluated["value"])[np.asarray(data.evaluated["origin"], str) == "screen"])
         worst_scr = f", worst {scr.max():.6g}" if scr.size else ""
         lines.append(f"screen: {int(a['screen'])} Sobol points in {float(a['seconds_screen']):.1f} s{worst_scr}")
-    lines += [f"search: {int(a['starts'])} starts x {int(a['steps'])} steps in {float(a['seconds_search']):.1f} s "
-             f"(+ polish {float(a['seconds_polish']):.1f} s; compile {float(a['seconds_search_compile']):.1f} s; "
-             f"{a.get('gradient_mode', 'reverse')} mode); "
-             f"{int(a['n_converged'])} of {int(a['starts'])} starts converged to it "
-             f"(within {float(a['converge_tol']):.0%})"]  # fmt: skip
+    lines += [
+        f"search: {int(a['starts'])} starts x {int(a['steps'])} steps in {float(a['seconds_search']):.1f} s "
+        f"(+ polish {float(a['seconds_polish']):.1f} s; compile {float(a['seconds_search_compile']):.1f} s; "
+        f"{a.get('gradient_mode', 'reverse')} mode); "
+        f"{int(a['n_converged'])} of {int(a['starts'])} starts converged to it "
+        f"(within {float(a['converge_tol']):.0%})"
+    ]
     if b.size:
-        lines.append(f"random Monte Carlo of the search's wall time ({float(a['seconds_baseline']):.1f} s): "
-                     f"{len(data.baseline)} samples, worst {b.max():.6g}; the worst case is "
-                     f"{float(w['value']) / b.max():.3f}x that")  # fmt: skip
+        lines.append(
+            f"random Monte Carlo of the search's wall time ({float(a['seconds_baseline']):.1f} s): "
+            f"{len(data.baseline)} samples, worst {b.max():.6g}; the worst case is "
+            f"{float(w['value']) / b.max():.3f}x that"
+        )
     lines.append(f"{'coordinate':>28} {'value':>12} {'box [lo, hi]':>24} {'vs nominal':>11} {'in box':>7}")
     for i, n in enumerate(data.names):
         rel = w["relative_to_nominal"][i]
         rel_text = f"{rel:+.1%}" if np.isfinite(rel) else "-"
-        lines.append(f"{n:>28} {w['x'][i]:>12.5g} [{data.box['lo'][i]:>10.4g}, {data.box['hi'][i]:>10.4g}] "
-                     f"{rel_text:>11} {w['u'][i]:>7.2f}")  # fmt: skip
+        lines.append(
+            f"{n:>28} {w['x'][i]:>12.5g} [{data.box['lo'][i]:>10.4g}, {data.box['hi'][i]:>10.4g}] "
+            f"{rel_text:>11} {w['u'][i]:>7.2f}"
+        )
     return "\n".join(lines)

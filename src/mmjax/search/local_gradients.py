@@ -36,8 +36,12 @@ def gradient_function(spec: RunSpec, box: UncertaintyBox, targets: list[Target],
 
     def at(x):
         draws = box.draws(x)
-        return jnp.stack([jnp.asarray(draws.get(n, getattr(spec.nominal, n[6:]) if n.startswith("param_") else 0.0),
-                                      jnp.float64) for n in names]), draws  # fmt: skip
+        return jnp.stack(
+            [
+                jnp.asarray(draws.get(n, getattr(spec.nominal, n[6:]) if n.startswith("param_") else 0.0), jnp.float64)
+                for n in names
+            ]
+        ), draws
 
     def f(p, draws):
         draws = {**draws, **{n: p[i] for i, n in enumerate(names)}}

@@ -105,8 +105,11 @@ class NormalMap:
 
     def __post_init__(self):
         ppf = lambda m, n: jax.jit(jax.vmap(lambda zi: param_of_score(m, n, zi, 1.0)))  # noqa: E731
-        object.__setattr__(self, "ppfs", tuple(None if m is None else ppf(m, float(self.nominal[i]))
-                                               for i, m in enumerate(self.marginals)))  # fmt: skip
+        object.__setattr__(
+            self,
+            "ppfs",
+            tuple(None if m is None else ppf(m, float(self.nominal[i])) for i, m in enumerate(self.marginals)),
+        )
 
     def __call__(self, z) -> np.ndarray:
         z = np.array(z, np.float64, ndmin=2)
@@ -167,8 +170,9 @@ def surrogate_levels(s, fail) -> np.ndarray:
     return np.where(fail, np.maximum(y, 1.0), np.minimum(y, 1.0))
 
 
-def rollout_limit_state(spec: RunSpec, box: UncertaintyBox, chunk_size: int, variant: str | None = None
-                        ) -> tuple[LimitState, NormalMap]:  # fmt: skip
+def rollout_limit_state(
+    spec: RunSpec, box: UncertaintyBox, chunk_size: int, variant: str | None = None
+) -> tuple[LimitState, NormalMap]:
     """The limit state of ``mc.failure`` on the configured closed loop (observer `variant`) at points z: mapped by
     `normal_map`, run through the batch runner in chunks of `chunk_size` rows per device (one program per
     config, compiled once and cached: every level is a call of it, whatever the failure spec or [rare])."""
@@ -176,15 +180,21 @@ def rollout_limit_state(spec: RunSpec, box: UncertaintyBox, chunk_size: int, var
     zmap = normal_map(spec, box)
     channels = list(spec.model.channels)
     failure = parse_failure(spec.config.mc.failure, channels=channels)
-    key = ("rare-box", variant, spec.config.key_without("mc", "rare", "worst", "sensitivity", "tune", "sweep"),
-           spec.model, box.names)  # fmt: skip
+    key = (
+        "rare-box",
+        variant,
+        spec.config.key_without("mc", "rare", "worst", "sensitivity", "tune", "sweep"),
+        spec.model,
+        box.names,
+    )
     gains = spec.params
 
     def fn(z):
         x = zmap(z)
         layout = ChunkLayout(len(x), chunk_size, jax.local_device_count())
-        entry, _ = compile_chunk(key, lambda on_trace: point_program(spec, box, variant, on_trace),
-                                 (x[layout.call([0])], gains))  # fmt: skip
+        entry, _ = compile_chunk(
+            key, lambda on_trace: point_program(spec, box, variant, on_trace), (x[layout.call([0])], gains)
+        )
         metrics = group_of(collect({variant: entry}, layout, lambda r: (x[r], gains)), variant)
         fail = failure_mask(failure, metrics, channels)
         with np.errstate(all="ignore"):
@@ -234,8 +244,17 @@ def level_threshold(y: np.ndarray, n_seeds: int) -> float:
 # ----------------------------------------------------------------------------- subset simulation
 
 
-def subset_simulation(g: LimitState, n: int, p0: float, max_levels: int, seed: int, target_acceptance: float = 0.44,
-                      confidence: float = 0.95, max_rollouts: int = 0, phase=run_now) -> dict:  # fmt: skip
+def subset_simulation(
+    g: LimitState,
+    n: int,
+    p0: float,
+    max_levels: int,
+    seed: int,
+    target_acceptance: float = 0.44,
+    confidence: float = 0.95,
+    max_rollouts: int = 0,
+    phase=run_now,
+) -> dict:
     """Subset simulation of P(fail) (see the module), within `max_rollouts` (0: no budget; a level that would
     pass it is not run): {estimate, cov, ci_low, ci_high, converged, status ("converged" or "not converged:
     why"), budget_reached, rollouts, levels: [ {z (N, d), y, fail (N,), chain, step (N,), threshold, p, gamma,
@@ -247,9 +266,18 @@ def subset_simulation(g: LimitState, n: int, p0: float, max_levels: int, seed: i
     def first():
         z = level_rng(seed, SUBSET, 0).standard_normal((n, d))
         out = g(z)
-        return {"z": z, "y": out["y"], "fail": out["fail"], "chain": np.full(n, -1), "step": np.zeros(n, int),
-                "accept": np.zeros(0), "lam": np.zeros(0), "sigma": np.zeros(d), "level_threshold": -np.inf,
-                "rollouts": n}  # fmt: skip
+        return {
+            "z": z,
+            "y": out["y"],
+            "fail": out["fail"],
+            "chain": np.full(n, -1),
+            "step": np.zeros(n, int),
+            "accept": np.zeros(0),
+            "lam": np.zeros(0),
+            "sigma": np.zeros(d),
+            "level_threshold": -np.inf,
+            "rollouts": n,
+        }
 
     levels = [phase(0, "subset level 0", first)]
     lam, stop = 0.6, ""
@@ -298,11 +326,18 @@ def subset_simulation(g: LimitState, n: int, p0: float, max_levels: int, seed: i
                 lam_k = float(np.exp(np.log(lam_k) + (a - target_acceptance) / math.sqrt(k)))
             # the level's samples chain by chain: (chains, Ns) -> N rows
             z = np.stack(zs, 1).reshape(-1, d)
-            return {"z": z, "y": np.stack(ys, 1).reshape(-1), "fail": np.stack(fs, 1).reshape(-1),
-                    "chain": np.repeat(np.arange(n_chains), ns), "step": np.tile(np.arange(ns), n_chains),
-                    "accept": np.array(accs), "lam": np.array(lams + [lam_k]),
-                    "sigma": np.minimum(lam0 * sig_hat, 1.0), "level_threshold": b,
-                    "rollouts": n_chains * (ns - 1)}  # fmt: skip
+            return {
+                "z": z,
+                "y": np.stack(ys, 1).reshape(-1),
+                "fail": np.stack(fs, 1).reshape(-1),
+                "chain": np.repeat(np.arange(n_chains), ns),
+                "step": np.tile(np.arange(ns), n_chains),
+                "accept": np.array(accs),
+                "lam": np.array(lams + [lam_k]),
+                "sigma": np.minimum(lam0 * sig_hat, 1.0),
+                "level_threshold": b,
+                "rollouts": n_chains * (ns - 1),
+            }
 
         levels.append(phase(j, f"subset level {j}", step_level))
     out = subset_estimate(levels, n_chains, ns, confidence)
@@ -334,8 +369,15 @@ def subset_estimate(levels: list[dict], n_chains: int, ns: int, confidence: floa
     cov = math.sqrt(delta2)
     lo, hi = lognormal_interval(est, cov, confidence)
     rollouts = int(sum(int(lev["rollouts"]) for lev in levels))
-    return {"estimate": est, "cov": cov, "ci_low": lo, "ci_high": hi, "converged": converged, "rollouts": rollouts,
-            "levels": out_levels}  # fmt: skip
+    return {
+        "estimate": est,
+        "cov": cov,
+        "ci_low": lo,
+        "ci_high": hi,
+        "converged": converged,
+        "rollouts": rollouts,
+        "levels": out_levels,
+    }
 
 
 def failure_samples(levels: list[dict]) -> np.ndarray:
@@ -449,9 +491,20 @@ def fit_mixture(z, w, components: int, fit_std: bool, rng: np.random.Generator) 
     return {k: best[k] for k in ("pi", "mu", "s")}
 
 
-def cross_entropy(g: LimitState, d: int, n: int, rho: float, iterations: int, seed: int, init: dict | None = None,
-                  fit_std: bool = False, components: int = 4, max_rollouts: int = 0, reserve: int = 0,
-                  phase=run_now) -> dict:  # fmt: skip
+def cross_entropy(
+    g: LimitState,
+    d: int,
+    n: int,
+    rho: float,
+    iterations: int,
+    seed: int,
+    init: dict | None = None,
+    fit_std: bool = False,
+    components: int = 4,
+    max_rollouts: int = 0,
+    reserve: int = 0,
+    phase=run_now,
+) -> dict:
     """Multi-level cross-entropy with a Gaussian mixture (see the module): from `init` {pi, mu, s} (None: the
     standard normal), each iteration samples the mixture, takes the level min(the (1 − rho) quantile of y, the
     failure) and refits the mixture to the elites weighted by φ/q (`fit_mixture`, at most `components`); it
@@ -479,8 +532,17 @@ def cross_entropy(g: LimitState, d: int, n: int, rho: float, iterations: int, se
                 elite = y >= level
             lw = log_weights(z, q["pi"], q["mu"], q["s"])[elite]
             nxt = fit_mixture(z[elite], np.exp(lw - lw.max()), components, fit_std, level_rng(seed, CLUSTER, t))
-            return {"z": z, "y": y, "fail": fail, "component": comp, **q, "level": level, "elites": int(elite.sum()),
-                    **{f"next_{k}": v for k, v in nxt.items()}, "rollouts": n}  # fmt: skip
+            return {
+                "z": z,
+                "y": y,
+                "fail": fail,
+                "component": comp,
+                **q,
+                "level": level,
+                "elites": int(elite.sum()),
+                **{f"next_{k}": v for k, v in nxt.items()},
+                "rollouts": n,
+            }
 
         it = phase(t, f"cross-entropy iteration {t}", step)
         its.append(it)
@@ -491,12 +553,20 @@ def cross_entropy(g: LimitState, d: int, n: int, rho: float, iterations: int, se
     if converged:
         reason = ""
     elif budget:
-        reason = (f"the cross-entropy had not reached the failure domain after {len(its)} iterations when "
-                  f"rare.max_rollouts = {max_rollouts} left no more")  # fmt: skip
+        reason = (
+            f"the cross-entropy had not reached the failure domain after {len(its)} iterations when "
+            f"rare.max_rollouts = {max_rollouts} left no more"
+        )
     else:
         reason = f"the cross-entropy did not reach the failure domain in rare.ce_iterations = {iterations}"
-    return {**q, "converged": converged, "reason": reason, "budget_reached": budget, "iterations": its,
-            "rollouts": n * len(its)}  # fmt: skip
+    return {
+        **q,
+        "converged": converged,
+        "reason": reason,
+        "budget_reached": budget,
+        "iterations": its,
+        "rollouts": n * len(its),
+    }
 
 
 # the default limits of the final weights' diagnostics (`weight_diagnostics`; [rare] sets them)
@@ -510,21 +580,40 @@ def weight_diagnostics(v: np.ndarray) -> dict:
     v = np.asarray(v, np.float64)
     m, total = len(v), float(v.sum())
     if total <= 0:
-        return {"ess": 0.0, "ess_fraction": 0.0, "max_weight_share": float("nan"), "cov_half": float("inf"),
-                "cov_ratio": float("nan")}  # fmt: skip
+        return {
+            "ess": 0.0,
+            "ess_fraction": 0.0,
+            "max_weight_share": float("nan"),
+            "cov_half": float("inf"),
+            "cov_ratio": float("nan"),
+        }
     ess = total**2 / float(np.sum(v**2))
     half = v[: m // 2]
     cov = float(v.std() / (math.sqrt(m) * v.mean()))
     cov_half = float(half.std() / (math.sqrt(len(half)) * half.mean())) if half.sum() > 0 else float("inf")
     ratio = cov_half / (cov * math.sqrt(m / len(half))) if cov > 0 else 1.0 if cov_half == 0 else float("inf")
-    return {"ess": ess, "ess_fraction": ess / m, "max_weight_share": float(v.max()) / total, "cov_half": cov_half,
-            "cov_ratio": ratio}  # fmt: skip
+    return {
+        "ess": ess,
+        "ess_fraction": ess / m,
+        "max_weight_share": float(v.max()) / total,
+        "cov_half": cov_half,
+        "cov_ratio": ratio,
+    }
 
 
-def importance_estimate(g: LimitState, q: dict, m: int, seed: int, confidence: float = 0.95, converged: bool = True,
-                        reason: str = "", min_ess_fraction: float = MIN_ESS_FRACTION,
-                        max_weight_share: float = MAX_WEIGHT_SHARE, max_cov_ratio: float = MAX_COV_RATIO,
-                        phase=run_now) -> dict:  # fmt: skip
+def importance_estimate(
+    g: LimitState,
+    q: dict,
+    m: int,
+    seed: int,
+    confidence: float = 0.95,
+    converged: bool = True,
+    reason: str = "",
+    min_ess_fraction: float = MIN_ESS_FRACTION,
+    max_weight_share: float = MAX_WEIGHT_SHARE,
+    max_cov_ratio: float = MAX_COV_RATIO,
+    phase=run_now,
+) -> dict:
     """The final importance-sampling estimate with the mixture q {pi, mu, s}, m samples: P = mean(1_F·φ/q),
     CoV = std(1_F·φ/q)/(√m·P), reported only when the cross-entropy `converged` and the weights pass their
     diagnostics (`weight_diagnostics`: ESS / m ≥ `min_ess_fraction`, the largest weight's share ≤
@@ -536,8 +625,14 @@ def importance_estimate(g: LimitState, q: dict, m: int, seed: int, confidence: f
     def final():
         z, comp = sample_mixture(level_rng(seed, IMPORTANCE, FINAL_LEVEL), m, q["pi"], q["mu"], q["s"])
         out = g(z)
-        return {"z": z, "y": out["y"], "fail": out["fail"], "component": comp,
-                "log_w": log_weights(z, q["pi"], q["mu"], q["s"]), "rollouts": m}  # fmt: skip
+        return {
+            "z": z,
+            "y": out["y"],
+            "fail": out["fail"],
+            "component": comp,
+            "log_w": log_weights(z, q["pi"], q["mu"], q["s"]),
+            "rollouts": m,
+        }
 
     f = phase(FINAL_LEVEL, "importance sampling", final)
     fail = np.asarray(f["fail"], bool)
@@ -550,23 +645,38 @@ def importance_estimate(g: LimitState, q: dict, m: int, seed: int, confidence: f
         reasons.append(f"no failure among the {m} final samples")
     else:
         if diag["ess_fraction"] < min_ess_fraction:
-            reasons.append(f"ESS / M = {diag['ess_fraction']:.3g} (ESS {diag['ess']:.3g} of {m}) is below "
-                           f"rare.min_ess_fraction = {min_ess_fraction:g}")  # fmt: skip
+            reasons.append(
+                f"ESS / M = {diag['ess_fraction']:.3g} (ESS {diag['ess']:.3g} of {m}) is below "
+                f"rare.min_ess_fraction = {min_ess_fraction:g}"
+            )
         if diag["max_weight_share"] > max_weight_share:
-            reasons.append(f"the largest weight is {diag['max_weight_share']:.3g} of the sum, above "
-                           f"rare.max_weight_share = {max_weight_share:g}")  # fmt: skip
+            reasons.append(
+                f"the largest weight is {diag['max_weight_share']:.3g} of the sum, above "
+                f"rare.max_weight_share = {max_weight_share:g}"
+            )
         if not 1 / max_cov_ratio <= diag["cov_ratio"] <= max_cov_ratio:
-            reasons.append(f"the CoV of the first half is {diag['cov_ratio']:.3g} times what 1/√M predicts "
-                           f"from the whole's, outside [1/{max_cov_ratio:g}, {max_cov_ratio:g}] "
-                           "(rare.max_cov_ratio)")  # fmt: skip
+            reasons.append(
+                f"the CoV of the first half is {diag['cov_ratio']:.3g} times what 1/√M predicts "
+                f"from the whole's, outside [1/{max_cov_ratio:g}, {max_cov_ratio:g}] "
+                "(rare.max_cov_ratio)"
+            )
     ok = not reasons
     lo, hi = lognormal_interval(est, cov, confidence) if ok else (float("nan"), float("nan"))
     nan = float("nan")
     comp = np.asarray(f["component"], int)
     share = np.bincount(comp, v, len(q["pi"])) / v.sum() if v.sum() > 0 else np.zeros(len(q["pi"]))
-    return {**f, "estimate": est if ok else nan, "cov": cov if ok else nan, "ci_low": lo, "ci_high": hi,
-            "status": "converged" if ok else "not converged: " + "; ".join(reasons), "raw_estimate": est,
-            "raw_cov": cov, **diag, "component_share": share}  # fmt: skip
+    return {
+        **f,
+        "estimate": est if ok else nan,
+        "cov": cov if ok else nan,
+        "ci_low": lo,
+        "ci_high": hi,
+        "status": "converged" if ok else "not converged: " + "; ".join(reasons),
+        "raw_estimate": est,
+        "raw_cov": cov,
+        **diag,
+        "component_share": share,
+    }
 
 
 def compare_intervals(a: dict, b: dict) -> str:

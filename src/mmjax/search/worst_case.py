@@ -143,8 +143,9 @@ def best_screened(box: UncertaintyBox, u: np.ndarray, value: np.ndarray, k: int)
     return np.array(taken + rest[: k - len(taken)], int)
 
 
-def start_points(box: UncertaintyBox, section: WorstSection, seed: int, screen_u=None,
-                 screen_value=None) -> tuple[np.ndarray, list[str]]:  # fmt: skip
+def start_points(
+    box: UncertaintyBox, section: WorstSection, seed: int, screen_u=None, screen_value=None
+) -> tuple[np.ndarray, list[str]]:
     """(starts (S, d) in [0, 1]^d, kind of each, `START_KINDS`): corners of the non-periodic coordinates (all
     of them if they fit in ``corner_starts``, else random ones; periodic coordinates, which have no corner,
     uniform), scrambled Sobol points, then for the rest of ``starts`` the best screened points
@@ -178,8 +179,11 @@ def start_points(box: UncertaintyBox, section: WorstSection, seed: int, screen_u
 def search_value(spec: RunSpec, box: UncertaintyBox, target: Target, section: WorstSection, mode: str = "reverse"):
     """``value(u (d,), gains) -> target`` of the search's closed loop (smoothed law, search horizon), to be
     differentiated in `mode` (the checkpointed adjoint, `worst.checkpoint_every`, is for reverse mode)."""
-    system = spec.system(controller=gradient_law(spec.controller, section.switching), horizon=section.horizon,
-                         transient=section.transient)  # fmt: skip
+    system = spec.system(
+        controller=gradient_law(spec.controller, section.switching),
+        horizon=section.horizon,
+        transient=section.transient,
+    )
     base = spec.scenario()
     lo, span = jnp.asarray(box.lo), jnp.asarray(box.hi - box.lo)
     ck = section.checkpoint_every if mode == "reverse" else None
@@ -281,11 +285,21 @@ def ascent_function(value, steps_per_call: int, mode: str = "reverse", project=c
             fresh = pool[jnp.clip(k, 0, pool.shape[0] - 1)]
             restart = ascent_start(fresh, lr0)
             nxt = jnp.where(take[:, None], fresh, nxt)
-            out = Ascent(nxt, best_value, best_u, run_value, run_u, run_sign, lr, c.restarts + take,
-                         c.next_pool + jnp.sum(take).astype(jnp.int32))  # fmt: skip
+            out = Ascent(
+                nxt,
+                best_value,
+                best_u,
+                run_value,
+                run_u,
+                run_sign,
+                lr,
+                c.restarts + take,
+                c.next_pool + jnp.sum(take).astype(jnp.int32),
+            )
             keep = ("u", "best_value", "best_u", "restarts", "next_pool")  # the slot's, not the run's
-            out = out._replace(**{f: _where(take, getattr(restart, f), getattr(out, f))
-                                  for f in Ascent._fields if f not in keep})  # fmt: skip
+            out = out._replace(
+                **{f: _where(take, getattr(restart, f), getattr(out, f)) for f in Ascent._fields if f not in keep}
+            )
             return out, (v, jnp.linalg.norm(g, axis=-1), jnp.max(c.lr, -1), take, c.u)
 
         state, (hv, hg, hl, hr, hu) = jax.lax.scan(step, state, None, length=steps_per_call)
@@ -294,8 +308,9 @@ def ascent_function(value, steps_per_call: int, mode: str = "reverse", project=c
     return jax.jit(run)
 
 
-def run_ascent(fn, state: Ascent, gains, lr0, pool, steps: int, steps_per_call: int, key, compiled=None,
-               pool_rows: int = 1):  # fmt: skip
+def run_ascent(
+    fn, state: Ascent, gains, lr0, pool, steps: int, steps_per_call: int, key, compiled=None, pool_rows: int = 1
+):
     """`steps` ascent steps in calls of `steps_per_call` of slots of first steps lr0 (S, 1), restarting from the
     rows of `pool` (≤ pool_rows, d) (`ascent_function`; padded to pool_rows rows that are never taken, so that
     the search and the polish have one shape): (state, history on the host, compiled, compile s, run s); key:
@@ -304,8 +319,11 @@ def run_ascent(fn, state: Ascent, gains, lr0, pool, steps: int, steps_per_call: 
     lr0 = jnp.asarray(lr0, jnp.float64)
     pool = np.asarray(pool, np.float64).reshape(-1, state.u.shape[1])
     n_pool = jnp.int32(len(pool))
-    pool = jnp.asarray(np.concatenate([pool, np.zeros((max(pool_rows, 1) - len(pool), pool.shape[1]))])
-                       if len(pool) < max(pool_rows, 1) else pool)  # fmt: skip
+    pool = jnp.asarray(
+        np.concatenate([pool, np.zeros((max(pool_rows, 1) - len(pool), pool.shape[1]))])
+        if len(pool) < max(pool_rows, 1)
+        else pool
+    )
     t_compile = 0.0
     if compiled is None:
         t = time.perf_counter()
@@ -321,8 +339,9 @@ def run_ascent(fn, state: Ascent, gains, lr0, pool, steps: int, steps_per_call: 
     return jax.device_get(state), hist, compiled, t_compile, time.perf_counter() - t
 
 
-def evaluate_points(spec: RunSpec, box: UncertaintyBox, points, variant: str | None = None, gains=None,
-                    seconds: dict | None = None) -> dict:  # fmt: skip
+def evaluate_points(
+    spec: RunSpec, box: UncertaintyBox, points, variant: str | None = None, gains=None, seconds: dict | None = None
+) -> dict:
     """Metrics {name: (P[, n])} of physical box points (P, d) with the configured law and horizon, through the
     batch runner in chunks of ``mc.chunk_size`` (one compilation per config, cached in this process);
     `seconds` (a dict), if given, gets the compile_seconds (0 when cached) and run_seconds it took."""
@@ -332,8 +351,9 @@ def evaluate_points(spec: RunSpec, box: UncertaintyBox, points, variant: str | N
     layout = ChunkLayout(len(points), spec.config.mc.chunk_size, jax.local_device_count())
     key = ("box", variant, spec.config.json, spec.model, box.names)
     t = time.perf_counter()
-    entry, built = compile_chunk(key, lambda on_trace: point_program(spec, box, variant, on_trace),
-                                 (points[layout.call([0])], gains))  # fmt: skip
+    entry, built = compile_chunk(
+        key, lambda on_trace: point_program(spec, box, variant, on_trace), (points[layout.call([0])], gains)
+    )
     t_compile = time.perf_counter() - t
     rows = collect({variant: entry}, layout, lambda r: (points[r], gains))
     if seconds is not None:
@@ -394,10 +414,17 @@ def multistart_ascent(ascent, u0, pool, gains, section: WorstSection, key) -> tu
     the compiled ascent, for `polish`)."""
     lr0 = jnp.full((len(u0), 1), section.learning_rate)
     rows = pool_size(section, len(u0[0]))
-    st, hist, compiled, tc, tr = run_ascent(ascent, ascent_start(u0, lr0), gains, lr0, pool, section.steps,
-                                            section.steps_per_call, key, pool_rows=rows)  # fmt: skip
-    arrays = {"best_u": st.best_u, "best_value": st.best_value, "restarts": st.restarts,
-              **{f"hist_{k}": v for k, v in hist.items()}, "compile_seconds": tc, "run_seconds": tr}  # fmt: skip
+    st, hist, compiled, tc, tr = run_ascent(
+        ascent, ascent_start(u0, lr0), gains, lr0, pool, section.steps, section.steps_per_call, key, pool_rows=rows
+    )
+    arrays = {
+        "best_u": st.best_u,
+        "best_value": st.best_value,
+        "restarts": st.restarts,
+        **{f"hist_{k}": v for k, v in hist.items()},
+        "compile_seconds": tc,
+        "run_seconds": tr,
+    }
     return arrays, compiled
 
 
@@ -415,17 +442,37 @@ def polish(ascent, starts, pool, gains, section: WorstSection, key, compiled=Non
     restarting from `pool`: {u (S, d), value_search (S,): each slot's best point and value (smoothed law),
     hist_value (polish_steps,): the best value of each step over the slots, compile_seconds, run_seconds}."""
     S = len(starts)
-    out = {"u": np.asarray(starts, np.float64), "value_search": np.full(S, -np.inf), "hist_value": np.zeros(0),
-           "compile_seconds": 0.0, "run_seconds": 0.0}  # fmt: skip
+    out = {
+        "u": np.asarray(starts, np.float64),
+        "value_search": np.full(S, -np.inf),
+        "hist_value": np.zeros(0),
+        "compile_seconds": 0.0,
+        "run_seconds": 0.0,
+    }
     if not section.polish_steps:
         return out
     lr0 = jnp.full((S, 1), section.polish_learning_rate)
     rows = pool_size(section, starts.shape[1])
-    st, hist, _, tc, tr = run_ascent(ascent, ascent_start(starts, lr0), gains, lr0, pool, section.polish_steps,
-                                     section.steps_per_call, key, compiled, rows)  # fmt: skip
+    st, hist, _, tc, tr = run_ascent(
+        ascent,
+        ascent_start(starts, lr0),
+        gains,
+        lr0,
+        pool,
+        section.polish_steps,
+        section.steps_per_call,
+        key,
+        compiled,
+        rows,
+    )
     finite = np.where(np.isfinite(hist["value"]), hist["value"], -np.inf)
-    out.update(u=np.asarray(st.best_u), value_search=np.asarray(st.best_value), hist_value=np.max(finite, 1),
-               compile_seconds=tc, run_seconds=tr)  # fmt: skip
+    out.update(
+        u=np.asarray(st.best_u),
+        value_search=np.asarray(st.best_value),
+        hist_value=np.max(finite, 1),
+        compile_seconds=tc,
+        run_seconds=tr,
+    )
     return out
 
 
@@ -443,8 +490,9 @@ def converged(value: np.ndarray, worst: float, tol: float) -> np.ndarray:
     return np.isfinite(value) & (value >= worst - tol * abs(worst))
 
 
-def baseline_values(spec: RunSpec, target: Target, variant: str, seconds: float,
-                    box: UncertaintyBox | None = None) -> dict:  # fmt: skip
+def baseline_values(
+    spec: RunSpec, target: Target, variant: str, seconds: float, box: UncertaintyBox | None = None
+) -> dict:
     """Monte Carlo chunk calls of the configured uncertainty (observer `variant`), run until they have taken
     `seconds` (at least one call; compilation excluded): {value (rows,): their targets, seconds} and, with
     `box`, u (rows, d): each sample's draws in box coordinates, and metrics {name: ([n])}: the metrics of

@@ -85,15 +85,21 @@ def refuse_other_config(path, config_json: str, overwrite: bool = False) -> None
         with h5py.File(path, "r") as f:
             old = f.attrs.get("config")
     except OSError:
-        raise ConfigMismatch(f"{path} exists and is not a readable results file; nothing was changed. "
-                             "Use another --out folder, or --overwrite to replace it.") from None  # fmt: skip
+        raise ConfigMismatch(
+            f"{path} exists and is not a readable results file; nothing was changed. "
+            "Use another --out folder, or --overwrite to replace it."
+        ) from None
     if old is None:
-        raise ConfigMismatch(f"{path} exists and is not an mmjax results file; nothing was changed. "
-                             "Use another --out folder, or --overwrite to replace it.")  # fmt: skip
+        raise ConfigMismatch(
+            f"{path} exists and is not an mmjax results file; nothing was changed. "
+            "Use another --out folder, or --overwrite to replace it."
+        )
     if config_hash(old) != config_hash(config_json):
         changed = ", ".join(differences(old, config_json))
-        raise ConfigMismatch(f"{path} holds results of a different config (differs in {changed}); nothing was "
-                             "changed. Use another --out folder, or --overwrite to replace them.")  # fmt: skip
+        raise ConfigMismatch(
+            f"{path} holds results of a different config (differs in {changed}); nothing was "
+            "changed. Use another --out folder, or --overwrite to replace them."
+        )
 
 
 def temporary_path(path: Path) -> Path:
@@ -143,18 +149,27 @@ def atomic_h5_update(path) -> Iterator[h5py.File]:
             yield f
 
 
-def write_header(f: h5py.File, kind: str, cfg: Config, prov: dict, channels: ChannelInfo,
-                 laws: FileLaws | None = None, **attrs) -> None:  # fmt: skip
+def write_header(
+    f: h5py.File, kind: str, cfg: Config, prov: dict, channels: ChannelInfo, laws: FileLaws | None = None, **attrs
+) -> None:
     """The attributes every results file carries (cfg: the run's `Config`, or a validated dict; laws: the
     descriptions of laws not registered here, from the file this one is made from)."""
     cfg = Config.of(cfg)
     f.attrs.update(prov)
-    f.attrs.update({
-        "Conventions": CONVENTIONS, "kind": kind, "schema_version": SCHEMA_VERSION, "config": cfg.json,
-        "config_hash": cfg.hash,
-        "channels": list(channels.names), "channel_units": list(channels.units),
-        "input_units": list(channels.torque_units), "arm_channels": list(channels.arm), LAWS_ATTR: laws_json(cfg, laws),
-    })  # fmt: skip
+    f.attrs.update(
+        {
+            "Conventions": CONVENTIONS,
+            "kind": kind,
+            "schema_version": SCHEMA_VERSION,
+            "config": cfg.json,
+            "config_hash": cfg.hash,
+            "channels": list(channels.names),
+            "channel_units": list(channels.units),
+            "input_units": list(channels.torque_units),
+            "arm_channels": list(channels.arm),
+            LAWS_ATTR: laws_json(cfg, laws),
+        }
+    )
     trunc = truncations(cfg.uncertainty)
     if trunc:  # where the config truncates a normal: "m0 ±2σ; J2 ±3σ" (the others are untruncated)
         f.attrs["normal_truncation"] = "; ".join(f"{k} ±{v:g}σ" for k, v in trunc.items())
@@ -292,9 +307,18 @@ def annotate(ds: h5py.Dataset, units: str | Sequence[str] | None, description: s
         ds.attrs["description"] = description
 
 
-def put(f: h5py.File, name: str, data, units: str | None = None, description: str | None = None,
-        chunk_rows: int | None = None, dims: tuple[str, ...] = (), shape: tuple | None = None, dtype=None,
-        **attrs) -> h5py.Dataset:  # fmt: skip
+def put(
+    f: h5py.File,
+    name: str,
+    data,
+    units: str | None = None,
+    description: str | None = None,
+    chunk_rows: int | None = None,
+    dims: tuple[str, ...] = (),
+    shape: tuple | None = None,
+    dtype=None,
+    **attrs,
+) -> h5py.Dataset:
     """A dataset (stored as `dataset_options` says) with CF units and long_name, and named dimensions.
 
     data: its values; or None with `shape` and `dtype`: an empty one holding `fill_value`, to be
@@ -331,8 +355,7 @@ def put(f: h5py.File, name: str, data, units: str | None = None, description: st
     return ds
 
 
-def dimension_scale(f: h5py.File, name: str, values, description: str = "", units: str | None = None
-                    ) -> h5py.Dataset:  # fmt: skip
+def dimension_scale(f: h5py.File, name: str, values, description: str = "", units: str | None = None) -> h5py.Dataset:
     """A 1-D dataset made the dimension scale named after it (its last path part), so xarray names the
     axis and uses `values` as its coordinates (strings: variable-length UTF-8)."""
     values = np.asarray(values)

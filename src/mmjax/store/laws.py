@@ -31,8 +31,9 @@ def named_laws(cfg) -> tuple[list[str], list[str]]:
 def unregistered(cfg) -> list[str]:
     """The laws a `Config` names that are not registered in this process, as "controller 'x'" texts."""
     controllers, observers = named_laws(cfg)
-    return ([f"controller {n!r}" for n in controllers if n not in CONTROLLERS]
-            + [f"observer {n!r}" for n in observers if n not in OBSERVERS])  # fmt: skip
+    return [f"controller {n!r}" for n in controllers if n not in CONTROLLERS] + [
+        f"observer {n!r}" for n in observers if n not in OBSERVERS
+    ]
 
 
 def registered(cfg) -> bool:
@@ -45,9 +46,11 @@ def require_registered(cfg, path, what: str) -> None:
     (e.g. "replaying a sample") runs their code."""
     missing = unregistered(cfg)
     if missing:
-        raise ConfigError(f"{path}: {' and '.join(missing)} of this file {'is' if len(missing) == 1 else 'are'} not "
-                          f"registered here; {what} needs the law's code: pass --plugin MODULE (or a file, "
-                          "--plugin ./my_law.py), the module that registers it")  # fmt: skip
+        raise ConfigError(
+            f"{path}: {' and '.join(missing)} of this file {'is' if len(missing) == 1 else 'are'} not "
+            f"registered here; {what} needs the law's code: pass --plugin MODULE (or a file, "
+            "--plugin ./my_law.py), the module that registers it"
+        )
 
 
 def laws_json(cfg, known: FileLaws | None = None) -> str:
@@ -57,11 +60,19 @@ def laws_json(cfg, known: FileLaws | None = None) -> str:
     controllers, observers = named_laws(cfg)
 
     def pick(names, registry, stored):
-        return {n: (describe(registry[n]) if n in registry else stored[n]).to_dict()
-                for n in names if n in registry or n in stored}  # fmt: skip
+        return {
+            n: (describe(registry[n]) if n in registry else stored[n]).to_dict()
+            for n in names
+            if n in registry or n in stored
+        }
 
-    return json.dumps({"controllers": pick(controllers, CONTROLLERS, known.controllers),
-                       "observers": pick(observers, OBSERVERS, known.observers)}, sort_keys=True)  # fmt: skip
+    return json.dumps(
+        {
+            "controllers": pick(controllers, CONTROLLERS, known.controllers),
+            "observers": pick(observers, OBSERVERS, known.observers),
+        },
+        sort_keys=True,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,8 +91,10 @@ class FileLaws:
 
     def of(self, cfg) -> tuple[LawInfo, LawInfo]:
         """(controller, observer) of a `Config` or of one of its ``[[mc.variants]]``."""
-        return (self.controller(cfg.controller.name, cfg.controller.values),
-                self.observer(cfg.observer.name, cfg.observer.values))  # fmt: skip
+        return (
+            self.controller(cfg.controller.name, cfg.controller.values),
+            self.observer(cfg.observer.name, cfg.observer.values),
+        )
 
 
 def read_laws(attrs) -> FileLaws:
@@ -89,8 +102,10 @@ def read_laws(attrs) -> FileLaws:
     if LAWS_ATTR not in attrs:
         return FileLaws()
     d = json.loads(attrs[LAWS_ATTR])
-    return FileLaws({k: LawInfo.from_dict(v) for k, v in d["controllers"].items()},
-                    {k: LawInfo.from_dict(v) for k, v in d["observers"].items()})  # fmt: skip
+    return FileLaws(
+        {k: LawInfo.from_dict(v) for k, v in d["controllers"].items()},
+        {k: LawInfo.from_dict(v) for k, v in d["observers"].items()},
+    )
 
 
 def _find(stored: dict, registry: dict, kind: str, name: str, values) -> LawInfo:
@@ -101,6 +116,9 @@ def _find(stored: dict, registry: dict, kind: str, name: str, values) -> LawInfo
     if name in registry:
         return describe(registry[name])
     values = values or {}
-    params = tuple(ParamInfo(k, "", REAL, isinstance(v, (list, tuple)), True, "", False, (), None)
-                   for k, v in values.items() if not isinstance(v, str))  # fmt: skip
+    params = tuple(
+        ParamInfo(k, "", REAL, isinstance(v, (list, tuple)), True, "", False, (), None)
+        for k, v in values.items()
+        if not isinstance(v, str)
+    )
     return LawInfo(kind, name, "", params, tuple(k for k, v in values.items() if isinstance(v, str)))

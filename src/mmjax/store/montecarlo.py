@@ -75,8 +75,18 @@ def write_mc_file(
     complete = bool(done.all())
     rows_done = np.repeat(done, chunk_size)[:n_samples]
     with atomic_h5(path) as f:
-        write_header(f, KIND, cfg, prov, channels, laws, n_samples=n_samples, chunk_size=chunk_size,
-                     complete=complete, n_chunks_done=int(done.sum()))  # fmt: skip
+        write_header(
+            f,
+            KIND,
+            cfg,
+            prov,
+            channels,
+            laws,
+            n_samples=n_samples,
+            chunk_size=chunk_size,
+            complete=complete,
+            n_chunks_done=int(done.sum()),
+        )
         f.attrs["end_time"] = now()
         dimension_scale(f, "sample", np.arange(n_samples), "Monte Carlo sample index")
         dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
@@ -90,8 +100,17 @@ def write_mc_file(
                 (unit, desc), trailing = draw_info(short), draw_dims(short, len(shape))
             else:
                 (unit, desc), trailing = METRIC_INFO[short], metric_dims(short)
-            targets[key] = put(f, name, None, channels.dataset_units(unit), desc, chunk_rows=chunk_size,
-                               dims=("sample", *trailing), shape=(n_samples, *shape), dtype=dt)  # fmt: skip
+            targets[key] = put(
+                f,
+                name,
+                None,
+                channels.dataset_units(unit),
+                desc,
+                chunk_rows=chunk_size,
+                dims=("sample", *trailing),
+                shape=(n_samples, *shape),
+                dtype=dt,
+            )
         write_rows(targets, chunks, chunk_size, storage_rows(n_samples, chunk_size))
         labels = cfg.variant_labels
         for v in variants:
@@ -105,17 +124,37 @@ def write_mc_file(
                 column = g[f"metrics/{k}"][()]
                 done_rows = column[rows_done]
                 unit, desc = METRIC_INFO[k]
-                put(g, f"stats/{k}", batch_statistics(done_rows), channels.dataset_units(unit),
-                    f"statistics of: {desc}", dims=("statistic", *metric_dims(k)), statistics=list(STATISTICS),
-                    n_finite=np.isfinite(done_rows).sum(0))  # the samples each statistic is over  # fmt: skip
+                put(
+                    g,
+                    f"stats/{k}",
+                    batch_statistics(done_rows),
+                    channels.dataset_units(unit),
+                    f"statistics of: {desc}",
+                    dims=("statistic", *metric_dims(k)),
+                    statistics=list(STATISTICS),
+                    n_finite=np.isfinite(done_rows).sum(0),
+                )  # the samples each statistic is over
                 # the global sample index (rows not in this file are NaN, never the worst)
-                put(g, f"worst/{k}", worst_index(column), dims=metric_dims(k),
-                    description=f"sample index of the largest {k}")  # fmt: skip
+                put(
+                    g,
+                    f"worst/{k}",
+                    worst_index(column),
+                    dims=metric_dims(k),
+                    description=f"sample index of the largest {k}",
+                )
             metrics = DoneColumns(g["metrics"], rows_done)
             est = failure_probability(metrics, cfg.mc.failure, cfg.mc.confidence, channels=channels.names)
-            g.attrs.update({"failure_spec": cfg.mc.failure, "failure_k": est.k, "failure_n": est.n,
-                            "failure_p": est.p_hat, "failure_ci_low": est.lo, "failure_ci_high": est.hi,
-                            "confidence": cfg.mc.confidence})  # fmt: skip
+            g.attrs.update(
+                {
+                    "failure_spec": cfg.mc.failure,
+                    "failure_k": est.k,
+                    "failure_n": est.n,
+                    "failure_p": est.p_hat,
+                    "failure_ci_low": est.lo,
+                    "failure_ci_high": est.hi,
+                    "confidence": cfg.mc.confidence,
+                }
+            )
     return Path(path), complete
 
 
@@ -202,9 +241,11 @@ def read_mc(path, metric_names=None, draws: bool = True, allow_draws_fault: bool
         fault = draws_fault(f.attrs)
         if fault is not None and not allow_draws_fault:
             n = int(f.attrs["n_samples"])
-            raise ResultsFileError(f"{path}: its draws/* are wrong in {fault.wrong(n)} of {n} samples "
-                                   f"({fault.text()}); the metrics are right. Rebuild the draws in place with "
-                                   f"`mmjax repair {path}`")  # fmt: skip
+            raise ResultsFileError(
+                f"{path}: its draws/* are wrong in {fault.wrong(n)} of {n} samples "
+                f"({fault.text()}); the metrics are right. Rebuild the draws in place with "
+                f"`mmjax repair {path}`"
+            )
         cfg = read_config(f.attrs)
         variants = cfg.variant_names
         wanted = (lambda k: True) if metric_names is None else set(metric_names).__contains__
@@ -214,10 +255,23 @@ def read_mc(path, metric_names=None, draws: bool = True, allow_draws_fault: bool
         for v in variants:
             a = f[v].attrs
             if "failure_k" in a:
-                failure[v] = FailureEstimate(int(a["failure_k"]), int(a["failure_n"]), float(a["failure_p"]),
-                                             float(a["failure_ci_low"]), float(a["failure_ci_high"]))  # fmt: skip
-        return McData(cfg, read_channels(f.attrs), metrics, draws, f["chunks_done"][()], int(f.attrs["chunk_size"]),
-                      failure, dict(f.attrs))  # fmt: skip
+                failure[v] = FailureEstimate(
+                    int(a["failure_k"]),
+                    int(a["failure_n"]),
+                    float(a["failure_p"]),
+                    float(a["failure_ci_low"]),
+                    float(a["failure_ci_high"]),
+                )
+        return McData(
+            cfg,
+            read_channels(f.attrs),
+            metrics,
+            draws,
+            f["chunks_done"][()],
+            int(f.attrs["chunk_size"]),
+            failure,
+            dict(f.attrs),
+        )
 
 
 # ----------------------------------------------------------------------------- the stored-draws fault of 0.1.0
@@ -251,8 +305,10 @@ class DrawsFault:
         return int(np.sum(self.source_rows(n_rows) != np.arange(n_rows)))
 
     def text(self) -> str:
-        return (f"the stored-draws fault of mmjax 0.1.0: chunks of {self.chunk_size} in {self.pieces} pieces, "
-                f"{self.variants} observer variants")  # fmt: skip
+        return (
+            f"the stored-draws fault of mmjax 0.1.0: chunks of {self.chunk_size} in {self.pieces} pieces, "
+            f"{self.variants} observer variants"
+        )
 
 
 def draws_fault(attrs) -> DrawsFault | None:
@@ -307,8 +363,10 @@ def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
         if part.attrs["config_hash"] != first.attrs["config_hash"] or part.chunk_size != first.chunk_size:
             raise ValueError(f"{p}: results of a different config or chunk size than {paths[0]}; cannot merge")
         if not same_jax(part.attrs, first.attrs):
-            raise ValueError(f"{p}: made by {jax_text(part.attrs)}, {paths[0]} by {jax_text(first.attrs)}; shards of "
-                             "two JAX versions are not merged (their numbers differ in the last digits)")  # fmt: skip
+            raise ValueError(
+                f"{p}: made by {jax_text(part.attrs)}, {paths[0]} by {jax_text(first.attrs)}; shards of "
+                "two JAX versions are not merged (their numbers differ in the last digits)"
+            )
     cfg, n, cs = first.cfg, first.n_samples, first.chunk_size
     owner: dict[int, Path] = {}
     chunks = {}
@@ -324,12 +382,16 @@ def merge_mc(paths, out_path, allow_partial: bool = False) -> tuple[Path, bool]:
             chunks[int(c)] = arrays
     missing = [c for c in range(len(first.chunks_done)) if c not in owner]
     if missing and not allow_partial:
-        raise ValueError(f"chunks {missing[:8]}{' ...' if len(missing) > 8 else ''} are in none of the shards "
-                         f"({len(missing)} of {len(first.chunks_done)}); rerun the missing shards, or pass "
-                         "--allow-partial to write a partial file")  # fmt: skip
+        raise ValueError(
+            f"chunks {missing[:8]}{' ...' if len(missing) > 8 else ''} are in none of the shards "
+            f"({len(missing)} of {len(first.chunks_done)}); rerun the missing shards, or pass "
+            "--allow-partial to write a partial file"
+        )
     var0 = cfg.variant_names[0]
-    schema = ({k: (v.shape[1:], v.dtype) for k, v in first.metrics[var0].items()},
-              {k: (v.shape[1:], v.dtype) for k, v in first.draws.items()})  # fmt: skip
+    schema = (
+        {k: (v.shape[1:], v.dtype) for k, v in first.metrics[var0].items()},
+        {k: (v.shape[1:], v.dtype) for k, v in first.draws.items()},
+    )
     # the shards' provenance; a repaired shard's record goes along (its draws are right: see `draws_fault`)
     prov = {k: first.attrs[k] for k in (*PROVENANCE_KEYS, REPAIRED) if k in first.attrs}
     prov["merged_from"] = ", ".join(str(p) for p in paths)

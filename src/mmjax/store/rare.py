@@ -50,28 +50,68 @@ from mmjax.domain.catalog import ChannelInfo
 from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, read_channels, read_config, write_header
 
 KIND = "mmjax.rare"
-ESTIMATE_KEYS = ("estimate", "cov", "ci_low", "ci_high", "rollouts", "converged", "plain_mc_samples", "status",
-                 "budget_reached")  # fmt: skip
+ESTIMATE_KEYS = (
+    "estimate",
+    "cov",
+    "ci_low",
+    "ci_high",
+    "rollouts",
+    "converged",
+    "plain_mc_samples",
+    "status",
+    "budget_reached",
+)
 DIAGNOSTIC_KEYS = ("raw_estimate", "raw_cov", "ess", "ess_fraction", "max_weight_share", "cov_half", "cov_ratio")
 
 
-def write_rare_file(path, cfg, prov, channels: ChannelInfo, box: dict, *, subset: dict | None,
-                    importance: dict | None, seconds: dict, confidence: float, agreement: str,
-                    max_rollouts: int) -> Path:  # fmt: skip
+def write_rare_file(
+    path,
+    cfg,
+    prov,
+    channels: ChannelInfo,
+    box: dict,
+    *,
+    subset: dict | None,
+    importance: dict | None,
+    seconds: dict,
+    confidence: float,
+    agreement: str,
+    max_rollouts: int,
+) -> Path:
     """Write ``rare.h5`` (see the module docstring); box: {names, lo, hi, nominal, marginal}; subset / importance:
     the arrays of `mmjax.jobs.rare` (None: not run)."""
     names = list(box["names"])
     methods = [m for m, r in (("subset", subset), ("importance", importance)) if r is not None]
     with atomic_h5(path) as f:
-        write_header(f, KIND, cfg, prov, channels, failure=Config.of(cfg).mc.failure, methods=methods,
-                     confidence=confidence, agreement=agreement, max_rollouts=int(max_rollouts),
-                     **{f"seconds_{k}": float(v) for k, v in seconds.items()})  # fmt: skip
+        write_header(
+            f,
+            KIND,
+            cfg,
+            prov,
+            channels,
+            failure=Config.of(cfg).mc.failure,
+            methods=methods,
+            confidence=confidence,
+            agreement=agreement,
+            max_rollouts=int(max_rollouts),
+            **{f"seconds_{k}": float(v) for k, v in seconds.items()},
+        )
         dimension_scale(f, "parameter", names, "box coordinates; one standard normal each")
         for k in ("lo", "hi", "nominal"):
-            put(f, f"box/{k}", np.asarray(box[k], np.float64), description=f"{k} of each box coordinate (physical, SI)",
-                dims=("parameter",))  # fmt: skip
-        put(f, "box/marginal", np.array(box["marginal"], dtype=str), description="the marginal mapping z to the "
-            "input: uniform over [lo, hi], or the parameter's distribution", dims=("parameter",))  # fmt: skip
+            put(
+                f,
+                f"box/{k}",
+                np.asarray(box[k], np.float64),
+                description=f"{k} of each box coordinate (physical, SI)",
+                dims=("parameter",),
+            )
+        put(
+            f,
+            "box/marginal",
+            np.array(box["marginal"], dtype=str),
+            description="the marginal mapping z to the input: uniform over [lo, hi], or the parameter's distribution",
+            dims=("parameter",),
+        )
         if subset is not None:
             _write_subset(f, subset, confidence)
         if importance is not None:
@@ -99,24 +139,51 @@ def _write_subset(f, r: dict, confidence: float) -> None:
     dimension_scale(f, "subset_sample", np.arange(N), "sample of a level")
     g = f.create_group("subset")
     _attrs(g, r, confidence, samples_per_level=int(r["samples_per_level"]), p0=float(r["p0"]), levels=L)
-    per_level = {"threshold": "the next level's threshold on the failure surrogate (last level: 1, the failure)",
-                 "p": "conditional probability of the next level (last level: of failure)",
-                 "gamma": "Au & Beck's correlation factor of the level's Markov chains",
-                 "delta": "coefficient of variation of the level's conditional probability",
-                 "acceptance": "mean acceptance rate of the level's Markov chains (level 0: NaN)",
-                 "lam": "spread factor of the conditional sampling at the level's end (level 0: NaN)"}  # fmt: skip
+    per_level = {
+        "threshold": "the next level's threshold on the failure surrogate (last level: 1, the failure)",
+        "p": "conditional probability of the next level (last level: of failure)",
+        "gamma": "Au & Beck's correlation factor of the level's Markov chains",
+        "delta": "coefficient of variation of the level's conditional probability",
+        "acceptance": "mean acceptance rate of the level's Markov chains (level 0: NaN)",
+        "lam": "spread factor of the conditional sampling at the level's end (level 0: NaN)",
+    }
     for k, desc in per_level.items():
         put(f, f"subset/{k}", np.asarray(r[k], np.float64), description=desc, dims=("subset_level",))
-    put(f, "subset/z", r["z"], description="every level's samples, standard normal",
-        dims=("subset_level", "subset_sample", "parameter"))  # fmt: skip
-    put(f, "subset/x", r["x"], description="every level's samples, physical",
-        dims=("subset_level", "subset_sample", "parameter"))  # fmt: skip
-    put(f, "subset/y", r["y"], description="their failure surrogate (> 1: fails)",
-        dims=("subset_level", "subset_sample"))  # fmt: skip
-    put(f, "subset/fail", np.asarray(r["fail"], np.int8), description="1 where the sample fails mc.failure",
-        dims=("subset_level", "subset_sample"))  # fmt: skip
-    put(f, "subset/chain", r["chain"], description="the Markov chain of the sample (-1: level 0, independent)",
-        dims=("subset_level", "subset_sample"))  # fmt: skip
+    put(
+        f,
+        "subset/z",
+        r["z"],
+        description="every level's samples, standard normal",
+        dims=("subset_level", "subset_sample", "parameter"),
+    )
+    put(
+        f,
+        "subset/x",
+        r["x"],
+        description="every level's samples, physical",
+        dims=("subset_level", "subset_sample", "parameter"),
+    )
+    put(
+        f,
+        "subset/y",
+        r["y"],
+        description="their failure surrogate (> 1: fails)",
+        dims=("subset_level", "subset_sample"),
+    )
+    put(
+        f,
+        "subset/fail",
+        np.asarray(r["fail"], np.int8),
+        description="1 where the sample fails mc.failure",
+        dims=("subset_level", "subset_sample"),
+    )
+    put(
+        f,
+        "subset/chain",
+        r["chain"],
+        description="the Markov chain of the sample (-1: level 0, independent)",
+        dims=("subset_level", "subset_sample"),
+    )
     _failures(f, "subset", "subset_failure", r["fail_z"], r["fail_x"], r["fail_y"])
 
 
@@ -126,39 +193,107 @@ def _write_importance(f, r: dict, confidence: float) -> None:
     dimension_scale(f, "ce_sample", np.arange(M), "sample of a cross-entropy iteration")
     dimension_scale(f, "final_sample", np.arange(len(r["y"])), "sample of the final importance-sampling estimate")
     g = f.create_group("importance")
-    _attrs(g, r, confidence, **{k: float(r[k]) for k in DIAGNOSTIC_KEYS}, ce_samples=M, final_samples=len(r["y"]),
-           start=str(r["start"]), **{f"limit_{k}": float(v) for k, v in r["limits"].items()})  # fmt: skip
+    _attrs(
+        g,
+        r,
+        confidence,
+        **{k: float(r[k]) for k in DIAGNOSTIC_KEYS},
+        ce_samples=M,
+        final_samples=len(r["y"]),
+        start=str(r["start"]),
+        **{f"limit_{k}": float(v) for k, v in r["limits"].items()},
+    )
     dimension_scale(f, "ce_component", np.arange(np.shape(r["pi"])[1]), "component of a cross-entropy mixture")
     dimension_scale(f, "final_component", np.arange(len(r["final_pi"])), "component of the importance density")
-    put(f, "importance/level", r["level"], description="elite level on the failure surrogate (1: the failure)",
-        dims=("ce_iteration",))  # fmt: skip
+    put(
+        f,
+        "importance/level",
+        r["level"],
+        description="elite level on the failure surrogate (1: the failure)",
+        dims=("ce_iteration",),
+    )
     put(f, "importance/elites", r["elites"], description="elite samples of the iteration", dims=("ce_iteration",))
-    put(f, "importance/pi", r["pi"], description="component weights of the mixture sampled (0: unused)",
-        dims=("ce_iteration", "ce_component"))  # fmt: skip
-    put(f, "importance/mu", r["mu"], description="component means of the mixture sampled (NaN: unused)",
-        dims=("ce_iteration", "ce_component", "parameter"))  # fmt: skip
-    put(f, "importance/s", r["s"], description="component stds of the mixture sampled (NaN: unused)",
-        dims=("ce_iteration", "ce_component", "parameter"))  # fmt: skip
-    put(f, "importance/ce_z", r["ce_z"], description="the iteration's samples, standard normal",
-        dims=("ce_iteration", "ce_sample", "parameter"))  # fmt: skip
+    put(
+        f,
+        "importance/pi",
+        r["pi"],
+        description="component weights of the mixture sampled (0: unused)",
+        dims=("ce_iteration", "ce_component"),
+    )
+    put(
+        f,
+        "importance/mu",
+        r["mu"],
+        description="component means of the mixture sampled (NaN: unused)",
+        dims=("ce_iteration", "ce_component", "parameter"),
+    )
+    put(
+        f,
+        "importance/s",
+        r["s"],
+        description="component stds of the mixture sampled (NaN: unused)",
+        dims=("ce_iteration", "ce_component", "parameter"),
+    )
+    put(
+        f,
+        "importance/ce_z",
+        r["ce_z"],
+        description="the iteration's samples, standard normal",
+        dims=("ce_iteration", "ce_sample", "parameter"),
+    )
     put(f, "importance/ce_y", r["ce_y"], description="their failure surrogate", dims=("ce_iteration", "ce_sample"))
-    put(f, "importance/ce_fail", np.asarray(r["ce_fail"], np.int8), description="1 where the sample fails",
-        dims=("ce_iteration", "ce_sample"))  # fmt: skip
-    put(f, "importance/final_pi", r["final_pi"], description="component weights of the importance density",
-        dims=("final_component",))  # fmt: skip
-    put(f, "importance/final_mu", r["final_mu"], description="component means of the importance density",
-        dims=("final_component", "parameter"))  # fmt: skip
-    put(f, "importance/final_s", r["final_s"], description="component stds of the importance density",
-        dims=("final_component", "parameter"))  # fmt: skip
-    put(f, "importance/component_share", r["component_share"], description="each component's share of the "
-        "sum of 1_F phi/q over the final samples", dims=("final_component",))  # fmt: skip
-    put(f, "importance/component", np.asarray(r["component"], np.int64), description="the component each final "
-        "sample was drawn from", dims=("final_sample",))  # fmt: skip
+    put(
+        f,
+        "importance/ce_fail",
+        np.asarray(r["ce_fail"], np.int8),
+        description="1 where the sample fails",
+        dims=("ce_iteration", "ce_sample"),
+    )
+    put(
+        f,
+        "importance/final_pi",
+        r["final_pi"],
+        description="component weights of the importance density",
+        dims=("final_component",),
+    )
+    put(
+        f,
+        "importance/final_mu",
+        r["final_mu"],
+        description="component means of the importance density",
+        dims=("final_component", "parameter"),
+    )
+    put(
+        f,
+        "importance/final_s",
+        r["final_s"],
+        description="component stds of the importance density",
+        dims=("final_component", "parameter"),
+    )
+    put(
+        f,
+        "importance/component_share",
+        r["component_share"],
+        description="each component's share of the sum of 1_F phi/q over the final samples",
+        dims=("final_component",),
+    )
+    put(
+        f,
+        "importance/component",
+        np.asarray(r["component"], np.int64),
+        description="the component each final sample was drawn from",
+        dims=("final_sample",),
+    )
     put(f, "importance/z", r["z"], description="the final samples, standard normal", dims=("final_sample", "parameter"))
     put(f, "importance/x", r["x"], description="the final samples, physical", dims=("final_sample", "parameter"))
     put(f, "importance/y", r["y"], description="their failure surrogate", dims=("final_sample",))
-    put(f, "importance/fail", np.asarray(r["fail"], np.int8), description="1 where the sample fails",
-        dims=("final_sample",))  # fmt: skip
+    put(
+        f,
+        "importance/fail",
+        np.asarray(r["fail"], np.int8),
+        description="1 where the sample fails",
+        dims=("final_sample",),
+    )
     put(f, "importance/log_w", r["log_w"], description="log phi(z) - log q(z)", dims=("final_sample",))
     _failures(f, "importance", "importance_failure", r["fail_z"], r["fail_x"], r["fail_y"], r["fail_log_w"])
 

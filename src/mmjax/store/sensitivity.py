@@ -33,16 +33,41 @@ def _names(values) -> np.ndarray:
     return np.array([str(v) for v in values], dtype="S")
 
 
-def write_sensitivity_file(path, cfg, prov, channels: ChannelInfo, *, source: str, corr, data, seconds: dict,
-                           sobol: dict | None = None, box=None, design=None, gradients: dict | None = None,
-                           attrs: dict | None = None, laws: FileLaws | None = None) -> Path:  # fmt: skip
+def write_sensitivity_file(
+    path,
+    cfg,
+    prov,
+    channels: ChannelInfo,
+    *,
+    source: str,
+    corr,
+    data,
+    seconds: dict,
+    sobol: dict | None = None,
+    box=None,
+    design=None,
+    gradients: dict | None = None,
+    attrs: dict | None = None,
+    laws: FileLaws | None = None,
+) -> Path:
     """Write ``sensitivity.h5`` (see the module docstring); corr: `Correlations`; data: (X, Y) rows; laws:
     the source file's descriptions (`mmjax.store.files.write_header`)."""
     X, Y = data
     with atomic_h5(path) as f:
-        write_header(f, KIND, cfg, prov, channels, laws, source=source, confidence=corr.confidence,
-                     resamples=corr.resamples, n_used=corr.n_used, **{f"seconds_{k}": v for k, v in seconds.items()},
-                     **(attrs or {}))  # fmt: skip
+        write_header(
+            f,
+            KIND,
+            cfg,
+            prov,
+            channels,
+            laws,
+            source=source,
+            confidence=corr.confidence,
+            resamples=corr.resamples,
+            n_used=corr.n_used,
+            **{f"seconds_{k}": v for k, v in seconds.items()},
+            **(attrs or {}),
+        )
         dimension_scale(f, "input", _names(corr.inputs), "sampled quantity")
         dimension_scale(f, "output", _names(corr.outputs), "metric column")
         dimension_scale(f, "row", np.arange(len(X)), "sample the statistics are over")
@@ -51,8 +76,9 @@ def write_sensitivity_file(path, cfg, prov, channels: ChannelInfo, *, source: st
         put(f, "data/n_rows", corr.n_rows, description="rows each output's statistics are over", dims=("output",))
         for m, v in corr.value.items():
             for part, arr in (("value", v), ("lo", corr.lo[m]), ("hi", corr.hi[m])):
-                put(f, f"correlation/{m}/{part}", arr, description=f"{m} correlation ({part})",
-                    dims=("output", "input"))  # fmt: skip
+                put(
+                    f, f"correlation/{m}/{part}", arr, description=f"{m} correlation ({part})", dims=("output", "input")
+                )
         if box is not None:
             for k in ("lo", "hi", "nominal"):
                 put(f, f"box/{k}", getattr(box, k), description=f"{k} of each box coordinate", dims=("input",))
@@ -68,21 +94,45 @@ def write_sensitivity_file(path, cfg, prov, channels: ChannelInfo, *, source: st
         if sobol:
             dimension_scale(f, "target", _names(sobol), "metric of the Sobol indices")
             for k in ("S1", "S1_conf", "ST", "ST_conf"):
-                put(f, f"sobol/{k}", np.stack([getattr(s, k) for s in sobol.values()]), description=f"Sobol {k}",
-                    dims=("target", "input"))  # fmt: skip
-            put(f, "sobol/n_nonfinite", np.array([s.n_nonfinite for s in sobol.values()]),
-                description="design rows with a non-finite metric", dims=("target",))  # fmt: skip
+                put(
+                    f,
+                    f"sobol/{k}",
+                    np.stack([getattr(s, k) for s in sobol.values()]),
+                    description=f"Sobol {k}",
+                    dims=("target", "input"),
+                )
+            put(
+                f,
+                "sobol/n_nonfinite",
+                np.array([s.n_nonfinite for s in sobol.values()]),
+                description="design rows with a non-finite metric",
+                dims=("target",),
+            )
         if gradients:
             dimension_scale(f, "parameter", _names(gradients["parameters"]), "physical parameter")
             dimension_scale(f, "gradient_target", _names(gradients["targets"]), "differentiated target")
             dimension_scale(f, "gradient_sample", np.arange(len(gradients["at"])), "design point (A rows)")
-            put(f, "gradient/at", gradients["at"], description="parameter values at each sample",
-                dims=("gradient_sample", "parameter"))  # fmt: skip
-            put(f, "gradient/values", gradients["values"], description="target values (smoothed law)",
-                dims=("gradient_sample", "gradient_target"))  # fmt: skip
-            put(f, "gradient/jacobian", gradients["jacobian"],
+            put(
+                f,
+                "gradient/at",
+                gradients["at"],
+                description="parameter values at each sample",
+                dims=("gradient_sample", "parameter"),
+            )
+            put(
+                f,
+                "gradient/values",
+                gradients["values"],
+                description="target values (smoothed law)",
+                dims=("gradient_sample", "gradient_target"),
+            )
+            put(
+                f,
+                "gradient/jacobian",
+                gradients["jacobian"],
                 description="d target / d parameter per sample (forward mode, exact)",
-                dims=("gradient_sample", "gradient_target", "parameter"))  # fmt: skip
+                dims=("gradient_sample", "gradient_target", "parameter"),
+            )
     return Path(path)
 
 
@@ -118,7 +168,18 @@ def read_sensitivity(path) -> SensitivityData:
             grads = {k: f[f"gradient/{k}"][()] for k in f["gradient"]}
             grads.update(parameters=_decode(f["parameter"][()]), targets=_decode(f["gradient_target"][()]))
         box = {k: f[f"box/{k}"][()] for k in f["box"]} if "box" in f else None
-        return SensitivityData(read_config(f.attrs), read_channels(f.attrs), dict(f.attrs), _decode(f["input"][()]),
-                               _decode(f["output"][()]), f["data/inputs"][()], f["data/outputs"][()], corr, sobol,
-                               _decode(f["target"][()]) if "target" in f else None, box, grads,
-                               f["data/n_rows"][()] if "n_rows" in f["data"] else None)  # fmt: skip
+        return SensitivityData(
+            read_config(f.attrs),
+            read_channels(f.attrs),
+            dict(f.attrs),
+            _decode(f["input"][()]),
+            _decode(f["output"][()]),
+            f["data/inputs"][()],
+            f["data/outputs"][()],
+            corr,
+            sobol,
+            _decode(f["target"][()]) if "target" in f else None,
+            box,
+            grads,
+            f["data/n_rows"][()] if "n_rows" in f["data"] else None,
+        )

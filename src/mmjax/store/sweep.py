@@ -117,10 +117,24 @@ def write_sweep_file(
 
     with atomic_h5(path) as f:
         point_dims = [a.key for a in design.axes] if design.grid_shape is not None else ["point"]
-        write_header(f, KIND, cfg, prov, channels, design=design.kind,
-                     axes=json.dumps([a.to_dict() for a in design.axes]), point_dims=point_dims, n_points=P,
-                     n_samples=N, chunk_size=B, common_random_numbers=bool(sweep.common_random_numbers),
-                     failure_spec=spec, confidence=conf, complete=complete, n_chunks_done=int(done.sum()))  # fmt: skip
+        write_header(
+            f,
+            KIND,
+            cfg,
+            prov,
+            channels,
+            design=design.kind,
+            axes=json.dumps([a.to_dict() for a in design.axes]),
+            point_dims=point_dims,
+            n_points=P,
+            n_samples=N,
+            chunk_size=B,
+            common_random_numbers=bool(sweep.common_random_numbers),
+            failure_spec=spec,
+            confidence=conf,
+            complete=complete,
+            n_chunks_done=int(done.sum()),
+        )
         f.attrs["end_time"] = now()
         dims = [f"{a.key}_axis" for a in design.axes] if design.grid_shape is not None else ["point"]
         if design.grid_shape is not None:  # not named `key`: that coordinate would shadow gains/<key>, scales/<key>
@@ -132,8 +146,9 @@ def write_sweep_file(
             for j, a in enumerate(design.axes):
                 put(f, a.key, design.values[:, j], description=a.label, dims=("point",))
         for a in design.axes:
-            f[a.key].attrs.update({"axis": a.name, "scale": a.scale, "label": a.label,
-                                   "display_factor": a.display_factor})  # fmt: skip
+            f[a.key].attrs.update(
+                {"axis": a.name, "scale": a.scale, "label": a.label, "display_factor": a.display_factor}
+            )
         dimension_scale(f, "sample", np.arange(N), "Monte Carlo sample index (the same draws at every point)")
         dimension_scale(f, "channel", channels.names, "channel (joint or base coordinate)")
         dimension_scale(f, "statistic", STATISTICS, "statistic over the samples of a point")
@@ -145,17 +160,28 @@ def write_sweep_file(
 
         put_points("points_done", grid(rows_done.all(1)), description="every sample of the point is in the file")
         condition = tables.condition or "none stated by the law"
-        put_points("stable", grid(tables.stable), description=f"the law's stability condition holds on every "
-                   f"channel ({condition})")  # fmt: skip
-        put_points("stability_margin", grid(tables.margin), description="min over channels of the law's "
-                   "stability margin (positive: the condition holds)")  # fmt: skip
+        put_points(
+            "stable",
+            grid(tables.stable),
+            description=f"the law's stability condition holds on every channel ({condition})",
+        )
+        put_points(
+            "stability_margin",
+            grid(tables.margin),
+            description="min over channels of the law's stability margin (positive: the condition holds)",
+        )
         for g, arr in tables.gains.items():
             unit = channels.dataset_units(tables.units.get(g, ""))
             put_points(f"gains/{g}", grid(arr), ["channel"][: arr.ndim - 1], unit, f"parameter {g} of each point")
         for g, arr in tables.config_gains.items():
-            put(f, f"config_gains/{g}", arr, channels.dataset_units(tables.units.get(g, "")),
+            put(
+                f,
+                f"config_gains/{g}",
+                arr,
+                channels.dataset_units(tables.units.get(g, "")),
                 f"parameter {g} of the config (derived defaults resolved)",
-                dims=("channel",)[: np.ndim(arr)])  # fmt: skip
+                dims=("channel",)[: np.ndim(arr)],
+            )
         for s, arr in tables.scales.items():
             put_points(f"scales/{s}", grid(arr), description=f"uncertainty scale {s} of each point")
         for key, arr in data.items():
@@ -172,10 +198,17 @@ def write_sweep_file(
             stats, worst = point_statistics(metrics, rows_done)
             for k, st in stats.items():
                 unit, desc = METRIC_INFO[k]
-                put_points(f"{v}/stats/{k}", grid(st), ["statistic", *metric_dims(k)], channels.dataset_units(unit),
-                           f"statistics of: {desc}", statistics=list(STATISTICS))  # fmt: skip
-                put_points(f"{v}/worst/{k}", grid(worst[k]), metric_dims(k),
-                           description=f"sample index of the largest {k}")  # fmt: skip
+                put_points(
+                    f"{v}/stats/{k}",
+                    grid(st),
+                    ["statistic", *metric_dims(k)],
+                    channels.dataset_units(unit),
+                    f"statistics of: {desc}",
+                    statistics=list(STATISTICS),
+                )
+                put_points(
+                    f"{v}/worst/{k}", grid(worst[k]), metric_dims(k), description=f"sample index of the largest {k}"
+                )
             fail = point_failures(metrics, rows_done, spec, conf, channels.names)
             for k, arr in fail.items():
                 put_points(f"{v}/failure/{k}", grid(arr), description=f"{k} of P({spec}) per point")
@@ -185,8 +218,9 @@ def write_sweep_file(
                 eligible = rows_done.all(1)
             tb = statistic_values(stats, fail, tiebreak) if primary.stat == "failure" else None
             ib = design_best(design.grid_shape, [a.is_scale for a in design.axes], vals, eligible, tb)
-            g.attrs.update({"best_statistic": primary.text, "best_point": ib,
-                            "best_value": float(vals[ib]) if ib >= 0 else np.nan})  # fmt: skip
+            g.attrs.update(
+                {"best_statistic": primary.text, "best_point": ib, "best_value": float(vals[ib]) if ib >= 0 else np.nan}
+            )
             for j, a in enumerate(design.axes):
                 g.attrs[f"best_{a.key}"] = float(design.values[ib, j]) if ib >= 0 else np.nan
     return Path(path), complete

@@ -62,8 +62,21 @@ HISTORY_INFO = {
 RUNS = ("default", "tuned")
 
 
-def write_tune_file(path, cfg, prov, channels: ChannelInfo, attrs: dict, history, gains0, gains,
-                    train_idx, val_idx, validation, seconds, params: tuple[Param, ...]) -> Path:  # fmt: skip
+def write_tune_file(
+    path,
+    cfg,
+    prov,
+    channels: ChannelInfo,
+    attrs: dict,
+    history,
+    gains0,
+    gains,
+    train_idx,
+    val_idx,
+    validation,
+    seconds,
+    params: tuple[Param, ...],
+) -> Path:
     """Write ``tune.h5`` atomically; returns its path.
 
     attrs: what was tuned and how (tuned, per_channel, mode, train_law, eval_law, stability); history:
@@ -72,8 +85,7 @@ def write_tune_file(path, cfg, prov, channels: ChannelInfo, attrs: dict, history
     """
     h = history
     with atomic_h5(path) as f:
-        write_header(f, KIND, cfg, prov, channels, n_train=len(train_idx), n_val=len(val_idx), end_time=now(),
-                     **attrs)  # fmt: skip
+        write_header(f, KIND, cfg, prov, channels, n_train=len(train_idx), n_val=len(val_idx), end_time=now(), **attrs)
         for k, v in seconds.items():
             f.attrs[f"seconds_{k}"] = float(v)
         dimension_scale(f, "step", np.arange(len(h.loss)), "optimizer step (0 = start)")
@@ -94,12 +106,24 @@ def write_tune_file(path, cfg, prov, channels: ChannelInfo, attrs: dict, history
         for run, metrics in validation.items():
             for name, x in metrics.items():
                 unit, desc = METRIC_INFO[name]
-                put(f, f"validation/{run}/metrics/{name}", x, channels.dataset_units(unit), desc,
-                    dims=("val_samples", *metric_dims(name)))  # fmt: skip
+                put(
+                    f,
+                    f"validation/{run}/metrics/{name}",
+                    x,
+                    channels.dataset_units(unit),
+                    desc,
+                    dims=("val_samples", *metric_dims(name)),
+                )
                 if name not in NOT_SUMMARIZED:
-                    put(f, f"validation/{run}/stats/{name}", batch_statistics(x), channels.dataset_units(unit),
-                        f"statistics of: {desc}", dims=("statistic", *metric_dims(name)),
-                        statistics=list(STATISTICS))  # fmt: skip
+                    put(
+                        f,
+                        f"validation/{run}/stats/{name}",
+                        batch_statistics(x),
+                        channels.dataset_units(unit),
+                        f"statistics of: {desc}",
+                        dims=("statistic", *metric_dims(name)),
+                        statistics=list(STATISTICS),
+                    )
     return Path(path)
 
 
@@ -121,10 +145,12 @@ def read_tune(path) -> TuneData:
         hist = {k: f[f"history/{k}"][()] for k in f["history"] if k != "gains"}
         hist["gains"] = {g: f[f"history/gains/{g}"][()] for g in f["history/gains"]}
         gains = {r: {g: f[f"gains/{r}/{g}"][()] for g in f[f"gains/{r}"]} for r in f["gains"]}
-        val = {r: {m: f[f"validation/{r}/metrics/{m}"][()] for m in f[f"validation/{r}/metrics"]}
-               for r in f["validation"]}  # fmt: skip
-        stats = {r: {m: f[f"validation/{r}/stats/{m}"][()] for m in f[f"validation/{r}/stats"]}
-                 for r in f["validation"]}  # fmt: skip
+        val = {
+            r: {m: f[f"validation/{r}/metrics/{m}"][()] for m in f[f"validation/{r}/metrics"]} for r in f["validation"]
+        }
+        stats = {
+            r: {m: f[f"validation/{r}/stats/{m}"][()] for m in f[f"validation/{r}/stats"]} for r in f["validation"]
+        }
         return TuneData(read_config(f.attrs), read_channels(f.attrs), dict(f.attrs), hist, gains, val, stats)
 
 
@@ -137,24 +163,33 @@ def _config_value(x):
     return [float(v) for v in a] if a.ndim else float(a)
 
 
-def write_tuned_toml(out_dir, cfg: Config, gains, results_path, controller_params: tuple[Param, ...],
-                     observer_params: tuple[Param, ...]) -> tuple[Path, Path]:  # fmt: skip
+def write_tuned_toml(
+    out_dir, cfg: Config, gains, results_path, controller_params: tuple[Param, ...], observer_params: tuple[Param, ...]
+) -> tuple[Path, Path]:
     """``tuned_gains.toml`` ([controller] + [observer] with every parameter of the law and observer, e.g.
     SMC's c1, k, h, eta, phi and the NDO's L0) and ``tuned_config.toml`` (the whole config, [tune] left
     out, with the tuned values; run.name gets ``_tuned``). Returns both paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cfg = Config.of(cfg).to_dict()  # the plain tables, to write as TOML
-    keep = lambda section, params: {k: v for k, v in cfg[section].items()  # noqa: E731
-                                    if k not in {p.name for p in params} and k != "allow_unstable"}  # fmt: skip
-    controller = {**keep("controller", controller_params),
-                  **{p.name: _config_value(gains[p.name]) for p in controller_params}}  # fmt: skip
-    observer = {**keep("observer", observer_params),
-                **{p.name: _config_value(gains[p.name]) for p in observer_params if p.tunable}}  # fmt: skip
-    header = (f"Gains tuned by `mmjax tune` (results: {results_path}).\n"
-              f"Use: mmjax simulate --config {out / 'tuned_gains.toml'}, or merge these two sections into a "
-              "Monte Carlo config\n"
-              "(tuned_config.toml beside this file is that config, ready for mmjax mc).")  # fmt: skip
+
+    def keep(section, params):
+        return {k: v for k, v in cfg[section].items() if k not in {p.name for p in params} and k != "allow_unstable"}
+
+    controller = {
+        **keep("controller", controller_params),
+        **{p.name: _config_value(gains[p.name]) for p in controller_params},
+    }
+    observer = {
+        **keep("observer", observer_params),
+        **{p.name: _config_value(gains[p.name]) for p in observer_params if p.tunable},
+    }
+    header = (
+        f"Gains tuned by `mmjax tune` (results: {results_path}).\n"
+        f"Use: mmjax simulate --config {out / 'tuned_gains.toml'}, or merge these two sections into a "
+        "Monte Carlo config\n"
+        "(tuned_config.toml beside this file is that config, ready for mmjax mc)."
+    )
     gains_path = out / "tuned_gains.toml"
     write_bytes(gains_path, to_toml({"controller": controller, "observer": observer}, header).encode())
     full = {k: v for k, v in cfg.items() if k != "tune"}

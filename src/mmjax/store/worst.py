@@ -38,9 +38,24 @@ from mmjax.store.files import atomic_h5, dimension_scale, open_results, put, rea
 KIND = "mmjax.worst"
 
 
-def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, section, *, starts: dict,
-                     history: dict, polish: dict, worst: dict, evaluated: dict, baseline: dict, trajectory: dict,
-                     seconds: dict) -> Path:  # fmt: skip
+def write_worst_file(
+    path,
+    cfg,
+    prov,
+    channels: ChannelInfo,
+    box,
+    target: str,
+    section,
+    *,
+    starts: dict,
+    history: dict,
+    polish: dict,
+    worst: dict,
+    evaluated: dict,
+    baseline: dict,
+    trajectory: dict,
+    seconds: dict,
+) -> Path:
     """Write ``worst.h5`` (see the module docstring for the layout); section: the resolved ``[worst]``
     (`mmjax.config.sections.WorstSection`) with its gradient mode resolved; evaluated: {u (N, d), value (N,),
     origin (N,) strings of `mmjax.domain.choices.Origin`}."""
@@ -50,11 +65,23 @@ def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, s
         rel = x / box.nominal - 1
     with atomic_h5(path) as f:
         n_screen = int(np.sum(np.asarray(evaluated["origin"]) == "screen"))
-        write_header(f, KIND, cfg, prov, channels, target=target, starts=len(starts["u0"]), steps=section.steps,
-                     learning_rate=section.learning_rate, polish_steps=section.polish_steps,
-                     converge_tol=section.converge_tol, n_converged=int(np.sum(starts["converged"])),
-                     gradient_mode=section.mode, screen=n_screen,
-                     **{f"seconds_{k}": v for k, v in seconds.items()})  # fmt: skip
+        write_header(
+            f,
+            KIND,
+            cfg,
+            prov,
+            channels,
+            target=target,
+            starts=len(starts["u0"]),
+            steps=section.steps,
+            learning_rate=section.learning_rate,
+            polish_steps=section.polish_steps,
+            converge_tol=section.converge_tol,
+            n_converged=int(np.sum(starts["converged"])),
+            gradient_mode=section.mode,
+            screen=n_screen,
+            **{f"seconds_{k}": v for k, v in seconds.items()},
+        )
         dimension_scale(f, "parameter", box.names, "free coordinates of the box")
         dimension_scale(f, "start", np.arange(len(starts["u0"])), "search start")
         dimension_scale(f, "step", np.arange(len(history["value"])), "ascent step")
@@ -64,9 +91,13 @@ def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, s
         put(f, "worst/x", x, description="worst case, physical values", dims=("parameter",))
         put(f, "worst/u", u, description="worst case in box coordinates [0, 1]", dims=("parameter",))
         put(f, "worst/relative_to_nominal", rel, description="x / nominal - 1", dims=("parameter",))
-        f["worst"].attrs.update(value=float(worst["value"]), value_search=float(worst["value_search"]),
-                                candidate=int(worst["candidate"]), origin=str(worst["origin"]),
-                                evaluated=int(worst["evaluated"]))  # fmt: skip
+        f["worst"].attrs.update(
+            value=float(worst["value"]),
+            value_search=float(worst["value_search"]),
+            candidate=int(worst["candidate"]),
+            origin=str(worst["origin"]),
+            evaluated=int(worst["evaluated"]),
+        )
         for k, v in worst["metrics"].items():
             unit, desc = METRIC_INFO[k]
             put(f, f"worst/metrics/{k}", v, channels.dataset_units(unit), desc, dims=metric_dims(k))
@@ -74,21 +105,39 @@ def write_worst_file(path, cfg, prov, channels: ChannelInfo, box, target: str, s
             put(f, f"starts/{k}", v, dims=("start", "parameter")[: np.ndim(v)])
         for k, v in history.items():
             put(f, f"history/{k}", v, dims=("step", "start", "parameter")[: np.ndim(v)])
-        put(f, "polish/value", polish["value"], description="target along the polish steps (smoothed)",
-            dims=("polish_step",))  # fmt: skip
+        put(
+            f,
+            "polish/value",
+            polish["value"],
+            description="target along the polish steps (smoothed)",
+            dims=("polish_step",),
+        )
         f["polish"].attrs["start"] = polish["start"]
         dimension_scale(f, "point", np.arange(len(evaluated["value"])), "point evaluated with the configured law")
-        put(f, "evaluated/u", np.asarray(evaluated["u"], np.float64).reshape(-1, box.d),
+        put(
+            f,
+            "evaluated/u",
+            np.asarray(evaluated["u"], np.float64).reshape(-1, box.d),
             description="every point evaluated with the configured law, in box coordinates [0, 1]",
-            dims=("point", "parameter"))  # fmt: skip
-        put(f, "evaluated/value", evaluated["value"], description="its target with the configured law",
-            dims=("point",))  # fmt: skip
-        put(f, "evaluated/origin", np.array(evaluated["origin"], dtype=str).reshape(-1),
+            dims=("point", "parameter"),
+        )
+        put(f, "evaluated/value", evaluated["value"], description="its target with the configured law", dims=("point",))
+        put(
+            f,
+            "evaluated/origin",
+            np.array(evaluated["origin"], dtype=str).reshape(-1),
             description="where the point came from: the screening design, the best point of the ascent from "
-            "a start of that kind, the polished point, a random baseline sample", dims=("point",),
-            origins=", ".join(values(Origin)))  # fmt: skip
-        put(f, "baseline/value", baseline["value"], description="target of each random Monte Carlo sample",
-            dims=("baseline_sample",))  # fmt: skip
+            "a start of that kind, the polished point, a random baseline sample",
+            dims=("point",),
+            origins=", ".join(values(Origin)),
+        )
+        put(
+            f,
+            "baseline/value",
+            baseline["value"],
+            description="target of each random Monte Carlo sample",
+            dims=("baseline_sample",),
+        )
         if "t" in trajectory:
             dimension_scale(f, "t", trajectory["t"], "time", units="s")
         for k, v in trajectory.items():
@@ -138,10 +187,23 @@ def read_worst(path) -> WorstData:
             S, c = len(starts["kind"]), int(worst["candidate"])
             origin = "polish" if c == S else f"ascent:{starts['kind'][c]}"
             worst.setdefault("origin", origin)
-            evaluated = {"u": np.concatenate([starts["u"], worst["u"][None]]),
-                         "value": np.append(starts["value"], float(worst["value"])),
-                         "origin": [f"ascent:{k}" for k in starts["kind"]] + [origin]}  # fmt: skip
+            evaluated = {
+                "u": np.concatenate([starts["u"], worst["u"][None]]),
+                "value": np.append(starts["value"], float(worst["value"])),
+                "origin": [f"ascent:{k}" for k in starts["kind"]] + [origin],
+            }
         worst.setdefault("evaluated", len(evaluated["value"]) - 1)
-        return WorstData(read_config(f.attrs), read_channels(f.attrs), dict(f.attrs),
-                         [s.decode() for s in f["parameter"][()]], group("box"), worst, starts, group("history"),
-                         f["polish/value"][()], f["baseline/value"][()], traj, evaluated)  # fmt: skip
+        return WorstData(
+            read_config(f.attrs),
+            read_channels(f.attrs),
+            dict(f.attrs),
+            [s.decode() for s in f["parameter"][()]],
+            group("box"),
+            worst,
+            starts,
+            group("history"),
+            f["polish/value"][()],
+            f["baseline/value"][()],
+            traj,
+            evaluated,
+        )

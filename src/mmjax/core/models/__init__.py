@@ -24,8 +24,18 @@ def register_model(model: Model, replace: bool = False) -> Model:
 _ROBOT_CACHE: dict = {}
 
 
-def robot(path, base: str = "fixed", joints=None, locked=None, payload_body=None, payload_com=(0.0, 0.0, 0.0),
-          repair_inertia: bool = False, wheels=None, wheel_radius=None, name=None) -> Model:  # fmt: skip
+def robot(
+    path,
+    base: str = "fixed",
+    joints=None,
+    locked=None,
+    payload_body=None,
+    payload_com=(0.0, 0.0, 0.0),
+    repair_inertia: bool = False,
+    wheels=None,
+    wheel_radius=None,
+    name=None,
+) -> Model:
     """The `Model` of a robot description (URDF or MJCF), registered by name so configs and every job can use
     it (``model.name = robot(...).name``); see `mmjax.core.models.robot.robot_model` for the arguments.
 
@@ -37,20 +47,45 @@ def robot(path, base: str = "fixed", joints=None, locked=None, payload_body=None
 
     path = os.path.abspath(os.fspath(path))
     stat = os.stat(path) if os.path.isfile(path) else None
-    args = (base, None if joints is None else tuple(joints), tuple(sorted((locked or {}).items())), payload_body,
-            tuple(float(x) for x in payload_com), bool(repair_inertia), None if wheels is None else tuple(wheels),
-            wheel_radius)  # fmt: skip
+    args = (
+        base,
+        None if joints is None else tuple(joints),
+        tuple(sorted((locked or {}).items())),
+        payload_body,
+        tuple(float(x) for x in payload_com),
+        bool(repair_inertia),
+        None if wheels is None else tuple(wheels),
+        wheel_radius,
+    )
     key = (path, stat and (stat.st_mtime_ns, stat.st_size), args, name)
     if key in _ROBOT_CACHE:
         return _ROBOT_CACHE[key]
-    model = robot_model(path, base=base, joints=joints, locked=locked, payload_body=payload_body,
-                        payload_com=payload_com, repair_inertia=repair_inertia, wheels=wheels,
-                        wheel_radius=wheel_radius, name=name)  # fmt: skip
+    model = robot_model(
+        path,
+        base=base,
+        joints=joints,
+        locked=locked,
+        payload_body=payload_body,
+        payload_com=payload_com,
+        repair_inertia=repair_inertia,
+        wheels=wheels,
+        wheel_radius=wheel_radius,
+        name=name,
+    )
     if model.name in MODELS and MODELS[model.name] is not model:
         digest = hashlib.sha1(repr((path, args)).encode()).hexdigest()[:8]
-        model = robot_model(path, base=base, joints=joints, locked=locked, payload_body=payload_body,
-                            payload_com=payload_com, repair_inertia=repair_inertia, wheels=wheels,
-                            wheel_radius=wheel_radius, name=f"{model.name}_{digest}")  # fmt: skip
+        model = robot_model(
+            path,
+            base=base,
+            joints=joints,
+            locked=locked,
+            payload_body=payload_body,
+            payload_com=payload_com,
+            repair_inertia=repair_inertia,
+            wheels=wheels,
+            wheel_radius=wheel_radius,
+            name=f"{model.name}_{digest}",
+        )
     _ROBOT_CACHE[key] = register_model(model, replace=True)
     return model
 

@@ -201,13 +201,16 @@ def parameters(name: str, values) -> Any:
             leaves = jax.tree_util.tree_leaves(values)
         bad = [x for x in leaves if not _is_number(x)]
         if bad:
-            raise ValueError(f"model {name}: Model.nominal: every parameter must be a number or a numeric array, "
-                             f"got {bad[0]!r} in {values!r}")  # fmt: skip
+            raise ValueError(
+                f"model {name}: Model.nominal: every parameter must be a number or a numeric array, "
+                f"got {bad[0]!r} in {values!r}"
+            )
         return values
     if not isinstance(values, Mapping) or not values:
         what = f"the class {values.__name__} (pass an instance)" if isinstance(values, type) else repr(values)
-        raise ValueError(f"model {name}: Model.nominal must be a non-empty dict of numbers or a dataclass instance, "
-                         f"got {what}")  # fmt: skip
+        raise ValueError(
+            f"model {name}: Model.nominal must be a non-empty dict of numbers or a dataclass instance, got {what}"
+        )
     for k, v in values.items():
         if not (isinstance(k, str) and k.isidentifier() and not keyword.iskeyword(k)):
             raise ValueError(f"model {name}: Model.nominal: parameter names must be identifiers, got {k!r}")

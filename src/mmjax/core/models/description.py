@@ -103,18 +103,21 @@ class Description:
 
 
 # the compiler options mmjax sets (see the module docstring)
-COMPILER = dict(fusestatic=False, discardvisual=True, balanceinertia=False, boundmass=0.0, boundinertia=0.0,
-                settotalmass=-1.0)  # fmt: skip
+COMPILER = dict(
+    fusestatic=False, discardvisual=True, balanceinertia=False, boundmass=0.0, boundinertia=0.0, settotalmass=-1.0
+)
 
 
 def quat_to_matrix(q) -> np.ndarray:
     """Rotation matrix (3, 3) of the unit quaternion (w, x, y, z)."""
     w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def prepared_spec(path: str, repair_inertia: bool = False):
@@ -129,21 +132,27 @@ def prepared_spec(path: str, repair_inertia: bool = False):
     except Exception as e:  # MuJoCo's parser raises ValueError with its own message
         raise DescriptionError(f"{path}: MuJoCo could not parse the description: {_line(e)}") from None
     if spec.tendons:
-        raise DescriptionError(f"{path}: tendon {spec.tendons[0].name or '#0'!r}: not supported (mmjax models "
-                               "open kinematic trees of hinge and slide joints)")  # fmt: skip
+        raise DescriptionError(
+            f"{path}: tendon {spec.tendons[0].name or '#0'!r}: not supported (mmjax models "
+            "open kinematic trees of hinge and slide joints)"
+        )
     couplings = []
     for i, e in enumerate(list(spec.equalities)):
         if e.type != mujoco.mjtEq.mjEQ_JOINT:
-            raise DescriptionError(f"{path}: equality constraint {e.name or f'#{i}'!r} ({e.type.name}): not supported "
-                                   "(mmjax models open kinematic trees: no closed chains, no welds)")  # fmt: skip
+            raise DescriptionError(
+                f"{path}: equality constraint {e.name or f'#{i}'!r} ({e.type.name}): not supported "
+                "(mmjax models open kinematic trees: no closed chains, no welds)"
+            )
         couplings.append((e.name or f"#{i}", e.name1, e.name2))  # a joint coupling (URDF <mimic>)
         spec.delete(e)
     for j in spec.joints:
         if j.type in (mujoco.mjtJoint.mjJNT_FREE, mujoco.mjtJoint.mjJNT_BALL):
             kind = "free" if j.type == mujoco.mjtJoint.mjJNT_FREE else "ball"
-            raise DescriptionError(f"{path}: joint {j.name!r} of link {j.parent.name!r} is a {kind} joint: not "
-                                   "supported (hinge and slide joints only; for a mobile base use base = 'planar' "
-                                   "or 'diffdrive')")  # fmt: skip
+            raise DescriptionError(
+                f"{path}: joint {j.name!r} of link {j.parent.name!r} is a {kind} joint: not "
+                "supported (hinge and slide joints only; for a mobile base use base = 'planar' "
+                "or 'diffdrive')"
+            )
 
     def carried(body) -> float:
         """The mass of `body` and of the links welded to it (children without joints, recursively)."""
@@ -151,9 +160,11 @@ def prepared_spec(path: str, repair_inertia: bool = False):
 
     for b in spec.bodies[1:]:
         if b.joints and carried(b) <= 0:
-            raise DescriptionError(f"{path}: link {b.name!r} moves (joint {b.joints[0].name!r}) but has no mass "
-                                   "(no <inertial>, and none on the links welded to it): "
-                                   "give it an <inertial>")  # fmt: skip
+            raise DescriptionError(
+                f"{path}: link {b.name!r} moves (joint {b.joints[0].name!r}) but has no mass "
+                "(no <inertial>, and none on the links welded to it): "
+                "give it an <inertial>"
+            )
     radius = {}
     for g in spec.geoms:
         if g.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
@@ -176,9 +187,11 @@ def prepared_spec(path: str, repair_inertia: bool = False):
         if problem is None:
             continue
         if not repair_inertia:
-            raise DescriptionError(f"{path}: link {b.name!r}: inertia tensor {_fmt(tensor)} is not physically "
-                                   f"possible ({problem}); fix the <inertial>, or pass repair_inertia = true "
-                                   "to zero its off-diagonal terms")  # fmt: skip
+            raise DescriptionError(
+                f"{path}: link {b.name!r}: inertia tensor {_fmt(tensor)} is not physically "
+                f"possible ({problem}); fix the <inertial>, or pass repair_inertia = true "
+                "to zero its off-diagonal terms"
+            )
         d = np.maximum(np.diag(tensor), 0.0)
         big = int(np.argmax(d))
         rest = d.sum() - d[big]
@@ -246,24 +259,43 @@ def _description(m, path, radius, repaired, couplings) -> Description:
         if m.jnt_actfrclimited[j]:
             lo, hi = m.jnt_actfrcrange[j]
             effort = float(min(-lo, hi))
-        joints.append(Joint(
-            name=name(mujoco.mjtObj.mjOBJ_JOINT, j), kind=kind, link=int(m.jnt_bodyid[j]) - 1,
-            axis=tuple(float(x) for x in m.jnt_axis[j]), anchor=tuple(float(x) for x in m.jnt_pos[j]),
-            limits=tuple(float(x) for x in m.jnt_range[j]) if m.jnt_limited[j] else None,
-            armature=float(m.dof_armature[dof]), damping=float(m.dof_damping[dof]),
-            frictionloss=float(m.dof_frictionloss[dof]), effort=effort,
-        ))  # fmt: skip
+        joints.append(
+            Joint(
+                name=name(mujoco.mjtObj.mjOBJ_JOINT, j),
+                kind=kind,
+                link=int(m.jnt_bodyid[j]) - 1,
+                axis=tuple(float(x) for x in m.jnt_axis[j]),
+                anchor=tuple(float(x) for x in m.jnt_pos[j]),
+                limits=tuple(float(x) for x in m.jnt_range[j]) if m.jnt_limited[j] else None,
+                armature=float(m.dof_armature[dof]),
+                damping=float(m.dof_damping[dof]),
+                frictionloss=float(m.dof_frictionloss[dof]),
+                effort=effort,
+            )
+        )
     links = []
     for b in range(1, m.nbody):
         first, count = int(m.body_jntadr[b]), int(m.body_jntnum[b])
         nm = name(mujoco.mjtObj.mjOBJ_BODY, b)
-        links.append(Link(
-            name=nm, parent=int(m.body_parentid[b]) - 1, pos=tuple(float(x) for x in m.body_pos[b]),
-            quat=tuple(float(x) for x in m.body_quat[b]), joints=tuple(range(first, first + count)),
-            mass=float(m.body_mass[b]), ipos=tuple(float(x) for x in m.body_ipos[b]),
-            iquat=tuple(float(x) for x in m.body_iquat[b]), inertia=tuple(float(x) for x in m.body_inertia[b]),
-            cylinder_radius=radius.get(nm, 0.0),
-        ))  # fmt: skip
-    return Description(path=path, links=tuple(links), joints=tuple(joints),
-                       gravity=tuple(float(x) for x in m.opt.gravity), repaired=repaired,
-                       couplings=couplings)  # fmt: skip
+        links.append(
+            Link(
+                name=nm,
+                parent=int(m.body_parentid[b]) - 1,
+                pos=tuple(float(x) for x in m.body_pos[b]),
+                quat=tuple(float(x) for x in m.body_quat[b]),
+                joints=tuple(range(first, first + count)),
+                mass=float(m.body_mass[b]),
+                ipos=tuple(float(x) for x in m.body_ipos[b]),
+                iquat=tuple(float(x) for x in m.body_iquat[b]),
+                inertia=tuple(float(x) for x in m.body_inertia[b]),
+                cylinder_radius=radius.get(nm, 0.0),
+            )
+        )
+    return Description(
+        path=path,
+        links=tuple(links),
+        joints=tuple(joints),
+        gravity=tuple(float(x) for x in m.opt.gravity),
+        repaired=repaired,
+        couplings=couplings,
+    )

@@ -174,9 +174,19 @@ def _arm(p, q):
     )
     dIz2 = -2.0 * p.m2 * a2 * p.lc2 * s12 - 2.0 * p.J2 * c12 * s12
     return dict(
-        s1=s1, c1=c1, s12=s12, c12=c12, ka=ka, kb=kb, A=A, B1=B1, B2=B2,
-        Iz=Iz, dIz1=dIz1, dIz2=dIz2,
-    )  # fmt: skip
+        s1=s1,
+        c1=c1,
+        s12=s12,
+        c12=c12,
+        ka=ka,
+        kb=kb,
+        A=A,
+        B1=B1,
+        B2=B2,
+        Iz=Iz,
+        dIz1=dIz1,
+        dIz2=dIz2,
+    )
 
 
 def mass_matrix(p, q):

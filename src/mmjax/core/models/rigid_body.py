@@ -101,8 +101,11 @@ def vscale(s, v):
 
 
 def cross(u, v):
-    return (sub(mul(u[1], v[2]), mul(u[2], v[1])), sub(mul(u[2], v[0]), mul(u[0], v[2])),
-            sub(mul(u[0], v[1]), mul(u[1], v[0])))  # fmt: skip
+    return (
+        sub(mul(u[1], v[2]), mul(u[2], v[1])),
+        sub(mul(u[2], v[0]), mul(u[0], v[2])),
+        sub(mul(u[0], v[1]), mul(u[1], v[0])),
+    )
 
 
 def matvec(A, v):
@@ -127,8 +130,11 @@ def mscale(s, A):
 
 
 def skew(x):
-    return ((0.0, neg(x[2]) if not _is(x[2], 0.0) else 0.0, x[1]), (x[2], 0.0, neg(x[0]) if not _is(x[0], 0.0)
-            else 0.0), (neg(x[1]) if not _is(x[1], 0.0) else 0.0, x[0], 0.0))  # fmt: skip
+    return (
+        (0.0, neg(x[2]) if not _is(x[2], 0.0) else 0.0, x[1]),
+        (x[2], 0.0, neg(x[0]) if not _is(x[0], 0.0) else 0.0),
+        (neg(x[1]) if not _is(x[1], 0.0) else 0.0, x[0], 0.0),
+    )
 
 
 def constants(a) -> tuple:
@@ -239,8 +245,7 @@ def transforms(tree: Tree, q, trig=None) -> list:
         p = np.asarray(tree.anchor[i], dtype=np.float64)
         # E = R(a, q)ᵀ E0 with R = I + s A + (1 - c) A²; r = r0 + E0ᵀ (p - R p)
         AE, A2E = constants(A @ E0n), constants(A2 @ E0n)
-        E = tuple(tuple(add(sub(E0[k][j], mul(s, AE[k][j])), mul(c1, A2E[k][j])) for j in range(3))
-                  for k in range(3))  # fmt: skip
+        E = tuple(tuple(add(sub(E0[k][j], mul(s, AE[k][j])), mul(c1, A2E[k][j])) for j in range(3)) for k in range(3))
         u, w = constants(E0n.T @ (A @ p)), constants(E0n.T @ (A2 @ p))
         r = tuple(sub(sub(r0[k], mul(s, u[k])), mul(c1, w[k])) for k in range(3))
         out.append(barrier((E, r)))

@@ -89,10 +89,18 @@ def _choose(what: str, names: Sequence[str], allowed: Sequence[str], path: str) 
     return out
 
 
-def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
-                locked: Mapping[str, float] | None = None, payload_body: str | None = None,
-                payload_com=(0.0, 0.0, 0.0), repair_inertia: bool = False, wheels: Sequence[str] | None = None,
-                wheel_radius: float | None = None, name: str | None = None) -> Model:  # fmt: skip
+def robot_model(
+    path,
+    base: str = "fixed",
+    joints: Sequence[str] | None = None,
+    locked: Mapping[str, float] | None = None,
+    payload_body: str | None = None,
+    payload_com=(0.0, 0.0, 0.0),
+    repair_inertia: bool = False,
+    wheels: Sequence[str] | None = None,
+    wheel_radius: float | None = None,
+    name: str | None = None,
+) -> Model:
     """The `Model` of the description at `path` (see the module docstring).
 
     Args:
@@ -117,8 +125,9 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
     wheel_idx: list[int] = []
     if base == "diffdrive":
         if wheels is None or len(wheels) != 2:
-            raise DescriptionError(f"{path}: base 'diffdrive' needs wheels = [right, left] (two joint names); the "
-                                   f"joints: {list(jnames)}")  # fmt: skip
+            raise DescriptionError(
+                f"{path}: base 'diffdrive' needs wheels = [right, left] (two joint names); the joints: {list(jnames)}"
+            )
         wheel_idx = _choose("joint", wheels, jnames, path)
     if joints is None:
         kept_arm = [i for i in range(len(jnames)) if i not in wheel_idx and jnames[i] not in (locked or {})]
@@ -135,9 +144,11 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
     values = {i: float(locked[jnames[i]]) for i in lock_idx}
     for cname, a, b in desc.couplings:
         if a in [jnames[j] for j in kept] or b in [jnames[j] for j in kept]:
-            raise DescriptionError(f"{path}: joints {a!r} and {b!r} are coupled (equality / <mimic> {cname!r}): "
-                                   "not supported among the kept joints; "
-                                   "lock both (leave them out of joints)")  # fmt: skip
+            raise DescriptionError(
+                f"{path}: joints {a!r} and {b!r} are coupled (equality / <mimic> {cname!r}): "
+                "not supported among the kept joints; "
+                "lock both (leave them out of joints)"
+            )
     if payload_body is not None:
         payload_link = _choose("link", [payload_body], lnames, path)[0]
     else:
@@ -178,8 +189,15 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
         Rp, pp = (np.eye(3), np.zeros(3)) if parent[k] < 0 else frames[parent[k]]
         E0.append(R.T @ Rp)
         r0.append(Rp.T @ (p - pp))
-    tree = rb.Tree(parent=tuple(parent), E0=tuple(E0), r0=tuple(r0), kind=tuple(kind), axis=tuple(axis),
-                   anchor=tuple(anchor), gravity=desc.gravity)  # fmt: skip
+    tree = rb.Tree(
+        parent=tuple(parent),
+        E0=tuple(E0),
+        r0=tuple(r0),
+        kind=tuple(kind),
+        axis=tuple(axis),
+        anchor=tuple(anchor),
+        gravity=desc.gravity,
+    )
 
     # links onto nodes: (node, link, R (link axes -> node axes), p (link origin in node coordinates))
     attached = []
@@ -197,16 +215,25 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
         k = node_of[j]
         if carried[k] <= 0:
             link = desc.links[desc.joints[j].link].name
-            raise DescriptionError(f"{path}: link {link!r} moves (joint {desc.joints[j].name!r}) but has no mass "
-                                   "(no <inertial>, and none on the links welded to it): "
-                                   "give it an <inertial>")  # fmt: skip
+            raise DescriptionError(
+                f"{path}: link {link!r} moves (joint {desc.joints[j].name!r}) but has no mass "
+                "(no <inertial>, and none on the links welded to it): "
+                "give it an <inertial>"
+            )
     pname = {li: identifier(desc.links[li].name) for _, li, _, _ in attached}
     nominal: dict = {}
     for _, li, _, _ in attached:
         if desc.links[li].mass > 0:
             nm = pname[li]
-            nominal.update({f"mass_{nm}": desc.links[li].mass, f"inertia_{nm}": 1.0,
-                            f"com_{nm}_dx": 0.0, f"com_{nm}_dy": 0.0, f"com_{nm}_dz": 0.0})  # fmt: skip
+            nominal.update(
+                {
+                    f"mass_{nm}": desc.links[li].mass,
+                    f"inertia_{nm}": 1.0,
+                    f"com_{nm}_dx": 0.0,
+                    f"com_{nm}_dy": 0.0,
+                    f"com_{nm}_dz": 0.0,
+                }
+            )
     armature = {}
     for j in kept:
         if desc.joints[j].armature:
@@ -214,8 +241,12 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
             nominal[armature[node_of[j]]] = desc.joints[j].armature
     pay = next(((k, R, p) for k, li, R, p in attached if li == payload_link), None)
     if pay is not None:
-        nominal.update(payload_mass=0.0, payload_x=float(payload_com[0]), payload_y=float(payload_com[1]),
-                       payload_z=float(payload_com[2]))  # fmt: skip
+        nominal.update(
+            payload_mass=0.0,
+            payload_x=float(payload_com[0]),
+            payload_y=float(payload_com[1]),
+            payload_z=float(payload_com[2]),
+        )
     stem = re.sub(r"\.(urdf|xml)$", "", str(path).replace("\\", "/").rsplit("/", 1)[-1])
     model_name = name or (stem if base == "fixed" else f"{stem}_{base}")
     params0 = parameters(model_name, nominal)
@@ -233,8 +264,9 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
             offset = tuple(getattr(p, f"com_{nm}_{a}") for a in ("dx", "dy", "dz"))
             c = rb.vadd(rb.constants(pos + R @ np.asarray(b.ipos)), rb.matvec(rb.constants(R), offset))
             scale = getattr(p, f"inertia_{nm}") * m / b.mass
-            out[k] = rb.add_inertia(out[k], rb.rigid_inertia(m, c, rb.mscale(scale, rb.constants(
-                R @ b.inertia_matrix() @ R.T))))  # fmt: skip
+            out[k] = rb.add_inertia(
+                out[k], rb.rigid_inertia(m, c, rb.mscale(scale, rb.constants(R @ b.inertia_matrix() @ R.T)))
+            )
         if pay is not None:
             k, R, pos = pay
             c = rb.vadd(rb.constants(pos), rb.matvec(rb.constants(R), (p.payload_x, p.payload_y, p.payload_z)))
@@ -273,12 +305,18 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
     # the description's effort limits are the default saturation (simulation.tau_max)
     kinds = {k: "float" for k in nominal if k.startswith("com_") or k in ("payload_x", "payload_y", "payload_z")}
     kinds.update({k: "non-negative float" for k in nominal if k.startswith("armature_") or k == "payload_mass"})
-    defaults = {"simulation": {"tau_max": list(effort)}, "run": {"name": model_name},
-                "model": {"param_kinds": kinds}}  # fmt: skip
+    defaults = {"simulation": {"tau_max": list(effort)}, "run": {"name": model_name}, "model": {"param_kinds": kinds}}
     meta = dict(with_payload=with_payload if pay is not None else None, config_defaults=defaults)
-    info = RobotInfo(description=desc, tree=tree, kept=tuple(kept), locked=tuple((jnames[i], values[i]) for i in
-                     lock_idx), base=base, payload_link=payload_link, effort=tuple(effort),
-                     limits=tuple(desc.joints[j].limits for j in kept))  # fmt: skip
+    info = RobotInfo(
+        description=desc,
+        tree=tree,
+        kept=tuple(kept),
+        locked=tuple((jnames[i], values[i]) for i in lock_idx),
+        base=base,
+        payload_link=payload_link,
+        effort=tuple(effort),
+        limits=tuple(desc.joints[j].limits for j in kept),
+    )
     if base in ("fixed", "planar"):
         hinges = tree.hinges()
 
@@ -289,18 +327,42 @@ def robot_model(path, base: str = "fixed", joints: Sequence[str] | None = None,
             return full_terms(p, q, qd, trig)
 
         model = Model(
-            name=model_name, n=tree.n, nominal=params0,
+            name=model_name,
+            n=tree.n,
+            nominal=params0,
             mass_matrix=lambda p, q: full_terms(p, q, jnp.zeros_like(q))[0],
             coriolis_force=lambda p, q, qd: full_terms(p, q, qd)[1],
             gravity=lambda p, q: full_terms(p, q, jnp.zeros_like(q))[2],
             kinetic_energy=lambda p, q, qd: 0.5 * qd @ full_terms(p, q, qd)[0] @ qd,
-            potential_energy=potential_full, channels=tuple(chan), units=tuple(units), torque_units=tuple(torque),
-            terms_fn=terms, angles=hinges, trig_terms_fn=trig_terms, **meta,
-        )  # fmt: skip
+            potential_energy=potential_full,
+            channels=tuple(chan),
+            units=tuple(units),
+            torque_units=tuple(torque),
+            terms_fn=terms,
+            angles=hinges,
+            trig_terms_fn=trig_terms,
+            **meta,
+        )
         ROBOTS[model] = info
         return model
-    return _diffdrive(desc, tree, info, full_terms, potential_full, params0, model_name, wheel_idx, node_of,
-                      frames, link_frames, wheel_radius, chan, units, torque, meta)  # fmt: skip
+    return _diffdrive(
+        desc,
+        tree,
+        info,
+        full_terms,
+        potential_full,
+        params0,
+        model_name,
+        wheel_idx,
+        node_of,
+        frames,
+        link_frames,
+        wheel_radius,
+        chan,
+        units,
+        torque,
+        meta,
+    )
 
 
 class RobotInfo:
@@ -321,8 +383,24 @@ def robot_info(model: Model) -> RobotInfo | None:
     return ROBOTS.get(model)
 
 
-def _diffdrive(desc, tree, info, full_terms, potential_full, params0, model_name, wheel_idx, node_of, frames,
-               link_frames, wheel_radius, chan, units, torque, meta) -> Model:  # fmt: skip
+def _diffdrive(
+    desc,
+    tree,
+    info,
+    full_terms,
+    potential_full,
+    params0,
+    model_name,
+    wheel_idx,
+    node_of,
+    frames,
+    link_frames,
+    wheel_radius,
+    chan,
+    units,
+    torque,
+    meta,
+) -> Model:
     """The Lagrange–d'Alembert reduction of the planar tree with two rolling wheels."""
     path = desc.path
     xs, ys, signs, radii = [], [], [], []
@@ -333,23 +411,30 @@ def _diffdrive(desc, tree, info, full_terms, potential_full, params0, model_name
         a = R @ np.asarray(jt.axis)  # the spin axis in world (= root) axes at the zero pose
         forward = np.cross(a, [0.0, 0.0, 1.0])[0]  # a wheel's centre moves r θ̇ (a × z)
         if abs(abs(forward) - 1) > 1e-9:
-            raise DescriptionError(f"{path}: wheel joint {jt.name!r}: its axis {tuple(np.round(a, 6))} must be "
-                                   "the root's lateral (y) axis for a differential drive")  # fmt: skip
+            raise DescriptionError(
+                f"{path}: wheel joint {jt.name!r}: its axis {tuple(np.round(a, 6))} must be "
+                "the root's lateral (y) axis for a differential drive"
+            )
         signs.append(math.copysign(1.0, forward))
         xs.append(float(p[0]))
         ys.append(float(p[1]))
         radii.append(desc.links[jt.link].cylinder_radius)
     r = wheel_radius if wheel_radius is not None else radii[0]
     if not r or r <= 0:
-        raise DescriptionError(f"{path}: wheel radius unknown (the wheel links have no cylinder geom); give "
-                               "wheel_radius")  # fmt: skip
+        raise DescriptionError(
+            f"{path}: wheel radius unknown (the wheel links have no cylinder geom); give wheel_radius"
+        )
     yR, yL = ys
     if not yL > yR:
-        raise DescriptionError(f"{path}: wheels {[desc.joints[j].name for j in wheel_idx]}: the first (right) must "
-                               f"be right of the second (left) (lateral positions {yR:g}, {yL:g} m)")  # fmt: skip
+        raise DescriptionError(
+            f"{path}: wheels {[desc.joints[j].name for j in wheel_idx]}: the first (right) must "
+            f"be right of the second (left) (lateral positions {yR:g}, {yL:g} m)"
+        )
     if abs(xs[0] - xs[1]) > 1e-9:
-        raise DescriptionError(f"{path}: wheels {[desc.joints[j].name for j in wheel_idx]}: not on one axle "
-                               f"(forward positions {xs[0]:g}, {xs[1]:g} m)")  # fmt: skip
+        raise DescriptionError(
+            f"{path}: wheels {[desc.joints[j].name for j in wheel_idx]}: not on one axle "
+            f"(forward positions {xs[0]:g}, {xs[1]:g} m)"
+        )
     xw = xs[0]
     sR, sL = signs
     n = tree.n - 3
@@ -391,17 +476,24 @@ def _diffdrive(desc, tree, info, full_terms, potential_full, params0, model_name
 
     del order
     model = Model(
-        name=model_name, n=n, nominal=params0,
+        name=model_name,
+        n=n,
+        nominal=params0,
         mass_matrix=lambda p, q: terms(p, q, jnp.zeros_like(q))[0],
         coriolis_force=lambda p, q, qd: terms(p, q, qd)[1],
         gravity=lambda p, q: terms(p, q, jnp.zeros_like(q))[2],
         kinetic_energy=lambda p, q, qd: 0.5 * qd @ terms(p, q, qd)[0] @ qd,
         potential_energy=lambda p, q: potential_full(p, full_coordinates(q, jnp.zeros(3, q.dtype))),
-        channels=tuple(chan), units=tuple(units), torque_units=tuple(torque), n_pose=3,
-        pose_rate=pose_rate, pose_names=("x", "y", "phi"), terms_fn=terms,
+        channels=tuple(chan),
+        units=tuple(units),
+        torque_units=tuple(torque),
+        n_pose=3,
+        pose_rate=pose_rate,
+        pose_names=("x", "y", "phi"),
+        terms_fn=terms,
         base_map=lambda p: _base_map(n, wR, wL, sR * r, sL * r, yR, yL, perm),
         **{**meta, "config_defaults": {**meta["config_defaults"], "reference": {"kind": "path"}}},
-    )  # fmt: skip
+    )
     ROBOTS[model] = info
     return model
 

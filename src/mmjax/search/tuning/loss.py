@@ -72,10 +72,13 @@ def make_problem(spec: RunSpec, mode: str | None = None) -> Problem:
     law), objective, parameterization and gradient mode from ``[tune]``."""
     tune = spec.config.tune
     if tune is None:
-        raise ConfigError("tune: this config has no [tune] section; add one (e.g. gains = [\"c1\", \"k\", \"L0\"], "
-                          "steps = 200; see sweeps/tune_*.toml) to say what to tune and how")  # fmt: skip
-    system = spec.system(controller=gradient_law(spec.controller, tune.switching), horizon=tune.horizon,
-                         transient=tune.transient)  # fmt: skip
+        raise ConfigError(
+            'tune: this config has no [tune] section; add one (e.g. gains = ["c1", "k", "L0"], '
+            "steps = 200; see sweeps/tune_*.toml) to say what to tune and how"
+        )
+    system = spec.system(
+        controller=gradient_law(spec.controller, tune.switching), horizon=tune.horizon, transient=tune.transient
+    )
     return Problem(
         system=system,
         objective=Objective.from_section(tune),
@@ -141,8 +144,10 @@ def loss_fn(problem: Problem, theta: dict, gains0: dict, scenarios, ref: Referen
     ck = problem.checkpoint_every if problem.mode == "reverse" else None
     R, J, terms, m = evaluate(problem, gains, scenarios, ck)
     fresh = jnp.isnan(ref.R0)
-    ref = Reference(jnp.where(fresh, jax.lax.stop_gradient(R), ref.R0),
-                    jnp.where(fresh, jax.lax.stop_gradient(m["peak_tau"]), ref.peak0))  # fmt: skip
+    ref = Reference(
+        jnp.where(fresh, jax.lax.stop_gradient(R), ref.R0),
+        jnp.where(fresh, jax.lax.stop_gradient(m["peak_tau"]), ref.peak0),
+    )
     obj = problem.objective
     loss = R / ref.R0
     aux = {"objective": R / ref.R0}

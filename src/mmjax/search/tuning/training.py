@@ -121,9 +121,15 @@ def train_function(problem: Problem, optimizer: optax.GradientTransformation, st
             scale = jnp.where(ok, jnp.minimum(1.0, 2 * state.step_scale), 0.5 * state.step_scale)
             cand, cand_opt = propose(theta, grad, opt_state, scale)
             new = TrainState(theta, loss, aux, grad, opt_state, cand, cand_opt, scale, pick(aux["ref"], state.ref))
-            hist = dict(loss=loss, objective=aux["objective"], peak_penalty=aux["peak_penalty"],
-                        grad_norm=_norm(grad), accepted=ok, step_scale=state.step_scale,
-                        theta=theta)  # fmt: skip
+            hist = dict(
+                loss=loss,
+                objective=aux["objective"],
+                peak_penalty=aux["peak_penalty"],
+                grad_norm=_norm(grad),
+                accepted=ok,
+                step_scale=state.step_scale,
+                theta=theta,
+            )
             return new, hist
 
         return jax.lax.scan(one, state, None, length=steps_per_call)
@@ -170,8 +176,16 @@ class Checkpoint:
     t_run: float
 
 
-def tune_gains(problem: Problem, tune: TuneSection, gains0: dict, train, val=None, progress=None,
-               resume: Checkpoint | None = None, checkpoint=None) -> TuneOutcome:  # fmt: skip
+def tune_gains(
+    problem: Problem,
+    tune: TuneSection,
+    gains0: dict,
+    train,
+    val=None,
+    progress=None,
+    resume: Checkpoint | None = None,
+    checkpoint=None,
+) -> TuneOutcome:
     """Tune `gains0` on the training scenarios `train` (batched, leading axis B).
 
     Args:
@@ -221,8 +235,10 @@ def tune_gains(problem: Problem, tune: TuneSection, gains0: dict, train, val=Non
             t_run += time.perf_counter() - t
             hists.append(jax.tree_util.tree_map(np.asarray, h))
             if done == 0 and not hists[0]["accepted"][0]:
-                raise ValueError("tune: the loss at the starting gains is not finite or a training sample "
-                                 "diverges there; start from gains that run (mmjax mc) first")  # fmt: skip
+                raise ValueError(
+                    "tune: the loss at the starting gains is not finite or a training sample "
+                    "diverges there; start from gains that run (mmjax mc) first"
+                )
             done += k
             v = validate_now(done - 1, state.theta)
             if checkpoint is not None:
