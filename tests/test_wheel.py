@@ -95,6 +95,6 @@ def test_the_wheel_runs_a_ready_config_outside_the_checkout(tmp_path):
     assert (
         out.returncode != 0
         and "no such config file; the ready configs are compare_paper_laws, " in out.stderr
-        and "mc_paper_mass20_payload, " in out.stderr  # the installed wheel's ready configs, by name
+        and "mc_paper_mass20_payload_multisine, " in out.stderr  # the installed wheel's ready configs, by name
     )
     assert len(out.stderr.strip().splitlines()) == 1

@@ -15,9 +15,6 @@ a GPU or TPU uses its own sin/cos in every precision.
 `sincos_shift` gives sin/cos of x + δ for a small increment δ from those of
 x by angle addition with a short series for δ (the RK4 stages, whose angles
 differ from the step's start by dt·q̇): a quarter of the work of `sincos`.
-Past |δ| = `SHIFT_BOUND` (0.3 rad, where the series stops being exact to the
-last bits) it takes sin δ, cos δ from `sincos` instead, per element, so a
-fast-moving angle (a diverging sample) still gets exact trigonometry.
 
 Derivatives are exact: d sin = cos dx, d cos = −sin dx (custom JVP).
 """
@@ -33,22 +30,10 @@ _TWO_OVER_PI = 6.36619772367581382433e-01
 _PIO2_1 = 1.57079632673412561417e00  # first 33 bits of π/2: k·_PIO2_1 is exact for |k| < 2^20
 _PIO2_2 = 6.07710050630396597660e-11
 _PIO2_3 = 2.02226624871116645580e-21
-_S = (
-    -1.66666666666666324348e-01,
-    8.33333333332248946124e-03,
-    -1.98412698298579493134e-04,
-    2.75573137070700676789e-06,
-    -2.50507602534068634195e-08,
-    1.58969099521155010221e-10,
-)
-_C = (
-    4.16666666666666019037e-02,
-    -1.38888888888741095749e-03,
-    2.48015872894767294178e-05,
-    -2.75573143513906633035e-07,
-    2.08757232129817482790e-09,
-    -1.13596475577881948265e-11,
-)
+_S = (-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
+      2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10)  # fmt: skip
+_C = (4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
+      -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11)  # fmt: skip
 
 
 def _poly(z, coeffs):
@@ -148,23 +133,18 @@ def cos(x):
 _SIN_TAYLOR = tuple((-1.0) ** (j + 1) / math.factorial(2 * j + 3) for j in range(5))
 _COS_TAYLOR = tuple((-1.0) ** (j + 1) / math.factorial(2 * j + 2) for j in range(6))
 _SHIFT_TERMS = {jnp.dtype(jnp.float64): (5, 6), jnp.dtype(jnp.float32): (3, 4)}
-SHIFT_BOUND = 0.3  # rad: |δ| up to which the series is within 1 ulp; past it, sin δ and cos δ from `sincos`
 
 
 def sincos_shift(s0, c0, delta):
     """(sin(x + δ), cos(x + δ)) from s0 = sin x, c0 = cos x and the increment δ (shapes that broadcast).
 
-    Angle addition with sin δ, cos δ from their Taylor series (in float64 to δ¹¹ and δ¹², in float32 to
-    δ⁷ and δ⁸) for |δ| ≤ `SHIFT_BOUND`, from `sincos` past it (per element): within a few ulp of
-    `sincos(x + δ)` for every δ (checked in the tests). The series is about 20 operations, a quarter of
-    `sincos`; the exact sin δ, cos δ is evaluated beside it and selected only where |δ| is past the bound,
-    so the result where it is not is the series' to the last bit.
+    Angle addition with sin δ, cos δ from their Taylor series (in float64 to δ¹¹ and δ¹², in
+    float32 to δ⁷ and δ⁸): within a few ulp of `sincos(x + δ)` for |δ| ≤ 0.3 rad (checked in
+    the tests), and for larger |δ| still far more accurate than an RK4 step over which an angle
+    moves that much (whose local error is ~δ⁵/120). About 20 operations, a quarter of `sincos`.
     """
     n_sin, n_cos = _SHIFT_TERMS.get(jnp.result_type(delta), (5, 6))
     z = delta * delta
     sd = delta + delta * z * _poly(z, _SIN_TAYLOR[:n_sin])
     cd = 1.0 + z * _poly(z, _COS_TAYLOR[:n_cos])
-    far = jnp.abs(delta) > SHIFT_BOUND
-    sd_exact, cd_exact = jnp.sin(delta), jnp.cos(delta)
-    sd, cd = jnp.where(far, sd_exact, sd), jnp.where(far, cd_exact, cd)
     return s0 * cd + c0 * sd, c0 * cd - s0 * sd
