@@ -134,28 +134,6 @@ def test_divergence_is_flagged_frozen_and_batch_goes_on():
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(grads))
 
 
-def test_an_angle_moving_past_the_shift_bound_marks_the_sample_in_both_trigonometry_modes():
-    """A disturbance spins θ2 up past 0.3 rad per step (300 rad/s at dt = 1 ms, where the stages' angle
-    addition stops being exact): the sample is diverged at the same step with and without angle addition,
-    frozen at its last state inside the bound; its neighbour runs on."""
-    system, scenario, gains = _setup(
-        simulation={"horizon": 0.3, "transient": 0.1, "tau_max": [600.0, 100.0, 50.0]},
-        controller={"switching": "tanh"},
-    )
-    big = dataclasses.replace(scenario.plant.disturbance, bias=jnp.array([0.0, 0.0, 300.0]))
-    pushed = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, disturbance=big))
-    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), scenario, pushed)
-    systems = [dataclasses.replace(system, angle_addition=fast) for fast in (True, False)]
-    runs = [jax.jit(jax.vmap(lambda s, sys_=sys_: rollout(sys_, s, gains)))(batch) for sys_ in systems]
-    for r in runs:
-        assert [int(x) for x in r.metrics["status"]][1] == Status.DIVERGED
-        assert int(r.metrics["status"][0]) in (Status.OK, Status.SATURATED)
-        speed = float(jnp.max(jnp.abs(r.final.qd[1][1:]))) * system.dt
-        assert 0.2 < speed <= 0.3 and float(jnp.max(jnp.abs(r.final.q[1]))) < system.q_bound
-    np.testing.assert_array_equal(runs[0].metrics["fail_time"], runs[1].metrics["fail_time"])
-    assert 0 < float(runs[0].metrics["fail_time"][1]) < 0.3
-
-
 def test_record_every_must_divide_steps():
     system, scenario, gains = _setup()
     with pytest.raises(ValueError, match="record_every"):

@@ -135,9 +135,6 @@ _COS_TAYLOR = tuple((-1.0) ** (j + 1) / math.factorial(2 * j + 2) for j in range
 _SHIFT_TERMS = {jnp.dtype(jnp.float64): (5, 6), jnp.dtype(jnp.float32): (3, 4)}
 
 
-SHIFT_BOUND = 0.3  # rad: the largest |δ| for which `sincos_shift` is within a few ulp of `sincos(x + δ)`
-
-
 def sincos_shift(s0, c0, delta):
     """(sin(x + δ), cos(x + δ)) from s0 = sin x, c0 = cos x and the increment δ (shapes that broadcast).
 

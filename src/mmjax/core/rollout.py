@@ -33,7 +33,7 @@ from jax.flatten_util import ravel_pytree
 from mmjax.core.adjoint import adjoint_steps
 from mmjax.core.control import SMC, NominalTerms, componentwise, nominal_terms
 from mmjax.core.disturbance import Disturbance, rotations, step_disturbance
-from mmjax.core.fastmath import SHIFT_BOUND, clip, sincos_shift
+from mmjax.core.fastmath import clip, sincos_shift
 from mmjax.core.implementation import (
     IDEAL,
     Implementation,
@@ -71,10 +71,7 @@ class System:
     control_every: controller period in plant steps (``sampled`` mode).
     transient_steps: steps excluded from the "late" metrics.
     settle_tol: tolerance on |z1| for the settling time (units of q).
-    q_bound, qd_bound: a sample leaving |q| ≤ q_bound or |q̇| ≤ qd_bound is `diverged`; so is one whose
-        angle (`Model.angles`) moves more than `fastmath.SHIFT_BOUND` (0.3 rad) in one step, past the range
-        where the stages' angle addition is exact, with or without `angle_addition` (its fail time is then
-        the same in both).
+    q_bound, qd_bound: a sample leaving |q| ≤ q_bound or |q̇| ≤ qd_bound is `diverged`.
     friction: whether the plant has joint friction (`Plant.viscous`, `Plant.coulomb`);
         False skips its terms (they are then ignored, not evaluated as zeros).
     friction_speed: velocity scale (units of q̇) of the smooth Coulomb friction tanh(q̇/v).
@@ -364,9 +361,6 @@ def make_step(system: System, scenario: Scenario, params: dict):
             operator.and_, [jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(new)]
         )
         bounded = (max_abs(new.q) <= system.q_bound) & (max_abs(new.qd) <= system.qd_bound)
-        if model.angles:  # an angle moving past SHIFT_BOUND within a step: beyond the exact stage trigonometry
-            fastest = functools.reduce(jnp.maximum, [jnp.abs(new.qd[j]) for j in model.angles])
-            bounded = bounded & (fastest * dt <= SHIFT_BOUND)
         ok = finite & bounded
         acc = update_metrics(
             carry.acc,
