@@ -417,6 +417,12 @@ def test_monte_carlo_p_failure_of_or_is_the_union_of_the_stored_metrics(mc):
 
 def test_compare_and_the_histogram_take_a_compound_spec(mc, tmp_path):
     res = mmjax.compare(mc.path, out=tmp_path / "cmp")
+    assert all(p.parent == tmp_path / "cmp" for p in res.files)  # out is where a results file's comparison goes
+    for given, message in ((dict(samples=8), "samples"), (dict(overrides={"mc.samples": 8}), "overrides")):
+        with pytest.raises(
+            mmjax.ConfigError, match=rf"compare: {message} \(--\w+\) applies when compare runs a config"
+        ):
+            mmjax.compare(mc.path, **given)
     names = {p.name for p in res.files}
     assert {"compare_hist_1.png", "compare_hist_2.png", "compare_exceedance_1.png", "compare_exceedance_2.png"} <= names
     ref = res.comparison.reference

@@ -210,9 +210,18 @@ def compare(
     source: an ``mc.h5`` (its variants, or `variants`; the first is the reference), or a config (its
     Monte Carlo run first, resumable: ``[[mc.variants]]``, see `mmjax.config.validation.check_variants`);
     other: a second ``mc.h5`` of the same samples (then one variant of each); dpi: of the PNGs.
+    out: a config's run folder (``compare/`` goes beside its ``mc.h5``), or for results files the folder of
+    the comparison (default ``compare/`` beside the first); `samples` and `overrides` apply to a config only.
     """
     paths = [Path(source)] if other is None else [Path(source), Path(other)]
-    if other is None and not _is_results_file(source):
+    from_config = other is None and not _is_results_file(source)
+    if not from_config and (samples is not None or overrides):
+        given = "samples (--samples)" if samples is not None else "overrides (--set)"
+        raise ConfigError(
+            f"compare: {given} applies when compare runs a config; {source} is a results file, "
+            "whose samples and config are fixed"
+        )
+    if from_config:
         mc = monte_carlo(
             source, samples=samples, out=out, overrides=overrides, progress=progress, report=False, overwrite=overwrite
         )
@@ -220,7 +229,7 @@ def compare(
             raise ConfigError(f"compare: the Monte Carlo run in {mc.path.parent} is not complete yet")
         paths = [mc.path]
     comparison = compare_runs(paths, variants)
-    where = out if out is not None and other is not None else None  # a config's run: compare/ beside its mc.h5
+    where = None if from_config else out  # a config's run: compare/ beside its mc.h5
     files = reports.report_comparison(paths, where, variants, formats, dpi, comparison=comparison)
     return ComparisonResult(comparison, [Path(p) for p in files])
 
