@@ -167,6 +167,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "variants": Key(LIST, [], None, NONE, "(controller, observer) pairs run on the same samples, instead"),
         "failure": Key(STR, "rms_total_late > 1e-3", None, NONE, "'<metric>[<channel>] <op> <threshold>', and, or"),
         "confidence": Key(POS, 0.95, None, NONE, "confidence level of the Clopper–Pearson intervals"),
+        # stopping early (mmjax.analysis.sequential.precise_enough), checked after each chunk; mc.samples the most
+        "half_width": Key(POS, None, None, NONE, "stop once each variant's P(failure) interval is narrower than ±this"),
+        "target_cov": Key(POS, None, None, NONE, "stop once each variant's P(failure) estimate has a CoV below this"),
     },
 }
 

@@ -34,6 +34,7 @@ from mmjax.config.uncertainty import (
     STEP_KEYS,
     UNCERTAINTY_KEYS,
 )
+from mmjax.config.verify import VERIFY_SCHEMA
 from mmjax.config.worst import SENSITIVITY_SCHEMA, WORST_SCHEMA
 from mmjax.domain.choices import variant_label
 
@@ -180,6 +181,7 @@ TuneSection = _section_class("TuneSection", "tune", TUNE_SCHEMA)
 WorstSection = _section_class("WorstSection", "worst", WORST_SCHEMA)
 SensitivitySection = _section_class("SensitivitySection", "sensitivity", SENSITIVITY_SCHEMA)
 RareSection = _section_class("RareSection", "rare", RARE_SCHEMA)
+VerifySection = _section_class("VerifySection", "verify", VERIFY_SCHEMA)
 # a resolved [sweep] has every key (check_sweep fills them): its fields take no default
 _SWEEP_KEYS = {k: Key(None, None, None, key.unit, key.meaning) for k, key in SWEEP_KEYS.items()}
 SweepSection = _section_class("SweepSection", "sweep", _SWEEP_KEYS)
@@ -194,6 +196,7 @@ SECTION_KEYS: dict[str, Mapping[str, Key]] = {
     "worst": WORST_SCHEMA,
     "sensitivity": SENSITIVITY_SCHEMA,
     "rare": RARE_SCHEMA,
+    "verify": VERIFY_SCHEMA,
     "uncertainty": UNCERTAINTY_KEYS,
     "uncertainty.params.<name>": PARAM_KEYS,
     "uncertainty.correlation": CORRELATION_KEYS,
@@ -254,6 +257,7 @@ class Config:
     worst: WorstSection | None
     sensitivity: SensitivitySection | None
     rare: RareSection | None
+    verify: VerifySection | None
     json: str = dataclasses.field(repr=False)
     hash: str = dataclasses.field(repr=False)
 
@@ -298,6 +302,7 @@ class Config:
             worst=optional(WorstSection, "worst", WORST_SCHEMA),
             sensitivity=optional(SensitivitySection, "sensitivity", SENSITIVITY_SCHEMA),
             rare=optional(RareSection, "rare", RARE_SCHEMA),
+            verify=optional(VerifySection, "verify", VERIFY_SCHEMA),
             json=text,
             hash=config_hash(text),
         )

@@ -42,6 +42,7 @@ from mmjax.config.schema import (
 from mmjax.config.sweep import check_sweep
 from mmjax.config.tune import check_tune
 from mmjax.config.uncertainty import check_uncertainty
+from mmjax.config.verify import check_verify
 from mmjax.config.worst import check_sensitivity, check_worst
 from mmjax.domain.catalog import POSE_METRICS
 from mmjax.domain.choices import ReferenceKind, TimingMode
@@ -89,6 +90,7 @@ SECTIONS: dict[str, Callable] = {
     "worst": check_worst,
     "sensitivity": check_sensitivity,
     "rare": check_rare,
+    "verify": check_verify,
 }
 
 
@@ -177,8 +179,13 @@ def validate(
     if not 0 < cfg["mc"]["confidence"] < 1:
         fail("mc.confidence", f"must be in (0, 1), got {cfg['mc']['confidence']}")
 
+    if cfg["mc"]["half_width"] is not None and not cfg["mc"]["half_width"] < 0.5:
+        fail("mc.half_width", f"must be in (0, 0.5) (half an interval of a probability), got {cfg['mc']['half_width']}")
+
     for sec, check in SECTIONS.items():
         cfg[sec] = check(raw.get(sec), cfg, model, laws)
+    if cfg["verify"]["failure"] is not None:
+        check_failure_spec(cfg["verify"]["failure"], model, "verify.failure")
     return cfg
 
 
@@ -332,13 +339,13 @@ def check_stability(ctrl: dict, law, key: str = "controller") -> None:
         )
 
 
-def check_failure_spec(text: str, model: ModelFacts):
+def check_failure_spec(text: str, model: ModelFacts, key: str = "mc.failure"):
     """``mc.failure`` (one comparison, or ``and`` / ``or`` / parentheses over comparisons) parses, names known
-    metrics and channels, and fits the model."""
+    metrics and channels, and fits the model (`key`: the key named in errors)."""
     try:
         spec = parse_failure(text, channels=model.channels)
     except ValueError as e:
-        fail("mc.failure", str(e))
+        fail(key, str(e))
     for c in spec.comparisons:
         if c.metric in POSE_METRICS and not model.n_pose:
-            fail("mc.failure", f"{c.metric!r} needs a model with a pose; {model.name} has none")
+            fail(key, f"{c.metric!r} needs a model with a pose; {model.name} has none")

@@ -93,6 +93,13 @@ class Origin(enum.StrEnum):
     BASELINE = "baseline"
 
 
+class SequentialMethod(enum.StrEnum):
+    """The sequential test of ``mmjax verify`` (``verify.method``, `mmjax.analysis.sequential`)."""
+
+    SPRT = "sprt"
+    CLOPPER_PEARSON = "clopper-pearson"
+
+
 def values(kind: type[enum.Enum]) -> tuple:
     """The allowed values of an enum, in declaration order (for messages and schemas)."""
     return tuple(m.value for m in kind)

@@ -118,6 +118,7 @@ def run_journaled(
     progress: Progress,
     shard: tuple[int, int] = (0, 1),
     max_chunks: int | None = None,
+    stop: Callable[[int, dict], bool] | None = None,
 ) -> RunStats:
     """Run the chunks not yet in `journal` (those of this shard), then assemble the results file.
 
@@ -126,7 +127,9 @@ def run_journaled(
     the results file from {c: arrays} (a mapping that reads each chunk when asked) atomically and
     returns (path, complete); schema_of() gives the row schema when nothing was compiled. The file
     is assembled also when interrupted (`assemble_journal`). Each chunk is run under its claim, so
-    the shards of one run can share one journal.
+    the shards of one run can share one journal. stop(c, arrays), if given, is called with each chunk
+    just journaled, in increasing c within a call; once it returns True no further call is made (a
+    sequential stopping rule, `mmjax.jobs.stopping`).
     """
     rank, world = shard
     tag = f"{rank}/{world}"
@@ -174,10 +177,11 @@ def run_journaled(
                         group.append(c)
                 if not group:
                     break
-                t = time.perf_counter()
+                t, stopped = time.perf_counter(), False
                 try:
-                    for c, arrays in run_call(functions, layout, group, args_of).items():
+                    for c, arrays in sorted(run_call(functions, layout, group, args_of).items()):
                         journal.write(c, arrays)
+                        stopped = stop is not None and (stop(c, arrays) or stopped)
                 finally:
                     for c in group:
                         journal.release(c)
@@ -185,6 +189,8 @@ def run_journaled(
                 n_run, n_calls = n_run + len(group), n_calls + 1
                 report.update(sum(layout.n_valid(c) for c in group) / per, f"chunk {n_run}/{len(todo)}")
                 raise_if_interrupted()  # a Ctrl-C during the call (see engine.interrupts)
+                if stopped:
+                    break
         finally:
             report.close()
             schema = (lambda: next(iter(functions.values())).schema) if functions else schema_of

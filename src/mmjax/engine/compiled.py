@@ -114,7 +114,7 @@ def structure_key(spec: RunSpec, variant: str) -> tuple:
     the observer is `variant`), and the model and law objects (a model or a law registered again, or passed
     as a value, under the same name is another one)."""
     laws = spec.variant(variant)
-    return "mc", variant, spec.config.key_without("mc"), spec.model, laws.controller, laws.observer
+    return "mc", variant, spec.config.key_without("mc", "verify"), spec.model, laws.controller, laws.observer
 
 
 def chunk_request(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple:

@@ -9,6 +9,10 @@ jax.distributed, `mmjax.engine.shards`) lets `world` processes split the chunks 
 one run: into one shared folder (the process that finishes last writes
 ``mc.h5``, or `assemble_monte_carlo` does), or each into its own folder
 (`mmjax.store.montecarlo.merge_mc` joins their files).
+With ``mc.half_width`` or ``mc.target_cov`` the run stops after the first chunk (in chunk order) at which every
+variant's P(failure) is known that closely (`mmjax.jobs.stopping`); ``mc.samples`` is then the most it runs, and
+``mc.h5`` holds the samples up to that chunk and records the rule and where it stopped. Without either key the
+run is what it was without them, bit for bit.
 """
 
 from __future__ import annotations
@@ -22,17 +26,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax.config import Config, from_json
+from mmjax.config.schema import ConfigError
 from mmjax.domain.catalog import ChannelInfo
+from mmjax.domain.specs import parse_failure
 from mmjax.engine.batch import Progress, RunStats, assemble_journal, group_of, run_journaled, schema_by_tracing
 from mmjax.engine.chunks import mc_layout
 from mmjax.engine.compiled import chunk_request, compile_chunks
-from mmjax.engine.journal import ChunkJournal
+from mmjax.engine.journal import ChunkJournal, LazyChunks
 from mmjax.engine.output import output_folder, run_folder
 from mmjax.engine.rows import mc_arguments, recorded_rollout, row_function
 from mmjax.engine.sampling import draw_samples
 from mmjax.engine.shards import resolve_shard
 from mmjax.engine.spec import RunSpec
 from mmjax.jobs.repair import open_mc_journal
+from mmjax.jobs.stopping import ChunkOrder, PrecisionRule, failure_masks
 from mmjax.runtime import provenance
 from mmjax.store.laws import require_registered
 from mmjax.store.montecarlo import read_mc, write_mc_file
@@ -55,6 +62,9 @@ def run_monte_carlo(
     """
     shard = resolve_shard(shard)
     cfg = spec.config
+    if shard[1] > 1 and (cfg.mc.half_width is not None or cfg.mc.target_cov is not None):
+        key = "mc.half_width" if cfg.mc.half_width is not None else "mc.target_cov"
+        raise ConfigError(f"{key}: stopping early follows the chunks in order, in one process; not with --shard")
     with run_folder(output_folder(spec, out_dir), "mc.h5", cfg.json, overwrite, shared=shard[1] > 1) as out:
         return _run(spec, out, shard, progress, max_chunks, overwrite)
 
@@ -67,19 +77,24 @@ def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> Ru
     prov = provenance(spec.seed)
     channels = ChannelInfo.of(spec.model)
     variants = [v.name for v in spec.variants]
+    stopper = precision_stopper(spec, channels, variants)
+    if stopper is not None and stopper.replay(journal, layout):
+        max_chunks = 0  # a resumed run that had stopped: nothing to run
 
     def compile_functions():
         return compile_chunks({v: chunk_request(spec, v, layout.call_rows) for v in variants})
 
     def assemble(chunks, schema):
-        return write_mc_file(out / "mc.h5", cfg, prov, channels, n, layout.chunk_size, schema, chunks)
+        if stopper is None:
+            return write_mc_file(out / "mc.h5", cfg, prov, channels, n, layout.chunk_size, schema, chunks)
+        return write_stopped(out / "mc.h5", spec, prov, channels, layout, schema, chunks, journal, stopper)
 
     def schema_of():
         return schema_of_journal(journal) or schema_by_tracing(
             row_function(spec, variants[0]), mc_arguments(spec, np.arange(layout.call_rows), variant=variants[0])
         )
 
-    return run_journaled(
+    stats = run_journaled(
         journal,
         layout,
         compile_functions,
@@ -90,7 +105,34 @@ def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> Ru
         Progress(f"mc {spec.name}", "sample", 1, progress),
         shard,
         max_chunks,
+        stopper,
     )
+    if stopper is not None and stopper.stopped_at is not None:
+        stats.complete = True  # the file holds every sample up to where the rule stopped
+    return stats
+
+
+def precision_stopper(spec: RunSpec, channels: ChannelInfo, variants) -> ChunkOrder | None:
+    """The stopping hook of ``mc.half_width`` / ``mc.target_cov`` over ``mc.failure`` (None: neither is set)."""
+    mc = spec.config.mc
+    if mc.half_width is None and mc.target_cov is None:
+        return None
+    failure = parse_failure(mc.failure, channels=channels.names)
+    rule = PrecisionRule(variants, mc.confidence, mc.half_width, mc.target_cov)
+    return ChunkOrder(failure_masks(failure, variants, channels.names), rule)
+
+
+def write_stopped(path, spec: RunSpec, prov, channels, layout, schema, chunks, journal, stopper: ChunkOrder):
+    """``mc.h5`` of a run with a stopping rule: the chunks up to where it stopped (all, if it has not), and the
+    rule, whether it stopped and at which n (attributes ``stop_rule``, ``stopped_early``, ``stopped_at``,
+    ``max_samples``)."""
+    stopped = stopper.stopped_at is not None
+    n = min((stopper.stopped_at + 1) * layout.chunk_size, layout.n_rows) if stopped else layout.n_rows
+    attrs = {"stop_rule": stopper.rule.text, "stopped_early": stopped, "max_samples": layout.n_rows}
+    if stopped:
+        attrs["stopped_at"] = n
+    kept = LazyChunks(journal, stopper.kept(chunks), layout.n_valid)
+    return write_mc_file(path, spec.config, prov, channels, n, layout.chunk_size, schema, kept, attrs=attrs)
 
 
 def schema_of_journal(journal: ChunkJournal) -> tuple | None:
@@ -120,15 +162,22 @@ def assemble_monte_carlo(folder, allow_partial: bool = False) -> RunStats:
     cfg = spec.config
     layout = mc_layout(spec)
     journal = open_mc_journal(folder / "mc.chunks", spec, layout)
+    prov, channels = provenance(spec.seed), ChannelInfo.of(spec.model)
+    stopper = precision_stopper(spec, channels, [v.name for v in spec.variants])
+    if stopper is not None:
+        stopper.replay(journal, layout)
     missing = sorted(set(range(layout.n_chunks)) - journal.done())
+    if stopper is not None:
+        missing = stopper.kept(missing)  # the chunks after where the rule stopped are not missing
     if missing and not allow_partial:
         raise ValueError(
             f"{folder}: {journal.missing_text(missing)} are not in the journal yet; rerun the "
             "shards that own them (or wait for them), or pass --allow-partial for a partial file"
         )
-    prov, channels = provenance(spec.seed), ChannelInfo.of(spec.model)
 
     def assemble(chunks, schema):
+        if stopper is not None:
+            return write_stopped(folder / "mc.h5", spec, prov, channels, layout, schema, chunks, journal, stopper)
         return write_mc_file(folder / "mc.h5", cfg, prov, channels, layout.n_rows, layout.chunk_size, schema, chunks)
 
     path, complete, _ = assemble_journal(journal, layout, assemble, lambda: schema_of_journal(journal))

@@ -166,6 +166,12 @@ def summary_text(data: McData | str | Path) -> str:
         f"{path or 'Monte Carlo'}: {int(a['n_chunks_done'])}/{len(data.chunks_done)} chunks, "
         f"{data.n_samples} samples{'' if data.complete else ' (INCOMPLETE)'}"
     ]
+    if "stop_rule" in a:
+        lines.append(
+            f"stopped early at n = {int(a['stopped_at'])} of at most {int(a['max_samples'])}: {a['stop_rule']}"
+            if a["stopped_early"]
+            else f"not stopped early ({a['stop_rule']} not met before {int(a['max_samples'])} samples)"
+        )
     rows = data.rows_done
     labels = data.cfg.variant_labels
     for v, est in data.failure.items():

@@ -4,7 +4,8 @@ Layout (h5py; every axis a named dimension, see `mmjax.store.files.put`, so xarr
 
     attrs: kind="mmjax.mc", schema_version, config (JSON), config_hash, provenance, n_samples,
            chunk_size, channels, channel_units, input_units, laws (JSON, `mmjax.store.laws`), complete,
-           n_chunks_done
+           n_chunks_done; with mc.half_width or mc.target_cov: stop_rule, stopped_early, max_samples
+           (mc.samples) and, where the rule was met, stopped_at (= n_samples: the samples kept)
     /sample (N,), /channel (n,), /statistic (7,)   dimension scales (coordinates)
     /chunks_done (n_chunks,) bool             which chunks are in the file
     /draws/<name> (N, ...)                    per-sample drawn parameters and disturbances
@@ -57,9 +58,10 @@ def write_mc_file(
     schema: tuple[dict, dict],
     chunks: Mapping[int, dict],
     laws: FileLaws | None = None,
+    attrs: dict | None = None,
 ) -> tuple[Path, bool]:
     """Write ``mc.h5`` from chunk arrays {c: {"draws/x": rows, "<variant>/<metric>": rows}} (laws: see
-    `mmjax.store.files.write_header`).
+    `mmjax.store.files.write_header`; attrs: more file attributes, e.g. where a run stopped early).
 
     schema: ({metric: (shape, dtype)}, {draw: (shape, dtype)}) of one sample. `chunks` may read
     each chunk when asked (`mmjax.engine.journal.LazyChunks`): the datasets are written in blocks
@@ -86,6 +88,7 @@ def write_mc_file(
             chunk_size=chunk_size,
             complete=complete,
             n_chunks_done=int(done.sum()),
+            **(attrs or {}),
         )
         f.attrs["end_time"] = now()
         dimension_scale(f, "sample", np.arange(n_samples), "Monte Carlo sample index")
