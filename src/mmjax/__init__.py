@@ -38,6 +38,7 @@ from mmjax.api import (
     simulate,
     sweep,
     tune,
+    verify,
     worst_case,
 )
 from mmjax.config import ConfigError
@@ -78,5 +79,6 @@ __all__ = [
     "sweep",
     "tune",
     "validate",
+    "verify",
     "worst_case",
 ]

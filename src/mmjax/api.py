@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -46,6 +47,7 @@ from mmjax.results import (
     SimulationResult,
     SweepResult,
     TuneResult,
+    VerifyResult,
     WorstCaseResult,
 )
 from mmjax.runtime import VERSION, configure, float64, float64_scope
@@ -313,6 +315,34 @@ def rare_event(
 
 @float64
 @takes_laws()
+def verify(
+    config: ConfigSource,
+    *,
+    spec: str | None = None,
+    bound: float | None = None,
+    confidence: float | None = None,
+    out=None,
+    overrides: Overrides | None = None,
+    progress: bool | None = None,
+    report: bool = True,
+    max_chunks: int | None = None,
+    overwrite: bool = False,
+) -> VerifyResult:
+    """Decide "P(failure) < bound" by a sequential test on the samples a Monte Carlo run of `config` draws,
+    chunk by chunk, stopping once the answer is known (resumable): ``verify.h5`` with the decision, the rollouts
+    used, the test's path and what a fixed-size Clopper–Pearson test needs. spec, bound, confidence: set
+    ``verify.failure`` (default ``mc.failure``), ``verify.bound``, ``verify.confidence``; ``[verify]`` sets the
+    rest (method, indifference, alpha, beta, max_rollouts)."""
+    given = {k: v for k, v in (("failure", spec), ("bound", bound), ("confidence", confidence)) if v is not None}
+    if isinstance(overrides, Mapping):
+        extra = {**overrides, **{f"verify.{k}": v for k, v in given.items()}}
+    else:
+        extra = [*(overrides or []), *(f"verify.{k}={json.dumps(v)}" for k, v in given.items())]
+    return _job("verify", config, extra, out, report, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
+
+
+@float64
+@takes_laws()
 def worst_case(
     config: ConfigSource,
     *,
@@ -479,6 +509,7 @@ __all__ = [
     "simulate",
     "sweep",
     "tune",
+    "verify",
     "versions",
     "worst_case",
 ]

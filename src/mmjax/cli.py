@@ -1,5 +1,5 @@
-"""Command line: mmjax simulate, mc, sweep, tune, worst, rare, sensitivity, replay, merge, assemble, repair,
-compare, report, config.
+"""Command line: mmjax simulate, mc, sweep, tune, worst, rare, verify, sensitivity, replay, merge, assemble,
+repair, compare, report, config.
 
 The CLI parses arguments, calls the Python API (`mmjax.api`) and prints. An
 error ends as one line on stderr naming the file, key or argument, never a
@@ -120,6 +120,20 @@ def _cmd_rare(args):
         print("mmjax: subset simulation's and importance sampling's intervals do not overlap", file=sys.stderr)
         return EXIT_DISAGREE
     return 0
+
+
+def _cmd_verify(args):
+    res = api.verify(
+        args.config,
+        spec=args.spec,
+        bound=args.bound,
+        confidence=args.confidence,
+        out=args.out,
+        overrides=args.set,
+        overwrite=args.overwrite,
+    )
+    print(res.summary())
+    _print_files(res)
 
 
 def _cmd_sensitivity(args):
@@ -349,6 +363,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     overrides(s)
     s.set_defaults(func=_cmd_rare)
+
+    s = command(
+        "verify",
+        help="decide P(failure) < bound by a sequential test (SPRT or Clopper–Pearson) on the Monte Carlo "
+        "samples, stopping as soon as the answer is known (resumable)",
+    )
+    s.add_argument("config", help="TOML config with [uncertainty] (and optionally [verify]; keys below)")
+    s.add_argument("--spec", help='the failure spec decided, e.g. "rms_total_late > 1e-3" (default: mc.failure)')
+    s.add_argument("--bound", type=float, help="decide whether P(failure) < BOUND (default: verify.bound, 1e-3)")
+    s.add_argument("--confidence", type=float, help="in (0.5, 1): α = β = 1 − confidence (default 0.99)")
+    overrides(s)
+    s.set_defaults(func=_cmd_verify)
 
     s = command("sensitivity", help="sensitivity: correlations of an mc.h5, or Sobol + gradients of a config")
     s.add_argument("source", help="mc.h5 results file, or a TOML config with [uncertainty] (and [sensitivity])")

@@ -21,6 +21,7 @@ from mmjax.jobs.sensitivity import run_sensitivity
 from mmjax.jobs.simulate import run_simulation
 from mmjax.jobs.sweep import make_sweep_plan, run_sweep
 from mmjax.jobs.tune import run_tune
+from mmjax.jobs.verify import run_verify
 from mmjax.jobs.worst import run_worst
 from mmjax.reports import (
     FORMATS,
@@ -31,6 +32,7 @@ from mmjax.reports import (
     simulation,
     sweep,
     tune,
+    verify,
     worst,
     write_report,
 )
@@ -42,6 +44,7 @@ from mmjax.results import (
     SimulationResult,
     SweepResult,
     TuneResult,
+    VerifyResult,
     WorstCaseResult,
 )
 from mmjax.store import montecarlo as mc_store
@@ -50,6 +53,7 @@ from mmjax.store import sensitivity as sensitivity_store
 from mmjax.store import simulation as simulation_store
 from mmjax.store import sweep as sweep_store
 from mmjax.store import tune as tune_store
+from mmjax.store import verify as verify_store
 from mmjax.store import worst as worst_store
 from mmjax.store.files import ResultsFileError, file_kind, register_kind
 
@@ -227,6 +231,19 @@ TABLE = (
         None,
         run_rare,
         rare_store.write_rare_file,
+    ),
+    JobKind(
+        "verify",
+        verify_store.KIND,
+        "verify.h5",
+        VerifyResult,
+        verify_store.read_verify,
+        verify.document,
+        verify.summary_text,
+        ("verify", "mc"),
+        None,
+        run_verify,
+        verify_store.write_verify_file,
     ),
 )  # a table: one record per kind, its fields in `JobKind`'s order
 for record in TABLE:

@@ -31,6 +31,7 @@ from mmjax.reports import rare as rare_report
 from mmjax.reports import sensitivity as sensitivity_report
 from mmjax.reports import sweep as sweep_report
 from mmjax.reports import tune as tune_report
+from mmjax.reports import verify as verify_report
 from mmjax.reports import worst as worst_report
 from mmjax.reports.compare import Comparison, failure_rows
 from mmjax.reports.document import provenance
@@ -608,6 +609,47 @@ class RareEventResult(Result):
         return rare_report.summary_text(self.path)
 
 
+@dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
+class VerifyResult(Result):
+    """A sequential decision of "P(failure) < bound": `decision` ("P < bound", "P ≥ bound", "undecided at
+    max_rollouts"), `n` rollouts used and `k` failures among them, `fixed_n` what a fixed-size Clopper–Pearson
+    test at the same confidence needs with no failure. data: the `mmjax.store.verify.VerifyData` read back."""
+
+    data: object = None
+
+    @property
+    def decision(self) -> str:
+        return str(self.data.attrs["decision"])
+
+    @property
+    def n(self) -> int:
+        return int(self.data.attrs["n"])
+
+    @property
+    def k(self) -> int:
+        return int(self.data.attrs["k"])
+
+    @property
+    def fixed_n(self) -> int:
+        return int(self.data.attrs["fixed_n_zero"])
+
+    @property
+    def complete(self) -> bool:
+        return bool(self.data.attrs["complete"])
+
+    def plot(self, ax=None):
+        """Failures against samples after each chunk with the test's boundaries: a new `matplotlib.figure.Figure`
+        as the report draws it, or into the caller's `ax` (returned)."""
+        return verify_report.path_figure(self.data) if ax is None else verify_report.draw_path(ax, self.data)
+
+    @classmethod
+    def from_data(cls, data, path, figures=(), times=None) -> VerifyResult:
+        return cls(**common_fields(data, path, figures), data=data)
+
+    def summary(self) -> str:
+        return verify_report.summary_text(self.path)
+
+
 __all__ = [
     "ComparisonResult",
     "FailureEstimate",
@@ -620,6 +662,7 @@ __all__ = [
     "SimulationResult",
     "SweepResult",
     "TuneResult",
+    "VerifyResult",
     "WorstCaseResult",
     "common_fields",
 ]
