@@ -219,6 +219,7 @@ def config_reference_markdown() -> str:
         ("worst", "the worst case in the `[uncertainty]` box (`mmjax worst`)"),
         ("sensitivity", "sensitivity analysis (`mmjax sensitivity`)"),
         ("rare", "rare failure probabilities of `mc.failure` (`mmjax rare`)"),
+        ("verify", 'the sequential decision of "P(failure) < bound" (`mmjax verify`)'),
     ):
         out += [
             f"### `[{name}]`",
