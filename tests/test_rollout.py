@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from mmjax import RunSpec, validate
+from mmjax.analysis.statistics import unresolved
 from mmjax.core.rollout import rollout
+from mmjax.domain.catalog import ANGLE_STEP_BOUND
 from mmjax.domain.choices import Status
 
 
@@ -122,6 +124,8 @@ def test_divergence_is_flagged_frozen_and_batch_goes_on():
     assert int(r.metrics["status"][1]) == Status.DIVERGED
     assert 0 < float(r.metrics["fail_time"][1]) < 0.2
     assert np.all(np.isfinite(np.asarray(r.final.q[1]))) and float(jnp.max(jnp.abs(r.final.q[1]))) <= 2.0
+    # the angle step of a diverged sample is kept (finite, up to its failure step), its other metrics are NaN
+    assert np.isnan(float(r.metrics["rms_z1"][1][0])) and 0 < float(r.metrics["max_angle_step"][1]) < 4.0
     single = jax.jit(lambda s: rollout(system, s, gains))(scenario)
     assert int(r.metrics["status"][0]) in (Status.OK, Status.SATURATED)
     np.testing.assert_allclose(r.metrics["rms_z1"][0], single.metrics["rms_z1"], rtol=1e-12)
@@ -132,6 +136,30 @@ def test_divergence_is_flagged_frozen_and_batch_goes_on():
 
     grads = jax.jit(jax.grad(loss))(gains)
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(grads))
+
+
+def test_an_angle_spinning_past_the_step_bound_is_marked_and_the_paper_loop_is_not():
+    """A disturbance spins θ2 up to ~1 rad per step (1000 rad/s at dt = 1 ms), short of qd_bound: the sample is
+    not diverged but its max_angle_step, the largest |Δ angle| of one step, passes ANGLE_STEP_BOUND, in both
+    trigonometry modes; the paper's nominal loop moves its angles ~1e-3 rad per step. The metric equals the
+    largest step of the recorded trajectory (every step recorded, the final state closing the last one)."""
+    system, scenario, gains = _setup(
+        simulation={"horizon": 0.3, "transient": 0.1, "tau_max": [600.0, 100.0, 50.0]},
+        controller={"switching": "tanh"},
+    )
+    big = dataclasses.replace(scenario.plant.disturbance, bias=jnp.array([0.0, 0.0, 300.0]))
+    pushed = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, disturbance=big))
+    batch = jax.tree.map(lambda a, b: jnp.stack([a, b]), scenario, pushed)
+    for fast in (True, False):
+        sys_ = dataclasses.replace(system, angle_addition=fast)
+        r = jax.jit(jax.vmap(lambda s, sys_=sys_: rollout(sys_, s, gains, record_every=1)))(batch)
+        step = np.asarray(r.metrics["max_angle_step"])
+        assert [int(x) for x in r.metrics["status"]] == [Status.OK, Status.SATURATED]
+        assert unresolved(step).tolist() == [False, True]
+        assert step[0] < 0.02 * ANGLE_STEP_BOUND and 5 * ANGLE_STEP_BOUND < step[1] < system.qd_bound * system.dt
+        q = np.concatenate([np.asarray(r.trajectory["q"]), np.asarray(r.final.q)[:, None]], axis=1)
+        moved = np.abs(np.diff(q[:, :, list(system.model.angles)], axis=1)).max(axis=(1, 2))
+        np.testing.assert_array_equal(step, moved)
 
 
 def test_record_every_must_divide_steps():

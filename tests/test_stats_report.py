@@ -273,3 +273,29 @@ def test_batch_statistics_is_what_summaries_report():
     np.testing.assert_allclose(
         st[:, 1], [finite.mean(), finite.std(ddof=1), *np.percentile(finite, [50, 90, 95, 99]), finite.max()]
     )
+
+
+def test_samples_past_the_angle_step_bound_are_counted_in_the_report_section():
+    """The result codes table gets a column of the samples whose max_angle_step passes ANGLE_STEP_BOUND, and
+    the section a sentence with how many of them failed; runs without the metric (no angles) get neither."""
+    from mmjax.domain.catalog import ANGLE_STEP_BOUND
+    from mmjax.reports.montecarlo import UNRESOLVED_COLUMN, percentile_section
+
+    b = ANGLE_STEP_BOUND
+    runs = {
+        "SMC + NDO": {
+            "rms_total_late": np.array([1e-4, np.nan, 2e-4, np.nan]),
+            "status": np.array([0, 1, 3, 2]),
+            "max_angle_step": np.array([1e-3, 5.0, 1.01 * b, b]),  # at the bound exactly: resolved
+        },
+        "SMC alone": {"rms_total_late": np.full(4, 1e-4), "status": np.zeros(4, int), "max_angle_step": np.zeros(4)},
+    }
+    section = percentile_section(runs, ["rms_total_late"], None, None)
+    codes = section.tables[1]
+    col = codes.headers.index(UNRESOLVED_COLUMN)
+    assert [row[col] for row in codes.rows] == ["2", "0"]
+    assert section.text and "SMC + NDO: 2 (1 of them diverged or non-finite)" in section.text[0]
+    assert f"more than {b:g} rad in a step" in section.text[0]
+    bare = {k: {m: x for m, x in v.items() if m != "max_angle_step"} for k, v in runs.items()}
+    section = percentile_section(bare, ["rms_total_late"], None, None)
+    assert UNRESOLVED_COLUMN not in section.tables[1].headers and not section.text

@@ -10,6 +10,7 @@ metric a bigger value is worse.
 - `worst_index`: the sample with the largest finite value.
 - `summarize`: one `SummaryRow` per metric and channel, with counts.
 - `result_counts`: samples per result code (`mmjax.domain.choices.Status`).
+- `unresolved`: the samples whose angle moved past `ANGLE_STEP_BOUND` in one step.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from mmjax.domain.catalog import (  # noqa: F401  (re-exported: the batch vocabulary)
+    ANGLE_STEP_BOUND,
     METRIC_INFO,
     NOT_SUMMARIZED,
     PER_CHANNEL_METRICS,
@@ -200,3 +202,9 @@ def result_counts(status) -> dict[str, int]:
     for c in np.unique(s[~np.isin(s, [int(st) for st in Status])]):
         counts[f"code_{int(c)}"] = int(np.sum(s == c))
     return counts
+
+
+def unresolved(max_angle_step) -> np.ndarray:
+    """(N,) bool: the sample moved an angle more than `ANGLE_STEP_BOUND` (rad) in one step (its
+    ``max_angle_step``): the fixed-step integration does not resolve its trajectory past that step."""
+    return np.asarray(max_angle_step, np.float64).reshape(-1) > ANGLE_STEP_BOUND

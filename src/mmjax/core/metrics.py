@@ -8,7 +8,9 @@ into it, `finalize_metrics` turns it into named metrics. All pure and
 vmappable. Units follow the channels: z1 in the units of q, τ in the units of
 the inputs. For models with a pose (a mobile base) the base position error
 |(x, y) − (x_d, y_d)| (m) of the reconstructed pose is accumulated as well
-(`POSE_METRICS` in the catalog); the metric set is static per model.
+(`POSE_METRICS` in the catalog), and for models with angles (`Model.angles`) the largest
+|Δ angle| of one step (`ANGLE_METRICS`, defined for a failed sample too: over its steps before the failing one);
+the metric set is static per model.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ class StepSignals(NamedTuple):
     d_lumped: jnp.ndarray  # what the observer should estimate
     d_hat: jnp.ndarray
     base_error: jnp.ndarray | None = None  # |(x, y) − (x_d, y_d)| () (m), models with a pose
+    angle_step: jnp.ndarray | None = None  # the largest |Δ angle| of the step () (rad), models with angles
 
 
 class Accumulator(NamedTuple):
@@ -51,6 +54,8 @@ class Accumulator(NamedTuple):
     base_sq: jnp.ndarray | None = None  # Σ e² ()
     base_sq_late: jnp.ndarray | None = None  # Σ e² after the transient ()
     base_max_late: jnp.ndarray | None = None  # max e after the transient ()
+    # models with angles only (None otherwise)
+    max_angle_step: jnp.ndarray | None = None  # the largest |Δ angle| of one step () (rad)
 
 
 def base_position_error(pose, pose_d):
@@ -59,15 +64,17 @@ def base_position_error(pose, pose_d):
     return jnp.sqrt(total(e * e))
 
 
-def init_metrics(n: int, dtype, n_pose: int = 0) -> Accumulator:
+def init_metrics(n: int, dtype, n_pose: int = 0, angles: bool = False) -> Accumulator:
     """Zero accumulator for n channels, per-channel sums as `SVec`s (the engine's layout);
-    with ``n_pose > 0`` it also holds the base error sums."""
+    with ``n_pose > 0`` it also holds the base error sums, with `angles` the largest angle step."""
     z = SVec.of(jnp.zeros((n,), dtype))
     last_bad = SVec.of(jnp.full((n,), -1, jnp.int32))
     base = {}
     if n_pose:
         e = jnp.zeros((), dtype)
         base = dict(base_sq=e, base_sq_late=e, base_max_late=e)
+    if angles:
+        base["max_angle_step"] = jnp.zeros((), dtype)
     return Accumulator(
         sse=z,
         sse_late=z,
@@ -104,6 +111,8 @@ def update_metrics(acc: Accumulator, sig: StepSignals, i, transient_steps: int, 
             base_sq_late=acc.base_sq_late + jnp.where(late, e2b, 0.0),
             base_max_late=jnp.where(late, maximum(acc.base_max_late, e), acc.base_max_late),
         )
+    if acc.max_angle_step is not None:
+        acc = acc._replace(max_angle_step=maximum(acc.max_angle_step, sig.angle_step))
     return acc._replace(
         sse=acc.sse + z2,
         sse_late=acc.sse_late + where_late(z2, 0.0),
@@ -157,10 +166,13 @@ def finalize_metrics(acc: Accumulator, n_steps: int, transient_steps: int, dt: f
         out["rms_base_error"] = jnp.sqrt(acc.base_sq / n_steps)
         out["rms_base_error_late"] = jnp.sqrt(acc.base_sq_late / n_late)
         out["max_base_error_late"] = acc.base_max_late
+    if acc.max_angle_step is not None:
+        out["max_angle_step"] = acc.max_angle_step
     # a diverged or non-finite sample has no metrics over the horizon: NaN, not the values it froze at
-    # (its status and fail_time say what happened; statistics count it apart, failure specs count it failed)
+    # (its status and fail_time say what happened; statistics count it apart, failure specs count it failed);
+    # max_angle_step stays: it says whether the steps up to the failure were resolved
     failed = (acc.status == Status.DIVERGED) | (acc.status == Status.NON_FINITE)
     for k in out:
-        if k not in ("status", "fail_time"):
+        if k not in ("status", "fail_time", "max_angle_step"):
             out[k] = jnp.where(failed, jnp.nan, out[k]).astype(out[k].dtype)
     return out

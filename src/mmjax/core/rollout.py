@@ -33,7 +33,7 @@ from jax.flatten_util import ravel_pytree
 from mmjax.core.adjoint import adjoint_steps
 from mmjax.core.control import SMC, NominalTerms, componentwise, nominal_terms
 from mmjax.core.disturbance import Disturbance, rotations, step_disturbance
-from mmjax.core.fastmath import clip, sincos_shift
+from mmjax.core.fastmath import clip, maximum, sincos_shift
 from mmjax.core.implementation import (
     IDEAL,
     Implementation,
@@ -362,6 +362,10 @@ def make_step(system: System, scenario: Scenario, params: dict):
         )
         bounded = (max_abs(new.q) <= system.q_bound) & (max_abs(new.qd) <= system.qd_bound)
         ok = finite & bounded
+        angle_step = None  # the largest |Δ angle| of this step if it is taken (not the failing step, not after)
+        if model.angles:
+            moved = functools.reduce(maximum, [abs(new.q[j] - carry.state.q[j]) for j in model.angles])
+            angle_step = jnp.where(carry.alive & ok, moved, 0.0).astype(dtype)
         acc = update_metrics(
             carry.acc,
             StepSignals(
@@ -371,6 +375,7 @@ def make_step(system: System, scenario: Scenario, params: dict):
                 sig["d_lumped"],
                 sig["d_hat"],
                 base_position_error(sig["pose"], sig["pose_d"]) if model.n_pose else None,
+                angle_step,
             ),
             i,
             system.transient_steps,
@@ -391,7 +396,7 @@ def make_step(system: System, scenario: Scenario, params: dict):
     impl0 = ImplementationState()
     if system.mode == TimingMode.SAMPLED:
         impl0 = init_state(system.implementation, plant.implementation, q0, qd0, scenario.noise_key)
-    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose), jnp.array(True), impl0)
+    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose, bool(model.angles)), jnp.array(True), impl0)
     return step, carry0
 
 

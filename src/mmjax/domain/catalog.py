@@ -33,8 +33,21 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
     "rms_base_error": ("m", "RMS base position error |(x, y) − (x_d, y_d)|, whole run"),
     "rms_base_error_late": ("m", "RMS base position error |(x, y) − (x_d, y_d)| after the transient"),
     "max_base_error_late": ("m", "max base position error |(x, y) − (x_d, y_d)| after the transient"),
+    # models with angles only (ANGLE_METRICS); defined for a diverged or non-finite sample too
+    "max_angle_step": (
+        "rad",
+        "largest |Δ angle| of one step over the model's angles, over the steps taken before any failure; above "
+        "ANGLE_STEP_BOUND the trajectory past that step is not resolved by the integrator",
+    ),
 }
 POSE_METRICS = ("rms_base_error", "rms_base_error_late", "max_base_error_late")
+ANGLE_METRICS = ("max_angle_step",)
+
+# rad: the largest angle step (max_angle_step) that the fixed-step RK4 resolves. RK4's local error of a
+# spinning link is ≈ 2.7·δ⁵/120 (δ the angle step): 2.4e-7 rad at δ = 0.1, 5e-5 at 0.3 (cart2link, one
+# step against 256 substeps). On the as-built config's nominal plant the dt and dt/4 runs stay ~1e-6 apart
+# until an angle first moves 0.1 rad in a step and part by 1e-4 within 30 steps after (docs/guide/precision.md)
+ANGLE_STEP_BOUND = 0.1
 
 # metrics with one value per channel ((N, n) over a batch); the others are one value per sample
 PER_CHANNEL_METRICS = frozenset(
@@ -44,8 +57,9 @@ PER_CHANNEL_METRICS = frozenset(
 # metrics of the disturbance estimate: meaningless for a run without an observer (d̂ = 0), left out of its report
 OBSERVER_METRICS = frozenset({"rms_obs_error", "rms_obs_error_late"})
 
-# not summarized with percentiles: the result code is a category, the failure time NaN for good samples
-NOT_SUMMARIZED = frozenset({"status", "fail_time"})
+# not summarized with percentiles: the result code is a category, the failure time NaN for good samples, the
+# angle step a per-sample check of the integration (counted against ANGLE_STEP_BOUND instead)
+NOT_SUMMARIZED = frozenset({"status", "fail_time", "max_angle_step"})
 
 # metrics a failure spec or a sweep statistic may use
 SPEC_METRICS = tuple(m for m in METRIC_INFO if m not in NOT_SUMMARIZED)

@@ -6,9 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mmjax.analysis.statistics import result_counts, worst_index
+from mmjax.analysis.statistics import result_counts, unresolved, worst_index
 from mmjax.config import Config
-from mmjax.domain.catalog import METRIC_INFO, OBSERVER_METRICS
+from mmjax.domain.catalog import ANGLE_STEP_BOUND, METRIC_INFO, OBSERVER_METRICS
+from mmjax.domain.choices import Status
 from mmjax.domain.specs import parse_failure
 from mmjax.reports.document import (
     Document,
@@ -89,7 +90,7 @@ def histogram_of(path, metric: str = "rms_total_late"):
 
 def document(path, out_dir=None, metric_names=REPORT_METRICS) -> Document:
     """The report of an ``mc.h5``: conditions, P(failure), percentiles, result codes, histograms (drawn)."""
-    data = read_mc(path, (*metric_names, "status"), draws=False)  # the columns shown, not the whole file
+    data = read_mc(path, (*metric_names, "status", "max_angle_step"), draws=False)  # the columns shown
     out = report_folder(path, out_dir)
     cfg = data.cfg
     runs = mc_runs(data)
@@ -130,8 +131,34 @@ def _fig_caption(path) -> str:
     return f"{name}: {METRIC_INFO.get(name, ('', name))[1]}."
 
 
+UNRESOLVED_COLUMN = f"angle step > {ANGLE_STEP_BOUND:g} rad"
+
+
+def unresolved_note(runs: dict) -> str:
+    """A sentence on the samples of `runs` ({label: metrics}) that moved an angle past `ANGLE_STEP_BOUND` in
+    one step, "" when none did or the files have no ``max_angle_step`` (a model without angles)."""
+    counts = {k: unresolved_split(m) for k, m in runs.items() if "max_angle_step" in m}
+    if not any(k for k, _ in counts.values()):
+        return ""
+    per = "; ".join(f"{label}: {k} ({d} of them diverged or non-finite)" for label, (k, d) in counts.items())
+    return (
+        f"Samples that moved an angle more than {ANGLE_STEP_BOUND:g} rad in a step ({per}): their trajectories "
+        "past that step are not resolved by the fixed-step integration; their metrics and fail_time are not "
+        "reliable there (docs/guide/precision.md)."
+    )
+
+
+def unresolved_split(metrics) -> tuple[int, int]:
+    """(samples past `ANGLE_STEP_BOUND`, those of them diverged or non-finite) of one run's metrics."""
+    mark = unresolved(metrics["max_angle_step"])
+    status = np.asarray(metrics["status"]).reshape(-1)
+    failed = (status == Status.DIVERGED) | (status == Status.NON_FINITE)
+    return int(mark.sum()), int((mark & failed).sum())
+
+
 def percentile_section(runs: dict, names, channels, units) -> Section:
-    """The percentile table (units in a column) and the result codes of `runs`, as a report section."""
+    """The percentile table (units in a column) and the result codes of `runs` (with the samples past
+    `ANGLE_STEP_BOUND`, when the runs have ``max_angle_step``), as a report section."""
     cols = ("run", "metric", "channel", "unit", "mean", "p50", "p95", "p99", "max", "worst_index", "n_nonfinite")
     fmt = lambda v: (f"{v:.4g}" if np.isfinite(v) else "—") if isinstance(v, float) else str(v)  # noqa: E731
     rows = [[fmt(r[c]) for c in cols] for r in percentile_rows(runs, names, channels, units=units)]
@@ -146,21 +173,25 @@ def percentile_section(runs: dict, names, channels, units) -> Section:
     counts = {k: result_counts(m["status"]) for k, m in runs.items() if "status" in m}
     if counts:
         codes = list(dict.fromkeys(c for cs in counts.values() for c in cs))
+        marked = all("max_angle_step" in runs[k] for k in counts)
+        extra = (lambda k: [str(unresolved_split(runs[k])[0])]) if marked else (lambda k: [])  # noqa: E731
+        rows = [[k, str(sum(cs.values())), *(str(cs.get(c, 0)) for c in codes), *extra(k)] for k, cs in counts.items()]
         tables.append(
             Table(
-                ["run", "N", *codes],
-                [[k, str(sum(cs.values())), *(str(cs.get(c, 0)) for c in codes)] for k, cs in counts.items()],
-                "Result codes",
+                ["run", "N", *codes, *([UNRESOLVED_COLUMN] if marked else [])],
+                rows,
+                "Result codes" + (f"; {UNRESOLVED_COLUMN}: not resolved past that step" if marked else ""),
             )
         )
-    return Section("Percentiles", tables=tables)
+    note = unresolved_note(runs)
+    return Section("Percentiles", text=[note] if note else [], tables=tables)
 
 
 def summary_text(data: McData | str | Path) -> str:
     """Failure probabilities and key percentiles, printable."""
     path = None
     if not isinstance(data, McData):
-        path, data = data, read_mc(data, ("rms_total_late", "status"), draws=False)
+        path, data = data, read_mc(data, ("rms_total_late", "status", "max_angle_step"), draws=False)
     a = data.attrs
     lines = [
         f"{path or 'Monte Carlo'}: {int(a['n_chunks_done'])}/{len(data.chunks_done)} chunks, "
@@ -181,4 +212,7 @@ def summary_text(data: McData | str | Path) -> str:
             f"{np.max(finite) if finite.size else np.nan:.3e} (worst sample {worst}); diverged {counts['diverged']}, "
             f"non-finite {counts['non_finite']}, saturated {counts['saturated']}"
         )
+    note = unresolved_note({labels[v]: {k: x[rows] for k, x in data.metrics[v].items()} for v in data.failure})
+    if note:
+        lines.append(note)
     return "\n".join(lines)
