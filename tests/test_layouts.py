@@ -26,6 +26,7 @@ import mmjax
 from mmjax import RunSpec, validate
 from mmjax.config import Config, from_json, to_json
 from mmjax.core.rollout import rollout
+from mmjax.domain.catalog import ANGLE_METRICS
 from mmjax.engine import chunks
 from mmjax.engine.box import scenario_from_draws
 from mmjax.jobs.repair import draws_function, sampler_draws
@@ -204,8 +205,10 @@ def test_repair_makes_a_0_1_0_file_equal_to_a_fixed_one(ready_layout_file, tmp_p
     for k, v in fixed.draws.items():
         np.testing.assert_array_equal(new.draws[k], v, err_msg=k)
     for variant, metrics in fixed.metrics.items():  # bitwise on the machine that made the old file
+        assert set(metrics) - set(new.metrics[variant]) == set(ANGLE_METRICS)  # computed since 0.1.0
         for k, v in metrics.items():
-            np.testing.assert_allclose(new.metrics[variant][k], v, rtol=1e-13, err_msg=f"{variant}/{k}")
+            if k not in ANGLE_METRICS:
+                np.testing.assert_allclose(new.metrics[variant][k], v, rtol=1e-13, err_msg=f"{variant}/{k}")
     check_file(path, rows=1)
     merged = mmjax.merge([path], tmp_path / "merged.h5")  # a repaired file merges into a readable one
     assert merged.complete and "draws_repaired" in merged.provenance
@@ -224,6 +227,15 @@ def test_a_journal_of_0_1_0_is_repaired_when_the_run_resumes(ready_layout_file, 
     shutil.copytree(OLD / "journal", out)
     res = mmjax.monte_carlo(READY_LAYOUT, out=out, progress=False, report=False)
     assert res.times.chunks_run == 1
-    equal_files(res.path, ready_layout_file)
+    # max_angle_step is newer than the 0.1.0 chunk: NaN in its rows (not computed), the chunk run now's equal
+    newer = [f"{v}/metrics/{k}" for v in Config.of(READY_LAYOUT).variant_names for k in ANGLE_METRICS]
+    equal_files(res.path, ready_layout_file, skip=newer)
+    resumed, fresh = read_mc(res.path), read_mc(ready_layout_file)
+    size = resumed.chunk_size
+    for v in resumed.metrics:
+        assert np.isnan(resumed.metrics[v]["max_angle_step"][:size]).all()
+        np.testing.assert_array_equal(
+            resumed.metrics[v]["max_angle_step"][size:], fresh.metrics[v]["max_angle_step"][size:]
+        )
     meta = json.loads((out / "mc.chunks" / "meta.json").read_text())
     assert "rebuilt" in meta["draws_repaired"]

@@ -258,4 +258,5 @@ def test_cart2link_metric_set_unchanged(short_cfg):
         "rms_obs_error_late",
         "status",
         "fail_time",
+        "max_angle_step",
     }

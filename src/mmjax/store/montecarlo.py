@@ -165,6 +165,15 @@ def write_rows(targets: dict, chunks: Mapping[int, dict], chunk_size: int, block
     (whole HDF5 chunks: compressed once), else chunk by chunk.
     """
     per_block = max(1, block_rows // chunk_size)
+
+    def column(part: dict, key: str, ds) -> np.ndarray:
+        """A chunk's rows of `key`; NaN rows for a metric the chunk's version did not compute (a journal
+        resumed by a later version: ``max_angle_step`` is newer than mmjax 0.1.0's journals)."""
+        if key in part:
+            return part[key]
+        n = len(next(iter(part.values())))
+        return np.full((n, *ds.shape[1:]), np.nan, ds.dtype)
+
     blocks: dict[int, list[int]] = {}
     for c in sorted(int(c) for c in chunks):
         blocks.setdefault(c // per_block, []).append(c)
@@ -173,12 +182,13 @@ def write_rows(targets: dict, chunks: Mapping[int, dict], chunk_size: int, block
         if cs == list(range(b * per_block, b * per_block + len(cs))):  # contiguous from the block start
             lo = cs[0] * chunk_size
             for key, ds in targets.items():
-                rows = np.concatenate([p[key] for p in parts])
+                rows = np.concatenate([column(p, key, ds) for p in parts])
                 ds[lo : lo + len(rows)] = rows
             continue
         for c, arrays in zip(cs, parts, strict=True):
             for key, ds in targets.items():
-                ds[c * chunk_size : c * chunk_size + len(arrays[key])] = arrays[key]
+                rows = column(arrays, key, ds)
+                ds[c * chunk_size : c * chunk_size + len(rows)] = rows
 
 
 class DoneColumns(Mapping):
