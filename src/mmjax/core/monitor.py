@@ -19,7 +19,7 @@ cannot decide inside the rollout (a window past the horizon, a bound off the dt 
 
 With ``temperature > 0`` the monitor also computes the smooth robustness (every min / max replaced by the
 log-sum-exp soft-min / soft-max at that temperature, in the units of the robustness) and returns the exact
-value with the smooth one's derivatives (``exact + smooth − stop_gradient(smooth)``): gradient programs climb
+value with the smooth one's derivatives (``smooth + stop_gradient(exact − smooth)``): gradient programs climb
 a differentiable surrogate while every reported value stays exact. temperature = 0 (values): exact only.
 """
 
@@ -328,7 +328,7 @@ def online(m: Monitor, dtype) -> Online:
 
     def result(s):
         e, sm = exact.result(s[0]), smooth.result(s[1])
-        return e + (sm - jax.lax.stop_gradient(sm))
+        return sm + jax.lax.stop_gradient(e - sm)  # the exact value, the smooth derivative
 
     return Online(
         lambda: (exact.init(), smooth.init()),

@@ -56,6 +56,7 @@ from mmjax.core.metrics import (
     update_metrics,
 )
 from mmjax.core.models.base import Model
+from mmjax.core.monitor import Monitor, online
 from mmjax.core.observer import NDO
 from mmjax.core.pytree import pytree_dataclass
 from mmjax.core.reference import evaluate_reference
@@ -77,6 +78,8 @@ class System:
     friction_speed: velocity scale (units of q̇) of the smooth Coulomb friction tanh(q̇/v).
     implementation: the sensors, delays and actuators of a ``sampled`` loop (`IDEAL`: none; values
         in `Plant.implementation`).
+    monitor: the online STL monitor of a requirement (`mmjax.core.monitor`): the rollout then also yields the
+        metric ``robustness``; None: none (the program of a rollout without one).
     angle_addition: the RK4 stages get the sin/cos of the model's angles (`Model.angles`) from
         the step's start by angle addition (`mmjax.core.fastmath.sincos_shift`); False evaluates
         them at every stage (the reference the tests compare with).
@@ -99,6 +102,7 @@ class System:
     implementation: Implementation = IDEAL
     angle_addition: bool = True
     dtype: str = "float64"
+    monitor: Monitor | None = None
 
     @property
     def horizon(self) -> float:
@@ -159,6 +163,7 @@ class Carry(NamedTuple):
     acc: Accumulator
     alive: jnp.ndarray  # bool (): not yet diverged
     impl: ImplementationState = ImplementationState()  # sampled mode: the command and the implementation
+    monitor: Any = ()  # the STL monitor's state (`System.monitor`; none: no leaves)
 
 
 class Rollout(NamedTuple):
@@ -354,6 +359,8 @@ def make_step(system: System, scenario: Scenario, params: dict):
     else:
         raise ValueError(f"simulation.mode: {system.mode!r}; allowed: {[m.value for m in TimingMode]}")
 
+    monitor = online(system.monitor, dtype) if system.monitor is not None else None
+
     def step(carry: Carry, i):
         t = i.astype(dtype) * dt
         new, tau_hold, d_hat_hold, sig, saturated, impl_state = advance(carry, i, t)
@@ -362,27 +369,25 @@ def make_step(system: System, scenario: Scenario, params: dict):
         )
         bounded = (max_abs(new.q) <= system.q_bound) & (max_abs(new.qd) <= system.qd_bound)
         ok = finite & bounded
+        z1 = sig["q"] - sig["q_d"]
+        base_error = base_position_error(sig["pose"], sig["pose_d"]) if model.n_pose else None
         acc = update_metrics(
             carry.acc,
-            StepSignals(
-                sig["q"] - sig["q_d"],
-                sig["tau"],
-                saturated,
-                sig["d_lumped"],
-                sig["d_hat"],
-                base_position_error(sig["pose"], sig["pose_d"]) if model.n_pose else None,
-            ),
+            StepSignals(z1, sig["tau"], saturated, sig["d_lumped"], sig["d_hat"], base_error),
             i,
             system.transient_steps,
             system.settle_tol,
         )
+        mon = carry.monitor
+        if monitor is not None:  # the requirement's signals at t_i (`mmjax.domain.stl.SIGNALS`)
+            mon = monitor.update(mon, i, {**sig, "z1": z1, "base_error": base_error})
         # a failed sample's sums go on from its frozen state: finalize_metrics makes its metrics NaN anyway
         newly_failed = carry.alive & ~ok
         acc = mark_failure(acc, newly_failed, jnp.where(finite, int(Status.DIVERGED), int(Status.NON_FINITE)), i)
         alive = carry.alive & ok
         # freeze a failed sample at its last good state (double-where keeps gradients finite)
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(alive, a, b), new, carry.state)
-        return Carry(state, tau_hold, d_hat_hold, acc, alive, impl_state), sig
+        return Carry(state, tau_hold, d_hat_hold, acc, alive, impl_state, mon), sig
 
     n = model.n
     q0, qd0 = SVec.of(scenario.q0), SVec.of(scenario.qd0)
@@ -391,7 +396,8 @@ def make_step(system: System, scenario: Scenario, params: dict):
     impl0 = ImplementationState()
     if system.mode == TimingMode.SAMPLED:
         impl0 = init_state(system.implementation, plant.implementation, q0, qd0, scenario.noise_key)
-    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose), jnp.array(True), impl0)
+    mon0 = monitor.init() if monitor is not None else ()
+    carry0 = Carry(x0, zeros, zeros, init_metrics(n, dtype, model.n_pose), jnp.array(True), impl0, mon0)
     return step, carry0
 
 
@@ -459,5 +465,9 @@ def rollout(
     else:
         carry = _run_steps(step, carry, jnp.int32(0), n_steps, checkpoint_every)
     metrics = finalize_metrics(carry.acc, n_steps, system.transient_steps, system.dt)
+    if system.monitor is not None:  # NaN for a failed sample, as every metric over the horizon
+        failed = (carry.acc.status == Status.DIVERGED) | (carry.acc.status == Status.NON_FINITE)
+        rob = online(system.monitor, dtype).result(carry.monitor)
+        metrics["robustness"] = jnp.where(failed, jnp.nan, rob).astype(dtype)
     final = State(*(x.array(dtype) if isinstance(x, SVec) else to_arrays(x) for x in carry.state))
     return Rollout(metrics, trajectory, final)
