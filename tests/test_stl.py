@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import rtamt
 from conftest import spec_of
 
 from mmjax.core.monitor import make_monitor, memory, online
@@ -52,15 +53,15 @@ def offline(f, sig, dt):
 def rtamt_robustness(f, sig, n_channels):
     """ρ(f, 0) by RTAMT's discrete-time offline monitor (time in steps; a channel-less predicate: the `and` over
     the channels)."""
-    rtamt = pytest.importorskip("rtamt")
 
     def go(f):
         if isinstance(f, Predicate):
-            chans = (
-                [None] if np.ndim(sig[f.signal]) == 1 else ([f.channel] if f.channel is not None else range(n_channels))
-            )
-            names = [f.signal if k is None else f"{f.signal}_{k}" for k in chans]
-            return "(" + " and ".join(f"({'abs(' + v + ')' if f.absolute else v} {f.op} {f.threshold!r})" for v in names) + ")"  # fmt: skip
+            if np.ndim(sig[f.signal]) == 1:
+                names = [f.signal]
+            else:
+                names = [f"{f.signal}_{k}" for k in ([f.channel] if f.channel is not None else range(n_channels))]
+            terms = [f"abs({v})" if f.absolute else v for v in names]
+            return "(" + " and ".join(f"({v} {f.op} {f.threshold!r})" for v in terms) + ")"
         if isinstance(f, Not):
             return f"(not {go(f.child)})"
         if isinstance(f, (And, Or)):
