@@ -166,6 +166,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
         # or (controller, observer) pairs on the same samples: see mmjax.config.validation.check_variants
         "variants": Key(LIST, [], None, NONE, "(controller, observer) pairs run on the same samples, instead"),
         "failure": Key(STR, "rms_total_late > 1e-3", None, NONE, "'<metric>[<channel>] <op> <threshold>', and, or"),
+        # a bounded STL formula over the recorded signals (mmjax.domain.stl; "" = none); when set, every rollout
+        # also yields the metric robustness, and mc.failure (unless given) becomes "robustness < 0"
+        "requirement": Key(STR, "", None, NONE, "STL requirement, e.g. 'G[1,2](abs(z1[0]) < 1e-3)' (\"\": none)"),
+        "smooth_temperature": Key(
+            POS, 1e-4, None, "units of the robustness", "log-sum-exp min/max of the robustness in gradient programs"
+        ),
         "confidence": Key(POS, 0.95, None, NONE, "confidence level of the Clopper–Pearson intervals"),
     },
 }

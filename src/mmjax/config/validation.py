@@ -43,10 +43,11 @@ from mmjax.config.sweep import check_sweep
 from mmjax.config.tune import check_tune
 from mmjax.config.uncertainty import check_uncertainty
 from mmjax.config.worst import check_sensitivity, check_worst
-from mmjax.domain.catalog import POSE_METRICS
+from mmjax.domain.catalog import POSE_METRICS, ROBUSTNESS
 from mmjax.domain.choices import ReferenceKind, TimingMode
 from mmjax.domain.params import Option, Param
 from mmjax.domain.specs import parse_failure
+from mmjax.domain.stl import parse_requirement
 
 
 class ModelFacts(Protocol):
@@ -173,12 +174,22 @@ def validate(
 
     check_stability(cfg["controller"], laws.controller)
     cfg["mc"]["variants"] = check_variants(raw, cfg, model, registries)
-    check_failure_spec(cfg["mc"]["failure"], model)
+    if cfg["mc"]["requirement"].strip() and "failure" not in raw.get("mc", {}):
+        cfg["mc"]["failure"] = REQUIREMENT_FAILURE  # the requirement is the failure spec
+    check_requirement(cfg["mc"]["requirement"], model, sim["dt"], n_steps)
+    check_failure_spec(cfg["mc"]["failure"], model, requirement=bool(cfg["mc"]["requirement"].strip()))
     if not 0 < cfg["mc"]["confidence"] < 1:
         fail("mc.confidence", f"must be in (0, 1), got {cfg['mc']['confidence']}")
 
     for sec, check in SECTIONS.items():
         cfg[sec] = check(raw.get(sec), cfg, model, laws)
+    requirement = cfg["mc"]["requirement"]
+    for sec in ("worst", "sensitivity", "tune"):  # jobs on a horizon of their own monitor on it
+        if cfg.get(sec) and cfg[sec].get("horizon") is not None and requirement.strip():
+            steps = step_count(cfg[sec]["horizon"], sim["dt"], f"{sec}.horizon")
+            check_requirement(requirement, model, sim["dt"], steps, key=f"{sec}.horizon")
+    if cfg.get("worst") and cfg["worst"].get("metric") == ROBUSTNESS and not requirement.strip():
+        fail("worst.metric", f"{ROBUSTNESS!r} is the robustness of mc.requirement, which is not set")
     return cfg
 
 
@@ -332,9 +343,9 @@ def check_stability(ctrl: dict, law, key: str = "controller") -> None:
         )
 
 
-def check_failure_spec(text: str, model: ModelFacts):
+def check_failure_spec(text: str, model: ModelFacts, requirement: bool = False):
     """``mc.failure`` (one comparison, or ``and`` / ``or`` / parentheses over comparisons) parses, names known
-    metrics and channels, and fits the model."""
+    metrics and channels, and fits the model (``robustness`` needs ``mc.requirement``)."""
     try:
         spec = parse_failure(text, channels=model.channels)
     except ValueError as e:
@@ -342,3 +353,19 @@ def check_failure_spec(text: str, model: ModelFacts):
     for c in spec.comparisons:
         if c.metric in POSE_METRICS and not model.n_pose:
             fail("mc.failure", f"{c.metric!r} needs a model with a pose; {model.name} has none")
+        if c.metric == ROBUSTNESS and not requirement:
+            fail("mc.failure", f"{ROBUSTNESS!r} is the robustness of mc.requirement, which is not set")
+
+
+REQUIREMENT_FAILURE = f"{ROBUSTNESS} < 0"  # mc.failure of a config with a requirement that gives none
+
+
+def check_requirement(text: str, model: ModelFacts, dt: float, n_steps: int, key: str = "mc.requirement"):
+    """``mc.requirement`` ("" none) parses against the model's channels and pose, its bounds are multiples of dt,
+    and its windows end within a rollout of `n_steps` steps (else the monitor could not decide it)."""
+    if not text.strip():
+        return
+    try:
+        parse_requirement(text, model.channels, bool(model.n_pose)).check_horizon(dt, n_steps)
+    except ValueError as e:
+        fail(key, str(e))

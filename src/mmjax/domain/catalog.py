@@ -33,8 +33,11 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
     "rms_base_error": ("m", "RMS base position error |(x, y) − (x_d, y_d)|, whole run"),
     "rms_base_error_late": ("m", "RMS base position error |(x, y) − (x_d, y_d)| after the transient"),
     "max_base_error_late": ("m", "max base position error |(x, y) − (x_d, y_d)| after the transient"),
+    # configs with mc.requirement only (mmjax.domain.stl): in the units of the requirement's signals
+    "robustness": ("", "STL robustness of mc.requirement at t = 0: signed distance to violation (< 0: violated)"),
 }
 POSE_METRICS = ("rms_base_error", "rms_base_error_late", "max_base_error_late")
+ROBUSTNESS = "robustness"  # the metric of mc.requirement (`mmjax.core.monitor`)
 
 # metrics with one value per channel ((N, n) over a batch); the others are one value per sample
 PER_CHANNEL_METRICS = frozenset(

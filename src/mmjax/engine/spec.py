@@ -35,6 +35,8 @@ from mmjax.core.disturbance import Disturbance
 from mmjax.core.implementation import IDEAL, Implementation, ImplementationParams
 from mmjax.core.law import CONTROLLERS, OBSERVERS, Controller, Observer, get_controller, get_observer
 from mmjax.core.models import MODELS, DescriptionError, Model, get_model, robot, robot_info
+from mmjax.core.monitor import Monitor, make_monitor
+from mmjax.core.monitor import memory as monitor_memory
 from mmjax.core.path import PathReference, start_pose
 from mmjax.core.reference import SineReference, evaluate_reference
 from mmjax.core.registry import lent
@@ -523,13 +525,17 @@ class RunSpec:
         controller: Controller | None = None,
         horizon: float | None = None,
         transient: float | None = None,
+        gradient: bool = False,
     ) -> System:
         """Static structure; variant (a name of `variants`: its controller and observer), controller (a
-        law value), horizon and transient (s) override the configured ones."""
+        law value), horizon and transient (s) override the configured ones. With ``mc.requirement`` it has the
+        requirement's monitor; `gradient`: its derivatives go through the soft min / max at
+        ``mc.smooth_temperature`` (values stay exact; `mmjax.core.monitor`)."""
         sim = self.config.simulation
         n_steps = self.n_steps if horizon is None else config_lib.step_count(horizon, self.dt, "horizon")
         transient_steps = self.transient_steps if transient is None else config_lib.window_steps(transient, self.dt)
         return System(
+            monitor=self.monitor(n_steps, gradient),
             model=self.model,
             controller=controller or (self.controller if variant is None else self.variant(variant).controller),
             observer=self.observer if variant is None else self.variant(variant).observer,
@@ -546,6 +552,27 @@ class RunSpec:
             implementation=self.implementation,
             dtype=self.dtype,
         )
+
+    def monitor(self, n_steps: int | None = None, gradient: bool = False) -> Monitor | None:
+        """The online monitor of ``mc.requirement`` on a rollout of `n_steps` steps (None: the configured
+        horizon); None without a requirement. gradient: smooth derivatives (``mc.smooth_temperature``)."""
+        mc = self.config.mc
+        if not mc.requirement.strip():
+            return None
+        steps = self.n_steps if n_steps is None else n_steps
+        temperature = mc.smooth_temperature if gradient else 0.0
+        return make_monitor(mc.requirement, self.dt, steps, self.model.channels, bool(self.model.n_pose), temperature)
+
+    def log_monitor(self, job: str) -> None:
+        """Log the requirement's monitor and its per-sample memory (`mmjax.core.monitor.memory`), if there is one."""
+        m = self.monitor()
+        if m is not None:
+            floats = monitor_memory(m, self.dtype)
+            itemsize = np.dtype(self.dtype).itemsize
+            log.info(
+                f"{job} {self.name}: requirement {m.text!r}, monitored online: {floats} floats "
+                f"({floats * itemsize} bytes) per sample at dt = {self.dt:g} s"
+            )
 
     def reference_params(self):
         """The reference's parameter pytree (`SineReference`, `PathReference` for kind = "path", `SplineReference`

@@ -64,6 +64,7 @@ def _run(spec: RunSpec, out: Path, shard, progress, max_chunks, overwrite) -> Ru
     n = cfg.mc.samples
     layout = mc_layout(spec)
     journal = open_mc_journal(out / "mc.chunks", spec, layout, overwrite)
+    spec.log_monitor("mc")
     prov = provenance(spec.seed)
     channels = ChannelInfo.of(spec.model)
     variants = [v.name for v in spec.variants]

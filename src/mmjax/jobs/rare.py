@@ -70,6 +70,7 @@ def run_rare(spec: RunSpec, out_dir=None, progress: bool | None = None, overwrit
         raise ConfigError(
             "uncertainty: the box is a point (nothing is drawn); give [uncertainty] ranges for mmjax rare"
         )
+    spec.log_monitor("rare")
     with run_folder(output_folder(spec, out_dir), "rare.h5", spec.config.json, overwrite) as out:
         return _rare(spec, section, box, out, overwrite)
 

@@ -61,6 +61,7 @@ def run_worst(spec: RunSpec, out_dir=None, progress: bool | None = None, overwri
     box = UncertaintyBox.of(spec)
     if box.d == 0:
         raise ValueError("worst: the [uncertainty] box is a point (no range to search); give uncertainty ranges")
+    spec.log_monitor("worst")
     with run_folder(output_folder(spec, out_dir), "worst.h5", spec.config.json, overwrite) as out:
         return _worst(spec, section, target, box, channels, out, overwrite)
 

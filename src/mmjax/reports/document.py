@@ -238,6 +238,8 @@ def condition_rows(
         ),
         ("observer", cfg.observer.name + "".join(f", {k} = {_vec(v)}" for k, v in (derived or given).items())),
     ]
+    if cfg.mc.requirement.strip():
+        rows.append(("requirement (STL)", f"{cfg.mc.requirement} (its robustness: the metric robustness)"))
     if failure:
         rows.append(
             (

@@ -42,6 +42,7 @@ REPORT_METRICS = (
     "rms_obs_error_late",
     "rms_base_error_late",
     "max_base_error_late",
+    "robustness",  # of mc.requirement, when set
 )
 
 

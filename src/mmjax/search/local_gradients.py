@@ -29,7 +29,7 @@ def gradient_parameters(spec: RunSpec, box: UncertaintyBox) -> list[str]:
 def gradient_function(spec: RunSpec, box: UncertaintyBox, targets: list[Target], section: SensitivitySection):
     """jitted ``(points (G, d)) -> (at (G, p), values (G, m), jacobian (G, m, p))``: each target and its exact
     gradient with respect to `gradient_parameters` at each box point (smoothed law, full horizon)."""
-    system = spec.system(controller=gradient_law(spec.controller, section.switching))
+    system = spec.system(controller=gradient_law(spec.controller, section.switching), gradient=True)
     base = spec.scenario()
     names = gradient_parameters(spec, box)
     gains = spec.params

@@ -183,6 +183,7 @@ def search_value(spec: RunSpec, box: UncertaintyBox, target: Target, section: Wo
         controller=gradient_law(spec.controller, section.switching),
         horizon=section.horizon,
         transient=section.transient,
+        gradient=True,
     )
     base = spec.scenario()
     lo, span = jnp.asarray(box.lo), jnp.asarray(box.hi - box.lo)

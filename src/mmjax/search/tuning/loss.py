@@ -77,7 +77,10 @@ def make_problem(spec: RunSpec, mode: str | None = None) -> Problem:
             "steps = 200; see sweeps/tune_*.toml) to say what to tune and how"
         )
     system = spec.system(
-        controller=gradient_law(spec.controller, tune.switching), horizon=tune.horizon, transient=tune.transient
+        controller=gradient_law(spec.controller, tune.switching),
+        horizon=tune.horizon,
+        transient=tune.transient,
+        gradient=True,
     )
     return Problem(
         system=system,
