@@ -8,6 +8,7 @@ import numpy as np
 
 from mmjax.analysis.statistics import unit_of
 from mmjax.config.worst import FAILURE_TARGET, parse_target
+from mmjax.domain.catalog import ROBUSTNESS
 from mmjax.domain.specs import parse_failure
 from mmjax.reports.document import Document, Figure, Section, Table, condition_rows, provenance, report_folder
 from mmjax.reports.simulation import simulation_figures
@@ -201,6 +202,10 @@ def summary_text(path) -> str:
         f"worst case of {a['target']}: {float(w['value']):.6g} (configured law{smoothed}), from "
         f"{w.get('origin', 'the search')}: the worst of {len(data.evaluated['value'])} points evaluated"
     ]
+    rob = w.get("metrics", {}).get(ROBUSTNESS)
+    if rob is not None:  # the requirement's own value at the worst case: falsified where < 0
+        verdict = "falsified" if float(rob) < 0 else "not falsified"
+        lines.append(f"robustness of mc.requirement there: {float(rob):.6g} ({verdict}; configured law, exact)")
     if "seconds_screen" in a:
         scr = _finite(np.asarray(data.evaluated["value"])[np.asarray(data.evaluated["origin"], str) == "screen"])
         worst_scr = f", worst {scr.max():.6g}" if scr.size else ""
