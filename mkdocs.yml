@@ -75,6 +75,7 @@ nav:
       - Worst case: guide/worst-case.md
       - Sensitivity: guide/sensitivity.md
       - Rare failures: guide/rare-events.md
+      - Requirements over time (STL): guide/requirements.md
       - The loop as it is built: guide/as-built.md
       - Reports: guide/reports.md
       - Results files and xarray: guide/results-files.md

@@ -270,3 +270,28 @@ def test_online_monitor_equals_offline_on_the_recorded_trajectory(raw, text):
     assert "robustness" not in plain.metrics
     for k, v in plain.metrics.items():  # the monitor changes nothing else
         np.testing.assert_array_equal(np.asarray(out.metrics[k]), np.asarray(v))
+
+
+# ----------------------------------------------------------------------------- the config
+def test_config_requirement_validated_at_load():
+    from mmjax import validate
+    from mmjax.config import ConfigError
+
+    short = {"simulation": {"horizon": 1.0, "transient": 0.5}}
+    cfg = validate({**short, "mc": {"requirement": "G[0.5,0.9](abs(z1[theta2]) < 1e-3)"}})
+    assert cfg["mc"]["failure"] == "robustness < 0"  # the requirement is the failure spec ...
+    given = {"requirement": "G[0,0.5](z1 < 1)", "failure": "robustness < 0.002 or peak_tau[theta1] > 60"}
+    assert validate({**short, "mc": given})["mc"]["failure"] == given["failure"]  # ... unless one is given
+    assert validate(short)["mc"]["requirement"] == ""
+    refused = [
+        ({"requirement": "G[0,1](z1[elbow] < 1)"}, r"mc\.requirement: .*expected a channel: x, theta1, theta2"),
+        ({"requirement": "F[0,1](base_error < 1)"}, r"mc\.requirement: .*'base_error' at column 8 needs a model"),
+        ({"requirement": "G[0.5,1](z1 < 1)"}, r"mc\.requirement: .*past the last sample at 0\.999 s"),
+        ({"failure": "robustness < 0"}, r"mc\.failure: 'robustness' is the robustness of mc\.requirement"),
+    ]
+    for mc, message in refused:
+        with pytest.raises(ConfigError, match=message):
+            validate({**short, "mc": mc})
+    with pytest.raises(ConfigError, match=r"worst\.horizon: .*past the last sample at 0\.499 s"):
+        validate({**short, "mc": {"requirement": "G[0,0.6](z1 < 1)"}, "uncertainty": {"payload": [0, 1]},
+                  "worst": {"horizon": 0.5, "transient": 0.2}})  # fmt: skip
