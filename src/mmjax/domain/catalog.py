@@ -39,9 +39,12 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
         "largest |Δ angle| of one step over the model's angles, over the steps taken before any failure; above "
         "ANGLE_STEP_BOUND the trajectory past that step is not resolved by the integrator",
     ),
+    # configs with mc.requirement only (mmjax.domain.stl): in the units of the requirement's signals
+    "robustness": ("", "STL robustness of mc.requirement at t = 0: signed distance to violation (< 0: violated)"),
 }
 POSE_METRICS = ("rms_base_error", "rms_base_error_late", "max_base_error_late")
 ANGLE_METRICS = ("max_angle_step",)
+ROBUSTNESS = "robustness"  # the metric of mc.requirement (`mmjax.core.monitor`)
 
 # rad: the largest angle step (max_angle_step) that the fixed-step RK4 resolves. RK4's local error of a
 # spinning link is ≈ 2.7·δ⁵/120 (δ the angle step): 2.4e-7 rad at δ = 0.1, 5e-5 at 0.3 (cart2link, one
