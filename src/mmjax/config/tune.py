@@ -48,6 +48,9 @@ TUNE_SCHEMA: dict[str, Key] = {
     "rho": Key("nonneg", 0.0, None, "(q/τ)²", "weight of ∫ τᵀτ dt (q, τ: their units)"),
     "chattering_weight": Key("nonneg", 0.0, None, "q² s/τ", "weight of the chattering summed over channels"),
     "obs_error_weight": Key("nonneg", 0.0, None, "(q/τ)²", "weight of ∫ |d_lumped − d̂|² dt"),
+    "robustness_weight": Key(
+        "nonneg", 0.0, None, "q² s/ρ", "weight of −robustness of mc.requirement (maximize its lower tail under cvar)"
+    ),
     "peak_tau_limit": Key("nonneg", 0.0, None, NONE, "peak |τ| hinge at this multiple of its start (0: none)"),
     "peak_tau_weight": Key("nonneg", 1000.0, None, NONE, "weight of the peak-torque hinge"),
     "train_samples": Key("int", 16, None, "samples", "training samples [0, train_samples)"),
@@ -151,10 +154,14 @@ def check_tune(raw, cfg, model, laws) -> dict:
             f"tune.val_offset: must be >= tune.train_samples = {out['train_samples']} so that "
             "training and validation samples are disjoint"
         )
-    if not any(out["W"]) and out["rho"] == 0 and out["chattering_weight"] == 0 and out["obs_error_weight"] == 0:
+    weights = ("rho", "chattering_weight", "obs_error_weight", "robustness_weight")
+    if not any(out["W"]) and not any(out[w] for w in weights):
         raise ConfigError(
-            "tune.W: the objective is empty; give a positive W, rho, chattering_weight or obs_error_weight"
+            "tune.W: the objective is empty; give a positive W, rho, chattering_weight, obs_error_weight or "
+            "robustness_weight"
         )
+    if out["robustness_weight"] and not cfg["mc"]["requirement"].strip():
+        raise ConfigError("tune.robustness_weight: weighs the robustness of mc.requirement, which is not set")
     sim = cfg["simulation"]
     horizon = out["horizon"] if out["horizon"] is not None else sim["horizon"]
     transient = out["transient"] if out["transient"] is not None else min(sim["transient"], horizon / 2)

@@ -29,7 +29,7 @@ from mmjax.engine.programs import compile_cached
 from mmjax.engine.sampling import SharedBatch
 from mmjax.engine.spec import RunSpec
 from mmjax.search import gradients
-from mmjax.search.tuning.objective import Objective, reduce_costs, sample_costs
+from mmjax.search.tuning.objective import Objective, normalizer, reduce_costs, sample_costs
 from mmjax.search.tuning.parameterization import GainParam
 
 
@@ -152,8 +152,8 @@ def loss_fn(problem: Problem, theta: dict, gains0: dict, scenarios, ref: Referen
         jnp.where(fresh, jax.lax.stop_gradient(m["peak_tau"]), ref.peak0),
     )
     obj = problem.objective
-    loss = R / ref.R0
-    aux = {"objective": R / ref.R0}
+    loss = R / normalizer(ref.R0, obj)
+    aux = {"objective": loss}
     if obj.peak_tau_limit > 0:
         excess = jax.nn.relu(m["peak_tau"] / ref.peak0 - obj.peak_tau_limit)
         pen = obj.peak_tau_weight * jnp.mean(jnp.sum(excess**2, -1))
@@ -182,7 +182,7 @@ def validation_loss(problem: Problem, gains: dict, scenarios, ref: Reference) ->
     R, peak = jax.device_get(make_reference(problem, gains, scenarios))
     R0, peak0 = jax.device_get(ref)
     obj = problem.objective
-    objective = float(R / R0)
+    objective = float(R / normalizer(R0, obj))
     pen = 0.0
     if obj.peak_tau_limit > 0:
         excess = np.maximum(peak / peak0 - obj.peak_tau_limit, 0.0)

@@ -1,8 +1,10 @@
 """The tuning objective: per-sample cost from the rollout metrics, reduced over the batch (mean or CVaR).
 
-Per sample ``J = ∫ z1ᵀ W z1 dt + ρ ∫ τᵀ τ dt + w_c Σ chattering + w_o ∫ |d_lumped − d̂|² dt``,
-read off the finalized rollout metrics (``∫ z1_i² dt = T·rms_z1_i²`` etc.); over the batch the
-mean or the CVaR at a level α (the mean of the worst (1 − α) fraction: tune for the bad tail).
+Per sample ``J = ∫ z1ᵀ W z1 dt + ρ ∫ τᵀ τ dt + w_c Σ chattering + w_o ∫ |d_lumped − d̂|² dt − w_r r``,
+read off the finalized rollout metrics (``∫ z1_i² dt = T·rms_z1_i²`` etc.; r: the STL robustness of
+``mc.requirement``); over the batch the mean or the CVaR at a level α (the mean of the worst (1 − α)
+fraction: tune for the bad tail). With W = 0 and the others 0, the CVaR of −w_r r is −w_r times the mean of
+the lowest (1 − α) robustness values: minimizing it maximizes the robustness's lower tail.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ class Objective:
 
     W: per-channel weights of ∫ z1_i² dt; rho: weight of ∫ τᵀτ dt (whole run);
     chattering_weight: of Σ_i chattering_i (mean |Δτ_i| per step); obs_error_weight: of
-    ∫ |d_lumped − d̂|² dt; window: ``"late"`` (after the transient) or ``"all"`` for the tracking and
+    ∫ |d_lumped − d̂|² dt; robustness_weight: of −robustness (``mc.requirement``); window: ``"late"`` (after the transient) or ``"all"`` for the tracking and
     observer-error integrals; reduce: ``"mean"`` or ``"cvar"`` (at cvar_level);
     peak_tau_limit > 0 turns on the peak-torque hinge (relative to the start), weight peak_tau_weight.
     """
@@ -27,6 +29,7 @@ class Objective:
     rho: float = 0.0
     chattering_weight: float = 0.0
     obs_error_weight: float = 0.0
+    robustness_weight: float = 0.0
     window: str = "late"
     reduce: str = "cvar"
     cvar_level: float = 0.8
@@ -59,7 +62,19 @@ def sample_costs(metrics: dict, obj: Objective, horizon: float, late: float) -> 
         terms["chattering"] = obj.chattering_weight * jnp.sum(metrics["chattering"], -1)
     if obj.obs_error_weight:
         terms["obs_error"] = obj.obs_error_weight * dur * jnp.sum(e**2, -1)
+    if obj.robustness_weight:
+        terms["robustness"] = -obj.robustness_weight * metrics["robustness"]
     return terms
+
+
+def normalizer(R0, obj: Objective):
+    """What the loss divides the reduced objective by: its value R0 at the start gains, which is positive
+    unless the objective has a robustness term; then |R0| (1 where R0 = 0), so that the loss still falls
+    as the objective does."""
+    if not obj.robustness_weight:
+        return R0
+    a = jnp.abs(R0)
+    return jnp.where(a > 0, a, jnp.ones_like(a))
 
 
 def cvar(x, level: float):
