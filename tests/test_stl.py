@@ -246,7 +246,8 @@ REQ = "G[0.3,0.9](abs(z1[theta2]) < 0.05) and F[0,0.3](G[0,0.05](abs(qd) < 5)) o
                 "reference": {"kind": "path"},
                 "simulation": {"horizon": 0.5, "transient": 0.25, "mode": "sampled", "control_period": 2},
             },
-            "F[0,0.2](G[0,0.1](base_error < 0.05)) and G[0,0.3](abs(tau_cmd) < 500 and d_hat[0] > -1e3)",
+            "F[0,0.2](G[0,0.1](base_error < 0.05)) and G[0,0.3](abs(tau_cmd) < 500 and d_hat[0] > -1e3)"
+            " and (abs(s[theta1]) < 1) U[0,0.3] (abs(obs_error[theta1]) < 10)",
         ),
     ],
 )
@@ -260,6 +261,7 @@ def test_online_monitor_equals_offline_on_the_recorded_trajectory(raw, text):
     tr = {k: np.asarray(v) for k, v in out.trajectory.items()}
     sig = {k: tr[k] for k in ("q", "qd", "tau", "tau_cmd", "d_hat", "s")}
     sig["z1"] = tr["q"] - tr["q_d"]
+    sig["obs_error"] = tr["d_lumped"] - tr["d_hat"]
     if model.n_pose:
         sig["base_error"] = np.hypot(*(tr["pose"][:, :2] - tr["pose_d"][:, :2]).T)
     want = offline(parse_requirement(text, model.channels).formula, sig, system.dt)[0]

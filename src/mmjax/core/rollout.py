@@ -384,7 +384,8 @@ def make_step(system: System, scenario: Scenario, params: dict):
         )
         mon = carry.monitor
         if monitor is not None:  # the requirement's signals at t_i (`mmjax.domain.stl.SIGNALS`)
-            mon = monitor.update(mon, i, {**sig, "z1": z1, "base_error": base_error})
+            obs_error = sig["d_lumped"] - sig["d_hat"]
+            mon = monitor.update(mon, i, {**sig, "z1": z1, "base_error": base_error, "obs_error": obs_error})
         # a failed sample's sums go on from its frozen state: finalize_metrics makes its metrics NaN anyway
         newly_failed = carry.alive & ~ok
         acc = mark_failure(acc, newly_failed, jnp.where(finite, int(Status.DIVERGED), int(Status.NON_FINITE)), i)

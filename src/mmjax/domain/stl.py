@@ -17,9 +17,9 @@ Grammar (keywords case-sensitive as written; times in seconds)::
     term      := signal ("[" channel "]")? | "abs(" term ")"
 
 ``always`` / ``eventually`` / ``until`` are accepted for G / F / U. Signals (`SIGNALS`): q, qd (q̇),
-z1 (q − q_d), tau, tau_cmd, d_hat, s, and base_error (|(x, y) − (x_d, y_d)|, models with a pose); a channel
-is a name or an index. A per-channel signal written without a channel means *every* channel: the
-predicate's robustness is the minimum over the channels (``abs(z1) < c`` is c − max_k |z1_k|).
+z1 (q − q_d), tau, tau_cmd, d_hat, s, obs_error (d_lumped − d̂), and base_error (|(x, y) − (x_d, y_d)|,
+models with a pose); a channel is a name or an index. A per-channel signal written without a channel means
+*every* channel: the predicate's robustness is the minimum over the channels (``abs(z1) < c`` is c − max_k |z1_k|).
 
 Robustness (Donzé & Maler 2010, discrete time at the rollout's dt, signals sampled at t_i = i·dt):
 ``x < c``, ``x <= c``: c − x; ``x > c``, ``x >= c``: x − c; not: −ρ; and / or: min / max;
@@ -49,6 +49,7 @@ SIGNALS: dict[str, tuple[str, str, bool]] = {
     "tau_cmd": ("tau", "commanded control input (before saturation)", True),
     "d_hat": ("tau", "disturbance estimate d̂", True),
     "s": ("qd", "sliding variable", True),
+    "obs_error": ("tau", "observer error d_lumped − d̂ (what the observer should see, less its estimate)", True),
     "base_error": ("m", "base position error |(x, y) − (x_d, y_d)| (models with a pose)", False),
 }
 POSE_SIGNALS = frozenset({"base_error"})

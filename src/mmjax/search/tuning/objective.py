@@ -20,8 +20,9 @@ class Objective:
 
     W: per-channel weights of ∫ z1_i² dt; rho: weight of ∫ τᵀτ dt (whole run);
     chattering_weight: of Σ_i chattering_i (mean |Δτ_i| per step); obs_error_weight: of
-    ∫ |d_lumped − d̂|² dt; robustness_weight: of −robustness (``mc.requirement``); window: ``"late"`` (after the transient) or ``"all"`` for the tracking and
-    observer-error integrals; reduce: ``"mean"`` or ``"cvar"`` (at cvar_level);
+    ∫ |d_lumped − d̂|² dt; robustness_weight: of −robustness (``mc.requirement``); window: ``"late"`` (after
+    the transient) or ``"all"`` for the tracking and observer-error integrals; reduce: ``"mean"`` or
+    ``"cvar"`` (at cvar_level);
     peak_tau_limit > 0 turns on the peak-torque hinge (relative to the start), weight peak_tau_weight.
     """
 
