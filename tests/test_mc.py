@@ -261,8 +261,10 @@ def test_sigkill_mid_run_then_resume_equals_uninterrupted(tmp_path):
     killed mid-run and resumed, and run as two shards merged, it gives the uninterrupted file, draws included."""
     (tmp_path / "kill.toml").write_text(CLI_CFG)
     killed = tmp_path / "killed"
-    # reference and both shards run concurrently with the run that gets killed
-    ref = _mmjax("mc", "kill.toml", "--out", "ref", cwd=tmp_path)
+    # the reference first, in this process: its programs go into the session's compilation cache, so the four
+    # processes below load them instead of each compiling them again; both shards run concurrently with the run
+    # that gets killed
+    mmjax.monte_carlo(tmp_path / "kill.toml", out=tmp_path / "ref", progress=False, report=False)
     shards = [_mmjax("mc", "kill.toml", "--out", f"shard{r}", "--shard", f"{r}/2", cwd=tmp_path) for r in (0, 1)]
     proc = _mmjax("mc", "kill.toml", "--out", "killed", cwd=tmp_path)
     journal = killed / "mc.chunks"
@@ -277,7 +279,7 @@ def test_sigkill_mid_run_then_resume_equals_uninterrupted(tmp_path):
     if (killed / "mc.h5").exists():  # whatever is there is a readable file
         read_mc(killed / "mc.h5")
     resumed = _mmjax("mc", "kill.toml", "--out", "killed", cwd=tmp_path)
-    for p in (ref, resumed, *shards):
+    for p in (resumed, *shards):
         out, err = p.communicate(timeout=300)
         assert p.returncode == 0, err[-3000:]
     equal_files(killed / "mc.h5", tmp_path / "ref" / "mc.h5")

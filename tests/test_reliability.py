@@ -118,7 +118,8 @@ def test_debug_shows_the_traceback(tmp_path, capsys):
 
 
 def test_report_and_replay_of_files_of_another_kind(reference, tmp_path, capsys):
-    sim = mmjax.simulate({"simulation": {"horizon": 0.1, "transient": 0.05}}, out=tmp_path, figures=False)
+    short = {"simulation": {"horizon": 0.1, "transient": 0.05}, "output": {"compare_without_observer": False}}
+    sim = mmjax.simulate(short, out=tmp_path, figures=False)
     assert main(["report", str(sim.path), "--out", str(tmp_path / "r")]) == 0  # every kind has a report
     assert (tmp_path / "r" / "fig2_tracking.png").exists()
     assert main(["replay", str(sim.path), "--sample", "0"]) == 3

@@ -31,7 +31,8 @@ ARM = str(resources.files("mmjax") / "robots" / "arm3.urdf")
 DATA = os.path.join(os.path.dirname(__file__), "data", "robots")
 ARM_JOINTS = ["shoulder_yaw", "shoulder_pitch", "elbow"]
 STATES = 200
-SHORT = {"simulation": {"horizon": 0.5, "transient": 0.2}}
+# SMC + NDO alone (the tests compare it; SMC without the observer would be one compile more per run)
+SHORT = {"simulation": {"horizon": 0.5, "transient": 0.2}, "output": {"compare_without_observer": False}}
 
 
 def _erd(rel):
@@ -387,6 +388,7 @@ def test_payload_at_a_welded_link_and_drawn_masses(tmp_path, cart_mjcf):
     cfg = {
         "model": {"name": cart_mjcf.name},
         **SHORT,
+        "mc": {"observers": ["ndo"]},
         "uncertainty": {"payload": [0.0, 2.0], "params": {"mass_link2": {"rel": 0.15}}},
     }
     res = mmjax.monte_carlo(cfg, samples=4, out=tmp_path / "mc", progress=False, report=False)

@@ -126,9 +126,10 @@ def test_divergence_is_flagged_frozen_and_batch_goes_on():
     assert np.all(np.isfinite(np.asarray(r.final.q[1]))) and float(jnp.max(jnp.abs(r.final.q[1]))) <= 2.0
     # the angle step of a diverged sample is kept (finite, up to its failure step), its other metrics are NaN
     assert np.isnan(float(r.metrics["rms_z1"][1][0])) and 0 < float(r.metrics["max_angle_step"][1]) < 4.0
-    single = jax.jit(lambda s: rollout(system, s, gains))(scenario)
+    # the neighbour as in a batch without the pushed sample (the same compiled program: one compile fewer)
+    alone = run(jax.tree.map(lambda a: jnp.stack([a, a]), scenario))
     assert int(r.metrics["status"][0]) in (Status.OK, Status.SATURATED)
-    np.testing.assert_allclose(r.metrics["rms_z1"][0], single.metrics["rms_z1"], rtol=1e-12)
+    np.testing.assert_allclose(r.metrics["rms_z1"][0], alone.metrics["rms_z1"][0], rtol=1e-12)
 
     # gradients through a batch containing a diverged sample stay finite
     def loss(g):
