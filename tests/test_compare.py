@@ -15,6 +15,7 @@ from scipy import stats
 from mmjax.analysis import compare
 from mmjax.analysis.compare import compare_tables, mcnemar_exact, paired_difference
 from mmjax.analysis.failure import clopper_pearson
+from mmjax.domain.specs import FailureSpec
 from mmjax.reports.compare import exceedance_curves, overlaid_histograms
 from mmjax.reports.histograms import histogram_figure
 from mmjax.reports.style import add_caption, save_figure
@@ -201,6 +202,19 @@ def test_exceedance_curves():
         assert (x, p) == (0.1, pytest.approx(np.mean(v > 0.1)))
         assert f"{k} (N={v.size}): P(> 0.1 m) = {100 * np.mean(v > 0.1):#.3g} %" in line.get_label()
     assert len(marked) == len(vals)
+
+
+def test_exceedance_curves_of_a_spec_failing_below_its_threshold():
+    v = np.r_[np.linspace(-1.0, 3.0, 199), np.nan]  # robustness < 0 fails: 50 of 199 and the NaN
+    fig = exceedance_curves({"a": v}, "robustness", "", threshold=FailureSpec("robustness", "<", 0.0))
+    ax, _ = fig.axes
+    (x, p), line = ax.collections[0].get_offsets()[0], ax.lines[0]
+    n_fail = int(np.sum(v[:-1] < 0)) + 1
+    assert (x, p) == (0.0, pytest.approx(n_fail / v.size))
+    assert f"P(< 0) = {100 * n_fail / v.size:#.3g} %" in line.get_label()
+    y = line.get_ydata()  # P(X < x) from the largest value down, the NaN below every x
+    assert y[0] == 1.0 and np.all(np.diff(y) <= 0) and y[-1] == pytest.approx(1 / v.size)
+    assert ax.get_ylabel() == "P(robustness < x)"
 
 
 # --------------------------------------------------------------------------- figures of 2 to 10 variants

@@ -14,6 +14,8 @@ from mmjax.domain.specs import FailureSpec
 from mmjax.reports.histograms import (
     CSV_COLUMNS,
     ROW_HEIGHT,
+    _bin_edges,
+    percentile_layout,
     percentile_table_markdown,
     robustness_histograms,
     write_percentile_tables,
@@ -219,6 +221,22 @@ def test_histogram_log_and_linear_axes(tmp_path, monkeypatch):
     assert scales[str(paths[0])] == ["log"]
     assert scales[str(paths[1])] == ["linear"]
     assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+def test_percentile_table_shows_p_failure_for_either_comparison():
+    from matplotlib.figure import Figure
+
+    v = np.r_[np.linspace(-0.004, 0.0006, 98), np.nan, 0.0]  # robustness: 98 + 1 NaN fail "< 0", 0 passes
+    fig = Figure()
+    for spec, n_fail, head in (
+        (FailureSpec("robustness", "<", 0.0), int(np.sum(v[:98] < 0)) + 1, "P(< 0)"),
+        (FailureSpec("robustness", ">", 0.0), int(np.sum(v[:98] > 0)) + 1, "P(> 0)"),
+        (0.0, int(np.sum(v[:98] > 0)) + 1, "P(> 0)"),  # a bare number fails above it
+    ):
+        layout = percentile_layout(fig, {"a": v}, spec, 20.0)
+        col = layout.header.index(head)
+        assert layout.rows[0][col] == f"{n_fail:.3g} %"  # 100 values: the count is the percentage
+    assert _bin_edges([v], 10)[1] is False  # a signed metric never gets a log axis (its failures are < 0)
 
 
 def test_markdown_and_csv_tables_parse_back(tmp_path):

@@ -126,7 +126,7 @@ def _histogram_into(ax, runs: dict, metric: str, channel, channels: ChannelInfo,
             x = x[:, names.index(channel)]
         data[label] = x
     on_it = [
-        c.threshold
+        c
         for c in parse_failure(failure, channels=names).comparisons
         if c.metric == metric and (c.channel is None or names[c.channel] == channel)
     ]

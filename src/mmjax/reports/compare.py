@@ -21,7 +21,7 @@ from mmjax.domain.catalog import ChannelInfo
 from mmjax.domain.specs import Failure, FailureSpec, parse_failure
 from mmjax.reports.document import Document, Section, Table, condition_rows, failure_table
 from mmjax.reports.document import Figure as ReportFigure
-from mmjax.reports.histograms import LOG_DECADES
+from mmjax.reports.histograms import LOG_DECADES, as_comparison, failing
 from mmjax.reports.style import add_caption, conditions_caption, new_figure, run_colors, save_figure, wrap_to
 from mmjax.store.files import write_bytes
 from mmjax.store.montecarlo import McData, read_mc
@@ -120,37 +120,46 @@ def _legend_below(ax, ax_legend) -> None:
 
 
 def exceedance_curves(
-    values: Mapping[str, np.ndarray], metric: str, unit: str = "", threshold: float | None = None
+    values: Mapping[str, np.ndarray], metric: str, unit: str = "", threshold: float | FailureSpec | None = None
 ) -> Figure:
     """The empirical exceedance P(X > x) per variant on a log y axis (log x when every value is positive
-    and they span more than two decades), non-finite values counting as above every x. With `threshold`:
-    the threshold dashed, and each variant's P(X > threshold) (95 % Clopper–Pearson) marked and in the legend."""
+    and they span more than two decades), non-finite values counting as above every x. With `threshold` (a
+    number t: failing above t, or the comparison, a `FailureSpec`): the threshold dashed, and each variant's
+    P(failure) (95 % Clopper–Pearson) marked and in the legend. For a comparison that fails below its
+    threshold (``robustness < 0``) the curves are the failure side, P(X < x), non-finite values below every x."""
+    cmp = as_comparison(threshold)
+    below = cmp is not None and cmp[0] in ("<", "<=")
     data, _, log_x = _prepare(values)
-    fig, ax, ax_legend = _figure_with_legend(len(data) + (threshold is not None))
+    fig, ax, ax_legend = _figure_with_legend(len(data) + (cmp is not None))
     for (k, v), c in zip(data.items(), run_colors(list(data)).values(), strict=True):
         x = np.sort(v[np.isfinite(v)])
-        p = (v.size - np.arange(1, x.size + 1)) / v.size  # P(X > x_i), ties aside
+        n_bad = v.size - x.size
+        if below:  # P(X < x_i) with the non-finite values below every x, ties aside
+            x = x[::-1]
+            p = (n_bad + x.size - np.arange(1, x.size + 1)) / v.size
+        else:
+            p = (v.size - np.arange(1, x.size + 1)) / v.size  # P(X > x_i), ties aside
         keep = p > 0  # the last point (P = 0) has no place on a log axis
-        label = _label(k, v, "above every x")
-        if threshold is not None:
-            n_fail = int(np.sum(~(v <= threshold)))  # NaN counts as a failure
+        label = _label(k, v, "below every x" if below else "above every x")
+        if cmp is not None:
+            n_fail = int(np.sum(failing(cmp, v)))  # NaN counts as a failure
             lo, hi = clopper_pearson(n_fail, v.size)
-            at = f"{threshold:g} {unit}".rstrip()
-            label += f": P(> {at}) = {percent(n_fail / v.size)} (95 % CI {percent(lo)[:-2]}–{percent(hi)})"
+            at = f"{cmp[1]:g} {unit}".rstrip()
+            label += f": P({cmp[0]} {at}) = {percent(n_fail / v.size)} (95 % CI {percent(lo)[:-2]}–{percent(hi)})"
             if n_fail:
-                ax.scatter([threshold], [n_fail / v.size], color=c, s=30, zorder=3, edgecolor="k", lw=0.6)
-        if x.size:  # from P = 1 at the smallest value to the last level, drawn up to the largest value
+                ax.scatter([cmp[1]], [n_fail / v.size], color=c, s=30, zorder=3, edgecolor="k", lw=0.6)
+        if x.size:  # from P = 1 at the extreme value to the last level, drawn up to the other extreme
             xs, ys = np.r_[x[0], x[keep], x[-1]], np.r_[1.0, p[keep], p[keep][-1] if keep.any() else 1.0]
         else:
             xs = ys = np.array([])
         ax.step(xs, ys, where="post", color=c, lw=1.5, label=label)
-    _threshold_line(ax, threshold, unit)
+    _threshold_line(ax, None if cmp is None else cmp[1], unit)
     ax.set_yscale("log")
     if log_x:
         ax.set_xscale("log")
     ax.set_xlabel(_xlabel(metric, unit))
-    ax.set_ylabel(f"P({metric} > x)")
-    ax.set_title(f"{metric}: exceedance per variant", fontsize=10)
+    ax.set_ylabel(f"P({metric} < x)" if below else f"P({metric} > x)")
+    ax.set_title(f"{metric}: {'failure-side distribution' if below else 'exceedance'} per variant", fontsize=10)
     ax.grid(alpha=0.3, lw=0.5, which="both")
     _legend_below(ax, ax_legend)
     return fig
@@ -351,8 +360,11 @@ def document(paths, out_dir=None, variants=None, n_boot: int = 1000, comparison:
         shown.append(f"{metric} (threshold {cmp.threshold:g})")
         values = {r.label: comparison_values(cmp, r.metrics) for r in c.runs}
         suffix = "" if len(comparisons) == 1 else f"_{j + 1}"
-        for name, draw in (("compare_hist", overlaid_histograms), ("compare_exceedance", exceedance_curves)):
-            fig = draw(values, metric, unit, cmp.threshold)
+        for name, draw, at in (
+            ("compare_hist", overlaid_histograms, cmp.threshold),
+            ("compare_exceedance", exceedance_curves, cmp),
+        ):
+            fig = draw(values, metric, unit, at)
             add_caption(fig, caption)
             figs.append(save_figure(fig, out / f"{name}{suffix}.png"))
     if len(comparisons) == 1:

@@ -25,6 +25,7 @@ from mmjax.analysis.statistics import (
     unit_of,
 )
 from mmjax.domain.catalog import METRIC_INFO
+from mmjax.domain.specs import OPERATORS, FailureSpec
 from mmjax.reports import latex
 from mmjax.reports.style import add_caption, draw_table, new_figure, run_colors, save_figure, table_layout
 
@@ -90,7 +91,9 @@ def _bin_edges(values: list[np.ndarray], n_bins: int) -> tuple[np.ndarray, bool]
         half = 0.05 * abs(c) if c != 0 else 1e-12
         return np.linspace(c - half, c + half, n_bins + 1), False
     pos = finite[finite > 0]
-    if pos.size and np.log10(pos.max() / pos.min()) > LOG_DECADES:
+    # log x for positive values over many decades (zeros aside, counted as not shown); never for a signed
+    # metric (robustness), whose negative side, the failures, a log axis could not show
+    if lo >= 0 and pos.size and np.log10(pos.max() / pos.min()) > LOG_DECADES:
         return np.geomspace(pos.min(), pos.max(), n_bins + 1), True
     return np.histogram_bin_edges(finite, bins=n_bins), False
 
@@ -99,12 +102,33 @@ def _fmt(x: float) -> str:
     return "—" if not np.isfinite(x) else f"{x:.3g}"
 
 
-def _threshold_for(thresholds, name: str, channel: str | None):
+Threshold = float | FailureSpec  # a bare number t means "fails when > t"
+
+
+def _threshold_for(thresholds, name: str, channel: str | None) -> tuple[str, float] | None:
+    """The comparison (op, threshold) of `thresholds` (metric name or ``"name[channel]"`` -> a number,
+    failing above it, or the spec's `FailureSpec`) that applies to one panel; None without one."""
     if not thresholds:
         return None
-    if channel is not None and f"{name}[{channel}]" in thresholds:
-        return float(thresholds[f"{name}[{channel}]"])
-    return float(thresholds[name]) if name in thresholds else None
+    key = f"{name}[{channel}]" if channel is not None and f"{name}[{channel}]" in thresholds else name
+    return as_comparison(thresholds[key]) if key in thresholds else None
+
+
+def as_comparison(threshold: Threshold | tuple[str, float] | None) -> tuple[str, float] | None:
+    """`threshold` as (op, threshold): a bare number t as (">", t), a `FailureSpec` by its comparison."""
+    if threshold is None or isinstance(threshold, tuple):
+        return threshold
+    if isinstance(threshold, FailureSpec):
+        return threshold.op, threshold.threshold
+    return ">", float(threshold)
+
+
+def failing(comparison: tuple[str, float], v: np.ndarray) -> np.ndarray:
+    """(N,) bool: the values `v` (N,) that fail `comparison` (op, threshold); a non-finite value always fails
+    (a diverged sample, a settling time that never came)."""
+    op, t = comparison
+    with np.errstate(invalid="ignore"):
+        return ~np.isfinite(v) | OPERATORS[op](v, t)
 
 
 def _nonfinite_bars(ax, data, colors, edges, log_x, never_word):
@@ -150,15 +174,16 @@ def draw_histogram(
     data: Mapping[str, np.ndarray],
     *,
     xlabel: str = "",
-    threshold: float | None = None,
+    threshold: Threshold | None = None,
     n_bins: int | None = None,
     unit: str = "",
     title: str | None = None,
     ax_table=None,
 ):
     """Draw overlaid histograms of `data` {label: (N,) values} into the user's matplotlib `ax` (shared bins,
-    log x over more than two decades, hatched bars for non-finite values, the threshold dashed); with
-    `ax_table` also the percentile table there. Returns `ax`."""
+    log x over more than two decades, hatched bars for non-finite values, the threshold dashed: a number t
+    fails above t, a `FailureSpec` by its comparison); with `ax_table` also the percentile table there.
+    Returns `ax`."""
     data = {k: np.asarray(v, float).ravel() for k, v in data.items()}
     n_max = max(v.size for v in data.values())
     nb = n_bins or int(np.clip(np.sqrt(n_max), 10, 60))
@@ -169,7 +194,7 @@ def draw_histogram(
         run_colors(list(data)),
         xlabel=xlabel,
         title=title,
-        threshold=threshold,
+        threshold=as_comparison(threshold),
         n_bins=nb,
         unit=unit,
     )
@@ -221,8 +246,9 @@ def _draw_panel(
         )
     never = "did not settle" if xlabel.startswith("settling_time") else "+inf"
     _nonfinite_bars(ax, data, colors, edges, log_x, never)
-    if threshold is not None and (threshold > 0 or not log_x):
-        ax.axvline(threshold, color="k", ls="--", lw=1.2, label=f"spec threshold {threshold:g}")
+    if threshold is not None and (threshold[1] > 0 or not log_x):
+        op, at = threshold
+        ax.axvline(at, color="k", ls="--", lw=1.2, label=f"spec threshold: fails {op} {at:g}")
     ax.set_xlabel(xlabel)
     ax.set_ylabel("samples" if same_n else "fraction of samples")
     if title:
@@ -251,19 +277,21 @@ def percentile_layout(
 ):
     """The percentile table of a histogram panel of `data` {run: (N,)} in `fig`, one row per run, at most
     `max_width` inches wide (`mmjax.reports.style.table_layout`): N, p50, p95, p99 and max of the finite values;
-    with a threshold the share above it (non-finite values count as above) and its Clopper–Pearson interval;
-    and, where any, what the histogram does not show."""
+    with a threshold (a number t: fails above t; a `FailureSpec` or (op, t): by its comparison) the share
+    that fails, e.g. P(< 0) for ``robustness < 0`` (non-finite values count as failing), and its
+    Clopper–Pearson interval; and, where any, what the histogram does not show."""
+    threshold = as_comparison(threshold)
     head = ["run", "N", "p50", "p95", "p99", "max"]
     rows = []
     for k, v in data.items():
         summ = summarize_column(v)
         rows.append([k, str(v.size), *(_fmt(getattr(summ, r)) for r in ("p50", "p95", "p99", "max"))])
     if threshold is not None:
-        head += [f"P(> {threshold:.3g})", f"{100 * confidence:g} % CI"]
+        head += [f"P({threshold[0]} {threshold[1]:.3g})", f"{100 * confidence:g} % CI"]
         for row, v in zip(rows, data.values(), strict=True):
-            above = int(np.sum((v > threshold) | ~np.isfinite(v)))
-            lo, hi = clopper_pearson(above, v.size, confidence)
-            row += [f"{100 * above / max(v.size, 1):.3g} %", f"[{100 * lo:.3g}, {100 * hi:.3g}] %"]
+            n_fail = int(np.sum(failing(threshold, v)))
+            lo, hi = clopper_pearson(n_fail, v.size, confidence)
+            row += [f"{100 * n_fail / max(v.size, 1):.3g} %", f"[{100 * lo:.3g}, {100 * hi:.3g}] %"]
     _, log_x = _bin_edges(list(data.values()), n_bins)
     notes = [", ".join(_not_drawn(v, log_x, xlabel)) for v in data.values()]
     if any(notes):
@@ -277,7 +305,7 @@ def histogram_figure(
     runs: Mapping[str, Mapping[str, np.ndarray]],
     name: str,
     channels: Channels = None,
-    thresholds: Mapping[str, float] | None = None,
+    thresholds: Mapping[str, Threshold] | None = None,
     *,
     units: Units = None,
     n_bins: int | None = None,
@@ -335,7 +363,7 @@ def robustness_histograms(
     out_dir: str | Path,
     metric_names: Sequence[str] | None = None,
     channels: Channels = None,
-    thresholds: Mapping[str, float] | None = None,
+    thresholds: Mapping[str, Threshold] | None = None,
     *,
     units: Units = None,
     n_bins: int | None = None,
@@ -347,7 +375,8 @@ def robustness_histograms(
     runs: label -> metrics dict. metric_names: which metrics (default all
     present but `status` and `fail_time`). channels: channel names of the
     per-channel metrics (one panel row per channel). thresholds: metric name
-    (or ``"name[channel]"``) -> spec threshold, drawn as a dashed line.
+    (or ``"name[channel]"``) -> spec threshold, drawn as a dashed line: a number t (fails above t) or the
+    spec's `FailureSpec` (fails by its comparison, e.g. ``robustness < 0``), whose P(failure) the table shows.
     units: name -> unit string or one per channel (see `mmjax.domain.catalog.metric_units`).
     n_bins: number of shared bins (default from the batch size, 10..60).
     The x axis is logarithmic (log-spaced bins) when the finite positive

@@ -10,7 +10,7 @@ from mmjax.analysis.statistics import result_counts, unresolved, worst_index
 from mmjax.config import Config
 from mmjax.domain.catalog import ANGLE_STEP_BOUND, METRIC_INFO, OBSERVER_METRICS
 from mmjax.domain.choices import Status
-from mmjax.domain.specs import parse_failure
+from mmjax.domain.specs import FailureSpec, parse_failure
 from mmjax.reports.document import (
     Document,
     Figure,
@@ -63,12 +63,12 @@ def report_mc(path, out_dir=None, metric_names=REPORT_METRICS) -> list[str]:
     return [str(p) for p in document(path, out_dir, metric_names).files]
 
 
-def failure_threshold(cfg: Config, channels) -> dict[str, float]:
-    """{"metric" or "metric[channel]": threshold} of each comparison of the config's failure spec (the dashed
-    line on that metric's figure; of two comparisons on one metric, the first)."""
-    out: dict[str, float] = {}
+def failure_threshold(cfg: Config, channels) -> dict[str, FailureSpec]:
+    """{"metric" or "metric[channel]": comparison} of each comparison of the config's failure spec (the dashed
+    line on that metric's figure and the P(failure) of its table; of two comparisons on one metric, the first)."""
+    out: dict[str, FailureSpec] = {}
     for c in parse_failure(cfg.mc.failure, channels=channels.names).comparisons:
-        out.setdefault(c.label(channels.names), c.threshold)
+        out.setdefault(c.label(channels.names), c)
     return out
 
 
