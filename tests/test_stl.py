@@ -297,3 +297,20 @@ def test_config_requirement_validated_at_load():
     with pytest.raises(ConfigError, match=r"worst\.horizon: .*past the last sample at 0\.499 s"):
         validate({**short, "mc": {"requirement": "G[0,0.6](z1 < 1)"}, "uncertainty": {"payload": [0, 1]},
                   "worst": {"horizon": 0.5, "transient": 0.2}})  # fmt: skip
+
+
+def test_program_cache_keys_tell_requirements_apart():
+    """The compiled Monte Carlo, sweep and rare-event chunks compute the robustness of mc.requirement inside
+    them, so their program-cache keys must differ between requirements (once they did not: a run with a new
+    requirement loaded the program of the last one and reported its robustness)."""
+    from mmjax import RunSpec, validate
+    from mmjax.engine.compiled import structure_key
+    from mmjax.engine.programs import fingerprint
+
+    def key(requirement):
+        sim = {"horizon": 1.0, "transient": 0.5}
+        cfg = {"model": {"name": "diffdrive2link"}, "simulation": sim, "mc": {"requirement": requirement}}
+        return fingerprint(structure_key(RunSpec.from_config(validate(cfg)), "ndo"))
+
+    keys = [key(r) for r in ("G[0,0.9](abs(tau[theta1]) < 22)", "F[0,0.5](G[0,0.4](base_error < 0.05))", "")]
+    assert len(set(keys)) == 3

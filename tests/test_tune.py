@@ -40,6 +40,7 @@ from mmjax.search.tuning import (
     value_and_grad,
 )
 from mmjax.search.tuning.loss import batch_metrics
+from mmjax.search.tuning.objective import normalizer, reduce_costs, sample_costs
 from mmjax.store.tune import read_tune
 
 TANH_SMC = sliding_mode("tanh")
@@ -492,3 +493,25 @@ def test_a_shared_batch_keeps_what_samples_share_once_and_gives_the_same_metrics
     full = jax.jit(lambda s: batch_metrics(system, s, spec.params))(scen)
     for k in ("rms_z1", "peak_tau", "rms_obs_error"):
         np.testing.assert_allclose(shared[k], full[k], rtol=1e-12, err_msg=k)
+
+
+def test_robustness_term_maximizes_the_lower_tail():
+    """W = 0, robustness_weight w, CVaR at α: the reduced cost is −w · (mean of the lowest (1 − α) robustness
+    values), its gradient moves only those samples, upwards; the loss divides by |R0| (R0 < 0 here)."""
+    obj = Objective(W=(0.0,), robustness_weight=2.0, reduce="cvar", cvar_level=0.75)
+    r = jnp.asarray([0.3, -0.1, 0.2, 0.05, -0.4, 0.1, 0.25, 0.15])  # (8,) robustness, lowest two: -0.4, -0.1
+    zeros = jnp.zeros((8, 2))
+    metrics = {"robustness": r, "rms_z1_late": zeros, "rms_obs_error_late": zeros}
+
+    def reduced(r):
+        terms = sample_costs({**metrics, "robustness": r}, obj, horizon=1.0, late=0.5)
+        assert set(terms) == {"robustness"}  # W = 0: no tracking term
+        return reduce_costs(sum(terms.values()), obj)
+
+    R, g = jax.value_and_grad(reduced)(r)
+    np.testing.assert_allclose(R, -2.0 * np.mean([-0.4, -0.1]), rtol=1e-12)
+    np.testing.assert_allclose(g, np.where(np.isin(np.asarray(r), [-0.4, -0.1]), -2.0 / 2, 0.0), rtol=1e-12)
+    r_ahead = r.at[4].add(0.05)  # raising the worst sample lowers the loss R / |R0|, whatever R0's sign
+    for R0 in (R, -R):
+        assert float(reduced(r_ahead) / normalizer(R0, obj)) < float(R / normalizer(R0, obj))
+    assert float(normalizer(jnp.asarray(-0.5), obj)) == 0.5 and float(normalizer(jnp.asarray(0.0), obj)) == 1.0

@@ -111,10 +111,11 @@ def _counter(entry: CompiledChunk) -> Callable[[], None]:
 def structure_key(spec: RunSpec, variant: str) -> tuple:
     """What a compiled Monte Carlo chunk depends on: the config but its name and ``[mc]`` (sample count, chunk
     size and failure spec do not enter the row function; the call's rows are in the compile key's shapes,
-    the observer is `variant`), and the model and law objects (a model or a law registered again, or passed
-    as a value, under the same name is another one)."""
+    the observer is `variant`), the monitor of ``mc.requirement`` (which does enter it), and the model and law
+    objects (a model or a law registered again, or passed as a value, under the same name is another one)."""
     laws = spec.variant(variant)
-    return "mc", variant, spec.config.key_without("mc", "verify"), spec.model, laws.controller, laws.observer
+    key = "mc", variant, spec.config.key_without("mc", "verify"), spec.model, laws.controller, laws.observer
+    return (*key, spec.monitor())
 
 
 def chunk_request(spec: RunSpec, variant: str, chunk_rows: int | None = None) -> tuple:

@@ -116,7 +116,7 @@ class SweepPlan:
 
     def structure_key(self, variant: str) -> tuple:
         """What a compiled chunk depends on: the config but the design, names and counts, which gains
-        vary between points, and the model object."""
+        vary between points, and the model object; and the monitor of ``mc.requirement``."""
         return (
             "sweep",
             self.spec.config.key_without("sweep", "mc"),
@@ -124,6 +124,7 @@ class SweepPlan:
             self.layout.chunk_size,
             tuple(sorted(self.batched)),
             self.spec.model,
+            self.spec.monitor(),
         )
 
 

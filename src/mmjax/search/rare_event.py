@@ -186,6 +186,7 @@ def rollout_limit_state(
         spec.config.key_without("mc", "rare", "worst", "sensitivity", "tune", "sweep"),
         spec.model,
         box.names,
+        spec.monitor(),  # the robustness of mc.requirement is computed inside the chunk
     )
     gains = spec.params
 
