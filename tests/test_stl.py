@@ -9,7 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import rtamt
+try:
+    import rtamt
+except ImportError:  # RTAMT's antlr4 runtime imports typing.io, which Python 3.13 removed
+    rtamt = None
 from conftest import spec_of
 
 from mmjax.core.monitor import make_monitor, memory, online
@@ -134,6 +137,8 @@ def test_robustness_equals_rtamt_and_brute_force(text):
     run, _ = monitored(text)
     value = float(jax.jit(run)(SIG))
     assert value == pytest.approx(offline(f, SIG, DT)[0], abs=1e-12)
+    if rtamt is None:
+        pytest.skip("RTAMT does not import on this Python (its antlr4 runtime needs typing.io, gone in 3.13)")
     assert value == pytest.approx(rtamt_robustness(f, SIG, 2), abs=1e-12)
 
 
