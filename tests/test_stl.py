@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
 try:
     import rtamt
 except ImportError:  # RTAMT's antlr4 runtime imports typing.io, which Python 3.13 removed
