@@ -248,6 +248,10 @@ def test_simulate_prints_the_observer_ratio_of_the_pairs_it_ran():
     text = summary_text(cfg, ch, {"ndo": metrics([1e-4, 2e-4, 1e-3]), "none": metrics([2e-3, 2e-4, 5e-4])})
     assert "tracking RMS ratio pd_gravity alone / pd_gravity + ndo per channel: 20x, 1x, 0.5x" in text
     assert "SMC" not in text
+    # mc.observers without "none": simulate adds the run without the observer all the same
+    cfg = Config.of(validate({"controller": {"law": "pd_gravity"}, "mc": {"observers": ["ndo"]}}))
+    text = summary_text(cfg, ch, {"ndo": metrics([1e-4, 2e-4, 1e-3]), "none": metrics([2e-3, 2e-4, 5e-4])})
+    assert "tracking RMS ratio pd_gravity alone / pd_gravity + ndo per channel: 20x, 1x, 0.5x" in text
     variants = {
         "mc": {
             "variants": [

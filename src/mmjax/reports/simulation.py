@@ -288,8 +288,9 @@ FIG_CAPTIONS = {
 
 def observer_pairs(cfg: Config, variants: list[str]) -> list[tuple[str, str]]:
     """(variant without an observer, variant with one) of `variants` that run the same controller (the same
-    law and values): the pairs whose tracking ratio shows what the observer is worth."""
-    observers = cfg.variant_observers
+    law and values): the pairs whose tracking ratio shows what the observer is worth. A variant the config
+    does not list (simulate's run without the observer, ``output.compare_without_observer``) is an observer's."""
+    observers = {v: cfg.variant_observers.get(v, v) for v in variants}
     given = {v.name: v.controller for v in cfg.mc.variants}
     law = {v: given.get(v, cfg.controller) for v in variants}
     return [
@@ -326,7 +327,8 @@ def summary_text(cfg: Config, channels: ChannelInfo, metrics: dict, compile_seco
                 f"{float(m['max_base_error_late']):.3e} m (whole run RMS "
                 f"{float(m['rms_base_error']):.3e} m)"
             )
-    labels = cfg.variant_labels
+    # simulate's run without the observer (output.compare_without_observer) is not among the config's variants
+    labels = {v: cfg.variant_labels.get(v) or variant_label(v, cfg.controller.name) for v in metrics}
     for alone, with_observer in observer_pairs(cfg, list(metrics)):
         ratio = metrics[alone]["rms_z1_late"] / metrics[with_observer]["rms_z1_late"]
         lines.append(
