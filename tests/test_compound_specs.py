@@ -379,9 +379,11 @@ def test_reports_draw_one_threshold_per_comparison_on_its_metric():
     info = ChannelInfo.of(spec.model)
     assert list(info.names) == CHANNELS
     # of two comparisons on one metric the first one's threshold is drawn
-    assert failure_threshold(spec.config, info) == {"rms_z1_late[theta2]": 1e-4, "peak_tau[theta1]": 60.0}
+    drawn = failure_threshold(spec.config, info)
+    assert {k: c.threshold for k, c in drawn.items()} == {"rms_z1_late[theta2]": 1e-4, "peak_tau[theta1]": 60.0}
+    assert {c.op for c in drawn.values()} == {">"}
     single = RunSpec.from_config(validate({"mc": {"failure": "rms_z1_late[theta2] > 1e-4"}}))
-    assert failure_threshold(single.config, info) == {"rms_z1_late[theta2]": 1e-4}
+    assert {k: c.threshold for k, c in failure_threshold(single.config, info).items()} == {"rms_z1_late[theta2]": 1e-4}
 
 
 # --------------------------------------------------------------------------- end to end

@@ -66,7 +66,7 @@ def _commands():
         for lang, code in _blocks(page):
             if lang != "bash":
                 continue
-            for line in code.splitlines():
+            for line in code.replace("\\\n", " ").splitlines():  # a line continued with a backslash: one command
                 line = line.split("#", 1)[0].strip()
                 for part in line.split("&&"):
                     words = shlex.split(part)
