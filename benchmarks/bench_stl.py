@@ -50,10 +50,18 @@ def main():
     scen = spec.scenario()
     key = jax.random.key(0)
     scale = 1 + 0.2 * jax.random.uniform(key, (a.samples,), minval=-1, maxval=1)
-    scens = jax.vmap(lambda f: dataclasses.replace(scen, plant=dataclasses.replace(
-        scen.plant, params=dataclasses.replace(scen.plant.params, m1=scen.plant.params.m1 * f))))(scale)  # fmt: skip
-    print(f"# bench_stl: {a.samples} samples x {base.n_steps} steps, {os.cpu_count()} CPUs, "
-          f"load {os.getloadavg()[0]:.1f}, {jax.devices()[0].platform}")  # fmt: skip
+    scens = jax.vmap(
+        lambda f: dataclasses.replace(
+            scen,
+            plant=dataclasses.replace(
+                scen.plant, params=dataclasses.replace(scen.plant.params, m1=scen.plant.params.m1 * f)
+            ),
+        )
+    )(scale)
+    print(
+        f"# bench_stl: {a.samples} samples x {base.n_steps} steps, {os.cpu_count()} CPUs, "
+        f"load {os.getloadavg()[0]:.1f}, {jax.devices()[0].platform}"
+    )
     print(f"{'requirement':32s} {'floats/sample':>13s} {'compile s':>9s} {'sample-steps/s':>15s} {'vs none':>8s}")
     rate0 = None
     for label, text in REQUIREMENTS.items():

@@ -96,8 +96,9 @@ def execute(path: Path) -> Path:
     os.environ.update(env)
     os.environ.pop("MPLBACKEND", None)  # the kernel's own default: inline figures
     try:
-        client = nbclient.NotebookClient(nb, kernel_name="python3", timeout=3600,
-                                         resources={"metadata": {"path": str(ROOT)}})  # fmt: skip
+        client = nbclient.NotebookClient(
+            nb, kernel_name="python3", timeout=3600, resources={"metadata": {"path": str(ROOT)}}
+        )
         client.execute()
     finally:
         for k, v in saved.items():

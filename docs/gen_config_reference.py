@@ -70,8 +70,14 @@ def _schema_table(section: str, schema: dict, registries) -> list[str]:
         kind = _SHORT_KINDS.get(key.kind, key.kind)
         if name.endswith("seed") and kind == "positive integer":  # as check_value: a seed may be 0
             kind = "non-negative integer"
-        cells = (f"`{section}.{name}`", key.unit, key.meaning, kind, _value(key.default),
-                 _choices(key.choices, registries))  # fmt: skip
+        cells = (
+            f"`{section}.{name}`",
+            key.unit,
+            key.meaning,
+            kind,
+            _value(key.default),
+            _choices(key.choices, registries),
+        )
         lines.append("| " + " | ".join(cell(c) for c in cells) + " |")
     return lines
 

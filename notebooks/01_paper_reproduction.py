@@ -45,7 +45,6 @@ SIZE, P, ROOT, OUT = nb.size, nb.preset, nb.root, nb.out
 show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; 'SMC + NDO', ...
 
 
-
 # %% [markdown]
 # ## Run the scenario under both switching laws
 #

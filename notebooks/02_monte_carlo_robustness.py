@@ -47,7 +47,6 @@ show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; '
 CONFIG = ROOT / "sweeps" / "mc_paper_mass20_payload_multisine.toml"
 
 
-
 # %% [markdown]
 # ## Run the batch
 #
@@ -119,8 +118,9 @@ lo, hi = min(np.nanmin(a) for a in x.values()), max(np.nanmax(a) for a in x.valu
 bins = np.geomspace(lo * 0.9, hi * 1.1, 40)
 for v, color in zip(mc.variants, ("tab:blue", "tab:gray"), strict=False):
     est, label = mc.failure[v], run_label(v)
-    ax.hist(x[v], bins=bins, alpha=0.6, color=color,
-            label=f"{label}: P(fail) {est.p_hat:.0%} [{est.lo:.0%}, {est.hi:.0%}]")  # fmt: skip
+    ax.hist(
+        x[v], bins=bins, alpha=0.6, color=color, label=f"{label}: P(fail) {est.p_hat:.0%} [{est.lo:.0%}, {est.hi:.0%}]"
+    )
 ax.axvline(threshold, color="k", ls="--", label=f"spec {threshold:g}")
 ax.set_xscale("log")
 ax.set_xlabel(f"rms_total_late ({mc.units('rms_total_late')})")
@@ -191,8 +191,14 @@ worst = mc.worst("rms_total_late", "ndo")
 replay = mmjax.replay(mc.path, worst, variant="ndo", out=OUT / f"replay_ndo_{worst}")
 print(f"worst sample: {worst}")
 print(replay.summary())
-print("its draws:", {k: np.round(np.asarray(v)[worst], 3).tolist() for k, v in mc.draws.items()
-                     if k in ("payload", "multisine_amplitude")})  # fmt: skip
+print(
+    "its draws:",
+    {
+        k: np.round(np.asarray(v)[worst], 3).tolist()
+        for k, v in mc.draws.items()
+        if k in ("payload", "multisine_amplitude")
+    },
+)
 assert np.isclose(replay.metrics["rms_total_late"], replay.stored["rms_total_late"], rtol=1e-9)
 show(replay.figures)
 
@@ -215,5 +221,7 @@ show(replay.figures)
 
 # %%
 est = mc.failure["ndo"]
-print(f"P(failure | SMC + NDO) = {est.p_hat:.3f} [{est.lo:.3f}, {est.hi:.3f}], "
-      f"p95 rms_total_late = {mc.statistics['ndo']['rms_total_late']['p95']:.3e}")  # fmt: skip
+print(
+    f"P(failure | SMC + NDO) = {est.p_hat:.3f} [{est.lo:.3f}, {est.hi:.3f}], "
+    f"p95 rms_total_late = {mc.statistics['ndo']['rms_total_late']['p95']:.3e}"
+)

@@ -36,15 +36,20 @@ import numpy as np
 import mmjax
 
 PRESETS = {
-    "smallest": {"samples": 8, "horizon": 1.0, "transient": 0.5, "chunk_size": 36,
-                 "c1": [2.0, 5.0, 20.0], "k": [2.0, 5.0, 20.0]},
+    "smallest": {
+        "samples": 8,
+        "horizon": 1.0,
+        "transient": 0.5,
+        "chunk_size": 36,
+        "c1": [2.0, 5.0, 20.0],
+        "k": [2.0, 5.0, 20.0],
+    },
     # the full 7 × 7 grid; 64 samples per point (49 × 64 rows = 8 chunks of 196 on each of 2 cores)
     "default": {"samples": 64, "horizon": 10.0, "transient": 5.0, "chunk_size": 196, "c1": None, "k": None},
-}  # fmt: skip
+}
 nb = mmjax.notebook.setup("03_gain_sweep", PRESETS)  # MMJAX_NOTEBOOK_SIZE picks the preset
 SIZE, P, ROOT, OUT = nb.size, nb.preset, nb.root, nb.out
 show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; 'SMC + NDO', ...
-
 
 
 # %% [markdown]
@@ -152,7 +157,11 @@ plt.close(fig)
 # %%
 LEVEL = 0.15  # "P(failure) < 15 % with 95 % confidence": the Clopper–Pearson upper bound below it
 meets = fail["ci_high"] < LEVEL
-print(f"points with P(failure) < {LEVEL:.0%} at 95 % confidence: {int(meets.sum())} of {design.n_points}; "
-      f"smallest c1 + k among them: {np.min((c1 + k)[meets]) if meets.any() else 'none (more samples needed)'}")
-print(f"at the configured c1 = k = 5: p95 {p95[(c1 == 5) & (k == 5)][0]:.3e}, "
-      f"P(failure) {fail['p'][(c1 == 5) & (k == 5)][0]:.2f}")  # fmt: skip
+print(
+    f"points with P(failure) < {LEVEL:.0%} at 95 % confidence: {int(meets.sum())} of {design.n_points}; "
+    f"smallest c1 + k among them: {np.min((c1 + k)[meets]) if meets.any() else 'none (more samples needed)'}"
+)
+print(
+    f"at the configured c1 = k = 5: p95 {p95[(c1 == 5) & (k == 5)][0]:.3e}, "
+    f"P(failure) {fail['p'][(c1 == 5) & (k == 5)][0]:.2f}"
+)

@@ -36,12 +36,30 @@ import numpy as np
 import mmjax
 
 PRESETS = {
-    "smallest": {"steps": 4, "steps_per_call": 2, "train_samples": 4, "val_samples": 16, "val_curve_samples": 4,
-                 "train_horizon": 0.5, "train_transient": 0.25, "horizon": 1.0, "transient": 0.5},
+    "smallest": {
+        "steps": 4,
+        "steps_per_call": 2,
+        "train_samples": 4,
+        "val_samples": 16,
+        "val_curve_samples": 4,
+        "train_horizon": 0.5,
+        "train_transient": 0.25,
+        "horizon": 1.0,
+        "transient": 0.5,
+    },
     # half the ready config's 80 steps and validation samples (it takes 2.5 min alone on 2 cores)
-    "default": {"steps": 40, "steps_per_call": 10, "train_samples": 12, "val_samples": 128, "val_curve_samples": 16,
-                "train_horizon": 4.0, "train_transient": 2.0, "horizon": 10.0, "transient": 5.0},
-}  # fmt: skip
+    "default": {
+        "steps": 40,
+        "steps_per_call": 10,
+        "train_samples": 12,
+        "val_samples": 128,
+        "val_curve_samples": 16,
+        "train_horizon": 4.0,
+        "train_transient": 2.0,
+        "horizon": 10.0,
+        "transient": 5.0,
+    },
+}
 nb = mmjax.notebook.setup("04_gradient_tuning", PRESETS)  # MMJAX_NOTEBOOK_SIZE picks the preset
 SIZE, P, ROOT, OUT = nb.size, nb.preset, nb.root, nb.out
 show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; 'SMC + NDO', ...
@@ -84,11 +102,16 @@ print(tn.summary())
 ch = tn.channels.names
 for g in tn.gains["tuned"]:
     d, t = np.atleast_1d(tn.gains["default"][g]), np.atleast_1d(tn.gains["tuned"][g])
-    print(f"{g:>3}: default " + " ".join(f"{x:9.4g}" for x in d) + "   tuned " + " ".join(f"{x:9.4g}" for x in t)
-          + "   ×" + " ".join(f"{x:.2f}" for x in t / d))  # fmt: skip
+    print(
+        f"{g:>3}: default "
+        + " ".join(f"{x:9.4g}" for x in d)
+        + "   tuned "
+        + " ".join(f"{x:9.4g}" for x in t)
+        + "   ×"
+        + " ".join(f"{x:.2f}" for x in t / d)
+    )
 loss = np.asarray(tn.history["loss"])
-print(f"training loss: {loss[0]:.4f} -> {loss[-1]:.4f} over {len(loss)} steps "
-      f"(1 = the objective at the default gains)")  # fmt: skip
+print(f"training loss: {loss[0]:.4f} -> {loss[-1]:.4f} over {len(loss)} steps (1 = the objective at the default gains)")
 show([p for p in tn.figures if p.name.startswith("loss_curve")])
 
 # %% [markdown]
@@ -106,8 +129,10 @@ held_out = {}
 for run in ("default", "tuned"):
     est, st = tn.failure[run], tn.statistics[run]["rms_total_late"]
     held_out[run] = {"p50": st["p50"], "p95": st["p95"], "p_fail": est.p_hat, "ci": (est.lo, est.hi)}
-    print(f"{run:>7}: rms_total_late p50 {st['p50']:.3e}  p95 {st['p95']:.3e} {u};  "
-          f"P(failure) {est.k}/{est.n} = {est.p_hat:.2f} [{est.lo:.2f}, {est.hi:.2f}]")  # fmt: skip
+    print(
+        f"{run:>7}: rms_total_late p50 {st['p50']:.3e}  p95 {st['p95']:.3e} {u};  "
+        f"P(failure) {est.k}/{est.n} = {est.p_hat:.2f} [{est.lo:.2f}, {est.hi:.2f}]"
+    )
 for metric in ("peak_tau", "chattering"):
     print(f"p95 {metric} ({tn.units(metric)}) per channel {ch}:")
     for run in ("default", "tuned"):

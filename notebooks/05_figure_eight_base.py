@@ -39,16 +39,31 @@ import mmjax
 
 PRESETS = {
     # smallest: SMC + NDO only (two compilations fewer)
-    "smallest": {"sim_horizon": 2.0, "sim_transient": 1.0, "samples": 16, "horizon": 2.0, "transient": 1.0,
-                 "chunk_size": 8, "observers": '["ndo"]', "compare": False},
+    "smallest": {
+        "sim_horizon": 2.0,
+        "sim_transient": 1.0,
+        "samples": 16,
+        "horizon": 2.0,
+        "transient": 1.0,
+        "chunk_size": 8,
+        "observers": '["ndo"]',
+        "compare": False,
+    },
     # one run over 20 s (two loops of the figure-eight), then 256 plants over the config's 10 s
-    "default": {"sim_horizon": 20.0, "sim_transient": 5.0, "samples": 256, "horizon": 10.0, "transient": 5.0,
-                "chunk_size": 128, "observers": '["ndo", "none"]', "compare": True},
-}  # fmt: skip
+    "default": {
+        "sim_horizon": 20.0,
+        "sim_transient": 5.0,
+        "samples": 256,
+        "horizon": 10.0,
+        "transient": 5.0,
+        "chunk_size": 128,
+        "observers": '["ndo", "none"]',
+        "compare": True,
+    },
+}
 nb = mmjax.notebook.setup("05_figure_eight_base", PRESETS)  # MMJAX_NOTEBOOK_SIZE picks the preset
 SIZE, P, ROOT, OUT = nb.size, nb.preset, nb.root, nb.out
 show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; 'SMC + NDO', ...
-
 
 
 # %% [markdown]
@@ -60,17 +75,21 @@ show, run_label = mmjax.notebook.show, mmjax.notebook.label  # inline figures; '
 
 # %%
 sim = mmjax.simulate(
-    {"model": {"name": "diffdrive2link"},
-     "simulation": {"horizon": P["sim_horizon"], "transient": P["sim_transient"]},
-     "output": {"record_every": 10, "compare_without_observer": P["compare"]}},
+    {
+        "model": {"name": "diffdrive2link"},
+        "simulation": {"horizon": P["sim_horizon"], "transient": P["sim_transient"]},
+        "output": {"record_every": 10, "compare_without_observer": P["compare"]},
+    },
     out=OUT / "simulate",
-)  # fmt: skip
+)
 print(sim.summary())
 print("channels:", sim.channels.names, "units:", sim.units("q"), "| inputs:", sim.units("tau"))
 for v in sim.metrics:
     m = sim.metrics[v]
-    print(f"{run_label(v)}: max base error after {P['sim_transient']:g} s = {m['max_base_error_late'] * 1e3:.3g} mm, "
-          f"RMS over the run = {m['rms_base_error'] * 1e3:.3g} mm")  # fmt: skip
+    print(
+        f"{run_label(v)}: max base error after {P['sim_transient']:g} s = {m['max_base_error_late'] * 1e3:.3g} mm, "
+        f"RMS over the run = {m['rms_base_error'] * 1e3:.3g} mm"
+    )
 
 # %% [markdown]
 # The API's Fig. 5 shows the desired and driven paths, the base position error and the arm
@@ -114,15 +133,21 @@ mc = mmjax.monte_carlo(
     ROOT / "sweeps" / "mc_diffdrive_figure8.toml",
     samples=P["samples"],
     out=OUT / "mc",
-    overrides=[f"simulation.horizon={P['horizon']}", f"simulation.transient={P['transient']}",
-               f"mc.chunk_size={P['chunk_size']}", f"mc.observers={P['observers']}"],
-)  # fmt: skip
+    overrides=[
+        f"simulation.horizon={P['horizon']}",
+        f"simulation.transient={P['transient']}",
+        f"mc.chunk_size={P['chunk_size']}",
+        f"mc.observers={P['observers']}",
+    ],
+)
 print(mc.summary())
 for v in mc.variants:
     est = mc.failure[v]
     st = mc.statistics[v]["max_base_error_late"]
-    print(f"{run_label(v):<9}: P(base > 10 cm off) = {est.p_hat:.2f} [{est.lo:.2f}, {est.hi:.2f}] ({est.k}/{est.n}); "
-          f"max base error p50 {st['p50'] * 100:.1f} cm, p95 {st['p95'] * 100:.1f} cm")  # fmt: skip
+    print(
+        f"{run_label(v):<9}: P(base > 10 cm off) = {est.p_hat:.2f} [{est.lo:.2f}, {est.hi:.2f}] ({est.k}/{est.n}); "
+        f"max base error p50 {st['p50'] * 100:.1f} cm, p95 {st['p95'] * 100:.1f} cm"
+    )
 show([p for p in mc.figures if "base_error" in p.name])
 
 # %% [markdown]
@@ -157,9 +182,11 @@ plt.close(fig)
 # %%
 worst = mc.worst("max_base_error_late", "ndo")
 replay = mmjax.replay(mc.path, worst, variant="ndo", out=OUT / f"replay_ndo_{worst}")
-print(f"worst sample {worst}: r {mc.draws['param_r'][worst]:.5f} m, b {mc.draws['param_b'][worst]:.5f} m, "
-      f"max base error {replay.metrics['max_base_error_late'] * 100:.1f} cm "
-      f"(stored {replay.stored['max_base_error_late'] * 100:.1f} cm)")  # fmt: skip
+print(
+    f"worst sample {worst}: r {mc.draws['param_r'][worst]:.5f} m, b {mc.draws['param_b'][worst]:.5f} m, "
+    f"max base error {replay.metrics['max_base_error_late'] * 100:.1f} cm "
+    f"(stored {replay.stored['max_base_error_late'] * 100:.1f} cm)"
+)
 show([p for p in replay.figures if p.name.startswith("fig5")])
 
 # %% [markdown]

@@ -64,11 +64,14 @@ def test_stage_disturbances_by_rotation_match_the_exact_sum():
     steps switching inside a step included."""
     rng = np.random.default_rng(3)
     n, k, dt = 3, 4, 1e-3
-    dist = Disturbance(bias=jnp.asarray(rng.normal(size=n)), sine_amplitude=jnp.asarray(rng.uniform(0, 2, (n, k))),
-                       sine_frequency=jnp.asarray(rng.uniform(0.1, 30.0, (n, k))),
-                       sine_phase=jnp.asarray(rng.uniform(-3, 3, (n, k))),
-                       step_time=jnp.asarray([[0.5], [1.0 + dt / 2], [2.0 + dt]]),
-                       step_height=jnp.ones((n, 1)))  # fmt: skip
+    dist = Disturbance(
+        bias=jnp.asarray(rng.normal(size=n)),
+        sine_amplitude=jnp.asarray(rng.uniform(0, 2, (n, k))),
+        sine_frequency=jnp.asarray(rng.uniform(0.1, 30.0, (n, k))),
+        sine_phase=jnp.asarray(rng.uniform(-3, 3, (n, k))),
+        step_time=jnp.asarray([[0.5], [1.0 + dt / 2], [2.0 + dt]]),
+        step_height=jnp.ones((n, 1)),
+    )
     t = jnp.concatenate([jnp.arange(2500) * dt, 100.0 - jnp.arange(100) * dt])
     got = jax.jit(jax.vmap(lambda t: [x.array() for x in step_disturbance(rotations(dist, dt), t, dt)]))(t)
     for h, d in zip((0.0, dt / 2, dt), got, strict=True):
@@ -86,15 +89,20 @@ def test_division_free_derivatives_match_jax_away_from_ties():
     x = jnp.asarray(np.random.default_rng(0).normal(size=64) * 3)
     y = x[::-1] + 0.1
     t = jnp.cos(x)
-    pairs = [(lambda x: reciprocal(x), lambda x: 1.0 / x),
-             (lambda x: maximum(x, y), lambda x: jnp.maximum(x, y)),
-             (lambda x: clip(x, -1.0, 2.0), lambda x: jnp.clip(x, -1.0, 2.0)),
-             (lambda x: clip(2.0, -x, x * x), lambda x: jnp.clip(2.0, -x, x * x))]  # fmt: skip
+    pairs = [
+        (lambda x: reciprocal(x), lambda x: 1.0 / x),
+        (lambda x: maximum(x, y), lambda x: jnp.maximum(x, y)),
+        (lambda x: clip(x, -1.0, 2.0), lambda x: jnp.clip(x, -1.0, 2.0)),
+        (lambda x: clip(2.0, -x, x * x), lambda x: jnp.clip(2.0, -x, x * x)),
+    ]
     for ours, theirs in pairs:
         np.testing.assert_array_equal(ours(x), theirs(x))
         np.testing.assert_allclose(jax.jvp(ours, (x,), (t,))[1], jax.jvp(theirs, (x,), (t,))[1], rtol=1e-15)
-        np.testing.assert_allclose(jax.grad(lambda x, f=ours: jnp.sum(f(x) * t))(x),
-                                   jax.grad(lambda x, f=theirs: jnp.sum(f(x) * t))(x), rtol=1e-15)  # fmt: skip
+        np.testing.assert_allclose(
+            jax.grad(lambda x, f=ours: jnp.sum(f(x) * t))(x),
+            jax.grad(lambda x, f=theirs: jnp.sum(f(x) * t))(x),
+            rtol=1e-15,
+        )
     nan = jnp.asarray([jnp.nan, 1.0])
     np.testing.assert_array_equal(maximum(nan, 0.5), jnp.maximum(nan, 0.5))
     np.testing.assert_array_equal(maximum(0.5, nan), jnp.maximum(0.5, nan))

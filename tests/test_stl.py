@@ -48,7 +48,7 @@ def offline(f, sig, dt):
             max(
                 (min(right[u], np.min(left[t:u], initial=np.inf)) for u in range(t + a, min(t + b, n - 1) + 1)),
                 default=-np.inf,
-            )  # fmt: skip
+            )
             for t in range(n)
         ]
     )
@@ -301,8 +301,14 @@ def test_config_requirement_validated_at_load():
         with pytest.raises(ConfigError, match=message):
             validate({**short, "mc": mc})
     with pytest.raises(ConfigError, match=r"worst\.horizon: .*past the last sample at 0\.499 s"):
-        validate({**short, "mc": {"requirement": "G[0,0.6](z1 < 1)"}, "uncertainty": {"payload": [0, 1]},
-                  "worst": {"horizon": 0.5, "transient": 0.2}})  # fmt: skip
+        validate(
+            {
+                **short,
+                "mc": {"requirement": "G[0,0.6](z1 < 1)"},
+                "uncertainty": {"payload": [0, 1]},
+                "worst": {"horizon": 0.5, "transient": 0.2},
+            }
+        )
 
 
 def test_program_cache_keys_tell_requirements_apart():

@@ -236,8 +236,9 @@ def _stream(f: Formula, m: Monitor, ops: _Ops, dtype) -> _Stream:
     if isinstance(f, (Always, Eventually)):
         c = _stream(f.child, m, ops, dtype)
         lo = isinstance(f, Always)
-        winit, wupdate = _window(b - a + 1, ops.lo if lo else ops.hi, ops.lo_scan if lo else ops.hi_scan,
-                                 big if lo else -big, dtype)  # fmt: skip
+        winit, wupdate = _window(
+            b - a + 1, ops.lo if lo else ops.hi, ops.lo_scan if lo else ops.hi_scan, big if lo else -big, dtype
+        )
 
         def update(state, i, sig):
             cs, ws = state
