@@ -6,6 +6,7 @@ into typed sections, with its JSON and hash computed once. `mmjax.validate(raw)`
 calls it with the registered models and laws.
 """
 
+from mmjax.config.frozen import Table
 from mmjax.config.loading import (
     ConfigFileError,
     Overrides,
@@ -22,7 +23,8 @@ from mmjax.config.ready import config_path, ready_configs
 from mmjax.config.reference_file import read_reference_file, with_reference_path
 from mmjax.config.robot import ROBOT_KEYS, check_robot, robot_table
 from mmjax.config.schema import NONE, SCHEMA, ConfigError, Key, check_value, default_config, step_count, window_steps
-from mmjax.config.sections import SECTION_KEYS, Config, LawSection, Table, Uncertainty, VariantSection
+from mmjax.config.section_types import LawSection, VariantSection
+from mmjax.config.sections import SECTION_KEYS, Config, Uncertainty
 from mmjax.config.validation import SECTIONS, implementation_keys_set, validate
 
 __all__ = [

@@ -15,7 +15,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mmjax.config.sections import SweepSection, thaw
+from mmjax.config.frozen import thaw
+from mmjax.config.section_types import SweepSection
 from mmjax.config.sweep import Axis, check_axis
 from mmjax.domain.catalog import SCALE_NAMES
 from mmjax.domain.params import LawContext, Param, resolve_values

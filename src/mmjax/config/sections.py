@@ -1,9 +1,10 @@
 """The resolved config as frozen, typed sections: `Config`, built once from a validated config.
 
-A section with fixed keys is a frozen dataclass whose fields are its schema's keys, every default
-filled in (`SCHEMA`, `TUNE_SCHEMA`, `WORST_SCHEMA`, `SENSITIVITY_SCHEMA`, `SWEEP_KEYS`): one list of
-keys per section, the one validation checks. A table whose keys are data (``model.params``, the
-uncertainty families, a law's parameters) is a read-only `Table`; lists are tuples. `Config.json`
+A section with fixed keys is a frozen dataclass of `mmjax.config.section_types` whose fields are its
+schema's keys, every default filled in (`SCHEMA`, `TUNE_SCHEMA`, `WORST_SCHEMA`, `SENSITIVITY_SCHEMA`,
+`RARE_SCHEMA`, `VERIFY_SCHEMA`, `SWEEP_KEYS`): one list of keys per section, the one validation checks.
+A table whose keys are data (``model.params``, the uncertainty families, a law's parameters) is a read-only
+`Table` (`mmjax.config.frozen`); lists are tuples. `Config.json`
 and `Config.hash` are computed here, once: the results files, the run folders and the journals take
 them from here, and the program caches key on the sections themselves (`Config.key_without`).
 
@@ -15,15 +16,33 @@ from __future__ import annotations
 
 import dataclasses
 import types
-from collections.abc import Iterator, Mapping
-from typing import Any  # noqa: F401  (the generated sections' field annotations name it)
+from collections.abc import Mapping
+from typing import Any
 
-from mmjax.config import schema as kinds
 from mmjax.config.dependence import CORRELATION_KEYS, Correlation
+from mmjax.config.frozen import Table, freeze
 from mmjax.config.loading import config_hash, from_json, to_json
 from mmjax.config.marginals import PARAM_KEYS, Marginal, Range, drawn_marginals
 from mmjax.config.rare import RARE_SCHEMA
 from mmjax.config.schema import SCHEMA, Key
+from mmjax.config.section_types import (
+    DisturbanceSection,
+    InitialSection,
+    LawSection,
+    McSection,
+    ModelSection,
+    OutputSection,
+    RareSection,
+    ReferenceSection,
+    RunSection,
+    SensitivitySection,
+    SimulationSection,
+    SweepSection,
+    TuneSection,
+    VariantSection,
+    VerifySection,
+    WorstSection,
+)
 from mmjax.config.sweep import AXIS_KEYS, SWEEP_KEYS
 from mmjax.config.tune import TUNE_SCHEMA
 from mmjax.config.uncertainty import (
@@ -37,31 +56,6 @@ from mmjax.config.uncertainty import (
 from mmjax.config.verify import VERIFY_SCHEMA
 from mmjax.config.worst import SENSITIVITY_SCHEMA, WORST_SCHEMA
 from mmjax.domain.choices import variant_label
-
-
-class Table(Mapping):
-    """A read-only table of a frozen config (keys are data: parameter or family names)."""
-
-    __slots__ = ("_items",)
-
-    def __init__(self, items: Mapping):
-        self._items = {k: freeze(v) for k, v in items.items()}
-
-    def __getitem__(self, key):
-        return self._items[key]
-
-    def __iter__(self) -> Iterator:
-        return iter(self._items)
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-    def __repr__(self) -> str:
-        return f"Table({self._items!r})"
-
-    def __hash__(self) -> int:
-        return hash(tuple(self._items.items()))
-
 
 # the families of [uncertainty] typed as `Uncertainty` attributes beside the parameters' (each its resolved
 # value, None where absent; `mmjax.engine.sampling` draws them); the disturbance's stays a table
@@ -79,11 +73,31 @@ class Uncertainty(Table):
     Everything past `mmjax.config` reads these families through the attributes."""
 
     __slots__ = ("params", "payload", "correlation", *FAMILIES)
+    params: Mapping[str, Marginal]
+    payload: Range | None
+    correlation: Correlation | None
+    # the `FAMILIES` (a range [lo, hi], per channel n ranges or n floats; the scalars tau_max_rel and markov_time)
+    viscous: tuple[Any, ...] | None
+    coulomb: tuple[Any, ...] | None
+    q0: tuple[float, ...] | None
+    qd0: tuple[float, ...] | None
+    pose0: tuple[float, ...] | None
+    q_noise: tuple[float, ...] | None
+    qd_noise: tuple[float, ...] | None
+    tau_max_rel: float | None
+    input_delay: tuple[int, int] | None
+    measurement_delay: tuple[int, int] | None
+    actuator_bandwidth: tuple[Any, ...] | None
+    q_bias: tuple[float, ...] | None
+    qd_bias: tuple[float, ...] | None
+    q_markov: tuple[float, ...] | None
+    qd_markov: tuple[float, ...] | None
+    markov_time: float | None
 
-    def __init__(self, items: Mapping):
+    def __init__(self, items: Mapping[str, Any]):
         super().__init__(items)
-        self.params: Mapping[str, Marginal] = types.MappingProxyType(drawn_marginals(items.get("params")))
-        self.payload: Range | None = Range(*items["payload"]) if items.get("payload") is not None else None
+        self.params = types.MappingProxyType(drawn_marginals(items.get("params")))
+        self.payload = Range(*items["payload"]) if items.get("payload") is not None else None
         corr = items.get("correlation")
         self.correlation = Correlation.of(corr, self.params, self.payload) if corr else None
         for name in FAMILIES:
@@ -106,58 +120,6 @@ class Uncertainty(Table):
         return f"Uncertainty({self._items!r})"
 
 
-def freeze(v):
-    """A JSON-like value made immutable: dicts -> `Table`, lists -> tuples."""
-    if isinstance(v, Table):
-        return v
-    if isinstance(v, Mapping):
-        return Table(v)
-    if isinstance(v, list | tuple):
-        return tuple(freeze(x) for x in v)
-    return v
-
-
-def thaw(v):
-    """The plain JSON-like value of a frozen one (`Table` -> dict, tuple -> list)."""
-    if isinstance(v, Mapping):
-        return {k: thaw(x) for k, x in v.items()}
-    if isinstance(v, tuple | list):
-        return [thaw(x) for x in v]
-    if dataclasses.is_dataclass(v):
-        return {f.name: thaw(getattr(v, f.name)) for f in dataclasses.fields(v)}
-    return v
-
-
-# a schema kind (`mmjax.config.schema`; [tune] spells some its own way) -> the field's type
-_TYPES = {
-    **dict.fromkeys((kinds.FLOAT, kinds.POS, kinds.NONNEG, "pos", "nonneg"), "float"),
-    **dict.fromkeys((kinds.INT_POS, kinds.INT_NONNEG, "int", "int0"), "int"),
-    **dict.fromkeys((kinds.STR, "str"), "str"),
-    **dict.fromkeys((kinds.BOOL, "bool"), "bool"),
-    **dict.fromkeys(
-        (kinds.VEC, kinds.VEC_POS, kinds.VEC_NONNEG, kinds.VEC_POS_INF, kinds.POSE_VEC, "vec_nonneg"),
-        "tuple[float, ...]",
-    ),
-    **dict.fromkeys((kinds.STRLIST, "list"), "tuple[str, ...]"),
-    kinds.LIST: "tuple",
-    kinds.DICT: "Table",
-    **dict.fromkeys((kinds.SEGMENT, kinds.AUTO_INT_NONNEG, kinds.AUTO_INT_POS), "int | str"),
-}
-
-
-def _section_class(name: str, title: str, keys: Mapping[str, Key]) -> type:
-    """A frozen dataclass of one section: a field per key (its kind and default) of its schema."""
-
-    def annotation(key: Key) -> str:
-        t = _TYPES.get(key.kind, "Any")
-        return f"{t} | None" if key.default is None and t != "Any" else t
-
-    cls = dataclasses.make_dataclass(name, [(k, annotation(key)) for k, key in keys.items()], frozen=True)
-    cls.__doc__ = f"The resolved [{title}] section (keys and defaults: its schema)."
-    cls.__module__ = __name__
-    return cls
-
-
 def _read(cls, given: Mapping | None, defaults: Mapping):
     """A section object from a validated table; a key it lacks (an older file) takes its default."""
     given = given or {}
@@ -169,22 +131,8 @@ def _read(cls, given: Mapping | None, defaults: Mapping):
     )
 
 
-RunSection = _section_class("RunSection", "run", SCHEMA["run"])
-ModelSection = _section_class("ModelSection", "model", SCHEMA["model"])
-ReferenceSection = _section_class("ReferenceSection", "reference", SCHEMA["reference"])
-DisturbanceSection = _section_class("DisturbanceSection", "disturbance", SCHEMA["disturbance"])
-SimulationSection = _section_class("SimulationSection", "simulation", SCHEMA["simulation"])
-InitialSection = _section_class("InitialSection", "initial", SCHEMA["initial"])
-OutputSection = _section_class("OutputSection", "output", SCHEMA["output"])
-McSection = _section_class("McSection", "mc", SCHEMA["mc"])
-TuneSection = _section_class("TuneSection", "tune", TUNE_SCHEMA)
-WorstSection = _section_class("WorstSection", "worst", WORST_SCHEMA)
-SensitivitySection = _section_class("SensitivitySection", "sensitivity", SENSITIVITY_SCHEMA)
-RareSection = _section_class("RareSection", "rare", RARE_SCHEMA)
-VerifySection = _section_class("VerifySection", "verify", VERIFY_SCHEMA)
 # a resolved [sweep] has every key (check_sweep fills them): its fields take no default
 _SWEEP_KEYS = {k: Key(None, None, None, key.unit, key.meaning) for k, key in SWEEP_KEYS.items()}
-SweepSection = _section_class("SweepSection", "sweep", _SWEEP_KEYS)
 
 # every section of fixed keys, and the keys of its tables ([[sweep.axes]], [uncertainty]'s) -> their declarations,
 # each a `mmjax.config.schema.Key` with its unit and meaning: what the config reference and `mmjax <job> --help` print
@@ -205,31 +153,6 @@ SECTION_KEYS: dict[str, Mapping[str, Key]] = {
     "uncertainty.disturbance.steps": STEP_KEYS,
     "uncertainty.disturbance.noise": NOISE_KEYS,
 }
-
-
-@dataclasses.dataclass(frozen=True)
-class LawSection:
-    """``[controller]`` or ``[observer]``: the law's name (``law`` / ``kind``) and its table of options and
-    parameters as configured (None: a derived default, resolved by the engine)."""
-
-    name: str
-    values: Table
-    allow_unstable: bool = False
-
-    @classmethod
-    def of(cls, table: Mapping, pick: str, default: str) -> LawSection:
-        values = {k: v for k, v in table.items() if k not in (pick, "allow_unstable")}
-        return cls(table.get(pick, default), Table(values), bool(table.get("allow_unstable", False)))
-
-
-@dataclasses.dataclass(frozen=True)
-class VariantSection:
-    """One ``[[mc.variants]]`` table: its name (group in results files), label (figures) and laws."""
-
-    name: str
-    label: str
-    controller: LawSection
-    observer: LawSection
 
 
 @dataclasses.dataclass(frozen=True)

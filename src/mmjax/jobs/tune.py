@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mmjax.config.sections import TuneSection
+from mmjax.config.section_types import TuneSection
 from mmjax.domain.catalog import ChannelInfo
 from mmjax.engine.batch import collect, group_of
 from mmjax.engine.chunks import layout_for

@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mmjax.config.sections import SensitivitySection
+from mmjax.config.section_types import SensitivitySection
 from mmjax.core.law import gradient_law
 from mmjax.core.rollout import rollout
 from mmjax.engine.box import UncertaintyBox, scenario_from_draws

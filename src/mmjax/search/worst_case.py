@@ -51,7 +51,7 @@ from scipy.stats import qmc
 
 from mmjax.analysis.failure import failure_surrogate
 from mmjax.analysis.statistics import worst_index
-from mmjax.config.sections import WorstSection
+from mmjax.config.section_types import WorstSection
 from mmjax.config.tune import AUTO_FORWARD_MAX
 from mmjax.config.worst import FAILURE_TARGET, parse_target, screen_size
 from mmjax.core.law import gradient_law

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax.config import ConfigError
-from mmjax.config.sections import TuneSection
+from mmjax.config.section_types import TuneSection
 from mmjax.config.tune import AUTO_FORWARD_MAX, DEFAULT_MODE, MODES
 from mmjax.core.adjoint import AUTO
 from mmjax.core.law import gradient_law

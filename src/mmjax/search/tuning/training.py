@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mmjax.config.sections import TuneSection
+from mmjax.config.section_types import TuneSection
 from mmjax.engine.interrupts import interruptible, raise_if_interrupted
 from mmjax.engine.programs import compile_cached, eval_shape_cached
 from mmjax.search.tuning.loss import (
