@@ -87,7 +87,7 @@ def takes_laws(names: bool = True):
 def _spec(
     config: ConfigSource, overrides: Overrides | None, samples: int | None = None, kind: JobKind | None = None
 ) -> RunSpec:
-    extra = overrides
+    extra: Overrides | None = overrides
     if samples is not None:
         if not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
             raise ConfigError(f"samples: expected a positive integer, got {samples!r}")
@@ -113,7 +113,7 @@ def _job(
 ):
     """Run job `name` of the table (`mmjax.kinds`) on a config, and `_finish` it."""
     spec = _spec(config, overrides, samples, kind=job(name))
-    return _finish(job(name).run(spec, out, **options), output_folder(spec, out), report)
+    return _finish(job(name).start(spec, out, **options), output_folder(spec, out), report)
 
 
 def _finish(run, folder, report: bool):
@@ -139,7 +139,7 @@ def simulate(
     With ``write=False`` nothing is written and the result holds the arrays only (path None).
     """
     spec = _spec(config, overrides, kind=job("simulate"))
-    run = job("simulate").run(spec, out, write=write, overwrite=overwrite)
+    run = job("simulate").start(spec, out, write=write, overwrite=overwrite)
     figs = []
     if figures:
         folder = output_folder(spec, out)
@@ -184,7 +184,7 @@ def monte_carlo(
     with `merge`); max_chunks: stop after this many chunks (trial runs).
     """
     spec = _spec(config, overrides, samples, kind=job("mc"))
-    stats = job("mc").run(spec, out, shard=shard, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
+    stats = job("mc").start(spec, out, shard=shard, progress=progress, max_chunks=max_chunks, overwrite=overwrite)
     if stats.path is None:  # a shard of a shared folder, others still running: nothing to read yet
         return MonteCarloResult(None, spec.config, {}, ChannelInfo.of(spec.model), times=stats)
     return _finish(stats, output_folder(spec, out), report)
@@ -334,6 +334,7 @@ def verify(
     ``verify.failure`` (default ``mc.failure``), ``verify.bound``, ``verify.confidence``; ``[verify]`` sets the
     rest (method, indifference, alpha, beta, max_rollouts)."""
     given = {k: v for k, v in (("failure", spec), ("bound", bound), ("confidence", confidence)) if v is not None}
+    extra: Overrides
     if isinstance(overrides, Mapping):
         extra = {**overrides, **{f"verify.{k}": v for k, v in given.items()}}
     else:
@@ -382,7 +383,7 @@ def sensitivity(
         run = sensitivity_from_mc(source, out, overwrite=overwrite)
         return _finish(run, run.path.parent, report)
     spec = _spec(source, overrides, kind=job("sensitivity"))
-    run = job("sensitivity").run(spec, out, progress=progress, overwrite=overwrite, max_chunks=max_chunks)
+    run = job("sensitivity").start(spec, out, progress=progress, overwrite=overwrite, max_chunks=max_chunks)
     if not run.complete:
         raise RuntimeError(
             f"sensitivity: {run.stats.chunks_run} chunks run, the design is not complete; run it again to resume"

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from mmjax.engine.batch import RunStats
 from mmjax.jobs.montecarlo import run_monte_carlo
@@ -83,6 +84,12 @@ class JobKind:
     requires: str | None = None
     run: Callable | None = None
     write: Callable | None = None
+
+    def start(self, spec: Any, out_dir: Any, **options: Any) -> Any:
+        """Run the job of this kind (`run`): what it did; a kind whose files are derived has no job."""
+        if self.run is None:
+            raise ValueError(f"{self.name}: {self.file} is derived from other results files; no job writes it")
+        return self.run(spec, out_dir, **options)
 
 
 KINDS: dict[str, JobKind] = {}  # kind attribute -> record, in the order registered

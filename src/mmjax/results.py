@@ -14,13 +14,17 @@ the caller's Axes (``ax=``).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from mmjax.analysis.failure import FailureEstimate, failure_probability
 from mmjax.analysis.statistics import batch_statistics, unit_of, worst_index
 from mmjax.config import Config
+from mmjax.config.design import SweepDesign
+from mmjax.config.sweep import Axis
 from mmjax.domain.catalog import DRAW_UNITS, METRIC_INFO, NOT_SUMMARIZED, STATISTICS, TRAJECTORY_INFO, ChannelInfo
 from mmjax.domain.choices import variant_label
 from mmjax.domain.specs import Statistic, parse_failure
@@ -41,22 +45,35 @@ from mmjax.reports.scale_lines import draw_gain_line, gain_lines_figure, scale_l
 from mmjax.reports.simulation import summary_text as simulation_summary
 from mmjax.store.files import read_channels
 from mmjax.store.montecarlo import read_mc
-from mmjax.store.rare import ESTIMATE_KEYS
+from mmjax.store.rare import ESTIMATE_KEYS, RareData
+from mmjax.store.sensitivity import SensitivityData
+from mmjax.store.sweep import SweepData
 from mmjax.store.tune import read_tune
+from mmjax.store.verify import VerifyData
+from mmjax.store.worst import WorstData
+
+# per variant (or run: "default", "tuned"), per name: the arrays of one results file
+Arrays = dict[str, np.ndarray]
+ByVariant = dict[str, Arrays]
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
 class Result:
-    """What every result has: the file, the config, provenance, channels, figures drawn."""
+    """What every result has: the file, the config, provenance, channels, figures drawn.
 
-    path: Path
+    path: the results file (None where nothing was written: ``simulate(write=False)``, or a shard of a shared
+    Monte Carlo folder whose run other processes finish)."""
+
+    path: Path | None
     config: Config  # the run's config, frozen (`mmjax.config.Config`; `.to_dict()`: the plain tables)
-    provenance: dict
+    provenance: dict[str, Any]
     channels: ChannelInfo
-    figures: list = dataclasses.field(default_factory=list)
+    figures: list[Path] = dataclasses.field(default_factory=list)
 
     @classmethod
-    def from_data(cls, data, path, figures=(), times: RunStats | None = None) -> Result:
+    def from_data(
+        cls, data: Any, path: str | Path, figures: Iterable[Path] = (), times: RunStats | None = None
+    ) -> Result:
         """The result of a results file at `path` from what its store reader read (`data`: with ``cfg`` and
         ``attrs``); figures: the files drawn; times: what this process's run did (a job's, else none)."""
         return cls(**common_fields(data, path, figures))
@@ -66,6 +83,13 @@ class Result:
 
     def summary(self) -> str:
         return str(self.path)
+
+    @property
+    def file(self) -> Path:
+        """The results file (`path`); a result of nothing written has none to read."""
+        if self.path is None:
+            raise ValueError(f"{type(self).__name__}: no results file (nothing was written)")
+        return self.path
 
     def units(self, name: str) -> str:
         """Units of a metric, a trajectory signal or a draw, on this model's channels ("m, rad, rad")."""
@@ -78,10 +102,10 @@ class Result:
         coordinates, ``units`` and ``long_name`` on every variable."""
         import xarray  # lazily: only this method needs it
 
-        return xarray.open_datatree(self.path, engine="h5netcdf")
+        return xarray.open_datatree(self.file, engine="h5netcdf")
 
 
-def common_fields(data, path, figures=()) -> dict:
+def common_fields(data: Any, path: str | Path, figures: Iterable[Path] = ()) -> dict[str, Any]:
     """The fields every `Result` has, from what a store reader read of the file at `path` (``cfg``, ``attrs``)."""
     return dict(
         path=Path(path),
@@ -92,7 +116,7 @@ def common_fields(data, path, figures=()) -> dict:
     )
 
 
-def _statistics(metrics: dict) -> dict:
+def _statistics(metrics: Arrays) -> dict[str, dict[str, Any]]:
     """name -> {stat: value ((n,) for per-channel metrics)} over the finished samples."""
     out = {}
     for k, x in metrics.items():
@@ -128,7 +152,8 @@ def _histogram_into(ax, runs: dict, metric: str, channel, channels: ChannelInfo,
     on_it = [
         c
         for c in parse_failure(failure, channels=names).comparisons
-        if c.metric == metric and (c.channel is None or names[c.channel] == channel)
+        # channels given: each channel resolved to its index
+        if c.metric == metric and (c.channel is None or (isinstance(c.channel, int) and names[c.channel] == channel))
     ]
     unit = unit_of(channels.metric_units(), metric, names.index(channel) if channel in names else None)
     return draw_histogram(
@@ -140,10 +165,10 @@ def _histogram_into(ax, runs: dict, metric: str, channel, channels: ChannelInfo,
 class SimulationResult(Result):
     """`metrics[variant][name]`, `trajectories[variant][signal]` (T, ...); compile/run seconds per variant."""
 
-    metrics: dict = dataclasses.field(default_factory=dict)
-    trajectories: dict = dataclasses.field(default_factory=dict)
-    compile_seconds: dict = dataclasses.field(default_factory=dict)
-    run_seconds: dict = dataclasses.field(default_factory=dict)
+    metrics: ByVariant = dataclasses.field(default_factory=dict)
+    trajectories: ByVariant = dataclasses.field(default_factory=dict)
+    compile_seconds: dict[str, float] = dataclasses.field(default_factory=dict)
+    run_seconds: dict[str, float] = dataclasses.field(default_factory=dict)
 
     @classmethod
     def from_data(cls, data, path, figures=(), times=None) -> SimulationResult:
@@ -163,10 +188,10 @@ class MonteCarloResult(Result):
     `failure_spec`; complete: every chunk is in the file; times: this process's run.
     """
 
-    metrics: dict = dataclasses.field(default_factory=dict)
-    draws: dict = dataclasses.field(default_factory=dict)
-    statistics: dict = dataclasses.field(default_factory=dict)
-    failure: dict = dataclasses.field(default_factory=dict)
+    metrics: ByVariant = dataclasses.field(default_factory=dict)
+    draws: Arrays = dataclasses.field(default_factory=dict)
+    statistics: dict[str, dict[str, dict[str, Any]]] = dataclasses.field(default_factory=dict)
+    failure: dict[str, FailureEstimate] = dataclasses.field(default_factory=dict)
     failure_spec: str = ""
     samples_done: np.ndarray | None = None
     complete: bool = False
@@ -180,7 +205,8 @@ class MonteCarloResult(Result):
         """Index of the sample with the largest finite `metric` (all channels), e.g. to replay it."""
         variant = variant or self.variants[0]
         x = np.asarray(self.metrics[variant][metric], float)
-        x = np.where(self.samples_done.reshape(-1, *([1] * (x.ndim - 1))), x, np.nan)
+        if self.samples_done is not None:
+            x = np.where(self.samples_done.reshape(-1, *([1] * (x.ndim - 1))), x, np.nan)
         return int(worst_index(x.max(axis=1) if x.ndim == 2 else x))
 
     def histogram(self, metric: str = "rms_total_late", ax=None, channel: str | None = None):
@@ -191,7 +217,7 @@ class MonteCarloResult(Result):
         drawn there, of one channel for a per-channel metric (`channel`: its name); returns `ax`.
         """
         if ax is None:
-            return mc_report.histogram_of(self.path, metric)
+            return mc_report.histogram_of(self.file, metric)
         runs = {variant_label(v): self.metrics[v] for v in self.variants}
         return _histogram_into(ax, runs, metric, channel, self.channels, self.failure_spec, self.samples_done)
 
@@ -202,7 +228,7 @@ class MonteCarloResult(Result):
         if table == "samples":
             return frames.sample_frame(self.metrics, self.channels.names, self.channels.metric_units())
         if table == "percentiles":
-            runs = mc_report.mc_runs(read_mc(self.path, (*mc_report.REPORT_METRICS, "status"), draws=False))
+            runs = mc_report.mc_runs(read_mc(self.file, (*mc_report.REPORT_METRICS, "status"), draws=False))
             names = [m for m in mc_report.REPORT_METRICS if any(m in r for r in runs.values())]
             rows = percentile_rows(runs, names, self.channels.names, units=self.channels.metric_units())
             return frames.rows_frame(rows, CSV_COLUMNS)
@@ -228,7 +254,7 @@ class MonteCarloResult(Result):
     def summary(self) -> str:
         if self.path is None:  # a shard whose run other processes finish
             return f"mc {self.config.run.name}: {self.times.chunks_run} chunks run here; {self.times.pending}"
-        return mc_report.summary_text(self.path)
+        return mc_report.summary_text(self.file)
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
@@ -240,12 +266,12 @@ class SweepResult(Result):
     point's index, statistic, value and axis values.
     """
 
-    data: object = None
+    data: SweepData = dataclasses.field(kw_only=True)
     complete: bool = False
     times: RunStats = dataclasses.field(default_factory=RunStats)
 
     @property
-    def design(self):
+    def design(self) -> SweepDesign:
         return self.data.design
 
     @property
@@ -321,7 +347,7 @@ class SweepResult(Result):
             return scale_lines_figure(self.data, a.key, None if st.stat == "failure" else statistic)
         return gain_lines_figure(self.data, a, [statistic])
 
-    def _varying(self) -> list:
+    def _varying(self) -> list[Axis]:
         """The design's axes with more than one value (every axis of a sampled design)."""
         return [a for a in self.design.axes if a.values is None or len(a.values) > 1]
 
@@ -350,11 +376,11 @@ class TuneResult(Result):
     `failure[run]`: `FailureEstimate` of ``mc.failure`` on the held-out samples;
     gains_toml / config_toml: the tuned gains as configs."""
 
-    gains: dict = dataclasses.field(default_factory=dict)
-    history: dict = dataclasses.field(default_factory=dict)
-    validation: dict = dataclasses.field(default_factory=dict)
-    statistics: dict = dataclasses.field(default_factory=dict)
-    failure: dict = dataclasses.field(default_factory=dict)
+    gains: ByVariant = dataclasses.field(default_factory=dict)
+    history: dict[str, Any] = dataclasses.field(default_factory=dict)
+    validation: ByVariant = dataclasses.field(default_factory=dict)
+    statistics: dict[str, dict[str, dict[str, Any]]] = dataclasses.field(default_factory=dict)
+    failure: dict[str, FailureEstimate] = dataclasses.field(default_factory=dict)
     gains_toml: Path | None = None
     config_toml: Path | None = None
 
@@ -366,7 +392,7 @@ class TuneResult(Result):
         and every tuned gain relative to its default). With `ax` (a matplotlib Axes of yours): the loss drawn
         there; returns `ax`.
         """
-        data = read_tune(self.path)
+        data = read_tune(self.file)
         return tune_report.loss_history_figure(data) if ax is None else tune_report.draw_loss_history(ax, data)
 
     def histogram(self, metric: str = "rms_total_late", ax=None, channel: str | None = None):
@@ -378,7 +404,7 @@ class TuneResult(Result):
         (`channel`: its name); returns `ax`.
         """
         if ax is None:
-            return tune_report.histogram_of(self.path, metric)
+            return tune_report.histogram_of(self.file, metric)
         return _histogram_into(ax, self.validation, metric, channel, self.channels, self.config.mc.failure)
 
     @classmethod
@@ -402,7 +428,7 @@ class TuneResult(Result):
         )
 
     def summary(self) -> str:
-        return tune_report.summary_text(self.path)
+        return tune_report.summary_text(self.file)
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
@@ -411,9 +437,9 @@ class ReplayResult(Result):
 
     sample: int = -1
     variant: str = ""
-    trajectory: dict = dataclasses.field(default_factory=dict)
-    metrics: dict = dataclasses.field(default_factory=dict)
-    stored: dict = dataclasses.field(default_factory=dict)
+    trajectory: Arrays = dataclasses.field(default_factory=dict)
+    metrics: Arrays = dataclasses.field(default_factory=dict)
+    stored: Arrays = dataclasses.field(default_factory=dict)
 
     def summary(self) -> str:
         keys = ("rms_total_late", "rms_z1_late", "peak_tau", "status")
@@ -448,7 +474,7 @@ class WorstCaseResult(Result):
     data: the `mmjax.store.worst.WorstData` read back.
     """
 
-    data: object = None
+    data: WorstData = dataclasses.field(kw_only=True)
 
     @property
     def value(self) -> float:
@@ -492,7 +518,7 @@ class WorstCaseResult(Result):
         return cls(**common_fields(data, path, figures), data=data)
 
     def summary(self) -> str:
-        return worst_report.summary_text(self.path)
+        return worst_report.summary_text(self.file)
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
@@ -500,7 +526,7 @@ class SensitivityResult(Result):
     """A sensitivity analysis: correlations (measure -> value/lo/hi (outputs, inputs)), Sobol indices
     (from a config), local gradients (from a config). data: the `mmjax.store.sensitivity.SensitivityData`."""
 
-    data: object = None
+    data: SensitivityData = dataclasses.field(kw_only=True)
 
     def correlation(self, output: str, measure: str = "spearman") -> dict:
         """{input: (value, lo, hi)} of `measure` of metric column `output` (e.g. ``"rms_tau[theta1]"``)."""
@@ -517,7 +543,7 @@ class SensitivityResult(Result):
     def sobol(self, target: str | None = None) -> dict:
         """{input: (S1, S1_conf, ST, ST_conf)} of a Sobol target (default the first)."""
         d = self.data
-        if d.sobol is None:
+        if d.sobol is None or d.sobol_targets is None:
             raise ValueError(f"{self.path}: no Sobol indices (computed from a config, not from a Monte Carlo file)")
         t = d.sobol_targets.index(target) if target is not None else 0
         return {
@@ -539,7 +565,7 @@ class SensitivityResult(Result):
         if measure not in allowed:
             raise ValueError(f"measure: {measure!r} is not a sensitivity measure; allowed: {allowed}")
         if measure == "sobol":
-            if d.sobol is None:
+            if d.sobol is None or d.sobol_targets is None:
                 raise ValueError(
                     f"measure: {self.path} has no Sobol indices (computed from a config, not from a "
                     f"Monte Carlo file); allowed: {allowed[:-1]}"
@@ -562,7 +588,7 @@ class SensitivityResult(Result):
         return cls(**common_fields(data, path, figures), data=data)
 
     def summary(self) -> str:
-        return sensitivity_report.summary_text(self.path)
+        return sensitivity_report.summary_text(self.file)
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
@@ -571,7 +597,7 @@ class RareEventResult(Result):
     coefficient of variation, interval and rollouts (`estimates`), subset simulation's levels, the failure
     samples found. data: the `mmjax.store.rare.RareData` read back."""
 
-    data: object = None
+    data: RareData = dataclasses.field(kw_only=True)
 
     @property
     def estimates(self) -> dict:
@@ -606,7 +632,7 @@ class RareEventResult(Result):
         return cls(**common_fields(data, path, figures), data=data)
 
     def summary(self) -> str:
-        return rare_report.summary_text(self.path)
+        return rare_report.summary_text(self.file)
 
 
 @dataclasses.dataclass(repr=False)  # repr: the summary, not the arrays
@@ -615,7 +641,7 @@ class VerifyResult(Result):
     max_rollouts"), `n` rollouts used and `k` failures among them, `fixed_n` what a fixed-size Clopper–Pearson
     test at the same confidence needs with no failure. data: the `mmjax.store.verify.VerifyData` read back."""
 
-    data: object = None
+    data: VerifyData = dataclasses.field(kw_only=True)
 
     @property
     def decision(self) -> str:
@@ -647,7 +673,7 @@ class VerifyResult(Result):
         return cls(**common_fields(data, path, figures), data=data)
 
     def summary(self) -> str:
-        return verify_report.summary_text(self.path)
+        return verify_report.summary_text(self.file)
 
 
 __all__ = [

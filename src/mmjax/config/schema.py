@@ -51,6 +51,9 @@ class Key(tuple):
     or None: any), with its `unit` (`NONE` for a dimensionless value, a count, a name or a switch) and its
     `meaning` in one line as attributes (the config reference and ``mmjax <job> --help`` print both)."""
 
+    unit: str
+    meaning: str
+
     def __new__(cls, kind: str, default: Any, choices: Any, unit: str, meaning: str):
         key = super().__new__(cls, (kind, default, choices))
         key.unit, key.meaning = unit, meaning

@@ -132,7 +132,7 @@ def _read(cls, given: Mapping | None, defaults: Mapping):
 
 
 # a resolved [sweep] has every key (check_sweep fills them): its fields take no default
-_SWEEP_KEYS = {k: Key(None, None, None, key.unit, key.meaning) for k, key in SWEEP_KEYS.items()}
+_SWEEP_KEYS = {k: Key(key.kind, None, key.choices, key.unit, key.meaning) for k, key in SWEEP_KEYS.items()}
 
 # every section of fixed keys, and the keys of its tables ([[sweep.axes]], [uncertainty]'s) -> their declarations,
 # each a `mmjax.config.schema.Key` with its unit and meaning: what the config reference and `mmjax <job> --help` print

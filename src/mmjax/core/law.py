@@ -27,12 +27,39 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 from mmjax.core.registry import register
 from mmjax.domain.params import Option, Param
 
+if TYPE_CHECKING:  # for the signatures only (mmjax.core.control registers the shipped laws: it imports this)
+    import jax
+    import numpy as np
 
-def no_state(p, q, qd):
+    from mmjax.core.control import NominalTerms, Reference
+    from mmjax.core.svec import SVec
+
+# The signatures of a law's functions (module docstring). Channels: a per-channel value, (n,) or an `SVec`;
+# Params: each declared parameter's name -> its traced value ((n,) or ()); State: the law's own pytree.
+Channels: TypeAlias = "jax.Array | SVec"
+Params: TypeAlias = Mapping[str, Any]
+State: TypeAlias = Any
+InitFn: TypeAlias = Callable[[Params, Channels, Channels], State]
+ControlFn: TypeAlias = Callable[
+    [Params, State, "NominalTerms", Channels, Channels, "Reference", Channels], tuple[Channels, Channels, State]
+]
+SurfaceFn: TypeAlias = Callable[[Params, Channels, Channels, "Reference"], Channels]
+RateFn: TypeAlias = Callable[[Params, "NominalTerms", State, Channels, Channels, Channels], State]
+EstimateFn: TypeAlias = Callable[[Params, "NominalTerms", State, Channels, Channels], Channels]
+# tuning metadata: margin(values) -> (..., n); boundary(name, values) -> (..., n); smooth(options) -> options;
+# an observer's error_rate(p, M̂ (n, n)) -> 1/s
+MarginFn: TypeAlias = Callable[[Mapping[str, Any]], Any]
+BoundaryFn: TypeAlias = Callable[[str, Mapping[str, Any]], Any]
+SmoothFn: TypeAlias = Callable[[dict[str, str]], Mapping[str, str]]
+ErrorRateFn: TypeAlias = Callable[[Params, "np.ndarray"], float]
+
+
+def no_state(p: Params, q: Channels, qd: Channels) -> tuple[()]:
     """The state of a law without one: an empty tuple (no leaves, nothing integrated)."""
     return ()
 
@@ -54,24 +81,24 @@ class Controller:
 
     name: str
     params: tuple[Param, ...]
-    control: Callable
-    init: Callable = no_state
-    surface: Callable | None = None
+    control: ControlFn
+    init: InitFn = no_state
+    surface: SurfaceFn | None = None
     options: tuple[Option, ...] = ()
     option_values: tuple[tuple[str, str], ...] = ()
-    build: Callable | None = None
-    margin: Callable | None = None
+    build: Callable[..., Controller] | None = None
+    margin: MarginFn | None = None
     condition: str = ""
-    boundary: Callable | None = None
+    boundary: BoundaryFn | None = None
     boundary_params: tuple[str, ...] = ()
-    smooth: Callable | None = None
+    smooth: SmoothFn | None = None
     tune_default: tuple[str, ...] = ()
     doc: str = ""
 
     def __post_init__(self):
         explain_svec_errors(self, ("init", "control", "surface", "margin", "boundary"))
 
-    def with_options(self, **options) -> Controller:
+    def with_options(self, **options: str) -> Controller:
         """This law built with `options` (the others at their current values); cached, so equal
         options give the same object (the engine's compile cache keys on it)."""
         current = dict(self.option_values)
@@ -106,15 +133,15 @@ class Observer:
 
     name: str
     params: tuple[Param, ...]
-    init: Callable
-    rate: Callable
-    estimate: Callable
+    init: InitFn
+    rate: RateFn
+    estimate: EstimateFn
     doc: str = ""
     tune_default: tuple[str, ...] = ()
     options: tuple[Option, ...] = ()  # none yet: the same shape as a Controller's, for config validation
     # (p, M̂ (n, n) host array) -> the fastest decay rate (1/s) of the estimation error at that inertia, for the
     # stability of forward Euler over the control period in sampled mode (stable where Ts · rate < 2); None: unknown
-    error_rate: Callable | None = None
+    error_rate: ErrorRateFn | None = None
 
     def __post_init__(self):
         explain_svec_errors(self, ("init", "rate", "estimate"))
@@ -131,7 +158,7 @@ SVEC_HINT = (
 )
 
 
-def explain_svec_errors(law, fields: tuple[str, ...]) -> None:
+def explain_svec_errors(law: Controller | Observer, fields: tuple[str, ...]) -> None:
     """Wrap the user's functions of `law` (not mmjax's own) so that JAX's error on an `SVec` argument
     ("zeros_like requires ndarray ... got SVec") names the helpers to use (`SVEC_HINT`). The wrapper runs
     while JAX traces, so the compiled code is the same."""
@@ -142,7 +169,7 @@ def explain_svec_errors(law, fields: tuple[str, ...]) -> None:
         object.__setattr__(law, field, _hinted(fn, f"{type(law).__name__.lower()} {law.name!r}: {field}"))
 
 
-def _hinted(fn, where: str):
+def _hinted(fn: Callable, where: str) -> Callable:
     @functools.wraps(fn)
     def call(*args, **kwargs):
         try:
@@ -152,25 +179,27 @@ def _hinted(fn, where: str):
                 raise
             raise type(e)(f"{where}: {e} ({SVEC_HINT})") from e
 
-    call._svec_hint = True
+    call._svec_hint = True  # type: ignore[attr-defined]  # a function attribute: mypy types functions without them
     return call
 
 
-def _shipped(fn) -> bool:
+def _shipped(fn: Callable) -> bool:
     """Whether `fn` is mmjax's own code (a function exec'd without a module has __module__ None)."""
     return (getattr(fn, "__module__", None) or "").startswith("mmjax.")
 
 
-def _identity(law, fn, options) -> tuple | None:
+def _identity(law: Controller | Observer, fn: Callable, options: tuple) -> tuple | None:
     return (law.name, options) if _shipped(fn) else None
 
 
 @functools.cache
-def _build(build, options: tuple) -> Controller:
+def _build(build: Callable[..., Controller] | None, options: tuple) -> Controller:
+    if build is None:
+        raise ValueError(f"with_options: this law has no build function, so no options to set: {dict(options)}")
     return build(**dict(options))
 
 
-def _label(name, options) -> str:
+def _label(name: str, options: tuple[tuple[str, str], ...]) -> str:
     return name if not options else f"{name}({', '.join(v for _, v in options)})"
 
 
@@ -205,7 +234,7 @@ class LawInfo:
     options: tuple[str, ...] = ()
     condition: str = ""
     boundary_params: tuple[str, ...] = ()
-    margin: Callable | None = dataclasses.field(default=None, compare=False)
+    margin: MarginFn | None = dataclasses.field(default=None, compare=False)
 
     def to_dict(self) -> dict:
         """JSON-able (the margin, code, left out)."""
@@ -230,7 +259,7 @@ class LawInfo:
         )
 
 
-def _plain(default) -> float | tuple:
+def _plain(default: Any) -> float | tuple:
     return tuple(float(x) for x in default) if isinstance(default, (list, tuple)) else float(default)
 
 
@@ -262,7 +291,7 @@ CONTROLLERS: dict[str, Controller] = {}
 OBSERVERS: dict[str, Observer] = {}
 
 
-def _register(registry: dict, kind: str, law, cls, replace: bool):
+def _register(registry: dict, kind: str, law: Any, cls: type, replace: bool) -> Any:
     names = [p.name for p in getattr(law, "params", ())]
     if len(set(names)) != len(names):
         raise ValueError(f"register_{kind}: {law.name!r} declares a parameter twice: {names}")
@@ -279,7 +308,7 @@ def register_observer(observer: Observer, replace: bool = False) -> Observer:
     return _register(OBSERVERS, "observer", observer, Observer, replace)
 
 
-def get_controller(name: str, **options) -> Controller:
+def get_controller(name: str, **options: str) -> Controller:
     try:
         law = CONTROLLERS[name]
     except KeyError:
