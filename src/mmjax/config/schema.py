@@ -295,7 +295,7 @@ def check_value(key: str, v, kind: str, choices, n: int | None):
     return [x] * n if n is not None else x
 
 
-def check_table(name: str, raw, schema: Mapping[str, tuple]) -> dict:
+def check_table(name: str, raw, schema: Mapping[str, Key]) -> dict:
     """A section of fixed keys (``[worst]``, ``[sensitivity]``, ``[rare]``) checked against `schema`
     (key -> `Key`), defaults filled in; a None default stays None (resolved later)."""
     raw = {} if raw is None else raw
@@ -304,7 +304,7 @@ def check_table(name: str, raw, schema: Mapping[str, tuple]) -> dict:
     for k in raw:
         if k not in schema:
             fail(f"{name}.{k}", f"unknown key; allowed: {sorted(schema)}")
-    out = {}
+    out: dict[str, Any] = {}
     for k, key in schema.items():
         v = raw.get(k, key.default)
         out[k] = None if v is None else check_value(f"{name}.{k}", v, key.kind, key.choices, None)

@@ -237,7 +237,7 @@ def check_section(key: str, given: dict, keys: dict, model, registries: Mapping,
                 "observer": f" of observer {laws.observer.name!r}",
             }.get(sec, "")
             fail(f"{key}.{k}", f"unknown key{owner}; allowed: {sorted(keys)}")
-    out = {}
+    out: dict[str, Any] = {}
     model_defaults = model.config_defaults.get(sec, {})
     for k, spec in keys.items():
         kind, choices = spec.kind, spec.choices

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from typing import Any
 
 
-def register(registry: dict, kind: str, item, cls: type, replace: bool = False, hint: str = ""):
+def register(registry: dict, kind: str, item: Any, cls: type, replace: bool = False, hint: str = "") -> Any:
     """Add `item` (an instance of `cls`) to `registry` under ``item.name``; returns it.
 
     A name already taken by another item is refused unless `replace`; kind names the registry in
