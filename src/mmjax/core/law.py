@@ -32,25 +32,27 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 from mmjax.core.registry import register
 from mmjax.domain.params import Option, Param
 
-if TYPE_CHECKING:  # for the signatures only (mmjax.core.control registers the shipped laws: it imports this)
+if TYPE_CHECKING:  # for the signatures only
     import jax
     import numpy as np
 
-    from mmjax.core.control import NominalTerms, Reference
     from mmjax.core.svec import SVec
 
 # The signatures of a law's functions (module docstring). Channels: a per-channel value, (n,) or an `SVec`;
-# Params: each declared parameter's name -> its traced value ((n,) or ()); State: the law's own pytree.
+# Params: each declared parameter's name -> its traced value ((n,) or ()); State: the law's own pytree;
+# Terms and Ref: `mmjax.core.control.NominalTerms` and `Reference` (named, not imported: that module imports this)
 Channels: TypeAlias = "jax.Array | SVec"
 Params: TypeAlias = Mapping[str, Any]
 State: TypeAlias = Any
+Terms: TypeAlias = Any
+Ref: TypeAlias = Any
 InitFn: TypeAlias = Callable[[Params, Channels, Channels], State]
 ControlFn: TypeAlias = Callable[
-    [Params, State, "NominalTerms", Channels, Channels, "Reference", Channels], tuple[Channels, Channels, State]
+    [Params, State, Terms, Channels, Channels, Ref, Channels], tuple[Channels, Channels, State]
 ]
-SurfaceFn: TypeAlias = Callable[[Params, Channels, Channels, "Reference"], Channels]
-RateFn: TypeAlias = Callable[[Params, "NominalTerms", State, Channels, Channels, Channels], State]
-EstimateFn: TypeAlias = Callable[[Params, "NominalTerms", State, Channels, Channels], Channels]
+SurfaceFn: TypeAlias = Callable[[Params, Channels, Channels, Ref], Channels]
+RateFn: TypeAlias = Callable[[Params, Terms, State, Channels, Channels, Channels], State]
+EstimateFn: TypeAlias = Callable[[Params, Terms, State, Channels, Channels], Channels]
 # tuning metadata: margin(values) -> (..., n); boundary(name, values) -> (..., n); smooth(options) -> options;
 # an observer's error_rate(p, M̂ (n, n)) -> 1/s
 MarginFn: TypeAlias = Callable[[Mapping[str, Any]], Any]
