@@ -51,6 +51,9 @@ class Key(tuple):
     or None: any), with its `unit` (`NONE` for a dimensionless value, a count, a name or a switch) and its
     `meaning` in one line as attributes (the config reference and ``mmjax <job> --help`` print both)."""
 
+    unit: str
+    meaning: str
+
     def __new__(cls, kind: str, default: Any, choices: Any, unit: str, meaning: str):
         key = super().__new__(cls, (kind, default, choices))
         key.unit, key.meaning = unit, meaning
@@ -292,7 +295,7 @@ def check_value(key: str, v, kind: str, choices, n: int | None):
     return [x] * n if n is not None else x
 
 
-def check_table(name: str, raw, schema: Mapping[str, tuple]) -> dict:
+def check_table(name: str, raw, schema: Mapping[str, Key]) -> dict:
     """A section of fixed keys (``[worst]``, ``[sensitivity]``, ``[rare]``) checked against `schema`
     (key -> `Key`), defaults filled in; a None default stays None (resolved later)."""
     raw = {} if raw is None else raw
@@ -301,7 +304,7 @@ def check_table(name: str, raw, schema: Mapping[str, tuple]) -> dict:
     for k in raw:
         if k not in schema:
             fail(f"{name}.{k}", f"unknown key; allowed: {sorted(schema)}")
-    out = {}
+    out: dict[str, Any] = {}
     for k, key in schema.items():
         v = raw.get(k, key.default)
         out[k] = None if v is None else check_value(f"{name}.{k}", v, key.kind, key.choices, None)
