@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 import mmjax  # noqa: F401  (enables float64)
+from mmjax.core.control import SMC
 from mmjax.core.disturbance import paper_disturbance
+from mmjax.core.loop import Plant, Scenario, System
 from mmjax.core.models import (
     DIFFDRIVE2LINK,
     DIFFDRIVE2LINK_AUTODIFF,
@@ -30,8 +32,9 @@ from mmjax.core.models.diffdrive2link import (
     with_payload,
 )
 from mmjax.core.models.nonholonomic import full_mass_matrix, reduced_terms
+from mmjax.core.observer import NDO
 from mmjax.core.reference import SineReference
-from mmjax.core.rollout import Plant, Scenario, System, rollout
+from mmjax.core.rollout import rollout
 
 FIELDS = [f.name for f in dataclasses.fields(DiffDrive2LinkParams)]
 P = DIFFDRIVE2LINK.nominal
@@ -358,7 +361,7 @@ def test_naive_lagrange_agrees_only_without_turning():
 
 def test_closed_loop_rollout_smoke():
     n, n_steps, dt = 4, 500, 1e-3
-    system = System(model=CLOSED, n_steps=n_steps, dt=dt, transient_steps=250)
+    system = System(CLOSED, SMC, NDO, n_steps=n_steps, dt=dt, transient_steps=250)
     zeros = jnp.zeros(n)
     plant = Plant(
         params=with_payload(P, 0.3),

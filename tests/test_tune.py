@@ -22,11 +22,11 @@ from mmjax.config import Config, to_toml
 from mmjax.core.adjoint import AUTO_BYTES_PER_SAMPLE
 from mmjax.core.control import SMC, sliding_mode
 from mmjax.core.disturbance import Disturbance
+from mmjax.core.loop import Plant, Scenario, System
 from mmjax.core.models import MODELS, Model, register_model
 from mmjax.core.observer import NDO, NO_OBSERVER
 from mmjax.core.pytree import pytree_dataclass
 from mmjax.core.reference import SineReference
-from mmjax.core.rollout import Plant, Scenario, System
 from mmjax.engine.sampling import SharedBatch, draw_samples
 from mmjax.search.tuning import (
     GainParam,

@@ -4,8 +4,8 @@ In ``sampled`` mode the law runs every Ts = control_every·dt on what the
 sensors give it and its command reaches the plant through the actuators. The
 ideal implementation measures q, q̇ exactly, without delay, and applies the
 (saturated) command at once. `Implementation` (static, part of
-`mmjax.core.rollout.System`) says which of these effects a loop has;
-`ImplementationParams` (traced, per sample, in `mmjax.core.rollout.Plant`)
+`mmjax.core.loop.System`) says which of these effects a loop has;
+`ImplementationParams` (traced, per sample, in `mmjax.core.loop.Plant`)
 holds their values, so sweeps, tuning and the sampler reach them. An effect
 that is off costs nothing: its code is not traced.
 

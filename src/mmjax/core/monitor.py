@@ -51,7 +51,7 @@ from mmjax.domain.stl import (
 
 @dataclasses.dataclass(frozen=True)
 class Monitor:
-    """Static description of an online monitor (hashable: part of `mmjax.core.rollout.System`).
+    """Static description of an online monitor (hashable: part of `mmjax.core.loop.System`).
 
     formula: the requirement's formula, channels as indices; dt (s): the sampling step; temperature: see the
     module docstring (0: exact values and sub-gradients); text: the requirement as written (for messages).

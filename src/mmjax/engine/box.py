@@ -32,7 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from mmjax.analysis.sensitivity import column_names
-from mmjax.core.rollout import Scenario, rollout
+from mmjax.core.loop import Scenario
+from mmjax.core.rollout import rollout
 from mmjax.engine.rows import sharded_jit
 from mmjax.engine.sampling import sampler, scenario_of_draws
 from mmjax.engine.spec import RunSpec

@@ -51,8 +51,8 @@ import numpy as np
 from mmjax.config.sections import Uncertainty
 from mmjax.core.disturbance import Disturbance
 from mmjax.core.implementation import ImplementationParams
+from mmjax.core.loop import Scenario
 from mmjax.core.pytree import pytree_dataclass
-from mmjax.core.rollout import Scenario
 from mmjax.engine.dependence import copula_draws, dependent_names, draw_param
 from mmjax.engine.spec import RunSpec
 

@@ -31,16 +31,17 @@ import numpy as np
 from mmjax import config as config_lib
 from mmjax.config import Config, VariantSection
 from mmjax.core import baselines  # noqa: F401  (registers the shipped baseline laws)
+from mmjax.core import observer as observers  # noqa: F401  (registers ndo and none)
 from mmjax.core.disturbance import Disturbance
 from mmjax.core.implementation import IDEAL, Implementation, ImplementationParams
 from mmjax.core.law import CONTROLLERS, OBSERVERS, Controller, Observer, get_controller, get_observer
+from mmjax.core.loop import Plant, Scenario, System
 from mmjax.core.models import MODELS, DescriptionError, Model, get_model, robot, robot_info
 from mmjax.core.monitor import Monitor, make_monitor
 from mmjax.core.monitor import memory as monitor_memory
 from mmjax.core.path import PathReference, start_pose
 from mmjax.core.reference import SineReference, evaluate_reference
 from mmjax.core.registry import lent
-from mmjax.core.rollout import Plant, Scenario, System
 from mmjax.core.spline import SplineReference, cubic_spline, spline_values
 from mmjax.domain.choices import ReferenceKind, TimingMode, variant_label
 from mmjax.domain.params import LawContext, Param, resolve_values

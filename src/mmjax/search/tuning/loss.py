@@ -23,7 +23,8 @@ from mmjax.config.sections import TuneSection
 from mmjax.config.tune import AUTO_FORWARD_MAX, DEFAULT_MODE, MODES
 from mmjax.core.adjoint import AUTO
 from mmjax.core.law import gradient_law
-from mmjax.core.rollout import System, rollout
+from mmjax.core.loop import System
+from mmjax.core.rollout import rollout
 from mmjax.domain.choices import Status
 from mmjax.engine.programs import compile_cached
 from mmjax.engine.sampling import SharedBatch
