@@ -21,6 +21,7 @@ Timing modes:
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -32,8 +33,8 @@ from mmjax.core.disturbance import rotations
 from mmjax.core.loop import Carry, Scenario, State, System
 from mmjax.core.metrics import finalize_metrics
 from mmjax.core.monitor import online
-from mmjax.core.stages import advance, init_carry, record
-from mmjax.core.svec import SVec, to_arrays
+from mmjax.core.stages import actuate, init_carry, integrate, record, sampled_signals, tick, zero_order_hold
+from mmjax.core.svec import SVec, cmap, to_arrays
 from mmjax.domain.choices import Status, TimingMode
 
 
@@ -63,11 +64,13 @@ def channelwise(params: dict) -> dict:
 def make_step(system: System, scenario: Scenario, params: dict):
     """The scan body ``step(carry, i) -> (carry, signals)`` and the initial carry.
 
-    One step composes the stages of `mmjax.core.stages` (`advance`, then `record`). `signals` is a
-    dict of the instantaneous values at t_i = i·dt (start of the step). Per-channel quantities are
-    `SVec`s (one scalar per channel, see `mmjax.core.svec`): under `vmap` each is a contiguous (B,)
-    array, which XLA vectorizes across samples. The model's functions are called on (n,) arrays
-    (stacked from the components; XLA folds the stack/index pairs away).
+    One step composes the stages of `mmjax.core.stages`: continuous, `integrate` with the law inside;
+    sampled, `zero_order_hold` (`tick` / `hold`), `actuate`, `integrate` under the held τ and
+    `sampled_signals`; then `record`. `signals` is a dict of the instantaneous values at t_i = i·dt
+    (start of the step). Per-channel quantities are `SVec`s (one scalar per channel, see
+    `mmjax.core.svec`): under `vmap` each is a contiguous (B,) array, which XLA vectorizes across
+    samples. The model's functions are called on (n,) arrays (stacked from the components; XLA folds
+    the stack/index pairs away).
     """
     if system.mode not in (TimingMode.CONTINUOUS, TimingMode.SAMPLED):
         raise ValueError(f"simulation.mode: {system.mode!r}; allowed: {[m.value for m in TimingMode]}")
@@ -76,9 +79,26 @@ def make_step(system: System, scenario: Scenario, params: dict):
     rot = rotations(scenario.plant.disturbance, system.dt)  # once per rollout, outside the time loop
     monitor = online(system.monitor, dtype) if system.monitor is not None else None
 
+    if system.mode == TimingMode.CONTINUOUS:
+
+        def advance(carry: Carry, i, t):
+            new, sig = integrate(system, scenario, p, rot, carry.state, t)  # the law inside every RK4 stage
+            return carry._replace(state=new), sig, cmap(jnp.not_equal, sig["tau_cmd"], sig["tau"])
+
+    else:
+        law = functools.partial(tick, system, scenario, p)  # one object: `lax.cond` traces it once per rollout
+
+        def advance(carry: Carry, i, t):
+            x, tau, d_hat, ist = zero_order_hold(system, law, carry, i, t)
+            act = actuate(system, scenario.plant, ist, tau, system.dt)
+            new, (qdd, d) = integrate(system, scenario, p, rot, x, t, act.tau)
+            sig = sampled_signals(system, scenario, p, x, act.impl, act.tau[0], qdd, d, d_hat, t)
+            held = carry._replace(state=new, tau_hold=act.tau[0], d_hat_hold=d_hat, impl=act.impl)
+            return held, sig, cmap(jnp.not_equal, act.before, act.tau[0])
+
     def step(carry: Carry, i):
         t = i.astype(dtype) * system.dt
-        advanced, sig, saturated = advance(system, scenario, p, rot, carry, i, t)
+        advanced, sig, saturated = advance(carry, i, t)
         return record(system, monitor, carry, advanced, sig, saturated, i), sig
 
     return step, init_carry(system, scenario, p, monitor)

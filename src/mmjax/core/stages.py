@@ -14,11 +14,13 @@ One plant step of `mmjax.core.rollout.make_step` composes them (as MJX's ``forwa
     record     the step's metrics, monitor, failure marking and freezing of a failed sample.
 
 Continuous mode: `integrate` with ``tau=None`` runs `closed_loop_rate` (sense → observe → control →
-saturate → plant) at each stage. Sampled mode: `zero_order_hold` runs `tick` (sense → observe → control
-→ Euler step of ξ, x_c over Ts → the implementation's command) every ``control_every`` steps and `hold`
-between; `actuate` gives the four stages' τ, `integrate` steps the plant, `sampled_signals` gives the
-signals at the step's start. Arguments are explicit: the `System`, the sample's `Scenario`, the law
-parameters `params` as `mmjax.core.rollout.channelwise` gives them, and the loop's state.
+saturate → plant) at each stage; its first stage gives the signals. Sampled mode: `zero_order_hold` runs
+`tick` (sense → observe → control → Euler step of ξ, x_c over Ts → the implementation's command) every
+``control_every`` steps and `hold` between; `actuate` gives the four stages' τ, `integrate` steps the
+plant, `sampled_signals` gives the signals at the step's start. Then `record` in both modes.
+
+Arguments are explicit: the `System`, the sample's `Scenario`, the law parameters `params` as
+`mmjax.core.rollout.channelwise` gives them, and the loop's state.
 Per-channel values are `SVec`s of n channels; t (s) a traced scalar; i the int32 step index.
 """
 
@@ -278,9 +280,11 @@ def hold(carry: Carry, i, t):
     return carry.state, carry.tau_hold, carry.d_hat_hold, carry.impl
 
 
-def zero_order_hold(system: System, scenario: Scenario, params: dict, carry: Carry, i, t):
-    """`tick` at every ``control_every``-th step, `hold` at the others (a `lax.cond`)."""
-    law = functools.partial(tick, system, scenario, params)
+def zero_order_hold(system: System, law, carry: Carry, i, t):
+    """`law` at every ``control_every``-th step, `hold` at the others (a `lax.cond`).
+
+    law: `tick` with its system, scenario and params bound (``functools.partial``), made once per rollout:
+    `lax.cond` caches the trace of a branch by the function object."""
     return jax.lax.cond(i % system.control_every == 0, law, hold, carry, i, t)
 
 
@@ -296,23 +300,6 @@ def sampled_signals(system: System, scenario: Scenario, params: dict, x: State, 
 
 
 # ----------------------------------------------------------------------------- one step, record
-
-
-def advance(system: System, scenario: Scenario, params: dict, rot: Rotations, carry: Carry, i, t):
-    """(carry with the state at t + dt and the held values, signals at t, saturated (n,) bool) of step i.
-
-    Continuous: `integrate` with the law inside. Sampled: `zero_order_hold`, `actuate`, `integrate` with
-    the held τ, `sampled_signals`."""
-    if system.mode == TimingMode.CONTINUOUS:
-        new, sig = integrate(system, scenario, params, rot, carry.state, t)
-        return carry._replace(state=new), sig, cmap(jnp.not_equal, sig["tau_cmd"], sig["tau"])
-    x, tau, d_hat, ist = zero_order_hold(system, scenario, params, carry, i, t)
-    act = actuate(system, scenario.plant, ist, tau, system.dt)
-    new, (qdd, d) = integrate(system, scenario, params, rot, x, t, act.tau)
-    tau = act.tau[0]
-    sig = sampled_signals(system, scenario, params, x, act.impl, tau, qdd, d, d_hat, t)
-    advanced = carry._replace(state=new, tau_hold=tau, d_hat_hold=d_hat, impl=act.impl)
-    return advanced, sig, cmap(jnp.not_equal, act.before, tau)
 
 
 def record(system: System, monitor: Online | None, carry: Carry, advanced: Carry, sig: dict, saturated, i) -> Carry:
