@@ -90,14 +90,18 @@ def test_import_mmjax_changes_no_jax_setting_and_configure_uses_every_core_as_th
     )
     env = {k: v for k, v in os.environ.items() if k not in ("MMJAX_CPU_DEVICES", "XLA_FLAGS")}
 
-    def run(code, env=env):
-        code = f"import json, os, jax, mmjax; {code}; print(json.dumps({facts}))"
+    def run(code, env=env, after_import=False):
+        """The facts after `code` in a fresh process (and before it, after `import mmjax`: that starts JAX)."""
+        show = f"print(json.dumps({facts}))"
+        code = f"import json, os, jax, mmjax; {show + ';' if after_import else ''} {code}; {show}"
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
         assert out.returncode == 0, out.stderr[-2000:]
-        return json.loads(out.stdout.splitlines()[-1])
+        facts_seen = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("[")]
+        assert len(facts_seen) == 1 + after_import, out.stdout
+        return facts_seen if after_import else facts_seen[0]
 
-    assert run("pass") == [1, False, None, None]
-    assert run(f"{job}; assert str(r.metrics['ndo']['rms_z1'].dtype) == 'float64'") == [1, False, None, None]
+    job_ran = run(f"{job}; assert str(r.metrics['ndo']['rms_z1'].dtype) == 'float64'", after_import=True)
+    assert job_ran == [[1, False, None, None]] * 2  # after the import, and after the job
     n, x64, flags, cache = run("mmjax.configure()")
     assert (n, x64) == (os.cpu_count(), True) and "xla_cpu_use_multi_output_fusion" in flags and cache
     assert run("mmjax.configure()", dict(env, MMJAX_CPU_DEVICES="3"))[:2] == [3, True]
